@@ -1,0 +1,76 @@
+"""EN 13848-1 wavelength bands and their band-pass filters in the distance domain."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+import scipy.signal
+
+from schemas.errors import ParameterError
+
+
+class Band(str, Enum):
+    D0 = "D0"
+    D1 = "D1"
+    D2 = "D2"
+    D3 = "D3"
+
+    @property
+    def wavelengths_m(self) -> tuple[float, float]:
+        """(shortest, longest) wavelength of the band [m]."""
+        return _WAVELENGTHS[self]
+
+
+_WAVELENGTHS = {Band.D0: (1.0, 5.0), Band.D1: (3.0, 25.0), Band.D2: (25.0, 70.0), Band.D3: (70.0, 150.0)}
+
+
+def parse_band(name: str) -> Band:
+    try:
+        return Band(name.upper())
+    except ValueError:
+        raise ParameterError(f"unknown band {name!r} (known: {', '.join(b.value for b in Band)})") from None
+
+
+@dataclass(frozen=True)
+class BandPass:
+    """Second-order Butterworth band-pass (scipy order 2 per edge, as MATLAB's
+    ``butter(2, ..., 'bandpass')``) in spatial frequency, as sections."""
+
+    band: Band
+    step_m: float
+    sos: np.ndarray
+
+    def apply(self, values: np.ndarray, *, zero_phase: bool = True) -> np.ndarray:
+        """Filter ``values`` (shape (n,), uniform ``step_m`` grid, no NaN).
+
+        Zero-phase runs forward then backward (no delay, squared magnitude);
+        causal runs forward only, for streaming use.
+        """
+        if zero_phase:
+            return scipy.signal.sosfiltfilt(self.sos, values, padtype="odd", padlen=min(values.size - 1, 3 * self.padlen))
+        return scipy.signal.sosfilt(self.sos, values)
+
+    @property
+    def padlen(self) -> int:
+        return int(np.ceil(self.band.wavelengths_m[1] / self.step_m))
+
+
+def bandpass(band: Band, step_m: float) -> BandPass:
+    """Design the band-pass for ``band`` on a grid of ``step_m`` metres.
+
+    Examples
+    --------
+    >>> bandpass(Band.D1, 0.25).sos.shape
+    (2, 6)
+    """
+    if not step_m > 0:
+        raise ParameterError(f"grid step {step_m!r} m must be > 0")
+    lo_m, hi_m = band.wavelengths_m
+    nyquist_m = 2 * step_m
+    if lo_m <= nyquist_m:
+        raise ParameterError(f"band {band.value} needs a grid step < {lo_m / 2} m, got {step_m} m")
+    fs = 1.0 / step_m  # samples per metre
+    sos = scipy.signal.butter(2, [1.0 / hi_m, 1.0 / lo_m], btype="bandpass", fs=fs, output="sos")
+    return BandPass(band, step_m, sos)

@@ -1,0 +1,213 @@
+"""Raw columns + channel map -> canonical :class:`~ingest.recording.Recording`.
+
+Format readers only deliver raw columns; this module, shared by all of them,
+applies the channel map: finds each mapped column, builds each table's time
+base in integer nanoseconds, converts mapped channels to SI through the unit
+table, and keeps every unmapped column untouched.  Nothing is dropped and
+nothing is resampled: channels with their own time column get their own
+table.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ingest.channel_map import ChannelMap, ChannelSpec
+from ingest.readers.base import RawGroup, RawSource
+from ingest.recording import MAIN_TABLE, Recording, Series, SourceInfo, Table
+from ingest.units import NS_PER_UNIT
+from schemas.errors import ChannelMapError, InputFileError
+
+
+def time_to_ns(values: np.ndarray, unit: str, *, file: Path, column: str) -> np.ndarray:
+    """Time column in ``unit`` -> int64 ns; integers convert exactly."""
+    factor = NS_PER_UNIT[unit]
+    if values.dtype.kind in "iu":
+        return values.astype(np.int64) * factor
+    if values.dtype.kind != "f":
+        raise InputFileError("time column is not numeric", file=file, channel=column)
+    if np.isnan(values).any():
+        i = int(np.flatnonzero(np.isnan(values))[0])
+        raise InputFileError(f"empty time cell at sample {i}", file=file, channel=column)
+    return np.rint(values * factor).astype(np.int64)
+
+
+def rate_to_ns(n: int, rate_hz: float) -> np.ndarray:
+    return np.rint(np.arange(n, dtype=np.float64) * (1e9 / rate_hz)).astype(np.int64)
+
+
+def _group_for(spec: ChannelSpec, raw: RawSource, cmap: ChannelMap) -> RawGroup:
+    wanted = spec.group or spec.topic or cmap.group or cmap.topic
+    if wanted is None:
+        if len(raw.groups) == 1:
+            return next(iter(raw.groups.values()))
+        # the column decides: it must live in exactly one group
+        holders = [g for g in raw.groups.values() if spec.column in g.columns]
+        if len(holders) == 1:
+            return holders[0]
+        where = "several groups" if holders else "no group"
+        raise ChannelMapError(
+            f"column '{spec.column}' is in {where} of {sorted(raw.groups)}; set group/topic",
+            file=cmap.path,
+            channel=spec.name,
+        )
+    if wanted not in raw.groups:
+        raise InputFileError(
+            f"group/topic '{wanted}' not found (found: {sorted(raw.groups)})",
+            file=raw.path,
+            channel=spec.name,
+        )
+    return raw.groups[wanted]
+
+
+def _column(group: RawGroup, column: str, raw: RawSource, channel: str) -> np.ndarray:
+    if column not in group.columns:
+        found = ", ".join(sorted(map(str, group.columns))[:20])
+        where = f" in group '{group.name}'" if group.name else ""
+        raise InputFileError(
+            f"mapped column '{column}' not found{where} (found: {found})",
+            file=raw.path,
+            channel=channel,
+        )
+    return group.columns[column]
+
+
+def _table_name(specs: list[ChannelSpec], group: RawGroup, time_column: str) -> str:
+    if any(s.name in ("lat", "lon") for s in specs):
+        return "gnss"
+    base = group.name or time_column
+    return re.sub(r"[^0-9a-zA-Z_]+", "_", base).strip("_").lower() or "table"
+
+
+def _scale(values: np.ndarray, spec: ChannelSpec, raw: RawSource) -> np.ndarray:
+    if values.dtype.kind not in "iuf":
+        raise InputFileError("mapped column is not numeric", file=raw.path, channel=spec.name)
+    if spec.name == "tacho" and values.dtype.kind in "iu":
+        return values.astype(np.int64)
+    out = values.astype(np.float64)
+    if spec.unit.to_si != 1.0:
+        out = out * spec.unit.to_si
+    return out
+
+
+def _check_not_empty(values: np.ndarray, spec: ChannelSpec, raw: RawSource) -> None:
+    if values.dtype.kind == "f" and values.size and np.isnan(values).all():
+        raise InputFileError(
+            f"column '{spec.column}' is empty: all {values.size} samples are NaN",
+            file=raw.path,
+            channel=spec.name,
+        )
+
+
+def _main_time(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> tuple[np.ndarray, str]:
+    n = len(next(iter(group.columns.values()))) if group.columns else 0
+    if cmap.time.column:
+        col = _column(group, cmap.time.column, raw, "time")
+        return time_to_ns(col, cmap.time.unit, file=raw.path, column=cmap.time.column), cmap.time.column
+    if cmap.time.rate_hz:
+        return rate_to_ns(n, cmap.time.rate_hz), f"rate {cmap.time.rate_hz:g} Hz"
+    if group.clock_ns is not None:
+        return group.clock_ns, f"{raw.format} clock"
+    raise ChannelMapError(
+        f"no time base for group '{group.name or raw.path.name}': set [source] time",
+        file=cmap.path,
+    )
+
+
+def assemble(raw: RawSource, cmap: ChannelMap) -> Recording:
+    """Apply ``cmap`` to ``raw``; see the module docstring."""
+    # (group name, own time column or None) -> specs
+    buckets: dict[tuple[str, str | None], list[ChannelSpec]] = {}
+    groups: dict[str, RawGroup] = {}
+    for spec in cmap.channels.values():
+        group = _group_for(spec, raw, cmap)
+        _column(group, spec.column, raw, spec.name)
+        groups[group.name] = group
+        buckets.setdefault((group.name, spec.time_column), []).append(spec)
+
+    main_keys = [k for k in buckets if k[1] is None]
+    if not main_keys:
+        raise ChannelMapError("every channel has its own time column; map at least one on the main time", file=cmap.path)
+    forces_key = next((k for k in main_keys if any(s.name.startswith("Q_") for s in buckets[k])), main_keys[0])
+
+    tables: dict[str, Table] = {}
+    used: dict[str, set[str]] = {}  # group -> columns consumed
+    home_of_group: dict[str, str] = {}  # group -> table on that group's main clock
+    for key, specs in buckets.items():
+        gname, own_time = key
+        group = groups[gname]
+        used.setdefault(gname, set()).update(s.column for s in specs)
+        if own_time is None:
+            time_ns, time_source = _main_time(group, raw, cmap)
+            rows = slice(None)
+            if cmap.time.column:
+                used[gname].add(cmap.time.column)
+            name = MAIN_TABLE if key == forces_key else _table_name(specs, group, gname)
+            home_of_group.setdefault(gname, name)
+        else:
+            tcol = _column(group, own_time, raw, specs[0].name)
+            used[gname].add(own_time)
+            if tcol.dtype.kind == "f":
+                rows = np.flatnonzero(~np.isnan(tcol))  # rows without a time cell are not samples
+                tcol = tcol[rows]
+            else:
+                rows = slice(None)
+            time_ns = time_to_ns(tcol, cmap.time.unit, file=raw.path, column=own_time)
+            time_source = own_time
+            name = _table_name(specs, group, own_time)
+        channels: dict[str, Series] = {}
+        for spec in specs:
+            values = _column(group, spec.column, raw, spec.name)[rows]
+            _check_not_empty(values, spec, raw)
+            channels[spec.name] = Series(
+                name=spec.name,
+                values=_scale(values, spec, raw),
+                unit=spec.unit.si_symbol,
+                source_column=spec.column,
+                source_unit=spec.unit.symbol,
+                canonical=True,
+            )
+        if name in tables:
+            raise ChannelMapError(f"two channel sets would both be stored as table '{name}'", file=cmap.path)
+        tables[name] = Table(name, time_ns, channels, file=str(raw.path), time_source=time_source)
+
+    # every unmapped column is kept, untouched, beside the mapped channels that
+    # share its group's main clock; a group with no mapped channel gets its own table
+    warnings = list(raw.warnings)
+    for gname, group in raw.groups.items():
+        rest = [c for c in group.columns if c not in used.get(gname, set()) and c != cmap.time.column]
+        if not rest:
+            continue
+        extra = {
+            col: Series(col, group.columns[col], group.units.get(col, ""), col, group.units.get(col, ""), False)
+            for col in rest
+        }
+        home = tables.get(home_of_group.get(gname, ""))
+        if home is not None:
+            merged = {**home.channels, **{k: v for k, v in extra.items() if k not in home.channels}}
+            tables[home.name] = Table(home.name, home.time_ns, merged, file=home.file, time_source=home.time_source)
+            continue
+        tname = re.sub(r"[^0-9a-zA-Z_]+", "_", gname).strip("_").lower() or "extra"
+        while tname in tables:
+            tname += "_extra"
+        if cmap.time.column and cmap.time.column in group.columns:
+            time_ns = time_to_ns(group.columns[cmap.time.column], cmap.time.unit, file=raw.path, column=cmap.time.column)
+            src = cmap.time.column
+        elif group.clock_ns is not None:
+            time_ns, src = group.clock_ns, f"{raw.format} clock"
+        else:
+            time_ns = np.arange(len(group.columns[rest[0]]), dtype=np.int64)
+            src = "sample index (no time base in the file)"
+            warnings.append(f"group '{gname}' has no time base: stored against its sample index")
+        tables[tname] = Table(tname, time_ns, extra, file=str(raw.path), time_source=src)
+    return Recording(
+        tables=tables,
+        run=cmap.run,
+        sources=[SourceInfo.of(raw.path)],
+        channel_map_text=cmap.text,
+        warnings=warnings,
+    )
+

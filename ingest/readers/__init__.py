@@ -1,0 +1,39 @@
+"""One reader module per raw format, each with ``detect`` and ``read``,
+collected in :data:`READERS`.  Detection looks at the content first (magic
+bytes), the extension second; ``format`` in the channel map overrides."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import ModuleType
+
+from ingest.readers import csv_reader
+from schemas.errors import InputFileError
+
+READERS: dict[str, ModuleType] = {"csv": csv_reader}
+
+
+def register(module: ModuleType) -> None:
+    READERS[module.name] = module
+
+
+def reader_for(path: Path, forced: str | None) -> ModuleType:
+    """The reader for ``path``: ``forced`` if given, otherwise detected."""
+    if forced is not None:
+        if forced not in READERS:
+            raise InputFileError(
+                f"format '{forced}' has no reader (available: {', '.join(READERS)})", file=path
+            )
+        return READERS[forced]
+    try:
+        with path.open("rb") as f:
+            head = f.read(4096)
+    except OSError as exc:
+        raise InputFileError(f"cannot read: {exc.strerror}", file=path) from None
+    # binary formats first: their magic bytes are unambiguous
+    for fmt in sorted(READERS, key=lambda n: n == "csv"):
+        if READERS[fmt].detect(head, path):
+            return READERS[fmt]
+    raise InputFileError(
+        f"cannot tell the format (tried {', '.join(READERS)}); set [source] format", file=path
+    )

@@ -1,0 +1,41 @@
+"""What a format reader hands back: raw, unscaled columns grouped as the file
+groups them, plus the file's own clock where it has one."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from ingest.channel_map import ChannelMap
+
+
+@dataclass
+class RawGroup:
+    """Columns that live together in the file (a CSV, a TDMS group, an MDF
+    channel group, an MCAP topic).  ``clock_ns``: the format's own time of
+    each row (MDF master channel, MCAP log time), int64, or None."""
+
+    name: str
+    columns: dict[str, np.ndarray]
+    clock_ns: np.ndarray | None = None
+    units: dict[str, str] = field(default_factory=dict)
+    first_line: int = 0  # CSV: file line of row 0, so errors can name the line
+
+
+@dataclass
+class RawSource:
+    path: Path
+    format: str
+    groups: dict[str, RawGroup]
+    warnings: list[str] = field(default_factory=list)
+
+
+class Reader(Protocol):
+    name: str
+
+    def detect(self, head: bytes, path: Path) -> bool: ...
+
+    def read(self, path: Path, cmap: ChannelMap) -> RawSource: ...

@@ -1,0 +1,58 @@
+"""Read back a run folder written by :mod:`ingest.run_folder`."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ingest.channel_map import ChannelMap, parse_channel_map
+from ingest.parquet_io import arrow_to_table, read_parquet
+from ingest.recording import MAIN_TABLE, Table
+from ingest.reference import Reference
+from schemas.errors import InputFileError
+from schemas.tables import META_CHANNEL_MAP
+
+
+@dataclass(frozen=True)
+class RunData:
+    run_dir: Path
+    meta: dict[str, Any]
+    main: Table
+    channel_map: ChannelMap
+    reference: Reference | None
+
+    @property
+    def run_id(self) -> str:
+        return str(self.meta.get("run_id", self.run_dir.name))
+
+
+def load_run(run_dir: Path) -> RunData:
+    """Load ``run.json``, the main recording table, the channel map it was made with, and the reference."""
+    if not run_dir.is_dir():
+        raise InputFileError("run folder not found", file=run_dir)
+    try:
+        meta = json.loads((run_dir / "run.json").read_text())
+    except FileNotFoundError:
+        raise InputFileError("no run.json: not a run folder (make one with `trackforce ingest`)", file=run_dir) from None
+    except ValueError as exc:
+        raise InputFileError(f"run.json is not valid JSON: {exc}", file=run_dir / "run.json") from None
+    path = run_dir / f"{MAIN_TABLE}.parquet"
+    arrow = read_parquet(path)
+    text = (arrow.schema.metadata or {}).get(META_CHANNEL_MAP, b"").decode()
+    cmap = parse_channel_map(text, f"{path} (stored channel map)")
+    main = arrow_to_table(arrow, MAIN_TABLE, str(path))
+    reference = None
+    ref_path = run_dir / "reference.parquet"
+    if ref_path.exists():
+        r = read_parquet(ref_path)
+        reference = Reference(
+            r.column("chainage_m").to_numpy().astype(np.float64),
+            r.column("left_mm").to_numpy().astype(np.float64),
+            r.column("right_mm").to_numpy().astype(np.float64),
+            str(ref_path),
+        )
+    return RunData(run_dir, meta, main, cmap, reference)

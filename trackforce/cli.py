@@ -1,0 +1,190 @@
+"""The ``trackforce`` command line: parses arguments and calls one library
+function per command.  User errors exit 2 with one line on stderr; anything
+else is an internal error, exit 1."""
+
+from __future__ import annotations
+
+import functools
+import sys
+import traceback
+from collections.abc import Callable
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from schemas.errors import TrackforceError
+
+app = typer.Typer(
+    name="trackforce",
+    help="Railway track vertical alignment from instrumented-wheelset forces.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _user_errors(fn: F) -> F:
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except TrackforceError as exc:
+            typer.echo(f"error: {exc.one_line()}", err=True)
+            raise typer.Exit(2) from None
+        except (typer.Exit, typer.Abort, KeyboardInterrupt):
+            raise
+        except Exception as exc:  # an internal error: say so, keep the trace for a bug report
+            typer.echo(f"internal error: {type(exc).__name__}: {exc}", err=True)
+            traceback.print_exc(file=sys.stderr)
+            raise typer.Exit(1) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def _not_yet(name: str) -> None:
+    typer.echo(f"error: `trackforce {name}` is not available yet in this version", err=True)
+    raise typer.Exit(2)
+
+
+class SimFormat(str, Enum):
+    csv = "csv"
+    csv_eu = "csv-eu"
+    tdms = "tdms"
+    mdf4 = "mdf4"
+    mcap = "mcap"
+
+
+@app.command()
+@_user_errors
+def simulate(
+    out_dir: Annotated[Path, typer.Argument(help="folder for recording.*, channels.toml, reference.csv, truth.json")],
+    speed_kmh: Annotated[float, typer.Option(help="mean train speed [km/h]")] = 160.0,
+    length_km: Annotated[float, typer.Option(help="run length [km]")] = 5.0,
+    seed: Annotated[int, typer.Option(help="random seed (deterministic)")] = 1,
+    format: Annotated[SimFormat, typer.Option(help="raw file format")] = SimFormat.csv,
+    accel_mps2: Annotated[float, typer.Option(help="amplitude of accelerating/braking phases [m/s^2]")] = 0.0,
+    stop: Annotated[bool, typer.Option(help="include a standstill")] = False,
+    spectrum: Annotated[str, typer.Option(help="track spectrum: german-low | german-high | fra1..fra6")] = "german-low",
+    noise: Annotated[bool, typer.Option(help="sensor errors on/off")] = True,
+) -> None:
+    """Write a synthetic TRV recording from the reference simulator (samples/)."""
+    from samples.simulate import SimConfig, simulate_run
+
+    try:
+        cfg = SimConfig(speed_kmh=speed_kmh, length_km=length_km, seed=seed, format=format.value, accel_mps2=accel_mps2, stop=stop, spectrum=spectrum, noise=noise)
+        result = simulate_run(out_dir, cfg)
+    except ValueError as exc:
+        if isinstance(exc, TrackforceError):
+            raise
+        from schemas.errors import ConfigError
+
+        raise ConfigError(str(exc)) from None
+    typer.echo(f"wrote {out_dir} ({result.n_samples} samples, {result.duration_s:.0f} s of recording)")
+
+
+@app.command()
+@_user_errors
+def ingest(
+    raw: Annotated[list[Path], typer.Argument(help="raw recording file(s)")],
+    map: Annotated[Path, typer.Option("--map", help="channel map (TOML)")],
+    out: Annotated[Path, typer.Option("--out", help="campaign folder")],
+    reference: Annotated[Path | None, typer.Option(help="optical TG reference file")] = None,
+    run_id: Annotated[str | None, typer.Option(help="run id (default: the file name)")] = None,
+    force: Annotated[bool, typer.Option(help="re-ingest even if already done")] = False,
+    quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
+) -> None:
+    """Convert raw telemetry into CAMPAIGN/runs/<run_id>/ (Parquet, run.json)."""
+    from ingest.run_folder import ingest_run
+    from schemas.errors import ConfigError
+
+    if run_id is not None and len(raw) > 1:
+        raise ConfigError("--run-id names one run: give one RAW file with it")
+    for path in raw:
+        result = ingest_run(path, map, out, reference_path=reference, run_id=run_id, force=force)
+        if not quiet:
+            typer.echo(result.message)
+
+
+@app.command()
+@_user_errors
+def estimate(
+    run_dir: Annotated[Path, typer.Argument(help="a run folder made by `trackforce ingest`")],
+    params: Annotated[Path | None, typer.Option(help="vehicle parameters (TOML), default: the paper's Table 2")] = None,
+    model: Annotated[str, typer.Option(help="vehicle model")] = "halfcoach3",
+    band: Annotated[str, typer.Option(help="EN 13848 band: D1 or D2")] = "D1",
+) -> None:
+    """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
+    from trackforce.pipeline import estimate_run
+
+    typer.echo(f"wrote {estimate_run(run_dir, params, model, band)}")
+
+
+@app.command()
+def calibrate(run_dir: Path, out: Annotated[Path | None, typer.Option()] = None) -> None:
+    """NOT AVAILABLE YET: Fit vehicle parameters to the reference."""
+    _not_yet("calibrate")
+
+
+@app.command()
+@_user_errors
+def report(run_dir: Annotated[Path, typer.Argument(help="an estimated run folder")]) -> None:
+    """Error analysis -> RUN_DIR/metrics.json and figures/*.png."""
+    from trackforce.pipeline import report_run
+    from trackforce.tables import metrics_table
+
+    m = report_run(run_dir)
+    typer.echo(metrics_table([(run_dir.name, m)]))
+
+
+class ViewMode(str, Enum):
+    spawn = "spawn"
+    serve = "serve"
+
+
+@app.command()
+@_user_errors
+def view(
+    run_dir: Annotated[Path, typer.Argument(help="an estimated run folder")],
+    save: Annotated[Path | None, typer.Option(help="write an .rrd file instead of showing")] = None,
+    spawn: Annotated[bool, typer.Option(help="open a Rerun viewer")] = False,
+    serve: Annotated[bool, typer.Option(help="serve the replay over gRPC for a remote viewer")] = False,
+) -> None:
+    """Replay measured vs estimated profiles in Rerun, keyed by chainage."""
+    from schemas.errors import ConfigError
+    from trackforce.pipeline import view_run
+
+    if sum([save is not None, spawn, serve]) != 1:
+        raise ConfigError("choose exactly one of --save FILE.rrd, --spawn, --serve")
+    typer.echo(view_run(run_dir, save, "serve" if serve else "spawn"))
+
+
+@app.command()
+def export(campaign: Path, out: Annotated[Path | None, typer.Option()] = None) -> None:
+    """NOT AVAILABLE YET: Hive-partitioned Parquet dataset for asset managers."""
+    _not_yet("export")
+
+
+@app.command()
+def run(campaign: Path, scheduler: Annotated[str, typer.Option()] = "local") -> None:
+    """NOT AVAILABLE YET: Every stage for every run of a campaign, on Dask."""
+    _not_yet("run")
+
+
+@app.command()
+@_user_errors
+def demo(out: Annotated[Path, typer.Option(help="output folder")] = Path("demo-output")) -> None:
+    """The whole pipeline on the bundled sample campaign; prints the metrics."""
+    from trackforce.demo import run_demo
+    from trackforce.tables import metrics_table
+
+    results = run_demo(out, echo=typer.echo)
+    typer.echo("")
+    typer.echo(metrics_table(results))
+
+
+def main() -> None:  # pragma: no cover
+    app()

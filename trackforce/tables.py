@@ -1,0 +1,34 @@
+"""Plain-text tables for the terminal."""
+
+from __future__ import annotations
+
+from typing import Any
+
+COLUMNS = [
+    ("run", "{}"),
+    ("model", "{}"),
+    ("band", "{}"),
+    ("speed_kmh_mean", "{:.0f}"),
+    ("length_m", "{:.0f}"),
+    ("r", "{:.3f}"),
+    ("r2", "{:.3f}"),
+    ("rmse_mm", "{:.3f}"),
+    ("mean_abs_residual_mm", "{:.3f}"),
+    ("lag_m", "{:+.2f}"),
+    ("masked_share", "{:.1%}"),
+]
+HEADERS = {"speed_kmh_mean": "km/h", "length_m": "length m", "rmse_mm": "RMSE mm", "mean_abs_residual_mm": "|res| mm", "lag_m": "lag m", "masked_share": "masked", "r": "R", "r2": "R2"}
+
+
+def metrics_table(rows: list[tuple[str, dict[str, Any]]]) -> str:
+    cells = [[HEADERS.get(k, k) for k, _ in COLUMNS]]
+    for run_id, m in rows:
+        line = []
+        for key, fmt in COLUMNS:
+            v = run_id if key == "run" else m.get(key)
+            line.append("-" if v is None else fmt.format(v))
+        cells.append(line)
+    widths = [max(len(r[i]) for r in cells) for i in range(len(COLUMNS))]
+    out = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))) for r in cells]
+    out.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(out)

@@ -1,0 +1,71 @@
+"""Static report figures (PNG): profile overlay, scatter, spectra."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def profile_overlay(path: Path, chainage_m: np.ndarray, reference_mm: np.ndarray, estimate_mm: np.ndarray, title: str, window_m: float = 600.0) -> Path:
+    """Measured vs estimated over the whole run and a zoomed window."""
+    fig, axes = plt.subplots(2, 1, figsize=(11, 6.5))
+    for ax, sel in ((axes[0], slice(None)), (axes[1], None)):
+        if sel is None:
+            ok = np.flatnonzero(np.isfinite(reference_mm) & np.isfinite(estimate_mm))
+            mid = chainage_m[ok[ok.size // 2]] if ok.size else chainage_m[chainage_m.size // 2]
+            sel = (chainage_m >= mid - window_m / 2) & (chainage_m <= mid + window_m / 2)
+        ax.plot(chainage_m[sel], reference_mm[sel], lw=0.8, label="measured (optical TG)", color="#2868dc")
+        ax.plot(chainage_m[sel], estimate_mm[sel], lw=0.8, label="estimated (IWS)", color="#e65a1e", alpha=0.85)
+        ax.set_xlabel("chainage [m]")
+        ax.set_ylabel("longitudinal level [mm]")
+        ax.grid(alpha=0.3)
+    axes[0].set_title(title)
+    axes[0].legend(loc="upper right")
+    return _save(fig, path)
+
+
+def scatter(path: Path, reference_mm: np.ndarray, estimate_mm: np.ndarray, r: float) -> Path:
+    ok = np.isfinite(reference_mm) & np.isfinite(estimate_mm)
+    fig, ax = plt.subplots(figsize=(5, 5))
+    ax.plot(reference_mm[ok], estimate_mm[ok], ",", alpha=0.4, color="#444")
+    lim = np.nanmax(np.abs(reference_mm[ok])) * 1.1 if ok.any() else 1
+    ax.plot([-lim, lim], [-lim, lim], color="#e65a1e", lw=1)
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_xlabel("measured [mm]")
+    ax.set_ylabel("estimated [mm]")
+    ax.set_title(f"R = {r:.3f}")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def spectra(path: Path, step_m: float, reference_mm: np.ndarray, estimate_mm: np.ndarray, band_m: tuple[float, float]) -> Path:
+    """Amplitude spectra against wavelength (the paper's Figure 7, in distance)."""
+    ok = np.isfinite(reference_mm) & np.isfinite(estimate_mm)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for values, label, colour in ((reference_mm, "measured", "#2868dc"), (estimate_mm, "estimated", "#e65a1e")):
+        v = np.where(ok, values, 0.0)
+        amp = np.abs(np.fft.rfft(v)) * 2 / max(ok.sum(), 1)
+        k = np.fft.rfftfreq(v.size, d=step_m)
+        sel = (k >= 1 / (band_m[1] * 2)) & (k <= 1 / (band_m[0] / 2))
+        ax.plot(1 / k[sel], amp[sel], lw=0.8, label=label, color=colour)
+    ax.axvspan(band_m[0], band_m[1], color="#ddd", alpha=0.5, label="band")
+    ax.set_xscale("log")
+    ax.set_xlabel("wavelength [m]")
+    ax.set_ylabel("amplitude [mm]")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    return _save(fig, path)
