@@ -127,7 +127,7 @@ def write_mdf4(path: Path, data) -> None:
         comment="GNSS receiver",
     )
     with open(path, "wb") as f:
-        mdf.save(f, overwrite=True, compression=2, add_history_block=False)
+        mdf.save(f, overwrite=True, compression=2)
     mdf.close()
 
 

@@ -1,0 +1,258 @@
+"""Tests of the reference simulator in samples/ (fast: the whole file runs in
+well under a minute)."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from samples import profile
+from samples.simulate import (
+    FORMATS,
+    SimConfig,
+    rail_profile,
+    simulate_run,
+    synthesise_run,
+)
+from samples.vehicle import G_MPS2, CoachParams, ModalFOH, roll_model, static_contact_forces, vertical_model
+
+FAST = SimConfig(length_km=0.3, seed=3)
+
+
+# --- track -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("spectrum", ["german-low", "german-high", "fra4", "fra6"])
+def test_profile_psd_within_25_percent_of_target(spectrum: str) -> None:
+    """Welch PSD of a long synthesised mean profile vs the target, averaged in
+    1/3-octave wavelength bands between 3 and 70 m."""
+    cfg = SimConfig(spectrum=spectrum, n_defects=0, length_km=60.0, seed=11)
+    rail = rail_profile(cfg, 0.0, 60_000.0)
+    dx = rail.x_m[1] - rail.x_m[0]
+    for series, target in (
+        (rail.mean_m, profile.vertical_psd),
+        (rail.left_m - rail.right_m, profile.cross_level_psd),
+    ):
+        f, p_f = scipy.signal.welch(series, fs=1 / dx, nperseg=int(1024 / dx))
+        omega = 2 * np.pi * f[1:]
+        p_omega = p_f[1:] / (2 * np.pi)  # per cycle/m -> per rad/m, one-sided
+        edges = 2 * np.pi / np.geomspace(70.0, 3.0, 15)
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            sel = (omega >= lo) & (omega < hi)
+            ratio = p_omega[sel].mean() / target(spectrum, omega[sel]).mean()
+            assert 0.75 <= ratio <= 1.25, (spectrum, 2 * np.pi / lo, 2 * np.pi / hi, ratio)
+
+
+def test_defects_in_truth_and_in_the_rails() -> None:
+    cfg = SimConfig(length_km=3.0, seed=5)
+    with_d = rail_profile(cfg, -50.0, 3050.0)
+    without = rail_profile(replace(cfg, n_defects=0), -50.0, 3050.0)
+    assert len(with_d.defects) == 3
+    for d in with_d.defects:
+        assert 3.0 <= d.depth_mm <= 12.0 and 2.0 <= d.length_m <= 15.0
+        i = np.argmin(np.abs(with_d.x_m - d.x_centre_m))
+        rail = with_d.right_m if d.rail == "right" else with_d.left_m
+        base = without.right_m if d.rail == "right" else without.left_m
+        assert (rail[i] - base[i]) * 1e3 == pytest.approx(-d.depth_mm, abs=0.05)
+
+
+# --- vehicle ---------------------------------------------------------------
+
+
+def test_static_bogie_load_equals_weight_share() -> None:
+    p = CoachParams()
+    static = static_contact_forces(p)
+    share = (p.m_c / 2 + p.m_b + 2 * p.m_w) * G_MPS2
+    assert static[0] + static[1] == pytest.approx(share, rel=1e-9)
+    assert static[2] + static[3] == pytest.approx(share, rel=1e-9)
+    assert 50e3 < static[0] / 2 < 60e3  # per wheel, a realistic coach
+    data = synthesise_run(replace(FAST, flat_track=True, noise=False))
+    total_kn = sum(data.forces_kn[k] for k in ("Q_fR", "Q_fL", "Q_rR", "Q_rL"))
+    assert np.mean(total_kn) * 1e3 == pytest.approx(share, rel=1e-9)
+
+
+def test_zero_profile_without_noise_gives_constant_forces() -> None:
+    data = synthesise_run(replace(FAST, flat_track=True, noise=False, curves=False, accel_mps2=0.4))
+    for name, q in data.forces_kn.items():
+        assert not np.isnan(q).any(), name
+        assert np.ptp(q) < 1e-9, name
+
+
+@pytest.mark.parametrize("model", [vertical_model, roll_model])
+def test_modal_foh_agrees_with_lsim(model) -> None:
+    a, b, c, d = model(CoachParams()).state_space()
+    h = 1e-3
+    n = 3000
+    rng = np.random.default_rng(0)
+    u = np.cumsum(rng.standard_normal((4, n)), axis=1) * 1e-5
+    y = ModalFOH.from_state_space(a, b, c, d, h).simulate(u)
+    x0 = np.linalg.solve(a, -b @ u[:, 0])
+    _, y_ref, _ = scipy.signal.lsim((a, b, c, d), u.T, np.arange(n) * h, X0=x0, interp=True)
+    assert np.max(np.abs(y - y_ref.T)) <= 1e-7 * np.max(np.abs(y_ref))
+
+
+def test_left_right_sums_cancel_cross_level_and_curve_transfer() -> None:
+    base = replace(FAST, noise=False, n_defects=0, length_km=1.5, speed_kmh=200.0, seed=1)
+    with_lr = synthesise_run(replace(base, cross_level=True, curves=True))
+    without = synthesise_run(replace(base, cross_level=False, curves=False))
+    assert with_lr.truth["curves"], "the test needs a curve on the run"
+    for w in ("f", "r"):
+        s1 = with_lr.forces_true_n[f"Q_{w}R"] + with_lr.forces_true_n[f"Q_{w}L"]
+        s0 = without.forces_true_n[f"Q_{w}R"] + without.forces_true_n[f"Q_{w}L"]
+        np.testing.assert_allclose(s1, s0, rtol=0, atol=1e-6)
+        diff = with_lr.forces_true_n[f"Q_{w}L"] - with_lr.forces_true_n[f"Q_{w}R"]
+        assert np.std(diff) > 500.0  # the transfer is there, and large
+        d0 = without.forces_true_n[f"Q_{w}L"] - without.forces_true_n[f"Q_{w}R"]
+        assert np.max(np.abs(d0)) < 1e-6
+
+
+# --- motion and DAQ ----------------------------------------------------------
+
+
+def test_speed_profiles() -> None:
+    cruise = synthesise_run(replace(FAST, length_km=2.0, noise=False))
+    sp = cruise.truth["speed"]
+    assert 150.0 <= sp["min_kmh"] and sp["max_kmh"] <= 170.0
+    brake = synthesise_run(replace(FAST, length_km=4.0, noise=False, accel_mps2=0.4, stop=True, speed_kmh=120.0))
+    v = np.asarray(brake.truth["speed"]["per_second"]["v_kmh"])
+    assert np.sum(v == 0.0) >= 15  # a standstill of ~20 s
+    assert brake.truth["speed"]["max_abs_accel_mps2"] <= 0.4 + 1e-6
+    assert np.all(np.diff(brake.pulses) >= 0)
+
+
+def test_tacho_carries_the_wheel_diameter_error_and_reference_shares_it() -> None:
+    data = synthesise_run(replace(FAST, length_km=1.0))
+    odo = data.truth["odometry"]
+    assert odo["wheel_diameter_true_m"] == pytest.approx(odo["wheel_diameter_nominal_m"] * 1.003)
+    odo_m = data.pulses[-1] / odo["pulses_per_rev"] * np.pi * odo["wheel_diameter_nominal_m"]
+    assert odo_m == pytest.approx(odo["true_end_m"] / 1.003, abs=0.05)
+    ref_len = (data.ref_km[-1] - data.ref_km[0]) * 1000
+    assert ref_len == pytest.approx(odo_m, abs=0.26)
+    assert np.allclose(np.diff(data.ref_km) * 1000, 0.25)
+    assert data.gnss_t_s.size == pytest.approx(data.t_s[-1] * 10, abs=2)
+    assert np.isnan(data.forces_kn["Q_fR"]).any() == bool(data.truth["sensor_errors"]["dropouts_s"])
+
+
+def test_decreasing_direction_runs_chainage_down() -> None:
+    data = synthesise_run(replace(FAST, direction="decreasing", start_chainage_m=50_000.0))
+    assert data.ref_km[0] == pytest.approx(50.0)
+    assert np.all(np.diff(data.ref_km) < 0)
+
+
+# --- files -------------------------------------------------------------------
+
+
+def _read_back(fmt: str, path: Path) -> dict[str, np.ndarray]:
+    """Force QFR [kN], PULSES and LAT read back with the format's own library."""
+    if fmt in ("csv", "csv-eu"):
+        import pyarrow.csv as pacsv
+
+        t = pacsv.read_csv(
+            path,
+            parse_options=pacsv.ParseOptions(delimiter=";" if fmt == "csv-eu" else ","),
+            convert_options=pacsv.ConvertOptions(decimal_point="," if fmt == "csv-eu" else "."),
+        )
+        lat = t.column("LAT").to_numpy(zero_copy_only=False)
+        return {
+            "QFR": t.column("QFR").to_numpy(zero_copy_only=False),
+            "PULSES": t.column("PULSES").to_numpy(),
+            "LAT": lat[~np.isnan(lat)],
+        }
+    if fmt == "tdms":
+        from nptdms import TdmsFile
+
+        f = TdmsFile.read(path)
+        return {"QFR": f["IWS"]["QFR"][:], "PULSES": f["IWS"]["PULSES"][:], "LAT": f["GPS"]["LAT"][:]}
+    if fmt == "mdf4":
+        from asammdf import MDF
+
+        with MDF(path) as m:
+            return {"QFR": m.get("QFR").samples, "PULSES": m.get("PULSES").samples, "LAT": m.get("LAT").samples}
+    from mcap.reader import make_reader
+
+    out: dict[str, list] = {"QFR": [], "PULSES": [], "LAT": []}
+    with open(path, "rb") as fh:
+        for _, channel, message in make_reader(fh).iter_messages(log_time_order=True):
+            msg = json.loads(message.data)
+            if channel.topic == "/iws":
+                out["QFR"].append(np.nan if msg["QFR"] is None else msg["QFR"])
+                out["PULSES"].append(msg["PULSES"])
+            else:
+                out["LAT"].append(msg["latitude"])
+    return {k: np.asarray(v, dtype=float) for k, v in out.items()}
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_each_format_is_written_and_readable(tmp_path: Path, fmt: str) -> None:
+    cfg = replace(FAST, length_km=0.4, format=fmt, seed=4)
+    res = simulate_run(tmp_path / fmt, cfg)
+    data = synthesise_run(cfg)
+    assert res.recording.is_file() and res.n_samples == data.t_s.size
+    assert sorted(p.name for p in res.out_dir.iterdir()) == sorted(p.name for p in res.files)
+    back = _read_back(fmt, res.recording)
+    assert back["QFR"].size == data.t_s.size
+    np.testing.assert_allclose(back["QFR"], data.forces_kn["Q_fR"], atol=1e-3, equal_nan=True)
+    np.testing.assert_array_equal(back["PULSES"], data.pulses)
+    np.testing.assert_allclose(back["LAT"], data.lat_deg, atol=1e-7)
+    cmap = tomllib.loads(res.channel_map.read_text())
+    assert set(cmap) == {"source", "channels", "run", "reference"}
+    assert cmap["channels"]["tacho"]["wheel_diameter_m"] == cfg.wheel_diameter_nominal_m
+    assert cmap["run"]["iws_offset_m"] == cfg.iws_offset_m
+    truth = json.loads(res.truth.read_text())
+    assert truth["config"]["seed"] == cfg.seed and "Manchester" in truth["vehicle"]["source"]["vehicle"]
+    ref = np.loadtxt(res.reference, delimiter=",", skiprows=1)
+    assert ref.shape[1] == 3 and np.all(np.abs(ref[:, 1:]) < 50)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_channel_map_is_accepted_by_ingest(tmp_path: Path, fmt: str) -> None:
+    cm = pytest.importorskip("ingest.channel_map")
+    res = simulate_run(tmp_path, replace(FAST, length_km=0.1, format=fmt))
+    parsed = cm.load_channel_map(res.channel_map)
+    assert set(parsed.channels) >= {"Q_fR", "Q_fL", "Q_rR", "Q_rL", "speed", "tacho", "lat", "lon"}
+    if fmt in ("csv", "csv-eu"):
+        rf = pytest.importorskip("ingest.run_folder")
+        rec = rf.read_recording_source(res.recording, parsed)
+        assert rec is not None
+
+
+def test_deterministic_by_seed(tmp_path: Path) -> None:
+    a = simulate_run(tmp_path / "a", FAST)
+    b = simulate_run(tmp_path / "b", FAST)
+    c = simulate_run(tmp_path / "c", replace(FAST, seed=FAST.seed + 1))
+    for name in ("recording.csv", "reference.csv", "truth.json", "channels.toml"):
+        assert (a.out_dir / name).read_bytes() == (b.out_dir / name).read_bytes(), name
+    assert (a.out_dir / "recording.csv").read_bytes() != (c.out_dir / "recording.csv").read_bytes()
+
+
+BAD = [
+    ({"speed_kmh": -10.0}, r"speed_kmh = -10.0 is outside \[5, 400\]"),
+    ({"speed_kmh": float("nan")}, r"speed_kmh = nan is not a finite number"),
+    ({"length_km": 0.0}, r"length_km = 0.0 is outside \[0.05, 500\]"),
+    ({"spectrum": "swiss"}, r"spectrum = 'swiss' is not one of german-low"),
+    ({"format": "xlsx"}, r"format = 'xlsx' is not one of csv, csv-eu, tdms, mdf4, mcap"),
+    ({"accel_mps2": -0.4}, r"accel_mps2 = -0.4 is outside \[0, 1.5\]"),
+    ({"sample_rate_hz": 0.0}, r"sample_rate_hz = 0.0 is outside \[100, 20000\]"),
+    ({"seed": -1}, r"seed = -1 must be an integer >= 0"),
+    ({"direction": "up"}, r"direction = 'up' must be"),
+    ({"n_defects": -2}, r"n_defects = -2 must be None or an integer"),
+]
+
+
+@pytest.mark.parametrize(("change", "message"), BAD)
+def test_bad_parameters_raise(tmp_path: Path, change: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        simulate_run(tmp_path / "x", replace(FAST, **change))
+    assert not (tmp_path / "x").exists()  # nothing written
+
+
+def test_bad_parameters_are_trackforce_errors() -> None:
+    errors = pytest.importorskip("schemas.errors")
+    with pytest.raises(errors.ConfigError):
+        SimConfig(speed_kmh=-1.0).validate()
