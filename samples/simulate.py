@@ -48,6 +48,7 @@ FORMATS: tuple[str, ...] = ("csv", "csv-eu", "tdms", "mdf4", "mcap")
 FORCE_CHANNELS: tuple[str, ...] = ("Q_fR", "Q_fL", "Q_rR", "Q_rL")
 PROFILE_DX_M = 0.05
 LEAD_IN_S = 5.0  # simulated before t = 0 and discarded
+TRACK_MARGIN_M = 700.0  # track synthesised beyond both ends of the run
 REFERENCE_DX_M = 0.25
 GENERATOR_VERSION = 1
 
@@ -89,6 +90,8 @@ class SimConfig:
     noise : False turns every sensor error off (forces, speed, tacho
         diameter error, GNSS, reference noise)
     n_defects : isolated dips; None = about one per km
+    track_seed : seed of the track alone (profile, defects, curves); None = seed.
+        Runs with the same track_seed and length run over the same track.
     flat_track : True: zero rail irregularity and no defects
     cross_level : False: both rails identical (no left/right difference)
     curves : False: straight line (no curve load transfer)
@@ -111,6 +114,7 @@ class SimConfig:
     direction: Literal["increasing", "decreasing"] = "increasing"
     noise: bool = True
     n_defects: int | None = None
+    track_seed: int | None = None
     flat_track: bool = False
     cross_level: bool = True
     curves: bool = True
@@ -132,6 +136,10 @@ class SimConfig:
                 raise _config_error(f"{name} = {value!r} is outside [{lo:g}, {hi:g}]")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise _config_error(f"seed = {self.seed!r} must be an integer >= 0")
+        if self.track_seed is not None and (
+            not isinstance(self.track_seed, int) or isinstance(self.track_seed, bool) or self.track_seed < 0
+        ):
+            raise _config_error(f"track_seed = {self.track_seed!r} must be None or an integer >= 0")
         if self.format not in FORMATS:
             raise _config_error(f"format = {self.format!r} is not one of {', '.join(FORMATS)}")
         if self.spectrum not in profile.SPECTRA:
@@ -207,11 +215,23 @@ class SimData:
     truth: dict
 
 
-def _streams(seed: int) -> dict[str, np.random.Generator]:
-    # independent streams, so that turning one part off does not change the others
-    names = ("profile_mean", "profile_cross", "defects", "curves", "speed", "daq", "gnss", "reference", "temp")
+_TRACK_STREAMS = ("profile_mean", "profile_cross", "defects", "curves")
+
+
+def _streams(seed: int, track_seed: int | None = None) -> dict[str, np.random.Generator]:
+    # independent streams, so that turning one part off does not change the others;
+    # the track's streams come from track_seed when it is given
+    names = (*_TRACK_STREAMS, "speed", "daq", "gnss", "reference", "temp")
     children = np.random.SeedSequence(seed).spawn(len(names))
-    return {n: np.random.default_rng(c) for n, c in zip(names, children, strict=True)}
+    out = {n: np.random.default_rng(c) for n, c in zip(names, children, strict=True)}
+    if track_seed is not None:
+        track = np.random.SeedSequence(track_seed).spawn(len(names))
+        out.update({n: np.random.default_rng(c) for n, c in zip(names, track, strict=True) if n in _TRACK_STREAMS})
+    return out
+
+
+def _cfg_streams(config: SimConfig) -> dict[str, np.random.Generator]:
+    return _streams(config.seed, config.track_seed)
 
 
 def rail_profile(config: SimConfig, x_lo_m: float, x_hi_m: float) -> RailProfile:
@@ -220,7 +240,7 @@ def rail_profile(config: SimConfig, x_lo_m: float, x_hi_m: float) -> RailProfile
     Deterministic in (spectrum, seed, grid extent); defects are placed within
     [0, length] of the run.
     """
-    rng = _streams(config.seed)
+    rng = _cfg_streams(config)
     n = int(np.ceil((x_hi_m - x_lo_m) / PROFILE_DX_M)) + 1
     x = x_lo_m + PROFILE_DX_M * np.arange(n)
     length_m = config.length_km * 1000
@@ -252,7 +272,7 @@ def rail_profile(config: SimConfig, x_lo_m: float, x_hi_m: float) -> RailProfile
 def synthesise_run(config: SimConfig) -> SimData:
     """Simulate one run in memory (no files).  See :func:`simulate_run`."""
     config.validate()
-    rng = _streams(config.seed)
+    rng = _cfg_streams(config)
     p = CoachParams()
     fs = float(config.sample_rate_hz)
     length_m = config.length_km * 1000.0
@@ -265,8 +285,12 @@ def synthesise_run(config: SimConfig) -> SimData:
 
     # geometry, on a grid that covers every wheelset and the TG point
     xw_rel = p.wheelset_positions_m() + config.iws_offset_m  # wheelsets relative to the TG point
-    x_lo = min(0.0, xw_rel.min()) - 40.0 - v[0] * LEAD_IN_S
-    x_hi = length_m + max(0.0, xw_rel.max()) + 40.0
+    # a fixed extent (not speed-dependent), so the same track_seed and length
+    # give the same track at any speed
+    x_lo = -TRACK_MARGIN_M
+    x_hi = length_m + TRACK_MARGIN_M
+    if min(0.0, xw_rel.min()) - v[0] * LEAD_IN_S < x_lo + 1.0 or xw_rel.max() > TRACK_MARGIN_M - 1.0:
+        raise _config_error("speed_kmh or iws_offset_m too large for the simulated track margin")
     rail = rail_profile(config, x_lo, x_hi)
     curves = profile.draw_curves(length_m + 50.0, rng["curves"]) if config.curves else []
 
@@ -381,7 +405,8 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
         },
         "profile": {
             "spectrum": config.spectrum,
-            "seed": config.seed,
+            "seed": config.seed if config.track_seed is None else config.track_seed,
+            "seed_role": "track_seed" if config.track_seed is not None else "seed",
             "vertical_psd": "one-sided, m^2/(rad/m), of the mean of the two rails; "
             + ("S = Av Wc^2 / ((W^2 + Wr^2)(W^2 + Wc^2))" if config.spectrum in profile.GERMAN
                else "S = k Av Wc^2 / (W^2 (W^2 + Wc^2)), Av in cm^2 rad/m"),

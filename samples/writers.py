@@ -126,8 +126,23 @@ def write_mdf4(path: Path, data) -> None:
         acq_name="GPS",
         comment="GNSS receiver",
     )
+    # a history block with the run's own time (asammdf would stamp "now"),
+    # so that the same config gives the same bytes
+    from asammdf.blocks.v4_blocks import FileHistory
+
+    fh = FileHistory()
+    fh.abs_time = int(mdf.header.start_time.timestamp()) * 1_000_000_000
+    fh.tz_offset = 0
+    fh.daylight_save_time = 0
+    fh.comment = (
+        "<FHcomment><TX>created by trackforce samples.simulate</TX>"
+        "<tool_id>samples.simulate</tool_id><tool_vendor>trackforce</tool_vendor>"
+        "<tool_version>1</tool_version></FHcomment>"
+    )
+    inner = getattr(mdf, "_mdf", mdf)
+    inner.file_history.append(fh)
     with open(path, "wb") as f:
-        mdf.save(f, overwrite=True, compression=2)
+        mdf.save(f, overwrite=True, compression=2, add_history_block=False)
     mdf.close()
 
 

@@ -231,6 +231,14 @@ def test_deterministic_by_seed(tmp_path: Path) -> None:
     assert (a.out_dir / "recording.csv").read_bytes() != (c.out_dir / "recording.csv").read_bytes()
 
 
+@pytest.mark.parametrize("fmt", ["tdms", "mdf4", "mcap"])
+def test_binary_formats_are_byte_deterministic(tmp_path: Path, fmt: str) -> None:
+    cfg = replace(FAST, length_km=0.1, format=fmt)
+    a = simulate_run(tmp_path / "a", cfg)
+    b = simulate_run(tmp_path / "b", cfg)
+    assert a.recording.read_bytes() == b.recording.read_bytes()
+
+
 BAD = [
     ({"speed_kmh": -10.0}, r"speed_kmh = -10.0 is outside \[5, 400\]"),
     ({"speed_kmh": float("nan")}, r"speed_kmh = nan is not a finite number"),
@@ -256,3 +264,28 @@ def test_bad_parameters_are_trackforce_errors() -> None:
     errors = pytest.importorskip("schemas.errors")
     with pytest.raises(errors.ConfigError):
         SimConfig(speed_kmh=-1.0).validate()
+
+
+def test_track_seed_gives_the_same_track_at_any_speed() -> None:
+    a = synthesise_run(replace(FAST, speed_kmh=100.0, seed=1, track_seed=9, noise=False))
+    b = synthesise_run(replace(FAST, speed_kmh=200.0, seed=2, track_seed=9, noise=False))
+    n = min(a.ref_km.size, b.ref_km.size)
+    np.testing.assert_allclose(a.ref_left_mm[:n], b.ref_left_mm[:n], atol=1e-9)
+    assert a.truth["defects"] == b.truth["defects"] and a.truth["curves"] == b.truth["curves"]
+
+
+def test_shipped_campaign_is_complete() -> None:
+    from samples import campaign_dir
+
+    root = campaign_dir()
+    doc = tomllib.loads((root / "campaign.toml").read_text())
+    runs = doc["runs"]
+    assert len(runs) == 3
+    speeds = set()
+    for run in runs:
+        for key in ("raw", "map", "reference"):
+            assert (root / run[key]).is_file(), run[key]
+        truth = json.loads((root / run["id"] / "truth.json").read_text())
+        speeds.add(truth["config"]["speed_kmh"])
+    assert speeds == {100.0, 160.0, 200.0}
+    assert sum(p.stat().st_size for p in root.rglob("*") if p.is_file()) < 8e6
