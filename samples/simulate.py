@@ -402,6 +402,8 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
             "odometer": "odometer_m = x_m * D_nominal / D_true (tacho counted on the true wheel, "
             "converted with the nominal diameter); the reference is on the odometer chainage",
             "iws_offset_m": "leading-bogie centre position relative to the TG point, +forward",
+            "defects.chainage_m": "TRUE chainage of the dip centre; chainage_odometer_m is where the "
+            "odometer-based recording and reference put it (they differ by the wheel-diameter error)",
         },
         "profile": {
             "spectrum": config.spectrum,
@@ -438,6 +440,8 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
                 "chainage_start_m": chain(dd.x_start_m),
                 "chainage_end_m": chain(dd.x_start_m + dd.length_m),
                 "odometer_centre_m": round(dd.x_centre_m * d_nom / d_true, 3),
+                # where the recording and the reference (odometer-based) put it
+                "chainage_odometer_m": chain(dd.x_centre_m * d_nom / d_true),
             }
             for dd in rail.defects
         ],
