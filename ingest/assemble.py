@@ -22,17 +22,38 @@ from ingest.units import NS_PER_UNIT
 from schemas.errors import ChannelMapError, InputFileError
 
 
-def time_to_ns(values: np.ndarray, unit: str, *, file: Path, column: str) -> np.ndarray:
-    """Time column in ``unit`` -> int64 ns; integers convert exactly."""
+_INT64_MAX = float(np.iinfo(np.int64).max)
+
+
+def time_to_ns(values: np.ndarray, unit: str, *, file: Path | str, column: str) -> np.ndarray:
+    """Time column in ``unit`` -> int64 ns, shape (n,).
+
+    Integers and datetime64 convert exactly; floats are rounded to the
+    nearest ns (exact for relative times up to ~10^6 s; readers parse
+    decimal time strings exactly before they get here).
+    """
     factor = NS_PER_UNIT[unit]
+    if values.dtype.kind == "M":
+        out = values.astype("datetime64[ns]").astype(np.int64)
+        if np.isnat(values).any():
+            i = int(np.flatnonzero(np.isnat(values))[0])
+            raise InputFileError(f"empty timestamp at sample {i}", file=file, channel=column)
+        return out
     if values.dtype.kind in "iu":
-        return values.astype(np.int64) * factor
+        v = values.astype(np.int64)
+        if factor != 1 and v.size and max(abs(int(v.max())), abs(int(v.min()))) > np.iinfo(np.int64).max // factor:
+            raise InputFileError(f"time values overflow int64 ns in unit '{unit}'", file=file, channel=column)
+        return v * factor
     if values.dtype.kind != "f":
-        raise InputFileError("time column is not numeric", file=file, channel=column)
-    if np.isnan(values).any():
-        i = int(np.flatnonzero(np.isnan(values))[0])
-        raise InputFileError(f"empty time cell at sample {i}", file=file, channel=column)
-    return np.rint(values * factor).astype(np.int64)
+        raise InputFileError(f"time column is not numeric (found {values.dtype})", file=file, channel=column)
+    bad = ~np.isfinite(values)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputFileError(f"empty or non-finite time cell at sample {i}", file=file, channel=column)
+    scaled = values.astype(np.float64) * factor
+    if scaled.size and np.abs(scaled).max() >= _INT64_MAX:
+        raise InputFileError(f"time values overflow int64 ns in unit '{unit}'", file=file, channel=column)
+    return np.rint(scaled).astype(np.int64)
 
 
 def rate_to_ns(n: int, rate_hz: float) -> np.ndarray:
@@ -106,7 +127,8 @@ def _main_time(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> tuple[np.nd
     n = len(next(iter(group.columns.values()))) if group.columns else 0
     if cmap.time.column:
         col = _column(group, cmap.time.column, raw, "time")
-        return time_to_ns(col, cmap.time.unit, file=raw.path, column=cmap.time.column), cmap.time.column
+        unit = group.time_unit.get(cmap.time.column, cmap.time.unit)
+        return time_to_ns(col, unit, file=raw.path, column=cmap.time.column), cmap.time.column
     if cmap.time.rate_hz:
         return rate_to_ns(n, cmap.time.rate_hz), f"rate {cmap.time.rate_hz:g} Hz"
     if group.clock_ns is not None:
@@ -155,7 +177,8 @@ def assemble(raw: RawSource, cmap: ChannelMap) -> Recording:
                 tcol = tcol[rows]
             else:
                 rows = slice(None)
-            time_ns = time_to_ns(tcol, cmap.time.unit, file=raw.path, column=own_time)
+            unit = group.time_unit.get(own_time, cmap.time.unit)
+            time_ns = time_to_ns(tcol, unit, file=raw.path, column=own_time)
             time_source = own_time
             name = _table_name(specs, group, own_time)
         channels: dict[str, Series] = {}
@@ -194,7 +217,8 @@ def assemble(raw: RawSource, cmap: ChannelMap) -> Recording:
         while tname in tables:
             tname += "_extra"
         if cmap.time.column and cmap.time.column in group.columns:
-            time_ns = time_to_ns(group.columns[cmap.time.column], cmap.time.unit, file=raw.path, column=cmap.time.column)
+            unit = group.time_unit.get(cmap.time.column, cmap.time.unit)
+            time_ns = time_to_ns(group.columns[cmap.time.column], unit, file=raw.path, column=cmap.time.column)
             src = cmap.time.column
         elif group.clock_ns is not None:
             time_ns, src = group.clock_ns, f"{raw.format} clock"
@@ -209,5 +233,6 @@ def assemble(raw: RawSource, cmap: ChannelMap) -> Recording:
         sources=[SourceInfo.of(raw.path)],
         channel_map_text=cmap.text,
         warnings=warnings,
+        source_attributes=dict(raw.attributes),
     )
 

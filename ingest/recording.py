@@ -101,6 +101,7 @@ class Recording:
     sources: list[SourceInfo]
     channel_map_text: str
     warnings: list[str] = field(default_factory=list)
+    source_attributes: dict[str, Any] = field(default_factory=dict)
 
     @property
     def main(self) -> Table:

@@ -27,6 +27,7 @@ from schemas.tables import SCHEMA_VERSION
 from schemas.version import TRACKFORCE_VERSION
 
 RUN_JSON = "run.json"
+MCAP_NAME = "recording.mcap"
 
 
 @dataclass(frozen=True)
@@ -128,6 +129,7 @@ def _run_meta(run_id: str, recording: Recording, reference: Reference | None, re
         },
         "time_span_s": (int(main.time_ns[-1]) - int(main.time_ns[0])) / 1e9,
         "tables": tables,
+        "source_attributes": recording.source_attributes,
         "warnings": recording.warnings,
     }
 
@@ -157,8 +159,8 @@ def write_run_folder(
             write_parquet(arrow, tmp / (f"{MAIN_TABLE}.parquet" if name == MAIN_TABLE else f"{name}.parquet"))
         if reference is not None:
             write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
-        extra_writers(tmp, recording, run_meta, prov)
-        (tmp / RUN_JSON).write_text(json.dumps(_run_meta(run_id, recording, reference, reference_path), indent=2))
+        extra = extra_writers(tmp, recording, run_meta, prov) or {}
+        (tmp / RUN_JSON).write_text(json.dumps(_run_meta(run_id, recording, reference, reference_path) | extra, indent=2))
         if run_dir.exists():
             if not force:
                 raise ConfigError(f"run '{run_id}' already exists", file=run_dir)
@@ -178,6 +180,9 @@ def write_run_folder(
         raise
 
 
-def extra_writers(folder: Path, recording: Recording, run_meta: dict[str, Any], prov: list[dict[str, Any]]) -> None:
-    """Hook for further per-run outputs (the MCAP writer plugs in here)."""
-    return None
+def extra_writers(folder: Path, recording: Recording, run_meta: dict[str, Any], prov: list[dict[str, Any]]) -> dict[str, Any]:
+    """Further per-run outputs beside the Parquet tables: ``recording.mcap``."""
+    from ingest.mcap_writer import write_mcap_file
+
+    counts = write_mcap_file(folder / MCAP_NAME, recording, run_meta, prov)
+    return {"mcap": {"file": MCAP_NAME, "messages": counts}}

@@ -7,10 +7,15 @@ from __future__ import annotations
 from pathlib import Path
 from types import ModuleType
 
-from ingest.readers import csv_reader
+from ingest.readers import csv_reader, mcap_reader, mdf4_reader, tdms_reader
 from schemas.errors import InputFileError
 
-READERS: dict[str, ModuleType] = {"csv": csv_reader}
+READERS: dict[str, ModuleType] = {
+    "tdms": tdms_reader,
+    "mdf4": mdf4_reader,
+    "mcap": mcap_reader,
+    "csv": csv_reader,
+}
 
 
 def register(module: ModuleType) -> None:
@@ -30,7 +35,10 @@ def reader_for(path: Path, forced: str | None) -> ModuleType:
             head = f.read(4096)
     except OSError as exc:
         raise InputFileError(f"cannot read: {exc.strerror}", file=path) from None
-    # binary formats first: their magic bytes are unambiguous
+    if not head:
+        raise InputFileError("file is empty", file=path)
+    # content first: binary formats' magic bytes are unambiguous, and CSV's
+    # detector accepts any text; the extension only breaks a tie
     for fmt in sorted(READERS, key=lambda n: n == "csv"):
         if READERS[fmt].detect(head, path):
             return READERS[fmt]

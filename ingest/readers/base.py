@@ -23,6 +23,9 @@ class RawGroup:
     clock_ns: np.ndarray | None = None
     units: dict[str, str] = field(default_factory=dict)
     first_line: int = 0  # CSV: file line of row 0, so errors can name the line
+    # columns the reader already turned into exact int64 ns (decimal time
+    # strings, TDMS/MDF timestamps): their unit overrides [source] time.unit
+    time_unit: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -31,6 +34,9 @@ class RawSource:
     format: str
     groups: dict[str, RawGroup]
     warnings: list[str] = field(default_factory=list)
+    # file-level metadata worth keeping (TDMS root properties, MDF header,
+    # MCAP metadata records); JSON-serialisable, lands in run.json
+    attributes: dict[str, object] = field(default_factory=dict)
 
 
 class Reader(Protocol):

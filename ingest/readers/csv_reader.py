@@ -25,8 +25,9 @@ def detect(head: bytes, path: Path) -> bool:
         return False
     try:
         head.decode("utf-8")
-    except UnicodeDecodeError:
-        return False
+    except UnicodeDecodeError as exc:
+        if exc.start < len(head) - 3:  # not just a character cut at the end of the head
+            return False
     return b"\n" in head
 
 

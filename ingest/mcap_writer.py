@@ -1,0 +1,225 @@
+"""``recording.mcap``: every table of a run as MCAP, for Foxglove and other
+standard MCAP tools; the layout and schemas are in :mod:`schemas.mcap_schemas`.
+
+Block messages are encoded here directly from the numpy arrays (a packed
+repeated field is a tag, a length and the little-endian bytes), which keeps
+the cost per sample at memcpy speed; the standard protobuf runtime decodes
+them (see the tests and :mod:`ingest.readers.mcap_reader`).  Messages of all
+topics are written in log-time order into zstd chunks, and the writer is
+always finished.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from ingest.recording import Recording, Table
+from schemas.mcap_schemas import (
+    GNSS_TOPIC,
+    META_COLUMNS,
+    META_TABLE,
+    MCAP_SCHEMA_VERSION,
+    PACKAGE,
+    TOPIC_PREFIX,
+    BlockColumn,
+    block_file_descriptor,
+    block_schema_data,
+    columns_to_meta,
+    location_fix_descriptor_set,
+    message_name,
+    proto_identifier,
+)
+from schemas.version import TRACKFORCE_VERSION
+
+DEFAULT_BLOCK_S = 0.1
+_WIRE_LEN = 2
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = n & 0x7F
+        n >>= 7
+        if n:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def _packed(field_number: int, raw: bytes) -> bytes:
+    if not raw:
+        return b""
+    return _varint((field_number << 3) | _WIRE_LEN) + _varint(len(raw)) + raw
+
+
+def _strings(field_number: int, values: np.ndarray) -> bytes:
+    tag = _varint((field_number << 3) | _WIRE_LEN)
+    parts = []
+    for v in values:
+        b = ("" if v is None else str(v)).encode("utf-8")
+        parts.append(tag + _varint(len(b)) + b)
+    return b"".join(parts)
+
+
+def block_columns(table: Table) -> list[BlockColumn]:
+    taken: set[str] = set()
+    cols = []
+    for s in table.channels.values():
+        kind = "f64" if s.values.dtype.kind == "f" else "i64" if s.values.dtype.kind in "iub" else "str"
+        cols.append(BlockColumn(proto_identifier(s.name, taken), s.name, kind, s.unit, s.source_column, s.source_unit, s.canonical))
+    return cols
+
+
+class _BlockEncoder:
+    """Encodes rows [a, b) of one table as its block message."""
+
+    def __init__(self, table: Table, columns: list[BlockColumn]) -> None:
+        self.time = np.ascontiguousarray(table.time_ns, dtype="<i8")
+        self.arrays: list[tuple[int, str, np.ndarray]] = []
+        for i, c in enumerate(columns):
+            v = table.channels[c.name].values
+            if c.kind == "f64":
+                v = np.ascontiguousarray(v, dtype="<f8")
+            elif c.kind == "i64":
+                v = np.ascontiguousarray(v, dtype="<i8")
+            self.arrays.append((i + 2, c.kind, v))
+
+    def encode(self, a: int, b: int) -> bytes:
+        parts = [_packed(1, self.time[a:b].tobytes())]
+        for number, kind, v in self.arrays:
+            if kind == "str":
+                parts.append(_strings(number, v[a:b]))
+            else:
+                parts.append(_packed(number, v[a:b].tobytes()))
+        return b"".join(parts)
+
+
+def _block_edges(time_ns: np.ndarray, block_ns: int) -> np.ndarray:
+    """Row indices where blocks start (block k holds t in [t0 + k*block, t0 + (k+1)*block))."""
+    t0 = int(time_ns[0])
+    k = (time_ns - t0) // block_ns
+    starts = np.flatnonzero(np.diff(k)) + 1
+    return np.concatenate([[0], starts, [time_ns.size]]).astype(np.int64)
+
+
+def write_recording_mcap(
+    out: BinaryIO,
+    recording: Recording,
+    run_meta: dict[str, Any],
+    provenance: list[dict[str, Any]],
+    *,
+    block_s: float = DEFAULT_BLOCK_S,
+    chunk_size: int = 4 << 20,
+    progress: Any = None,
+) -> dict[str, int]:
+    """Write ``recording`` to the open binary stream ``out`` as MCAP.
+
+    ``block_s`` [s] is the span of one block message (0 = one message per
+    sample).  Returns the number of messages per topic.
+
+    Examples
+    --------
+    >>> with open("recording.mcap", "wb") as f:  # doctest: +SKIP
+    ...     write_recording_mcap(f, recording, {"run_id": "r1"}, [])
+    """
+    from mcap.writer import CompressionType, Writer
+
+    if block_s < 0:
+        raise ValueError(f"block_s must be >= 0, found {block_s}")
+    w = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+    w.start(profile="", library=f"trackforce {TRACKFORCE_VERSION}")
+    plans = []  # (log times, channel id, encoder, edges)
+    counts: dict[str, int] = {}
+    for name, table in recording.tables.items():
+        cols = block_columns(table)
+        fd = block_file_descriptor(name, cols)
+        sid = w.register_schema(f"{PACKAGE}.{message_name(name)}", "protobuf", block_schema_data(fd))
+        topic = TOPIC_PREFIX + name
+        cid = w.register_channel(
+            topic,
+            "protobuf",
+            sid,
+            metadata={
+                META_TABLE: name,
+                META_COLUMNS: columns_to_meta(cols),
+                "trackforce.time_source": table.time_source,
+                "trackforce.mcap_schema_version": MCAP_SCHEMA_VERSION,
+                "trackforce.block_s": repr(block_s),
+            },
+        )
+        t = table.time_ns
+        edges = np.arange(t.size + 1, dtype=np.int64) if block_s == 0 else _block_edges(t, max(1, round(block_s * 1e9)))
+        plans.append((t[edges[:-1]], cid, _BlockEncoder(table, cols), edges))
+        counts[topic] = int(edges.size - 1)
+
+    gnss = _gnss_table(recording)
+    if gnss is not None:
+        fix_cls, fds = location_fix_descriptor_set()
+        gsid = w.register_schema("foxglove.LocationFix", "protobuf", fds)
+        gcid = w.register_channel(GNSS_TOPIC, "protobuf", gsid, metadata={META_TABLE: gnss.name})
+        counts[GNSS_TOPIC] = len(gnss)
+
+    # merge all topics in log-time order (ties: table order) so chunks do not overlap in time
+    all_t = np.concatenate([p[0] for p in plans] + ([gnss.time_ns] if gnss is not None else []))
+    which = np.concatenate(
+        [np.full(p[0].size, i, dtype=np.int32) for i, p in enumerate(plans)]
+        + ([np.full(len(gnss), -1, dtype=np.int32)] if gnss is not None else [])
+    )
+    index = np.concatenate([np.arange(p[0].size) for p in plans] + ([np.arange(len(gnss))] if gnss is not None else []))
+    order = np.lexsort((which, all_t))
+    seq = dict.fromkeys(range(-1, len(plans)), 0)
+    fix = _FixEncoder(gnss, fix_cls) if gnss is not None else None
+    step = max(1, order.size // 100)
+    for n, j in enumerate(order.tolist()):
+        k = int(which[j])
+        i = int(index[j])
+        tns = int(all_t[j])
+        if k < 0:
+            assert fix is not None
+            w.add_message(gcid, log_time=tns, data=fix.encode(i), publish_time=tns, sequence=seq[k])
+        else:
+            _, cid, enc, edges = plans[k]
+            w.add_message(cid, log_time=tns, data=enc.encode(int(edges[i]), int(edges[i + 1])), publish_time=tns, sequence=seq[k])
+        seq[k] += 1
+        if progress is not None and n % step == 0:
+            progress(n / max(1, order.size))
+    w.add_metadata("trackforce.run", {"run": json.dumps(run_meta, sort_keys=True), "provenance": json.dumps(provenance)})
+    w.add_metadata("trackforce.channel_map", {"text": recording.channel_map_text})
+    w.finish()
+    return counts
+
+
+def _gnss_table(recording: Recording) -> Table | None:
+    for t in recording.tables.values():
+        if "lat" in t.channels and "lon" in t.channels:
+            return t
+    return None
+
+
+class _FixEncoder:
+    def __init__(self, table: Table, cls: type) -> None:
+        self.cls = cls
+        self.t = table.time_ns
+        self.lat = table.channels["lat"].values.astype(np.float64)
+        self.lon = table.channels["lon"].values.astype(np.float64)
+        alt = table.channels.get("altitude") or table.channels.get("alt")
+        self.alt = alt.values.astype(np.float64) if alt is not None and alt.values.dtype.kind in "iuf" else None
+
+    def encode(self, i: int) -> bytes:
+        t = int(self.t[i])
+        m = self.cls(frame_id="gnss", latitude=float(self.lat[i]), longitude=float(self.lon[i]))
+        m.timestamp.seconds = t // 1_000_000_000
+        m.timestamp.nanos = t % 1_000_000_000
+        if self.alt is not None:
+            m.altitude = float(self.alt[i])
+        return m.SerializeToString()
+
+
+def write_mcap_file(path: Path, recording: Recording, run_meta: dict[str, Any], provenance: list[dict[str, Any]], **kw: Any) -> dict[str, int]:
+    with path.open("wb") as f:
+        return write_recording_mcap(f, recording, run_meta, provenance, **kw)

@@ -1,0 +1,276 @@
+"""MCAP recordings (Foxglove, ROS 2 tools, trackforce itself).
+
+Each topic becomes a :class:`RawGroup`: the message fields are its columns
+(nested fields flattened as ``a.b``, fixed-length arrays as ``a[i]``), the
+message log time is its clock.  Encodings: ``json`` (parsed in bulk by
+Arrow's JSON reader; ``null`` is a dropout -> NaN) and ``protobuf``.  Block
+messages written by trackforce (``trackforce.mcap.*Block``, see
+:mod:`schemas.mcap_schemas`) are expanded back to one row per sample with
+their own ``time_ns``.  The file is read in one pass with the stream reader,
+so a truncated file yields every complete message before the damage; the
+cut is reported in the run's warnings.  Topics in other encodings are listed
+in the warnings and not decoded.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import zlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.json as pajson
+
+from ingest.channel_map import ChannelMap
+from ingest.readers.base import RawGroup, RawSource
+from ingest.readers.csv_reader import arrow_to_numpy
+from schemas.errors import InputFileError
+from schemas.mcap_schemas import META_COLUMNS, PACKAGE, TIME_FIELD, columns_from_meta
+
+name = "mcap"
+MAGIC = b"\x89MCAP0\r\n"
+_BATCH = 50_000  # JSON messages parsed per Arrow call (bounds the raw-bytes buffer)
+
+
+def detect(head: bytes, path: Path) -> bool:
+    return head[:8] == MAGIC
+
+
+def _arrow_type(spec: Any) -> pa.DataType | None:
+    """Arrow type of a JSON-schema property, for scalar numbers only."""
+    if not isinstance(spec, dict):
+        return None
+    t = spec.get("type")
+    types = set(t) if isinstance(t, list) else {t}
+    types.discard("null")
+    if types == {"number"} or types == {"integer", "number"}:
+        return pa.float64()
+    if types == {"integer"}:
+        return pa.int64()
+    return None
+
+
+def _explicit_schema(schema_data: bytes) -> pa.Schema | None:
+    try:
+        doc = json.loads(schema_data)
+    except (ValueError, UnicodeDecodeError):
+        return None
+    props = doc.get("properties") if isinstance(doc, dict) else None
+    if not isinstance(props, dict):
+        return None
+    fields = [pa.field(k, t) for k, v in props.items() if (t := _arrow_type(v)) is not None]
+    return pa.schema(fields) if fields else None
+
+
+class _Topic:
+    """Messages of one channel, accumulated in bounded batches."""
+
+    def __init__(self, topic: str, encoding: str, schema: Any) -> None:
+        self.topic = topic
+        self.encoding = encoding
+        self.schema = schema
+        self.times: list[int] = []
+        self.pending: list[bytes] = []
+        self.tables: list[pa.Table] = []
+        self.block_columns: dict[str, list[np.ndarray]] = {}
+        self.block_meta: list | None = None
+        self.decoder: Any = None
+        self.explicit: pa.Schema | None = None
+        self.rows: list[dict[str, Any]] = []
+        self.count = 0
+
+
+def _flatten_proto(msg: Any, prefix: str, out: dict[str, Any]) -> None:
+    for fd, value in msg.ListFields():
+        key = prefix + fd.name
+        if fd.type == fd.TYPE_MESSAGE:
+            if fd.label == fd.LABEL_REPEATED:
+                if fd.message_type.GetOptions().map_entry:
+                    out[key] = json.dumps({str(k): str(v) for k, v in value.items()})
+                else:
+                    for j, sub in enumerate(value):
+                        _flatten_proto(sub, f"{key}[{j}].", out)
+            else:
+                _flatten_proto(value, key + ".", out)
+        elif fd.label == fd.LABEL_REPEATED:
+            for j, v in enumerate(value):
+                out[f"{key}[{j}]"] = v
+        elif isinstance(value, bytes):
+            out[key] = value.hex()
+        else:
+            out[key] = value
+
+
+def _flatten_arrow(t: pa.Table) -> pa.Table:
+    """Structs -> ``a.b`` columns; lists of one length -> ``a[i]``; other lists -> JSON text."""
+    while any(pa.types.is_struct(f.type) for f in t.schema):
+        t = t.flatten()
+    cols: dict[str, pa.Array | pa.ChunkedArray] = {}
+    for nm, col in zip(t.column_names, t.columns, strict=True):
+        if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
+            import pyarrow.compute as pc
+
+            lengths = pc.list_value_length(col)
+            lo, hi = pc.min(lengths).as_py(), pc.max(lengths).as_py()
+            inner = col.type.value_type
+            if lo == hi and lo is not None and lengths.null_count == 0 and hi <= 64 and not pa.types.is_nested(inner):
+                for j in range(hi):
+                    cols[f"{nm}[{j}]"] = pc.list_element(col, j)
+            else:
+                cols[nm] = pa.array([None if v is None else json.dumps(v) for v in col.to_pylist()], pa.string())
+        else:
+            cols[nm] = col
+    return pa.table(cols)
+
+
+def _flush_json(tp: _Topic, path: Path) -> None:
+    if not tp.pending:
+        return
+    body = b"\n".join(m.replace(b"\n", b" ").replace(b"\r", b" ") for m in tp.pending)
+    try:
+        parse = pajson.ParseOptions(explicit_schema=tp.explicit, unexpected_field_behavior="infer") if tp.explicit else None
+        table = pajson.read_json(io.BytesIO(body), parse_options=parse, read_options=pajson.ReadOptions(block_size=max(1 << 20, len(body) + 1)))
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+        first = tp.count - len(tp.pending)
+        raise InputFileError(
+            f"topic '{tp.topic}': messages {first}..{tp.count - 1} are not valid JSON objects: {str(exc).splitlines()[0]}",
+            file=path,
+        ) from None
+    if table.num_rows != len(tp.pending):
+        raise InputFileError(f"topic '{tp.topic}': a message is not one JSON object", file=path)
+    tp.tables.append(table)
+    tp.pending = []
+
+
+def _add_block(tp: _Topic, data: bytes, path: Path) -> None:
+    msg = tp.decoder(data)
+    n = len(msg.time_ns)
+    tp.block_columns.setdefault(TIME_FIELD, []).append(np.asarray(msg.time_ns, dtype=np.int64))
+    assert tp.block_meta is not None
+    for c in tp.block_meta:
+        values = getattr(msg, c.field)
+        if len(values) != n:
+            raise InputFileError(f"topic '{tp.topic}': block at message {tp.count} has {len(values)} '{c.name}' values for {n} times", file=path)
+        dtype = {"f64": np.float64, "i64": np.int64, "str": object}[c.kind]
+        tp.block_columns.setdefault(c.name, []).append(np.asarray(list(values) if c.kind == "str" else values, dtype=dtype))
+
+
+def _decoder_for(tp: _Topic, schema: Any, channel: Any, path: Path) -> None:
+    if tp.encoding == "json":
+        tp.explicit = _explicit_schema(schema.data) if schema is not None and schema.encoding == "jsonschema" else None
+        return
+    if tp.encoding == "protobuf":
+        from mcap_protobuf.decoder import DecoderFactory
+
+        try:
+            tp.decoder = DecoderFactory().decoder_for("protobuf", schema)
+        except Exception as exc:
+            raise InputFileError(f"topic '{tp.topic}': protobuf schema not usable: {exc}", file=path) from None
+        if tp.decoder is None:
+            raise InputFileError(f"topic '{tp.topic}': protobuf message without a protobuf schema", file=path)
+        if schema.name.startswith(PACKAGE + ".") and META_COLUMNS in channel.metadata:
+            tp.block_meta = columns_from_meta(channel.metadata[META_COLUMNS])
+
+
+def read(path: Path, cmap: ChannelMap) -> RawSource:
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Header, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    size = path.stat().st_size
+    if size == 0:
+        raise InputFileError("file is empty", file=path)
+    schemas: dict[int, Any] = {}
+    topics: dict[int, _Topic] = {}
+    undecoded: dict[str, str] = {}
+    warnings: list[str] = []
+    attrs: dict[str, Any] = {"mcap_metadata": {}}
+    truncated = None
+    with path.open("rb") as f:
+        reader = StreamReader(f, validate_crcs=True)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Message):
+                    tp = topics.get(rec.channel_id)
+                    if tp is None:
+                        continue
+                    tp.times.append(rec.log_time)
+                    if tp.block_meta is not None:
+                        _add_block(tp, rec.data, path)
+                    elif tp.encoding == "json":
+                        tp.pending.append(rec.data)
+                        if len(tp.pending) >= _BATCH:
+                            _flush_json(tp, path)
+                    else:
+                        row: dict[str, Any] = {}
+                        _flatten_proto(tp.decoder(rec.data), "", row)
+                        tp.rows.append(row)
+                    tp.count += 1
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    if rec.id in topics or rec.topic in undecoded:
+                        continue  # the summary section repeats every channel
+                    sch = schemas.get(rec.schema_id)
+                    if rec.message_encoding not in ("json", "protobuf"):
+                        undecoded[rec.topic] = rec.message_encoding
+                        continue
+                    tname = rec.topic
+                    if any(t.topic == tname for t in topics.values()):
+                        tname = f"{rec.topic}#{rec.id}"
+                    tp = _Topic(tname, rec.message_encoding, sch)
+                    _decoder_for(tp, sch, rec, path)
+                    topics[rec.id] = tp
+                elif isinstance(rec, Header):
+                    attrs["mcap_profile"] = rec.profile
+                    attrs["mcap_library"] = rec.library
+                elif isinstance(rec, Metadata):
+                    attrs["mcap_metadata"][rec.name] = dict(rec.metadata)
+        except InputFileError:
+            raise
+        except (McapError, EOFError, zlib.error, ValueError, KeyError, IndexError, OSError, MemoryError) as exc:
+            truncated = f"{type(exc).__name__}: {exc}"
+        except Exception as exc:  # zstd / lz4 / protobuf decode errors have no common base
+            truncated = f"{type(exc).__name__}: {exc}"
+    if truncated is not None:
+        if not topics or not any(t.count for t in topics.values()):
+            raise InputFileError(f"not a readable MCAP file ({truncated})", file=path)
+        warnings.append(
+            f"file damaged or truncated ({truncated}): kept the {sum(t.count for t in topics.values())} complete messages before the damage"
+        )
+    for topic, enc in undecoded.items():
+        warnings.append(f"topic '{topic}' has message encoding '{enc}' (not decoded; supported: json, protobuf)")
+
+    groups: dict[str, RawGroup] = {}
+    for tp in topics.values():
+        if tp.count == 0:
+            continue
+        clock = np.asarray(tp.times, dtype=np.int64)
+        if tp.block_meta is not None:
+            cols = {k: np.concatenate(v) for k, v in tp.block_columns.items()}
+            time_ns = cols.pop(TIME_FIELD)
+            units = {c.name: c.unit for c in tp.block_meta}
+            groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=time_ns, units=units)
+            continue
+        if tp.encoding == "json":
+            _flush_json(tp, path)
+            try:
+                table = pa.concat_tables(tp.tables, promote_options="permissive")
+            except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
+                raise InputFileError(f"topic '{tp.topic}': field types change between messages: {exc}", file=path) from None
+        else:
+            table = pa.Table.from_pylist(tp.rows)
+        table = _flatten_arrow(table)
+        cols = {nm: arrow_to_numpy(table.column(nm)) for nm in table.column_names}
+        if not np.all(clock[1:] >= clock[:-1]):  # MCAP allows any order; rows follow their log time
+            order = np.argsort(clock, kind="stable")
+            clock = clock[order]
+            cols = {k: v[order] for k, v in cols.items()}
+            warnings.append(f"topic '{tp.topic}': messages were not in log-time order; sorted by log time")
+        groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=clock)
+    if not groups:
+        raise InputFileError("MCAP file holds no decodable messages", file=path)
+    return RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs)

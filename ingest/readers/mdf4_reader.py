@@ -1,0 +1,144 @@
+"""ASAM MDF (4.x, and 3.x which asammdf also reads), read with asammdf.
+
+Each channel group becomes a :class:`RawGroup` named by its acquisition name
+(``acq_name``), else its comment, else ``group<i>``; its master channel is
+the group's clock (seconds -> int64 ns, relative to the file's start time,
+which is kept in the run's attributes).  Physical values are read (the
+file's conversions applied); samples flagged by invalidation bits are
+dropouts (NaN).  Array channels are split into ``NAME[i]`` columns.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from ingest.channel_map import ChannelMap
+from ingest.readers.base import RawGroup, RawSource
+from schemas.errors import InputFileError
+
+name = "mdf4"
+# "MDF     " finalised files, "UnFinMF " files a logger did not close
+MAGICS = (b"MDF     ", b"UnFinMF ")
+
+
+def detect(head: bytes, path: Path) -> bool:
+    return head[:8] in MAGICS
+
+
+def _group_name(group, index: int, taken: set[str]) -> str:
+    cg = group.channel_group
+    base = (getattr(cg, "acq_name", "") or "").strip() or (getattr(cg, "comment", "") or "").strip() or f"group{index}"
+    out = base
+    while out in taken:
+        out = f"{base}#{index}"
+    return out
+
+
+def _physical(sig, path: Path) -> dict[str, np.ndarray]:
+    """One asammdf Signal -> column(s); invalid samples -> NaN."""
+    samples = np.asarray(sig.samples)
+    nm = sig.name
+    if samples.dtype.names:  # structure / composed channel
+        out: dict[str, np.ndarray] = {}
+        for field in samples.dtype.names:
+            sub = samples[field]
+            if sub.ndim == 1:
+                out[f"{nm}.{field}"] = sub
+            else:
+                for j in range(int(np.prod(sub.shape[1:]))):
+                    out[f"{nm}.{field}[{j}]"] = sub.reshape(sub.shape[0], -1)[:, j]
+        return {k: _plain(v) for k, v in out.items()}
+    if samples.ndim > 1:
+        flat = samples.reshape(samples.shape[0], -1)
+        return {f"{nm}[{j}]": _plain(flat[:, j]) for j in range(flat.shape[1])}
+    values = _plain(samples)
+    inval = getattr(sig, "invalidation_bits", None)
+    if inval is not None:
+        mask = np.asarray(inval, dtype=bool)
+        if mask.any():
+            values = values.astype(np.float64)
+            values[mask] = np.nan
+    return {nm: values}
+
+
+def _plain(v: np.ndarray) -> np.ndarray:
+    if v.dtype.kind == "S":
+        return np.asarray([x.decode("utf-8", "replace").rstrip("\x00") for x in v], dtype=object)
+    if v.dtype.kind == "U":
+        return v.astype(object)
+    if v.dtype.kind == "b":
+        return v.astype(np.int8)
+    if v.dtype.kind == "O":
+        return np.asarray([x.decode("utf-8", "replace") if isinstance(x, bytes) else str(x) for x in v], dtype=object)
+    return v
+
+
+def read(path: Path, cmap: ChannelMap) -> RawSource:
+    from asammdf import MDF
+
+    if path.stat().st_size == 0:
+        raise InputFileError("file is empty", file=path)
+    logging.getLogger("asammdf").setLevel(logging.CRITICAL)  # it logs and then raises; we report once
+    try:
+        mdf = MDF(str(path))
+    except Exception as exc:  # asammdf raises many kinds (struct.error, MdfException, ...) for bad bytes
+        raise InputFileError(f"not a readable MDF file: {type(exc).__name__}: {exc}", file=path) from None
+    warnings: list[str] = []
+    groups: dict[str, RawGroup] = {}
+    try:
+        for gi, group in enumerate(mdf.groups):
+            master_index = mdf.masters_db.get(gi)
+            gname = _group_name(group, gi, set(groups))
+            try:
+                n = int(group.channel_group.cycles_nr)
+            except (AttributeError, TypeError, ValueError):
+                n = -1
+            if n == 0:
+                continue
+            picks = [(ch.name, gi, ci) for ci, ch in enumerate(group.channels) if ci != master_index]
+            try:
+                master = np.asarray(mdf.get_master(gi), dtype=np.float64)
+                signals = mdf.select(picks, raw=False, validate=False) if picks else []
+            except Exception as exc:
+                raise InputFileError(
+                    f"channel group '{gname}': data not readable (truncated or damaged file?): {type(exc).__name__}: {exc}",
+                    file=path,
+                ) from None
+            columns: dict[str, np.ndarray] = {}
+            units: dict[str, str] = {}
+            for sig in signals:
+                for col, values in _physical(sig, path).items():
+                    key = col
+                    k = 1
+                    while key in columns:
+                        key = f"{col}#{k}"
+                        k += 1
+                    columns[key] = values
+                    units[key] = str(sig.unit or "")
+            if not columns:
+                continue
+            lengths = {len(v) for v in columns.values()} | {len(master)}
+            if len(lengths) > 1:
+                raise InputFileError(
+                    f"channel group '{gname}' has channels of unequal length {sorted(lengths)} (damaged file?)",
+                    file=path,
+                )
+            if n > 0 and len(master) != n:
+                warnings.append(f"channel group '{gname}': header says {n} cycles, {len(master)} readable")
+            if master.size and not np.isfinite(master).all():
+                raise InputFileError(f"channel group '{gname}': master channel has non-finite values", file=path)
+            groups[gname] = RawGroup(name=gname, columns=columns, clock_ns=np.rint(master * 1e9).astype(np.int64), units=units)
+        start = mdf.header.start_time
+        attrs = {
+            "mdf_version": str(mdf.version),
+            "mdf_start_time": start.isoformat() if start is not None else None,
+            "mdf_comment": str(getattr(mdf.header, "comment", "") or ""),
+        }
+    finally:
+        mdf.close()
+    if not groups:
+        raise InputFileError("MDF file holds no channel data", file=path)
+    return RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs)
