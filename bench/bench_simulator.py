@@ -50,12 +50,20 @@ def main() -> None:
     ModalFOH.from_state_space(a, b, c[:2], d[:2], 1e-3).simulate(u)
     t_modal = (time.perf_counter() - t2) * n / m
 
-    print(f"run: {cfg.length_km:g} km at {cfg.speed_kmh:g} km/h, {n} samples ({n / cfg.sample_rate_hz:.0f} s), "
-          f"format {cfg.format}")
+    print(
+        f"run: {cfg.length_km:g} km at {cfg.speed_kmh:g} km/h, {n} samples "
+        f"({n / cfg.sample_rate_hz:.0f} s), "
+        f"format {cfg.format}"
+    )
     print(f"synthesise (physics + DAQ, no files): {t_sim:6.2f} s")
-    print(f"simulate_run (incl. writing {size_mb:.0f} MB): {res.elapsed_s:6.2f} s   target <= 30 s: "
-          f"{'OK' if res.elapsed_s <= 30 else 'MISSED'}")
-    print(f"vertical model only: modal FOH {t_modal:.2f} s vs lsim {t_lsim:.2f} s (ratio {t_lsim / t_modal:.0f}x)")
+    print(
+        f"simulate_run (incl. writing {size_mb:.0f} MB): {res.elapsed_s:6.2f} s   target <= 30 s: "
+        f"{'OK' if res.elapsed_s <= 30 else 'MISSED'}"
+    )
+    print(
+        f"vertical model only: modal FOH {t_modal:.2f} s vs lsim {t_lsim:.2f} s (ratio "
+        f"{t_lsim / t_modal:.0f}x)"
+    )
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ def campaign_dir() -> Path:
     path = Path(str(resources.files("samples") / "campaign"))
     if not (path / "campaign.toml").is_file():
         raise FileNotFoundError(
-            f"{path}: the bundled sample campaign is missing; regenerate it with python -m samples.make_campaign"
+            f"{path}: the bundled sample campaign is missing; regenerate it with python -m "
+            "samples.make_campaign"
         )
     return path

@@ -52,9 +52,18 @@ class SensorErrors:
         return {
             "enabled": self.enabled,
             "forces": {k: vars(v) for k, v in self.forces.items()},
-            "line_8hz": {"centre_hz": self.line_8hz_hz, "rms_kn": self.line_8hz_rms_kn,
-                         "shape": "band-limited noise, 2nd-order Butterworth band-pass +/-0.15 Hz, common source, per-channel coupling"},
-            "once_per_rev": "amp * (sin(theta + phase) + 0.3 sin(2 theta + 2 phase)), theta = wheel rotation angle from true distance and true diameter",
+            "line_8hz": {
+                "centre_hz": self.line_8hz_hz,
+                "rms_kn": self.line_8hz_rms_kn,
+                "shape": (
+                    "band-limited noise, 2nd-order Butterworth band-pass +/-0.15 Hz, "
+                    "common source, per-channel coupling"
+                ),
+            },
+            "once_per_rev": (
+                "amp * (sin(theta + phase) + 0.3 sin(2 theta + 2 phase)), theta = wheel "
+                "rotation angle from true distance and true diameter"
+            ),
             "dropouts_s": [list(d) for d in self.dropouts_s],
             "dropouts_channels": "all four force channels (telemetry frame loss)",
             "speed_noise_kmh": self.speed_noise_kmh,
@@ -65,8 +74,13 @@ class SensorErrors:
         }
 
 
-def draw_errors(enabled: bool, duration_s: float, length_km: float, rng: np.random.Generator,
-                channels: tuple[str, ...]) -> SensorErrors:
+def draw_errors(
+    enabled: bool,
+    duration_s: float,
+    length_km: float,
+    rng: np.random.Generator,
+    channels: tuple[str, ...],
+) -> SensorErrors:
     """Draw every DAQ error parameter; all zero when ``enabled`` is False."""
     if not enabled:
         return SensorErrors(False, {c: ForceErrors(0.0, 1.0, 0.0, 0.0, 0.0, 0.0) for c in channels})
@@ -100,19 +114,28 @@ def draw_errors(enabled: bool, duration_s: float, length_km: float, rng: np.rand
     )
 
 
-def narrow_band(n: int, fs_hz: float, centre_hz: float, rms: float, rng: np.random.Generator) -> np.ndarray:
+def narrow_band(
+    n: int, fs_hz: float, centre_hz: float, rms: float, rng: np.random.Generator
+) -> np.ndarray:
     """Band-limited noise around centre_hz with a given rms, shape (n,)."""
     if rms == 0.0 or n < 10:
         return np.zeros(n)
-    sos = scipy.signal.butter(2, [centre_hz - 0.15, centre_hz + 0.15], btype="bandpass", fs=fs_hz, output="sos")
+    sos = scipy.signal.butter(
+        2, [centre_hz - 0.15, centre_hz + 0.15], btype="bandpass", fs=fs_hz, output="sos"
+    )
     # run in from a 30 s lead-in so the line is stationary from the first sample
     lead = int(30 * fs_hz)
     x = scipy.signal.sosfilt(sos, rng.standard_normal(n + lead))[lead:]
     return x * (rms / max(np.std(x), 1e-12))
 
 
-def apply_force_errors(q_kn: np.ndarray, e: ForceErrors, common_8hz_kn: np.ndarray, theta_rad: np.ndarray,
-                       rng: np.random.Generator) -> np.ndarray:
+def apply_force_errors(
+    q_kn: np.ndarray,
+    e: ForceErrors,
+    common_8hz_kn: np.ndarray,
+    theta_rad: np.ndarray,
+    rng: np.random.Generator,
+) -> np.ndarray:
     """Measured force [kN] from the true force [kN], shape (n,)."""
     if e.gain == 1.0 and e.offset_kn == 0.0 and e.noise_kn == 0.0 and e.oor_amp_kn == 0.0:
         return q_kn.copy()
@@ -136,7 +159,9 @@ def dropout_mask(t_s: np.ndarray, drops: list[tuple[float, float]]) -> np.ndarra
     return mask
 
 
-def slow_noise(n: int, fs_hz: float, sd: float, corner_hz: float, rng: np.random.Generator) -> np.ndarray:
+def slow_noise(
+    n: int, fs_hz: float, sd: float, corner_hz: float, rng: np.random.Generator
+) -> np.ndarray:
     """Low-pass Gaussian noise with standard deviation sd, shape (n,)."""
     if sd == 0.0 or n < 10:
         return np.zeros(n)

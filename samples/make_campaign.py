@@ -28,17 +28,38 @@ class CampaignRun:
 RUNS: tuple[CampaignRun, ...] = (
     CampaignRun(
         "run160",
-        SimConfig(speed_kmh=160.0, length_km=2.0, seed=160, track_seed=7, format="csv", start_chainage_m=12000.0),
+        SimConfig(
+            speed_kmh=160.0,
+            length_km=2.0,
+            seed=160,
+            track_seed=7,
+            format="csv",
+            start_chainage_m=12000.0,
+        ),
         "calibration run, 160 +/- 5 km/h, CSV",
     ),
     CampaignRun(
         "run200",
-        SimConfig(speed_kmh=200.0, length_km=2.0, seed=200, track_seed=7, format="tdms", start_chainage_m=12000.0),
+        SimConfig(
+            speed_kmh=200.0,
+            length_km=2.0,
+            seed=200,
+            track_seed=7,
+            format="tdms",
+            start_chainage_m=12000.0,
+        ),
         "validation run, 200 +/- 5 km/h, NI TDMS (GNSS in its own group)",
     ),
     CampaignRun(
         "run100",
-        SimConfig(speed_kmh=100.0, length_km=2.0, seed=100, track_seed=7, format="mdf4", start_chainage_m=12000.0),
+        SimConfig(
+            speed_kmh=100.0,
+            length_km=2.0,
+            seed=100,
+            track_seed=7,
+            format="mdf4",
+            start_chainage_m=12000.0,
+        ),
         "validation run, 100 +/- 5 km/h, ASAM MDF4 (GNSS in its own channel group)",
     ),
 )
@@ -61,7 +82,8 @@ def campaign_toml(runs: tuple[CampaignRun, ...], raw_names: dict[str, str]) -> s
     for r in runs:
         c = r.config
         lines += [
-            f"# {r.note}; seed {c.seed}, track_seed {c.track_seed}, {c.length_km:g} km, spectrum {c.spectrum}",
+            f"# {r.note}; seed {c.seed}, track_seed {c.track_seed}, {c.length_km:g} km, "
+            f"spectrum {c.spectrum}",
             "[[runs]]",
             f'id = "{r.run_id}"',
             f'raw = "{r.run_id}/{raw_names[r.run_id]}"',

@@ -53,13 +53,34 @@ def speed_plan(
     x_brake, x_resume = 0.25 * length_m, 0.50 * length_m
     x_stop = 0.65 * length_m
     phases: list[dict] = [
-        {"kind": "cruise", "speed_kmh": speed_kmh, "wobble_kmh": 5.0, "wobble_period_s": round(wob_period, 2)}
+        {
+            "kind": "cruise",
+            "speed_kmh": speed_kmh,
+            "wobble_kmh": 5.0,
+            "wobble_period_s": round(wob_period, 2),
+        }
     ]
     if a_phase > 0:
-        phases.append({"kind": "brake", "from_m": x_brake, "to_speed_kmh": 0.6 * speed_kmh, "accel_mps2": -a_phase})
-        phases.append({"kind": "traction", "from_m": x_resume, "to_speed_kmh": speed_kmh, "accel_mps2": a_phase})
+        phases.append(
+            {
+                "kind": "brake",
+                "from_m": x_brake,
+                "to_speed_kmh": 0.6 * speed_kmh,
+                "accel_mps2": -a_phase,
+            }
+        )
+        phases.append(
+            {
+                "kind": "traction",
+                "from_m": x_resume,
+                "to_speed_kmh": speed_kmh,
+                "accel_mps2": a_phase,
+            }
+        )
     if stop:
-        phases.append({"kind": "stop", "at_m": x_stop, "dwell_s": STOP_DWELL_S, "accel_mps2": a_stop})
+        phases.append(
+            {"kind": "stop", "at_m": x_stop, "dwell_s": STOP_DWELL_S, "accel_mps2": a_stop}
+        )
 
     dt = _DT_COARSE_S
     t_list = [0.0]

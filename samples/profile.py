@@ -102,9 +102,7 @@ def cross_level_psd(spectrum: str, omega: np.ndarray) -> np.ndarray:
     raise ValueError(f"unknown spectrum {spectrum!r}; expected one of {', '.join(SPECTRA)}")
 
 
-def synthesise(
-    psd_m2_per_radpm, n: int, dx_m: float, rng: np.random.Generator
-) -> np.ndarray:
+def synthesise(psd_m2_per_radpm, n: int, dx_m: float, rng: np.random.Generator) -> np.ndarray:
     """A stationary Gaussian random profile with a given one-sided PSD.
 
     Spectral synthesis: independent complex Gaussian Fourier coefficients,
@@ -168,7 +166,9 @@ def draw_defects(
         length = float(rng.uniform(2.0, 15.0))
         depth = float(rng.uniform(3.0, 12.0))
         x0 = float(x_lo_m + rng.uniform(0.0, max(span - length, 0.0)))
-        if any(x0 < d.x_start_m + d.length_m + 30 and d.x_start_m < x0 + length + 30 for d in defects):
+        if any(
+            x0 < d.x_start_m + d.length_m + 30 and d.x_start_m < x0 + length + 30 for d in defects
+        ):
             continue
         kind = _DEFECT_KINDS[int(rng.integers(len(_DEFECT_KINDS)))]
         # a dipped weld is on one rail; voids and wet spots take both

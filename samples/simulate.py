@@ -36,7 +36,15 @@ import numpy as np
 
 from samples import daq, profile, writers
 from samples.motion import Motion, plan_position, sample_motion, speed_plan
-from samples.vehicle import G_MPS2, SOURCE, CoachParams, ModalFOH, roll_model, static_contact_forces, vertical_model
+from samples.vehicle import (
+    G_MPS2,
+    SOURCE,
+    CoachParams,
+    ModalFOH,
+    roll_model,
+    static_contact_forces,
+    vertical_model,
+)
 
 try:  # the project's error family, when the application skeleton is present
     from schemas.errors import ConfigError as _ConfigError
@@ -130,33 +138,49 @@ class SimConfig:
         """Raise ConfigError (a ValueError) naming the value and its limit."""
         for name, (lo, hi) in LIMITS.items():
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+            if (
+                not isinstance(value, (int, float))
+                or isinstance(value, bool)
+                or not math.isfinite(value)
+            ):
                 raise _config_error(f"{name} = {value!r} is not a finite number")
             if not lo <= value <= hi:
                 raise _config_error(f"{name} = {value!r} is outside [{lo:g}, {hi:g}]")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise _config_error(f"seed = {self.seed!r} must be an integer >= 0")
         if self.track_seed is not None and (
-            not isinstance(self.track_seed, int) or isinstance(self.track_seed, bool) or self.track_seed < 0
+            not isinstance(self.track_seed, int)
+            or isinstance(self.track_seed, bool)
+            or self.track_seed < 0
         ):
             raise _config_error(f"track_seed = {self.track_seed!r} must be None or an integer >= 0")
         if self.format not in FORMATS:
             raise _config_error(f"format = {self.format!r} is not one of {', '.join(FORMATS)}")
         if self.spectrum not in profile.SPECTRA:
-            raise _config_error(f"spectrum = {self.spectrum!r} is not one of {', '.join(profile.SPECTRA)}")
+            raise _config_error(
+                f"spectrum = {self.spectrum!r} is not one of {', '.join(profile.SPECTRA)}"
+            )
         if self.direction not in ("increasing", "decreasing"):
-            raise _config_error(f"direction = {self.direction!r} must be 'increasing' or 'decreasing'")
+            raise _config_error(
+                f"direction = {self.direction!r} must be 'increasing' or 'decreasing'"
+            )
         if self.n_defects is not None and (
-            not isinstance(self.n_defects, int) or isinstance(self.n_defects, bool)
+            not isinstance(self.n_defects, int)
+            or isinstance(self.n_defects, bool)
             or not 0 <= self.n_defects <= 10 * self.length_km + 1
         ):
             raise _config_error(
-                f"n_defects = {self.n_defects!r} must be None or an integer in [0, {10 * self.length_km + 1:g}]"
+                f"n_defects = {self.n_defects!r} must be None or an integer in [0, "
+                f"{10 * self.length_km + 1:g}]"
             )
         if not isinstance(self.pulses_per_rev, int) or not 1 <= self.pulses_per_rev <= 10000:
-            raise _config_error(f"pulses_per_rev = {self.pulses_per_rev!r} must be an integer in [1, 10000]")
+            raise _config_error(
+                f"pulses_per_rev = {self.pulses_per_rev!r} must be an integer in [1, 10000]"
+            )
         if not 0.1 <= self.gnss_rate_hz <= self.sample_rate_hz:
-            raise _config_error(f"gnss_rate_hz = {self.gnss_rate_hz!r} is outside [0.1, sample_rate_hz]")
+            raise _config_error(
+                f"gnss_rate_hz = {self.gnss_rate_hz!r} is outside [0.1, sample_rate_hz]"
+            )
         if not math.isfinite(self.start_chainage_m):
             raise _config_error(f"start_chainage_m = {self.start_chainage_m!r} is not finite")
 
@@ -226,7 +250,13 @@ def _streams(seed: int, track_seed: int | None = None) -> dict[str, np.random.Ge
     out = {n: np.random.default_rng(c) for n, c in zip(names, children, strict=True)}
     if track_seed is not None:
         track = np.random.SeedSequence(track_seed).spawn(len(names))
-        out.update({n: np.random.default_rng(c) for n, c in zip(names, track, strict=True) if n in _TRACK_STREAMS})
+        out.update(
+            {
+                n: np.random.default_rng(c)
+                for n, c in zip(names, track, strict=True)
+                if n in _TRACK_STREAMS
+            }
+        )
     return out
 
 
@@ -247,10 +277,15 @@ def rail_profile(config: SimConfig, x_lo_m: float, x_hi_m: float) -> RailProfile
     if config.flat_track:
         z = np.zeros(n)
         return RailProfile(x, z, z.copy(), [])
-    mean = profile.synthesise(lambda w: profile.vertical_psd(config.spectrum, w), n, PROFILE_DX_M, rng["profile_mean"])
+    mean = profile.synthesise(
+        lambda w: profile.vertical_psd(config.spectrum, w), n, PROFILE_DX_M, rng["profile_mean"]
+    )
     if config.cross_level:
         diff = profile.synthesise(
-            lambda w: profile.cross_level_psd(config.spectrum, w), n, PROFILE_DX_M, rng["profile_cross"]
+            lambda w: profile.cross_level_psd(config.spectrum, w),
+            n,
+            PROFILE_DX_M,
+            rng["profile_cross"],
         )
     else:
         diff = np.zeros(n)
@@ -278,7 +313,9 @@ def synthesise_run(config: SimConfig) -> SimData:
     length_m = config.length_km * 1000.0
 
     # motion of the TG reference point (true distance)
-    t_c, v_c, phases = speed_plan(config.speed_kmh, length_m, config.accel_mps2, config.stop, rng["speed"])
+    t_c, v_c, phases = speed_plan(
+        config.speed_kmh, length_m, config.accel_mps2, config.stop, rng["speed"]
+    )
     motion: Motion = sample_motion(t_c, v_c, length_m, fs, phases)
     t, v, s = motion.t_s, motion.v_mps, motion.s_m
     n = t.size
@@ -289,7 +326,10 @@ def synthesise_run(config: SimConfig) -> SimData:
     # give the same track at any speed
     x_lo = -TRACK_MARGIN_M
     x_hi = length_m + TRACK_MARGIN_M
-    if min(0.0, xw_rel.min()) - v[0] * LEAD_IN_S < x_lo + 1.0 or xw_rel.max() > TRACK_MARGIN_M - 1.0:
+    if (
+        min(0.0, xw_rel.min()) - v[0] * LEAD_IN_S < x_lo + 1.0
+        or xw_rel.max() > TRACK_MARGIN_M - 1.0
+    ):
         raise _config_error("speed_kmh or iws_offset_m too large for the simulated track margin")
     rail = rail_profile(config, x_lo, x_hi)
     curves = profile.draw_curves(length_m + 50.0, rng["curves"]) if config.curves else []
@@ -358,8 +398,12 @@ def synthesise_run(config: SimConfig) -> SimData:
     if config.noise:
         rg = rng["gnss"]
         m = gi.size
-        de = err.gnss_noise_m * rg.standard_normal(m) + daq.slow_noise(m, config.gnss_rate_hz, err.gnss_bias_m, 0.02, rg)
-        dn = err.gnss_noise_m * rg.standard_normal(m) + daq.slow_noise(m, config.gnss_rate_hz, err.gnss_bias_m, 0.02, rg)
+        de = err.gnss_noise_m * rg.standard_normal(m) + daq.slow_noise(
+            m, config.gnss_rate_hz, err.gnss_bias_m, 0.02, rg
+        )
+        dn = err.gnss_noise_m * rg.standard_normal(m) + daq.slow_noise(
+            m, config.gnss_rate_hz, err.gnss_bias_m, 0.02, rg
+        )
         lat = lat + np.rad2deg(dn / 6_371_000.0)
         lon = lon + np.rad2deg(de / (6_371_000.0 * np.cos(np.deg2rad(43.7696))))
 
@@ -379,11 +423,26 @@ def synthesise_run(config: SimConfig) -> SimData:
 
     truth = _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_rel, odo_end)
     return SimData(
-        config, t, forces_kn, true_n, v_kmh, pulses, temp_c, t[gi], lat, lon, ref_km, ll_l, ll_r, truth
+        config,
+        t,
+        forces_kn,
+        true_n,
+        v_kmh,
+        pulses,
+        temp_c,
+        t[gi],
+        lat,
+        lon,
+        ref_km,
+        ll_l,
+        ll_r,
+        truth,
     )
 
 
-def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_rel, odo_end) -> dict:
+def _truth(
+    config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_rel, odo_end
+) -> dict:
     sign = 1.0 if config.direction == "increasing" else -1.0
 
     def chain(x: float) -> float:
@@ -397,34 +456,49 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
         "config": asdict(config),
         "conventions": {
             "level": "mm, positive = rail up, a dip is negative",
-            "x_m": "true distance along the run of the TG reference point; chainage = start_chainage_m "
-            + ("+" if sign > 0 else "-") + " x_m",
+            "x_m": "true distance along the run of the TG reference point; "
+            "chainage = start_chainage_m " + ("+" if sign > 0 else "-") + " x_m",
             "odometer": "odometer_m = x_m * D_nominal / D_true (tacho counted on the true wheel, "
             "converted with the nominal diameter); the reference is on the odometer chainage",
             "iws_offset_m": "leading-bogie centre position relative to the TG point, +forward",
-            "defects.chainage_m": "TRUE chainage of the dip centre; chainage_odometer_m is where the "
-            "odometer-based recording and reference put it (they differ by the wheel-diameter error)",
+            "defects.chainage_m": "TRUE chainage of the dip centre; "
+            "chainage_odometer_m is where the "
+            "odometer-based recording and reference put it (they differ by the wheel-diameter "
+            "error)",
         },
         "profile": {
             "spectrum": config.spectrum,
             "seed": config.seed if config.track_seed is None else config.track_seed,
             "seed_role": "track_seed" if config.track_seed is not None else "seed",
             "vertical_psd": "one-sided, m^2/(rad/m), of the mean of the two rails; "
-            + ("S = Av Wc^2 / ((W^2 + Wr^2)(W^2 + Wc^2))" if config.spectrum in profile.GERMAN
-               else "S = k Av Wc^2 / (W^2 (W^2 + Wc^2)), Av in cm^2 rad/m"),
-            "parameters": (
-                {"Av_m_rad": profile.GERMAN[config.spectrum][0], "Wc": profile.GERMAN_WC, "Wr": profile.GERMAN_WR,
-                 "Ws": profile.GERMAN_WS, "Ac_m_rad": profile.GERMAN[config.spectrum][1]}
+            + (
+                "S = Av Wc^2 / ((W^2 + Wr^2)(W^2 + Wc^2))"
                 if config.spectrum in profile.GERMAN
-                else {"Av_cm2_rad_per_m": profile.FRA[config.spectrum][0], "k": profile.FRA_K, "Wc": profile.FRA_WC,
-                      "Ws": profile.FRA[config.spectrum][1]}
+                else "S = k Av Wc^2 / (W^2 (W^2 + Wc^2)), Av in cm^2 rad/m"
+            ),
+            "parameters": (
+                {
+                    "Av_m_rad": profile.GERMAN[config.spectrum][0],
+                    "Wc": profile.GERMAN_WC,
+                    "Wr": profile.GERMAN_WR,
+                    "Ws": profile.GERMAN_WS,
+                    "Ac_m_rad": profile.GERMAN[config.spectrum][1],
+                }
+                if config.spectrum in profile.GERMAN
+                else {
+                    "Av_cm2_rad_per_m": profile.FRA[config.spectrum][0],
+                    "k": profile.FRA_K,
+                    "Wc": profile.FRA_WC,
+                    "Ws": profile.FRA[config.spectrum][1],
+                }
             ),
             "cross_level_psd": "one-sided, m^2/(rad/m), of z_L - z_R (see samples/profile.py)",
             "wavelength_band_m": [profile.WAVELENGTH_MIN_M, profile.WAVELENGTH_MAX_M],
             "grid_dx_m": PROFILE_DX_M,
             "flat_track": config.flat_track,
             "cross_level": config.cross_level,
-            "regenerate": "samples.simulate.rail_profile(SimConfig(**truth['config']), x_lo_m, x_hi_m) "
+            "regenerate": "samples.simulate.rail_profile("
+            "SimConfig(**truth['config']), x_lo_m, x_hi_m) "
             f"with x_lo_m={rail.x_m[0]:.3f}, x_hi_m={rail.x_m[-1]:.3f}",
             "x_lo_m": float(rail.x_m[0]),
             "x_hi_m": float(rail.x_m[-1]),
@@ -446,7 +520,11 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
             for dd in rail.defects
         ],
         "curves": [
-            {**asdict(cv), "chainage_start_m": chain(cv.x_start_m), "chainage_end_m": chain(cv.x_end_m)}
+            {
+                **asdict(cv),
+                "chainage_start_m": chain(cv.x_start_m),
+                "chainage_end_m": chain(cv.x_end_m),
+            }
             for cv in curves
         ],
         "vehicle": {
@@ -460,7 +538,10 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
             "wheelset_x_m_rel_tg_point": xw_rel.tolist(),
             "instrumented": "leading bogie: Q_f* = wheelset 1 (front), Q_r* = wheelset 2 (rear)",
             "static_wheel_load_n": {
-                "Q_fR": static[0] / 2, "Q_fL": static[0] / 2, "Q_rR": static[1] / 2, "Q_rL": static[1] / 2,
+                "Q_fR": static[0] / 2,
+                "Q_fL": static[0] / 2,
+                "Q_rR": static[1] / 2,
+                "Q_rL": static[1] / 2,
             },
             "static_bogie_load_n": float(static[0] + static[1]),
             "bogie_weight_share_n": p.bogie_share_kg * G_MPS2,
@@ -479,7 +560,9 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
             "mean_kmh": float(np.mean(v) * 3.6),
             "min_kmh": float(np.min(v) * 3.6),
             "max_kmh": float(np.max(v) * 3.6),
-            "max_abs_accel_mps2": float(np.max(np.abs(np.diff(v))) * config.sample_rate_hz) if t.size > 1 else 0.0,
+            "max_abs_accel_mps2": float(np.max(np.abs(np.diff(v))) * config.sample_rate_hz)
+            if t.size > 1
+            else 0.0,
             "duration_s": float(t[-1]),
             "per_second": {
                 "t_s": [round(float(x), 3) for x in t[::k1]],
@@ -492,7 +575,9 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
 
 
 def _atomic_write(path: Path, writer) -> None:
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")  # keep the suffix: some libraries insist
+    tmp = path.with_name(
+        f".{path.stem}.tmp-{os.getpid()}{path.suffix}"
+    )  # keep the suffix: some libraries insist
     try:
         writer(tmp)
         os.replace(tmp, path)
@@ -535,8 +620,13 @@ def simulate_run(out_dir: Path, config: SimConfig = SimConfig()) -> SimResult:
     truth = out_dir / "truth.json"
     _atomic_write(raw, lambda p: writers.write_raw(p, data))
     _atomic_write(ref, lambda p: writers.write_reference(p, data))
-    _atomic_write(cmap, lambda p: p.write_text(writers.channel_map(data, raw_name, ref.name), encoding="utf-8"))
-    _atomic_write(truth, lambda p: p.write_text(json.dumps(data.truth, indent=1) + "\n", encoding="utf-8"))
+    _atomic_write(
+        cmap,
+        lambda p: p.write_text(writers.channel_map(data, raw_name, ref.name), encoding="utf-8"),
+    )
+    _atomic_write(
+        truth, lambda p: p.write_text(json.dumps(data.truth, indent=1) + "\n", encoding="utf-8")
+    )
     return SimResult(
         out_dir=out_dir,
         recording=raw,

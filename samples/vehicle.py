@@ -101,7 +101,9 @@ class CoachParams:
     @property
     def cog_height_m(self) -> float:
         """Height of the centre of gravity of the bogie share, for load transfer."""
-        return (self.m_c / 2 * self.h_c + self.m_b * self.h_b + 2 * self.m_w * self.wheel_radius) / self.bogie_share_kg
+        return (
+            self.m_c / 2 * self.h_c + self.m_b * self.h_b + 2 * self.m_w * self.wheel_radius
+        ) / self.bogie_share_kg
 
     def wheelset_positions_m(self) -> np.ndarray:
         """Longitudinal positions of wheelsets 1-4 relative to the leading bogie
@@ -121,10 +123,14 @@ SOURCE = {
         "Manchester Benchmarks passenger coach (vehicle 1): S. Iwnicki, 'Manchester "
         "benchmarks for rail vehicle simulation', Vehicle System Dynamics 30(3-4):295-313, 1998"
     ),
-    "contact": "linearised Hertz, G = 4.57e-8 R^-0.149 m/N^(2/3) (Zhai, Vehicle-Track Coupled Dynamics, 2020)",
+    "contact": (
+        "linearised Hertz, G = 4.57e-8 R^-0.149 m/N^(2/3) "
+        "(Zhai, Vehicle-Track Coupled Dynamics, 2020)"
+    ),
     "track": (
         "single moving mass per wheel; effective values reduced from Zhai's ballasted track "
-        "(pad 65 MN/m, ballast 137.75 MN/m, sleeper 251 kg @ 0.6 m) - derived, not published as such"
+        "(pad 65 MN/m, ballast 137.75 MN/m, sleeper 251 kg @ 0.6 m) - derived, not published as "
+        "such"
     ),
 }
 
@@ -166,12 +172,25 @@ def vertical_model(p: CoachParams) -> SecondOrderModel:
     Input u_i: mean rail irregularity under wheelset i [m]. Output: the
     dynamic sum Q_L + Q_R of wheelset i [N].
     """
-    names = ("zc", "thc", "zb1", "thb1", "zb2", "thb2", "zw1", "zw2", "zw3", "zw4", "zt1", "zt2", "zt3", "zt4")
+    names = (
+        "zc",
+        "thc",
+        "zb1",
+        "thb1",
+        "zb2",
+        "thb2",
+        "zw1",
+        "zw2",
+        "zw3",
+        "zw4",
+        "zt1",
+        "zt2",
+        "zt3",
+        "zt4",
+    )
     n = len(names)
     idx = {nm: i for i, nm in enumerate(names)}
-    m = np.diag(
-        [p.m_c, p.i_cy, p.m_b, p.i_by, p.m_b, p.i_by, *([p.m_w] * 4), *([2 * p.m_t] * 4)]
-    )
+    m = np.diag([p.m_c, p.i_cy, p.m_b, p.i_by, p.m_b, p.i_by, *([p.m_w] * 4), *([2 * p.m_t] * 4)])
     k = np.zeros((n, n))
     c = np.zeros((n, n))
     L, a = p.bogie_semi_spacing, p.wheelbase_semi
@@ -287,7 +306,9 @@ class ModalFOH:
     def from_state_space(cls, a, b, c, d, h: float) -> ModalFOH:
         lam, v = scipy.linalg.eig(a)
         if np.any(lam.real >= 0):
-            raise ValueError("model has an unstable or marginal mode; the track springs should ground it")
+            raise ValueError(
+                "model has an unstable or marginal mode; the track springs should ground it"
+            )
         vinv = np.linalg.inv(v)
         keep = lam.imag >= 0
         # real modes: imag == 0 exactly; pairs: keep the upper one, count twice

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import io
 import json
+from datetime import UTC
 from pathlib import Path
 
 import numpy as np
@@ -86,21 +87,56 @@ def write_tdms(path: Path, data) -> None:
 
     fs = data.config.sample_rate_hz
     wf = {"wf_increment": 1.0 / fs, "wf_start_offset": 0.0, "wf_samples": int(data.t_s.size)}
-    root = RootObject(properties={
-        "name": "trackforce synthetic TRV run",
-        "generator": "samples.simulate",
-        "seed": int(data.config.seed),
-    })
-    iws = GroupObject("IWS", properties={"description": "instrumented wheelset, leading bogie", "rate_hz": fs})
-    gps = GroupObject("GPS", properties={"description": "GNSS receiver", "rate_hz": data.config.gnss_rate_hz})
-    chans = [ChannelObject("IWS", "Time", data.t_s.astype(np.float64), properties={"unit_string": "s", **wf})]
+    root = RootObject(
+        properties={
+            "name": "trackforce synthetic TRV run",
+            "generator": "samples.simulate",
+            "seed": int(data.config.seed),
+        }
+    )
+    iws = GroupObject(
+        "IWS", properties={"description": "instrumented wheelset, leading bogie", "rate_hz": fs}
+    )
+    gps = GroupObject(
+        "GPS", properties={"description": "GNSS receiver", "rate_hz": data.config.gnss_rate_hz}
+    )
+    chans = [
+        ChannelObject(
+            "IWS", "Time", data.t_s.astype(np.float64), properties={"unit_string": "s", **wf}
+        )
+    ]
     for k, col in COLUMN.items():
-        chans.append(ChannelObject("IWS", col, data.forces_kn[k].astype(np.float32),
-                                   properties={"unit_string": "kN", **wf}))
-    chans.append(ChannelObject("IWS", "V", data.v_kmh.astype(np.float32), properties={"unit_string": "km/h", **wf}))
-    chans.append(ChannelObject("IWS", "PULSES", data.pulses.astype(np.int32), properties={"unit_string": "pulses", **wf}))
-    chans.append(ChannelObject("IWS", "TEMP", data.temp_c.astype(np.float32), properties={"unit_string": "degC", **wf}))
-    chans.append(ChannelObject("GPS", "GPS_Time", data.gnss_t_s.astype(np.float64), properties={"unit_string": "s"}))
+        chans.append(
+            ChannelObject(
+                "IWS",
+                col,
+                data.forces_kn[k].astype(np.float32),
+                properties={"unit_string": "kN", **wf},
+            )
+        )
+    chans.append(
+        ChannelObject(
+            "IWS", "V", data.v_kmh.astype(np.float32), properties={"unit_string": "km/h", **wf}
+        )
+    )
+    chans.append(
+        ChannelObject(
+            "IWS",
+            "PULSES",
+            data.pulses.astype(np.int32),
+            properties={"unit_string": "pulses", **wf},
+        )
+    )
+    chans.append(
+        ChannelObject(
+            "IWS", "TEMP", data.temp_c.astype(np.float32), properties={"unit_string": "degC", **wf}
+        )
+    )
+    chans.append(
+        ChannelObject(
+            "GPS", "GPS_Time", data.gnss_t_s.astype(np.float64), properties={"unit_string": "s"}
+        )
+    )
     chans.append(ChannelObject("GPS", "LAT", data.lat_deg, properties={"unit_string": "deg"}))
     chans.append(ChannelObject("GPS", "LON", data.lon_deg, properties={"unit_string": "deg"}))
     with TdmsWriter(str(path)) as w:
@@ -108,21 +144,29 @@ def write_tdms(path: Path, data) -> None:
 
 
 def write_mdf4(path: Path, data) -> None:
-    from datetime import datetime, timezone
+    from datetime import datetime
 
     from asammdf import MDF, Signal
 
     mdf = MDF(version="4.10")
-    mdf.header.start_time = datetime.fromisoformat(data.config.date + "T08:00:00").replace(tzinfo=timezone.utc)
+    mdf.header.start_time = datetime.fromisoformat(data.config.date + "T08:00:00").replace(
+        tzinfo=UTC
+    )
     t = data.t_s
-    sigs = [Signal(data.forces_kn[k].astype(np.float32), t, name=col, unit="kN") for k, col in COLUMN.items()]
+    sigs = [
+        Signal(data.forces_kn[k].astype(np.float32), t, name=col, unit="kN")
+        for k, col in COLUMN.items()
+    ]
     sigs.append(Signal(data.v_kmh.astype(np.float32), t, name="V", unit="km/h"))
     sigs.append(Signal(data.pulses.astype(np.int32), t, name="PULSES", unit="pulses"))
     sigs.append(Signal(data.temp_c.astype(np.float32), t, name="TEMP", unit="degC"))
     mdf.append(sigs, acq_name="IWS", comment="instrumented wheelset, leading bogie")
     g = data.gnss_t_s
     mdf.append(
-        [Signal(data.lat_deg, g, name="LAT", unit="deg"), Signal(data.lon_deg, g, name="LON", unit="deg")],
+        [
+            Signal(data.lat_deg, g, name="LAT", unit="deg"),
+            Signal(data.lon_deg, g, name="LON", unit="deg"),
+        ],
         acq_name="GPS",
         comment="GNSS receiver",
     )
@@ -161,12 +205,20 @@ LOCATION_FIX_SCHEMA = {
     "title": "foxglove.LocationFix",
     "type": "object",
     "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+        "timestamp": {
+            "type": "object",
+            "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+        },
         "frame_id": {"type": "string"},
         "latitude": {"type": "number"},
         "longitude": {"type": "number"},
         "altitude": {"type": "number"},
-        "position_covariance": {"type": "array", "items": {"type": "number"}, "minItems": 9, "maxItems": 9},
+        "position_covariance": {
+            "type": "array",
+            "items": {"type": "number"},
+            "minItems": 9,
+            "maxItems": 9,
+        },
         "position_covariance_type": {"type": "integer"},
     },
 }
@@ -190,22 +242,39 @@ def write_mcap(path: Path, data) -> None:
     with open(path, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile="", library="trackforce samples.simulate")
-        sid = w.register_schema("trackforce.sim.IwsSample", "jsonschema", json.dumps(IWS_SCHEMA).encode())
-        cid = w.register_channel("/iws", "json", sid, metadata={"rate_hz": str(data.config.sample_rate_hz)})
-        gsid = w.register_schema("foxglove.LocationFix", "jsonschema", json.dumps(LOCATION_FIX_SCHEMA).encode())
-        gcid = w.register_channel("/gnss", "json", gsid, metadata={"rate_hz": str(data.config.gnss_rate_hz)})
+        sid = w.register_schema(
+            "trackforce.sim.IwsSample", "jsonschema", json.dumps(IWS_SCHEMA).encode()
+        )
+        cid = w.register_channel(
+            "/iws", "json", sid, metadata={"rate_hz": str(data.config.sample_rate_hz)}
+        )
+        gsid = w.register_schema(
+            "foxglove.LocationFix", "jsonschema", json.dumps(LOCATION_FIX_SCHEMA).encode()
+        )
+        gcid = w.register_channel(
+            "/gnss", "json", gsid, metadata={"rate_hz": str(data.config.gnss_rate_hz)}
+        )
         g_ns = np.round(data.gnss_t_s * 1e9).astype(np.int64)
         cov = data.truth["sensor_errors"]["gnss_noise_m"] ** 2
         gnss_msgs = [
-            (int(tn), json.dumps({
-                "timestamp": {"sec": int(tn // 1_000_000_000), "nsec": int(tn % 1_000_000_000)},
-                "frame_id": "gnss",
-                "latitude": round(float(la), 8),
-                "longitude": round(float(lo), 8),
-                "altitude": 0.0,
-                "position_covariance": [cov, 0, 0, 0, cov, 0, 0, 0, 4 * cov],
-                "position_covariance_type": 2 if cov > 0 else 0,
-            }, separators=(",", ":")).encode())
+            (
+                int(tn),
+                json.dumps(
+                    {
+                        "timestamp": {
+                            "sec": int(tn // 1_000_000_000),
+                            "nsec": int(tn % 1_000_000_000),
+                        },
+                        "frame_id": "gnss",
+                        "latitude": round(float(la), 8),
+                        "longitude": round(float(lo), 8),
+                        "altitude": 0.0,
+                        "position_covariance": [cov, 0, 0, 0, cov, 0, 0, 0, 4 * cov],
+                        "position_covariance_type": 2 if cov > 0 else 0,
+                    },
+                    separators=(",", ":"),
+                ).encode(),
+            )
             for tn, la, lo in zip(g_ns, data.lat_deg, data.lon_deg, strict=True)
         ]
         gi = 0
@@ -243,11 +312,13 @@ def write_raw(path: Path, data) -> None:
 
 def write_reference(path: Path, data) -> None:
     """The optical TG: KM [km], LL_L, LL_R [mm], one row per 0.25 m, in travel order."""
-    table = pa.table({
-        "KM": pa.array(np.round(data.ref_km, 6)),
-        "LL_L": pa.array(np.round(data.ref_left_mm, 3)),
-        "LL_R": pa.array(np.round(data.ref_right_mm, 3)),
-    })
+    table = pa.table(
+        {
+            "KM": pa.array(np.round(data.ref_km, 6)),
+            "LL_L": pa.array(np.round(data.ref_left_mm, 3)),
+            "LL_R": pa.array(np.round(data.ref_right_mm, 3)),
+        }
+    )
     buf = io.BytesIO()
     pacsv.write_csv(table, buf, pacsv.WriteOptions(include_header=False, quoting_style="none"))
     with open(path, "wb") as f:
@@ -269,7 +340,8 @@ def channel_map(data, raw_name: str, reference_name: str) -> str:
     )
     lines = [
         f"# trackforce channel map for {raw_name}, written by samples.simulate",
-        f"# (seed {cfg.seed}, {cfg.speed_kmh:g} km/h, {cfg.length_km:g} km, spectrum {cfg.spectrum}).",
+        f"# (seed {cfg.seed}, {cfg.speed_kmh:g} km/h, {cfg.length_km:g} km, spectrum "
+        f"{cfg.spectrum}).",
         "# Forces of the leading bogie: f = front wheelset, r = rear; R/L = right/left wheel.",
         "# wheel_diameter_m is the NOMINAL diameter; the true one is in truth.json.",
         "",
@@ -280,7 +352,9 @@ def channel_map(data, raw_name: str, reference_name: str) -> str:
         lines += ['format = "csv"', 'time = { column = "Time", unit = "s" }']
         if fmt == "csv-eu":
             lines += ['delimiter = ";"', 'decimal = ","']
-        lines += ["# GNSS columns are filled only on the rows of a 10 Hz fix (own time column GPS_Time)."]
+        lines += [
+            "# GNSS columns are filled only on the rows of a 10 Hz fix (own time column GPS_Time)."
+        ]
         gnss_extra = ', time = "GPS_Time"'
         lat_col, lon_col = "LAT", "LON"
     elif fmt == "tdms":
@@ -288,14 +362,16 @@ def channel_map(data, raw_name: str, reference_name: str) -> str:
             'format = "tdms"',
             'group = "IWS"',
             'time = { column = "Time", unit = "s" }',
-            "# IWS channels also carry wf_increment / wf_start_offset; the Time channel is authoritative.",
+            "# IWS channels also carry wf_increment / wf_start_offset; the Time channel is "
+            "authoritative.",
         ]
         gnss_extra = ', group = "GPS", time = "GPS_Time"'
         lat_col, lon_col = "LAT", "LON"
     elif fmt == "mdf4":
         lines += [
             'format = "mdf4"',
-            "# time: each channel group's master channel [s]; IWS group at 1 kHz, GPS group at 10 Hz",
+            "# time: each channel group's master channel [s]; IWS group at 1 kHz, GPS group at "
+            "10 Hz",
             'group = "IWS"',
         ]
         gnss_extra = ', group = "GPS"'
@@ -305,11 +381,16 @@ def channel_map(data, raw_name: str, reference_name: str) -> str:
             'format = "mcap"',
             'topic = "/iws"',
             "# time: message log time [ns from the start]; one JSON message per 1 kHz sample,",
-            "# fields QFR QFL QRR QRL V PULSES TEMP; null = dropout. GNSS: /gnss foxglove.LocationFix.",
+            "# fields QFR QFL QRR QRL V PULSES TEMP; null = dropout. GNSS: /gnss "
+            "foxglove.LocationFix.",
         ]
         gnss_extra = ', topic = "/gnss"'
         lat_col, lon_col = "latitude", "longitude"
     sign = 1.0 if cfg.direction == "increasing" else -1.0
+    notes = (
+        f"synthetic run: seed {cfg.seed}, {cfg.speed_kmh:g} km/h, "
+        f"spectrum {cfg.spectrum}; see truth.json"
+    )
     lines += [
         "",
         "[channels]",
@@ -328,8 +409,9 @@ def channel_map(data, raw_name: str, reference_name: str) -> str:
         "# the leading (instrumented) bogie centre is this far ahead of the TG measuring point",
         f"iws_offset_m = {float(cfg.iws_offset_m)!r}",
         f'date = "{cfg.date}"',
-        f'vehicle = "Manchester benchmark coach (synthetic, samples.simulate v{data.truth["generator"]["version"]})"',
-        f"notes = {_toml_str(f'synthetic run: seed {cfg.seed}, {cfg.speed_kmh:g} km/h, spectrum {cfg.spectrum}; see truth.json')}",
+        'vehicle = "Manchester benchmark coach (synthetic, samples.simulate '
+        f'v{data.truth["generator"]["version"]})"',
+        "notes = " + _toml_str(notes),
         "",
         "[reference]",
         f"file = {_toml_str(reference_name)}",

@@ -20,7 +20,14 @@ from samples.simulate import (
     simulate_run,
     synthesise_run,
 )
-from samples.vehicle import G_MPS2, CoachParams, ModalFOH, roll_model, static_contact_forces, vertical_model
+from samples.vehicle import (
+    G_MPS2,
+    CoachParams,
+    ModalFOH,
+    roll_model,
+    static_contact_forces,
+    vertical_model,
+)
 
 FAST = SimConfig(length_km=0.3, seed=3)
 
@@ -119,7 +126,9 @@ def test_speed_profiles() -> None:
     cruise = synthesise_run(replace(FAST, length_km=2.0, noise=False))
     sp = cruise.truth["speed"]
     assert 150.0 <= sp["min_kmh"] and sp["max_kmh"] <= 170.0
-    brake = synthesise_run(replace(FAST, length_km=4.0, noise=False, accel_mps2=0.4, stop=True, speed_kmh=120.0))
+    brake = synthesise_run(
+        replace(FAST, length_km=4.0, noise=False, accel_mps2=0.4, stop=True, speed_kmh=120.0)
+    )
     v = np.asarray(brake.truth["speed"]["per_second"]["v_kmh"])
     assert np.sum(v == 0.0) >= 15  # a standstill of ~20 s
     assert brake.truth["speed"]["max_abs_accel_mps2"] <= 0.4 + 1e-6
@@ -168,12 +177,20 @@ def _read_back(fmt: str, path: Path) -> dict[str, np.ndarray]:
         from nptdms import TdmsFile
 
         f = TdmsFile.read(path)
-        return {"QFR": f["IWS"]["QFR"][:], "PULSES": f["IWS"]["PULSES"][:], "LAT": f["GPS"]["LAT"][:]}
+        return {
+            "QFR": f["IWS"]["QFR"][:],
+            "PULSES": f["IWS"]["PULSES"][:],
+            "LAT": f["GPS"]["LAT"][:],
+        }
     if fmt == "mdf4":
         from asammdf import MDF
 
         with MDF(path) as m:
-            return {"QFR": m.get("QFR").samples, "PULSES": m.get("PULSES").samples, "LAT": m.get("LAT").samples}
+            return {
+                "QFR": m.get("QFR").samples,
+                "PULSES": m.get("PULSES").samples,
+                "LAT": m.get("LAT").samples,
+            }
     from mcap.reader import make_reader
 
     out: dict[str, list] = {"QFR": [], "PULSES": [], "LAT": []}
@@ -205,7 +222,10 @@ def test_each_format_is_written_and_readable(tmp_path: Path, fmt: str) -> None:
     assert cmap["channels"]["tacho"]["wheel_diameter_m"] == cfg.wheel_diameter_nominal_m
     assert cmap["run"]["iws_offset_m"] == cfg.iws_offset_m
     truth = json.loads(res.truth.read_text())
-    assert truth["config"]["seed"] == cfg.seed and "Manchester" in truth["vehicle"]["source"]["vehicle"]
+    assert (
+        truth["config"]["seed"] == cfg.seed
+        and "Manchester" in truth["vehicle"]["source"]["vehicle"]
+    )
     ref = np.loadtxt(res.reference, delimiter=",", skiprows=1)
     assert ref.shape[1] == 3 and np.all(np.abs(ref[:, 1:]) < 50)
 
