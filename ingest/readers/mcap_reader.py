@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import io
 import json
+import struct
 import zlib
 from pathlib import Path
 from typing import Any
@@ -83,11 +84,16 @@ class _Topic:
         self.count = 0
 
 
+def _repeated(fd: Any) -> bool:
+    rep = getattr(fd, "is_repeated", None)  # protobuf >= 5; `label` is gone in 7
+    return bool(rep) if rep is not None else fd.label == fd.LABEL_REPEATED
+
+
 def _flatten_proto(msg: Any, prefix: str, out: dict[str, Any]) -> None:
     for fd, value in msg.ListFields():
         key = prefix + fd.name
         if fd.type == fd.TYPE_MESSAGE:
-            if fd.label == fd.LABEL_REPEATED:
+            if _repeated(fd):
                 if fd.message_type.GetOptions().map_entry:
                     out[key] = json.dumps({str(k): str(v) for k, v in value.items()})
                 else:
@@ -95,7 +101,7 @@ def _flatten_proto(msg: Any, prefix: str, out: dict[str, Any]) -> None:
                         _flatten_proto(sub, f"{key}[{j}].", out)
             else:
                 _flatten_proto(value, key + ".", out)
-        elif fd.label == fd.LABEL_REPEATED:
+        elif _repeated(fd):
             for j, v in enumerate(value):
                 out[f"{key}[{j}]"] = v
         elif isinstance(value, bytes):
@@ -146,7 +152,10 @@ def _flush_json(tp: _Topic, path: Path) -> None:
 
 
 def _add_block(tp: _Topic, data: bytes, path: Path) -> None:
-    msg = tp.decoder(data)
+    try:
+        msg = tp.decoder(data)
+    except Exception as exc:  # google.protobuf.message.DecodeError
+        raise InputFileError(f"topic '{tp.topic}': block message {tp.count} does not decode: {exc}", file=path) from None
     n = len(msg.time_ns)
     tp.block_columns.setdefault(TIME_FIELD, []).append(np.asarray(msg.time_ns, dtype=np.int64))
     assert tp.block_meta is not None
@@ -190,51 +199,59 @@ def read(path: Path, cmap: ChannelMap) -> RawSource:
     attrs: dict[str, Any] = {"mcap_metadata": {}}
     truncated = None
     with path.open("rb") as f:
-        reader = StreamReader(f, validate_crcs=True)
-        try:
-            for rec in reader.records:
-                if isinstance(rec, Message):
-                    tp = topics.get(rec.channel_id)
-                    if tp is None:
-                        continue
-                    tp.times.append(rec.log_time)
-                    if tp.block_meta is not None:
-                        _add_block(tp, rec.data, path)
-                    elif tp.encoding == "json":
-                        tp.pending.append(rec.data)
-                        if len(tp.pending) >= _BATCH:
-                            _flush_json(tp, path)
-                    else:
-                        row: dict[str, Any] = {}
+        records = StreamReader(f, validate_crcs=True).records
+        while True:
+            # only the container is allowed to fail here (a cut or damaged
+            # file); decoding errors of complete messages are bad input below
+            try:
+                rec = next(records)
+            except StopIteration:
+                break
+            except (McapError, EOFError, zlib.error, ValueError, KeyError, IndexError, OSError, MemoryError, struct.error) as exc:
+                truncated = f"{type(exc).__name__}: {exc}"
+                break
+            except Exception as exc:  # zstd / lz4 errors have no common base
+                truncated = f"{type(exc).__name__}: {exc}"
+                break
+            if isinstance(rec, Message):
+                tp = topics.get(rec.channel_id)
+                if tp is None:
+                    continue
+                tp.times.append(rec.log_time)
+                if tp.block_meta is not None:
+                    _add_block(tp, rec.data, path)
+                elif tp.encoding == "json":
+                    tp.pending.append(rec.data)
+                    if len(tp.pending) >= _BATCH:
+                        _flush_json(tp, path)
+                else:
+                    row: dict[str, Any] = {}
+                    try:
                         _flatten_proto(tp.decoder(rec.data), "", row)
-                        tp.rows.append(row)
-                    tp.count += 1
-                elif isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    if rec.id in topics or rec.topic in undecoded:
-                        continue  # the summary section repeats every channel
-                    sch = schemas.get(rec.schema_id)
-                    if rec.message_encoding not in ("json", "protobuf"):
-                        undecoded[rec.topic] = rec.message_encoding
-                        continue
-                    tname = rec.topic
-                    if any(t.topic == tname for t in topics.values()):
-                        tname = f"{rec.topic}#{rec.id}"
-                    tp = _Topic(tname, rec.message_encoding, sch)
-                    _decoder_for(tp, sch, rec, path)
-                    topics[rec.id] = tp
-                elif isinstance(rec, Header):
-                    attrs["mcap_profile"] = rec.profile
-                    attrs["mcap_library"] = rec.library
-                elif isinstance(rec, Metadata):
-                    attrs["mcap_metadata"][rec.name] = dict(rec.metadata)
-        except InputFileError:
-            raise
-        except (McapError, EOFError, zlib.error, ValueError, KeyError, IndexError, OSError, MemoryError) as exc:
-            truncated = f"{type(exc).__name__}: {exc}"
-        except Exception as exc:  # zstd / lz4 / protobuf decode errors have no common base
-            truncated = f"{type(exc).__name__}: {exc}"
+                    except Exception as exc:  # google.protobuf.message.DecodeError and friends
+                        raise InputFileError(f"topic '{tp.topic}': message {tp.count} is not a valid protobuf message: {exc}", file=path) from None
+                    tp.rows.append(row)
+                tp.count += 1
+            elif isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                if rec.id in topics or rec.topic in undecoded:
+                    continue  # the summary section repeats every channel
+                sch = schemas.get(rec.schema_id)
+                if rec.message_encoding not in ("json", "protobuf"):
+                    undecoded[rec.topic] = rec.message_encoding
+                    continue
+                tname = rec.topic
+                if any(t.topic == tname for t in topics.values()):
+                    tname = f"{rec.topic}#{rec.id}"
+                tp = _Topic(tname, rec.message_encoding, sch)
+                _decoder_for(tp, sch, rec, path)
+                topics[rec.id] = tp
+            elif isinstance(rec, Header):
+                attrs["mcap_profile"] = rec.profile
+                attrs["mcap_library"] = rec.library
+            elif isinstance(rec, Metadata):
+                attrs["mcap_metadata"][rec.name] = dict(rec.metadata)
     if truncated is not None:
         if not topics or not any(t.count for t in topics.values()):
             raise InputFileError(f"not a readable MCAP file ({truncated})", file=path)
