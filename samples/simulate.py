@@ -28,6 +28,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -574,23 +575,32 @@ def _truth(
     }
 
 
-def _atomic_write(path: Path, writer) -> None:
-    tmp = path.with_name(
-        f".{path.stem}.tmp-{os.getpid()}{path.suffix}"
-    )  # keep the suffix: some libraries insist
+def _write_all(out_dir: Path, jobs: list[tuple[Path, Callable[[Path], None]]]) -> None:
+    """Write every file under a temporary name in ``out_dir``, then rename them
+    all; on any failure remove the temporaries (and ``out_dir`` if it was new)."""
+    created = not out_dir.exists()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    # keep the suffix in the temporary name: some libraries insist on it
+    tmps = [(p.with_name(f".{p.stem}.tmp-{os.getpid()}{p.suffix}"), p, w) for p, w in jobs]
     try:
-        writer(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+        for tmp, _, writer in tmps:
+            writer(tmp)
+        for tmp, path, _ in tmps:
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _, _ in tmps:
+            tmp.unlink(missing_ok=True)
+        if created and not any(out_dir.iterdir()):
+            out_dir.rmdir()
+        raise
 
 
 def simulate_run(out_dir: Path, config: SimConfig = SimConfig()) -> SimResult:
     """Simulate one run and write it to ``out_dir`` (created if needed).
 
-    Each file is written to a temporary name in ``out_dir`` and renamed, so a
-    failure leaves no partial file behind.
+    Every file is first written to a temporary name in ``out_dir``; they are
+    renamed only when all four are complete, so a failure leaves no partial
+    output behind.
 
     Parameters
     ----------
@@ -612,20 +622,21 @@ def simulate_run(out_dir: Path, config: SimConfig = SimConfig()) -> SimResult:
     config.validate()
     out_dir = Path(out_dir)
     data = synthesise_run(config)
-    out_dir.mkdir(parents=True, exist_ok=True)
     raw_name = writers.RAW_NAME[config.format]
     raw = out_dir / raw_name
     cmap = out_dir / "channels.toml"
     ref = out_dir / "reference.csv"
     truth = out_dir / "truth.json"
-    _atomic_write(raw, lambda p: writers.write_raw(p, data))
-    _atomic_write(ref, lambda p: writers.write_reference(p, data))
-    _atomic_write(
-        cmap,
-        lambda p: p.write_text(writers.channel_map(data, raw_name, ref.name), encoding="utf-8"),
-    )
-    _atomic_write(
-        truth, lambda p: p.write_text(json.dumps(data.truth, indent=1) + "\n", encoding="utf-8")
+    cmap_text = writers.channel_map(data, raw_name, ref.name)
+    truth_text = json.dumps(data.truth, indent=1) + "\n"
+    _write_all(
+        out_dir,
+        [
+            (raw, lambda p: writers.write_raw(p, data)),
+            (ref, lambda p: writers.write_reference(p, data)),
+            (cmap, lambda p: p.write_text(cmap_text, encoding="utf-8")),
+            (truth, lambda p: p.write_text(truth_text, encoding="utf-8")),
+        ],
     )
     return SimResult(
         out_dir=out_dir,

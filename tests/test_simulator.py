@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.signal
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from samples import profile
 from samples.simulate import (
@@ -309,3 +311,48 @@ def test_shipped_campaign_is_complete() -> None:
         speeds.add(truth["config"]["speed_kmh"])
     assert speeds == {100.0, 160.0, 200.0}
     assert sum(p.stat().st_size for p in root.rglob("*") if p.is_file()) < 8e6
+
+
+def test_a_failed_write_leaves_nothing_behind(tmp_path: Path, monkeypatch) -> None:
+    from samples import writers
+
+    def broken(path: Path, data) -> None:
+        path.write_text("half a file")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(writers, "write_reference", broken)
+    with pytest.raises(OSError, match="disk full"):
+        simulate_run(tmp_path / "new", FAST)
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "old").mkdir()
+    with pytest.raises(OSError):
+        simulate_run(tmp_path / "old", FAST)
+    assert list((tmp_path / "old").iterdir()) == []
+
+
+@settings(max_examples=8, deadline=None)
+@given(
+    speed_kmh=st.floats(40.0, 300.0),
+    accel=st.sampled_from([0.0, 0.15, 0.5]),
+    stop=st.booleans(),
+    length_km=st.floats(0.15, 0.4),
+    seed=st.integers(0, 10_000),
+)
+def test_run_invariants(
+    speed_kmh: float, accel: float, stop: bool, length_km: float, seed: int
+) -> None:
+    cfg = SimConfig(
+        speed_kmh=speed_kmh, accel_mps2=accel, stop=stop, length_km=length_km, seed=seed
+    )
+    data = synthesise_run(cfg)
+    odo = data.truth["odometry"]
+    assert np.all(np.diff(data.pulses) >= 0) and np.all(np.diff(data.t_s) > 0)
+    assert np.all(data.v_kmh >= 0)
+    assert odo["true_end_m"] == pytest.approx(length_km * 1000, abs=0.5)
+    dropped = np.isnan(data.forces_kn["Q_fR"])
+    for q in data.forces_kn.values():
+        np.testing.assert_array_equal(np.isnan(q), dropped)
+        assert np.all((q[~dropped] > 0) & (q[~dropped] < 150))  # kN, still on the rail
+    share_kn = CoachParams().bogie_share_kg * G_MPS2 / 1e3
+    total = sum(q[~dropped] for q in data.forces_kn.values())
+    assert np.mean(total) == pytest.approx(share_kn, rel=0.02)
