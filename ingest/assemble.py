@@ -127,6 +127,11 @@ def _main_time(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> tuple[np.nd
     n = len(next(iter(group.columns.values()))) if group.columns else 0
     if cmap.time.column:
         col = _column(group, cmap.time.column, raw, "time")
+        present = group.present.get(cmap.time.column)
+        if present is not None and not present.all():
+            i = int(np.flatnonzero(~present)[0])
+            where = f"line {group.first_line + i}" if group.first_line else f"sample {i}"
+            raise InputFileError(f"{where}: empty time cell", file=raw.path, channel=cmap.time.column)
         unit = group.time_unit.get(cmap.time.column, cmap.time.unit)
         return time_to_ns(col, unit, file=raw.path, column=cmap.time.column), cmap.time.column
     if cmap.time.rate_hz:
@@ -174,6 +179,9 @@ def assemble(raw: RawSource, cmap: ChannelMap) -> Recording:
             used[gname].add(own_time)
             if tcol.dtype.kind == "f":
                 rows = np.flatnonzero(~np.isnan(tcol))  # rows without a time cell are not samples
+                tcol = tcol[rows]
+            elif own_time in group.present:
+                rows = np.flatnonzero(group.present[own_time])
                 tcol = tcol[rows]
             else:
                 rows = slice(None)

@@ -26,6 +26,8 @@ class RawGroup:
     # columns the reader already turned into exact int64 ns (decimal time
     # strings, TDMS/MDF timestamps): their unit overrides [source] time.unit
     time_unit: dict[str, str] = field(default_factory=dict)
+    # integer time columns with empty cells: True where the row has a time
+    present: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass

@@ -45,16 +45,92 @@ def _first_bad_line(path: Path, delimiter: str) -> tuple[int, int, int] | None:
     return None
 
 
+def _time_columns(cmap: ChannelMap) -> list[str]:
+    cols = [spec.time_column for spec in cmap.channels.values() if spec.time_column]
+    if cmap.time.column:
+        cols.append(cmap.time.column)
+    return list(dict.fromkeys(cols))
+
+
 def _numeric_columns(cmap: ChannelMap) -> dict[str, pa.DataType]:
     types: dict[str, pa.DataType] = {}
     for spec in cmap.channels.values():
         if spec.name != "tacho":
             types[spec.column] = pa.float64()
-        if spec.time_column:
-            types[spec.time_column] = pa.int64() if cmap.time.unit == "ns" else pa.float64()
-    if cmap.time.column:
-        types[cmap.time.column] = pa.int64() if cmap.time.unit == "ns" else pa.float64()
+    for col in _time_columns(cmap):
+        types[col] = pa.string()  # parsed exactly to int ns below, not through a float
     return types
+
+
+_DECIMAL = r"^\s*(?P<sign>[+-]?)(?P<int>[0-9]{1,12})(?:\.(?P<frac>[0-9]*))?\s*$"
+
+
+def decimal_to_ns(column: pa.ChunkedArray | pa.Array, unit: str, decimal: str) -> np.ndarray | None:
+    """Decimal time strings in ``unit`` -> exact int64 ns (half-up below 1 ns).
+
+    Nulls come back as 0 (the caller masks them).  None when a value is not a
+    plain decimal (exponent notation, ISO dates...): the caller falls back.
+    """
+    import pyarrow.compute as pc
+
+    from ingest.units import NS_PER_UNIT
+
+    factor = NS_PER_UNIT[unit]
+    digits = len(str(factor)) - 1
+    col = pc.replace_substring(column, ",", ".") if decimal == "," else column
+    parts = pc.extract_regex(col, _DECIMAL)
+    if parts.null_count != pc.sum(pc.is_null(column)).as_py():
+        return None
+    sign = pc.equal(pc.struct_field(parts, "sign"), "-").fill_null(False).to_numpy(zero_copy_only=False)
+    whole = pc.cast(pc.struct_field(parts, "int"), pa.int64()).fill_null(0).to_numpy(zero_copy_only=False)
+    frac = pc.struct_field(parts, "frac")
+    frac = pc.utf8_rpad(pc.if_else(pc.is_null(frac), "", frac), digits + 1, "0")
+    ns = whole.astype(np.int64) * factor
+    if digits:
+        ns = ns + pc.cast(pc.utf8_slice_codeunits(frac, 0, digits), pa.int64()).to_numpy(zero_copy_only=False)
+    ns = ns + (pc.cast(pc.utf8_slice_codeunits(frac, digits, digits + 1), pa.int64()).to_numpy(zero_copy_only=False) >= 5)
+    ns = np.where(sign, -ns, ns)
+    nulls = np.asarray(pc.is_null(column).to_numpy(zero_copy_only=False), dtype=bool)
+    ns[nulls] = 0
+    return ns.astype(np.int64)
+
+
+def _time_column(table: pa.Table, col: str, cmap: ChannelMap, path: Path, first_line: int) -> tuple[np.ndarray, str, np.ndarray | None]:
+    """(values, unit, present-mask or None) of a time column read as text."""
+    import pyarrow.compute as pc
+
+    raw = table.column(col)
+    present = ~np.asarray(pc.is_null(raw).to_numpy(zero_copy_only=False), dtype=bool)
+    if cmap.time.unit == "ns":
+        try:
+            ints = pc.cast(pc.utf8_trim_whitespace(raw), pa.int64())
+        except pa.ArrowInvalid:
+            ints = None
+        if ints is not None:
+            return ints.fill_null(0).to_numpy(), "ns", present
+    exact = decimal_to_ns(raw, cmap.time.unit, cmap.decimal)
+    if exact is not None:
+        return exact, "ns", present
+    text = pc.replace_substring(raw, ",", ".") if cmap.decimal == "," else raw
+    try:
+        floats = pc.cast(pc.utf8_trim_whitespace(text), pa.float64())
+        return floats.to_numpy(zero_copy_only=False).astype(np.float64), cmap.time.unit, None
+    except pa.ArrowInvalid:
+        pass
+    try:  # ISO 8601 date-times: absolute, UTC unless they say otherwise
+        stamps = pc.cast(pc.utf8_trim_whitespace(raw), pa.timestamp("ns"))
+        return stamps.cast(pa.int64()).fill_null(0).to_numpy(), "ns", present
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        pass
+    values = raw.to_pylist()
+    for i, v in enumerate(values):
+        if v is None:
+            continue
+        try:
+            float(v.replace(",", ".") if cmap.decimal == "," else v)
+        except ValueError:
+            raise InputFileError(f"line {first_line + i}: time value '{v}' is neither a number nor an ISO date-time", file=path, channel=col) from None
+    raise InputFileError("time column is not readable", file=path, channel=col)
 
 
 def read_text_table(
@@ -144,11 +220,22 @@ def read(path: Path, cmap: ChannelMap) -> RawSource:
         column_types=_numeric_columns(cmap),
         who=who,
     )
-    columns = {name: arrow_to_numpy(table.column(name)) for name in table.column_names}
+    time_cols = [c for c in _time_columns(cmap) if c in table.column_names]
+    columns = {name: arrow_to_numpy(table.column(name)) for name in table.column_names if name not in time_cols}
+    time_unit: dict[str, str] = {}
+    present: dict[str, np.ndarray] = {}
+    for col in time_cols:
+        values, unit, mask = _time_column(table, col, cmap, path, 2)
+        columns[col] = values
+        if unit != cmap.time.unit or mask is not None:
+            time_unit[col] = unit
+        if mask is not None:
+            present[col] = mask
+    columns = {c: columns[c] for c in table.column_names}  # the file's column order
     units = {}
     for col in table.column_names:
         m = re.search(r"\[([^\]]+)\]\s*$", col)
         if m:
             units[col] = m.group(1).strip()
-    group = RawGroup(name="", columns=columns, units=units, first_line=2)
+    group = RawGroup(name="", columns=columns, units=units, first_line=2, time_unit=time_unit, present=present)
     return RawSource(path=path, format=name, groups={"": group})
