@@ -90,8 +90,12 @@ def _repeated(fd: Any) -> bool:
 
 
 def _flatten_proto(msg: Any, prefix: str, out: dict[str, Any]) -> None:
-    for fd, value in msg.ListFields():
+    """Every field of ``msg`` (proto3 defaults included, so that rows agree),
+    nested messages as ``a.b``, repeated fields as ``a[i]``; a field with
+    presence that is unset is None (a dropout)."""
+    for fd in msg.DESCRIPTOR.fields:
         key = prefix + fd.name
+        value = getattr(msg, fd.name)
         if fd.type == fd.TYPE_MESSAGE:
             if _repeated(fd):
                 if fd.message_type.GetOptions().map_entry:
@@ -104,10 +108,24 @@ def _flatten_proto(msg: Any, prefix: str, out: dict[str, Any]) -> None:
         elif _repeated(fd):
             for j, v in enumerate(value):
                 out[f"{key}[{j}]"] = v
+        elif getattr(fd, "has_presence", False) and not msg.HasField(fd.name):
+            out[key] = None
         elif isinstance(value, bytes):
             out[key] = value.hex()
         else:
             out[key] = value
+
+
+def _rows_to_arrow(rows: list[dict[str, Any]]) -> pa.Table:
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    cols = {}
+    for k in keys:
+        vals = [r.get(k) for r in rows]
+        try:
+            cols[k] = pa.array(vals)
+        except (pa.ArrowInvalid, pa.ArrowTypeError):
+            cols[k] = pa.array([None if v is None else str(v) for v in vals], pa.string())
+    return pa.table(cols)
 
 
 def _flatten_arrow(t: pa.Table) -> pa.Table:
@@ -279,7 +297,7 @@ def read(path: Path, cmap: ChannelMap) -> RawSource:
             except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
                 raise InputFileError(f"topic '{tp.topic}': field types change between messages: {exc}", file=path) from None
         else:
-            table = pa.Table.from_pylist(tp.rows)
+            table = _rows_to_arrow(tp.rows)
         table = _flatten_arrow(table)
         cols = {nm: arrow_to_numpy(table.column(nm)) for nm in table.column_names}
         if not np.all(clock[1:] >= clock[:-1]):  # MCAP allows any order; rows follow their log time
