@@ -7,7 +7,8 @@ from __future__ import annotations
 import json
 import os
 import tomllib
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -17,8 +18,18 @@ import pyarrow as pa
 from estimator.bands import parse_band
 from estimator.metrics import compare
 from estimator.odometry import distance_from_speed, distance_from_tacho
-from estimator.params import HalfCoach3Params
-from estimator.profile import EstimateConfig, Geometry, Profile, estimate_profile, filter_reference
+from estimator.models import DEFAULT_MODEL, default_params, get_model
+from estimator.params import HalfCoach3Params, _PositiveParams
+from estimator.profile import (
+    EstimateConfig,
+    Geometry,
+    Profile,
+    StreamingEstimator,
+    estimate_profile,
+    filter_reference,
+    resolve_line,
+    sample_rate_hz,
+)
 from ingest.channel_map import FORCE_CHANNELS
 from ingest.parquet_io import read_parquet, write_parquet
 from ingest.provenance import step
@@ -30,21 +41,35 @@ PROFILE_FILE = "profile.parquet"
 METRICS_FILE = "metrics.json"
 
 
-def load_params(path: Path | None) -> HalfCoach3Params:
-    """Vehicle parameters from a TOML file (``[params]`` table or top-level keys)."""
+def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, _PositiveParams]:
+    """(model name, parameters) from a VEHICLE.toml: ``model = "..."`` and a
+    ``[params]`` table (or top-level keys).  ``model`` given here must agree
+    with the file's; without a file, the model's defaults (Table 2 derived)."""
     if path is None:
-        return HalfCoach3Params()
+        name = model or DEFAULT_MODEL
+        return name, default_params(name)
     try:
         doc = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError("parameter file not found", file=path) from None
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"not valid TOML: {exc}", file=path) from None
+    file_model = doc.get("model")
+    if file_model is not None and model is not None and file_model != model:
+        raise ConfigError(f"parameters are for model {file_model!r}, but --model {model!r} was asked", file=path)
+    name = model or file_model or "halfcoach3"  # a file without a model is the paper's Table 2 layout
     values = doc.get("params", {k: v for k, v in doc.items() if not isinstance(v, dict) and k != "model"})
     try:
-        return HalfCoach3Params.from_mapping(values, where=str(path))
+        return name, get_model(name).params_type.from_mapping(values, where=str(path))
     except ParameterError as exc:
         raise ParameterError(exc.problem, file=path) from None
+
+
+def load_params(path: Path | None) -> HalfCoach3Params:
+    """The paper's parameters from a TOML file (kept for the skeleton's callers)."""
+    _, p = load_vehicle(path, "halfcoach3")
+    assert isinstance(p, HalfCoach3Params)
+    return p
 
 
 def _odometry(run: RunData) -> tuple[np.ndarray, str]:
@@ -59,43 +84,126 @@ def _odometry(run: RunData) -> tuple[np.ndarray, str]:
     if "odometer" in ch:
         d = ch["odometer"].values.astype(np.float64)
         good = np.flatnonzero(np.isfinite(d))
+        if good.size < 2:
+            raise InputFileError("the odometer channel has no valid samples", file=run.run_dir, channel="odometer")
         d = np.interp(np.arange(d.size), good, d[good])
         return d - d[0], "odometer"
-    if "speed" in ch:
+    if "speed" in ch and np.isfinite(ch["speed"].values).any():
+        warnings.warn(
+            f"{run.run_dir}: no tacho or odometer: distance integrated from speed (drifts with speed error)",
+            stacklevel=2,
+        )
         return distance_from_speed(run.main.time_ns, ch["speed"].values), "speed (integrated: no tacho or odometer)"
     raise InputFileError("no odometry: the run has neither tacho, odometer nor speed", file=run.run_dir)
 
 
-def compute_profile(run: RunData, params: HalfCoach3Params, config: EstimateConfig) -> tuple[Profile, str]:
+def wheel_circumference_m(run: RunData) -> float | None:
+    """Odometer metres per wheel revolution, from the tacho's nominal diameter."""
+    spec = run.channel_map.channels.get("tacho")
+    if spec is None or spec.wheel_diameter_m is None:
+        return None
+    return float(np.pi * spec.wheel_diameter_m)
+
+
+@dataclass(frozen=True)
+class RunInputs:
+    """A run's arrays, ready for the estimator (SI)."""
+
+    time_ns: np.ndarray
+    forces_n: np.ndarray  # (4, n)
+    distance_m: np.ndarray
+    speed_mps: np.ndarray | None
+    geometry: Geometry
+    odometry: str
+    circumference_m: float | None
+
+
+def run_inputs(run: RunData) -> RunInputs:
     ch = run.main.channels
     missing = [name for name in FORCE_CHANNELS if name not in ch]
     if missing:
         raise InputFileError(f"force channel(s) {missing} not in the recording", file=run.run_dir / "recording.parquet")
-    forces = np.vstack([ch[name].values for name in FORCE_CHANNELS])
+    forces = np.vstack([ch[name].values for name in FORCE_CHANNELS]).astype(np.float64)
     distance, odo_source = _odometry(run)
-    speed = ch["speed"].values if "speed" in ch else None
+    speed = ch["speed"].values.astype(np.float64) if "speed" in ch else None
     info = run.channel_map.run
     geometry = Geometry(info.start_chainage_m, info.direction, info.iws_offset_m)
+    return RunInputs(run.main.time_ns, forces, distance, speed, geometry, odo_source, wheel_circumference_m(run))
+
+
+def compute_profile(
+    run: RunData, params: _PositiveParams, config: EstimateConfig, *, causal: bool = False, chunk_s: float | None = None
+) -> tuple[Profile, str]:
+    """The profile of a run; ``chunk_s`` streams it in chunks of that many seconds (causal)."""
+    x = run_inputs(run)
+    if config.wheel_circumference_m is None and x.circumference_m is not None:
+        config = replace(config, wheel_circumference_m=x.circumference_m)
     try:
-        profile = estimate_profile(run.main.time_ns, forces, distance, speed, params, geometry, config)
+        if chunk_s is None:
+            profile = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, params, x.geometry, config, causal=causal)
+        else:
+            profile = stream_profile(x, params, config, chunk_s)
     except ParameterError as exc:
         raise ParameterError(exc.problem, file=run.run_dir) from None
-    return profile, odo_source
+    return profile, x.odometry
 
 
-def estimate_run(run_dir: Path, params_path: Path | None = None, model: str = "halfcoach3", band: str = "D1") -> Path:
-    """Estimate the profile of one run -> ``RUN_DIR/profile.parquet``."""
+def stream_profile(x: RunInputs, params: _PositiveParams, config: EstimateConfig, chunk_s: float) -> Profile:
+    """Feed the run to a :class:`StreamingEstimator` chunk by chunk, as on board."""
+    if not chunk_s > 0:
+        raise ConfigError(f"chunk length {chunk_s!r} s must be > 0")
+    fs = sample_rate_hz(x.time_ns)
+    if config.line_hz == "auto":  # on board the line is known from an earlier run; here: from the first minute
+        n0 = min(x.time_ns.size, int(60 * fs))
+        line = resolve_line(config, config.spec.inputs(x.forces_n[:, :n0]), fs)
+        config = replace(config, line_hz=line)
+    st = StreamingEstimator(params, x.geometry, config, fs)
+    n = max(int(round(chunk_s * fs)), 1)
+    chunks = [
+        st.push(x.time_ns[i : i + n], x.forces_n[:, i : i + n], x.distance_m[i : i + n], None if x.speed_mps is None else x.speed_mps[i : i + n])
+        for i in range(0, x.time_ns.size, n)
+    ]
+    chunks.append(st.finish())
+    return st.assemble(chunks)
+
+
+def estimate_run(
+    run_dir: Path,
+    params_path: Path | None = None,
+    model: str | None = None,
+    band: str = "D1",
+    *,
+    streaming: bool = False,
+    chunk_s: float = 1.0,
+    notches: bool | None = None,
+) -> Path:
+    """Estimate the profile of one run -> ``RUN_DIR/profile.parquet``.
+
+    streaming: the causal on-board computation, fed in chunks of ``chunk_s``
+    seconds; its known delay is in the provenance and in metrics.json.
+    """
     run = load_run(run_dir)
-    params = load_params(params_path)
-    config = EstimateConfig(model=model, band=parse_band(band))
-    profile, odo_source = compute_profile(run, params, config)
+    model_name, params = load_vehicle(params_path, model)
+    config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches)
+    profile, odo_source = compute_profile(run, params, config, chunk_s=chunk_s if streaming else None)
     reference_mm = np.full(profile.chainage_m.shape, np.nan)
     if run.reference is not None:
         level = 0.5 * (run.reference.left_mm + run.reference.right_mm)
         reference_mm = filter_reference(run.reference.chainage_m, level, profile.chainage_m, config.band, config.step_m)
     residual = np.abs(reference_mm) - np.abs(profile.estimate_mm)
     prov = (read_json_meta(read_parquet(run_dir / "recording.parquet").schema, META_PROVENANCE) or []) + [
-        step("estimate", **config.to_dict(), params=params.to_dict(), odometry=odo_source, params_file=str(params_path) if params_path else None)
+        step(
+            "estimate",
+            **(profile.config.to_dict() | {"line_hz": profile.line_hz}),
+            params=params.to_dict(),
+            odometry=odo_source,
+            params_file=str(params_path) if params_path else None,
+            streaming=streaming,
+            chunk_s=chunk_s if streaming else None,
+            delay_m=profile.delay_m,
+            masked_share=profile.masked_share,
+            notes=profile.notes,
+        )
     ]
     meta = schema_metadata(table="profile", run=run.meta.get("run", {}) | {"run_id": run.run_id}, provenance=prov)
     table = pa.Table.from_arrays(
@@ -154,6 +262,10 @@ def report_run(run_dir: Path, figures: bool = True) -> dict[str, Any]:
         "speed_kmh_mean": float(np.nanmean(p.speed_mps[valid]) * 3.6) if valid.any() else float("nan"),
         "masked_share": float(1 - valid.mean()) if valid.size else 1.0,
         "has_reference": bool(np.isfinite(p.reference_mm).any()),
+        "streaming": bool(par.get("streaming", False)),
+        "delay_m": float(par.get("delay_m", 0.0) or 0.0),
+        "line_hz": par.get("line_hz"),
+        "notches": par.get("notches"),
     }
     if metrics["has_reference"]:
         c = compare(p.reference_mm, np.where(valid, p.estimate_mm, np.nan), step_m, max_lag_m=10.0)

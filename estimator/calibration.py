@@ -1,0 +1,256 @@
+"""Self-calibration: fit a model's parameters to the reference (METHOD.md:
+the paper fitted Table 2 on its calibration run with a gradient-based least
+squares; so do we, bounded and positive, from the defaults).
+
+The fit works in log-parameters (positive by construction; bounds are
+factors of the starting value, ``BOUNDS`` of each parameter class), with
+``scipy.optimize.least_squares`` on the residual estimate - reference [mm]
+over the valid grid.  Everything that does not depend on the parameters is
+done once (gap bridging, the line notch, anti-alias decimation to ~200 Hz,
+positions), so that one evaluation costs a few tens of milliseconds on a
+30 km run.  The uncertainty is the Gauss-Newton covariance from the
+Jacobian, with the residual variance corrected for the residual's own
+correlation along the track (band-passed samples are not independent).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import scipy.optimize
+import scipy.signal
+
+from estimator.bands import bandpass
+from estimator.gaps import bridge
+from estimator.lines import LINE_WIDTH_HZ, notch_sos
+from estimator.metrics import compare, shift
+from estimator.models import get_model
+from estimator.odometry import smooth_distance
+from estimator.params import _PositiveParams
+from estimator.profile import REV_NOTCH_WIDTH, EstimateConfig, Geometry, Profile, resolve_line, sample_rate_hz
+from schemas.errors import ParameterError
+
+CAL_RATE_HZ = 200.0
+
+
+@dataclass(frozen=True)
+class FittedParameter:
+    name: str
+    unit: str
+    start: float
+    value: float
+    sd: float  # one standard deviation, same unit
+    lower: float
+    upper: float
+    at_bound: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in ("name", "unit", "start", "value", "sd", "lower", "upper", "at_bound")}
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """The fit: parameters with uncertainty, before/after figures."""
+
+    model: str
+    params: _PositiveParams
+    fitted: tuple[FittedParameter, ...]
+    r_start: float
+    r_fit: float
+    rmse_start_mm: float
+    rmse_fit_mm: float
+    lag_m: float
+    n_residuals: int
+    n_effective: float
+    evaluations: int
+    elapsed_s: float
+    success: bool
+    message: str
+
+    @property
+    def at_bound(self) -> list[str]:
+        return [f.name for f in self.fitted if f.at_bound]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "model": self.model,
+            "params": self.params.to_dict(),
+            "fitted": [f.to_dict() for f in self.fitted],
+            "r_start": self.r_start,
+            "r_fit": self.r_fit,
+            "rmse_start_mm": self.rmse_start_mm,
+            "rmse_fit_mm": self.rmse_fit_mm,
+            "lag_m": self.lag_m,
+            "n_residuals": self.n_residuals,
+            "n_effective": self.n_effective,
+            "evaluations": self.evaluations,
+            "elapsed_s": self.elapsed_s,
+            "success": self.success,
+            "message": self.message,
+            "at_bound": self.at_bound,
+        }
+
+
+class _Problem:
+    """The parameter-independent part, prepared once."""
+
+    def __init__(self, time_ns, forces_n, distance_m, speed_mps, geometry: Geometry, config: EstimateConfig,
+                 grid_profile: Profile, reference_mm: np.ndarray) -> None:
+        fs = sample_rate_hz(time_ns)
+        self.config, self.geometry = config, geometry
+        spec = config.spec
+        inputs = spec.inputs(np.asarray(forces_n, dtype=np.float64))
+        for j in range(inputs.shape[0]):
+            inputs[j], _ = bridge(inputs[j], inputs.shape[1])
+        u = inputs - inputs[:, :1]
+        line_hz = resolve_line(config, inputs, fs)
+        if config.use_notches and line_hz is not None:
+            u = scipy.signal.sosfiltfilt(notch_sos(line_hz, fs, LINE_WIDTH_HZ), u, axis=1)
+        dist = smooth_distance(np.asarray(distance_m, dtype=np.float64), fs)
+        q = max(int(round(fs / CAL_RATE_HZ)), 1)
+        if q > 1:  # anti-alias, then decimate: D1 at 200 km/h ends below 20 Hz
+            aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos")
+            u = scipy.signal.sosfiltfilt(aa, u, axis=1)[:, ::q]
+            dist = dist[::q]
+        self.fs = fs / q
+        self.u = np.ascontiguousarray(u)
+        self.dist = dist
+        # the grid (travel order) and where the comparison counts
+        sign = geometry.sign
+        d_grid = sign * (grid_profile.chainage_m - geometry.start_chainage_m)
+        order = np.argsort(d_grid)
+        self.d_grid = d_grid[order]
+        self.ref = np.asarray(reference_mm, dtype=np.float64)[order]
+        self.ok = grid_profile.valid[order] & np.isfinite(self.ref)
+        if self.ok.sum() < 100:
+            raise ParameterError(f"only {int(self.ok.sum())} valid samples with a reference: too few to calibrate")
+        self.band = bandpass(config.band, config.step_m)
+        self.rev_sos = (
+            notch_sos(1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH)
+            if config.use_notches and config.wheel_circumference_m is not None else None
+        )
+        self.line_hz = line_hz
+        self.lag = 0
+
+    def estimate(self, params: _PositiveParams) -> np.ndarray:
+        spec = self.config.spec
+        model = spec.design(params, self.fs, self.config.highpass_hz)
+        y, _ = model.apply(self.u)
+        offs = self.geometry.iws_offset_m + spec.offsets_m(params)
+        raw = np.zeros(self.d_grid.size)
+        for i in range(y.shape[0]):
+            raw += np.interp(self.d_grid, self.dist + offs[i], y[i])
+        raw *= 1e3 / y.shape[0]
+        if self.rev_sos is not None:
+            raw = scipy.signal.sosfiltfilt(self.rev_sos, raw)
+        return self.band.apply(raw, zero_phase=True)
+
+    def residual(self, params: _PositiveParams) -> np.ndarray:
+        e = shift(self.estimate(params), self.lag) if self.lag else self.estimate(params)
+        ok = self.ok & np.isfinite(e)
+        r = np.zeros(self.ok.sum())
+        r[ok[self.ok]] = (e - self.ref)[self.ok & ok]
+        return r
+
+
+def calibrate(
+    time_ns: np.ndarray,
+    forces_n: np.ndarray,
+    distance_m: np.ndarray,
+    speed_mps: np.ndarray | None,
+    geometry: Geometry,
+    config: EstimateConfig,
+    grid_profile: Profile,
+    reference_mm: np.ndarray,
+    start: _PositiveParams | None = None,
+    names: tuple[str, ...] | None = None,
+    max_evaluations: int = 400,
+) -> CalibrationResult:
+    """Fit ``names`` (default: the model's fitted set) of ``start`` (default:
+    the model's defaults) so that the estimate matches ``reference_mm``.
+
+    ``grid_profile`` is an estimate of the same run (any parameters) that
+    gives the grid and the valid mask; ``reference_mm`` is the band-passed
+    reference on that grid.
+
+    Examples
+    --------
+    See ``trackforce.calibration.calibrate_run`` for the whole chain from a run folder.
+    """
+    t0 = time.perf_counter()
+    spec = get_model(config.model)
+    start = start or spec.params_type()
+    names = names or spec.fitted
+    unknown = [n for n in names if n not in spec.params_type.names()]
+    if unknown:
+        raise ParameterError(f"cannot fit {unknown}: model {spec.name} has {list(spec.params_type.names())}")
+    prob = _Problem(time_ns, forces_n, distance_m, speed_mps, geometry, config, grid_profile, reference_mm)
+    p0 = start.to_dict()
+    x0 = np.zeros(len(names))
+    lo = np.log([start.BOUNDS[n][0] for n in names])
+    hi = np.log([start.BOUNDS[n][1] for n in names])
+
+    def params_of(x: np.ndarray) -> _PositiveParams:
+        return replace(start, **{n: float(p0[n] * np.exp(v)) for n, v in zip(names, x, strict=True)})
+
+    n_eval = 0
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        nonlocal n_eval
+        n_eval += 1
+        try:
+            return prob.residual(params_of(x))
+        except ParameterError:  # an unstable corner of the box: a large, finite penalty
+            return np.full(prob.ok.sum(), 1e3)
+
+    def figures(p: _PositiveParams) -> tuple[float, float]:
+        c = compare(np.where(prob.ok, prob.ref, np.nan), prob.estimate(p), config.step_m, max_lag_m=10.0)
+        return c.r, c.rmse_mm
+
+    r_start, rmse_start = figures(start)
+    res = scipy.optimize.least_squares(fun, x0, bounds=(lo, hi), x_scale=1.0, diff_step=1e-3, max_nfev=max_evaluations, method="trf")
+    # re-check the alignment with the fitted model; refit once if it moved
+    c = compare(np.where(prob.ok, prob.ref, np.nan), prob.estimate(params_of(res.x)), config.step_m, max_lag_m=10.0)
+    lag = int(round(c.lag_m / config.step_m))
+    if lag != 0:
+        prob.lag = lag
+        res = scipy.optimize.least_squares(fun, res.x, bounds=(lo, hi), diff_step=1e-3, max_nfev=max_evaluations, method="trf")
+    fitted = params_of(res.x)
+    r_fit, rmse_fit = figures(fitted)
+    m = res.fun.size
+    n_eff = _effective_samples(res.fun)
+    s2 = 2 * res.cost / max(n_eff - len(names), 1.0)
+    try:
+        cov = s2 * np.linalg.pinv(res.jac.T @ res.jac)
+        sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
+    except np.linalg.LinAlgError:
+        sd_x = np.full(len(names), np.inf)
+    out = []
+    for i, n in enumerate(names):
+        v = float(p0[n] * np.exp(res.x[i]))
+        at = bool(min(res.x[i] - lo[i], hi[i] - res.x[i]) < 1e-3)
+        out.append(FittedParameter(n, start.unit(n), float(p0[n]), v, float(v * sd_x[i]), float(p0[n] * np.exp(lo[i])), float(p0[n] * np.exp(hi[i])), at))
+    return CalibrationResult(
+        model=spec.name, params=fitted, fitted=tuple(out), r_start=r_start, r_fit=r_fit,
+        rmse_start_mm=rmse_start, rmse_fit_mm=rmse_fit, lag_m=prob.lag * config.step_m, n_residuals=m,
+        n_effective=n_eff, evaluations=n_eval, elapsed_s=time.perf_counter() - t0, success=bool(res.success),
+        message=str(res.message),
+    )
+
+
+def _effective_samples(r: np.ndarray, max_lag: int = 400) -> float:
+    """m / (1 + 2 sum rho_k): the number of independent residuals."""
+    r = r - r.mean()
+    m = r.size
+    f = np.fft.rfft(r, 2 * m)
+    ac = np.fft.irfft(f * np.conj(f))[: max_lag + 1]
+    if ac[0] <= 0:
+        return float(m)
+    rho = ac / ac[0]
+    # sum up to the first negative autocorrelation (the initial positive sequence)
+    neg = np.flatnonzero(rho[1:] < 0)
+    k = neg[0] + 1 if neg.size else rho.size
+    return float(m / max(1.0 + 2 * rho[1:k].sum(), 1.0))
