@@ -113,31 +113,52 @@ def ingest(
 @_user_errors
 def estimate(
     run_dir: Annotated[Path, typer.Argument(help="a run folder made by `trackforce ingest`")],
-    params: Annotated[Path | None, typer.Option(help="vehicle parameters (TOML), default: the paper's Table 2")] = None,
-    model: Annotated[str, typer.Option(help="vehicle model")] = "halfcoach3",
+    params: Annotated[Path | None, typer.Option(help="vehicle parameters (TOML, e.g. from `calibrate`); default: Table 2 derived")] = None,
+    model: Annotated[str | None, typer.Option(help="vehicle model: halfcoach5 (default) | halfcoach3 (the paper's)")] = None,
     band: Annotated[str, typer.Option(help="EN 13848 band: D1 or D2")] = "D1",
+    streaming: Annotated[bool, typer.Option(help="causal on-board computation, chunk by chunk (known delay reported)")] = False,
+    chunk_s: Annotated[float, typer.Option(help="chunk length for --streaming [s]")] = 1.0,
+    notches: Annotated[bool | None, typer.Option("--notches/--no-notches", help="notch the ~8 Hz and once-per-revolution lines (default: model's)")] = None,
 ) -> None:
     """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
     from trackforce.pipeline import estimate_run
 
-    typer.echo(f"wrote {estimate_run(run_dir, params, model, band)}")
-
-
-@app.command()
-def calibrate(run_dir: Path, out: Annotated[Path | None, typer.Option()] = None) -> None:
-    """NOT AVAILABLE YET: Fit vehicle parameters to the reference."""
-    _not_yet("calibrate")
+    typer.echo(f"wrote {estimate_run(run_dir, params, model, band, streaming=streaming, chunk_s=chunk_s, notches=notches)}")
 
 
 @app.command()
 @_user_errors
-def report(run_dir: Annotated[Path, typer.Argument(help="an estimated run folder")]) -> None:
-    """Error analysis -> RUN_DIR/metrics.json and figures/*.png."""
+def calibrate(
+    run_dir: Annotated[Path, typer.Argument(help="a run folder with a reference")],
+    out: Annotated[Path, typer.Option(help="VEHICLE.toml to write")] = Path("VEHICLE.toml"),
+    model: Annotated[str | None, typer.Option(help="vehicle model: halfcoach5 (default) | halfcoach3")] = None,
+    params: Annotated[Path | None, typer.Option(help="starting parameters (TOML); default: the model's defaults")] = None,
+    band: Annotated[str, typer.Option(help="EN 13848 band to fit in")] = "D1",
+) -> None:
+    """Fit the vehicle parameters to the reference (bounded least squares) -> VEHICLE.toml."""
+    from trackforce.calibration import calibrate_run, calibration_report, write_vehicle
+
+    result = calibrate_run(run_dir, model, params, band)
+    typer.echo(calibration_report(result))
+    typer.echo(f"wrote {write_vehicle(result, run_dir, out)}")
+
+
+@app.command()
+@_user_errors
+def report(
+    run_dirs: Annotated[list[Path], typer.Argument(help="estimated run folder(s), or a campaign folder")],
+    figures: Annotated[bool, typer.Option(help="write PNG figures")] = True,
+) -> None:
+    """Error analysis -> RUN_DIR/metrics.json and figures/*.png; a table for all runs."""
     from trackforce.pipeline import report_run
     from trackforce.tables import metrics_table
 
-    m = report_run(run_dir)
-    typer.echo(metrics_table([(run_dir.name, m)]))
+    rows = []
+    for d in run_dirs:
+        runs = sorted(p for p in (d / "runs").iterdir() if (p / "profile.parquet").exists()) if (d / "runs").is_dir() else [d]
+        for r in runs:
+            rows.append((r.name, report_run(r, figures=figures)))
+    typer.echo(metrics_table(rows))
 
 
 class ViewMode(str, Enum):

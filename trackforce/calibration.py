@@ -1,0 +1,95 @@
+"""``trackforce calibrate``: fit a model's parameters on a run with a
+reference, write them as a VEHICLE.toml that ``estimate --params`` reads."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from estimator.bands import parse_band
+from estimator.calibration import CalibrationResult, calibrate
+from estimator.profile import EstimateConfig, estimate_profile, filter_reference
+from ingest.run_reader import load_run
+from schemas.errors import InputFileError, ParameterError
+from trackforce.pipeline import load_vehicle, run_inputs
+
+
+def calibrate_run(
+    run_dir: Path,
+    model: str | None = None,
+    params_path: Path | None = None,
+    band: str = "D1",
+    fit: tuple[str, ...] | None = None,
+) -> CalibrationResult:
+    """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or the defaults."""
+    run = load_run(run_dir)
+    if run.reference is None:
+        raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)
+    name, start = load_vehicle(params_path, model)
+    x = run_inputs(run)
+    config = EstimateConfig(model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m)
+    try:
+        grid = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, x.geometry, config)
+        config = replace(config, line_hz=grid.line_hz)  # detected once
+        level = 0.5 * (run.reference.left_mm + run.reference.right_mm)
+        ref = filter_reference(run.reference.chainage_m, level, grid.chainage_m, config.band, config.step_m)
+        return calibrate(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, x.geometry, config, grid, ref, start=start, names=fit)
+    except ParameterError as exc:
+        raise ParameterError(exc.problem, file=run_dir) from None
+
+
+def vehicle_toml(result: CalibrationResult, run_dir: Path) -> str:
+    """The VEHICLE.toml text: model, [params], and the fit as comments and a [calibration] table."""
+    lines = [
+        f"# vehicle parameters fitted by `trackforce calibrate` on {run_dir}",
+        f"# R {result.r_start:.4f} -> {result.r_fit:.4f}, RMSE {result.rmse_start_mm:.3f} -> {result.rmse_fit_mm:.3f} mm",
+        f'model = "{result.model}"',
+        "",
+        "[params]",
+    ]
+    fitted = {f.name: f for f in result.fitted}
+    for k, v in result.params.to_dict().items():
+        f = fitted.get(k)
+        note = f"  # {result.params.unit(k)}"
+        if f is not None:
+            note += f", +/- {f.sd:.3g} (1 sd)" + (", AT BOUND: poorly identified" if f.at_bound else "")
+        else:
+            note += ", not fitted"
+        lines.append(f"{k} = {v!r}{note}")
+    lines += [
+        "",
+        "[calibration]",
+        f'run = "{run_dir}"',
+        f"r_start = {result.r_start!r}",
+        f"r_fit = {result.r_fit!r}",
+        f"rmse_start_mm = {result.rmse_start_mm!r}",
+        f"rmse_fit_mm = {result.rmse_fit_mm!r}",
+        f"lag_m = {result.lag_m!r}",
+        f"at_bound = {result.at_bound!r}".replace("'", '"'),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_vehicle(result: CalibrationResult, run_dir: Path, out: Path) -> Path:
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    tmp.write_text(vehicle_toml(result, run_dir))
+    tmp.replace(out)
+    return out
+
+
+def calibration_report(result: CalibrationResult) -> str:
+    """A terminal table of the fit."""
+    rows = [f"model {result.model}: R {result.r_start:.4f} -> {result.r_fit:.4f} "
+            f"(gain {result.r_fit - result.r_start:+.4f}), RMSE {result.rmse_start_mm:.3f} -> {result.rmse_fit_mm:.3f} mm, "
+            f"{result.evaluations} evaluations in {result.elapsed_s:.1f} s"]
+    rows.append(f"{'parameter':10} {'start':>11} {'fitted':>11} {'+/- 1 sd':>10}  unit")
+    for f in result.fitted:
+        flag = "  AT BOUND (poorly identified)" if f.at_bound else ""
+        rows.append(f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {f.sd:10.2g}  {f.unit}{flag}")
+    if not np.isfinite(result.r_fit) or not result.success:
+        rows.append(f"warning: the optimiser says: {result.message}")
+    return "\n".join(rows)
