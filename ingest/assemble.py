@@ -76,8 +76,9 @@ def _group_for(spec: ChannelSpec, raw: RawSource, cmap: ChannelMap) -> RawGroup:
             channel=spec.name,
         )
     if wanted not in raw.groups:
+        cut = " - the file is truncated and holds no sample of it" if any("truncated" in w for w in raw.warnings) else ""
         raise InputFileError(
-            f"group/topic '{wanted}' not found (found: {sorted(raw.groups)})",
+            f"group/topic '{wanted}' not found (found: {sorted(raw.groups)}){cut}",
             file=raw.path,
             channel=spec.name,
         )

@@ -272,7 +272,7 @@ def read(path: Path, cmap: ChannelMap) -> RawSource:
                 attrs["mcap_metadata"][rec.name] = dict(rec.metadata)
     if truncated is not None:
         if not topics or not any(t.count for t in topics.values()):
-            raise InputFileError(f"not a readable MCAP file ({truncated})", file=path)
+            raise InputFileError(f"not a readable MCAP file: truncated or damaged before the first complete message ({truncated})", file=path)
         warnings.append(
             f"file damaged or truncated ({truncated}): kept the {sum(t.count for t in topics.values())} complete messages before the damage"
         )

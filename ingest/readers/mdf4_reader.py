@@ -10,7 +10,9 @@ dropouts (NaN).  Array channels are split into ``NAME[i]`` columns.
 
 from __future__ import annotations
 
+import gc
 import logging
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -76,16 +78,32 @@ def _plain(v: np.ndarray) -> np.ndarray:
     return v
 
 
+def _open(mdf_class, path: Path):
+    """Open with asammdf; a damaged file is one InputFileError.  (A half-built
+    MDF object complains from its __del__; that noise is swallowed here.)"""
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _unraisable: None
+    problem = None
+    try:
+        try:
+            return mdf_class(str(path))
+        except Exception as exc:  # asammdf raises many kinds (struct.error, MdfException, ...) for bad bytes
+            problem = f"{type(exc).__name__}: {exc}"
+        # raised outside the except block, so that no traceback keeps the
+        # half-built object (and its __del__) alive past the collection below
+    finally:
+        gc.collect()
+        sys.unraisablehook = hook
+    raise InputFileError(f"not a readable MDF file (truncated or damaged: {problem})", file=path)
+
+
 def read(path: Path, cmap: ChannelMap) -> RawSource:
     from asammdf import MDF
 
     if path.stat().st_size == 0:
         raise InputFileError("file is empty", file=path)
     logging.getLogger("asammdf").setLevel(logging.CRITICAL)  # it logs and then raises; we report once
-    try:
-        mdf = MDF(str(path))
-    except Exception as exc:  # asammdf raises many kinds (struct.error, MdfException, ...) for bad bytes
-        raise InputFileError(f"not a readable MDF file: {type(exc).__name__}: {exc}", file=path) from None
+    mdf = _open(MDF, path)
     warnings: list[str] = []
     groups: dict[str, RawGroup] = {}
     try:
