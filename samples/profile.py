@@ -151,6 +151,9 @@ class Defect:
         return self.x_start_m + self.length_m / 2
 
 
+#: Largest curvature of an isolated dip [1/m]: 3 mm needs >= 2.4 m, 12 mm >= 4.9 m.
+DEFECT_MAX_CURVATURE = 0.01
+
 _DEFECT_KINDS = ("dipped weld", "voided sleepers", "wet spot")
 
 
@@ -163,8 +166,14 @@ def draw_defects(
     tries = 0
     while len(defects) < n_defects and tries < 1000:
         tries += 1
+        # deep dips are long: the dip's curvature 2 pi^2 depth / length^2 stays
+        # below DEFECT_MAX_CURVATURE, so a linear contact model stays valid
         length = float(rng.uniform(2.0, 15.0))
-        depth = float(rng.uniform(3.0, 12.0))
+        depth_max = min(12.0, 1e3 * DEFECT_MAX_CURVATURE * length**2 / (2 * np.pi**2))
+        if depth_max < 3.0:
+            length = float(np.sqrt(3e-3 * 2 * np.pi**2 / DEFECT_MAX_CURVATURE))
+            depth_max = 3.0
+        depth = float(rng.uniform(3.0, depth_max))
         x0 = float(x_lo_m + rng.uniform(0.0, max(span - length, 0.0)))
         if any(
             x0 < d.x_start_m + d.length_m + 30 and d.x_start_m < x0 + length + 30 for d in defects

@@ -226,6 +226,7 @@ class SimData:
 
     config: SimConfig
     t_s: np.ndarray  # (n,)
+    x_tg_m: np.ndarray  # (n,) true distance of the TG point along the run
     forces_kn: dict[str, np.ndarray]  # measured, NaN in dropouts
     forces_true_n: dict[str, np.ndarray]
     v_kmh: np.ndarray  # measured
@@ -366,6 +367,10 @@ def synthesise_run(config: SimConfig) -> SimData:
         "Q_rR": q_sum[1] / 2 - dq[1],
         "Q_rL": q_sum[1] / 2 + dq[1],
     }
+    # a wheel cannot pull on the rail: where the linear model goes below zero
+    # the wheel has lifted and the contact force is zero (counted in truth.json)
+    contact_loss = {k: int(np.count_nonzero(q < 0.0)) for k, q in true_n.items()}
+    true_n = {k: np.maximum(q, 0.0) for k, q in true_n.items()}
 
     # DAQ
     err = daq.draw_errors(config.noise, float(t[-1]), config.length_km, rng["daq"], FORCE_CHANNELS)
@@ -423,9 +428,15 @@ def synthesise_run(config: SimConfig) -> SimData:
     ref_km = (config.start_chainage_m + sign * d_ref) / 1000.0
 
     truth = _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_rel, odo_end)
+    truth["vehicle"]["contact_loss_samples"] = contact_loss
+    truth["vehicle"]["true_force_range_kn"] = {
+        k: [round(float(q.min()) / 1e3, 3), round(float(q.max()) / 1e3, 3)]
+        for k, q in true_n.items()
+    }
     return SimData(
         config,
         t,
+        s,
         forces_kn,
         true_n,
         v_kmh,

@@ -43,9 +43,12 @@ class CoachParams:
     per bogie side).  Contact: linearised Hertz spring with the coefficient
     G = 4.57 R^-0.149 1e-8 m/N^(2/3) (Zhai, Vehicle-Track Coupled Dynamics,
     2020) at the static wheel load.  Track: a single moving mass per wheel
-    with effective rail + sleeper mass, pad-ballast stiffness and damping
-    reduced from Zhai's ballasted-track data (pad 65 MN/m, ballast
-    137.75 MN/m, sleeper 251 kg at 0.6 m, spread over about three sleepers).
+    with effective rail + sleeper mass and pad-ballast stiffness reduced
+    from Zhai's ballasted-track data (pad 65 MN/m, ballast 137.75 MN/m,
+    sleeper 251 kg at 0.6 m, spread over about three sleepers); damping set
+    so that the wheelset-on-track (P2) mode has about 35 % damping, the
+    heavily damped full-track resonance of measured track receptances
+    (Knothe & Grassie, Vehicle System Dynamics 22, 1993).
     """
 
     # carbody
@@ -78,7 +81,7 @@ class CoachParams:
     # track, per rail under one wheel
     m_t: float = 230.0  # kg
     k_t: float = 90e6  # N/m
-    c_t: float = 90e3  # N s/m
+    c_t: float = 220e3  # N s/m: about 35 % damping of the P2 mode
     # contact
     hertz_g: float = 4.57e-8  # Hertz coefficient at R = 1 m, m/N^(2/3)
 
@@ -129,8 +132,8 @@ SOURCE = {
     ),
     "track": (
         "single moving mass per wheel; effective values reduced from Zhai's ballasted track "
-        "(pad 65 MN/m, ballast 137.75 MN/m, sleeper 251 kg @ 0.6 m) - derived, not published as "
-        "such"
+        "(pad 65 MN/m, ballast 137.75 MN/m, sleeper 251 kg @ 0.6 m); damping for ~35 % damping "
+        "of the P2 mode (Knothe & Grassie 1993) - derived, not published as such"
     ),
 }
 

@@ -356,3 +356,38 @@ def test_run_invariants(
     share_kn = CoachParams().bogie_share_kg * G_MPS2 / 1e3
     total = sum(q[~dropped] for q in data.forces_kn.values())
     assert np.mean(total) == pytest.approx(share_kn, rel=0.02)
+
+
+@pytest.mark.parametrize("direction", ["increasing", "decreasing"])
+def test_reference_and_recording_agree_on_chainage(direction: str) -> None:
+    """The rail under the instrumented bogie, placed at the recording's chainage
+    (start +/- odometer from pulses +/- iws_offset_m), lines up with the
+    reference: best D1 cross-correlation at zero lag."""
+    cfg = replace(FAST, length_km=2.0, noise=False, direction=direction, iws_offset_m=9.5)
+    data = synthesise_run(cfg)
+    tr = data.truth
+    rail = rail_profile(cfg, tr["profile"]["x_lo_m"], tr["profile"]["x_hi_m"])
+    xb = data.x_tg_m + cfg.iws_offset_m
+    a = CoachParams().wheelbase_semi
+    under = 0.5 * (
+        np.interp(xb + a, rail.x_m, rail.mean_m) + np.interp(xb - a, rail.x_m, rail.mean_m)
+    )
+    odo = tr["odometry"]
+    sign = 1.0 if direction == "increasing" else -1.0
+    odometer = data.pulses / odo["pulses_per_rev"] * np.pi * odo["wheel_diameter_nominal_m"]
+    chainage = cfg.start_chainage_m + sign * (odometer + cfg.iws_offset_m)
+    grid = cfg.start_chainage_m + sign * np.arange(60.0, 1900.0, 0.25)
+    order = np.argsort(chainage, kind="stable")
+    est = np.interp(grid, chainage[order], under[order] * 1e3)
+    ref_order = np.argsort(data.ref_km)
+    ref = np.interp(
+        grid,
+        data.ref_km[ref_order] * 1000,
+        0.5 * (data.ref_left_mm + data.ref_right_mm)[ref_order],
+    )
+    sos = scipy.signal.butter(2, [1 / 25, 1 / 3], "bandpass", fs=4.0, output="sos")
+    e, r = scipy.signal.sosfiltfilt(sos, est), scipy.signal.sosfiltfilt(sos, ref)
+    lags = np.arange(-8, 9)
+    cc = [np.corrcoef(np.roll(e, k)[40:-40], r[40:-40])[0, 1] for k in lags]
+    assert lags[int(np.argmax(cc))] == 0
+    assert max(cc) > 0.9  # < 1: the wheelbase filters the bogie's view of the rail
