@@ -668,13 +668,27 @@ def _hold_nan(u: np.ndarray, hold: np.ndarray) -> np.ndarray:
 
 
 def filter_reference(
-    ref_chainage_m: np.ndarray, level_mm: np.ndarray, grid_m: np.ndarray, band: Band, step_m: float
+    ref_chainage_m: np.ndarray,
+    level_mm: np.ndarray,
+    grid_m: np.ndarray,
+    band: Band,
+    step_m: float,
+    *,
+    zero_phase: bool = True,
+    direction: str = "increasing",
 ) -> np.ndarray:
-    """The reference longitudinal level (shape (m,)) on ``grid_m``, band-passed as the estimate."""
+    """The reference longitudinal level (shape (m,)) on ``grid_m``, band-passed as the estimate.
+
+    ``zero_phase=False`` filters causally in the travel ``direction``, as a
+    streaming estimate is (the paper filters both the same way)."""
     on_grid = to_grid(np.asarray(ref_chainage_m, float), np.asarray(level_mm, float), grid_m)
     have = np.isfinite(on_grid)
     if have.sum() < 2:
         return np.full(grid_m.shape, np.nan)
     filled, _ = bridge(on_grid, on_grid.size)
-    out = bandpass(band, step_m).apply(filled, zero_phase=True)
+    if zero_phase:
+        out = bandpass(band, step_m).apply(filled, zero_phase=True)
+    else:
+        order = slice(None) if direction == "increasing" else slice(None, None, -1)
+        out = bandpass(band, step_m).apply(filled[order], zero_phase=False)[order]
     return np.where(have, out, np.nan)

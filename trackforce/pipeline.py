@@ -189,7 +189,10 @@ def estimate_run(
     reference_mm = np.full(profile.chainage_m.shape, np.nan)
     if run.reference is not None:
         level = 0.5 * (run.reference.left_mm + run.reference.right_mm)
-        reference_mm = filter_reference(run.reference.chainage_m, level, profile.chainage_m, config.band, config.step_m)
+        reference_mm = filter_reference(
+            run.reference.chainage_m, level, profile.chainage_m, config.band, config.step_m,
+            zero_phase=not streaming, direction=run.channel_map.run.direction,
+        )
     residual = np.abs(reference_mm) - np.abs(profile.estimate_mm)
     prov = (read_json_meta(read_parquet(run_dir / "recording.parquet").schema, META_PROVENANCE) or []) + [
         step(

@@ -1,0 +1,62 @@
+"""`trackforce calibrate` end to end on a small simulated run, and the
+accuracy smoke test (the full campaign is `python -m trackforce.accuracy`)."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from samples.simulate import SimConfig, simulate_run
+from trackforce.cli import app
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def run160(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    raw = tmp_path_factory.mktemp("raw")
+    simulate_run(raw, SimConfig(speed_kmh=160.0, length_km=3.0, seed=21))
+    camp = tmp_path_factory.mktemp("camp")
+    res = runner.invoke(app, ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(camp), "--run-id", "c", "--quiet"])
+    assert res.exit_code == 0, res.output
+    return camp / "runs" / "c"
+
+
+@pytest.mark.parametrize("model", ["halfcoach3", "halfcoach5"])
+def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, model: str) -> None:
+    out = tmp_path / f"{model}.toml"
+    res = runner.invoke(app, ["calibrate", str(run160), "--model", model, "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "+/- 1 sd" in res.output and f"model {model}" in res.output
+    doc = tomllib.loads(out.read_text())
+    assert doc["model"] == model
+    cal = doc["calibration"]
+    assert cal["r_fit"] > cal["r_start"]
+    assert isinstance(cal["at_bound"], list)
+    assert all(v > 0 for v in doc["params"].values())
+    res = runner.invoke(app, ["estimate", str(run160), "--params", str(out)])
+    assert res.exit_code == 0, res.output
+    assert runner.invoke(app, ["report", str(run160), "--no-figures"]).exit_code == 0
+    m = json.loads((run160 / "metrics.json").read_text())
+    assert m["model"] == model and m["r"] == pytest.approx(cal["r_fit"], abs=0.02)
+    # the accuracy smoke test: calibrated, on the calibration run
+    assert m["r"] > (0.85 if model == "halfcoach3" else 0.93)
+
+
+def test_model_mismatch_between_file_and_option_refused(run160: Path, tmp_path: Path) -> None:
+    p = tmp_path / "v.toml"
+    p.write_text('model = "halfcoach5"\n[params]\nm_w = 1500.0\n')
+    res = runner.invoke(app, ["estimate", str(run160), "--params", str(p), "--model", "halfcoach3"])
+    assert res.exit_code == 2 and "halfcoach5" in res.output
+
+
+def test_seed_mode_is_paper_like(run160: Path) -> None:
+    """Table 2 parameters on a vehicle they were not fitted for: correlated, clearly imperfect."""
+    assert runner.invoke(app, ["estimate", str(run160), "--model", "halfcoach3"]).exit_code == 0
+    assert runner.invoke(app, ["report", str(run160), "--no-figures"]).exit_code == 0
+    m = json.loads((run160 / "metrics.json").read_text())
+    assert 0.5 < m["r"] < 0.85

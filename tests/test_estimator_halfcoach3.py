@@ -1,0 +1,89 @@
+"""The estimator's models against an independent oracle: a literal
+``scipy.signal.lsim`` of the textbook state space in series with the 0.1 Hz
+high-pass (the drifting integrator a naive implementation would run)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from estimator import halfcoach3
+from estimator.halfcoach3 import highpass_state_space, literal_state_space
+from estimator.models import get_model, halfcoach5_chain
+from estimator.params import HalfCoach3Params, HalfCoach5Params
+from schemas.errors import ParameterError
+
+FS = 1000.0
+
+
+def _series_with_highpass(A, B, C, D, fc_hz=0.1):
+    Ah, Bh, Ch, Dh = highpass_state_space(fc_hz)
+    As = np.block([[A, np.zeros((A.shape[0], 2))], [Bh @ C, Ah]])
+    return As, np.vstack([B, Bh @ D]), np.hstack([Dh @ C, Ch]), Dh @ D
+
+
+def _test_signal(n_in: int, n: int = 30_000, seed: int = 3) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    u = np.cumsum(rng.standard_normal((n_in, n)), axis=1) * 50.0 + 2e3 * np.sin(np.arange(n) / FS * 2 * np.pi * 3.0)
+    return u - u[:, :1]  # starts at rest, as lsim assumes
+
+
+@pytest.mark.parametrize("params", [HalfCoach3Params(), HalfCoach3Params(m1=3626, m2=2615, m3=16000, k1=4.88e6, c1=16e3, k2=8.6e5, c2=4e4)])
+def test_halfcoach3_equals_literal_lsim(params: HalfCoach3Params) -> None:
+    u = _test_signal(1)[0]
+    t = np.arange(u.size) / FS
+    _, y_ref, _ = scipy.signal.lsim(_series_with_highpass(*literal_state_space(params)), u, t)
+    y = halfcoach3.design(params, FS).apply(u, start="rest")
+    assert np.max(np.abs(y - y_ref)) / np.max(np.abs(y_ref)) < 1e-6
+    # the model wrapper used by the profile chain is the same filter (sign: level up = -u1)
+    y2, _ = get_model("halfcoach3").design(params, FS, 0.1).apply(u[None, :])
+    np.testing.assert_allclose(y2[0], -y, rtol=0, atol=1e-12 * np.max(np.abs(y)))
+
+
+def test_halfcoach5_equals_literal_lsim() -> None:
+    p = HalfCoach5Params()
+    u = _test_signal(2)
+    t = np.arange(u.shape[1]) / FS
+    A, B, C, D = halfcoach5_chain(p).literal_state_space()
+    y, _ = get_model("halfcoach5").design(p, FS, 0.1).apply(u)
+    for i in range(2):
+        _, y_ref, _ = scipy.signal.lsim(_series_with_highpass(A, B, C[i : i + 1], D[i : i + 1]), u.T, t)
+        assert np.max(np.abs(y[i] - y_ref)) / np.max(np.abs(y_ref)) < 1e-6
+
+
+@pytest.mark.parametrize("model", ["halfcoach3", "halfcoach5"])
+def test_static_weight_does_not_drift(model: str) -> None:
+    spec = get_model(model)
+    f = spec.design(spec.params_type(), FS, 0.1)
+    u = np.full((f.n_in, 600_000), 200e3)  # 10 minutes of static weight
+    y, _ = f.apply(u)
+    # HP(s) / (M s^2) has the finite DC gain 1 / (M w^2): a constant force gives a
+    # constant offset (removed later by the band-pass), never a drift
+    tail = y[:, -120_000:]
+    assert np.all(np.isfinite(y)) and np.max(np.ptp(tail, axis=1)) < 1e-9 * np.max(np.abs(tail))
+
+
+def test_state_carries_across_chunks() -> None:
+    f = get_model("halfcoach5").design(HalfCoach5Params(), FS, 0.1)
+    u = _test_signal(2, n=10_000)
+    whole, _ = f.apply(u)
+    parts, z = [], None
+    for i in range(0, u.shape[1], 777):
+        y, z = f.apply(u[:, i : i + 777], z)
+        parts.append(y)
+    np.testing.assert_allclose(np.hstack(parts), whole, rtol=0, atol=1e-12 * np.max(np.abs(whole)))
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [({"m1": -2300.0}, "m1"), ({"k1": 0.0}, "k1"), ({"c2": float("nan")}, "c2")],
+)
+def test_non_physical_parameters_are_refused_by_name(kwargs: dict, name: str) -> None:
+    with pytest.raises(ParameterError, match=f"parameter {name} "):
+        HalfCoach3Params(**kwargs)
+
+
+def test_halfcoach5_non_physical_refused() -> None:
+    with pytest.raises(ParameterError, match="parameter k_p "):
+        HalfCoach5Params(k_p=0.0)

@@ -1,0 +1,170 @@
+"""The distance-domain chain: streaming = causal batch, masks, bad input via the CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from estimator.params import HalfCoach3Params, HalfCoach5Params
+from estimator.profile import EstimateConfig, Geometry, StreamingEstimator, estimate_profile
+from samples.simulate import SimConfig, simulate_run
+from trackforce.cli import app
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def sim_stop(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """1.5 km at 120 km/h with a standstill, ingested: CAMPAIGN/runs/s."""
+    raw = tmp_path_factory.mktemp("raw")
+    simulate_run(raw, SimConfig(speed_kmh=120.0, length_km=1.5, seed=11, stop=True))
+    camp = tmp_path_factory.mktemp("camp")
+    res = runner.invoke(app, ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(camp), "--run-id", "s", "--quiet"])
+    assert res.exit_code == 0, res.output
+    return camp / "runs" / "s"
+
+
+def _synthetic(n: int = 40_000, fs: float = 1000.0, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    t = (np.arange(n) * (1e9 / fs)).astype(np.int64)
+    v = 30.0 + 5.0 * np.sin(np.arange(n) / fs / 7.0)
+    d = np.cumsum(v) / fs
+    f = 55e3 + 3e3 * rng.standard_normal((4, n)).cumsum(axis=1) / 30.0
+    f[:, 12_000:12_030] = np.nan  # a dropout
+    return t, f, d, v
+
+
+@pytest.mark.parametrize("model, params", [("halfcoach5", HalfCoach5Params()), ("halfcoach3", HalfCoach3Params())])
+@pytest.mark.parametrize("direction", ["increasing", "decreasing"])
+def test_streaming_equals_causal_batch(model: str, params, direction: str) -> None:
+    t, f, d, v = _synthetic()
+    geo = Geometry(1000.0, direction, 9.5)
+    cfg = EstimateConfig(model=model, line_hz=8.0, wheel_circumference_m=2.89, notches=True)
+    batch = estimate_profile(t, f, d, v, params, geo, cfg, causal=True)
+    st = StreamingEstimator(params, geo, cfg, 1000.0)
+    rng = np.random.default_rng(5)
+    cuts = np.sort(rng.choice(np.arange(1, t.size), 60, replace=False))
+    chunks = [st.push(t[a:b], f[:, a:b], d[a:b], v[a:b]) for a, b in zip(np.r_[0, cuts], np.r_[cuts, t.size], strict=True)]
+    chunks.append(st.finish())
+    s = st.assemble(chunks)
+    np.testing.assert_array_equal(s.chainage_m, batch.chainage_m)
+    np.testing.assert_array_equal(s.valid, batch.valid)
+    ok = batch.valid
+    assert ok.mean() > 0.8
+    scale = np.nanmax(np.abs(batch.estimate_mm))
+    assert np.max(np.abs(s.estimate_mm[ok] - batch.estimate_mm[ok])) <= 1e-9 * scale
+    assert 0.5 < s.delay_m < 10.0 and s.delay_m == batch.delay_m
+    assert np.all(np.diff(s.chainage_m) > 0)
+
+
+def test_constant_force_gives_flat_profile() -> None:
+    t = np.arange(20_000) * 1_000_000
+    f = np.full((4, t.size), 50e3)
+    for causal in (False, True):
+        p = estimate_profile(t, f, 40.0 * t / 1e9, None, HalfCoach5Params(), Geometry(), EstimateConfig(line_hz=None), causal=causal)
+        assert np.nanmax(np.abs(p.estimate_mm)) < 1e-6
+
+
+def test_standstill_is_masked_and_in_metrics(sim_stop: Path, tmp_path: Path) -> None:
+    assert runner.invoke(app, ["estimate", str(sim_stop)]).exit_code == 0
+    res = runner.invoke(app, ["report", str(sim_stop), "--no-figures"])
+    assert res.exit_code == 0, res.output
+    m = json.loads((sim_stop / "metrics.json").read_text())
+    t = pq.read_table(sim_stop / "profile.parquet")
+    valid = t.column("valid").to_numpy(zero_copy_only=False)
+    speed = t.column("speed_mps").to_numpy()
+    assert not valid[speed < 30 / 3.6].any()  # below the model's band: masked, not filtered through
+    assert 0 < m["masked_share"] < 0.5 and m["masked_share"] == pytest.approx(1 - valid.mean())
+    assert m["model"] == "halfcoach5" and m["r"] > 0.5
+
+
+def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
+    res = runner.invoke(app, ["estimate", str(sim_stop), "--streaming", "--chunk-s", "0.5"])
+    assert res.exit_code == 0, res.output
+    assert runner.invoke(app, ["report", str(sim_stop), "--no-figures"]).exit_code == 0
+    m = json.loads((sim_stop / "metrics.json").read_text())
+    assert m["streaming"] is True and m["delay_m"] > 0.5
+    assert m["r"] > 0.3  # causal, with a standstill and dropouts held: well below batch
+
+
+def _one_line_exit_2(args: list[str], *words: str) -> None:
+    res = runner.invoke(app, args)
+    assert res.exit_code == 2, res.output
+    lines = [x for x in res.output.splitlines() if x.strip()]
+    assert len(lines) == 1 and "Traceback" not in res.output, res.output
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def test_run_without_reference_still_estimates(sim_stop: Path, tmp_path: Path) -> None:
+    run = tmp_path / "noref"
+    shutil.copytree(sim_stop, run)
+    (run / "reference.parquet").unlink()
+    for f in ("profile.parquet", "metrics.json"):
+        (run / f).unlink(missing_ok=True)
+    assert runner.invoke(app, ["estimate", str(run)]).exit_code == 0
+    assert runner.invoke(app, ["report", str(run)]).exit_code == 0
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["has_reference"] is False and m["r"] is None and "no reference" in m["note"]
+    _one_line_exit_2(["calibrate", str(run), "--out", str(tmp_path / "v.toml")], "reference")
+    assert not (tmp_path / "v.toml").exists()
+
+
+@pytest.mark.parametrize(
+    "toml, words",
+    [
+        ('model = "halfcoach3"\n[params]\nm1 = -2300.0\n', ["m1", "not physical"]),
+        ('model = "halfcoach5"\n[params]\nk_p = 0\n', ["k_p", "not physical"]),
+        ("[params]\nm9 = 1.0\n", ["unknown parameter", "m9"]),
+    ],
+)
+def test_non_physical_params_refused(sim_stop: Path, tmp_path: Path, toml: str, words: list[str]) -> None:
+    p = tmp_path / "v.toml"
+    p.write_text(toml)
+    _one_line_exit_2(["estimate", str(sim_stop), "--params", str(p)], str(p), *words)
+
+
+def test_unknown_model_refused(sim_stop: Path) -> None:
+    _one_line_exit_2(["estimate", str(sim_stop), "--model", "magic"], "unknown model", "halfcoach3")
+
+
+def _ingest_edited(tmp_path: Path, edit, length_km: float = 0.3) -> Path:
+    raw = tmp_path / "raw"
+    simulate_run(raw, SimConfig(speed_kmh=120.0, length_km=length_km, seed=2))
+    cmap = raw / "channels.toml"
+    cmap.write_text(edit(cmap.read_text()))
+    res = runner.invoke(app, ["ingest", str(raw / "recording.csv"), "--map", str(cmap), "--out", str(tmp_path / "c"), "--run-id", "x", "--quiet"])
+    assert res.exit_code == 0, res.output
+    return tmp_path / "c" / "runs" / "x"
+
+
+def test_run_without_odometry_and_speed_refused(tmp_path: Path) -> None:
+    def drop(text: str) -> str:
+        return "\n".join(x for x in text.splitlines() if not x.startswith(("tacho =", "speed =")))
+
+    run = _ingest_edited(tmp_path, drop)
+    _one_line_exit_2(["estimate", str(run)], "no odometry", "tacho", "speed")
+    assert not (run / "profile.parquet").exists()
+
+
+def test_speed_only_odometry_warns(tmp_path: Path) -> None:
+    run = _ingest_edited(tmp_path, lambda s: "\n".join(x for x in s.splitlines() if not x.startswith("tacho =")))
+    with pytest.warns(UserWarning, match="integrated from speed"):
+        from trackforce.pipeline import estimate_run
+
+        estimate_run(run)
+    assert json.loads(json.dumps(pq.read_schema(run / "profile.parquet").metadata is not None))
+
+
+def test_short_run_refused(tmp_path: Path) -> None:
+    raw = tmp_path / "raw"
+    simulate_run(raw, SimConfig(speed_kmh=120.0, length_km=0.06, seed=2))
+    res = runner.invoke(app, ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(tmp_path / "c"), "--run-id", "x", "--quiet"])
+    assert res.exit_code == 0
+    _one_line_exit_2(["estimate", str(tmp_path / "c" / "runs" / "x")], "too short", "D1")
