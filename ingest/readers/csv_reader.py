@@ -184,6 +184,13 @@ def read_text_table(
         raise InputFileError(f"not a readable delimited file: {msg.splitlines()[0]}", file=path) from None
     except UnicodeDecodeError:
         raise InputFileError("not a UTF-8 text file", file=path) from None
+    try:
+        names = table.column_names  # header cells are not UTF-8-checked by the parser
+    except UnicodeDecodeError:
+        raise InputFileError("header row is not UTF-8 text (a binary file?)", file=path) from None
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise InputFileError(f"header names column '{dup}' twice", file=path)
     if table.num_rows == 0:
         raise InputFileError("has a header but no data rows", file=path)
     return table
