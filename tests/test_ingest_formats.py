@@ -42,10 +42,14 @@ def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
 
 @pytest.fixture(scope="module")
 def sims(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    from samples.simulate import synthesise_run
+
+    # a seed whose short run has force dropouts, so that NaN round trips are covered
+    seed = next(s for s in range(1, 60) if np.isnan(synthesise_run(SimConfig(length_km=0.25, seed=s)).forces_kn["Q_fR"]).any())
     out = {}
     for fmt in ("csv", "csv-eu", "tdms", "mdf4", "mcap"):
         d = tmp_path_factory.mktemp(fmt)
-        simulate_run(d, SimConfig(length_km=0.25, seed=4, format=fmt))  # seed 4: has dropouts
+        simulate_run(d, SimConfig(length_km=0.25, seed=seed, format=fmt))
         out[fmt] = d
     return out
 

@@ -47,3 +47,23 @@ class Reader(Protocol):
     def detect(self, head: bytes, path: Path) -> bool: ...
 
     def read(self, path: Path, cmap: ChannelMap) -> RawSource: ...
+
+
+DEFAULT_CHUNK_ROWS = 1 << 20  # rows of the largest group per chunk (~8 MB per float column)
+
+
+def concat_chunks(chunks: list[RawSource]) -> RawSource:
+    """One RawSource from the chunks a reader's ``iter_read`` yielded."""
+    if len(chunks) == 1:
+        return chunks[0]
+    first = chunks[0]
+    groups: dict[str, RawGroup] = {}
+    for name in dict.fromkeys(g for c in chunks for g in c.groups):
+        parts = [c.groups[name] for c in chunks if name in c.groups]
+        g0 = parts[0]
+        cols = {k: np.concatenate([p.columns[k] for p in parts]) for k in g0.columns}
+        clock = None if g0.clock_ns is None else np.concatenate([p.clock_ns for p in parts])  # type: ignore[misc]
+        present = {k: np.concatenate([p.present[k] for p in parts]) for k in g0.present}
+        groups[name] = RawGroup(name, cols, clock, dict(g0.units), g0.first_line, dict(g0.time_unit), present)
+    warnings = list(dict.fromkeys(w for c in chunks for w in c.warnings))
+    return RawSource(first.path, first.format, groups, warnings, dict(chunks[-1].attributes))

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import csv as pycsv
 import re
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -133,64 +135,110 @@ def _time_column(table: pa.Table, col: str, cmap: ChannelMap, path: Path, first_
     raise InputFileError("time column is not readable", file=path, channel=col)
 
 
-def read_text_table(
-    path: Path, *, delimiter: str, decimal: str, column_types: dict[str, pa.DataType], who: dict[str, str]
-) -> pa.Table:
-    """Read a delimited file into Arrow; errors name the file, column and line.
+class RetypeNeeded(Exception):
+    """A column's type, inferred from the first rows, does not fit a later
+    row.  Not a user error: the caller reads again with ``column`` as ``type``
+    (int/null -> float64 -> string, never lossy)."""
 
-    ``who`` maps a column to the channel that uses it, for the messages.
-    """
-    if path.stat().st_size == 0:
-        raise InputFileError("file is empty", file=path)
+    def __init__(self, column: str, type_: pa.DataType) -> None:
+        super().__init__(f"column {column!r} needs type {type_}")
+        self.column = column
+        self.type = type_
+
+
+def _options(delimiter: str, decimal: str, column_types: dict[str, pa.DataType], block_size: int) -> tuple:
+    return (
+        pacsv.ReadOptions(block_size=block_size),
+        pacsv.ParseOptions(delimiter=delimiter),
+        pacsv.ConvertOptions(
+            column_types=column_types,
+            decimal_point=decimal,
+            null_values=["", "NaN", "nan", "NA", "null"],
+            strings_can_be_null=True,
+        ),
+    )
+
+
+def _widen(value: str, decimal: str) -> pa.DataType:
     try:
-        table = pacsv.read_csv(
-            path,
-            read_options=pacsv.ReadOptions(block_size=1 << 24),
-            parse_options=pacsv.ParseOptions(delimiter=delimiter),
-            convert_options=pacsv.ConvertOptions(
-                column_types=column_types,
-                decimal_point=decimal,
-                null_values=["", "NaN", "nan", "NA", "null"],
-                strings_can_be_null=True,
-            ),
-        )
-    except pa.ArrowInvalid as exc:
-        msg = str(exc)
-        if "Empty CSV file" in msg:
-            raise InputFileError("file is empty", file=path) from None
-        m = re.search(r"In CSV column #(\d+): CSV conversion error to \w+: invalid value '([^']*)'", msg)
-        if m:
-            header = _header(path, delimiter)
-            idx = int(m.group(1))
-            col = header[idx] if idx < len(header) else f"#{idx}"
-            hint = ""
-            if "," in m.group(2) and decimal == ".":
-                hint = " (decimal comma? set decimal = \",\" in [source])"
-            elif "." in m.group(2) and decimal == ",":
-                hint = " (decimal point? remove decimal = \",\" from [source])"
-            raise InputFileError(
-                f"column '{col}': value '{m.group(2)}' is not a number{hint}",
-                file=path,
-                channel=who.get(col),
-            ) from None
-        if "Expected" in msg and "columns" in msg:
-            bad = _first_bad_line(path, delimiter)
-            if bad:
-                line, got, expected = bad
-                raise InputFileError(
-                    f"line {line}: {got} fields, the header has {expected} (truncated row or wrong delimiter?)",
-                    file=path,
-                ) from None
-        raise InputFileError(f"not a readable delimited file: {msg.splitlines()[0]}", file=path) from None
-    except UnicodeDecodeError:
+        float(value.replace(",", ".") if decimal == "," else value)
+        return pa.float64()
+    except ValueError:
+        return pa.string()
+
+
+def _raise_for(exc: Exception, path: Path, delimiter: str, decimal: str, column_types: dict[str, pa.DataType], who: dict[str, str]) -> None:
+    """Turn a pyarrow CSV error into InputFileError (or RetypeNeeded for a
+    column whose type was only inferred)."""
+    if isinstance(exc, UnicodeDecodeError):
         raise InputFileError("not a UTF-8 text file", file=path) from None
+    msg = str(exc)
+    if "Empty CSV file" in msg:
+        raise InputFileError("file is empty", file=path) from None
+    m = re.search(r"In CSV column #(\d+): CSV conversion error to (\w+): invalid value '([^']*)'", msg)
+    if m:
+        header = _header(path, delimiter)
+        idx = int(m.group(1))
+        col = header[idx] if idx < len(header) else f"#{idx}"
+        value = m.group(3)
+        if col not in column_types:  # inferred, not promised: widen and read again
+            current = m.group(2)
+            new = pa.string() if current in ("double", "float") else _widen(value, decimal)
+            raise RetypeNeeded(col, new) from None
+        hint = ""
+        if "," in value and decimal == ".":
+            hint = " (decimal comma? set decimal = \",\" in [source])"
+        elif "." in value and decimal == ",":
+            hint = " (decimal point? remove decimal = \",\" from [source])"
+        raise InputFileError(f"column '{col}': value '{value}' is not a number{hint}", file=path, channel=who.get(col)) from None
+    if "Expected" in msg and "columns" in msg:
+        bad = _first_bad_line(path, delimiter)
+        if bad:
+            line, got, expected = bad
+            raise InputFileError(
+                f"line {line}: {got} fields, the header has {expected} (truncated row or wrong delimiter?)",
+                file=path,
+            ) from None
+    raise InputFileError(f"not a readable delimited file: {msg.splitlines()[0] if msg else type(exc).__name__}", file=path) from None
+
+
+def _check_header(names_of: Any, path: Path) -> list[str]:
     try:
-        names = table.column_names  # header cells are not UTF-8-checked by the parser
+        names = list(names_of())  # header cells are not UTF-8-checked by the parser
     except UnicodeDecodeError:
         raise InputFileError("header row is not UTF-8 text (a binary file?)", file=path) from None
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         raise InputFileError(f"header names column '{dup}' twice", file=path)
+    return names
+
+
+def read_text_table(
+    path: Path, *, delimiter: str, decimal: str, column_types: dict[str, pa.DataType], who: dict[str, str]
+) -> pa.Table:
+    """Read a whole delimited file into Arrow; errors name the file, column and line.
+
+    ``who`` maps a column to the channel that uses it, for the messages.
+    Columns not in ``column_types`` are inferred; one inferred from the first
+    block that a later row contradicts is widened and the file read again.
+    """
+    if path.stat().st_size == 0:
+        raise InputFileError("file is empty", file=path)
+    types = dict(column_types)
+    inferred: dict[str, pa.DataType] = {}
+    for _ in range(64):
+        try:
+            try:
+                table = pacsv.read_csv(path, *_options(delimiter, decimal, types | inferred, 1 << 24))
+            except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
+                _raise_for(exc, path, delimiter, decimal, types, who)
+        except RetypeNeeded as r:
+            inferred[r.column] = r.type
+            continue
+        break
+    else:  # pragma: no cover - 64 widenings cannot happen with 3 types per column
+        raise InputFileError("column types do not settle", file=path)
+    _check_header(lambda: table.column_names, path)
     if table.num_rows == 0:
         raise InputFileError("has a header but no data rows", file=path)
     return table
@@ -218,21 +266,14 @@ def arrow_to_numpy(column: pa.ChunkedArray) -> np.ndarray:
     return np.asarray(column.cast(pa.string()).to_pylist(), dtype=object)
 
 
-def read(path: Path, cmap: ChannelMap) -> RawSource:
-    who = {spec.column: spec.name for spec in cmap.channels.values()}
-    table = read_text_table(
-        path,
-        delimiter=cmap.delimiter,
-        decimal=cmap.decimal,
-        column_types=_numeric_columns(cmap),
-        who=who,
-    )
+def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -> RawSource:
     time_cols = [c for c in _time_columns(cmap) if c in table.column_names]
+    first_line = 2 + row_offset
     columns = {name: arrow_to_numpy(table.column(name)) for name in table.column_names if name not in time_cols}
     time_unit: dict[str, str] = {}
     present: dict[str, np.ndarray] = {}
     for col in time_cols:
-        values, unit, mask = _time_column(table, col, cmap, path, 2)
+        values, unit, mask = _time_column(table, col, cmap, path, first_line)
         columns[col] = values
         if unit != cmap.time.unit or mask is not None:
             time_unit[col] = unit
@@ -244,5 +285,60 @@ def read(path: Path, cmap: ChannelMap) -> RawSource:
         m = re.search(r"\[([^\]]+)\]\s*$", col)
         if m:
             units[col] = m.group(1).strip()
-    group = RawGroup(name="", columns=columns, units=units, first_line=2, time_unit=time_unit, present=present)
+    group = RawGroup(name="", columns=columns, units=units, first_line=first_line, time_unit=time_unit, present=present)
     return RawSource(path=path, format=name, groups={"": group})
+
+
+def iter_read(
+    path: Path, cmap: ChannelMap, chunk_rows: int | None = None, type_hints: dict[str, pa.DataType] | None = None
+) -> Iterator[tuple[RawSource, float]]:
+    """Yield (chunk, fraction of the file done); one chunk if ``chunk_rows`` is None.
+
+    In chunked mode a column whose inferred type a later block contradicts
+    raises :class:`RetypeNeeded` after earlier chunks were yielded: the
+    caller starts over with ``type_hints`` extended.
+    """
+    who = {spec.column: spec.name for spec in cmap.channels.values()}
+    promised = _numeric_columns(cmap)
+    types = promised | (type_hints or {})
+    if chunk_rows is None:
+        table = read_text_table(path, delimiter=cmap.delimiter, decimal=cmap.decimal, column_types=types, who=who)
+        yield _to_source(table, cmap, path, 0), 1.0
+        return
+    size = path.stat().st_size
+    if size == 0:
+        raise InputFileError("file is empty", file=path)
+    with path.open("rb") as f:
+        try:
+            reader = pacsv.open_csv(f, *_options(cmap.delimiter, cmap.decimal, types, 1 << 24))
+        except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
+            _raise_for(exc, path, cmap.delimiter, cmap.decimal, promised, who)
+        names = _check_header(lambda: reader.schema.names, path)
+        offset = 0
+        pending: list[pa.RecordBatch] = []
+        rows = 0
+        while True:
+            try:
+                batch = reader.read_next_batch()
+            except StopIteration:
+                break
+            except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
+                _raise_for(exc, path, cmap.delimiter, cmap.decimal, promised, who)
+            pending.append(batch)
+            rows += batch.num_rows
+            if rows >= chunk_rows:
+                yield _to_source(pa.Table.from_batches(pending), cmap, path, offset), min(1.0, f.tell() / size)
+                offset += rows
+                pending, rows = [], 0
+        if rows or offset == 0:
+            if offset == 0 and rows == 0:
+                raise InputFileError("has a header but no data rows", file=path)
+            table = pa.Table.from_batches(pending, schema=reader.schema) if pending else None
+            if table is not None:
+                yield _to_source(table, cmap, path, offset), 1.0
+    del names
+
+
+def read(path: Path, cmap: ChannelMap) -> RawSource:
+    """The whole file as one RawSource."""
+    return next(iter_read(path, cmap, None))[0]

@@ -14,7 +14,9 @@ run's warnings.
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -68,9 +70,8 @@ def _clock_ns(props: dict[str, object], n: int) -> np.ndarray | None:
     return start_ns + offset_ns + np.rint(np.arange(n, dtype=np.float64) * inc_ns).astype(np.int64)
 
 
-def _values(ch, path: Path) -> tuple[np.ndarray, str | None]:
+def _convert(data: Any, ch: Any, path: Path) -> tuple[np.ndarray, str | None]:
     """Channel data as numpy; timestamps -> int64 ns (unit 'ns')."""
-    data = ch[:]
     if isinstance(data, np.ndarray) and data.dtype.kind == "M":
         return data.astype("datetime64[ns]").astype(np.int64), "ns"
     data = np.asarray(data)
@@ -85,7 +86,17 @@ def _values(ch, path: Path) -> tuple[np.ndarray, str | None]:
     return data, None
 
 
-def read(path: Path, cmap: ChannelMap) -> RawSource:
+def _is_time(ch: Any) -> str | None:
+    try:
+        return "ns" if np.dtype(ch.dtype).kind == "M" else None
+    except TypeError:
+        return None
+
+
+def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> Iterator[tuple[RawSource, float]]:
+    """Yield (chunk, fraction done): every raw group's rows in ``K`` aligned
+    slices (one slice if ``chunk_rows`` is None), read with npTDMS's
+    streaming reader so that only one slice is in memory."""
     from nptdms import TdmsFile
 
     if path.stat().st_size == 0:
@@ -95,61 +106,94 @@ def read(path: Path, cmap: ChannelMap) -> RawSource:
     log.addHandler(collect)
     try:
         try:
-            tdms = TdmsFile.read(path)
+            tdms = TdmsFile.open(path)
         except (ValueError, KeyError, IndexError, EOFError, OSError, UnicodeDecodeError, OverflowError, MemoryError) as exc:
             raise InputFileError(f"not a readable TDMS file: {type(exc).__name__}: {exc}", file=path) from None
         except Exception as exc:  # npTDMS raises bare Exceptions on bad tags / versions
             raise InputFileError(f"not a readable TDMS file: {exc}", file=path) from None
-        truncated = any("less data than expected" in m or "not a multiple" in m for m in collect.messages)
-        warnings = [f"npTDMS: {m}" for m in collect.messages]
-        groups: dict[str, RawGroup] = {}
-        for g in tdms.groups():
-            chans = g.channels()
-            if not chans:
-                continue
-            try:
-                loaded = [(ch, *_values(ch, path)) for ch in chans]
-            except (ValueError, TypeError, OSError) as exc:
-                raise InputFileError(f"group '{g.name}': unreadable channel data: {exc}", file=path) from None
-            lengths = {len(v) for _, v, _ in loaded}
-            if truncated and len(lengths) > 1:
-                n = min(lengths)
-                warnings.append(
-                    f"file truncated: group '{g.name}' kept {n} samples per channel (the length every channel has; "
-                    + ", ".join(f"{ch.name}={len(v)}" for ch, v, _ in loaded)
-                    + ")"
-                )
-                loaded = [(ch, v[:n], u) for ch, v, u in loaded]
-                lengths = {n}
-            by_len: dict[int, list] = {}
-            for item in loaded:
-                by_len.setdefault(len(item[1]), []).append(item)
-            # the largest set keeps the group's own name; others are named by length
-            ordered = sorted(by_len.items(), key=lambda kv: (-len(kv[1]), -kv[0]))
-            for k, (n, items) in enumerate(ordered):
-                gname = g.name if k == 0 else f"{g.name}[n={n}]"
-                if n == 0:
-                    if truncated:
-                        warnings.append(f"file truncated: group '{g.name}' channels {[c.name for c, _, _ in items]} have no samples")
-                    continue
-                clock = None
-                for ch, _, _ in items:
-                    clock = _clock_ns(dict(ch.properties), n)
-                    if clock is not None:
-                        break
-                groups[gname] = RawGroup(
-                    name=gname,
-                    columns={ch.name: v for ch, v, _ in items},
-                    clock_ns=clock,
-                    units={ch.name: str(ch.properties.get("unit_string", "")) for ch, _, _ in items},
-                    time_unit={ch.name: u for ch, _, u in items if u},
-                )
+        with tdms:
+            truncated = any("less data than expected" in m or "not a multiple" in m for m in collect.messages)
+            warnings = [f"npTDMS: {m}" for m in collect.messages]
+            plans = _plan(tdms, truncated, warnings)
+            if not plans:
+                raise InputFileError("TDMS file holds no channel data" + (" (truncated)" if truncated else ""), file=path)
+            attrs = {
+                "tdms_properties": {k: _jsonable(v) for k, v in tdms.properties.items()},
+                "tdms_groups": {g.name: {k: _jsonable(v) for k, v in g.properties.items()} for g in tdms.groups()},
+            }
+            biggest = max(n for _, _, n, _ in plans)
+            k_chunks = 1 if chunk_rows is None else max(1, -(-biggest // chunk_rows))
+            for k in range(k_chunks):
+                groups: dict[str, RawGroup] = {}
+                for gname, chans, n, clock in plans:
+                    a, b = n * k // k_chunks, n * (k + 1) // k_chunks
+                    cols: dict[str, np.ndarray] = {}
+                    tunits: dict[str, str] = {}
+                    for ch in chans:
+                        try:
+                            data = ch.read_data(a, b - a) if (a, b) != (0, len(ch)) else ch[:]
+                        except Exception as exc:  # noqa: BLE001 - npTDMS has no error hierarchy
+                            raise InputFileError(
+                                f"group '{gname}': samples {a}..{b} unreadable (damaged file?): {type(exc).__name__}: {exc}",
+                                file=path,
+                                channel=ch.name,
+                            ) from None
+                        values, unit = _convert(data, ch, path)
+                        if len(values) != b - a:
+                            raise InputFileError(
+                                f"group '{gname}': read {len(values)} of samples {a}..{b} (damaged file?)", file=path, channel=ch.name
+                            )
+                        cols[ch.name] = values
+                        if unit:
+                            tunits[ch.name] = unit
+                    groups[gname] = RawGroup(
+                        name=gname,
+                        columns=cols,
+                        clock_ns=None if clock is None else clock[a:b],
+                        units={ch.name: str(ch.properties.get("unit_string", "")) for ch in chans},
+                        time_unit=tunits,
+                    )
+                yield RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs), (k + 1) / k_chunks
     finally:
         log.removeHandler(collect)
-    if not groups:
-        raise InputFileError("TDMS file holds no channel data" + (" (truncated)" if truncated else ""), file=path)
-    attrs = {
-        "tdms_properties": {k: _jsonable(v) for k, v in tdms.properties.items()},
-        "tdms_groups": {g.name: {k: _jsonable(v) for k, v in g.properties.items()} for g in tdms.groups()},
-    }
-    return RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs)
+
+
+def _plan(tdms: Any, truncated: bool, warnings: list[str]) -> list[tuple[str, list, int, np.ndarray | None]]:
+    """(raw group name, channels, rows, clock) for every raw group."""
+    plans = []
+    for g in tdms.groups():
+        chans = g.channels()
+        if not chans:
+            continue
+        lengths = {len(ch) for ch in chans}
+        cut = None
+        if truncated and len(lengths) > 1:
+            cut = min(lengths)
+            warnings.append(
+                f"file truncated: group '{g.name}' kept {cut} samples per channel (the length every channel has; "
+                + ", ".join(f"{ch.name}={len(ch)}" for ch in chans)
+                + ")"
+            )
+        by_len: dict[int, list] = {}
+        for ch in chans:
+            by_len.setdefault(cut if cut is not None else len(ch), []).append(ch)
+        # the largest set keeps the group's own name; others are named by length
+        ordered = sorted(by_len.items(), key=lambda kv: (-len(kv[1]), -kv[0]))
+        for k, (n, items) in enumerate(ordered):
+            gname = g.name if k == 0 else f"{g.name}[n={n}]"
+            if n == 0:
+                if truncated:
+                    warnings.append(f"file truncated: group '{g.name}' channels {[c.name for c in items]} have no samples")
+                continue
+            clock = None
+            for ch in items:
+                clock = _clock_ns(dict(ch.properties), n)
+                if clock is not None:
+                    break
+            plans.append((gname, items, n, clock))
+    return plans
+
+
+def read(path: Path, cmap: ChannelMap) -> RawSource:
+    """The whole file as one RawSource."""
+    return next(iter_read(path, cmap, None))[0]
