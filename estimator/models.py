@@ -104,7 +104,8 @@ class ModelSpec:
     params_type: type[_PositiveParams]
     #: parameters calibration fits by default (the others are geometry)
     fitted: tuple[str, ...]
-    #: the paper's processing: no line notches by default
+    #: notch the ~8 Hz and once-per-revolution lines by default: off for both, by
+    #: measured gain (docs/accuracy.md: the notches remove more track than error)
     notches_default: bool
 
     def inputs(self, forces_n: np.ndarray) -> np.ndarray:
@@ -132,7 +133,7 @@ class ModelSpec:
 SPECS = {
     "halfcoach3": ModelSpec("halfcoach3", HalfCoach3Params, HalfCoach3Params.names(), False),
     "halfcoach5": ModelSpec(
-        "halfcoach5", HalfCoach5Params, ("m_w", "m_b", "i_b", "m_c", "k_p", "c_p", "k_s", "c_s", "k_t"), True
+        "halfcoach5", HalfCoach5Params, ("m_w", "m_b", "i_b", "m_c", "k_p", "c_p", "k_s", "c_s", "k_t"), False
     ),
 }
 

@@ -63,6 +63,7 @@ class EstimateConfig:
     highpass_hz: float = halfcoach3.HIGHPASS_HZ
     min_speed_mps: float = 30 / 3.6  # below this D1 falls into the high-pass: masked
     max_gap_s: float = 0.05  # NaN dropouts up to this long are bridged, longer are masked
+    gap_settle_s: float = 1.0  # and so is this long after a masked dropout: the model rings from the fill
     notches: bool | None = None
     line_hz: float | Literal["auto"] | None = "auto"
     wheel_circumference_m: float | None = None
@@ -73,6 +74,8 @@ class EstimateConfig:
             raise ParameterError(f"step_m {self.step_m!r} must be > 0")
         if not self.min_speed_mps >= 0:
             raise ParameterError(f"min_speed_mps {self.min_speed_mps!r} must be >= 0")
+        if not self.gap_settle_s >= 0:
+            raise ParameterError(f"gap_settle_s {self.gap_settle_s!r} must be >= 0")
         if not self.max_gap_s >= 0:
             raise ParameterError(f"max_gap_s {self.max_gap_s!r} must be >= 0")
         if self.wheel_circumference_m is not None and not self.wheel_circumference_m > 2 * self.step_m:
@@ -94,6 +97,7 @@ class EstimateConfig:
             "highpass_hz": self.highpass_hz,
             "min_speed_mps": self.min_speed_mps,
             "max_gap_s": self.max_gap_s,
+            "gap_settle_s": self.gap_settle_s,
             "notches": self.use_notches,
             "line_hz": self.line_hz,
             "wheel_circumference_m": self.wheel_circumference_m,
@@ -423,6 +427,7 @@ def estimate_profile(
     for j in range(inputs.shape[0]):
         filled[j], long_gaps = bridge(inputs[j], int(round(config.max_gap_s * fs)))
         bad_t |= long_gaps
+    bad_t = _extend_forward(bad_t, int(round(config.gap_settle_s * fs)))
     if bad_t.any():
         notes.append(f"{bad_t.mean():.1%} of samples in force dropouts longer than {config.max_gap_s} s: masked")
     dist = smooth_distance(distance_m, fs)
@@ -455,6 +460,15 @@ def estimate_profile(
     valid[-plan.edge_bins :] = False
     d_grid = plan.d0 + config.step_m * (k0 + np.arange(raw.size))
     return _finish(geometry, config, params, d_grid, vals[1], vals[2], valid, est, time_ns[0], notes, 0.0, line_hz)
+
+
+def _extend_forward(bad: np.ndarray, n: int) -> np.ndarray:
+    """True also for ``n`` samples after every True run (causal: only looks back)."""
+    if n <= 0 or not bad.any():
+        return bad
+    idx = np.where(bad, np.arange(bad.size), -(n + 1))
+    last_bad = np.maximum.accumulate(idx)
+    return (np.arange(bad.size) - last_bad) <= n
 
 
 def resolve_line(config: EstimateConfig, inputs: np.ndarray, fs: float) -> float | None:
