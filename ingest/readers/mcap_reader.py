@@ -18,6 +18,7 @@ import io
 import json
 import struct
 import zlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -202,7 +203,43 @@ def _decoder_for(tp: _Topic, schema: Any, channel: Any, path: Path) -> None:
             tp.block_meta = columns_from_meta(channel.metadata[META_COLUMNS])
 
 
-def read(path: Path, cmap: ChannelMap) -> RawSource:
+def _take_groups(topics: dict[int, _Topic], path: Path, warnings: list[str]) -> dict[str, RawGroup]:
+    """The messages accumulated so far, as raw groups; the accumulators are emptied."""
+    groups: dict[str, RawGroup] = {}
+    for tp in topics.values():
+        if not tp.times:
+            continue
+        clock = np.asarray(tp.times, dtype=np.int64)
+        if tp.block_meta is not None:
+            cols = {k: np.concatenate(v) for k, v in tp.block_columns.items()}
+            time_ns = cols.pop(TIME_FIELD)
+            units = {c.name: c.unit for c in tp.block_meta}
+            groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=time_ns, units=units)
+            continue
+        if tp.encoding == "json":
+            _flush_json(tp, path)
+            try:
+                table = pa.concat_tables(tp.tables, promote_options="permissive")
+            except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
+                raise InputFileError(f"topic '{tp.topic}': field types change between messages: {exc}", file=path) from None
+        else:
+            table = _rows_to_arrow(tp.rows)
+        table = _flatten_arrow(table)
+        cols = {nm: arrow_to_numpy(table.column(nm)) for nm in table.column_names}
+        if not np.all(clock[1:] >= clock[:-1]):  # MCAP allows any order; rows follow their log time
+            order = np.argsort(clock, kind="stable")
+            clock = clock[order]
+            cols = {k: v[order] for k, v in cols.items()}
+            warnings.append(f"topic '{tp.topic}': messages were not in log-time order; sorted by log time")
+        groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=clock)
+    for tp in topics.values():
+        tp.times, tp.pending, tp.tables, tp.block_columns, tp.rows = [], [], [], {}, []
+    return groups
+
+
+def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> Iterator[tuple[RawSource, float]]:
+    """Yield (chunk, fraction done); a chunk holds about ``chunk_rows``
+    messages' rows (all of them if None)."""
     from mcap.exceptions import McapError
     from mcap.records import Channel, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
@@ -216,6 +253,8 @@ def read(path: Path, cmap: ChannelMap) -> RawSource:
     warnings: list[str] = []
     attrs: dict[str, Any] = {"mcap_metadata": {}}
     truncated = None
+    held = 0
+    yielded = False
     with path.open("rb") as f:
         records = StreamReader(f, validate_crcs=True).records
         while True:
@@ -250,6 +289,15 @@ def read(path: Path, cmap: ChannelMap) -> RawSource:
                         raise InputFileError(f"topic '{tp.topic}': message {tp.count} is not a valid protobuf message: {exc}", file=path) from None
                     tp.rows.append(row)
                 tp.count += 1
+                if tp.block_meta is not None:
+                    held += len(tp.block_columns[TIME_FIELD][-1])
+                else:
+                    held += 1
+                if chunk_rows is not None and held >= chunk_rows:
+                    chunk = _take_groups(topics, path, warnings)
+                    held = 0
+                    yielded = True
+                    yield RawSource(path=path, format=name, groups=chunk, warnings=warnings, attributes=attrs), min(1.0, f.tell() / size)
             elif isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
@@ -271,7 +319,7 @@ def read(path: Path, cmap: ChannelMap) -> RawSource:
             elif isinstance(rec, Metadata):
                 attrs["mcap_metadata"][rec.name] = dict(rec.metadata)
     if truncated is not None:
-        if not topics or not any(t.count for t in topics.values()):
+        if not any(t.count for t in topics.values()):
             raise InputFileError(f"not a readable MCAP file: truncated or damaged before the first complete message ({truncated})", file=path)
         warnings.append(
             f"file damaged or truncated ({truncated}): kept the {sum(t.count for t in topics.values())} complete messages before the damage"
@@ -279,33 +327,13 @@ def read(path: Path, cmap: ChannelMap) -> RawSource:
     for topic, enc in undecoded.items():
         warnings.append(f"topic '{topic}' has message encoding '{enc}' (not decoded; supported: json, protobuf)")
 
-    groups: dict[str, RawGroup] = {}
-    for tp in topics.values():
-        if tp.count == 0:
-            continue
-        clock = np.asarray(tp.times, dtype=np.int64)
-        if tp.block_meta is not None:
-            cols = {k: np.concatenate(v) for k, v in tp.block_columns.items()}
-            time_ns = cols.pop(TIME_FIELD)
-            units = {c.name: c.unit for c in tp.block_meta}
-            groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=time_ns, units=units)
-            continue
-        if tp.encoding == "json":
-            _flush_json(tp, path)
-            try:
-                table = pa.concat_tables(tp.tables, promote_options="permissive")
-            except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
-                raise InputFileError(f"topic '{tp.topic}': field types change between messages: {exc}", file=path) from None
-        else:
-            table = _rows_to_arrow(tp.rows)
-        table = _flatten_arrow(table)
-        cols = {nm: arrow_to_numpy(table.column(nm)) for nm in table.column_names}
-        if not np.all(clock[1:] >= clock[:-1]):  # MCAP allows any order; rows follow their log time
-            order = np.argsort(clock, kind="stable")
-            clock = clock[order]
-            cols = {k: v[order] for k, v in cols.items()}
-            warnings.append(f"topic '{tp.topic}': messages were not in log-time order; sorted by log time")
-        groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=clock)
-    if not groups:
+    groups = _take_groups(topics, path, warnings)
+    if not groups and not yielded:
         raise InputFileError("MCAP file holds no decodable messages", file=path)
-    return RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs)
+    if groups:
+        yield RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs), 1.0
+
+
+def read(path: Path, cmap: ChannelMap) -> RawSource:
+    """The whole file as one RawSource."""
+    return next(iter_read(path, cmap, None))[0]

@@ -13,6 +13,7 @@ from __future__ import annotations
 import gc
 import logging
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -97,7 +98,9 @@ def _open(mdf_class, path: Path):
     raise InputFileError(f"not a readable MDF file (truncated or damaged: {problem})", file=path)
 
 
-def read(path: Path, cmap: ChannelMap) -> RawSource:
+def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> Iterator[tuple[RawSource, float]]:
+    """Yield (chunk, fraction done): every channel group's records in ``K``
+    aligned slices (one if ``chunk_rows`` is None)."""
     from asammdf import MDF
 
     if path.stat().st_size == 0:
@@ -105,58 +108,75 @@ def read(path: Path, cmap: ChannelMap) -> RawSource:
     logging.getLogger("asammdf").setLevel(logging.CRITICAL)  # it logs and then raises; we report once
     mdf = _open(MDF, path)
     warnings: list[str] = []
-    groups: dict[str, RawGroup] = {}
     try:
+        plans = []  # (group index, name, picks, cycles)
+        taken: set[str] = set()
         for gi, group in enumerate(mdf.groups):
             master_index = mdf.masters_db.get(gi)
-            gname = _group_name(group, gi, set(groups))
+            gname = _group_name(group, gi, taken)
             try:
                 n = int(group.channel_group.cycles_nr)
             except (AttributeError, TypeError, ValueError):
-                n = -1
-            if n == 0:
-                continue
+                n = 0
             picks = [(ch.name, gi, ci) for ci, ch in enumerate(group.channels) if ci != master_index]
-            try:
-                master = np.asarray(mdf.get_master(gi), dtype=np.float64)
-                signals = mdf.select(picks, raw=False, validate=False) if picks else []
-            except Exception as exc:
-                raise InputFileError(
-                    f"channel group '{gname}': data not readable (truncated or damaged file?): {type(exc).__name__}: {exc}",
-                    file=path,
-                ) from None
-            columns: dict[str, np.ndarray] = {}
-            units: dict[str, str] = {}
-            for sig in signals:
-                for col, values in _physical(sig, path).items():
-                    key = col
-                    k = 1
-                    while key in columns:
-                        key = f"{col}#{k}"
-                        k += 1
-                    columns[key] = values
-                    units[key] = str(sig.unit or "")
-            if not columns:
+            if n == 0 or not picks:
                 continue
-            lengths = {len(v) for v in columns.values()} | {len(master)}
-            if len(lengths) > 1:
-                raise InputFileError(
-                    f"channel group '{gname}' has channels of unequal length {sorted(lengths)} (damaged file?)",
-                    file=path,
-                )
-            if n > 0 and len(master) != n:
-                warnings.append(f"channel group '{gname}': header says {n} cycles, {len(master)} readable")
-            if master.size and not np.isfinite(master).all():
-                raise InputFileError(f"channel group '{gname}': master channel has non-finite values", file=path)
-            groups[gname] = RawGroup(name=gname, columns=columns, clock_ns=np.rint(master * 1e9).astype(np.int64), units=units)
+            taken.add(gname)
+            plans.append((gi, gname, picks, n))
+        if not plans:
+            raise InputFileError("MDF file holds no channel data", file=path)
         start = mdf.header.start_time
         attrs = {
             "mdf_version": str(mdf.version),
             "mdf_start_time": start.isoformat() if start is not None else None,
             "mdf_comment": str(getattr(mdf.header, "comment", "") or ""),
         }
+        biggest = max(p[3] for p in plans)
+        k_chunks = 1 if chunk_rows is None else max(1, -(-biggest // chunk_rows))
+        for k in range(k_chunks):
+            groups: dict[str, RawGroup] = {}
+            for gi, gname, picks, n in plans:
+                a, b = n * k // k_chunks, n * (k + 1) // k_chunks
+                if b == a:
+                    continue
+                try:
+                    master = np.asarray(mdf.get_master(gi, record_offset=a, record_count=b - a), dtype=np.float64)
+                    signals = mdf.select(picks, record_offset=a, record_count=b - a, raw=False, validate=False)
+                except Exception as exc:  # noqa: BLE001 - asammdf has no error hierarchy
+                    raise InputFileError(
+                        f"channel group '{gname}': records {a}..{b} not readable (truncated or damaged file?): {type(exc).__name__}: {exc}",
+                        file=path,
+                    ) from None
+                columns: dict[str, np.ndarray] = {}
+                units: dict[str, str] = {}
+                for sig in signals:
+                    for col, values in _physical(sig, path).items():
+                        key = col
+                        j = 1
+                        while key in columns:
+                            key = f"{col}#{j}"
+                            j += 1
+                        columns[key] = values
+                        units[key] = str(sig.unit or "")
+                lengths = {len(v) for v in columns.values()} | {len(master)}
+                if len(lengths) > 1:
+                    raise InputFileError(
+                        f"channel group '{gname}' has channels of unequal length {sorted(lengths)} (damaged file?)",
+                        file=path,
+                    )
+                if len(master) != b - a:
+                    raise InputFileError(
+                        f"channel group '{gname}': header says {n} records, records {a}..{b} hold {len(master)} (truncated?)",
+                        file=path,
+                    )
+                if master.size and not np.isfinite(master).all():
+                    raise InputFileError(f"channel group '{gname}': master channel has non-finite values", file=path)
+                groups[gname] = RawGroup(name=gname, columns=columns, clock_ns=np.rint(master * 1e9).astype(np.int64), units=units)
+            yield RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs), (k + 1) / k_chunks
     finally:
         mdf.close()
-    if not groups:
-        raise InputFileError("MDF file holds no channel data", file=path)
-    return RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs)
+
+
+def read(path: Path, cmap: ChannelMap) -> RawSource:
+    """The whole file as one RawSource."""
+    return next(iter_read(path, cmap, None))[0]
