@@ -3,7 +3,7 @@
 Target (issue 3): <= 30 s on the project machine (2 cores).  Reports the
 wall time of each stage and, as the in-process baseline DESIGN.md asks for,
 the ratio of the modal FOH filter to scipy.signal.lsim on the same model
-(lsim timed on a 10 s slice and scaled).
+(lsim timed on a 10 s slice and scaled, the modal filter on the whole run).
 
     python bench/bench_simulator.py [--length-km 30] [--format csv]
 """
@@ -39,16 +39,18 @@ def main() -> None:
     n = data.t_s.size
 
     # baseline: lsim of the vertical model on a 10 s slice, scaled to the run
+    # (lsim is linear in the length); the modal filter on the whole run
     a, b, c, d = vertical_model(CoachParams()).state_space()
     m = 10_000
-    u = np.zeros((4, m))
-    u[:, 1:] = np.cumsum(np.random.default_rng(0).standard_normal((4, m - 1)), axis=1) * 1e-6
+    rng = np.random.default_rng(0)
+    u = np.cumsum(rng.standard_normal((4, n)), axis=1) * 1e-6
     t1 = time.perf_counter()
-    scipy.signal.lsim((a, b, c[:2], d[:2]), u.T, np.arange(m) * 1e-3, interp=True)
+    scipy.signal.lsim((a, b, c[:2], d[:2]), u[:, :m].T, np.arange(m) * 1e-3, interp=True)
     t_lsim = (time.perf_counter() - t1) * n / m
+    modal = ModalFOH.from_state_space(a, b, c[:2], d[:2], 1e-3)
     t2 = time.perf_counter()
-    ModalFOH.from_state_space(a, b, c[:2], d[:2], 1e-3).simulate(u)
-    t_modal = (time.perf_counter() - t2) * n / m
+    modal.simulate(u)
+    t_modal = time.perf_counter() - t2
 
     print(
         f"run: {cfg.length_km:g} km at {cfg.speed_kmh:g} km/h, {n} samples "

@@ -21,7 +21,15 @@ DROPOUT_MS = (5.0, 300.0)
 SPEED_NOISE_KMH = 0.2
 GNSS_NOISE_M = 1.5
 GNSS_BIAS_M = 2.0
-REFERENCE_NOISE_MM = 0.15
+REFERENCE_NOISE_MM = 0.10  # white, per 0.25 m sample
+REFERENCE_ERROR_MM = 0.15  # correlated TG error (its own inertial/optical error)
+REFERENCE_ERROR_CORRELATION_M = 2.0
+# the IWS reading depends on where across the tread the wheel touches: lateral
+# wheelset motion (kinematic, driven by the alignment) modulates each wheel's
+# calibration; mirrored wheels, so the first-order parts cancel in L + R
+LATERAL_RMS_MM = 2.5
+CONICITY = 0.15
+POSITION_SENSITIVITY_PER_MM = (0.008, 0.004)  # mean, sd of |dQ/Q| per mm
 WHEEL_DIAMETER_ERROR = 0.003
 
 
@@ -33,6 +41,7 @@ class ForceErrors:
     line_8hz_coupling: float
     oor_amp_kn: float
     oor_phase_rad: float
+    position_sensitivity_per_mm: float = 0.0
 
 
 @dataclass
@@ -46,6 +55,10 @@ class SensorErrors:
     gnss_noise_m: float = 0.0
     gnss_bias_m: float = 0.0
     reference_noise_mm: float = 0.0
+    reference_error_mm: float = 0.0
+    reference_error_correlation_m: float = REFERENCE_ERROR_CORRELATION_M
+    lateral_rms_mm: float = 0.0
+    lateral_wavelength_m: float = 0.0
     wheel_diameter_error: float = 0.0
 
     def to_dict(self) -> dict:
@@ -70,6 +83,18 @@ class SensorErrors:
             "gnss_noise_m": self.gnss_noise_m,
             "gnss_bias_m": self.gnss_bias_m,
             "reference_noise_mm": self.reference_noise_mm,
+            "reference_error": {
+                "sd_mm": self.reference_error_mm,
+                "correlation_length_m": self.reference_error_correlation_m,
+                "shape": "Gaussian, exponential correlation, independent per rail",
+            },
+            "contact_position": {
+                "lateral_rms_mm": self.lateral_rms_mm,
+                "kinematic_wavelength_m": self.lateral_wavelength_m,
+                "conicity": CONICITY,
+                "model": "Q_meas += +/- s * y(x) * Q (+ left, - right), y = lateral wheelset "
+                "displacement, narrow-band around the kinematic (Klingel) wavelength",
+            },
             "wheel_diameter_error": self.wheel_diameter_error,
         }
 
@@ -93,6 +118,9 @@ def draw_errors(
             line_8hz_coupling=round(float(rng.uniform(0.6, 1.4)), 3),
             oor_amp_kn=round(float(rng.uniform(*OOR_AMP_KN)), 3),
             oor_phase_rad=round(float(rng.uniform(0, 2 * np.pi)), 4),
+            position_sensitivity_per_mm=round(
+                abs(float(rng.normal(*POSITION_SENSITIVITY_PER_MM))), 5
+            ),
         )
     n_drop = int(rng.poisson(DROPOUTS_PER_KM * length_km))
     drops = []
@@ -110,6 +138,9 @@ def draw_errors(
         gnss_noise_m=GNSS_NOISE_M,
         gnss_bias_m=GNSS_BIAS_M,
         reference_noise_mm=REFERENCE_NOISE_MM,
+        reference_error_mm=REFERENCE_ERROR_MM,
+        lateral_rms_mm=LATERAL_RMS_MM,
+        lateral_wavelength_m=round(kinematic_wavelength_m(), 3),
         wheel_diameter_error=WHEEL_DIAMETER_ERROR,
     )
 
@@ -129,20 +160,70 @@ def narrow_band(
     return x * (rms / max(np.std(x), 1e-12))
 
 
+def kinematic_wavelength_m(wheel_radius_m: float = 0.46, b0_m: float = 0.75) -> float:
+    """Klingel wavelength of a wheelset, 2 pi sqrt(r0 b0 / conicity) [m]."""
+    return float(2 * np.pi * np.sqrt(wheel_radius_m * b0_m / CONICITY))
+
+
+def lateral_motion(n: int, dx_m: float, rms_mm: float, wavelength_m: float, rng) -> np.ndarray:
+    """Lateral wheelset displacement along the track [mm], narrow-band around
+    the kinematic wavelength (relative bandwidth ~25 %), shape (n,)."""
+    from samples.profile import synthesise
+
+    if rms_mm == 0.0:
+        return np.zeros(n)
+    w0 = 2 * np.pi / wavelength_m
+    y = synthesise(
+        lambda w: np.exp(-0.5 * ((w - w0) / (0.25 * w0)) ** 2),
+        n,
+        dx_m,
+        rng,
+        wavelength_min_m=wavelength_m / 2,
+        wavelength_max_m=wavelength_m * 3,
+    )
+    return y * (rms_mm / max(float(np.std(y)), 1e-12))
+
+
+def correlated_error(n: int, dx_m: float, sd: float, correlation_m: float, rng) -> np.ndarray:
+    """Gaussian error with exponential correlation and standard deviation sd."""
+    from samples.profile import synthesise
+
+    if sd == 0.0 or n < 4:
+        return np.zeros(n)
+    e = synthesise(
+        lambda w: 2 * correlation_m / np.pi / (1 + (w * correlation_m) ** 2),
+        n,
+        dx_m,
+        rng,
+        wavelength_min_m=2 * dx_m,
+        wavelength_max_m=max(n * dx_m, 4 * dx_m),
+    )
+    return e * (sd / max(float(np.std(e)), 1e-12))
+
+
 def apply_force_errors(
     q_kn: np.ndarray,
     e: ForceErrors,
     common_8hz_kn: np.ndarray,
     theta_rad: np.ndarray,
     rng: np.random.Generator,
+    lateral_mm: np.ndarray | None = None,
+    side: float = 1.0,
 ) -> np.ndarray:
-    """Measured force [kN] from the true force [kN], shape (n,)."""
+    """Measured force [kN] from the true force [kN], shape (n,).
+
+    ``lateral_mm``: lateral displacement of this wheel's wheelset [mm];
+    ``side``: +1 for a left wheel, -1 for a right one (mirrored bridges).
+    """
     if e.gain == 1.0 and e.offset_kn == 0.0 and e.noise_kn == 0.0 and e.oor_amp_kn == 0.0:
         return q_kn.copy()
     ph = theta_rad + e.oor_phase_rad
     oor = e.oor_amp_kn * (np.sin(ph) + 0.3 * np.sin(2 * ph))
+    gain = e.gain
+    if lateral_mm is not None and e.position_sensitivity_per_mm:
+        gain = e.gain * (1.0 + side * e.position_sensitivity_per_mm * lateral_mm)
     return (
-        e.gain * q_kn
+        gain * q_kn
         + e.offset_kn
         + e.noise_kn * rng.standard_normal(q_kn.size)
         + e.line_8hz_coupling * common_8hz_kn

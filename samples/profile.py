@@ -102,7 +102,15 @@ def cross_level_psd(spectrum: str, omega: np.ndarray) -> np.ndarray:
     raise ValueError(f"unknown spectrum {spectrum!r}; expected one of {', '.join(SPECTRA)}")
 
 
-def synthesise(psd_m2_per_radpm, n: int, dx_m: float, rng: np.random.Generator) -> np.ndarray:
+def synthesise(
+    psd_m2_per_radpm,
+    n: int,
+    dx_m: float,
+    rng: np.random.Generator,
+    *,
+    wavelength_min_m: float = WAVELENGTH_MIN_M,
+    wavelength_max_m: float = WAVELENGTH_MAX_M,
+) -> np.ndarray:
     """A stationary Gaussian random profile with a given one-sided PSD.
 
     Spectral synthesis: independent complex Gaussian Fourier coefficients,
@@ -124,7 +132,7 @@ def synthesise(psd_m2_per_radpm, n: int, dx_m: float, rng: np.random.Generator) 
     k = np.arange(nfft // 2 + 1)
     omega = 2.0 * np.pi * k / (nfft * dx_m)
     d_omega = 2.0 * np.pi / (nfft * dx_m)
-    band = (omega >= 2 * np.pi / WAVELENGTH_MAX_M) & (omega <= 2 * np.pi / WAVELENGTH_MIN_M)
+    band = (omega >= 2 * np.pi / wavelength_max_m) & (omega <= 2 * np.pi / wavelength_min_m)
     s = np.zeros_like(omega)
     s[band] = psd_m2_per_radpm(omega[band])
     # per-bin variance S dOmega carried by a cosine of amplitude sqrt(2 S dOmega);

@@ -58,6 +58,8 @@ FORCE_CHANNELS: tuple[str, ...] = ("Q_fR", "Q_fL", "Q_rR", "Q_rL")
 PROFILE_DX_M = 0.05
 LEAD_IN_S = 5.0  # simulated before t = 0 and discarded
 TRACK_MARGIN_M = 700.0  # track synthesised beyond both ends of the run
+SUPPORT_SD = 0.15  # relative sd of the support stiffness
+SUPPORT_CORRELATION_M = 3.0  # correlation length of the support stiffness
 REFERENCE_DX_M = 0.25
 GENERATOR_VERSION = 1
 
@@ -102,6 +104,8 @@ class SimConfig:
     track_seed : seed of the track alone (profile, defects, curves); None = seed.
         Runs with the same track_seed and length run over the same track.
     flat_track : True: zero rail irregularity and no defects
+    support_variation : False: uniform track support (else a random support
+        stiffness, sd 15 %, that the wheels feel and the optical system does not)
     cross_level : False: both rails identical (no left/right difference)
     curves : False: straight line (no curve load transfer)
     iws_offset_m : leading-bogie centre relative to the TG point, +forward [m]
@@ -125,6 +129,7 @@ class SimConfig:
     n_defects: int | None = None
     track_seed: int | None = None
     flat_track: bool = False
+    support_variation: bool = True
     cross_level: bool = True
     curves: bool = True
     iws_offset_m: float = 9.5
@@ -214,10 +219,19 @@ class RailProfile:
     left_m: np.ndarray
     right_m: np.ndarray
     defects: list[profile.Defect]
+    #: extra settlement of the loaded rail under a wheel from the variation of
+    #: support stiffness [m] (negative = softer, the wheel sinks more); seen by
+    #: the wheels, not by the optical reference; shape (n,)
+    loaded_m: np.ndarray | None = None
 
     @property
     def mean_m(self) -> np.ndarray:
         return 0.5 * (self.left_m + self.right_m)
+
+    @property
+    def wheel_mean_m(self) -> np.ndarray:
+        """Mean level the wheels ride on: geometry plus loaded settlement."""
+        return self.mean_m if self.loaded_m is None else self.mean_m + self.loaded_m
 
 
 @dataclass
@@ -241,13 +255,13 @@ class SimData:
     truth: dict
 
 
-_TRACK_STREAMS = ("profile_mean", "profile_cross", "defects", "curves")
+_TRACK_STREAMS = ("profile_mean", "profile_cross", "defects", "curves", "support")
 
 
 def _streams(seed: int, track_seed: int | None = None) -> dict[str, np.random.Generator]:
     # independent streams, so that turning one part off does not change the others;
     # the track's streams come from track_seed when it is given
-    names = (*_TRACK_STREAMS, "speed", "daq", "gnss", "reference", "temp")
+    names = (*_TRACK_STREAMS[:4], "speed", "daq", "gnss", "reference", "temp", "support")
     children = np.random.SeedSequence(seed).spawn(len(names))
     out = {n: np.random.default_rng(c) for n, c in zip(names, children, strict=True)}
     if track_seed is not None:
@@ -278,7 +292,7 @@ def rail_profile(config: SimConfig, x_lo_m: float, x_hi_m: float) -> RailProfile
     length_m = config.length_km * 1000
     if config.flat_track:
         z = np.zeros(n)
-        return RailProfile(x, z, z.copy(), [])
+        return RailProfile(x, z, z.copy(), [], None)
     mean = profile.synthesise(
         lambda w: profile.vertical_psd(config.spectrum, w), n, PROFILE_DX_M, rng["profile_mean"]
     )
@@ -303,7 +317,23 @@ def rail_profile(config: SimConfig, x_lo_m: float, x_hi_m: float) -> RailProfile
             left = left + dip
         if d.rail in ("right", "both") or not config.cross_level:
             right = right + dip
-    return RailProfile(x, left, right, defects)
+    loaded = None
+    if config.support_variation:
+        # relative support-stiffness variation eps = k0/k(x) - 1, Gaussian,
+        # exponential correlation; the static wheel load settles the rail by
+        # Q0/k(x) instead of Q0/k0
+        ell = SUPPORT_CORRELATION_M
+        eps = profile.synthesise(
+            lambda w: SUPPORT_SD**2 * 2 * ell / np.pi / (1 + (w * ell) ** 2),
+            n,
+            PROFILE_DX_M,
+            rng["support"],
+            wavelength_min_m=0.6,
+            wavelength_max_m=200.0,
+        )
+        p = CoachParams()
+        loaded = -p.static_wheel_load_n / p.k_t * eps
+    return RailProfile(x, left, right, defects, loaded)
 
 
 def synthesise_run(config: SimConfig) -> SimData:
@@ -341,7 +371,7 @@ def synthesise_run(config: SimConfig) -> SimData:
     n_lead = int(round(LEAD_IN_S * fs))
     s_in = np.concatenate([s[0] + v[0] * np.arange(-n_lead, 0) / fs, s])
     xw_in = s_in[None, :] + xw_rel[:, None]
-    u_mean = np.vstack([np.interp(xw_in[i], rail.x_m, rail.mean_m) for i in range(4)])
+    u_mean = np.vstack([np.interp(xw_in[i], rail.x_m, rail.wheel_mean_m) for i in range(4)])
     cross_angle = (rail.left_m - rail.right_m) / (2 * p.b0)
     u_roll = np.vstack([np.interp(xw_in[i], rail.x_m, cross_angle) for i in range(4)])
     xw = xw_in[:, n_lead:]  # (4, n) true positions of wheelsets 1-4
@@ -380,10 +410,23 @@ def synthesise_run(config: SimConfig) -> SimData:
     r_daq = rng["daq"]
     line8 = daq.narrow_band(n, fs, err.line_8hz_hz, err.line_8hz_rms_kn, r_daq)
     drop = daq.dropout_mask(t, err.dropouts_s)
+    # lateral wheelset motion along the track (for the contact-position error)
+    y_grid = daq.lateral_motion(
+        rail.x_m.size, PROFILE_DX_M, err.lateral_rms_mm, err.lateral_wavelength_m or 1.0, r_daq
+    )
+    lateral = {"f": np.interp(xw[0], rail.x_m, y_grid), "r": np.interp(xw[1], rail.x_m, y_grid)}
     forces_kn = {}
     for name in FORCE_CHANNELS:
         # each wheelset's wheel angle is offset by its own phase (drawn per channel)
-        q = daq.apply_force_errors(true_n[name] / 1000.0, err.forces[name], line8, theta, r_daq)
+        q = daq.apply_force_errors(
+            true_n[name] / 1000.0,
+            err.forces[name],
+            line8,
+            theta,
+            r_daq,
+            lateral_mm=lateral[name[2]],
+            side=1.0 if name.endswith("L") else -1.0,
+        )
         q[drop] = np.nan
         forces_kn[name] = q
     v_kmh = v * 3.6
@@ -422,8 +465,15 @@ def synthesise_run(config: SimConfig) -> SimData:
     ll_r = np.interp(x_ref, rail.x_m, rail.right_m) * 1e3
     if config.noise:
         rr = rng["reference"]
-        ll_l = ll_l + err.reference_noise_mm * rr.standard_normal(d_ref.size)
-        ll_r = ll_r + err.reference_noise_mm * rr.standard_normal(d_ref.size)
+        for ll in (ll_l, ll_r):
+            ll += err.reference_noise_mm * rr.standard_normal(d_ref.size)
+            ll += daq.correlated_error(
+                d_ref.size,
+                REFERENCE_DX_M,
+                err.reference_error_mm,
+                err.reference_error_correlation_m,
+                rr,
+            )
     sign = 1.0 if config.direction == "increasing" else -1.0
     ref_km = (config.start_chainage_m + sign * d_ref) / 1000.0
 
@@ -509,6 +559,16 @@ def _truth(
             "grid_dx_m": PROFILE_DX_M,
             "flat_track": config.flat_track,
             "cross_level": config.cross_level,
+            "support_variation": {
+                "enabled": config.support_variation and not config.flat_track,
+                "stiffness_sd": SUPPORT_SD,
+                "correlation_length_m": SUPPORT_CORRELATION_M,
+                "model": "the wheels ride on mean level - Q0/k_t * eps(x), eps = k0/k(x) - 1; "
+                "the optical reference sees the unloaded geometry only",
+                "loaded_settlement_sd_mm": (
+                    float(np.std(rail.loaded_m) * 1e3) if rail.loaded_m is not None else 0.0
+                ),
+            },
             "regenerate": "samples.simulate.rail_profile("
             "SimConfig(**truth['config']), x_lo_m, x_hi_m) "
             f"with x_lo_m={rail.x_m[0]:.3f}, x_hi_m={rail.x_m[-1]:.3f}",

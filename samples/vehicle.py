@@ -8,7 +8,7 @@ splits exactly into a *symmetric* part driven by the mean rail profile
 linear time-invariant system in time with one rail input per wheelset; the
 inputs differ only because every wheelset sees the rail at its own position.
 
-Symmetric model, 14 DOF: carbody bounce + pitch, 2 bogie frames bounce +
+Symmetric model, 15 DOF: carbody bounce + pitch + first bending, 2 bogie frames bounce +
 pitch, 4 wheelsets bounce, 4 moving track masses bounce (one under each
 wheelset, on its own spring-damper to ground).  Antisymmetric model, 11
 DOF: carbody roll, 2 bogie rolls, 4 wheelset rolls, 4 track-mass rolls.
@@ -56,6 +56,10 @@ class CoachParams:
     i_cy: float = 1.97e6  # pitch inertia, kg m^2
     i_cx: float = 56800.0  # roll inertia, kg m^2
     h_c: float = 1.8  # CoG height above rail, m
+    # first vertical bending mode of the carbody (free-free beam)
+    carbody_length: float = 26.0  # m
+    f_bend_hz: float = 8.8
+    zeta_bend: float = 0.02
     # bogie frame (each)
     m_b: float = 2615.0
     i_by: float = 1476.0
@@ -107,6 +111,15 @@ class CoachParams:
         return (
             self.m_c / 2 * self.h_c + self.m_b * self.h_b + 2 * self.m_w * self.wheel_radius
         ) / self.bogie_share_kg
+
+    def bending_shape(self, x_m: float) -> float:
+        """First free-free bending mode of the carbody at x_m from its centre,
+        normalised to unit mean square (so its modal mass is m_c)."""
+        bl = 4.730040745
+        sigma = (np.cosh(bl) - np.cos(bl)) / (np.sinh(bl) - np.sin(bl))
+        b = bl / self.carbody_length
+        xi = self.carbody_length / 2 + x_m
+        return float(np.cosh(b * xi) + np.cos(b * xi) - sigma * (np.sinh(b * xi) + np.sin(b * xi)))
 
     def wheelset_positions_m(self) -> np.ndarray:
         """Longitudinal positions of wheelsets 1-4 relative to the leading bogie
@@ -169,15 +182,17 @@ def _spring(mat: np.ndarray, value: float, a: np.ndarray) -> None:
 
 
 def vertical_model(p: CoachParams) -> SecondOrderModel:
-    """Symmetric (bounce/pitch) model, 14 DOF, per wheelset *pair of wheels*.
+    """Symmetric (bounce/pitch) model, 15 DOF, per wheelset *pair of wheels*.
 
-    DOF: zc, thc, zb1, thb1, zb2, thb2, zw1..4, zt1..4 (up +, pitch nose-up +).
+    DOF: zc, thc, qcb (carbody first bending, modal), zb1, thb1, zb2, thb2,
+    zw1..4, zt1..4 (up +, pitch nose-up +).
     Input u_i: mean rail irregularity under wheelset i [m]. Output: the
     dynamic sum Q_L + Q_R of wheelset i [N].
     """
     names = (
         "zc",
         "thc",
+        "qcb",
         "zb1",
         "thb1",
         "zb2",
@@ -193,14 +208,19 @@ def vertical_model(p: CoachParams) -> SecondOrderModel:
     )
     n = len(names)
     idx = {nm: i for i, nm in enumerate(names)}
-    m = np.diag([p.m_c, p.i_cy, p.m_b, p.i_by, p.m_b, p.i_by, *([p.m_w] * 4), *([2 * p.m_t] * 4)])
+    m = np.diag(
+        [p.m_c, p.i_cy, p.m_c, p.m_b, p.i_by, p.m_b, p.i_by, *([p.m_w] * 4), *([2 * p.m_t] * 4)]
+    )
     k = np.zeros((n, n))
     c = np.zeros((n, n))
     L, a = p.bogie_semi_spacing, p.wheelbase_semi
+    w_b = 2 * np.pi * p.f_bend_hz
+    k[idx["qcb"], idx["qcb"]] = p.m_c * w_b**2
+    c[idx["qcb"], idx["qcb"]] = 2 * p.zeta_bend * p.m_c * w_b
     # secondary: carbody point at +/-L to bogie centre (2 sides)
     for j, xb in ((1, L), (2, -L)):
         v = np.zeros(n)
-        v[idx["zc"]], v[idx["thc"]] = 1.0, xb
+        v[idx["zc"]], v[idx["thc"]], v[idx["qcb"]] = 1.0, xb, p.bending_shape(xb)
         v[idx[f"zb{j}"]] = -1.0
         _spring(k, 2 * p.k_s, v)
         _spring(c, 2 * p.c_s, v)
@@ -280,9 +300,10 @@ def static_contact_forces(p: CoachParams) -> np.ndarray:
     from the static equilibrium K q = f_gravity of the vertical model."""
     model = vertical_model(p)
     f_g = -G_MPS2 * np.diag(model.m).copy()
-    # rotational DOFs carry no weight (pitch inertias are on the diagonal too)
+    # rotational DOFs carry no weight (pitch inertias are on the diagonal too),
+    # nor does the bending mode (its shape has zero mean)
     for i, nm in enumerate(model.dof_names):
-        if nm.startswith("th"):
+        if nm.startswith("th") or nm == "qcb":
             f_g[i] = 0.0
     q = np.linalg.solve(model.k, f_g)
     return model.hq @ q
