@@ -391,3 +391,19 @@ def test_reference_and_recording_agree_on_chainage(direction: str) -> None:
     cc = [np.corrcoef(np.roll(e, k)[40:-40], r[40:-40])[0, 1] for k in lags]
     assert lags[int(np.argmax(cc))] == 0
     assert max(cc) > 0.9  # < 1: the wheelbase filters the bogie's view of the rail
+
+
+def test_shipped_campaign_is_up_to_date(tmp_path: Path) -> None:
+    """The shipped files are what make_campaign writes today (regenerate with
+    `python -m samples.make_campaign` after changing the simulator)."""
+    from samples import campaign_dir
+    from samples.make_campaign import make_campaign
+
+    fresh = make_campaign(tmp_path / "campaign")
+    shipped = campaign_dir()
+    names = sorted(p.relative_to(fresh).as_posix() for p in fresh.rglob("*") if p.is_file())
+    assert names == sorted(
+        p.relative_to(shipped).as_posix() for p in shipped.rglob("*") if p.is_file()
+    )
+    for name in names:
+        assert (fresh / name).read_bytes() == (shipped / name).read_bytes(), name
