@@ -233,15 +233,27 @@ def test_each_format_is_written_and_readable(tmp_path: Path, fmt: str) -> None:
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
-def test_channel_map_is_accepted_by_ingest(tmp_path: Path, fmt: str) -> None:
+def test_every_format_ingests_with_the_map_it_wrote(tmp_path: Path, fmt: str) -> None:
+    """Contract with ingest/: the map parses and the raw file reads through
+    the project's own reader, giving back the simulated values."""
     cm = pytest.importorskip("ingest.channel_map")
-    res = simulate_run(tmp_path, replace(FAST, length_km=0.1, format=fmt))
+    rf = pytest.importorskip("ingest.run_folder")
+    cfg = replace(FAST, length_km=0.2, format=fmt)
+    res = simulate_run(tmp_path, cfg)
     parsed = cm.load_channel_map(res.channel_map)
     assert set(parsed.channels) >= {"Q_fR", "Q_fL", "Q_rR", "Q_rL", "speed", "tacho", "lat", "lon"}
-    if fmt in ("csv", "csv-eu"):
-        rf = pytest.importorskip("ingest.run_folder")
-        rec = rf.read_recording_source(res.recording, parsed)
-        assert rec is not None
+    rec = rf.read_recording_source(res.recording, parsed)
+    data = synthesise_run(cfg)
+    main = next(t for t in rec.tables.values() if "Q_fR" in t.channels)
+    gnss = next(t for t in rec.tables.values() if "lat" in t.channels)
+    assert len(main) == data.t_s.size and len(gnss) == data.gnss_t_s.size
+    for name in ("Q_fR", "Q_fL", "Q_rR", "Q_rL"):
+        np.testing.assert_allclose(
+            main.channels[name].values, data.forces_kn[name] * 1e3, atol=2.0, equal_nan=True
+        )  # N; float32 and 1 N rounding in the files
+    np.testing.assert_allclose(main.channels["speed"].values, data.v_kmh / 3.6, atol=0.01)
+    np.testing.assert_allclose(gnss.channels["lat"].values, data.lat_deg, atol=1e-7)
+    np.testing.assert_array_equal(main.time_ns, np.round(data.t_s * 1e9).astype(np.int64))
 
 
 def test_deterministic_by_seed(tmp_path: Path) -> None:
