@@ -145,12 +145,25 @@ def _main_time(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> tuple[np.nd
     )
 
 
-def assemble(raw: RawSource, cmap: ChannelMap) -> Recording:
-    """Apply ``cmap`` to ``raw``; see the module docstring."""
+def assemble(raw: RawSource, cmap: ChannelMap, *, chunked: bool = False, row_offsets: dict[str, int] | None = None) -> Recording:
+    """Apply ``cmap`` to ``raw``; see the module docstring.
+
+    ``chunked``: ``raw`` is one chunk of a bigger source, so a group or a
+    table may be absent or empty in it, and whole-source checks (a channel
+    entirely NaN) are left to the caller; ``row_offsets`` [table -> row] put
+    the chunk's position into error messages.
+    """
+    offsets = row_offsets or {}
     # (group name, own time column or None) -> specs
     buckets: dict[tuple[str, str | None], list[ChannelSpec]] = {}
     groups: dict[str, RawGroup] = {}
+    absent: set[str] = set()
     for spec in cmap.channels.values():
+        wanted = spec.group or spec.topic or cmap.group or cmap.topic
+        if chunked and wanted is not None and wanted not in raw.groups:
+            absent.add(wanted)  # nothing of that group in this chunk
+            buckets.setdefault((wanted, spec.time_column), []).append(spec)
+            continue
         group = _group_for(spec, raw, cmap)
         _column(group, spec.column, raw, spec.name)
         groups[group.name] = group
@@ -166,6 +179,8 @@ def assemble(raw: RawSource, cmap: ChannelMap) -> Recording:
     home_of_group: dict[str, str] = {}  # group -> table on that group's main clock
     for key, specs in buckets.items():
         gname, own_time = key
+        if gname in absent:
+            continue
         group = groups[gname]
         used.setdefault(gname, set()).update(s.column for s in specs)
         if own_time is None:
@@ -190,10 +205,13 @@ def assemble(raw: RawSource, cmap: ChannelMap) -> Recording:
             time_ns = time_to_ns(tcol, unit, file=raw.path, column=own_time)
             time_source = own_time
             name = _table_name(specs, group, own_time)
+        if chunked and len(time_ns) == 0:
+            continue
         channels: dict[str, Series] = {}
         for spec in specs:
             values = _column(group, spec.column, raw, spec.name)[rows]
-            _check_not_empty(values, spec, raw)
+            if not chunked:
+                _check_not_empty(values, spec, raw)
             channels[spec.name] = Series(
                 name=spec.name,
                 values=_scale(values, spec, raw),
@@ -204,7 +222,7 @@ def assemble(raw: RawSource, cmap: ChannelMap) -> Recording:
             )
         if name in tables:
             raise ChannelMapError(f"two channel sets would both be stored as table '{name}'", file=cmap.path)
-        tables[name] = Table(name, time_ns, channels, file=str(raw.path), time_source=time_source)
+        tables[name] = Table(name, time_ns, channels, file=str(raw.path), time_source=time_source, row_offset=offsets.get(name, 0))
 
     # every unmapped column is kept, untouched, beside the mapped channels that
     # share its group's main clock; a group with no mapped channel gets its own table
@@ -220,8 +238,10 @@ def assemble(raw: RawSource, cmap: ChannelMap) -> Recording:
         home = tables.get(home_of_group.get(gname, ""))
         if home is not None:
             merged = {**home.channels, **{k: v for k, v in extra.items() if k not in home.channels}}
-            tables[home.name] = Table(home.name, home.time_ns, merged, file=home.file, time_source=home.time_source)
+            tables[home.name] = Table(home.name, home.time_ns, merged, file=home.file, time_source=home.time_source, row_offset=home.row_offset)
             continue
+        if gname in home_of_group:
+            continue  # its home table has no row in this chunk
         tname = re.sub(r"[^0-9a-zA-Z_]+", "_", gname).strip("_").lower() or "extra"
         while tname in tables:
             tname += "_extra"
@@ -235,7 +255,9 @@ def assemble(raw: RawSource, cmap: ChannelMap) -> Recording:
             time_ns = np.arange(len(group.columns[rest[0]]), dtype=np.int64)
             src = "sample index (no time base in the file)"
             warnings.append(f"group '{gname}' has no time base: stored against its sample index")
-        tables[tname] = Table(tname, time_ns, extra, file=str(raw.path), time_source=src)
+        if chunked and len(time_ns) == 0:
+            continue
+        tables[tname] = Table(tname, time_ns, extra, file=str(raw.path), time_source=src, row_offset=offsets.get(tname, 0))
     return Recording(
         tables=tables,
         run=cmap.run,

@@ -99,12 +99,115 @@ class _BlockEncoder:
         return b"".join(parts)
 
 
-def _block_edges(time_ns: np.ndarray, block_ns: int) -> np.ndarray:
-    """Row indices where blocks start (block k holds t in [t0 + k*block, t0 + (k+1)*block))."""
-    t0 = int(time_ns[0])
-    k = (time_ns - t0) // block_ns
-    starts = np.flatnonzero(np.diff(k)) + 1
-    return np.concatenate([[0], starts, [time_ns.size]]).astype(np.int64)
+class McapRunWriter:
+    """Streams a run's tables into MCAP: :meth:`add` each chunk (a Recording
+    whose tables continue the previous chunk's), then :meth:`finish`.
+
+    ``block_s`` [s] is the span of one block message (0 = one message per
+    sample).
+
+    Examples
+    --------
+    >>> with open("recording.mcap", "wb") as f:  # doctest: +SKIP
+    ...     w = McapRunWriter(f)
+    ...     w.add(recording)
+    ...     w.finish({"run_id": "r1"}, [], channel_map_text)
+    """
+
+    def __init__(self, out: BinaryIO, *, block_s: float = DEFAULT_BLOCK_S, chunk_size: int = 4 << 20) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        if not block_s >= 0:
+            raise ValueError(f"block_s must be >= 0, found {block_s}")
+        self.block_s = block_s
+        self.block_ns = max(1, round(block_s * 1e9))
+        self.w = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.w.start(profile="", library=f"trackforce {TRACKFORCE_VERSION}")
+        self.channels: dict[str, tuple[int, list[BlockColumn], int]] = {}  # table -> (channel id, columns, t0)
+        self.seq: dict[int, int] = {}
+        self.counts: dict[str, int] = {}
+        self.gnss: tuple[int, type, str] | None = None
+
+    def _channel(self, name: str, table: Table) -> tuple[int, list[BlockColumn], int]:
+        if name not in self.channels:
+            cols = block_columns(table)
+            fd = block_file_descriptor(name, cols)
+            sid = self.w.register_schema(f"{PACKAGE}.{message_name(name)}", "protobuf", block_schema_data(fd))
+            cid = self.w.register_channel(
+                TOPIC_PREFIX + name,
+                "protobuf",
+                sid,
+                metadata={
+                    META_TABLE: name,
+                    META_COLUMNS: columns_to_meta(cols),
+                    "trackforce.time_source": table.time_source,
+                    "trackforce.mcap_schema_version": MCAP_SCHEMA_VERSION,
+                    "trackforce.block_s": repr(self.block_s),
+                },
+            )
+            self.channels[name] = (cid, cols, int(table.time_ns[0]))
+            self.seq[cid] = 0
+            self.counts[TOPIC_PREFIX + name] = 0
+        return self.channels[name]
+
+    def _gnss_channel(self, table: Table) -> tuple[int, type, str]:
+        if self.gnss is None:
+            fix_cls, fds = location_fix_descriptor_set()
+            gsid = self.w.register_schema("foxglove.LocationFix", "protobuf", fds)
+            gcid = self.w.register_channel(GNSS_TOPIC, "protobuf", gsid, metadata={META_TABLE: table.name})
+            self.gnss = (gcid, fix_cls, table.name)
+            self.seq[gcid] = 0
+            self.counts[GNSS_TOPIC] = 0
+        return self.gnss
+
+    def add(self, recording: Recording, progress: Any = None) -> None:
+        """Write every table of ``recording`` (one chunk), all topics merged in log-time order."""
+        plans = []  # (log times, channel id, encoder, edges, topic)
+        for name, table in recording.tables.items():
+            cid, cols, t0 = self._channel(name, table)
+            t = table.time_ns
+            if self.block_s == 0:
+                edges = np.arange(t.size + 1, dtype=np.int64)
+            else:
+                k = (t - t0) // self.block_ns
+                edges = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [t.size]]).astype(np.int64)
+            plans.append((t[edges[:-1]], cid, _BlockEncoder(table, cols), edges, TOPIC_PREFIX + name))
+        gnss = _gnss_table(recording)
+        fix = None
+        if gnss is not None:
+            gcid, fix_cls, _ = self._gnss_channel(gnss)
+            fix = _FixEncoder(gnss, fix_cls)
+        all_t = np.concatenate([p[0] for p in plans] + ([gnss.time_ns] if gnss is not None else []))
+        which = np.concatenate(
+            [np.full(p[0].size, i, dtype=np.int32) for i, p in enumerate(plans)]
+            + ([np.full(len(gnss), -1, dtype=np.int32)] if gnss is not None else [])
+        )
+        index = np.concatenate([np.arange(p[0].size) for p in plans] + ([np.arange(len(gnss))] if gnss is not None else []))
+        order = np.lexsort((which, all_t))
+        w = self.w
+        for j in order.tolist():
+            k = int(which[j])
+            i = int(index[j])
+            tns = int(all_t[j])
+            if k < 0:
+                assert fix is not None
+                w.add_message(gcid, log_time=tns, data=fix.encode(i), publish_time=tns, sequence=self.seq[gcid])
+                self.seq[gcid] += 1
+            else:
+                _, cid, enc, edges, _ = plans[k]
+                w.add_message(cid, log_time=tns, data=enc.encode(int(edges[i]), int(edges[i + 1])), publish_time=tns, sequence=self.seq[cid])
+                self.seq[cid] += 1
+        for p in plans:
+            self.counts[p[4]] += int(p[0].size)
+        if gnss is not None:
+            self.counts[GNSS_TOPIC] += len(gnss)
+
+    def finish(self, run_meta: dict[str, Any], provenance: list[dict[str, Any]], channel_map_text: str) -> dict[str, int]:
+        """Metadata records, summary, footer; returns the messages per topic."""
+        self.w.add_metadata("trackforce.run", {"run": json.dumps(run_meta, sort_keys=True), "provenance": json.dumps(provenance)})
+        self.w.add_metadata("trackforce.channel_map", {"text": channel_map_text})
+        self.w.finish()
+        return dict(self.counts)
 
 
 def write_recording_mcap(
@@ -115,83 +218,12 @@ def write_recording_mcap(
     *,
     block_s: float = DEFAULT_BLOCK_S,
     chunk_size: int = 4 << 20,
-    progress: Any = None,
 ) -> dict[str, int]:
-    """Write ``recording`` to the open binary stream ``out`` as MCAP.
-
-    ``block_s`` [s] is the span of one block message (0 = one message per
-    sample).  Returns the number of messages per topic.
-
-    Examples
-    --------
-    >>> with open("recording.mcap", "wb") as f:  # doctest: +SKIP
-    ...     write_recording_mcap(f, recording, {"run_id": "r1"}, [])
-    """
-    from mcap.writer import CompressionType, Writer
-
-    if block_s < 0:
-        raise ValueError(f"block_s must be >= 0, found {block_s}")
-    w = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-    w.start(profile="", library=f"trackforce {TRACKFORCE_VERSION}")
-    plans = []  # (log times, channel id, encoder, edges)
-    counts: dict[str, int] = {}
-    for name, table in recording.tables.items():
-        cols = block_columns(table)
-        fd = block_file_descriptor(name, cols)
-        sid = w.register_schema(f"{PACKAGE}.{message_name(name)}", "protobuf", block_schema_data(fd))
-        topic = TOPIC_PREFIX + name
-        cid = w.register_channel(
-            topic,
-            "protobuf",
-            sid,
-            metadata={
-                META_TABLE: name,
-                META_COLUMNS: columns_to_meta(cols),
-                "trackforce.time_source": table.time_source,
-                "trackforce.mcap_schema_version": MCAP_SCHEMA_VERSION,
-                "trackforce.block_s": repr(block_s),
-            },
-        )
-        t = table.time_ns
-        edges = np.arange(t.size + 1, dtype=np.int64) if block_s == 0 else _block_edges(t, max(1, round(block_s * 1e9)))
-        plans.append((t[edges[:-1]], cid, _BlockEncoder(table, cols), edges))
-        counts[topic] = int(edges.size - 1)
-
-    gnss = _gnss_table(recording)
-    if gnss is not None:
-        fix_cls, fds = location_fix_descriptor_set()
-        gsid = w.register_schema("foxglove.LocationFix", "protobuf", fds)
-        gcid = w.register_channel(GNSS_TOPIC, "protobuf", gsid, metadata={META_TABLE: gnss.name})
-        counts[GNSS_TOPIC] = len(gnss)
-
-    # merge all topics in log-time order (ties: table order) so chunks do not overlap in time
-    all_t = np.concatenate([p[0] for p in plans] + ([gnss.time_ns] if gnss is not None else []))
-    which = np.concatenate(
-        [np.full(p[0].size, i, dtype=np.int32) for i, p in enumerate(plans)]
-        + ([np.full(len(gnss), -1, dtype=np.int32)] if gnss is not None else [])
-    )
-    index = np.concatenate([np.arange(p[0].size) for p in plans] + ([np.arange(len(gnss))] if gnss is not None else []))
-    order = np.lexsort((which, all_t))
-    seq = dict.fromkeys(range(-1, len(plans)), 0)
-    fix = _FixEncoder(gnss, fix_cls) if gnss is not None else None
-    step = max(1, order.size // 100)
-    for n, j in enumerate(order.tolist()):
-        k = int(which[j])
-        i = int(index[j])
-        tns = int(all_t[j])
-        if k < 0:
-            assert fix is not None
-            w.add_message(gcid, log_time=tns, data=fix.encode(i), publish_time=tns, sequence=seq[k])
-        else:
-            _, cid, enc, edges = plans[k]
-            w.add_message(cid, log_time=tns, data=enc.encode(int(edges[i]), int(edges[i + 1])), publish_time=tns, sequence=seq[k])
-        seq[k] += 1
-        if progress is not None and n % step == 0:
-            progress(n / max(1, order.size))
-    w.add_metadata("trackforce.run", {"run": json.dumps(run_meta, sort_keys=True), "provenance": json.dumps(provenance)})
-    w.add_metadata("trackforce.channel_map", {"text": recording.channel_map_text})
-    w.finish()
-    return counts
+    """Write a whole ``recording`` to the open binary stream ``out`` as MCAP;
+    returns the number of messages per topic."""
+    w = McapRunWriter(out, block_s=block_s, chunk_size=chunk_size)
+    w.add(recording)
+    return w.finish(run_meta, provenance, recording.channel_map_text)
 
 
 def _gnss_table(recording: Recording) -> Table | None:

@@ -42,6 +42,7 @@ class Table:
     channels: dict[str, Series]
     file: str = ""
     time_source: str = ""
+    row_offset: int = 0  # index of row 0 in the whole source (chunked reading), for messages
 
     def __post_init__(self) -> None:
         t = self.time_ns
@@ -54,7 +55,7 @@ class Table:
             i = int(bad[0]) + 1
             kind = "duplicate" if t[i] == t[i - 1] else "non-monotonic"
             raise InputFileError(
-                f"{kind} timestamp at sample {i}: {t[i]} ns after {t[i - 1]} ns",
+                f"{kind} timestamp at sample {i + self.row_offset}: {t[i]} ns after {t[i - 1]} ns",
                 file=self.file,
                 channel=self.time_source or None,
             )

@@ -1,8 +1,13 @@
-"""Ingest one run into ``CAMPAIGN/runs/<run_id>/``, atomically.
+"""Ingest one run into ``CAMPAIGN/runs/<run_id>/``, atomically, in bounded memory.
 
-Everything is read and validated first; then the run folder is written under
-a temporary name beside its final place and renamed.  A failure leaves no
-trace; re-ingesting the same source (same sha256) is a no-op unless forced.
+The channel map and the reference are read and validated first; then the
+raw file is read chunk by chunk (the reader's ``iter_read``), each chunk
+assembled and appended to the Parquet tables and to ``recording.mcap`` in a
+folder under a temporary name beside the final one, which is renamed when
+everything, including the whole-file checks (time monotonic across chunks,
+no channel entirely NaN), has passed.  A failure leaves no trace and never
+touches other runs; re-ingesting the same source (same sha256) is a no-op
+unless forced.
 """
 
 from __future__ import annotations
@@ -11,16 +16,23 @@ import json
 import os
 import re
 import shutil
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
 from ingest.assemble import assemble
 from ingest.channel_map import ChannelMap, load_channel_map
+from ingest.mcap_writer import McapRunWriter
 from ingest.parquet_io import table_to_arrow, write_parquet
 from ingest.provenance import step
 from ingest.readers import reader_for
-from ingest.recording import MAIN_TABLE, Recording, SourceInfo
+from ingest.readers.base import DEFAULT_CHUNK_ROWS
+from ingest.recording import MAIN_TABLE, Recording, SourceInfo, Table
 from ingest.reference import Reference, read_reference
 from schemas.errors import ConfigError, InputFileError
 from schemas.tables import SCHEMA_VERSION
@@ -28,6 +40,7 @@ from schemas.version import TRACKFORCE_VERSION
 
 RUN_JSON = "run.json"
 MCAP_NAME = "recording.mcap"
+Progress = Callable[[float, str], None]
 
 
 @dataclass(frozen=True)
@@ -35,11 +48,13 @@ class IngestResult:
     run_dir: Path
     run_id: str
     skipped: bool  # True: the same source was already ingested
-    recording: Recording | None
+    recording: Recording | None  # None: streamed in chunks, read it back with ingest.run_reader
     message: str
+    warnings: tuple[str, ...] = ()
 
 
 def read_recording_source(raw_path: Path, cmap: ChannelMap) -> Recording:
+    """The whole raw file as one in-memory Recording (small files, tests, API)."""
     if not raw_path.is_file():
         raise InputFileError("not found", file=raw_path)
     reader = reader_for(raw_path, cmap.format)
@@ -67,8 +82,13 @@ def ingest_run(
     reference_path: Path | None = None,
     run_id: str | None = None,
     force: bool = False,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    progress: Progress | None = None,
 ) -> IngestResult:
     """Read ``raw_path`` with the channel map at ``map_path`` and write the run folder.
+
+    ``chunk_rows``: rows of the largest table read at a time (bounds memory);
+    ``progress(fraction, what)`` is called as the file is read.
 
     Examples
     --------
@@ -78,47 +98,252 @@ def ingest_run(
     run_id = run_id or _run_id_from(raw_path)
     if not re.fullmatch(r"[0-9A-Za-z_.-]+", run_id) or run_id.startswith("."):
         raise ConfigError(f"run id {run_id!r} may only hold letters, digits, '_', '-', '.'")
+    if chunk_rows < 1:
+        raise ConfigError(f"chunk_rows must be >= 1, found {chunk_rows}")
+    if not raw_path.is_file():
+        raise InputFileError("not found", file=raw_path)
     run_dir = campaign / "runs" / run_id
-    if run_dir.exists() and not force and raw_path.is_file():
-        sha = SourceInfo.of(raw_path).sha256
-        if _existing_sha(run_dir) == sha:
+    source = SourceInfo.of(raw_path)
+    if run_dir.exists() and not force:
+        if _existing_sha(run_dir) == source.sha256:
             return IngestResult(run_dir, run_id, True, None, f"{raw_path.name} already ingested as {run_id} (same sha256); --force redoes it")
         raise ConfigError(f"run '{run_id}' already exists from another source; use --force or another --run-id", file=run_dir)
 
-    recording = read_recording_source(raw_path, cmap)
     reference: Reference | None = None
     if reference_path is None and cmap.reference is not None and cmap.reference.file:
-        reference_path = (map_path.parent / cmap.reference.file)
+        reference_path = map_path.parent / cmap.reference.file
     if reference_path is not None:
         if cmap.reference is None:
             raise ConfigError("a reference file was given but the channel map has no [reference] table", file=map_path)
         if not reference_path.is_file():
             raise InputFileError("reference file not found", file=reference_path)
         reference = read_reference(reference_path, cmap.reference)
+    reader = reader_for(raw_path, cmap.format)
 
-    write_run_folder(run_dir, run_id, recording, reference, raw_path, reference_path, force=force)
-    return IngestResult(run_dir, run_id, False, recording, f"ingested {raw_path.name} -> {run_dir}")
+    def chunks(type_hints: dict[str, Any]):
+        kwargs = {"type_hints": type_hints} if reader.name == "csv" else {}
+        return reader.iter_read(raw_path, cmap, chunk_rows, **kwargs)
+
+    summary = _write_streamed(run_dir, run_id, chunks, cmap, source, reference, reference_path, force=force, progress=progress)
+    return IngestResult(run_dir, run_id, False, None, f"ingested {raw_path.name} -> {run_dir}", tuple(summary["warnings"]))
 
 
-def _run_meta(run_id: str, recording: Recording, reference: Reference | None, reference_path: Path | None) -> dict[str, Any]:
-    main = recording.main
-    tables = {}
-    for name, t in recording.tables.items():
-        tables[name] = {
-            "file": f"{name}.parquet",
-            "rows": len(t),
-            "time_source": t.time_source,
-            "start_ns": int(t.time_ns[0]),
-            "end_ns": int(t.time_ns[-1]),
-            "channels": {s.name: {"unit": s.unit, "source_column": s.source_column, "source_unit": s.source_unit, "canonical": s.canonical} for s in t.channels.values()},
-            "nan_counts": t.nan_counts(),
+@dataclass
+class _TableStats:
+    rows: int = 0
+    start_ns: int = 0
+    end_ns: int = 0
+    time_source: str = ""
+    channels: dict[str, dict[str, Any]] = field(default_factory=dict)
+    nan_counts: dict[str, int] = field(default_factory=dict)
+    file: str = ""
+
+
+class _RunSink:
+    """Appends chunks of a Recording to the Parquet tables and the MCAP file in ``folder``."""
+
+    def __init__(self, folder: Path, run_meta: dict[str, Any], prov: list[dict[str, Any]], channel_map_text: str) -> None:
+        self.folder = folder
+        self.run_meta = run_meta
+        self.prov = prov
+        self.channel_map_text = channel_map_text
+        self.writers: dict[str, pq.ParquetWriter] = {}
+        self.schemas: dict[str, pa.Schema] = {}
+        self.stats: dict[str, _TableStats] = {}
+        self.mcap_file = (folder / MCAP_NAME).open("wb")
+        self.mcap = McapRunWriter(self.mcap_file)
+        self.warnings: list[str] = []
+        self.attributes: dict[str, Any] = {}
+        self.source_file = ""
+
+    def add(self, rec: Recording) -> None:
+        for w in rec.warnings:
+            if w not in self.warnings:
+                self.warnings.append(w)
+        self.attributes = rec.source_attributes or self.attributes
+        for name, t in rec.tables.items():
+            self._add_table(name, t)
+        self.mcap.add(rec)
+
+    def _add_table(self, name: str, t: Table) -> None:
+        self.source_file = t.file
+        st = self.stats.get(name)
+        if st is not None and int(t.time_ns[0]) <= st.end_ns:
+            kind = "duplicate" if int(t.time_ns[0]) == st.end_ns else "non-monotonic"
+            raise InputFileError(
+                f"{kind} timestamp at sample {st.rows}: {int(t.time_ns[0])} ns after {st.end_ns} ns",
+                file=t.file,
+                channel=t.time_source or None,
+            )
+        arrow = table_to_arrow(t, run=self.run_meta, provenance=self.prov, channel_map=self.channel_map_text)
+        if st is None:
+            st = self.stats[name] = _TableStats(
+                start_ns=int(t.time_ns[0]),
+                time_source=t.time_source,
+                channels={s.name: {"unit": s.unit, "source_column": s.source_column, "source_unit": s.source_unit, "canonical": s.canonical} for s in t.channels.values()},
+                nan_counts=dict.fromkeys(t.channels, 0),
+                file=f"{name}.parquet",
+            )
+            self.schemas[name] = arrow.schema
+            self.writers[name] = pq.ParquetWriter(self.folder / st.file, arrow.schema, compression="zstd")
+        else:
+            arrow = self._conform(name, arrow, st)
+        self.writers[name].write_table(arrow, row_group_size=1 << 20)
+        for ch, n in t.nan_counts().items():
+            st.nan_counts[ch] += n
+        st.rows += len(t)
+        st.end_ns = int(t.time_ns[-1])
+
+    def _conform(self, name: str, arrow: pa.Table, st: _TableStats) -> pa.Table:
+        """A later chunk in the first chunk's schema (same columns; types widened losslessly or refused)."""
+        schema = self.schemas[name]
+        if arrow.schema.names != schema.names:
+            missing = [n for n in schema.names if n not in arrow.schema.names]
+            extra = [n for n in arrow.schema.names if n not in schema.names]
+            raise InputFileError(
+                f"table '{name}' changes its columns at sample {st.rows} (missing {missing}, new {extra})",
+                file=self.source_file,
+            )
+        if arrow.schema.equals(schema, check_metadata=False):
+            return arrow.replace_schema_metadata(schema.metadata)
+        cols = []
+        for f, col in zip(schema, arrow.columns, strict=True):
+            if col.type == f.type:
+                cols.append(col)
+                continue
+            try:
+                cols.append(col.cast(f.type, safe=True))
+            except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+                raise InputFileError(
+                    f"column '{f.name}' changes type from {f.type} to {col.type} at sample {st.rows}",
+                    file=self.source_file,
+                    channel=f.name,
+                ) from None
+        return pa.Table.from_arrays(cols, schema=schema)
+
+    def close(self) -> dict[str, int]:
+        for w in self.writers.values():
+            w.close()
+        counts = self.mcap.finish(self.run_meta, self.prov, self.channel_map_text)
+        self.mcap_file.close()
+        return counts
+
+    def abort(self) -> None:
+        for w in self.writers.values():
+            try:
+                w.close()
+            except Exception:  # noqa: BLE001 - the folder is deleted anyway
+                pass
+        self.mcap_file.close()
+
+
+def _check_complete(stats: dict[str, _TableStats], cmap: ChannelMap, source_file: str) -> None:
+    """Whole-source checks that no single chunk can make."""
+    if MAIN_TABLE not in stats:
+        raise InputFileError("the channels mapped on the main clock have no samples", file=source_file)
+    for spec in cmap.channels.values():
+        st = next((s for s in stats.values() if spec.name in s.channels), None)
+        if st is None:
+            raise InputFileError(f"column '{spec.column}' has no samples in the file", file=source_file, channel=spec.name)
+        if st.rows and st.nan_counts.get(spec.name, 0) == st.rows and spec.name != "tacho":
+            raise InputFileError(
+                f"column '{spec.column}' is empty: all {st.rows} samples are NaN", file=source_file, channel=spec.name
+            )
+
+
+def _write_streamed(
+    run_dir: Path,
+    run_id: str,
+    chunks: Callable[[dict[str, Any]], Any],
+    cmap: ChannelMap,
+    source: SourceInfo,
+    reference: Reference | None,
+    reference_path: Path | None,
+    *,
+    force: bool,
+    progress: Progress | None,
+) -> dict[str, Any]:
+    from ingest.readers.csv_reader import RetypeNeeded
+
+    runs = run_dir.parent
+    created = [p for p in (runs.parent, runs) if not p.exists()]
+    runs.mkdir(parents=True, exist_ok=True)
+    tmp = runs / f".{run_id}.tmp-{os.getpid()}"
+    run_meta = cmap.run.to_dict() | {"run_id": run_id}
+    prov = [step("ingest", source=source.to_dict(), channel_map=cmap.text)]
+    type_hints: dict[str, Any] = {}
+    try:
+        for _attempt in range(64):
+            if tmp.exists():
+                shutil.rmtree(tmp)
+            tmp.mkdir()
+            sink = _RunSink(tmp, run_meta, prov, cmap.text)
+            try:
+                offsets: dict[str, int] = {}
+                for raw, fraction in chunks(type_hints):
+                    rec = raw if isinstance(raw, Recording) else assemble(raw, cmap, chunked=True, row_offsets=offsets)
+                    sink.add(rec)
+                    offsets = {name: st.rows for name, st in sink.stats.items()}
+                    if progress is not None:
+                        progress(fraction, f"{sum(s.rows for s in sink.stats.values())} samples")
+            except RetypeNeeded as r:  # a CSV column's inferred type did not hold: read again
+                sink.abort()
+                type_hints[r.column] = r.type
+                continue
+            except BaseException:
+                sink.abort()
+                raise
+            _check_complete(sink.stats, cmap, sink.source_file or source.name)
+            counts = sink.close()
+            break
+        else:  # pragma: no cover
+            raise InputFileError("column types do not settle", file=source.name)
+        if reference is not None:
+            write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
+        summary = _run_meta(run_id, sink, source, reference, reference_path, counts)
+        (tmp / RUN_JSON).write_text(json.dumps(summary, indent=2, default=str))
+        if run_dir.exists():
+            if not force:
+                raise ConfigError(f"run '{run_id}' already exists", file=run_dir)
+            trash = runs / f".{run_id}.old-{os.getpid()}"
+            os.replace(run_dir, trash)
+            os.replace(tmp, run_dir)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            os.replace(tmp, run_dir)
+        return summary
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        for p in reversed(created):
+            try:
+                p.rmdir()
+            except OSError:
+                pass
+        raise
+
+
+def _run_meta(
+    run_id: str, sink: _RunSink, source: SourceInfo, reference: Reference | None, reference_path: Path | None, counts: dict[str, int]
+) -> dict[str, Any]:
+    tables = {
+        name: {
+            "file": st.file,
+            "rows": st.rows,
+            "time_source": st.time_source,
+            "start_ns": st.start_ns,
+            "end_ns": st.end_ns,
+            "channels": st.channels,
+            "nan_counts": st.nan_counts,
         }
+        for name, st in sink.stats.items()
+    }
+    main = sink.stats[MAIN_TABLE]
     return {
         "run_id": run_id,
         "schema_version": SCHEMA_VERSION,
         "trackforce_version": TRACKFORCE_VERSION,
-        "run": recording.run.to_dict(),
-        "sources": [s.to_dict() for s in recording.sources],
+        "run": sink.run_meta | {"run_id": run_id},
+        "sources": [source.to_dict()],
         "reference": None
         if reference is None
         else {
@@ -127,10 +352,11 @@ def _run_meta(run_id: str, recording: Recording, reference: Reference | None, re
             "rows": int(reference.chainage_m.size),
             "chainage_m": [float(reference.chainage_m.min()), float(reference.chainage_m.max())],
         },
-        "time_span_s": (int(main.time_ns[-1]) - int(main.time_ns[0])) / 1e9,
+        "time_span_s": (main.end_ns - main.start_ns) / 1e9,
         "tables": tables,
-        "source_attributes": recording.source_attributes,
-        "warnings": recording.warnings,
+        "mcap": {"file": MCAP_NAME, "messages": counts},
+        "source_attributes": sink.attributes,
+        "warnings": sink.warnings,
     }
 
 
@@ -143,46 +369,11 @@ def write_run_folder(
     reference_path: Path | None,
     *,
     force: bool,
+    cmap: ChannelMap | None = None,
 ) -> None:
-    runs = run_dir.parent
-    created = [p for p in (runs.parent, runs) if not p.exists()]
-    runs.mkdir(parents=True, exist_ok=True)
-    tmp = runs / f".{run_id}.tmp-{os.getpid()}"
-    try:
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        tmp.mkdir()
-        run_meta = recording.run.to_dict() | {"run_id": run_id}
-        prov = [step("ingest", source=recording.sources[0].to_dict(), channel_map=str(raw_path.name))]
-        for name, t in recording.tables.items():
-            arrow = table_to_arrow(t, run=run_meta, provenance=prov, channel_map=recording.channel_map_text)
-            write_parquet(arrow, tmp / (f"{MAIN_TABLE}.parquet" if name == MAIN_TABLE else f"{name}.parquet"))
-        if reference is not None:
-            write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
-        extra = extra_writers(tmp, recording, run_meta, prov) or {}
-        (tmp / RUN_JSON).write_text(json.dumps(_run_meta(run_id, recording, reference, reference_path) | extra, indent=2))
-        if run_dir.exists():
-            if not force:
-                raise ConfigError(f"run '{run_id}' already exists", file=run_dir)
-            trash = runs / f".{run_id}.old-{os.getpid()}"
-            os.replace(run_dir, trash)
-            os.replace(tmp, run_dir)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(tmp, run_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        for p in reversed(created):
-            try:
-                p.rmdir()
-            except OSError:
-                pass
-        raise
+    """Write an in-memory ``recording`` as a run folder (the streamed path with one chunk)."""
+    from ingest.channel_map import parse_channel_map
 
-
-def extra_writers(folder: Path, recording: Recording, run_meta: dict[str, Any], prov: list[dict[str, Any]]) -> dict[str, Any]:
-    """Further per-run outputs beside the Parquet tables: ``recording.mcap``."""
-    from ingest.mcap_writer import write_mcap_file
-
-    counts = write_mcap_file(folder / MCAP_NAME, recording, run_meta, prov)
-    return {"mcap": {"file": MCAP_NAME, "messages": counts}}
+    cmap = cmap or parse_channel_map(recording.channel_map_text, "<stored channel map>")
+    source = recording.sources[0] if recording.sources else SourceInfo.of(raw_path)
+    _write_streamed(run_dir, run_id, lambda _hints: iter([(recording, 1.0)]), cmap, source, reference, reference_path, force=force, progress=None)

@@ -135,6 +135,9 @@ def _time_column(table: pa.Table, col: str, cmap: ChannelMap, path: Path, first_
     raise InputFileError("time column is not readable", file=path, channel=col)
 
 
+STREAM_BLOCK_BYTES = 1 << 24  # bytes of text parsed per block in chunked mode
+
+
 class RetypeNeeded(Exception):
     """A column's type, inferred from the first rows, does not fit a later
     row.  Not a user error: the caller reads again with ``column`` as ``type``
@@ -310,7 +313,7 @@ def iter_read(
         raise InputFileError("file is empty", file=path)
     with path.open("rb") as f:
         try:
-            reader = pacsv.open_csv(f, *_options(cmap.delimiter, cmap.decimal, types, 1 << 24))
+            reader = pacsv.open_csv(f, *_options(cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES))
         except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
             _raise_for(exc, path, cmap.delimiter, cmap.decimal, promised, who)
         names = _check_header(lambda: reader.schema.names, path)
