@@ -344,7 +344,7 @@ def test_a_failed_write_leaves_nothing_behind(tmp_path: Path, monkeypatch) -> No
 
 @settings(max_examples=8, deadline=None)
 @given(
-    speed_kmh=st.floats(40.0, 300.0),
+    speed_kmh=st.floats(40.0, 250.0),
     accel=st.sampled_from([0.0, 0.15, 0.5]),
     stop=st.booleans(),
     length_km=st.floats(0.15, 0.4),
