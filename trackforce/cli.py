@@ -97,14 +97,22 @@ def ingest(
     force: Annotated[bool, typer.Option(help="re-ingest even if already done")] = False,
     quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
 ) -> None:
-    """Convert raw telemetry into CAMPAIGN/runs/<run_id>/ (Parquet, run.json)."""
+    """Convert raw telemetry into CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json)."""
+    from ingest.progress import ProgressReporter
     from ingest.run_folder import ingest_run
     from schemas.errors import ConfigError
 
     if run_id is not None and len(raw) > 1:
         raise ConfigError("--run-id names one run: give one RAW file with it")
     for path in raw:
-        result = ingest_run(path, map, out, reference_path=reference, run_id=run_id, force=force)
+        bar = None if quiet else ProgressReporter(path.name)
+        try:
+            result = ingest_run(path, map, out, reference_path=reference, run_id=run_id, force=force, progress=bar)
+        finally:
+            if bar is not None:
+                bar.close()
+        for warning in result.warnings:
+            typer.echo(f"warning: {path.name}: {warning}", err=True)
         if not quiet:
             typer.echo(result.message)
 
