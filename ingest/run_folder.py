@@ -84,11 +84,13 @@ def ingest_run(
     force: bool = False,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     progress: Progress | None = None,
+    write_mcap: bool = True,
 ) -> IngestResult:
     """Read ``raw_path`` with the channel map at ``map_path`` and write the run folder.
 
     ``chunk_rows``: rows of the largest table read at a time (bounds memory);
-    ``progress(fraction, what)`` is called as the file is read.
+    ``progress(fraction, what)`` is called as the file is read;
+    ``write_mcap=False`` skips ``recording.mcap`` (benchmarks, Parquet-only use).
 
     Examples
     --------
@@ -124,7 +126,7 @@ def ingest_run(
         kwargs = {"type_hints": type_hints} if reader.name == "csv" else {}
         return reader.iter_read(raw_path, cmap, chunk_rows, **kwargs)
 
-    summary = _write_streamed(run_dir, run_id, chunks, cmap, source, reference, reference_path, force=force, progress=progress)
+    summary = _write_streamed(run_dir, run_id, chunks, cmap, source, reference, reference_path, force=force, progress=progress, write_mcap=write_mcap)
     return IngestResult(run_dir, run_id, False, None, f"ingested {raw_path.name} -> {run_dir}", tuple(summary["warnings"]))
 
 
@@ -142,7 +144,7 @@ class _TableStats:
 class _RunSink:
     """Appends chunks of a Recording to the Parquet tables and the MCAP file in ``folder``."""
 
-    def __init__(self, folder: Path, run_meta: dict[str, Any], prov: list[dict[str, Any]], channel_map_text: str) -> None:
+    def __init__(self, folder: Path, run_meta: dict[str, Any], prov: list[dict[str, Any]], channel_map_text: str, write_mcap: bool = True) -> None:
         self.folder = folder
         self.run_meta = run_meta
         self.prov = prov
@@ -150,8 +152,8 @@ class _RunSink:
         self.writers: dict[str, pq.ParquetWriter] = {}
         self.schemas: dict[str, pa.Schema] = {}
         self.stats: dict[str, _TableStats] = {}
-        self.mcap_file = (folder / MCAP_NAME).open("wb")
-        self.mcap = McapRunWriter(self.mcap_file)
+        self.mcap_file = (folder / MCAP_NAME).open("wb") if write_mcap else None
+        self.mcap = McapRunWriter(self.mcap_file) if self.mcap_file is not None else None
         self.warnings: list[str] = []
         self.attributes: dict[str, Any] = {}
         self.source_file = ""
@@ -163,7 +165,8 @@ class _RunSink:
         self.attributes = rec.source_attributes or self.attributes
         for name, t in rec.tables.items():
             self._add_table(name, t)
-        self.mcap.add(rec)
+        if self.mcap is not None:
+            self.mcap.add(rec)
 
     def _add_table(self, name: str, t: Table) -> None:
         self.source_file = t.file
@@ -224,6 +227,8 @@ class _RunSink:
     def close(self) -> dict[str, int]:
         for w in self.writers.values():
             w.close()
+        if self.mcap is None or self.mcap_file is None:
+            return {}
         counts = self.mcap.finish(self.run_meta, self.prov, self.channel_map_text)
         self.mcap_file.close()
         return counts
@@ -234,7 +239,8 @@ class _RunSink:
                 w.close()
             except Exception:  # noqa: BLE001 - the folder is deleted anyway
                 pass
-        self.mcap_file.close()
+        if self.mcap_file is not None:
+            self.mcap_file.close()
 
 
 def _check_complete(stats: dict[str, _TableStats], cmap: ChannelMap, source_file: str) -> None:
@@ -262,6 +268,7 @@ def _write_streamed(
     *,
     force: bool,
     progress: Progress | None,
+    write_mcap: bool = True,
 ) -> dict[str, Any]:
     from ingest.readers.csv_reader import RetypeNeeded
 
@@ -277,7 +284,7 @@ def _write_streamed(
             if tmp.exists():
                 shutil.rmtree(tmp)
             tmp.mkdir()
-            sink = _RunSink(tmp, run_meta, prov, cmap.text)
+            sink = _RunSink(tmp, run_meta, prov, cmap.text, write_mcap)
             try:
                 offsets: dict[str, int] = {}
                 for raw, fraction in chunks(type_hints):
@@ -354,7 +361,7 @@ def _run_meta(
         },
         "time_span_s": (main.end_ns - main.start_ns) / 1e9,
         "tables": tables,
-        "mcap": {"file": MCAP_NAME, "messages": counts},
+        "mcap": {"file": MCAP_NAME, "messages": counts} if counts else None,
         "source_attributes": sink.attributes,
         "warnings": sink.warnings,
     }
