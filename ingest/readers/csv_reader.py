@@ -64,7 +64,7 @@ def _numeric_columns(cmap: ChannelMap) -> dict[str, pa.DataType]:
     return types
 
 
-_DECIMAL = r"^\s*(?P<sign>[+-]?)(?P<int>[0-9]{1,12})(?:\.(?P<frac>[0-9]*))?\s*$"
+_DECIMAL = r"^\s*(?P<sign>[+-]?)(?P<int>[0-9]{1,18})(?:\.(?P<frac>[0-9]*))?\s*$"
 
 
 def decimal_to_ns(column: pa.ChunkedArray | pa.Array, unit: str, decimal: str) -> np.ndarray | None:
@@ -87,6 +87,8 @@ def decimal_to_ns(column: pa.ChunkedArray | pa.Array, unit: str, decimal: str) -
     whole = pc.cast(pc.struct_field(parts, "int"), pa.int64()).fill_null(0).to_numpy(zero_copy_only=False)
     frac = pc.struct_field(parts, "frac")
     frac = pc.utf8_rpad(pc.if_else(pc.is_null(frac), "", frac), digits + 1, "0")
+    if whole.size and int(whole.max()) > np.iinfo(np.int64).max // factor - 1:
+        return None  # beyond int64 ns: the float path reports the overflow
     ns = whole.astype(np.int64) * factor
     if digits:
         ns = ns + pc.cast(pc.utf8_slice_codeunits(frac, 0, digits), pa.int64()).to_numpy(zero_copy_only=False)
