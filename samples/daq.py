@@ -29,7 +29,8 @@ REFERENCE_ERROR_CORRELATION_M = 2.0
 # calibration; mirrored wheels, so the first-order parts cancel in L + R
 LATERAL_RMS_MM = 2.5
 CONICITY = 0.15
-POSITION_SENSITIVITY_PER_MM = (0.008, 0.004)  # mean, sd of |dQ/Q| per mm
+# mean, sd of |dQ/Q| per mm; an assumption (no published figure at hand), hence opt-in
+POSITION_SENSITIVITY_PER_MM = (0.0015, 0.001)
 WHEEL_DIAMETER_ERROR = 0.003
 
 
@@ -105,6 +106,7 @@ def draw_errors(
     length_km: float,
     rng: np.random.Generator,
     channels: tuple[str, ...],
+    contact_position: bool = False,
 ) -> SensorErrors:
     """Draw every DAQ error parameter; all zero when ``enabled`` is False."""
     if not enabled:
@@ -139,7 +141,7 @@ def draw_errors(
         gnss_bias_m=GNSS_BIAS_M,
         reference_noise_mm=REFERENCE_NOISE_MM,
         reference_error_mm=REFERENCE_ERROR_MM,
-        lateral_rms_mm=LATERAL_RMS_MM,
+        lateral_rms_mm=LATERAL_RMS_MM if contact_position else 0.0,
         lateral_wavelength_m=round(kinematic_wavelength_m(), 3),
         wheel_diameter_error=WHEEL_DIAMETER_ERROR,
     )

@@ -106,6 +106,9 @@ class SimConfig:
     flat_track : True: zero rail irregularity and no defects
     support_variation : False: uniform track support (else a random support
         stiffness, sd 15 %, that the wheels feel and the optical system does not)
+    contact_position_error : True adds an IWS error from lateral wheelset
+        motion (the reading depends on where the wheel touches); off by
+        default: its size is an assumption, and it hurts most at low speed
     cross_level : False: both rails identical (no left/right difference)
     curves : False: straight line (no curve load transfer)
     iws_offset_m : leading-bogie centre relative to the TG point, +forward [m]
@@ -130,6 +133,7 @@ class SimConfig:
     track_seed: int | None = None
     flat_track: bool = False
     support_variation: bool = True
+    contact_position_error: bool = False
     cross_level: bool = True
     curves: bool = True
     iws_offset_m: float = 9.5
@@ -261,7 +265,7 @@ _TRACK_STREAMS = ("profile_mean", "profile_cross", "defects", "curves", "support
 def _streams(seed: int, track_seed: int | None = None) -> dict[str, np.random.Generator]:
     # independent streams, so that turning one part off does not change the others;
     # the track's streams come from track_seed when it is given
-    names = (*_TRACK_STREAMS[:4], "speed", "daq", "gnss", "reference", "temp", "support")
+    names = (*_TRACK_STREAMS[:4], "speed", "daq", "gnss", "reference", "temp", "support", "lateral")
     children = np.random.SeedSequence(seed).spawn(len(names))
     out = {n: np.random.default_rng(c) for n, c in zip(names, children, strict=True)}
     if track_seed is not None:
@@ -403,7 +407,14 @@ def synthesise_run(config: SimConfig) -> SimData:
     true_n = {k: np.maximum(q, 0.0) for k, q in true_n.items()}
 
     # DAQ
-    err = daq.draw_errors(config.noise, float(t[-1]), config.length_km, rng["daq"], FORCE_CHANNELS)
+    err = daq.draw_errors(
+        config.noise,
+        float(t[-1]),
+        config.length_km,
+        rng["daq"],
+        FORCE_CHANNELS,
+        contact_position=config.contact_position_error,
+    )
     d_nom = config.wheel_diameter_nominal_m
     d_true = d_nom * (1.0 + err.wheel_diameter_error)
     theta = s / (d_true / 2)
@@ -412,7 +423,7 @@ def synthesise_run(config: SimConfig) -> SimData:
     drop = daq.dropout_mask(t, err.dropouts_s)
     # lateral wheelset motion along the track (for the contact-position error)
     y_grid = daq.lateral_motion(
-        rail.x_m.size, PROFILE_DX_M, err.lateral_rms_mm, err.lateral_wavelength_m or 1.0, r_daq
+        rail.x_m.size, PROFILE_DX_M, err.lateral_rms_mm, err.lateral_wavelength_m, rng["lateral"]
     )
     lateral = {"f": np.interp(xw[0], rail.x_m, y_grid), "r": np.interp(xw[1], rail.x_m, y_grid)}
     forces_kn = {}

@@ -419,3 +419,19 @@ def test_shipped_campaign_is_up_to_date(tmp_path: Path) -> None:
     )
     for name in names:
         assert (fresh / name).read_bytes() == (shipped / name).read_bytes(), name
+
+
+def test_contact_position_error_is_opt_in_and_mostly_cancels_in_the_sum() -> None:
+    base = replace(FAST, length_km=0.5)
+    off = synthesise_run(base)
+    on = synthesise_run(replace(base, contact_position_error=True))
+    assert off.truth["sensor_errors"]["contact_position"]["lateral_rms_mm"] == 0.0
+    np.testing.assert_array_equal(on.pulses, off.pulses)
+    np.testing.assert_array_equal(on.ref_left_mm, off.ref_left_mm)
+    d = {k: np.nan_to_num(on.forces_kn[k] - off.forces_kn[k]) for k in on.forces_kn}
+    assert np.std(d["Q_fL"]) > 0.01  # kN: the error is there
+    s = on.truth["sensor_errors"]["forces"]
+    ratio = abs(
+        s["Q_fL"]["position_sensitivity_per_mm"] - s["Q_fR"]["position_sensitivity_per_mm"]
+    ) / (s["Q_fL"]["position_sensitivity_per_mm"] + s["Q_fR"]["position_sensitivity_per_mm"])
+    assert np.std(d["Q_fL"] + d["Q_fR"]) <= (ratio + 0.1) * np.std(d["Q_fL"] - d["Q_fR"])
