@@ -109,7 +109,7 @@ def test_ingest_round_trip_is_exact(sim_csv: Path, tmp_path: Path) -> None:
 
 def test_estimate_report_view(sim_csv: Path, tmp_path: Path) -> None:
     run = _ingest(sim_csv, tmp_path / "camp")
-    for args in (["estimate", str(run)], ["report", str(run)], ["view", str(run), "--save", str(tmp_path / "r.rrd")]):
+    for args in (["estimate", str(run), "--model", "halfcoach3"], ["report", str(run)], ["view", str(run), "--save", str(tmp_path / "r.rrd")]):
         result = runner.invoke(app, args)
         assert result.exit_code == 0, result.output
     metrics = json.loads((run / "metrics.json").read_text())

@@ -70,19 +70,35 @@ def simulate(
     stop: Annotated[bool, typer.Option(help="include a standstill")] = False,
     spectrum: Annotated[str, typer.Option(help="track spectrum: german-low | german-high | fra1..fra6")] = "german-low",
     noise: Annotated[bool, typer.Option(help="sensor errors on/off")] = True,
+    track_seed: Annotated[int | None, typer.Option(help="seed of the track alone (same track at any speed); default: --seed")] = None,
+    n_defects: Annotated[int | None, typer.Option(help="isolated defects (default: about one per km)")] = None,
+    direction: Annotated[str, typer.Option(help="increasing | decreasing chainage")] = "increasing",
+    start_chainage_m: Annotated[float, typer.Option(help="chainage at the start [m]")] = 12000.0,
+    sample_rate_hz: Annotated[float, typer.Option(help="DAQ sampling rate [Hz]")] = 1000.0,
+    contact_position_error: Annotated[bool, typer.Option(help="IWS error from the contact position across the tread")] = False,
+    support_variation: Annotated[bool, typer.Option(help="sleeper-to-sleeper support variation")] = True,
 ) -> None:
     """Write a synthetic TRV recording from the reference simulator (samples/)."""
     from samples.simulate import SimConfig, simulate_run
 
-    try:
-        cfg = SimConfig(speed_kmh=speed_kmh, length_km=length_km, seed=seed, format=format.value, accel_mps2=accel_mps2, stop=stop, spectrum=spectrum, noise=noise)
-        result = simulate_run(out_dir, cfg)
-    except ValueError as exc:
-        if isinstance(exc, TrackforceError):
-            raise
-        from schemas.errors import ConfigError
-
-        raise ConfigError(str(exc)) from None
+    cfg = SimConfig(
+        speed_kmh=speed_kmh,
+        length_km=length_km,
+        seed=seed,
+        format=format.value,
+        accel_mps2=accel_mps2,
+        stop=stop,
+        spectrum=spectrum,
+        noise=noise,
+        track_seed=track_seed,
+        n_defects=n_defects,
+        direction=direction,  # type: ignore[arg-type]
+        start_chainage_m=start_chainage_m,
+        sample_rate_hz=sample_rate_hz,
+        contact_position_error=contact_position_error,
+        support_variation=support_variation,
+    )
+    result = simulate_run(out_dir, cfg)
     typer.echo(f"wrote {out_dir} ({result.n_samples} samples, {result.duration_s:.0f} s of recording)")
 
 
@@ -122,7 +138,7 @@ def ingest(
 def estimate(
     run_dir: Annotated[Path, typer.Argument(help="a run folder made by `trackforce ingest`")],
     params: Annotated[Path | None, typer.Option(help="vehicle parameters (TOML, e.g. from `calibrate`); default: Table 2 derived")] = None,
-    model: Annotated[str | None, typer.Option(help="vehicle model: halfcoach5 (default) | halfcoach3 (the paper's)")] = None,
+    model: Annotated[str | None, typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3 (the paper's)")] = None,
     band: Annotated[str, typer.Option(help="EN 13848 band: D1 or D2")] = "D1",
     streaming: Annotated[bool, typer.Option(help="causal on-board computation, chunk by chunk (known delay reported)")] = False,
     chunk_s: Annotated[float, typer.Option(help="chunk length for --streaming [s]")] = 1.0,
@@ -139,7 +155,7 @@ def estimate(
 def calibrate(
     run_dir: Annotated[Path, typer.Argument(help="a run folder with a reference")],
     out: Annotated[Path, typer.Option(help="VEHICLE.toml to write")] = Path("VEHICLE.toml"),
-    model: Annotated[str | None, typer.Option(help="vehicle model: halfcoach5 (default) | halfcoach3")] = None,
+    model: Annotated[str | None, typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3")] = None,
     params: Annotated[Path | None, typer.Option(help="starting parameters (TOML); default: the model's defaults")] = None,
     band: Annotated[str, typer.Option(help="EN 13848 band to fit in")] = "D1",
 ) -> None:
