@@ -98,18 +98,19 @@ class _Problem:
     """The parameter-independent part, prepared once."""
 
     def __init__(self, time_ns, forces_n, distance_m, speed_mps, geometry: Geometry, config: EstimateConfig,
-                 grid_profile: Profile, reference_mm: np.ndarray) -> None:
+                 grid_profile: Profile, reference_mm: np.ndarray, start: _PositiveParams) -> None:
         fs = sample_rate_hz(time_ns)
         self.config, self.geometry = config, geometry
         spec = config.spec
         inputs = spec.inputs(np.asarray(forces_n, dtype=np.float64))
         for j in range(inputs.shape[0]):
             inputs[j], _ = bridge(inputs[j], inputs.shape[1])
-        u = inputs - inputs[:, :1]
         line_hz = resolve_line(config, inputs, fs)
+        dist = smooth_distance(np.asarray(distance_m, dtype=np.float64), fs)
+        inputs = spec.expand(inputs, dist, start)  # geometry (the bogie spacing) is not fitted
+        u = inputs - inputs[:, :1]
         if config.use_notches and line_hz is not None:
             u = scipy.signal.sosfiltfilt(notch_sos(line_hz, fs, LINE_WIDTH_HZ), u, axis=1)
-        dist = smooth_distance(np.asarray(distance_m, dtype=np.float64), fs)
         q = max(int(round(fs / CAL_RATE_HZ)), 1)
         if q > 1:  # anti-alias, then decimate: D1 at 200 km/h ends below 20 Hz
             aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos")
@@ -134,26 +135,54 @@ class _Problem:
         )
         self.line_hz = line_hz
         self.lag = 0
+        self.windows: list[tuple[slice, slice, slice]] = []
 
-    def estimate(self, params: _PositiveParams) -> np.ndarray:
+    def set_windows(self, max_fit_m: float | None, n_windows: int = 4, warm_s: float = 20.0, margin_m: float = 150.0) -> None:
+        """Fit on ``n_windows`` evenly spread stretches totalling ``max_fit_m`` of
+        track (None or a shorter run: all of it).  Each window runs the model
+        from ``warm_s`` earlier (the filters settle) and the band-pass over
+        ``margin_m`` more on both sides (its edge transients)."""
+        span = self.d_grid[-1] - self.d_grid[0]
+        self.windows = []
+        if max_fit_m is None or span <= 1.5 * max_fit_m:
+            return
+        core = max_fit_m / n_windows
+        warm = int(warm_s * self.fs)
+        for c in np.linspace(self.d_grid[0] + core, self.d_grid[-1] - core, n_windows):
+            g0, g1 = np.searchsorted(self.d_grid, [c - core / 2, c + core / 2])
+            e0, e1 = np.searchsorted(self.d_grid, [c - core / 2 - margin_m, c + core / 2 + margin_m])
+            a = max(int(np.searchsorted(self.dist, self.d_grid[e0] - 20.0)) - warm, 0)
+            b = min(int(np.searchsorted(self.dist, self.d_grid[min(e1, self.d_grid.size - 1)] + 20.0)), self.dist.size)
+            self.windows.append((slice(a, b), slice(e0, e1), slice(g0 - e0, g1 - e0)))
+
+    def _raw(self, params: _PositiveParams, u: np.ndarray, dist: np.ndarray, d_grid: np.ndarray, model=None) -> np.ndarray:
         spec = self.config.spec
-        model = spec.design(params, self.fs, self.config.highpass_hz)
-        y, _ = model.apply(self.u)
+        model = model or spec.design(params, self.fs, self.config.highpass_hz)
+        y, _ = model.apply(u - u[:, :1])
         offs = self.geometry.iws_offset_m + spec.offsets_m(params)
-        raw = np.zeros(self.d_grid.size)
+        raw = np.zeros(d_grid.size)
         for i in range(y.shape[0]):
-            raw += np.interp(self.d_grid, self.dist + offs[i], y[i])
+            raw += np.interp(d_grid, dist + offs[i], y[i])
         raw *= 1e3 / y.shape[0]
         if self.rev_sos is not None:
             raw = scipy.signal.sosfiltfilt(self.rev_sos, raw)
         return self.band.apply(raw, zero_phase=True)
 
+    def estimate(self, params: _PositiveParams, *, full: bool = False) -> np.ndarray:
+        """The band-passed estimate on the grid; NaN outside the fit windows unless ``full``."""
+        if full or not self.windows:
+            return self._raw(params, self.u, self.dist, self.d_grid)
+        out = np.full(self.d_grid.size, np.nan)
+        model = self.config.spec.design(params, self.fs, self.config.highpass_hz)
+        for ws, gs, core in self.windows:
+            est = self._raw(params, self.u[:, ws], self.dist[ws], self.d_grid[gs], model)
+            out[gs][core] = est[core]
+        return out
+
     def residual(self, params: _PositiveParams) -> np.ndarray:
         e = shift(self.estimate(params), self.lag) if self.lag else self.estimate(params)
         ok = self.ok & np.isfinite(e)
-        r = np.zeros(self.ok.sum())
-        r[ok[self.ok]] = (e - self.ref)[self.ok & ok]
-        return r
+        return (e - self.ref)[ok]
 
 
 def calibrate(
@@ -168,13 +197,17 @@ def calibrate(
     start: _PositiveParams | None = None,
     names: tuple[str, ...] | None = None,
     max_evaluations: int = 400,
+    ftol: float = 1e-5,
+    max_fit_m: float | None = 8000.0,
 ) -> CalibrationResult:
     """Fit ``names`` (default: the model's fitted set) of ``start`` (default:
     the model's defaults) so that the estimate matches ``reference_mm``.
 
     ``grid_profile`` is an estimate of the same run (any parameters) that
     gives the grid and the valid mask; ``reference_mm`` is the band-passed
-    reference on that grid.
+    reference on that grid.  On a run longer than 1.5 ``max_fit_m`` the fit
+    uses four evenly spread windows totalling ``max_fit_m`` (None: all);
+    the figures before and after are on the whole run.
 
     Examples
     --------
@@ -187,7 +220,7 @@ def calibrate(
     unknown = [n for n in names if n not in spec.params_type.names()]
     if unknown:
         raise ParameterError(f"cannot fit {unknown}: model {spec.name} has {list(spec.params_type.names())}")
-    prob = _Problem(time_ns, forces_n, distance_m, speed_mps, geometry, config, grid_profile, reference_mm)
+    prob = _Problem(time_ns, forces_n, distance_m, speed_mps, geometry, config, grid_profile, reference_mm, start)
     p0 = start.to_dict()
     x0 = np.zeros(len(names))
     lo = np.log([start.BOUNDS[n][0] for n in names])
@@ -204,20 +237,24 @@ def calibrate(
         try:
             return prob.residual(params_of(x))
         except ParameterError:  # an unstable corner of the box: a large, finite penalty
-            return np.full(prob.ok.sum(), 1e3)
+            return np.full(n_res, 1e3)
 
-    def figures(p: _PositiveParams) -> tuple[float, float]:
-        c = compare(np.where(prob.ok, prob.ref, np.nan), prob.estimate(p), config.step_m, max_lag_m=10.0)
+    def figures(p: _PositiveParams) -> tuple[float, float]:  # on the whole run
+        c = compare(np.where(prob.ok, prob.ref, np.nan), prob.estimate(p, full=True), config.step_m, max_lag_m=10.0)
         return c.r, c.rmse_mm
 
     r_start, rmse_start = figures(start)
-    res = scipy.optimize.least_squares(fun, x0, bounds=(lo, hi), x_scale=1.0, diff_step=1e-3, max_nfev=max_evaluations, method="trf")
+    prob.set_windows(max_fit_m)
+    n_res = prob.residual(start).size
+    opts = dict(bounds=(lo, hi), diff_step=1e-3, max_nfev=max_evaluations, method="trf", ftol=ftol, xtol=ftol, gtol=ftol)
+    res = scipy.optimize.least_squares(fun, x0, **opts)
     # re-check the alignment with the fitted model; refit once if it moved
-    c = compare(np.where(prob.ok, prob.ref, np.nan), prob.estimate(params_of(res.x)), config.step_m, max_lag_m=10.0)
+    c = compare(np.where(prob.ok, prob.ref, np.nan), prob.estimate(params_of(res.x), full=True), config.step_m, max_lag_m=10.0)
     lag = int(round(c.lag_m / config.step_m))
     if lag != 0:
         prob.lag = lag
-        res = scipy.optimize.least_squares(fun, res.x, bounds=(lo, hi), diff_step=1e-3, max_nfev=max_evaluations, method="trf")
+        n_res = prob.residual(params_of(res.x)).size
+        res = scipy.optimize.least_squares(fun, res.x, **opts)
     fitted = params_of(res.x)
     r_fit, rmse_fit = figures(fitted)
     m = res.fun.size

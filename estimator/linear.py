@@ -14,11 +14,12 @@ splits  M q'' + C q' + K q = B u  exactly into double integrators
 ``(R^T M R) r'' = R^T B u`` and a damped flexible system in ``eta``.  The
 high-pass s^2 / (s^2 + sqrt2 w s + w^2) cancels each double integrator's
 1/s^2, leaving 1 / (s^2 + sqrt2 w s + w^2); the flexible part is stable and
-is put in series with the high-pass.  Both are discretised exactly for an
-input linear between samples (first-order hold, what ``scipy.signal.lsim``
-assumes) and diagonalised into parallel first/second-order sections, which
-stay accurate when a mode is not excited by a path (a zero residue) where a
-pole/zero cascade would not.
+is put in series with the high-pass.  The whole MIMO system is diagonalised and each mode
+discretised in closed form, exactly for an input linear between samples
+(first-order hold, what ``scipy.signal.lsim`` assumes): one first-order
+complex recursion per mode serves every input and output (the modes are
+shared), and a mode a path does not excite simply has a zero weight, where
+a pole/zero cascade per path would need exact cancellations.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from estimator.halfcoach3 import discretise_linear_input, highpass_state_space
+from estimator.halfcoach3 import highpass_state_space
 from schemas.errors import ParameterError
 
 
@@ -59,20 +60,24 @@ class FreeChain:
 
 
 @dataclass(frozen=True)
-class ParallelFilter:
-    """A MIMO filter as parallel sections, per (output, input) path.
+class ModalFilter:
+    """A MIMO filter in modal form, exact for inputs linear between samples.
 
-    ``sections[i][j]`` is a list of (b, a) pairs (each of length 3, a[0] = 1)
-    whose outputs, plus ``direct[i, j] * u_j``, add up to output i's response
-    to input j.  ``rigid`` holds the rigid-body path: gains (n_out, n_in)
-    times one common second-order section per input.
+    Mode k (one per real eigenvalue or conjugate pair) runs the complex
+    first-order recursion  xi[n] = e_k xi[n-1] + g1_k v_k[n] + g0_k v_k[n-1]
+    (C speed, ``lfilter``) on the input combination v_k = w_k . u and adds
+    Re(c_k xi) to the outputs (a pair's weight 2 folded into c_k);
+    ``direct`` is the feed-through.  One recursion per mode serves every
+    input and output together: the modes are shared.
     """
 
     fs_hz: float
-    sections: list[list[list[tuple[np.ndarray, np.ndarray]]]]
-    direct: np.ndarray
-    rigid_sos: np.ndarray  # (1, 6)
-    rigid_gain: np.ndarray  # (n_out, n_in)
+    e: np.ndarray  # (n_modes,) complex, exp(lambda h)
+    g0: np.ndarray  # (n_modes,) complex
+    g1: np.ndarray
+    w: np.ndarray  # (n_modes, n_in) complex
+    c: np.ndarray  # (n_out, n_modes) complex
+    direct: np.ndarray  # (n_out, n_in)
 
     @property
     def n_in(self) -> int:
@@ -82,16 +87,6 @@ class ParallelFilter:
     def n_out(self) -> int:
         return self.direct.shape[0]
 
-    def sos_all(self) -> list[tuple[int, int, np.ndarray]]:
-        """Every section as (output, input, sos row (6,)): the flat list the
-        streaming runner carries state for."""
-        rows = [(-1, j, self.rigid_sos[0]) for j in range(self.n_in)]
-        for i, per_out in enumerate(self.sections):
-            for j, per_path in enumerate(per_out):
-                for bb, aa in per_path:
-                    rows.append((i, j, np.concatenate([bb, aa])))
-        return rows
-
     def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
         """Run over inputs ``u`` (n_in, n); returns (y (n_out, n), final states).
 
@@ -99,18 +94,14 @@ class ParallelFilter:
         for a system at rest.
         """
         u = np.atleast_2d(np.asarray(u, dtype=np.float64))
-        rows = self.sos_all()
-        if zi is None:
-            zi = [np.zeros((1, 2)) for _ in rows]
-        y = self.direct @ u
+        v = self.w @ u  # (n_modes, n) complex
+        xi = np.empty_like(v)
         zf = []
-        for s, (i, j, row) in enumerate(rows):
-            out, z = scipy.signal.sosfilt(row[None, :], u[j], zi=zi[s])
+        for k in range(self.e.size):
+            z0 = zi[k] if zi is not None else np.zeros(1, dtype=complex)
+            xi[k], z = scipy.signal.lfilter(np.array([self.g1[k], self.g0[k]]), np.array([1.0, -self.e[k]]), v[k], zi=z0)
             zf.append(z)
-            if i < 0:
-                y += np.outer(self.rigid_gain[:, j], out)
-            else:
-                y[i] += out
+        y = self.direct @ u + (self.c @ xi).real
         return y, zf
 
 
@@ -119,16 +110,14 @@ def _null_space(k: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
     return v[:, np.abs(w) <= rtol * np.max(np.abs(w))]
 
 
-def stable_design(chain: FreeChain, fs_hz: float, highpass_hz: float) -> ParallelFilter:
-    """Discretise ``HP(s) * chain`` at ``fs_hz``, stable by construction.
+def stable_system(chain: FreeChain, highpass_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The continuous (A, B, C, D) of ``HP(s) * chain``, stable by construction:
+    [flexible part eta, the high-pass of each output, one
+    1 / (s^2 + sqrt2 w s + w^2) per rigid coordinate].
 
     Raises ParameterError if the flexible part is not strictly stable (a
     spring or damper at zero, or a singular mass matrix).
     """
-    if not (np.isfinite(fs_hz) and fs_hz > 0):
-        raise ParameterError(f"sampling rate {fs_hz!r} Hz must be > 0")
-    if not (0 < highpass_hz < fs_hz / 2):
-        raise ParameterError(f"high-pass corner {highpass_hz!r} Hz must be in (0, {fs_hz / 2}) Hz")
     m, c, k, b, h, g = chain.m, chain.c, chain.k, chain.b, chain.h, chain.g
     n = m.shape[0]
     R = _null_space(k)
@@ -136,17 +125,8 @@ def stable_design(chain: FreeChain, fs_hz: float, highpass_hz: float) -> Paralle
         raise ParameterError("damping resists a rigid-body motion that stiffness does not: inconsistent model")
     N = scipy.linalg.null_space(R.T @ m) if R.shape[1] else np.eye(n)
     w = 2 * np.pi * highpass_hz
-    dt = 1.0 / fs_hz
-    # rigid path: y += H R (R^T M R)^-1 R^T B * u / (s^2 + sqrt2 w s + w^2)
-    if R.shape[1]:
-        rigid_gain = h @ R @ np.linalg.solve(R.T @ m @ R, R.T @ b)
-    else:
-        rigid_gain = np.zeros((h.shape[0], b.shape[1]))
-    cm = (np.array([[0.0, 1.0], [-w * w, -np.sqrt(2) * w]]), np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]), np.zeros((1, 1)))
-    Ad, Bd, Cd, Dd = discretise_linear_input(*cm, dt)
-    (bb, aa), = _parallel(Ad, Bd[:, 0], Cd[0], 0.0)  # a Butterworth pair: one biquad
-    rigid_sos = np.concatenate([bb + Dd[0, 0] * aa, aa])[None, :]  # the FOH direct term folded in
-    # flexible path in modal-free coordinates eta, then the high-pass on each output
+    n_out, n_in = h.shape[0], b.shape[1]
+    # flexible part
     mn, cn, kn, bn = N.T @ m @ N, N.T @ c @ N, N.T @ k @ N, N.T @ b
     nf = mn.shape[0]
     minv = np.linalg.inv(mn)
@@ -154,52 +134,69 @@ def stable_design(chain: FreeChain, fs_hz: float, highpass_hz: float) -> Paralle
     if nf and np.max(np.linalg.eigvals(Af).real) >= 0:
         raise ParameterError("the suspension is not stable (a stiffness or damping is zero or negative)")
     Bf = np.vstack([np.zeros_like(bn), minv @ bn])
+    Cf = np.hstack([h @ N, np.zeros((n_out, nf))])
     Ah, Bh, Ch, Dh = highpass_state_space(highpass_hz)
-    n_out, n_in = h.shape[0], b.shape[1]
-    sections: list[list[list[tuple[np.ndarray, np.ndarray]]]] = []
-    direct = np.zeros((n_out, n_in))
-    for i in range(n_out):
-        row = []
-        Cf = np.hstack([h[i : i + 1] @ N, np.zeros((1, nf))])
-        for j in range(n_in):
-            # flexible output + direct term g (the compliance) both go through the high-pass
-            Dfj = g[i : i + 1, j : j + 1]
-            A = np.block([[Af, np.zeros((2 * nf, 2))], [Bh @ Cf, Ah]])
-            B = np.vstack([Bf[:, j : j + 1], Bh @ Dfj])
-            C = np.hstack([Dh @ Cf, Ch])
-            D = Dh @ Dfj
-            Ad, Bd, Cd, Dd = discretise_linear_input(A, B, C, D, dt)
-            terms = _parallel(Ad, Bd[:, 0], Cd[0], 0.0)
-            direct[i, j] = Dd[0, 0]
-            row.append(terms)
-        sections.append(row)
-    return ParallelFilter(float(fs_hz), sections, direct, rigid_sos, rigid_gain)
+    # rigid coordinates r'' = (R^T M R)^-1 R^T B u, seen through the high-pass: 1/(s^2 + sqrt2 w s + w^2)
+    nr = R.shape[1]
+    Ar = np.array([[0.0, 1.0], [-w * w, -np.sqrt(2) * w]])
+    Br = np.linalg.solve(R.T @ m @ R, R.T @ b) if nr else np.zeros((0, n_in))
+    Cr = h @ R if nr else np.zeros((n_out, 0))
+    ns = 2 * nf + 2 * n_out + 2 * nr
+    A = np.zeros((ns, ns))
+    B = np.zeros((ns, n_in))
+    C = np.zeros((n_out, ns))
+    D = np.zeros((n_out, n_in))
+    A[: 2 * nf, : 2 * nf] = Af
+    B[: 2 * nf] = Bf
+    for i in range(n_out):  # HP_i driven by the flexible output i plus the direct term g
+        o = 2 * nf + 2 * i
+        A[o : o + 2, o : o + 2] = Ah
+        A[o : o + 2, : 2 * nf] = Bh @ Cf[i : i + 1]
+        B[o : o + 2] = Bh @ g[i : i + 1]
+        C[i, : 2 * nf] = (Dh @ Cf[i : i + 1])[0]
+        C[i, o : o + 2] = Ch[0]
+        D[i] = (Dh @ g[i : i + 1])[0]
+    for r in range(nr):
+        o = 2 * nf + 2 * n_out + 2 * r
+        A[o : o + 2, o : o + 2] = Ar
+        B[o + 1] = Br[r]
+        C[:, o] += Cr[:, r]
+    return A, B, C, D
 
 
-def _parallel(Ad: np.ndarray, bd: np.ndarray, cd: np.ndarray, dd: float = 0.0) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Partial fractions of cd (zI - Ad)^-1 bd as real first/second-order
-    sections in z^-1 (the direct term ``dd`` is left to the caller)."""
-    lam, V = np.linalg.eig(Ad)
-    left = np.linalg.solve(V, bd)
-    right = cd @ V
-    rho = right * left
-    out: list[tuple[np.ndarray, np.ndarray]] = []
-    used = np.zeros(lam.size, dtype=bool)
-    for i in np.argsort(-np.abs(lam.imag)):
-        if used[i]:
-            continue
-        used[i] = True
-        li, ri = lam[i], rho[i]
-        if abs(li.imag) > 1e-12 * max(abs(li), 1e-300):
-            # its conjugate partner
-            cand = [j for j in range(lam.size) if not used[j]]
-            jj = cand[int(np.argmin([abs(lam[j] - np.conj(li)) for j in cand]))]
-            used[jj] = True
-            bb = np.array([0.0, 2 * ri.real, -2 * (ri * np.conj(li)).real])
-            aa = np.array([1.0, -2 * li.real, abs(li) ** 2])
-        else:
-            bb = np.array([0.0, ri.real, 0.0])
-            aa = np.array([1.0, -li.real, 0.0])
-        out.append((bb, aa))
-    _ = dd
-    return out
+def modal_foh(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, fs_hz: float) -> ModalFilter:
+    """Exact first-order-hold discretisation by modes (A diagonalisable).
+
+    For xi' = lam xi + w u with u linear over a step h:
+    xi[n] = e xi[n-1] + h (phi1 - phi2) w u[n-1] + h phi2 w u[n], e = exp(lam h),
+    phi1(x) = (e^x - 1)/x, phi2(x) = (e^x - 1 - x)/x^2 (series near 0).
+    """
+    h = 1.0 / fs_hz
+    lam, V = scipy.linalg.eig(A)
+    if np.linalg.cond(V) > 1e10:
+        raise ParameterError("the model is (nearly) defective: its modes cannot be separated")
+    W = np.linalg.solve(V, B)
+    Cm = C @ V
+    keep = lam.imag >= 0
+    pair = np.abs(lam.imag) > 1e-9 * np.maximum(np.abs(lam), 1e-300)
+    lam_k = lam[keep]
+    x = lam_k * h
+    small = np.abs(x) < 1e-3
+    xs = np.where(small, 1.0, x)
+    phi1 = np.where(small, 1 + x / 2 + x * x / 6, np.expm1(xs) / xs)
+    phi2 = np.where(small, 0.5 + x / 6 + x * x / 24, (np.expm1(xs) - xs) / (xs * xs))
+    e = np.exp(x)
+    g1 = h * phi2
+    g0 = h * (phi1 - phi2)
+    weight = np.where(pair, 2.0, 1.0)[keep]
+    # the FOH feed-through (g1 w u[n] reaches y at once) is inside each recursion
+    return ModalFilter(float(fs_hz), e, g0, g1, W[keep], Cm[:, keep] * weight, np.asarray(D, dtype=np.float64))
+
+
+def stable_design(chain: FreeChain, fs_hz: float, highpass_hz: float) -> ModalFilter:
+    """Discretise ``HP(s) * chain`` at ``fs_hz``, stable by construction."""
+    if not (np.isfinite(fs_hz) and fs_hz > 0):
+        raise ParameterError(f"sampling rate {fs_hz!r} Hz must be > 0")
+    if not (0 < highpass_hz < fs_hz / 2):
+        raise ParameterError(f"high-pass corner {highpass_hz!r} Hz must be in (0, {fs_hz / 2}) Hz")
+    return modal_foh(*stable_system(chain, highpass_hz), fs_hz)

@@ -114,4 +114,48 @@ class HalfCoach5Params(_PositiveParams):
     k_t: float = 2.0e8
 
 
+@dataclass(frozen=True)
+class Coach10Params(_PositiveParams):
+    """Whole coach: carbody bounce and pitch, two bogies with pitch, four
+    wheelsets, and the track under the two instrumented wheelsets.
+
+    m_w: one wheelset [kg]; m_b, i_b: one bogie frame [kg], [kg m^2]; m_c,
+    i_c: the whole carbody [kg], pitch inertia [kg m^2]; k_p/c_p: primary of
+    one wheelset; k_s/c_s: secondary of one bogie; a: half wheelbase [m];
+    l: half the bogie-centre spacing [m] (geometry); m_t, k_t, c_t: track
+    mass, stiffness, damping under one wheelset; k_h: wheel-rail contact
+    stiffness of one wheelset [N/m] (both not fitted by default).  Defaults
+    derive from Table 2 (whole carbody = twice the half); i_c, l, the
+    track and the contact are typical values.
+    """
+
+    UNITS: ClassVar[dict[str, str]] = {
+        "m_w": "kg", "m_b": "kg", "i_b": "kg m^2", "m_c": "kg", "i_c": "kg m^2", "k_p": "N/m",
+        "c_p": "N s/m", "k_s": "N/m", "c_s": "N s/m", "a": "m", "l": "m", "m_t": "kg", "k_t": "N/m",
+        "c_t": "N s/m", "k_h": "N/m",
+    }
+    BOUNDS: ClassVar[dict[str, tuple[float, float]]] = {
+        "m_w": (0.3, 3.0), "m_b": (0.3, 3.0), "i_b": (0.1, 10.0), "m_c": (0.3, 3.0), "i_c": (0.2, 5.0),
+        "k_p": (0.1, 10.0), "c_p": (0.02, 10.0), "k_s": (0.1, 10.0), "c_s": (0.05, 10.0),
+        "a": (0.8, 1.25), "l": (0.5, 1.5), "m_t": (0.2, 5.0), "k_t": (0.1, 10.0), "c_t": (0.05, 20.0),
+        "k_h": (0.1, 10.0),
+    }
+
+    m_w: float = 1150.0
+    m_b: float = 2180.0
+    i_b: float = 1500.0
+    m_c: float = 38000.0
+    i_c: float = 1.8e6
+    k_p: float = 1.0e6
+    c_p: float = 32.45e3
+    k_s: float = 2.16e6
+    c_s: float = 38.2e3
+    a: float = 1.25
+    l: float = 9.5
+    m_t: float = 460.0
+    k_t: float = 1.8e8
+    c_t: float = 2.0e5
+    k_h: float = 2.2e9
+
+
 TABLE2 = HalfCoach3Params()

@@ -401,8 +401,8 @@ def estimate_profile(
     >>> t = np.arange(20000) * 1_000_000  # 20 s at 1 kHz
     >>> f = np.full((4, t.size), 50e3)
     >>> d = 40.0 * t / 1e9
-    >>> from estimator.params import HalfCoach5Params
-    >>> p = estimate_profile(t, f, d, None, HalfCoach5Params(), Geometry())
+    >>> from estimator.params import Coach10Params
+    >>> p = estimate_profile(t, f, d, None, Coach10Params(), Geometry())
     >>> bool(np.nanmax(np.abs(p.estimate_mm)) < 1e-6)
     True
     """
@@ -439,6 +439,7 @@ def estimate_profile(
 
     plan = _plan(params, geometry, config, fs, line_hz)
     notes += plan.notes
+    filled = spec.expand(filled, dist, params)
     u = filled - filled[:, :1]  # steady start: as if the first force had acted forever
     if plan.line_sos is not None:
         u = scipy.signal.sosfiltfilt(plan.line_sos, u, axis=1)
@@ -533,8 +534,8 @@ class StreamingEstimator:
 
     Examples
     --------
-    >>> from estimator.params import HalfCoach5Params
-    >>> st = StreamingEstimator(HalfCoach5Params(), Geometry(), EstimateConfig(line_hz=None), 1000.0)
+    >>> from estimator.params import Coach10Params
+    >>> st = StreamingEstimator(Coach10Params(), Geometry(), EstimateConfig(line_hz=None), 1000.0)
     >>> round(st.delay_m, 2) > 0
     True
     """
@@ -545,10 +546,10 @@ class StreamingEstimator:
         self.config, self.geometry, self.params, self.fs = config, geometry, params, float(fs_hz)
         self.plan = _plan(params, geometry, config, self.fs, config.line_hz)  # type: ignore[arg-type]
         self.delay_m = causal_delay_m(config)
-        self.n_in = self.plan.model.n_in
+        self.n_in = self.plan.model.n_in - (2 if self.plan.spec.uses_history else 0)
         self._u0: np.ndarray | None = None
         self._hold: np.ndarray | None = None
-        self._z_line = [np.zeros((1, 2)) for _ in range(self.n_in)]
+        self._z_line = [np.zeros((1, 2)) for _ in range(self.plan.model.n_in)]
         self._z_model: list[np.ndarray] | None = None
         self._dmax = -np.inf
         self._t0: int | None = None
@@ -560,6 +561,8 @@ class StreamingEstimator:
         self._last_valid_raw = 0.0
         self._n_bins = 0
         self._have_good = False
+        self._hist_d: np.ndarray | None = None
+        self._hist_u: np.ndarray | None = None
 
     def push(
         self, time_ns: np.ndarray, forces_n: np.ndarray, distance_m: np.ndarray, speed_mps: np.ndarray | None
@@ -582,22 +585,42 @@ class StreamingEstimator:
             self._hold = u[:, good[0]].copy() if good.size else np.zeros(self.n_in)
         u = _hold_nan(u, self._hold)
         self._hold = u[:, -1].copy()
+        d = np.fmax.accumulate(np.concatenate([[self._dmax], distance_m]))[1:]
+        d = np.where(np.isfinite(d), d, 0.0)
+        self._dmax = float(d[-1])
+        u = self._expand(u, d)
         if self._u0 is None:
             self._u0 = u[:, 0].copy()
         u = u - self._u0[:, None]
         if self.plan.line_sos is not None:
-            for j in range(self.n_in):
+            for j in range(u.shape[0]):
                 u[j], self._z_line[j] = scipy.signal.sosfilt(self.plan.line_sos, u[j], zi=self._z_line[j])
         y, self._z_model = self.plan.model.apply(u, self._z_model)
-        d = np.fmax.accumulate(np.concatenate([[self._dmax], distance_m]))[1:]
-        d = np.where(np.isfinite(d), d, 0.0)
-        self._dmax = float(d[-1])
         speed = self._speed(time_ns, d, speed_mps)
         bad_t |= ~(speed >= max(cfg.min_speed_mps, 1e-3))
         t_rel = (time_ns - self._t0).astype(np.float64)
         pos = [d + off for off in self.plan.offsets_m]
         rows = [np.vstack([1e3 * y[i], t_rel, speed]) for i in range(y.shape[0])]
         return self._grid_stage(*self._grid.push(pos, rows, bad_t))
+
+    def _expand(self, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """The model's inputs from the measured ones, keeping just enough history
+        (one bogie spacing and a little) for models that look back in distance."""
+        spec = self.plan.spec
+        if not spec.uses_history:
+            return u
+        if self._hist_d is None:
+            hd, hu = d, u
+        else:
+            hd, hu = np.concatenate([self._hist_d, d]), np.hstack([self._hist_u, u])
+        full = spec.expand(hu, hd, self.params)[:, -d.size :]
+        back = 2 * float(getattr(self.params, "l", 0.0)) + 5.0
+        keep = hd >= hd[-1] - back
+        first = max(int(np.argmax(keep)) - 1, 0)
+        if hd[0] >= hd[-1] - back:  # the stream's start is still needed (values before it clamp to it)
+            first = 0
+        self._hist_d, self._hist_u = hd[first:], hu[:, first:]
+        return full
 
     def finish(self) -> ProfileChunk:
         """Flush the last partial bin; the stream ends."""

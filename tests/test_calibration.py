@@ -26,7 +26,7 @@ def run160(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return camp / "runs" / "c"
 
 
-@pytest.mark.parametrize("model", ["halfcoach3", "halfcoach5"])
+@pytest.mark.parametrize("model", ["halfcoach3", "halfcoach5", "coach10"])
 def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, model: str) -> None:
     out = tmp_path / f"{model}.toml"
     res = runner.invoke(app, ["calibrate", str(run160), "--model", model, "--out", str(out)])

@@ -10,7 +10,7 @@ import scipy.signal
 
 from estimator import halfcoach3
 from estimator.halfcoach3 import highpass_state_space, literal_state_space
-from estimator.models import get_model, halfcoach5_chain
+from estimator.models import coach10_chain, get_model, halfcoach5_chain
 from estimator.params import HalfCoach3Params, HalfCoach5Params
 from schemas.errors import ParameterError
 
@@ -41,18 +41,21 @@ def test_halfcoach3_equals_literal_lsim(params: HalfCoach3Params) -> None:
     np.testing.assert_allclose(y2[0], -y, rtol=0, atol=1e-12 * np.max(np.abs(y)))
 
 
-def test_halfcoach5_equals_literal_lsim() -> None:
-    p = HalfCoach5Params()
-    u = _test_signal(2)
+@pytest.mark.parametrize("model", ["halfcoach5", "coach10"])
+def test_richer_models_equal_literal_lsim(model: str) -> None:
+    spec = get_model(model)
+    p = spec.params_type()
+    chain = halfcoach5_chain(p) if model == "halfcoach5" else coach10_chain(p)
+    u = _test_signal(chain.b.shape[1])
     t = np.arange(u.shape[1]) / FS
-    A, B, C, D = halfcoach5_chain(p).literal_state_space()
-    y, _ = get_model("halfcoach5").design(p, FS, 0.1).apply(u)
+    A, B, C, D = chain.literal_state_space()
+    y, _ = spec.design(p, FS, 0.1).apply(u)
     for i in range(2):
         _, y_ref, _ = scipy.signal.lsim(_series_with_highpass(A, B, C[i : i + 1], D[i : i + 1]), u.T, t)
         assert np.max(np.abs(y[i] - y_ref)) / np.max(np.abs(y_ref)) < 1e-6
 
 
-@pytest.mark.parametrize("model", ["halfcoach3", "halfcoach5"])
+@pytest.mark.parametrize("model", ["halfcoach3", "halfcoach5", "coach10"])
 def test_static_weight_does_not_drift(model: str) -> None:
     spec = get_model(model)
     f = spec.design(spec.params_type(), FS, 0.1)
@@ -64,9 +67,11 @@ def test_static_weight_does_not_drift(model: str) -> None:
     assert np.all(np.isfinite(y)) and np.max(np.ptp(tail, axis=1)) < 1e-9 * np.max(np.abs(tail))
 
 
-def test_state_carries_across_chunks() -> None:
-    f = get_model("halfcoach5").design(HalfCoach5Params(), FS, 0.1)
-    u = _test_signal(2, n=10_000)
+@pytest.mark.parametrize("model", ["halfcoach3", "halfcoach5", "coach10"])
+def test_state_carries_across_chunks(model: str) -> None:
+    spec = get_model(model)
+    f = spec.design(spec.params_type(), FS, 0.1)
+    u = _test_signal(f.n_in, n=10_000)
     whole, _ = f.apply(u)
     parts, z = [], None
     for i in range(0, u.shape[1], 777):

@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from estimator.params import HalfCoach3Params, HalfCoach5Params
+from estimator.params import Coach10Params, HalfCoach3Params, HalfCoach5Params
 from estimator.profile import EstimateConfig, Geometry, StreamingEstimator, estimate_profile
 from samples.simulate import SimConfig, simulate_run
 from trackforce.cli import app
@@ -40,7 +40,7 @@ def _synthetic(n: int = 40_000, fs: float = 1000.0, seed: int = 0):
     return t, f, d, v
 
 
-@pytest.mark.parametrize("model, params", [("halfcoach5", HalfCoach5Params()), ("halfcoach3", HalfCoach3Params())])
+@pytest.mark.parametrize("model, params", [("halfcoach5", HalfCoach5Params()), ("halfcoach3", HalfCoach3Params()), ("coach10", Coach10Params())])
 @pytest.mark.parametrize("direction", ["increasing", "decreasing"])
 def test_streaming_equals_causal_batch(model: str, params, direction: str) -> None:
     t, f, d, v = _synthetic()
@@ -67,7 +67,7 @@ def test_constant_force_gives_flat_profile() -> None:
     t = np.arange(20_000) * 1_000_000
     f = np.full((4, t.size), 50e3)
     for causal in (False, True):
-        p = estimate_profile(t, f, 40.0 * t / 1e9, None, HalfCoach5Params(), Geometry(), EstimateConfig(line_hz=None), causal=causal)
+        p = estimate_profile(t, f, 40.0 * t / 1e9, None, HalfCoach5Params(), Geometry(), EstimateConfig(model="halfcoach5"), causal=causal)
         assert np.nanmax(np.abs(p.estimate_mm)) < 1e-6
 
 
@@ -81,7 +81,7 @@ def test_standstill_is_masked_and_in_metrics(sim_stop: Path, tmp_path: Path) -> 
     speed = t.column("speed_mps").to_numpy()
     assert not valid[speed < 30 / 3.6].any()  # below the model's band: masked, not filtered through
     assert 0 < m["masked_share"] < 0.5 and m["masked_share"] == pytest.approx(1 - valid.mean())
-    assert m["model"] == "halfcoach5" and m["r"] > 0.5
+    assert m["model"] == "coach10" and m["r"] > 0.5
 
 
 def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
