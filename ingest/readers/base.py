@@ -49,7 +49,7 @@ class Reader(Protocol):
     def read(self, path: Path, cmap: ChannelMap) -> RawSource: ...
 
 
-DEFAULT_CHUNK_ROWS = 1 << 20  # rows of the largest group per chunk (~8 MB per float column)
+DEFAULT_CHUNK_ROWS = 1 << 19  # rows of the largest group per chunk (~4 MB per float column)
 
 
 def concat_chunks(chunks: list[RawSource]) -> RawSource:

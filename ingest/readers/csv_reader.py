@@ -137,7 +137,7 @@ def _time_column(table: pa.Table, col: str, cmap: ChannelMap, path: Path, first_
     raise InputFileError("time column is not readable", file=path, channel=col)
 
 
-STREAM_BLOCK_BYTES = 1 << 24  # bytes of text parsed per block in chunked mode
+STREAM_BLOCK_BYTES = 1 << 22  # bytes of text per parsed block in chunked mode (the streaming reader reads many blocks ahead: peak RSS scales with it)
 
 
 class RetypeNeeded(Exception):
