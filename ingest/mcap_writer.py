@@ -36,6 +36,7 @@ from schemas.mcap_schemas import (
 from schemas.version import TRACKFORCE_VERSION
 
 DEFAULT_BLOCK_S = 0.1
+MIN_BLOCK_SAMPLES = 64
 _WIRE_LEN = 2
 
 
@@ -51,10 +52,14 @@ def _varint(n: int) -> bytes:
             return bytes(out)
 
 
+_TAGS = [_varint((n << 3) | _WIRE_LEN) for n in range(1, 2048)]
+
+
 def _packed(field_number: int, raw: bytes) -> bytes:
     if not raw:
         return b""
-    return _varint((field_number << 3) | _WIRE_LEN) + _varint(len(raw)) + raw
+    tag = _TAGS[field_number - 1] if field_number < 2048 else _varint((field_number << 3) | _WIRE_LEN)
+    return tag + _varint(len(raw)) + raw
 
 
 def _strings(field_number: int, values: np.ndarray) -> bytes:
@@ -123,12 +128,23 @@ class McapRunWriter:
         self.block_ns = max(1, round(block_s * 1e9))
         self.w = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.w.start(profile="", library=f"trackforce {TRACKFORCE_VERSION}")
-        self.channels: dict[str, tuple[int, list[BlockColumn], int]] = {}  # table -> (channel id, columns, t0)
+        self.channels: dict[str, tuple[int, list[BlockColumn], int, int]] = {}  # table -> (channel id, columns, t0, block ns)
         self.seq: dict[int, int] = {}
         self.counts: dict[str, int] = {}
         self.gnss: tuple[int, type, str] | None = None
 
-    def _channel(self, name: str, table: Table) -> tuple[int, list[BlockColumn], int]:
+    def _block_ns(self, table: Table) -> int:
+        """``block_s``, stretched for slow tables so that a block holds at
+        least MIN_BLOCK_SAMPLES samples (GNSS at 10 Hz: 10 s blocks, not 1-sample messages)."""
+        if table.time_ns.size < 2:
+            return self.block_ns
+        dt = int(np.median(np.diff(table.time_ns)))
+        need = dt * MIN_BLOCK_SAMPLES
+        if need <= self.block_ns:
+            return self.block_ns
+        return -(-need // self.block_ns) * self.block_ns
+
+    def _channel(self, name: str, table: Table) -> tuple[int, list[BlockColumn], int, int]:
         if name not in self.channels:
             cols = block_columns(table)
             fd = block_file_descriptor(name, cols)
@@ -142,10 +158,10 @@ class McapRunWriter:
                     META_COLUMNS: columns_to_meta(cols),
                     "trackforce.time_source": table.time_source,
                     "trackforce.mcap_schema_version": MCAP_SCHEMA_VERSION,
-                    "trackforce.block_s": repr(self.block_s),
+                    "trackforce.block_s": repr(self.block_s if self.block_s == 0 else self._block_ns(table) / 1e9),
                 },
             )
-            self.channels[name] = (cid, cols, int(table.time_ns[0]))
+            self.channels[name] = (cid, cols, int(table.time_ns[0]), self._block_ns(table))
             self.seq[cid] = 0
             self.counts[TOPIC_PREFIX + name] = 0
         return self.channels[name]
@@ -164,12 +180,12 @@ class McapRunWriter:
         """Write every table of ``recording`` (one chunk), all topics merged in log-time order."""
         plans = []  # (log times, channel id, encoder, edges, topic)
         for name, table in recording.tables.items():
-            cid, cols, t0 = self._channel(name, table)
+            cid, cols, t0, block_ns = self._channel(name, table)
             t = table.time_ns
             if self.block_s == 0:
                 edges = np.arange(t.size + 1, dtype=np.int64)
             else:
-                k = (t - t0) // self.block_ns
+                k = (t - t0) // block_ns
                 edges = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [t.size]]).astype(np.int64)
             plans.append((t[edges[:-1]], cid, _BlockEncoder(table, cols), edges, TOPIC_PREFIX + name))
         gnss = _gnss_table(recording)
