@@ -30,10 +30,10 @@ from estimator.metrics import compare, shift
 from estimator.models import get_model
 from estimator.odometry import smooth_distance
 from estimator.params import _PositiveParams
-from estimator.profile import REV_NOTCH_WIDTH, EstimateConfig, Geometry, Profile, resolve_line, sample_rate_hz
+from estimator.profile import REV_NOTCH_WIDTH, EstimateConfig, Geometry, Profile, _decimation, resolve_line, sample_rate_hz
 from schemas.errors import ParameterError
 
-CAL_RATE_HZ = 200.0
+CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,7 @@ class _Problem:
         u = inputs - inputs[:, :1]
         if config.use_notches and line_hz is not None:
             u = scipy.signal.sosfiltfilt(notch_sos(line_hz, fs, LINE_WIDTH_HZ), u, axis=1)
-        q = max(int(round(fs / CAL_RATE_HZ)), 1)
+        q = _decimation(replace(config, model_rate_hz=config.model_rate_hz or CAL_RATE_HZ), fs, np.gradient(dist) * fs)
         if q > 1:  # anti-alias, then decimate: D1 at 200 km/h ends below 20 Hz
             aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos")
             u = scipy.signal.sosfiltfilt(aa, u, axis=1)[:, ::q]

@@ -24,6 +24,7 @@ a pole/zero cascade per path would need exact cancellations.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,6 +58,9 @@ class FreeChain:
         b = np.vstack([np.zeros_like(self.b), minv @ self.b])
         c = np.hstack([self.h, np.zeros_like(self.h)])
         return a, b, c, self.g
+
+
+BLOCK = 1 << 22  # samples per block in ModalFilter.apply (bounds memory; lfilter calls are not free)
 
 
 @dataclass(frozen=True)
@@ -94,15 +98,29 @@ class ModalFilter:
         for a system at rest.
         """
         u = np.atleast_2d(np.asarray(u, dtype=np.float64))
+        n = u.shape[1]
+        if n > BLOCK:  # blocks that stay in cache, the state carried across (exactly as streaming)
+            y = np.empty((self.n_out, n))
+            for i in range(0, n, BLOCK):
+                y[:, i : i + BLOCK], zi = self.apply(u[:, i : i + BLOCK], zi)
+            return y, zi  # type: ignore[return-value]
         v = self.w @ u  # (n_modes, n) complex
         xi = np.empty_like(v)
         zf = []
         for k in range(self.e.size):
             z0 = zi[k] if zi is not None else np.zeros(1, dtype=complex)
-            xi[k], z = scipy.signal.lfilter(np.array([self.g1[k], self.g0[k]]), np.array([1.0, -self.e[k]]), v[k], zi=z0)
+            xi[k], z = scipy.signal.lfilter(self._b[k], self._a[k], v[k], zi=z0)
             zf.append(z)
         y = self.direct @ u + (self.c @ xi).real
         return y, zf
+
+    @functools.cached_property
+    def _b(self) -> list[np.ndarray]:
+        return [np.array([g1, g0]) for g1, g0 in zip(self.g1, self.g0, strict=True)]
+
+    @functools.cached_property
+    def _a(self) -> list[np.ndarray]:
+        return [np.array([1.0, -e]) for e in self.e]
 
 
 def _null_space(k: np.ndarray, rtol: float = 1e-9) -> np.ndarray:

@@ -66,6 +66,7 @@ class EstimateConfig:
     gap_settle_s: float = 1.0  # and so is this long after a masked dropout: the model rings from the fill
     notches: bool | None = None
     line_hz: float | Literal["auto"] | None = "auto"
+    model_rate_hz: float | None = 250.0  # batch: the model runs at about this rate (None: the recording's)
     wheel_circumference_m: float | None = None
 
     def __post_init__(self) -> None:
@@ -74,6 +75,8 @@ class EstimateConfig:
             raise ParameterError(f"step_m {self.step_m!r} must be > 0")
         if not self.min_speed_mps >= 0:
             raise ParameterError(f"min_speed_mps {self.min_speed_mps!r} must be >= 0")
+        if self.model_rate_hz is not None and not self.model_rate_hz >= 50.0:
+            raise ParameterError(f"model_rate_hz {self.model_rate_hz!r} must be >= 50 Hz (or None)")
         if not self.gap_settle_s >= 0:
             raise ParameterError(f"gap_settle_s {self.gap_settle_s!r} must be >= 0")
         if not self.max_gap_s >= 0:
@@ -101,6 +104,7 @@ class EstimateConfig:
             "notches": self.use_notches,
             "line_hz": self.line_hz,
             "wheel_circumference_m": self.wheel_circumference_m,
+            "model_rate_hz": self.model_rate_hz,
         }
 
 
@@ -443,8 +447,17 @@ def estimate_profile(
     u = filled - filled[:, :1]  # steady start: as if the first force had acted forever
     if plan.line_sos is not None:
         u = scipy.signal.sosfiltfilt(plan.line_sos, u, axis=1)
-    y, _ = plan.model.apply(u)
     t_rel = (time_ns - time_ns[0]).astype(np.float64)
+    q = _decimation(config, fs, speed)
+    if q > 1:  # zero-phase anti-alias, then the model at fs / q (its dynamics are far below)
+        aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos")
+        u = scipy.signal.sosfiltfilt(aa, u, axis=1)[:, ::q]
+        win = np.ones(2 * q + 1)
+        bad_t = np.convolve(bad_t.astype(np.float64), win, mode="same")[::q] > 0
+        dist, speed, t_rel = dist[::q], speed[::q], t_rel[::q]
+        plan = replace(plan, model=spec.design(params, fs / q, config.highpass_hz))
+        notes.append(f"model run at {fs / q:g} Hz (anti-aliased, decimated by {q})")
+    y, _ = plan.model.apply(u)
     g = _Gridder(y.shape[0], plan.d0, config.step_m)
     pos = [dist + off for off in plan.offsets_m]
     rows = [np.vstack([1e3 * y[i], t_rel, speed]) for i in range(y.shape[0])]
@@ -461,6 +474,18 @@ def estimate_profile(
     valid[-plan.edge_bins :] = False
     d_grid = plan.d0 + config.step_m * (k0 + np.arange(raw.size))
     return _finish(geometry, config, params, d_grid, vals[1], vals[2], valid, est, time_ns[0], notes, 0.0, line_hz)
+
+
+def _decimation(config: EstimateConfig, fs: float, speed_mps: np.ndarray) -> int:
+    """Decimation factor for the model in batch mode: down to ``model_rate_hz``
+    but keeping at least one sample per grid bin at the run's top speed."""
+    if config.model_rate_hz is None or config.model_rate_hz >= fs:
+        return 1
+    v_top = float(np.nanpercentile(speed_mps, 99.9)) if speed_mps.size else 0.0
+    q = int(fs // config.model_rate_hz)
+    if v_top > 0:
+        q = min(q, int(config.step_m * fs / (1.2 * v_top)))
+    return max(q, 1)
 
 
 def _extend_forward(bad: np.ndarray, n: int) -> np.ndarray:
