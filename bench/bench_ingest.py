@@ -40,6 +40,21 @@ meta = json.loads((res.run_dir / "run.json").read_text())
 extra = {"rows": meta["tables"]["recording"]["rows"], "channels": sum(len(t["channels"]) + 1 for t in meta["tables"].values())}
 """
 
+# trackforce's reader + assemble alone, chunk by chunk, nothing written: the
+# like-for-like comparison with the format libraries reading alone
+READ_ONLY = """
+from ingest.assemble import assemble
+from ingest.channel_map import load_channel_map
+from ingest.readers import reader_for
+d = Path(sys.argv[1]); raw = d / sys.argv[3]
+cmap = load_channel_map(d / "channels.toml")
+rows = 0
+for chunk, _f in reader_for(raw, cmap.format).iter_read(raw, cmap, 1 << 19):
+    rec = assemble(chunk, cmap, chunked=True)
+    rows += sum(len(t) for t in rec.tables.values())
+extra = {"rows": rows}
+"""
+
 BASELINE = {
     # pyarrow's own CSV read + Parquet write of the same file (what a hand-rolled converter does)
     "csv": """
@@ -139,6 +154,15 @@ def mcap_write_cost(run_dir: Path, minutes: float) -> list[dict]:
     return out
 
 
+def _row(r: tuple) -> str:
+    fmt, size_mb, full, pq_only, read_only, base = r
+    return (
+        f"| {fmt} | {size_mb:.0f} MB | {full['rows']:,} x {full['channels']} | {full['s']:.1f} s | {full['rss_mb']:.0f} MB "
+        f"| {pq_only['s']:.1f} s | {pq_only['rss_mb']:.0f} MB | {read_only['s']:.1f} s | {base['s']:.1f} s | {base['rss_mb']:.0f} MB "
+        f"| {full['s'] / base['s']:.2f} | {pq_only['s'] / base['s']:.2f} | {read_only['s'] / base['s']:.2f} |"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--hours", type=float, default=2.0, help="recording length [h] at 1 kHz")
@@ -155,20 +179,17 @@ def main() -> None:
         base = child(BASELINE[fmt], str(d), str(args.work), RAW[fmt])
         full = child(INGEST, str(d), str(camp), RAW[fmt], "1")
         pq_only = child(INGEST, str(d), str(camp), RAW[fmt], "0")
-        rows.append((fmt, size_mb, full, pq_only, base))
-        print(
-            f"| {fmt} | {size_mb:.0f} MB | {full['rows']:,} x {full['channels']} | {full['s']:.1f} s | {full['rss_mb']:.0f} MB "
-            f"| {pq_only['s']:.1f} s | {base['s']:.1f} s | {full['s'] / base['s']:.2f} | {pq_only['s'] / base['s']:.2f} |",
-            flush=True,
-        )
+        read_only = child(READ_ONLY, str(d), str(camp), RAW[fmt])
+        rows.append((fmt, size_mb, full, pq_only, read_only, base))
+        print(_row(rows[-1]), flush=True)
     print()
-    print("| format | file | rows x channels | ingest (Parquet+MCAP) | peak RSS | ingest (Parquet only) | baseline | ratio | ratio Parquet only |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for fmt, size_mb, full, pq_only, base in rows:
-        print(
-            f"| {fmt} | {size_mb:.0f} MB | {full['rows']:,} x {full['channels']} | {full['s']:.1f} s | {full['rss_mb']:.0f} MB "
-            f"| {pq_only['s']:.1f} s | {base['s']:.1f} s | {full['s'] / base['s']:.2f} | {pq_only['s'] / base['s']:.2f} |"
-        )
+    print(
+        "| format | file | rows x channels | ingest: Parquet+MCAP | peak RSS | Parquet only | peak RSS "
+        "| read+assemble only | baseline | baseline RSS | ratio full | ratio Parquet only | ratio read only |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(_row(r))
     fmt0 = args.formats.split(",")[0]
     cost = mcap_write_cost(args.work / f"camp_{fmt0}" / "runs" / "bench", args.mcap_minutes)
     print()

@@ -21,7 +21,6 @@ from ingest.recording import MAIN_TABLE, Recording, Series, SourceInfo, Table
 from ingest.units import NS_PER_UNIT
 from schemas.errors import ChannelMapError, InputFileError
 
-
 _INT64_MAX = float(np.iinfo(np.int64).max)
 
 

@@ -20,9 +20,9 @@ import numpy as np
 from ingest.recording import Recording, Table
 from schemas.mcap_schemas import (
     GNSS_TOPIC,
+    MCAP_SCHEMA_VERSION,
     META_COLUMNS,
     META_TABLE,
-    MCAP_SCHEMA_VERSION,
     PACKAGE,
     TOPIC_PREFIX,
     BlockColumn,

@@ -193,7 +193,7 @@ def test_mcap_passes_a_second_implementation(runs: dict[str, Path], tmp_path: Pa
         if chunk.entity_path != "/trackforce/recording":
             continue
         batch = chunk.to_record_batch()
-        col = next(c for n, c in zip(batch.schema.names, batch.columns) if n.endswith(":message"))
+        col = next(c for n, c in zip(batch.schema.names, batch.columns, strict=True) if n.endswith(":message"))
         for cell in col.to_pylist():
             for block in cell:
                 for k, v in block.items():

@@ -103,6 +103,8 @@ def _time_column(table: pa.Table, col: str, cmap: ChannelMap, path: Path, first_
     """(values, unit, present-mask or None) of a time column read as text."""
     import pyarrow.compute as pc
 
+    from ingest.units import NS_PER_UNIT
+
     raw = table.column(col)
     present = ~np.asarray(pc.is_null(raw).to_numpy(zero_copy_only=False), dtype=bool)
     if cmap.time.unit == "ns":
@@ -112,10 +114,20 @@ def _time_column(table: pa.Table, col: str, cmap: ChannelMap, path: Path, first_
             ints = None
         if ints is not None:
             return ints.fill_null(0).to_numpy(), "ns", present
+    text = pc.replace_substring(raw, ",", ".") if cmap.decimal == "," else raw
+    # fast path: below 2^51 ns (26 days) the float64 nearest to a decimal with
+    # at most ns resolution, times the unit, rounds back to that exact integer
+    try:
+        floats = pc.cast(text, pa.float64()).to_numpy(zero_copy_only=False)
+    except pa.ArrowInvalid:
+        floats = None
+    if floats is not None:
+        finite = floats[np.isfinite(floats)]
+        if not finite.size or float(np.abs(finite).max()) * NS_PER_UNIT[cmap.time.unit] < 2.0**51:
+            return floats.astype(np.float64), cmap.time.unit, None
     exact = decimal_to_ns(raw, cmap.time.unit, cmap.decimal)
     if exact is not None:
         return exact, "ns", present
-    text = pc.replace_substring(raw, ",", ".") if cmap.decimal == "," else raw
     try:
         floats = pc.cast(pc.utf8_trim_whitespace(text), pa.float64())
         return floats.to_numpy(zero_copy_only=False).astype(np.float64), cmap.time.unit, None

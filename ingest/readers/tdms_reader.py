@@ -95,8 +95,8 @@ def _is_time(ch: Any) -> str | None:
 
 def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> Iterator[tuple[RawSource, float]]:
     """Yield (chunk, fraction done): every raw group's rows in ``K`` aligned
-    slices (one slice if ``chunk_rows`` is None), read with npTDMS's
-    streaming reader so that only one slice is in memory."""
+    slices (one slice if ``chunk_rows`` is None).  The file's data is held in
+    its native dtypes (its own size); conversions happen per slice."""
     from nptdms import TdmsFile
 
     if path.stat().st_size == 0:
@@ -106,54 +106,56 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
     log.addHandler(collect)
     try:
         try:
-            tdms = TdmsFile.open(path)
+            # read(), not open(): npTDMS's streaming reader re-reads a whole
+            # segment per read_data() call, and DAQs write few, huge segments;
+            # the file's own data (native dtypes) fits, the chunks below are views
+            tdms = TdmsFile.read(path)
         except (ValueError, KeyError, IndexError, EOFError, OSError, UnicodeDecodeError, OverflowError, MemoryError) as exc:
             raise InputFileError(f"not a readable TDMS file: {type(exc).__name__}: {exc}", file=path) from None
         except Exception as exc:  # npTDMS raises bare Exceptions on bad tags / versions
             raise InputFileError(f"not a readable TDMS file: {exc}", file=path) from None
-        with tdms:
-            truncated = any("less data than expected" in m or "not a multiple" in m for m in collect.messages)
-            warnings = [f"npTDMS: {m}" for m in collect.messages]
-            plans = _plan(tdms, truncated, warnings)
-            if not plans:
-                raise InputFileError("TDMS file holds no channel data" + (" (truncated)" if truncated else ""), file=path)
-            attrs = {
-                "tdms_properties": {k: _jsonable(v) for k, v in tdms.properties.items()},
-                "tdms_groups": {g.name: {k: _jsonable(v) for k, v in g.properties.items()} for g in tdms.groups()},
-            }
-            biggest = max(n for _, _, n, _ in plans)
-            k_chunks = 1 if chunk_rows is None else max(1, -(-biggest // chunk_rows))
-            for k in range(k_chunks):
-                groups: dict[str, RawGroup] = {}
-                for gname, chans, n, clock in plans:
-                    a, b = n * k // k_chunks, n * (k + 1) // k_chunks
-                    cols: dict[str, np.ndarray] = {}
-                    tunits: dict[str, str] = {}
-                    for ch in chans:
-                        try:
-                            data = ch.read_data(a, b - a) if (a, b) != (0, len(ch)) else ch[:]
-                        except Exception as exc:  # noqa: BLE001 - npTDMS has no error hierarchy
-                            raise InputFileError(
-                                f"group '{gname}': samples {a}..{b} unreadable (damaged file?): {type(exc).__name__}: {exc}",
-                                file=path,
-                                channel=ch.name,
-                            ) from None
-                        values, unit = _convert(data, ch, path)
-                        if len(values) != b - a:
-                            raise InputFileError(
-                                f"group '{gname}': read {len(values)} of samples {a}..{b} (damaged file?)", file=path, channel=ch.name
-                            )
-                        cols[ch.name] = values
-                        if unit:
-                            tunits[ch.name] = unit
-                    groups[gname] = RawGroup(
-                        name=gname,
-                        columns=cols,
-                        clock_ns=None if clock is None else clock[a:b],
-                        units={ch.name: str(ch.properties.get("unit_string", "")) for ch in chans},
-                        time_unit=tunits,
-                    )
-                yield RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs), (k + 1) / k_chunks
+        truncated = any("less data than expected" in m or "not a multiple" in m for m in collect.messages)
+        warnings = [f"npTDMS: {m}" for m in collect.messages]
+        plans = _plan(tdms, truncated, warnings)
+        if not plans:
+            raise InputFileError("TDMS file holds no channel data" + (" (truncated)" if truncated else ""), file=path)
+        attrs = {
+            "tdms_properties": {k: _jsonable(v) for k, v in tdms.properties.items()},
+            "tdms_groups": {g.name: {k: _jsonable(v) for k, v in g.properties.items()} for g in tdms.groups()},
+        }
+        biggest = max(n for _, _, n, _ in plans)
+        k_chunks = 1 if chunk_rows is None else max(1, -(-biggest // chunk_rows))
+        for k in range(k_chunks):
+            groups: dict[str, RawGroup] = {}
+            for gname, chans, n, clock in plans:
+                a, b = n * k // k_chunks, n * (k + 1) // k_chunks
+                cols: dict[str, np.ndarray] = {}
+                tunits: dict[str, str] = {}
+                for ch in chans:
+                    try:
+                        data = ch[:][a:b]
+                    except Exception as exc:  # noqa: BLE001 - npTDMS has no error hierarchy
+                        raise InputFileError(
+                            f"group '{gname}': samples {a}..{b} unreadable (damaged file?): {type(exc).__name__}: {exc}",
+                            file=path,
+                            channel=ch.name,
+                        ) from None
+                    values, unit = _convert(data, ch, path)
+                    if len(values) != b - a:
+                        raise InputFileError(
+                            f"group '{gname}': read {len(values)} of samples {a}..{b} (damaged file?)", file=path, channel=ch.name
+                        )
+                    cols[ch.name] = values
+                    if unit:
+                        tunits[ch.name] = unit
+                groups[gname] = RawGroup(
+                    name=gname,
+                    columns=cols,
+                    clock_ns=None if clock is None else clock[a:b],
+                    units={ch.name: str(ch.properties.get("unit_string", "")) for ch in chans},
+                    time_unit=tunits,
+                )
+            yield RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs), (k + 1) / k_chunks
     finally:
         log.removeHandler(collect)
 
