@@ -587,6 +587,8 @@ class StreamingEstimator:
         self._n_bins = 0
         self._have_good = False
         self._hist_d: np.ndarray | None = None
+        self._last_bad = -(10**12)
+        self._n_seen = 0
         self._hist_u: np.ndarray | None = None
 
     def push(
@@ -603,7 +605,7 @@ class StreamingEstimator:
         if self._t0 is None:
             self._t0 = int(time_ns[0])
         u = self.plan.spec.inputs(forces)
-        bad_t = ~np.isfinite(u).all(axis=0)
+        bad_t = self._settle(~np.isfinite(u).all(axis=0))
         # dropouts: hold the last good value (causal bridge), and mask
         if self._hold is None:
             good = np.flatnonzero(~bad_t)
@@ -627,6 +629,19 @@ class StreamingEstimator:
         pos = [d + off for off in self.plan.offsets_m]
         rows = [np.vstack([1e3 * y[i], t_rel, speed]) for i in range(y.shape[0])]
         return self._grid_stage(*self._grid.push(pos, rows, bad_t))
+
+    def _settle(self, bad: np.ndarray) -> np.ndarray:
+        """Dropout samples, and ``gap_settle_s`` after each (the model rings from
+        the held value); the count since the last dropout carries across chunks."""
+        n_settle = int(round(self.config.gap_settle_s * self.fs))
+        idx = np.arange(bad.size)
+        last = np.where(bad, idx, -(10**12))
+        last = np.maximum.accumulate(np.maximum(last, self._last_bad - self._n_seen))
+        out = bad | ((idx - last) <= n_settle)
+        if bad.any():
+            self._last_bad = self._n_seen + int(np.flatnonzero(bad)[-1])
+        self._n_seen += bad.size
+        return out
 
     def _expand(self, u: np.ndarray, d: np.ndarray) -> np.ndarray:
         """The model's inputs from the measured ones, keeping just enough history
@@ -671,11 +686,12 @@ class StreamingEstimator:
             return self._empty()
         raw = vals[0].copy()
         valid = ~badg & np.isfinite(raw)
-        for i in range(m):  # hold the last valid level through masked bins (causal bridge)
-            if valid[i]:
-                self._last_valid_raw = raw[i]
-            else:
-                raw[i] = self._last_valid_raw
+        # masked bins keep the model's own (continuous) output: holding a value there and
+        # jumping back would step the causal band-pass, and no causal bridge can look ahead
+        for i in np.flatnonzero(~np.isfinite(raw)):
+            raw[i] = raw[i - 1] if i > 0 else self._last_valid_raw
+        if m:
+            self._last_valid_raw = raw[-1]
         if not self._have_good and valid.any():
             self._have_good = True
         if self.plan.rev_sos is not None:

@@ -16,8 +16,9 @@ COLUMNS = [
     ("mean_abs_residual_mm", "{:.3f}"),
     ("lag_m", "{:+.2f}"),
     ("masked_share", "{:.1%}"),
+    ("delay_m", "{:.2f}"),
 ]
-HEADERS = {"speed_kmh_mean": "km/h", "length_m": "length m", "rmse_mm": "RMSE mm", "mean_abs_residual_mm": "|res| mm", "lag_m": "lag m", "masked_share": "masked", "r": "R", "r2": "R2"}
+HEADERS = {"speed_kmh_mean": "km/h", "length_m": "length m", "rmse_mm": "RMSE mm", "mean_abs_residual_mm": "|res| mm", "lag_m": "lag m", "masked_share": "masked", "r": "R", "r2": "R2", "delay_m": "delay m"}
 
 
 def metrics_table(rows: list[tuple[str, dict[str, Any]]]) -> str:
