@@ -133,31 +133,41 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
         }
         biggest = max(p[3] for p in plans)
         k_chunks = 1 if chunk_rows is None else max(1, -(-biggest // chunk_rows))
+        # each group is decoded once, whole, in its native dtypes (asammdf
+        # re-inflates every compressed data block for each record_offset
+        # read); the chunks below are slices of it
+        whole: dict[int, tuple[np.ndarray, dict[str, np.ndarray], dict[str, str]]] = {}
+        for gi, gname, picks, n in plans:
+            try:
+                master = np.asarray(mdf.get_master(gi), dtype=np.float64)
+                signals = mdf.select(picks, raw=False, validate=False)
+            except Exception as exc:  # noqa: BLE001 - asammdf has no error hierarchy
+                raise InputFileError(
+                    f"channel group '{gname}': data not readable (truncated or damaged file?): {type(exc).__name__}: {exc}",
+                    file=path,
+                ) from None
+            cols_g: dict[str, np.ndarray] = {}
+            units_g: dict[str, str] = {}
+            for sig in signals:
+                for col, values in _physical(sig, path).items():
+                    key = col
+                    j = 1
+                    while key in cols_g:
+                        key = f"{col}#{j}"
+                        j += 1
+                    cols_g[key] = values
+                    units_g[key] = str(sig.unit or "")
+            del signals
+            whole[gi] = (master, cols_g, units_g)
         for k in range(k_chunks):
             groups: dict[str, RawGroup] = {}
-            for gi, gname, picks, n in plans:
+            for gi, gname, _picks, n in plans:
                 a, b = n * k // k_chunks, n * (k + 1) // k_chunks
                 if b == a:
                     continue
-                try:
-                    master = np.asarray(mdf.get_master(gi, record_offset=a, record_count=b - a), dtype=np.float64)
-                    signals = mdf.select(picks, record_offset=a, record_count=b - a, raw=False, validate=False)
-                except Exception as exc:  # noqa: BLE001 - asammdf has no error hierarchy
-                    raise InputFileError(
-                        f"channel group '{gname}': records {a}..{b} not readable (truncated or damaged file?): {type(exc).__name__}: {exc}",
-                        file=path,
-                    ) from None
-                columns: dict[str, np.ndarray] = {}
-                units: dict[str, str] = {}
-                for sig in signals:
-                    for col, values in _physical(sig, path).items():
-                        key = col
-                        j = 1
-                        while key in columns:
-                            key = f"{col}#{j}"
-                            j += 1
-                        columns[key] = values
-                        units[key] = str(sig.unit or "")
+                master_g, cols_g, units = whole[gi]
+                master = master_g[a:b]
+                columns = {c: v[a:b] for c, v in cols_g.items()}
                 lengths = {len(v) for v in columns.values()} | {len(master)}
                 if len(lengths) > 1:
                     raise InputFileError(
