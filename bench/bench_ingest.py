@@ -20,7 +20,12 @@ import textwrap
 import time
 from pathlib import Path
 
-RAW = {"csv": "recording.csv", "tdms": "recording.tdms", "mdf4": "recording.mf4", "mcap": "recording.mcap"}
+RAW = {
+    "csv": "recording.csv",
+    "tdms": "recording.tdms",
+    "mdf4": "recording.mf4",
+    "mcap": "recording.mcap",
+}
 
 CHILD_PRELUDE = """
 import json, resource, sys, time
@@ -100,7 +105,7 @@ def child(code: str, *args: str) -> dict:
     if proc.returncode != 0:
         raise RuntimeError(proc.stderr[-3000:])
     line = next(x for x in proc.stdout.splitlines() if x.startswith("RESULT "))
-    return json.loads(line[len("RESULT "):])
+    return json.loads(line[len("RESULT ") :])
 
 
 def simulated(work: Path, fmt: str, hours: float) -> Path:
@@ -110,7 +115,9 @@ def simulated(work: Path, fmt: str, hours: float) -> Path:
     d = work / f"{fmt}_{hours:g}h"
     if not (d / RAW[fmt]).exists():
         t = time.perf_counter()
-        simulate_run(d, SimConfig(format=fmt, speed_kmh=speed_kmh, length_km=speed_kmh * hours, seed=1))
+        simulate_run(
+            d, SimConfig(format=fmt, speed_kmh=speed_kmh, length_km=speed_kmh * hours, seed=1)
+        )
         print(f"# simulated {d / RAW[fmt]} in {time.perf_counter() - t:.0f} s", file=sys.stderr)
     return d
 
@@ -128,11 +135,24 @@ def mcap_write_cost(run_dir: Path, minutes: float) -> list[dict]:
     run = load_run(run_dir)
     main = run.main
     n = min(len(main), int(minutes * 60 * 1000))
-    sliced = Table(main.name, main.time_ns[:n].copy(), {k: type(s)(s.name, s.values[:n].copy(), s.unit, s.source_column, s.source_unit, s.canonical) for k, s in main.channels.items()})
+    sliced = Table(
+        main.name,
+        main.time_ns[:n].copy(),
+        {
+            k: type(s)(
+                s.name, s.values[:n].copy(), s.unit, s.source_column, s.source_unit, s.canonical
+            )
+            for k, s in main.channels.items()
+        },
+    )
     rec = Recording({"recording": sliced}, run.channel_map.run, [], "")
     samples = n * len(sliced.channels)
     out = []
-    for label, block_s in (("block 0.1 s (chosen)", 0.1), ("block 1 s", 1.0), ("one message per sample", 0.0)):
+    for label, block_s in (
+        ("block 0.1 s (chosen)", 0.1),
+        ("block 1 s", 1.0),
+        ("one message per sample", 0.0),
+    ):
         buf = io.BytesIO()
         t = time.perf_counter()
         w = McapRunWriter(buf, block_s=block_s)
@@ -140,15 +160,17 @@ def mcap_write_cost(run_dir: Path, minutes: float) -> list[dict]:
         counts = w.finish({}, [], "")
         dt = time.perf_counter() - t
         msgs = sum(counts.values())
-        out.append({
-            "layout": label,
-            "rows": n,
-            "messages": msgs,
-            "s": dt,
-            "s_per_million_samples": dt / samples * 1e6,
-            "us_per_message": dt / msgs * 1e6,
-            "bytes_per_sample": buf.tell() / samples,
-        })
+        out.append(
+            {
+                "layout": label,
+                "rows": n,
+                "messages": msgs,
+                "s": dt,
+                "s_per_million_samples": dt / samples * 1e6,
+                "us_per_message": dt / msgs * 1e6,
+                "bytes_per_sample": buf.tell() / samples,
+            }
+        )
         del buf
         _ = np
     return out
@@ -164,11 +186,15 @@ def _row(r: tuple) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--hours", type=float, default=2.0, help="recording length [h] at 1 kHz")
     ap.add_argument("--work", type=Path, default=Path("/tmp/trackforce-bench"))
     ap.add_argument("--formats", default="csv,tdms,mdf4,mcap")
-    ap.add_argument("--mcap-minutes", type=float, default=10.0, help="span used for the MCAP layout comparison")
+    ap.add_argument(
+        "--mcap-minutes", type=float, default=10.0, help="span used for the MCAP layout comparison"
+    )
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -193,10 +219,14 @@ def main() -> None:
     fmt0 = args.formats.split(",")[0]
     cost = mcap_write_cost(args.work / f"camp_{fmt0}" / "runs" / "bench", args.mcap_minutes)
     print()
-    print("| MCAP layout | rows | messages | write | s per 10^6 samples | us per message | bytes per sample |")
+    print(
+        "| MCAP layout | rows | messages | write | s per 10^6 samples | us per message | bytes per sample |"
+    )
     print("|---|---|---|---|---|---|---|")
     for c in cost:
-        print(f"| {c['layout']} | {c['rows']:,} | {c['messages']:,} | {c['s']:.2f} s | {c['s_per_million_samples']:.3f} | {c['us_per_message']:.1f} | {c['bytes_per_sample']:.2f} |")
+        print(
+            f"| {c['layout']} | {c['rows']:,} | {c['messages']:,} | {c['s']:.2f} s | {c['s_per_million_samples']:.3f} | {c['us_per_message']:.1f} | {c['bytes_per_sample']:.2f} |"
+        )
 
 
 if __name__ == "__main__":

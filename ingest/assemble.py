@@ -40,18 +40,30 @@ def time_to_ns(values: np.ndarray, unit: str, *, file: Path | str, column: str) 
         return out
     if values.dtype.kind in "iu":
         v = values.astype(np.int64)
-        if factor != 1 and v.size and max(abs(int(v.max())), abs(int(v.min()))) > np.iinfo(np.int64).max // factor:
-            raise InputFileError(f"time values overflow int64 ns in unit '{unit}'", file=file, channel=column)
+        if (
+            factor != 1
+            and v.size
+            and max(abs(int(v.max())), abs(int(v.min()))) > np.iinfo(np.int64).max // factor
+        ):
+            raise InputFileError(
+                f"time values overflow int64 ns in unit '{unit}'", file=file, channel=column
+            )
         return v * factor
     if values.dtype.kind != "f":
-        raise InputFileError(f"time column is not numeric (found {values.dtype})", file=file, channel=column)
+        raise InputFileError(
+            f"time column is not numeric (found {values.dtype})", file=file, channel=column
+        )
     bad = ~np.isfinite(values)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise InputFileError(f"empty or non-finite time cell at sample {i}", file=file, channel=column)
+        raise InputFileError(
+            f"empty or non-finite time cell at sample {i}", file=file, channel=column
+        )
     scaled = values.astype(np.float64) * factor
     if scaled.size and np.abs(scaled).max() >= _INT64_MAX:
-        raise InputFileError(f"time values overflow int64 ns in unit '{unit}'", file=file, channel=column)
+        raise InputFileError(
+            f"time values overflow int64 ns in unit '{unit}'", file=file, channel=column
+        )
     return np.rint(scaled).astype(np.int64)
 
 
@@ -75,7 +87,11 @@ def _group_for(spec: ChannelSpec, raw: RawSource, cmap: ChannelMap) -> RawGroup:
             channel=spec.name,
         )
     if wanted not in raw.groups:
-        cut = " - the file is truncated and holds no sample of it" if any("truncated" in w for w in raw.warnings) else ""
+        cut = (
+            " - the file is truncated and holds no sample of it"
+            if any("truncated" in w for w in raw.warnings)
+            else ""
+        )
         raise InputFileError(
             f"group/topic '{wanted}' not found (found: {sorted(raw.groups)}){cut}",
             file=raw.path,
@@ -131,7 +147,9 @@ def _main_time(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> tuple[np.nd
         if present is not None and not present.all():
             i = int(np.flatnonzero(~present)[0])
             where = f"line {group.first_line + i}" if group.first_line else f"sample {i}"
-            raise InputFileError(f"{where}: empty time cell", file=raw.path, channel=cmap.time.column)
+            raise InputFileError(
+                f"{where}: empty time cell", file=raw.path, channel=cmap.time.column
+            )
         unit = group.time_unit.get(cmap.time.column, cmap.time.unit)
         return time_to_ns(col, unit, file=raw.path, column=cmap.time.column), cmap.time.column
     if cmap.time.rate_hz:
@@ -144,7 +162,13 @@ def _main_time(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> tuple[np.nd
     )
 
 
-def assemble(raw: RawSource, cmap: ChannelMap, *, chunked: bool = False, row_offsets: dict[str, int] | None = None) -> Recording:
+def assemble(
+    raw: RawSource,
+    cmap: ChannelMap,
+    *,
+    chunked: bool = False,
+    row_offsets: dict[str, int] | None = None,
+) -> Recording:
     """Apply ``cmap`` to ``raw``; see the module docstring.
 
     ``chunked``: ``raw`` is one chunk of a bigger source, so a group or a
@@ -170,8 +194,13 @@ def assemble(raw: RawSource, cmap: ChannelMap, *, chunked: bool = False, row_off
 
     main_keys = [k for k in buckets if k[1] is None]
     if not main_keys:
-        raise ChannelMapError("every channel has its own time column; map at least one on the main time", file=cmap.path)
-    forces_key = next((k for k in main_keys if any(s.name.startswith("Q_") for s in buckets[k])), main_keys[0])
+        raise ChannelMapError(
+            "every channel has its own time column; map at least one on the main time",
+            file=cmap.path,
+        )
+    forces_key = next(
+        (k for k in main_keys if any(s.name.startswith("Q_") for s in buckets[k])), main_keys[0]
+    )
 
     tables: dict[str, Table] = {}
     used: dict[str, set[str]] = {}  # group -> columns consumed
@@ -220,24 +249,49 @@ def assemble(raw: RawSource, cmap: ChannelMap, *, chunked: bool = False, row_off
                 canonical=True,
             )
         if name in tables:
-            raise ChannelMapError(f"two channel sets would both be stored as table '{name}'", file=cmap.path)
-        tables[name] = Table(name, time_ns, channels, file=str(raw.path), time_source=time_source, row_offset=offsets.get(name, 0))
+            raise ChannelMapError(
+                f"two channel sets would both be stored as table '{name}'", file=cmap.path
+            )
+        tables[name] = Table(
+            name,
+            time_ns,
+            channels,
+            file=str(raw.path),
+            time_source=time_source,
+            row_offset=offsets.get(name, 0),
+        )
 
     # every unmapped column is kept, untouched, beside the mapped channels that
     # share its group's main clock; a group with no mapped channel gets its own table
     warnings = list(raw.warnings)
     for gname, group in raw.groups.items():
-        rest = [c for c in group.columns if c not in used.get(gname, set()) and c != cmap.time.column]
+        rest = [
+            c for c in group.columns if c not in used.get(gname, set()) and c != cmap.time.column
+        ]
         if not rest:
             continue
         extra = {
-            col: Series(col, group.columns[col], group.units.get(col, ""), col, group.units.get(col, ""), False)
+            col: Series(
+                col,
+                group.columns[col],
+                group.units.get(col, ""),
+                col,
+                group.units.get(col, ""),
+                False,
+            )
             for col in rest
         }
         home = tables.get(home_of_group.get(gname, ""))
         if home is not None:
             merged = {**home.channels, **{k: v for k, v in extra.items() if k not in home.channels}}
-            tables[home.name] = Table(home.name, home.time_ns, merged, file=home.file, time_source=home.time_source, row_offset=home.row_offset)
+            tables[home.name] = Table(
+                home.name,
+                home.time_ns,
+                merged,
+                file=home.file,
+                time_source=home.time_source,
+                row_offset=home.row_offset,
+            )
             continue
         if gname in home_of_group:
             continue  # its home table has no row in this chunk
@@ -246,7 +300,9 @@ def assemble(raw: RawSource, cmap: ChannelMap, *, chunked: bool = False, row_off
             tname += "_extra"
         if cmap.time.column and cmap.time.column in group.columns:
             unit = group.time_unit.get(cmap.time.column, cmap.time.unit)
-            time_ns = time_to_ns(group.columns[cmap.time.column], unit, file=raw.path, column=cmap.time.column)
+            time_ns = time_to_ns(
+                group.columns[cmap.time.column], unit, file=raw.path, column=cmap.time.column
+            )
             src = cmap.time.column
         elif group.clock_ns is not None:
             time_ns, src = group.clock_ns, f"{raw.format} clock"
@@ -256,7 +312,14 @@ def assemble(raw: RawSource, cmap: ChannelMap, *, chunked: bool = False, row_off
             warnings.append(f"group '{gname}' has no time base: stored against its sample index")
         if chunked and len(time_ns) == 0:
             continue
-        tables[tname] = Table(tname, time_ns, extra, file=str(raw.path), time_source=src, row_offset=offsets.get(tname, 0))
+        tables[tname] = Table(
+            tname,
+            time_ns,
+            extra,
+            file=str(raw.path),
+            time_source=src,
+            row_offset=offsets.get(tname, 0),
+        )
     return Recording(
         tables=tables,
         run=cmap.run,
@@ -265,4 +328,3 @@ def assemble(raw: RawSource, cmap: ChannelMap, *, chunked: bool = False, row_off
         warnings=warnings,
         source_attributes=dict(raw.attributes),
     )
-

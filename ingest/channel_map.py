@@ -143,13 +143,19 @@ def _check_keys(table: dict[str, Any], allowed: set[str], where: str, path: str)
 
 def _str(value: Any, what: str, path: str, channel: str | None = None) -> str:
     if not isinstance(value, str) or not value:
-        raise ChannelMapError(f"{what} must be a non-empty string, found {value!r}", file=path, channel=channel)
+        raise ChannelMapError(
+            f"{what} must be a non-empty string, found {value!r}", file=path, channel=channel
+        )
     return value
 
 
-def _number(value: Any, what: str, path: str, channel: str | None = None, positive: bool = False) -> float:
+def _number(
+    value: Any, what: str, path: str, channel: str | None = None, positive: bool = False
+) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ChannelMapError(f"{what} must be a number, found {value!r}", file=path, channel=channel)
+        raise ChannelMapError(
+            f"{what} must be a number, found {value!r}", file=path, channel=channel
+        )
     if positive and not value > 0:
         raise ChannelMapError(f"{what} must be > 0, found {value!r}", file=path, channel=channel)
     return float(value)
@@ -164,7 +170,9 @@ def _parse_time(spec: Any, rate_hz: Any, path: str) -> TimeSpec:
         raise ChannelMapError(f"[source] time must be a table, found {spec!r}", file=path)
     _check_keys(spec, _TIME_KEYS, "[source] time", path)
     if "rate_hz" in spec:
-        return TimeSpec(rate_hz=_number(spec["rate_hz"], "[source] time.rate_hz", path, positive=True))
+        return TimeSpec(
+            rate_hz=_number(spec["rate_hz"], "[source] time.rate_hz", path, positive=True)
+        )
     column = _str(spec.get("column"), "[source] time.column", path)
     unit = lookup(spec.get("unit", "s"), channel="time", file=path)
     require(unit, Quantity.TIME, channel="time", file=path)
@@ -173,10 +181,16 @@ def _parse_time(spec: Any, rate_hz: Any, path: str) -> TimeSpec:
 
 def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
     if not isinstance(spec, dict):
-        raise ChannelMapError(f"must be a table like {{ column = \"X\", unit = \"kN\" }}, found {spec!r}", file=path, channel=name)
+        raise ChannelMapError(
+            f'must be a table like {{ column = "X", unit = "kN" }}, found {spec!r}',
+            file=path,
+            channel=name,
+        )
     unknown = sorted(set(spec) - _CHANNEL_KEYS)
     if unknown:
-        raise ChannelMapError(f"unknown key(s) {unknown} (allowed: {sorted(_CHANNEL_KEYS)})", file=path, channel=name)
+        raise ChannelMapError(
+            f"unknown key(s) {unknown} (allowed: {sorted(_CHANNEL_KEYS)})", file=path, channel=name
+        )
     column = _str(spec.get("column"), "column", path, name)
     quantity = CANONICAL.get(name)
     symbol = spec.get("unit", DEFAULT_UNIT.get(quantity) if quantity else None)
@@ -188,11 +202,17 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
     ppr = wheel = None
     if name == "tacho":
         if "pulses_per_rev" not in spec or "wheel_diameter_m" not in spec:
-            raise ChannelMapError("tacho needs pulses_per_rev and wheel_diameter_m", file=path, channel=name)
+            raise ChannelMapError(
+                "tacho needs pulses_per_rev and wheel_diameter_m", file=path, channel=name
+            )
         ppr = _number(spec["pulses_per_rev"], "pulses_per_rev", path, name, positive=True)
         wheel = _number(spec["wheel_diameter_m"], "wheel_diameter_m", path, name, positive=True)
     elif "pulses_per_rev" in spec or "wheel_diameter_m" in spec:
-        raise ChannelMapError("pulses_per_rev / wheel_diameter_m belong to the tacho channel only", file=path, channel=name)
+        raise ChannelMapError(
+            "pulses_per_rev / wheel_diameter_m belong to the tacho channel only",
+            file=path,
+            channel=name,
+        )
     time_column = spec.get("time")
     if time_column is not None:
         time_column = _str(time_column, "time", path, name)
@@ -212,13 +232,17 @@ def _parse_run(table: dict[str, Any], path: str) -> RunInfo:
     _check_keys(table, _RUN_KEYS, "[run]", path)
     direction = table.get("direction", "increasing")
     if direction not in ("increasing", "decreasing"):
-        raise ChannelMapError(f"[run] direction must be 'increasing' or 'decreasing', found {direction!r}", file=path)
+        raise ChannelMapError(
+            f"[run] direction must be 'increasing' or 'decreasing', found {direction!r}", file=path
+        )
     extra = {k: str(table[k]) for k in ("date", "vehicle", "operator", "notes") if k in table}
     return RunInfo(
         line=str(table.get("line", "")),
         track=str(table.get("track", "")),
         direction=direction,
-        start_chainage_m=_number(table.get("start_chainage_m", 0.0), "[run] start_chainage_m", path),
+        start_chainage_m=_number(
+            table.get("start_chainage_m", 0.0), "[run] start_chainage_m", path
+        ),
         iws_offset_m=_number(table.get("iws_offset_m", 0.0), "[run] iws_offset_m", path),
         extra=extra,
     )
@@ -226,10 +250,16 @@ def _parse_run(table: dict[str, Any], path: str) -> RunInfo:
 
 def _column_ref(spec: Any, what: str, quantity: Quantity, path: str) -> ColumnRef:
     if not isinstance(spec, dict):
-        raise ChannelMapError(f"[reference] {what} must be a table {{ column = ..., unit = ... }}", file=path)
+        raise ChannelMapError(
+            f"[reference] {what} must be a table {{ column = ..., unit = ... }}", file=path
+        )
     _check_keys(spec, {"column", "unit"}, f"[reference] {what}", path)
     column = _str(spec.get("column"), f"[reference] {what}.column", path)
-    unit = lookup(_str(spec.get("unit", "m" if quantity is Quantity.LENGTH else ""), "unit", path), channel=f"reference {what}", file=path)
+    unit = lookup(
+        _str(spec.get("unit", "m" if quantity is Quantity.LENGTH else ""), "unit", path),
+        channel=f"reference {what}",
+        file=path,
+    )
     require(unit, quantity, channel=f"reference {what}", file=path)
     return ColumnRef(column, unit)
 
@@ -240,7 +270,9 @@ def parse_reference_spec(table: dict[str, Any], path: str) -> ReferenceSpec | No
     _check_keys(table, _REFERENCE_KEYS, "[reference]", path)
     fmt = table.get("format", "csv")
     if fmt != "csv":
-        raise ChannelMapError(f"[reference] format {fmt!r} is not supported (supported: 'csv')", file=path)
+        raise ChannelMapError(
+            f"[reference] format {fmt!r} is not supported (supported: 'csv')", file=path
+        )
     for key in ("chainage", "left", "right"):
         if key not in table:
             raise ChannelMapError(f"[reference] needs '{key}'", file=path)
@@ -274,7 +306,9 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
     _check_keys(source, _SOURCE_KEYS, "[source]", path)
     fmt = source.get("format")
     if fmt is not None and fmt not in FORMATS:
-        raise ChannelMapError(f"[source] format {fmt!r} unknown (known: {', '.join(FORMATS)})", file=path)
+        raise ChannelMapError(
+            f"[source] format {fmt!r} unknown (known: {', '.join(FORMATS)})", file=path
+        )
     channels_table = _table(doc, "channels", path, required=True)
     if not channels_table:
         raise ChannelMapError("[channels] maps no channel", file=path)
@@ -282,7 +316,9 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
     delimiter = source.get("delimiter", ",")
     decimal = source.get("decimal", ".")
     if not isinstance(delimiter, str) or len(delimiter) != 1:
-        raise ChannelMapError(f"[source] delimiter must be one character, found {delimiter!r}", file=path)
+        raise ChannelMapError(
+            f"[source] delimiter must be one character, found {delimiter!r}", file=path
+        )
     if decimal not in (".", ","):
         raise ChannelMapError(f"[source] decimal must be '.' or ',', found {decimal!r}", file=path)
     if decimal == delimiter:

@@ -58,7 +58,9 @@ _TAGS = [_varint((n << 3) | _WIRE_LEN) for n in range(1, 2048)]
 def _packed(field_number: int, raw: bytes) -> bytes:
     if not raw:
         return b""
-    tag = _TAGS[field_number - 1] if field_number < 2048 else _varint((field_number << 3) | _WIRE_LEN)
+    tag = (
+        _TAGS[field_number - 1] if field_number < 2048 else _varint((field_number << 3) | _WIRE_LEN)
+    )
     return tag + _varint(len(raw)) + raw
 
 
@@ -75,8 +77,24 @@ def block_columns(table: Table) -> list[BlockColumn]:
     taken: set[str] = set()
     cols = []
     for s in table.channels.values():
-        kind = "f64" if s.values.dtype.kind == "f" else "i64" if s.values.dtype.kind in "iub" else "str"
-        cols.append(BlockColumn(proto_identifier(s.name, taken), s.name, kind, s.unit, s.source_column, s.source_unit, s.canonical))
+        kind = (
+            "f64"
+            if s.values.dtype.kind == "f"
+            else "i64"
+            if s.values.dtype.kind in "iub"
+            else "str"
+        )
+        cols.append(
+            BlockColumn(
+                proto_identifier(s.name, taken),
+                s.name,
+                kind,
+                s.unit,
+                s.source_column,
+                s.source_unit,
+                s.canonical,
+            )
+        )
     return cols
 
 
@@ -119,7 +137,9 @@ class McapRunWriter:
     ...     w.finish({"run_id": "r1"}, [], channel_map_text)
     """
 
-    def __init__(self, out: BinaryIO, *, block_s: float = DEFAULT_BLOCK_S, chunk_size: int = 4 << 20) -> None:
+    def __init__(
+        self, out: BinaryIO, *, block_s: float = DEFAULT_BLOCK_S, chunk_size: int = 4 << 20
+    ) -> None:
         from mcap.writer import CompressionType, Writer
 
         if not block_s >= 0:
@@ -128,7 +148,9 @@ class McapRunWriter:
         self.block_ns = max(1, round(block_s * 1e9))
         self.w = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.w.start(profile="", library=f"trackforce {TRACKFORCE_VERSION}")
-        self.channels: dict[str, tuple[int, list[BlockColumn], int, int]] = {}  # table -> (channel id, columns, t0, block ns)
+        self.channels: dict[
+            str, tuple[int, list[BlockColumn], int, int]
+        ] = {}  # table -> (channel id, columns, t0, block ns)
         self.seq: dict[int, int] = {}
         self.counts: dict[str, int] = {}
         self.gnss: tuple[int, type, str] | None = None
@@ -148,7 +170,9 @@ class McapRunWriter:
         if name not in self.channels:
             cols = block_columns(table)
             fd = block_file_descriptor(name, cols)
-            sid = self.w.register_schema(f"{PACKAGE}.{message_name(name)}", "protobuf", block_schema_data(fd))
+            sid = self.w.register_schema(
+                f"{PACKAGE}.{message_name(name)}", "protobuf", block_schema_data(fd)
+            )
             cid = self.w.register_channel(
                 TOPIC_PREFIX + name,
                 "protobuf",
@@ -158,7 +182,9 @@ class McapRunWriter:
                     META_COLUMNS: columns_to_meta(cols),
                     "trackforce.time_source": table.time_source,
                     "trackforce.mcap_schema_version": MCAP_SCHEMA_VERSION,
-                    "trackforce.block_s": repr(self.block_s if self.block_s == 0 else self._block_ns(table) / 1e9),
+                    "trackforce.block_s": repr(
+                        self.block_s if self.block_s == 0 else self._block_ns(table) / 1e9
+                    ),
                 },
             )
             self.channels[name] = (cid, cols, int(table.time_ns[0]), self._block_ns(table))
@@ -170,7 +196,9 @@ class McapRunWriter:
         if self.gnss is None:
             fix_cls, fds = location_fix_descriptor_set()
             gsid = self.w.register_schema("foxglove.LocationFix", "protobuf", fds)
-            gcid = self.w.register_channel(GNSS_TOPIC, "protobuf", gsid, metadata={META_TABLE: table.name})
+            gcid = self.w.register_channel(
+                GNSS_TOPIC, "protobuf", gsid, metadata={META_TABLE: table.name}
+            )
             self.gnss = (gcid, fix_cls, table.name)
             self.seq[gcid] = 0
             self.counts[GNSS_TOPIC] = 0
@@ -186,8 +214,12 @@ class McapRunWriter:
                 edges = np.arange(t.size + 1, dtype=np.int64)
             else:
                 k = (t - t0) // block_ns
-                edges = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [t.size]]).astype(np.int64)
-            plans.append((t[edges[:-1]], cid, _BlockEncoder(table, cols), edges, TOPIC_PREFIX + name))
+                edges = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [t.size]]).astype(
+                    np.int64
+                )
+            plans.append(
+                (t[edges[:-1]], cid, _BlockEncoder(table, cols), edges, TOPIC_PREFIX + name)
+            )
         gnss = _gnss_table(recording)
         fix = None
         if gnss is not None:
@@ -198,7 +230,10 @@ class McapRunWriter:
             [np.full(p[0].size, i, dtype=np.int32) for i, p in enumerate(plans)]
             + ([np.full(len(gnss), -1, dtype=np.int32)] if gnss is not None else [])
         )
-        index = np.concatenate([np.arange(p[0].size) for p in plans] + ([np.arange(len(gnss))] if gnss is not None else []))
+        index = np.concatenate(
+            [np.arange(p[0].size) for p in plans]
+            + ([np.arange(len(gnss))] if gnss is not None else [])
+        )
         order = np.lexsort((which, all_t))
         w = self.w
         for j in order.tolist():
@@ -207,20 +242,37 @@ class McapRunWriter:
             tns = int(all_t[j])
             if k < 0:
                 assert fix is not None
-                w.add_message(gcid, log_time=tns, data=fix.encode(i), publish_time=tns, sequence=self.seq[gcid])
+                w.add_message(
+                    gcid,
+                    log_time=tns,
+                    data=fix.encode(i),
+                    publish_time=tns,
+                    sequence=self.seq[gcid],
+                )
                 self.seq[gcid] += 1
             else:
                 _, cid, enc, edges, _ = plans[k]
-                w.add_message(cid, log_time=tns, data=enc.encode(int(edges[i]), int(edges[i + 1])), publish_time=tns, sequence=self.seq[cid])
+                w.add_message(
+                    cid,
+                    log_time=tns,
+                    data=enc.encode(int(edges[i]), int(edges[i + 1])),
+                    publish_time=tns,
+                    sequence=self.seq[cid],
+                )
                 self.seq[cid] += 1
         for p in plans:
             self.counts[p[4]] += int(p[0].size)
         if gnss is not None:
             self.counts[GNSS_TOPIC] += len(gnss)
 
-    def finish(self, run_meta: dict[str, Any], provenance: list[dict[str, Any]], channel_map_text: str) -> dict[str, int]:
+    def finish(
+        self, run_meta: dict[str, Any], provenance: list[dict[str, Any]], channel_map_text: str
+    ) -> dict[str, int]:
         """Metadata records, summary, footer; returns the messages per topic."""
-        self.w.add_metadata("trackforce.run", {"run": json.dumps(run_meta, sort_keys=True), "provenance": json.dumps(provenance)})
+        self.w.add_metadata(
+            "trackforce.run",
+            {"run": json.dumps(run_meta, sort_keys=True), "provenance": json.dumps(provenance)},
+        )
         self.w.add_metadata("trackforce.channel_map", {"text": channel_map_text})
         self.w.finish()
         return dict(self.counts)
@@ -256,7 +308,11 @@ class _FixEncoder:
         self.lat = table.channels["lat"].values.astype(np.float64)
         self.lon = table.channels["lon"].values.astype(np.float64)
         alt = table.channels.get("altitude") or table.channels.get("alt")
-        self.alt = alt.values.astype(np.float64) if alt is not None and alt.values.dtype.kind in "iuf" else None
+        self.alt = (
+            alt.values.astype(np.float64)
+            if alt is not None and alt.values.dtype.kind in "iuf"
+            else None
+        )
 
     def encode(self, i: int) -> bytes:
         t = int(self.t[i])
@@ -268,6 +324,12 @@ class _FixEncoder:
         return m.SerializeToString()
 
 
-def write_mcap_file(path: Path, recording: Recording, run_meta: dict[str, Any], provenance: list[dict[str, Any]], **kw: Any) -> dict[str, int]:
+def write_mcap_file(
+    path: Path,
+    recording: Recording,
+    run_meta: dict[str, Any],
+    provenance: list[dict[str, Any]],
+    **kw: Any,
+) -> dict[str, int]:
     with path.open("wb") as f:
         return write_recording_mcap(f, recording, run_meta, provenance, **kw)

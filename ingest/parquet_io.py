@@ -17,8 +17,14 @@ from schemas.errors import InputFileError
 from schemas.tables import CANONICAL_FIELDS, field, schema_metadata
 
 
-def table_to_arrow(table: Table, *, run: dict[str, Any], provenance: list[dict[str, Any]], channel_map: str | None) -> pa.Table:
-    fields = [CANONICAL_FIELDS["time_ns"].with_metadata({b"unit": b"ns", b"source": table.time_source.encode()})]
+def table_to_arrow(
+    table: Table, *, run: dict[str, Any], provenance: list[dict[str, Any]], channel_map: str | None
+) -> pa.Table:
+    fields = [
+        CANONICAL_FIELDS["time_ns"].with_metadata(
+            {b"unit": b"ns", b"source": table.time_source.encode()}
+        )
+    ]
     arrays: list[pa.Array] = [pa.array(table.time_ns, pa.int64())]
     for s in table.channels.values():
         values = s.values
@@ -26,10 +32,19 @@ def table_to_arrow(table: Table, *, run: dict[str, Any], provenance: list[dict[s
             arr = pa.array(values.tolist(), pa.string())
         else:
             arr = pa.array(values)
-        meta = {"source_column": s.source_column, "source_unit": s.source_unit, "canonical": str(s.canonical).lower()}
+        meta = {
+            "source_column": s.source_column,
+            "source_unit": s.source_unit,
+            "canonical": str(s.canonical).lower(),
+        }
         fields.append(field(s.name, arr.type, s.unit, **meta))
         arrays.append(arr)
-    schema = pa.schema(fields, metadata=schema_metadata(table=table.name, run=run, provenance=provenance, channel_map=channel_map))
+    schema = pa.schema(
+        fields,
+        metadata=schema_metadata(
+            table=table.name, run=run, provenance=provenance, channel_map=channel_map
+        ),
+    )
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
@@ -53,7 +68,13 @@ def arrow_to_table(t: pa.Table, name: str, file: str = "") -> Table:
             meta.get("source_unit", ""),
             meta.get("canonical") == "true",
         )
-    return Table(name, time_ns, channels, file=file, time_source=(t.schema.field("time_ns").metadata or {}).get(b"source", b"").decode())
+    return Table(
+        name,
+        time_ns,
+        channels,
+        file=file,
+        time_source=(t.schema.field("time_ns").metadata or {}).get(b"source", b"").decode(),
+    )
 
 
 def write_parquet(t: pa.Table, path: Path) -> None:

@@ -19,7 +19,15 @@ class ProgressReporter:
     rec.csv: 50% (100 samples)
     """
 
-    def __init__(self, label: str, *, stream: TextIO | None = None, tty: bool | None = None, delay_s: float = 1.0, width: int = 30) -> None:
+    def __init__(
+        self,
+        label: str,
+        *,
+        stream: TextIO | None = None,
+        tty: bool | None = None,
+        delay_s: float = 1.0,
+        width: int = 30,
+    ) -> None:
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
         self.tty = self.stream.isatty() if tty is None else tty
@@ -32,7 +40,12 @@ class ProgressReporter:
     def __call__(self, fraction: float, what: str = "") -> None:
         if time.monotonic() - self.t0 < self.delay_s and fraction < 1.0:
             return
-        if self.delay_s and not self.drawn and fraction >= 1.0 and time.monotonic() - self.t0 < self.delay_s:
+        if (
+            self.delay_s
+            and not self.drawn
+            and fraction >= 1.0
+            and time.monotonic() - self.t0 < self.delay_s
+        ):
             return
         pct = int(100 * min(max(fraction, 0.0), 1.0))
         extra = f" ({what})" if what else ""

@@ -107,15 +107,27 @@ def ingest_run(
     source = SourceInfo.of(raw_path)
     if run_dir.exists() and not force:
         if _existing_sha(run_dir) == source.sha256:
-            return IngestResult(run_dir, run_id, True, None, f"{raw_path.name} already ingested as {run_id} (same sha256); --force redoes it")
-        raise ConfigError(f"run '{run_id}' already exists from another source; use --force or another --run-id", file=run_dir)
+            return IngestResult(
+                run_dir,
+                run_id,
+                True,
+                None,
+                f"{raw_path.name} already ingested as {run_id} (same sha256); --force redoes it",
+            )
+        raise ConfigError(
+            f"run '{run_id}' already exists from another source; use --force or another --run-id",
+            file=run_dir,
+        )
 
     reference: Reference | None = None
     if reference_path is None and cmap.reference is not None and cmap.reference.file:
         reference_path = map_path.parent / cmap.reference.file
     if reference_path is not None:
         if cmap.reference is None:
-            raise ConfigError("a reference file was given but the channel map has no [reference] table", file=map_path)
+            raise ConfigError(
+                "a reference file was given but the channel map has no [reference] table",
+                file=map_path,
+            )
         if not reference_path.is_file():
             raise InputFileError("reference file not found", file=reference_path)
         reference = read_reference(reference_path, cmap.reference)
@@ -125,8 +137,26 @@ def ingest_run(
         kwargs = {"type_hints": type_hints} if reader.name == "csv" else {}
         return reader.iter_read(raw_path, cmap, chunk_rows, **kwargs)
 
-    summary = _write_streamed(run_dir, run_id, chunks, cmap, source, reference, reference_path, force=force, progress=progress, write_mcap=write_mcap)
-    return IngestResult(run_dir, run_id, False, None, f"ingested {raw_path.name} -> {run_dir}", tuple(summary["warnings"]))
+    summary = _write_streamed(
+        run_dir,
+        run_id,
+        chunks,
+        cmap,
+        source,
+        reference,
+        reference_path,
+        force=force,
+        progress=progress,
+        write_mcap=write_mcap,
+    )
+    return IngestResult(
+        run_dir,
+        run_id,
+        False,
+        None,
+        f"ingested {raw_path.name} -> {run_dir}",
+        tuple(summary["warnings"]),
+    )
 
 
 @dataclass
@@ -143,7 +173,14 @@ class _TableStats:
 class _RunSink:
     """Appends chunks of a Recording to the Parquet tables and the MCAP file in ``folder``."""
 
-    def __init__(self, folder: Path, run_meta: dict[str, Any], prov: list[dict[str, Any]], channel_map_text: str, write_mcap: bool = True) -> None:
+    def __init__(
+        self,
+        folder: Path,
+        run_meta: dict[str, Any],
+        prov: list[dict[str, Any]],
+        channel_map_text: str,
+        write_mcap: bool = True,
+    ) -> None:
         self.folder = folder
         self.run_meta = run_meta
         self.prov = prov
@@ -177,17 +214,29 @@ class _RunSink:
                 file=t.file,
                 channel=t.time_source or None,
             )
-        arrow = table_to_arrow(t, run=self.run_meta, provenance=self.prov, channel_map=self.channel_map_text)
+        arrow = table_to_arrow(
+            t, run=self.run_meta, provenance=self.prov, channel_map=self.channel_map_text
+        )
         if st is None:
             st = self.stats[name] = _TableStats(
                 start_ns=int(t.time_ns[0]),
                 time_source=t.time_source,
-                channels={s.name: {"unit": s.unit, "source_column": s.source_column, "source_unit": s.source_unit, "canonical": s.canonical} for s in t.channels.values()},
+                channels={
+                    s.name: {
+                        "unit": s.unit,
+                        "source_column": s.source_column,
+                        "source_unit": s.source_unit,
+                        "canonical": s.canonical,
+                    }
+                    for s in t.channels.values()
+                },
                 nan_counts=dict.fromkeys(t.channels, 0),
                 file=f"{name}.parquet",
             )
             self.schemas[name] = arrow.schema
-            self.writers[name] = pq.ParquetWriter(self.folder / st.file, arrow.schema, compression="zstd")
+            self.writers[name] = pq.ParquetWriter(
+                self.folder / st.file, arrow.schema, compression="zstd"
+            )
         else:
             arrow = self._conform(name, arrow, st)
         self.writers[name].write_table(arrow, row_group_size=1 << 20)
@@ -245,14 +294,22 @@ class _RunSink:
 def _check_complete(stats: dict[str, _TableStats], cmap: ChannelMap, source_file: str) -> None:
     """Whole-source checks that no single chunk can make."""
     if MAIN_TABLE not in stats:
-        raise InputFileError("the channels mapped on the main clock have no samples", file=source_file)
+        raise InputFileError(
+            "the channels mapped on the main clock have no samples", file=source_file
+        )
     for spec in cmap.channels.values():
         st = next((s for s in stats.values() if spec.name in s.channels), None)
         if st is None:
-            raise InputFileError(f"column '{spec.column}' has no samples in the file", file=source_file, channel=spec.name)
+            raise InputFileError(
+                f"column '{spec.column}' has no samples in the file",
+                file=source_file,
+                channel=spec.name,
+            )
         if st.rows and st.nan_counts.get(spec.name, 0) == st.rows and spec.name != "tacho":
             raise InputFileError(
-                f"column '{spec.column}' is empty: all {st.rows} samples are NaN", file=source_file, channel=spec.name
+                f"column '{spec.column}' is empty: all {st.rows} samples are NaN",
+                file=source_file,
+                channel=spec.name,
             )
 
 
@@ -287,7 +344,11 @@ def _write_streamed(
             try:
                 offsets: dict[str, int] = {}
                 for raw, fraction in chunks(type_hints):
-                    rec = raw if isinstance(raw, Recording) else assemble(raw, cmap, chunked=True, row_offsets=offsets)
+                    rec = (
+                        raw
+                        if isinstance(raw, Recording)
+                        else assemble(raw, cmap, chunked=True, row_offsets=offsets)
+                    )
                     sink.add(rec)
                     offsets = {name: st.rows for name, st in sink.stats.items()}
                     if progress is not None:
@@ -329,7 +390,12 @@ def _write_streamed(
 
 
 def _run_meta(
-    run_id: str, sink: _RunSink, source: SourceInfo, reference: Reference | None, reference_path: Path | None, counts: dict[str, int]
+    run_id: str,
+    sink: _RunSink,
+    source: SourceInfo,
+    reference: Reference | None,
+    reference_path: Path | None,
+    counts: dict[str, int],
 ) -> dict[str, Any]:
     tables = {
         name: {
@@ -382,4 +448,14 @@ def write_run_folder(
 
     cmap = cmap or parse_channel_map(recording.channel_map_text, "<stored channel map>")
     source = recording.sources[0] if recording.sources else SourceInfo.of(raw_path)
-    _write_streamed(run_dir, run_id, lambda _hints: iter([(recording, 1.0)]), cmap, source, reference, reference_path, force=force, progress=None)
+    _write_streamed(
+        run_dir,
+        run_id,
+        lambda _hints: iter([(recording, 1.0)]),
+        cmap,
+        source,
+        reference,
+        reference_path,
+        force=force,
+        progress=None,
+    )

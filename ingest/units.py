@@ -66,7 +66,9 @@ def lookup(symbol: str, *, channel: str, file: str | None = None) -> Unit:
     unit = UNITS.get(key)
     if unit is None:
         known = ", ".join(UNITS)
-        raise ChannelMapError(f"unknown unit '{symbol}' (known: {known})", file=file, channel=channel)
+        raise ChannelMapError(
+            f"unknown unit '{symbol}' (known: {known})", file=file, channel=channel
+        )
     return unit
 
 

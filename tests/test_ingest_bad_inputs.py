@@ -17,7 +17,13 @@ from samples.simulate import SimConfig, simulate_run
 from trackforce.cli import app
 
 runner = CliRunner()
-RAW = {"csv": "recording.csv", "csv-eu": "recording.csv", "tdms": "recording.tdms", "mdf4": "recording.mf4", "mcap": "recording.mcap"}
+RAW = {
+    "csv": "recording.csv",
+    "csv-eu": "recording.csv",
+    "tdms": "recording.tdms",
+    "mdf4": "recording.mf4",
+    "mcap": "recording.mcap",
+}
 
 
 @pytest.fixture(scope="module")
@@ -30,8 +36,15 @@ def sims(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return out
 
 
-def _case(tmp: Path, sim: Path, fmt: str, *, raw: bytes | None = None, map_edit: tuple[str, str] | None = None,
-          ref: bytes | None = None) -> tuple[int, str, Path]:
+def _case(
+    tmp: Path,
+    sim: Path,
+    fmt: str,
+    *,
+    raw: bytes | None = None,
+    map_edit: tuple[str, str] | None = None,
+    ref: bytes | None = None,
+) -> tuple[int, str, Path]:
     work = tmp / "in"
     work.mkdir()
     name = RAW[fmt]
@@ -41,9 +54,24 @@ def _case(tmp: Path, sim: Path, fmt: str, *, raw: bytes | None = None, map_edit:
         assert map_edit[0] in text, map_edit
         text = text.replace(map_edit[0], map_edit[1])
     (work / "channels.toml").write_text(text)
-    (work / "reference.csv").write_bytes(ref if ref is not None else (sim / "reference.csv").read_bytes())
+    (work / "reference.csv").write_bytes(
+        ref if ref is not None else (sim / "reference.csv").read_bytes()
+    )
     campaign = tmp / "camp"
-    result = runner.invoke(app, ["ingest", str(work / name), "--map", str(work / "channels.toml"), "--out", str(campaign), "--run-id", "bad", "--quiet"])
+    result = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(work / name),
+            "--map",
+            str(work / "channels.toml"),
+            "--out",
+            str(campaign),
+            "--run-id",
+            "bad",
+            "--quiet",
+        ],
+    )
     return result.exit_code, result.output, campaign
 
 
@@ -70,7 +98,10 @@ def test_empty_file(fmt: str, sims: dict[str, Path], tmp_path: Path) -> None:
 def test_truncated_csv_row(sims: dict[str, Path], tmp_path: Path) -> None:
     lines = _csv_lines(sims["csv"], 300)
     lines[-1] = lines[-1][:12] + "\n"  # the logger died mid-row
-    _expect_refused(*_case(tmp_path, sims["csv"], "csv", raw="".join(lines).encode()), ["recording.csv", "line 300", "fields"])
+    _expect_refused(
+        *_case(tmp_path, sims["csv"], "csv", raw="".join(lines).encode()),
+        ["recording.csv", "line 300", "fields"],
+    )
 
 
 def _segmented_tdms(sim: Path, out: Path, segments: int) -> None:
@@ -86,15 +117,23 @@ def _segmented_tdms(sim: Path, out: Path, segments: int) -> None:
                     data = c[:]
                     n = len(data)
                     part = data[k * n // segments : (k + 1) * n // segments]
-                    chans.append(ChannelObject(g.name, c.name, part, properties=dict(c.properties) if k == 0 else {}))
+                    chans.append(
+                        ChannelObject(
+                            g.name, c.name, part, properties=dict(c.properties) if k == 0 else {}
+                        )
+                    )
             w.write_segment(chans)
 
 
-def test_truncated_tdms_keeps_the_complete_samples_and_says_so(sims: dict[str, Path], tmp_path: Path) -> None:
+def test_truncated_tdms_keeps_the_complete_samples_and_says_so(
+    sims: dict[str, Path], tmp_path: Path
+) -> None:
     seg = tmp_path / "seg.tdms"
     _segmented_tdms(sims["tdms"], seg, 10)
     full = seg.read_bytes()
-    code, output, campaign = _case(tmp_path, sims["tdms"], "tdms", raw=full[: int(len(full) * 0.95)])
+    code, output, campaign = _case(
+        tmp_path, sims["tdms"], "tdms", raw=full[: int(len(full) * 0.95)]
+    )
     assert code == 0, output
     run = campaign / "runs" / "bad"
     meta = json.loads((run / "run.json").read_text())
@@ -104,7 +143,9 @@ def test_truncated_tdms_keeps_the_complete_samples_and_says_so(sims: dict[str, P
     src = TdmsFile.read(sims["tdms"] / RAW["tdms"])["IWS"]["QFR"][:]
     got = pq.read_table(run / "recording.parquet").column("Q_fR").to_numpy()
     assert 0.8 * src.size < got.size < src.size
-    np.testing.assert_array_equal(got, src[: got.size].astype(np.float64) * 1e3)  # a prefix, nothing invented
+    np.testing.assert_array_equal(
+        got, src[: got.size].astype(np.float64) * 1e3
+    )  # a prefix, nothing invented
 
 
 def test_tdms_cut_in_its_header_is_refused(sims: dict[str, Path], tmp_path: Path) -> None:
@@ -115,17 +156,29 @@ def test_tdms_cut_in_its_header_is_refused(sims: dict[str, Path], tmp_path: Path
 @pytest.mark.parametrize("frac", [0.02, 0.6, 0.97])
 def test_truncated_mdf4_is_refused(frac: float, sims: dict[str, Path], tmp_path: Path) -> None:
     full = (sims["mdf4"] / RAW["mdf4"]).read_bytes()
-    _expect_refused(*_case(tmp_path, sims["mdf4"], "mdf4", raw=full[: int(len(full) * frac)]), ["recording.mf4", "truncated or damaged"])
+    _expect_refused(
+        *_case(tmp_path, sims["mdf4"], "mdf4", raw=full[: int(len(full) * frac)]),
+        ["recording.mf4", "truncated or damaged"],
+    )
 
 
-def test_truncated_mcap_inside_its_only_chunk_is_refused(sims: dict[str, Path], tmp_path: Path) -> None:
+def test_truncated_mcap_inside_its_only_chunk_is_refused(
+    sims: dict[str, Path], tmp_path: Path
+) -> None:
     full = (sims["mcap"] / RAW["mcap"]).read_bytes()
-    _expect_refused(*_case(tmp_path, sims["mcap"], "mcap", raw=full[: len(full) // 2]), ["recording.mcap", "truncated or damaged"])
+    _expect_refused(
+        *_case(tmp_path, sims["mcap"], "mcap", raw=full[: len(full) // 2]),
+        ["recording.mcap", "truncated or damaged"],
+    )
 
 
-def test_truncated_mcap_after_the_data_keeps_every_message_and_says_so(sims: dict[str, Path], tmp_path: Path) -> None:
+def test_truncated_mcap_after_the_data_keeps_every_message_and_says_so(
+    sims: dict[str, Path], tmp_path: Path
+) -> None:
     full = (sims["mcap"] / RAW["mcap"]).read_bytes()
-    code, output, campaign = _case(tmp_path, sims["mcap"], "mcap", raw=full[: len(full) - 40])  # summary/footer cut
+    code, output, campaign = _case(
+        tmp_path, sims["mcap"], "mcap", raw=full[: len(full) - 40]
+    )  # summary/footer cut
     assert code == 0, output
     meta = json.loads((campaign / "runs" / "bad" / "run.json").read_text())
     assert any("truncated" in w for w in meta["warnings"])
@@ -136,13 +189,18 @@ def test_truncated_mcap_after_the_data_keeps_every_message_and_says_so(sims: dic
     assert meta["tables"]["recording"]["rows"] == n_iws
 
 
-def test_duplicate_timestamp_names_the_first_offending_sample(sims: dict[str, Path], tmp_path: Path) -> None:
+def test_duplicate_timestamp_names_the_first_offending_sample(
+    sims: dict[str, Path], tmp_path: Path
+) -> None:
     lines = _csv_lines(sims["csv"], 400)
     t_prev = lines[120].split(",")[0]
     parts = lines[121].split(",")
     parts[0] = t_prev
     lines[121] = ",".join(parts)  # data row 120 repeats the time of row 119
-    _expect_refused(*_case(tmp_path, sims["csv"], "csv", raw="".join(lines).encode()), ["recording.csv", "duplicate timestamp at sample 120", "Time"])
+    _expect_refused(
+        *_case(tmp_path, sims["csv"], "csv", raw="".join(lines).encode()),
+        ["recording.csv", "duplicate timestamp at sample 120", "Time"],
+    )
 
 
 def test_non_monotonic_tdms_time(sims: dict[str, Path], tmp_path: Path) -> None:
@@ -159,11 +217,18 @@ def test_non_monotonic_tdms_time(sims: dict[str, Path], tmp_path: Path) -> None:
                     data[70] = data[60]
                 chans.append(ChannelObject(g.name, c.name, data, properties=dict(c.properties)))
         w.write_segment(chans)
-    _expect_refused(*_case(tmp_path, sims["tdms"], "tdms", raw=raw.read_bytes()), ["recording.tdms", "non-monotonic timestamp at sample 70"])
+    _expect_refused(
+        *_case(tmp_path, sims["tdms"], "tdms", raw=raw.read_bytes()),
+        ["recording.tdms", "non-monotonic timestamp at sample 70"],
+    )
 
 
-def test_decimal_comma_file_read_with_the_wrong_setting(sims: dict[str, Path], tmp_path: Path) -> None:
-    code, output, campaign = _case(tmp_path, sims["csv-eu"], "csv-eu", map_edit=('decimal = ","', 'decimal = "."'))
+def test_decimal_comma_file_read_with_the_wrong_setting(
+    sims: dict[str, Path], tmp_path: Path
+) -> None:
+    code, output, campaign = _case(
+        tmp_path, sims["csv-eu"], "csv-eu", map_edit=('decimal = ","', 'decimal = "."')
+    )
     _expect_refused(code, output, campaign, ["recording.csv", "not a number", 'decimal = ","'])
 
 
@@ -174,28 +239,53 @@ def test_channel_entirely_nan(sims: dict[str, Path], tmp_path: Path) -> None:
         parts = line.split(",")
         parts[2] = ""  # QFL
         out.append(",".join(parts))
-    _expect_refused(*_case(tmp_path, sims["csv"], "csv", raw="".join(out).encode()), ["recording.csv", "Q_fL", "all 199 samples are NaN"])
+    _expect_refused(
+        *_case(tmp_path, sims["csv"], "csv", raw="".join(out).encode()),
+        ["recording.csv", "Q_fL", "all 199 samples are NaN"],
+    )
 
 
 def test_unknown_unit_in_a_tdms_map(sims: dict[str, Path], tmp_path: Path) -> None:
-    code, output, campaign = _case(tmp_path, sims["tdms"], "tdms", map_edit=('speed = { column = "V", unit = "km/h" }', 'speed = { column = "V", unit = "mph" }'))
+    code, output, campaign = _case(
+        tmp_path,
+        sims["tdms"],
+        "tdms",
+        map_edit=(
+            'speed = { column = "V", unit = "km/h" }',
+            'speed = { column = "V", unit = "mph" }',
+        ),
+    )
     _expect_refused(code, output, campaign, ["channels.toml", "speed", "unknown unit 'mph'"])
 
 
 @pytest.mark.parametrize("fmt, found", [("tdms", "QRR"), ("mdf4", "QRR"), ("mcap", "QRR")])
 def test_mapped_column_missing(fmt: str, found: str, sims: dict[str, Path], tmp_path: Path) -> None:
-    code, output, campaign = _case(tmp_path, sims[fmt], fmt, map_edit=('column = "QFR"', 'column = "QFX"'))
+    code, output, campaign = _case(
+        tmp_path, sims[fmt], fmt, map_edit=('column = "QFR"', 'column = "QFX"')
+    )
     _expect_refused(code, output, campaign, [RAW[fmt], "Q_fR", "'QFX' not found", found])
 
 
 def test_reference_chainage_not_monotonic(sims: dict[str, Path], tmp_path: Path) -> None:
     ref = (sims["csv"] / "reference.csv").read_text().splitlines(keepends=True)
     ref[30], ref[31] = ref[31], ref[30]
-    _expect_refused(*_case(tmp_path, sims["csv"], "csv", ref="".join(ref).encode()), ["reference.csv", "chainage", "not strictly monotonic at row 30"])
+    _expect_refused(
+        *_case(tmp_path, sims["csv"], "csv", ref="".join(ref).encode()),
+        ["reference.csv", "chainage", "not strictly monotonic at row 30"],
+    )
 
 
-@pytest.mark.parametrize("edit", [("[run]", "[run]\nspeed_limit = 3"), ("[source]", "[source]\nsheet = 1"), ('unit = "km/h"', 'unit = "km/h", scale = 2')])
-def test_unknown_channel_map_keys(edit: tuple[str, str], sims: dict[str, Path], tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    "edit",
+    [
+        ("[run]", "[run]\nspeed_limit = 3"),
+        ("[source]", "[source]\nsheet = 1"),
+        ('unit = "km/h"', 'unit = "km/h", scale = 2'),
+    ],
+)
+def test_unknown_channel_map_keys(
+    edit: tuple[str, str], sims: dict[str, Path], tmp_path: Path
+) -> None:
     code, output, campaign = _case(tmp_path, sims["csv"], "csv", map_edit=edit)
     key = edit[1].split("\n")[-1].split(", ")[-1].split(" =")[0]
     _expect_refused(code, output, campaign, ["channels.toml", "unknown key", key])
@@ -204,11 +294,36 @@ def test_unknown_channel_map_keys(edit: tuple[str, str], sims: dict[str, Path], 
 def test_failure_leaves_other_runs_alone(sims: dict[str, Path], tmp_path: Path) -> None:
     camp = tmp_path / "camp"
     d = sims["csv"]
-    ok = runner.invoke(app, ["ingest", str(d / "recording.csv"), "--map", str(d / "channels.toml"), "--out", str(camp), "--run-id", "good", "--quiet"])
+    ok = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(d / "recording.csv"),
+            "--map",
+            str(d / "channels.toml"),
+            "--out",
+            str(camp),
+            "--run-id",
+            "good",
+            "--quiet",
+        ],
+    )
     assert ok.exit_code == 0, ok.output
     bad = tmp_path / "bad.csv"
     bad.write_text("")
-    res = runner.invoke(app, ["ingest", str(bad), "--map", str(d / "channels.toml"), "--out", str(camp), "--run-id", "bad"])
+    res = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(bad),
+            "--map",
+            str(d / "channels.toml"),
+            "--out",
+            str(camp),
+            "--run-id",
+            "bad",
+        ],
+    )
     assert res.exit_code == 2
     assert sorted(p.name for p in (camp / "runs").iterdir()) == ["good"]
     shutil.rmtree(camp)

@@ -15,7 +15,12 @@ from ingest.run_folder import ingest_run
 from samples.simulate import SimConfig, simulate_run
 from schemas.errors import InputFileError
 
-RAW = {"csv": "recording.csv", "tdms": "recording.tdms", "mdf4": "recording.mf4", "mcap": "recording.mcap"}
+RAW = {
+    "csv": "recording.csv",
+    "tdms": "recording.tdms",
+    "mdf4": "recording.mf4",
+    "mcap": "recording.mcap",
+}
 
 
 @pytest.fixture(scope="module")
@@ -29,33 +34,53 @@ def sims(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 @pytest.mark.parametrize("fmt", list(RAW))
-def test_chunked_equals_whole(fmt: str, sims: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_chunked_equals_whole(
+    fmt: str, sims: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setattr(csv_reader, "STREAM_BLOCK_BYTES", 4096)
     d = sims[fmt]
     seen: list[float] = []
     whole = ingest_run(d / RAW[fmt], d / "channels.toml", tmp_path / "a").run_dir
-    parts = ingest_run(d / RAW[fmt], d / "channels.toml", tmp_path / "b", chunk_rows=700, progress=lambda f, _w: seen.append(f)).run_dir
+    parts = ingest_run(
+        d / RAW[fmt],
+        d / "channels.toml",
+        tmp_path / "b",
+        chunk_rows=700,
+        progress=lambda f, _w: seen.append(f),
+    ).run_dir
     assert len(seen) > 3 and seen[-1] == 1.0 and seen == sorted(seen)
     for name in ("recording", "gnss"):
         a, b = pq.read_table(whole / f"{name}.parquet"), pq.read_table(parts / f"{name}.parquet")
         assert a.schema.equals(b.schema, check_metadata=False)
         assert a.equals(b), name
-    ma, mb = json.loads((whole / "run.json").read_text()), json.loads((parts / "run.json").read_text())
+    ma, mb = (
+        json.loads((whole / "run.json").read_text()),
+        json.loads((parts / "run.json").read_text()),
+    )
     assert ma["tables"] == mb["tables"]
     from ingest.channel_map import parse_channel_map
     from ingest.readers import mcap_reader
 
-    cmap = parse_channel_map('[source]\n[channels]\nspeed = { column = "speed", unit = "m/s", topic = "/trackforce/recording" }\n')
-    ra, rb = mcap_reader.read(whole / "recording.mcap", cmap), mcap_reader.read(parts / "recording.mcap", cmap)
+    cmap = parse_channel_map(
+        '[source]\n[channels]\nspeed = { column = "speed", unit = "m/s", topic = "/trackforce/recording" }\n'
+    )
+    ra, rb = (
+        mcap_reader.read(whole / "recording.mcap", cmap),
+        mcap_reader.read(parts / "recording.mcap", cmap),
+    )
     for g in ra.groups:
         for c, v in ra.groups[g].columns.items():
             assert np.array_equal(v, rb.groups[g].columns[c], equal_nan=v.dtype.kind == "f"), (g, c)
 
 
-def test_non_monotonic_across_a_chunk_boundary_names_the_global_sample(sims: dict[str, Path], tmp_path: Path) -> None:
+def test_non_monotonic_across_a_chunk_boundary_names_the_global_sample(
+    sims: dict[str, Path], tmp_path: Path
+) -> None:
     d = sims["csv"]
     lines = (d / "recording.csv").read_text().splitlines(keepends=True)
-    lines[1001] = lines[1001].replace(lines[1001].split(",")[0], lines[999].split(",")[0], 1)  # data row 1000 goes back
+    lines[1001] = lines[1001].replace(
+        lines[1001].split(",")[0], lines[999].split(",")[0], 1
+    )  # data row 1000 goes back
     raw = tmp_path / "r.csv"
     raw.write_text("".join(lines))
     for chunk_rows in (1000, 10**6):
@@ -67,14 +92,18 @@ def test_non_monotonic_across_a_chunk_boundary_names_the_global_sample(sims: dic
 def test_all_nan_channel_is_found_across_chunks(sims: dict[str, Path], tmp_path: Path) -> None:
     d = sims["csv"]
     lines = (d / "recording.csv").read_text().splitlines(keepends=True)
-    out = [lines[0]] + [",".join([p if j != 3 else "" for j, p in enumerate(line.split(","))]) for line in lines[1:]]
+    out = [lines[0]] + [
+        ",".join([p if j != 3 else "" for j, p in enumerate(line.split(","))]) for line in lines[1:]
+    ]
     raw = tmp_path / "r.csv"
     raw.write_text("".join(out))
     with pytest.raises(InputFileError, match="Q_rR.*all .* samples are NaN"):
         ingest_run(raw, d / "channels.toml", tmp_path / "c", chunk_rows=500)
 
 
-def test_csv_column_whose_type_changes_after_the_first_block(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_csv_column_whose_type_changes_after_the_first_block(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """An unmapped column empty at first, then numbers, then text: read again
     with a wider type, nothing lost."""
     monkeypatch.setattr(csv_reader, "STREAM_BLOCK_BYTES", 1024)
@@ -85,7 +114,9 @@ def test_csv_column_whose_type_changes_after_the_first_block(tmp_path: Path, mon
     raw = tmp_path / "r.csv"
     raw.write_text("\n".join(rows) + "\n")
     cmap = tmp_path / "m.toml"
-    cmap.write_text('[source]\ntime = { column = "t", unit = "s" }\n[channels]\nQ_fR = { column = "F", unit = "kN" }\n')
+    cmap.write_text(
+        '[source]\ntime = { column = "t", unit = "s" }\n[channels]\nQ_fR = { column = "F", unit = "kN" }\n'
+    )
     run = ingest_run(raw, cmap, tmp_path / "c", chunk_rows=400).run_dir
     t = pq.read_table(run / "recording.parquet")
     notes = t.column("note").to_pylist()

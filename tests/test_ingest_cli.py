@@ -21,7 +21,11 @@ def test_progress_bar_on_a_terminal_and_plain_lines_off_it() -> None:
     for f in (0.1, 0.5, 1.0):
         p(f, "n samples")
     p.close()
-    assert tty.getvalue().count("\r") == 3 and "100%" in tty.getvalue() and tty.getvalue().endswith("\n")
+    assert (
+        tty.getvalue().count("\r") == 3
+        and "100%" in tty.getvalue()
+        and tty.getvalue().endswith("\n")
+    )
     plain = io.StringIO()
     p = ProgressReporter("rec.tdms", stream=plain, tty=False, delay_s=0)
     for i in range(101):
@@ -44,11 +48,34 @@ def test_ingest_cli_quiet_multiple_files_and_warnings(tmp_path: Path) -> None:
     # the MCAP loses its summary: kept, with a warning on stderr
     mcap = sims[0] / "recording.mcap"
     mcap.write_bytes(mcap.read_bytes()[:-40])
-    res = runner.invoke(app, ["ingest", str(mcap), "--map", str(sims[0] / "channels.toml"), "--out", str(tmp_path / "camp")])
+    res = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(mcap),
+            "--map",
+            str(sims[0] / "channels.toml"),
+            "--out",
+            str(tmp_path / "camp"),
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert "warning: recording.mcap: file damaged or truncated" in res.output
     assert "ingested recording.mcap" in res.output
-    quiet = runner.invoke(app, ["ingest", str(sims[1] / "recording.tdms"), "--map", str(sims[1] / "channels.toml"), "--out", str(tmp_path / "camp"), "--quiet", "--run-id", "t1"])
+    quiet = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(sims[1] / "recording.tdms"),
+            "--map",
+            str(sims[1] / "channels.toml"),
+            "--out",
+            str(tmp_path / "camp"),
+            "--quiet",
+            "--run-id",
+            "t1",
+        ],
+    )
     assert quiet.exit_code == 0 and quiet.output == ""
     meta = json.loads((tmp_path / "camp" / "runs" / "t1" / "run.json").read_text())
     assert meta["mcap"]["messages"]["/trackforce/recording"] > 0

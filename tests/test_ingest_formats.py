@@ -45,7 +45,11 @@ def sims(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     from samples.simulate import synthesise_run
 
     # a seed whose short run has force dropouts, so that NaN round trips are covered
-    seed = next(s for s in range(1, 60) if np.isnan(synthesise_run(SimConfig(length_km=0.25, seed=s)).forces_kn["Q_fR"]).any())
+    seed = next(
+        s
+        for s in range(1, 60)
+        if np.isnan(synthesise_run(SimConfig(length_km=0.25, seed=s)).forces_kn["Q_fR"]).any()
+    )
     out = {}
     for fmt in ("csv", "csv-eu", "tdms", "mdf4", "mcap"):
         d = tmp_path_factory.mktemp(fmt)
@@ -67,7 +71,7 @@ def runs(sims: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> dic
 def _source(fmt: str, d: Path) -> dict[str, dict[str, np.ndarray]]:
     """{table: {column: raw values}} read with the format's own library."""
     if fmt in ("csv", "csv-eu"):
-        sep, dec = ("," , ".") if fmt == "csv" else (";", ",")
+        sep, dec = (",", ".") if fmt == "csv" else (";", ",")
         with (d / "recording.csv").open(newline="") as f:
             rows = list(csv.reader(f, delimiter=sep))
         head, body = rows[0], rows[1:]
@@ -79,10 +83,15 @@ def _source(fmt: str, d: Path) -> dict[str, dict[str, np.ndarray]]:
                 return np.array([int(v) for v in vals], dtype=np.int64)
             return np.array([float(v) if v else np.nan for v in vals])
 
-        main = {c: col(c) for c in ("Time", *FORCES.values(), "V", "TEMP")} | {"PULSES": col("PULSES", int)}
+        main = {c: col(c) for c in ("Time", *FORCES.values(), "V", "TEMP")} | {
+            "PULSES": col("PULSES", int)
+        }
         gt = col("GPS_Time")
         fix = ~np.isnan(gt)
-        return {"recording": main, "gnss": {"GPS_Time": gt[fix], "LAT": col("LAT")[fix], "LON": col("LON")[fix]}}
+        return {
+            "recording": main,
+            "gnss": {"GPS_Time": gt[fix], "LAT": col("LAT")[fix], "LON": col("LON")[fix]},
+        }
     if fmt == "tdms":
         from nptdms import TdmsFile
 
@@ -95,9 +104,16 @@ def _source(fmt: str, d: Path) -> dict[str, dict[str, np.ndarray]]:
         from asammdf import MDF
 
         with MDF(d / "recording.mf4") as m:
-            main = {n: m.get(n, group=0).samples for n in ("QFR", "QFL", "QRR", "QRL", "V", "PULSES", "TEMP")}
+            main = {
+                n: m.get(n, group=0).samples
+                for n in ("QFR", "QFL", "QRR", "QRL", "V", "PULSES", "TEMP")
+            }
             main["Time"] = m.get_master(0)
-            gnss = {"LAT": m.get("LAT", group=1).samples, "LON": m.get("LON", group=1).samples, "GPS_Time": m.get_master(1)}
+            gnss = {
+                "LAT": m.get("LAT", group=1).samples,
+                "LON": m.get("LON", group=1).samples,
+                "GPS_Time": m.get_master(1),
+            }
         return {"recording": main, "gnss": gnss}
     from mcap.reader import make_reader
 
@@ -114,12 +130,22 @@ def _source(fmt: str, d: Path) -> dict[str, dict[str, np.ndarray]]:
                 gps["t"].append(msg.log_time)
                 gps["latitude"].append(obj["latitude"])
                 gps["longitude"].append(obj["longitude"])
-    main = {k: np.asarray(v, dtype=np.int64 if k in ("t", "PULSES") else np.float64) for k, v in iws.items()}
-    return {"recording": main, "gnss": {k: np.asarray(v, dtype=np.int64 if k == "t" else np.float64) for k, v in gps.items()}}
+    main = {
+        k: np.asarray(v, dtype=np.int64 if k in ("t", "PULSES") else np.float64)
+        for k, v in iws.items()
+    }
+    return {
+        "recording": main,
+        "gnss": {
+            k: np.asarray(v, dtype=np.int64 if k == "t" else np.float64) for k, v in gps.items()
+        },
+    }
 
 
 @pytest.mark.parametrize("fmt", ["csv", "csv-eu", "tdms", "mdf4", "mcap"])
-def test_parquet_holds_every_source_sample_bit_exactly(fmt: str, sims: dict[str, Path], runs: dict[str, Path]) -> None:
+def test_parquet_holds_every_source_sample_bit_exactly(
+    fmt: str, sims: dict[str, Path], runs: dict[str, Path]
+) -> None:
     src = _source(fmt, sims[fmt])
     rec = pq.read_table(runs[fmt] / "recording.parquet")
     main = src["recording"]
@@ -157,7 +183,9 @@ def test_mcap_reads_back_equal_to_parquet(fmt: str, runs: dict[str, Path]) -> No
     from ingest.readers import mcap_reader
 
     run = runs[fmt]
-    cmap = parse_channel_map('[source]\nformat = "mcap"\n[channels]\nspeed = { column = "speed", unit = "m/s", topic = "/trackforce/recording" }\n')
+    cmap = parse_channel_map(
+        '[source]\nformat = "mcap"\n[channels]\nspeed = { column = "speed", unit = "m/s", topic = "/trackforce/recording" }\n'
+    )
     raw = mcap_reader.read(run / "recording.mcap", cmap)
     meta = json.loads((run / "run.json").read_text())
     for table in meta["tables"]:
@@ -168,8 +196,14 @@ def test_mcap_reads_back_equal_to_parquet(fmt: str, runs: dict[str, Path]) -> No
             assert same_bits(group.columns[name], pqt.column(name).to_numpy()), (table, name)
             assert group.units[name] == pqt.schema.field(name).metadata[b"unit"].decode()
     assert "/gnss" in raw.groups  # foxglove.LocationFix, decoded generically
-    assert same_bits(raw.groups["/gnss"].columns["latitude"], pq.read_table(run / "gnss.parquet").column("lat").to_numpy())
-    assert meta["mcap"]["messages"]["/trackforce/recording"] < 0.02 * meta["tables"]["recording"]["rows"]
+    assert same_bits(
+        raw.groups["/gnss"].columns["latitude"],
+        pq.read_table(run / "gnss.parquet").column("lat").to_numpy(),
+    )
+    assert (
+        meta["mcap"]["messages"]["/trackforce/recording"]
+        < 0.02 * meta["tables"]["recording"]["rows"]
+    )
 
 
 RERUN = shutil.which("rerun") or (str(Path(__import__("sys").executable).parent / "rerun"))
@@ -180,11 +214,28 @@ def test_mcap_passes_a_second_implementation(runs: dict[str, Path], tmp_path: Pa
     """Rerun's Rust MCAP reader and protobuf decoder: `rerun mcap check`
     passes, and `rerun mcap convert` decodes the same samples."""
     mcap = runs["tdms"] / "recording.mcap"
-    check = subprocess.run([RERUN, "mcap", "check", str(mcap)], capture_output=True, text=True, timeout=60)
+    check = subprocess.run(
+        [RERUN, "mcap", "check", str(mcap)], capture_output=True, text=True, timeout=60
+    )
     assert check.returncode == 0, check.stdout + check.stderr
     assert "/trackforce/recording" in check.stdout and "/gnss" in check.stdout
     rrd = tmp_path / "x.rrd"
-    conv = subprocess.run([RERUN, "mcap", "convert", "-d", "protobuf", "--disable-raw-fallback", str(mcap), "-o", str(rrd)], capture_output=True, text=True, timeout=60)
+    conv = subprocess.run(
+        [
+            RERUN,
+            "mcap",
+            "convert",
+            "-d",
+            "protobuf",
+            "--disable-raw-fallback",
+            str(mcap),
+            "-o",
+            str(rrd),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert conv.returncode == 0, conv.stderr
     from rerun.chunk import RrdReader
 
@@ -193,7 +244,11 @@ def test_mcap_passes_a_second_implementation(runs: dict[str, Path], tmp_path: Pa
         if chunk.entity_path != "/trackforce/recording":
             continue
         batch = chunk.to_record_batch()
-        col = next(c for n, c in zip(batch.schema.names, batch.columns, strict=True) if n.endswith(":message"))
+        col = next(
+            c
+            for n, c in zip(batch.schema.names, batch.columns, strict=True)
+            if n.endswith(":message")
+        )
         for cell in col.to_pylist():
             for block in cell:
                 for k, v in block.items():
@@ -202,11 +257,17 @@ def test_mcap_passes_a_second_implementation(runs: dict[str, Path], tmp_path: Pa
     order = np.argsort(np.asarray(got["time_ns"]), kind="stable")
     assert same_bits(np.asarray(got["time_ns"])[order], pqt.column("time_ns").to_numpy())
     for name in ("Q_fR", "speed", "TEMP"):
-        assert same_bits(np.asarray(got[name], dtype=np.float64)[order], pqt.column(name).to_numpy()), name
+        assert same_bits(
+            np.asarray(got[name], dtype=np.float64)[order], pqt.column(name).to_numpy()
+        ), name
 
 
 def test_detection_by_content_not_extension(sims: dict[str, Path], tmp_path: Path) -> None:
-    for fmt, src, expect in (("tdms", "recording.tdms", "tdms"), ("mdf4", "recording.mf4", "mdf4"), ("mcap", "recording.mcap", "mcap")):
+    for fmt, src, expect in (
+        ("tdms", "recording.tdms", "tdms"),
+        ("mdf4", "recording.mf4", "mdf4"),
+        ("mcap", "recording.mcap", "mcap"),
+    ):
         misnamed = tmp_path / f"{fmt}.csv"
         shutil.copy(sims[fmt] / src, misnamed)
         assert reader_for(misnamed, None).name == expect

@@ -14,11 +14,20 @@ from schemas.errors import ChannelMapError
 @pytest.mark.parametrize(
     "symbol, quantity, to_si",
     [
-        ("N", Quantity.FORCE, 1.0), ("kN", Quantity.FORCE, 1e3), ("daN", Quantity.FORCE, 10.0),
-        ("m/s", Quantity.SPEED, 1.0), ("km/h", Quantity.SPEED, 1 / 3.6),
-        ("m", Quantity.LENGTH, 1.0), ("km", Quantity.LENGTH, 1e3), ("mm", Quantity.LENGTH, 1e-3),
-        ("s", Quantity.TIME, 1.0), ("ms", Quantity.TIME, 1e-3), ("us", Quantity.TIME, 1e-6), ("ns", Quantity.TIME, 1e-9),
-        ("deg", Quantity.ANGLE, 1.0), ("pulses", Quantity.COUNT, 1.0),
+        ("N", Quantity.FORCE, 1.0),
+        ("kN", Quantity.FORCE, 1e3),
+        ("daN", Quantity.FORCE, 10.0),
+        ("m/s", Quantity.SPEED, 1.0),
+        ("km/h", Quantity.SPEED, 1 / 3.6),
+        ("m", Quantity.LENGTH, 1.0),
+        ("km", Quantity.LENGTH, 1e3),
+        ("mm", Quantity.LENGTH, 1e-3),
+        ("s", Quantity.TIME, 1.0),
+        ("ms", Quantity.TIME, 1e-3),
+        ("us", Quantity.TIME, 1e-6),
+        ("ns", Quantity.TIME, 1e-9),
+        ("deg", Quantity.ANGLE, 1.0),
+        ("pulses", Quantity.COUNT, 1.0),
     ],
 )
 def test_unit_table(symbol: str, quantity: Quantity, to_si: float) -> None:
@@ -43,5 +52,10 @@ def test_integer_time_column_in_ms_converts_without_a_float(tmp_path) -> None:
     raw = tmp_path / "r.csv"
     big = 1_715_500_000_123  # ms since the epoch: 10^12, beyond float64's exact ns
     raw.write_text("t,F\n" + "".join(f"{big + i},1.5\n" for i in range(3)))
-    rec = read_recording_source(raw, parse_channel_map('[source]\ntime = { column = "t", unit = "ms" }\n[channels]\nQ_fR = { column = "F", unit = "kN" }\n'))
+    rec = read_recording_source(
+        raw,
+        parse_channel_map(
+            '[source]\ntime = { column = "t", unit = "ms" }\n[channels]\nQ_fR = { column = "F", unit = "kN" }\n'
+        ),
+    )
     np.testing.assert_array_equal(rec.main.time_ns, (big + np.arange(3)) * 10**6)

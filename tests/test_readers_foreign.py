@@ -40,13 +40,24 @@ def test_tdms_waveform_clock_and_a_group_at_another_rate(tmp_path: Path) -> None
         w.write_segment(
             [RootObject({"operator": "x"}), GroupObject("Forces"), GroupObject("Nav")]
             + [ChannelObject("Forces", f"Q{i}", q[i], properties=wf) for i in range(4)]
-            + [ChannelObject("Forces", "Vkmh", np.full(n, 100.0), properties={**wf, "unit_string": "km/h"})]
-            + [ChannelObject("Nav", "t", np.arange(3) * 0.1), ChannelObject("Nav", "la", [43.0, 43.1, 43.2]), ChannelObject("Nav", "lo", [11.0, 11.1, 11.2])]
+            + [
+                ChannelObject(
+                    "Forces", "Vkmh", np.full(n, 100.0), properties={**wf, "unit_string": "km/h"}
+                )
+            ]
+            + [
+                ChannelObject("Nav", "t", np.arange(3) * 0.1),
+                ChannelObject("Nav", "la", [43.0, 43.1, 43.2]),
+                ChannelObject("Nav", "lo", [11.0, 11.1, 11.2]),
+            ]
         )
     rec = _recording(
         raw,
         '[source]\nformat = "tdms"\ngroup = "Forces"\n[channels]\n'
-        + "".join(f'{k} = {{ column = "Q{i}", unit = "kN" }}\n' for i, k in enumerate(("Q_fR", "Q_fL", "Q_rR", "Q_rL")))
+        + "".join(
+            f'{k} = {{ column = "Q{i}", unit = "kN" }}\n'
+            for i, k in enumerate(("Q_fR", "Q_fL", "Q_rR", "Q_rL"))
+        )
         + 'speed = { column = "Vkmh", unit = "km/h" }\n'
         + 'lat = { column = "la", unit = "deg", group = "Nav", time = "t" }\nlon = { column = "lo", unit = "deg", group = "Nav", time = "t" }\n',
     )
@@ -63,12 +74,17 @@ def test_tdms_group_mixing_rates_is_split_not_cut(tmp_path: Path) -> None:
 
     raw = tmp_path / "mixed.tdms"
     with TdmsWriter(str(raw)) as w:
-        w.write_segment([
-            ChannelObject("G", "Time", np.arange(100) * 0.001),
-            ChannelObject("G", "F", np.arange(100.0)),
-            ChannelObject("G", "Slow", np.arange(10.0), properties={"wf_increment": 0.01}),
-        ])
-    rec = _recording(raw, '[source]\ngroup = "G"\ntime = { column = "Time", unit = "s" }\n[channels]\nQ_fR = { column = "F", unit = "N" }\n')
+        w.write_segment(
+            [
+                ChannelObject("G", "Time", np.arange(100) * 0.001),
+                ChannelObject("G", "F", np.arange(100.0)),
+                ChannelObject("G", "Slow", np.arange(10.0), properties={"wf_increment": 0.01}),
+            ]
+        )
+    rec = _recording(
+        raw,
+        '[source]\ngroup = "G"\ntime = { column = "Time", unit = "s" }\n[channels]\nQ_fR = { column = "F", unit = "N" }\n',
+    )
     assert len(rec.main) == 100
     slow = rec.tables["g_n_10"]
     assert len(slow) == 10 and slow.time_source == "tdms clock"
@@ -88,10 +104,18 @@ def test_mdf4_several_channel_groups_and_invalidation_bits(tmp_path: Path) -> No
     inval = np.zeros(1000, dtype=bool)
     inval[100:110] = True
     mdf = MDF(version="4.10")
-    mdf.append([Signal(f.astype(np.float32), t1, name="FZ_L", unit="kN", invalidation_bits=inval),
-                Signal(np.full(1000, 80.0), t1, name="v", unit="km/h")], acq_name="Wheel")
+    mdf.append(
+        [
+            Signal(f.astype(np.float32), t1, name="FZ_L", unit="kN", invalidation_bits=inval),
+            Signal(np.full(1000, 80.0), t1, name="v", unit="km/h"),
+        ],
+        acq_name="Wheel",
+    )
     mdf.append([Signal(np.arange(50, dtype=np.uint32), t2, name="ticks", unit="")], acq_name="Odo")
-    mdf.append([Signal(np.full(5, 43.5), t3, name="Lat"), Signal(np.full(5, 11.2), t3, name="Lon")], acq_name="GNSS")
+    mdf.append(
+        [Signal(np.full(5, 43.5), t3, name="Lat"), Signal(np.full(5, 11.2), t3, name="Lon")],
+        acq_name="GNSS",
+    )
     raw = tmp_path / "multi.mf4"
     mdf.save(raw, overwrite=True)
     mdf.close()
@@ -144,7 +168,9 @@ def test_mcap_from_another_tool_protobuf_and_json(tmp_path: Path) -> None:
         w.start("", "other-tool")
         sid = w.register_schema("daq.Iws", "protobuf", fds)
         cid = w.register_channel("/daq/iws", "protobuf", sid)
-        jsid = w.register_schema("Temp", "jsonschema", b'{"type":"object","properties":{"c":{"type":["number","null"]}}}')
+        jsid = w.register_schema(
+            "Temp", "jsonschema", b'{"type":"object","properties":{"c":{"type":["number","null"]}}}'
+        )
         jcid = w.register_channel("/axle/temp", "json", jsid)
         rcid = w.register_channel("/ros", "cdr", w.register_schema("x/Y", "ros2msg", b"int32 a"))
         for i in range(n):
@@ -163,7 +189,9 @@ def test_mcap_from_another_tool_protobuf_and_json(tmp_path: Path) -> None:
         'speed = { column = "v_kmh", unit = "km/h" }\n',
     )
     m = rec.main
-    np.testing.assert_array_equal(m.time_ns, 1_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000)
+    np.testing.assert_array_equal(
+        m.time_ns, 1_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000
+    )
     np.testing.assert_array_equal(m.channels["Q_fR"].values, q * 1e3)
     np.testing.assert_array_equal(m.channels["pulses"].values, 3 * np.arange(n))
     np.testing.assert_array_equal(m.channels["header.seq"].values[1:], np.arange(1, n))
@@ -182,7 +210,9 @@ def test_csv_quoted_headers_with_units_tabs_and_absolute_decimal_time(tmp_path: 
     rows = ['"Zeit [s]"\t"QAD [kN]"\t"V [km/h]"\t"Status"']
     t0 = 1_715_500_000
     for i in range(50):
-        rows.append(f"{t0}.{i:03d}456789\t{50 + i / 1000:.3f}\t{120 + i:.1f}\t{'ok' if i % 2 else 'warn'}")
+        rows.append(
+            f"{t0}.{i:03d}456789\t{50 + i / 1000:.3f}\t{120 + i:.1f}\t{'ok' if i % 2 else 'warn'}"
+        )
     raw.write_text("\n".join(rows) + "\n")
     rec = _recording(
         raw,
@@ -190,8 +220,12 @@ def test_csv_quoted_headers_with_units_tabs_and_absolute_decimal_time(tmp_path: 
         'Q_fR = { column = "QAD [kN]", unit = "kN" }\nspeed = { column = "V [km/h]", unit = "km/h" }\n',
     )
     # exact to the nanosecond although the values need 19 significant digits
-    np.testing.assert_array_equal(rec.main.time_ns, t0 * 10**9 + np.arange(50, dtype=np.int64) * 10**6 + 456_789)
-    np.testing.assert_array_equal(rec.main.channels["Q_fR"].values[:3], np.array([50.0, 50.001, 50.002]) * 1e3)
+    np.testing.assert_array_equal(
+        rec.main.time_ns, t0 * 10**9 + np.arange(50, dtype=np.int64) * 10**6 + 456_789
+    )
+    np.testing.assert_array_equal(
+        rec.main.channels["Q_fR"].values[:3], np.array([50.0, 50.001, 50.002]) * 1e3
+    )
     status = rec.main.channels["Status"]
     assert status.values[0] == "warn" and status.values[1] == "ok"
 
@@ -199,12 +233,23 @@ def test_csv_quoted_headers_with_units_tabs_and_absolute_decimal_time(tmp_path: 
 def test_csv_iso_timestamps(tmp_path: Path) -> None:
     raw = tmp_path / "iso.csv"
     raw.write_text("when,F\n2026-05-12T08:00:00.000000001,1\n2026-05-12T08:00:00.001000001,2\n")
-    rec = _recording(raw, '[source]\ntime = { column = "when", unit = "s" }\n[channels]\nQ_fR = { column = "F", unit = "kN" }\n')
+    rec = _recording(
+        raw,
+        '[source]\ntime = { column = "when", unit = "s" }\n[channels]\nQ_fR = { column = "F", unit = "kN" }\n',
+    )
     base = int(np.datetime64("2026-05-12T08:00:00", "ns").astype(np.int64))
     np.testing.assert_array_equal(rec.main.time_ns, [base + 1, base + 1_000_001])
 
 
-@pytest.mark.parametrize("unit,text,expect", [("ms", "1.5", 1_500_000), ("us", "-2,0005", -2_001), ("ns", "17", 17), ("s", "3", 3_000_000_000)])
+@pytest.mark.parametrize(
+    "unit,text,expect",
+    [
+        ("ms", "1.5", 1_500_000),
+        ("us", "-2,0005", -2_001),
+        ("ns", "17", 17),
+        ("s", "3", 3_000_000_000),
+    ],
+)
 def test_decimal_time_units(unit: str, text: str, expect: int) -> None:
     import pyarrow as pa
 

@@ -21,11 +21,17 @@ from schemas.errors import TrackforceError
 MAGIC = [b"", b"TDSm", b"MDF     4.10    ", b"\x89MCAP0\r\n", b"Time,QFR\n"]
 MAP = '[source]\ntime = { column = "Time", unit = "s" }\n[channels]\nQ_fR = { column = "QFR", unit = "kN" }\n'
 SUFFIX = {"csv": ".csv", "tdms": ".tdms", "mdf4": ".mf4", "mcap": ".mcap"}
-FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=40,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 
 def _try(path: Path, fmt: str | None) -> None:
-    cmap = parse_channel_map(MAP if fmt is None else MAP.replace("[source]\n", f'[source]\nformat = "{fmt}"\n'))
+    cmap = parse_channel_map(
+        MAP if fmt is None else MAP.replace("[source]\n", f'[source]\nformat = "{fmt}"\n')
+    )
     try:
         read_recording_source(path, cmap)
     except TrackforceError:
@@ -33,8 +39,14 @@ def _try(path: Path, fmt: str | None) -> None:
 
 
 @FUZZ
-@given(prefix=st.sampled_from(MAGIC), body=st.binary(max_size=2048), fmt=st.sampled_from([None, "csv", "tdms", "mdf4", "mcap"]))
-def test_random_bytes_read_or_raise_the_project_error(prefix: bytes, body: bytes, fmt: str | None) -> None:
+@given(
+    prefix=st.sampled_from(MAGIC),
+    body=st.binary(max_size=2048),
+    fmt=st.sampled_from([None, "csv", "tdms", "mdf4", "mcap"]),
+)
+def test_random_bytes_read_or_raise_the_project_error(
+    prefix: bytes, body: bytes, fmt: str | None
+) -> None:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / f"x{SUFFIX.get(fmt or '', '.bin')}"
         path.write_bytes(prefix + body)
@@ -44,7 +56,11 @@ def test_random_bytes_read_or_raise_the_project_error(prefix: bytes, body: bytes
 @pytest.fixture(scope="module")
 def small_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
     out = {}
-    for fmt, name in (("tdms", "recording.tdms"), ("mdf4", "recording.mf4"), ("mcap", "recording.mcap")):
+    for fmt, name in (
+        ("tdms", "recording.tdms"),
+        ("mdf4", "recording.mf4"),
+        ("mcap", "recording.mcap"),
+    ):
         d = tmp_path_factory.mktemp(f"fz_{fmt}")
         simulate_run(d, SimConfig(length_km=0.05, seed=2, format=fmt, sample_rate_hz=200.0))
         out[fmt] = (d / name).read_bytes()
@@ -53,7 +69,9 @@ def small_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
 
 @FUZZ
 @given(data=st.data(), fmt=st.sampled_from(["tdms", "mdf4", "mcap"]))
-def test_damaged_real_files_read_or_raise_the_project_error(data: st.DataObject, fmt: str, small_files: dict[str, bytes]) -> None:
+def test_damaged_real_files_read_or_raise_the_project_error(
+    data: st.DataObject, fmt: str, small_files: dict[str, bytes]
+) -> None:
     """Bit flips and cuts in files the simulator wrote (reaches deeper code than pure noise)."""
     raw = bytearray(small_files[fmt])
     n_flips = data.draw(st.integers(0, 8))
@@ -64,7 +82,9 @@ def test_damaged_real_files_read_or_raise_the_project_error(data: st.DataObject,
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / f"x{SUFFIX[fmt]}"
         path.write_bytes(bytes(raw[:cut]))
-        cmap = parse_channel_map(f'[source]\nformat = "{fmt}"\n[channels]\nspeed = {{ column = "V", unit = "km/h" }}\n')
+        cmap = parse_channel_map(
+            f'[source]\nformat = "{fmt}"\n[channels]\nspeed = {{ column = "V", unit = "km/h" }}\n'
+        )
         try:
             READERS[fmt].read(path, cmap)
         except TrackforceError:
@@ -76,11 +96,17 @@ finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 
 @FUZZ
 @given(
-    rows=st.lists(st.tuples(st.integers(1, 10**6), st.one_of(st.none(), finite), finite), min_size=1, max_size=40),
+    rows=st.lists(
+        st.tuples(st.integers(1, 10**6), st.one_of(st.none(), finite), finite),
+        min_size=1,
+        max_size=40,
+    ),
     sep=st.sampled_from([",", ";", "\t", "|"]),
     comma=st.booleans(),
 )
-def test_random_valid_csv_is_read_exactly(rows: list[tuple[int, float | None, float]], sep: str, comma: bool) -> None:
+def test_random_valid_csv_is_read_exactly(
+    rows: list[tuple[int, float | None, float]], sep: str, comma: bool
+) -> None:
     if comma and sep == ",":
         sep = ";"
     dec = "," if comma else "."
@@ -90,7 +116,12 @@ def test_random_valid_csv_is_read_exactly(rows: list[tuple[int, float | None, fl
         cells = [f"{t // 1000}.{t % 1000:03d}", "" if q is None else repr(q), repr(x)]
         lines.append(sep.join(c.replace(".", dec) for c in cells))
     text = "\n".join(lines) + "\n"
-    map_text = MAP.replace("[source]\n", f"[source]\ndelimiter = {sep!r}\ndecimal = {dec!r}\n".replace("'", '"').replace('"\t"', '"\\t"'))
+    map_text = MAP.replace(
+        "[source]\n",
+        f"[source]\ndelimiter = {sep!r}\ndecimal = {dec!r}\n".replace("'", '"').replace(
+            '"\t"', '"\\t"'
+        ),
+    )
     q = np.array([np.nan if r[1] is None else r[1] for r in rows])
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "r.csv"

@@ -83,23 +83,40 @@ def decimal_to_ns(column: pa.ChunkedArray | pa.Array, unit: str, decimal: str) -
     parts = pc.extract_regex(col, _DECIMAL)
     if parts.null_count != pc.sum(pc.is_null(column)).as_py():
         return None
-    sign = pc.equal(pc.struct_field(parts, "sign"), "-").fill_null(False).to_numpy(zero_copy_only=False)
-    whole = pc.cast(pc.struct_field(parts, "int"), pa.int64()).fill_null(0).to_numpy(zero_copy_only=False)
+    sign = (
+        pc.equal(pc.struct_field(parts, "sign"), "-")
+        .fill_null(False)
+        .to_numpy(zero_copy_only=False)
+    )
+    whole = (
+        pc.cast(pc.struct_field(parts, "int"), pa.int64())
+        .fill_null(0)
+        .to_numpy(zero_copy_only=False)
+    )
     frac = pc.struct_field(parts, "frac")
     frac = pc.utf8_rpad(pc.if_else(pc.is_null(frac), "", frac), digits + 1, "0")
     if whole.size and int(whole.max()) > np.iinfo(np.int64).max // factor - 1:
         return None  # beyond int64 ns: the float path reports the overflow
     ns = whole.astype(np.int64) * factor
     if digits:
-        ns = ns + pc.cast(pc.utf8_slice_codeunits(frac, 0, digits), pa.int64()).to_numpy(zero_copy_only=False)
-    ns = ns + (pc.cast(pc.utf8_slice_codeunits(frac, digits, digits + 1), pa.int64()).to_numpy(zero_copy_only=False) >= 5)
+        ns = ns + pc.cast(pc.utf8_slice_codeunits(frac, 0, digits), pa.int64()).to_numpy(
+            zero_copy_only=False
+        )
+    ns = ns + (
+        pc.cast(pc.utf8_slice_codeunits(frac, digits, digits + 1), pa.int64()).to_numpy(
+            zero_copy_only=False
+        )
+        >= 5
+    )
     ns = np.where(sign, -ns, ns)
     nulls = np.asarray(pc.is_null(column).to_numpy(zero_copy_only=False), dtype=bool)
     ns[nulls] = 0
     return ns.astype(np.int64)
 
 
-def _time_column(table: pa.Table, col: str, cmap: ChannelMap, path: Path, first_line: int) -> tuple[np.ndarray, str, np.ndarray | None]:
+def _time_column(
+    table: pa.Table, col: str, cmap: ChannelMap, path: Path, first_line: int
+) -> tuple[np.ndarray, str, np.ndarray | None]:
     """(values, unit, present-mask or None) of a time column read as text."""
     import pyarrow.compute as pc
 
@@ -145,11 +162,17 @@ def _time_column(table: pa.Table, col: str, cmap: ChannelMap, path: Path, first_
         try:
             float(v.replace(",", ".") if cmap.decimal == "," else v)
         except ValueError:
-            raise InputFileError(f"line {first_line + i}: time value '{v}' is neither a number nor an ISO date-time", file=path, channel=col) from None
+            raise InputFileError(
+                f"line {first_line + i}: time value '{v}' is neither a number nor an ISO date-time",
+                file=path,
+                channel=col,
+            ) from None
     raise InputFileError("time column is not readable", file=path, channel=col)
 
 
-STREAM_BLOCK_BYTES = 1 << 22  # bytes of text per parsed block in chunked mode (the streaming reader reads many blocks ahead: peak RSS scales with it)
+STREAM_BLOCK_BYTES = (
+    1 << 22
+)  # bytes of text per parsed block in chunked mode (the streaming reader reads many blocks ahead: peak RSS scales with it)
 
 
 class RetypeNeeded(Exception):
@@ -163,7 +186,9 @@ class RetypeNeeded(Exception):
         self.type = type_
 
 
-def _options(delimiter: str, decimal: str, column_types: dict[str, pa.DataType], block_size: int) -> tuple:
+def _options(
+    delimiter: str, decimal: str, column_types: dict[str, pa.DataType], block_size: int
+) -> tuple:
     return (
         pacsv.ReadOptions(block_size=block_size),
         pacsv.ParseOptions(delimiter=delimiter),
@@ -184,7 +209,14 @@ def _widen(value: str, decimal: str) -> pa.DataType:
         return pa.string()
 
 
-def _raise_for(exc: Exception, path: Path, delimiter: str, decimal: str, column_types: dict[str, pa.DataType], who: dict[str, str]) -> None:
+def _raise_for(
+    exc: Exception,
+    path: Path,
+    delimiter: str,
+    decimal: str,
+    column_types: dict[str, pa.DataType],
+    who: dict[str, str],
+) -> None:
     """Turn a pyarrow CSV error into InputFileError (or RetypeNeeded for a
     column whose type was only inferred)."""
     if isinstance(exc, UnicodeDecodeError):
@@ -192,7 +224,9 @@ def _raise_for(exc: Exception, path: Path, delimiter: str, decimal: str, column_
     msg = str(exc)
     if "Empty CSV file" in msg:
         raise InputFileError("file is empty", file=path) from None
-    m = re.search(r"In CSV column #(\d+): CSV conversion error to (\w+): invalid value '([^']*)'", msg)
+    m = re.search(
+        r"In CSV column #(\d+): CSV conversion error to (\w+): invalid value '([^']*)'", msg
+    )
     if m:
         header = _header(path, delimiter)
         idx = int(m.group(1))
@@ -204,10 +238,14 @@ def _raise_for(exc: Exception, path: Path, delimiter: str, decimal: str, column_
             raise RetypeNeeded(col, new) from None
         hint = ""
         if "," in value and decimal == ".":
-            hint = " (decimal comma? set decimal = \",\" in [source])"
+            hint = ' (decimal comma? set decimal = "," in [source])'
         elif "." in value and decimal == ",":
-            hint = " (decimal point? remove decimal = \",\" from [source])"
-        raise InputFileError(f"column '{col}': value '{value}' is not a number{hint}", file=path, channel=who.get(col)) from None
+            hint = ' (decimal point? remove decimal = "," from [source])'
+        raise InputFileError(
+            f"column '{col}': value '{value}' is not a number{hint}",
+            file=path,
+            channel=who.get(col),
+        ) from None
     if "Expected" in msg and "columns" in msg:
         bad = _first_bad_line(path, delimiter)
         if bad:
@@ -216,7 +254,10 @@ def _raise_for(exc: Exception, path: Path, delimiter: str, decimal: str, column_
                 f"line {line}: {got} fields, the header has {expected} (truncated row or wrong delimiter?)",
                 file=path,
             ) from None
-    raise InputFileError(f"not a readable delimited file: {msg.splitlines()[0] if msg else type(exc).__name__}", file=path) from None
+    raise InputFileError(
+        f"not a readable delimited file: {msg.splitlines()[0] if msg else type(exc).__name__}",
+        file=path,
+    ) from None
 
 
 def _check_header(names_of: Any, path: Path) -> list[str]:
@@ -231,7 +272,12 @@ def _check_header(names_of: Any, path: Path) -> list[str]:
 
 
 def read_text_table(
-    path: Path, *, delimiter: str, decimal: str, column_types: dict[str, pa.DataType], who: dict[str, str]
+    path: Path,
+    *,
+    delimiter: str,
+    decimal: str,
+    column_types: dict[str, pa.DataType],
+    who: dict[str, str],
 ) -> pa.Table:
     """Read a whole delimited file into Arrow; errors name the file, column and line.
 
@@ -246,7 +292,9 @@ def read_text_table(
     for _ in range(64):
         try:
             try:
-                table = pacsv.read_csv(path, *_options(delimiter, decimal, types | inferred, 1 << 24))
+                table = pacsv.read_csv(
+                    path, *_options(delimiter, decimal, types | inferred, 1 << 24)
+                )
             except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
                 _raise_for(exc, path, delimiter, decimal, types, who)
         except RetypeNeeded as r:
@@ -286,7 +334,11 @@ def arrow_to_numpy(column: pa.ChunkedArray) -> np.ndarray:
 def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -> RawSource:
     time_cols = [c for c in _time_columns(cmap) if c in table.column_names]
     first_line = 2 + row_offset
-    columns = {name: arrow_to_numpy(table.column(name)) for name in table.column_names if name not in time_cols}
+    columns = {
+        name: arrow_to_numpy(table.column(name))
+        for name in table.column_names
+        if name not in time_cols
+    }
     time_unit: dict[str, str] = {}
     present: dict[str, np.ndarray] = {}
     for col in time_cols:
@@ -302,12 +354,22 @@ def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -
         m = re.search(r"\[([^\]]+)\]\s*$", col)
         if m:
             units[col] = m.group(1).strip()
-    group = RawGroup(name="", columns=columns, units=units, first_line=first_line, time_unit=time_unit, present=present)
+    group = RawGroup(
+        name="",
+        columns=columns,
+        units=units,
+        first_line=first_line,
+        time_unit=time_unit,
+        present=present,
+    )
     return RawSource(path=path, format=name, groups={"": group})
 
 
 def iter_read(
-    path: Path, cmap: ChannelMap, chunk_rows: int | None = None, type_hints: dict[str, pa.DataType] | None = None
+    path: Path,
+    cmap: ChannelMap,
+    chunk_rows: int | None = None,
+    type_hints: dict[str, pa.DataType] | None = None,
 ) -> Iterator[tuple[RawSource, float]]:
     """Yield (chunk, fraction of the file done); one chunk if ``chunk_rows`` is None.
 
@@ -319,7 +381,9 @@ def iter_read(
     promised = _numeric_columns(cmap)
     types = promised | (type_hints or {})
     if chunk_rows is None:
-        table = read_text_table(path, delimiter=cmap.delimiter, decimal=cmap.decimal, column_types=types, who=who)
+        table = read_text_table(
+            path, delimiter=cmap.delimiter, decimal=cmap.decimal, column_types=types, who=who
+        )
         yield _to_source(table, cmap, path, 0), 1.0
         return
     size = path.stat().st_size
@@ -327,7 +391,9 @@ def iter_read(
         raise InputFileError("file is empty", file=path)
     with path.open("rb") as f:
         try:
-            reader = pacsv.open_csv(f, *_options(cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES))
+            reader = pacsv.open_csv(
+                f, *_options(cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES)
+            )
         except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
             _raise_for(exc, path, cmap.delimiter, cmap.decimal, promised, who)
         names = _check_header(lambda: reader.schema.names, path)
@@ -344,7 +410,10 @@ def iter_read(
             pending.append(batch)
             rows += batch.num_rows
             if rows >= chunk_rows:
-                yield _to_source(pa.Table.from_batches(pending), cmap, path, offset), min(1.0, f.tell() / size)
+                yield (
+                    _to_source(pa.Table.from_batches(pending), cmap, path, offset),
+                    min(1.0, f.tell() / size),
+                )
                 offset += rows
                 pending, rows = [], 0
         if rows or offset == 0:

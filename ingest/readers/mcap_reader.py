@@ -141,11 +141,19 @@ def _flatten_arrow(t: pa.Table) -> pa.Table:
             lengths = pc.list_value_length(col)
             lo, hi = pc.min(lengths).as_py(), pc.max(lengths).as_py()
             inner = col.type.value_type
-            if lo == hi and lo is not None and lengths.null_count == 0 and hi <= 64 and not pa.types.is_nested(inner):
+            if (
+                lo == hi
+                and lo is not None
+                and lengths.null_count == 0
+                and hi <= 64
+                and not pa.types.is_nested(inner)
+            ):
                 for j in range(hi):
                     cols[f"{nm}[{j}]"] = pc.list_element(col, j)
             else:
-                cols[nm] = pa.array([None if v is None else json.dumps(v) for v in col.to_pylist()], pa.string())
+                cols[nm] = pa.array(
+                    [None if v is None else json.dumps(v) for v in col.to_pylist()], pa.string()
+                )
         else:
             cols[nm] = col
     return pa.table(cols)
@@ -156,8 +164,16 @@ def _flush_json(tp: _Topic, path: Path) -> None:
         return
     body = b"\n".join(m.replace(b"\n", b" ").replace(b"\r", b" ") for m in tp.pending)
     try:
-        parse = pajson.ParseOptions(explicit_schema=tp.explicit, unexpected_field_behavior="infer") if tp.explicit else None
-        table = pajson.read_json(io.BytesIO(body), parse_options=parse, read_options=pajson.ReadOptions(block_size=max(1 << 20, len(body) + 1)))
+        parse = (
+            pajson.ParseOptions(explicit_schema=tp.explicit, unexpected_field_behavior="infer")
+            if tp.explicit
+            else None
+        )
+        table = pajson.read_json(
+            io.BytesIO(body),
+            parse_options=parse,
+            read_options=pajson.ReadOptions(block_size=max(1 << 20, len(body) + 1)),
+        )
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
         first = tp.count - len(tp.pending)
         raise InputFileError(
@@ -174,21 +190,32 @@ def _add_block(tp: _Topic, data: bytes, path: Path) -> None:
     try:
         msg = tp.decoder(data)
     except Exception as exc:  # google.protobuf.message.DecodeError
-        raise InputFileError(f"topic '{tp.topic}': block message {tp.count} does not decode: {exc}", file=path) from None
+        raise InputFileError(
+            f"topic '{tp.topic}': block message {tp.count} does not decode: {exc}", file=path
+        ) from None
     n = len(msg.time_ns)
     tp.block_columns.setdefault(TIME_FIELD, []).append(np.asarray(msg.time_ns, dtype=np.int64))
     assert tp.block_meta is not None
     for c in tp.block_meta:
         values = getattr(msg, c.field)
         if len(values) != n:
-            raise InputFileError(f"topic '{tp.topic}': block at message {tp.count} has {len(values)} '{c.name}' values for {n} times", file=path)
+            raise InputFileError(
+                f"topic '{tp.topic}': block at message {tp.count} has {len(values)} '{c.name}' values for {n} times",
+                file=path,
+            )
         dtype = {"f64": np.float64, "i64": np.int64, "str": object}[c.kind]
-        tp.block_columns.setdefault(c.name, []).append(np.asarray(list(values) if c.kind == "str" else values, dtype=dtype))
+        tp.block_columns.setdefault(c.name, []).append(
+            np.asarray(list(values) if c.kind == "str" else values, dtype=dtype)
+        )
 
 
 def _decoder_for(tp: _Topic, schema: Any, channel: Any, path: Path) -> None:
     if tp.encoding == "json":
-        tp.explicit = _explicit_schema(schema.data) if schema is not None and schema.encoding == "jsonschema" else None
+        tp.explicit = (
+            _explicit_schema(schema.data)
+            if schema is not None and schema.encoding == "jsonschema"
+            else None
+        )
         return
     if tp.encoding == "protobuf":
         from mcap_protobuf.decoder import DecoderFactory
@@ -196,9 +223,13 @@ def _decoder_for(tp: _Topic, schema: Any, channel: Any, path: Path) -> None:
         try:
             tp.decoder = DecoderFactory().decoder_for("protobuf", schema)
         except Exception as exc:
-            raise InputFileError(f"topic '{tp.topic}': protobuf schema not usable: {exc}", file=path) from None
+            raise InputFileError(
+                f"topic '{tp.topic}': protobuf schema not usable: {exc}", file=path
+            ) from None
         if tp.decoder is None:
-            raise InputFileError(f"topic '{tp.topic}': protobuf message without a protobuf schema", file=path)
+            raise InputFileError(
+                f"topic '{tp.topic}': protobuf message without a protobuf schema", file=path
+            )
         if schema.name.startswith(PACKAGE + ".") and META_COLUMNS in channel.metadata:
             tp.block_meta = columns_from_meta(channel.metadata[META_COLUMNS])
 
@@ -221,7 +252,9 @@ def _take_groups(topics: dict[int, _Topic], path: Path, warnings: list[str]) -> 
             try:
                 table = pa.concat_tables(tp.tables, promote_options="permissive")
             except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
-                raise InputFileError(f"topic '{tp.topic}': field types change between messages: {exc}", file=path) from None
+                raise InputFileError(
+                    f"topic '{tp.topic}': field types change between messages: {exc}", file=path
+                ) from None
         else:
             table = _rows_to_arrow(tp.rows)
         table = _flatten_arrow(table)
@@ -230,14 +263,18 @@ def _take_groups(topics: dict[int, _Topic], path: Path, warnings: list[str]) -> 
             order = np.argsort(clock, kind="stable")
             clock = clock[order]
             cols = {k: v[order] for k, v in cols.items()}
-            warnings.append(f"topic '{tp.topic}': messages were not in log-time order; sorted by log time")
+            warnings.append(
+                f"topic '{tp.topic}': messages were not in log-time order; sorted by log time"
+            )
         groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=clock)
     for tp in topics.values():
         tp.times, tp.pending, tp.tables, tp.block_columns, tp.rows = [], [], [], {}, []
     return groups
 
 
-def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> Iterator[tuple[RawSource, float]]:
+def iter_read(
+    path: Path, cmap: ChannelMap, chunk_rows: int | None = None
+) -> Iterator[tuple[RawSource, float]]:
     """Yield (chunk, fraction done); a chunk holds about ``chunk_rows``
     messages' rows (all of them if None)."""
     from mcap.exceptions import McapError
@@ -264,7 +301,17 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
                 rec = next(records)
             except StopIteration:
                 break
-            except (McapError, EOFError, zlib.error, ValueError, KeyError, IndexError, OSError, MemoryError, struct.error) as exc:
+            except (
+                McapError,
+                EOFError,
+                zlib.error,
+                ValueError,
+                KeyError,
+                IndexError,
+                OSError,
+                MemoryError,
+                struct.error,
+            ) as exc:
                 truncated = f"{type(exc).__name__}: {exc}"
                 break
             except Exception as exc:  # zstd / lz4 errors have no common base
@@ -286,7 +333,10 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
                     try:
                         _flatten_proto(tp.decoder(rec.data), "", row)
                     except Exception as exc:  # google.protobuf.message.DecodeError and friends
-                        raise InputFileError(f"topic '{tp.topic}': message {tp.count} is not a valid protobuf message: {exc}", file=path) from None
+                        raise InputFileError(
+                            f"topic '{tp.topic}': message {tp.count} is not a valid protobuf message: {exc}",
+                            file=path,
+                        ) from None
                     tp.rows.append(row)
                 tp.count += 1
                 if tp.block_meta is not None:
@@ -297,7 +347,16 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
                     chunk = _take_groups(topics, path, warnings)
                     held = 0
                     yielded = True
-                    yield RawSource(path=path, format=name, groups=chunk, warnings=warnings, attributes=attrs), min(1.0, f.tell() / size)
+                    yield (
+                        RawSource(
+                            path=path,
+                            format=name,
+                            groups=chunk,
+                            warnings=warnings,
+                            attributes=attrs,
+                        ),
+                        min(1.0, f.tell() / size),
+                    )
             elif isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
@@ -320,18 +379,26 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
                 attrs["mcap_metadata"][rec.name] = dict(rec.metadata)
     if truncated is not None:
         if not any(t.count for t in topics.values()):
-            raise InputFileError(f"not a readable MCAP file: truncated or damaged before the first complete message ({truncated})", file=path)
+            raise InputFileError(
+                f"not a readable MCAP file: truncated or damaged before the first complete message ({truncated})",
+                file=path,
+            )
         warnings.append(
             f"file damaged or truncated ({truncated}): kept the {sum(t.count for t in topics.values())} complete messages before the damage"
         )
     for topic, enc in undecoded.items():
-        warnings.append(f"topic '{topic}' has message encoding '{enc}' (not decoded; supported: json, protobuf)")
+        warnings.append(
+            f"topic '{topic}' has message encoding '{enc}' (not decoded; supported: json, protobuf)"
+        )
 
     groups = _take_groups(topics, path, warnings)
     if not groups and not yielded:
         raise InputFileError("MCAP file holds no decodable messages", file=path)
     if groups:
-        yield RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs), 1.0
+        yield (
+            RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs),
+            1.0,
+        )
 
 
 def read(path: Path, cmap: ChannelMap) -> RawSource:

@@ -33,7 +33,11 @@ def detect(head: bytes, path: Path) -> bool:
 
 def _group_name(group, index: int, taken: set[str]) -> str:
     cg = group.channel_group
-    base = (getattr(cg, "acq_name", "") or "").strip() or (getattr(cg, "comment", "") or "").strip() or f"group{index}"
+    base = (
+        (getattr(cg, "acq_name", "") or "").strip()
+        or (getattr(cg, "comment", "") or "").strip()
+        or f"group{index}"
+    )
     out = base
     while out in taken:
         out = f"{base}#{index}"
@@ -75,7 +79,10 @@ def _plain(v: np.ndarray) -> np.ndarray:
     if v.dtype.kind == "b":
         return v.astype(np.int8)
     if v.dtype.kind == "O":
-        return np.asarray([x.decode("utf-8", "replace") if isinstance(x, bytes) else str(x) for x in v], dtype=object)
+        return np.asarray(
+            [x.decode("utf-8", "replace") if isinstance(x, bytes) else str(x) for x in v],
+            dtype=object,
+        )
     return v
 
 
@@ -88,7 +95,9 @@ def _open(mdf_class, path: Path):
     try:
         try:
             return mdf_class(str(path))
-        except Exception as exc:  # asammdf raises many kinds (struct.error, MdfException, ...) for bad bytes
+        except (
+            Exception
+        ) as exc:  # asammdf raises many kinds (struct.error, MdfException, ...) for bad bytes
             problem = f"{type(exc).__name__}: {exc}"
         # raised outside the except block, so that no traceback keeps the
         # half-built object (and its __del__) alive past the collection below
@@ -98,14 +107,18 @@ def _open(mdf_class, path: Path):
     raise InputFileError(f"not a readable MDF file (truncated or damaged: {problem})", file=path)
 
 
-def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> Iterator[tuple[RawSource, float]]:
+def iter_read(
+    path: Path, cmap: ChannelMap, chunk_rows: int | None = None
+) -> Iterator[tuple[RawSource, float]]:
     """Yield (chunk, fraction done): every channel group's records in ``K``
     aligned slices (one if ``chunk_rows`` is None)."""
     from asammdf import MDF
 
     if path.stat().st_size == 0:
         raise InputFileError("file is empty", file=path)
-    logging.getLogger("asammdf").setLevel(logging.CRITICAL)  # it logs and then raises; we report once
+    logging.getLogger("asammdf").setLevel(
+        logging.CRITICAL
+    )  # it logs and then raises; we report once
     mdf = _open(MDF, path)
     warnings: list[str] = []
     try:
@@ -118,7 +131,9 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
                 n = int(group.channel_group.cycles_nr)
             except (AttributeError, TypeError, ValueError):
                 n = 0
-            picks = [(ch.name, gi, ci) for ci, ch in enumerate(group.channels) if ci != master_index]
+            picks = [
+                (ch.name, gi, ci) for ci, ch in enumerate(group.channels) if ci != master_index
+            ]
             if n == 0 or not picks:
                 continue
             taken.add(gname)
@@ -137,7 +152,7 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
         # re-inflates every compressed data block for each record_offset
         # read); the chunks below are slices of it
         whole: dict[int, tuple[np.ndarray, dict[str, np.ndarray], dict[str, str]]] = {}
-        for gi, gname, picks, n in plans:
+        for gi, gname, picks, _n in plans:
             try:
                 master = np.asarray(mdf.get_master(gi), dtype=np.float64)
                 signals = mdf.select(picks, raw=False, validate=False)
@@ -180,9 +195,21 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
                         file=path,
                     )
                 if master.size and not np.isfinite(master).all():
-                    raise InputFileError(f"channel group '{gname}': master channel has non-finite values", file=path)
-                groups[gname] = RawGroup(name=gname, columns=columns, clock_ns=np.rint(master * 1e9).astype(np.int64), units=units)
-            yield RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs), (k + 1) / k_chunks
+                    raise InputFileError(
+                        f"channel group '{gname}': master channel has non-finite values", file=path
+                    )
+                groups[gname] = RawGroup(
+                    name=gname,
+                    columns=columns,
+                    clock_ns=np.rint(master * 1e9).astype(np.int64),
+                    units=units,
+                )
+            yield (
+                RawSource(
+                    path=path, format=name, groups=groups, warnings=warnings, attributes=attrs
+                ),
+                (k + 1) / k_chunks,
+            )
     finally:
         mdf.close()
 

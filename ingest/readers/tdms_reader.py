@@ -93,7 +93,9 @@ def _is_time(ch: Any) -> str | None:
         return None
 
 
-def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> Iterator[tuple[RawSource, float]]:
+def iter_read(
+    path: Path, cmap: ChannelMap, chunk_rows: int | None = None
+) -> Iterator[tuple[RawSource, float]]:
     """Yield (chunk, fraction done): every raw group's rows in ``K`` aligned
     slices (one slice if ``chunk_rows`` is None).  The file's data is held in
     its native dtypes (its own size); conversions happen per slice."""
@@ -110,18 +112,35 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
             # segment per read_data() call, and DAQs write few, huge segments;
             # the file's own data (native dtypes) fits, the chunks below are views
             tdms = TdmsFile.read(path)
-        except (ValueError, KeyError, IndexError, EOFError, OSError, UnicodeDecodeError, OverflowError, MemoryError) as exc:
-            raise InputFileError(f"not a readable TDMS file: {type(exc).__name__}: {exc}", file=path) from None
+        except (
+            ValueError,
+            KeyError,
+            IndexError,
+            EOFError,
+            OSError,
+            UnicodeDecodeError,
+            OverflowError,
+            MemoryError,
+        ) as exc:
+            raise InputFileError(
+                f"not a readable TDMS file: {type(exc).__name__}: {exc}", file=path
+            ) from None
         except Exception as exc:  # npTDMS raises bare Exceptions on bad tags / versions
             raise InputFileError(f"not a readable TDMS file: {exc}", file=path) from None
-        truncated = any("less data than expected" in m or "not a multiple" in m for m in collect.messages)
+        truncated = any(
+            "less data than expected" in m or "not a multiple" in m for m in collect.messages
+        )
         warnings = [f"npTDMS: {m}" for m in collect.messages]
         plans = _plan(tdms, truncated, warnings)
         if not plans:
-            raise InputFileError("TDMS file holds no channel data" + (" (truncated)" if truncated else ""), file=path)
+            raise InputFileError(
+                "TDMS file holds no channel data" + (" (truncated)" if truncated else ""), file=path
+            )
         attrs = {
             "tdms_properties": {k: _jsonable(v) for k, v in tdms.properties.items()},
-            "tdms_groups": {g.name: {k: _jsonable(v) for k, v in g.properties.items()} for g in tdms.groups()},
+            "tdms_groups": {
+                g.name: {k: _jsonable(v) for k, v in g.properties.items()} for g in tdms.groups()
+            },
         }
         biggest = max(n for _, _, n, _ in plans)
         k_chunks = 1 if chunk_rows is None else max(1, -(-biggest // chunk_rows))
@@ -143,7 +162,9 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
                     values, unit = _convert(data, ch, path)
                     if len(values) != b - a:
                         raise InputFileError(
-                            f"group '{gname}': read {len(values)} of samples {a}..{b} (damaged file?)", file=path, channel=ch.name
+                            f"group '{gname}': read {len(values)} of samples {a}..{b} (damaged file?)",
+                            file=path,
+                            channel=ch.name,
                         )
                     cols[ch.name] = values
                     if unit:
@@ -155,12 +176,19 @@ def iter_read(path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> It
                     units={ch.name: str(ch.properties.get("unit_string", "")) for ch in chans},
                     time_unit=tunits,
                 )
-            yield RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs), (k + 1) / k_chunks
+            yield (
+                RawSource(
+                    path=path, format=name, groups=groups, warnings=warnings, attributes=attrs
+                ),
+                (k + 1) / k_chunks,
+            )
     finally:
         log.removeHandler(collect)
 
 
-def _plan(tdms: Any, truncated: bool, warnings: list[str]) -> list[tuple[str, list, int, np.ndarray | None]]:
+def _plan(
+    tdms: Any, truncated: bool, warnings: list[str]
+) -> list[tuple[str, list, int, np.ndarray | None]]:
     """(raw group name, channels, rows, clock) for every raw group."""
     plans = []
     for g in tdms.groups():
@@ -185,7 +213,9 @@ def _plan(tdms: Any, truncated: bool, warnings: list[str]) -> list[tuple[str, li
             gname = g.name if k == 0 else f"{g.name}[n={n}]"
             if n == 0:
                 if truncated:
-                    warnings.append(f"file truncated: group '{g.name}' channels {[c.name for c in items]} have no samples")
+                    warnings.append(
+                        f"file truncated: group '{g.name}' channels {[c.name for c in items]} have no samples"
+                    )
                 continue
             clock = None
             for ch in items:
