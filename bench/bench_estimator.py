@@ -52,7 +52,10 @@ def bench_core(n: int, n_lsim: int) -> None:
     A, B, C, D = literal_state_space(p)
     Ah, Bh, Ch, Dh = highpass_state_space(0.1)
     sys_hp = (
-        np.block([[A, np.zeros((6, 2))], [Bh @ C, Ah]]), np.vstack([B, Bh @ D]), np.hstack([Dh @ C, Ch]), Dh @ D
+        np.block([[A, np.zeros((6, 2))], [Bh @ C, Ah]]),
+        np.vstack([B, Bh @ D]),
+        np.hstack([Dh @ C, Ch]),
+        Dh @ D,
     )
     t_axis = np.arange(n_lsim) / FS
     x = u[:n_lsim] - u[0]
@@ -60,7 +63,9 @@ def bench_core(n: int, n_lsim: int) -> None:
     core = n / t_core / 1e6
     lsim_rate = n_lsim / t_lsim / 1e6
     print(f"core halfcoach3   : {core:8.1f} M samples/s  ({n:,} samples in {t_core * 1e3:.1f} ms)")
-    print(f"literal lsim      : {lsim_rate:8.3f} M samples/s  ({n_lsim:,} samples in {t_lsim:.2f} s)")
+    print(
+        f"literal lsim      : {lsim_rate:8.3f} M samples/s  ({n_lsim:,} samples in {t_lsim:.2f} s)"
+    )
     print(f"ratio core / lsim : {core / lsim_rate:8.0f} x")
     for name in ("halfcoach5", "coach10"):
         spec = get_model(name)
@@ -68,7 +73,9 @@ def bench_core(n: int, n_lsim: int) -> None:
         uu = np.vstack([u] * spec.inputs(np.zeros((4, 1))).shape[0])
         uu = spec.expand(uu, np.arange(n) * 0.04, spec.params_type())
         t = _best(lambda filt=filt, uu=uu: filt.apply(uu - uu[:, :1]), repeat=2)
-        print(f"core {name:12} : {n / t / 1e6:8.1f} M samples/s (time steps; {uu.shape[0]} inputs, {filt.n_out} outputs)")
+        print(
+            f"core {name:12} : {n / t / 1e6:8.1f} M samples/s (time steps; {uu.shape[0]} inputs, {filt.n_out} outputs)"
+        )
 
 
 def bench_end_to_end(campaign: Path | None) -> None:
@@ -93,16 +100,22 @@ def bench_end_to_end(campaign: Path | None) -> None:
             t0, c0 = time.perf_counter(), time.process_time()
             estimate_run(run, model=model)
             w, c = min(w, time.perf_counter() - t0), min(c, time.process_time() - c0)
-        print(f"30 km end to end {model:10}: {w:.3f} s wall, {c:.3f} s CPU (read Parquet, estimate, write profile)")
+        print(
+            f"30 km end to end {model:10}: {w:.3f} s wall, {c:.3f} s CPU (read Parquet, estimate, write profile)"
+        )
     for model in ("coach10",):
         t0, c0 = time.perf_counter(), time.process_time()
         estimate_run(run, model=model, streaming=True, chunk_s=1.0)
-        print(f"30 km streaming   {model:10}: {time.perf_counter() - t0:.3f} s wall, {time.process_time() - c0:.3f} s CPU (1 s chunks)")
+        print(
+            f"30 km streaming   {model:10}: {time.perf_counter() - t0:.3f} s wall, {time.process_time() - c0:.3f} s CPU (1 s chunks)"
+        )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--campaign", type=Path, default=None, help="a campaign with runs/b30 (30 km, 160 km/h)")
+    ap.add_argument(
+        "--campaign", type=Path, default=None, help="a campaign with runs/b30 (30 km, 160 km/h)"
+    )
     ap.add_argument("--n-core", type=int, default=10_000_000)
     ap.add_argument("--n-lsim", type=int, default=200_000)
     ap.add_argument("--no-end-to-end", action="store_true")

@@ -6,7 +6,7 @@ on the same file in the same session, peak memory, MCAP write cost.
 
 Simulated files are cached in --work (default /tmp/trackforce-bench).  Each
 measurement runs in a fresh child process so that its peak RSS
-(``ru_maxrss``) is its own.  Prints a Markdown table; docs/ingest.md holds
+(``VmHWM``) is its own.  Prints a Markdown table; docs/ingest.md holds
 the figures measured with the command above.
 """
 
@@ -32,8 +32,11 @@ import json, resource, sys, time
 from pathlib import Path
 t0 = time.perf_counter()
 """
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss across execve, so a child of
+# a big parent (the simulator ran in it) would report the parent's peak
 CHILD_EPILOGUE = """
-out = {"s": time.perf_counter() - t0, "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+hwm = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:"))
+out = {"s": time.perf_counter() - t0, "rss_mb": hwm / 1024}
 print("RESULT " + json.dumps(out | extra))
 """
 

@@ -23,14 +23,21 @@ class Band(str, Enum):
         return _WAVELENGTHS[self]
 
 
-_WAVELENGTHS = {Band.D0: (1.0, 5.0), Band.D1: (3.0, 25.0), Band.D2: (25.0, 70.0), Band.D3: (70.0, 150.0)}
+_WAVELENGTHS = {
+    Band.D0: (1.0, 5.0),
+    Band.D1: (3.0, 25.0),
+    Band.D2: (25.0, 70.0),
+    Band.D3: (70.0, 150.0),
+}
 
 
 def parse_band(name: str) -> Band:
     try:
         return Band(name.upper())
     except ValueError:
-        raise ParameterError(f"unknown band {name!r} (known: {', '.join(b.value for b in Band)})") from None
+        raise ParameterError(
+            f"unknown band {name!r} (known: {', '.join(b.value for b in Band)})"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -49,7 +56,9 @@ class BandPass:
         causal runs forward only, for streaming use.
         """
         if zero_phase:
-            return scipy.signal.sosfiltfilt(self.sos, values, padtype="odd", padlen=min(values.size - 1, 3 * self.padlen))
+            return scipy.signal.sosfiltfilt(
+                self.sos, values, padtype="odd", padlen=min(values.size - 1, 3 * self.padlen)
+            )
         return scipy.signal.sosfilt(self.sos, values)
 
     @property

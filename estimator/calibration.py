@@ -30,7 +30,15 @@ from estimator.metrics import compare, shift
 from estimator.models import get_model
 from estimator.odometry import smooth_distance
 from estimator.params import _PositiveParams
-from estimator.profile import REV_NOTCH_WIDTH, EstimateConfig, Geometry, Profile, _decimation, resolve_line, sample_rate_hz
+from estimator.profile import (
+    REV_NOTCH_WIDTH,
+    EstimateConfig,
+    Geometry,
+    Profile,
+    _decimation,
+    resolve_line,
+    sample_rate_hz,
+)
 from schemas.errors import ParameterError
 
 CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
@@ -48,7 +56,10 @@ class FittedParameter:
     at_bound: bool
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in ("name", "unit", "start", "value", "sd", "lower", "upper", "at_bound")}
+        return {
+            k: getattr(self, k)
+            for k in ("name", "unit", "start", "value", "sd", "lower", "upper", "at_bound")
+        }
 
 
 @dataclass(frozen=True)
@@ -97,8 +108,18 @@ class CalibrationResult:
 class _Problem:
     """The parameter-independent part, prepared once."""
 
-    def __init__(self, time_ns, forces_n, distance_m, speed_mps, geometry: Geometry, config: EstimateConfig,
-                 grid_profile: Profile, reference_mm: np.ndarray, start: _PositiveParams) -> None:
+    def __init__(
+        self,
+        time_ns,
+        forces_n,
+        distance_m,
+        speed_mps,
+        geometry: Geometry,
+        config: EstimateConfig,
+        grid_profile: Profile,
+        reference_mm: np.ndarray,
+        start: _PositiveParams,
+    ) -> None:
         fs = sample_rate_hz(time_ns)
         self.config, self.geometry = config, geometry
         spec = config.spec
@@ -111,7 +132,11 @@ class _Problem:
         u = inputs - inputs[:, :1]
         if config.use_notches and line_hz is not None:
             u = scipy.signal.sosfiltfilt(notch_sos(line_hz, fs, LINE_WIDTH_HZ), u, axis=1)
-        q = _decimation(replace(config, model_rate_hz=config.model_rate_hz or CAL_RATE_HZ), fs, np.gradient(dist) * fs)
+        q = _decimation(
+            replace(config, model_rate_hz=config.model_rate_hz or CAL_RATE_HZ),
+            fs,
+            np.gradient(dist) * fs,
+        )
         if q > 1:  # anti-alias, then decimate: D1 at 200 km/h ends below 20 Hz
             aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos")
             u = scipy.signal.sosfiltfilt(aa, u, axis=1)[:, ::q]
@@ -127,17 +152,26 @@ class _Problem:
         self.ref = np.asarray(reference_mm, dtype=np.float64)[order]
         self.ok = grid_profile.valid[order] & np.isfinite(self.ref)
         if self.ok.sum() < 100:
-            raise ParameterError(f"only {int(self.ok.sum())} valid samples with a reference: too few to calibrate")
+            raise ParameterError(
+                f"only {int(self.ok.sum())} valid samples with a reference: too few to calibrate"
+            )
         self.band = bandpass(config.band, config.step_m)
         self.rev_sos = (
             notch_sos(1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH)
-            if config.use_notches and config.wheel_circumference_m is not None else None
+            if config.use_notches and config.wheel_circumference_m is not None
+            else None
         )
         self.line_hz = line_hz
         self.lag = 0
         self.windows: list[tuple[slice, slice, slice]] = []
 
-    def set_windows(self, max_fit_m: float | None, n_windows: int = 4, warm_s: float = 20.0, margin_m: float = 150.0) -> None:
+    def set_windows(
+        self,
+        max_fit_m: float | None,
+        n_windows: int = 4,
+        warm_s: float = 20.0,
+        margin_m: float = 150.0,
+    ) -> None:
         """Fit on ``n_windows`` evenly spread stretches totalling ``max_fit_m`` of
         track (None or a shorter run: all of it).  Each window runs the model
         from ``warm_s`` earlier (the filters settle) and the band-pass over
@@ -150,12 +184,24 @@ class _Problem:
         warm = int(warm_s * self.fs)
         for c in np.linspace(self.d_grid[0] + core, self.d_grid[-1] - core, n_windows):
             g0, g1 = np.searchsorted(self.d_grid, [c - core / 2, c + core / 2])
-            e0, e1 = np.searchsorted(self.d_grid, [c - core / 2 - margin_m, c + core / 2 + margin_m])
+            e0, e1 = np.searchsorted(
+                self.d_grid, [c - core / 2 - margin_m, c + core / 2 + margin_m]
+            )
             a = max(int(np.searchsorted(self.dist, self.d_grid[e0] - 20.0)) - warm, 0)
-            b = min(int(np.searchsorted(self.dist, self.d_grid[min(e1, self.d_grid.size - 1)] + 20.0)), self.dist.size)
+            b = min(
+                int(np.searchsorted(self.dist, self.d_grid[min(e1, self.d_grid.size - 1)] + 20.0)),
+                self.dist.size,
+            )
             self.windows.append((slice(a, b), slice(e0, e1), slice(g0 - e0, g1 - e0)))
 
-    def _raw(self, params: _PositiveParams, u: np.ndarray, dist: np.ndarray, d_grid: np.ndarray, model=None) -> np.ndarray:
+    def _raw(
+        self,
+        params: _PositiveParams,
+        u: np.ndarray,
+        dist: np.ndarray,
+        d_grid: np.ndarray,
+        model=None,
+    ) -> np.ndarray:
         spec = self.config.spec
         model = model or spec.design(params, self.fs, self.config.highpass_hz)
         y, _ = model.apply(u - u[:, :1])
@@ -219,15 +265,29 @@ def calibrate(
     names = names or spec.fitted
     unknown = [n for n in names if n not in spec.params_type.names()]
     if unknown:
-        raise ParameterError(f"cannot fit {unknown}: model {spec.name} has {list(spec.params_type.names())}")
-    prob = _Problem(time_ns, forces_n, distance_m, speed_mps, geometry, config, grid_profile, reference_mm, start)
+        raise ParameterError(
+            f"cannot fit {unknown}: model {spec.name} has {list(spec.params_type.names())}"
+        )
+    prob = _Problem(
+        time_ns,
+        forces_n,
+        distance_m,
+        speed_mps,
+        geometry,
+        config,
+        grid_profile,
+        reference_mm,
+        start,
+    )
     p0 = start.to_dict()
     x0 = np.zeros(len(names))
     lo = np.log([start.BOUNDS[n][0] for n in names])
     hi = np.log([start.BOUNDS[n][1] for n in names])
 
     def params_of(x: np.ndarray) -> _PositiveParams:
-        return replace(start, **{n: float(p0[n] * np.exp(v)) for n, v in zip(names, x, strict=True)})
+        return replace(
+            start, **{n: float(p0[n] * np.exp(v)) for n, v in zip(names, x, strict=True)}
+        )
 
     n_eval = 0
 
@@ -240,16 +300,34 @@ def calibrate(
             return np.full(n_res, 1e3)
 
     def figures(p: _PositiveParams) -> tuple[float, float]:  # on the whole run
-        c = compare(np.where(prob.ok, prob.ref, np.nan), prob.estimate(p, full=True), config.step_m, max_lag_m=10.0)
+        c = compare(
+            np.where(prob.ok, prob.ref, np.nan),
+            prob.estimate(p, full=True),
+            config.step_m,
+            max_lag_m=10.0,
+        )
         return c.r, c.rmse_mm
 
     r_start, rmse_start = figures(start)
     prob.set_windows(max_fit_m)
     n_res = prob.residual(start).size
-    opts = dict(bounds=(lo, hi), diff_step=1e-3, max_nfev=max_evaluations, method="trf", ftol=ftol, xtol=ftol, gtol=ftol)
+    opts = dict(
+        bounds=(lo, hi),
+        diff_step=1e-3,
+        max_nfev=max_evaluations,
+        method="trf",
+        ftol=ftol,
+        xtol=ftol,
+        gtol=ftol,
+    )
     res = scipy.optimize.least_squares(fun, x0, **opts)
     # re-check the alignment with the fitted model; refit once if it moved
-    c = compare(np.where(prob.ok, prob.ref, np.nan), prob.estimate(params_of(res.x), full=True), config.step_m, max_lag_m=10.0)
+    c = compare(
+        np.where(prob.ok, prob.ref, np.nan),
+        prob.estimate(params_of(res.x), full=True),
+        config.step_m,
+        max_lag_m=10.0,
+    )
     lag = int(round(c.lag_m / config.step_m))
     if lag != 0:
         prob.lag = lag
@@ -269,11 +347,32 @@ def calibrate(
     for i, n in enumerate(names):
         v = float(p0[n] * np.exp(res.x[i]))
         at = bool(min(res.x[i] - lo[i], hi[i] - res.x[i]) < 1e-3)
-        out.append(FittedParameter(n, start.unit(n), float(p0[n]), v, float(v * sd_x[i]), float(p0[n] * np.exp(lo[i])), float(p0[n] * np.exp(hi[i])), at))
+        out.append(
+            FittedParameter(
+                n,
+                start.unit(n),
+                float(p0[n]),
+                v,
+                float(v * sd_x[i]),
+                float(p0[n] * np.exp(lo[i])),
+                float(p0[n] * np.exp(hi[i])),
+                at,
+            )
+        )
     return CalibrationResult(
-        model=spec.name, params=fitted, fitted=tuple(out), r_start=r_start, r_fit=r_fit,
-        rmse_start_mm=rmse_start, rmse_fit_mm=rmse_fit, lag_m=prob.lag * config.step_m, n_residuals=m,
-        n_effective=n_eff, evaluations=n_eval, elapsed_s=time.perf_counter() - t0, success=bool(res.success),
+        model=spec.name,
+        params=fitted,
+        fitted=tuple(out),
+        r_start=r_start,
+        r_fit=r_fit,
+        rmse_start_mm=rmse_start,
+        rmse_fit_mm=rmse_fit,
+        lag_m=prob.lag * config.step_m,
+        n_residuals=m,
+        n_effective=n_eff,
+        evaluations=n_eval,
+        elapsed_s=time.perf_counter() - t0,
+        success=bool(res.success),
         message=str(res.message),
     )
 

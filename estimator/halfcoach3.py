@@ -32,7 +32,9 @@ from schemas.errors import ParameterError
 HIGHPASS_HZ = 0.1
 
 
-def literal_state_space(p: HalfCoach3Params) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def literal_state_space(
+    p: HalfCoach3Params,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """METHOD.md's A, B, C, D: state [u1, u1', u2, u2', u3, u3'], input sum Q [N], output u1 [m]."""
     m1, m2, m3, k1, c1, k2, c2 = p.m1, p.m2, p.m3, p.k1, p.c1, p.k2, p.c2
     A = np.array(
@@ -106,7 +108,9 @@ def discretise_linear_input(
     return Ad, Ad @ B1 + B0, C, C @ B1 + D
 
 
-def _zpk_discrete(Ad: np.ndarray, Bd: np.ndarray, Cd: np.ndarray, Dd: np.ndarray, fs_hz: float) -> tuple:
+def _zpk_discrete(
+    Ad: np.ndarray, Bd: np.ndarray, Cd: np.ndarray, Dd: np.ndarray, fs_hz: float
+) -> tuple:
     """Exact zeros (generalised eigenvalues of the system pencil), poles and gain."""
     n = Ad.shape[0]
     poles = np.linalg.eigvals(Ad)
@@ -118,7 +122,11 @@ def _zpk_discrete(Ad: np.ndarray, Bd: np.ndarray, Cd: np.ndarray, Dd: np.ndarray
     # gain from the frequency response at a point away from poles and zeros
     z0 = np.exp(1j * 0.7731)  # an arbitrary point on the unit circle
     h = (Cd @ np.linalg.solve(z0 * np.eye(n) - Ad, Bd) + Dd)[0, 0]
-    k = h * np.prod(z0 - poles) / np.prod(z0 - zeros) / z0 ** (len(poles) - len(zeros)) if len(zeros) else h * np.prod(z0 - poles)
+    k = (
+        h * np.prod(z0 - poles) / np.prod(z0 - zeros) / z0 ** (len(poles) - len(zeros))
+        if len(zeros)
+        else h * np.prod(z0 - poles)
+    )
     return zeros, poles, float(np.real(k))
 
 

@@ -60,7 +60,9 @@ class FreeChain:
         return a, b, c, self.g
 
 
-BLOCK = 1 << 22  # samples per block in ModalFilter.apply (bounds memory; lfilter calls are not free)
+BLOCK = (
+    1 << 22
+)  # samples per block in ModalFilter.apply (bounds memory; lfilter calls are not free)
 
 
 @dataclass(frozen=True)
@@ -91,7 +93,9 @@ class ModalFilter:
     def n_out(self) -> int:
         return self.direct.shape[0]
 
-    def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
+    def apply(
+        self, u: np.ndarray, zi: list[np.ndarray] | None = None
+    ) -> tuple[np.ndarray, list[np.ndarray]]:
         """Run over inputs ``u`` (n_in, n); returns (y (n_out, n), final states).
 
         ``zi``: the states returned by a previous call (streaming), or None
@@ -128,7 +132,9 @@ def _null_space(k: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
     return v[:, np.abs(w) <= rtol * np.max(np.abs(w))]
 
 
-def stable_system(chain: FreeChain, highpass_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def stable_system(
+    chain: FreeChain, highpass_hz: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The continuous (A, B, C, D) of ``HP(s) * chain``, stable by construction:
     [flexible part eta, the high-pass of each output, one
     1 / (s^2 + sqrt2 w s + w^2) per rigid coordinate].
@@ -140,7 +146,9 @@ def stable_system(chain: FreeChain, highpass_hz: float) -> tuple[np.ndarray, np.
     n = m.shape[0]
     R = _null_space(k)
     if R.shape[1] and np.max(np.abs(c @ R)) > 1e-9 * np.max(np.abs(c)):
-        raise ParameterError("damping resists a rigid-body motion that stiffness does not: inconsistent model")
+        raise ParameterError(
+            "damping resists a rigid-body motion that stiffness does not: inconsistent model"
+        )
     N = scipy.linalg.null_space(R.T @ m) if R.shape[1] else np.eye(n)
     w = 2 * np.pi * highpass_hz
     n_out, n_in = h.shape[0], b.shape[1]
@@ -150,7 +158,9 @@ def stable_system(chain: FreeChain, highpass_hz: float) -> tuple[np.ndarray, np.
     minv = np.linalg.inv(mn)
     Af = np.block([[np.zeros((nf, nf)), np.eye(nf)], [-minv @ kn, -minv @ cn]])
     if nf and np.max(np.linalg.eigvals(Af).real) >= 0:
-        raise ParameterError("the suspension is not stable (a stiffness or damping is zero or negative)")
+        raise ParameterError(
+            "the suspension is not stable (a stiffness or damping is zero or negative)"
+        )
     Bf = np.vstack([np.zeros_like(bn), minv @ bn])
     Cf = np.hstack([h @ N, np.zeros((n_out, nf))])
     Ah, Bh, Ch, Dh = highpass_state_space(highpass_hz)
@@ -182,7 +192,9 @@ def stable_system(chain: FreeChain, highpass_hz: float) -> tuple[np.ndarray, np.
     return A, B, C, D
 
 
-def modal_foh(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, fs_hz: float) -> ModalFilter:
+def modal_foh(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, fs_hz: float
+) -> ModalFilter:
     """Exact first-order-hold discretisation by modes (A diagonalisable).
 
     For xi' = lam xi + w u with u linear over a step h:
@@ -208,7 +220,9 @@ def modal_foh(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, fs_hz:
     g0 = h * (phi1 - phi2)
     weight = np.where(pair, 2.0, 1.0)[keep]
     # the FOH feed-through (g1 w u[n] reaches y at once) is inside each recursion
-    return ModalFilter(float(fs_hz), e, g0, g1, W[keep], Cm[:, keep] * weight, np.asarray(D, dtype=np.float64))
+    return ModalFilter(
+        float(fs_hz), e, g0, g1, W[keep], Cm[:, keep] * weight, np.asarray(D, dtype=np.float64)
+    )
 
 
 def stable_design(chain: FreeChain, fs_hz: float, highpass_hz: float) -> ModalFilter:

@@ -31,7 +31,9 @@ def notch_sos(f0: float, fs: float, width: float) -> np.ndarray:
     return scipy.signal.tf2sos(b, a)
 
 
-def detect_line_hz(force_n: np.ndarray, fs_hz: float, search_hz: tuple[float, float] = LINE_SEARCH_HZ) -> float | None:
+def detect_line_hz(
+    force_n: np.ndarray, fs_hz: float, search_hz: tuple[float, float] = LINE_SEARCH_HZ
+) -> float | None:
     """Frequency [Hz] of a narrow line in ``force_n`` (shape (n,), no NaN)
     within ``search_hz``, or None when no peak stands out.
 

@@ -55,7 +55,9 @@ def best_lag(reference: np.ndarray, estimate: np.ndarray, max_lag_samples: int) 
     return best
 
 
-def compare(reference_mm: np.ndarray, estimate_mm: np.ndarray, step_m: float, max_lag_m: float = 10.0) -> Comparison:
+def compare(
+    reference_mm: np.ndarray, estimate_mm: np.ndarray, step_m: float, max_lag_m: float = 10.0
+) -> Comparison:
     """Compare two profiles on the same grid (shape (n,), NaN = not valid).
 
     Examples
@@ -68,7 +70,9 @@ def compare(reference_mm: np.ndarray, estimate_mm: np.ndarray, step_m: float, ma
     ref = np.asarray(reference_mm, dtype=np.float64)
     est = np.asarray(estimate_mm, dtype=np.float64)
     if ref.shape != est.shape or ref.ndim != 1:
-        raise ParameterError(f"reference {ref.shape} and estimate {est.shape} must be 1-D of equal length")
+        raise ParameterError(
+            f"reference {ref.shape} and estimate {est.shape} must be 1-D of equal length"
+        )
     max_lag = int(round(max_lag_m / step_m))
     lag = best_lag(ref, est, max_lag) if max_lag > 0 else 0
     e = shift(est, lag)

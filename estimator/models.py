@@ -45,7 +45,9 @@ class TimeFilter:
     n_in: int
     n_out: int
 
-    def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
+    def apply(
+        self, u: np.ndarray, zi: list[np.ndarray] | None = None
+    ) -> tuple[np.ndarray, list[np.ndarray]]:
         raise NotImplementedError
 
 
@@ -57,7 +59,9 @@ class HalfCoach3Time(TimeFilter):
     n_in: int = 1
     n_out: int = 1
 
-    def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
+    def apply(
+        self, u: np.ndarray, zi: list[np.ndarray] | None = None
+    ) -> tuple[np.ndarray, list[np.ndarray]]:
         x = np.atleast_2d(u)[0]
         f = self.filt
         if zi is None:
@@ -79,7 +83,9 @@ class ModalTime(TimeFilter):
     def n_out(self) -> int:  # type: ignore[override]
         return self.filt.n_out
 
-    def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
+    def apply(
+        self, u: np.ndarray, zi: list[np.ndarray] | None = None
+    ) -> tuple[np.ndarray, list[np.ndarray]]:
         return self.filt.apply(u, zi)
 
 
@@ -113,7 +119,9 @@ def coach10_chain(p: Coach10Params) -> FreeChain:
     level under wheelsets 1 and 2: z_w - z_t + Q / k_h [m].  The track
     masses are grounded and driven by -Q only: they add no rigid mode."""
     n = 12
-    m = np.diag([p.m_c, p.i_c, p.m_b, p.i_b, p.m_b, p.i_b, p.m_w, p.m_w, p.m_w, p.m_w, p.m_t, p.m_t])
+    m = np.diag(
+        [p.m_c, p.i_c, p.m_b, p.i_b, p.m_b, p.i_b, p.m_w, p.m_w, p.m_w, p.m_w, p.m_t, p.m_t]
+    )
     k = np.zeros((n, n))
     c = np.zeros((n, n))
 
@@ -124,8 +132,8 @@ def coach10_chain(p: Coach10Params) -> FreeChain:
         k[:] += kk * np.outer(v, v)
         c[:] += cc * np.outer(v, v)
 
-    link({0: 1.0, 1: p.l, 2: -1.0}, p.k_s, p.c_s)  # secondary, leading bogie at +l
-    link({0: 1.0, 1: -p.l, 4: -1.0}, p.k_s, p.c_s)
+    link({0: 1.0, 1: p.l_b, 2: -1.0}, p.k_s, p.c_s)  # secondary, leading bogie at +l
+    link({0: 1.0, 1: -p.l_b, 4: -1.0}, p.k_s, p.c_s)
     for w, (zb, x) in enumerate(((2, p.a), (2, -p.a), (4, p.a), (4, -p.a))):
         link({zb: 1.0, zb + 1: x, 6 + w: -1.0}, p.k_p, p.c_p)
     for t in (10, 11):
@@ -175,7 +183,7 @@ class ModelSpec:
         if self.name != "coach10":
             return u
         assert isinstance(params, Coach10Params)
-        return np.vstack([u, delayed(u, distance_m, 2 * params.l)])
+        return np.vstack([u, delayed(u, distance_m, 2 * params.l_b)])
 
     def offsets_m(self, params: _PositiveParams) -> np.ndarray:
         """Position of each output relative to the bogie centre, +forward [m]."""
@@ -186,7 +194,9 @@ class ModelSpec:
 
     def design(self, params: _PositiveParams, fs_hz: float, highpass_hz: float) -> TimeFilter:
         if not isinstance(params, self.params_type):
-            raise ParameterError(f"model {self.name} needs {self.params_type.__name__}, got {type(params).__name__}")
+            raise ParameterError(
+                f"model {self.name} needs {self.params_type.__name__}, got {type(params).__name__}"
+            )
         if self.name == "halfcoach3":
             return HalfCoach3Time(halfcoach3.design(params, fs_hz, highpass_hz))  # type: ignore[arg-type]
         if self.name == "coach10":
@@ -197,10 +207,16 @@ class ModelSpec:
 SPECS = {
     "halfcoach3": ModelSpec("halfcoach3", HalfCoach3Params, HalfCoach3Params.names(), False),
     "halfcoach5": ModelSpec(
-        "halfcoach5", HalfCoach5Params, ("m_w", "m_b", "i_b", "m_c", "k_p", "c_p", "k_s", "c_s", "k_t"), False
+        "halfcoach5",
+        HalfCoach5Params,
+        ("m_w", "m_b", "i_b", "m_c", "k_p", "c_p", "k_s", "c_s", "k_t"),
+        False,
     ),
     "coach10": ModelSpec(
-        "coach10", Coach10Params, ("m_w", "m_b", "i_b", "m_c", "i_c", "k_p", "c_p", "k_s", "c_s", "k_t", "c_t"), False
+        "coach10",
+        Coach10Params,
+        ("m_w", "m_b", "i_b", "m_c", "i_c", "k_p", "c_p", "k_s", "c_s", "k_t", "c_t"),
+        False,
     ),
 }
 

@@ -8,10 +8,14 @@ import scipy.signal
 from schemas.errors import ParameterError
 
 
-def distance_from_tacho(pulses: np.ndarray, pulses_per_rev: float, wheel_diameter_m: float) -> np.ndarray:
+def distance_from_tacho(
+    pulses: np.ndarray, pulses_per_rev: float, wheel_diameter_m: float
+) -> np.ndarray:
     """Cumulative pulse count (shape (n,)) -> distance from the first sample [m]."""
     if not (pulses_per_rev > 0 and wheel_diameter_m > 0):
-        raise ParameterError(f"pulses_per_rev={pulses_per_rev}, wheel_diameter_m={wheel_diameter_m}: both must be > 0")
+        raise ParameterError(
+            f"pulses_per_rev={pulses_per_rev}, wheel_diameter_m={wheel_diameter_m}: both must be > 0"
+        )
     p = np.asarray(pulses, dtype=np.float64)
     return (p - p[0]) * (np.pi * wheel_diameter_m / pulses_per_rev)
 
@@ -35,7 +39,9 @@ def smooth_distance(distance_m: np.ndarray, fs_hz: float, cutoff_hz: float = 2.0
     return np.maximum.accumulate(d)
 
 
-def chainage(distance_m: np.ndarray, start_chainage_m: float, direction: str, offset_m: float = 0.0) -> np.ndarray:
+def chainage(
+    distance_m: np.ndarray, start_chainage_m: float, direction: str, offset_m: float = 0.0
+) -> np.ndarray:
     """Position along the line [m] of a point ``offset_m`` ahead of the odometry reference."""
     if direction == "increasing":
         return start_chainage_m + distance_m + offset_m

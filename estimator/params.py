@@ -40,8 +40,13 @@ class _PositiveParams:
     def from_mapping(cls: type[P], values: dict[str, Any], *, where: str = "parameters") -> P:
         unknown = sorted(set(values) - set(cls.names()))
         if unknown:
-            raise ParameterError(f"unknown parameter(s) {unknown} in {where} (known: {list(cls.names())})")
-        clean = {k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v for k, v in values.items()}
+            raise ParameterError(
+                f"unknown parameter(s) {unknown} in {where} (known: {list(cls.names())})"
+            )
+        clean = {
+            k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+            for k, v in values.items()
+        }
         return replace(cls(), **clean)  # type: ignore[type-var]
 
     def to_dict(self) -> dict[str, float]:
@@ -62,11 +67,22 @@ class HalfCoach3Params(_PositiveParams):
     """
 
     UNITS: ClassVar[dict[str, str]] = {
-        "m1": "kg", "m2": "kg", "m3": "kg", "k1": "N/m", "c1": "N s/m", "k2": "N/m", "c2": "N s/m",
+        "m1": "kg",
+        "m2": "kg",
+        "m3": "kg",
+        "k1": "N/m",
+        "c1": "N s/m",
+        "k2": "N/m",
+        "c2": "N s/m",
     }
     BOUNDS: ClassVar[dict[str, tuple[float, float]]] = {
-        "m1": (0.3, 3.0), "m2": (0.3, 3.0), "m3": (0.3, 3.0),
-        "k1": (0.1, 10.0), "c1": (0.05, 10.0), "k2": (0.1, 10.0), "c2": (0.05, 10.0),
+        "m1": (0.3, 3.0),
+        "m2": (0.3, 3.0),
+        "m3": (0.3, 3.0),
+        "k1": (0.1, 10.0),
+        "c1": (0.05, 10.0),
+        "k2": (0.1, 10.0),
+        "c2": (0.05, 10.0),
     }
 
     m1: float = 2300.0
@@ -93,13 +109,28 @@ class HalfCoach5Params(_PositiveParams):
     """
 
     UNITS: ClassVar[dict[str, str]] = {
-        "m_w": "kg", "m_b": "kg", "i_b": "kg m^2", "m_c": "kg", "k_p": "N/m", "c_p": "N s/m",
-        "k_s": "N/m", "c_s": "N s/m", "a": "m", "k_t": "N/m",
+        "m_w": "kg",
+        "m_b": "kg",
+        "i_b": "kg m^2",
+        "m_c": "kg",
+        "k_p": "N/m",
+        "c_p": "N s/m",
+        "k_s": "N/m",
+        "c_s": "N s/m",
+        "a": "m",
+        "k_t": "N/m",
     }
     BOUNDS: ClassVar[dict[str, tuple[float, float]]] = {
-        "m_w": (0.3, 3.0), "m_b": (0.3, 3.0), "i_b": (0.1, 10.0), "m_c": (0.3, 3.0),
-        "k_p": (0.1, 10.0), "c_p": (0.02, 10.0), "k_s": (0.1, 10.0), "c_s": (0.05, 10.0),
-        "a": (0.8, 1.25), "k_t": (0.1, 20.0),
+        "m_w": (0.3, 3.0),
+        "m_b": (0.3, 3.0),
+        "i_b": (0.1, 10.0),
+        "m_c": (0.3, 3.0),
+        "k_p": (0.1, 10.0),
+        "c_p": (0.02, 10.0),
+        "k_s": (0.1, 10.0),
+        "c_s": (0.05, 10.0),
+        "a": (0.8, 1.25),
+        "k_t": (0.1, 20.0),
     }
 
     m_w: float = 1150.0
@@ -122,7 +153,7 @@ class Coach10Params(_PositiveParams):
     m_w: one wheelset [kg]; m_b, i_b: one bogie frame [kg], [kg m^2]; m_c,
     i_c: the whole carbody [kg], pitch inertia [kg m^2]; k_p/c_p: primary of
     one wheelset; k_s/c_s: secondary of one bogie; a: half wheelbase [m];
-    l: half the bogie-centre spacing [m] (geometry); m_t, k_t, c_t: track
+    l_b: half the bogie-centre spacing [m] (geometry); m_t, k_t, c_t: track
     mass, stiffness, damping under one wheelset; k_h: wheel-rail contact
     stiffness of one wheelset [N/m] (both not fitted by default).  Defaults
     derive from Table 2 (whole carbody = twice the half); i_c, l, the
@@ -130,14 +161,37 @@ class Coach10Params(_PositiveParams):
     """
 
     UNITS: ClassVar[dict[str, str]] = {
-        "m_w": "kg", "m_b": "kg", "i_b": "kg m^2", "m_c": "kg", "i_c": "kg m^2", "k_p": "N/m",
-        "c_p": "N s/m", "k_s": "N/m", "c_s": "N s/m", "a": "m", "l": "m", "m_t": "kg", "k_t": "N/m",
-        "c_t": "N s/m", "k_h": "N/m",
+        "m_w": "kg",
+        "m_b": "kg",
+        "i_b": "kg m^2",
+        "m_c": "kg",
+        "i_c": "kg m^2",
+        "k_p": "N/m",
+        "c_p": "N s/m",
+        "k_s": "N/m",
+        "c_s": "N s/m",
+        "a": "m",
+        "l_b": "m",
+        "m_t": "kg",
+        "k_t": "N/m",
+        "c_t": "N s/m",
+        "k_h": "N/m",
     }
     BOUNDS: ClassVar[dict[str, tuple[float, float]]] = {
-        "m_w": (0.3, 3.0), "m_b": (0.3, 3.0), "i_b": (0.1, 10.0), "m_c": (0.3, 3.0), "i_c": (0.2, 5.0),
-        "k_p": (0.1, 10.0), "c_p": (0.02, 10.0), "k_s": (0.1, 10.0), "c_s": (0.05, 10.0),
-        "a": (0.8, 1.25), "l": (0.5, 1.5), "m_t": (0.2, 5.0), "k_t": (0.1, 10.0), "c_t": (0.05, 20.0),
+        "m_w": (0.3, 3.0),
+        "m_b": (0.3, 3.0),
+        "i_b": (0.1, 10.0),
+        "m_c": (0.3, 3.0),
+        "i_c": (0.2, 5.0),
+        "k_p": (0.1, 10.0),
+        "c_p": (0.02, 10.0),
+        "k_s": (0.1, 10.0),
+        "c_s": (0.05, 10.0),
+        "a": (0.8, 1.25),
+        "l_b": (0.5, 1.5),
+        "m_t": (0.2, 5.0),
+        "k_t": (0.1, 10.0),
+        "c_t": (0.05, 20.0),
         "k_h": (0.1, 10.0),
     }
 
@@ -151,7 +205,7 @@ class Coach10Params(_PositiveParams):
     k_s: float = 2.16e6
     c_s: float = 38.2e3
     a: float = 1.25
-    l: float = 9.5
+    l_b: float = 9.5
     m_t: float = 460.0
     k_t: float = 1.8e8
     c_t: float = 2.0e5

@@ -63,10 +63,14 @@ class EstimateConfig:
     highpass_hz: float = halfcoach3.HIGHPASS_HZ
     min_speed_mps: float = 30 / 3.6  # below this D1 falls into the high-pass: masked
     max_gap_s: float = 0.05  # NaN dropouts up to this long are bridged, longer are masked
-    gap_settle_s: float = 1.0  # and so is this long after a masked dropout: the model rings from the fill
+    gap_settle_s: float = (
+        1.0  # and so is this long after a masked dropout: the model rings from the fill
+    )
     notches: bool | None = None
     line_hz: float | Literal["auto"] | None = "auto"
-    model_rate_hz: float | None = 250.0  # batch: the model runs at about this rate (None: the recording's)
+    model_rate_hz: float | None = (
+        250.0  # batch: the model runs at about this rate (None: the recording's)
+    )
     wheel_circumference_m: float | None = None
 
     def __post_init__(self) -> None:
@@ -81,8 +85,13 @@ class EstimateConfig:
             raise ParameterError(f"gap_settle_s {self.gap_settle_s!r} must be >= 0")
         if not self.max_gap_s >= 0:
             raise ParameterError(f"max_gap_s {self.max_gap_s!r} must be >= 0")
-        if self.wheel_circumference_m is not None and not self.wheel_circumference_m > 2 * self.step_m:
-            raise ParameterError(f"wheel circumference {self.wheel_circumference_m!r} m must be > {2 * self.step_m} m")
+        if (
+            self.wheel_circumference_m is not None
+            and not self.wheel_circumference_m > 2 * self.step_m
+        ):
+            raise ParameterError(
+                f"wheel circumference {self.wheel_circumference_m!r} m must be > {2 * self.step_m} m"
+            )
 
     @property
     def spec(self) -> ModelSpec:
@@ -118,7 +127,9 @@ class Geometry:
 
     def __post_init__(self) -> None:
         if self.direction not in ("increasing", "decreasing"):
-            raise ParameterError(f"direction must be 'increasing' or 'decreasing', got {self.direction!r}")
+            raise ParameterError(
+                f"direction must be 'increasing' or 'decreasing', got {self.direction!r}"
+            )
 
     @property
     def sign(self) -> float:
@@ -200,7 +211,9 @@ class _Binner:
         self.bad = False
         self.last: np.ndarray | None = None
 
-    def push(self, pos: np.ndarray, rows: np.ndarray, bad: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    def push(
+        self, pos: np.ndarray, rows: np.ndarray, bad: np.ndarray
+    ) -> tuple[int, np.ndarray, np.ndarray]:
         """pos (n,) non-decreasing, rows (n_rows, n), bad (n,) -> (first index, means (n_rows, m), bad (m,))."""
         if pos.size == 0:
             return (self.cur or 0), np.zeros((self.n_rows, 0)), np.zeros(0, bool)
@@ -261,7 +274,9 @@ class _Gridder:
 
     def __init__(self, n_out: int, d0: float, step: float) -> None:
         self.binners = [_Binner(d0, step, 3) for _ in range(n_out)]
-        self.pending: list[tuple[int, np.ndarray, np.ndarray]] = [(0, np.zeros((3, 0)), np.zeros(0, bool))] * n_out
+        self.pending: list[tuple[int, np.ndarray, np.ndarray]] = [
+            (0, np.zeros((3, 0)), np.zeros(0, bool))
+        ] * n_out
         self.next: int | None = None
 
     def _add(self, i: int, first: int, vals: np.ndarray, bad: np.ndarray) -> None:
@@ -289,7 +304,9 @@ class _Gridder:
         self.next = hi
         return lo, acc / len(self.pending), bad
 
-    def push(self, pos: list[np.ndarray], rows: list[np.ndarray], bad: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    def push(
+        self, pos: list[np.ndarray], rows: list[np.ndarray], bad: np.ndarray
+    ) -> tuple[int, np.ndarray, np.ndarray]:
         for i, bn in enumerate(self.binners):
             self._add(i, *bn.push(pos[i], rows[i], bad))
         return self._emit()
@@ -317,7 +334,11 @@ class _Plan:
 
 
 def _plan(
-    params: _PositiveParams, geometry: Geometry, config: EstimateConfig, fs: float, line_hz: float | None
+    params: _PositiveParams,
+    geometry: Geometry,
+    config: EstimateConfig,
+    fs: float,
+    line_hz: float | None,
 ) -> _Plan:
     spec = config.spec
     model = spec.design(params, fs, config.highpass_hz)
@@ -328,15 +349,28 @@ def _plan(
             line_sos = notch_sos(line_hz, fs, LINE_WIDTH_HZ)
             notes.append(f"notched a {line_hz:.2f} Hz line in the forces")
         if config.wheel_circumference_m is not None:
-            rev_sos = notch_sos(1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH)
-            notes.append(f"notched the once-per-revolution line at {config.wheel_circumference_m:.3f} m")
+            rev_sos = notch_sos(
+                1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH
+            )
+            notes.append(
+                f"notched the once-per-revolution line at {config.wheel_circumference_m:.3f} m"
+            )
         else:
-            notes.append("wheel circumference unknown (no tacho): once-per-revolution line not notched")
+            notes.append(
+                "wheel circumference unknown (no tacho): once-per-revolution line not notched"
+            )
     band_sos = bandpass(config.band, config.step_m).sos
     edge = int(np.ceil(config.band.wavelengths_m[1] / config.step_m))
     return _Plan(
-        spec, model, geometry.iws_offset_m + spec.offsets_m(params), line_sos, rev_sos, band_sos, edge,
-        geometry.grid_origin_m(config.step_m), tuple(notes),
+        spec,
+        model,
+        geometry.iws_offset_m + spec.offsets_m(params),
+        line_sos,
+        rev_sos,
+        band_sos,
+        edge,
+        geometry.grid_origin_m(config.step_m),
+        tuple(notes),
     )
 
 
@@ -347,7 +381,9 @@ def causal_delay_m(config: EstimateConfig) -> float:
     fc = 1.0 / np.sqrt(lo * hi)  # cycles/m
     sos = bandpass(config.band, config.step_m).sos
     w = np.array([2 * np.pi * fc * config.step_m])
-    ph = lambda s: np.unwrap(np.angle(scipy.signal.sosfreqz(s, worN=np.concatenate([w * 0.999, w * 1.001]))[1]))  # noqa: E731
+    ph = lambda s: np.unwrap(
+        np.angle(scipy.signal.sosfreqz(s, worN=np.concatenate([w * 0.999, w * 1.001]))[1])
+    )  # noqa: E731
     gd = -(ph(sos)[1] - ph(sos)[0]) / (w[0] * 0.002)
     if config.use_notches and config.wheel_circumference_m is not None:
         rs = notch_sos(1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH)
@@ -355,9 +391,15 @@ def causal_delay_m(config: EstimateConfig) -> float:
     return float(gd * config.step_m)
 
 
-def _check_inputs(time_ns: np.ndarray, forces_n: np.ndarray, distance_m: np.ndarray, speed_mps: np.ndarray | None) -> None:
+def _check_inputs(
+    time_ns: np.ndarray, forces_n: np.ndarray, distance_m: np.ndarray, speed_mps: np.ndarray | None
+) -> None:
     n = time_ns.size
-    if forces_n.shape != (4, n) or distance_m.shape != (n,) or (speed_mps is not None and speed_mps.shape != (n,)):
+    if (
+        forces_n.shape != (4, n)
+        or distance_m.shape != (n,)
+        or (speed_mps is not None and speed_mps.shape != (n,))
+    ):
         raise ParameterError(
             f"forces {forces_n.shape} (need (4, n)), distance {distance_m.shape}, "
             f"speed {None if speed_mps is None else speed_mps.shape} and time ({n},) disagree"
@@ -433,7 +475,9 @@ def estimate_profile(
         bad_t |= long_gaps
     bad_t = _extend_forward(bad_t, int(round(config.gap_settle_s * fs)))
     if bad_t.any():
-        notes.append(f"{bad_t.mean():.1%} of samples in force dropouts longer than {config.max_gap_s} s: masked")
+        notes.append(
+            f"{bad_t.mean():.1%} of samples in force dropouts longer than {config.max_gap_s} s: masked"
+        )
     dist = smooth_distance(distance_m, fs)
     if speed_mps is None:
         speed = np.gradient(dist, 1.0 / fs)
@@ -473,7 +517,20 @@ def estimate_profile(
     valid[: plan.edge_bins] = False
     valid[-plan.edge_bins :] = False
     d_grid = plan.d0 + config.step_m * (k0 + np.arange(raw.size))
-    return _finish(geometry, config, params, d_grid, vals[1], vals[2], valid, est, time_ns[0], notes, 0.0, line_hz)
+    return _finish(
+        geometry,
+        config,
+        params,
+        d_grid,
+        vals[1],
+        vals[2],
+        valid,
+        est,
+        time_ns[0],
+        notes,
+        0.0,
+        line_hz,
+    )
 
 
 def _decimation(config: EstimateConfig, fs: float, speed_mps: np.ndarray) -> int:
@@ -510,12 +567,16 @@ def resolve_line(config: EstimateConfig, inputs: np.ndarray, fs: float) -> float
     return float(config.line_hz)
 
 
-def _finish(geometry, config, params, d_grid, t_rel, speed, valid, est, t0_ns, notes, delay_m, line_hz) -> Profile:
+def _finish(
+    geometry, config, params, d_grid, t_rel, speed, valid, est, t0_ns, notes, delay_m, line_hz
+) -> Profile:
     chain = geometry.chainage(d_grid)
     order = slice(None) if geometry.sign > 0 else slice(None, None, -1)
     valid = valid & np.isfinite(est)
     if valid.size and valid.mean() < 1.0:
-        notes.append(f"{1 - valid.mean():.1%} of the profile masked (standstill/low speed/gaps/ends)")
+        notes.append(
+            f"{1 - valid.mean():.1%} of the profile masked (standstill/low speed/gaps/ends)"
+        )
     time_out = np.where(np.isfinite(t_rel), t_rel, -1).astype(np.int64) + int(t0_ns)
     return Profile(
         chainage_m=chain[order],
@@ -565,9 +626,13 @@ class StreamingEstimator:
     True
     """
 
-    def __init__(self, params: _PositiveParams, geometry: Geometry, config: EstimateConfig, fs_hz: float) -> None:
+    def __init__(
+        self, params: _PositiveParams, geometry: Geometry, config: EstimateConfig, fs_hz: float
+    ) -> None:
         if config.line_hz == "auto":
-            raise ParameterError("streaming needs line_hz as a number or None (it cannot detect a line from a stream)")
+            raise ParameterError(
+                "streaming needs line_hz as a number or None (it cannot detect a line from a stream)"
+            )
         self.config, self.geometry, self.params, self.fs = config, geometry, params, float(fs_hz)
         self.plan = _plan(params, geometry, config, self.fs, config.line_hz)  # type: ignore[arg-type]
         self.delay_m = causal_delay_m(config)
@@ -592,7 +657,11 @@ class StreamingEstimator:
         self._hist_u: np.ndarray | None = None
 
     def push(
-        self, time_ns: np.ndarray, forces_n: np.ndarray, distance_m: np.ndarray, speed_mps: np.ndarray | None
+        self,
+        time_ns: np.ndarray,
+        forces_n: np.ndarray,
+        distance_m: np.ndarray,
+        speed_mps: np.ndarray | None,
     ) -> ProfileChunk:
         """One chunk: time_ns (n,), forces_n (4, n) [N], distance_m (n,) [m], speed_mps (n,) or None."""
         time_ns = np.asarray(time_ns)
@@ -621,7 +690,9 @@ class StreamingEstimator:
         u = u - self._u0[:, None]
         if self.plan.line_sos is not None:
             for j in range(u.shape[0]):
-                u[j], self._z_line[j] = scipy.signal.sosfilt(self.plan.line_sos, u[j], zi=self._z_line[j])
+                u[j], self._z_line[j] = scipy.signal.sosfilt(
+                    self.plan.line_sos, u[j], zi=self._z_line[j]
+                )
         y, self._z_model = self.plan.model.apply(u, self._z_model)
         speed = self._speed(time_ns, d, speed_mps)
         bad_t |= ~(speed >= max(cfg.min_speed_mps, 1e-3))
@@ -654,10 +725,12 @@ class StreamingEstimator:
         else:
             hd, hu = np.concatenate([self._hist_d, d]), np.hstack([self._hist_u, u])
         full = spec.expand(hu, hd, self.params)[:, -d.size :]
-        back = 2 * float(getattr(self.params, "l", 0.0)) + 5.0
+        back = 2 * float(getattr(self.params, "l_b", 0.0)) + 5.0
         keep = hd >= hd[-1] - back
         first = max(int(np.argmax(keep)) - 1, 0)
-        if hd[0] >= hd[-1] - back:  # the stream's start is still needed (values before it clamp to it)
+        if (
+            hd[0] >= hd[-1] - back
+        ):  # the stream's start is still needed (values before it clamp to it)
             first = 0
         self._hist_d, self._hist_u = hd[first:], hu[:, first:]
         return full
@@ -666,7 +739,9 @@ class StreamingEstimator:
         """Flush the last partial bin; the stream ends."""
         return self._grid_stage(*self._grid.flush())
 
-    def _speed(self, time_ns: np.ndarray, d: np.ndarray, speed_mps: np.ndarray | None) -> np.ndarray:
+    def _speed(
+        self, time_ns: np.ndarray, d: np.ndarray, speed_mps: np.ndarray | None
+    ) -> np.ndarray:
         if speed_mps is not None:
             v = np.asarray(speed_mps, dtype=np.float64)
             return _hold_nan(v[None, :], np.zeros(1))[0]
@@ -717,10 +792,21 @@ class StreamingEstimator:
     def assemble(self, chunks: list[ProfileChunk]) -> Profile:
         """Concatenate chunks into a :class:`Profile` (chainage increasing)."""
         cat = lambda name: np.concatenate([getattr(c, name) for c in chunks])  # noqa: E731
-        notes = list(self.plan.notes) + [f"causal (streaming) run: known delay {self.delay_m:.2f} m"]
+        notes = list(self.plan.notes) + [
+            f"causal (streaming) run: known delay {self.delay_m:.2f} m"
+        ]
         return _finish(
-            self.geometry, self.config, self.params, cat("distance_m"), cat("time_rel_ns").astype(np.float64),
-            cat("speed_mps"), cat("valid"), cat("estimate_mm"), self._t0 or 0, notes, self.delay_m,
+            self.geometry,
+            self.config,
+            self.params,
+            cat("distance_m"),
+            cat("time_rel_ns").astype(np.float64),
+            cat("speed_mps"),
+            cat("valid"),
+            cat("estimate_mm"),
+            self._t0 or 0,
+            notes,
+            self.delay_m,
             self.config.line_hz if self.plan.line_sos is not None else None,  # type: ignore[arg-type]
         )
 

@@ -21,7 +21,20 @@ def run160(tmp_path_factory: pytest.TempPathFactory) -> Path:
     raw = tmp_path_factory.mktemp("raw")
     simulate_run(raw, SimConfig(speed_kmh=160.0, length_km=3.0, seed=21))
     camp = tmp_path_factory.mktemp("camp")
-    res = runner.invoke(app, ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(camp), "--run-id", "c", "--quiet"])
+    res = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(raw / "recording.csv"),
+            "--map",
+            str(raw / "channels.toml"),
+            "--out",
+            str(camp),
+            "--run-id",
+            "c",
+            "--quiet",
+        ],
+    )
     assert res.exit_code == 0, res.output
     return camp / "runs" / "c"
 

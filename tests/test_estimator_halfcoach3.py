@@ -25,11 +25,19 @@ def _series_with_highpass(A, B, C, D, fc_hz=0.1):
 
 def _test_signal(n_in: int, n: int = 30_000, seed: int = 3) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    u = np.cumsum(rng.standard_normal((n_in, n)), axis=1) * 50.0 + 2e3 * np.sin(np.arange(n) / FS * 2 * np.pi * 3.0)
+    u = np.cumsum(rng.standard_normal((n_in, n)), axis=1) * 50.0 + 2e3 * np.sin(
+        np.arange(n) / FS * 2 * np.pi * 3.0
+    )
     return u - u[:, :1]  # starts at rest, as lsim assumes
 
 
-@pytest.mark.parametrize("params", [HalfCoach3Params(), HalfCoach3Params(m1=3626, m2=2615, m3=16000, k1=4.88e6, c1=16e3, k2=8.6e5, c2=4e4)])
+@pytest.mark.parametrize(
+    "params",
+    [
+        HalfCoach3Params(),
+        HalfCoach3Params(m1=3626, m2=2615, m3=16000, k1=4.88e6, c1=16e3, k2=8.6e5, c2=4e4),
+    ],
+)
 def test_halfcoach3_equals_literal_lsim(params: HalfCoach3Params) -> None:
     u = _test_signal(1)[0]
     t = np.arange(u.size) / FS
@@ -51,7 +59,9 @@ def test_richer_models_equal_literal_lsim(model: str) -> None:
     A, B, C, D = chain.literal_state_space()
     y, _ = spec.design(p, FS, 0.1).apply(u)
     for i in range(2):
-        _, y_ref, _ = scipy.signal.lsim(_series_with_highpass(A, B, C[i : i + 1], D[i : i + 1]), u.T, t)
+        _, y_ref, _ = scipy.signal.lsim(
+            _series_with_highpass(A, B, C[i : i + 1], D[i : i + 1]), u.T, t
+        )
         assert np.max(np.abs(y[i] - y_ref)) / np.max(np.abs(y_ref)) < 1e-6
 
 

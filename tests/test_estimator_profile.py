@@ -25,7 +25,20 @@ def sim_stop(tmp_path_factory: pytest.TempPathFactory) -> Path:
     raw = tmp_path_factory.mktemp("raw")
     simulate_run(raw, SimConfig(speed_kmh=120.0, length_km=1.5, seed=11, stop=True))
     camp = tmp_path_factory.mktemp("camp")
-    res = runner.invoke(app, ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(camp), "--run-id", "s", "--quiet"])
+    res = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(raw / "recording.csv"),
+            "--map",
+            str(raw / "channels.toml"),
+            "--out",
+            str(camp),
+            "--run-id",
+            "s",
+            "--quiet",
+        ],
+    )
     assert res.exit_code == 0, res.output
     return camp / "runs" / "s"
 
@@ -40,7 +53,14 @@ def _synthetic(n: int = 40_000, fs: float = 1000.0, seed: int = 0):
     return t, f, d, v
 
 
-@pytest.mark.parametrize("model, params", [("halfcoach5", HalfCoach5Params()), ("halfcoach3", HalfCoach3Params()), ("coach10", Coach10Params())])
+@pytest.mark.parametrize(
+    "model, params",
+    [
+        ("halfcoach5", HalfCoach5Params()),
+        ("halfcoach3", HalfCoach3Params()),
+        ("coach10", Coach10Params()),
+    ],
+)
 @pytest.mark.parametrize("direction", ["increasing", "decreasing"])
 def test_streaming_equals_causal_batch(model: str, params, direction: str) -> None:
     t, f, d, v = _synthetic()
@@ -50,7 +70,10 @@ def test_streaming_equals_causal_batch(model: str, params, direction: str) -> No
     st = StreamingEstimator(params, geo, cfg, 1000.0)
     rng = np.random.default_rng(5)
     cuts = np.sort(rng.choice(np.arange(1, t.size), 60, replace=False))
-    chunks = [st.push(t[a:b], f[:, a:b], d[a:b], v[a:b]) for a, b in zip(np.r_[0, cuts], np.r_[cuts, t.size], strict=True)]
+    chunks = [
+        st.push(t[a:b], f[:, a:b], d[a:b], v[a:b])
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, t.size], strict=True)
+    ]
     chunks.append(st.finish())
     s = st.assemble(chunks)
     np.testing.assert_array_equal(s.chainage_m, batch.chainage_m)
@@ -67,7 +90,16 @@ def test_constant_force_gives_flat_profile() -> None:
     t = np.arange(20_000) * 1_000_000
     f = np.full((4, t.size), 50e3)
     for causal in (False, True):
-        p = estimate_profile(t, f, 40.0 * t / 1e9, None, HalfCoach5Params(), Geometry(), EstimateConfig(model="halfcoach5"), causal=causal)
+        p = estimate_profile(
+            t,
+            f,
+            40.0 * t / 1e9,
+            None,
+            HalfCoach5Params(),
+            Geometry(),
+            EstimateConfig(model="halfcoach5"),
+            causal=causal,
+        )
         assert np.nanmax(np.abs(p.estimate_mm)) < 1e-6
 
 
@@ -124,7 +156,9 @@ def test_run_without_reference_still_estimates(sim_stop: Path, tmp_path: Path) -
         ("[params]\nm9 = 1.0\n", ["unknown parameter", "m9"]),
     ],
 )
-def test_non_physical_params_refused(sim_stop: Path, tmp_path: Path, toml: str, words: list[str]) -> None:
+def test_non_physical_params_refused(
+    sim_stop: Path, tmp_path: Path, toml: str, words: list[str]
+) -> None:
     p = tmp_path / "v.toml"
     p.write_text(toml)
     _one_line_exit_2(["estimate", str(sim_stop), "--params", str(p)], str(p), *words)
@@ -139,7 +173,20 @@ def _ingest_edited(tmp_path: Path, edit, length_km: float = 0.3) -> Path:
     simulate_run(raw, SimConfig(speed_kmh=120.0, length_km=length_km, seed=2))
     cmap = raw / "channels.toml"
     cmap.write_text(edit(cmap.read_text()))
-    res = runner.invoke(app, ["ingest", str(raw / "recording.csv"), "--map", str(cmap), "--out", str(tmp_path / "c"), "--run-id", "x", "--quiet"])
+    res = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(raw / "recording.csv"),
+            "--map",
+            str(cmap),
+            "--out",
+            str(tmp_path / "c"),
+            "--run-id",
+            "x",
+            "--quiet",
+        ],
+    )
     assert res.exit_code == 0, res.output
     return tmp_path / "c" / "runs" / "x"
 
@@ -154,7 +201,9 @@ def test_run_without_odometry_and_speed_refused(tmp_path: Path) -> None:
 
 
 def test_speed_only_odometry_warns(tmp_path: Path) -> None:
-    run = _ingest_edited(tmp_path, lambda s: "\n".join(x for x in s.splitlines() if not x.startswith("tacho =")))
+    run = _ingest_edited(
+        tmp_path, lambda s: "\n".join(x for x in s.splitlines() if not x.startswith("tacho ="))
+    )
     with pytest.warns(UserWarning, match="integrated from speed"):
         from trackforce.pipeline import estimate_run
 
@@ -165,6 +214,19 @@ def test_speed_only_odometry_warns(tmp_path: Path) -> None:
 def test_short_run_refused(tmp_path: Path) -> None:
     raw = tmp_path / "raw"
     simulate_run(raw, SimConfig(speed_kmh=120.0, length_km=0.06, seed=2))
-    res = runner.invoke(app, ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(tmp_path / "c"), "--run-id", "x", "--quiet"])
+    res = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(raw / "recording.csv"),
+            "--map",
+            str(raw / "channels.toml"),
+            "--out",
+            str(tmp_path / "c"),
+            "--run-id",
+            "x",
+            "--quiet",
+        ],
+    )
     assert res.exit_code == 0
     _one_line_exit_2(["estimate", str(tmp_path / "c" / "runs" / "x")], "too short", "D1")

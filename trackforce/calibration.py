@@ -27,16 +27,35 @@ def calibrate_run(
     """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or the defaults."""
     run = load_run(run_dir)
     if run.reference is None:
-        raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)
+        raise InputFileError(
+            "no reference.parquet: calibration needs the optical TG reference", file=run_dir
+        )
     name, start = load_vehicle(params_path, model)
     x = run_inputs(run)
-    config = EstimateConfig(model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m)
+    config = EstimateConfig(
+        model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m
+    )
     try:
-        grid = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, x.geometry, config)
+        grid = estimate_profile(
+            x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, x.geometry, config
+        )
         config = replace(config, line_hz=grid.line_hz)  # detected once
         level = 0.5 * (run.reference.left_mm + run.reference.right_mm)
-        ref = filter_reference(run.reference.chainage_m, level, grid.chainage_m, config.band, config.step_m)
-        return calibrate(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, x.geometry, config, grid, ref, start=start, names=fit)
+        ref = filter_reference(
+            run.reference.chainage_m, level, grid.chainage_m, config.band, config.step_m
+        )
+        return calibrate(
+            x.time_ns,
+            x.forces_n,
+            x.distance_m,
+            x.speed_mps,
+            x.geometry,
+            config,
+            grid,
+            ref,
+            start=start,
+            names=fit,
+        )
     except ParameterError as exc:
         raise ParameterError(exc.problem, file=run_dir) from None
 
@@ -55,7 +74,9 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path) -> str:
         f = fitted.get(k)
         note = f"  # {result.params.unit(k)}"
         if f is not None:
-            note += f", +/- {f.sd:.3g} (1 sd)" + (", AT BOUND: poorly identified" if f.at_bound else "")
+            note += f", +/- {f.sd:.3g} (1 sd)" + (
+                ", AT BOUND: poorly identified" if f.at_bound else ""
+            )
         else:
             note += ", not fitted"
         lines.append(f"{k} = {v!r}{note}")
@@ -83,9 +104,11 @@ def write_vehicle(result: CalibrationResult, run_dir: Path, out: Path) -> Path:
 
 def calibration_report(result: CalibrationResult) -> str:
     """A terminal table of the fit."""
-    rows = [f"model {result.model}: R {result.r_start:.4f} -> {result.r_fit:.4f} "
-            f"(gain {result.r_fit - result.r_start:+.4f}), RMSE {result.rmse_start_mm:.3f} -> {result.rmse_fit_mm:.3f} mm, "
-            f"{result.evaluations} evaluations in {result.elapsed_s:.1f} s"]
+    rows = [
+        f"model {result.model}: R {result.r_start:.4f} -> {result.r_fit:.4f} "
+        f"(gain {result.r_fit - result.r_start:+.4f}), RMSE {result.rmse_start_mm:.3f} -> {result.rmse_fit_mm:.3f} mm, "
+        f"{result.evaluations} evaluations in {result.elapsed_s:.1f} s"
+    ]
     rows.append(f"{'parameter':10} {'start':>11} {'fitted':>11} {'+/- 1 sd':>10}  unit")
     for f in result.fitted:
         flag = "  AT BOUND (poorly identified)" if f.at_bound else ""

@@ -17,8 +17,8 @@ import pyarrow as pa
 
 from estimator.bands import parse_band
 from estimator.metrics import compare
-from estimator.odometry import distance_from_speed, distance_from_tacho
 from estimator.models import DEFAULT_MODEL, default_params, get_model
+from estimator.odometry import distance_from_speed, distance_from_tacho
 from estimator.params import HalfCoach3Params, _PositiveParams
 from estimator.profile import (
     EstimateConfig,

@@ -18,7 +18,17 @@ COLUMNS = [
     ("masked_share", "{:.1%}"),
     ("delay_m", "{:.2f}"),
 ]
-HEADERS = {"speed_kmh_mean": "km/h", "length_m": "length m", "rmse_mm": "RMSE mm", "mean_abs_residual_mm": "|res| mm", "lag_m": "lag m", "masked_share": "masked", "r": "R", "r2": "R2", "delay_m": "delay m"}
+HEADERS = {
+    "speed_kmh_mean": "km/h",
+    "length_m": "length m",
+    "rmse_mm": "RMSE mm",
+    "mean_abs_residual_mm": "|res| mm",
+    "lag_m": "lag m",
+    "masked_share": "masked",
+    "r": "R",
+    "r2": "R2",
+    "delay_m": "delay m",
+}
 
 
 def metrics_table(rows: list[tuple[str, dict[str, Any]]]) -> str:
@@ -30,6 +40,11 @@ def metrics_table(rows: list[tuple[str, dict[str, Any]]]) -> str:
             line.append("-" if v is None else fmt.format(v))
         cells.append(line)
     widths = [max(len(r[i]) for r in cells) for i in range(len(COLUMNS))]
-    out = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))) for r in cells]
+    out = [
+        "  ".join(
+            c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))
+        )
+        for r in cells
+    ]
     out.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(out)
