@@ -272,6 +272,69 @@ def _take_groups(topics: dict[int, _Topic], path: Path, warnings: list[str]) -> 
     return groups
 
 
+class _Msg:
+    """A message record from inside a chunk: just what the reader uses."""
+
+    __slots__ = ("channel_id", "log_time", "data")
+
+    def __init__(self, channel_id: int, log_time: int, data: bytes) -> None:
+        self.channel_id = channel_id
+        self.log_time = log_time
+        self.data = data
+
+
+_MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_LEN = struct.Struct("<Q")
+
+
+def _records(stream: Iterator[Any]) -> Iterator[Any]:
+    """The stream's records with chunks broken up here: the mcap library's
+    pure-Python record parser costs ~20 us per message, this loop ~1 us."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Chunk, Schema
+
+    for rec in stream:
+        if not isinstance(rec, Chunk):
+            yield rec
+            continue
+        if rec.compression == "zstd":
+            import zstandard
+
+            data = zstandard.decompress(rec.data, rec.uncompressed_size)
+        elif rec.compression == "lz4":
+            import lz4.frame
+
+            data = lz4.frame.decompress(rec.data)
+        elif rec.compression == "":
+            data = rec.data
+        else:
+            raise McapError(f"unsupported chunk compression {rec.compression!r}")
+        if rec.uncompressed_crc != 0 and zlib.crc32(data) != rec.uncompressed_crc:
+            raise McapError("chunk CRC mismatch")
+        n = len(data)
+        i = 0
+        while i < n:
+            if n - i < 9:
+                raise McapError(f"record cut at chunk byte {i}")
+            op = data[i]
+            (length,) = _LEN.unpack_from(data, i + 1)
+            j = i + 9
+            end = j + length
+            if end > n:
+                raise McapError(f"record at chunk byte {i} runs past the chunk")
+            if op == 0x05:
+                if length < 22:
+                    raise McapError(f"message record at chunk byte {i} is too short")
+                cid, _seq, log_time, _pub = _MSG_HEAD.unpack_from(data, j)
+                yield _Msg(cid, log_time, data[j + 22 : end])
+            elif op == 0x03:
+                yield Schema.read(ReadDataStream(io.BytesIO(data[j:end])))
+            elif op == 0x04:
+                yield Channel.read(ReadDataStream(io.BytesIO(data[j:end])))
+            i = end
+
+
 def iter_read(
     path: Path, cmap: ChannelMap, chunk_rows: int | None = None
 ) -> Iterator[tuple[RawSource, float]]:
@@ -293,7 +356,7 @@ def iter_read(
     held = 0
     yielded = False
     with path.open("rb") as f:
-        records = StreamReader(f, validate_crcs=True).records
+        records = _records(StreamReader(f, validate_crcs=True, emit_chunks=True).records)
         while True:
             # only the container is allowed to fail here (a cut or damaged
             # file); decoding errors of complete messages are bad input below
@@ -317,7 +380,7 @@ def iter_read(
             except Exception as exc:  # zstd / lz4 errors have no common base
                 truncated = f"{type(exc).__name__}: {exc}"
                 break
-            if isinstance(rec, Message):
+            if isinstance(rec, _Msg | Message):
                 tp = topics.get(rec.channel_id)
                 if tp is None:
                     continue
