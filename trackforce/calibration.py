@@ -74,9 +74,11 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path) -> str:
         f = fitted.get(k)
         note = f"  # {result.params.unit(k)}"
         if f is not None:
-            note += f", +/- {f.sd:.3g} (1 sd)" + (
-                ", AT BOUND: poorly identified" if f.at_bound else ""
-            )
+            note += f", +/- {f.sd:.3g} (1 sd)"
+            if f.at_bound:
+                note += ", AT BOUND: poorly identified"
+            elif f.sd > f.value:
+                note += ", poorly identified (sd > value)"
         else:
             note += ", not fitted"
         lines.append(f"{k} = {v!r}{note}")
@@ -111,7 +113,7 @@ def calibration_report(result: CalibrationResult) -> str:
     ]
     rows.append(f"{'parameter':10} {'start':>11} {'fitted':>11} {'+/- 1 sd':>10}  unit")
     for f in result.fitted:
-        flag = "  AT BOUND (poorly identified)" if f.at_bound else ""
+        flag = "  AT BOUND (poorly identified)" if f.at_bound else "  poorly identified (sd > value)" if f.sd > f.value else ""
         rows.append(f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {f.sd:10.2g}  {f.unit}{flag}")
     if not np.isfinite(result.r_fit) or not result.success:
         rows.append(f"warning: the optimiser says: {result.message}")
