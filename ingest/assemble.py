@@ -323,7 +323,7 @@ def assemble(
     return Recording(
         tables=tables,
         run=cmap.run,
-        sources=[SourceInfo.of(raw.path)],
+        sources=[] if chunked else [SourceInfo.of(raw.path)],  # sha256 once per file, by the caller
         channel_map_text=cmap.text,
         warnings=warnings,
         source_attributes=dict(raw.attributes),
