@@ -1,7 +1,11 @@
 """Raw telemetry in, canonical recordings out.
 
 ``ingest`` reads the files a TRV's data-acquisition system writes (one
-reader module per format in :mod:`ingest.readers`), converts mapped channels
-to SI with :mod:`ingest.units`, keeps every other channel untouched, and
-writes the run folder (Parquet, later MCAP) atomically.
+reader module per format in :mod:`ingest.readers`: CSV, TDMS, MDF4, MCAP),
+applies the channel map (:mod:`ingest.assemble`: mapped channels to SI
+through :mod:`ingest.units`, every other channel kept untouched, tables at
+their own rates), and writes the run folder chunk by chunk and atomically
+(:mod:`ingest.run_folder`): Parquet tables, ``recording.mcap``
+(:mod:`ingest.mcap_writer`), the reference and ``run.json``.  See
+docs/ingest.md.
 """
