@@ -60,9 +60,8 @@ class FreeChain:
         return a, b, c, self.g
 
 
-BLOCK = (
-    1 << 22
-)  # samples per block in ModalFilter.apply (bounds memory; lfilter calls are not free)
+# samples per block in ModalFilter.apply (bounds memory; lfilter calls are not free)
+BLOCK = 1 << 22
 
 
 @dataclass(frozen=True)

@@ -63,14 +63,14 @@ class EstimateConfig:
     highpass_hz: float = halfcoach3.HIGHPASS_HZ
     min_speed_mps: float = 30 / 3.6  # below this D1 falls into the high-pass: masked
     max_gap_s: float = 0.05  # NaN dropouts up to this long are bridged, longer are masked
-    gap_settle_s: float = (
-        1.0  # and so is this long after a masked dropout: the model rings from the fill
-    )
+    # and so is this long after a masked dropout: the model rings from the fill
+    gap_settle_s: float = 1.0
     notches: bool | None = None
     line_hz: float | Literal["auto"] | None = "auto"
-    model_rate_hz: float | None = (
-        250.0  # batch: the model runs at about this rate (None: the recording's)
-    )
+    # batch: the model runs at about this rate (None: the recording's)
+    model_rate_hz: float | None = 250.0
+    # batch: undo the 0.1 Hz high-pass's phase with a backward pass
+    zero_phase_highpass: bool = False
     wheel_circumference_m: float | None = None
 
     def __post_init__(self) -> None:
@@ -502,6 +502,8 @@ def estimate_profile(
         plan = replace(plan, model=spec.design(params, fs / q, config.highpass_hz))
         notes.append(f"model run at {fs / q:g} Hz (anti-aliased, decimated by {q})")
     y, _ = plan.model.apply(u)
+    if config.zero_phase_highpass:
+        y = undo_highpass_phase(y, fs / q, config.highpass_hz)
     g = _Gridder(y.shape[0], plan.d0, config.step_m)
     pos = [dist + off for off in plan.offsets_m]
     rows = [np.vstack([1e3 * y[i], t_rel, speed]) for i in range(y.shape[0])]
@@ -531,6 +533,15 @@ def estimate_profile(
         0.0,
         line_hz,
     )
+
+
+def undo_highpass_phase(y: np.ndarray, fs_hz: float, highpass_hz: float) -> np.ndarray:
+    """Run the model's high-pass once more, backwards in time: the pair is
+    zero-phase (|HP|^2, which is 1 to 1e-4 in D1), so the 0.1 Hz high-pass
+    no longer leads the long wavelengths (batch only; starts steady)."""
+    sos = scipy.signal.butter(2, highpass_hz, btype="highpass", fs=fs_hz, output="sos")
+    rev = y[:, ::-1] - y[:, -1:]
+    return scipy.signal.sosfilt(sos, rev, axis=1)[:, ::-1]
 
 
 def _decimation(config: EstimateConfig, fs: float, speed_mps: np.ndarray) -> int:
