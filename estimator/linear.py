@@ -60,8 +60,8 @@ class FreeChain:
         return a, b, c, self.g
 
 
-# samples per block in ModalFilter.apply (bounds memory; lfilter calls are not free)
-BLOCK = 1 << 22
+# samples per block in ModalFilter.apply: the arrays stay in cache; lfilter calls are not free
+BLOCK = 1 << 13  # measured best on 2 cores: cache-sized, few lfilter calls
 
 
 @dataclass(frozen=True)
@@ -107,14 +107,19 @@ class ModalFilter:
             for i in range(0, n, BLOCK):
                 y[:, i : i + BLOCK], zi = self.apply(u[:, i : i + BLOCK], zi)
             return y, zi  # type: ignore[return-value]
-        v = self.w @ u  # (n_modes, n) complex
+        # the input combinations as broadcasts: BLAS is slow (and thread-bound) for an inner size of 1-4
+        v = self.w[:, :1] * u[0]  # (n_modes, n) complex
+        for j in range(1, u.shape[0]):
+            v += self.w[:, j : j + 1] * u[j]
         xi = np.empty_like(v)
         zf = []
         for k in range(self.e.size):
             z0 = zi[k] if zi is not None else np.zeros(1, dtype=complex)
             xi[k], z = scipy.signal.lfilter(self._b[k], self._a[k], v[k], zi=z0)
             zf.append(z)
-        y = self.direct @ u + (self.c @ xi).real
+        y = self.c.real @ xi.real - self.c.imag @ xi.imag
+        for j in range(u.shape[0]):
+            y += self.direct[:, j : j + 1] * u[j]
         return y, zf
 
     @functools.cached_property
