@@ -154,8 +154,16 @@ def iter_read(
         whole: dict[int, tuple[np.ndarray, dict[str, np.ndarray], dict[str, str]]] = {}
         for gi, gname, picks, _n in plans:
             try:
-                master = np.asarray(mdf.get_master(gi), dtype=np.float64)
-                signals = mdf.select(picks, raw=False, validate=False)
+                # one select for the master too: each call inflates the group's data again
+                master_index = mdf.masters_db.get(gi)
+                if master_index is None:
+                    master = np.asarray(mdf.get_master(gi), dtype=np.float64)
+                    signals = mdf.select(picks, raw=False, validate=False)
+                else:
+                    mname = mdf.groups[gi].channels[master_index].name
+                    *signals, msig = mdf.select([*picks, (mname, gi, master_index)], raw=False, validate=False)
+                    master = np.asarray(msig.samples, dtype=np.float64)
+                    del msig
             except Exception as exc:  # noqa: BLE001 - asammdf has no error hierarchy
                 raise InputFileError(
                     f"channel group '{gname}': data not readable (truncated or damaged file?): {type(exc).__name__}: {exc}",
