@@ -50,6 +50,9 @@ def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, 
     cal = doc["calibration"]
     assert cal["r_fit"] > cal["r_start"]
     assert isinstance(cal["at_bound"], list)
+    for name in cal["at_bound"]:  # flagged where the user reads it, not only in a table
+        line = next(x for x in out.read_text().splitlines() if x.startswith(f"{name} ="))
+        assert "AT BOUND" in line and any(name in x and "AT BOUND" in x for x in res.output.splitlines())
     assert all(v > 0 for v in doc["params"].values())
     res = runner.invoke(app, ["estimate", str(run160), "--params", str(out)])
     assert res.exit_code == 0, res.output
@@ -58,6 +61,8 @@ def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, 
     assert m["model"] == model and m["r"] == pytest.approx(cal["r_fit"], abs=0.02)
     # the accuracy smoke test: calibrated, on the calibration run
     assert m["r"] > (0.85 if model == "halfcoach3" else 0.93)
+    table = runner.invoke(app, ["report", str(run160.parent.parent), "--no-figures"])
+    assert table.exit_code == 0 and run160.name in table.output and model in table.output
 
 
 def test_model_mismatch_between_file_and_option_refused(run160: Path, tmp_path: Path) -> None:

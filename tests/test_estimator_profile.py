@@ -230,3 +230,14 @@ def test_short_run_refused(tmp_path: Path) -> None:
     )
     assert res.exit_code == 0
     _one_line_exit_2(["estimate", str(tmp_path / "c" / "runs" / "x")], "too short", "D1")
+
+
+def test_batch_direction_only_maps_chainage() -> None:
+    t, f, d, v = _synthetic()
+    cfg = EstimateConfig(model="halfcoach5")
+    inc = estimate_profile(t, f, d, v, HalfCoach5Params(), Geometry(1000.0, "increasing", 9.5), cfg)
+    dec = estimate_profile(t, f, d, v, HalfCoach5Params(), Geometry(1000.0, "decreasing", 9.5), cfg)
+    assert np.all(np.diff(inc.chainage_m) > 0) and np.all(np.diff(dec.chainage_m) > 0)
+    np.testing.assert_allclose(dec.chainage_m[::-1] - 1000.0, 1000.0 - inc.chainage_m)
+    np.testing.assert_array_equal(dec.valid[::-1], inc.valid)
+    np.testing.assert_allclose(dec.estimate_mm[::-1], inc.estimate_mm, rtol=0, atol=1e-12)
