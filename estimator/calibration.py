@@ -244,7 +244,7 @@ def calibrate(
     names: tuple[str, ...] | None = None,
     max_evaluations: int = 400,
     ftol: float = 1e-5,
-    max_fit_m: float | None = 8000.0,
+    max_fit_m: float | None = 12000.0,
 ) -> CalibrationResult:
     """Fit ``names`` (default: the model's fitted set) of ``start`` (default:
     the model's defaults) so that the estimate matches ``reference_mm``.
@@ -252,7 +252,7 @@ def calibrate(
     ``grid_profile`` is an estimate of the same run (any parameters) that
     gives the grid and the valid mask; ``reference_mm`` is the band-passed
     reference on that grid.  On a run longer than 1.5 ``max_fit_m`` the fit
-    uses four evenly spread windows totalling ``max_fit_m`` (None: all);
+    uses four evenly spread windows totalling ``max_fit_m`` (None: all; 8 km windows were measured to land in a worse optimum than 12 km);
     the figures before and after are on the whole run.
 
     Examples
