@@ -131,6 +131,7 @@ def ingest_run(
         if not reference_path.is_file():
             raise InputFileError("reference file not found", file=reference_path)
         reference = read_reference(reference_path, cmap.reference)
+        pa.default_memory_pool().release_unused()  # the reference's Arrow buffers, before the big read
     reader = reader_for(raw_path, cmap.format)
 
     def chunks(type_hints: dict[str, Any]):
