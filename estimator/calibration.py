@@ -285,7 +285,7 @@ def calibrate(
     hi = np.log([start.BOUNDS[n][1] for n in names])
 
     def params_of(x: np.ndarray) -> _PositiveParams:
-        return replace(
+        return replace(  # type: ignore[type-var]
             start, **{n: float(p0[n] * np.exp(v)) for n, v in zip(names, x, strict=True)}
         )
 

@@ -654,7 +654,7 @@ class StreamingEstimator:
         self._z_model: list[np.ndarray] | None = None
         self._dmax = -np.inf
         self._t0: int | None = None
-        self._v_z = None
+        self._v_z: np.ndarray | None = None
         self._last_d: float | None = None
         self._grid = _Gridder(self.plan.model.n_out, self.plan.d0, config.step_m)
         self._z_rev = np.zeros((1, 2))
@@ -734,6 +734,7 @@ class StreamingEstimator:
         if self._hist_d is None:
             hd, hu = d, u
         else:
+            assert self._hist_u is not None
             hd, hu = np.concatenate([self._hist_d, d]), np.hstack([self._hist_u, u])
         full = spec.expand(hu, hd, self.params)[:, -d.size :]
         back = 2 * float(getattr(self.params, "l_b", 0.0)) + 5.0
