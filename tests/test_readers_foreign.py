@@ -91,6 +91,24 @@ def test_tdms_group_mixing_rates_is_split_not_cut(tmp_path: Path) -> None:
     np.testing.assert_array_equal(slow.channels["Slow"].values, np.arange(10.0))
 
 
+def test_tdms_timestamp_channel_as_time_is_exact(tmp_path: Path) -> None:
+    from nptdms import ChannelObject, TdmsWriter
+
+    # npTDMS's writer stores microseconds; the reader keeps the file's 2^-64 s ticks to the ns
+    t0 = np.datetime64("2026-05-12T08:00:00.000001", "ns")
+    stamps = t0 + np.arange(5) * np.timedelta64(1_000_001_000, "ns")
+    raw = tmp_path / "ts.tdms"
+    with TdmsWriter(str(raw)) as w:
+        w.write_segment(
+            [ChannelObject("G", "Stamp", stamps), ChannelObject("G", "F", np.arange(5.0))]
+        )
+    rec = _recording(
+        raw,
+        '[source]\ntime = { column = "Stamp", unit = "s" }\n[channels]\nQ_fR = { column = "F", unit = "kN" }\n',
+    )
+    np.testing.assert_array_equal(rec.main.time_ns, stamps.astype(np.int64))
+
+
 # --- MDF4 -------------------------------------------------------------------
 
 
@@ -199,7 +217,8 @@ def test_mcap_from_another_tool_protobuf_and_json(tmp_path: Path) -> None:
     c = temp.channels["c"].values
     assert len(temp) == 10 and np.isnan(c[2]) and c[1] == 20.2  # JSON null = dropout
     np.testing.assert_array_equal(temp.channels["nested.k"].values, np.arange(0, n, 20))
-    assert any("/ros" in w and "cdr" in w for w in rec.warnings)
+    assert any("/ros" in w and "cdr" in w and "kept undecoded" in w for w in rec.warnings)
+    assert rec.tables["ros"].channels["data"].values[0] == "0001000005000000"  # nothing dropped
 
 
 # --- CSV --------------------------------------------------------------------

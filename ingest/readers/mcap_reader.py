@@ -391,6 +391,8 @@ def iter_read(
                     tp.pending.append(rec.data)
                     if len(tp.pending) >= _BATCH:
                         _flush_json(tp, path)
+                elif tp.encoding == "raw":
+                    tp.rows.append({"data": rec.data.hex()})
                 else:
                     row: dict[str, Any] = {}
                     try:
@@ -423,15 +425,17 @@ def iter_read(
             elif isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
-                if rec.id in topics or rec.topic in undecoded:
+                if rec.id in topics:
                     continue  # the summary section repeats every channel
                 sch = schemas.get(rec.schema_id)
-                if rec.message_encoding not in ("json", "protobuf"):
-                    undecoded[rec.topic] = rec.message_encoding
-                    continue
                 tname = rec.topic
                 if any(t.topic == tname for t in topics.values()):
                     tname = f"{rec.topic}#{rec.id}"
+                if rec.message_encoding not in ("json", "protobuf"):
+                    # kept, not decoded: one row per message, its payload as hex text
+                    undecoded[tname] = rec.message_encoding
+                    topics[rec.id] = _Topic(tname, "raw", sch)
+                    continue
                 tp = _Topic(tname, rec.message_encoding, sch)
                 _decoder_for(tp, sch, rec, path)
                 topics[rec.id] = tp
@@ -451,7 +455,7 @@ def iter_read(
         )
     for topic, enc in undecoded.items():
         warnings.append(
-            f"topic '{topic}' has message encoding '{enc}' (not decoded; supported: json, protobuf)"
+            f"topic '{topic}' has message encoding '{enc}': kept undecoded, one row per message, payload as hex in column 'data' (decoded: json, protobuf)"
         )
 
     groups = _take_groups(topics, path, warnings)

@@ -161,7 +161,9 @@ def iter_read(
                     signals = mdf.select(picks, raw=False, validate=False)
                 else:
                     mname = mdf.groups[gi].channels[master_index].name
-                    *signals, msig = mdf.select([*picks, (mname, gi, master_index)], raw=False, validate=False)
+                    *signals, msig = mdf.select(
+                        [*picks, (mname, gi, master_index)], raw=False, validate=False
+                    )
                     master = np.asarray(msig.samples, dtype=np.float64)
                     del msig
             except Exception as exc:  # noqa: BLE001 - asammdf has no error hierarchy

@@ -42,6 +42,8 @@ class _Collect(logging.Handler):
 
 
 def _jsonable(v: object) -> object:
+    if hasattr(v, "as_datetime64"):
+        v = v.as_datetime64("ns")  # type: ignore[union-attr]
     if isinstance(v, np.datetime64):
         return str(v.astype("datetime64[ns]"))
     if isinstance(v, np.generic):
@@ -49,6 +51,26 @@ def _jsonable(v: object) -> object:
     if isinstance(v, int | float | str | bool) or v is None:
         return v
     return str(v)
+
+
+_TDMS_EPOCH_S = 2_082_844_800  # 1904-01-01 -> 1970-01-01
+
+
+def _tick_to_ns(ts: Any) -> int:
+    """One TDMS timestamp (seconds since 1904 + 2^-64 s fraction) -> Unix ns, rounded."""
+    return (int(ts.seconds) - _TDMS_EPOCH_S) * 1_000_000_000 + (
+        (int(ts.second_fractions) * 10**9 + 2**63) >> 64
+    )
+
+
+def _ticks_to_ns(arr: Any) -> np.ndarray:
+    """A TimestampArray -> int64 Unix ns, rounded to the nearest ns (npTDMS's
+    own as_datetime64 truncates: a microsecond stamp comes back as ...999 ns)."""
+    secs = np.asarray(arr["seconds"], dtype=np.int64) - _TDMS_EPOCH_S
+    frac53 = (np.asarray(arr["second_fractions"], dtype=np.uint64) >> np.uint64(11)).astype(
+        np.float64
+    )
+    return secs * 1_000_000_000 + np.rint(frac53 * (1e9 / 2.0**53)).astype(np.int64)
 
 
 def _clock_ns(props: dict[str, object], n: int) -> np.ndarray | None:
@@ -61,6 +83,9 @@ def _clock_ns(props: dict[str, object], n: int) -> np.ndarray | None:
         return None
     start = props.get("wf_start_time")
     start_ns = 0
+    if hasattr(start, "second_fractions"):
+        start_ns = _tick_to_ns(start)
+        start = None
     if isinstance(start, np.datetime64) and not np.isnat(start):
         start_ns = int(start.astype("datetime64[ns]").astype(np.int64))
     offset_ns = int(round(float(props.get("wf_start_offset", 0.0)) * 1e9))  # type: ignore[arg-type]
@@ -72,6 +97,8 @@ def _clock_ns(props: dict[str, object], n: int) -> np.ndarray | None:
 
 def _convert(data: Any, ch: Any, path: Path) -> tuple[np.ndarray, str | None]:
     """Channel data as numpy; timestamps -> int64 ns (unit 'ns')."""
+    if hasattr(data, "as_datetime64"):  # npTDMS TimestampArray (raw_timestamps=True)
+        return _ticks_to_ns(data), "ns"
     if isinstance(data, np.ndarray) and data.dtype.kind == "M":
         return data.astype("datetime64[ns]").astype(np.int64), "ns"
     data = np.asarray(data)
@@ -84,13 +111,6 @@ def _convert(data: Any, ch: Any, path: Path) -> tuple[np.ndarray, str | None]:
     if data.dtype.kind == "b":
         return data.astype(np.int8), None
     return data, None
-
-
-def _is_time(ch: Any) -> str | None:
-    try:
-        return "ns" if np.dtype(ch.dtype).kind == "M" else None
-    except TypeError:
-        return None
 
 
 def iter_read(
@@ -111,7 +131,7 @@ def iter_read(
             # read(), not open(): npTDMS's streaming reader re-reads a whole
             # segment per read_data() call, and DAQs write few, huge segments;
             # the file's own data (native dtypes) fits, the chunks below are views
-            tdms = TdmsFile.read(path)
+            tdms = TdmsFile.read(path, raw_timestamps=True)  # 2^-64 s ticks, not datetime64[us]
         except (
             ValueError,
             KeyError,
