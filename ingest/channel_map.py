@@ -120,6 +120,7 @@ class ChannelMap:
     decimal: str = "."
     group: str | None = None
     topic: str | None = None
+    encoding: str = "utf-8"  # text encoding of a CSV source
 
 
 def _table(doc: dict[str, Any], key: str, path: str, *, required: bool = False) -> dict[str, Any]:
@@ -323,6 +324,16 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
         raise ChannelMapError(f"[source] decimal must be '.' or ',', found {decimal!r}", file=path)
     if decimal == delimiter:
         raise ChannelMapError("[source] decimal and delimiter are the same character", file=path)
+    encoding = source.get("encoding", "utf-8")
+    try:
+        import codecs
+
+        codecs.lookup(encoding)
+    except (LookupError, TypeError):
+        raise ChannelMapError(
+            f"[source] encoding {encoding!r} is not a known text encoding (e.g. 'utf-8', 'latin-1')",
+            file=path,
+        ) from None
     return ChannelMap(
         path=path,
         text=text,
@@ -335,6 +346,7 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
         decimal=decimal,
         group=source.get("group"),
         topic=source.get("topic"),
+        encoding=encoding,
     )
 
 

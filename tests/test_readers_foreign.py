@@ -249,6 +249,18 @@ def test_csv_quoted_headers_with_units_tabs_and_absolute_decimal_time(tmp_path: 
     assert status.values[0] == "warn" and status.values[1] == "ok"
 
 
+def test_csv_in_latin_1_with_the_encoding_in_the_map(tmp_path: Path) -> None:
+    raw = tmp_path / "latin.csv"
+    raw.write_bytes("Zeit;Kraft_ä [kN]\n0,000;1,5\n0,001;2,5\n".encode("latin-1"))
+    text = '[source]\nencoding = "latin-1"\ndelimiter = ";"\ndecimal = ","\ntime = { column = "Zeit", unit = "s" }\n[channels]\nQ_fR = { column = "Kraft_ä [kN]", unit = "kN" }\n'
+    rec = _recording(raw, text)
+    np.testing.assert_array_equal(rec.main.channels["Q_fR"].values, [1500.0, 2500.0])
+    from schemas.errors import ChannelMapError
+
+    with pytest.raises(ChannelMapError, match="encoding 'klingon'"):
+        parse_channel_map(text.replace("latin-1", "klingon"))
+
+
 def test_csv_iso_timestamps(tmp_path: Path) -> None:
     raw = tmp_path / "iso.csv"
     raw.write_text("when,F\n2026-05-12T08:00:00.000000001,1\n2026-05-12T08:00:00.001000001,2\n")

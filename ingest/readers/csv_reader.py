@@ -187,10 +187,14 @@ class RetypeNeeded(Exception):
 
 
 def _options(
-    delimiter: str, decimal: str, column_types: dict[str, pa.DataType], block_size: int
+    delimiter: str,
+    decimal: str,
+    column_types: dict[str, pa.DataType],
+    block_size: int,
+    encoding: str = "utf-8",
 ) -> tuple:
     return (
-        pacsv.ReadOptions(block_size=block_size),
+        pacsv.ReadOptions(block_size=block_size, encoding=encoding),
         pacsv.ParseOptions(delimiter=delimiter),
         pacsv.ConvertOptions(
             column_types=column_types,
@@ -278,6 +282,7 @@ def read_text_table(
     decimal: str,
     column_types: dict[str, pa.DataType],
     who: dict[str, str],
+    encoding: str = "utf-8",
 ) -> pa.Table:
     """Read a whole delimited file into Arrow; errors name the file, column and line.
 
@@ -293,7 +298,7 @@ def read_text_table(
         try:
             try:
                 table = pacsv.read_csv(
-                    path, *_options(delimiter, decimal, types | inferred, 1 << 24)
+                    path, *_options(delimiter, decimal, types | inferred, 1 << 24, encoding)
                 )
             except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
                 _raise_for(exc, path, delimiter, decimal, types, who)
@@ -382,7 +387,12 @@ def iter_read(
     types = promised | (type_hints or {})
     if chunk_rows is None:
         table = read_text_table(
-            path, delimiter=cmap.delimiter, decimal=cmap.decimal, column_types=types, who=who
+            path,
+            delimiter=cmap.delimiter,
+            decimal=cmap.decimal,
+            column_types=types,
+            who=who,
+            encoding=cmap.encoding,
         )
         yield _to_source(table, cmap, path, 0), 1.0
         return
@@ -392,7 +402,7 @@ def iter_read(
     with path.open("rb") as f:
         try:
             reader = pacsv.open_csv(
-                f, *_options(cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES)
+                f, *_options(cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES, cmap.encoding)
             )
         except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
             _raise_for(exc, path, cmap.delimiter, cmap.decimal, promised, who)
