@@ -3,6 +3,7 @@ groups them, plus the file's own clock where it has one."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -42,11 +43,24 @@ class RawSource:
 
 
 class Reader(Protocol):
+    """What every module in :mod:`ingest.readers` provides."""
+
     name: str
 
-    def detect(self, head: bytes, path: Path) -> bool: ...
+    def detect(self, head: bytes, path: Path) -> bool:
+        """True if ``head`` (the first 4 KiB) is this format."""
+        ...
 
-    def read(self, path: Path, cmap: ChannelMap) -> RawSource: ...
+    def iter_read(self, path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> Iterator[tuple[RawSource, float]]:
+        """(chunk, fraction of the file done) pairs; chunks hold about
+        ``chunk_rows`` rows of the largest group, one chunk if None.  Every
+        chunk has the same groups and columns; raw groups' rows continue
+        the previous chunk's."""
+        ...
+
+    def read(self, path: Path, cmap: ChannelMap) -> RawSource:
+        """The whole file as one chunk."""
+        ...
 
 
 DEFAULT_CHUNK_ROWS = 1 << 19  # rows of the largest group per chunk (~4 MB per float column)
