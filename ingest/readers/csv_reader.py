@@ -399,6 +399,10 @@ def iter_read(
     size = path.stat().st_size
     if size == 0:
         raise InputFileError("file is empty", file=path)
+    # progress from rows, not f.tell(): Arrow reads many blocks ahead
+    with path.open("rb") as f:
+        head = f.read(1 << 20)
+    est_rows = max(1.0, size * max(head.count(b"\n"), 1) / max(len(head), 1))
     with path.open("rb") as f:
         try:
             reader = pacsv.open_csv(
@@ -422,7 +426,7 @@ def iter_read(
             if rows >= chunk_rows:
                 yield (
                     _to_source(pa.Table.from_batches(pending), cmap, path, offset),
-                    min(1.0, f.tell() / size),
+                    min(0.999, (offset + rows) / est_rows),
                 )
                 offset += rows
                 pending, rows = [], 0
