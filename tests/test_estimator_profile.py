@@ -241,3 +241,45 @@ def test_batch_direction_only_maps_chainage() -> None:
     np.testing.assert_allclose(dec.chainage_m[::-1] - 1000.0, 1000.0 - inc.chainage_m)
     np.testing.assert_array_equal(dec.valid[::-1], inc.valid)
     np.testing.assert_allclose(dec.estimate_mm[::-1], inc.estimate_mm, rtol=0, atol=1e-12)
+
+
+def test_odometer_channel_is_used(tmp_path: Path) -> None:
+    """A DAQ with an odometer [m] instead of a tachometer: same estimate, no notch wavelength."""
+    raw = tmp_path / "raw"
+    simulate_run(raw, SimConfig(speed_kmh=120.0, length_km=0.5, seed=2))
+    lines = (raw / "recording.csv").read_text().splitlines()
+    head = lines[0].split(",")
+    k = head.index("PULSES")
+    out = [",".join([*head, "ODO"])]
+    for row in lines[1:]:
+        cells = row.split(",")
+        out.append(",".join([*cells, f"{int(cells[k]) * np.pi * 0.92 / 100:.4f}"]))
+    (raw / "recording.csv").write_text("\n".join(out) + "\n")
+    cmap = raw / "channels.toml"
+    text = "\n".join(
+        'odometer = { column = "ODO", unit = "m" }' if x.startswith("tacho =") else x
+        for x in cmap.read_text().splitlines()
+    )
+    cmap.write_text(text)
+    res = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(raw / "recording.csv"),
+            "--map",
+            str(cmap),
+            "--out",
+            str(tmp_path / "c"),
+            "--run-id",
+            "o",
+            "--quiet",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    run = tmp_path / "c" / "runs" / "o"
+    assert runner.invoke(app, ["estimate", str(run), "--model", "halfcoach5"]).exit_code == 0
+    prov = json.loads(pq.read_schema(run / "profile.parquet").metadata[b"trackforce.provenance"])
+    est = next(s for s in reversed(prov) if s["step"] == "estimate")["parameters"]
+    assert est["odometry"] == "odometer" and est["wheel_circumference_m"] is None
+    assert runner.invoke(app, ["report", str(run), "--no-figures"]).exit_code == 0
+    assert json.loads((run / "metrics.json").read_text())["r"] > 0.5
