@@ -1,6 +1,6 @@
 """Estimator speed, as ratios against a baseline run in the same process.
 
-    /tmp/venv/bin/python bench/bench_estimator.py [--campaign DIR] [--n-core 10000000]
+    .venv/bin/python bench/bench_estimator.py [--campaign DIR] [--n-core 10000000]
 
 1. Core: the discretised model filters (force sum -> high-passed
    displacement) in M samples/s, against a literal ``scipy.signal.lsim`` of

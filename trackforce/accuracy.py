@@ -1,6 +1,6 @@
 """The accuracy campaign of docs/accuracy.md, regenerated from scratch.
 
-    /tmp/venv/bin/python -m trackforce.accuracy OUT_DIR [--quick]
+    .venv/bin/python -m trackforce.accuracy OUT_DIR [--quick]
 
 Simulates the four runs with the reference simulator (samples/), ingests
 them, estimates every run in seed mode (each model's default parameters:
