@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from ingest.channel_map import parse_channel_map
@@ -44,6 +44,7 @@ def _try(path: Path, fmt: str | None) -> None:
     body=st.binary(max_size=2048),
     fmt=st.sampled_from([None, "csv", "tdms", "mdf4", "mcap"]),
 )
+@example(prefix=b"", body=b"\x01\n\x80", fmt=None)  # found by hypothesis: binary column in "CSV"
 def test_random_bytes_read_or_raise_the_project_error(
     prefix: bytes, body: bytes, fmt: str | None
 ) -> None:

@@ -339,11 +339,17 @@ def arrow_to_numpy(column: pa.ChunkedArray) -> np.ndarray:
 def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -> RawSource:
     time_cols = [c for c in _time_columns(cmap) if c in table.column_names]
     first_line = 2 + row_offset
-    columns = {
-        name: arrow_to_numpy(table.column(name))
-        for name in table.column_names
-        if name not in time_cols
-    }
+    columns = {}
+    for col in table.column_names:
+        if col in time_cols:
+            continue
+        try:
+            columns[col] = arrow_to_numpy(table.column(col))
+        except (pa.ArrowInvalid, UnicodeDecodeError):
+            raise InputFileError(
+                f"column '{col}' is not valid {cmap.encoding} text (set [source] encoding?)", file=path
+            ) from None
+
     time_unit: dict[str, str] = {}
     present: dict[str, np.ndarray] = {}
     for col in time_cols:
