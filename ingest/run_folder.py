@@ -17,10 +17,11 @@ import os
 import re
 import shutil
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -189,6 +190,7 @@ class _RunSink:
         self.writers: dict[str, pq.ParquetWriter] = {}
         self.schemas: dict[str, pa.Schema] = {}
         self.stats: dict[str, _TableStats] = {}
+        self.first_series: dict[str, dict[str, Any]] = {}
         self.mcap_file = (folder / MCAP_NAME).open("wb") if write_mcap else None
         self.mcap = McapRunWriter(self.mcap_file) if self.mcap_file is not None else None
         self.warnings: list[str] = []
@@ -200,14 +202,53 @@ class _RunSink:
             if w not in self.warnings:
                 self.warnings.append(w)
         self.attributes = rec.source_attributes or self.attributes
-        for name, t in rec.tables.items():
-            self._add_table(name, t)
+        filled = {name: self._add_table(name, t) for name, t in rec.tables.items()}
         if self.mcap is not None:
-            self.mcap.add(rec)
+            self.mcap.add(replace(rec, tables=filled))
 
-    def _add_table(self, name: str, t: Table) -> None:
+    def _fill_missing(self, name: str, t: Table, st: _TableStats) -> Table:
+        """A later chunk lacking some of the first chunk's channels (an MCAP
+        field absent from every message of the chunk): those samples are
+        dropouts, NaN (or empty text), in the first chunk's column order."""
+        first = self.first_series[name]
+        if list(t.channels) == list(first):
+            return t
+        extra = [c for c in t.channels if c not in first]
+        if extra:
+            raise InputFileError(
+                f"table '{name}' gains channel(s) {extra} at sample {st.rows} (not in its first {st.rows} rows)",
+                file=t.file,
+            )
+        channels = {}
+        for cname, s0 in first.items():
+            s = t.channels.get(cname)
+            if s is None:
+                if s0.values.dtype.kind == "f":
+                    values = np.full(len(t), np.nan)
+                elif s0.values.dtype == object:
+                    values = np.full(len(t), None, dtype=object)
+                else:
+                    raise InputFileError(
+                        f"integer channel has no value in rows {st.rows}..{st.rows + len(t) - 1}",
+                        file=t.file,
+                        channel=cname,
+                    )
+                s = replace(s0, values=values)
+            channels[cname] = s
+        return Table(
+            t.name,
+            t.time_ns,
+            channels,
+            file=t.file,
+            time_source=t.time_source,
+            row_offset=t.row_offset,
+        )
+
+    def _add_table(self, name: str, t: Table) -> Table:
         self.source_file = t.file
         st = self.stats.get(name)
+        if st is not None:
+            t = self._fill_missing(name, t, st)
         if st is not None and int(t.time_ns[0]) <= st.end_ns:
             kind = "duplicate" if int(t.time_ns[0]) == st.end_ns else "non-monotonic"
             raise InputFileError(
@@ -235,6 +276,7 @@ class _RunSink:
                 file=f"{name}.parquet",
             )
             self.schemas[name] = arrow.schema
+            self.first_series[name] = dict(t.channels)
             self.writers[name] = pq.ParquetWriter(
                 self.folder / st.file, arrow.schema, compression="zstd"
             )
@@ -245,6 +287,7 @@ class _RunSink:
             st.nan_counts[ch] += n
         st.rows += len(t)
         st.end_ns = int(t.time_ns[-1])
+        return t
 
     def _conform(self, name: str, arrow: pa.Table, st: _TableStats) -> pa.Table:
         """A later chunk in the first chunk's schema (same columns; types widened losslessly or refused)."""

@@ -71,5 +71,7 @@ def load_table(run_dir: Path, name: str) -> Table:
             known = sorted(json.loads((run_dir / "run.json").read_text()).get("tables", {}))
         except (OSError, ValueError):
             known = []
-        raise InputFileError(f"run has no table '{name}' (tables: {', '.join(known) or 'none'})", file=run_dir)
+        raise InputFileError(
+            f"run has no table '{name}' (tables: {', '.join(known) or 'none'})", file=run_dir
+        )
     return arrow_to_table(read_parquet(path), name, str(path))

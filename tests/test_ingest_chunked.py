@@ -122,3 +122,41 @@ def test_csv_column_whose_type_changes_after_the_first_block(
     notes = t.column("note").to_pylist()
     assert notes[0] is None and notes[1500] == "1500" and notes[2500] == "x2500"
     assert t.num_rows == 3000
+
+
+def _json_mcap(path: Path, n: int, fields) -> None:
+    from mcap.writer import Writer
+
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start("", "other-tool")
+        cid = w.register_channel("/iws", "json", w.register_schema("X", "jsonschema", b"{}"))
+        for i in range(n):
+            body = {"F": float(i), **fields(i)}
+            w.add_message(cid, i * 1_000_000, json.dumps(body).encode(), i * 1_000_000)
+        w.finish()
+
+
+def test_mcap_field_missing_from_a_later_chunk_is_a_dropout(tmp_path: Path) -> None:
+    raw = tmp_path / "x.mcap"
+    _json_mcap(raw, 1000, lambda i: {"extra": i * 0.5} if i < 300 else {})
+    cmap = tmp_path / "m.toml"
+    cmap.write_text('[source]\ntopic = "/iws"\n[channels]\nQ_fR = { column = "F", unit = "kN" }\n')
+    run = ingest_run(raw, cmap, tmp_path / "c", chunk_rows=200).run_dir
+    extra = pq.read_table(run / "recording.parquet").column("extra").to_numpy()
+    assert extra.size == 1000 and extra[299] == 149.5 and np.isnan(extra[300:]).all()
+    meta = json.loads((run / "run.json").read_text())
+    assert meta["tables"]["recording"]["nan_counts"]["extra"] == 700
+
+
+def test_mcap_field_appearing_late_is_refused_with_its_position(tmp_path: Path) -> None:
+    raw = tmp_path / "x.mcap"
+    _json_mcap(raw, 1000, lambda i: {"late": 1.0} if i >= 600 else {})
+    cmap = tmp_path / "m.toml"
+    cmap.write_text('[source]\ntopic = "/iws"\n[channels]\nQ_fR = { column = "F", unit = "kN" }\n')
+    with pytest.raises(InputFileError, match=r"gains channel\(s\) \['late'\] at sample 600"):
+        ingest_run(raw, cmap, tmp_path / "c", chunk_rows=200)
+    assert not (tmp_path / "c").exists()
+    # read in one piece, the same file is fine (the field is NaN before it appears)
+    run = ingest_run(raw, cmap, tmp_path / "d").run_dir
+    assert np.isnan(pq.read_table(run / "recording.parquet").column("late").to_numpy()[:600]).all()

@@ -51,7 +51,9 @@ class Reader(Protocol):
         """True if ``head`` (the first 4 KiB) is this format."""
         ...
 
-    def iter_read(self, path: Path, cmap: ChannelMap, chunk_rows: int | None = None) -> Iterator[tuple[RawSource, float]]:
+    def iter_read(
+        self, path: Path, cmap: ChannelMap, chunk_rows: int | None = None
+    ) -> Iterator[tuple[RawSource, float]]:
         """(chunk, fraction of the file done) pairs; chunks hold about
         ``chunk_rows`` rows of the largest group, one chunk if None.  Every
         chunk has the same groups and columns; raw groups' rows continue

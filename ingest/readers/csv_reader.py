@@ -347,7 +347,8 @@ def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -
             columns[col] = arrow_to_numpy(table.column(col))
         except (pa.ArrowInvalid, UnicodeDecodeError):
             raise InputFileError(
-                f"column '{col}' is not valid {cmap.encoding} text (set [source] encoding?)", file=path
+                f"column '{col}' is not valid {cmap.encoding} text (set [source] encoding?)",
+                file=path,
             ) from None
 
     time_unit: dict[str, str] = {}
