@@ -112,6 +112,7 @@ def ingest(
     run_id: Annotated[str | None, typer.Option(help="run id (default: the file name)")] = None,
     force: Annotated[bool, typer.Option(help="re-ingest even if already done")] = False,
     quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
+    chunk_rows: Annotated[int, typer.Option(help="rows read at a time (bounds memory)")] = 1 << 19,
 ) -> None:
     """Convert raw telemetry into CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json)."""
     from ingest.progress import ProgressReporter
@@ -123,7 +124,9 @@ def ingest(
     for path in raw:
         bar = None if quiet else ProgressReporter(path.name)
         try:
-            result = ingest_run(path, map, out, reference_path=reference, run_id=run_id, force=force, progress=bar)
+            result = ingest_run(
+                path, map, out, reference_path=reference, run_id=run_id, force=force, progress=bar, chunk_rows=chunk_rows
+            )
         finally:
             if bar is not None:
                 bar.close()
