@@ -139,3 +139,38 @@ def _descriptor_set(file_desc) -> bytes:
 
     add(file_desc)
     return descriptor_pb2.FileDescriptorSet(file=list(seen.values())).SerializeToString()
+
+
+_PROTO_TEXT_TYPE = {"f64": "double", "i64": "sfixed64", "str": "string"}
+
+
+def block_proto_text(table: str, columns: list[BlockColumn]) -> str:
+    """The ``.proto`` source of one table's block message (what
+    :func:`block_file_descriptor` builds), for documentation and tools that
+    want the text."""
+    lines = [
+        'syntax = "proto3";',
+        "",
+        f"package {PACKAGE};",
+        "",
+        f"// One block of table '{table}': the samples of about block_s seconds, as packed arrays.",
+        f"message {message_name(table)} {{",
+        f"  repeated sfixed64 {TIME_FIELD} = 1;  // [ns]",
+    ]
+    for i, c in enumerate(columns):
+        note = f"  // {c.name} [{c.unit}]" if c.unit else f"  // {c.name}"
+        lines.append(f"  repeated {_PROTO_TEXT_TYPE[c.kind]} {c.field} = {i + 2};{note}")
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def canonical_block_columns() -> list[BlockColumn]:
+    """The block columns of a main table holding only the canonical channels."""
+    from schemas.tables import CANONICAL_FIELDS, unit_of
+
+    cols = []
+    for name in ("Q_fR", "Q_fL", "Q_rR", "Q_rL", "speed", "tacho", "odometer"):
+        f = CANONICAL_FIELDS[name]
+        kind = "i64" if str(f.type) == "int64" else "f64"
+        cols.append(BlockColumn(name, name, kind, unit_of(f), canonical=True))
+    return cols

@@ -284,3 +284,19 @@ def test_reingest_is_a_noop_and_force_redoes(sims: dict[str, Path], tmp_path: Pa
     forced = ingest_run(d / "recording.tdms", d / "channels.toml", tmp_path, force=True)
     assert not forced.skipped and forced.run_dir == first.run_dir
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["recording"]
+
+
+def test_documented_block_schema_matches_the_generator() -> None:
+    """schemas/mcap/recording_block.proto is what the writer's descriptor says."""
+    from schemas.mcap_schemas import block_file_descriptor, block_proto_text, canonical_block_columns
+
+    cols = canonical_block_columns()
+    text = (Path(__file__).parent.parent / "schemas" / "mcap" / "recording_block.proto").read_text()
+    assert block_proto_text("recording", cols) in text
+    fd = block_file_descriptor("recording", cols)
+    names = {"TYPE_DOUBLE": "double", "TYPE_SFIXED64": "sfixed64", "TYPE_STRING": "string"}
+    from google.protobuf.descriptor_pb2 import FieldDescriptorProto
+
+    for f in fd.message_type[0].field:
+        kind = names[FieldDescriptorProto.Type.Name(f.type)]
+        assert f"repeated {kind} {f.name} = {f.number};" in text
