@@ -277,8 +277,18 @@ class _RunSink:
             )
             self.schemas[name] = arrow.schema
             self.first_series[name] = dict(t.channels)
+            # dictionary pages only for text: on float samples they cost 1.5x the
+            # write time and make the file bigger (measured on a 2 h run)
+            text = [
+                f.name
+                for f in arrow.schema
+                if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)
+            ]
             self.writers[name] = pq.ParquetWriter(
-                self.folder / st.file, arrow.schema, compression="zstd"
+                self.folder / st.file,
+                arrow.schema,
+                compression="zstd",
+                use_dictionary=text or False,
             )
         else:
             arrow = self._conform(name, arrow, st)
