@@ -124,10 +124,10 @@ def _scale(values: np.ndarray, spec: ChannelSpec, raw: RawSource) -> np.ndarray:
         raise InputFileError("mapped column is not numeric", file=raw.path, channel=spec.name)
     if spec.name == "tacho" and values.dtype.kind in "iu":
         return values.astype(np.int64)
-    out = values.astype(np.float64)
-    if spec.unit.to_si != 1.0:
-        out = out * spec.unit.to_si
-    return out
+    if spec.unit.to_si == 1.0:
+        return values.astype(np.float64)
+    # one pass: cast to float64 and scale (the same IEEE result as cast, then multiply)
+    return np.multiply(values, spec.unit.to_si, dtype=np.float64)
 
 
 def _check_not_empty(values: np.ndarray, spec: ChannelSpec, raw: RawSource) -> None:
