@@ -195,6 +195,7 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=2.0, help="recording length [h] at 1 kHz")
     ap.add_argument("--work", type=Path, default=Path("/tmp/trackforce-bench"))
     ap.add_argument("--formats", default="csv,tdms,mdf4,mcap")
+    ap.add_argument("--repeat-read", type=int, default=7, help="alternating read-only pairs for the TDMS/MDF4 median ratio")
     ap.add_argument(
         "--mcap-minutes", type=float, default=10.0, help="span used for the MCAP layout comparison"
     )
@@ -219,6 +220,27 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(_row(r))
+    if args.repeat_read > 0:
+        import statistics
+
+        print()
+        print(f"| format | read+assemble (median of {args.repeat_read}) | library alone (median) | ratio: median | min | max |")
+        print("|---|---|---|---|---|---|")
+        for fmt in args.formats.split(","):
+            if fmt not in ("tdms", "mdf4"):
+                continue
+            d = simulated(args.work, fmt, args.hours)
+            ours, libs, ratios = [], [], []
+            for _ in range(args.repeat_read):  # alternating, so that machine noise hits both
+                r = child(READ_ONLY, str(d), str(args.work), RAW[fmt])["s"]
+                lib = child(BASELINE[fmt], str(d), str(args.work), RAW[fmt])["s"]
+                ours.append(r)
+                libs.append(lib)
+                ratios.append(r / lib)
+            print(
+                f"| {fmt} | {statistics.median(ours):.2f} s | {statistics.median(libs):.2f} s "
+                f"| {statistics.median(ratios):.2f} | {min(ratios):.2f} | {max(ratios):.2f} |"
+            )
     fmt0 = args.formats.split(",")[0]
     cost = mcap_write_cost(args.work / f"camp_{fmt0}" / "runs" / "bench", args.mcap_minutes)
     print()
