@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 from ingest.channel_map import parse_channel_map
@@ -135,3 +135,74 @@ def test_random_valid_csv_is_read_exactly(
     np.testing.assert_array_equal(rec.main.time_ns, t_ms.astype(np.int64) * 1_000_000)
     np.testing.assert_array_equal(rec.main.channels["Q_fR"].values, q * 1e3)
     np.testing.assert_array_equal(rec.main.channels["X"].values, [r[2] for r in rows])
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    rows=st.lists(
+        st.tuples(
+            st.integers(1, 5000),
+            st.one_of(st.none(), finite),
+            st.one_of(st.none(), st.integers(-5, 5), st.text("ab", min_size=1, max_size=3)),
+        ),
+        min_size=1,
+        max_size=120,
+    ),
+    chunk_rows=st.integers(1, 60),
+    block=st.sampled_from([64, 256, 4096]),
+)
+def test_chunked_ingest_equals_one_piece(rows: list, chunk_rows: int, block: int) -> None:
+    """Any chunking (and any CSV block size, which drives re-typing) gives the
+    same Parquet as reading the file in one piece, or the same error."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from ingest.readers import csv_reader
+    from ingest.run_folder import ingest_run
+
+    t_us = np.cumsum([r[0] for r in rows])
+    lines = ["Time,QFR,note"]
+    for t, (_, q, note) in zip(t_us, rows, strict=True):
+        lines.append(
+            f"{t // 10**6}.{t % 10**6:06d},{'' if q is None else repr(q)},{'' if note is None else note}"
+        )
+    with tempfile.TemporaryDirectory() as d:
+        raw = Path(d) / "r.csv"
+        raw.write_text("\n".join(lines) + "\n")
+        cmap = Path(d) / "m.toml"
+        cmap.write_text(MAP)
+        outcomes = []
+        for n, size in ((10**6, 1 << 24), (chunk_rows, block)):
+            old = csv_reader.STREAM_BLOCK_BYTES
+            csv_reader.STREAM_BLOCK_BYTES = size
+            try:
+                run = ingest_run(raw, cmap, Path(d) / f"c{n}", chunk_rows=n).run_dir
+                outcomes.append(
+                    pq.read_table(run / "recording.parquet").replace_schema_metadata(None)
+                )
+            except TrackforceError as exc:
+                outcomes.append(exc.problem)
+            finally:
+                csv_reader.STREAM_BLOCK_BYTES = old
+        a, b = outcomes
+        event("refused" if isinstance(a, str) else "read")
+        if isinstance(a, str) or isinstance(b, str):
+            assert a == b
+        else:
+            assert a.column_names == b.column_names
+            for name in a.column_names:
+                ca, cb = a.column(name), b.column(name)
+                if (
+                    ca.type != cb.type
+                ):  # an all-empty column: null-typed in one piece, widened in chunks
+                    assert (
+                        ca.null_count == len(ca)
+                        or cb.null_count == len(cb)
+                        or {str(ca.type), str(cb.type)} <= {"int64", "double", "string"}
+                    ), name
+                    continue
+                if pa.types.is_floating(ca.type):  # NaN == NaN here: a dropout is a dropout
+                    va, vb = ca.to_numpy(), cb.to_numpy()
+                    assert np.array_equal(va, vb, equal_nan=True), name
+                else:
+                    assert ca.equals(cb), name
