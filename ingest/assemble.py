@@ -127,7 +127,20 @@ def _scale(values: np.ndarray, spec: ChannelSpec, raw: RawSource) -> np.ndarray:
     if spec.unit.to_si == 1.0:
         return values.astype(np.float64)
     # one pass: cast to float64 and scale (the same IEEE result as cast, then multiply)
-    return np.multiply(values, spec.unit.to_si, dtype=np.float64)
+    with np.errstate(over="ignore"):
+        out = np.multiply(values, spec.unit.to_si, dtype=np.float64)
+    if spec.unit.to_si > 1.0:
+        inf = np.isinf(out)
+        if inf.any():
+            bad = np.flatnonzero(inf & np.isfinite(values))
+            if bad.size:
+                i = int(bad[0])
+                raise InputFileError(
+                    f"sample {i}: {values[i]!r} {spec.unit.symbol} overflows float64 in {spec.unit.si_symbol}",
+                    file=raw.path,
+                    channel=spec.name,
+                )
+    return out
 
 
 def _check_not_empty(values: np.ndarray, spec: ChannelSpec, raw: RawSource) -> None:

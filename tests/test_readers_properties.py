@@ -127,13 +127,19 @@ def test_random_valid_csv_is_read_exactly(
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "r.csv"
         path.write_text(text)
+        with np.errstate(over="ignore"):
+            overflow = bool(np.isinf(q * 1e3).any())
+        if overflow:  # kN -> N leaves float64
+            with pytest.raises(TrackforceError, match="overflows float64"):
+                read_recording_source(path, parse_channel_map(map_text))
+            return
         if np.isnan(q).all():  # an entirely empty channel is refused, by name
             with pytest.raises(TrackforceError, match="Q_fR"):
                 read_recording_source(path, parse_channel_map(map_text))
             return
         rec = read_recording_source(path, parse_channel_map(map_text))
     np.testing.assert_array_equal(rec.main.time_ns, t_ms.astype(np.int64) * 1_000_000)
-    np.testing.assert_array_equal(rec.main.channels["Q_fR"].values, q * 1e3)
+    np.testing.assert_array_equal(rec.main.channels["Q_fR"].values, q * 1e3)  # no overflow here
     np.testing.assert_array_equal(rec.main.channels["X"].values, [r[2] for r in rows])
 
 
