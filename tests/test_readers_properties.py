@@ -157,6 +157,9 @@ def test_random_valid_csv_is_read_exactly(
     chunk_rows=st.integers(1, 60),
     block=st.sampled_from([64, 256, 4096]),
 )
+@example(
+    rows=[(1, None, 0), (1, None, 0), (1, 1e13, None)], chunk_rows=1, block=64
+)  # int column, then an empty cell
 def test_chunked_ingest_equals_one_piece(rows: list, chunk_rows: int, block: int) -> None:
     """Any chunking (and any CSV block size, which drives re-typing) gives the
     same Parquet as reading the file in one piece, or the same error."""

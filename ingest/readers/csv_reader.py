@@ -377,6 +377,21 @@ def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -
     return RawSource(path=path, format=name, groups={"": group})
 
 
+def _steady(src: RawSource, kinds: dict[str, str], promised: dict[str, pa.DataType]) -> RawSource:
+    """Keep an inferred column's numpy type the same in every chunk: an
+    integer column that gets an empty cell after the first chunk becomes
+    float (NaN) there, so the file is read again with it as float64 from the
+    start, as a one-piece read would have it."""
+    for col, values in src.groups[""].columns.items():
+        if col in promised:
+            continue
+        kind = values.dtype.kind
+        first = kinds.setdefault(col, kind)
+        if first in "iu" and kind == "f":
+            raise RetypeNeeded(col, pa.float64())
+    return src
+
+
 def iter_read(
     path: Path,
     cmap: ChannelMap,
@@ -419,6 +434,7 @@ def iter_read(
             _raise_for(exc, path, cmap.delimiter, cmap.decimal, promised, who)
         names = _check_header(lambda: reader.schema.names, path)
         offset = 0
+        kinds: dict[str, str] = {}
         pending: list[pa.RecordBatch] = []
         rows = 0
         while True:
@@ -432,7 +448,11 @@ def iter_read(
             rows += batch.num_rows
             if rows >= chunk_rows:
                 yield (
-                    _to_source(pa.Table.from_batches(pending), cmap, path, offset),
+                    _steady(
+                        _to_source(pa.Table.from_batches(pending), cmap, path, offset),
+                        kinds,
+                        promised,
+                    ),
                     min(0.999, (offset + rows) / est_rows),
                 )
                 offset += rows
@@ -442,7 +462,7 @@ def iter_read(
                 raise InputFileError("has a header but no data rows", file=path)
             table = pa.Table.from_batches(pending, schema=reader.schema) if pending else None
             if table is not None:
-                yield _to_source(table, cmap, path, offset), 1.0
+                yield _steady(_to_source(table, cmap, path, offset), kinds, promised), 1.0
     del names
 
 

@@ -126,6 +126,11 @@ def iter_read(
     log = logging.getLogger("nptdms")
     collect = _Collect()
     log.addHandler(collect)
+    # npTDMS prints its warnings to stderr itself; they land in run.json instead
+    from nptdms.log import log_manager
+
+    console_level = log_manager.console_handler.level
+    log_manager.console_handler.setLevel(logging.CRITICAL + 1)
     try:
         try:
             # read(), not open(): npTDMS's streaming reader re-reads a whole
@@ -204,6 +209,7 @@ def iter_read(
             )
     finally:
         log.removeHandler(collect)
+        log_manager.console_handler.setLevel(console_level)
 
 
 def _plan(
