@@ -136,7 +136,7 @@ def ingest_run(
     reader = reader_for(raw_path, cmap.format)
 
     def chunks(type_hints: dict[str, Any]):
-        kwargs = {"type_hints": type_hints} if reader.name == "csv" else {}
+        kwargs = {"type_hints": type_hints} if reader.name in ("csv", "mcap") else {}
         return reader.iter_read(raw_path, cmap, chunk_rows, **kwargs)
 
     summary = _write_streamed(
@@ -319,6 +319,13 @@ class _RunSink:
             try:
                 cols.append(col.cast(f.type, safe=True))
             except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+                if pa.types.is_integer(f.type) and pa.types.is_floating(col.type):
+                    # an integer channel that gets dropouts later: read again, as float from the start
+                    from ingest.readers.csv_reader import RetypeNeeded
+
+                    raise RetypeNeeded(
+                        self.first_series[name][f.name].source_column, pa.float64()
+                    ) from None
                 raise InputFileError(
                     f"column '{f.name}' changes type from {f.type} to {col.type} at sample {st.rows}",
                     file=self.source_file,
@@ -407,8 +414,13 @@ def _write_streamed(
                     offsets = {name: st.rows for name, st in sink.stats.items()}
                     if progress is not None:
                         progress(fraction, f"{sum(s.rows for s in sink.stats.values())} samples")
-            except RetypeNeeded as r:  # a CSV column's inferred type did not hold: read again
+            except RetypeNeeded as r:  # a column's inferred type did not hold: read again
                 sink.abort()
+                if type_hints.get(r.column) == r.type:
+                    raise InputFileError(
+                        f"column '{r.column}' changes type within the file ({r.type} did not settle it)",
+                        file=source.name,
+                    ) from None
                 type_hints[r.column] = r.type
                 continue
             except BaseException:

@@ -160,3 +160,18 @@ def test_mcap_field_appearing_late_is_refused_with_its_position(tmp_path: Path) 
     # read in one piece, the same file is fine (the field is NaN before it appears)
     run = ingest_run(raw, cmap, tmp_path / "d").run_dir
     assert np.isnan(pq.read_table(run / "recording.parquet").column("late").to_numpy()[:600]).all()
+
+
+def test_mcap_integer_field_with_a_later_dropout_becomes_float_everywhere(tmp_path: Path) -> None:
+    raw = tmp_path / "x.mcap"
+    _json_mcap(raw, 1000, lambda i: {"count": None if i == 700 else i})
+    cmap = tmp_path / "m.toml"
+    cmap.write_text('[source]\ntopic = "/iws"\n[channels]\nQ_fR = { column = "F", unit = "kN" }\n')
+    parts = ingest_run(raw, cmap, tmp_path / "c", chunk_rows=200).run_dir
+    whole = ingest_run(raw, cmap, tmp_path / "d").run_dir
+    a = pq.read_table(parts / "recording.parquet").column("count")
+    b = pq.read_table(whole / "recording.parquet").column("count")
+    assert str(a.type) == str(b.type) == "double"
+    assert np.array_equal(a.to_numpy(), b.to_numpy(), equal_nan=True) and np.isnan(
+        a.to_numpy()[700]
+    )

@@ -234,8 +234,12 @@ def _decoder_for(tp: _Topic, schema: Any, channel: Any, path: Path) -> None:
             tp.block_meta = columns_from_meta(channel.metadata[META_COLUMNS])
 
 
-def _take_groups(topics: dict[int, _Topic], path: Path, warnings: list[str]) -> dict[str, RawGroup]:
-    """The messages accumulated so far, as raw groups; the accumulators are emptied."""
+def _take_groups(
+    topics: dict[int, _Topic], path: Path, warnings: list[str], floats: frozenset[str] = frozenset()
+) -> dict[str, RawGroup]:
+    """The messages accumulated so far, as raw groups; the accumulators are
+    emptied.  Columns in ``floats`` are float64 in every chunk (integer fields
+    that have dropouts somewhere in the file)."""
     groups: dict[str, RawGroup] = {}
     for tp in topics.values():
         if not tp.times:
@@ -259,6 +263,9 @@ def _take_groups(topics: dict[int, _Topic], path: Path, warnings: list[str]) -> 
             table = _rows_to_arrow(tp.rows)
         table = _flatten_arrow(table)
         cols = {nm: arrow_to_numpy(table.column(nm)) for nm in table.column_names}
+        for nm in floats & cols.keys():
+            if cols[nm].dtype.kind in "iu":
+                cols[nm] = cols[nm].astype(np.float64)
         if not np.all(clock[1:] >= clock[:-1]):  # MCAP allows any order; rows follow their log time
             order = np.argsort(clock, kind="stable")
             clock = clock[order]
@@ -336,7 +343,10 @@ def _records(stream: Iterator[Any]) -> Iterator[Any]:
 
 
 def iter_read(
-    path: Path, cmap: ChannelMap, chunk_rows: int | None = None
+    path: Path,
+    cmap: ChannelMap,
+    chunk_rows: int | None = None,
+    type_hints: dict[str, Any] | None = None,
 ) -> Iterator[tuple[RawSource, float]]:
     """Yield (chunk, fraction done); a chunk holds about ``chunk_rows``
     messages' rows (all of them if None)."""
@@ -353,6 +363,7 @@ def iter_read(
     warnings: list[str] = []
     attrs: dict[str, Any] = {"mcap_metadata": {}}
     truncated = None
+    floats = frozenset(type_hints or {})
     held = 0
     yielded = False
     with path.open("rb") as f:
@@ -409,7 +420,7 @@ def iter_read(
                 else:
                     held += 1
                 if chunk_rows is not None and held >= chunk_rows:
-                    chunk = _take_groups(topics, path, warnings)
+                    chunk = _take_groups(topics, path, warnings, floats)
                     held = 0
                     yielded = True
                     yield (
@@ -458,7 +469,7 @@ def iter_read(
             f"topic '{topic}' has message encoding '{enc}': kept undecoded, one row per message, payload as hex in column 'data' (decoded: json, protobuf)"
         )
 
-    groups = _take_groups(topics, path, warnings)
+    groups = _take_groups(topics, path, warnings, floats)
     if not groups and not yielded:
         raise InputFileError("MCAP file holds no decodable messages", file=path)
     if groups:
