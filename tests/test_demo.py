@@ -23,10 +23,15 @@ def test_demo_end_to_end(tmp_path: Path) -> None:
     table = result.output.splitlines()
     header = next(line for line in table if line.startswith("run "))
     assert "R" in header.split() and "RMSE" in header
+    # two tables: the paper's model in seed mode, then the calibrated default model
+    assert "seed mode" in result.output and "calibrated on" in result.output
+    assert (out / "VEHICLE.toml").is_file()
     for run in runs:
         metrics = json.loads((run / "metrics.json").read_text())
         assert run.name in result.output
-        assert 0.0 < metrics["r"] <= 1.0
+        assert metrics["params_source"] == "VEHICLE.toml"
+        # self-calibration on one run must carry over to the runs at other speeds
+        assert 0.9 < metrics["r"] <= 1.0, (run.name, metrics["r"])
         rrd = run / "replay.rrd"
         assert rrd.stat().st_size > 0
     rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))

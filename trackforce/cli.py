@@ -37,12 +37,27 @@ def _user_errors(fn: F) -> F:
             raise typer.Exit(2) from None
         except (typer.Exit, typer.Abort, KeyboardInterrupt):
             raise
+        except OSError as exc:  # a path the user gave that cannot be read or written
+            where = exc.filename or ""
+            typer.echo(f"error: {where}: {exc.strerror or exc}" if where else f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
         except Exception as exc:  # an internal error: say so, keep the trace for a bug report
             typer.echo(f"internal error: {type(exc).__name__}: {exc}", err=True)
             traceback.print_exc(file=sys.stderr)
             raise typer.Exit(1) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+def _writable_file(path: Path, what: str) -> None:
+    """Refuse, before any work, an output path that cannot be written."""
+    from schemas.errors import ConfigError
+
+    if path.is_dir():
+        raise ConfigError(f"{what} is a folder; give a file name", file=path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(f"folder {parent} does not exist", file=path)
 
 
 def _not_yet(name: str) -> None:
@@ -77,9 +92,11 @@ def simulate(
     sample_rate_hz: Annotated[float, typer.Option(help="DAQ sampling rate [Hz]")] = 1000.0,
     contact_position_error: Annotated[bool, typer.Option(help="IWS error from the contact position across the tread")] = False,
     support_variation: Annotated[bool, typer.Option(help="sleeper-to-sleeper support variation")] = True,
+    force: Annotated[bool, typer.Option(help="replace a run already in OUT_DIR")] = False,
 ) -> None:
     """Write a synthetic TRV recording from the reference simulator (samples/)."""
     from samples.simulate import SimConfig, simulate_run
+    from schemas.errors import ConfigError
 
     cfg = SimConfig(
         speed_kmh=speed_kmh,
@@ -98,7 +115,15 @@ def simulate(
         contact_position_error=contact_position_error,
         support_variation=support_variation,
     )
+    previous = sorted(out_dir.glob("recording.*")) + [out_dir / n for n in ("channels.toml", "reference.csv", "truth.json") if (out_dir / n).exists()]
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError("exists and is not a folder", file=out_dir)
+    if previous and not force:
+        raise ConfigError(f"already holds a run ({', '.join(p.name for p in previous)}); use --force to replace it", file=out_dir)
     result = simulate_run(out_dir, cfg)
+    for stale in previous:  # a run of another format must not be left beside the new one
+        if stale.exists() and stale.resolve() not in {f.resolve() for f in result.files}:
+            stale.unlink()
     typer.echo(f"wrote {out_dir} ({result.n_samples} samples, {result.duration_s:.0f} s of recording)")
 
 
@@ -142,7 +167,7 @@ def estimate(
     run_dir: Annotated[Path, typer.Argument(help="a run folder made by `trackforce ingest`")],
     params: Annotated[Path | None, typer.Option(help="vehicle parameters (TOML, e.g. from `calibrate`); default: Table 2 derived")] = None,
     model: Annotated[str | None, typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3 (the paper's)")] = None,
-    band: Annotated[str, typer.Option(help="EN 13848 band: D1 or D2")] = "D1",
+    band: Annotated[str, typer.Option(help="EN 13848-1 band: D1 (3-25 m) | D2 (25-70 m) | D0 (1-5 m) | D3 (70-150 m)")] = "D1",
     streaming: Annotated[bool, typer.Option(help="causal on-board computation, chunk by chunk (known delay reported)")] = False,
     chunk_s: Annotated[float, typer.Option(help="chunk length for --streaming [s]")] = 1.0,
     notches: Annotated[bool | None, typer.Option("--notches/--no-notches", help="notch the ~8 Hz and once-per-revolution lines (default: model's)")] = None,
@@ -165,6 +190,7 @@ def calibrate(
     """Fit the vehicle parameters to the reference (bounded least squares) -> VEHICLE.toml."""
     from trackforce.calibration import calibrate_run, calibration_report, write_vehicle
 
+    _writable_file(out, "--out")
     result = calibrate_run(run_dir, model, params, band)
     typer.echo(calibration_report(result))
     typer.echo(f"wrote {write_vehicle(result, run_dir, out)}")
@@ -180,12 +206,24 @@ def report(
     from trackforce.pipeline import report_run
     from trackforce.tables import metrics_table
 
+    from schemas.errors import InputFileError
+
     rows = []
+    skipped: list[str] = []
     for d in run_dirs:
-        runs = sorted(p for p in (d / "runs").iterdir() if (p / "profile.parquet").exists()) if (d / "runs").is_dir() else [d]
+        if (d / "runs").is_dir():  # a campaign: every estimated run; say which are not
+            candidates = sorted(p for p in (d / "runs").iterdir() if p.is_dir() and not p.name.startswith("."))
+            skipped += [str(p) for p in candidates if not (p / "profile.parquet").exists()]
+            runs = [p for p in candidates if (p / "profile.parquet").exists()]
+        else:
+            runs = [d]
         for r in runs:
             rows.append((r.name, report_run(r, figures=figures)))
+    if not rows:
+        raise InputFileError("no estimated run to report (run `trackforce estimate` first)", file=", ".join(map(str, run_dirs)))
     typer.echo(metrics_table(rows))
+    for s in skipped:
+        typer.echo(f"not reported (not estimated yet): {s}", err=True)
 
 
 class ViewMode(str, Enum):
@@ -207,6 +245,10 @@ def view(
 
     if sum([save is not None, spawn, serve]) != 1:
         raise ConfigError("choose exactly one of --save FILE.rrd, --spawn, --serve")
+    if save is not None:
+        _writable_file(save, "--save")
+        if save.suffix != ".rrd":
+            raise ConfigError("--save writes a Rerun recording: give a name ending in .rrd", file=save)
     typer.echo(view_run(run_dir, save, "serve" if serve else "spawn"))
 
 
@@ -229,9 +271,11 @@ def demo(out: Annotated[Path, typer.Option(help="output folder")] = Path("demo-o
     from trackforce.demo import run_demo
     from trackforce.tables import metrics_table
 
-    results = run_demo(out, echo=typer.echo)
-    typer.echo("")
-    typer.echo(metrics_table(results))
+    seed_rows, cal_rows = run_demo(out, echo=typer.echo)
+    typer.echo("\nThe paper's model, Table 2 parameters (seed mode):")
+    typer.echo(metrics_table(seed_rows))
+    typer.echo(f"\nThe default model calibrated on {cal_rows[0][0]}, the same parameters on every run:")
+    typer.echo(metrics_table(cal_rows))
 
 
 def main() -> None:  # pragma: no cover

@@ -1,4 +1,7 @@
-"""The demo: every stage on the bundled sample campaign."""
+"""The demo: every stage on the bundled sample campaign, as the paper used
+its data: the paper's model with its Table 2 parameters first (seed mode),
+then the default model self-calibrated on the calibration run (the first run
+of campaign.toml) and validated with those parameters on the others."""
 
 from __future__ import annotations
 
@@ -9,7 +12,10 @@ from typing import Any
 
 from ingest.run_folder import ingest_run
 from schemas.errors import InputFileError
+from trackforce.calibration import calibrate_run, calibration_report, write_vehicle
 from trackforce.pipeline import estimate_run, report_run, view_run
+
+Rows = list[tuple[str, dict[str, Any]]]
 
 
 def sample_campaign() -> Path:
@@ -18,24 +24,43 @@ def sample_campaign() -> Path:
     return campaign_dir()
 
 
-def run_demo(out: Path, echo: Callable[[str], None] = print, campaign: Path | None = None) -> list[tuple[str, dict[str, Any]]]:
-    """Ingest, estimate, report and replay every run of the sample campaign into ``out``."""
+def run_demo(out: Path, echo: Callable[[str], None] = print, campaign: Path | None = None) -> tuple[Rows, Rows]:
+    """Ingest, estimate (seed mode), calibrate, estimate (calibrated), report and
+    replay every run of the sample campaign into ``out``.
+
+    Returns (seed-mode rows, calibrated rows) of (run id, metrics).
+    """
     src = campaign or sample_campaign()
     listing = src / "campaign.toml"
     if not listing.exists():
         raise InputFileError("no campaign.toml", file=src)
-    runs = tomllib.loads(listing.read_text()).get("runs", [])
-    results = []
-    for entry in runs:
-        run_id = entry["id"]
-        raw = src / entry["raw"]
-        cmap = src / entry["map"]
+    entries = tomllib.loads(listing.read_text()).get("runs", [])
+    if not entries:
+        raise InputFileError("lists no [[runs]]", file=listing)
+    run_dirs = []
+    for entry in entries:
         ref = src / entry["reference"] if entry.get("reference") else None
-        res = ingest_run(raw, cmap, out, reference_path=ref, run_id=run_id, force=True)
+        res = ingest_run(src / entry["raw"], src / entry["map"], out, reference_path=ref, run_id=entry["id"], force=True)
         echo(res.message)
-        echo(f"estimated -> {estimate_run(res.run_dir)}")
-        metrics = report_run(res.run_dir)
-        echo(f"report -> {res.run_dir / 'metrics.json'}, figures in {res.run_dir / 'figures'}")
-        echo(view_run(res.run_dir, save=res.run_dir / "replay.rrd"))
-        results.append((run_id, metrics))
-    return results
+        run_dirs.append(res.run_dir)
+
+    echo("\nseed mode: the paper's halfcoach3 with its Table 2 parameters")
+    seed_rows = []
+    for run_dir in run_dirs:
+        estimate_run(run_dir, model="halfcoach3")
+        seed_rows.append((run_dir.name, report_run(run_dir, figures=False)))
+
+    cal_dir = run_dirs[0]
+    echo(f"\ncalibrating the default model on {cal_dir.name} (the calibration run) ...")
+    result = calibrate_run(cal_dir)
+    echo(calibration_report(result))
+    vehicle = write_vehicle(result, cal_dir, out / "VEHICLE.toml")
+    echo(f"wrote {vehicle}\n")
+
+    cal_rows = []
+    for run_dir in run_dirs:
+        estimate_run(run_dir, vehicle)
+        metrics = report_run(run_dir)
+        echo(f"{run_dir.name}: profile.parquet, metrics.json, figures/*.png, {view_run(run_dir, save=run_dir / 'replay.rrd')}")
+        cal_rows.append((run_dir.name, metrics))
+    return seed_rows, cal_rows

@@ -57,12 +57,28 @@ def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, _Pos
     file_model = doc.get("model")
     if file_model is not None and model is not None and file_model != model:
         raise ConfigError(f"parameters are for model {file_model!r}, but --model {model!r} was asked", file=path)
-    name = model or file_model or "halfcoach3"  # a file without a model is the paper's Table 2 layout
     values = doc.get("params", {k: v for k, v in doc.items() if not isinstance(v, dict) and k != "model"})
+    name = model or file_model or _model_of(values, path)
     try:
         return name, get_model(name).params_type.from_mapping(values, where=str(path))
     except ParameterError as exc:
         raise ParameterError(exc.problem, file=path) from None
+
+
+def _model_of(values: dict[str, Any], path: Path) -> str:
+    """The one model whose parameter names hold every key of a file that names no model."""
+    from estimator.models import MODELS
+
+    fits = [m for m in MODELS if set(values) <= set(get_model(m).params_type.names())]
+    if len(fits) == 1 or (fits and not values):
+        return fits[0]
+    if not fits:
+        raise ConfigError(
+            f"unknown parameter(s) {sorted(values)}: no model has them all; name the model with "
+            f"model = \"...\" (one of {', '.join(MODELS)})",
+            file=path,
+        )
+    raise ConfigError(f"parameters fit models {fits}: add model = \"...\" to say which", file=path)
 
 
 def load_params(path: Path | None) -> HalfCoach3Params:
@@ -261,6 +277,8 @@ def report_run(run_dir: Path, figures: bool = True) -> dict[str, Any]:
         "band": band.value,
         "model": par.get("model", "halfcoach3"),
         "params": par.get("params", {}),
+        # where the parameters came from: the model's defaults or a VEHICLE.toml (e.g. from calibrate)
+        "params_source": Path(par["params_file"]).name if par.get("params_file") else "defaults",
         "length_m": float(p.chainage_m[-1] - p.chainage_m[0]) if p.chainage_m.size else 0.0,
         "speed_kmh_mean": float(np.nanmean(p.speed_mps[valid]) * 3.6) if valid.any() else float("nan"),
         "masked_share": float(1 - valid.mean()) if valid.size else 1.0,
@@ -288,8 +306,11 @@ def report_run(run_dir: Path, figures: bool = True) -> dict[str, Any]:
         shifted = np.interp(p.chainage_m + metrics["lag_m"], p.chainage_m, np.where(valid, p.estimate_mm, np.nan))
         title = f"{run_dir.name}: {band.value}, R = {metrics['r']:.3f}, RMSE = {metrics['rmse_mm']:.2f} mm"
         fig.profile_overlay(fdir / "profile.png", p.chainage_m, p.reference_mm, shifted, title)
-        fig.scatter(fdir / "scatter.png", p.reference_mm, shifted, metrics["r"])
-        fig.spectra(fdir / "spectra.png", step_m, p.reference_mm, shifted, band.wavelengths_m)
+        fig.scatter(fdir / "scatter.png", p.reference_mm, shifted, metrics["r"], title=f"{run_dir.name}, {band.value}:")
+        fig.spectra(
+            fdir / "spectra.png", step_m, p.reference_mm, shifted, band.wavelengths_m,
+            title=f"{run_dir.name}: amplitude spectra, measured vs estimated", band_name=band.value,
+        )
     return metrics
 
 

@@ -7,6 +7,7 @@ from typing import Any
 COLUMNS = [
     ("run", "{}"),
     ("model", "{}"),
+    ("params_source", "{}"),
     ("band", "{}"),
     ("speed_kmh_mean", "{:.0f}"),
     ("length_m", "{:.0f}"),
@@ -28,6 +29,7 @@ HEADERS = {
     "r": "R",
     "r2": "R2",
     "delay_m": "delay m",
+    "params_source": "params",
 }
 
 

@@ -8,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 
@@ -21,7 +22,8 @@ def _save(fig: plt.Figure, path: Path) -> Path:
 
 def profile_overlay(path: Path, chainage_m: np.ndarray, reference_mm: np.ndarray, estimate_mm: np.ndarray, title: str, window_m: float = 600.0) -> Path:
     """Measured vs estimated over the whole run and a zoomed window."""
-    fig, axes = plt.subplots(2, 1, figsize=(11, 6.5))
+    fig, axes = plt.subplots(2, 1, figsize=(11, 7))
+    fig.subplots_adjust(hspace=0.4)
     for ax, sel in ((axes[0], slice(None)), (axes[1], None)):
         if sel is None:
             ok = np.flatnonzero(np.isfinite(reference_mm) & np.isfinite(estimate_mm))
@@ -33,11 +35,12 @@ def profile_overlay(path: Path, chainage_m: np.ndarray, reference_mm: np.ndarray
         ax.set_ylabel("longitudinal level [mm]")
         ax.grid(alpha=0.3)
     axes[0].set_title(title)
+    axes[1].set_title(f"zoom: {window_m:.0f} m around the middle of the run", fontsize=9)
     axes[0].legend(loc="upper right")
     return _save(fig, path)
 
 
-def scatter(path: Path, reference_mm: np.ndarray, estimate_mm: np.ndarray, r: float) -> Path:
+def scatter(path: Path, reference_mm: np.ndarray, estimate_mm: np.ndarray, r: float, title: str = "") -> Path:
     ok = np.isfinite(reference_mm) & np.isfinite(estimate_mm)
     fig, ax = plt.subplots(figsize=(5, 5))
     ax.plot(reference_mm[ok], estimate_mm[ok], ",", alpha=0.4, color="#444")
@@ -47,12 +50,14 @@ def scatter(path: Path, reference_mm: np.ndarray, estimate_mm: np.ndarray, r: fl
     ax.set_ylim(-lim, lim)
     ax.set_xlabel("measured [mm]")
     ax.set_ylabel("estimated [mm]")
-    ax.set_title(f"R = {r:.3f}")
+    ax.set_title(f"{title}  R = {r:.3f}".strip())
     ax.grid(alpha=0.3)
     return _save(fig, path)
 
 
-def spectra(path: Path, step_m: float, reference_mm: np.ndarray, estimate_mm: np.ndarray, band_m: tuple[float, float]) -> Path:
+def spectra(
+    path: Path, step_m: float, reference_mm: np.ndarray, estimate_mm: np.ndarray, band_m: tuple[float, float], title: str = "", band_name: str = "band"
+) -> Path:
     """Amplitude spectra against wavelength (the paper's Figure 7, in distance)."""
     ok = np.isfinite(reference_mm) & np.isfinite(estimate_mm)
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -62,8 +67,12 @@ def spectra(path: Path, step_m: float, reference_mm: np.ndarray, estimate_mm: np
         k = np.fft.rfftfreq(v.size, d=step_m)
         sel = (k >= 1 / (band_m[1] * 2)) & (k <= 1 / (band_m[0] / 2))
         ax.plot(1 / k[sel], amp[sel], lw=0.8, label=label, color=colour)
-    ax.axvspan(band_m[0], band_m[1], color="#ddd", alpha=0.5, label="band")
+    ax.axvspan(band_m[0], band_m[1], color="#ddd", alpha=0.5, label=f"{band_name} {band_m[0]:g}-{band_m[1]:g} m")
     ax.set_xscale("log")
+    ticks = [t for t in (1, 1.5, 2, 3, 5, 7, 10, 15, 25, 40, 70, 100, 150) if band_m[0] / 2 <= t <= band_m[1] * 2]
+    ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_title(title or "Amplitude spectra")
     ax.set_xlabel("wavelength [m]")
     ax.set_ylabel("amplitude [mm]")
     ax.legend()
