@@ -15,3 +15,18 @@ def sim_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("sim_csv")
     simulate_run(out, SimConfig(speed_kmh=160.0, length_km=1.5, seed=7, format="csv"))
     return out
+
+
+def ingested_run(factory: pytest.TempPathFactory, config: SimConfig, run_id: str) -> Path:
+    """Simulate ``config`` (CSV) and ingest it through the CLI: CAMPAIGN/runs/<run_id>."""
+    from typer.testing import CliRunner
+
+    from trackforce.cli import app
+
+    raw = factory.mktemp("raw")
+    simulate_run(raw, config)
+    camp = factory.mktemp("camp")
+    args = ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(camp), "--run-id", run_id, "--quiet"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    return camp / "runs" / run_id

@@ -8,9 +8,10 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from conftest import ingested_run  # noqa: E402
 from typer.testing import CliRunner
 
-from samples.simulate import SimConfig, simulate_run
+from samples.simulate import SimConfig
 from trackforce.cli import app
 
 runner = CliRunner()
@@ -18,25 +19,7 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def run160(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    raw = tmp_path_factory.mktemp("raw")
-    simulate_run(raw, SimConfig(speed_kmh=160.0, length_km=3.0, seed=21))
-    camp = tmp_path_factory.mktemp("camp")
-    res = runner.invoke(
-        app,
-        [
-            "ingest",
-            str(raw / "recording.csv"),
-            "--map",
-            str(raw / "channels.toml"),
-            "--out",
-            str(camp),
-            "--run-id",
-            "c",
-            "--quiet",
-        ],
-    )
-    assert res.exit_code == 0, res.output
-    return camp / "runs" / "c"
+    return ingested_run(tmp_path_factory, SimConfig(speed_kmh=160.0, length_km=3.0, seed=21), "c")
 
 
 @pytest.mark.parametrize("model", ["halfcoach3", "halfcoach5", "coach10"])

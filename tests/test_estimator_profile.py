@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import ingested_run  # noqa: E402
 from typer.testing import CliRunner
 
 from estimator.params import Coach10Params, HalfCoach3Params, HalfCoach5Params
@@ -22,25 +23,7 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def sim_stop(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """1.5 km at 120 km/h with a standstill, ingested: CAMPAIGN/runs/s."""
-    raw = tmp_path_factory.mktemp("raw")
-    simulate_run(raw, SimConfig(speed_kmh=120.0, length_km=1.5, seed=11, stop=True))
-    camp = tmp_path_factory.mktemp("camp")
-    res = runner.invoke(
-        app,
-        [
-            "ingest",
-            str(raw / "recording.csv"),
-            "--map",
-            str(raw / "channels.toml"),
-            "--out",
-            str(camp),
-            "--run-id",
-            "s",
-            "--quiet",
-        ],
-    )
-    assert res.exit_code == 0, res.output
-    return camp / "runs" / "s"
+    return ingested_run(tmp_path_factory, SimConfig(speed_kmh=120.0, length_km=1.5, seed=11, stop=True), "s")
 
 
 def _synthetic(n: int = 40_000, fs: float = 1000.0, seed: int = 0):
