@@ -288,7 +288,11 @@ def test_reingest_is_a_noop_and_force_redoes(sims: dict[str, Path], tmp_path: Pa
 
 def test_documented_block_schema_matches_the_generator() -> None:
     """schemas/mcap/recording_block.proto is what the writer's descriptor says."""
-    from schemas.mcap_schemas import block_file_descriptor, block_proto_text, canonical_block_columns
+    from schemas.mcap_schemas import (
+        block_file_descriptor,
+        block_proto_text,
+        canonical_block_columns,
+    )
 
     cols = canonical_block_columns()
     text = (Path(__file__).parent.parent / "schemas" / "mcap" / "recording_block.proto").read_text()
@@ -300,3 +304,32 @@ def test_documented_block_schema_matches_the_generator() -> None:
     for f in fd.message_type[0].field:
         kind = names[FieldDescriptorProto.Type.Name(f.type)]
         assert f"repeated {kind} {f.name} = {f.number};" in text
+
+
+MCAPJS = Path(__import__("os").environ.get("TRACKFORCE_MCAPJS_DIR", "/tmp/mcapjs"))
+
+
+@pytest.mark.skipif(
+    shutil.which("node") is None or not (MCAPJS / "node_modules" / "@mcap" / "core").is_dir(),
+    reason="node or @mcap/core not installed (see tests/ingest_mcap_check.mjs)",
+)
+def test_mcap_passes_the_typescript_reference_reader(runs: dict[str, Path], tmp_path: Path) -> None:
+    """@mcap/core's indexed reader (a third implementation) sees every message,
+    in log-time order, with our schema names."""
+    script = MCAPJS / "trackforce_check.mjs"
+    shutil.copy(Path(__file__).parent / "ingest_mcap_check.mjs", script)
+    for fmt in ("csv", "mcap"):
+        run = runs[fmt]
+        out = subprocess.run(
+            ["node", str(script), str(run / "recording.mcap")],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert out.returncode == 0, out.stderr
+        got = json.loads(out.stdout)
+        meta = json.loads((run / "run.json").read_text())
+        assert got["counts"] == meta["mcap"]["messages"]
+        assert got["ordered"] is True
+        assert got["schemas"]["/trackforce/recording"] == "trackforce.mcap.RecordingBlock"
+        assert got["schemas"]["/gnss"] == "foxglove.LocationFix"
