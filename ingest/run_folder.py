@@ -103,7 +103,7 @@ def ingest_run(
     if chunk_rows < 1:
         raise ConfigError(f"chunk_rows must be >= 1, found {chunk_rows}")
     if not raw_path.is_file():
-        raise InputFileError("not found", file=raw_path)
+        raise InputFileError("is a folder, not a raw file" if raw_path.is_dir() else "not found", file=raw_path)
     run_dir = campaign / "runs" / run_id
     source = SourceInfo.of(raw_path)
     if run_dir.exists() and not force:
