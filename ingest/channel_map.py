@@ -7,6 +7,7 @@ and the channel.  See DESIGN.md for the format.
 
 from __future__ import annotations
 
+import difflib
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -180,7 +181,24 @@ def _parse_time(spec: Any, rate_hz: Any, path: str) -> TimeSpec:
     return TimeSpec(column=column, unit=unit.symbol)
 
 
+def _check_not_a_misspelt_canonical(name: str, path: str) -> None:
+    """``Q_fl`` or ``speeed`` would be kept as extra channels and the estimate would
+    then miss them: a name close to a canonical one is almost surely a typo."""
+    if name in CANONICAL:
+        return
+    close = [c for c in CANONICAL if c.lower() == name.lower()]
+    close = close or difflib.get_close_matches(name, list(CANONICAL), n=1, cutoff=0.8)
+    if close:
+        raise ChannelMapError(
+            f"unknown channel name; did you mean '{close[0]}'? (canonical: {', '.join(CANONICAL)}; "
+            "other names are kept as extra channels)",
+            file=path,
+            channel=name,
+        )
+
+
 def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
+    _check_not_a_misspelt_canonical(name, path)
     if not isinstance(spec, dict):
         raise ChannelMapError(
             f'must be a table like {{ column = "X", unit = "kN" }}, found {spec!r}',

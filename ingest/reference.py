@@ -38,7 +38,7 @@ class Reference:
         if bad.size:
             i = int(bad[0]) + 1
             raise InputFileError(
-                f"chainage not strictly monotonic at row {i}: {c[i]!r} m after {c[i - 1]!r} m",
+                f"chainage not strictly monotonic at data row {i + 1}: {float(c[i]):.3f} m after {float(c[i - 1]):.3f} m",
                 file=self.file,
                 channel="chainage",
             )

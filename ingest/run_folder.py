@@ -97,6 +97,8 @@ def ingest_run(
     >>> ingest_run(Path("rec.csv"), Path("channels.toml"), Path("campaign"))  # doctest: +SKIP
     """
     cmap = load_channel_map(map_path)
+    if run_id is not None and not run_id.strip():
+        raise ConfigError("--run-id is empty; give a name or leave it out to use the file name")
     run_id = run_id or _run_id_from(raw_path)
     if not re.fullmatch(r"[0-9A-Za-z_.-]+", run_id) or run_id.startswith("."):
         raise ConfigError(f"run id {run_id!r} may only hold letters, digits, '_', '-', '.'")

@@ -271,7 +271,7 @@ def test_reference_chainage_not_monotonic(sims: dict[str, Path], tmp_path: Path)
     ref[30], ref[31] = ref[31], ref[30]
     _expect_refused(
         *_case(tmp_path, sims["csv"], "csv", ref="".join(ref).encode()),
-        ["reference.csv", "chainage", "not strictly monotonic at row 30"],
+        ["reference.csv", "chainage", "not strictly monotonic at data row 31"],
     )
 
 
@@ -289,6 +289,17 @@ def test_unknown_channel_map_keys(
     code, output, campaign = _case(tmp_path, sims["csv"], "csv", map_edit=edit)
     key = edit[1].split("\n")[-1].split(", ")[-1].split(" =")[0]
     _expect_refused(code, output, campaign, ["channels.toml", "unknown key", key])
+
+
+@pytest.mark.parametrize("typo, meant", [("Q_fl", "Q_fL"), ("speeed", "speed"), ("Q_fLL", "Q_fL")])
+def test_misspelt_canonical_channel_is_refused(
+    typo: str, meant: str, sims: dict[str, Path], tmp_path: Path
+) -> None:
+    """A typo would otherwise be kept as an extra channel and only fail at estimate."""
+    line = next(x for x in (sims["csv"] / "channels.toml").read_text().splitlines() if x.startswith(meant + " ="))
+    edit = (line, typo + line[len(meant):])
+    code, output, campaign = _case(tmp_path, sims["csv"], "csv", map_edit=edit)
+    _expect_refused(code, output, campaign, ["channels.toml", typo, f"did you mean '{meant}'"])
 
 
 def test_failure_leaves_other_runs_alone(sims: dict[str, Path], tmp_path: Path) -> None:
