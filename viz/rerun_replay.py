@@ -72,12 +72,16 @@ def log_profile(rec: rr.RecordingStream, chainage_m: np.ndarray, series: Mapping
 def save_rrd(path: Path, run_id: str, chainage_m: np.ndarray, series: Mapping[str, np.ndarray], band: str = "D1") -> Path:
     """Write the replay to an ``.rrd`` file (temporary name, then rename)."""
     tmp = path.with_name(f".{path.name}.tmp")
-    rec = open_stream(run_id)
-    rec.save(tmp, default_blueprint=blueprint(band))
-    log_profile(rec, chainage_m, series)
-    rec.flush()
-    rec.disconnect()
-    tmp.replace(path)
+    try:
+        rec = open_stream(run_id)
+        rec.save(tmp, default_blueprint=blueprint(band))
+        log_profile(rec, chainage_m, series)
+        rec.flush()
+        rec.disconnect()
+        tmp.replace(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
     return path
 
 
