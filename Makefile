@@ -19,6 +19,7 @@ demo: $(STAMP)
 	$(BIN)/trackforce demo --out demo-output
 
 test: $(STAMP)
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)

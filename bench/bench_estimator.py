@@ -63,9 +63,7 @@ def bench_core(n: int, n_lsim: int) -> None:
     core = n / t_core / 1e6
     lsim_rate = n_lsim / t_lsim / 1e6
     print(f"core halfcoach3   : {core:8.1f} M samples/s  ({n:,} samples in {t_core * 1e3:.1f} ms)")
-    print(
-        f"literal lsim      : {lsim_rate:8.3f} M samples/s  ({n_lsim:,} samples in {t_lsim:.2f} s)"
-    )
+    print(f"literal lsim      : {lsim_rate:8.3f} M samples/s  ({n_lsim:,} samples in {t_lsim:.2f} s)")
     print(f"ratio core / lsim : {core / lsim_rate:8.0f} x")
     for name in ("halfcoach5", "coach10"):
         spec = get_model(name)
@@ -113,9 +111,7 @@ def bench_end_to_end(campaign: Path | None) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument(
-        "--campaign", type=Path, default=None, help="a campaign with runs/b30 (30 km, 160 km/h)"
-    )
+    ap.add_argument("--campaign", type=Path, default=None, help="a campaign with runs/b30 (30 km, 160 km/h)")
     ap.add_argument("--n-core", type=int, default=10_000_000)
     ap.add_argument("--n-lsim", type=int, default=200_000)
     ap.add_argument("--no-end-to-end", action="store_true")

@@ -118,9 +118,7 @@ def simulated(work: Path, fmt: str, hours: float) -> Path:
     d = work / f"{fmt}_{hours:g}h"
     if not (d / RAW[fmt]).exists():
         t = time.perf_counter()
-        simulate_run(
-            d, SimConfig(format=fmt, speed_kmh=speed_kmh, length_km=speed_kmh * hours, seed=1)
-        )
+        simulate_run(d, SimConfig(format=fmt, speed_kmh=speed_kmh, length_km=speed_kmh * hours, seed=1))
         print(f"# simulated {d / RAW[fmt]} in {time.perf_counter() - t:.0f} s", file=sys.stderr)
     return d
 
@@ -142,9 +140,7 @@ def mcap_write_cost(run_dir: Path, minutes: float) -> list[dict]:
         main.name,
         main.time_ns[:n].copy(),
         {
-            k: type(s)(
-                s.name, s.values[:n].copy(), s.unit, s.source_column, s.source_unit, s.canonical
-            )
+            k: type(s)(s.name, s.values[:n].copy(), s.unit, s.source_column, s.source_unit, s.canonical)
             for k, s in main.channels.items()
         },
     )
@@ -189,13 +185,16 @@ def _row(r: tuple) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--hours", type=float, default=2.0, help="recording length [h] at 1 kHz")
     ap.add_argument("--work", type=Path, default=Path("/tmp/trackforce-bench"))
     ap.add_argument("--formats", default="csv,tdms,mdf4,mcap")
-    ap.add_argument("--repeat-read", type=int, default=7, help="alternating read-only pairs for the TDMS/MDF4 median ratio")
+    ap.add_argument(
+        "--repeat-read",
+        type=int,
+        default=7,
+        help="alternating read-only pairs for the TDMS/MDF4 median ratio",
+    )
     ap.add_argument(
         "--mcap-minutes", type=float, default=10.0, help="span used for the MCAP layout comparison"
     )
@@ -224,7 +223,9 @@ def main() -> None:
         import statistics
 
         print()
-        print(f"| format | read+assemble (median of {args.repeat_read}) | library alone (median) | ratio: median | min | max |")
+        print(
+            f"| format | read+assemble (median of {args.repeat_read}) | library alone (median) | ratio: median | min | max |"
+        )
         print("|---|---|---|---|---|---|")
         for fmt in args.formats.split(","):
             if fmt not in ("tdms", "mdf4"):

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 import scipy.signal
@@ -11,7 +11,7 @@ import scipy.signal
 from schemas.errors import ParameterError
 
 
-class Band(str, Enum):
+class Band(StrEnum):
     D0 = "D0"
     D1 = "D1"
     D2 = "D2"
@@ -35,9 +35,7 @@ def parse_band(name: str) -> Band:
     try:
         return Band(name.upper())
     except ValueError:
-        raise ParameterError(
-            f"unknown band {name!r} (known: {', '.join(b.value for b in Band)})"
-        ) from None
+        raise ParameterError(f"unknown band {name!r} (known: {', '.join(b.value for b in Band)})") from None
 
 
 @dataclass(frozen=True)

@@ -184,9 +184,7 @@ class _Problem:
         warm = int(warm_s * self.fs)
         for c in np.linspace(self.d_grid[0] + core, self.d_grid[-1] - core, n_windows):
             g0, g1 = np.searchsorted(self.d_grid, [c - core / 2, c + core / 2])
-            e0, e1 = np.searchsorted(
-                self.d_grid, [c - core / 2 - margin_m, c + core / 2 + margin_m]
-            )
+            e0, e1 = np.searchsorted(self.d_grid, [c - core / 2 - margin_m, c + core / 2 + margin_m])
             a = max(int(np.searchsorted(self.dist, self.d_grid[e0] - 20.0)) - warm, 0)
             b = min(
                 int(np.searchsorted(self.dist, self.d_grid[min(e1, self.d_grid.size - 1)] + 20.0)),
@@ -265,9 +263,7 @@ def calibrate(
     names = names or spec.fitted
     unknown = [n for n in names if n not in spec.params_type.names()]
     if unknown:
-        raise ParameterError(
-            f"cannot fit {unknown}: model {spec.name} has {list(spec.params_type.names())}"
-        )
+        raise ParameterError(f"cannot fit {unknown}: model {spec.name} has {list(spec.params_type.names())}")
     prob = _Problem(
         time_ns,
         forces_n,

@@ -108,9 +108,7 @@ def discretise_linear_input(
     return Ad, Ad @ B1 + B0, C, C @ B1 + D
 
 
-def _zpk_discrete(
-    Ad: np.ndarray, Bd: np.ndarray, Cd: np.ndarray, Dd: np.ndarray, fs_hz: float
-) -> tuple:
+def _zpk_discrete(Ad: np.ndarray, Bd: np.ndarray, Cd: np.ndarray, Dd: np.ndarray, fs_hz: float) -> tuple:
     """Exact zeros (generalised eigenvalues of the system pencil), poles and gain."""
     n = Ad.shape[0]
     poles = np.linalg.eigvals(Ad)

@@ -92,9 +92,7 @@ class ModalFilter:
     def n_out(self) -> int:
         return self.direct.shape[0]
 
-    def apply(
-        self, u: np.ndarray, zi: list[np.ndarray] | None = None
-    ) -> tuple[np.ndarray, list[np.ndarray]]:
+    def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
         """Run over inputs ``u`` (n_in, n); returns (y (n_out, n), final states).
 
         ``zi``: the states returned by a previous call (streaming), or None
@@ -162,9 +160,7 @@ def stable_system(
     minv = np.linalg.inv(mn)
     Af = np.block([[np.zeros((nf, nf)), np.eye(nf)], [-minv @ kn, -minv @ cn]])
     if nf and np.max(np.linalg.eigvals(Af).real) >= 0:
-        raise ParameterError(
-            "the suspension is not stable (a stiffness or damping is zero or negative)"
-        )
+        raise ParameterError("the suspension is not stable (a stiffness or damping is zero or negative)")
     Bf = np.vstack([np.zeros_like(bn), minv @ bn])
     Cf = np.hstack([h @ N, np.zeros((n_out, nf))])
     Ah, Bh, Ch, Dh = highpass_state_space(highpass_hz)
@@ -196,9 +192,7 @@ def stable_system(
     return A, B, C, D
 
 
-def modal_foh(
-    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, fs_hz: float
-) -> ModalFilter:
+def modal_foh(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, fs_hz: float) -> ModalFilter:
     """Exact first-order-hold discretisation by modes (A diagonalisable).
 
     For xi' = lam xi + w u with u linear over a step h:

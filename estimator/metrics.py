@@ -70,9 +70,7 @@ def compare(
     ref = np.asarray(reference_mm, dtype=np.float64)
     est = np.asarray(estimate_mm, dtype=np.float64)
     if ref.shape != est.shape or ref.ndim != 1:
-        raise ParameterError(
-            f"reference {ref.shape} and estimate {est.shape} must be 1-D of equal length"
-        )
+        raise ParameterError(f"reference {ref.shape} and estimate {est.shape} must be 1-D of equal length")
     max_lag = int(round(max_lag_m / step_m))
     lag = best_lag(ref, est, max_lag) if max_lag > 0 else 0
     e = shift(est, lag)

@@ -45,9 +45,7 @@ class TimeFilter:
     n_in: int
     n_out: int
 
-    def apply(
-        self, u: np.ndarray, zi: list[np.ndarray] | None = None
-    ) -> tuple[np.ndarray, list[np.ndarray]]:
+    def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
         raise NotImplementedError
 
 
@@ -59,9 +57,7 @@ class HalfCoach3Time(TimeFilter):
     n_in: int = 1
     n_out: int = 1
 
-    def apply(
-        self, u: np.ndarray, zi: list[np.ndarray] | None = None
-    ) -> tuple[np.ndarray, list[np.ndarray]]:
+    def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
         x = np.atleast_2d(u)[0]
         f = self.filt
         if zi is None:
@@ -83,9 +79,7 @@ class ModalTime(TimeFilter):
     def n_out(self) -> int:  # type: ignore[override]
         return self.filt.n_out
 
-    def apply(
-        self, u: np.ndarray, zi: list[np.ndarray] | None = None
-    ) -> tuple[np.ndarray, list[np.ndarray]]:
+    def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
         return self.filt.apply(u, zi)
 
 
@@ -119,9 +113,7 @@ def coach10_chain(p: Coach10Params) -> FreeChain:
     level under wheelsets 1 and 2: z_w - z_t + Q / k_h [m].  The track
     masses are grounded and driven by -Q only: they add no rigid mode."""
     n = 12
-    m = np.diag(
-        [p.m_c, p.i_c, p.m_b, p.i_b, p.m_b, p.i_b, p.m_w, p.m_w, p.m_w, p.m_w, p.m_t, p.m_t]
-    )
+    m = np.diag([p.m_c, p.i_c, p.m_b, p.i_b, p.m_b, p.i_b, p.m_w, p.m_w, p.m_w, p.m_w, p.m_t, p.m_t])
     k = np.zeros((n, n))
     c = np.zeros((n, n))
 

@@ -8,9 +8,7 @@ import scipy.signal
 from schemas.errors import ParameterError
 
 
-def distance_from_tacho(
-    pulses: np.ndarray, pulses_per_rev: float, wheel_diameter_m: float
-) -> np.ndarray:
+def distance_from_tacho(pulses: np.ndarray, pulses_per_rev: float, wheel_diameter_m: float) -> np.ndarray:
     """Cumulative pulse count (shape (n,)) -> distance from the first sample [m]."""
     if not (pulses_per_rev > 0 and wheel_diameter_m > 0):
         raise ParameterError(

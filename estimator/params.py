@@ -40,12 +40,9 @@ class _PositiveParams:
     def from_mapping(cls: type[P], values: dict[str, Any], *, where: str = "parameters") -> P:
         unknown = sorted(set(values) - set(cls.names()))
         if unknown:
-            raise ParameterError(
-                f"unknown parameter(s) {unknown} in {where} (known: {list(cls.names())})"
-            )
+            raise ParameterError(f"unknown parameter(s) {unknown} in {where} (known: {list(cls.names())})")
         clean = {
-            k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v
-            for k, v in values.items()
+            k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v for k, v in values.items()
         }
         return replace(cls(), **clean)  # type: ignore[type-var]
 

@@ -85,10 +85,7 @@ class EstimateConfig:
             raise ParameterError(f"gap_settle_s {self.gap_settle_s!r} must be >= 0")
         if not self.max_gap_s >= 0:
             raise ParameterError(f"max_gap_s {self.max_gap_s!r} must be >= 0")
-        if (
-            self.wheel_circumference_m is not None
-            and not self.wheel_circumference_m > 2 * self.step_m
-        ):
+        if self.wheel_circumference_m is not None and not self.wheel_circumference_m > 2 * self.step_m:
             raise ParameterError(
                 f"wheel circumference {self.wheel_circumference_m!r} m must be > {2 * self.step_m} m"
             )
@@ -127,9 +124,7 @@ class Geometry:
 
     def __post_init__(self) -> None:
         if self.direction not in ("increasing", "decreasing"):
-            raise ParameterError(
-                f"direction must be 'increasing' or 'decreasing', got {self.direction!r}"
-            )
+            raise ParameterError(f"direction must be 'increasing' or 'decreasing', got {self.direction!r}")
 
     @property
     def sign(self) -> float:
@@ -211,9 +206,7 @@ class _Binner:
         self.bad = False
         self.last: np.ndarray | None = None
 
-    def push(
-        self, pos: np.ndarray, rows: np.ndarray, bad: np.ndarray
-    ) -> tuple[int, np.ndarray, np.ndarray]:
+    def push(self, pos: np.ndarray, rows: np.ndarray, bad: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
         """pos (n,) non-decreasing, rows (n_rows, n), bad (n,) -> (first index, means (n_rows, m), bad (m,))."""
         if pos.size == 0:
             return (self.cur or 0), np.zeros((self.n_rows, 0)), np.zeros(0, bool)
@@ -349,16 +342,10 @@ def _plan(
             line_sos = notch_sos(line_hz, fs, LINE_WIDTH_HZ)
             notes.append(f"notched a {line_hz:.2f} Hz line in the forces")
         if config.wheel_circumference_m is not None:
-            rev_sos = notch_sos(
-                1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH
-            )
-            notes.append(
-                f"notched the once-per-revolution line at {config.wheel_circumference_m:.3f} m"
-            )
+            rev_sos = notch_sos(1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH)
+            notes.append(f"notched the once-per-revolution line at {config.wheel_circumference_m:.3f} m")
         else:
-            notes.append(
-                "wheel circumference unknown (no tacho): once-per-revolution line not notched"
-            )
+            notes.append("wheel circumference unknown (no tacho): once-per-revolution line not notched")
     band_sos = bandpass(config.band, config.step_m).sos
     edge = int(np.ceil(config.band.wavelengths_m[1] / config.step_m))
     return _Plan(
@@ -381,9 +368,10 @@ def causal_delay_m(config: EstimateConfig) -> float:
     fc = 1.0 / np.sqrt(lo * hi)  # cycles/m
     sos = bandpass(config.band, config.step_m).sos
     w = np.array([2 * np.pi * fc * config.step_m])
-    ph = lambda s: np.unwrap(
-        np.angle(scipy.signal.sosfreqz(s, worN=np.concatenate([w * 0.999, w * 1.001]))[1])
-    )  # noqa: E731
+
+    def ph(s):
+        return np.unwrap(np.angle(scipy.signal.sosfreqz(s, worN=np.concatenate([w * 0.999, w * 1.001]))[1]))  # noqa: E731
+
     gd = -(ph(sos)[1] - ph(sos)[0]) / (w[0] * 0.002)
     if config.use_notches and config.wheel_circumference_m is not None:
         rs = notch_sos(1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH)
@@ -585,9 +573,7 @@ def _finish(
     order = slice(None) if geometry.sign > 0 else slice(None, None, -1)
     valid = valid & np.isfinite(est)
     if valid.size and valid.mean() < 1.0:
-        notes.append(
-            f"{1 - valid.mean():.1%} of the profile masked (standstill/low speed/gaps/ends)"
-        )
+        notes.append(f"{1 - valid.mean():.1%} of the profile masked (standstill/low speed/gaps/ends)")
     time_out = np.where(np.isfinite(t_rel), t_rel, -1).astype(np.int64) + int(t0_ns)
     return Profile(
         chainage_m=chain[order],
@@ -701,9 +687,7 @@ class StreamingEstimator:
         u = u - self._u0[:, None]
         if self.plan.line_sos is not None:
             for j in range(u.shape[0]):
-                u[j], self._z_line[j] = scipy.signal.sosfilt(
-                    self.plan.line_sos, u[j], zi=self._z_line[j]
-                )
+                u[j], self._z_line[j] = scipy.signal.sosfilt(self.plan.line_sos, u[j], zi=self._z_line[j])
         y, self._z_model = self.plan.model.apply(u, self._z_model)
         speed = self._speed(time_ns, d, speed_mps)
         bad_t |= ~(speed >= max(cfg.min_speed_mps, 1e-3))
@@ -740,9 +724,7 @@ class StreamingEstimator:
         back = 2 * float(getattr(self.params, "l_b", 0.0)) + 5.0
         keep = hd >= hd[-1] - back
         first = max(int(np.argmax(keep)) - 1, 0)
-        if (
-            hd[0] >= hd[-1] - back
-        ):  # the stream's start is still needed (values before it clamp to it)
+        if hd[0] >= hd[-1] - back:  # the stream's start is still needed (values before it clamp to it)
             first = 0
         self._hist_d, self._hist_u = hd[first:], hu[:, first:]
         return full
@@ -751,9 +733,7 @@ class StreamingEstimator:
         """Flush the last partial bin; the stream ends."""
         return self._grid_stage(*self._grid.flush())
 
-    def _speed(
-        self, time_ns: np.ndarray, d: np.ndarray, speed_mps: np.ndarray | None
-    ) -> np.ndarray:
+    def _speed(self, time_ns: np.ndarray, d: np.ndarray, speed_mps: np.ndarray | None) -> np.ndarray:
         if speed_mps is not None:
             v = np.asarray(speed_mps, dtype=np.float64)
             return _hold_nan(v[None, :], np.zeros(1))[0]
@@ -804,9 +784,7 @@ class StreamingEstimator:
     def assemble(self, chunks: list[ProfileChunk]) -> Profile:
         """Concatenate chunks into a :class:`Profile` (chainage increasing)."""
         cat = lambda name: np.concatenate([getattr(c, name) for c in chunks])  # noqa: E731
-        notes = list(self.plan.notes) + [
-            f"causal (streaming) run: known delay {self.delay_m:.2f} m"
-        ]
+        notes = list(self.plan.notes) + [f"causal (streaming) run: known delay {self.delay_m:.2f} m"]
         return _finish(
             self.geometry,
             self.config,

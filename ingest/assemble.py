@@ -45,25 +45,17 @@ def time_to_ns(values: np.ndarray, unit: str, *, file: Path | str, column: str) 
             and v.size
             and max(abs(int(v.max())), abs(int(v.min()))) > np.iinfo(np.int64).max // factor
         ):
-            raise InputFileError(
-                f"time values overflow int64 ns in unit '{unit}'", file=file, channel=column
-            )
+            raise InputFileError(f"time values overflow int64 ns in unit '{unit}'", file=file, channel=column)
         return v * factor
     if values.dtype.kind != "f":
-        raise InputFileError(
-            f"time column is not numeric (found {values.dtype})", file=file, channel=column
-        )
+        raise InputFileError(f"time column is not numeric (found {values.dtype})", file=file, channel=column)
     bad = ~np.isfinite(values)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise InputFileError(
-            f"empty or non-finite time cell at sample {i}", file=file, channel=column
-        )
+        raise InputFileError(f"empty or non-finite time cell at sample {i}", file=file, channel=column)
     scaled = values.astype(np.float64) * factor
     if scaled.size and np.abs(scaled).max() >= _INT64_MAX:
-        raise InputFileError(
-            f"time values overflow int64 ns in unit '{unit}'", file=file, channel=column
-        )
+        raise InputFileError(f"time values overflow int64 ns in unit '{unit}'", file=file, channel=column)
     return np.rint(scaled).astype(np.int64)
 
 
@@ -160,9 +152,7 @@ def _main_time(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> tuple[np.nd
         if present is not None and not present.all():
             i = int(np.flatnonzero(~present)[0])
             where = f"line {group.first_line + i}" if group.first_line else f"sample {i}"
-            raise InputFileError(
-                f"{where}: empty time cell", file=raw.path, channel=cmap.time.column
-            )
+            raise InputFileError(f"{where}: empty time cell", file=raw.path, channel=cmap.time.column)
         unit = group.time_unit.get(cmap.time.column, cmap.time.unit)
         return time_to_ns(col, unit, file=raw.path, column=cmap.time.column), cmap.time.column
     if cmap.time.rate_hz:
@@ -262,9 +252,7 @@ def assemble(
                 canonical=True,
             )
         if name in tables:
-            raise ChannelMapError(
-                f"two channel sets would both be stored as table '{name}'", file=cmap.path
-            )
+            raise ChannelMapError(f"two channel sets would both be stored as table '{name}'", file=cmap.path)
         tables[name] = Table(
             name,
             time_ns,
@@ -278,9 +266,7 @@ def assemble(
     # share its group's main clock; a group with no mapped channel gets its own table
     warnings = list(raw.warnings)
     for gname, group in raw.groups.items():
-        rest = [
-            c for c in group.columns if c not in used.get(gname, set()) and c != cmap.time.column
-        ]
+        rest = [c for c in group.columns if c not in used.get(gname, set()) and c != cmap.time.column]
         if not rest:
             continue
         extra = {

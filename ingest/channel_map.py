@@ -138,9 +138,7 @@ def _table(doc: dict[str, Any], key: str, path: str, *, required: bool = False) 
 def _check_keys(table: dict[str, Any], allowed: set[str], where: str, path: str) -> None:
     unknown = sorted(set(table) - allowed)
     if unknown:
-        raise ChannelMapError(
-            f"unknown key(s) {unknown} in {where} (allowed: {sorted(allowed)})", file=path
-        )
+        raise ChannelMapError(f"unknown key(s) {unknown} in {where} (allowed: {sorted(allowed)})", file=path)
 
 
 def _str(value: Any, what: str, path: str, channel: str | None = None) -> str:
@@ -151,13 +149,9 @@ def _str(value: Any, what: str, path: str, channel: str | None = None) -> str:
     return value
 
 
-def _number(
-    value: Any, what: str, path: str, channel: str | None = None, positive: bool = False
-) -> float:
+def _number(value: Any, what: str, path: str, channel: str | None = None, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ChannelMapError(
-            f"{what} must be a number, found {value!r}", file=path, channel=channel
-        )
+        raise ChannelMapError(f"{what} must be a number, found {value!r}", file=path, channel=channel)
     if positive and not value > 0:
         raise ChannelMapError(f"{what} must be > 0, found {value!r}", file=path, channel=channel)
     return float(value)
@@ -172,9 +166,7 @@ def _parse_time(spec: Any, rate_hz: Any, path: str) -> TimeSpec:
         raise ChannelMapError(f"[source] time must be a table, found {spec!r}", file=path)
     _check_keys(spec, _TIME_KEYS, "[source] time", path)
     if "rate_hz" in spec:
-        return TimeSpec(
-            rate_hz=_number(spec["rate_hz"], "[source] time.rate_hz", path, positive=True)
-        )
+        return TimeSpec(rate_hz=_number(spec["rate_hz"], "[source] time.rate_hz", path, positive=True))
     column = _str(spec.get("column"), "[source] time.column", path)
     unit = lookup(spec.get("unit", "s"), channel="time", file=path)
     require(unit, Quantity.TIME, channel="time", file=path)
@@ -221,9 +213,7 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
     ppr = wheel = None
     if name == "tacho":
         if "pulses_per_rev" not in spec or "wheel_diameter_m" not in spec:
-            raise ChannelMapError(
-                "tacho needs pulses_per_rev and wheel_diameter_m", file=path, channel=name
-            )
+            raise ChannelMapError("tacho needs pulses_per_rev and wheel_diameter_m", file=path, channel=name)
         ppr = _number(spec["pulses_per_rev"], "pulses_per_rev", path, name, positive=True)
         wheel = _number(spec["wheel_diameter_m"], "wheel_diameter_m", path, name, positive=True)
     elif "pulses_per_rev" in spec or "wheel_diameter_m" in spec:
@@ -259,9 +249,7 @@ def _parse_run(table: dict[str, Any], path: str) -> RunInfo:
         line=str(table.get("line", "")),
         track=str(table.get("track", "")),
         direction=direction,
-        start_chainage_m=_number(
-            table.get("start_chainage_m", 0.0), "[run] start_chainage_m", path
-        ),
+        start_chainage_m=_number(table.get("start_chainage_m", 0.0), "[run] start_chainage_m", path),
         iws_offset_m=_number(table.get("iws_offset_m", 0.0), "[run] iws_offset_m", path),
         extra=extra,
     )
@@ -269,9 +257,7 @@ def _parse_run(table: dict[str, Any], path: str) -> RunInfo:
 
 def _column_ref(spec: Any, what: str, quantity: Quantity, path: str) -> ColumnRef:
     if not isinstance(spec, dict):
-        raise ChannelMapError(
-            f"[reference] {what} must be a table {{ column = ..., unit = ... }}", file=path
-        )
+        raise ChannelMapError(f"[reference] {what} must be a table {{ column = ..., unit = ... }}", file=path)
     _check_keys(spec, {"column", "unit"}, f"[reference] {what}", path)
     column = _str(spec.get("column"), f"[reference] {what}.column", path)
     unit = lookup(
@@ -289,9 +275,7 @@ def parse_reference_spec(table: dict[str, Any], path: str) -> ReferenceSpec | No
     _check_keys(table, _REFERENCE_KEYS, "[reference]", path)
     fmt = table.get("format", "csv")
     if fmt != "csv":
-        raise ChannelMapError(
-            f"[reference] format {fmt!r} is not supported (supported: 'csv')", file=path
-        )
+        raise ChannelMapError(f"[reference] format {fmt!r} is not supported (supported: 'csv')", file=path)
     for key in ("chainage", "left", "right"):
         if key not in table:
             raise ChannelMapError(f"[reference] needs '{key}'", file=path)
@@ -325,9 +309,7 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
     _check_keys(source, _SOURCE_KEYS, "[source]", path)
     fmt = source.get("format")
     if fmt is not None and fmt not in FORMATS:
-        raise ChannelMapError(
-            f"[source] format {fmt!r} unknown (known: {', '.join(FORMATS)})", file=path
-        )
+        raise ChannelMapError(f"[source] format {fmt!r} unknown (known: {', '.join(FORMATS)})", file=path)
     channels_table = _table(doc, "channels", path, required=True)
     if not channels_table:
         raise ChannelMapError("[channels] maps no channel", file=path)
@@ -335,9 +317,7 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
     delimiter = source.get("delimiter", ",")
     decimal = source.get("decimal", ".")
     if not isinstance(delimiter, str) or len(delimiter) != 1:
-        raise ChannelMapError(
-            f"[source] delimiter must be one character, found {delimiter!r}", file=path
-        )
+        raise ChannelMapError(f"[source] delimiter must be one character, found {delimiter!r}", file=path)
     if decimal not in (".", ","):
         raise ChannelMapError(f"[source] decimal must be '.' or ',', found {decimal!r}", file=path)
     if decimal == delimiter:

@@ -62,9 +62,7 @@ _TAGS = [_varint((n << 3) | _WIRE_LEN) for n in range(1, 2048)]
 def _packed(field_number: int, raw: bytes) -> bytes:
     if not raw:
         return b""
-    tag = (
-        _TAGS[field_number - 1] if field_number < 2048 else _varint((field_number << 3) | _WIRE_LEN)
-    )
+    tag = _TAGS[field_number - 1] if field_number < 2048 else _varint((field_number << 3) | _WIRE_LEN)
     return tag + _varint(len(raw)) + raw
 
 
@@ -81,13 +79,7 @@ def block_columns(table: Table) -> list[BlockColumn]:
     taken: set[str] = set()
     cols = []
     for s in table.channels.values():
-        kind = (
-            "f64"
-            if s.values.dtype.kind == "f"
-            else "i64"
-            if s.values.dtype.kind in "iub"
-            else "str"
-        )
+        kind = "f64" if s.values.dtype.kind == "f" else "i64" if s.values.dtype.kind in "iub" else "str"
         cols.append(
             BlockColumn(
                 proto_identifier(s.name, taken),
@@ -141,9 +133,7 @@ class McapRunWriter:
     ...     w.finish({"run_id": "r1"}, [], channel_map_text)
     """
 
-    def __init__(
-        self, out: BinaryIO, *, block_s: float = DEFAULT_BLOCK_S, chunk_size: int = 4 << 20
-    ) -> None:
+    def __init__(self, out: BinaryIO, *, block_s: float = DEFAULT_BLOCK_S, chunk_size: int = 4 << 20) -> None:
         from mcap.writer import CompressionType, Writer
 
         if not block_s >= 0:
@@ -174,9 +164,7 @@ class McapRunWriter:
         if name not in self.channels:
             cols = block_columns(table)
             fd = block_file_descriptor(name, cols)
-            sid = self.w.register_schema(
-                f"{PACKAGE}.{message_name(name)}", "protobuf", block_schema_data(fd)
-            )
+            sid = self.w.register_schema(f"{PACKAGE}.{message_name(name)}", "protobuf", block_schema_data(fd))
             cid = self.w.register_channel(
                 TOPIC_PREFIX + name,
                 "protobuf",
@@ -200,9 +188,7 @@ class McapRunWriter:
         if self.gnss is None:
             fix_cls, fds = location_fix_descriptor_set()
             gsid = self.w.register_schema("foxglove.LocationFix", "protobuf", fds)
-            gcid = self.w.register_channel(
-                GNSS_TOPIC, "protobuf", gsid, metadata={META_TABLE: table.name}
-            )
+            gcid = self.w.register_channel(GNSS_TOPIC, "protobuf", gsid, metadata={META_TABLE: table.name})
             self.gnss = (gcid, fix_cls, table.name)
             self.seq[gcid] = 0
             self.counts[GNSS_TOPIC] = 0
@@ -218,12 +204,8 @@ class McapRunWriter:
                 edges = np.arange(t.size + 1, dtype=np.int64)
             else:
                 k = (t - t0) // block_ns
-                edges = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [t.size]]).astype(
-                    np.int64
-                )
-            plans.append(
-                (t[edges[:-1]], cid, _BlockEncoder(table, cols), edges, TOPIC_PREFIX + name)
-            )
+                edges = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [t.size]]).astype(np.int64)
+            plans.append((t[edges[:-1]], cid, _BlockEncoder(table, cols), edges, TOPIC_PREFIX + name))
         gnss = _gnss_table(recording)
         fix = None
         if gnss is not None:
@@ -235,8 +217,7 @@ class McapRunWriter:
             + ([np.full(len(gnss), -1, dtype=np.int32)] if gnss is not None else [])
         )
         index = np.concatenate(
-            [np.arange(p[0].size) for p in plans]
-            + ([np.arange(len(gnss))] if gnss is not None else [])
+            [np.arange(p[0].size) for p in plans] + ([np.arange(len(gnss))] if gnss is not None else [])
         )
         order = np.lexsort((which, all_t))
         w = self.w
@@ -313,9 +294,7 @@ class _FixEncoder:
         self.lon = table.channels["lon"].values.astype(np.float64)
         alt = table.channels.get("altitude") or table.channels.get("alt")
         self.alt = (
-            alt.values.astype(np.float64)
-            if alt is not None and alt.values.dtype.kind in "iuf"
-            else None
+            alt.values.astype(np.float64) if alt is not None and alt.values.dtype.kind in "iuf" else None
         )
 
     def encode(self, i: int) -> bytes:

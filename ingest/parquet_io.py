@@ -21,9 +21,7 @@ def table_to_arrow(
     table: Table, *, run: dict[str, Any], provenance: list[dict[str, Any]], channel_map: str | None
 ) -> pa.Table:
     fields = [
-        CANONICAL_FIELDS["time_ns"].with_metadata(
-            {b"unit": b"ns", b"source": table.time_source.encode()}
-        )
+        CANONICAL_FIELDS["time_ns"].with_metadata({b"unit": b"ns", b"source": table.time_source.encode()})
     ]
     arrays: list[pa.Array] = [pa.array(table.time_ns, pa.int64())]
     for s in table.channels.values():
@@ -41,9 +39,7 @@ def table_to_arrow(
         arrays.append(arr)
     schema = pa.schema(
         fields,
-        metadata=schema_metadata(
-            table=table.name, run=run, provenance=provenance, channel_map=channel_map
-        ),
+        metadata=schema_metadata(table=table.name, run=run, provenance=provenance, channel_map=channel_map),
     )
     return pa.Table.from_arrays(arrays, schema=schema)
 

@@ -40,12 +40,7 @@ class ProgressReporter:
     def __call__(self, fraction: float, what: str = "") -> None:
         if time.monotonic() - self.t0 < self.delay_s and fraction < 1.0:
             return
-        if (
-            self.delay_s
-            and not self.drawn
-            and fraction >= 1.0
-            and time.monotonic() - self.t0 < self.delay_s
-        ):
+        if self.delay_s and not self.drawn and fraction >= 1.0 and time.monotonic() - self.t0 < self.delay_s:
             return
         pct = int(100 * min(max(fraction, 0.0), 1.0))
         extra = f" ({what})" if what else ""

@@ -105,7 +105,9 @@ def ingest_run(
     if chunk_rows < 1:
         raise ConfigError(f"chunk_rows must be >= 1, found {chunk_rows}")
     if not raw_path.is_file():
-        raise InputFileError("is a folder, not a raw file" if raw_path.is_dir() else "not found", file=raw_path)
+        raise InputFileError(
+            "is a folder, not a raw file" if raw_path.is_dir() else "not found", file=raw_path
+        )
     run_dir = campaign / "runs" / run_id
     source = SourceInfo.of(raw_path)
     if run_dir.exists() and not force:
@@ -258,9 +260,7 @@ class _RunSink:
                 file=t.file,
                 channel=t.time_source or None,
             )
-        arrow = table_to_arrow(
-            t, run=self.run_meta, provenance=self.prov, channel_map=self.channel_map_text
-        )
+        arrow = table_to_arrow(t, run=self.run_meta, provenance=self.prov, channel_map=self.channel_map_text)
         if st is None:
             st = self.stats[name] = _TableStats(
                 start_ns=int(t.time_ns[0]),
@@ -282,9 +282,7 @@ class _RunSink:
             # dictionary pages only for text: on float samples they cost 1.5x the
             # write time and make the file bigger (measured on a 2 h run)
             text = [
-                f.name
-                for f in arrow.schema
-                if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)
+                f.name for f in arrow.schema if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)
             ]
             self.writers[name] = pq.ParquetWriter(
                 self.folder / st.file,
@@ -325,9 +323,7 @@ class _RunSink:
                     # an integer channel that gets dropouts later: read again, as float from the start
                     from ingest.readers.csv_reader import RetypeNeeded
 
-                    raise RetypeNeeded(
-                        self.first_series[name][f.name].source_column, pa.float64()
-                    ) from None
+                    raise RetypeNeeded(self.first_series[name][f.name].source_column, pa.float64()) from None
                 raise InputFileError(
                     f"column '{f.name}' changes type from {f.type} to {col.type} at sample {st.rows}",
                     file=self.source_file,
@@ -357,9 +353,7 @@ class _RunSink:
 def _check_complete(stats: dict[str, _TableStats], cmap: ChannelMap, source_file: str) -> None:
     """Whole-source checks that no single chunk can make."""
     if MAIN_TABLE not in stats:
-        raise InputFileError(
-            "the channels mapped on the main clock have no samples", file=source_file
-        )
+        raise InputFileError("the channels mapped on the main clock have no samples", file=source_file)
     for spec in cmap.channels.values():
         st = next((s for s in stats.values() if spec.name in s.channels), None)
         if st is None:

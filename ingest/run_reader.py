@@ -41,9 +41,7 @@ def load_run(run_dir: Path) -> RunData:
             "no run.json: not a run folder (make one with `trackforce ingest`)", file=run_dir
         ) from None
     except ValueError as exc:
-        raise InputFileError(
-            f"run.json is not valid JSON: {exc}", file=run_dir / "run.json"
-        ) from None
+        raise InputFileError(f"run.json is not valid JSON: {exc}", file=run_dir / "run.json") from None
     path = run_dir / f"{MAIN_TABLE}.parquet"
     arrow = read_parquet(path)
     text = (arrow.schema.metadata or {}).get(META_CHANNEL_MAP, b"").decode()

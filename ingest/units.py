@@ -4,12 +4,12 @@ ad-hoc factors in a reader."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 from schemas.errors import ChannelMapError
 
 
-class Quantity(str, Enum):
+class Quantity(StrEnum):
     FORCE = "force"
     SPEED = "speed"
     LENGTH = "length"
@@ -66,9 +66,7 @@ def lookup(symbol: str, *, channel: str, file: str | None = None) -> Unit:
     unit = UNITS.get(key)
     if unit is None:
         known = ", ".join(UNITS)
-        raise ChannelMapError(
-            f"unknown unit '{symbol}' (known: {known})", file=file, channel=channel
-        )
+        raise ChannelMapError(f"unknown unit '{symbol}' (known: {known})", file=file, channel=channel)
     return unit
 
 

@@ -120,9 +120,7 @@ def draw_errors(
             line_8hz_coupling=round(float(rng.uniform(0.6, 1.4)), 3),
             oor_amp_kn=round(float(rng.uniform(*OOR_AMP_KN)), 3),
             oor_phase_rad=round(float(rng.uniform(0, 2 * np.pi)), 4),
-            position_sensitivity_per_mm=round(
-                abs(float(rng.normal(*POSITION_SENSITIVITY_PER_MM))), 5
-            ),
+            position_sensitivity_per_mm=round(abs(float(rng.normal(*POSITION_SENSITIVITY_PER_MM))), 5),
         )
     n_drop = int(rng.poisson(DROPOUTS_PER_KM * length_km))
     drops = []
@@ -147,9 +145,7 @@ def draw_errors(
     )
 
 
-def narrow_band(
-    n: int, fs_hz: float, centre_hz: float, rms: float, rng: np.random.Generator
-) -> np.ndarray:
+def narrow_band(n: int, fs_hz: float, centre_hz: float, rms: float, rng: np.random.Generator) -> np.ndarray:
     """Band-limited noise around centre_hz with a given rms, shape (n,)."""
     if rms == 0.0 or n < 10:
         return np.zeros(n)
@@ -242,9 +238,7 @@ def dropout_mask(t_s: np.ndarray, drops: list[tuple[float, float]]) -> np.ndarra
     return mask
 
 
-def slow_noise(
-    n: int, fs_hz: float, sd: float, corner_hz: float, rng: np.random.Generator
-) -> np.ndarray:
+def slow_noise(n: int, fs_hz: float, sd: float, corner_hz: float, rng: np.random.Generator) -> np.ndarray:
     """Low-pass Gaussian noise with standard deviation sd, shape (n,)."""
     if sd == 0.0 or n < 10:
         return np.zeros(n)

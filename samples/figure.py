@@ -56,16 +56,12 @@ def make_figure(path: Path, config: SimConfig | None = None) -> Path:
     ax[0].legend(fontsize=7, loc="lower left", ncol=3)
 
     # forces against the leading bogie's chainage
-    s = np.interp(
-        data.t_s, truth["speed"]["per_second"]["t_s"], truth["speed"]["per_second"]["x_m"]
-    )
+    s = np.interp(data.t_s, truth["speed"]["per_second"]["t_s"], truth["speed"]["per_second"]["x_m"])
     xb = s * odo + cfg.iws_offset_m
     fsel = (xb >= win[0]) & (xb <= win[1])
     for name in ("Q_fR", "Q_fL", "Q_rR", "Q_rL"):
         ax[1].plot(ch0 + xb[fsel], data.forces_kn[name][fsel], lw=0.3, alpha=0.6, label=name)
-    qsum = sum(
-        np.nan_to_num(data.forces_kn[k], nan=np.nanmean(data.forces_kn[k])) for k in data.forces_kn
-    )
+    qsum = sum(np.nan_to_num(data.forces_kn[k], nan=np.nanmean(data.forces_kn[k])) for k in data.forces_kn)
     sos = scipy.signal.butter(4, 20.0, fs=cfg.sample_rate_hz, output="sos")
     ax[1].plot(
         ch0 + xb[fsel],
@@ -80,9 +76,7 @@ def make_figure(path: Path, config: SimConfig | None = None) -> Path:
     ax[1].set_title(f"measured IWS forces at {cfg.speed_kmh:g} km/h (with DAQ errors)", fontsize=9)
 
     # PSD of a long mean profile against the target
-    long = rail_profile(
-        SimConfig(spectrum=cfg.spectrum, n_defects=0, length_km=40.0, seed=3), 0.0, 40_000.0
-    )
+    long = rail_profile(SimConfig(spectrum=cfg.spectrum, n_defects=0, length_km=40.0, seed=3), 0.0, 40_000.0)
     dx = long.x_m[1] - long.x_m[0]
     f, p = scipy.signal.welch(long.mean_m, fs=1 / dx, nperseg=int(1024 / dx))
     lam = 1 / f[1:]
@@ -109,9 +103,5 @@ def make_figure(path: Path, config: SimConfig | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    out = (
-        Path(sys.argv[1])
-        if len(sys.argv) > 1
-        else Path(__file__).resolve().parent / "simulator.png"
-    )
+    out = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent / "simulator.png"
     print(make_figure(out))

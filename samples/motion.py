@@ -78,9 +78,7 @@ def speed_plan(
             }
         )
     if stop:
-        phases.append(
-            {"kind": "stop", "at_m": x_stop, "dwell_s": STOP_DWELL_S, "accel_mps2": a_stop}
-        )
+        phases.append({"kind": "stop", "at_m": x_stop, "dwell_s": STOP_DWELL_S, "accel_mps2": a_stop})
 
     dt = _DT_COARSE_S
     t_list = [0.0]

@@ -165,9 +165,7 @@ DEFECT_MAX_CURVATURE = 0.01
 _DEFECT_KINDS = ("dipped weld", "voided sleepers", "wet spot")
 
 
-def draw_defects(
-    n_defects: int, x_lo_m: float, x_hi_m: float, rng: np.random.Generator
-) -> list[Defect]:
+def draw_defects(n_defects: int, x_lo_m: float, x_hi_m: float, rng: np.random.Generator) -> list[Defect]:
     """``n_defects`` non-overlapping dips between x_lo_m and x_hi_m, sorted by position."""
     defects: list[Defect] = []
     span = x_hi_m - x_lo_m
@@ -183,9 +181,7 @@ def draw_defects(
             depth_max = 3.0
         depth = float(rng.uniform(3.0, depth_max))
         x0 = float(x_lo_m + rng.uniform(0.0, max(span - length, 0.0)))
-        if any(
-            x0 < d.x_start_m + d.length_m + 30 and d.x_start_m < x0 + length + 30 for d in defects
-        ):
+        if any(x0 < d.x_start_m + d.length_m + 30 and d.x_start_m < x0 + length + 30 for d in defects):
             continue
         kind = _DEFECT_KINDS[int(rng.integers(len(_DEFECT_KINDS)))]
         # a dipped weld is on one rail; voids and wet spots take both

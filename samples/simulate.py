@@ -148,32 +148,22 @@ class SimConfig:
         """Raise ConfigError (a ValueError) naming the value and its limit."""
         for name, (lo, hi) in LIMITS.items():
             value = getattr(self, name)
-            if (
-                not isinstance(value, (int, float))
-                or isinstance(value, bool)
-                or not math.isfinite(value)
-            ):
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
                 raise _config_error(f"{name} = {value!r} is not a finite number")
             if not lo <= value <= hi:
                 raise _config_error(f"{name} = {value!r} is outside [{lo:g}, {hi:g}]")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise _config_error(f"seed = {self.seed!r} must be an integer >= 0")
         if self.track_seed is not None and (
-            not isinstance(self.track_seed, int)
-            or isinstance(self.track_seed, bool)
-            or self.track_seed < 0
+            not isinstance(self.track_seed, int) or isinstance(self.track_seed, bool) or self.track_seed < 0
         ):
             raise _config_error(f"track_seed = {self.track_seed!r} must be None or an integer >= 0")
         if self.format not in FORMATS:
             raise _config_error(f"format = {self.format!r} is not one of {', '.join(FORMATS)}")
         if self.spectrum not in profile.SPECTRA:
-            raise _config_error(
-                f"spectrum = {self.spectrum!r} is not one of {', '.join(profile.SPECTRA)}"
-            )
+            raise _config_error(f"spectrum = {self.spectrum!r} is not one of {', '.join(profile.SPECTRA)}")
         if self.direction not in ("increasing", "decreasing"):
-            raise _config_error(
-                f"direction = {self.direction!r} must be 'increasing' or 'decreasing'"
-            )
+            raise _config_error(f"direction = {self.direction!r} must be 'increasing' or 'decreasing'")
         if self.n_defects is not None and (
             not isinstance(self.n_defects, int)
             or isinstance(self.n_defects, bool)
@@ -184,13 +174,9 @@ class SimConfig:
                 f"{10 * self.length_km + 1:g}]"
             )
         if not isinstance(self.pulses_per_rev, int) or not 1 <= self.pulses_per_rev <= 10000:
-            raise _config_error(
-                f"pulses_per_rev = {self.pulses_per_rev!r} must be an integer in [1, 10000]"
-            )
+            raise _config_error(f"pulses_per_rev = {self.pulses_per_rev!r} must be an integer in [1, 10000]")
         if not 0.1 <= self.gnss_rate_hz <= self.sample_rate_hz:
-            raise _config_error(
-                f"gnss_rate_hz = {self.gnss_rate_hz!r} is outside [0.1, sample_rate_hz]"
-            )
+            raise _config_error(f"gnss_rate_hz = {self.gnss_rate_hz!r} is outside [0.1, sample_rate_hz]")
         if not math.isfinite(self.start_chainage_m):
             raise _config_error(f"start_chainage_m = {self.start_chainage_m!r} is not finite")
 
@@ -271,11 +257,7 @@ def _streams(seed: int, track_seed: int | None = None) -> dict[str, np.random.Ge
     if track_seed is not None:
         track = np.random.SeedSequence(track_seed).spawn(len(names))
         out.update(
-            {
-                n: np.random.default_rng(c)
-                for n, c in zip(names, track, strict=True)
-                if n in _TRACK_STREAMS
-            }
+            {n: np.random.default_rng(c) for n, c in zip(names, track, strict=True) if n in _TRACK_STREAMS}
         )
     return out
 
@@ -349,9 +331,7 @@ def synthesise_run(config: SimConfig) -> SimData:
     length_m = config.length_km * 1000.0
 
     # motion of the TG reference point (true distance)
-    t_c, v_c, phases = speed_plan(
-        config.speed_kmh, length_m, config.accel_mps2, config.stop, rng["speed"]
-    )
+    t_c, v_c, phases = speed_plan(config.speed_kmh, length_m, config.accel_mps2, config.stop, rng["speed"])
     motion: Motion = sample_motion(t_c, v_c, length_m, fs, phases)
     t, v, s = motion.t_s, motion.v_mps, motion.s_m
     n = t.size
@@ -362,10 +342,7 @@ def synthesise_run(config: SimConfig) -> SimData:
     # give the same track at any speed
     x_lo = -TRACK_MARGIN_M
     x_hi = length_m + TRACK_MARGIN_M
-    if (
-        min(0.0, xw_rel.min()) - v[0] * LEAD_IN_S < x_lo + 1.0
-        or xw_rel.max() > TRACK_MARGIN_M - 1.0
-    ):
+    if min(0.0, xw_rel.min()) - v[0] * LEAD_IN_S < x_lo + 1.0 or xw_rel.max() > TRACK_MARGIN_M - 1.0:
         raise _config_error("speed_kmh or iws_offset_m too large for the simulated track margin")
     rail = rail_profile(config, x_lo, x_hi)
     curves = profile.draw_curves(length_m + 50.0, rng["curves"]) if config.curves else []
@@ -491,8 +468,7 @@ def synthesise_run(config: SimConfig) -> SimData:
     truth = _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_rel, odo_end)
     truth["vehicle"]["contact_loss_samples"] = contact_loss
     truth["vehicle"]["true_force_range_kn"] = {
-        k: [round(float(q.min()) / 1e3, 3), round(float(q.max()) / 1e3, 3)]
-        for k, q in true_n.items()
+        k: [round(float(q.min()) / 1e3, 3), round(float(q.max()) / 1e3, 3)] for k, q in true_n.items()
     }
     return SimData(
         config,
@@ -513,9 +489,7 @@ def synthesise_run(config: SimConfig) -> SimData:
     )
 
 
-def _truth(
-    config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_rel, odo_end
-) -> dict:
+def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_rel, odo_end) -> dict:
     sign = 1.0 if config.direction == "increasing" else -1.0
 
     def chain(x: float) -> float:

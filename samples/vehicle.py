@@ -140,8 +140,7 @@ SOURCE = {
         "benchmarks for rail vehicle simulation', Vehicle System Dynamics 30(3-4):295-313, 1998"
     ),
     "contact": (
-        "linearised Hertz, G = 4.57e-8 R^-0.149 m/N^(2/3) "
-        "(Zhai, Vehicle-Track Coupled Dynamics, 2020)"
+        "linearised Hertz, G = 4.57e-8 R^-0.149 m/N^(2/3) (Zhai, Vehicle-Track Coupled Dynamics, 2020)"
     ),
     "track": (
         "single moving mass per wheel; effective values reduced from Zhai's ballasted track "
@@ -208,9 +207,7 @@ def vertical_model(p: CoachParams) -> SecondOrderModel:
     )
     n = len(names)
     idx = {nm: i for i, nm in enumerate(names)}
-    m = np.diag(
-        [p.m_c, p.i_cy, p.m_c, p.m_b, p.i_by, p.m_b, p.i_by, *([p.m_w] * 4), *([2 * p.m_t] * 4)]
-    )
+    m = np.diag([p.m_c, p.i_cy, p.m_c, p.m_b, p.i_by, p.m_b, p.i_by, *([p.m_w] * 4), *([2 * p.m_t] * 4)])
     k = np.zeros((n, n))
     c = np.zeros((n, n))
     L, a = p.bogie_semi_spacing, p.wheelbase_semi
@@ -330,9 +327,7 @@ class ModalFOH:
     def from_state_space(cls, a, b, c, d, h: float) -> ModalFOH:
         lam, v = scipy.linalg.eig(a)
         if np.any(lam.real >= 0):
-            raise ValueError(
-                "model has an unstable or marginal mode; the track springs should ground it"
-            )
+            raise ValueError("model has an unstable or marginal mode; the track springs should ground it")
         vinv = np.linalg.inv(v)
         keep = lam.imag >= 0
         # real modes: imag == 0 exactly; pairs: keep the upper one, count twice

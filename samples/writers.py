@@ -70,9 +70,7 @@ def write_csv(path: Path, data, *, eu: bool = False) -> None:
     table = _csv_table(data)
     sep = ";" if eu else ","
     buf = io.BytesIO()
-    pacsv.write_csv(
-        table, buf, pacsv.WriteOptions(include_header=False, delimiter=sep, quoting_style="none")
-    )
+    pacsv.write_csv(table, buf, pacsv.WriteOptions(include_header=False, delimiter=sep, quoting_style="none"))
     body = buf.getvalue()
     if eu:
         # all cells are numbers: the only '.' are decimal points
@@ -97,14 +95,8 @@ def write_tdms(path: Path, data) -> None:
     iws = GroupObject(
         "IWS", properties={"description": "instrumented wheelset, leading bogie", "rate_hz": fs}
     )
-    gps = GroupObject(
-        "GPS", properties={"description": "GNSS receiver", "rate_hz": data.config.gnss_rate_hz}
-    )
-    chans = [
-        ChannelObject(
-            "IWS", "Time", data.t_s.astype(np.float64), properties={"unit_string": "s", **wf}
-        )
-    ]
+    gps = GroupObject("GPS", properties={"description": "GNSS receiver", "rate_hz": data.config.gnss_rate_hz})
+    chans = [ChannelObject("IWS", "Time", data.t_s.astype(np.float64), properties={"unit_string": "s", **wf})]
     for k, col in COLUMN.items():
         chans.append(
             ChannelObject(
@@ -115,9 +107,7 @@ def write_tdms(path: Path, data) -> None:
             )
         )
     chans.append(
-        ChannelObject(
-            "IWS", "V", data.v_kmh.astype(np.float32), properties={"unit_string": "km/h", **wf}
-        )
+        ChannelObject("IWS", "V", data.v_kmh.astype(np.float32), properties={"unit_string": "km/h", **wf})
     )
     chans.append(
         ChannelObject(
@@ -128,14 +118,10 @@ def write_tdms(path: Path, data) -> None:
         )
     )
     chans.append(
-        ChannelObject(
-            "IWS", "TEMP", data.temp_c.astype(np.float32), properties={"unit_string": "degC", **wf}
-        )
+        ChannelObject("IWS", "TEMP", data.temp_c.astype(np.float32), properties={"unit_string": "degC", **wf})
     )
     chans.append(
-        ChannelObject(
-            "GPS", "GPS_Time", data.gnss_t_s.astype(np.float64), properties={"unit_string": "s"}
-        )
+        ChannelObject("GPS", "GPS_Time", data.gnss_t_s.astype(np.float64), properties={"unit_string": "s"})
     )
     chans.append(ChannelObject("GPS", "LAT", data.lat_deg, properties={"unit_string": "deg"}))
     chans.append(ChannelObject("GPS", "LON", data.lon_deg, properties={"unit_string": "deg"}))
@@ -149,14 +135,9 @@ def write_mdf4(path: Path, data) -> None:
     from asammdf import MDF, Signal
 
     mdf = MDF(version="4.10")
-    mdf.header.start_time = datetime.fromisoformat(data.config.date + "T08:00:00").replace(
-        tzinfo=UTC
-    )
+    mdf.header.start_time = datetime.fromisoformat(data.config.date + "T08:00:00").replace(tzinfo=UTC)
     t = data.t_s
-    sigs = [
-        Signal(data.forces_kn[k].astype(np.float32), t, name=col, unit="kN")
-        for k, col in COLUMN.items()
-    ]
+    sigs = [Signal(data.forces_kn[k].astype(np.float32), t, name=col, unit="kN") for k, col in COLUMN.items()]
     sigs.append(Signal(data.v_kmh.astype(np.float32), t, name="V", unit="km/h"))
     sigs.append(Signal(data.pulses.astype(np.int32), t, name="PULSES", unit="pulses"))
     sigs.append(Signal(data.temp_c.astype(np.float32), t, name="TEMP", unit="degC"))
@@ -242,18 +223,12 @@ def write_mcap(path: Path, data) -> None:
     with open(path, "wb") as f:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile="", library="trackforce samples.simulate")
-        sid = w.register_schema(
-            "trackforce.sim.IwsSample", "jsonschema", json.dumps(IWS_SCHEMA).encode()
-        )
-        cid = w.register_channel(
-            "/iws", "json", sid, metadata={"rate_hz": str(data.config.sample_rate_hz)}
-        )
+        sid = w.register_schema("trackforce.sim.IwsSample", "jsonschema", json.dumps(IWS_SCHEMA).encode())
+        cid = w.register_channel("/iws", "json", sid, metadata={"rate_hz": str(data.config.sample_rate_hz)})
         gsid = w.register_schema(
             "foxglove.LocationFix", "jsonschema", json.dumps(LOCATION_FIX_SCHEMA).encode()
         )
-        gcid = w.register_channel(
-            "/gnss", "json", gsid, metadata={"rate_hz": str(data.config.gnss_rate_hz)}
-        )
+        gcid = w.register_channel("/gnss", "json", gsid, metadata={"rate_hz": str(data.config.gnss_rate_hz)})
         g_ns = np.round(data.gnss_t_s * 1e9).astype(np.int64)
         cov = data.truth["sensor_errors"]["gnss_noise_m"] ** 2
         gnss_msgs = [
@@ -340,8 +315,7 @@ def channel_map(data, raw_name: str, reference_name: str) -> str:
     )
     lines = [
         f"# trackforce channel map for {raw_name}, written by samples.simulate",
-        f"# (seed {cfg.seed}, {cfg.speed_kmh:g} km/h, {cfg.length_km:g} km, spectrum "
-        f"{cfg.spectrum}).",
+        f"# (seed {cfg.seed}, {cfg.speed_kmh:g} km/h, {cfg.length_km:g} km, spectrum {cfg.spectrum}).",
         "# Forces of the leading bogie: f = front wheelset, r = rear; R/L = right/left wheel.",
         "# wheel_diameter_m is the NOMINAL diameter; the true one is in truth.json.",
         "",
@@ -352,9 +326,7 @@ def channel_map(data, raw_name: str, reference_name: str) -> str:
         lines += ['format = "csv"', 'time = { column = "Time", unit = "s" }']
         if fmt == "csv-eu":
             lines += ['delimiter = ";"', 'decimal = ","']
-        lines += [
-            "# GNSS columns are filled only on the rows of a 10 Hz fix (own time column GPS_Time)."
-        ]
+        lines += ["# GNSS columns are filled only on the rows of a 10 Hz fix (own time column GPS_Time)."]
         gnss_extra = ', time = "GPS_Time"'
         lat_col, lon_col = "LAT", "LON"
     elif fmt == "tdms":
@@ -362,16 +334,14 @@ def channel_map(data, raw_name: str, reference_name: str) -> str:
             'format = "tdms"',
             'group = "IWS"',
             'time = { column = "Time", unit = "s" }',
-            "# IWS channels also carry wf_increment / wf_start_offset; the Time channel is "
-            "authoritative.",
+            "# IWS channels also carry wf_increment / wf_start_offset; the Time channel is authoritative.",
         ]
         gnss_extra = ', group = "GPS", time = "GPS_Time"'
         lat_col, lon_col = "LAT", "LON"
     elif fmt == "mdf4":
         lines += [
             'format = "mdf4"',
-            "# time: each channel group's master channel [s]; IWS group at 1 kHz, GPS group at "
-            "10 Hz",
+            "# time: each channel group's master channel [s]; IWS group at 1 kHz, GPS group at 10 Hz",
             'group = "IWS"',
         ]
         gnss_extra = ', group = "GPS"'
@@ -381,16 +351,12 @@ def channel_map(data, raw_name: str, reference_name: str) -> str:
             'format = "mcap"',
             'topic = "/iws"',
             "# time: message log time [ns from the start]; one JSON message per 1 kHz sample,",
-            "# fields QFR QFL QRR QRL V PULSES TEMP; null = dropout. GNSS: /gnss "
-            "foxglove.LocationFix.",
+            "# fields QFR QFL QRR QRL V PULSES TEMP; null = dropout. GNSS: /gnss foxglove.LocationFix.",
         ]
         gnss_extra = ', topic = "/gnss"'
         lat_col, lon_col = "latitude", "longitude"
     sign = 1.0 if cfg.direction == "increasing" else -1.0
-    notes = (
-        f"synthetic run: seed {cfg.seed}, {cfg.speed_kmh:g} km/h, "
-        f"spectrum {cfg.spectrum}; see truth.json"
-    )
+    notes = f"synthetic run: seed {cfg.seed}, {cfg.speed_kmh:g} km/h, spectrum {cfg.spectrum}; see truth.json"
     lines += [
         "",
         "[channels]",

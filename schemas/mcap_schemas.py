@@ -64,17 +64,13 @@ def proto_identifier(name: str, taken: set[str]) -> str:
 
 
 def message_name(table: str) -> str:
-    camel = (
-        "".join(p[:1].upper() + p[1:] for p in re.split(r"[^0-9A-Za-z]+", table) if p) or "Table"
-    )
+    camel = "".join(p[:1].upper() + p[1:] for p in re.split(r"[^0-9A-Za-z]+", table) if p) or "Table"
     if camel[0].isdigit():
         camel = "T" + camel
     return f"{camel}Block"
 
 
-def block_file_descriptor(
-    table: str, columns: list[BlockColumn]
-) -> descriptor_pb2.FileDescriptorProto:
+def block_file_descriptor(table: str, columns: list[BlockColumn]) -> descriptor_pb2.FileDescriptorProto:
     """The ``.proto`` file of one table's block message, as a descriptor."""
     fd = descriptor_pb2.FileDescriptorProto(
         name=f"trackforce/mcap/{table}.proto", package=PACKAGE, syntax="proto3"
@@ -100,9 +96,7 @@ def block_file_descriptor(
 def block_message_class(fd: descriptor_pb2.FileDescriptorProto) -> type:
     pool = descriptor_pool.DescriptorPool()
     pool.Add(fd)
-    return message_factory.GetMessageClass(
-        pool.FindMessageTypeByName(f"{PACKAGE}.{fd.message_type[0].name}")
-    )
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(f"{PACKAGE}.{fd.message_type[0].name}"))
 
 
 def block_schema_data(fd: descriptor_pb2.FileDescriptorProto) -> bytes:

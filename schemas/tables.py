@@ -23,7 +23,9 @@ META_TABLE = b"trackforce.table"
 def field(name: str, type_: pa.DataType, unit: str, nullable: bool = True, **extra: str) -> pa.Field:
     """An Arrow field whose metadata holds its unit (and any extra strings)."""
     meta = {"unit": unit, **extra}
-    return pa.field(name, type_, nullable=nullable, metadata={k.encode(): v.encode() for k, v in meta.items()})
+    return pa.field(
+        name, type_, nullable=nullable, metadata={k.encode(): v.encode() for k, v in meta.items()}
+    )
 
 
 def unit_of(f: pa.Field) -> str:
@@ -57,9 +59,21 @@ PROFILE_SCHEMA = pa.schema(
         field("chainage_m", pa.float64(), "m", nullable=False),
         field("time_ns", pa.int64(), "ns"),
         field("speed_mps", pa.float64(), "m/s"),
-        field("valid", pa.bool_(), "", description="False where the estimate is masked (standstill, low speed, gaps)"),
-        field("estimate_mm", pa.float64(), "mm", description="estimated mean longitudinal level, band-passed"),
-        field("reference_mm", pa.float64(), "mm", description="optical TG mean of left and right, same band-pass"),
+        field(
+            "valid",
+            pa.bool_(),
+            "",
+            description="False where the estimate is masked (standstill, low speed, gaps)",
+        ),
+        field(
+            "estimate_mm", pa.float64(), "mm", description="estimated mean longitudinal level, band-passed"
+        ),
+        field(
+            "reference_mm",
+            pa.float64(),
+            "mm",
+            description="optical TG mean of left and right, same band-pass",
+        ),
         field("residual_mm", pa.float64(), "mm", description="|reference| - |estimate| (METHOD.md)"),
     ]
 )

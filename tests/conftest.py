@@ -26,7 +26,17 @@ def ingested_run(factory: pytest.TempPathFactory, config: SimConfig, run_id: str
     raw = factory.mktemp("raw")
     simulate_run(raw, config)
     camp = factory.mktemp("camp")
-    args = ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(camp), "--run-id", run_id, "--quiet"]
+    args = [
+        "ingest",
+        str(raw / "recording.csv"),
+        "--map",
+        str(raw / "channels.toml"),
+        "--out",
+        str(camp),
+        "--run-id",
+        run_id,
+        "--quiet",
+    ]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     return camp / "runs" / run_id

@@ -25,6 +25,7 @@ def _one_line_2(args: list[str], *words: str) -> None:
 @pytest.fixture(scope="module")
 def estimated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from conftest import ingested_run
+
     from samples.simulate import SimConfig
 
     run = ingested_run(tmp_path_factory, SimConfig(speed_kmh=160.0, length_km=0.6, seed=3), "p")
@@ -51,16 +52,26 @@ def test_ingest_into_a_file_is_a_user_error(tmp_path: Path) -> None:
     simulate_run(raw, SimConfig(length_km=0.3, seed=2))
     blocker = tmp_path / "afile"
     blocker.write_text("not a folder")
-    _one_line_2(["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(blocker)], "afile")
+    _one_line_2(
+        ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(blocker)],
+        "afile",
+    )
 
 
 def test_simulate_does_not_overwrite_without_force(tmp_path: Path) -> None:
     out = tmp_path / "sim"
     assert runner.invoke(app, ["simulate", str(out), "--length-km", "0.3"]).exit_code == 0
-    _one_line_2(["simulate", str(out), "--length-km", "0.3", "--format", "tdms"], "already holds a run", "--force")
+    _one_line_2(
+        ["simulate", str(out), "--length-km", "0.3", "--format", "tdms"], "already holds a run", "--force"
+    )
     res = runner.invoke(app, ["simulate", str(out), "--length-km", "0.3", "--format", "tdms", "--force"])
     assert res.exit_code == 0, res.output
-    assert sorted(p.name for p in out.iterdir()) == ["channels.toml", "recording.tdms", "reference.csv", "truth.json"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "channels.toml",
+        "recording.tdms",
+        "reference.csv",
+        "truth.json",
+    ]
 
 
 def test_params_file_without_model_names_the_model_by_its_keys(estimated: Path, tmp_path: Path) -> None:

@@ -35,5 +35,7 @@ def test_demo_end_to_end(tmp_path: Path) -> None:
         rrd = run / "replay.rrd"
         assert rrd.stat().st_size > 0
     rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-    verify = subprocess.run([rerun, "rrd", "verify", *[str(r / "replay.rrd") for r in runs]], capture_output=True, text=True)
+    verify = subprocess.run(
+        [rerun, "rrd", "verify", *[str(r / "replay.rrd") for r in runs]], capture_output=True, text=True
+    )
     assert verify.returncode == 0, verify.stderr + verify.stdout

@@ -59,9 +59,7 @@ def test_richer_models_equal_literal_lsim(model: str) -> None:
     A, B, C, D = chain.literal_state_space()
     y, _ = spec.design(p, FS, 0.1).apply(u)
     for i in range(2):
-        _, y_ref, _ = scipy.signal.lsim(
-            _series_with_highpass(A, B, C[i : i + 1], D[i : i + 1]), u.T, t
-        )
+        _, y_ref, _ = scipy.signal.lsim(_series_with_highpass(A, B, C[i : i + 1], D[i : i + 1]), u.T, t)
         assert np.max(np.abs(y[i] - y_ref)) / np.max(np.abs(y_ref)) < 1e-6
 
 

@@ -139,9 +139,7 @@ def test_run_without_reference_still_estimates(sim_stop: Path, tmp_path: Path) -
         ("[params]\nm9 = 1.0\n", ["unknown parameter", "m9"]),
     ],
 )
-def test_non_physical_params_refused(
-    sim_stop: Path, tmp_path: Path, toml: str, words: list[str]
-) -> None:
+def test_non_physical_params_refused(sim_stop: Path, tmp_path: Path, toml: str, words: list[str]) -> None:
     p = tmp_path / "v.toml"
     p.write_text(toml)
     _one_line_exit_2(["estimate", str(sim_stop), "--params", str(p)], str(p), *words)

@@ -54,9 +54,7 @@ def _case(
         assert map_edit[0] in text, map_edit
         text = text.replace(map_edit[0], map_edit[1])
     (work / "channels.toml").write_text(text)
-    (work / "reference.csv").write_bytes(
-        ref if ref is not None else (sim / "reference.csv").read_bytes()
-    )
+    (work / "reference.csv").write_bytes(ref if ref is not None else (sim / "reference.csv").read_bytes())
     campaign = tmp / "camp"
     result = runner.invoke(
         app,
@@ -118,22 +116,16 @@ def _segmented_tdms(sim: Path, out: Path, segments: int) -> None:
                     n = len(data)
                     part = data[k * n // segments : (k + 1) * n // segments]
                     chans.append(
-                        ChannelObject(
-                            g.name, c.name, part, properties=dict(c.properties) if k == 0 else {}
-                        )
+                        ChannelObject(g.name, c.name, part, properties=dict(c.properties) if k == 0 else {})
                     )
             w.write_segment(chans)
 
 
-def test_truncated_tdms_keeps_the_complete_samples_and_says_so(
-    sims: dict[str, Path], tmp_path: Path
-) -> None:
+def test_truncated_tdms_keeps_the_complete_samples_and_says_so(sims: dict[str, Path], tmp_path: Path) -> None:
     seg = tmp_path / "seg.tdms"
     _segmented_tdms(sims["tdms"], seg, 10)
     full = seg.read_bytes()
-    code, output, campaign = _case(
-        tmp_path, sims["tdms"], "tdms", raw=full[: int(len(full) * 0.95)]
-    )
+    code, output, campaign = _case(tmp_path, sims["tdms"], "tdms", raw=full[: int(len(full) * 0.95)])
     assert code == 0, output
     run = campaign / "runs" / "bad"
     meta = json.loads((run / "run.json").read_text())
@@ -143,9 +135,7 @@ def test_truncated_tdms_keeps_the_complete_samples_and_says_so(
     src = TdmsFile.read(sims["tdms"] / RAW["tdms"])["IWS"]["QFR"][:]
     got = pq.read_table(run / "recording.parquet").column("Q_fR").to_numpy()
     assert 0.8 * src.size < got.size < src.size
-    np.testing.assert_array_equal(
-        got, src[: got.size].astype(np.float64) * 1e3
-    )  # a prefix, nothing invented
+    np.testing.assert_array_equal(got, src[: got.size].astype(np.float64) * 1e3)  # a prefix, nothing invented
 
 
 def test_tdms_cut_in_its_header_is_refused(sims: dict[str, Path], tmp_path: Path) -> None:
@@ -162,9 +152,7 @@ def test_truncated_mdf4_is_refused(frac: float, sims: dict[str, Path], tmp_path:
     )
 
 
-def test_truncated_mcap_inside_its_only_chunk_is_refused(
-    sims: dict[str, Path], tmp_path: Path
-) -> None:
+def test_truncated_mcap_inside_its_only_chunk_is_refused(sims: dict[str, Path], tmp_path: Path) -> None:
     full = (sims["mcap"] / RAW["mcap"]).read_bytes()
     _expect_refused(
         *_case(tmp_path, sims["mcap"], "mcap", raw=full[: len(full) // 2]),
@@ -189,9 +177,7 @@ def test_truncated_mcap_after_the_data_keeps_every_message_and_says_so(
     assert meta["tables"]["recording"]["rows"] == n_iws
 
 
-def test_duplicate_timestamp_names_the_first_offending_sample(
-    sims: dict[str, Path], tmp_path: Path
-) -> None:
+def test_duplicate_timestamp_names_the_first_offending_sample(sims: dict[str, Path], tmp_path: Path) -> None:
     lines = _csv_lines(sims["csv"], 400)
     t_prev = lines[120].split(",")[0]
     parts = lines[121].split(",")
@@ -223,9 +209,7 @@ def test_non_monotonic_tdms_time(sims: dict[str, Path], tmp_path: Path) -> None:
     )
 
 
-def test_decimal_comma_file_read_with_the_wrong_setting(
-    sims: dict[str, Path], tmp_path: Path
-) -> None:
+def test_decimal_comma_file_read_with_the_wrong_setting(sims: dict[str, Path], tmp_path: Path) -> None:
     code, output, campaign = _case(
         tmp_path, sims["csv-eu"], "csv-eu", map_edit=('decimal = ","', 'decimal = "."')
     )
@@ -260,9 +244,7 @@ def test_unknown_unit_in_a_tdms_map(sims: dict[str, Path], tmp_path: Path) -> No
 
 @pytest.mark.parametrize("fmt, found", [("tdms", "QRR"), ("mdf4", "QRR"), ("mcap", "QRR")])
 def test_mapped_column_missing(fmt: str, found: str, sims: dict[str, Path], tmp_path: Path) -> None:
-    code, output, campaign = _case(
-        tmp_path, sims[fmt], fmt, map_edit=('column = "QFR"', 'column = "QFX"')
-    )
+    code, output, campaign = _case(tmp_path, sims[fmt], fmt, map_edit=('column = "QFR"', 'column = "QFX"'))
     _expect_refused(code, output, campaign, [RAW[fmt], "Q_fR", "'QFX' not found", found])
 
 
@@ -283,9 +265,7 @@ def test_reference_chainage_not_monotonic(sims: dict[str, Path], tmp_path: Path)
         ('unit = "km/h"', 'unit = "km/h", scale = 2'),
     ],
 )
-def test_unknown_channel_map_keys(
-    edit: tuple[str, str], sims: dict[str, Path], tmp_path: Path
-) -> None:
+def test_unknown_channel_map_keys(edit: tuple[str, str], sims: dict[str, Path], tmp_path: Path) -> None:
     code, output, campaign = _case(tmp_path, sims["csv"], "csv", map_edit=edit)
     key = edit[1].split("\n")[-1].split(", ")[-1].split(" =")[0]
     _expect_refused(code, output, campaign, ["channels.toml", "unknown key", key])
@@ -296,8 +276,10 @@ def test_misspelt_canonical_channel_is_refused(
     typo: str, meant: str, sims: dict[str, Path], tmp_path: Path
 ) -> None:
     """A typo would otherwise be kept as an extra channel and only fail at estimate."""
-    line = next(x for x in (sims["csv"] / "channels.toml").read_text().splitlines() if x.startswith(meant + " ="))
-    edit = (line, typo + line[len(meant):])
+    line = next(
+        x for x in (sims["csv"] / "channels.toml").read_text().splitlines() if x.startswith(meant + " =")
+    )
+    edit = (line, typo + line[len(meant) :])
     code, output, campaign = _case(tmp_path, sims["csv"], "csv", map_edit=edit)
     _expect_refused(code, output, campaign, ["channels.toml", typo, f"did you mean '{meant}'"])
 

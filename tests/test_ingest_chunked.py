@@ -172,6 +172,4 @@ def test_mcap_integer_field_with_a_later_dropout_becomes_float_everywhere(tmp_pa
     a = pq.read_table(parts / "recording.parquet").column("count")
     b = pq.read_table(whole / "recording.parquet").column("count")
     assert str(a.type) == str(b.type) == "double"
-    assert np.array_equal(a.to_numpy(), b.to_numpy(), equal_nan=True) and np.isnan(
-        a.to_numpy()[700]
-    )
+    assert np.array_equal(a.to_numpy(), b.to_numpy(), equal_nan=True) and np.isnan(a.to_numpy()[700])

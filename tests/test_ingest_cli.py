@@ -21,11 +21,7 @@ def test_progress_bar_on_a_terminal_and_plain_lines_off_it() -> None:
     for f in (0.1, 0.5, 1.0):
         p(f, "n samples")
     p.close()
-    assert (
-        tty.getvalue().count("\r") == 3
-        and "100%" in tty.getvalue()
-        and tty.getvalue().endswith("\n")
-    )
+    assert tty.getvalue().count("\r") == 3 and "100%" in tty.getvalue() and tty.getvalue().endswith("\n")
     plain = io.StringIO()
     p = ProgressReporter("rec.tdms", stream=plain, tty=False, delay_s=0)
     for i in range(101):

@@ -83,9 +83,7 @@ def _source(fmt: str, d: Path) -> dict[str, dict[str, np.ndarray]]:
                 return np.array([int(v) for v in vals], dtype=np.int64)
             return np.array([float(v) if v else np.nan for v in vals])
 
-        main = {c: col(c) for c in ("Time", *FORCES.values(), "V", "TEMP")} | {
-            "PULSES": col("PULSES", int)
-        }
+        main = {c: col(c) for c in ("Time", *FORCES.values(), "V", "TEMP")} | {"PULSES": col("PULSES", int)}
         gt = col("GPS_Time")
         fix = ~np.isnan(gt)
         return {
@@ -104,10 +102,7 @@ def _source(fmt: str, d: Path) -> dict[str, dict[str, np.ndarray]]:
         from asammdf import MDF
 
         with MDF(d / "recording.mf4") as m:
-            main = {
-                n: m.get(n, group=0).samples
-                for n in ("QFR", "QFL", "QRR", "QRL", "V", "PULSES", "TEMP")
-            }
+            main = {n: m.get(n, group=0).samples for n in ("QFR", "QFL", "QRR", "QRL", "V", "PULSES", "TEMP")}
             main["Time"] = m.get_master(0)
             gnss = {
                 "LAT": m.get("LAT", group=1).samples,
@@ -130,15 +125,10 @@ def _source(fmt: str, d: Path) -> dict[str, dict[str, np.ndarray]]:
                 gps["t"].append(msg.log_time)
                 gps["latitude"].append(obj["latitude"])
                 gps["longitude"].append(obj["longitude"])
-    main = {
-        k: np.asarray(v, dtype=np.int64 if k in ("t", "PULSES") else np.float64)
-        for k, v in iws.items()
-    }
+    main = {k: np.asarray(v, dtype=np.int64 if k in ("t", "PULSES") else np.float64) for k, v in iws.items()}
     return {
         "recording": main,
-        "gnss": {
-            k: np.asarray(v, dtype=np.int64 if k == "t" else np.float64) for k, v in gps.items()
-        },
+        "gnss": {k: np.asarray(v, dtype=np.int64 if k == "t" else np.float64) for k, v in gps.items()},
     }
 
 
@@ -200,10 +190,7 @@ def test_mcap_reads_back_equal_to_parquet(fmt: str, runs: dict[str, Path]) -> No
         raw.groups["/gnss"].columns["latitude"],
         pq.read_table(run / "gnss.parquet").column("lat").to_numpy(),
     )
-    assert (
-        meta["mcap"]["messages"]["/trackforce/recording"]
-        < 0.02 * meta["tables"]["recording"]["rows"]
-    )
+    assert meta["mcap"]["messages"]["/trackforce/recording"] < 0.02 * meta["tables"]["recording"]["rows"]
 
 
 RERUN = shutil.which("rerun") or (str(Path(__import__("sys").executable).parent / "rerun"))
@@ -214,9 +201,7 @@ def test_mcap_passes_a_second_implementation(runs: dict[str, Path], tmp_path: Pa
     """Rerun's Rust MCAP reader and protobuf decoder: `rerun mcap check`
     passes, and `rerun mcap convert` decodes the same samples."""
     mcap = runs["tdms"] / "recording.mcap"
-    check = subprocess.run(
-        [RERUN, "mcap", "check", str(mcap)], capture_output=True, text=True, timeout=60
-    )
+    check = subprocess.run([RERUN, "mcap", "check", str(mcap)], capture_output=True, text=True, timeout=60)
     assert check.returncode == 0, check.stdout + check.stderr
     assert "/trackforce/recording" in check.stdout and "/gnss" in check.stdout
     rrd = tmp_path / "x.rrd"
@@ -245,9 +230,7 @@ def test_mcap_passes_a_second_implementation(runs: dict[str, Path], tmp_path: Pa
             continue
         batch = chunk.to_record_batch()
         col = next(
-            c
-            for n, c in zip(batch.schema.names, batch.columns, strict=True)
-            if n.endswith(":message")
+            c for n, c in zip(batch.schema.names, batch.columns, strict=True) if n.endswith(":message")
         )
         for cell in col.to_pylist():
             for block in cell:
@@ -257,9 +240,7 @@ def test_mcap_passes_a_second_implementation(runs: dict[str, Path], tmp_path: Pa
     order = np.argsort(np.asarray(got["time_ns"]), kind="stable")
     assert same_bits(np.asarray(got["time_ns"])[order], pqt.column("time_ns").to_numpy())
     for name in ("Q_fR", "speed", "TEMP"):
-        assert same_bits(
-            np.asarray(got[name], dtype=np.float64)[order], pqt.column(name).to_numpy()
-        ), name
+        assert same_bits(np.asarray(got[name], dtype=np.float64)[order], pqt.column(name).to_numpy()), name
 
 
 def test_detection_by_content_not_extension(sims: dict[str, Path], tmp_path: Path) -> None:

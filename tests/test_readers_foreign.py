@@ -40,11 +40,7 @@ def test_tdms_waveform_clock_and_a_group_at_another_rate(tmp_path: Path) -> None
         w.write_segment(
             [RootObject({"operator": "x"}), GroupObject("Forces"), GroupObject("Nav")]
             + [ChannelObject("Forces", f"Q{i}", q[i], properties=wf) for i in range(4)]
-            + [
-                ChannelObject(
-                    "Forces", "Vkmh", np.full(n, 100.0), properties={**wf, "unit_string": "km/h"}
-                )
-            ]
+            + [ChannelObject("Forces", "Vkmh", np.full(n, 100.0), properties={**wf, "unit_string": "km/h"})]
             + [
                 ChannelObject("Nav", "t", np.arange(3) * 0.1),
                 ChannelObject("Nav", "la", [43.0, 43.1, 43.2]),
@@ -99,9 +95,7 @@ def test_tdms_timestamp_channel_as_time_is_exact(tmp_path: Path) -> None:
     stamps = t0 + np.arange(5) * np.timedelta64(1_000_001_000, "ns")
     raw = tmp_path / "ts.tdms"
     with TdmsWriter(str(raw)) as w:
-        w.write_segment(
-            [ChannelObject("G", "Stamp", stamps), ChannelObject("G", "F", np.arange(5.0))]
-        )
+        w.write_segment([ChannelObject("G", "Stamp", stamps), ChannelObject("G", "F", np.arange(5.0))])
     rec = _recording(
         raw,
         '[source]\ntime = { column = "Stamp", unit = "s" }\n[channels]\nQ_fR = { column = "F", unit = "kN" }\n',
@@ -207,9 +201,7 @@ def test_mcap_from_another_tool_protobuf_and_json(tmp_path: Path) -> None:
         'speed = { column = "v_kmh", unit = "km/h" }\n',
     )
     m = rec.main
-    np.testing.assert_array_equal(
-        m.time_ns, 1_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000
-    )
+    np.testing.assert_array_equal(m.time_ns, 1_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000)
     np.testing.assert_array_equal(m.channels["Q_fR"].values, q * 1e3)
     np.testing.assert_array_equal(m.channels["pulses"].values, 3 * np.arange(n))
     np.testing.assert_array_equal(m.channels["header.seq"].values[1:], np.arange(1, n))
@@ -229,9 +221,7 @@ def test_csv_quoted_headers_with_units_tabs_and_absolute_decimal_time(tmp_path: 
     rows = ['"Zeit [s]"\t"QAD [kN]"\t"V [km/h]"\t"Status"']
     t0 = 1_715_500_000
     for i in range(50):
-        rows.append(
-            f"{t0}.{i:03d}456789\t{50 + i / 1000:.3f}\t{120 + i:.1f}\t{'ok' if i % 2 else 'warn'}"
-        )
+        rows.append(f"{t0}.{i:03d}456789\t{50 + i / 1000:.3f}\t{120 + i:.1f}\t{'ok' if i % 2 else 'warn'}")
     raw.write_text("\n".join(rows) + "\n")
     rec = _recording(
         raw,

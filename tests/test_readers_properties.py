@@ -45,9 +45,7 @@ def _try(path: Path, fmt: str | None) -> None:
     fmt=st.sampled_from([None, "csv", "tdms", "mdf4", "mcap"]),
 )
 @example(prefix=b"", body=b"\x01\n\x80", fmt=None)  # found by hypothesis: binary column in "CSV"
-def test_random_bytes_read_or_raise_the_project_error(
-    prefix: bytes, body: bytes, fmt: str | None
-) -> None:
+def test_random_bytes_read_or_raise_the_project_error(prefix: bytes, body: bytes, fmt: str | None) -> None:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / f"x{SUFFIX.get(fmt or '', '.bin')}"
         path.write_bytes(prefix + body)
@@ -119,9 +117,7 @@ def test_random_valid_csv_is_read_exactly(
     text = "\n".join(lines) + "\n"
     map_text = MAP.replace(
         "[source]\n",
-        f"[source]\ndelimiter = {sep!r}\ndecimal = {dec!r}\n".replace("'", '"').replace(
-            '"\t"', '"\\t"'
-        ),
+        f"[source]\ndelimiter = {sep!r}\ndecimal = {dec!r}\n".replace("'", '"').replace('"\t"', '"\\t"'),
     )
     q = np.array([np.nan if r[1] is None else r[1] for r in rows])
     with tempfile.TemporaryDirectory() as d:
@@ -186,9 +182,7 @@ def test_chunked_ingest_equals_one_piece(rows: list, chunk_rows: int, block: int
             csv_reader.STREAM_BLOCK_BYTES = size
             try:
                 run = ingest_run(raw, cmap, Path(d) / f"c{n}", chunk_rows=n).run_dir
-                outcomes.append(
-                    pq.read_table(run / "recording.parquet").replace_schema_metadata(None)
-                )
+                outcomes.append(pq.read_table(run / "recording.parquet").replace_schema_metadata(None))
             except TrackforceError as exc:
                 outcomes.append(exc.problem)
             finally:
@@ -201,9 +195,7 @@ def test_chunked_ingest_equals_one_piece(rows: list, chunk_rows: int, block: int
             assert a.column_names == b.column_names
             for name in a.column_names:
                 ca, cb = a.column(name), b.column(name)
-                if (
-                    ca.type != cb.type
-                ):  # an all-empty column: null-typed in one piece, widened in chunks
+                if ca.type != cb.type:  # an all-empty column: null-typed in one piece, widened in chunks
                     assert (
                         ca.null_count == len(ca)
                         or cb.null_count == len(cb)

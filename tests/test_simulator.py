@@ -224,10 +224,7 @@ def test_each_format_is_written_and_readable(tmp_path: Path, fmt: str) -> None:
     assert cmap["channels"]["tacho"]["wheel_diameter_m"] == cfg.wheel_diameter_nominal_m
     assert cmap["run"]["iws_offset_m"] == cfg.iws_offset_m
     truth = json.loads(res.truth.read_text())
-    assert (
-        truth["config"]["seed"] == cfg.seed
-        and "Manchester" in truth["vehicle"]["source"]["vehicle"]
-    )
+    assert truth["config"]["seed"] == cfg.seed and "Manchester" in truth["vehicle"]["source"]["vehicle"]
     ref = np.loadtxt(res.reference, delimiter=",", skiprows=1)
     assert ref.shape[1] == 3 and np.all(np.abs(ref[:, 1:]) < 50)
 
@@ -350,12 +347,8 @@ def test_a_failed_write_leaves_nothing_behind(tmp_path: Path, monkeypatch) -> No
     length_km=st.floats(0.15, 0.4),
     seed=st.integers(0, 10_000),
 )
-def test_run_invariants(
-    speed_kmh: float, accel: float, stop: bool, length_km: float, seed: int
-) -> None:
-    cfg = SimConfig(
-        speed_kmh=speed_kmh, accel_mps2=accel, stop=stop, length_km=length_km, seed=seed
-    )
+def test_run_invariants(speed_kmh: float, accel: float, stop: bool, length_km: float, seed: int) -> None:
+    cfg = SimConfig(speed_kmh=speed_kmh, accel_mps2=accel, stop=stop, length_km=length_km, seed=seed)
     data = synthesise_run(cfg)
     odo = data.truth["odometry"]
     assert np.all(np.diff(data.pulses) >= 0) and np.all(np.diff(data.t_s) > 0)
@@ -381,9 +374,7 @@ def test_reference_and_recording_agree_on_chainage(direction: str) -> None:
     rail = rail_profile(cfg, tr["profile"]["x_lo_m"], tr["profile"]["x_hi_m"])
     xb = data.x_tg_m + cfg.iws_offset_m
     a = CoachParams().wheelbase_semi
-    under = 0.5 * (
-        np.interp(xb + a, rail.x_m, rail.mean_m) + np.interp(xb - a, rail.x_m, rail.mean_m)
-    )
+    under = 0.5 * (np.interp(xb + a, rail.x_m, rail.mean_m) + np.interp(xb - a, rail.x_m, rail.mean_m))
     odo = tr["odometry"]
     sign = 1.0 if direction == "increasing" else -1.0
     odometer = data.pulses / odo["pulses_per_rev"] * np.pi * odo["wheel_diameter_nominal_m"]
@@ -414,9 +405,7 @@ def test_shipped_campaign_is_up_to_date(tmp_path: Path) -> None:
     fresh = make_campaign(tmp_path / "campaign")
     shipped = campaign_dir()
     names = sorted(p.relative_to(fresh).as_posix() for p in fresh.rglob("*") if p.is_file())
-    assert names == sorted(
-        p.relative_to(shipped).as_posix() for p in shipped.rglob("*") if p.is_file()
-    )
+    assert names == sorted(p.relative_to(shipped).as_posix() for p in shipped.rglob("*") if p.is_file())
     for name in names:
         assert (fresh / name).read_bytes() == (shipped / name).read_bytes(), name
 
@@ -431,7 +420,7 @@ def test_contact_position_error_is_opt_in_and_mostly_cancels_in_the_sum() -> Non
     d = {k: np.nan_to_num(on.forces_kn[k] - off.forces_kn[k]) for k in on.forces_kn}
     assert np.std(d["Q_fL"]) > 0.01  # kN: the error is there
     s = on.truth["sensor_errors"]["forces"]
-    ratio = abs(
-        s["Q_fL"]["position_sensitivity_per_mm"] - s["Q_fR"]["position_sensitivity_per_mm"]
-    ) / (s["Q_fL"]["position_sensitivity_per_mm"] + s["Q_fR"]["position_sensitivity_per_mm"])
+    ratio = abs(s["Q_fL"]["position_sensitivity_per_mm"] - s["Q_fR"]["position_sensitivity_per_mm"]) / (
+        s["Q_fL"]["position_sensitivity_per_mm"] + s["Q_fR"]["position_sensitivity_per_mm"]
+    )
     assert np.std(d["Q_fL"] + d["Q_fR"]) <= (ratio + 0.1) * np.std(d["Q_fL"] - d["Q_fR"])

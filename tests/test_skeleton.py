@@ -76,7 +76,17 @@ def test_metrics_find_the_lag() -> None:
 
 def _ingest(sim: Path, campaign: Path, run_id: str = "r1") -> Path:
     result = runner.invoke(
-        app, ["ingest", str(sim / "recording.csv"), "--map", str(sim / "channels.toml"), "--out", str(campaign), "--run-id", run_id]
+        app,
+        [
+            "ingest",
+            str(sim / "recording.csv"),
+            "--map",
+            str(sim / "channels.toml"),
+            "--out",
+            str(campaign),
+            "--run-id",
+            run_id,
+        ],
     )
     assert result.exit_code == 0, result.output
     return campaign / "runs" / run_id
@@ -92,28 +102,59 @@ def test_ingest_round_trip_is_exact(sim_csv: Path, tmp_path: Path) -> None:
         assert rec.schema.field(canon).metadata[b"unit"] == b"N"
     np.testing.assert_array_equal(rec.column("speed").to_numpy(), raw.column("V").to_numpy() * (1 / 3.6))
     np.testing.assert_array_equal(rec.column("tacho").to_numpy(), raw.column("PULSES").to_numpy())
-    np.testing.assert_array_equal(rec.column("time_ns").to_numpy(), np.rint(raw.column("Time").to_numpy() * 1e9).astype(np.int64))
+    np.testing.assert_array_equal(
+        rec.column("time_ns").to_numpy(), np.rint(raw.column("Time").to_numpy() * 1e9).astype(np.int64)
+    )
     # the unmapped channel is kept untouched, GNSS has its own table at its own rate
     assert "TEMP" in rec.column_names
     gnss = pq.read_table(run / "gnss.parquet")
     gt = raw.column("GPS_Time").to_numpy()
     assert gnss.num_rows == int(np.isfinite(gt).sum())
-    np.testing.assert_array_equal(gnss.column("lat").to_numpy(), raw.column("LAT").to_numpy()[np.isfinite(gt)])
+    np.testing.assert_array_equal(
+        gnss.column("lat").to_numpy(), raw.column("LAT").to_numpy()[np.isfinite(gt)]
+    )
     meta = json.loads((run / "run.json").read_text())
     assert meta["sources"][0]["sha256"]
     assert b"trackforce.provenance" in rec.schema.metadata
     # idempotent: the same source again is a no-op that says so
-    again = runner.invoke(app, ["ingest", str(sim_csv / "recording.csv"), "--map", str(sim_csv / "channels.toml"), "--out", str(tmp_path / "camp"), "--run-id", "r1"])
+    again = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(sim_csv / "recording.csv"),
+            "--map",
+            str(sim_csv / "channels.toml"),
+            "--out",
+            str(tmp_path / "camp"),
+            "--run-id",
+            "r1",
+        ],
+    )
     assert again.exit_code == 0 and "already ingested" in again.output
 
 
 def test_estimate_report_view(sim_csv: Path, tmp_path: Path) -> None:
     run = _ingest(sim_csv, tmp_path / "camp")
-    for args in (["estimate", str(run), "--model", "halfcoach3"], ["report", str(run)], ["view", str(run), "--save", str(tmp_path / "r.rrd")]):
+    for args in (
+        ["estimate", str(run), "--model", "halfcoach3"],
+        ["report", str(run)],
+        ["view", str(run), "--save", str(tmp_path / "r.rrd")],
+    ):
         result = runner.invoke(app, args)
         assert result.exit_code == 0, result.output
     metrics = json.loads((run / "metrics.json").read_text())
-    for key in ("band", "r", "r2", "rmse_mm", "mean_abs_residual_mm", "lag_m", "speed_kmh_mean", "length_m", "model", "params"):
+    for key in (
+        "band",
+        "r",
+        "r2",
+        "rmse_mm",
+        "mean_abs_residual_mm",
+        "lag_m",
+        "speed_kmh_mean",
+        "length_m",
+        "model",
+        "params",
+    ):
         assert key in metrics
     assert metrics["band"] == "D1" and metrics["model"] == "halfcoach3"
     assert 0.3 < metrics["r"] <= 1.0  # seed-mode 3-DOF on a richer simulator: correlated, not perfect
@@ -132,7 +173,9 @@ def test_estimate_report_view(sim_csv: Path, tmp_path: Path) -> None:
         assert rows[entity] == profile.num_rows
 
 
-def _bad_case(tmp_path: Path, sim: Path, *, csv_text: str | None = None, map_edit: tuple[str, str] | None = None) -> tuple[int, str, Path]:
+def _bad_case(
+    tmp_path: Path, sim: Path, *, csv_text: str | None = None, map_edit: tuple[str, str] | None = None
+) -> tuple[int, str, Path]:
     work = tmp_path / "in"
     work.mkdir()
     raw = work / "recording.csv"
@@ -144,7 +187,10 @@ def _bad_case(tmp_path: Path, sim: Path, *, csv_text: str | None = None, map_edi
     (work / "channels.toml").write_text(text)
     (work / "reference.csv").write_text((sim / "reference.csv").read_text())
     campaign = tmp_path / "camp"
-    result = runner.invoke(app, ["ingest", str(raw), "--map", str(work / "channels.toml"), "--out", str(campaign), "--run-id", "bad"])
+    result = runner.invoke(
+        app,
+        ["ingest", str(raw), "--map", str(work / "channels.toml"), "--out", str(campaign), "--run-id", "bad"],
+    )
     return result.exit_code, result.output, campaign
 
 
@@ -162,12 +208,17 @@ def _head(sim: Path, n: int) -> list[str]:
         ("empty", ["recording.csv", "empty"]),
     ],
 )
-def test_bad_input_exits_2_with_one_line_and_no_output(case: str, expect: list[str], sim_csv: Path, tmp_path: Path) -> None:
+def test_bad_input_exits_2_with_one_line_and_no_output(
+    case: str, expect: list[str], sim_csv: Path, tmp_path: Path
+) -> None:
     kwargs: dict = {}
     if case == "missing_column":
         kwargs["map_edit"] = ('column = "QFR"', 'column = "QFR_X"')
     elif case == "unknown_unit":
-        kwargs["map_edit"] = ('Q_fR = { column = "QFR", unit = "kN" }', 'Q_fR = { column = "QFR", unit = "kNm" }')
+        kwargs["map_edit"] = (
+            'Q_fR = { column = "QFR", unit = "kN" }',
+            'Q_fR = { column = "QFR", unit = "kNm" }',
+        )
     elif case == "non_monotonic":
         lines = _head(sim_csv, 200)
         lines[51], lines[50] = lines[50], lines[51]  # data rows 49 and 50 swapped

@@ -70,9 +70,7 @@ def _ensure_runs(out: Path, runs: tuple[RunSpec, ...], echo) -> Path:
         t = time.perf_counter()
         simulate_run(
             raw,
-            SimConfig(
-                speed_kmh=r.speed_kmh, length_km=r.length_km, seed=r.seed, accel_mps2=r.accel_mps2
-            ),
+            SimConfig(speed_kmh=r.speed_kmh, length_km=r.length_km, seed=r.seed, accel_mps2=r.accel_mps2),
         )
         ingest_run(raw / "recording.csv", raw / "channels.toml", camp, run_id=r.run_id, force=True)
         echo(f"simulated + ingested {r.run_id} in {time.perf_counter() - t:.0f} s")
@@ -84,8 +82,7 @@ def run_campaign(out: Path, quick: bool = False, echo=print) -> dict[str, Any]:
     from trackforce.pipeline import estimate_run, report_run
 
     runs = tuple(
-        RunSpec(r.run_id, r.speed_kmh, 5.0 if quick else r.length_km, r.seed, r.accel_mps2)
-        for r in RUNS
+        RunSpec(r.run_id, r.speed_kmh, 5.0 if quick else r.length_km, r.seed, r.accel_mps2) for r in RUNS
     )
     out.mkdir(parents=True, exist_ok=True)
     camp = _ensure_runs(out, runs, echo)
@@ -168,11 +165,12 @@ def markdown(result: dict[str, Any]) -> str:
         + " |",
         "|---|---|---|---|---|---|",
     ]
-    get = lambda mode, model, run: next(
-        x["r"]
-        for x in result["rows"]
-        if x["mode"] == mode and x["model"] == model and x["run"] == run
-    )  # noqa: E731
+
+    def get(mode, model, run):
+        return next(
+            x["r"] for x in result["rows"] if x["mode"] == mode and x["model"] == model and x["run"] == run
+        )  # noqa: E731
+
     for i, run in enumerate(runs):
         lines.append(
             f"| {run} | {PAPER_R[i]:.3f} | {BAR['halfcoach3'][i]:.2f} | {get('calibrated', 'halfcoach3', run):.3f} | "

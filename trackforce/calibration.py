@@ -27,23 +27,15 @@ def calibrate_run(
     """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or the defaults."""
     run = load_run(run_dir)
     if run.reference is None:
-        raise InputFileError(
-            "no reference.parquet: calibration needs the optical TG reference", file=run_dir
-        )
+        raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)
     name, start = load_vehicle(params_path, model)
     x = run_inputs(run)
-    config = EstimateConfig(
-        model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m
-    )
+    config = EstimateConfig(model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m)
     try:
-        grid = estimate_profile(
-            x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, x.geometry, config
-        )
+        grid = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, x.geometry, config)
         config = replace(config, line_hz=grid.line_hz)  # detected once
         level = 0.5 * (run.reference.left_mm + run.reference.right_mm)
-        ref = filter_reference(
-            run.reference.chainage_m, level, grid.chainage_m, config.band, config.step_m
-        )
+        ref = filter_reference(run.reference.chainage_m, level, grid.chainage_m, config.band, config.step_m)
         return calibrate(
             x.time_ns,
             x.forces_n,
@@ -113,7 +105,13 @@ def calibration_report(result: CalibrationResult) -> str:
     ]
     rows.append(f"{'parameter':10} {'start':>11} {'fitted':>11} {'+/- 1 sd':>10}  unit")
     for f in result.fitted:
-        flag = "  AT BOUND (poorly identified)" if f.at_bound else "  poorly identified (sd > value)" if f.sd > f.value else ""
+        flag = (
+            "  AT BOUND (poorly identified)"
+            if f.at_bound
+            else "  poorly identified (sd > value)"
+            if f.sd > f.value
+            else ""
+        )
         rows.append(f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {f.sd:10.2g}  {f.unit}{flag}")
     if not np.isfinite(result.r_fit) or not result.success:
         rows.append(f"warning: the optimiser says: {result.message}")

@@ -8,7 +8,7 @@ import functools
 import sys
 import traceback
 from collections.abc import Callable
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -65,7 +65,7 @@ def _not_yet(name: str) -> None:
     raise typer.Exit(2)
 
 
-class SimFormat(str, Enum):
+class SimFormat(StrEnum):
     csv = "csv"
     csv_eu = "csv-eu"
     tdms = "tdms"
@@ -76,21 +76,31 @@ class SimFormat(str, Enum):
 @app.command()
 @_user_errors
 def simulate(
-    out_dir: Annotated[Path, typer.Argument(help="folder for recording.*, channels.toml, reference.csv, truth.json")],
+    out_dir: Annotated[
+        Path, typer.Argument(help="folder for recording.*, channels.toml, reference.csv, truth.json")
+    ],
     speed_kmh: Annotated[float, typer.Option(help="mean train speed [km/h]")] = 160.0,
     length_km: Annotated[float, typer.Option(help="run length [km]")] = 5.0,
     seed: Annotated[int, typer.Option(help="random seed (deterministic)")] = 1,
     format: Annotated[SimFormat, typer.Option(help="raw file format")] = SimFormat.csv,
     accel_mps2: Annotated[float, typer.Option(help="amplitude of accelerating/braking phases [m/s^2]")] = 0.0,
     stop: Annotated[bool, typer.Option(help="include a standstill")] = False,
-    spectrum: Annotated[str, typer.Option(help="track spectrum: german-low | german-high | fra1..fra6")] = "german-low",
+    spectrum: Annotated[
+        str, typer.Option(help="track spectrum: german-low | german-high | fra1..fra6")
+    ] = "german-low",
     noise: Annotated[bool, typer.Option(help="sensor errors on/off")] = True,
-    track_seed: Annotated[int | None, typer.Option(help="seed of the track alone (same track at any speed); default: --seed")] = None,
-    n_defects: Annotated[int | None, typer.Option(help="isolated defects (default: about one per km)")] = None,
+    track_seed: Annotated[
+        int | None, typer.Option(help="seed of the track alone (same track at any speed); default: --seed")
+    ] = None,
+    n_defects: Annotated[
+        int | None, typer.Option(help="isolated defects (default: about one per km)")
+    ] = None,
     direction: Annotated[str, typer.Option(help="increasing | decreasing chainage")] = "increasing",
     start_chainage_m: Annotated[float, typer.Option(help="chainage at the start [m]")] = 12000.0,
     sample_rate_hz: Annotated[float, typer.Option(help="DAQ sampling rate [Hz]")] = 1000.0,
-    contact_position_error: Annotated[bool, typer.Option(help="IWS error from the contact position across the tread")] = False,
+    contact_position_error: Annotated[
+        bool, typer.Option(help="IWS error from the contact position across the tread")
+    ] = False,
     support_variation: Annotated[bool, typer.Option(help="sleeper-to-sleeper support variation")] = True,
     force: Annotated[bool, typer.Option(help="replace a run already in OUT_DIR")] = False,
 ) -> None:
@@ -115,11 +125,16 @@ def simulate(
         contact_position_error=contact_position_error,
         support_variation=support_variation,
     )
-    previous = sorted(out_dir.glob("recording.*")) + [out_dir / n for n in ("channels.toml", "reference.csv", "truth.json") if (out_dir / n).exists()]
+    previous = sorted(out_dir.glob("recording.*")) + [
+        out_dir / n for n in ("channels.toml", "reference.csv", "truth.json") if (out_dir / n).exists()
+    ]
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError("exists and is not a folder", file=out_dir)
     if previous and not force:
-        raise ConfigError(f"already holds a run ({', '.join(p.name for p in previous)}); use --force to replace it", file=out_dir)
+        raise ConfigError(
+            f"already holds a run ({', '.join(p.name for p in previous)}); use --force to replace it",
+            file=out_dir,
+        )
     result = simulate_run(out_dir, cfg)
     for stale in previous:  # a run of another format must not be left beside the new one
         if stale.exists() and stale.resolve() not in {f.resolve() for f in result.files}:
@@ -150,7 +165,14 @@ def ingest(
         bar = None if quiet else ProgressReporter(path.name)
         try:
             result = ingest_run(
-                path, map, out, reference_path=reference, run_id=run_id, force=force, progress=bar, chunk_rows=chunk_rows
+                path,
+                map,
+                out,
+                reference_path=reference,
+                run_id=run_id,
+                force=force,
+                progress=bar,
+                chunk_rows=chunk_rows,
             )
         finally:
             if bar is not None:
@@ -165,17 +187,34 @@ def ingest(
 @_user_errors
 def estimate(
     run_dir: Annotated[Path, typer.Argument(help="a run folder made by `trackforce ingest`")],
-    params: Annotated[Path | None, typer.Option(help="vehicle parameters (TOML, e.g. from `calibrate`); default: Table 2 derived")] = None,
-    model: Annotated[str | None, typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3 (the paper's)")] = None,
-    band: Annotated[str, typer.Option(help="EN 13848-1 band: D1 (3-25 m) | D2 (25-70 m) | D0 (1-5 m) | D3 (70-150 m)")] = "D1",
-    streaming: Annotated[bool, typer.Option(help="causal on-board computation, chunk by chunk (known delay reported)")] = False,
+    params: Annotated[
+        Path | None,
+        typer.Option(help="vehicle parameters (TOML, e.g. from `calibrate`); default: Table 2 derived"),
+    ] = None,
+    model: Annotated[
+        str | None,
+        typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3 (the paper's)"),
+    ] = None,
+    band: Annotated[
+        str, typer.Option(help="EN 13848-1 band: D1 (3-25 m) | D2 (25-70 m) | D0 (1-5 m) | D3 (70-150 m)")
+    ] = "D1",
+    streaming: Annotated[
+        bool, typer.Option(help="causal on-board computation, chunk by chunk (known delay reported)")
+    ] = False,
     chunk_s: Annotated[float, typer.Option(help="chunk length for --streaming [s]")] = 1.0,
-    notches: Annotated[bool | None, typer.Option("--notches/--no-notches", help="notch the ~8 Hz and once-per-revolution lines (default: model's)")] = None,
+    notches: Annotated[
+        bool | None,
+        typer.Option(
+            "--notches/--no-notches", help="notch the ~8 Hz and once-per-revolution lines (default: model's)"
+        ),
+    ] = None,
 ) -> None:
     """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
     from trackforce.pipeline import estimate_run
 
-    typer.echo(f"wrote {estimate_run(run_dir, params, model, band, streaming=streaming, chunk_s=chunk_s, notches=notches)}")
+    typer.echo(
+        f"wrote {estimate_run(run_dir, params, model, band, streaming=streaming, chunk_s=chunk_s, notches=notches)}"
+    )
 
 
 @app.command()
@@ -183,8 +222,12 @@ def estimate(
 def calibrate(
     run_dir: Annotated[Path, typer.Argument(help="a run folder with a reference")],
     out: Annotated[Path, typer.Option(help="VEHICLE.toml to write")] = Path("VEHICLE.toml"),
-    model: Annotated[str | None, typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3")] = None,
-    params: Annotated[Path | None, typer.Option(help="starting parameters (TOML); default: the model's defaults")] = None,
+    model: Annotated[
+        str | None, typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3")
+    ] = None,
+    params: Annotated[
+        Path | None, typer.Option(help="starting parameters (TOML); default: the model's defaults")
+    ] = None,
     band: Annotated[str, typer.Option(help="EN 13848 band to fit in")] = "D1",
 ) -> None:
     """Fit the vehicle parameters to the reference (bounded least squares) -> VEHICLE.toml."""
@@ -203,16 +246,17 @@ def report(
     figures: Annotated[bool, typer.Option(help="write PNG figures")] = True,
 ) -> None:
     """Error analysis -> RUN_DIR/metrics.json and figures/*.png; a table for all runs."""
+    from schemas.errors import InputFileError
     from trackforce.pipeline import report_run
     from trackforce.tables import metrics_table
-
-    from schemas.errors import InputFileError
 
     rows = []
     skipped: list[str] = []
     for d in run_dirs:
         if (d / "runs").is_dir():  # a campaign: every estimated run; say which are not
-            candidates = sorted(p for p in (d / "runs").iterdir() if p.is_dir() and not p.name.startswith("."))
+            candidates = sorted(
+                p for p in (d / "runs").iterdir() if p.is_dir() and not p.name.startswith(".")
+            )
             skipped += [str(p) for p in candidates if not (p / "profile.parquet").exists()]
             runs = [p for p in candidates if (p / "profile.parquet").exists()]
         else:
@@ -220,15 +264,12 @@ def report(
         for r in runs:
             rows.append((r.name, report_run(r, figures=figures)))
     if not rows:
-        raise InputFileError("no estimated run to report (run `trackforce estimate` first)", file=", ".join(map(str, run_dirs)))
+        raise InputFileError(
+            "no estimated run to report (run `trackforce estimate` first)", file=", ".join(map(str, run_dirs))
+        )
     typer.echo(metrics_table(rows))
     for s in skipped:
         typer.echo(f"not reported (not estimated yet): {s}", err=True)
-
-
-class ViewMode(str, Enum):
-    spawn = "spawn"
-    serve = "serve"
 
 
 @app.command()

@@ -24,7 +24,9 @@ def sample_campaign() -> Path:
     return campaign_dir()
 
 
-def run_demo(out: Path, echo: Callable[[str], None] = print, campaign: Path | None = None) -> tuple[Rows, Rows]:
+def run_demo(
+    out: Path, echo: Callable[[str], None] = print, campaign: Path | None = None
+) -> tuple[Rows, Rows]:
     """Ingest, estimate (seed mode), calibrate, estimate (calibrated), report and
     replay every run of the sample campaign into ``out``.
 
@@ -40,7 +42,9 @@ def run_demo(out: Path, echo: Callable[[str], None] = print, campaign: Path | No
     run_dirs = []
     for entry in entries:
         ref = src / entry["reference"] if entry.get("reference") else None
-        res = ingest_run(src / entry["raw"], src / entry["map"], out, reference_path=ref, run_id=entry["id"], force=True)
+        res = ingest_run(
+            src / entry["raw"], src / entry["map"], out, reference_path=ref, run_id=entry["id"], force=True
+        )
         echo(res.message)
         run_dirs.append(res.run_dir)
 
@@ -61,6 +65,8 @@ def run_demo(out: Path, echo: Callable[[str], None] = print, campaign: Path | No
     for run_dir in run_dirs:
         estimate_run(run_dir, vehicle)
         metrics = report_run(run_dir)
-        echo(f"{run_dir.name}: profile.parquet, metrics.json, figures/*.png, {view_run(run_dir, save=run_dir / 'replay.rrd')}")
+        echo(
+            f"{run_dir.name}: profile.parquet, metrics.json, figures/*.png, {view_run(run_dir, save=run_dir / 'replay.rrd')}"
+        )
         cal_rows.append((run_dir.name, metrics))
     return seed_rows, cal_rows

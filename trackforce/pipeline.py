@@ -56,7 +56,9 @@ def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, _Pos
         raise ConfigError(f"not valid TOML: {exc}", file=path) from None
     file_model = doc.get("model")
     if file_model is not None and model is not None and file_model != model:
-        raise ConfigError(f"parameters are for model {file_model!r}, but --model {model!r} was asked", file=path)
+        raise ConfigError(
+            f"parameters are for model {file_model!r}, but --model {model!r} was asked", file=path
+        )
     values = doc.get("params", {k: v for k, v in doc.items() if not isinstance(v, dict) and k != "model"})
     name = model or file_model or _model_of(values, path)
     try:
@@ -75,10 +77,10 @@ def _model_of(values: dict[str, Any], path: Path) -> str:
     if not fits:
         raise ConfigError(
             f"unknown parameter(s) {sorted(values)}: no model has them all; name the model with "
-            f"model = \"...\" (one of {', '.join(MODELS)})",
+            f'model = "..." (one of {", ".join(MODELS)})',
             file=path,
         )
-    raise ConfigError(f"parameters fit models {fits}: add model = \"...\" to say which", file=path)
+    raise ConfigError(f'parameters fit models {fits}: add model = "..." to say which', file=path)
 
 
 def load_params(path: Path | None) -> HalfCoach3Params:
@@ -101,7 +103,9 @@ def _odometry(run: RunData) -> tuple[np.ndarray, str]:
         d = ch["odometer"].values.astype(np.float64)
         good = np.flatnonzero(np.isfinite(d))
         if good.size < 2:
-            raise InputFileError("the odometer channel has no valid samples", file=run.run_dir, channel="odometer")
+            raise InputFileError(
+                "the odometer channel has no valid samples", file=run.run_dir, channel="odometer"
+            )
         d = np.interp(np.arange(d.size), good, d[good])
         return d - d[0], "odometer"
     if "speed" in ch and np.isfinite(ch["speed"].values).any():
@@ -109,7 +113,9 @@ def _odometry(run: RunData) -> tuple[np.ndarray, str]:
             f"{run.run_dir}: no tacho or odometer: distance integrated from speed (drifts with speed error)",
             stacklevel=2,
         )
-        return distance_from_speed(run.main.time_ns, ch["speed"].values), "speed (integrated: no tacho or odometer)"
+        return distance_from_speed(
+            run.main.time_ns, ch["speed"].values
+        ), "speed (integrated: no tacho or odometer)"
     raise InputFileError("no odometry: the run has neither tacho, odometer nor speed", file=run.run_dir)
 
 
@@ -138,17 +144,26 @@ def run_inputs(run: RunData) -> RunInputs:
     ch = run.main.channels
     missing = [name for name in FORCE_CHANNELS if name not in ch]
     if missing:
-        raise InputFileError(f"force channel(s) {missing} not in the recording", file=run.run_dir / "recording.parquet")
+        raise InputFileError(
+            f"force channel(s) {missing} not in the recording", file=run.run_dir / "recording.parquet"
+        )
     forces = np.vstack([ch[name].values for name in FORCE_CHANNELS]).astype(np.float64)
     distance, odo_source = _odometry(run)
     speed = ch["speed"].values.astype(np.float64) if "speed" in ch else None
     info = run.channel_map.run
     geometry = Geometry(info.start_chainage_m, info.direction, info.iws_offset_m)
-    return RunInputs(run.main.time_ns, forces, distance, speed, geometry, odo_source, wheel_circumference_m(run))
+    return RunInputs(
+        run.main.time_ns, forces, distance, speed, geometry, odo_source, wheel_circumference_m(run)
+    )
 
 
 def compute_profile(
-    run: RunData, params: _PositiveParams, config: EstimateConfig, *, causal: bool = False, chunk_s: float | None = None
+    run: RunData,
+    params: _PositiveParams,
+    config: EstimateConfig,
+    *,
+    causal: bool = False,
+    chunk_s: float | None = None,
 ) -> tuple[Profile, str]:
     """The profile of a run; ``chunk_s`` streams it in chunks of that many seconds (causal)."""
     x = run_inputs(run)
@@ -156,7 +171,9 @@ def compute_profile(
         config = replace(config, wheel_circumference_m=x.circumference_m)
     try:
         if chunk_s is None:
-            profile = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, params, x.geometry, config, causal=causal)
+            profile = estimate_profile(
+                x.time_ns, x.forces_n, x.distance_m, x.speed_mps, params, x.geometry, config, causal=causal
+            )
         else:
             profile = stream_profile(x, params, config, chunk_s)
     except ParameterError as exc:
@@ -169,14 +186,21 @@ def stream_profile(x: RunInputs, params: _PositiveParams, config: EstimateConfig
     if not chunk_s > 0:
         raise ConfigError(f"chunk length {chunk_s!r} s must be > 0")
     fs = sample_rate_hz(x.time_ns)
-    if config.line_hz == "auto":  # on board the line is known from an earlier run; here: from the first minute
+    if (
+        config.line_hz == "auto"
+    ):  # on board the line is known from an earlier run; here: from the first minute
         n0 = min(x.time_ns.size, int(60 * fs))
         line = resolve_line(config, config.spec.inputs(x.forces_n[:, :n0]), fs)
         config = replace(config, line_hz=line)
     st = StreamingEstimator(params, x.geometry, config, fs)
     n = max(int(round(chunk_s * fs)), 1)
     chunks = [
-        st.push(x.time_ns[i : i + n], x.forces_n[:, i : i + n], x.distance_m[i : i + n], None if x.speed_mps is None else x.speed_mps[i : i + n])
+        st.push(
+            x.time_ns[i : i + n],
+            x.forces_n[:, i : i + n],
+            x.distance_m[i : i + n],
+            None if x.speed_mps is None else x.speed_mps[i : i + n],
+        )
         for i in range(0, x.time_ns.size, n)
     ]
     chunks.append(st.finish())
@@ -206,8 +230,13 @@ def estimate_run(
     if run.reference is not None:
         level = 0.5 * (run.reference.left_mm + run.reference.right_mm)
         reference_mm = filter_reference(
-            run.reference.chainage_m, level, profile.chainage_m, config.band, config.step_m,
-            zero_phase=not streaming, direction=run.channel_map.run.direction,
+            run.reference.chainage_m,
+            level,
+            profile.chainage_m,
+            config.band,
+            config.step_m,
+            zero_phase=not streaming,
+            direction=run.channel_map.run.direction,
         )
     residual = np.abs(reference_mm) - np.abs(profile.estimate_mm)
     prov = (read_json_meta(read_parquet(run_dir / "recording.parquet").schema, META_PROVENANCE) or []) + [
@@ -224,7 +253,9 @@ def estimate_run(
             notes=profile.notes,
         )
     ]
-    meta = schema_metadata(table="profile", run=run.meta.get("run", {}) | {"run_id": run.run_id}, provenance=prov)
+    meta = schema_metadata(
+        table="profile", run=run.meta.get("run", {}) | {"run_id": run.run_id}, provenance=prov
+    )
     table = pa.Table.from_arrays(
         [
             pa.array(profile.chainage_m),
@@ -260,7 +291,12 @@ def load_profile(run_dir: Path) -> ProfileTable:
     t = read_parquet(path)
     col = lambda name: t.column(name).to_numpy(zero_copy_only=False)  # noqa: E731
     return ProfileTable(
-        col("chainage_m"), col("speed_mps"), col("valid").astype(bool), col("estimate_mm"), col("reference_mm"), col("residual_mm"),
+        col("chainage_m"),
+        col("speed_mps"),
+        col("valid").astype(bool),
+        col("estimate_mm"),
+        col("reference_mm"),
+        col("residual_mm"),
         read_json_meta(t.schema, META_PROVENANCE) or [],
     )
 
@@ -296,20 +332,35 @@ def report_run(run_dir: Path, figures: bool = True) -> dict[str, Any]:
         metrics["note"] = "no reference in this run: estimate only, no error figures"
     out = run_dir / METRICS_FILE
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(metrics, indent=2, allow_nan=False if all(_finite(v) for v in metrics.values()) else True))
+    tmp.write_text(
+        json.dumps(metrics, indent=2, allow_nan=False if all(_finite(v) for v in metrics.values()) else True)
+    )
     tmp.replace(out)
     if figures and metrics["has_reference"]:
         from viz import figures as fig
 
         fdir = run_dir / "figures"
         fdir.mkdir(exist_ok=True)
-        shifted = np.interp(p.chainage_m + metrics["lag_m"], p.chainage_m, np.where(valid, p.estimate_mm, np.nan))
+        shifted = np.interp(
+            p.chainage_m + metrics["lag_m"], p.chainage_m, np.where(valid, p.estimate_mm, np.nan)
+        )
         title = f"{run_dir.name}: {band.value}, R = {metrics['r']:.3f}, RMSE = {metrics['rmse_mm']:.2f} mm"
         fig.profile_overlay(fdir / "profile.png", p.chainage_m, p.reference_mm, shifted, title)
-        fig.scatter(fdir / "scatter.png", p.reference_mm, shifted, metrics["r"], title=f"{run_dir.name}, {band.value}:")
+        fig.scatter(
+            fdir / "scatter.png",
+            p.reference_mm,
+            shifted,
+            metrics["r"],
+            title=f"{run_dir.name}, {band.value}:",
+        )
         fig.spectra(
-            fdir / "spectra.png", step_m, p.reference_mm, shifted, band.wavelengths_m,
-            title=f"{run_dir.name}: amplitude spectra, measured vs estimated", band_name=band.value,
+            fdir / "spectra.png",
+            step_m,
+            p.reference_mm,
+            shifted,
+            band.wavelengths_m,
+            title=f"{run_dir.name}: amplitude spectra, measured vs estimated",
+            band_name=band.value,
         )
     return metrics
 
@@ -323,7 +374,10 @@ def view_series(run_dir: Path) -> tuple[np.ndarray, dict[str, np.ndarray], str]:
     series = {"profile/estimated": p.estimate_mm, "speed_kmh": p.speed_mps * 3.6}
     if np.isfinite(p.reference_mm).any():
         series = {"profile/measured": p.reference_mm, **series, "residual": p.residual_mm}
-    band = next((s["parameters"].get("band", "D1") for s in reversed(p.provenance) if s.get("step") == "estimate"), "D1")
+    band = next(
+        (s["parameters"].get("band", "D1") for s in reversed(p.provenance) if s.get("step") == "estimate"),
+        "D1",
+    )
     return p.chainage_m, series, band
 
 

@@ -20,7 +20,14 @@ def _save(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
-def profile_overlay(path: Path, chainage_m: np.ndarray, reference_mm: np.ndarray, estimate_mm: np.ndarray, title: str, window_m: float = 600.0) -> Path:
+def profile_overlay(
+    path: Path,
+    chainage_m: np.ndarray,
+    reference_mm: np.ndarray,
+    estimate_mm: np.ndarray,
+    title: str,
+    window_m: float = 600.0,
+) -> Path:
     """Measured vs estimated over the whole run and a zoomed window."""
     fig, axes = plt.subplots(2, 1, figsize=(11, 7))
     fig.subplots_adjust(hspace=0.4)
@@ -30,7 +37,9 @@ def profile_overlay(path: Path, chainage_m: np.ndarray, reference_mm: np.ndarray
             mid = chainage_m[ok[ok.size // 2]] if ok.size else chainage_m[chainage_m.size // 2]
             sel = (chainage_m >= mid - window_m / 2) & (chainage_m <= mid + window_m / 2)
         ax.plot(chainage_m[sel], reference_mm[sel], lw=0.8, label="measured (optical TG)", color="#2868dc")
-        ax.plot(chainage_m[sel], estimate_mm[sel], lw=0.8, label="estimated (IWS)", color="#e65a1e", alpha=0.85)
+        ax.plot(
+            chainage_m[sel], estimate_mm[sel], lw=0.8, label="estimated (IWS)", color="#e65a1e", alpha=0.85
+        )
         ax.set_xlabel("chainage [m]")
         ax.set_ylabel("longitudinal level [mm]")
         ax.grid(alpha=0.3)
@@ -56,20 +65,33 @@ def scatter(path: Path, reference_mm: np.ndarray, estimate_mm: np.ndarray, r: fl
 
 
 def spectra(
-    path: Path, step_m: float, reference_mm: np.ndarray, estimate_mm: np.ndarray, band_m: tuple[float, float], title: str = "", band_name: str = "band"
+    path: Path,
+    step_m: float,
+    reference_mm: np.ndarray,
+    estimate_mm: np.ndarray,
+    band_m: tuple[float, float],
+    title: str = "",
+    band_name: str = "band",
 ) -> Path:
     """Amplitude spectra against wavelength (the paper's Figure 7, in distance)."""
     ok = np.isfinite(reference_mm) & np.isfinite(estimate_mm)
     fig, ax = plt.subplots(figsize=(8, 4))
-    for values, label, colour in ((reference_mm, "measured", "#2868dc"), (estimate_mm, "estimated", "#e65a1e")):
+    for values, label, colour in (
+        (reference_mm, "measured", "#2868dc"),
+        (estimate_mm, "estimated", "#e65a1e"),
+    ):
         v = np.where(ok, values, 0.0)
         amp = np.abs(np.fft.rfft(v)) * 2 / max(ok.sum(), 1)
         k = np.fft.rfftfreq(v.size, d=step_m)
         sel = (k >= 1 / (band_m[1] * 2)) & (k <= 1 / (band_m[0] / 2))
         ax.plot(1 / k[sel], amp[sel], lw=0.8, label=label, color=colour)
-    ax.axvspan(band_m[0], band_m[1], color="#ddd", alpha=0.5, label=f"{band_name} {band_m[0]:g}-{band_m[1]:g} m")
+    ax.axvspan(
+        band_m[0], band_m[1], color="#ddd", alpha=0.5, label=f"{band_name} {band_m[0]:g}-{band_m[1]:g} m"
+    )
     ax.set_xscale("log")
-    ticks = [t for t in (1, 1.5, 2, 3, 5, 7, 10, 15, 25, 40, 70, 100, 150) if band_m[0] / 2 <= t <= band_m[1] * 2]
+    ticks = [
+        t for t in (1, 1.5, 2, 3, 5, 7, 10, 15, 25, 40, 70, 100, 150) if band_m[0] / 2 <= t <= band_m[1] * 2
+    ]
     ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
     ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_title(title or "Amplitude spectra")

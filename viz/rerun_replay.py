@@ -69,7 +69,9 @@ def log_profile(rec: rr.RecordingStream, chainage_m: np.ndarray, series: Mapping
         _send(rec, path, index, v)
 
 
-def save_rrd(path: Path, run_id: str, chainage_m: np.ndarray, series: Mapping[str, np.ndarray], band: str = "D1") -> Path:
+def save_rrd(
+    path: Path, run_id: str, chainage_m: np.ndarray, series: Mapping[str, np.ndarray], band: str = "D1"
+) -> Path:
     """Write the replay to an ``.rrd`` file (temporary name, then rename)."""
     tmp = path.with_name(f".{path.name}.tmp")
     try:
@@ -85,7 +87,9 @@ def save_rrd(path: Path, run_id: str, chainage_m: np.ndarray, series: Mapping[st
     return path
 
 
-def stream_live(run_id: str, chainage_m: np.ndarray, series: Mapping[str, np.ndarray], *, how: str, band: str = "D1") -> str:
+def stream_live(
+    run_id: str, chainage_m: np.ndarray, series: Mapping[str, np.ndarray], *, how: str, band: str = "D1"
+) -> str:
     """Send the replay to a spawned viewer (``how="spawn"``) or serve it (``"serve"``)."""
     rec = open_stream(run_id)
     if how == "spawn":

@@ -83,29 +83,17 @@ def decimal_to_ns(column: pa.ChunkedArray | pa.Array, unit: str, decimal: str) -
     parts = pc.extract_regex(col, _DECIMAL)
     if parts.null_count != pc.sum(pc.is_null(column)).as_py():
         return None
-    sign = (
-        pc.equal(pc.struct_field(parts, "sign"), "-")
-        .fill_null(False)
-        .to_numpy(zero_copy_only=False)
-    )
-    whole = (
-        pc.cast(pc.struct_field(parts, "int"), pa.int64())
-        .fill_null(0)
-        .to_numpy(zero_copy_only=False)
-    )
+    sign = pc.equal(pc.struct_field(parts, "sign"), "-").fill_null(False).to_numpy(zero_copy_only=False)
+    whole = pc.cast(pc.struct_field(parts, "int"), pa.int64()).fill_null(0).to_numpy(zero_copy_only=False)
     frac = pc.struct_field(parts, "frac")
     frac = pc.utf8_rpad(pc.if_else(pc.is_null(frac), "", frac), digits + 1, "0")
     if whole.size and int(whole.max()) > np.iinfo(np.int64).max // factor - 1:
         return None  # beyond int64 ns: the float path reports the overflow
     ns = whole.astype(np.int64) * factor
     if digits:
-        ns = ns + pc.cast(pc.utf8_slice_codeunits(frac, 0, digits), pa.int64()).to_numpy(
-            zero_copy_only=False
-        )
+        ns = ns + pc.cast(pc.utf8_slice_codeunits(frac, 0, digits), pa.int64()).to_numpy(zero_copy_only=False)
     ns = ns + (
-        pc.cast(pc.utf8_slice_codeunits(frac, digits, digits + 1), pa.int64()).to_numpy(
-            zero_copy_only=False
-        )
+        pc.cast(pc.utf8_slice_codeunits(frac, digits, digits + 1), pa.int64()).to_numpy(zero_copy_only=False)
         >= 5
     )
     ns = np.where(sign, -ns, ns)
@@ -228,9 +216,7 @@ def _raise_for(
     msg = str(exc)
     if "Empty CSV file" in msg:
         raise InputFileError("file is empty", file=path) from None
-    m = re.search(
-        r"In CSV column #(\d+): CSV conversion error to (\w+): invalid value '([^']*)'", msg
-    )
+    m = re.search(r"In CSV column #(\d+): CSV conversion error to (\w+): invalid value '([^']*)'", msg)
     if m:
         header = _header(path, delimiter)
         idx = int(m.group(1))

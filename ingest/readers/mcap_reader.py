@@ -212,9 +212,7 @@ def _add_block(tp: _Topic, data: bytes, path: Path) -> None:
 def _decoder_for(tp: _Topic, schema: Any, channel: Any, path: Path) -> None:
     if tp.encoding == "json":
         tp.explicit = (
-            _explicit_schema(schema.data)
-            if schema is not None and schema.encoding == "jsonschema"
-            else None
+            _explicit_schema(schema.data) if schema is not None and schema.encoding == "jsonschema" else None
         )
         return
     if tp.encoding == "protobuf":
@@ -227,9 +225,7 @@ def _decoder_for(tp: _Topic, schema: Any, channel: Any, path: Path) -> None:
                 f"topic '{tp.topic}': protobuf schema not usable: {exc}", file=path
             ) from None
         if tp.decoder is None:
-            raise InputFileError(
-                f"topic '{tp.topic}': protobuf message without a protobuf schema", file=path
-            )
+            raise InputFileError(f"topic '{tp.topic}': protobuf message without a protobuf schema", file=path)
         if schema.name.startswith(PACKAGE + ".") and META_COLUMNS in channel.metadata:
             tp.block_meta = columns_from_meta(channel.metadata[META_COLUMNS])
 
@@ -270,9 +266,7 @@ def _take_groups(
             order = np.argsort(clock, kind="stable")
             clock = clock[order]
             cols = {k: v[order] for k, v in cols.items()}
-            warnings.append(
-                f"topic '{tp.topic}': messages were not in log-time order; sorted by log time"
-            )
+            warnings.append(f"topic '{tp.topic}': messages were not in log-time order; sorted by log time")
         groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=clock)
     for tp in topics.values():
         tp.times, tp.pending, tp.tables, tp.block_columns, tp.rows = [], [], [], {}, []

@@ -95,9 +95,7 @@ def _open(mdf_class, path: Path):
     try:
         try:
             return mdf_class(str(path))
-        except (
-            Exception
-        ) as exc:  # asammdf raises many kinds (struct.error, MdfException, ...) for bad bytes
+        except Exception as exc:  # asammdf raises many kinds (struct.error, MdfException, ...) for bad bytes
             problem = f"{type(exc).__name__}: {exc}"
         # raised outside the except block, so that no traceback keeps the
         # half-built object (and its __del__) alive past the collection below
@@ -116,9 +114,7 @@ def iter_read(
 
     if path.stat().st_size == 0:
         raise InputFileError("file is empty", file=path)
-    logging.getLogger("asammdf").setLevel(
-        logging.CRITICAL
-    )  # it logs and then raises; we report once
+    logging.getLogger("asammdf").setLevel(logging.CRITICAL)  # it logs and then raises; we report once
     mdf = _open(MDF, path)
     warnings: list[str] = []
     try:
@@ -131,9 +127,7 @@ def iter_read(
                 n = int(group.channel_group.cycles_nr)
             except (AttributeError, TypeError, ValueError):
                 n = 0
-            picks = [
-                (ch.name, gi, ci) for ci, ch in enumerate(group.channels) if ci != master_index
-            ]
+            picks = [(ch.name, gi, ci) for ci, ch in enumerate(group.channels) if ci != master_index]
             if n == 0 or not picks:
                 continue
             taken.add(gname)
@@ -215,9 +209,7 @@ def iter_read(
                     units=units,
                 )
             yield (
-                RawSource(
-                    path=path, format=name, groups=groups, warnings=warnings, attributes=attrs
-                ),
+                RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs),
                 (k + 1) / k_chunks,
             )
     finally:

@@ -67,9 +67,7 @@ def _ticks_to_ns(arr: Any) -> np.ndarray:
     """A TimestampArray -> int64 Unix ns, rounded to the nearest ns (npTDMS's
     own as_datetime64 truncates: a microsecond stamp comes back as ...999 ns)."""
     secs = np.asarray(arr["seconds"], dtype=np.int64) - _TDMS_EPOCH_S
-    frac53 = (np.asarray(arr["second_fractions"], dtype=np.uint64) >> np.uint64(11)).astype(
-        np.float64
-    )
+    frac53 = (np.asarray(arr["second_fractions"], dtype=np.uint64) >> np.uint64(11)).astype(np.float64)
     return secs * 1_000_000_000 + np.rint(frac53 * (1e9 / 2.0**53)).astype(np.int64)
 
 
@@ -152,9 +150,7 @@ def iter_read(
             ) from None
         except Exception as exc:  # npTDMS raises bare Exceptions on bad tags / versions
             raise InputFileError(f"not a readable TDMS file: {exc}", file=path) from None
-        truncated = any(
-            "less data than expected" in m or "not a multiple" in m for m in collect.messages
-        )
+        truncated = any("less data than expected" in m or "not a multiple" in m for m in collect.messages)
         warnings = [f"npTDMS: {m}" for m in collect.messages]
         plans = _plan(tdms, truncated, warnings)
         if not plans:
@@ -202,9 +198,7 @@ def iter_read(
                     time_unit=tunits,
                 )
             yield (
-                RawSource(
-                    path=path, format=name, groups=groups, warnings=warnings, attributes=attrs
-                ),
+                RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs),
                 (k + 1) / k_chunks,
             )
     finally:
@@ -212,9 +206,7 @@ def iter_read(
         log_manager.console_handler.setLevel(console_level)
 
 
-def _plan(
-    tdms: Any, truncated: bool, warnings: list[str]
-) -> list[tuple[str, list, int, np.ndarray | None]]:
+def _plan(tdms: Any, truncated: bool, warnings: list[str]) -> list[tuple[str, list, int, np.ndarray | None]]:
     """(raw group name, channels, rows, clock) for every raw group."""
     plans = []
     for g in tdms.groups():
