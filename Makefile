@@ -20,6 +20,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/mypy --ignore-missing-imports estimator schemas
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
