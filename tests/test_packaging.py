@@ -3,6 +3,7 @@ bundled sample campaign travel inside."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -12,9 +13,18 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_wheel_carries_its_data_and_runs_outside_the_repo(tmp_path: Path) -> None:
+    # build from a copy: setuptools writes build/ and *.egg-info beside the sources
+    src = tmp_path / "src"
+    shutil.copytree(
+        ROOT,
+        src,
+        ignore=shutil.ignore_patterns(
+            ".venv", ".git", "build", "*.egg-info", "demo-output", "__pycache__", ".*_cache"
+        ),
+    )
     wheels = tmp_path / "wheels"
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(wheels), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(wheels), str(src)],
         check=True,
         capture_output=True,
     )
