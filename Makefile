@@ -5,6 +5,8 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# a third MCAP implementation for the tests (TypeScript @mcap/core), when npm is here
+MCAPJS := $(CURDIR)/$(VENV)/mcapjs
 
 .PHONY: demo test lint bench clean
 
@@ -13,6 +15,9 @@ $(STAMP): pyproject.toml
 	@echo "installing trackforce and its dependencies into $(VENV) (log: $(VENV)/install.log) ..."
 	@( $(BIN)/python -m pip install --upgrade pip && $(BIN)/python -m pip install -e ".[test]" ) > $(VENV)/install.log 2>&1 \
 		|| { tail -40 $(VENV)/install.log; echo "install failed: see $(VENV)/install.log"; exit 1; }
+	@if command -v npm >/dev/null 2>&1; then \
+		npm install --silent --no-audit --no-fund --prefix $(MCAPJS) @mcap/core@2 @foxglove/wasm-zstd@1 >> $(VENV)/install.log 2>&1 \
+		|| echo "(npm could not install @mcap/core: that MCAP check will be skipped)"; fi
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -21,7 +26,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy --ignore-missing-imports estimator schemas
-	$(BIN)/python -m pytest -q
+	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) $(BIN)/python -m pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
