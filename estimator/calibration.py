@@ -229,6 +229,53 @@ class _Problem:
         return (e - self.ref)[ok]
 
 
+class _Joint:
+    """Several runs of one vehicle fitted together: residuals side by side, the
+    grids concatenated with a NaN gap wider than any lag between runs."""
+
+    GAP = 512  # grid samples (128 m at 0.25 m): more than the +/-10 m lag search
+
+    def __init__(self, probs: list[_Problem]) -> None:
+        self.probs = probs
+        gap = np.zeros(self.GAP, dtype=bool)
+        self.ok = np.concatenate([x for p in probs for x in (p.ok, gap)])
+        self.ref = np.concatenate([x for p in probs for x in (p.ref, np.full(self.GAP, np.nan))])
+
+    @property
+    def lag(self) -> int:
+        return self.probs[0].lag
+
+    @lag.setter
+    def lag(self, value: int) -> None:
+        for p in self.probs:
+            p.lag = value
+
+    def set_windows(self, max_fit_m: float | None) -> None:
+        for p in self.probs:
+            p.set_windows(None if max_fit_m is None else max_fit_m / len(self.probs))
+
+    def estimate(self, params: _PositiveParams, *, full: bool = False) -> np.ndarray:
+        gap = np.full(self.GAP, np.nan)
+        return np.concatenate([x for p in self.probs for x in (p.estimate(params, full=full), gap)])
+
+    def residual(self, params: _PositiveParams) -> np.ndarray:
+        return np.concatenate([p.residual(params) for p in self.probs])
+
+
+@dataclass(frozen=True)
+class CalibrationRun:
+    """One run's inputs for :func:`calibrate_runs` (see :func:`calibrate` for the fields)."""
+
+    time_ns: np.ndarray
+    forces_n: np.ndarray
+    distance_m: np.ndarray
+    speed_mps: np.ndarray | None
+    geometry: Geometry
+    config: EstimateConfig
+    grid_profile: Profile
+    reference_mm: np.ndarray
+
+
 def calibrate(
     time_ns: np.ndarray,
     forces_n: np.ndarray,
@@ -257,24 +304,54 @@ def calibrate(
     --------
     See ``trackforce.calibration.calibrate_run`` for the whole chain from a run folder.
     """
+    run = CalibrationRun(
+        time_ns, forces_n, distance_m, speed_mps, geometry, config, grid_profile, reference_mm
+    )
+    return calibrate_runs([run], start, names, max_evaluations, ftol, max_fit_m)
+
+
+def calibrate_runs(
+    runs: list[CalibrationRun],
+    start: _PositiveParams | None = None,
+    names: tuple[str, ...] | None = None,
+    max_evaluations: int = 400,
+    ftol: float = 1e-5,
+    max_fit_m: float | None = 12000.0,
+) -> CalibrationResult:
+    """Fit one parameter set to several runs of the same vehicle at once (e.g.
+    at two speeds, which pins down the low end of the band better than one).
+
+    The runs share the model, the band and the lag; the fit windows
+    (``max_fit_m`` in total) are shared out between them; R and RMSE are
+    pooled over all runs.
+    """
+    if not runs:
+        raise ParameterError("no run to calibrate on")
     t0 = time.perf_counter()
+    config = runs[0].config
+    if any(r.config.model != config.model or r.config.band != config.band for r in runs):
+        raise ParameterError("runs calibrated together must use one model and one band")
     spec = get_model(config.model)
     start = start or spec.params_type()
     names = names or spec.fitted
     unknown = [n for n in names if n not in spec.params_type.names()]
     if unknown:
         raise ParameterError(f"cannot fit {unknown}: model {spec.name} has {list(spec.params_type.names())}")
-    prob = _Problem(
-        time_ns,
-        forces_n,
-        distance_m,
-        speed_mps,
-        geometry,
-        config,
-        grid_profile,
-        reference_mm,
-        start,
-    )
+    probs = [
+        _Problem(
+            r.time_ns,
+            r.forces_n,
+            r.distance_m,
+            r.speed_mps,
+            r.geometry,
+            r.config,
+            r.grid_profile,
+            r.reference_mm,
+            start,
+        )
+        for r in runs
+    ]
+    prob: _Problem | _Joint = probs[0] if len(probs) == 1 else _Joint(probs)
     p0 = start.to_dict()
     x0 = np.zeros(len(names))
     lo = np.log([start.BOUNDS[n][0] for n in names])

@@ -48,6 +48,29 @@ def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, 
     assert table.exit_code == 0 and run160.name in table.output and model in table.output
 
 
+def test_two_runs_calibrated_together(
+    run160: Path, tmp_path_factory: pytest.TempPathFactory, tmp_path: Path
+) -> None:
+    """One parameter set fitted to runs at two speeds; both listed in the TOML; the
+    pooled fit is at least as good on each run as the seed parameters."""
+    run100 = ingested_run(tmp_path_factory, SimConfig(speed_kmh=100.0, length_km=2.0, seed=22), "s100")
+    out = tmp_path / "joint.toml"
+    res = runner.invoke(
+        app, ["calibrate", str(run160), str(run100), "--model", "halfcoach5", "--out", str(out)]
+    )
+    assert res.exit_code == 0, res.output
+    doc = tomllib.loads(out.read_text())
+    assert doc["calibration"]["runs"] == [str(run160), str(run100)]
+    assert doc["calibration"]["r_fit"] > doc["calibration"]["r_start"]
+    for run in (run160, run100):
+        assert runner.invoke(app, ["estimate", str(run), "--model", "halfcoach5"]).exit_code == 0
+        assert runner.invoke(app, ["report", str(run), "--no-figures"]).exit_code == 0
+        seed_r = json.loads((run / "metrics.json").read_text())["r"]
+        assert runner.invoke(app, ["estimate", str(run), "--params", str(out)]).exit_code == 0
+        assert runner.invoke(app, ["report", str(run), "--no-figures"]).exit_code == 0
+        assert json.loads((run / "metrics.json").read_text())["r"] > seed_r + 0.05
+
+
 def test_model_mismatch_between_file_and_option_refused(run160: Path, tmp_path: Path) -> None:
     p = tmp_path / "v.toml"
     p.write_text('model = "halfcoach5"\n[params]\nm_w = 1500.0\n')

@@ -4,58 +4,59 @@ reference, write them as a VEHICLE.toml that ``estimate --params`` reads."""
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from estimator.bands import parse_band
-from estimator.calibration import CalibrationResult, calibrate
+from estimator.calibration import CalibrationResult, CalibrationRun, calibrate_runs
 from estimator.profile import EstimateConfig, estimate_profile, filter_reference
 from ingest.run_reader import load_run
 from schemas.errors import InputFileError, ParameterError
 from trackforce.pipeline import load_vehicle, run_inputs
 
 
+def _calibration_run(run_dir: Path, name: str, start: object, band: str) -> CalibrationRun:
+    run = load_run(run_dir)
+    if run.reference is None:
+        raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)
+    x = run_inputs(run)
+    config = EstimateConfig(model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m)
+    try:
+        grid = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, x.geometry, config)
+    except ParameterError as exc:
+        raise ParameterError(exc.problem, file=run_dir) from None
+    config = replace(config, line_hz=grid.line_hz)  # detected once
+    level = 0.5 * (run.reference.left_mm + run.reference.right_mm)
+    ref = filter_reference(run.reference.chainage_m, level, grid.chainage_m, config.band, config.step_m)
+    return CalibrationRun(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, x.geometry, config, grid, ref)
+
+
 def calibrate_run(
-    run_dir: Path,
+    run_dir: Path | Sequence[Path],
     model: str | None = None,
     params_path: Path | None = None,
     band: str = "D1",
     fit: tuple[str, ...] | None = None,
 ) -> CalibrationResult:
-    """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or the defaults."""
-    run = load_run(run_dir)
-    if run.reference is None:
-        raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)
+    """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or
+    the defaults.  Several run folders are fitted together, one parameter set for all."""
+    dirs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
     name, start = load_vehicle(params_path, model)
-    x = run_inputs(run)
-    config = EstimateConfig(model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m)
+    runs = [_calibration_run(d, name, start, band) for d in dirs]
     try:
-        grid = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, x.geometry, config)
-        config = replace(config, line_hz=grid.line_hz)  # detected once
-        level = 0.5 * (run.reference.left_mm + run.reference.right_mm)
-        ref = filter_reference(run.reference.chainage_m, level, grid.chainage_m, config.band, config.step_m)
-        return calibrate(
-            x.time_ns,
-            x.forces_n,
-            x.distance_m,
-            x.speed_mps,
-            x.geometry,
-            config,
-            grid,
-            ref,
-            start=start,
-            names=fit,
-        )
+        return calibrate_runs(runs, start=start, names=fit)
     except ParameterError as exc:
-        raise ParameterError(exc.problem, file=run_dir) from None
+        raise ParameterError(exc.problem, file=", ".join(map(str, dirs))) from None
 
 
-def vehicle_toml(result: CalibrationResult, run_dir: Path) -> str:
+def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> str:
     """The VEHICLE.toml text: model, [params], and the fit as comments and a [calibration] table."""
+    dirs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
     lines = [
-        f"# vehicle parameters fitted by `trackforce calibrate` on {run_dir}",
+        f"# vehicle parameters fitted by `trackforce calibrate` on {', '.join(map(str, dirs))}",
         f"# R {result.r_start:.4f} -> {result.r_fit:.4f}, RMSE {result.rmse_start_mm:.3f} -> {result.rmse_fit_mm:.3f} mm",
         f'model = "{result.model}"',
         "",
@@ -77,7 +78,7 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path) -> str:
     lines += [
         "",
         "[calibration]",
-        f'run = "{run_dir}"',
+        "runs = [" + ", ".join(f'"{d}"' for d in dirs) + "]",
         f"r_start = {result.r_start!r}",
         f"r_fit = {result.r_fit!r}",
         f"rmse_start_mm = {result.rmse_start_mm!r}",
@@ -89,7 +90,7 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path) -> str:
     return "\n".join(lines)
 
 
-def write_vehicle(result: CalibrationResult, run_dir: Path, out: Path) -> Path:
+def write_vehicle(result: CalibrationResult, run_dir: Path | Sequence[Path], out: Path) -> Path:
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     tmp.write_text(vehicle_toml(result, run_dir))
     tmp.replace(out)

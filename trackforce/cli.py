@@ -37,6 +37,8 @@ def _user_errors(fn: F) -> F:
             raise typer.Exit(2) from None
         except (typer.Exit, typer.Abort, KeyboardInterrupt):
             raise
+        except BrokenPipeError:  # the reader of our output went away (`| head`): not an error of ours
+            raise typer.Exit(141) from None
         except OSError as exc:  # a path the user gave that cannot be read or written
             where = exc.filename or ""
             typer.echo(f"error: {where}: {exc.strerror or exc}" if where else f"error: {exc}", err=True)
@@ -220,7 +222,10 @@ def estimate(
 @app.command()
 @_user_errors
 def calibrate(
-    run_dir: Annotated[Path, typer.Argument(help="a run folder with a reference")],
+    run_dirs: Annotated[
+        list[Path],
+        typer.Argument(help="run folder(s) with a reference; several are fitted together (e.g. two speeds)"),
+    ],
     out: Annotated[Path, typer.Option(help="VEHICLE.toml to write")] = Path("VEHICLE.toml"),
     model: Annotated[
         str | None, typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3")
@@ -234,9 +239,9 @@ def calibrate(
     from trackforce.calibration import calibrate_run, calibration_report, write_vehicle
 
     _writable_file(out, "--out")
-    result = calibrate_run(run_dir, model, params, band)
+    result = calibrate_run(run_dirs, model, params, band)
     typer.echo(calibration_report(result))
-    typer.echo(f"wrote {write_vehicle(result, run_dir, out)}")
+    typer.echo(f"wrote {write_vehicle(result, run_dirs, out)}")
 
 
 @app.command()
