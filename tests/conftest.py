@@ -40,3 +40,38 @@ def ingested_run(factory: pytest.TempPathFactory, config: SimConfig, run_id: str
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     return camp / "runs" / run_id
+
+
+RAW_NAME = {
+    "csv": "recording.csv",
+    "csv-eu": "recording.csv",
+    "tdms": "recording.tdms",
+    "mdf4": "recording.mf4",
+    "mcap": "recording.mcap",
+}
+
+
+def simulate_formats(
+    factory: pytest.TempPathFactory, formats: list[str], seed: int, tag: str
+) -> dict[str, Path]:
+    """A 200 m run written in each of ``formats`` (same config otherwise): format -> folder."""
+    out = {}
+    for fmt in formats:
+        d = factory.mktemp(f"{tag}_{fmt}")
+        simulate_run(d, SimConfig(length_km=0.2, seed=seed, format=fmt))
+        out[fmt] = d
+    return out
+
+
+def assert_cli_refuses(args: list[str], *words: str) -> None:
+    """The CLI exits 2 with one line, no traceback, holding every one of ``words``."""
+    from typer.testing import CliRunner
+
+    from trackforce.cli import app
+
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 2, res.output
+    lines = [x for x in res.output.splitlines() if x.strip()]
+    assert len(lines) == 1 and "Traceback" not in res.output, res.output
+    for w in words:
+        assert w in lines[0], lines[0]

@@ -6,20 +6,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from conftest import assert_cli_refuses  # noqa: E402
 from typer.testing import CliRunner
 
 from trackforce.cli import app
 
 runner = CliRunner()
-
-
-def _one_line_2(args: list[str], *words: str) -> None:
-    res = runner.invoke(app, args)
-    assert res.exit_code == 2, res.output
-    lines = [x for x in res.output.splitlines() if x.strip()]
-    assert len(lines) == 1 and "Traceback" not in res.output, res.output
-    for w in words:
-        assert w in lines[0], lines[0]
 
 
 @pytest.fixture(scope="module")
@@ -34,15 +26,19 @@ def estimated(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_view_save_into_a_missing_folder_or_onto_a_folder(estimated: Path, tmp_path: Path) -> None:
-    _one_line_2(["view", str(estimated), "--save", str(tmp_path / "nodir" / "x.rrd")], "does not exist")
+    assert_cli_refuses(
+        ["view", str(estimated), "--save", str(tmp_path / "nodir" / "x.rrd")], "does not exist"
+    )
     (tmp_path / "d").mkdir()
-    _one_line_2(["view", str(estimated), "--save", str(tmp_path / "d")], "is a folder")
-    _one_line_2(["view", str(estimated), "--save", str(tmp_path / "x.txt")], ".rrd")
+    assert_cli_refuses(["view", str(estimated), "--save", str(tmp_path / "d")], "is a folder")
+    assert_cli_refuses(["view", str(estimated), "--save", str(tmp_path / "x.txt")], ".rrd")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
 
 
 def test_calibrate_checks_its_output_before_fitting(estimated: Path, tmp_path: Path) -> None:
-    _one_line_2(["calibrate", str(estimated), "--out", str(tmp_path / "nodir" / "v.toml")], "does not exist")
+    assert_cli_refuses(
+        ["calibrate", str(estimated), "--out", str(tmp_path / "nodir" / "v.toml")], "does not exist"
+    )
 
 
 def test_ingest_into_a_file_is_a_user_error(tmp_path: Path) -> None:
@@ -52,7 +48,7 @@ def test_ingest_into_a_file_is_a_user_error(tmp_path: Path) -> None:
     simulate_run(raw, SimConfig(length_km=0.3, seed=2))
     blocker = tmp_path / "afile"
     blocker.write_text("not a folder")
-    _one_line_2(
+    assert_cli_refuses(
         ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(blocker)],
         "afile",
     )
@@ -61,7 +57,7 @@ def test_ingest_into_a_file_is_a_user_error(tmp_path: Path) -> None:
 def test_simulate_does_not_overwrite_without_force(tmp_path: Path) -> None:
     out = tmp_path / "sim"
     assert runner.invoke(app, ["simulate", str(out), "--length-km", "0.3"]).exit_code == 0
-    _one_line_2(
+    assert_cli_refuses(
         ["simulate", str(out), "--length-km", "0.3", "--format", "tdms"], "already holds a run", "--force"
     )
     res = runner.invoke(app, ["simulate", str(out), "--length-km", "0.3", "--format", "tdms", "--force"])
@@ -84,4 +80,4 @@ def test_params_file_without_model_names_the_model_by_its_keys(estimated: Path, 
 
 def test_report_of_a_campaign_with_nothing_estimated(tmp_path: Path) -> None:
     (tmp_path / "camp" / "runs" / "a").mkdir(parents=True)
-    _one_line_2(["report", str(tmp_path / "camp")], "no estimated run")
+    assert_cli_refuses(["report", str(tmp_path / "camp")], "no estimated run")

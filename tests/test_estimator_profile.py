@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import ingested_run  # noqa: E402
+from conftest import assert_cli_refuses, ingested_run  # noqa: E402
 from typer.testing import CliRunner
 
 from estimator.params import Coach10Params, HalfCoach3Params, HalfCoach5Params
@@ -108,15 +108,6 @@ def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
     assert m["r"] > 0.3  # causal, with a standstill and dropouts held: well below batch
 
 
-def _one_line_exit_2(args: list[str], *words: str) -> None:
-    res = runner.invoke(app, args)
-    assert res.exit_code == 2, res.output
-    lines = [x for x in res.output.splitlines() if x.strip()]
-    assert len(lines) == 1 and "Traceback" not in res.output, res.output
-    for w in words:
-        assert w in lines[0], lines[0]
-
-
 def test_run_without_reference_still_estimates(sim_stop: Path, tmp_path: Path) -> None:
     run = tmp_path / "noref"
     shutil.copytree(sim_stop, run)
@@ -127,7 +118,7 @@ def test_run_without_reference_still_estimates(sim_stop: Path, tmp_path: Path) -
     assert runner.invoke(app, ["report", str(run)]).exit_code == 0
     m = json.loads((run / "metrics.json").read_text())
     assert m["has_reference"] is False and m["r"] is None and "no reference" in m["note"]
-    _one_line_exit_2(["calibrate", str(run), "--out", str(tmp_path / "v.toml")], "reference")
+    assert_cli_refuses(["calibrate", str(run), "--out", str(tmp_path / "v.toml")], "reference")
     assert not (tmp_path / "v.toml").exists()
 
 
@@ -142,11 +133,11 @@ def test_run_without_reference_still_estimates(sim_stop: Path, tmp_path: Path) -
 def test_non_physical_params_refused(sim_stop: Path, tmp_path: Path, toml: str, words: list[str]) -> None:
     p = tmp_path / "v.toml"
     p.write_text(toml)
-    _one_line_exit_2(["estimate", str(sim_stop), "--params", str(p)], str(p), *words)
+    assert_cli_refuses(["estimate", str(sim_stop), "--params", str(p)], str(p), *words)
 
 
 def test_unknown_model_refused(sim_stop: Path) -> None:
-    _one_line_exit_2(["estimate", str(sim_stop), "--model", "magic"], "unknown model", "halfcoach3")
+    assert_cli_refuses(["estimate", str(sim_stop), "--model", "magic"], "unknown model", "halfcoach3")
 
 
 def _ingest_edited(tmp_path: Path, edit, length_km: float = 0.3) -> Path:
@@ -177,7 +168,7 @@ def test_run_without_odometry_and_speed_refused(tmp_path: Path) -> None:
         return "\n".join(x for x in text.splitlines() if not x.startswith(("tacho =", "speed =")))
 
     run = _ingest_edited(tmp_path, drop)
-    _one_line_exit_2(["estimate", str(run)], "no odometry", "tacho", "speed")
+    assert_cli_refuses(["estimate", str(run)], "no odometry", "tacho", "speed")
     assert not (run / "profile.parquet").exists()
 
 
@@ -210,7 +201,7 @@ def test_short_run_refused(tmp_path: Path) -> None:
         ],
     )
     assert res.exit_code == 0
-    _one_line_exit_2(["estimate", str(tmp_path / "c" / "runs" / "x")], "too short", "D1")
+    assert_cli_refuses(["estimate", str(tmp_path / "c" / "runs" / "x")], "too short", "D1")
 
 
 def test_batch_direction_only_maps_chainage() -> None:

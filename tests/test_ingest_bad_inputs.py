@@ -11,29 +11,18 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import RAW_NAME, simulate_formats
 from typer.testing import CliRunner
 
-from samples.simulate import SimConfig, simulate_run
 from trackforce.cli import app
 
 runner = CliRunner()
-RAW = {
-    "csv": "recording.csv",
-    "csv-eu": "recording.csv",
-    "tdms": "recording.tdms",
-    "mdf4": "recording.mf4",
-    "mcap": "recording.mcap",
-}
+RAW = RAW_NAME
 
 
 @pytest.fixture(scope="module")
 def sims(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    out = {}
-    for fmt in RAW:
-        d = tmp_path_factory.mktemp(f"bad_{fmt}")
-        simulate_run(d, SimConfig(length_km=0.2, seed=5, format=fmt))
-        out[fmt] = d
-    return out
+    return simulate_formats(tmp_path_factory, list(RAW), seed=5, tag="bad")
 
 
 def _case(

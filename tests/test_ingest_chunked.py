@@ -9,28 +9,18 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import RAW_NAME, simulate_formats
 
 from ingest.readers import csv_reader
 from ingest.run_folder import ingest_run
-from samples.simulate import SimConfig, simulate_run
 from schemas.errors import InputFileError
 
-RAW = {
-    "csv": "recording.csv",
-    "tdms": "recording.tdms",
-    "mdf4": "recording.mf4",
-    "mcap": "recording.mcap",
-}
+RAW = {k: v for k, v in RAW_NAME.items() if k != "csv-eu"}
 
 
 @pytest.fixture(scope="module")
 def sims(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    out = {}
-    for fmt in RAW:
-        d = tmp_path_factory.mktemp(f"ch_{fmt}")
-        simulate_run(d, SimConfig(length_km=0.2, seed=6, format=fmt))
-        out[fmt] = d
-    return out
+    return simulate_formats(tmp_path_factory, list(RAW), seed=6, tag="ch")
 
 
 @pytest.mark.parametrize("fmt", list(RAW))
