@@ -62,7 +62,7 @@ def read_recording_source(raw_path: Path, cmap: ChannelMap) -> Recording:
     return assemble(raw, cmap)
 
 
-def _run_id_from(raw_path: Path) -> str:
+def default_run_id(raw_path: Path) -> str:
     return re.sub(r"[^0-9A-Za-z_.-]+", "_", raw_path.stem) or "run"
 
 
@@ -99,7 +99,7 @@ def ingest_run(
     cmap = load_channel_map(map_path)
     if run_id is not None and not run_id.strip():
         raise ConfigError("--run-id is empty; give a name or leave it out to use the file name")
-    run_id = run_id or _run_id_from(raw_path)
+    run_id = run_id or default_run_id(raw_path)
     if not re.fullmatch(r"[0-9A-Za-z_.-]+", run_id) or run_id.startswith("."):
         raise ConfigError(f"run id {run_id!r} may only hold letters, digits, '_', '-', '.'")
     if chunk_rows < 1:

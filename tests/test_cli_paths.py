@@ -81,3 +81,23 @@ def test_params_file_without_model_names_the_model_by_its_keys(estimated: Path, 
 def test_report_of_a_campaign_with_nothing_estimated(tmp_path: Path) -> None:
     (tmp_path / "camp" / "runs" / "a").mkdir(parents=True)
     assert_cli_refuses(["report", str(tmp_path / "camp")], "no estimated run")
+
+
+def test_several_raw_files_with_one_name_are_refused_before_any_is_written(tmp_path: Path) -> None:
+    from samples.simulate import SimConfig, simulate_run
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d, seed in ((a, 1), (b, 2)):
+        simulate_run(d, SimConfig(length_km=0.3, seed=seed))
+    camp = tmp_path / "camp"
+    args = [
+        "ingest",
+        str(a / "recording.csv"),
+        str(b / "recording.csv"),
+        "--map",
+        str(a / "channels.toml"),
+        "--out",
+        str(camp),
+    ]
+    assert_cli_refuses(args, "run 'recording'", "--run-id")
+    assert not camp.exists()

@@ -163,6 +163,15 @@ def ingest(
 
     if run_id is not None and len(raw) > 1:
         raise ConfigError("--run-id names one run: give one RAW file with it")
+    from ingest.run_folder import default_run_id
+
+    ids = [default_run_id(p) for p in raw]
+    clash = sorted({i for i in ids if ids.count(i) > 1})
+    if clash:  # found before any run is written, not half-way through
+        raise ConfigError(
+            f"several RAW files would all be run '{clash[0]}' (run ids come from file names): "
+            "ingest them one at a time with --run-id"
+        )
     for path in raw:
         bar = None if quiet else ProgressReporter(path.name)
         try:
