@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from samples import writers
 from samples.simulate import SimConfig, simulate_run
 
 
@@ -42,13 +43,7 @@ def ingested_run(factory: pytest.TempPathFactory, config: SimConfig, run_id: str
     return camp / "runs" / run_id
 
 
-RAW_NAME = {
-    "csv": "recording.csv",
-    "csv-eu": "recording.csv",
-    "tdms": "recording.tdms",
-    "mdf4": "recording.mf4",
-    "mcap": "recording.mcap",
-}
+RAW_NAME = writers.RAW_NAME  # the simulator's file name per format
 
 
 def simulate_formats(
