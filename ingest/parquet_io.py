@@ -4,7 +4,6 @@ to a temporary name in the destination folder first."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +12,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ingest.recording import Series, Table
+from schemas.atomic import atomic_file
 from schemas.errors import InputFileError
 from schemas.tables import CANONICAL_FIELDS, field, schema_metadata
 
@@ -75,13 +75,8 @@ def arrow_to_table(t: pa.Table, name: str, file: str = "") -> Table:
 
 def write_parquet(t: pa.Table, path: Path) -> None:
     """Write ``t`` to ``path`` via a temporary file in the same folder."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
+    with atomic_file(path) as tmp:
         pq.write_table(t, tmp, compression="zstd", row_group_size=1 << 20)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def read_parquet(path: Path) -> pa.Table:

@@ -3,7 +3,6 @@ reference, write them as a VEHICLE.toml that ``estimate --params`` reads."""
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -14,6 +13,7 @@ from estimator.bands import parse_band
 from estimator.calibration import CalibrationResult, CalibrationRun, calibrate_runs
 from estimator.profile import EstimateConfig, estimate_profile, filter_reference
 from ingest.run_reader import load_run
+from schemas import atomic
 from schemas.errors import InputFileError, ParameterError
 from trackforce.pipeline import load_vehicle, run_inputs
 
@@ -91,10 +91,7 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
 
 
 def write_vehicle(result: CalibrationResult, run_dir: Path | Sequence[Path], out: Path) -> Path:
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    tmp.write_text(vehicle_toml(result, run_dir))
-    tmp.replace(out)
-    return out
+    return atomic.write_text(out, vehicle_toml(result, run_dir))
 
 
 def calibration_report(result: CalibrationResult) -> str:

@@ -5,7 +5,6 @@ outputs atomically."""
 from __future__ import annotations
 
 import json
-import os
 import tomllib
 import warnings
 from dataclasses import dataclass, replace
@@ -34,6 +33,7 @@ from ingest.channel_map import FORCE_CHANNELS
 from ingest.parquet_io import read_parquet, write_parquet
 from ingest.provenance import step
 from ingest.run_reader import RunData, load_run
+from schemas import atomic
 from schemas.errors import ConfigError, InputFileError, ParameterError
 from schemas.tables import META_PROVENANCE, PROFILE_SCHEMA, read_json_meta, schema_metadata
 
@@ -331,11 +331,10 @@ def report_run(run_dir: Path, figures: bool = True) -> dict[str, Any]:
         metrics |= {k: None for k in ("r", "r2", "rmse_mm", "mean_abs_residual_mm", "lag_m")}
         metrics["note"] = "no reference in this run: estimate only, no error figures"
     out = run_dir / METRICS_FILE
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    tmp.write_text(
-        json.dumps(metrics, indent=2, allow_nan=False if all(_finite(v) for v in metrics.values()) else True)
+    atomic.write_text(
+        out,
+        json.dumps(metrics, indent=2, allow_nan=False if all(_finite(v) for v in metrics.values()) else True),
     )
-    tmp.replace(out)
     if figures and metrics["has_reference"]:
         from viz import figures as fig
 

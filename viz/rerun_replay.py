@@ -11,6 +11,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from schemas.atomic import atomic_file
+
 APP_ID = "trackforce"
 TIMELINE = "chainage_mm"
 PIECE_ROWS = 200_000  # rows per send_columns call (DESIGN: 1e5-1e6)
@@ -73,17 +75,12 @@ def save_rrd(
     path: Path, run_id: str, chainage_m: np.ndarray, series: Mapping[str, np.ndarray], band: str = "D1"
 ) -> Path:
     """Write the replay to an ``.rrd`` file (temporary name, then rename)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
+    with atomic_file(path) as tmp:
         rec = open_stream(run_id)
         rec.save(tmp, default_blueprint=blueprint(band))
         log_profile(rec, chainage_m, series)
         rec.flush()
         rec.disconnect()
-        tmp.replace(path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 

@@ -1,0 +1,124 @@
+"""The one atomic writer (schemas/atomic.py): unique temporaries, no symlink
+following, cleanup on failure, stale temporaries of dead processes removed."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from schemas import atomic
+
+
+def _leftovers(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
+
+
+def test_atomic_file_renames_on_success_and_leaves_no_temporary(tmp_path: Path) -> None:
+    out = tmp_path / "a.json"
+    atomic.write_text(out, "{}")
+    assert out.read_text() == "{}"
+    assert _leftovers(tmp_path) == []
+
+
+def test_atomic_file_failure_keeps_old_content_and_removes_temporary(tmp_path: Path) -> None:
+    out = tmp_path / "a.json"
+    out.write_text("old")
+    with pytest.raises(RuntimeError), atomic.atomic_file(out) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("disk full")
+    assert out.read_text() == "old"
+    assert _leftovers(tmp_path) == []
+
+
+def test_planted_symlink_at_a_guessable_name_is_not_followed(tmp_path: Path) -> None:
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    for guess in (".x.rrd.tmp", f".x.rrd.tmp-{os.getpid()}", ".x.rrd.tmp.png"):
+        (out_dir / guess).symlink_to(victim)
+    atomic.write_bytes(out_dir / "x.rrd", b"data")
+    assert victim.read_text() == "precious"
+    assert (out_dir / "x.rrd").read_bytes() == b"data"
+
+
+def test_symlink_at_the_target_is_replaced_not_followed(tmp_path: Path) -> None:
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    link = tmp_path / "out.txt"
+    link.symlink_to(victim)
+    atomic.write_text(link, "new")
+    assert victim.read_text() == "precious"
+    assert not link.is_symlink() and link.read_text() == "new"
+
+
+def test_two_writers_get_distinct_temporaries(tmp_path: Path) -> None:
+    out = tmp_path / "x.bin"
+    with atomic.atomic_file(out) as a, atomic.atomic_file(out) as b:
+        assert a != b
+        a.write_bytes(b"a")
+        b.write_bytes(b"b")
+    assert out.read_bytes() == b"a"  # the last rename wins, whole
+    assert _leftovers(tmp_path) == []
+
+
+def test_atomic_dir_replace_swaps_whole_folder(tmp_path: Path) -> None:
+    target = tmp_path / "run"
+    target.mkdir()
+    (target / "old.txt").write_text("old")
+    with atomic.atomic_dir(target, replace=True) as tmp:
+        (tmp / "new.txt").write_text("new")
+    assert sorted(p.name for p in target.iterdir()) == ["new.txt"]
+    assert _leftovers(tmp_path) == []
+
+
+def test_atomic_dir_refuses_existing_without_replace_and_cleans_up(tmp_path: Path) -> None:
+    target = tmp_path / "run"
+    target.mkdir()
+    with pytest.raises(FileExistsError), atomic.atomic_dir(target) as tmp:
+        (tmp / "new.txt").write_text("new")
+    assert list(target.iterdir()) == []
+    assert _leftovers(tmp_path) == []
+
+
+def test_clean_stale_removes_dead_process_temporaries_only(tmp_path: Path) -> None:
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    dead_pid = int(dead.stdout)
+    stale_file = tmp_path / f".a.parquet.tmp-{dead_pid}-abc123"
+    stale_file.write_text("x")
+    stale_dir = tmp_path / f".run1.tmp-{dead_pid}-zz9"
+    stale_dir.mkdir()
+    (stale_dir / "f").write_text("x")
+    live = tmp_path / f".b.parquet.tmp-{os.getpid()}-abc123"
+    live.write_text("x")
+    keep = tmp_path / ".gitignore"
+    keep.write_text("x")
+    removed = atomic.clean_stale(tmp_path)
+    assert sorted(p.name for p in removed) == sorted([stale_file.name, stale_dir.name])
+    assert live.exists() and keep.exists()
+
+
+def test_full_disk_leaves_no_temporary(tmp_path: Path) -> None:
+    """A write that fails for lack of space (simulated by ulimit -f in a child) leaves nothing."""
+    code = (
+        "import resource, signal, sys\n"
+        "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))\n"
+        "from pathlib import Path\n"
+        "from schemas import atomic\n"
+        "try:\n"
+        f"    atomic.write_bytes(Path({str(tmp_path / 'big.bin')!r}), b'x' * 100000)\n"
+        "except OSError as e:\n"
+        "    print('OSError', e.errno); sys.exit(3)\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=Path(__file__).parents[1]
+    )
+    assert res.returncode == 3, res.stderr
+    assert list(tmp_path.iterdir()) == []
