@@ -77,7 +77,7 @@ def bench_core(n: int, n_lsim: int) -> None:
 
 
 def bench_end_to_end(campaign: Path | None) -> None:
-    from trackforce.pipeline import estimate_run
+    from trackforce.stages.estimate import estimate_run
 
     if campaign is None or not (campaign / "runs" / "b30").exists():
         from ingest.run_folder import ingest_run

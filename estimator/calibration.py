@@ -6,8 +6,9 @@ The fit works in log-parameters (positive by construction; bounds are
 factors of the starting value, ``BOUNDS`` of each parameter class), with
 ``scipy.optimize.least_squares`` on the residual estimate - reference [mm]
 over the valid grid.  Everything that does not depend on the parameters is
-done once (gap bridging, the line notch, anti-alias decimation to ~200 Hz,
-positions), so that one evaluation costs a few tens of milliseconds on a
+done once (:func:`estimator.inputs.prepare_inputs`, the same step the
+estimate runs: gap bridging, the line notch, anti-alias decimation to
+~250 Hz, positions), so that one evaluation costs a few tens of milliseconds on a
 30 km run.  The uncertainty is the Gauss-Newton covariance from the
 Jacobian, with the residual variance corrected for the residual's own
 correlation along the track (band-passed samples are not independent).
@@ -24,21 +25,12 @@ import scipy.optimize
 import scipy.signal
 
 from estimator.bands import bandpass
-from estimator.gaps import bridge
-from estimator.lines import LINE_WIDTH_HZ, notch_sos
+from estimator.inputs import prepare_inputs
+from estimator.lines import notch_sos
 from estimator.metrics import compare, shift
 from estimator.models import get_model
-from estimator.odometry import smooth_distance
 from estimator.params import _PositiveParams
-from estimator.profile import (
-    REV_NOTCH_WIDTH,
-    EstimateConfig,
-    Geometry,
-    Profile,
-    _decimation,
-    resolve_line,
-    sample_rate_hz,
-)
+from estimator.profile import REV_NOTCH_WIDTH, EstimateConfig, Geometry, Profile
 from schemas.errors import ParameterError
 
 CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
@@ -120,30 +112,20 @@ class _Problem:
         reference_mm: np.ndarray,
         start: _PositiveParams,
     ) -> None:
-        fs = sample_rate_hz(time_ns)
         self.config, self.geometry = config, geometry
-        spec = config.spec
-        inputs = spec.inputs(np.asarray(forces_n, dtype=np.float64))
-        for j in range(inputs.shape[0]):
-            inputs[j], _ = bridge(inputs[j], inputs.shape[1])
-        line_hz = resolve_line(config, inputs, fs)
-        dist = smooth_distance(np.asarray(distance_m, dtype=np.float64), fs)
-        inputs = spec.expand(inputs, dist, start)  # geometry (the bogie spacing) is not fitted
-        u = inputs - inputs[:, :1]
-        if config.use_notches and line_hz is not None:
-            u = scipy.signal.sosfiltfilt(notch_sos(line_hz, fs, LINE_WIDTH_HZ), u, axis=1)
-        q = _decimation(
-            replace(config, model_rate_hz=config.model_rate_hz or CAL_RATE_HZ),
-            fs,
-            np.gradient(dist) * fs,
+        x = prepare_inputs(
+            np.asarray(time_ns),
+            np.asarray(forces_n, dtype=np.float64),
+            np.asarray(distance_m, dtype=np.float64),
+            speed_mps,
+            start,  # geometry (the bogie spacing) is not fitted
+            config,
+            model_rate_hz=config.model_rate_hz or CAL_RATE_HZ,
         )
-        if q > 1:  # anti-alias, then decimate: D1 at 200 km/h ends below 20 Hz
-            aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos")
-            u = scipy.signal.sosfiltfilt(aa, u, axis=1)[:, ::q]
-            dist = dist[::q]
-        self.fs = fs / q
-        self.u = np.ascontiguousarray(u)
-        self.dist = dist
+        self.fs = x.fs_hz
+        self.u = x.u
+        self.dist = x.distance_m
+        line_hz = x.line_hz
         # the grid (travel order) and where the comparison counts
         sign = geometry.sign
         d_grid = sign * (grid_profile.chainage_m - geometry.start_chainage_m)

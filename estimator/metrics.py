@@ -30,6 +30,11 @@ class Comparison:
         return asdict(self)
 
 
+def residual_mm(reference_mm: np.ndarray, estimate_mm: np.ndarray) -> np.ndarray:
+    """The paper's element-wise residual |reference| - |estimate| (METHOD.md)."""
+    return np.abs(reference_mm) - np.abs(estimate_mm)
+
+
 def shift(values: np.ndarray, lag_samples: int) -> np.ndarray:
     """out[i] = values[i + lag_samples], NaN where that falls outside."""
     out = np.full_like(values, np.nan, dtype=np.float64)
@@ -39,6 +44,12 @@ def shift(values: np.ndarray, lag_samples: int) -> np.ndarray:
     else:
         out[-lag_samples:] = values[: n + lag_samples]
     return out
+
+
+def aligned(chainage_m: np.ndarray, values: np.ndarray, lag_m: float) -> np.ndarray:
+    """``values`` (on the increasing grid ``chainage_m``) shifted by ``lag_m``
+    along the chainage, as :func:`compare` aligned them: out(x) = values(x + lag_m)."""
+    return np.interp(chainage_m + lag_m, chainage_m, values)
 
 
 def best_lag(reference: np.ndarray, estimate: np.ndarray, max_lag_samples: int) -> int:
@@ -79,7 +90,7 @@ def compare(
         raise ParameterError(f"only {int(ok.sum())} common valid samples: too few to compare")
     a, b = ref[ok], e[ok]
     r = float(np.corrcoef(a, b)[0, 1])
-    res = np.abs(a) - np.abs(b)
+    res = residual_mm(a, b)
     return Comparison(
         r=r,
         r2=r * r,

@@ -28,9 +28,9 @@ import scipy.signal
 from estimator import halfcoach3
 from estimator.bands import Band, bandpass
 from estimator.gaps import bridge
-from estimator.lines import LINE_WIDTH_HZ, detect_line_hz, notch_sos
+from estimator.inputs import prepare_inputs, resolve_line, sample_rate_hz
+from estimator.lines import LINE_WIDTH_HZ, notch_sos
 from estimator.models import DEFAULT_MODEL, MODELS, ModelSpec, TimeFilter, get_model
-from estimator.odometry import smooth_distance
 from estimator.params import _PositiveParams
 from schemas.errors import ParameterError
 
@@ -160,16 +160,6 @@ class Profile:
     @property
     def masked_share(self) -> float:
         return float(1.0 - self.valid.mean()) if self.valid.size else 1.0
-
-
-def sample_rate_hz(time_ns: np.ndarray) -> float:
-    """The nominal rate of a uniformly sampled time base (median step)."""
-    if time_ns.size < 2:
-        raise ParameterError(f"time base has {time_ns.size} sample(s): too few")
-    dt = np.median(np.diff(time_ns)) / 1e9
-    if not dt > 0:
-        raise ParameterError("time base has no positive step")
-    return float(1.0 / dt)
 
 
 def grid_for(chainage_m: np.ndarray, step_m: float) -> np.ndarray:
@@ -448,46 +438,19 @@ def estimate_profile(
     _check_length(distance_m, config)
     fs = sample_rate_hz(time_ns)
     spec = config.spec
-    inputs = spec.inputs(forces)
-    line_hz = resolve_line(config, inputs, fs)
     if causal:
+        line_hz = resolve_line(config, spec.inputs(forces), fs)
         st = StreamingEstimator(params, geometry, replace(config, line_hz=line_hz), fs)
         chunks = [st.push(time_ns, forces, distance_m, speed_mps), st.finish()]
         return st.assemble(chunks)
 
-    notes: list[str] = []
-    bad_t = np.zeros(time_ns.size, bool)
-    filled = np.empty_like(inputs)
-    for j in range(inputs.shape[0]):
-        filled[j], long_gaps = bridge(inputs[j], int(round(config.max_gap_s * fs)))
-        bad_t |= long_gaps
-    bad_t = _extend_forward(bad_t, int(round(config.gap_settle_s * fs)))
-    if bad_t.any():
-        notes.append(
-            f"{bad_t.mean():.1%} of samples in force dropouts longer than {config.max_gap_s} s: masked"
-        )
-    dist = smooth_distance(distance_m, fs)
-    if speed_mps is None:
-        speed = np.gradient(dist, 1.0 / fs)
-    else:
-        speed, _ = bridge(np.asarray(speed_mps, dtype=np.float64), time_ns.size)
-    bad_t |= ~(speed >= max(config.min_speed_mps, 1e-3))
-
+    x = prepare_inputs(time_ns, forces, distance_m, speed_mps, params, config)
+    line_hz, q = x.line_hz, x.decimation
     plan = _plan(params, geometry, config, fs, line_hz)
-    notes += plan.notes
-    filled = spec.expand(filled, dist, params)
-    u = filled - filled[:, :1]  # steady start: as if the first force had acted forever
-    if plan.line_sos is not None:
-        u = scipy.signal.sosfiltfilt(plan.line_sos, u, axis=1)
-    t_rel = (time_ns - time_ns[0]).astype(np.float64)
-    q = _decimation(config, fs, speed)
-    if q > 1:  # zero-phase anti-alias, then the model at fs / q (its dynamics are far below)
-        aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos")
-        u = scipy.signal.sosfiltfilt(aa, u, axis=1)[:, ::q]
-        win = np.ones(2 * q + 1)
-        bad_t = np.convolve(bad_t.astype(np.float64), win, mode="same")[::q] > 0
-        dist, speed, t_rel = dist[::q], speed[::q], t_rel[::q]
-        plan = replace(plan, model=spec.design(params, fs / q, config.highpass_hz))
+    notes = list(x.notes) + list(plan.notes)
+    u, bad_t, dist, speed, t_rel = x.u, x.bad, x.distance_m, x.speed_mps, x.time_rel_ns
+    if q > 1:
+        plan = replace(plan, model=spec.design(params, x.fs_hz, config.highpass_hz))
         notes.append(f"model run at {fs / q:g} Hz (anti-aliased, decimated by {q})")
     y, _ = plan.model.apply(u)
     if config.zero_phase_highpass:
@@ -530,40 +493,6 @@ def undo_highpass_phase(y: np.ndarray, fs_hz: float, highpass_hz: float) -> np.n
     sos = scipy.signal.butter(2, highpass_hz, btype="highpass", fs=fs_hz, output="sos")
     rev = y[:, ::-1] - y[:, -1:]
     return scipy.signal.sosfilt(sos, rev, axis=1)[:, ::-1]
-
-
-def _decimation(config: EstimateConfig, fs: float, speed_mps: np.ndarray) -> int:
-    """Decimation factor for the model in batch mode: down to ``model_rate_hz``
-    but keeping at least one sample per grid bin at the run's top speed."""
-    if config.model_rate_hz is None or config.model_rate_hz >= fs:
-        return 1
-    v_top = float(np.nanpercentile(speed_mps, 99.9)) if speed_mps.size else 0.0
-    q = int(fs // config.model_rate_hz)
-    if v_top > 0:
-        q = min(q, int(config.step_m * fs / (1.2 * v_top)))
-    return max(q, 1)
-
-
-def _extend_forward(bad: np.ndarray, n: int) -> np.ndarray:
-    """True also for ``n`` samples after every True run (causal: only looks back)."""
-    if n <= 0 or not bad.any():
-        return bad
-    idx = np.where(bad, np.arange(bad.size), -(n + 1))
-    last_bad = np.maximum.accumulate(idx)
-    return (np.arange(bad.size) - last_bad) <= n
-
-
-def resolve_line(config: EstimateConfig, inputs: np.ndarray, fs: float) -> float | None:
-    if not config.use_notches or config.line_hz is None:
-        return None
-    if config.line_hz == "auto":
-        total = np.nansum(inputs, axis=0)
-        good = np.isfinite(inputs).all(axis=0)
-        if good.sum() < 10 * fs:
-            return None
-        seg = total[good]
-        return detect_line_hz(seg - seg.mean(), fs)
-    return float(config.line_hz)
 
 
 def _finish(

@@ -1,5 +1,5 @@
 """`trackforce calibrate` end to end on a small simulated run, and the
-accuracy smoke test (the full campaign is `python -m trackforce.accuracy`)."""
+accuracy smoke test (the full campaign is `python -m samples.accuracy`)."""
 
 from __future__ import annotations
 

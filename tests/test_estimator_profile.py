@@ -177,7 +177,7 @@ def test_speed_only_odometry_warns(tmp_path: Path) -> None:
         tmp_path, lambda s: "\n".join(x for x in s.splitlines() if not x.startswith("tacho ="))
     )
     with pytest.warns(UserWarning, match="integrated from speed"):
-        from trackforce.pipeline import estimate_run
+        from trackforce.stages.estimate import estimate_run
 
         estimate_run(run)
     assert json.loads(json.dumps(pq.read_schema(run / "profile.parquet").metadata is not None))

@@ -1,5 +1,5 @@
-"""The ``trackforce`` command line: parses arguments and calls one library
-function per command.  User errors exit 2 with one line on stderr; anything
+"""The ``trackforce`` command line: parses arguments and calls one stage
+function per command (``trackforce/stages/``).  User errors exit 2 with one line on stderr; anything
 else is an internal error, exit 1."""
 
 from __future__ import annotations
@@ -51,17 +51,6 @@ def _user_errors(fn: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-def _writable_file(path: Path, what: str) -> None:
-    """Refuse, before any work, an output path that cannot be written."""
-    from schemas.errors import ConfigError
-
-    if path.is_dir():
-        raise ConfigError(f"{what} is a folder; give a file name", file=path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise ConfigError(f"folder {parent} does not exist", file=path)
-
-
 def _not_yet(name: str) -> None:
     typer.echo(f"error: `trackforce {name}` is not available yet in this version", err=True)
     raise typer.Exit(2)
@@ -107,8 +96,8 @@ def simulate(
     force: Annotated[bool, typer.Option(help="replace a run already in OUT_DIR")] = False,
 ) -> None:
     """Write a synthetic TRV recording from the reference simulator (samples/)."""
-    from samples.simulate import SimConfig, simulate_run
-    from schemas.errors import ConfigError
+    from samples.simulate import SimConfig
+    from trackforce.stages.simulate import simulate as simulate_stage
 
     cfg = SimConfig(
         speed_kmh=speed_kmh,
@@ -127,21 +116,7 @@ def simulate(
         contact_position_error=contact_position_error,
         support_variation=support_variation,
     )
-    previous = sorted(out_dir.glob("recording.*")) + [
-        out_dir / n for n in ("channels.toml", "reference.csv", "truth.json") if (out_dir / n).exists()
-    ]
-    if out_dir.exists() and not out_dir.is_dir():
-        raise ConfigError("exists and is not a folder", file=out_dir)
-    if previous and not force:
-        raise ConfigError(
-            f"already holds a run ({', '.join(p.name for p in previous)}); use --force to replace it",
-            file=out_dir,
-        )
-    result = simulate_run(out_dir, cfg)
-    for stale in previous:  # a run of another format must not be left beside the new one
-        if stale.exists() and stale.resolve() not in {f.resolve() for f in result.files}:
-            stale.unlink()
-    typer.echo(f"wrote {out_dir} ({result.n_samples} samples, {result.duration_s:.0f} s of recording)")
+    typer.echo(simulate_stage(out_dir, cfg, force=force))
 
 
 @app.command()
@@ -157,41 +132,19 @@ def ingest(
     chunk_rows: Annotated[int, typer.Option(help="rows read at a time (bounds memory)")] = 1 << 19,
 ) -> None:
     """Convert raw telemetry into CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json)."""
-    from ingest.progress import ProgressReporter
-    from ingest.run_folder import ingest_run
-    from schemas.errors import ConfigError
+    from trackforce.stages.ingest import ingest as ingest_stage
 
-    if run_id is not None and len(raw) > 1:
-        raise ConfigError("--run-id names one run: give one RAW file with it")
-    from ingest.run_folder import default_run_id
-
-    ids = [default_run_id(p) for p in raw]
-    clash = sorted({i for i in ids if ids.count(i) > 1})
-    if clash:  # found before any run is written, not half-way through
-        raise ConfigError(
-            f"several RAW files would all be run '{clash[0]}' (run ids come from file names): "
-            "ingest them one at a time with --run-id"
-        )
-    for path in raw:
-        bar = None if quiet else ProgressReporter(path.name)
-        try:
-            result = ingest_run(
-                path,
-                map,
-                out,
-                reference_path=reference,
-                run_id=run_id,
-                force=force,
-                progress=bar,
-                chunk_rows=chunk_rows,
-            )
-        finally:
-            if bar is not None:
-                bar.close()
-        for warning in result.warnings:
-            typer.echo(f"warning: {path.name}: {warning}", err=True)
-        if not quiet:
-            typer.echo(result.message)
+    ingest_stage(
+        raw,
+        map,
+        out,
+        typer.echo,
+        reference=reference,
+        run_id=run_id,
+        force=force,
+        quiet=quiet,
+        chunk_rows=chunk_rows,
+    )
 
 
 @app.command()
@@ -221,7 +174,7 @@ def estimate(
     ] = None,
 ) -> None:
     """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
-    from trackforce.pipeline import estimate_run
+    from trackforce.stages.estimate import estimate_run
 
     typer.echo(
         f"wrote {estimate_run(run_dir, params, model, band, streaming=streaming, chunk_s=chunk_s, notches=notches)}"
@@ -245,12 +198,9 @@ def calibrate(
     band: Annotated[str, typer.Option(help="EN 13848 band to fit in")] = "D1",
 ) -> None:
     """Fit the vehicle parameters to the reference (bounded least squares) -> VEHICLE.toml."""
-    from trackforce.calibration import calibrate_run, calibration_report, write_vehicle
+    from trackforce.stages.calibrate import calibrate as calibrate_stage
 
-    _writable_file(out, "--out")
-    result = calibrate_run(run_dirs, model, params, band)
-    typer.echo(calibration_report(result))
-    typer.echo(f"wrote {write_vehicle(result, run_dirs, out)}")
+    calibrate_stage(run_dirs, out, model, params, band, typer.echo)
 
 
 @app.command()
@@ -260,30 +210,9 @@ def report(
     figures: Annotated[bool, typer.Option(help="write PNG figures")] = True,
 ) -> None:
     """Error analysis -> RUN_DIR/metrics.json and figures/*.png; a table for all runs."""
-    from schemas.errors import InputFileError
-    from trackforce.pipeline import report_run
-    from trackforce.tables import metrics_table
+    from trackforce.stages.report import report as report_stage
 
-    rows = []
-    skipped: list[str] = []
-    for d in run_dirs:
-        if (d / "runs").is_dir():  # a campaign: every estimated run; say which are not
-            candidates = sorted(
-                p for p in (d / "runs").iterdir() if p.is_dir() and not p.name.startswith(".")
-            )
-            skipped += [str(p) for p in candidates if not (p / "profile.parquet").exists()]
-            runs = [p for p in candidates if (p / "profile.parquet").exists()]
-        else:
-            runs = [d]
-        for r in runs:
-            rows.append((r.name, report_run(r, figures=figures)))
-    if not rows:
-        raise InputFileError(
-            "no estimated run to report (run `trackforce estimate` first)", file=", ".join(map(str, run_dirs))
-        )
-    typer.echo(metrics_table(rows))
-    for s in skipped:
-        typer.echo(f"not reported (not estimated yet): {s}", err=True)
+    report_stage(run_dirs, figures, typer.echo)
 
 
 @app.command()
@@ -296,14 +225,10 @@ def view(
 ) -> None:
     """Replay measured vs estimated profiles in Rerun, keyed by chainage."""
     from schemas.errors import ConfigError
-    from trackforce.pipeline import view_run
+    from trackforce.stages.view import view_run
 
     if sum([save is not None, spawn, serve]) != 1:
         raise ConfigError("choose exactly one of --save FILE.rrd, --spawn, --serve")
-    if save is not None:
-        _writable_file(save, "--save")
-        if save.suffix != ".rrd":
-            raise ConfigError("--save writes a Rerun recording: give a name ending in .rrd", file=save)
     typer.echo(view_run(run_dir, save, "serve" if serve else "spawn"))
 
 
@@ -323,14 +248,9 @@ def run(campaign: Path, scheduler: Annotated[str, typer.Option()] = "local") -> 
 @_user_errors
 def demo(out: Annotated[Path, typer.Option(help="output folder")] = Path("demo-output")) -> None:
     """The whole pipeline on the bundled sample campaign; prints the metrics."""
-    from trackforce.demo import run_demo
-    from trackforce.tables import metrics_table
+    from trackforce.stages.demo import demo as demo_stage
 
-    seed_rows, cal_rows = run_demo(out, echo=typer.echo)
-    typer.echo("\nThe paper's model, Table 2 parameters (seed mode):")
-    typer.echo(metrics_table(seed_rows))
-    typer.echo(f"\nThe default model calibrated on {cal_rows[0][0]}, the same parameters on every run:")
-    typer.echo(metrics_table(cal_rows))
+    demo_stage(out, echo=typer.echo)
 
 
 def main() -> None:  # pragma: no cover

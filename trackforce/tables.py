@@ -1,8 +1,12 @@
-"""Plain-text tables for the terminal."""
+"""Plain-text tables for the terminal: run metrics, a calibration fit."""
 
 from __future__ import annotations
 
 from typing import Any
+
+import numpy as np
+
+from estimator.calibration import CalibrationResult
 
 COLUMNS = [
     ("run", "{}"),
@@ -48,3 +52,25 @@ def metrics_table(rows: list[tuple[str, dict[str, Any]]]) -> str:
     ]
     out.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(out)
+
+
+def calibration_table(result: CalibrationResult) -> str:
+    """A terminal table of a calibration fit."""
+    rows = [
+        f"model {result.model}: R {result.r_start:.4f} -> {result.r_fit:.4f} "
+        f"(gain {result.r_fit - result.r_start:+.4f}), RMSE {result.rmse_start_mm:.3f} -> {result.rmse_fit_mm:.3f} mm, "
+        f"{result.evaluations} evaluations in {result.elapsed_s:.1f} s"
+    ]
+    rows.append(f"{'parameter':10} {'start':>11} {'fitted':>11} {'+/- 1 sd':>10}  unit")
+    for f in result.fitted:
+        flag = (
+            "  AT BOUND (poorly identified)"
+            if f.at_bound
+            else "  poorly identified (sd > value)"
+            if f.sd > f.value
+            else ""
+        )
+        rows.append(f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {f.sd:10.2g}  {f.unit}{flag}")
+    if not np.isfinite(result.r_fit) or not result.success:
+        rows.append(f"warning: the optimiser says: {result.message}")
+    return "\n".join(rows)

@@ -103,3 +103,35 @@ def spectra(
     ax.legend()
     ax.grid(alpha=0.3, which="both")
     return _save(fig, path)
+
+
+def report_figures(
+    folder: Path,
+    run_name: str,
+    band_name: str,
+    band_m: tuple[float, float],
+    step_m: float,
+    chainage_m: np.ndarray,
+    reference_mm: np.ndarray,
+    aligned_mm: np.ndarray,
+    r: float,
+    rmse_mm: float,
+) -> list[Path]:
+    """The report's three figures of a run in ``folder`` (made if absent):
+    profile.png, scatter.png, spectra.png; ``aligned_mm`` is the estimate
+    already shifted by the comparison's lag."""
+    folder.mkdir(exist_ok=True)
+    title = f"{run_name}: {band_name}, R = {r:.3f}, RMSE = {rmse_mm:.2f} mm"
+    return [
+        profile_overlay(folder / "profile.png", chainage_m, reference_mm, aligned_mm, title),
+        scatter(folder / "scatter.png", reference_mm, aligned_mm, r, title=f"{run_name}, {band_name}:"),
+        spectra(
+            folder / "spectra.png",
+            step_m,
+            reference_mm,
+            aligned_mm,
+            band_m,
+            title=f"{run_name}: amplitude spectra, measured vs estimated",
+            band_name=band_name,
+        ),
+    ]

@@ -1,6 +1,6 @@
 """The accuracy campaign of docs/accuracy.md, regenerated from scratch.
 
-    .venv/bin/python -m trackforce.accuracy OUT_DIR [--quick]
+    .venv/bin/python -m samples.accuracy OUT_DIR [--quick]
 
 Simulates the four runs with the reference simulator (samples/), ingests
 them, estimates every run in seed mode (each model's default parameters:
@@ -78,8 +78,10 @@ def _ensure_runs(out: Path, runs: tuple[RunSpec, ...], echo) -> Path:
 
 
 def run_campaign(out: Path, quick: bool = False, echo=print) -> dict[str, Any]:
-    from trackforce.calibration import calibrate_run, write_vehicle
-    from trackforce.pipeline import estimate_run, report_run
+    from trackforce.stages.calibrate import calibrate_run
+    from trackforce.stages.estimate import estimate_run
+    from trackforce.stages.report import report_run
+    from trackforce.vehicle import write_vehicle
 
     runs = tuple(
         RunSpec(r.run_id, r.speed_kmh, 5.0 if quick else r.length_km, r.seed, r.accel_mps2) for r in RUNS

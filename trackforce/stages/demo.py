@@ -1,4 +1,4 @@
-"""The demo: every stage on the bundled sample campaign, as the paper used
+"""``trackforce demo``: every stage on the bundled sample campaign, as the paper used
 its data: the paper's model with its Table 2 parameters first (seed mode),
 then the default model self-calibrated on the calibration run (the first run
 of campaign.toml) and validated with those parameters on the others."""
@@ -12,8 +12,12 @@ from typing import Any
 
 from ingest.run_folder import ingest_run
 from schemas.errors import InputFileError
-from trackforce.calibration import calibrate_run, calibration_report, write_vehicle
-from trackforce.pipeline import estimate_run, report_run, view_run
+from trackforce.stages.calibrate import calibrate_run
+from trackforce.stages.estimate import estimate_run
+from trackforce.stages.report import report_run
+from trackforce.stages.view import view_run
+from trackforce.tables import calibration_table, metrics_table
+from trackforce.vehicle import write_vehicle
 
 Rows = list[tuple[str, dict[str, Any]]]
 
@@ -25,7 +29,7 @@ def sample_campaign() -> Path:
 
 
 def run_demo(
-    out: Path, echo: Callable[[str], None] = print, campaign: Path | None = None
+    out: Path, echo: Callable[[str], object] = print, campaign: Path | None = None
 ) -> tuple[Rows, Rows]:
     """Ingest, estimate (seed mode), calibrate, estimate (calibrated), report and
     replay every run of the sample campaign into ``out``.
@@ -57,7 +61,7 @@ def run_demo(
     cal_dir = run_dirs[0]
     echo(f"\ncalibrating the default model on {cal_dir.name} (the calibration run) ...")
     result = calibrate_run(cal_dir)
-    echo(calibration_report(result))
+    echo(calibration_table(result))
     vehicle = write_vehicle(result, cal_dir, out / "VEHICLE.toml")
     echo(f"wrote {vehicle}\n")
 
@@ -69,4 +73,14 @@ def run_demo(
             f"{run_dir.name}: profile.parquet, metrics.json, figures/*.png, {view_run(run_dir, save=run_dir / 'replay.rrd')}"
         )
         cal_rows.append((run_dir.name, metrics))
+    return seed_rows, cal_rows
+
+
+def demo(out: Path, echo: Callable[[str], object] = print) -> tuple[Rows, Rows]:
+    """The command: :func:`run_demo` into ``out``, then the two metrics tables."""
+    seed_rows, cal_rows = run_demo(out, echo=echo)
+    echo("\nThe paper's model, Table 2 parameters (seed mode):")
+    echo(metrics_table(seed_rows))
+    echo(f"\nThe default model calibrated on {cal_rows[0][0]}, the same parameters on every run:")
+    echo(metrics_table(cal_rows))
     return seed_rows, cal_rows

@@ -1,0 +1,144 @@
+"""Input preparation, shared by the batch estimate and the calibration.
+
+    forces (4, n) --model inputs--> bridged dropouts (long ones masked, and
+    ``gap_settle_s`` after them) --> the model's own inputs (``expand``) from a
+    steady start --> [~8 Hz line notch, zero-phase] --> anti-alias + decimation
+    to about ``model_rate_hz``; odometry smoothed, speed from the channel or
+    the distance, low speed masked.
+
+Everything here is independent of the vehicle parameters that calibration
+fits (the bogie spacing a model looks back by is geometry, not fitted), so
+calibration prepares once and runs the model many times.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.signal
+
+from estimator.gaps import bridge
+from estimator.lines import LINE_WIDTH_HZ, detect_line_hz, notch_sos
+from estimator.odometry import smooth_distance
+from estimator.params import _PositiveParams
+from schemas.errors import ParameterError
+
+if TYPE_CHECKING:
+    from estimator.profile import EstimateConfig
+
+
+def sample_rate_hz(time_ns: np.ndarray) -> float:
+    """The nominal rate of a uniformly sampled time base (median step)."""
+    if time_ns.size < 2:
+        raise ParameterError(f"time base has {time_ns.size} sample(s): too few")
+    dt = np.median(np.diff(time_ns)) / 1e9
+    if not dt > 0:
+        raise ParameterError("time base has no positive step")
+    return float(1.0 / dt)
+
+
+def resolve_line(config: EstimateConfig, inputs: np.ndarray, fs: float) -> float | None:
+    """The time-domain line to notch [Hz]: None when notches are off or there
+    is none; ``"auto"`` detects it on the dropout-free samples (>= 10 s)."""
+    if not config.use_notches or config.line_hz is None:
+        return None
+    if config.line_hz == "auto":
+        total = np.nansum(inputs, axis=0)
+        good = np.isfinite(inputs).all(axis=0)
+        if good.sum() < 10 * fs:
+            return None
+        seg = total[good]
+        return detect_line_hz(seg - seg.mean(), fs)
+    return float(config.line_hz)
+
+
+def decimation_factor(model_rate_hz: float | None, step_m: float, fs: float, speed_mps: np.ndarray) -> int:
+    """Decimation factor for the model in batch mode: down to ``model_rate_hz``
+    but keeping at least one sample per grid bin at the run's top speed."""
+    if model_rate_hz is None or model_rate_hz >= fs:
+        return 1
+    v_top = float(np.nanpercentile(speed_mps, 99.9)) if speed_mps.size else 0.0
+    q = int(fs // model_rate_hz)
+    if v_top > 0:
+        q = min(q, int(step_m * fs / (1.2 * v_top)))
+    return max(q, 1)
+
+
+def extend_forward(bad: np.ndarray, n: int) -> np.ndarray:
+    """True also for ``n`` samples after every True run (causal: only looks back)."""
+    if n <= 0 or not bad.any():
+        return bad
+    idx = np.where(bad, np.arange(bad.size), -(n + 1))
+    last_bad = np.maximum.accumulate(idx)
+    return (np.arange(bad.size) - last_bad) <= n
+
+
+@dataclass(frozen=True)
+class ModelInputs:
+    """A run ready for the model, at the model's rate ``fs_hz``; arrays (m,) or (n_in, m)."""
+
+    u: np.ndarray  # model inputs [N], from a steady start (first value subtracted)
+    distance_m: np.ndarray  # smoothed travelled distance of the odometry reference
+    speed_mps: np.ndarray
+    time_rel_ns: np.ndarray  # float, from the first sample
+    bad: np.ndarray  # masked samples: long dropouts (+ settling), low speed
+    fs_hz: float  # the rate of these arrays
+    decimation: int  # fs of the recording / fs_hz
+    line_hz: float | None  # the line notched in the inputs (None: none)
+    notes: tuple[str, ...]  # what was masked
+
+
+def prepare_inputs(
+    time_ns: np.ndarray,
+    forces_n: np.ndarray,
+    distance_m: np.ndarray,
+    speed_mps: np.ndarray | None,
+    params: _PositiveParams,
+    config: EstimateConfig,
+    *,
+    model_rate_hz: float | None = None,
+) -> ModelInputs:
+    """The model's inputs from a recording (see the module docstring).
+
+    time_ns (n,) uniform, forces_n (4, n) [N] (NaN = dropout), distance_m (n,),
+    speed_mps (n,) or None (then derived from distance).  ``params`` gives the
+    geometry of models that look back in distance; ``model_rate_hz``
+    overrides ``config.model_rate_hz`` (the rate the model runs at).
+    """
+    fs = sample_rate_hz(time_ns)
+    spec = config.spec
+    inputs = spec.inputs(forces_n)
+    line_hz = resolve_line(config, inputs, fs)
+    notes: list[str] = []
+    bad = np.zeros(time_ns.size, bool)
+    filled = np.empty_like(inputs)
+    for j in range(inputs.shape[0]):
+        filled[j], long_gaps = bridge(inputs[j], int(round(config.max_gap_s * fs)))
+        bad |= long_gaps
+    bad = extend_forward(bad, int(round(config.gap_settle_s * fs)))
+    if bad.any():
+        notes.append(
+            f"{bad.mean():.1%} of samples in force dropouts longer than {config.max_gap_s} s: masked"
+        )
+    dist = smooth_distance(distance_m, fs)
+    if speed_mps is None:
+        speed = np.gradient(dist, 1.0 / fs)
+    else:
+        speed, _ = bridge(np.asarray(speed_mps, dtype=np.float64), time_ns.size)
+    bad |= ~(speed >= max(config.min_speed_mps, 1e-3))
+    filled = spec.expand(filled, dist, params)
+    u = filled - filled[:, :1]  # steady start: as if the first force had acted forever
+    if line_hz is not None:
+        u = scipy.signal.sosfiltfilt(notch_sos(line_hz, fs, LINE_WIDTH_HZ), u, axis=1)
+    t_rel = (time_ns - time_ns[0]).astype(np.float64)
+    rate = config.model_rate_hz if model_rate_hz is None else model_rate_hz
+    q = decimation_factor(rate, config.step_m, fs, speed)
+    if q > 1:  # zero-phase anti-alias, then the model at fs / q (its dynamics are far below)
+        aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos")
+        u = scipy.signal.sosfiltfilt(aa, u, axis=1)[:, ::q]
+        win = np.ones(2 * q + 1)
+        bad = np.convolve(bad.astype(np.float64), win, mode="same")[::q] > 0
+        dist, speed, t_rel = dist[::q], speed[::q], t_rel[::q]
+    return ModelInputs(np.ascontiguousarray(u), dist, speed, t_rel, bad, fs / q, q, line_hz, tuple(notes))

@@ -1,0 +1,70 @@
+"""``trackforce calibrate RUN_DIR...``: fit a model's parameters on runs with a
+reference, write them as a VEHICLE.toml that ``estimate --params`` reads."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+from estimator.bands import parse_band
+from estimator.calibration import CalibrationResult, CalibrationRun, calibrate_runs
+from estimator.params import _PositiveParams
+from estimator.profile import EstimateConfig, estimate_profile, filter_reference
+from estimator.reference import reference_level
+from ingest.run_reader import load_run
+from schemas.errors import InputFileError, ParameterError
+from trackforce.stages.common import Echo, run_inputs, writable_file
+from trackforce.tables import calibration_table
+from trackforce.vehicle import load_vehicle, write_vehicle
+
+
+def _calibration_run(run_dir: Path, name: str, start: _PositiveParams, band: str) -> CalibrationRun:
+    run = load_run(run_dir)
+    if run.reference is None:
+        raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)
+    x = run_inputs(run)
+    config = EstimateConfig(model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m)
+    try:
+        grid = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, x.geometry, config)
+    except ParameterError as exc:
+        raise ParameterError(exc.problem, file=run_dir) from None
+    config = replace(config, line_hz=grid.line_hz)  # detected once
+    level = reference_level(run.reference.left_mm, run.reference.right_mm)
+    ref = filter_reference(run.reference.chainage_m, level, grid.chainage_m, config.band, config.step_m)
+    return CalibrationRun(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, x.geometry, config, grid, ref)
+
+
+def calibrate_run(
+    run_dir: Path | Sequence[Path],
+    model: str | None = None,
+    params_path: Path | None = None,
+    band: str = "D1",
+    fit: tuple[str, ...] | None = None,
+) -> CalibrationResult:
+    """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or
+    the defaults.  Several run folders are fitted together, one parameter set for all."""
+    dirs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
+    name, start = load_vehicle(params_path, model)
+    runs = [_calibration_run(d, name, start, band) for d in dirs]
+    try:
+        return calibrate_runs(runs, start=start, names=fit)
+    except ParameterError as exc:
+        raise ParameterError(exc.problem, file=", ".join(map(str, dirs))) from None
+
+
+def calibrate(
+    run_dirs: Sequence[Path],
+    out: Path,
+    model: str | None,
+    params_path: Path | None,
+    band: str,
+    echo: Echo,
+) -> Path:
+    """The command: fit, print the fit's table, write ``out`` (checked before the work)."""
+    writable_file(out, "--out")
+    result = calibrate_run(list(run_dirs), model, params_path, band)
+    echo(calibration_table(result))
+    path = write_vehicle(result, list(run_dirs), out)
+    echo(f"wrote {path}")
+    return path

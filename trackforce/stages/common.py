@@ -1,0 +1,122 @@
+"""What several stages share: a run's arrays for the estimator, the estimated
+profile read back, terminal output, and the check of an output path."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from estimator.odometry import FROM_SPEED, travelled_distance, wheel_circumference_m
+from estimator.profile import Geometry
+from ingest.channel_map import FORCE_CHANNELS
+from ingest.parquet_io import read_parquet
+from ingest.run_reader import RunData
+from schemas.errors import ConfigError, InputFileError, ParameterError
+from schemas.tables import META_PROVENANCE, read_json_meta
+
+PROFILE_FILE = "profile.parquet"
+METRICS_FILE = "metrics.json"
+
+
+class Echo(Protocol):
+    """Where a stage says what it did (``typer.echo``): ``err=True`` for stderr."""
+
+    def __call__(self, message: str, *, err: bool = False) -> Any: ...
+
+
+def writable_file(path: Path, what: str) -> None:
+    """Refuse, before any work, an output path that cannot be written."""
+    if path.is_dir():
+        raise ConfigError(f"{what} is a folder; give a file name", file=path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(f"folder {parent} does not exist", file=path)
+
+
+@dataclass(frozen=True)
+class RunInputs:
+    """A run's arrays, ready for the estimator (SI)."""
+
+    time_ns: np.ndarray
+    forces_n: np.ndarray  # (4, n)
+    distance_m: np.ndarray
+    speed_mps: np.ndarray | None
+    geometry: Geometry
+    odometry: str
+    circumference_m: float | None
+
+
+def run_inputs(run: RunData) -> RunInputs:
+    """Forces, odometry, speed and the run's place on the line, from a run folder's tables."""
+    ch = run.main.channels
+    missing = [name for name in FORCE_CHANNELS if name not in ch]
+    if missing:
+        raise InputFileError(
+            f"force channel(s) {missing} not in the recording", file=run.run_dir / "recording.parquet"
+        )
+    forces = np.vstack([ch[name].values for name in FORCE_CHANNELS]).astype(np.float64)
+    tacho = run.channel_map.channels.get("tacho") if "tacho" in ch else None
+    try:
+        distance, odo_source = travelled_distance(
+            run.main.time_ns,
+            tacho=ch["tacho"].values if tacho is not None else None,
+            pulses_per_rev=tacho.pulses_per_rev if tacho is not None else None,
+            wheel_diameter_m=tacho.wheel_diameter_m if tacho is not None else None,
+            odometer_m=ch["odometer"].values if "odometer" in ch else None,
+            speed_mps=ch["speed"].values if "speed" in ch else None,
+        )
+    except ParameterError as exc:
+        raise InputFileError(exc.problem, file=run.run_dir, channel=exc.channel) from None
+    if odo_source == FROM_SPEED:
+        warnings.warn(
+            f"{run.run_dir}: no tacho or odometer: distance integrated from speed (drifts with speed error)",
+            stacklevel=2,
+        )
+    speed = ch["speed"].values.astype(np.float64) if "speed" in ch else None
+    info = run.channel_map.run
+    geometry = Geometry(info.start_chainage_m, info.direction, info.iws_offset_m)
+    spec = run.channel_map.channels.get("tacho")
+    circumference = wheel_circumference_m(spec.wheel_diameter_m if spec is not None else None)
+    return RunInputs(run.main.time_ns, forces, distance, speed, geometry, odo_source, circumference)
+
+
+@dataclass(frozen=True)
+class ProfileTable:
+    """``profile.parquet`` read back (arrays (n,), chainage increasing) with its provenance."""
+
+    chainage_m: np.ndarray
+    speed_mps: np.ndarray
+    valid: np.ndarray
+    estimate_mm: np.ndarray
+    reference_mm: np.ndarray
+    residual_mm: np.ndarray
+    provenance: list[dict[str, Any]]
+
+    @property
+    def estimate_step(self) -> dict[str, Any]:
+        """The parameters of the estimate that made it (the last ``estimate`` step)."""
+        step: dict[str, Any] = next(
+            (s for s in reversed(self.provenance) if s.get("step") == "estimate"), {}
+        )
+        return dict(step.get("parameters", {}))
+
+
+def load_profile(run_dir: Path) -> ProfileTable:
+    path = run_dir / PROFILE_FILE
+    if not path.exists():
+        raise InputFileError("no profile.parquet: run `trackforce estimate` first", file=run_dir)
+    t = read_parquet(path)
+    col = lambda name: t.column(name).to_numpy(zero_copy_only=False)  # noqa: E731
+    return ProfileTable(
+        col("chainage_m"),
+        col("speed_mps"),
+        col("valid").astype(bool),
+        col("estimate_mm"),
+        col("reference_mm"),
+        col("residual_mm"),
+        read_json_meta(t.schema, META_PROVENANCE) or [],
+    )

@@ -1,0 +1,138 @@
+"""``trackforce estimate RUN_DIR``: the longitudinal level of a run -> RUN_DIR/profile.parquet."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from estimator.bands import parse_band
+from estimator.inputs import resolve_line, sample_rate_hz
+from estimator.metrics import residual_mm
+from estimator.params import _PositiveParams
+from estimator.profile import EstimateConfig, Profile, StreamingEstimator, estimate_profile, filter_reference
+from estimator.reference import reference_level
+from ingest.parquet_io import read_parquet, write_parquet
+from ingest.provenance import step
+from ingest.run_reader import RunData, load_run
+from schemas.errors import ConfigError, ParameterError
+from schemas.tables import META_PROVENANCE, PROFILE_SCHEMA, read_json_meta, schema_metadata
+from trackforce.stages.common import PROFILE_FILE, RunInputs, run_inputs
+from trackforce.vehicle import load_vehicle
+
+
+def compute_profile(
+    run: RunData,
+    params: _PositiveParams,
+    config: EstimateConfig,
+    *,
+    causal: bool = False,
+    chunk_s: float | None = None,
+) -> tuple[Profile, str]:
+    """The profile of a run and its odometry source; ``chunk_s`` streams it in
+    chunks of that many seconds (causal)."""
+    x = run_inputs(run)
+    if config.wheel_circumference_m is None and x.circumference_m is not None:
+        config = replace(config, wheel_circumference_m=x.circumference_m)
+    try:
+        if chunk_s is None:
+            profile = estimate_profile(
+                x.time_ns, x.forces_n, x.distance_m, x.speed_mps, params, x.geometry, config, causal=causal
+            )
+        else:
+            profile = stream_profile(x, params, config, chunk_s)
+    except ParameterError as exc:
+        raise ParameterError(exc.problem, file=run.run_dir) from None
+    return profile, x.odometry
+
+
+def stream_profile(x: RunInputs, params: _PositiveParams, config: EstimateConfig, chunk_s: float) -> Profile:
+    """Feed the run to a :class:`StreamingEstimator` chunk by chunk, as on board."""
+    if not chunk_s > 0:
+        raise ConfigError(f"chunk length {chunk_s!r} s must be > 0")
+    fs = sample_rate_hz(x.time_ns)
+    if (
+        config.line_hz == "auto"
+    ):  # on board the line is known from an earlier run; here: from the first minute
+        n0 = min(x.time_ns.size, int(60 * fs))
+        line = resolve_line(config, config.spec.inputs(x.forces_n[:, :n0]), fs)
+        config = replace(config, line_hz=line)
+    st = StreamingEstimator(params, x.geometry, config, fs)
+    n = max(int(round(chunk_s * fs)), 1)
+    chunks = [
+        st.push(
+            x.time_ns[i : i + n],
+            x.forces_n[:, i : i + n],
+            x.distance_m[i : i + n],
+            None if x.speed_mps is None else x.speed_mps[i : i + n],
+        )
+        for i in range(0, x.time_ns.size, n)
+    ]
+    chunks.append(st.finish())
+    return st.assemble(chunks)
+
+
+def estimate_run(
+    run_dir: Path,
+    params_path: Path | None = None,
+    model: str | None = None,
+    band: str = "D1",
+    *,
+    streaming: bool = False,
+    chunk_s: float = 1.0,
+    notches: bool | None = None,
+) -> Path:
+    """Estimate the profile of one run -> ``RUN_DIR/profile.parquet``.
+
+    streaming: the causal on-board computation, fed in chunks of ``chunk_s``
+    seconds; its known delay is in the provenance and in metrics.json.
+    """
+    run = load_run(run_dir)
+    model_name, params = load_vehicle(params_path, model)
+    config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches)
+    profile, odo_source = compute_profile(run, params, config, chunk_s=chunk_s if streaming else None)
+    reference_mm = np.full(profile.chainage_m.shape, np.nan)
+    if run.reference is not None:
+        reference_mm = filter_reference(
+            run.reference.chainage_m,
+            reference_level(run.reference.left_mm, run.reference.right_mm),
+            profile.chainage_m,
+            config.band,
+            config.step_m,
+            zero_phase=not streaming,
+            direction=run.channel_map.run.direction,
+        )
+    prov = (read_json_meta(read_parquet(run_dir / "recording.parquet").schema, META_PROVENANCE) or []) + [
+        step(
+            "estimate",
+            **(profile.config.to_dict() | {"line_hz": profile.line_hz}),
+            params=params.to_dict(),
+            odometry=odo_source,
+            params_file=str(params_path) if params_path else None,
+            streaming=streaming,
+            chunk_s=chunk_s if streaming else None,
+            delay_m=profile.delay_m,
+            masked_share=profile.masked_share,
+            notes=profile.notes,
+        )
+    ]
+    meta = schema_metadata(
+        table="profile", run=run.meta.get("run", {}) | {"run_id": run.run_id}, provenance=prov
+    )
+    table = pa.Table.from_arrays(
+        [
+            pa.array(profile.chainage_m),
+            pa.array(profile.time_ns),
+            pa.array(profile.speed_mps),
+            pa.array(profile.valid),
+            pa.array(profile.estimate_mm),
+            pa.array(reference_mm),
+            pa.array(residual_mm(reference_mm, profile.estimate_mm)),
+        ],
+        schema=PROFILE_SCHEMA.with_metadata(meta),
+    )
+    out = run_dir / PROFILE_FILE
+    write_parquet(table, out)
+    return out

@@ -1,0 +1,60 @@
+"""``trackforce ingest RAW... --map CHANNELS.toml --out CAMPAIGN``: raw
+telemetry -> CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json), one run per file."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from ingest.progress import ProgressReporter
+from ingest.run_folder import IngestResult, default_run_id, ingest_run
+from schemas.errors import ConfigError
+from trackforce.stages.common import Echo
+
+
+def ingest(
+    raw: Sequence[Path],
+    map_path: Path,
+    out: Path,
+    echo: Echo,
+    *,
+    reference: Path | None = None,
+    run_id: str | None = None,
+    force: bool = False,
+    quiet: bool = False,
+    chunk_rows: int = 1 << 19,
+) -> list[IngestResult]:
+    """Ingest every RAW file with one channel map into the campaign ``out``;
+    run ids that would clash are refused before any run is written."""
+    if run_id is not None and len(raw) > 1:
+        raise ConfigError("--run-id names one run: give one RAW file with it")
+    ids = [default_run_id(p) for p in raw]
+    clash = sorted({i for i in ids if ids.count(i) > 1})
+    if clash:  # found before any run is written, not half-way through
+        raise ConfigError(
+            f"several RAW files would all be run '{clash[0]}' (run ids come from file names): "
+            "ingest them one at a time with --run-id"
+        )
+    results = []
+    for path in raw:
+        bar = None if quiet else ProgressReporter(path.name)
+        try:
+            result = ingest_run(
+                path,
+                map_path,
+                out,
+                reference_path=reference,
+                run_id=run_id,
+                force=force,
+                progress=bar,
+                chunk_rows=chunk_rows,
+            )
+        finally:
+            if bar is not None:
+                bar.close()
+        for warning in result.warnings:
+            echo(f"warning: {path.name}: {warning}", err=True)
+        if not quiet:
+            echo(result.message)
+        results.append(result)
+    return results

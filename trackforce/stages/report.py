@@ -1,0 +1,103 @@
+"""``trackforce report RUN_DIR...``: the error analysis of estimated runs ->
+RUN_DIR/metrics.json and RUN_DIR/figures/*.png; one table for all runs."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from estimator.bands import parse_band
+from estimator.metrics import aligned, compare
+from schemas import atomic
+from schemas.errors import InputFileError
+from trackforce.stages.common import METRICS_FILE, PROFILE_FILE, Echo, load_profile
+from trackforce.tables import metrics_table
+
+
+def report_run(run_dir: Path, figures: bool = True) -> dict[str, Any]:
+    """Error analysis of an estimated run -> ``metrics.json`` (+ PNG figures)."""
+    p = load_profile(run_dir)
+    par = p.estimate_step
+    band = parse_band(par.get("band", "D1"))
+    step_m = float(par.get("step_m", 0.25))
+    valid = p.valid & np.isfinite(p.estimate_mm)
+    metrics: dict[str, Any] = {
+        "band": band.value,
+        "model": par.get("model", "halfcoach3"),
+        "params": par.get("params", {}),
+        # where the parameters came from: the model's defaults or a VEHICLE.toml (e.g. from calibrate)
+        "params_source": Path(par["params_file"]).name if par.get("params_file") else "defaults",
+        "length_m": float(p.chainage_m[-1] - p.chainage_m[0]) if p.chainage_m.size else 0.0,
+        "speed_kmh_mean": float(np.nanmean(p.speed_mps[valid]) * 3.6) if valid.any() else float("nan"),
+        "masked_share": float(1 - valid.mean()) if valid.size else 1.0,
+        "has_reference": bool(np.isfinite(p.reference_mm).any()),
+        "streaming": bool(par.get("streaming", False)),
+        "delay_m": float(par.get("delay_m", 0.0) or 0.0),
+        "line_hz": par.get("line_hz"),
+        "notches": par.get("notches"),
+    }
+    estimate = np.where(valid, p.estimate_mm, np.nan)
+    if metrics["has_reference"]:
+        metrics |= compare(p.reference_mm, estimate, step_m, max_lag_m=10.0).to_dict()
+    else:
+        metrics |= {k: None for k in ("r", "r2", "rmse_mm", "mean_abs_residual_mm", "lag_m")}
+        metrics["note"] = "no reference in this run: estimate only, no error figures"
+    atomic.write_text(
+        run_dir / METRICS_FILE,
+        json.dumps(metrics, indent=2, allow_nan=False if all(_finite(v) for v in metrics.values()) else True),
+    )
+    if figures and metrics["has_reference"]:
+        from viz.figures import report_figures
+
+        report_figures(
+            run_dir / "figures",
+            run_dir.name,
+            band.value,
+            band.wavelengths_m,
+            step_m,
+            p.chainage_m,
+            p.reference_mm,
+            aligned(p.chainage_m, estimate, metrics["lag_m"]),
+            metrics["r"],
+            metrics["rmse_mm"],
+        )
+    return metrics
+
+
+def _finite(v: Any) -> bool:
+    return not isinstance(v, float) or np.isfinite(v)
+
+
+def estimated_runs(folders: Sequence[Path]) -> tuple[list[Path], list[Path]]:
+    """(runs to report, runs not estimated yet): a run folder as given; a
+    campaign folder (one with ``runs/``): each of its estimated runs."""
+    runs: list[Path] = []
+    skipped: list[Path] = []
+    for d in folders:
+        if (d / "runs").is_dir():
+            candidates = sorted(
+                p for p in (d / "runs").iterdir() if p.is_dir() and not p.name.startswith(".")
+            )
+            skipped += [p for p in candidates if not (p / PROFILE_FILE).exists()]
+            runs += [p for p in candidates if (p / PROFILE_FILE).exists()]
+        else:
+            runs.append(d)
+    return runs, skipped
+
+
+def report(folders: Sequence[Path], figures: bool, echo: Echo) -> list[tuple[str, dict[str, Any]]]:
+    """The command: every run's metrics (+ figures), one table, the runs left out on stderr."""
+    runs, skipped = estimated_runs(folders)
+    rows = [(r.name, report_run(r, figures=figures)) for r in runs]
+    if not rows:
+        raise InputFileError(
+            "no estimated run to report (run `trackforce estimate` first)", file=", ".join(map(str, folders))
+        )
+    echo(metrics_table(rows))
+    for s in skipped:
+        echo(f"not reported (not estimated yet): {s}", err=True)
+    return rows

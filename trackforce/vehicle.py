@@ -1,0 +1,104 @@
+"""VEHICLE.toml, the vehicle-parameter file: read by ``estimate --params`` and
+``calibrate --params``, written by ``calibrate``.
+
+    model = "coach10"
+    [params]
+    m_w = 1813.0   # kg, +/- ... (1 sd)
+    ...
+    [calibration]  # written by calibrate: the runs and the fit's figures
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from estimator.calibration import CalibrationResult
+from estimator.models import DEFAULT_MODEL, MODELS, default_params, get_model
+from estimator.params import _PositiveParams
+from schemas import atomic
+from schemas.errors import ConfigError, ParameterError
+
+
+def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, _PositiveParams]:
+    """(model name, parameters) from a VEHICLE.toml: ``model = "..."`` and a
+    ``[params]`` table (or top-level keys).  ``model`` given here must agree
+    with the file's; without a file, the model's defaults (Table 2 derived)."""
+    if path is None:
+        name = model or DEFAULT_MODEL
+        return name, default_params(name)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError("parameter file not found", file=path) from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"not valid TOML: {exc}", file=path) from None
+    file_model = doc.get("model")
+    if file_model is not None and model is not None and file_model != model:
+        raise ConfigError(
+            f"parameters are for model {file_model!r}, but --model {model!r} was asked", file=path
+        )
+    values = doc.get("params", {k: v for k, v in doc.items() if not isinstance(v, dict) and k != "model"})
+    name = model or file_model or _model_of(values, path)
+    try:
+        return name, get_model(name).params_type.from_mapping(values, where=str(path))
+    except ParameterError as exc:
+        raise ParameterError(exc.problem, file=path) from None
+
+
+def _model_of(values: dict[str, Any], path: Path) -> str:
+    """The one model whose parameter names hold every key of a file that names no model."""
+    fits = [m for m in MODELS if set(values) <= set(get_model(m).params_type.names())]
+    if len(fits) == 1 or (fits and not values):
+        return fits[0]
+    if not fits:
+        raise ConfigError(
+            f"unknown parameter(s) {sorted(values)}: no model has them all; name the model with "
+            f'model = "..." (one of {", ".join(MODELS)})',
+            file=path,
+        )
+    raise ConfigError(f'parameters fit models {fits}: add model = "..." to say which', file=path)
+
+
+def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> str:
+    """The VEHICLE.toml text: model, [params], and the fit as comments and a [calibration] table."""
+    dirs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
+    lines = [
+        f"# vehicle parameters fitted by `trackforce calibrate` on {', '.join(map(str, dirs))}",
+        f"# R {result.r_start:.4f} -> {result.r_fit:.4f}, RMSE {result.rmse_start_mm:.3f} -> {result.rmse_fit_mm:.3f} mm",
+        f'model = "{result.model}"',
+        "",
+        "[params]",
+    ]
+    fitted = {f.name: f for f in result.fitted}
+    for k, v in result.params.to_dict().items():
+        f = fitted.get(k)
+        note = f"  # {result.params.unit(k)}"
+        if f is not None:
+            note += f", +/- {f.sd:.3g} (1 sd)"
+            if f.at_bound:
+                note += ", AT BOUND: poorly identified"
+            elif f.sd > f.value:
+                note += ", poorly identified (sd > value)"
+        else:
+            note += ", not fitted"
+        lines.append(f"{k} = {v!r}{note}")
+    lines += [
+        "",
+        "[calibration]",
+        "runs = [" + ", ".join(f'"{d}"' for d in dirs) + "]",
+        f"r_start = {result.r_start!r}",
+        f"r_fit = {result.r_fit!r}",
+        f"rmse_start_mm = {result.rmse_start_mm!r}",
+        f"rmse_fit_mm = {result.rmse_fit_mm!r}",
+        f"lag_m = {result.lag_m!r}",
+        f"at_bound = {result.at_bound!r}".replace("'", '"'),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_vehicle(result: CalibrationResult, run_dir: Path | Sequence[Path], out: Path) -> Path:
+    return atomic.write_text(out, vehicle_toml(result, run_dir))
