@@ -32,6 +32,7 @@ def test_wheel_carries_its_data_and_runs_outside_the_repo(tmp_path: Path) -> Non
     names = set(zipfile.ZipFile(wheel).namelist())
     assert "samples/campaign/campaign.toml" in names
     assert any(n.startswith("schemas/mcap/") and n.endswith(".proto") for n in names)
+    assert "schemas/config/track_limits.toml" in names
     for package in ("trackforce", "ingest", "estimator", "viz", "schemas", "samples"):
         assert f"{package}/__init__.py" in names
 
@@ -46,7 +47,10 @@ def test_wheel_carries_its_data_and_runs_outside_the_repo(tmp_path: Path) -> Non
         "import samples, trackforce.cli, schemas.mcap_schemas as m; "
         "p = samples.campaign_dir(); "
         f"assert str(p).startswith({str(site)!r}), p; "
-        "assert (p / 'campaign.toml').is_file(); print('ok')"
+        "assert (p / 'campaign.toml').is_file(); "
+        "from schemas.limits import load_limits, default_limits_path; "
+        f"assert str(default_limits_path()).startswith({str(site)!r}); "
+        "assert load_limits().example; print('ok')"
     )
     res = subprocess.run(
         [sys.executable, "-c", code],

@@ -1,0 +1,142 @@
+"""Arrow schemas of the asset-management dataset (``trackforce export``), version 1.
+
+The dataset is Hive-partitioned ``DATASET/<table>/line=/track=/date=/*.parquet``
+with four tables: ``profiles``, ``sections``, ``defects``, ``runs``.  The
+partition keys live in the folder names (DuckDB: ``hive_partitioning=true``,
+Polars: ``hive_partitioning=True``), not in the files.  Every field carries
+its unit in field metadata; a masked or missing value is a NULL, never NaN.
+
+Change a table only by adding nullable columns at the end, or bump
+:data:`DATASET_VERSION` (written in every file's schema metadata under
+``trackforce.dataset_version``).
+"""
+
+from __future__ import annotations
+
+import pyarrow as pa
+
+from schemas.tables import field
+
+DATASET_VERSION = "1"
+META_DATASET_VERSION = b"trackforce.dataset_version"
+PARTITION_KEYS = ("line", "track", "date")
+TABLES = ("profiles", "sections", "defects", "runs")
+
+#: per fixed section (estimator.sections.Sections.to_arrow), before the run columns
+SECTION_FIELDS: list[pa.Field] = [
+    field("chainage_start_m", pa.float64(), "m", nullable=False, description="a multiple of length_m"),
+    field("chainage_end_m", pa.float64(), "m", nullable=False),
+    field(
+        "coverage_pct",
+        pa.float64(),
+        "%",
+        nullable=False,
+        description="share of the grid with a valid estimate",
+    ),
+    field(
+        "sd_mm",
+        pa.float64(),
+        "mm",
+        description="standard deviation of the estimated level (NULL below min coverage)",
+    ),
+    field("max_abs_mm", pa.float64(), "mm", description="max |estimated level| (NULL below min coverage)"),
+    field("mean_speed_kmh", pa.float64(), "km/h"),
+    field("speed_band", pa.string(), "", description="speed band of the limit table used for the class"),
+    field(
+        "quality_class",
+        pa.string(),
+        "",
+        description="from sd_mm and the limit table (NULL below min coverage)",
+    ),
+    field("reference_coverage_pct", pa.float64(), "%"),
+    field("reference_sd_mm", pa.float64(), "mm", description="the same from the optical reference"),
+    field("reference_max_abs_mm", pa.float64(), "mm"),
+    field("reference_quality_class", pa.string(), ""),
+    field("band", pa.string(), "", description="EN 13848-1 wavelength band of the level"),
+]
+
+#: per isolated defect (estimator.defects.Defects.to_arrow), before the run columns
+DEFECT_FIELDS: list[pa.Field] = [
+    field("chainage_m", pa.float64(), "m", nullable=False, description="chainage of the peak"),
+    field(
+        "chainage_start_m",
+        pa.float64(),
+        "m",
+        nullable=False,
+        description="where |level - mean| first reaches the threshold",
+    ),
+    field("chainage_end_m", pa.float64(), "m", nullable=False),
+    field("length_m", pa.float64(), "m", nullable=False),
+    field("amplitude_mm", pa.float64(), "mm", nullable=False, description="mean-to-peak amplitude, >= 0"),
+    field("peak_mm", pa.float64(), "mm", nullable=False, description="signed mean-to-peak value (dip < 0)"),
+    field("speed_kmh", pa.float64(), "km/h", description="measured train speed at the peak"),
+    field("speed_band", pa.string(), "", nullable=False),
+    field(
+        "severity",
+        pa.string(),
+        "",
+        nullable=False,
+        description="below_alert | alert | intervention | immediate_action",
+    ),
+    field("band", pa.string(), "", nullable=False),
+]
+
+#: columns every exported table starts with
+RUN_KEY_FIELDS: list[pa.Field] = [
+    field("run_id", pa.string(), "", nullable=False),
+]
+
+PROFILE_FIELDS: list[pa.Field] = [
+    field("chainage_m", pa.float64(), "m", nullable=False),
+    field("estimate_mm", pa.float64(), "mm", description="estimated level in `band` (NULL where masked)"),
+    field("estimate_d2_mm", pa.float64(), "mm", description="estimated level in D2 where estimated"),
+    field("reference_mm", pa.float64(), "mm", description="optical reference level, same band"),
+    field("residual_mm", pa.float64(), "mm", description="|reference| - |estimate|"),
+    field("valid", pa.bool_(), "", nullable=False),
+    field("speed_kmh", pa.float64(), "km/h"),
+    field("lat", pa.float64(), "deg"),
+    field("lon", pa.float64(), "deg"),
+    field("band", pa.string(), "", nullable=False),
+]
+
+RUN_FIELDS: list[pa.Field] = [
+    field("direction", pa.string(), "", nullable=False),
+    field("chainage_min_m", pa.float64(), "m"),
+    field("chainage_max_m", pa.float64(), "m"),
+    field("band", pa.string(), ""),
+    field("model", pa.string(), ""),
+    field("params_source", pa.string(), ""),
+    field("speed_kmh_mean", pa.float64(), "km/h"),
+    field("length_m", pa.float64(), "m"),
+    field("masked_share", pa.float64(), ""),
+    field("r", pa.float64(), ""),
+    field("r2", pa.float64(), ""),
+    field("rmse_mm", pa.float64(), "mm"),
+    field("mean_abs_residual_mm", pa.float64(), "mm"),
+    field("lag_m", pa.float64(), "m"),
+    field("n_sections", pa.int64(), ""),
+    field("n_defects", pa.int64(), ""),
+    field(
+        "limits_example", pa.bool_(), "", description="true: severities from trackforce's EXAMPLE limit table"
+    ),
+    field("limits_source", pa.string(), ""),
+    field("trackforce_version", pa.string(), ""),
+    field("exported_at", pa.string(), "", description="UTC, ISO 8601"),
+    field("run_json", pa.string(), "", description="the run's run.json"),
+    field("provenance_json", pa.string(), "", description="every step's provenance"),
+    field("metrics_json", pa.string(), "", description="metrics.json where the run was reported"),
+]
+
+
+def table_schema(table: str) -> pa.Schema:
+    """The Arrow schema of one exported table's files (without partition keys)."""
+    body = {
+        "profiles": PROFILE_FIELDS,
+        "sections": SECTION_FIELDS,
+        "defects": DEFECT_FIELDS,
+        "runs": RUN_FIELDS,
+    }[table]
+    return pa.schema(
+        RUN_KEY_FIELDS + body,
+        metadata={META_DATASET_VERSION: DATASET_VERSION.encode(), b"trackforce.table": table.encode()},
+    )

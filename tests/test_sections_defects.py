@@ -1,0 +1,245 @@
+"""Per-200 m sections and isolated defects (estimator/sections.py, estimator/defects.py),
+checked against closed forms and independently computed band-passed dips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from estimator.bands import Band, bandpass
+from estimator.defects import detect_defects
+from estimator.sections import compute_sections
+from schemas.dataset import DEFECT_FIELDS, SECTION_FIELDS
+from schemas.errors import ParameterError
+from schemas.limits import Severity, load_limits
+
+LIMITS = load_limits()
+STEP = 0.25
+
+
+def grid(start_m: float, length_m: float) -> np.ndarray:
+    return start_m + STEP * np.arange(int(round(length_m / STEP)))
+
+
+# --------------------------------------------------------------------------- sections
+
+
+def test_sections_align_to_multiples_of_200_m_and_sd_is_the_sample_sd() -> None:
+    x = grid(12037.25, 700.0)  # 12037.25 .. 12737.0
+    rng = np.random.default_rng(3)
+    level = rng.normal(0.0, 1.0, x.size)
+    s = compute_sections(x, level, np.ones(x.size, bool), np.full(x.size, 44.0), LIMITS)
+    assert s.chainage_start_m.tolist() == [12000.0, 12200.0, 12400.0, 12600.0]
+    assert (s.chainage_end_m - s.chainage_start_m == 200.0).all()
+    for k, lo in enumerate(s.chainage_start_m):
+        inside = (x >= lo) & (x < lo + 200.0)
+        assert s.estimate.coverage_pct[k] == pytest.approx(100.0 * inside.sum() / 800)
+        if s.estimate.coverage_pct[k] >= LIMITS.sections.min_coverage_pct:
+            assert s.sd_mm[k] == pytest.approx(np.std(level[inside], ddof=1), rel=1e-9)
+            assert s.estimate.max_abs_mm[k] == pytest.approx(np.max(np.abs(level[inside])))
+    # the first section holds 651 grid points (81.4 %), the last 549 (68.6 %): both above 50 %
+    assert s.estimate.coverage_pct[0] == pytest.approx(100 * 651 / 800)
+    assert s.estimate.coverage_pct[-1] == pytest.approx(100 * 549 / 800)
+    assert s.mean_speed_kmh == pytest.approx(np.full(4, 44.0 * 3.6))
+
+
+def test_a_section_boundary_point_belongs_to_the_section_it_starts() -> None:
+    x = grid(12000.0, 400.25)  # ends exactly on 12400
+    s = compute_sections(x, np.zeros(x.size), np.ones(x.size, bool), np.full(x.size, 30.0), LIMITS)
+    assert s.chainage_start_m.tolist() == [12000.0, 12200.0, 12400.0]
+    assert s.estimate.coverage_pct.tolist() == [100.0, 100.0, 100.0 / 800]
+
+
+def test_masked_share_lowers_coverage_and_empties_thin_sections_as_null() -> None:
+    x = grid(0.0, 600.0)
+    level = np.sin(2 * np.pi * x / 12.0)
+    valid = np.ones(x.size, bool)
+    valid[(x >= 200) & (x < 300)] = False  # section 2: 50 % exactly, kept
+    valid[(x >= 400) & (x < 550)] = False  # section 3: 25 %: no figure
+    level[~valid] = np.nan
+    s = compute_sections(x, level, valid, np.full(x.size, 40.0), LIMITS)
+    assert s.estimate.coverage_pct.tolist() == [100.0, 50.0, 25.0]
+    assert np.isfinite(s.sd_mm[:2]).all() and np.isnan(s.sd_mm[2])
+    assert s.quality_class[2] is None and s.quality_class[0] is not None
+    t = s.to_arrow()
+    assert t.schema == pa.schema(SECTION_FIELDS)
+    for name in ("sd_mm", "max_abs_mm", "quality_class"):
+        assert t.column(name).null_count == 1
+    # no NaN anywhere in the Arrow table: NULL instead
+    for col in t.columns:
+        if pa.types.is_floating(col.type):
+            v = col.to_numpy(zero_copy_only=False)
+            assert not np.isnan(v[~np.asarray(col.is_null())]).any()
+    # no reference given: its columns are all NULL
+    assert t.column("reference_sd_mm").null_count == len(s)
+
+
+def test_quality_class_follows_the_speed_band_thresholds_and_line_speed_overrides() -> None:
+    x = grid(0.0, 400.0)
+    unit = np.sin(2 * np.pi * x / 10.0) * np.sqrt(2.0)  # sd 1.0 (over whole periods)
+    for speed_kmh in (60.0, 150.0, 250.0):
+        band = LIMITS.band_for(speed_kmh)
+        bounds = band.sd_class_limits_mm
+        for sd, expect in ((bounds[0] * 0.9, "A"), (bounds[1] * 0.99, "B"), (bounds[2] * 1.1, "D")):
+            s = compute_sections(
+                x, sd * unit, np.ones(x.size, bool), np.full(x.size, speed_kmh / 3.6), LIMITS
+            )
+            assert s.speed_band == [band.name, band.name]
+            assert s.quality_class == [expect, expect], (speed_kmh, sd)
+    s = compute_sections(
+        x, 1.1 * unit, np.ones(x.size, bool), np.full(x.size, 250 / 3.6), LIMITS, line_speed_kmh=70.0
+    )
+    assert s.speed_band == ["V<=80", "V<=80"] and s.quality_class == ["A", "A"]
+
+
+def test_reference_columns_are_computed_the_same_way() -> None:
+    x = grid(1000.0, 400.0)
+    est = np.sin(2 * np.pi * x / 8.0)
+    ref = 2.0 * est
+    ref[:40] = np.nan
+    s = compute_sections(
+        x, est, np.ones(x.size, bool), np.full(x.size, 40.0), LIMITS, reference_mm=ref, band="D1"
+    )
+    assert s.reference is not None
+    assert s.reference.sd_mm == pytest.approx(2.0 * s.sd_mm, rel=2e-3)
+    assert s.reference.coverage_pct.tolist() == [95.0, 100.0]
+    t = s.to_arrow()
+    assert t.column("band").to_pylist() == ["D1", "D1"]
+    assert t.column("reference_quality_class").null_count == 0
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(-5000.0, 5000.0), st.floats(10.0, 1500.0))
+def test_sections_cover_the_grid_exactly_once(start: float, length: float) -> None:
+    x = np.round(start / STEP) * STEP + STEP * np.arange(int(length / STEP))
+    s = compute_sections(x, np.zeros(x.size), np.ones(x.size, bool), np.full(x.size, 40.0), LIMITS)
+    assert s.chainage_start_m[0] <= x[0] < s.chainage_end_m[0]
+    assert s.chainage_start_m[-1] <= x[-1] < s.chainage_end_m[-1]
+    assert (np.diff(s.chainage_start_m) == 200.0).all()
+    assert np.all(np.mod(s.chainage_start_m, 200.0) == 0.0)
+    assert s.estimate.coverage_pct.sum() * 800 / 100 == pytest.approx(x.size)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        ((np.arange(10.0)[::-1], np.zeros(10), np.ones(10, bool), np.zeros(10)), "must increase"),
+        ((np.arange(10.0), np.zeros(9), np.ones(10, bool), np.zeros(10)), "equal length"),
+        ((np.r_[0.0, 0.25, 0.75], np.zeros(3), np.ones(3, bool), np.zeros(3)), "uniform grid"),
+        ((np.zeros(1), np.zeros(1), np.ones(1, bool), np.zeros(1)), "no sections"),
+    ],
+)
+def test_sections_refuse_bad_grids(args, message: str) -> None:  # noqa: ANN001
+    with pytest.raises(ParameterError, match=message):
+        compute_sections(*args, LIMITS)
+
+
+# --------------------------------------------------------------------------- defects
+
+
+def raised_cosine_dip(x: np.ndarray, centre_m: float, depth_mm: float, length_m: float) -> np.ndarray:
+    u = (x - centre_m) / length_m + 0.5
+    out = np.zeros_like(x)
+    inside = (u >= 0) & (u <= 1)
+    out[inside] = -depth_mm * 0.5 * (1 - np.cos(2 * np.pi * u[inside]))
+    return out
+
+
+DIPS = [(1300.0, 6.0, 8.0), (1700.0, 12.0, 12.0), (2100.0, 3.0, 4.0), (2500.0, 8.0, 6.0)]
+
+
+def d1_track(noise_mm: float = 0.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Four raised-cosine dips, band-passed to D1 as the estimator does; each dip also alone."""
+    x = grid(1000.0, 2000.0)
+    bp = bandpass(Band.D1, STEP)
+    alone = [bp.apply(raised_cosine_dip(x, c, d, w)) for c, d, w in DIPS]
+    level = np.sum(alone, axis=0) + np.random.default_rng(seed).normal(0, noise_mm, x.size)
+    return x, level, alone
+
+
+def test_band_passed_dips_are_found_at_their_peak_with_their_amplitude() -> None:
+    x, level, alone = d1_track()
+    d = detect_defects(x, level, np.ones(x.size, bool), np.full(x.size, 150 / 3.6), LIMITS)
+    assert len(d) == len(DIPS)  # overshoot lobes beside each dip are not defects of their own
+    for k, one in enumerate(alone):
+        i = int(np.argmax(np.abs(one)))
+        assert d.chainage_m[k] == pytest.approx(x[i], abs=STEP)
+        # the oracle: the band-passed dip's own extreme (the local mean of a band-passed dip is ~0)
+        assert d.amplitude_mm[k] == pytest.approx(abs(one[i]), rel=0.02)
+        assert d.peak_mm[k] < 0
+        above = np.abs(one) >= LIMITS.detection.threshold_mm
+        lo, hi = i, i
+        while above[lo - 1]:
+            lo -= 1
+        while above[hi + 1]:
+            hi += 1
+        assert d.chainage_start_m[k] == pytest.approx(x[lo], abs=STEP)
+        assert d.chainage_end_m[k] == pytest.approx(x[hi], abs=STEP)
+        assert d.chainage_start_m[k] < d.chainage_m[k] < d.chainage_end_m[k]
+    assert d.length_m == pytest.approx(d.chainage_end_m - d.chainage_start_m)
+    assert d.speed_kmh == pytest.approx(np.full(4, 150.0))
+    assert set(d.speed_band) == {"120<V<=160"}
+
+
+def test_noise_below_the_threshold_moves_peaks_by_less_than_a_metre() -> None:
+    x, level, alone = d1_track(noise_mm=0.15, seed=11)
+    d = detect_defects(x, level, np.ones(x.size, bool), np.full(x.size, 40.0), LIMITS)
+    assert len(d) == len(DIPS)
+    for k, one in enumerate(alone):
+        assert abs(d.chainage_m[k] - x[np.argmax(np.abs(one))]) < 1.0
+        assert d.amplitude_mm[k] == pytest.approx(np.max(np.abs(one)), abs=0.4)
+
+
+def test_severity_against_the_speed_band_limits() -> None:
+    x, level, _ = d1_track()
+    for speed_kmh in (70.0, 150.0, 250.0):
+        d = detect_defects(x, level, np.ones(x.size, bool), np.full(x.size, speed_kmh / 3.6), LIMITS)
+        band = LIMITS.band_for(speed_kmh)
+        assert d.severity == [band.severity(a) for a in d.amplitude_mm]
+    d = detect_defects(x, level, np.ones(x.size, bool), np.full(x.size, 250 / 3.6), LIMITS)
+    assert Severity.IMMEDIATE_ACTION in d.severity or Severity.INTERVENTION in d.severity
+    slow = detect_defects(
+        x, level, np.ones(x.size, bool), np.full(x.size, 250 / 3.6), LIMITS, line_speed_kmh=60.0
+    )
+    assert set(slow.speed_band) == {"V<=80"}
+    assert all(s.rank <= f.rank for s, f in zip(slow.severity, d.severity, strict=True))
+    worst = d.worst(2)
+    assert d.amplitude_mm[worst[0]] == d.amplitude_mm.max()
+
+
+def test_masked_samples_hide_a_defect_and_nan_speed_is_null() -> None:
+    x, level, _ = d1_track()
+    valid = np.ones(x.size, bool)
+    valid[np.abs(x - 1700.0) < 20.0] = False
+    speed = np.full(x.size, np.nan)
+    d = detect_defects(x, level, valid, speed, LIMITS)
+    assert len(d) == 3 and np.all(np.abs(d.chainage_m - 1700.0) > 15.0)
+    t = d.to_arrow()
+    assert t.schema == pa.schema(DEFECT_FIELDS)
+    assert t.column("speed_kmh").null_count == 3
+    assert t.column("severity").to_pylist() == [s.value for s in d.severity]
+
+
+def test_a_flat_or_tiny_profile_has_no_defects() -> None:
+    x = grid(0.0, 500.0)
+    assert len(detect_defects(x, np.zeros(x.size), np.ones(x.size, bool), np.zeros(x.size), LIMITS)) == 0
+    assert detect_defects(x[:2], np.zeros(2), np.ones(2, bool), np.zeros(2), LIMITS).to_arrow().num_rows == 0
+
+
+def test_defects_refuse_bad_input() -> None:
+    with pytest.raises(ParameterError, match="equal length"):
+        detect_defects(np.arange(5.0), np.zeros(4), np.ones(5, bool), np.zeros(5), LIMITS)
+    with pytest.raises(ParameterError, match="must increase"):
+        detect_defects(np.arange(5.0)[::-1], np.zeros(5), np.ones(5, bool), np.zeros(5), LIMITS)
+
+
+@pytest.mark.parametrize("module", ["estimator.sections", "estimator.defects", "schemas.limits"])
+def test_docstring_examples_hold(module: str) -> None:
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module))
+    assert result.attempted > 0 and result.failed == 0
