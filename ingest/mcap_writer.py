@@ -12,12 +12,12 @@ always finished.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
 
 from ingest.recording import Recording, Table
+from schemas.errors import ParameterError
 from schemas.mcap_schemas import (
     GNSS_TOPIC,
     MCAP_SCHEMA_VERSION,
@@ -137,7 +137,7 @@ class McapRunWriter:
         from mcap.writer import CompressionType, Writer
 
         if not block_s >= 0:
-            raise ValueError(f"block_s must be >= 0, found {block_s}")
+            raise ParameterError(f"block_s must be >= 0 s, found {block_s}")
         self.block_s = block_s
         self.block_ns = max(1, round(block_s * 1e9))
         self.w = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
@@ -263,22 +263,6 @@ class McapRunWriter:
         return dict(self.counts)
 
 
-def write_recording_mcap(
-    out: BinaryIO,
-    recording: Recording,
-    run_meta: dict[str, Any],
-    provenance: list[dict[str, Any]],
-    *,
-    block_s: float = DEFAULT_BLOCK_S,
-    chunk_size: int = 4 << 20,
-) -> dict[str, int]:
-    """Write a whole ``recording`` to the open binary stream ``out`` as MCAP;
-    returns the number of messages per topic."""
-    w = McapRunWriter(out, block_s=block_s, chunk_size=chunk_size)
-    w.add(recording)
-    return w.finish(run_meta, provenance, recording.channel_map_text)
-
-
 def _gnss_table(recording: Recording) -> Table | None:
     for t in recording.tables.values():
         if "lat" in t.channels and "lon" in t.channels:
@@ -305,14 +289,3 @@ class _FixEncoder:
         if self.alt is not None:
             m.altitude = float(self.alt[i])
         return m.SerializeToString()
-
-
-def write_mcap_file(
-    path: Path,
-    recording: Recording,
-    run_meta: dict[str, Any],
-    provenance: list[dict[str, Any]],
-    **kw: Any,
-) -> dict[str, int]:
-    with path.open("wb") as f:
-        return write_recording_mcap(f, recording, run_meta, provenance, **kw)

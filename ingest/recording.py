@@ -107,9 +107,3 @@ class Recording:
     @property
     def main(self) -> Table:
         return self.tables[MAIN_TABLE]
-
-    def find(self, channel: str) -> tuple[Table, Series] | None:
-        for table in self.tables.values():
-            if channel in table.channels:
-                return table, table.channels[channel]
-        return None

@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 
 from ingest.channel_map import ReferenceSpec
-from ingest.readers.csv_reader import read_text_table
+from ingest.readers.base import read_text_table
 from schemas.errors import InputFileError
 from schemas.tables import REFERENCE_SCHEMA, schema_metadata
 

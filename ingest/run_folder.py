@@ -3,9 +3,10 @@
 The channel map and the reference are read and validated first; then the
 raw file is read chunk by chunk (the reader's ``iter_read``), each chunk
 assembled and appended to the Parquet tables and to ``recording.mcap`` in a
-folder under a temporary name beside the final one, which is renamed when
-everything, including the whole-file checks (time monotonic across chunks,
-no channel entirely NaN), has passed.  A failure leaves no trace and never
+folder under a temporary name beside the final one (:func:`schemas.atomic.atomic_dir`),
+which is renamed when everything, including the whole-file checks (time
+monotonic across chunks, no channel entirely NaN), has passed.  The sink and
+``run.json`` live in :mod:`ingest.run_sink`.  A failure leaves no trace and never
 touches other runs; re-ingesting the same source (same sha256) is a no-op
 unless forced.
 """
@@ -13,33 +14,28 @@ unless forced.
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from ingest.assemble import assemble
 from ingest.channel_map import ChannelMap, load_channel_map
-from ingest.mcap_writer import McapRunWriter
-from ingest.parquet_io import table_to_arrow, write_parquet
+from ingest.parquet_io import write_parquet
 from ingest.provenance import step
 from ingest.readers import reader_for
-from ingest.readers.base import DEFAULT_CHUNK_ROWS
-from ingest.recording import MAIN_TABLE, Recording, SourceInfo, Table
+from ingest.readers.base import DEFAULT_CHUNK_ROWS, RetypeNeeded
+from ingest.recording import Recording, SourceInfo
 from ingest.reference import Reference, read_reference
+from ingest.run_sink import RunSink, check_complete, run_summary
+from schemas.atomic import atomic_dir
 from schemas.errors import ConfigError, InputFileError
-from schemas.tables import SCHEMA_VERSION
-from schemas.version import TRACKFORCE_VERSION
 
 RUN_JSON = "run.json"
-MCAP_NAME = "recording.mcap"
 Progress = Callable[[float, str], None]
 
 
@@ -140,7 +136,7 @@ def ingest_run(
     reader = reader_for(raw_path, cmap.format)
 
     def chunks(type_hints: dict[str, Any]):
-        kwargs = {"type_hints": type_hints} if reader.name in ("csv", "mcap") else {}
+        kwargs = {"type_hints": type_hints} if reader.retypes else {}
         return reader.iter_read(raw_path, cmap, chunk_rows, **kwargs)
 
     summary = _write_streamed(
@@ -165,209 +161,51 @@ def ingest_run(
     )
 
 
-@dataclass
-class _TableStats:
-    rows: int = 0
-    start_ns: int = 0
-    end_ns: int = 0
-    time_source: str = ""
-    channels: dict[str, dict[str, Any]] = field(default_factory=dict)
-    nan_counts: dict[str, int] = field(default_factory=dict)
-    file: str = ""
-
-
-class _RunSink:
-    """Appends chunks of a Recording to the Parquet tables and the MCAP file in ``folder``."""
-
-    def __init__(
-        self,
-        folder: Path,
-        run_meta: dict[str, Any],
-        prov: list[dict[str, Any]],
-        channel_map_text: str,
-        write_mcap: bool = True,
-    ) -> None:
-        self.folder = folder
-        self.run_meta = run_meta
-        self.prov = prov
-        self.channel_map_text = channel_map_text
-        self.writers: dict[str, pq.ParquetWriter] = {}
-        self.schemas: dict[str, pa.Schema] = {}
-        self.stats: dict[str, _TableStats] = {}
-        self.first_series: dict[str, dict[str, Any]] = {}
-        self.mcap_file = (folder / MCAP_NAME).open("wb") if write_mcap else None
-        self.mcap = McapRunWriter(self.mcap_file) if self.mcap_file is not None else None
-        self.warnings: list[str] = []
-        self.attributes: dict[str, Any] = {}
-        self.source_file = ""
-
-    def add(self, rec: Recording) -> None:
-        for w in rec.warnings:
-            if w not in self.warnings:
-                self.warnings.append(w)
-        self.attributes = rec.source_attributes or self.attributes
-        filled = {name: self._add_table(name, t) for name, t in rec.tables.items()}
-        if self.mcap is not None:
-            self.mcap.add(replace(rec, tables=filled))
-
-    def _fill_missing(self, name: str, t: Table, st: _TableStats) -> Table:
-        """A later chunk lacking some of the first chunk's channels (an MCAP
-        field absent from every message of the chunk): those samples are
-        dropouts, NaN (or empty text), in the first chunk's column order."""
-        first = self.first_series[name]
-        if list(t.channels) == list(first):
-            return t
-        extra = [c for c in t.channels if c not in first]
-        if extra:
-            raise InputFileError(
-                f"table '{name}' gains channel(s) {extra} at sample {st.rows} (not in its first {st.rows} rows)",
-                file=t.file,
-            )
-        channels = {}
-        for cname, s0 in first.items():
-            s = t.channels.get(cname)
-            if s is None:
-                if s0.values.dtype.kind == "f":
-                    values = np.full(len(t), np.nan)
-                elif s0.values.dtype == object:
-                    values = np.full(len(t), None, dtype=object)
-                else:
-                    raise InputFileError(
-                        f"integer channel has no value in rows {st.rows}..{st.rows + len(t) - 1}",
-                        file=t.file,
-                        channel=cname,
-                    )
-                s = replace(s0, values=values)
-            channels[cname] = s
-        return Table(
-            t.name,
-            t.time_ns,
-            channels,
-            file=t.file,
-            time_source=t.time_source,
-            row_offset=t.row_offset,
-        )
-
-    def _add_table(self, name: str, t: Table) -> Table:
-        self.source_file = t.file
-        st = self.stats.get(name)
-        if st is not None:
-            t = self._fill_missing(name, t, st)
-        if st is not None and int(t.time_ns[0]) <= st.end_ns:
-            kind = "duplicate" if int(t.time_ns[0]) == st.end_ns else "non-monotonic"
-            raise InputFileError(
-                f"{kind} timestamp at sample {st.rows}: {int(t.time_ns[0])} ns after {st.end_ns} ns",
-                file=t.file,
-                channel=t.time_source or None,
-            )
-        arrow = table_to_arrow(t, run=self.run_meta, provenance=self.prov, channel_map=self.channel_map_text)
-        if st is None:
-            st = self.stats[name] = _TableStats(
-                start_ns=int(t.time_ns[0]),
-                time_source=t.time_source,
-                channels={
-                    s.name: {
-                        "unit": s.unit,
-                        "source_column": s.source_column,
-                        "source_unit": s.source_unit,
-                        "canonical": s.canonical,
-                    }
-                    for s in t.channels.values()
-                },
-                nan_counts=dict.fromkeys(t.channels, 0),
-                file=f"{name}.parquet",
-            )
-            self.schemas[name] = arrow.schema
-            self.first_series[name] = dict(t.channels)
-            # dictionary pages only for text: on float samples they cost 1.5x the
-            # write time and make the file bigger (measured on a 2 h run)
-            text = [
-                f.name for f in arrow.schema if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)
-            ]
-            self.writers[name] = pq.ParquetWriter(
-                self.folder / st.file,
-                arrow.schema,
-                compression="zstd",
-                use_dictionary=text or False,
-            )
-        else:
-            arrow = self._conform(name, arrow, st)
-        self.writers[name].write_table(arrow, row_group_size=1 << 20)
-        for ch, n in t.nan_counts().items():
-            st.nan_counts[ch] += n
-        st.rows += len(t)
-        st.end_ns = int(t.time_ns[-1])
-        return t
-
-    def _conform(self, name: str, arrow: pa.Table, st: _TableStats) -> pa.Table:
-        """A later chunk in the first chunk's schema (same columns; types widened losslessly or refused)."""
-        schema = self.schemas[name]
-        if arrow.schema.names != schema.names:
-            missing = [n for n in schema.names if n not in arrow.schema.names]
-            extra = [n for n in arrow.schema.names if n not in schema.names]
-            raise InputFileError(
-                f"table '{name}' changes its columns at sample {st.rows} (missing {missing}, new {extra})",
-                file=self.source_file,
-            )
-        if arrow.schema.equals(schema, check_metadata=False):
-            return arrow.replace_schema_metadata(schema.metadata)
-        cols = []
-        for f, col in zip(schema, arrow.columns, strict=True):
-            if col.type == f.type:
-                cols.append(col)
-                continue
-            try:
-                cols.append(col.cast(f.type, safe=True))
-            except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
-                if pa.types.is_integer(f.type) and pa.types.is_floating(col.type):
-                    # an integer channel that gets dropouts later: read again, as float from the start
-                    from ingest.readers.csv_reader import RetypeNeeded
-
-                    raise RetypeNeeded(self.first_series[name][f.name].source_column, pa.float64()) from None
+def _read_into(
+    folder: Path,
+    chunks: Callable[[dict[str, Any]], Any],
+    cmap: ChannelMap,
+    source: SourceInfo,
+    run_meta: dict[str, Any],
+    prov: list[dict[str, Any]],
+    progress: Progress | None,
+    write_mcap: bool,
+) -> tuple[RunSink, dict[str, int]]:
+    """Stream every chunk into a :class:`RunSink` in ``folder``; read again
+    from the start, with the wider type, when a column's inferred type did
+    not hold (``RetypeNeeded``)."""
+    type_hints: dict[str, Any] = {}
+    for _attempt in range(64):
+        for p in folder.iterdir():  # what an abandoned attempt wrote
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+        sink = RunSink(folder, run_meta, prov, cmap.text, write_mcap)
+        try:
+            offsets: dict[str, int] = {}
+            for raw, fraction in chunks(type_hints):
+                rec = (
+                    raw
+                    if isinstance(raw, Recording)
+                    else assemble(raw, cmap, chunked=True, row_offsets=offsets)
+                )
+                sink.add(rec)
+                offsets = {name: st.rows for name, st in sink.stats.items()}
+                if progress is not None:
+                    progress(fraction, f"{sum(s.rows for s in sink.stats.values())} samples")
+        except RetypeNeeded as r:  # a column's inferred type did not hold: read again
+            sink.abort()
+            if type_hints.get(r.column) == r.type:
                 raise InputFileError(
-                    f"column '{f.name}' changes type from {f.type} to {col.type} at sample {st.rows}",
-                    file=self.source_file,
-                    channel=f.name,
+                    f"column '{r.column}' changes type within the file ({r.type} did not settle it)",
+                    file=source.name,
                 ) from None
-        return pa.Table.from_arrays(cols, schema=schema)
-
-    def close(self) -> dict[str, int]:
-        for w in self.writers.values():
-            w.close()
-        if self.mcap is None or self.mcap_file is None:
-            return {}
-        counts = self.mcap.finish(self.run_meta, self.prov, self.channel_map_text)
-        self.mcap_file.close()
-        return counts
-
-    def abort(self) -> None:
-        for w in self.writers.values():
-            try:
-                w.close()
-            except Exception:  # noqa: BLE001 - the folder is deleted anyway
-                pass
-        if self.mcap_file is not None:
-            self.mcap_file.close()
-
-
-def _check_complete(stats: dict[str, _TableStats], cmap: ChannelMap, source_file: str) -> None:
-    """Whole-source checks that no single chunk can make."""
-    if MAIN_TABLE not in stats:
-        raise InputFileError("the channels mapped on the main clock have no samples", file=source_file)
-    for spec in cmap.channels.values():
-        st = next((s for s in stats.values() if spec.name in s.channels), None)
-        if st is None:
-            raise InputFileError(
-                f"column '{spec.column}' has no samples in the file",
-                file=source_file,
-                channel=spec.name,
-            )
-        if st.rows and st.nan_counts.get(spec.name, 0) == st.rows and spec.name != "tacho":
-            raise InputFileError(
-                f"column '{spec.column}' is empty: all {st.rows} samples are NaN",
-                file=source_file,
-                channel=spec.name,
-            )
+            type_hints[r.column] = r.type
+            continue
+        except BaseException:
+            sink.abort()
+            raise
+        check_complete(sink.stats, cmap, sink.source_file or source.name)
+        return sink, sink.close()
+    raise InputFileError("column types do not settle", file=source.name)  # pragma: no cover
 
 
 def _write_streamed(
@@ -383,141 +221,28 @@ def _write_streamed(
     progress: Progress | None,
     write_mcap: bool = True,
 ) -> dict[str, Any]:
-    from ingest.readers.csv_reader import RetypeNeeded
-
+    """Write the run folder through :func:`schemas.atomic.atomic_dir`: all of it or nothing."""
     runs = run_dir.parent
     created = [p for p in (runs.parent, runs) if not p.exists()]
     runs.mkdir(parents=True, exist_ok=True)
-    tmp = runs / f".{run_id}.tmp-{os.getpid()}"
     run_meta = cmap.run.to_dict() | {"run_id": run_id}
     prov = [step("ingest", source=source.to_dict(), channel_map=cmap.text)]
-    type_hints: dict[str, Any] = {}
     try:
-        for _attempt in range(64):
-            if tmp.exists():
-                shutil.rmtree(tmp)
-            tmp.mkdir()
-            sink = _RunSink(tmp, run_meta, prov, cmap.text, write_mcap)
-            try:
-                offsets: dict[str, int] = {}
-                for raw, fraction in chunks(type_hints):
-                    rec = (
-                        raw
-                        if isinstance(raw, Recording)
-                        else assemble(raw, cmap, chunked=True, row_offsets=offsets)
-                    )
-                    sink.add(rec)
-                    offsets = {name: st.rows for name, st in sink.stats.items()}
-                    if progress is not None:
-                        progress(fraction, f"{sum(s.rows for s in sink.stats.values())} samples")
-            except RetypeNeeded as r:  # a column's inferred type did not hold: read again
-                sink.abort()
-                if type_hints.get(r.column) == r.type:
-                    raise InputFileError(
-                        f"column '{r.column}' changes type within the file ({r.type} did not settle it)",
-                        file=source.name,
-                    ) from None
-                type_hints[r.column] = r.type
-                continue
-            except BaseException:
-                sink.abort()
-                raise
-            _check_complete(sink.stats, cmap, sink.source_file or source.name)
-            counts = sink.close()
-            break
-        else:  # pragma: no cover
-            raise InputFileError("column types do not settle", file=source.name)
-        if reference is not None:
-            write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
-        summary = _run_meta(run_id, sink, source, reference, reference_path, counts)
-        (tmp / RUN_JSON).write_text(json.dumps(summary, indent=2, default=str))
-        if run_dir.exists():
-            if not force:
-                raise ConfigError(f"run '{run_id}' already exists", file=run_dir)
-            trash = runs / f".{run_id}.old-{os.getpid()}"
-            os.replace(run_dir, trash)
-            os.replace(tmp, run_dir)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(tmp, run_dir)
+        with atomic_dir(run_dir, replace=force) as tmp:
+            sink, counts = _read_into(tmp, chunks, cmap, source, run_meta, prov, progress, write_mcap)
+            if reference is not None:
+                write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
+            summary = run_summary(run_id, sink, source, reference, reference_path, counts)
+            (tmp / RUN_JSON).write_text(json.dumps(summary, indent=2, default=str))
         return summary
+    except FileExistsError:
+        if not run_dir.exists():
+            raise
+        raise ConfigError(f"run '{run_id}' already exists", file=run_dir) from None
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
         for p in reversed(created):
             try:
                 p.rmdir()
             except OSError:
                 pass
         raise
-
-
-def _run_meta(
-    run_id: str,
-    sink: _RunSink,
-    source: SourceInfo,
-    reference: Reference | None,
-    reference_path: Path | None,
-    counts: dict[str, int],
-) -> dict[str, Any]:
-    tables = {
-        name: {
-            "file": st.file,
-            "rows": st.rows,
-            "time_source": st.time_source,
-            "start_ns": st.start_ns,
-            "end_ns": st.end_ns,
-            "channels": st.channels,
-            "nan_counts": st.nan_counts,
-        }
-        for name, st in sink.stats.items()
-    }
-    main = sink.stats[MAIN_TABLE]
-    return {
-        "run_id": run_id,
-        "schema_version": SCHEMA_VERSION,
-        "trackforce_version": TRACKFORCE_VERSION,
-        "run": sink.run_meta | {"run_id": run_id},
-        "sources": [source.to_dict()],
-        "reference": None
-        if reference is None
-        else {
-            "file": "reference.parquet",
-            "source": SourceInfo.of(reference_path).to_dict() if reference_path else None,
-            "rows": int(reference.chainage_m.size),
-            "chainage_m": [float(reference.chainage_m.min()), float(reference.chainage_m.max())],
-        },
-        "time_span_s": (main.end_ns - main.start_ns) / 1e9,
-        "tables": tables,
-        "mcap": {"file": MCAP_NAME, "messages": counts} if counts else None,
-        "source_attributes": sink.attributes,
-        "warnings": sink.warnings,
-    }
-
-
-def write_run_folder(
-    run_dir: Path,
-    run_id: str,
-    recording: Recording,
-    reference: Reference | None,
-    raw_path: Path,
-    reference_path: Path | None,
-    *,
-    force: bool,
-    cmap: ChannelMap | None = None,
-) -> None:
-    """Write an in-memory ``recording`` as a run folder (the streamed path with one chunk)."""
-    from ingest.channel_map import parse_channel_map
-
-    cmap = cmap or parse_channel_map(recording.channel_map_text, "<stored channel map>")
-    source = recording.sources[0] if recording.sources else SourceInfo.of(raw_path)
-    _write_streamed(
-        run_dir,
-        run_id,
-        lambda _hints: iter([(recording, 1.0)]),
-        cmap,
-        source,
-        reference,
-        reference_path,
-        force=force,
-        progress=None,
-    )

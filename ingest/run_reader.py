@@ -58,18 +58,3 @@ def load_run(run_dir: Path) -> RunData:
             str(ref_path),
         )
     return RunData(run_dir, meta, main, cmap, reference)
-
-
-def load_table(run_dir: Path, name: str) -> Table:
-    """One table of a run folder by name (``recording``, ``gnss``, ...; see
-    ``run.json`` ``tables``), with its own time base."""
-    path = run_dir / f"{name}.parquet"
-    if not path.exists():
-        try:
-            known = sorted(json.loads((run_dir / "run.json").read_text()).get("tables", {}))
-        except (OSError, ValueError):
-            known = []
-        raise InputFileError(
-            f"run has no table '{name}' (tables: {', '.join(known) or 'none'})", file=run_dir
-        )
-    return arrow_to_table(read_parquet(path), name, str(path))

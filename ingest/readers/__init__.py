@@ -1,16 +1,17 @@
-"""One reader module per raw format, each with ``detect`` and ``read``,
-collected in :data:`READERS`.  Detection looks at the content first (magic
+"""One reader module per raw format, each with ``detect``, ``iter_read``,
+``read`` and its capabilities (the :class:`~ingest.readers.base.Reader`
+protocol), collected in :data:`READERS`.  Detection looks at the content first (magic
 bytes), the extension second; ``format`` in the channel map overrides."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from types import ModuleType
 
 from ingest.readers import csv_reader, mcap_reader, mdf4_reader, tdms_reader
+from ingest.readers.base import Reader
 from schemas.errors import InputFileError
 
-READERS: dict[str, ModuleType] = {
+READERS: dict[str, Reader] = {
     "tdms": tdms_reader,
     "mdf4": mdf4_reader,
     "mcap": mcap_reader,
@@ -18,11 +19,7 @@ READERS: dict[str, ModuleType] = {
 }
 
 
-def register(module: ModuleType) -> None:
-    READERS[module.name] = module
-
-
-def reader_for(path: Path, forced: str | None) -> ModuleType:
+def reader_for(path: Path, forced: str | None) -> Reader:
     """The reader for ``path``: ``forced`` if given, otherwise detected."""
     if forced is not None:
         if forced not in READERS:

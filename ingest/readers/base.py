@@ -1,16 +1,24 @@
-"""What a format reader hands back: raw, unscaled columns grouped as the file
-groups them, plus the file's own clock where it has one."""
+"""What every format reader shares: the raw, unscaled columns it hands back
+(grouped as the file groups them, plus the file's own clock where it has
+one), the reader protocol with its capabilities, and the helpers more than
+one reader uses (Arrow -> numpy, delimited text through Arrow's C++ parser,
+the retype signal of a column whose inferred type did not hold)."""
 
 from __future__ import annotations
 
+import csv as pycsv
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
 
 from ingest.channel_map import ChannelMap
+from schemas.errors import InputFileError
 
 
 @dataclass
@@ -43,9 +51,17 @@ class RawSource:
 
 
 class Reader(Protocol):
-    """What every module in :mod:`ingest.readers` provides."""
+    """What every module in :mod:`ingest.readers` provides.
+
+    Capabilities are attributes of the reader, so that callers ask the
+    reader what it can do instead of testing its name.
+    """
 
     name: str
+    # iter_read accepts ``type_hints`` (column -> Arrow type): a reader that
+    # infers column types (CSV, JSON in MCAP) raises RetypeNeeded when a
+    # later chunk contradicts an inferred type, and is called again with it
+    retypes: bool
 
     def detect(self, head: bytes, path: Path) -> bool:
         """True if ``head`` (the first 4 KiB) is this format."""
@@ -83,3 +99,176 @@ def concat_chunks(chunks: list[RawSource]) -> RawSource:
         groups[name] = RawGroup(name, cols, clock, dict(g0.units), g0.first_line, dict(g0.time_unit), present)
     warnings = list(dict.fromkeys(w for c in chunks for w in c.warnings))
     return RawSource(first.path, first.format, groups, warnings, dict(chunks[-1].attributes))
+
+
+def _first_bad_line(path: Path, delimiter: str) -> tuple[int, int, int] | None:
+    """(line number, fields found, fields expected) of the first ragged row."""
+    with path.open(newline="", encoding="utf-8", errors="replace") as f:
+        reader = pycsv.reader(f, delimiter=delimiter)
+        expected = None
+        for row in reader:
+            if expected is None:
+                expected = len(row)
+                continue
+            if row and len(row) != expected:
+                return reader.line_num, len(row), expected
+    return None
+
+
+class RetypeNeeded(Exception):
+    """A column's type, inferred from the first rows, does not fit a later
+    row.  Not a user error: the caller reads again with ``column`` as ``type``
+    (int/null -> float64 -> string, never lossy)."""
+
+    def __init__(self, column: str, type_: pa.DataType) -> None:
+        super().__init__(f"column {column!r} needs type {type_}")
+        self.column = column
+        self.type = type_
+
+
+def text_options(
+    delimiter: str,
+    decimal: str,
+    column_types: dict[str, pa.DataType],
+    block_size: int,
+    encoding: str = "utf-8",
+) -> tuple:
+    return (
+        pacsv.ReadOptions(block_size=block_size, encoding=encoding),
+        pacsv.ParseOptions(delimiter=delimiter),
+        pacsv.ConvertOptions(
+            column_types=column_types,
+            decimal_point=decimal,
+            null_values=["", "NaN", "nan", "NA", "null"],
+            strings_can_be_null=True,
+        ),
+    )
+
+
+def _widen(value: str, decimal: str) -> pa.DataType:
+    try:
+        float(value.replace(",", ".") if decimal == "," else value)
+        return pa.float64()
+    except ValueError:
+        return pa.string()
+
+
+def raise_for_text_error(
+    exc: Exception,
+    path: Path,
+    delimiter: str,
+    decimal: str,
+    column_types: dict[str, pa.DataType],
+    who: dict[str, str],
+) -> None:
+    """Turn a pyarrow CSV error into InputFileError (or RetypeNeeded for a
+    column whose type was only inferred)."""
+    if isinstance(exc, UnicodeDecodeError):
+        raise InputFileError("not a UTF-8 text file", file=path) from None
+    msg = str(exc)
+    if "Empty CSV file" in msg:
+        raise InputFileError("file is empty", file=path) from None
+    m = re.search(r"In CSV column #(\d+): CSV conversion error to (\w+): invalid value '([^']*)'", msg)
+    if m:
+        header = _header(path, delimiter)
+        idx = int(m.group(1))
+        col = header[idx] if idx < len(header) else f"#{idx}"
+        value = m.group(3)
+        if col not in column_types:  # inferred, not promised: widen and read again
+            current = m.group(2)
+            new = pa.string() if current in ("double", "float") else _widen(value, decimal)
+            raise RetypeNeeded(col, new) from None
+        hint = ""
+        if "," in value and decimal == ".":
+            hint = ' (decimal comma? set decimal = "," in [source])'
+        elif "." in value and decimal == ",":
+            hint = ' (decimal point? remove decimal = "," from [source])'
+        raise InputFileError(
+            f"column '{col}': value '{value}' is not a number{hint}",
+            file=path,
+            channel=who.get(col),
+        ) from None
+    if "Expected" in msg and "columns" in msg:
+        bad = _first_bad_line(path, delimiter)
+        if bad:
+            line, got, expected = bad
+            raise InputFileError(
+                f"line {line}: {got} fields, the header has {expected} (truncated row or wrong delimiter?)",
+                file=path,
+            ) from None
+    raise InputFileError(
+        f"not a readable delimited file: {msg.splitlines()[0] if msg else type(exc).__name__}",
+        file=path,
+    ) from None
+
+
+def check_header(names_of: Any, path: Path) -> list[str]:
+    try:
+        names = list(names_of())  # header cells are not UTF-8-checked by the parser
+    except UnicodeDecodeError:
+        raise InputFileError("header row is not UTF-8 text (a binary file?)", file=path) from None
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise InputFileError(f"header names column '{dup}' twice", file=path)
+    return names
+
+
+def read_text_table(
+    path: Path,
+    *,
+    delimiter: str,
+    decimal: str,
+    column_types: dict[str, pa.DataType],
+    who: dict[str, str],
+    encoding: str = "utf-8",
+) -> pa.Table:
+    """Read a whole delimited file into Arrow; errors name the file, column and line.
+
+    ``who`` maps a column to the channel that uses it, for the messages.
+    Columns not in ``column_types`` are inferred; one inferred from the first
+    block that a later row contradicts is widened and the file read again.
+    """
+    if path.stat().st_size == 0:
+        raise InputFileError("file is empty", file=path)
+    types = dict(column_types)
+    inferred: dict[str, pa.DataType] = {}
+    for _ in range(64):
+        try:
+            try:
+                table = pacsv.read_csv(
+                    path, *text_options(delimiter, decimal, types | inferred, 1 << 24, encoding)
+                )
+            except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
+                raise_for_text_error(exc, path, delimiter, decimal, types, who)
+        except RetypeNeeded as r:
+            inferred[r.column] = r.type
+            continue
+        break
+    else:  # pragma: no cover - 64 widenings cannot happen with 3 types per column
+        raise InputFileError("column types do not settle", file=path)
+    check_header(lambda: table.column_names, path)
+    if table.num_rows == 0:
+        raise InputFileError("has a header but no data rows", file=path)
+    return table
+
+
+def _header(path: Path, delimiter: str) -> list[str]:
+    with path.open(newline="", encoding="utf-8", errors="replace") as f:
+        return next(pycsv.reader(f, delimiter=delimiter), [])
+
+
+def arrow_to_numpy(column: pa.ChunkedArray) -> np.ndarray:
+    """Arrow column -> numpy: floats with NaN for nulls, ints kept as ints
+    when they have no null, everything else as str objects."""
+    t = column.type
+    if pa.types.is_floating(t):
+        return column.to_numpy().astype(np.float64, copy=False)
+    if pa.types.is_integer(t):
+        if column.null_count:
+            return column.cast(pa.float64()).to_numpy()
+        return column.to_numpy().astype(np.int64, copy=False)
+    if pa.types.is_null(t):
+        return np.full(len(column), np.nan)
+    if pa.types.is_boolean(t):
+        return column.cast(pa.int8()).to_numpy(zero_copy_only=False)
+    return np.asarray(column.cast(pa.string()).to_pylist(), dtype=object)

@@ -27,12 +27,14 @@ import pyarrow as pa
 import pyarrow.json as pajson
 
 from ingest.channel_map import ChannelMap
-from ingest.readers.base import RawGroup, RawSource
-from ingest.readers.csv_reader import arrow_to_numpy
+from ingest.readers.base import RawGroup, RawSource, arrow_to_numpy
 from schemas.errors import InputFileError
 from schemas.mcap_schemas import META_COLUMNS, PACKAGE, TIME_FIELD, columns_from_meta
 
 name = "mcap"
+retypes = (
+    True  # iter_read takes type_hints: an inferred column type a later chunk contradicts is read again wider
+)
 MAGIC = b"\x89MCAP0\r\n"
 _BATCH = 50_000  # JSON messages parsed per Arrow call (bounds the raw-bytes buffer)
 

@@ -23,6 +23,7 @@ from ingest.readers.base import RawGroup, RawSource
 from schemas.errors import InputFileError
 
 name = "mdf4"
+retypes = False  # column types come from the file, never inferred
 # "MDF     " finalised files, "UnFinMF " files a logger did not close
 MAGICS = (b"MDF     ", b"UnFinMF ")
 

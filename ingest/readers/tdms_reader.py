@@ -25,6 +25,7 @@ from ingest.readers.base import RawGroup, RawSource
 from schemas.errors import InputFileError
 
 name = "tdms"
+retypes = False  # column types come from the file, never inferred
 MAGIC = b"TDSm"
 
 
