@@ -29,13 +29,13 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-from samples import daq, profile, writers
+from samples import daq, profile, world_b, writers
 from samples.motion import Motion, plan_position, sample_motion, speed_plan
 from samples.vehicle import (
     G_MPS2,
@@ -53,6 +53,9 @@ except ImportError:  # pragma: no cover - samples used on their own
     _ConfigError = None  # type: ignore[assignment]
 
 Format = Literal["csv", "csv-eu", "tdms", "mdf4", "mcap"]
+World = Literal["a", "b"]
+#: the simulator families: "a" (samples.vehicle) and "b" (samples.world_b), structurally different
+WORLDS: tuple[str, ...] = ("a", "b")
 FORMATS: tuple[str, ...] = ("csv", "csv-eu", "tdms", "mdf4", "mcap")
 FORCE_CHANNELS: tuple[str, ...] = ("Q_fR", "Q_fL", "Q_rR", "Q_rL")
 PROFILE_DX_M = 0.05
@@ -116,6 +119,13 @@ class SimConfig:
     pulses_per_rev : tachometer pulses per wheel revolution
     gnss_rate_hz : GNSS fix rate [Hz]
     line, track, date : run metadata for the channel map
+    world : the simulator family: "a" (:mod:`samples.vehicle`: linear coach on
+        moving track masses, DAQ of :mod:`samples.daq`) or "b"
+        (:mod:`samples.world_b`: another coach, discrete sleepers on three
+        track layers, non-linear Hertz contact and blow-off dampers,
+        out-of-round wheels, another DAQ).  In world B the support variation
+        comes from its sleepers (``support_variation`` switches them to uniform
+        support only in world A) and the contact-position error is not modelled.
     """
 
     speed_kmh: float = 160.0
@@ -143,6 +153,7 @@ class SimConfig:
     line: str = "SYN-1 synthetic mixed line"
     track: str = "1"
     date: str = "2026-05-12"
+    world: World = "a"
 
     def validate(self) -> None:
         """Raise ConfigError (a ValueError) naming the value and its limit."""
@@ -158,6 +169,8 @@ class SimConfig:
             not isinstance(self.track_seed, int) or isinstance(self.track_seed, bool) or self.track_seed < 0
         ):
             raise _config_error(f"track_seed = {self.track_seed!r} must be None or an integer >= 0")
+        if self.world not in WORLDS:
+            raise _config_error(f"world = {self.world!r} is not one of {', '.join(WORLDS)}")
         if self.format not in FORMATS:
             raise _config_error(f"format = {self.format!r} is not one of {', '.join(FORMATS)}")
         if self.spectrum not in profile.SPECTRA:
@@ -245,13 +258,15 @@ class SimData:
     truth: dict
 
 
-_TRACK_STREAMS = ("profile_mean", "profile_cross", "defects", "curves", "support")
+_TRACK_STREAMS = ("profile_mean", "profile_cross", "defects", "curves", "support", "sleepers")
 
 
 def _streams(seed: int, track_seed: int | None = None) -> dict[str, np.random.Generator]:
     # independent streams, so that turning one part off does not change the others;
     # the track's streams come from track_seed when it is given
+    # appended names get new streams without changing the earlier ones (spawn is by index)
     names = (*_TRACK_STREAMS[:4], "speed", "daq", "gnss", "reference", "temp", "support", "lateral")
+    names += ("sleepers", "oor", "daq_b")
     children = np.random.SeedSequence(seed).spawn(len(names))
     out = {n: np.random.default_rng(c) for n, c in zip(names, children, strict=True)}
     if track_seed is not None:
@@ -322,35 +337,9 @@ def rail_profile(config: SimConfig, x_lo_m: float, x_hi_m: float) -> RailProfile
     return RailProfile(x, left, right, defects, loaded)
 
 
-def synthesise_run(config: SimConfig) -> SimData:
-    """Simulate one run in memory (no files).  See :func:`simulate_run`."""
-    config.validate()
-    rng = _cfg_streams(config)
-    p = CoachParams()
-    fs = float(config.sample_rate_hz)
-    length_m = config.length_km * 1000.0
-
-    # motion of the TG reference point (true distance)
-    t_c, v_c, phases = speed_plan(config.speed_kmh, length_m, config.accel_mps2, config.stop, rng["speed"])
-    motion: Motion = sample_motion(t_c, v_c, length_m, fs, phases)
-    t, v, s = motion.t_s, motion.v_mps, motion.s_m
+def _world_a_forces(config, p, rail, curves, t, v, s, s_in, xw_rel, n_lead, fs, rng):
+    """World A's true and measured forces of the leading bogie (samples.vehicle, samples.daq)."""
     n = t.size
-
-    # geometry, on a grid that covers every wheelset and the TG point
-    xw_rel = p.wheelset_positions_m() + config.iws_offset_m  # wheelsets relative to the TG point
-    # a fixed extent (not speed-dependent), so the same track_seed and length
-    # give the same track at any speed
-    x_lo = -TRACK_MARGIN_M
-    x_hi = length_m + TRACK_MARGIN_M
-    if min(0.0, xw_rel.min()) - v[0] * LEAD_IN_S < x_lo + 1.0 or xw_rel.max() > TRACK_MARGIN_M - 1.0:
-        raise _config_error("speed_kmh or iws_offset_m too large for the simulated track margin")
-    rail = rail_profile(config, x_lo, x_hi)
-    curves = profile.draw_curves(length_m + 50.0, rng["curves"]) if config.curves else []
-
-    # the rail inputs each wheelset sees, in time; a lead-in at the initial
-    # speed lets the start transient die out before the first recorded sample
-    n_lead = int(round(LEAD_IN_S * fs))
-    s_in = np.concatenate([s[0] + v[0] * np.arange(-n_lead, 0) / fs, s])
     xw_in = s_in[None, :] + xw_rel[:, None]
     u_mean = np.vstack([np.interp(xw_in[i], rail.x_m, rail.wheel_mean_m) for i in range(4)])
     cross_angle = (rail.left_m - rail.right_m) / (2 * p.b0)
@@ -421,11 +410,101 @@ def synthesise_run(config: SimConfig) -> SimData:
     if config.noise:
         v_kmh = np.maximum(v_kmh + err.speed_noise_kmh * r_daq.standard_normal(n), 0.0)
         v_kmh[v == 0.0] = 0.0  # a Doppler radar reads zero at standstill
-    pulses = np.floor(s / (np.pi * d_true) * config.pulses_per_rev).astype(np.int64)
+
+    static = static_contact_forces(p)
+    vehicle = {
+        "world": "a",
+        "parameters": p.to_dict(),
+        "source": SOURCE,
+        "vertical_dof": list(vertical_model(p).dof_names),
+        "roll_dof": list(roll_model(p).dof_names),
+        "vertical_modes_hz": sorted(round(float(abs(x)) / (2 * np.pi), 3) for x in vert.lam),
+        "roll_modes_hz": sorted(round(float(abs(x)) / (2 * np.pi), 3) for x in roll.lam),
+        "wheelset_x_m_rel_leading_bogie": p.wheelset_positions_m().tolist(),
+        "wheelset_x_m_rel_tg_point": xw_rel.tolist(),
+        "instrumented": "leading bogie: Q_f* = wheelset 1 (front), Q_r* = wheelset 2 (rear)",
+        "static_wheel_load_n": {
+            "Q_fR": static[0] / 2,
+            "Q_fL": static[0] / 2,
+            "Q_rR": static[1] / 2,
+            "Q_rL": static[1] / 2,
+        },
+        "static_bogie_load_n": float(static[0] + static[1]),
+        "bogie_weight_share_n": p.bogie_share_kg * G_MPS2,
+        "discretisation": "exact first-order hold, modal decomposition, lfilter per mode",
+        "contact_loss_samples": contact_loss,
+        "true_force_range_kn": {
+            k: [round(float(q.min()) / 1e3, 3), round(float(q.max()) / 1e3, 3)] for k, q in true_n.items()
+        },
+    }
+    return err, true_n, forces_kn, v_kmh, d_true, vehicle
+
+
+def synthesise_run(config: SimConfig) -> SimData:
+    """Simulate one run in memory (no files).  See :func:`simulate_run`."""
+    config.validate()
+    rng = _cfg_streams(config)
+    p = CoachParams()
+    fs = float(config.sample_rate_hz)
+    length_m = config.length_km * 1000.0
+
+    # motion of the TG reference point (true distance)
+    t_c, v_c, phases = speed_plan(config.speed_kmh, length_m, config.accel_mps2, config.stop, rng["speed"])
+    motion: Motion = sample_motion(t_c, v_c, length_m, fs, phases)
+    t, v, s = motion.t_s, motion.v_mps, motion.s_m
+    n = t.size
+
+    # geometry, on a grid that covers every wheelset and the TG point
+    positions = world_b.CoachB().wheelset_positions_m() if config.world == "b" else p.wheelset_positions_m()
+    xw_rel = positions + config.iws_offset_m  # wheelsets relative to the TG point
+    # a fixed extent (not speed-dependent), so the same track_seed and length
+    # give the same track at any speed
+    x_lo = -TRACK_MARGIN_M
+    x_hi = length_m + TRACK_MARGIN_M
+    if min(0.0, xw_rel.min()) - v[0] * LEAD_IN_S < x_lo + 1.0 or xw_rel.max() > TRACK_MARGIN_M - 1.0:
+        raise _config_error("speed_kmh or iws_offset_m too large for the simulated track margin")
+    # world B's wheels feel its discrete sleepers instead of world A's random support
+    rail = rail_profile(
+        replace(config, support_variation=False) if config.world == "b" else config, x_lo, x_hi
+    )
+    curves = profile.draw_curves(length_m + 50.0, rng["curves"]) if config.curves else []
     r_temp = rng["temp"]
     temp_c = 18.0 + 6.0 * (1.0 - np.exp(-t / 900.0))
     if config.noise:
         temp_c = temp_c + 0.05 * r_temp.standard_normal(n)
+
+    # the rail inputs each wheelset sees, in time; a lead-in at the initial
+    # speed lets the start transient die out before the first recorded sample
+    n_lead = int(round(LEAD_IN_S * fs))
+    s_in = np.concatenate([s[0] + v[0] * np.arange(-n_lead, 0) / fs, s])
+    if config.world == "b":
+        wf = world_b.synthesise_forces(
+            config, rail, curves, t, v, s_in, xw_rel, n_lead, fs, rng, temp_c, FORCE_CHANNELS
+        )
+        err, true_n, forces_kn, v_kmh = wf.errors, wf.true_n, wf.forces_kn, wf.v_kmh
+        d_true = config.wheel_diameter_nominal_m * (1.0 + err.wheel_diameter_error)
+        vehicle_truth: dict = wf.vehicle
+        support_truth: dict = {
+            "enabled": not config.flat_track,
+            "model": "discrete sleepers (world B)",
+            **wf.support,
+        }
+    else:
+        err, true_n, forces_kn, v_kmh, d_true, vehicle_truth = _world_a_forces(
+            config, p, rail, curves, t, v, s, s_in, xw_rel, n_lead, fs, rng
+        )
+        support_truth = {
+            "enabled": config.support_variation and not config.flat_track,
+            "stiffness_sd": SUPPORT_SD,
+            "correlation_length_m": SUPPORT_CORRELATION_M,
+            "model": "the wheels ride on mean level - Q0/k_t * eps(x), eps = k0/k(x) - 1; "
+            "the optical reference sees the unloaded geometry only",
+            "loaded_settlement_sd_mm": (
+                float(np.std(rail.loaded_m) * 1e3) if rail.loaded_m is not None else 0.0
+            ),
+        }
+    d_nom = config.wheel_diameter_nominal_m
+    pulses = np.floor(s / (np.pi * d_true) * config.pulses_per_rev).astype(np.int64)
 
     # GNSS: antenna over the TG point, fixes every 1/gnss_rate_hz
     step = fs / config.gnss_rate_hz
@@ -465,11 +544,7 @@ def synthesise_run(config: SimConfig) -> SimData:
     sign = 1.0 if config.direction == "increasing" else -1.0
     ref_km = (config.start_chainage_m + sign * d_ref) / 1000.0
 
-    truth = _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_rel, odo_end)
-    truth["vehicle"]["contact_loss_samples"] = contact_loss
-    truth["vehicle"]["true_force_range_kn"] = {
-        k: [round(float(q.min()) / 1e3, 3), round(float(q.max()) / 1e3, 3)] for k, q in true_n.items()
-    }
+    truth = _truth(config, rail, curves, motion, err, d_nom, d_true, vehicle_truth, support_truth, odo_end)
     return SimData(
         config,
         t,
@@ -489,7 +564,7 @@ def synthesise_run(config: SimConfig) -> SimData:
     )
 
 
-def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_rel, odo_end) -> dict:
+def _truth(config, rail, curves, motion, err, d_nom, d_true, vehicle, support, odo_end) -> dict:
     sign = 1.0 if config.direction == "increasing" else -1.0
 
     def chain(x: float) -> float:
@@ -497,9 +572,8 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
 
     t, v, s = motion.t_s, motion.v_mps, motion.s_m
     k1 = max(int(round(config.sample_rate_hz)), 1)
-    static = static_contact_forces(p)
     return {
-        "generator": {"module": "samples.simulate", "version": GENERATOR_VERSION},
+        "generator": {"module": "samples.simulate", "version": GENERATOR_VERSION, "world": config.world},
         "config": asdict(config),
         "conventions": {
             "level": "mm, positive = rail up, a dip is negative",
@@ -544,16 +618,7 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
             "grid_dx_m": PROFILE_DX_M,
             "flat_track": config.flat_track,
             "cross_level": config.cross_level,
-            "support_variation": {
-                "enabled": config.support_variation and not config.flat_track,
-                "stiffness_sd": SUPPORT_SD,
-                "correlation_length_m": SUPPORT_CORRELATION_M,
-                "model": "the wheels ride on mean level - Q0/k_t * eps(x), eps = k0/k(x) - 1; "
-                "the optical reference sees the unloaded geometry only",
-                "loaded_settlement_sd_mm": (
-                    float(np.std(rail.loaded_m) * 1e3) if rail.loaded_m is not None else 0.0
-                ),
-            },
+            "support_variation": support,
             "regenerate": "samples.simulate.rail_profile("
             "SimConfig(**truth['config']), x_lo_m, x_hi_m) "
             f"with x_lo_m={rail.x_m[0]:.3f}, x_hi_m={rail.x_m[-1]:.3f}",
@@ -584,26 +649,7 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
             }
             for cv in curves
         ],
-        "vehicle": {
-            "parameters": p.to_dict(),
-            "source": SOURCE,
-            "vertical_dof": list(vertical_model(p).dof_names),
-            "roll_dof": list(roll_model(p).dof_names),
-            "vertical_modes_hz": sorted(round(float(abs(x)) / (2 * np.pi), 3) for x in vert.lam),
-            "roll_modes_hz": sorted(round(float(abs(x)) / (2 * np.pi), 3) for x in roll.lam),
-            "wheelset_x_m_rel_leading_bogie": p.wheelset_positions_m().tolist(),
-            "wheelset_x_m_rel_tg_point": xw_rel.tolist(),
-            "instrumented": "leading bogie: Q_f* = wheelset 1 (front), Q_r* = wheelset 2 (rear)",
-            "static_wheel_load_n": {
-                "Q_fR": static[0] / 2,
-                "Q_fL": static[0] / 2,
-                "Q_rR": static[1] / 2,
-                "Q_rL": static[1] / 2,
-            },
-            "static_bogie_load_n": float(static[0] + static[1]),
-            "bogie_weight_share_n": p.bogie_share_kg * G_MPS2,
-            "discretisation": "exact first-order hold, modal decomposition, lfilter per mode",
-        },
+        "vehicle": vehicle,
         "odometry": {
             "wheel_diameter_nominal_m": d_nom,
             "wheel_diameter_true_m": d_true,

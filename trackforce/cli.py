@@ -104,6 +104,9 @@ def simulate(
         bool, typer.Option(help="IWS error from the contact position across the tread")
     ] = False,
     support_variation: Annotated[bool, typer.Option(help="sleeper-to-sleeper support variation")] = True,
+    world: Annotated[
+        str, typer.Option(help="simulator family: a (linear coach, moving track masses) | b (samples/world_b.py)")
+    ] = "a",
     force: Annotated[bool, typer.Option(help="replace a run already in OUT_DIR")] = False,
 ) -> None:
     """Write a synthetic TRV recording from the reference simulator (samples/)."""
@@ -126,6 +129,7 @@ def simulate(
         sample_rate_hz=sample_rate_hz,
         contact_position_error=contact_position_error,
         support_variation=support_variation,
+        world=world,  # type: ignore[arg-type]
     )
     previous = sorted(out_dir.glob("recording.*")) + [
         out_dir / n for n in ("channels.toml", "reference.csv", "truth.json") if (out_dir / n).exists()
