@@ -93,6 +93,9 @@ def simulate(
         bool, typer.Option(help="IWS error from the contact position across the tread")
     ] = False,
     support_variation: Annotated[bool, typer.Option(help="sleeper-to-sleeper support variation")] = True,
+    world: Annotated[
+        str, typer.Option(help="simulator family: a (linear coach, moving track masses) | b (samples/world_b.py)")
+    ] = "a",
     force: Annotated[bool, typer.Option(help="replace a run already in OUT_DIR")] = False,
 ) -> None:
     """Write a synthetic TRV recording from the reference simulator (samples/)."""
@@ -115,6 +118,7 @@ def simulate(
         sample_rate_hz=sample_rate_hz,
         contact_position_error=contact_position_error,
         support_variation=support_variation,
+        world=world,  # type: ignore[arg-type]
     )
     typer.echo(simulate_stage(out_dir, cfg, force=force))
 
