@@ -43,9 +43,11 @@ class BandPass:
     """Second-order Butterworth band-pass (scipy order 2 per edge, as MATLAB's
     ``butter(2, ..., 'bandpass')``) in spatial frequency, as sections."""
 
-    band: Band
+    band: Band | None
     step_m: float
     sos: np.ndarray
+    #: (shortest, longest) wavelength [m] of a band that is not an EN 13848 one (band None)
+    edges_m: tuple[float, float] | None = None
 
     def apply(self, values: np.ndarray, *, zero_phase: bool = True) -> np.ndarray:
         """Filter ``values`` (shape (n,), uniform ``step_m`` grid, no NaN).
@@ -60,8 +62,15 @@ class BandPass:
         return scipy.signal.sosfilt(self.sos, values)
 
     @property
+    def wavelengths_m(self) -> tuple[float, float]:
+        if self.edges_m is not None:
+            return self.edges_m
+        assert self.band is not None
+        return self.band.wavelengths_m
+
+    @property
     def padlen(self) -> int:
-        return int(np.ceil(self.band.wavelengths_m[1] / self.step_m))
+        return int(np.ceil(self.wavelengths_m[1] / self.step_m))
 
 
 def bandpass(band: Band, step_m: float) -> BandPass:
@@ -72,12 +81,30 @@ def bandpass(band: Band, step_m: float) -> BandPass:
     >>> bandpass(Band.D1, 0.25).sos.shape
     (2, 6)
     """
+    return _design(band.wavelengths_m, step_m, band, band.value)
+
+
+def bandpass_edges(lo_m: float, hi_m: float, step_m: float) -> BandPass:
+    """The same band-pass between any two wavelengths ``lo_m`` < ``hi_m`` [m]
+    (e.g. a calibration band wider than D1).
+
+    Examples
+    --------
+    >>> bandpass_edges(2.4, 40.0, 0.25).wavelengths_m
+    (2.4, 40.0)
+    """
+    if not (np.isfinite(lo_m) and np.isfinite(hi_m) and 0 < lo_m < hi_m):
+        raise ParameterError(f"band edges {lo_m!r} m, {hi_m!r} m must be finite with 0 < lo < hi")
+    return _design((float(lo_m), float(hi_m)), step_m, None, f"{lo_m:g}-{hi_m:g} m")
+
+
+def _design(edges: tuple[float, float], step_m: float, band: Band | None, name: str) -> BandPass:
     if not step_m > 0:
         raise ParameterError(f"grid step {step_m!r} m must be > 0")
-    lo_m, hi_m = band.wavelengths_m
+    lo_m, hi_m = edges
     nyquist_m = 2 * step_m
     if lo_m <= nyquist_m:
-        raise ParameterError(f"band {band.value} needs a grid step < {lo_m / 2} m, got {step_m} m")
+        raise ParameterError(f"band {name} needs a grid step < {lo_m / 2} m, got {step_m} m")
     fs = 1.0 / step_m  # samples per metre
     sos = scipy.signal.butter(2, [1.0 / hi_m, 1.0 / lo_m], btype="bandpass", fs=fs, output="sos")
-    return BandPass(band, step_m, sos)
+    return BandPass(band, step_m, sos, None if band is not None else edges)

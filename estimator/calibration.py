@@ -9,9 +9,32 @@ over the valid grid.  Everything that does not depend on the parameters is
 done once (:func:`estimator.inputs.prepare_inputs`, the same step the
 estimate runs: gap bridging, the line notch, anti-alias decimation to
 ~250 Hz, positions), so that one evaluation costs a few tens of milliseconds on a
-30 km run.  The uncertainty is the Gauss-Newton covariance from the
-Jacobian, with the residual variance corrected for the residual's own
-correlation along the track (band-passed samples are not independent).
+30 km run.
+
+What makes one run's fit transfer to other speeds (issue #11):
+
+- **Fit band.** A model fitted in D1 at 160 km/h has seen 1.8-14.8 Hz; at
+  100 km/h D1 reaches down to 1.1 Hz, at 200 km/h up to 18.5 Hz.  The fit
+  therefore runs in a wider wavelength band, D1's edges scaled by the run's
+  speed over the speeds the parameters will be used at (``transfer_kmh``),
+  so that the frequencies every target speed needs in D1 are fitted.
+  The reported R and RMSE stay in the configured band (D1).
+- **MAP, physically bounded.** Each fitted parameter has a log-normal prior
+  centred on the model's default, wide enough that its physical range
+  (``BOUNDS``) is +/- 2 sd, and the box of ``BOUNDS`` itself.  The data term
+  is whitened by the residual's sd and its correlation along the track
+  (band-passed samples are not independent: ``n_effective``).  A parameter
+  the run does not inform stays near its default instead of wandering.
+- **Identifiability.** The posterior covariance (Gauss-Newton on the whitened
+  data + prior) gives each parameter's sd; the ratio of posterior to prior
+  sd says how much this run informed it (1: not at all).  Parameters with a
+  ratio above ``UNIDENTIFIED_RATIO`` are reported as unidentified, with the
+  advice to add a run at a second speed.
+- **Held-out check.** The fit uses windows of the run; R on the rest of the
+  run (``r_holdout``) is a cross-validation of the calibration itself.
+
+``bounded=False`` fits without prior and without the box (positive only),
+to show what a parameter that runs to its bound would do.
 """
 
 from __future__ import annotations
@@ -24,7 +47,8 @@ import numpy as np
 import scipy.optimize
 import scipy.signal
 
-from estimator.bands import bandpass
+from estimator.bands import bandpass, bandpass_edges
+from estimator.gaps import bridge
 from estimator.inputs import prepare_inputs
 from estimator.lines import notch_sos
 from estimator.metrics import compare, shift
@@ -34,6 +58,31 @@ from estimator.profile import REV_NOTCH_WIDTH, EstimateConfig, Geometry, Profile
 from schemas.errors import ParameterError
 
 CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
+#: a parameter whose posterior sd is above this share of its prior sd is reported unidentified
+UNIDENTIFIED_RATIO = 0.5
+#: speeds [km/h] the calibrated parameters are meant for: the fit band covers D1 at all of them
+TRANSFER_KMH = (90.0, 220.0)
+#: prior sd of each log-parameter: its BOUNDS span 4 sd
+PRIOR_SPAN_SD = 4.0
+
+
+def fit_band_m(
+    band_m: tuple[float, float], speed_kmh: float, transfer_kmh: tuple[float, float] | None
+) -> tuple[float, float]:
+    """Wavelength band [m] a run at ``speed_kmh`` must be fitted in so that it
+    covers the frequencies of ``band_m`` at every speed in ``transfer_kmh``
+    (never narrower than ``band_m``; None: ``band_m`` itself).
+
+    Examples
+    --------
+    >>> [round(x, 2) for x in fit_band_m((3.0, 25.0), 160.0, (100.0, 200.0))]
+    [2.4, 40.0]
+    """
+    lo, hi = band_m
+    if transfer_kmh is None:
+        return lo, hi
+    v_lo, v_hi = transfer_kmh
+    return min(lo, lo * speed_kmh / v_hi), max(hi, hi * speed_kmh / v_lo)
 
 
 @dataclass(frozen=True)
@@ -42,16 +91,22 @@ class FittedParameter:
     unit: str
     start: float
     value: float
-    sd: float  # one standard deviation, same unit
+    sd: float  # one standard deviation (posterior, data + prior), same unit
     lower: float
     upper: float
     at_bound: bool
+    #: posterior sd / prior sd of the log-parameter: 0 = pinned by the data, 1 = the data said nothing
+    prior_ratio: float = float("nan")
+
+    @property
+    def identified(self) -> bool:
+        return bool(self.prior_ratio <= UNIDENTIFIED_RATIO)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             k: getattr(self, k)
-            for k in ("name", "unit", "start", "value", "sd", "lower", "upper", "at_bound")
-        }
+            for k in ("name", "unit", "start", "value", "sd", "lower", "upper", "at_bound", "prior_ratio")
+        } | {"identified": self.identified}
 
 
 @dataclass(frozen=True)
@@ -72,10 +127,37 @@ class CalibrationResult:
     elapsed_s: float
     success: bool
     message: str
+    #: R in the configured band on the parts of the run(s) the fit did not use (nan: it used all)
+    r_holdout: float = float("nan")
+    #: the wavelength band the fit ran in [m]
+    fit_band_m: tuple[float, float] = (float("nan"), float("nan"))
+    bounded: bool = True
+    #: the weakest combinations of log-parameters (least informed by the data), as text
+    weak_directions: tuple[str, ...] = ()
 
     @property
     def at_bound(self) -> list[str]:
         return [f.name for f in self.fitted if f.at_bound]
+
+    @property
+    def unidentified(self) -> list[str]:
+        return [f.name for f in self.fitted if not f.identified]
+
+    def warnings(self) -> list[str]:
+        """What a user should know before using these parameters at other speeds."""
+        out = []
+        if self.unidentified:
+            out.append(
+                f"{', '.join(self.unidentified)} not identified by this calibration (the run barely "
+                f"narrowed their prior: they stay near the model's defaults). They shape the "
+                f"estimate at other speeds: calibrate on runs at two speeds, e.g. "
+                f"`trackforce calibrate RUN_160 RUN_100`."
+            )
+        if self.at_bound:
+            out.append(
+                f"{', '.join(self.at_bound)} at a physical bound: the model makes up for what it lacks"
+            )
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -94,6 +176,12 @@ class CalibrationResult:
             "success": self.success,
             "message": self.message,
             "at_bound": self.at_bound,
+            "unidentified": self.unidentified,
+            "r_holdout": self.r_holdout,
+            "fit_band_m": list(self.fit_band_m),
+            "bounded": self.bounded,
+            "weak_directions": list(self.weak_directions),
+            "warnings": self.warnings(),
         }
 
 
@@ -111,6 +199,8 @@ class _Problem:
         grid_profile: Profile,
         reference_mm: np.ndarray,
         start: _PositiveParams,
+        reference_level_mm: np.ndarray | None = None,
+        transfer_kmh: tuple[float, float] | None = TRANSFER_KMH,
     ) -> None:
         self.config, self.geometry = config, geometry
         x = prepare_inputs(
@@ -131,13 +221,35 @@ class _Problem:
         d_grid = sign * (grid_profile.chainage_m - geometry.start_chainage_m)
         order = np.argsort(d_grid)
         self.d_grid = d_grid[order]
-        self.ref = np.asarray(reference_mm, dtype=np.float64)[order]
-        self.ok = grid_profile.valid[order] & np.isfinite(self.ref)
-        if self.ok.sum() < 100:
+        #: the reference in the configured band (the figures) and in the fit band (the residuals)
+        self.ref_band = np.asarray(reference_mm, dtype=np.float64)[order]
+        self.ok_band = grid_profile.valid[order] & np.isfinite(self.ref_band)
+        if self.ok_band.sum() < 100:
             raise ParameterError(
-                f"only {int(self.ok.sum())} valid samples with a reference: too few to calibrate"
+                f"only {int(self.ok_band.sum())} valid samples with a reference: too few to calibrate"
             )
-        self.band = bandpass(config.band, config.step_m)
+        self.report_band = bandpass(config.band, config.step_m)
+        valid_v = grid_profile.speed_mps[grid_profile.valid]
+        self.speed_kmh = float(np.nanmedian(valid_v) * 3.6) if valid_v.size else float("nan")
+        edges = config.band.wavelengths_m
+        if reference_level_mm is not None and np.isfinite(self.speed_kmh):
+            edges = fit_band_m(edges, self.speed_kmh, transfer_kmh)
+        self.fit_band_m = edges
+        if edges != config.band.wavelengths_m:
+            self.band = bandpass_edges(*edges, config.step_m)
+            level = np.asarray(reference_level_mm, dtype=np.float64)[order]
+            have = np.isfinite(level)
+            filled, _ = bridge(level, level.size)
+            self.ref = np.where(have, self.band.apply(filled, zero_phase=True), np.nan)
+            # the wider band's filter edges reach further: mask them as the estimate's are
+            edge = int(np.ceil(edges[1] / config.step_m))
+            ok = grid_profile.valid[order] & np.isfinite(self.ref)
+            ok[:edge] = False
+            ok[-edge:] = False
+            self.ok = ok
+        else:
+            self.band = self.report_band
+            self.ref, self.ok = self.ref_band, self.ok_band
         self.rev_sos = (
             notch_sos(1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH)
             if config.use_notches and config.wheel_circumference_m is not None
@@ -181,6 +293,7 @@ class _Problem:
         dist: np.ndarray,
         d_grid: np.ndarray,
         model=None,
+        band=None,
     ) -> np.ndarray:
         spec = self.config.spec
         model = model or spec.design(params, self.fs, self.config.highpass_hz)
@@ -192,10 +305,13 @@ class _Problem:
         raw *= 1e3 / y.shape[0]
         if self.rev_sos is not None:
             raw = scipy.signal.sosfiltfilt(self.rev_sos, raw)
-        return self.band.apply(raw, zero_phase=True)
+        return (band or self.band).apply(raw, zero_phase=True)
 
-    def estimate(self, params: _PositiveParams, *, full: bool = False) -> np.ndarray:
-        """The band-passed estimate on the grid; NaN outside the fit windows unless ``full``."""
+    def estimate(self, params: _PositiveParams, *, full: bool = False, report: bool = False) -> np.ndarray:
+        """The band-passed estimate on the grid (the fit band; ``report``: the
+        configured band, whole run); NaN outside the fit windows unless ``full``."""
+        if report:
+            return self._raw(params, self.u, self.dist, self.d_grid, band=self.report_band)
         if full or not self.windows:
             return self._raw(params, self.u, self.dist, self.d_grid)
         out = np.full(self.d_grid.size, np.nan)
@@ -210,6 +326,15 @@ class _Problem:
         ok = self.ok & np.isfinite(e)
         return (e - self.ref)[ok]
 
+    def fitted_mask(self) -> np.ndarray:
+        """True on the grid points the fit windows use (all, without windows)."""
+        m = np.zeros(self.d_grid.size, bool)
+        if not self.windows:
+            m[:] = True
+        for _, gs, core in self.windows:
+            m[np.arange(gs.start, gs.stop)[core]] = True
+        return m
+
 
 class _Joint:
     """Several runs of one vehicle fitted together: residuals side by side, the
@@ -220,8 +345,12 @@ class _Joint:
     def __init__(self, probs: list[_Problem]) -> None:
         self.probs = probs
         gap = np.zeros(self.GAP, dtype=bool)
+        nan = np.full(self.GAP, np.nan)
         self.ok = np.concatenate([x for p in probs for x in (p.ok, gap)])
-        self.ref = np.concatenate([x for p in probs for x in (p.ref, np.full(self.GAP, np.nan))])
+        self.ref = np.concatenate([x for p in probs for x in (p.ref, nan)])
+        self.ok_band = np.concatenate([x for p in probs for x in (p.ok_band, gap)])
+        self.ref_band = np.concatenate([x for p in probs for x in (p.ref_band, nan)])
+        self.fit_band_m = (min(p.fit_band_m[0] for p in probs), max(p.fit_band_m[1] for p in probs))
 
     @property
     def lag(self) -> int:
@@ -236,9 +365,15 @@ class _Joint:
         for p in self.probs:
             p.set_windows(None if max_fit_m is None else max_fit_m / len(self.probs))
 
-    def estimate(self, params: _PositiveParams, *, full: bool = False) -> np.ndarray:
+    def estimate(self, params: _PositiveParams, *, full: bool = False, report: bool = False) -> np.ndarray:
         gap = np.full(self.GAP, np.nan)
-        return np.concatenate([x for p in self.probs for x in (p.estimate(params, full=full), gap)])
+        return np.concatenate(
+            [x for p in self.probs for x in (p.estimate(params, full=full, report=report), gap)]
+        )
+
+    def fitted_mask(self) -> np.ndarray:
+        gap = np.zeros(self.GAP, dtype=bool)
+        return np.concatenate([x for p in self.probs for x in (p.fitted_mask(), gap)])
 
     def residual(self, params: _PositiveParams) -> np.ndarray:
         return np.concatenate([p.residual(params) for p in self.probs])
@@ -256,6 +391,8 @@ class CalibrationRun:
     config: EstimateConfig
     grid_profile: Profile
     reference_mm: np.ndarray
+    #: the reference level on the grid before any band-pass (lets the fit run in a wider band)
+    reference_level_mm: np.ndarray | None = None
 
 
 def calibrate(
@@ -299,13 +436,19 @@ def calibrate_runs(
     max_evaluations: int = 400,
     ftol: float = 1e-5,
     max_fit_m: float | None = 12000.0,
+    *,
+    bounded: bool = True,
+    transfer_kmh: tuple[float, float] | None = TRANSFER_KMH,
 ) -> CalibrationResult:
     """Fit one parameter set to several runs of the same vehicle at once (e.g.
     at two speeds, which pins down the low end of the band better than one).
 
     The runs share the model, the band and the lag; the fit windows
     (``max_fit_m`` in total) are shared out between them; R and RMSE are
-    pooled over all runs.
+    pooled over all runs.  ``bounded``: MAP with the physical prior and box
+    (module docstring); False: plain least squares, positive only.
+    ``transfer_kmh``: the speeds the result is for (the fit band covers D1 at
+    all of them; None: fit in the configured band).
     """
     if not runs:
         raise ParameterError("no run to calibrate on")
@@ -330,14 +473,22 @@ def calibrate_runs(
             r.grid_profile,
             r.reference_mm,
             start,
+            r.reference_level_mm,
+            transfer_kmh,
         )
         for r in runs
     ]
     prob: _Problem | _Joint = probs[0] if len(probs) == 1 else _Joint(probs)
     p0 = start.to_dict()
-    x0 = np.zeros(len(names))
+    k = len(names)
+    x0 = np.zeros(k)
     lo = np.log([start.BOUNDS[n][0] for n in names])
     hi = np.log([start.BOUNDS[n][1] for n in names])
+    # the prior: log-normal around the default, the physical range (BOUNDS) is +/- 2 sd
+    sd_prior = (hi - lo) / PRIOR_SPAN_SD
+    centre = np.zeros(k)  # the default itself (BOUNDS need not be symmetric around it)
+    if not bounded:
+        lo, hi = np.full(k, -np.inf), np.full(k, np.inf)
 
     def params_of(x: np.ndarray) -> _PositiveParams:
         return replace(  # type: ignore[type-var]
@@ -345,23 +496,33 @@ def calibrate_runs(
         )
 
     n_eval = 0
+    whiten = 1.0  # 1 / (residual sd * sqrt(m / n_effective)): the data term in units of its noise
 
     def fun(x: np.ndarray) -> np.ndarray:
         nonlocal n_eval
         n_eval += 1
         try:
-            return prob.residual(params_of(x))
-        except ParameterError:  # an unstable corner of the box: a large, finite penalty
-            return np.full(n_res, 1e3)
+            r = prob.residual(params_of(x))
+        except ParameterError:  # an unstable corner: a large, finite penalty
+            r = np.full(n_res, 1e3)
+        if r.size != n_res:  # the valid overlap moved with a parameter: keep the shape
+            r = np.resize(r, n_res)
+        if not bounded:
+            return r
+        return np.concatenate([whiten * r, (x - centre) / sd_prior])
 
-    def figures(p: _PositiveParams) -> tuple[float, float]:  # on the whole run
+    def figures(p: _PositiveParams, mask: np.ndarray | None = None) -> tuple[float, float]:
+        ok = prob.ok_band if mask is None else prob.ok_band & mask
         c = compare(
-            np.where(prob.ok, prob.ref, np.nan),
-            prob.estimate(p, full=True),
-            config.step_m,
-            max_lag_m=10.0,
+            np.where(ok, prob.ref_band, np.nan), prob.estimate(p, report=True), config.step_m, max_lag_m=10.0
         )
         return c.r, c.rmse_mm
+
+    def set_whiten(x: np.ndarray) -> None:
+        nonlocal whiten
+        r = prob.residual(params_of(x))
+        n_eff = _effective_samples(r)
+        whiten = 1.0 / max(float(np.sqrt(np.mean(r**2) * r.size / n_eff)), 1e-12)
 
     r_start, rmse_start = figures(start)
     prob.set_windows(max_fit_m)
@@ -375,8 +536,9 @@ def calibrate_runs(
         xtol=ftol,
         gtol=ftol,
     )
+    set_whiten(x0)
     res = scipy.optimize.least_squares(fun, x0, **opts)
-    # re-check the alignment with the fitted model; refit once if it moved
+    # re-check the alignment with the fitted model; refit if it moved or the noise level did
     c = compare(
         np.where(prob.ok, prob.ref, np.nan),
         prob.estimate(params_of(res.x), full=True),
@@ -384,24 +546,46 @@ def calibrate_runs(
         max_lag_m=10.0,
     )
     lag = int(round(c.lag_m / config.step_m))
-    if lag != 0:
+    if lag != 0 or bounded:
         prob.lag = lag
         n_res = prob.residual(params_of(res.x)).size
+        set_whiten(res.x)
         res = scipy.optimize.least_squares(fun, res.x, **opts)
     fitted = params_of(res.x)
     r_fit, rmse_fit = figures(fitted)
-    m = res.fun.size
-    n_eff = _effective_samples(res.fun)
-    s2 = 2 * res.cost / max(n_eff - len(names), 1.0)
-    try:
-        cov = s2 * np.linalg.pinv(res.jac.T @ res.jac)
+    fitted_mask = prob.fitted_mask()
+    r_holdout = (
+        figures(fitted, ~fitted_mask)[0] if (~fitted_mask & prob.ok_band).sum() > 400 else float("nan")
+    )
+    data = prob.residual(fitted)
+    m = data.size
+    n_eff = _effective_samples(data)
+    jac = np.asarray(res.jac)
+    weak: list[str] = []
+    if bounded:
+        cov = np.linalg.pinv(jac.T @ jac)  # whitened data + prior: the posterior
         sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
-    except np.linalg.LinAlgError:
-        sd_x = np.full(len(names), np.inf)
+        ratio = sd_x / sd_prior
+        jd = jac[:n_res] * sd_prior[None, :]  # data information in prior units
+        w, vecs = np.linalg.eigh(jd.T @ jd)
+        for j in np.argsort(w)[:3]:
+            if w[j] >= 1.0:  # the data know this combination better than the prior
+                continue
+            comp = ", ".join(
+                f"{names[i]} {vecs[i, j]:+.2f}"
+                for i in np.argsort(-np.abs(vecs[:, j]))
+                if abs(vecs[i, j]) >= 0.3
+            )
+            weak.append(f"{comp} (data/prior information {w[j]:.2g})")
+    else:
+        s2 = float(np.sum(data**2)) / max(n_eff - k, 1.0)
+        cov = s2 * np.linalg.pinv(jac.T @ jac)
+        sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
+        ratio = np.full(k, np.nan)
     out = []
     for i, n in enumerate(names):
         v = float(p0[n] * np.exp(res.x[i]))
-        at = bool(min(res.x[i] - lo[i], hi[i] - res.x[i]) < 1e-3)
+        at = bool(bounded and min(res.x[i] - lo[i], hi[i] - res.x[i]) < 1e-3)
         out.append(
             FittedParameter(
                 n,
@@ -412,6 +596,7 @@ def calibrate_runs(
                 float(p0[n] * np.exp(lo[i])),
                 float(p0[n] * np.exp(hi[i])),
                 at,
+                float(ratio[i]),
             )
         )
     return CalibrationResult(
@@ -429,6 +614,10 @@ def calibrate_runs(
         elapsed_s=time.perf_counter() - t0,
         success=bool(res.success),
         message=str(res.message),
+        r_holdout=float(r_holdout),
+        fit_band_m=tuple(float(x) for x in prob.fit_band_m),  # type: ignore[arg-type]
+        bounded=bounded,
+        weak_directions=tuple(weak),
     )
 
 

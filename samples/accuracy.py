@@ -1,13 +1,19 @@
 """The accuracy campaign of docs/accuracy.md, regenerated from scratch.
 
-    .venv/bin/python -m samples.accuracy OUT_DIR [--quick]
+    .venv/bin/python -m samples.accuracy OUT_DIR [--quick] [--worlds a,b] [--seeds report|dev]
 
-Simulates the four runs with the reference simulator (samples/), ingests
-them, estimates every run in seed mode (each model's default parameters:
-Table 2 for the paper's model), calibrates every model on the 160 km/h run,
-estimates every run again with those parameters, and prints the tables
-(markdown) that docs/accuracy.md quotes.  Equivalent commands per run are
-printed too.  ``--quick`` uses 5 km runs (a few tens of seconds).
+For each simulator family (world A: samples/vehicle.py, world B:
+samples/world_b.py) it simulates and ingests six runs: the calibration run
+at 160 km/h, 200 and 100 km/h, 160 km/h with braking/traction phases at
++/-0.4 m/s^2, 160 km/h with a stop at a signal mid-run, and 160 km/h on
+decreasing chainage.  It estimates every run in seed mode (each model's
+defaults: Table 2 for the paper's model), calibrates every model on that
+world's 160 km/h run only, estimates every run again with those
+parameters, and prints the tables (markdown) that docs/accuracy.md quotes.
+
+Seeds: ``report`` (the default) are the seeds the docs quote; ``dev`` are
+other seeds, for choosing defaults and constants (never tune on the
+reported ones).  ``--quick`` uses 5 km runs.
 """
 
 from __future__ import annotations
@@ -29,33 +35,58 @@ class RunSpec:
     length_km: float
     seed: int
     accel_mps2: float = 0.0
+    stop: bool = False
+    direction: str = "increasing"
+    world: str = "a"
 
     def simulate_args(self) -> list[str]:
         a = [
+            "--world",
+            self.world,
             "--speed-kmh",
             f"{self.speed_kmh:g}",
             "--length-km",
             f"{self.length_km:g}",
-            "--seed",
-            str(self.seed),
         ]
-        return a + (["--accel-mps2", f"{self.accel_mps2:g}"] if self.accel_mps2 else [])
+        a += ["--seed", str(self.seed)]
+        a += ["--accel-mps2", f"{self.accel_mps2:g}"] if self.accel_mps2 else []
+        a += ["--stop"] if self.stop else []
+        return a + (["--direction", self.direction] if self.direction != "increasing" else [])
 
 
-#: calibration run first; lengths as the paper's Table 4 runs (29-33 km, 13 km at 100 km/h)
-RUNS = (
-    RunSpec("cal160", 160.0, 30.0, 1),
-    RunSpec("v200", 200.0, 30.0, 2),
-    RunSpec("v100", 100.0, 15.0, 3),
-    RunSpec("acc160", 160.0, 30.0, 4, 0.4),
+#: (run, speed, length, seed offset, accel, stop, direction); the calibration run first;
+#: lengths as the paper's Table 4 runs (29-33 km, 13 km at 100 km/h)
+_PLAN = (
+    ("cal160", 160.0, 30.0, 1, 0.0, False, "increasing"),
+    ("v200", 200.0, 30.0, 2, 0.0, False, "increasing"),
+    ("v100", 100.0, 15.0, 3, 0.0, False, "increasing"),
+    ("acc160", 160.0, 30.0, 4, 0.4, False, "increasing"),
+    ("stop160", 160.0, 20.0, 5, 0.0, True, "increasing"),
+    ("dec160", 160.0, 20.0, 6, 0.0, False, "decreasing"),
 )
-BAR = {"halfcoach3": (0.93, 0.92, 0.87, 0.92), "best": (0.97, 0.97, 0.94, 0.97)}
-PAPER_R = (
-    0.827,
-    0.798,
-    0.579,
-    0.843,
-)  # Table 4: runs 1 (cal), 3 (200), 4 (100), 2 (160, a second run)
+#: seeds: report (quoted in the docs) and dev (for choosing defaults); world B adds 10
+SEED_BASE = {"report": 0, "dev": 100}
+WORLD_SEED = {"a": 0, "b": 10}
+#: issue #11's figures for the default model calibrated on cal160 (None: no bar)
+BAR = {"cal160": 0.975, "v200": 0.975, "v100": 0.95, "acc160": 0.975, "stop160": 0.94, "dec160": None}
+PAPER_R = {"cal160": 0.827, "v200": 0.798, "v100": 0.579, "acc160": 0.843}  # Table 4: runs 1, 3, 4, 2
+
+
+def plan(world: str, seeds: str = "report", quick: bool = False) -> tuple[RunSpec, ...]:
+    base = SEED_BASE[seeds] + WORLD_SEED[world]
+    return tuple(
+        RunSpec(
+            f"{world}-{rid}",
+            v,
+            min(length, 5.0) if quick else length,
+            base + k,
+            acc,
+            stop,
+            direction,
+            world,
+        )
+        for rid, v, length, k, acc, stop, direction in _PLAN
+    )
 
 
 def _ensure_runs(out: Path, runs: tuple[RunSpec, ...], echo) -> Path:
@@ -70,113 +101,165 @@ def _ensure_runs(out: Path, runs: tuple[RunSpec, ...], echo) -> Path:
         t = time.perf_counter()
         simulate_run(
             raw,
-            SimConfig(speed_kmh=r.speed_kmh, length_km=r.length_km, seed=r.seed, accel_mps2=r.accel_mps2),
+            SimConfig(
+                speed_kmh=r.speed_kmh,
+                length_km=r.length_km,
+                seed=r.seed,
+                accel_mps2=r.accel_mps2,
+                stop=r.stop,
+                direction=r.direction,  # type: ignore[arg-type]
+                world=r.world,  # type: ignore[arg-type]
+            ),
         )
         ingest_run(raw / "recording.csv", raw / "channels.toml", camp, run_id=r.run_id, force=True)
         echo(f"simulated + ingested {r.run_id} in {time.perf_counter() - t:.0f} s")
     return camp
 
 
-def run_campaign(out: Path, quick: bool = False, echo=print) -> dict[str, Any]:
+METRIC_KEYS = (
+    "r",
+    "r2",
+    "rmse_mm",
+    "mean_abs_residual_mm",
+    "lag_m",
+    "masked_share",
+    "speed_kmh_mean",
+    "length_m",
+    "delay_m",
+)
+
+
+def run_campaign(
+    out: Path,
+    quick: bool = False,
+    echo=print,
+    worlds: tuple[str, ...] = ("a", "b"),
+    seeds: str = "report",
+    models: tuple[str, ...] = MODELS,
+    extras: bool = True,
+) -> dict[str, Any]:
+    """Simulate, ingest, estimate (seed mode), calibrate on each world's cal160,
+    estimate again; returns (and writes OUT/accuracy.json) every row."""
+    from estimator.models import DEFAULT_MODEL
     from trackforce.stages.calibrate import calibrate_run
     from trackforce.stages.estimate import estimate_run
     from trackforce.stages.report import report_run
     from trackforce.vehicle import write_vehicle
 
-    runs = tuple(
-        RunSpec(r.run_id, r.speed_kmh, 5.0 if quick else r.length_km, r.seed, r.accel_mps2) for r in RUNS
-    )
     out.mkdir(parents=True, exist_ok=True)
-    camp = _ensure_runs(out, runs, echo)
     rows: list[dict[str, Any]] = []
-
-    def measure(label: str, model: str, params: Path | None, **kw: Any) -> None:
-        for r in runs:
-            run_dir = camp / "runs" / r.run_id
-            estimate_run(run_dir, params, model, **kw)
-            m = report_run(run_dir, figures=False)
-            rows.append(
-                {
-                    "mode": label,
-                    "model": model,
-                    "run": r.run_id,
-                    **{
-                        k: m.get(k)
-                        for k in (
-                            "r",
-                            "r2",
-                            "rmse_mm",
-                            "mean_abs_residual_mm",
-                            "lag_m",
-                            "masked_share",
-                            "speed_kmh_mean",
-                            "length_m",
-                            "delay_m",
-                        )
-                    },
-                }
-            )
-
-    for model in MODELS:
-        measure("seed", model, None)
     cal: dict[str, Any] = {}
-    for model in MODELS:
-        res = calibrate_run(camp / "runs" / runs[0].run_id, model)
-        path = write_vehicle(res, camp / "runs" / runs[0].run_id, out / f"VEHICLE-{model}.toml")
-        cal[model] = {
-            "file": str(path),
-            **{k: v for k, v in res.to_dict().items() if k != "fitted"},
-            "fitted": [f.to_dict() for f in res.fitted],
-        }
-        echo(
-            f"calibrated {model}: R {res.r_start:.4f} -> {res.r_fit:.4f} in {res.elapsed_s:.1f} s, at bound: {res.at_bound}"
+    all_runs: list[RunSpec] = []
+    for world in worlds:
+        runs = plan(world, seeds, quick)
+        all_runs += runs
+        camp = _ensure_runs(out, runs, echo)
+
+        def measure(
+            label: str, model: str, params: Path | None, runs=runs, camp=camp, world=world, **kw: Any
+        ) -> None:
+            for r in runs:
+                run_dir = camp / "runs" / r.run_id
+                estimate_run(run_dir, params, model, **kw)
+                m = report_run(run_dir, figures=False)
+                rows.append(
+                    {"world": world, "mode": label, "model": model, "run": r.run_id.split("-", 1)[1]}
+                    | {k: m.get(k) for k in METRIC_KEYS}
+                )
+
+        for model in models:
+            measure("seed", model, None)
+        cal_dir = camp / "runs" / runs[0].run_id
+        variants = [(m, True) for m in models] + ([("halfcoach3", False)] if "halfcoach3" in models else [])
+        for model, bounded in variants:
+            label = "calibrated" if bounded else "calibrated, unbounded"
+            res = calibrate_run(cal_dir, model, bounded=bounded)
+            name = f"VEHICLE-{world}-{model}{'' if bounded else '-unbounded'}.toml"
+            path = write_vehicle(res, cal_dir, out / name)
+            cal[f"{world}/{model}/{label}"] = {"file": str(path)} | res.to_dict()
+            echo(
+                f"{world}: calibrated {model}{'' if bounded else ' (unbounded)'}: R {res.r_start:.4f} -> "
+                f"{res.r_fit:.4f} in {res.elapsed_s:.1f} s, at bound: {res.at_bound}, "
+                f"unidentified: {res.unidentified}"
+            )
+            measure(label, model, path)
+        if extras and DEFAULT_MODEL in models:
+            path = out / f"VEHICLE-{world}-{DEFAULT_MODEL}.toml"
+            measure("calibrated, notches", DEFAULT_MODEL, path, notches=True)
+            measure("calibrated, streaming", DEFAULT_MODEL, path, streaming=True)
+        (out / "accuracy.json").write_text(
+            json.dumps(
+                {"runs": [r.__dict__ for r in all_runs], "rows": rows, "calibration": cal},
+                indent=1,
+                default=str,
+            )
         )
-        measure("calibrated", model, path)
-    best = max(
-        MODELS,
-        key=lambda m: min(x["r"] for x in rows if x["mode"] == "calibrated" and x["model"] == m),
-    )
-    measure("calibrated, notches", best, out / f"VEHICLE-{best}.toml", notches=True)
-    measure("calibrated, streaming", best, out / f"VEHICLE-{best}.toml", streaming=True)
     result = {
-        "runs": [r.__dict__ for r in runs],
+        "runs": [r.__dict__ for r in all_runs],
         "rows": rows,
         "calibration": cal,
-        "best": best,
         "quick": quick,
+        "seeds": seeds,
+        "default_model": DEFAULT_MODEL,
     }
     (out / "accuracy.json").write_text(json.dumps(result, indent=1, default=str))
     return result
 
 
+def get_r(result: dict[str, Any], world: str, mode: str, model: str, run: str) -> float | None:
+    return next(
+        (
+            x["r"]
+            for x in result["rows"]
+            if x["world"] == world and x["mode"] == mode and x["model"] == model and x["run"] == run
+        ),
+        None,
+    )
+
+
 def markdown(result: dict[str, Any]) -> str:
-    runs = [r["run_id"] for r in result["runs"]]
+    """The tables of docs/accuracy.md: the bars per world, then every row."""
+    dm = result["default_model"]
+    worlds = sorted({x["world"] for x in result["rows"]})
+    runs = [rid for rid, *_ in _PLAN]
     lines = [
-        "| mode | model | run | R | R² | RMSE mm | mean abs res mm | lag m | masked |",
-        "|---|---|---|---|---|---|---|---|---|",
+        f"| run | bar ({dm} calibrated) | "
+        + " | ".join(
+            f"world {w}: {dm} seed | {dm} calibrated | halfcoach3 calibrated | halfcoach3 unbounded"
+            for w in worlds
+        )
+        + " | paper Table 4 |",
+        "|---|---|" + "---|---|---|---|" * len(worlds) + "---|",
     ]
-    for x in result["rows"]:
+
+    def f(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    for run in runs:
+        cells = []
+        for w in worlds:
+            cells += [
+                f(get_r(result, w, "seed", dm, run)),
+                f(get_r(result, w, "calibrated", dm, run)),
+                f(get_r(result, w, "calibrated", "halfcoach3", run)),
+                f(get_r(result, w, "calibrated, unbounded", "halfcoach3", run)),
+            ]
+        bar = BAR.get(run)
         lines.append(
-            f"| {x['mode']} | {x['model']} | {x['run']} | {x['r']:.3f} | {x['r2']:.3f} | {x['rmse_mm']:.3f} | "
-            f"{x['mean_abs_residual_mm']:.3f} | {x['lag_m']:+.2f} | {x['masked_share']:.1%} |"
+            f"| {run} | {'-' if bar is None else f'>= {bar:.3f}'} | "
+            + " | ".join(cells)
+            + f" | {f(PAPER_R.get(run))} |"
         )
     lines += [
         "",
-        "| run | paper Table 4 R | bar halfcoach3 | calibrated halfcoach3 | bar best | calibrated "
-        + result["best"]
-        + " |",
-        "|---|---|---|---|---|---|",
+        "| world | mode | model | run | R | R² | RMSE mm | mean abs res mm | lag m | masked | delay m |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-
-    def get(mode, model, run):
-        return next(
-            x["r"] for x in result["rows"] if x["mode"] == mode and x["model"] == model and x["run"] == run
-        )  # noqa: E731
-
-    for i, run in enumerate(runs):
+    for x in result["rows"]:
         lines.append(
-            f"| {run} | {PAPER_R[i]:.3f} | {BAR['halfcoach3'][i]:.2f} | {get('calibrated', 'halfcoach3', run):.3f} | "
-            f"{BAR['best'][i]:.2f} | {get('calibrated', result['best'], run):.3f} |"
+            f"| {x['world']} | {x['mode']} | {x['model']} | {x['run']} | {x['r']:.3f} | {x['r2']:.3f} | "
+            f"{x['rmse_mm']:.3f} | {x['mean_abs_residual_mm']:.3f} | {x['lag_m']:+.2f} | {x['masked_share']:.1%} | "
+            f"{x['delay_m'] or 0.0:+.2f} |"
         )
     return "\n".join(lines)
 
@@ -185,9 +268,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description="regenerate docs/accuracy.md's tables")
     ap.add_argument("out", type=Path)
     ap.add_argument("--quick", action="store_true", help="5 km runs")
+    ap.add_argument("--worlds", default="a,b", help="simulator families, comma-separated (a, b)")
+    ap.add_argument("--seeds", choices=tuple(SEED_BASE), default="report", help="report (docs) or dev seeds")
+    ap.add_argument("--models", default=",".join(MODELS), help="models, comma-separated")
+    ap.add_argument("--no-extras", action="store_true", help="skip the notch and streaming rows")
     a = ap.parse_args()
     t = time.perf_counter()
-    result = run_campaign(a.out, a.quick)
+    result = run_campaign(
+        a.out,
+        a.quick,
+        worlds=tuple(a.worlds.split(",")),
+        seeds=a.seeds,
+        models=tuple(a.models.split(",")),
+        extras=not a.no_extras,
+    )
     print(markdown(result))
     print(f"\n({time.perf_counter() - t:.0f} s; {a.out / 'accuracy.json'})")
 

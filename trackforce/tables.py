@@ -55,22 +55,28 @@ def metrics_table(rows: list[tuple[str, dict[str, Any]]]) -> str:
 
 
 def calibration_table(result: CalibrationResult) -> str:
-    """A terminal table of a calibration fit."""
+    """A terminal table of a calibration fit, with its warnings."""
+    band = result.fit_band_m
     rows = [
         f"model {result.model}: R {result.r_start:.4f} -> {result.r_fit:.4f} "
         f"(gain {result.r_fit - result.r_start:+.4f}), RMSE {result.rmse_start_mm:.3f} -> {result.rmse_fit_mm:.3f} mm, "
-        f"{result.evaluations} evaluations in {result.elapsed_s:.1f} s"
-    ]
-    rows.append(f"{'parameter':10} {'start':>11} {'fitted':>11} {'+/- 1 sd':>10}  unit")
-    for f in result.fitted:
-        flag = (
-            "  AT BOUND (poorly identified)"
-            if f.at_bound
-            else "  poorly identified (sd > value)"
-            if f.sd > f.value
+        f"{result.evaluations} evaluations in {result.elapsed_s:.1f} s",
+        f"fitted in {band[0]:.2f}-{band[1]:.1f} m ({'MAP, physical prior and bounds' if result.bounded else 'unbounded least squares'})"
+        + (
+            f"; R on the parts of the run the fit did not use: {result.r_holdout:.4f}"
+            if np.isfinite(result.r_holdout)
             else ""
-        )
-        rows.append(f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {f.sd:10.2g}  {f.unit}{flag}")
+        ),
+    ]
+    rows.append(f"{'parameter':10} {'start':>11} {'fitted':>11} {'+/- 1 sd':>10} {'sd/prior':>8}  unit")
+    for f in result.fitted:
+        flag = "  AT BOUND" if f.at_bound else ""
+        if not f.identified and np.isfinite(f.prior_ratio):
+            flag += "  not identified (stays near its default)"
+        ratio = f"{f.prior_ratio:8.2f}" if np.isfinite(f.prior_ratio) else f"{'-':>8}"
+        rows.append(f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {f.sd:10.2g} {ratio}  {f.unit}{flag}")
+    rows += [f"weakly informed combination: {w}" for w in result.weak_directions]
+    rows += [f"warning: {w}" for w in result.warnings()]
     if not np.isfinite(result.r_fit) or not result.success:
         rows.append(f"warning: the optimiser says: {result.message}")
     return "\n".join(rows)

@@ -15,6 +15,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from estimator.calibration import CalibrationResult
 from estimator.models import DEFAULT_MODEL, MODELS, default_params, get_model
 from estimator.params import _PositiveParams
@@ -78,9 +80,11 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
         note = f"  # {result.params.unit(k)}"
         if f is not None:
             note += f", +/- {f.sd:.3g} (1 sd)"
+            if not f.identified and np.isfinite(f.prior_ratio):
+                note += ", NOT IDENTIFIED by the calibration run(s): near its default"
             if f.at_bound:
                 note += ", AT BOUND: poorly identified"
-            elif f.sd > f.value:
+            elif f.sd > f.value and not np.isfinite(f.prior_ratio):
                 note += ", poorly identified (sd > value)"
         else:
             note += ", not fitted"

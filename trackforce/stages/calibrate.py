@@ -10,7 +10,7 @@ from pathlib import Path
 from estimator.bands import parse_band
 from estimator.calibration import CalibrationResult, CalibrationRun, calibrate_runs
 from estimator.params import _PositiveParams
-from estimator.profile import EstimateConfig, estimate_profile, filter_reference
+from estimator.profile import EstimateConfig, estimate_profile, filter_reference, to_grid
 from estimator.reference import reference_level
 from ingest.run_reader import load_run
 from schemas.errors import InputFileError, ParameterError
@@ -32,7 +32,10 @@ def _calibration_run(run_dir: Path, name: str, start: _PositiveParams, band: str
     config = replace(config, line_hz=grid.line_hz)  # detected once
     level = reference_level(run.reference.left_mm, run.reference.right_mm)
     ref = filter_reference(run.reference.chainage_m, level, grid.chainage_m, config.band, config.step_m)
-    return CalibrationRun(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, x.geometry, config, grid, ref)
+    level_on_grid = to_grid(run.reference.chainage_m, level, grid.chainage_m)
+    return CalibrationRun(
+        x.time_ns, x.forces_n, x.distance_m, x.speed_mps, x.geometry, config, grid, ref, level_on_grid
+    )
 
 
 def calibrate_run(
@@ -41,6 +44,8 @@ def calibrate_run(
     params_path: Path | None = None,
     band: str = "D1",
     fit: tuple[str, ...] | None = None,
+    *,
+    bounded: bool = True,
 ) -> CalibrationResult:
     """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or
     the defaults.  Several run folders are fitted together, one parameter set for all."""
@@ -48,7 +53,7 @@ def calibrate_run(
     name, start = load_vehicle(params_path, model)
     runs = [_calibration_run(d, name, start, band) for d in dirs]
     try:
-        return calibrate_runs(runs, start=start, names=fit)
+        return calibrate_runs(runs, start=start, names=fit, bounded=bounded)
     except ParameterError as exc:
         raise ParameterError(exc.problem, file=", ".join(map(str, dirs))) from None
 
