@@ -29,7 +29,7 @@ from estimator import halfcoach3
 from estimator.bands import Band, bandpass
 from estimator.gaps import bridge
 from estimator.inputs import prepare_inputs, resolve_line, sample_rate_hz
-from estimator.lines import LINE_WIDTH_HZ, notch_sos
+from estimator.lines import LINE_WIDTH_HZ, detect_line_hz, notch_sos
 from estimator.models import DEFAULT_MODEL, MODELS, ModelSpec, TimeFilter, get_model
 from estimator.params import _PositiveParams
 from schemas.errors import ParameterError
@@ -539,10 +539,17 @@ class StreamingEstimator:
     Feed consecutive chunks of the recording with :meth:`push`; each returns
     the grid points completed so far.  The output equals
     ``estimate_profile(..., causal=True)`` on the whole recording, and lags
-    the true position by :attr:`delay_m` (the causal band-pass).  Dropouts
-    are held at the last value and masked; the line to notch in time must be
-    given (``config.line_hz`` a number or None), it cannot be detected from
-    a stream.
+    the true position by :attr:`delay_m`.  Dropouts are held at the last
+    value and masked.  With notches on and ``config.line_hz="auto"`` the
+    ~8 Hz line is tracked continuously (:class:`LineTracker`: re-detected
+    every ``LINE_UPDATE_S`` on the last ``LINE_WINDOW_S``), and the notch
+    follows it; a number fixes it, None turns it off.
+
+    :attr:`delay_m` is *measured*, not assumed: the shift that best aligns
+    the causal band-pass output with the zero-phase band-pass of the same
+    gridded signal (what a batch estimate would give), over the stream so
+    far (:meth:`measured_delay_m`); before enough track it is the filter's
+    group delay at the band centre.
 
     Examples
     --------
@@ -555,13 +562,14 @@ class StreamingEstimator:
     def __init__(
         self, params: _PositiveParams, geometry: Geometry, config: EstimateConfig, fs_hz: float
     ) -> None:
-        if config.line_hz == "auto":
-            raise ParameterError(
-                "streaming needs line_hz as a number or None (it cannot detect a line from a stream)"
-            )
         self.config, self.geometry, self.params, self.fs = config, geometry, params, float(fs_hz)
-        self.plan = _plan(params, geometry, config, self.fs, config.line_hz)  # type: ignore[arg-type]
-        self.delay_m = causal_delay_m(config)
+        self._tracker = LineTracker(self.fs) if config.line_hz == "auto" and config.use_notches else None
+        first_line = None if config.line_hz == "auto" else config.line_hz
+        self.plan = _plan(params, geometry, config, self.fs, first_line)  # type: ignore[arg-type]
+        self.line_hz: float | None = first_line  # type: ignore[assignment]
+        self.line_history: list[tuple[float, float | None]] = []  # (stream time s, line Hz)
+        self._nominal_delay_m = causal_delay_m(config)
+        self._raw_bins: list[np.ndarray] = []
         self.n_in = self.plan.model.n_in - (2 if self.plan.spec.uses_history else 0)
         self._u0: np.ndarray | None = None
         self._hold: np.ndarray | None = None
@@ -614,6 +622,8 @@ class StreamingEstimator:
         if self._u0 is None:
             self._u0 = u[:, 0].copy()
         u = u - self._u0[:, None]
+        if self._tracker is not None:
+            self._follow_line(u, time_ns)
         if self.plan.line_sos is not None:
             for j in range(u.shape[0]):
                 u[j], self._z_line[j] = scipy.signal.sosfilt(self.plan.line_sos, u[j], zi=self._z_line[j])
@@ -658,6 +668,44 @@ class StreamingEstimator:
         self._hist_d, self._hist_u = hd[first:], hu[:, first:]
         return full
 
+    def _follow_line(self, u: np.ndarray, time_ns: np.ndarray) -> None:
+        """Feed the tracker; when the line it sees moves, move the notch (the
+        filter state carries over: same structure, new coefficients)."""
+        assert self._tracker is not None
+        found = self._tracker.push(u.sum(axis=0))
+        if found is None:
+            return
+        line = found[0]
+        old = self.line_hz
+        if line is None and old is None:
+            return
+        if line is not None and old is not None and abs(line - old) < LINE_MOVE_HZ:
+            return
+        self.line_hz = line
+        sos = notch_sos(line, self.fs, LINE_WIDTH_HZ) if line is not None else None
+        self.plan = replace(self.plan, line_sos=sos)
+        t_s = (int(time_ns[-1]) - (self._t0 or 0)) / 1e9
+        self.line_history.append((round(t_s, 2), None if line is None else round(line, 3)))
+
+    def measured_delay_m(self, max_lag_m: float = 10.0) -> float:
+        """Shift [m, along the travel direction] that best aligns the causal
+        estimate with the zero-phase band-pass of the same gridded signal,
+        measured on the stream so far (the group delay at the band centre
+        until 4 of the band's longest wavelengths have passed)."""
+        raw = np.concatenate(self._raw_bins) if self._raw_bins else np.zeros(0)
+        step = self.config.step_m
+        edge = self.plan.edge_bins
+        if raw.size < 4 * edge + 10:
+            return self._nominal_delay_m
+        raw = raw[-400_000:]  # the last 100 km at 0.25 m: enough, and bounded
+        causal = scipy.signal.sosfilt(self.plan.band_sos, raw)
+        zero = bandpass(self.config.band, step).apply(raw, zero_phase=True)
+        return _best_shift_m(causal[edge:-edge], zero[edge:-edge], step, max_lag_m)
+
+    @property
+    def delay_m(self) -> float:
+        return self.measured_delay_m()
+
     def finish(self) -> ProfileChunk:
         """Flush the last partial bin; the stream ends."""
         return self._grid_stage(*self._grid.flush())
@@ -692,6 +740,7 @@ class StreamingEstimator:
             self._have_good = True
         if self.plan.rev_sos is not None:
             raw, self._z_rev = scipy.signal.sosfilt(self.plan.rev_sos, raw, zi=self._z_rev)
+        self._raw_bins.append(raw.copy())
         est, self._z_band = scipy.signal.sosfilt(self.plan.band_sos, raw, zi=self._z_band)
         idx = self._n_bins + np.arange(m)
         valid &= idx >= self.plan.edge_bins  # the causal filters' start-up
@@ -713,7 +762,18 @@ class StreamingEstimator:
     def assemble(self, chunks: list[ProfileChunk]) -> Profile:
         """Concatenate chunks into a :class:`Profile` (chainage increasing)."""
         cat = lambda name: np.concatenate([getattr(c, name) for c in chunks])  # noqa: E731
-        notes = list(self.plan.notes) + [f"causal (streaming) run: known delay {self.delay_m:.2f} m"]
+        delay = self.delay_m
+        notes = list(self.plan.notes) + [
+            f"causal (streaming) run: measured delay {delay:.2f} m "
+            f"(group delay at the band centre: {self._nominal_delay_m:.2f} m)"
+        ]
+        if self.line_history:
+            notes.append(
+                "line tracked: "
+                + ", ".join(
+                    f"{f if f is None else f'{f:.2f} Hz'} from {t:.0f} s" for t, f in self.line_history
+                )
+            )
         return _finish(
             self.geometry,
             self.config,
@@ -725,9 +785,79 @@ class StreamingEstimator:
             cat("estimate_mm"),
             self._t0 or 0,
             notes,
-            self.delay_m,
-            self.config.line_hz if self.plan.line_sos is not None else None,  # type: ignore[arg-type]
+            delay,
+            self.line_hz if self.plan.line_sos is not None else None,
         )
+
+
+LINE_WINDOW_S = 60.0  # the tracker looks at the last minute
+LINE_UPDATE_S = 10.0  # and looks again every ten seconds
+LINE_MOVE_HZ = 0.05  # the notch moves when the line has moved by this much
+
+
+class LineTracker:
+    """Continuous detection of the narrow line near 8 Hz in a stream.
+
+    Decimates the model input causally to ~50 Hz, keeps the last
+    ``LINE_WINDOW_S`` and runs :func:`estimator.lines.detect_line_hz` on it
+    every ``LINE_UPDATE_S``: the line may drift or appear late in a run.
+
+    Examples
+    --------
+    >>> fs = 1000.0; t = np.arange(int(80 * fs)) / fs
+    >>> tr = LineTracker(fs)
+    >>> found = [tr.push(x) for x in np.split(np.sin(2 * np.pi * 7.6 * t), 80)]
+    >>> round([f for f in found if f is not None][-1][0], 1)
+    7.6
+    """
+
+    def __init__(self, fs_hz: float) -> None:
+        self.q = max(int(fs_hz // 50), 1)
+        self.fs = fs_hz / self.q
+        self.sos = scipy.signal.butter(6, 20.0, fs=fs_hz, output="sos") if self.q > 1 else None
+        self.zi: np.ndarray | None = None
+        self.phase = 0  # samples to skip before the next kept one
+        self.buf = np.zeros(0)
+        self.since = 0  # kept samples since the last detection
+
+    def push(self, x: np.ndarray) -> tuple[float | None] | None:
+        """Feed samples (n,); returns (line Hz or None,) when it looked again, else None."""
+        x = np.asarray(x, dtype=np.float64)
+        if x.size == 0:
+            return None
+        if self.sos is not None:
+            if self.zi is None:  # start steady at the first value
+                self.zi = scipy.signal.sosfilt_zi(self.sos) * x[0]
+            x, self.zi = scipy.signal.sosfilt(self.sos, x, zi=self.zi)
+        kept = x[self.phase :: self.q]
+        self.phase = (self.phase - x.size) % self.q
+        n_keep = int(LINE_WINDOW_S * self.fs)
+        self.buf = np.concatenate([self.buf, kept])[-n_keep:]
+        self.since += kept.size
+        if self.since < LINE_UPDATE_S * self.fs or self.buf.size < 0.5 * n_keep:
+            return None
+        self.since = 0
+        seg = self.buf - self.buf.mean()
+        return (detect_line_hz(seg, self.fs),)
+
+
+def _best_shift_m(late: np.ndarray, early: np.ndarray, step_m: float, max_lag_m: float) -> float:
+    """Shift L [m] maximising sum late[i] early[i - L] (``late`` lags ``early`` by L), sub-bin."""
+    n = int(round(max_lag_m / step_m))
+    ok = np.isfinite(late) & np.isfinite(early)
+    a = np.where(ok, late, 0.0)
+    b = np.where(ok, early, 0.0)
+    lags = np.arange(-n, n + 1)
+    xc = np.array(
+        [np.dot(a[max(k, 0) : a.size + min(k, 0)], b[max(-k, 0) : b.size - max(k, 0)]) for k in lags]
+    )
+    i = int(np.argmax(xc))
+    d = 0.0
+    if 0 < i < lags.size - 1:
+        y0, y1, y2 = xc[i - 1 : i + 2]
+        den = y0 - 2 * y1 + y2
+        d = 0.5 * (y0 - y2) / den if den != 0 else 0.0
+    return float((lags[i] + d) * step_m)
 
 
 def _hold_nan(u: np.ndarray, hold: np.ndarray) -> np.ndarray:

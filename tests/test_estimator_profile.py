@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from conftest import assert_cli_refuses, ingested_run  # noqa: E402
 from typer.testing import CliRunner
 
 from estimator.params import Coach10Params, HalfCoach3Params, HalfCoach5Params
+from estimator.metrics import aligned, compare
 from estimator.profile import EstimateConfig, Geometry, StreamingEstimator, estimate_profile
 from samples.simulate import SimConfig, simulate_run
 from trackforce.cli import app
@@ -65,8 +67,53 @@ def test_streaming_equals_causal_batch(model: str, params, direction: str) -> No
     assert ok.mean() > 0.8
     scale = np.nanmax(np.abs(batch.estimate_mm))
     assert np.max(np.abs(s.estimate_mm[ok] - batch.estimate_mm[ok])) <= 1e-9 * scale
-    assert 0.5 < s.delay_m < 10.0 and s.delay_m == batch.delay_m
+    assert s.delay_m == pytest.approx(batch.delay_m, rel=1e-9)
     assert np.all(np.diff(s.chainage_m) > 0)
+
+
+@pytest.mark.parametrize("direction", ["increasing", "decreasing"])
+def test_streaming_delay_is_the_measured_alignment_with_zero_phase(direction: str) -> None:
+    """delay_m is the shift that lines the streaming estimate up with the
+    zero-phase batch estimate of the same run (not an assumed group delay)."""
+    t, f, d, v = _synthetic(n=120_000, seed=3)
+    geo = Geometry(1000.0, direction, 9.5)
+    cfg = EstimateConfig(model="halfcoach5", line_hz=None, model_rate_hz=None)
+    st = StreamingEstimator(HalfCoach5Params(), geo, cfg, 1000.0)
+    chunks = [
+        st.push(t[a : a + 700], f[:, a : a + 700], d[a : a + 700], v[a : a + 700])
+        for a in range(0, t.size, 700)
+    ]
+    chunks.append(st.finish())
+    stream = st.assemble(chunks)
+    zero = estimate_profile(t, f, d, v, HalfCoach5Params(), geo, cfg)
+    # both on the common chainage grid
+    common = np.intersect1d(np.round(zero.chainage_m, 3), np.round(stream.chainage_m, 3))
+    pick = lambda p: p.estimate_mm[np.isin(np.round(p.chainage_m, 3), common)]  # noqa: E731
+    zero = replace(zero, chainage_m=common, estimate_mm=pick(zero))
+    stream = replace(stream, chainage_m=common, estimate_mm=pick(stream))
+    sign = 1.0 if direction == "increasing" else -1.0
+    lag = compare(zero.estimate_mm, stream.estimate_mm, cfg.step_m, max_lag_m=10.0).lag_m
+    assert sign * lag == pytest.approx(stream.delay_m, abs=cfg.step_m)
+    # shifted by its delay, the streaming estimate is closer to the zero-phase one than unshifted
+    shifted = aligned(stream.chainage_m, stream.estimate_mm, sign * stream.delay_m)
+    ok = np.isfinite(shifted) & np.isfinite(zero.estimate_mm)
+    r_at = np.corrcoef(shifted[ok], zero.estimate_mm[ok])[0, 1]
+    ok0 = np.isfinite(stream.estimate_mm) & np.isfinite(zero.estimate_mm)
+    assert r_at > np.corrcoef(stream.estimate_mm[ok0], zero.estimate_mm[ok0])[0, 1]
+
+
+def test_streaming_tracks_a_line_that_appears_late() -> None:
+    """The ~8 Hz line is detected all along the stream, not from its first minute only."""
+    n = 240_000
+    t, f, d, v = _synthetic(n=n, seed=4)
+    tt = np.arange(n) / 1000.0
+    f = f + np.where(tt > 120.0, 4e3 * np.sin(2 * np.pi * 7.4 * tt), 0.0)[None, :]
+    cfg = EstimateConfig(model="halfcoach5", line_hz="auto", notches=True)
+    st = StreamingEstimator(HalfCoach5Params(), Geometry(), cfg, 1000.0)
+    for a in range(0, n, 1000):
+        st.push(t[a : a + 1000], f[:, a : a + 1000], d[a : a + 1000], v[a : a + 1000])
+    assert st.line_hz == pytest.approx(7.4, abs=0.05)
+    assert st.line_history and st.line_history[0][0] > 120.0
 
 
 def test_constant_force_gives_flat_profile() -> None:
@@ -104,7 +151,7 @@ def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
     assert res.exit_code == 0, res.output
     assert runner.invoke(app, ["report", str(sim_stop), "--no-figures"]).exit_code == 0
     m = json.loads((sim_stop / "metrics.json").read_text())
-    assert m["streaming"] is True and m["delay_m"] > 0.5
+    assert m["streaming"] is True and m["delay_m"] != 0.0  # measured: see the test above
     assert m["r"] > 0.3  # causal, with a standstill and dropouts held: well below batch
 
 

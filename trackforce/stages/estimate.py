@@ -9,7 +9,7 @@ import numpy as np
 import pyarrow as pa
 
 from estimator.bands import parse_band
-from estimator.inputs import resolve_line, sample_rate_hz
+from estimator.inputs import sample_rate_hz
 from estimator.metrics import residual_mm
 from estimator.params import _PositiveParams
 from estimator.profile import EstimateConfig, Profile, StreamingEstimator, estimate_profile, filter_reference
@@ -53,12 +53,7 @@ def stream_profile(x: RunInputs, params: _PositiveParams, config: EstimateConfig
     if not chunk_s > 0:
         raise ConfigError(f"chunk length {chunk_s!r} s must be > 0")
     fs = sample_rate_hz(x.time_ns)
-    if (
-        config.line_hz == "auto"
-    ):  # on board the line is known from an earlier run; here: from the first minute
-        n0 = min(x.time_ns.size, int(60 * fs))
-        line = resolve_line(config, config.spec.inputs(x.forces_n[:, :n0]), fs)
-        config = replace(config, line_hz=line)
+    # line_hz "auto": the streaming estimator tracks the ~8 Hz line itself, all along the run
     st = StreamingEstimator(params, x.geometry, config, fs)
     n = max(int(round(chunk_s * fs)), 1)
     chunks = [
