@@ -62,6 +62,10 @@ CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
 UNIDENTIFIED_RATIO = 0.5
 #: speeds [km/h] the calibrated parameters are meant for: the fit band covers D1 at all of them
 TRANSFER_KMH = (90.0, 220.0)
+#: extend the fit band to shorter wavelengths too (False: only longer). Measured on the dev
+#: seeds of both worlds (docs/accuracy.md): short wavelengths carry what the wheels feel and
+#: the optical reference does not (support stiffness variation), and pull the fit astray
+EXTEND_SHORT = False
 #: prior sd of each log-parameter: its BOUNDS span 4 sd
 PRIOR_SPAN_SD = 4.0
 
@@ -76,13 +80,14 @@ def fit_band_m(
     Examples
     --------
     >>> [round(x, 2) for x in fit_band_m((3.0, 25.0), 160.0, (100.0, 200.0))]
-    [2.4, 40.0]
+    [3.0, 40.0]
     """
     lo, hi = band_m
     if transfer_kmh is None:
         return lo, hi
     v_lo, v_hi = transfer_kmh
-    return min(lo, lo * speed_kmh / v_hi), max(hi, hi * speed_kmh / v_lo)
+    lo_fit = min(lo, lo * speed_kmh / v_hi) if EXTEND_SHORT else lo
+    return lo_fit, max(hi, hi * speed_kmh / v_lo)
 
 
 @dataclass(frozen=True)
@@ -100,7 +105,8 @@ class FittedParameter:
 
     @property
     def identified(self) -> bool:
-        return bool(self.prior_ratio <= UNIDENTIFIED_RATIO)
+        """False when the data barely narrowed the prior (no prior, unbounded fit: True)."""
+        return not bool(self.prior_ratio > UNIDENTIFIED_RATIO)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -409,13 +415,18 @@ def calibrate(
     max_evaluations: int = 400,
     ftol: float = 1e-5,
     max_fit_m: float | None = 12000.0,
+    *,
+    bounded: bool = True,
+    transfer_kmh: tuple[float, float] | None = TRANSFER_KMH,
+    reference_level_mm: np.ndarray | None = None,
 ) -> CalibrationResult:
     """Fit ``names`` (default: the model's fitted set) of ``start`` (default:
     the model's defaults) so that the estimate matches ``reference_mm``.
 
     ``grid_profile`` is an estimate of the same run (any parameters) that
     gives the grid and the valid mask; ``reference_mm`` is the band-passed
-    reference on that grid.  On a run longer than 1.5 ``max_fit_m`` the fit
+    reference on that grid; ``reference_level_mm`` the same before the
+    band-pass (without it the fit runs in the configured band).  On a run longer than 1.5 ``max_fit_m`` the fit
     uses four evenly spread windows totalling ``max_fit_m`` (None: all; 8 km windows were measured to land in a worse optimum than 12 km);
     the figures before and after are on the whole run.
 
@@ -424,9 +435,19 @@ def calibrate(
     See ``trackforce.calibration.calibrate_run`` for the whole chain from a run folder.
     """
     run = CalibrationRun(
-        time_ns, forces_n, distance_m, speed_mps, geometry, config, grid_profile, reference_mm
+        time_ns,
+        forces_n,
+        distance_m,
+        speed_mps,
+        geometry,
+        config,
+        grid_profile,
+        reference_mm,
+        reference_level_mm,
     )
-    return calibrate_runs([run], start, names, max_evaluations, ftol, max_fit_m)
+    return calibrate_runs(
+        [run], start, names, max_evaluations, ftol, max_fit_m, bounded=bounded, transfer_kmh=transfer_kmh
+    )
 
 
 def calibrate_runs(
@@ -537,7 +558,9 @@ def calibrate_runs(
         gtol=ftol,
     )
     set_whiten(x0)
-    res = scipy.optimize.least_squares(fun, x0, **opts)
+    # a first, looser pass (the noise level, hence the prior's weight, is a guess from the start)
+    first = opts | dict(ftol=1e-3, xtol=1e-3, gtol=1e-3) if bounded else opts
+    res = scipy.optimize.least_squares(fun, x0, **first)
     # re-check the alignment with the fitted model; refit if it moved or the noise level did
     c = compare(
         np.where(prob.ok, prob.ref, np.nan),
@@ -546,7 +569,12 @@ def calibrate_runs(
         max_lag_m=10.0,
     )
     lag = int(round(c.lag_m / config.step_m))
-    if lag != 0 or bounded:
+    w_first = whiten
+    if bounded:
+        prob.lag = lag
+        set_whiten(res.x)
+    if lag != 0 or (bounded and abs(np.log(whiten / w_first)) > np.log(1.5)):
+        # the alignment or the noise level (hence the prior's weight) moved: refit from here
         prob.lag = lag
         n_res = prob.residual(params_of(res.x)).size
         set_whiten(res.x)
@@ -562,12 +590,20 @@ def calibrate_runs(
     n_eff = _effective_samples(data)
     jac = np.asarray(res.jac)
     weak: list[str] = []
+    jd = jac[:n_res]  # the data rows (whitened when bounded)
+    rd = np.asarray(res.fun)[:n_res]
+    max_lag = int(np.ceil(2 * prob.fit_band_m[1] / config.step_m))
     if bounded:
-        cov = np.linalg.pinv(jac.T @ jac)  # whitened data + prior: the posterior
+        # posterior covariance, sandwich form: A^-1 (S + P) A^-1, A = Jd'Jd + P, S the
+        # long-run covariance of the data scores (the residual is correlated along the track;
+        # S = Jd'Jd when the whitening is exact, and then this is (Jd'Jd + P)^-1)
+        prec = np.diag(1.0 / sd_prior**2)
+        a_inv = np.linalg.pinv(jd.T @ jd + prec)
+        cov = a_inv @ (_score_covariance(jd, rd, max_lag) + prec) @ a_inv
         sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
         ratio = sd_x / sd_prior
-        jd = jac[:n_res] * sd_prior[None, :]  # data information in prior units
-        w, vecs = np.linalg.eigh(jd.T @ jd)
+        jp = jd * sd_prior[None, :]  # data information in prior units
+        w, vecs = np.linalg.eigh(jp.T @ jp)
         for j in np.argsort(w)[:3]:
             if w[j] >= 1.0:  # the data know this combination better than the prior
                 continue
@@ -578,8 +614,8 @@ def calibrate_runs(
             )
             weak.append(f"{comp} (data/prior information {w[j]:.2g})")
     else:
-        s2 = float(np.sum(data**2)) / max(n_eff - k, 1.0)
-        cov = s2 * np.linalg.pinv(jac.T @ jac)
+        h_inv = np.linalg.pinv(jd.T @ jd)
+        cov = h_inv @ _score_covariance(jd, rd, max_lag) @ h_inv
         sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
         ratio = np.full(k, np.nan)
     out = []
@@ -619,6 +655,24 @@ def calibrate_runs(
         bounded=bounded,
         weak_directions=tuple(weak),
     )
+
+
+def _score_covariance(jac: np.ndarray, r: np.ndarray, max_lag: int) -> np.ndarray:
+    """Long-run covariance of the scores g_i = jac_i r_i (Bartlett window up to
+    ``max_lag``, Newey-West): what J' Cov(r) J is when r is correlated along the track."""
+    g = jac * r[:, None]  # (m, k)
+    m = g.shape[0]
+    nfft = 1 << int(np.ceil(np.log2(2 * m)))
+    f = np.fft.rfft(g, nfft, axis=0)  # (nfft/2+1, k)
+    lags = np.arange(max_lag + 1)
+    w = 1.0 - lags / (max_lag + 1.0)
+    out = np.zeros((g.shape[1], g.shape[1]))
+    for a in range(g.shape[1]):
+        xc = np.fft.irfft(f[:, a : a + 1] * np.conj(f), nfft, axis=0)  # (nfft, k): sum_i g_a[i+l] g_b[i]
+        pos = xc[: max_lag + 1]  # lag l >= 0
+        neg = xc[::-1][:max_lag][:, :]  # lag -1, -2, ...
+        out[a] = w[0] * pos[0] + (w[1:, None] * (pos[1:] + neg[:max_lag])).sum(axis=0)
+    return 0.5 * (out + out.T)
 
 
 def _effective_samples(r: np.ndarray, max_lag: int = 400) -> float:

@@ -202,9 +202,9 @@ class Coach10Params(_PositiveParams):
     k_s: float = 2.16e6
     c_s: float = 38.2e3
     a: float = 1.25
-    l_b: float = 9.5
-    m_t: float = 460.0
-    k_t: float = 1.8e8
+    l_b: float = 9.0
+    m_t: float = 400.0
+    k_t: float = 1.5e8
     c_t: float = 2.0e5
     k_h: float = 2.2e9
 

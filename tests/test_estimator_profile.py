@@ -13,8 +13,8 @@ import pytest
 from conftest import assert_cli_refuses, ingested_run  # noqa: E402
 from typer.testing import CliRunner
 
-from estimator.params import Coach10Params, HalfCoach3Params, HalfCoach5Params
 from estimator.metrics import aligned, compare
+from estimator.params import Coach10Params, HalfCoach3Params, HalfCoach5Params
 from estimator.profile import EstimateConfig, Geometry, StreamingEstimator, estimate_profile
 from samples.simulate import SimConfig, simulate_run
 from trackforce.cli import app
