@@ -30,7 +30,7 @@ from estimator.lines import notch_sos
 from estimator.metrics import compare, shift
 from estimator.models import get_model
 from estimator.params import _PositiveParams
-from estimator.profile import REV_NOTCH_WIDTH, EstimateConfig, Geometry, Profile
+from estimator.profile import REV_NOTCH_WIDTH, BinMap, EstimateConfig, Geometry, Profile
 from schemas.errors import ParameterError
 
 CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
@@ -127,6 +127,8 @@ class _Problem:
         self.dist = x.distance_m
         line_hz = x.line_hz
         # the grid (travel order) and where the comparison counts
+        self.d0 = geometry.grid_origin_m(config.step_m)
+        self._bins: dict[tuple[float, ...], BinMap] = {}
         sign = geometry.sign
         d_grid = sign * (grid_profile.chainage_m - geometry.start_chainage_m)
         order = np.argsort(d_grid)
@@ -186,10 +188,13 @@ class _Problem:
         model = model or spec.design(params, self.fs, self.config.highpass_hz)
         y, _ = model.apply(u - u[:, :1])
         offs = self.geometry.iws_offset_m + spec.offsets_m(params)
-        raw = np.zeros(d_grid.size)
-        for i in range(y.shape[0]):
-            raw += np.interp(d_grid, dist + offs[i], y[i])
-        raw *= 1e3 / y.shape[0]
+        key = (dist.size, float(dist[0]), *offs.tolist())
+        bins = self._bins.get(key)
+        if bins is None:  # the samples' bins depend on the positions only: found once
+            bins = self._bins[key] = BinMap.of([dist + off for off in offs], self.d0, self.config.step_m)
+        means = bins.means([1e3 * row for row in y])
+        k = np.round((d_grid - self.d0) / self.config.step_m).astype(np.int64) - bins.k0
+        raw = means[np.clip(k, 0, means.size - 1)]
         if self.rev_sos is not None:
             raw = scipy.signal.sosfiltfilt(self.rev_sos, raw)
         return self.band.apply(raw, zero_phase=True)

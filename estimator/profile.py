@@ -300,6 +300,49 @@ class _Gridder:
         return self._emit()
 
 
+@dataclass(frozen=True)
+class BinMap:
+    """The batch gridding (:class:`_Gridder` on whole arrays) prepared once for
+    fixed sample positions, to grid many value sets fast (calibration).
+
+    Each output's samples are averaged into bins centred on d0 + k step (empty
+    bins hold the previous one), then the outputs are averaged on the bins
+    all of them cover: bins ``k0 .. k0 + n - 1``."""
+
+    k0: int
+    n: int
+    rel: tuple[np.ndarray, ...]  # per output: each sample's bin, from that output's first
+    counts: tuple[np.ndarray, ...]
+    take: tuple[np.ndarray, ...]  # per output: the bin each common bin takes its mean from
+
+    @classmethod
+    def of(cls, pos: list[np.ndarray], d0: float, step: float) -> BinMap:
+        """``pos``: per output, the positions (n,) of its samples, non-decreasing."""
+        firsts, rels, counts, srcs = [], [], [], []
+        for p in pos:
+            idx = np.floor((p - d0) / step + 0.5).astype(np.int64)
+            idx = np.maximum(idx, idx[0])
+            rel = idx - idx[0]
+            cnt = np.bincount(rel)
+            have = cnt > 0
+            firsts.append(int(idx[0]))
+            rels.append(rel)
+            counts.append(np.maximum(cnt, 1).astype(np.float64))
+            srcs.append(np.maximum.accumulate(np.where(have, np.arange(cnt.size), 0)))
+        lo = max(firsts)
+        hi = min(f + c.size for f, c in zip(firsts, counts, strict=True))
+        n = max(hi - lo, 0)
+        take = tuple(src[lo - f : lo - f + n] for f, src in zip(firsts, srcs, strict=True))
+        return cls(lo, n, tuple(rels), tuple(counts), take)
+
+    def means(self, values: list[np.ndarray]) -> np.ndarray:
+        """The gridded mean (n,) of the outputs' ``values`` (each (n_samples,))."""
+        acc = np.zeros(self.n)
+        for rel, cnt, take, v in zip(self.rel, self.counts, self.take, values, strict=True):
+            acc += (np.bincount(rel, weights=v, minlength=cnt.size) / cnt)[take]
+        return acc / len(values)
+
+
 # --------------------------------------------------------------------------- shared set-up
 
 

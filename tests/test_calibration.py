@@ -84,3 +84,25 @@ def test_seed_mode_is_paper_like(run160: Path) -> None:
     assert runner.invoke(app, ["report", str(run160), "--no-figures"]).exit_code == 0
     m = json.loads((run160 / "metrics.json").read_text())
     assert 0.5 < m["r"] < 0.85
+
+
+@pytest.mark.parametrize("speed_mps", [20.0, 44.4, 80.0])
+def test_calibration_grids_by_the_estimates_bin_means(speed_mps: float) -> None:
+    """The calibration's fast gridding (BinMap, prepared once) equals the batch
+    estimate's gridder on the same samples, empty bins (fast train) included."""
+    import numpy as np
+
+    from estimator.profile import BinMap, _Gridder
+
+    rng = np.random.default_rng(0)
+    n = 20000
+    dist = np.cumsum(np.abs(rng.normal(speed_mps / 250.0, speed_mps / 750.0, n))) + 3.1
+    values = [rng.standard_normal(n) for _ in range(2)]
+    pos = [dist + 1.25, dist - 1.25]
+    g = _Gridder(2, 0.1, 0.25)
+    rows = [np.vstack([v, np.zeros(n), np.zeros(n)]) for v in values]
+    k0, vals, _ = g.push(pos, rows, np.zeros(n, bool))
+    _, last, _ = g.flush()
+    bins = BinMap.of(pos, 0.1, 0.25)
+    assert bins.k0 == k0
+    np.testing.assert_allclose(bins.means(values), np.concatenate([vals[0], last[0]]), rtol=0, atol=1e-12)
