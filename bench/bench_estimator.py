@@ -26,10 +26,15 @@ import scipy.signal
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from estimator import halfcoach3  # noqa: E402
-from estimator.halfcoach3 import highpass_state_space, literal_state_space  # noqa: E402
-from estimator.models import get_model  # noqa: E402
-from estimator.params import HalfCoach3Params  # noqa: E402
+from estimator.linear import highpass_state_space
+from estimator.models import (
+    get_model,  # noqa: E402
+    halfcoach3,  # noqa: E402
+)
+from estimator.models.halfcoach3 import (
+    HalfCoach3Params,  # noqa: E402
+    literal_state_space,  # noqa: E402
+)
 
 FS = 1000.0
 

@@ -28,8 +28,7 @@ from estimator.bands import bandpass
 from estimator.inputs import prepare_inputs
 from estimator.lines import notch_sos
 from estimator.metrics import compare, shift
-from estimator.models import get_model
-from estimator.params import _PositiveParams
+from estimator.models import VehicleParams, get_model
 from estimator.profile import REV_NOTCH_WIDTH, BinMap, EstimateConfig, Geometry, Profile
 from schemas.errors import ParameterError
 
@@ -59,7 +58,7 @@ class CalibrationResult:
     """The fit: parameters with uncertainty, before/after figures."""
 
     model: str
-    params: _PositiveParams
+    params: VehicleParams
     fitted: tuple[FittedParameter, ...]
     r_start: float
     r_fit: float
@@ -110,7 +109,7 @@ class _Problem:
         config: EstimateConfig,
         grid_profile: Profile,
         reference_mm: np.ndarray,
-        start: _PositiveParams,
+        start: VehicleParams,
     ) -> None:
         self.config, self.geometry = config, geometry
         x = prepare_inputs(
@@ -178,7 +177,7 @@ class _Problem:
 
     def _raw(
         self,
-        params: _PositiveParams,
+        params: VehicleParams,
         u: np.ndarray,
         dist: np.ndarray,
         d_grid: np.ndarray,
@@ -199,7 +198,7 @@ class _Problem:
             raw = scipy.signal.sosfiltfilt(self.rev_sos, raw)
         return self.band.apply(raw, zero_phase=True)
 
-    def estimate(self, params: _PositiveParams, *, full: bool = False) -> np.ndarray:
+    def estimate(self, params: VehicleParams, *, full: bool = False) -> np.ndarray:
         """The band-passed estimate on the grid; NaN outside the fit windows unless ``full``."""
         if full or not self.windows:
             return self._raw(params, self.u, self.dist, self.d_grid)
@@ -210,7 +209,7 @@ class _Problem:
             out[gs][core] = est[core]
         return out
 
-    def residual(self, params: _PositiveParams) -> np.ndarray:
+    def residual(self, params: VehicleParams) -> np.ndarray:
         e = shift(self.estimate(params), self.lag) if self.lag else self.estimate(params)
         ok = self.ok & np.isfinite(e)
         return (e - self.ref)[ok]
@@ -241,11 +240,11 @@ class _Joint:
         for p in self.probs:
             p.set_windows(None if max_fit_m is None else max_fit_m / len(self.probs))
 
-    def estimate(self, params: _PositiveParams, *, full: bool = False) -> np.ndarray:
+    def estimate(self, params: VehicleParams, *, full: bool = False) -> np.ndarray:
         gap = np.full(self.GAP, np.nan)
         return np.concatenate([x for p in self.probs for x in (p.estimate(params, full=full), gap)])
 
-    def residual(self, params: _PositiveParams) -> np.ndarray:
+    def residual(self, params: VehicleParams) -> np.ndarray:
         return np.concatenate([p.residual(params) for p in self.probs])
 
 
@@ -272,7 +271,7 @@ def calibrate(
     config: EstimateConfig,
     grid_profile: Profile,
     reference_mm: np.ndarray,
-    start: _PositiveParams | None = None,
+    start: VehicleParams | None = None,
     names: tuple[str, ...] | None = None,
     max_evaluations: int = 400,
     ftol: float = 1e-5,
@@ -299,7 +298,7 @@ def calibrate(
 
 def calibrate_runs(
     runs: list[CalibrationRun],
-    start: _PositiveParams | None = None,
+    start: VehicleParams | None = None,
     names: tuple[str, ...] | None = None,
     max_evaluations: int = 400,
     ftol: float = 1e-5,
@@ -344,7 +343,7 @@ def calibrate_runs(
     lo = np.log([start.BOUNDS[n][0] for n in names])
     hi = np.log([start.BOUNDS[n][1] for n in names])
 
-    def params_of(x: np.ndarray) -> _PositiveParams:
+    def params_of(x: np.ndarray) -> VehicleParams:
         return replace(  # type: ignore[type-var]
             start, **{n: float(p0[n] * np.exp(v)) for n, v in zip(names, x, strict=True)}
         )
@@ -359,7 +358,7 @@ def calibrate_runs(
         except ParameterError:  # an unstable corner of the box: a large, finite penalty
             return np.full(n_res, 1e3)
 
-    def figures(p: _PositiveParams) -> tuple[float, float]:  # on the whole run
+    def figures(p: VehicleParams) -> tuple[float, float]:  # on the whole run
         c = compare(
             np.where(prob.ok, prob.ref, np.nan),
             prob.estimate(p, full=True),

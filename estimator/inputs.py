@@ -21,8 +21,8 @@ import scipy.signal
 
 from estimator.gaps import bridge
 from estimator.lines import LINE_WIDTH_HZ, detect_line_hz, notch_sos
+from estimator.models import VehicleParams
 from estimator.odometry import smooth_distance
-from estimator.params import _PositiveParams
 from schemas.errors import ParameterError
 
 if TYPE_CHECKING:
@@ -95,7 +95,7 @@ def prepare_inputs(
     forces_n: np.ndarray,
     distance_m: np.ndarray,
     speed_mps: np.ndarray | None,
-    params: _PositiveParams,
+    params: VehicleParams,
     config: EstimateConfig,
     *,
     model_rate_hz: float | None = None,

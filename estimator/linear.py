@@ -31,8 +31,17 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from estimator.halfcoach3 import highpass_state_space
 from schemas.errors import ParameterError
+
+#: the paper's high-pass on the model output (METHOD.md: second-order Butterworth)
+HIGHPASS_HZ = 0.1
+
+
+def highpass_state_space(fc_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Second-order Butterworth high-pass s^2 / (s^2 + sqrt(2) w s + w^2) as a state space."""
+    w = 2 * np.pi * fc_hz
+    num, den = [1.0, 0.0, 0.0], [1.0, np.sqrt(2) * w, w * w]
+    return scipy.signal.tf2ss(num, den)
 
 
 @dataclass(frozen=True)

@@ -25,13 +25,12 @@ from typing import Any, Literal
 import numpy as np
 import scipy.signal
 
-from estimator import halfcoach3
 from estimator.bands import Band, bandpass
 from estimator.gaps import bridge
 from estimator.inputs import prepare_inputs, resolve_line, sample_rate_hz
+from estimator.linear import HIGHPASS_HZ
 from estimator.lines import LINE_WIDTH_HZ, notch_sos
-from estimator.models import DEFAULT_MODEL, MODELS, ModelSpec, TimeFilter, get_model
-from estimator.params import _PositiveParams
+from estimator.models import DEFAULT_MODEL, MODELS, ModelSpec, TimeFilter, VehicleParams, get_model
 from schemas.errors import ParameterError
 
 __all__ = [
@@ -60,7 +59,7 @@ class EstimateConfig:
     model: str = DEFAULT_MODEL
     band: Band = Band.D1
     step_m: float = 0.25
-    highpass_hz: float = halfcoach3.HIGHPASS_HZ
+    highpass_hz: float = HIGHPASS_HZ
     min_speed_mps: float = 30 / 3.6  # below this D1 falls into the high-pass: masked
     max_gap_s: float = 0.05  # NaN dropouts up to this long are bridged, longer are masked
     # and so is this long after a masked dropout: the model rings from the fill
@@ -360,7 +359,7 @@ class _Plan:
 
 
 def _plan(
-    params: _PositiveParams,
+    params: VehicleParams,
     geometry: Geometry,
     config: EstimateConfig,
     fs: float,
@@ -445,7 +444,7 @@ def estimate_profile(
     forces_n: np.ndarray,
     distance_m: np.ndarray,
     speed_mps: np.ndarray | None,
-    params: _PositiveParams,
+    params: VehicleParams,
     geometry: Geometry,
     config: EstimateConfig | None = None,
     *,
@@ -468,7 +467,7 @@ def estimate_profile(
     >>> t = np.arange(20000) * 1_000_000  # 20 s at 1 kHz
     >>> f = np.full((4, t.size), 50e3)
     >>> d = 40.0 * t / 1e9
-    >>> from estimator.params import Coach10Params
+    >>> from estimator.models.coach10 import Coach10Params
     >>> p = estimate_profile(t, f, d, None, Coach10Params(), Geometry())
     >>> bool(np.nanmax(np.abs(p.estimate_mm)) < 1e-6)
     True
@@ -589,14 +588,14 @@ class StreamingEstimator:
 
     Examples
     --------
-    >>> from estimator.params import Coach10Params
+    >>> from estimator.models.coach10 import Coach10Params
     >>> st = StreamingEstimator(Coach10Params(), Geometry(), EstimateConfig(line_hz=None), 1000.0)
     >>> round(st.delay_m, 2) > 0
     True
     """
 
     def __init__(
-        self, params: _PositiveParams, geometry: Geometry, config: EstimateConfig, fs_hz: float
+        self, params: VehicleParams, geometry: Geometry, config: EstimateConfig, fs_hz: float
     ) -> None:
         if config.line_hz == "auto":
             raise ParameterError(
@@ -693,7 +692,7 @@ class StreamingEstimator:
             assert self._hist_u is not None
             hd, hu = np.concatenate([self._hist_d, d]), np.hstack([self._hist_u, u])
         full = spec.expand(hu, hd, self.params)[:, -d.size :]
-        back = 2 * float(getattr(self.params, "l_b", 0.0)) + 5.0
+        back = spec.history_m(self.params) + 5.0
         keep = hd >= hd[-1] - back
         first = max(int(np.argmax(keep)) - 1, 0)
         if hd[0] >= hd[-1] - back:  # the stream's start is still needed (values before it clamp to it)

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from estimator import halfcoach3
-from estimator.halfcoach3 import highpass_state_space, literal_state_space
-from estimator.models import coach10_chain, get_model, halfcoach5_chain
-from estimator.params import HalfCoach3Params, HalfCoach5Params
+from estimator.linear import highpass_state_space
+from estimator.models import get_model, halfcoach3
+from estimator.models.coach10 import coach10_chain
+from estimator.models.halfcoach3 import HalfCoach3Params, literal_state_space
+from estimator.models.halfcoach5 import HalfCoach5Params, halfcoach5_chain
 from schemas.errors import ParameterError
 
 FS = 1000.0

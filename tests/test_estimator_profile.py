@@ -12,7 +12,9 @@ import pytest
 from conftest import assert_cli_refuses, ingested_run  # noqa: E402
 from typer.testing import CliRunner
 
-from estimator.params import Coach10Params, HalfCoach3Params, HalfCoach5Params
+from estimator.models.coach10 import Coach10Params
+from estimator.models.halfcoach3 import HalfCoach3Params
+from estimator.models.halfcoach5 import HalfCoach5Params
 from estimator.profile import EstimateConfig, Geometry, StreamingEstimator, estimate_profile
 from samples.simulate import SimConfig, simulate_run
 from trackforce.cli import app
@@ -136,8 +138,14 @@ def test_non_physical_params_refused(sim_stop: Path, tmp_path: Path, toml: str, 
     assert_cli_refuses(["estimate", str(sim_stop), "--params", str(p)], str(p), *words)
 
 
-def test_unknown_model_refused(sim_stop: Path) -> None:
-    assert_cli_refuses(["estimate", str(sim_stop), "--model", "magic"], "unknown model", "halfcoach3")
+def test_unknown_model_or_band_refused(sim_stop: Path) -> None:
+    """--model and --band are closed choices: a usage error (exit 2) naming the
+    value and the choices, no traceback, nothing written."""
+    for option, value, choice in (("--model", "magic", "halfcoach3"), ("--band", "D9", "d1")):
+        res = runner.invoke(app, ["estimate", str(sim_stop), option, value])
+        assert res.exit_code == 2, res.output
+        assert "Traceback" not in res.output and value in res.output and choice in res.output, res.output
+    assert not (sim_stop / "profile.parquet").exists()
 
 
 def _ingest_edited(tmp_path: Path, edit, length_km: float = 0.3) -> Path:

@@ -13,9 +13,9 @@ import pytest
 import scipy.signal as sig
 from typer.testing import CliRunner
 
-from estimator.halfcoach3 import design, highpass_state_space, literal_state_space
+from estimator.linear import highpass_state_space
 from estimator.metrics import compare
-from estimator.params import HalfCoach3Params
+from estimator.models.halfcoach3 import HalfCoach3Params, design, literal_state_space
 from trackforce.cli import app
 
 runner = CliRunner()

@@ -14,6 +14,8 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
+from estimator.bands import Band
+from estimator.models import Model
 from schemas.errors import TrackforceError
 
 app = typer.Typer(
@@ -156,12 +158,15 @@ def estimate(
         typer.Option(help="vehicle parameters (TOML, e.g. from `calibrate`); default: Table 2 derived"),
     ] = None,
     model: Annotated[
-        str | None,
-        typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3 (the paper's)"),
+        Model | None,
+        typer.Option(help="vehicle model: coach10 (default), halfcoach5, halfcoach3 (the paper's)"),
     ] = None,
     band: Annotated[
-        str, typer.Option(help="EN 13848-1 band: D1 (3-25 m) | D2 (25-70 m) | D0 (1-5 m) | D3 (70-150 m)")
-    ] = "D1",
+        Band,
+        typer.Option(
+            case_sensitive=False, help="EN 13848-1 band: D1 (3-25 m), D2 (25-70 m), D0 (1-5 m), D3 (70-150 m)"
+        ),
+    ] = Band.D1,
     streaming: Annotated[
         bool, typer.Option(help="causal on-board computation, chunk by chunk (known delay reported)")
     ] = False,
@@ -176,9 +181,11 @@ def estimate(
     """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
     from trackforce.stages.estimate import estimate_run
 
-    typer.echo(
-        f"wrote {estimate_run(run_dir, params, model, band, streaming=streaming, chunk_s=chunk_s, notches=notches)}"
+    name = model.value if model is not None else None
+    out = estimate_run(
+        run_dir, params, name, band.value, streaming=streaming, chunk_s=chunk_s, notches=notches
     )
+    typer.echo(f"wrote {out}")
 
 
 @app.command()
@@ -190,17 +197,17 @@ def calibrate(
     ],
     out: Annotated[Path, typer.Option(help="VEHICLE.toml to write")] = Path("VEHICLE.toml"),
     model: Annotated[
-        str | None, typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3")
+        Model | None, typer.Option(help="vehicle model: coach10 (default), halfcoach5, halfcoach3")
     ] = None,
     params: Annotated[
         Path | None, typer.Option(help="starting parameters (TOML); default: the model's defaults")
     ] = None,
-    band: Annotated[str, typer.Option(help="EN 13848 band to fit in")] = "D1",
+    band: Annotated[Band, typer.Option(case_sensitive=False, help="EN 13848 band to fit in")] = Band.D1,
 ) -> None:
     """Fit the vehicle parameters to the reference (bounded least squares) -> VEHICLE.toml."""
     from trackforce.stages.calibrate import calibrate as calibrate_stage
 
-    calibrate_stage(run_dirs, out, model, params, band, typer.echo)
+    calibrate_stage(run_dirs, out, model.value if model is not None else None, params, band.value, typer.echo)
 
 
 @app.command()

@@ -16,13 +16,12 @@ from pathlib import Path
 from typing import Any
 
 from estimator.calibration import CalibrationResult
-from estimator.models import DEFAULT_MODEL, MODELS, default_params, get_model
-from estimator.params import _PositiveParams
+from estimator.models import DEFAULT_MODEL, MODELS, VehicleParams, default_params, get_model
 from schemas import atomic
 from schemas.errors import ConfigError, ParameterError
 
 
-def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, _PositiveParams]:
+def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, VehicleParams]:
     """(model name, parameters) from a VEHICLE.toml: ``model = "..."`` and a
     ``[params]`` table (or top-level keys).  ``model`` given here must agree
     with the file's; without a file, the model's defaults (Table 2 derived)."""

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from estimator.bands import parse_band
 from estimator.calibration import CalibrationResult, CalibrationRun, calibrate_runs
-from estimator.params import _PositiveParams
+from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig, estimate_profile, filter_reference
 from estimator.reference import reference_level
 from ingest.run_reader import load_run
@@ -19,7 +19,7 @@ from trackforce.tables import calibration_table
 from trackforce.vehicle import load_vehicle, write_vehicle
 
 
-def _calibration_run(run_dir: Path, name: str, start: _PositiveParams, band: str) -> CalibrationRun:
+def _calibration_run(run_dir: Path, name: str, start: VehicleParams, band: str) -> CalibrationRun:
     run = load_run(run_dir)
     if run.reference is None:
         raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)

@@ -11,7 +11,7 @@ import pyarrow as pa
 from estimator.bands import parse_band
 from estimator.inputs import resolve_line, sample_rate_hz
 from estimator.metrics import residual_mm
-from estimator.params import _PositiveParams
+from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig, Profile, StreamingEstimator, estimate_profile, filter_reference
 from estimator.reference import reference_level
 from ingest.parquet_io import read_parquet, write_parquet
@@ -25,7 +25,7 @@ from trackforce.vehicle import load_vehicle
 
 def compute_profile(
     run: RunData,
-    params: _PositiveParams,
+    params: VehicleParams,
     config: EstimateConfig,
     *,
     causal: bool = False,
@@ -48,7 +48,7 @@ def compute_profile(
     return profile, x.odometry
 
 
-def stream_profile(x: RunInputs, params: _PositiveParams, config: EstimateConfig, chunk_s: float) -> Profile:
+def stream_profile(x: RunInputs, params: VehicleParams, config: EstimateConfig, chunk_s: float) -> Profile:
     """Feed the run to a :class:`StreamingEstimator` chunk by chunk, as on board."""
     if not chunk_s > 0:
         raise ConfigError(f"chunk length {chunk_s!r} s must be > 0")

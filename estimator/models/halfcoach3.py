@@ -1,4 +1,9 @@
-"""The paper's 3-DOF half coach (METHOD.md), made stable by construction.
+"""The paper's 3-DOF half coach (METHOD.md), made stable by construction:
+its parameters (Table 2), the model, and its spec.
+
+``halfcoach3`` is the sum of the four forces into both wheelsets lumped in
+one mass; one output at the bogie centre (it sees the track through the
+wheelbase average).
 
 The free chain wheelsets-bogie-carbody has a double eigenvalue at zero: the
 literal state space (:func:`literal_state_space`) drifts without bound when
@@ -21,15 +26,55 @@ and turned into second-order sections from its exact poles and zeros.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from estimator.params import HalfCoach3Params
+from estimator.linear import HIGHPASS_HZ, highpass_state_space
+from estimator.models.base import ModelSpec, TimeFilter, VehicleParams
 from schemas.errors import ParameterError
 
-HIGHPASS_HZ = 0.1
+
+@dataclass(frozen=True)
+class HalfCoach3Params(VehicleParams):
+    """Masses [kg], stiffnesses [N/m] and dampings [N s/m] of the half coach.
+
+    m1: both wheelsets of one bogie; m2: bogie frame; m3: half carbody;
+    k1/c1: primary suspension (4 in parallel); k2/c2: secondary (2 in parallel).
+    Defaults are the paper's Table 2.  Every value must be finite and > 0.
+    """
+
+    UNITS: ClassVar[dict[str, str]] = {
+        "m1": "kg",
+        "m2": "kg",
+        "m3": "kg",
+        "k1": "N/m",
+        "c1": "N s/m",
+        "k2": "N/m",
+        "c2": "N s/m",
+    }
+    BOUNDS: ClassVar[dict[str, tuple[float, float]]] = {
+        "m1": (0.3, 3.0),
+        "m2": (0.3, 3.0),
+        "m3": (0.3, 3.0),
+        "k1": (0.1, 10.0),
+        "c1": (0.05, 10.0),
+        "k2": (0.1, 10.0),
+        "c2": (0.05, 10.0),
+    }
+
+    m1: float = 2300.0
+    m2: float = 2180.0
+    m3: float = 19000.0
+    k1: float = 2.0e6
+    c1: float = 64.9e3
+    k2: float = 2.16e6
+    c2: float = 38.2e3
+
+
+TABLE2 = HalfCoach3Params()
 
 
 def literal_state_space(
@@ -52,13 +97,6 @@ def literal_state_space(
     C = np.array([[1.0, 0, 0, 0, 0, 0]])
     D = np.zeros((1, 1))
     return A, B, C, D
-
-
-def highpass_state_space(fc_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Second-order Butterworth high-pass s^2 / (s^2 + sqrt(2) w s + w^2) as a state space."""
-    w = 2 * np.pi * fc_hz
-    num, den = [1.0, 0.0, 0.0], [1.0, np.sqrt(2) * w, w * w]
-    return scipy.signal.tf2ss(num, den)
 
 
 def _deflection_paths(p: HalfCoach3Params, fc_hz: float) -> tuple[tuple, tuple]:
@@ -179,3 +217,39 @@ def design(p: HalfCoach3Params, fs_hz: float, highpass_hz: float = HIGHPASS_HZ) 
         z, pz, k = _zpk_discrete(Ad, Bd, Cd, Dd, fs_hz)
         sos.append(scipy.signal.zpk2sos(z, pz, k, pairing="nearest"))
     return HalfCoach3Filter(p, float(fs_hz), float(highpass_hz), sos[0], sos[1])
+
+
+@dataclass(frozen=True)
+class HalfCoach3Time(TimeFilter):
+    """The paper's model (:class:`HalfCoach3Filter`) as a stateful filter."""
+
+    filt: HalfCoach3Filter
+    n_in: int = 1
+    n_out: int = 1
+
+    def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
+        x = np.atleast_2d(u)[0]
+        f = self.filt
+        if zi is None:
+            zi = [np.zeros((f.sos_cm.shape[0], 2)), np.zeros((f.sos_deflection.shape[0], 2))]
+        a, za = scipy.signal.sosfilt(f.sos_cm, x, zi=zi[0])
+        b, zb = scipy.signal.sosfilt(f.sos_deflection, x, zi=zi[1])
+        return -(a + b)[None, :], [za, zb]  # the paper's u1 is positive downward
+
+
+@dataclass(frozen=True)
+class HalfCoach3Spec(ModelSpec):
+    def inputs(self, forces_n: np.ndarray) -> np.ndarray:
+        """(4, n) -> (1, n): the sum of the four forces."""
+        return np.asarray(forces_n, dtype=np.float64).sum(axis=0)[None, :]
+
+    def offsets_m(self, params: VehicleParams) -> np.ndarray:
+        return np.zeros(1)
+
+    def design(self, params: VehicleParams, fs_hz: float, highpass_hz: float) -> TimeFilter:
+        self.check(params)
+        assert isinstance(params, HalfCoach3Params)
+        return HalfCoach3Time(design(params, fs_hz, highpass_hz))
+
+
+SPEC = HalfCoach3Spec("halfcoach3", HalfCoach3Params, HalfCoach3Params.names())
