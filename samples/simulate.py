@@ -116,6 +116,11 @@ class SimConfig:
     pulses_per_rev : tachometer pulses per wheel revolution
     gnss_rate_hz : GNSS fix rate [Hz]
     line, track, date : run metadata for the channel map
+    grow_defects : ``((index, added_depth_mm), ...)``: deepen the drawn defect
+        number ``index`` (in chainage order) by that much -- a year of growth
+        between two campaigns over the same ``track_seed``
+    add_defects : ``((x_start_m, depth_mm, length_m), ...)``: extra dips on both
+        rails (a new defect), ``x_start_m`` along the run
     """
 
     speed_kmh: float = 160.0
@@ -143,6 +148,8 @@ class SimConfig:
     line: str = "SYN-1 synthetic mixed line"
     track: str = "1"
     date: str = "2026-05-12"
+    grow_defects: tuple[tuple[int, float], ...] = ()
+    add_defects: tuple[tuple[float, float, float], ...] = ()
 
     def validate(self) -> None:
         """Raise ConfigError (a ValueError) naming the value and its limit."""
@@ -179,6 +186,18 @@ class SimConfig:
             raise _config_error(f"gnss_rate_hz = {self.gnss_rate_hz!r} is outside [0.1, sample_rate_hz]")
         if not math.isfinite(self.start_chainage_m):
             raise _config_error(f"start_chainage_m = {self.start_chainage_m!r} is not finite")
+        if (self.grow_defects or self.add_defects) and self.flat_track:
+            raise _config_error("grow_defects / add_defects need a track (flat_track is True)")
+        for i, extra in self.grow_defects:
+            if not isinstance(i, int) or isinstance(i, bool) or i < 0 or not 0 < extra <= 12:
+                raise _config_error(f"grow_defects entry {(i, extra)!r}: index >= 0 and 0 < depth <= 12 mm")
+        for x0, depth, length in self.add_defects:
+            depth_max = 1e3 * profile.DEFECT_MAX_CURVATURE * length**2 / (2 * np.pi**2)
+            if not (0 <= x0 and x0 + length <= self.length_km * 1000 and 0 < depth <= min(12.0, depth_max)):
+                raise _config_error(
+                    f"add_defects entry {(x0, depth, length)!r}: must lie within the run and be "
+                    f"0 < depth <= {min(12.0, depth_max):.2f} mm for that length (curvature limit)"
+                )
 
 
 @dataclass(frozen=True)
@@ -266,6 +285,26 @@ def _cfg_streams(config: SimConfig) -> dict[str, np.random.Generator]:
     return _streams(config.seed, config.track_seed)
 
 
+def _edit_defects(defects: list[profile.Defect], config: SimConfig) -> list[profile.Defect]:
+    """Apply ``grow_defects`` and ``add_defects`` to the drawn defects (no random draw)."""
+    out = list(defects)
+    for i, extra in config.grow_defects:
+        if i >= len(out):
+            raise _config_error(f"grow_defects index {i}: the track has {len(out)} defect(s)")
+        d = out[i]
+        depth = round(d.depth_mm + extra, 2)
+        limit = 1e3 * profile.DEFECT_MAX_CURVATURE * d.length_m**2 / (2 * np.pi**2)
+        if depth > limit:
+            raise _config_error(
+                f"grow_defects {(i, extra)!r}: {depth} mm over {d.length_m} m exceeds the curvature "
+                f"limit ({limit:.2f} mm)"
+            )
+        out[i] = profile.Defect(d.x_start_m, depth, d.length_m, d.rail, d.kind)
+    for x0, depth, length in config.add_defects:
+        out.append(profile.Defect(float(x0), float(depth), float(length), "both", "new dip"))
+    return sorted(out, key=lambda d: d.x_start_m)
+
+
 def rail_profile(config: SimConfig, x_lo_m: float, x_hi_m: float) -> RailProfile:
     """The run's true rail profiles between x_lo_m and x_hi_m (m along the run).
 
@@ -296,6 +335,7 @@ def rail_profile(config: SimConfig, x_lo_m: float, x_hi_m: float) -> RailProfile
     if config.n_defects is None and config.length_km >= 0.5:
         n_def = max(n_def, 1)
     defects = profile.draw_defects(n_def, 0.05 * length_m, 0.95 * length_m, rng["defects"])
+    defects = _edit_defects(defects, config)
     for d in defects:
         dip = profile.defect_shape(x, d)
         # without cross-level the rails stay identical: a one-rail dip takes both
@@ -500,7 +540,8 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
     static = static_contact_forces(p)
     return {
         "generator": {"module": "samples.simulate", "version": GENERATOR_VERSION},
-        "config": asdict(config),
+        # the defect edits only when used, so that older truth files stay byte for byte
+        "config": {k: v for k, v in asdict(config).items() if k not in ("grow_defects", "add_defects") or v},
         "conventions": {
             "level": "mm, positive = rail up, a dip is negative",
             "x_m": "true distance along the run of the TG reference point; "

@@ -22,9 +22,11 @@ This module sits on the lowest floor (``schemas``) because ``ingest``,
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import os
 import re
 import shutil
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -113,12 +115,34 @@ def atomic_file(target: Path, *, suffix: str = "") -> Iterator[Path]:
         raise
 
 
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one atomic step (Linux ``renameat2(RENAME_EXCHANGE)``).
+
+    Returns False where the system or the file system cannot (the caller
+    falls back to two renames)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    return fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0
+
+
 @contextlib.contextmanager
 def atomic_dir(target: Path, *, replace: bool = False) -> Iterator[Path]:
     """Yield a fresh, empty temporary folder beside ``target``; rename it on success.
 
-    With ``replace=True`` an existing ``target`` is swapped out (moved aside,
-    the new folder renamed in, the old one removed); otherwise an existing
+    With ``replace=True`` an existing ``target`` is swapped out: on Linux in
+    one atomic exchange (a reader or a kill -9 sees the old folder or the new
+    one, never none), elsewhere by moving it aside and renaming the new one
+    in; the old one is then removed.  Otherwise an existing
     ``target`` makes the final rename fail with ``FileExistsError`` and the
     temporary is removed.
     """
@@ -129,10 +153,13 @@ def atomic_dir(target: Path, *, replace: bool = False) -> Iterator[Path]:
         if target.exists() or target.is_symlink():
             if not replace:
                 raise FileExistsError(f"{target} already exists")
-            trash = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-{os.getpid()}-", dir=target.parent))
-            os.replace(target, trash / "old")
-            os.replace(tmp, target)
-            shutil.rmtree(trash, ignore_errors=True)
+            if _exchange(tmp, target):  # one atomic step: tmp now holds the old folder
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:  # two renames: for an instant there is no target
+                trash = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-{os.getpid()}-", dir=target.parent))
+                os.replace(target, trash / "old")
+                os.replace(tmp, target)
+                shutil.rmtree(trash, ignore_errors=True)
         else:
             os.replace(tmp, target)
     except BaseException:

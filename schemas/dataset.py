@@ -89,7 +89,6 @@ RUN_KEY_FIELDS: list[pa.Field] = [
 PROFILE_FIELDS: list[pa.Field] = [
     field("chainage_m", pa.float64(), "m", nullable=False),
     field("estimate_mm", pa.float64(), "mm", description="estimated level in `band` (NULL where masked)"),
-    field("estimate_d2_mm", pa.float64(), "mm", description="estimated level in D2 where estimated"),
     field("reference_mm", pa.float64(), "mm", description="optical reference level, same band"),
     field("residual_mm", pa.float64(), "mm", description="|reference| - |estimate|"),
     field("valid", pa.bool_(), "", nullable=False),
@@ -100,7 +99,10 @@ PROFILE_FIELDS: list[pa.Field] = [
 ]
 
 RUN_FIELDS: list[pa.Field] = [
-    field("direction", pa.string(), "", nullable=False),
+    field("campaign", pa.string(), "", nullable=False, description="the exported campaign's id"),
+    field(
+        "direction", pa.string(), "", nullable=False, description="of travel; chainage is the same both ways"
+    ),
     field("chainage_min_m", pa.float64(), "m"),
     field("chainage_max_m", pa.float64(), "m"),
     field("band", pa.string(), ""),

@@ -122,3 +122,21 @@ def test_full_disk_leaves_no_temporary(tmp_path: Path) -> None:
     )
     assert res.returncode == 3, res.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_dir_replace_swaps_in_one_step_where_the_system_can(tmp_path: Path) -> None:
+    target = tmp_path / "dataset"
+    target.mkdir()
+    (target / "old.txt").write_text("old")
+    with atomic.atomic_dir(target, replace=True) as tmp:
+        (tmp / "new.txt").write_text("new")
+        assert (target / "old.txt").exists()  # the old folder is whole until the swap
+    assert sorted(p.name for p in target.iterdir()) == ["new.txt"]
+    assert _leftovers(tmp_path) == []
+    if sys.platform.startswith("linux"):
+        a, b = tmp_path / "a", tmp_path / "b"
+        a.mkdir()
+        b.mkdir()
+        (a / "x").touch()
+        assert atomic._exchange(a, b)
+        assert (b / "x").exists() and not (a / "x").exists()

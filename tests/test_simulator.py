@@ -427,3 +427,29 @@ def test_contact_position_error_is_opt_in_and_mostly_cancels_in_the_sum() -> Non
         s["Q_fL"]["position_sensitivity_per_mm"] + s["Q_fR"]["position_sensitivity_per_mm"]
     )
     assert np.std(d["Q_fL"] + d["Q_fR"]) <= (ratio + 0.1) * np.std(d["Q_fL"] - d["Q_fR"])
+
+
+def test_defect_growth_and_new_defects_keep_the_rest_of_the_track() -> None:
+    """A year later on the same track_seed: one defect deeper, one new; nothing else moves."""
+    from samples.simulate import rail_profile
+
+    base = SimConfig(length_km=1.2, track_seed=5, seed=1)
+    later = SimConfig(
+        length_km=1.2, track_seed=5, seed=2, grow_defects=((0, 2.0),), add_defects=((800.0, 6.0, 8.0),)
+    )
+    a, b = rail_profile(base, 0.0, 1200.0), rail_profile(later, 0.0, 1200.0)
+    (d0,) = a.defects
+    assert [(d.x_start_m, d.depth_mm) for d in b.defects] == [(d0.x_start_m, d0.depth_mm + 2.0), (800.0, 6.0)]
+    far = (np.abs(a.x_m - d0.x_centre_m) > 10) & (np.abs(a.x_m - 804.0) > 10)
+    assert np.array_equal(a.left_m[far], b.left_m[far]) and np.array_equal(a.right_m[far], b.right_m[far])
+    dip = (a.left_m - b.left_m)[np.argmin(np.abs(a.x_m - 804.0))]
+    assert dip == pytest.approx(6e-3, rel=1e-6)
+    for bad in (
+        dict(grow_defects=((3, 1.0),)),
+        dict(add_defects=((1195.0, 6.0, 8.0),)),
+        dict(add_defects=((100.0, 12.0, 3.0),)),
+    ):
+        with pytest.raises(ValueError):
+            cfg = SimConfig(length_km=1.2, track_seed=5, **bad)
+            cfg.validate()
+            rail_profile(cfg, 0.0, 1200.0)

@@ -308,9 +308,48 @@ def view(
 
 
 @app.command()
-def export(campaign: Path, out: Annotated[Path | None, typer.Option()] = None) -> None:
-    """NOT AVAILABLE YET: Hive-partitioned Parquet dataset for asset managers."""
-    _not_yet("export")
+@_user_errors
+def export(
+    campaign: Annotated[Path, typer.Argument(help="a campaign folder (CAMPAIGN/runs/<id>/, estimated)")],
+    out: Annotated[Path, typer.Option(help="the dataset folder (created, or updated in place)")],
+    limits: Annotated[
+        Path | None, typer.Option(help="limit table TOML (default: trackforce's EXAMPLE values)")
+    ] = None,
+    campaign_id: Annotated[
+        str | None, typer.Option(help="the campaign's id in the dataset (default: the folder's name)")
+    ] = None,
+) -> None:
+    """Hive-partitioned Parquet dataset for asset managers: profiles, sections, defects, runs."""
+    from trackforce.stages.export import export_campaign
+
+    summary = export_campaign(campaign, out, limits_path=limits, campaign_id=campaign_id)
+    for line in summary.lines():
+        typer.echo(line)
+
+
+@app.command()
+@_user_errors
+def compare(
+    dataset_a: Annotated[Path, typer.Argument(help="the earlier exported dataset")],
+    dataset_b: Annotated[Path, typer.Argument(help="the later exported dataset")],
+    match_m: Annotated[
+        float, typer.Option(help="defects within this distance are the same defect [m]")
+    ] = 3.0,
+    grown_mm: Annotated[float, typer.Option(help="growth that makes a defect 'grown' [mm]")] = 0.5,
+    min_amplitude_mm: Annotated[float, typer.Option(help="smallest defect amplitude listed [mm]")] = 3.0,
+    out: Annotated[Path | None, typer.Option(help="also write the whole comparison as JSON")] = None,
+) -> None:
+    """Per-section SD change and new / grown / gone defects between two datasets."""
+    from trackforce.stages.compare import compare_datasets, write_comparison
+
+    if out is not None:
+        _writable_file(out, "--out")
+    result = compare_datasets(
+        dataset_a, dataset_b, match_m=match_m, grown_mm=grown_mm, min_amplitude_mm=min_amplitude_mm
+    )
+    typer.echo(result.text())
+    if out is not None:
+        typer.echo(f"wrote {write_comparison(result, out)}")
 
 
 @app.command()

@@ -1,0 +1,444 @@
+"""`trackforce export` and `trackforce compare`: the dataset as DuckDB and Polars
+read it, its schemas, re-export, an export killed half-way, a decreasing run,
+and two campaigns a year apart."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import duckdb
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from conftest import assert_cli_refuses
+from typer.testing import CliRunner
+
+from samples.simulate import SimConfig, simulate_run
+from schemas.dataset import DATASET_VERSION, META_DATASET_VERSION, TABLES, table_schema
+from trackforce.cli import app
+
+runner = CliRunner()
+TRACK = dict(length_km=1.2, track_seed=5)  # one drawn defect: 5.64 mm, both rails, ~12620 m
+
+
+def make_campaign(
+    factory: pytest.TempPathFactory, name: str, runs: dict[str, SimConfig], params: Path | None
+) -> Path:
+    """Simulate, ingest and estimate (with ``params``) each run into one campaign folder named ``name``."""
+    camp = factory.mktemp("camps") / name
+    for run_id, cfg in runs.items():
+        raw = factory.mktemp(f"raw_{name}_{run_id}")
+        simulate_run(raw, cfg)
+        res = runner.invoke(
+            app,
+            ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(camp)]
+            + ["--run-id", run_id, "--quiet"],
+        )
+        assert res.exit_code == 0, res.output
+        res = runner.invoke(
+            app, ["estimate", str(camp / "runs" / run_id)] + (["--params", str(params)] if params else [])
+        )
+        assert res.exit_code == 0, res.output
+        (camp / "runs" / run_id / "truth.json").write_text((raw / "truth.json").read_text())
+    return camp
+
+
+@pytest.fixture(scope="module")
+def vehicle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The default model calibrated on a 160 km/h run of another track (as a user would)."""
+    cal = make_campaign(
+        tmp_path_factory, "cal", {"cal": SimConfig(speed_kmh=160, seed=9, length_km=1.5)}, None
+    )
+    out = tmp_path_factory.mktemp("vehicle") / "VEHICLE.toml"
+    res = runner.invoke(app, ["calibrate", str(cal / "runs" / "cal"), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+@pytest.fixture(scope="module")
+def camp_a(tmp_path_factory: pytest.TempPathFactory, vehicle: Path) -> Path:
+    return make_campaign(
+        tmp_path_factory,
+        "y2026",
+        {
+            "v160": SimConfig(speed_kmh=160, seed=1, **TRACK),
+            "v100": SimConfig(speed_kmh=100, seed=2, **TRACK),
+        },
+        vehicle,
+    )
+
+
+@pytest.fixture(scope="module")
+def camp_b(tmp_path_factory: pytest.TempPathFactory, vehicle: Path) -> Path:
+    """The same track a year later: the defect 3 mm deeper, and a new 6 mm dip at ~12904 m."""
+    return make_campaign(
+        tmp_path_factory,
+        "y2027",
+        {
+            "v160b": SimConfig(
+                speed_kmh=160,
+                seed=3,
+                date="2027-05-12",
+                grow_defects=((0, 3.0),),
+                add_defects=((900.0, 6.0, 8.0),),
+                **TRACK,
+            )
+        },
+        vehicle,
+    )
+
+
+@pytest.fixture(scope="module")
+def camp_dec(tmp_path_factory: pytest.TempPathFactory, vehicle: Path) -> Path:
+    return make_campaign(
+        tmp_path_factory,
+        "dec",
+        {
+            "down": SimConfig(
+                speed_kmh=160,
+                seed=4,
+                direction="decreasing",
+                start_chainage_m=13300.0,
+                track="2",
+                length_km=1.2,
+                track_seed=6,
+                n_defects=2,
+            )
+        },
+        vehicle,
+    )
+
+
+@pytest.fixture(scope="module")
+def dataset(camp_a: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("ds") / "dataset"
+    res = runner.invoke(app, ["export", str(camp_a), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "EXAMPLE limit table" in res.output
+    return out
+
+
+def glob(ds: Path, table: str) -> str:
+    return f"{ds}/{table}/**/*.parquet"
+
+
+def sql(query: str) -> list[tuple]:
+    return duckdb.connect().sql(query).fetchall()
+
+
+# --------------------------------------------------------------------------- layout and schemas
+
+
+def test_layout_is_hive_partitioned_by_line_track_date_with_one_file_per_campaign(dataset: Path) -> None:
+    for table in TABLES:
+        files = sorted((dataset / table).rglob("*.parquet"))
+        rel = [f.relative_to(dataset / table).as_posix() for f in files]
+        assert rel == ["line=SYN-1 synthetic mixed line/track=1/date=2026-05-12/y2026.parquet"], rel
+    manifest = json.loads((dataset / "dataset.json").read_text())
+    assert manifest["format"] == "trackforce.dataset" and manifest["dataset_version"] == DATASET_VERSION
+    assert manifest["campaigns"]["y2026"]["runs"] == ["v100", "v160"]
+    assert manifest["campaigns"]["y2026"]["limits"]["example"] is True
+
+
+def test_every_file_matches_its_versioned_schema_with_units(dataset: Path) -> None:
+    for table in TABLES:
+        for f in (dataset / table).rglob("*.parquet"):
+            schema = pq.read_schema(f)
+            expect = table_schema(table)
+            assert schema.remove_metadata() == expect.remove_metadata(), table
+            for got, want in zip(schema, expect, strict=True):
+                assert got.metadata == want.metadata, (table, got.name)  # the unit travels
+            assert schema.metadata[META_DATASET_VERSION] == DATASET_VERSION.encode()
+            assert schema.metadata[b"trackforce.campaign"] == b"y2026"
+
+
+def test_no_nan_anywhere_masked_values_are_null(dataset: Path) -> None:
+    for table in TABLES:
+        t = pq.read_table(next((dataset / table).rglob("*.parquet")))
+        for name in t.column_names:
+            col = t.column(name)
+            if pa.types.is_floating(col.type):
+                v = col.to_numpy(zero_copy_only=False)
+                ok = ~np.asarray(col.is_null())
+                assert not np.isnan(v[ok]).any(), (table, name)
+    (n_masked,) = sql(
+        f"select count(*) from read_parquet('{glob(dataset, 'profiles')}') where not valid and estimate_mm is null"
+    )[0]
+    (n_invalid,) = sql(f"select count(*) from read_parquet('{glob(dataset, 'profiles')}') where not valid")[0]
+    assert n_invalid > 0 and n_masked == n_invalid
+
+
+# --------------------------------------------------------------------------- DuckDB and Polars
+
+
+def test_duckdb_section_counts_and_lengths(dataset: Path, camp_a: Path) -> None:
+    rows = sql(
+        f"""select run_id, line, track::varchar, date::varchar, count(*), min(chainage_start_m),
+                   max(chainage_end_m), bool_and(chainage_end_m - chainage_start_m = 200),
+                   bool_and(chainage_start_m % 200 = 0), count(sd_mm), avg(sd_mm), stddev(sd_mm)
+            from read_parquet('{glob(dataset, "sections")}', hive_partitioning = true)
+            group by all order by run_id"""
+    )
+    assert [r[0] for r in rows] == ["v100", "v160"]
+    for r in rows:
+        assert r[1:4] == ("SYN-1 synthetic mixed line", "1", "2026-05-12")
+        # the profile spans about 12000-13200 minus the filter edges: sections 12000..13200
+        p = pq.read_table(camp_a / "runs" / r[0] / "profile.parquet").column("chainage_m").to_numpy()
+        first, last = np.floor(p[0] / 200) * 200, np.floor(p[-1] / 200) * 200
+        assert r[4] == int((last - first) / 200) + 1 and r[5] == first and r[6] == last + 200
+        assert r[7] and r[8]
+        assert r[9] >= r[4] - 2 and 0.2 < r[10] < 3.0 and r[11] is not None  # SQL aggregates work
+    # the section SD equals the SD of the profile rows in it, computed by SQL from the profiles table
+    check = sql(
+        f"""with p as (select run_id, floor(chainage_m / 200) * 200 as s, stddev_samp(estimate_mm) sd,
+                              count(estimate_mm) n
+                       from read_parquet('{glob(dataset, "profiles")}') group by all),
+                 s as (select run_id, chainage_start_m s, sd_mm, coverage_pct
+                       from read_parquet('{glob(dataset, "sections")}'))
+            select max(abs(p.sd - s.sd_mm)), max(abs(100 * p.n / 800 - s.coverage_pct))
+            from p join s using (run_id, s) where s.sd_mm is not null"""
+    )
+    assert check[0][0] < 1e-9 and check[0][1] < 1e-9
+
+
+def test_duckdb_defect_query_finds_the_simulated_defect(dataset: Path, camp_a: Path) -> None:
+    truth = json.loads((camp_a / "runs" / "v160" / "truth.json").read_text())["defects"]
+    (d,) = truth
+    rows = sql(
+        f"""select run_id, chainage_m, amplitude_mm, severity, chainage_start_m < chainage_m,
+                   chainage_m < chainage_end_m, length_m, speed_band
+            from read_parquet('{glob(dataset, "defects")}', hive_partitioning = true)
+            where amplitude_mm >= 3 order by run_id, amplitude_mm desc"""
+    )
+    for run_id in ("v100", "v160"):
+        best = [r for r in rows if r[0] == run_id][0]
+        assert abs(best[1] - d["chainage_odometer_m"]) <= 3.0, (best, d)
+        assert best[3] in ("below_alert", "alert", "intervention", "immediate_action")
+        assert best[4] and best[5] and best[6] > 0
+        assert best[7] == "120<V<=160"  # the example table's line speed for this line
+
+
+def test_polars_reads_the_same_files(dataset: Path) -> None:
+    for table in TABLES:
+        df = pl.read_parquet(glob(dataset, table), hive_partitioning=True)
+        (n,) = sql(f"select count(*) from read_parquet('{glob(dataset, table)}')")[0]
+        assert df.height == n > 0 or table == "defects"
+        assert {"line", "track", "date", "run_id"} <= set(df.columns)
+    runs = pl.read_parquet(glob(dataset, "runs"), hive_partitioning=True).sort("run_id")
+    assert runs["run_id"].to_list() == ["v100", "v160"]
+    assert runs["r"].is_not_null().all() and (runs["r"] > 0.5).all()
+    assert runs["limits_example"].all()
+    assert json.loads(runs["run_json"][0])["run_id"] == "v100"
+    assert any(s["step"] == "estimate" for s in json.loads(runs["provenance_json"][0]))
+    prof = pl.read_parquet(glob(dataset, "profiles"), hive_partitioning=True)
+    assert prof["lat"].is_not_null().mean() > 0.9  # GNSS is on the profile rows
+
+
+# --------------------------------------------------------------------------- direction of travel
+
+
+def test_a_decreasing_run_exports_with_the_same_chainage_convention(camp_dec: Path, tmp_path: Path) -> None:
+    out = tmp_path / "ds"
+    assert runner.invoke(app, ["export", str(camp_dec), "--out", str(out)]).exit_code == 0
+    (run,) = sql(f"select direction, chainage_min_m, chainage_max_m from read_parquet('{glob(out, 'runs')}')")
+    assert run[0] == "decreasing" and 12100 <= run[1] < run[2] <= 13300
+    prof = sql(f"select chainage_m from read_parquet('{glob(out, 'profiles')}')")
+    assert np.all(np.diff([r[0] for r in prof]) > 0)  # the grid increases whichever way the train ran
+    secs = sql(
+        f"select chainage_start_m, chainage_end_m, reference_sd_mm from read_parquet('{glob(out, 'sections')}') "
+        "order by 1"
+    )
+    starts = [s[0] for s in secs]
+    assert starts == [12000.0 + 200 * k for k in range(len(starts))] and secs[-1][1] == 13400.0
+    truth = json.loads((camp_dec / "runs" / "down" / "truth.json").read_text())["defects"]
+    defects = sql(f"select chainage_m, amplitude_mm from read_parquet('{glob(out, 'defects')}')")
+    for d in truth:
+        near = [a for c, a in defects if abs(c - d["chainage_odometer_m"]) <= 3.0]
+        depth = d["depth_mm"] / (1 if d["rail"] == "both" else 2)
+        if depth >= 4.0:
+            assert near, (d, defects)
+    # the reference's section SD, from reference.csv directly: same sections, same figures
+    ref = sql(
+        f"""select floor(chainage_m / 200) * 200 s, stddev_samp(reference_mm)
+            from read_parquet('{glob(out, "profiles")}') group by 1 order by 1"""
+    )
+    got = {s[0]: s[2] for s in secs}
+    for s, sd in ref:
+        if got[s] is not None:
+            assert got[s] == pytest.approx(sd, rel=1e-9)
+
+
+# --------------------------------------------------------------------------- re-export and kills
+
+
+def snapshot(ds: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(ds)): p.read_bytes() for p in sorted(ds.rglob("*")) if p.is_file()}
+
+
+def test_reexport_replaces_its_own_partitions_and_touches_no_other(
+    camp_a: Path, camp_b: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "ds"
+    assert runner.invoke(app, ["export", str(camp_a), "--out", str(out)]).exit_code == 0
+    assert runner.invoke(app, ["export", str(camp_b), "--out", str(out)]).exit_code == 0
+    before = snapshot(out)
+    b_files = {k: v for k, v in before.items() if k.endswith("y2027.parquet")}
+    assert len(b_files) == 4
+    inode = {k: os.stat(out / k).st_ino for k in b_files}
+    # re-export A under the same id, now with one run only: its files are replaced
+    assert (
+        runner.invoke(
+            app, ["export", str(camp_a / "runs" / ".."), "--out", str(out), "--campaign-id", "y2026"]
+        ).exit_code
+        == 0
+    )
+    again = snapshot(out)
+    assert {k: v for k, v in again.items() if k.endswith("y2027.parquet")} == b_files
+    assert {k: os.stat(out / k).st_ino for k in b_files} == inode  # linked across, never rewritten
+    (n,) = sql(f"select count(distinct run_id) from read_parquet('{glob(out, 'runs')}')")[0]
+    assert n == 3
+    manifest = json.loads((out / "dataset.json").read_text())
+    assert sorted(manifest["campaigns"]) == ["y2026", "y2027"]
+    # a run removed from the campaign disappears from the dataset at the next export
+    moved = camp_a.parent / "v100-aside"
+    (camp_a / "runs" / "v100").rename(moved)
+    try:
+        assert runner.invoke(app, ["export", str(camp_a), "--out", str(out)]).exit_code == 0
+    finally:
+        moved.rename(camp_a / "runs" / "v100")
+    ids = sorted(r[0] for r in sql(f"select run_id from read_parquet('{glob(out, 'runs')}')"))
+    assert ids == ["v160", "v160b"]
+    assert [p.name for p in out.parent.iterdir() if p.name.startswith(".ds.tmp")] == []
+
+
+def _export_cmd(camp: Path, out: Path) -> list[str]:
+    return [str(Path(sys.executable).parent / "trackforce"), "export", str(camp), "--out", str(out)]
+
+
+def test_an_export_killed_at_any_moment_leaves_the_previous_dataset_intact(
+    camp_a: Path, camp_b: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "ds"
+    assert runner.invoke(app, ["export", str(camp_a), "--out", str(out)]).exit_code == 0
+    before = snapshot(out)
+    killed_mid_write = 0
+    for attempt in range(6):
+        proc = subprocess.Popen(_export_cmd(camp_b, out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        # wait until the new dataset is being built beside the old one, then kill -9
+        deadline = time.monotonic() + 60
+        tmp_seen = False
+        while time.monotonic() < deadline and proc.poll() is None:
+            if any(p.name.startswith(".ds.tmp-") for p in tmp_path.iterdir()):
+                tmp_seen = True
+                if attempt % 2:
+                    time.sleep(0.002 * attempt)
+                break
+            time.sleep(0.0005)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        if proc.returncode == -signal.SIGKILL and tmp_seen:
+            killed_mid_write += 1
+        now = snapshot(out)
+        # the old dataset, or (if the kill came after the swap) the complete new one
+        assert now == before or (
+            set(before) < set(now) and all(now[k] == v for k, v in before.items() if "y2026" in k)
+        ), attempt
+        if now != before:
+            break
+    assert killed_mid_write >= 1
+    # the next export clears the dead writer's temporaries and succeeds
+    assert runner.invoke(app, ["export", str(camp_b), "--out", str(out)]).exit_code == 0
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".ds.")] == [".ds.lock"]
+    assert len(snapshot(out)) == 9
+
+
+def test_export_refusals_are_one_line(tmp_path: Path, camp_a: Path) -> None:
+    (tmp_path / "empty" / "runs" / "r1").mkdir(parents=True)
+    assert_cli_refuses(["export", str(tmp_path / "empty"), "--out", str(tmp_path / "d")], "no estimated run")
+    assert_cli_refuses(
+        ["export", str(tmp_path / "nope"), "--out", str(tmp_path / "d")], "not a campaign folder"
+    )
+    precious = tmp_path / "precious"
+    precious.mkdir()
+    (precious / "thesis.txt").write_text("keep")
+    assert_cli_refuses(
+        ["export", str(camp_a), "--out", str(precious)], "not a trackforce dataset", "refusing"
+    )
+    assert (precious / "thesis.txt").read_text() == "keep"
+    assert_cli_refuses(
+        ["export", str(camp_a), "--out", str(tmp_path / "d"), "--campaign-id", "../x"], "campaign id"
+    )
+    bad = tmp_path / "limits.toml"
+    bad.write_text('schema = "trackforce.track_limits"\nversion = 1\n')
+    assert_cli_refuses(
+        ["export", str(camp_a), "--out", str(tmp_path / "d"), "--limits", str(bad)], "limits.toml"
+    )
+    assert_cli_refuses(["export", str(camp_a), "--out", str(tmp_path / "no" / "d")], "does not exist")
+    assert not (tmp_path / "d").exists()
+
+
+# --------------------------------------------------------------------------- two campaigns
+
+
+@pytest.fixture(scope="module")
+def two_datasets(camp_a: Path, camp_b: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("two")
+    for camp, name in ((camp_a, "a"), (camp_b, "b")):
+        assert runner.invoke(app, ["export", str(camp), "--out", str(root / name)]).exit_code == 0
+    return root / "a", root / "b"
+
+
+def test_compare_shows_section_sd_change_and_the_grown_and_new_defects(
+    two_datasets: tuple[Path, Path], camp_b: Path, tmp_path: Path
+) -> None:
+    a, b = two_datasets
+    out = tmp_path / "cmp.json"
+    res = runner.invoke(app, ["compare", str(a), str(b), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(out.read_text())
+    truth = json.loads((camp_b / "runs" / "v160b" / "truth.json").read_text())["defects"]
+    grown_at = next(d["chainage_odometer_m"] for d in truth if d["kind"] != "new dip")
+    new_at = next(d["chainage_odometer_m"] for d in truth if d["kind"] == "new dip")
+    grown = [d for d in doc["defects"] if d["change"] == "grown"]
+    new = [d for d in doc["defects"] if d["change"] == "new"]
+    assert any(abs(d["chainage_m"] - grown_at) <= 3 and d["growth_mm"] > 1.0 for d in grown), doc["defects"]
+    assert any(abs(d["chainage_m"] - new_at) <= 3 for d in new), doc["defects"]
+    assert not [d for d in doc["defects"] if d["change"] == "gone"]
+    # the sections holding the two defects got worse; they are in the text too
+    secs = {s["chainage_start_m"]: s for s in doc["sections"]}
+    for at in (grown_at, new_at):
+        assert secs[np.floor(at / 200) * 200]["sd_change_mm"] > 0.05
+    assert "grown" in res.output and "new" in res.output
+
+
+def test_the_documented_duckdb_trend_query_agrees_with_compare(two_datasets: tuple[Path, Path]) -> None:
+    """docs/export.md's query, run as written there (with the two paths filled in)."""
+    a, b = two_datasets
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "export.md").read_text()
+    query = doc.split("```sql trend")[1].split("```")[0]
+    rows = sql(query.replace("DATASET_A", str(a)).replace("DATASET_B", str(b)))
+    from trackforce.stages.compare import compare_datasets
+
+    expect = {
+        (s.line, s.track, s.chainage_start_m): s.sd_change_mm
+        for s in compare_datasets(a, b).sections
+        if s.sd_change_mm is not None
+    }
+    got = {(r[0], str(r[1]), r[2]): r[3] for r in rows}
+    assert got.keys() == expect.keys()
+    for k, v in expect.items():
+        assert got[k] == pytest.approx(v, abs=1e-9)
+
+
+def test_compare_refuses_a_folder_that_is_not_a_dataset(
+    tmp_path: Path, two_datasets: tuple[Path, Path]
+) -> None:
+    assert_cli_refuses(["compare", str(tmp_path), str(two_datasets[1])], "not a trackforce dataset")
