@@ -11,9 +11,13 @@ Definition (stable API, used by export, report, replay and campaign):
   largest ``|d|`` (refined between grid points by a parabola); its start and
   end are where ``|d|`` crosses the threshold (linear interpolation);
   ``length_m = end - start``.
-- Of two exceedances whose peaks are closer than
-  ``limits.detection.min_separation_m``, only the larger is kept: a
-  band-passed dip carries overshoot lobes of the opposite sign beside it.
+- A band-passed dip carries overshoot lobes of the opposite sign beside it
+  (the D1 band-pass puts them 2-7 m from the centre of a 2-15 m raised-cosine
+  dip, at 22-62 % of its amplitude).  An exceedance is such a lobe, and not
+  listed, when a larger exceedance of the opposite sign peaks within
+  ``limits.detection.min_separation_m`` and it is at most
+  ``limits.detection.lobe_ratio`` times as large.  Every other exceedance is
+  listed, however close.
 - ``amplitude_mm = |d(peak)|``; ``peak_mm`` keeps the sign (a dip < 0).
 - **Severity**: the speed band is picked by the line speed when given, else
   by the measured train speed at the peak; the amplitude is compared with
@@ -124,6 +128,12 @@ def local_mean(values: np.ndarray, ok: np.ndarray, window: int) -> np.ndarray:
         return np.where(cnt > 0, (c[hi] - c[lo]) / cnt, np.nan)
 
 
+def _is_lobe_of(f: tuple[float, ...], g: tuple[float, ...], within_m: float, ratio: float) -> bool:
+    """True if exceedance ``f`` can be the band-pass overshoot of the larger ``g``:
+    opposite sign, peak within ``within_m``, amplitude at most ``ratio`` of g's."""
+    return f[4] != g[4] and abs(f[1] - g[1]) < within_m and f[0] <= ratio * g[0]
+
+
 def _crossing(x: np.ndarray, a: np.ndarray, i_out: int, i_in: int, thr: float) -> float:
     """Chainage between grid points i_out (below thr or invalid) and i_in (>= thr) where |d| = thr."""
     if not (0 <= i_out < a.size) or not np.isfinite(a[i_out]):
@@ -194,7 +204,7 @@ def detect_defects(
         found.append((amp, xp, start, end, float(np.sign(d[ip]))))
     kept: list[tuple[float, float, float, float, float]] = []
     for f in sorted(found, key=lambda t: -t[0]):
-        if all(abs(f[1] - g[1]) >= det.min_separation_m for g in kept):
+        if not any(_is_lobe_of(f, g, det.min_separation_m, det.lobe_ratio) for g in kept):
             kept.append(f)
     if not kept:
         return empty

@@ -96,6 +96,7 @@ class DetectionLimits:
     threshold_mm: float
     mean_window_m: float
     min_separation_m: float
+    lobe_ratio: float
 
 
 @dataclass(frozen=True)
@@ -228,7 +229,10 @@ def parse_limits(doc: Mapping[str, Any], *, file: str = "") -> TrackLimits:
         threshold_mm=_positive(det, "threshold_mm", "detection", file),
         mean_window_m=_positive(det, "mean_window_m", "detection", file),
         min_separation_m=_number(det, "min_separation_m", "detection", file),
+        lobe_ratio=_number(det, "lobe_ratio", "detection", file),
     )
+    if not 0 <= detection.lobe_ratio <= 1:
+        raise ConfigError(f"detection.lobe_ratio = {detection.lobe_ratio} must be in [0, 1]", file=file)
     if detection.min_separation_m < 0:
         raise ConfigError(
             f"detection.min_separation_m = {detection.min_separation_m} must be >= 0", file=file

@@ -85,6 +85,7 @@ BAD = [
     (_set("detection.threshold_mm", 0.0), "detection.threshold_mm = 0.0 must be > 0"),
     (_set("detection.threshold_mm", KeyError), "missing key 'threshold_mm'"),
     (_set("detection.min_separation_m", -1.0), "must be >= 0"),
+    (_set("detection.lobe_ratio", 1.5), "lobe_ratio = 1.5 must be in [0, 1]"),
     (_set("sections.min_coverage_pct", 120.0), "must be in [0, 100]"),
     (_set("sections.classes", ["A"]), "must list >= 2 distinct names"),
     (_set("speed_bands.1.intervention_mm", 7.0), "does not hold"),

@@ -243,3 +243,72 @@ def test_docstring_examples_hold(module: str) -> None:
 
     result = doctest.testmod(importlib.import_module(module))
     assert result.attempted > 0 and result.failed == 0
+
+
+# --------------------------------------------------------------------------- report analyses
+
+
+def test_welch_spectra_hold_the_variance_and_skip_gaps() -> None:
+    from estimator.analysis import welch_spectra
+
+    x = grid(0.0, 4000.0)
+    rng = np.random.default_rng(5)
+    ref = np.sin(2 * np.pi * x / 10.0) + 0.5 * np.sin(2 * np.pi * x / 4.0)
+    est = 0.8 * ref + rng.normal(0, 0.05, x.size)
+    est[4000:4100] = np.nan  # a masked stretch: no zero-filled hole in the spectrum
+    s = welch_spectra(ref, est, STEP, segment_m=200.0)
+    df = 1.0 / 200.0
+    # Parseval: the PSD integrates to the variance (0.5 + 0.125 for the two sines)
+    assert np.sum(s.reference_psd) * df == pytest.approx(0.625, rel=0.03)
+    for lo, hi, expect in ((3.0, 6.0, 4.0), (6.0, 20.0, 10.0)):
+        sel = (s.wavelength_m > lo) & (s.wavelength_m < hi)
+        assert s.wavelength_m[sel][np.argmax(s.reference_psd[sel])] == pytest.approx(expect)
+    i10 = np.argmin(np.abs(s.wavelength_m - 10.0))
+    assert s.estimate_psd[i10] / s.reference_psd[i10] == pytest.approx(0.64, rel=0.02)
+    # two valid stretches of 1000 m and 2975 m: 9 + 28 segments of 200 m at 50 % overlap
+    assert s.segments == 9 + 28
+    with pytest.raises(ParameterError, match="no valid stretch"):
+        welch_spectra(ref[:100], est[:100], STEP)
+
+
+def test_r_by_speed_bins_within_a_run() -> None:
+    from estimator.analysis import r_by_speed
+
+    x = grid(0.0, 3000.0)
+    rng = np.random.default_rng(2)
+    ref = rng.normal(0, 1, x.size)
+    speed = np.where(x < 1500, 152.0, 167.0)
+    noise = np.where(x < 1500, 0.2, 1.0)
+    est = ref + rng.normal(0, 1, x.size) * noise
+    b = r_by_speed(ref, est, speed, bin_kmh=5.0)
+    assert b.speed_kmh.tolist() == [152.5, 167.5]
+    assert b.r[0] == pytest.approx(1 / np.sqrt(1 + 0.04), abs=0.01)
+    assert b.r[1] == pytest.approx(1 / np.sqrt(2), abs=0.02)
+    assert b.n_samples.tolist() == [6000, 6000]
+    few = r_by_speed(ref, est, speed, min_samples=7000)
+    assert few.speed_kmh.size == 0
+
+
+def test_an_opposite_peak_is_dropped_as_a_lobe_only_when_small_enough() -> None:
+    x = grid(0.0, 400.0)
+
+    def bump(at: float, amp: float) -> np.ndarray:
+        t = (x - at) / 1.2
+        return amp * np.exp(-(t**2) / 2)
+
+    ratio = LIMITS.detection.lobe_ratio
+    ones, speed = np.ones(x.size, bool), np.full(x.size, 40.0)
+    # a dip with a hump 6 m away at 0.9 x ratio of its size: the hump is a lobe
+    lobe = detect_defects(x, bump(200, -5.0) + bump(206, 5.0 * ratio * 0.9), ones, speed, LIMITS)
+    assert lobe.chainage_m.tolist() == pytest.approx([200.0])
+    # the same hump at 1.1 x ratio: not explained by the dip, both listed
+    both = detect_defects(x, bump(200, -5.0) + bump(206, 5.0 * ratio * 1.1), ones, speed, LIMITS)
+    assert both.chainage_m == pytest.approx([200.0, 206.0], abs=0.3)
+    # same sign, close: two defects, never merged
+    pair = detect_defects(x, bump(200, -5.0) + bump(205, -2.0), ones, speed, LIMITS)
+    assert len(pair) == 2
+    # far enough apart, a small opposite peak is a defect of its own
+    far = detect_defects(
+        x, bump(200, -5.0) + bump(200 + LIMITS.detection.min_separation_m + 1, 2.0), ones, speed, LIMITS
+    )
+    assert len(far) == 2
