@@ -108,6 +108,7 @@ class RunScore:
     valid_km: float
     defects: list[dict[str, Any]]  # one per simulated defect >= MIN_DEPTH_MM (mean level)
     false_alarms: int
+    false_alarms_2mm: int
     false_alarms_3mm: int
     ref_false_alarms: int
     n_detections: int
@@ -179,6 +180,7 @@ def score_run(run_dir: Path, truth: dict[str, Any], limits: TrackLimits) -> RunS
         float(valid.sum() * STEP_M / 1000),
         rows,
         _false_alarms(d_est, d_true),
+        _false_alarms(d_est, d_true, 2.0),
         _false_alarms(d_est, d_true, 3.0),
         _false_alarms(d_ref, d_true),
         len(d_est),
@@ -206,9 +208,11 @@ def summarise(scores: list[RunScore]) -> dict[str, Any]:
         "amplitude_error_median": float(np.median(amp)),
         "amplitude_error_p90": float(np.percentile(amp, 90)),
         "amplitude_within_25pct": float(np.mean(amp <= 0.25)),
-        "amplitude_bias": float(np.mean([r["amplitude_error"] for r in found])) if found else float("nan"),
+        "amplitude_bias": float(np.nanmean([r["amplitude_error"] for r in found])) if found else float("nan"),
+        "no_true_amplitude": sum(1 for r in found if not np.isfinite(r["amplitude_error"])),
         "valid_km": km,
         "false_alarms_per_10km": 10 * sum(s.false_alarms for s in scores) / km,
+        "false_alarms_2mm_per_10km": 10 * sum(s.false_alarms_2mm for s in scores) / km,
         "false_alarms_3mm_per_10km": 10 * sum(s.false_alarms_3mm for s in scores) / km,
         "detections_per_10km": 10 * sum(s.n_detections for s in scores) / km,
         "reference_found_share": sum(r["ref_found"] for r in rows) / len(rows) if rows else float("nan"),
@@ -217,12 +221,12 @@ def summarise(scores: list[RunScore]) -> dict[str, Any]:
     }
 
 
-def run(out: Path, quick: bool = False, echo=print) -> dict[str, Any]:
+def run(out: Path, quick: bool = False, seeds: tuple[int, ...] = SEEDS, echo=print) -> dict[str, Any]:
     from samples.simulate import SimConfig
 
     out.mkdir(parents=True, exist_ok=True)
     limits = load_limits()
-    seeds = SEEDS[:2] if quick else SEEDS
+    seeds = seeds[:2] if quick else seeds
     length = 2.0 if quick else LENGTH_KM
     vehicle = out / "VEHICLE.toml"
     if not vehicle.exists():
@@ -275,6 +279,7 @@ def markdown(result: dict[str, Any]) -> str:
         ("amplitude_within_25pct", "share within 25 %", "{:.1%}"),
         ("amplitude_bias", "mean amplitude error (signed)", "{:+.1%}"),
         ("false_alarms_per_10km", "false alarms / 10 km", "{:.1f}"),
+        ("false_alarms_2mm_per_10km", "false alarms >= 2 mm / 10 km", "{:.1f}"),
         ("false_alarms_3mm_per_10km", "false alarms >= 3 mm / 10 km", "{:.2f}"),
         ("detections_per_10km", "detections / 10 km", "{:.0f}"),
         ("reference_found_share", "optical reference: found", "{:.1%}"),
@@ -292,9 +297,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description="isolated-defect detection accuracy on the simulator")
     ap.add_argument("out", type=Path)
     ap.add_argument("--quick", action="store_true", help="2 seeds, 2 km runs")
+    ap.add_argument(
+        "--seeds", type=int, nargs="+", default=list(SEEDS), help=f"one run per seed and speed (default {SEEDS})"
+    )
     a = ap.parse_args()
     t = time.perf_counter()
-    result = run(a.out, a.quick)
+    result = run(a.out, a.quick, tuple(a.seeds))
     print(markdown(result))
     print(f"\n({time.perf_counter() - t:.0f} s; {a.out / 'defect_accuracy.json'})")
 

@@ -147,7 +147,8 @@ def spectra_welch(
         ax.set_xlabel("wavelength [m]")
         ax.set_ylabel("PSD [mm² m]")
         ax.set_title(f"{run_id}: Welch, {s.segments} × {s.segment_m:g} m segments", fontsize=9)
-        ax.grid(alpha=0.3, which="both")
+        ax.grid(alpha=0.3, which="major")
+        ax.grid(alpha=0.12, which="minor", axis="x")
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     axes.flat[0].legend(fontsize=8, loc="lower left")
@@ -190,16 +191,15 @@ def section_sd(path: Path, items: list[tuple[str, Any]], title: str = "") -> Pat
     fig, ax = plt.subplots(figsize=(11, 4.2))
     for i, (run_id, s) in enumerate(items):
         c = run_colour(i)
-        edges = np.append(s.chainage_start_m, s.chainage_end_m[-1:])
-        ax.stairs(s.estimate.sd_mm, edges, color=c, lw=1.6, label=f"{run_id}: estimated")
+        xs = np.column_stack([s.chainage_start_m, s.chainage_end_m]).ravel()
+        ax.plot(xs, np.repeat(s.estimate.sd_mm, 2), color=c, lw=1.6, label=f"{run_id}: estimated")
         if s.reference is not None:
-            ax.stairs(
-                s.reference.sd_mm, edges, color=c, lw=1.2, ls="--", label=f"{run_id}: optical reference"
-            )
+            ref = np.repeat(s.reference.sd_mm, 2)
+            ax.plot(xs, ref, color=c, lw=1.2, ls="--", label=f"{run_id}: optical reference")
     ax.set_xlabel("chainage [m] (sections of 200 m, aligned to multiples of 200 m)")
     ax.set_ylabel("SD of longitudinal level [mm]")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=2, loc="lower right")
+    ax.legend(fontsize=8, ncol=min(2 * len(items), 6), loc="upper center", bbox_to_anchor=(0.5, -0.16))
     ax.set_title(title or "Track quality per 200 m section")
     return _save(fig, path)

@@ -1,0 +1,321 @@
+"""The HTML report of ``trackforce report``: per run (``RUN_DIR/report.html``)
+and per campaign (``CAMPAIGN/report.html``), with their figures as PNG beside
+(``figures/``).  This module gathers what the report shows, computing it with
+the estimator (sections, defects, Welch spectra, R by speed); ``viz`` draws
+and lays it out.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from estimator.analysis import Spectra, SpeedBins, r_by_speed, welch_spectra
+from estimator.bands import parse_band
+from estimator.defects import Defects, detect_defects
+from estimator.sections import Sections, compute_sections
+from ingest.parquet_io import read_parquet
+from schemas.errors import ParameterError
+from schemas.limits import TrackLimits
+from schemas.tables import META_PROVENANCE, read_json_meta
+from schemas.version import TRACKFORCE_VERSION
+
+REPORT_FILE = "report.html"
+WORST_DEFECTS = 15
+
+__all__ = ["REPORT_FILE", "RunAnalysis", "analyse_run", "write_campaign_report", "write_run_report"]
+
+
+@dataclass(frozen=True)
+class RunAnalysis:
+    """Everything one run contributes to a report."""
+
+    run_dir: Path
+    run_id: str
+    run_info: dict[str, Any]
+    metrics: dict[str, Any]
+    band: str
+    band_m: tuple[float, float]
+    step_m: float
+    chainage_m: np.ndarray
+    reference_mm: np.ndarray
+    aligned_mm: np.ndarray  # the estimate shifted by the comparison's lag
+    speed_kmh: np.ndarray
+    duration_s: float | None
+    sections: Sections
+    defects: Defects
+    spectra: Spectra | None
+    speed_bins: SpeedBins | None
+    provenance: list[dict[str, Any]]
+    estimate_step: dict[str, Any]
+
+
+def analyse_run(run_dir: Path, metrics: dict[str, Any], limits: TrackLimits) -> RunAnalysis:
+    """Read an estimated run and compute what its report shows (writes nothing)."""
+    t = read_parquet(run_dir / "profile.parquet")
+    col = lambda name: t.column(name).to_numpy(zero_copy_only=False)  # noqa: E731
+    chainage = col("chainage_m").astype(np.float64)
+    valid = col("valid").astype(bool)
+    est = np.where(valid, col("estimate_mm").astype(np.float64), np.nan)
+    ref = col("reference_mm").astype(np.float64)
+    speed_kmh = col("speed_mps").astype(np.float64) * 3.6
+    time_ns = col("time_ns").astype(np.float64)
+    provenance = read_json_meta(t.schema, META_PROVENANCE) or []
+    est_step = next((s for s in reversed(provenance) if s.get("step") == "estimate"), {})
+    par = est_step.get("parameters", {})
+    band = parse_band(par.get("band", "D1"))
+    step_m = float(par.get("step_m", 0.25))
+    try:
+        info = json.loads((run_dir / "run.json").read_text()).get("run", {})
+    except (OSError, ValueError):
+        info = {}
+    lag = metrics.get("lag_m") or 0.0
+    aligned = np.interp(chainage + lag, chainage, est, left=np.nan, right=np.nan) if chainage.size else est
+    has_ref = bool(np.isfinite(ref).any())
+    line_speed = limits.line_speed_kmh(info.get("line"))
+    sections = compute_sections(
+        chainage,
+        est,
+        valid,
+        speed_kmh / 3.6,
+        limits,
+        reference_mm=ref if has_ref else None,
+        band=band.value,
+        line_speed_kmh=line_speed,
+    )
+    defects = detect_defects(
+        chainage, est, valid, speed_kmh / 3.6, limits, band=band.value, line_speed_kmh=line_speed
+    )
+    spectra = bins = None
+    if has_ref:
+        try:
+            spectra = welch_spectra(ref, aligned, step_m, segment_m=200.0)
+        except ParameterError:
+            spectra = None
+        bins = r_by_speed(ref, aligned, speed_kmh, bin_kmh=5.0)
+    ok_t = np.isfinite(time_ns)
+    return RunAnalysis(
+        run_dir=run_dir,
+        run_id=run_dir.name,
+        run_info=info,
+        metrics=metrics,
+        band=band.value,
+        band_m=band.wavelengths_m,
+        step_m=step_m,
+        chainage_m=chainage,
+        reference_mm=ref,
+        aligned_mm=aligned,
+        speed_kmh=speed_kmh,
+        duration_s=float((time_ns[ok_t].max() - time_ns[ok_t].min()) / 1e9) if ok_t.sum() > 1 else None,
+        sections=sections,
+        defects=defects,
+        spectra=spectra,
+        speed_bins=bins,
+        provenance=provenance,
+        estimate_step=est_step,
+    )
+
+
+# --------------------------------------------------------------------------- assembling the documents
+
+
+def _table4_row(a: RunAnalysis):  # noqa: ANN202
+    from viz.html_report import Table4Row
+
+    m = a.metrics
+    v = a.speed_kmh[np.isfinite(a.aligned_mm) & np.isfinite(a.speed_kmh)]
+    spread = float((np.percentile(v, 95) - np.percentile(v, 5)) / 2) if v.size else None
+    return Table4Row(
+        run_id=a.run_id,
+        speed_kmh=float(np.mean(v)) if v.size else None,
+        speed_spread_kmh=spread,
+        length_km=float(m.get("length_m") or 0.0) / 1000,
+        duration_s=a.duration_s,
+        mean_abs_residual_mm=m.get("mean_abs_residual_mm"),
+        rmse_mm=m.get("rmse_mm"),
+        r=m.get("r"),
+        r2=m.get("r2"),
+        lag_m=m.get("lag_m"),
+        masked_share=m.get("masked_share"),
+        model=str(m.get("model", "")),
+        params_source=str(m.get("params_source", "")),
+    )
+
+
+def _worst(analyses: list[RunAnalysis], n: int):  # noqa: ANN202
+    from viz.html_report import DefectRow
+
+    rows = []
+    for a in analyses:
+        d = a.defects
+        for i in d.worst(n):
+            rows.append(
+                (
+                    d.severity[i].rank,
+                    float(d.amplitude_mm[i]),
+                    DefectRow(
+                        a.run_id,
+                        float(d.chainage_m[i]),
+                        float(d.amplitude_mm[i]),
+                        float(d.peak_mm[i]),
+                        float(d.length_m[i]),
+                        d.speed_band[i],
+                        d.severity[i].value,
+                    ),
+                )
+            )
+    rows.sort(key=lambda r: (-r[0], -r[1]))
+    return [r[2] for r in rows[:n]]
+
+
+def _section_rows(analyses: list[RunAnalysis]):  # noqa: ANN202
+    from viz.html_report import SectionRow
+
+    out = []
+    for a in analyses:
+        s = a.sections
+        for k in range(len(s)):
+            ref = s.reference
+            out.append(
+                SectionRow(
+                    a.run_id,
+                    float(s.chainage_start_m[k]),
+                    float(s.chainage_end_m[k]),
+                    float(s.estimate.coverage_pct[k]),
+                    None if not np.isfinite(s.sd_mm[k]) else float(s.sd_mm[k]),
+                    None if ref is None or not np.isfinite(ref.sd_mm[k]) else float(ref.sd_mm[k]),
+                    s.quality_class[k],
+                    None if ref is None else ref.quality_class[k],
+                )
+            )
+    return out
+
+
+def _provenance(a: RunAnalysis, limits: TrackLimits) -> dict[str, Any]:
+    par = a.estimate_step.get("parameters", {})
+    versions = sorted({s.get("trackforce_version", "?") for s in a.provenance} | {TRACKFORCE_VERSION})
+    sources = [s.get("parameters", {}).get("source") for s in a.provenance if s.get("step") == "ingest"]
+    return {
+        "line / track / date": " / ".join(str(a.run_info.get(k, "–")) for k in ("line", "track", "date")),
+        "direction": str(a.run_info.get("direction", "–")),
+        "trackforce versions": ", ".join(versions),
+        "model": str(par.get("model", "–")),
+        "parameters": par.get("params", {}),
+        "parameter file (calibration)": str(par.get("params_file") or "none: the model's defaults"),
+        "band": a.band,
+        "streaming": bool(par.get("streaming", False)),
+        "limit table": f"{limits.source} ({'EXAMPLE values' if limits.example else 'user table'}; {limits.file})",
+        "ingest sources": [s for s in sources if s] or "see steps",
+        "steps": a.provenance,
+    }
+
+
+def _figures(folder: Path, analyses: list[RunAnalysis], tag: str):  # noqa: ANN202
+    from viz import figures as fig
+    from viz.html_report import Figure
+
+    folder.mkdir(exist_ok=True)
+    out = []
+    with_ref = [a for a in analyses if np.isfinite(a.reference_mm).any()]
+    if len(analyses) == 1 and with_ref:
+        a = with_ref[0]
+        title = f"{a.run_id}: {a.band}, R = {a.metrics['r']:.3f}, RMSE = {a.metrics['rmse_mm']:.2f} mm"
+        out.append(
+            Figure(
+                "Measured vs estimated profile",
+                "The optical reference and the estimate (after the lag) along the run, and a 600 m zoom.",
+                fig.profile_overlay(
+                    folder / "profile.png", a.chainage_m, a.reference_mm, a.aligned_mm, title
+                ),
+            )
+        )
+    spectra = [(a.run_id, a.spectra) for a in with_ref if a.spectra is not None]
+    if spectra:
+        out.append(
+            Figure(
+                "Spectra, measured vs estimated (the paper's Figure 7)",
+                "One-sided Welch PSD (Hann, 200 m segments, 50 % overlap, averaged over every valid stretch) "
+                "against wavelength; the shaded band is the EN 13848-1 band of the estimate.",
+                fig.spectra_welch(
+                    folder / "spectra_welch.png", spectra, with_ref[0].band_m, with_ref[0].band
+                ),
+            )
+        )
+    bins = [(a.run_id, a.speed_bins, a.metrics.get("r")) for a in with_ref if a.speed_bins is not None]
+    if bins:
+        out.append(
+            Figure(
+                "R against speed (the paper's Figure 9)",
+                "Pearson R of estimate vs reference within 5 km/h speed bins of each run (bins with at least "
+                "200 m of valid samples; the label is the length in the bin); dotted: the run's overall R.",
+                fig.r_vs_speed(folder / "r_vs_speed.png", bins),
+            )
+        )
+    out.append(
+        Figure(
+            "Track quality per 200 m section",
+            "Standard deviation of the level per fixed 200 m section (aligned to multiples of 200 m): the "
+            "estimate (solid) beside the optical reference (dashed); sections under the coverage limit are "
+            "left out.",
+            fig.section_sd(folder / "sections.png", [(a.run_id, a.sections) for a in analyses]),
+        )
+    )
+    return out
+
+
+def write_run_report(a: RunAnalysis, limits: TrackLimits) -> Path:
+    """``RUN_DIR/report.html`` (+ ``RUN_DIR/figures/*.png``)."""
+    from viz.html_report import ReportDoc, render_html
+
+    info = a.run_info
+    doc = ReportDoc(
+        title=f"trackforce report: run {a.run_id}",
+        meta=[
+            ("line", str(info.get("line", "–"))),
+            ("track", str(info.get("track", "–"))),
+            ("date", str(info.get("date", "–"))),
+            ("direction", str(info.get("direction", "–"))),
+            ("band", a.band),
+            ("sections / isolated defects", f"{len(a.sections)} / {len(a.defects)}"),
+        ],
+        table4=[_table4_row(a)],
+        figures=_figures(a.run_dir / "figures", [a], a.run_id),
+        sections=_section_rows([a]),
+        defects=_worst([a], WORST_DEFECTS),
+        provenance=[(a.run_id, _provenance(a, limits))],
+        limits_example=limits.example,
+        limits_source=limits.source,
+        notes=[]
+        if np.isfinite(a.reference_mm).any()
+        else ["This run has no optical reference: no error figures."],
+    )
+    return render_html(doc, a.run_dir / REPORT_FILE)
+
+
+def write_campaign_report(campaign: Path, analyses: list[RunAnalysis], limits: TrackLimits) -> Path:
+    """``CAMPAIGN/report.html`` (+ ``CAMPAIGN/figures/*.png``) over every reported run."""
+    from viz.html_report import ReportDoc, render_html
+
+    lines = sorted({str(a.run_info.get("line", "–")) for a in analyses})
+    dates = sorted({str(a.run_info.get("date", "–")) for a in analyses})
+    doc = ReportDoc(
+        title=f"trackforce report: campaign {campaign.resolve().name}",
+        meta=[
+            ("runs", ", ".join(a.run_id for a in analyses)),
+            ("lines", ", ".join(lines)),
+            ("dates", ", ".join(dates)),
+            ("isolated defects", ", ".join(f"{a.run_id} {len(a.defects)}" for a in analyses)),
+        ],
+        table4=[_table4_row(a) for a in analyses],
+        figures=_figures(campaign / "figures", analyses, "campaign"),
+        sections=[],
+        defects=_worst(analyses, WORST_DEFECTS),
+        provenance=[(a.run_id, _provenance(a, limits)) for a in analyses],
+        limits_example=limits.example,
+        limits_source=limits.source,
+    )
+    return render_html(doc, campaign / REPORT_FILE)
