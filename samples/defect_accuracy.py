@@ -298,7 +298,11 @@ def main() -> None:
     ap.add_argument("out", type=Path)
     ap.add_argument("--quick", action="store_true", help="2 seeds, 2 km runs")
     ap.add_argument(
-        "--seeds", type=int, nargs="+", default=list(SEEDS), help=f"one run per seed and speed (default {SEEDS})"
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=list(SEEDS),
+        help=f"one run per seed and speed (default {SEEDS})",
     )
     a = ap.parse_args()
     t = time.perf_counter()

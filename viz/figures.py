@@ -1,4 +1,4 @@
-"""Static report figures (PNG): profile overlay, scatter, spectra."""
+"""Static report figures (PNG): profile overlay, scatter, Welch spectra, R against speed, section SD."""
 
 from __future__ import annotations
 
@@ -65,44 +65,6 @@ def scatter(path: Path, reference_mm: np.ndarray, estimate_mm: np.ndarray, r: fl
     ax.set_ylabel("estimated [mm]")
     ax.set_title(f"{title}  R = {r:.3f}".strip())
     ax.grid(alpha=0.3)
-    return _save(fig, path)
-
-
-def spectra(
-    path: Path,
-    step_m: float,
-    reference_mm: np.ndarray,
-    estimate_mm: np.ndarray,
-    band_m: tuple[float, float],
-    title: str = "",
-    band_name: str = "band",
-) -> Path:
-    """Amplitude spectra against wavelength (the paper's Figure 7, in distance)."""
-    ok = np.isfinite(reference_mm) & np.isfinite(estimate_mm)
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for values, label, colour in (
-        (reference_mm, "measured", "#2868dc"),
-        (estimate_mm, "estimated", "#e65a1e"),
-    ):
-        v = np.where(ok, values, 0.0)
-        amp = np.abs(np.fft.rfft(v)) * 2 / max(ok.sum(), 1)
-        k = np.fft.rfftfreq(v.size, d=step_m)
-        sel = (k >= 1 / (band_m[1] * 2)) & (k <= 1 / (band_m[0] / 2))
-        ax.plot(1 / k[sel], amp[sel], lw=0.8, label=label, color=colour)
-    ax.axvspan(
-        band_m[0], band_m[1], color="#ddd", alpha=0.5, label=f"{band_name} {band_m[0]:g}-{band_m[1]:g} m"
-    )
-    ax.set_xscale("log")
-    ticks = [
-        t for t in (1, 1.5, 2, 3, 5, 7, 10, 15, 25, 40, 70, 100, 150) if band_m[0] / 2 <= t <= band_m[1] * 2
-    ]
-    ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
-    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    ax.set_title(title or "Amplitude spectra")
-    ax.set_xlabel("wavelength [m]")
-    ax.set_ylabel("amplitude [mm]")
-    ax.legend()
-    ax.grid(alpha=0.3, which="both")
     return _save(fig, path)
 
 

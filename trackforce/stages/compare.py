@@ -34,6 +34,7 @@ from schemas import atomic
 from schemas.dataset import PARTITION_KEYS
 from schemas.errors import ConfigError, InputFileError
 from schemas.limits import Severity
+from trackforce.stages.common import Echo, writable_file
 from trackforce.stages.export import DATASET_FILE
 
 __all__ = ["DatasetComparison", "DefectChange", "SectionChange", "compare_datasets", "read_table"]
@@ -264,3 +265,22 @@ def compare_datasets(
 def write_comparison(result: DatasetComparison, out: Path) -> Path:
     """The comparison as JSON (atomic)."""
     return atomic.write_text(out, json.dumps(result.to_dict(), indent=2))
+
+
+def compare(
+    a: Path,
+    b: Path,
+    match_m: float,
+    grown_mm: float,
+    min_amplitude_mm: float,
+    out: Path | None,
+    echo: Echo,
+) -> DatasetComparison:
+    """The command: the summary on stdout, the whole comparison as JSON in ``out``."""
+    if out is not None:
+        writable_file(out, "--out")
+    result = compare_datasets(a, b, match_m=match_m, grown_mm=grown_mm, min_amplitude_mm=min_amplitude_mm)
+    echo(result.text())
+    if out is not None:
+        echo(f"wrote {write_comparison(result, out)}")
+    return result

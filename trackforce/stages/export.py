@@ -49,19 +49,19 @@ from schemas import atomic
 from schemas.dataset import DATASET_VERSION, PARTITION_KEYS, TABLES, table_schema
 from schemas.errors import ConfigError, InputFileError
 from schemas.limits import TrackLimits, load_limits
-from schemas.tables import META_PROVENANCE, read_json_meta
 from schemas.version import TRACKFORCE_VERSION
+from trackforce.stages.common import PROFILE_FILE, Echo, load_profile
+from trackforce.stages.report import estimated_runs
 
 DATASET_FILE = "dataset.json"
 DATASET_FORMAT = "trackforce.dataset"
-PROFILE_FILE = "profile.parquet"
 UNKNOWN = "unknown"  # partition value of a missing line / track / date
 
 __all__ = [
     "DATASET_FILE",
     "ExportSummary",
     "RunExport",
-    "estimated_runs",
+    "campaign_runs",
     "export_campaign",
     "export_run",
     "hive_value",
@@ -172,18 +172,16 @@ def export_run(run_dir: Path, limits: TrackLimits, campaign_id: str, exported_at
     meta = _run_meta(run_dir)
     info = meta.get("run", {})
     run_id = str(meta.get("run_id", run_dir.name))
-    t = read_parquet(run_dir / PROFILE_FILE)
-    col = lambda name: t.column(name).to_numpy(zero_copy_only=False)  # noqa: E731
-    chainage = col("chainage_m").astype(np.float64)
-    valid = col("valid").astype(bool)
-    est = np.where(valid, col("estimate_mm").astype(np.float64), np.nan)
-    ref = col("reference_mm").astype(np.float64)
-    residual = col("residual_mm").astype(np.float64)
-    speed = col("speed_mps").astype(np.float64)
-    time_ns = col("time_ns")
-    provenance = read_json_meta(t.schema, META_PROVENANCE) or []
-    est_step = next((s for s in reversed(provenance) if s.get("step") == "estimate"), {})
-    par = est_step.get("parameters", {})
+    p = load_profile(run_dir)
+    chainage = p.chainage_m.astype(np.float64)
+    valid = p.valid
+    est = np.where(valid, p.estimate_mm.astype(np.float64), np.nan)
+    ref = p.reference_mm.astype(np.float64)
+    residual = p.residual_mm.astype(np.float64)
+    speed = p.speed_mps.astype(np.float64)
+    time_ns = p.time_ns
+    provenance = p.provenance
+    par = p.estimate_step
     band = str(par.get("band", "D1"))
     step_m = float(par.get("step_m", 0.25))
     if chainage.size >= 2 and not np.all(np.diff(chainage) > 0):
@@ -419,17 +417,23 @@ def _remove_empty_dirs(root: Path) -> None:
 # --------------------------------------------------------------------------- the command
 
 
-def estimated_runs(campaign: Path) -> tuple[list[Path], list[Path]]:
+def campaign_runs(campaign: Path) -> tuple[list[Path], list[Path]]:
     """(estimated run folders, run folders not estimated yet) of a campaign, by name."""
-    runs = campaign / "runs"
-    if not runs.is_dir():
+    if not (campaign / "runs").is_dir():
         raise InputFileError(
             "not a campaign folder (no runs/; make one with `trackforce ingest`)", file=campaign
         )
-    dirs = sorted(p for p in runs.iterdir() if p.is_dir() and not p.name.startswith("."))
-    return [p for p in dirs if (p / PROFILE_FILE).exists()], [
-        p for p in dirs if not (p / PROFILE_FILE).exists()
-    ]
+    return estimated_runs([campaign])
+
+
+def export(
+    campaign: Path, out: Path, limits_path: Path | None, campaign_id: str | None, echo: Echo
+) -> ExportSummary:
+    """The command: export, then say what was written (and that example limits were used)."""
+    summary = export_campaign(campaign, out, limits_path=limits_path, campaign_id=campaign_id)
+    for line in summary.lines():
+        echo(line)
+    return summary
 
 
 def export_campaign(
@@ -443,7 +447,7 @@ def export_campaign(
     campaign = Path(campaign)
     cid = _check_campaign_id(campaign_id or Path(os.path.abspath(campaign)).name)
     limits = load_limits(limits_path)
-    done, skipped = estimated_runs(campaign)
+    done, skipped = campaign_runs(campaign)
     if not done:
         raise InputFileError("no estimated run to export (run `trackforce estimate` first)", file=campaign)
     at = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")

@@ -17,12 +17,12 @@ import numpy as np
 from estimator.analysis import Spectra, SpeedBins, r_by_speed, welch_spectra
 from estimator.bands import parse_band
 from estimator.defects import Defects, detect_defects
+from estimator.metrics import aligned
 from estimator.sections import Sections, compute_sections
-from ingest.parquet_io import read_parquet
 from schemas.errors import ParameterError
 from schemas.limits import TrackLimits
-from schemas.tables import META_PROVENANCE, read_json_meta
 from schemas.version import TRACKFORCE_VERSION
+from trackforce.stages.common import ProfileTable
 
 REPORT_FILE = "report.html"
 WORST_DEFECTS = 15
@@ -54,19 +54,17 @@ class RunAnalysis:
     estimate_step: dict[str, Any]
 
 
-def analyse_run(run_dir: Path, metrics: dict[str, Any], limits: TrackLimits) -> RunAnalysis:
-    """Read an estimated run and compute what its report shows (writes nothing)."""
-    t = read_parquet(run_dir / "profile.parquet")
-    col = lambda name: t.column(name).to_numpy(zero_copy_only=False)  # noqa: E731
-    chainage = col("chainage_m").astype(np.float64)
-    valid = col("valid").astype(bool)
-    est = np.where(valid, col("estimate_mm").astype(np.float64), np.nan)
-    ref = col("reference_mm").astype(np.float64)
-    speed_kmh = col("speed_mps").astype(np.float64) * 3.6
-    time_ns = col("time_ns").astype(np.float64)
-    provenance = read_json_meta(t.schema, META_PROVENANCE) or []
+def analyse_run(run_dir: Path, p: ProfileTable, metrics: dict[str, Any], limits: TrackLimits) -> RunAnalysis:
+    """What the report of an estimated run shows, from its profile and metrics (writes nothing)."""
+    chainage = p.chainage_m.astype(np.float64)
+    valid = p.valid
+    est = np.where(valid, p.estimate_mm.astype(np.float64), np.nan)
+    ref = p.reference_mm.astype(np.float64)
+    speed_kmh = p.speed_mps.astype(np.float64) * 3.6
+    time_ns = p.time_ns.astype(np.float64)
+    provenance = p.provenance
+    par = p.estimate_step
     est_step = next((s for s in reversed(provenance) if s.get("step") == "estimate"), {})
-    par = est_step.get("parameters", {})
     band = parse_band(par.get("band", "D1"))
     step_m = float(par.get("step_m", 0.25))
     try:
@@ -74,7 +72,7 @@ def analyse_run(run_dir: Path, metrics: dict[str, Any], limits: TrackLimits) -> 
     except (OSError, ValueError):
         info = {}
     lag = metrics.get("lag_m") or 0.0
-    aligned = np.interp(chainage + lag, chainage, est, left=np.nan, right=np.nan) if chainage.size else est
+    shifted = aligned(chainage, est, lag) if chainage.size else est
     has_ref = bool(np.isfinite(ref).any())
     line_speed = limits.line_speed_kmh(info.get("line"))
     sections = compute_sections(
@@ -93,10 +91,10 @@ def analyse_run(run_dir: Path, metrics: dict[str, Any], limits: TrackLimits) -> 
     spectra = bins = None
     if has_ref:
         try:
-            spectra = welch_spectra(ref, aligned, step_m, segment_m=200.0)
+            spectra = welch_spectra(ref, shifted, step_m, segment_m=200.0)
         except ParameterError:
             spectra = None
-        bins = r_by_speed(ref, aligned, speed_kmh, bin_kmh=5.0)
+        bins = r_by_speed(ref, shifted, speed_kmh, bin_kmh=5.0)
     ok_t = np.isfinite(time_ns)
     return RunAnalysis(
         run_dir=run_dir,
@@ -108,7 +106,7 @@ def analyse_run(run_dir: Path, metrics: dict[str, Any], limits: TrackLimits) -> 
         step_m=step_m,
         chainage_m=chainage,
         reference_mm=ref,
-        aligned_mm=aligned,
+        aligned_mm=shifted,
         speed_kmh=speed_kmh,
         duration_s=float((time_ns[ok_t].max() - time_ns[ok_t].min()) / 1e9) if ok_t.sum() > 1 else None,
         sections=sections,
@@ -230,6 +228,19 @@ def _figures(folder: Path, analyses: list[RunAnalysis], tag: str):  # noqa: ANN2
                 "The optical reference and the estimate (after the lag) along the run, and a 600 m zoom.",
                 fig.profile_overlay(
                     folder / "profile.png", a.chainage_m, a.reference_mm, a.aligned_mm, title
+                ),
+            )
+        )
+        out.append(
+            Figure(
+                "Estimated against measured",
+                "Every grid point of the run (0.25 m), estimate after the lag; the line is y = x.",
+                fig.scatter(
+                    folder / "scatter.png",
+                    a.reference_mm,
+                    a.aligned_mm,
+                    a.metrics["r"],
+                    f"{a.run_id}, {a.band}:",
                 ),
             )
         )
