@@ -1,0 +1,197 @@
+"""`trackforce report`: the self-contained HTML report per run and per campaign,
+its figures (PNG beside it, the same bytes embedded), what it says, and a real
+browser opening it offline with every image loaded."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ingested_run
+from typer.testing import CliRunner
+
+from samples.simulate import SimConfig
+from schemas.limits import default_limits_path
+from trackforce.cli import app
+
+runner = CliRunner()
+RUN_FIGURES = ["profile.png", "scatter.png", "spectra_welch.png", "r_vs_speed.png", "sections.png"]
+CAMPAIGN_FIGURES = ["spectra_welch.png", "r_vs_speed.png", "sections.png"]
+
+
+@pytest.fixture(scope="module")
+def reported(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A campaign of two estimated 1.5 km runs (160 and 100 km/h, same track), reported."""
+    camp = tmp_path_factory.mktemp("camp") / "camp"
+    (camp / "runs").mkdir(parents=True)
+    for rid, kmh, seed in (("r160", 160.0, 5), ("r100", 100.0, 6)):
+        run = ingested_run(
+            tmp_path_factory, SimConfig(speed_kmh=kmh, length_km=1.5, seed=seed, track_seed=8), rid
+        )
+        run.rename(camp / "runs" / rid)
+        res = runner.invoke(app, ["estimate", str(camp / "runs" / rid), "--model", "halfcoach3"])
+        assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["report", str(camp)])
+    assert res.exit_code == 0, res.output
+    assert f"wrote {camp / 'report.html'}" in res.output
+    return camp
+
+
+def _html(path: Path) -> str:
+    return path.read_text(encoding="utf-8")
+
+
+def _images(html: str) -> list[tuple[str, bytes]]:
+    return [
+        (alt, base64.b64decode(b64))
+        for alt, b64 in re.findall(r'<img alt="([^"]*)" src="data:image/png;base64,([^"]+)">', html)
+    ]
+
+
+def test_every_run_and_the_campaign_have_a_report_and_pngs(reported: Path) -> None:
+    for run in ("r100", "r160"):
+        folder = reported / "runs" / run
+        assert (folder / "report.html").is_file()
+        assert sorted(p.name for p in (folder / "figures").glob("*.png")) == sorted(RUN_FIGURES)
+    assert sorted(p.name for p in (reported / "figures").glob("*.png")) == sorted(CAMPAIGN_FIGURES)
+    for p in list(reported.rglob("*.png")):
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
+
+
+def test_the_html_is_self_contained_and_embeds_exactly_the_pngs(reported: Path) -> None:
+    for html_path, folder, names in (
+        (reported / "report.html", reported / "figures", CAMPAIGN_FIGURES),
+        (reported / "runs" / "r160" / "report.html", reported / "runs" / "r160" / "figures", RUN_FIGURES),
+    ):
+        html = _html(html_path)
+        assert "<script" not in html and "<link" not in html
+        assert not re.search(r"(src|href)=\"(?!data:)", html)  # nothing to fetch
+        embedded = {png for _, png in _images(html)}
+        assert embedded == {(folder / n).read_bytes() for n in names}
+
+
+def test_table4_quotes_metrics_json_and_the_paper_layout(reported: Path) -> None:
+    html = _html(reported / "report.html")
+    assert "Table 4" in html
+    for run in ("r100", "r160"):
+        m = json.loads((reported / "runs" / run / "metrics.json").read_text())
+        row = re.search(rf"<tr><td class=l>{run}</td>(.*?)</tr>", html).group(1)
+        cells = re.findall(r"<td>(.*?)</td>", row)
+        assert cells[2] == f"{m['mean_abs_residual_mm']:.3f}"
+        assert cells[3] == f"{m['rmse_mm']:.3f}"
+        assert cells[4] == f"{m['r']:.3f}" and cells[5] == f"{m['r2']:.3f}"
+        assert re.fullmatch(r"\d+ ± \d+ km/h", cells[0]) and re.fullmatch(r"\d+\.\d km, \d+ s", cells[1])
+        assert abs(int(cells[0].split()[0]) - m["speed_kmh_mean"]) <= 1
+
+
+def test_worst_defects_are_the_estimators_and_sections_are_listed(reported: Path) -> None:
+    from estimator.defects import detect_defects
+    from schemas.limits import load_limits
+    from trackforce.stages.common import load_profile
+
+    run = reported / "runs" / "r160"
+    p = load_profile(run)
+    d = detect_defects(
+        p.chainage_m,
+        np.where(p.valid, p.estimate_mm, np.nan),
+        p.valid,
+        p.speed_mps,
+        load_limits(),
+        line_speed_kmh=160.0,
+    )
+    worst = d.worst(1)[0]
+    html = _html(run / "report.html")
+    section = html.split("Worst isolated defects")[1]
+    first = re.search(
+        r"<tr class=\"sev-\w+\"><td class=l>r160</td><td>([\d.]+)</td><td>([\d.]+)</td>", section
+    )
+    assert float(first.group(1)) == pytest.approx(d.chainage_m[worst], abs=0.05)
+    assert float(first.group(2)) == pytest.approx(d.amplitude_mm[worst], abs=0.005)
+    assert "Sections (200 m)" in html and html.count("<td class=l>r160</td>") > 5
+
+
+def test_provenance_names_versions_model_parameters_and_the_limit_table(reported: Path) -> None:
+    html = _html(reported / "runs" / "r100" / "report.html")
+    prov = html.split("<h2>Provenance</h2>")[1]
+    from schemas.version import TRACKFORCE_VERSION
+
+    assert TRACKFORCE_VERSION in prov and "halfcoach3" in prov
+    assert "none: the model&#x27;s defaults" in prov
+    assert "&quot;step&quot;: &quot;ingest&quot;" in prov and "&quot;step&quot;: &quot;estimate&quot;" in prov
+    assert "EXAMPLE limit table" in html and "not EN 13848-5" in html
+
+
+def test_a_users_limit_table_removes_the_example_warning(reported: Path, tmp_path: Path) -> None:
+    mine = tmp_path / "im.toml"
+    text = default_limits_path().read_text().replace("example = true", "example = false")
+    mine.write_text(text.replace('source = "trackforce example values', 'source = "IM test table'))
+    run = reported / "runs" / "r160"
+    res = runner.invoke(app, ["report", str(run), "--limits", str(mine)])
+    assert res.exit_code == 0, res.output
+    html = _html(run / "report.html")
+    assert "EXAMPLE limit table" not in html and "IM test table" in html
+    runner.invoke(app, ["report", str(run)])  # back to the example table for the other tests
+
+
+def test_no_figures_writes_no_html(reported: Path, tmp_path: Path) -> None:
+    run = reported / "runs" / "r100"
+    (run / "report.html").unlink()
+    assert runner.invoke(app, ["report", str(run), "--no-figures"]).exit_code == 0
+    assert not (run / "report.html").exists()
+    assert runner.invoke(app, ["report", str(run)]).exit_code == 0
+
+
+# --------------------------------------------------------------------------- a real browser
+
+CHROMIUM = Path("/usr/bin/chromium")
+JS_DIR = Path(os.environ.get("TRACKFORCE_BROWSERJS_DIR", Path(sys.prefix) / "browserjs"))
+CHECK = Path(__file__).with_name("report_browser_check.mjs")
+
+
+@pytest.mark.skipif(
+    not CHROMIUM.exists(), reason="Debian chromium not installed (make test installs it as root)"
+)
+@pytest.mark.skipif(shutil.which("node") is None, reason="node not installed")
+@pytest.mark.skipif(
+    not (JS_DIR / "node_modules" / "playwright-core").exists(),
+    reason=f"npm playwright-core not installed in {JS_DIR} (make test installs it)",
+)
+def test_headless_chromium_opens_the_reports_offline_with_every_image_loaded(
+    reported: Path, tmp_path: Path
+) -> None:
+    pages = [
+        (reported / "report.html", len(CAMPAIGN_FIGURES)),
+        (reported / "runs" / "r160" / "report.html", len(RUN_FIGURES)),
+    ]
+    cfg = {
+        "pages": [
+            {"url": p.resolve().as_uri(), "out": str(tmp_path / f"page{i}.png")}
+            for i, (p, _) in enumerate(pages)
+        ],
+        "width": 1280,
+        "height": 900,
+    }
+    res = subprocess.run(
+        ["node", str(CHECK), json.dumps(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env={**os.environ, "TRACKFORCE_BROWSERJS_DIR": str(JS_DIR)},
+    )
+    assert res.returncode == 0, res.stderr
+    results = json.loads(res.stdout.strip().splitlines()[-1])
+    for (path, n), r in zip(pages, results, strict=True):
+        assert r["title"].startswith("trackforce report")
+        assert r["foreign"] == [], r["foreign"]
+        assert len(r["images"]) == n, (path, r["images"])
+        for img in r["images"]:
+            assert img["complete"] and img["data"] and img["width"] > 300 and img["height"] > 200, img
+    assert (tmp_path / "page0.png").stat().st_size > 50_000  # the screenshot shows a page, not a blank
