@@ -21,11 +21,11 @@ import scipy.signal
 from estimator.gaps import nan_runs
 from schemas.errors import ParameterError
 
-__all__ = ["SpeedBins", "Spectra", "r_by_speed", "welch_spectra"]
+__all__ = ["SpeedBins", "WelchSpectra", "r_by_speed", "welch_spectra"]
 
 
 @dataclass(frozen=True)
-class Spectra:
+class WelchSpectra:
     """One-sided Welch PSDs [mm^2/(1/m)] of reference and estimate, shape (k,), by wavelength.
 
     ``segments``: how many Welch segments were averaged (over every valid stretch).
@@ -40,7 +40,7 @@ class Spectra:
 
 def welch_spectra(
     reference_mm: np.ndarray, estimate_mm: np.ndarray, step_m: float, segment_m: float = 200.0
-) -> Spectra:
+) -> WelchSpectra:
     """Welch-averaged PSDs of both series over the samples where both are finite.
 
     Each contiguous stretch where both are valid and at least ``segment_m``
@@ -69,7 +69,7 @@ def welch_spectra(
         total += k
     if acc_r is None or acc_e is None:
         raise ParameterError(f"no valid stretch of {segment_m:g} m in common: too short for a spectrum")
-    return Spectra(1.0 / f[1:], acc_r[1:] / total, acc_e[1:] / total, nper * step_m, total)
+    return WelchSpectra(1.0 / f[1:], acc_r[1:] / total, acc_e[1:] / total, nper * step_m, total)
 
 
 @dataclass(frozen=True)

@@ -85,7 +85,7 @@ def spectra_welch(
     title: str = "",
 ) -> Path:
     """Welch PSDs of measured vs estimated by wavelength, one panel per run
-    (the paper's Figure 7); ``items``: (run id, :class:`estimator.analysis.Spectra`)."""
+    (the paper's Figure 7); ``items``: (run id, :class:`estimator.analysis.WelchSpectra`)."""
     n = len(items)
     cols = min(n, 3)
     rows = (n + cols - 1) // cols

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from estimator.analysis import Spectra, SpeedBins, r_by_speed, welch_spectra
+from estimator.analysis import SpeedBins, WelchSpectra, r_by_speed, welch_spectra
 from estimator.bands import parse_band
 from estimator.defects import Defects, detect_defects
 from estimator.metrics import aligned
@@ -48,7 +48,7 @@ class RunAnalysis:
     duration_s: float | None
     sections: Sections
     defects: Defects
-    spectra: Spectra | None
+    spectra: WelchSpectra | None
     speed_bins: SpeedBins | None
     provenance: list[dict[str, Any]]
     estimate_step: dict[str, Any]
