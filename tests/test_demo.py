@@ -34,6 +34,15 @@ def test_demo_end_to_end(tmp_path: Path) -> None:
         assert 0.9 < metrics["r"] <= 1.0, (run.name, metrics["r"])
         rrd = run / "replay.rrd"
         assert rrd.stat().st_size > 0
+        assert (run / "report.html").is_file()
+    assert (out / "report.html").is_file()
+    assert sorted(p.name for p in (out / "dataset").iterdir()) == [
+        "dataset.json",
+        "defects",
+        "profiles",
+        "runs",
+        "sections",
+    ]
     rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     verify = subprocess.run(
         [rerun, "rrd", "verify", *[str(r / "replay.rrd") for r in runs]], capture_output=True, text=True

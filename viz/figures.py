@@ -132,7 +132,7 @@ def r_vs_speed(path: Path, items: list[tuple[str, Any, float | None]], title: st
                     f"{n * 0.25 / 1000:.1f} km",
                     (v, r),
                     fontsize=7,
-                    xytext=(3, -10),
+                    xytext=(-12, 7),
                     textcoords="offset points",
                     color=c,
                 )
@@ -140,7 +140,8 @@ def r_vs_speed(path: Path, items: list[tuple[str, Any, float | None]], title: st
             ax.hlines(r_all, b.speed_kmh.min() - 3, b.speed_kmh.max() + 3, colors=c, linestyles=":", lw=1)
     ax.set_xlabel("train speed [km/h]")
     ax.set_ylabel("Pearson R, estimated vs measured")
-    ax.set_ylim(min(0.0, ax.get_ylim()[0]), 1.0)
+    rs = [float(r) for _, b, _ in items for r in b.r]
+    ax.set_ylim(max(0.0, np.floor((min(rs) - 0.05) * 10) / 10) if rs else 0.0, 1.0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
     ax.set_title(title or "R against speed (dotted: the run's overall R)")

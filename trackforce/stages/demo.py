@@ -14,7 +14,8 @@ from ingest.run_folder import ingest_run
 from schemas.errors import InputFileError
 from trackforce.stages.calibrate import calibrate_run
 from trackforce.stages.estimate import estimate_run
-from trackforce.stages.report import report_run
+from trackforce.stages.export import export_campaign
+from trackforce.stages.report import report_campaign, report_run
 from trackforce.stages.view import view_run
 from trackforce.tables import calibration_table, metrics_table
 from trackforce.vehicle import write_vehicle
@@ -32,7 +33,8 @@ def run_demo(
     out: Path, echo: Callable[[str], object] = print, campaign: Path | None = None
 ) -> tuple[Rows, Rows]:
     """Ingest, estimate (seed mode), calibrate, estimate (calibrated), report and
-    replay every run of the sample campaign into ``out``.
+    replay every run of the sample campaign into ``out``; then the campaign's
+    HTML report (``out/report.html``) and its export (``out/dataset``).
 
     Returns (seed-mode rows, calibrated rows) of (run id, metrics).
     """
@@ -73,6 +75,9 @@ def run_demo(
             f"{run_dir.name}: profile.parquet, metrics.json, figures/*.png, {view_run(run_dir, save=run_dir / 'replay.rrd')}"
         )
         cal_rows.append((run_dir.name, metrics))
+    echo(f"wrote {report_campaign(out)} (and runs/*/report.html)")
+    for line in export_campaign(out, out / "dataset", campaign_id="demo").lines():
+        echo(line)
     return seed_rows, cal_rows
 
 
