@@ -96,7 +96,8 @@ def simulate(
     ] = False,
     support_variation: Annotated[bool, typer.Option(help="sleeper-to-sleeper support variation")] = True,
     world: Annotated[
-        str, typer.Option(help="simulator family: a (linear coach, moving track masses) | b (samples/world_b.py)")
+        str,
+        typer.Option(help="simulator family: a (linear coach, moving track masses) | b (samples/world_b.py)"),
     ] = "a",
     force: Annotated[bool, typer.Option(help="replace a run already in OUT_DIR")] = False,
 ) -> None:
@@ -218,12 +219,16 @@ def calibrate(
 @_user_errors
 def report(
     run_dirs: Annotated[list[Path], typer.Argument(help="estimated run folder(s), or a campaign folder")],
-    figures: Annotated[bool, typer.Option(help="write PNG figures")] = True,
+    figures: Annotated[bool, typer.Option(help="write the HTML report(s) and PNG figures")] = True,
+    limits: Annotated[
+        Path | None, typer.Option(help="limit table TOML for severities/classes (default: EXAMPLE values)")
+    ] = None,
 ) -> None:
-    """Error analysis -> RUN_DIR/metrics.json and figures/*.png; a table for all runs."""
+    """Error analysis -> RUN_DIR/metrics.json, RUN_DIR/report.html + figures/*.png (and
+    CAMPAIGN/report.html for a campaign folder); a table for all runs."""
     from trackforce.stages.report import report as report_stage
 
-    report_stage(run_dirs, figures, typer.echo)
+    report_stage(run_dirs, figures, typer.echo, limits)
 
 
 @app.command()
@@ -244,9 +249,39 @@ def view(
 
 
 @app.command()
-def export(campaign: Path, out: Annotated[Path | None, typer.Option()] = None) -> None:
-    """NOT AVAILABLE YET: Hive-partitioned Parquet dataset for asset managers."""
-    _not_yet("export")
+@_user_errors
+def export(
+    campaign: Annotated[Path, typer.Argument(help="a campaign folder (CAMPAIGN/runs/<id>/, estimated)")],
+    out: Annotated[Path, typer.Option(help="the dataset folder (created, or updated in place)")],
+    limits: Annotated[
+        Path | None, typer.Option(help="limit table TOML (default: trackforce's EXAMPLE values)")
+    ] = None,
+    campaign_id: Annotated[
+        str | None, typer.Option(help="the campaign's id in the dataset (default: the folder's name)")
+    ] = None,
+) -> None:
+    """Hive-partitioned Parquet dataset for asset managers: profiles, sections, defects, runs."""
+    from trackforce.stages.export import export as export_stage
+
+    export_stage(campaign, out, limits, campaign_id, typer.echo)
+
+
+@app.command()
+@_user_errors
+def compare(
+    dataset_a: Annotated[Path, typer.Argument(help="the earlier exported dataset")],
+    dataset_b: Annotated[Path, typer.Argument(help="the later exported dataset")],
+    match_m: Annotated[
+        float, typer.Option(help="defects within this distance are the same defect [m]")
+    ] = 3.0,
+    grown_mm: Annotated[float, typer.Option(help="growth that makes a defect 'grown' [mm]")] = 0.5,
+    min_amplitude_mm: Annotated[float, typer.Option(help="smallest defect amplitude listed [mm]")] = 3.0,
+    out: Annotated[Path | None, typer.Option(help="also write the whole comparison as JSON")] = None,
+) -> None:
+    """Per-section SD change and new / grown / gone defects between two datasets."""
+    from trackforce.stages.compare import compare as compare_stage
+
+    compare_stage(dataset_a, dataset_b, match_m, grown_mm, min_amplitude_mm, out, typer.echo)
 
 
 @app.command()
