@@ -314,9 +314,42 @@ def export(campaign: Path, out: Annotated[Path | None, typer.Option()] = None) -
 
 
 @app.command()
-def run(campaign: Path, scheduler: Annotated[str, typer.Option()] = "local") -> None:
-    """NOT AVAILABLE YET: Every stage for every run of a campaign, on Dask."""
-    _not_yet("run")
+@_user_errors
+def run(
+    campaign: Annotated[
+        Path, typer.Argument(help="campaign folder holding campaign.toml (or the manifest itself)")
+    ],
+    scheduler: Annotated[
+        str,
+        typer.Option(
+            help="local (a LocalCluster, default) | processes (no cluster, no dashboard) | tcp://HOST:PORT"
+        ),
+    ] = "local",
+    workers: Annotated[
+        int | None, typer.Option(help="local/processes: worker processes (default: cores, at most the runs)")
+    ] = None,
+    out: Annotated[Path | None, typer.Option(help="where runs/<id>/ are written (default: CAMPAIGN)")] = None,
+    memory_limit: Annotated[str, typer.Option(help="local: memory limit per worker")] = "2GiB",
+    figures: Annotated[bool, typer.Option(help="write each run's PNG figures")] = True,
+    rehash: Annotated[
+        bool, typer.Option(help="hash every raw file again (default: trust an unchanged size and mtime)")
+    ] = False,
+) -> None:
+    """Every step for every run of a campaign on Dask: ingest, (calibrate,) estimate, report; resumable."""
+    from trackforce.stages.run import run_campaign
+
+    result = run_campaign(
+        campaign,
+        scheduler=scheduler,
+        workers=workers,
+        out=out,
+        memory_limit=memory_limit,
+        figures=figures,
+        rehash=rehash,
+        echo=typer.echo,
+    )
+    if result.exit_code:
+        raise typer.Exit(result.exit_code)
 
 
 @app.command()

@@ -1,0 +1,317 @@
+"""The steps of a campaign, as the tasks a Dask worker runs.
+
+A task receives paths and parameters (a :class:`RunTask`, a
+:class:`Settings`) and the small :class:`Outcome` of the step before it,
+never arrays: it reads its inputs from disk and writes its outputs there,
+through the stage functions that the single-run commands use.  It never
+raises: a refused input or an internal error becomes a ``failed`` outcome
+(isolated: the run's later steps are ``blocked``, other runs go on).
+Whether a step can be skipped is decided here, on the worker, from its key
+(:mod:`trackforce.campaign.keys`).
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass, field
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+from schemas import atomic
+from schemas.errors import TrackforceError
+from trackforce.campaign.keys import FileStamp, StepLog, sha256_file, step_key
+
+CALIBRATION_DIR = "calibration"
+VEHICLE_FILE = "VEHICLE.toml"
+
+
+class Step(StrEnum):
+    INGEST = "ingest"
+    CALIBRATE = "calibrate"
+    ESTIMATE = "estimate"
+    REPORT = "report"
+
+
+class Status(StrEnum):
+    DONE = "done"  # computed now
+    SKIPPED = "skipped"  # same key as last time, outputs present
+    FAILED = "failed"  # refused input or internal error
+    BLOCKED = "blocked"  # a step it needs failed
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one step of one run did (small: it travels back to the client)."""
+
+    step: Step
+    run_id: str | None  # None: a campaign step (calibrate)
+    status: Status
+    key: str | None = None
+    message: str = ""
+    kind: str | None = None  # failed: "input" (bad input, exit 2) | "internal" (a bug, exit 1)
+    detail: str = ""  # failed, internal: the traceback
+    seconds: float = 0.0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status in (Status.DONE, Status.SKIPPED)
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """One run's inputs, as paths (strings travel to any worker)."""
+
+    run_id: str
+    raw: tuple[str, ...]
+    map: str
+    reference: str | None
+    out: str  # the campaign output folder (CAMPAIGN/runs/<id>/ is written)
+    rehash: bool = False
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.out) / "runs" / self.run_id
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The estimate's parameters, the same for every run of a campaign."""
+
+    params: str | None  # VEHICLE.toml, or None: the model's defaults (or the calibration's output)
+    model: str | None
+    band: str = "D1"
+    figures: bool = True
+
+
+def _failed(step: Step, run_id: str | None, exc: BaseException, t0: float) -> Outcome:
+    if isinstance(exc, TrackforceError):
+        return Outcome(
+            step,
+            run_id,
+            Status.FAILED,
+            message=exc.one_line(),
+            kind="input",
+            seconds=time.perf_counter() - t0,
+        )
+    if isinstance(exc, OSError) and exc.filename:
+        return Outcome(
+            step,
+            run_id,
+            Status.FAILED,
+            message=f"{exc.filename}: {exc.strerror or exc}",
+            kind="input",
+            seconds=time.perf_counter() - t0,
+        )
+    return Outcome(
+        step,
+        run_id,
+        Status.FAILED,
+        message=f"internal error: {type(exc).__name__}: {exc}",
+        kind="internal",
+        detail=traceback.format_exc(),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def _blocked(step: Step, run_id: str | None, why: str) -> Outcome:
+    return Outcome(step, run_id, Status.BLOCKED, message=why)
+
+
+def _reference_path(task: RunTask) -> Path | None:
+    """The reference file the run is ingested with: the manifest's, else the channel map's [reference] file."""
+    if task.reference:
+        return Path(task.reference)
+    from ingest.channel_map import load_channel_map
+
+    cmap = load_channel_map(Path(task.map))
+    if cmap.reference is not None and cmap.reference.file:
+        return Path(task.map).parent / cmap.reference.file
+    return None
+
+
+def ingest_step(task: RunTask) -> Outcome:
+    """Ingest the run's raw file(s) into ``RUN/``, unless its key is already recorded."""
+    t0 = time.perf_counter()
+    run_dir = task.run_dir
+    try:
+        atomic.clean_stale(run_dir.parent)
+        atomic.clean_stale(run_dir)
+        log = StepLog(run_dir)
+        known = log.info(Step.INGEST).get("sources", [])
+        sources = [FileStamp.of(Path(p), known, task.rehash) for p in task.raw]
+        ref = _reference_path(task)
+        key = step_key(
+            Step.INGEST,
+            run_id=task.run_id,
+            sources=[s.sha256 for s in sources],
+            map=sha256_file(Path(task.map)),
+            reference=sha256_file(ref) if ref is not None and ref.is_file() else None,
+        )
+        if log.done(Step.INGEST, key, [run_dir / "run.json", run_dir / "recording.parquet"]):
+            return Outcome(
+                Step.INGEST,
+                task.run_id,
+                Status.SKIPPED,
+                key,
+                "same sources, map and reference",
+                seconds=time.perf_counter() - t0,
+            )
+        from ingest.run_folder import ingest_run
+
+        if len(task.raw) != 1:
+            from schemas.errors import ConfigError
+
+            raise ConfigError(
+                f"{len(task.raw)} raw files for one run: ingest reads one file per run in this version",
+                file=", ".join(task.raw),
+            )
+        result = ingest_run(
+            Path(task.raw[0]),
+            Path(task.map),
+            Path(task.out),
+            reference_path=ref,
+            run_id=task.run_id,
+            force=True,
+        )
+        StepLog(run_dir).record(Step.INGEST, key, sources=[s.to_dict() for s in sources])
+        return Outcome(
+            Step.INGEST,
+            task.run_id,
+            Status.DONE,
+            key,
+            "; ".join(result.warnings),
+            seconds=time.perf_counter() - t0,
+        )
+    except Exception as exc:  # isolated: reported, never raised to the scheduler
+        return _failed(Step.INGEST, task.run_id, exc, t0)
+
+
+@dataclass(frozen=True)
+class CalibrationTask:
+    run_ids: tuple[str, ...]
+    out: str
+    settings: Settings
+
+    @property
+    def vehicle(self) -> Path:
+        return Path(self.out) / CALIBRATION_DIR / VEHICLE_FILE
+
+
+def calibrate_step(task: CalibrationTask, *ingested: Outcome) -> Outcome:
+    """Fit the model on the calibration runs -> ``CAMPAIGN/calibration/VEHICLE.toml``."""
+    t0 = time.perf_counter()
+    bad = [o.run_id for o in ingested if not o.ok]
+    if bad:
+        return _blocked(Step.CALIBRATE, None, f"calibration run(s) {', '.join(map(str, bad))} not ingested")
+    try:
+        s = task.settings
+        key = step_key(
+            Step.CALIBRATE,
+            runs={o.run_id: o.key for o in ingested},
+            params=sha256_file(Path(s.params)) if s.params else None,
+            model=s.model,
+            band=s.band,
+        )
+        out = Path(task.out)
+        log = StepLog(out)
+        if log.done(Step.CALIBRATE, key, [task.vehicle]):
+            return Outcome(
+                Step.CALIBRATE,
+                None,
+                Status.SKIPPED,
+                key,
+                "same runs and starting parameters",
+                seconds=time.perf_counter() - t0,
+                info=log.info(Step.CALIBRATE).get("fit", {}),
+            )
+        from trackforce.calibration import calibrate_run, write_vehicle
+
+        dirs = [out / "runs" / r for r in task.run_ids]
+        result = calibrate_run(dirs, s.model, Path(s.params) if s.params else None, s.band)
+        task.vehicle.parent.mkdir(exist_ok=True)
+        write_vehicle(result, dirs, task.vehicle)
+        fit = {"model": result.model, "r_start": result.r_start, "r_fit": result.r_fit}
+        log.record(Step.CALIBRATE, key, fit=fit)
+        return Outcome(Step.CALIBRATE, None, Status.DONE, key, seconds=time.perf_counter() - t0, info=fit)
+    except Exception as exc:
+        return _failed(Step.CALIBRATE, None, exc, t0)
+
+
+def estimate_step(
+    task: RunTask, settings: Settings, ingested: Outcome, calibrated: Outcome | None = None
+) -> Outcome:
+    """Estimate the run's profile -> ``RUN/profile.parquet`` (with the calibration's
+    parameters when the campaign calibrates)."""
+    t0 = time.perf_counter()
+    if not ingested.ok:
+        return _blocked(Step.ESTIMATE, task.run_id, "not ingested")
+    if calibrated is not None and not calibrated.ok:
+        return _blocked(Step.ESTIMATE, task.run_id, "the calibration failed")
+    try:
+        params = (
+            Path(task.out) / CALIBRATION_DIR / VEHICLE_FILE
+            if calibrated is not None
+            else Path(settings.params)
+            if settings.params
+            else None
+        )
+        key = step_key(
+            Step.ESTIMATE,
+            ingest=ingested.key,
+            params=sha256_file(params) if params is not None else None,
+            model=settings.model,
+            band=settings.band,
+        )
+        log = StepLog(task.run_dir)
+        from trackforce.pipeline import PROFILE_FILE, estimate_run
+
+        if log.done(Step.ESTIMATE, key, [task.run_dir / PROFILE_FILE]):
+            return Outcome(
+                Step.ESTIMATE,
+                task.run_id,
+                Status.SKIPPED,
+                key,
+                "same recording and parameters",
+                seconds=time.perf_counter() - t0,
+            )
+        estimate_run(task.run_dir, params, settings.model, settings.band)
+        log.record(Step.ESTIMATE, key)
+        return Outcome(Step.ESTIMATE, task.run_id, Status.DONE, key, seconds=time.perf_counter() - t0)
+    except Exception as exc:
+        return _failed(Step.ESTIMATE, task.run_id, exc, t0)
+
+
+_SUMMARY_KEYS = ("r", "r2", "rmse_mm", "mean_abs_residual_mm", "lag_m", "speed_kmh_mean", "length_m", "model")
+
+
+def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcome:
+    """The run's error analysis -> ``RUN/metrics.json`` and figures."""
+    t0 = time.perf_counter()
+    if not estimated.ok:
+        return _blocked(Step.REPORT, task.run_id, "not estimated")
+    try:
+        key = step_key(Step.REPORT, estimate=estimated.key, figures=settings.figures)
+        log = StepLog(task.run_dir)
+        from trackforce.pipeline import METRICS_FILE, report_run
+
+        if log.done(Step.REPORT, key, [task.run_dir / METRICS_FILE]):
+            return Outcome(
+                Step.REPORT,
+                task.run_id,
+                Status.SKIPPED,
+                key,
+                "same profile",
+                seconds=time.perf_counter() - t0,
+                info=log.info(Step.REPORT).get("metrics", {}),
+            )
+        metrics = report_run(task.run_dir, figures=settings.figures)
+        summary = {k: metrics.get(k) for k in _SUMMARY_KEYS}
+        log.record(Step.REPORT, key, metrics=summary)
+        return Outcome(
+            Step.REPORT, task.run_id, Status.DONE, key, seconds=time.perf_counter() - t0, info=summary
+        )
+    except Exception as exc:
+        return _failed(Step.REPORT, task.run_id, exc, t0)
