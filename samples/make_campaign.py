@@ -77,6 +77,11 @@ def campaign_toml(runs: tuple[CampaignRun, ...], raw_names: dict[str, str]) -> s
         "# relative to this file.  Each run folder also holds truth.json.",
         "# The three runs cover the same track (track_seed 7, chainage 12000-14000 m) at",
         "# three speeds; speed wobble and DAQ errors differ (seed).",
+        "# `trackforce run` reads it (trackforce/campaign/manifest.py); `trackforce demo` too.",
+        "",
+        "# the model is self-calibrated on the first run, then every run is estimated with it",
+        "[calibration]",
+        f'runs = ["{runs[0].run_id}"]',
         "",
     ]
     for r in runs:
@@ -84,7 +89,7 @@ def campaign_toml(runs: tuple[CampaignRun, ...], raw_names: dict[str, str]) -> s
         lines += [
             f"# {r.note}; seed {c.seed}, track_seed {c.track_seed}, {c.length_km:g} km, "
             f"spectrum {c.spectrum}",
-            "[[runs]]",
+            "[[run]]",
             f'id = "{r.run_id}"',
             f'raw = "{r.run_id}/{raw_names[r.run_id]}"',
             f'map = "{r.run_id}/channels.toml"',

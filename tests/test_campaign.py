@@ -305,3 +305,50 @@ def test_cli_run_refuses_a_bad_manifest_before_anything_runs(tmp_path: Path) -> 
     assert_cli_refuses(["run", str(tmp_path)], "campaign.toml: line 13:", "duplicate run id")
     assert not (tmp_path / "runs").exists()
     assert_cli_refuses(["run", str(tmp_path), "--scheduler", "threads"], "--scheduler 'threads'")
+
+
+def test_kill_9_of_a_worker_mid_campaign_is_redone_on_another(tmp_path: Path, cluster) -> None:
+    import threading
+
+    root = tmp_path / "camp"
+    root.mkdir()
+    for i in range(3):
+        simulate_run(root / f"w{i}", SimConfig(speed_kmh=150.0, length_km=0.5, seed=30 + i, track_seed=5))
+    (root / "campaign.toml").write_text(
+        "".join(
+            f'[[run]]\nid = "w{i}"\nraw = "w{i}/recording.csv"\nmap = "w{i}/channels.toml"\n\n'
+            for i in range(3)
+        )
+    )
+    pids = cluster.run(os.getpid)  # worker address -> pid
+    killed: list[str] = []
+
+    def kill_a_worker_in_the_middle_of_an_estimate() -> None:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            for addr, keys in cluster.processing().items():
+                if any(str(k).startswith("estimate-") for k in keys) and addr in pids:
+                    os.kill(pids[addr], signal.SIGKILL)
+                    killed.append(str(keys))
+                    return
+            time.sleep(0.01)
+
+    killer = threading.Thread(target=kill_a_worker_in_the_middle_of_an_estimate)
+    killer.start()
+    result = run_campaign(root, client=cluster, figures=False)
+    killer.join()
+    assert killed, "no worker was killed"
+    assert result.exit_code == 0, summary(result)
+    for i in range(3):
+        run_dir = root / "runs" / f"w{i}"
+        assert pq.read_table(run_dir / "profile.parquet").num_rows > 0
+        assert json.loads((run_dir / "metrics.json").read_text())["r"] > 0.3
+    rerun = run_campaign(root, client=cluster, figures=False)
+    assert rerun.counts()[Status.DONE] == 0
+    cluster.wait_for_workers(2, timeout=60)
+
+
+def summary(result) -> str:
+    from trackforce.campaign.runner import summary_table
+
+    return summary_table(result)

@@ -310,8 +310,8 @@ def test_shipped_campaign_is_complete() -> None:
 
     root = campaign_dir()
     doc = tomllib.loads((root / "campaign.toml").read_text())
-    runs = doc["runs"]
-    assert len(runs) == 3
+    runs = doc["run"]
+    assert len(runs) == 3 and doc["calibration"]["runs"] == ["run160"]
     speeds = set()
     for run in runs:
         for key in ("raw", "map", "reference"):

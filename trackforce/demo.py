@@ -5,13 +5,11 @@ of campaign.toml) and validated with those parameters on the others."""
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ingest.run_folder import ingest_run
-from schemas.errors import InputFileError
 from trackforce.calibration import calibrate_run, calibration_report, write_vehicle
 from trackforce.pipeline import estimate_run, report_run, view_run
 
@@ -32,18 +30,13 @@ def run_demo(
 
     Returns (seed-mode rows, calibrated rows) of (run id, metrics).
     """
-    src = campaign or sample_campaign()
-    listing = src / "campaign.toml"
-    if not listing.exists():
-        raise InputFileError("no campaign.toml", file=src)
-    entries = tomllib.loads(listing.read_text()).get("runs", [])
-    if not entries:
-        raise InputFileError("lists no [[runs]]", file=listing)
+    from trackforce.campaign.manifest import load_manifest
+
+    manifest = load_manifest(campaign or sample_campaign())
     run_dirs = []
-    for entry in entries:
-        ref = src / entry["reference"] if entry.get("reference") else None
+    for entry in manifest.runs:
         res = ingest_run(
-            src / entry["raw"], src / entry["map"], out, reference_path=ref, run_id=entry["id"], force=True
+            entry.raw[0], entry.map, out, reference_path=entry.reference, run_id=entry.run_id, force=True
         )
         echo(res.message)
         run_dirs.append(res.run_dir)
@@ -54,7 +47,7 @@ def run_demo(
         estimate_run(run_dir, model="halfcoach3")
         seed_rows.append((run_dir.name, report_run(run_dir, figures=False)))
 
-    cal_dir = run_dirs[0]
+    cal_dir = out / "runs" / (manifest.calibration[0] if manifest.calibration else manifest.runs[0].run_id)
     echo(f"\ncalibrating the default model on {cal_dir.name} (the calibration run) ...")
     result = calibrate_run(cal_dir)
     echo(calibration_report(result))
