@@ -154,6 +154,30 @@ def campaign(root: Path, out: Path, workers: int, figures: bool) -> dict:
     return {"start_s": start_s, "run_s": run_s, "noop_s": noop_s, "worker_hwm_mb": hwm}
 
 
+def _burn(n: int) -> int:
+    s = 0
+    for i in range(n):
+        s += i * i
+    return s
+
+
+def machine_headroom(n: int = 4_000_000) -> float:
+    """What two processes gain over one on this machine right now (pure Python, no I/O):
+    the ceiling of any 2-worker speed-up while other work shares the cores."""
+    import multiprocessing as mp
+
+    t = time.perf_counter()
+    _burn(n)
+    _burn(n)
+    serial = time.perf_counter() - t
+    with mp.get_context("spawn").Pool(2) as pool:
+        pool.map(_burn, [1000, 1000])  # start-up out of the timing
+        t = time.perf_counter()
+        pool.map(_burn, [n, n])
+        parallel = time.perf_counter() - t
+    return serial / parallel
+
+
 def load() -> str:
     return " / ".join(f"{x:.1f}" for x in os.getloadavg())
 
@@ -186,8 +210,10 @@ def main() -> None:
         return
     root = simulated_campaign(args.work, args.runs, args.length_km)
     floor_s = io_floor(root, args.work)
+    head0 = machine_headroom()
     one = campaign(root, args.work / "out1", 1, args.figures)
     two = campaign(root, args.work / "out2", 2, args.figures)
+    head1 = machine_headroom()
     floor2_s = io_floor(root, args.work)  # again, after: machine noise hits both sides
     floor_s = min(floor_s, floor2_s)
     speedup = one["run_s"] / two["run_s"]
@@ -200,6 +226,9 @@ def main() -> None:
     print(f"| campaign, 1 worker | {one['run_s']:.1f} s | {one['run_s'] / floor_s:.2f} x floor | |")
     print(f"| campaign, 2 workers | {two['run_s']:.1f} s | {two['run_s'] / floor_s:.2f} x floor | <= 4 |")
     print(f"| throughput 2 workers / 1 worker | | {speedup:.2f} | >= 1.6 |")
+    print(
+        f"| the machine's own 2-process / 1-process speed-up, before / after (pure Python) | | {head0:.2f} / {head1:.2f} | |"
+    )
     print(f"| second call (all skipped), 2 workers | {two['noop_s']:.2f} s | | |")
     print(
         f"| cluster start-up (1 / 2 workers), not in the times above | {one['start_s']:.1f} / {two['start_s']:.1f} s | | |"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -133,6 +134,7 @@ def test_file_stamp_reuses_a_hash_only_for_the_same_size_and_mtime(tmp_path: Pat
     f = tmp_path / "raw.bin"
     f.write_bytes(b"abc")
     first = FileStamp.of(f)
+    assert first.version == str(f.stat().st_mtime_ns) and first.size_bytes == 3
     fake = first.to_dict() | {"sha256": "cached"}
     assert FileStamp.of(f, [fake]).sha256 == "cached"
     assert FileStamp.of(f, [fake], rehash=True).sha256 == first.sha256
@@ -266,9 +268,8 @@ def test_kill_mid_campaign_then_rerun_finishes_it(tmp_path: Path, cluster) -> No
         "1",
         "--no-figures",
     ]
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, cwd=tmp_path
-    )
+    log_out, log_err = (tmp_path / "stdout.txt").open("w"), (tmp_path / "stderr.txt").open("w")
+    proc = subprocess.Popen(cmd, stdout=log_out, stderr=log_err, start_new_session=True, cwd=tmp_path)
     try:
         deadline = time.monotonic() + 120
         # kill -9 the command and its workers once the first run is estimated, with others still to do
@@ -283,8 +284,14 @@ def test_kill_mid_campaign_then_rerun_finishes_it(tmp_path: Path, cluster) -> No
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
+        log_out.close()
+        log_err.close()
     logs = [StepLog(root / "runs" / f"k{i}") for i in range(3)]
     assert not all(log.key("report") for log in logs), "killed too late: the campaign had finished"
+    # what the command had said: the cluster and its dashboard, then a line per finished step
+    said = (tmp_path / "stdout.txt").read_text()
+    assert "local cluster: 1 worker process(es)" in said and "dashboard: http://" in said, said
+    assert "[1/9] k0 ingest done" in (tmp_path / "stderr.txt").read_text()
 
     result = run_campaign(root, client=cluster, figures=False)
     assert result.exit_code == 0
@@ -352,3 +359,53 @@ def summary(result) -> str:
     from trackforce.campaign.runner import summary_table
 
     return summary_table(result)
+
+
+def test_progress_rewrites_one_line_on_a_terminal() -> None:
+    import io
+
+    from trackforce.campaign.runner import CampaignResult, Progress
+    from trackforce.campaign.steps import Outcome
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    term = Terminal()
+    result = CampaignResult(["a", "b"])
+    bar = Progress(result, total=6, stream=term)
+    for rid in ("a", "b"):
+        for step in (Step.INGEST, Step.ESTIMATE, Step.REPORT):
+            o = Outcome(step, rid, Status.FAILED if rid == "b" and step == Step.INGEST else Status.DONE)
+            result.outcomes[(rid, step)] = o
+            bar.update(o)
+    text = term.getvalue()
+    assert text.count("\r") == 6 and text.endswith("\n") and text.count("\n") == 1
+    last = text.rsplit("\r", 1)[1]
+    assert "steps 6/6" in last and "runs 2/2" in last and "failed 1" in last
+
+
+def test_raw_and_reference_by_url_are_fetched_hashed_and_skipped_when_unchanged(
+    tmp_path: Path, cluster
+) -> None:
+    """fsspec URLs (file:// here: the same code path as s3:// or gcs://) for the raw file and the reference."""
+    src = tmp_path / "store"
+    simulate_run(src, SimConfig(speed_kmh=160.0, length_km=0.5, seed=41, track_seed=5, format="tdms"))
+    root = tmp_path / "camp"
+    root.mkdir()
+    shutil.copy(src / "channels.toml", root / "channels.toml")
+    (root / "campaign.toml").write_text(
+        f'[defaults]\nmap = "channels.toml"\n\n[[run]]\nid = "u1"\nraw = "{(src / "recording.tdms").as_uri()}"\n'
+        f'reference = "{(src / "reference.csv").as_uri()}"\n'
+    )
+    m = load_manifest(root)
+    assert m.runs[0].raw == ((src / "recording.tdms").as_uri(),)
+    first = run_campaign(root, client=cluster, figures=False)
+    assert first.exit_code == 0, summary(first)
+    meta = json.loads((root / "runs" / "u1" / "run.json").read_text())
+    assert meta["sources"][0]["sha256"] == FileStamp.of(src / "recording.tdms").sha256
+    assert meta["reference"] is not None
+    assert run_campaign(root, client=cluster, figures=False).counts()[Status.DONE] == 0
+    bad = (root / "campaign.toml").read_text().replace("recording.tdms", "nothere.tdms")
+    with pytest.raises(ConfigError, match="line 6: raw file 'file://.*nothere.tdms' not found"):
+        parse_manifest(bad, root / "campaign.toml")

@@ -14,21 +14,23 @@ written atomically *after* the output itself:
 A step whose key is recorded and whose outputs exist is skipped; a step
 killed half-way (kill -9) left its output under a temporary name and no
 key, so it is redone.  Hashing a large raw file costs a full read: a
-source whose size and modification time (ns) are those recorded with its
-sha256 is not read again (``rehash=True`` reads every source again).
+source whose size and modification time (ns; for a URL, its ETag or
+modification time) are those recorded with its sha256 is not read again
+(``rehash=True`` reads every source again).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from schemas import atomic
 from schemas.version import TRACKFORCE_VERSION
+from trackforce.campaign.sources import is_url, url_stat
 
 STEPS_FILE = ".steps.json"
 
@@ -43,33 +45,46 @@ def sha256_file(path: Path) -> str:
 
 @dataclass(frozen=True)
 class FileStamp:
-    """A file's content hash and the stat it was taken at."""
+    """A source's content hash and the stat it was taken at (``version``: the
+    modification time in ns of a local file; the ETag or modification time a
+    store gives for a URL)."""
 
     path: str
     size_bytes: int
-    mtime_ns: int
+    version: str
     sha256: str
 
     @staticmethod
-    def of(path: Path, known: Iterable[dict[str, Any]] = (), rehash: bool = False) -> FileStamp:
-        """The stamp of ``path``; its sha256 reused from ``known`` stamps of the same
-        path, size and mtime unless ``rehash``."""
-        st = path.stat()
+    def stat(source: str) -> tuple[int, str]:
+        if is_url(source):
+            return url_stat(source)
+        st = Path(source).stat()
+        return st.st_size, str(st.st_mtime_ns)
+
+    @staticmethod
+    def of(
+        source: str | Path,
+        known: Iterable[dict[str, Any]] = (),
+        rehash: bool = False,
+        local: Callable[[str], Path] | None = None,
+    ) -> FileStamp:
+        """The stamp of ``source`` (a path or a URL); its sha256 reused from ``known``
+        stamps of the same source, size and version unless ``rehash``, else read
+        from ``local(source)`` (the local copy of a URL) or the file itself."""
+        name = str(source)
+        size, version = FileStamp.stat(name)
         if not rehash:
             for k in known:
-                if (k.get("path"), k.get("size_bytes"), k.get("mtime_ns")) == (
-                    str(path),
-                    st.st_size,
-                    st.st_mtime_ns,
-                ):
-                    return FileStamp(str(path), st.st_size, st.st_mtime_ns, str(k["sha256"]))
-        return FileStamp(str(path), st.st_size, st.st_mtime_ns, sha256_file(path))
+                if (k.get("path"), k.get("size_bytes"), k.get("version")) == (name, size, version):
+                    return FileStamp(name, size, version, str(k["sha256"]))
+        path = local(name) if local is not None and is_url(name) else Path(name)
+        return FileStamp(name, size, version, sha256_file(path))
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "path": self.path,
             "size_bytes": self.size_bytes,
-            "mtime_ns": self.mtime_ns,
+            "version": self.version,
             "sha256": self.sha256,
         }
 

@@ -19,7 +19,8 @@ manifest's folder; absolute paths are allowed.
 
     [[run]]
     id = "2026-03-04_DD_1"
-    raw = ["raw/run1.tdms"]        # one or more files of the same run (a string for one)
+    raw = ["raw/run1.tdms"]        # one or more files of the same run (a string for one); or URLs
+                                   # (s3://..., gcs://...: trackforce/campaign/sources.py)
     map = "other_channels.toml"    # optional override of [defaults] map
     reference = "tg/run1.csv"      # optional (else the channel map's [reference] file)
 
@@ -36,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from schemas.errors import ConfigError
+from trackforce.campaign.sources import is_url, url_problem
 
 MANIFEST = "campaign.toml"
 RUN_ID_RE = re.compile(r"[0-9A-Za-z_.-]+")
@@ -48,12 +50,12 @@ _RUN_KEYS = {"id", "raw", "map", "reference"}
 
 @dataclass(frozen=True)
 class RunEntry:
-    """One run of the campaign: its id and its input files (absolute paths)."""
+    """One run of the campaign: its id and its input files (absolute paths, or URLs)."""
 
     run_id: str
-    raw: tuple[Path, ...]
+    raw: tuple[Path | str, ...]
     map: Path
-    reference: Path | None
+    reference: Path | str | None
     line: int  # the manifest line of its [[run]] header, for messages
 
 
@@ -141,6 +143,16 @@ class _Checker:
             raise self.error(f"{what} must be a non-empty string, found {value!r}", table, index, key)
         return value
 
+    def source(self, value: Any, what: str, table: str, index: int, key: str) -> Path | str:
+        """A raw or reference file: a path, or a URL that fsspec can open (kept as text)."""
+        text = self.string(value, what, table, index, key)
+        if is_url(text):
+            problem = url_problem(text)
+            if problem:
+                raise self.error(f"{what} {text!r} {problem}", table, index, key)
+            return text
+        return self.file(value, what, table, index, key)
+
     def file(self, value: Any, what: str, table: str, index: int, key: str) -> Path:
         text = self.string(value, what, table, index, key)
         path = Path(text).expanduser()
@@ -221,7 +233,7 @@ def parse_manifest(text: str, path: Path) -> Manifest:
             raise check.error(
                 f"run {run_id!r}: raw must be a file name or a non-empty list of them", table, i, "raw"
             )
-        raw = tuple(check.file(r, "raw file", table, i, "raw") for r in raw_list)
+        raw = tuple(check.source(r, "raw file", table, i, "raw") for r in raw_list)
         if len(set(raw)) != len(raw):
             raise check.error(f"run {run_id!r} lists the same raw file twice", table, i, "raw")
         if "map" in entry:
@@ -231,7 +243,7 @@ def parse_manifest(text: str, path: Path) -> Manifest:
         else:
             raise check.error(f"run {run_id!r} has no map and [defaults] gives none", table, i)
         reference = (
-            check.file(entry["reference"], "reference", table, i, "reference")
+            check.source(entry["reference"], "reference", table, i, "reference")
             if "reference" in entry
             else None
         )

@@ -12,6 +12,7 @@ Whether a step can be skipped is decided here, on the worker, from its key
 
 from __future__ import annotations
 
+import contextlib
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -22,6 +23,7 @@ from typing import Any
 from schemas import atomic
 from schemas.errors import TrackforceError
 from trackforce.campaign.keys import FileStamp, StepLog, sha256_file, step_key
+from trackforce.campaign.sources import is_url, local_copy
 
 CALIBRATION_DIR = "calibration"
 VEHICLE_FILE = "VEHICLE.toml"
@@ -120,20 +122,24 @@ def _blocked(step: Step, run_id: str | None, why: str) -> Outcome:
     return Outcome(step, run_id, Status.BLOCKED, message=why)
 
 
-def _reference_path(task: RunTask) -> Path | None:
-    """The reference file the run is ingested with: the manifest's, else the channel map's [reference] file."""
+def _reference_source(task: RunTask) -> str | None:
+    """The reference the run is ingested with: the manifest's (path or URL), else the
+    channel map's [reference] file."""
     if task.reference:
-        return Path(task.reference)
+        return task.reference
     from ingest.channel_map import load_channel_map
 
     cmap = load_channel_map(Path(task.map))
     if cmap.reference is not None and cmap.reference.file:
-        return Path(task.map).parent / cmap.reference.file
+        return str(Path(task.map).parent / cmap.reference.file)
     return None
 
 
 def ingest_step(task: RunTask) -> Outcome:
-    """Ingest the run's raw file(s) into ``RUN/``, unless its key is already recorded."""
+    """Ingest the run's raw file(s) into ``RUN/``, unless its key is already recorded.
+
+    Sources named by URL are copied to this worker only when their content
+    must be read (new or changed since their sha256 was recorded, or to ingest)."""
     t0 = time.perf_counter()
     run_dir = task.run_dir
     try:
@@ -141,42 +147,58 @@ def ingest_step(task: RunTask) -> Outcome:
         atomic.clean_stale(run_dir)
         log = StepLog(run_dir)
         known = log.info(Step.INGEST).get("sources", [])
-        sources = [FileStamp.of(Path(p), known, task.rehash) for p in task.raw]
-        ref = _reference_path(task)
-        key = step_key(
-            Step.INGEST,
-            run_id=task.run_id,
-            sources=[s.sha256 for s in sources],
-            map=sha256_file(Path(task.map)),
-            reference=sha256_file(ref) if ref is not None and ref.is_file() else None,
-        )
-        if log.done(Step.INGEST, key, [run_dir / "run.json", run_dir / "recording.parquet"]):
-            return Outcome(
+        with contextlib.ExitStack() as stack:
+            copies: dict[str, Path] = {}
+
+            def local(source: str) -> Path:
+                if not is_url(source):
+                    return Path(source)
+                if source not in copies:
+                    copies[source] = stack.enter_context(local_copy(source))
+                return copies[source]
+
+            sources = [FileStamp.of(p, known, task.rehash, local) for p in task.raw]
+            ref = _reference_source(task)
+            ref_stamp = (
+                FileStamp.of(ref, known, task.rehash, local)
+                if ref and (is_url(ref) or Path(ref).is_file())
+                else None
+            )
+            key = step_key(
                 Step.INGEST,
-                task.run_id,
-                Status.SKIPPED,
-                key,
-                "same sources, map and reference",
-                seconds=time.perf_counter() - t0,
+                run_id=task.run_id,
+                sources=[s.sha256 for s in sources],
+                map=sha256_file(Path(task.map)),
+                reference=ref_stamp.sha256 if ref_stamp else None,
             )
-        from ingest.run_folder import ingest_run
+            if log.done(Step.INGEST, key, [run_dir / "run.json", run_dir / "recording.parquet"]):
+                return Outcome(
+                    Step.INGEST,
+                    task.run_id,
+                    Status.SKIPPED,
+                    key,
+                    "same sources, map and reference",
+                    seconds=time.perf_counter() - t0,
+                )
+            from ingest.run_folder import ingest_run
 
-        if len(task.raw) != 1:
-            from schemas.errors import ConfigError
+            if len(task.raw) != 1:
+                from schemas.errors import ConfigError
 
-            raise ConfigError(
-                f"{len(task.raw)} raw files for one run: ingest reads one file per run in this version",
-                file=", ".join(task.raw),
+                raise ConfigError(
+                    f"{len(task.raw)} raw files for one run: ingest reads one file per run in this version",
+                    file=", ".join(task.raw),
+                )
+            result = ingest_run(
+                local(task.raw[0]),
+                Path(task.map),
+                Path(task.out),
+                reference_path=local(ref) if ref else None,
+                run_id=task.run_id,
+                force=True,
             )
-        result = ingest_run(
-            Path(task.raw[0]),
-            Path(task.map),
-            Path(task.out),
-            reference_path=ref,
-            run_id=task.run_id,
-            force=True,
-        )
-        StepLog(run_dir).record(Step.INGEST, key, sources=[s.to_dict() for s in sources])
+        stamps = sources + ([ref_stamp] if ref_stamp else [])
+        StepLog(run_dir).record(Step.INGEST, key, sources=[s.to_dict() for s in stamps])
         return Outcome(
             Step.INGEST,
             task.run_id,
