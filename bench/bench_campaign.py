@@ -151,7 +151,16 @@ def campaign(root: Path, out: Path, workers: int, figures: bool) -> dict:
         hwm = max(client.run(_hwm_mb).values())
     assert first.exit_code == 0, [o.message for _, o in first.failed_runs()]
     assert again.counts()[Status.SKIPPED] == len(again.outcomes), "the second call redid something"
-    return {"start_s": start_s, "run_s": run_s, "noop_s": noop_s, "worker_hwm_mb": hwm}
+    raw_mb = sum(f.stat().st_size for f in root.glob("run*/recording.*")) / 1e6
+    out_mb = sum(f.stat().st_size for f in (out / "runs").rglob("*") if f.is_file()) / 1e6
+    return {
+        "start_s": start_s,
+        "run_s": run_s,
+        "noop_s": noop_s,
+        "worker_hwm_mb": hwm,
+        "raw_mb": raw_mb,
+        "out_mb": out_mb,
+    }
 
 
 def _burn(n: int) -> int:
@@ -194,15 +203,17 @@ def main() -> None:
     print(f"# {os.cpu_count()} cores, load average {load()} at start, python {sys.version.split()[0]}")
     if args.scaling:
         print(
-            "\n| runs | km | I/O floor | campaign (2 workers) | per run | x floor | no-op call | cluster start | worker peak RSS |"
+            "\n| runs | km | raw MB | output MB | I/O floor | campaign (2 workers) | per run | x floor "
+            "| no-op call | cluster start | worker peak RSS |"
         )
-        print("|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         for n in (int(x) for x in args.scaling.split(",")):
             root = simulated_campaign(args.work, n, args.length_km)
             floor_s = io_floor(root, args.work)
             r = campaign(root, args.work / "out", 2, args.figures)
             print(
-                f"| {n} | {n * args.length_km:g} | {floor_s:.1f} s | {r['run_s']:.1f} s | {r['run_s'] / n:.2f} s "
+                f"| {n} | {n * args.length_km:g} | {r['raw_mb']:.0f} | {r['out_mb']:.0f} | {floor_s:.1f} s "
+                f"| {r['run_s']:.1f} s | {r['run_s'] / n:.2f} s "
                 f"| {r['run_s'] / floor_s:.2f} | {r['noop_s']:.2f} s | {r['start_s']:.1f} s | {r['worker_hwm_mb']:.0f} MB |",
                 flush=True,
             )

@@ -409,3 +409,23 @@ def test_raw_and_reference_by_url_are_fetched_hashed_and_skipped_when_unchanged(
     bad = (root / "campaign.toml").read_text().replace("recording.tdms", "nothere.tdms")
     with pytest.raises(ConfigError, match="line 6: raw file 'file://.*nothere.tdms' not found"):
         parse_manifest(bad, root / "campaign.toml")
+
+
+def test_processes_scheduler_runs_a_campaign_without_a_cluster(tmp_path: Path, capsys) -> None:
+    root = tmp_path / "camp"
+    root.mkdir()
+    for i in range(2):
+        simulate_run(root / f"p{i}", SimConfig(speed_kmh=160.0, length_km=0.4, seed=50 + i, track_seed=5))
+    (root / "campaign.toml").write_text(
+        "".join(
+            f'[[run]]\nid = "p{i}"\nraw = "p{i}/recording.csv"\nmap = "p{i}/channels.toml"\n\n'
+            for i in range(2)
+        )
+    )
+    result = run_campaign(root, scheduler="processes", workers=2, figures=False)
+    assert "dask multiprocessing scheduler: 2 worker process(es) (no dashboard)" in capsys.readouterr().out
+    assert result.exit_code == 0, summary(result)
+    assert _steps(result, Status.DONE) == {
+        (f"p{i}", s) for i in range(2) for s in ("ingest", "estimate", "report")
+    }
+    assert all((root / "runs" / f"p{i}" / "metrics.json").is_file() for i in range(2))
