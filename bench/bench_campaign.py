@@ -115,8 +115,9 @@ def _warm_up() -> None:
     import nptdms  # noqa: F401
 
     import ingest.run_folder  # noqa: F401
-    import trackforce.calibration  # noqa: F401
-    import trackforce.pipeline  # noqa: F401
+    import trackforce.stages.calibrate  # noqa: F401
+    import trackforce.stages.estimate  # noqa: F401
+    import trackforce.stages.report  # noqa: F401
     import viz.figures  # noqa: F401
 
 

@@ -249,7 +249,8 @@ def calibrate_step(task: CalibrationTask, *ingested: Outcome) -> Outcome:
                 seconds=time.perf_counter() - t0,
                 info=log.info(Step.CALIBRATE).get("fit", {}),
             )
-        from trackforce.calibration import calibrate_run, write_vehicle
+        from trackforce.stages.calibrate import calibrate_run
+        from trackforce.vehicle import write_vehicle
 
         dirs = [out / "runs" / r for r in task.run_ids]
         result = calibrate_run(dirs, s.model, Path(s.params) if s.params else None, s.band)
@@ -288,7 +289,8 @@ def estimate_step(
             band=settings.band,
         )
         log = StepLog(task.run_dir)
-        from trackforce.pipeline import PROFILE_FILE, estimate_run
+        from trackforce.stages.common import PROFILE_FILE
+        from trackforce.stages.estimate import estimate_run
 
         if log.done(Step.ESTIMATE, key, [task.run_dir / PROFILE_FILE]):
             return Outcome(
@@ -317,7 +319,8 @@ def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcom
     try:
         key = step_key(Step.REPORT, estimate=estimated.key, figures=settings.figures)
         log = StepLog(task.run_dir)
-        from trackforce.pipeline import METRICS_FILE, report_run
+        from trackforce.stages.common import METRICS_FILE
+        from trackforce.stages.report import report_run
 
         if log.done(Step.REPORT, key, [task.run_dir / METRICS_FILE]):
             return Outcome(

@@ -73,7 +73,7 @@ def campaign_lock(out: Path) -> Iterator[None]:
 def _preflight(manifest: Manifest, out: Path) -> None:
     """Checks that would fail every run: the parameter file, the output folder."""
     if manifest.params is not None:
-        from trackforce.pipeline import load_vehicle
+        from trackforce.vehicle import load_vehicle
 
         load_vehicle(manifest.params, manifest.model)
     if out.exists() and not out.is_dir():
