@@ -52,9 +52,8 @@ from estimator.gaps import bridge
 from estimator.inputs import prepare_inputs
 from estimator.lines import notch_sos
 from estimator.metrics import compare, shift
-from estimator.models import get_model
-from estimator.params import _PositiveParams
-from estimator.profile import REV_NOTCH_WIDTH, EstimateConfig, Geometry, Profile
+from estimator.models import VehicleParams, get_model
+from estimator.profile import REV_NOTCH_WIDTH, BinMap, EstimateConfig, Geometry, Profile
 from schemas.errors import ParameterError
 
 CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
@@ -120,7 +119,7 @@ class CalibrationResult:
     """The fit: parameters with uncertainty, before/after figures."""
 
     model: str
-    params: _PositiveParams
+    params: VehicleParams
     fitted: tuple[FittedParameter, ...]
     r_start: float
     r_fit: float
@@ -204,7 +203,7 @@ class _Problem:
         config: EstimateConfig,
         grid_profile: Profile,
         reference_mm: np.ndarray,
-        start: _PositiveParams,
+        start: VehicleParams,
         reference_level_mm: np.ndarray | None = None,
         transfer_kmh: tuple[float, float] | None = TRANSFER_KMH,
     ) -> None:
@@ -223,6 +222,8 @@ class _Problem:
         self.dist = x.distance_m
         line_hz = x.line_hz
         # the grid (travel order) and where the comparison counts
+        self.d0 = geometry.grid_origin_m(config.step_m)
+        self._bins: dict[tuple[float, ...], BinMap] = {}
         sign = geometry.sign
         d_grid = sign * (grid_profile.chainage_m - geometry.start_chainage_m)
         order = np.argsort(d_grid)
@@ -294,7 +295,7 @@ class _Problem:
 
     def _raw(
         self,
-        params: _PositiveParams,
+        params: VehicleParams,
         u: np.ndarray,
         dist: np.ndarray,
         d_grid: np.ndarray,
@@ -305,15 +306,18 @@ class _Problem:
         model = model or spec.design(params, self.fs, self.config.highpass_hz)
         y, _ = model.apply(u - u[:, :1])
         offs = self.geometry.iws_offset_m + spec.offsets_m(params)
-        raw = np.zeros(d_grid.size)
-        for i in range(y.shape[0]):
-            raw += np.interp(d_grid, dist + offs[i], y[i])
-        raw *= 1e3 / y.shape[0]
+        key = (dist.size, float(dist[0]), *offs.tolist())
+        bins = self._bins.get(key)
+        if bins is None:  # the samples' bins depend on the positions only: found once
+            bins = self._bins[key] = BinMap.of([dist + off for off in offs], self.d0, self.config.step_m)
+        means = bins.means([1e3 * row for row in y])
+        k = np.round((d_grid - self.d0) / self.config.step_m).astype(np.int64) - bins.k0
+        raw = means[np.clip(k, 0, means.size - 1)]
         if self.rev_sos is not None:
             raw = scipy.signal.sosfiltfilt(self.rev_sos, raw)
         return (band or self.band).apply(raw, zero_phase=True)
 
-    def estimate(self, params: _PositiveParams, *, full: bool = False, report: bool = False) -> np.ndarray:
+    def estimate(self, params: VehicleParams, *, full: bool = False, report: bool = False) -> np.ndarray:
         """The band-passed estimate on the grid (the fit band; ``report``: the
         configured band, whole run); NaN outside the fit windows unless ``full``."""
         if report:
@@ -327,7 +331,7 @@ class _Problem:
             out[gs][core] = est[core]
         return out
 
-    def residual(self, params: _PositiveParams) -> np.ndarray:
+    def residual(self, params: VehicleParams) -> np.ndarray:
         e = shift(self.estimate(params), self.lag) if self.lag else self.estimate(params)
         ok = self.ok & np.isfinite(e)
         return (e - self.ref)[ok]
@@ -371,7 +375,7 @@ class _Joint:
         for p in self.probs:
             p.set_windows(None if max_fit_m is None else max_fit_m / len(self.probs))
 
-    def estimate(self, params: _PositiveParams, *, full: bool = False, report: bool = False) -> np.ndarray:
+    def estimate(self, params: VehicleParams, *, full: bool = False, report: bool = False) -> np.ndarray:
         gap = np.full(self.GAP, np.nan)
         return np.concatenate(
             [x for p in self.probs for x in (p.estimate(params, full=full, report=report), gap)]
@@ -381,7 +385,7 @@ class _Joint:
         gap = np.zeros(self.GAP, dtype=bool)
         return np.concatenate([x for p in self.probs for x in (p.fitted_mask(), gap)])
 
-    def residual(self, params: _PositiveParams) -> np.ndarray:
+    def residual(self, params: VehicleParams) -> np.ndarray:
         return np.concatenate([p.residual(params) for p in self.probs])
 
 
@@ -410,7 +414,7 @@ def calibrate(
     config: EstimateConfig,
     grid_profile: Profile,
     reference_mm: np.ndarray,
-    start: _PositiveParams | None = None,
+    start: VehicleParams | None = None,
     names: tuple[str, ...] | None = None,
     max_evaluations: int = 400,
     ftol: float = 1e-5,
@@ -452,7 +456,7 @@ def calibrate(
 
 def calibrate_runs(
     runs: list[CalibrationRun],
-    start: _PositiveParams | None = None,
+    start: VehicleParams | None = None,
     names: tuple[str, ...] | None = None,
     max_evaluations: int = 400,
     ftol: float = 1e-5,
@@ -511,7 +515,7 @@ def calibrate_runs(
     if not bounded:
         lo, hi = np.full(k, -np.inf), np.full(k, np.inf)
 
-    def params_of(x: np.ndarray) -> _PositiveParams:
+    def params_of(x: np.ndarray) -> VehicleParams:
         return replace(  # type: ignore[type-var]
             start, **{n: float(p0[n] * np.exp(v)) for n, v in zip(names, x, strict=True)}
         )
@@ -532,7 +536,7 @@ def calibrate_runs(
             return r
         return np.concatenate([whiten * r, (x - centre) / sd_prior])
 
-    def figures(p: _PositiveParams, mask: np.ndarray | None = None) -> tuple[float, float]:
+    def figures(p: VehicleParams, mask: np.ndarray | None = None) -> tuple[float, float]:
         ok = prob.ok_band if mask is None else prob.ok_band & mask
         c = compare(
             np.where(ok, prob.ref_band, np.nan), prob.estimate(p, report=True), config.step_m, max_lag_m=10.0

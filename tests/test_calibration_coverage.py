@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from estimator.calibration import PRIOR_SPAN_SD, _Problem, calibrate
-from estimator.params import HalfCoach3Params
+from estimator.models.halfcoach3 import HalfCoach3Params
 from estimator.profile import EstimateConfig, Geometry, estimate_profile
 
 pytestmark = pytest.mark.slow

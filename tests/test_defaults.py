@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from estimator.models import DEFAULT_MODEL, MODELS, default_params
-from estimator.params import TABLE2, HalfCoach3Params
+from estimator.models.halfcoach3 import TABLE2, HalfCoach3Params
 from samples.vehicle import CoachParams
 from samples.world_b import CoachB
 

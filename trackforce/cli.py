@@ -14,6 +14,8 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
+from estimator.bands import Band
+from estimator.models import Model
 from schemas.errors import TrackforceError
 
 app = typer.Typer(
@@ -161,12 +163,15 @@ def estimate(
         typer.Option(help="vehicle parameters (TOML, e.g. from `calibrate`); default: Table 2 derived"),
     ] = None,
     model: Annotated[
-        str | None,
-        typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3 (the paper's)"),
+        Model | None,
+        typer.Option(help="vehicle model: coach10 (default), halfcoach5, halfcoach3 (the paper's)"),
     ] = None,
     band: Annotated[
-        str, typer.Option(help="EN 13848-1 band: D1 (3-25 m) | D2 (25-70 m) | D0 (1-5 m) | D3 (70-150 m)")
-    ] = "D1",
+        Band,
+        typer.Option(
+            case_sensitive=False, help="EN 13848-1 band: D1 (3-25 m), D2 (25-70 m), D0 (1-5 m), D3 (70-150 m)"
+        ),
+    ] = Band.D1,
     streaming: Annotated[
         bool, typer.Option(help="causal on-board computation, chunk by chunk (known delay reported)")
     ] = False,
@@ -181,9 +186,11 @@ def estimate(
     """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
     from trackforce.stages.estimate import estimate_run
 
-    typer.echo(
-        f"wrote {estimate_run(run_dir, params, model, band, streaming=streaming, chunk_s=chunk_s, notches=notches)}"
+    name = model.value if model is not None else None
+    out = estimate_run(
+        run_dir, params, name, band.value, streaming=streaming, chunk_s=chunk_s, notches=notches
     )
+    typer.echo(f"wrote {out}")
 
 
 @app.command()
@@ -195,29 +202,33 @@ def calibrate(
     ],
     out: Annotated[Path, typer.Option(help="VEHICLE.toml to write")] = Path("VEHICLE.toml"),
     model: Annotated[
-        str | None, typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3")
+        Model | None, typer.Option(help="vehicle model: coach10 (default), halfcoach5, halfcoach3")
     ] = None,
     params: Annotated[
         Path | None, typer.Option(help="starting parameters (TOML); default: the model's defaults")
     ] = None,
-    band: Annotated[str, typer.Option(help="EN 13848 band to fit in")] = "D1",
+    band: Annotated[Band, typer.Option(case_sensitive=False, help="EN 13848 band to fit in")] = Band.D1,
 ) -> None:
     """Fit the vehicle parameters to the reference (bounded least squares) -> VEHICLE.toml."""
     from trackforce.stages.calibrate import calibrate as calibrate_stage
 
-    calibrate_stage(run_dirs, out, model, params, band, typer.echo)
+    calibrate_stage(run_dirs, out, model.value if model is not None else None, params, band.value, typer.echo)
 
 
 @app.command()
 @_user_errors
 def report(
     run_dirs: Annotated[list[Path], typer.Argument(help="estimated run folder(s), or a campaign folder")],
-    figures: Annotated[bool, typer.Option(help="write PNG figures")] = True,
+    figures: Annotated[bool, typer.Option(help="write the HTML report(s) and PNG figures")] = True,
+    limits: Annotated[
+        Path | None, typer.Option(help="limit table TOML for severities/classes (default: EXAMPLE values)")
+    ] = None,
 ) -> None:
-    """Error analysis -> RUN_DIR/metrics.json and figures/*.png; a table for all runs."""
+    """Error analysis -> RUN_DIR/metrics.json, RUN_DIR/report.html + figures/*.png (and
+    CAMPAIGN/report.html for a campaign folder); a table for all runs."""
     from trackforce.stages.report import report as report_stage
 
-    report_stage(run_dirs, figures, typer.echo)
+    report_stage(run_dirs, figures, typer.echo, limits)
 
 
 @app.command()
@@ -238,15 +249,78 @@ def view(
 
 
 @app.command()
-def export(campaign: Path, out: Annotated[Path | None, typer.Option()] = None) -> None:
-    """NOT AVAILABLE YET: Hive-partitioned Parquet dataset for asset managers."""
-    _not_yet("export")
+@_user_errors
+def export(
+    campaign: Annotated[Path, typer.Argument(help="a campaign folder (CAMPAIGN/runs/<id>/, estimated)")],
+    out: Annotated[Path, typer.Option(help="the dataset folder (created, or updated in place)")],
+    limits: Annotated[
+        Path | None, typer.Option(help="limit table TOML (default: trackforce's EXAMPLE values)")
+    ] = None,
+    campaign_id: Annotated[
+        str | None, typer.Option(help="the campaign's id in the dataset (default: the folder's name)")
+    ] = None,
+) -> None:
+    """Hive-partitioned Parquet dataset for asset managers: profiles, sections, defects, runs."""
+    from trackforce.stages.export import export as export_stage
+
+    export_stage(campaign, out, limits, campaign_id, typer.echo)
 
 
 @app.command()
-def run(campaign: Path, scheduler: Annotated[str, typer.Option()] = "local") -> None:
-    """NOT AVAILABLE YET: Every stage for every run of a campaign, on Dask."""
-    _not_yet("run")
+@_user_errors
+def compare(
+    dataset_a: Annotated[Path, typer.Argument(help="the earlier exported dataset")],
+    dataset_b: Annotated[Path, typer.Argument(help="the later exported dataset")],
+    match_m: Annotated[
+        float, typer.Option(help="defects within this distance are the same defect [m]")
+    ] = 3.0,
+    grown_mm: Annotated[float, typer.Option(help="growth that makes a defect 'grown' [mm]")] = 0.5,
+    min_amplitude_mm: Annotated[float, typer.Option(help="smallest defect amplitude listed [mm]")] = 3.0,
+    out: Annotated[Path | None, typer.Option(help="also write the whole comparison as JSON")] = None,
+) -> None:
+    """Per-section SD change and new / grown / gone defects between two datasets."""
+    from trackforce.stages.compare import compare as compare_stage
+
+    compare_stage(dataset_a, dataset_b, match_m, grown_mm, min_amplitude_mm, out, typer.echo)
+
+
+@app.command()
+@_user_errors
+def run(
+    campaign: Annotated[
+        Path, typer.Argument(help="campaign folder holding campaign.toml (or the manifest itself)")
+    ],
+    scheduler: Annotated[
+        str,
+        typer.Option(
+            help="local (a LocalCluster, default) | processes (no cluster, no dashboard) | tcp://HOST:PORT"
+        ),
+    ] = "local",
+    workers: Annotated[
+        int | None, typer.Option(help="local/processes: worker processes (default: cores, at most the runs)")
+    ] = None,
+    out: Annotated[Path | None, typer.Option(help="where runs/<id>/ are written (default: CAMPAIGN)")] = None,
+    memory_limit: Annotated[str, typer.Option(help="local: memory limit per worker")] = "2GiB",
+    figures: Annotated[bool, typer.Option(help="write each run's PNG figures")] = True,
+    rehash: Annotated[
+        bool, typer.Option(help="hash every raw file again (default: trust an unchanged size and mtime)")
+    ] = False,
+) -> None:
+    """Every step for every run of a campaign on Dask: ingest, (calibrate,) estimate, report; resumable."""
+    from trackforce.stages.run import run_campaign
+
+    result = run_campaign(
+        campaign,
+        scheduler=scheduler,
+        workers=workers,
+        out=out,
+        memory_limit=memory_limit,
+        figures=figures,
+        rehash=rehash,
+        echo=typer.echo,
+    )
+    if result.exit_code:
+        raise typer.Exit(result.exit_code)
 
 
 @app.command()
