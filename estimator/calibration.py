@@ -61,10 +61,9 @@ CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
 UNIDENTIFIED_RATIO = 0.5
 #: speeds [km/h] the calibrated parameters are meant for: the fit band covers D1 at all of them
 TRANSFER_KMH = (90.0, 220.0)
-#: extend the fit band to shorter wavelengths too (False: only longer). Measured on the dev
-#: seeds of both worlds (docs/accuracy.md): short wavelengths carry what the wheels feel and
-#: the optical reference does not (support stiffness variation), and pull the fit astray
-EXTEND_SHORT = False
+#: extend the fit band to shorter wavelengths too (False: only longer).  Chosen by the worst
+#: case over both worlds' dev seeds (docs/accuracy.md): both sides 0.953, D1 only 0.951
+EXTEND_SHORT = True
 #: prior sd of each log-parameter: its BOUNDS span 4 sd
 PRIOR_SPAN_SD = 4.0
 
@@ -79,7 +78,7 @@ def fit_band_m(
     Examples
     --------
     >>> [round(x, 2) for x in fit_band_m((3.0, 25.0), 160.0, (100.0, 200.0))]
-    [3.0, 40.0]
+    [2.4, 40.0]
     """
     lo, hi = band_m
     if transfer_kmh is None:

@@ -54,15 +54,16 @@ class RunSpec:
         return a + (["--direction", self.direction] if self.direction != "increasing" else [])
 
 
-#: (run, speed, length, seed offset, accel, stop, direction); the calibration run first;
-#: lengths as the paper's Table 4 runs (29-33 km, 13 km at 100 km/h)
+#: (run, speed, length, seed offset, accel, stop, direction); the calibration run first.
+#: Shorter than the paper's Table 4 runs (29-33 km) so that both worlds regenerate in
+#: ~15 min on 2 cores (world B's non-linear simulation costs ~0.1 s per simulated second)
 _PLAN = (
-    ("cal160", 160.0, 30.0, 1, 0.0, False, "increasing"),
-    ("v200", 200.0, 30.0, 2, 0.0, False, "increasing"),
-    ("v100", 100.0, 15.0, 3, 0.0, False, "increasing"),
-    ("acc160", 160.0, 30.0, 4, 0.4, False, "increasing"),
-    ("stop160", 160.0, 20.0, 5, 0.0, True, "increasing"),
-    ("dec160", 160.0, 20.0, 6, 0.0, False, "decreasing"),
+    ("cal160", 160.0, 12.0, 1, 0.0, False, "increasing"),
+    ("v200", 200.0, 15.0, 2, 0.0, False, "increasing"),
+    ("v100", 100.0, 10.0, 3, 0.0, False, "increasing"),
+    ("acc160", 160.0, 15.0, 4, 0.4, False, "increasing"),
+    ("stop160", 160.0, 15.0, 5, 0.0, True, "increasing"),
+    ("dec160", 160.0, 10.0, 6, 0.0, False, "decreasing"),
 )
 #: seeds: report (quoted in the docs) and dev (for choosing defaults); world B adds 10
 SEED_BASE = {"report": 0, "dev": 100}
@@ -272,7 +273,22 @@ def main() -> None:
     ap.add_argument("--seeds", choices=tuple(SEED_BASE), default="report", help="report (docs) or dev seeds")
     ap.add_argument("--models", default=",".join(MODELS), help="models, comma-separated")
     ap.add_argument("--no-extras", action="store_true", help="skip the notch and streaming rows")
+    ap.add_argument(
+        "--tables",
+        nargs="+",
+        type=Path,
+        metavar="ACCURACY_JSON",
+        help="only print the tables of these results (merged)",
+    )
     a = ap.parse_args()
+    if a.tables:  # e.g. the two worlds run as two processes
+        parts = [json.loads(p.read_text()) for p in a.tables]
+        merged = parts[0] | {
+            "rows": [x for p in parts for x in p["rows"]],
+            "runs": [x for p in parts for x in p["runs"]],
+        }
+        print(markdown(merged))
+        return
     t = time.perf_counter()
     result = run_campaign(
         a.out,
