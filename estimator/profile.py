@@ -891,7 +891,10 @@ def _best_shift_m(late: np.ndarray, early: np.ndarray, step_m: float, max_lag_m:
     b = np.where(ok, early, 0.0)
     lags = np.arange(-n, n + 1)
     xc = np.array(
-        [np.dot(a[max(k, 0) : a.size + min(k, 0)], b[max(-k, 0) : b.size - max(k, 0)]) for k in lags]
+        [
+            np.dot(a[max(k, 0) : a.size + min(k, 0)], b[max(-k, 0) : b.size - max(k, 0)])
+            for k in range(-n, n + 1)
+        ]
     )
     i = int(np.argmax(xc))
     d = 0.0

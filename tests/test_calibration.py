@@ -27,7 +27,7 @@ def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, 
     out = tmp_path / f"{model}.toml"
     res = runner.invoke(app, ["calibrate", str(run160), "--model", model, "--out", str(out)])
     assert res.exit_code == 0, res.output
-    assert "+/- 1 sd" in res.output and f"model {model}" in res.output
+    assert "local sd" in res.output and f"model {model}" in res.output
     doc = tomllib.loads(out.read_text())
     assert doc["model"] == model
     cal = doc["calibration"]

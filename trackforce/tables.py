@@ -68,13 +68,17 @@ def calibration_table(result: CalibrationResult) -> str:
             else ""
         ),
     ]
-    rows.append(f"{'parameter':10} {'start':>11} {'fitted':>11} {'+/- 1 sd':>10} {'sd/prior':>8}  unit")
+    rows.append(f"{'parameter':10} {'start':>11} {'fitted':>11} {'local sd*':>10} {'sd/prior':>8}  unit")
     for f in result.fitted:
         flag = "  AT BOUND" if f.at_bound else ""
         if not f.identified and np.isfinite(f.prior_ratio):
             flag += "  not identified (stays near its default)"
         ratio = f"{f.prior_ratio:8.2f}" if np.isfinite(f.prior_ratio) else f"{'-':>8}"
         rows.append(f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {f.sd:10.2g} {ratio}  {f.unit}{flag}")
+    rows.append(
+        "* local sd: from the fit's curvature (sandwich, correlated residuals); on simulated vehicles "
+        "2x local sd covers the truth about as often as 1 sd should (docs/accuracy.md)"
+    )
     rows += [f"weakly informed combination: {w}" for w in result.weak_directions]
     rows += [f"warning: {w}" for w in result.warnings()]
     if not np.isfinite(result.r_fit) or not result.success:

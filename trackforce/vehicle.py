@@ -3,7 +3,7 @@
 
     model = "coach10"
     [params]
-    m_w = 1813.0   # kg, +/- ... (1 sd)
+    m_w = 1813.0   # kg, +/- ... (local sd; ~2x for a 68 % interval)
     ...
     [calibration]  # written by calibrate: the runs and the fit's figures
 """
@@ -78,7 +78,7 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
         f = fitted.get(k)
         note = f"  # {result.params.unit(k)}"
         if f is not None:
-            note += f", +/- {f.sd:.3g} (1 sd)"
+            note += f", +/- {f.sd:.3g} (local sd; ~2x for a 68 % interval)"
             if not f.identified and np.isfinite(f.prior_ratio):
                 note += ", NOT IDENTIFIED by the calibration run(s): near its default"
             if f.at_bound:
