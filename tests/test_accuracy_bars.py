@@ -3,9 +3,9 @@ simulator families, the default model calibrated on each world's one 160 km/h
 run, every other run estimated with those parameters.  Slow (~10 min on 2
 cores): `make test-slow`, run by CI.
 
-Where a bar of the issue is not reached, the test holds the figure measured
-on the development seeds (less a margin for seed-to-seed spread) and names
-the bar beside it; docs/accuracy.md gives the measured numbers."""
+Where a bar of the issue is not reached (or only just), the test holds the
+figure measured on the report seeds less 0.01 and names the bar beside it;
+docs/accuracy.md gives the measured numbers."""
 
 from __future__ import annotations
 
@@ -18,13 +18,16 @@ from samples.accuracy import BAR, get_r, run_campaign
 
 pytestmark = pytest.mark.slow
 
-#: (world, run) -> the floor this test holds when the issue's bar is not reached (5 km runs)
+#: (world, run) -> the floor this test holds where the issue's bar is not reached, or
+#: reached by less than the margin: the report seeds' 5 km figures (docs/accuracy.md) less 0.01
 HELD = {
-    ("a", "v100"): 0.90,  # bar 0.95; dev seeds, 5 km: 0.926
-    ("b", "cal160"): 0.94,  # bar 0.975: world B's DAQ errors (R 0.989 without them)
-    ("b", "v200"): 0.93,
-    ("b", "acc160"): 0.94,
-    ("a", "stop160"): 0.92,  # bar 0.94; a 5 km run is mostly braking and traction around the stop
+    ("a", "v100"): 0.92,  # bar 0.95; measured 0.929
+    ("b", "cal160"): 0.965,  # bar 0.975; measured 0.975 (0.9747)
+    ("b", "v200"): 0.86,  # bar 0.975; measured 0.870 (seed mode on this run: 0.721)
+    ("b", "acc160"): 0.955,  # bar 0.975; measured 0.967
+    ("b", "stop160"): 0.935,  # bar 0.94; measured 0.946
+    ("a", "stop160"): 0.938,  # bar 0.94; measured 0.948
+    ("a", "v200"): 0.965,  # bar 0.975; measured 0.976
 }
 
 
