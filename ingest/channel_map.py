@@ -33,7 +33,7 @@ DEFAULT_UNIT = {Quantity.COUNT: "pulses", Quantity.ANGLE: "deg"}
 
 _SOURCE_KEYS = {"format", "time", "delimiter", "decimal", "group", "topic", "rate_hz", "encoding"}
 _TIME_KEYS = {"column", "unit", "rate_hz"}
-_CHANNEL_KEYS = {"column", "unit", "group", "topic", "time", "pulses_per_rev", "wheel_diameter_m"}
+_CHANNEL_KEYS = {"column", "unit", "group", "topic", "time", "pulses_per_rev", "wheel_diameter_m", "wrap"}
 _RUN_KEYS = {
     "line",
     "track",
@@ -69,6 +69,7 @@ class ChannelSpec:
     time_column: str | None = None  # its own time column, same unit as the source time
     pulses_per_rev: float | None = None
     wheel_diameter_m: float | None = None
+    wrap: float | None = None  # tacho: the count at which the counter wraps to 0 (e.g. 65536)
 
 
 @dataclass(frozen=True)
@@ -210,7 +211,11 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
     unit = lookup(_str(symbol, "unit", path, name), channel=name, file=path)
     if quantity is not None:
         require(unit, quantity, channel=name, file=path)
-    ppr = wheel = None
+    ppr = wheel = wrap = None
+    if "wrap" in spec:
+        if name != "tacho":
+            raise ChannelMapError("wrap belongs to the tacho channel only", file=path, channel=name)
+        wrap = _number(spec["wrap"], "wrap", path, name, positive=True)
     if name == "tacho":
         if "pulses_per_rev" not in spec or "wheel_diameter_m" not in spec:
             raise ChannelMapError("tacho needs pulses_per_rev and wheel_diameter_m", file=path, channel=name)
@@ -234,6 +239,7 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
         time_column=time_column,
         pulses_per_rev=ppr,
         wheel_diameter_m=wheel,
+        wrap=wrap,
     )
 
 

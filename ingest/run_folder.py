@@ -25,11 +25,12 @@ import pyarrow as pa
 
 from ingest.assemble import assemble
 from ingest.channel_map import ChannelMap, load_channel_map
+from ingest.force_clock import onto_force_clock
 from ingest.parquet_io import write_parquet
 from ingest.provenance import step
 from ingest.readers import reader_for
 from ingest.readers.base import DEFAULT_CHUNK_ROWS, RetypeNeeded
-from ingest.recording import Recording, SourceInfo
+from ingest.recording import MAIN_TABLE, Recording, SourceInfo
 from ingest.reference import Reference, read_reference
 from ingest.run_sink import RunSink, check_complete, run_summary
 from schemas.atomic import atomic_dir
@@ -204,7 +205,12 @@ def _read_into(
             sink.abort()
             raise
         check_complete(sink.stats, cmap, sink.source_file or source.name)
-        return sink, sink.close()
+        counts = sink.close()
+        sink.resampled, notes = onto_force_clock(
+            folder, sink.stats, cmap, MAIN_TABLE, sink.source_file or source.name
+        )
+        sink.warnings.extend(notes)
+        return sink, counts
     raise InputFileError("column types do not settle", file=source.name)  # pragma: no cover
 
 
