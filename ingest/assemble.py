@@ -18,7 +18,7 @@ import numpy as np
 from ingest.channel_map import ChannelMap, ChannelSpec
 from ingest.readers.base import RawGroup, RawSource
 from ingest.recording import MAIN_TABLE, Recording, Series, SourceInfo, Table
-from ingest.units import NS_PER_UNIT
+from ingest.units import NS_PER_UNIT, lookup
 from schemas.errors import ChannelMapError, InputFileError
 
 _INT64_MAX = float(np.iinfo(np.int64).max)
@@ -158,11 +158,41 @@ def _main_time(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> tuple[np.nd
     if cmap.time.rate_hz:
         return rate_to_ns(n, cmap.time.rate_hz), f"rate {cmap.time.rate_hz:g} Hz"
     if group.clock_ns is not None:
-        return group.clock_ns, f"{raw.format} clock"
+        return _format_clock(group, raw, cmap), f"{raw.format} clock"
+    if cmap.time.clock_unit is not None:
+        raise ChannelMapError(
+            f'time = {{ unit = "{cmap.time.clock_unit}" }} asks for the file\'s own clock, but '
+            f"{raw.format} group '{group.name or raw.path.name}' has none: name the time column "
+            f'(time = {{ column = "...", unit = "{cmap.time.clock_unit}" }}) or give rate_hz',
+            file=cmap.path,
+        )
     raise ChannelMapError(
         f"no time base for group '{group.name or raw.path.name}': set [source] time",
         file=cmap.path,
     )
+
+
+_CLOCK_NAME = {"mdf4": "master channel", "mcap": "message log time", "tdms": "waveform clock"}
+
+
+def _format_clock(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> np.ndarray:
+    """The group's own clock [ns]; the unit the map gives for it must be the one the file states."""
+    said, states = cmap.time.clock_unit, group.clock_unit
+    if said is not None and states is not None:
+        try:
+            states_sym = lookup(states, channel="time").symbol
+        except ChannelMapError:
+            states_sym = states
+        if states_sym != said:
+            what = _CLOCK_NAME.get(raw.format, "clock")
+            raise ChannelMapError(
+                f'time = {{ unit = "{said}" }} contradicts the file: the {raw.format} {what} of group '
+                f"'{group.name or raw.path.name}' is in {states!r}; write unit = \"{states_sym}\" or leave the unit out",
+                file=cmap.path,
+                channel="time",
+            )
+    assert group.clock_ns is not None
+    return group.clock_ns
 
 
 def assemble(
@@ -304,7 +334,7 @@ def assemble(
             )
             src = cmap.time.column
         elif group.clock_ns is not None:
-            time_ns, src = group.clock_ns, f"{raw.format} clock"
+            time_ns, src = _format_clock(group, raw, cmap), f"{raw.format} clock"
         else:
             time_ns = np.arange(len(group.columns[rest[0]]), dtype=np.int64)
             src = "sample index (no time base in the file)"

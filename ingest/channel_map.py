@@ -52,11 +52,14 @@ _TOP_KEYS = {"source", "channels", "run", "reference"}
 @dataclass(frozen=True)
 class TimeSpec:
     """Where a table's time comes from: a column in ``unit``, a fixed rate, or the
-    format's own clock (both None)."""
+    format's own clock (both None).  ``clock_unit``: the unit the user says the
+    format's own clock is in (``time = { unit = "s" }`` with no column),
+    checked against what the file states."""
 
     column: str | None = None
     unit: str = "s"
     rate_hz: float | None = None
+    clock_unit: str | None = None
 
 
 @dataclass(frozen=True)
@@ -168,9 +171,11 @@ def _parse_time(spec: Any, rate_hz: Any, path: str) -> TimeSpec:
     _check_keys(spec, _TIME_KEYS, "[source] time", path)
     if "rate_hz" in spec:
         return TimeSpec(rate_hz=_number(spec["rate_hz"], "[source] time.rate_hz", path, positive=True))
-    column = _str(spec.get("column"), "[source] time.column", path)
-    unit = lookup(spec.get("unit", "s"), channel="time", file=path)
+    unit = lookup(_str(spec.get("unit", "s"), "[source] time.unit", path), channel="time", file=path)
     require(unit, Quantity.TIME, channel="time", file=path)
+    if "column" not in spec:  # the format's own clock (MDF4 master, MCAP log time), in this unit
+        return TimeSpec(unit=unit.symbol, clock_unit=unit.symbol if "unit" in spec else None)
+    column = _str(spec.get("column"), "[source] time.column", path)
     return TimeSpec(column=column, unit=unit.symbol)
 
 

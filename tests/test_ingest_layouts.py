@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import assert_cli_refuses  # noqa: E402
 
 from ingest.force_clock import unwrap_counter
 from samples.simulate import SimConfig, synthesise_run
 from schemas.errors import InputFileError
-from tests.conftest import assert_cli_refuses
 
 CFG = SimConfig(length_km=0.25, seed=5, speed_kmh=120.0)
 OFFSET_S = 0.0137  # the vehicle bus starts a little after the forces
@@ -253,3 +253,59 @@ def test_unwrap_counter(counts, wrap, expected, wraps) -> None:
 def test_unwrap_counter_refuses_a_step_back_that_is_no_wrap() -> None:
     with pytest.raises(InputFileError, match="goes back at sample 2"):
         unwrap_counter(np.array([100.0, 101.0, 60.0]), 256.0, file="f", table="t")
+
+
+@pytest.fixture(scope="module")
+def sims(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    from conftest import simulate_formats
+
+    return simulate_formats(tmp_path_factory, ["csv", "tdms", "mdf4", "mcap"], seed=11, tag="layouts")
+
+
+def _with_time(folder: Path, time_line: str, tmp: Path) -> Path:
+    """The simulator's map with its [source] time (or group/topic default clock) replaced."""
+    lines = [ln for ln in (folder / "channels.toml").read_text().splitlines() if not ln.startswith(("time =", "file ="))]
+    i = lines.index("[source]")
+    lines.insert(i + 1, time_line)
+    out = tmp / "map.toml"
+    out.write_text("\n".join(lines) + "\n")
+    return out
+
+
+@pytest.mark.parametrize(("fmt", "unit"), [("mdf4", "s"), ("mcap", "ns"), ("tdms", "s")])
+def test_a_unit_only_time_is_the_formats_own_clock(
+    sims: dict[str, Path], tmp_path: Path, fmt: str, unit: str
+) -> None:
+    from conftest import RAW_NAME
+    from typer.testing import CliRunner
+
+    from trackforce.cli import app
+
+    folder = sims[fmt]
+    cmap = _with_time(folder, f'time = {{ unit = "{unit}" }}', tmp_path)
+    raw = folder / RAW_NAME[fmt]
+    res = CliRunner().invoke(
+        app, ["ingest", str(raw), "--map", str(cmap), "--out", str(tmp_path / "c"), "--quiet"]
+    )
+    assert res.exit_code == 0, res.output
+    meta = json.loads((tmp_path / "c" / "runs" / raw.stem / "run.json").read_text())
+    assert meta["tables"]["recording"]["time_source"] == f"{fmt} clock"
+
+
+@pytest.mark.parametrize(
+    ("fmt", "unit", "words"),
+    [
+        ("mdf4", "ns", ["contradicts the file", "master channel", "'s'"]),
+        ("mcap", "s", ["contradicts the file", "log time", "'ns'"]),
+        ("csv", "s", ["has none", "name the time column"]),
+    ],
+)
+def test_a_unit_only_time_that_contradicts_the_format_is_refused(
+    sims: dict[str, Path], tmp_path: Path, fmt: str, unit: str, words: list[str]
+) -> None:
+    from conftest import RAW_NAME
+
+    folder = sims[fmt]
+    cmap = _with_time(folder, f'time = {{ unit = "{unit}" }}', tmp_path)
+    raw = folder / RAW_NAME[fmt]
+    assert_cli_refuses(["ingest", str(raw), "--map", str(cmap), "--out", str(tmp_path / "c")], *words)

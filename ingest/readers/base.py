@@ -37,6 +37,10 @@ class RawGroup:
     time_unit: dict[str, str] = field(default_factory=dict)
     # integer time columns with empty cells: True where the row has a time
     present: dict[str, np.ndarray] = field(default_factory=dict)
+    # the unit the format states for ``clock_ns`` before the reader made it ns
+    # (MDF4 master channel: its unit, s by the standard; MCAP log time: ns;
+    # TDMS waveform increment: s), checked against ``time = { unit = ... }``
+    clock_unit: str | None = None
 
 
 @dataclass
@@ -96,7 +100,9 @@ def concat_chunks(chunks: list[RawSource]) -> RawSource:
         cols = {k: np.concatenate([p.columns[k] for p in parts]) for k in g0.columns}
         clock = None if g0.clock_ns is None else np.concatenate([p.clock_ns for p in parts])  # type: ignore[misc]
         present = {k: np.concatenate([p.present[k] for p in parts]) for k in g0.present}
-        groups[name] = RawGroup(name, cols, clock, dict(g0.units), g0.first_line, dict(g0.time_unit), present)
+        groups[name] = RawGroup(
+            name, cols, clock, dict(g0.units), g0.first_line, dict(g0.time_unit), present, g0.clock_unit
+        )
     warnings = list(dict.fromkeys(w for c in chunks for w in c.warnings))
     return RawSource(first.path, first.format, groups, warnings, dict(chunks[-1].attributes))
 

@@ -247,7 +247,7 @@ def _take_groups(
             cols = {k: np.concatenate(v) for k, v in tp.block_columns.items()}
             time_ns = cols.pop(TIME_FIELD)
             units = {c.name: c.unit for c in tp.block_meta}
-            groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=time_ns, units=units)
+            groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=time_ns, units=units, clock_unit="ns")
             continue
         if tp.encoding == "json":
             _flush_json(tp, path)
@@ -269,7 +269,7 @@ def _take_groups(
             clock = clock[order]
             cols = {k: v[order] for k, v in cols.items()}
             warnings.append(f"topic '{tp.topic}': messages were not in log-time order; sorted by log time")
-        groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=clock)
+        groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=clock, clock_unit="ns")
     for tp in topics.values():
         tp.times, tp.pending, tp.tables, tp.block_columns, tp.rows = [], [], [], {}, []
     return groups

@@ -147,6 +147,7 @@ def iter_read(
         # re-inflates every compressed data block for each record_offset
         # read); the chunks below are slices of it
         whole: dict[int, tuple[np.ndarray, dict[str, np.ndarray], dict[str, str]]] = {}
+        master_unit: dict[int, str] = {}  # as the file states it; s by the MDF4 standard
         for gi, gname, picks, _n in plans:
             try:
                 # one select for the master too: each call inflates the group's data again
@@ -160,6 +161,7 @@ def iter_read(
                         [*picks, (mname, gi, master_index)], raw=False, validate=False
                     )
                     master = np.asarray(msig.samples, dtype=np.float64)
+                    master_unit[gi] = str(msig.unit or "s").strip() or "s"
                     del msig
             except Exception as exc:  # noqa: BLE001 - asammdf has no error hierarchy
                 raise InputFileError(
@@ -208,6 +210,7 @@ def iter_read(
                     columns=columns,
                     clock_ns=np.rint(master * 1e9).astype(np.int64),
                     units=units,
+                    clock_unit=master_unit.get(gi, "s"),
                 )
             yield (
                 RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs),

@@ -195,6 +195,7 @@ def iter_read(
                     name=gname,
                     columns=cols,
                     clock_ns=None if clock is None else clock[a:b],
+                    clock_unit=None if clock is None else "s",  # wf_increment is in seconds
                     units={ch.name: str(ch.properties.get("unit_string", "")) for ch in chans},
                     time_unit=tunits,
                 )
