@@ -7,7 +7,10 @@ and the channel.  See DESIGN.md for the format.
 
 from __future__ import annotations
 
+import codecs
+import datetime
 import difflib
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -148,29 +151,99 @@ def _check_keys(table: dict[str, Any], allowed: set[str], where: str, path: str)
 def _str(value: Any, what: str, path: str, channel: str | None = None) -> str:
     if not isinstance(value, str) or not value:
         raise ChannelMapError(
-            f"{what} must be a non-empty string, found {value!r}", file=path, channel=channel
+            f"{what} must be a non-empty string, found {_show(value)}", file=path, channel=channel
         )
     return value
 
 
-def _number(value: Any, what: str, path: str, channel: str | None = None, positive: bool = False) -> float:
+def _opt_str(value: Any, what: str, path: str, channel: str | None = None) -> str | None:
+    return None if value is None else _str(value, what, path, channel)
+
+
+# the widest values a real DAQ or line can have; beyond them a value is a typo
+# or a unit mix-up (a diameter in mm, a chainage in the wrong unit) and the
+# estimate would be nonsense, so the map is refused with the limit
+LIMITS: dict[str, tuple[float, float]] = {
+    "pulses_per_rev": (1.0, 1e6),
+    "wheel_diameter_m": (0.1, 3.0),
+    "wrap": (2.0, 2.0**64),
+    "start_chainage_m": (-1e7, 1e7),  # 10 000 km
+    "iws_offset_m": (-1000.0, 1000.0),  # a train length
+    "rate_hz": (1e-6, 1e9),
+}
+
+
+def _number(
+    value: Any,
+    what: str,
+    path: str,
+    channel: str | None = None,
+    positive: bool = False,
+    limit: str | None = None,
+) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ChannelMapError(f"{what} must be a number, found {value!r}", file=path, channel=channel)
+        raise ChannelMapError(f"{what} must be a number, found {_show(value)}", file=path, channel=channel)
+    if not math.isfinite(value):
+        raise ChannelMapError(f"{what} must be a finite number, found {value!r}", file=path, channel=channel)
     if positive and not value > 0:
         raise ChannelMapError(f"{what} must be > 0, found {value!r}", file=path, channel=channel)
+    if limit is not None:
+        lo, hi = LIMITS[limit]
+        if not lo <= value <= hi:
+            raise ChannelMapError(
+                f"{what} = {value!r} is outside the plausible range {lo:g}..{hi:g}",
+                file=path,
+                channel=channel,
+            )
     return float(value)
+
+
+def _show(value: Any) -> str:
+    """A short repr of a map value for a message (a 20 MB string is not quoted whole)."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _text_value(value: Any, what: str, path: str) -> str:
+    """Free-text metadata ([run] line, track, ...): a string, or an integer / date written bare."""
+    if isinstance(value, bool) or not isinstance(
+        value, str | int | datetime.date | datetime.time | datetime.datetime
+    ):
+        raise ChannelMapError(f"{what} must be a string, found {_show(value)}", file=path)
+    return str(value)
+
+
+def _delimiters(table: dict[str, Any], where: str, path: str) -> tuple[str, str]:
+    delimiter = table.get("delimiter", ",")
+    decimal = table.get("decimal", ".")
+    if not isinstance(delimiter, str) or len(delimiter) != 1 or delimiter in '\r\n"':
+        raise ChannelMapError(
+            f"{where} delimiter must be one character (not a quote or line break), found {_show(delimiter)}",
+            file=path,
+        )
+    if decimal not in (".", ","):
+        raise ChannelMapError(f"{where} decimal must be '.' or ',', found {_show(decimal)}", file=path)
+    if decimal == delimiter:
+        raise ChannelMapError(f"{where} decimal and delimiter are the same character", file=path)
+    return delimiter, decimal
 
 
 def _parse_time(spec: Any, rate_hz: Any, path: str) -> TimeSpec:
     if spec is None:
         if rate_hz is not None:
-            return TimeSpec(rate_hz=_number(rate_hz, "[source] rate_hz", path, positive=True))
+            return TimeSpec(
+                rate_hz=_number(rate_hz, "[source] rate_hz", path, positive=True, limit="rate_hz")
+            )
         return TimeSpec()
     if not isinstance(spec, dict):
-        raise ChannelMapError(f"[source] time must be a table, found {spec!r}", file=path)
+        raise ChannelMapError(f"[source] time must be a table, found {_show(spec)}", file=path)
+    if rate_hz is not None:
+        raise ChannelMapError("[source] has both time and rate_hz: give one", file=path)
     _check_keys(spec, _TIME_KEYS, "[source] time", path)
     if "rate_hz" in spec:
-        return TimeSpec(rate_hz=_number(spec["rate_hz"], "[source] time.rate_hz", path, positive=True))
+        return TimeSpec(
+            rate_hz=_number(spec["rate_hz"], "[source] time.rate_hz", path, positive=True, limit="rate_hz")
+        )
     unit = lookup(_str(spec.get("unit", "s"), "[source] time.unit", path), channel="time", file=path)
     require(unit, Quantity.TIME, channel="time", file=path)
     if "column" not in spec:  # the format's own clock (MDF4 master, MCAP log time), in this unit
@@ -199,7 +272,7 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
     _check_not_a_misspelt_canonical(name, path)
     if not isinstance(spec, dict):
         raise ChannelMapError(
-            f'must be a table like {{ column = "X", unit = "kN" }}, found {spec!r}',
+            f'must be a table like {{ column = "X", unit = "kN" }}, found {_show(spec)}',
             file=path,
             channel=name,
         )
@@ -220,12 +293,16 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
     if "wrap" in spec:
         if name != "tacho":
             raise ChannelMapError("wrap belongs to the tacho channel only", file=path, channel=name)
-        wrap = _number(spec["wrap"], "wrap", path, name, positive=True)
+        wrap = _number(spec["wrap"], "wrap", path, name, positive=True, limit="wrap")
     if name == "tacho":
         if "pulses_per_rev" not in spec or "wheel_diameter_m" not in spec:
             raise ChannelMapError("tacho needs pulses_per_rev and wheel_diameter_m", file=path, channel=name)
-        ppr = _number(spec["pulses_per_rev"], "pulses_per_rev", path, name, positive=True)
-        wheel = _number(spec["wheel_diameter_m"], "wheel_diameter_m", path, name, positive=True)
+        ppr = _number(
+            spec["pulses_per_rev"], "pulses_per_rev", path, name, positive=True, limit="pulses_per_rev"
+        )
+        wheel = _number(
+            spec["wheel_diameter_m"], "wheel_diameter_m", path, name, positive=True, limit="wheel_diameter_m"
+        )
     elif "pulses_per_rev" in spec or "wheel_diameter_m" in spec:
         raise ChannelMapError(
             "pulses_per_rev / wheel_diameter_m belong to the tacho channel only",
@@ -239,8 +316,8 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
         name=name,
         column=column,
         unit=unit,
-        group=spec.get("group"),
-        topic=spec.get("topic"),
+        group=_opt_str(spec.get("group"), "group", path, name),
+        topic=_opt_str(spec.get("topic"), "topic", path, name),
         time_column=time_column,
         pulses_per_rev=ppr,
         wheel_diameter_m=wheel,
@@ -253,22 +330,33 @@ def _parse_run(table: dict[str, Any], path: str) -> RunInfo:
     direction = table.get("direction", "increasing")
     if direction not in ("increasing", "decreasing"):
         raise ChannelMapError(
-            f"[run] direction must be 'increasing' or 'decreasing', found {direction!r}", file=path
+            f"[run] direction must be 'increasing' or 'decreasing', found {_show(direction)}", file=path
         )
-    extra = {k: str(table[k]) for k in ("date", "vehicle", "operator", "notes") if k in table}
+    extra = {
+        k: _text_value(table[k], f"[run] {k}", path)
+        for k in ("date", "vehicle", "operator", "notes")
+        if k in table
+    }
     return RunInfo(
-        line=str(table.get("line", "")),
-        track=str(table.get("track", "")),
+        line=_text_value(table.get("line", ""), "[run] line", path),
+        track=_text_value(table.get("track", ""), "[run] track", path),
         direction=direction,
-        start_chainage_m=_number(table.get("start_chainage_m", 0.0), "[run] start_chainage_m", path),
-        iws_offset_m=_number(table.get("iws_offset_m", 0.0), "[run] iws_offset_m", path),
+        start_chainage_m=_number(
+            table.get("start_chainage_m", 0.0), "[run] start_chainage_m", path, limit="start_chainage_m"
+        ),
+        iws_offset_m=_number(
+            table.get("iws_offset_m", 0.0), "[run] iws_offset_m", path, limit="iws_offset_m"
+        ),
         extra=extra,
     )
 
 
 def _column_ref(spec: Any, what: str, quantity: Quantity, path: str) -> ColumnRef:
     if not isinstance(spec, dict):
-        raise ChannelMapError(f"[reference] {what} must be a table {{ column = ..., unit = ... }}", file=path)
+        raise ChannelMapError(
+            f"[reference] {what} must be a table {{ column = ..., unit = ... }}, found {_show(spec)}",
+            file=path,
+        )
     _check_keys(spec, {"column", "unit"}, f"[reference] {what}", path)
     column = _str(spec.get("column"), f"[reference] {what}.column", path)
     unit = lookup(
@@ -286,18 +374,21 @@ def parse_reference_spec(table: dict[str, Any], path: str) -> ReferenceSpec | No
     _check_keys(table, _REFERENCE_KEYS, "[reference]", path)
     fmt = table.get("format", "csv")
     if fmt != "csv":
-        raise ChannelMapError(f"[reference] format {fmt!r} is not supported (supported: 'csv')", file=path)
+        raise ChannelMapError(
+            f"[reference] format {_show(fmt)} is not supported (supported: 'csv')", file=path
+        )
     for key in ("chainage", "left", "right"):
         if key not in table:
             raise ChannelMapError(f"[reference] needs '{key}'", file=path)
+    delimiter, decimal = _delimiters(table, "[reference]", path)
     return ReferenceSpec(
-        file=table.get("file"),
+        file=_opt_str(table.get("file"), "[reference] file", path),
         format=fmt,
         chainage=_column_ref(table["chainage"], "chainage", Quantity.LENGTH, path),
         left=_column_ref(table["left"], "left", Quantity.LENGTH, path),
         right=_column_ref(table["right"], "right", Quantity.LENGTH, path),
-        delimiter=table.get("delimiter", ","),
-        decimal=table.get("decimal", "."),
+        delimiter=delimiter,
+        decimal=decimal,
     )
 
 
@@ -319,30 +410,26 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
     source = _table(doc, "source", path)
     _check_keys(source, _SOURCE_KEYS, "[source]", path)
     fmt = source.get("format")
-    if fmt is not None and fmt not in FORMATS:
-        raise ChannelMapError(f"[source] format {fmt!r} unknown (known: {', '.join(FORMATS)})", file=path)
+    if fmt is not None and (not isinstance(fmt, str) or fmt not in FORMATS):
+        raise ChannelMapError(
+            f"[source] format {_show(fmt)} unknown (known: {', '.join(FORMATS)})", file=path
+        )
     channels_table = _table(doc, "channels", path, required=True)
     if not channels_table:
         raise ChannelMapError("[channels] maps no channel", file=path)
     channels = {name: _parse_channel(name, spec, path) for name, spec in channels_table.items()}
-    delimiter = source.get("delimiter", ",")
-    decimal = source.get("decimal", ".")
-    if not isinstance(delimiter, str) or len(delimiter) != 1:
-        raise ChannelMapError(f"[source] delimiter must be one character, found {delimiter!r}", file=path)
-    if decimal not in (".", ","):
-        raise ChannelMapError(f"[source] decimal must be '.' or ',', found {decimal!r}", file=path)
-    if decimal == delimiter:
-        raise ChannelMapError("[source] decimal and delimiter are the same character", file=path)
+    delimiter, decimal = _delimiters(source, "[source]", path)
     encoding = source.get("encoding", "utf-8")
     try:
-        import codecs
-
-        codecs.lookup(encoding)
+        codec = codecs.lookup(encoding)
+        known = getattr(codec, "_is_text_encoding", True)  # rot13, base64...: str<->str or bytes<->bytes
     except (LookupError, TypeError):
+        known = False
+    if not known:
         raise ChannelMapError(
-            f"[source] encoding {encoding!r} is not a known text encoding (e.g. 'utf-8', 'latin-1')",
+            f"[source] encoding {_show(encoding)} is not a known text encoding (e.g. 'utf-8', 'latin-1')",
             file=path,
-        ) from None
+        )
     return ChannelMap(
         path=path,
         text=text,
@@ -353,8 +440,8 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
         reference=parse_reference_spec(_table(doc, "reference", path), path),
         delimiter=delimiter,
         decimal=decimal,
-        group=source.get("group"),
-        topic=source.get("topic"),
+        group=_opt_str(source.get("group"), "[source] group", path),
+        topic=_opt_str(source.get("topic"), "[source] topic", path),
         encoding=encoding,
     )
 

@@ -166,11 +166,13 @@ def raise_for_text_error(
     decimal: str,
     column_types: dict[str, pa.DataType],
     who: dict[str, str],
+    encoding: str = "utf-8",
 ) -> None:
     """Turn a pyarrow CSV error into InputFileError (or RetypeNeeded for a
     column whose type was only inferred)."""
-    if isinstance(exc, UnicodeDecodeError):
-        raise InputFileError("not a UTF-8 text file", file=path) from None
+    if isinstance(exc, UnicodeError):
+        enc = "UTF-8" if encoding.lower().replace("_", "-") in ("utf-8", "utf8") else encoding
+        raise InputFileError(f"not a {enc} text file (set [source] encoding?)", file=path) from None
     msg = str(exc)
     if "Empty CSV file" in msg:
         raise InputFileError("file is empty", file=path) from None
@@ -211,7 +213,7 @@ def raise_for_text_error(
 def check_header(names_of: Any, path: Path) -> list[str]:
     try:
         names = list(names_of())  # header cells are not UTF-8-checked by the parser
-    except UnicodeDecodeError:
+    except UnicodeError:
         raise InputFileError("header row is not UTF-8 text (a binary file?)", file=path) from None
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
@@ -244,8 +246,8 @@ def read_text_table(
                 table = pacsv.read_csv(
                     path, *text_options(delimiter, decimal, types | inferred, 1 << 24, encoding)
                 )
-            except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
-                raise_for_text_error(exc, path, delimiter, decimal, types, who)
+            except (pa.ArrowInvalid, UnicodeError) as exc:
+                raise_for_text_error(exc, path, delimiter, decimal, types, who, encoding)
         except RetypeNeeded as r:
             inferred[r.column] = r.type
             continue

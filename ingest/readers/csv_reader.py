@@ -168,7 +168,7 @@ def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -
             continue
         try:
             columns[col] = arrow_to_numpy(table.column(col))
-        except (pa.ArrowInvalid, UnicodeDecodeError):
+        except (pa.ArrowInvalid, UnicodeError):
             raise InputFileError(
                 f"column '{col}' is not valid {cmap.encoding} text (set [source] encoding?)",
                 file=path,
@@ -253,8 +253,8 @@ def iter_read(
             reader = pacsv.open_csv(
                 f, *text_options(cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES, cmap.encoding)
             )
-        except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
-            raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who)
+        except (pa.ArrowInvalid, UnicodeError) as exc:
+            raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding)
         names = check_header(lambda: reader.schema.names, path)
         offset = 0
         kinds: dict[str, str] = {}
@@ -265,8 +265,8 @@ def iter_read(
                 batch = reader.read_next_batch()
             except StopIteration:
                 break
-            except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
-                raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who)
+            except (pa.ArrowInvalid, UnicodeError) as exc:
+                raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding)
             pending.append(batch)
             rows += batch.num_rows
             if rows >= chunk_rows:
