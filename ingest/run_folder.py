@@ -29,7 +29,7 @@ from ingest.force_clock import onto_force_clock
 from ingest.parquet_io import write_parquet
 from ingest.provenance import step
 from ingest.readers import reader_for
-from ingest.readers.base import DEFAULT_CHUNK_ROWS, RetypeNeeded
+from ingest.readers.base import DEFAULT_CHUNK_ROWS, RawSource, RetypeNeeded
 from ingest.recording import MAIN_TABLE, Recording, SourceInfo
 from ingest.reference import Reference, read_reference
 from ingest.run_sink import RunSink, check_complete, run_summary
@@ -56,6 +56,8 @@ def read_recording_source(raw_path: Path, cmap: ChannelMap) -> Recording:
         raise InputFileError("not found", file=raw_path)
     reader = reader_for(raw_path, cmap.format)
     raw = reader.read(raw_path, cmap)
+    if raw.losses:
+        raise InputFileError(f"{raw.losses[0]}; refused (damaged file?)", file=raw_path)
     return assemble(raw, cmap)
 
 
@@ -82,12 +84,16 @@ def ingest_run(
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     progress: Progress | None = None,
     write_mcap: bool = True,
+    best_effort: bool = False,
 ) -> IngestResult:
     """Read ``raw_path`` with the channel map at ``map_path`` and write the run folder.
 
     ``chunk_rows``: rows of the largest table read at a time (bounds memory);
     ``progress(fraction, what)`` is called as the file is read;
-    ``write_mcap=False`` skips ``recording.mcap`` (benchmarks, Parquet-only use).
+    ``write_mcap=False`` skips ``recording.mcap`` (benchmarks, Parquet-only use);
+    ``best_effort=True`` ingests a file the reader could not read whole (an
+    MDF4 group whose header counts fewer records than its data holds) with a
+    warning that names the group and both counts, instead of refusing it.
 
     Examples
     --------
@@ -151,6 +157,7 @@ def ingest_run(
         force=force,
         progress=progress,
         write_mcap=write_mcap,
+        best_effort=best_effort,
     )
     return IngestResult(
         run_dir,
@@ -162,6 +169,18 @@ def ingest_run(
     )
 
 
+def _check_losses(raw: RawSource, best_effort: bool, warnings: list[str]) -> None:
+    """What the reader could not read: refused, or with best effort a warning."""
+    if raw.losses and not best_effort:
+        raise InputFileError(
+            f"{raw.losses[0]}; refused (damaged file?) - --best-effort ingests what can be read",
+            file=raw.path,
+        )
+    for loss in raw.losses:
+        if f"best effort: {loss}" not in warnings:
+            warnings.append(f"best effort: {loss}")
+
+
 def _read_into(
     folder: Path,
     chunks: Callable[[dict[str, Any]], Any],
@@ -171,6 +190,7 @@ def _read_into(
     prov: list[dict[str, Any]],
     progress: Progress | None,
     write_mcap: bool,
+    best_effort: bool,
 ) -> tuple[RunSink, dict[str, int]]:
     """Stream every chunk into a :class:`RunSink` in ``folder``; read again
     from the start, with the wider type, when a column's inferred type did
@@ -183,6 +203,8 @@ def _read_into(
         try:
             offsets: dict[str, int] = {}
             for raw, fraction in chunks(type_hints):
+                if not isinstance(raw, Recording):
+                    _check_losses(raw, best_effort, sink.warnings)
                 rec = (
                     raw
                     if isinstance(raw, Recording)
@@ -226,6 +248,7 @@ def _write_streamed(
     force: bool,
     progress: Progress | None,
     write_mcap: bool = True,
+    best_effort: bool = False,
 ) -> dict[str, Any]:
     """Write the run folder through :func:`schemas.atomic.atomic_dir`: all of it or nothing."""
     runs = run_dir.parent
@@ -235,7 +258,9 @@ def _write_streamed(
     prov = [step("ingest", source=source.to_dict(), channel_map=cmap.text)]
     try:
         with atomic_dir(run_dir, replace=force) as tmp:
-            sink, counts = _read_into(tmp, chunks, cmap, source, run_meta, prov, progress, write_mcap)
+            sink, counts = _read_into(
+                tmp, chunks, cmap, source, run_meta, prov, progress, write_mcap, best_effort
+            )
             if reference is not None:
                 write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
             summary = run_summary(run_id, sink, source, reference, reference_path, counts)

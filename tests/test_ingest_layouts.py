@@ -264,7 +264,11 @@ def sims(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 def _with_time(folder: Path, time_line: str, tmp: Path) -> Path:
     """The simulator's map with its [source] time (or group/topic default clock) replaced."""
-    lines = [ln for ln in (folder / "channels.toml").read_text().splitlines() if not ln.startswith(("time =", "file ="))]
+    lines = [
+        ln
+        for ln in (folder / "channels.toml").read_text().splitlines()
+        if not ln.startswith(("time =", "file ="))
+    ]
     i = lines.index("[source]")
     lines.insert(i + 1, time_line)
     out = tmp / "map.toml"
@@ -309,3 +313,60 @@ def test_a_unit_only_time_that_contradicts_the_format_is_refused(
     cmap = _with_time(folder, f'time = {{ unit = "{unit}" }}', tmp_path)
     raw = folder / RAW_NAME[fmt]
     assert_cli_refuses(["ingest", str(raw), "--map", str(cmap), "--out", str(tmp_path / "c")], *words)
+
+
+def _set_cycle_count(path: Path, group: int, new: int) -> int:
+    """Write ``new`` into the cycle count of channel group ``group`` (as a
+    damaged or badly closed file has it); returns the old count."""
+    import struct
+
+    from asammdf import MDF
+
+    m = MDF(path)
+    cg = m.groups[group].channel_group
+    addr, old = int(cg.address), int(cg.cycles_nr)
+    m.close()
+    data = bytearray(path.read_bytes())
+    assert data[addr : addr + 4] == b"##CG"
+    links = struct.unpack_from("<Q", data, addr + 16)[0]
+    at = addr + 24 + 8 * links + 8  # after the links: record id (8 bytes), then the cycle count
+    assert struct.unpack_from("<Q", data, at)[0] == old
+    struct.pack_into("<Q", data, at, new)
+    path.write_bytes(bytes(data))
+    return old
+
+
+def test_mdf4_rows_beyond_the_cycle_count_are_not_lost_silently(
+    sims: dict[str, Path], tmp_path: Path
+) -> None:
+    from conftest import RAW_NAME
+    from typer.testing import CliRunner
+
+    from trackforce.cli import app
+
+    raw = tmp_path / RAW_NAME["mdf4"]
+    raw.write_bytes((sims["mdf4"] / RAW_NAME["mdf4"]).read_bytes())
+    cmap = _with_time(sims["mdf4"], "", tmp_path)
+    old = _set_cycle_count(raw, 0, 3000)
+    args = ["ingest", str(raw), "--map", str(cmap), "--out", str(tmp_path / "c")]
+    assert_cli_refuses(args, "channel group 'IWS'", "counts 3000 records", f"hold {old}", "--best-effort")
+    assert not (tmp_path / "c" / "runs").exists() or not any((tmp_path / "c" / "runs").iterdir())
+    res = CliRunner().invoke(app, [*args, "--best-effort", "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert f"hold {old} ({old - 3000} would not be read)" in res.output  # the warning, on stderr
+    meta = json.loads((tmp_path / "c" / "runs" / raw.stem / "run.json").read_text())
+    assert meta["tables"]["recording"]["rows"] == 3000
+    assert any("best effort" in w and "'IWS'" in w for w in meta["warnings"])
+
+
+def test_mdf4_a_cycle_count_beyond_the_data_is_refused_not_filled(
+    sims: dict[str, Path], tmp_path: Path
+) -> None:
+    from conftest import RAW_NAME
+
+    raw = tmp_path / RAW_NAME["mdf4"]
+    raw.write_bytes((sims["mdf4"] / RAW_NAME["mdf4"]).read_bytes())
+    cmap = _with_time(sims["mdf4"], "", tmp_path)
+    old = _set_cycle_count(raw, 0, 9999)
+    args = ["ingest", str(raw), "--map", str(cmap), "--out", str(tmp_path / "c")]
+    assert_cli_refuses(args, "channel group 'IWS'", "counts 9999 records", f"only {old}", "truncated")

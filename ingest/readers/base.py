@@ -52,6 +52,10 @@ class RawSource:
     # file-level metadata worth keeping (TDMS root properties, MDF header,
     # MCAP metadata records); JSON-serialisable, lands in run.json
     attributes: dict[str, object] = field(default_factory=dict)
+    # data the file holds that the reader could not read, one line each
+    # (group, expected and found counts): the caller refuses the file, or
+    # with best effort asked for, ingests the rest and keeps them as warnings
+    losses: list[str] = field(default_factory=list)
 
 
 class Reader(Protocol):
@@ -104,7 +108,8 @@ def concat_chunks(chunks: list[RawSource]) -> RawSource:
             name, cols, clock, dict(g0.units), g0.first_line, dict(g0.time_unit), present, g0.clock_unit
         )
     warnings = list(dict.fromkeys(w for c in chunks for w in c.warnings))
-    return RawSource(first.path, first.format, groups, warnings, dict(chunks[-1].attributes))
+    losses = list(dict.fromkeys(w for c in chunks for w in c.losses))
+    return RawSource(first.path, first.format, groups, warnings, dict(chunks[-1].attributes), losses)
 
 
 def _first_bad_line(path: Path, delimiter: str) -> tuple[int, int, int] | None:

@@ -15,6 +15,7 @@ import logging
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -106,6 +107,21 @@ def _open(mdf_class, path: Path):
     raise InputFileError(f"not a readable MDF file (truncated or damaged: {problem})", file=path)
 
 
+def _records_held(group: Any) -> int | None:
+    """Whole records the group's data blocks hold (uncompressed size / record
+    size); None where that cannot be told (several groups share the blocks)."""
+    try:
+        if int(group.data_group.record_id_len):
+            return None
+        cg = group.channel_group
+        size = int(cg.samples_byte_nr) + int(cg.invalidation_bytes_nr)
+        if size <= 0:
+            return None
+        return sum(int(b.original_size) for b in group.get_data_blocks()) // size
+    except (AttributeError, TypeError, ValueError):
+        return None
+
+
 def iter_read(
     path: Path, cmap: ChannelMap, chunk_rows: int | None = None
 ) -> Iterator[tuple[RawSource, float]]:
@@ -118,6 +134,7 @@ def iter_read(
     logging.getLogger("asammdf").setLevel(logging.CRITICAL)  # it logs and then raises; we report once
     mdf = _open(MDF, path)
     warnings: list[str] = []
+    losses: list[str] = []
     try:
         plans = []  # (group index, name, picks, cycles)
         taken: set[str] = set()
@@ -129,6 +146,18 @@ def iter_read(
             except (AttributeError, TypeError, ValueError):
                 n = 0
             picks = [(ch.name, gi, ci) for ci, ch in enumerate(group.channels) if ci != master_index]
+            held = _records_held(group)
+            if held is not None and held > n and picks:
+                losses.append(
+                    f"channel group '{gname}': its header counts {n} records but its data blocks hold "
+                    f"{held} ({held - n} would not be read)"
+                )
+            elif held is not None and held < n and picks:
+                losses.append(
+                    f"channel group '{gname}': its header counts {n} records but its data blocks hold "
+                    f"only {held} ({n - held} missing: truncated file?)"
+                )
+                n = held  # never decode past the data: that would be invented samples
             if n == 0 or not picks:
                 continue
             taken.add(gname)
@@ -213,7 +242,9 @@ def iter_read(
                     clock_unit=master_unit.get(gi, "s"),
                 )
             yield (
-                RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs),
+                RawSource(
+                    path=path, format=name, groups=groups, warnings=warnings, attributes=attrs, losses=losses
+                ),
                 (k + 1) / k_chunks,
             )
     finally:
