@@ -78,3 +78,65 @@ def read_reference(path: Path, spec: ReferenceSpec) -> Reference:
         right_mm=get(spec.right, 1e3),
         file=str(path),
     )
+
+
+@dataclass(frozen=True)
+class Overlap:
+    """How much of the recording's chainage span the reference covers."""
+
+    recording_m: tuple[float, float]  # chainage span of the recording [m], low to high
+    reference_m: tuple[float, float]
+    overlap_m: float
+    odometry: str  # what the span was measured from
+
+    @property
+    def fraction(self) -> float:
+        length = self.recording_m[1] - self.recording_m[0]
+        return min(1.0, self.overlap_m / length) if length > 0 else 0.0
+
+    def describe(self) -> str:
+        lo, hi = self.recording_m
+        rlo, rhi = self.reference_m
+        return (
+            f"the reference ({rlo:.1f}..{rhi:.1f} m) overlaps {self.overlap_m:.1f} m of the recording's "
+            f"{hi - lo:.1f} m ({lo:.1f}..{hi:.1f} m by {self.odometry}): {100 * self.fraction:.1f} %"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "recording_chainage_m": list(self.recording_m),
+            "overlap_m": self.overlap_m,
+            "overlap_fraction": self.fraction,
+            "odometry": self.odometry,
+        }
+
+
+def travelled_m(
+    columns: dict[str, np.ndarray], time_ns: np.ndarray, tacho: tuple[float, float] | None
+) -> tuple[float, str] | None:
+    """Distance the recording covers [m], roughly (for the overlap check
+    only; the estimate's odometry is :mod:`estimator.odometry`): from the
+    tacho's count span, the odometer's span, or the integral of speed."""
+    if "tacho" in columns and tacho is not None:
+        c = columns["tacho"].astype(np.float64)
+        if np.isfinite(c).any():
+            ppr, wheel_m = tacho
+            return float(np.nanmax(c) - np.nanmin(c)) * np.pi * wheel_m / ppr, "tacho"
+    if "odometer" in columns:
+        d = columns["odometer"].astype(np.float64)
+        if np.isfinite(d).any():
+            return float(np.nanmax(d) - np.nanmin(d)), "odometer"
+    if "speed" in columns:
+        v = np.nan_to_num(columns["speed"].astype(np.float64), nan=0.0)
+        t = (time_ns - time_ns[0]) / 1e9
+        return float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t))), "speed"
+    return None
+
+
+def overlap(reference: Reference, start_m: float, direction: str, travelled: tuple[float, str]) -> Overlap:
+    """The recording's chainage span (``start_m`` +/- the distance travelled) against the reference's."""
+    d, how = travelled
+    end = start_m + d if direction == "increasing" else start_m - d
+    lo, hi = min(start_m, end), max(start_m, end)
+    rlo, rhi = float(np.min(reference.chainage_m)), float(np.max(reference.chainage_m))
+    return Overlap((lo, hi), (rlo, rhi), max(0.0, min(hi, rhi) - max(lo, rlo)), how)

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from ingest.assemble import assemble
 from ingest.channel_map import ChannelMap, load_channel_map
@@ -31,7 +32,7 @@ from ingest.provenance import step
 from ingest.readers import reader_for
 from ingest.readers.base import DEFAULT_CHUNK_ROWS, RawSource, RetypeNeeded
 from ingest.recording import MAIN_TABLE, Recording, SourceInfo
-from ingest.reference import Reference, read_reference
+from ingest.reference import Overlap, Reference, overlap, read_reference, travelled_m
 from ingest.run_sink import RunSink, check_complete, run_summary
 from schemas.atomic import atomic_dir
 from schemas.errors import ConfigError, InputFileError
@@ -85,6 +86,7 @@ def ingest_run(
     progress: Progress | None = None,
     write_mcap: bool = True,
     best_effort: bool = False,
+    allow_no_overlap: bool = False,
 ) -> IngestResult:
     """Read ``raw_path`` with the channel map at ``map_path`` and write the run folder.
 
@@ -93,7 +95,10 @@ def ingest_run(
     ``write_mcap=False`` skips ``recording.mcap`` (benchmarks, Parquet-only use);
     ``best_effort=True`` ingests a file the reader could not read whole (an
     MDF4 group whose header counts fewer records than its data holds) with a
-    warning that names the group and both counts, instead of refusing it.
+    warning that names the group and both counts, instead of refusing it;
+    ``allow_no_overlap=True`` accepts a reference whose chainage does not
+    meet the recording's (otherwise refused; the overlap in m and % is in
+    ``run.json`` and the message either way).
 
     Examples
     --------
@@ -158,13 +163,15 @@ def ingest_run(
         progress=progress,
         write_mcap=write_mcap,
         best_effort=best_effort,
+        allow_no_overlap=allow_no_overlap,
     )
+    overlap_note = f"; {summary['reference_overlap']}" if summary.get("reference_overlap") else ""
     return IngestResult(
         run_dir,
         run_id,
         False,
         None,
-        f"ingested {raw_path.name} -> {run_dir}",
+        f"ingested {raw_path.name} -> {run_dir}{overlap_note}",
         tuple(summary["warnings"]),
     )
 
@@ -236,6 +243,38 @@ def _read_into(
     raise InputFileError("column types do not settle", file=source.name)  # pragma: no cover
 
 
+def _reference_overlap(
+    folder: Path,
+    sink: RunSink,
+    cmap: ChannelMap,
+    reference: Reference,
+    reference_path: Path | None,
+    allow_no_overlap: bool,
+) -> Overlap | None:
+    """The reference's overlap with the recording; none at all is refused unless allowed."""
+    cols = [c for c in ("tacho", "odometer", "speed") if c in sink.stats[MAIN_TABLE].channels]
+    table = pq.read_table(folder / sink.stats[MAIN_TABLE].file, columns=["time_ns", *cols])
+    spec = cmap.channels.get("tacho")
+    tacho = (spec.pulses_per_rev, spec.wheel_diameter_m) if spec and spec.pulses_per_rev else None
+    travelled = travelled_m(
+        {c: table.column(c).to_numpy(zero_copy_only=False) for c in cols},
+        table.column("time_ns").to_numpy(),
+        tacho,  # type: ignore[arg-type]
+    )
+    if travelled is None:
+        return None
+    cover = overlap(reference, cmap.run.start_chainage_m, cmap.run.direction, travelled)
+    if cover.overlap_m <= 0 and not allow_no_overlap:
+        raise InputFileError(
+            f"{cover.describe()}: no overlap (wrong [run] start_chainage_m, or [reference] chainage unit?); "
+            "--allow-no-overlap ingests it anyway",
+            file=reference_path or reference.file,
+        )
+    if cover.fraction < 0.9:
+        sink.warnings.append(cover.describe())
+    return cover
+
+
 def _write_streamed(
     run_dir: Path,
     run_id: str,
@@ -249,6 +288,7 @@ def _write_streamed(
     progress: Progress | None,
     write_mcap: bool = True,
     best_effort: bool = False,
+    allow_no_overlap: bool = False,
 ) -> dict[str, Any]:
     """Write the run folder through :func:`schemas.atomic.atomic_dir`: all of it or nothing."""
     runs = run_dir.parent
@@ -261,9 +301,14 @@ def _write_streamed(
             sink, counts = _read_into(
                 tmp, chunks, cmap, source, run_meta, prov, progress, write_mcap, best_effort
             )
+            cover = None
             if reference is not None:
+                cover = _reference_overlap(tmp, sink, cmap, reference, reference_path, allow_no_overlap)
                 write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
             summary = run_summary(run_id, sink, source, reference, reference_path, counts)
+            if cover is not None:
+                summary["reference"] |= cover.to_dict()
+                summary["reference_overlap"] = cover.describe()
             (tmp / RUN_JSON).write_text(json.dumps(summary, indent=2, default=str))
         return summary
     except FileExistsError:

@@ -370,3 +370,32 @@ def test_mdf4_a_cycle_count_beyond_the_data_is_refused_not_filled(
     old = _set_cycle_count(raw, 0, 9999)
     args = ["ingest", str(raw), "--map", str(cmap), "--out", str(tmp_path / "c")]
     assert_cli_refuses(args, "channel group 'IWS'", "counts 9999 records", f"only {old}", "truncated")
+
+
+def test_the_reference_overlap_is_reported_and_none_is_refused(sims: dict[str, Path], tmp_path: Path) -> None:
+    from conftest import RAW_NAME
+    from typer.testing import CliRunner
+
+    from trackforce.cli import app
+
+    folder = sims["csv"]
+    raw, ref = folder / RAW_NAME["csv"], folder / "reference.csv"
+    good = _with_time(folder, 'time = { column = "Time", unit = "s" }', tmp_path)
+    args = ["ingest", str(raw), "--reference", str(ref), "--out"]
+    res = CliRunner().invoke(app, [*args, str(tmp_path / "a"), "--map", str(good)])
+    assert res.exit_code == 0, res.output
+    assert "overlaps" in res.output and "%" in res.output
+    meta = json.loads((tmp_path / "a" / "runs" / raw.stem / "run.json").read_text())
+    assert meta["reference"]["overlap_fraction"] > 0.95 and meta["reference"]["overlap_m"] > 150
+    # the reference's km read as metres: 12.0..12.2 m against a recording at 12 km
+    wrong = tmp_path / "wrong.toml"
+    wrong.write_text(good.read_text().replace('column = "KM", unit = "km"', 'column = "KM", unit = "m"'))
+    assert_cli_refuses(
+        [*args, str(tmp_path / "b"), "--map", str(wrong)], "overlaps 0.0 m", "0.0 %", "--allow-no-overlap"
+    )
+    res = CliRunner().invoke(
+        app, [*args, str(tmp_path / "b"), "--map", str(wrong), "--allow-no-overlap", "--quiet"]
+    )
+    assert res.exit_code == 0, res.output
+    meta = json.loads((tmp_path / "b" / "runs" / raw.stem / "run.json").read_text())
+    assert meta["reference"]["overlap_m"] == 0.0 and any("overlaps 0.0 m" in w for w in meta["warnings"])

@@ -158,6 +158,9 @@ def ingest(
     best_effort: Annotated[
         bool, typer.Option(help="ingest a damaged file's readable part, with a warning of what was lost")
     ] = False,
+    allow_no_overlap: Annotated[
+        bool, typer.Option(help="accept a reference whose chainage does not overlap the recording")
+    ] = False,
 ) -> None:
     """Convert raw telemetry into CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json)."""
     from ingest.progress import ProgressReporter
@@ -188,6 +191,7 @@ def ingest(
                 progress=bar,
                 chunk_rows=chunk_rows,
                 best_effort=best_effort,
+                allow_no_overlap=allow_no_overlap,
             )
         finally:
             if bar is not None:
