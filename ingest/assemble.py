@@ -19,7 +19,7 @@ from ingest.channel_map import ChannelMap, ChannelSpec
 from ingest.readers.base import RawGroup, RawSource
 from ingest.recording import MAIN_TABLE, Recording, Series, SourceInfo, Table
 from ingest.units import NS_PER_UNIT, lookup
-from schemas.errors import ChannelMapError, InputFileError
+from schemas.errors import ChannelMapError, InputFileError, excerpt_list
 
 _INT64_MAX = float(np.iinfo(np.int64).max)
 
@@ -85,7 +85,7 @@ def _group_for(spec: ChannelSpec, raw: RawSource, cmap: ChannelMap) -> RawGroup:
             else ""
         )
         raise InputFileError(
-            f"group/topic '{wanted}' not found (found: {sorted(raw.groups)}){cut}",
+            f"group/topic '{wanted}' not found (found: {excerpt_list(sorted(raw.groups))}){cut}",
             file=raw.path,
             channel=spec.name,
         )
@@ -93,8 +93,15 @@ def _group_for(spec: ChannelSpec, raw: RawSource, cmap: ChannelMap) -> RawGroup:
 
 
 def _column(group: RawGroup, column: str, raw: RawSource, channel: str) -> np.ndarray:
+    if column not in group.columns and raw.format == "csv" and len(group.columns) == 1:
+        raise InputFileError(  # not the table the map describes: quote nothing of it
+            f"mapped column '{column}' not found: the first line holds no delimiter "
+            "(not a delimited text file, or another [source] delimiter?)",
+            file=raw.path,
+            channel=channel,
+        )
     if column not in group.columns:
-        found = ", ".join(sorted(map(str, group.columns))[:20])
+        found = excerpt_list(sorted(map(str, group.columns)), 20)
         where = f" in group '{group.name}'" if group.name else ""
         raise InputFileError(
             f"mapped column '{column}' not found{where} (found: {found})",

@@ -51,6 +51,11 @@ _RUN_KEYS = {
 _REFERENCE_KEYS = {"file", "format", "chainage", "left", "right", "delimiter", "decimal"}
 _TOP_KEYS = {"source", "channels", "run", "reference"}
 
+# A DAQ's map is a few KiB with tens of channels; the limits keep a runaway
+# map (a 20 MB comment, 100 000 channels) from costing gigabytes downstream.
+MAX_MAP_BYTES = 256 << 10
+MAX_CHANNELS = 1000
+
 
 @dataclass(frozen=True)
 class TimeSpec:
@@ -402,10 +407,16 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
     >>> m.channels["speed"].unit.to_si
     0.2777777777777778
     """
+    if len(text) > MAX_MAP_BYTES:
+        raise ChannelMapError(
+            f"channel map is {len(text)} characters; the limit is {MAX_MAP_BYTES}", file=path
+        )
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ChannelMapError(f"not valid TOML: {exc}", file=path) from None
+    except RecursionError:
+        raise ChannelMapError("not a channel map: arrays or tables nested too deeply", file=path) from None
     _check_keys(doc, _TOP_KEYS, "the top level", path)
     source = _table(doc, "source", path)
     _check_keys(source, _SOURCE_KEYS, "[source]", path)
@@ -417,6 +428,10 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
     channels_table = _table(doc, "channels", path, required=True)
     if not channels_table:
         raise ChannelMapError("[channels] maps no channel", file=path)
+    if len(channels_table) > MAX_CHANNELS:
+        raise ChannelMapError(
+            f"[channels] maps {len(channels_table)} channels; the limit is {MAX_CHANNELS}", file=path
+        )
     channels = {name: _parse_channel(name, spec, path) for name, spec in channels_table.items()}
     delimiter, decimal = _delimiters(source, "[source]", path)
     encoding = source.get("encoding", "utf-8")
@@ -447,9 +462,28 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
 
 
 def load_channel_map(path: Path) -> ChannelMap:
-    """Read and validate the channel map at ``path``."""
+    """Read and validate the channel map at ``path`` (a regular file of at most
+    :data:`MAX_MAP_BYTES`, UTF-8 TOML)."""
+    from ingest.files import regular_file
+
+    size = regular_file(path, "channel map", ChannelMapError)
+    if size > MAX_MAP_BYTES:
+        raise ChannelMapError(
+            f"channel map is {size} bytes; the limit is {MAX_MAP_BYTES} ({MAX_MAP_BYTES >> 10} KiB)",
+            file=path,
+        )
     try:
-        text = path.read_text(encoding="utf-8")
+        with path.open("rb") as f:
+            data = f.read(MAX_MAP_BYTES + 1)
     except OSError as exc:
         raise ChannelMapError(f"cannot read channel map: {exc.strerror}", file=path) from None
+    if len(data) > MAX_MAP_BYTES:  # grew while we looked
+        raise ChannelMapError(f"channel map is over the limit of {MAX_MAP_BYTES} bytes", file=path)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ChannelMapError(
+            f"channel map is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); TOML is UTF-8",
+            file=path,
+        ) from None
     return parse_channel_map(text, str(path))

@@ -12,7 +12,7 @@ import pyarrow as pa
 
 from ingest.channel_map import ReferenceSpec
 from ingest.readers.base import read_text_table
-from schemas.errors import InputFileError
+from schemas.errors import InputFileError, excerpt_list
 from schemas.tables import REFERENCE_SCHEMA, schema_metadata
 
 
@@ -62,9 +62,18 @@ def read_reference(path: Path, spec: ReferenceSpec) -> Reference:
         who=cols,
     )
     for col, who in cols.items():
+        if col not in t.column_names and len(t.column_names) == 1:
+            # one column: the first line holds no delimiter, so this is not the
+            # table the map describes; nothing of it is quoted (it may be any file)
+            raise InputFileError(
+                f"mapped column '{col}' not found: the first line holds no {spec.delimiter!r} "
+                "(not a delimited text file, or another delimiter?)",
+                file=path,
+                channel=f"reference {who}",
+            )
         if col not in t.column_names:
             raise InputFileError(
-                f"mapped column '{col}' not found (found: {', '.join(t.column_names)})",
+                f"mapped column '{col}' not found (found: {excerpt_list(t.column_names)})",
                 file=path,
                 channel=f"reference {who}",
             )

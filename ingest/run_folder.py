@@ -26,6 +26,7 @@ import pyarrow.parquet as pq
 
 from ingest.assemble import assemble
 from ingest.channel_map import ChannelMap, load_channel_map
+from ingest.files import regular_file
 from ingest.force_clock import onto_force_clock
 from ingest.parquet_io import write_parquet
 from ingest.provenance import step
@@ -53,8 +54,7 @@ class IngestResult:
 
 def read_recording_source(raw_path: Path, cmap: ChannelMap) -> Recording:
     """The whole raw file as one in-memory Recording (small files, tests, API)."""
-    if not raw_path.is_file():
-        raise InputFileError("not found", file=raw_path)
+    regular_file(raw_path, "raw file")
     reader = reader_for(raw_path, cmap.format)
     raw = reader.read(raw_path, cmap)
     if raw.losses:
@@ -112,10 +112,7 @@ def ingest_run(
         raise ConfigError(f"run id {run_id!r} may only hold letters, digits, '_', '-', '.'")
     if chunk_rows < 1:
         raise ConfigError(f"chunk_rows must be >= 1, found {chunk_rows}")
-    if not raw_path.is_file():
-        raise InputFileError(
-            "is a folder, not a raw file" if raw_path.is_dir() else "not found", file=raw_path
-        )
+    regular_file(raw_path, "raw file")
     run_dir = campaign / "runs" / run_id
     source = SourceInfo.of(raw_path)
     if run_dir.exists() and not force:
@@ -141,8 +138,7 @@ def ingest_run(
                 "a reference file was given but the channel map has no [reference] table",
                 file=map_path,
             )
-        if not reference_path.is_file():
-            raise InputFileError("reference file not found", file=reference_path)
+        regular_file(reference_path, "reference file")
         reference = read_reference(reference_path, cmap.reference)
         pa.default_memory_pool().release_unused()  # the reference's Arrow buffers, before the big read
     reader = reader_for(raw_path, cmap.format)

@@ -8,7 +8,35 @@ builtin so that library users can catch ``ValueError`` as usual.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
+
+MAX_PROBLEM_CHARS = 600  # a message is one line a person reads, not a dump
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
+
+
+def _escape(text: str) -> str:
+    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), text)
+
+
+def excerpt(value: object, limit: int = 40) -> str:
+    """A short, escaped excerpt of text read from a file, for a message:
+    control characters escaped, at most ``limit`` characters (``...`` marks a cut).
+
+    >>> excerpt("root:$6$abcdefghijklmnopqrstuvwxyz0123456789:19000:0:99999")
+    'root:$6$abcdefghijklmnopqrstuvwxyz012...'
+    >>> excerpt("a\\tb\\n")
+    'a\\\\tb\\\\n'
+    """
+    text = _escape(str(value))
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def excerpt_list(values: object, limit: int = 12) -> str:
+    """Up to ``limit`` items, each an :func:`excerpt`, comma-separated, with the count of the rest."""
+    items = list(values)  # type: ignore[call-overload]
+    shown = ", ".join(excerpt(v) for v in items[:limit])
+    return shown + (f", ... ({len(items) - limit} more)" if len(items) > limit else "")
 
 
 class TrackforceError(Exception):
@@ -22,9 +50,14 @@ class TrackforceError(Exception):
         channel: str | None = None,
         position: str | None = None,
     ) -> None:
+        # one line, bounded: whatever a caller put in (an exception's text,
+        # a cell of a file) cannot break the one-line contract
+        problem = _escape(problem)
+        if len(problem) > MAX_PROBLEM_CHARS:
+            problem = problem[: MAX_PROBLEM_CHARS - 3] + "..."
         self.problem = problem
-        self.file = str(file) if file is not None else None
-        self.channel = channel
+        self.file = _escape(str(file)) if file is not None else None
+        self.channel = _escape(channel) if channel is not None else None
         self.position = position
         super().__init__(self.one_line())
 

@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from ingest.channel_map import ChannelMap
-from schemas.errors import InputFileError
+from schemas.errors import InputFileError, excerpt
 
 
 @dataclass
@@ -144,8 +144,17 @@ def text_options(
     block_size: int,
     encoding: str = "utf-8",
 ) -> tuple:
+    # Arrow's readers read ahead on its own threads.  Those threads must never
+    # call back into Python: one that waits for the GIL while the interpreter
+    # exits (a failed ingest exiting with readahead still in flight) is ended
+    # with pthread_exit inside C++ code, and the process aborts with
+    # "terminate called without an active exception" (exit 134).  So the
+    # callers hand Arrow a native file (a path or pa.OSFile, never a Python
+    # file object), and a non-UTF-8 encoding, transcoded by a Python codec,
+    # is read without threads.
+    native = encoding.lower().replace("_", "-") in ("utf-8", "utf8")
     return (
-        pacsv.ReadOptions(block_size=block_size, encoding=encoding),
+        pacsv.ReadOptions(block_size=block_size, encoding=encoding, use_threads=native),
         pacsv.ParseOptions(delimiter=delimiter),
         pacsv.ConvertOptions(
             column_types=column_types,
@@ -197,7 +206,7 @@ def raise_for_text_error(
         elif "." in value and decimal == ",":
             hint = ' (decimal point? remove decimal = "," from [source])'
         raise InputFileError(
-            f"column '{col}': value '{value}' is not a number{hint}",
+            f"column '{excerpt(col)}': value '{excerpt(value)}' is not a number{hint}",
             file=path,
             channel=who.get(col),
         ) from None
@@ -210,7 +219,7 @@ def raise_for_text_error(
                 file=path,
             ) from None
     raise InputFileError(
-        f"not a readable delimited file: {msg.splitlines()[0] if msg else type(exc).__name__}",
+        f"not a readable delimited file: {excerpt(msg.splitlines()[0], 100) if msg else type(exc).__name__}",
         file=path,
     ) from None
 
@@ -222,7 +231,7 @@ def check_header(names_of: Any, path: Path) -> list[str]:
         raise InputFileError("header row is not UTF-8 text (a binary file?)", file=path) from None
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
-        raise InputFileError(f"header names column '{dup}' twice", file=path)
+        raise InputFileError(f"header names column '{excerpt(dup)}' twice", file=path)
     return names
 
 

@@ -22,7 +22,7 @@ from ingest.readers.base import (
     read_text_table,
     text_options,
 )
-from schemas.errors import InputFileError
+from schemas.errors import InputFileError, excerpt
 
 name = "csv"
 retypes = (
@@ -147,7 +147,7 @@ def _time_column(
             float(v.replace(",", ".") if cmap.decimal == "," else v)
         except ValueError:
             raise InputFileError(
-                f"line {first_line + i}: time value '{v}' is neither a number nor an ISO date-time",
+                f"line {first_line + i}: time value '{excerpt(v)}' is neither a number nor an ISO date-time",
                 file=path,
                 channel=col,
             ) from None
@@ -248,7 +248,7 @@ def iter_read(
     with path.open("rb") as f:
         head = f.read(1 << 20)
     est_rows = max(1.0, size * max(head.count(b"\n"), 1) / max(len(head), 1))
-    with path.open("rb") as f:
+    with pa.OSFile(str(path), "rb") as f:  # native: see text_options on Arrow's threads
         try:
             reader = pacsv.open_csv(
                 f, *text_options(cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES, cmap.encoding)
