@@ -251,14 +251,15 @@ class McapRunWriter:
             self.counts[GNSS_TOPIC] += len(gnss)
 
     def finish(
-        self, run_meta: dict[str, Any], provenance: list[dict[str, Any]], channel_map_text: str
+        self, run_meta: dict[str, Any], provenance: list[dict[str, Any]], channel_map_text: str | None = None
     ) -> dict[str, int]:
         """Metadata records, summary, footer; returns the messages per topic."""
         self.w.add_metadata(
             "trackforce.run",
             {"run": json.dumps(run_meta, sort_keys=True), "provenance": json.dumps(provenance)},
         )
-        self.w.add_metadata("trackforce.channel_map", {"text": channel_map_text})
+        if channel_map_text is not None:  # a run folder stores it once, beside (channels.toml)
+            self.w.add_metadata("trackforce.channel_map", {"text": channel_map_text})
         self.w.finish()
         return dict(self.counts)
 

@@ -13,6 +13,7 @@ unless forced.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import shutil
@@ -39,6 +40,7 @@ from schemas.atomic import atomic_dir
 from schemas.errors import ConfigError, InputFileError
 
 RUN_JSON = "run.json"
+CHANNEL_MAP_NAME = "channels.toml"  # the channel map the run was made with, stored once
 Progress = Callable[[float, str], None]
 
 
@@ -202,7 +204,7 @@ def _read_into(
     for _attempt in range(64):
         for p in folder.iterdir():  # what an abandoned attempt wrote
             shutil.rmtree(p) if p.is_dir() else p.unlink()
-        sink = RunSink(folder, run_meta, prov, cmap.text, write_mcap)
+        sink = RunSink(folder, run_meta, prov, write_mcap)
         try:
             offsets: dict[str, int] = {}
             for raw, fraction in chunks(type_hints):
@@ -291,7 +293,10 @@ def _write_streamed(
     created = [p for p in (runs.parent, runs) if not p.exists()]
     runs.mkdir(parents=True, exist_ok=True)
     run_meta = cmap.run.to_dict() | {"run_id": run_id}
-    prov = [step("ingest", source=source.to_dict(), channel_map=cmap.text)]
+    # the map is stored once, as CHANNEL_MAP_NAME in the run folder; every
+    # output's metadata names it by its sha256 instead of carrying its text
+    map_ref = {"file": CHANNEL_MAP_NAME, "sha256": hashlib.sha256(cmap.text.encode()).hexdigest()}
+    prov = [step("ingest", source=source.to_dict(), channel_map=map_ref)]
     try:
         with atomic_dir(run_dir, replace=force) as tmp:
             sink, counts = _read_into(
@@ -301,7 +306,9 @@ def _write_streamed(
             if reference is not None:
                 cover = _reference_overlap(tmp, sink, cmap, reference, reference_path, allow_no_overlap)
                 write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
+            (tmp / CHANNEL_MAP_NAME).write_text(cmap.text, encoding="utf-8")
             summary = run_summary(run_id, sink, source, reference, reference_path, counts)
+            summary["channel_map"] = map_ref
             if cover is not None:
                 summary["reference"] |= cover.to_dict()
                 summary["reference_overlap"] = cover.describe()

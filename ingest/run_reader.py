@@ -44,8 +44,12 @@ def load_run(run_dir: Path) -> RunData:
         raise InputFileError(f"run.json is not valid JSON: {exc}", file=run_dir / "run.json") from None
     path = run_dir / f"{MAIN_TABLE}.parquet"
     arrow = read_parquet(path)
-    text = (arrow.schema.metadata or {}).get(META_CHANNEL_MAP, b"").decode()
-    cmap = parse_channel_map(text, f"{path} (stored channel map)")
+    stored = run_dir / "channels.toml"
+    if stored.is_file():
+        cmap = parse_channel_map(stored.read_text(encoding="utf-8"), str(stored))
+    else:  # run folders of earlier versions carried it in the table metadata
+        text = (arrow.schema.metadata or {}).get(META_CHANNEL_MAP, b"").decode()
+        cmap = parse_channel_map(text, f"{path} (stored channel map)")
     main = arrow_to_table(arrow, MAIN_TABLE, str(path))
     reference = None
     ref_path = run_dir / "reference.parquet"

@@ -50,13 +50,11 @@ class RunSink:
         folder: Path,
         run_meta: dict[str, Any],
         prov: list[dict[str, Any]],
-        channel_map_text: str,
         write_mcap: bool = True,
     ) -> None:
         self.folder = folder
         self.run_meta = run_meta
         self.prov = prov
-        self.channel_map_text = channel_map_text
         self.writers: dict[str, pq.ParquetWriter] = {}
         self.schemas: dict[str, pa.Schema] = {}
         self.stats: dict[str, TableStats] = {}
@@ -127,7 +125,7 @@ class RunSink:
                 file=t.file,
                 channel=t.time_source or None,
             )
-        arrow = table_to_arrow(t, run=self.run_meta, provenance=self.prov, channel_map=self.channel_map_text)
+        arrow = table_to_arrow(t, run=self.run_meta, provenance=self.prov, channel_map=None)
         if st is None:
             st = self.stats[name] = TableStats(
                 start_ns=int(t.time_ns[0]),
@@ -201,7 +199,7 @@ class RunSink:
             w.close()
         if self.mcap is None or self.mcap_file is None:
             return {}
-        counts = self.mcap.finish(self.run_meta, self.prov, self.channel_map_text)
+        counts = self.mcap.finish(self.run_meta, self.prov)
         self.mcap_file.close()
         return counts
 

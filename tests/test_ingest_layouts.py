@@ -399,3 +399,28 @@ def test_the_reference_overlap_is_reported_and_none_is_refused(sims: dict[str, P
     assert res.exit_code == 0, res.output
     meta = json.loads((tmp_path / "b" / "runs" / raw.stem / "run.json").read_text())
     assert meta["reference"]["overlap_m"] == 0.0 and any("overlaps 0.0 m" in w for w in meta["warnings"])
+
+
+def test_the_map_is_stored_once_per_run(sims: dict[str, Path], tmp_path: Path) -> None:
+    from conftest import RAW_NAME
+    from typer.testing import CliRunner
+
+    from ingest.run_reader import load_run
+    from trackforce.cli import app
+
+    folder = sims["csv"]
+    cmap = _with_time(folder, 'time = { column = "Time", unit = "s" }', tmp_path)
+    comment = "# " + "c" * 200_000 + "\n"
+    cmap.write_text(comment + cmap.read_text())
+    raw = folder / RAW_NAME["csv"]
+    res = CliRunner().invoke(
+        app, ["ingest", str(raw), "--map", str(cmap), "--out", str(tmp_path / "c"), "--quiet"]
+    )
+    assert res.exit_code == 0, res.output
+    run = tmp_path / "c" / "runs" / raw.stem
+    assert (run / "channels.toml").read_text() == cmap.read_text()
+    others = [p for p in run.iterdir() if p.name != "channels.toml"]
+    assert len(others) >= 3 and all(b"c" * 1000 not in p.read_bytes() for p in others)
+    meta = json.loads((run / "run.json").read_text())
+    assert len(meta["channel_map"]["sha256"]) == 64
+    assert load_run(run).channel_map.text == cmap.read_text()
