@@ -15,13 +15,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import shutil
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -106,6 +109,40 @@ def ingest_run(
     --------
     >>> ingest_run(Path("rec.csv"), Path("channels.toml"), Path("campaign"))  # doctest: +SKIP
     """
+    # numpy's floating-point RuntimeWarnings (overflow, invalid) on damaged
+    # data would print lines around the one-line error: ingest checks values
+    # explicitly (non-finite time, overflow of a unit conversion) instead
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _ingest_run(
+            raw_path,
+            map_path,
+            campaign,
+            reference_path=reference_path,
+            run_id=run_id,
+            force=force,
+            chunk_rows=chunk_rows,
+            progress=progress,
+            write_mcap=write_mcap,
+            best_effort=best_effort,
+            allow_no_overlap=allow_no_overlap,
+        )
+
+
+def _ingest_run(
+    raw_path: Path,
+    map_path: Path,
+    campaign: Path,
+    *,
+    reference_path: Path | None,
+    run_id: str | None,
+    force: bool,
+    chunk_rows: int,
+    progress: Progress | None,
+    write_mcap: bool,
+    best_effort: bool,
+    allow_no_overlap: bool,
+) -> IngestResult:
     cmap = load_channel_map(map_path)
     if run_id is not None and not run_id.strip():
         raise ConfigError("--run-id is empty; give a name or leave it out to use the file name")
@@ -318,10 +355,21 @@ def _write_streamed(
         if not run_dir.exists():
             raise
         raise ConfigError(f"run '{run_id}' already exists", file=run_dir) from None
-    except BaseException:
-        for p in reversed(created):
-            try:
-                p.rmdir()
-            except OSError:
-                pass
+    except OSError as exc:
+        _remove_created(created)
+        if exc.filename is None:  # Arrow's and zstd's write errors name no file: say which run
+            strerror = os.strerror(exc.errno) if exc.errno else (exc.strerror or str(exc))
+            raise OSError(exc.errno, f"writing the run folder: {strerror}", str(run_dir)) from None
         raise
+    except BaseException:
+        _remove_created(created)
+        raise
+
+
+def _remove_created(created: list[Path]) -> None:
+    """The campaign folders this ingest made, if they stayed empty."""
+    for p in reversed(created):
+        try:
+            p.rmdir()
+        except OSError:
+            pass

@@ -134,3 +134,19 @@ def test_file_content_in_a_message_is_a_short_escaped_excerpt(sim: Path, tmp_pat
     res = CliRunner().invoke(app, _ingest(sim, tmp_path, raw=raw))
     assert res.exit_code == 2, res.output
     assert len(res.output) < 400 and "\x1b" not in res.output and "xxx..." in res.output, res.output
+
+
+def test_file_too_large_names_the_run_folder(sim: Path, tmp_path: Path) -> None:
+    import resource
+    import subprocess
+    import sys
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (16 << 10, 16 << 10))
+
+    cmd = [sys.executable, "-c", "from trackforce.cli import app; app()", *_ingest(sim, tmp_path), "--quiet"]
+    res = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=limit, timeout=120)
+    lines = [x for x in res.stderr.splitlines() if x.strip()]
+    assert res.returncode == 2 and len(lines) == 1, res.stderr
+    assert "runs/recording" in lines[0] and "File too large" in lines[0], lines[0]
+    assert not any((tmp_path / "camp").rglob("*.parquet"))
