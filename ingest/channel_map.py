@@ -337,7 +337,7 @@ def _parse_run(table: dict[str, Any], path: str) -> RunInfo:
         raise ChannelMapError(
             f"[run] direction must be 'increasing' or 'decreasing', found {_show(direction)}", file=path
         )
-    extra = {
+    extra: dict[str, str] = {
         k: _text_value(table[k], f"[run] {k}", path)
         for k in ("date", "vehicle", "operator", "notes")
         if k in table

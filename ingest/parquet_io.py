@@ -30,12 +30,16 @@ def table_to_arrow(
             arr = pa.array(values.tolist(), pa.string())
         else:
             arr = pa.array(values)
-        meta = {
-            "source_column": s.source_column,
-            "source_unit": s.source_unit,
-            "canonical": str(s.canonical).lower(),
-        }
-        fields.append(field(s.name, arr.type, s.unit, **meta))
+        fields.append(
+            field(
+                s.name,
+                arr.type,
+                s.unit,
+                source_column=s.source_column,
+                source_unit=s.source_unit,
+                canonical=str(s.canonical).lower(),
+            )
+        )
         arrays.append(arr)
     schema = pa.schema(
         fields,
