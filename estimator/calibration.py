@@ -25,11 +25,12 @@ import scipy.optimize
 import scipy.signal
 
 from estimator.bands import bandpass
+from estimator.gridding import BinMap
 from estimator.inputs import prepare_inputs
 from estimator.lines import notch_sos
 from estimator.metrics import compare, shift
 from estimator.models import VehicleParams, get_model
-from estimator.profile import REV_NOTCH_WIDTH, BinMap, EstimateConfig, Geometry, Profile
+from estimator.profile import REV_NOTCH_WIDTH, EstimateConfig, Geometry, Profile
 from schemas.errors import ParameterError
 
 CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
@@ -288,7 +289,7 @@ def calibrate(
 
     Examples
     --------
-    See ``trackforce.calibration.calibrate_run`` for the whole chain from a run folder.
+    See ``trackforce.stages.calibrate.calibrate_run`` for the whole chain from a run folder.
     """
     run = CalibrationRun(
         time_ns, forces_n, distance_m, speed_mps, geometry, config, grid_profile, reference_mm

@@ -66,13 +66,18 @@ def decimation_factor(model_rate_hz: float | None, step_m: float, fs: float, spe
     return max(q, 1)
 
 
-def extend_forward(bad: np.ndarray, n: int) -> np.ndarray:
-    """True also for ``n`` samples after every True run (causal: only looks back)."""
-    if n <= 0 or not bad.any():
+def extend_forward(bad: np.ndarray, n: int, last_bad: int | None = None) -> np.ndarray:
+    """The rule "masked, and ``n`` samples after every masked sample" (the model
+    rings from the fill of a dropout): True also for ``n`` samples after every
+    True (causal: only looks back).  ``last_bad``: where the last True before
+    ``bad`` was, relative to its first sample (negative), for a stream fed in
+    chunks; None: none."""
+    if n <= 0 or not (bad.any() or last_bad is not None):
         return bad
-    idx = np.where(bad, np.arange(bad.size), -(n + 1))
-    last_bad = np.maximum.accumulate(idx)
-    return (np.arange(bad.size) - last_bad) <= n
+    idx = np.arange(bad.size)
+    before = -(n + 1) if last_bad is None else last_bad
+    last = np.maximum.accumulate(np.where(bad, idx, before))
+    return bad | ((idx - last) <= n)
 
 
 @dataclass(frozen=True)

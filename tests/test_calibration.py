@@ -92,14 +92,14 @@ def test_calibration_grids_by_the_estimates_bin_means(speed_mps: float) -> None:
     estimate's gridder on the same samples, empty bins (fast train) included."""
     import numpy as np
 
-    from estimator.profile import BinMap, _Gridder
+    from estimator.gridding import BinMap, Gridder
 
     rng = np.random.default_rng(0)
     n = 20000
     dist = np.cumsum(np.abs(rng.normal(speed_mps / 250.0, speed_mps / 750.0, n))) + 3.1
     values = [rng.standard_normal(n) for _ in range(2)]
     pos = [dist + 1.25, dist - 1.25]
-    g = _Gridder(2, 0.1, 0.25)
+    g = Gridder(2, 0.1, 0.25)
     rows = [np.vstack([v, np.zeros(n), np.zeros(n)]) for v in values]
     k0, vals, _ = g.push(pos, rows, np.zeros(n, bool))
     _, last, _ = g.flush()

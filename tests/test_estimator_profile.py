@@ -12,10 +12,12 @@ import pytest
 from conftest import assert_cli_refuses, ingested_run  # noqa: E402
 from typer.testing import CliRunner
 
+from estimator.batch import estimate_profile
 from estimator.models.coach10 import Coach10Params
 from estimator.models.halfcoach3 import HalfCoach3Params
 from estimator.models.halfcoach5 import HalfCoach5Params
-from estimator.profile import EstimateConfig, Geometry, StreamingEstimator, estimate_profile
+from estimator.profile import EstimateConfig, Geometry
+from estimator.streaming import StreamingEstimator
 from samples.simulate import SimConfig, simulate_run
 from trackforce.cli import app
 
@@ -141,11 +143,13 @@ def test_non_physical_params_refused(sim_stop: Path, tmp_path: Path, toml: str, 
 def test_unknown_model_or_band_refused(sim_stop: Path) -> None:
     """--model and --band are closed choices: a usage error (exit 2) naming the
     value and the choices, no traceback, nothing written."""
+    out = sim_stop / "profile.parquet"
+    before = out.stat().st_mtime_ns if out.exists() else None
     for option, value, choice in (("--model", "magic", "halfcoach3"), ("--band", "D9", "d1")):
         res = runner.invoke(app, ["estimate", str(sim_stop), option, value])
         assert res.exit_code == 2, res.output
         assert "Traceback" not in res.output and value in res.output and choice in res.output, res.output
-    assert not (sim_stop / "profile.parquet").exists()
+    assert (out.stat().st_mtime_ns if out.exists() else None) == before
 
 
 def _ingest_edited(tmp_path: Path, edit, length_km: float = 0.3) -> Path:

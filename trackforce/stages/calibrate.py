@@ -8,10 +8,11 @@ from dataclasses import replace
 from pathlib import Path
 
 from estimator.bands import parse_band
+from estimator.batch import estimate_profile
 from estimator.calibration import CalibrationResult, CalibrationRun, calibrate_runs
 from estimator.models import VehicleParams
-from estimator.profile import EstimateConfig, estimate_profile, filter_reference
-from estimator.reference import reference_level
+from estimator.profile import EstimateConfig
+from estimator.reference import filter_reference, reference_level
 from ingest.run_reader import load_run
 from schemas.errors import InputFileError, ParameterError
 from trackforce.stages.common import Echo, run_inputs, writable_file

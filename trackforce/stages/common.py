@@ -99,9 +99,7 @@ class ProfileTable:
     @property
     def estimate_step(self) -> dict[str, Any]:
         """The parameters of the estimate that made it (the last ``estimate`` step)."""
-        step: dict[str, Any] = next(
-            (s for s in reversed(self.provenance) if s.get("step") == "estimate"), {}
-        )
+        step: dict[str, Any] = next((s for s in reversed(self.provenance) if s.get("step") == "estimate"), {})
         return dict(step.get("parameters", {}))
 
 

@@ -5,20 +5,18 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-import pyarrow as pa
-
 from estimator.bands import parse_band
+from estimator.batch import estimate_profile
 from estimator.inputs import resolve_line, sample_rate_hz
-from estimator.metrics import residual_mm
 from estimator.models import VehicleParams
-from estimator.profile import EstimateConfig, Profile, StreamingEstimator, estimate_profile, filter_reference
-from estimator.reference import reference_level
+from estimator.profile import EstimateConfig, Profile
+from estimator.reference import filter_reference, reference_level
+from estimator.streaming import StreamingEstimator
 from ingest.parquet_io import read_parquet, write_parquet
 from ingest.provenance import step
 from ingest.run_reader import RunData, load_run
 from schemas.errors import ConfigError, ParameterError
-from schemas.tables import META_PROVENANCE, PROFILE_SCHEMA, read_json_meta, schema_metadata
+from schemas.tables import META_PROVENANCE, read_json_meta, schema_metadata
 from trackforce.stages.common import PROFILE_FILE, RunInputs, run_inputs
 from trackforce.vehicle import load_vehicle
 
@@ -93,7 +91,7 @@ def estimate_run(
     model_name, params = load_vehicle(params_path, model)
     config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches)
     profile, odo_source = compute_profile(run, params, config, chunk_s=chunk_s if streaming else None)
-    reference_mm = np.full(profile.chainage_m.shape, np.nan)
+    reference_mm = None
     if run.reference is not None:
         reference_mm = filter_reference(
             run.reference.chainage_m,
@@ -121,18 +119,7 @@ def estimate_run(
     meta = schema_metadata(
         table="profile", run=run.meta.get("run", {}) | {"run_id": run.run_id}, provenance=prov
     )
-    table = pa.Table.from_arrays(
-        [
-            pa.array(profile.chainage_m),
-            pa.array(profile.time_ns),
-            pa.array(profile.speed_mps),
-            pa.array(profile.valid),
-            pa.array(profile.estimate_mm),
-            pa.array(reference_mm),
-            pa.array(residual_mm(reference_mm, profile.estimate_mm)),
-        ],
-        schema=PROFILE_SCHEMA.with_metadata(meta),
-    )
+    table = profile.to_arrow(reference_mm, meta)
     out = run_dir / PROFILE_FILE
     write_parquet(table, out)
     return out
