@@ -10,14 +10,6 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def grid_for(chainage_m: np.ndarray, step_m: float) -> np.ndarray:
-    """Grid points (multiples of ``step_m``) inside the span of ``chainage_m``."""
-    lo, hi = np.nanmin(chainage_m), np.nanmax(chainage_m)
-    first = np.ceil(lo / step_m - 1e-9) * step_m
-    n = int(np.floor((hi - first) / step_m + 1e-9)) + 1
-    return first + step_m * np.arange(max(n, 0))
-
-
 def to_grid(track_m: np.ndarray, values: np.ndarray, grid_m: np.ndarray) -> np.ndarray:
     """Sample ``values`` known at positions ``track_m`` (monotonic, either way) on ``grid_m``."""
     if track_m[-1] < track_m[0]:

@@ -88,14 +88,3 @@ def smooth_distance(distance_m: np.ndarray, fs_hz: float, cutoff_hz: float = 2.0
     sos = scipy.signal.butter(2, cutoff_hz, fs=fs_hz, output="sos")
     d = scipy.signal.sosfiltfilt(sos, distance_m)
     return np.maximum.accumulate(d)
-
-
-def chainage(
-    distance_m: np.ndarray, start_chainage_m: float, direction: str, offset_m: float = 0.0
-) -> np.ndarray:
-    """Position along the line [m] of a point ``offset_m`` ahead of the odometry reference."""
-    if direction == "increasing":
-        return start_chainage_m + distance_m + offset_m
-    if direction == "decreasing":
-        return start_chainage_m - distance_m - offset_m
-    raise ParameterError(f"direction must be 'increasing' or 'decreasing', got {direction!r}")

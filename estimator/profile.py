@@ -45,8 +45,8 @@ REV_NOTCH_WIDTH = 0.04  # cycles/m (-3 dB); the line is exactly periodic in odom
 class EstimateConfig:
     """Settings of the processing chain (SI units).
 
-    notches: None = the model's default (off for the paper's ``halfcoach3``,
-    on for the others); line_hz: the time-domain line to notch, "auto" =
+    notches: None = the model's default (``ModelSpec.notches_default``: off
+    for every model, by measured gain, docs/accuracy.md); line_hz: the time-domain line to notch, "auto" =
     detect it in the forces; wheel_circumference_m: the once-per-revolution
     line's wavelength in odometer metres (None: not notched).
     """

@@ -78,7 +78,6 @@ class StreamingEstimator:
         self._z_band = np.zeros((self.plan.band_sos.shape[0], 2))
         self._last_valid_raw = 0.0
         self._n_bins = 0
-        self._have_good = False
         self._hist_d: np.ndarray | None = None
         self._last_bad: int | None = None  # sample index of the last dropout seen
         self._n_seen = 0
@@ -186,10 +185,7 @@ class StreamingEstimator:
         # jumping back would step the causal band-pass, and no causal bridge can look ahead
         for i in np.flatnonzero(~np.isfinite(raw)):
             raw[i] = raw[i - 1] if i > 0 else self._last_valid_raw
-        if m:
-            self._last_valid_raw = raw[-1]
-        if not self._have_good and valid.any():
-            self._have_good = True
+        self._last_valid_raw = raw[-1]
         if self.plan.rev_sos is not None:
             raw, self._z_rev = scipy.signal.sosfilt(self.plan.rev_sos, raw, zi=self._z_rev)
         est, self._z_band = scipy.signal.sosfilt(self.plan.band_sos, raw, zi=self._z_band)

@@ -101,3 +101,25 @@ def test_several_raw_files_with_one_name_are_refused_before_any_is_written(tmp_p
     ]
     assert_cli_refuses(args, "run 'recording'", "--run-id")
     assert not camp.exists()
+
+
+def test_full_disk_on_an_output_exits_3_not_bad_input(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A full disk while writing is the system refusing, not the user's bad
+    input: exit 3 (docs/design.md), one line naming the file and the cause."""
+    import errno
+    import os
+
+    from trackforce.cli import EXIT_REFUSED
+
+    out = tmp_path / "sim"
+
+    def full(*args: object, **kwargs: object) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(out / "recording.csv"))
+
+    monkeypatch.setattr("trackforce.stages.simulate.simulate_run", full)
+    res = runner.invoke(app, ["simulate", str(out), "--length-km", "0.2"])
+    assert EXIT_REFUSED == 3
+    assert res.exit_code == 3, res.output
+    lines = [x for x in res.output.splitlines() if x.strip()]
+    assert len(lines) == 1 and "recording.csv" in lines[0] and "disk is full" in lines[0], res.output
+    assert "input is not at fault" in lines[0]

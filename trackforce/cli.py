@@ -1,9 +1,11 @@
 """The ``trackforce`` command line: parses arguments and calls one stage
-function per command (``trackforce/stages/``).  User errors exit 2 with one line on stderr; anything
-else is an internal error, exit 1."""
+function per command (``trackforce/stages/``).  User errors exit 2 with one line
+on stderr; the system refusing a read or write (disk full, permissions) exits
+3; anything else is an internal error, exit 1."""
 
 from __future__ import annotations
 
+import errno
 import functools
 import sys
 import traceback
@@ -28,6 +30,17 @@ app = typer.Typer(
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+#: exit code when the system refuses to read or write (README, docs/design.md "Exit codes")
+EXIT_REFUSED = 3
+_REFUSED = {
+    errno.ENOSPC: "the disk is full",
+    errno.EDQUOT: "the disk quota is used up",
+    errno.EROFS: "the file system is read-only",
+    errno.EACCES: "no permission",
+    errno.EPERM: "no permission",
+    errno.EIO: "the device reported an I/O error",
+}
+
 
 def _user_errors(fn: F) -> F:
     @functools.wraps(fn)
@@ -41,9 +54,18 @@ def _user_errors(fn: F) -> F:
             raise
         except BrokenPipeError:  # the reader of our output went away (`| head`): not an error of ours
             raise typer.Exit(141) from None
-        except OSError as exc:  # a path the user gave that cannot be read or written
-            where = exc.filename or ""
-            typer.echo(f"error: {where}: {exc.strerror or exc}" if where else f"error: {exc}", err=True)
+        except OSError as exc:
+            where = f"{exc.filename}: " if exc.filename else ""
+            refused = _REFUSED.get(exc.errno or 0)
+            if refused is not None:  # the machine refused (disk full, permissions): not a bad input
+                typer.echo(
+                    f"error: {where}{exc.strerror or exc}: {refused}; the input is not at fault, "
+                    "no partial output was left: fix that and run again",
+                    err=True,
+                )
+                raise typer.Exit(EXIT_REFUSED) from None
+            # a path the user gave that does not exist, is a folder, ...: bad input
+            typer.echo(f"error: {where}{exc.strerror or exc}", err=True)
             raise typer.Exit(2) from None
         except Exception as exc:  # an internal error: say so, keep the trace for a bug report
             typer.echo(f"internal error: {type(exc).__name__}: {exc}", err=True)

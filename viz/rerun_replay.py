@@ -12,6 +12,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from schemas.atomic import atomic_file
+from schemas.errors import ConfigError, ParameterError
 
 APP_ID = "trackforce"
 TIMELINE = "chainage_mm"
@@ -67,7 +68,7 @@ def log_profile(rec: rr.RecordingStream, chainage_m: np.ndarray, series: Mapping
     for path, values in series.items():
         v = np.asarray(values, dtype=np.float64)
         if v.shape != index.shape:
-            raise ValueError(f"series {path}: shape {v.shape}, chainage {index.shape}")
+            raise ParameterError(f"series {path}: shape {v.shape}, chainage {index.shape}")
         _send(rec, path, index, v)
 
 
@@ -99,4 +100,4 @@ def stream_live(
         log_profile(rec, chainage_m, series)
         rec.flush()
         return f"serving on {url} (connect with: rerun --connect {url}); Ctrl-C to stop"
-    raise ValueError(f"unknown mode {how!r}")
+    raise ConfigError(f"unknown replay mode {how!r} (spawn or serve)")

@@ -74,9 +74,6 @@ class HalfCoach3Params(VehicleParams):
     c2: float = 38.2e3
 
 
-TABLE2 = HalfCoach3Params()
-
-
 def literal_state_space(
     p: HalfCoach3Params,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
