@@ -25,7 +25,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy --ignore-missing-imports estimator schemas
+	$(BIN)/mypy --ignore-missing-imports estimator schemas ingest viz trackforce samples
 	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) $(BIN)/python -m pytest -q
 
 lint: $(STAMP)

@@ -216,7 +216,7 @@ def assemble(
         used.setdefault(gname, set()).update(s.column for s in specs)
         if own_time is None:
             time_ns, time_source = _main_time(group, raw, cmap)
-            rows = slice(None)
+            rows: slice | np.ndarray = slice(None)
             if cmap.time.column:
                 used[gname].add(cmap.time.column)
             name = MAIN_TABLE if key == forces_key else _table_name(specs, group, gname)

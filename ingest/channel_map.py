@@ -244,7 +244,7 @@ def _parse_run(table: dict[str, Any], path: str) -> RunInfo:
         raise ChannelMapError(
             f"[run] direction must be 'increasing' or 'decreasing', found {direction!r}", file=path
         )
-    extra = {k: str(table[k]) for k in ("date", "vehicle", "operator", "notes") if k in table}
+    extra: dict[str, str] = {k: str(table[k]) for k in ("date", "vehicle", "operator", "notes") if k in table}
     return RunInfo(
         line=str(table.get("line", "")),
         track=str(table.get("track", "")),

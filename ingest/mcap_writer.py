@@ -203,8 +203,8 @@ class McapRunWriter:
             if self.block_s == 0:
                 edges = np.arange(t.size + 1, dtype=np.int64)
             else:
-                k = (t - t0) // block_ns
-                edges = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [t.size]]).astype(np.int64)
+                blocks = (t - t0) // block_ns
+                edges = np.concatenate([[0], np.flatnonzero(np.diff(blocks)) + 1, [t.size]]).astype(np.int64)
             plans.append((t[edges[:-1]], cid, _BlockEncoder(table, cols), edges, TOPIC_PREFIX + name))
         gnss = _gnss_table(recording)
         fix = None

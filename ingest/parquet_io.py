@@ -35,7 +35,7 @@ def table_to_arrow(
             "source_unit": s.source_unit,
             "canonical": str(s.canonical).lower(),
         }
-        fields.append(field(s.name, arr.type, s.unit, **meta))
+        fields.append(field(s.name, arr.type, s.unit, True, **meta))
         arrays.append(arr)
     schema = pa.schema(
         fields,

@@ -217,7 +217,7 @@ def apply_force_errors(
         return q_kn.copy()
     ph = theta_rad + e.oor_phase_rad
     oor = e.oor_amp_kn * (np.sin(ph) + 0.3 * np.sin(2 * ph))
-    gain = e.gain
+    gain: float | np.ndarray = e.gain
     if lateral_mm is not None and e.position_sensitivity_per_mm:
         gain = e.gain * (1.0 + side * e.position_sensitivity_per_mm * lateral_mm)
     return (

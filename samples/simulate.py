@@ -50,7 +50,7 @@ from samples.vehicle import (
 try:  # the project's error family, when the application skeleton is present
     from schemas.errors import ConfigError as _ConfigError
 except ImportError:  # pragma: no cover - samples used on their own
-    _ConfigError = None  # type: ignore[assignment]
+    _ConfigError = None  # type: ignore[assignment,misc]
 
 Format = Literal["csv", "csv-eu", "tdms", "mdf4", "mcap"]
 World = Literal["a", "b"]
@@ -284,7 +284,16 @@ def _streams(seed: int, track_seed: int | None = None) -> dict[str, np.random.Ge
     # independent streams, so that turning one part off does not change the others;
     # the track's streams come from track_seed when it is given
     # appended names get new streams without changing the earlier ones (spawn is by index)
-    names = (*_TRACK_STREAMS[:4], "speed", "daq", "gnss", "reference", "temp", "support", "lateral")
+    names: tuple[str, ...] = (
+        *_TRACK_STREAMS[:4],
+        "speed",
+        "daq",
+        "gnss",
+        "reference",
+        "temp",
+        "support",
+        "lateral",
+    )
     names += ("sleepers", "oor", "daq_b")
     children = np.random.SeedSequence(seed).spawn(len(names))
     out = {n: np.random.default_rng(c) for n, c in zip(names, children, strict=True)}
@@ -718,7 +727,7 @@ def _truth(config, rail, curves, motion, err, d_nom, d_true, vehicle, support, o
     }
 
 
-def _write_all(out_dir: Path, jobs: list[tuple[Path, Callable[[Path], None]]]) -> None:
+def _write_all(out_dir: Path, jobs: list[tuple[Path, Callable[[Path], object]]]) -> None:
     """Write every file under a temporary name in ``out_dir``, then rename them
     all; on any failure remove the temporaries (and ``out_dir`` if it was new)."""
     created = not out_dir.exists()

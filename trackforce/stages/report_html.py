@@ -64,7 +64,7 @@ def analyse_run(run_dir: Path, p: ProfileTable, metrics: dict[str, Any], limits:
     time_ns = p.time_ns.astype(np.float64)
     provenance = p.provenance
     par = p.estimate_step
-    est_step = next((s for s in reversed(provenance) if s.get("step") == "estimate"), {})
+    est_step: dict[str, Any] = next((s for s in reversed(provenance) if s.get("step") == "estimate"), {})
     band = parse_band(par.get("band", "D1"))
     step_m = float(par.get("step_m", 0.25))
     try:
