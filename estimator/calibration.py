@@ -12,6 +12,11 @@ estimate runs: gap bridging, the line notch, anti-alias decimation to
 30 km run.  The uncertainty is the Gauss-Newton covariance from the
 Jacobian, with the residual variance corrected for the residual's own
 correlation along the track (band-passed samples are not independent).
+
+(Over 400 lines on purpose: the prepared problem, the joint fit of several
+runs and the optimiser loop with its uncertainty are one algorithm sharing
+private state; the input preparation and the gridding it uses live in
+``inputs.py`` and ``gridding.py``.)
 """
 
 from __future__ import annotations
