@@ -442,3 +442,22 @@ def test_compare_refuses_a_folder_that_is_not_a_dataset(
     tmp_path: Path, two_datasets: tuple[Path, Path]
 ) -> None:
     assert_cli_refuses(["compare", str(tmp_path), str(two_datasets[1])], "not a trackforce dataset")
+
+
+def test_partition_values_any_name_round_trips_through_duckdb_and_polars(tmp_path: Path) -> None:
+    from trackforce.stages.export import RunExport, hive_value, write_dataset
+
+    assert hive_value("DD Firenze-Roma") == "DD Firenze-Roma"
+    assert hive_value("a/b=c%") == "a%2Fb%3Dc%25"
+    assert hive_value("..") == "%2E%2E" and hive_value("") == "unknown"
+    line = "DD Firenze/Roma = 100% è"
+    run_row = {"run_id": "r1", "campaign": "c", "direction": "increasing"}
+    tables = {t: pa.Table.from_pylist([], schema=table_schema(t)) for t in TABLES}
+    tables["runs"] = pa.Table.from_pylist([run_row], schema=table_schema("runs"))
+    write_dataset(tmp_path / "ds", "c", [RunExport("r1", line, "2A", "2026-01-02", tables)], {"runs": ["r1"]})
+    rows = sql(
+        f"select line, track, date::varchar, run_id from read_parquet('{glob(tmp_path / 'ds', 'runs')}', hive_partitioning = true)"
+    )
+    assert rows == [(line, "2A", "2026-01-02", "r1")]
+    df = pl.read_parquet(glob(tmp_path / "ds", "runs"), hive_partitioning=True)
+    assert df["line"].to_list() == [line]

@@ -288,9 +288,11 @@ def hive_value(value: str) -> str:
     """A partition value as a folder name: ``%XX`` for the characters a path
     or a Hive key cannot hold (``/ \\ = %`` and control characters, and the
     few Windows refuses); spaces and letters are kept as they are."""
-    if value in ("", ".", ".."):
-        value = UNKNOWN if value == "" else value.replace(".", "%2E")
+    if value == "":
+        return UNKNOWN
     out = _UNSAFE.sub(lambda m: "".join(f"%{b:02X}" for b in m.group().encode()), value)
+    if out in (".", ".."):
+        return out.replace(".", "%2E")
     return "%2E" + out[1:] if out.startswith(".") else out
 
 
