@@ -14,6 +14,8 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
+from estimator.bands import Band
+from estimator.models import Model
 from schemas.errors import TrackforceError
 
 app = typer.Typer(
@@ -161,12 +163,15 @@ def estimate(
         typer.Option(help="vehicle parameters (TOML, e.g. from `calibrate`); default: Table 2 derived"),
     ] = None,
     model: Annotated[
-        str | None,
-        typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3 (the paper's)"),
+        Model | None,
+        typer.Option(help="vehicle model: coach10 (default), halfcoach5, halfcoach3 (the paper's)"),
     ] = None,
     band: Annotated[
-        str, typer.Option(help="EN 13848-1 band: D1 (3-25 m) | D2 (25-70 m) | D0 (1-5 m) | D3 (70-150 m)")
-    ] = "D1",
+        Band,
+        typer.Option(
+            case_sensitive=False, help="EN 13848-1 band: D1 (3-25 m), D2 (25-70 m), D0 (1-5 m), D3 (70-150 m)"
+        ),
+    ] = Band.D1,
     streaming: Annotated[
         bool, typer.Option(help="causal on-board computation, chunk by chunk (known delay reported)")
     ] = False,
@@ -181,9 +186,11 @@ def estimate(
     """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
     from trackforce.stages.estimate import estimate_run
 
-    typer.echo(
-        f"wrote {estimate_run(run_dir, params, model, band, streaming=streaming, chunk_s=chunk_s, notches=notches)}"
+    name = model.value if model is not None else None
+    out = estimate_run(
+        run_dir, params, name, band.value, streaming=streaming, chunk_s=chunk_s, notches=notches
     )
+    typer.echo(f"wrote {out}")
 
 
 @app.command()
@@ -195,17 +202,17 @@ def calibrate(
     ],
     out: Annotated[Path, typer.Option(help="VEHICLE.toml to write")] = Path("VEHICLE.toml"),
     model: Annotated[
-        str | None, typer.Option(help="vehicle model: coach10 (default) | halfcoach5 | halfcoach3")
+        Model | None, typer.Option(help="vehicle model: coach10 (default), halfcoach5, halfcoach3")
     ] = None,
     params: Annotated[
         Path | None, typer.Option(help="starting parameters (TOML); default: the model's defaults")
     ] = None,
-    band: Annotated[str, typer.Option(help="EN 13848 band to fit in")] = "D1",
+    band: Annotated[Band, typer.Option(case_sensitive=False, help="EN 13848 band to fit in")] = Band.D1,
 ) -> None:
     """Fit the vehicle parameters to the reference (bounded least squares) -> VEHICLE.toml."""
     from trackforce.stages.calibrate import calibrate as calibrate_stage
 
-    calibrate_stage(run_dirs, out, model, params, band, typer.echo)
+    calibrate_stage(run_dirs, out, model.value if model is not None else None, params, band.value, typer.echo)
 
 
 @app.command()
@@ -278,9 +285,42 @@ def compare(
 
 
 @app.command()
-def run(campaign: Path, scheduler: Annotated[str, typer.Option()] = "local") -> None:
-    """NOT AVAILABLE YET: Every stage for every run of a campaign, on Dask."""
-    _not_yet("run")
+@_user_errors
+def run(
+    campaign: Annotated[
+        Path, typer.Argument(help="campaign folder holding campaign.toml (or the manifest itself)")
+    ],
+    scheduler: Annotated[
+        str,
+        typer.Option(
+            help="local (a LocalCluster, default) | processes (no cluster, no dashboard) | tcp://HOST:PORT"
+        ),
+    ] = "local",
+    workers: Annotated[
+        int | None, typer.Option(help="local/processes: worker processes (default: cores, at most the runs)")
+    ] = None,
+    out: Annotated[Path | None, typer.Option(help="where runs/<id>/ are written (default: CAMPAIGN)")] = None,
+    memory_limit: Annotated[str, typer.Option(help="local: memory limit per worker")] = "2GiB",
+    figures: Annotated[bool, typer.Option(help="write each run's PNG figures")] = True,
+    rehash: Annotated[
+        bool, typer.Option(help="hash every raw file again (default: trust an unchanged size and mtime)")
+    ] = False,
+) -> None:
+    """Every step for every run of a campaign on Dask: ingest, (calibrate,) estimate, report; resumable."""
+    from trackforce.stages.run import run_campaign
+
+    result = run_campaign(
+        campaign,
+        scheduler=scheduler,
+        workers=workers,
+        out=out,
+        memory_limit=memory_limit,
+        figures=figures,
+        rehash=rehash,
+        echo=typer.echo,
+    )
+    if result.exit_code:
+        raise typer.Exit(result.exit_code)
 
 
 @app.command()
