@@ -195,3 +195,17 @@ def test_headless_chromium_opens_the_reports_offline_with_every_image_loaded(
         for img in r["images"]:
             assert img["complete"] and img["data"] and img["width"] > 300 and img["height"] > 200, img
     assert (tmp_path / "page0.png").stat().st_size > 50_000  # the screenshot shows a page, not a blank
+
+
+def test_a_run_without_reference_reports_the_estimate_alone(reported: Path, tmp_path: Path) -> None:
+    run = tmp_path / "camp" / "runs" / "noref"
+    shutil.copytree(reported / "runs" / "r100", run)
+    for name in ("reference.parquet", "metrics.json", "report.html"):
+        (run / name).unlink()
+    shutil.rmtree(run / "figures")
+    assert runner.invoke(app, ["estimate", str(run), "--model", "halfcoach3"]).exit_code == 0
+    res = runner.invoke(app, ["report", str(run)])
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in (run / "figures").glob("*.png")) == ["profile.png", "sections.png"]
+    html = _html(run / "report.html")
+    assert "no optical reference" in html and len(_images(html)) == 2

@@ -40,7 +40,10 @@ def profile_overlay(
             ok = np.flatnonzero(np.isfinite(reference_mm) & np.isfinite(estimate_mm))
             mid = chainage_m[ok[ok.size // 2]] if ok.size else chainage_m[chainage_m.size // 2]
             sel = (chainage_m >= mid - window_m / 2) & (chainage_m <= mid + window_m / 2)
-        ax.plot(chainage_m[sel], reference_mm[sel], lw=0.8, label="measured (optical TG)", color="#2868dc")
+        if np.isfinite(reference_mm).any():
+            ax.plot(
+                chainage_m[sel], reference_mm[sel], lw=0.8, label="measured (optical TG)", color="#2868dc"
+            )
         ax.plot(
             chainage_m[sel], estimate_mm[sel], lw=0.8, label="estimated (IWS)", color="#e65a1e", alpha=0.85
         )

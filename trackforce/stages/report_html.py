@@ -212,7 +212,7 @@ def _provenance(a: RunAnalysis, limits: TrackLimits) -> dict[str, Any]:
     }
 
 
-def _figures(folder: Path, analyses: list[RunAnalysis], tag: str):  # noqa: ANN202
+def _figures(folder: Path, analyses: list[RunAnalysis]):  # noqa: ANN202
     from viz import figures as fig
     from viz.html_report import Figure
 
@@ -241,6 +241,21 @@ def _figures(folder: Path, analyses: list[RunAnalysis], tag: str):  # noqa: ANN2
                     a.aligned_mm,
                     a.metrics["r"],
                     f"{a.run_id}, {a.band}:",
+                ),
+            )
+        )
+    elif len(analyses) == 1:
+        a = analyses[0]
+        out.append(
+            Figure(
+                "Estimated profile",
+                "The estimate along the run (no optical reference in this run), and a 600 m zoom.",
+                fig.profile_overlay(
+                    folder / "profile.png",
+                    a.chainage_m,
+                    a.reference_mm,
+                    a.aligned_mm,
+                    f"{a.run_id}: {a.band}, estimate only (no reference)",
                 ),
             )
         )
@@ -294,7 +309,7 @@ def write_run_report(a: RunAnalysis, limits: TrackLimits) -> Path:
             ("sections / isolated defects", f"{len(a.sections)} / {len(a.defects)}"),
         ],
         table4=[_table4_row(a)],
-        figures=_figures(a.run_dir / "figures", [a], a.run_id),
+        figures=_figures(a.run_dir / "figures", [a]),
         sections=_section_rows([a]),
         defects=_worst([a], WORST_DEFECTS),
         provenance=[(a.run_id, _provenance(a, limits))],
@@ -322,7 +337,7 @@ def write_campaign_report(campaign: Path, analyses: list[RunAnalysis], limits: T
             ("isolated defects", ", ".join(f"{a.run_id} {len(a.defects)}" for a in analyses)),
         ],
         table4=[_table4_row(a) for a in analyses],
-        figures=_figures(campaign / "figures", analyses, "campaign"),
+        figures=_figures(campaign / "figures", analyses),
         sections=[],
         defects=_worst(analyses, WORST_DEFECTS),
         provenance=[(a.run_id, _provenance(a, limits)) for a in analyses],
