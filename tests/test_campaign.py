@@ -429,3 +429,19 @@ def test_processes_scheduler_runs_a_campaign_without_a_cluster(tmp_path: Path, c
         (f"p{i}", s) for i in range(2) for s in ("ingest", "estimate", "report")
     }
     assert all((root / "runs" / f"p{i}" / "metrics.json").is_file() for i in range(2))
+
+
+def test_scheduler_address_runs_on_an_existing_cluster(tmp_path: Path, cluster, capsys) -> None:
+    root = tmp_path / "camp"
+    simulate_run(root / "a", SimConfig(speed_kmh=160.0, length_km=0.4, seed=61, track_seed=5))
+    (root / "campaign.toml").write_text(
+        '[[run]]\nid = "a"\nraw = "a/recording.csv"\nmap = "a/channels.toml"\n'
+    )
+    address = cluster.scheduler.address
+    assert address.startswith("tcp://")
+    result = run_campaign(root, scheduler=address, figures=False)
+    said = capsys.readouterr().out
+    assert f"cluster {address}: 2 worker(s)" in said, said
+    assert result.exit_code == 0 and (root / "runs" / "a" / "metrics.json").is_file()
+    with pytest.raises(ConfigError, match="--workers sizes a local cluster"):
+        run_campaign(root, scheduler=address, workers=3)
