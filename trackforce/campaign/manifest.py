@@ -13,6 +13,7 @@ manifest's folder; absolute paths are allowed.
     params = "VEHICLE.toml"        # optional: vehicle parameters (else model defaults, or calibrate)
     model = "coach10"              # optional: vehicle model (default: the params file's, else coach10)
     band = "D1"                    # optional: EN 13848-1 band (default D1)
+    limits = "track_limits.toml"   # optional: limit table for sections and defects (default: the example)
 
     [calibration]                  # optional: fit the model on these runs, estimate every run with it
     runs = ["2026-03-04_DD_1"]
@@ -43,7 +44,7 @@ MANIFEST = "campaign.toml"
 RUN_ID_RE = re.compile(r"[0-9A-Za-z_.-]+")
 
 _TOP_KEYS = {"defaults", "calibration", "run", "runs"}
-_DEFAULT_KEYS = {"map", "params", "model", "band"}
+_DEFAULT_KEYS = {"map", "params", "model", "band", "limits"}
 _CALIBRATION_KEYS = {"runs"}
 _RUN_KEYS = {"id", "raw", "map", "reference"}
 
@@ -69,6 +70,7 @@ class Manifest:
     model: str | None = None
     band: str = "D1"
     calibration: tuple[str, ...] = ()
+    limits: Path | None = None
 
     @property
     def root(self) -> Path:
@@ -198,6 +200,9 @@ def parse_manifest(text: str, path: Path) -> Manifest:
             raise check.error(
                 f"unknown model {model!r} (available: {', '.join(MODELS)})", "defaults", 0, "model"
             )
+    limits = (
+        check.file(defaults["limits"], "limits", "defaults", 0, "limits") if "limits" in defaults else None
+    )
     band = "D1"
     if "band" in defaults:
         from estimator.bands import Band
@@ -268,7 +273,7 @@ def parse_manifest(text: str, path: Path) -> Manifest:
         if len(set(ids)) != len(ids):
             raise check.error("[calibration] runs lists a run twice", "calibration", 0, "runs")
         calibration = tuple(ids)
-    return Manifest(path, tuple(runs), params, model, band, calibration)
+    return Manifest(path, tuple(runs), params, model, band, calibration, limits)
 
 
 def load_manifest(campaign: Path) -> Manifest:

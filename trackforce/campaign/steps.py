@@ -27,6 +27,7 @@ from trackforce.campaign.sources import is_url, local_copy
 
 CALIBRATION_DIR = "calibration"
 VEHICLE_FILE = "VEHICLE.toml"
+DATASET_DIR = "dataset"
 
 
 class Step(StrEnum):
@@ -34,6 +35,8 @@ class Step(StrEnum):
     CALIBRATE = "calibrate"
     ESTIMATE = "estimate"
     REPORT = "report"
+    EXPORT = "export"  # the campaign's dataset (CAMPAIGN/dataset/)
+    CAMPAIGN_REPORT = "campaign-report"  # CAMPAIGN/report.html
 
 
 class Status(StrEnum):
@@ -85,7 +88,8 @@ class Settings:
     params: str | None  # VEHICLE.toml, or None: the model's defaults (or the calibration's output)
     model: str | None
     band: str = "D1"
-    figures: bool = True
+    figures: bool = True  # PNG figures and the HTML reports
+    limits: str | None = None  # limit table (TOML) for sections and defects; None: the example table
 
 
 def _failed(step: Step, run_id: str | None, exc: BaseException, t0: float) -> Outcome:
@@ -317,7 +321,9 @@ def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcom
     if not estimated.ok:
         return _blocked(Step.REPORT, task.run_id, "not estimated")
     try:
-        key = step_key(Step.REPORT, estimate=estimated.key, figures=settings.figures)
+        key = step_key(
+            Step.REPORT, estimate=estimated.key, figures=settings.figures, limits=_limits_sha(settings)
+        )
         log = StepLog(task.run_dir)
         from trackforce.stages.common import METRICS_FILE
         from trackforce.stages.report import report_run
@@ -332,7 +338,10 @@ def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcom
                 seconds=time.perf_counter() - t0,
                 info=log.info(Step.REPORT).get("metrics", {}),
             )
-        metrics = report_run(task.run_dir, figures=settings.figures)
+        from schemas.limits import load_limits
+
+        limits = load_limits(Path(settings.limits) if settings.limits else None)
+        metrics = report_run(task.run_dir, figures=settings.figures, limits=limits)
         summary = {k: metrics.get(k) for k in _SUMMARY_KEYS}
         log.record(Step.REPORT, key, metrics=summary)
         return Outcome(
@@ -340,3 +349,99 @@ def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcom
         )
     except Exception as exc:
         return _failed(Step.REPORT, task.run_id, exc, t0)
+
+
+def _limits_sha(settings: Settings) -> str | None:
+    return sha256_file(Path(settings.limits)) if settings.limits else None
+
+
+@dataclass(frozen=True)
+class CampaignTask:
+    """The campaign's own steps after every run: its folder and parameters."""
+
+    out: str
+    settings: Settings
+
+    @property
+    def dataset(self) -> Path:
+        return Path(self.out) / DATASET_DIR
+
+
+def _reported(reports: tuple[Outcome, ...]) -> dict[str, str | None]:
+    return {str(o.run_id): o.key for o in reports if o.ok}
+
+
+def export_step(task: CampaignTask, *reports: Outcome) -> Outcome:
+    """The campaign's dataset -> ``CAMPAIGN/dataset/`` (``trackforce export``), over
+    the runs that are complete; redone when any of them changed."""
+    t0 = time.perf_counter()
+    runs = _reported(reports)
+    if not runs:
+        return _blocked(Step.EXPORT, None, "no run is complete")
+    try:
+        key = step_key(Step.EXPORT, runs=runs, limits=_limits_sha(task.settings))
+        out = Path(task.out)
+        log = StepLog(out)
+        if log.done(Step.EXPORT, key, [task.dataset]):
+            info = {k: v for k, v in log.info(Step.EXPORT).items() if k in ("runs", "rows", "dataset")}
+            return Outcome(
+                Step.EXPORT,
+                None,
+                Status.SKIPPED,
+                key,
+                "same runs",
+                seconds=time.perf_counter() - t0,
+                info=info,
+            )
+        from trackforce.stages.export import export_campaign
+
+        summary = export_campaign(
+            out, task.dataset, limits_path=Path(task.settings.limits) if task.settings.limits else None
+        )
+        info = {"runs": len(summary.runs), "rows": summary.rows, "dataset": str(task.dataset)}
+        log.record(Step.EXPORT, key, **info)
+        return Outcome(Step.EXPORT, None, Status.DONE, key, seconds=time.perf_counter() - t0, info=info)
+    except Exception as exc:
+        return _failed(Step.EXPORT, None, exc, t0)
+
+
+def campaign_report_step(task: CampaignTask, exported: Outcome, *reports: Outcome) -> Outcome:
+    """The campaign's HTML report -> ``CAMPAIGN/report.html`` over its reported runs.
+
+    It runs after the export (``exported``, whatever its status) because both
+    record their keys in ``CAMPAIGN/.steps.json``."""
+    t0 = time.perf_counter()
+    runs = _reported(reports)
+    if not runs:
+        return _blocked(Step.CAMPAIGN_REPORT, None, "no run is complete")
+    try:
+        from trackforce.stages.report_html import REPORT_FILE
+
+        key = step_key(Step.CAMPAIGN_REPORT, runs=runs, limits=_limits_sha(task.settings))
+        out = Path(task.out)
+        log = StepLog(out)
+        if log.done(Step.CAMPAIGN_REPORT, key, [out / REPORT_FILE]):
+            return Outcome(
+                Step.CAMPAIGN_REPORT,
+                None,
+                Status.SKIPPED,
+                key,
+                "same runs",
+                seconds=time.perf_counter() - t0,
+                info={"report": str(out / REPORT_FILE)},
+            )
+        from schemas.limits import load_limits
+        from trackforce.stages.report import report_campaign
+
+        path = report_campaign(out, load_limits(Path(task.settings.limits) if task.settings.limits else None))
+        log.record(Step.CAMPAIGN_REPORT, key, report=str(path))
+        return Outcome(
+            Step.CAMPAIGN_REPORT,
+            None,
+            Status.DONE,
+            key,
+            seconds=time.perf_counter() - t0,
+            info={"report": str(path)},
+        )
+    except Exception as exc:
+        return _failed(Step.CAMPAIGN_REPORT, None, exc, t0)

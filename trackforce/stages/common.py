@@ -95,13 +95,12 @@ class ProfileTable:
     reference_mm: np.ndarray
     residual_mm: np.ndarray
     provenance: list[dict[str, Any]]
+    time_ns: np.ndarray  # when the bogie was at each grid point (int64)
 
     @property
     def estimate_step(self) -> dict[str, Any]:
         """The parameters of the estimate that made it (the last ``estimate`` step)."""
-        step: dict[str, Any] = next(
-            (s for s in reversed(self.provenance) if s.get("step") == "estimate"), {}
-        )
+        step: dict[str, Any] = next((s for s in reversed(self.provenance) if s.get("step") == "estimate"), {})
         return dict(step.get("parameters", {}))
 
 
@@ -119,4 +118,5 @@ def load_profile(run_dir: Path) -> ProfileTable:
         col("reference_mm"),
         col("residual_mm"),
         read_json_meta(t.schema, META_PROVENANCE) or [],
+        col("time_ns"),
     )

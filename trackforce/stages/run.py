@@ -1,4 +1,6 @@
-"""``trackforce run CAMPAIGN``: every step of every run of a campaign, on Dask, resumable.
+"""``trackforce run CAMPAIGN``: every step of every run of a campaign, on Dask, resumable,
+then the campaign's dataset (``CAMPAIGN/dataset/``, as ``trackforce export``) and its
+HTML report (``CAMPAIGN/report.html``, as ``trackforce report CAMPAIGN``).
 
 Reads and validates ``CAMPAIGN/campaign.toml`` (nothing runs if it is
 refused), takes the campaign's lock (two ``run`` commands never write one
@@ -110,7 +112,11 @@ def run_campaign(
     _preflight(manifest, out)
     out.mkdir(parents=True, exist_ok=True)
     settings = Settings(
-        str(manifest.params) if manifest.params else None, manifest.model, manifest.band, figures=figures
+        str(manifest.params) if manifest.params else None,
+        manifest.model,
+        manifest.band,
+        figures=figures,
+        limits=str(manifest.limits) if manifest.limits else None,
     )
     cal = f"; calibration on {', '.join(manifest.calibration)}" if manifest.calibration else ""
     echo(f"campaign {manifest.path}: {len(manifest.runs)} run(s){cal} -> {out}")
