@@ -194,7 +194,8 @@ class Progress:
         done = len(r.outcomes)
         runs_done = sum(all((rid, s) in r.outcomes for s in RUN_STEPS) for rid in r.run_ids)
         failed = len(r.failed_runs())
-        what = f"{o.run_id or 'campaign'} {o.step.value} {o.status.value}"
+        step = "report" if o.step == Step.CAMPAIGN_REPORT else o.step.value
+        what = f"{o.run_id or 'campaign'} {step} {o.status.value}"
         if self.tty:
             width = 24
             fill = int(width * done / max(self.total, 1))
@@ -390,7 +391,7 @@ def summary_table(result: CampaignResult) -> str:
         if o is not None:
             where = o.info.get("dataset") or o.info.get("report") or ""
             lines.append(
-                f"{step.value}: {o.status.value}"
+                f"{step.value.replace('-', ' ')}: {o.status.value}"
                 + (f" -> {where}" if where else "")
                 + (f": {o.message}" if o.message and not o.ok else "")
             )
