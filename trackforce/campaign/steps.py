@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
@@ -340,7 +341,7 @@ def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcom
             )
         from schemas.limits import load_limits
 
-        limits = load_limits(Path(settings.limits) if settings.limits else None)
+        limits = load_limits(_limits(settings))
         metrics = report_run(task.run_dir, figures=settings.figures, limits=limits)
         summary = {k: metrics.get(k) for k in _SUMMARY_KEYS}
         log.record(Step.REPORT, key, metrics=summary)
@@ -371,38 +372,50 @@ def _reported(reports: tuple[Outcome, ...]) -> dict[str, str | None]:
     return {str(o.run_id): o.key for o in reports if o.ok}
 
 
-def export_step(task: CampaignTask, *reports: Outcome) -> Outcome:
-    """The campaign's dataset -> ``CAMPAIGN/dataset/`` (``trackforce export``), over
-    the runs that are complete; redone when any of them changed."""
+def _over_complete_runs(
+    step: Step,
+    task: CampaignTask,
+    reports: tuple[Outcome, ...],
+    output: Path,
+    make: Callable[[], dict[str, Any]],
+) -> Outcome:
+    """A campaign step over the runs that are complete: skipped when its key (their
+    report keys, the limit table) is recorded and ``output`` exists, else ``make()``
+    (which returns what to record and report)."""
     t0 = time.perf_counter()
     runs = _reported(reports)
     if not runs:
-        return _blocked(Step.EXPORT, None, "no run is complete")
+        return _blocked(step, None, "no run is complete")
     try:
-        key = step_key(Step.EXPORT, runs=runs, limits=_limits_sha(task.settings))
-        out = Path(task.out)
-        log = StepLog(out)
-        if log.done(Step.EXPORT, key, [task.dataset]):
-            info = {k: v for k, v in log.info(Step.EXPORT).items() if k in ("runs", "rows", "dataset")}
+        key = step_key(step, runs=runs, limits=_limits_sha(task.settings))
+        log = StepLog(Path(task.out))
+        if log.done(step, key, [output]):
+            info = {k: v for k, v in log.info(step).items() if k not in ("key", "trackforce_version")}
             return Outcome(
-                Step.EXPORT,
-                None,
-                Status.SKIPPED,
-                key,
-                "same runs",
-                seconds=time.perf_counter() - t0,
-                info=info,
+                step, None, Status.SKIPPED, key, "same runs", seconds=time.perf_counter() - t0, info=info
             )
+        info = make()
+        log.record(step, key, **info)
+        return Outcome(step, None, Status.DONE, key, seconds=time.perf_counter() - t0, info=info)
+    except Exception as exc:
+        return _failed(step, None, exc, t0)
+
+
+def _limits(settings: Settings) -> Path | None:
+    return Path(settings.limits) if settings.limits else None
+
+
+def export_step(task: CampaignTask, *reports: Outcome) -> Outcome:
+    """The campaign's dataset -> ``CAMPAIGN/dataset/`` (``trackforce export``), over
+    the runs that are complete; redone when any of them changed."""
+
+    def make() -> dict[str, Any]:
         from trackforce.stages.export import export_campaign
 
-        summary = export_campaign(
-            out, task.dataset, limits_path=Path(task.settings.limits) if task.settings.limits else None
-        )
-        info = {"runs": len(summary.runs), "rows": summary.rows, "dataset": str(task.dataset)}
-        log.record(Step.EXPORT, key, **info)
-        return Outcome(Step.EXPORT, None, Status.DONE, key, seconds=time.perf_counter() - t0, info=info)
-    except Exception as exc:
-        return _failed(Step.EXPORT, None, exc, t0)
+        summary = export_campaign(Path(task.out), task.dataset, limits_path=_limits(task.settings))
+        return {"runs": len(summary.runs), "rows": summary.rows, "dataset": str(task.dataset)}
+
+    return _over_complete_runs(Step.EXPORT, task, reports, task.dataset, make)
 
 
 def campaign_report_step(task: CampaignTask, exported: Outcome, *reports: Outcome) -> Outcome:
@@ -410,38 +423,12 @@ def campaign_report_step(task: CampaignTask, exported: Outcome, *reports: Outcom
 
     It runs after the export (``exported``, whatever its status) because both
     record their keys in ``CAMPAIGN/.steps.json``."""
-    t0 = time.perf_counter()
-    runs = _reported(reports)
-    if not runs:
-        return _blocked(Step.CAMPAIGN_REPORT, None, "no run is complete")
-    try:
-        from trackforce.stages.report_html import REPORT_FILE
+    from trackforce.stages.report_html import REPORT_FILE
 
-        key = step_key(Step.CAMPAIGN_REPORT, runs=runs, limits=_limits_sha(task.settings))
-        out = Path(task.out)
-        log = StepLog(out)
-        if log.done(Step.CAMPAIGN_REPORT, key, [out / REPORT_FILE]):
-            return Outcome(
-                Step.CAMPAIGN_REPORT,
-                None,
-                Status.SKIPPED,
-                key,
-                "same runs",
-                seconds=time.perf_counter() - t0,
-                info={"report": str(out / REPORT_FILE)},
-            )
+    def make() -> dict[str, Any]:
         from schemas.limits import load_limits
         from trackforce.stages.report import report_campaign
 
-        path = report_campaign(out, load_limits(Path(task.settings.limits) if task.settings.limits else None))
-        log.record(Step.CAMPAIGN_REPORT, key, report=str(path))
-        return Outcome(
-            Step.CAMPAIGN_REPORT,
-            None,
-            Status.DONE,
-            key,
-            seconds=time.perf_counter() - t0,
-            info={"report": str(path)},
-        )
-    except Exception as exc:
-        return _failed(Step.CAMPAIGN_REPORT, None, exc, t0)
+        return {"report": str(report_campaign(Path(task.out), load_limits(_limits(task.settings))))}
+
+    return _over_complete_runs(Step.CAMPAIGN_REPORT, task, reports, Path(task.out) / REPORT_FILE, make)
