@@ -280,14 +280,28 @@ def _wait_processes(
     from dask.callbacks import Callback
 
     by_name = {h.key: k for k, h in handles.items()}
+    seen: set[Key] = set()
 
     class _Report(Callback):
         def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, worker_id: Any) -> None:
             if key in by_name and isinstance(result, Outcome):
+                seen.add(by_name[key])
                 on_outcome(by_name[key], result)
 
-    with _Report():
-        dask.compute(list(handles.values()), scheduler="processes", num_workers=workers)
+    from concurrent.futures.process import BrokenProcessPool
+
+    try:
+        with _Report():
+            dask.compute(list(handles.values()), scheduler="processes", num_workers=workers)
+    except BrokenProcessPool as exc:  # a worker process died (kill -9, out of memory): the pool is gone
+        for k in handles:
+            if k not in seen:
+                on_outcome(
+                    k,
+                    Outcome(
+                        k[1], k[0], Status.FAILED, message=f"a worker process died ({exc})", kind="internal"
+                    ),
+                )
 
 
 def run_campaign_graph(
