@@ -212,7 +212,10 @@ def test_six_run_campaign_then_skip_then_redo_one_run(campaign: Path, cluster, c
     assert "not a readable MDF file" in first.failed_runs()[0][1].message
     assert first.outcome("r_broken", Step.ESTIMATE).status == Status.BLOCKED
     assert first.outcome(None, Step.CALIBRATE).status == Status.DONE
-    expected = {(r, s) for r in good for s in ("ingest", "estimate", "report")} | {(None, "calibrate")}
+    expected = {(r, s) for r in good for s in ("ingest", "estimate", "report")} | {
+        (None, "calibrate"),
+        (None, "export"),
+    }
     assert _steps(first, Status.DONE) == expected
     assert "FAILED: 1 of 6 run(s):" in out and "r_broken: ingest:" in out
     vehicle = campaign / "calibration" / "VEHICLE.toml"
@@ -224,13 +227,16 @@ def test_six_run_campaign_then_skip_then_redo_one_run(campaign: Path, cluster, c
         assert pq.read_table(run_dir / "profile.parquet").num_rows > 1000
     assert not (campaign / "runs" / "r_broken").exists()
     assert not (campaign / ".run.lock").exists()
+    # the campaign's dataset (trackforce export) holds the complete runs
+    assert _dataset_run_ids(campaign) == good
+    assert first.outcome(None, Step.EXPORT).info["runs"] == 5
 
     # a second call: nothing to do, and it says so
     second = run_campaign(campaign, client=cluster, figures=False)
     out = capsys.readouterr().out
     assert _steps(second, Status.DONE) == set()
     assert _steps(second, Status.SKIPPED) == expected
-    assert "16 skipped (ingest 5, calibrate 1, estimate 5, report 5: inputs unchanged)" in out
+    assert "17 skipped (ingest 5, calibrate 1, estimate 5, report 5, export 1: inputs unchanged)" in out
     assert second.exit_code == 2  # the broken run is still broken
     assert second.outcome("r_tdms", Step.REPORT).info["r"] == first.outcome("r_tdms", Step.REPORT).info["r"]
 
@@ -239,10 +245,22 @@ def test_six_run_campaign_then_skip_then_redo_one_run(campaign: Path, cluster, c
     cmap.write_text(cmap.read_text().replace("iws_offset_m = 9.5", "iws_offset_m = 9.0"))
     before = (campaign / "runs" / "r_eu" / "profile.parquet").stat().st_mtime_ns
     third = run_campaign(campaign, client=cluster, figures=False)
-    assert _steps(third, Status.DONE) == {("r_tdms", "ingest"), ("r_tdms", "estimate"), ("r_tdms", "report")}
+    assert _steps(third, Status.DONE) == {
+        ("r_tdms", "ingest"),
+        ("r_tdms", "estimate"),
+        ("r_tdms", "report"),
+        (None, "export"),  # the dataset holds every run: one of them changed
+    }
     assert (campaign / "runs" / "r_eu" / "profile.parquet").stat().st_mtime_ns == before
     ingest_prov = json.loads((campaign / "runs" / "r_tdms" / "run.json").read_text())["run"]
     assert ingest_prov["iws_offset_m"] == 9.0
+
+
+def _dataset_run_ids(campaign: Path) -> list[str]:
+    import pyarrow.dataset as ds
+
+    table = ds.dataset(campaign / "dataset" / "runs", format="parquet", partitioning="hive").to_table()
+    return sorted(set(table.column("run_id").to_pylist()))
 
 
 def _temporaries(root: Path) -> list[Path]:
@@ -291,7 +309,7 @@ def test_kill_mid_campaign_then_rerun_finishes_it(tmp_path: Path, cluster) -> No
     # what the command had said: the cluster and its dashboard, then a line per finished step
     said = (tmp_path / "stdout.txt").read_text()
     assert "local cluster: 1 worker process(es)" in said and "dashboard: http://" in said, said
-    assert "[1/9] k0 ingest done" in (tmp_path / "stderr.txt").read_text()
+    assert "[1/10] k0 ingest done" in (tmp_path / "stderr.txt").read_text()
 
     result = run_campaign(root, client=cluster, figures=False)
     assert result.exit_code == 0
@@ -400,12 +418,19 @@ def test_raw_and_reference_by_url_are_fetched_hashed_and_skipped_when_unchanged(
     )
     m = load_manifest(root)
     assert m.runs[0].raw == ((src / "recording.tdms").as_uri(),)
-    first = run_campaign(root, client=cluster, figures=False)
+    first = run_campaign(root, client=cluster, figures=True)
     assert first.exit_code == 0, summary(first)
+    # with figures: the run's and the campaign's HTML reports
+    assert (root / "runs" / "u1" / "report.html").is_file() and (root / "report.html").is_file()
+    assert first.outcome(None, Step.CAMPAIGN_REPORT).status == Status.DONE
     meta = json.loads((root / "runs" / "u1" / "run.json").read_text())
     assert meta["sources"][0]["sha256"] == FileStamp.of(src / "recording.tdms").sha256
     assert meta["reference"] is not None
-    assert run_campaign(root, client=cluster, figures=False).counts()[Status.DONE] == 0
+    again = run_campaign(root, client=cluster, figures=True)
+    assert (
+        again.counts()[Status.DONE] == 0
+        and again.outcome(None, Step.CAMPAIGN_REPORT).status == Status.SKIPPED
+    )
     bad = (root / "campaign.toml").read_text().replace("recording.tdms", "nothere.tdms")
     with pytest.raises(ConfigError, match="line 6: raw file 'file://.*nothere.tdms' not found"):
         parse_manifest(bad, root / "campaign.toml")
@@ -427,5 +452,21 @@ def test_processes_scheduler_runs_a_campaign_without_a_cluster(tmp_path: Path, c
     assert result.exit_code == 0, summary(result)
     assert _steps(result, Status.DONE) == {
         (f"p{i}", s) for i in range(2) for s in ("ingest", "estimate", "report")
-    }
+    } | {(None, "export")}
     assert all((root / "runs" / f"p{i}" / "metrics.json").is_file() for i in range(2))
+
+
+def test_scheduler_address_runs_on_an_existing_cluster(tmp_path: Path, cluster, capsys) -> None:
+    root = tmp_path / "camp"
+    simulate_run(root / "a", SimConfig(speed_kmh=160.0, length_km=0.4, seed=61, track_seed=5))
+    (root / "campaign.toml").write_text(
+        '[[run]]\nid = "a"\nraw = "a/recording.csv"\nmap = "a/channels.toml"\n'
+    )
+    address = cluster.scheduler.address
+    assert address.startswith("tcp://")
+    result = run_campaign(root, scheduler=address, figures=False)
+    said = capsys.readouterr().out
+    assert f"cluster {address}: 2 worker(s)" in said, said
+    assert result.exit_code == 0 and (root / "runs" / "a" / "metrics.json").is_file()
+    with pytest.raises(ConfigError, match="--workers sizes a local cluster"):
+        run_campaign(root, scheduler=address, workers=3)

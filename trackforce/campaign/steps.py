@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
@@ -27,6 +28,7 @@ from trackforce.campaign.sources import is_url, local_copy
 
 CALIBRATION_DIR = "calibration"
 VEHICLE_FILE = "VEHICLE.toml"
+DATASET_DIR = "dataset"
 
 
 class Step(StrEnum):
@@ -34,6 +36,8 @@ class Step(StrEnum):
     CALIBRATE = "calibrate"
     ESTIMATE = "estimate"
     REPORT = "report"
+    EXPORT = "export"  # the campaign's dataset (CAMPAIGN/dataset/)
+    CAMPAIGN_REPORT = "campaign-report"  # CAMPAIGN/report.html
 
 
 class Status(StrEnum):
@@ -85,7 +89,8 @@ class Settings:
     params: str | None  # VEHICLE.toml, or None: the model's defaults (or the calibration's output)
     model: str | None
     band: str = "D1"
-    figures: bool = True
+    figures: bool = True  # PNG figures and the HTML reports
+    limits: str | None = None  # limit table (TOML) for sections and defects; None: the example table
 
 
 def _failed(step: Step, run_id: str | None, exc: BaseException, t0: float) -> Outcome:
@@ -317,7 +322,9 @@ def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcom
     if not estimated.ok:
         return _blocked(Step.REPORT, task.run_id, "not estimated")
     try:
-        key = step_key(Step.REPORT, estimate=estimated.key, figures=settings.figures)
+        key = step_key(
+            Step.REPORT, estimate=estimated.key, figures=settings.figures, limits=_limits_sha(settings)
+        )
         log = StepLog(task.run_dir)
         from trackforce.stages.common import METRICS_FILE
         from trackforce.stages.report import report_run
@@ -332,7 +339,10 @@ def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcom
                 seconds=time.perf_counter() - t0,
                 info=log.info(Step.REPORT).get("metrics", {}),
             )
-        metrics = report_run(task.run_dir, figures=settings.figures)
+        from schemas.limits import load_limits
+
+        limits = load_limits(_limits(settings))
+        metrics = report_run(task.run_dir, figures=settings.figures, limits=limits)
         summary = {k: metrics.get(k) for k in _SUMMARY_KEYS}
         log.record(Step.REPORT, key, metrics=summary)
         return Outcome(
@@ -340,3 +350,85 @@ def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcom
         )
     except Exception as exc:
         return _failed(Step.REPORT, task.run_id, exc, t0)
+
+
+def _limits_sha(settings: Settings) -> str | None:
+    return sha256_file(Path(settings.limits)) if settings.limits else None
+
+
+@dataclass(frozen=True)
+class CampaignTask:
+    """The campaign's own steps after every run: its folder and parameters."""
+
+    out: str
+    settings: Settings
+
+    @property
+    def dataset(self) -> Path:
+        return Path(self.out) / DATASET_DIR
+
+
+def _reported(reports: tuple[Outcome, ...]) -> dict[str, str | None]:
+    return {str(o.run_id): o.key for o in reports if o.ok}
+
+
+def _over_complete_runs(
+    step: Step,
+    task: CampaignTask,
+    reports: tuple[Outcome, ...],
+    output: Path,
+    make: Callable[[], dict[str, Any]],
+) -> Outcome:
+    """A campaign step over the runs that are complete: skipped when its key (their
+    report keys, the limit table) is recorded and ``output`` exists, else ``make()``
+    (which returns what to record and report)."""
+    t0 = time.perf_counter()
+    runs = _reported(reports)
+    if not runs:
+        return _blocked(step, None, "no run is complete")
+    try:
+        key = step_key(step, runs=runs, limits=_limits_sha(task.settings))
+        log = StepLog(Path(task.out))
+        if log.done(step, key, [output]):
+            info = {k: v for k, v in log.info(step).items() if k not in ("key", "trackforce_version")}
+            return Outcome(
+                step, None, Status.SKIPPED, key, "same runs", seconds=time.perf_counter() - t0, info=info
+            )
+        info = make()
+        log.record(step, key, **info)
+        return Outcome(step, None, Status.DONE, key, seconds=time.perf_counter() - t0, info=info)
+    except Exception as exc:
+        return _failed(step, None, exc, t0)
+
+
+def _limits(settings: Settings) -> Path | None:
+    return Path(settings.limits) if settings.limits else None
+
+
+def export_step(task: CampaignTask, *reports: Outcome) -> Outcome:
+    """The campaign's dataset -> ``CAMPAIGN/dataset/`` (``trackforce export``), over
+    the runs that are complete; redone when any of them changed."""
+
+    def make() -> dict[str, Any]:
+        from trackforce.stages.export import export_campaign
+
+        summary = export_campaign(Path(task.out), task.dataset, limits_path=_limits(task.settings))
+        return {"runs": len(summary.runs), "rows": summary.rows, "dataset": str(task.dataset)}
+
+    return _over_complete_runs(Step.EXPORT, task, reports, task.dataset, make)
+
+
+def campaign_report_step(task: CampaignTask, exported: Outcome, *reports: Outcome) -> Outcome:
+    """The campaign's HTML report -> ``CAMPAIGN/report.html`` over its reported runs.
+
+    It runs after the export (``exported``, whatever its status) because both
+    record their keys in ``CAMPAIGN/.steps.json``."""
+    from trackforce.stages.report_html import REPORT_FILE
+
+    def make() -> dict[str, Any]:
+        from schemas.limits import load_limits
+        from trackforce.stages.report import report_campaign
+
+        return {"report": str(report_campaign(Path(task.out), load_limits(_limits(task.settings))))}
+
+    return _over_complete_runs(Step.CAMPAIGN_REPORT, task, reports, Path(task.out) / REPORT_FILE, make)
