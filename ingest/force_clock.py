@@ -15,6 +15,10 @@ originals stay, untouched, in their own table.
   between counts (float, pulses).
 - ``odometer``: linear interpolation, like speed.
 
+A tacho on the force clock itself is checked monotone the same way; if its
+counter wraps, ``tacho`` becomes the unwrapped count and the counter as read
+is kept beside it as ``tacho_counter``.
+
 Force samples outside the other table's time span are NaN (no extrapolation);
 the coverage and the clock offset between the two tables (start and end) are
 recorded in ``run.json`` (``resampled``), and zero overlap is refused.
@@ -109,13 +113,14 @@ def onto_force_clock(
         home = next((t for t, st in stats.items() if t != main and name in st.channels), None)
         if home is not None:
             wanted[name] = home
-    if not wanted:
-        return {}, []
     main_path = folder / stats[main].file
-    t_main = pq.read_table(main_path, columns=["time_ns"]).column("time_ns").to_numpy()
-    added: dict[str, np.ndarray] = {}
     info: dict[str, dict[str, Any]] = {}
     warnings: list[str] = []
+    replaced = _unwrap_main_tacho(main_path, stats[main], cmap, main, source_file, info)
+    if not wanted and not replaced:
+        return {}, []
+    t_main = pq.read_table(main_path, columns=["time_ns"]).column("time_ns").to_numpy()
+    added: dict[str, np.ndarray] = {}
     for name, home in wanted.items():
         st = stats[home]
         src = pq.read_table(folder / st.file, columns=["time_ns", name])
@@ -181,14 +186,59 @@ def onto_force_clock(
                 resampled_from=wanted[name],
             )
         )
-    _append_columns(main_path, added, fields)
+    if replaced:  # the counter as the file has it, beside the unwrapped count
+        raw_tacho = replaced.pop("tacho_counter")
+        meta = mst.channels["tacho"]
+        mst.channels["tacho_counter"] = meta | {"canonical": False}
+        mst.nan_counts["tacho_counter"] = mst.nan_counts.get("tacho", 0)
+        added["tacho_counter"] = raw_tacho
+        fields.append(
+            field(
+                "tacho_counter",
+                pa.from_numpy_dtype(raw_tacho.dtype),
+                meta["unit"],
+                source_column=meta["source_column"],
+                source_unit=meta["source_unit"],
+                canonical="false",
+            )
+        )
+    _append_columns(main_path, added, fields, replaced)
     return info, warnings
 
 
-def _append_columns(path: Path, added: dict[str, np.ndarray], fields: list[pa.Field]) -> None:
-    """Rewrite ``path`` with the ``added`` columns, batch by batch (bounded memory)."""
+def _unwrap_main_tacho(
+    path: Path, st: TableStats, cmap: ChannelMap, main: str, source_file: str, info: dict[str, dict[str, Any]]
+) -> dict[str, np.ndarray]:
+    """A tacho on the force clock itself: checked monotone; if its counter
+    wraps, the column becomes the unwrapped count and the counter as read is
+    kept as ``tacho_counter``.  Returns {"tacho": unwrapped, "tacho_counter": raw} or {}."""
+    if "tacho" not in st.channels or "tacho" not in cmap.channels:
+        return {}
+    raw = pq.read_table(path, columns=["tacho"]).column("tacho").to_numpy(zero_copy_only=False)
+    spec = cmap.channels["tacho"]
+    wrap = spec.wrap if spec.wrap is not None else _default_wrap(raw)
+    counts, wraps = unwrap_counter(raw, wrap, file=source_file, table=main)
+    if not wraps:
+        return {}
+    info["tacho"] = {"from_table": main, "method": "counter unwrapped", "wrap": wrap, "wraps": wraps}
+    unwrapped = counts.astype(np.int64) if raw.dtype.kind in "iu" else counts  # exact: integers below 2^53
+    return {"tacho": unwrapped, "tacho_counter": raw}
+
+
+def _append_columns(
+    path: Path,
+    added: dict[str, np.ndarray],
+    fields: list[pa.Field],
+    replaced: dict[str, np.ndarray] | None = None,
+) -> None:
+    """Rewrite ``path`` with the ``added`` columns (and the ``replaced`` ones'
+    new values), batch by batch (bounded memory)."""
+    replaced = replaced or {}
     pf = pq.ParquetFile(path)
     schema = pf.schema_arrow
+    for name, values in replaced.items():
+        i = schema.get_field_index(name)
+        schema = schema.set(i, schema.field(i).with_type(pa.from_numpy_dtype(values.dtype)))
     for f in fields:
         schema = schema.append(f)
     tmp = path.with_name(path.name + ".resampled")
@@ -197,7 +247,11 @@ def _append_columns(path: Path, added: dict[str, np.ndarray], fields: list[pa.Fi
         start = 0
         for batch in pf.iter_batches(batch_size=_BATCH_ROWS):
             n = batch.num_rows
-            cols = [*batch.columns, *(pa.array(v[start : start + n]) for v in added.values())]
+            kept = [
+                pa.array(replaced[f.name][start : start + n]) if f.name in replaced else col
+                for f, col in zip(batch.schema, batch.columns, strict=True)
+            ]
+            cols = [*kept, *(pa.array(v[start : start + n]) for v in added.values())]
             w.write_table(pa.Table.from_arrays(cols, schema=schema), row_group_size=1 << 20)
             start += n
     pf.close()

@@ -103,7 +103,9 @@ def test_several_raw_files_with_one_name_are_refused_before_any_is_written(tmp_p
     assert not camp.exists()
 
 
-def test_full_disk_on_an_output_exits_3_not_bad_input(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_full_disk_on_an_output_exits_3_not_bad_input(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """A full disk while writing is the system refusing, not the user's bad
     input: exit 3 (docs/design.md), one line naming the file and the cause."""
     import errno

@@ -424,3 +424,29 @@ def test_the_map_is_stored_once_per_run(sims: dict[str, Path], tmp_path: Path) -
     meta = json.loads((run / "run.json").read_text())
     assert len(meta["channel_map"]["sha256"]) == 64
     assert load_run(run).channel_map.text == cmap.read_text()
+
+
+def test_a_wrapping_tacho_on_the_force_clock_is_unwrapped_and_kept(tmp_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    data = synthesise_run(CFG)
+    counter = (data.pulses + 65_000) % 65_536
+    cols = {"Time": pa.array(np.round(data.t_s, 6))}
+    cols |= {c: pa.array(np.round(x, 3)) for c, x in _forces(data).items()}
+    cols |= {"V": pa.array(np.round(data.v_kmh, 2)), "PULSES": pa.array(counter)}
+    raw = tmp_path / "rec.csv"
+    pacsv.write_csv(pa.table(cols), raw)
+    map_text = '[source]\ntime = { column = "Time", unit = "s" }\n' + _channels("", "")
+    assert_cli_refuses(
+        ["ingest", str(raw), "--map", str(_write(tmp_path, map_text)), "--out", str(tmp_path / "c0")],
+        "tacho counter goes back",
+        "wrap = N",
+    )
+    run = _ingest(
+        tmp_path, raw, map_text.replace("wheel_diameter_m = 0.92", "wheel_diameter_m = 0.92, wrap = 65536")
+    )
+    main = pq.read_table(run / "recording.parquet")
+    np.testing.assert_array_equal(main.column("tacho").to_numpy(), data.pulses + 65_000)
+    np.testing.assert_array_equal(main.column("tacho_counter").to_numpy(), counter)
+    assert json.loads((run / "run.json").read_text())["resampled"]["tacho"]["wraps"] == 1
