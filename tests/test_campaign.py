@@ -470,3 +470,20 @@ def test_scheduler_address_runs_on_an_existing_cluster(tmp_path: Path, cluster, 
     assert result.exit_code == 0 and (root / "runs" / "a" / "metrics.json").is_file()
     with pytest.raises(ConfigError, match="--workers sizes a local cluster"):
         run_campaign(root, scheduler=address, workers=3)
+
+
+def test_a_run_cleans_only_its_own_leftovers(tmp_path: Path) -> None:
+    """Another run's temporary may belong to a live writer on another host: it is left alone."""
+    from trackforce.campaign.steps import _clean_leftovers
+
+    runs = tmp_path / "runs"
+    (runs / "a").mkdir(parents=True)
+    dead = 2**22 + 12345  # no such process here
+    mine = [runs / f".a.tmp-{dead}-x1", runs / "a" / f".profile.parquet.tmp-{dead}-y2"]
+    theirs = [runs / f".a.b.tmp-{dead}-z3", runs / f".b.tmp-{dead}-w4"]
+    for p in mine[:1] + theirs:
+        p.mkdir()
+    mine[1].write_text("half a file")
+    _clean_leftovers(runs / "a")
+    assert [p.exists() for p in mine] == [False, False]
+    assert [p.exists() for p in theirs] == [True, True]

@@ -13,6 +13,8 @@ Whether a step can be skipped is decided here, on the worker, from its key
 from __future__ import annotations
 
 import contextlib
+import re
+import shutil
 import time
 import traceback
 from collections.abc import Callable
@@ -140,6 +142,32 @@ def _reference_source(task: RunTask) -> str | None:
     return None
 
 
+def _clean_leftovers(run_dir: Path) -> None:
+    """Remove what an earlier, killed attempt at this run left: its temporaries
+    beside ``run_dir`` and inside it.
+
+    Only this run's: the campaign lock allows one ``run`` command at a time and
+    a run's steps run one after the other, so any temporary of this run is
+    from a dead attempt, whatever host it ran on.  (``atomic.clean_stale`` on
+    the whole ``runs/`` folder would judge other runs' temporaries by a PID
+    that means nothing on another host of a cluster.)"""
+    own = re.compile(rf"\.{re.escape(run_dir.name)}\.(?:tmp|old)-\d+-[A-Za-z0-9_]+")
+    leftovers = [p for p in _entries(run_dir.parent) if atomic.is_temporary(p) and own.fullmatch(p.name)]
+    leftovers += [p for p in _entries(run_dir) if atomic.is_temporary(p)]
+    for p in leftovers:
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+
+
+def _entries(folder: Path) -> list[Path]:
+    try:
+        return list(folder.iterdir())
+    except OSError:
+        return []
+
+
 def ingest_step(task: RunTask) -> Outcome:
     """Ingest the run's raw file(s) into ``RUN/``, unless its key is already recorded.
 
@@ -148,8 +176,7 @@ def ingest_step(task: RunTask) -> Outcome:
     t0 = time.perf_counter()
     run_dir = task.run_dir
     try:
-        atomic.clean_stale(run_dir.parent)
-        atomic.clean_stale(run_dir)
+        _clean_leftovers(run_dir)
         log = StepLog(run_dir)
         known = log.info(Step.INGEST).get("sources", [])
         with contextlib.ExitStack() as stack:
