@@ -58,3 +58,16 @@ def load_run(run_dir: Path) -> RunData:
             str(ref_path),
         )
     return RunData(run_dir, meta, main, cmap, reference)
+
+
+def load_gnss(run: RunData) -> Table | None:
+    """The run's table that holds ``lat`` and ``lon`` (the main table or one at
+    the GNSS's own rate, as ``run.json`` lists them), or None."""
+    if "lat" in run.main.channels and "lon" in run.main.channels:
+        return run.main
+    for name, info in sorted((run.meta.get("tables") or {}).items()):
+        channels = info.get("channels", {}) if isinstance(info, dict) else {}
+        if name != MAIN_TABLE and "lat" in channels and "lon" in channels:
+            path = run.run_dir / str(info.get("file", f"{name}.parquet"))
+            return arrow_to_table(read_parquet(path), name, str(path))
+    return None

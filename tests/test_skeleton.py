@@ -167,7 +167,7 @@ def test_estimate_report_view(sim_csv: Path, tmp_path: Path) -> None:
     rows: dict[str, int] = {}
     for chunk in RrdReader(tmp_path / "r.rrd").stream():
         if not chunk.is_static:
-            assert chunk.timeline_names == ["chainage_mm"]
+            assert "chainage_mm" in chunk.timeline_names
             rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     for entity in ("/profile/measured", "/profile/estimated", "/residual"):
         assert rows[entity] == profile.num_rows

@@ -289,22 +289,50 @@ def report(
 @app.command()
 @_user_errors
 def view(
-    run_dir: Annotated[Path, typer.Argument(help="an estimated run folder")],
-    save: Annotated[Path | None, typer.Option(help="write an .rrd file instead of showing")] = None,
-    spawn: Annotated[bool, typer.Option(help="open a Rerun viewer")] = False,
-    serve: Annotated[bool, typer.Option(help="serve the replay over gRPC for a remote viewer")] = False,
+    path: Annotated[
+        Path, typer.Argument(help="an estimated run folder, or a campaign (every estimated run)")
+    ],
+    save: Annotated[
+        Path | None, typer.Option(help="write FILE.rrd (Rerun) or FILE.mcap (plottable topics for Foxglove)")
+    ] = None,
+    spawn: Annotated[bool, typer.Option(help="open a native Rerun viewer")] = False,
+    serve: Annotated[bool, typer.Option(help="host the web viewer on localhost until Ctrl-C")] = False,
+    connect: Annotated[
+        str | None, typer.Option(help="send to a running viewer or server (rerun+http://HOST:PORT/proxy)")
+    ] = None,
+    live: Annotated[
+        bool,
+        typer.Option(help="replay as on board: raw chunks through the streaming estimator, in real time"),
+    ] = False,
+    speed: Annotated[float, typer.Option(help="--live: times real time")] = 1.0,
+    web_port: Annotated[int, typer.Option(help="--serve: web viewer port")] = 9090,
+    grpc_port: Annotated[int, typer.Option(help="--serve: gRPC data port")] = 9876,
+    limits: Annotated[
+        Path | None, typer.Option(help="limit table for defects and sections (default: the EXAMPLE table)")
+    ] = None,
 ) -> None:
-    """Replay measured vs estimated profiles in Rerun, keyed by chainage."""
+    """Replay a run along the line in Rerun (chainage timeline), or write a plottable MCAP."""
     from schemas.errors import ConfigError
-    from trackforce.pipeline import view_run
+    from trackforce.stages.view import Target, view as view_stage
 
-    if sum([save is not None, spawn, serve]) != 1:
-        raise ConfigError("choose exactly one of --save FILE.rrd, --spawn, --serve")
     if save is not None:
         _writable_file(save, "--save")
-        if save.suffix != ".rrd":
-            raise ConfigError("--save writes a Rerun recording: give a name ending in .rrd", file=save)
-    typer.echo(view_run(run_dir, save, "serve" if serve else "spawn"))
+        if save.suffix not in (".rrd", ".mcap"):
+            raise ConfigError(
+                "--save writes a Rerun recording (.rrd) or a plottable MCAP (.mcap): give a name ending in one",
+                file=save,
+            )
+    target = Target(
+        save=save, spawn=spawn, serve=serve, connect=connect, grpc_port=grpc_port, web_port=web_port
+    )
+    if live:
+        from trackforce.stages.view import view_live
+
+        if save is not None:
+            raise ConfigError("--live streams to a viewer: use it with --spawn, --serve or --connect URL")
+        typer.echo(view_live(path, target, speed=speed, echo=typer.echo))
+        return
+    typer.echo(view_stage(path, target, limits_path=limits, echo=typer.echo))
 
 
 @app.command()

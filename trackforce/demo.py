@@ -13,7 +13,8 @@ from typing import Any
 from ingest.run_folder import ingest_run
 from schemas.errors import InputFileError
 from trackforce.calibration import calibrate_run, calibration_report, write_vehicle
-from trackforce.pipeline import estimate_run, report_run, view_run
+from trackforce.pipeline import estimate_run, report_run
+from trackforce.stages.view import view_run
 
 Rows = list[tuple[str, dict[str, Any]]]
 

@@ -282,6 +282,7 @@ class ProfileTable:
     reference_mm: np.ndarray
     residual_mm: np.ndarray
     provenance: list[dict[str, Any]]
+    time_ns: np.ndarray | None = None  # the run clock at each grid point
 
 
 def load_profile(run_dir: Path) -> ProfileTable:
@@ -298,6 +299,7 @@ def load_profile(run_dir: Path) -> ProfileTable:
         col("reference_mm"),
         col("residual_mm"),
         read_json_meta(t.schema, META_PROVENANCE) or [],
+        col("time_ns").astype(np.int64),
     )
 
 

@@ -1,0 +1,257 @@
+"""The Rerun replay read back from the .rrd (RrdReader), not by opening a viewer:
+entities and archetypes, one point per profile row equal to profile.parquet,
+campaign = one recording per run, deterministic content, `rerun rrd verify`."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from estimator.decimate import StreamingDecimator, decimate_for_display
+from samples.simulate import SimConfig
+from tests.conftest import ingested_run
+from trackforce.cli import app
+from viz.replay.send import km_label
+from viz.replay.sinks import rerun_cli
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two estimated 1 km runs (160 and 120 km/h) in one campaign, reported."""
+    runs = []
+    for rid, kmh, seed in (("a160", 160.0, 3), ("b120", 120.0, 4)):
+        run = ingested_run(
+            tmp_path_factory, SimConfig(speed_kmh=kmh, length_km=1.0, seed=seed, format="csv"), rid
+        )
+        for args in (["estimate", str(run), "--model", "halfcoach3"], ["report", str(run)]):
+            res = runner.invoke(app, args)
+            assert res.exit_code == 0, res.output
+        runs.append(run)
+    camp = tmp_path_factory.mktemp("campaign") / "camp"
+    (camp / "runs").mkdir(parents=True)
+    for r in runs:
+        r.rename(camp / "runs" / r.name)
+    return camp
+
+
+def _read(rrd: Path, recording_id: str | None = None) -> dict[str, dict[str, object]]:
+    """entity path -> {"rows": temporal rows, "columns": component columns, "static": columns, "data": batches}"""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(rrd)
+    store = None
+    if recording_id is not None:
+        store = next(s for s in reader.recordings() if s.recording_id == recording_id)
+    out: dict[str, dict[str, object]] = {}
+    for chunk in reader.stream(store=store):
+        e = out.setdefault(chunk.entity_path, {"rows": 0, "columns": set(), "static": set(), "data": []})
+        batch = chunk.to_record_batch()
+        names = {n for n in batch.schema.names if ":" in n}
+        if chunk.is_static:
+            e["static"] |= names  # type: ignore[operator]
+        else:
+            e["rows"] += chunk.num_rows  # type: ignore[operator]
+            e["columns"] |= names  # type: ignore[operator]
+            e["data"].append(batch)  # type: ignore[union-attr]
+    return out
+
+
+def _values(entity: dict[str, object], column: str = "Scalars:scalars") -> tuple[np.ndarray, np.ndarray]:
+    """(chainage_mm, first value of each row) of a temporal scalar entity, sorted by chainage."""
+    batches: list[pa.RecordBatch] = entity["data"]  # type: ignore[assignment]
+    idx = np.concatenate([b.column("chainage_mm").to_numpy() for b in batches])
+    vals = np.concatenate(
+        [
+            np.array([c[0] if c else np.nan for c in b.column(column).to_pylist()], dtype=np.float64)
+            for b in batches
+        ]
+    )
+    order = np.argsort(idx, kind="stable")
+    return idx[order], vals[order]
+
+
+@pytest.fixture(scope="module")
+def replay(campaign: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    run = campaign / "runs" / "a160"
+    out = tmp_path_factory.mktemp("rrd") / "a160.rrd"
+    res = runner.invoke(app, ["view", str(run), "--save", str(out)])
+    assert res.exit_code == 0, res.output
+    return run, out
+
+
+def test_replay_holds_every_view_s_entities_and_archetypes(replay: tuple[Path, Path]) -> None:
+    _, rrd = replay
+    got = _read(rrd)
+    expect = {
+        "/profile/measured": "Scalars:scalars",
+        "/profile/estimated": "Scalars:scalars",
+        "/profile/masked": "Scalars:scalars",
+        "/residual": "Scalars:scalars",
+        "/speed_kmh": "Scalars:scalars",
+        "/forces/Q_fR": "Scalars:scalars",
+        "/forces/Q_rL": "Scalars:scalars",
+        "/force_sum": "Scalars:scalars",
+        "/sections/sd_estimated": "Scalars:scalars",
+        "/sections/sd_measured": "Scalars:scalars",
+        "/map/vehicle": "GeoPoints:positions",
+        "/position": "TextDocument:text",
+        "/events": "TextLog:text",
+    }
+    for path, column in expect.items():
+        assert path in got, path
+        assert column in got[path]["columns"], (path, got[path]["columns"])
+    assert "GeoLineStrings:line_strings" in got["/map/track"]["static"]
+    assert "TextDocument:text" in got["/about"]["static"]
+    assert "BarChart:values" in got["/spectra/measured"]["static"]
+    assert "BarChart:values" in got["/spectra/estimated"]["static"]
+    assert "SeriesLines:names" in got["/profile/estimated"]["static"]
+    # forces on both timelines: chainage and the run clock
+    f = got["/forces/Q_fR"]["data"][0]  # type: ignore[index]
+    assert {"chainage_mm", "time"} <= set(f.schema.names)
+
+
+def test_each_profile_series_has_one_point_per_row_equal_to_profile_parquet(
+    replay: tuple[Path, Path],
+) -> None:
+    run, rrd = replay
+    got = _read(rrd)
+    t = pq.read_table(run / "profile.parquet")
+    chainage_mm = np.rint(t.column("chainage_m").to_numpy() * 1000).astype(np.int64)
+    valid = t.column("valid").to_numpy(zero_copy_only=False)
+    for path, col in (
+        ("/profile/measured", "reference_mm"),
+        ("/profile/estimated", "estimate_mm"),
+        ("/residual", "residual_mm"),
+    ):
+        assert got[path]["rows"] == t.num_rows, path
+        idx, vals = _values(got[path])
+        assert np.array_equal(idx, chainage_mm), path
+        want = t.column(col).to_numpy()
+        if col == "estimate_mm":
+            want = np.where(valid, want, np.nan)
+        np.testing.assert_array_equal(vals, want, err_msg=path)
+    # the mask: a value exactly where the estimate is not valid
+    _, masked = _values(got["/profile/masked"])
+    assert np.array_equal(np.isfinite(masked), ~valid)
+    assert (~valid).any() and valid.any()
+
+
+def test_forces_are_decimated_with_an_anti_alias_filter_and_say_so(replay: tuple[Path, Path]) -> None:
+    run, rrd = replay
+    got = _read(rrd)
+    rec = pq.read_table(run / "recording.parquet")
+    # 1 kHz recording shown at 100 Hz: a tenth of the samples, about the same mean level
+    assert got["/forces/Q_fR"]["rows"] == -(-rec.num_rows // 10)
+    _, shown = _values(got["/forces/Q_fR"])
+    raw = rec.column("Q_fR").to_numpy() / 1e3
+    assert abs(np.nanmean(shown) - np.nanmean(raw)) < 0.01 * abs(np.nanmean(raw))
+    about = _read(rrd)["/about"]
+    assert about["static"]
+    from rerun.chunk import RrdReader
+
+    text = next(
+        c.to_record_batch().column("TextDocument:text").to_pylist()[0][0]
+        for c in RrdReader(rrd).stream()
+        if c.entity_path == "/about"
+    )
+    assert "anti-alias low-pass" in text and "decimated x10 to 100 Hz" in text
+    assert "EXAMPLE limit values" in text
+
+
+def test_decimation_removes_what_would_alias_and_keeps_dropouts_visible() -> None:
+    fs, n = 1000.0, 20_000
+    t = np.arange(n) / fs
+    x = np.sin(2 * np.pi * 3 * t) + np.sin(2 * np.pi * 290 * t)  # 290 Hz aliases to 10 Hz at 100 Hz
+    x[5000:5010] = np.nan
+    d = decimate_for_display(x, fs, 100.0)
+    clean = np.sin(2 * np.pi * 3 * t[d.index])
+    ok = np.isfinite(d.values[0])
+    assert np.max(np.abs(d.values[0][ok][20:-20] - clean[ok][20:-20])) < 0.02
+    assert not ok[(d.index >= 5000) & (d.index < 5010)].any()  # the dropout stays a gap
+    assert ok.mean() > 0.97
+    # the causal decimator, fed in chunks, removes the alias too (after settling)
+    st = StreamingDecimator(1, fs, 100.0)
+    outs = [st.push(x[None, i : i + 777])[1][0] for i in range(0, n, 777)]
+    y = np.concatenate(outs)
+    assert y.size == d.index.size
+    okc = np.isfinite(y)
+    lag = 0.01  # the causal low-pass delays: compare the alias-free power instead of the samples
+    assert np.nanstd(y[okc][50:]) == pytest.approx(np.std(clean[50:]), rel=0.05), lag
+
+
+def test_defects_events_and_sections_come_from_the_estimator(replay: tuple[Path, Path]) -> None:
+    from estimator.defects import detect_defects
+    from estimator.sections import compute_sections
+    from schemas.limits import load_limits
+
+    run, rrd = replay
+    got = _read(rrd)
+    t = pq.read_table(run / "profile.parquet")
+    x, est, valid, v = (
+        t.column(c).to_numpy(zero_copy_only=False)
+        for c in ("chainage_m", "estimate_mm", "valid", "speed_mps")
+    )
+    d = detect_defects(x, est, valid, v, load_limits())
+    shown = sum(e["rows"] for p, e in got.items() if p.startswith("/profile/defects/"))  # type: ignore[misc]
+    assert shown == len(d) > 0
+    events: list[str] = [s[0] for b in got["/events"]["data"] for s in b.column("TextLog:text").to_pylist()]  # type: ignore[union-attr]
+    assert sum(e.startswith("defect at km") for e in events) == len(d)
+    assert any(e.startswith("masked km") for e in events)
+    s = compute_sections(x, est, valid, v, load_limits())
+    _, sd = _values(got["/sections/sd_estimated"])
+    np.testing.assert_array_equal(sd[:-1], s.estimate.sd_mm)
+
+
+def test_campaign_is_one_recording_per_run_in_one_file(campaign: Path, tmp_path: Path) -> None:
+    out = tmp_path / "campaign.rrd"
+    res = runner.invoke(app, ["view", str(campaign), "--save", str(out)])
+    assert res.exit_code == 0, res.output
+    from rerun.chunk import RrdReader
+
+    recs = RrdReader(out).recordings()
+    assert sorted(r.recording_id for r in recs) == ["a160", "b120"]
+    assert {r.application_id for r in recs} == {"trackforce"}
+    for rid in ("a160", "b120"):
+        rows = pq.read_metadata(campaign / "runs" / rid / "profile.parquet").num_rows
+        assert _read(out, rid)["/profile/estimated"]["rows"] == rows
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries left
+
+
+def test_rrd_verify_passes_and_content_is_deterministic(replay: tuple[Path, Path], tmp_path: Path) -> None:
+    run, first = replay
+    again = tmp_path / "again.rrd"
+    assert runner.invoke(app, ["view", str(run), "--save", str(again)]).exit_code == 0
+    verify = subprocess.run(
+        [rerun_cli(), "rrd", "verify", str(first), str(again)], capture_output=True, text=True
+    )
+    assert verify.returncode == 0, verify.stderr[-2000:]
+    a, b = _read(first), _read(again)
+    assert a.keys() == b.keys()
+    for path in a:
+        assert a[path]["rows"] == b[path]["rows"], path
+        for ba, bb in zip(a[path]["data"], b[path]["data"], strict=True):  # type: ignore[call-overload]
+            assert _content(ba) == _content(bb), path
+
+
+def _content(batch: pa.RecordBatch) -> bytes:
+    """A batch's data without its row ids and metadata, as bytes (NaN compares by bits)."""
+    b = batch.drop_columns(["rerun.controls.RowId"])
+    b = pa.RecordBatch.from_arrays(b.columns, names=b.schema.names)
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, b.schema) as w:
+        w.write_batch(b)
+    return bytes(sink.getvalue())
+
+
+def test_chainage_labels_read_as_railways_write_them() -> None:
+    assert km_label(12105.0) == "km 12+105.0"
+    assert km_label(999.94) == "km 0+999.9"
+    assert km_label(7.25) == "km 0+007.2"

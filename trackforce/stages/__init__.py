@@ -1,0 +1,1 @@
+"""One module per command: each reads the run folder, calls pure functions, writes."""

@@ -1,0 +1,104 @@
+"""What a replay shows, as plain arrays: the view stage fills these from the
+run folder and the estimator's results; :mod:`viz.replay.send` only draws
+them (viz computes nothing)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ProfileSeries:
+    """The profile grid (shape (n,), chainage increasing) and what lies on it."""
+
+    chainage_m: np.ndarray
+    estimate_mm: np.ndarray  # NaN where masked
+    valid: np.ndarray
+    speed_kmh: np.ndarray
+    time_ns: np.ndarray | None = None  # run clock at each grid point (for the time timeline)
+    reference_mm: np.ndarray | None = None  # optical TG, same band; None: no reference
+    residual_mm: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class MaskSpan:
+    """A masked stretch [start_m, end_m] of the profile and why it is masked."""
+
+    start_m: float
+    end_m: float
+    reason: str
+
+
+@dataclass(frozen=True)
+class ForceTrack:
+    """The four wheel forces and their sum [N] on the recording clock, shape (m,)."""
+
+    time_ns: np.ndarray
+    chainage_m: np.ndarray
+    forces_n: dict[str, np.ndarray]
+    sum_n: np.ndarray
+    note: str  # how they were sampled for display (native rate, or decimated and how)
+
+
+@dataclass(frozen=True)
+class GnssTrack:
+    time_ns: np.ndarray
+    chainage_m: np.ndarray
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+
+
+@dataclass(frozen=True)
+class SectionFigures:
+    """Fixed sections, shape (k,); SD NaN where the coverage is too low."""
+
+    start_m: np.ndarray
+    end_m: np.ndarray
+    sd_estimate_mm: np.ndarray
+    sd_reference_mm: np.ndarray | None
+    quality_class: list[str | None]
+    length_m: float
+
+
+@dataclass(frozen=True)
+class DefectList:
+    """Isolated defects, shape (k,); severity names from the limit table."""
+
+    chainage_m: np.ndarray
+    peak_mm: np.ndarray
+    amplitude_mm: np.ndarray
+    severity: list[str]
+    limits_note: str  # where the limits come from (e.g. "EXAMPLE values, not a standard")
+
+
+@dataclass(frozen=True)
+class SpectraBars:
+    """Amplitude spectra binned by wavelength, shape (k,)."""
+
+    wavelength_m: np.ndarray
+    width_m: np.ndarray
+    reference_mm: np.ndarray | None
+    estimate_mm: np.ndarray
+
+
+@dataclass(frozen=True)
+class ReplayRun:
+    """Everything one run's recording holds."""
+
+    run_id: str
+    band: str
+    profile: ProfileSeries
+    mask: list[MaskSpan] = field(default_factory=list)
+    forces: ForceTrack | None = None
+    gnss: GnssTrack | None = None
+    sections: SectionFigures | None = None
+    defects: DefectList | None = None
+    spectra: SpectraBars | None = None
+    document_md: str = ""
+
+    def first_valid_chainage_m(self) -> float | None:
+        """Where a fresh viewer's cursor should sit: the first valid estimate."""
+        ok = np.flatnonzero(self.profile.valid & np.isfinite(self.profile.estimate_mm))
+        return float(self.profile.chainage_m[ok[0]]) if ok.size else None

@@ -1,0 +1,157 @@
+"""Where a replay goes: an ``.rrd`` file, a spawned viewer, a served web
+viewer, or a running viewer / server at a URL.  One recording per run
+(application id ``trackforce``, recording id = run id), so that the runs of
+a campaign sit side by side in one file or one viewer on the same chainage.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from schemas.atomic import atomic_file
+from schemas.errors import TrackforceError
+from viz.replay.entities import APP_ID, TIMELINE
+from viz.replay.send import chainage_index
+
+LOCALHOST = "127.0.0.1"
+
+
+def open_stream(run_id: str) -> rr.RecordingStream:
+    # a fixed recording id and no automatic properties keep the file's content deterministic
+    return rr.RecordingStream(APP_ID, recording_id=run_id, send_properties=False)
+
+
+def rerun_cli() -> str:
+    """The ``rerun`` executable that came with the SDK (beside this Python, else on PATH)."""
+    here = Path(sys.executable).with_name("rerun")
+    found = str(here) if here.exists() else shutil.which("rerun")
+    if not found:
+        raise TrackforceError("the rerun executable (from rerun-sdk) was not found beside Python nor on PATH")
+    return found
+
+
+@contextmanager
+def rrd_file(
+    path: Path, run_ids: Sequence[str], blueprint: rrb.Blueprint
+) -> Iterator[dict[str, rr.RecordingStream]]:
+    """Streams that write one ``.rrd`` holding one recording per run id; the
+    file appears (atomically) when the block ends without error."""
+    if len(run_ids) == 1:
+        with atomic_file(path) as tmp:
+            rec = open_stream(run_ids[0])
+            rec.save(tmp, default_blueprint=blueprint)
+            try:
+                yield {run_ids[0]: rec}
+                rec.flush()
+            finally:
+                rec.disconnect()
+        return
+    # several recordings: one file each in a temporary folder beside the target, then merged
+    with tempfile.TemporaryDirectory(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent) as tmpdir:
+        parts = Path(tmpdir)
+        streams: dict[str, rr.RecordingStream] = {}
+        try:
+            for i, run_id in enumerate(run_ids):
+                streams[run_id] = rec = open_stream(run_id)
+                rec.save(parts / f"{i:04d}.rrd", default_blueprint=blueprint)
+            yield streams
+            for rec in streams.values():
+                rec.flush()
+        finally:
+            for rec in streams.values():
+                rec.disconnect()
+        with atomic_file(path) as tmp:
+            merged = subprocess.run(
+                [rerun_cli(), "rrd", "merge", *sorted(str(p) for p in parts.glob("*.rrd")), "-o", str(tmp)],
+                capture_output=True,
+                text=True,
+            )
+            if merged.returncode != 0:
+                raise TrackforceError(f"rerun rrd merge failed: {merged.stderr.strip()[-400:]}")
+
+
+@dataclass
+class Live:
+    """Streams connected to a viewer (spawned, served or at a URL); keep this
+    object alive for as long as the data must stay available (``serve``)."""
+
+    streams: dict[str, rr.RecordingStream]
+    grpc_url: str
+    web_url: str | None = None
+    viewer_url: str | None = None  # a viewer whose time cursor we may set
+    notes: list[str] = field(default_factory=list)
+
+    def flush(self) -> None:
+        for rec in self.streams.values():
+            rec.flush()
+
+    def close(self) -> None:
+        for rec in self.streams.values():
+            rec.flush()
+            rec.disconnect()
+
+    def set_cursor(self, chainage_m: float | None) -> None:
+        """Put a spawned viewer's time cursor at ``chainage_m`` (the blueprint cannot, in Rerun 0.41)."""
+        if chainage_m is None or self.viewer_url is None:
+            return
+        try:
+            from rerun.experimental import ViewerClient
+
+            ViewerClient.connect(self.viewer_url).set_time(
+                TIMELINE, sequence=int(chainage_index([chainage_m])[0]), play_state="paused"
+            )
+        except Exception as exc:  # an experimental API: the replay is there, only the cursor stays put
+            self.notes.append(f"could not move the viewer's cursor ({type(exc).__name__}: {exc})")
+
+
+def spawn(run_ids: Sequence[str], blueprint: rrb.Blueprint, *, port: int = 9876) -> Live:
+    """A native viewer, spawned (or reused if one listens on ``port``)."""
+    streams = {}
+    for run_id in run_ids:
+        rec = open_stream(run_id)
+        rec.spawn(port=port, default_blueprint=blueprint)
+        streams[run_id] = rec
+    url = f"rerun+http://{LOCALHOST}:{port}/proxy"
+    return Live(streams, url, viewer_url=url)
+
+
+def connect(run_ids: Sequence[str], blueprint: rrb.Blueprint, url: str) -> Live:
+    """A running viewer or server at ``url`` (``rerun+http://HOST:PORT/proxy``)."""
+    streams = {}
+    for run_id in run_ids:
+        rec = open_stream(run_id)
+        rec.connect_grpc(url, default_blueprint=blueprint)
+        streams[run_id] = rec
+    return Live(streams, url)
+
+
+def serve(run_ids: Sequence[str], blueprint: rrb.Blueprint, *, grpc_port: int, web_port: int) -> Live:
+    """A gRPC server holding the recordings and a web viewer connected to it.
+
+    The server keeps what it was sent (up to its memory limit) for every
+    viewer that connects later; it lives as long as the streams do.
+    """
+    first = open_stream(run_ids[0])
+    grpc_url = first.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint, server_memory_limit="2GiB")
+    grpc_url = grpc_url.replace("0.0.0.0", LOCALHOST)
+    streams = {run_ids[0]: first}
+    for run_id in run_ids[1:]:
+        rec = open_stream(run_id)
+        rec.connect_grpc(grpc_url, default_blueprint=blueprint)
+        streams[run_id] = rec
+    rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc_url)
+    from urllib.parse import quote
+
+    web_url = f"http://{LOCALHOST}:{web_port}/?url={quote(grpc_url, safe='')}"
+    return Live(streams, grpc_url, web_url=web_url)
