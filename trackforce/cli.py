@@ -313,7 +313,8 @@ def view(
 ) -> None:
     """Replay a run along the line in Rerun (chainage timeline), or write a plottable MCAP."""
     from schemas.errors import ConfigError
-    from trackforce.stages.view import Target, view as view_stage
+    from trackforce.stages.view import Target
+    from trackforce.stages.view import view as view_stage
 
     if save is not None:
         _writable_file(save, "--save")
