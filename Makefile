@@ -7,8 +7,11 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 # a third MCAP implementation for the tests (TypeScript @mcap/core), when npm is here
 MCAPJS := $(CURDIR)/$(VENV)/mcapjs
+# the browser test (Rerun's web viewer in headless Chromium): Debian chromium + npm playwright-core
+BROWSERJS := $(CURDIR)/$(VENV)/browserjs
+BROWSER := $(VENV)/.browser
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean browser
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,13 +23,27 @@ $(STAMP): pyproject.toml
 		|| echo "(npm could not install @mcap/core: that MCAP check will be skipped)"; fi
 	touch $(STAMP)
 
+# chromium from apt (when root and missing) and playwright-core from npm (when npm is here);
+# where either cannot be installed the browser test is skipped and says why
+$(BROWSER): $(STAMP)
+	@if [ ! -x /usr/bin/chromium ] && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "installing Debian chromium for the browser test (log: $(VENV)/browser.log) ..."; \
+		( apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium ) \
+			>> $(VENV)/browser.log 2>&1 || echo "(could not install chromium: the browser test will be skipped)"; fi
+	@if command -v npm >/dev/null 2>&1; then \
+		npm install --silent --no-audit --no-fund --prefix $(BROWSERJS) playwright-core@1 >> $(VENV)/browser.log 2>&1 \
+		|| echo "(npm could not install playwright-core: the browser test will be skipped)"; fi
+	touch $(BROWSER)
+
+browser: $(BROWSER)
+
 demo: $(STAMP)
 	$(BIN)/trackforce demo --out demo-output
 
-test: $(STAMP)
+test: $(STAMP) $(BROWSER)
 	$(BIN)/ruff check .
 	$(BIN)/mypy --ignore-missing-imports estimator schemas
-	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) $(BIN)/python -m pytest -q
+	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) TRACKFORCE_BROWSERJS_DIR=$(BROWSERJS) $(BIN)/python -m pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

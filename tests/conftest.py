@@ -70,3 +70,26 @@ def assert_cli_refuses(args: list[str], *words: str) -> None:
     assert len(lines) == 1 and "Traceback" not in res.output, res.output
     for w in words:
         assert w in lines[0], lines[0]
+
+
+@pytest.fixture(scope="session")
+def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two estimated 1 km runs (160 and 120 km/h) in one campaign, reported."""
+    from typer.testing import CliRunner
+
+    from trackforce.cli import app
+
+    runs = []
+    for rid, kmh, seed in (("a160", 160.0, 3), ("b120", 120.0, 4)):
+        run = ingested_run(
+            tmp_path_factory, SimConfig(speed_kmh=kmh, length_km=1.0, seed=seed, format="csv"), rid
+        )
+        for args in (["estimate", str(run), "--model", "halfcoach3"], ["report", str(run)]):
+            res = CliRunner().invoke(app, args)
+            assert res.exit_code == 0, res.output
+        runs.append(run)
+    camp = tmp_path_factory.mktemp("campaign") / "camp"
+    (camp / "runs").mkdir(parents=True)
+    for r in runs:
+        r.rename(camp / "runs" / r.name)
+    return camp

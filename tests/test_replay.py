@@ -14,32 +14,11 @@ import pytest
 from typer.testing import CliRunner
 
 from estimator.decimate import StreamingDecimator, decimate_for_display
-from samples.simulate import SimConfig
-from tests.conftest import ingested_run
 from trackforce.cli import app
 from viz.replay.send import km_label
 from viz.replay.sinks import rerun_cli
 
 runner = CliRunner()
-
-
-@pytest.fixture(scope="module")
-def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Two estimated 1 km runs (160 and 120 km/h) in one campaign, reported."""
-    runs = []
-    for rid, kmh, seed in (("a160", 160.0, 3), ("b120", 120.0, 4)):
-        run = ingested_run(
-            tmp_path_factory, SimConfig(speed_kmh=kmh, length_km=1.0, seed=seed, format="csv"), rid
-        )
-        for args in (["estimate", str(run), "--model", "halfcoach3"], ["report", str(run)]):
-            res = runner.invoke(app, args)
-            assert res.exit_code == 0, res.output
-        runs.append(run)
-    camp = tmp_path_factory.mktemp("campaign") / "camp"
-    (camp / "runs").mkdir(parents=True)
-    for r in runs:
-        r.rename(camp / "runs" / r.name)
-    return camp
 
 
 def _read(rrd: Path, recording_id: str | None = None) -> dict[str, dict[str, object]]:

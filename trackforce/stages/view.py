@@ -327,3 +327,166 @@ def view(
 def view_run(run_dir: Path, save: Path) -> str:
     """The replay of one run into ``save`` (.rrd or .mcap), with the example limit table."""
     return view(run_dir, Target(save=save))
+
+
+# --------------------------------------------------------------------------- live
+
+
+def _streaming_setup(run_dir: Path) -> tuple[Any, Any, Any]:
+    """(run inputs, parameters, config) of the streaming estimate, with the model,
+    band and parameters the run was estimated with (or the defaults)."""
+    from dataclasses import replace
+
+    from estimator.models import get_model
+    from estimator.profile import EstimateConfig, resolve_line
+    from trackforce.pipeline import load_vehicle
+
+    run = load_run(run_dir)
+    x = run_inputs(run)
+    par: dict[str, Any] = {}
+    if (run_dir / PROFILE_FILE).exists():
+        par = _estimate_parameters(load_profile(run_dir))
+    if par.get("model") and par.get("params"):
+        name = str(par["model"])
+        params = get_model(name).params_type.from_mapping(par["params"], where=str(run_dir / PROFILE_FILE))
+    else:
+        name, params = load_vehicle(None)
+    config = EstimateConfig(model=name, band=parse_band(par.get("band", "D1")))
+    if config.wheel_circumference_m is None and x.circumference_m is not None:
+        config = replace(config, wheel_circumference_m=x.circumference_m)
+    fs = sample_rate_hz(x.time_ns)
+    if (
+        config.line_hz == "auto"
+    ):  # on board the line is known from an earlier run; here: from the first minute
+        n0 = min(x.time_ns.size, int(60 * fs))
+        config = replace(config, line_hz=resolve_line(config, config.spec.inputs(x.forces_n[:, :n0]), fs))
+    return x, params, config
+
+
+def view_live(
+    path: Path,
+    target: Target,
+    *,
+    speed: float = 1.0,
+    chunk_s: float = 0.5,
+    echo: Callable[[str], None] = print,
+    stop: Callable[[], bool] | None = None,
+) -> str:
+    """``trackforce view RUN --live``: the raw channels fed chunk by chunk through
+    the streaming estimator, at ``speed`` times real time, into a viewer."""
+    from estimator.decimate import StreamingDecimator
+    from estimator.profile import StreamingEstimator
+    from viz.replay import blueprint, live, sinks
+    from viz.replay.content import LiveChunk
+
+    if target.save is not None:
+        raise ConfigError("--live streams to a viewer: use it with --spawn, --serve or --connect URL")
+    if not speed > 0:
+        raise ConfigError(f"--speed {speed!r} must be > 0 (times real time)")
+    folders = run_folders(path)
+    if len(folders) != 1:
+        raise ConfigError("--live replays one run: give a run folder", file=path)
+    run_dir = folders[0]
+    x, params, config = _streaming_setup(run_dir)
+    fs = sample_rate_hz(x.time_ns)
+    est = StreamingEstimator(params, x.geometry, config, fs)
+    dec = StreamingDecimator(5, fs, FORCE_DISPLAY_HZ)
+    g = x.geometry
+    force_chainage = g.chainage(x.distance_m + g.iws_offset_m)
+    ref_x = ref_v = np.zeros(0)
+    if (run_dir / PROFILE_FILE).exists():
+        p = load_profile(run_dir)
+        ok = np.isfinite(p.reference_mm)
+        ref_x, ref_v = p.chainage_m[ok], p.reference_mm[ok]
+    run = load_run(run_dir)
+    gt = load_gnss(run)
+    run_id = run.run_id
+    doc = (
+        f"# {run_id}: live replay\n\nThe raw channels, chunk by chunk ({chunk_s:g} s), through the streaming "
+        f"(causal) estimator at {speed:g}x real time. The estimate appears **{est.delay_m:.1f} m behind the "
+        f"vehicle** (the causal band-pass's known delay) and is logged, on the `time` timeline, when it became "
+        f"known. Model {config.model}, band {config.band.value}; forces {FORCE_DISPLAY_HZ:g} Hz, anti-aliased "
+        "(causal low-pass). The measured level is the optical TG output of the same run.\n"
+    )
+    bp = blueprint.blueprint(config.band.value, live=True)
+    if target.spawn:
+        conn = sinks.spawn([run_id], bp)
+    elif target.serve:
+        conn = sinks.serve([run_id], bp, grpc_port=target.grpc_port, web_port=target.web_port)
+        echo(f"serving the live replay: open {conn.web_url} (Ctrl-C to stop)")
+    else:
+        assert target.connect is not None
+        conn = sinks.connect([run_id], bp, target.connect)
+    rec = conn.streams[run_id]
+    live.start(rec, doc)
+    n = max(int(round(chunk_s * fs)), 1)
+    t0_ns = int(x.time_ns[0])
+    wall0 = time.monotonic()
+    sent_ref = 0
+    order = np.argsort(ref_x) if g.sign > 0 else np.argsort(-ref_x)
+    ref_x, ref_v = ref_x[order], ref_v[order]
+    points = 0
+    for i in range(0, x.time_ns.size, n):
+        j = min(i + n, x.time_ns.size)
+        sp = None if x.speed_mps is None else x.speed_mps[i:j]
+        chunk = est.push(x.time_ns[i:j], x.forces_n[:, i:j], x.distance_m[i:j], sp)
+        if j == x.time_ns.size:
+            tail = est.finish()
+            chunk = type(chunk)(
+                *(np.concatenate([getattr(chunk, f), getattr(tail, f)]) for f in chunk.__dataclass_fields__)
+            )
+        block = np.vstack([x.forces_n[:, i:j], x.forces_n[:, i:j].sum(axis=0, keepdims=True)])
+        keep, vals = dec.push(block)
+        k = i + keep
+        vehicle = float(force_chainage[j - 1])
+        upto = np.searchsorted(g.sign * ref_x, g.sign * vehicle, side="right")
+        gsel = None
+        if gt is not None:
+            gsel = (gt.time_ns >= x.time_ns[i]) & (gt.time_ns <= x.time_ns[j - 1])
+        live.send_chunk(
+            rec,
+            LiveChunk(
+                forces=ForceTrack(
+                    x.time_ns[k] - t0_ns,
+                    force_chainage[k],
+                    {name: vals[q] for q, name in enumerate(FORCE_CHANNELS)},
+                    vals[-1],
+                    "live",
+                ),
+                available_ns=int(x.time_ns[j - 1]) - t0_ns,
+                vehicle_chainage_m=vehicle,
+                speed_chainage_m=chunk.chainage_m,
+                speed_kmh=chunk.speed_mps * 3.6,
+                estimate_chainage_m=chunk.chainage_m,
+                estimate_mm=chunk.estimate_mm,
+                valid=chunk.valid,
+                reference_chainage_m=ref_x[sent_ref:upto],
+                reference_mm=ref_v[sent_ref:upto],
+                gnss=None
+                if gt is None or gsel is None
+                else GnssTrack(
+                    gt.time_ns[gsel] - t0_ns,
+                    np.interp(
+                        gt.time_ns[gsel].astype(np.float64), x.time_ns.astype(np.float64), force_chainage
+                    ),
+                    gt.channels["lat"].values[gsel].astype(np.float64),
+                    gt.channels["lon"].values[gsel].astype(np.float64),
+                ),
+            ),
+        )
+        sent_ref = max(sent_ref, int(upto))
+        points += chunk.estimate_mm.size
+        # pace: this chunk's end is due at (its run time) / speed after the start
+        due = wall0 + (int(x.time_ns[j - 1]) - t0_ns) / 1e9 / speed
+        pause = due - time.monotonic()
+        if pause > 0:
+            time.sleep(pause)
+        if stop is not None and stop():
+            break
+    conn.flush()
+    msg = f"live replay of {run_id}: {points} estimate points, {est.delay_m:.1f} m behind the vehicle"
+    if target.serve:
+        echo(msg)
+        _wait_for_ctrl_c(echo, stop)
+    conn.close()
+    return msg

@@ -102,3 +102,25 @@ class ReplayRun:
         """Where a fresh viewer's cursor should sit: the first valid estimate."""
         ok = np.flatnonzero(self.profile.valid & np.isfinite(self.profile.estimate_mm))
         return float(self.profile.chainage_m[ok[0]]) if ok.size else None
+
+
+@dataclass(frozen=True)
+class LiveChunk:
+    """What one chunk of a live replay adds: the vehicle's new samples and the
+    estimate points the streaming estimator completed (behind the vehicle).
+
+    ``available_ns`` is the run time at which the estimate points became
+    known (the chunk's last sample): they are logged at that time on the
+    ``time`` timeline, so the delay behind the vehicle stays visible."""
+
+    forces: ForceTrack
+    available_ns: int
+    vehicle_chainage_m: float
+    speed_chainage_m: np.ndarray
+    speed_kmh: np.ndarray
+    estimate_chainage_m: np.ndarray
+    estimate_mm: np.ndarray
+    valid: np.ndarray
+    reference_chainage_m: np.ndarray  # the optical TG (on board too), up to the vehicle
+    reference_mm: np.ndarray
+    gnss: GnssTrack | None = None
