@@ -1,5 +1,5 @@
 """``trackforce view``: a run (or every estimated run of a campaign) as a
-Rerun replay along the line, or as a plottable MCAP for Foxglove.
+Rerun replay along the line.
 
 The stage reads the run folder, asks the estimator for what is derived
 (display decimation of the forces, sections, defects, spectra; the
@@ -29,7 +29,7 @@ from ingest.channel_map import FORCE_CHANNELS
 from ingest.run_reader import RunData, load_gnss, load_run
 from schemas.errors import ConfigError, InputFileError
 from schemas.limits import TrackLimits, load_limits
-from trackforce.pipeline import METRICS_FILE, PROFILE_FILE, ProfileTable, load_profile, run_inputs
+from trackforce.stages.common import METRICS_FILE, PROFILE_FILE, ProfileTable, load_profile, run_inputs
 from viz.replay.content import (
     DefectList,
     ForceTrack,
@@ -288,15 +288,6 @@ def view(
     ids = [r.run_id for r in runs]
     bp = blueprint.blueprint(runs[0].band)
     if target.save is not None:
-        if target.save.suffix == ".mcap":
-            from viz import foxglove_mcap
-
-            if len(runs) != 1:
-                raise ConfigError(
-                    "a plottable MCAP holds one run: give a run folder, not a campaign", file=path
-                )
-            foxglove_mcap.write_profile_mcap(target.save, runs[0])
-            return f"wrote {target.save}"
         with sinks.rrd_file(target.save, ids, bp) as streams:
             for r in runs:
                 send.send_run(streams[r.run_id], r)
@@ -325,7 +316,7 @@ def view(
 
 
 def view_run(run_dir: Path, save: Path) -> str:
-    """The replay of one run into ``save`` (.rrd or .mcap), with the example limit table."""
+    """The replay of one run into ``save`` (.rrd), with the example limit table."""
     return view(run_dir, Target(save=save))
 
 
@@ -337,9 +328,10 @@ def _streaming_setup(run_dir: Path) -> tuple[Any, Any, Any]:
     band and parameters the run was estimated with (or the defaults)."""
     from dataclasses import replace
 
+    from estimator.inputs import resolve_line
     from estimator.models import get_model
-    from estimator.profile import EstimateConfig, resolve_line
-    from trackforce.pipeline import load_vehicle
+    from estimator.profile import EstimateConfig
+    from trackforce.vehicle import load_vehicle
 
     run = load_run(run_dir)
     x = run_inputs(run)
