@@ -41,7 +41,7 @@ from viz.replay.content import (
     SpectraBars,
 )
 
-FORCE_DISPLAY_HZ = 100.0  # forces are shown at this rate (anti-aliased), as in profile.mcap
+FORCE_DISPLAY_HZ = 100.0  # forces are shown at this rate (anti-aliased)
 SERVE_POLL_S = 0.5
 
 
