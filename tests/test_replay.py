@@ -234,3 +234,63 @@ def test_chainage_labels_read_as_railways_write_them() -> None:
     assert km_label(12105.0) == "km 12+105.0"
     assert km_label(999.94) == "km 0+999.9"
     assert km_label(7.25) == "km 0+007.2"
+
+
+def test_profile_mcap_has_plottable_topics_foxglove_reads(replay: tuple[Path, Path], tmp_path: Path) -> None:
+    """profile.mcap: scalar-field JSON messages keyed by log time, a well-known
+    schema for GNSS; read by the mcap Python reader and, where installed, @mcap/core."""
+    import json
+    import os
+    import shutil
+
+    from mcap.reader import make_reader
+
+    run, _ = replay
+    out = tmp_path / "profile.mcap"
+    res = runner.invoke(app, ["view", str(run), "--save", str(out)])
+    assert res.exit_code == 0, res.output
+    by_topic: dict[str, list[tuple[int, bytes]]] = {}
+    schemas: dict[str, str] = {}
+    last = -1
+    with out.open("rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            by_topic.setdefault(channel.topic, []).append((message.log_time, message.data))
+            schemas[channel.topic] = schema.name
+            assert message.log_time >= last  # written in log-time order
+            last = message.log_time
+    assert schemas == {
+        "/forces": "trackforce.Forces",
+        "/profile": "trackforce.ProfilePoint",
+        "/defects": "trackforce.Defect",
+        "/gnss": "foxglove.LocationFix",
+    }
+    t = pq.read_table(run / "profile.parquet")
+    rows = [json.loads(d) for _, d in by_topic["/profile"]]
+    assert len(rows) == t.num_rows
+    got = {r["chainage_m"]: r for r in rows}
+    valid = t.column("valid").to_numpy(zero_copy_only=False)
+    for x, e, ok in zip(
+        t.column("chainage_m").to_numpy(), t.column("estimate_mm").to_numpy(), valid, strict=True
+    ):
+        assert got[x]["valid"] == bool(ok)
+        assert (got[x]["estimated_mm"] is None) if not ok else got[x]["estimated_mm"] == e
+    rec = pq.read_table(run / "recording.parquet")
+    forces = [json.loads(d) for _, d in by_topic["/forces"]]
+    assert len(forces) == -(-rec.num_rows // 10)  # 100 Hz of a 1 kHz recording
+    assert set(forces[0]) == {"Q_fR", "Q_fL", "Q_rR", "Q_rL", "sum"} and isinstance(forces[0]["sum"], float)
+    # log times on the recording's clock: the forces start with the recording
+    assert by_topic["/forces"][0][0] == int(rec.column("time_ns")[0].as_py())
+    from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+
+    fix = LocationFix.FromString(by_topic["/gnss"][0][1])
+    assert -90 <= fix.latitude <= 90 and fix.latitude != 0
+    mcapjs = Path(os.environ.get("TRACKFORCE_MCAPJS_DIR", "/tmp/mcapjs"))
+    if shutil.which("node") and (mcapjs / "node_modules" / "@mcap" / "core").is_dir():
+        script = mcapjs / "trackforce_check.mjs"
+        shutil.copy(Path(__file__).parent / "ingest_mcap_check.mjs", script)
+        js = subprocess.run(["node", str(script), str(out)], capture_output=True, text=True, timeout=120)
+        assert js.returncode == 0, js.stderr
+        seen = json.loads(js.stdout)
+        assert seen["ordered"] is True
+        assert seen["counts"] == {k: len(v) for k, v in by_topic.items()}
+        assert seen["schemas"]["/gnss"] == "foxglove.LocationFix"

@@ -226,7 +226,9 @@ def view(
     path: Annotated[
         Path, typer.Argument(help="an estimated run folder, or a campaign (every estimated run)")
     ],
-    save: Annotated[Path | None, typer.Option(help="write a Rerun recording FILE.rrd")] = None,
+    save: Annotated[
+        Path | None, typer.Option(help="write FILE.rrd (Rerun) or FILE.mcap (plottable topics for Foxglove)")
+    ] = None,
     spawn: Annotated[bool, typer.Option(help="open a native Rerun viewer")] = False,
     serve: Annotated[bool, typer.Option(help="host the web viewer on localhost until Ctrl-C")] = False,
     connect: Annotated[
@@ -252,8 +254,12 @@ def view(
         from trackforce.stages.common import writable_file
 
         writable_file(save, "--save")
-        if save.suffix != ".rrd":
-            raise ConfigError("--save writes a Rerun recording: give a name ending in .rrd", file=save)
+        if save.suffix not in (".rrd", ".mcap"):
+            raise ConfigError(
+                "--save writes a Rerun recording (.rrd) or a plottable MCAP for Foxglove (.mcap): "
+                "give a name ending in one",
+                file=save,
+            )
     target = Target(
         save=save, spawn=spawn, serve=serve, connect=connect, grpc_port=grpc_port, web_port=web_port
     )

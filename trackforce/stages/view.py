@@ -1,5 +1,5 @@
 """``trackforce view``: a run (or every estimated run of a campaign) as a
-Rerun replay along the line.
+Rerun replay along the line, or a run as a plottable MCAP for Foxglove.
 
 The stage reads the run folder, asks the estimator for what is derived
 (display decimation of the forces, sections, defects, spectra; the
@@ -248,6 +248,7 @@ def build_replay(run_dir: Path, limits: TrackLimits) -> ReplayRun:
         defects=defects,
         spectra=spectra,
         document_md=_document(run, p, par, metrics, notes),
+        clock_origin_ns=int(x.time_ns[0]),
     )
 
 
@@ -288,6 +289,15 @@ def view(
     ids = [r.run_id for r in runs]
     bp = blueprint.blueprint(runs[0].band)
     if target.save is not None:
+        if target.save.suffix == ".mcap":
+            from viz import foxglove_mcap
+
+            if len(runs) != 1:
+                raise ConfigError(
+                    "a plottable MCAP holds one run: give a run folder, not a campaign", file=path
+                )
+            counts = foxglove_mcap.write_profile_mcap(target.save, runs[0])
+            return f"wrote {target.save} ({', '.join(f'{t}: {n}' for t, n in counts.items())} messages)"
         with sinks.rrd_file(target.save, ids, bp) as streams:
             for r in runs:
                 send.send_run(streams[r.run_id], r)
@@ -316,7 +326,7 @@ def view(
 
 
 def view_run(run_dir: Path, save: Path) -> str:
-    """The replay of one run into ``save`` (.rrd), with the example limit table."""
+    """The replay of one run into ``save`` (.rrd, or .mcap for Foxglove), with the example limit table."""
     return view(run_dir, Target(save=save))
 
 

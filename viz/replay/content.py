@@ -97,6 +97,7 @@ class ReplayRun:
     defects: DefectList | None = None
     spectra: SpectraBars | None = None
     document_md: str = ""
+    clock_origin_ns: int = 0  # the run clock's zero (first recording sample) in recording time [ns]
 
     def first_valid_chainage_m(self) -> float | None:
         """Where a fresh viewer's cursor should sit: the first valid estimate."""
