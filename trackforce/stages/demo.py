@@ -15,7 +15,7 @@ from schemas.errors import InputFileError
 from trackforce.stages.calibrate import calibrate_run
 from trackforce.stages.estimate import estimate_run
 from trackforce.stages.report import report_run
-from trackforce.stages.view import view_run
+from trackforce.stages.view import Target, view, view_run
 from trackforce.tables import calibration_table, metrics_table
 from trackforce.vehicle import write_vehicle
 
@@ -69,10 +69,13 @@ def run_demo(
     for run_dir in run_dirs:
         estimate_run(run_dir, vehicle)
         metrics = report_run(run_dir)
+        view_run(run_dir, save=run_dir / "profile.mcap")
         echo(
-            f"{run_dir.name}: profile.parquet, metrics.json, figures/*.png, {view_run(run_dir, save=run_dir / 'replay.rrd')}"
+            f"{run_dir.name}: profile.parquet, metrics.json, figures/*.png, profile.mcap, "
+            f"{view_run(run_dir, save=run_dir / 'replay.rrd')}"
         )
         cal_rows.append((run_dir.name, metrics))
+    echo(view(out, Target(save=out / "campaign.rrd")) + ": every run side by side on the same chainage")
     return seed_rows, cal_rows
 
 

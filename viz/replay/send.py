@@ -183,11 +183,12 @@ def _send_events(
     )
 
 
-def send_position(rec: rr.RecordingStream, run: ReplayRun) -> None:
-    """A short markdown label every metre: chainage in km+m, speed, and the section at that place."""
+def position_labels(run: ReplayRun) -> tuple[np.ndarray, list[str]]:
+    """Short markdown labels every metre (chainage [m] (k,), texts): the chainage
+    in km+m, the speed, whether the estimate is valid, and the section there."""
     p = run.profile
     if p.chainage_m.size == 0:
-        return
+        return np.zeros(0), []
     step = (
         max(int(round(POSITION_STEP_M / max(float(np.median(np.diff(p.chainage_m))), 1e-9))), 1)
         if p.chainage_m.size > 1
@@ -208,11 +209,15 @@ def send_position(rec: rr.RecordingStream, run: ReplayRun) -> None:
                 figure = f"SD {sd:.2f} mm, class {cls}" if np.isfinite(sd) else "too little valid estimate"
                 line += f"\n\nsection {s.start_m[k]:.0f}-{s.end_m[k]:.0f} m: {figure}"
         texts.append(line)
-    for a in range(0, rows.size, PIECE_ROWS):
+    return p.chainage_m[rows], texts
+
+
+def send_position(rec: rr.RecordingStream, chainage_m: np.ndarray, texts: list[str]) -> None:
+    for a in range(0, len(texts), PIECE_ROWS):
         b = a + PIECE_ROWS
         rec.send_columns(
             POSITION,
-            indexes=[rr.TimeColumn(TIMELINE, sequence=chainage_index(p.chainage_m[rows[a:b]]))],
+            indexes=[rr.TimeColumn(TIMELINE, sequence=chainage_index(chainage_m[a:b]))],
             columns=rr.TextDocument.columns(text=texts[a:b], media_type=["text/markdown"] * len(texts[a:b])),
         )
 
@@ -279,7 +284,17 @@ def send_document(rec: rr.RecordingStream, markdown: str) -> None:
 
 
 def send_run(rec: rr.RecordingStream, run: ReplayRun) -> None:
-    """Everything of one run, the plots first (a viewer shows them while the rest arrives)."""
+    """Everything of one run.
+
+    The first thing on the timeline is the chainage label where the estimate
+    starts: a paused viewer puts its cursor at the start of the data it has when
+    it first shows the timeline (Rerun 0.41's blueprint cannot place it), so a
+    viewer that draws early opens on valid data.  The plots follow."""
+    x, texts = position_labels(run)
+    first = run.first_valid_chainage_m()
+    k = int(np.searchsorted(x, first)) if first is not None and len(texts) else -1
+    if 0 <= k < len(texts):
+        send_position(rec, x[k : k + 1], texts[k : k + 1])
     send_document(rec, run.document_md)
     send_profile(rec, run.profile)
     if run.forces is not None:
@@ -293,4 +308,7 @@ def send_run(rec: rr.RecordingStream, run: ReplayRun) -> None:
         send_gnss(rec, run.gnss, run.defects)
     if run.spectra is not None:
         send_spectra(rec, run.spectra)
-    send_position(rec, run)
+    keep = np.ones(len(texts), dtype=bool)
+    if 0 <= k < len(texts):
+        keep[k] = False
+    send_position(rec, x[keep], [t for t, ok in zip(texts, keep, strict=True) if ok])

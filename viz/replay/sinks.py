@@ -117,6 +117,10 @@ class Live:
 
 def spawn(run_ids: Sequence[str], blueprint: rrb.Blueprint, *, port: int = 9876) -> Live:
     """A native viewer, spawned (or reused if one listens on ``port``)."""
+    # the SDK looks for the viewer on PATH; the one installed with it sits beside this Python
+    where = str(Path(rerun_cli()).parent)
+    if where not in os.environ.get("PATH", "").split(os.pathsep):
+        os.environ["PATH"] = where + os.pathsep + os.environ.get("PATH", "")
     streams = {}
     for run_id in run_ids:
         rec = open_stream(run_id)
