@@ -69,25 +69,21 @@ def scatter(path: Path, reference_mm: np.ndarray, estimate_mm: np.ndarray, r: fl
 
 def spectra(
     path: Path,
-    step_m: float,
-    reference_mm: np.ndarray,
-    estimate_mm: np.ndarray,
+    wavelength_m: np.ndarray,
+    reference_amp_mm: np.ndarray,
+    estimate_amp_mm: np.ndarray,
     band_m: tuple[float, float],
     title: str = "",
     band_name: str = "band",
 ) -> Path:
-    """Amplitude spectra against wavelength (the paper's Figure 7, in distance)."""
-    ok = np.isfinite(reference_mm) & np.isfinite(estimate_mm)
+    """Amplitude spectra against wavelength (the paper's Figure 7, in distance),
+    as computed by ``estimator.spectra.amplitude_spectra`` (arrays shape (k,))."""
     fig, ax = plt.subplots(figsize=(8, 4))
-    for values, label, colour in (
-        (reference_mm, "measured", "#2868dc"),
-        (estimate_mm, "estimated", "#e65a1e"),
+    for amp, label, colour in (
+        (reference_amp_mm, "measured", "#2868dc"),
+        (estimate_amp_mm, "estimated", "#e65a1e"),
     ):
-        v = np.where(ok, values, 0.0)
-        amp = np.abs(np.fft.rfft(v)) * 2 / max(ok.sum(), 1)
-        k = np.fft.rfftfreq(v.size, d=step_m)
-        sel = (k >= 1 / (band_m[1] * 2)) & (k <= 1 / (band_m[0] / 2))
-        ax.plot(1 / k[sel], amp[sel], lw=0.8, label=label, color=colour)
+        ax.plot(wavelength_m, amp, lw=0.8, label=label, color=colour)
     ax.axvspan(
         band_m[0], band_m[1], color="#ddd", alpha=0.5, label=f"{band_name} {band_m[0]:g}-{band_m[1]:g} m"
     )
@@ -110,7 +106,7 @@ def report_figures(
     run_name: str,
     band_name: str,
     band_m: tuple[float, float],
-    step_m: float,
+    spectra_mm: tuple[np.ndarray, np.ndarray, np.ndarray],
     chainage_m: np.ndarray,
     reference_mm: np.ndarray,
     aligned_mm: np.ndarray,
@@ -119,7 +115,8 @@ def report_figures(
 ) -> list[Path]:
     """The report's three figures of a run in ``folder`` (made if absent):
     profile.png, scatter.png, spectra.png; ``aligned_mm`` is the estimate
-    already shifted by the comparison's lag."""
+    already shifted by the comparison's lag; ``spectra_mm``: (wavelength [m],
+    measured, estimated amplitude [mm]) of the two."""
     folder.mkdir(exist_ok=True)
     title = f"{run_name}: {band_name}, R = {r:.3f}, RMSE = {rmse_mm:.2f} mm"
     return [
@@ -127,9 +124,7 @@ def report_figures(
         scatter(folder / "scatter.png", reference_mm, aligned_mm, r, title=f"{run_name}, {band_name}:"),
         spectra(
             folder / "spectra.png",
-            step_m,
-            reference_mm,
-            aligned_mm,
+            *spectra_mm,
             band_m,
             title=f"{run_name}: amplitude spectra, measured vs estimated",
             band_name=band_name,

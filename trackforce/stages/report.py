@@ -51,17 +51,20 @@ def report_run(run_dir: Path, figures: bool = True) -> dict[str, Any]:
         json.dumps(metrics, indent=2, allow_nan=False if all(_finite(v) for v in metrics.values()) else True),
     )
     if figures and metrics["has_reference"]:
+        from estimator.spectra import amplitude_spectra
         from viz.figures import report_figures
 
+        shifted = aligned(p.chainage_m, estimate, metrics["lag_m"])
+        spec = amplitude_spectra(step_m, p.reference_mm, shifted, band.wavelengths_m)
         report_figures(
             run_dir / "figures",
             run_dir.name,
             band.value,
             band.wavelengths_m,
-            step_m,
+            (spec.wavelength_m, spec.reference_mm, spec.estimate_mm),
             p.chainage_m,
             p.reference_mm,
-            aligned(p.chainage_m, estimate, metrics["lag_m"]),
+            shifted,
             metrics["r"],
             metrics["rmse_mm"],
         )
