@@ -25,13 +25,12 @@ from typing import Any, Literal
 import numpy as np
 import scipy.signal
 
-from estimator import halfcoach3
 from estimator.bands import Band, bandpass
 from estimator.gaps import bridge
 from estimator.inputs import prepare_inputs, resolve_line, sample_rate_hz
+from estimator.linear import HIGHPASS_HZ
 from estimator.lines import LINE_WIDTH_HZ, notch_sos
-from estimator.models import DEFAULT_MODEL, MODELS, ModelSpec, TimeFilter, get_model
-from estimator.params import _PositiveParams
+from estimator.models import DEFAULT_MODEL, MODELS, ModelSpec, TimeFilter, VehicleParams, get_model
 from schemas.errors import ParameterError
 
 __all__ = [
@@ -60,7 +59,7 @@ class EstimateConfig:
     model: str = DEFAULT_MODEL
     band: Band = Band.D1
     step_m: float = 0.25
-    highpass_hz: float = halfcoach3.HIGHPASS_HZ
+    highpass_hz: float = HIGHPASS_HZ
     min_speed_mps: float = 30 / 3.6  # below this D1 falls into the high-pass: masked
     max_gap_s: float = 0.05  # NaN dropouts up to this long are bridged, longer are masked
     # and so is this long after a masked dropout: the model rings from the fill
@@ -300,6 +299,49 @@ class _Gridder:
         return self._emit()
 
 
+@dataclass(frozen=True)
+class BinMap:
+    """The batch gridding (:class:`_Gridder` on whole arrays) prepared once for
+    fixed sample positions, to grid many value sets fast (calibration).
+
+    Each output's samples are averaged into bins centred on d0 + k step (empty
+    bins hold the previous one), then the outputs are averaged on the bins
+    all of them cover: bins ``k0 .. k0 + n - 1``."""
+
+    k0: int
+    n: int
+    rel: tuple[np.ndarray, ...]  # per output: each sample's bin, from that output's first
+    counts: tuple[np.ndarray, ...]
+    take: tuple[np.ndarray, ...]  # per output: the bin each common bin takes its mean from
+
+    @classmethod
+    def of(cls, pos: list[np.ndarray], d0: float, step: float) -> BinMap:
+        """``pos``: per output, the positions (n,) of its samples, non-decreasing."""
+        firsts, rels, counts, srcs = [], [], [], []
+        for p in pos:
+            idx = np.floor((p - d0) / step + 0.5).astype(np.int64)
+            idx = np.maximum(idx, idx[0])
+            rel = idx - idx[0]
+            cnt = np.bincount(rel)
+            have = cnt > 0
+            firsts.append(int(idx[0]))
+            rels.append(rel)
+            counts.append(np.maximum(cnt, 1).astype(np.float64))
+            srcs.append(np.maximum.accumulate(np.where(have, np.arange(cnt.size), 0)))
+        lo = max(firsts)
+        hi = min(f + c.size for f, c in zip(firsts, counts, strict=True))
+        n = max(hi - lo, 0)
+        take = tuple(src[lo - f : lo - f + n] for f, src in zip(firsts, srcs, strict=True))
+        return cls(lo, n, tuple(rels), tuple(counts), take)
+
+    def means(self, values: list[np.ndarray]) -> np.ndarray:
+        """The gridded mean (n,) of the outputs' ``values`` (each (n_samples,))."""
+        acc = np.zeros(self.n)
+        for rel, cnt, take, v in zip(self.rel, self.counts, self.take, values, strict=True):
+            acc += (np.bincount(rel, weights=v, minlength=cnt.size) / cnt)[take]
+        return acc / len(values)
+
+
 # --------------------------------------------------------------------------- shared set-up
 
 
@@ -317,7 +359,7 @@ class _Plan:
 
 
 def _plan(
-    params: _PositiveParams,
+    params: VehicleParams,
     geometry: Geometry,
     config: EstimateConfig,
     fs: float,
@@ -402,7 +444,7 @@ def estimate_profile(
     forces_n: np.ndarray,
     distance_m: np.ndarray,
     speed_mps: np.ndarray | None,
-    params: _PositiveParams,
+    params: VehicleParams,
     geometry: Geometry,
     config: EstimateConfig | None = None,
     *,
@@ -425,7 +467,7 @@ def estimate_profile(
     >>> t = np.arange(20000) * 1_000_000  # 20 s at 1 kHz
     >>> f = np.full((4, t.size), 50e3)
     >>> d = 40.0 * t / 1e9
-    >>> from estimator.params import Coach10Params
+    >>> from estimator.models.coach10 import Coach10Params
     >>> p = estimate_profile(t, f, d, None, Coach10Params(), Geometry())
     >>> bool(np.nanmax(np.abs(p.estimate_mm)) < 1e-6)
     True
@@ -546,14 +588,14 @@ class StreamingEstimator:
 
     Examples
     --------
-    >>> from estimator.params import Coach10Params
+    >>> from estimator.models.coach10 import Coach10Params
     >>> st = StreamingEstimator(Coach10Params(), Geometry(), EstimateConfig(line_hz=None), 1000.0)
     >>> round(st.delay_m, 2) > 0
     True
     """
 
     def __init__(
-        self, params: _PositiveParams, geometry: Geometry, config: EstimateConfig, fs_hz: float
+        self, params: VehicleParams, geometry: Geometry, config: EstimateConfig, fs_hz: float
     ) -> None:
         if config.line_hz == "auto":
             raise ParameterError(
@@ -650,7 +692,7 @@ class StreamingEstimator:
             assert self._hist_u is not None
             hd, hu = np.concatenate([self._hist_d, d]), np.hstack([self._hist_u, u])
         full = spec.expand(hu, hd, self.params)[:, -d.size :]
-        back = 2 * float(getattr(self.params, "l_b", 0.0)) + 5.0
+        back = spec.history_m(self.params) + 5.0
         keep = hd >= hd[-1] - back
         first = max(int(np.argmax(keep)) - 1, 0)
         if hd[0] >= hd[-1] - back:  # the stream's start is still needed (values before it clamp to it)

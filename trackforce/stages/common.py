@@ -95,7 +95,7 @@ class ProfileTable:
     reference_mm: np.ndarray
     residual_mm: np.ndarray
     provenance: list[dict[str, Any]]
-    time_ns: np.ndarray | None = None  # the run clock at each grid point
+    time_ns: np.ndarray  # when the bogie was at each grid point (int64)
 
     @property
     def estimate_step(self) -> dict[str, Any]:
@@ -118,5 +118,5 @@ def load_profile(run_dir: Path) -> ProfileTable:
         col("reference_mm"),
         col("residual_mm"),
         read_json_meta(t.schema, META_PROVENANCE) or [],
-        col("time_ns").astype(np.int64),
+        col("time_ns"),
     )

@@ -1,5 +1,7 @@
-"""``trackforce report RUN_DIR...``: the error analysis of estimated runs ->
-RUN_DIR/metrics.json and RUN_DIR/figures/*.png; one table for all runs."""
+"""``trackforce report RUN_DIR...|CAMPAIGN``: the error analysis of estimated
+runs -> RUN_DIR/metrics.json, and a self-contained HTML report per run
+(RUN_DIR/report.html, figures as PNG in RUN_DIR/figures/) and per campaign
+(CAMPAIGN/report.html, CAMPAIGN/figures/); one table for all runs."""
 
 from __future__ import annotations
 
@@ -11,15 +13,19 @@ from typing import Any
 import numpy as np
 
 from estimator.bands import parse_band
-from estimator.metrics import aligned, compare
+from estimator.metrics import compare
 from schemas import atomic
 from schemas.errors import InputFileError
+from schemas.limits import TrackLimits, load_limits
 from trackforce.stages.common import METRICS_FILE, PROFILE_FILE, Echo, load_profile
+from trackforce.stages.report_html import REPORT_FILE, analyse_run, write_campaign_report, write_run_report
 from trackforce.tables import metrics_table
 
 
-def report_run(run_dir: Path, figures: bool = True) -> dict[str, Any]:
-    """Error analysis of an estimated run -> ``metrics.json`` (+ PNG figures)."""
+def report_run(run_dir: Path, figures: bool = True, limits: TrackLimits | None = None) -> dict[str, Any]:
+    """Error analysis of an estimated run -> ``metrics.json``; with ``figures``
+    also the HTML report ``report.html`` and its PNG figures (``figures/``),
+    severities and classes from ``limits`` (default: the example table)."""
     p = load_profile(run_dir)
     par = p.estimate_step
     band = parse_band(par.get("band", "D1"))
@@ -50,25 +56,24 @@ def report_run(run_dir: Path, figures: bool = True) -> dict[str, Any]:
         run_dir / METRICS_FILE,
         json.dumps(metrics, indent=2, allow_nan=False if all(_finite(v) for v in metrics.values()) else True),
     )
-    if figures and metrics["has_reference"]:
-        from estimator.spectra import amplitude_spectra
-        from viz.figures import report_figures
-
-        shifted = aligned(p.chainage_m, estimate, metrics["lag_m"])
-        spec = amplitude_spectra(step_m, p.reference_mm, shifted, band.wavelengths_m)
-        report_figures(
-            run_dir / "figures",
-            run_dir.name,
-            band.value,
-            band.wavelengths_m,
-            (spec.wavelength_m, spec.reference_mm, spec.estimate_mm),
-            p.chainage_m,
-            p.reference_mm,
-            shifted,
-            metrics["r"],
-            metrics["rmse_mm"],
-        )
+    if figures:
+        limits = limits or load_limits()
+        write_run_report(analyse_run(run_dir, p, metrics, limits), limits)
     return metrics
+
+
+def report_campaign(campaign: Path, limits: TrackLimits | None = None) -> Path:
+    """``CAMPAIGN/report.html`` over the campaign's reported runs (their ``metrics.json``)."""
+    limits = limits or load_limits()
+    runs, _ = estimated_runs([campaign])
+    analyses = []
+    for r in runs:
+        if (r / METRICS_FILE).exists():
+            metrics = json.loads((r / METRICS_FILE).read_text())
+            analyses.append(analyse_run(r, load_profile(r), metrics, limits))
+    if not analyses:
+        raise InputFileError("no reported run in the campaign (run `trackforce report` on it)", file=campaign)
+    return write_campaign_report(campaign, analyses, limits)
 
 
 def _finite(v: Any) -> bool:
@@ -92,15 +97,25 @@ def estimated_runs(folders: Sequence[Path]) -> tuple[list[Path], list[Path]]:
     return runs, skipped
 
 
-def report(folders: Sequence[Path], figures: bool, echo: Echo) -> list[tuple[str, dict[str, Any]]]:
-    """The command: every run's metrics (+ figures), one table, the runs left out on stderr."""
+def report(
+    folders: Sequence[Path], figures: bool, echo: Echo, limits_path: Path | None = None
+) -> list[tuple[str, dict[str, Any]]]:
+    """The command: every run's metrics (+ HTML report and figures), one table,
+    a campaign report for every campaign folder given, the runs left out on stderr."""
+    limits = load_limits(limits_path)
     runs, skipped = estimated_runs(folders)
-    rows = [(r.name, report_run(r, figures=figures)) for r in runs]
+    rows = [(r.name, report_run(r, figures=figures, limits=limits)) for r in runs]
     if not rows:
         raise InputFileError(
             "no estimated run to report (run `trackforce estimate` first)", file=", ".join(map(str, folders))
         )
     echo(metrics_table(rows))
+    if figures:
+        for d in folders:
+            if (d / "runs").is_dir():
+                echo(f"wrote {report_campaign(d, limits)}")
+        if len(runs) == 1:
+            echo(f"wrote {runs[0] / REPORT_FILE}")
     for s in skipped:
         echo(f"not reported (not estimated yet): {s}", err=True)
     return rows

@@ -19,15 +19,15 @@ from typing import Any
 
 import numpy as np
 
+from estimator.analysis import welch_spectra
 from estimator.bands import parse_band
 from estimator.decimate import decimate_for_display
 from estimator.defects import detect_defects
 from estimator.profile import sample_rate_hz
 from estimator.sections import compute_sections
-from estimator.spectra import amplitude_spectra, log_binned
 from ingest.channel_map import FORCE_CHANNELS
 from ingest.run_reader import RunData, load_gnss, load_run
-from schemas.errors import ConfigError, InputFileError
+from schemas.errors import ConfigError, InputFileError, ParameterError
 from schemas.limits import TrackLimits, load_limits
 from trackforce.stages.common import METRICS_FILE, PROFILE_FILE, ProfileTable, load_profile, run_inputs
 from viz.replay.content import (
@@ -220,11 +220,17 @@ def build_replay(run_dir: Path, limits: TrackLimits) -> ReplayRun:
     notes.append(f"sections and defects: {_limits_note(limits)} ({limits.file or 'built-in example table'})")
 
     est = np.where(p.valid, p.estimate_mm, np.nan)
-    spec = amplitude_spectra(step_m, p.reference_mm if has_ref else est, est, band.wavelengths_m)
-    _, widths, binned = log_binned(spec)
-    spectra = SpectraBars(
-        binned.wavelength_m, widths, binned.reference_mm if has_ref else None, binned.estimate_mm
-    )
+    spectra = None
+    try:  # the report's Welch spectra (estimator.analysis), within the band and an octave either side
+        w = welch_spectra(p.reference_mm if has_ref else est, est, step_m)
+        lo, hi = band.wavelengths_m[0] / 2, band.wavelengths_m[1] * 2
+        sel = (w.wavelength_m >= lo) & (w.wavelength_m <= hi)
+        wl = w.wavelength_m[sel]
+        width = np.abs(np.gradient(wl)) if wl.size > 1 else np.ones(wl.size)
+        spectra = SpectraBars(wl, width, w.reference_psd[sel] if has_ref else None, w.estimate_psd[sel])
+        notes.append(f"spectra: Welch PSD [mm² m], {w.segments} segments of {w.segment_m:g} m")
+    except ParameterError as exc:  # too short a valid stretch for one segment
+        notes.append(f"no spectra: {exc.problem}")
 
     metrics = None
     if (run_dir / METRICS_FILE).exists():
@@ -237,7 +243,7 @@ def build_replay(run_dir: Path, limits: TrackLimits) -> ReplayRun:
             estimate_mm=est,
             valid=p.valid,
             speed_kmh=p.speed_mps * 3.6,
-            time_ns=p.time_ns - x.time_ns[0] if p.time_ns is not None else None,
+            time_ns=p.time_ns - x.time_ns[0],
             reference_mm=p.reference_mm if has_ref else None,
             residual_mm=p.residual_mm if has_ref else None,
         ),

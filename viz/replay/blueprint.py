@@ -78,7 +78,7 @@ def blueprint(band: str = "D1", *, live: bool = False) -> rrb.Blueprint:
         rrb.TextLogView(origin=f"/{EVENTS}", name="Events (defects, masked stretches)"),
         rrb.Tabs(
             rrb.TextDocumentView(origin=f"/{DOCUMENT}", name="Run"),
-            rrb.BarChartView(origin=f"/{SPECTRA}", name=f"Spectra {band} [mm] vs wavelength [m]"),
+            rrb.BarChartView(origin=f"/{SPECTRA}", name=f"Spectra {band}: PSD [mm² m] vs wavelength [m]"),
         ),
         row_shares=[0.5, 2, 1.5, 2],
     )

@@ -75,7 +75,7 @@ class DefectList:
 
 @dataclass(frozen=True)
 class SpectraBars:
-    """Amplitude spectra binned by wavelength, shape (k,)."""
+    """Spectra (Welch PSD [mm² m]) of measured and estimated by wavelength [m], shape (k,)."""
 
     wavelength_m: np.ndarray
     width_m: np.ndarray
