@@ -3,8 +3,10 @@
 // Opens Rerun web viewers in headless Chromium (software WebGL: swiftshader), touches
 // nothing, and counts the pixels of the given colours inside a region of the page, polling
 // until the count reaches `want` or `timeout_s` passes; saves the last screenshot.
-// argv: config JSON {pages: [{name, url, out, want}], region: [x0, y0, x1, y1] (fractions),
-//        colours: [[r, g, b], ...], tolerance, timeout_s, width, height}
+// A page is ready when `ready.want` pixels of `ready.colours` show in `ready.region`;
+// then the pixels of `colours` in `region` are counted.
+// argv: config JSON {pages: [{name, url, out, timeout_s, ready: {region, colours, want}}],
+//        region: [x0, y0, x1, y1] (fractions), colours: [[r, g, b], ...], tolerance, width, height}
 import { createRequire } from "node:module";
 import { writeFileSync } from "node:fs";
 const require = createRequire(process.env.TRACKFORCE_BROWSERJS_DIR + "/node_modules/");
@@ -18,7 +20,7 @@ const browser = await chromium.launch({
 });
 const counter = await browser.newPage();
 
-async function count(png) {
+async function count(png, region, colours) {
   return await counter.evaluate(async ({ b64, region, colours, tol }) => {
     const img = new Image();
     img.src = "data:image/png;base64," + b64;
@@ -36,23 +38,27 @@ async function count(png) {
       }
     }
     return n;
-  }, { b64: png.toString("base64"), region: cfg.region, colours: cfg.colours, tol: cfg.tolerance });
+  }, { b64: png.toString("base64"), region, colours, tol: cfg.tolerance });
 }
 
 async function watch(p) {
   const page = await browser.newPage({ viewport: { width: cfg.width, height: cfg.height } });
   const t0 = Date.now();
   await page.goto(p.url);
-  let n = 0, png = null;
-  const limit = p.timeout_s ?? cfg.timeout_s;
-  while ((Date.now() - t0) / 1000 < limit) {
+  let n = 0, ready = false, png = null;
+  while ((Date.now() - t0) / 1000 < p.timeout_s) {
     await page.waitForTimeout(2000);
     png = await page.screenshot();
-    n = await count(png);
-    if (p.want !== null && n >= p.want) break;
+    ready = (await count(png, p.ready.region, p.ready.colours)) >= p.ready.want;
+    if (ready) {
+      await page.waitForTimeout(3000);  // let the rest of what has arrived be drawn
+      png = await page.screenshot();
+      break;
+    }
   }
+  n = await count(png, cfg.region, cfg.colours);
   writeFileSync(p.out, png);
-  return { name: p.name, pixels: n, seconds: (Date.now() - t0) / 1000 };
+  return { name: p.name, ready, pixels: n, seconds: (Date.now() - t0) / 1000 };
 }
 
 const results = [];

@@ -23,12 +23,11 @@ CHROMIUM = Path("/usr/bin/chromium")
 JS_DIR = Path(os.environ.get("TRACKFORCE_BROWSERJS_DIR", Path(sys.prefix) / "browserjs"))
 CHECK = Path(__file__).with_name("replay_browser_check.mjs")
 MEASURED, ESTIMATED = (40, 110, 220), (230, 90, 30)  # viz.replay.entities.SERIES
-PROFILE_REGION = [
-    0.03,
-    0.08,
-    0.72,
-    0.50,
-]  # the profile view in the blueprint's layout (fractions of the page)
+SPEED = (60, 160, 60)
+# the profile view and the speed view in the blueprint's layout (fractions of the page), clear of
+# the welcome screen's highlighted entry (top left) that a viewer shows before a recording arrives
+PROFILE_REGION = [0.20, 0.12, 0.72, 0.50]
+SPEED_REGION = [0.52, 0.78, 0.74, 0.97]
 
 pytestmark = [
     pytest.mark.skipif(
@@ -108,17 +107,18 @@ def test_served_web_viewer_draws_the_profile_untouched(campaign: Path, tmp_path:
         with urllib.request.urlopen(url, timeout=10) as page:
             assert page.status == 200
         shots = {"replay": tmp_path / "replay.png", "empty": tmp_path / "empty.png"}
+        # ready: the speed view has its line (both recordings have one), i.e. the layout is drawn
+        ready = {"region": SPEED_REGION, "colours": [list(SPEED)], "want": 150}
         cfg = {
             "pages": [
-                {"name": "replay", "url": url, "out": str(shots["replay"]), "want": 3000, "timeout_s": 90},
-                {"name": "empty", "url": url0, "out": str(shots["empty"]), "want": None, "timeout_s": 20},
+                {"name": "replay", "url": url, "out": str(shots["replay"]), "timeout_s": 120, "ready": ready},
+                {"name": "empty", "url": url0, "out": str(shots["empty"]), "timeout_s": 120, "ready": ready},
             ],
             "region": PROFILE_REGION,
             "colours": [list(MEASURED), list(ESTIMATED)],
             "tolerance": 60,
-            "timeout_s": 90,
-            "width": 1280,
-            "height": 800,
+            "width": 1100,
+            "height": 700,
         }
         res = subprocess.run(
             ["node", str(CHECK), json.dumps(cfg)],
@@ -139,6 +139,8 @@ def test_served_web_viewer_draws_the_profile_untouched(campaign: Path, tmp_path:
     keep = os.environ.get("TRACKFORCE_SCREENSHOT")
     if keep:
         shutil.copy(shots["replay"], keep)
+    print(got)
+    assert got["replay"]["ready"] and got["empty"]["ready"], got
     assert got["empty"]["pixels"] < 100, got
     assert got["replay"]["pixels"] >= 3000, got  # lines, not just axes
     assert served.returncode == 0, out[-1000:]  # Ctrl-C stops it cleanly
