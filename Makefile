@@ -42,7 +42,7 @@ demo: $(STAMP)
 
 test: $(STAMP) $(BROWSER)
 	$(BIN)/ruff check .
-	$(BIN)/mypy --ignore-missing-imports estimator schemas
+	$(BIN)/mypy --ignore-missing-imports estimator schemas ingest viz trackforce samples
 	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) TRACKFORCE_BROWSERJS_DIR=$(BROWSERJS) $(BIN)/python -m pytest -q
 
 lint: $(STAMP)

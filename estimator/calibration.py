@@ -12,6 +12,11 @@ estimate runs: gap bridging, the line notch, anti-alias decimation to
 30 km run.  The uncertainty is the Gauss-Newton covariance from the
 Jacobian, with the residual variance corrected for the residual's own
 correlation along the track (band-passed samples are not independent).
+
+(Over 400 lines on purpose: the prepared problem, the joint fit of several
+runs and the optimiser loop with its uncertainty are one algorithm sharing
+private state; the input preparation and the gridding it uses live in
+``inputs.py`` and ``gridding.py``.)
 """
 
 from __future__ import annotations
@@ -25,11 +30,12 @@ import scipy.optimize
 import scipy.signal
 
 from estimator.bands import bandpass
+from estimator.gridding import BinMap
 from estimator.inputs import prepare_inputs
 from estimator.lines import notch_sos
 from estimator.metrics import compare, shift
 from estimator.models import VehicleParams, get_model
-from estimator.profile import REV_NOTCH_WIDTH, BinMap, EstimateConfig, Geometry, Profile
+from estimator.profile import REV_NOTCH_WIDTH, EstimateConfig, Geometry, Profile
 from schemas.errors import ParameterError
 
 CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
@@ -288,7 +294,7 @@ def calibrate(
 
     Examples
     --------
-    See ``trackforce.calibration.calibrate_run`` for the whole chain from a run folder.
+    See ``trackforce.stages.calibrate.calibrate_run`` for the whole chain from a run folder.
     """
     run = CalibrationRun(
         time_ns, forces_n, distance_m, speed_mps, geometry, config, grid_profile, reference_mm

@@ -23,7 +23,7 @@ from estimator.analysis import welch_spectra
 from estimator.bands import parse_band
 from estimator.decimate import decimate_for_display
 from estimator.defects import detect_defects
-from estimator.profile import sample_rate_hz
+from estimator.inputs import sample_rate_hz
 from estimator.sections import compute_sections
 from ingest.channel_map import FORCE_CHANNELS
 from ingest.run_reader import RunData, load_gnss, load_run
@@ -75,11 +75,6 @@ def run_folders(path: Path) -> list[Path]:
     if not found:
         raise InputFileError("no estimated run in this campaign: run `trackforce estimate` first", file=runs)
     return found
-
-
-def _estimate_parameters(p: ProfileTable) -> dict[str, Any]:
-    step = next((s for s in reversed(p.provenance) if s.get("step") == "estimate"), {})
-    return dict(step.get("parameters", {}))
 
 
 def _mask_spans(p: ProfileTable, min_speed_mps: float, dropout_chainage_m: np.ndarray) -> list[MaskSpan]:
@@ -155,7 +150,7 @@ def build_replay(run_dir: Path, limits: TrackLimits) -> ReplayRun:
     """Everything one run's replay shows, from its folder and the estimator."""
     p = load_profile(run_dir)
     run = load_run(run_dir)
-    par = _estimate_parameters(p)
+    par = p.estimate_step
     band = parse_band(par.get("band", "D1"))
     step_m = float(par.get("step_m", 0.25))
     has_ref = bool(np.isfinite(p.reference_mm).any())
@@ -353,7 +348,7 @@ def _streaming_setup(run_dir: Path) -> tuple[Any, Any, Any]:
     x = run_inputs(run)
     par: dict[str, Any] = {}
     if (run_dir / PROFILE_FILE).exists():
-        par = _estimate_parameters(load_profile(run_dir))
+        par = load_profile(run_dir).estimate_step
     if par.get("model") and par.get("params"):
         name = str(par["model"])
         params = get_model(name).params_type.from_mapping(par["params"], where=str(run_dir / PROFILE_FILE))
@@ -383,7 +378,7 @@ def view_live(
     """``trackforce view RUN --live``: the raw channels fed chunk by chunk through
     the streaming estimator, at ``speed`` times real time, into a viewer."""
     from estimator.decimate import StreamingDecimator
-    from estimator.profile import StreamingEstimator
+    from estimator.streaming import StreamingEstimator
     from viz.replay import blueprint, live, sinks
     from viz.replay.content import LiveChunk
 

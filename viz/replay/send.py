@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 import rerun as rr
 
+from schemas.errors import ParameterError
 from viz.replay.content import (
     DefectList,
     ForceTrack,
@@ -71,7 +72,7 @@ def send_scalars(
     """One scalar series against chainage (and the run clock), in pieces."""
     v = np.asarray(values, dtype=np.float64)
     if v.shape != np.shape(chainage_m):
-        raise ValueError(f"series {path}: shape {v.shape}, chainage {np.shape(chainage_m)}")
+        raise ParameterError(f"series {path}: shape {v.shape}, chainage {np.shape(chainage_m)}")
     for a in range(0, v.size, PIECE_ROWS):
         b = a + PIECE_ROWS
         rec.send_columns(

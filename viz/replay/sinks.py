@@ -16,6 +16,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -108,9 +109,8 @@ class Live:
         try:
             from rerun.experimental import ViewerClient
 
-            ViewerClient.connect(self.viewer_url).set_time(
-                TIMELINE, sequence=int(chainage_index([chainage_m])[0]), play_state="paused"
-            )
+            at = int(chainage_index(np.array([chainage_m]))[0])
+            ViewerClient.connect(self.viewer_url).set_time(TIMELINE, sequence=at, play_state="paused")
         except Exception as exc:  # an experimental API: the replay is there, only the cursor stays put
             self.notes.append(f"could not move the viewer's cursor ({type(exc).__name__}: {exc})")
 
