@@ -78,6 +78,7 @@ def test_manifest_reads_runs_defaults_and_calibration(tmp_path: Path) -> None:
         (('id = "r2"', 'id = "../r2"'), 13, ["may only hold letters"]),
         (("[defaults]", "[defaults]\nmodel = 'coach99'"), 2, ["unknown model 'coach99'"]),
         (("[calibration]", "[calibraton]"), 4, ["unknown key 'calibraton'"]),
+        (("[defaults]", "[defaults]\nlimits = 'nolimits.toml'"), 2, ["limits 'nolimits.toml' not found"]),
     ],
 )
 def test_bad_manifest_is_refused_naming_the_line(
