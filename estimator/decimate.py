@@ -117,7 +117,9 @@ class StreamingDecimator:
         self.cutoff_hz: float | None = None
         if self.factor > 1:
             self.sos, self.cutoff_hz = _sos(fs_hz, self.factor)
-        self._z: np.ndarray | None = None if self.sos is None else np.zeros((n_channels, self.sos.shape[0], 2))
+        self._z: np.ndarray | None = (
+            None if self.sos is None else np.zeros((n_channels, self.sos.shape[0], 2))
+        )
         self._hold = np.full(n_channels, np.nan)
         self._since_bad = np.full(n_channels, 10**9)
         self._settle = 0 if self.cutoff_hz is None else int(np.ceil(2.0 * fs_hz / self.cutoff_hz))
