@@ -35,6 +35,11 @@ What makes one run's fit transfer to other speeds (issue #11):
 
 ``bounded=False`` fits without prior and without the box (positive only),
 to show what a parameter that runs to its bound would do.
+
+(Over 400 lines on purpose: the prepared problem, the joint fit of several
+runs and the optimiser loop with its uncertainty are one algorithm sharing
+private state; the input preparation and the gridding it uses live in
+``inputs.py`` and ``gridding.py``.)
 """
 
 from __future__ import annotations
@@ -49,11 +54,12 @@ import scipy.signal
 
 from estimator.bands import bandpass, bandpass_edges
 from estimator.gaps import bridge
+from estimator.gridding import BinMap
 from estimator.inputs import prepare_inputs
 from estimator.lines import notch_sos
 from estimator.metrics import compare, shift
 from estimator.models import VehicleParams, get_model
-from estimator.profile import REV_NOTCH_WIDTH, BinMap, EstimateConfig, Geometry, Profile
+from estimator.profile import REV_NOTCH_WIDTH, EstimateConfig, Geometry, Profile
 from schemas.errors import ParameterError
 
 CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
@@ -435,7 +441,7 @@ def calibrate(
 
     Examples
     --------
-    See ``trackforce.calibration.calibrate_run`` for the whole chain from a run folder.
+    See ``trackforce.stages.calibrate.calibrate_run`` for the whole chain from a run folder.
     """
     run = CalibrationRun(
         time_ns,

@@ -203,8 +203,8 @@ class McapRunWriter:
             if self.block_s == 0:
                 edges = np.arange(t.size + 1, dtype=np.int64)
             else:
-                k = (t - t0) // block_ns
-                edges = np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1, [t.size]]).astype(np.int64)
+                blocks = (t - t0) // block_ns
+                edges = np.concatenate([[0], np.flatnonzero(np.diff(blocks)) + 1, [t.size]]).astype(np.int64)
             plans.append((t[edges[:-1]], cid, _BlockEncoder(table, cols), edges, TOPIC_PREFIX + name))
         gnss = _gnss_table(recording)
         fix = None
@@ -251,14 +251,15 @@ class McapRunWriter:
             self.counts[GNSS_TOPIC] += len(gnss)
 
     def finish(
-        self, run_meta: dict[str, Any], provenance: list[dict[str, Any]], channel_map_text: str
+        self, run_meta: dict[str, Any], provenance: list[dict[str, Any]], channel_map_text: str | None = None
     ) -> dict[str, int]:
         """Metadata records, summary, footer; returns the messages per topic."""
         self.w.add_metadata(
             "trackforce.run",
             {"run": json.dumps(run_meta, sort_keys=True), "provenance": json.dumps(provenance)},
         )
-        self.w.add_metadata("trackforce.channel_map", {"text": channel_map_text})
+        if channel_map_text is not None:  # a run folder stores it once, beside (channels.toml)
+            self.w.add_metadata("trackforce.channel_map", {"text": channel_map_text})
         self.w.finish()
         return dict(self.counts)
 

@@ -13,29 +13,37 @@ unless forced.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import re
 import shutil
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from ingest.assemble import assemble
 from ingest.channel_map import ChannelMap, load_channel_map
+from ingest.files import regular_file
+from ingest.force_clock import onto_force_clock
 from ingest.parquet_io import write_parquet
 from ingest.provenance import step
 from ingest.readers import reader_for
-from ingest.readers.base import DEFAULT_CHUNK_ROWS, RetypeNeeded
-from ingest.recording import Recording, SourceInfo
-from ingest.reference import Reference, read_reference
+from ingest.readers.base import DEFAULT_CHUNK_ROWS, RawSource, RetypeNeeded
+from ingest.recording import MAIN_TABLE, Recording, SourceInfo
+from ingest.reference import Overlap, Reference, overlap, read_reference, travelled_m
 from ingest.run_sink import RunSink, check_complete, run_summary
 from schemas.atomic import atomic_dir
 from schemas.errors import ConfigError, InputFileError
 
 RUN_JSON = "run.json"
+CHANNEL_MAP_NAME = "channels.toml"  # the channel map the run was made with, stored once
 Progress = Callable[[float, str], None]
 
 
@@ -51,10 +59,11 @@ class IngestResult:
 
 def read_recording_source(raw_path: Path, cmap: ChannelMap) -> Recording:
     """The whole raw file as one in-memory Recording (small files, tests, API)."""
-    if not raw_path.is_file():
-        raise InputFileError("not found", file=raw_path)
+    regular_file(raw_path, "raw file")
     reader = reader_for(raw_path, cmap.format)
     raw = reader.read(raw_path, cmap)
+    if raw.losses:
+        raise InputFileError(f"{raw.losses[0]}; refused (damaged file?)", file=raw_path)
     return assemble(raw, cmap)
 
 
@@ -81,17 +90,59 @@ def ingest_run(
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     progress: Progress | None = None,
     write_mcap: bool = True,
+    best_effort: bool = False,
+    allow_no_overlap: bool = False,
 ) -> IngestResult:
     """Read ``raw_path`` with the channel map at ``map_path`` and write the run folder.
 
     ``chunk_rows``: rows of the largest table read at a time (bounds memory);
     ``progress(fraction, what)`` is called as the file is read;
-    ``write_mcap=False`` skips ``recording.mcap`` (benchmarks, Parquet-only use).
+    ``write_mcap=False`` skips ``recording.mcap`` (benchmarks, Parquet-only use);
+    ``best_effort=True`` ingests a file the reader could not read whole (an
+    MDF4 group whose header counts fewer records than its data holds) with a
+    warning that names the group and both counts, instead of refusing it;
+    ``allow_no_overlap=True`` accepts a reference whose chainage does not
+    meet the recording's (otherwise refused; the overlap in m and % is in
+    ``run.json`` and the message either way).
 
     Examples
     --------
     >>> ingest_run(Path("rec.csv"), Path("channels.toml"), Path("campaign"))  # doctest: +SKIP
     """
+    # numpy's floating-point RuntimeWarnings (overflow, invalid) on damaged
+    # data would print lines around the one-line error: ingest checks values
+    # explicitly (non-finite time, overflow of a unit conversion) instead
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _ingest_run(
+            raw_path,
+            map_path,
+            campaign,
+            reference_path=reference_path,
+            run_id=run_id,
+            force=force,
+            chunk_rows=chunk_rows,
+            progress=progress,
+            write_mcap=write_mcap,
+            best_effort=best_effort,
+            allow_no_overlap=allow_no_overlap,
+        )
+
+
+def _ingest_run(
+    raw_path: Path,
+    map_path: Path,
+    campaign: Path,
+    *,
+    reference_path: Path | None,
+    run_id: str | None,
+    force: bool,
+    chunk_rows: int,
+    progress: Progress | None,
+    write_mcap: bool,
+    best_effort: bool,
+    allow_no_overlap: bool,
+) -> IngestResult:
     cmap = load_channel_map(map_path)
     if run_id is not None and not run_id.strip():
         raise ConfigError("--run-id is empty; give a name or leave it out to use the file name")
@@ -100,10 +151,7 @@ def ingest_run(
         raise ConfigError(f"run id {run_id!r} may only hold letters, digits, '_', '-', '.'")
     if chunk_rows < 1:
         raise ConfigError(f"chunk_rows must be >= 1, found {chunk_rows}")
-    if not raw_path.is_file():
-        raise InputFileError(
-            "is a folder, not a raw file" if raw_path.is_dir() else "not found", file=raw_path
-        )
+    regular_file(raw_path, "raw file")
     run_dir = campaign / "runs" / run_id
     source = SourceInfo.of(raw_path)
     if run_dir.exists() and not force:
@@ -129,8 +177,7 @@ def ingest_run(
                 "a reference file was given but the channel map has no [reference] table",
                 file=map_path,
             )
-        if not reference_path.is_file():
-            raise InputFileError("reference file not found", file=reference_path)
+        regular_file(reference_path, "reference file")
         reference = read_reference(reference_path, cmap.reference)
         pa.default_memory_pool().release_unused()  # the reference's Arrow buffers, before the big read
     reader = reader_for(raw_path, cmap.format)
@@ -150,15 +197,30 @@ def ingest_run(
         force=force,
         progress=progress,
         write_mcap=write_mcap,
+        best_effort=best_effort,
+        allow_no_overlap=allow_no_overlap,
     )
+    overlap_note = f"; {summary['reference_overlap']}" if summary.get("reference_overlap") else ""
     return IngestResult(
         run_dir,
         run_id,
         False,
         None,
-        f"ingested {raw_path.name} -> {run_dir}",
+        f"ingested {raw_path.name} -> {run_dir}{overlap_note}",
         tuple(summary["warnings"]),
     )
+
+
+def _check_losses(raw: RawSource, best_effort: bool, warnings: list[str]) -> None:
+    """What the reader could not read: refused, or with best effort a warning."""
+    if raw.losses and not best_effort:
+        raise InputFileError(
+            f"{raw.losses[0]}; refused (damaged file?) - --best-effort ingests what can be read",
+            file=raw.path,
+        )
+    for loss in raw.losses:
+        if f"best effort: {loss}" not in warnings:
+            warnings.append(f"best effort: {loss}")
 
 
 def _read_into(
@@ -170,6 +232,7 @@ def _read_into(
     prov: list[dict[str, Any]],
     progress: Progress | None,
     write_mcap: bool,
+    best_effort: bool,
 ) -> tuple[RunSink, dict[str, int]]:
     """Stream every chunk into a :class:`RunSink` in ``folder``; read again
     from the start, with the wider type, when a column's inferred type did
@@ -178,10 +241,12 @@ def _read_into(
     for _attempt in range(64):
         for p in folder.iterdir():  # what an abandoned attempt wrote
             shutil.rmtree(p) if p.is_dir() else p.unlink()
-        sink = RunSink(folder, run_meta, prov, cmap.text, write_mcap)
+        sink = RunSink(folder, run_meta, prov, write_mcap)
         try:
             offsets: dict[str, int] = {}
             for raw, fraction in chunks(type_hints):
+                if not isinstance(raw, Recording):
+                    _check_losses(raw, best_effort, sink.warnings)
                 rec = (
                     raw
                     if isinstance(raw, Recording)
@@ -204,8 +269,45 @@ def _read_into(
             sink.abort()
             raise
         check_complete(sink.stats, cmap, sink.source_file or source.name)
-        return sink, sink.close()
+        counts = sink.close()
+        sink.resampled, notes = onto_force_clock(
+            folder, sink.stats, cmap, MAIN_TABLE, sink.source_file or source.name
+        )
+        sink.warnings.extend(notes)
+        return sink, counts
     raise InputFileError("column types do not settle", file=source.name)  # pragma: no cover
+
+
+def _reference_overlap(
+    folder: Path,
+    sink: RunSink,
+    cmap: ChannelMap,
+    reference: Reference,
+    reference_path: Path | None,
+    allow_no_overlap: bool,
+) -> Overlap | None:
+    """The reference's overlap with the recording; none at all is refused unless allowed."""
+    cols = [c for c in ("tacho", "odometer", "speed") if c in sink.stats[MAIN_TABLE].channels]
+    table = pq.read_table(folder / sink.stats[MAIN_TABLE].file, columns=["time_ns", *cols])
+    spec = cmap.channels.get("tacho")
+    tacho = (spec.pulses_per_rev, spec.wheel_diameter_m) if spec and spec.pulses_per_rev else None
+    travelled = travelled_m(
+        {c: table.column(c).to_numpy(zero_copy_only=False) for c in cols},
+        table.column("time_ns").to_numpy(),
+        tacho,  # type: ignore[arg-type]
+    )
+    if travelled is None:
+        return None
+    cover = overlap(reference, cmap.run.start_chainage_m, cmap.run.direction, travelled)
+    if cover.overlap_m <= 0 and not allow_no_overlap:
+        raise InputFileError(
+            f"{cover.describe()}: no overlap (wrong [run] start_chainage_m, or [reference] chainage unit?); "
+            "--allow-no-overlap ingests it anyway",
+            file=reference_path or reference.file,
+        )
+    if cover.fraction < 0.9:
+        sink.warnings.append(cover.describe())
+    return cover
 
 
 def _write_streamed(
@@ -220,29 +322,54 @@ def _write_streamed(
     force: bool,
     progress: Progress | None,
     write_mcap: bool = True,
+    best_effort: bool = False,
+    allow_no_overlap: bool = False,
 ) -> dict[str, Any]:
     """Write the run folder through :func:`schemas.atomic.atomic_dir`: all of it or nothing."""
     runs = run_dir.parent
     created = [p for p in (runs.parent, runs) if not p.exists()]
     runs.mkdir(parents=True, exist_ok=True)
     run_meta = cmap.run.to_dict() | {"run_id": run_id}
-    prov = [step("ingest", source=source.to_dict(), channel_map=cmap.text)]
+    # the map is stored once, as CHANNEL_MAP_NAME in the run folder; every
+    # output's metadata names it by its sha256 instead of carrying its text
+    map_ref = {"file": CHANNEL_MAP_NAME, "sha256": hashlib.sha256(cmap.text.encode()).hexdigest()}
+    prov = [step("ingest", source=source.to_dict(), channel_map=map_ref)]
     try:
         with atomic_dir(run_dir, replace=force) as tmp:
-            sink, counts = _read_into(tmp, chunks, cmap, source, run_meta, prov, progress, write_mcap)
+            sink, counts = _read_into(
+                tmp, chunks, cmap, source, run_meta, prov, progress, write_mcap, best_effort
+            )
+            cover = None
             if reference is not None:
+                cover = _reference_overlap(tmp, sink, cmap, reference, reference_path, allow_no_overlap)
                 write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
+            (tmp / CHANNEL_MAP_NAME).write_text(cmap.text, encoding="utf-8")
             summary = run_summary(run_id, sink, source, reference, reference_path, counts)
+            summary["channel_map"] = map_ref
+            if cover is not None:
+                summary["reference"] |= cover.to_dict()
+                summary["reference_overlap"] = cover.describe()
             (tmp / RUN_JSON).write_text(json.dumps(summary, indent=2, default=str))
         return summary
     except FileExistsError:
         if not run_dir.exists():
             raise
         raise ConfigError(f"run '{run_id}' already exists", file=run_dir) from None
-    except BaseException:
-        for p in reversed(created):
-            try:
-                p.rmdir()
-            except OSError:
-                pass
+    except OSError as exc:
+        _remove_created(created)
+        if exc.filename is None:  # Arrow's and zstd's write errors name no file: say which run
+            strerror = os.strerror(exc.errno) if exc.errno else (exc.strerror or str(exc))
+            raise OSError(exc.errno, f"writing the run folder: {strerror}", str(run_dir)) from None
         raise
+    except BaseException:
+        _remove_created(created)
+        raise
+
+
+def _remove_created(created: list[Path]) -> None:
+    """The campaign folders this ingest made, if they stayed empty."""
+    for p in reversed(created):
+        try:
+            p.rmdir()
+        except OSError:
+            pass

@@ -44,8 +44,12 @@ def load_run(run_dir: Path) -> RunData:
         raise InputFileError(f"run.json is not valid JSON: {exc}", file=run_dir / "run.json") from None
     path = run_dir / f"{MAIN_TABLE}.parquet"
     arrow = read_parquet(path)
-    text = (arrow.schema.metadata or {}).get(META_CHANNEL_MAP, b"").decode()
-    cmap = parse_channel_map(text, f"{path} (stored channel map)")
+    stored = run_dir / "channels.toml"
+    if stored.is_file():
+        cmap = parse_channel_map(stored.read_text(encoding="utf-8"), str(stored))
+    else:  # run folders of earlier versions carried it in the table metadata
+        text = (arrow.schema.metadata or {}).get(META_CHANNEL_MAP, b"").decode()
+        cmap = parse_channel_map(text, f"{path} (stored channel map)")
     main = arrow_to_table(arrow, MAIN_TABLE, str(path))
     reference = None
     ref_path = run_dir / "reference.parquet"
@@ -58,3 +62,16 @@ def load_run(run_dir: Path) -> RunData:
             str(ref_path),
         )
     return RunData(run_dir, meta, main, cmap, reference)
+
+
+def load_gnss(run: RunData) -> Table | None:
+    """The run's table that holds ``lat`` and ``lon`` (the main table or one at
+    the GNSS's own rate, as ``run.json`` lists them), or None."""
+    if "lat" in run.main.channels and "lon" in run.main.channels:
+        return run.main
+    for name, info in sorted((run.meta.get("tables") or {}).items()):
+        channels = info.get("channels", {}) if isinstance(info, dict) else {}
+        if name != MAIN_TABLE and "lat" in channels and "lon" in channels:
+            path = run.run_dir / str(info.get("file", f"{name}.parquet"))
+            return arrow_to_table(read_parquet(path), name, str(path))
+    return None

@@ -1,9 +1,11 @@
 """The ``trackforce`` command line: parses arguments and calls one stage
-function per command (``trackforce/stages/``).  User errors exit 2 with one line on stderr; anything
-else is an internal error, exit 1."""
+function per command (``trackforce/stages/``).  User errors exit 2 with one line
+on stderr; the system refusing a read or write (disk full, permissions) exits
+3; anything else is an internal error, exit 1."""
 
 from __future__ import annotations
 
+import errno
 import functools
 import sys
 import traceback
@@ -28,6 +30,17 @@ app = typer.Typer(
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+#: exit code when the system refuses to read or write (README, docs/design.md "Exit codes")
+EXIT_REFUSED = 3
+_REFUSED = {
+    errno.ENOSPC: "the disk is full",
+    errno.EDQUOT: "the disk quota is used up",
+    errno.EROFS: "the file system is read-only",
+    errno.EACCES: "no permission",
+    errno.EPERM: "no permission",
+    errno.EIO: "the device reported an I/O error",
+}
+
 
 def _user_errors(fn: F) -> F:
     @functools.wraps(fn)
@@ -41,9 +54,18 @@ def _user_errors(fn: F) -> F:
             raise
         except BrokenPipeError:  # the reader of our output went away (`| head`): not an error of ours
             raise typer.Exit(141) from None
-        except OSError as exc:  # a path the user gave that cannot be read or written
-            where = exc.filename or ""
-            typer.echo(f"error: {where}: {exc.strerror or exc}" if where else f"error: {exc}", err=True)
+        except OSError as exc:
+            where = f"{exc.filename}: " if exc.filename else ""
+            refused = _REFUSED.get(exc.errno or 0)
+            if refused is not None:  # the machine refused (disk full, permissions): not a bad input
+                typer.echo(
+                    f"error: {where}{exc.strerror or exc}: {refused}; the input is not at fault, "
+                    "no partial output was left: fix that and run again",
+                    err=True,
+                )
+                raise typer.Exit(EXIT_REFUSED) from None
+            # a path the user gave that does not exist, is a folder, ...: bad input
+            typer.echo(f"error: {where}{exc.strerror or exc}", err=True)
             raise typer.Exit(2) from None
         except Exception as exc:  # an internal error: say so, keep the trace for a bug report
             typer.echo(f"internal error: {type(exc).__name__}: {exc}", err=True)
@@ -137,6 +159,12 @@ def ingest(
     force: Annotated[bool, typer.Option(help="re-ingest even if already done")] = False,
     quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
     chunk_rows: Annotated[int, typer.Option(help="rows read at a time (bounds memory)")] = 1 << 19,
+    best_effort: Annotated[
+        bool, typer.Option(help="ingest a damaged file's readable part, with a warning of what was lost")
+    ] = False,
+    allow_no_overlap: Annotated[
+        bool, typer.Option(help="accept a reference whose chainage does not overlap the recording")
+    ] = False,
 ) -> None:
     """Convert raw telemetry into CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json)."""
     from trackforce.stages.ingest import ingest as ingest_stage
@@ -151,6 +179,8 @@ def ingest(
         force=force,
         quiet=quiet,
         chunk_rows=chunk_rows,
+        best_effort=best_effort,
+        allow_no_overlap=allow_no_overlap,
     )
 
 
@@ -234,18 +264,54 @@ def report(
 @app.command()
 @_user_errors
 def view(
-    run_dir: Annotated[Path, typer.Argument(help="an estimated run folder")],
-    save: Annotated[Path | None, typer.Option(help="write an .rrd file instead of showing")] = None,
-    spawn: Annotated[bool, typer.Option(help="open a Rerun viewer")] = False,
-    serve: Annotated[bool, typer.Option(help="serve the replay over gRPC for a remote viewer")] = False,
+    path: Annotated[
+        Path, typer.Argument(help="an estimated run folder, or a campaign (every estimated run)")
+    ],
+    save: Annotated[
+        Path | None, typer.Option(help="write FILE.rrd (Rerun) or FILE.mcap (plottable topics for Foxglove)")
+    ] = None,
+    spawn: Annotated[bool, typer.Option(help="open a native Rerun viewer")] = False,
+    serve: Annotated[bool, typer.Option(help="host the web viewer on localhost until Ctrl-C")] = False,
+    connect: Annotated[
+        str | None, typer.Option(help="send to a running viewer or server (rerun+http://HOST:PORT/proxy)")
+    ] = None,
+    live: Annotated[
+        bool,
+        typer.Option(help="replay as on board: raw chunks through the streaming estimator, in real time"),
+    ] = False,
+    speed: Annotated[float, typer.Option(help="--live: times real time")] = 1.0,
+    web_port: Annotated[int, typer.Option(help="--serve: web viewer port")] = 9090,
+    grpc_port: Annotated[int, typer.Option(help="--serve: gRPC data port")] = 9876,
+    limits: Annotated[
+        Path | None, typer.Option(help="limit table for defects and sections (default: the EXAMPLE table)")
+    ] = None,
 ) -> None:
-    """Replay measured vs estimated profiles in Rerun, keyed by chainage."""
+    """Replay a run (or a campaign, one recording per run) along the line in Rerun."""
     from schemas.errors import ConfigError
-    from trackforce.stages.view import view_run
+    from trackforce.stages.view import Target
+    from trackforce.stages.view import view as view_stage
 
-    if sum([save is not None, spawn, serve]) != 1:
-        raise ConfigError("choose exactly one of --save FILE.rrd, --spawn, --serve")
-    typer.echo(view_run(run_dir, save, "serve" if serve else "spawn"))
+    if save is not None:
+        from trackforce.stages.common import writable_file
+
+        writable_file(save, "--save")
+        if save.suffix not in (".rrd", ".mcap"):
+            raise ConfigError(
+                "--save writes a Rerun recording (.rrd) or a plottable MCAP for Foxglove (.mcap): "
+                "give a name ending in one",
+                file=save,
+            )
+    target = Target(
+        save=save, spawn=spawn, serve=serve, connect=connect, grpc_port=grpc_port, web_port=web_port
+    )
+    if live:
+        from trackforce.stages.view import view_live
+
+        if save is not None:
+            raise ConfigError("--live streams to a viewer: use it with --spawn, --serve or --connect URL")
+        typer.echo(view_live(path, target, speed=speed, echo=typer.echo))
+        return
+    typer.echo(view_stage(path, target, limits_path=limits, echo=typer.echo))
 
 
 @app.command()

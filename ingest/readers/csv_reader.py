@@ -22,7 +22,7 @@ from ingest.readers.base import (
     read_text_table,
     text_options,
 )
-from schemas.errors import InputFileError
+from schemas.errors import InputFileError, excerpt
 
 name = "csv"
 retypes = (
@@ -147,7 +147,7 @@ def _time_column(
             float(v.replace(",", ".") if cmap.decimal == "," else v)
         except ValueError:
             raise InputFileError(
-                f"line {first_line + i}: time value '{v}' is neither a number nor an ISO date-time",
+                f"line {first_line + i}: time value '{excerpt(v)}' is neither a number nor an ISO date-time",
                 file=path,
                 channel=col,
             ) from None
@@ -168,7 +168,7 @@ def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -
             continue
         try:
             columns[col] = arrow_to_numpy(table.column(col))
-        except (pa.ArrowInvalid, UnicodeDecodeError):
+        except (pa.ArrowInvalid, UnicodeError):
             raise InputFileError(
                 f"column '{col}' is not valid {cmap.encoding} text (set [source] encoding?)",
                 file=path,
@@ -248,13 +248,13 @@ def iter_read(
     with path.open("rb") as f:
         head = f.read(1 << 20)
     est_rows = max(1.0, size * max(head.count(b"\n"), 1) / max(len(head), 1))
-    with path.open("rb") as f:
+    with pa.OSFile(str(path), "rb") as f:  # native: see text_options on Arrow's threads
         try:
             reader = pacsv.open_csv(
                 f, *text_options(cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES, cmap.encoding)
             )
-        except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
-            raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who)
+        except (pa.ArrowInvalid, UnicodeError) as exc:
+            raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding)
         names = check_header(lambda: reader.schema.names, path)
         offset = 0
         kinds: dict[str, str] = {}
@@ -265,8 +265,8 @@ def iter_read(
                 batch = reader.read_next_batch()
             except StopIteration:
                 break
-            except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
-                raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who)
+            except (pa.ArrowInvalid, UnicodeError) as exc:
+                raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding)
             pending.append(batch)
             rows += batch.num_rows
             if rows >= chunk_rows:

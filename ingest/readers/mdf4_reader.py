@@ -15,6 +15,7 @@ import logging
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -106,6 +107,21 @@ def _open(mdf_class, path: Path):
     raise InputFileError(f"not a readable MDF file (truncated or damaged: {problem})", file=path)
 
 
+def _records_held(group: Any) -> int | None:
+    """Whole records the group's data blocks hold (uncompressed size / record
+    size); None where that cannot be told (several groups share the blocks)."""
+    try:
+        if int(group.data_group.record_id_len):
+            return None
+        cg = group.channel_group
+        size = int(cg.samples_byte_nr) + int(cg.invalidation_bytes_nr)
+        if size <= 0:
+            return None
+        return sum(int(b.original_size) for b in group.get_data_blocks()) // size
+    except (AttributeError, TypeError, ValueError):
+        return None
+
+
 def iter_read(
     path: Path, cmap: ChannelMap, chunk_rows: int | None = None
 ) -> Iterator[tuple[RawSource, float]]:
@@ -118,6 +134,7 @@ def iter_read(
     logging.getLogger("asammdf").setLevel(logging.CRITICAL)  # it logs and then raises; we report once
     mdf = _open(MDF, path)
     warnings: list[str] = []
+    losses: list[str] = []
     try:
         plans = []  # (group index, name, picks, cycles)
         taken: set[str] = set()
@@ -129,6 +146,18 @@ def iter_read(
             except (AttributeError, TypeError, ValueError):
                 n = 0
             picks = [(ch.name, gi, ci) for ci, ch in enumerate(group.channels) if ci != master_index]
+            held = _records_held(group)
+            if held is not None and held > n and picks:
+                losses.append(
+                    f"channel group '{gname}': its header counts {n} records but its data blocks hold "
+                    f"{held} ({held - n} would not be read)"
+                )
+            elif held is not None and held < n and picks:
+                losses.append(
+                    f"channel group '{gname}': its header counts {n} records but its data blocks hold "
+                    f"only {held} ({n - held} missing: truncated file?)"
+                )
+                n = held  # never decode past the data: that would be invented samples
             if n == 0 or not picks:
                 continue
             taken.add(gname)
@@ -147,6 +176,7 @@ def iter_read(
         # re-inflates every compressed data block for each record_offset
         # read); the chunks below are slices of it
         whole: dict[int, tuple[np.ndarray, dict[str, np.ndarray], dict[str, str]]] = {}
+        master_unit: dict[int, str] = {}  # as the file states it; s by the MDF4 standard
         for gi, gname, picks, _n in plans:
             try:
                 # one select for the master too: each call inflates the group's data again
@@ -160,6 +190,7 @@ def iter_read(
                         [*picks, (mname, gi, master_index)], raw=False, validate=False
                     )
                     master = np.asarray(msig.samples, dtype=np.float64)
+                    master_unit[gi] = str(msig.unit or "s").strip() or "s"
                     del msig
             except Exception as exc:  # noqa: BLE001 - asammdf has no error hierarchy
                 raise InputFileError(
@@ -208,9 +239,12 @@ def iter_read(
                     columns=columns,
                     clock_ns=np.rint(master * 1e9).astype(np.int64),
                     units=units,
+                    clock_unit=master_unit.get(gi, "s"),
                 )
             yield (
-                RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs),
+                RawSource(
+                    path=path, format=name, groups=groups, warnings=warnings, attributes=attrs, losses=losses
+                ),
                 (k + 1) / k_chunks,
             )
     finally:

@@ -35,13 +35,16 @@ from schemas.errors import ConfigError
 from trackforce.campaign.manifest import Manifest
 from trackforce.campaign.steps import (
     CalibrationTask,
+    CampaignTask,
     Outcome,
     RunTask,
     Settings,
     Status,
     Step,
     calibrate_step,
+    campaign_report_step,
     estimate_step,
+    export_step,
     ingest_step,
     report_step,
 )
@@ -164,6 +167,14 @@ def build_graph(
         est = submit(estimate_step, task, settings, ingest(rid), cal, key=f"estimate-{rid}-{token}")
         handles[(rid, Step.ESTIMATE)] = est
         handles[(rid, Step.REPORT)] = submit(report_step, task, settings, est, key=f"report-{rid}-{token}")
+    reports = [handles[(rid, Step.REPORT)] for rid in tasks]
+    done = CampaignTask(str(out), settings)
+    exported = submit(export_step, done, *reports, key=f"export-{token}")
+    handles[(None, Step.EXPORT)] = exported
+    if settings.figures:
+        handles[(None, Step.CAMPAIGN_REPORT)] = submit(
+            campaign_report_step, done, exported, *reports, key=f"campaign-report-{token}"
+        )
     return handles
 
 
@@ -183,7 +194,8 @@ class Progress:
         done = len(r.outcomes)
         runs_done = sum(all((rid, s) in r.outcomes for s in RUN_STEPS) for rid in r.run_ids)
         failed = len(r.failed_runs())
-        what = f"{o.run_id or 'campaign'} {o.step.value} {o.status.value}"
+        step = "report" if o.step == Step.CAMPAIGN_REPORT else o.step.value
+        what = f"{o.run_id or 'campaign'} {step} {o.status.value}"
         if self.tty:
             width = 24
             fill = int(width * done / max(self.total, 1))
@@ -268,14 +280,28 @@ def _wait_processes(
     from dask.callbacks import Callback
 
     by_name = {h.key: k for k, h in handles.items()}
+    seen: set[Key] = set()
 
     class _Report(Callback):
         def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, worker_id: Any) -> None:
             if key in by_name and isinstance(result, Outcome):
+                seen.add(by_name[key])
                 on_outcome(by_name[key], result)
 
-    with _Report():
-        dask.compute(list(handles.values()), scheduler="processes", num_workers=workers)
+    from concurrent.futures.process import BrokenProcessPool
+
+    try:
+        with _Report():
+            dask.compute(list(handles.values()), scheduler="processes", num_workers=workers)
+    except BrokenProcessPool as exc:  # a worker process died (kill -9, out of memory): the pool is gone
+        for k in handles:
+            if k not in seen:
+                on_outcome(
+                    k,
+                    Outcome(
+                        k[1], k[0], Status.FAILED, message=f"a worker process died ({exc})", kind="internal"
+                    ),
+                )
 
 
 def run_campaign_graph(
@@ -294,7 +320,9 @@ def run_campaign_graph(
     Returns the :class:`CampaignResult`; never raises for a failed run."""
     t0 = time.perf_counter()
     result = CampaignResult([r.run_id for r in manifest.runs], calibrates=bool(manifest.calibration))
-    total = len(manifest.runs) * len(RUN_STEPS) + (1 if manifest.calibration else 0)
+    total = (
+        len(manifest.runs) * len(RUN_STEPS) + (1 if manifest.calibration else 0) + 1 + int(settings.figures)
+    )
     bar = Progress(result, total, progress_stream)
 
     def on_outcome(k: Key, o: Outcome) -> None:
@@ -372,6 +400,15 @@ def summary_table(result: CampaignResult) -> str:
             else ""
         )
         lines.append(f"calibrate: {cal.status.value}{extra}{': ' + cal.message if not cal.ok else ''}")
+    for step in (Step.EXPORT, Step.CAMPAIGN_REPORT):
+        o = result.outcome(None, step)
+        if o is not None:
+            where = o.info.get("dataset") or o.info.get("report") or ""
+            lines.append(
+                f"{step.value.replace('-', ' ')}: {o.status.value}"
+                + (f" -> {where}" if where else "")
+                + (f": {o.message}" if o.message and not o.ok else "")
+            )
     counts = result.counts()
     skipped = {
         s: sum(1 for (_, st), o in result.outcomes.items() if st == s and o.status == Status.SKIPPED)

@@ -14,7 +14,7 @@ from trackforce.stages.calibrate import calibrate_run
 from trackforce.stages.estimate import estimate_run
 from trackforce.stages.export import export_campaign
 from trackforce.stages.report import report_campaign, report_run
-from trackforce.stages.view import view_run
+from trackforce.stages.view import Target, view, view_run
 from trackforce.tables import calibration_table, metrics_table
 from trackforce.vehicle import write_vehicle
 
@@ -65,10 +65,13 @@ def run_demo(
     for run_dir in run_dirs:
         estimate_run(run_dir, vehicle)
         metrics = report_run(run_dir)
+        view_run(run_dir, save=run_dir / "profile.mcap")
         echo(
-            f"{run_dir.name}: profile.parquet, metrics.json, figures/*.png, {view_run(run_dir, save=run_dir / 'replay.rrd')}"
+            f"{run_dir.name}: profile.parquet, metrics.json, figures/*.png, profile.mcap, "
+            f"{view_run(run_dir, save=run_dir / 'replay.rrd')}"
         )
         cal_rows.append((run_dir.name, metrics))
+    echo(view(out, Target(save=out / "campaign.rrd")) + ": every run side by side on the same chainage")
     echo(f"wrote {report_campaign(out)} (and runs/*/report.html)")
     for line in export_campaign(out, out / "dataset", campaign_id="demo").lines():
         echo(line)

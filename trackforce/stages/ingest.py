@@ -23,6 +23,8 @@ def ingest(
     force: bool = False,
     quiet: bool = False,
     chunk_rows: int = 1 << 19,
+    best_effort: bool = False,
+    allow_no_overlap: bool = False,
 ) -> list[IngestResult]:
     """Ingest every RAW file with one channel map into the campaign ``out``;
     run ids that would clash are refused before any run is written."""
@@ -48,6 +50,8 @@ def ingest(
                 force=force,
                 progress=bar,
                 chunk_rows=chunk_rows,
+                best_effort=best_effort,
+                allow_no_overlap=allow_no_overlap,
             )
         finally:
             if bar is not None:

@@ -1,0 +1,375 @@
+"""The streaming estimate: causal, chunk by chunk with carried filter state, as
+on board; a known delay, reported in metres."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import scipy.signal
+
+from estimator.bands import bandpass
+from estimator.gridding import Gridder
+from estimator.inputs import extend_forward
+from estimator.lines import LINE_WIDTH_HZ, detect_line_hz, notch_sos
+from estimator.models import VehicleParams
+from estimator.profile import (
+    EstimateConfig,
+    Geometry,
+    Profile,
+    causal_delay_m,
+    check_inputs,
+    finish_profile,
+    make_plan,
+)
+
+
+@dataclass(frozen=True)
+class ProfileChunk:
+    """What one ``push`` produced: grid points in travel order (shape (m,))."""
+
+    distance_m: np.ndarray  # travelled distance of the grid points (odometry reference frame)
+    chainage_m: np.ndarray
+    time_rel_ns: np.ndarray  # from the first sample of the stream
+    speed_mps: np.ndarray
+    valid: np.ndarray
+    estimate_mm: np.ndarray  # NaN where not valid
+
+
+class StreamingEstimator:
+    """Causal, chunk-by-chunk estimate with carried filter state (on-board use).
+
+    Feed consecutive chunks of the recording with :meth:`push`; each returns
+    the grid points completed so far.  The output equals
+    ``estimate_profile(..., causal=True)`` on the whole recording, and lags
+    the true position by :attr:`delay_m`.  Dropouts are held at the last
+    value and masked.  With notches on and ``config.line_hz="auto"`` the
+    ~8 Hz line is tracked continuously (:class:`LineTracker`: re-detected
+    every ``LINE_UPDATE_S`` on the last ``LINE_WINDOW_S``), and the notch
+    follows it; a number fixes it, None turns it off.
+
+    :attr:`delay_m` is *measured*, not assumed: the shift that best aligns
+    the causal band-pass output with the zero-phase band-pass of the same
+    gridded signal (what a batch estimate would give), over the stream so
+    far (:meth:`measured_delay_m`); before enough track it is the filter's
+    group delay at the band centre.
+
+    Examples
+    --------
+    >>> from estimator.models.coach10 import Coach10Params
+    >>> st = StreamingEstimator(Coach10Params(), Geometry(), EstimateConfig(line_hz=None), 1000.0)
+    >>> round(st.delay_m, 2) > 0
+    True
+    """
+
+    def __init__(
+        self, params: VehicleParams, geometry: Geometry, config: EstimateConfig, fs_hz: float
+    ) -> None:
+        self.config, self.geometry, self.params, self.fs = config, geometry, params, float(fs_hz)
+        self._tracker = LineTracker(self.fs) if config.line_hz == "auto" and config.use_notches else None
+        first_line = None if config.line_hz == "auto" else config.line_hz
+        self.plan = make_plan(params, geometry, config, self.fs, first_line)  # type: ignore[arg-type]
+        self.line_hz: float | None = first_line  # type: ignore[assignment]
+        self.line_history: list[tuple[float, float | None]] = []  # (stream time s, line Hz)
+        self._nominal_delay_m = causal_delay_m(config)
+        self._raw_bins: list[np.ndarray] = []
+        self.n_in = self.plan.model.n_in - (2 if self.plan.spec.uses_history else 0)
+        self._u0: np.ndarray | None = None
+        self._hold: np.ndarray | None = None
+        self._z_line = [np.zeros((1, 2)) for _ in range(self.plan.model.n_in)]
+        self._z_model: list[np.ndarray] | None = None
+        self._dmax = -np.inf
+        self._t0: int | None = None
+        self._v_z: np.ndarray | None = None
+        self._last_d: float | None = None
+        self._grid = Gridder(self.plan.model.n_out, self.plan.d0, config.step_m)
+        self._z_rev = np.zeros((1, 2))
+        self._z_band = np.zeros((self.plan.band_sos.shape[0], 2))
+        self._last_valid_raw = 0.0
+        self._n_bins = 0
+        self._hist_d: np.ndarray | None = None
+        self._last_bad: int | None = None  # sample index of the last dropout seen
+        self._n_seen = 0
+        self._hist_u: np.ndarray | None = None
+
+    def push(
+        self,
+        time_ns: np.ndarray,
+        forces_n: np.ndarray,
+        distance_m: np.ndarray,
+        speed_mps: np.ndarray | None,
+    ) -> ProfileChunk:
+        """One chunk: time_ns (n,), forces_n (4, n) [N], distance_m (n,) [m], speed_mps (n,) or None."""
+        time_ns = np.asarray(time_ns)
+        forces = np.atleast_2d(np.asarray(forces_n, dtype=np.float64))
+        distance_m = np.asarray(distance_m, dtype=np.float64)
+        check_inputs(time_ns, forces, distance_m, speed_mps)
+        if time_ns.size == 0:
+            return self._empty()
+        cfg = self.config
+        if self._t0 is None:
+            self._t0 = int(time_ns[0])
+        u = self.plan.spec.inputs(forces)
+        bad_t = self._settle(~np.isfinite(u).all(axis=0))
+        # dropouts: hold the last good value (causal bridge), and mask
+        if self._hold is None:
+            good = np.flatnonzero(~bad_t)
+            self._hold = u[:, good[0]].copy() if good.size else np.zeros(self.n_in)
+        u = _hold_nan(u, self._hold)
+        self._hold = u[:, -1].copy()
+        d = np.fmax.accumulate(np.concatenate([[self._dmax], distance_m]))[1:]
+        d = np.where(np.isfinite(d), d, 0.0)
+        self._dmax = float(d[-1])
+        u = self._expand(u, d)
+        if self._u0 is None:
+            self._u0 = u[:, 0].copy()
+        u = u - self._u0[:, None]
+        if self._tracker is not None:
+            self._follow_line(u, time_ns)
+        if self.plan.line_sos is not None:
+            for j in range(u.shape[0]):
+                u[j], self._z_line[j] = scipy.signal.sosfilt(self.plan.line_sos, u[j], zi=self._z_line[j])
+        y, self._z_model = self.plan.model.apply(u, self._z_model)
+        speed = self._speed(time_ns, d, speed_mps)
+        bad_t |= ~(speed >= max(cfg.min_speed_mps, 1e-3))
+        t_rel = (time_ns - self._t0).astype(np.float64)
+        pos = [d + off for off in self.plan.offsets_m]
+        rows = [np.vstack([1e3 * y[i], t_rel, speed]) for i in range(y.shape[0])]
+        return self._grid_stage(*self._grid.push(pos, rows, bad_t))
+
+    def _settle(self, bad: np.ndarray) -> np.ndarray:
+        """Dropout samples, and ``gap_settle_s`` after each (the model rings from
+        the held value); the count since the last dropout carries across chunks."""
+        n_settle = int(round(self.config.gap_settle_s * self.fs))
+        before = None if self._last_bad is None else self._last_bad - self._n_seen
+        out = extend_forward(bad, n_settle, before)
+        if bad.any():
+            self._last_bad = self._n_seen + int(np.flatnonzero(bad)[-1])
+        self._n_seen += bad.size
+        return out
+
+    def _expand(self, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """The model's inputs from the measured ones, keeping just enough history
+        (one bogie spacing and a little) for models that look back in distance."""
+        spec = self.plan.spec
+        if not spec.uses_history:
+            return u
+        if self._hist_d is None:
+            hd, hu = d, u
+        else:
+            assert self._hist_u is not None
+            hd, hu = np.concatenate([self._hist_d, d]), np.hstack([self._hist_u, u])
+        full = spec.expand(hu, hd, self.params)[:, -d.size :]
+        back = spec.history_m(self.params) + 5.0
+        keep = hd >= hd[-1] - back
+        first = max(int(np.argmax(keep)) - 1, 0)
+        if hd[0] >= hd[-1] - back:  # the stream's start is still needed (values before it clamp to it)
+            first = 0
+        self._hist_d, self._hist_u = hd[first:], hu[:, first:]
+        return full
+
+    def _follow_line(self, u: np.ndarray, time_ns: np.ndarray) -> None:
+        """Feed the tracker; when the line it sees moves, move the notch (the
+        filter state carries over: same structure, new coefficients)."""
+        assert self._tracker is not None
+        found = self._tracker.push(u.sum(axis=0))
+        if found is None:
+            return
+        line = found[0]
+        old = self.line_hz
+        if line is None and old is None:
+            return
+        if line is not None and old is not None and abs(line - old) < LINE_MOVE_HZ:
+            return
+        self.line_hz = line
+        sos = notch_sos(line, self.fs, LINE_WIDTH_HZ) if line is not None else None
+        self.plan = replace(self.plan, line_sos=sos)
+        t_s = (int(time_ns[-1]) - (self._t0 or 0)) / 1e9
+        self.line_history.append((round(t_s, 2), None if line is None else round(line, 3)))
+
+    def measured_delay_m(self, max_lag_m: float = 10.0) -> float:
+        """Shift [m, along the travel direction] that best aligns the causal
+        estimate with the zero-phase band-pass of the same gridded signal,
+        measured on the stream so far (the group delay at the band centre
+        until 4 of the band's longest wavelengths have passed)."""
+        raw = np.concatenate(self._raw_bins) if self._raw_bins else np.zeros(0)
+        step = self.config.step_m
+        edge = self.plan.edge_bins
+        if raw.size < 4 * edge + 10:
+            return self._nominal_delay_m
+        raw = raw[-400_000:]  # the last 100 km at 0.25 m: enough, and bounded
+        causal = scipy.signal.sosfilt(self.plan.band_sos, raw)
+        zero = bandpass(self.config.band, step).apply(raw, zero_phase=True)
+        return _best_shift_m(causal[edge:-edge], zero[edge:-edge], step, max_lag_m)
+
+    @property
+    def delay_m(self) -> float:
+        return self.measured_delay_m()
+
+    def finish(self) -> ProfileChunk:
+        """Flush the last partial bin; the stream ends."""
+        return self._grid_stage(*self._grid.flush())
+
+    def _speed(self, time_ns: np.ndarray, d: np.ndarray, speed_mps: np.ndarray | None) -> np.ndarray:
+        if speed_mps is not None:
+            v = np.asarray(speed_mps, dtype=np.float64)
+            return _hold_nan(v[None, :], np.zeros(1))[0]
+        # backward difference of distance, low-passed (0.5 s time constant), causal
+        prev = self._last_d if self._last_d is not None else d[0]
+        raw = np.diff(np.concatenate([[prev], d])) * self.fs
+        self._last_d = float(d[-1])
+        a = np.exp(-1.0 / (0.5 * self.fs))
+        if self._v_z is None:
+            self._v_z = np.array([raw[0] * a])
+        v, self._v_z = scipy.signal.lfilter([1 - a], [1, -a], raw, zi=self._v_z)
+        return v
+
+    def _grid_stage(self, k0: int, vals: np.ndarray, badg: np.ndarray) -> ProfileChunk:
+        m = vals.shape[1]
+        if m == 0:
+            return self._empty()
+        raw = vals[0].copy()
+        valid = ~badg & np.isfinite(raw)
+        # masked bins keep the model's own (continuous) output: holding a value there and
+        # jumping back would step the causal band-pass, and no causal bridge can look ahead
+        for i in np.flatnonzero(~np.isfinite(raw)):
+            raw[i] = raw[i - 1] if i > 0 else self._last_valid_raw
+        self._last_valid_raw = raw[-1]
+        if self.plan.rev_sos is not None:
+            raw, self._z_rev = scipy.signal.sosfilt(self.plan.rev_sos, raw, zi=self._z_rev)
+        self._raw_bins.append(raw.copy())
+        est, self._z_band = scipy.signal.sosfilt(self.plan.band_sos, raw, zi=self._z_band)
+        idx = self._n_bins + np.arange(m)
+        valid &= idx >= self.plan.edge_bins  # the causal filters' start-up
+        self._n_bins += m
+        d_grid = self.plan.d0 + self.config.step_m * (k0 + np.arange(m))
+        return ProfileChunk(
+            distance_m=d_grid,
+            chainage_m=self.geometry.chainage(d_grid),
+            time_rel_ns=np.round(vals[1]).astype(np.int64),
+            speed_mps=vals[2],
+            valid=valid,
+            estimate_mm=np.where(valid, est, np.nan),
+        )
+
+    def _empty(self) -> ProfileChunk:
+        z = np.zeros(0)
+        return ProfileChunk(z, z, z.astype(np.int64), z, z.astype(bool), z)
+
+    def assemble(self, chunks: list[ProfileChunk]) -> Profile:
+        """Concatenate chunks into a :class:`Profile` (chainage increasing)."""
+        cat = lambda name: np.concatenate([getattr(c, name) for c in chunks])  # noqa: E731
+        delay = self.delay_m
+        notes = list(self.plan.notes) + [
+            f"causal (streaming) run: measured delay {delay:.2f} m "
+            f"(group delay at the band centre: {self._nominal_delay_m:.2f} m)"
+        ]
+        if self.line_history:
+            notes.append(
+                "line tracked: "
+                + ", ".join(
+                    f"{f if f is None else f'{f:.2f} Hz'} from {t:.0f} s" for t, f in self.line_history
+                )
+            )
+        return finish_profile(
+            self.geometry,
+            self.config,
+            self.params,
+            cat("distance_m"),
+            cat("time_rel_ns").astype(np.float64),
+            cat("speed_mps"),
+            cat("valid"),
+            cat("estimate_mm"),
+            self._t0 or 0,
+            notes,
+            delay,
+            self.line_hz if self.plan.line_sos is not None else None,
+        )
+
+
+LINE_WINDOW_S = 60.0  # the tracker looks at the last minute
+LINE_UPDATE_S = 10.0  # and looks again every ten seconds
+LINE_MOVE_HZ = 0.05  # the notch moves when the line has moved by this much
+
+
+class LineTracker:
+    """Continuous detection of the narrow line near 8 Hz in a stream.
+
+    Decimates the model input causally to ~50 Hz, keeps the last
+    ``LINE_WINDOW_S`` and runs :func:`estimator.lines.detect_line_hz` on it
+    every ``LINE_UPDATE_S``: the line may drift or appear late in a run.
+
+    Examples
+    --------
+    >>> fs = 1000.0; t = np.arange(int(80 * fs)) / fs
+    >>> tr = LineTracker(fs)
+    >>> found = [tr.push(x) for x in np.split(np.sin(2 * np.pi * 7.6 * t), 80)]
+    >>> round([f for f in found if f is not None][-1][0], 1)
+    7.6
+    """
+
+    def __init__(self, fs_hz: float) -> None:
+        self.q = max(int(fs_hz // 50), 1)
+        self.fs = fs_hz / self.q
+        self.sos = scipy.signal.butter(6, 20.0, fs=fs_hz, output="sos") if self.q > 1 else None
+        self.zi = None if self.sos is None else np.zeros((self.sos.shape[0], 2))
+        self.phase = 0  # samples to skip before the next kept one
+        self.buf = np.zeros(0)
+        self.since = 0  # kept samples since the last detection
+
+    def push(self, x: np.ndarray) -> tuple[float | None] | None:
+        """Feed samples (n,); returns (line Hz or None,) when it looked again, else None."""
+        x = np.asarray(x, dtype=np.float64)
+        if self.sos is not None:
+            if self.zi is not None and not self.buf.size and not self.since:
+                self.zi = scipy.signal.sosfilt_zi(self.sos) * (x[0] if x.size else 0.0)
+            x, self.zi = scipy.signal.sosfilt(self.sos, x, zi=self.zi)
+        kept = x[self.phase :: self.q]
+        self.phase = (self.phase - x.size) % self.q
+        n_keep = int(LINE_WINDOW_S * self.fs)
+        self.buf = np.concatenate([self.buf, kept])[-n_keep:]
+        self.since += kept.size
+        if self.since < LINE_UPDATE_S * self.fs or self.buf.size < 0.5 * n_keep:
+            return None
+        self.since = 0
+        seg = self.buf - self.buf.mean()
+        return (detect_line_hz(seg, self.fs),)
+
+
+def _best_shift_m(late: np.ndarray, early: np.ndarray, step_m: float, max_lag_m: float) -> float:
+    """Shift L [m] maximising sum late[i] early[i - L] (``late`` lags ``early`` by L), sub-bin."""
+    n = int(round(max_lag_m / step_m))
+    ok = np.isfinite(late) & np.isfinite(early)
+    a = np.where(ok, late, 0.0)
+    b = np.where(ok, early, 0.0)
+    lags = np.arange(-n, n + 1)
+    xc = np.array(
+        [
+            np.dot(a[max(k, 0) : a.size + min(k, 0)], b[max(-k, 0) : b.size - max(k, 0)])
+            for k in range(-n, n + 1)
+        ]
+    )
+    i = int(np.argmax(xc))
+    d = 0.0
+    if 0 < i < lags.size - 1:
+        y0, y1, y2 = xc[i - 1 : i + 2]
+        den = y0 - 2 * y1 + y2
+        d = 0.5 * (y0 - y2) / den if den != 0 else 0.0
+    return float((lags[i] + d) * step_m)
+
+
+def _hold_nan(u: np.ndarray, hold: np.ndarray) -> np.ndarray:
+    """Replace NaN by the last finite value along axis 1 (``hold`` before the first)."""
+    out = u.copy()
+    for j in range(u.shape[0]):
+        x = out[j]
+        bad = ~np.isfinite(x)
+        if not bad.any():
+            continue
+        idx = np.where(bad, 0, np.arange(x.size))
+        np.maximum.accumulate(idx, out=idx)
+        filled = x[idx]
+        lead = np.cumsum(~bad) == 0
+        filled[lead] = hold[j]
+        out[j] = filled
+    return out
