@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from estimator.models import DEFAULT_MODEL, MODELS, default_params
-from estimator.models.halfcoach3 import TABLE2, HalfCoach3Params
+from estimator.models.halfcoach3 import HalfCoach3Params
 from samples.vehicle import CoachParams
 from samples.world_b import CoachB
 
@@ -35,8 +35,8 @@ def test_no_estimator_default_equals_a_generator_value(model: str) -> None:
 
 
 def test_seed_mode_is_the_papers_model_with_table2() -> None:
-    assert default_params("halfcoach3") == TABLE2 == HalfCoach3Params()
-    assert TABLE2.to_dict() == {
+    assert default_params("halfcoach3") == HalfCoach3Params()
+    assert HalfCoach3Params().to_dict() == {
         "m1": 2300.0,
         "m2": 2180.0,
         "m3": 19000.0,
