@@ -17,9 +17,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from estimator.batch import estimate_profile
 from estimator.calibration import PRIOR_SPAN_SD, _Problem, calibrate
 from estimator.models.halfcoach3 import HalfCoach3Params
-from estimator.profile import EstimateConfig, Geometry, estimate_profile
+from estimator.profile import EstimateConfig, Geometry
 
 pytestmark = pytest.mark.slow
 N_SEEDS = 6
