@@ -152,8 +152,9 @@ def test_non_linear_parts_matter() -> None:
 
 def test_world_b_shares_the_track_not_the_physics() -> None:
     """Same config and seed: the same rails (the reference agrees), other forces."""
-    a = synthesise_run(replace(FAST, world="a"))
-    b = synthesise_run(FAST)
+    cfg = replace(FAST, n_defects=1)
+    a = synthesise_run(replace(cfg, world="a"))
+    b = synthesise_run(cfg)
     assert b.truth["vehicle"]["world"] == "b" and a.truth["vehicle"]["world"] == "a"
     assert b.truth["generator"]["world"] == "b"
     # the optical reference shares the tacho, whose wheel diameter differs: compare on true position
@@ -174,18 +175,33 @@ def test_world_b_deterministic_and_relaxation_converged() -> None:
     assert relax["final_change_n"] < 10.0 and relax["iterations_max"] < 40
 
 
-def test_world_b_wheels_are_out_of_round() -> None:
-    """Flat track, no DAQ errors: the forces still carry the wheel harmonics
-    (a geometric input, at the true wheel's circumference)."""
-    data = synthesise_run(replace(FAST, flat_track=True, noise=False, curves=False, length_km=1.0))
-    q = data.forces_true_n["Q_fR"] + data.forces_true_n["Q_fL"]
+def test_world_b_wheels_are_out_of_round(monkeypatch) -> None:
+    """Flat track, no DAQ errors: the forces carry the wheel's once-per-revolution
+    line (a geometric input, at the true wheel's circumference); with round
+    wheels (the same run otherwise) it is gone."""
+    cfg = replace(FAST, flat_track=True, noise=False, curves=False, length_km=1.0)
     v = 160 / 3.6
-    d_true = 0.92 * (1 + data.truth["sensor_errors"]["wheel_diameter_error"])
+    d_true = 0.92 * (
+        1 + world_b.draw_daq(True, 1.0, 1.0, np.random.default_rng(0), ("Q",)).wheel_diameter_error
+    )
     f1 = v / (np.pi * d_true)
-    f, pxx = scipy.signal.welch(q - q.mean(), fs=1000.0, nperseg=8192)
-    near = np.abs(f - f1) < 0.5
-    away = (np.abs(f - f1) > 2) & (np.abs(f - f1) < 6)
-    assert pxx[near].max() > 100 * np.median(pxx[away])
+
+    def wheelset_sum(data) -> np.ndarray:
+        return data.forces_true_n["Q_fR"] + data.forces_true_n["Q_fL"]
+
+    out_of_round = wheelset_sum(synthesise_run(cfg))
+    orig = world_b.wheel_out_of_round
+    monkeypatch.setattr(
+        world_b,
+        "wheel_out_of_round",
+        lambda rng: [dict(w, amp_mm=[0.0, 0.0, 0.0]) for w in orig(rng)],
+    )
+    diff = out_of_round - wheelset_sum(synthesise_run(cfg))
+    assert np.std(diff) > 50.0  # N: the wheels' radius deviation drives the contact force
+    f, pxx = scipy.signal.welch(diff - diff.mean(), fs=1000.0, nperseg=8192)
+    peak = f[np.argmax(pxx)]
+    # the difference is a line at a harmonic (1-3) of the revolution (speed wobbles +/-5 km/h)
+    assert min(abs(peak / (h * f1) - 1.0) for h in (1, 2, 3)) < 5.5 / 160, (peak, f1)
 
 
 def test_world_b_daq_has_its_own_errors() -> None:
