@@ -3,7 +3,7 @@
 
     model = "coach10"
     [params]
-    m_w = 1813.0   # kg, +/- ... (1 sd)
+    m_w = 1813.0   # kg, +/- ... (local sd; ~2x for a 68 % interval)
     ...
     [calibration]  # written by calibrate: the runs and the fit's figures
 """
@@ -14,6 +14,8 @@ import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from estimator.calibration import CalibrationResult
 from estimator.models import DEFAULT_MODEL, MODELS, VehicleParams, default_params, get_model
@@ -76,10 +78,12 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
         f = fitted.get(k)
         note = f"  # {result.params.unit(k)}"
         if f is not None:
-            note += f", +/- {f.sd:.3g} (1 sd)"
+            note += f", +/- {f.sd:.3g} (local sd; ~2x for a 68 % interval)"
+            if not f.identified and np.isfinite(f.prior_ratio):
+                note += ", NOT IDENTIFIED by the calibration run(s): near its default"
             if f.at_bound:
                 note += ", AT BOUND: poorly identified"
-            elif f.sd > f.value:
+            elif f.sd > f.value and not np.isfinite(f.prior_ratio):
                 note += ", poorly identified (sd > value)"
         else:
             note += ", not fitted"

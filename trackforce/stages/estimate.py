@@ -7,7 +7,7 @@ from pathlib import Path
 
 from estimator.bands import parse_band
 from estimator.batch import estimate_profile
-from estimator.inputs import resolve_line, sample_rate_hz
+from estimator.inputs import sample_rate_hz
 from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig, Profile
 from estimator.reference import filter_reference, reference_level
@@ -51,12 +51,7 @@ def stream_profile(x: RunInputs, params: VehicleParams, config: EstimateConfig, 
     if not chunk_s > 0:
         raise ConfigError(f"chunk length {chunk_s!r} s must be > 0")
     fs = sample_rate_hz(x.time_ns)
-    if (
-        config.line_hz == "auto"
-    ):  # on board the line is known from an earlier run; here: from the first minute
-        n0 = min(x.time_ns.size, int(60 * fs))
-        line = resolve_line(config, config.spec.inputs(x.forces_n[:, :n0]), fs)
-        config = replace(config, line_hz=line)
+    # line_hz "auto": the streaming estimator tracks the ~8 Hz line itself, all along the run
     st = StreamingEstimator(params, x.geometry, config, fs)
     n = max(int(round(chunk_s * fs)), 1)
     chunks = [
