@@ -11,14 +11,15 @@ table.
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from ingest.channel_map import ChannelMap, ChannelSpec
+from ingest.channel_map import CANONICAL, ChannelMap, ChannelSpec, default_unit
 from ingest.readers.base import RawGroup, RawSource
 from ingest.recording import MAIN_TABLE, Recording, Series, SourceInfo, Table
-from ingest.units import NS_PER_UNIT
+from ingest.units import NS_PER_UNIT, Unit, lookup, normalise, require
 from schemas.errors import ChannelMapError, InputFileError
 
 _INT64_MAX = float(np.iinfo(np.int64).max)
@@ -61,6 +62,96 @@ def time_to_ns(values: np.ndarray, unit: str, *, file: Path | str, column: str) 
 
 def rate_to_ns(n: int, rate_hz: float) -> np.ndarray:
     return np.rint(np.arange(n, dtype=np.float64) * (1e9 / rate_hz)).astype(np.int64)
+
+
+# what files write for "no unit" (dimensionless, not set)
+_NO_UNIT = {"", "-", "1", "none", "n/a", "na", "--", "?"}
+
+
+def _declared(group: RawGroup, column: str) -> str | None:
+    """The unit the file declares for ``column`` (MDF4 channel unit, TDMS
+    ``unit_string``, a CSV header's ``[unit]``), None if it declares none."""
+    u = str(group.units.get(column, "") or "").strip()
+    return None if u.casefold() in _NO_UNIT else u
+
+
+def _unit_conflict(declared: str, unit: Unit, what: str, column: str) -> str | None:
+    """None if ``declared`` (the file's spelling) names ``unit``; else what differs."""
+    file_unit = normalise(declared)
+    if file_unit is not None and file_unit.symbol == unit.symbol:
+        return None
+    if file_unit is not None and file_unit.quantity is unit.quantity:
+        ratio = max(file_unit.to_si, unit.to_si) / min(file_unit.to_si, unit.to_si)
+        apart = f"{ratio:.4g}x apart"
+    elif file_unit is not None:
+        apart = f"a {file_unit.quantity.value}, not a {unit.quantity.value}"
+    else:
+        apart = "a unit trackforce's table does not know"
+    return (
+        f"the map says {what} '{unit.symbol}', the file declares '{declared}' for column '{column}' ({apart})"
+    )
+
+
+def _conflict(msg: str, cmap: ChannelMap, raw: RawSource, channel: str, warnings: list[str]) -> None:
+    """A map unit the file contradicts: an error with strict units, else a warning."""
+    if cmap.strict_units:
+        raise InputFileError(
+            f"{msg}; correct the map's unit, or leave it out to take the file's (strict units)",
+            file=raw.path,
+            channel=channel,
+        )
+    w = f"channel '{channel}': {msg}; the map's unit was used (--strict-units makes this an error)"
+    if w not in warnings:
+        warnings.append(w)
+
+
+def _resolve_unit(
+    spec: ChannelSpec, group: RawGroup, raw: RawSource, cmap: ChannelMap, warnings: list[str]
+) -> ChannelSpec:
+    """``spec`` with its unit settled: the map's (checked against the file's
+    declaration), else the file's, else the channel's default."""
+    declared = _declared(group, spec.column)
+    if spec.unit is not None:
+        if declared is not None:
+            msg = _unit_conflict(declared, spec.unit, "unit", spec.column)
+            if msg is not None:
+                _conflict(msg, cmap, raw, spec.name, warnings)
+        return spec
+    if declared is None:
+        unit = default_unit(spec.name)
+        if unit is None:
+            raise ChannelMapError(
+                f"missing 'unit', and the file declares none for column '{spec.column}'",
+                file=cmap.path,
+                channel=spec.name,
+            )
+        return replace(spec, unit=unit)
+    unit = normalise(declared)
+    if unit is None:
+        raise InputFileError(
+            f"the map gives no unit and the file declares '{declared}' for column '{spec.column}', "
+            "which trackforce's unit table does not know; set 'unit' in the map",
+            file=raw.path,
+            channel=spec.name,
+        )
+    quantity = CANONICAL.get(spec.name)
+    if quantity is not None:
+        require(unit, quantity, channel=spec.name, file=str(raw.path))
+    return replace(spec, unit=unit)
+
+
+def _check_time_unit(
+    group: RawGroup, column: str, raw: RawSource, cmap: ChannelMap, warnings: list[str]
+) -> None:
+    """A time column whose declared unit contradicts the map's time unit."""
+    if column in group.time_unit:  # the reader made it exact ns itself (timestamps, decimal text)
+        return
+    declared = _declared(group, column)
+    if declared is None:
+        return
+    msg = _unit_conflict(declared, lookup(cmap.time.unit, channel="time"), "time unit", column)
+    if msg is not None:
+        _conflict(msg, cmap, raw, column, warnings)
 
 
 def _group_for(spec: ChannelSpec, raw: RawSource, cmap: ChannelMap) -> RawGroup:
@@ -144,10 +235,13 @@ def _check_not_empty(values: np.ndarray, spec: ChannelSpec, raw: RawSource) -> N
         )
 
 
-def _main_time(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> tuple[np.ndarray, str]:
+def _main_time(
+    group: RawGroup, raw: RawSource, cmap: ChannelMap, warnings: list[str]
+) -> tuple[np.ndarray, str]:
     n = len(next(iter(group.columns.values()))) if group.columns else 0
     if cmap.time.column:
         col = _column(group, cmap.time.column, raw, "time")
+        _check_time_unit(group, cmap.time.column, raw, cmap, warnings)
         present = group.present.get(cmap.time.column)
         if present is not None and not present.all():
             i = int(np.flatnonzero(~present)[0])
@@ -158,7 +252,7 @@ def _main_time(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> tuple[np.nd
     if cmap.time.rate_hz:
         return rate_to_ns(n, cmap.time.rate_hz), f"rate {cmap.time.rate_hz:g} Hz"
     if group.clock_ns is not None:
-        return group.clock_ns, f"{raw.format} clock"
+        return group.clock_ns, group.clock_source or f"{raw.format} clock"
     raise ChannelMapError(
         f"no time base for group '{group.name or raw.path.name}': set [source] time",
         file=cmap.path,
@@ -180,6 +274,7 @@ def assemble(
     the chunk's position into error messages.
     """
     offsets = row_offsets or {}
+    warnings = list(raw.warnings)
     # (group name, own time column or None) -> specs
     buckets: dict[tuple[str, str | None], list[ChannelSpec]] = {}
     groups: dict[str, RawGroup] = {}
@@ -192,6 +287,7 @@ def assemble(
             continue
         group = _group_for(spec, raw, cmap)
         _column(group, spec.column, raw, spec.name)
+        spec = _resolve_unit(spec, group, raw, cmap, warnings)
         groups[group.name] = group
         buckets.setdefault((group.name, spec.time_column), []).append(spec)
 
@@ -215,7 +311,7 @@ def assemble(
         group = groups[gname]
         used.setdefault(gname, set()).update(s.column for s in specs)
         if own_time is None:
-            time_ns, time_source = _main_time(group, raw, cmap)
+            time_ns, time_source = _main_time(group, raw, cmap, warnings)
             rows = slice(None)
             if cmap.time.column:
                 used[gname].add(cmap.time.column)
@@ -223,6 +319,7 @@ def assemble(
             home_of_group.setdefault(gname, name)
         else:
             tcol = _column(group, own_time, raw, specs[0].name)
+            _check_time_unit(group, own_time, raw, cmap, warnings)
             used[gname].add(own_time)
             if tcol.dtype.kind == "f":
                 rows = np.flatnonzero(~np.isnan(tcol))  # rows without a time cell are not samples
@@ -264,7 +361,6 @@ def assemble(
 
     # every unmapped column is kept, untouched, beside the mapped channels that
     # share its group's main clock; a group with no mapped channel gets its own table
-    warnings = list(raw.warnings)
     for gname, group in raw.groups.items():
         rest = [c for c in group.columns if c not in used.get(gname, set()) and c != cmap.time.column]
         if not rest:
@@ -304,7 +400,7 @@ def assemble(
             )
             src = cmap.time.column
         elif group.clock_ns is not None:
-            time_ns, src = group.clock_ns, f"{raw.format} clock"
+            time_ns, src = group.clock_ns, group.clock_source or f"{raw.format} clock"
         else:
             time_ns = np.arange(len(group.columns[rest[0]]), dtype=np.int64)
             src = "sample index (no time base in the file)"

@@ -31,7 +31,17 @@ CANONICAL: dict[str, Quantity] = {
 }
 DEFAULT_UNIT = {Quantity.COUNT: "pulses", Quantity.ANGLE: "deg"}
 
-_SOURCE_KEYS = {"format", "time", "delimiter", "decimal", "group", "topic", "rate_hz", "encoding"}
+_SOURCE_KEYS = {
+    "format",
+    "time",
+    "delimiter",
+    "decimal",
+    "group",
+    "topic",
+    "rate_hz",
+    "encoding",
+    "strict_units",
+}
 _TIME_KEYS = {"column", "unit", "rate_hz"}
 _CHANNEL_KEYS = {"column", "unit", "group", "topic", "time", "pulses_per_rev", "wheel_diameter_m"}
 _RUN_KEYS = {
@@ -61,9 +71,13 @@ class TimeSpec:
 
 @dataclass(frozen=True)
 class ChannelSpec:
+    """One mapped channel.  ``unit`` None: the map gives none, so the unit the
+    file declares for the column is used (resolved by :mod:`ingest.assemble`),
+    else the channel's default (pulses, deg)."""
+
     name: str
     column: str
-    unit: Unit
+    unit: Unit | None
     group: str | None = None  # TDMS group / MDF channel group
     topic: str | None = None  # MCAP topic
     time_column: str | None = None  # its own time column, same unit as the source time
@@ -122,6 +136,8 @@ class ChannelMap:
     group: str | None = None
     topic: str | None = None
     encoding: str = "utf-8"  # text encoding of a CSV source
+    # a unit the file declares that contradicts the map's: an error (True) or a warning
+    strict_units: bool = False
 
 
 def _table(doc: dict[str, Any], key: str, path: str, *, required: bool = False) -> dict[str, Any]:
@@ -204,12 +220,11 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
         )
     column = _str(spec.get("column"), "column", path, name)
     quantity = CANONICAL.get(name)
-    symbol = spec.get("unit", DEFAULT_UNIT.get(quantity) if quantity else None)
-    if symbol is None:
-        raise ChannelMapError("missing 'unit'", file=path, channel=name)
-    unit = lookup(_str(symbol, "unit", path, name), channel=name, file=path)
-    if quantity is not None:
-        require(unit, quantity, channel=name, file=path)
+    unit = None  # the file's, at assembly
+    if "unit" in spec:
+        unit = lookup(_str(spec["unit"], "unit", path, name), channel=name, file=path)
+        if quantity is not None:
+            require(unit, quantity, channel=name, file=path)
     ppr = wheel = None
     if name == "tacho":
         if "pulses_per_rev" not in spec or "wheel_diameter_m" not in spec:
@@ -332,6 +347,11 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
             f"[source] encoding {encoding!r} is not a known text encoding (e.g. 'utf-8', 'latin-1')",
             file=path,
         ) from None
+    strict_units = source.get("strict_units", False)
+    if not isinstance(strict_units, bool):
+        raise ChannelMapError(
+            f"[source] strict_units must be true or false, found {strict_units!r}", file=path
+        )
     return ChannelMap(
         path=path,
         text=text,
@@ -345,7 +365,15 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
         group=source.get("group"),
         topic=source.get("topic"),
         encoding=encoding,
+        strict_units=strict_units,
     )
+
+
+def default_unit(name: str) -> Unit | None:
+    """The unit a channel has when neither the map nor the file gives one."""
+    quantity = CANONICAL.get(name)
+    symbol = DEFAULT_UNIT.get(quantity) if quantity is not None else None
+    return None if symbol is None else lookup(symbol, channel=name)
 
 
 def load_channel_map(path: Path) -> ChannelMap:

@@ -35,7 +35,8 @@ class Series:
 
 @dataclass(frozen=True)
 class Table:
-    """Channels sampled on one clock; ``time_ns`` is int64, shape (n,)."""
+    """Channels sampled on one clock; ``time_ns`` is int64 ns since 1970-01-01
+    (or since the start of a relative clock), >= 0, strictly increasing, shape (n,)."""
 
     name: str
     time_ns: np.ndarray
@@ -50,6 +51,13 @@ class Table:
             raise InputFileError(f"table '{self.name}': time must be 1-D int64 ns", file=self.file)
         if t.size == 0:
             raise InputFileError(f"table '{self.name}' has no samples", file=self.file)
+        if t[0] < 0:  # MCAP log times are unsigned: every stored time is >= 1970-01-01
+            raise InputFileError(
+                f"table '{self.name}': time {int(t[0])} ns at sample {self.row_offset} is before "
+                "1970-01-01 (a negative relative time?); trackforce stores times from 1970 on",
+                file=self.file,
+                channel=self.time_source or None,
+            )
         bad = np.flatnonzero(np.diff(t) <= 0)
         if bad.size:
             i = int(bad[0]) + 1

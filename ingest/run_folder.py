@@ -85,18 +85,23 @@ def ingest_run(
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     progress: Progress | None = None,
     write_mcap: bool = True,
+    strict_units: bool = False,
 ) -> IngestResult:
     """Read ``raw_path`` with the channel map at ``map_path`` and write the run folder.
 
     ``chunk_rows``: rows of the largest table read at a time (bounds memory);
     ``progress(fraction, what)`` is called as the file is read;
-    ``write_mcap=False`` skips ``recording.mcap`` (benchmarks, Parquet-only use).
+    ``write_mcap=False`` skips ``recording.mcap`` (benchmarks, Parquet-only use);
+    ``strict_units``: a unit the file declares that contradicts the map's is an
+    error, not a warning (as ``[source] strict_units = true`` in the map).
 
     Examples
     --------
     >>> ingest_run(Path("rec.csv"), Path("channels.toml"), Path("campaign"))  # doctest: +SKIP
     """
     cmap = load_channel_map(map_path)
+    if strict_units:
+        cmap = replace(cmap, strict_units=True)
     if run_id is not None and not run_id.strip():
         raise ConfigError("--run-id is empty; give a name or leave it out to use the file name")
     run_id = run_id or default_run_id(raw_path)

@@ -53,17 +53,88 @@ _ALIASES = {
     "pulse": "pulses",
     "count": "pulses",
 }
+# spellings files write (MDF4 / TDMS unit strings, CSV headers), compared
+# case-insensitively; each names one unit of the table and nothing else
+_FILE_SPELLINGS = {
+    "newton": "N",
+    "newtons": "N",
+    "kn": "kN",
+    "kilonewton": "kN",
+    "kilonewtons": "kN",
+    "dan": "daN",
+    "m/sec": "m/s",
+    "m s-1": "m/s",
+    "m*s-1": "m/s",
+    "m·s-1": "m/s",
+    "m s^-1": "m/s",
+    "km/hr": "km/h",
+    "kmph": "km/h",
+    "km h-1": "km/h",
+    "km*h-1": "km/h",
+    "km·h-1": "km/h",
+    "meter": "m",
+    "meters": "m",
+    "metre": "m",
+    "metres": "m",
+    "millimeter": "mm",
+    "millimeters": "mm",
+    "millimetre": "mm",
+    "millimetres": "mm",
+    "kilometer": "km",
+    "kilometers": "km",
+    "kilometre": "km",
+    "kilometres": "km",
+    "second": "s",
+    "seconds": "s",
+    "msec": "ms",
+    "millisecond": "ms",
+    "milliseconds": "ms",
+    "μs": "us",  # Greek mu (U+03BC); the alias above is the micro sign (U+00B5)
+    "usec": "us",
+    "microsecond": "us",
+    "microseconds": "us",
+    "nanosecond": "ns",
+    "nanoseconds": "ns",
+    "°": "deg",
+    "counts": "pulses",
+    "cnt": "pulses",
+    "imp": "pulses",
+}
 UNITS: dict[str, Unit] = {u.symbol: u for u in _UNITS}
+_CASEFOLDED = {
+    **{u.symbol.casefold(): u.symbol for u in _UNITS},
+    **{k.casefold(): v for k, v in _ALIASES.items()},
+    **{k.casefold(): v for k, v in _FILE_SPELLINGS.items()},
+}
 
 # Nanoseconds per time unit, as exact integers so that integer time columns
 # convert without a float round trip.
 NS_PER_UNIT: dict[str, int] = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}
 
 
+def normalise(symbol: str) -> Unit | None:
+    """The unit a spelling names (``"kN"``, ``"KN"``, ``"[kN]"``, ``"kilonewton"``),
+    None if the table does not know it.  Exact symbols and aliases first, then
+    the spellings files write, case-insensitively.
+
+    Examples
+    --------
+    >>> normalise("KN").symbol, normalise("km/hr").symbol, normalise("hours")
+    ('kN', 'km/h', None)
+    """
+    s = symbol.strip()
+    if len(s) > 2 and s[0] + s[-1] in ("[]", "()"):
+        s = s[1:-1].strip()
+    key = _ALIASES.get(s, s)
+    unit = UNITS.get(key)
+    if unit is None and not s.startswith("M"):  # an upper-case M is mega, never milli or metre
+        unit = UNITS.get(_CASEFOLDED.get(s.casefold(), ""))
+    return unit
+
+
 def lookup(symbol: str, *, channel: str, file: str | None = None) -> Unit:
     """Return the :class:`Unit` for ``symbol`` or raise naming the channel."""
-    key = _ALIASES.get(symbol, symbol)
-    unit = UNITS.get(key)
+    unit = normalise(symbol)
     if unit is None:
         known = ", ".join(UNITS)
         raise ChannelMapError(f"unknown unit '{symbol}' (known: {known})", file=file, channel=channel)

@@ -155,6 +155,9 @@ def ingest(
     force: Annotated[bool, typer.Option(help="re-ingest even if already done")] = False,
     quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
     chunk_rows: Annotated[int, typer.Option(help="rows read at a time (bounds memory)")] = 1 << 19,
+    strict_units: Annotated[
+        bool, typer.Option(help="a unit the file declares that contradicts the map's is an error")
+    ] = False,
 ) -> None:
     """Convert raw telemetry into CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json)."""
     from ingest.progress import ProgressReporter
@@ -184,6 +187,7 @@ def ingest(
                 force=force,
                 progress=bar,
                 chunk_rows=chunk_rows,
+                strict_units=strict_units,
             )
         finally:
             if bar is not None:

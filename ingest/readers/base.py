@@ -29,6 +29,8 @@ class RawGroup:
     time_unit: dict[str, str] = field(default_factory=dict)
     # integer time columns with empty cells: True where the row has a time
     present: dict[str, np.ndarray] = field(default_factory=dict)
+    # what ``clock_ns`` was built from, for run.json (None: "<format> clock")
+    clock_source: str | None = None
 
 
 @dataclass
@@ -80,6 +82,8 @@ def concat_chunks(chunks: list[RawSource]) -> RawSource:
         cols = {k: np.concatenate([p.columns[k] for p in parts]) for k in g0.columns}
         clock = None if g0.clock_ns is None else np.concatenate([p.clock_ns for p in parts])  # type: ignore[misc]
         present = {k: np.concatenate([p.present[k] for p in parts]) for k in g0.present}
-        groups[name] = RawGroup(name, cols, clock, dict(g0.units), g0.first_line, dict(g0.time_unit), present)
+        groups[name] = RawGroup(
+            name, cols, clock, dict(g0.units), g0.first_line, dict(g0.time_unit), present, g0.clock_source
+        )
     warnings = list(dict.fromkeys(w for c in chunks for w in c.warnings))
     return RawSource(first.path, first.format, groups, warnings, dict(chunks[-1].attributes))

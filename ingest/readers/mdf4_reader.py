@@ -6,6 +6,12 @@ the group's clock (seconds -> int64 ns, relative to the file's start time,
 which is kept in the run's attributes).  Physical values are read (the
 file's conversions applied); samples flagged by invalidation bits are
 dropouts (NaN).  Array channels are split into ``NAME[i]`` columns.
+
+Value-to-text, value-range-to-text and bit-field-to-text channels (status
+words, enumerations) become text, which loses a value the table has no
+entry for; so the raw values are kept too, in a ``NAME.raw`` column beside
+the text, and the table itself in the run's attributes
+(``mdf_text_tables``).
 """
 
 from __future__ import annotations
@@ -44,6 +50,59 @@ def _group_name(group, index: int, taken: set[str]) -> str:
     return out
 
 
+# conversion types whose physical value is text looked up from the raw value
+# (MDF4: value-to-text, value-range-to-text, bit field; MDF3: TABX, RTABX)
+_TEXT_CONVERSIONS_V4 = {7: "value to text", 8: "value range to text", 11: "bit field to text"}
+_TEXT_CONVERSIONS_V3 = {11: "value to text", 12: "value range to text"}
+
+
+def _text_conversion(channel) -> str | None:
+    """The kind of text table ``channel``'s conversion is, None if it is none."""
+    conv = getattr(channel, "conversion", None)
+    if conv is None:
+        return None
+    table = _TEXT_CONVERSIONS_V4 if "v4" in type(conv).__module__ else _TEXT_CONVERSIONS_V3
+    return table.get(int(getattr(conv, "conversion_type", -1)))
+
+
+def _text(v: object) -> str:
+    if isinstance(v, bytes):
+        return v.decode("utf-8", "replace").rstrip("\x00")
+    if v is None:
+        return ""
+    return str(v)  # a nested conversion block: its description
+
+
+def _table_of(conv, kind: str) -> dict[str, object]:
+    """A text conversion as JSON: raw value (or range) -> text, and the default."""
+    refs = dict(getattr(conv, "referenced_blocks", {}) or {})
+    rows: list[list[object]] = []
+    i = 0
+    while f"text_{i}" in refs or f"val_{i}" in conv or f"lower_{i}" in conv:
+        text = _text(refs.get(f"text_{i}"))
+        if kind == "value range to text" or f"lower_{i}" in conv:
+            rows.append([float(conv[f"lower_{i}"]), float(conv[f"upper_{i}"]), text])
+        elif f"val_{i}" in conv:
+            rows.append([float(conv[f"val_{i}"]), text])
+        else:
+            break
+        i += 1
+    default = refs.get("default_addr", refs.get("default"))
+    return {"conversion": kind, "table": rows, "default": _text(default)}
+
+
+def _put(cols: dict[str, np.ndarray], units: dict[str, str], col: str, values: np.ndarray, unit: str) -> str:
+    """Add a column under ``col`` (``col#1``, ... if taken); return the name used."""
+    key = col
+    j = 1
+    while key in cols:
+        key = f"{col}#{j}"
+        j += 1
+    cols[key] = values
+    units[key] = unit
+    return key
+
+
 def _physical(sig, path: Path) -> dict[str, np.ndarray]:
     """One asammdf Signal -> column(s); invalid samples -> NaN."""
     samples = np.asarray(sig.samples)
@@ -66,8 +125,12 @@ def _physical(sig, path: Path) -> dict[str, np.ndarray]:
     if inval is not None:
         mask = np.asarray(inval, dtype=bool)
         if mask.any():
-            values = values.astype(np.float64)
-            values[mask] = np.nan
+            if values.dtype == object:  # text: an invalid sample is empty
+                values = values.copy()
+                values[mask] = None
+            else:
+                values = values.astype(np.float64)
+                values[mask] = np.nan
     return {nm: values}
 
 
@@ -119,6 +182,7 @@ def iter_read(
     warnings: list[str] = []
     try:
         plans = []  # (group index, name, picks, cycles)
+        text_tables: dict[str, dict[str, object]] = {}
         taken: set[str] = set()
         for gi, group in enumerate(mdf.groups):
             master_index = mdf.masters_db.get(gi)
@@ -165,19 +229,46 @@ def iter_read(
                     f"channel group '{gname}': data not readable (truncated or damaged file?): {type(exc).__name__}: {exc}",
                     file=path,
                 ) from None
+            # text-table channels: their raw values too (one more decode of the
+            # group, only for groups that have such channels)
+            texts = [
+                (k, pick)
+                for k, pick in enumerate(picks)
+                if _text_conversion(mdf.groups[gi].channels[pick[2]])
+            ]
+            raws = {}
+            if texts:
+                try:
+                    raw_sigs = mdf.select([pick for _k, pick in texts], raw=True, validate=False)
+                except Exception as exc:  # noqa: BLE001 - asammdf has no error hierarchy
+                    raise InputFileError(
+                        f"channel group '{gname}': raw values not readable (truncated or damaged file?): {type(exc).__name__}: {exc}",
+                        file=path,
+                    ) from None
+                raws = {k: rs for (k, _pick), rs in zip(texts, raw_sigs, strict=True)}
             cols_g: dict[str, np.ndarray] = {}
             units_g: dict[str, str] = {}
-            for sig in signals:
-                for col, values in _physical(sig, path).items():
-                    key = col
-                    j = 1
-                    while key in cols_g:
-                        key = f"{col}#{j}"
-                        j += 1
-                    cols_g[key] = values
-                    units_g[key] = str(sig.unit or "")
-            del signals
+
+            for k, sig in enumerate(signals):
+                keys = [
+                    _put(cols_g, units_g, col, values, str(sig.unit or ""))
+                    for col, values in _physical(sig, path).items()
+                ]
+                if k in raws:
+                    channel = mdf.groups[gi].channels[picks[k][2]]
+                    raw_keys = [
+                        _put(cols_g, units_g, f"{key}.raw", values, "")
+                        for key, values in zip(keys, _physical(raws[k], path).values(), strict=True)
+                    ]
+                    text_tables[f"{gname}/{sig.name}"] = {
+                        "columns": keys,
+                        "raw_columns": raw_keys,
+                        **_table_of(channel.conversion, _text_conversion(channel) or ""),
+                    }
+            del signals, raws
             whole[gi] = (master, cols_g, units_g)
+        if text_tables:
+            attrs["mdf_text_tables"] = text_tables
         for k in range(k_chunks):
             groups: dict[str, RawGroup] = {}
             for gi, gname, _picks, n in plans:
@@ -201,6 +292,13 @@ def iter_read(
                 if master.size and not np.isfinite(master).all():
                     raise InputFileError(
                         f"channel group '{gname}': master channel has non-finite values", file=path
+                    )
+                if master.size and float(np.abs(master).max()) >= 9.2e9:  # int64 ns: +-292 years
+                    i = int(np.argmax(np.abs(master)))
+                    raise InputFileError(
+                        f"channel group '{gname}': master channel time {float(master[i]):.6g} s at record "
+                        f"{a + i} is beyond the range of int64 nanoseconds (292 years)",
+                        file=path,
                     )
                 groups[gname] = RawGroup(
                     name=gname,

@@ -54,49 +54,135 @@ def _jsonable(v: object) -> object:
 
 
 _TDMS_EPOCH_S = 2_082_844_800  # 1904-01-01 -> 1970-01-01
+# int64 ns holds 1677-09-21 .. 2262-04-11; a whole second short of either end
+_NS_LIMIT_S = 9_223_372_035
+_NS_LIMIT = 2**63 - 1
 
 
-def _tick_to_ns(ts: Any) -> int:
-    """One TDMS timestamp (seconds since 1904 + 2^-64 s fraction) -> Unix ns, rounded."""
-    return (int(ts.seconds) - _TDMS_EPOCH_S) * 1_000_000_000 + (
-        (int(ts.second_fractions) * 10**9 + 2**63) >> 64
-    )
+def _tick_to_ns(ts: Any, *, since_1904: bool = False) -> int:
+    """One TDMS timestamp (seconds since 1904 + 2^-64 s fraction) -> ns, rounded:
+    Unix ns, or ns since 1904-01-01 (``since_1904``: a relative time).  A Python
+    int: the caller checks that it fits int64."""
+    secs = int(ts.seconds) - (0 if since_1904 else _TDMS_EPOCH_S)
+    return secs * 1_000_000_000 + ((int(ts.second_fractions) * 10**9 + 2**63) >> 64)
 
 
-def _ticks_to_ns(arr: Any) -> np.ndarray:
+def _ticks_to_ns(arr: Any, *, file: Path, channel: str) -> np.ndarray:
     """A TimestampArray -> int64 Unix ns, rounded to the nearest ns (npTDMS's
-    own as_datetime64 truncates: a microsecond stamp comes back as ...999 ns)."""
+    own as_datetime64 truncates: a microsecond stamp comes back as ...999 ns).
+    A stamp int64 ns cannot hold (after 2262, before 1677) is refused."""
     secs = np.asarray(arr["seconds"], dtype=np.int64) - _TDMS_EPOCH_S
+    if secs.size:
+        out_of_range = (secs > _NS_LIMIT_S) | (secs < -_NS_LIMIT_S)
+        if out_of_range.any():
+            i = int(np.flatnonzero(out_of_range)[0])
+            raise InputFileError(
+                f"timestamp at sample {i} is {int(secs[i]) / 31_556_952 + 1970:.0f}: outside "
+                "1677..2262, the range of int64 nanoseconds",
+                file=file,
+                channel=channel,
+            )
     frac53 = (np.asarray(arr["second_fractions"], dtype=np.uint64) >> np.uint64(11)).astype(np.float64)
     return secs * 1_000_000_000 + np.rint(frac53 * (1e9 / 2.0**53)).astype(np.int64)
 
 
-def _clock_ns(props: dict[str, object], n: int) -> np.ndarray | None:
-    """The waveform clock of a channel: start + offset + i * increment [ns]."""
+def _stamp_ns(value: object, *, since_1904: bool = False) -> int | None:
+    """A timestamp property (TdmsTimestamp or datetime64) -> ns, None if it is none."""
+    if hasattr(value, "second_fractions"):
+        return _tick_to_ns(value, since_1904=since_1904)
+    if isinstance(value, np.datetime64) and not np.isnat(value):
+        ns = int(value.astype("datetime64[ns]").astype(np.int64))
+        return ns + _TDMS_EPOCH_S * 10**9 if since_1904 else ns
+    return None
+
+
+def _iso(ns: int) -> str:
+    return str(np.datetime64(ns, "ns"))
+
+
+def _truthy(value: object) -> bool:
+    if isinstance(value, str):
+        return value.strip().lower() in ("true", "1", "yes")
+    return bool(value) if isinstance(value, bool | int | np.bool_ | np.integer) else False
+
+
+def _clock_ns(
+    props: dict[str, object], n: int, outer: list[dict[str, object]], *, file: Path, channel: str
+) -> tuple[np.ndarray, str] | None:
+    """The waveform clock of a channel [ns] and what it was built from.
+
+    Absolute waveform: ``wf_start_time + wf_start_offset + i * wf_increment``.
+    A relative waveform (LabVIEW's ``NI_ExpIsRelativeTime = True`` or
+    ``wf_time_pref = "relative"``, or a ``wf_start_time`` before 1970, which
+    is how LabVIEW stores a relative t0: seconds after 1904-01-01) counts
+    from the experiment's start, ``NI_ExpStartTimeStamp`` (looked up on the
+    channel, then its group, then the file), where the file has one; from
+    0 ns otherwise.  ``outer``: the group's and the file's properties.
+    """
     inc = props.get("wf_increment")
     if inc is None:
         return None
-    inc_s = float(inc)  # type: ignore[arg-type]
-    if not inc_s > 0:
+    try:
+        inc_s = float(inc)  # type: ignore[arg-type]
+        offset_s = float(props.get("wf_start_offset", 0.0))  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
+    if not inc_s > 0 or not np.isfinite(inc_s) or not np.isfinite(offset_s):
         return None
     start = props.get("wf_start_time")
-    start_ns = 0
-    if hasattr(start, "second_fractions"):
-        start_ns = _tick_to_ns(start)
-        start = None
-    if isinstance(start, np.datetime64) and not np.isnat(start):
-        start_ns = int(start.astype("datetime64[ns]").astype(np.int64))
-    offset_ns = int(round(float(props.get("wf_start_offset", 0.0)) * 1e9))  # type: ignore[arg-type]
+    start_abs = _stamp_ns(start)
+    flagged = _truthy(props.get("NI_ExpIsRelativeTime")) or (
+        str(props.get("wf_time_pref", "")).strip().lower() == "relative"
+    )
+    if start_abs is not None and start_abs >= 0 and not flagged:
+        start_ns = start_abs
+        how = "wf_start_time + wf_start_offset + i * wf_increment"
+    elif start_abs is None and not flagged:
+        start_ns = 0
+        how = "wf_start_offset + i * wf_increment (no wf_start_time)"
+    else:
+        rel_ns = _stamp_ns(start, since_1904=True) or 0
+        why = (
+            "NI_ExpIsRelativeTime"
+            if _truthy(props.get("NI_ExpIsRelativeTime"))
+            else "wf_time_pref = relative"
+            if flagged
+            else "wf_start_time before 1970"
+        )
+        exp = next(
+            (
+                ns
+                for ns in (_stamp_ns(p.get("NI_ExpStartTimeStamp")) for p in (props, *outer))
+                if ns is not None and ns >= 0
+            ),
+            None,
+        )
+        if exp is not None:
+            start_ns = exp + rel_ns
+            how = f"relative waveform ({why}) from NI_ExpStartTimeStamp {_iso(exp)}"
+        else:
+            start_ns = rel_ns
+            how = f"relative waveform ({why}), the file has no NI_ExpStartTimeStamp: time from 0"
+    offset_ns = int(round(offset_s * 1e9))
     inc_ns = inc_s * 1e9
+    first = start_ns + offset_ns
+    last = first + (n - 1) * inc_ns
+    if not (-_NS_LIMIT <= first and last <= _NS_LIMIT):
+        raise InputFileError(
+            f"waveform clock ({how}) runs outside 1677..2262, the range of int64 nanoseconds",
+            file=file,
+            channel=channel,
+        )
+    what = f"tdms clock: {how} (channel '{channel}')"
     if abs(inc_ns - round(inc_ns)) < 1e-6:  # integer-ns step: exact integer arithmetic
-        return start_ns + offset_ns + np.arange(n, dtype=np.int64) * int(round(inc_ns))
-    return start_ns + offset_ns + np.rint(np.arange(n, dtype=np.float64) * inc_ns).astype(np.int64)
+        return first + np.arange(n, dtype=np.int64) * int(round(inc_ns)), what
+    return first + np.rint(np.arange(n, dtype=np.float64) * inc_ns).astype(np.int64), what
 
 
 def _convert(data: Any, ch: Any, path: Path) -> tuple[np.ndarray, str | None]:
     """Channel data as numpy; timestamps -> int64 ns (unit 'ns')."""
     if hasattr(data, "as_datetime64"):  # npTDMS TimestampArray (raw_timestamps=True)
-        return _ticks_to_ns(data), "ns"
+        return _ticks_to_ns(data, file=path, channel=ch.name), "ns"
     if isinstance(data, np.ndarray) and data.dtype.kind == "M":
         return data.astype("datetime64[ns]").astype(np.int64), "ns"
     data = np.asarray(data)
@@ -152,7 +238,7 @@ def iter_read(
             raise InputFileError(f"not a readable TDMS file: {exc}", file=path) from None
         truncated = any("less data than expected" in m or "not a multiple" in m for m in collect.messages)
         warnings = [f"npTDMS: {m}" for m in collect.messages]
-        plans = _plan(tdms, truncated, warnings)
+        plans = _plan(tdms, truncated, warnings, path)
         if not plans:
             raise InputFileError(
                 "TDMS file holds no channel data" + (" (truncated)" if truncated else ""), file=path
@@ -193,7 +279,8 @@ def iter_read(
                 groups[gname] = RawGroup(
                     name=gname,
                     columns=cols,
-                    clock_ns=None if clock is None else clock[a:b],
+                    clock_ns=None if clock is None else clock[0][a:b],
+                    clock_source=None if clock is None else clock[1],
                     units={ch.name: str(ch.properties.get("unit_string", "")) for ch in chans},
                     time_unit=tunits,
                 )
@@ -206,10 +293,13 @@ def iter_read(
         log_manager.console_handler.setLevel(console_level)
 
 
-def _plan(tdms: Any, truncated: bool, warnings: list[str]) -> list[tuple[str, list, int, np.ndarray | None]]:
-    """(raw group name, channels, rows, clock) for every raw group."""
+def _plan(
+    tdms: Any, truncated: bool, warnings: list[str], path: Path
+) -> list[tuple[str, list, int, tuple[np.ndarray, str] | None]]:
+    """(raw group name, channels, rows, (clock, what it is) or None) for every raw group."""
     plans = []
     for g in tdms.groups():
+        outer = [dict(g.properties), dict(tdms.properties)]
         chans = g.channels()
         if not chans:
             continue
@@ -237,7 +327,7 @@ def _plan(tdms: Any, truncated: bool, warnings: list[str]) -> list[tuple[str, li
                 continue
             clock = None
             for ch in items:
-                clock = _clock_ns(dict(ch.properties), n)
+                clock = _clock_ns(dict(ch.properties), n, outer, file=path, channel=ch.name)
                 if clock is not None:
                     break
             plans.append((gname, items, n, clock))
