@@ -324,3 +324,35 @@ def test_mdf4_text_table_channels_keep_their_raw_values(tmp_path: Path) -> None:
     }
     assert tables["IWS/Level"]["conversion"] == "value range to text"
     assert tables["IWS/Level"]["table"] == [[0.0, 0.5, "low"], [0.5, 1.5, "mid"]]
+
+
+def test_mcap_log_time_after_2262_is_refused_naming_the_topic(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    raw = tmp_path / "far.mcap"
+    with raw.open("wb") as f:
+        w = Writer(f)
+        w.start("", "other-tool")
+        cid = w.register_channel("/iws", "json", w.register_schema("T", "jsonschema", b'{"type":"object"}'))
+        for i, t in enumerate([1_000, 2_000, 2**64 - 5]):  # a valid uint64 log time, beyond int64 ns
+            w.add_message(cid, t, json.dumps({"q": 1.0 + i}).encode(), t)
+        w.finish()
+    _refuse(
+        raw,
+        '[source]\ntopic = "/iws"\n[channels]\nQ_fR = { column = "q", unit = "kN" }\n',
+        tmp_path / "camp",
+        "far.mcap",
+        "channel '/iws'",
+        "2262",
+    )
+
+
+def test_mdf4_master_beyond_int64_ns_is_refused_naming_the_group(tmp_path: Path) -> None:
+    from asammdf import MDF, Signal
+
+    raw = tmp_path / "farmaster.mf4"
+    mdf = MDF(version="4.10")
+    mdf.append([Signal(np.arange(3.0), np.array([0.0, 1.0, 1e10]), name="FZ", unit="kN")], acq_name="IWS")
+    mdf.save(raw, overwrite=True)
+    mdf.close()
+    _refuse(raw, MDF_MAP.format(unit="").split("speed")[0], tmp_path / "camp", "'IWS'", "record 2", "int64")

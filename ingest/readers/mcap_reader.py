@@ -188,6 +188,9 @@ def _flush_json(tp: _Topic, path: Path) -> None:
     tp.pending = []
 
 
+_INT64_MAX = 2**63 - 1
+
+
 def _add_block(tp: _Topic, data: bytes, path: Path) -> None:
     try:
         msg = tp.decoder(data)
@@ -242,7 +245,16 @@ def _take_groups(
     for tp in topics.values():
         if not tp.times:
             continue
-        clock = np.asarray(tp.times, dtype=np.int64)
+        clock = np.asarray(tp.times, dtype=np.uint64)  # MCAP log times are unsigned 64-bit ns
+        if clock.size and int(clock.max()) > _INT64_MAX:
+            i = int(np.argmax(clock > _INT64_MAX))
+            raise InputFileError(
+                f"topic '{tp.topic}': message log time {int(clock[i])} ns is after 2262-04-11, "
+                "beyond int64 nanoseconds",
+                file=path,
+                channel=tp.topic,
+            )
+        clock = clock.astype(np.int64)
         if tp.block_meta is not None:
             cols = {k: np.concatenate(v) for k, v in tp.block_columns.items()}
             time_ns = cols.pop(TIME_FIELD)
