@@ -13,7 +13,15 @@ failed command leaves nothing behind:
 - on any failure (an exception, a full disk, Ctrl-C) the temporary is
   removed;
 - a temporary left by a process that died (kill -9) is recognised by its
-  dead PID and removed by :func:`clean_stale` on the next run.
+  dead PID and removed by :func:`clean_stale`, which every write calls on
+  its target's folder first: the next run cleans up;
+- the output gets the permissions an ordinary ``open`` would give it
+  (0666 / 0777 less the umask), not the temporary's private 0600 / 0700;
+- an ``OSError`` while writing (a full disk, a file-size limit) names the
+  target, not the temporary.
+
+:func:`locked` serialises two writers of one target (two ingests of one run
+at the same moment): the second waits until the first is done.
 
 This module sits on the lowest floor (``schemas``) because ``ingest``,
 ``viz`` and ``trackforce`` all write; ``estimator`` never does.
@@ -22,14 +30,22 @@ This module sits on the lowest floor (``schemas``) because ``ingest``,
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import re
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 _TMP_RE = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-[A-Za-z0-9_]+$")
+_LOCK_RE = re.compile(r"^\.(?P<name>.+)\.lock$")
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def _prefix(target: Path) -> str:
@@ -65,6 +81,10 @@ def clean_stale(folder: Path) -> list[Path]:
     except OSError:
         return removed
     for p in entries:
+        if _LOCK_RE.match(p.name):
+            if _remove_unheld_lock(p):
+                removed.append(p)
+            continue
         m = _TMP_RE.match(p.name)
         if m is None or _pid_alive(int(m.group("pid"))):
             continue
@@ -77,6 +97,85 @@ def clean_stale(folder: Path) -> list[Path]:
         except OSError:
             pass
     return removed
+
+
+def _remove_unheld_lock(lock: Path) -> bool:
+    """Remove a lock file nobody holds (its holder was killed); True if removed."""
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return False  # held: a writer is at work
+    try:
+        if _same_file(fd, lock):
+            lock.unlink()
+            return True
+        return False
+    finally:
+        os.close(fd)
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    try:
+        st = os.stat(path, follow_symlinks=False)
+    except FileNotFoundError:
+        return False
+    own = os.fstat(fd)
+    return (st.st_ino, st.st_dev) == (own.st_ino, own.st_dev)
+
+
+@contextlib.contextmanager
+def locked(target: Path, *, on_wait: Callable[[], None] | None = None) -> Iterator[None]:
+    """Hold an exclusive lock on ``target`` (a file or folder that may not
+    exist yet) while the body runs; a second holder waits here until the
+    first is done (``on_wait()`` is called once if it has to wait).
+
+    The lock is ``flock`` on ``.NAME.lock`` beside ``target``, released by
+    the kernel when its holder dies (kill -9 included); the holder removes
+    the file when done, and a waiter that finds the file replaced takes the
+    new one, so there is never more than one holder.
+
+    Examples
+    --------
+    >>> with locked(Path("campaign/runs/r1")):  # doctest: +SKIP
+    ...     ...  # check whether r1 exists, write it
+    """
+    target = Path(target)
+    lock = target.parent / f".{target.name}.lock"
+    waited = False
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                if on_wait is not None and not waited:
+                    on_wait()
+                waited = True
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            if _same_file(fd, lock):
+                break
+        except BaseException:
+            os.close(fd)
+            raise
+        os.close(fd)  # the previous holder removed the file under us: lock the new one
+    try:
+        yield
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            lock.unlink()
+        os.close(fd)
+
+
+def _named(exc: OSError, tmp: Path, target: Path) -> OSError:
+    """``exc`` naming ``target`` where it named the temporary (or nothing)."""
+    if exc.errno is None or (exc.filename is not None and not str(exc.filename).startswith(str(tmp))):
+        return exc
+    return OSError(exc.errno, exc.strerror or str(exc), str(target))
 
 
 def _remove(p: Path) -> None:
@@ -102,12 +201,20 @@ def atomic_file(target: Path, *, suffix: str = "") -> Iterator[Path]:
     ...     tmp.write_text("{}")
     """
     target = Path(target)
+    clean_stale(target.parent)
     fd, name = tempfile.mkstemp(prefix=_prefix(target), suffix=suffix, dir=target.parent)
-    os.close(fd)
     tmp = Path(name)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
+        os.close(fd)
         yield tmp
         os.replace(tmp, target)
+    except OSError as exc:
+        _remove(tmp)
+        named = _named(exc, tmp, target)
+        if named is exc:
+            raise
+        raise named from exc
     except BaseException:
         _remove(tmp)
         raise
@@ -123,8 +230,10 @@ def atomic_dir(target: Path, *, replace: bool = False) -> Iterator[Path]:
     temporary is removed.
     """
     target = Path(target)
+    clean_stale(target.parent)
     tmp = Path(tempfile.mkdtemp(prefix=_prefix(target), dir=target.parent))
     try:
+        os.chmod(tmp, 0o777 & ~_umask())
         yield tmp
         if target.exists() or target.is_symlink():
             if not replace:
@@ -135,6 +244,12 @@ def atomic_dir(target: Path, *, replace: bool = False) -> Iterator[Path]:
             shutil.rmtree(trash, ignore_errors=True)
         else:
             os.replace(tmp, target)
+    except OSError as exc:
+        _remove(tmp)
+        named = _named(exc, tmp, target)
+        if named is exc:
+            raise
+        raise named from exc
     except BaseException:
         _remove(tmp)
         raise

@@ -4,6 +4,7 @@ the line.  The layout is declared once, as data (:func:`blueprint`)."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -71,16 +72,36 @@ def log_profile(rec: rr.RecordingStream, chainage_m: np.ndarray, series: Mapping
         _send(rec, path, index, v)
 
 
+# the longest a flush of Rerun's encoder may take before it is an error (it
+# encodes in memory: seconds for a long run; a hang is a bug, not a wait)
+FLUSH_TIMEOUT_S = 120.0
+
+
 def save_rrd(
     path: Path, run_id: str, chainage_m: np.ndarray, series: Mapping[str, np.ndarray], band: str = "D1"
 ) -> Path:
-    """Write the replay to an ``.rrd`` file (temporary name, then rename)."""
-    with atomic_file(path) as tmp:
-        rec = open_stream(run_id)
-        rec.save(tmp, default_blueprint=blueprint(band))
+    """Write the replay to an ``.rrd`` file (temporary name, then rename).
+
+    Rerun encodes into memory (a binary stream, flushed with a timeout) and
+    we write the bytes ourselves: a full disk or a file-size limit is an
+    ``OSError`` naming ``path`` from our own ``write``, never a hang or a
+    traceback in Rerun's file-writer thread (the ``save`` sink's flush fails
+    or waits on a full disk).  The file is held in memory once (~0.4 MB per
+    km of profile); an encoded stream read in pieces would hold a footer per
+    piece, which Rerun 0.41 refuses ("more than one RRD manifest").
+    """
+    rec = open_stream(run_id)
+    stream = rec.binary_stream()
+    try:
+        rec.send_blueprint(blueprint(band), make_active=False, make_default=True)
         log_profile(rec, chainage_m, series)
-        rec.flush()
+        data = stream.read(flush=True, flush_timeout_sec=FLUSH_TIMEOUT_S) or b""
+    finally:
         rec.disconnect()
+    with atomic_file(path) as tmp, tmp.open("wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
     return path
 
 
