@@ -13,6 +13,7 @@ unless forced.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import shutil
@@ -32,8 +33,10 @@ from ingest.readers.base import DEFAULT_CHUNK_ROWS, RetypeNeeded
 from ingest.recording import Recording, SourceInfo
 from ingest.reference import Reference, read_reference
 from ingest.run_sink import RunSink, check_complete, run_summary
-from schemas.atomic import atomic_dir
+from schemas.atomic import atomic_dir, clean_stale, locked
 from schemas.errors import ConfigError, InputFileError
+from schemas.tables import SCHEMA_VERSION
+from schemas.version import TRACKFORCE_VERSION
 
 RUN_JSON = "run.json"
 Progress = Callable[[float, str], None]
@@ -62,12 +65,68 @@ def default_run_id(raw_path: Path) -> str:
     return re.sub(r"[^0-9A-Za-z_.-]+", "_", raw_path.stem) or "run"
 
 
-def _existing_sha(run_dir: Path) -> str | None:
+def ingest_key(
+    source: SourceInfo, cmap: ChannelMap, reference_path: Path | None, write_mcap: bool
+) -> dict[str, Any]:
+    """Everything that determines an ingest's output: the raw file, the channel
+    map, the reference file, trackforce's version, the options.  The same key
+    again is a no-op; stored in ``run.json`` as ``ingest_key``."""
+    return {
+        "sources": [source.to_dict()],
+        "channel_map_sha256": hashlib.sha256(cmap.text.encode("utf-8")).hexdigest(),
+        "reference": None if reference_path is None else SourceInfo.of(reference_path).to_dict(),
+        "trackforce_version": TRACKFORCE_VERSION,
+        "schema_version": SCHEMA_VERSION,
+        "options": {"mcap": write_mcap, "strict_units": cmap.strict_units},
+    }
+
+
+def _existing(run_dir: Path) -> dict[str, Any]:
     try:
         meta = json.loads((run_dir / RUN_JSON).read_text())
-        return meta["sources"][0]["sha256"]
-    except (OSError, KeyError, IndexError, ValueError):
-        return None
+    except (OSError, ValueError):
+        return {}
+    return meta if isinstance(meta, dict) else {}
+
+
+def _short(sha: object) -> str:
+    return str(sha)[:12] if sha else "none"
+
+
+def _what_changed(old_meta: dict[str, Any], key: dict[str, Any], cmap: ChannelMap) -> list[str]:
+    """What differs between the stored run's key and ``key``, in words."""
+    old = old_meta.get("ingest_key")
+    if not isinstance(old, dict):
+        return ["the run was written by a trackforce that kept no ingest key (re-ingest it with --force)"]
+    changes = []
+    if old.get("sources") != key["sources"]:
+        o = (old.get("sources") or [{}])[0]
+        n = key["sources"][0]
+        changes.append(
+            f"the raw file ({o.get('name')} sha256 {_short(o.get('sha256'))} -> {n['name']} sha256 {_short(n['sha256'])})"
+        )
+    if old.get("channel_map_sha256") != key["channel_map_sha256"]:
+        new_run = cmap.run.to_dict()
+        old_run = {k: v for k, v in (old_meta.get("run") or {}).items() if k != "run_id"}
+        keys = [k for k in dict.fromkeys([*old_run, *new_run]) if old_run.get(k) != new_run.get(k)]
+        detail = ", ".join(f"[run] {k} {old_run.get(k)!r} -> {new_run.get(k)!r}" for k in keys)
+        changes.append(
+            "the channel map"
+            + (f" ({detail})" if detail else "")
+            + f" (sha256 {_short(old.get('channel_map_sha256'))} -> {_short(key['channel_map_sha256'])})"
+        )
+    if old.get("reference") != key["reference"]:
+        o, n = old.get("reference") or {}, key["reference"] or {}
+        changes.append(
+            f"the reference ({o.get('name', 'none')} sha256 {_short(o.get('sha256'))} -> "
+            f"{n.get('name', 'none')} sha256 {_short(n.get('sha256'))})"
+        )
+    for k in ("trackforce_version", "schema_version"):
+        if old.get(k) != key[k]:
+            changes.append(f"{k.replace('_', ' ')} {old.get(k)} -> {key[k]}")
+    if old.get("options") != key["options"]:
+        changes.append(f"the options ({old.get('options')} -> {key['options']})")
+    return changes
 
 
 def ingest_run(
@@ -82,6 +141,7 @@ def ingest_run(
     progress: Progress | None = None,
     write_mcap: bool = True,
     strict_units: bool = False,
+    notify: Callable[[str], None] | None = None,
 ) -> IngestResult:
     """Read ``raw_path`` with the channel map at ``map_path`` and write the run folder.
 
@@ -89,7 +149,13 @@ def ingest_run(
     ``progress(fraction, what)`` is called as the file is read;
     ``write_mcap=False`` skips ``recording.mcap`` (benchmarks, Parquet-only use);
     ``strict_units``: a unit the file declares that contradicts the map's is an
-    error, not a warning (as ``[source] strict_units = true`` in the map).
+    error, not a warning (as ``[source] strict_units = true`` in the map);
+    ``notify(message)``: told when the run is being written by another
+    process and this call waits for it.
+
+    The run is keyed on everything that determines it (:func:`ingest_key`):
+    the same key again is a no-op (``skipped``); a run that exists with
+    another key is refused, saying what changed, unless ``force``.
 
     Examples
     --------
@@ -111,21 +177,6 @@ def ingest_run(
         )
     run_dir = campaign / "runs" / run_id
     source = SourceInfo.of(raw_path)
-    if run_dir.exists() and not force:
-        if _existing_sha(run_dir) == source.sha256:
-            return IngestResult(
-                run_dir,
-                run_id,
-                True,
-                None,
-                f"{raw_path.name} already ingested as {run_id} (same sha256); --force redoes it",
-            )
-        raise ConfigError(
-            f"run '{run_id}' already exists from another source; use --force or another --run-id",
-            file=run_dir,
-        )
-
-    reference: Reference | None = None
     if reference_path is None and cmap.reference is not None and cmap.reference.file:
         reference_path = map_path.parent / cmap.reference.file
     if reference_path is not None:
@@ -136,6 +187,85 @@ def ingest_run(
             )
         if not reference_path.is_file():
             raise InputFileError("reference file not found", file=reference_path)
+    key = ingest_key(source, cmap, reference_path, write_mcap)
+
+    runs = run_dir.parent
+    created = [p for p in (runs.parent, runs) if not p.exists()]
+    runs.mkdir(parents=True, exist_ok=True)
+    clean_stale(runs)  # what a killed ingest left (even if this one turns out a no-op)
+    try:
+        # one writer per run: a second ingest of it waits here, then finds it done
+        with locked(
+            run_dir,
+            on_wait=None
+            if notify is None
+            else lambda: notify(f"run '{run_id}' is being written by another process: waiting for it"),
+        ):
+            if run_dir.exists() and not force:
+                old = _existing(run_dir)
+                if old.get("ingest_key") == key:
+                    return IngestResult(
+                        run_dir,
+                        run_id,
+                        True,
+                        None,
+                        f"{raw_path.name} already ingested as {run_id} (same source, map, reference "
+                        "and version); --force redoes it",
+                    )
+                changed = "; ".join(_what_changed(old, key, cmap))
+                raise ConfigError(
+                    f"run '{run_id}' already exists from another ingest: {changed}; "
+                    "--force re-ingests it, or give another --run-id",
+                    file=run_dir,
+                )
+            summary = _ingest_locked(
+                raw_path,
+                cmap,
+                run_dir,
+                run_id,
+                source,
+                reference_path,
+                key,
+                force=force,
+                chunk_rows=chunk_rows,
+                progress=progress,
+                write_mcap=write_mcap,
+            )
+    except BaseException:
+        for p in reversed(created):  # a campaign / runs folder this command made
+            try:
+                p.rmdir()
+            except OSError:
+                pass
+        raise
+    return IngestResult(
+        run_dir,
+        run_id,
+        False,
+        None,
+        f"ingested {raw_path.name} -> {run_dir}",
+        tuple(summary["warnings"]),
+    )
+
+
+def _ingest_locked(
+    raw_path: Path,
+    cmap: ChannelMap,
+    run_dir: Path,
+    run_id: str,
+    source: SourceInfo,
+    reference_path: Path | None,
+    key: dict[str, Any],
+    *,
+    force: bool,
+    chunk_rows: int,
+    progress: Progress | None,
+    write_mcap: bool,
+) -> dict[str, Any]:
+    """Read the reference and the raw file and write the run (the lock is held)."""
+    reference: Reference | None = None
+    if reference_path is not None:
+        assert cmap.reference is not None
         reference = read_reference(reference_path, cmap.reference)
         pa.default_memory_pool().release_unused()  # the reference's Arrow buffers, before the big read
     reader = reader_for(raw_path, cmap.format)
@@ -144,7 +274,7 @@ def ingest_run(
         kwargs = {"type_hints": type_hints} if reader.retypes else {}
         return reader.iter_read(raw_path, cmap, chunk_rows, **kwargs)
 
-    summary = _write_streamed(
+    return _write_streamed(
         run_dir,
         run_id,
         chunks,
@@ -152,17 +282,10 @@ def ingest_run(
         source,
         reference,
         reference_path,
+        key,
         force=force,
         progress=progress,
         write_mcap=write_mcap,
-    )
-    return IngestResult(
-        run_dir,
-        run_id,
-        False,
-        None,
-        f"ingested {raw_path.name} -> {run_dir}",
-        tuple(summary["warnings"]),
     )
 
 
@@ -221,15 +344,13 @@ def _write_streamed(
     source: SourceInfo,
     reference: Reference | None,
     reference_path: Path | None,
+    key: dict[str, Any],
     *,
     force: bool,
     progress: Progress | None,
     write_mcap: bool = True,
 ) -> dict[str, Any]:
     """Write the run folder through :func:`schemas.atomic.atomic_dir`: all of it or nothing."""
-    runs = run_dir.parent
-    created = [p for p in (runs.parent, runs) if not p.exists()]
-    runs.mkdir(parents=True, exist_ok=True)
     run_meta = cmap.run.to_dict() | {"run_id": run_id}
     prov = [step("ingest", source=source.to_dict(), channel_map=cmap.text)]
     try:
@@ -238,16 +359,10 @@ def _write_streamed(
             if reference is not None:
                 write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
             summary = run_summary(run_id, sink, source, reference, reference_path, counts)
+            summary["ingest_key"] = key
             (tmp / RUN_JSON).write_text(json.dumps(summary, indent=2, default=str))
         return summary
     except FileExistsError:
         if not run_dir.exists():
             raise
         raise ConfigError(f"run '{run_id}' already exists", file=run_dir) from None
-    except BaseException:
-        for p in reversed(created):
-            try:
-                p.rmdir()
-            except OSError:
-                pass
-        raise

@@ -9,13 +9,12 @@ interference track.  Deterministic: the same code writes the same bytes.
 
 from __future__ import annotations
 
-import os
-import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 from samples.simulate import SimConfig, simulate_run
+from schemas.atomic import atomic_dir
 
 
 @dataclass(frozen=True)
@@ -114,25 +113,13 @@ def make_campaign(out_dir: Path | None = None, runs: tuple[CampaignRun, ...] = R
     ['campaign.toml', 'run100', 'run160', 'run200']
     """
     out = Path(out_dir) if out_dir is not None else default_dir()
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    try:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_dir(out, replace=True) as tmp:
         raw_names = {}
         for r in runs:
             res = simulate_run(tmp / r.run_id, r.config)
             raw_names[r.run_id] = res.recording.name
         (tmp / "campaign.toml").write_text(campaign_toml(runs, raw_names), encoding="utf-8")
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        if out.exists():
-            os.replace(out, old)
-        os.replace(tmp, out)
-        if old.exists():
-            shutil.rmtree(old)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
     return out
 
 

@@ -24,9 +24,9 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -46,6 +46,7 @@ from samples.vehicle import (
     static_contact_forces,
     vertical_model,
 )
+from schemas.atomic import atomic_file
 
 try:  # the project's error family, when the application skeleton is present
     from schemas.errors import ConfigError as _ConfigError
@@ -632,20 +633,19 @@ def _truth(config, p, rail, curves, motion, err, d_nom, d_true, vert, roll, xw_r
 
 
 def _write_all(out_dir: Path, jobs: list[tuple[Path, Callable[[Path], None]]]) -> None:
-    """Write every file under a temporary name in ``out_dir``, then rename them
-    all; on any failure remove the temporaries (and ``out_dir`` if it was new)."""
+    """Write every file through :func:`schemas.atomic.atomic_file` (a unique
+    temporary in ``out_dir``, never a guessable name a symlink could sit at),
+    renaming them only when all are written; on any failure remove the
+    temporaries (and ``out_dir`` if it was new)."""
     created = not out_dir.exists()
     out_dir.mkdir(parents=True, exist_ok=True)
-    # keep the suffix in the temporary name: some libraries insist on it
-    tmps = [(p.with_name(f".{p.stem}.tmp-{os.getpid()}{p.suffix}"), p, w) for p, w in jobs]
     try:
-        for tmp, _, writer in tmps:
-            writer(tmp)
-        for tmp, path, _ in tmps:
-            os.replace(tmp, path)
+        with contextlib.ExitStack() as stack:
+            # keep the suffix in the temporary name: some libraries insist on it
+            tmps = [(stack.enter_context(atomic_file(p, suffix=p.suffix)), w) for p, w in jobs]
+            for tmp, writer in tmps:
+                writer(tmp)
     except BaseException:
-        for tmp, _, _ in tmps:
-            tmp.unlink(missing_ok=True)
         if created and not any(out_dir.iterdir()):
             out_dir.rmdir()
         raise

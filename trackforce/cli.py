@@ -188,6 +188,7 @@ def ingest(
                 progress=bar,
                 chunk_rows=chunk_rows,
                 strict_units=strict_units,
+                notify=None if quiet else lambda m: typer.echo(m, err=True),
             )
         finally:
             if bar is not None:
