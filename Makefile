@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 # a third MCAP implementation for the tests (TypeScript @mcap/core), when npm is here
 MCAPJS := $(CURDIR)/$(VENV)/mcapjs
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test test-slow lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,9 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy --ignore-missing-imports estimator schemas
 	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) $(BIN)/python -m pytest -q
+
+test-slow: $(STAMP)
+	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) $(BIN)/python -m pytest -q -m slow
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

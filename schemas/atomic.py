@@ -38,7 +38,8 @@ import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-_TMP_RE = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-[A-Za-z0-9_]+$")
+# .NAME.tmp-PID-RANDOM[SUFFIX] (atomic_file's suffix: ".png" for matplotlib)
+_TMP_RE = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-[A-Za-z0-9_]+(?:\.[A-Za-z0-9_]+)?$")
 _LOCK_RE = re.compile(r"^\.(?P<name>.+)\.lock$")
 
 

@@ -122,3 +122,95 @@ def test_full_disk_leaves_no_temporary(tmp_path: Path) -> None:
     )
     assert res.returncode == 3, res.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_outputs_get_the_umask_permissions_not_the_temporarys_private_ones(tmp_path: Path) -> None:
+    old = os.umask(0o022)
+    try:
+        atomic.write_text(tmp_path / "a.json", "{}")
+        with atomic.atomic_dir(tmp_path / "run") as tmp:
+            (tmp / "f").write_text("x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "run").stat().st_mode & 0o777 == 0o755
+
+
+def test_an_oserror_while_writing_names_the_target_not_the_temporary(tmp_path: Path) -> None:
+    import errno
+
+    out = tmp_path / "x.rrd"
+    with pytest.raises(OSError) as info, atomic.atomic_file(out):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    assert info.value.errno == errno.ENOSPC and info.value.filename == str(out)
+    assert _leftovers(tmp_path) == []
+
+
+def test_clean_stale_knows_temporaries_with_a_suffix(tmp_path: Path) -> None:
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    stale = tmp_path / f".profile.png.tmp-{int(dead.stdout)}-k2j_9x.png"  # atomic_file(..., suffix=".png")
+    stale.write_bytes(b"half")
+    assert atomic.clean_stale(tmp_path) == [stale]
+
+
+def test_every_write_first_removes_dead_writers_temporaries(tmp_path: Path) -> None:
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    stale = tmp_path / f".a.json.tmp-{int(dead.stdout)}-abc"
+    stale.write_text("half")
+    atomic.write_text(tmp_path / "b.json", "{}")
+    assert not stale.exists()
+
+
+def test_locked_makes_a_second_holder_wait_and_removes_its_file(tmp_path: Path) -> None:
+    import threading
+
+    target = tmp_path / "run"
+    order: list[str] = []
+    waited: list[bool] = []
+    inside = threading.Event()
+
+    def second() -> None:
+        inside.wait()
+        with atomic.locked(target, on_wait=lambda: waited.append(True)):
+            order.append("second")
+
+    t = threading.Thread(target=second)
+    with atomic.locked(target):
+        t.start()
+        inside.set()
+        t.join(0.3)  # it cannot get in while we hold the lock
+        assert t.is_alive()
+        order.append("first")
+    t.join(10)
+    assert order == ["first", "second"] and waited == [True]
+    assert _leftovers(tmp_path) == []
+
+
+def test_a_lock_left_by_a_killed_holder_is_free_and_cleaned(tmp_path: Path) -> None:
+    target = tmp_path / "run"
+    code = (
+        "import os, sys, time\nfrom pathlib import Path\nfrom schemas import atomic\n"
+        f"with atomic.locked(Path({str(target)!r})):\n    print('in', flush=True)\n    time.sleep(60)\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, cwd=Path(__file__).parents[1]
+    )
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "in"
+        assert atomic.clean_stale(tmp_path) == []  # held: left alone
+        proc.kill()
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if proc.stdout is not None:
+            proc.stdout.close()
+    assert (tmp_path / ".run.lock").exists()  # kill -9: nobody removed it, but nobody holds it
+    with atomic.locked(target):  # free at once
+        pass
+    (tmp_path / ".run.lock").write_text("")  # as a killed holder leaves it
+    assert atomic.clean_stale(tmp_path) == [tmp_path / ".run.lock"]

@@ -1,0 +1,313 @@
+"""Faults for every writing command (#13 items 7-9): a full disk and kill -9.
+
+- A full disk (a small tmpfs filled up, where we are root and may mount one;
+  else ``ulimit -f 0``, the file-size limit) is exit 2 with one line naming
+  the file, never a hang or a traceback, and leaves no temporary and no
+  partial output: outputs that existed are untouched, new ones absent.
+- kill -9 while a temporary is being written never leaves a partial file
+  under an output's name; the temporaries it leaves are removed by the next
+  run of a command writing there, which then completes.
+
+Each command runs as a real process (``trackforce`` of this venv) on a small
+simulated run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from samples.simulate import SimConfig, simulate_run
+
+TRACKFORCE = str(Path(sys.executable).parent / "trackforce")
+TEMP = re.compile(r"^\..+\.(?:tmp|old)-\d+-[A-Za-z0-9_]+(\.\w+)?$")
+
+# command -> (arguments in the work folder W, outputs it writes there)
+COMMANDS: dict[str, tuple[list[str], list[str]]] = {
+    "simulate": (
+        ["simulate", "out", "--length-km", "0.2", "--seed", "2"],
+        ["out/recording.csv", "out/channels.toml", "out/reference.csv", "out/truth.json"],
+    ),
+    "ingest": (
+        ["ingest", "sim/recording.csv", "--map", "sim/channels.toml", "--out", "camp", "--quiet"],
+        [
+            "camp/runs/recording/run.json",
+            "camp/runs/recording/recording.parquet",
+            "camp/runs/recording/recording.mcap",
+            "camp/runs/recording/reference.parquet",
+        ],
+    ),
+    "estimate": (["estimate", "run", "--model", "halfcoach3"], ["run/profile.parquet"]),
+    "calibrate": (["calibrate", "run", "--model", "halfcoach3", "--out", "vehicle.toml"], ["vehicle.toml"]),
+    "report": (["report", "run"], ["run/metrics.json", "run/figures/profile.png"]),
+    "view": (["view", "run", "--save", "replay.rrd"], ["replay.rrd"]),
+}
+
+
+# the default run keeps the quick ones; every command, both ways, runs in `make test-slow`
+SLOW_FULL_DISK = {"calibrate"}  # a whole fit before the write that fails (~10-25 s on 2 busy cores)
+SLOW_KILL = {"calibrate", "simulate", "report"}
+
+
+def _commands(slow: set[str]) -> list:
+    return [pytest.param(c, marks=pytest.mark.slow) if c in slow else c for c in COMMANDS]
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """sim/ (a simulated CSV run) and run/ (it ingested and estimated)."""
+    base = tmp_path_factory.mktemp("fault_inputs")
+    simulate_run(base / "sim", SimConfig(length_km=0.3, seed=4, format="csv"))
+    for args in (
+        ["ingest", "sim/recording.csv", "--map", "sim/channels.toml", "--out", "camp", "--quiet"],
+        ["estimate", "camp/runs/recording", "--model", "halfcoach3"],
+    ):
+        subprocess.run([TRACKFORCE, *args], cwd=base, check=True, capture_output=True)
+    shutil.copytree(base / "camp" / "runs" / "recording", base / "run")
+    return base
+
+
+def _stage(inputs: Path, work: Path) -> None:
+    shutil.copytree(inputs / "sim", work / "sim")
+    shutil.copytree(inputs / "run", work / "run")
+
+
+def _files(work: Path) -> dict[str, str]:
+    """Every file under ``work`` -> sha256 (the filler excluded)."""
+    return {
+        str(p.relative_to(work)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(work.rglob("*"))
+        if p.is_file() and p.name != "filler"
+    }
+
+
+def _leftover(name: str) -> bool:
+    """A temporary (or a file in one) or a lock file: what a killed writer leaves."""
+    parts = Path(name).parts
+    return any(TEMP.match(part) for part in parts) or (
+        parts[-1].startswith(".") and parts[-1].endswith(".lock")
+    )
+
+
+def _temporaries(work: Path) -> list[str]:
+    return sorted(str(p.relative_to(work)) for p in work.rglob(".*") if _leftover(p.name))
+
+
+def _complete(path: Path) -> None:
+    """Raise if ``path`` is not a whole file of its kind."""
+    data = path.read_bytes()
+    assert data, path
+    if path.suffix == ".parquet":
+        pq.read_table(path)
+    elif path.suffix == ".json":
+        json.loads(data)
+    elif path.suffix == ".toml":
+        tomllib.loads(data.decode())
+    elif path.suffix == ".png":
+        assert data.startswith(b"\x89PNG") and data.endswith(b"IEND\xaeB`\x82"), path
+    elif path.suffix == ".rrd":
+        from rerun.chunk import RrdReader
+
+        assert sum(1 for _ in RrdReader(path).stream()) > 0
+    elif path.suffix == ".mcap":
+        from mcap.reader import make_reader
+
+        with path.open("rb") as f:
+            assert sum(1 for _ in make_reader(f).iter_messages()) > 0
+    elif path.suffix == ".csv":
+        assert data.endswith(b"\n"), path
+
+
+# --- full disk ----------------------------------------------------------------
+
+
+def _can_mount() -> bool:
+    return hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("mount") is not None
+
+
+class _Disk:
+    """A work folder whose disk is full: a tmpfs filled to the last byte, or
+    (``ulimit``) a process that may not write a single byte to any file."""
+
+    def __init__(self, work: Path, how: str) -> None:
+        self.work, self.how = work, how
+        self.mounted = False
+
+    def __enter__(self) -> _Disk:
+        self.work.mkdir()
+        if self.how == "tmpfs":
+            res = subprocess.run(
+                ["mount", "-t", "tmpfs", "-o", "size=24m", "tmpfs", str(self.work)], capture_output=True
+            )
+            if res.returncode != 0:
+                pytest.skip(f"cannot mount a tmpfs here: {res.stderr.decode().strip()}")
+            self.mounted = True
+        return self
+
+    def fill(self) -> None:
+        if self.how != "tmpfs":
+            return
+        fd = os.open(self.work / "filler", os.O_WRONLY | os.O_CREAT, 0o600)
+        try:
+            for size in (1 << 16, 1):  # big blocks, then the last bytes
+                try:
+                    while os.write(fd, b"\0" * size):
+                        pass
+                except OSError:
+                    pass
+        finally:
+            os.close(fd)
+
+    def run(self, args: list[str]) -> subprocess.CompletedProcess[str]:
+        def limit() -> None:
+            if self.how == "ulimit":
+                resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))
+
+        return subprocess.run(
+            [TRACKFORCE, *args], cwd=self.work, capture_output=True, text=True, timeout=300, preexec_fn=limit
+        )
+
+    def __exit__(self, *exc: object) -> None:
+        if self.mounted:
+            subprocess.run(["umount", "-l", str(self.work)], check=False)
+
+
+FULL_DISK = [
+    pytest.param("tmpfs", marks=pytest.mark.skipif(not _can_mount(), reason="needs root to mount a tmpfs")),
+    pytest.param("ulimit", marks=pytest.mark.slow) if _can_mount() else pytest.param("ulimit"),
+]
+
+
+@pytest.mark.parametrize("how", FULL_DISK)
+@pytest.mark.parametrize("command", _commands(SLOW_FULL_DISK))
+def test_full_disk_is_one_line_exit_2_no_temporary_no_partial_output(
+    inputs: Path, tmp_path: Path, command: str, how: str
+) -> None:
+    args, outputs = COMMANDS[command]
+    with _Disk(tmp_path / "w", how) as disk:
+        _stage(inputs, disk.work)
+        before = _files(disk.work)
+        disk.fill()
+        t0 = time.monotonic()
+        res = disk.run(args)
+        took = time.monotonic() - t0
+        assert res.returncode == 2, (res.returncode, res.stderr)
+        errors = [x for x in res.stderr.splitlines() if x.strip()]
+        assert len(errors) == 1 and "Traceback" not in res.stderr, res.stderr
+        assert ("No space left on device" if how == "tmpfs" else "File too large") in errors[0], errors[0]
+        assert any(Path(o).name in errors[0] or Path(o).parent.name in errors[0] for o in outputs), errors[0]
+        assert took < 120, f"{command} took {took:.0f} s to fail"
+        assert _temporaries(disk.work) == []
+        assert _files(disk.work) == before  # nothing new, nothing changed, nothing half-written
+
+
+# --- kill -9 ------------------------------------------------------------------
+
+
+def _kill_while_writing(work: Path, args: list[str]) -> tuple[bool, int]:
+    """Start the command and kill -9 it as soon as a temporary of ours shows up
+    in ``work``: (whether one did before it finished, its exit status)."""
+    proc = subprocess.Popen([TRACKFORCE, *args], cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    seen = False
+    try:
+        while proc.poll() is None:
+            if any(TEMP.match(p.name) for p in work.rglob(".*")):
+                proc.send_signal(signal.SIGKILL)
+                seen = True
+                break
+            time.sleep(0.0005)
+        return seen, proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        assert proc.stderr is not None
+        proc.stderr.close()
+
+
+@pytest.mark.parametrize("command", _commands(SLOW_KILL))
+def test_kill_9_mid_write_leaves_no_partial_output_and_the_next_run_cleans_up(
+    inputs: Path, tmp_path: Path, command: str
+) -> None:
+    args, outputs = COMMANDS[command]
+    work = tmp_path / "w"
+    work.mkdir()
+    _stage(inputs, work)
+    before = _files(work)
+    seen, status = _kill_while_writing(work, args)
+    assert seen and status == -signal.SIGKILL, "the kill must land while a temporary exists"
+    assert _temporaries(work), "a kill -9 leaves its temporary (nothing can remove it then)"
+    after = _files(work)
+    for name, sha in after.items():  # every output is whole: the old one, or a complete new one
+        if before.get(name) != sha and not _leftover(name):
+            _complete(work / name)
+    res = subprocess.run([TRACKFORCE, *args], cwd=work, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert _temporaries(work) == []  # the dead process's leftovers are gone
+    for o in outputs:
+        _complete(work / o)
+
+
+def _run_two(work: Path, a: list[str], b: list[str]) -> list[subprocess.CompletedProcess[str]]:
+    procs = [
+        subprocess.Popen(
+            [TRACKFORCE, *x], cwd=work, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for x in (a, b)
+    ]
+    return [subprocess.CompletedProcess(p.args, p.wait(timeout=300), *p.communicate()) for p in procs]
+
+
+def test_two_view_saves_to_one_file_leave_one_whole_replay(inputs: Path, tmp_path: Path) -> None:
+    work = tmp_path / "w"
+    work.mkdir()
+    _stage(inputs, work)
+    shutil.copytree(inputs / "run", work / "run2")
+    results = _run_two(work, ["view", "run", "--save", "x.rrd"], ["view", "run2", "--save", "x.rrd"])
+    assert [r.returncode for r in results] == [0, 0], [r.stderr for r in results]
+    _complete(work / "x.rrd")
+    assert _temporaries(work) == []
+
+
+def test_two_reports_on_one_run_leave_whole_figures(inputs: Path, tmp_path: Path) -> None:
+    work = tmp_path / "w"
+    work.mkdir()
+    _stage(inputs, work)
+    results = _run_two(work, ["report", "run"], ["report", "run"])
+    assert [r.returncode for r in results] == [0, 0], [r.stderr for r in results]
+    for p in (work / "run" / "figures").iterdir():
+        _complete(p)
+    _complete(work / "run" / "metrics.json")
+    assert _temporaries(work) == []
+
+
+def test_view_save_never_follows_a_symlink_planted_at_a_guessable_temporary(
+    inputs: Path, tmp_path: Path
+) -> None:
+    from typer.testing import CliRunner
+
+    from trackforce.cli import app
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    out = tmp_path / "out"
+    out.mkdir()
+    for guess in (".x.rrd.tmp", f".x.rrd.tmp-{os.getpid()}", ".x.rrd.tmp.rrd"):
+        (out / guess).symlink_to(victim)
+    res = CliRunner().invoke(app, ["view", str(inputs / "run"), "--save", str(out / "x.rrd")])
+    assert res.exit_code == 0, res.output
+    assert victim.read_text() == "precious"
+    _complete(out / "x.rrd")
