@@ -13,6 +13,7 @@ import scipy.signal
 
 from samples import profile
 from samples.simulate import SimConfig, rail_profile, synthesise_run
+from schemas.atomic import atomic_file
 
 
 def make_figure(path: Path, config: SimConfig | None = None) -> Path:
@@ -97,7 +98,8 @@ def make_figure(path: Path, config: SimConfig | None = None) -> Path:
     ax[2].legend(fontsize=7)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path)
+    with atomic_file(path, suffix=path.suffix) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
     return path
 
