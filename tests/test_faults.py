@@ -247,9 +247,12 @@ def test_kill_9_mid_write_leaves_no_partial_output_and_the_next_run_cleans_up(
     work.mkdir()
     _stage(inputs, work)
     before = _files(work)
-    seen, status = _kill_while_writing(work, args)
-    assert seen and status == -signal.SIGKILL, "the kill must land while a temporary exists"
-    assert _temporaries(work), "a kill -9 leaves its temporary (nothing can remove it then)"
+    for _attempt in range(5):  # a quick write may be renamed before the signal lands: kill again
+        seen, status = _kill_while_writing(work, args)
+        assert seen and status == -signal.SIGKILL, "the kill must land while a temporary exists"
+        if _temporaries(work):
+            break
+    assert _temporaries(work), "a kill -9 mid-write leaves its temporary (nothing can remove it then)"
     after = _files(work)
     for name, sha in after.items():  # every output is whole: the old one, or a complete new one
         if before.get(name) != sha and not _leftover(name):
