@@ -44,39 +44,65 @@ def table_to_arrow(
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
-def arrow_to_table(t: pa.Table, name: str, file: str = "") -> Table:
-    time_ns = t.column("time_ns").to_numpy().astype(np.int64)
+def write_parquet(t: pa.Table, path: Path) -> None:
+    """Write ``t`` to ``path`` via a temporary file in the same folder."""
+    with atomic_file(path) as tmp:
+        pq.write_table(t, tmp, compression="zstd", row_group_size=1 << 20)
+
+
+def read_columns(path: Path, columns: list[str] | None = None) -> tuple[pa.Schema, dict[str, np.ndarray]]:
+    """The file's schema and ``columns`` (all if None; absent ones skipped) as
+    numpy arrays, read one column at a time: the peak is the arrays plus one
+    column's Arrow buffers, not the whole table twice (Arrow's, then numpy's
+    concatenation of its row groups)."""
+    try:
+        pf = pq.ParquetFile(path)
+    except FileNotFoundError:
+        raise InputFileError("not found", file=path) from None
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise InputFileError(f"not a readable Parquet file: {exc}", file=path) from None
+    schema = pf.schema_arrow
+    names = schema.names if columns is None else [c for c in columns if c in schema.names]
+    out: dict[str, np.ndarray] = {}
+    try:
+        for name in names:
+            col = pf.read(columns=[name]).column(0)
+            f = schema.field(name)
+            if pa.types.is_string(f.type) or pa.types.is_large_string(f.type):
+                out[name] = np.asarray(col.to_pylist(), dtype=object)
+            else:
+                out[name] = col.to_numpy()
+            del col
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise InputFileError(f"not a readable Parquet file: {exc}", file=path) from None
+    finally:
+        pf.close()
+    pa.default_memory_pool().release_unused()
+    return schema, out
+
+
+def columns_to_table(schema: pa.Schema, cols: dict[str, np.ndarray], name: str, file: str = "") -> Table:
+    """:func:`read_columns`' result as a :class:`Table` (units etc. from the field metadata)."""
     channels: dict[str, Series] = {}
-    for f in t.schema:
-        if f.name == "time_ns":
+    for cname, values in cols.items():
+        if cname == "time_ns":
             continue
-        meta = {k.decode(): v.decode() for k, v in (f.metadata or {}).items()}
-        col = t.column(f.name)
-        if pa.types.is_string(f.type) or pa.types.is_large_string(f.type):
-            values = np.asarray(col.to_pylist(), dtype=object)
-        else:
-            values = col.to_numpy()
-        channels[f.name] = Series(
-            f.name,
+        meta = {k.decode(): v.decode() for k, v in (schema.field(cname).metadata or {}).items()}
+        channels[cname] = Series(
+            cname,
             values,
             meta.get("unit", ""),
-            meta.get("source_column", f.name),
+            meta.get("source_column", cname),
             meta.get("source_unit", ""),
             meta.get("canonical") == "true",
         )
     return Table(
         name,
-        time_ns,
+        cols["time_ns"].astype(np.int64, copy=False),
         channels,
         file=file,
-        time_source=(t.schema.field("time_ns").metadata or {}).get(b"source", b"").decode(),
+        time_source=(schema.field("time_ns").metadata or {}).get(b"source", b"").decode(),
     )
-
-
-def write_parquet(t: pa.Table, path: Path) -> None:
-    """Write ``t`` to ``path`` via a temporary file in the same folder."""
-    with atomic_file(path) as tmp:
-        pq.write_table(t, tmp, compression="zstd", row_group_size=1 << 20)
 
 
 def read_parquet(path: Path) -> pa.Table:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -10,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ingest.channel_map import ChannelMap, parse_channel_map
-from ingest.parquet_io import arrow_to_table, read_parquet
+from ingest.parquet_io import columns_to_table, read_columns, read_parquet
 from ingest.recording import MAIN_TABLE, Table
 from ingest.reference import Reference
 from schemas.errors import InputFileError
@@ -30,8 +31,14 @@ class RunData:
         return str(self.meta.get("run_id", self.run_dir.name))
 
 
-def load_run(run_dir: Path) -> RunData:
-    """Load ``run.json``, the main recording table, the channel map it was made with, and the reference."""
+def load_run(run_dir: Path, channels: Sequence[str] | None = None) -> RunData:
+    """Load ``run.json``, the main recording table, the channel map it was made with, and the reference.
+
+    ``channels``: read only these channels of the main table (absent ones
+    are skipped; ``time_ns`` always), one column at a time, so that memory
+    is what the caller needs (estimate and calibrate read the forces and the
+    odometry of a 2 h run, not its every channel).
+    """
     if not run_dir.is_dir():
         raise InputFileError("run folder not found", file=run_dir)
     try:
@@ -43,10 +50,13 @@ def load_run(run_dir: Path) -> RunData:
     except ValueError as exc:
         raise InputFileError(f"run.json is not valid JSON: {exc}", file=run_dir / "run.json") from None
     path = run_dir / f"{MAIN_TABLE}.parquet"
-    arrow = read_parquet(path)
-    text = (arrow.schema.metadata or {}).get(META_CHANNEL_MAP, b"").decode()
+    schema, cols = read_columns(path, None if channels is None else ["time_ns", *channels])
+    if "time_ns" not in cols:
+        raise InputFileError("no time_ns column: not a trackforce recording", file=path)
+    text = (schema.metadata or {}).get(META_CHANNEL_MAP, b"").decode()
     cmap = parse_channel_map(text, f"{path} (stored channel map)")
-    main = arrow_to_table(arrow, MAIN_TABLE, str(path))
+    main = columns_to_table(schema, cols, MAIN_TABLE, str(path))
+    del cols
     reference = None
     ref_path = run_dir / "reference.parquet"
     if ref_path.exists():

@@ -14,13 +14,13 @@ from estimator.profile import EstimateConfig, estimate_profile, filter_reference
 from estimator.reference import reference_level
 from ingest.run_reader import load_run
 from schemas.errors import InputFileError, ParameterError
-from trackforce.stages.common import Echo, run_inputs, writable_file
+from trackforce.stages.common import ESTIMATOR_CHANNELS, Echo, run_inputs, writable_file
 from trackforce.tables import calibration_table
 from trackforce.vehicle import load_vehicle, write_vehicle
 
 
 def _calibration_run(run_dir: Path, name: str, start: _PositiveParams, band: str) -> CalibrationRun:
-    run = load_run(run_dir)
+    run = load_run(run_dir, ESTIMATOR_CHANNELS)
     if run.reference is None:
         raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)
     x = run_inputs(run)

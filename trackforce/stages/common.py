@@ -19,6 +19,8 @@ from schemas.errors import ConfigError, InputFileError, ParameterError
 from schemas.tables import META_PROVENANCE, read_json_meta
 
 PROFILE_FILE = "profile.parquet"
+# the recording channels run_inputs uses: estimate and calibrate read only these
+ESTIMATOR_CHANNELS = (*FORCE_CHANNELS, "speed", "tacho", "odometer")
 METRICS_FILE = "metrics.json"
 
 
@@ -58,7 +60,9 @@ def run_inputs(run: RunData) -> RunInputs:
         raise InputFileError(
             f"force channel(s) {missing} not in the recording", file=run.run_dir / "recording.parquet"
         )
-    forces = np.vstack([ch[name].values for name in FORCE_CHANNELS]).astype(np.float64)
+    forces = np.empty((len(FORCE_CHANNELS), len(run.main)), dtype=np.float64)
+    for i, name in enumerate(FORCE_CHANNELS):  # one (4, n) array, no stacked temporary
+        forces[i] = ch[name].values
     tacho = run.channel_map.channels.get("tacho") if "tacho" in ch else None
     try:
         distance, odo_source = travelled_distance(

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from estimator.bands import parse_band
 from estimator.inputs import resolve_line, sample_rate_hz
@@ -14,12 +15,12 @@ from estimator.metrics import residual_mm
 from estimator.params import _PositiveParams
 from estimator.profile import EstimateConfig, Profile, StreamingEstimator, estimate_profile, filter_reference
 from estimator.reference import reference_level
-from ingest.parquet_io import read_parquet, write_parquet
+from ingest.parquet_io import write_parquet
 from ingest.provenance import step
 from ingest.run_reader import RunData, load_run
 from schemas.errors import ConfigError, ParameterError
 from schemas.tables import META_PROVENANCE, PROFILE_SCHEMA, read_json_meta, schema_metadata
-from trackforce.stages.common import PROFILE_FILE, RunInputs, run_inputs
+from trackforce.stages.common import ESTIMATOR_CHANNELS, PROFILE_FILE, RunInputs, run_inputs
 from trackforce.vehicle import load_vehicle
 
 
@@ -89,7 +90,7 @@ def estimate_run(
     streaming: the causal on-board computation, fed in chunks of ``chunk_s``
     seconds; its known delay is in the provenance and in metrics.json.
     """
-    run = load_run(run_dir)
+    run = load_run(run_dir, ESTIMATOR_CHANNELS)
     model_name, params = load_vehicle(params_path, model)
     config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches)
     profile, odo_source = compute_profile(run, params, config, chunk_s=chunk_s if streaming else None)
@@ -104,7 +105,7 @@ def estimate_run(
             zero_phase=not streaming,
             direction=run.channel_map.run.direction,
         )
-    prov = (read_json_meta(read_parquet(run_dir / "recording.parquet").schema, META_PROVENANCE) or []) + [
+    prov = (read_json_meta(pq.read_schema(run_dir / "recording.parquet"), META_PROVENANCE) or []) + [
         step(
             "estimate",
             **(profile.config.to_dict() | {"line_hz": profile.line_hz}),
