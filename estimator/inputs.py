@@ -117,6 +117,7 @@ def prepare_inputs(
     for j in range(inputs.shape[0]):
         filled[j], long_gaps = bridge(inputs[j], int(round(config.max_gap_s * fs)))
         bad |= long_gaps
+    del inputs  # memory: every (rows, n) array at the recording's rate counts on a 2 h run
     bad = extend_forward(bad, int(round(config.gap_settle_s * fs)))
     if bad.any():
         notes.append(
@@ -128,17 +129,28 @@ def prepare_inputs(
     else:
         speed, _ = bridge(np.asarray(speed_mps, dtype=np.float64), time_ns.size)
     bad |= ~(speed >= max(config.min_speed_mps, 1e-3))
-    filled = spec.expand(filled, dist, params)
-    u = filled - filled[:, :1]  # steady start: as if the first force had acted forever
-    if line_hz is not None:
-        u = scipy.signal.sosfiltfilt(notch_sos(line_hz, fs, LINE_WIDTH_HZ), u, axis=1)
+    u = spec.expand(filled, dist, params)  # filled itself, or a new array (filled then freed)
+    del filled
+    u -= u[:, :1].copy()  # steady start: as if the first force had acted forever (in place)
     t_rel = (time_ns - time_ns[0]).astype(np.float64)
     rate = config.model_rate_hz if model_rate_hz is None else model_rate_hz
     q = decimation_factor(rate, config.step_m, fs, speed)
-    if q > 1:  # zero-phase anti-alias, then the model at fs / q (its dynamics are far below)
-        aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos")
-        u = scipy.signal.sosfiltfilt(aa, u, axis=1)[:, ::q]
+    # the zero-phase notch and anti-alias filters, one input row at a time (the
+    # same arithmetic as along axis 1, bit for bit, with a row's temporaries
+    # instead of all rows'), each row decimated as soon as it is filtered
+    notch = None if line_hz is None else notch_sos(line_hz, fs, LINE_WIDTH_HZ)
+    aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos") if q > 1 else None
+    out = u if q == 1 else np.empty((u.shape[0], -(-u.shape[1] // q)))
+    for j in range(u.shape[0]):
+        row = u[j] if notch is None else scipy.signal.sosfiltfilt(notch, u[j])
+        if aa is not None:  # zero-phase anti-alias, then the model at fs / q (its dynamics are far below)
+            row = scipy.signal.sosfiltfilt(aa, row)[::q]
+        if row is not out[j]:
+            out[j] = row
+    u = out
+    if q > 1:
         win = np.ones(2 * q + 1)
         bad = np.convolve(bad.astype(np.float64), win, mode="same")[::q] > 0
-        dist, speed, t_rel = dist[::q], speed[::q], t_rel[::q]
+        # copies: views would keep the full-rate arrays alive
+        dist, speed, t_rel = dist[::q].copy(), speed[::q].copy(), t_rel[::q].copy()
     return ModelInputs(np.ascontiguousarray(u), dist, speed, t_rel, bad, fs / q, q, line_hz, tuple(notes))

@@ -94,7 +94,8 @@ def simulate(
     ] = False,
     support_variation: Annotated[bool, typer.Option(help="sleeper-to-sleeper support variation")] = True,
     world: Annotated[
-        str, typer.Option(help="simulator family: a (linear coach, moving track masses) | b (samples/world_b.py)")
+        str,
+        typer.Option(help="simulator family: a (linear coach, moving track masses) | b (samples/world_b.py)"),
     ] = "a",
     force: Annotated[bool, typer.Option(help="replace a run already in OUT_DIR")] = False,
 ) -> None:

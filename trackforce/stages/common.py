@@ -4,7 +4,7 @@ profile read back, terminal output, and the check of an output path."""
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -88,6 +88,13 @@ def run_inputs(run: RunData) -> RunInputs:
     return RunInputs(run.main.time_ns, forces, distance, speed, geometry, odo_source, circumference)
 
 
+def without_channels(run: RunData) -> RunData:
+    """``run`` without its recording's channel arrays (time kept): once
+    :func:`run_inputs` has made its arrays, a long run's channels would be
+    held twice (a 2 h run at 1 kHz: 230 MB of forces)."""
+    return replace(run, main=replace(run.main, channels={}))
+
+
 @dataclass(frozen=True)
 class ProfileTable:
     """``profile.parquet`` read back (arrays (n,), chainage increasing) with its provenance."""
@@ -103,9 +110,7 @@ class ProfileTable:
     @property
     def estimate_step(self) -> dict[str, Any]:
         """The parameters of the estimate that made it (the last ``estimate`` step)."""
-        step: dict[str, Any] = next(
-            (s for s in reversed(self.provenance) if s.get("step") == "estimate"), {}
-        )
+        step: dict[str, Any] = next((s for s in reversed(self.provenance) if s.get("step") == "estimate"), {})
         return dict(step.get("parameters", {}))
 
 

@@ -17,24 +17,31 @@ from estimator.profile import EstimateConfig, Profile, StreamingEstimator, estim
 from estimator.reference import reference_level
 from ingest.parquet_io import write_parquet
 from ingest.provenance import step
-from ingest.run_reader import RunData, load_run
+from ingest.run_reader import load_run
 from schemas.errors import ConfigError, ParameterError
 from schemas.tables import META_PROVENANCE, PROFILE_SCHEMA, read_json_meta, schema_metadata
-from trackforce.stages.common import ESTIMATOR_CHANNELS, PROFILE_FILE, RunInputs, run_inputs
+from trackforce.stages.common import (
+    ESTIMATOR_CHANNELS,
+    PROFILE_FILE,
+    RunInputs,
+    run_inputs,
+    without_channels,
+)
 from trackforce.vehicle import load_vehicle
 
 
 def compute_profile(
-    run: RunData,
+    x: RunInputs,
     params: _PositiveParams,
     config: EstimateConfig,
     *,
     causal: bool = False,
     chunk_s: float | None = None,
+    run_dir: Path | None = None,
 ) -> tuple[Profile, str]:
-    """The profile of a run and its odometry source; ``chunk_s`` streams it in
-    chunks of that many seconds (causal)."""
-    x = run_inputs(run)
+    """The profile of a run's inputs (:func:`run_inputs`) and its odometry
+    source; ``chunk_s`` streams it in chunks of that many seconds (causal);
+    ``run_dir`` names the run in errors."""
     if config.wheel_circumference_m is None and x.circumference_m is not None:
         config = replace(config, wheel_circumference_m=x.circumference_m)
     try:
@@ -45,7 +52,7 @@ def compute_profile(
         else:
             profile = stream_profile(x, params, config, chunk_s)
     except ParameterError as exc:
-        raise ParameterError(exc.problem, file=run.run_dir) from None
+        raise ParameterError(exc.problem, file=run_dir) from None
     return profile, x.odometry
 
 
@@ -93,7 +100,12 @@ def estimate_run(
     run = load_run(run_dir, ESTIMATOR_CHANNELS)
     model_name, params = load_vehicle(params_path, model)
     config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches)
-    profile, odo_source = compute_profile(run, params, config, chunk_s=chunk_s if streaming else None)
+    x = run_inputs(run)
+    run = without_channels(run)
+    profile, odo_source = compute_profile(
+        x, params, config, chunk_s=chunk_s if streaming else None, run_dir=run_dir
+    )
+    del x
     reference_mm = np.full(profile.chainage_m.shape, np.nan)
     if run.reference is not None:
         reference_mm = filter_reference(
