@@ -70,8 +70,12 @@ def read_columns(path: Path, columns: list[str] | None = None) -> tuple[pa.Schem
             f = schema.field(name)
             if pa.types.is_string(f.type) or pa.types.is_large_string(f.type):
                 out[name] = np.asarray(col.to_pylist(), dtype=object)
-            else:
-                out[name] = col.to_numpy()
+            else:  # numpy's own memory (freed at once when dropped), not a view of Arrow's pool
+                out[name] = (
+                    np.concatenate([c.to_numpy(zero_copy_only=False) for c in col.chunks])
+                    if col.num_chunks
+                    else col.to_numpy()
+                )
             del col
     except (pa.ArrowInvalid, OSError) as exc:
         raise InputFileError(f"not a readable Parquet file: {exc}", file=path) from None

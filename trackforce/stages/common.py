@@ -80,7 +80,7 @@ def run_inputs(run: RunData) -> RunInputs:
             f"{run.run_dir}: no tacho or odometer: distance integrated from speed (drifts with speed error)",
             stacklevel=2,
         )
-    speed = ch["speed"].values.astype(np.float64) if "speed" in ch else None
+    speed = np.asarray(ch["speed"].values, dtype=np.float64) if "speed" in ch else None
     info = run.channel_map.run
     geometry = Geometry(info.start_chainage_m, info.direction, info.iws_offset_m)
     spec = run.channel_map.channels.get("tacho")
