@@ -8,7 +8,7 @@ The run is simulated (TDMS, seed 1) and ingested (Parquet only) once into
 --work (default /tmp/trackforce-bench-mem).  Each measurement runs in a
 fresh child process, so its peak RSS (``VmHWM``) is its own:
 
-- baseline: ``load_run`` + ``run_inputs`` alone (time, the four forces,
+- baseline: ``load_inputs`` alone (time, the four forces,
   speed, tacho as arrays: the floor any estimate of this run needs);
 - estimate: batch (the default model, zero-phase) and ``--streaming``;
 - calibrate: the default model fitted on the run (``--max-nfev`` evaluations
@@ -34,10 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.bench_ingest import CHILD_EPILOGUE, CHILD_PRELUDE  # noqa: E402
 
 BASELINE = """
-from ingest.run_reader import load_run
-from trackforce.stages.common import ESTIMATOR_CHANNELS, run_inputs
-run = load_run(Path(sys.argv[1]), ESTIMATOR_CHANNELS)
-x = run_inputs(run)
+from trackforce.stages.common import load_inputs
+run, x = load_inputs(Path(sys.argv[1]))
 extra = {"samples": int(x.time_ns.size)}
 """
 

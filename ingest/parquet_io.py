@@ -85,6 +85,36 @@ def read_columns(path: Path, columns: list[str] | None = None) -> tuple[pa.Schem
     return schema, out
 
 
+def read_stacked(path: Path, columns: list[str]) -> np.ndarray:
+    """``columns`` of the file as one float64 array (len(columns), n), read one
+    column at a time straight into it (no per-column copy held beside it)."""
+    try:
+        pf = pq.ParquetFile(path)
+    except FileNotFoundError:
+        raise InputFileError("not found", file=path) from None
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise InputFileError(f"not a readable Parquet file: {exc}", file=path) from None
+    try:
+        missing = [c for c in columns if c not in pf.schema_arrow.names]
+        if missing:
+            raise InputFileError(f"channel(s) {missing} not in the recording", file=path)
+        out = np.empty((len(columns), pf.metadata.num_rows), dtype=np.float64)
+        for i, name in enumerate(columns):
+            col = pf.read(columns=[name]).column(0)
+            j = 0
+            for chunk in col.chunks:
+                v = chunk.to_numpy(zero_copy_only=False)
+                out[i, j : j + v.size] = v
+                j += v.size
+            del col
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise InputFileError(f"not a readable Parquet file: {exc}", file=path) from None
+    finally:
+        pf.close()
+    pa.default_memory_pool().release_unused()
+    return out
+
+
 def columns_to_table(schema: pa.Schema, cols: dict[str, np.ndarray], name: str, file: str = "") -> Table:
     """:func:`read_columns`' result as a :class:`Table` (units etc. from the field metadata)."""
     channels: dict[str, Series] = {}

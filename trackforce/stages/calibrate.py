@@ -12,19 +12,16 @@ from estimator.calibration import CalibrationResult, CalibrationRun, calibrate_r
 from estimator.params import _PositiveParams
 from estimator.profile import EstimateConfig, estimate_profile, filter_reference
 from estimator.reference import reference_level
-from ingest.run_reader import load_run
 from schemas.errors import InputFileError, ParameterError
-from trackforce.stages.common import ESTIMATOR_CHANNELS, Echo, run_inputs, without_channels, writable_file
+from trackforce.stages.common import Echo, load_inputs, writable_file
 from trackforce.tables import calibration_table
 from trackforce.vehicle import load_vehicle, write_vehicle
 
 
 def _calibration_run(run_dir: Path, name: str, start: _PositiveParams, band: str) -> CalibrationRun:
-    run = load_run(run_dir, ESTIMATOR_CHANNELS)
+    run, x = load_inputs(run_dir)
     if run.reference is None:
         raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)
-    x = run_inputs(run)
-    run = without_channels(run)
     config = EstimateConfig(model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m)
     try:
         grid = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, x.geometry, config)

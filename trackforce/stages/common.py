@@ -13,8 +13,8 @@ import numpy as np
 from estimator.odometry import FROM_SPEED, travelled_distance, wheel_circumference_m
 from estimator.profile import Geometry
 from ingest.channel_map import FORCE_CHANNELS
-from ingest.parquet_io import read_parquet
-from ingest.run_reader import RunData
+from ingest.parquet_io import read_parquet, read_stacked
+from ingest.run_reader import RunData, load_run
 from schemas.errors import ConfigError, InputFileError, ParameterError
 from schemas.tables import META_PROVENANCE, read_json_meta
 
@@ -52,17 +52,20 @@ class RunInputs:
     circumference_m: float | None
 
 
-def run_inputs(run: RunData) -> RunInputs:
-    """Forces, odometry, speed and the run's place on the line, from a run folder's tables."""
+def run_inputs(run: RunData, forces_n: np.ndarray | None = None) -> RunInputs:
+    """Forces, odometry, speed and the run's place on the line, from a run folder's tables
+    (``forces_n``: the (4, n) forces already read, see :func:`load_inputs`)."""
     ch = run.main.channels
-    missing = [name for name in FORCE_CHANNELS if name not in ch]
-    if missing:
-        raise InputFileError(
-            f"force channel(s) {missing} not in the recording", file=run.run_dir / "recording.parquet"
-        )
-    forces = np.empty((len(FORCE_CHANNELS), len(run.main)), dtype=np.float64)
-    for i, name in enumerate(FORCE_CHANNELS):  # one (4, n) array, no stacked temporary
-        forces[i] = ch[name].values
+    if forces_n is None:
+        missing = [name for name in FORCE_CHANNELS if name not in ch]
+        if missing:
+            raise InputFileError(
+                f"force channel(s) {missing} not in the recording", file=run.run_dir / "recording.parquet"
+            )
+        forces_n = np.empty((len(FORCE_CHANNELS), len(run.main)), dtype=np.float64)
+        for i, name in enumerate(FORCE_CHANNELS):  # one (4, n) array, no stacked temporary
+            forces_n[i] = ch[name].values
+    forces = forces_n
     tacho = run.channel_map.channels.get("tacho") if "tacho" in ch else None
     try:
         distance, odo_source = travelled_distance(
@@ -86,6 +89,17 @@ def run_inputs(run: RunData) -> RunInputs:
     spec = run.channel_map.channels.get("tacho")
     circumference = wheel_circumference_m(spec.wheel_diameter_m if spec is not None else None)
     return RunInputs(run.main.time_ns, forces, distance, speed, geometry, odo_source, circumference)
+
+
+def load_inputs(run_dir: Path) -> tuple[RunData, RunInputs]:
+    """A run folder (without its channel arrays) and its estimator inputs, read
+    in bounded memory: the four forces column by column straight into one
+    (4, n) array, the odometry channels beside them, nothing else (a 2 h run
+    at 1 kHz: ~0.45 GB of arrays)."""
+    run = load_run(run_dir, [c for c in ESTIMATOR_CHANNELS if c not in FORCE_CHANNELS])
+    forces = read_stacked(run_dir / "recording.parquet", list(FORCE_CHANNELS))
+    x = run_inputs(run, forces)
+    return without_channels(run), x
 
 
 def without_channels(run: RunData) -> RunData:

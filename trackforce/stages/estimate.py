@@ -17,16 +17,9 @@ from estimator.profile import EstimateConfig, Profile, StreamingEstimator, estim
 from estimator.reference import reference_level
 from ingest.parquet_io import write_parquet
 from ingest.provenance import step
-from ingest.run_reader import load_run
 from schemas.errors import ConfigError, ParameterError
 from schemas.tables import META_PROVENANCE, PROFILE_SCHEMA, read_json_meta, schema_metadata
-from trackforce.stages.common import (
-    ESTIMATOR_CHANNELS,
-    PROFILE_FILE,
-    RunInputs,
-    run_inputs,
-    without_channels,
-)
+from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
 from trackforce.vehicle import load_vehicle
 
 
@@ -97,11 +90,9 @@ def estimate_run(
     streaming: the causal on-board computation, fed in chunks of ``chunk_s``
     seconds; its known delay is in the provenance and in metrics.json.
     """
-    run = load_run(run_dir, ESTIMATOR_CHANNELS)
     model_name, params = load_vehicle(params_path, model)
     config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches)
-    x = run_inputs(run)
-    run = without_channels(run)
+    run, x = load_inputs(run_dir)
     profile, odo_source = compute_profile(
         x, params, config, chunk_s=chunk_s if streaming else None, run_dir=run_dir
     )
