@@ -214,3 +214,21 @@ def test_a_lock_left_by_a_killed_holder_is_free_and_cleaned(tmp_path: Path) -> N
         pass
     (tmp_path / ".run.lock").write_text("")  # as a killed holder leaves it
     assert atomic.clean_stale(tmp_path) == [tmp_path / ".run.lock"]
+
+
+def test_atomic_dir_replace_swaps_in_one_step_where_the_system_can(tmp_path: Path) -> None:
+    target = tmp_path / "dataset"
+    target.mkdir()
+    (target / "old.txt").write_text("old")
+    with atomic.atomic_dir(target, replace=True) as tmp:
+        (tmp / "new.txt").write_text("new")
+        assert (target / "old.txt").exists()  # the old folder is whole until the swap
+    assert sorted(p.name for p in target.iterdir()) == ["new.txt"]
+    assert _leftovers(tmp_path) == []
+    if sys.platform.startswith("linux"):
+        a, b = tmp_path / "a", tmp_path / "b"
+        a.mkdir()
+        b.mkdir()
+        (a / "x").touch()
+        assert atomic._exchange(a, b)
+        assert (b / "x").exists() and not (a / "x").exists()

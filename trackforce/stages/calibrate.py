@@ -8,17 +8,18 @@ from dataclasses import replace
 from pathlib import Path
 
 from estimator.bands import parse_band
+from estimator.batch import estimate_profile
 from estimator.calibration import CalibrationResult, CalibrationRun, calibrate_runs
-from estimator.params import _PositiveParams
-from estimator.profile import EstimateConfig, estimate_profile, filter_reference
-from estimator.reference import reference_level
+from estimator.models import VehicleParams
+from estimator.profile import EstimateConfig
+from estimator.reference import filter_reference, reference_level
 from schemas.errors import InputFileError, ParameterError
 from trackforce.stages.common import Echo, load_inputs, writable_file
 from trackforce.tables import calibration_table
 from trackforce.vehicle import load_vehicle, write_vehicle
 
 
-def _calibration_run(run_dir: Path, name: str, start: _PositiveParams, band: str) -> CalibrationRun:
+def _calibration_run(run_dir: Path, name: str, start: VehicleParams, band: str) -> CalibrationRun:
     run, x = load_inputs(run_dir)
     if run.reference is None:
         raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)

@@ -5,16 +5,15 @@ of campaign.toml) and validated with those parameters on the others."""
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ingest.run_folder import ingest_run
-from schemas.errors import InputFileError
 from trackforce.stages.calibrate import calibrate_run
 from trackforce.stages.estimate import estimate_run
-from trackforce.stages.report import report_run
+from trackforce.stages.export import export_campaign
+from trackforce.stages.report import report_campaign, report_run
 from trackforce.stages.view import view_run
 from trackforce.tables import calibration_table, metrics_table
 from trackforce.vehicle import write_vehicle
@@ -32,22 +31,19 @@ def run_demo(
     out: Path, echo: Callable[[str], object] = print, campaign: Path | None = None
 ) -> tuple[Rows, Rows]:
     """Ingest, estimate (seed mode), calibrate, estimate (calibrated), report and
-    replay every run of the sample campaign into ``out``.
+    replay every run of the sample campaign into ``out``; then the campaign's
+    HTML report (``out/report.html``) and its export (``out/dataset``).
 
     Returns (seed-mode rows, calibrated rows) of (run id, metrics).
     """
-    src = campaign or sample_campaign()
-    listing = src / "campaign.toml"
-    if not listing.exists():
-        raise InputFileError("no campaign.toml", file=src)
-    entries = tomllib.loads(listing.read_text()).get("runs", [])
-    if not entries:
-        raise InputFileError("lists no [[runs]]", file=listing)
+    from trackforce.campaign.manifest import load_manifest
+
+    manifest = load_manifest(campaign or sample_campaign())
     run_dirs = []
-    for entry in entries:
-        ref = src / entry["reference"] if entry.get("reference") else None
+    for entry in manifest.runs:
+        ref = Path(entry.reference) if entry.reference else None
         res = ingest_run(
-            src / entry["raw"], src / entry["map"], out, reference_path=ref, run_id=entry["id"], force=True
+            Path(entry.raw[0]), entry.map, out, reference_path=ref, run_id=entry.run_id, force=True
         )
         echo(res.message)
         run_dirs.append(res.run_dir)
@@ -58,7 +54,7 @@ def run_demo(
         estimate_run(run_dir, model="halfcoach3")
         seed_rows.append((run_dir.name, report_run(run_dir, figures=False)))
 
-    cal_dir = run_dirs[0]
+    cal_dir = out / "runs" / (manifest.calibration[0] if manifest.calibration else manifest.runs[0].run_id)
     echo(f"\ncalibrating the default model on {cal_dir.name} (the calibration run) ...")
     result = calibrate_run(cal_dir)
     echo(calibration_table(result))
@@ -73,6 +69,9 @@ def run_demo(
             f"{run_dir.name}: profile.parquet, metrics.json, figures/*.png, {view_run(run_dir, save=run_dir / 'replay.rrd')}"
         )
         cal_rows.append((run_dir.name, metrics))
+    echo(f"wrote {report_campaign(out)} (and runs/*/report.html)")
+    for line in export_campaign(out, out / "dataset", campaign_id="demo").lines():
+        echo(line)
     return seed_rows, cal_rows
 
 

@@ -5,27 +5,26 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 
 from estimator.bands import parse_band
+from estimator.batch import estimate_profile
 from estimator.inputs import resolve_line, sample_rate_hz
-from estimator.metrics import residual_mm
-from estimator.params import _PositiveParams
-from estimator.profile import EstimateConfig, Profile, StreamingEstimator, estimate_profile, filter_reference
-from estimator.reference import reference_level
+from estimator.models import VehicleParams
+from estimator.profile import EstimateConfig, Profile
+from estimator.reference import filter_reference, reference_level
+from estimator.streaming import StreamingEstimator
 from ingest.parquet_io import write_parquet
 from ingest.provenance import step
 from schemas.errors import ConfigError, ParameterError
-from schemas.tables import META_PROVENANCE, PROFILE_SCHEMA, read_json_meta, schema_metadata
+from schemas.tables import META_PROVENANCE, read_json_meta, schema_metadata
 from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
 from trackforce.vehicle import load_vehicle
 
 
 def compute_profile(
     x: RunInputs,
-    params: _PositiveParams,
+    params: VehicleParams,
     config: EstimateConfig,
     *,
     causal: bool = False,
@@ -49,7 +48,7 @@ def compute_profile(
     return profile, x.odometry
 
 
-def stream_profile(x: RunInputs, params: _PositiveParams, config: EstimateConfig, chunk_s: float) -> Profile:
+def stream_profile(x: RunInputs, params: VehicleParams, config: EstimateConfig, chunk_s: float) -> Profile:
     """Feed the run to a :class:`StreamingEstimator` chunk by chunk, as on board."""
     if not chunk_s > 0:
         raise ConfigError(f"chunk length {chunk_s!r} s must be > 0")
@@ -97,7 +96,7 @@ def estimate_run(
         x, params, config, chunk_s=chunk_s if streaming else None, run_dir=run_dir
     )
     del x
-    reference_mm = np.full(profile.chainage_m.shape, np.nan)
+    reference_mm = None
     if run.reference is not None:
         reference_mm = filter_reference(
             run.reference.chainage_m,
@@ -125,18 +124,7 @@ def estimate_run(
     meta = schema_metadata(
         table="profile", run=run.meta.get("run", {}) | {"run_id": run.run_id}, provenance=prov
     )
-    table = pa.Table.from_arrays(
-        [
-            pa.array(profile.chainage_m),
-            pa.array(profile.time_ns),
-            pa.array(profile.speed_mps),
-            pa.array(profile.valid),
-            pa.array(profile.estimate_mm),
-            pa.array(reference_mm),
-            pa.array(residual_mm(reference_mm, profile.estimate_mm)),
-        ],
-        schema=PROFILE_SCHEMA.with_metadata(meta),
-    )
+    table = profile.to_arrow(reference_mm, meta)
     out = run_dir / PROFILE_FILE
     write_parquet(table, out)
     return out
