@@ -202,24 +202,32 @@ def _table_name(specs: list[ChannelSpec], group: RawGroup, time_column: str) -> 
     return re.sub(r"[^0-9a-zA-Z_]+", "_", base).strip("_").lower() or "table"
 
 
+def _unit(spec: ChannelSpec) -> Unit:
+    """The unit of a spec :func:`_resolve_unit` has settled."""
+    if spec.unit is None:  # pragma: no cover - every spec is resolved before use
+        raise ChannelMapError("unit not resolved", channel=spec.name)
+    return spec.unit
+
+
 def _scale(values: np.ndarray, spec: ChannelSpec, raw: RawSource) -> np.ndarray:
     if values.dtype.kind not in "iuf":
         raise InputFileError("mapped column is not numeric", file=raw.path, channel=spec.name)
     if spec.name == "tacho" and values.dtype.kind in "iu":
         return values.astype(np.int64)
-    if spec.unit.to_si == 1.0:
+    unit = _unit(spec)
+    if unit.to_si == 1.0:
         return values.astype(np.float64)
     # one pass: cast to float64 and scale (the same IEEE result as cast, then multiply)
     with np.errstate(over="ignore"):
-        out = np.multiply(values, spec.unit.to_si, dtype=np.float64)
-    if spec.unit.to_si > 1.0:
+        out = np.multiply(values, unit.to_si, dtype=np.float64)
+    if unit.to_si > 1.0:
         inf = np.isinf(out)
         if inf.any():
             bad = np.flatnonzero(inf & np.isfinite(values))
             if bad.size:
                 i = int(bad[0])
                 raise InputFileError(
-                    f"sample {i}: {values[i]!r} {spec.unit.symbol} overflows float64 in {spec.unit.si_symbol}",
+                    f"sample {i}: {values[i]!r} {unit.symbol} overflows float64 in {unit.si_symbol}",
                     file=raw.path,
                     channel=spec.name,
                 )
@@ -343,9 +351,9 @@ def assemble(
             channels[spec.name] = Series(
                 name=spec.name,
                 values=_scale(values, spec, raw),
-                unit=spec.unit.si_symbol,
+                unit=_unit(spec).si_symbol,
                 source_column=spec.column,
-                source_unit=spec.unit.symbol,
+                source_unit=_unit(spec).symbol,
                 canonical=True,
             )
         if name in tables:

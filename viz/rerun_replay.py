@@ -92,7 +92,7 @@ def save_rrd(
     piece, which Rerun 0.41 refuses ("more than one RRD manifest").
     """
     rec = open_stream(run_id)
-    stream = rec.binary_stream()
+    stream = rr.binary_stream(recording=rec)
     try:
         rec.send_blueprint(blueprint(band), make_active=False, make_default=True)
         log_profile(rec, chainage_m, series)
