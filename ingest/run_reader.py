@@ -53,8 +53,12 @@ def load_run(run_dir: Path, channels: Sequence[str] | None = None) -> RunData:
     schema, cols = read_columns(path, None if channels is None else ["time_ns", *channels])
     if "time_ns" not in cols:
         raise InputFileError("no time_ns column: not a trackforce recording", file=path)
-    text = (schema.metadata or {}).get(META_CHANNEL_MAP, b"").decode()
-    cmap = parse_channel_map(text, f"{path} (stored channel map)")
+    stored = run_dir / "channels.toml"
+    if stored.is_file():
+        cmap = parse_channel_map(stored.read_text(encoding="utf-8"), str(stored))
+    else:  # run folders of earlier versions carried it in the table metadata
+        text = (schema.metadata or {}).get(META_CHANNEL_MAP, b"").decode()
+        cmap = parse_channel_map(text, f"{path} (stored channel map)")
     main = columns_to_table(schema, cols, MAIN_TABLE, str(path))
     del cols
     reference = None
@@ -68,3 +72,17 @@ def load_run(run_dir: Path, channels: Sequence[str] | None = None) -> RunData:
             str(ref_path),
         )
     return RunData(run_dir, meta, main, cmap, reference)
+
+
+def load_gnss(run: RunData) -> Table | None:
+    """The run's table that holds ``lat`` and ``lon`` (the main table or one at
+    the GNSS's own rate, as ``run.json`` lists them), or None."""
+    if "lat" in run.main.channels and "lon" in run.main.channels:
+        return run.main
+    for name, info in sorted((run.meta.get("tables") or {}).items()):
+        channels = info.get("channels", {}) if isinstance(info, dict) else {}
+        if name != MAIN_TABLE and "lat" in channels and "lon" in channels:
+            path = run.run_dir / str(info.get("file", f"{name}.parquet"))
+            schema, cols = read_columns(path)
+            return columns_to_table(schema, cols, name, str(path))
+    return None

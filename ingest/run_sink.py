@@ -50,13 +50,11 @@ class RunSink:
         folder: Path,
         run_meta: dict[str, Any],
         prov: list[dict[str, Any]],
-        channel_map_text: str,
         write_mcap: bool = True,
     ) -> None:
         self.folder = folder
         self.run_meta = run_meta
         self.prov = prov
-        self.channel_map_text = channel_map_text
         self.writers: dict[str, pq.ParquetWriter] = {}
         self.schemas: dict[str, pa.Schema] = {}
         self.stats: dict[str, TableStats] = {}
@@ -66,6 +64,7 @@ class RunSink:
         self.warnings: list[str] = []
         self.attributes: dict[str, Any] = {}
         self.source_file = ""
+        self.resampled: dict[str, dict[str, Any]] = {}  # channels put on the force clock (ingest.force_clock)
 
     def add(self, rec: Recording) -> None:
         for w in rec.warnings:
@@ -126,7 +125,7 @@ class RunSink:
                 file=t.file,
                 channel=t.time_source or None,
             )
-        arrow = table_to_arrow(t, run=self.run_meta, provenance=self.prov, channel_map=self.channel_map_text)
+        arrow = table_to_arrow(t, run=self.run_meta, provenance=self.prov, channel_map=None)
         if st is None:
             st = self.stats[name] = TableStats(
                 start_ns=int(t.time_ns[0]),
@@ -200,7 +199,7 @@ class RunSink:
             w.close()
         if self.mcap is None or self.mcap_file is None:
             return {}
-        counts = self.mcap.finish(self.run_meta, self.prov, self.channel_map_text)
+        counts = self.mcap.finish(self.run_meta, self.prov)
         self.mcap_file.close()
         return counts
 
@@ -272,6 +271,7 @@ def run_summary(
         },
         "time_span_s": (main.end_ns - main.start_ns) / 1e9,
         "tables": tables,
+        "resampled": sink.resampled,
         "mcap": {"file": MCAP_NAME, "messages": counts} if counts else None,
         "source_attributes": sink.attributes,
         "warnings": sink.warnings,

@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from ingest.channel_map import ChannelMap
-from schemas.errors import InputFileError
+from schemas.errors import InputFileError, excerpt
 
 
 @dataclass
@@ -39,6 +39,10 @@ class RawGroup:
     present: dict[str, np.ndarray] = field(default_factory=dict)
     # what ``clock_ns`` was built from, for run.json (None: "<format> clock")
     clock_source: str | None = None
+    # the unit the format states for ``clock_ns`` before the reader made it ns
+    # (MDF4 master channel: its unit, s by the standard; MCAP log time: ns;
+    # TDMS waveform increment: s), checked against ``time = { unit = ... }``
+    clock_unit: str | None = None
 
 
 @dataclass
@@ -50,6 +54,10 @@ class RawSource:
     # file-level metadata worth keeping (TDMS root properties, MDF header,
     # MCAP metadata records); JSON-serialisable, lands in run.json
     attributes: dict[str, object] = field(default_factory=dict)
+    # data the file holds that the reader could not read, one line each
+    # (group, expected and found counts): the caller refuses the file, or
+    # with best effort asked for, ingests the rest and keeps them as warnings
+    losses: list[str] = field(default_factory=list)
 
 
 class Reader(Protocol):
@@ -99,10 +107,19 @@ def concat_chunks(chunks: list[RawSource]) -> RawSource:
         clock = None if g0.clock_ns is None else np.concatenate([p.clock_ns for p in parts])  # type: ignore[misc]
         present = {k: np.concatenate([p.present[k] for p in parts]) for k in g0.present}
         groups[name] = RawGroup(
-            name, cols, clock, dict(g0.units), g0.first_line, dict(g0.time_unit), present, g0.clock_source
+            name,
+            cols,
+            clock,
+            dict(g0.units),
+            g0.first_line,
+            dict(g0.time_unit),
+            present,
+            g0.clock_source,
+            g0.clock_unit,
         )
     warnings = list(dict.fromkeys(w for c in chunks for w in c.warnings))
-    return RawSource(first.path, first.format, groups, warnings, dict(chunks[-1].attributes))
+    losses = list(dict.fromkeys(w for c in chunks for w in c.losses))
+    return RawSource(first.path, first.format, groups, warnings, dict(chunks[-1].attributes), losses)
 
 
 def _first_bad_line(path: Path, delimiter: str) -> tuple[int, int, int] | None:
@@ -137,8 +154,17 @@ def text_options(
     block_size: int,
     encoding: str = "utf-8",
 ) -> tuple:
+    # Arrow's readers read ahead on its own threads.  Those threads must never
+    # call back into Python: one that waits for the GIL while the interpreter
+    # exits (a failed ingest exiting with readahead still in flight) is ended
+    # with pthread_exit inside C++ code, and the process aborts with
+    # "terminate called without an active exception" (exit 134).  So the
+    # callers hand Arrow a native file (a path or pa.OSFile, never a Python
+    # file object), and a non-UTF-8 encoding, transcoded by a Python codec,
+    # is read without threads.
+    native = encoding.lower().replace("_", "-") in ("utf-8", "utf8")
     return (
-        pacsv.ReadOptions(block_size=block_size, encoding=encoding),
+        pacsv.ReadOptions(block_size=block_size, encoding=encoding, use_threads=native),
         pacsv.ParseOptions(delimiter=delimiter),
         pacsv.ConvertOptions(
             column_types=column_types,
@@ -164,11 +190,13 @@ def raise_for_text_error(
     decimal: str,
     column_types: dict[str, pa.DataType],
     who: dict[str, str],
+    encoding: str = "utf-8",
 ) -> None:
     """Turn a pyarrow CSV error into InputFileError (or RetypeNeeded for a
     column whose type was only inferred)."""
-    if isinstance(exc, UnicodeDecodeError):
-        raise InputFileError("not a UTF-8 text file", file=path) from None
+    if isinstance(exc, UnicodeError):
+        enc = "UTF-8" if encoding.lower().replace("_", "-") in ("utf-8", "utf8") else encoding
+        raise InputFileError(f"not a {enc} text file (set [source] encoding?)", file=path) from None
     msg = str(exc)
     if "Empty CSV file" in msg:
         raise InputFileError("file is empty", file=path) from None
@@ -188,7 +216,7 @@ def raise_for_text_error(
         elif "." in value and decimal == ",":
             hint = ' (decimal point? remove decimal = "," from [source])'
         raise InputFileError(
-            f"column '{col}': value '{value}' is not a number{hint}",
+            f"column '{excerpt(col)}': value '{excerpt(value)}' is not a number{hint}",
             file=path,
             channel=who.get(col),
         ) from None
@@ -201,7 +229,7 @@ def raise_for_text_error(
                 file=path,
             ) from None
     raise InputFileError(
-        f"not a readable delimited file: {msg.splitlines()[0] if msg else type(exc).__name__}",
+        f"not a readable delimited file: {excerpt(msg.splitlines()[0], 100) if msg else type(exc).__name__}",
         file=path,
     ) from None
 
@@ -209,11 +237,11 @@ def raise_for_text_error(
 def check_header(names_of: Any, path: Path) -> list[str]:
     try:
         names = list(names_of())  # header cells are not UTF-8-checked by the parser
-    except UnicodeDecodeError:
+    except UnicodeError:
         raise InputFileError("header row is not UTF-8 text (a binary file?)", file=path) from None
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
-        raise InputFileError(f"header names column '{dup}' twice", file=path)
+        raise InputFileError(f"header names column '{excerpt(dup)}' twice", file=path)
     return names
 
 
@@ -242,8 +270,8 @@ def read_text_table(
                 table = pacsv.read_csv(
                     path, *text_options(delimiter, decimal, types | inferred, 1 << 24, encoding)
                 )
-            except (pa.ArrowInvalid, UnicodeDecodeError) as exc:
-                raise_for_text_error(exc, path, delimiter, decimal, types, who)
+            except (pa.ArrowInvalid, UnicodeError) as exc:
+                raise_for_text_error(exc, path, delimiter, decimal, types, who, encoding)
         except RetypeNeeded as r:
             inferred[r.column] = r.type
             continue

@@ -282,6 +282,7 @@ def iter_read(
                     columns=cols,
                     clock_ns=None if clock is None else clock[0][a:b],
                     clock_source=None if clock is None else clock[1],
+                    clock_unit=None if clock is None else "s",  # wf_increment is in seconds
                     units={ch.name: str(ch.properties.get("unit_string", "")) for ch in chans},
                     time_unit=tunits,
                 )

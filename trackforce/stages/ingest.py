@@ -24,6 +24,8 @@ def ingest(
     quiet: bool = False,
     chunk_rows: int = 1 << 19,
     strict_units: bool = False,
+    best_effort: bool = False,
+    allow_no_overlap: bool = False,
 ) -> list[IngestResult]:
     """Ingest every RAW file with one channel map into the campaign ``out``;
     run ids that would clash are refused before any run is written.
@@ -54,6 +56,8 @@ def ingest(
                 chunk_rows=chunk_rows,
                 strict_units=strict_units,
                 notify=None if quiet else lambda m: echo(m, err=True),
+                best_effort=best_effort,
+                allow_no_overlap=allow_no_overlap,
             )
         finally:
             if bar is not None:
