@@ -67,13 +67,14 @@ def test_an_edited_map_is_refused_saying_which_run_value_changed(sim: Path, tmp_
     text = (sim / "channels.toml").read_text()
     edited = tmp_path / "channels.toml"
     line = next(x for x in text.splitlines() if x.startswith("start_chainage_m"))
-    edited.write_text(text.replace(line, "start_chainage_m = 4242.0"))
+    moved = float(line.split("=")[1]) + 10.0  # a corrected start, still over the reference
+    edited.write_text(text.replace(line, f"start_chainage_m = {moved}"))
     (tmp_path / "reference.csv").write_bytes((sim / "reference.csv").read_bytes())
     args = _args(sim, camp, map_path=edited)
-    assert_cli_refuses(args, "already exists", "channel map", "start_chainage_m", "4242.0", "--force")
+    assert_cli_refuses(args, "already exists", "channel map", "start_chainage_m", str(moved), "--force")
     _ingest([*args, "--force"])
     meta = json.loads((camp / "runs" / "recording" / "run.json").read_text())
-    assert meta["run"]["start_chainage_m"] == 4242.0
+    assert meta["run"]["start_chainage_m"] == moved
     assert "already ingested" in _ingest(args)  # the new key is now the stored one
 
 
