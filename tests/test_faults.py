@@ -2,7 +2,8 @@
 
 - A full disk (a small tmpfs filled up, where we are root and may mount one;
   else ``ulimit -f 0``, the file-size limit) is exit 3 (the system refused,
-  ``trackforce.cli.EXIT_REFUSED``) with one line naming the file, never a hang or a traceback, and leaves no temporary and no
+  ``trackforce.cli.EXIT_REFUSED``; 2 for the file-size limit) with one line
+  naming the file, never a hang or a traceback, and leaves no temporary and no
   partial output: outputs that existed are untouched, new ones absent.
 - kill -9 while a temporary is being written never leaves a partial file
   under an output's name; the temporaries it leaves are removed by the next
@@ -194,7 +195,7 @@ FULL_DISK = [
 
 @pytest.mark.parametrize("how", FULL_DISK)
 @pytest.mark.parametrize("command", _commands(SLOW_FULL_DISK))
-def test_full_disk_is_one_line_exit_3_no_temporary_no_partial_output(
+def test_full_disk_is_one_line_exit_3_or_2_no_temporary_no_partial_output(
     inputs: Path, tmp_path: Path, command: str, how: str
 ) -> None:
     args, outputs = COMMANDS[command]
@@ -205,7 +206,8 @@ def test_full_disk_is_one_line_exit_3_no_temporary_no_partial_output(
         t0 = time.monotonic()
         res = disk.run(args)
         took = time.monotonic() - t0
-        assert res.returncode == EXIT_REFUSED, (res.returncode, res.stderr)
+        # a full disk: the system refused (3); a file-size limit: exit 2 (tests/test_ingest_bad_paths.py)
+        assert res.returncode == (EXIT_REFUSED if how == "tmpfs" else 2), (res.returncode, res.stderr)
         errors = [x for x in res.stderr.splitlines() if x.strip()]
         assert len(errors) == 1 and "Traceback" not in res.stderr, res.stderr
         assert ("No space left on device" if how == "tmpfs" else "File too large") in errors[0], errors[0]

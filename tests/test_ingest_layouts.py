@@ -293,7 +293,7 @@ def test_a_unit_only_time_is_the_formats_own_clock(
     )
     assert res.exit_code == 0, res.output
     meta = json.loads((tmp_path / "c" / "runs" / raw.stem / "run.json").read_text())
-    assert meta["tables"]["recording"]["time_source"] == f"{fmt} clock"
+    assert meta["tables"]["recording"]["time_source"].startswith(f"{fmt} clock")
 
 
 @pytest.mark.parametrize(

@@ -39,7 +39,6 @@ _REFUSED = {
     errno.EACCES: "no permission",
     errno.EPERM: "no permission",
     errno.EIO: "the device reported an I/O error",
-    errno.EFBIG: "a file-size limit (ulimit -f) was reached",
 }
 
 
