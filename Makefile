@@ -48,9 +48,6 @@ test: $(STAMP) $(BROWSER)
 test-slow: $(STAMP) $(BROWSER)
 	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) TRACKFORCE_BROWSERJS_DIR=$(BROWSERJS) $(BIN)/python -m pytest -q -m slow
 
-test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q -m slow
-
 lint: $(STAMP)
 	$(BIN)/ruff check .
 

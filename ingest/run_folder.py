@@ -20,7 +20,7 @@ import re
 import shutil
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,8 +39,10 @@ from ingest.readers.base import DEFAULT_CHUNK_ROWS, RawSource, RetypeNeeded
 from ingest.recording import MAIN_TABLE, Recording, SourceInfo
 from ingest.reference import Overlap, Reference, overlap, read_reference, travelled_m
 from ingest.run_sink import RunSink, check_complete, run_summary
-from schemas.atomic import atomic_dir
+from schemas.atomic import atomic_dir, clean_stale, locked
 from schemas.errors import ConfigError, InputFileError
+from schemas.tables import SCHEMA_VERSION
+from schemas.version import TRACKFORCE_VERSION
 
 RUN_JSON = "run.json"
 CHANNEL_MAP_NAME = "channels.toml"  # the channel map the run was made with, stored once
@@ -71,12 +73,68 @@ def default_run_id(raw_path: Path) -> str:
     return re.sub(r"[^0-9A-Za-z_.-]+", "_", raw_path.stem) or "run"
 
 
-def _existing_sha(run_dir: Path) -> str | None:
+def ingest_key(
+    source: SourceInfo, cmap: ChannelMap, reference_path: Path | None, write_mcap: bool
+) -> dict[str, Any]:
+    """Everything that determines an ingest's output: the raw file, the channel
+    map, the reference file, trackforce's version, the options.  The same key
+    again is a no-op; stored in ``run.json`` as ``ingest_key``."""
+    return {
+        "sources": [source.to_dict()],
+        "channel_map_sha256": hashlib.sha256(cmap.text.encode("utf-8")).hexdigest(),
+        "reference": None if reference_path is None else SourceInfo.of(reference_path).to_dict(),
+        "trackforce_version": TRACKFORCE_VERSION,
+        "schema_version": SCHEMA_VERSION,
+        "options": {"mcap": write_mcap, "strict_units": cmap.strict_units},
+    }
+
+
+def _existing(run_dir: Path) -> dict[str, Any]:
     try:
         meta = json.loads((run_dir / RUN_JSON).read_text())
-        return meta["sources"][0]["sha256"]
-    except (OSError, KeyError, IndexError, ValueError):
-        return None
+    except (OSError, ValueError):
+        return {}
+    return meta if isinstance(meta, dict) else {}
+
+
+def _short(sha: object) -> str:
+    return str(sha)[:12] if sha else "none"
+
+
+def _what_changed(old_meta: dict[str, Any], key: dict[str, Any], cmap: ChannelMap) -> list[str]:
+    """What differs between the stored run's key and ``key``, in words."""
+    old = old_meta.get("ingest_key")
+    if not isinstance(old, dict):
+        return ["the run was written by a trackforce that kept no ingest key (re-ingest it with --force)"]
+    changes = []
+    if old.get("sources") != key["sources"]:
+        o = (old.get("sources") or [{}])[0]
+        n = key["sources"][0]
+        changes.append(
+            f"the raw file ({o.get('name')} sha256 {_short(o.get('sha256'))} -> {n['name']} sha256 {_short(n['sha256'])})"
+        )
+    if old.get("channel_map_sha256") != key["channel_map_sha256"]:
+        new_run = cmap.run.to_dict()
+        old_run = {k: v for k, v in (old_meta.get("run") or {}).items() if k != "run_id"}
+        keys = [k for k in dict.fromkeys([*old_run, *new_run]) if old_run.get(k) != new_run.get(k)]
+        detail = ", ".join(f"[run] {k} {old_run.get(k)!r} -> {new_run.get(k)!r}" for k in keys)
+        changes.append(
+            "the channel map"
+            + (f" ({detail})" if detail else "")
+            + f" (sha256 {_short(old.get('channel_map_sha256'))} -> {_short(key['channel_map_sha256'])})"
+        )
+    if old.get("reference") != key["reference"]:
+        o, n = old.get("reference") or {}, key["reference"] or {}
+        changes.append(
+            f"the reference ({o.get('name', 'none')} sha256 {_short(o.get('sha256'))} -> "
+            f"{n.get('name', 'none')} sha256 {_short(n.get('sha256'))})"
+        )
+    for k in ("trackforce_version", "schema_version"):
+        if old.get(k) != key[k]:
+            changes.append(f"{k.replace('_', ' ')} {old.get(k)} -> {key[k]}")
+    if old.get("options") != key["options"]:
+        changes.append(f"the options ({old.get('options')} -> {key['options']})")
+    return changes
 
 
 def ingest_run(
@@ -92,6 +150,8 @@ def ingest_run(
     write_mcap: bool = True,
     best_effort: bool = False,
     allow_no_overlap: bool = False,
+    strict_units: bool = False,
+    notify: Callable[[str], None] | None = None,
 ) -> IngestResult:
     """Read ``raw_path`` with the channel map at ``map_path`` and write the run folder.
 
@@ -103,7 +163,15 @@ def ingest_run(
     warning that names the group and both counts, instead of refusing it;
     ``allow_no_overlap=True`` accepts a reference whose chainage does not
     meet the recording's (otherwise refused; the overlap in m and % is in
-    ``run.json`` and the message either way).
+    ``run.json`` and the message either way);
+    ``strict_units``: a unit the file declares that contradicts the map's is an
+    error, not a warning (as ``[source] strict_units = true`` in the map);
+    ``notify(message)``: told when the run is being written by another
+    process and this call waits for it.
+
+    The run is keyed on everything that determines it (:func:`ingest_key`):
+    the same key again is a no-op (``skipped``); a run that exists with
+    another key is refused, saying what changed, unless ``force``.
 
     Examples
     --------
@@ -126,6 +194,8 @@ def ingest_run(
             write_mcap=write_mcap,
             best_effort=best_effort,
             allow_no_overlap=allow_no_overlap,
+            strict_units=strict_units,
+            notify=notify,
         )
 
 
@@ -142,8 +212,12 @@ def _ingest_run(
     write_mcap: bool,
     best_effort: bool,
     allow_no_overlap: bool,
+    strict_units: bool,
+    notify: Callable[[str], None] | None,
 ) -> IngestResult:
     cmap = load_channel_map(map_path)
+    if strict_units:
+        cmap = replace(cmap, strict_units=True)
     if run_id is not None and not run_id.strip():
         raise ConfigError("--run-id is empty; give a name or leave it out to use the file name")
     run_id = run_id or default_run_id(raw_path)
@@ -154,21 +228,6 @@ def _ingest_run(
     regular_file(raw_path, "raw file")
     run_dir = campaign / "runs" / run_id
     source = SourceInfo.of(raw_path)
-    if run_dir.exists() and not force:
-        if _existing_sha(run_dir) == source.sha256:
-            return IngestResult(
-                run_dir,
-                run_id,
-                True,
-                None,
-                f"{raw_path.name} already ingested as {run_id} (same sha256); --force redoes it",
-            )
-        raise ConfigError(
-            f"run '{run_id}' already exists from another source; use --force or another --run-id",
-            file=run_dir,
-        )
-
-    reference: Reference | None = None
     if reference_path is None and cmap.reference is not None and cmap.reference.file:
         reference_path = map_path.parent / cmap.reference.file
     if reference_path is not None:
@@ -178,28 +237,66 @@ def _ingest_run(
                 file=map_path,
             )
         regular_file(reference_path, "reference file")
-        reference = read_reference(reference_path, cmap.reference)
-        pa.default_memory_pool().release_unused()  # the reference's Arrow buffers, before the big read
-    reader = reader_for(raw_path, cmap.format)
+    key = ingest_key(source, cmap, reference_path, write_mcap)
 
-    def chunks(type_hints: dict[str, Any]):
-        kwargs = {"type_hints": type_hints} if reader.retypes else {}
-        return reader.iter_read(raw_path, cmap, chunk_rows, **kwargs)
+    runs = run_dir.parent
+    created = [p for p in (runs.parent, runs) if not p.exists()]
+    runs.mkdir(parents=True, exist_ok=True)
+    clean_stale(runs)  # what a killed ingest left (even if this one turns out a no-op)
+    try:
+        # one writer per run: a second ingest of it waits here, then finds it done
+        with locked(
+            run_dir,
+            on_wait=None
+            if notify is None
+            else lambda: notify(f"run '{run_id}' is being written by another process: waiting for it"),
+        ):
+            if run_dir.exists() and not force:
+                old = _existing(run_dir)
+                if old.get("ingest_key") == key:
+                    return IngestResult(
+                        run_dir,
+                        run_id,
+                        True,
+                        None,
+                        f"{raw_path.name} already ingested as {run_id} (same source, map, reference "
+                        "and version); --force redoes it",
+                    )
+                changed = "; ".join(_what_changed(old, key, cmap))
+                raise ConfigError(
+                    f"run '{run_id}' already exists from another ingest: {changed}; "
+                    "--force re-ingests it, or give another --run-id",
+                    file=run_dir,
+                )
+            reference: Reference | None = None
+            if reference_path is not None:
+                assert cmap.reference is not None
+                reference = read_reference(reference_path, cmap.reference)
+                pa.default_memory_pool().release_unused()  # the reference's Arrow buffers, before the big read
+            reader = reader_for(raw_path, cmap.format)
 
-    summary = _write_streamed(
-        run_dir,
-        run_id,
-        chunks,
-        cmap,
-        source,
-        reference,
-        reference_path,
-        force=force,
-        progress=progress,
-        write_mcap=write_mcap,
-        best_effort=best_effort,
-        allow_no_overlap=allow_no_overlap,
-    )
+            def chunks(type_hints: dict[str, Any]):
+                kwargs = {"type_hints": type_hints} if reader.retypes else {}
+                return reader.iter_read(raw_path, cmap, chunk_rows, **kwargs)
+
+            summary = _write_streamed(
+                run_dir,
+                run_id,
+                chunks,
+                cmap,
+                source,
+                reference,
+                reference_path,
+                force=force,
+                progress=progress,
+                write_mcap=write_mcap,
+                best_effort=best_effort,
+                allow_no_overlap=allow_no_overlap,
+                key=key,
+            )
+    except BaseException:
+        _remove_created(created)  # a campaign / runs folder this command made
+        raise
     overlap_note = f"; {summary['reference_overlap']}" if summary.get("reference_overlap") else ""
     return IngestResult(
         run_dir,
@@ -324,6 +421,7 @@ def _write_streamed(
     write_mcap: bool = True,
     best_effort: bool = False,
     allow_no_overlap: bool = False,
+    key: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write the run folder through :func:`schemas.atomic.atomic_dir`: all of it or nothing."""
     runs = run_dir.parent
@@ -346,6 +444,7 @@ def _write_streamed(
             (tmp / CHANNEL_MAP_NAME).write_text(cmap.text, encoding="utf-8")
             summary = run_summary(run_id, sink, source, reference, reference_path, counts)
             summary["channel_map"] = map_ref
+            summary["ingest_key"] = key
             if cover is not None:
                 summary["reference"] |= cover.to_dict()
                 summary["reference_overlap"] = cover.describe()

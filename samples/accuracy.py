@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from estimator.models import MODELS
+from schemas import atomic
 
 
 @dataclass(frozen=True)
@@ -203,7 +204,7 @@ def run_campaign(
         "seeds": seeds,
         "default_model": DEFAULT_MODEL,
     }
-    (out / "accuracy.json").write_text(json.dumps(result, indent=1, default=str))
+    atomic.write_text(out / "accuracy.json", json.dumps(result, indent=1, default=str))
     return result
 
 

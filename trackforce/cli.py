@@ -159,6 +159,9 @@ def ingest(
     force: Annotated[bool, typer.Option(help="re-ingest even if already done")] = False,
     quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
     chunk_rows: Annotated[int, typer.Option(help="rows read at a time (bounds memory)")] = 1 << 19,
+    strict_units: Annotated[
+        bool, typer.Option(help="a unit the file declares that contradicts the map's is an error")
+    ] = False,
     best_effort: Annotated[
         bool, typer.Option(help="ingest a damaged file's readable part, with a warning of what was lost")
     ] = False,
@@ -179,6 +182,7 @@ def ingest(
         force=force,
         quiet=quiet,
         chunk_rows=chunk_rows,
+        strict_units=strict_units,
         best_effort=best_effort,
         allow_no_overlap=allow_no_overlap,
     )

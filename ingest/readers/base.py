@@ -37,6 +37,8 @@ class RawGroup:
     time_unit: dict[str, str] = field(default_factory=dict)
     # integer time columns with empty cells: True where the row has a time
     present: dict[str, np.ndarray] = field(default_factory=dict)
+    # what ``clock_ns`` was built from, for run.json (None: "<format> clock")
+    clock_source: str | None = None
     # the unit the format states for ``clock_ns`` before the reader made it ns
     # (MDF4 master channel: its unit, s by the standard; MCAP log time: ns;
     # TDMS waveform increment: s), checked against ``time = { unit = ... }``
@@ -105,7 +107,15 @@ def concat_chunks(chunks: list[RawSource]) -> RawSource:
         clock = None if g0.clock_ns is None else np.concatenate([p.clock_ns for p in parts])  # type: ignore[misc]
         present = {k: np.concatenate([p.present[k] for p in parts]) for k in g0.present}
         groups[name] = RawGroup(
-            name, cols, clock, dict(g0.units), g0.first_line, dict(g0.time_unit), present, g0.clock_unit
+            name,
+            cols,
+            clock,
+            dict(g0.units),
+            g0.first_line,
+            dict(g0.time_unit),
+            present,
+            g0.clock_source,
+            g0.clock_unit,
         )
     warnings = list(dict.fromkeys(w for c in chunks for w in c.warnings))
     losses = list(dict.fromkeys(w for c in chunks for w in c.losses))

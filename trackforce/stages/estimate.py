@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import pyarrow.parquet as pq
+
 from estimator.bands import parse_band
 from estimator.batch import estimate_profile
 from estimator.inputs import sample_rate_hz
@@ -12,26 +14,26 @@ from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig, Profile
 from estimator.reference import filter_reference, reference_level
 from estimator.streaming import StreamingEstimator
-from ingest.parquet_io import read_parquet, write_parquet
+from ingest.parquet_io import write_parquet
 from ingest.provenance import step
-from ingest.run_reader import RunData, load_run
 from schemas.errors import ConfigError, ParameterError
 from schemas.tables import META_PROVENANCE, read_json_meta, schema_metadata
-from trackforce.stages.common import PROFILE_FILE, RunInputs, run_inputs
+from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
 from trackforce.vehicle import load_vehicle
 
 
 def compute_profile(
-    run: RunData,
+    x: RunInputs,
     params: VehicleParams,
     config: EstimateConfig,
     *,
     causal: bool = False,
     chunk_s: float | None = None,
+    run_dir: Path | None = None,
 ) -> tuple[Profile, str]:
-    """The profile of a run and its odometry source; ``chunk_s`` streams it in
-    chunks of that many seconds (causal)."""
-    x = run_inputs(run)
+    """The profile of a run's inputs (:func:`run_inputs`) and its odometry
+    source; ``chunk_s`` streams it in chunks of that many seconds (causal);
+    ``run_dir`` names the run in errors."""
     if config.wheel_circumference_m is None and x.circumference_m is not None:
         config = replace(config, wheel_circumference_m=x.circumference_m)
     try:
@@ -42,7 +44,7 @@ def compute_profile(
         else:
             profile = stream_profile(x, params, config, chunk_s)
     except ParameterError as exc:
-        raise ParameterError(exc.problem, file=run.run_dir) from None
+        raise ParameterError(exc.problem, file=run_dir) from None
     return profile, x.odometry
 
 
@@ -82,10 +84,13 @@ def estimate_run(
     streaming: the causal on-board computation, fed in chunks of ``chunk_s``
     seconds; its known delay is in the provenance and in metrics.json.
     """
-    run = load_run(run_dir)
     model_name, params = load_vehicle(params_path, model)
     config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches)
-    profile, odo_source = compute_profile(run, params, config, chunk_s=chunk_s if streaming else None)
+    run, x = load_inputs(run_dir)
+    profile, odo_source = compute_profile(
+        x, params, config, chunk_s=chunk_s if streaming else None, run_dir=run_dir
+    )
+    del x
     reference_mm = None
     if run.reference is not None:
         reference_mm = filter_reference(
@@ -97,7 +102,7 @@ def estimate_run(
             zero_phase=not streaming,
             direction=run.channel_map.run.direction,
         )
-    prov = (read_json_meta(read_parquet(run_dir / "recording.parquet").schema, META_PROVENANCE) or []) + [
+    prov = (read_json_meta(pq.read_schema(run_dir / "recording.parquet"), META_PROVENANCE) or []) + [
         step(
             "estimate",
             **(profile.config.to_dict() | {"line_hz": profile.line_hz}),

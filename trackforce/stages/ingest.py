@@ -23,11 +23,15 @@ def ingest(
     force: bool = False,
     quiet: bool = False,
     chunk_rows: int = 1 << 19,
+    strict_units: bool = False,
     best_effort: bool = False,
     allow_no_overlap: bool = False,
 ) -> list[IngestResult]:
     """Ingest every RAW file with one channel map into the campaign ``out``;
-    run ids that would clash are refused before any run is written."""
+    run ids that would clash are refused before any run is written.
+    ``strict_units``: a unit the file declares that contradicts the map's is
+    an error.  A run another process is writing is waited for (said on
+    stderr unless ``quiet``)."""
     if run_id is not None and len(raw) > 1:
         raise ConfigError("--run-id names one run: give one RAW file with it")
     ids = [default_run_id(p) for p in raw]
@@ -50,6 +54,8 @@ def ingest(
                 force=force,
                 progress=bar,
                 chunk_rows=chunk_rows,
+                strict_units=strict_units,
+                notify=None if quiet else lambda m: echo(m, err=True),
                 best_effort=best_effort,
                 allow_no_overlap=allow_no_overlap,
             )

@@ -42,36 +42,54 @@ def rerun_cli() -> str:
     return found
 
 
+# the longest a flush of Rerun's encoder may take before it is an error (it
+# encodes in memory: seconds for a long run; a hang is a bug, not a wait)
+FLUSH_TIMEOUT_S = 120.0
+
+
+def _write_whole(path: Path, data: bytes) -> None:
+    """``data`` to ``path`` by our own write: a full disk is an OSError naming ``path``."""
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
 @contextmanager
 def rrd_file(
     path: Path, run_ids: Sequence[str], blueprint: rrb.Blueprint
 ) -> Iterator[dict[str, rr.RecordingStream]]:
     """Streams that write one ``.rrd`` holding one recording per run id; the
-    file appears (atomically) when the block ends without error."""
+    file appears (atomically) when the block ends without error.
+
+    Rerun encodes each recording into memory (a binary stream, flushed with a
+    timeout) and the bytes are written here: a full disk or a file-size limit
+    is an ``OSError`` naming the file, never a hang or a traceback in Rerun's
+    file-writer thread (its ``save`` sink's flush fails or waits on a full
+    disk).  The encoded recording is held in memory once (~0.4 MB per km)."""
+    streams: dict[str, rr.RecordingStream] = {}
+    binaries: dict[str, rr.BinaryStream] = {}
+    encoded: dict[str, bytes] = {}
+    try:
+        for run_id in run_ids:
+            streams[run_id] = rec = open_stream(run_id)
+            binaries[run_id] = rr.binary_stream(recording=rec)
+            rec.send_blueprint(blueprint, make_active=False, make_default=True)
+        yield streams
+        for run_id in run_ids:
+            encoded[run_id] = binaries[run_id].read(flush=True, flush_timeout_sec=FLUSH_TIMEOUT_S) or b""
+    finally:
+        for rec in streams.values():
+            rec.disconnect()
     if len(run_ids) == 1:
         with atomic_file(path) as tmp:
-            rec = open_stream(run_ids[0])
-            rec.save(tmp, default_blueprint=blueprint)
-            try:
-                yield {run_ids[0]: rec}
-                rec.flush()
-            finally:
-                rec.disconnect()
+            _write_whole(tmp, encoded[run_ids[0]])
         return
     # several recordings: one file each in a temporary folder beside the target, then merged
     with tempfile.TemporaryDirectory(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent) as tmpdir:
         parts = Path(tmpdir)
-        streams: dict[str, rr.RecordingStream] = {}
-        try:
-            for i, run_id in enumerate(run_ids):
-                streams[run_id] = rec = open_stream(run_id)
-                rec.save(parts / f"{i:04d}.rrd", default_blueprint=blueprint)
-            yield streams
-            for rec in streams.values():
-                rec.flush()
-        finally:
-            for rec in streams.values():
-                rec.disconnect()
+        for i, run_id in enumerate(run_ids):
+            _write_whole(parts / f"{i:04d}.rrd", encoded.pop(run_id))
         with atomic_file(path) as tmp:
             merged = subprocess.run(
                 [rerun_cli(), "rrd", "merge", *sorted(str(p) for p in parts.glob("*.rrd")), "-o", str(tmp)],
