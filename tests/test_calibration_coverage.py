@@ -1,7 +1,7 @@
 """Calibration uncertainties, measured: on simulated vehicles whose true
 parameters are known (drawn from the prior), how often the reported
 intervals cover the truth.  They are local (curvature, sandwich) figures:
-measured 43 % within 1x and 86 % within 2x on 3 seeds (nominal 68 / 95 %), so
+measured 50 % within 1x and 79 % within 2x on the 6 seeds here (nominal 68 / 95 %), so
 the report calls them a "local sd" and says that 2x is about a 1-sd
 interval (trackforce/tables.py, docs/accuracy.md).  This test holds that
 statement: 1x covers less than 68 % would promise, 2x covers at least ~75 %.
