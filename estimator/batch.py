@@ -10,18 +10,20 @@ import scipy.signal
 from estimator.bands import bandpass
 from estimator.gaps import bridge
 from estimator.gridding import Gridder
-from estimator.inputs import prepare_inputs, resolve_line, sample_rate_hz
+from estimator.inputs import extend_forward, prepare_inputs, resolve_line, sample_rate_hz
 from estimator.models import VehicleParams
 from estimator.profile import (
     EstimateConfig,
     Geometry,
+    Plan,
     Profile,
+    causal_delay_m,
     check_inputs,
     check_length,
     finish_profile,
     make_plan,
 )
-from estimator.streaming import StreamingEstimator
+from estimator.streaming import delay_from_bins_m, hold_nan
 
 
 def estimate_profile(
@@ -44,8 +46,8 @@ def estimate_profile(
     distance_m : (n,) travelled distance of the odometry reference [m]
     speed_mps : (n,) train speed [m/s], or None (then derived from distance)
     params : the model's parameters (``HalfCoach3Params`` for ``halfcoach3``, ...)
-    causal : run the streaming (causal) computation in one chunk instead of
-        the zero-phase batch one
+    causal : the causal computation (forward-only filters over the whole
+        record, :func:`causal_profile`) instead of the zero-phase one
 
     Examples
     --------
@@ -66,10 +68,7 @@ def estimate_profile(
     fs = sample_rate_hz(time_ns)
     spec = config.spec
     if causal:
-        line_hz = resolve_line(config, spec.inputs(forces), fs)
-        st = StreamingEstimator(params, geometry, replace(config, line_hz=line_hz), fs)
-        chunks = [st.push(time_ns, forces, distance_m, speed_mps), st.finish()]
-        return st.assemble(chunks)
+        return causal_profile(time_ns, forces, distance_m, speed_mps, params, geometry, config, fs)
 
     x = prepare_inputs(time_ns, forces, distance_m, speed_mps, params, config)
     line_hz, q = x.line_hz, x.decimation
@@ -82,12 +81,7 @@ def estimate_profile(
     y, _ = plan.model.apply(u)
     if config.zero_phase_highpass:
         y = undo_highpass_phase(y, fs / q, config.highpass_hz)
-    g = Gridder(y.shape[0], plan.d0, config.step_m)
-    pos = [dist + off for off in plan.offsets_m]
-    rows = [np.vstack([1e3 * y[i], t_rel, speed]) for i in range(y.shape[0])]
-    k0, vals, badg = g.push(pos, rows, bad_t)
-    k1, v1, b1 = g.flush()
-    vals, badg = np.hstack([vals, v1]), np.concatenate([badg, b1])
+    k0, vals, badg = grid_whole(plan, config.step_m, y, dist, t_rel, speed, bad_t)
     raw = vals[0]
     valid = ~badg & np.isfinite(raw)
     raw_f, _ = bridge(np.where(valid, raw, np.nan), raw.size)
@@ -113,6 +107,25 @@ def estimate_profile(
     )
 
 
+def grid_whole(
+    plan: Plan,
+    step_m: float,
+    y: np.ndarray,
+    distance_m: np.ndarray,
+    t_rel: np.ndarray,
+    speed: np.ndarray,
+    bad: np.ndarray,
+) -> tuple[int, np.ndarray, np.ndarray]:
+    """The model's outputs y (n_out, n) of a whole record on the distance grid:
+    (first grid index, rows [level mm, time, speed] (3, m), masked bins (m,))."""
+    g = Gridder(y.shape[0], plan.d0, step_m)
+    pos = [distance_m + off for off in plan.offsets_m]
+    rows = [np.vstack([1e3 * y[i], t_rel, speed]) for i in range(y.shape[0])]
+    k0, vals, badg = g.push(pos, rows, bad)
+    _, v1, b1 = g.flush()
+    return k0, np.hstack([vals, v1]), np.concatenate([badg, b1])
+
+
 def undo_highpass_phase(y: np.ndarray, fs_hz: float, highpass_hz: float) -> np.ndarray:
     """Run the model's high-pass once more, backwards in time: the pair is
     zero-phase (|HP|^2, which is 1 to 1e-4 in D1), so the 0.1 Hz high-pass
@@ -120,3 +133,74 @@ def undo_highpass_phase(y: np.ndarray, fs_hz: float, highpass_hz: float) -> np.n
     sos = scipy.signal.butter(2, highpass_hz, btype="highpass", fs=fs_hz, output="sos")
     rev = y[:, ::-1] - y[:, -1:]
     return scipy.signal.sosfilt(sos, rev, axis=1)[:, ::-1]
+
+
+def causal_profile(
+    time_ns: np.ndarray,
+    forces: np.ndarray,
+    distance_m: np.ndarray,
+    speed_mps: np.ndarray | None,
+    params: VehicleParams,
+    geometry: Geometry,
+    config: EstimateConfig,
+    fs: float,
+) -> Profile:
+    """The causal estimate of a whole record at once: every filter run
+    forward only (``sosfilt`` from rest) over the whole array, no chunks, no
+    carried state; what :class:`estimator.streaming.StreamingEstimator` must
+    reproduce chunk by chunk.  The ~8 Hz line ("auto") is detected once on
+    the whole record; dropouts are held at the last value and masked (and
+    ``gap_settle_s`` after them); the speed, when derived, is the causal
+    0.5 s low-pass of the backward difference of distance."""
+    spec = config.spec
+    u = spec.inputs(forces)
+    line_hz = resolve_line(config, u, fs)
+    plan = make_plan(params, geometry, config, fs, line_hz)
+    bad_t = extend_forward(~np.isfinite(u).all(axis=0), int(round(config.gap_settle_s * fs)))
+    good = np.flatnonzero(~bad_t)
+    u = hold_nan(u, u[:, good[0]] if good.size else np.zeros(u.shape[0]))
+    d = np.fmax.accumulate(np.concatenate([[-np.inf], distance_m]))[1:]
+    d = np.where(np.isfinite(d), d, 0.0)
+    if spec.uses_history:
+        u = spec.expand(u, d, params)
+    u = u - u[:, :1]
+    if plan.line_sos is not None:
+        u = scipy.signal.sosfilt(plan.line_sos, u, axis=1)
+    y, _ = plan.model.apply(u)
+    if speed_mps is not None:
+        speed = hold_nan(np.asarray(speed_mps, dtype=np.float64)[None, :], np.zeros(1))[0]
+    else:
+        raw_v = np.diff(np.concatenate([[d[0]], d])) * fs
+        a = np.exp(-1.0 / (0.5 * fs))
+        speed, _ = scipy.signal.lfilter([1 - a], [1, -a], raw_v, zi=np.array([raw_v[0] * a]))
+    bad_t |= ~(speed >= max(config.min_speed_mps, 1e-3))
+    t_rel = (time_ns - time_ns[0]).astype(np.float64)
+    k0, vals, badg = grid_whole(plan, config.step_m, y, d, t_rel, speed, bad_t)
+    raw = vals[0].copy()
+    valid = ~badg & np.isfinite(raw)
+    # masked bins hold the previous bin (0 before the first): causal, no look-ahead
+    raw = hold_nan(raw[None, :], np.zeros(1))[0]
+    if plan.rev_sos is not None:
+        raw = scipy.signal.sosfilt(plan.rev_sos, raw)
+    est = scipy.signal.sosfilt(plan.band_sos, raw)
+    valid[: plan.edge_bins] = False  # the causal filters' start-up
+    nominal = causal_delay_m(config)
+    delay = delay_from_bins_m(raw, plan, config, nominal)
+    notes = list(plan.notes) + [
+        f"causal run: measured delay {delay:.2f} m (group delay at the band centre: {nominal:.2f} m)"
+    ]
+    d_grid = plan.d0 + config.step_m * (k0 + np.arange(raw.size))
+    return finish_profile(
+        geometry,
+        config,
+        params,
+        d_grid,
+        vals[1],
+        vals[2],
+        valid,
+        est,
+        time_ns[0],
+        notes,
+        delay,
+        line_hz,
+    )

@@ -14,7 +14,8 @@ whatever the speed; the model runs in time, where its dynamics are.
 Two ways to run: batch (:func:`estimator.batch.estimate_profile`, zero-phase
 filters, no delay) and streaming (:class:`estimator.streaming.StreamingEstimator`,
 causal, chunk by chunk with carried filter state; ``estimate_profile(...,
-causal=True)`` is the same computation in one chunk).  The input preparation
+causal=True)`` is the causal computation over the whole record at once,
+:func:`estimator.batch.causal_profile`, which the streaming one reproduces).  The input preparation
 is :mod:`estimator.inputs`, the distance bins :mod:`estimator.gridding`, the
 reference's filter :mod:`estimator.reference`.  Streaming has a known delay, reported in
 metres: the group delay of the causal distance-domain filters at the band's

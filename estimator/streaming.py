@@ -16,6 +16,7 @@ from estimator.models import VehicleParams
 from estimator.profile import (
     EstimateConfig,
     Geometry,
+    Plan,
     Profile,
     causal_delay_m,
     check_inputs,
@@ -115,7 +116,7 @@ class StreamingEstimator:
         if self._hold is None:
             good = np.flatnonzero(~bad_t)
             self._hold = u[:, good[0]].copy() if good.size else np.zeros(self.n_in)
-        u = _hold_nan(u, self._hold)
+        u = hold_nan(u, self._hold)
         self._hold = u[:, -1].copy()
         d = np.fmax.accumulate(np.concatenate([[self._dmax], distance_m]))[1:]
         d = np.where(np.isfinite(d), d, 0.0)
@@ -193,14 +194,7 @@ class StreamingEstimator:
         measured on the stream so far (the group delay at the band centre
         until 4 of the band's longest wavelengths have passed)."""
         raw = np.concatenate(self._raw_bins) if self._raw_bins else np.zeros(0)
-        step = self.config.step_m
-        edge = self.plan.edge_bins
-        if raw.size < 4 * edge + 10:
-            return self._nominal_delay_m
-        raw = raw[-400_000:]  # the last 100 km at 0.25 m: enough, and bounded
-        causal = scipy.signal.sosfilt(self.plan.band_sos, raw)
-        zero = bandpass(self.config.band, step).apply(raw, zero_phase=True)
-        return _best_shift_m(causal[edge:-edge], zero[edge:-edge], step, max_lag_m)
+        return delay_from_bins_m(raw, self.plan, self.config, self._nominal_delay_m, max_lag_m)
 
     @property
     def delay_m(self) -> float:
@@ -213,7 +207,7 @@ class StreamingEstimator:
     def _speed(self, time_ns: np.ndarray, d: np.ndarray, speed_mps: np.ndarray | None) -> np.ndarray:
         if speed_mps is not None:
             v = np.asarray(speed_mps, dtype=np.float64)
-            return _hold_nan(v[None, :], np.zeros(1))[0]
+            return hold_nan(v[None, :], np.zeros(1))[0]
         # backward difference of distance, low-passed (0.5 s time constant), causal
         prev = self._last_d if self._last_d is not None else d[0]
         raw = np.diff(np.concatenate([[prev], d])) * self.fs
@@ -336,6 +330,23 @@ class LineTracker:
         return (detect_line_hz(seg, self.fs),)
 
 
+def delay_from_bins_m(
+    raw: np.ndarray, plan: Plan, config: EstimateConfig, nominal_m: float, max_lag_m: float = 10.0
+) -> float:
+    """Shift [m, along the travel direction] that best aligns the causal
+    band-pass of the gridded (pre-band-pass) bins ``raw`` (n,) with their
+    zero-phase band-pass; ``nominal_m`` until 4 of the band's longest
+    wavelengths have passed."""
+    step = config.step_m
+    edge = plan.edge_bins
+    if raw.size < 4 * edge + 10:
+        return nominal_m
+    raw = raw[-400_000:]  # the last 100 km at 0.25 m: enough, and bounded
+    causal = scipy.signal.sosfilt(plan.band_sos, raw)
+    zero = bandpass(config.band, step).apply(raw, zero_phase=True)
+    return _best_shift_m(causal[edge:-edge], zero[edge:-edge], step, max_lag_m)
+
+
 def _best_shift_m(late: np.ndarray, early: np.ndarray, step_m: float, max_lag_m: float) -> float:
     """Shift L [m] maximising sum late[i] early[i - L] (``late`` lags ``early`` by L), sub-bin."""
     n = int(round(max_lag_m / step_m))
@@ -358,7 +369,7 @@ def _best_shift_m(late: np.ndarray, early: np.ndarray, step_m: float, max_lag_m:
     return float((lags[i] + d) * step_m)
 
 
-def _hold_nan(u: np.ndarray, hold: np.ndarray) -> np.ndarray:
+def hold_nan(u: np.ndarray, hold: np.ndarray) -> np.ndarray:
     """Replace NaN by the last finite value along axis 1 (``hold`` before the first)."""
     out = u.copy()
     for j in range(u.shape[0]):

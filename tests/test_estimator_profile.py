@@ -42,6 +42,15 @@ def _synthetic(n: int = 40_000, fs: float = 1000.0, seed: int = 0):
     return t, f, d, v
 
 
+def _cuts(n: int, chunking: str) -> np.ndarray:
+    """Chunk boundaries: one chunk, fixed sizes, or random ones."""
+    if chunking == "one":
+        return np.zeros(0, np.int64)
+    if chunking == "random":
+        return np.sort(np.random.default_rng(5).choice(np.arange(1, n), 60, replace=False))
+    return np.arange(int(chunking), n, int(chunking))
+
+
 @pytest.mark.parametrize(
     "model, params",
     [
@@ -51,28 +60,35 @@ def _synthetic(n: int = 40_000, fs: float = 1000.0, seed: int = 0):
     ],
 )
 @pytest.mark.parametrize("direction", ["increasing", "decreasing"])
-def test_streaming_equals_causal_batch(model: str, params, direction: str) -> None:
+@pytest.mark.parametrize("chunking", ["one", "37", "1000", "random"])
+def test_streaming_equals_causal_batch(model: str, params, direction: str, chunking: str) -> None:
+    """The streaming estimator, fed in chunks, gives the causal batch estimate
+    (``estimate_profile(causal=True)``: forward-only filters over the whole
+    record, no carried state, computed independently of the streaming class)."""
     t, f, d, v = _synthetic()
     geo = Geometry(1000.0, direction, 9.5)
     cfg = EstimateConfig(model=model, line_hz=8.0, wheel_circumference_m=2.89, notches=True)
-    batch = estimate_profile(t, f, d, v, params, geo, cfg, causal=True)
-    st = StreamingEstimator(params, geo, cfg, 1000.0)
-    rng = np.random.default_rng(5)
-    cuts = np.sort(rng.choice(np.arange(1, t.size), 60, replace=False))
-    chunks = [
-        st.push(t[a:b], f[:, a:b], d[a:b], v[a:b])
-        for a, b in zip(np.r_[0, cuts], np.r_[cuts, t.size], strict=True)
-    ]
-    chunks.append(st.finish())
-    s = st.assemble(chunks)
-    np.testing.assert_array_equal(s.chainage_m, batch.chainage_m)
-    np.testing.assert_array_equal(s.valid, batch.valid)
-    ok = batch.valid
-    assert ok.mean() > 0.8
-    scale = np.nanmax(np.abs(batch.estimate_mm))
-    assert np.max(np.abs(s.estimate_mm[ok] - batch.estimate_mm[ok])) <= 1e-9 * scale
-    assert s.delay_m == pytest.approx(batch.delay_m, rel=1e-9)
-    assert np.all(np.diff(s.chainage_m) > 0)
+    for speed in (v, None):  # the speed channel, or the speed derived from distance
+        batch = estimate_profile(t, f, d, speed, params, geo, cfg, causal=True)
+        st = StreamingEstimator(params, geo, cfg, 1000.0)
+        cuts = _cuts(t.size, chunking)
+        chunks = [
+            st.push(t[a:b], f[:, a:b], d[a:b], None if speed is None else speed[a:b])
+            for a, b in zip(np.r_[0, cuts], np.r_[cuts, t.size], strict=True)
+        ]
+        chunks.append(st.finish())
+        s = st.assemble(chunks)
+        np.testing.assert_array_equal(s.chainage_m, batch.chainage_m)
+        np.testing.assert_array_equal(s.valid, batch.valid)
+        ok = batch.valid
+        assert ok.mean() > 0.8 and not ok[batch.speed_mps < cfg.min_speed_mps].any()
+        scale = np.nanmax(np.abs(batch.estimate_mm))
+        assert scale > 0.1  # mm: a real profile, not a flat line
+        assert np.max(np.abs(s.estimate_mm[ok] - batch.estimate_mm[ok])) <= 1e-9 * scale
+        np.testing.assert_allclose(s.speed_mps, batch.speed_mps, rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(s.time_ns, batch.time_ns)
+        assert s.delay_m == pytest.approx(batch.delay_m, rel=1e-9)
+        assert np.all(np.diff(s.chainage_m) > 0)
 
 
 @pytest.mark.parametrize("direction", ["increasing", "decreasing"])
@@ -147,7 +163,7 @@ def test_standstill_is_masked_and_in_metrics(sim_stop: Path, tmp_path: Path) -> 
     speed = t.column("speed_mps").to_numpy()
     assert not valid[speed < 30 / 3.6].any()  # below the model's band: masked, not filtered through
     assert 0 < m["masked_share"] < 0.5 and m["masked_share"] == pytest.approx(1 - valid.mean())
-    assert m["model"] == "coach10" and m["r"] > 0.5
+    assert m["model"] == "coach10" and m["r"] > 0.85  # measured 0.870 (batch, seed 11, standstill masked)
 
 
 def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
@@ -156,7 +172,8 @@ def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
     assert runner.invoke(app, ["report", str(sim_stop), "--no-figures"]).exit_code == 0
     m = json.loads((sim_stop / "metrics.json").read_text())
     assert m["streaming"] is True and m["delay_m"] != 0.0  # measured: see the test above
-    assert m["r"] > 0.3  # causal, with a standstill and dropouts held: well below batch
+    # causal, standstill and dropouts held: measured 0.858 (batch on the same run: 0.870)
+    assert m["r"] > 0.83
 
 
 def test_run_without_reference_still_estimates(sim_stop: Path, tmp_path: Path) -> None:
@@ -313,4 +330,4 @@ def test_odometer_channel_is_used(tmp_path: Path) -> None:
     est = next(s for s in reversed(prov) if s["step"] == "estimate")["parameters"]
     assert est["odometry"] == "odometer" and est["wheel_circumference_m"] is None
     assert runner.invoke(app, ["report", str(run), "--no-figures"]).exit_code == 0
-    assert json.loads((run / "metrics.json").read_text())["r"] > 0.5
+    assert json.loads((run / "metrics.json").read_text())["r"] > 0.83  # measured 0.850 (halfcoach5)
