@@ -224,7 +224,8 @@ def test_six_run_campaign_then_skip_then_redo_one_run(campaign: Path, cluster, c
     for rid in good:
         run_dir = campaign / "runs" / rid
         metrics = json.loads((run_dir / "metrics.json").read_text())
-        assert metrics["params_source"] == "VEHICLE.toml" and metrics["r"] > 0.5, (rid, metrics)
+        # calibrated on the campaign: measured r 0.905 (mdf4) .. 0.991 (csv)
+        assert metrics["params_source"] == "VEHICLE.toml" and metrics["r"] > 0.88, (rid, metrics)
         assert pq.read_table(run_dir / "profile.parquet").num_rows > 1000
     assert not (campaign / "runs" / "r_broken").exists()
     assert not (campaign / ".run.lock").exists()
@@ -319,7 +320,8 @@ def test_kill_mid_campaign_then_rerun_finishes_it(tmp_path: Path, cluster) -> No
         run_dir = root / "runs" / f"k{i}"
         assert pq.read_table(run_dir / "recording.parquet").num_rows > 0
         assert pq.read_table(run_dir / "profile.parquet").num_rows > 0
-        assert json.loads((run_dir / "metrics.json").read_text())["r"] > 0.3
+        # measured r 0.781, 0.805, 0.759 (0.5 km runs at 160, 120, 200 km/h)
+        assert json.loads((run_dir / "metrics.json").read_text())["r"] > 0.74
     assert _temporaries(root) == []
     assert not (root / ".run.lock").exists()
 
@@ -368,7 +370,8 @@ def test_kill_9_of_a_worker_mid_campaign_is_redone_on_another(tmp_path: Path, cl
     for i in range(3):
         run_dir = root / "runs" / f"w{i}"
         assert pq.read_table(run_dir / "profile.parquet").num_rows > 0
-        assert json.loads((run_dir / "metrics.json").read_text())["r"] > 0.3
+        # measured r 0.753, 0.738, 0.711 (0.5 km runs at 150 km/h)
+        assert json.loads((run_dir / "metrics.json").read_text())["r"] > 0.69
     rerun = run_campaign(root, client=cluster, figures=False)
     assert rerun.counts()[Status.DONE] == 0
     cluster.wait_for_workers(2, timeout=60)

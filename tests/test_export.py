@@ -234,7 +234,7 @@ def test_polars_reads_the_same_files(dataset: Path) -> None:
         assert {"line", "track", "date", "run_id"} <= set(df.columns)
     runs = pl.read_parquet(glob(dataset, "runs"), hive_partitioning=True).sort("run_id")
     assert runs["run_id"].to_list() == ["v100", "v160"]
-    assert runs["r"].is_not_null().all() and (runs["r"] > 0.5).all()
+    assert runs["r"].is_not_null().all() and (runs["r"] > 0.93).all()  # measured 0.950, 0.986
     assert runs["limits_example"].all()
     assert json.loads(runs["run_json"][0])["run_id"] == "v100"
     assert any(s["step"] == "estimate" for s in json.loads(runs["provenance_json"][0]))
