@@ -86,9 +86,8 @@ class Defects:
 
     def to_arrow(self) -> pa.Table:
         """The defects as an Arrow table (schema ``schemas.dataset.DEFECT_FIELDS``; NaN -> NULL)."""
-        import pyarrow as pa
 
-        from schemas.dataset import DEFECT_FIELDS
+        from schemas.dataset import DEFECT_FIELDS, table_from_columns
 
         k = len(self)
         cols = {
@@ -103,15 +102,7 @@ class Defects:
             "severity": [s.value for s in self.severity],
             "band": [self.band] * k,
         }
-        schema = pa.schema(DEFECT_FIELDS)
-        arrays = []
-        for f in schema:
-            v = cols[f.name]
-            if isinstance(v, np.ndarray):
-                arrays.append(pa.array(v, f.type, mask=~np.isfinite(v)))
-            else:
-                arrays.append(pa.array(v, f.type))
-        return pa.Table.from_arrays(arrays, schema=schema)
+        return table_from_columns(cols, DEFECT_FIELDS)
 
 
 def local_mean(values: np.ndarray, ok: np.ndarray, window: int) -> np.ndarray:

@@ -83,9 +83,8 @@ class Sections:
 
     def to_arrow(self) -> pa.Table:
         """The sections as an Arrow table (schema ``schemas.dataset.SECTION_FIELDS``; NaN -> NULL)."""
-        import pyarrow as pa
 
-        from schemas.dataset import SECTION_FIELDS
+        from schemas.dataset import SECTION_FIELDS, table_from_columns
 
         k = len(self)
         ref = self.reference or SectionStats(
@@ -106,15 +105,7 @@ class Sections:
             "reference_quality_class": ref.quality_class,
             "band": [self.band] * k,
         }
-        schema = pa.schema(SECTION_FIELDS)
-        arrays = []
-        for f in schema:
-            v = cols[f.name]
-            if isinstance(v, np.ndarray):
-                arrays.append(pa.array(v, f.type, mask=~np.isfinite(v)))
-            else:
-                arrays.append(pa.array(v, f.type))
-        return pa.Table.from_arrays(arrays, schema=schema)
+        return table_from_columns(cols, SECTION_FIELDS)
 
 
 def _section_index(chainage_m: np.ndarray, length_m: float) -> tuple[np.ndarray, np.ndarray]:

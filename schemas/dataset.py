@@ -142,3 +142,22 @@ def table_schema(table: str) -> pa.Schema:
         RUN_KEY_FIELDS + body,
         metadata={META_DATASET_VERSION: DATASET_VERSION.encode(), b"trackforce.table": table.encode()},
     )
+
+
+def table_from_columns(columns: dict[str, object], fields: list[pa.Field]) -> pa.Table:
+    """An Arrow table of ``fields`` from ``columns`` (name -> array or list).
+
+    A non-finite float (a masked or missing value) becomes a Parquet NULL,
+    never NaN, as the dataset contract says.
+    """
+    import numpy as np
+
+    schema = pa.schema(fields)
+    arrays = []
+    for f in schema:
+        v = columns[f.name]
+        if isinstance(v, np.ndarray):
+            arrays.append(pa.array(v, f.type, mask=~np.isfinite(v)))
+        else:
+            arrays.append(pa.array(v, f.type))
+    return pa.Table.from_arrays(arrays, schema=schema)
