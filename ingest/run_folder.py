@@ -19,7 +19,7 @@ import os
 import re
 import shutil
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -74,13 +74,17 @@ def default_run_id(raw_path: Path) -> str:
 
 
 def ingest_key(
-    source: SourceInfo, cmap: ChannelMap, reference_path: Path | None, write_mcap: bool
+    source: SourceInfo | Sequence[SourceInfo],
+    cmap: ChannelMap,
+    reference_path: Path | None,
+    write_mcap: bool,
 ) -> dict[str, Any]:
-    """Everything that determines an ingest's output: the raw file, the channel
-    map, the reference file, trackforce's version, the options.  The same key
-    again is a no-op; stored in ``run.json`` as ``ingest_key``."""
+    """Everything that determines an ingest's output: the raw file(s) in their
+    order, the channel map, the reference file, trackforce's version, the
+    options.  The same key again is a no-op; stored in ``run.json`` as ``ingest_key``."""
+    sources = [source] if isinstance(source, SourceInfo) else list(source)
     return {
-        "sources": [source.to_dict()],
+        "sources": [s.to_dict() for s in sources],
         "channel_map_sha256": hashlib.sha256(cmap.text.encode("utf-8")).hexdigest(),
         "reference": None if reference_path is None else SourceInfo.of(reference_path).to_dict(),
         "trackforce_version": TRACKFORCE_VERSION,
@@ -108,11 +112,12 @@ def _what_changed(old_meta: dict[str, Any], key: dict[str, Any], cmap: ChannelMa
         return ["the run was written by a trackforce that kept no ingest key (re-ingest it with --force)"]
     changes = []
     if old.get("sources") != key["sources"]:
-        o = (old.get("sources") or [{}])[0]
-        n = key["sources"][0]
-        changes.append(
-            f"the raw file ({o.get('name')} sha256 {_short(o.get('sha256'))} -> {n['name']} sha256 {_short(n['sha256'])})"
-        )
+
+        def files(sources: list[dict[str, Any]]) -> str:
+            return " + ".join(f"{s.get('name')} sha256 {_short(s.get('sha256'))}" for s in sources) or "none"
+
+        what = "the raw file" if len(key["sources"]) == 1 else "the raw files"
+        changes.append(f"{what} ({files(old.get('sources') or [{}])} -> {files(key['sources'])})")
     if old.get("channel_map_sha256") != key["channel_map_sha256"]:
         new_run = cmap.run.to_dict()
         old_run = {k: v for k, v in (old_meta.get("run") or {}).items() if k != "run_id"}
@@ -138,7 +143,7 @@ def _what_changed(old_meta: dict[str, Any], key: dict[str, Any], cmap: ChannelMa
 
 
 def ingest_run(
-    raw_path: Path,
+    raw_path: Path | Sequence[Path],
     map_path: Path,
     campaign: Path,
     *,
@@ -154,6 +159,14 @@ def ingest_run(
     notify: Callable[[str], None] | None = None,
 ) -> IngestResult:
     """Read ``raw_path`` with the channel map at ``map_path`` and write the run folder.
+
+    ``raw_path`` may be a sequence of files of the same run (a DAQ that splits
+    one recording into consecutive files, same format and channel map): they
+    are read in the given order into one run; each file's first sample must
+    come after the previous file's last one (else refused, naming both files
+    and times); a gap between files stays a gap; a tacho counter that restarts
+    below the previous file's last count is offset by that count
+    (:class:`_FileJoin`).  The run id defaults to the first file's name.
 
     ``chunk_rows``: rows of the largest table read at a time (bounds memory);
     ``progress(fraction, what)`` is called as the file is read;
@@ -200,7 +213,7 @@ def ingest_run(
 
 
 def _ingest_run(
-    raw_path: Path,
+    raw_path: Path | Sequence[Path],
     map_path: Path,
     campaign: Path,
     *,
@@ -215,6 +228,12 @@ def _ingest_run(
     strict_units: bool,
     notify: Callable[[str], None] | None,
 ) -> IngestResult:
+    raw_paths = [raw_path] if isinstance(raw_path, Path) else [Path(p) for p in raw_path]
+    if not raw_paths:
+        raise ConfigError("no raw file given")
+    if len({p.resolve() for p in raw_paths}) != len(raw_paths):
+        raise ConfigError("the same raw file is given twice for one run", file=raw_paths[0])
+    raw_path = raw_paths[0]
     cmap = load_channel_map(map_path)
     if strict_units:
         cmap = replace(cmap, strict_units=True)
@@ -225,9 +244,11 @@ def _ingest_run(
         raise ConfigError(f"run id {run_id!r} may only hold letters, digits, '_', '-', '.'")
     if chunk_rows < 1:
         raise ConfigError(f"chunk_rows must be >= 1, found {chunk_rows}")
-    regular_file(raw_path, "raw file")
+    for p in raw_paths:
+        regular_file(p, "raw file")
     run_dir = campaign / "runs" / run_id
-    source = SourceInfo.of(raw_path)
+    sources = [SourceInfo.of(p) for p in raw_paths]
+    names = " + ".join(s.name for s in sources)
     if reference_path is None and cmap.reference is not None and cmap.reference.file:
         reference_path = map_path.parent / cmap.reference.file
     if reference_path is not None:
@@ -237,7 +258,7 @@ def _ingest_run(
                 file=map_path,
             )
         regular_file(reference_path, "reference file")
-    key = ingest_key(source, cmap, reference_path, write_mcap)
+    key = ingest_key(sources, cmap, reference_path, write_mcap)
 
     runs = run_dir.parent
     created = [p for p in (runs.parent, runs) if not p.exists()]
@@ -259,7 +280,7 @@ def _ingest_run(
                         run_id,
                         True,
                         None,
-                        f"{raw_path.name} already ingested as {run_id} (same source, map, reference "
+                        f"{names} already ingested as {run_id} (same source, map, reference "
                         "and version); --force redoes it",
                     )
                 changed = "; ".join(_what_changed(old, key, cmap))
@@ -273,18 +294,20 @@ def _ingest_run(
                 assert cmap.reference is not None
                 reference = read_reference(reference_path, cmap.reference)
                 pa.default_memory_pool().release_unused()  # the reference's Arrow buffers, before the big read
-            reader = reader_for(raw_path, cmap.format)
+            readers = [reader_for(p, cmap.format) for p in raw_paths]
 
-            def chunks(type_hints: dict[str, Any]):
-                kwargs = {"type_hints": type_hints} if reader.retypes else {}
-                return reader.iter_read(raw_path, cmap, chunk_rows, **kwargs)
+            def chunks(type_hints: dict[str, Any]) -> Iterator[tuple[Any, float, int]]:
+                for i, (path, reader) in enumerate(zip(raw_paths, readers, strict=True)):
+                    kwargs = {"type_hints": type_hints} if reader.retypes else {}
+                    for raw, fraction in reader.iter_read(path, cmap, chunk_rows, **kwargs):
+                        yield raw, (i + fraction) / len(raw_paths), i
 
             summary = _write_streamed(
                 run_dir,
                 run_id,
                 chunks,
                 cmap,
-                source,
+                sources,
                 reference,
                 reference_path,
                 force=force,
@@ -303,7 +326,7 @@ def _ingest_run(
         run_id,
         False,
         None,
-        f"ingested {raw_path.name} -> {run_dir}{overlap_note}",
+        f"ingested {names} -> {run_dir}{overlap_note}",
         tuple(summary["warnings"]),
     )
 
@@ -322,9 +345,9 @@ def _check_losses(raw: RawSource, best_effort: bool, warnings: list[str]) -> Non
 
 def _read_into(
     folder: Path,
-    chunks: Callable[[dict[str, Any]], Any],
+    chunks: Callable[[dict[str, Any]], Iterator[tuple[Any, float, int]]],
     cmap: ChannelMap,
-    source: SourceInfo,
+    sources: list[SourceInfo],
     run_meta: dict[str, Any],
     prov: list[dict[str, Any]],
     progress: Progress | None,
@@ -333,7 +356,9 @@ def _read_into(
 ) -> tuple[RunSink, dict[str, int]]:
     """Stream every chunk into a :class:`RunSink` in ``folder``; read again
     from the start, with the wider type, when a column's inferred type did
-    not hold (``RetypeNeeded``)."""
+    not hold (``RetypeNeeded``).  ``chunks`` yields ``(raw, fraction, i)``, ``i``
+    the index in ``sources`` of the file the chunk comes from (:func:`_FileJoin`)."""
+    source = sources[0]
     type_hints: dict[str, Any] = {}
     for _attempt in range(64):
         for p in folder.iterdir():  # what an abandoned attempt wrote
@@ -341,7 +366,8 @@ def _read_into(
         sink = RunSink(folder, run_meta, prov, write_mcap)
         try:
             offsets: dict[str, int] = {}
-            for raw, fraction in chunks(type_hints):
+            join = _FileJoin(sources)
+            for raw, fraction, part in chunks(type_hints):
                 if not isinstance(raw, Recording):
                     _check_losses(raw, best_effort, sink.warnings)
                 rec = (
@@ -349,6 +375,7 @@ def _read_into(
                     if isinstance(raw, Recording)
                     else assemble(raw, cmap, chunked=True, row_offsets=offsets)
                 )
+                rec = join.add(rec, part, sink.stats)
                 sink.add(rec)
                 offsets = {name: st.rows for name, st in sink.stats.items()}
                 if progress is not None:
@@ -373,6 +400,77 @@ def _read_into(
         sink.warnings.extend(notes)
         return sink, counts
     raise InputFileError("column types do not settle", file=source.name)  # pragma: no cover
+
+
+class _FileJoin:
+    """Several consecutive files of one run, joined chunk by chunk: at each
+    file's first chunk, every table's first time must come after the previous
+    file's last (else refused, naming both files and times); a ``tacho``
+    counter whose first value is below the previous file's last count (the
+    DAQ restarted it) is offset by that count from then on, so the count goes
+    on rising; a counter that continues is left as it is."""
+
+    def __init__(self, sources: list[SourceInfo]) -> None:
+        self.sources = sources
+        self.part = 0
+        self.tacho_offset = 0.0
+        self.last_tacho: float | None = None
+
+    def add(self, rec: Recording, part: int, stats: dict[str, Any]) -> Recording:
+        if part != self.part:
+            self.part = part
+            self._check_order(rec, stats)
+            self._restart_tacho(rec)
+        tables = rec.tables
+        if self.tacho_offset:
+            tables = {
+                name: _offset_tacho(t, self.tacho_offset) if "tacho" in t.channels else t
+                for name, t in tables.items()
+            }
+            rec = replace(rec, tables=tables)
+        for t in tables.values():
+            if "tacho" in t.channels:
+                v = np.asarray(t.channels["tacho"].values, dtype=float)
+                ok = v[np.isfinite(v)]
+                if ok.size:
+                    self.last_tacho = float(ok[-1])
+        return rec
+
+    def _check_order(self, rec: Recording, stats: dict[str, Any]) -> None:
+        prev, this = self.sources[self.part - 1], self.sources[self.part]
+        for name, t in rec.tables.items():
+            st = stats.get(name)
+            if st is None or not len(t.time_ns) or int(t.time_ns[0]) > st.end_ns:
+                continue
+            raise InputFileError(
+                f"{this.name} starts at {_seconds(int(t.time_ns[0]))} but {prev.name} ends at "
+                f"{_seconds(st.end_ns)} (table '{name}'): the files of one run must follow "
+                "each other in time, given in their order",
+                file=this.name,
+                channel=t.time_source or None,
+            )
+
+    def _restart_tacho(self, rec: Recording) -> None:
+        if self.last_tacho is None:
+            return
+        for t in rec.tables.values():
+            if "tacho" not in t.channels:
+                continue
+            v = np.asarray(t.channels["tacho"].values, dtype=float) + self.tacho_offset
+            ok = v[np.isfinite(v)]
+            if ok.size and ok[0] < self.last_tacho:
+                self.tacho_offset += self.last_tacho
+            return
+
+
+def _seconds(ns: int) -> str:
+    return f"{ns / 1e9:.6f} s"
+
+
+def _offset_tacho(t: Any, offset: float) -> Any:
+    s = t.channels["tacho"]
+    values = s.values + (int(offset) if s.values.dtype.kind in "iu" else offset)
+    return replace(t, channels=t.channels | {"tacho": replace(s, values=values)})
 
 
 def _reference_overlap(
@@ -410,9 +508,9 @@ def _reference_overlap(
 def _write_streamed(
     run_dir: Path,
     run_id: str,
-    chunks: Callable[[dict[str, Any]], Any],
+    chunks: Callable[[dict[str, Any]], Iterator[tuple[Any, float, int]]],
     cmap: ChannelMap,
-    source: SourceInfo,
+    sources: list[SourceInfo],
     reference: Reference | None,
     reference_path: Path | None,
     *,
@@ -431,18 +529,22 @@ def _write_streamed(
     # the map is stored once, as CHANNEL_MAP_NAME in the run folder; every
     # output's metadata names it by its sha256 instead of carrying its text
     map_ref = {"file": CHANNEL_MAP_NAME, "sha256": hashlib.sha256(cmap.text.encode()).hexdigest()}
-    prov = [step("ingest", source=source.to_dict(), channel_map=map_ref)]
+    # one file: its source, as always; several: every one, in their order
+    files = (
+        {"source": sources[0].to_dict()} if len(sources) == 1 else {"sources": [s.to_dict() for s in sources]}
+    )
+    prov = [step("ingest", **files, channel_map=map_ref)]
     try:
         with atomic_dir(run_dir, replace=force) as tmp:
             sink, counts = _read_into(
-                tmp, chunks, cmap, source, run_meta, prov, progress, write_mcap, best_effort
+                tmp, chunks, cmap, sources, run_meta, prov, progress, write_mcap, best_effort
             )
             cover = None
             if reference is not None:
                 cover = _reference_overlap(tmp, sink, cmap, reference, reference_path, allow_no_overlap)
                 write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
             (tmp / CHANNEL_MAP_NAME).write_text(cmap.text, encoding="utf-8")
-            summary = run_summary(run_id, sink, source, reference, reference_path, counts)
+            summary = run_summary(run_id, sink, sources, reference, reference_path, counts)
             summary["channel_map"] = map_ref
             summary["ingest_key"] = key
             if cover is not None:

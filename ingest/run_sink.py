@@ -236,7 +236,7 @@ def check_complete(stats: dict[str, TableStats], cmap: ChannelMap, source_file: 
 def run_summary(
     run_id: str,
     sink: RunSink,
-    source: SourceInfo,
+    sources: list[SourceInfo],
     reference: Reference | None,
     reference_path: Path | None,
     counts: dict[str, int],
@@ -260,7 +260,7 @@ def run_summary(
         "schema_version": SCHEMA_VERSION,
         "trackforce_version": TRACKFORCE_VERSION,
         "run": sink.run_meta | {"run_id": run_id},
-        "sources": [source.to_dict()],
+        "sources": [s.to_dict() for s in sources],
         "reference": None
         if reference is None
         else {

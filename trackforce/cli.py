@@ -168,6 +168,12 @@ def ingest(
     allow_no_overlap: Annotated[
         bool, typer.Option(help="accept a reference whose chainage does not overlap the recording")
     ] = False,
+    concat: Annotated[
+        bool,
+        typer.Option(
+            help="the RAW files are consecutive parts of ONE run (in the given order), not one run each"
+        ),
+    ] = False,
 ) -> None:
     """Convert raw telemetry into CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json)."""
     from trackforce.stages.ingest import ingest as ingest_stage
@@ -185,6 +191,7 @@ def ingest(
         strict_units=strict_units,
         best_effort=best_effort,
         allow_no_overlap=allow_no_overlap,
+        concat=concat,
     )
 
 

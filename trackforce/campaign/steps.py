@@ -214,15 +214,8 @@ def ingest_step(task: RunTask) -> Outcome:
                 )
             from ingest.run_folder import ingest_run
 
-            if len(task.raw) != 1:
-                from schemas.errors import ConfigError
-
-                raise ConfigError(
-                    f"{len(task.raw)} raw files for one run: ingest reads one file per run in this version",
-                    file=", ".join(task.raw),
-                )
             result = ingest_run(
-                local(task.raw[0]),
+                [local(r) for r in task.raw],  # several: consecutive parts of one run
                 Path(task.map),
                 Path(task.out),
                 reference_path=local(ref) if ref else None,

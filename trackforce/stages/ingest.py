@@ -1,5 +1,6 @@
 """``trackforce ingest RAW... --map CHANNELS.toml --out CAMPAIGN``: raw
-telemetry -> CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json), one run per file."""
+telemetry -> CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json), one run per file;
+with ``--concat`` the files are consecutive parts of one run."""
 
 from __future__ import annotations
 
@@ -26,27 +27,33 @@ def ingest(
     strict_units: bool = False,
     best_effort: bool = False,
     allow_no_overlap: bool = False,
+    concat: bool = False,
 ) -> list[IngestResult]:
     """Ingest every RAW file with one channel map into the campaign ``out``;
     run ids that would clash are refused before any run is written.
     ``strict_units``: a unit the file declares that contradicts the map's is
     an error.  A run another process is writing is waited for (said on
-    stderr unless ``quiet``)."""
-    if run_id is not None and len(raw) > 1:
-        raise ConfigError("--run-id names one run: give one RAW file with it")
-    ids = [default_run_id(p) for p in raw]
+    stderr unless ``quiet``).  ``concat``: the RAW files are consecutive parts
+    of one run, read in the given order into one run (``ingest_run`` with a list)."""
+    parts: list[Sequence[Path]] = [list(raw)] if concat else [[p] for p in raw]
+    if not concat and run_id is not None and len(raw) > 1:
+        raise ConfigError(
+            "--run-id names one run: give one RAW file with it (or --concat for parts of one run)"
+        )
+    ids = [default_run_id(p[0]) for p in parts]
     clash = sorted({i for i in ids if ids.count(i) > 1})
     if clash:  # found before any run is written, not half-way through
         raise ConfigError(
             f"several RAW files would all be run '{clash[0]}' (run ids come from file names): "
-            "ingest them one at a time with --run-id"
+            "ingest them one at a time with --run-id, or with --concat if they are parts of one run"
         )
     results = []
-    for path in raw:
+    for files in parts:
+        path = files[0]
         bar = None if quiet else ProgressReporter(path.name)
         try:
             result = ingest_run(
-                path,
+                files,
                 map_path,
                 out,
                 reference_path=reference,
