@@ -231,8 +231,6 @@ def _ingest_run(
     raw_paths = [raw_path] if isinstance(raw_path, Path) else [Path(p) for p in raw_path]
     if not raw_paths:
         raise ConfigError("no raw file given")
-    if len({p.resolve() for p in raw_paths}) != len(raw_paths):
-        raise ConfigError("the same raw file is given twice for one run", file=raw_paths[0])
     raw_path = raw_paths[0]
     cmap = load_channel_map(map_path)
     if strict_units:
@@ -246,6 +244,8 @@ def _ingest_run(
         raise ConfigError(f"chunk_rows must be >= 1, found {chunk_rows}")
     for p in raw_paths:
         regular_file(p, "raw file")
+    if len({p.resolve() for p in raw_paths}) != len(raw_paths):  # after: resolve() fails on a loop
+        raise ConfigError("the same raw file is given twice for one run", file=raw_paths[0])
     run_dir = campaign / "runs" / run_id
     sources = [SourceInfo.of(p) for p in raw_paths]
     names = " + ".join(s.name for s in sources)

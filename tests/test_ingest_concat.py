@@ -104,6 +104,8 @@ def test_overlapping_parts_are_refused_naming_both_files_and_leave_no_run(sim: P
     msg = str(err.value)
     assert "part2.csv starts at 1.996000 s but part1.csv ends at 2.000000 s" in msg, msg
     assert not (tmp_path / "c").exists()
+    with pytest.raises(ConfigError, match="the same raw file is given twice"):
+        ingest_run([parts[0], parts[0]], sim / "channels.toml", tmp_path / "c", run_id="r")
     assert_cli_refuses(
         [
             "ingest",
