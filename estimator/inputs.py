@@ -80,6 +80,34 @@ def extend_forward(bad: np.ndarray, n: int, last_bad: int | None = None) -> np.n
     return bad | ((idx - last) <= n)
 
 
+def sosfiltfilt_inplace(sos: np.ndarray, x: np.ndarray, block: int = 1 << 16) -> np.ndarray:
+    """``scipy.signal.sosfiltfilt(sos, x)`` (its default odd padding) written
+    into ``x`` (1-D float64, contiguous), bit for bit, in blocks of ``block``
+    samples: the same forward and backward sosfilt passes with their state
+    carried from block to block, so no full-length temporary (scipy's holds
+    about three: the padded copy, the forward pass and the backward pass)."""
+    n_sections = sos.shape[0]
+    ntaps = 2 * n_sections + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    edge = 3 * ntaps
+    if x.ndim != 1 or x.size <= edge:
+        x[...] = scipy.signal.sosfiltfilt(sos, x)  # scipy's own checks and errors
+        return x
+    n = x.size
+    zi = scipy.signal.sosfilt_zi(sos)
+    left = 2 * x[0] - x[edge:0:-1]  # the odd extension at both ends (copies, taken before x is overwritten)
+    right = 2 * x[-1] - x[-2 : -(edge + 2) : -1]
+    _, z = scipy.signal.sosfilt(sos, left, zi=zi * left[:1])
+    for i in range(0, n, block):
+        x[i : i + block], z = scipy.signal.sosfilt(sos, x[i : i + block], zi=z)
+    right, z = scipy.signal.sosfilt(sos, right, zi=z)
+    _, z = scipy.signal.sosfilt(sos, right[::-1], zi=zi * right[-1:])
+    for stop in range(n, 0, -block):
+        start = max(stop - block, 0)
+        y, z = scipy.signal.sosfilt(sos, x[start:stop][::-1], zi=z)
+        x[start:stop] = y[::-1]
+    return x
+
+
 @dataclass(frozen=True)
 class ModelInputs:
     """A run ready for the model, at the model's rate ``fs_hz``; arrays (m,) or (n_in, m)."""
@@ -137,25 +165,24 @@ def prepare_inputs(
     u = spec.expand(filled, dist, params)  # filled itself, or a new array (filled then freed)
     del filled
     u -= u[:, :1].copy()  # steady start: as if the first force had acted forever (in place)
-    t_rel = (time_ns - time_ns[0]).astype(np.float64)
     rate = config.model_rate_hz if model_rate_hz is None else model_rate_hz
     q = decimation_factor(rate, config.step_m, fs, speed)
-    # the zero-phase notch and anti-alias filters, one input row at a time (the
-    # same arithmetic as along axis 1, bit for bit, with a row's temporaries
-    # instead of all rows'), each row decimated as soon as it is filtered
+    if q > 1:  # copies: views would keep the full-rate arrays alive
+        dist, speed = dist[::q].copy(), speed[::q].copy()
+    t_rel = (time_ns[::q] - time_ns[0]).astype(np.float64)
+    # the zero-phase notch and anti-alias filters, one input row at a time, in
+    # place and in blocks (bit for bit scipy's sosfiltfilt, without its
+    # full-length temporaries), each row decimated as soon as it is filtered
     notch = None if line_hz is None else notch_sos(line_hz, fs, LINE_WIDTH_HZ)
     aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos") if q > 1 else None
     out = u if q == 1 else np.empty((u.shape[0], -(-u.shape[1] // q)))
     for j in range(u.shape[0]):
-        row = u[j] if notch is None else scipy.signal.sosfiltfilt(notch, u[j])
+        if notch is not None:
+            sosfiltfilt_inplace(notch, u[j])
         if aa is not None:  # zero-phase anti-alias, then the model at fs / q (its dynamics are far below)
-            row = scipy.signal.sosfiltfilt(aa, row)[::q]
-        if row is not out[j]:
-            out[j] = row
+            out[j] = sosfiltfilt_inplace(aa, u[j])[::q]
     u = out
     if q > 1:
         win = np.ones(2 * q + 1)
         bad = np.convolve(bad.astype(np.float64), win, mode="same")[::q] > 0
-        # copies: views would keep the full-rate arrays alive
-        dist, speed, t_rel = dist[::q].copy(), speed[::q].copy(), t_rel[::q].copy()
     return ModelInputs(np.ascontiguousarray(u), dist, speed, t_rel, bad, fs / q, q, line_hz, tuple(notes))
