@@ -191,6 +191,21 @@ def _remove(p: Path) -> None:
         pass
 
 
+FAULT_PAUSE_ENV = "TRACKFORCE_FAULT_PAUSE_S"
+
+
+def _fault_pause() -> None:
+    """Fault-test hook: hold a finished temporary for ``$TRACKFORCE_FAULT_PAUSE_S``
+    seconds before its rename, so that a kill -9 test lands mid-write for
+    certain even where the write itself takes microseconds (a VEHICLE.toml).
+    Unset (always, outside tests/test_faults.py) it costs one dict lookup."""
+    pause = os.environ.get(FAULT_PAUSE_ENV)
+    if pause:
+        import time
+
+        time.sleep(float(pause))
+
+
 @contextlib.contextmanager
 def atomic_file(target: Path, *, suffix: str = "") -> Iterator[Path]:
     """Yield a fresh, empty temporary file beside ``target``; rename it on success.
@@ -211,6 +226,7 @@ def atomic_file(target: Path, *, suffix: str = "") -> Iterator[Path]:
         os.fchmod(fd, 0o666 & ~_umask())
         os.close(fd)
         yield tmp
+        _fault_pause()
         os.replace(tmp, target)
     except OSError as exc:
         _remove(tmp)
@@ -260,6 +276,7 @@ def atomic_dir(target: Path, *, replace: bool = False) -> Iterator[Path]:
     try:
         os.chmod(tmp, 0o777 & ~_umask())
         yield tmp
+        _fault_pause()
         if target.exists() or target.is_symlink():
             if not replace:
                 raise FileExistsError(f"{target} already exists")

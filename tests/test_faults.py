@@ -32,6 +32,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from samples.simulate import SimConfig, simulate_run
+from schemas.atomic import FAULT_PAUSE_ENV
 from trackforce.cli import EXIT_REFUSED
 
 TRACKFORCE = str(Path(sys.executable).parent / "trackforce")
@@ -223,7 +224,12 @@ def test_full_disk_is_one_line_exit_3_or_2_no_temporary_no_partial_output(
 def _kill_while_writing(work: Path, args: list[str]) -> tuple[bool, int]:
     """Start the command and kill -9 it as soon as a temporary of ours shows up
     in ``work``: (whether one did before it finished, its exit status)."""
-    proc = subprocess.Popen([TRACKFORCE, *args], cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # every finished temporary is held 2 s before its rename (schemas.atomic's
+    # fault hook), so the kill lands mid-write even for a write of microseconds
+    env = os.environ | {FAULT_PAUSE_ENV: "2"}
+    proc = subprocess.Popen(
+        [TRACKFORCE, *args], cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env
+    )
     seen = False
     try:
         while proc.poll() is None:
