@@ -191,6 +191,22 @@ def _remove(p: Path) -> None:
         pass
 
 
+@contextlib.contextmanager
+def _removed_on_failure(tmp: Path, target: Path) -> Iterator[None]:
+    """Remove ``tmp`` if the body fails; an OSError is re-raised naming ``target``."""
+    try:
+        yield
+    except OSError as exc:
+        _remove(tmp)
+        named = _named(exc, tmp, target)
+        if named is exc:
+            raise
+        raise named from exc
+    except BaseException:
+        _remove(tmp)
+        raise
+
+
 FAULT_PAUSE_ENV = "TRACKFORCE_FAULT_PAUSE_S"
 
 
@@ -222,21 +238,12 @@ def atomic_file(target: Path, *, suffix: str = "") -> Iterator[Path]:
     clean_stale(target.parent)
     fd, name = tempfile.mkstemp(prefix=_prefix(target), suffix=suffix, dir=target.parent)
     tmp = Path(name)
-    try:
+    with _removed_on_failure(tmp, target):
         os.fchmod(fd, 0o666 & ~_umask())
         os.close(fd)
         yield tmp
         _fault_pause()
         os.replace(tmp, target)
-    except OSError as exc:
-        _remove(tmp)
-        named = _named(exc, tmp, target)
-        if named is exc:
-            raise
-        raise named from exc
-    except BaseException:
-        _remove(tmp)
-        raise
 
 
 _RENAME_EXCHANGE = 2
@@ -273,7 +280,7 @@ def atomic_dir(target: Path, *, replace: bool = False) -> Iterator[Path]:
     target = Path(target)
     clean_stale(target.parent)
     tmp = Path(tempfile.mkdtemp(prefix=_prefix(target), dir=target.parent))
-    try:
+    with _removed_on_failure(tmp, target):
         os.chmod(tmp, 0o777 & ~_umask())
         yield tmp
         _fault_pause()
@@ -289,15 +296,6 @@ def atomic_dir(target: Path, *, replace: bool = False) -> Iterator[Path]:
                 shutil.rmtree(trash, ignore_errors=True)
         else:
             os.replace(tmp, target)
-    except OSError as exc:
-        _remove(tmp)
-        named = _named(exc, tmp, target)
-        if named is exc:
-            raise
-        raise named from exc
-    except BaseException:
-        _remove(tmp)
-        raise
 
 
 def write_bytes(target: Path, data: bytes) -> Path:
