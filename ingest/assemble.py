@@ -304,6 +304,51 @@ def _format_clock(group: RawGroup, raw: RawSource, cmap: ChannelMap) -> np.ndarr
     return group.clock_ns
 
 
+SOURCE_TIME = "source_time_ns"  # a table's own times, where clock_offset_s moved it onto the force clock
+
+
+def _clock_offset_ns(specs: list[ChannelSpec], table: str, cmap: ChannelMap) -> int:
+    """The ``clock_offset_s`` of one table's channels [ns], 0 if none gives it.
+
+    The offset belongs to a clock, so every mapped channel of the table must
+    give the same one; the force table's clock is the reference and takes none."""
+    given = {s.name: s.clock_offset_s for s in specs}
+    values = {v for v in given.values() if v is not None}
+    if not values:
+        return 0
+    if table == MAIN_TABLE:
+        name = next(n for n, v in given.items() if v is not None)
+        raise ChannelMapError(
+            "clock_offset_s is for a channel on another clock than the forces (another group, "
+            "topic or time column); this one is on the force clock itself",
+            file=cmap.path,
+            channel=name,
+        )
+    if len(values) > 1 or None in given.values():
+        said = ", ".join(f"{n} {'none' if v is None else f'{v:g} s'}" for n, v in given.items())
+        raise ChannelMapError(
+            f"the channels of table '{table}' share one clock but give different clock_offset_s "
+            f"({said}): give the same on each",
+            file=cmap.path,
+        )
+    return int(round(values.pop() * 1e9))
+
+
+def _shift(time_ns: np.ndarray, offset_ns: int, table: str, raw: RawSource) -> np.ndarray:
+    """``time_ns - offset_ns``, refused where it would leave int64 ns or go before 1970."""
+    t = time_ns.astype(np.int64)
+    if t.size:
+        lo, hi = int(t.min()) - offset_ns, int(t.max()) - offset_ns
+        if lo < 0 or hi > np.iinfo(np.int64).max:
+            raise InputFileError(
+                f"table '{table}': clock_offset_s {offset_ns / 1e9:.9g} puts its times at "
+                f"{lo / 1e9:.6g}..{hi / 1e9:.6g} s, outside 1970..2262 (the offset's sign? it is "
+                "this clock minus the force clock)",
+                file=raw.path,
+            )
+    return t - offset_ns
+
+
 def assemble(
     raw: RawSource,
     cmap: ChannelMap,
@@ -381,6 +426,12 @@ def assemble(
         if chunked and len(time_ns) == 0:
             continue
         channels: dict[str, Series] = {}
+        offset_ns = _clock_offset_ns(specs, name, cmap)
+        if offset_ns:
+            # the table's times on the force clock; the file's own times kept beside them
+            channels[SOURCE_TIME] = Series(SOURCE_TIME, time_ns, "ns", time_source, "ns", False)
+            time_ns = _shift(time_ns, offset_ns, name, raw)
+            time_source = f"{time_source} - clock_offset_s {offset_ns / 1e9:.9g} (on the force clock)"
         for spec in specs:
             values = _column(group, spec.column, raw, spec.name)[rows]
             if not chunked:

@@ -46,7 +46,17 @@ _SOURCE_KEYS = {
     "strict_units",
 }
 _TIME_KEYS = {"column", "unit", "rate_hz"}
-_CHANNEL_KEYS = {"column", "unit", "group", "topic", "time", "pulses_per_rev", "wheel_diameter_m", "wrap"}
+_CHANNEL_KEYS = {
+    "column",
+    "unit",
+    "group",
+    "topic",
+    "time",
+    "pulses_per_rev",
+    "wheel_diameter_m",
+    "wrap",
+    "clock_offset_s",
+}
 _RUN_KEYS = {
     "line",
     "track",
@@ -95,6 +105,9 @@ class ChannelSpec:
     pulses_per_rev: float | None = None
     wheel_diameter_m: float | None = None
     wrap: float | None = None  # tacho: the count at which the counter wraps to 0 (e.g. 65536)
+    # this channel's clock minus the force clock [s] (a GNSS on GPS time, a vehicle bus
+    # on its own clock): subtracted from its table's times to put them on the force clock
+    clock_offset_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -191,6 +204,7 @@ LIMITS: dict[str, tuple[float, float]] = {
     "start_chainage_m": (-1e7, 1e7),  # 10 000 km
     "iws_offset_m": (-1000.0, 1000.0),  # a train length
     "rate_hz": (1e-6, 1e9),
+    "clock_offset_s": (-1e10, 1e10),  # ~300 years: an epoch against a relative clock fits
 }
 
 
@@ -332,6 +346,9 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
     time_column = spec.get("time")
     if time_column is not None:
         time_column = _str(time_column, "time", path, name)
+    offset = None
+    if "clock_offset_s" in spec:
+        offset = _number(spec["clock_offset_s"], "clock_offset_s", path, name, limit="clock_offset_s")
     return ChannelSpec(
         name=name,
         column=column,
@@ -342,6 +359,7 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
         pulses_per_rev=ppr,
         wheel_diameter_m=wheel,
         wrap=wrap,
+        clock_offset_s=offset,
     )
 
 

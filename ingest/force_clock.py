@@ -98,6 +98,55 @@ def _interp(t_main: np.ndarray, t_src: np.ndarray, v_src: np.ndarray, drop_nan: 
     )
 
 
+def check_clocks(
+    stats: dict[str, TableStats], cmap: ChannelMap, main: str, source_file: str
+) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """Every other table that holds a mapped channel (GNSS, a vehicle bus),
+    against the force clock: the ``clock_offset_s`` the map applied, where it
+    starts and ends against the forces, and how much of the forces' span it
+    covers.  None at all is refused (another time origin: the map's
+    ``clock_offset_s`` puts it right); under 90 % is a warning.  Returns the
+    ``run.json`` ``clocks`` entries and the warnings."""
+    ms = stats[main]
+    span = max(ms.end_ns - ms.start_ns, 1)
+    out: dict[str, dict[str, Any]] = {}
+    warnings: list[str] = []
+    for name, st in stats.items():
+        mapped = [c for c, m in st.channels.items() if m.get("canonical") and c in cmap.channels]
+        if name == main or not mapped or not st.rows:
+            continue
+        offsets = {cmap.channels[c].clock_offset_s for c in mapped}
+        applied = next(iter(offsets)) or 0.0
+        start, end = (st.start_ns - ms.start_ns) / 1e9, (st.end_ns - ms.end_ns) / 1e9
+        covered = max(0, min(st.end_ns, ms.end_ns) - max(st.start_ns, ms.start_ns)) / span
+        out[name] = {
+            "channels": mapped,
+            "time_source": st.time_source,
+            "clock_offset_s": applied,
+            "start_offset_s": start,
+            "end_offset_s": end,
+            "coverage": covered,
+        }
+        what = f"table '{name}' ({', '.join(mapped)})"
+        hint = f"clock_offset_s = {applied + start:.9g}" if applied else f"clock_offset_s = {start:.9g}"
+        if st.end_ns < ms.start_ns or st.start_ns > ms.end_ns:
+            raise InputFileError(
+                f"{what}, {st.start_ns / 1e9:.6f}..{st.end_ns / 1e9:.6f} s, does not overlap the forces "
+                f"({ms.start_ns / 1e9:.6f}..{ms.end_ns / 1e9:.6f} s): clock offset {start:+.6g} s "
+                f"at the start; the two need one clock: if it is another time origin, set {hint} "
+                f"on {' and '.join(mapped)} (this clock minus the force clock)",
+                file=source_file,
+                channel=mapped[0],
+            )
+        if covered < 0.9 and not set(mapped) & set(ODOMETRY):  # odometry: onto_force_clock says it
+            warnings.append(
+                f"{what} covers {100 * covered:.1f} % of the forces' time span (starts {start:+.6g} s, "
+                f"ends {end:+.6g} s against them, clock_offset_s {applied:g} applied): another clock? "
+                "set clock_offset_s on its channels"
+            )
+    return out, warnings
+
+
 def onto_force_clock(
     folder: Path, stats: dict[str, TableStats], cmap: ChannelMap, main: str, source_file: str
 ) -> tuple[dict[str, dict[str, Any]], list[str]]:
@@ -135,6 +184,7 @@ def onto_force_clock(
             # the other table's clock relative to the force clock: where it starts and ends
             "start_offset_s": (int(t_src[0]) - int(t_main[0])) / 1e9,
             "end_offset_s": (int(t_src[-1]) - int(t_main[-1])) / 1e9,
+            "clock_offset_s": cmap.channels[name].clock_offset_s or 0.0,  # applied before (assemble)
         }
         if name == "tacho":
             spec = cmap.channels["tacho"]

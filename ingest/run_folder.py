@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 from ingest.assemble import assemble
 from ingest.channel_map import ChannelMap, load_channel_map
 from ingest.files import regular_file
-from ingest.force_clock import onto_force_clock
+from ingest.force_clock import check_clocks, onto_force_clock
 from ingest.parquet_io import write_parquet
 from ingest.provenance import step
 from ingest.readers import reader_for
@@ -394,6 +394,8 @@ def _read_into(
             raise
         check_complete(sink.stats, cmap, sink.source_file or source.name)
         counts = sink.close()
+        sink.clocks, notes = check_clocks(sink.stats, cmap, MAIN_TABLE, sink.source_file or source.name)
+        sink.warnings.extend(notes)
         sink.resampled, notes = onto_force_clock(
             folder, sink.stats, cmap, MAIN_TABLE, sink.source_file or source.name
         )

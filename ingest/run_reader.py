@@ -74,6 +74,24 @@ def load_run(run_dir: Path, channels: Sequence[str] | None = None) -> RunData:
     return RunData(run_dir, meta, main, cmap, reference)
 
 
+def gnss_fixes(run_dir: Path, meta: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(time_ns, lat, lon)`` of the run's GNSS, on the force clock (ingest
+    applied the map's ``clock_offset_s``), read from whichever table holds
+    them (``gnss.parquet`` at the GNSS's own rate, or the main table), only
+    those three columns; None if the run has no GNSS."""
+    tables = meta.get("tables") or {}
+    names = sorted(tables, key=lambda n: (n == MAIN_TABLE, n))  # a GNSS table of its own first
+    for name in names:
+        info = tables[name]
+        channels = info.get("channels", {}) if isinstance(info, dict) else {}
+        if "lat" in channels and "lon" in channels:
+            path = run_dir / str(info.get("file", f"{name}.parquet"))
+            _, cols = read_columns(path, ["time_ns", "lat", "lon"])
+            if len(cols) == 3:
+                return cols["time_ns"], cols["lat"].astype(np.float64), cols["lon"].astype(np.float64)
+    return None
+
+
 def load_gnss(run: RunData) -> Table | None:
     """The run's table that holds ``lat`` and ``lon`` (the main table or one at
     the GNSS's own rate, as ``run.json`` lists them), or None."""

@@ -65,6 +65,7 @@ class RunSink:
         self.attributes: dict[str, Any] = {}
         self.source_file = ""
         self.resampled: dict[str, dict[str, Any]] = {}  # channels put on the force clock (ingest.force_clock)
+        self.clocks: dict[str, dict[str, Any]] = {}  # other tables against the force clock (check_clocks)
 
     def add(self, rec: Recording) -> None:
         for w in rec.warnings:
@@ -272,6 +273,7 @@ def run_summary(
         "time_span_s": (main.end_ns - main.start_ns) / 1e9,
         "tables": tables,
         "resampled": sink.resampled,
+        "clocks": sink.clocks,
         "mcap": {"file": MCAP_NAME, "messages": counts} if counts else None,
         "source_attributes": sink.attributes,
         "warnings": sink.warnings,

@@ -5,8 +5,12 @@ Each damaged file must give either exit 0 with every row the file holds, or
 exit 2 with one line; never exit 1, never a traceback, never a hang (a case
 has ``CASE_TIMEOUT_S``).  "Every row": for CSV the data lines of the damaged
 text; for MCAP the complete messages of the force topic that the ``mcap``
-library's own stream reader finds; for TDMS and MDF4 no more rows than the
-undamaged file and, when nothing was damaged, exactly as many.
+library's own stream reader finds; for TDMS and MDF4 an oracle of their own
+from the undamaged file's byte layout (:func:`tdms_layout`, parsed here from
+the bytes; :func:`mdf4_layout`, the data blocks' places and record counts):
+a cut at byte k keeps at most the rows wholly before k (TDMS: the samples
+every channel of the force group has before k, exactly that many), and bit
+flips that hit only sample bytes change no row count (exactly every row).
 
 The default run tries a few cases per format (a few seconds); the long mode
 (``pytest -m slow tests/test_ingest_fuzz.py``, ``TRACKFORCE_FUZZ_CASES`` per
@@ -19,8 +23,10 @@ import json
 import os
 import re
 import signal
+import struct
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,8 +39,9 @@ SLOW_CASES = int(os.environ.get("TRACKFORCE_FUZZ_CASES", "150"))
 
 
 @pytest.fixture(scope="module")
-def originals(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[bytes, str, int]]:
-    """format -> (file bytes, channel map without its reference, rows of the force table)."""
+def originals(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple]:
+    """format -> (file bytes, channel map without its reference, rows of the force
+    table, the force table's :class:`Layout` for TDMS and MDF4, else None)."""
     from conftest import RAW_NAME
 
     from samples.simulate import SimConfig, simulate_run
@@ -46,7 +53,15 @@ def originals(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[bytes
         text = "\n".join(
             ln for ln in (d / "channels.toml").read_text().splitlines() if not ln.startswith("file =")
         )
-        out[fmt] = ((d / RAW_NAME[fmt]).read_bytes(), text, res.n_samples)
+        raw = d / RAW_NAME[fmt]
+        data = raw.read_bytes()
+        layout = None
+        if fmt == "tdms":
+            layout = tdms_layout(data, "IWS")
+        elif fmt == "mdf4":
+            layout = mdf4_layout(data, raw, "IWS")
+        assert layout is None or layout.rows == res.n_samples
+        out[fmt] = (data, text, res.n_samples, layout)
     return out
 
 
@@ -103,15 +118,136 @@ def _mcap_messages(path: Path, topic: str) -> int:
     return n
 
 
-def run_case(fmt: str, original: tuple[bytes, str, int], seed: int, tmp: Path) -> None:
+# TDMS property / raw data types -> bytes (the NI TDMS file format, "tdsDataType")
+_TDMS_SIZE = {
+    1: 1,
+    2: 2,
+    3: 4,
+    4: 8,
+    5: 1,
+    6: 2,
+    7: 4,
+    8: 8,
+    9: 4,
+    10: 8,
+    0x19: 4,
+    0x1A: 8,
+    0x21: 1,
+    0x44: 16,
+}
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where the force table's rows are in a file: ``blocks`` of
+    ``(start, end, rows)`` (TDMS: one per channel of the force group, the
+    rows whole in ``start..end`` being ``(k - start) // itemsize``; MDF4: one
+    per data block, whole or not at all), and the byte ranges that hold only
+    sample values (a flip there changes values, not row counts)."""
+
+    rows: int
+    itemsizes: tuple[int, ...]  # per block; 0: the block's rows are whole or absent (compressed)
+    blocks: tuple[tuple[int, int, int], ...]
+    samples: tuple[tuple[int, int], ...]
+
+    def rows_before(self, k: int) -> int:
+        """The most rows of the force table a file cut at byte ``k`` can hold."""
+        if not self.itemsizes[0]:  # MDF4: whole data blocks before k, summed
+            return sum(rows for start, end, rows in self.blocks if end <= k)
+        # TDMS, one segment, channels one after another: the rows every channel has
+        return min(
+            max(0, min(rows, (k - start) // size))
+            for (start, _e, rows), size in zip(self.blocks, self.itemsizes, strict=True)
+        )
+
+    def only_samples(self, offsets: list[int]) -> bool:
+        return all(any(a <= i < b for a, b in self.samples) for i in offsets)
+
+
+def tdms_layout(data: bytes, group: str) -> Layout:
+    """The force group's channels in a one-segment, non-interleaved TDMS file,
+    parsed from its bytes (lead-in, then the metadata's objects in order)."""
+    assert data[:4] == b"TDSm"
+    toc, _version, next_off, raw_off = struct.unpack_from("<IIQQ", data, 4)
+    assert not toc & (1 << 5) and 28 + next_off == len(data), "one non-interleaved segment"
+    pos = 28
+    (n_objects,) = struct.unpack_from("<I", data, pos)
+    pos += 4
+
+    def string() -> str:
+        nonlocal pos
+        (n,) = struct.unpack_from("<I", data, pos)
+        pos += 4 + n
+        return data[pos - n : pos].decode()
+
+    at = 28 + raw_off
+    blocks, sizes = [], []
+    for _ in range(n_objects):
+        path = string()
+        (index,) = struct.unpack_from("<I", data, pos)
+        pos += 4
+        if index not in (0, 0xFFFFFFFF):
+            dtype, _dim, count = struct.unpack_from("<IIQ", data, pos)
+            pos += 16
+            size = _TDMS_SIZE[dtype]
+            if path.startswith(f"/'{group}'/"):
+                blocks.append((at, at + count * size, count))
+                sizes.append(size)
+            at += count * size
+        (n_props,) = struct.unpack_from("<I", data, pos)
+        pos += 4
+        for _ in range(n_props):
+            string()
+            (ptype,) = struct.unpack_from("<I", data, pos)
+            pos += 4
+            if ptype == 0x20:
+                string()
+            else:
+                pos += _TDMS_SIZE[ptype]
+    assert at == len(data)
+    ranges = tuple((a, b) for a, b, _ in blocks)
+    return Layout(min(r for *_, r in blocks), tuple(sizes), tuple(blocks), ranges)
+
+
+def mdf4_layout(data: bytes, path: Path, group: str) -> Layout:
+    """The force group's data blocks in an MDF4 file: their places from
+    asammdf on the undamaged file, their lengths from the block headers in
+    the bytes, their rows from the original (inflated) size / record size."""
+    from asammdf import MDF
+
+    m = MDF(path)
+    try:
+        (g,) = [g for g in m.groups if g.channel_group.acq_name == group]
+        cg, dg = g.channel_group, g.data_group
+        record = dg.record_id_len + cg.samples_byte_nr + cg.invalidation_bytes_nr
+        infos = list(g.get_data_blocks()) if hasattr(g, "get_data_blocks") else list(g.data_blocks)
+        total = int(cg.cycles_nr)
+    finally:
+        m.close()
+    blocks, samples = [], []
+    for b in infos:  # asammdf gives the payload's address: the block header is before it
+        head = b.address - 48 if data[b.address - 48 : b.address - 44] == b"##DZ" else b.address - 24
+        assert data[head : head + 4] in (b"##DZ", b"##DT"), data[head : head + 4]
+        length = struct.unpack_from("<Q", data, head + 8)[0]
+        assert b.address + (b.compressed_size if data[head + 2 : head + 4] == b"DZ" else b.original_size) == (
+            head + length
+        )
+        blocks.append((head, head + length, b.original_size // record))
+        samples.append((b.address, head + length))
+    assert sum(r for *_, r in blocks) == total
+    return Layout(total, (0,), tuple(blocks), tuple(samples))
+
+
+def run_case(fmt: str, original: tuple, seed: int, tmp: Path) -> None:
     from conftest import RAW_NAME
     from typer.testing import CliRunner
 
     from trackforce.cli import app
 
-    data, map_text, n_rows = original
+    data, map_text, n_rows = original[:3]
     rng = np.random.default_rng([seed, FORMATS.index(fmt)])
     damaged, what = damage(data, rng)
+    layout = original[3] if len(original) > 3 else None
     case = tmp / f"case{seed}"
     case.mkdir()
     raw = case / RAW_NAME[fmt]
@@ -136,14 +272,20 @@ def run_case(fmt: str, original: tuple[bytes, str, int], seed: int, tmp: Path) -
         expected = _mcap_messages(raw, "/iws")
         assert rows >= expected, f"{label}: {rows} rows, the file holds {expected} complete messages"
     else:
-        assert rows <= n_rows, f"{label}: {rows} rows from a file of {n_rows}"
+        assert layout is not None
+        flips = [int(x.split()[1].split(":")[0]) for x in what.split(", ") if x.startswith("flip")]
+        cut = len(damaged) if len(damaged) < len(data) else len(data)
+        most = layout.rows_before(cut)
+        assert rows <= most, f"{label}: {rows} rows, a file cut at byte {cut} holds at most {most}"
+        if layout.only_samples([i for i in flips if i < cut]):  # only values damaged: every row is there
+            assert rows == most, f"{label}: {rows} rows, the file holds {most}"
     if damaged == data:
         assert rows == n_rows
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_damaged_files_exit_0_with_every_row_or_2_with_one_line(
-    fmt: str, originals: dict[str, tuple[bytes, str, int]], tmp_path: Path
+    fmt: str, originals: dict[str, tuple], tmp_path: Path
 ) -> None:
     for seed in range(QUICK_CASES):
         run_case(fmt, originals[fmt], seed, tmp_path)
@@ -151,23 +293,19 @@ def test_damaged_files_exit_0_with_every_row_or_2_with_one_line(
 
 @pytest.mark.slow
 @pytest.mark.parametrize("fmt", FORMATS)
-def test_damaged_files_long_run(
-    fmt: str, originals: dict[str, tuple[bytes, str, int]], tmp_path: Path
-) -> None:
+def test_damaged_files_long_run(fmt: str, originals: dict[str, tuple], tmp_path: Path) -> None:
     for seed in range(QUICK_CASES, QUICK_CASES + SLOW_CASES):
         run_case(fmt, originals[fmt], seed, tmp_path)
 
 
-def test_the_undamaged_files_ingest_whole(
-    originals: dict[str, tuple[bytes, str, int]], tmp_path: Path
-) -> None:
+def test_the_undamaged_files_ingest_whole(originals: dict[str, tuple], tmp_path: Path) -> None:
     """The harness's own check: with nothing damaged every format gives every row."""
     from conftest import RAW_NAME
     from typer.testing import CliRunner
 
     from trackforce.cli import app
 
-    for fmt, (data, map_text, n_rows) in originals.items():
+    for fmt, (data, map_text, n_rows, _layout) in originals.items():
         d = tmp_path / fmt
         d.mkdir()
         (d / RAW_NAME[fmt]).write_bytes(data)
@@ -190,3 +328,50 @@ def test_the_undamaged_files_ingest_whole(
             json.loads((d / "c" / "runs" / stem / "run.json").read_text())["tables"]["recording"]["rows"]
             == n_rows
         )
+
+
+@pytest.mark.parametrize("fmt", ["tdms", "mdf4"])
+def test_the_layout_oracle_knows_where_the_rows_are(
+    fmt: str, originals: dict[str, tuple], tmp_path: Path
+) -> None:
+    """The oracle's own check: its blocks hold the force group's samples where
+    the format's library (on the undamaged file) says they are, and a file
+    cut halfway through the force group's last channel / data holds what the
+    oracle says: TDMS keeps exactly those rows, MDF4 none."""
+    from conftest import RAW_NAME
+
+    data, map_text, n_rows, layout = originals[fmt]
+    assert layout.rows_before(len(data)) == n_rows and layout.rows_before(0) == 0
+    raw = tmp_path / RAW_NAME[fmt]
+    raw.write_bytes(data)
+    if fmt == "tdms":
+        from nptdms import TdmsFile
+
+        chans = TdmsFile.read(raw)["IWS"].channels()
+        for (start, end, rows), size, ch in zip(layout.blocks, layout.itemsizes, chans, strict=True):
+            assert rows == len(ch) and end - start == rows * size
+            assert data[start:end] == np.asarray(ch[:]).tobytes()
+        start, end, rows = layout.blocks[-1]
+        cut = start + (rows // 2) * layout.itemsizes[-1] + 1  # mid-sample of the last channel
+        assert layout.rows_before(cut) == rows // 2
+    else:
+        start, end, rows = layout.blocks[0]
+        cut = (start + end) // 2
+        assert layout.rows_before(cut) == 0 and layout.rows_before(end) == rows
+    from typer.testing import CliRunner
+
+    from trackforce.cli import app
+
+    raw.write_bytes(data[:cut])
+    # the GNSS group comes after the force group: a map that asks for it refuses the cut file
+    (tmp_path / "map.toml").write_text(
+        "\n".join(ln for ln in map_text.splitlines() if not ln.startswith(("lat =", "lon =")))
+    )
+    args = ["ingest", str(raw), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "c"), "--quiet"]
+    res = CliRunner().invoke(app, args)
+    if fmt == "tdms":
+        assert res.exit_code == 0, res.output
+        meta = json.loads((tmp_path / "c" / "runs" / raw.stem / "run.json").read_text())
+        assert meta["tables"]["recording"]["rows"] == layout.rows_before(cut)
+    else:
+        assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1, res.output

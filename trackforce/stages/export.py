@@ -44,7 +44,7 @@ import pyarrow.parquet as pq
 from estimator.defects import detect_defects
 from estimator.metrics import compare
 from estimator.sections import compute_sections
-from ingest.parquet_io import read_parquet
+from ingest.run_reader import gnss_fixes
 from schemas import atomic
 from schemas.dataset import DATASET_VERSION, PARTITION_KEYS, TABLES, table_schema
 from schemas.errors import ConfigError, InputFileError
@@ -123,18 +123,15 @@ def _with_run_id(body: pa.Table, table: str, run_id: str) -> pa.Table:
 
 
 def _gnss_at(run_dir: Path, time_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """lat/lon [deg] at the profile's times (NaN where there is no fix around)."""
+    """lat/lon [deg] at the profile's times (NaN where there is no fix around);
+    the fixes are on the force clock, wherever the GNSS lives (ingest.run_reader.gnss_fixes)."""
     nan = np.full(time_ns.shape, np.nan)
-    path = run_dir / "gnss.parquet"
-    if not path.exists():
+    fixes = gnss_fixes(run_dir, _run_meta(run_dir))
+    if fixes is None:
         return nan, nan.copy()
-    g = read_parquet(path)
-    if "lat" not in g.column_names or "lon" not in g.column_names or g.num_rows < 2:
-        return nan, nan.copy()
-    t = g.column("time_ns").to_numpy().astype(np.float64)
+    t = fixes[0].astype(np.float64)
     out = []
-    for name in ("lat", "lon"):
-        v = g.column(name).to_numpy(zero_copy_only=False).astype(np.float64)
+    for v in fixes[1:]:
         ok = np.isfinite(v)
         if ok.sum() < 2:
             return nan, nan.copy()

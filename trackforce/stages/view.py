@@ -177,13 +177,15 @@ def build_replay(run_dir: Path, limits: TrackLimits) -> ReplayRun:
     gnss = None
     gt = load_gnss(run)
     if gt is not None:
-        # a fix's chainage: the force clock's odometry at the fix's time
-        ch = np.interp(gt.time_ns.astype(np.float64), x.time_ns.astype(np.float64), force_chainage)
+        # a fix's chainage: the force clock's odometry at the fix's time (ingest put the
+        # fixes on the force clock); a fix outside the forces' span has no chainage
+        on = (gt.time_ns >= x.time_ns[0]) & (gt.time_ns <= x.time_ns[-1])
+        ch = np.interp(gt.time_ns[on].astype(np.float64), x.time_ns.astype(np.float64), force_chainage)
         gnss = GnssTrack(
-            gt.time_ns - x.time_ns[0],
+            gt.time_ns[on] - x.time_ns[0],
             ch,
-            gt.channels["lat"].values.astype(np.float64),
-            gt.channels["lon"].values.astype(np.float64),
+            gt.channels["lat"].values[on].astype(np.float64),
+            gt.channels["lon"].values[on].astype(np.float64),
         )
 
     line = run.meta.get("run", {}).get("line")
