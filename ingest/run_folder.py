@@ -39,7 +39,7 @@ from ingest.readers.base import DEFAULT_CHUNK_ROWS, RawSource, RetypeNeeded
 from ingest.recording import MAIN_TABLE, Recording, SourceInfo
 from ingest.reference import Overlap, Reference, overlap, read_reference, travelled_m
 from ingest.run_sink import RunSink, check_complete, run_summary
-from schemas.atomic import atomic_dir, clean_stale, locked
+from schemas.atomic import atomic_dir, locked, stale_report
 from schemas.errors import ConfigError, InputFileError
 from schemas.tables import SCHEMA_VERSION
 from schemas.version import TRACKFORCE_VERSION
@@ -263,7 +263,9 @@ def _ingest_run(
     runs = run_dir.parent
     created = [p for p in (runs.parent, runs) if not p.exists()]
     runs.mkdir(parents=True, exist_ok=True)
-    clean_stale(runs)  # what a killed ingest left (even if this one turns out a no-op)
+    stale = stale_report(runs)  # what a killed ingest left (even if this one turns out a no-op)
+    if stale.left and notify is not None:
+        notify(stale.describe())
     try:
         # one writer per run: a second ingest of it waits here, then finds it done
         with locked(

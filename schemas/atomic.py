@@ -5,16 +5,23 @@ Every file or folder trackforce writes goes through :func:`atomic_file` or
 failed command leaves nothing behind:
 
 - the temporary is created exclusively (``O_EXCL`` via :mod:`tempfile`) in
-  the target's own folder, with an unpredictable name that carries the
-  writer's PID (``.NAME.tmp-PID-XXXXXXXX``), so a symlink planted at a
-  guessable name is never followed and two writers never share one;
+  the target's own folder, with an unpredictable name that says who writes
+  it (``.NAME.tmp-PID-HOST_HOSTHASH_BOOT_START_XXXXXXXX``: the PID, the host
+  name and a hash of it, this boot's id and the process's start time), so a
+  symlink planted at a guessable name is never followed and two writers
+  never share one;
 - on success it is renamed over the target (``os.replace``: atomic on one
   file system; a symlink at the target is replaced, not followed);
 - on any failure (an exception, a full disk, Ctrl-C) the temporary is
   removed;
-- a temporary left by a process that died (kill -9) is recognised by its
-  dead PID and removed by :func:`clean_stale`, which every write calls on
-  its target's folder first: the next run cleans up;
+- a temporary left by a process that died (kill -9) is removed by
+  :func:`clean_stale`, which every write calls on its target's folder first,
+  so the next run cleans up; only what is provably dead: written on this
+  host (name and hash), and either in an earlier boot, or by a PID that is
+  gone or now belongs to a process that started at another time (a reused
+  PID).  Temporaries of another host (shared storage: NFS, a cluster) and of
+  live processes are left alone, and :func:`stale_report` says which;
+  names without a host (earlier versions) cannot be proven dead either;
 - the output gets the permissions an ordinary ``open`` would give it
   (0666 / 0777 less the umask), not the temporary's private 0600 / 0700;
 - an ``OSError`` while writing (a full disk, a file-size limit) names the
@@ -32,16 +39,25 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import fcntl
+import hashlib
 import os
 import re
 import shutil
+import socket
 import sys
 import tempfile
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
-# .NAME.tmp-PID-RANDOM[SUFFIX] (atomic_file's suffix: ".png" for matplotlib)
+# .NAME.tmp-PID-RANDOM[SUFFIX] (atomic_file's suffix: ".png" for matplotlib); every
+# temporary of this module, and of its earlier versions, has this shape
 _TMP_RE = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-[A-Za-z0-9_]+(?:\.[A-Za-z0-9_]+)?$")
+# today's: the writer's identity before the random part (tempfile's: [a-z0-9_])
+_WRITER_RE = re.compile(
+    r"^\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-(?P<host>[A-Za-z0-9]+)_(?P<hash>[0-9a-f]{6})_"
+    r"(?P<boot>[0-9a-f]{6})_(?P<start>\d+)_[A-Za-z0-9_]+(?:\.[A-Za-z0-9_]+)?$"
+)
 _LOCK_RE = re.compile(r"^\.(?P<name>.+)\.lock$")
 
 
@@ -51,8 +67,44 @@ def _umask() -> int:
     return mask
 
 
+def _host() -> tuple[str, str]:
+    """This host's name as a temporary's name may hold it (letters and digits,
+    at most 24) and a hash of the whole name, so two hosts never look alike."""
+    name = socket.gethostname()
+    short = re.sub(r"[^A-Za-z0-9]", "", name)[:24] or "host"
+    return short, hashlib.sha256(name.encode("utf-8", "surrogateescape")).hexdigest()[:6]
+
+
+def _boot_id() -> str:
+    """This boot's id (Linux), hashed short; ``000000`` where the system has none."""
+    try:
+        raw = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return "000000"
+    return hashlib.sha256(raw.encode()).hexdigest()[:6]
+
+
+def _start_time(pid: int) -> int | None:
+    """When process ``pid`` started, in clock ticks since boot (``/proc/PID/stat``
+    field 22); None if there is no such process or the system does not say."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_bytes()
+    except OSError:
+        return None
+    try:  # the command name (field 2) may hold spaces and parentheses: split after its last ')'
+        return int(stat[stat.rindex(b")") + 2 :].split()[19])
+    except (ValueError, IndexError):
+        return None
+
+
+def writer_tag() -> str:
+    """Who writes this process's temporaries: ``PID-HOST_HOSTHASH_BOOT_START``."""
+    host, digest = _host()
+    return f"{os.getpid()}-{host}_{digest}_{_boot_id()}_{_start_time(os.getpid()) or 0}"
+
+
 def _prefix(target: Path) -> str:
-    return f".{target.name}.tmp-{os.getpid()}-"
+    return f".{target.name}.tmp-{writer_tag()}_"
 
 
 def _pid_alive(pid: int) -> bool:
@@ -72,24 +124,65 @@ def is_temporary(path: Path) -> bool:
     return _TMP_RE.match(path.name) is not None
 
 
-def clean_stale(folder: Path) -> list[Path]:
-    """Remove the temporaries in ``folder`` whose writing process is dead.
+def why_alive(name: str) -> str | None:
+    """None if the temporary called ``name`` is provably dead on this host;
+    else why it must be left alone (another host, a live process, ...)."""
+    m = _WRITER_RE.match(name)
+    if m is None:
+        return "no host in its name (written by an earlier trackforce): it may be another host's"
+    host, digest = _host()
+    if (m.group("host"), m.group("hash")) != (host, digest):
+        return f"written on another host ({m.group('host')}): shared storage, its writer may be alive there"
+    if m.group("boot") != _boot_id():
+        return None  # this host has rebooted since: its writer is gone
+    pid, start = int(m.group("pid")), int(m.group("start"))
+    if not _pid_alive(pid):
+        return None
+    now = _start_time(pid)
+    if start and now is not None and now != start:
+        return None  # the PID was reused by a process that started later
+    return f"its writer (PID {pid}) is running"
 
-    Returns the paths removed. Temporaries of live processes (another
-    command writing right now) are left alone.
-    """
+
+@dataclass(frozen=True)
+class StaleReport:
+    """What :func:`stale_report` did in a folder: temporaries removed, and
+    those left with the reason (another host's, a live writer's)."""
+
+    removed: list[Path]
+    left: list[tuple[Path, str]]
+
+    def describe(self) -> str:
+        """One line about what was left, for a user; empty if nothing was."""
+        if not self.left:
+            return ""
+        shown = "; ".join(f"{p.name}: {why}" for p, why in self.left[:3])
+        more = f"; and {len(self.left) - 3} more" if len(self.left) > 3 else ""
+        return (
+            f"left {len(self.left)} temporar{'y' if len(self.left) == 1 else 'ies'} in {self.left[0][0].parent} "
+            f"that may not be dead ({shown}{more}); remove by hand what you know is dead"
+        )
+
+
+def stale_report(folder: Path) -> StaleReport:
+    """Remove the temporaries in ``folder`` that are provably dead on this host
+    (:func:`why_alive`) and the lock files nobody holds; say what was left."""
     removed: list[Path] = []
+    left: list[tuple[Path, str]] = []
     try:
         entries = list(folder.iterdir())
     except OSError:
-        return removed
+        return StaleReport(removed, left)
     for p in entries:
         if _LOCK_RE.match(p.name):
             if _remove_unheld_lock(p):
                 removed.append(p)
             continue
-        m = _TMP_RE.match(p.name)
-        if m is None or _pid_alive(int(m.group("pid"))):
+        if _TMP_RE.match(p.name) is None:
+            continue
+        why = why_alive(p.name)
+        if why is not None:
+            left.append((p, why))
             continue
         try:
             if p.is_dir() and not p.is_symlink():
@@ -99,7 +192,13 @@ def clean_stale(folder: Path) -> list[Path]:
             removed.append(p)
         except OSError:
             pass
-    return removed
+    return StaleReport(removed, left)
+
+
+def clean_stale(folder: Path) -> list[Path]:
+    """Remove the temporaries in ``folder`` that are provably dead on this
+    host (see :func:`stale_report`); returns the paths removed."""
+    return stale_report(folder).removed
 
 
 def _remove_unheld_lock(lock: Path) -> bool:
@@ -246,6 +345,31 @@ def atomic_file(target: Path, *, suffix: str = "") -> Iterator[Path]:
         os.replace(tmp, target)
 
 
+@contextlib.contextmanager
+def scratch_dir(target: Path) -> Iterator[Path]:
+    """Yield a fresh, private temporary folder beside ``target`` for the
+    intermediate files of its write (named like every temporary here, so a
+    killed writer's is cleaned like the others); removed however the block
+    ends; an ``OSError`` in it names ``target``.
+
+    Examples
+    --------
+    >>> with scratch_dir(Path("replay.rrd")) as parts, atomic_file(Path("replay.rrd")) as tmp:  # doctest: +SKIP
+    ...     ...  # write parts/*, merge them into tmp
+    """
+    target = Path(target)
+    clean_stale(target.parent)
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=_prefix(target), dir=target.parent))
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror or str(exc), str(target)) from exc
+    try:
+        with _removed_on_failure(tmp, target):
+            yield tmp
+    finally:
+        _remove(tmp)
+
+
 _RENAME_EXCHANGE = 2
 _AT_FDCWD = -100
 
@@ -290,7 +414,9 @@ def atomic_dir(target: Path, *, replace: bool = False) -> Iterator[Path]:
             if _exchange(tmp, target):  # one atomic step: tmp now holds the old folder
                 shutil.rmtree(tmp, ignore_errors=True)
             else:  # two renames: for an instant there is no target
-                trash = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-{os.getpid()}-", dir=target.parent))
+                trash = Path(
+                    tempfile.mkdtemp(prefix=f".{target.name}.old-{writer_tag()}_", dir=target.parent)
+                )
                 os.replace(target, trash / "old")
                 os.replace(tmp, target)
                 shutil.rmtree(trash, ignore_errors=True)

@@ -4,6 +4,7 @@ following, cleanup on failure, stale temporaries of dead processes removed."""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -85,23 +86,92 @@ def test_atomic_dir_refuses_existing_without_replace_and_cleans_up(tmp_path: Pat
     assert _leftovers(tmp_path) == []
 
 
-def test_clean_stale_removes_dead_process_temporaries_only(tmp_path: Path) -> None:
+def _dead_pid() -> int:
     dead = subprocess.run(
         [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
     )
-    dead_pid = int(dead.stdout)
-    stale_file = tmp_path / f".a.parquet.tmp-{dead_pid}-abc123"
+    return int(dead.stdout)
+
+
+def _name(
+    target: str,
+    pid: int,
+    *,
+    host: tuple[str, str] | None = None,
+    boot: str | None = None,
+    start: int | None = None,
+    rest: str = "abc123",
+) -> str:
+    """A temporary's name as atomic writes it, with the writer's identity given."""
+    h, digest = host or atomic._host()
+    b = boot or atomic._boot_id()
+    st = start if start is not None else (atomic._start_time(pid) or 0)
+    return f".{target}.tmp-{pid}-{h}_{digest}_{b}_{st}_{rest}"
+
+
+def test_clean_stale_removes_dead_process_temporaries_only(tmp_path: Path) -> None:
+    dead_pid = _dead_pid()
+    stale_file = tmp_path / _name("a.parquet", dead_pid, start=12345)
     stale_file.write_text("x")
-    stale_dir = tmp_path / f".run1.tmp-{dead_pid}-zz9"
+    stale_dir = tmp_path / _name("run1", dead_pid, start=12345, rest="zz9")
     stale_dir.mkdir()
     (stale_dir / "f").write_text("x")
-    live = tmp_path / f".b.parquet.tmp-{os.getpid()}-abc123"
+    live = tmp_path / _name("b.parquet", os.getpid())
     live.write_text("x")
     keep = tmp_path / ".gitignore"
     keep.write_text("x")
     removed = atomic.clean_stale(tmp_path)
     assert sorted(p.name for p in removed) == sorted([stale_file.name, stale_dir.name])
     assert live.exists() and keep.exists()
+
+
+def test_clean_stale_trusts_no_pid_of_another_host_and_says_so(tmp_path: Path) -> None:
+    """Shared storage (NFS, a cluster): a PID means nothing here if another host wrote it."""
+    dead_pid = _dead_pid()
+    own_host, _ = atomic._host()
+    theirs = tmp_path / _name("a.parquet", dead_pid, host=("node7", "0badf0"), start=99)
+    same_short_name = tmp_path / _name("b.parquet", dead_pid, host=(own_host, "0badf0"), start=99)
+    earlier_version = tmp_path / f".c.parquet.tmp-{dead_pid}-abc123"  # no host in the name
+    for p in (theirs, same_short_name, earlier_version):
+        p.write_text("half")
+    report = atomic.stale_report(tmp_path)
+    assert report.removed == []
+    assert {p.name: why for p, why in report.left} == {
+        theirs.name: "written on another host (node7): shared storage, its writer may be alive there",
+        same_short_name.name: f"written on another host ({own_host}): shared storage, its writer may be alive there",
+        earlier_version.name: "no host in its name (written by an earlier trackforce): it may be another host's",
+    }
+    line = report.describe()
+    assert line.startswith("left 3 temporaries in ") and "node7" in line and "\n" not in line
+    assert all(p.exists() for p in (theirs, same_short_name, earlier_version))
+
+
+def test_clean_stale_knows_a_reused_pid_and_an_earlier_boot(tmp_path: Path) -> None:
+    """A live PID is not a live writer: the process must also have started when the writer did."""
+    me = os.getpid()
+    start = atomic._start_time(me)
+    assert start, "this test needs /proc/PID/stat"
+    reused = tmp_path / _name("a.json", me, start=start - 1)  # my PID, but a process that started earlier
+    rebooted = tmp_path / _name("b.json", me, boot="ffffff" if atomic._boot_id() != "ffffff" else "eeeeee")
+    mine = tmp_path / _name("c.json", me)  # this very process: alive
+    for p in (reused, rebooted, mine):
+        p.write_text("x")
+    report = atomic.stale_report(tmp_path)
+    assert sorted(p.name for p in report.removed) == sorted([reused.name, rebooted.name])
+    assert [(p.name, why) for p, why in report.left] == [(mine.name, f"its writer (PID {me}) is running")]
+
+
+def test_a_temporary_carries_its_writers_host_boot_and_start(tmp_path: Path) -> None:
+    import socket
+
+    with atomic.atomic_file(tmp_path / "a.json") as tmp:
+        m = atomic._WRITER_RE.match(tmp.name)
+        assert m is not None, tmp.name
+        assert int(m.group("pid")) == os.getpid() and int(m.group("start")) == atomic._start_time(os.getpid())
+        assert m.group("host") == (re.sub(r"[^A-Za-z0-9]", "", socket.gethostname())[:24] or "host")
+        assert atomic.why_alive(tmp.name) is not None  # ours, while we write it
+        tmp.write_text("{}")
+    assert atomic.why_alive(tmp.name) is not None  # still this process
 
 
 def test_full_disk_leaves_no_temporary(tmp_path: Path) -> None:
@@ -150,7 +220,9 @@ def test_clean_stale_knows_temporaries_with_a_suffix(tmp_path: Path) -> None:
     dead = subprocess.run(
         [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
     )
-    stale = tmp_path / f".profile.png.tmp-{int(dead.stdout)}-k2j_9x.png"  # atomic_file(..., suffix=".png")
+    stale = tmp_path / (
+        _name("profile.png", int(dead.stdout), start=7, rest="k2j_9x") + ".png"
+    )  # suffix=".png"
     stale.write_bytes(b"half")
     assert atomic.clean_stale(tmp_path) == [stale]
 
@@ -159,7 +231,7 @@ def test_every_write_first_removes_dead_writers_temporaries(tmp_path: Path) -> N
     dead = subprocess.run(
         [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
     )
-    stale = tmp_path / f".a.json.tmp-{int(dead.stdout)}-abc"
+    stale = tmp_path / _name("a.json", int(dead.stdout), start=7)
     stale.write_text("half")
     atomic.write_text(tmp_path / "b.json", "{}")
     assert not stale.exists()

@@ -323,3 +323,104 @@ def test_view_save_never_follows_a_symlink_planted_at_a_guessable_temporary(
     assert res.exit_code == 0, res.output
     assert victim.read_text() == "precious"
     _complete(out / "x.rrd")
+
+
+# --- a campaign's replay (several runs merged into one .rrd) on a full disk ------------
+
+
+def _campaign(inputs: Path, work: Path) -> None:
+    for run_id in ("a", "b"):
+        run = work / "camp" / "runs" / run_id
+        shutil.copytree(inputs / "run", run)
+        meta = json.loads((run / "run.json").read_text())
+        (run / "run.json").write_text(json.dumps(meta | {"run_id": run_id}))  # two runs, two ids
+
+
+@pytest.fixture(scope="module")
+def campaign_replay_bytes(inputs: Path, tmp_path_factory: pytest.TempPathFactory) -> int:
+    """The size of the two-run replay, written where there is room."""
+    work = tmp_path_factory.mktemp("replay_size")
+    _campaign(inputs, work)
+    subprocess.run([TRACKFORCE, "view", "camp", "--save", "r.rrd"], cwd=work, check=True, capture_output=True)
+    return (work / "r.rrd").stat().st_size
+
+
+@pytest.mark.parametrize(
+    ("how", "room"),
+    [
+        pytest.param("tmpfs", 0.0, marks=pytest.mark.skipif(not _can_mount(), reason="needs root")),
+        # room for the two recordings but not for the merged file: rerun's own merge is refused
+        pytest.param("tmpfs", 1.3, marks=pytest.mark.skipif(not _can_mount(), reason="needs root")),
+        pytest.param("ulimit", 0.0),
+        pytest.param("ulimit", 0.7),  # each recording fits under the limit, the merged file does not
+    ],
+)
+def test_a_campaign_replay_on_a_full_disk_is_exit_3_naming_the_file(
+    inputs: Path, tmp_path: Path, campaign_replay_bytes: int, how: str, room: float
+) -> None:
+    size = campaign_replay_bytes
+    with _Disk(tmp_path / "w", how) as disk:
+        _campaign(inputs, disk.work)
+        before = _files(disk.work)
+        limit = 0
+        if how == "tmpfs":
+            disk.fill()
+            if room:  # free what the recordings need, not what the merged file needs as well
+                filler = disk.work / "filler"
+                with filler.open("r+b") as f:
+                    f.truncate(max(0, filler.stat().st_size - int(room * size)))
+        else:
+            limit = int(room * size)
+
+        def rlimit() -> None:
+            if how == "ulimit":
+                resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+        res = subprocess.run(
+            [TRACKFORCE, "view", "camp", "--save", "replay.rrd"],
+            cwd=disk.work,
+            capture_output=True,
+            text=True,
+            timeout=300,
+            preexec_fn=rlimit,
+        )
+        assert res.returncode == (EXIT_REFUSED if how == "tmpfs" else 2), (res.returncode, res.stderr)
+        errors = [x for x in res.stderr.splitlines() if x.strip()]
+        assert len(errors) == 1 and "Traceback" not in res.stderr, res.stderr
+        assert ("No space left on device" if how == "tmpfs" else "File too large") in errors[0], errors[0]
+        assert errors[0].startswith("error: replay.rrd: "), errors[0]  # the output, not a temporary
+        assert _temporaries(disk.work) == []
+        assert _files(disk.work) == before
+
+
+# --- stale temporaries on shared storage ---------------------------------------------
+
+
+def test_ingest_removes_a_dead_writers_run_temporary_and_leaves_another_hosts(
+    inputs: Path, tmp_path: Path
+) -> None:
+    """kill -9 left a run temporary here; another host (the campaign on NFS) is writing one
+    right now: the next ingest removes the first, leaves the second and says so."""
+    from schemas import atomic
+
+    work = tmp_path / "w"
+    work.mkdir()
+    _stage(inputs, work)
+    runs = work / "camp" / "runs"
+    runs.mkdir(parents=True)
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    host, digest = atomic._host()
+    boot = atomic._boot_id()
+    ours = runs / f".recording.tmp-{int(dead.stdout)}-{host}_{digest}_{boot}_4242_k1lled"
+    theirs = runs / f".other.tmp-{int(dead.stdout)}-node7_0badf0_{boot}_4242_al1ve"
+    for p in (ours, theirs):
+        p.mkdir()
+        (p / "recording.parquet").write_bytes(b"half")
+    args = ["ingest", "sim/recording.csv", "--map", "sim/channels.toml", "--out", "camp"]
+    res = subprocess.run([TRACKFORCE, *args], cwd=work, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert not ours.exists() and theirs.exists()
+    assert "left 1 temporary" in res.stderr and "another host (node7)" in res.stderr, res.stderr
+    assert (runs / "recording" / "run.json").exists()

@@ -288,8 +288,17 @@ def view(
     from viz.replay import blueprint, send, sinks
 
     limits = load_limits(limits_path)
-    runs = [build_replay(d, limits) for d in run_folders(path)]
+    folders = run_folders(path)
+    runs = [build_replay(d, limits) for d in folders]
     ids = [r.run_id for r in runs]
+    if len(set(ids)) < len(ids):  # one recording per run id: two would be merged into one
+        twice = next(i for i in ids if ids.count(i) > 1)
+        where = [str(d.name) for d, i in zip(folders, ids, strict=True) if i == twice]
+        raise InputFileError(
+            f"run folders {', '.join(where)} carry the same run id '{twice}' (copied folders?): "
+            "re-ingest one with another --run-id",
+            file=path,
+        )
     bp = blueprint.blueprint(runs[0].band)
     if target.save is not None:
         if target.save.suffix == ".mcap":

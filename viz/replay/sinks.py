@@ -6,11 +6,13 @@ a campaign sit side by side in one file or one viewer on the same chainage.
 
 from __future__ import annotations
 
+import errno
 import os
+import re
 import shutil
+import signal
 import subprocess
 import sys
-import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -20,7 +22,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from schemas.atomic import atomic_file
+from schemas.atomic import atomic_file, scratch_dir
 from schemas.errors import TrackforceError
 from viz.replay.entities import APP_ID, TIMELINE
 from viz.replay.send import chainage_index
@@ -86,8 +88,7 @@ def rrd_file(
             _write_whole(tmp, encoded[run_ids[0]])
         return
     # several recordings: one file each in a temporary folder beside the target, then merged
-    with tempfile.TemporaryDirectory(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=path.parent) as tmpdir:
-        parts = Path(tmpdir)
+    with scratch_dir(path) as parts:
         for i, run_id in enumerate(run_ids):
             _write_whole(parts / f"{i:04d}.rrd", encoded.pop(run_id))
         with atomic_file(path) as tmp:
@@ -97,7 +98,26 @@ def rrd_file(
                 text=True,
             )
             if merged.returncode != 0:
-                raise TrackforceError(f"rerun rrd merge failed: {merged.stderr.strip()[-400:]}")
+                raise _merge_error(merged.returncode, merged.stderr, path)
+
+
+# how Rust's std::io::Error ends its message: "No space left on device (os error 28)"
+_OS_ERROR = re.compile(r"\(os error (\d+)\)")
+
+
+def _merge_error(returncode: int, stderr: str, path: Path) -> Exception:
+    """``rerun rrd merge`` failed: the system's refusal (a full disk, a
+    file-size limit: SIGXFSZ) as the ``OSError`` it was, naming ``path``;
+    anything else a TrackforceError."""
+    # killed by SIGXFSZ: -25 from the process itself, 231 from rerun's Python launcher
+    # (its sys.exit of the child's -25), 153 = 128 + 25 from a shell
+    if returncode in (-signal.SIGXFSZ, 256 - signal.SIGXFSZ, 128 + signal.SIGXFSZ):
+        return OSError(errno.EFBIG, os.strerror(errno.EFBIG), str(path))
+    m = _OS_ERROR.search(stderr)
+    if m is not None:
+        code = int(m.group(1))
+        return OSError(code, os.strerror(code), str(path))
+    return TrackforceError(f"rerun rrd merge failed: {stderr.strip()[-400:]}", file=path)
 
 
 @dataclass
