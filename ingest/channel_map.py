@@ -303,7 +303,27 @@ def _check_not_a_misspelt_canonical(name: str, path: str) -> None:
         )
 
 
+MAX_NAME_CHARS = 128  # a channel name becomes a Parquet column and an MCAP field
+
+
+def _check_name(name: str, path: str) -> None:
+    """A channel name is a column name: printable text of at most MAX_NAME_CHARS."""
+    if not name or len(name) > MAX_NAME_CHARS or not name.isprintable():
+        what = (
+            "is empty"
+            if not name
+            else f"is {len(name)} characters (the limit is {MAX_NAME_CHARS})"
+            if len(name) > MAX_NAME_CHARS
+            else "holds a control or non-printable character"
+        )
+        raise ChannelMapError(
+            f"channel name {_show(name)} {what}: a name becomes a column of the run's tables",
+            file=path,
+        )
+
+
 def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
+    _check_name(name, path)
     _check_not_a_misspelt_canonical(name, path)
     if not isinstance(spec, dict):
         raise ChannelMapError(
@@ -525,6 +545,8 @@ def load_channel_map(path: Path) -> ChannelMap:
         raise ChannelMapError(f"cannot read channel map: {exc.strerror}", file=path) from None
     if len(data) > MAX_MAP_BYTES:  # grew while we looked
         raise ChannelMapError(f"channel map is over the limit of {MAX_MAP_BYTES} bytes", file=path)
+    if data.startswith(codecs.BOM_UTF8):  # a byte-order mark some Windows editors write
+        data = data[len(codecs.BOM_UTF8) :]
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

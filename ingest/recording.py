@@ -9,6 +9,7 @@ one run plus its metadata and provenance.
 from __future__ import annotations
 
 import hashlib
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -95,8 +96,13 @@ class SourceInfo:
     def of(path: Path) -> SourceInfo:
         h = hashlib.sha256()
         with path.open("rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
+            try:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+            except OSError as exc:  # a read error names no file (EIO: /proc/self/mem, a bad disk)
+                if exc.filename is not None or exc.errno is None:
+                    raise
+                raise OSError(exc.errno, os.strerror(exc.errno), str(path)) from None
         return SourceInfo(path.name, path.stat().st_size, h.hexdigest())
 
     def to_dict(self) -> dict[str, Any]:

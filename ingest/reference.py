@@ -3,6 +3,8 @@ longitudinal level, left and right rail, read from the TG system's export."""
 
 from __future__ import annotations
 
+import difflib
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -54,13 +56,18 @@ class Reference:
 def read_reference(path: Path, spec: ReferenceSpec) -> Reference:
     """Read the reference file described by ``spec`` (csv)."""
     cols = {spec.chainage.column: "chainage", spec.left.column: "left", spec.right.column: "right"}
-    t = read_text_table(
-        path,
-        delimiter=spec.delimiter,
-        decimal=spec.decimal,
-        column_types={c: pa.float64() for c in cols},
-        who=cols,
-    )
+    try:
+        t = read_text_table(
+            path,
+            delimiter=spec.delimiter,
+            decimal=spec.decimal,
+            column_types={c: pa.float64() for c in cols},
+            who=cols,
+        )
+    except OSError as exc:  # Arrow's read errors name no file (/proc/self/mem: EIO)
+        if exc.filename is not None or exc.errno is None:
+            raise
+        raise OSError(exc.errno, os.strerror(exc.errno), str(path)) from None
     for col, who in cols.items():
         if col not in t.column_names and len(t.column_names) == 1:
             # one column: the first line holds no delimiter, so this is not the
@@ -72,8 +79,14 @@ def read_reference(path: Path, spec: ReferenceSpec) -> Reference:
                 channel=f"reference {who}",
             )
         if col not in t.column_names:
+            # the reference may be named by a map someone else wrote: of its first
+            # line only the names close to the one asked for are quoted, not the line
+            close = difflib.get_close_matches(col, t.column_names, n=3, cutoff=0.5)
+            close += [c for c in t.column_names if c.casefold() == col.casefold() and c not in close]
+            hint = f"closest: {excerpt_list(close)}" if close else "none is close to it"
             raise InputFileError(
-                f"mapped column '{col}' not found (found: {excerpt_list(t.column_names)})",
+                f"mapped column '{col}' not found among the first line's {len(t.column_names)} "
+                f"columns ({hint})",
                 file=path,
                 channel=f"reference {who}",
             )

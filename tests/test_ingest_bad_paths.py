@@ -150,3 +150,86 @@ def test_file_too_large_names_the_run_folder(sim: Path, tmp_path: Path) -> None:
     assert res.returncode == 2 and len(lines) == 1, res.stderr
     assert "runs/recording" in lines[0] and "File too large" in lines[0], lines[0]
     assert not any((tmp_path / "camp").rglob("*.parquet"))
+
+
+def _map_with(sim: Path, tmp: Path, old: str, new: str) -> Path:
+    m = tmp / "map.toml"
+    text = (sim / "channels.toml").read_text()
+    assert old in text
+    m.write_text(text.replace(old, new, 1))
+    return m
+
+
+def test_a_reference_whose_first_line_is_a_secret_with_commas_is_not_quoted(
+    sim: Path, tmp_path: Path
+) -> None:
+    """A map someone else wrote may name any file as its reference: of a first line
+    that has the delimiter, only the names close to the wanted column are quoted."""
+    secret = tmp_path / "creds.csv"
+    secret.write_text("password=hunter2,token=ABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789abcdef\n1,2\n")
+    m = _map_with(sim, tmp_path, 'file = "reference.csv"', f'file = "{secret}"')
+    assert_cli_refuses(
+        _ingest(sim, tmp_path, cmap=m), "mapped column 'KM' not found", "2 columns", "none is close"
+    )
+    from typer.testing import CliRunner
+
+    from trackforce.cli import app
+
+    out = CliRunner().invoke(app, _ingest(sim, tmp_path, cmap=m)).output
+    assert "hunter2" not in out and "ABCDEF" not in out, out
+    # a real typo still gets its answer
+    (tmp_path / "ref.csv").write_text((sim / "reference.csv").read_text().replace("KM", "km", 1))
+    m = _map_with(sim, tmp_path, 'file = "reference.csv"', f'file = "{tmp_path / "ref.csv"}"')
+    assert_cli_refuses(_ingest(sim, tmp_path, cmap=m), "mapped column 'KM' not found", "closest: km")
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "words"),
+    [
+        ("Q_fR = {", '"Q\\u0000fR" = {', ["channel name 'Q\\x00fR'", "control"]),
+        ("Q_fR = {", '"' + "x" * 5000 + '" = {', ["is 5000 characters", "the limit is 128"]),
+        ("Q_fR = {", '"Q\\u001b[2JfR" = {', ["channel name 'Q\\x1b[2JfR'", "control"]),
+    ],
+    ids=["nul", "5000-chars", "escape-sequence"],
+)
+def test_a_channel_name_that_cannot_be_a_column_is_refused_in_one_short_line(
+    sim: Path, tmp_path: Path, old: str, new: str, words: list[str]
+) -> None:
+    from typer.testing import CliRunner
+
+    from trackforce.cli import app
+
+    m = _map_with(sim, tmp_path, old, new)
+    assert_cli_refuses(_ingest(sim, tmp_path, cmap=m), *words)
+    out = CliRunner().invoke(app, _ingest(sim, tmp_path, cmap=m)).output
+    assert len(out) < 400 and "\x1b" not in out and "\x00" not in out, out
+
+
+def test_a_map_with_a_utf8_byte_order_mark_is_read(sim: Path, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from trackforce.cli import app
+
+    m = tmp_path / "map.toml"
+    m.write_bytes(b"\xef\xbb\xbf" + (sim / "channels.toml").read_bytes())
+    (tmp_path / "reference.csv").write_bytes((sim / "reference.csv").read_bytes())
+    res = CliRunner().invoke(app, [*_ingest(sim, tmp_path, cmap=m), "--quiet"])
+    assert res.exit_code == 0, res.output
+
+
+@pytest.mark.skipif(not Path("/proc/self/mem").exists(), reason="Linux /proc")
+def test_a_read_error_names_the_file(sim: Path, tmp_path: Path) -> None:
+    """/proc/self/mem reads as EIO at offset 0: exit 3 (the system refused), naming it."""
+    import subprocess
+    import sys
+
+    m = _map_with(sim, tmp_path, 'file = "reference.csv"', 'file = "/proc/self/mem"')
+    res = subprocess.run(
+        [str(Path(sys.executable).parent / "trackforce"), *_ingest(sim, tmp_path, cmap=m)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    lines = [x for x in res.stderr.splitlines() if x.strip()]
+    assert res.returncode == 3 and len(lines) == 1, res.stderr
+    assert lines[0].startswith("error: /proc/self/mem: Input/output error"), lines[0]
