@@ -9,8 +9,9 @@ library's own stream reader finds; for TDMS and MDF4 an oracle of their own
 from the undamaged file's byte layout (:func:`tdms_layout`, parsed here from
 the bytes; :func:`mdf4_layout`, the data blocks' places and record counts):
 a cut at byte k keeps at most the rows wholly before k (TDMS: the samples
-every channel of the force group has before k, exactly that many), and bit
-flips that hit only sample bytes change no row count (exactly every row).
+every channel of the group has before k, exactly that many), and bit flips
+that hit only sample bytes change no row count (exactly every row); both for
+the force table and for the GNSS table.
 
 The default run tries a few cases per format (a few seconds); the long mode
 (``pytest -m slow tests/test_ingest_fuzz.py``, ``TRACKFORCE_FUZZ_CASES`` per
@@ -41,7 +42,8 @@ SLOW_CASES = int(os.environ.get("TRACKFORCE_FUZZ_CASES", "150"))
 @pytest.fixture(scope="module")
 def originals(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple]:
     """format -> (file bytes, channel map without its reference, rows of the force
-    table, the force table's :class:`Layout` for TDMS and MDF4, else None)."""
+    table, the force table's and the GNSS table's :class:`Layout` for TDMS and
+    MDF4, else None)."""
     from conftest import RAW_NAME
 
     from samples.simulate import SimConfig, simulate_run
@@ -55,13 +57,13 @@ def originals(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple]:
         )
         raw = d / RAW_NAME[fmt]
         data = raw.read_bytes()
-        layout = None
+        layout = gnss = None
         if fmt == "tdms":
-            layout = tdms_layout(data, "IWS")
+            layout, gnss = tdms_layout(data, "IWS"), tdms_layout(data, "GPS")
         elif fmt == "mdf4":
-            layout = mdf4_layout(data, raw, "IWS")
+            layout, gnss = mdf4_layout(data, raw, "IWS"), mdf4_layout(data, raw, "GPS")
         assert layout is None or layout.rows == res.n_samples
-        out[fmt] = (data, text, res.n_samples, layout)
+        out[fmt] = (data, text, res.n_samples, layout, gnss)
     return out
 
 
@@ -247,7 +249,7 @@ def run_case(fmt: str, original: tuple, seed: int, tmp: Path) -> None:
     data, map_text, n_rows = original[:3]
     rng = np.random.default_rng([seed, FORMATS.index(fmt)])
     damaged, what = damage(data, rng)
-    layout = original[3] if len(original) > 3 else None
+    layout, gnss = original[3], original[4]
     case = tmp / f"case{seed}"
     case.mkdir()
     raw = case / RAW_NAME[fmt]
@@ -271,14 +273,19 @@ def run_case(fmt: str, original: tuple, seed: int, tmp: Path) -> None:
     elif fmt == "mcap":
         expected = _mcap_messages(raw, "/iws")
         assert rows >= expected, f"{label}: {rows} rows, the file holds {expected} complete messages"
-    else:
-        assert layout is not None
+    else:  # TDMS, MDF4: the force table and the GNSS table, each against its layout
+        assert layout is not None and gnss is not None
         flips = [int(x.split()[1].split(":")[0]) for x in what.split(", ") if x.startswith("flip")]
-        cut = len(damaged) if len(damaged) < len(data) else len(data)
-        most = layout.rows_before(cut)
-        assert rows <= most, f"{label}: {rows} rows, a file cut at byte {cut} holds at most {most}"
-        if layout.only_samples([i for i in flips if i < cut]):  # only values damaged: every row is there
-            assert rows == most, f"{label}: {rows} rows, the file holds {most}"
+        cut = min(len(damaged), len(data))
+        values_only = all(layout.only_samples([i]) or gnss.only_samples([i]) for i in flips if i < cut)
+        for table, lay in (("recording", layout), ("gnss", gnss)):
+            got = meta["tables"][table]["rows"]
+            most = lay.rows_before(cut)
+            assert got <= most, (
+                f"{label}: table {table}: {got} rows, a file cut at byte {cut} holds at most {most}"
+            )
+            if values_only:  # only values damaged: every row is there
+                assert got == most, f"{label}: table {table}: {got} rows, the file holds {most}"
     if damaged == data:
         assert rows == n_rows
 
@@ -305,7 +312,7 @@ def test_the_undamaged_files_ingest_whole(originals: dict[str, tuple], tmp_path:
 
     from trackforce.cli import app
 
-    for fmt, (data, map_text, n_rows, _layout) in originals.items():
+    for fmt, (data, map_text, n_rows, *_layouts) in originals.items():
         d = tmp_path / fmt
         d.mkdir()
         (d / RAW_NAME[fmt]).write_bytes(data)
@@ -340,17 +347,19 @@ def test_the_layout_oracle_knows_where_the_rows_are(
     oracle says: TDMS keeps exactly those rows, MDF4 none."""
     from conftest import RAW_NAME
 
-    data, map_text, n_rows, layout = originals[fmt]
+    data, map_text, n_rows, layout, gnss = originals[fmt]
     assert layout.rows_before(len(data)) == n_rows and layout.rows_before(0) == 0
     raw = tmp_path / RAW_NAME[fmt]
     raw.write_bytes(data)
     if fmt == "tdms":
         from nptdms import TdmsFile
 
-        chans = TdmsFile.read(raw)["IWS"].channels()
-        for (start, end, rows), size, ch in zip(layout.blocks, layout.itemsizes, chans, strict=True):
-            assert rows == len(ch) and end - start == rows * size
-            assert data[start:end] == np.asarray(ch[:]).tobytes()
+        tdms = TdmsFile.read(raw)
+        for lay, group in ((layout, "IWS"), (gnss, "GPS")):
+            chans = tdms[group].channels()
+            for (start, end, rows), size, ch in zip(lay.blocks, lay.itemsizes, chans, strict=True):
+                assert rows == len(ch) and end - start == rows * size
+                assert data[start:end] == np.asarray(ch[:]).tobytes()
         start, end, rows = layout.blocks[-1]
         cut = start + (rows // 2) * layout.itemsizes[-1] + 1  # mid-sample of the last channel
         assert layout.rows_before(cut) == rows // 2
