@@ -247,6 +247,8 @@ def run_case(fmt: str, original: tuple, seed: int, tmp: Path) -> None:
     from trackforce.cli import app
 
     data, map_text, n_rows = original[:3]
+    if seed % 2:  # odd seeds: a map without the GNSS, so that a file cut in it still ingests
+        map_text = "\n".join(ln for ln in map_text.splitlines() if not ln.startswith(("lat =", "lon =")))
     rng = np.random.default_rng([seed, FORMATS.index(fmt)])
     damaged, what = damage(data, rng)
     layout, gnss = original[3], original[4]
@@ -278,8 +280,9 @@ def run_case(fmt: str, original: tuple, seed: int, tmp: Path) -> None:
         flips = [int(x.split()[1].split(":")[0]) for x in what.split(", ") if x.startswith("flip")]
         cut = min(len(damaged), len(data))
         values_only = all(layout.only_samples([i]) or gnss.only_samples([i]) for i in flips if i < cut)
-        for table, lay in (("recording", layout), ("gnss", gnss)):
-            got = meta["tables"][table]["rows"]
+        tables = meta["tables"]
+        for table, lay in (("recording", layout), ("gnss" if "gnss" in tables else "gps", gnss)):
+            got = tables[table]["rows"] if table in tables else 0  # unmapped and cut away: no table
             most = lay.rows_before(cut)
             assert got <= most, (
                 f"{label}: table {table}: {got} rows, a file cut at byte {cut} holds at most {most}"
