@@ -284,3 +284,43 @@ def test_the_export_finds_a_gnss_that_lives_in_the_force_table(tmp_path: Path, d
     assert res.exit_code == 0, res.output
     lat = export_run(run, load_limits(), "c", "2026-12-16T00:00:00Z").tables["profiles"].column("lat")
     assert lat.null_count < 0.2 * len(lat)
+
+
+@pytest.mark.parametrize("fmt", ["csv", "tdms", "mdf4", "mcap"])
+def test_a_vehicle_bus_on_its_own_clock_goes_on_the_force_clock_by_clock_offset_s(
+    tmp_path: Path, fmt: str
+) -> None:
+    """Speed and tacho in another group / topic / time column at 50 Hz, whose clock is
+    30 s ahead: refused without the offset; with it, the same speed and tacho on the
+    force clock as from a bus on the force clock itself."""
+    from test_ingest_layouts import CFG as BUS_CFG
+    from test_ingest_layouts import WRITERS as BUS_WRITERS
+
+    bus = synthesise_run(BUS_CFG)
+    shift = 30.0
+    (tmp_path / "same").mkdir()
+    (tmp_path / "ahead").mkdir()
+    raw0, text0 = BUS_WRITERS[fmt](tmp_path / "same", bus, 50.0)
+    raw1, text1 = BUS_WRITERS[fmt](tmp_path / "ahead", bus, 50.0, shift_s=shift)
+    assert text0 == text1
+    assert_cli_refuses(
+        ["ingest", str(raw1), "--map", str(_map(tmp_path / "ahead", text1)), "--out", str(tmp_path / "c")],
+        "does not overlap the forces",
+        "set clock_offset_s = 30",
+    )
+    offset = text1.replace('unit = "km/h"', 'unit = "km/h", clock_offset_s = 30.0').replace(
+        "wheel_diameter_m = 0.92", "wheel_diameter_m = 0.92, clock_offset_s = 30.0"
+    )
+    want = pq.read_table(_ingest(tmp_path / "same", raw0, text0) / "recording.parquet")
+    run = _ingest(tmp_path / "ahead", raw1, offset)
+    got = pq.read_table(run / "recording.parquet")
+    for name in ("speed", "tacho"):
+        np.testing.assert_allclose(got.column(name).to_numpy(), want.column(name).to_numpy(), atol=1e-6)
+    meta = json.loads((run / "run.json").read_text())
+    assert {meta["resampled"][c]["clock_offset_s"] for c in ("speed", "tacho")} == {shift}
+    (home,) = {meta["resampled"][c]["from_table"] for c in ("speed", "tacho")}
+    assert meta["clocks"][home]["clock_offset_s"] == shift and meta["clocks"][home]["coverage"] > 0.95
+    src = pq.read_table(run / meta["tables"][home]["file"], columns=["time_ns", "source_time_ns"])
+    np.testing.assert_array_equal(
+        src.column("source_time_ns").to_numpy() - src.column("time_ns").to_numpy(), int(shift * 1e9)
+    )

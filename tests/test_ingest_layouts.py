@@ -75,10 +75,11 @@ def write_csv(d: Path, data, rate_hz: float, shift_s: float = 0.0) -> tuple[Path
     return raw, '[source]\ntime = { column = "Time", unit = "s" }\n' + _channels("", "", "VTime")
 
 
-def write_tdms(d: Path, data, rate_hz: float) -> tuple[Path, str]:
+def write_tdms(d: Path, data, rate_hz: float, shift_s: float = 0.0) -> tuple[Path, str]:
     from nptdms import ChannelObject, GroupObject, TdmsWriter
 
     tv, v, p = _bus(data, rate_hz)
+    tv = tv + shift_s
     chans = [GroupObject("IWS"), GroupObject("VEH"), ChannelObject("IWS", "Time", data.t_s)]
     chans += [ChannelObject("IWS", c, x.astype(np.float32)) for c, x in _forces(data).items()]
     chans += [
@@ -93,10 +94,11 @@ def write_tdms(d: Path, data, rate_hz: float) -> tuple[Path, str]:
     return raw, src + _channels("", ', group = "VEH"', "VTime")
 
 
-def write_mdf4(d: Path, data, rate_hz: float) -> tuple[Path, str]:
+def write_mdf4(d: Path, data, rate_hz: float, shift_s: float = 0.0) -> tuple[Path, str]:
     from asammdf import MDF, Signal
 
     tv, v, p = _bus(data, rate_hz)
+    tv = tv + shift_s
     mdf = MDF(version="4.10")
     mdf.append(
         [Signal(x.astype(np.float32), data.t_s, name=c) for c, x in _forces(data).items()], acq_name="IWS"
@@ -111,10 +113,11 @@ def write_mdf4(d: Path, data, rate_hz: float) -> tuple[Path, str]:
     return raw, '[source]\nformat = "mdf4"\ngroup = "IWS"\n' + _channels("", ', group = "VEH"')
 
 
-def write_mcap(d: Path, data, rate_hz: float) -> tuple[Path, str]:
+def write_mcap(d: Path, data, rate_hz: float, shift_s: float = 0.0) -> tuple[Path, str]:
     from mcap.writer import Writer
 
     tv, v, p = _bus(data, rate_hz)
+    tv = tv + shift_s
     raw = d / "rec.mcap"
     f = _forces(data)
     msgs = []
