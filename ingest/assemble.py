@@ -474,7 +474,18 @@ def assemble(
         }
         home = tables.get(home_of_group.get(gname, ""))
         if home is not None:
-            merged = {**home.channels, **{k: v for k, v in extra.items() if k not in home.channels}}
+            for col in [c for c in extra if c in home.channels]:  # a mapped channel's name: kept renamed
+                kept = f"{col}.unmapped"
+                while kept in home.channels or kept in extra:
+                    kept += "_"
+                extra[kept] = replace(extra.pop(col), name=kept)
+                w = (
+                    f"column '{col}' of group '{gname or raw.path.name}' has the name of a mapped "
+                    f"channel (or of {SOURCE_TIME}): kept as '{kept}'"
+                )
+                if w not in warnings:
+                    warnings.append(w)
+            merged = {**home.channels, **extra}
             tables[home.name] = Table(
                 home.name,
                 home.time_ns,

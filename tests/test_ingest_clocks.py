@@ -324,3 +324,25 @@ def test_a_vehicle_bus_on_its_own_clock_goes_on_the_force_clock_by_clock_offset_
     np.testing.assert_array_equal(
         src.column("source_time_ns").to_numpy() - src.column("time_ns").to_numpy(), int(shift * 1e9)
     )
+
+
+def test_an_unmapped_column_with_a_mapped_channels_name_is_kept_renamed(tmp_path: Path, data) -> None:
+    """A CSV with a raw column 'speed' beside the mapped speed (from 'V'): nothing is dropped."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    cols = {"Time": pa.array(np.round(data.t_s, 6))}
+    cols |= {c: pa.array(np.round(x, 3)) for c, x in _forces(data).items()}
+    cols |= {"V": pa.array(np.round(data.v_kmh, 3)), "speed": pa.array(np.arange(data.t_s.size) % 7)}
+    raw = tmp_path / "rec.csv"
+    pacsv.write_csv(pa.table(cols), raw)
+    text = '[source]\ntime = { column = "Time", unit = "s" }\n[channels]\n' + "\n".join(
+        f'{k} = {{ column = "{c}", unit = "kN" }}' for c, k in FORCES.items()
+    )
+    run = _ingest(tmp_path, raw, text + '\nspeed = { column = "V", unit = "km/h" }\n')
+    t = pq.read_table(run / "recording.parquet")
+    np.testing.assert_array_equal(t.column("speed.unmapped").to_numpy(), np.arange(data.t_s.size) % 7)
+    np.testing.assert_allclose(t.column("speed").to_numpy() * 3.6, np.round(data.v_kmh, 3), atol=1e-9)
+    assert any(
+        "kept as 'speed.unmapped'" in w for w in json.loads((run / "run.json").read_text())["warnings"]
+    )
