@@ -383,6 +383,23 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
     )
 
 
+def _check_each_column_once(channels: dict[str, ChannelSpec], path: str) -> None:
+    """A column is read into one channel: the same column mapped twice is a
+    copy-paste slip, and mapped a thousand times it would cost a thousand
+    copies of it in memory and on disk."""
+    seen: dict[tuple[str | None, str | None, str, str | None], str] = {}
+    for spec in channels.values():
+        key = (spec.group, spec.topic, spec.column, spec.time_column)
+        if key in seen:
+            raise ChannelMapError(
+                f"channels '{seen[key]}' and '{spec.name}' both read column {_show(spec.column)}: "
+                "map each column once",
+                file=path,
+                channel=spec.name,
+            )
+        seen[key] = spec.name
+
+
 def _parse_run(table: dict[str, Any], path: str) -> RunInfo:
     _check_keys(table, _RUN_KEYS, "[run]", path)
     direction = table.get("direction", "increasing")
@@ -486,6 +503,7 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
             f"[channels] maps {len(channels_table)} channels; the limit is {MAX_CHANNELS}", file=path
         )
     channels = {name: _parse_channel(name, spec, path) for name, spec in channels_table.items()}
+    _check_each_column_once(channels, path)
     delimiter, decimal = _delimiters(source, "[source]", path)
     encoding = source.get("encoding", "utf-8")
     try:

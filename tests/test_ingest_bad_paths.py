@@ -233,3 +233,13 @@ def test_a_read_error_names_the_file(sim: Path, tmp_path: Path) -> None:
     lines = [x for x in res.stderr.splitlines() if x.strip()]
     assert res.returncode == 3 and len(lines) == 1, res.stderr
     assert lines[0].startswith("error: /proc/self/mem: Input/output error"), lines[0]
+
+
+def test_a_column_mapped_to_many_channels_is_refused(sim: Path, tmp_path: Path) -> None:
+    """Under the channel limit, 990 channels of one column would still be 990 copies of it
+    (4 GB per 2^19-row chunk): a column is mapped once."""
+    many = "".join(f'x{i} = {{ column = "V", unit = "m/s" }}\n' for i in range(990))
+    m = _map_with(sim, tmp_path, "[channels]\n", "[channels]\n" + many)
+    assert_cli_refuses(
+        _ingest(sim, tmp_path, cmap=m), "channel 'x0'", "'speed' and 'x0' both read column 'V'"
+    )
