@@ -241,5 +241,8 @@ def test_a_column_mapped_to_many_channels_is_refused(sim: Path, tmp_path: Path) 
     many = "".join(f'x{i} = {{ column = "V", unit = "m/s" }}\n' for i in range(990))
     m = _map_with(sim, tmp_path, "[channels]\n", "[channels]\n" + many)
     assert_cli_refuses(
-        _ingest(sim, tmp_path, cmap=m), "channel 'x0'", "'speed' and 'x0' both read column 'V'"
+        _ingest(sim, tmp_path, cmap=m),
+        "channel 'x1'",
+        "'x0' and 'x1' both read column 'V'",
+        "map each column once",
     )
