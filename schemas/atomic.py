@@ -7,7 +7,8 @@ failed command leaves nothing behind:
 - the temporary is created exclusively (``O_EXCL`` via :mod:`tempfile`) in
   the target's own folder, with an unpredictable name that says who writes
   it (``.NAME.tmp-PID-HOST_HOSTHASH_BOOT_START_XXXXXXXX``: the PID, the host
-  name and a hash of it, this boot's id and the process's start time), so a
+  name and a hash of it and of the PID namespace, this boot's id and the
+  process's start time), so a
   symlink planted at a guessable name is never followed and two writers
   never share one;
 - on success it is renamed over the target (``os.replace``: atomic on one
@@ -69,10 +70,16 @@ def _umask() -> int:
 
 def _host() -> tuple[str, str]:
     """This host's name as a temporary's name may hold it (letters and digits,
-    at most 24) and a hash of the whole name, so two hosts never look alike."""
+    at most 24) and a hash of the whole name and of this PID namespace (two
+    containers of one host, sharing its name and a volume, see different
+    PIDs), so two hosts or namespaces never look alike."""
     name = socket.gethostname()
+    try:
+        ns = os.readlink("/proc/self/ns/pid")
+    except OSError:
+        ns = ""
     short = re.sub(r"[^A-Za-z0-9]", "", name)[:24] or "host"
-    return short, hashlib.sha256(name.encode("utf-8", "surrogateescape")).hexdigest()[:6]
+    return short, hashlib.sha256(f"{name}\0{ns}".encode("utf-8", "surrogateescape")).hexdigest()[:6]
 
 
 def _boot_id() -> str:
@@ -132,7 +139,10 @@ def why_alive(name: str) -> str | None:
         return "no host in its name (written by an earlier trackforce): it may be another host's"
     host, digest = _host()
     if (m.group("host"), m.group("hash")) != (host, digest):
-        return f"written on another host ({m.group('host')}): shared storage, its writer may be alive there"
+        return (
+            f"written on another host ({m.group('host')}) or PID namespace: shared storage, "
+            "its writer may be alive there"
+        )
     if m.group("boot") != _boot_id():
         return None  # this host has rebooted since: its writer is gone
     pid, start = int(m.group("pid")), int(m.group("start"))

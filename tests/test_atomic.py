@@ -137,8 +137,8 @@ def test_clean_stale_trusts_no_pid_of_another_host_and_says_so(tmp_path: Path) -
     report = atomic.stale_report(tmp_path)
     assert report.removed == []
     assert {p.name: why for p, why in report.left} == {
-        theirs.name: "written on another host (node7): shared storage, its writer may be alive there",
-        same_short_name.name: f"written on another host ({own_host}): shared storage, its writer may be alive there",
+        theirs.name: "written on another host (node7) or PID namespace: shared storage, its writer may be alive there",
+        same_short_name.name: f"written on another host ({own_host}) or PID namespace: shared storage, its writer may be alive there",
         earlier_version.name: "no host in its name (written by an earlier trackforce): it may be another host's",
     }
     line = report.describe()
@@ -304,3 +304,30 @@ def test_atomic_dir_replace_swaps_in_one_step_where_the_system_can(tmp_path: Pat
         (a / "x").touch()
         assert atomic._exchange(a, b)
         assert (b / "x").exists() and not (a / "x").exists()
+
+
+def test_a_temporary_of_another_pid_namespace_is_left_alone(tmp_path: Path) -> None:
+    """Two containers of one host share its name, its boot and a volume, not their PIDs:
+    a writer in another PID namespace (unshare -p, where root may) is not judged by ours."""
+    import shutil
+
+    if shutil.which("unshare") is None or os.geteuid() != 0:
+        pytest.skip("needs unshare and root")
+    code = (
+        "import sys; from pathlib import Path; from schemas import atomic\n"
+        "with atomic.atomic_file(Path(sys.argv[1])) as tmp:\n"
+        "    print(tmp.name, flush=True); import os; os._exit(0)\n"  # a kill -9: the temporary stays
+    )
+    res = subprocess.run(
+        ["unshare", "-pf", "--mount-proc", sys.executable, "-c", code, str(tmp_path / "a.json")],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).parents[1],
+    )
+    if res.returncode != 0:
+        pytest.skip(f"unshare refused here: {res.stderr.strip()[:200]}")
+    left = tmp_path / res.stdout.strip()
+    assert left.exists()
+    report = atomic.stale_report(tmp_path)
+    assert report.removed == [] and [p for p, _ in report.left] == [left]
+    assert "PID namespace" in report.left[0][1]
