@@ -57,7 +57,7 @@ class TrackforceError(Exception):
             problem = problem[: MAX_PROBLEM_CHARS - 3] + "..."
         self.problem = problem
         self.file = _escape(str(file)) if file is not None else None
-        self.channel = excerpt(channel, 80) if channel is not None else None  # names from files, bounded
+        self.channel = excerpt(channel, 240) if channel is not None else None  # names from files, bounded
         self.position = position
         super().__init__(self.one_line())
 
