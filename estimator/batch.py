@@ -10,7 +10,7 @@ import scipy.signal
 from estimator.bands import bandpass
 from estimator.gaps import bridge
 from estimator.gridding import Gridder
-from estimator.inputs import extend_forward, prepare_inputs, resolve_line, sample_rate_hz
+from estimator.inputs import ModelInputs, extend_forward, prepare_inputs, resolve_line, sample_rate_hz
 from estimator.models import VehicleParams
 from estimator.profile import (
     EstimateConfig,
@@ -60,17 +60,65 @@ def estimate_profile(
     True
     """
     config = config or EstimateConfig()
+    if causal:
+        time_ns, forces, distance_m = checked(time_ns, forces_n, distance_m, speed_mps, config)
+        return causal_profile(
+            time_ns, forces, distance_m, speed_mps, params, geometry, config, sample_rate_hz(time_ns)
+        )
+    x = batch_inputs(time_ns, forces_n, distance_m, speed_mps, params, config)
+    return estimate_prepared(x, params, geometry, config)
+
+
+def checked(
+    time_ns: np.ndarray,
+    forces_n: np.ndarray,
+    distance_m: np.ndarray,
+    speed_mps: np.ndarray | None,
+    config: EstimateConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The arrays of :func:`estimate_profile` as arrays, their shapes and the run's length checked."""
     time_ns = np.asarray(time_ns)
     forces = np.atleast_2d(np.asarray(forces_n, dtype=np.float64))
     distance_m = np.asarray(distance_m, dtype=np.float64)
     check_inputs(time_ns, forces, distance_m, speed_mps)
     check_length(distance_m, config)
-    fs = sample_rate_hz(time_ns)
-    spec = config.spec
-    if causal:
-        return causal_profile(time_ns, forces, distance_m, speed_mps, params, geometry, config, fs)
+    return time_ns, forces, distance_m
 
-    x = prepare_inputs(time_ns, forces, distance_m, speed_mps, params, config)
+
+def batch_inputs(
+    time_ns: np.ndarray,
+    forces_n: np.ndarray,
+    distance_m: np.ndarray,
+    speed_mps: np.ndarray | None,
+    params: VehicleParams,
+    config: EstimateConfig,
+    *,
+    model_rate_hz: float | None = None,
+    overwrite_input: bool = False,
+) -> ModelInputs:
+    """The first half of the batch estimate (:func:`estimate_profile`): the
+    checks and the model's inputs (:func:`prepare_inputs`, same arguments);
+    :func:`estimate_prepared` is the rest.  A caller holding a long recording
+    can drop it in between (memory: a 2 h run at 1 kHz is ~0.4 GB of arrays,
+    its model inputs a few tens of MB)."""
+    time_ns, forces, distance_m = checked(time_ns, forces_n, distance_m, speed_mps, config)
+    return prepare_inputs(
+        time_ns,
+        forces,
+        distance_m,
+        speed_mps,
+        params,
+        config,
+        model_rate_hz=model_rate_hz,
+        overwrite_input=overwrite_input,
+    )
+
+
+def estimate_prepared(
+    x: ModelInputs, params: VehicleParams, geometry: Geometry, config: EstimateConfig
+) -> Profile:
+    """The batch estimate from its prepared inputs (:func:`batch_inputs`)."""
+    fs, spec = x.recording_hz, config.spec
     line_hz, q = x.line_hz, x.decimation
     plan = make_plan(params, geometry, config, fs, line_hz)
     notes = list(x.notes) + list(plan.notes)
@@ -100,7 +148,7 @@ def estimate_profile(
         vals[2],
         valid,
         est,
-        time_ns[0],
+        x.t0_ns,
         notes,
         0.0,
         line_hz,

@@ -55,7 +55,7 @@ import scipy.signal
 from estimator.bands import bandpass, bandpass_edges
 from estimator.gaps import bridge
 from estimator.gridding import BinMap
-from estimator.inputs import prepare_inputs
+from estimator.inputs import ModelInputs, prepare_inputs
 from estimator.lines import notch_sos
 from estimator.metrics import compare, shift
 from estimator.models import VehicleParams, get_model
@@ -195,6 +195,11 @@ class CalibrationResult:
         }
 
 
+def cal_rate_hz(config: EstimateConfig) -> float:
+    """The rate the calibration runs the model at: the estimate's (``CAL_RATE_HZ`` when that is the recording's)."""
+    return config.model_rate_hz or CAL_RATE_HZ
+
+
 class _Problem:
     """The parameter-independent part, prepared once."""
 
@@ -211,16 +216,21 @@ class _Problem:
         start: VehicleParams,
         reference_level_mm: np.ndarray | None = None,
         transfer_kmh: tuple[float, float] | None = TRANSFER_KMH,
+        prepared: ModelInputs | None = None,
     ) -> None:
         self.config, self.geometry = config, geometry
-        x = prepare_inputs(
-            np.asarray(time_ns),
-            np.asarray(forces_n, dtype=np.float64),
-            np.asarray(distance_m, dtype=np.float64),
-            speed_mps,
-            start,  # geometry (the bogie spacing) is not fitted
-            config,
-            model_rate_hz=config.model_rate_hz or CAL_RATE_HZ,
+        x = (
+            prepared
+            if prepared is not None
+            else prepare_inputs(
+                np.asarray(time_ns),
+                np.asarray(forces_n, dtype=np.float64),
+                np.asarray(distance_m, dtype=np.float64),
+                speed_mps,
+                start,  # geometry (the bogie spacing) is not fitted
+                config,
+                model_rate_hz=cal_rate_hz(config),
+            )
         )
         self.fs = x.fs_hz
         self.u = x.u
@@ -398,9 +408,9 @@ class _Joint:
 class CalibrationRun:
     """One run's inputs for :func:`calibrate_runs` (see :func:`calibrate` for the fields)."""
 
-    time_ns: np.ndarray
-    forces_n: np.ndarray
-    distance_m: np.ndarray
+    time_ns: np.ndarray | None  # None (the four arrays) when ``prepared`` is given
+    forces_n: np.ndarray | None
+    distance_m: np.ndarray | None
     speed_mps: np.ndarray | None
     geometry: Geometry
     config: EstimateConfig
@@ -408,6 +418,9 @@ class CalibrationRun:
     reference_mm: np.ndarray
     #: the reference level on the grid before any band-pass (lets the fit run in a wider band)
     reference_level_mm: np.ndarray | None = None
+    #: the run's inputs already prepared at :func:`cal_rate_hz` (memory: a long
+    #: recording need not be held through the fit)
+    prepared: ModelInputs | None = None
 
 
 def calibrate(
@@ -505,6 +518,7 @@ def calibrate_runs(
             start,
             r.reference_level_mm,
             transfer_kmh,
+            r.prepared,
         )
         for r in runs
     ]

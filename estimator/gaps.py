@@ -23,12 +23,17 @@ def bridge(values: np.ndarray, max_gap: int) -> tuple[np.ndarray, np.ndarray]:
     long_mask = np.zeros(v.shape, dtype=bool)
     if not bad.any():
         return v, long_mask
-    good = np.flatnonzero(~bad)
-    if good.size == 0:
+    runs = nan_runs(bad)
+    if runs[0, 0] == 0 and runs[0, 1] == v.size:
         return np.zeros_like(v), np.ones(v.shape, dtype=bool)
+    # np.interp over the finite samples that bound a run: the same result as over
+    # every finite sample (the same bracketing pair), without the index of each
+    # (memory: two arrays as long as the recording on a long run)
+    edges = np.concatenate([runs[:, 0] - 1, runs[:, 1]])
+    edges = np.unique(edges[(edges >= 0) & (edges < v.size)])
     filled = v.copy()
-    filled[bad] = np.interp(np.flatnonzero(bad), good, v[good])
-    for start, stop in nan_runs(bad):
+    filled[bad] = np.interp(np.flatnonzero(bad), edges, v[edges])
+    for start, stop in runs:
         if stop - start > max_gap:
             long_mask[start:stop] = True
     return filled, long_mask

@@ -22,7 +22,7 @@ import scipy.signal
 from estimator.gaps import bridge
 from estimator.lines import LINE_WIDTH_HZ, detect_line_hz, notch_sos
 from estimator.models import VehicleParams
-from estimator.odometry import smooth_distance
+from estimator.models.base import ModelSpec
 from schemas.errors import ParameterError
 
 if TYPE_CHECKING:
@@ -59,7 +59,8 @@ def decimation_factor(model_rate_hz: float | None, step_m: float, fs: float, spe
     but keeping at least one sample per grid bin at the run's top speed."""
     if model_rate_hz is None or model_rate_hz >= fs:
         return 1
-    v_top = float(np.nanpercentile(speed_mps, 99.9)) if speed_mps.size else 0.0
+    # on a copy it may reorder (memory: one copy of the speed, not two)
+    v_top = float(np.nanpercentile(speed_mps.copy(), 99.9, overwrite_input=True)) if speed_mps.size else 0.0
     q = int(fs // model_rate_hz)
     if v_top > 0:
         q = min(q, int(step_m * fs / (1.2 * v_top)))
@@ -78,6 +79,22 @@ def extend_forward(bad: np.ndarray, n: int, last_bad: int | None = None) -> np.n
     before = -(n + 1) if last_bad is None else last_bad
     last = np.maximum.accumulate(np.where(bad, idx, before))
     return bad | ((idx - last) <= n)
+
+
+def extend_forward_inplace(bad: np.ndarray, n: int, block: int = 1 << 16) -> np.ndarray:
+    """:func:`extend_forward` written into ``bad``, in blocks of ``block``
+    samples with the last masked sample carried (memory: no full-length
+    index arrays)."""
+    last: int | None = None  # the last True before the block, relative to the block's start
+    for i in range(0, bad.size, block):
+        blk = bad[i : i + block]
+        hit = np.flatnonzero(blk)
+        bad[i : i + block] = extend_forward(blk, n, last)
+        if hit.size:
+            last = int(hit[-1])
+        if last is not None:
+            last -= blk.size
+    return bad
 
 
 def sosfiltfilt_inplace(sos: np.ndarray, x: np.ndarray, block: int = 1 << 16) -> np.ndarray:
@@ -121,6 +138,8 @@ class ModelInputs:
     decimation: int  # fs of the recording / fs_hz
     line_hz: float | None  # the line notched in the inputs (None: none)
     notes: tuple[str, ...]  # what was masked
+    recording_hz: float  # the rate of the recording (fs_hz * decimation)
+    t0_ns: np.int64  # the recording's first time stamp
 
 
 def prepare_inputs(
@@ -132,6 +151,7 @@ def prepare_inputs(
     config: EstimateConfig,
     *,
     model_rate_hz: float | None = None,
+    overwrite_input: bool = False,
 ) -> ModelInputs:
     """The model's inputs from a recording (see the module docstring).
 
@@ -139,50 +159,110 @@ def prepare_inputs(
     speed_mps (n,) or None (then derived from distance).  ``params`` gives the
     geometry of models that look back in distance; ``model_rate_hz``
     overrides ``config.model_rate_hz`` (the rate the model runs at).
+
+    Memory (a 2 h run at 1 kHz: one row at the recording's rate is 58 MB):
+    beside the caller's arrays this holds the measured inputs, the smoothed
+    distance and one model input row at the recording's rate, each row
+    filtered in place and decimated before the next is made.
+    ``overwrite_input``: ``forces_n`` and ``distance_m`` (float64) are used
+    as that working space (their values are lost; the result is the same).
     """
     fs = sample_rate_hz(time_ns)
     spec = config.spec
-    inputs = spec.inputs(forces_n)
+    inputs = measured_inputs(spec, forces_n, overwrite_input=overwrite_input)
     line_hz = resolve_line(config, inputs, fs)
     notes: list[str] = []
     bad = np.zeros(time_ns.size, bool)
-    filled = np.empty_like(inputs)
-    for j in range(inputs.shape[0]):
-        filled[j], long_gaps = bridge(inputs[j], int(round(config.max_gap_s * fs)))
+    for j in range(inputs.shape[0]):  # bridged in place: inputs becomes the filled inputs
+        inputs[j], long_gaps = bridge(inputs[j], int(round(config.max_gap_s * fs)))
         bad |= long_gaps
-    del inputs  # memory: every (rows, n) array at the recording's rate counts on a 2 h run
-    bad = extend_forward(bad, int(round(config.gap_settle_s * fs)))
+    bad = extend_forward_inplace(bad, int(round(config.gap_settle_s * fs)))
     if bad.any():
         notes.append(
             f"{bad.mean():.1%} of samples in force dropouts longer than {config.max_gap_s} s: masked"
         )
-    dist = smooth_distance(distance_m, fs)
+    dist = smooth_distance(distance_m, fs, overwrite_input=overwrite_input)
     if speed_mps is None:
         speed = np.gradient(dist, 1.0 / fs)
     else:
         speed, _ = bridge(np.asarray(speed_mps, dtype=np.float64), time_ns.size)
     bad |= ~(speed >= max(config.min_speed_mps, 1e-3))
-    u = spec.expand(filled, dist, params)  # filled itself, or a new array (filled then freed)
-    del filled
-    u -= u[:, :1].copy()  # steady start: as if the first force had acted forever (in place)
     rate = config.model_rate_hz if model_rate_hz is None else model_rate_hz
     q = decimation_factor(rate, config.step_m, fs, speed)
     if q > 1:  # copies: views would keep the full-rate arrays alive
-        dist, speed = dist[::q].copy(), speed[::q].copy()
+        speed = speed[::q].copy()
     t_rel = (time_ns[::q] - time_ns[0]).astype(np.float64)
-    # the zero-phase notch and anti-alias filters, one input row at a time, in
-    # place and in blocks (bit for bit scipy's sosfiltfilt, without its
-    # full-length temporaries), each row decimated as soon as it is filtered
+    if q > 1:  # a decimated sample is masked if a masked one is within q samples of it
+        bad = spread_decimate(bad, q)
+    # the model's inputs (``expand``) one row at a time, each from a steady start
+    # (as if the first force had acted forever), then the zero-phase notch and
+    # anti-alias filters in place and in blocks (bit for bit scipy's sosfiltfilt,
+    # without its full-length temporaries), decimated as soon as it is filtered
     notch = None if line_hz is None else notch_sos(line_hz, fs, LINE_WIDTH_HZ)
     aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos") if q > 1 else None
-    out = u if q == 1 else np.empty((u.shape[0], -(-u.shape[1] // q)))
-    for j in range(u.shape[0]):
+    rows = []
+    for row in spec.expand_rows(inputs, dist, params):
+        r = row.copy() if np.may_share_memory(row, inputs) else row
+        r -= r[0]
         if notch is not None:
-            sosfiltfilt_inplace(notch, u[j])
+            sosfiltfilt_inplace(notch, r)
         if aa is not None:  # zero-phase anti-alias, then the model at fs / q (its dynamics are far below)
-            out[j] = sosfiltfilt_inplace(aa, u[j])[::q]
-    u = out
+            r = sosfiltfilt_inplace(aa, r)[::q].copy()
+        rows.append(r)
+        del row, r
+    del inputs
+    u = np.vstack(rows)
+    del rows
     if q > 1:
-        win = np.ones(2 * q + 1)
-        bad = np.convolve(bad.astype(np.float64), win, mode="same")[::q] > 0
-    return ModelInputs(np.ascontiguousarray(u), dist, speed, t_rel, bad, fs / q, q, line_hz, tuple(notes))
+        dist = dist[::q].copy()
+    return ModelInputs(u, dist, speed, t_rel, bad, fs / q, q, line_hz, tuple(notes), fs, time_ns[0])
+
+
+def spread_decimate(mask: np.ndarray, q: int) -> np.ndarray:
+    """``np.convolve(mask, np.ones(2 q + 1), "same")[::q] > 0`` for a boolean
+    ``mask`` (n,): True where a True lies within ``q`` samples of every q-th
+    sample, made from the q-sample blocks' ORs (memory: no full-length
+    float copy and convolution)."""
+    blocks = np.logical_or.reduceat(mask, np.arange(0, mask.size, q)) if mask.size else mask.copy()
+    out = blocks.copy()  # [kq, kq + q - 1]
+    out[1:] |= blocks[:-1]  # [kq - q, kq - 1]
+    after = mask[q::q]  # kq + q
+    out[: after.size] |= after
+    return out
+
+
+def measured_inputs(
+    spec: ModelSpec, forces_n: np.ndarray, block: int = 1 << 16, *, overwrite_input: bool = False
+) -> np.ndarray:
+    """``spec.inputs(forces_n)`` (elementwise across the four forces) computed
+    in blocks of ``block`` samples into one array (memory: no full-length
+    temporaries beside it); ``overwrite_input``: into the first rows of
+    ``forces_n`` itself (float64, (4, n))."""
+    n = forces_n.shape[1]
+    first = spec.inputs(forces_n[:, :block])
+    if overwrite_input and forces_n.dtype == np.float64 and first.shape[0] <= forces_n.shape[0]:
+        out = forces_n[: first.shape[0]]
+    else:
+        out = np.empty((first.shape[0], n))
+    out[:, : first.shape[1]] = first
+    for i in range(block, n, block):  # each block's inputs are made before it is overwritten
+        out[:, i : i + block] = spec.inputs(forces_n[:, i : i + block])
+    return out
+
+
+def smooth_distance(
+    distance_m: np.ndarray, fs_hz: float, cutoff_hz: float = 2.0, *, overwrite_input: bool = False
+) -> np.ndarray:
+    """Remove the pulse quantisation staircase: zero-phase low-pass of the
+    distance in time, then made non-decreasing (a train does not reverse);
+    filtered in place in one new array (``overwrite_input``: in ``distance_m``
+    itself if it is float64)."""
+    d = (
+        np.asarray(distance_m, dtype=np.float64)
+        if overwrite_input
+        else np.array(distance_m, dtype=np.float64)
+    )
+    if d.size < 16:
+        return np.maximum.accumulate(d)
+    sos = scipy.signal.butter(2, cutoff_hz, fs=fs_hz, output="sos")
+    return np.maximum.accumulate(sosfiltfilt_inplace(sos, d), out=d)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import scipy.signal
 
 from schemas.errors import ParameterError
 
@@ -78,13 +77,3 @@ def travelled_distance(
     if speed_mps is not None and np.isfinite(speed_mps).any():
         return distance_from_speed(time_ns, speed_mps), FROM_SPEED
     raise ParameterError("no odometry: the run has neither tacho, odometer nor speed")
-
-
-def smooth_distance(distance_m: np.ndarray, fs_hz: float, cutoff_hz: float = 2.0) -> np.ndarray:
-    """Remove the pulse quantisation staircase: zero-phase low-pass of the
-    distance in time, then made non-decreasing (a train does not reverse)."""
-    if distance_m.size < 16:
-        return np.maximum.accumulate(distance_m)
-    sos = scipy.signal.butter(2, cutoff_hz, fs=fs_hz, output="sos")
-    d = scipy.signal.sosfiltfilt(sos, distance_m)
-    return np.maximum.accumulate(d)

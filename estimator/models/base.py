@@ -7,6 +7,7 @@ is discretised).  One module per model holds the three (``halfcoach3``,
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, ClassVar, TypeVar
 
@@ -111,6 +112,14 @@ class ModelSpec:
     def expand(self, u: np.ndarray, distance_m: np.ndarray, params: VehicleParams) -> np.ndarray:
         """Measured inputs (n_meas, n), no NaN -> the model's inputs (n_in, n)."""
         return u
+
+    def expand_rows(
+        self, u: np.ndarray, distance_m: np.ndarray, params: VehicleParams
+    ) -> Iterator[np.ndarray]:
+        """The rows of :meth:`expand`, made one at a time (memory: on a long run
+        the caller filters and decimates each row before the next is made); a
+        row may be a view of ``u``."""
+        yield from self.expand(u, distance_m, params)
 
     def history_m(self, params: VehicleParams) -> float:
         """How far back in distance :meth:`expand` looks [m] (0: not at all)."""

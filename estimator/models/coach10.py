@@ -10,6 +10,7 @@ end of D1 (1-2 Hz at 100-160 km/h, the carbody modes)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -122,17 +123,31 @@ def coach10_chain(p: Coach10Params) -> FreeChain:
     return FreeChain(m, c, k, b, h, g)
 
 
-def delayed(u: np.ndarray, distance_m: np.ndarray, back_m: float) -> np.ndarray:
+def delayed(u: np.ndarray, distance_m: np.ndarray, back_m: float, block: int = 1 << 16) -> np.ndarray:
     """u at the time the odometry reference was ``back_m`` metres behind
-    (shape like u; before the start: the first value)."""
-    return np.vstack([np.interp(distance_m - back_m, distance_m, row) for row in np.atleast_2d(u)])
+    (shape like u; before the start: the first value); interpolated in blocks
+    of ``block`` samples (no full-length temporary)."""
+    rows = np.atleast_2d(u)
+    out = np.empty(rows.shape)
+    for i in range(0, distance_m.size, block):
+        at = distance_m[i : i + block] - back_m
+        for j, row in enumerate(rows):
+            out[j, i : i + block] = np.interp(at, distance_m, row)
+    return out
 
 
 @dataclass(frozen=True)
 class Coach10Spec(ModelSpec):
     def expand(self, u: np.ndarray, distance_m: np.ndarray, params: VehicleParams) -> np.ndarray:
         """The two measured sums and the rear bogie's: the same, one bogie spacing earlier."""
-        return np.vstack([u, delayed(u, distance_m, self.history_m(params))])
+        return np.vstack(list(self.expand_rows(u, distance_m, params)))
+
+    def expand_rows(
+        self, u: np.ndarray, distance_m: np.ndarray, params: VehicleParams
+    ) -> Iterator[np.ndarray]:
+        yield from u
+        for row in u:
+            yield delayed(row, distance_m, self.history_m(params))[0]
 
     def history_m(self, params: VehicleParams) -> float:
         assert isinstance(params, Coach10Params)

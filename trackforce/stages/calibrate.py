@@ -8,8 +8,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from estimator.bands import parse_band
-from estimator.batch import estimate_profile
-from estimator.calibration import CalibrationResult, CalibrationRun, calibrate_runs
+from estimator.batch import batch_inputs, estimate_prepared, estimate_profile
+from estimator.calibration import CalibrationResult, CalibrationRun, cal_rate_hz, calibrate_runs
 from estimator.gridding import to_grid
 from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig
@@ -25,17 +25,31 @@ def _calibration_run(run_dir: Path, name: str, start: VehicleParams, band: str) 
     if run.reference is None:
         raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)
     config = EstimateConfig(model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m)
+    geometry = x.geometry
     try:
-        grid = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, x.geometry, config)
+        if config.model_rate_hz is None:  # the estimate at the recording's rate, the fit at CAL_RATE_HZ
+            grid = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, geometry, config)
+        # memory: the recording's arrays are the preparation's working space, then dropped
+        prepared = batch_inputs(
+            x.time_ns,
+            x.forces_n,
+            x.distance_m,
+            x.speed_mps,
+            start,
+            config,
+            model_rate_hz=cal_rate_hz(config),
+            overwrite_input=True,
+        )
+        del x
+        if config.model_rate_hz is not None:  # one preparation for the estimate and the fit
+            grid = estimate_prepared(prepared, start, geometry, config)
     except ParameterError as exc:
         raise ParameterError(exc.problem, file=run_dir) from None
     config = replace(config, line_hz=grid.line_hz)  # detected once
     level = reference_level(run.reference.left_mm, run.reference.right_mm)
     ref = filter_reference(run.reference.chainage_m, level, grid.chainage_m, config.band, config.step_m)
     level_on_grid = to_grid(run.reference.chainage_m, level, grid.chainage_m)
-    return CalibrationRun(
-        x.time_ns, x.forces_n, x.distance_m, x.speed_mps, x.geometry, config, grid, ref, level_on_grid
-    )
+    return CalibrationRun(None, None, None, None, geometry, config, grid, ref, level_on_grid, prepared)
 
 
 def calibrate_run(

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+import pyarrow as pa
 
 from estimator.odometry import FROM_SPEED, travelled_distance, wheel_circumference_m
 from estimator.profile import Geometry
@@ -65,7 +66,12 @@ def run_inputs(run: RunData, forces_n: np.ndarray | None = None) -> RunInputs:
         forces_n = np.empty((len(FORCE_CHANNELS), len(run.main)), dtype=np.float64)
         for i, name in enumerate(FORCE_CHANNELS):  # one (4, n) array, no stacked temporary
             forces_n[i] = ch[name].values
-    forces = forces_n
+    return with_odometry(run, forces_n)
+
+
+def with_odometry(run: RunData, forces_n: np.ndarray) -> RunInputs:
+    """:func:`run_inputs` with the forces given: distance, speed and geometry from ``run``."""
+    ch = run.main.channels
     tacho = run.channel_map.channels.get("tacho") if "tacho" in ch else None
     try:
         distance, odo_source = travelled_distance(
@@ -88,18 +94,21 @@ def run_inputs(run: RunData, forces_n: np.ndarray | None = None) -> RunInputs:
     geometry = Geometry(info.start_chainage_m, info.direction, info.iws_offset_m)
     spec = run.channel_map.channels.get("tacho")
     circumference = wheel_circumference_m(spec.wheel_diameter_m if spec is not None else None)
-    return RunInputs(run.main.time_ns, forces, distance, speed, geometry, odo_source, circumference)
+    return RunInputs(run.main.time_ns, forces_n, distance, speed, geometry, odo_source, circumference)
 
 
 def load_inputs(run_dir: Path) -> tuple[RunData, RunInputs]:
     """A run folder (without its channel arrays) and its estimator inputs, read
-    in bounded memory: the four forces column by column straight into one
-    (4, n) array, the odometry channels beside them, nothing else (a 2 h run
-    at 1 kHz: ~0.45 GB of arrays)."""
+    in bounded memory: the odometry first (its channels dropped once the
+    distance is made), then the four forces column by column straight into
+    one (4, n) array, nothing else (a 2 h run at 1 kHz: ~0.4 GB of arrays)."""
     run = load_run(run_dir, [c for c in ESTIMATOR_CHANNELS if c not in FORCE_CHANNELS])
+    odometry = with_odometry(run, np.empty((len(FORCE_CHANNELS), 0)))
+    run = without_channels(run)  # the tacho or odometer counts: not needed once the distance is made
     forces = read_stacked(run_dir / "recording.parquet", list(FORCE_CHANNELS))
-    x = run_inputs(run, forces)
-    return without_channels(run), x
+    # Arrow's pool keeps what its reader threads freed until asked (~90 MB on a 2 h run)
+    pa.default_memory_pool().release_unused()
+    return run, replace(odometry, forces_n=forces)
 
 
 def without_channels(run: RunData) -> RunData:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from estimator.bands import parse_band
-from estimator.batch import estimate_profile
+from estimator.batch import batch_inputs, estimate_prepared
 from estimator.inputs import sample_rate_hz
 from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig, Profile
@@ -16,6 +16,7 @@ from estimator.reference import filter_reference, reference_level
 from estimator.streaming import StreamingEstimator
 from ingest.parquet_io import write_parquet
 from ingest.provenance import step
+from ingest.run_reader import RunData
 from schemas.errors import ConfigError, ParameterError
 from schemas.tables import META_PROVENANCE, read_json_meta, schema_metadata
 from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
@@ -23,29 +24,33 @@ from trackforce.vehicle import load_vehicle
 
 
 def compute_profile(
-    x: RunInputs,
+    run_dir: Path,
     params: VehicleParams,
     config: EstimateConfig,
     *,
-    causal: bool = False,
     chunk_s: float | None = None,
-    run_dir: Path | None = None,
-) -> tuple[Profile, str]:
-    """The profile of a run's inputs (:func:`run_inputs`) and its odometry
-    source; ``chunk_s`` streams it in chunks of that many seconds (causal);
-    ``run_dir`` names the run in errors."""
+) -> tuple[RunData, Profile, str]:
+    """A run folder's profile (the run without its channel arrays, the
+    profile, its odometry source); ``chunk_s`` streams it in chunks of that
+    many seconds (causal).  The batch estimate drops the recording's arrays
+    once the model's inputs are prepared (memory: ~0.4 GB on a 2 h run at
+    1 kHz)."""
+    run, x = load_inputs(run_dir)
     if config.wheel_circumference_m is None and x.circumference_m is not None:
         config = replace(config, wheel_circumference_m=x.circumference_m)
+    odometry, geometry = x.odometry, x.geometry
     try:
         if chunk_s is None:
-            profile = estimate_profile(
-                x.time_ns, x.forces_n, x.distance_m, x.speed_mps, params, x.geometry, config, causal=causal
+            prepared = batch_inputs(
+                x.time_ns, x.forces_n, x.distance_m, x.speed_mps, params, config, overwrite_input=True
             )
+            del x  # its forces and distance were the preparation's working space
+            profile = estimate_prepared(prepared, params, geometry, config)
         else:
             profile = stream_profile(x, params, config, chunk_s)
     except ParameterError as exc:
         raise ParameterError(exc.problem, file=run_dir) from None
-    return profile, x.odometry
+    return run, profile, odometry
 
 
 def stream_profile(x: RunInputs, params: VehicleParams, config: EstimateConfig, chunk_s: float) -> Profile:
@@ -86,11 +91,9 @@ def estimate_run(
     """
     model_name, params = load_vehicle(params_path, model)
     config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches)
-    run, x = load_inputs(run_dir)
-    profile, odo_source = compute_profile(
-        x, params, config, chunk_s=chunk_s if streaming else None, run_dir=run_dir
+    run, profile, odo_source = compute_profile(
+        run_dir, params, config, chunk_s=chunk_s if streaming else None
     )
-    del x
     reference_mm = None
     if run.reference is not None:
         reference_mm = filter_reference(
