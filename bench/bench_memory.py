@@ -16,7 +16,10 @@ fresh child process, so its peak RSS (``VmHWM``) is its own:
   question, not the fit's length).
 
 Prints a Markdown table; docs/estimator.md holds the figures measured with
-the first command.
+the first command.  ``--phases`` also samples each child's RSS (every 5 ms,
+in a thread) inside the steps of the chain (the functions in ``PHASES``) and
+prints the peak seen in each: where the peak is.  The sampler costs a little
+CPU; the wall times of a ``--phases`` run are not the figures.
 """
 
 from __future__ import annotations
@@ -56,8 +59,72 @@ extra = {"r_fit": res.r_fit}
 """
 
 
-def child(code: str, *args: str) -> dict:
-    src = CHILD_PRELUDE + textwrap.dedent(code) + CHILD_EPILOGUE
+#: the steps whose peak RSS ``--phases`` reports (module:attribute, patched where they are called from)
+PHASES = (
+    "trackforce.stages.estimate:load_inputs",
+    "trackforce.stages.calibrate:load_inputs",
+    "trackforce.stages.common:read_stacked",
+    "trackforce.stages.estimate:batch_inputs",
+    "trackforce.stages.calibrate:batch_inputs",
+    "estimator.batch:prepare_inputs",
+    "estimator.inputs:bridge",
+    "estimator.inputs:smooth_distance",
+    "estimator.inputs:decimation_factor",
+    "estimator.models.coach10:delayed",
+    "trackforce.stages.estimate:estimate_prepared",
+    "trackforce.stages.calibrate:estimate_prepared",
+    "estimator.batch:grid_whole",
+    "estimator.models.base:ModalTime.apply",
+    "estimator.streaming:StreamingEstimator.push",
+    "estimator.streaming:StreamingEstimator.assemble",
+    "estimator.calibration:calibrate_runs",
+    "estimator.calibration:_Problem.__init__",
+    "estimator.calibration:_Problem.estimate",
+    "trackforce.stages.estimate:write_parquet",
+)
+
+PHASE_PRELUDE = """
+import importlib, threading
+_stack, _peak, _done = [], {}, []
+def _rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+def _sample():
+    while not _done:
+        k = " > ".join(_stack[-2:]) or "(between steps)"
+        _peak[k] = max(_peak.get(k, 0.0), _rss_mb())
+        time.sleep(0.005)
+def _wrap(target):
+    mod, attr = target.split(":")
+    owner = importlib.import_module(mod)
+    *path, name = attr.split(".")
+    for p in path:
+        owner = getattr(owner, p)
+    f = getattr(owner, name)
+    label = attr.replace(".__init__", "")
+    def g(*a, **k):
+        _stack.append(label)
+        try:
+            return f(*a, **k)
+        finally:
+            _stack.pop()
+    setattr(owner, name, g)
+for _t in sys.argv[-1].split(","):
+    _wrap(_t)
+threading.Thread(target=_sample, daemon=True).start()
+"""
+PHASE_EPILOGUE = """
+_done.append(1)
+extra["phases"] = _peak
+"""
+
+
+def child(code: str, *args: str, phases: bool = False) -> dict:
+    body = textwrap.dedent(code)
+    if phases:
+        body = PHASE_PRELUDE + body + PHASE_EPILOGUE
+        args = (*args, ",".join(PHASES))
+    src = CHILD_PRELUDE + body + CHILD_EPILOGUE
     proc = subprocess.run(
         [sys.executable, "-c", src, *args], capture_output=True, text=True, cwd=Path(__file__).parents[1]
     )
@@ -95,18 +162,34 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=2.0)
     ap.add_argument("--work", type=Path, default=Path("/tmp/trackforce-bench-mem"))
     ap.add_argument("--max-nfev", type=int, default=40)
+    ap.add_argument("--phases", action="store_true", help="also the peak RSS inside each step of the chain")
     args = ap.parse_args()
     run = prepared(args.work, args.hours)
-    base = child(BASELINE, str(run))
+    ph = args.phases
+    base = child(BASELINE, str(run), phases=ph)
     rows = [("inputs alone (baseline)", base)]
-    rows.append(("estimate (batch)", child(ESTIMATE, str(run), "0")))
-    rows.append(("estimate --streaming", child(ESTIMATE, str(run), "1")))
-    rows.append((f"calibrate ({args.max_nfev} evaluations)", child(CALIBRATE, str(run), str(args.max_nfev))))
-    print(f"run: {args.hours:g} h at 1 kHz, {base['samples']:,} samples\n")
+    rows.append(("estimate (batch)", child(ESTIMATE, str(run), "0", phases=ph)))
+    rows.append(("estimate --streaming", child(ESTIMATE, str(run), "1", phases=ph)))
+    rows.append(
+        (
+            f"calibrate ({args.max_nfev} evaluations)",
+            child(CALIBRATE, str(run), str(args.max_nfev), phases=ph),
+        )
+    )
+    print(f"run: {args.hours:g} h at 1 kHz, {base['samples']:,} samples; load average {load_average()}\n")
     print("| command | wall | peak RSS | ratio to the baseline's RSS |")
     print("|---|---|---|---|")
     for name, r in rows:
         print(f"| {name} | {r['s']:.1f} s | {r['rss_mb']:.0f} MB | {r['rss_mb'] / base['rss_mb']:.2f} |")
+    for name, r in rows if ph else []:
+        print(f"\n{name}: peak RSS sampled inside each step [MB]")
+        for step, mb in sorted(r["phases"].items(), key=lambda kv: -kv[1])[:8]:
+            print(f"  {mb:6.0f}  {step}")
+
+
+def load_average() -> str:
+    """The 1, 5 and 15 min load averages (the machine is shared: timings are upper bounds)."""
+    return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
 if __name__ == "__main__":

@@ -91,7 +91,8 @@ def read_columns(path: Path, columns: list[str] | None = None) -> tuple[pa.Schem
 
 def read_stacked(path: Path, columns: list[str]) -> np.ndarray:
     """``columns`` of the file as one float64 array (len(columns), n), read one
-    column at a time straight into it (no per-column copy held beside it)."""
+    row group at a time straight into it (memory: beside the result, one row
+    group's Arrow buffers, not a whole column's)."""
     try:
         pf = pq.ParquetFile(path)
     except FileNotFoundError:
@@ -103,14 +104,15 @@ def read_stacked(path: Path, columns: list[str]) -> np.ndarray:
         if missing:
             raise InputFileError(f"channel(s) {missing} not in the recording", file=path)
         out = np.empty((len(columns), pf.metadata.num_rows), dtype=np.float64)
-        for i, name in enumerate(columns):
-            col = pf.read(columns=[name]).column(0)
-            j = 0
-            for chunk in col.chunks:
-                v = chunk.to_numpy(zero_copy_only=False)
-                out[i, j : j + v.size] = v
-                j += v.size
-            del col
+        j = 0
+        for g in range(pf.num_row_groups):
+            group = pf.read_row_group(g, columns=columns, use_threads=False)
+            for i in range(len(columns)):
+                for chunk in group.column(i).chunks:
+                    v = chunk.to_numpy(zero_copy_only=False)
+                    out[i, j : j + v.size] = v
+            j += group.num_rows
+            del group
     except (pa.ArrowInvalid, OSError) as exc:
         raise InputFileError(f"not a readable Parquet file: {exc}", file=path) from None
     finally:
