@@ -1,27 +1,150 @@
-"""Static report figures (PNG): profile overlay, scatter, Welch spectra, R against speed, section SD."""
+"""Static report figures (PNG): profile overlay, scatter, Welch spectra, R against speed, section SD.
+
+Drawn at a bounded cost whatever the run's length: every figure is laid out
+once with fixed margins (no ``bbox_inches="tight"`` or ``tight_layout``,
+each of which draws the figure a second time), a line of more points than
+the axes have pixel columns is decimated to its minimum and maximum per
+column (:func:`minmax_decimate`: every peak stays), a scatter of more points
+than the axes have pixels is drawn once per occupied pixel, darker where
+more points fall (:func:`_pixel_density`), log-axis labels are plain text
+(no mathtext parse), and the PNG is compressed at zlib level 1.
+matplotlib is imported on the first figure, not with this module.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import matplotlib.ticker  # noqa: E402
-import numpy as np  # noqa: E402
+from schemas.atomic import atomic_file
 
-from schemas.atomic import atomic_file  # noqa: E402
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+DPI = 110
+PNG_COMPRESS_LEVEL = (
+    1  # zlib level: 1 encodes several times faster than matplotlib's 6, files ~20-30 % larger
+)
+COLUMNS_PER_PIXEL = 1  # min/max pairs per pixel column of the axes when a line is decimated
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
-    try:
-        with atomic_file(path, suffix=path.suffix) as tmp:
-            fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    finally:
-        plt.close(fig)
+def _figure(width_in: float, height_in: float) -> Figure:
+    """A new figure on the Agg canvas (not through pyplot: nothing global to close)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width_in, height_in), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _margins(fig: Figure, left: float, right: float, bottom: float, top: float, **kw: float) -> None:
+    """Fixed margins in inches (what tight layouts measure by drawing the figure once more)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h, **kw)
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    with atomic_file(path, suffix=path.suffix) as tmp:
+        fig.savefig(tmp, dpi=DPI, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     return path
+
+
+def mosaic(path: Path, tiles: list[Path | bytes], cols: int = 3) -> Path:
+    """The PNG ``tiles`` (files or PNG bytes) side by side, ``cols`` a row, on
+    white, as one PNG at ``path``: a campaign figure made of the runs' own
+    figures, drawn once each, instead of drawing every run again."""
+    import io
+
+    from PIL import Image
+
+    images = [Image.open(t if isinstance(t, Path) else io.BytesIO(t)).convert("RGB") for t in tiles]
+    if not images:
+        raise ValueError("mosaic of no tile")
+    cols = max(1, min(cols, len(images)))
+    rows = -(-len(images) // cols)
+    w = max(im.width for im in images)
+    h = max(im.height for im in images)
+    sheet = Image.new("RGB", (w * cols, h * rows), "white")
+    for k, im in enumerate(images):
+        sheet.paste(im, ((k % cols) * w, (k // cols) * h))
+    with atomic_file(path, suffix=path.suffix) as tmp:
+        sheet.save(tmp, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+    return path
+
+
+def png_bytes(draw: Any, *args: Any, **kwargs: Any) -> bytes:
+    """What ``draw(path, *args, **kwargs)`` (one of this module's figures) writes, as bytes."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "figure.png"
+        draw(out, *args, **kwargs)
+        return out.read_bytes()
+
+
+def _columns(ax: Axes) -> int:
+    """Pixel columns of ``ax`` in the saved PNG."""
+    fig = ax.get_figure()
+    assert fig is not None
+    return max(1, int(ax.get_position().width * fig.get_size_inches()[0] * DPI))
+
+
+def minmax_decimate(x: np.ndarray, y: np.ndarray, columns: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(x, y)`` reduced to at most ``2 * columns`` points: in each of ``columns``
+    equal slices of ``x``'s range, the slice's minimum and maximum of ``y`` in the
+    order they occur, so a line drawn through them covers the same pixels as the
+    whole series at that width (peaks and troughs survive).  Non-finite ``y``
+    break the line as before: a slice with one keeps a NaN between its extremes.
+    Series of at most ``2 * columns`` points are returned as they are.
+
+    ``x``: shape (n,), increasing; ``y``: shape (n,)."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    n = x.size
+    if n <= 2 * columns or columns < 1:
+        return x, y
+    edges = np.linspace(x[0], x[-1], columns + 1)
+    col = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, columns - 1)
+    starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
+    finite = np.isfinite(y)
+    lo = np.where(finite, y, np.inf)
+    hi = np.where(finite, y, -np.inf)
+    i_lo = _arg_reduce(lo, starts, np.minimum)
+    i_hi = _arg_reduce(hi, starts, np.maximum)
+    gap = np.logical_or.reduceat(~finite, starts)
+    first, second = np.minimum(i_lo, i_hi), np.maximum(i_lo, i_hi)
+    xs = np.column_stack([x[first], x[first], x[second]]).ravel()
+    ys = np.column_stack([y[first], np.where(gap, np.nan, y[first]), y[second]]).ravel()
+    keep = np.ones(xs.size, dtype=bool)
+    keep[1::3] = gap  # the middle point only where the slice has a gap
+    return xs[keep], ys[keep]
+
+
+def _arg_reduce(v: np.ndarray, starts: np.ndarray, op: Any) -> np.ndarray:
+    """Index of the first element equal to ``op.reduceat(v, starts)`` within each slice."""
+    ext = op.reduceat(v, starts)
+    slice_of = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, v.size]))
+    hit = np.flatnonzero(v == ext[slice_of])
+    first_hit = np.full(starts.size, -1)
+    rev = hit[::-1]
+    first_hit[slice_of[rev]] = rev  # later writes win: the first hit of each slice
+    return np.where(first_hit < 0, starts, first_hit)  # an all-NaN slice: its first element
+
+
+def _plain_log_label(value: float, _pos: Any = None) -> str:
+    """``10⁻³`` for a power of ten, as plain Unicode text (mathtext costs a parse per label)."""
+    if value <= 0:
+        return ""
+    e = np.log10(value)
+    if abs(e - round(e)) > 1e-9:
+        return ""
+    return "10" + str(int(round(e))).translate(_SUPERSCRIPT)
 
 
 def profile_overlay(
@@ -32,20 +155,31 @@ def profile_overlay(
     title: str,
     window_m: float = 600.0,
 ) -> Path:
-    """Measured vs estimated over the whole run and a zoomed window."""
-    fig, axes = plt.subplots(2, 1, figsize=(11, 7))
-    fig.subplots_adjust(hspace=0.4)
+    """Measured vs estimated over the whole run and a zoomed window (each line
+    min/max-decimated to the axes' pixel columns)."""
+    fig = _figure(11, 7)
+    _margins(fig, 0.8, 0.15, 0.55, 0.4, hspace=0.4)
+    axes = fig.subplots(2, 1)
+    has_ref = bool(np.isfinite(reference_mm).any())
     for ax, sel in ((axes[0], slice(None)), (axes[1], None)):
         if sel is None:
             ok = np.flatnonzero(np.isfinite(reference_mm) & np.isfinite(estimate_mm))
             mid = chainage_m[ok[ok.size // 2]] if ok.size else chainage_m[chainage_m.size // 2]
             sel = (chainage_m >= mid - window_m / 2) & (chainage_m <= mid + window_m / 2)
-        if np.isfinite(reference_mm).any():
+        cols = _columns(ax) * COLUMNS_PER_PIXEL
+        if has_ref:
             ax.plot(
-                chainage_m[sel], reference_mm[sel], lw=0.8, label="measured (optical TG)", color="#2868dc"
+                *minmax_decimate(chainage_m[sel], reference_mm[sel], cols),
+                lw=0.8,
+                label="measured (optical TG)",
+                color="#2868dc",
             )
         ax.plot(
-            chainage_m[sel], estimate_mm[sel], lw=0.8, label="estimated (IWS)", color="#e65a1e", alpha=0.85
+            *minmax_decimate(chainage_m[sel], estimate_mm[sel], cols),
+            lw=0.8,
+            label="estimated (IWS)",
+            color="#e65a1e",
+            alpha=0.85,
         )
         ax.set_xlabel("chainage [m]")
         ax.set_ylabel("longitudinal level [mm]")
@@ -56,11 +190,32 @@ def profile_overlay(
     return _save(fig, path)
 
 
+def _pixel_density(
+    x: np.ndarray, y: np.ndarray, lim: float, pixels: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The points of a scatter on a ``pixels`` x ``pixels`` grid over [-lim, lim]²:
+    (x, y) of each occupied pixel's centre and the number of points in it."""
+    ix = np.clip(((x + lim) / (2 * lim) * pixels).astype(np.int64), 0, pixels - 1)
+    iy = np.clip(((y + lim) / (2 * lim) * pixels).astype(np.int64), 0, pixels - 1)
+    cells, counts = np.unique(ix * pixels + iy, return_counts=True)
+    centre = (np.arange(pixels) + 0.5) / pixels * 2 * lim - lim
+    return centre[cells // pixels], centre[cells % pixels], counts
+
+
 def scatter(path: Path, reference_mm: np.ndarray, estimate_mm: np.ndarray, r: float, title: str = "") -> Path:
+    """Estimated against measured, one dot per pixel the points fall on, its
+    darkness that of the points stacked there at alpha 0.4 (as if each were drawn)."""
     ok = np.isfinite(reference_mm) & np.isfinite(estimate_mm)
-    fig, ax = plt.subplots(figsize=(5, 5))
-    ax.plot(reference_mm[ok], estimate_mm[ok], ",", alpha=0.4, color="#444")
-    lim = np.nanmax(np.abs(reference_mm[ok])) * 1.1 if ok.any() else 1
+    fig = _figure(5, 5)
+    _margins(fig, 0.7, 0.15, 0.55, 0.35)
+    ax = fig.subplots()
+    lim = float(np.nanmax(np.abs(reference_mm[ok])) * 1.1) if ok.any() else 1.0
+    if ok.any():
+        px, py, n = _pixel_density(reference_mm[ok], estimate_mm[ok], lim, _columns(ax))
+        alpha = 1 - (1 - 0.4) ** n  # n dots of alpha 0.4 stacked on one pixel
+        for level in np.unique(np.minimum(n, 8)):  # a handful of draw calls, one per stacking depth
+            sel = np.minimum(n, 8) == level
+            ax.plot(px[sel], py[sel], ",", alpha=float(alpha[sel][0]), color="#444")
     ax.plot([-lim, lim], [-lim, lim], color="#e65a1e", lw=1)
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
@@ -88,12 +243,19 @@ def spectra_welch(
     title: str = "",
 ) -> Path:
     """Welch PSDs of measured vs estimated by wavelength, one panel per run
-    (the paper's Figure 7); ``items``: (run id, :class:`estimator.analysis.WelchSpectra`)."""
+    (the paper's Figure 7); ``items``: (run id, :class:`estimator.analysis.WelchSpectra`).
+    One run's figure is one panel of a campaign's (:func:`mosaic`)."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter
+
     n = len(items)
     cols = min(n, 3)
     rows = (n + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols + 0.6, 3.6 * rows), squeeze=False)
+    fig = _figure(4.6 * cols + 0.6, 3.6 * rows)
+    top_in = 0.75 if n > 1 or title else 0.35  # one panel (a run's, a campaign tile): no suptitle
+    _margins(fig, 0.75, 0.2, 0.55, top_in, wspace=0.32 * 3 / cols, hspace=0.48)
+    axes = fig.subplots(rows, cols, squeeze=False)
     lo, hi = band_m[0] / 2, band_m[1] * 2
+    ticks = [t for t in (1.5, 2, 3, 5, 7, 10, 15, 25, 40, 50) if lo <= t <= hi]
     for ax, (run_id, s) in zip(axes.flat, items, strict=False):
         sel = (s.wavelength_m >= lo) & (s.wavelength_m <= hi)
         ax.plot(
@@ -105,9 +267,12 @@ def spectra_welch(
         )
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ticks = [t for t in (1.5, 2, 3, 5, 7, 10, 15, 25, 40, 50) if lo <= t <= hi]
-        ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
-        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.xaxis.set_major_locator(FixedLocator(ticks))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _p: f"{v:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.yaxis.set_major_locator(LogLocator(base=10, numticks=12))
+        ax.yaxis.set_major_formatter(FuncFormatter(_plain_log_label))
+        ax.yaxis.set_minor_formatter(NullFormatter())
         ax.set_xlim(hi, lo)  # long wavelengths left, as frequency increases to the right
         ax.set_xlabel("wavelength [m]")
         ax.set_ylabel("PSD [mm² m]")
@@ -117,15 +282,19 @@ def spectra_welch(
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     axes.flat[0].legend(fontsize=8, loc="lower left")
-    fig.suptitle(title or "Spectra of measured vs estimated level (Welch-averaged)")
-    fig.tight_layout()
+    if n > 1 or title:
+        fig.suptitle(
+            title or "Spectra of measured vs estimated level (Welch-averaged)", y=1 - 0.2 / (3.6 * rows)
+        )
     return _save(fig, path)
 
 
 def r_vs_speed(path: Path, items: list[tuple[str, Any, float | None]], title: str = "") -> Path:
     """R against speed, binned by speed within each run (the paper's Figure 9);
     ``items``: (run id, :class:`estimator.analysis.SpeedBins`, the run's overall R)."""
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig = _figure(8, 4.5)
+    _margins(fig, 0.75, 0.15, 0.55, 0.35)
+    ax = fig.subplots()
     for i, (run_id, b, r_all) in enumerate(items):
         c = run_colour(i)
         if b.speed_kmh.size:
@@ -154,7 +323,12 @@ def r_vs_speed(path: Path, items: list[tuple[str, Any, float | None]], title: st
 def section_sd(path: Path, items: list[tuple[str, Any]], title: str = "") -> Path:
     """Section SD along the line: each run's estimate (solid) beside the optical
     reference's (dashed); ``items``: (run id, :class:`estimator.sections.Sections`)."""
-    fig, ax = plt.subplots(figsize=(11, 4.2))
+    ncol = min(2 * len(items), 6)
+    legend_rows = -(-sum(1 + (s.reference is not None) for _, s in items) // ncol)
+    legend_in = 0.2 + 0.19 * legend_rows
+    fig = _figure(11, 4.2 + legend_in)
+    _margins(fig, 0.75, 0.15, 0.6 + legend_in, 0.35)
+    ax = fig.subplots()
     for i, (run_id, s) in enumerate(items):
         c = run_colour(i)
         xs = np.column_stack([s.chainage_start_m, s.chainage_end_m]).ravel()
@@ -166,6 +340,8 @@ def section_sd(path: Path, items: list[tuple[str, Any]], title: str = "") -> Pat
     ax.set_ylabel("SD of longitudinal level [mm]")
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=min(2 * len(items), 6), loc="upper center", bbox_to_anchor=(0.5, -0.16))
+    fig.legend(
+        *ax.get_legend_handles_labels(), fontsize=8, ncol=ncol, loc="lower center", bbox_to_anchor=(0.5, 0.01)
+    )
     ax.set_title(title or "Track quality per 200 m section")
     return _save(fig, path)

@@ -22,7 +22,7 @@ from estimator.sections import Sections, compute_sections
 from schemas.errors import ParameterError
 from schemas.limits import TrackLimits
 from schemas.version import TRACKFORCE_VERSION
-from trackforce.stages.common import ProfileTable
+from trackforce.stages.common import METRICS_FILE, ProfileTable
 
 REPORT_FILE = "report.html"
 WORST_DEFECTS = 15
@@ -266,8 +266,10 @@ def _figures(folder: Path, analyses: list[RunAnalysis]):  # noqa: ANN202
                 "Spectra, measured vs estimated (the paper's Figure 7)",
                 "One-sided Welch PSD (Hann, 200 m segments, 50 % overlap, averaged over every valid stretch) "
                 "against wavelength; the shaded band is the EN 13848-1 band of the estimate.",
-                fig.spectra_welch(
-                    folder / "spectra_welch.png", spectra, with_ref[0].band_m, with_ref[0].band
+                fig.spectra_welch(folder / "spectra_welch.png", spectra, with_ref[0].band_m, with_ref[0].band)
+                if len(analyses) == 1
+                else fig.mosaic(
+                    folder / "spectra_welch.png", [_spectra_tile(a) for a in with_ref if a.spectra]
                 ),
             )
         )
@@ -291,6 +293,21 @@ def _figures(folder: Path, analyses: list[RunAnalysis]):  # noqa: ANN202
         )
     )
     return out
+
+
+def _spectra_tile(a: RunAnalysis) -> Path | bytes:
+    """The run's one-panel spectra figure for a campaign's mosaic: the PNG its own
+    report wrote (drawn once), unless missing or older than its ``metrics.json``."""
+    from viz import figures as fig
+
+    png = a.run_dir / "figures" / "spectra_welch.png"
+    try:
+        if png.stat().st_mtime_ns >= (a.run_dir / METRICS_FILE).stat().st_mtime_ns:
+            return png
+    except OSError:
+        pass
+    assert a.spectra is not None
+    return fig.png_bytes(fig.spectra_welch, [(a.run_id, a.spectra)], a.band_m, a.band)
 
 
 def write_run_report(a: RunAnalysis, limits: TrackLimits) -> Path:

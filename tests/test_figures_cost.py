@@ -1,0 +1,78 @@
+"""The report figures at a bounded cost: a long line is decimated to its
+per-pixel-column minimum and maximum (every peak stays, the drawn pixels are
+the same), a dense scatter is drawn once per occupied pixel, and a campaign's
+spectra figure is a mosaic of the runs' own figures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from viz import figures
+
+
+def _ink(path) -> np.ndarray:  # noqa: ANN001
+    """Pixels that are not white (what a line covers)."""
+    a = np.asarray(Image.open(path).convert("L"), dtype=np.int16)
+    return a < 250
+
+
+def test_minmax_decimation_keeps_every_columns_extremes_in_order() -> None:
+    rng = np.random.default_rng(3)
+    x = np.arange(200_000) * 0.25
+    y = rng.normal(size=x.size)
+    y[[1234, 99_999]] = [25.0, -30.0]  # two isolated peaks
+    y[50_000:50_040] = np.nan  # a masked stretch
+    xs, ys = figures.minmax_decimate(x, y, 1000)
+    assert xs.size <= 3 * 1000 and np.all(np.diff(xs) >= 0)
+    assert np.nanmax(ys) == 25.0 and np.nanmin(ys) == -30.0
+    assert np.isnan(ys).any()  # the gap still breaks the line
+    edges = np.linspace(x[0], x[-1], 1001)
+    col = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, 999)
+    for c in (0, 17, 500, 999):  # each column's extremes are kept exactly
+        sel = col == c
+        dsel = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, 999) == c
+        assert np.nanmax(ys[dsel]) == np.nanmax(y[sel]) and np.nanmin(ys[dsel]) == np.nanmin(y[sel])
+    short_x, short_y = figures.minmax_decimate(x[:1500], y[:1500], 1000)
+    assert short_x is not None and short_x.size == 1500  # short series unchanged
+
+
+def test_decimated_profile_draws_the_pixels_of_the_whole_series(
+    tmp_path, monkeypatch: pytest.MonkeyPatch
+) -> None:  # noqa: ANN001
+    rng = np.random.default_rng(4)
+    x = 12_000 + np.arange(120_000) * 0.25  # a 30 km run at 0.25 m
+    ref = np.convolve(rng.normal(size=x.size), np.ones(20) / 20, "same")
+    est = ref + 0.3 * rng.normal(size=x.size)
+    est[60_000] = 9.0  # a peak a plain subsampling would lose
+    a = figures.profile_overlay(tmp_path / "a.png", x, ref, est, "decimated")
+    monkeypatch.setattr(figures, "minmax_decimate", lambda x, y, _c: (x, y))
+    b = figures.profile_overlay(tmp_path / "b.png", x, ref, est, "decimated")
+    ia, ib = _ink(a), _ink(b)
+    assert ia.shape == ib.shape
+    assert (ia != ib).mean() < 0.01, (ia != ib).mean()  # antialiasing differences only
+    top = ia[: ia.shape[0] // 2]  # the whole-run panel reaches the peak's height as the full line does
+    rows_a, rows_b = np.flatnonzero(top.any(axis=1)), np.flatnonzero(ib[: ib.shape[0] // 2].any(axis=1))
+    assert rows_a.min() == rows_b.min()
+
+
+def test_scatter_draws_each_occupied_pixel_once() -> None:
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=100_000)
+    px, py, n = figures._pixel_density(x, x + 0.1 * rng.normal(size=x.size), 4.0, 450)
+    assert n.sum() == 100_000 and px.size == n.size < 100_000
+    assert len(set(zip(px.tolist(), py.tolist(), strict=True))) == px.size
+
+
+def test_campaign_spectra_mosaic_tiles_the_runs_figures(tmp_path) -> None:  # noqa: ANN001
+    tiles = []
+    for i, colour in enumerate(("red", "blue", "green", "black")):
+        p = tmp_path / f"t{i}.png"
+        Image.new("RGB", (40, 30), colour).save(p)
+        tiles.append(p)
+    out = figures.mosaic(tmp_path / "m.png", [*tiles[:3], tiles[3].read_bytes()], cols=3)
+    im = Image.open(out).convert("RGB")
+    assert im.size == (120, 60)
+    assert im.getpixel((5, 5)) == (255, 0, 0) and im.getpixel((85, 5)) == (0, 128, 0)
+    assert im.getpixel((5, 35)) == (0, 0, 0) and im.getpixel((85, 35)) == (255, 255, 255)
