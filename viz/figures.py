@@ -245,7 +245,7 @@ def spectra_welch(
     """Welch PSDs of measured vs estimated by wavelength, one panel per run
     (the paper's Figure 7); ``items``: (run id, :class:`estimator.analysis.WelchSpectra`).
     One run's figure is one panel of a campaign's (:func:`mosaic`)."""
-    from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter
+    from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter, NullLocator
 
     n = len(items)
     cols = min(n, 3)
@@ -272,7 +272,7 @@ def spectra_welch(
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.yaxis.set_major_locator(LogLocator(base=10, numticks=12))
         ax.yaxis.set_major_formatter(FuncFormatter(_plain_log_label))
-        ax.yaxis.set_minor_formatter(NullFormatter())
+        ax.yaxis.set_minor_locator(NullLocator())  # 8 unlabelled ticks a decade: costly to lay out, say nothing
         ax.set_xlim(hi, lo)  # long wavelengths left, as frequency increases to the right
         ax.set_xlabel("wavelength [m]")
         ax.set_ylabel("PSD [mm² m]")

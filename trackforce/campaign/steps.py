@@ -13,6 +13,8 @@ Whether a step can be skipped is decided here, on the worker, from its key
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import functools
 import re
 import shutil
 import time
@@ -62,6 +64,7 @@ class Outcome:
     detail: str = ""  # failed, internal: the traceback
     seconds: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
+    cpu_s: float = 0.0  # CPU time of the worker process during the step (benchmarks; less noisy than seconds)
 
     @property
     def ok(self) -> bool:
@@ -93,6 +96,18 @@ class Settings:
     band: str = "D1"
     figures: bool = True  # PNG figures and the HTML reports
     limits: str | None = None  # limit table (TOML) for sections and defects; None: the example table
+
+
+def _cpu_timed(fn: Callable[..., Outcome]) -> Callable[..., Outcome]:
+    """``fn`` with the process CPU time it took recorded in its outcome's ``cpu_s``."""
+
+    @functools.wraps(fn)
+    def timed(*args: Any, **kwargs: Any) -> Outcome:
+        c0 = time.process_time()
+        o = fn(*args, **kwargs)
+        return dataclasses.replace(o, cpu_s=time.process_time() - c0)
+
+    return timed
 
 
 def _failed(step: Step, run_id: str | None, exc: BaseException, t0: float) -> Outcome:
@@ -168,6 +183,7 @@ def _entries(folder: Path) -> list[Path]:
         return []
 
 
+@_cpu_timed
 def ingest_step(task: RunTask) -> Outcome:
     """Ingest the run's raw file(s) into ``RUN/``, unless its key is already recorded.
 
@@ -247,6 +263,7 @@ class CalibrationTask:
         return Path(self.out) / CALIBRATION_DIR / VEHICLE_FILE
 
 
+@_cpu_timed
 def calibrate_step(task: CalibrationTask, *ingested: Outcome) -> Outcome:
     """Fit the model on the calibration runs -> ``CAMPAIGN/calibration/VEHICLE.toml``."""
     t0 = time.perf_counter()
@@ -288,6 +305,7 @@ def calibrate_step(task: CalibrationTask, *ingested: Outcome) -> Outcome:
         return _failed(Step.CALIBRATE, None, exc, t0)
 
 
+@_cpu_timed
 def estimate_step(
     task: RunTask, settings: Settings, ingested: Outcome, calibrated: Outcome | None = None
 ) -> Outcome:
@@ -336,6 +354,7 @@ def estimate_step(
 _SUMMARY_KEYS = ("r", "r2", "rmse_mm", "mean_abs_residual_mm", "lag_m", "speed_kmh_mean", "length_m", "model")
 
 
+@_cpu_timed
 def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcome:
     """The run's error analysis -> ``RUN/metrics.json`` and figures."""
     t0 = time.perf_counter()
@@ -425,6 +444,7 @@ def _limits(settings: Settings) -> Path | None:
     return Path(settings.limits) if settings.limits else None
 
 
+@_cpu_timed
 def export_step(task: CampaignTask, *reports: Outcome) -> Outcome:
     """The campaign's dataset -> ``CAMPAIGN/dataset/`` (``trackforce export``), over
     the runs that are complete; redone when any of them changed."""
@@ -438,6 +458,7 @@ def export_step(task: CampaignTask, *reports: Outcome) -> Outcome:
     return _over_complete_runs(Step.EXPORT, task, reports, task.dataset, make)
 
 
+@_cpu_timed
 def campaign_report_step(task: CampaignTask, exported: Outcome, *reports: Outcome) -> Outcome:
     """The campaign's HTML report -> ``CAMPAIGN/report.html`` over its reported runs.
 
