@@ -192,7 +192,7 @@ def per_step(tasks: list) -> dict[str, tuple[int, float, float]]:
 def modelled_makespan(tasks: list, workers: int) -> float:
     """The campaign's wall time on ``workers`` free cores, from each task's measured CPU
     time: list scheduling of the graph (a run's ingest -> estimate -> report; the export
-    after every report, the campaign report after the export), ready tasks taken in
+    and the campaign report, side by side, after every report), ready tasks taken in
     run order, no scheduler overhead and no contention (what an idle machine bounds)."""
     from trackforce.campaign.steps import Step
 
@@ -210,7 +210,7 @@ def modelled_makespan(tasks: list, workers: int) -> float:
             return [(rid, chain[i - 1])] if i else []
         if s == Step.EXPORT:
             return [(r, Step.REPORT) for r in runs]
-        return [(None, Step.EXPORT)]
+        return [(r, Step.REPORT) for r in runs]  # the campaign report, beside the export
 
     done: dict[tuple, float] = {}
     free = [0.0] * workers

@@ -491,3 +491,26 @@ def test_a_run_cleans_only_its_own_leftovers(tmp_path: Path) -> None:
     _clean_leftovers(runs / "a")
     assert [p.exists() for p in mine] == [False, False]
     assert [p.exists() for p in theirs] == [True, True]
+
+
+def test_two_steps_recording_in_one_folder_at_once_keep_both_keys(tmp_path: Path) -> None:
+    """The campaign's export and its report run side by side and both record in
+    CAMPAIGN/.steps.json: neither record loses the other's."""
+    import threading
+
+    a, b = StepLog(tmp_path), StepLog(tmp_path)  # both read the file before either writes
+    barrier = threading.Barrier(2)
+
+    def record(log: StepLog, step: str) -> None:
+        barrier.wait()
+        for i in range(30):
+            log.record(f"{step}", f"key-{step}-{i}")
+
+    threads = [threading.Thread(target=record, args=(log, s)) for log, s in ((a, "export"), (b, "report"))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    final = StepLog(tmp_path)
+    assert final.key("export") == "key-export-29" and final.key("report") == "key-report-29"
+    assert [p.name for p in tmp_path.iterdir()] == [STEPS_FILE]  # no lock file left

@@ -9,7 +9,9 @@ written atomically *after* the output itself:
 
 - ``RUN/.steps.json`` for the steps of one run (only that run's chain of
   tasks writes it, one step after the other);
-- ``CAMPAIGN/.steps.json`` for the campaign's own steps (calibrate).
+- ``CAMPAIGN/.steps.json`` for the campaign's own steps (calibrate, export,
+  campaign report; the last two may record at once: :meth:`StepLog.record`
+  merges under the file's lock).
 
 A step whose key is recorded and whose outputs exist is skipped; a step
 killed half-way (kill -9) left its output under a temporary name and no
@@ -119,15 +121,24 @@ class StepLog:
         return self.key(step) == key and all(p.exists() for p in outputs)
 
     def record(self, step: str, key: str, **info: Any) -> None:
-        """Record ``step`` as done with ``key`` (atomically; after its outputs are in place)."""
-        self.steps[step] = {"key": key, "trackforce_version": TRACKFORCE_VERSION, **info}
-        if self.path.parent.is_dir():
-            atomic.write_text(self.path, json.dumps({"steps": self.steps}, indent=2, sort_keys=True))
+        """Record ``step`` as done with ``key`` (atomically; after its outputs are in place).
+
+        Two steps of one folder may record at once (the campaign's export and
+        its report run side by side): under the folder's lock the file is read
+        again and only ``step``'s entry replaced, so neither loses the other's."""
+        entry = {"key": key, "trackforce_version": TRACKFORCE_VERSION, **info}
+        self._update(lambda steps: steps.__setitem__(step, entry))
 
     def forget(self, *steps: str) -> None:
         """Drop ``steps`` (their outputs are about to be replaced)."""
         if any(s in self.steps for s in steps):
-            for s in steps:
-                self.steps.pop(s, None)
-            if self.path.parent.is_dir():
-                atomic.write_text(self.path, json.dumps({"steps": self.steps}, indent=2, sort_keys=True))
+            self._update(lambda current: [current.pop(s, None) for s in steps])
+
+    def _update(self, change: Callable[[dict[str, dict[str, Any]]], object]) -> None:
+        if not self.path.parent.is_dir():
+            change(self.steps)
+            return
+        with atomic.locked(self.path):
+            self.steps = StepLog(self.path.parent).steps
+            change(self.steps)
+            atomic.write_text(self.path, json.dumps({"steps": self.steps}, indent=2, sort_keys=True))

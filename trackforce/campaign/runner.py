@@ -169,11 +169,10 @@ def build_graph(
         handles[(rid, Step.REPORT)] = submit(report_step, task, settings, est, key=f"report-{rid}-{token}")
     reports = [handles[(rid, Step.REPORT)] for rid in tasks]
     done = CampaignTask(str(out), settings)
-    exported = submit(export_step, done, *reports, key=f"export-{token}")
-    handles[(None, Step.EXPORT)] = exported
+    handles[(None, Step.EXPORT)] = submit(export_step, done, *reports, key=f"export-{token}")
     if settings.figures:
         handles[(None, Step.CAMPAIGN_REPORT)] = submit(
-            campaign_report_step, done, exported, *reports, key=f"campaign-report-{token}"
+            campaign_report_step, done, *reports, key=f"campaign-report-{token}"
         )
     return handles
 

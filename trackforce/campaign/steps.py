@@ -459,11 +459,12 @@ def export_step(task: CampaignTask, *reports: Outcome) -> Outcome:
 
 
 @_cpu_timed
-def campaign_report_step(task: CampaignTask, exported: Outcome, *reports: Outcome) -> Outcome:
+def campaign_report_step(task: CampaignTask, *reports: Outcome) -> Outcome:
     """The campaign's HTML report -> ``CAMPAIGN/report.html`` over its reported runs.
 
-    It runs after the export (``exported``, whatever its status) because both
-    record their keys in ``CAMPAIGN/.steps.json``."""
+    It needs only the runs' reports, so it runs beside the export (both record
+    their keys in ``CAMPAIGN/.steps.json``, under its lock): the two serial
+    tails of a campaign take one worker each."""
     from trackforce.stages.report_html import REPORT_FILE
 
     def make() -> dict[str, Any]:
