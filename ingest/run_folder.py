@@ -164,7 +164,8 @@ def ingest_run(
     one recording into consecutive files, same format and channel map): they
     are read in the given order into one run; each file's first sample must
     come after the previous file's last one (else refused, naming both files
-    and times); a gap between files stays a gap; a tacho counter that restarts
+    and times), a first sample that repeats the previous file's last one (same
+    time, same values) being dropped once; a gap between files stays a gap; a tacho counter that restarts
     below the previous file's last count is offset by that count
     (:class:`_FileJoin`).  The run id defaults to the first file's name.
 
@@ -380,6 +381,7 @@ def _read_into(
                 offsets = {name: st.rows for name, st in sink.stats.items()}
                 if progress is not None:
                     progress(fraction, f"{sum(s.rows for s in sink.stats.values())} samples")
+            sink.warnings.extend(join.deduplicated)
         except RetypeNeeded as r:  # a column's inferred type did not hold: read again
             sink.abort()
             if type_hints.get(r.column) == r.type:
@@ -405,21 +407,26 @@ def _read_into(
 class _FileJoin:
     """Several consecutive files of one run, joined chunk by chunk: at each
     file's first chunk, every table's first time must come after the previous
-    file's last (else refused, naming both files and times); a ``tacho``
-    counter whose first value is below the previous file's last count (the
-    DAQ restarted it) is offset by that count from then on, so the count goes
-    on rising; a counter that continues is left as it is."""
+    file's last (else refused, naming both files and times), except that a
+    first sample equal to the previous file's last one, same time and same
+    values (a DAQ that repeats the boundary sample in both files), is dropped
+    once; the same time with other values is refused.  A ``tacho`` counter
+    whose first value is below the previous file's last count (the DAQ
+    restarted it) is offset by that count from then on, so the count goes on
+    rising; a counter that continues is left as it is."""
 
     def __init__(self, sources: list[SourceInfo]) -> None:
         self.sources = sources
         self.part = 0
         self.tacho_offset = 0.0
         self.last_tacho: float | None = None
+        self.last_rows: dict[str, dict[str, Any]] = {}  # table -> channel -> its last value so far
+        self.deduplicated: list[str] = []  # what was dropped, for the ingest's warnings
 
     def add(self, rec: Recording, part: int, stats: dict[str, Any]) -> Recording:
-        if part != self.part:
+        first_chunk = part != self.part
+        if first_chunk:
             self.part = part
-            self._check_order(rec, stats)
             self._restart_tacho(rec)
         tables = rec.tables
         if self.tacho_offset:
@@ -427,8 +434,13 @@ class _FileJoin:
                 name: _offset_tacho(t, self.tacho_offset) if "tacho" in t.channels else t
                 for name, t in tables.items()
             }
+        if first_chunk:
+            tables = self._check_order(tables, stats)
+        if tables is not rec.tables:
             rec = replace(rec, tables=tables)
-        for t in tables.values():
+        for name, t in tables.items():
+            if len(t):
+                self.last_rows[name] = {c: s.values[-1] for c, s in t.channels.items()}
             if "tacho" in t.channels:
                 v = np.asarray(t.channels["tacho"].values, dtype=float)
                 ok = v[np.isfinite(v)]
@@ -436,19 +448,48 @@ class _FileJoin:
                     self.last_tacho = float(ok[-1])
         return rec
 
-    def _check_order(self, rec: Recording, stats: dict[str, Any]) -> None:
+    def _check_order(self, tables: dict[str, Any], stats: dict[str, Any]) -> dict[str, Any]:
         prev, this = self.sources[self.part - 1], self.sources[self.part]
-        for name, t in rec.tables.items():
+        out = dict(tables)
+        for name, t in tables.items():
             st = stats.get(name)
             if st is None or not len(t.time_ns) or int(t.time_ns[0]) > st.end_ns:
                 continue
+            where = f"{this.name} starts at {_seconds(int(t.time_ns[0]))} but {prev.name} ends at {_seconds(st.end_ns)}"
+            if int(t.time_ns[0]) == st.end_ns:
+                last = self.last_rows.get(name, {})
+                differ = [
+                    c for c, s in t.channels.items() if c not in last or not _same_value(s.values[0], last[c])
+                ]
+                if differ:
+                    raise InputFileError(
+                        f"{this.name} starts with the sample at {_seconds(st.end_ns)} that {prev.name} ends with, "
+                        f"but with other values ({', '.join(differ)}; table '{name}'): a repeated boundary sample "
+                        "must repeat the values too",
+                        file=this.name,
+                        channel=t.channels[differ[0]].source_column or None,
+                    )
+                self.deduplicated.append(
+                    f"{this.name}: its first sample (table '{name}', {_seconds(st.end_ns)}) repeats "
+                    f"{prev.name}'s last, dropped once"
+                )
+                if len(t) == 1:
+                    del out[name]
+                    continue
+                out[name] = replace(
+                    t,
+                    time_ns=t.time_ns[1:],
+                    channels={c: replace(s, values=s.values[1:]) for c, s in t.channels.items()},
+                    row_offset=t.row_offset + 1,
+                )
+                continue
             raise InputFileError(
-                f"{this.name} starts at {_seconds(int(t.time_ns[0]))} but {prev.name} ends at "
-                f"{_seconds(st.end_ns)} (table '{name}'): the files of one run must follow "
-                "each other in time, given in their order",
+                f"{where} (table '{name}'): the files of one run must follow each other in time, "
+                "given in their order",
                 file=this.name,
                 channel=t.time_source or None,
             )
+        return out
 
     def _restart_tacho(self, rec: Recording) -> None:
         if self.last_tacho is None:
@@ -461,6 +502,16 @@ class _FileJoin:
             if ok.size and ok[0] < self.last_tacho:
                 self.tacho_offset += self.last_tacho
             return
+
+
+def _same_value(a: Any, b: Any) -> bool:
+    """Equal, a NaN (a dropout) equal to a NaN."""
+    if a == b:
+        return True
+    try:
+        return bool(np.isnan(a) and np.isnan(b))
+    except TypeError:
+        return False
 
 
 def _seconds(ns: int) -> str:

@@ -1,12 +1,16 @@
 """Several consecutive raw files of ONE run (a DAQ that splits a recording)
 ingest into one run: the same rows as the whole file, in order, refused when
-the files overlap in time, keyed on every source."""
+the files overlap in time (a first sample that repeats the previous file's last
+one, same time and values, is dropped once), keyed on every source; for
+CSV, TDMS, MDF4 and MCAP."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from conftest import assert_cli_refuses
@@ -179,3 +183,80 @@ def test_campaign_run_of_two_raw_files_is_processed(sim: Path, tmp_path: Path) -
     rows = pq.read_metadata(root / "runs" / "two" / "recording.parquet").num_rows
     assert rows == len((sim / "recording.csv").read_text().splitlines()) - 1
     assert (root / "runs" / "two" / "metrics.json").is_file()
+
+
+# --------------------------------------------------------------------------- every format; the boundary sample
+
+
+def _format_parts(out: Path, fmt: str, cut: int, *, repeat: bool = False, change: bool = False) -> tuple:
+    """A simulated run in ``fmt`` written whole and as two consecutive files split at
+    sample ``cut`` (GNSS fixes before the cut's time in the first);
+    ``repeat``: the second file starts with the first's last sample again;
+    ``change``: ... with one force value changed."""
+    import dataclasses
+
+    from samples import writers
+    from samples.simulate import synthesise_run
+
+    data = synthesise_run(SimConfig(length_km=0.2, seed=6, format=fmt))
+    out.mkdir(parents=True, exist_ok=True)
+    name = writers.RAW_NAME[fmt]
+    suffix = Path(name).suffix
+
+    def part(lo: int, hi: int, g: np.ndarray) -> Any:
+        per = {f.name for f in dataclasses.fields(data) if getattr(data, f.name) is not None}
+        rows = slice(lo, hi)
+        sliced = {
+            k: getattr(data, k)[rows] for k in ("t_s", "x_tg_m", "v_kmh", "pulses", "temp_c") if k in per
+        }
+        sliced["forces_kn"] = {k: v[rows].copy() for k, v in data.forces_kn.items()}
+        sliced["forces_true_n"] = {k: v[rows] for k, v in data.forces_true_n.items()}
+        sliced |= {"gnss_t_s": data.gnss_t_s[g], "lat_deg": data.lat_deg[g], "lon_deg": data.lon_deg[g]}
+        return dataclasses.replace(data, **sliced)
+
+    t_cut = data.t_s[cut]
+    first = part(0, cut, data.gnss_t_s < t_cut)
+    second = part(cut - 1 if repeat else cut, data.t_s.size, data.gnss_t_s >= t_cut)
+    if change:
+        second.forces_kn["Q_fR"][0] += 1.5
+    writers.write_raw(out / name, data)
+    paths = [out / f"part1{suffix}", out / f"part2{suffix}"]
+    writers.write_raw(paths[0], first)
+    writers.write_raw(paths[1], second)
+    (out / "reference.csv").unlink(missing_ok=True)
+    writers.write_reference(out / "reference.csv", data)
+    (out / "channels.toml").write_text(writers.channel_map(data, name, "reference.csv"))
+    return out / name, paths, out / "channels.toml"
+
+
+@pytest.mark.parametrize("fmt", ["tdms", "mdf4", "mcap"])
+def test_two_consecutive_files_of_every_format_ingest_to_the_whole_file(fmt: str, tmp_path: Path) -> None:
+    whole_raw, parts, cmap = _format_parts(tmp_path / "raw", fmt, 3001)
+    whole = ingest_run(whole_raw, cmap, tmp_path / "a", run_id="r").run_dir
+    joined = ingest_run(parts, cmap, tmp_path / "b", run_id="r", chunk_rows=1100)
+    assert f"part1{whole_raw.suffix} + part2{whole_raw.suffix}" in joined.message
+    _same_tables(whole, joined.run_dir)
+    meta = json.loads((joined.run_dir / "run.json").read_text())
+    assert [s["name"] for s in meta["sources"]] == [p.name for p in parts]
+
+
+@pytest.mark.parametrize("fmt", ["csv", "tdms", "mdf4", "mcap"])
+def test_a_repeated_boundary_sample_is_dropped_once(fmt: str, tmp_path: Path) -> None:
+    """A DAQ that writes the boundary sample at the end of one file and again at
+    the start of the next (same time, same values): one run, the rows of the whole file."""
+    whole_raw, parts, cmap = _format_parts(tmp_path / "raw", fmt, 3001, repeat=True)
+    whole = ingest_run(whole_raw, cmap, tmp_path / "a", run_id="r").run_dir
+    joined = ingest_run(parts, cmap, tmp_path / "b", run_id="r", chunk_rows=1100)
+    _same_tables(whole, joined.run_dir)
+    assert any("repeats" in w and "dropped once" in w for w in joined.warnings), joined.warnings
+
+
+@pytest.mark.parametrize("fmt", ["csv", "mdf4"])
+def test_a_boundary_sample_at_the_same_time_with_other_values_is_refused(fmt: str, tmp_path: Path) -> None:
+    _whole, parts, cmap = _format_parts(tmp_path / "raw", fmt, 3001, repeat=True, change=True)
+    with pytest.raises(InputFileError) as err:
+        ingest_run(parts, cmap, tmp_path / "b", run_id="r")
+    msg = str(err.value)
+    assert f"part2{parts[0].suffix} starts with the sample at 3.000000 s" in msg, msg
+    assert "other values (Q_fR" in msg, msg
+    assert not (tmp_path / "b").exists()
