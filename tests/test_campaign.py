@@ -514,3 +514,24 @@ def test_two_steps_recording_in_one_folder_at_once_keep_both_keys(tmp_path: Path
     final = StepLog(tmp_path)
     assert final.key("export") == "key-export-29" and final.key("report") == "key-report-29"
     assert [p.name for p in tmp_path.iterdir()] == [STEPS_FILE]  # no lock file left
+
+
+def _env_threads() -> tuple[str | None, ...]:
+    import os
+
+    return tuple(os.environ.get(k) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"))
+
+
+def test_processes_scheduler_workers_get_one_numerical_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    """As distributed's nanny does: 2 workers on 2 cores must not each start a BLAS/OpenMP
+    pool of 2; a value the user set is kept, and the parent's environment is restored."""
+    import multiprocessing as mp
+
+    from trackforce.campaign.runner import _one_thread_per_worker
+
+    for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")
+    with _one_thread_per_worker(), mp.get_context("spawn").Pool(1) as pool:
+        assert pool.apply(_env_threads) == ("1", "3", "1")
+    assert _env_threads() == (None, "3", None)
