@@ -57,12 +57,25 @@ def test_decimated_profile_draws_the_pixels_of_the_whole_series(
     assert rows_a.min() == rows_b.min()
 
 
-def test_scatter_draws_each_occupied_pixel_once() -> None:
+def test_scatter_draws_each_occupied_pixel_once_on_the_pngs_pixel_grid(tmp_path) -> None:  # noqa: ANN001
     rng = np.random.default_rng(5)
     x = rng.normal(size=100_000)
-    px, py, n = figures._pixel_density(x, x + 0.1 * rng.normal(size=x.size), 4.0, 450)
+    fig = figures._figure(5, 5)
+    ax = fig.subplots()
+    ax.set_xlim(-4, 4)
+    ax.set_ylim(-4, 4)
+    px, py, n = figures._pixel_density(ax, x, x + 0.3 * rng.normal(size=x.size))
     assert n.sum() == 100_000 and px.size == n.size < 100_000
-    assert len(set(zip(px.tolist(), py.tolist(), strict=True))) == px.size
+    centres = ax.transData.transform(np.column_stack([px, py]))
+    assert np.allclose(centres % 1, 0.25)  # inside its pixel: no pixel column left empty between cells
+    assert len({tuple(c) for c in np.floor(centres).astype(int).tolist()}) == px.size
+    # a scatter dense everywhere (17 points a pixel) is drawn with no white row or column
+    u = rng.uniform(-1, 1, size=(2, 2_000_000))
+    u[0, 0] = 1.0  # the limits: +-1.1
+    out = figures.scatter(tmp_path / "s.png", u[0], u[1], 0.0)
+    ink = _ink(out)
+    h, w = ink.shape
+    assert ink[int(h * 0.3) : int(h * 0.7), int(w * 0.4) : int(w * 0.6)].all()
 
 
 def test_campaign_spectra_mosaic_tiles_the_runs_figures(tmp_path) -> None:  # noqa: ANN001

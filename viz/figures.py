@@ -190,16 +190,14 @@ def profile_overlay(
     return _save(fig, path)
 
 
-def _pixel_density(
-    x: np.ndarray, y: np.ndarray, lim: float, pixels: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The points of a scatter on a ``pixels`` x ``pixels`` grid over [-lim, lim]²:
-    (x, y) of each occupied pixel's centre and the number of points in it."""
-    ix = np.clip(((x + lim) / (2 * lim) * pixels).astype(np.int64), 0, pixels - 1)
-    iy = np.clip(((y + lim) / (2 * lim) * pixels).astype(np.int64), 0, pixels - 1)
-    cells, counts = np.unique(ix * pixels + iy, return_counts=True)
-    centre = (np.arange(pixels) + 0.5) / pixels * 2 * lim - lim
-    return centre[cells // pixels], centre[cells % pixels], counts
+def _pixel_density(ax: Axes, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The points of a scatter on ``ax`` (limits set) by the PNG pixel they fall on:
+    (x, y) of a point inside each occupied pixel, in data units, and the number of points in it."""
+    px = np.floor(ax.transData.transform(np.column_stack([x, y]))).astype(np.int64)
+    cells, counts = np.unique(px, axis=0, return_counts=True)
+    # a quarter pixel in: Agg draws a ',' marker at exactly x.5 on either side (rows left empty)
+    centre = ax.transData.inverted().transform(cells + 0.25)
+    return centre[:, 0], centre[:, 1], counts
 
 
 def scatter(path: Path, reference_mm: np.ndarray, estimate_mm: np.ndarray, r: float, title: str = "") -> Path:
@@ -207,18 +205,18 @@ def scatter(path: Path, reference_mm: np.ndarray, estimate_mm: np.ndarray, r: fl
     darkness that of the points stacked there at alpha 0.4 (as if each were drawn)."""
     ok = np.isfinite(reference_mm) & np.isfinite(estimate_mm)
     fig = _figure(5, 5)
-    _margins(fig, 0.7, 0.15, 0.55, 0.35)
+    _margins(fig, 0.9, 0.3, 0.55, 0.35)  # room for labels such as "−10.0"
     ax = fig.subplots()
     lim = float(np.nanmax(np.abs(reference_mm[ok])) * 1.1) if ok.any() else 1.0
-    if ok.any():
-        px, py, n = _pixel_density(reference_mm[ok], estimate_mm[ok], lim, _columns(ax))
-        alpha = 1 - (1 - 0.4) ** n  # n dots of alpha 0.4 stacked on one pixel
-        for level in np.unique(np.minimum(n, 8)):  # a handful of draw calls, one per stacking depth
-            sel = np.minimum(n, 8) == level
-            ax.plot(px[sel], py[sel], ",", alpha=float(alpha[sel][0]), color="#444")
-    ax.plot([-lim, lim], [-lim, lim], color="#e65a1e", lw=1)
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
+    if ok.any():
+        px, py, n = _pixel_density(ax, reference_mm[ok], estimate_mm[ok])
+        depth = np.minimum(n, 8)  # a handful of draw calls, one per stacking depth (8 x 0.4: black)
+        for level in np.unique(depth):
+            sel = depth == level
+            ax.plot(px[sel], py[sel], ",", alpha=float(1 - 0.6**level), color="#444")
+    ax.plot([-lim, lim], [-lim, lim], color="#e65a1e", lw=1)
     ax.set_xlabel("measured [mm]")
     ax.set_ylabel("estimated [mm]")
     ax.set_title(f"{title}  R = {r:.3f}".strip())
@@ -272,7 +270,9 @@ def spectra_welch(
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.yaxis.set_major_locator(LogLocator(base=10, numticks=12))
         ax.yaxis.set_major_formatter(FuncFormatter(_plain_log_label))
-        ax.yaxis.set_minor_locator(NullLocator())  # 8 unlabelled ticks a decade: costly to lay out, say nothing
+        ax.yaxis.set_minor_locator(
+            NullLocator()
+        )  # 8 unlabelled ticks a decade: costly to lay out, say nothing
         ax.set_xlim(hi, lo)  # long wavelengths left, as frequency increases to the right
         ax.set_xlabel("wavelength [m]")
         ax.set_ylabel("PSD [mm² m]")
