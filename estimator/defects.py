@@ -42,6 +42,7 @@ Examples
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -125,6 +126,27 @@ def _is_lobe_of(f: tuple[float, ...], g: tuple[float, ...], within_m: float, rat
     return f[4] != g[4] and abs(f[1] - g[1]) < within_m and f[0] <= ratio * g[0]
 
 
+def _drop_lobes(
+    found: list[tuple[float, float, float, float, float]], within_m: float, ratio: float
+) -> list[tuple[float, float, float, float, float]]:
+    """``found`` (amplitude, peak x, start, end, sign) without the band-pass lobes of larger
+    ones (:func:`_is_lobe_of`), taken largest first; each is compared only with the kept
+    ones whose peak is within ``within_m`` (kept sorted by peak chainage), so the cost
+    grows as n log n with the run's length, not n²."""
+    kept: list[tuple[float, float, float, float, float]] = []
+    xs: list[float] = []  # peak chainage of each kept one, sorted; ``near`` in the same order
+    near: list[tuple[float, float, float, float, float]] = []
+    for f in sorted(found, key=lambda t: -t[0]):
+        lo = bisect.bisect_right(xs, f[1] - within_m)
+        hi = bisect.bisect_left(xs, f[1] + within_m)
+        if not any(_is_lobe_of(f, g, within_m, ratio) for g in near[lo:hi]):
+            kept.append(f)
+            k = bisect.bisect_left(xs, f[1])
+            xs.insert(k, f[1])
+            near.insert(k, f)
+    return kept
+
+
 def _crossing(x: np.ndarray, a: np.ndarray, i_out: int, i_in: int, thr: float) -> float:
     """Chainage between grid points i_out (below thr or invalid) and i_in (>= thr) where |d| = thr."""
     if not (0 <= i_out < a.size) or not np.isfinite(a[i_out]):
@@ -193,10 +215,7 @@ def detect_defects(
         start = _crossing(x, a, int(i0) - 1, int(i0), det.threshold_mm)
         end = _crossing(x, a, int(i1), int(i1) - 1, det.threshold_mm)
         found.append((amp, xp, start, end, float(np.sign(d[ip]))))
-    kept: list[tuple[float, float, float, float, float]] = []
-    for f in sorted(found, key=lambda t: -t[0]):
-        if not any(_is_lobe_of(f, g, det.min_separation_m, det.lobe_ratio) for g in kept):
-            kept.append(f)
+    kept = _drop_lobes(found, det.min_separation_m, det.lobe_ratio)
     if not kept:
         return empty
     kept.sort(key=lambda t: t[1])
