@@ -90,9 +90,7 @@ def png_bytes(draw: Any, *args: Any, **kwargs: Any) -> bytes:
 
 def _columns(ax: Axes) -> int:
     """Pixel columns of ``ax`` in the saved PNG."""
-    fig = ax.get_figure()
-    assert fig is not None
-    return max(1, int(ax.get_position().width * fig.get_size_inches()[0] * DPI))
+    return max(1, int(ax.get_window_extent().width))  # the figure's dpi is the PNG's (DPI)
 
 
 def minmax_decimate(x: np.ndarray, y: np.ndarray, columns: int) -> tuple[np.ndarray, np.ndarray]:
