@@ -209,3 +209,29 @@ def test_a_run_without_reference_reports_the_estimate_alone(reported: Path, tmp_
     assert sorted(p.name for p in (run / "figures").glob("*.png")) == ["profile.png", "sections.png"]
     html = _html(run / "report.html")
     assert "no optical reference" in html and len(_images(html)) == 2
+
+
+def test_the_campaign_spectra_are_the_runs_own_figures_side_by_side(reported: Path, tmp_path: Path) -> None:
+    """Each run's spectra panel is drawn once, in its own report; the campaign's figure
+    is those PNGs tiled (and a run whose PNG is missing or older than its metrics is
+    drawn again, in memory, not in the run's folder)."""
+    import numpy as np
+    from PIL import Image
+
+    from trackforce.stages.report import report_campaign
+
+    tiles = [Image.open(reported / "runs" / r / "figures" / "spectra_welch.png") for r in ("r100", "r160")]
+    mosaic = Image.open(reported / "figures" / "spectra_welch.png").convert("RGB")
+    assert mosaic.size == (sum(t.width for t in tiles), max(t.height for t in tiles))
+    assert np.array_equal(
+        np.asarray(mosaic)[: tiles[0].height, : tiles[0].width], np.asarray(tiles[0].convert("RGB"))
+    )
+    camp = tmp_path / "camp"
+    shutil.copytree(reported, camp)
+    (camp / "runs" / "r100" / "figures" / "spectra_welch.png").unlink()
+    os.utime(camp / "runs" / "r160" / "metrics.json")  # newer than its PNG: redrawn
+    report_campaign(camp)
+    again = Image.open(camp / "figures" / "spectra_welch.png").convert("RGB")
+    assert again.size == mosaic.size
+    assert (np.asarray(again) != 255).any(axis=2).mean() > 0.05  # drawn panels, not blank tiles
+    assert not (camp / "runs" / "r100" / "figures" / "spectra_welch.png").exists()
