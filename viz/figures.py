@@ -248,7 +248,7 @@ def spectra_welch(
     rows = (n + cols - 1) // cols
     fig = _figure(4.6 * cols + 0.6, 3.6 * rows)
     top_in = 0.75 if n > 1 or title else 0.35  # one panel (a run's, a campaign tile): no suptitle
-    _margins(fig, 0.75, 0.2, 0.55, top_in, wspace=0.32 * 3 / cols, hspace=0.48)
+    _margins(fig, 0.75, 0.3, 0.55, top_in, wspace=0.32 * 3 / cols, hspace=0.48)
     axes = fig.subplots(rows, cols, squeeze=False)
     lo, hi = band_m[0] / 2, band_m[1] * 2
     ticks = [t for t in (1.5, 2, 3, 5, 7, 10, 15, 25, 40, 50) if lo <= t <= hi]
