@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.signal
 
-from estimator.gaps import bridge
+from estimator.gaps import bridge, fill_gaps
 from estimator.lines import LINE_WIDTH_HZ, detect_line_hz, notch_sos
 from estimator.models import VehicleParams
 from estimator.odometry import smooth_distance
@@ -52,6 +52,12 @@ def resolve_line(config: EstimateConfig, inputs: np.ndarray, fs: float) -> float
         seg = total[good]
         return detect_line_hz(seg - seg.mean(), fs)
     return float(config.line_hz)
+
+
+def gap_fill_orders(config: EstimateConfig, fs: float) -> tuple[int, int]:
+    """(AR order, context samples) of the dropout fill (:func:`estimator.gaps.fill_gaps`)."""
+    order = int(round(config.gap_ar_s * fs))
+    return order, 10 * order
 
 
 def decimation_factor(model_rate_hz: float | None, step_m: float, fs: float, speed_mps: np.ndarray) -> int:
@@ -148,7 +154,7 @@ def prepare_inputs(
     bad = np.zeros(time_ns.size, bool)
     filled = np.empty_like(inputs)
     for j in range(inputs.shape[0]):
-        filled[j], long_gaps = bridge(inputs[j], int(round(config.max_gap_s * fs)))
+        filled[j], long_gaps = fill_gaps(inputs[j], int(round(config.max_gap_s * fs)), *gap_fill_orders(config, fs))
         bad |= long_gaps
     del inputs  # memory: every (rows, n) array at the recording's rate counts on a 2 h run
     bad = extend_forward(bad, int(round(config.gap_settle_s * fs)))

@@ -60,6 +60,9 @@ class EstimateConfig:
     max_gap_s: float = 0.05  # NaN dropouts up to this long are bridged, longer are masked
     # and so is this long after a masked dropout: the model rings from the fill
     gap_settle_s: float = 1.0
+    # bridged dropouts are filled by an autoregressive interpolation with this
+    # memory [s] (0: a straight line; estimator.gaps.fill_gaps)
+    gap_ar_s: float = 0.05
     notches: bool | None = None
     line_hz: float | Literal["auto"] | None = "auto"
     # batch: the model runs at about this rate (None: the recording's)
@@ -78,6 +81,8 @@ class EstimateConfig:
             raise ParameterError(f"model_rate_hz {self.model_rate_hz!r} must be >= 50 Hz (or None)")
         if not self.gap_settle_s >= 0:
             raise ParameterError(f"gap_settle_s {self.gap_settle_s!r} must be >= 0")
+        if not self.gap_ar_s >= 0:
+            raise ParameterError(f"gap_ar_s {self.gap_ar_s!r} must be >= 0")
         if not self.max_gap_s >= 0:
             raise ParameterError(f"max_gap_s {self.max_gap_s!r} must be >= 0")
         if self.wheel_circumference_m is not None and not self.wheel_circumference_m > 2 * self.step_m:
@@ -102,6 +107,7 @@ class EstimateConfig:
             "min_speed_mps": self.min_speed_mps,
             "max_gap_s": self.max_gap_s,
             "gap_settle_s": self.gap_settle_s,
+            "gap_ar_s": self.gap_ar_s,
             "notches": self.use_notches,
             "line_hz": self.line_hz,
             "wheel_circumference_m": self.wheel_circumference_m,
