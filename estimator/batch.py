@@ -8,7 +8,7 @@ import numpy as np
 import scipy.signal
 
 from estimator.bands import bandpass
-from estimator.gaps import bridge
+from estimator.gaps import bridge, nan_runs
 from estimator.gridding import Gridder
 from estimator.inputs import extend_forward, prepare_inputs, resolve_line, sample_rate_hz
 from estimator.models import VehicleParams
@@ -23,7 +23,7 @@ from estimator.profile import (
     finish_profile,
     make_plan,
 )
-from estimator.streaming import delay_from_bins_m, hold_nan
+from estimator.streaming import CausalBand, delay_from_bins_m, hold_nan
 
 
 def estimate_profile(
@@ -84,12 +84,19 @@ def estimate_profile(
     k0, vals, badg = grid_whole(plan, config.step_m, y, dist, t_rel, speed, bad_t)
     raw = vals[0]
     valid = ~badg & np.isfinite(raw)
-    raw_f, _ = bridge(np.where(valid, raw, np.nan), raw.size)
-    if plan.rev_sos is not None:
-        raw_f = scipy.signal.sosfiltfilt(plan.rev_sos, raw_f)
-    est = bandpass(config.band, config.step_m).apply(raw_f, zero_phase=True)
-    valid[: plan.edge_bins] = False
-    valid[-plan.edge_bins :] = False
+    est = np.full(raw.size, np.nan)
+    pieces = restart_segments(valid, vals[2] < max(config.min_speed_mps, 1e-3))
+    for a, b in pieces:  # each stretch between two stops filtered on its own: restarted cleanly
+        raw_f, _ = bridge(np.where(valid[a:b], raw[a:b], np.nan), b - a)
+        if plan.rev_sos is not None:
+            raw_f = scipy.signal.sosfiltfilt(plan.rev_sos, raw_f)
+        est[a:b] = bandpass(config.band, config.step_m).apply(raw_f, zero_phase=True)
+        valid[a : a + plan.edge_bins] = False
+        valid[max(b - plan.edge_bins, a) : b] = False
+    if len(pieces) > 1:
+        notes.append(
+            f"filters restarted after {len(pieces) - 1} stop(s) (speed below {config.min_speed_mps:.1f} m/s)"
+        )
     d_grid = plan.d0 + config.step_m * (k0 + np.arange(raw.size))
     return finish_profile(
         geometry,
@@ -105,6 +112,25 @@ def estimate_profile(
         0.0,
         line_hz,
     )
+
+
+def restart_segments(valid: np.ndarray, slow: np.ndarray) -> list[tuple[int, int]]:
+    """The stretches [a, b) of the grid to filter each on its own: split at
+    every masked run of bins that contains a ``slow`` bin (a stop or a crawl:
+    the model's output there is not the track, and no bridge across it is
+    either); masked runs without a slow bin (dropouts) stay bridged.  Each
+    stretch keeps at least one valid bin; empty grids give [(0, n)]."""
+    n = valid.size
+    runs = nan_runs(~valid)
+    cuts = [(int(a), int(b)) for a, b in runs if slow[a:b].any() and 0 < a and b < n]
+    bounds, start = [], 0
+    for a, b in cuts:
+        if valid[start:a].any():
+            bounds.append((start, a))
+        start = b
+    if valid[start:n].any() or not bounds:
+        bounds.append((start, n))
+    return bounds
 
 
 def grid_whole(
@@ -176,19 +202,16 @@ def causal_profile(
     bad_t |= ~(speed >= max(config.min_speed_mps, 1e-3))
     t_rel = (time_ns - time_ns[0]).astype(np.float64)
     k0, vals, badg = grid_whole(plan, config.step_m, y, d, t_rel, speed, bad_t)
-    raw = vals[0].copy()
-    valid = ~badg & np.isfinite(raw)
-    # masked bins hold the previous bin (0 before the first): causal, no look-ahead
-    raw = hold_nan(raw[None, :], np.zeros(1))[0]
-    if plan.rev_sos is not None:
-        raw = scipy.signal.sosfilt(plan.rev_sos, raw)
-    est = scipy.signal.sosfilt(plan.band_sos, raw)
-    valid[: plan.edge_bins] = False  # the causal filters' start-up
+    valid = ~badg & np.isfinite(vals[0])
+    band = CausalBand(plan)  # masked bins hold the previous bin; the filters restart after a stop
+    est, valid, raw = band.run(vals[0], valid, vals[2] < max(config.min_speed_mps, 1e-3))
     nominal = causal_delay_m(config)
-    delay = delay_from_bins_m(raw, plan, config, nominal)
+    delay = delay_from_bins_m(raw, plan, config, nominal, valid=valid)
     notes = list(plan.notes) + [
         f"causal run: measured delay {delay:.2f} m (group delay at the band centre: {nominal:.2f} m)"
     ]
+    if band.restarts:
+        notes.append(f"filters restarted after {band.restarts} stop(s)")
     d_grid = plan.d0 + config.step_m * (k0 + np.arange(raw.size))
     return finish_profile(
         geometry,

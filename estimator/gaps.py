@@ -73,9 +73,7 @@ def lsar_fill(before: np.ndarray, n_missing: int, after: np.ndarray, a: np.ndarr
     return np.linalg.lstsq(au, rhs, rcond=None)[0]
 
 
-def fill_gaps(
-    values: np.ndarray, max_gap: int, order: int, context: int
-) -> tuple[np.ndarray, np.ndarray]:
+def fill_gaps(values: np.ndarray, max_gap: int, order: int, context: int) -> tuple[np.ndarray, np.ndarray]:
     """:func:`bridge`, but NaN runs up to ``max_gap`` samples are filled by
     least-squares autoregressive interpolation (:func:`lsar_fill`) with an
     AR(``order``) fitted on up to ``context`` finite samples each side (after

@@ -154,7 +154,9 @@ def prepare_inputs(
     bad = np.zeros(time_ns.size, bool)
     filled = np.empty_like(inputs)
     for j in range(inputs.shape[0]):
-        filled[j], long_gaps = fill_gaps(inputs[j], int(round(config.max_gap_s * fs)), *gap_fill_orders(config, fs))
+        filled[j], long_gaps = fill_gaps(
+            inputs[j], int(round(config.max_gap_s * fs)), *gap_fill_orders(config, fs)
+        )
         bad |= long_gaps
     del inputs  # memory: every (rows, n) array at the recording's rate counts on a 2 h run
     bad = extend_forward(bad, int(round(config.gap_settle_s * fs)))

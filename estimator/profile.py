@@ -56,7 +56,10 @@ class EstimateConfig:
     band: Band = Band.D1
     step_m: float = 0.25
     highpass_hz: float = HIGHPASS_HZ
-    min_speed_mps: float = 30 / 3.6  # below this D1 falls into the high-pass: masked
+    # below this speed D1's longest wavelength (25 m) is under 0.5 Hz, 5x the 0.1 Hz
+    # high-pass, where the model calibrated at speed no longer holds: masked, and
+    # the filters restart after it (docs/estimator.md "Stops and low speed")
+    min_speed_mps: float = 12.5
     max_gap_s: float = 0.05  # NaN dropouts up to this long are bridged, longer are masked
     # and so is this long after a masked dropout: the model rings from the fill
     gap_settle_s: float = 1.0

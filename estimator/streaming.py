@@ -74,6 +74,7 @@ class StreamingEstimator:
         self.line_history: list[tuple[float, float | None]] = []  # (stream time s, line Hz)
         self._nominal_delay_m = causal_delay_m(config)
         self._raw_bins: list[np.ndarray] = []
+        self._valid_bins: list[np.ndarray] = []
         self.n_in = self.plan.model.n_in - (2 if self.plan.spec.uses_history else 0)
         self._u0: np.ndarray | None = None
         self._hold: np.ndarray | None = None
@@ -84,10 +85,7 @@ class StreamingEstimator:
         self._v_z: np.ndarray | None = None
         self._last_d: float | None = None
         self._grid = Gridder(self.plan.model.n_out, self.plan.d0, config.step_m)
-        self._z_rev = np.zeros((1, 2))
-        self._z_band = np.zeros((self.plan.band_sos.shape[0], 2))
-        self._last_valid_raw = 0.0
-        self._n_bins = 0
+        self._band = CausalBand(self.plan)
         self._hist_d: np.ndarray | None = None
         self._last_bad: int | None = None  # sample index of the last dropout seen
         self._n_seen = 0
@@ -194,7 +192,8 @@ class StreamingEstimator:
         measured on the stream so far (the group delay at the band centre
         until 4 of the band's longest wavelengths have passed)."""
         raw = np.concatenate(self._raw_bins) if self._raw_bins else np.zeros(0)
-        return delay_from_bins_m(raw, self.plan, self.config, self._nominal_delay_m, max_lag_m)
+        ok = np.concatenate(self._valid_bins) if self._valid_bins else np.zeros(0, bool)
+        return delay_from_bins_m(raw, self.plan, self.config, self._nominal_delay_m, max_lag_m, ok)
 
     @property
     def delay_m(self) -> float:
@@ -222,20 +221,14 @@ class StreamingEstimator:
         m = vals.shape[1]
         if m == 0:
             return self._empty()
-        raw = vals[0].copy()
-        valid = ~badg & np.isfinite(raw)
-        # masked bins keep the model's own (continuous) output: holding a value there and
-        # jumping back would step the causal band-pass, and no causal bridge can look ahead
-        for i in np.flatnonzero(~np.isfinite(raw)):
-            raw[i] = raw[i - 1] if i > 0 else self._last_valid_raw
-        self._last_valid_raw = raw[-1]
-        if self.plan.rev_sos is not None:
-            raw, self._z_rev = scipy.signal.sosfilt(self.plan.rev_sos, raw, zi=self._z_rev)
-        self._raw_bins.append(raw.copy())
-        est, self._z_band = scipy.signal.sosfilt(self.plan.band_sos, raw, zi=self._z_band)
-        idx = self._n_bins + np.arange(m)
-        valid &= idx >= self.plan.edge_bins  # the causal filters' start-up
-        self._n_bins += m
+        # masked bins keep the model's own (continuous) output (NaN: the previous bin):
+        # holding a value there and jumping back would step the causal band-pass, and no
+        # causal bridge can look ahead; after a stop the filters restart (CausalBand)
+        slow = vals[2] < max(self.config.min_speed_mps, 1e-3)
+        valid = ~badg & np.isfinite(vals[0])
+        est, valid, held = self._band.run(vals[0], valid, slow)
+        self._raw_bins.append(held)
+        self._valid_bins.append(valid)
         d_grid = self.plan.d0 + self.config.step_m * (k0 + np.arange(m))
         return ProfileChunk(
             distance_m=d_grid,
@@ -258,6 +251,8 @@ class StreamingEstimator:
             f"causal (streaming) run: measured delay {delay:.2f} m "
             f"(group delay at the band centre: {self._nominal_delay_m:.2f} m)"
         ]
+        if self._band.restarts:
+            notes.append(f"filters restarted after {self._band.restarts} stop(s)")
         if self.line_history:
             notes.append(
                 "line tracked: "
@@ -279,6 +274,72 @@ class StreamingEstimator:
             delay,
             self.line_hz if self.plan.line_sos is not None else None,
         )
+
+
+class CausalBand:
+    """The causal distance-domain stage (revolution notch, band-pass) over
+    gridded bins, chunk by chunk, that restarts after a stop: the first valid
+    bin after a masked run holding a slow bin (standstill, crawl) starts the
+    filters again from steady state at its own value, and the next
+    ``plan.edge_bins`` are masked as at the stream's start (the model's
+    output during the stop is not the track, and a causal filter cannot
+    bridge it).  Masked bins that are not finite hold the previous bin."""
+
+    def __init__(self, plan: Plan) -> None:
+        self.plan = plan
+        self.z_band = np.zeros((plan.band_sos.shape[0], 2))
+        self.z_rev = np.zeros((1, 2))
+        self.last_raw = 0.0
+        self.n = 0  # bins seen
+        self.last_slow = -1  # last masked slow bin (absolute index)
+        self.last_valid = -1  # last valid bin
+        self.restart_at = 0  # where the filters last (re)started
+        self.restarts = 0
+
+    def run(
+        self, raw: np.ndarray, valid: np.ndarray, slow: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """raw (m,) gridded model output (NaN allowed), valid (m,), slow (m,) ->
+        (estimate (m,), valid (m,), the held pre-band-pass bins (m,))."""
+        m = raw.size
+        r0 = self.restart_at
+        raw = raw.copy()
+        for i in np.flatnonzero(~np.isfinite(raw)):
+            raw[i] = raw[i - 1] if i > 0 else self.last_raw
+        if m:
+            self.last_raw = float(raw[-1])
+        idx = self.n + np.arange(m)
+        last_slow = np.maximum.accumulate(np.where(~valid & slow, idx, self.last_slow))
+        prev_valid = np.concatenate(
+            [[self.last_valid], np.maximum.accumulate(np.where(valid, idx, self.last_valid))[:-1]]
+        )
+        restart = valid & (last_slow > prev_valid) & (last_slow >= 0)
+        if m:
+            self.last_slow = int(last_slow[-1])
+            self.last_valid = int(max(self.last_valid, idx[valid].max() if valid.any() else -1))
+        est = np.empty(m)
+        held = np.empty(m)
+        cuts = [0, *np.flatnonzero(restart).tolist(), m]
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+            if b <= a:
+                continue
+            if restart[a]:
+                self.restart_at = int(idx[a])
+                self.restarts += 1
+                if self.plan.rev_sos is not None:
+                    self.z_rev = scipy.signal.sosfilt_zi(self.plan.rev_sos) * raw[a]
+            x = raw[a:b]
+            if self.plan.rev_sos is not None:
+                x, self.z_rev = scipy.signal.sosfilt(self.plan.rev_sos, x, zi=self.z_rev)
+            if restart[a]:
+                self.z_band = scipy.signal.sosfilt_zi(self.plan.band_sos) * x[0]
+            held[a:b] = x
+            est[a:b], self.z_band = scipy.signal.sosfilt(self.plan.band_sos, x, zi=self.z_band)
+        ok = valid & np.isfinite(est)
+        # the start-up after the stream's start and after every restart
+        ok &= idx >= np.maximum.accumulate(np.where(restart, idx, r0)) + self.plan.edge_bins
+        self.n += m
+        return est, ok, held
 
 
 LINE_WINDOW_S = 60.0  # the tracker looks at the last minute
@@ -331,19 +392,25 @@ class LineTracker:
 
 
 def delay_from_bins_m(
-    raw: np.ndarray, plan: Plan, config: EstimateConfig, nominal_m: float, max_lag_m: float = 10.0
+    raw: np.ndarray,
+    plan: Plan,
+    config: EstimateConfig,
+    nominal_m: float,
+    max_lag_m: float = 10.0,
+    valid: np.ndarray | None = None,
 ) -> float:
     """Shift [m, along the travel direction] that best aligns the causal
     band-pass of the gridded (pre-band-pass) bins ``raw`` (n,) with their
-    zero-phase band-pass; ``nominal_m`` until 4 of the band's longest
-    wavelengths have passed."""
+    zero-phase band-pass, on the ``valid`` bins (None: all); ``nominal_m``
+    until 4 of the band's longest wavelengths have passed."""
     step = config.step_m
     edge = plan.edge_bins
-    if raw.size < 4 * edge + 10:
+    ok = np.ones(raw.size, bool) if valid is None else np.asarray(valid, bool)
+    if ok.sum() < 4 * edge + 10:
         return nominal_m
-    raw = raw[-400_000:]  # the last 100 km at 0.25 m: enough, and bounded
-    causal = scipy.signal.sosfilt(plan.band_sos, raw)
-    zero = bandpass(config.band, step).apply(raw, zero_phase=True)
+    raw, ok = raw[-400_000:], ok[-400_000:]  # the last 100 km at 0.25 m: enough, and bounded
+    causal = np.where(ok, scipy.signal.sosfilt(plan.band_sos, raw), np.nan)
+    zero = np.where(ok, bandpass(config.band, step).apply(raw, zero_phase=True), np.nan)
     return _best_shift_m(causal[edge:-edge], zero[edge:-edge], step, max_lag_m)
 
 
