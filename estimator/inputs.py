@@ -20,7 +20,7 @@ import numpy as np
 import scipy.signal
 
 from estimator.gaps import bridge, fill_gaps
-from estimator.lines import LINE_WIDTH_HZ, detect_line_hz, notch_sos
+from estimator.lines import detect_line_hz, notch_tracked_inplace, resolve_lines
 from estimator.models import VehicleParams
 from estimator.odometry import smooth_distance
 from schemas.errors import ParameterError
@@ -149,8 +149,9 @@ def prepare_inputs(
     fs = sample_rate_hz(time_ns)
     spec = config.spec
     inputs = spec.inputs(forces_n)
-    line_hz = resolve_line(config, inputs, fs)
-    notes: list[str] = []
+    track = resolve_lines(config, inputs, fs)  # the lines, block by block (continuous)
+    line_hz = None if track is None else track.strongest_hz()
+    notes: list[str] = [] if track is None else [f"line notches: {track.summary()}"]
     bad = np.zeros(time_ns.size, bool)
     filled = np.empty_like(inputs)
     for j in range(inputs.shape[0]):
@@ -181,12 +182,11 @@ def prepare_inputs(
     # the zero-phase notch and anti-alias filters, one input row at a time, in
     # place and in blocks (bit for bit scipy's sosfiltfilt, without its
     # full-length temporaries), each row decimated as soon as it is filtered
-    notch = None if line_hz is None else notch_sos(line_hz, fs, LINE_WIDTH_HZ)
     aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos") if q > 1 else None
     out = u if q == 1 else np.empty((u.shape[0], -(-u.shape[1] // q)))
     for j in range(u.shape[0]):
-        if notch is not None:
-            sosfiltfilt_inplace(notch, u[j])
+        if track is not None:
+            notch_tracked_inplace(u[j], fs, track)
         if aa is not None:  # zero-phase anti-alias, then the model at fs / q (its dynamics are far below)
             out[j] = sosfiltfilt_inplace(aa, u[j])[::q]
     u = out

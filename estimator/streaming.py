@@ -11,7 +11,13 @@ import scipy.signal
 from estimator.bands import bandpass
 from estimator.gridding import Gridder
 from estimator.inputs import extend_forward
-from estimator.lines import LINE_WIDTH_HZ, detect_line_hz, notch_sos
+from estimator.lines import (
+    LINE_UPDATE_S,
+    LINE_WINDOW_S,
+    detect_lines_hz,
+    lines_sos,
+    same_lines,
+)
 from estimator.models import VehicleParams
 from estimator.profile import (
     EstimateConfig,
@@ -71,7 +77,8 @@ class StreamingEstimator:
         first_line = None if config.line_hz == "auto" else config.line_hz
         self.plan = make_plan(params, geometry, config, self.fs, first_line)  # type: ignore[arg-type]
         self.line_hz: float | None = first_line  # type: ignore[assignment]
-        self.line_history: list[tuple[float, float | None]] = []  # (stream time s, line Hz)
+        self.line_history: list[tuple[float, tuple[float, ...]]] = []  # (stream time s, lines Hz)
+        self.lines_hz: tuple[float, ...] = () if first_line is None else (float(first_line),)
         self._nominal_delay_m = causal_delay_m(config)
         self._raw_bins: list[np.ndarray] = []
         self._valid_bins: list[np.ndarray] = []
@@ -172,19 +179,17 @@ class StreamingEstimator:
         filter state carries over: same structure, new coefficients)."""
         assert self._tracker is not None
         found = self._tracker.push(u.sum(axis=0))
-        if found is None:
+        if found is None or same_lines(found, self.lines_hz):
             return
-        line = found[0]
-        old = self.line_hz
-        if line is None and old is None:
-            return
-        if line is not None and old is not None and abs(line - old) < LINE_MOVE_HZ:
-            return
-        self.line_hz = line
-        sos = notch_sos(line, self.fs, LINE_WIDTH_HZ) if line is not None else None
+        self.lines_hz = found
+        self.line_hz = found[0] if found else None
+        sos = lines_sos(found, self.fs)
+        n_sec = 0 if sos is None else sos.shape[0]
+        if n_sec != self._z_line[0].shape[0]:  # another number of lines: those notches start from rest
+            self._z_line = [np.zeros((n_sec, 2)) for _ in self._z_line]
         self.plan = replace(self.plan, line_sos=sos)
         t_s = (int(time_ns[-1]) - (self._t0 or 0)) / 1e9
-        self.line_history.append((round(t_s, 2), None if line is None else round(line, 3)))
+        self.line_history.append((round(t_s, 2), tuple(round(f, 3) for f in found)))
 
     def measured_delay_m(self, max_lag_m: float = 10.0) -> float:
         """Shift [m, along the travel direction] that best aligns the causal
@@ -257,7 +262,8 @@ class StreamingEstimator:
             notes.append(
                 "line tracked: "
                 + ", ".join(
-                    f"{f if f is None else f'{f:.2f} Hz'} from {t:.0f} s" for t, f in self.line_history
+                    f"{'/'.join(f'{x:.2f}' for x in f) + ' Hz' if f else 'none'} from {t:.0f} s"
+                    for t, f in self.line_history
                 )
             )
         return finish_profile(
@@ -342,16 +348,11 @@ class CausalBand:
         return est, ok, held
 
 
-LINE_WINDOW_S = 60.0  # the tracker looks at the last minute
-LINE_UPDATE_S = 10.0  # and looks again every ten seconds
-LINE_MOVE_HZ = 0.05  # the notch moves when the line has moved by this much
-
-
 class LineTracker:
     """Continuous detection of the narrow line near 8 Hz in a stream.
 
     Decimates the model input causally to ~50 Hz, keeps the last
-    ``LINE_WINDOW_S`` and runs :func:`estimator.lines.detect_line_hz` on it
+    ``LINE_WINDOW_S`` and runs :func:`estimator.lines.detect_lines_hz` on it
     every ``LINE_UPDATE_S``: the line may drift or appear late in a run.
 
     Examples
@@ -372,8 +373,9 @@ class LineTracker:
         self.buf = np.zeros(0)
         self.since = 0  # kept samples since the last detection
 
-    def push(self, x: np.ndarray) -> tuple[float | None] | None:
-        """Feed samples (n,); returns (line Hz or None,) when it looked again, else None."""
+    def push(self, x: np.ndarray) -> tuple[float, ...] | None:
+        """Feed samples (n,); returns the lines it sees (Hz, strongest first;
+        () for none) when it looked again, else None."""
         x = np.asarray(x, dtype=np.float64)
         if self.sos is not None:
             if self.zi is not None and not self.buf.size and not self.since:
@@ -388,7 +390,7 @@ class LineTracker:
             return None
         self.since = 0
         seg = self.buf - self.buf.mean()
-        return (detect_line_hz(seg, self.fs),)
+        return detect_lines_hz(seg, self.fs)
 
 
 def delay_from_bins_m(
