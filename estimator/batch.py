@@ -10,7 +10,7 @@ import scipy.signal
 from estimator.bands import bandpass
 from estimator.gaps import bridge, nan_runs
 from estimator.gridding import Gridder
-from estimator.inputs import extend_forward, prepare_inputs, resolve_line, sample_rate_hz
+from estimator.inputs import extend_forward, prepare_inputs, sample_rate_hz
 from estimator.models import VehicleParams
 from estimator.profile import (
     EstimateConfig,
@@ -23,7 +23,7 @@ from estimator.profile import (
     finish_profile,
     make_plan,
 )
-from estimator.streaming import CausalBand, delay_from_bins_m, hold_nan
+from estimator.streaming import CausalBand, delay_from_bins_m, hold_nan, line_follower
 
 
 def estimate_profile(
@@ -174,14 +174,15 @@ def causal_profile(
     """The causal estimate of a whole record at once: every filter run
     forward only (``sosfilt`` from rest) over the whole array, no chunks, no
     carried state; what :class:`estimator.streaming.StreamingEstimator` must
-    reproduce chunk by chunk.  The ~8 Hz line ("auto") is detected once on
-    the whole record; dropouts are held at the last value and masked (and
+    reproduce chunk by chunk.  The lines ("auto") are tracked all along as
+    the streaming run tracks them (:class:`estimator.streaming.LineFollower`);
+    after a stop the filters restart (:class:`estimator.streaming.CausalBand`); dropouts are held at the last value and masked (and
     ``gap_settle_s`` after them); the speed, when derived, is the causal
     0.5 s low-pass of the backward difference of distance."""
     spec = config.spec
     u = spec.inputs(forces)
-    line_hz = resolve_line(config, u, fs)
-    plan = make_plan(params, geometry, config, fs, line_hz)
+    fixed = None if config.line_hz == "auto" else config.line_hz
+    plan = make_plan(params, geometry, config, fs, fixed)  # type: ignore[arg-type]
     bad_t = extend_forward(~np.isfinite(u).all(axis=0), int(round(config.gap_settle_s * fs)))
     good = np.flatnonzero(~bad_t)
     u = hold_nan(u, u[:, good[0]] if good.size else np.zeros(u.shape[0]))
@@ -190,8 +191,9 @@ def causal_profile(
     if spec.uses_history:
         u = spec.expand(u, d, params)
     u = u - u[:, :1]
-    if plan.line_sos is not None:
-        u = scipy.signal.sosfilt(plan.line_sos, u, axis=1)
+    lines = line_follower(config, fs, u.shape[0])  # the lines tracked as the streaming run does
+    u = lines.apply(u)
+    line_hz = lines.line_hz
     y, _ = plan.model.apply(u)
     if speed_mps is not None:
         speed = hold_nan(np.asarray(speed_mps, dtype=np.float64)[None, :], np.zeros(1))[0]
@@ -212,6 +214,7 @@ def causal_profile(
     ]
     if band.restarts:
         notes.append(f"filters restarted after {band.restarts} stop(s)")
+    notes += lines.notes()
     d_grid = plan.d0 + config.step_m * (k0 + np.arange(raw.size))
     return finish_profile(
         geometry,

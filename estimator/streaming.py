@@ -3,7 +3,7 @@ on board; a known delay, reported in metres."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.signal
@@ -73,19 +73,15 @@ class StreamingEstimator:
         self, params: VehicleParams, geometry: Geometry, config: EstimateConfig, fs_hz: float
     ) -> None:
         self.config, self.geometry, self.params, self.fs = config, geometry, params, float(fs_hz)
-        self._tracker = LineTracker(self.fs) if config.line_hz == "auto" and config.use_notches else None
         first_line = None if config.line_hz == "auto" else config.line_hz
         self.plan = make_plan(params, geometry, config, self.fs, first_line)  # type: ignore[arg-type]
-        self.line_hz: float | None = first_line  # type: ignore[assignment]
-        self.line_history: list[tuple[float, tuple[float, ...]]] = []  # (stream time s, lines Hz)
-        self.lines_hz: tuple[float, ...] = () if first_line is None else (float(first_line),)
+        self._lines = line_follower(config, self.fs, self.plan.model.n_in)
         self._nominal_delay_m = causal_delay_m(config)
         self._raw_bins: list[np.ndarray] = []
         self._valid_bins: list[np.ndarray] = []
         self.n_in = self.plan.model.n_in - (2 if self.plan.spec.uses_history else 0)
         self._u0: np.ndarray | None = None
         self._hold: np.ndarray | None = None
-        self._z_line = [np.zeros((1, 2)) for _ in range(self.plan.model.n_in)]
         self._z_model: list[np.ndarray] | None = None
         self._dmax = -np.inf
         self._t0: int | None = None
@@ -130,11 +126,7 @@ class StreamingEstimator:
         if self._u0 is None:
             self._u0 = u[:, 0].copy()
         u = u - self._u0[:, None]
-        if self._tracker is not None:
-            self._follow_line(u, time_ns)
-        if self.plan.line_sos is not None:
-            for j in range(u.shape[0]):
-                u[j], self._z_line[j] = scipy.signal.sosfilt(self.plan.line_sos, u[j], zi=self._z_line[j])
+        u = self._lines.apply(u)
         y, self._z_model = self.plan.model.apply(u, self._z_model)
         speed = self._speed(time_ns, d, speed_mps)
         bad_t |= ~(speed >= max(cfg.min_speed_mps, 1e-3))
@@ -174,22 +166,15 @@ class StreamingEstimator:
         self._hist_d, self._hist_u = hd[first:], hu[:, first:]
         return full
 
-    def _follow_line(self, u: np.ndarray, time_ns: np.ndarray) -> None:
-        """Feed the tracker; when the line it sees moves, move the notch (the
-        filter state carries over: same structure, new coefficients)."""
-        assert self._tracker is not None
-        found = self._tracker.push(u.sum(axis=0))
-        if found is None or same_lines(found, self.lines_hz):
-            return
-        self.lines_hz = found
-        self.line_hz = found[0] if found else None
-        sos = lines_sos(found, self.fs)
-        n_sec = 0 if sos is None else sos.shape[0]
-        if n_sec != self._z_line[0].shape[0]:  # another number of lines: those notches start from rest
-            self._z_line = [np.zeros((n_sec, 2)) for _ in self._z_line]
-        self.plan = replace(self.plan, line_sos=sos)
-        t_s = (int(time_ns[-1]) - (self._t0 or 0)) / 1e9
-        self.line_history.append((round(t_s, 2), tuple(round(f, 3) for f in found)))
+    @property
+    def line_hz(self) -> float | None:
+        """The strongest line notched now (None: none)."""
+        return self._lines.line_hz
+
+    @property
+    def line_history(self) -> list[tuple[float, tuple[float, ...]]]:
+        """(stream time s, lines Hz) each time the notched lines changed."""
+        return self._lines.history
 
     def measured_delay_m(self, max_lag_m: float = 10.0) -> float:
         """Shift [m, along the travel direction] that best aligns the causal
@@ -258,14 +243,7 @@ class StreamingEstimator:
         ]
         if self._band.restarts:
             notes.append(f"filters restarted after {self._band.restarts} stop(s)")
-        if self.line_history:
-            notes.append(
-                "line tracked: "
-                + ", ".join(
-                    f"{'/'.join(f'{x:.2f}' for x in f) + ' Hz' if f else 'none'} from {t:.0f} s"
-                    for t, f in self.line_history
-                )
-            )
+        notes += self._lines.notes()
         return finish_profile(
             self.geometry,
             self.config,
@@ -278,7 +256,7 @@ class StreamingEstimator:
             self._t0 or 0,
             notes,
             delay,
-            self.line_hz if self.plan.line_sos is not None else None,
+            self.line_hz,
         )
 
 
@@ -359,9 +337,9 @@ class LineTracker:
     --------
     >>> fs = 1000.0; t = np.arange(int(80 * fs)) / fs
     >>> tr = LineTracker(fs)
-    >>> found = [tr.push(x) for x in np.split(np.sin(2 * np.pi * 7.6 * t), 80)]
-    >>> round([f for f in found if f is not None][-1][0], 1)
-    7.6
+    >>> looks = [e for x in np.split(np.sin(2 * np.pi * 7.6 * t), 80) for e in tr.push(x)]
+    >>> [(off, round(lines[0], 1)) for off, lines in looks]
+    [(1000, 7.6), (1000, 7.6), (1000, 7.6), (1000, 7.6), (1000, 7.6), (1000, 7.6)]
     """
 
     def __init__(self, fs_hz: float) -> None:
@@ -373,24 +351,87 @@ class LineTracker:
         self.buf = np.zeros(0)
         self.since = 0  # kept samples since the last detection
 
-    def push(self, x: np.ndarray) -> tuple[float, ...] | None:
-        """Feed samples (n,); returns the lines it sees (Hz, strongest first;
-        () for none) when it looked again, else None."""
+    def push(self, x: np.ndarray) -> list[tuple[int, tuple[float, ...]]]:
+        """Feed samples (n,); returns one (offset, lines) per look it took in
+        them: the lines it sees (Hz, strongest first; () for none) on the
+        window ending just before sample ``offset`` of ``x``.  When it looks
+        depends on the samples fed only, not on how they were chunked."""
         x = np.asarray(x, dtype=np.float64)
         if self.sos is not None:
-            if self.zi is not None and not self.buf.size and not self.since:
-                self.zi = scipy.signal.sosfilt_zi(self.sos) * (x[0] if x.size else 0.0)
+            if self.zi is not None and not self.buf.size and not self.since and x.size:
+                self.zi = scipy.signal.sosfilt_zi(self.sos) * x[0]
             x, self.zi = scipy.signal.sosfilt(self.sos, x, zi=self.zi)
-        kept = x[self.phase :: self.q]
+        pos = np.arange(self.phase, x.size, self.q)
+        kept = x[pos]
         self.phase = (self.phase - x.size) % self.q
         n_keep = int(LINE_WINDOW_S * self.fs)
-        self.buf = np.concatenate([self.buf, kept])[-n_keep:]
-        self.since += kept.size
-        if self.since < LINE_UPDATE_S * self.fs or self.buf.size < 0.5 * n_keep:
-            return None
-        self.since = 0
-        seg = self.buf - self.buf.mean()
-        return detect_lines_hz(seg, self.fs)
+        step = int(LINE_UPDATE_S * self.fs)
+        events: list[tuple[int, tuple[float, ...]]] = []
+        i = 0
+        while i < kept.size:
+            take = max(step - self.since, int(np.ceil(0.5 * n_keep)) - self.buf.size, 1)
+            part = kept[i : i + take]
+            self.buf = np.concatenate([self.buf, part])[-n_keep:]
+            self.since += part.size
+            i += part.size
+            if self.since >= step and self.buf.size >= 0.5 * n_keep:
+                self.since = 0
+                events.append((int(pos[i - 1]) + 1, detect_lines_hz(self.buf - self.buf.mean(), self.fs)))
+        return events
+
+
+class LineFollower:
+    """The time-domain line notches of a causal run, on the model inputs
+    chunk by chunk: a fixed line (``line_hz`` a number), none, or (``track``)
+    every line a :class:`LineTracker` sees, each look's lines notched from
+    the sample after its window on (filter state carried; a changed number
+    of lines starts those notches from rest).  Chunk-independent."""
+
+    def __init__(self, fs_hz: float, n_in: int, line_hz: float | None, track: bool) -> None:
+        self.fs = fs_hz
+        self.tracker = LineTracker(fs_hz) if track else None
+        self.lines: tuple[float, ...] = () if line_hz is None else (float(line_hz),)
+        self.sos = lines_sos(self.lines, fs_hz)
+        self.z = [np.zeros((0 if self.sos is None else self.sos.shape[0], 2)) for _ in range(n_in)]
+        self.history: list[tuple[float, tuple[float, ...]]] = []  # (stream time s, lines Hz)
+        self.n_seen = 0
+
+    def apply(self, u: np.ndarray) -> np.ndarray:
+        """Notch u (n_in, n) in place and return it."""
+        events = self.tracker.push(u.sum(axis=0)) if self.tracker is not None else []
+        start = 0
+        for off, found in [*events, (u.shape[1], None)]:
+            if self.sos is not None and off > start:
+                for j in range(u.shape[0]):
+                    u[j, start:off], self.z[j] = scipy.signal.sosfilt(self.sos, u[j, start:off], zi=self.z[j])
+            start = off
+            if found is None or same_lines(found, self.lines):
+                continue
+            self.lines = found
+            self.sos = lines_sos(found, self.fs)
+            n_sec = 0 if self.sos is None else self.sos.shape[0]
+            if n_sec != self.z[0].shape[0]:
+                self.z = [np.zeros((n_sec, 2)) for _ in self.z]
+            t_s = (self.n_seen + off) / self.fs
+            self.history.append((round(t_s, 2), tuple(round(f, 3) for f in found)))
+        self.n_seen += u.shape[1]
+        return u
+
+    @property
+    def line_hz(self) -> float | None:
+        """The strongest line notched last (None: none)."""
+        return self.lines[0] if self.lines and self.sos is not None else None
+
+    def notes(self) -> list[str]:
+        if not self.history:
+            return []
+        return [
+            "lines tracked: "
+            + ", ".join(
+                f"{'/'.join(f'{x:.2f}' for x in f) + ' Hz' if f else 'none'} from {t:.0f} s"
+                for t, f in self.history
+            )
+        ]
 
 
 def delay_from_bins_m(
@@ -436,6 +477,14 @@ def _best_shift_m(late: np.ndarray, early: np.ndarray, step_m: float, max_lag_m:
         den = y0 - 2 * y1 + y2
         d = 0.5 * (y0 - y2) / den if den != 0 else 0.0
     return float((lags[i] + d) * step_m)
+
+
+def line_follower(config: EstimateConfig, fs_hz: float, n_in: int) -> LineFollower:
+    """The causal line notches ``config`` asks for (none when notches are off)."""
+    on = config.use_notches and config.line_hz is not None
+    track = on and config.line_hz == "auto"
+    fixed = float(config.line_hz) if on and not track else None  # type: ignore[arg-type]
+    return LineFollower(fs_hz, n_in, fixed, track)
 
 
 def hold_nan(u: np.ndarray, hold: np.ndarray) -> np.ndarray:
