@@ -18,7 +18,7 @@ from estimator.metrics import aligned, compare
 from estimator.models.coach10 import Coach10Params
 from estimator.models.halfcoach3 import HalfCoach3Params
 from estimator.models.halfcoach5 import HalfCoach5Params
-from estimator.profile import EstimateConfig, Geometry
+from estimator.profile import EstimateConfig, Geometry, causal_delay_m
 from estimator.streaming import StreamingEstimator
 from samples.simulate import SimConfig, simulate_run
 from trackforce.cli import app
@@ -161,9 +161,9 @@ def test_standstill_is_masked_and_in_metrics(sim_stop: Path, tmp_path: Path) -> 
     t = pq.read_table(sim_stop / "profile.parquet")
     valid = t.column("valid").to_numpy(zero_copy_only=False)
     speed = t.column("speed_mps").to_numpy()
-    assert not valid[speed < 30 / 3.6].any()  # below the model's band: masked, not filtered through
+    assert not valid[speed < EstimateConfig().min_speed_mps].any()  # below the model's band: masked
     assert 0 < m["masked_share"] < 0.5 and m["masked_share"] == pytest.approx(1 - valid.mean())
-    assert m["model"] == "coach10" and m["r"] > 0.85  # measured 0.870 (batch, seed 11, standstill masked)
+    assert m["model"] == "coach10" and m["r"] > 0.85  # measured 0.866 (batch, seed 11, below 45 km/h masked: 30 % of 1.5 km; 0.870 at 30 km/h)
 
 
 def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
@@ -171,8 +171,25 @@ def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
     assert res.exit_code == 0, res.output
     assert runner.invoke(app, ["report", str(sim_stop), "--no-figures"]).exit_code == 0
     m = json.loads((sim_stop / "metrics.json").read_text())
-    assert m["streaming"] is True and m["delay_m"] != 0.0  # measured: see the test above
-    # causal, standstill and dropouts held: measured 0.858 (batch on the same run: 0.870)
+    # the delay the CLI reports is the one measured by the batch causal path on the same run
+    from trackforce.stages.common import load_inputs
+    from trackforce.vehicle import load_vehicle
+
+    _, x = load_inputs(sim_stop)
+    name, params = load_vehicle(None, None)
+    causal = estimate_profile(
+        x.time_ns,
+        x.forces_n,
+        x.distance_m,
+        x.speed_mps,
+        params,
+        x.geometry,
+        EstimateConfig(model=name, wheel_circumference_m=x.circumference_m),
+        causal=True,
+    )
+    assert m["streaming"] is True and m["delay_m"] == pytest.approx(causal.delay_m, abs=1e-9)
+    assert abs(m["delay_m"] - causal_delay_m(EstimateConfig())) > 0.5  # measured, not the nominal group delay
+    # causal, standstill and dropouts held, restarted after the stop: measured 0.861 (batch: 0.866)
     assert m["r"] > 0.83
 
 
