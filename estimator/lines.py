@@ -32,7 +32,11 @@ LINE_MAX = 3  # at most this many lines at once
 # a line among many peaks: a Welch bin of ~5 averages exceeds 6x its local median
 # by chance with a probability of ~1e-6, about 1e-3 per search window
 LINES_MIN_PROMINENCE = 6.0
-LINE_WIDTH_HZ = 0.7
+LINE_WIDTH_HZ = 0.7  # the detector's guard band: a line is narrower than this
+# -3 dB width of each line's notch: a tracked line is narrow, and a narrow notch
+# removes less track (dev seeds, coach10 calibrated, --notches, worst run of both
+# worlds: 0.7 Hz 0.927, 0.15 Hz 0.929, 0.08 Hz 0.928; docs/estimator.md)
+NOTCH_WIDTH_HZ = 0.15
 LINE_MIN_PROMINENCE = 4.0  # peak PSD over the local median
 
 
@@ -131,10 +135,10 @@ def detect_lines_hz(
 
 LINE_WINDOW_S = 60.0  # the trackers look at the last minute
 LINE_UPDATE_S = 10.0  # and look again every ten seconds
-LINE_MOVE_HZ = 0.05  # a notch moves when its line has moved by this much
+LINE_MOVE_HZ = 0.02  # a notch moves when its line has moved by this much (~1/8 of its width)
 
 
-def lines_sos(lines_hz: tuple[float, ...], fs: float, width: float = LINE_WIDTH_HZ) -> np.ndarray | None:
+def lines_sos(lines_hz: tuple[float, ...], fs: float, width: float = NOTCH_WIDTH_HZ) -> np.ndarray | None:
     """One notch section per line, stacked (k, 6); None for no line."""
     ok = [f for f in lines_hz if 0 < f < fs / 2 and width < f]
     return np.vstack([notch_sos(f, fs, width) for f in ok]) if ok else None
@@ -196,7 +200,7 @@ def track_lines(
 
 
 def notch_tracked_inplace(
-    x: np.ndarray, fs_hz: float, track: LineTrack, width: float = LINE_WIDTH_HZ
+    x: np.ndarray, fs_hz: float, track: LineTrack, width: float = NOTCH_WIDTH_HZ
 ) -> np.ndarray:
     """Zero-phase notches of ``track``'s lines on ``x`` (n,), block by block:
     each block filtered forward-backward with 2 s of the record either side

@@ -32,7 +32,7 @@ import scipy.signal
 
 from estimator.bands import Band, bandpass
 from estimator.linear import HIGHPASS_HZ
-from estimator.lines import LINE_WIDTH_HZ, notch_sos
+from estimator.lines import NOTCH_WIDTH_HZ, notch_sos
 from estimator.models import DEFAULT_MODEL, ModelSpec, TimeFilter, VehicleParams, get_model
 from schemas.errors import ParameterError
 
@@ -218,7 +218,7 @@ def make_plan(
     line_sos = rev_sos = None
     if config.use_notches:
         if line_hz is not None:
-            line_sos = notch_sos(line_hz, fs, LINE_WIDTH_HZ)
+            line_sos = notch_sos(line_hz, fs, NOTCH_WIDTH_HZ)
             notes.append(f"notched a {line_hz:.2f} Hz line in the forces")
         if config.wheel_circumference_m is not None:
             rev_sos = notch_sos(1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH)

@@ -62,7 +62,7 @@ def test_tracked_notch_removes_the_lines_and_keeps_the_rest() -> None:
     late = t > 140.0
     err_before = np.std((x - broad)[late])
     err_after = np.std((y - broad)[late])
-    assert err_after < 0.25 * err_before  # measured ~0.1: lines removed where they are
+    assert err_after < 0.25 * err_before  # measured 0.18: lines removed where they are
     # off the lines the content is kept: band 1-5 Hz, far from both lines
     import scipy.signal
 
