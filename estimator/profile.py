@@ -32,7 +32,7 @@ import scipy.signal
 
 from estimator.bands import Band, bandpass
 from estimator.linear import HIGHPASS_HZ
-from estimator.lines import LINE_WIDTH_HZ, notch_sos
+from estimator.lines import NOTCH_WIDTH_HZ, notch_sos
 from estimator.models import DEFAULT_MODEL, ModelSpec, TimeFilter, VehicleParams, get_model
 from schemas.errors import ParameterError
 
@@ -56,10 +56,16 @@ class EstimateConfig:
     band: Band = Band.D1
     step_m: float = 0.25
     highpass_hz: float = HIGHPASS_HZ
-    min_speed_mps: float = 30 / 3.6  # below this D1 falls into the high-pass: masked
+    # below this speed D1's longest wavelength (25 m) is under 0.5 Hz, 5x the 0.1 Hz
+    # high-pass, where the model calibrated at speed no longer holds: masked, and
+    # the filters restart after it (docs/estimator.md "Stops and low speed")
+    min_speed_mps: float = 12.5
     max_gap_s: float = 0.05  # NaN dropouts up to this long are bridged, longer are masked
     # and so is this long after a masked dropout: the model rings from the fill
     gap_settle_s: float = 1.0
+    # bridged dropouts are filled by an autoregressive interpolation with this
+    # memory [s] (0: a straight line; estimator.gaps.fill_gaps)
+    gap_ar_s: float = 0.05
     notches: bool | None = None
     line_hz: float | Literal["auto"] | None = "auto"
     # batch: the model runs at about this rate (None: the recording's)
@@ -78,6 +84,8 @@ class EstimateConfig:
             raise ParameterError(f"model_rate_hz {self.model_rate_hz!r} must be >= 50 Hz (or None)")
         if not self.gap_settle_s >= 0:
             raise ParameterError(f"gap_settle_s {self.gap_settle_s!r} must be >= 0")
+        if not self.gap_ar_s >= 0:
+            raise ParameterError(f"gap_ar_s {self.gap_ar_s!r} must be >= 0")
         if not self.max_gap_s >= 0:
             raise ParameterError(f"max_gap_s {self.max_gap_s!r} must be >= 0")
         if self.wheel_circumference_m is not None and not self.wheel_circumference_m > 2 * self.step_m:
@@ -102,6 +110,7 @@ class EstimateConfig:
             "min_speed_mps": self.min_speed_mps,
             "max_gap_s": self.max_gap_s,
             "gap_settle_s": self.gap_settle_s,
+            "gap_ar_s": self.gap_ar_s,
             "notches": self.use_notches,
             "line_hz": self.line_hz,
             "wheel_circumference_m": self.wheel_circumference_m,
@@ -209,7 +218,7 @@ def make_plan(
     line_sos = rev_sos = None
     if config.use_notches:
         if line_hz is not None:
-            line_sos = notch_sos(line_hz, fs, LINE_WIDTH_HZ)
+            line_sos = notch_sos(line_hz, fs, NOTCH_WIDTH_HZ)
             notes.append(f"notched a {line_hz:.2f} Hz line in the forces")
         if config.wheel_circumference_m is not None:
             rev_sos = notch_sos(1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH)

@@ -3,7 +3,7 @@ on board; a known delay, reported in metres."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.signal
@@ -11,7 +11,13 @@ import scipy.signal
 from estimator.bands import bandpass
 from estimator.gridding import Gridder
 from estimator.inputs import extend_forward
-from estimator.lines import LINE_WIDTH_HZ, detect_line_hz, notch_sos
+from estimator.lines import (
+    LINE_UPDATE_S,
+    LINE_WINDOW_S,
+    detect_lines_hz,
+    lines_sos,
+    same_lines,
+)
 from estimator.models import VehicleParams
 from estimator.profile import (
     EstimateConfig,
@@ -67,27 +73,22 @@ class StreamingEstimator:
         self, params: VehicleParams, geometry: Geometry, config: EstimateConfig, fs_hz: float
     ) -> None:
         self.config, self.geometry, self.params, self.fs = config, geometry, params, float(fs_hz)
-        self._tracker = LineTracker(self.fs) if config.line_hz == "auto" and config.use_notches else None
         first_line = None if config.line_hz == "auto" else config.line_hz
         self.plan = make_plan(params, geometry, config, self.fs, first_line)  # type: ignore[arg-type]
-        self.line_hz: float | None = first_line  # type: ignore[assignment]
-        self.line_history: list[tuple[float, float | None]] = []  # (stream time s, line Hz)
+        self._lines = line_follower(config, self.fs, self.plan.model.n_in)
         self._nominal_delay_m = causal_delay_m(config)
         self._raw_bins: list[np.ndarray] = []
+        self._valid_bins: list[np.ndarray] = []
         self.n_in = self.plan.model.n_in - (2 if self.plan.spec.uses_history else 0)
         self._u0: np.ndarray | None = None
         self._hold: np.ndarray | None = None
-        self._z_line = [np.zeros((1, 2)) for _ in range(self.plan.model.n_in)]
         self._z_model: list[np.ndarray] | None = None
         self._dmax = -np.inf
         self._t0: int | None = None
         self._v_z: np.ndarray | None = None
         self._last_d: float | None = None
         self._grid = Gridder(self.plan.model.n_out, self.plan.d0, config.step_m)
-        self._z_rev = np.zeros((1, 2))
-        self._z_band = np.zeros((self.plan.band_sos.shape[0], 2))
-        self._last_valid_raw = 0.0
-        self._n_bins = 0
+        self._band = CausalBand(self.plan)
         self._hist_d: np.ndarray | None = None
         self._last_bad: int | None = None  # sample index of the last dropout seen
         self._n_seen = 0
@@ -125,11 +126,7 @@ class StreamingEstimator:
         if self._u0 is None:
             self._u0 = u[:, 0].copy()
         u = u - self._u0[:, None]
-        if self._tracker is not None:
-            self._follow_line(u, time_ns)
-        if self.plan.line_sos is not None:
-            for j in range(u.shape[0]):
-                u[j], self._z_line[j] = scipy.signal.sosfilt(self.plan.line_sos, u[j], zi=self._z_line[j])
+        u = self._lines.apply(u)
         y, self._z_model = self.plan.model.apply(u, self._z_model)
         speed = self._speed(time_ns, d, speed_mps)
         bad_t |= ~(speed >= max(cfg.min_speed_mps, 1e-3))
@@ -169,24 +166,15 @@ class StreamingEstimator:
         self._hist_d, self._hist_u = hd[first:], hu[:, first:]
         return full
 
-    def _follow_line(self, u: np.ndarray, time_ns: np.ndarray) -> None:
-        """Feed the tracker; when the line it sees moves, move the notch (the
-        filter state carries over: same structure, new coefficients)."""
-        assert self._tracker is not None
-        found = self._tracker.push(u.sum(axis=0))
-        if found is None:
-            return
-        line = found[0]
-        old = self.line_hz
-        if line is None and old is None:
-            return
-        if line is not None and old is not None and abs(line - old) < LINE_MOVE_HZ:
-            return
-        self.line_hz = line
-        sos = notch_sos(line, self.fs, LINE_WIDTH_HZ) if line is not None else None
-        self.plan = replace(self.plan, line_sos=sos)
-        t_s = (int(time_ns[-1]) - (self._t0 or 0)) / 1e9
-        self.line_history.append((round(t_s, 2), None if line is None else round(line, 3)))
+    @property
+    def line_hz(self) -> float | None:
+        """The strongest line notched now (None: none)."""
+        return self._lines.line_hz
+
+    @property
+    def line_history(self) -> list[tuple[float, tuple[float, ...]]]:
+        """(stream time s, lines Hz) each time the notched lines changed."""
+        return self._lines.history
 
     def measured_delay_m(self, max_lag_m: float = 10.0) -> float:
         """Shift [m, along the travel direction] that best aligns the causal
@@ -194,7 +182,8 @@ class StreamingEstimator:
         measured on the stream so far (the group delay at the band centre
         until 4 of the band's longest wavelengths have passed)."""
         raw = np.concatenate(self._raw_bins) if self._raw_bins else np.zeros(0)
-        return delay_from_bins_m(raw, self.plan, self.config, self._nominal_delay_m, max_lag_m)
+        ok = np.concatenate(self._valid_bins) if self._valid_bins else np.zeros(0, bool)
+        return delay_from_bins_m(raw, self.plan, self.config, self._nominal_delay_m, max_lag_m, ok)
 
     @property
     def delay_m(self) -> float:
@@ -222,20 +211,14 @@ class StreamingEstimator:
         m = vals.shape[1]
         if m == 0:
             return self._empty()
-        raw = vals[0].copy()
-        valid = ~badg & np.isfinite(raw)
-        # masked bins keep the model's own (continuous) output: holding a value there and
-        # jumping back would step the causal band-pass, and no causal bridge can look ahead
-        for i in np.flatnonzero(~np.isfinite(raw)):
-            raw[i] = raw[i - 1] if i > 0 else self._last_valid_raw
-        self._last_valid_raw = raw[-1]
-        if self.plan.rev_sos is not None:
-            raw, self._z_rev = scipy.signal.sosfilt(self.plan.rev_sos, raw, zi=self._z_rev)
-        self._raw_bins.append(raw.copy())
-        est, self._z_band = scipy.signal.sosfilt(self.plan.band_sos, raw, zi=self._z_band)
-        idx = self._n_bins + np.arange(m)
-        valid &= idx >= self.plan.edge_bins  # the causal filters' start-up
-        self._n_bins += m
+        # masked bins keep the model's own (continuous) output (NaN: the previous bin):
+        # holding a value there and jumping back would step the causal band-pass, and no
+        # causal bridge can look ahead; after a stop the filters restart (CausalBand)
+        slow = vals[2] < max(self.config.min_speed_mps, 1e-3)
+        valid = ~badg & np.isfinite(vals[0])
+        est, valid, held = self._band.run(vals[0], valid, slow)
+        self._raw_bins.append(held)
+        self._valid_bins.append(valid)
         d_grid = self.plan.d0 + self.config.step_m * (k0 + np.arange(m))
         return ProfileChunk(
             distance_m=d_grid,
@@ -258,13 +241,9 @@ class StreamingEstimator:
             f"causal (streaming) run: measured delay {delay:.2f} m "
             f"(group delay at the band centre: {self._nominal_delay_m:.2f} m)"
         ]
-        if self.line_history:
-            notes.append(
-                "line tracked: "
-                + ", ".join(
-                    f"{f if f is None else f'{f:.2f} Hz'} from {t:.0f} s" for t, f in self.line_history
-                )
-            )
+        if self._band.restarts:
+            notes.append(f"filters restarted after {self._band.restarts} stop(s)")
+        notes += self._lines.notes()
         return finish_profile(
             self.geometry,
             self.config,
@@ -277,29 +256,90 @@ class StreamingEstimator:
             self._t0 or 0,
             notes,
             delay,
-            self.line_hz if self.plan.line_sos is not None else None,
+            self.line_hz,
         )
 
 
-LINE_WINDOW_S = 60.0  # the tracker looks at the last minute
-LINE_UPDATE_S = 10.0  # and looks again every ten seconds
-LINE_MOVE_HZ = 0.05  # the notch moves when the line has moved by this much
+class CausalBand:
+    """The causal distance-domain stage (revolution notch, band-pass) over
+    gridded bins, chunk by chunk, that restarts after a stop: the first valid
+    bin after a masked run holding a slow bin (standstill, crawl) starts the
+    filters again from steady state at its own value, and the next
+    ``plan.edge_bins`` are masked as at the stream's start (the model's
+    output during the stop is not the track, and a causal filter cannot
+    bridge it).  Masked bins that are not finite hold the previous bin."""
+
+    def __init__(self, plan: Plan) -> None:
+        self.plan = plan
+        self.z_band = np.zeros((plan.band_sos.shape[0], 2))
+        self.z_rev = np.zeros((1, 2))
+        self.last_raw = 0.0
+        self.n = 0  # bins seen
+        self.last_slow = -1  # last masked slow bin (absolute index)
+        self.last_valid = -1  # last valid bin
+        self.restart_at = 0  # where the filters last (re)started
+        self.restarts = 0
+
+    def run(
+        self, raw: np.ndarray, valid: np.ndarray, slow: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """raw (m,) gridded model output (NaN allowed), valid (m,), slow (m,) ->
+        (estimate (m,), valid (m,), the held pre-band-pass bins (m,))."""
+        m = raw.size
+        r0 = self.restart_at
+        raw = raw.copy()
+        for i in np.flatnonzero(~np.isfinite(raw)):
+            raw[i] = raw[i - 1] if i > 0 else self.last_raw
+        if m:
+            self.last_raw = float(raw[-1])
+        idx = self.n + np.arange(m)
+        last_slow = np.maximum.accumulate(np.where(~valid & slow, idx, self.last_slow))
+        prev_valid = np.concatenate(
+            [[self.last_valid], np.maximum.accumulate(np.where(valid, idx, self.last_valid))[:-1]]
+        )
+        restart = valid & (last_slow > prev_valid) & (last_slow >= 0)
+        if m:
+            self.last_slow = int(last_slow[-1])
+            self.last_valid = int(max(self.last_valid, idx[valid].max() if valid.any() else -1))
+        est = np.empty(m)
+        held = np.empty(m)
+        cuts = [0, *np.flatnonzero(restart).tolist(), m]
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+            if b <= a:
+                continue
+            if restart[a]:
+                self.restart_at = int(idx[a])
+                self.restarts += 1
+                if self.plan.rev_sos is not None:
+                    self.z_rev = scipy.signal.sosfilt_zi(self.plan.rev_sos) * raw[a]
+            x = raw[a:b]
+            if self.plan.rev_sos is not None:
+                x, self.z_rev = scipy.signal.sosfilt(self.plan.rev_sos, x, zi=self.z_rev)
+            if restart[a]:
+                self.z_band = scipy.signal.sosfilt_zi(self.plan.band_sos) * x[0]
+            held[a:b] = x
+            est[a:b], self.z_band = scipy.signal.sosfilt(self.plan.band_sos, x, zi=self.z_band)
+        ok = valid & np.isfinite(est)
+        # the start-up after the stream's start and after every restart
+        ok &= idx >= np.maximum.accumulate(np.where(restart, idx, r0)) + self.plan.edge_bins
+        self.n += m
+        return est, ok, held
 
 
 class LineTracker:
     """Continuous detection of the narrow line near 8 Hz in a stream.
 
     Decimates the model input causally to ~50 Hz, keeps the last
-    ``LINE_WINDOW_S`` and runs :func:`estimator.lines.detect_line_hz` on it
+    ``LINE_WINDOW_S`` and runs :func:`estimator.lines.detect_lines_hz` on it
     every ``LINE_UPDATE_S``: the line may drift or appear late in a run.
 
     Examples
     --------
     >>> fs = 1000.0; t = np.arange(int(80 * fs)) / fs
     >>> tr = LineTracker(fs)
-    >>> found = [tr.push(x) for x in np.split(np.sin(2 * np.pi * 7.6 * t), 80)]
-    >>> round([f for f in found if f is not None][-1][0], 1)
-    7.6
+    >>> looks = [e for x in np.split(np.sin(2 * np.pi * 7.6 * t), 80) for e in tr.push(x)]
+    >>> [(off, round(lines[0], 1)) for off, lines in looks]
+    [(1000, 7.6), (1000, 7.6), (1000, 7.6), (1000, 7.6), (1000, 7.6), (1000, 7.6)]
     """
 
     def __init__(self, fs_hz: float) -> None:
@@ -311,39 +351,109 @@ class LineTracker:
         self.buf = np.zeros(0)
         self.since = 0  # kept samples since the last detection
 
-    def push(self, x: np.ndarray) -> tuple[float | None] | None:
-        """Feed samples (n,); returns (line Hz or None,) when it looked again, else None."""
+    def push(self, x: np.ndarray) -> list[tuple[int, tuple[float, ...]]]:
+        """Feed samples (n,); returns one (offset, lines) per look it took in
+        them: the lines it sees (Hz, strongest first; () for none) on the
+        window ending just before sample ``offset`` of ``x``.  When it looks
+        depends on the samples fed only, not on how they were chunked."""
         x = np.asarray(x, dtype=np.float64)
         if self.sos is not None:
-            if self.zi is not None and not self.buf.size and not self.since:
-                self.zi = scipy.signal.sosfilt_zi(self.sos) * (x[0] if x.size else 0.0)
+            if self.zi is not None and not self.buf.size and not self.since and x.size:
+                self.zi = scipy.signal.sosfilt_zi(self.sos) * x[0]
             x, self.zi = scipy.signal.sosfilt(self.sos, x, zi=self.zi)
-        kept = x[self.phase :: self.q]
+        pos = np.arange(self.phase, x.size, self.q)
+        kept = x[pos]
         self.phase = (self.phase - x.size) % self.q
         n_keep = int(LINE_WINDOW_S * self.fs)
-        self.buf = np.concatenate([self.buf, kept])[-n_keep:]
-        self.since += kept.size
-        if self.since < LINE_UPDATE_S * self.fs or self.buf.size < 0.5 * n_keep:
-            return None
-        self.since = 0
-        seg = self.buf - self.buf.mean()
-        return (detect_line_hz(seg, self.fs),)
+        step = int(LINE_UPDATE_S * self.fs)
+        events: list[tuple[int, tuple[float, ...]]] = []
+        i = 0
+        while i < kept.size:
+            take = max(step - self.since, int(np.ceil(0.5 * n_keep)) - self.buf.size, 1)
+            part = kept[i : i + take]
+            self.buf = np.concatenate([self.buf, part])[-n_keep:]
+            self.since += part.size
+            i += part.size
+            if self.since >= step and self.buf.size >= 0.5 * n_keep:
+                self.since = 0
+                events.append((int(pos[i - 1]) + 1, detect_lines_hz(self.buf - self.buf.mean(), self.fs)))
+        return events
+
+
+class LineFollower:
+    """The time-domain line notches of a causal run, on the model inputs
+    chunk by chunk: a fixed line (``line_hz`` a number), none, or (``track``)
+    every line a :class:`LineTracker` sees, each look's lines notched from
+    the sample after its window on (filter state carried; a changed number
+    of lines starts those notches from rest).  Chunk-independent."""
+
+    def __init__(self, fs_hz: float, n_in: int, line_hz: float | None, track: bool) -> None:
+        self.fs = fs_hz
+        self.tracker = LineTracker(fs_hz) if track else None
+        self.lines: tuple[float, ...] = () if line_hz is None else (float(line_hz),)
+        self.sos = lines_sos(self.lines, fs_hz)
+        self.z = [np.zeros((0 if self.sos is None else self.sos.shape[0], 2)) for _ in range(n_in)]
+        self.history: list[tuple[float, tuple[float, ...]]] = []  # (stream time s, lines Hz)
+        self.n_seen = 0
+
+    def apply(self, u: np.ndarray) -> np.ndarray:
+        """Notch u (n_in, n) in place and return it."""
+        events = self.tracker.push(u.sum(axis=0)) if self.tracker is not None else []
+        start = 0
+        for off, found in [*events, (u.shape[1], None)]:
+            if self.sos is not None and off > start:
+                for j in range(u.shape[0]):
+                    u[j, start:off], self.z[j] = scipy.signal.sosfilt(self.sos, u[j, start:off], zi=self.z[j])
+            start = off
+            if found is None or same_lines(found, self.lines):
+                continue
+            self.lines = found
+            self.sos = lines_sos(found, self.fs)
+            n_sec = 0 if self.sos is None else self.sos.shape[0]
+            if n_sec != self.z[0].shape[0]:
+                self.z = [np.zeros((n_sec, 2)) for _ in self.z]
+            t_s = (self.n_seen + off) / self.fs
+            self.history.append((round(t_s, 2), tuple(round(f, 3) for f in found)))
+        self.n_seen += u.shape[1]
+        return u
+
+    @property
+    def line_hz(self) -> float | None:
+        """The strongest line notched last (None: none)."""
+        return self.lines[0] if self.lines and self.sos is not None else None
+
+    def notes(self) -> list[str]:
+        if not self.history:
+            return []
+        return [
+            "lines tracked: "
+            + ", ".join(
+                f"{'/'.join(f'{x:.2f}' for x in f) + ' Hz' if f else 'none'} from {t:.0f} s"
+                for t, f in self.history
+            )
+        ]
 
 
 def delay_from_bins_m(
-    raw: np.ndarray, plan: Plan, config: EstimateConfig, nominal_m: float, max_lag_m: float = 10.0
+    raw: np.ndarray,
+    plan: Plan,
+    config: EstimateConfig,
+    nominal_m: float,
+    max_lag_m: float = 10.0,
+    valid: np.ndarray | None = None,
 ) -> float:
     """Shift [m, along the travel direction] that best aligns the causal
     band-pass of the gridded (pre-band-pass) bins ``raw`` (n,) with their
-    zero-phase band-pass; ``nominal_m`` until 4 of the band's longest
-    wavelengths have passed."""
+    zero-phase band-pass, on the ``valid`` bins (None: all); ``nominal_m``
+    until 4 of the band's longest wavelengths have passed."""
     step = config.step_m
     edge = plan.edge_bins
-    if raw.size < 4 * edge + 10:
+    ok = np.ones(raw.size, bool) if valid is None else np.asarray(valid, bool)
+    if ok.sum() < 4 * edge + 10:
         return nominal_m
-    raw = raw[-400_000:]  # the last 100 km at 0.25 m: enough, and bounded
-    causal = scipy.signal.sosfilt(plan.band_sos, raw)
-    zero = bandpass(config.band, step).apply(raw, zero_phase=True)
+    raw, ok = raw[-400_000:], ok[-400_000:]  # the last 100 km at 0.25 m: enough, and bounded
+    causal = np.where(ok, scipy.signal.sosfilt(plan.band_sos, raw), np.nan)
+    zero = np.where(ok, bandpass(config.band, step).apply(raw, zero_phase=True), np.nan)
     return _best_shift_m(causal[edge:-edge], zero[edge:-edge], step, max_lag_m)
 
 
@@ -367,6 +477,14 @@ def _best_shift_m(late: np.ndarray, early: np.ndarray, step_m: float, max_lag_m:
         den = y0 - 2 * y1 + y2
         d = 0.5 * (y0 - y2) / den if den != 0 else 0.0
     return float((lags[i] + d) * step_m)
+
+
+def line_follower(config: EstimateConfig, fs_hz: float, n_in: int) -> LineFollower:
+    """The causal line notches ``config`` asks for (none when notches are off)."""
+    on = config.use_notches and config.line_hz is not None
+    track = on and config.line_hz == "auto"
+    fixed = float(config.line_hz) if on and not track else None  # type: ignore[arg-type]
+    return LineFollower(fs_hz, n_in, fixed, track)
 
 
 def hold_nan(u: np.ndarray, hold: np.ndarray) -> np.ndarray:
