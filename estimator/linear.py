@@ -214,8 +214,11 @@ def modal_foh(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, fs_hz:
         raise ParameterError("the model is (nearly) defective: its modes cannot be separated")
     W = np.linalg.solve(V, B)
     Cm = C @ V
-    keep = lam.imag >= 0
     pair = np.abs(lam.imag) > 1e-9 * np.maximum(np.abs(lam), 1e-300)
+    # a conjugate pair runs once (weight 2); every other eigenvalue runs on its own, also
+    # a repeated real one that rounding split into a "pair" with imag ~1e-15 (both halves
+    # kept, weight 1: dropping one made the response jump with the parameters)
+    keep = (lam.imag > 0) | ~pair
     lam_k = lam[keep]
     x = lam_k * h
     small = np.abs(x) < 1e-3

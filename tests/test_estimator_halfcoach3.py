@@ -101,3 +101,31 @@ def test_non_physical_parameters_are_refused_by_name(kwargs: dict, name: str) ->
 def test_halfcoach5_non_physical_refused() -> None:
     with pytest.raises(ParameterError, match="parameter k_p "):
         HalfCoach5Params(k_p=0.0)
+
+
+#: a coach10 fit of world B's dev run: its two bogies' identical overdamped modes give a
+#: repeated real eigenvalue that rounding splits into a "pair" with imag ~1e-15 at c_t x e^1e-6
+_REPEATED = dict(
+    m_w=1882.7371667531706, m_b=2806.202725153629, i_b=2367.342205481634, m_c=35619.8038455105,
+    i_c=2197745.7898051674, k_p=422989.31979441346, c_p=39438.23325803219, k_s=1781956.6521386812,
+    c_s=24707.51874469148, k_t=152321280.62323374, c_t=199416.1374294254,
+)  # fmt: skip
+
+
+@pytest.mark.parametrize("step", [0.0, 1e-6, 1e-4, 1e-3])
+def test_repeated_real_modes_equal_literal_lsim_and_move_smoothly(step: float) -> None:
+    """Every mode runs, also a repeated real one split by rounding (it used to be dropped:
+    the response jumped by ~1 % as a parameter moved by 1e-6, and the calibration's
+    finite-difference Jacobian was garbage)."""
+    spec = get_model("coach10")
+    p0 = spec.params_type(**_REPEATED)  # type: ignore[arg-type]
+    p = spec.params_type(**(_REPEATED | {"c_t": _REPEATED["c_t"] * np.exp(step)}))  # type: ignore[arg-type]
+    u = _test_signal(4, n=20_000)
+    t = np.arange(u.shape[1]) / FS
+    A, B, C, D = coach10_chain(p).literal_state_space()
+    y, _ = spec.design(p, FS, 0.1).apply(u)
+    y0, _ = spec.design(p0, FS, 0.1).apply(u)
+    _, y_ref, _ = scipy.signal.lsim(_series_with_highpass(A, B, C[:1], D[:1]), u.T, t)
+    assert np.max(np.abs(y[0] - y_ref)) / np.max(np.abs(y_ref)) < 1e-6
+    # a relative parameter step of `step` moves the response by about that much, no more
+    assert np.max(np.abs(y - y0)) <= 2 * step * np.max(np.abs(y0)) + 1e-9 * np.max(np.abs(y0))
