@@ -24,7 +24,7 @@ What makes one run's fit transfer to other speeds (issue #11):
   (``BOUNDS``) is +/- 2 sd, and the box of ``BOUNDS`` itself.  The data term
   is whitened by the residual's sd and its correlation along the track
   (band-passed samples are not independent: ``n_effective``).  A parameter
-  the run does not inform stays near its default instead of wandering.
+  the run does not inform is decided by its prior instead of wandering.
 - **Identifiability.** The posterior covariance (Gauss-Newton on the whitened
   data + prior) gives each parameter's sd; the ratio of posterior to prior
   sd says how much this run informed it (1: not at all).  Parameters with a
@@ -52,7 +52,7 @@ import numpy as np
 import scipy.optimize
 import scipy.signal
 
-from estimator.bands import bandpass, bandpass_edges
+from estimator.bands import BandPass, bandpass, bandpass_edges
 from estimator.gaps import bridge
 from estimator.gridding import BinMap
 from estimator.inputs import prepare_inputs
@@ -72,6 +72,26 @@ TRANSFER_KMH = (90.0, 220.0)
 EXTEND_SHORT = True
 #: prior sd of each log-parameter: its BOUNDS span 4 sd
 PRIOR_SPAN_SD = 4.0
+#: an unidentified parameter "matters" at a speed when its uncertainty alone moves the estimate
+#: there by more than this share of the reference's rms (about 0.005 of R)
+TRANSFER_MATTERS = 0.1
+#: what the fit minimises: "band" the residual in one band covering every target speed;
+#: "speeds" the configured band as each target speed sees it (the slowest, the run's own,
+#: the fastest of ``transfer_kmh``), each relative to its reference, side by side
+OBJECTIVE = "speeds"
+
+
+def target_speeds_kmh(speed_kmh: float, transfer_kmh: tuple[float, float]) -> tuple[float, ...]:
+    """The speeds a run at ``speed_kmh`` is fitted for: both ends of ``transfer_kmh`` and the
+    run's own speed (once, if it is an end).
+
+    Examples
+    --------
+    >>> target_speeds_kmh(160.0, (90.0, 220.0))
+    (90.0, 160.0, 220.0)
+    """
+    lo, hi = transfer_kmh
+    return tuple(sorted({lo, min(max(speed_kmh, lo), hi), hi}))
 
 
 def fit_band_m(
@@ -120,6 +140,25 @@ class FittedParameter:
 
 
 @dataclass(frozen=True)
+class TransferCheck:
+    """What the fitted parameters' uncertainty does to the estimate at one target speed:
+    the rms change of the estimate in the configured band as that speed sees it, relative to
+    the reference's rms there (0.1: R can move by ~0.005), from the posterior covariance
+    (every parameter marginalised) and from each parameter alone."""
+
+    speed_kmh: float
+    relative_sd: float
+    by_parameter: dict[str, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "speed_kmh": self.speed_kmh,
+            "relative_sd": self.relative_sd,
+            "by_parameter": self.by_parameter,
+        }
+
+
+@dataclass(frozen=True)
 class CalibrationResult:
     """The fit: parameters with uncertainty, before/after figures."""
 
@@ -144,6 +183,22 @@ class CalibrationResult:
     bounded: bool = True
     #: the weakest combinations of log-parameters (least informed by the data), as text
     weak_directions: tuple[str, ...] = ()
+    #: per target speed: how much the parameters' uncertainty moves the estimate there
+    transfer: tuple[TransferCheck, ...] = ()
+    #: the calibration runs' median speeds [km/h]
+    run_speeds_kmh: tuple[float, ...] = ()
+
+    def matters_elsewhere(self) -> dict[str, list[float]]:
+        """Unidentified parameters whose uncertainty alone moves the estimate at a target
+        speed away from the calibration runs' by more than ``TRANSFER_MATTERS`` -> those speeds."""
+        out: dict[str, list[float]] = {}
+        for t in self.transfer:
+            if any(abs(t.speed_kmh - v) < 10.0 for v in self.run_speeds_kmh):
+                continue
+            for name in self.unidentified:
+                if t.by_parameter.get(name, 0.0) > TRANSFER_MATTERS:
+                    out.setdefault(name, []).append(t.speed_kmh)
+        return out
 
     @property
     def at_bound(self) -> list[str]:
@@ -156,10 +211,22 @@ class CalibrationResult:
     def warnings(self) -> list[str]:
         """What a user should know before using these parameters at other speeds."""
         out = []
-        if self.unidentified:
+        matters = self.matters_elsewhere()
+        if matters:
+            where = "; ".join(f"{n} at {', '.join(f'{v:.0f}' for v in vs)} km/h" for n, vs in matters.items())
+            v_run = ", ".join(f"{v:.0f}" for v in self.run_speeds_kmh)
             out.append(
-                f"{', '.join(self.unidentified)} not identified by this calibration (the run barely "
-                f"narrowed their prior: they stay near the model's defaults). They shape the "
+                f"{', '.join(matters)} not identified by the calibration run(s) at {v_run} km/h (they "
+                f"are decided by their prior, around the model's defaults) and they matter at other speeds ({where}: their "
+                f"uncertainty moves the estimate by more than {TRANSFER_MATTERS:.0%} rms). Fix: "
+                f"calibrate on a second run at another speed together with this one, e.g. "
+                f"`trackforce calibrate RUN_160 RUN_100 --out VEHICLE.toml`."
+            )
+        rest = [n for n in self.unidentified if n not in matters]
+        if rest and not self.transfer:
+            out.append(
+                f"{', '.join(rest)} not identified by this calibration (the run barely "
+                f"narrowed their prior: it decides them, around the model's defaults). They may shape the "
                 f"estimate at other speeds: calibrate on runs at two speeds, e.g. "
                 f"`trackforce calibrate RUN_160 RUN_100`."
             )
@@ -191,6 +258,9 @@ class CalibrationResult:
             "fit_band_m": list(self.fit_band_m),
             "bounded": self.bounded,
             "weak_directions": list(self.weak_directions),
+            "transfer": [t.to_dict() for t in self.transfer],
+            "run_speeds_kmh": list(self.run_speeds_kmh),
+            "unidentified_matters_at_kmh": self.matters_elsewhere(),
             "warnings": self.warnings(),
         }
 
@@ -225,6 +295,12 @@ class _Problem:
         self.fs = x.fs_hz
         self.u = x.u
         self.dist = x.distance_m
+        spec = config.spec
+        # a model that looks back in distance (coach10's rear bogie) gets its inputs
+        # re-expanded when the fit moves its geometry (l_b): keep the measured rows
+        self._history_m = spec.history_m(start) if spec.uses_history else 0.0
+        self._u_measured = x.u[: x.u.shape[0] // 2] if spec.uses_history else None
+        self._u_cache: tuple[float, np.ndarray] | None = None
         line_hz = x.line_hz
         # the grid (travel order) and where the comparison counts
         self.d0 = geometry.grid_origin_m(config.step_m)
@@ -247,7 +323,11 @@ class _Problem:
         if reference_level_mm is not None and np.isfinite(self.speed_kmh):
             edges = fit_band_m(edges, self.speed_kmh, transfer_kmh)
         self.fit_band_m = edges
+        #: per target speed: the configured band as that speed sees it, here (OBJECTIVE "speeds")
+        self.targets: list[tuple[BandPass, np.ndarray]] = []
+        self.target_kmh: tuple[float, ...] = ()
         if edges != config.band.wavelengths_m:
+            assert reference_level_mm is not None and transfer_kmh is not None
             self.band = bandpass_edges(*edges, config.step_m)
             level = np.asarray(reference_level_mm, dtype=np.float64)[order]
             have = np.isfinite(level)
@@ -258,6 +338,17 @@ class _Problem:
             ok = grid_profile.valid[order] & np.isfinite(self.ref)
             ok[:edge] = False
             ok[-edge:] = False
+            if OBJECTIVE == "speeds":
+                self.target_kmh = target_speeds_kmh(self.speed_kmh, transfer_kmh)
+                lo, hi = config.band.wavelengths_m
+                for v in self.target_kmh:
+                    bp = bandpass_edges(lo * self.speed_kmh / v, hi * self.speed_kmh / v, config.step_m)
+                    ref_t = np.where(have, bp.apply(filled, zero_phase=True), np.nan)
+                    self.targets.append((bp, ref_t))
+                    ok &= np.isfinite(ref_t)
+                # each target speed counts alike: its residual relative to its reference's size
+                self.target_w = np.array([1.0 / np.std(r[ok]) for _, r in self.targets])
+                self.target_w *= float(np.std(self.ref[ok]))
             self.ok = ok
         else:
             self.band = self.report_band
@@ -298,6 +389,18 @@ class _Problem:
             )
             self.windows.append((slice(a, b), slice(e0, e1), slice(g0 - e0, g1 - e0)))
 
+    def inputs(self, params: VehicleParams) -> np.ndarray:
+        """The model's inputs for ``params`` (re-expanded if their look-back differs)."""
+        if self._u_measured is None:
+            return self.u
+        back = self.config.spec.history_m(params)
+        if abs(back - self._history_m) < 1e-9:
+            return self.u
+        if self._u_cache is None or self._u_cache[0] != back:
+            u = self.config.spec.expand(self._u_measured, self.dist, params)
+            self._u_cache = (back, u - u[:, :1])
+        return self._u_cache[1]
+
     def _raw(
         self,
         params: VehicleParams,
@@ -307,6 +410,12 @@ class _Problem:
         model=None,
         band=None,
     ) -> np.ndarray:
+        return (band or self.band).apply(self._level(params, u, dist, d_grid, model), zero_phase=True)
+
+    def _level(
+        self, params: VehicleParams, u: np.ndarray, dist: np.ndarray, d_grid: np.ndarray, model=None
+    ) -> np.ndarray:
+        """The model's rail level on ``d_grid`` before the band-pass [mm]."""
         spec = self.config.spec
         model = model or spec.design(params, self.fs, self.config.highpass_hz)
         y, _ = model.apply(u - u[:, :1])
@@ -320,26 +429,59 @@ class _Problem:
         raw = means[np.clip(k, 0, means.size - 1)]
         if self.rev_sos is not None:
             raw = scipy.signal.sosfiltfilt(self.rev_sos, raw)
-        return (band or self.band).apply(raw, zero_phase=True)
+        return raw
 
     def estimate(self, params: VehicleParams, *, full: bool = False, report: bool = False) -> np.ndarray:
         """The band-passed estimate on the grid (the fit band; ``report``: the
         configured band, whole run); NaN outside the fit windows unless ``full``."""
+        u = self.inputs(params)
         if report:
-            return self._raw(params, self.u, self.dist, self.d_grid, band=self.report_band)
+            return self._raw(params, u, self.dist, self.d_grid, band=self.report_band)
         if full or not self.windows:
-            return self._raw(params, self.u, self.dist, self.d_grid)
+            return self._raw(params, u, self.dist, self.d_grid)
         out = np.full(self.d_grid.size, np.nan)
         model = self.config.spec.design(params, self.fs, self.config.highpass_hz)
         for ws, gs, core in self.windows:
-            est = self._raw(params, self.u[:, ws], self.dist[ws], self.d_grid[gs], model)
+            est = self._raw(params, u[:, ws], self.dist[ws], self.d_grid[gs], model)
             out[gs][core] = est[core]
         return out
 
+    def estimate_targets(self, params: VehicleParams) -> list[np.ndarray]:
+        """The estimate in each target speed's band (:attr:`targets`), NaN outside the fit windows."""
+        u = self.inputs(params)
+        bands = [bp for bp, _ in self.targets]
+        if not self.windows:
+            level = self._level(params, u, self.dist, self.d_grid)
+            return [bp.apply(level, zero_phase=True) for bp in bands]
+        out = [np.full(self.d_grid.size, np.nan) for _ in bands]
+        model = self.config.spec.design(params, self.fs, self.config.highpass_hz)
+        for ws, gs, core in self.windows:
+            level = self._level(params, u[:, ws], self.dist[ws], self.d_grid[gs], model)
+            for o, bp in zip(out, bands, strict=True):
+                o[gs][core] = bp.apply(level, zero_phase=True)[core]
+        return out
+
+    @property
+    def blocks(self) -> int:
+        """How many aligned copies of the grid the residual holds (one per target speed)."""
+        return max(len(self.targets), 1)
+
     def residual(self, params: VehicleParams) -> np.ndarray:
+        """Estimate - reference [mm] on the valid grid; with target speeds, one
+        block per target (same grid points, aligned), each weighted alike."""
+        if self.targets:
+            es = [shift(e, self.lag) if self.lag else e for e in self.estimate_targets(params)]
+            ok = self.ok & np.all([np.isfinite(e) for e in es], axis=0)
+            return np.concatenate(
+                [w * (e - r)[ok] for w, e, (_, r) in zip(self.target_w, es, self.targets, strict=True)]
+            )
         e = shift(self.estimate(params), self.lag) if self.lag else self.estimate(params)
         ok = self.ok & np.isfinite(e)
         return (e - self.ref)[ok]
+
+    def segments(self, size: int) -> list[tuple[int, int, int]]:
+        """(start, length, blocks) of this problem's part of a residual of ``size``."""
+        return [(0, size, self.blocks)]
 
     def fitted_mask(self) -> np.ndarray:
         """True on the grid points the fit windows use (all, without windows)."""
@@ -391,7 +533,13 @@ class _Joint:
         return np.concatenate([x for p in self.probs for x in (p.fitted_mask(), gap)])
 
     def residual(self, params: VehicleParams) -> np.ndarray:
-        return np.concatenate([p.residual(params) for p in self.probs])
+        parts = [p.residual(params) for p in self.probs]
+        self._sizes = [x.size for x in parts]
+        return np.concatenate(parts)
+
+    def segments(self, size: int) -> list[tuple[int, int, int]]:
+        starts = np.concatenate([[0], np.cumsum(self._sizes)[:-1]])
+        return [(int(a), n, p.blocks) for a, n, p in zip(starts, self._sizes, self.probs, strict=True)]
 
 
 @dataclass(frozen=True)
@@ -469,6 +617,7 @@ def calibrate_runs(
     *,
     bounded: bool = True,
     transfer_kmh: tuple[float, float] | None = TRANSFER_KMH,
+    init: VehicleParams | None = None,
 ) -> CalibrationResult:
     """Fit one parameter set to several runs of the same vehicle at once (e.g.
     at two speeds, which pins down the low end of the band better than one).
@@ -511,7 +660,8 @@ def calibrate_runs(
     prob: _Problem | _Joint = probs[0] if len(probs) == 1 else _Joint(probs)
     p0 = start.to_dict()
     k = len(names)
-    x0 = np.zeros(k)
+    # the optimiser's first point (the prior stays centred on ``start``)
+    x0 = np.zeros(k) if init is None else np.log([getattr(init, n) / p0[n] for n in names])
     lo = np.log([start.BOUNDS[n][0] for n in names])
     hi = np.log([start.BOUNDS[n][1] for n in names])
     # the prior: log-normal around the default, the physical range (BOUNDS) is +/- 2 sd
@@ -551,7 +701,7 @@ def calibrate_runs(
     def set_whiten(x: np.ndarray) -> None:
         nonlocal whiten
         r = prob.residual(params_of(x))
-        n_eff = _effective_samples(r)
+        n_eff = _effective_blocks(r, prob.segments(r.size))
         whiten = 1.0 / max(float(np.sqrt(np.mean(r**2) * r.size / n_eff)), 1e-12)
 
     r_start, rmse_start = figures(start)
@@ -569,6 +719,7 @@ def calibrate_runs(
     set_whiten(x0)
     # a first, looser pass (the noise level, hence the prior's weight, is a guess from the start)
     first = opts | dict(ftol=1e-3, xtol=1e-3, gtol=1e-3) if bounded else opts
+    w_used = whiten
     res = scipy.optimize.least_squares(fun, x0, **first)
     # re-check the alignment with the fitted model; refit if it moved or the noise level did
     c = compare(
@@ -587,6 +738,7 @@ def calibrate_runs(
         prob.lag = lag
         n_res = prob.residual(params_of(res.x)).size
         set_whiten(res.x)
+        w_used = whiten
         res = scipy.optimize.least_squares(fun, res.x, **opts)
     fitted = params_of(res.x)
     r_fit, rmse_fit = figures(fitted)
@@ -596,7 +748,8 @@ def calibrate_runs(
     )
     data = prob.residual(fitted)
     m = data.size
-    n_eff = _effective_samples(data)
+    segs = prob.segments(m)
+    n_eff = _effective_blocks(data, segs)
     jac = np.asarray(res.jac)
     weak: list[str] = []
     jd = jac[:n_res]  # the data rows (whitened when bounded)
@@ -608,7 +761,7 @@ def calibrate_runs(
         # S = Jd'Jd when the whitening is exact, and then this is (Jd'Jd + P)^-1)
         prec = np.diag(1.0 / sd_prior**2)
         a_inv = np.linalg.pinv(jd.T @ jd + prec)
-        cov = a_inv @ (_score_covariance(jd, rd, max_lag) + prec) @ a_inv
+        cov = a_inv @ (_score_covariance(jd, rd, max_lag, segs) + prec) @ a_inv
         sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
         ratio = sd_x / sd_prior
         jp = jd * sd_prior[None, :]  # data information in prior units
@@ -622,11 +775,13 @@ def calibrate_runs(
                 if abs(vecs[i, j]) >= 0.3
             )
             weak.append(f"{comp} (data/prior information {w[j]:.2g})")
+        transfer = _transfer_checks(prob, jd, segs, cov, w_used, names)
     else:
         h_inv = np.linalg.pinv(jd.T @ jd)
-        cov = h_inv @ _score_covariance(jd, rd, max_lag) @ h_inv
+        cov = h_inv @ _score_covariance(jd, rd, max_lag, segs) @ h_inv
         sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
         ratio = np.full(k, np.nan)
+        transfer = ()
     out = []
     for i, n in enumerate(names):
         v = float(p0[n] * np.exp(res.x[i]))
@@ -663,12 +818,74 @@ def calibrate_runs(
         fit_band_m=tuple(float(x) for x in prob.fit_band_m),  # type: ignore[arg-type]
         bounded=bounded,
         weak_directions=tuple(weak),
+        transfer=transfer,
+        run_speeds_kmh=tuple(p.speed_kmh for p in (prob.probs if isinstance(prob, _Joint) else [prob])),
     )
 
 
-def _score_covariance(jac: np.ndarray, r: np.ndarray, max_lag: int) -> np.ndarray:
+def _transfer_checks(
+    prob: _Problem | _Joint,
+    jd: np.ndarray,
+    segments: list[tuple[int, int, int]],
+    cov: np.ndarray,
+    whiten: float,
+    names: tuple[str, ...],
+) -> tuple[TransferCheck, ...]:
+    """The posterior's effect on the estimate at each target speed (the fit's blocks of
+    ``jd``, whitened and weighted like the residual): marginal over every parameter, and each
+    parameter alone (its sd times its sensitivity), relative to the reference's rms."""
+    probs = prob.probs if isinstance(prob, _Joint) else [prob]
+    by_speed: dict[float, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for p, (a, n, blocks) in zip(probs, segments, strict=True):
+        if not p.targets:
+            return ()
+        m1 = n // blocks
+        scale = whiten * float(np.std(p.ref[p.ok]))  # the reference's rms in residual units
+        for b, v in enumerate(p.target_kmh):
+            jb = jd[a + b * m1 : a + (b + 1) * m1] / scale
+            marginal = np.einsum("ij,jk,ik->i", jb, cov, jb)  # var of the estimate per point
+            alone = (jb**2).mean(axis=0) * np.diag(cov)
+            by_speed.setdefault(v, []).append((np.array([marginal.mean()]), alone))
+    out = []
+    for v, parts in sorted(by_speed.items()):
+        marg = float(np.sqrt(np.mean([m[0] for m, _ in parts])))
+        alone = np.sqrt(np.mean([a for _, a in parts], axis=0))
+        out.append(TransferCheck(v, marg, {n: round(float(x), 4) for n, x in zip(names, alone, strict=True)}))
+    return tuple(out)
+
+
+def _block_scores(jac: np.ndarray, r: np.ndarray, segments: list[tuple[int, int, int]]) -> list[np.ndarray]:
+    """The scores jac_i r_i of each segment, its aligned blocks (the same grid points in
+    several bands) summed position by position: their errors are one error, not several."""
+    out = []
+    for a, n, blocks in segments:
+        m1 = n // blocks
+        g = jac[a : a + m1] * r[a : a + m1, None]
+        for b in range(1, blocks):
+            i = a + b * m1
+            g = g + jac[i : i + m1] * r[i : i + m1, None]
+        out.append(g)
+    return out
+
+
+def _effective_blocks(r: np.ndarray, segments: list[tuple[int, int, int]]) -> float:
+    """Independent residuals of a residual made of segments of aligned blocks: each
+    segment counts as one of its blocks (the others repeat its error in other bands)."""
+    return float(sum(_effective_samples(r[a : a + n // b]) for a, n, b in segments))
+
+
+def _score_covariance(
+    jac: np.ndarray, r: np.ndarray, max_lag: int, segments: list[tuple[int, int, int]] | None = None
+) -> np.ndarray:
     """Long-run covariance of the scores g_i = jac_i r_i (Bartlett window up to
-    ``max_lag``, Newey-West): what J' Cov(r) J is when r is correlated along the track."""
+    ``max_lag``, Newey-West): what J' Cov(r) J is when r is correlated along the track.
+    ``segments`` (start, length, aligned blocks): the scores are summed over a segment's
+    blocks first and the segments are independent."""
+    if segments is not None:
+        return sum(
+            (_score_covariance(g, np.ones(g.shape[0]), max_lag) for g in _block_scores(jac, r, segments)),
+            np.zeros((jac.shape[1], jac.shape[1])),
+        )
     g = jac * r[:, None]  # (m, k)
     m = g.shape[0]
     nfft = 1 << int(np.ceil(np.log2(2 * m)))

@@ -67,7 +67,7 @@ _PLAN = (
     ("dec160", 160.0, 10.0, 6, 0.0, False, "decreasing"),
 )
 #: seeds: report (quoted in the docs) and dev (for choosing defaults); world B adds 10
-SEED_BASE = {"report": 0, "dev": 100}
+SEED_BASE = {"report": 0, "dev": 100, "dev2": 200}
 WORLD_SEED = {"a": 0, "b": 10}
 #: issue #11's figures for the default model calibrated on cal160 (None: no bar)
 BAR = {"cal160": 0.975, "v200": 0.975, "v100": 0.95, "acc160": 0.975, "stop160": 0.94, "dec160": None}

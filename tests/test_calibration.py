@@ -28,6 +28,9 @@ def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, 
     res = runner.invoke(app, ["calibrate", str(run160), "--model", model, "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert "local sd" in res.output and f"model {model}" in res.output
+    # the transfer check: what the posterior does at the slowest and fastest target speeds
+    assert "at    90 km/h the parameters' uncertainty moves the estimate by" in res.output
+    assert "at   220 km/h" in res.output
     doc = tomllib.loads(out.read_text())
     assert doc["model"] == model
     cal = doc["calibration"]
@@ -106,3 +109,32 @@ def test_calibration_grids_by_the_estimates_bin_means(speed_mps: float) -> None:
     bins = BinMap.of(pos, 0.1, 0.25)
     assert bins.k0 == k0
     np.testing.assert_allclose(bins.means(values), np.concatenate([vals[0], last[0]]), rtol=0, atol=1e-12)
+
+
+def test_unidentified_parameter_that_matters_elsewhere_is_warned_with_the_fix() -> None:
+    """The warning names the parameter, the speeds where its uncertainty matters (not the
+    calibration run's own) and the fix (a second run at another speed); an unidentified
+    parameter that does not matter anywhere is not warned about."""
+    from estimator.calibration import TRANSFER_MATTERS, CalibrationResult, FittedParameter, TransferCheck
+    from estimator.models.coach10 import Coach10Params
+
+    def fp(name: str, ratio: float) -> FittedParameter:
+        return FittedParameter(name, "x", 1.0, 1.0, 0.1, 0.1, 10.0, False, ratio)
+
+    big, small = 2 * TRANSFER_MATTERS, TRANSFER_MATTERS / 2
+    res = CalibrationResult(
+        "coach10", Coach10Params(), (fp("k_s", 0.9), fp("k_t", 0.95), fp("m_w", 0.1)),
+        0.8, 0.98, 1.0, 0.2, 0.0, 1000, 100.0, 10, 1.0, True, "ok",
+        transfer=(
+            TransferCheck(90.0, 0.2, {"k_s": big, "k_t": small, "m_w": big}),
+            TransferCheck(160.0, 0.2, {"k_s": big, "k_t": big, "m_w": big}),  # the run's own speed
+            TransferCheck(220.0, 0.1, {"k_s": small, "k_t": small, "m_w": big}),
+        ),
+        run_speeds_kmh=(158.0,),
+    )  # fmt: skip
+    assert res.unidentified == ["k_s", "k_t"]
+    assert res.matters_elsewhere() == {"k_s": [90.0]}
+    (warning,) = res.warnings()
+    assert warning.startswith("k_s not identified by the calibration run(s) at 158 km/h")
+    assert "k_s at 90 km/h" in warning and "k_t" not in warning
+    assert "second run at another speed" in warning and "trackforce calibrate RUN_160 RUN_100" in warning

@@ -72,7 +72,7 @@ def calibration_table(result: CalibrationResult) -> str:
     for f in result.fitted:
         flag = "  AT BOUND" if f.at_bound else ""
         if not f.identified and np.isfinite(f.prior_ratio):
-            flag += "  not identified (stays near its default)"
+            flag += "  not identified (its prior decides it)"
         ratio = f"{f.prior_ratio:8.2f}" if np.isfinite(f.prior_ratio) else f"{'-':>8}"
         rows.append(f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {f.sd:10.2g} {ratio}  {f.unit}{flag}")
     rows.append(
@@ -80,6 +80,12 @@ def calibration_table(result: CalibrationResult) -> str:
         "2x local sd covers the truth about as often as 1 sd should (docs/accuracy.md)"
     )
     rows += [f"weakly informed combination: {w}" for w in result.weak_directions]
+    for t in result.transfer:  # what the posterior does at the speeds the parameters are for
+        top = sorted(t.by_parameter.items(), key=lambda kv: -kv[1])[:3]
+        rows.append(
+            f"at {t.speed_kmh:5.0f} km/h the parameters' uncertainty moves the estimate by "
+            f"{t.relative_sd:.1%} rms (alone: " + ", ".join(f"{n} {v:.1%}" for n, v in top) + ")"
+        )
     rows += [f"warning: {w}" for w in result.warnings()]
     if not np.isfinite(result.r_fit) or not result.success:
         rows.append(f"warning: the optimiser says: {result.message}")

@@ -80,7 +80,7 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
         if f is not None:
             note += f", +/- {f.sd:.3g} (local sd; ~2x for a 68 % interval)"
             if not f.identified and np.isfinite(f.prior_ratio):
-                note += ", NOT IDENTIFIED by the calibration run(s): near its default"
+                note += ", NOT IDENTIFIED by the calibration run(s): its prior decides it"
             if f.at_bound:
                 note += ", AT BOUND: poorly identified"
             elif f.sd > f.value and not np.isfinite(f.prior_ratio):
