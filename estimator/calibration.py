@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import scipy.optimize
@@ -67,18 +67,19 @@ CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
 UNIDENTIFIED_RATIO = 0.5
 #: speeds [km/h] the calibrated parameters are meant for: the fit band covers D1 at all of them
 TRANSFER_KMH = (90.0, 220.0)
-#: extend the fit band to shorter wavelengths too (False: only longer).  Chosen by the worst
-#: case over both worlds' dev seeds (docs/accuracy.md): both sides 0.953, D1 only 0.951
+#: extend the fit band to shorter wavelengths too (False: only longer; OBJECTIVE "band")
 EXTEND_SHORT = True
 #: prior sd of each log-parameter: its BOUNDS span 4 sd
 PRIOR_SPAN_SD = 4.0
 #: an unidentified parameter "matters" at a speed when its uncertainty alone moves the estimate
 #: there by more than this share of the reference's rms (about 0.005 of R)
 TRANSFER_MATTERS = 0.1
-#: what the fit minimises: "band" the residual in one band covering every target speed;
-#: "speeds" the configured band as each target speed sees it (the slowest, the run's own,
-#: the fastest of ``transfer_kmh``), each relative to its reference, side by side
-OBJECTIVE = "speeds"
+#: what the fit minimises: "speeds" the configured band as each target speed sees it (the
+#: slowest, the run's own, the fastest of ``transfer_kmh``), each relative to its reference,
+#: side by side; "band" the residual in one band covering them all (``fit_band_m``); "d1" the
+#: configured band only.  Chosen by the worst case over both worlds and two dev seed sets
+#: (docs/accuracy.md): speeds 0.929, band 0.929 (tie; next worst: 0.948 against 0.929), d1 0.918
+OBJECTIVE: Literal["speeds", "band", "d1"] = "speeds"
 
 
 def target_speeds_kmh(speed_kmh: float, transfer_kmh: tuple[float, float]) -> tuple[float, ...]:
@@ -320,7 +321,7 @@ class _Problem:
         valid_v = grid_profile.speed_mps[grid_profile.valid]
         self.speed_kmh = float(np.nanmedian(valid_v) * 3.6) if valid_v.size else float("nan")
         edges = config.band.wavelengths_m
-        if reference_level_mm is not None and np.isfinite(self.speed_kmh):
+        if reference_level_mm is not None and np.isfinite(self.speed_kmh) and OBJECTIVE != "d1":
             edges = fit_band_m(edges, self.speed_kmh, transfer_kmh)
         self.fit_band_m = edges
         #: per target speed: the configured band as that speed sees it, here (OBJECTIVE "speeds")

@@ -203,9 +203,16 @@ def run_campaign(
         "quick": quick,
         "seeds": seeds,
         "default_model": DEFAULT_MODEL,
+        "objective": _objective(),
     }
     atomic.write_text(out / "accuracy.json", json.dumps(result, indent=1, default=str))
     return result
+
+
+def _objective() -> str:
+    import estimator.calibration
+
+    return estimator.calibration.OBJECTIVE
 
 
 def get_r(result: dict[str, Any], world: str, mode: str, model: str, run: str) -> float | None:
@@ -275,6 +282,11 @@ def main() -> None:
     ap.add_argument("--models", default=",".join(MODELS), help="models, comma-separated")
     ap.add_argument("--no-extras", action="store_true", help="skip the notch and streaming rows")
     ap.add_argument(
+        "--objective",
+        choices=("speeds", "band", "d1"),
+        help="the calibration's fit objective (estimator.calibration.OBJECTIVE; default: its default)",
+    )
+    ap.add_argument(
         "--tables",
         nargs="+",
         type=Path,
@@ -290,6 +302,10 @@ def main() -> None:
         }
         print(markdown(merged))
         return
+    if a.objective:  # the comparison of docs/accuracy.md ("Decisions")
+        import estimator.calibration
+
+        estimator.calibration.OBJECTIVE = a.objective
     t = time.perf_counter()
     result = run_campaign(
         a.out,
