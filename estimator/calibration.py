@@ -78,7 +78,7 @@ TRANSFER_MATTERS = 0.1
 #: slowest, the run's own, the fastest of ``transfer_kmh``), each relative to its reference,
 #: side by side; "band" the residual in one band covering them all (``fit_band_m``); "d1" the
 #: configured band only.  Chosen by the worst case over both worlds and two dev seed sets
-#: (docs/accuracy.md): speeds 0.929, band 0.929 (tie; next worst: 0.948 against 0.929), d1 0.918
+#: (docs/accuracy.md): speeds 0.925, band 0.927 (a tie; next worst 0.953 against 0.927), d1 0.916
 OBJECTIVE: Literal["speeds", "band", "d1"] = "speeds"
 
 
