@@ -138,3 +138,33 @@ def test_unidentified_parameter_that_matters_elsewhere_is_warned_with_the_fix() 
     assert warning.startswith("k_s not identified by the calibration run(s) at 158 km/h")
     assert "k_s at 90 km/h" in warning and "k_t" not in warning
     assert "second run at another speed" in warning and "trackforce calibrate RUN_160 RUN_100" in warning
+
+
+def test_fitting_the_bogie_spacing_re_expands_the_rear_bogie_inputs() -> None:
+    """With l_b among the fitted parameters, the calibration's forward model takes the rear
+    bogie's inputs from the new spacing: it matches the batch estimate made with that
+    spacing, not the one it was prepared with."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from estimator.batch import estimate_profile
+    from estimator.calibration import _Problem
+    from estimator.models.coach10 import Coach10Params
+    from estimator.profile import EstimateConfig, Geometry
+
+    rng = np.random.default_rng(5)
+    n, fs = 60_000, 1000.0
+    t = (np.arange(n) * (1e9 / fs)).astype(np.int64)
+    v = np.full(n, 40.0)
+    d = np.cumsum(v) / fs
+    f = 55e3 + 3e3 * rng.standard_normal((4, n)).cumsum(axis=1) / 20.0
+    cfg = EstimateConfig(model="coach10", line_hz=None)
+    p0, p1 = Coach10Params(), replace(Coach10Params(), l_b=11.0)
+    grid = estimate_profile(t, f, d, v, p0, Geometry(), cfg)
+    prob = _Problem(t, f, d, v, Geometry(), cfg, grid, np.zeros(grid.chainage_m.size), p0, None, None)
+    batch1 = estimate_profile(t, f, d, v, p1, Geometry(), cfg).estimate_mm
+    ok = grid.valid & np.isfinite(batch1)
+    e0, e1 = prob.estimate(p0, full=True), prob.estimate(p1, full=True)
+    assert np.corrcoef(e1[ok], batch1[ok])[0, 1] > 0.999
+    assert np.corrcoef(e0[ok], batch1[ok])[0, 1] < 0.99  # the spacing matters: not the old inputs
