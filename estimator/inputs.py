@@ -19,8 +19,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.signal
 
-from estimator.gaps import bridge
-from estimator.lines import LINE_WIDTH_HZ, detect_line_hz, notch_sos
+from estimator.gaps import bridge, fill_gaps
+from estimator.lines import detect_line_hz, notch_tracked_inplace, resolve_lines
 from estimator.models import VehicleParams
 from estimator.models.base import ModelSpec
 from schemas.errors import ParameterError
@@ -52,6 +52,12 @@ def resolve_line(config: EstimateConfig, inputs: np.ndarray, fs: float) -> float
         seg = total[good]
         return detect_line_hz(seg - seg.mean(), fs)
     return float(config.line_hz)
+
+
+def gap_fill_orders(config: EstimateConfig, fs: float) -> tuple[int, int]:
+    """(AR order, context samples) of the dropout fill (:func:`estimator.gaps.fill_gaps`)."""
+    order = int(round(config.gap_ar_s * fs))
+    return order, 10 * order
 
 
 def decimation_factor(model_rate_hz: float | None, step_m: float, fs: float, speed_mps: np.ndarray) -> int:
@@ -170,11 +176,14 @@ def prepare_inputs(
     fs = sample_rate_hz(time_ns)
     spec = config.spec
     inputs = measured_inputs(spec, forces_n, overwrite_input=overwrite_input)
-    line_hz = resolve_line(config, inputs, fs)
-    notes: list[str] = []
+    track = resolve_lines(config, inputs, fs)  # the lines, block by block (continuous)
+    line_hz = None if track is None else track.strongest_hz()
+    notes: list[str] = [] if track is None else [f"line notches: {track.summary()}"]
     bad = np.zeros(time_ns.size, bool)
-    for j in range(inputs.shape[0]):  # bridged in place: inputs becomes the filled inputs
-        inputs[j], long_gaps = bridge(inputs[j], int(round(config.max_gap_s * fs)))
+    for j in range(inputs.shape[0]):  # filled in place: inputs becomes the filled inputs
+        inputs[j], long_gaps = fill_gaps(
+            inputs[j], int(round(config.max_gap_s * fs)), *gap_fill_orders(config, fs)
+        )
         bad |= long_gaps
     bad = extend_forward_inplace(bad, int(round(config.gap_settle_s * fs)))
     if bad.any():
@@ -198,14 +207,13 @@ def prepare_inputs(
     # (as if the first force had acted forever), then the zero-phase notch and
     # anti-alias filters in place and in blocks (bit for bit scipy's sosfiltfilt,
     # without its full-length temporaries), decimated as soon as it is filtered
-    notch = None if line_hz is None else notch_sos(line_hz, fs, LINE_WIDTH_HZ)
     aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos") if q > 1 else None
     rows = []
     for row in spec.expand_rows(inputs, dist, params):
         r = row.copy() if np.may_share_memory(row, inputs) else row
         r -= r[0]
-        if notch is not None:
-            sosfiltfilt_inplace(notch, r)
+        if track is not None:
+            notch_tracked_inplace(r, fs, track)
         if aa is not None:  # zero-phase anti-alias, then the model at fs / q (its dynamics are far below)
             r = sosfiltfilt_inplace(aa, r)[::q].copy()
         rows.append(r)

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from estimator.gaps import bridge, nan_runs
+from estimator.gaps import bridge, fill_gaps, nan_runs
 from estimator.inputs import (
     decimation_factor,
     extend_forward,
     extend_forward_inplace,
+    gap_fill_orders,
     prepare_inputs,
     sample_rate_hz,
     sosfiltfilt_inplace,
@@ -67,6 +68,8 @@ def _whole_array_prepare(t, f, d, v, params, config):
         good = np.flatnonzero(~miss)
         filled[j] = x
         filled[j, miss] = np.interp(np.flatnonzero(miss), good, x[good])
+        if config.gap_ar_s > 0:  # the AR fill of the short dropouts (estimator.gaps), row by row
+            filled[j] = fill_gaps(x, int(round(config.max_gap_s * fs)), *gap_fill_orders(config, fs))[0]
         _, long_gaps = bridge(x, int(round(config.max_gap_s * fs)))
         bad |= long_gaps
     bad = extend_forward(bad, int(round(config.gap_settle_s * fs)))
@@ -85,7 +88,8 @@ def _whole_array_prepare(t, f, d, v, params, config):
 
 @pytest.mark.parametrize("model", ["coach10", "halfcoach3", "halfcoach5"])
 @pytest.mark.parametrize("overwrite", [False, True])
-def test_prepare_inputs_equals_the_whole_array_chain(model: str, overwrite: bool) -> None:
+@pytest.mark.parametrize("gap_ar_s", [0.0, EstimateConfig().gap_ar_s])
+def test_prepare_inputs_equals_the_whole_array_chain(model: str, overwrite: bool, gap_ar_s: float) -> None:
     rng = np.random.default_rng(7)
     n, fs = 150_000, 1000.0  # more than two 65536-sample blocks
     t = (np.arange(n) * (1e9 / fs)).astype(np.int64)
@@ -94,7 +98,7 @@ def test_prepare_inputs_equals_the_whole_array_chain(model: str, overwrite: bool
     f = 50e3 + 2e3 * rng.standard_normal((4, n))
     f[1, 20_000:20_030] = np.nan  # bridged
     f[2, 90_000:90_400] = np.nan  # masked, and the settling after it
-    config = EstimateConfig(model=model)
+    config = EstimateConfig(model=model, gap_ar_s=gap_ar_s)
     params = config.spec.params_type()
     expected = _whole_array_prepare(t, f, d, v, params, config)
     fc, dc = f.copy(), d.copy()
