@@ -20,7 +20,7 @@ import numpy as np
 import scipy.signal
 
 from estimator.gaps import bridge, fill_gaps
-from estimator.lines import detect_line_hz, notch_tracked_inplace, resolve_lines
+from estimator.lines import notch_tracked_inplace, resolve_lines
 from estimator.models import VehicleParams
 from estimator.models.base import ModelSpec
 from schemas.errors import ParameterError
@@ -37,21 +37,6 @@ def sample_rate_hz(time_ns: np.ndarray) -> float:
     if not dt > 0:
         raise ParameterError("time base has no positive step")
     return float(1.0 / dt)
-
-
-def resolve_line(config: EstimateConfig, inputs: np.ndarray, fs: float) -> float | None:
-    """The time-domain line to notch [Hz]: None when notches are off or there
-    is none; ``"auto"`` detects it on the dropout-free samples (>= 10 s)."""
-    if not config.use_notches or config.line_hz is None:
-        return None
-    if config.line_hz == "auto":
-        total = np.nansum(inputs, axis=0)
-        good = np.isfinite(inputs).all(axis=0)
-        if good.sum() < 10 * fs:
-            return None
-        seg = total[good]
-        return detect_line_hz(seg - seg.mean(), fs)
-    return float(config.line_hz)
 
 
 def gap_fill_orders(config: EstimateConfig, fs: float) -> tuple[int, int]:

@@ -37,7 +37,6 @@ LINE_WIDTH_HZ = 0.7  # the detector's guard band: a line is narrower than this
 # removes less track (dev seeds, coach10 calibrated, --notches, worst run of both
 # worlds: 0.7 Hz 0.927, 0.15 Hz 0.929, 0.08 Hz 0.928; docs/estimator.md)
 NOTCH_WIDTH_HZ = 0.15
-LINE_MIN_PROMINENCE = 4.0  # peak PSD over the local median
 
 
 def notch_sos(f0: float, fs: float, width: float) -> np.ndarray:
@@ -49,42 +48,6 @@ def notch_sos(f0: float, fs: float, width: float) -> np.ndarray:
         raise ParameterError(f"notch width {width!r} must be in (0, {f0})")
     b, a = scipy.signal.iirnotch(f0, f0 / width, fs=fs)
     return scipy.signal.tf2sos(b, a)
-
-
-def detect_line_hz(
-    force_n: np.ndarray, fs_hz: float, search_hz: tuple[float, float] = (6.0, 11.0)
-) -> float | None:
-    """Frequency [Hz] of a narrow line in ``force_n`` (shape (n,), no NaN)
-    within ``search_hz``, or None when no peak stands out.
-
-    The track excites the forces over a broad band that moves with speed; a
-    line stands ``LINE_MIN_PROMINENCE`` times above the median PSD of the
-    +/-1.5 Hz around it.
-    """
-    x = np.asarray(force_n, dtype=np.float64)
-    # decimate to ~50 Hz first: the search band is low and Welch is then cheap
-    q = max(int(fs_hz // 50), 1)
-    if q > 1:
-        sos = scipy.signal.butter(6, 0.8 * 25.0, fs=fs_hz, output="sos")
-        x = scipy.signal.sosfilt(sos, x)[::q]
-    fs = fs_hz / q
-    nper = int(min(x.size, 20 * fs))  # 0.05 Hz resolution
-    if nper < 8 * fs:
-        return None
-    f, p = scipy.signal.welch(x, fs=fs, nperseg=nper)
-    inband = (f >= search_hz[0]) & (f <= search_hz[1])
-    if not inband.any():
-        return None
-    i = np.flatnonzero(inband)[np.argmax(p[inband])]
-    around = (np.abs(f - f[i]) <= 1.5) & (np.abs(f - f[i]) > LINE_WIDTH_HZ)
-    if not around.any() or p[i] < LINE_MIN_PROMINENCE * np.median(p[around]):
-        return None
-    # parabolic interpolation of the peak between bins
-    if 0 < i < f.size - 1:
-        y0, y1, y2 = np.log(p[i - 1 : i + 2])
-        d = 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2) if (y0 - 2 * y1 + y2) != 0 else 0.0
-        return float(f[i] + d * (f[1] - f[0]))
-    return float(f[i])
 
 
 def detect_lines_hz(

@@ -24,6 +24,7 @@ from estimator.bands import parse_band
 from estimator.decimate import decimate_for_display
 from estimator.defects import detect_defects
 from estimator.inputs import sample_rate_hz
+from estimator.profile import EstimateConfig
 from estimator.sections import compute_sections
 from ingest.channel_map import FORCE_CHANNELS
 from ingest.run_reader import RunData, load_gnss, load_run
@@ -172,7 +173,7 @@ def build_replay(run_dir: Path, limits: TrackLimits) -> ReplayRun:
         note=f"{dec.rate_hz:g} Hz" if dec.cutoff_hz is None else f"{dec.rate_hz:g} Hz, anti-aliased",
     )
     dropouts = force_chainage[~np.isfinite(x.forces_n).all(axis=0)]
-    mask = _mask_spans(p, float(par.get("min_speed_mps", 30 / 3.6)), dropouts)
+    mask = _mask_spans(p, float(par.get("min_speed_mps", EstimateConfig().min_speed_mps)), dropouts)
 
     gnss = None
     gt = load_gnss(run)
@@ -339,9 +340,7 @@ def _streaming_setup(run_dir: Path) -> tuple[Any, Any, Any]:
     band and parameters the run was estimated with (or the defaults)."""
     from dataclasses import replace
 
-    from estimator.inputs import resolve_line
     from estimator.models import get_model
-    from estimator.profile import EstimateConfig
     from trackforce.vehicle import load_vehicle
 
     run = load_run(run_dir)
@@ -357,12 +356,8 @@ def _streaming_setup(run_dir: Path) -> tuple[Any, Any, Any]:
     config = EstimateConfig(model=name, band=parse_band(par.get("band", "D1")))
     if config.wheel_circumference_m is None and x.circumference_m is not None:
         config = replace(config, wheel_circumference_m=x.circumference_m)
-    fs = sample_rate_hz(x.time_ns)
-    if (
-        config.line_hz == "auto"
-    ):  # on board the line is known from an earlier run; here: from the first minute
-        n0 = min(x.time_ns.size, int(60 * fs))
-        config = replace(config, line_hz=resolve_line(config, config.spec.inputs(x.forces_n[:, :n0]), fs))
+    # line_hz "auto": the streaming estimator tracks the lines itself, all along
+    # the run, as `estimate --streaming` does
     return x, params, config
 
 
