@@ -21,13 +21,10 @@ pytestmark = pytest.mark.slow
 #: (world, run) -> the floor this test holds where the issue's bar is not reached, or
 #: reached by less than the margin: the report seeds' 5 km figures (docs/accuracy.md) less 0.01
 HELD = {
-    ("a", "v100"): 0.92,  # bar 0.95; measured 0.929
-    ("b", "cal160"): 0.965,  # bar 0.975; measured 0.975 (0.9747)
-    ("b", "v200"): 0.86,  # bar 0.975; measured 0.870 (seed mode on this run: 0.721)
-    ("b", "acc160"): 0.955,  # bar 0.975; measured 0.967
-    ("b", "stop160"): 0.935,  # bar 0.94; measured 0.946
-    ("a", "stop160"): 0.938,  # bar 0.94; measured 0.948
-    ("a", "v200"): 0.965,  # bar 0.975; measured 0.976
+    ("a", "v100"): 0.94,  # bar 0.95; measured 0.948
+    ("b", "cal160"): 0.97,  # bar 0.975; measured 0.979
+    ("b", "v200"): 0.955,  # bar 0.975; measured 0.964
+    ("b", "acc160"): 0.96,  # bar 0.975; measured 0.971
 }
 
 
