@@ -700,8 +700,11 @@ def calibrate_runs(
             r = prob.residual(params_of(x))
         except ParameterError:  # an unstable corner: a large, finite penalty
             r = np.full(n_res, 1e3)
-        if r.size != n_res:  # the valid overlap moved with a parameter: keep the shape
-            r = np.resize(r, n_res)
+        if r.size != n_res:
+            # the valid overlap moved with a parameter: the points no longer line
+            # up with the Jacobian's rows, so this corner is penalised like an
+            # unstable one (was np.resize: silently misaligned residuals)
+            r = np.full(n_res, 1e3)
         if not bounded:
             return r
         return np.concatenate([whiten * r, (x - centre) / sd_prior])
