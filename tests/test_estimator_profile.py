@@ -163,7 +163,9 @@ def test_standstill_is_masked_and_in_metrics(sim_stop: Path, tmp_path: Path) -> 
     speed = t.column("speed_mps").to_numpy()
     assert not valid[speed < EstimateConfig().min_speed_mps].any()  # below the model's band: masked
     assert 0 < m["masked_share"] < 0.5 and m["masked_share"] == pytest.approx(1 - valid.mean())
-    assert m["model"] == "coach10" and m["r"] > 0.85  # measured 0.866 (batch, seed 11, below 45 km/h masked: 30 % of 1.5 km; 0.870 at 30 km/h)
+    assert (
+        m["model"] == "coach10" and m["r"] > 0.85
+    )  # measured 0.866 (batch, seed 11, below 45 km/h masked: 30 % of 1.5 km; 0.870 at 30 km/h)
 
 
 def test_streaming_cli_reports_delay(sim_stop: Path) -> None:

@@ -59,7 +59,10 @@ def test_tdms_waveform_clock_and_a_group_at_another_rate(tmp_path: Path) -> None
     )
     t0 = int(start.astype(np.int64)) + 250_000_000
     np.testing.assert_array_equal(rec.main.time_ns, t0 + np.arange(n, dtype=np.int64) * 500_000)
-    assert rec.main.time_source == "tdms clock: wf_start_time + wf_start_offset + i * wf_increment (channel 'Q0')"
+    assert (
+        rec.main.time_source
+        == "tdms clock: wf_start_time + wf_start_offset + i * wf_increment (channel 'Q0')"
+    )
     np.testing.assert_array_equal(rec.main.channels["Q_fL"].values, q[1] * 1e3)
     np.testing.assert_array_equal(rec.tables["gnss"].time_ns, [0, 100_000_000, 200_000_000])
     assert rec.source_attributes["tdms_properties"]["operator"] == "x"

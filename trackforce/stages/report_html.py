@@ -269,7 +269,8 @@ def _figures(folder: Path, analyses: list[RunAnalysis]):  # noqa: ANN202
                 fig.spectra_welch(folder / "spectra_welch.png", spectra, with_ref[0].band_m, with_ref[0].band)
                 if len(analyses) == 1
                 else fig.mosaic(
-                    folder / "spectra_welch.png", [_spectra_tile(a) for a in with_ref if a.spectra is not None]
+                    folder / "spectra_welch.png",
+                    [_spectra_tile(a) for a in with_ref if a.spectra is not None],
                 ),
             )
         )
