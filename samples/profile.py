@@ -44,7 +44,16 @@ FRA = {
     "fra5": (0.2095, 0.8209),
     "fra6": (0.0339, 0.4380),
 }
-SPECTRA: tuple[str, ...] = (*GERMAN, *FRA)
+#: Piecewise power laws (world C's own): name -> (S at 10 m [m^2/(rad/m)], the
+#: breakpoint wavelengths [m], long to short, and the slopes -n of S ~ Omega^-n
+#: in each piece, long to short).  The form of spectra fitted to measured lines
+#: (e.g. China's mainline spectra, TB/T 3352); these levels and slopes are ours.
+POWER_LAW = {
+    "welded-mainline": (5.6e-7, (25.0, 3.0), (2.0, 3.0, 3.5)),
+}
+#: cross-level partner of a power law: 4 S(Omega) Omega^2 / (Omega^2 + Ws^2) [rad/m]
+POWER_LAW_WS = 2 * np.pi / 15.0
+SPECTRA: tuple[str, ...] = (*GERMAN, *FRA, *POWER_LAW)
 
 #: Wavelength band that is synthesised [m]; outside it the profile has no power.
 WAVELENGTH_MIN_M = 1.0
@@ -72,7 +81,21 @@ def vertical_psd(spectrum: str, omega: np.ndarray) -> np.ndarray:
         av_cm = FRA[spectrum][0]
         s_cm2 = FRA_K * av_cm * FRA_WC**2 / (w**2 * (w**2 + FRA_WC**2))
         return s_cm2 * 1e-4  # cm^2 -> m^2
+    if spectrum in POWER_LAW:
+        return _power_law(spectrum, w)
     raise ValueError(f"unknown spectrum {spectrum!r}; expected one of {', '.join(SPECTRA)}")
+
+
+def _power_law(spectrum: str, w: np.ndarray) -> np.ndarray:
+    """A continuous piecewise power law of :data:`POWER_LAW`, m^2/(rad/m):
+    log S falls by slope x d(log Omega) within each piece, from S(10 m)."""
+    s10, breaks_m, slopes = POWER_LAW[spectrum]
+    edges = [-np.inf, *np.log([2 * np.pi / b for b in breaks_m]), np.inf]
+    lw, lref = np.log(w), np.log(2 * np.pi / 10.0)
+    drop = np.zeros_like(lw)
+    for n, lo, hi in zip(slopes, edges[:-1], edges[1:], strict=True):
+        drop += n * (np.clip(lw, lo, hi) - np.clip(lref, lo, hi))
+    return s10 * np.exp(-drop)
 
 
 def cross_level_psd(spectrum: str, omega: np.ndarray) -> np.ndarray:
@@ -99,6 +122,8 @@ def cross_level_psd(spectrum: str, omega: np.ndarray) -> np.ndarray:
         av_cm, ws = FRA[spectrum]
         s_cm2 = 4.0 * FRA_K * av_cm * FRA_WC**2 / ((w**2 + FRA_WC**2) * (w**2 + ws**2))
         return s_cm2 * 1e-4
+    if spectrum in POWER_LAW:
+        return 4.0 * _power_law(spectrum, w) * w**2 / (w**2 + POWER_LAW_WS**2)
     raise ValueError(f"unknown spectrum {spectrum!r}; expected one of {', '.join(SPECTRA)}")
 
 

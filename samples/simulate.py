@@ -10,7 +10,8 @@
 - ``truth.json``: everything that was drawn (profile source, defects, curves,
   speed plan, sensor errors) and the model parameters with their sources.
 
-The physics is in :mod:`samples.vehicle` (coach + track), the geometry in
+The physics is in :mod:`samples.vehicle` (coach + track; worlds B and C in
+:mod:`samples.world_b`, :mod:`samples.world_c`), the geometry in
 :mod:`samples.profile`, the motion in :mod:`samples.motion`, the DAQ errors
 in :mod:`samples.daq` and the file formats in :mod:`samples.writers`.
 
@@ -35,7 +36,7 @@ from typing import Literal
 
 import numpy as np
 
-from samples import daq, profile, world_b, writers
+from samples import daq, profile, world_b, world_c, writers
 from samples.motion import Motion, plan_position, sample_motion, speed_plan
 from samples.vehicle import (
     G_MPS2,
@@ -54,9 +55,17 @@ except ImportError:  # pragma: no cover - samples used on their own
     _ConfigError = None  # type: ignore[assignment,misc]
 
 Format = Literal["csv", "csv-eu", "tdms", "mdf4", "mcap"]
-World = Literal["a", "b"]
-#: the simulator families: "a" (samples.vehicle) and "b" (samples.world_b), structurally different
-WORLDS: tuple[str, ...] = ("a", "b")
+World = Literal["a", "b", "c"]
+#: the simulator families: "a" (samples.vehicle), "b" (samples.world_b) and "c"
+#: (samples.world_c, the held-out check), structurally different
+WORLDS: tuple[str, ...] = ("a", "b", "c")
+#: each world's own DAQ rate [Hz], irregularity spectrum and tacho wheel [m]: what
+#: SimConfig takes where sample_rate_hz / wheel_diameter_nominal_m are NaN or spectrum is ""
+WORLD_DEFAULTS: dict[str, tuple[float, str, float]] = {
+    "a": (1000.0, "german-low", 0.92),
+    "b": (1000.0, "german-low", 0.92),
+    "c": (world_c.DAQ_RATE_HZ, "welded-mainline", 2 * world_c.CoachC().wheel_radius),
+}
 FORMATS: tuple[str, ...] = ("csv", "csv-eu", "tdms", "mdf4", "mcap")
 FORCE_CHANNELS: tuple[str, ...] = ("Q_fR", "Q_fL", "Q_rR", "Q_rL")
 PROFILE_DX_M = 0.05
@@ -98,8 +107,12 @@ class SimConfig:
     accel_mps2 : 0 = cruise with a slow +/-5 km/h wobble; > 0 adds a braking
         phase to 60 % speed and a traction phase back at this rate
     stop : include a standstill of 20 s at 65 % of the length
-    spectrum : irregularity spectrum, one of ``samples.profile.SPECTRA``
-    sample_rate_hz : DAQ sample rate [Hz]
+    spectrum : irregularity spectrum, one of ``samples.profile.SPECTRA``; ""
+        (the default): the world's own (WORLD_DEFAULTS: german-low in A and B,
+        welded-mainline in C)
+    sample_rate_hz : DAQ sample rate [Hz]; NaN (the default): the world's own
+        (1000 Hz in A and B, 500 Hz in C).  The world's own values are filled
+        in when the config is made, so ``replace(cfg, world="c")`` keeps cfg's
     start_chainage_m : chainage of the TG reference point at the start [m]
     direction : chainage increasing or decreasing along the run
     noise : False turns every sensor error off (forces, speed, tacho
@@ -116,7 +129,8 @@ class SimConfig:
     cross_level : False: both rails identical (no left/right difference)
     curves : False: straight line (no curve load transfer)
     iws_offset_m : leading-bogie centre relative to the TG point, +forward [m]
-    wheel_diameter_nominal_m : the diameter written in the channel map [m]
+    wheel_diameter_nominal_m : the diameter written in the channel map [m];
+        NaN (the default): the world's own (0.92 m in A and B, 0.86 m in C)
     pulses_per_rev : tachometer pulses per wheel revolution
     gnss_rate_hz : GNSS fix rate [Hz]
     line, track, date : run metadata for the channel map
@@ -132,6 +146,10 @@ class SimConfig:
         out-of-round wheels, another DAQ).  In world B the support variation
         comes from its sleepers (``support_variation`` switches them to uniform
         support only in world A) and the contact-position error is not modelled.
+        "c" (:mod:`samples.world_c`, the held-out check: an EMU trailer with
+        flexible carbody, bogie frames and wheelsets, Maxwell dampers, a
+        continuous rail beam, welds every 25 m, a 500 Hz DAQ); its support is
+        continuous and uniform, the contact-position error is not modelled.
     """
 
     speed_kmh: float = 160.0
@@ -140,8 +158,8 @@ class SimConfig:
     format: Format = "csv"
     accel_mps2: float = 0.0
     stop: bool = False
-    spectrum: str = "german-low"
-    sample_rate_hz: float = 1000.0
+    spectrum: str = ""
+    sample_rate_hz: float = math.nan
     start_chainage_m: float = 12000.0
     direction: Literal["increasing", "decreasing"] = "increasing"
     noise: bool = True
@@ -153,7 +171,7 @@ class SimConfig:
     cross_level: bool = True
     curves: bool = True
     iws_offset_m: float = 9.5
-    wheel_diameter_nominal_m: float = 0.92
+    wheel_diameter_nominal_m: float = math.nan
     pulses_per_rev: int = 100
     gnss_rate_hz: float = 10.0
     line: str = "SYN-1 synthetic mixed line"
@@ -162,6 +180,16 @@ class SimConfig:
     grow_defects: tuple[tuple[int, float], ...] = ()
     add_defects: tuple[tuple[float, float, float], ...] = ()
     world: World = "a"
+
+    def __post_init__(self) -> None:
+        # the world's own DAQ rate, spectrum and tacho wheel where none is given
+        rate, spectrum, wheel = WORLD_DEFAULTS.get(self.world, WORLD_DEFAULTS["a"])
+        if isinstance(self.sample_rate_hz, float) and math.isnan(self.sample_rate_hz):
+            object.__setattr__(self, "sample_rate_hz", rate)
+        if self.spectrum == "":
+            object.__setattr__(self, "spectrum", spectrum)
+        if isinstance(self.wheel_diameter_nominal_m, float) and math.isnan(self.wheel_diameter_nominal_m):
+            object.__setattr__(self, "wheel_diameter_nominal_m", wheel)
 
     def validate(self) -> None:
         """Raise ConfigError (a ValueError) naming the value and its limit."""
@@ -278,7 +306,7 @@ class SimData:
     truth: dict
 
 
-_TRACK_STREAMS = ("profile_mean", "profile_cross", "defects", "curves", "support", "sleepers")
+_TRACK_STREAMS = ("profile_mean", "profile_cross", "defects", "curves", "support", "sleepers", "welds")
 
 
 def _streams(seed: int, track_seed: int | None = None) -> dict[str, np.random.Generator]:
@@ -295,7 +323,7 @@ def _streams(seed: int, track_seed: int | None = None) -> dict[str, np.random.Ge
         "support",
         "lateral",
     )
-    names += ("sleepers", "oor", "daq_b")
+    names += ("sleepers", "oor", "daq_b", "welds", "daq_c")
     children = np.random.SeedSequence(seed).spawn(len(names))
     out = {n: np.random.default_rng(c) for n, c in zip(names, children, strict=True)}
     if track_seed is not None:
@@ -505,7 +533,12 @@ def synthesise_run(config: SimConfig) -> SimData:
     n = t.size
 
     # geometry, on a grid that covers every wheelset and the TG point
-    positions = world_b.CoachB().wheelset_positions_m() if config.world == "b" else p.wheelset_positions_m()
+    coach: CoachParams | world_b.CoachB | world_c.CoachC = p
+    if config.world == "b":
+        coach = world_b.CoachB()
+    elif config.world == "c":
+        coach = world_c.CoachC()
+    positions = coach.wheelset_positions_m()
     xw_rel = positions + config.iws_offset_m  # wheelsets relative to the TG point
     # a fixed extent (not speed-dependent), so the same track_seed and length
     # give the same track at any speed
@@ -513,10 +546,15 @@ def synthesise_run(config: SimConfig) -> SimData:
     x_hi = length_m + TRACK_MARGIN_M
     if min(0.0, xw_rel.min()) - v[0] * LEAD_IN_S < x_lo + 1.0 or xw_rel.max() > TRACK_MARGIN_M - 1.0:
         raise _config_error("speed_kmh or iws_offset_m too large for the simulated track margin")
-    # world B's wheels feel its discrete sleepers instead of world A's random support
+    # world B's wheels feel its discrete sleepers, world C's its continuous uniform
+    # foundation, instead of world A's random support
     rail = rail_profile(
-        replace(config, support_variation=False) if config.world == "b" else config, x_lo, x_hi
+        replace(config, support_variation=False) if config.world in ("b", "c") else config, x_lo, x_hi
     )
+    welds: dict = {}
+    if config.world == "c" and not config.flat_track:  # welds every 25 m: geometry both see
+        wl, wr, welds = world_c.weld_geometry(rail.x_m, rng["welds"])
+        rail = replace(rail, left_m=rail.left_m + wl, right_m=rail.right_m + wr)
     curves = profile.draw_curves(length_m + 50.0, rng["curves"]) if config.curves else []
     r_temp = rng["temp"]
     temp_c = 18.0 + 6.0 * (1.0 - np.exp(-t / 900.0))
@@ -527,18 +565,23 @@ def synthesise_run(config: SimConfig) -> SimData:
     # speed lets the start transient die out before the first recorded sample
     n_lead = int(round(LEAD_IN_S * fs))
     s_in = np.concatenate([s[0] + v[0] * np.arange(-n_lead, 0) / fs, s])
-    if config.world == "b":
-        wf = world_b.synthesise_forces(
+    if config.world in ("b", "c"):
+        world = world_b if config.world == "b" else world_c
+        wf = world.synthesise_forces(
             config, rail, curves, t, v, s_in, xw_rel, n_lead, fs, rng, temp_c, FORCE_CHANNELS
         )
         err, true_n, forces_kn, v_kmh = wf.errors, wf.true_n, wf.forces_kn, wf.v_kmh
         d_true = config.wheel_diameter_nominal_m * (1.0 + err.wheel_diameter_error)
         vehicle_truth: dict = wf.vehicle
-        support_truth: dict = {
-            "enabled": not config.flat_track,
-            "model": "discrete sleepers (world B)",
-            **wf.support,
-        }
+        support_truth: dict = (
+            {"enabled": not config.flat_track, "model": "discrete sleepers (world B)", **wf.support}
+            if config.world == "b"
+            else {
+                "enabled": False,
+                "model": "continuous uniform foundation under a rail beam (world C)",
+                "welds": welds,
+            }
+        )
     else:
         err, true_n, forces_kn, v_kmh, d_true, vehicle_truth = _world_a_forces(
             config, p, rail, curves, t, v, s, s_in, xw_rel, n_lead, fs, rng
@@ -646,10 +689,19 @@ def _truth(config, rail, curves, motion, err, d_nom, d_true, vehicle, support, o
             + (
                 "S = Av Wc^2 / ((W^2 + Wr^2)(W^2 + Wc^2))"
                 if config.spectrum in profile.GERMAN
+                else "piecewise power law S ~ W^-n, continuous, from S at 10 m"
+                if config.spectrum in profile.POWER_LAW
                 else "S = k Av Wc^2 / (W^2 (W^2 + Wc^2)), Av in cm^2 rad/m"
             ),
             "parameters": (
                 {
+                    "S_10m_m2_per_rad_per_m": profile.POWER_LAW[config.spectrum][0],
+                    "breakpoints_m": list(profile.POWER_LAW[config.spectrum][1]),
+                    "slopes": list(profile.POWER_LAW[config.spectrum][2]),
+                    "cross_level_Ws": profile.POWER_LAW_WS,
+                }
+                if config.spectrum in profile.POWER_LAW
+                else {
                     "Av_m_rad": profile.GERMAN[config.spectrum][0],
                     "Wc": profile.GERMAN_WC,
                     "Wr": profile.GERMAN_WR,

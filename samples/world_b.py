@@ -38,6 +38,7 @@ the number of iterations and the final change go into truth.json.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -651,7 +652,7 @@ class WorldForces:
     true_n: dict[str, np.ndarray]  # (n,) each, at the DAQ rate
     forces_kn: dict[str, np.ndarray]  # measured, NaN in dropouts
     v_kmh: np.ndarray
-    errors: DaqB
+    errors: Any  # the world's DAQ errors (DaqB here, world C's DaqC there)
     vehicle: dict
     support: dict
 

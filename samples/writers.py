@@ -301,6 +301,14 @@ def write_reference(path: Path, data) -> None:
         f.write(buf.getvalue())
 
 
+#: the vehicle each simulator family simulates, as the channel map (and run.json) names it
+VEHICLE_NAME = {
+    "a": "Manchester benchmark coach",
+    "b": "world B heavy intercity coach",
+    "c": "world C light EMU trailer car",
+}
+
+
 def _toml_str(s: str) -> str:
     return json.dumps(s)  # a JSON string is a valid TOML basic string
 
@@ -375,7 +383,7 @@ def channel_map(data, raw_name: str, reference_name: str) -> str:
         "# the leading (instrumented) bogie centre is this far ahead of the TG measuring point",
         f"iws_offset_m = {float(cfg.iws_offset_m)!r}",
         f'date = "{cfg.date}"',
-        'vehicle = "Manchester benchmark coach (synthetic, samples.simulate '
+        f'vehicle = "{VEHICLE_NAME[cfg.world]} (synthetic, samples.simulate '
         f'v{data.truth["generator"]["version"]})"',
         "notes = " + _toml_str(notes),
         "",

@@ -225,5 +225,5 @@ def test_simulate_cli_selects_world_b(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     truth = json.loads((out / "truth.json").read_text())
     assert truth["vehicle"]["world"] == "b"
-    bad = CliRunner().invoke(app, ["simulate", str(tmp_path / "c"), "--length-km", "0.3", "--world", "c"])
+    bad = CliRunner().invoke(app, ["simulate", str(tmp_path / "z"), "--length-km", "0.3", "--world", "z"])
     assert bad.exit_code == 2 and "world" in bad.output

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import errno
 import functools
+import math
 import sys
 import traceback
 from collections.abc import Callable
@@ -101,8 +102,12 @@ def simulate(
     accel_mps2: Annotated[float, typer.Option(help="amplitude of accelerating/braking phases [m/s^2]")] = 0.0,
     stop: Annotated[bool, typer.Option(help="include a standstill")] = False,
     spectrum: Annotated[
-        str, typer.Option(help="track spectrum: german-low | german-high | fra1..fra6")
-    ] = "german-low",
+        str,
+        typer.Option(
+            help="track spectrum: german-low | german-high | fra1..fra6 | welded-mainline "
+            "(default: the world's own: german-low, world c welded-mainline)"
+        ),
+    ] = "",
     noise: Annotated[bool, typer.Option(help="sensor errors on/off")] = True,
     track_seed: Annotated[
         int | None, typer.Option(help="seed of the track alone (same track at any speed); default: --seed")
@@ -112,14 +117,20 @@ def simulate(
     ] = None,
     direction: Annotated[str, typer.Option(help="increasing | decreasing chainage")] = "increasing",
     start_chainage_m: Annotated[float, typer.Option(help="chainage at the start [m]")] = 12000.0,
-    sample_rate_hz: Annotated[float, typer.Option(help="DAQ sampling rate [Hz]")] = 1000.0,
+    sample_rate_hz: Annotated[
+        float | None,
+        typer.Option(help="DAQ sampling rate [Hz] (default: the world's own: 1000, world c 500)"),
+    ] = None,
     contact_position_error: Annotated[
         bool, typer.Option(help="IWS error from the contact position across the tread")
     ] = False,
     support_variation: Annotated[bool, typer.Option(help="sleeper-to-sleeper support variation")] = True,
     world: Annotated[
         str,
-        typer.Option(help="simulator family: a (linear coach, moving track masses) | b (samples/world_b.py)"),
+        typer.Option(
+            help="simulator family: a (linear coach, moving track masses) | b (samples/world_b.py) "
+            "| c (samples/world_c.py, the held-out check)"
+        ),
     ] = "a",
     force: Annotated[bool, typer.Option(help="replace a run already in OUT_DIR")] = False,
 ) -> None:
@@ -140,7 +151,7 @@ def simulate(
         n_defects=n_defects,
         direction=direction,  # type: ignore[arg-type]
         start_chainage_m=start_chainage_m,
-        sample_rate_hz=sample_rate_hz,
+        sample_rate_hz=math.nan if sample_rate_hz is None else sample_rate_hz,
         contact_position_error=contact_position_error,
         support_variation=support_variation,
         world=world,  # type: ignore[arg-type]
