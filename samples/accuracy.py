@@ -66,9 +66,10 @@ _PLAN = (
     ("stop160", 160.0, 15.0, 5, 0.0, True, "increasing"),
     ("dec160", 160.0, 10.0, 6, 0.0, False, "decreasing"),
 )
-#: seeds: report (quoted in the docs) and dev (for choosing defaults); world B adds 10
+#: seeds: report (quoted in the docs) and dev (for choosing defaults); world B adds 10,
+#: world C (samples/world_c.py, the held-out check: measured, never tuned on) 20
 SEED_BASE = {"report": 0, "dev": 100, "dev2": 200}
-WORLD_SEED = {"a": 0, "b": 10}
+WORLD_SEED = {"a": 0, "b": 10, "c": 20}
 #: issue #11's figures for the default model calibrated on cal160 (None: no bar)
 BAR = {"cal160": 0.975, "v200": 0.975, "v100": 0.95, "acc160": 0.975, "stop160": 0.94, "dec160": None}
 PAPER_R = {"cal160": 0.827, "v200": 0.798, "v100": 0.579, "acc160": 0.843}  # Table 4: runs 1, 3, 4, 2
@@ -277,7 +278,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description="regenerate docs/accuracy.md's tables")
     ap.add_argument("out", type=Path)
     ap.add_argument("--quick", action="store_true", help="5 km runs")
-    ap.add_argument("--worlds", default="a,b", help="simulator families, comma-separated (a, b)")
+    ap.add_argument("--worlds", default="a,b", help="simulator families, comma-separated (a, b, c)")
     ap.add_argument("--seeds", choices=tuple(SEED_BASE), default="report", help="report (docs) or dev seeds")
     ap.add_argument("--models", default=",".join(MODELS), help="models, comma-separated")
     ap.add_argument("--no-extras", action="store_true", help="skip the notch and streaming rows")
