@@ -47,6 +47,7 @@ receptance (at 200 km/h the speed is 6 % of the rail's critical speed).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -383,6 +384,18 @@ def static_contact_forces(p: CoachC) -> np.ndarray:
     return model.hq @ q
 
 
+@functools.lru_cache(maxsize=4)
+def _vertical_system(p: CoachC, fs_hz: float):
+    """(model, its exact FOH discretisation at fs_hz for the instrumented
+    wheelsets' contact forces, the static contact forces); one eigen
+    decomposition per vehicle and rate in a process (~500 states)."""
+    from samples.vehicle import ModalFOH
+
+    model = vertical_model(p)
+    a, b, c, d = model.state_space()
+    return model, ModalFOH.from_state_space(a, b, c[:2], d[:2], 1.0 / fs_hz), static_contact_forces(p)
+
+
 # --------------------------------------------------------------------------- welds
 
 
@@ -568,10 +581,10 @@ def gnss_speed_kmh(t_s: np.ndarray, v_mps: np.ndarray, daq: DaqC, fix_hz: float,
     noise, never negative), held until the next fix."""
     if not daq.enabled:
         return v_mps * 3.6
-    t_fix = np.arange(0.0, t_s[-1] + 1e-9, 1.0 / fix_hz)
+    t_fix = np.arange(int(np.floor(t_s[-1] * fix_hz + 1e-6)) + 1) / fix_hz
     v_fix = np.interp(t_fix - daq.gnss_speed_latency_s, t_s, v_mps)
     v_fix = np.maximum(v_fix + daq.gnss_speed_noise_mps * rng.standard_normal(t_fix.size), 0.0)
-    held = np.clip(np.searchsorted(t_fix, t_s, side="right") - 1, 0, t_fix.size - 1)
+    held = np.clip(np.floor(t_s * fix_hz + 1e-6).astype(np.int64), 0, t_fix.size - 1)  # the last fix
     return v_fix[held] * 3.6
 
 
@@ -649,10 +662,8 @@ def synthesise_forces(
     s_hi = np.interp(t_hi, t_in, s_in)
     xw_hi = s_hi[None, :] + xw_rel[:, None]  # (4, m)
     u = np.vstack([np.interp(xw_hi[i], x, rail.mean_m) for i in range(4)])
-    model = vertical_model(p)
-    a, b, c, d = model.state_space()
-    vert = ModalFOH.from_state_space(a, b, c[:2], d[:2], 1.0 / fs_hi)
-    q_sum = static_contact_forces(p)[:2, None] + vert.simulate(u)
+    model, vert, static = _vertical_system(p, fs_hi)
+    q_sum = static[:2, None] + vert.simulate(u)
     ps = roll_stand_in(p)
     cross = (rail.left_m - rail.right_m) / (2 * p.contact_semi)
     u_roll = np.vstack([np.interp(xw_hi[i], x, cross) for i in range(4)])
@@ -698,7 +709,6 @@ def synthesise_forces(
     sym, anti = bogie_track(p)
     f_check = np.array([1.0, 5.0, 20.0, 50.0, 100.0, 200.0, 500.0])
     point, crs = rail_receptance(p, f_check, 2 * p.wheelbase_semi)
-    static = static_contact_forces(p)
     free = vertical_model(p, track=False)
     vehicle = {
         "world": "c",
