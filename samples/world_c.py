@@ -113,7 +113,7 @@ class CoachC:
     rail_ei: float = 6.42e6  # N m^2 (210 GPa x 30.55e-6 m^4)
     rail_mass: float = 60.2  # kg/m
     sleeper_spacing: float = 0.65
-    k_pad: float = 1.5e8  # N/m per rail seat
+    k_pad: float = 1.6e8  # N/m per rail seat
     c_pad: float = 4.5e4  # N s/m per rail seat
     m_sleeper_half: float = 140.0
     k_ballast: float = 1.05e8  # N/m per rail seat

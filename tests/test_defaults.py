@@ -9,13 +9,15 @@ from estimator.models import DEFAULT_MODEL, MODELS, default_params
 from estimator.models.halfcoach3 import HalfCoach3Params
 from samples.vehicle import CoachParams
 from samples.world_b import CoachB
+from samples.world_c import CoachC
 
 
 def _generator_values() -> dict[str, float]:
-    """Every number of both simulated vehicles and tracks, also per wheelset /
-    per bogie / per half (x 0.5, 2, 4), as the estimator's lumped models count them."""
+    """Every number of the three simulated vehicles and tracks (world C, the
+    held-out check, included), also per wheelset / per bogie / per half
+    (x 0.5, 2, 4), as the estimator's lumped models count them."""
     out = {}
-    for world, p in (("a", CoachParams()), ("b", CoachB())):
+    for world, p in (("a", CoachParams()), ("b", CoachB()), ("c", CoachC())):
         for k, v in p.to_dict().items():
             for f in (0.5, 1.0, 2.0, 4.0):
                 out[f"world {world} {k} x {f:g}"] = float(v) * f
