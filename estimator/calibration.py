@@ -26,8 +26,11 @@ What makes one run's fit transfer to other speeds (issue #11):
   (band-passed samples are not independent: ``n_effective``).  A parameter
   the run does not inform is decided by its prior instead of wandering.
 - **Identifiability.** The posterior covariance (Gauss-Newton on the whitened
-  data + prior) gives each parameter's sd; the ratio of posterior to prior
-  sd says how much this run informed it (1: not at all).  Parameters with a
+  data + prior, sandwich form) gives each parameter's local sd; the ratio of posterior to prior
+  sd says how much this run informed it (1: not at all).  The local sd is
+  not a calibrated sd (the posterior is not Gaussian: curved valleys, a second
+  mode): the reported 68 / 95 % intervals scale it by ``INTERVAL_FACTORS``,
+  measured on simulated vehicles drawn from the prior.  Parameters with a
   ratio above ``UNIDENTIFIED_RATIO`` are reported as unidentified, with the
   advice to add a run at a second speed.
 - **Held-out check.** The fit uses windows of the run; R on the rest of the
@@ -115,37 +118,74 @@ def fit_band_m(
     return lo_fit, max(hi, hi * speed_kmh / v_lo)
 
 
+#: the calibrated intervals: the local sd of the log-parameter (Laplace at the MAP, sandwich
+#: form) times these factors covers the truth at the stated rate on simulated vehicles drawn from
+#: the prior (halfcoach3 and coach10; measured, not Gaussian theory: the posterior of one run has
+#: a second, as good mode for about one vehicle in five; docs/accuracy.md "Uncertainties",
+#: held by tests/test_calibration_coverage.py)
+INTERVAL_FACTORS: dict[int, float] = {68: 1.4, 95: 7.0}
+
+
 @dataclass(frozen=True)
 class FittedParameter:
     name: str
     unit: str
     start: float
     value: float
-    sd: float  # one standard deviation (posterior, data + prior), same unit
+    #: local sd (curvature of the posterior at the MAP, sandwich form), same unit; NOT a
+    #: calibrated 1 sd: :meth:`interval` is (the local sd of the log-parameter, scaled)
+    sd: float
     lower: float
     upper: float
     at_bound: bool
     #: posterior sd / prior sd of the log-parameter: 0 = pinned by the data, 1 = the data said nothing
     prior_ratio: float = float("nan")
+    #: local sd of log(value) (``sd / value``; nan: not computed)
+    sd_log: float = float("nan")
 
     @property
     def identified(self) -> bool:
         """False when the data barely narrowed the prior (no prior, unbounded fit: True)."""
         return not bool(self.prior_ratio > UNIDENTIFIED_RATIO)
 
+    def interval(self, percent: int) -> tuple[float, float]:
+        """The calibrated ``percent`` % interval (68 or 95), same unit: value * exp(-/+ factor
+        * sd_log), log-symmetric (the fit is in log-parameters), inside [lower, upper].
+
+        Examples
+        --------
+        >>> f = FittedParameter("k", "N/m", 1.0, 2.0, 0.2, 0.1, 10.0, False, 0.1, 0.1)
+        >>> lo, hi = f.interval(68)
+        >>> round(lo * hi, 6) == 4.0  # log-symmetric around the value
+        True
+        """
+        if percent not in INTERVAL_FACTORS:
+            raise ParameterError(f"interval of {percent} %: only {sorted(INTERVAL_FACTORS)} are calibrated")
+        sd_log = self.sd_log if np.isfinite(self.sd_log) else self.sd / self.value
+        half = INTERVAL_FACTORS[percent] * sd_log
+        return (
+            float(max(self.value * np.exp(-half), self.lower)),
+            float(min(self.value * np.exp(half), self.upper)),
+        )
+
     def to_dict(self) -> dict[str, Any]:
-        return {
-            k: getattr(self, k)
-            for k in ("name", "unit", "start", "value", "sd", "lower", "upper", "at_bound", "prior_ratio")
-        } | {"identified": self.identified}
+        return (
+            {
+                k: getattr(self, k)
+                for k in ("name", "unit", "start", "value", "sd", "lower", "upper", "at_bound", "prior_ratio")
+            }
+            | {"sd_log": self.sd_log, "identified": self.identified}
+            | {f"interval_{p}": list(self.interval(p)) for p in INTERVAL_FACTORS}
+        )
 
 
 @dataclass(frozen=True)
 class TransferCheck:
     """What the fitted parameters' uncertainty does to the estimate at one target speed:
     the rms change of the estimate in the configured band as that speed sees it, relative to
-    the reference's rms there (0.1: R can move by ~0.005), from the posterior covariance
-    (every parameter marginalised) and from each parameter alone."""
+    the reference's rms there (0.1: R can move by ~0.005), from the posterior covariance scaled
+    to the calibrated 68 % intervals (``INTERVAL_FACTORS``; every parameter marginalised) and
+    from each parameter alone."""
 
     speed_kmh: float
     relative_sd: float
@@ -793,7 +833,8 @@ def calibrate_runs(
                 if abs(vecs[i, j]) >= 0.3
             )
             weak.append(f"{comp} (data/prior information {w[j]:.2g})")
-        transfer = _transfer_checks(prob, jd, segs, cov, w_used, names)
+        # the estimate's spread at the calibrated 68 % level (the local covariance is too narrow)
+        transfer = _transfer_checks(prob, jd, segs, cov * INTERVAL_FACTORS[68] ** 2, w_used, names)
     else:
         h_inv = np.linalg.pinv(jd.T @ jd)
         cov = h_inv @ _score_covariance(jd, rd, max_lag, segs) @ h_inv
@@ -815,6 +856,7 @@ def calibrate_runs(
                 float(p0[n] * np.exp(hi[i])),
                 at,
                 float(ratio[i]),
+                float(sd_x[i]),
             )
         )
     return CalibrationResult(

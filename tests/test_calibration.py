@@ -27,7 +27,7 @@ def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, 
     out = tmp_path / f"{model}.toml"
     res = runner.invoke(app, ["calibrate", str(run160), "--model", model, "--out", str(out)])
     assert res.exit_code == 0, res.output
-    assert "local sd" in res.output and f"model {model}" in res.output
+    assert "68 % interval" in res.output and f"model {model}" in res.output
     # the transfer check: what the posterior does at the slowest and fastest target speeds
     assert "at    90 km/h the parameters' uncertainty moves the estimate by" in res.output
     assert "at   220 km/h" in res.output
@@ -40,6 +40,12 @@ def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, 
         line = next(x for x in out.read_text().splitlines() if x.startswith(f"{name} ="))
         assert "AT BOUND" in line and any(name in x and "AT BOUND" in x for x in res.output.splitlines())
     assert all(v > 0 for v in doc["params"].values())
+    # the calibrated intervals, as data: each holds its value, the 95 % one holds the 68 % one
+    assert cal["interval_factors"][1] > cal["interval_factors"][0] >= 1.0
+    assert set(cal["interval_68"]) == set(cal["interval_95"]) and cal["interval_68"]
+    for name, (lo, hi) in cal["interval_68"].items():
+        lo95, hi95 = cal["interval_95"][name]
+        assert lo95 <= lo <= doc["params"][name] <= hi <= hi95, name
     res = runner.invoke(app, ["estimate", str(run160), "--params", str(out)])
     assert res.exit_code == 0, res.output
     assert runner.invoke(app, ["report", str(run160), "--no-figures"]).exit_code == 0

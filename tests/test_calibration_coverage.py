@@ -1,72 +1,46 @@
-"""Calibration uncertainties, measured: on simulated vehicles whose true
-parameters are known (drawn from the prior), how often the reported
-intervals cover the truth.  They are local (curvature, sandwich) figures:
-measured 50 % within 1x and 79 % within 2x on the 6 seeds here (nominal 68 / 95 %), so
-the report calls them a "local sd" and says that 2x is about a 1-sd
-interval (trackforce/tables.py, docs/accuracy.md).  This test holds that
-statement: 1x covers less than 68 % would promise, 2x covers at least ~75 %.
+"""Calibration intervals, measured: on simulated vehicles whose true parameters
+are known (drawn from the calibration's own prior, truncated to its box), how
+often the calibrated 68 % and 95 % intervals hold the truth
+(``samples/calibration_coverage.py`` makes the cases; the factors of
+``INTERVAL_FACTORS`` were measured there on seeds 1000-1039 of both models,
+these are other seeds).
 
-The data are made by the estimator's own model (the only case where a "true"
-parameter exists): the rail level that the model with the true parameters
-reads from a force record, plus correlated reference noise."""
+The local sd alone is not a calibrated sd: the posterior of one run has a
+second, as good mode for about one vehicle in five (docs/accuracy.md), so the
+errors have heavy tails and 2x the local sd covers less than 95 %."""
 
 from __future__ import annotations
-
-from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from estimator.batch import estimate_profile
-from estimator.calibration import PRIOR_SPAN_SD, _Problem, calibrate
-from estimator.models.halfcoach3 import HalfCoach3Params
-from estimator.profile import EstimateConfig, Geometry
+from samples.calibration_coverage import coverage_case, summary
 
 pytestmark = pytest.mark.slow
-N_SEEDS = 6
+#: vehicles per model (held out from the seeds the factors were measured on)
+SEEDS = {"halfcoach3": range(100, 124), "coach10": range(100, 110)}
 
 
-def _forces(seed: int, n: int, fs: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    t = (np.arange(n) * (1e9 / fs)).astype(np.int64)
-    v = 40.0 + 3.0 * np.sin(np.arange(n) / fs / 11.0)
-    d = np.cumsum(v) / fs
-    base = rng.standard_normal(n).cumsum() / 20.0
-    f = 55e3 + 3e3 * (base[None, :] + 0.3 * rng.standard_normal((4, n)).cumsum(axis=1) / 20.0)
-    return t, f, d, v
+@pytest.fixture(scope="module")
+def cases() -> dict[str, list]:
+    return {m: [coverage_case(m, s) for s in seeds] for m, seeds in SEEDS.items()}
 
 
-def test_reported_local_sd_covers_the_truth_as_the_report_says() -> None:
-    names = HalfCoach3Params.names()
-    start = HalfCoach3Params()
-    lo = np.log([start.BOUNDS[k][0] for k in names])
-    hi = np.log([start.BOUNDS[k][1] for k in names])
-    sd_prior = (hi - lo) / PRIOR_SPAN_SD
-    z = []
-    for seed in range(N_SEEDS):
-        rng = np.random.default_rng(100 + seed)
-        # a vehicle drawn from the prior (kept inside the physical box)
-        x_true = np.clip(sd_prior * rng.standard_normal(len(names)), lo + 0.05, hi - 0.05)
-        true = replace(
-            start, **{k: float(getattr(start, k) * np.exp(x)) for k, x in zip(names, x_true, strict=True)}
-        )
-        t, f, d, v = _forces(seed, 100_000, 1000.0)
-        cfg = EstimateConfig(model="halfcoach3", line_hz=None)
-        grid = estimate_profile(t, f, d, v, start, Geometry(), cfg)
-        # the calibration's own forward model with the true parameters (grid increasing)
-        blank = np.zeros(grid.chainage_m.size)
-        model = _Problem(t, f, d, v, Geometry(), cfg, grid, blank, start, None, None)
-        level = model.estimate(true, full=True)
-        noise = np.convolve(rng.standard_normal(level.size), np.ones(8) / np.sqrt(8), mode="same")
-        ref = np.where(grid.valid, level + 0.15 * np.nanstd(level) * noise, np.nan)
-        res = calibrate(
-            t, f, d, v, Geometry(), cfg, grid, ref, start=start, transfer_kmh=None, max_fit_m=None
-        )
-        for fp, xt in zip(res.fitted, x_true, strict=True):
-            sd_log = fp.sd / fp.value
-            z.append((np.log(fp.value / fp.start) - xt) / sd_log)
-    z = np.abs(np.asarray(z))
-    within1, within2 = float(np.mean(z <= 1.0)), float(np.mean(z <= 2.0))
-    print("coverage", within1, within2)
-    assert 0.25 <= within1 <= 0.75, (within1, within2)  # not a calibrated 68 % interval
-    assert within2 >= 0.75, (within1, within2)  # 2x local sd: about a 1-sd (68 %) interval, or better
+def test_calibrated_intervals_cover_the_truth_at_their_stated_rate(cases: dict[str, list]) -> None:
+    every = [c for cs in cases.values() for c in cs]
+    s = summary(every)
+    print({m: summary(cs) for m, cs in cases.items()}, s)
+    # ~250 parameters of 34 vehicles, correlated within a vehicle: the coverage's
+    # sampling spread is about +/-0.06 (90 %, bootstrap over vehicles)
+    assert 0.60 <= s["in68"] <= 0.80, s
+    assert s["in95"] >= 0.89, s
+    for m, cs in cases.items():  # neither model alone far off
+        sm = summary(cs)
+        assert sm["in68"] >= 0.55 and sm["in95"] >= 0.85, (m, sm)
+
+
+def test_local_sd_alone_is_not_a_95_percent_sd(cases: dict[str, list]) -> None:
+    """Why the intervals are calibrated: 2x the local sd covers clearly less than 95 %."""
+    s = summary([c for cs in cases.values() for c in cs])
+    assert s["within_2x"] < 0.93, s
+    assert np.isfinite(s["factor95"]) and s["factor95"] > 2.0, s

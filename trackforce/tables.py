@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from estimator.calibration import CalibrationResult
+from estimator.calibration import INTERVAL_FACTORS, CalibrationResult
 
 COLUMNS = [
     ("run", "{}"),
@@ -68,16 +68,22 @@ def calibration_table(result: CalibrationResult) -> str:
             else ""
         ),
     ]
-    rows.append(f"{'parameter':10} {'start':>11} {'fitted':>11} {'local sd*':>10} {'sd/prior':>8}  unit")
+    rows.append(
+        f"{'parameter':10} {'start':>11} {'fitted':>11} {'68 % interval*':>23} {'95 % interval*':>23} "
+        f"{'sd/prior':>8}  unit"
+    )
     for f in result.fitted:
         flag = "  AT BOUND" if f.at_bound else ""
         if not f.identified and np.isfinite(f.prior_ratio):
             flag += "  not identified (its prior decides it)"
         ratio = f"{f.prior_ratio:8.2f}" if np.isfinite(f.prior_ratio) else f"{'-':>8}"
-        rows.append(f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {f.sd:10.2g} {ratio}  {f.unit}{flag}")
+        i68, i95 = (f"{lo:10.4g} - {hi:<10.4g}" for lo, hi in (f.interval(68), f.interval(95)))
+        rows.append(f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {i68:>23} {i95:>23} {ratio}  {f.unit}{flag}")
+    k68, k95 = INTERVAL_FACTORS[68], INTERVAL_FACTORS[95]
     rows.append(
-        "* local sd: from the fit's curvature (sandwich, correlated residuals); on simulated vehicles "
-        "2x local sd covers the truth about as often as 1 sd should (docs/accuracy.md)"
+        f"* calibrated intervals: value * exp(-/+ {k68:g} | {k95:g} x the local sd of its log), the local sd "
+        "from the fit's curvature (sandwich, correlated residuals); the factors were measured so that they "
+        "cover the truth 68 / 95 % of the time on simulated vehicles drawn from the prior (docs/accuracy.md)"
     )
     rows += [f"weakly informed combination: {w}" for w in result.weak_directions]
     for t in result.transfer:  # what the posterior does at the speeds the parameters are for

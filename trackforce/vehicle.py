@@ -3,7 +3,7 @@
 
     model = "coach10"
     [params]
-    m_w = 1813.0   # kg, +/- ... (local sd; ~2x for a 68 % interval)
+    m_w = 1813.0   # kg, 68 % interval [...], 95 % [...] (calibrated on simulated vehicles), local sd ...
     ...
     [calibration]  # written by calibrate: the runs and the fit's figures
 """
@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from estimator.calibration import CalibrationResult
+from estimator.calibration import INTERVAL_FACTORS, CalibrationResult
 from estimator.models import DEFAULT_MODEL, MODELS, VehicleParams, default_params, get_model
 from schemas import atomic
 from schemas.errors import ConfigError, ParameterError
@@ -78,7 +78,11 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
         f = fitted.get(k)
         note = f"  # {result.params.unit(k)}"
         if f is not None:
-            note += f", +/- {f.sd:.3g} (local sd; ~2x for a 68 % interval)"
+            (a, b), (c, d) = f.interval(68), f.interval(95)
+            note += (
+                f", 68 % interval [{a:.4g}, {b:.4g}], 95 % [{c:.4g}, {d:.4g}] (calibrated on simulated "
+                f"vehicles), local sd {f.sd:.3g}"
+            )
             if not f.identified and np.isfinite(f.prior_ratio):
                 note += ", NOT IDENTIFIED by the calibration run(s): its prior decides it"
             if f.at_bound:
@@ -98,8 +102,12 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
         f"rmse_fit_mm = {result.rmse_fit_mm!r}",
         f"lag_m = {result.lag_m!r}",
         f"at_bound = {result.at_bound!r}".replace("'", '"'),
-        "",
+        f"interval_factors = {[INTERVAL_FACTORS[p] for p in (68, 95)]!r}  # x the local sd of log(value)",
     ]
+    for p in (68, 95):  # the calibrated intervals as data (docs/accuracy.md "Uncertainties")
+        lines += ["", f"[calibration.interval_{p}]"]
+        lines += [f"{f.name} = [{f.interval(p)[0]!r}, {f.interval(p)[1]!r}]" for f in result.fitted]
+    lines.append("")
     return "\n".join(lines)
 
 

@@ -1,0 +1,158 @@
+"""How often the calibration's intervals cover the truth, on simulated vehicles.
+
+    .venv/bin/python -m samples.calibration_coverage --models halfcoach3,coach10 --seeds 1000:1040
+
+A vehicle is drawn from the calibration's own prior (each fitted log-parameter
+normal around the model's default with sd = its BOUNDS span / PRIOR_SPAN_SD,
+truncated to BOUNDS: exactly the MAP's prior); the reference is the rail level
+the estimator's model with those true parameters reads from a force record
+(the only case where a "true" parameter exists: estimator parameters are
+effective ones, not a simulator's), plus correlated noise (a 2 m moving average
+of white noise, 15 % of the level's rms).  The run is calibrated in D1 from the
+defaults and each fitted parameter's error in log space is compared with its
+reported local sd.  The command prints, per model and pooled, the coverage at
+1x and 2x the local sd and at the calibrated intervals (``INTERVAL_FACTORS``),
+and the factors that would cover 68 % and 95 % of the cases on these seeds (how
+``INTERVAL_FACTORS`` was measured: seeds 1000-1039, which the slow test
+``tests/test_calibration_coverage.py`` does not use).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from estimator.batch import estimate_profile
+from estimator.calibration import INTERVAL_FACTORS, PRIOR_SPAN_SD, _Problem, calibrate
+from estimator.models import get_model
+from estimator.profile import EstimateConfig, Geometry
+
+#: samples at 1 kHz of one case's force record (100 s at ~40 m/s: ~4 km of track)
+N_SAMPLES = 100_000
+#: reference noise: its rms relative to the level's, and its correlation length [grid samples]
+NOISE_REL, NOISE_LEN = 0.15, 8
+
+
+@dataclass(frozen=True)
+class CoverageCase:
+    """One calibrated simulated vehicle: per fitted parameter, the true and fitted
+    log-parameters (relative to the default), the local sd of the fitted one and
+    whether the calibrated 68 / 95 % intervals hold the true value."""
+
+    model: str
+    seed: int
+    names: tuple[str, ...]
+    x_true: np.ndarray
+    x_fit: np.ndarray
+    sd_log: np.ndarray
+    in68: np.ndarray
+    in95: np.ndarray
+    elapsed_s: float
+
+    @property
+    def z(self) -> np.ndarray:
+        """|fitted - true| / local sd, per parameter."""
+        return np.abs(self.x_fit - self.x_true) / self.sd_log
+
+
+def _forces(seed: int, n: int, fs: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    t = (np.arange(n) * (1e9 / fs)).astype(np.int64)
+    v = 40.0 + 3.0 * np.sin(np.arange(n) / fs / 11.0)
+    d = np.cumsum(v) / fs
+    base = rng.standard_normal(n).cumsum() / 20.0
+    f = 55e3 + 3e3 * (base[None, :] + 0.3 * rng.standard_normal((4, n)).cumsum(axis=1) / 20.0)
+    return t, f, d, v
+
+
+def prior_draw(rng: np.random.Generator, sd: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Log-parameters from N(0, sd) truncated to [lo, hi] (rejection, per component)."""
+    x = sd * rng.standard_normal(sd.size)
+    while np.any(out := (x < lo) | (x > hi)):
+        x = np.where(out, sd * rng.standard_normal(sd.size), x)
+    return x
+
+
+def coverage_case(model: str, seed: int, n_samples: int = N_SAMPLES) -> CoverageCase:
+    """Draw a vehicle of ``model`` from the prior (``seed``), simulate its reference, calibrate."""
+    spec = get_model(model)
+    start = spec.params_type()
+    names = tuple(spec.fitted)
+    lo = np.log([start.BOUNDS[k][0] for k in names])
+    hi = np.log([start.BOUNDS[k][1] for k in names])
+    rng = np.random.default_rng(100 + seed)
+    x_true = prior_draw(rng, (hi - lo) / PRIOR_SPAN_SD, lo, hi)
+    true = replace(  # type: ignore[type-var]
+        start, **{k: float(getattr(start, k) * np.exp(x)) for k, x in zip(names, x_true, strict=True)}
+    )
+    t, f, d, v = _forces(seed, n_samples, 1000.0)
+    cfg = EstimateConfig(model=model, line_hz=None)
+    grid = estimate_profile(t, f, d, v, start, Geometry(), cfg)
+    # the calibration's own forward model with the true parameters (grid increasing)
+    forward = _Problem(t, f, d, v, Geometry(), cfg, grid, np.zeros(grid.chainage_m.size), start, None, None)
+    level = forward.estimate(true, full=True)
+    kernel = np.ones(NOISE_LEN) / np.sqrt(NOISE_LEN)
+    noise = np.convolve(rng.standard_normal(level.size), kernel, mode="same")
+    ref = np.where(grid.valid, level + NOISE_REL * np.nanstd(level) * noise, np.nan)
+    t0 = time.perf_counter()
+    res = calibrate(t, f, d, v, Geometry(), cfg, grid, ref, start=start, transfer_kmh=None, max_fit_m=None)
+    elapsed = time.perf_counter() - t0
+    x_fit = np.log([fp.value / fp.start for fp in res.fitted])
+    true_v = np.array([getattr(true, k) for k in names])
+
+    def inside(p: int) -> np.ndarray:
+        iv = np.array([fp.interval(p) for fp in res.fitted])
+        return (iv[:, 0] <= true_v) & (true_v <= iv[:, 1])
+
+    return CoverageCase(
+        model,
+        seed,
+        names,
+        x_true,
+        x_fit,
+        np.array([fp.sd_log for fp in res.fitted]),
+        inside(68),
+        inside(95),
+        elapsed,
+    )
+
+
+def summary(cases: list[CoverageCase]) -> dict[str, float]:
+    """Coverage at 1x / 2x local sd and at the calibrated intervals; the factors that cover 68 / 95 %."""
+    z = np.concatenate([c.z for c in cases])
+    return {
+        "cases": float(z.size),
+        "vehicles": float(len(cases)),
+        "within_1x": float(np.mean(z <= 1.0)),
+        "within_2x": float(np.mean(z <= 2.0)),
+        "in68": float(np.mean(np.concatenate([c.in68 for c in cases]))),
+        "in95": float(np.mean(np.concatenate([c.in95 for c in cases]))),
+        "factor68": float(np.quantile(z, 0.68)),
+        "factor95": float(np.quantile(z, 0.95)),
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--models", default="halfcoach3,coach10")
+    ap.add_argument("--seeds", default="1000:1040", help="first:last+1")
+    a = ap.parse_args(argv)
+    s0, s1 = (int(x) for x in a.seeds.split(":"))
+    every: list[CoverageCase] = []
+    print(f"calibrated intervals: local sd x {INTERVAL_FACTORS}")
+    for model in a.models.split(","):
+        cases = []
+        for seed in range(s0, s1):
+            c = coverage_case(model, seed)
+            cases.append(c)
+            print(f"{model} seed {seed}: {c.elapsed_s:.1f} s, |error| / local sd {np.round(c.z, 2).tolist()}", flush=True)
+        every += cases
+        print(model, {k: round(v, 3) for k, v in summary(cases).items()}, flush=True)
+    print("pooled", {k: round(v, 3) for k, v in summary(every).items()})
+
+
+if __name__ == "__main__":
+    main()
