@@ -120,10 +120,12 @@ def fit_band_m(
 
 #: the calibrated intervals: the local sd of the log-parameter (Laplace at the MAP, sandwich
 #: form) times these factors covers the truth at the stated rate on simulated vehicles drawn from
-#: the prior (halfcoach3 and coach10; measured, not Gaussian theory: the posterior of one run has
-#: a second, as good mode for about one vehicle in five; docs/accuracy.md "Uncertainties",
-#: held by tests/test_calibration_coverage.py)
-INTERVAL_FACTORS: dict[int, float] = {68: 1.4, 95: 7.0}
+#: the prior: halfcoach3 (80 vehicles) 1.34 / 7.33, coach10 (30) 1.18 / 4.88; the worse model's,
+#: rounded up.  Measured, not Gaussian theory: the local sd is right for a linear model (within
+#: 1 % of the exact one), but the posterior of one run is not Gaussian (curved valleys, a second
+#: as good mode for about one vehicle in four), hence the heavy tail (docs/accuracy.md
+#: "Uncertainties"; held by tests/test_calibration_coverage.py on other seeds)
+INTERVAL_FACTORS: dict[int, float] = {68: 1.4, 95: 7.5}
 
 
 @dataclass(frozen=True)

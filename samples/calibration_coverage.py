@@ -12,19 +12,28 @@ of white noise, 15 % of the level's rms).  The run is calibrated in D1 from the
 defaults and each fitted parameter's error in log space is compared with its
 reported local sd.  The command prints, per model and pooled, the coverage at
 1x and 2x the local sd and at the calibrated intervals (``INTERVAL_FACTORS``),
-and the factors that would cover 68 % and 95 % of the cases on these seeds (how
-``INTERVAL_FACTORS`` was measured: seeds 1000-1039, which the slow test
-``tests/test_calibration_coverage.py`` does not use).
+and the factors that would cover 68 % and 95 % of the cases on these seeds.
+``--diagnose`` adds the linearised checks of :class:`Diagnosis`.
+
+How ``INTERVAL_FACTORS`` was measured (docs/accuracy.md): ``--models
+halfcoach3 --seeds 0:40``, ``--models halfcoach3 --seeds 1000:1040`` and
+``--models coach10 --seeds 1000:1030``; the factor of the worse model,
+rounded up.  The slow test ``tests/test_calibration_coverage.py`` holds them
+on other seeds (100-123 and 100-109).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
+import estimator.calibration as cal
 from estimator.batch import estimate_profile
 from estimator.calibration import INTERVAL_FACTORS, PRIOR_SPAN_SD, _Problem, calibrate
 from estimator.models import get_model
@@ -51,6 +60,7 @@ class CoverageCase:
     in68: np.ndarray
     in95: np.ndarray
     elapsed_s: float
+    diagnosis: Diagnosis | None = None
 
     @property
     def z(self) -> np.ndarray:
@@ -76,8 +86,9 @@ def prior_draw(rng: np.random.Generator, sd: np.ndarray, lo: np.ndarray, hi: np.
     return x
 
 
-def coverage_case(model: str, seed: int, n_samples: int = N_SAMPLES) -> CoverageCase:
-    """Draw a vehicle of ``model`` from the prior (``seed``), simulate its reference, calibrate."""
+def coverage_case(model: str, seed: int, n_samples: int = N_SAMPLES, diagnose: bool = False) -> CoverageCase:
+    """Draw a vehicle of ``model`` from the prior (``seed``), simulate its reference, calibrate.
+    ``diagnose``: also the linearised checks of :class:`Diagnosis` (``case.diagnosis``)."""
     spec = get_model(model)
     start = spec.params_type()
     names = tuple(spec.fitted)
@@ -98,7 +109,13 @@ def coverage_case(model: str, seed: int, n_samples: int = N_SAMPLES) -> Coverage
     noise = np.convolve(rng.standard_normal(level.size), kernel, mode="same")
     ref = np.where(grid.valid, level + NOISE_REL * np.nanstd(level) * noise, np.nan)
     t0 = time.perf_counter()
-    res = calibrate(t, f, d, v, Geometry(), cfg, grid, ref, start=start, transfer_kmh=None, max_fit_m=None)
+    spy: contextlib.AbstractContextManager[dict[str, Any]] = (
+        _capture() if diagnose else contextlib.nullcontext({})
+    )
+    with spy as seen:
+        res = calibrate(
+            t, f, d, v, Geometry(), cfg, grid, ref, start=start, transfer_kmh=None, max_fit_m=None
+        )
     elapsed = time.perf_counter() - t0
     x_fit = np.log([fp.value / fp.start for fp in res.fitted])
     true_v = np.array([getattr(true, k) for k in names])
@@ -117,7 +134,65 @@ def coverage_case(model: str, seed: int, n_samples: int = N_SAMPLES) -> Coverage
         inside(68),
         inside(95),
         elapsed,
+        _diagnosis(seen, x_true, x_fit, (hi - lo) / PRIOR_SPAN_SD, NOISE_REL * np.nanstd(level), true)
+        if diagnose
+        else None,
     )
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """Why a case's error is what it is, in the linear (Laplace) picture, from the fit's own
+    whitened Jacobian ``J`` at the MAP, its prior precision ``P`` and the known noise:
+
+    - ``sd_exact``: the local sd the sandwich should give, with the noise's true covariance
+      (the moving average's) in place of the Newey-West estimate from the residual;
+    - ``error_linear``: the error the linear model predicts from this case's own noise and
+      truth, A^-1 (-J' e - P x_true), A = J'J + P (e: the whitened residual at the truth)."""
+
+    sd_exact: np.ndarray
+    error_linear: np.ndarray
+
+
+@contextlib.contextmanager
+def _capture() -> Iterator[dict[str, Any]]:
+    """Record the fit's whitened Jacobian, whitening and problem (diagnostics only: wraps a
+    private function of estimator.calibration for the duration)."""
+    seen: dict[str, Any] = {}
+    original = cal._transfer_checks
+
+    def spy(prob, jd, segments, cov, whiten, names):  # type: ignore[no-untyped-def]
+        seen.update(prob=prob, jd=np.array(jd), whiten=whiten)
+        return original(prob, jd, segments, cov, whiten, names)
+
+    cal._transfer_checks = spy
+    try:
+        yield seen
+    finally:
+        cal._transfer_checks = original
+
+
+def _diagnosis(
+    seen: dict[str, Any],
+    x_true: np.ndarray,
+    x_fit: np.ndarray,
+    sd_prior: np.ndarray,
+    noise_sd: float,
+    true: Any,
+) -> Diagnosis:
+    jd, w = seen["jd"], seen["whiten"]
+    prec = np.diag(1.0 / sd_prior**2)
+    a_inv = np.linalg.inv(jd.T @ jd + prec)
+    m = jd.shape[0]
+    s = np.zeros_like(prec)  # J' Cov(e) J for the moving-average noise (whitened)
+    for lag in range(-(NOISE_LEN - 1), NOISE_LEN):
+        g = (NOISE_LEN - abs(lag)) / NOISE_LEN * (w * noise_sd) ** 2
+        a, b = (jd[: m - lag], jd[lag:]) if lag >= 0 else (jd[-lag:], jd[: m + lag])
+        s += g * a.T @ b
+    sd_exact = np.sqrt(np.diag(a_inv @ (0.5 * (s + s.T) + prec) @ a_inv))
+    e = w * seen["prob"].residual(true)  # the model is exact: the residual at the truth is the noise
+    lin = a_inv @ (-jd.T @ e - prec @ x_true) if e.size == m else np.full(x_fit.size, np.nan)
+    return Diagnosis(sd_exact, lin)
 
 
 def summary(cases: list[CoverageCase]) -> dict[str, float]:
@@ -132,6 +207,26 @@ def summary(cases: list[CoverageCase]) -> dict[str, float]:
         "in95": float(np.mean(np.concatenate([c.in95 for c in cases]))),
         "factor68": float(np.quantile(z, 0.68)),
         "factor95": float(np.quantile(z, 0.95)),
+    } | _diagnosis_summary(cases)
+
+
+def _diagnosis_summary(cases: list[CoverageCase]) -> dict[str, float]:
+    """Local sd / exact linearised sd (median, 5 and 95 %); coverage of the linear prediction;
+    the share of vehicles whose error leaves the linear prediction by > 2 local sd somewhere
+    (a curved valley or a second mode)."""
+    ds = [(c, c.diagnosis) for c in cases if c.diagnosis is not None]
+    if not ds:
+        return {}
+    ratio = np.concatenate([c.sd_log / d.sd_exact for c, d in ds])
+    z_lin = np.concatenate([np.abs(d.error_linear) / c.sd_log for c, d in ds])
+    off = [np.nanmax(np.abs(c.x_fit - c.x_true - d.error_linear) / c.sd_log) > 2.0 for c, d in ds]
+    return {
+        "sd_over_exact_median": float(np.median(ratio)),
+        "sd_over_exact_p5": float(np.quantile(ratio, 0.05)),
+        "sd_over_exact_p95": float(np.quantile(ratio, 0.95)),
+        "linear_within_1x": float(np.mean(z_lin <= 1.0)),
+        "linear_within_2x": float(np.mean(z_lin <= 2.0)),
+        "vehicles_off_linear": float(np.mean(off)),
     }
 
 
@@ -139,6 +234,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--models", default="halfcoach3,coach10")
     ap.add_argument("--seeds", default="1000:1040", help="first:last+1")
+    ap.add_argument("--diagnose", action="store_true", help="also the linearised checks (Diagnosis)")
     a = ap.parse_args(argv)
     s0, s1 = (int(x) for x in a.seeds.split(":"))
     every: list[CoverageCase] = []
@@ -146,9 +242,12 @@ def main(argv: list[str] | None = None) -> None:
     for model in a.models.split(","):
         cases = []
         for seed in range(s0, s1):
-            c = coverage_case(model, seed)
+            c = coverage_case(model, seed, diagnose=a.diagnose)
             cases.append(c)
-            print(f"{model} seed {seed}: {c.elapsed_s:.1f} s, |error| / local sd {np.round(c.z, 2).tolist()}", flush=True)
+            print(
+                f"{model} seed {seed}: {c.elapsed_s:.1f} s, |error| / local sd {np.round(c.z, 2).tolist()}",
+                flush=True,
+            )
         every += cases
         print(model, {k: round(v, 3) for k, v in summary(cases).items()}, flush=True)
     print("pooled", {k: round(v, 3) for k, v in summary(every).items()})
