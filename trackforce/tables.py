@@ -78,7 +78,9 @@ def calibration_table(result: CalibrationResult) -> str:
             flag += "  not identified (its prior decides it)"
         ratio = f"{f.prior_ratio:8.2f}" if np.isfinite(f.prior_ratio) else f"{'-':>8}"
         i68, i95 = (f"{lo:10.4g} - {hi:<10.4g}" for lo, hi in (f.interval(68), f.interval(95)))
-        rows.append(f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {i68:>23} {i95:>23} {ratio}  {f.unit}{flag}")
+        rows.append(
+            f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {i68:>23} {i95:>23} {ratio}  {f.unit}{flag}"
+        )
     k68, k95 = INTERVAL_FACTORS[68], INTERVAL_FACTORS[95]
     rows.append(
         f"* calibrated intervals: value * exp(-/+ {k68:g} | {k95:g} x the local sd of its log), the local sd "
