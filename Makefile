@@ -43,7 +43,7 @@ demo: $(STAMP)
 test: $(STAMP) $(BROWSER)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy --ignore-missing-imports estimator schemas ingest viz trackforce samples
+	$(BIN)/mypy --ignore-missing-imports estimator schemas ingest viz trackforce samples tests bench
 	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) TRACKFORCE_BROWSERJS_DIR=$(BROWSERJS) $(BIN)/python -m pytest -q
 
 test-slow: $(STAMP) $(BROWSER)
@@ -52,6 +52,7 @@ test-slow: $(STAMP) $(BROWSER)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy --ignore-missing-imports estimator schemas ingest viz trackforce samples tests bench
 
 bench: $(STAMP)
 	for f in bench/bench_*.py; do $(BIN)/python $$f || exit 1; done

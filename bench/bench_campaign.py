@@ -31,8 +31,12 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-FORMATS = ("csv", "tdms", "mdf4", "mcap")
+if TYPE_CHECKING:
+    from samples.simulate import Format
+
+FORMATS: tuple[Format, ...] = ("csv", "tdms", "mdf4", "mcap")
 
 
 def simulated_campaign(work: Path, n_runs: int, length_km: float) -> Path:
@@ -80,9 +84,12 @@ def _floor_one(raw: Path, out: Path) -> None:
 
         m = MDF(raw)
         cols = {}
-        for gi, g in enumerate(m.groups):
-            for s in m.select([(c.name, gi, ci) for ci, c in enumerate(g.channels)]):
-                cols[f"{gi}/{s.name}"] = s.samples
+        # indexed, not iterated: asammdf types groups and channels as list[v3] | list[v4],
+        # whose items mypy joins to object when iterated
+        for gi in range(len(m.groups)):
+            channels = m.groups[gi].channels
+            for sig in m.select([(channels[ci].name, gi, ci) for ci in range(len(channels))]):
+                cols[f"{gi}/{sig.name}"] = sig.samples
         m.close()
         n = max(len(v) for v in cols.values())
         table = pa.table({k: np.resize(v, n) if len(v) != n else v for k, v in cols.items()})

@@ -19,6 +19,10 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
+
+if TYPE_CHECKING:
+    from samples.simulate import Format
 
 RAW = {
     "csv": "recording.csv",
@@ -111,7 +115,7 @@ def child(code: str, *args: str) -> dict:
     return json.loads(line[len("RESULT ") :])
 
 
-def simulated(work: Path, fmt: str, hours: float) -> Path:
+def simulated(work: Path, fmt: Format, hours: float) -> Path:
     from samples.simulate import SimConfig, simulate_run
 
     speed_kmh = 160.0
@@ -199,9 +203,13 @@ def main() -> None:
         "--mcap-minutes", type=float, default=10.0, help="span used for the MCAP layout comparison"
     )
     args = ap.parse_args()
+    unknown = [f for f in args.formats.split(",") if f not in RAW]
+    if unknown:
+        ap.error(f"--formats: {', '.join(unknown)} not among {', '.join(RAW)}")
+    formats = [cast("Format", f) for f in args.formats.split(",")]  # checked just above
     args.work.mkdir(parents=True, exist_ok=True)
     rows = []
-    for fmt in args.formats.split(","):
+    for fmt in formats:
         d = simulated(args.work, fmt, args.hours)
         camp = args.work / f"camp_{fmt}"
         size_mb = (d / RAW[fmt]).stat().st_size / 1e6
@@ -227,7 +235,7 @@ def main() -> None:
             f"| format | read+assemble (median of {args.repeat_read}) | library alone (median) | ratio: median | min | max |"
         )
         print("|---|---|---|---|---|---|")
-        for fmt in args.formats.split(","):
+        for fmt in formats:
             if fmt not in ("tdms", "mdf4"):
                 continue
             d = simulated(args.work, fmt, args.hours)
@@ -242,7 +250,7 @@ def main() -> None:
                 f"| {fmt} | {statistics.median(ours):.2f} s | {statistics.median(libs):.2f} s "
                 f"| {statistics.median(ratios):.2f} | {min(ratios):.2f} | {max(ratios):.2f} |"
             )
-    fmt0 = args.formats.split(",")[0]
+    fmt0 = formats[0]
     cost = mcap_write_cost(args.work / f"camp_{fmt0}" / "runs" / "bench", args.mcap_minutes)
     print()
     print(

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
+from typing import cast
 
 import pytest
 
 from samples import writers
-from samples.simulate import SimConfig, simulate_run
+from samples.simulate import FORMATS, Format, SimConfig, simulate_run
 
 
 @pytest.fixture(scope="session")
@@ -46,14 +48,20 @@ def ingested_run(factory: pytest.TempPathFactory, config: SimConfig, run_id: str
 RAW_NAME = writers.RAW_NAME  # the simulator's file name per format
 
 
+def as_format(name: str) -> Format:
+    """``name`` as one of the simulator's formats (a test's typo fails here, by name)."""
+    assert name in FORMATS, f"{name!r} is not a simulator format ({', '.join(FORMATS)})"
+    return cast(Format, name)
+
+
 def simulate_formats(
-    factory: pytest.TempPathFactory, formats: list[str], seed: int, tag: str
+    factory: pytest.TempPathFactory, formats: Iterable[str], seed: int, tag: str
 ) -> dict[str, Path]:
     """A 200 m run written in each of ``formats`` (same config otherwise): format -> folder."""
-    out = {}
+    out: dict[str, Path] = {}
     for fmt in formats:
         d = factory.mktemp(f"{tag}_{fmt}")
-        simulate_run(d, SimConfig(length_km=0.2, seed=seed, format=fmt))
+        simulate_run(d, SimConfig(length_km=0.2, seed=seed, format=as_format(fmt)))
         out[fmt] = d
     return out
 

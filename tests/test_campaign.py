@@ -18,12 +18,13 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from samples.simulate import SimConfig, simulate_run
+from samples.simulate import Format, SimConfig, simulate_run
 from schemas import atomic
 from schemas.errors import ConfigError
 from trackforce.campaign.keys import STEPS_FILE, FileStamp, StepLog, step_key
 from trackforce.campaign.manifest import load_manifest, parse_manifest
-from trackforce.campaign.steps import Status, Step
+from trackforce.campaign.runner import CampaignResult
+from trackforce.campaign.steps import Outcome, Status, Step
 from trackforce.stages.run import run_campaign
 
 # ---------------------------------------------------------------- the manifest
@@ -114,7 +115,7 @@ def test_sample_campaign_manifest_is_valid() -> None:
 
     m = load_manifest(campaign_dir())
     assert [r.run_id for r in m.runs] == ["run160", "run200", "run100"]
-    assert all(r.raw[0].is_file() and r.map.is_file() for r in m.runs)
+    assert all(isinstance(r.raw[0], Path) and r.raw[0].is_file() and r.map.is_file() for r in m.runs)
 
 
 # ---------------------------------------------------------------- step keys
@@ -158,7 +159,13 @@ def test_step_log_is_written_atomically_and_an_unreadable_log_means_nothing_done
 
 # ---------------------------------------------------------------- whole campaigns
 
-FORMATS = {"r_csv": "csv", "r_eu": "csv-eu", "r_tdms": "tdms", "r_mdf4": "mdf4", "r_mcap": "mcap"}
+FORMATS: dict[str, Format] = {
+    "r_csv": "csv",
+    "r_eu": "csv-eu",
+    "r_tdms": "tdms",
+    "r_mdf4": "mdf4",
+    "r_mcap": "mcap",
+}
 
 
 def _write_campaign(root: Path) -> Path:
@@ -197,7 +204,14 @@ def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _write_campaign(tmp_path_factory.mktemp("campaign"))
 
 
-def _steps(result, status: Status) -> set[tuple[str | None, str]]:
+def _outcome(result: CampaignResult, run_id: str | None, step: Step) -> Outcome:
+    """The outcome of one step, which the campaign must have recorded."""
+    o = result.outcome(run_id, step)
+    assert o is not None, (run_id, step, summary(result))
+    return o
+
+
+def _steps(result: CampaignResult, status: Status) -> set[tuple[str | None, str]]:
     return {(rid, s.value) for (rid, s), o in result.outcomes.items() if o.status == status}
 
 
@@ -211,8 +225,8 @@ def test_six_run_campaign_then_skip_then_redo_one_run(campaign: Path, cluster, c
         ("r_broken", Step.INGEST, Status.FAILED)
     ]
     assert "not a readable MDF file" in first.failed_runs()[0][1].message
-    assert first.outcome("r_broken", Step.ESTIMATE).status == Status.BLOCKED
-    assert first.outcome(None, Step.CALIBRATE).status == Status.DONE
+    assert _outcome(first, "r_broken", Step.ESTIMATE).status == Status.BLOCKED
+    assert _outcome(first, None, Step.CALIBRATE).status == Status.DONE
     expected = {(r, s) for r in good for s in ("ingest", "estimate", "report")} | {
         (None, "calibrate"),
         (None, "export"),
@@ -231,7 +245,7 @@ def test_six_run_campaign_then_skip_then_redo_one_run(campaign: Path, cluster, c
     assert not (campaign / ".run.lock").exists()
     # the campaign's dataset (trackforce export) holds the complete runs
     assert _dataset_run_ids(campaign) == good
-    assert first.outcome(None, Step.EXPORT).info["runs"] == 5
+    assert _outcome(first, None, Step.EXPORT).info["runs"] == 5
 
     # a second call: nothing to do, and it says so
     second = run_campaign(campaign, client=cluster, figures=False)
@@ -240,7 +254,9 @@ def test_six_run_campaign_then_skip_then_redo_one_run(campaign: Path, cluster, c
     assert _steps(second, Status.SKIPPED) == expected
     assert "17 skipped (ingest 5, calibrate 1, estimate 5, report 5, export 1: inputs unchanged)" in out
     assert second.exit_code == 2  # the broken run is still broken
-    assert second.outcome("r_tdms", Step.REPORT).info["r"] == first.outcome("r_tdms", Step.REPORT).info["r"]
+    assert (
+        _outcome(second, "r_tdms", Step.REPORT).info["r"] == _outcome(first, "r_tdms", Step.REPORT).info["r"]
+    )
 
     # a third call after editing one run's channel map: that run alone is redone
     cmap = campaign / "r_tdms" / "channels.toml"
@@ -377,7 +393,7 @@ def test_kill_9_of_a_worker_mid_campaign_is_redone_on_another(tmp_path: Path, cl
     cluster.wait_for_workers(2, timeout=60)
 
 
-def summary(result) -> str:
+def summary(result: CampaignResult) -> str:
     from trackforce.campaign.runner import summary_table
 
     return summary_table(result)
@@ -386,8 +402,7 @@ def summary(result) -> str:
 def test_progress_rewrites_one_line_on_a_terminal() -> None:
     import io
 
-    from trackforce.campaign.runner import CampaignResult, Progress
-    from trackforce.campaign.steps import Outcome
+    from trackforce.campaign.runner import Progress
 
     class Terminal(io.StringIO):
         def isatty(self) -> bool:
@@ -426,14 +441,14 @@ def test_raw_and_reference_by_url_are_fetched_hashed_and_skipped_when_unchanged(
     assert first.exit_code == 0, summary(first)
     # with figures: the run's and the campaign's HTML reports
     assert (root / "runs" / "u1" / "report.html").is_file() and (root / "report.html").is_file()
-    assert first.outcome(None, Step.CAMPAIGN_REPORT).status == Status.DONE
+    assert _outcome(first, None, Step.CAMPAIGN_REPORT).status == Status.DONE
     meta = json.loads((root / "runs" / "u1" / "run.json").read_text())
     assert meta["sources"][0]["sha256"] == FileStamp.of(src / "recording.tdms").sha256
     assert meta["reference"] is not None
     again = run_campaign(root, client=cluster, figures=True)
     assert (
         again.counts()[Status.DONE] == 0
-        and again.outcome(None, Step.CAMPAIGN_REPORT).status == Status.SKIPPED
+        and _outcome(again, None, Step.CAMPAIGN_REPORT).status == Status.SKIPPED
     )
     bad = (root / "campaign.toml").read_text().replace("recording.tdms", "nothere.tdms")
     with pytest.raises(ConfigError, match="line 6: raw file 'file://.*nothere.tdms' not found"):

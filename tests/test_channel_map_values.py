@@ -13,7 +13,8 @@ CSV = "t,QFR,QFL,QRR,QRL,V,P\n" + "".join(
     f"{i / 1000:.3f},{50 + i % 3},{50},{50},{50},{100.0},{i // 2}\n" for i in range(40)
 )
 REF = "KM,L,R\n" + "".join(f"{1 + i / 4000:.6f},0.1,0.2\n" for i in range(20))
-MAP = {
+# section -> key -> its TOML value (None: the key is left out)
+MAP: dict[str, dict[str, str | None]] = {
     "source": {
         "format": '"csv"',
         "time": '{ column = "t", unit = "s" }',

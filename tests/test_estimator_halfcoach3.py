@@ -10,7 +10,7 @@ import scipy.signal
 
 from estimator.linear import highpass_state_space
 from estimator.models import get_model, halfcoach3
-from estimator.models.coach10 import coach10_chain
+from estimator.models.coach10 import Coach10Params, coach10_chain
 from estimator.models.halfcoach3 import HalfCoach3Params, literal_state_space
 from estimator.models.halfcoach5 import HalfCoach5Params, halfcoach5_chain
 from schemas.errors import ParameterError
@@ -54,7 +54,11 @@ def test_halfcoach3_equals_literal_lsim(params: HalfCoach3Params) -> None:
 def test_richer_models_equal_literal_lsim(model: str) -> None:
     spec = get_model(model)
     p = spec.params_type()
-    chain = halfcoach5_chain(p) if model == "halfcoach5" else coach10_chain(p)
+    if isinstance(p, HalfCoach5Params):
+        chain = halfcoach5_chain(p)
+    else:
+        assert isinstance(p, Coach10Params), type(p)
+        chain = coach10_chain(p)
     u = _test_signal(chain.b.shape[1])
     t = np.arange(u.shape[1]) / FS
     A, B, C, D = chain.literal_state_space()
@@ -118,8 +122,9 @@ def test_repeated_real_modes_equal_literal_lsim_and_move_smoothly(step: float) -
     the response jumped by ~1 % as a parameter moved by 1e-6, and the calibration's
     finite-difference Jacobian was garbage)."""
     spec = get_model("coach10")
-    p0 = spec.params_type(**_REPEATED)  # type: ignore[arg-type]
-    p = spec.params_type(**(_REPEATED | {"c_t": _REPEATED["c_t"] * np.exp(step)}))  # type: ignore[arg-type]
+    assert spec.params_type is Coach10Params
+    p0 = Coach10Params(**_REPEATED)
+    p = Coach10Params(**(_REPEATED | {"c_t": _REPEATED["c_t"] * np.exp(step)}))
     u = _test_signal(4, n=20_000)
     t = np.arange(u.shape[1]) / FS
     A, B, C, D = coach10_chain(p).literal_state_space()

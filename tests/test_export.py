@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import duckdb
@@ -26,7 +27,9 @@ from schemas.dataset import DATASET_VERSION, META_DATASET_VERSION, TABLES, table
 from trackforce.cli import app
 
 runner = CliRunner()
-TRACK = dict(length_km=1.2, track_seed=5)  # one drawn defect: 5.64 mm, both rails, ~12620 m
+TRACK = SimConfig(
+    length_km=1.2, track_seed=5
+)  # the track of every run here; one drawn defect: 5.64 mm, both rails, ~12620 m
 
 
 def make_campaign(
@@ -69,8 +72,8 @@ def camp_a(tmp_path_factory: pytest.TempPathFactory, vehicle: Path) -> Path:
         tmp_path_factory,
         "y2026",
         {
-            "v160": SimConfig(speed_kmh=160, seed=1, **TRACK),
-            "v100": SimConfig(speed_kmh=100, seed=2, **TRACK),
+            "v160": replace(TRACK, speed_kmh=160, seed=1),
+            "v100": replace(TRACK, speed_kmh=100, seed=2),
         },
         vehicle,
     )
@@ -83,13 +86,13 @@ def camp_b(tmp_path_factory: pytest.TempPathFactory, vehicle: Path) -> Path:
         tmp_path_factory,
         "y2027",
         {
-            "v160b": SimConfig(
+            "v160b": replace(
+                TRACK,
                 speed_kmh=160,
                 seed=3,
                 date="2027-05-12",
                 grow_defects=((0, 3.0),),
                 add_defects=((900.0, 6.0, 8.0),),
-                **TRACK,
             )
         },
         vehicle,
@@ -239,7 +242,7 @@ def test_polars_reads_the_same_files(dataset: Path) -> None:
     assert json.loads(runs["run_json"][0])["run_id"] == "v100"
     assert any(s["step"] == "estimate" for s in json.loads(runs["provenance_json"][0]))
     prof = pl.read_parquet(glob(dataset, "profiles"), hive_partitioning=True)
-    assert prof["lat"].is_not_null().mean() > 0.9  # GNSS is on the profile rows
+    assert prof["lat"].is_not_null().sum() > 0.9 * prof.height  # GNSS is on the profile rows
 
 
 # --------------------------------------------------------------------------- direction of travel

@@ -9,7 +9,7 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from ingest.progress import ProgressReporter
-from samples.simulate import SimConfig, simulate_run
+from samples.simulate import Format, SimConfig, simulate_run
 from trackforce.cli import app
 
 runner = CliRunner()
@@ -37,7 +37,8 @@ def test_progress_bar_on_a_terminal_and_plain_lines_off_it() -> None:
 
 def test_ingest_cli_quiet_multiple_files_and_warnings(tmp_path: Path) -> None:
     sims = []
-    for k, fmt in enumerate(("mcap", "tdms")):
+    formats: tuple[Format, ...] = ("mcap", "tdms")
+    for k, fmt in enumerate(formats):
         d = tmp_path / fmt
         simulate_run(d, SimConfig(length_km=0.1, seed=3 + k, format=fmt))
         sims.append(d)

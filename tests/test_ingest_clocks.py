@@ -197,6 +197,7 @@ def test_a_gnss_on_another_clock_is_refused_without_and_put_on_the_force_clock_w
     replay = build_replay(run, load_limits())
     assert replay.gnss is not None and replay.gnss.time_ns.size >= fixes.size - 1
     np.testing.assert_allclose(replay.gnss.time_ns / 1e9, fixes[: replay.gnss.time_ns.size], atol=1e-6)
+    assert replay.forces is not None  # the run has its recording
     expected_ch = np.interp(replay.gnss.time_ns, replay.forces.time_ns, replay.forces.chainage_m)
     np.testing.assert_allclose(replay.gnss.chainage_m, expected_ch, atol=0.5)  # forces shown decimated
     assert replay.gnss.chainage_m[-1] - replay.gnss.chainage_m[0] > 300  # the fixes span the run

@@ -17,7 +17,7 @@ from conftest import assert_cli_refuses
 
 from ingest.readers import csv_reader
 from ingest.run_folder import ingest_run
-from samples.simulate import SimConfig, simulate_run
+from samples.simulate import Format, SimConfig, simulate_run
 from schemas.errors import ConfigError, InputFileError
 from schemas.tables import META_PROVENANCE
 
@@ -188,7 +188,7 @@ def test_campaign_run_of_two_raw_files_is_processed(sim: Path, tmp_path: Path) -
 # --------------------------------------------------------------------------- every format; the boundary sample
 
 
-def _format_parts(out: Path, fmt: str, cut: int, *, repeat: bool = False, change: bool = False) -> tuple:
+def _format_parts(out: Path, fmt: Format, cut: int, *, repeat: bool = False, change: bool = False) -> tuple:
     """A simulated run in ``fmt`` written whole and as two consecutive files split at
     sample ``cut`` (GNSS fixes before the cut's time in the first);
     ``repeat``: the second file starts with the first's last sample again;
@@ -206,7 +206,7 @@ def _format_parts(out: Path, fmt: str, cut: int, *, repeat: bool = False, change
     def part(lo: int, hi: int, g: np.ndarray) -> Any:
         per = {f.name for f in dataclasses.fields(data) if getattr(data, f.name) is not None}
         rows = slice(lo, hi)
-        sliced = {
+        sliced: dict[str, Any] = {
             k: getattr(data, k)[rows] for k in ("t_s", "x_tg_m", "v_kmh", "pulses", "temp_c") if k in per
         }
         sliced["forces_kn"] = {k: v[rows].copy() for k, v in data.forces_kn.items()}
@@ -230,7 +230,7 @@ def _format_parts(out: Path, fmt: str, cut: int, *, repeat: bool = False, change
 
 
 @pytest.mark.parametrize("fmt", ["tdms", "mdf4", "mcap"])
-def test_two_consecutive_files_of_every_format_ingest_to_the_whole_file(fmt: str, tmp_path: Path) -> None:
+def test_two_consecutive_files_of_every_format_ingest_to_the_whole_file(fmt: Format, tmp_path: Path) -> None:
     whole_raw, parts, cmap = _format_parts(tmp_path / "raw", fmt, 3001)
     whole = ingest_run(whole_raw, cmap, tmp_path / "a", run_id="r").run_dir
     joined = ingest_run(parts, cmap, tmp_path / "b", run_id="r", chunk_rows=1100)
@@ -241,7 +241,7 @@ def test_two_consecutive_files_of_every_format_ingest_to_the_whole_file(fmt: str
 
 
 @pytest.mark.parametrize("fmt", ["csv", "tdms", "mdf4", "mcap"])
-def test_a_repeated_boundary_sample_is_dropped_once(fmt: str, tmp_path: Path) -> None:
+def test_a_repeated_boundary_sample_is_dropped_once(fmt: Format, tmp_path: Path) -> None:
     """A DAQ that writes the boundary sample at the end of one file and again at
     the start of the next (same time, same values): one run, the rows of the whole file."""
     whole_raw, parts, cmap = _format_parts(tmp_path / "raw", fmt, 3001, repeat=True)
@@ -252,7 +252,7 @@ def test_a_repeated_boundary_sample_is_dropped_once(fmt: str, tmp_path: Path) ->
 
 
 @pytest.mark.parametrize("fmt", ["csv", "mdf4"])
-def test_a_boundary_sample_at_the_same_time_with_other_values_is_refused(fmt: str, tmp_path: Path) -> None:
+def test_a_boundary_sample_at_the_same_time_with_other_values_is_refused(fmt: Format, tmp_path: Path) -> None:
     _whole, parts, cmap = _format_parts(tmp_path / "raw", fmt, 3001, repeat=True, change=True)
     with pytest.raises(InputFileError) as err:
         ingest_run(parts, cmap, tmp_path / "b", run_id="r")

@@ -114,8 +114,8 @@ def _source(fmt: str, d: Path) -> dict[str, dict[str, np.ndarray]]:
 
     iws: dict[str, list] = {}
     gps: dict[str, list] = {"latitude": [], "longitude": [], "t": []}
-    with (d / "recording.mcap").open("rb") as f:
-        for _, ch, msg in make_reader(f).iter_messages():
+    with (d / "recording.mcap").open("rb") as fb:
+        for _, ch, msg in make_reader(fb).iter_messages():
             obj = json.loads(msg.data)
             if ch.topic == "/iws":
                 iws.setdefault("t", []).append(msg.log_time)
@@ -181,6 +181,7 @@ def test_mcap_reads_back_equal_to_parquet(fmt: str, runs: dict[str, Path]) -> No
     for table in meta["tables"]:
         pqt = pq.read_table(run / f"{table}.parquet")
         group = raw.groups[f"/trackforce/{table}"]
+        assert group.clock_ns is not None, table  # MCAP groups carry their log times
         assert same_bits(group.clock_ns, pqt.column("time_ns").to_numpy())
         for name in pqt.column_names[1:]:
             assert same_bits(group.columns[name], pqt.column(name).to_numpy()), (table, name)

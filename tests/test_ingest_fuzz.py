@@ -29,11 +29,15 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
 
-FORMATS = ["csv", "tdms", "mdf4", "mcap"]
+if TYPE_CHECKING:
+    from samples.simulate import Format
+
+FORMATS: list[Format] = ["csv", "tdms", "mdf4", "mcap"]
 CASE_TIMEOUT_S = 60
 QUICK_CASES = 4
 SLOW_CASES = int(os.environ.get("TRACKFORCE_FUZZ_CASES", "150"))
@@ -48,7 +52,7 @@ def originals(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple]:
 
     from samples.simulate import SimConfig, simulate_run
 
-    out = {}
+    out: dict[str, tuple] = {}
     for fmt in FORMATS:
         d = tmp_path_factory.mktemp(f"fuzz_{fmt}")
         res = simulate_run(d, SimConfig(length_km=0.05, seed=4, format=fmt, sample_rate_hz=200.0))
@@ -216,11 +220,13 @@ def mdf4_layout(data: bytes, path: Path, group: str) -> Layout:
     asammdf on the undamaged file, their lengths from the block headers in
     the bytes, their rows from the original (inflated) size / record size."""
     from asammdf import MDF
+    from asammdf.blocks.v4_blocks import ChannelGroup as ChannelGroup4
 
     m = MDF(path)
     try:
-        (g,) = [g for g in m.groups if g.channel_group.acq_name == group]
+        (g,) = [g for g in m.groups if getattr(g.channel_group, "acq_name", None) == group]
         cg, dg = g.channel_group, g.data_group
+        assert isinstance(cg, ChannelGroup4), type(cg)  # the simulator writes MDF 4
         record = dg.record_id_len + cg.samples_byte_nr + cg.invalidation_bytes_nr
         infos = list(g.get_data_blocks()) if hasattr(g, "get_data_blocks") else list(g.data_blocks)
         total = int(cg.cycles_nr)
@@ -228,19 +234,19 @@ def mdf4_layout(data: bytes, path: Path, group: str) -> Layout:
         m.close()
     blocks, samples = [], []
     for b in infos:  # asammdf gives the payload's address: the block header is before it
+        assert b.original_size is not None, b  # known for every MDF 4 data block
         head = b.address - 48 if data[b.address - 48 : b.address - 44] == b"##DZ" else b.address - 24
         assert data[head : head + 4] in (b"##DZ", b"##DT"), data[head : head + 4]
         length = struct.unpack_from("<Q", data, head + 8)[0]
-        assert b.address + (b.compressed_size if data[head + 2 : head + 4] == b"DZ" else b.original_size) == (
-            head + length
-        )
+        stored = b.compressed_size if data[head + 2 : head + 4] == b"DZ" else b.original_size
+        assert stored is not None and b.address + stored == head + length, b
         blocks.append((head, head + length, b.original_size // record))
         samples.append((b.address, head + length))
     assert sum(r for *_, r in blocks) == total
     return Layout(total, (0,), tuple(blocks), tuple(samples))
 
 
-def run_case(fmt: str, original: tuple, seed: int, tmp: Path) -> None:
+def run_case(fmt: Format, original: tuple, seed: int, tmp: Path) -> None:
     from conftest import RAW_NAME
     from typer.testing import CliRunner
 
@@ -295,7 +301,7 @@ def run_case(fmt: str, original: tuple, seed: int, tmp: Path) -> None:
 
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_damaged_files_exit_0_with_every_row_or_2_with_one_line(
-    fmt: str, originals: dict[str, tuple], tmp_path: Path
+    fmt: Format, originals: dict[str, tuple], tmp_path: Path
 ) -> None:
     for seed in range(QUICK_CASES):
         run_case(fmt, originals[fmt], seed, tmp_path)
@@ -303,7 +309,7 @@ def test_damaged_files_exit_0_with_every_row_or_2_with_one_line(
 
 @pytest.mark.slow
 @pytest.mark.parametrize("fmt", FORMATS)
-def test_damaged_files_long_run(fmt: str, originals: dict[str, tuple], tmp_path: Path) -> None:
+def test_damaged_files_long_run(fmt: Format, originals: dict[str, tuple], tmp_path: Path) -> None:
     for seed in range(QUICK_CASES, QUICK_CASES + SLOW_CASES):
         run_case(fmt, originals[fmt], seed, tmp_path)
 

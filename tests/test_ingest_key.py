@@ -9,10 +9,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import assert_cli_refuses
 from typer.testing import CliRunner
 
 from samples.simulate import SimConfig, simulate_run
-from tests.conftest import assert_cli_refuses
 from trackforce.cli import app
 
 

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import assert_cli_refuses
 from typer.testing import CliRunner
 
-from tests.conftest import assert_cli_refuses
 from trackforce.cli import app
 
 FORCES = ("Q_fR", "Q_fL", "Q_rR", "Q_rL")

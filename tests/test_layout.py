@@ -69,7 +69,7 @@ def _modules(package: str) -> list[Path]:
 
 def _imports(tree: ast.AST) -> list[tuple[str, list[str]]]:
     """(module, names imported from it) of every import statement, nested ones included."""
-    out = []
+    out: list[tuple[str, list[str]]] = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             out += [(a.name, []) for a in node.names]

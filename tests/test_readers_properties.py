@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from ingest.channel_map import parse_channel_map
 from ingest.readers import READERS
 from ingest.run_folder import read_recording_source
-from samples.simulate import SimConfig, simulate_run
+from samples.simulate import Format, SimConfig, simulate_run
 from schemas.errors import TrackforceError
 
 MAGIC = [b"", b"TDSm", b"MDF     4.10    ", b"\x89MCAP0\r\n", b"Time,QFR\n"]
@@ -54,12 +54,13 @@ def test_random_bytes_read_or_raise_the_project_error(prefix: bytes, body: bytes
 
 @pytest.fixture(scope="module")
 def small_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
-    out = {}
-    for fmt, name in (
+    out: dict[str, bytes] = {}
+    files: tuple[tuple[Format, str], ...] = (
         ("tdms", "recording.tdms"),
         ("mdf4", "recording.mf4"),
         ("mcap", "recording.mcap"),
-    ):
+    )
+    for fmt, name in files:
         d = tmp_path_factory.mktemp(f"fz_{fmt}")
         simulate_run(d, SimConfig(length_km=0.05, seed=2, format=fmt, sample_rate_hz=200.0))
         out[fmt] = (d / name).read_bytes()
@@ -119,23 +120,23 @@ def test_random_valid_csv_is_read_exactly(
         "[source]\n",
         f"[source]\ndelimiter = {sep!r}\ndecimal = {dec!r}\n".replace("'", '"').replace('"\t"', '"\\t"'),
     )
-    q = np.array([np.nan if r[1] is None else r[1] for r in rows])
+    q_kn = np.array([np.nan if r[1] is None else r[1] for r in rows])
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "r.csv"
         path.write_text(text)
         with np.errstate(over="ignore"):
-            overflow = bool(np.isinf(q * 1e3).any())
+            overflow = bool(np.isinf(q_kn * 1e3).any())
         if overflow:  # kN -> N leaves float64
             with pytest.raises(TrackforceError, match="overflows float64"):
                 read_recording_source(path, parse_channel_map(map_text))
             return
-        if np.isnan(q).all():  # an entirely empty channel is refused, by name
+        if np.isnan(q_kn).all():  # an entirely empty channel is refused, by name
             with pytest.raises(TrackforceError, match="Q_fR"):
                 read_recording_source(path, parse_channel_map(map_text))
             return
         rec = read_recording_source(path, parse_channel_map(map_text))
     np.testing.assert_array_equal(rec.main.time_ns, t_ms.astype(np.int64) * 1_000_000)
-    np.testing.assert_array_equal(rec.main.channels["Q_fR"].values, q * 1e3)  # no overflow here
+    np.testing.assert_array_equal(rec.main.channels["Q_fR"].values, q_kn * 1e3)  # no overflow here
     np.testing.assert_array_equal(rec.main.channels["X"].values, [r[2] for r in rows])
 
 

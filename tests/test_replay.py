@@ -5,6 +5,7 @@ campaign = one recording per run, deterministic content, `rerun rrd verify`."""
 from __future__ import annotations
 
 import subprocess
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -21,31 +22,41 @@ from viz.replay.sinks import rerun_cli
 runner = CliRunner()
 
 
-def _read(rrd: Path, recording_id: str | None = None) -> dict[str, dict[str, object]]:
-    """entity path -> {"rows": temporal rows, "columns": component columns, "static": columns, "data": batches}"""
+@dataclass
+class Entity:
+    """What one entity path of an .rrd holds."""
+
+    rows: int = 0  # temporal rows
+    columns: set[str] = field(default_factory=set)  # temporal component columns
+    static: set[str] = field(default_factory=set)  # static component columns
+    data: list[pa.RecordBatch] = field(default_factory=list)  # the temporal batches
+
+
+def _read(rrd: Path, recording_id: str | None = None) -> dict[str, Entity]:
+    """entity path -> what the recording (one of the file's, or all) holds there."""
     from rerun.chunk import RrdReader
 
     reader = RrdReader(rrd)
     store = None
     if recording_id is not None:
         store = next(s for s in reader.recordings() if s.recording_id == recording_id)
-    out: dict[str, dict[str, object]] = {}
+    out: dict[str, Entity] = {}
     for chunk in reader.stream(store=store):
-        e = out.setdefault(chunk.entity_path, {"rows": 0, "columns": set(), "static": set(), "data": []})
+        e = out.setdefault(chunk.entity_path, Entity())
         batch = chunk.to_record_batch()
         names = {n for n in batch.schema.names if ":" in n}
         if chunk.is_static:
-            e["static"] |= names  # type: ignore[operator]
+            e.static |= names
         else:
-            e["rows"] += chunk.num_rows  # type: ignore[operator]
-            e["columns"] |= names  # type: ignore[operator]
-            e["data"].append(batch)  # type: ignore[union-attr]
+            e.rows += chunk.num_rows
+            e.columns |= names
+            e.data.append(batch)
     return out
 
 
-def _values(entity: dict[str, object], column: str = "Scalars:scalars") -> tuple[np.ndarray, np.ndarray]:
+def _values(entity: Entity, column: str = "Scalars:scalars") -> tuple[np.ndarray, np.ndarray]:
     """(chainage_mm, first value of each row) of a temporal scalar entity, sorted by chainage."""
-    batches: list[pa.RecordBatch] = entity["data"]  # type: ignore[assignment]
+    batches = entity.data
     idx = np.concatenate([b.column("chainage_mm").to_numpy() for b in batches])
     vals = np.concatenate(
         [
@@ -86,14 +97,14 @@ def test_replay_holds_every_view_s_entities_and_archetypes(replay: tuple[Path, P
     }
     for path, column in expect.items():
         assert path in got, path
-        assert column in got[path]["columns"], (path, got[path]["columns"])
-    assert "GeoLineStrings:line_strings" in got["/map/track"]["static"]
-    assert "TextDocument:text" in got["/about"]["static"]
-    assert "BarChart:values" in got["/spectra/measured"]["static"]
-    assert "BarChart:values" in got["/spectra/estimated"]["static"]
-    assert "SeriesLines:names" in got["/profile/estimated"]["static"]
+        assert column in got[path].columns, (path, got[path].columns)
+    assert "GeoLineStrings:line_strings" in got["/map/track"].static
+    assert "TextDocument:text" in got["/about"].static
+    assert "BarChart:values" in got["/spectra/measured"].static
+    assert "BarChart:values" in got["/spectra/estimated"].static
+    assert "SeriesLines:names" in got["/profile/estimated"].static
     # forces on both timelines: chainage and the run clock
-    f = got["/forces/Q_fR"]["data"][0]  # type: ignore[index]
+    f = got["/forces/Q_fR"].data[0]
     assert {"chainage_mm", "time"} <= set(f.schema.names)
 
 
@@ -110,7 +121,7 @@ def test_each_profile_series_has_one_point_per_row_equal_to_profile_parquet(
         ("/profile/estimated", "estimate_mm"),
         ("/residual", "residual_mm"),
     ):
-        assert got[path]["rows"] == t.num_rows, path
+        assert got[path].rows == t.num_rows, path
         idx, vals = _values(got[path])
         assert np.array_equal(idx, chainage_mm), path
         want = t.column(col).to_numpy()
@@ -128,12 +139,12 @@ def test_forces_are_decimated_with_an_anti_alias_filter_and_say_so(replay: tuple
     got = _read(rrd)
     rec = pq.read_table(run / "recording.parquet")
     # 1 kHz recording shown at 100 Hz: a tenth of the samples, about the same mean level
-    assert got["/forces/Q_fR"]["rows"] == -(-rec.num_rows // 10)
+    assert got["/forces/Q_fR"].rows == -(-rec.num_rows // 10)
     _, shown = _values(got["/forces/Q_fR"])
     raw = rec.column("Q_fR").to_numpy() / 1e3
     assert abs(np.nanmean(shown) - np.nanmean(raw)) < 0.01 * abs(np.nanmean(raw))
     about = _read(rrd)["/about"]
-    assert about["static"]
+    assert about.static
     from rerun.chunk import RrdReader
 
     text = next(
@@ -179,9 +190,9 @@ def test_defects_events_and_sections_come_from_the_estimator(replay: tuple[Path,
         for c in ("chainage_m", "estimate_mm", "valid", "speed_mps")
     )
     d = detect_defects(x, est, valid, v, load_limits())
-    shown = sum(e["rows"] for p, e in got.items() if p.startswith("/profile/defects/"))  # type: ignore[misc]
+    shown = sum(e.rows for p, e in got.items() if p.startswith("/profile/defects/"))
     assert shown == len(d) > 0
-    events: list[str] = [s[0] for b in got["/events"]["data"] for s in b.column("TextLog:text").to_pylist()]  # type: ignore[union-attr]
+    events: list[str] = [s[0] for b in got["/events"].data for s in b.column("TextLog:text").to_pylist()]
     assert sum(e.startswith("defect at km") for e in events) == len(d)
     assert any(e.startswith("masked km") for e in events)
     s = compute_sections(x, est, valid, v, load_limits())
@@ -200,7 +211,7 @@ def test_campaign_is_one_recording_per_run_in_one_file(campaign: Path, tmp_path:
     assert {r.application_id for r in recs} == {"trackforce"}
     for rid in ("a160", "b120"):
         rows = pq.read_metadata(campaign / "runs" / rid / "profile.parquet").num_rows
-        assert _read(out, rid)["/profile/estimated"]["rows"] == rows
+        assert _read(out, rid)["/profile/estimated"].rows == rows
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries left
 
 
@@ -215,8 +226,8 @@ def test_rrd_verify_passes_and_content_is_deterministic(replay: tuple[Path, Path
     a, b = _read(first), _read(again)
     assert a.keys() == b.keys()
     for path in a:
-        assert a[path]["rows"] == b[path]["rows"], path
-        for ba, bb in zip(a[path]["data"], b[path]["data"], strict=True):  # type: ignore[call-overload]
+        assert a[path].rows == b[path].rows, path
+        for ba, bb in zip(a[path].data, b[path].data, strict=True):
             assert _content(ba) == _content(bb), path
 
 
@@ -255,6 +266,7 @@ def test_profile_mcap_has_plottable_topics_foxglove_reads(replay: tuple[Path, Pa
     with out.open("rb") as f:
         for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
             by_topic.setdefault(channel.topic, []).append((message.log_time, message.data))
+            assert schema is not None, channel.topic  # every channel the replay writes has a schema
             schemas[channel.topic] = schema.name
             assert message.log_time >= last  # written in log-time order
             last = message.log_time

@@ -83,7 +83,9 @@ def test_table4_quotes_metrics_json_and_the_paper_layout(reported: Path) -> None
     assert "Table 4" in html
     for run in ("r100", "r160"):
         m = json.loads((reported / "runs" / run / "metrics.json").read_text())
-        row = re.search(rf"<tr><td class=l>{run}</td>(.*?)</tr>", html).group(1)
+        found = re.search(rf"<tr><td class=l>{run}</td>(.*?)</tr>", html)
+        assert found is not None, f"no Table 4 row for {run}"
+        row = found.group(1)
         cells = re.findall(r"<td>(.*?)</td>", row)
         assert cells[2] == f"{m['mean_abs_residual_mm']:.3f}"
         assert cells[3] == f"{m['rmse_mm']:.3f}"
@@ -113,6 +115,7 @@ def test_worst_defects_are_the_estimators_and_sections_are_listed(reported: Path
     first = re.search(
         r"<tr class=\"sev-\w+\"><td class=l>r160</td><td>([\d.]+)</td><td>([\d.]+)</td>", section
     )
+    assert first is not None, "no r160 row in the worst-defects table"
     assert float(first.group(1)) == pytest.approx(d.chainage_m[worst], abs=0.05)
     assert float(first.group(2)) == pytest.approx(d.amplitude_mm[worst], abs=0.005)
     assert "Sections (200 m)" in html and html.count("<td class=l>r160</td>") > 5

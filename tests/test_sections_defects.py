@@ -132,7 +132,9 @@ def test_sections_cover_the_grid_exactly_once(start: float, length: float) -> No
         ((np.zeros(1), np.zeros(1), np.ones(1, bool), np.zeros(1)), "no sections"),
     ],
 )
-def test_sections_refuse_bad_grids(args, message: str) -> None:  # noqa: ANN001
+def test_sections_refuse_bad_grids(
+    args: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], message: str
+) -> None:
     with pytest.raises(ParameterError, match=message):
         compute_sections(*args, LIMITS)
 

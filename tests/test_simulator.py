@@ -7,10 +7,12 @@ import json
 import tomllib
 from dataclasses import replace
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pytest
 import scipy.signal
+from conftest import as_format
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -209,7 +211,7 @@ def _read_back(fmt: str, path: Path) -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_each_format_is_written_and_readable(tmp_path: Path, fmt: str) -> None:
-    cfg = replace(FAST, length_km=0.4, format=fmt, seed=4)
+    cfg = replace(FAST, length_km=0.4, format=as_format(fmt), seed=4)
     res = simulate_run(tmp_path / fmt, cfg)
     data = synthesise_run(cfg)
     assert res.recording.is_file() and res.n_samples == data.t_s.size
@@ -235,7 +237,7 @@ def test_every_format_ingests_with_the_map_it_wrote(tmp_path: Path, fmt: str) ->
     the project's own reader, giving back the simulated values."""
     cm = pytest.importorskip("ingest.channel_map")
     rf = pytest.importorskip("ingest.run_folder")
-    cfg = replace(FAST, length_km=0.2, format=fmt)
+    cfg = replace(FAST, length_km=0.2, format=as_format(fmt))
     res = simulate_run(tmp_path, cfg)
     parsed = cm.load_channel_map(res.channel_map)
     assert set(parsed.channels) >= {"Q_fR", "Q_fL", "Q_rR", "Q_rL", "speed", "tacho", "lat", "lon"}
@@ -264,7 +266,7 @@ def test_deterministic_by_seed(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("fmt", ["tdms", "mdf4", "mcap"])
 def test_binary_formats_are_byte_deterministic(tmp_path: Path, fmt: str) -> None:
-    cfg = replace(FAST, length_km=0.1, format=fmt)
+    cfg = replace(FAST, length_km=0.1, format=as_format(fmt))
     a = simulate_run(tmp_path / "a", cfg)
     b = simulate_run(tmp_path / "b", cfg)
     assert a.recording.read_bytes() == b.recording.read_bytes()
@@ -367,7 +369,7 @@ def test_run_invariants(speed_kmh: float, accel: float, stop: bool, length_km: f
 
 
 @pytest.mark.parametrize("direction", ["increasing", "decreasing"])
-def test_reference_and_recording_agree_on_chainage(direction: str) -> None:
+def test_reference_and_recording_agree_on_chainage(direction: Literal["increasing", "decreasing"]) -> None:
     """The rail under the instrumented bogie, placed at the recording's chainage
     (start +/- odometer from pulses +/- iws_offset_m), lines up with the
     reference: best D1 cross-correlation at zero lag."""
