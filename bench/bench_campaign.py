@@ -141,7 +141,7 @@ def campaign(root: Path, out: Path, workers: int, figures: bool) -> dict:
     """One fresh campaign on a new LocalCluster of ``workers``; then the same call again."""
     from distributed import Client, LocalCluster
 
-    from trackforce.campaign.steps import Status
+    from trackforce.campaign.outcome import Status
     from trackforce.stages.run import run_campaign
 
     shutil.rmtree(out, ignore_errors=True)
@@ -201,7 +201,7 @@ def modelled_makespan(tasks: list, workers: int) -> float:
     time: list scheduling of the graph (a run's ingest -> estimate -> report; the export
     and the campaign report, side by side, after every report), ready tasks taken in
     run order, no scheduler overhead and no contention (what an idle machine bounds)."""
-    from trackforce.campaign.steps import Step
+    from trackforce.campaign.outcome import Step
 
     cost = {k: o.cpu_s for k, o in tasks}
     runs = sorted({rid for rid, _ in cost if rid is not None})

@@ -2,20 +2,33 @@
 
 The map is validated completely before any data is read: unknown keys,
 unknown units and units of the wrong kind are errors that name the map file
-and the channel.  See DESIGN.md for the format.
+and the channel.  See DESIGN.md for the format.  This module holds what a
+map is (the dataclasses, the canonical channels) and parses each table; the
+checks of single values (types, limits, names) are
+:mod:`ingest.channel_map_checks`.
 """
 
 from __future__ import annotations
 
 import codecs
-import datetime
 import difflib
-import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from ingest.channel_map_checks import (
+    check_each_column_once,
+    check_keys,
+    check_name,
+    delimiters,
+    number,
+    optional_text,
+    show,
+    table,
+    text,
+    text_value,
+)
 from ingest.units import Quantity, Unit, lookup, require
 from schemas.errors import ChannelMapError
 
@@ -165,125 +178,25 @@ class ChannelMap:
     strict_units: bool = False
 
 
-def _table(doc: dict[str, Any], key: str, path: str, *, required: bool = False) -> dict[str, Any]:
-    value = doc.get(key)
-    if value is None:
-        if required:
-            raise ChannelMapError(f"missing [{key}] table", file=path)
-        return {}
-    if not isinstance(value, dict):
-        raise ChannelMapError(f"'{key}' must be a table, found {type(value).__name__}", file=path)
-    return value
-
-
-def _check_keys(table: dict[str, Any], allowed: set[str], where: str, path: str) -> None:
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise ChannelMapError(f"unknown key(s) {unknown} in {where} (allowed: {sorted(allowed)})", file=path)
-
-
-def _str(value: Any, what: str, path: str, channel: str | None = None) -> str:
-    if not isinstance(value, str) or not value:
-        raise ChannelMapError(
-            f"{what} must be a non-empty string, found {_show(value)}", file=path, channel=channel
-        )
-    return value
-
-
-def _opt_str(value: Any, what: str, path: str, channel: str | None = None) -> str | None:
-    return None if value is None else _str(value, what, path, channel)
-
-
-# the widest values a real DAQ or line can have; beyond them a value is a typo
-# or a unit mix-up (a diameter in mm, a chainage in the wrong unit) and the
-# estimate would be nonsense, so the map is refused with the limit
-LIMITS: dict[str, tuple[float, float]] = {
-    "pulses_per_rev": (1.0, 1e6),
-    "wheel_diameter_m": (0.1, 3.0),
-    "wrap": (2.0, 2.0**64),
-    "start_chainage_m": (-1e7, 1e7),  # 10 000 km
-    "iws_offset_m": (-1000.0, 1000.0),  # a train length
-    "rate_hz": (1e-6, 1e9),
-    "clock_offset_s": (-1e10, 1e10),  # ~300 years: an epoch against a relative clock fits
-}
-
-
-def _number(
-    value: Any,
-    what: str,
-    path: str,
-    channel: str | None = None,
-    positive: bool = False,
-    limit: str | None = None,
-) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ChannelMapError(f"{what} must be a number, found {_show(value)}", file=path, channel=channel)
-    if not math.isfinite(value):
-        raise ChannelMapError(f"{what} must be a finite number, found {value!r}", file=path, channel=channel)
-    if positive and not value > 0:
-        raise ChannelMapError(f"{what} must be > 0, found {value!r}", file=path, channel=channel)
-    if limit is not None:
-        lo, hi = LIMITS[limit]
-        if not lo <= value <= hi:
-            raise ChannelMapError(
-                f"{what} = {value!r} is outside the plausible range {lo:g}..{hi:g}",
-                file=path,
-                channel=channel,
-            )
-    return float(value)
-
-
-def _show(value: Any) -> str:
-    """A short repr of a map value for a message (a 20 MB string is not quoted whole)."""
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _text_value(value: Any, what: str, path: str) -> str:
-    """Free-text metadata ([run] line, track, ...): a string, or an integer / date written bare."""
-    if isinstance(value, bool) or not isinstance(
-        value, str | int | datetime.date | datetime.time | datetime.datetime
-    ):
-        raise ChannelMapError(f"{what} must be a string, found {_show(value)}", file=path)
-    return str(value)
-
-
-def _delimiters(table: dict[str, Any], where: str, path: str) -> tuple[str, str]:
-    delimiter = table.get("delimiter", ",")
-    decimal = table.get("decimal", ".")
-    if not isinstance(delimiter, str) or len(delimiter) != 1 or delimiter in '\r\n"':
-        raise ChannelMapError(
-            f"{where} delimiter must be one character (not a quote or line break), found {_show(delimiter)}",
-            file=path,
-        )
-    if decimal not in (".", ","):
-        raise ChannelMapError(f"{where} decimal must be '.' or ',', found {_show(decimal)}", file=path)
-    if decimal == delimiter:
-        raise ChannelMapError(f"{where} decimal and delimiter are the same character", file=path)
-    return delimiter, decimal
-
-
 def _parse_time(spec: Any, rate_hz: Any, path: str) -> TimeSpec:
     if spec is None:
         if rate_hz is not None:
-            return TimeSpec(
-                rate_hz=_number(rate_hz, "[source] rate_hz", path, positive=True, limit="rate_hz")
-            )
+            return TimeSpec(rate_hz=number(rate_hz, "[source] rate_hz", path, positive=True, limit="rate_hz"))
         return TimeSpec()
     if not isinstance(spec, dict):
-        raise ChannelMapError(f"[source] time must be a table, found {_show(spec)}", file=path)
+        raise ChannelMapError(f"[source] time must be a table, found {show(spec)}", file=path)
     if rate_hz is not None:
         raise ChannelMapError("[source] has both time and rate_hz: give one", file=path)
-    _check_keys(spec, _TIME_KEYS, "[source] time", path)
+    check_keys(spec, _TIME_KEYS, "[source] time", path)
     if "rate_hz" in spec:
         return TimeSpec(
-            rate_hz=_number(spec["rate_hz"], "[source] time.rate_hz", path, positive=True, limit="rate_hz")
+            rate_hz=number(spec["rate_hz"], "[source] time.rate_hz", path, positive=True, limit="rate_hz")
         )
-    unit = lookup(_str(spec.get("unit", "s"), "[source] time.unit", path), channel="time", file=path)
+    unit = lookup(text(spec.get("unit", "s"), "[source] time.unit", path), channel="time", file=path)
     require(unit, Quantity.TIME, channel="time", file=path)
     if "column" not in spec:  # the format's own clock (MDF4 master, MCAP log time), in this unit
         return TimeSpec(unit=unit.symbol, clock_unit=unit.symbol if "unit" in spec else None)
-    column = _str(spec.get("column"), "[source] time.column", path)
+    column = text(spec.get("column"), "[source] time.column", path)
     return TimeSpec(column=column, unit=unit.symbol)
 
 
@@ -303,31 +216,12 @@ def _check_not_a_misspelt_canonical(name: str, path: str) -> None:
         )
 
 
-MAX_NAME_CHARS = 128  # a channel name becomes a Parquet column and an MCAP field
-
-
-def _check_name(name: str, path: str) -> None:
-    """A channel name is a column name: printable text of at most MAX_NAME_CHARS."""
-    if not name or len(name) > MAX_NAME_CHARS or not name.isprintable():
-        what = (
-            "is empty"
-            if not name
-            else f"is {len(name)} characters (the limit is {MAX_NAME_CHARS})"
-            if len(name) > MAX_NAME_CHARS
-            else "holds a control or non-printable character"
-        )
-        raise ChannelMapError(
-            f"channel name {_show(name)} {what}: a name becomes a column of the run's tables",
-            file=path,
-        )
-
-
 def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
-    _check_name(name, path)
+    check_name(name, path)
     _check_not_a_misspelt_canonical(name, path)
     if not isinstance(spec, dict):
         raise ChannelMapError(
-            f'must be a table like {{ column = "X", unit = "kN" }}, found {_show(spec)}',
+            f'must be a table like {{ column = "X", unit = "kN" }}, found {show(spec)}',
             file=path,
             channel=name,
         )
@@ -336,25 +230,25 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
         raise ChannelMapError(
             f"unknown key(s) {unknown} (allowed: {sorted(_CHANNEL_KEYS)})", file=path, channel=name
         )
-    column = _str(spec.get("column"), "column", path, name)
+    column = text(spec.get("column"), "column", path, name)
     quantity = CANONICAL.get(name)
     unit = None  # the file's, at assembly
     if "unit" in spec:
-        unit = lookup(_str(spec["unit"], "unit", path, name), channel=name, file=path)
+        unit = lookup(text(spec["unit"], "unit", path, name), channel=name, file=path)
         if quantity is not None:
             require(unit, quantity, channel=name, file=path)
     ppr = wheel = wrap = None
     if "wrap" in spec:
         if name != "tacho":
             raise ChannelMapError("wrap belongs to the tacho channel only", file=path, channel=name)
-        wrap = _number(spec["wrap"], "wrap", path, name, positive=True, limit="wrap")
+        wrap = number(spec["wrap"], "wrap", path, name, positive=True, limit="wrap")
     if name == "tacho":
         if "pulses_per_rev" not in spec or "wheel_diameter_m" not in spec:
             raise ChannelMapError("tacho needs pulses_per_rev and wheel_diameter_m", file=path, channel=name)
-        ppr = _number(
+        ppr = number(
             spec["pulses_per_rev"], "pulses_per_rev", path, name, positive=True, limit="pulses_per_rev"
         )
-        wheel = _number(
+        wheel = number(
             spec["wheel_diameter_m"], "wheel_diameter_m", path, name, positive=True, limit="wheel_diameter_m"
         )
     elif "pulses_per_rev" in spec or "wheel_diameter_m" in spec:
@@ -365,16 +259,16 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
         )
     time_column = spec.get("time")
     if time_column is not None:
-        time_column = _str(time_column, "time", path, name)
+        time_column = text(time_column, "time", path, name)
     offset = None
     if "clock_offset_s" in spec:
-        offset = _number(spec["clock_offset_s"], "clock_offset_s", path, name, limit="clock_offset_s")
+        offset = number(spec["clock_offset_s"], "clock_offset_s", path, name, limit="clock_offset_s")
     return ChannelSpec(
         name=name,
         column=column,
         unit=unit,
-        group=_opt_str(spec.get("group"), "group", path, name),
-        topic=_opt_str(spec.get("topic"), "topic", path, name),
+        group=optional_text(spec.get("group"), "group", path, name),
+        topic=optional_text(spec.get("topic"), "topic", path, name),
         time_column=time_column,
         pulses_per_rev=ppr,
         wheel_diameter_m=wheel,
@@ -383,45 +277,26 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
     )
 
 
-def _check_each_column_once(channels: dict[str, ChannelSpec], path: str) -> None:
-    """A column is read into one channel: the same column mapped twice is a
-    copy-paste slip, and mapped a thousand times it would cost a thousand
-    copies of it in memory and on disk."""
-    seen: dict[tuple[str | None, str | None, str, str | None], str] = {}
-    for spec in channels.values():
-        key = (spec.group, spec.topic, spec.column, spec.time_column)
-        if key in seen:
-            raise ChannelMapError(
-                f"channels '{seen[key]}' and '{spec.name}' both read column {_show(spec.column)}: "
-                "map each column once",
-                file=path,
-                channel=spec.name,
-            )
-        seen[key] = spec.name
-
-
 def _parse_run(table: dict[str, Any], path: str) -> RunInfo:
-    _check_keys(table, _RUN_KEYS, "[run]", path)
+    check_keys(table, _RUN_KEYS, "[run]", path)
     direction = table.get("direction", "increasing")
     if direction not in ("increasing", "decreasing"):
         raise ChannelMapError(
-            f"[run] direction must be 'increasing' or 'decreasing', found {_show(direction)}", file=path
+            f"[run] direction must be 'increasing' or 'decreasing', found {show(direction)}", file=path
         )
     extra: dict[str, str] = {
-        k: _text_value(table[k], f"[run] {k}", path)
+        k: text_value(table[k], f"[run] {k}", path)
         for k in ("date", "vehicle", "operator", "notes")
         if k in table
     }
     return RunInfo(
-        line=_text_value(table.get("line", ""), "[run] line", path),
-        track=_text_value(table.get("track", ""), "[run] track", path),
+        line=text_value(table.get("line", ""), "[run] line", path),
+        track=text_value(table.get("track", ""), "[run] track", path),
         direction=direction,
-        start_chainage_m=_number(
+        start_chainage_m=number(
             table.get("start_chainage_m", 0.0), "[run] start_chainage_m", path, limit="start_chainage_m"
         ),
-        iws_offset_m=_number(
-            table.get("iws_offset_m", 0.0), "[run] iws_offset_m", path, limit="iws_offset_m"
-        ),
+        iws_offset_m=number(table.get("iws_offset_m", 0.0), "[run] iws_offset_m", path, limit="iws_offset_m"),
         extra=extra,
     )
 
@@ -429,13 +304,13 @@ def _parse_run(table: dict[str, Any], path: str) -> RunInfo:
 def _column_ref(spec: Any, what: str, quantity: Quantity, path: str) -> ColumnRef:
     if not isinstance(spec, dict):
         raise ChannelMapError(
-            f"[reference] {what} must be a table {{ column = ..., unit = ... }}, found {_show(spec)}",
+            f"[reference] {what} must be a table {{ column = ..., unit = ... }}, found {show(spec)}",
             file=path,
         )
-    _check_keys(spec, {"column", "unit"}, f"[reference] {what}", path)
-    column = _str(spec.get("column"), f"[reference] {what}.column", path)
+    check_keys(spec, {"column", "unit"}, f"[reference] {what}", path)
+    column = text(spec.get("column"), f"[reference] {what}.column", path)
     unit = lookup(
-        _str(spec.get("unit", "m" if quantity is Quantity.LENGTH else ""), "unit", path),
+        text(spec.get("unit", "m" if quantity is Quantity.LENGTH else ""), "unit", path),
         channel=f"reference {what}",
         file=path,
     )
@@ -446,18 +321,18 @@ def _column_ref(spec: Any, what: str, quantity: Quantity, path: str) -> ColumnRe
 def parse_reference_spec(table: dict[str, Any], path: str) -> ReferenceSpec | None:
     if not table:
         return None
-    _check_keys(table, _REFERENCE_KEYS, "[reference]", path)
+    check_keys(table, _REFERENCE_KEYS, "[reference]", path)
     fmt = table.get("format", "csv")
     if fmt != "csv":
         raise ChannelMapError(
-            f"[reference] format {_show(fmt)} is not supported (supported: 'csv')", file=path
+            f"[reference] format {show(fmt)} is not supported (supported: 'csv')", file=path
         )
     for key in ("chainage", "left", "right"):
         if key not in table:
             raise ChannelMapError(f"[reference] needs '{key}'", file=path)
-    delimiter, decimal = _delimiters(table, "[reference]", path)
+    delimiter, decimal = delimiters(table, "[reference]", path)
     return ReferenceSpec(
-        file=_opt_str(table.get("file"), "[reference] file", path),
+        file=optional_text(table.get("file"), "[reference] file", path),
         format=fmt,
         chainage=_column_ref(table["chainage"], "chainage", Quantity.LENGTH, path),
         left=_column_ref(table["left"], "left", Quantity.LENGTH, path),
@@ -487,15 +362,13 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
         raise ChannelMapError(f"not valid TOML: {exc}", file=path) from None
     except RecursionError:
         raise ChannelMapError("not a channel map: arrays or tables nested too deeply", file=path) from None
-    _check_keys(doc, _TOP_KEYS, "the top level", path)
-    source = _table(doc, "source", path)
-    _check_keys(source, _SOURCE_KEYS, "[source]", path)
+    check_keys(doc, _TOP_KEYS, "the top level", path)
+    source = table(doc, "source", path)
+    check_keys(source, _SOURCE_KEYS, "[source]", path)
     fmt = source.get("format")
     if fmt is not None and (not isinstance(fmt, str) or fmt not in FORMATS):
-        raise ChannelMapError(
-            f"[source] format {_show(fmt)} unknown (known: {', '.join(FORMATS)})", file=path
-        )
-    channels_table = _table(doc, "channels", path, required=True)
+        raise ChannelMapError(f"[source] format {show(fmt)} unknown (known: {', '.join(FORMATS)})", file=path)
+    channels_table = table(doc, "channels", path, required=True)
     if not channels_table:
         raise ChannelMapError("[channels] maps no channel", file=path)
     if len(channels_table) > MAX_CHANNELS:
@@ -503,8 +376,8 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
             f"[channels] maps {len(channels_table)} channels; the limit is {MAX_CHANNELS}", file=path
         )
     channels = {name: _parse_channel(name, spec, path) for name, spec in channels_table.items()}
-    _check_each_column_once(channels, path)
-    delimiter, decimal = _delimiters(source, "[source]", path)
+    check_each_column_once(channels, path)
+    delimiter, decimal = delimiters(source, "[source]", path)
     encoding = source.get("encoding", "utf-8")
     try:
         codec = codecs.lookup(encoding)
@@ -513,7 +386,7 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
         known = False
     if not known:
         raise ChannelMapError(
-            f"[source] encoding {_show(encoding)} is not a known text encoding (e.g. 'utf-8', 'latin-1')",
+            f"[source] encoding {show(encoding)} is not a known text encoding (e.g. 'utf-8', 'latin-1')",
             file=path,
         ) from None
     strict_units = source.get("strict_units", False)
@@ -527,12 +400,12 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
         format=fmt,
         time=_parse_time(source.get("time"), source.get("rate_hz"), path),
         channels=channels,
-        run=_parse_run(_table(doc, "run", path), path),
-        reference=parse_reference_spec(_table(doc, "reference", path), path),
+        run=_parse_run(table(doc, "run", path), path),
+        reference=parse_reference_spec(table(doc, "reference", path), path),
         delimiter=delimiter,
         decimal=decimal,
-        group=_opt_str(source.get("group"), "[source] group", path),
-        topic=_opt_str(source.get("topic"), "[source] topic", path),
+        group=optional_text(source.get("group"), "[source] group", path),
+        topic=optional_text(source.get("topic"), "[source] topic", path),
         encoding=encoding,
         strict_units=strict_units,
     )

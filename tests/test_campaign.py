@@ -23,8 +23,8 @@ from schemas import atomic
 from schemas.errors import ConfigError
 from trackforce.campaign.keys import STEPS_FILE, FileStamp, StepLog, step_key
 from trackforce.campaign.manifest import load_manifest, parse_manifest
-from trackforce.campaign.runner import CampaignResult
-from trackforce.campaign.steps import Outcome, Status, Step
+from trackforce.campaign.outcome import Outcome, Status, Step
+from trackforce.campaign.progress import CampaignResult
 from trackforce.stages.run import run_campaign
 
 # ---------------------------------------------------------------- the manifest
@@ -394,7 +394,7 @@ def test_kill_9_of_a_worker_mid_campaign_is_redone_on_another(tmp_path: Path, cl
 
 
 def summary(result: CampaignResult) -> str:
-    from trackforce.campaign.runner import summary_table
+    from trackforce.campaign.progress import summary_table
 
     return summary_table(result)
 
@@ -402,7 +402,7 @@ def summary(result: CampaignResult) -> str:
 def test_progress_rewrites_one_line_on_a_terminal() -> None:
     import io
 
-    from trackforce.campaign.runner import Progress
+    from trackforce.campaign.progress import Progress
 
     class Terminal(io.StringIO):
         def isatty(self) -> bool:

@@ -359,7 +359,8 @@ def test_an_export_killed_at_any_moment_leaves_the_previous_dataset_intact(
     assert killed_mid_write >= 1
     # the next export clears the dead writer's temporaries and succeeds
     assert runner.invoke(app, ["export", str(camp_b), "--out", str(out)]).exit_code == 0
-    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".ds.")] == [".ds.lock"]
+    # ... and its lock file, which schemas.atomic.locked removes when done
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".ds.")] == []
     assert len(snapshot(out)) == 9
 
 
@@ -448,7 +449,7 @@ def test_compare_refuses_a_folder_that_is_not_a_dataset(
 
 
 def test_partition_values_any_name_round_trips_through_duckdb_and_polars(tmp_path: Path) -> None:
-    from trackforce.stages.export import RunExport, hive_value, write_dataset
+    from trackforce.stages.export_dataset import RunExport, hive_value, write_dataset
 
     assert hive_value("DD Firenze-Roma") == "DD Firenze-Roma"
     assert hive_value("a/b=c%") == "a%2Fb%3Dc%25"

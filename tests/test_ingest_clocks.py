@@ -161,8 +161,8 @@ def test_a_gnss_on_another_clock_is_refused_without_and_put_on_the_force_clock_w
 
     from schemas.limits import load_limits
     from trackforce.cli import app
-    from trackforce.stages.export import export_run
-    from trackforce.stages.view import build_replay
+    from trackforce.stages.export_tables import export_run
+    from trackforce.stages.view_content import build_replay
 
     raw, text = WRITERS[fmt](tmp_path, data, SHIFT_S)
     # no offset in the map: 18 s on a 12 s run never meets the forces; the message gives the offset
@@ -275,7 +275,7 @@ def test_the_export_finds_a_gnss_that_lives_in_the_force_table(tmp_path: Path, d
 
     from schemas.limits import load_limits
     from trackforce.cli import app
-    from trackforce.stages.export import export_run
+    from trackforce.stages.export_tables import export_run
 
     raw, text = write_csv(tmp_path, data, 0.0)
     text = text.replace(', time = "GTime"', "")

@@ -161,7 +161,7 @@ def test_cli_concat_makes_one_run_and_without_it_one_run_per_file(sim: Path, tmp
 
 
 def test_campaign_run_of_two_raw_files_is_processed(sim: Path, tmp_path: Path) -> None:
-    from trackforce.campaign.steps import Status
+    from trackforce.campaign.outcome import Status
     from trackforce.stages.run import run_campaign
 
     root = tmp_path / "camp"

@@ -9,13 +9,14 @@ messages written by trackforce (``trackforce.mcap.*Block``, see
 their own ``time_ns``.  The file is read in one pass with the stream reader,
 so a truncated file yields every complete message before the damage; the
 cut is reported in the run's warnings.  Topics in other encodings are listed
-in the warnings and not decoded.
+in the warnings and not decoded.  This module reads the file's records and
+gathers each topic into a group; decoding the messages of a topic is
+:mod:`ingest.readers.mcap_decode`.
 """
 
 from __future__ import annotations
 
 import io
-import json
 import struct
 import zlib
 from collections.abc import Iterator
@@ -24,219 +25,38 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.json as pajson
 
 from ingest.channel_map import ChannelMap
 from ingest.readers.base import RawGroup, RawSource, arrow_to_numpy
+from ingest.readers.mcap_decode import (
+    BATCH,
+    Topic,
+    add_block,
+    decoder_for,
+    flatten_arrow,
+    flatten_proto,
+    flush_json,
+    rows_to_arrow,
+)
 from schemas.errors import InputFileError
-from schemas.mcap_schemas import META_COLUMNS, PACKAGE, TIME_FIELD, columns_from_meta
+from schemas.mcap_schemas import TIME_FIELD
 
 name = "mcap"
 retypes = (
     True  # iter_read takes type_hints: an inferred column type a later chunk contradicts is read again wider
 )
 MAGIC = b"\x89MCAP0\r\n"
-_BATCH = 50_000  # JSON messages parsed per Arrow call (bounds the raw-bytes buffer)
 
 
 def detect(head: bytes, path: Path) -> bool:
     return head[:8] == MAGIC
 
 
-def _arrow_type(spec: Any) -> pa.DataType | None:
-    """Arrow type of a JSON-schema property, for scalar numbers only."""
-    if not isinstance(spec, dict):
-        return None
-    t = spec.get("type")
-    types = set(t) if isinstance(t, list) else {t}
-    types.discard("null")
-    if types == {"number"} or types == {"integer", "number"}:
-        return pa.float64()
-    if types == {"integer"}:
-        return pa.int64()
-    return None
-
-
-def _explicit_schema(schema_data: bytes) -> pa.Schema | None:
-    try:
-        doc = json.loads(schema_data)
-    except (ValueError, UnicodeDecodeError):
-        return None
-    props = doc.get("properties") if isinstance(doc, dict) else None
-    if not isinstance(props, dict):
-        return None
-    fields = [pa.field(k, t) for k, v in props.items() if (t := _arrow_type(v)) is not None]
-    return pa.schema(fields) if fields else None
-
-
-class _Topic:
-    """Messages of one channel, accumulated in bounded batches."""
-
-    def __init__(self, topic: str, encoding: str, schema: Any) -> None:
-        self.topic = topic
-        self.encoding = encoding
-        self.schema = schema
-        self.times: list[int] = []
-        self.pending: list[bytes] = []
-        self.tables: list[pa.Table] = []
-        self.block_columns: dict[str, list[np.ndarray]] = {}
-        self.block_meta: list | None = None
-        self.decoder: Any = None
-        self.explicit: pa.Schema | None = None
-        self.rows: list[dict[str, Any]] = []
-        self.count = 0
-
-
-def _repeated(fd: Any) -> bool:
-    rep = getattr(fd, "is_repeated", None)  # protobuf >= 5; `label` is gone in 7
-    return bool(rep) if rep is not None else fd.label == fd.LABEL_REPEATED
-
-
-def _flatten_proto(msg: Any, prefix: str, out: dict[str, Any]) -> None:
-    """Every field of ``msg`` (proto3 defaults included, so that rows agree),
-    nested messages as ``a.b``, repeated fields as ``a[i]``; a field with
-    presence that is unset is None (a dropout)."""
-    for fd in msg.DESCRIPTOR.fields:
-        key = prefix + fd.name
-        value = getattr(msg, fd.name)
-        if fd.type == fd.TYPE_MESSAGE:
-            if _repeated(fd):
-                if fd.message_type.GetOptions().map_entry:
-                    out[key] = json.dumps({str(k): str(v) for k, v in value.items()})
-                else:
-                    for j, sub in enumerate(value):
-                        _flatten_proto(sub, f"{key}[{j}].", out)
-            else:
-                _flatten_proto(value, key + ".", out)
-        elif _repeated(fd):
-            for j, v in enumerate(value):
-                out[f"{key}[{j}]"] = v
-        elif getattr(fd, "has_presence", False) and not msg.HasField(fd.name):
-            out[key] = None
-        elif isinstance(value, bytes):
-            out[key] = value.hex()
-        else:
-            out[key] = value
-
-
-def _rows_to_arrow(rows: list[dict[str, Any]]) -> pa.Table:
-    keys = list(dict.fromkeys(k for r in rows for k in r))
-    cols = {}
-    for k in keys:
-        vals = [r.get(k) for r in rows]
-        try:
-            cols[k] = pa.array(vals)
-        except (pa.ArrowInvalid, pa.ArrowTypeError):
-            cols[k] = pa.array([None if v is None else str(v) for v in vals], pa.string())
-    return pa.table(cols)
-
-
-def _flatten_arrow(t: pa.Table) -> pa.Table:
-    """Structs -> ``a.b`` columns; lists of one length -> ``a[i]``; other lists -> JSON text."""
-    while any(pa.types.is_struct(f.type) for f in t.schema):
-        t = t.flatten()
-    cols: dict[str, pa.Array | pa.ChunkedArray] = {}
-    for nm, col in zip(t.column_names, t.columns, strict=True):
-        if pa.types.is_list(col.type) or pa.types.is_large_list(col.type):
-            import pyarrow.compute as pc
-
-            lengths = pc.list_value_length(col)
-            lo, hi = pc.min(lengths).as_py(), pc.max(lengths).as_py()
-            inner = col.type.value_type
-            if (
-                lo == hi
-                and lo is not None
-                and lengths.null_count == 0
-                and hi <= 64
-                and not pa.types.is_nested(inner)
-            ):
-                for j in range(hi):
-                    cols[f"{nm}[{j}]"] = pc.list_element(col, j)
-            else:
-                cols[nm] = pa.array(
-                    [None if v is None else json.dumps(v) for v in col.to_pylist()], pa.string()
-                )
-        else:
-            cols[nm] = col
-    return pa.table(cols)
-
-
-def _flush_json(tp: _Topic, path: Path) -> None:
-    if not tp.pending:
-        return
-    body = b"\n".join(m.replace(b"\n", b" ").replace(b"\r", b" ") for m in tp.pending)
-    try:
-        parse = (
-            pajson.ParseOptions(explicit_schema=tp.explicit, unexpected_field_behavior="infer")
-            if tp.explicit
-            else None
-        )
-        table = pajson.read_json(
-            io.BytesIO(body),
-            parse_options=parse,
-            read_options=pajson.ReadOptions(block_size=max(1 << 20, len(body) + 1)),
-        )
-    except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
-        first = tp.count - len(tp.pending)
-        raise InputFileError(
-            f"topic '{tp.topic}': messages {first}..{tp.count - 1} are not valid JSON objects: {str(exc).splitlines()[0]}",
-            file=path,
-        ) from None
-    if table.num_rows != len(tp.pending):
-        raise InputFileError(f"topic '{tp.topic}': a message is not one JSON object", file=path)
-    tp.tables.append(table)
-    tp.pending = []
-
-
 _INT64_MAX = 2**63 - 1
 
 
-def _add_block(tp: _Topic, data: bytes, path: Path) -> None:
-    try:
-        msg = tp.decoder(data)
-    except Exception as exc:  # google.protobuf.message.DecodeError
-        raise InputFileError(
-            f"topic '{tp.topic}': block message {tp.count} does not decode: {exc}", file=path
-        ) from None
-    n = len(msg.time_ns)
-    tp.block_columns.setdefault(TIME_FIELD, []).append(np.asarray(msg.time_ns, dtype=np.int64))
-    assert tp.block_meta is not None
-    for c in tp.block_meta:
-        values = getattr(msg, c.field)
-        if len(values) != n:
-            raise InputFileError(
-                f"topic '{tp.topic}': block at message {tp.count} has {len(values)} '{c.name}' values for {n} times",
-                file=path,
-            )
-        dtype = {"f64": np.float64, "i64": np.int64, "str": object}[c.kind]
-        tp.block_columns.setdefault(c.name, []).append(
-            np.asarray(list(values) if c.kind == "str" else values, dtype=dtype)
-        )
-
-
-def _decoder_for(tp: _Topic, schema: Any, channel: Any, path: Path) -> None:
-    if tp.encoding == "json":
-        tp.explicit = (
-            _explicit_schema(schema.data) if schema is not None and schema.encoding == "jsonschema" else None
-        )
-        return
-    if tp.encoding == "protobuf":
-        from mcap_protobuf.decoder import DecoderFactory
-
-        try:
-            tp.decoder = DecoderFactory().decoder_for("protobuf", schema)
-        except Exception as exc:
-            raise InputFileError(
-                f"topic '{tp.topic}': protobuf schema not usable: {exc}", file=path
-            ) from None
-        if tp.decoder is None:
-            raise InputFileError(f"topic '{tp.topic}': protobuf message without a protobuf schema", file=path)
-        if schema.name.startswith(PACKAGE + ".") and META_COLUMNS in channel.metadata:
-            tp.block_meta = columns_from_meta(channel.metadata[META_COLUMNS])
-
-
 def _take_groups(
-    topics: dict[int, _Topic], path: Path, warnings: list[str], floats: frozenset[str] = frozenset()
+    topics: dict[int, Topic], path: Path, warnings: list[str], floats: frozenset[str] = frozenset()
 ) -> dict[str, RawGroup]:
     """The messages accumulated so far, as raw groups; the accumulators are
     emptied.  Columns in ``floats`` are float64 in every chunk (integer fields
@@ -262,7 +82,7 @@ def _take_groups(
             groups[tp.topic] = RawGroup(tp.topic, cols, clock_ns=time_ns, units=units, clock_unit="ns")
             continue
         if tp.encoding == "json":
-            _flush_json(tp, path)
+            flush_json(tp, path)
             try:
                 table = pa.concat_tables(tp.tables, promote_options="permissive")
             except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
@@ -270,8 +90,8 @@ def _take_groups(
                     f"topic '{tp.topic}': field types change between messages: {exc}", file=path
                 ) from None
         else:
-            table = _rows_to_arrow(tp.rows)
-        table = _flatten_arrow(table)
+            table = rows_to_arrow(tp.rows)
+        table = flatten_arrow(table)
         cols = {nm: arrow_to_numpy(table.column(nm)) for nm in table.column_names}
         for nm in floats & cols.keys():
             if cols[nm].dtype.kind in "iu":
@@ -366,7 +186,7 @@ def iter_read(
     if size == 0:
         raise InputFileError("file is empty", file=path)
     schemas: dict[int, Any] = {}
-    topics: dict[int, _Topic] = {}
+    topics: dict[int, Topic] = {}
     undecoded: dict[str, str] = {}
     warnings: list[str] = []
     attrs: dict[str, Any] = {"mcap_metadata": {}}
@@ -405,17 +225,17 @@ def iter_read(
                     continue
                 tp.times.append(rec.log_time)
                 if tp.block_meta is not None:
-                    _add_block(tp, rec.data, path)
+                    add_block(tp, rec.data, path)
                 elif tp.encoding == "json":
                     tp.pending.append(rec.data)
-                    if len(tp.pending) >= _BATCH:
-                        _flush_json(tp, path)
+                    if len(tp.pending) >= BATCH:
+                        flush_json(tp, path)
                 elif tp.encoding == "raw":
                     tp.rows.append({"data": rec.data.hex()})
                 else:
                     row: dict[str, Any] = {}
                     try:
-                        _flatten_proto(tp.decoder(rec.data), "", row)
+                        flatten_proto(tp.decoder(rec.data), "", row)
                     except Exception as exc:  # google.protobuf.message.DecodeError and friends
                         raise InputFileError(
                             f"topic '{tp.topic}': message {tp.count} is not a valid protobuf message: {exc}",
@@ -453,10 +273,10 @@ def iter_read(
                 if rec.message_encoding not in ("json", "protobuf"):
                     # kept, not decoded: one row per message, its payload as hex text
                     undecoded[tname] = rec.message_encoding
-                    topics[rec.id] = _Topic(tname, "raw", sch)
+                    topics[rec.id] = Topic(tname, "raw", sch)
                     continue
-                tp = _Topic(tname, rec.message_encoding, sch)
-                _decoder_for(tp, sch, rec, path)
+                tp = Topic(tname, rec.message_encoding, sch)
+                decoder_for(tp, sch, rec, path)
                 topics[rec.id] = tp
             elif isinstance(rec, Header):
                 attrs["mcap_profile"] = rec.profile

@@ -13,62 +13,22 @@ Whether a step can be skipped is decided here, on the worker, from its key
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import functools
 import re
 import shutil
 import time
-import traceback
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from enum import StrEnum
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from schemas import atomic
-from schemas.errors import TrackforceError
 from trackforce.campaign.keys import FileStamp, StepLog, sha256_file, step_key
+from trackforce.campaign.outcome import Outcome, Status, Step, blocked, cpu_timed, failed
 from trackforce.campaign.sources import is_url, local_copy
 
 CALIBRATION_DIR = "calibration"
 VEHICLE_FILE = "VEHICLE.toml"
 DATASET_DIR = "dataset"
-
-
-class Step(StrEnum):
-    INGEST = "ingest"
-    CALIBRATE = "calibrate"
-    ESTIMATE = "estimate"
-    REPORT = "report"
-    EXPORT = "export"  # the campaign's dataset (CAMPAIGN/dataset/)
-    CAMPAIGN_REPORT = "campaign-report"  # CAMPAIGN/report.html
-
-
-class Status(StrEnum):
-    DONE = "done"  # computed now
-    SKIPPED = "skipped"  # same key as last time, outputs present
-    FAILED = "failed"  # refused input or internal error
-    BLOCKED = "blocked"  # a step it needs failed
-
-
-@dataclass(frozen=True)
-class Outcome:
-    """What one step of one run did (small: it travels back to the client)."""
-
-    step: Step
-    run_id: str | None  # None: a campaign step (calibrate)
-    status: Status
-    key: str | None = None
-    message: str = ""
-    kind: str | None = None  # failed: "input" (bad input, exit 2) | "internal" (a bug, exit 1)
-    detail: str = ""  # failed, internal: the traceback
-    seconds: float = 0.0
-    info: dict[str, Any] = field(default_factory=dict)
-    cpu_s: float = 0.0  # CPU time of the worker process during the step (benchmarks; less noisy than seconds)
-
-    @property
-    def ok(self) -> bool:
-        return self.status in (Status.DONE, Status.SKIPPED)
 
 
 @dataclass(frozen=True)
@@ -96,52 +56,6 @@ class Settings:
     band: str = "D1"
     figures: bool = True  # PNG figures and the HTML reports
     limits: str | None = None  # limit table (TOML) for sections and defects; None: the example table
-
-
-def _cpu_timed(fn: Callable[..., Outcome]) -> Callable[..., Outcome]:
-    """``fn`` with the process CPU time it took recorded in its outcome's ``cpu_s``."""
-
-    @functools.wraps(fn)
-    def timed(*args: Any, **kwargs: Any) -> Outcome:
-        c0 = time.process_time()
-        o = fn(*args, **kwargs)
-        return dataclasses.replace(o, cpu_s=time.process_time() - c0)
-
-    return timed
-
-
-def _failed(step: Step, run_id: str | None, exc: BaseException, t0: float) -> Outcome:
-    if isinstance(exc, TrackforceError):
-        return Outcome(
-            step,
-            run_id,
-            Status.FAILED,
-            message=exc.one_line(),
-            kind="input",
-            seconds=time.perf_counter() - t0,
-        )
-    if isinstance(exc, OSError) and exc.filename:
-        return Outcome(
-            step,
-            run_id,
-            Status.FAILED,
-            message=f"{exc.filename}: {exc.strerror or exc}",
-            kind="input",
-            seconds=time.perf_counter() - t0,
-        )
-    return Outcome(
-        step,
-        run_id,
-        Status.FAILED,
-        message=f"internal error: {type(exc).__name__}: {exc}",
-        kind="internal",
-        detail=traceback.format_exc(),
-        seconds=time.perf_counter() - t0,
-    )
-
-
-def _blocked(step: Step, run_id: str | None, why: str) -> Outcome:
-    return Outcome(step, run_id, Status.BLOCKED, message=why)
 
 
 def _reference_source(task: RunTask) -> str | None:
@@ -183,7 +97,7 @@ def _entries(folder: Path) -> list[Path]:
         return []
 
 
-@_cpu_timed
+@cpu_timed
 def ingest_step(task: RunTask) -> Outcome:
     """Ingest the run's raw file(s) into ``RUN/``, unless its key is already recorded.
 
@@ -249,7 +163,7 @@ def ingest_step(task: RunTask) -> Outcome:
             seconds=time.perf_counter() - t0,
         )
     except Exception as exc:  # isolated: reported, never raised to the scheduler
-        return _failed(Step.INGEST, task.run_id, exc, t0)
+        return failed(Step.INGEST, task.run_id, exc, t0)
 
 
 @dataclass(frozen=True)
@@ -263,13 +177,13 @@ class CalibrationTask:
         return Path(self.out) / CALIBRATION_DIR / VEHICLE_FILE
 
 
-@_cpu_timed
+@cpu_timed
 def calibrate_step(task: CalibrationTask, *ingested: Outcome) -> Outcome:
     """Fit the model on the calibration runs -> ``CAMPAIGN/calibration/VEHICLE.toml``."""
     t0 = time.perf_counter()
     bad = [o.run_id for o in ingested if not o.ok]
     if bad:
-        return _blocked(Step.CALIBRATE, None, f"calibration run(s) {', '.join(map(str, bad))} not ingested")
+        return blocked(Step.CALIBRATE, None, f"calibration run(s) {', '.join(map(str, bad))} not ingested")
     try:
         s = task.settings
         key = step_key(
@@ -302,10 +216,10 @@ def calibrate_step(task: CalibrationTask, *ingested: Outcome) -> Outcome:
         log.record(Step.CALIBRATE, key, fit=fit)
         return Outcome(Step.CALIBRATE, None, Status.DONE, key, seconds=time.perf_counter() - t0, info=fit)
     except Exception as exc:
-        return _failed(Step.CALIBRATE, None, exc, t0)
+        return failed(Step.CALIBRATE, None, exc, t0)
 
 
-@_cpu_timed
+@cpu_timed
 def estimate_step(
     task: RunTask, settings: Settings, ingested: Outcome, calibrated: Outcome | None = None
 ) -> Outcome:
@@ -313,9 +227,9 @@ def estimate_step(
     parameters when the campaign calibrates)."""
     t0 = time.perf_counter()
     if not ingested.ok:
-        return _blocked(Step.ESTIMATE, task.run_id, "not ingested")
+        return blocked(Step.ESTIMATE, task.run_id, "not ingested")
     if calibrated is not None and not calibrated.ok:
-        return _blocked(Step.ESTIMATE, task.run_id, "the calibration failed")
+        return blocked(Step.ESTIMATE, task.run_id, "the calibration failed")
     try:
         params = (
             Path(task.out) / CALIBRATION_DIR / VEHICLE_FILE
@@ -348,18 +262,18 @@ def estimate_step(
         log.record(Step.ESTIMATE, key)
         return Outcome(Step.ESTIMATE, task.run_id, Status.DONE, key, seconds=time.perf_counter() - t0)
     except Exception as exc:
-        return _failed(Step.ESTIMATE, task.run_id, exc, t0)
+        return failed(Step.ESTIMATE, task.run_id, exc, t0)
 
 
 _SUMMARY_KEYS = ("r", "r2", "rmse_mm", "mean_abs_residual_mm", "lag_m", "speed_kmh_mean", "length_m", "model")
 
 
-@_cpu_timed
+@cpu_timed
 def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcome:
     """The run's error analysis -> ``RUN/metrics.json`` and figures."""
     t0 = time.perf_counter()
     if not estimated.ok:
-        return _blocked(Step.REPORT, task.run_id, "not estimated")
+        return blocked(Step.REPORT, task.run_id, "not estimated")
     try:
         key = step_key(
             Step.REPORT, estimate=estimated.key, figures=settings.figures, limits=_limits_sha(settings)
@@ -388,7 +302,7 @@ def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcom
             Step.REPORT, task.run_id, Status.DONE, key, seconds=time.perf_counter() - t0, info=summary
         )
     except Exception as exc:
-        return _failed(Step.REPORT, task.run_id, exc, t0)
+        return failed(Step.REPORT, task.run_id, exc, t0)
 
 
 def _limits_sha(settings: Settings) -> str | None:
@@ -424,7 +338,7 @@ def _over_complete_runs(
     t0 = time.perf_counter()
     runs = _reported(reports)
     if not runs:
-        return _blocked(step, None, "no run is complete")
+        return blocked(step, None, "no run is complete")
     try:
         key = step_key(step, runs=runs, limits=_limits_sha(task.settings))
         log = StepLog(Path(task.out))
@@ -437,14 +351,14 @@ def _over_complete_runs(
         log.record(step, key, **info)
         return Outcome(step, None, Status.DONE, key, seconds=time.perf_counter() - t0, info=info)
     except Exception as exc:
-        return _failed(step, None, exc, t0)
+        return failed(step, None, exc, t0)
 
 
 def _limits(settings: Settings) -> Path | None:
     return Path(settings.limits) if settings.limits else None
 
 
-@_cpu_timed
+@cpu_timed
 def export_step(task: CampaignTask, *reports: Outcome) -> Outcome:
     """The campaign's dataset -> ``CAMPAIGN/dataset/`` (``trackforce export``), over
     the runs that are complete; redone when any of them changed."""
@@ -458,7 +372,7 @@ def export_step(task: CampaignTask, *reports: Outcome) -> Outcome:
     return _over_complete_runs(Step.EXPORT, task, reports, task.dataset, make)
 
 
-@_cpu_timed
+@cpu_timed
 def campaign_report_step(task: CampaignTask, *reports: Outcome) -> Outcome:
     """The campaign's HTML report -> ``CAMPAIGN/report.html`` over its reported runs.
 

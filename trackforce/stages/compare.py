@@ -35,7 +35,7 @@ from schemas.dataset import PARTITION_KEYS
 from schemas.errors import ConfigError, InputFileError
 from schemas.limits import Severity
 from trackforce.stages.common import Echo, writable_file
-from trackforce.stages.export import DATASET_FILE
+from trackforce.stages.export_dataset import DATASET_FILE
 
 __all__ = ["DatasetComparison", "DefectChange", "SectionChange", "compare_datasets", "read_table"]
 

@@ -21,8 +21,10 @@ from typing import Any, TextIO
 
 from schemas.errors import ConfigError
 from trackforce.campaign.manifest import Manifest, load_manifest
-from trackforce.campaign.runner import CampaignResult, Engine, run_campaign_graph, summary_table
-from trackforce.campaign.steps import Settings, Status
+from trackforce.campaign.outcome import Status
+from trackforce.campaign.progress import CampaignResult, summary_table
+from trackforce.campaign.runner import Engine, run_campaign_graph
+from trackforce.campaign.steps import Settings
 
 LOCK_FILE = ".run.lock"
 
