@@ -306,3 +306,85 @@ def test_profile_mcap_has_plottable_topics_foxglove_reads(replay: tuple[Path, Pa
         assert seen["ordered"] is True
         assert seen["counts"] == {k: len(v) for k, v in by_topic.items()}
         assert seen["schemas"]["/gnss"] == "foxglove.LocationFix"
+
+
+# --------------------------------------------------------------------------- who can reach --serve
+
+
+def _listening_on(port: int) -> set[str]:
+    """The addresses a TCP socket listens on at ``port`` (from /proc/net/tcp and tcp6)."""
+    import ipaddress
+
+    out = set()
+    for table, width in (("/proc/net/tcp", 8), ("/proc/net/tcp6", 32)):
+        for line in Path(table).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            addr, hexport = local.split(":")
+            if state != "0A" or int(hexport, 16) != port:  # 0A: LISTEN
+                continue
+            # the kernel prints each 32-bit word of the address in host (little-endian) order
+            words = [bytes.fromhex(addr[i : i + 8])[::-1] for i in range(0, width, 8)]
+            out.add(str(ipaddress.ip_address(b"".join(words))))
+    return out
+
+
+def _free_ports(n: int) -> list[int]:
+    import socket
+
+    socks = [socket.socket() for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+@pytest.mark.parametrize(
+    ("host_args", "listens_on", "url_host"),
+    [([], {"127.0.0.1"}, "127.0.0.1"), (["--host", "0.0.0.0"], {"0.0.0.0"}, None)],
+)
+def test_serve_listens_on_localhost_unless_a_host_is_given(
+    campaign: Path, host_args: list[str], listens_on: set[str], url_host: str | None
+) -> None:
+    import os
+    import signal
+    import socket
+    import sys
+    import time
+
+    grpc, web = _free_ports(2)
+    exe = str(Path(sys.executable).with_name("trackforce"))
+    served = subprocess.Popen(
+        [exe, "view", str(campaign / "runs" / "a160"), "--serve", "--grpc-port", str(grpc)]
+        + ["--web-port", str(web), *host_args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
+    try:
+        assert served.stdout is not None
+        url = None
+        t0 = time.monotonic()
+        while url is None and time.monotonic() - t0 < 60:
+            line = served.stdout.readline()
+            if not line:
+                break
+            url = next((w for w in line.split() if w.startswith("http://")), None)
+        assert url is not None, f"no URL printed (exit code {served.poll()})"
+        # the URL names where a browser reaches it: this machine's name when open to the network
+        assert url.startswith(f"http://{url_host or socket.getfqdn()}:{web}/?url=rerun%2Bhttp"), url
+        assert _listening_on(grpc) == listens_on and _listening_on(web) == listens_on
+    finally:
+        if served.poll() is None:
+            served.send_signal(signal.SIGINT)
+        out = served.communicate(timeout=30)[0]
+    assert served.returncode == 0 and "stopped serving" in out, out[-1000:]
+    assert _listening_on(grpc) == set() and _listening_on(web) == set()  # the server stopped with it
+
+
+def test_serve_refuses_a_host_that_is_not_an_address(campaign: Path) -> None:
+    res = runner.invoke(app, ["view", str(campaign / "runs" / "a160"), "--serve", "--host", "my laptop"])
+    assert res.exit_code == 2
+    assert "--host 'my laptop' is not an IP address" in res.output

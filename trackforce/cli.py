@@ -282,7 +282,7 @@ def view(
         Path | None, typer.Option(help="write FILE.rrd (Rerun) or FILE.mcap (plottable topics for Foxglove)")
     ] = None,
     spawn: Annotated[bool, typer.Option(help="open a native Rerun viewer")] = False,
-    serve: Annotated[bool, typer.Option(help="host the web viewer on localhost until Ctrl-C")] = False,
+    serve: Annotated[bool, typer.Option(help="host the web viewer until Ctrl-C (on --host)")] = False,
     connect: Annotated[
         str | None, typer.Option(help="send to a running viewer or server (rerun+http://HOST:PORT/proxy)")
     ] = None,
@@ -293,6 +293,10 @@ def view(
     speed: Annotated[float, typer.Option(help="--live: times real time")] = 1.0,
     web_port: Annotated[int, typer.Option(help="--serve: web viewer port")] = 9090,
     grpc_port: Annotated[int, typer.Option(help="--serve: gRPC data port")] = 9876,
+    host: Annotated[
+        str,
+        typer.Option(help="--serve: the address to listen on; 0.0.0.0 (or ::) opens it to the network"),
+    ] = "127.0.0.1",
     limits: Annotated[
         Path | None, typer.Option(help="limit table for defects and sections (default: the EXAMPLE table)")
     ] = None,
@@ -313,7 +317,13 @@ def view(
                 file=save,
             )
     target = Target(
-        save=save, spawn=spawn, serve=serve, connect=connect, grpc_port=grpc_port, web_port=web_port
+        save=save,
+        spawn=spawn,
+        serve=serve,
+        connect=connect,
+        grpc_port=grpc_port,
+        web_port=web_port,
+        host=host,
     )
     if live:
         from trackforce.stages.view import view_live

@@ -11,6 +11,7 @@ the replay goes (save, spawn, serve, connect) and the live replay.
 
 from __future__ import annotations
 
+import ipaddress
 import signal
 import time
 from collections.abc import Callable
@@ -44,10 +45,18 @@ class Target:
     connect: str | None = None
     grpc_port: int = 9876
     web_port: int = 9090
+    host: str = "127.0.0.1"  # --serve listens here only (0.0.0.0 / :: every interface)
 
     def __post_init__(self) -> None:
         if sum([self.save is not None, self.spawn, self.serve, self.connect is not None]) != 1:
             raise ConfigError("choose exactly one of --save FILE, --spawn, --serve, --connect URL")
+        try:
+            ipaddress.ip_address(self.host)
+        except ValueError:
+            raise ConfigError(
+                f"--host {self.host!r} is not an IP address: 127.0.0.1 (this machine only, the default), "
+                "0.0.0.0 or :: (every interface), or one of this machine's addresses"
+            ) from None
 
 
 # --------------------------------------------------------------------------- the command
@@ -112,7 +121,7 @@ def view(
     if target.spawn:
         live = sinks.spawn(ids, bp)
     elif target.serve:
-        live = sinks.serve(ids, bp, grpc_port=target.grpc_port, web_port=target.web_port)
+        live = sinks.serve(ids, bp, grpc_port=target.grpc_port, web_port=target.web_port, host=target.host)
     else:
         assert target.connect is not None
         live = sinks.connect(ids, bp, target.connect)
@@ -215,7 +224,9 @@ def view_live(
     if target.spawn:
         conn = sinks.spawn([run_id], bp)
     elif target.serve:
-        conn = sinks.serve([run_id], bp, grpc_port=target.grpc_port, web_port=target.web_port)
+        conn = sinks.serve(
+            [run_id], bp, grpc_port=target.grpc_port, web_port=target.web_port, host=target.host
+        )
         echo(f"serving the live replay: open {conn.web_url} (Ctrl-C to stop)")
     else:
         assert target.connect is not None

@@ -13,6 +13,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -101,6 +102,8 @@ def rrd_file(
                 raise _merge_error(merged.returncode, merged.stderr, path)
 
 
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")  # the colours of Rerun's log lines
+
 # how Rust's std::io::Error ends its message: "No space left on device (os error 28)"
 _OS_ERROR = re.compile(r"\(os error (\d+)\)")
 
@@ -130,6 +133,7 @@ class Live:
     web_url: str | None = None
     viewer_url: str | None = None  # a viewer whose time cursor we may set
     notes: list[str] = field(default_factory=list)
+    server: subprocess.Popen[bytes] | None = None  # ``serve``: the server process, stopped by close()
 
     def flush(self) -> None:
         for rec in self.streams.values():
@@ -139,6 +143,8 @@ class Live:
         for rec in self.streams.values():
             rec.flush()
             rec.disconnect()
+        if self.server is not None:
+            _stop(self.server)
 
     def set_cursor(self, chainage_m: float | None) -> None:
         """Put a spawned viewer's time cursor at ``chainage_m`` (the blueprint cannot, in Rerun 0.41)."""
@@ -178,22 +184,102 @@ def connect(run_ids: Sequence[str], blueprint: rrb.Blueprint, url: str) -> Live:
     return Live(streams, url)
 
 
-def serve(run_ids: Sequence[str], blueprint: rrb.Blueprint, *, grpc_port: int, web_port: int) -> Live:
-    """A gRPC server holding the recordings and a web viewer connected to it.
+#: how long a starting server may take to listen before it is an error
+SERVER_START_S = 30.0
+_WILDCARDS = ("0.0.0.0", "::", "")
 
-    The server keeps what it was sent (up to its memory limit) for every
-    viewer that connects later; it lives as long as the streams do.
+
+def _die_with_parent() -> None:
+    """In the server's child process: the kernel kills it when trackforce dies
+    (kill -9 included), so that no server outlives the command."""
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def _listening(host: str, port: int) -> bool:
+    import socket
+
+    try:
+        with socket.create_connection((host, port), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
+def serve(
+    run_ids: Sequence[str], blueprint: rrb.Blueprint, *, grpc_port: int, web_port: int, host: str = LOCALHOST
+) -> Live:
+    """A gRPC server holding the recordings and a web viewer connected to it,
+    both listening on ``host`` only (default: this machine, 127.0.0.1;
+    ``0.0.0.0`` or ``::`` every interface).
+
+    The server is a ``rerun --serve-web --bind HOST`` process (the SDK's own
+    server listens on every interface and takes no address in Rerun 0.41).
+    It keeps what it was sent (up to its memory limit) for every viewer that
+    connects later; :meth:`Live.close` stops it, and it dies with this process.
     """
-    first = open_stream(run_ids[0])
-    grpc_url = first.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint, server_memory_limit="2GiB")
-    grpc_url = grpc_url.replace("0.0.0.0", LOCALHOST)
-    streams = {run_ids[0]: first}
-    for run_id in run_ids[1:]:
-        rec = open_stream(run_id)
-        rec.connect_grpc(grpc_url, default_blueprint=blueprint)
-        streams[run_id] = rec
-    rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc_url)
+    import tempfile
     from urllib.parse import quote
 
-    web_url = f"http://{LOCALHOST}:{web_port}/?url={quote(grpc_url, safe='')}"
-    return Live(streams, grpc_url, web_url=web_url)
+    import rerun_cli as sdk_cli
+
+    exe = Path(sdk_cli.__file__).with_name("rerun")  # the binary itself: its launcher would outlive a kill
+    if not exe.exists():
+        exe = Path(rerun_cli())
+    local = LOCALHOST if host in _WILDCARDS else host  # where this process reaches the server
+    for port in (grpc_port, web_port):
+        if _listening(local, port):
+            raise TrackforceError(
+                f"port {port} on {local} is taken (another viewer or server?): choose another"
+            )
+    log = tempfile.TemporaryFile()
+    cmd = [str(exe), "--serve-web", "--bind", host, "--port", str(grpc_port)]
+    cmd += ["--web-viewer-port", str(web_port), "--server-memory-limit", "2GiB"]
+    proc = subprocess.Popen(
+        cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=log, preexec_fn=_die_with_parent
+    )
+    deadline = time.monotonic() + SERVER_START_S
+    while proc.poll() is not None or not (_listening(local, grpc_port) and _listening(local, web_port)):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            _stop(proc)
+            log.seek(0)
+            tail = log.read().decode(errors="replace").strip().splitlines()[-1:] or ["(no output)"]
+            raise TrackforceError(
+                f"the Rerun server on {host} (gRPC port {grpc_port}, web port {web_port}) did not start: "
+                f"{_ANSI.sub('', tail[0])[-300:]}"
+            )
+        time.sleep(0.1)
+    log.close()
+    shown = socket_name() if host in _WILDCARDS else host  # where a viewer elsewhere reaches it
+    grpc_url = f"rerun+http://{local}:{grpc_port}/proxy"
+    streams = {}
+    try:
+        for run_id in run_ids:
+            rec = open_stream(run_id)
+            rec.connect_grpc(grpc_url, default_blueprint=blueprint)
+            streams[run_id] = rec
+    except BaseException:
+        _stop(proc)
+        raise
+    public_grpc = f"rerun+http://{shown}:{grpc_port}/proxy"
+    web_url = f"http://{shown}:{web_port}/?url={quote(public_grpc, safe='')}"
+    return Live(streams, public_grpc, web_url=web_url, server=proc)
+
+
+def socket_name() -> str:
+    """This machine's name, for a URL that other machines open."""
+    import socket
+
+    return socket.getfqdn() or socket.gethostname()
