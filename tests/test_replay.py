@@ -388,3 +388,51 @@ def test_serve_refuses_a_host_that_is_not_an_address(campaign: Path) -> None:
     res = runner.invoke(app, ["view", str(campaign / "runs" / "a160"), "--serve", "--host", "my laptop"])
     assert res.exit_code == 2
     assert "--host 'my laptop' is not an IP address" in res.output
+
+
+# --------------------------------------------------------------------------- two --save to one file
+
+
+def test_two_saves_to_one_file_take_turns_and_the_second_says_it_replaced_the_first(
+    campaign: Path, tmp_path: Path
+) -> None:
+    """Two real `view --save` processes on one file: while a third holder has the lock both
+    wait (and say so); then one writes, the other writes after it and says that it replaced
+    that file; the file left is the second's whole recording."""
+    import os
+    import sys
+    import time
+
+    from rerun.chunk import RrdReader
+
+    from schemas.atomic import locked
+
+    out = tmp_path / "one.rrd"
+    exe = str(Path(sys.executable).with_name("trackforce"))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs: dict[str, subprocess.Popen[str]] = {}
+    logs = {rid: tmp_path / f"{rid}.log" for rid in ("a160", "b120")}
+    with locked(out):
+        for rid, log in logs.items():
+            with log.open("w") as fh:
+                procs[rid] = subprocess.Popen(
+                    [exe, "view", str(campaign / "runs" / rid), "--save", str(out)],
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                    text=True,
+                    env=env,
+                )
+        t0 = time.monotonic()
+        while not all("waiting: another trackforce is writing" in p.read_text() for p in logs.values()):
+            assert time.monotonic() - t0 < 120, {r: p.read_text()[-500:] for r, p in logs.items()}
+            assert all(p.poll() is None for p in procs.values()), "a save did not wait for the lock"
+            time.sleep(0.1)
+    for p in procs.values():
+        p.wait(timeout=120)
+    text = {rid: log.read_text() for rid, log in logs.items()}
+    assert all(p.returncode == 0 for p in procs.values()), text
+    assert all(f"wrote {out}" in t for t in text.values()), text
+    second = [rid for rid, t in text.items() if "it replaces the file another trackforce wrote there" in t]
+    assert len(second) == 1, text
+    assert [r.recording_id for r in RrdReader(out).recordings()] == second
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no lock or temporary left

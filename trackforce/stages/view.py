@@ -26,6 +26,7 @@ from estimator.inputs import sample_rate_hz
 from estimator.profile import EstimateConfig
 from ingest.channel_map import FORCE_CHANNELS
 from ingest.run_reader import load_gnss, load_run
+from schemas import atomic
 from schemas.errors import ConfigError, InputFileError
 from schemas.limits import load_limits
 from trackforce.stages.common import PROFILE_FILE, load_profile, run_inputs
@@ -80,6 +81,15 @@ def _wait_for_ctrl_c(echo: Callable[[str], None], stop: Callable[[], bool] | Non
     echo("stopped serving")
 
 
+def _file_stamp(path: Path) -> tuple[int, int, int] | None:
+    """(inode, mtime ns, size) of ``path``, None if absent: an atomic write changes the inode."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return None
+    return (st.st_ino, st.st_mtime_ns, st.st_size)
+
+
 def view(
     path: Path,
     target: Target,
@@ -91,6 +101,7 @@ def view(
     """``trackforce view PATH``: one run or a campaign, to ``target``; returns the last message."""
     from viz.replay import blueprint, send, sinks
 
+    before = _file_stamp(target.save) if target.save is not None else None
     limits = load_limits(limits_path)
     folders = run_folders(path)
     runs = [build_replay(d, limits) for d in folders]
@@ -105,19 +116,27 @@ def view(
         )
     bp = blueprint.blueprint(runs[0].band)
     if target.save is not None:
-        if target.save.suffix == ".mcap":
-            from viz import foxglove_mcap
+        if target.save.suffix == ".mcap" and len(runs) != 1:
+            raise ConfigError("a plottable MCAP holds one run: give a run folder, not a campaign", file=path)
+        # two commands saving one file take turns (a lock beside it), and the second says
+        # that it replaced the first's file: both cannot claim the same name
+        with atomic.locked(
+            target.save, on_wait=lambda: echo(f"waiting: another trackforce is writing {target.save}")
+        ):
+            replaced = _file_stamp(target.save) != before
+            if target.save.suffix == ".mcap":
+                from viz import foxglove_mcap
 
-            if len(runs) != 1:
-                raise ConfigError(
-                    "a plottable MCAP holds one run: give a run folder, not a campaign", file=path
-                )
-            counts = foxglove_mcap.write_profile_mcap(target.save, runs[0])
-            return f"wrote {target.save} ({', '.join(f'{t}: {n}' for t, n in counts.items())} messages)"
-        with sinks.rrd_file(target.save, ids, bp) as streams:
-            for r in runs:
-                send.send_run(streams[r.run_id], r)
-        return f"wrote {target.save} ({len(runs)} recording{'s' if len(runs) > 1 else ''})"
+                counts = foxglove_mcap.write_profile_mcap(target.save, runs[0])
+                what = f"{', '.join(f'{t}: {n}' for t, n in counts.items())} messages"
+            else:
+                with sinks.rrd_file(target.save, ids, bp) as streams:
+                    for r in runs:
+                        send.send_run(streams[r.run_id], r)
+                what = f"{len(runs)} recording{'s' if len(runs) > 1 else ''}"
+        if replaced:
+            what += "; it replaces the file another trackforce wrote there while this one ran"
+        return f"wrote {target.save} ({what})"
     if target.spawn:
         live = sinks.spawn(ids, bp)
     elif target.serve:
