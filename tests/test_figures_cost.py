@@ -5,6 +5,8 @@ spectra figure is a mosaic of the runs' own figures."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -89,3 +91,74 @@ def test_campaign_spectra_mosaic_tiles_the_runs_figures(tmp_path) -> None:  # no
     assert im.size == (120, 60)
     assert im.getpixel((5, 5)) == (255, 0, 0) and im.getpixel((85, 5)) == (0, 128, 0)
     assert im.getpixel((5, 35)) == (0, 0, 0) and im.getpixel((85, 35)) == (255, 255, 255)
+
+
+def test_pooling_many_runs_gives_each_key_the_percentiles_of_its_runs() -> None:
+    from viz.campaign_figures import _percentiles, _pooled
+
+    keys = [np.array([100.0, 105.0]), np.array([105.0, 110.0]), np.array([100.0, 105.0, 110.0])]
+    vals = [np.array([0.9, 0.8]), np.array([0.7, np.nan]), np.array([0.5, 0.6, 0.4])]
+    at, groups = _pooled(keys, vals)
+    assert at.tolist() == [100.0, 105.0, 110.0]
+    assert [sorted(g.tolist()) for g in groups] == [[0.5, 0.9], [0.6, 0.7, 0.8], [0.4]]  # NaN left out
+    p = _percentiles(groups)
+    assert p.shape == (5, 3) and p[2].tolist() == pytest.approx([0.7, 0.7, 0.4])  # the medians
+    assert (p[0] <= p[1]).all() and (p[1] <= p[2]).all() and (p[3] <= p[4]).all()
+
+
+def test_a_campaign_of_many_runs_gets_pooled_figures_and_a_few_runs_one_line_each(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Beyond MANY_RUNS the campaign's R-vs-speed, section and spectra figures are the
+    runs' distribution (their captions say so), drawn with a number of artists that does
+    not grow with the runs; up to it, one line per run as before."""
+    from estimator.analysis import SpeedBins, WelchSpectra
+    from trackforce.stages import report_html
+    from trackforce.stages.report_summary import RunSummary
+    from viz import campaign_figures
+    from viz.figures import SectionSD
+
+    rng = np.random.default_rng(1)
+    wl = np.geomspace(1.5, 50.0, 60)
+
+    def run(i: int) -> RunSummary:
+        start = np.arange(0.0, 1000.0, 200.0) + 200.0 * (i % 3)
+        speeds = np.arange(100.0, 200.0, 5.0)[i % 4 : i % 4 + 5]
+        psd = 1e-2 * wl**2 * rng.lognormal(0, 0.2, wl.size)
+        return RunSummary(
+            run_dir=tmp_path / f"r{i}",
+            run_id=f"r{i}",
+            run_info={},
+            metrics={"r": 0.9, "rmse_mm": 0.5},
+            band="D1",
+            band_m=(3.0, 25.0),
+            has_reference=True,
+            speed_kmh=150.0,
+            speed_spread_kmh=2.0,
+            duration_s=10.0,
+            n_defects=0,
+            worst_defects=[],
+            sections=SectionSD(start, start + 200.0, rng.uniform(0.5, 1.5, 5), rng.uniform(0.5, 1.5, 5)),
+            spectra=WelchSpectra(wl, psd, psd * 0.8, 200.0, 4),
+            speed_bins=SpeedBins(speeds, rng.uniform(0.7, 0.99, speeds.size), np.full(speeds.size, 900), 5.0),
+            provenance=[],
+            estimate_step={},
+        )
+
+    drawn: list[int] = []
+    save = campaign_figures._save
+
+    def counting(fig, path: Path) -> Path:  # noqa: ANN001
+        drawn.append(sum(len(ax.lines) + len(ax.collections) for ax in fig.axes))
+        return save(fig, path)
+
+    monkeypatch.setattr(campaign_figures, "_save", counting)  # count what each pooled figure draws
+    for n in (9, 300):
+        folder = tmp_path / f"c{n}"
+        figs = report_html._figures(folder, [run(i) for i in range(n)])
+        assert [f.png.name for f in figs] == ["spectra_welch.png", "r_vs_speed.png", "sections.png"]
+        assert all("pooled" in f.caption for f in figs), [f.caption for f in figs]
+        assert all(f.png.stat().st_size > 5000 for f in figs)
+    assert drawn[:3] == drawn[3:]  # the same artists for 9 runs as for 300
+    few = report_html._figures(tmp_path / "c8", [run(i) for i in range(campaign_figures.MANY_RUNS)])
+    assert not any("pooled" in f.caption for f in few)

@@ -238,3 +238,39 @@ def test_the_campaign_spectra_are_the_runs_own_figures_side_by_side(reported: Pa
     assert again.size == mosaic.size
     assert (np.asarray(again) != 255).any(axis=2).mean() > 0.05  # drawn panels, not blank tiles
     assert not (camp / "runs" / "r100" / "figures" / "spectra_welch.png").exists()
+
+
+def test_the_campaign_report_reads_the_runs_summaries_and_equals_one_computed_again(
+    reported: Path, tmp_path: Path
+) -> None:
+    """Each run's report leaves report_summary.json; the campaign report takes the runs
+    from it (nothing computed again) and is the same document as one that recomputes
+    every run (summaries deleted); a summary that no longer describes its run (metrics
+    rewritten, another limit table) is not used."""
+    from schemas.limits import load_limits
+    from trackforce.stages.report import campaign_summaries, report_campaign
+    from trackforce.stages.report_summary import SUMMARY_FILE
+
+    limits = load_limits()
+    assert all((reported / "runs" / r / SUMMARY_FILE).is_file() for r in ("r100", "r160"))
+    summaries, computed = campaign_summaries(reported, limits)
+    assert computed == 0 and [s.run_id for s in summaries] == ["r100", "r160"]
+    camp = tmp_path / "camp"
+    shutil.copytree(reported, camp)  # the copy keeps the files' times: the summaries still hold
+    assert campaign_summaries(camp, limits)[1] == 0
+    for r in ("r100", "r160"):
+        (camp / "runs" / r / SUMMARY_FILE).unlink()
+    assert campaign_summaries(camp, limits)[1] == 2
+    report_campaign(camp)
+    assert _html(camp / "report.html") == _html(reported / "report.html")
+    # stale: the metrics rewritten (same content, a new file), or another limit table
+    shutil.rmtree(camp)
+    shutil.copytree(reported, camp)
+    m = camp / "runs" / "r160" / "metrics.json"
+    text = m.read_text()
+    m.unlink()
+    m.write_text(text)
+    assert campaign_summaries(camp, limits)[1] == 1
+    other = tmp_path / "limits.toml"
+    other.write_text(Path(default_limits_path()).read_text().replace('source = "', 'source = "a copy of ', 1))
+    assert campaign_summaries(camp, load_limits(other))[1] == 2

@@ -13,6 +13,7 @@ matplotlib is imported on the first figure, not with this module.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -224,11 +225,41 @@ def scatter(path: Path, reference_mm: np.ndarray, estimate_mm: np.ndarray, r: fl
 
 # --------------------------------------------------------------------------- report figures
 
+
+@dataclass(frozen=True)
+class SectionSD:
+    """A run's section SD along the line, shape (k,) each (NaN: under the coverage limit)."""
+
+    start_m: np.ndarray
+    end_m: np.ndarray
+    estimate_sd_mm: np.ndarray
+    reference_sd_mm: np.ndarray | None
+
+
 _RUN_COLOURS = ("#e65a1e", "#2a9d4b", "#8e44ad", "#c0392b", "#d4a017", "#16a2b8", "#7f5539", "#555555")
 
 
 def run_colour(i: int) -> str:
     return _RUN_COLOURS[i % len(_RUN_COLOURS)]
+
+
+def wavelength_axes(ax: Axes, lo: float, hi: float) -> None:
+    """Log-log PSD axes by wavelength from ``hi`` (left) to ``lo`` [m], plain tick labels."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter, NullLocator
+
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.xaxis.set_major_locator(
+        FixedLocator([t for t in (1.5, 2, 3, 5, 7, 10, 15, 25, 40, 50) if lo <= t <= hi])
+    )
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _p: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.yaxis.set_major_locator(LogLocator(base=10, numticks=12))
+    ax.yaxis.set_major_formatter(FuncFormatter(_plain_log_label))
+    ax.yaxis.set_minor_locator(NullLocator())  # 8 unlabelled ticks a decade: costly to lay out, say nothing
+    ax.set_xlim(hi, lo)  # long wavelengths left, as frequency increases to the right
+    ax.set_xlabel("wavelength [m]")
+    ax.set_ylabel("PSD [mm² m]")
 
 
 def spectra_welch(
@@ -241,8 +272,6 @@ def spectra_welch(
     """Welch PSDs of measured vs estimated by wavelength, one panel per run
     (the paper's Figure 7); ``items``: (run id, :class:`estimator.analysis.WelchSpectra`).
     One run's figure is one panel of a campaign's (:func:`mosaic`)."""
-    from matplotlib.ticker import FixedLocator, FuncFormatter, LogLocator, NullFormatter, NullLocator
-
     n = len(items)
     cols = min(n, 3)
     rows = (n + cols - 1) // cols
@@ -251,7 +280,6 @@ def spectra_welch(
     _margins(fig, 0.75, 0.3, 0.55, top_in, wspace=0.32 * 3 / cols, hspace=0.48)
     axes = fig.subplots(rows, cols, squeeze=False)
     lo, hi = band_m[0] / 2, band_m[1] * 2
-    ticks = [t for t in (1.5, 2, 3, 5, 7, 10, 15, 25, 40, 50) if lo <= t <= hi]
     for ax, (run_id, s) in zip(axes.flat, items, strict=False):
         sel = (s.wavelength_m >= lo) & (s.wavelength_m <= hi)
         ax.plot(
@@ -261,19 +289,7 @@ def spectra_welch(
         ax.axvspan(
             band_m[0], band_m[1], color="#ddd", alpha=0.5, label=f"{band_name} {band_m[0]:g}-{band_m[1]:g} m"
         )
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.xaxis.set_major_locator(FixedLocator(ticks))
-        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _p: f"{v:g}"))
-        ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.yaxis.set_major_locator(LogLocator(base=10, numticks=12))
-        ax.yaxis.set_major_formatter(FuncFormatter(_plain_log_label))
-        ax.yaxis.set_minor_locator(
-            NullLocator()
-        )  # 8 unlabelled ticks a decade: costly to lay out, say nothing
-        ax.set_xlim(hi, lo)  # long wavelengths left, as frequency increases to the right
-        ax.set_xlabel("wavelength [m]")
-        ax.set_ylabel("PSD [mm² m]")
+        wavelength_axes(ax, lo, hi)
         ax.set_title(f"{run_id}: Welch, {s.segments} × {s.segment_m:g} m segments", fontsize=9)
         ax.grid(alpha=0.3, which="major")
         ax.grid(alpha=0.12, which="minor", axis="x")
@@ -290,8 +306,8 @@ def spectra_welch(
 def r_vs_speed(path: Path, items: list[tuple[str, Any, float | None]], title: str = "") -> Path:
     """R against speed, binned by speed within each run (the paper's Figure 9);
     ``items``: (run id, :class:`estimator.analysis.SpeedBins`, the run's overall R)."""
-    fig = _figure(8, 4.5)
-    _margins(fig, 0.75, 0.15, 0.55, 0.35)
+    fig = _figure(10, 4.5)
+    _margins(fig, 0.75, 2.15, 0.55, 0.35)  # the legend right of the axes: it hid the fastest runs
     ax = fig.subplots()
     for i, (run_id, b, r_all) in enumerate(items):
         c = run_colour(i)
@@ -313,26 +329,27 @@ def r_vs_speed(path: Path, items: list[tuple[str, Any, float | None]], title: st
     rs = [float(r) for _, b, _ in items for r in b.r]
     ax.set_ylim(max(0.0, np.floor((min(rs) - 0.05) * 10) / 10) if rs else 0.0, 1.0)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
+    if ax.get_legend_handles_labels()[0]:  # a run of one speed too short for a bin has none
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     ax.set_title(title or "R against speed (dotted: the run's overall R)")
     return _save(fig, path)
 
 
-def section_sd(path: Path, items: list[tuple[str, Any]], title: str = "") -> Path:
+def section_sd(path: Path, items: list[tuple[str, SectionSD]], title: str = "") -> Path:
     """Section SD along the line: each run's estimate (solid) beside the optical
-    reference's (dashed); ``items``: (run id, :class:`estimator.sections.Sections`)."""
-    ncol = min(2 * len(items), 6)
-    legend_rows = -(-sum(1 + (s.reference is not None) for _, s in items) // ncol)
+    reference's (dashed); ``items``: (run id, its :class:`SectionSD`)."""
+    ncol = min(2 * len(items), 4)  # "run007: optical reference" x 4 fits the 11 in width
+    legend_rows = -(-sum(1 + (s.reference_sd_mm is not None) for _, s in items) // ncol)
     legend_in = 0.2 + 0.19 * legend_rows
     fig = _figure(11, 4.2 + legend_in)
     _margins(fig, 0.75, 0.15, 0.6 + legend_in, 0.35)
     ax = fig.subplots()
     for i, (run_id, s) in enumerate(items):
         c = run_colour(i)
-        xs = np.column_stack([s.chainage_start_m, s.chainage_end_m]).ravel()
-        ax.plot(xs, np.repeat(s.estimate.sd_mm, 2), color=c, lw=1.6, label=f"{run_id}: estimated")
-        if s.reference is not None:
-            ref = np.repeat(s.reference.sd_mm, 2)
+        xs = np.column_stack([s.start_m, s.end_m]).ravel()
+        ax.plot(xs, np.repeat(s.estimate_sd_mm, 2), color=c, lw=1.6, label=f"{run_id}: estimated")
+        if s.reference_sd_mm is not None:
+            ref = np.repeat(s.reference_sd_mm, 2)
             ax.plot(xs, ref, color=c, lw=1.2, ls="--", label=f"{run_id}: optical reference")
     ax.set_xlabel("chainage [m] (sections of 200 m, aligned to multiples of 200 m)")
     ax.set_ylabel("SD of longitudinal level [mm]")

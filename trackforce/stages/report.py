@@ -18,7 +18,14 @@ from schemas import atomic
 from schemas.errors import InputFileError
 from schemas.limits import TrackLimits, load_limits
 from trackforce.stages.common import METRICS_FILE, PROFILE_FILE, Echo, load_profile
-from trackforce.stages.report_html import REPORT_FILE, analyse_run, write_campaign_report, write_run_report
+from trackforce.stages.report_html import (
+    REPORT_FILE,
+    analyse_run,
+    summarise,
+    write_campaign_report,
+    write_run_report,
+)
+from trackforce.stages.report_summary import RunSummary, read_summary, write_summary
 from trackforce.tables import metrics_table
 
 
@@ -58,22 +65,38 @@ def report_run(run_dir: Path, figures: bool = True, limits: TrackLimits | None =
     )
     if figures:
         limits = limits or load_limits()
-        write_run_report(analyse_run(run_dir, p, metrics, limits), limits)
+        analysis = analyse_run(run_dir, p, metrics, limits)
+        summary = summarise(analysis)
+        write_run_report(analysis, limits, summary)
+        write_summary(summary, limits)  # for the campaign report (after metrics.json: its stamp is in it)
     return metrics
 
 
-def report_campaign(campaign: Path, limits: TrackLimits | None = None) -> Path:
-    """``CAMPAIGN/report.html`` over the campaign's reported runs (their ``metrics.json``)."""
-    limits = limits or load_limits()
+def campaign_summaries(campaign: Path, limits: TrackLimits) -> tuple[list[RunSummary], int]:
+    """(the summary of every reported run of ``campaign``, how many were computed
+    here): each run's ``report_summary.json`` where it describes the run as it
+    is, else the run's analysis computed from its profile."""
     runs, _ = estimated_runs([campaign])
-    analyses = []
+    out, computed = [], 0
     for r in runs:
         if (r / METRICS_FILE).exists():
             metrics = json.loads((r / METRICS_FILE).read_text())
-            analyses.append(analyse_run(r, load_profile(r), metrics, limits))
-    if not analyses:
+            s = read_summary(r, metrics, limits)
+            if s is None:
+                s = summarise(analyse_run(r, load_profile(r), metrics, limits))
+                computed += 1
+            out.append(s)
+    return out, computed
+
+
+def report_campaign(campaign: Path, limits: TrackLimits | None = None) -> Path:
+    """``CAMPAIGN/report.html`` over the campaign's reported runs (their ``metrics.json``
+    and the summaries their reports wrote, :mod:`trackforce.stages.report_summary`)."""
+    limits = limits or load_limits()
+    summaries, _computed = campaign_summaries(campaign, limits)
+    if not summaries:
         raise InputFileError("no reported run in the campaign (run `trackforce report` on it)", file=campaign)
-    return write_campaign_report(campaign, analyses, limits)
+    return write_campaign_report(campaign, summaries, limits)
 
 
 def _finite(v: Any) -> bool:

@@ -23,11 +23,21 @@ from schemas.errors import ParameterError
 from schemas.limits import TrackLimits
 from schemas.version import TRACKFORCE_VERSION
 from trackforce.stages.common import METRICS_FILE, ProfileTable
+from trackforce.stages.report_summary import RunSummary
+from viz.figures import SectionSD
+from viz.html_report import DefectRow
 
 REPORT_FILE = "report.html"
 WORST_DEFECTS = 15
 
-__all__ = ["REPORT_FILE", "RunAnalysis", "analyse_run", "write_campaign_report", "write_run_report"]
+__all__ = [
+    "REPORT_FILE",
+    "RunAnalysis",
+    "analyse_run",
+    "summarise",
+    "write_campaign_report",
+    "write_run_report",
+]
 
 
 @dataclass(frozen=True)
@@ -118,19 +128,61 @@ def analyse_run(run_dir: Path, p: ProfileTable, metrics: dict[str, Any], limits:
     )
 
 
+def summarise(a: RunAnalysis) -> RunSummary:
+    """What a campaign report takes of the run (:mod:`trackforce.stages.report_summary`)."""
+    v = a.speed_kmh[np.isfinite(a.aligned_mm) & np.isfinite(a.speed_kmh)]
+    d, s = a.defects, a.sections
+    return RunSummary(
+        run_dir=a.run_dir,
+        run_id=a.run_id,
+        run_info=a.run_info,
+        metrics=a.metrics,
+        band=a.band,
+        band_m=a.band_m,
+        has_reference=bool(np.isfinite(a.reference_mm).any()),
+        speed_kmh=float(np.mean(v)) if v.size else None,
+        speed_spread_kmh=float((np.percentile(v, 95) - np.percentile(v, 5)) / 2) if v.size else None,
+        duration_s=a.duration_s,
+        n_defects=len(d),
+        worst_defects=[
+            (
+                d.severity[i].rank,
+                DefectRow(
+                    a.run_id,
+                    float(d.chainage_m[i]),
+                    float(d.amplitude_mm[i]),
+                    float(d.peak_mm[i]),
+                    float(d.length_m[i]),
+                    d.speed_band[i],
+                    d.severity[i].value,
+                ),
+            )
+            for i in d.worst(WORST_DEFECTS)
+        ],
+        sections=SectionSD(
+            s.chainage_start_m,
+            s.chainage_end_m,
+            s.estimate.sd_mm,
+            None if s.reference is None else s.reference.sd_mm,
+        ),
+        spectra=a.spectra,
+        speed_bins=a.speed_bins,
+        provenance=a.provenance,
+        estimate_step=a.estimate_step,
+    )
+
+
 # --------------------------------------------------------------------------- assembling the documents
 
 
-def _table4_row(a: RunAnalysis):  # noqa: ANN202
+def _table4_row(a: RunSummary):  # noqa: ANN202
     from viz.html_report import Table4Row
 
     m = a.metrics
-    v = a.speed_kmh[np.isfinite(a.aligned_mm) & np.isfinite(a.speed_kmh)]
-    spread = float((np.percentile(v, 95) - np.percentile(v, 5)) / 2) if v.size else None
     return Table4Row(
         run_id=a.run_id,
-        speed_kmh=float(np.mean(v)) if v.size else None,
-        speed_spread_kmh=spread,
+        speed_kmh=a.speed_kmh,
+        speed_spread_kmh=a.speed_spread_kmh,
         length_km=float(m.get("length_m") or 0.0) / 1000,
         duration_s=a.duration_s,
         mean_abs_residual_mm=m.get("mean_abs_residual_mm"),
@@ -144,30 +196,12 @@ def _table4_row(a: RunAnalysis):  # noqa: ANN202
     )
 
 
-def _worst(analyses: list[RunAnalysis], n: int):  # noqa: ANN202
-    from viz.html_report import DefectRow
+def _worst(runs: list[RunSummary], n: int):  # noqa: ANN202
+    """The ``n`` worst isolated defects of all ``runs`` (each run's own worst ``n`` hold them)."""
 
-    rows = []
-    for a in analyses:
-        d = a.defects
-        for i in d.worst(n):
-            rows.append(
-                (
-                    d.severity[i].rank,
-                    float(d.amplitude_mm[i]),
-                    DefectRow(
-                        a.run_id,
-                        float(d.chainage_m[i]),
-                        float(d.amplitude_mm[i]),
-                        float(d.peak_mm[i]),
-                        float(d.length_m[i]),
-                        d.speed_band[i],
-                        d.severity[i].value,
-                    ),
-                )
-            )
-    rows.sort(key=lambda r: (-r[0], -r[1]))
-    return [r[2] for r in rows[:n]]
+    rows = [(rank, d) for a in runs for rank, d in a.worst_defects[:n]]
+    rows.sort(key=lambda r: (-r[0], -r[1].amplitude_mm))
+    return [d for _, d in rows[:n]]
 
 
 def _section_rows(analyses: list[RunAnalysis]):  # noqa: ANN202
@@ -193,7 +227,7 @@ def _section_rows(analyses: list[RunAnalysis]):  # noqa: ANN202
     return out
 
 
-def _provenance(a: RunAnalysis, limits: TrackLimits) -> dict[str, Any]:
+def _provenance(a: RunSummary, limits: TrackLimits) -> dict[str, Any]:
     par = a.estimate_step.get("parameters", {})
     versions = sorted({s.get("trackforce_version", "?") for s in a.provenance} | {TRACKFORCE_VERSION})
     sources = [s.get("parameters", {}).get("source") for s in a.provenance if s.get("step") == "ingest"]
@@ -212,15 +246,20 @@ def _provenance(a: RunAnalysis, limits: TrackLimits) -> dict[str, Any]:
     }
 
 
-def _figures(folder: Path, analyses: list[RunAnalysis]):  # noqa: ANN202
+def _figures(folder: Path, runs: list[RunSummary], one: RunAnalysis | None = None):  # noqa: ANN202
+    """The report's figures: a run's (``one``, its summary alone in ``runs``), or a
+    campaign's over ``runs`` (pooled into bands when there are many,
+    :mod:`viz.campaign_figures`)."""
+    from viz import campaign_figures as many
     from viz import figures as fig
     from viz.html_report import Figure
 
     folder.mkdir(exist_ok=True)
     out = []
-    with_ref = [a for a in analyses if np.isfinite(a.reference_mm).any()]
-    if len(analyses) == 1 and with_ref:
-        a = with_ref[0]
+    pooled = one is None and len(runs) > many.MANY_RUNS
+    with_ref = [a for a in runs if a.has_reference]
+    if one is not None and with_ref:
+        a = one
         title = f"{a.run_id}: {a.band}, R = {a.metrics['r']:.3f}, RMSE = {a.metrics['rmse_mm']:.2f} mm"
         out.append(
             Figure(
@@ -244,8 +283,8 @@ def _figures(folder: Path, analyses: list[RunAnalysis]):  # noqa: ANN202
                 ),
             )
         )
-    elif len(analyses) == 1:
-        a = analyses[0]
+    elif one is not None:
+        a = one
         out.append(
             Figure(
                 "Estimated profile",
@@ -261,17 +300,23 @@ def _figures(folder: Path, analyses: list[RunAnalysis]):  # noqa: ANN202
         )
     spectra = [(a.run_id, a.spectra) for a in with_ref if a.spectra is not None]
     if spectra:
+        png = folder / "spectra_welch.png"
+        band_m, band = with_ref[0].band_m, with_ref[0].band
         out.append(
             Figure(
                 "Spectra, measured vs estimated (the paper's Figure 7)",
                 "One-sided Welch PSD (Hann, 200 m segments, 50 % overlap, averaged over every valid stretch) "
-                "against wavelength; the shaded band is the EN 13848-1 band of the estimate.",
-                fig.spectra_welch(folder / "spectra_welch.png", spectra, with_ref[0].band_m, with_ref[0].band)
-                if len(analyses) == 1
-                else fig.mosaic(
-                    folder / "spectra_welch.png",
-                    [_spectra_tile(a) for a in with_ref if a.spectra is not None],
+                "against wavelength; the shaded band is the EN 13848-1 band of the estimate."
+                + (
+                    f" The {len(spectra)} runs pooled: median and 10-90 % of the runs at each wavelength."
+                    if pooled
+                    else ""
                 ),
+                fig.spectra_welch(png, spectra, band_m, band)
+                if one is not None
+                else many.spectra_bands(png, spectra, band_m, band)
+                if pooled
+                else fig.mosaic(png, [_spectra_tile(a) for a in with_ref if a.spectra is not None]),
             )
         )
     bins = [(a.run_id, a.speed_bins, a.metrics.get("r")) for a in with_ref if a.speed_bins is not None]
@@ -280,23 +325,35 @@ def _figures(folder: Path, analyses: list[RunAnalysis]):  # noqa: ANN202
             Figure(
                 "R against speed (the paper's Figure 9)",
                 "Pearson R of estimate vs reference within 5 km/h speed bins of each run (bins with at least "
-                "200 m of valid samples; the label is the length in the bin); dotted: the run's overall R.",
-                fig.r_vs_speed(folder / "r_vs_speed.png", bins),
+                "200 m of valid samples"
+                + (
+                    f"); the {len(bins)} runs pooled per bin: median and 25-75 / 10-90 % of the runs' R, each "
+                    "run's bins as faint points, the runs per bin beneath; dotted: the median overall R."
+                    if pooled
+                    else "; the label is the length in the bin); dotted: the run's overall R."
+                ),
+                (many.r_vs_speed_bands if pooled else fig.r_vs_speed)(folder / "r_vs_speed.png", bins),
             )
         )
+    sections = [(a.run_id, a.sections) for a in runs]
     out.append(
         Figure(
             "Track quality per 200 m section",
             "Standard deviation of the level per fixed 200 m section (aligned to multiples of 200 m): the "
-            "estimate (solid) beside the optical reference (dashed); sections under the coverage limit are "
-            "left out.",
-            fig.section_sd(folder / "sections.png", [(a.run_id, a.sections) for a in analyses]),
+            + (
+                f"estimate beside the optical reference, the {len(runs)} runs pooled by chainage: median and "
+                "25-75 / 10-90 % of the runs covering each section, the runs per section beneath; "
+                if pooled
+                else "estimate (solid) beside the optical reference (dashed); "
+            )
+            + "sections under the coverage limit are left out.",
+            (many.section_sd_bands if pooled else fig.section_sd)(folder / "sections.png", sections),
         )
     )
     return out
 
 
-def _spectra_tile(a: RunAnalysis) -> Path | bytes:
+def _spectra_tile(a: RunSummary) -> Path | bytes:
     """The run's one-panel spectra figure for a campaign's mosaic: the PNG its own
     report wrote (drawn once), unless missing or older than its ``metrics.json``."""
     from viz import figures as fig
@@ -311,11 +368,12 @@ def _spectra_tile(a: RunAnalysis) -> Path | bytes:
     return fig.png_bytes(fig.spectra_welch, [(a.run_id, a.spectra)], a.band_m, a.band)
 
 
-def write_run_report(a: RunAnalysis, limits: TrackLimits) -> Path:
-    """``RUN_DIR/report.html`` (+ ``RUN_DIR/figures/*.png``)."""
+def write_run_report(a: RunAnalysis, limits: TrackLimits, summary: RunSummary | None = None) -> Path:
+    """``RUN_DIR/report.html`` (+ ``RUN_DIR/figures/*.png``); ``summary``: :func:`summarise` of ``a``."""
     from viz.html_report import ReportDoc, render_html
 
     info = a.run_info
+    s = summary or summarise(a)
     doc = ReportDoc(
         title=f"trackforce report: run {a.run_id}",
         meta=[
@@ -326,11 +384,11 @@ def write_run_report(a: RunAnalysis, limits: TrackLimits) -> Path:
             ("band", a.band),
             ("sections / isolated defects", f"{len(a.sections)} / {len(a.defects)}"),
         ],
-        table4=[_table4_row(a)],
-        figures=_figures(a.run_dir / "figures", [a]),
+        table4=[_table4_row(s)],
+        figures=_figures(a.run_dir / "figures", [s], one=a),
         sections=_section_rows([a]),
-        defects=_worst([a], WORST_DEFECTS),
-        provenance=[(a.run_id, _provenance(a, limits))],
+        defects=_worst([s], WORST_DEFECTS),
+        provenance=[(a.run_id, _provenance(s, limits))],
         limits_example=limits.example,
         limits_source=limits.source,
         notes=[]
@@ -340,7 +398,7 @@ def write_run_report(a: RunAnalysis, limits: TrackLimits) -> Path:
     return render_html(doc, a.run_dir / REPORT_FILE)
 
 
-def write_campaign_report(campaign: Path, analyses: list[RunAnalysis], limits: TrackLimits) -> Path:
+def write_campaign_report(campaign: Path, analyses: list[RunSummary], limits: TrackLimits) -> Path:
     """``CAMPAIGN/report.html`` (+ ``CAMPAIGN/figures/*.png``) over every reported run."""
     from viz.html_report import ReportDoc, render_html
 
@@ -352,7 +410,7 @@ def write_campaign_report(campaign: Path, analyses: list[RunAnalysis], limits: T
             ("runs", ", ".join(a.run_id for a in analyses)),
             ("lines", ", ".join(lines)),
             ("dates", ", ".join(dates)),
-            ("isolated defects", ", ".join(f"{a.run_id} {len(a.defects)}" for a in analyses)),
+            ("isolated defects", ", ".join(f"{a.run_id} {a.n_defects}" for a in analyses)),
         ],
         table4=[_table4_row(a) for a in analyses],
         figures=_figures(campaign / "figures", analyses),
