@@ -271,6 +271,13 @@ def test_the_campaign_report_reads_the_runs_summaries_and_equals_one_computed_ag
     m.unlink()
     m.write_text(text)
     assert campaign_summaries(camp, limits)[1] == 1
+    # not a summary this version reads (fields missing): computed again, not an error
+    doc = json.loads((camp / "runs" / "r100" / SUMMARY_FILE).read_text())
+    for d in doc["worst_defects"]:
+        del d["run_id"]
+    del doc["sections"]["start_m"]
+    (camp / "runs" / "r100" / SUMMARY_FILE).write_text(json.dumps(doc))
+    assert campaign_summaries(camp, limits)[1] == 2
     other = tmp_path / "limits.toml"
     other.write_text(Path(default_limits_path()).read_text().replace('source = "', 'source = "a copy of ', 1))
     assert campaign_summaries(camp, load_limits(other))[1] == 2

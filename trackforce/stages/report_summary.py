@@ -148,6 +148,13 @@ def read_summary(run_dir: Path, metrics: dict[str, Any], limits: TrackLimits) ->
         or doc.get("made_from") != _key(run_dir, limits)
     ):
         return None
+    try:
+        return _summary(run_dir, metrics, doc)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError):
+        return None  # not a summary this version wrote (edited, or another layout): computed again
+
+
+def _summary(run_dir: Path, metrics: dict[str, Any], doc: dict[str, Any]) -> RunSummary:
     sec, sp, sb = doc["sections"], doc["spectra"], doc["speed_bins"]
     return RunSummary(
         run_dir=run_dir,
