@@ -192,6 +192,8 @@ _WILDCARDS = ("0.0.0.0", "::", "")
 def _die_with_parent() -> None:
     """In the server's child process: the kernel kills it when trackforce dies
     (kill -9 included), so that no server outlives the command."""
+    if not sys.platform.startswith("linux"):  # prctl is Linux's; elsewhere close() alone stops it
+        return
     import ctypes
 
     PR_SET_PDEATHSIG = 1
