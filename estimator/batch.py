@@ -23,7 +23,7 @@ from estimator.profile import (
     finish_profile,
     make_plan,
 )
-from estimator.streaming import CausalBand, delay_from_bins_m, hold_nan, line_follower
+from estimator.streaming import CausalBand, delay_from_bins_m, fill_dropouts, hold_nan, line_follower
 
 
 def estimate_profile(
@@ -224,16 +224,18 @@ def causal_profile(
     carried state; what :class:`estimator.streaming.StreamingEstimator` must
     reproduce chunk by chunk.  The lines ("auto") are tracked all along as
     the streaming run tracks them (:class:`estimator.streaming.LineFollower`);
-    after a stop the filters restart (:class:`estimator.streaming.CausalBand`); dropouts are held at the last value and masked (and
-    ``gap_settle_s`` after them); the speed, when derived, is the causal
+    after a stop the filters restart (:class:`estimator.streaming.CausalBand`); short
+    dropouts are filled as the batch fills them, long ones held at the last
+    value and masked, and ``gap_settle_s`` after them
+    (:func:`estimator.streaming.fill_dropouts`: the fill looks ahead by at
+    most ``max_gap_s`` + the AR context, as the streaming run holds back); the speed, when derived, is the causal
     0.5 s low-pass of the backward difference of distance."""
     spec = config.spec
     u = spec.inputs(forces)
     fixed = None if config.line_hz == "auto" else config.line_hz
     plan = make_plan(params, geometry, config, fs, fixed)  # type: ignore[arg-type]
-    bad_t = extend_forward(~np.isfinite(u).all(axis=0), int(round(config.gap_settle_s * fs)))
-    good = np.flatnonzero(~bad_t)
-    u = hold_nan(u, u[:, good[0]] if good.size else np.zeros(u.shape[0]))
+    u, long_gaps = fill_dropouts(u, config, fs)  # short ones as the batch fills them; long ones held
+    bad_t = extend_forward(long_gaps, int(round(config.gap_settle_s * fs)))
     d = np.fmax.accumulate(np.concatenate([[-np.inf], distance_m]))[1:]
     d = np.where(np.isfinite(d), d, 0.0)
     if spec.uses_history:

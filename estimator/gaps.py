@@ -108,3 +108,17 @@ def fill_gaps(values: np.ndarray, max_gap: int, order: int, context: int) -> tup
         gap = lsar_fill(rb, stop - start, ra, a)
         filled[start:stop] = gap + slope * np.arange(start, stop) + icpt
     return filled, long_mask
+
+
+def fill_reach(order: int, context: int) -> int:
+    """How far [samples] :func:`fill_gaps` reads on either side of a NaN run
+    of at most ``max_gap`` samples to fill it: its value depends only on the
+    samples within this many of the run (the AR context each side, cut at the
+    neighbouring runs; a straight line reads the one finite sample each side).
+    A caller that fills a stream window by window
+    (:class:`estimator.streaming.DropoutFill`) holds a short run back until it
+    has this many samples after it, and keeps at least twice this (plus
+    the longest short run) before it; the result is then :func:`fill_gaps` on the whole
+    record.  Keep it in step with :func:`fill_gaps` (tests/test_streaming_gaps.py
+    checks the two agree)."""
+    return max(context if order > 0 else 1, 1)

@@ -9,8 +9,9 @@ import numpy as np
 import scipy.signal
 
 from estimator.bands import bandpass
+from estimator.gaps import fill_gaps, fill_reach, nan_runs
 from estimator.gridding import Gridder
-from estimator.inputs import extend_forward
+from estimator.inputs import extend_forward, gap_fill_orders
 from estimator.lines import (
     LINE_UPDATE_S,
     LINE_WINDOW_S,
@@ -29,6 +30,7 @@ from estimator.profile import (
     finish_profile,
     make_plan,
 )
+from schemas.errors import ParameterError
 
 
 @dataclass(frozen=True)
@@ -49,8 +51,14 @@ class StreamingEstimator:
     Feed consecutive chunks of the recording with :meth:`push`; each returns
     the grid points completed so far.  The output equals
     ``estimate_profile(..., causal=True)`` on the whole recording, and lags
-    the true position by :attr:`delay_m`.  Dropouts are held at the last
-    value and masked.  With notches on and ``config.line_hz="auto"`` the
+    the true position by :attr:`delay_m`.  Dropouts are filled as the batch
+    fills them (:class:`DropoutFill`): the short ones (<= ``max_gap_s``) by
+    :func:`estimator.gaps.fill_gaps`, with a bounded look-ahead (samples
+    after a short dropout are held back until its fill is known: up to
+    :attr:`lookahead_bound_s`, 0.55 s at the defaults, none away from
+    dropouts; :attr:`lookahead` measures it), the long ones held at the last
+    value and masked (and ``gap_settle_s`` after them).  No bin is changed
+    after it is returned.  With notches on and ``config.line_hz="auto"`` the
     ~8 Hz line is tracked continuously (:class:`LineTracker`: re-detected
     every ``LINE_UPDATE_S`` on the last ``LINE_WINDOW_S``), and the notch
     follows it; a number fixes it, None turns it off.
@@ -80,8 +88,11 @@ class StreamingEstimator:
         self._raw_bins: list[np.ndarray] = []
         self._valid_bins: list[np.ndarray] = []
         self.n_in = self.plan.model.n_in - (2 if self.plan.spec.uses_history else 0)
+        self._fill = DropoutFill(config, self.fs, self.n_in)
+        self._has_speed: bool | None = None
+        self._ahead_max_s = self._ahead_max_m = self._ahead_sum_s = 0.0
+        self._ahead_n = 0
         self._u0: np.ndarray | None = None
-        self._hold: np.ndarray | None = None
         self._z_model: list[np.ndarray] | None = None
         self._dmax = -np.inf
         self._t0: int | None = None
@@ -108,17 +119,22 @@ class StreamingEstimator:
         check_inputs(time_ns, forces, distance_m, speed_mps)
         if time_ns.size == 0:
             return self._empty()
-        cfg = self.config
+        if self._has_speed is None:
+            self._has_speed = speed_mps is not None
+        if self._has_speed != (speed_mps is not None):
+            raise ParameterError("speed_mps given in some chunks and None in others: give it always or never")
         if self._t0 is None:
             self._t0 = int(time_ns[0])
         u = self.plan.spec.inputs(forces)
-        bad_t = self._settle(~np.isfinite(u).all(axis=0))
-        # dropouts: hold the last good value (causal bridge), and mask
-        if self._hold is None:
-            good = np.flatnonzero(~bad_t)
-            self._hold = u[:, good[0]].copy() if good.size else np.zeros(self.n_in)
-        u = hold_nan(u, self._hold)
-        self._hold = u[:, -1].copy()
+        return self._consume(self._fill.push(u, time_ns, distance_m, speed_mps))
+
+    def _consume(self, rel: Released) -> ProfileChunk:
+        """The samples the dropout fill let through, through the model onto the grid."""
+        if rel.time_ns.size == 0:
+            return self._empty()
+        cfg = self.config
+        time_ns, distance_m, u = rel.time_ns, rel.distance_m, rel.u
+        bad_t = self._settle(rel.long)
         d = np.fmax.accumulate(np.concatenate([[self._dmax], distance_m]))[1:]
         d = np.where(np.isfinite(d), d, 0.0)
         self._dmax = float(d[-1])
@@ -128,12 +144,38 @@ class StreamingEstimator:
         u = u - self._u0[:, None]
         u = self._lines.apply(u)
         y, self._z_model = self.plan.model.apply(u, self._z_model)
-        speed = self._speed(time_ns, d, speed_mps)
+        speed = self._speed(time_ns, d, rel.speed_mps)
+        self._count_lookahead(rel.held, speed)
         bad_t |= ~(speed >= max(cfg.min_speed_mps, 1e-3))
         t_rel = (time_ns - self._t0).astype(np.float64)
         pos = [d + off for off in self.plan.offsets_m]
         rows = [np.vstack([1e3 * y[i], t_rel, speed]) for i in range(y.shape[0])]
         return self._grid_stage(*self._grid.push(pos, rows, bad_t))
+
+    def _count_lookahead(self, held: np.ndarray, speed: np.ndarray) -> None:
+        if not held.size:
+            return
+        s = held / self.fs
+        self._ahead_max_s = max(self._ahead_max_s, float(s.max()))
+        self._ahead_max_m = max(self._ahead_max_m, float(np.max(s * np.abs(speed))))
+        self._ahead_sum_s += float(s.sum())
+        self._ahead_n += s.size
+
+    @property
+    def lookahead_bound_s(self) -> float:
+        """The longest the dropout fill holds a sample back [s]: a short dropout
+        of ``max_gap_s`` waits for :func:`estimator.gaps.fill_reach` samples after it."""
+        return self._fill.bound / self.fs
+
+    @property
+    def lookahead(self) -> tuple[float, float, float]:
+        """Measured so far: (longest look-ahead [s], its mean over the samples
+        let through [s], the longest in track length [m]): how long after a
+        sample arrived the model could consume it (the wait for a short
+        dropout's fill), on top of the chunk's own wait and the causal
+        filters' :attr:`delay_m`.  Depends on the samples only, not on the chunking."""
+        mean = self._ahead_sum_s / self._ahead_n if self._ahead_n else 0.0
+        return self._ahead_max_s, mean, self._ahead_max_m
 
     def _settle(self, bad: np.ndarray) -> np.ndarray:
         """Dropout samples, and ``gap_settle_s`` after each (the model rings from
@@ -190,8 +232,11 @@ class StreamingEstimator:
         return self.measured_delay_m()
 
     def finish(self) -> ProfileChunk:
-        """Flush the last partial bin; the stream ends."""
-        return self._grid_stage(*self._grid.flush())
+        """The samples still held back (their fill now known: the stream ends)
+        and the last partial bin."""
+        if self._t0 is None:
+            return self._grid_stage(*self._grid.flush())
+        return cat_chunks([self._consume(self._fill.finish()), self._grid_stage(*self._grid.flush())])
 
     def _speed(self, time_ns: np.ndarray, d: np.ndarray, speed_mps: np.ndarray | None) -> np.ndarray:
         if speed_mps is not None:
@@ -237,9 +282,12 @@ class StreamingEstimator:
         """Concatenate chunks into a :class:`Profile` (chainage increasing)."""
         cat = lambda name: np.concatenate([getattr(c, name) for c in chunks])  # noqa: E731
         delay = self.delay_m
+        ahead_s, mean_s, ahead_m = self.lookahead
         notes = list(self.plan.notes) + [
             f"causal (streaming) run: measured delay {delay:.2f} m "
-            f"(group delay at the band centre: {self._nominal_delay_m:.2f} m)"
+            f"(group delay at the band centre: {self._nominal_delay_m:.2f} m)",
+            f"dropout fill look-ahead: up to {ahead_s:.3f} s ({ahead_m:.1f} m), mean {mean_s:.4f} s "
+            f"(bound {self.lookahead_bound_s:.3f} s)",
         ]
         if self._band.restarts:
             notes.append(f"filters restarted after {self._band.restarts} stop(s)")
@@ -258,6 +306,175 @@ class StreamingEstimator:
             delay,
             self.line_hz,
         )
+
+
+def cat_chunks(chunks: list[ProfileChunk]) -> ProfileChunk:
+    """Consecutive chunks as one."""
+    return ProfileChunk(
+        *(np.concatenate([getattr(c, f) for c in chunks]) for f in ProfileChunk.__dataclass_fields__)
+    )
+
+
+@dataclass(frozen=True)
+class Released:
+    """Samples :class:`DropoutFill` let through, in order: u (n_in, k), the rest (k,)."""
+
+    u: np.ndarray  # filled model inputs [N] (no NaN)
+    long: np.ndarray  # in a long dropout (some row): masked
+    time_ns: np.ndarray
+    distance_m: np.ndarray
+    speed_mps: np.ndarray | None
+    held: np.ndarray  # samples that had to arrive after each before it could go (the look-ahead)
+
+
+class DropoutFill:
+    """Force dropouts (NaN) filled in a stream as the batch fills them, with a
+    bounded look-ahead; the chunked twin of :func:`fill_dropouts`.
+
+    Samples go through in order, each once its value is final: a finite one
+    at once; a short dropout (at most ``max_gap_s``) once
+    :func:`estimator.gaps.fill_reach` samples after it have arrived, then
+    filled by :func:`estimator.gaps.fill_gaps` over a window holding that
+    much either side of it (which is fill_gaps on the whole record, up to
+    rounding); a long one as soon as it is known long (``max_gap_s`` and one
+    sample in), held at the last value (it is masked, and a stream cannot
+    wait for its end).  A dropout at the stream's very start waits for the
+    row's first finite sample and its reach (fill_gaps gives it that value).
+    So after the stream's start the look-ahead is at most :attr:`bound`
+    samples (0.55 s at the defaults) and none away from dropouts.  What goes through depends on the
+    samples only; when it goes, on the chunking."""
+
+    def __init__(self, config: EstimateConfig, fs_hz: float, n_in: int) -> None:
+        self.max_gap = int(round(config.max_gap_s * fs_hz))
+        self.order, self.context = gap_fill_orders(config, fs_hz)
+        self.reach = fill_reach(self.order, self.context)
+        self.bound = self.max_gap + self.reach if self.max_gap else 0  # the longest wait [samples]
+        self.keep = 2 * self.reach + self.max_gap + 1  # samples kept before the first pending one
+        self.buf = np.zeros((n_in, 0))  # raw inputs from absolute sample w0: history, then pending
+        self.w0 = 0
+        self.r = 0  # absolute index of the first sample not let through
+        self.time = np.zeros(0, np.int64)  # pending samples' time, distance, speed
+        self.dist = np.zeros(0)
+        self.speed: np.ndarray | None = None
+        self.hold = np.zeros(n_in)  # the last value let through, per row
+        self.ready = 0  # absolute: the samples every one let through so far needed
+        self.started = np.zeros(n_in, bool)  # a finite value seen in the row
+
+    def push(
+        self, u: np.ndarray, time_ns: np.ndarray, distance_m: np.ndarray, speed_mps: np.ndarray | None
+    ) -> Released:
+        """u (n_in, n) measured model inputs (NaN = dropout), the rest (n,); the samples now final."""
+        self.buf = np.hstack([self.buf, u])
+        self.time = np.concatenate([self.time, time_ns])
+        self.dist = np.concatenate([self.dist, distance_m])
+        if speed_mps is not None:
+            sp = np.asarray(speed_mps, dtype=np.float64)
+            self.speed = sp.copy() if self.speed is None else np.concatenate([self.speed, sp])
+        self.started |= np.isfinite(u).any(axis=1)
+        return self._release(final=False)
+
+    def finish(self) -> Released:
+        """Every sample still held back: the stream ends, so is every fill."""
+        return self._release(final=True)
+
+    def _release(self, final: bool) -> Released:
+        n, p = self.buf.shape[1], self.r - self.w0
+        if not (final or self.started.all()):  # a row has no value yet: its lead waits for one
+            return self._let_through(p, np.zeros(0, np.int64), np.zeros(0, bool), np.zeros((0, 0), bool))
+        # each row's NaN runs from the first pending sample: (start, stop, kind)
+        rows: list[list[tuple[int, int, str]]] = []
+        for x in self.buf:
+            bad = ~np.isfinite(x[p:])
+            runs: list[tuple[int, int, str]] = []
+            for a, b in nan_runs(bad) + p if bad.any() else ():
+                if a == p and p > 0 and not np.isfinite(x[p - 1]):
+                    runs.append((a, b, "held"))  # the rest of a long run let through so far
+                elif b - a > self.max_gap and a + self.w0 > 0:
+                    runs.append((a, b, "long"))  # known long once max_gap + 1 samples are in
+                else:  # short, or the stream's lead: fill_gaps's value, final once its reach is in
+                    runs.append((a, b, "fill"))
+            rows.append(runs)
+        end = n
+        for runs in rows:
+            for a, b, kind in runs:
+                if kind == "fill" and not final and (b == n or n < b + self.reach):
+                    end = min(end, a)
+        moved = True
+        while moved:  # never let part of a filled run through (the rest would look like a long one)
+            moved = False
+            for runs in rows:
+                for a, b, kind in runs:
+                    if kind == "fill" and a < end < b:
+                        end, moved = a, True
+        need = np.arange(p + 1, end + 1)  # window index + 1 that each sample waits for
+        hold = np.zeros((self.buf.shape[0], end - p), bool)  # long runs, held at the last value
+        long = np.zeros(end - p, bool)
+        for j, runs in enumerate(rows):
+            for a, b, kind in runs:
+                if a >= end:
+                    break
+                i, k = a - p, min(b, end) - p
+                if kind == "fill":
+                    need[i:k] = min(b + self.reach, n)
+                    long[i:k] |= b - a > self.max_gap  # the stream's lead, long: masked, not held
+                    continue
+                if kind == "long":
+                    need[i:k] = np.maximum(need[i:k], a + self.max_gap + 1)
+                long[i:k] = True
+                hold[j, i:k] = True
+        return self._let_through(end, need, long, hold)
+
+    def _let_through(self, end: int, need: np.ndarray, long: np.ndarray, hold: np.ndarray) -> Released:
+        p = self.r - self.w0
+        k = max(end - p, 0)
+        seg = self.buf[:, p : p + k].copy()
+        for j in np.flatnonzero(~np.isfinite(seg).all(axis=1)):
+            v = seg[j]
+            if (~np.isfinite(v) & ~hold[j, :k]).any():  # a run to fill: fill_gaps over the window
+                v = fill_gaps(self.buf[j], self.max_gap, self.order, self.context)[0][p : p + k]
+            seg[j] = hold_nan(np.where(hold[j, :k], np.nan, v)[None, :], self.hold[j : j + 1])[0]
+        if k:
+            self.hold = seg[:, -1].copy()
+        ready = np.maximum.accumulate(np.maximum(need[:k], self.ready - self.w0))
+        held = ready - np.arange(p + 1, p + k + 1)
+        if k:
+            self.ready = int(ready[-1]) + self.w0
+        out = Released(
+            seg,
+            long[:k],
+            self.time[:k],
+            self.dist[:k],
+            None if self.speed is None else self.speed[:k],
+            held,
+        )
+        self.time, self.dist = self.time[k:], self.dist[k:]
+        self.speed = None if self.speed is None else self.speed[k:]
+        self.r += k
+        drop = max(self.r - self.keep - self.w0, 0)
+        if drop:
+            self.buf = self.buf[:, drop:]
+            self.w0 += drop
+        return out
+
+
+def fill_dropouts(u: np.ndarray, config: EstimateConfig, fs_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """The dropouts of a whole record filled as :class:`DropoutFill` fills
+    them in a stream: u (n_in, n) measured model inputs (NaN = dropout) ->
+    (filled (n_in, n), long (n,): in a long dropout of some row, masked).
+    :func:`estimator.gaps.fill_gaps` per row, then the long runs held at the
+    value before them (a run at the record's start keeps fill_gaps's value)."""
+    max_gap = int(round(config.max_gap_s * fs_hz))
+    order, context = gap_fill_orders(config, fs_hz)
+    out = np.empty(u.shape)
+    long = np.zeros(u.shape[1], bool)
+    for j, x in enumerate(u):
+        filled, lg = fill_gaps(x, max_gap, order, context)
+        held = lg & (np.cumsum(np.isfinite(x)) > 0)
+        if held.any():
+            filled = hold_nan(np.where(held, np.nan, filled)[None, :], np.zeros(1))[0]
+        out[j] = filled
+        long |= lg
+    return out, long
 
 
 class CausalBand:
