@@ -395,10 +395,21 @@ class DropoutFill:
                     runs.append((a, b, "fill"))
             rows.append(runs)
         end = n
+        run_need: list[dict[int, int]] = []  # per row: start of a filled run -> the sample it waits for
         for runs in rows:
-            for a, b, kind in runs:
-                if kind == "fill" and not final and (b == n or n < b + self.reach):
+            waits: dict[int, int] = {}
+            after, after_need = n + self.reach, 0  # the next filled run: its start, what it waits for
+            for a, b, kind in reversed(runs):
+                if kind != "fill":  # held and long runs are final (they only bound a fill's context)
+                    continue
+                # final once its reach is in and every filled run starting within it is final
+                # (runs that close are filled together: gaps.fill_gaps's clusters)
+                ok = final or (b < n and n >= b + self.reach and after >= b + self.reach)
+                waits[a] = max(min(b + self.reach, n), after_need if after < b + self.reach else 0)
+                if not ok:
                     end = min(end, a)
+                after, after_need = (a, waits[a]) if ok else (a, n + self.reach)
+            run_need.append(waits)
         moved = True
         while moved:  # never let part of a filled run through (the rest would look like a long one)
             moved = False
@@ -415,7 +426,7 @@ class DropoutFill:
                     break
                 i, k = a - p, min(b, end) - p
                 if kind == "fill":
-                    need[i:k] = min(b + self.reach, n)
+                    need[i:k] = run_need[j][a]
                     long[i:k] |= b - a > self.max_gap  # the stream's lead, long: masked, not held
                     continue
                 if kind == "long":
