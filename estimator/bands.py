@@ -53,13 +53,26 @@ class BandPass:
         """Filter ``values`` (shape (n,), uniform ``step_m`` grid, no NaN).
 
         Zero-phase runs forward then backward (no delay, squared magnitude);
-        causal runs forward only, for streaming use.
+        causal runs :attr:`causal_sos` forward only (the same squared
+        magnitude, a delay), for streaming use.
         """
         if zero_phase:
             return scipy.signal.sosfiltfilt(
                 self.sos, values, padtype="odd", padlen=min(values.size - 1, 3 * self.padlen)
             )
-        return scipy.signal.sosfilt(self.sos, values)
+        return scipy.signal.sosfilt(self.causal_sos, values)
+
+    @property
+    def causal_sos(self) -> np.ndarray:
+        """The causal filter with the zero-phase one's magnitude: these
+        sections twice over (|H|^2, as forward-backward; the phase doubled), so
+        that a causal (streaming) estimate sees the band a batch one sees.  One
+        pass attenuates wavelengths beyond the band at 2nd order only, and the
+        model's long-wavelength error at low speed leaked through it (coach10
+        calibrated, dev seeds, quick: streaming R on world B's stop run 0.925
+        with one pass, 0.969 with two; worst run over both worlds 0.925 ->
+        0.963; docs/accuracy.md "Streaming")."""
+        return np.vstack([self.sos, self.sos])
 
     @property
     def wavelengths_m(self) -> tuple[float, float]:

@@ -225,7 +225,7 @@ def make_plan(
             notes.append(f"notched the once-per-revolution line at {config.wheel_circumference_m:.3f} m")
         else:
             notes.append("wheel circumference unknown (no tacho): once-per-revolution line not notched")
-    band_sos = bandpass(config.band, config.step_m).sos
+    band_sos = bandpass(config.band, config.step_m).causal_sos
     edge = int(np.ceil(config.band.wavelengths_m[1] / config.step_m))
     return Plan(
         spec,
@@ -245,7 +245,7 @@ def causal_delay_m(config: EstimateConfig) -> float:
     centre wavelength (geometric mean of its edges)."""
     lo, hi = config.band.wavelengths_m
     fc = 1.0 / np.sqrt(lo * hi)  # cycles/m
-    sos = bandpass(config.band, config.step_m).sos
+    sos = bandpass(config.band, config.step_m).causal_sos
     w = np.array([2 * np.pi * fc * config.step_m])
 
     def ph(s):

@@ -218,11 +218,12 @@ class StreamingEstimator:
         """(stream time s, lines Hz) each time the notched lines changed."""
         return self._lines.history
 
-    def measured_delay_m(self, max_lag_m: float = 10.0) -> float:
+    def measured_delay_m(self, max_lag_m: float | None = None) -> float:
         """Shift [m, along the travel direction] that best aligns the causal
         estimate with the zero-phase band-pass of the same gridded signal,
         measured on the stream so far (the group delay at the band centre
-        until 4 of the band's longest wavelengths have passed)."""
+        until 4 of the band's longest wavelengths have passed), searched
+        within ``max_lag_m`` (None: the band's longest wavelength)."""
         raw = np.concatenate(self._raw_bins) if self._raw_bins else np.zeros(0)
         ok = np.concatenate(self._valid_bins) if self._valid_bins else np.zeros(0, bool)
         return delay_from_bins_m(raw, self.plan, self.config, self._nominal_delay_m, max_lag_m, ok)
@@ -667,14 +668,18 @@ def delay_from_bins_m(
     plan: Plan,
     config: EstimateConfig,
     nominal_m: float,
-    max_lag_m: float = 10.0,
+    max_lag_m: float | None = None,
     valid: np.ndarray | None = None,
 ) -> float:
     """Shift [m, along the travel direction] that best aligns the causal
     band-pass of the gridded (pre-band-pass) bins ``raw`` (n,) with their
-    zero-phase band-pass, on the ``valid`` bins (None: all); ``nominal_m``
-    until 4 of the band's longest wavelengths have passed."""
+    zero-phase band-pass, on the ``valid`` bins (None: all), within
+    ``max_lag_m`` (None: the band's longest wavelength; the two-pass causal
+    band-pass lags by ~11 m on D1); ``nominal_m`` until 4 of the band's
+    longest wavelengths have passed."""
     step = config.step_m
+    if max_lag_m is None:
+        max_lag_m = config.band.wavelengths_m[1]
     edge = plan.edge_bins
     ok = np.ones(raw.size, bool) if valid is None else np.asarray(valid, bool)
     if ok.sum() < 4 * edge + 10:

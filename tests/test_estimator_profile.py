@@ -112,7 +112,7 @@ def test_streaming_delay_is_the_measured_alignment_with_zero_phase(direction: st
     zero = replace(zero, chainage_m=common, estimate_mm=pick(zero))
     stream = replace(stream, chainage_m=common, estimate_mm=pick(stream))
     sign = 1.0 if direction == "increasing" else -1.0
-    lag = compare(zero.estimate_mm, stream.estimate_mm, cfg.step_m, max_lag_m=10.0).lag_m
+    lag = compare(zero.estimate_mm, stream.estimate_mm, cfg.step_m, max_lag_m=cfg.band.wavelengths_m[1]).lag_m
     assert sign * lag == pytest.approx(stream.delay_m, abs=cfg.step_m)
     # shifted by its delay, the streaming estimate is closer to the zero-phase one than unshifted
     shifted = aligned(stream.chainage_m, stream.estimate_mm, sign * stream.delay_m)

@@ -413,8 +413,9 @@ def view_live(
     doc = (
         f"# {run_id}: live replay\n\nThe raw channels, chunk by chunk ({chunk_s:g} s), through the streaming "
         f"(causal) estimator at {speed:g}x real time. The estimate appears **{est.delay_m:.1f} m behind the "
-        f"vehicle** (the causal band-pass's known delay) and is logged, on the `time` timeline, when it became "
-        f"known. Model {config.model}, band {config.band.value}; forces {FORCE_DISPLAY_HZ:g} Hz, anti-aliased "
+        f"vehicle** (the causal band-pass's delay; measured as the run goes), up to {est.lookahead_bound_s:.2f} s "
+        "later after a short force dropout (its fill waits for the samples after it), and is logged, on the "
+        f"`time` timeline, when it became known. Model {config.model}, band {config.band.value}; forces {FORCE_DISPLAY_HZ:g} Hz, anti-aliased "
         "(causal low-pass). The measured level is the optical TG output of the same run.\n"
     )
     bp = blueprint.blueprint(config.band.value, live=True)
@@ -493,7 +494,11 @@ def view_live(
         if stop is not None and stop():
             break
     conn.flush()
-    msg = f"live replay of {run_id}: {points} estimate points, {est.delay_m:.1f} m behind the vehicle"
+    ahead_s, _, ahead_m = est.lookahead
+    msg = (
+        f"live replay of {run_id}: {points} estimate points, {est.delay_m:.1f} m behind the vehicle "
+        f"(up to {ahead_s:.2f} s / {ahead_m:.0f} m more after a short dropout)"
+    )
     if target.serve:
         echo(msg)
         _wait_for_ctrl_c(echo, stop)
