@@ -226,7 +226,7 @@ def causal_profile(
     the streaming run tracks them (:class:`estimator.streaming.LineFollower`);
     after a stop the filters restart (:class:`estimator.streaming.CausalBand`); short
     dropouts are filled as the batch fills them, long ones held at the last
-    value and masked, and ``gap_settle_s`` after them
+    value and masked, and ``gap_settle_s`` after them and after the start
     (:func:`estimator.streaming.fill_dropouts`: the fill looks ahead by at
     most ``max_gap_s`` + the AR context, as the streaming run holds back); the speed, when derived, is the causal
     0.5 s low-pass of the backward difference of distance."""
@@ -235,7 +235,8 @@ def causal_profile(
     fixed = None if config.line_hz == "auto" else config.line_hz
     plan = make_plan(params, geometry, config, fs, fixed)  # type: ignore[arg-type]
     u, long_gaps = fill_dropouts(u, config, fs)  # short ones as the batch fills them; long ones held
-    bad_t = extend_forward(long_gaps, int(round(config.gap_settle_s * fs)))
+    # masked, and gap_settle_s after each long dropout and after the start (the model starts from rest)
+    bad_t = extend_forward(long_gaps, int(round(config.gap_settle_s * fs)), -1)
     d = np.fmax.accumulate(np.concatenate([[-np.inf], distance_m]))[1:]
     d = np.where(np.isfinite(d), d, 0.0)
     if spec.uses_history:

@@ -55,9 +55,11 @@ class StreamingEstimator:
     fills them (:class:`DropoutFill`): the short ones (<= ``max_gap_s``) by
     :func:`estimator.gaps.fill_gaps`, with a bounded look-ahead (samples
     after a short dropout are held back until its fill is known: up to
-    :attr:`lookahead_bound_s`, 0.55 s at the defaults, none away from
-    dropouts; :attr:`lookahead` measures it), the long ones held at the last
-    value and masked (and ``gap_settle_s`` after them).  No bin is changed
+    :attr:`lookahead_bound_s`, 0.55 s at the defaults, after an isolated
+    one, until the last one's after a cluster, none away from dropouts;
+    :attr:`lookahead` measures it), the long ones held at the last
+    value and masked (and ``gap_settle_s`` after them and after the
+    stream's start: the model starts from rest).  No bin is changed
     after it is returned.  With notches on and ``config.line_hz="auto"`` the
     ~8 Hz line is tracked continuously (:class:`LineTracker`: re-detected
     every ``LINE_UPDATE_S`` on the last ``LINE_WINDOW_S``), and the notch
@@ -101,7 +103,9 @@ class StreamingEstimator:
         self._grid = Gridder(self.plan.model.n_out, self.plan.d0, config.step_m)
         self._band = CausalBand(self.plan)
         self._hist_d: np.ndarray | None = None
-        self._last_bad: int | None = None  # sample index of the last dropout seen
+        # sample index of the last long dropout seen: the stream starts as one ends (the
+        # model starts from rest, not from the moving vehicle's state), so it settles first
+        self._last_bad = -1
         self._n_seen = 0
         self._hist_u: np.ndarray | None = None
 
@@ -163,8 +167,10 @@ class StreamingEstimator:
 
     @property
     def lookahead_bound_s(self) -> float:
-        """The longest the dropout fill holds a sample back [s]: a short dropout
-        of ``max_gap_s`` waits for :func:`estimator.gaps.fill_reach` samples after it."""
+        """The longest the dropout fill holds a sample back after an isolated
+        short dropout [s]: one of ``max_gap_s`` waits for
+        :func:`estimator.gaps.fill_reach` samples after it (dropouts closer
+        than that to each other are filled together and wait for the last)."""
         return self._fill.bound / self.fs
 
     @property
@@ -178,11 +184,11 @@ class StreamingEstimator:
         return self._ahead_max_s, mean, self._ahead_max_m
 
     def _settle(self, bad: np.ndarray) -> np.ndarray:
-        """Dropout samples, and ``gap_settle_s`` after each (the model rings from
-        the held value); the count since the last dropout carries across chunks."""
+        """Long dropout samples, and ``gap_settle_s`` after each and after the
+        stream's start (the model rings from the held value, and from rest);
+        the count since the last dropout carries across chunks."""
         n_settle = int(round(self.config.gap_settle_s * self.fs))
-        before = None if self._last_bad is None else self._last_bad - self._n_seen
-        out = extend_forward(bad, n_settle, before)
+        out = extend_forward(bad, n_settle, self._last_bad - self._n_seen)
         if bad.any():
             self._last_bad = self._n_seen + int(np.flatnonzero(bad)[-1])
         self._n_seen += bad.size
@@ -337,19 +343,22 @@ class DropoutFill:
     :func:`estimator.gaps.fill_reach` samples after it have arrived, then
     filled by :func:`estimator.gaps.fill_gaps` over a window holding that
     much either side of it (which is fill_gaps on the whole record, up to
-    rounding); a long one as soon as it is known long (``max_gap_s`` and one
+    rounding), and a run that close to the next filled one waits for that
+    one too (they may be filled together: fill_gaps's clusters); a long one
+    as soon as it is known long (``max_gap_s`` and one
     sample in), held at the last value (it is masked, and a stream cannot
     wait for its end).  A dropout at the stream's very start waits for the
     row's first finite sample and its reach (fill_gaps gives it that value).
     So after the stream's start the look-ahead is at most :attr:`bound`
-    samples (0.55 s at the defaults) and none away from dropouts.  What goes through depends on the
-    samples only; when it goes, on the chunking."""
+    samples (0.55 s at the defaults) after an isolated dropout, until the
+    last one's reach after a cluster, and none away from dropouts.  What
+    goes through depends on the samples only; when it goes, on the chunking."""
 
     def __init__(self, config: EstimateConfig, fs_hz: float, n_in: int) -> None:
         self.max_gap = int(round(config.max_gap_s * fs_hz))
         self.order, self.context = gap_fill_orders(config, fs_hz)
         self.reach = fill_reach(self.order, self.context)
-        self.bound = self.max_gap + self.reach if self.max_gap else 0  # the longest wait [samples]
+        self.bound = self.max_gap + self.reach if self.max_gap else 0  # the longest wait, isolated dropout
         self.keep = 2 * self.reach + self.max_gap + 1  # samples kept before the first pending one
         self.buf = np.zeros((n_in, 0))  # raw inputs from absolute sample w0: history, then pending
         self.w0 = 0

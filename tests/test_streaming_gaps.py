@@ -229,3 +229,28 @@ def test_streaming_without_dropouts_has_no_lookahead() -> None:
     st, _, _ = _stream(HalfCoach5Params(), CFG, t, f, d, v, 500)
     assert st.lookahead == (0.0, 0.0, 0.0)
     assert st.lookahead_bound_s == pytest.approx((MAX_GAP + REACH) / FS)
+
+
+def test_first_valid_bins_after_a_start_at_speed_match_a_stream_already_running() -> None:
+    """A stream that starts at speed (the model starts from rest, not from the
+    moving vehicle's state) masks ``gap_settle_s`` first, as after a long
+    dropout; its first valid bins are then within 10 % of the rms of a
+    stream that had been running for 30 s (measured 6.7 %; 21 % without the
+    settle, coach10), and within 1 % 250 m later (measured 0.7 %)."""
+    from estimator.models.coach10 import Coach10Params
+
+    t, f, d, v = _record(n=80_000, seed=11)
+    params = Coach10Params()
+    cfg = replace(CFG, model="coach10")
+    _, _, whole = _stream(params, cfg, t, f, d, v, 1000)
+    k = 30_000
+    late_st, _, late = _stream(params, cfg, t[k:], f[:, k:], d[k:], v[k:], 1000)
+    start_s = (late.time_ns - late.time_ns.min()) / 1e9
+    assert not late.valid[start_s < cfg.gap_settle_s].any()
+    pos = np.searchsorted(whole.chainage_m, late.chainage_m[0])
+    w = whole.estimate_mm[pos : pos + late.chainage_m.size]
+    ok = late.valid & np.isfinite(w)
+    first = int(np.flatnonzero(ok)[0])
+    err = np.abs(late.estimate_mm - w) / np.nanstd(w[ok])
+    assert np.nanmax(err[first : first + 100]) < 0.1
+    assert np.nanmax(err[first + 1000 : first + 1100]) < 0.01
