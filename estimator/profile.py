@@ -17,9 +17,9 @@ causal, chunk by chunk with carried filter state; ``estimate_profile(...,
 causal=True)`` is the causal computation over the whole record at once,
 :func:`estimator.batch.causal_profile`, which the streaming one reproduces).  The input preparation
 is :mod:`estimator.inputs`, the distance bins :mod:`estimator.gridding`, the
-reference's filter :mod:`estimator.reference`.  Streaming has a known delay, reported in
-metres: the group delay of the causal distance-domain filters at the band's
-centre wavelength.
+reference's filter :mod:`estimator.reference`.  Streaming has a delay, reported in
+metres and measured (:func:`estimator.streaming.delay_from_bins_m`); its
+band-pass is the batch's magnitude run causally (:attr:`estimator.bands.BandPass.causal_sos`).
 """
 
 from __future__ import annotations

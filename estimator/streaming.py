@@ -577,7 +577,7 @@ class LineTracker:
     >>> tr = LineTracker(fs)
     >>> looks = [e for x in np.split(np.sin(2 * np.pi * 7.6 * t), 80) for e in tr.push(x)]
     >>> [(off, round(lines[0], 1)) for off, lines in looks]
-    [(1000, 7.6), (1000, 7.6), (1000, 7.6), (1000, 7.6), (1000, 7.6), (1000, 7.6)]
+    [(981, 7.6), (981, 7.6), (981, 7.6), (981, 7.6), (981, 7.6), (981, 7.6)]
     """
 
     def __init__(self, fs_hz: float) -> None:
