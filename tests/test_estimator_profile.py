@@ -191,8 +191,9 @@ def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
     )
     assert m["streaming"] is True and m["delay_m"] == pytest.approx(causal.delay_m, abs=1e-9)
     assert abs(m["delay_m"] - causal_delay_m(EstimateConfig())) > 0.5  # measured, not the nominal group delay
-    # causal, standstill and dropouts held, restarted after the stop: measured 0.861 (batch: 0.866)
-    assert m["r"] > 0.83
+    # causal (two-pass band-pass), short dropouts filled, restarted after the stop:
+    # measured 0.868 (batch: 0.866; one pass, every dropout held and masked: 0.861)
+    assert m["r"] > 0.85
 
 
 def test_run_without_reference_still_estimates(sim_stop: Path, tmp_path: Path) -> None:
