@@ -216,7 +216,9 @@ def _unit(spec: ChannelSpec) -> Unit:
     return spec.unit
 
 
-def _scale(values: np.ndarray, spec: ChannelSpec, raw: RawSource) -> np.ndarray:
+def _scale(values: np.ndarray, spec: ChannelSpec, raw: RawSource, first_sample: int = 0) -> np.ndarray:
+    """``values`` in SI; ``first_sample``: the table's sample number of ``values[0]``
+    (a chunk's position), so that an error names the sample of the whole source."""
     if values.dtype.kind not in "iuf":
         raise InputFileError("mapped column is not numeric", file=raw.path, channel=spec.name)
     if spec.name == "tacho" and values.dtype.kind in "iu":
@@ -234,7 +236,8 @@ def _scale(values: np.ndarray, spec: ChannelSpec, raw: RawSource) -> np.ndarray:
             if bad.size:
                 i = int(bad[0])
                 raise InputFileError(
-                    f"sample {i}: {values[i]!r} {unit.symbol} overflows float64 in {unit.si_symbol}",
+                    f"sample {first_sample + i}: {values[i].item()!r} {unit.symbol} "
+                    f"overflows float64 in {unit.si_symbol}",
                     file=raw.path,
                     channel=spec.name,
                 )
@@ -438,7 +441,7 @@ def assemble(
                 _check_not_empty(values, spec, raw)
             channels[spec.name] = Series(
                 name=spec.name,
-                values=_scale(values, spec, raw),
+                values=_scale(values, spec, raw, offsets.get(name, 0)),
                 unit=_unit(spec).si_symbol,
                 source_column=spec.column,
                 source_unit=_unit(spec).symbol,

@@ -157,6 +157,9 @@ def test_random_valid_csv_is_read_exactly(
 @example(
     rows=[(1, None, 0), (1, None, 0), (1, 1e13, None)], chunk_rows=1, block=64
 )  # int column, then an empty cell
+@example(
+    rows=[(1, None, None), (1, None, None), (1, 1.797693134862316e305, None)], chunk_rows=1, block=64
+)  # an overflow in the third chunk: the error names the source's sample, not the chunk's
 def test_chunked_ingest_equals_one_piece(rows: list, chunk_rows: int, block: int) -> None:
     """Any chunking (and any CSV block size, which drives re-typing) gives the
     same Parquet as reading the file in one piece, or the same error."""
