@@ -8,7 +8,7 @@ import numpy as np
 import scipy.signal
 
 from estimator.bands import bandpass
-from estimator.gaps import bridge, nan_runs
+from estimator.gaps import bridge, fill_gaps, nan_runs
 from estimator.gridding import Gridder
 from estimator.inputs import ModelInputs, extend_forward, prepare_inputs, sample_rate_hz
 from estimator.models import VehicleParams
@@ -135,12 +135,21 @@ def estimate_prepared(
     est = np.full(raw.size, np.nan)
     pieces = restart_segments(valid, vals[2] < max(config.min_speed_mps, 1e-3))
     for a, b in pieces:  # each stretch between two stops filtered on its own: restarted cleanly
-        raw_f, _ = bridge(np.where(valid[a:b], raw[a:b], np.nan), b - a)
+        have = np.flatnonzero(valid[a:b])
+        i0, i1 = (a + int(have[0]), a + int(have[-1]) + 1) if have.size else (a, b)
+        # masked stretches inside are filled; before the first and after the last valid
+        # bin the model's own output stays (continuous with the level: the filters start
+        # on the model's smooth start from rest, not on a kink in its slow transient)
+        level = raw[a:b].copy()
+        level[i0 - a : i1 - a] = fill_masked_level(
+            np.where(valid[i0:i1], raw[i0:i1], np.nan), plan.edge_bins
+        )
+        raw_f, _ = bridge(level, b - a)  # non-finite model output (none expected): a line
         if plan.rev_sos is not None:
             raw_f = scipy.signal.sosfiltfilt(plan.rev_sos, raw_f)
         est[a:b] = bandpass(config.band, config.step_m).apply(raw_f, zero_phase=True)
-        valid[a : a + plan.edge_bins] = False
-        valid[max(b - plan.edge_bins, a) : b] = False
+        valid[a : max(a + plan.edge_bins, i0)] = False  # the filters' edges (and the start)
+        valid[min(b - plan.edge_bins, i1) : b] = False
     if len(pieces) > 1:
         notes.append(
             f"filters restarted after {len(pieces) - 1} stop(s) (speed below {config.min_speed_mps:.1f} m/s)"
@@ -160,6 +169,27 @@ def estimate_prepared(
         0.0,
         line_hz,
     )
+
+
+#: masked stretches of the level up to this many AR orders long are filled by AR
+#: interpolation (longer: a straight line; cost grows with the cube of the length)
+LEVEL_FILL_MAX_ORDERS = 8
+
+
+def fill_masked_level(level: np.ndarray, order: int) -> np.ndarray:
+    """The model's level on the grid (m,) with its masked bins (NaN) filled for
+    the band-pass: by least-squares AR interpolation (:func:`estimator.gaps.fill_gaps`,
+    AR(``order``), ``order`` = the band's longest wavelength in bins, four
+    orders of context) so that the zero-phase band-pass, which reaches its
+    impulse response's length into both sides of a masked stretch, sees the
+    track carried on across it rather than a straight line that cuts its
+    oscillations (that cut leaked ~0.5 x the signal's rms into the 5-10 m
+    before every masked dropout, world B at 200 km/h); the ends and longer
+    stretches: :func:`estimator.gaps.bridge`."""
+    if np.isfinite(level).all():
+        return level
+    filled, _ = fill_gaps(level, LEVEL_FILL_MAX_ORDERS * order, order, 4 * order)
+    return filled
 
 
 def restart_segments(valid: np.ndarray, slow: np.ndarray) -> list[tuple[int, int]]:

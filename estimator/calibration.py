@@ -55,7 +55,7 @@ import scipy.signal
 from estimator.bands import BandPass, bandpass, bandpass_edges
 from estimator.gaps import bridge
 from estimator.gridding import BinMap
-from estimator.inputs import ModelInputs, prepare_inputs
+from estimator.inputs import ModelInputs, prepare_inputs, start_level
 from estimator.lines import notch_sos
 from estimator.metrics import compare, shift
 from estimator.models import VehicleParams, get_model
@@ -409,7 +409,7 @@ class _Problem:
             return self.u
         if self._u_cache is None or self._u_cache[0] != back:
             u = self.config.spec.expand(self._u_measured, self.dist, params)
-            self._u_cache = (back, u - u[:, :1])
+            self._u_cache = (back, u - start_level(u, self.fs, self.config.highpass_hz))
         return self._u_cache[1]
 
     def _raw(
@@ -429,7 +429,7 @@ class _Problem:
         """The model's rail level on ``d_grid`` before the band-pass [mm]."""
         spec = self.config.spec
         model = model or spec.design(params, self.fs, self.config.highpass_hz)
-        y, _ = model.apply(u - u[:, :1])
+        y, _ = model.apply(u - start_level(u, self.fs, self.config.highpass_hz))
         offs = self.geometry.iws_offset_m + spec.offsets_m(params)
         key = (dist.size, float(dist[0]), *offs.tolist())
         bins = self._bins.get(key)

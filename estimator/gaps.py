@@ -63,48 +63,102 @@ def lsar_fill(before: np.ndarray, n_missing: int, after: np.ndarray, a: np.ndarr
     the AR(``a``) prediction error over every equation they enter (Janssen's
     least-squares AR interpolation); ``before`` and ``after`` hold at least
     ``a.size`` samples each."""
-    p, m = a.size, n_missing
-    z = np.concatenate([before[-p:], np.zeros(m), after[:p]])
-    # prediction errors e_t = z_t - sum_k a_k z_{t-1-k} for t = p .. p + m + p - 1
-    n_eq = m + p
-    big = np.zeros((n_eq, z.size))
-    r = np.arange(n_eq)
-    big[r, r + p] = 1.0
+    p = a.size
+    z = np.concatenate([before[-p:], np.zeros(n_missing), after[:p]])
+    missing = np.zeros(z.size, bool)
+    missing[p : p + n_missing] = True
+    return lsar_fill_masked(z, missing, a)
+
+
+def lsar_fill_masked(z: np.ndarray, missing: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """:func:`lsar_fill` for any pattern of missing samples: the values of
+    ``z`` (m,) where ``missing`` (m,) is True, all of them unknowns of one
+    least-squares problem over every AR(``a``) prediction error that
+    involves one of them, the known samples (also those between two missing
+    runs) as constraints.  A cluster of dropouts with a few samples between
+    them is filled as one: each run alone would see almost no context."""
+    p = a.size
+    idx = np.flatnonzero(missing)
+    lo, hi = max(int(idx[0]) - p, 0), min(int(idx[-1]) + p + 1, z.size)
+    z, missing = z[lo:hi], missing[lo:hi]
+    # prediction errors e_t = z_t - sum_k a_k z_{t-1-k} for every t whose window holds an unknown
+    t = np.arange(p, z.size)
+    big = np.zeros((t.size, z.size))
+    r = np.arange(t.size)
+    big[r, t] = 1.0
     for k in range(p):
-        big[r, r + p - 1 - k] = -a[k]
-    unknown = slice(p, p + m)
-    au = big[:, unknown]
-    rhs = -(big[:, :p] @ z[:p] + big[:, p + m :] @ z[p + m :])
-    return np.linalg.lstsq(au, rhs, rcond=None)[0]
+        big[r, t - 1 - k] = -a[k]
+    rows = big[:, missing].any(axis=1)
+    big = big[rows]
+    known = ~missing
+    rhs = -(big[:, known] @ z[known])
+    return np.linalg.lstsq(big[:, missing], rhs, rcond=None)[0]
 
 
-def fill_gaps(values: np.ndarray, max_gap: int, order: int, context: int) -> tuple[np.ndarray, np.ndarray]:
+def gap_clusters(runs: np.ndarray, max_gap: int, min_context: int) -> list[tuple[int, int]]:
+    """Index ranges [i, j] (inclusive) of the NaN runs ``runs`` (k, 2) that are
+    filled together: consecutive bridgeable runs (at most ``max_gap``
+    samples each) with fewer than ``min_context`` finite samples between
+    them.  Longer runs belong to no cluster."""
+    out: list[tuple[int, int]] = []
+    short = (runs[:, 1] - runs[:, 0]) <= max_gap
+    i = 0
+    while i < len(runs):
+        if not short[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < len(runs) and short[j + 1] and runs[j + 1, 0] - runs[j, 1] < min_context:
+            j += 1
+        out.append((i, j))
+        i = j + 1
+    return out
+
+
+def fill_gaps(
+    values: np.ndarray, max_gap: int, order: int, context: int, *, joint: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`bridge`, but NaN runs up to ``max_gap`` samples are filled by
-    least-squares autoregressive interpolation (:func:`lsar_fill`) with an
-    AR(``order``) fitted on up to ``context`` finite samples each side (after
-    removing a straight line through them), so that the fill carries on the
-    signal's oscillations instead of cutting them with a straight line (the
-    model double-integrates what the fill gets wrong).  Longer runs, or runs
-    with too little finite context, keep the linear fill; returns (filled,
-    long_gap_mask) as :func:`bridge`."""
+    least-squares autoregressive interpolation (:func:`lsar_fill_masked`) with
+    an AR(``order``) fitted on up to ``context`` finite samples each side
+    (after removing a straight line through them), so that the fill carries
+    on the signal's oscillations instead of cutting them with a straight line
+    (the model double-integrates what the fill gets wrong).
+
+    ``joint``: runs closer together than ``2 order`` samples (too little
+    context between them for a fill of their own, :func:`gap_clusters`) are
+    filled as one problem: the samples between them are constraints, the
+    context is what lies around the whole cluster (on world B's forces a
+    35 + 31 ms pair 6 ms apart is filled to a relative rms error of ~0.4,
+    as a single 35 ms dropout, against ~1.1 one by one, where each run has
+    too little context and keeps the straight line; docs/accuracy.md);
+    ``joint=False``: every run on its own (the behaviour before).
+
+    Longer runs, or clusters with too little finite context around them,
+    keep the linear fill; returns (filled, long_gap_mask) as :func:`bridge`."""
     filled, long_mask = bridge(values, max_gap)
     bad = ~np.isfinite(np.asarray(values, dtype=np.float64))
     if order <= 0 or not bad.any():
         return filled, long_mask
     runs = nan_runs(bad)
     n = bad.size
-    for i, (start, stop) in enumerate(runs):
-        if stop - start > max_gap:
-            continue
+    if joint:
+        clusters = gap_clusters(runs, max_gap, 2 * order)
+    else:
+        clusters = [(i, i) for i in range(len(runs)) if runs[i, 1] - runs[i, 0] <= max_gap]
+    for i, j in clusters:
+        start, stop = int(runs[i, 0]), int(runs[j, 1])
         lo = max(start - context, runs[i - 1][1] if i > 0 else 0)
-        hi = min(stop + context, runs[i + 1][0] if i + 1 < len(runs) else n)
+        hi = min(stop + context, runs[j + 1][0] if j + 1 < len(runs) else n)
         if start - lo < 2 * order or hi - stop < 2 * order:
             continue
-        xb, xa = filled[lo:start], filled[stop:hi]
-        tb, ta = np.arange(lo, start), np.arange(stop, hi)
-        slope, icpt = np.polyfit(np.concatenate([tb, ta]), np.concatenate([xb, xa]), 1)
-        rb, ra = xb - (slope * tb + icpt), xa - (slope * ta + icpt)
-        a = ar_fit([rb, ra], order)
-        gap = lsar_fill(rb, stop - start, ra, a)
-        filled[start:stop] = gap + slope * np.arange(start, stop) + icpt
+        miss = bad[lo:hi]
+        t = np.arange(lo, hi)
+        seg = filled[lo:hi]
+        slope, icpt = np.polyfit(t[~miss], seg[~miss], 1)
+        res = seg - (slope * t + icpt)
+        pieces = [res[a:b] for a, b in nan_runs(~miss)]  # the finite stretches around and between
+        a = ar_fit(pieces, order)
+        res[miss] = lsar_fill_masked(res, miss, a)
+        filled[lo:hi] = np.where(miss, res + slope * t + icpt, seg)
     return filled, long_mask

@@ -45,6 +45,58 @@ def gap_fill_orders(config: EstimateConfig, fs: float) -> tuple[int, int]:
     return order, 10 * order
 
 
+#: a wrong model state has settled when its slowest mode is down to this share (40 dB)
+SETTLE_SHARE = 0.01
+
+
+def model_settle_s(spec: ModelSpec, params: VehicleParams, fs_hz: float, highpass_hz: float) -> float:
+    """The time [s] the model's slowest mode takes to decay to ``SETTLE_SHARE``
+    of a wrong start (after a filled long dropout, or from rest at the run's
+    start): ln(1 / share) / sigma_min over the model's poles, leaving out the
+    high-pass's own poles (whose transient is far longer than D1's longest
+    wavelength at any speed the estimate is valid at, so the band-pass removes it)."""
+    poles = np.asarray(spec.design(params, fs_hz, highpass_hz).poles_per_s(), dtype=complex)
+    w = 2 * np.pi * highpass_hz
+    hp = w * np.exp(0.75j * np.pi)  # the Butterworth high-pass pole (upper half plane)
+    near_hp = np.abs(np.where(poles.imag < 0, poles.conj(), poles) - hp) < 1e-6 * w
+    sigma = -poles.real[~near_hp]
+    sigma = sigma[sigma > 0]
+    return float(np.log(1.0 / SETTLE_SHARE) / sigma.min()) if sigma.size else 0.0
+
+
+def restart_mask(
+    bad: np.ndarray,
+    distance_m: np.ndarray,
+    spec: ModelSpec,
+    params: VehicleParams,
+    n_settle: int,
+    n_meas: int,
+) -> np.ndarray:
+    """Where the model has not settled: every masked sample of ``bad`` (n,)
+    and the run's first sample (the model starts from rest), where the
+    model's look-back in distance (``spec.expand``: coach10's rear bogie
+    runs over the dropout one bogie spacing later) sees them, and ``n_settle``
+    samples after each of those."""
+    hit = bad.copy()
+    hit[0] = True
+    if spec.uses_history:
+        seen = spec.expand(np.repeat(hit[None, :].astype(np.float64), n_meas, axis=0), distance_m, params)
+        hit |= (seen > 0).any(axis=0)
+    return extend_forward_inplace(hit, n_settle)
+
+
+def start_level(u: np.ndarray, fs_hz: float, highpass_hz: float) -> np.ndarray:
+    """The level the model's inputs u (n,) or (k, n) are taken from (shape
+    () or (k, 1)): their mean over the first 1 / ``highpass_hz`` seconds
+    (the slowest the model sees).  The model starts at rest, as if that
+    level had acted forever; a single first value instead holds that
+    instant's dynamic force (~15 kN rms), which the high-passed free chain
+    turns into a static offset of metres (its DC gain 1 / w_hp^2) reached
+    over the first ~10 s: a ramp whose slope the 0.25 m bins alias into D1."""
+    n = max(1, min(u.shape[-1], int(round(fs_hz / highpass_hz))))
+    return np.mean(u[..., :n], axis=-1, keepdims=u.ndim > 1)
+
+
 def decimation_factor(model_rate_hz: float | None, step_m: float, fs: float, speed_mps: np.ndarray) -> int:
     """Decimation factor for the model in batch mode: down to ``model_rate_hz``
     but keeping at least one sample per grid bin at the run's top speed."""
@@ -120,7 +172,7 @@ def sosfiltfilt_inplace(sos: np.ndarray, x: np.ndarray, block: int = 1 << 16) ->
 class ModelInputs:
     """A run ready for the model, at the model's rate ``fs_hz``; arrays (m,) or (n_in, m)."""
 
-    u: np.ndarray  # model inputs [N], from a steady start (first value subtracted)
+    u: np.ndarray  # model inputs [N], from a steady start (:func:`start_level` subtracted)
     distance_m: np.ndarray  # smoothed travelled distance of the odometry reference
     speed_mps: np.ndarray
     time_rel_ns: np.ndarray  # float, from the first sample
@@ -170,12 +222,18 @@ def prepare_inputs(
             inputs[j], int(round(config.max_gap_s * fs)), *gap_fill_orders(config, fs)
         )
         bad |= long_gaps
-    bad = extend_forward_inplace(bad, int(round(config.gap_settle_s * fs)))
+    dist = smooth_distance(distance_m, fs, overwrite_input=overwrite_input)
+    if config.gap_settle == "model":
+        settle_s = model_settle_s(spec, params, fs, config.highpass_hz)
+        bad = restart_mask(bad, dist, spec, params, int(round(settle_s * fs)), inputs.shape[0])
+        notes.append(f"masked {settle_s:.2f} s after each long dropout and the start (the model's settling)")
+    else:
+        bad = extend_forward_inplace(bad, int(round(config.gap_settle_s * fs)))
     if bad.any():
         notes.append(
-            f"{bad.mean():.1%} of samples in force dropouts longer than {config.max_gap_s} s: masked"
+            f"{bad.mean():.1%} of samples in force dropouts longer than {config.max_gap_s} s "
+            "and the model's settling after them: masked"
         )
-    dist = smooth_distance(distance_m, fs, overwrite_input=overwrite_input)
     if speed_mps is None:
         speed = np.gradient(dist, 1.0 / fs)
     else:
@@ -196,7 +254,7 @@ def prepare_inputs(
     rows = []
     for row in spec.expand_rows(inputs, dist, params):
         r = row.copy() if np.may_share_memory(row, inputs) else row
-        r -= r[0]
+        r -= start_level(r, fs, config.highpass_hz)
         if track is not None:
             notch_tracked_inplace(r, fs, track)
         if aa is not None:  # zero-phase anti-alias, then the model at fs / q (its dynamics are far below)

@@ -129,6 +129,10 @@ class ModalFilter:
             y += self.direct[:, j : j + 1] * u[j]
         return y, zf
 
+    def poles_per_s(self) -> np.ndarray:
+        """The continuous poles [1/s] of the modes (one per conjugate pair)."""
+        return np.log(self.e.astype(complex)) * self.fs_hz
+
     @functools.cached_property
     def _b(self) -> list[np.ndarray]:
         return [np.array([g1, g0]) for g1, g0 in zip(self.g1, self.g0, strict=True)]

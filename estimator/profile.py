@@ -61,8 +61,12 @@ class EstimateConfig:
     # the filters restart after it (docs/estimator.md "Stops and low speed")
     min_speed_mps: float = 12.5
     max_gap_s: float = 0.05  # NaN dropouts up to this long are bridged, longer are masked
-    # and so is this long after a masked dropout: the model rings from the fill
+    # and so is this long after a masked dropout (the model rings from the fill), when
+    # ``gap_settle`` is "fixed" and in the causal/streaming path; "model" (batch): the
+    # model's own settling time instead, also at the run's start and where its look-back
+    # (coach10's rear bogie) meets the dropout (estimator.inputs.model_settle_s)
     gap_settle_s: float = 1.0
+    gap_settle: Literal["model", "fixed"] = "model"
     # bridged dropouts are filled by an autoregressive interpolation with this
     # memory [s] (0: a straight line; estimator.gaps.fill_gaps)
     gap_ar_s: float = 0.05
@@ -84,6 +88,8 @@ class EstimateConfig:
             raise ParameterError(f"model_rate_hz {self.model_rate_hz!r} must be >= 50 Hz (or None)")
         if not self.gap_settle_s >= 0:
             raise ParameterError(f"gap_settle_s {self.gap_settle_s!r} must be >= 0")
+        if self.gap_settle not in ("model", "fixed"):
+            raise ParameterError(f"gap_settle {self.gap_settle!r} must be 'model' or 'fixed'")
         if not self.gap_ar_s >= 0:
             raise ParameterError(f"gap_ar_s {self.gap_ar_s!r} must be >= 0")
         if not self.max_gap_s >= 0:
@@ -110,6 +116,7 @@ class EstimateConfig:
             "min_speed_mps": self.min_speed_mps,
             "max_gap_s": self.max_gap_s,
             "gap_settle_s": self.gap_settle_s,
+            "gap_settle": self.gap_settle,
             "gap_ar_s": self.gap_ar_s,
             "notches": self.use_notches,
             "line_hz": self.line_hz,

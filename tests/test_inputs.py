@@ -14,6 +14,7 @@ from estimator.inputs import (
     extend_forward,
     extend_forward_inplace,
     gap_fill_orders,
+    model_settle_s,
     prepare_inputs,
     sample_rate_hz,
     sosfiltfilt_inplace,
@@ -72,13 +73,19 @@ def _whole_array_prepare(t, f, d, v, params, config):
             filled[j] = fill_gaps(x, int(round(config.max_gap_s * fs)), *gap_fill_orders(config, fs))[0]
         _, long_gaps = bridge(x, int(round(config.max_gap_s * fs)))
         bad |= long_gaps
-    bad = extend_forward(bad, int(round(config.gap_settle_s * fs)))
     sos = scipy.signal.butter(2, 2.0, fs=fs, output="sos")
     dist = np.maximum.accumulate(scipy.signal.sosfiltfilt(sos, d))
+    # the model's settling after every long dropout, after the start, and where its
+    # look-back in distance sees them (coach10's rear bogie)
+    hit = bad.copy()
+    hit[0] = True
+    if spec.uses_history:
+        hit |= (spec.expand(np.vstack([hit.astype(float)] * inputs.shape[0]), dist, params) > 0).any(axis=0)
+    bad = extend_forward(hit, int(round(model_settle_s(spec, params, fs, config.highpass_hz) * fs)))
     speed = np.gradient(dist, 1.0 / fs) if v is None else v
     bad |= ~(speed >= max(config.min_speed_mps, 1e-3))
     u = spec.expand(filled, dist, params)
-    u = u - u[:, :1]
+    u = u - u[:, : int(round(fs / config.highpass_hz))].mean(axis=1, keepdims=True)
     q = decimation_factor(config.model_rate_hz, config.step_m, fs, speed)
     aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos")
     u = scipy.signal.sosfiltfilt(aa, u, axis=1)[:, ::q]

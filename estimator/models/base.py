@@ -68,6 +68,11 @@ class TimeFilter:
     def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
         raise NotImplementedError
 
+    def poles_per_s(self) -> np.ndarray:
+        """The filter's continuous poles [1/s] (complex; a conjugate pair may
+        appear once): how long a wrong state takes to die out."""
+        raise NotImplementedError
+
 
 @dataclass(frozen=True)
 class ModalTime(TimeFilter):
@@ -85,6 +90,9 @@ class ModalTime(TimeFilter):
 
     def apply(self, u: np.ndarray, zi: list[np.ndarray] | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
         return self.filt.apply(u, zi)
+
+    def poles_per_s(self) -> np.ndarray:
+        return self.filt.poles_per_s()
 
 
 @dataclass(frozen=True)

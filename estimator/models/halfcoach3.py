@@ -233,6 +233,11 @@ class HalfCoach3Time(TimeFilter):
         b, zb = scipy.signal.sosfilt(f.sos_deflection, x, zi=zi[1])
         return -(a + b)[None, :], [za, zb]  # the paper's u1 is positive downward
 
+    def poles_per_s(self) -> np.ndarray:
+        f = self.filt
+        z = np.concatenate([np.roots(sec[3:]) for sec in np.vstack([f.sos_cm, f.sos_deflection])])
+        return np.log(z[z != 0].astype(complex)) * f.fs_hz
+
 
 @dataclass(frozen=True)
 class HalfCoach3Spec(ModelSpec):
