@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 
 import numpy as np
 import scipy.signal
 
-from estimator.bands import bandpass
+from estimator.bands import Band, bandpass
 from estimator.gaps import bridge, fill_gaps, nan_runs
 from estimator.gridding import Gridder
-from estimator.inputs import ModelInputs, extend_forward, prepare_inputs, sample_rate_hz
+from estimator.inputs import SETTLE_SHARE, ModelInputs, extend_forward, prepare_inputs, sample_rate_hz
 from estimator.models import VehicleParams
 from estimator.profile import (
     EstimateConfig,
@@ -134,6 +135,7 @@ def estimate_prepared(
     valid = ~badg & np.isfinite(raw)
     est = np.full(raw.size, np.nan)
     pieces = restart_segments(valid, vals[2] < max(config.min_speed_mps, 1e-3))
+    inner = ~valid.copy()  # the masked stretches inside pieces, before the filters' edges are added
     for a, b in pieces:  # each stretch between two stops filtered on its own: restarted cleanly
         have = np.flatnonzero(valid[a:b])
         i0, i1 = (a + int(have[0]), a + int(have[-1]) + 1) if have.size else (a, b)
@@ -141,15 +143,15 @@ def estimate_prepared(
         # bin the model's own output stays (continuous with the level: the filters start
         # on the model's smooth start from rest, not on a kink in its slow transient)
         level = raw[a:b].copy()
-        level[i0 - a : i1 - a] = fill_masked_level(
-            np.where(valid[i0:i1], raw[i0:i1], np.nan), plan.edge_bins
-        )
+        level[i0 - a : i1 - a] = fill_masked_level(np.where(valid[i0:i1], raw[i0:i1], np.nan), plan.edge_bins)
         raw_f, _ = bridge(level, b - a)  # non-finite model output (none expected): a line
         if plan.rev_sos is not None:
             raw_f = scipy.signal.sosfiltfilt(plan.rev_sos, raw_f)
         est[a:b] = bandpass(config.band, config.step_m).apply(raw_f, zero_phase=True)
         valid[a : max(a + plan.edge_bins, i0)] = False  # the filters' edges (and the start)
         valid[min(b - plan.edge_bins, i1) : b] = False
+    if MASK_LEAK:
+        valid &= ~beside_masks(inner, pieces, leak_bins(config.band, config.step_m))
     if len(pieces) > 1:
         notes.append(
             f"filters restarted after {len(pieces) - 1} stop(s) (speed below {config.min_speed_mps:.1f} m/s)"
@@ -190,6 +192,38 @@ def fill_masked_level(level: np.ndarray, order: int) -> np.ndarray:
         return level
     filled, _ = fill_gaps(level, LEVEL_FILL_MAX_ORDERS * order, order, 4 * order)
     return filled
+
+
+#: mask the band-pass's reach beside every masked stretch inside the run (the fill
+#: there is a guess: the zero-phase band-pass carries its error that far)
+MASK_LEAK = True
+
+
+@functools.lru_cache(maxsize=16)
+def leak_bins(band: Band, step_m: float) -> int:
+    """How far [bins] the zero-phase band-pass's impulse response reaches: where
+    its envelope falls below ``SETTLE_SHARE`` of its peak for good (the share
+    the model's settling uses; D1 at 0.25 m: 11.25 m)."""
+    bp = bandpass(band, step_m)
+    n = 2 * int(np.ceil(4 * band.wavelengths_m[1] / step_m)) + 1
+    x = np.zeros(n)
+    x[n // 2] = 1.0
+    h = np.abs(bp.apply(x, zero_phase=True)[n // 2 :])
+    return int(np.flatnonzero(h > SETTLE_SHARE * h[0])[-1]) + 1
+
+
+def beside_masks(masked: np.ndarray, pieces: list[tuple[int, int]], reach: int) -> np.ndarray:
+    """The bins within ``reach`` of a masked run of ``masked`` (m,) that lies
+    inside one of ``pieces`` (not at its ends: the filters' edges are masked
+    there already), on both sides."""
+    out = np.zeros(masked.size, bool)
+    for a, b in pieces:
+        for lo, hi in nan_runs(masked[a:b]):
+            if lo == 0 or hi == b - a:
+                continue
+            out[a + max(lo - reach, 0) : a + lo] = True
+            out[a + hi : a + min(hi + reach, b - a)] = True
+    return out
 
 
 def restart_segments(valid: np.ndarray, slow: np.ndarray) -> list[tuple[int, int]]:
