@@ -49,19 +49,30 @@ def gap_fill_orders(config: EstimateConfig, fs: float) -> tuple[int, int]:
 SETTLE_SHARE = 0.01
 
 
-def model_settle_s(spec: ModelSpec, params: VehicleParams, fs_hz: float, highpass_hz: float) -> float:
+def model_settle_s(
+    spec: ModelSpec, params: VehicleParams, fs_hz: float, highpass_hz: float, band_low_hz: float
+) -> float:
     """The time [s] the model's slowest mode takes to decay to ``SETTLE_SHARE``
     of a wrong start (after a filled long dropout, or from rest at the run's
     start): ln(1 / share) / sigma_min over the model's poles, leaving out the
-    high-pass's own poles (whose transient is far longer than D1's longest
-    wavelength at any speed the estimate is valid at, so the band-pass removes it)."""
+    high-pass's own poles and every mode slower than ``band_low_hz`` (the
+    lowest frequency the band reaches at the lowest valid speed: such a
+    transient is a drift the band-pass removes; a calibration may produce
+    one, e.g. a real pole at 0.05 / s, whose 88 s "settling" would mask a
+    whole run)."""
     poles = np.asarray(spec.design(params, fs_hz, highpass_hz).poles_per_s(), dtype=complex)
     w = 2 * np.pi * highpass_hz
     hp = w * np.exp(0.75j * np.pi)  # the Butterworth high-pass pole (upper half plane)
     near_hp = np.abs(np.where(poles.imag < 0, poles.conj(), poles) - hp) < 1e-6 * w
-    sigma = -poles.real[~near_hp]
+    in_band = np.abs(poles) >= 2 * np.pi * band_low_hz
+    sigma = -poles.real[~near_hp & in_band]
     sigma = sigma[sigma > 0]
     return float(np.log(1.0 / SETTLE_SHARE) / sigma.min()) if sigma.size else 0.0
+
+
+def band_low_hz(config: EstimateConfig) -> float:
+    """The lowest frequency [Hz] the band reaches at the lowest valid speed."""
+    return max(config.min_speed_mps, 1e-3) / config.band.wavelengths_m[1]
 
 
 def restart_mask(
@@ -224,7 +235,7 @@ def prepare_inputs(
         bad |= long_gaps
     dist = smooth_distance(distance_m, fs, overwrite_input=overwrite_input)
     if config.gap_settle == "model":
-        settle_s = model_settle_s(spec, params, fs, config.highpass_hz)
+        settle_s = model_settle_s(spec, params, fs, config.highpass_hz, band_low_hz(config))
         bad = restart_mask(bad, dist, spec, params, int(round(settle_s * fs)), inputs.shape[0])
         notes.append(f"masked {settle_s:.2f} s after each long dropout and the start (the model's settling)")
     else:

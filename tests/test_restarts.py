@@ -79,10 +79,25 @@ def test_model_settle_time_is_its_slowest_suspension_mode_down_to_one_percent(mo
     # oracle: the literal (drifting) state space's eigenvalues, rigid zeros left out
     a, *_ = chain(params).literal_state_space()
     lam = np.linalg.eigvals(a)
-    sigma = -lam.real[np.abs(lam) > 1e-6]
+    sigma = -lam.real[np.abs(lam) > 2 * np.pi * 0.5]  # rigid zeros and drifts below the band left out
     expected = np.log(100.0) / sigma.min()
-    got = model_settle_s(get_model(model), params, 250.0, 0.1)
+    got = model_settle_s(get_model(model), params, 250.0, 0.1, 0.5)
     assert got == pytest.approx(expected, rel=1e-6)
+
+
+def test_a_mode_below_the_band_does_not_set_the_settling() -> None:
+    """A calibration can leave a slow real pole (world B's unbounded halfcoach3:
+    0.05 / s); its drift is below D1 at any valid speed and must not mask the run."""
+    from estimator.inputs import band_low_hz
+    from estimator.models.halfcoach3 import HalfCoach3Params
+
+    spec, config = get_model("halfcoach3"), EstimateConfig(model="halfcoach3")
+    # world B's unbounded fit (quick report seeds): a soft, overdamped primary, k1 / c1 = 0.05 / s
+    slow = HalfCoach3Params(m1=2530.0, m2=2500.0, m3=22100.0, k1=15.1e3, c1=288e3, k2=1.02e6, c2=26.2e3)
+    poles = spec.design(slow, 250.0, 0.1).poles_per_s()
+    assert (np.abs(poles.imag) < 1e-9).any() and (-poles.real < 0.2).any()  # the slow real pole exists
+    assert band_low_hz(config) == pytest.approx(0.5)
+    assert model_settle_s(spec, slow, 250.0, 0.1, band_low_hz(config)) < 2.0
 
 
 # --- a simulated run: the start and a long dropout ---
@@ -152,7 +167,7 @@ def test_beside_a_long_dropout_the_estimate_is_the_one_without_it(run_a: dict) -
     assert err.max() < 0.3 * sig
     # the masked stretches: each at most the dropout, the model's settling after it, its
     # look-back (the rear bogie) and the band-pass's reach on both sides long
-    settle_s = model_settle_s(get_model("coach10"), Coach10Params(), 250.0, 0.1)
+    settle_s = model_settle_s(get_model("coach10"), Coach10Params(), 250.0, 0.1, 0.5)
     v = float(np.median(run_a["v"]))
     reach_m = leak_bins(Band.D1, 0.25) * 0.25
     extra = ~np.isfinite(b) & np.isfinite(a)
