@@ -3,9 +3,9 @@ simulator families, the default model calibrated on each world's one 160 km/h
 run, every other run estimated with those parameters.  Slow (~10 min on 2
 cores): `make test-slow`, run by CI.
 
-Where a bar of the issue is not reached (or only just), the test holds the
-figure measured on the report seeds less 0.01 and names the bar beside it;
-docs/accuracy.md gives the measured numbers."""
+Where a bar of the issue is not reached, the test holds the figure measured
+on the report seeds less 0.01 and names the bar beside it; docs/accuracy.md
+gives the measured numbers."""
 
 from __future__ import annotations
 
@@ -18,13 +18,10 @@ from samples.accuracy import BAR, get_r, run_campaign
 
 pytestmark = pytest.mark.slow
 
-#: (world, run) -> the floor this test holds where the issue's bar is not reached, or
-#: reached by less than the margin: the report seeds' 5 km figures (docs/accuracy.md) less 0.01
+#: (world, run) -> the floor this test holds where the issue's bar is not reached: the
+#: report seeds' 5 km figure (docs/accuracy.md) less 0.01; every other run holds its bar
 HELD = {
-    ("a", "v100"): 0.94,  # bar 0.95; measured 0.948
-    ("b", "cal160"): 0.97,  # bar 0.975; measured 0.979
-    ("b", "v200"): 0.955,  # bar 0.975; measured 0.964
-    ("b", "acc160"): 0.96,  # bar 0.975; measured 0.971
+    ("b", "v200"): 0.959,  # bar 0.975; measured 0.969 (branch transfer; before 0.964)
 }
 
 
