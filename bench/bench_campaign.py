@@ -31,8 +31,12 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-FORMATS = ("csv", "tdms", "mdf4", "mcap")
+if TYPE_CHECKING:
+    from samples.simulate import Format
+
+FORMATS: tuple[Format, ...] = ("csv", "tdms", "mdf4", "mcap")
 
 
 def simulated_campaign(work: Path, n_runs: int, length_km: float) -> Path:
@@ -80,9 +84,12 @@ def _floor_one(raw: Path, out: Path) -> None:
 
         m = MDF(raw)
         cols = {}
-        for gi, g in enumerate(m.groups):
-            for s in m.select([(c.name, gi, ci) for ci, c in enumerate(g.channels)]):
-                cols[f"{gi}/{s.name}"] = s.samples
+        # indexed, not iterated: asammdf types groups and channels as list[v3] | list[v4],
+        # whose items mypy joins to object when iterated
+        for gi in range(len(m.groups)):
+            channels = m.groups[gi].channels
+            for sig in m.select([(channels[ci].name, gi, ci) for ci in range(len(channels))]):
+                cols[f"{gi}/{sig.name}"] = sig.samples
         m.close()
         n = max(len(v) for v in cols.values())
         table = pa.table({k: np.resize(v, n) if len(v) != n else v for k, v in cols.items()})
@@ -134,7 +141,7 @@ def campaign(root: Path, out: Path, workers: int, figures: bool) -> dict:
     """One fresh campaign on a new LocalCluster of ``workers``; then the same call again."""
     from distributed import Client, LocalCluster
 
-    from trackforce.campaign.steps import Status
+    from trackforce.campaign.outcome import Status
     from trackforce.stages.run import run_campaign
 
     shutil.rmtree(out, ignore_errors=True)
@@ -194,7 +201,7 @@ def modelled_makespan(tasks: list, workers: int) -> float:
     time: list scheduling of the graph (a run's ingest -> estimate -> report; the export
     and the campaign report, side by side, after every report), ready tasks taken in
     run order, no scheduler overhead and no contention (what an idle machine bounds)."""
-    from trackforce.campaign.steps import Step
+    from trackforce.campaign.outcome import Step
 
     cost = {k: o.cpu_s for k, o in tasks}
     runs = sorted({rid for rid, _ in cost if rid is not None})

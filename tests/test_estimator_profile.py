@@ -112,7 +112,7 @@ def test_streaming_delay_is_the_measured_alignment_with_zero_phase(direction: st
     zero = replace(zero, chainage_m=common, estimate_mm=pick(zero))
     stream = replace(stream, chainage_m=common, estimate_mm=pick(stream))
     sign = 1.0 if direction == "increasing" else -1.0
-    lag = compare(zero.estimate_mm, stream.estimate_mm, cfg.step_m, max_lag_m=10.0).lag_m
+    lag = compare(zero.estimate_mm, stream.estimate_mm, cfg.step_m, max_lag_m=cfg.band.wavelengths_m[1]).lag_m
     assert sign * lag == pytest.approx(stream.delay_m, abs=cfg.step_m)
     # shifted by its delay, the streaming estimate is closer to the zero-phase one than unshifted
     shifted = aligned(stream.chainage_m, stream.estimate_mm, sign * stream.delay_m)
@@ -191,8 +191,9 @@ def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
     )
     assert m["streaming"] is True and m["delay_m"] == pytest.approx(causal.delay_m, abs=1e-9)
     assert abs(m["delay_m"] - causal_delay_m(EstimateConfig())) > 0.5  # measured, not the nominal group delay
-    # causal, standstill and dropouts held, restarted after the stop: measured 0.861 (batch: 0.866)
-    assert m["r"] > 0.83
+    # causal (two-pass band-pass), short dropouts filled, restarted after the stop:
+    # measured 0.868 (batch: 0.866; one pass, every dropout held and masked: 0.861)
+    assert m["r"] > 0.85
 
 
 def test_run_without_reference_still_estimates(sim_stop: Path, tmp_path: Path) -> None:
