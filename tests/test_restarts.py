@@ -39,7 +39,9 @@ def test_gap_clusters_group_runs_without_context_between_them() -> None:
 
 def test_a_cluster_of_dropouts_filled_jointly_recovers_the_signal_better_than_one_by_one() -> None:
     fs, order, context = 1000.0, 50, 500
-    joint_err, single_err, scale = [], [], []
+    joint_err: list[float] = []
+    single_err: list[float] = []
+    scale: list[float] = []
     for seed in range(12):
         x = _force_like(6000, fs, seed)
         holes = np.zeros(x.size, bool)
