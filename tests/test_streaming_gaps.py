@@ -133,7 +133,7 @@ def _record(n: int = 60_000, seed: int = 5):
 
 def _stream(params, cfg, t, f, d, v, size: int | np.ndarray):
     st = StreamingEstimator(params, Geometry(), cfg, FS)
-    cuts = np.arange(size, t.size, size) if np.isscalar(size) else np.asarray(size)
+    cuts = np.asarray(size) if isinstance(size, np.ndarray) else np.arange(size, t.size, size)
     bounds = np.r_[0, cuts, t.size]
     chunks = [
         st.push(t[a:b], f[:, a:b], d[a:b], v[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)
