@@ -134,6 +134,7 @@ def estimate_prepared(
     raw = vals[0]
     valid = ~badg & np.isfinite(raw)
     est = np.full(raw.size, np.nan)
+    unfilled = np.full(raw.size, np.nan)  # the band-passed model output, masks not filled (defects)
     pieces = restart_segments(valid, vals[2] < max(config.min_speed_mps, 1e-3))
     inner = ~valid.copy()  # the masked stretches inside pieces, before the filters' edges are added
     for a, b in pieces:  # each stretch between two stops filtered on its own: restarted cleanly
@@ -148,6 +149,12 @@ def estimate_prepared(
         if plan.rev_sos is not None:
             raw_f = scipy.signal.sosfiltfilt(plan.rev_sos, raw_f)
         est[a:b] = bandpass(config.band, config.step_m).apply(raw_f, zero_phase=True)
+        # the model's own output across the masked stretches (its settling, its response to
+        # the bridged inputs): not the track, but where a defect the mask hides still shows
+        raw_u, _ = bridge(raw[a:b], b - a)
+        if plan.rev_sos is not None:
+            raw_u = scipy.signal.sosfiltfilt(plan.rev_sos, raw_u)
+        unfilled[a:b] = bandpass(config.band, config.step_m).apply(raw_u, zero_phase=True)
         valid[a : max(a + plan.edge_bins, i0)] = False  # the filters' edges (and the start)
         valid[min(b - plan.edge_bins, i1) : b] = False
     if MASK_LEAK:
@@ -170,6 +177,7 @@ def estimate_prepared(
         notes,
         0.0,
         line_hz,
+        masked_level=unfilled,
     )
 
 

@@ -154,7 +154,12 @@ class Profile:
     """A profile on a uniform chainage grid (increasing); arrays shape (n,).
 
     estimate_mm is NaN where ``valid`` is False.  delay_m: the known delay of
-    a causal run (0 for zero-phase batch).
+    a causal run (0 for zero-phase batch).  masked_estimate_mm: the
+    estimator's level where ``valid`` is False and it has one (NaN elsewhere;
+    None: not kept; batch: the model's own output band-passed without the
+    masked stretches filled) -- not an estimate of the track (the model
+    settling, its response to bridged inputs), only where to look for
+    candidate defects that the mask would hide (:mod:`estimator.defects`).
     """
 
     chainage_m: np.ndarray
@@ -167,6 +172,7 @@ class Profile:
     notes: list[str] = field(default_factory=list)
     delay_m: float = 0.0
     line_hz: float | None = None
+    masked_estimate_mm: np.ndarray | None = None
 
     @property
     def masked_share(self) -> float:
@@ -194,6 +200,11 @@ class Profile:
                 pa.array(self.estimate_mm),
                 pa.array(ref),
                 pa.array(residual_mm(ref, self.estimate_mm)),
+                pa.array(
+                    np.full(self.chainage_m.shape, np.nan)
+                    if self.masked_estimate_mm is None
+                    else self.masked_estimate_mm
+                ),
             ],
             schema=schema,
         )
@@ -291,7 +302,19 @@ def check_length(distance_m: np.ndarray, config: EstimateConfig) -> None:
 
 
 def finish_profile(
-    geometry, config, params, d_grid, t_rel, speed, valid, est, t0_ns, notes, delay_m, line_hz
+    geometry,
+    config,
+    params,
+    d_grid,
+    t_rel,
+    speed,
+    valid,
+    est,
+    t0_ns,
+    notes,
+    delay_m,
+    line_hz,
+    masked_level=None,
 ) -> Profile:
     chain = geometry.chainage(d_grid)
     order = slice(None) if geometry.sign > 0 else slice(None, None, -1)
@@ -305,6 +328,8 @@ def finish_profile(
         speed_mps=speed[order],
         valid=valid[order],
         estimate_mm=np.where(valid, est, np.nan)[order],
+        # the estimator's level where masked, for candidate defects (``masked_level``, else ``est``)
+        masked_estimate_mm=np.where(~valid, est if masked_level is None else masked_level, np.nan)[order],
         config=config,
         params=params.to_dict(),
         notes=notes,

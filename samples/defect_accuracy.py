@@ -38,7 +38,8 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from estimator.bands import Band, bandpass
-from estimator.defects import Defects, detect_defects
+from estimator.defects import STATUSES, Defects, Status, detect_defects
+from estimator.unassessed import unassessed_stretches
 from schemas.limits import TrackLimits, load_limits
 
 SPEEDS_KMH = (100.0, 160.0, 200.0)
@@ -100,36 +101,58 @@ def true_d1_level(truth: dict[str, Any], grid_m: np.ndarray) -> np.ndarray:
     return np.interp(grid_m, fine, d1)
 
 
+#: the groups of the estimate's rows scored (estimator.defects statuses): each alone,
+#: the list as it was before masked stretches were searched, and every row
+GROUPS: dict[str, tuple[Status, ...]] = {
+    "confirmed": ("confirmed",),
+    "unconfirmed": ("unconfirmed",),
+    "masked": ("masked",),
+    "flagged": ("unconfirmed", "masked"),
+    "valid_only": ("confirmed", "unconfirmed"),
+    "total": STATUSES,
+}
+FALSE_ALARM_MM = (0.0, 2.0, 3.0)
+
+
 @dataclass(frozen=True)
 class RunScore:
     run_id: str
     speed_kmh: float
     seed: int
     valid_km: float
+    km: float  # the profile's whole length
+    masked_searched_km: float  # masked stretches where the estimator's level was kept
     defects: list[dict[str, Any]]  # one per simulated defect >= MIN_DEPTH_MM (mean level)
-    false_alarms: int
-    false_alarms_2mm: int
-    false_alarms_3mm: int
+    false_alarms: dict[str, list[int]]  # by status: [all, >= 2 mm, >= 3 mm]
+    detections: dict[str, int]  # by status
     ref_false_alarms: int
-    n_detections: int
 
 
-def _nearest(d: Defects, at_m: float, dips_only: bool) -> int | None:
+def _nearest(d: Defects, at_m: float, dips_only: bool, rows: np.ndarray | None = None) -> int | None:
     ok = np.abs(d.chainage_m - at_m) <= MATCH_M
     if dips_only:
         ok &= d.peak_mm < 0
+    if rows is not None:
+        ok &= np.isin(np.arange(len(d)), rows)
     if not ok.any():
         return None
     idx = np.flatnonzero(ok)
     return int(idx[np.argmin(np.abs(d.chainage_m[idx] - at_m))])
 
 
-def _false_alarms(d: Defects, truth_d: Defects, min_amp: float = 0.0) -> int:
+def _false_alarms(d: Defects, truth_d: Defects, min_amp: float = 0.0, rows: np.ndarray | None = None) -> int:
     n = 0
-    for c, a in zip(d.chainage_m, d.amplitude_mm, strict=True):
+    for i in range(len(d)) if rows is None else rows:
+        c, a = d.chainage_m[i], d.amplitude_mm[i]
         if a >= min_amp and not np.any(np.abs(truth_d.chainage_m - c) <= MATCH_M):
             n += 1
     return n
+
+
+def _estimate_parameters(t: Any) -> dict[str, Any]:
+    prov = json.loads((t.schema.metadata or {}).get(b"trackforce.provenance", b"[]"))
+    step = next((s for s in reversed(prov) if s.get("step") == "estimate"), {})
+    return dict(step.get("parameters", {}))
 
 
 def score_run(run_dir: Path, truth: dict[str, Any], limits: TrackLimits) -> RunScore:
@@ -137,10 +160,16 @@ def score_run(run_dir: Path, truth: dict[str, Any], limits: TrackLimits) -> RunS
     col = lambda n: t.column(n).to_numpy(zero_copy_only=False)  # noqa: E731
     x, valid = col("chainage_m"), col("valid").astype(bool)
     est, ref, speed = np.where(valid, col("estimate_mm"), np.nan), col("reference_mm"), col("speed_mps")
+    masked = col("masked_estimate_mm") if "masked_estimate_mm" in t.column_names else None
     true = true_d1_level(truth, x)
-    d_est = detect_defects(x, est, valid, speed, limits)
+    min_speed = float(_estimate_parameters(t).get("min_speed_mps", 12.5))
+    gaps = unassessed_stretches(
+        x, valid, speed, min_speed_mps=min_speed, level_mm=est, masked_level_mm=masked
+    )
+    d_est = detect_defects(x, est, valid, speed, limits, masked_level_mm=masked, unassessed=gaps)
     d_ref = detect_defects(x, ref, np.isfinite(ref), speed, limits)
     d_true = detect_defects(x, true, np.ones(x.size, bool), speed, limits)
+    by_status = {name: d_est.only(*st) for name, st in GROUPS.items()}
     rows = []
     for td in truth["defects"]:
         mean_depth = td["depth_mm"] * (1.0 if td["rail"] == "both" else 0.5)
@@ -149,7 +178,9 @@ def score_run(run_dir: Path, truth: dict[str, Any], limits: TrackLimits) -> RunS
         at = td["chainage_odometer_m"]
         near = np.abs(x - at) <= 5.0
         covered = bool(near.any() and valid[near].all())
-        i = _nearest(d_est, at, dips_only=True)
+        found = {name: _nearest(d_est, at, True, idx) for name, idx in by_status.items()}
+        i = found["valid_only"]  # the amplitudes: of what the valid estimate alone finds, as before
+        m = found["masked"]
         j = _nearest(d_true, at, dips_only=True)
         k = _nearest(d_ref, at, dips_only=True)
         true_amp = float(d_true.amplitude_mm[j]) if j is not None else float("nan")
@@ -161,11 +192,19 @@ def score_run(run_dir: Path, truth: dict[str, Any], limits: TrackLimits) -> RunS
             "rail": td["rail"],
             "covered": covered,
             "found": i is not None,
+            **{f"found_{name}": f is not None for name, f in found.items()},
+            "mask_reason": d_est.mask_reason[found["total"]]
+            if found["total"] is not None
+            else gaps.reason_near(at, at),
             "true_amplitude_mm": true_amp,
             "position_error_m": float(d_est.chainage_m[i] - at) if i is not None else None,
             "amplitude_mm": float(d_est.amplitude_mm[i]) if i is not None else None,
             "amplitude_error": (float(d_est.amplitude_mm[i]) - true_amp) / true_amp
             if i is not None
+            else None,
+            "masked_position_error_m": float(d_est.chainage_m[m] - at) if m is not None else None,
+            "masked_amplitude_error": (float(d_est.amplitude_mm[m]) - true_amp) / true_amp
+            if m is not None
             else None,
             "ref_found": k is not None,
             "ref_amplitude_error": (float(d_ref.amplitude_mm[k]) - true_amp) / true_amp
@@ -173,17 +212,21 @@ def score_run(run_dir: Path, truth: dict[str, Any], limits: TrackLimits) -> RunS
             else None,
         }
         rows.append(row)
+    searched = gaps.length_m * gaps.searched_pct / 100 if len(gaps) else np.zeros(0)
     return RunScore(
         run_dir.name,
         float(truth["config"]["speed_kmh"]),
         int(truth["config"]["seed"]),
         float(valid.sum() * STEP_M / 1000),
+        float(x.size * STEP_M / 1000),
+        float(np.sum(searched) / 1000),
         rows,
-        _false_alarms(d_est, d_true),
-        _false_alarms(d_est, d_true, 2.0),
-        _false_alarms(d_est, d_true, 3.0),
+        {
+            name: [_false_alarms(d_est, d_true, mm, idx) for mm in FALSE_ALARM_MM]
+            for name, idx in by_status.items()
+        },
+        {name: int(idx.size) for name, idx in by_status.items()},
         _false_alarms(d_ref, d_true),
-        len(d_est),
     )
 
 
@@ -194,9 +237,13 @@ def summarise(scores: list[RunScore]) -> dict[str, Any]:
     pos = np.abs([r["position_error_m"] for r in found]) if found else np.array([np.nan])
     amp = np.abs([r["amplitude_error"] for r in found if np.isfinite(r["amplitude_error"])])
     amp = amp if amp.size else np.array([np.nan])
+    mamp = np.abs([r["masked_amplitude_error"] for r in rows if r["masked_amplitude_error"] is not None])
+    mamp = mamp[np.isfinite(mamp)]
     ref_amp = np.abs([r["ref_amplitude_error"] for r in rows if r["ref_found"]])
     km = sum(s.valid_km for s in scores)
-    return {
+    run_km = sum(s.km for s in scores)
+    share = lambda key: sum(r[key] for r in rows) / len(rows) if rows else float("nan")  # noqa: E731
+    out: dict[str, Any] = {
         "defects": len(rows),
         "covered": len(cov),
         "found": len(found),
@@ -210,15 +257,31 @@ def summarise(scores: list[RunScore]) -> dict[str, Any]:
         "amplitude_within_25pct": float(np.mean(amp <= 0.25)),
         "amplitude_bias": float(np.nanmean([r["amplitude_error"] for r in found])) if found else float("nan"),
         "no_true_amplitude": sum(1 for r in found if not np.isfinite(r["amplitude_error"])),
+        "masked_amplitude_error_mean": float(np.mean(mamp)) if mamp.size else float("nan"),
         "valid_km": km,
-        "false_alarms_per_10km": 10 * sum(s.false_alarms for s in scores) / km,
-        "false_alarms_2mm_per_10km": 10 * sum(s.false_alarms_2mm for s in scores) / km,
-        "false_alarms_3mm_per_10km": 10 * sum(s.false_alarms_3mm for s in scores) / km,
-        "detections_per_10km": 10 * sum(s.n_detections for s in scores) / km,
+        "run_km": run_km,
+        "masked_searched_km": sum(s.masked_searched_km for s in scores),
+        "false_alarms_per_10km": 10 * sum(s.false_alarms["valid_only"][0] for s in scores) / km,
+        "false_alarms_2mm_per_10km": 10 * sum(s.false_alarms["valid_only"][1] for s in scores) / km,
+        "false_alarms_3mm_per_10km": 10 * sum(s.false_alarms["valid_only"][2] for s in scores) / km,
+        "detections_per_10km": 10 * sum(s.detections["valid_only"] for s in scores) / km,
         "reference_found_share": sum(r["ref_found"] for r in rows) / len(rows) if rows else float("nan"),
         "reference_amplitude_error_mean": float(np.mean(ref_amp)) if ref_amp.size else float("nan"),
         "reference_false_alarms_per_10km": 10 * sum(s.ref_false_alarms for s in scores) / km,
     }
+    for name in GROUPS:  # recall and false alarms per 10 km of run, by status
+        out[f"recall_{name}"] = share(f"found_{name}")
+        for j, mm in enumerate(FALSE_ALARM_MM):
+            tag = "" if mm == 0 else f"_{mm:.0f}mm"
+            out[f"false_alarms{tag}_per_10km_run_{name}"] = (
+                10 * sum(s.false_alarms[name][j] for s in scores) / run_km
+            )
+        out[f"detections_per_10km_run_{name}"] = 10 * sum(s.detections[name] for s in scores) / run_km
+    missed = [r for r in rows if not r["found_total"]]
+    out["missed_by_reason"] = {
+        str(k): sum(1 for r in missed if r["mask_reason"] == k) for k in {r["mask_reason"] for r in missed}
+    }
+    return out
 
 
 def run(out: Path, quick: bool = False, seeds: tuple[int, ...] = SEEDS, echo=print) -> dict[str, Any]:

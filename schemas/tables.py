@@ -75,6 +75,13 @@ PROFILE_SCHEMA = pa.schema(
             description="optical TG mean of left and right, same band-pass",
         ),
         field("residual_mm", pa.float64(), "mm", description="|reference| - |estimate| (METHOD.md)"),
+        field(
+            "masked_estimate_mm",
+            pa.float64(),
+            "mm",
+            description="the estimator's level where valid is False (NaN elsewhere): not an estimate "
+            "of the track, only where candidate defects hidden by the mask are looked for",
+        ),
     ]
 )
 

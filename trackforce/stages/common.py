@@ -130,6 +130,8 @@ class ProfileTable:
     residual_mm: np.ndarray
     provenance: list[dict[str, Any]]
     time_ns: np.ndarray  # when the bogie was at each grid point (int64)
+    # the estimator's level where masked (None: a profile written before it was kept)
+    masked_estimate_mm: np.ndarray | None = None
 
     @property
     def estimate_step(self) -> dict[str, Any]:
@@ -153,4 +155,5 @@ def load_profile(run_dir: Path) -> ProfileTable:
         col("residual_mm"),
         read_json_meta(t.schema, META_PROVENANCE) or [],
         col("time_ns"),
+        col("masked_estimate_mm") if "masked_estimate_mm" in t.column_names else None,
     )
