@@ -136,11 +136,13 @@ class Defects:
     def length_m(self) -> np.ndarray:
         return self.chainage_end_m - self.chainage_start_m
 
-    def worst(self, n: int) -> np.ndarray:
-        """Indices of the ``n`` worst defects: highest severity, then largest amplitude
-        (whatever their status: a masked candidate of high severity is worth a look)."""
+    def worst(self, n: int, *statuses: Status) -> np.ndarray:
+        """Indices of the ``n`` worst defects (of ``statuses``; none given: all):
+        highest severity, then largest amplitude."""
         rank = np.array([s.rank for s in self.severity], dtype=np.int64)
         order = np.lexsort((-self.amplitude_mm, -rank))
+        if statuses:
+            order = order[np.isin(order, self.only(*statuses))]
         return order[:n]
 
     def to_arrow(self) -> pa.Table:

@@ -16,6 +16,12 @@ Conventions (stable API, used by export, report, replay and campaign):
   not make a section figure.
 - The speed band (for the class thresholds) is the line speed when given,
   else the section's mean measured speed.
+- ``status``: ``assessed`` (coverage 100 %), ``partly_assessed`` (at least
+  ``min_coverage_pct``: graded on the part assessed, ``coverage_pct`` says
+  how much), ``not_graded`` (below: no SD, no class -- explicitly, not a
+  good section); ``unassessed_reasons``: why the rest is not assessed, the
+  reasons of the masked stretches in it (:mod:`estimator.unassessed`, when
+  given) and ``outside_run`` where the run does not cover the whole section.
 
 Examples
 --------
@@ -41,7 +47,11 @@ from schemas.limits import TrackLimits
 if TYPE_CHECKING:
     import pyarrow as pa
 
-__all__ = ["SectionStats", "Sections", "compute_sections", "section_stats"]
+    from estimator.unassessed import Unassessed
+
+__all__ = ["SECTION_STATUSES", "SectionStats", "Sections", "compute_sections", "section_stats"]
+
+SECTION_STATUSES = ("assessed", "partly_assessed", "not_graded")
 
 
 @dataclass(frozen=True)
@@ -69,6 +79,8 @@ class Sections:
     reference: SectionStats | None
     band: str
     section_length_m: float
+    status: list[str]  # SECTION_STATUSES, one per section
+    unassessed_reasons: list[str | None]  # comma-separated, None: fully assessed
 
     def __len__(self) -> int:
         return int(self.chainage_start_m.size)
@@ -104,6 +116,8 @@ class Sections:
             "reference_max_abs_mm": ref.max_abs_mm,
             "reference_quality_class": ref.quality_class,
             "band": [self.band] * k,
+            "status": list(self.status),
+            "unassessed_reasons": list(self.unassessed_reasons),
         }
         return table_from_columns(cols, SECTION_FIELDS)
 
@@ -155,6 +169,7 @@ def compute_sections(
     reference_mm: np.ndarray | None = None,
     band: str = "D1",
     line_speed_kmh: float | None = None,
+    unassessed: Unassessed | None = None,
 ) -> Sections:
     """Per-section figures of a profile.
 
@@ -168,6 +183,8 @@ def compute_sections(
     reference_mm : the optical reference level in the same band [mm] (NaN where absent), or None
     band : the level's EN 13848-1 band name, carried into the table
     line_speed_kmh : the line speed that picks the speed band; None: each section's mean speed
+    unassessed : the profile's masked stretches (:func:`estimator.unassessed.unassessed_stretches`)
+        for ``unassessed_reasons``; None: only ``outside_run`` is said
     """
     x = np.asarray(chainage_m, dtype=np.float64)
     level = np.asarray(level_mm, dtype=np.float64)
@@ -204,6 +221,19 @@ def compute_sections(
     if reference_mm is not None and np.isfinite(reference_mm).any():
         r = np.asarray(reference_mm, dtype=np.float64)
         ref = section_stats(section_of, k, r, np.isfinite(r), per, bands, limits)
+    status = [
+        "not_graded" if not np.isfinite(sd) else "assessed" if c >= 100.0 - 1e-9 else "partly_assessed"
+        for sd, c in zip(est.sd_mm, est.coverage_pct, strict=True)
+    ]
+    points = np.bincount(section_of, minlength=k)
+    reasons: list[str | None] = []
+    for i in range(k):
+        why: list[str] = (
+            [] if unassessed is None else list(unassessed.reasons_in(starts[i], starts[i] + length))
+        )
+        if points[i] < per - 0.5:
+            why.append("outside_run")
+        reasons.append(",".join(why) if why and est.coverage_pct[i] < 100.0 - 1e-9 else None)
     return Sections(
         chainage_start_m=starts,
         chainage_end_m=starts + length,
@@ -213,4 +243,6 @@ def compute_sections(
         reference=ref,
         band=band,
         section_length_m=length,
+        status=status,
+        unassessed_reasons=reasons,
     )

@@ -151,7 +151,7 @@ def unassessed_stretches(
     searched = (
         np.zeros(n, bool) if masked_level_mm is None else np.isfinite(np.asarray(masked_level_mm, np.float64))
     )
-    runs = nan_runs(~ok) if n else []
+    runs = nan_runs(~ok) if n else np.zeros((0, 2), np.int64)
     starts, ends, reasons, vmin, spct = [], [], [], [], []
     for i0, i1 in runs:
         i0, i1 = int(i0), int(i1)

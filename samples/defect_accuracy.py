@@ -151,7 +151,7 @@ def _false_alarms(d: Defects, truth_d: Defects, min_amp: float = 0.0, rows: np.n
 
 def _estimate_parameters(t: Any) -> dict[str, Any]:
     prov = json.loads((t.schema.metadata or {}).get(b"trackforce.provenance", b"[]"))
-    step = next((s for s in reversed(prov) if s.get("step") == "estimate"), {})
+    step: dict[str, Any] = next((s for s in reversed(prov) if s.get("step") == "estimate"), {})
     return dict(step.get("parameters", {}))
 
 

@@ -1,7 +1,8 @@
-"""Arrow schemas of the asset-management dataset (``trackforce export``), version 1.
+"""Arrow schemas of the asset-management dataset (``trackforce export``), version 2.
 
 The dataset is Hive-partitioned ``DATASET/<table>/line=/track=/date=/*.parquet``
-with four tables: ``profiles``, ``sections``, ``defects``, ``runs``.  The
+with five tables: ``profiles``, ``sections``, ``defects``, ``unassessed``,
+``runs``.  The
 partition keys live in the folder names (DuckDB: ``hive_partitioning=true``,
 Polars: ``hive_partitioning=True``), not in the files.  Every field carries
 its unit in field metadata; a masked or missing value is a NULL, never NaN.
@@ -9,6 +10,13 @@ its unit in field metadata; a masked or missing value is a NULL, never NaN.
 Change a table only by adding nullable columns at the end, or bump
 :data:`DATASET_VERSION` (written in every file's schema metadata under
 ``trackforce.dataset_version``).
+
+Version 2 (from 1): the ``unassessed`` table (the masked stretches of each
+run, with their reason); ``sections.status`` and
+``sections.unassessed_reasons``; ``defects.status`` and
+``defects.mask_reason`` (a defect in or against a masked stretch is listed,
+flagged, instead of dropped); five ``runs`` columns that count them.  A
+version-1 dataset cannot say "not assessed" and is not appended to.
 """
 
 from __future__ import annotations
@@ -17,10 +25,10 @@ import pyarrow as pa
 
 from schemas.tables import field
 
-DATASET_VERSION = "1"
+DATASET_VERSION = "2"
 META_DATASET_VERSION = b"trackforce.dataset_version"
 PARTITION_KEYS = ("line", "track", "date")
-TABLES = ("profiles", "sections", "defects", "runs")
+TABLES = ("profiles", "sections", "defects", "unassessed", "runs")
 
 #: per fixed section (estimator.sections.Sections.to_arrow), before the run columns
 SECTION_FIELDS: list[pa.Field] = [
@@ -53,6 +61,21 @@ SECTION_FIELDS: list[pa.Field] = [
     field("reference_max_abs_mm", pa.float64(), "mm"),
     field("reference_quality_class", pa.string(), ""),
     field("band", pa.string(), "", description="EN 13848-1 wavelength band of the level"),
+    field(
+        "status",
+        pa.string(),
+        "",
+        nullable=False,
+        description="assessed (coverage 100 %) | partly_assessed (graded on the assessed part) | "
+        "not_graded (below min coverage: no SD, no class)",
+    ),
+    field(
+        "unassessed_reasons",
+        pa.string(),
+        "",
+        description="why part of it is not assessed, comma-separated: low_speed, run_edge, gap "
+        "(the unassessed table) and outside_run (the run does not cover it all); NULL: fully assessed",
+    ),
 ]
 
 #: per isolated defect (estimator.defects.Defects.to_arrow), before the run columns
@@ -79,6 +102,51 @@ DEFECT_FIELDS: list[pa.Field] = [
         description="below_alert | alert | intervention | immediate_action",
     ),
     field("band", pa.string(), "", nullable=False),
+    field(
+        "status",
+        pa.string(),
+        "",
+        nullable=False,
+        description="confirmed (all in valid estimate) | unconfirmed (runs into a masked stretch: "
+        "amplitude a lower bound) | masked (peak in a masked stretch, from the estimator's unvalidated "
+        "level there: a candidate to check)",
+    ),
+    field(
+        "mask_reason",
+        pa.string(),
+        "",
+        description="reason of the masked stretch it lies in or against (NULL when confirmed)",
+    ),
+]
+
+#: per masked stretch of a run (estimator.unassessed.Unassessed.to_arrow), before the run columns
+UNASSESSED_FIELDS: list[pa.Field] = [
+    field("chainage_start_m", pa.float64(), "m", nullable=False, description="first masked grid point"),
+    field(
+        "chainage_end_m",
+        pa.float64(),
+        "m",
+        nullable=False,
+        description="last masked grid point + one grid step (the stretch is [start, end))",
+    ),
+    field("length_m", pa.float64(), "m", nullable=False),
+    field(
+        "reason",
+        pa.string(),
+        "",
+        nullable=False,
+        description="low_speed (a stop or crawl) | run_edge (the run's first or last stretch) | "
+        "gap (a dropout in the recording, the model's settling after it, the band-pass's reach)",
+    ),
+    field("min_speed_kmh", pa.float64(), "km/h", description="lowest measured speed in the stretch"),
+    field(
+        "searched_pct",
+        pa.float64(),
+        "%",
+        nullable=False,
+        description="share of the stretch searched for candidate defects (status masked) in the "
+        "estimator's unvalidated level; 0: not searched (no such level kept, e.g. streaming)",
+    ),
 ]
 
 #: columns every exported table starts with
@@ -127,6 +195,11 @@ RUN_FIELDS: list[pa.Field] = [
     field("run_json", pa.string(), "", description="the run's run.json"),
     field("provenance_json", pa.string(), "", description="every step's provenance"),
     field("metrics_json", pa.string(), "", description="metrics.json where the run was reported"),
+    field("n_defects_unconfirmed", pa.int64(), "", description="of n_defects, status unconfirmed"),
+    field("n_defects_masked", pa.int64(), "", description="of n_defects, status masked"),
+    field("n_unassessed", pa.int64(), "", description="masked stretches (rows of unassessed)"),
+    field("unassessed_m", pa.float64(), "m", description="their total length"),
+    field("n_sections_not_graded", pa.int64(), "", description="sections with status not_graded"),
 ]
 
 
@@ -136,6 +209,7 @@ def table_schema(table: str) -> pa.Schema:
         "profiles": PROFILE_FIELDS,
         "sections": SECTION_FIELDS,
         "defects": DEFECT_FIELDS,
+        "unassessed": UNASSESSED_FIELDS,
         "runs": RUN_FIELDS,
     }[table]
     return pa.schema(

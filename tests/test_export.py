@@ -294,7 +294,7 @@ def test_reexport_replaces_its_own_partitions_and_touches_no_other(
     assert runner.invoke(app, ["export", str(camp_b), "--out", str(out)]).exit_code == 0
     before = snapshot(out)
     b_files = {k: v for k, v in before.items() if k.endswith("y2027.parquet")}
-    assert len(b_files) == 4
+    assert len(b_files) == len(TABLES)
     inode = {k: os.stat(out / k).st_ino for k in b_files}
     # re-export A under the same id, now with one run only: its files are replaced
     assert (
@@ -361,7 +361,7 @@ def test_an_export_killed_at_any_moment_leaves_the_previous_dataset_intact(
     assert runner.invoke(app, ["export", str(camp_b), "--out", str(out)]).exit_code == 0
     # ... and its lock file, which schemas.atomic.locked removes when done
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".ds.")] == []
-    assert len(snapshot(out)) == 9
+    assert len(snapshot(out)) == 1 + 2 * len(TABLES)
 
 
 def test_export_refusals_are_one_line(tmp_path: Path, camp_a: Path) -> None:

@@ -113,7 +113,8 @@ def test_worst_defects_are_the_estimators_and_sections_are_listed(reported: Path
     html = _html(run / "report.html")
     section = html.split("Worst isolated defects")[1]
     first = re.search(
-        r"<tr class=\"sev-\w+\"><td class=l>r160</td><td>([\d.]+)</td><td>([\d.]+)</td>", section
+        r"<tr class=\"sev-\w+ st-(?:confirmed|unconfirmed)\"><td class=l>r160</td><td>([\d.]+)</td><td>([\d.]+)</td>",
+        section,
     )
     assert first is not None, "no r160 row in the worst-defects table"
     assert float(first.group(1)) == pytest.approx(d.chainage_m[worst], abs=0.05)

@@ -17,7 +17,7 @@ from typing import Any
 
 from schemas import atomic
 
-__all__ = ["DefectRow", "Figure", "ReportDoc", "SectionRow", "Table4Row", "render_html"]
+__all__ = ["DefectRow", "Figure", "ReportDoc", "SectionRow", "Table4Row", "UnassessedRow", "render_html"]
 
 
 @dataclass(frozen=True)
@@ -48,6 +48,19 @@ class DefectRow:
     length_m: float
     speed_band: str
     severity: str
+    status: str = "confirmed"  # estimator.defects: confirmed | unconfirmed | masked
+    mask_reason: str | None = None
+
+
+@dataclass(frozen=True)
+class UnassessedRow:
+    """A masked stretch of a run (estimator.unassessed)."""
+
+    run_id: str
+    chainage_start_m: float
+    chainage_end_m: float
+    reason: str
+    searched_pct: float
 
 
 @dataclass(frozen=True)
@@ -60,6 +73,8 @@ class SectionRow:
     reference_sd_mm: float | None
     quality_class: str | None
     reference_quality_class: str | None
+    status: str = "assessed"  # estimator.sections: assessed | partly_assessed | not_graded
+    unassessed_reasons: str | None = None
 
 
 @dataclass(frozen=True)
@@ -81,6 +96,8 @@ class ReportDoc:
     limits_example: bool
     limits_source: str
     notes: list[str] = field(default_factory=list)
+    candidates: list[DefectRow] = field(default_factory=list)  # status masked: not measured
+    unassessed: list[UnassessedRow] = field(default_factory=list)
 
 
 _CSS = """
@@ -93,6 +110,7 @@ td.l,th.l{text-align:left}
 .meta td{text-align:left}.warn{background:#fff4d6;border:1px solid #e0b000;padding:.5rem .8rem;margin:1rem 0}
 figure{margin:1rem 0}figure img{max-width:100%;border:1px solid #eee}figcaption{font-size:.85rem;color:#555}
 pre{background:#f7f7f7;padding:.6rem;overflow-x:auto;font-size:.78rem;max-height:28rem}
+.st-unconfirmed td:last-child,.st-masked td:last-child{font-style:italic}
 .sev-alert{background:#fff1c2}.sev-intervention{background:#ffd2a8}.sev-immediate_action{background:#ffb0b0}
 """
 
@@ -155,6 +173,40 @@ def _table4(rows: list[Table4Row]) -> str:
     )
 
 
+def _section_status(s: SectionRow) -> str:
+    st = s.status.replace("_", " ")
+    return f"{st} ({s.unassessed_reasons.replace('_', ' ')})" if s.unassessed_reasons else st
+
+
+def _defect_table(rows: list[DefectRow]) -> str:
+    return _table(
+        [
+            "run",
+            "chainage [m]",
+            "amplitude [mm]",
+            "peak [mm]",
+            "length [m]",
+            "speed band",
+            "severity",
+            "status",
+        ],
+        [
+            [
+                d.run_id,
+                f"{d.chainage_m:.1f}",
+                f"{d.amplitude_mm:.2f}",
+                f"{d.peak_mm:+.2f}",
+                f"{d.length_m:.1f}",
+                d.speed_band,
+                d.severity.replace("_", " "),
+                d.status + (f" ({d.mask_reason.replace('_', ' ')})" if d.mask_reason else ""),
+            ]
+            for d in rows
+        ],
+        row_class=[f"sev-{d.severity} st-{d.status}" for d in rows],
+    )
+
+
 def render_html(doc: ReportDoc, out: Path) -> Path:
     """Write ``doc`` as one self-contained HTML file at ``out`` (atomic)."""
     parts = [
@@ -195,6 +247,7 @@ def render_html(doc: ReportDoc, out: Path) -> Path:
                     "SD ref. [mm]",
                     "class est.",
                     "class ref.",
+                    "status",
                 ],
                 [
                     [
@@ -206,41 +259,54 @@ def render_html(doc: ReportDoc, out: Path) -> Path:
                         _f(s.reference_sd_mm, "{:.3f}"),
                         s.quality_class or "–",
                         s.reference_quality_class or "–",
+                        _section_status(s),
                     ]
                     for s in doc.sections
+                ],
+            )
+        )
+    if doc.unassessed:
+        parts.append("<h2>Not assessed</h2>")
+        parts.append(
+            "<p>Stretches where the estimate is masked: nothing is said about the track there (no "
+            "defect listed is not no defect). low speed: a stop or a crawl; run edge: the run's first "
+            "or last stretch; gap: a dropout in the recording, the model's settling after it and the "
+            "band-pass's reach. Searched: the share looked through for candidate defects in the "
+            "estimator's unvalidated level.</p>"
+        )
+        parts.append(
+            _table(
+                ["run", "from [m]", "to [m]", "length [m]", "reason", "searched"],
+                [
+                    [
+                        u.run_id,
+                        f"{u.chainage_start_m:.2f}",
+                        f"{u.chainage_end_m:.2f}",
+                        f"{u.chainage_end_m - u.chainage_start_m:.2f}",
+                        u.reason.replace("_", " "),
+                        f"{u.searched_pct:.0f} %",
+                    ]
+                    for u in doc.unassessed
                 ],
             )
         )
     parts.append("<h2>Worst isolated defects</h2>")
     if doc.defects:
         parts.append(
-            _table(
-                [
-                    "run",
-                    "chainage [m]",
-                    "amplitude [mm]",
-                    "peak [mm]",
-                    "length [m]",
-                    "speed band",
-                    "severity",
-                ],
-                [
-                    [
-                        d.run_id,
-                        f"{d.chainage_m:.1f}",
-                        f"{d.amplitude_mm:.2f}",
-                        f"{d.peak_mm:+.2f}",
-                        f"{d.length_m:.1f}",
-                        d.speed_band,
-                        d.severity.replace("_", " "),
-                    ]
-                    for d in doc.defects
-                ],
-                row_class=[f"sev-{d.severity}" for d in doc.defects],
-            )
+            "<p>Status: confirmed, all in valid estimate; unconfirmed, it runs into a masked stretch "
+            "(its peak may be inside: the amplitude is a lower bound).</p>"
         )
+        parts.append(_defect_table(doc.defects))
     else:
         parts.append("<p>No isolated defect above the detection threshold.</p>")
+    if doc.candidates:
+        parts.append("<h2>Candidate defects in masked stretches (not measured)</h2>")
+        parts.append(
+            "<p>Exceedances whose peak lies inside a masked stretch, found in the estimator's own level "
+            "there (the model settling after a dropout, the band-pass's reach): not validated, so a "
+            "candidate to check on the track or in the optical record, not a measurement.</p>"
+        )
+        parts.append(_defect_table(doc.candidates))
     parts.append("<h2>Provenance</h2>")
     for run_id, prov in doc.provenance:
         parts.append(f"<h3>{html.escape(run_id)}</h3>")

@@ -14,6 +14,10 @@ line and track.
   Only groups of at least ``min_amplitude_mm`` in B (in A for gone) are
   listed: below that a band-passed level crosses the detection threshold
   here and there, from one run to the next, without a defect.
+- Only measured defects are compared (``status`` confirmed or unconfirmed):
+  a ``masked`` candidate is not a measurement.  A defect of A that no run of
+  B assessed (its peak inside an unassessed stretch of every run of B over
+  it, or no run of B there) is **unassessed**, not gone.
 
 The same comparison as SQL (DuckDB) is in ``docs/export.md``.
 """
@@ -69,7 +73,7 @@ class SectionChange:
 
 @dataclass(frozen=True)
 class DefectChange:
-    change: str  # new | grown | gone
+    change: str  # new | grown | gone | unassessed (B did not assess it)
     line: str
     track: str
     chainage_m: float
@@ -110,7 +114,10 @@ class DatasetComparison:
         out.append(
             f"defects (>= {self.min_amplitude_mm:g} mm, matched within +/-{self.match_m:g} m, "
             f"grown by >= {self.grown_mm:g} mm): "
-            + ", ".join(f"{k} {sum(d.change == k for d in self.defects)}" for k in ("new", "grown", "gone"))
+            + ", ".join(
+                f"{k} {sum(d.change == k for d in self.defects)}"
+                for k in ("new", "grown", "gone", "unassessed")
+            )
         )
         for d in self.defects:
             a = "-" if d.amplitude_a_mm is None else f"{d.amplitude_a_mm:.2f}"
@@ -146,6 +153,42 @@ class _Group:
     amplitude_mm: float
     severity: str
     runs: int
+
+
+def _measured(t: pa.Table) -> pa.Table:
+    """The defects that are measurements (not ``masked`` candidates)."""
+    if "status" not in t.column_names:
+        return t
+    keep = np.array([s != "masked" for s in t.column("status").to_pylist()], dtype=bool)
+    return t.filter(pa.array(keep))
+
+
+def _assessed_by(runs: pa.Table, unassessed: pa.Table) -> Any:
+    """A test ``(line, track, chainage_m) -> bool``: did some run of the dataset assess that point?"""
+    spans: dict[tuple[str, str], list[tuple[str, float, float]]] = {}
+    for line, track, rid, lo, hi in zip(
+        *(
+            runs.column(c).to_pylist()
+            for c in ("line", "track", "run_id", "chainage_min_m", "chainage_max_m")
+        ),
+        strict=True,
+    ):
+        if lo is not None and hi is not None:
+            spans.setdefault((line, track), []).append((rid, float(lo), float(hi)))
+    holes: dict[str, list[tuple[float, float]]] = {}
+    for rid, lo, hi in zip(
+        *(unassessed.column(c).to_pylist() for c in ("run_id", "chainage_start_m", "chainage_end_m")),
+        strict=True,
+    ):
+        holes.setdefault(rid, []).append((float(lo), float(hi)))
+
+    def assessed(line: str, track: str, x: float) -> bool:
+        return any(
+            lo <= x <= hi and not any(a <= x < b for a, b in holes.get(rid, []))
+            for rid, lo, hi in spans.get((line, track), [])
+        )
+
+    return assessed
 
 
 def _groups(t: pa.Table, match_m: float) -> list[_Group]:
@@ -227,7 +270,9 @@ def compare_datasets(
                 nb,
             )
         )
-    ga, gb = _groups(read_table(a, "defects"), match_m), _groups(read_table(b, "defects"), match_m)
+    ga = _groups(_measured(read_table(a, "defects")), match_m)
+    gb = _groups(_measured(read_table(b, "defects")), match_m)
+    assessed_b = _assessed_by(read_table(b, "runs"), read_table(b, "unassessed"))
     changes = []
     for g in gb:
         if g.amplitude_mm < min_amplitude_mm:
@@ -255,8 +300,9 @@ def compare_datasets(
             )
     for g in ga:
         if g.amplitude_mm >= min_amplitude_mm and _nearest(g, gb, match_m) is None:
+            kind = "gone" if assessed_b(g.line, g.track, g.chainage_m) else "unassessed"
             changes.append(
-                DefectChange("gone", g.line, g.track, g.chainage_m, g.amplitude_mm, None, None, None, 0)
+                DefectChange(kind, g.line, g.track, g.chainage_m, g.amplitude_mm, None, None, None, 0)
             )
     changes.sort(key=lambda d: (d.line, d.track, d.chainage_m))
     return DatasetComparison(sections, changes, match_m, grown_mm, min_amplitude_mm)

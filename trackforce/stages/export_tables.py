@@ -1,28 +1,79 @@
-"""One estimated run as the dataset's four tables (profiles, sections,
-defects, runs; :mod:`schemas.dataset`): its profile with GNSS, its fixed
-sections and isolated defects against a limit table, its metrics and
-metadata.  Where they are written is :mod:`trackforce.stages.export_dataset`.
+"""One estimated run as the dataset's tables (profiles, sections, defects,
+unassessed, runs; :mod:`schemas.dataset`): its profile with GNSS, its fixed
+sections, isolated defects and masked stretches against a limit table
+(:func:`assess`, which the report uses too), its metrics and metadata.
+Where they are written is :mod:`trackforce.stages.export_dataset`.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 
-from estimator.defects import detect_defects
+from estimator.defects import Defects, detect_defects
 from estimator.metrics import compare
-from estimator.sections import compute_sections
+from estimator.profile import EstimateConfig
+from estimator.sections import Sections, compute_sections
+from estimator.unassessed import Unassessed, unassessed_stretches
 from ingest.run_reader import gnss_fixes
 from schemas.dataset import table_schema
 from schemas.errors import InputFileError
 from schemas.limits import TrackLimits
 from schemas.version import TRACKFORCE_VERSION
-from trackforce.stages.common import PROFILE_FILE, load_profile
+from trackforce.stages.common import PROFILE_FILE, ProfileTable, load_profile
 from trackforce.stages.export_dataset import UNKNOWN, RunExport
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """What a run says about the track: its sections, its defects (with their
+    status) and the stretches it does not assess (with their reason)."""
+
+    sections: Sections
+    defects: Defects
+    unassessed: Unassessed
+
+
+def assess(p: ProfileTable, limits: TrackLimits, *, band: str, line_speed_kmh: float | None) -> Assessment:
+    """Sections, defects and masked stretches of a profile against ``limits`` (pure)."""
+    chainage = p.chainage_m.astype(np.float64)
+    valid = p.valid
+    est = np.where(valid, p.estimate_mm.astype(np.float64), np.nan)
+    ref = p.reference_mm.astype(np.float64)
+    speed = p.speed_mps.astype(np.float64)
+    masked = None if p.masked_estimate_mm is None else p.masked_estimate_mm.astype(np.float64)
+    min_speed = float(p.estimate_step.get("min_speed_mps", EstimateConfig().min_speed_mps))
+    gaps = unassessed_stretches(
+        chainage, valid, speed, min_speed_mps=min_speed, level_mm=est, masked_level_mm=masked
+    )
+    sections = compute_sections(
+        chainage,
+        est,
+        valid,
+        speed,
+        limits,
+        reference_mm=ref if np.isfinite(ref).any() else None,
+        band=band,
+        line_speed_kmh=line_speed_kmh,
+        unassessed=gaps,
+    )
+    defects = detect_defects(
+        chainage,
+        est,
+        valid,
+        speed,
+        limits,
+        band=band,
+        line_speed_kmh=line_speed_kmh,
+        masked_level_mm=masked,
+        unassessed=gaps,
+    )
+    return Assessment(sections, defects, gaps)
 
 
 def _arr(values: Any, type_: pa.DataType) -> pa.Array:
@@ -129,18 +180,8 @@ def export_run(run_dir: Path, limits: TrackLimits, campaign_id: str, exported_at
             "band",
         ],
     )
-    has_ref = bool(np.isfinite(ref).any())
-    sections = compute_sections(
-        chainage,
-        est,
-        valid,
-        speed,
-        limits,
-        reference_mm=ref if has_ref else None,
-        band=band,
-        line_speed_kmh=line_speed,
-    )
-    defects = detect_defects(chainage, est, valid, speed, limits, band=band, line_speed_kmh=line_speed)
+    a = assess(p, limits, band=band, line_speed_kmh=line_speed)
+    sections, defects, gaps = a.sections, a.defects, a.unassessed
     metrics = _metrics(run_dir, ref, est, step_m)
     v = valid & np.isfinite(est)
     runs_row = {
@@ -164,6 +205,11 @@ def export_run(run_dir: Path, limits: TrackLimits, campaign_id: str, exported_at
         "run_json": json.dumps(meta, sort_keys=True),
         "provenance_json": json.dumps(provenance),
         "metrics_json": json.dumps(metrics, allow_nan=True) if metrics else None,
+        "n_defects_unconfirmed": int(defects.only("unconfirmed").size),
+        "n_defects_masked": int(defects.only("masked").size),
+        "n_unassessed": len(gaps),
+        "unassessed_m": float(gaps.length_m.sum()),
+        "n_sections_not_graded": sum(st == "not_graded" for st in sections.status),
     }
     schema = table_schema("runs")
     runs = pa.Table.from_pylist(
@@ -182,6 +228,7 @@ def export_run(run_dir: Path, limits: TrackLimits, campaign_id: str, exported_at
         "profiles": _with_run_id(profiles, "profiles", run_id),
         "sections": _with_run_id(sections.to_arrow(), "sections", run_id),
         "defects": _with_run_id(defects.to_arrow(), "defects", run_id),
+        "unassessed": _with_run_id(gaps.to_arrow(), "unassessed", run_id),
         "runs": runs,
     }
     return RunExport(

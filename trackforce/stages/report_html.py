@@ -16,19 +16,22 @@ import numpy as np
 
 from estimator.analysis import SpeedBins, WelchSpectra, r_by_speed, welch_spectra
 from estimator.bands import parse_band
-from estimator.defects import Defects, detect_defects
+from estimator.defects import Defects
 from estimator.metrics import aligned
-from estimator.sections import Sections, compute_sections
+from estimator.sections import Sections
+from estimator.unassessed import REASONS, Unassessed
 from schemas.errors import ParameterError
 from schemas.limits import TrackLimits
 from schemas.version import TRACKFORCE_VERSION
 from trackforce.stages.common import METRICS_FILE, ProfileTable
+from trackforce.stages.export_tables import assess
 from trackforce.stages.report_summary import RunSummary
 from viz.figures import SectionSD
-from viz.html_report import DefectRow
+from viz.html_report import DefectRow, UnassessedRow
 
 REPORT_FILE = "report.html"
 WORST_DEFECTS = 15
+WORST_CANDIDATES = 10  # of the masked candidates (estimator.defects status "masked")
 
 __all__ = [
     "REPORT_FILE",
@@ -58,6 +61,7 @@ class RunAnalysis:
     duration_s: float | None
     sections: Sections
     defects: Defects
+    unassessed: Unassessed
     spectra: WelchSpectra | None
     speed_bins: SpeedBins | None
     provenance: list[dict[str, Any]]
@@ -85,19 +89,8 @@ def analyse_run(run_dir: Path, p: ProfileTable, metrics: dict[str, Any], limits:
     shifted = aligned(chainage, est, lag) if chainage.size else est
     has_ref = bool(np.isfinite(ref).any())
     line_speed = limits.line_speed_kmh(info.get("line"))
-    sections = compute_sections(
-        chainage,
-        est,
-        valid,
-        speed_kmh / 3.6,
-        limits,
-        reference_mm=ref if has_ref else None,
-        band=band.value,
-        line_speed_kmh=line_speed,
-    )
-    defects = detect_defects(
-        chainage, est, valid, speed_kmh / 3.6, limits, band=band.value, line_speed_kmh=line_speed
-    )
+    assessed = assess(p, limits, band=band.value, line_speed_kmh=line_speed)
+    sections, defects = assessed.sections, assessed.defects
     spectra = bins = None
     if has_ref:
         try:
@@ -121,10 +114,50 @@ def analyse_run(run_dir: Path, p: ProfileTable, metrics: dict[str, Any], limits:
         duration_s=float((time_ns[ok_t].max() - time_ns[ok_t].min()) / 1e9) if ok_t.sum() > 1 else None,
         sections=sections,
         defects=defects,
+        unassessed=assessed.unassessed,
         spectra=spectra,
         speed_bins=bins,
         provenance=provenance,
         estimate_step=est_step,
+    )
+
+
+def _defect_row(run_id: str, d: Defects, i: int) -> tuple[int, DefectRow]:
+    """(the severity's rank, the report's row) of defect ``i``."""
+    return (
+        d.severity[i].rank,
+        DefectRow(
+            run_id,
+            float(d.chainage_m[i]),
+            float(d.amplitude_mm[i]),
+            float(d.peak_mm[i]),
+            float(d.length_m[i]),
+            d.speed_band[i],
+            d.severity[i].value,
+            d.status[i],
+            d.mask_reason[i],
+        ),
+    )
+
+
+def not_assessed_line(a: RunSummary) -> str:
+    """What a run does not assess, in one line: length and stretches by reason, sections not graded."""
+    by = {r: v for r, v in a.unassessed_by_reason.items() if v[0]}
+    total_m = sum(v[1] for v in by.values())
+    n = sum(v[0] for v in by.values())
+    parts = ", ".join(f"{r.replace('_', ' ')} {v[0]} ({v[1]:.0f} m)" for r, v in by.items())
+    return (
+        f"{total_m:.0f} m in {n} stretches"
+        + (f": {parts}" if parts else "")
+        + (f"; {a.sections_not_graded} section(s) not graded" if a.sections_not_graded else "")
+    )
+
+
+def defects_line(a: RunSummary) -> str:
+    c = a.defects_by_status
+    return (
+        f"{a.n_defects} ({c.get('confirmed', 0)} confirmed, {c.get('unconfirmed', 0)} unconfirmed, "
+        f"{c.get('masked', 0)} masked candidates)"
     )
 
 
@@ -145,20 +178,18 @@ def summarise(a: RunAnalysis) -> RunSummary:
         duration_s=a.duration_s,
         n_defects=len(d),
         worst_defects=[
-            (
-                d.severity[i].rank,
-                DefectRow(
-                    a.run_id,
-                    float(d.chainage_m[i]),
-                    float(d.amplitude_mm[i]),
-                    float(d.peak_mm[i]),
-                    float(d.length_m[i]),
-                    d.speed_band[i],
-                    d.severity[i].value,
-                ),
-            )
-            for i in d.worst(WORST_DEFECTS)
+            _defect_row(a.run_id, d, int(i)) for i in d.worst(WORST_DEFECTS, "confirmed", "unconfirmed")
         ],
+        candidates=[_defect_row(a.run_id, d, int(i)) for i in d.worst(WORST_CANDIDATES, "masked")],
+        defects_by_status={st: int(d.only(st).size) for st in ("confirmed", "unconfirmed", "masked")},
+        unassessed_by_reason={
+            r: [
+                sum(x == r for x in a.unassessed.reason),
+                float(a.unassessed.length_m[[x == r for x in a.unassessed.reason]].sum()),
+            ]
+            for r in REASONS
+        },
+        sections_not_graded=sum(st == "not_graded" for st in s.status),
         sections=SectionSD(
             s.chainage_start_m,
             s.chainage_end_m,
@@ -196,10 +227,11 @@ def _table4_row(a: RunSummary):  # noqa: ANN202
     )
 
 
-def _worst(runs: list[RunSummary], n: int):  # noqa: ANN202
-    """The ``n`` worst isolated defects of all ``runs`` (each run's own worst ``n`` hold them)."""
+def _worst(runs: list[RunSummary], n: int, candidates: bool = False):  # noqa: ANN202
+    """The ``n`` worst isolated defects of all ``runs`` (each run's own worst ``n`` hold them);
+    ``candidates``: of the masked candidates instead."""
 
-    rows = [(rank, d) for a in runs for rank, d in a.worst_defects[:n]]
+    rows = [(rank, d) for a in runs for rank, d in (a.candidates if candidates else a.worst_defects)[:n]]
     rows.sort(key=lambda r: (-r[0], -r[1].amplitude_mm))
     return [d for _, d in rows[:n]]
 
@@ -222,9 +254,25 @@ def _section_rows(analyses: list[RunAnalysis]):  # noqa: ANN202
                     None if ref is None or not np.isfinite(ref.sd_mm[k]) else float(ref.sd_mm[k]),
                     s.quality_class[k],
                     None if ref is None else ref.quality_class[k],
+                    s.status[k],
+                    s.unassessed_reasons[k],
                 )
             )
     return out
+
+
+def _unassessed_rows(a: RunAnalysis) -> list[UnassessedRow]:
+    u = a.unassessed
+    return [
+        UnassessedRow(
+            a.run_id,
+            float(u.chainage_start_m[i]),
+            float(u.chainage_end_m[i]),
+            u.reason[i],
+            float(u.searched_pct[i]),
+        )
+        for i in range(len(u))
+    ]
 
 
 def _provenance(a: RunSummary, limits: TrackLimits) -> dict[str, Any]:
@@ -382,12 +430,16 @@ def write_run_report(a: RunAnalysis, limits: TrackLimits, summary: RunSummary | 
             ("date", str(info.get("date", "–"))),
             ("direction", str(info.get("direction", "–"))),
             ("band", a.band),
-            ("sections / isolated defects", f"{len(a.sections)} / {len(a.defects)}"),
+            ("sections", f"{len(a.sections)} ({s.sections_not_graded} not graded)"),
+            ("isolated defects", defects_line(s)),
+            ("not assessed", not_assessed_line(s)),
         ],
         table4=[_table4_row(s)],
         figures=_figures(a.run_dir / "figures", [s], one=a),
         sections=_section_rows([a]),
         defects=_worst([s], WORST_DEFECTS),
+        candidates=_worst([s], WORST_CANDIDATES, candidates=True),
+        unassessed=_unassessed_rows(a),
         provenance=[(a.run_id, _provenance(s, limits))],
         limits_example=limits.example,
         limits_source=limits.source,
@@ -410,12 +462,14 @@ def write_campaign_report(campaign: Path, analyses: list[RunSummary], limits: Tr
             ("runs", ", ".join(a.run_id for a in analyses)),
             ("lines", ", ".join(lines)),
             ("dates", ", ".join(dates)),
-            ("isolated defects", ", ".join(f"{a.run_id} {a.n_defects}" for a in analyses)),
+            ("isolated defects", "; ".join(f"{a.run_id} {defects_line(a)}" for a in analyses)),
+            ("not assessed", "; ".join(f"{a.run_id} {not_assessed_line(a)}" for a in analyses)),
         ],
         table4=[_table4_row(a) for a in analyses],
         figures=_figures(campaign / "figures", analyses),
         sections=[],
         defects=_worst(analyses, WORST_DEFECTS),
+        candidates=_worst(analyses, WORST_CANDIDATES, candidates=True),
         provenance=[(a.run_id, _provenance(a, limits)) for a in analyses],
         limits_example=limits.example,
         limits_source=limits.source,

@@ -31,7 +31,7 @@ from viz.html_report import DefectRow
 
 SUMMARY_FILE = "report_summary.json"
 SUMMARY_FORMAT = "trackforce.report-summary"
-SUMMARY_VERSION = 1
+SUMMARY_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,10 @@ class RunSummary:
     duration_s: float | None
     n_defects: int
     worst_defects: list[tuple[int, DefectRow]]  # the run's worst, worst first, with the severity's rank
+    candidates: list[tuple[int, DefectRow]]  # the same of its masked candidates (status masked)
+    defects_by_status: dict[str, int]
+    unassessed_by_reason: dict[str, list[float]]  # reason -> [stretches, length m]
+    sections_not_graded: int
     sections: SectionSD
     spectra: WelchSpectra | None
     speed_bins: SpeedBins | None
@@ -104,6 +108,10 @@ def write_summary(s: RunSummary, limits: TrackLimits) -> Path:
         "duration_s": s.duration_s,
         "n_defects": s.n_defects,
         "worst_defects": [{"rank": rank} | vars(d) for rank, d in s.worst_defects],
+        "candidates": [{"rank": rank} | vars(d) for rank, d in s.candidates],
+        "defects_by_status": s.defects_by_status,
+        "unassessed_by_reason": s.unassessed_by_reason,
+        "sections_not_graded": s.sections_not_graded,
         "sections": {
             "start_m": _floats(s.sections.start_m),
             "end_m": _floats(s.sections.end_m),
@@ -169,6 +177,12 @@ def _summary(run_dir: Path, metrics: dict[str, Any], doc: dict[str, Any]) -> Run
         duration_s=doc["duration_s"],
         n_defects=int(doc["n_defects"]),
         worst_defects=[(int(d.pop("rank")), DefectRow(**d)) for d in doc["worst_defects"]],
+        candidates=[(int(d.pop("rank")), DefectRow(**d)) for d in doc["candidates"]],
+        defects_by_status={str(k): int(v) for k, v in doc["defects_by_status"].items()},
+        unassessed_by_reason={
+            str(k): [int(v[0]), float(v[1])] for k, v in doc["unassessed_by_reason"].items()
+        },
+        sections_not_graded=int(doc["sections_not_graded"]),
         sections=SectionSD(
             _values(sec["start_m"]),
             _values(sec["end_m"]),
