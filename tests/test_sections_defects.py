@@ -238,7 +238,9 @@ def test_defects_refuse_bad_input() -> None:
         detect_defects(np.arange(5.0)[::-1], np.zeros(5), np.ones(5, bool), np.zeros(5), LIMITS)
 
 
-@pytest.mark.parametrize("module", ["estimator.sections", "estimator.defects", "schemas.limits"])
+@pytest.mark.parametrize(
+    "module", ["estimator.sections", "estimator.defects", "estimator.unassessed", "schemas.limits"]
+)
 def test_docstring_examples_hold(module: str) -> None:
     import doctest
     import importlib
@@ -314,3 +316,149 @@ def test_an_opposite_peak_is_dropped_as_a_lobe_only_when_small_enough() -> None:
         x, bump(200, -5.0) + bump(200 + LIMITS.detection.min_separation_m + 1, 2.0), ones, speed, LIMITS
     )
     assert len(far) == 2
+
+
+# --------------------------------------------------------------------------- not assessed: masked stretches
+
+
+def masked_track(lo_m: float, hi_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``d1_track`` with the estimate masked over [lo_m, hi_m): (x, estimate, valid, the level there)."""
+    x, level, _ = d1_track()
+    valid = ~((x >= lo_m) & (x < hi_m))
+    return x, np.where(valid, level, np.nan), valid, np.where(valid, np.nan, level)
+
+
+def stretches(x: np.ndarray, valid: np.ndarray, masked: np.ndarray | None = None):  # noqa: ANN201
+    from estimator.unassessed import unassessed_stretches
+
+    return unassessed_stretches(x, valid, np.full(x.size, 40.0), min_speed_mps=12.5, masked_level_mm=masked)
+
+
+def test_a_dip_inside_a_masked_stretch_comes_out_masked_at_its_chainage() -> None:
+    x, est, valid, there = masked_track(1680.0, 1725.0)  # the 12 mm dip at 1700 m, and its lobes
+    gaps = stretches(x, valid, there)
+    hidden = detect_defects(x, est, valid, np.full(x.size, 40.0), LIMITS, unassessed=gaps)
+    assert np.all(np.abs(hidden.chainage_m - 1700.0) > 15.0)  # not searched: not listed
+    d = detect_defects(x, est, valid, np.full(x.size, 40.0), LIMITS, masked_level_mm=there, unassessed=gaps)
+    near = np.flatnonzero(np.abs(d.chainage_m - 1700.0) < 15.0)
+    assert near.size == 1, d.chainage_m  # the dip, not its overshoot lobes
+    (i,) = near
+    assert d.status[i] == "masked" and d.mask_reason[i] == "gap"
+    full = detect_defects(
+        x, np.where(valid, est, there), np.ones(x.size, bool), np.full(x.size, 40.0), LIMITS
+    )
+    j = int(np.argmin(np.abs(full.chainage_m - 1700.0)))
+    assert d.chainage_m[i] == pytest.approx(full.chainage_m[j], abs=0.01)  # where an unmasked run finds it
+    assert d.amplitude_mm[i] == pytest.approx(full.amplitude_mm[j], rel=0.02)
+    assert d.peak_mm[i] < 0
+    # the other three dips are measured, untouched
+    assert [d.status[k] for k in range(len(d)) if k != i] == ["confirmed"] * 3
+    t = d.to_arrow()
+    assert t.schema == pa.schema(DEFECT_FIELDS)
+    assert t.filter(pa.compute.equal(t.column("status"), "masked")).column("chainage_m").to_pylist() == [
+        d.chainage_m[i]
+    ]
+
+
+def test_a_dip_cut_by_a_mask_is_unconfirmed_and_one_row_once_the_mask_is_searched() -> None:
+    x, est, valid, there = masked_track(1702.0, 1740.0)  # the mask starts 2 m past the dip's centre
+    gaps = stretches(x, valid, there)
+    d = detect_defects(x, est, valid, np.full(x.size, 40.0), LIMITS, unassessed=gaps)
+    (i,) = np.flatnonzero(np.abs(d.chainage_m - 1700.0) < 15.0)
+    assert d.status[i] == "unconfirmed" and d.mask_reason[i] == "gap"
+    assert d.chainage_end_m[i] == pytest.approx(1702.0, abs=STEP)  # ends where the mask begins
+    both = detect_defects(
+        x, est, valid, np.full(x.size, 40.0), LIMITS, masked_level_mm=there, unassessed=gaps
+    )
+    near = np.flatnonzero(np.abs(both.chainage_m - 1700.0) < 15.0)
+    assert near.size == 1
+    assert both.status[near[0]] in ("unconfirmed", "masked")
+    assert both.amplitude_mm[near[0]] >= d.amplitude_mm[i] - 1e-9
+
+
+def test_searching_masked_stretches_leaves_the_measured_rows_as_they_were() -> None:
+    rng = np.random.default_rng(5)
+    x = grid(0.0, 3000.0)
+    level = bandpass(Band.D1, STEP).apply(np.cumsum(rng.normal(0, 0.4, x.size)))
+    valid = np.ones(x.size, bool)
+    for c in rng.uniform(50, 2950, 12):
+        valid[np.abs(x - c) < rng.uniform(2, 30)] = False
+    est, there = np.where(valid, level, np.nan), np.where(valid, np.nan, level)
+    speed = np.full(x.size, 40.0)
+    alone = detect_defects(x, est, valid, speed, LIMITS)
+    both = detect_defects(x, est, valid, speed, LIMITS, masked_level_mm=there)
+    assert len(both.only("masked")) > 0
+    ok = both.only("confirmed")
+    assert np.array_equal(alone.chainage_m[alone.only("confirmed")], both.chainage_m[ok])
+    assert np.array_equal(alone.amplitude_mm[alone.only("confirmed")], both.amplitude_mm[ok])
+    # every flagged row lies in or against a masked stretch
+    gaps = stretches(x, valid)
+    for k in both.only("unconfirmed", "masked"):
+        assert gaps.reason_near(both.chainage_start_m[k], both.chainage_end_m[k]) is not None
+
+
+def test_unassessed_stretches_have_their_chainage_length_and_reason() -> None:
+    from estimator.unassessed import unassessed_stretches
+
+    x = grid(12000.0, 1000.0)
+    valid = np.ones(x.size, bool)
+    speed = np.full(x.size, 40.0)
+    valid[:60] = False  # the filters' start
+    valid[(x >= 12300.0) & (x < 12330.5)] = False  # a dropout, its settling and reach
+    stop = (x >= 12600.0) & (x < 12650.0)
+    valid[stop] = False
+    speed[(x >= 12620.0) & (x < 12625.0)] = 0.0  # a stop inside that stretch
+    masked = np.where(valid, np.nan, 1.0)
+    masked[stop] = np.nan  # nothing kept over the stop
+    u = unassessed_stretches(x, valid, speed, min_speed_mps=12.5, masked_level_mm=masked)
+    assert u.reason == ["run_edge", "gap", "low_speed"]
+    assert u.chainage_start_m.tolist() == [12000.0, 12300.0, 12600.0]
+    assert u.chainage_end_m.tolist() == [12015.0, 12330.5, 12650.0]
+    assert u.length_m.sum() == pytest.approx(STEP * (~valid).sum())
+    assert u.min_speed_kmh[2] == 0.0 and u.min_speed_kmh[1] == pytest.approx(144.0)
+    assert u.searched_pct.tolist() == [100.0, 100.0, 0.0]
+    t = u.to_arrow()
+    from schemas.dataset import UNASSESSED_FIELDS
+
+    assert t.schema == pa.schema(UNASSESSED_FIELDS) and t.num_rows == 3
+    assert u.reason_near(12330.7, 12340.0) == "gap"  # touching, within one step
+    assert u.reason_near(12400.0, 12410.0) is None
+    with pytest.raises(ParameterError, match="equal length"):
+        unassessed_stretches(x, valid[:-1], speed, min_speed_mps=12.5)
+    with pytest.raises(ParameterError, match="masked level"):
+        unassessed_stretches(x, valid, speed, min_speed_mps=12.5, masked_level_mm=masked[:-1])
+    with pytest.raises(ParameterError, match="min_speed_mps"):
+        unassessed_stretches(x, valid, speed, min_speed_mps=-1.0)
+
+
+def test_a_fully_masked_section_has_no_grade_and_says_why() -> None:
+    x = grid(12100.0, 1000.0)  # 12100-13100: the first and last sections half outside the run
+    level = np.sin(2 * np.pi * x / 10)
+    valid = np.ones(x.size, bool)
+    valid[(x >= 12400.0) & (x < 12600.0)] = False  # the whole section 12400-12600
+    valid[(x >= 12650.0) & (x < 12700.0)] = False  # a quarter of 12600-12800
+    speed = np.full(x.size, 40.0)
+    gaps = stretches(x, valid)
+    s = compute_sections(x, level, valid, speed, LIMITS, unassessed=gaps)
+    by = {float(a): k for k, a in enumerate(s.chainage_start_m)}
+    k = by[12400.0]
+    assert s.status[k] == "not_graded" and s.unassessed_reasons[k] == "gap"
+    assert s.estimate.coverage_pct[k] == 0.0
+    assert np.isnan(s.sd_mm[k]) and s.quality_class[k] is None
+    k = by[12600.0]
+    assert s.status[k] == "partly_assessed" and s.unassessed_reasons[k] == "gap"
+    assert s.estimate.coverage_pct[k] == pytest.approx(75.0) and s.quality_class[k] is not None
+    assert s.status[by[12200.0]] == "assessed" and s.unassessed_reasons[by[12200.0]] is None
+    assert s.status[by[12000.0]] == "partly_assessed" and s.unassessed_reasons[by[12000.0]] == "outside_run"
+    t = s.to_arrow()
+    assert t.schema == pa.schema(SECTION_FIELDS)
+    row = t.filter(pa.compute.equal(t.column("chainage_start_m"), 12400.0)).to_pylist()[0]
+    assert row["status"] == "not_graded" and row["sd_mm"] is None and row["quality_class"] is None
+
+
+def test_defects_refuse_a_masked_level_of_another_shape() -> None:
+    x = grid(0.0, 100.0)
+    with pytest.raises(ParameterError, match="masked level"):
+        detect_defects(
+            x, np.zeros(x.size), np.ones(x.size, bool), np.zeros(x.size), LIMITS, masked_level_mm=np.zeros(3)
+        )
