@@ -179,6 +179,141 @@ def test_no_nan_anywhere_masked_values_are_null(dataset: Path) -> None:
     assert n_invalid > 0 and n_masked == n_invalid
 
 
+# --------------------------------------------------------------------------- not assessed
+
+
+def _drop_forces(run_dir: Path, windows_s: list[tuple[float, float]]) -> None:
+    """Blank every force channel of the run's recording over ``windows_s`` (seconds from its
+    start): a telemetry dropout, as the DAQ writes it (NaN)."""
+    path = run_dir / "recording.parquet"
+    t = pq.read_table(path)
+    sec = (t.column("time_ns").to_numpy() - t.column("time_ns")[0].as_py()) / 1e9
+    out = np.zeros(sec.size, bool)
+    for lo, hi in windows_s:
+        out |= (sec >= lo) & (sec < hi)
+    cols = []
+    for f in t.schema:
+        col = t.column(f.name)
+        if f.name.startswith("Q_"):
+            col = pa.array(np.where(out, np.nan, col.to_numpy()), f.type)
+        cols.append(col)
+    pq.write_table(pa.Table.from_arrays(cols, schema=t.schema), path, compression="zstd")
+
+
+@pytest.fixture(scope="module")
+def camp_masked(tmp_path_factory: pytest.TempPathFactory, vehicle: Path) -> tuple[Path, dict[str, float]]:
+    """A run with two planted dropouts: 0.15 s of every force ending 0.2 s before the bogie
+    reaches a planted 8 mm dip (the dip then lies in the model's settling after it: masked),
+    and 6 s from chainage ~12150 m (the section 12200-12400 m wholly masked)."""
+    cfg = replace(TRACK, speed_kmh=160, seed=7, add_defects=((720.0, 8.0, 8.0),))
+    camp = make_campaign(tmp_path_factory, "masked", {"m160": cfg}, vehicle)
+    run = camp / "runs" / "m160"
+    truth = json.loads((run / "truth.json").read_text())["defects"]
+    dip = next(d["chainage_odometer_m"] for d in truth if d["kind"] == "new dip")
+    p = pq.read_table(run / "profile.parquet")
+    x, t_ns = p.column("chainage_m").to_numpy(), p.column("time_ns").to_numpy()
+    t0 = pq.read_table(run / "recording.parquet", columns=["time_ns"]).column("time_ns")[0].as_py()
+    at = lambda c: float(np.interp(c, x, t_ns) - t0) / 1e9  # noqa: E731
+    _drop_forces(run, [(at(dip) - 0.35, at(dip) - 0.2), (at(12150.0), at(12150.0) + 6.0)])
+    res = runner.invoke(app, ["estimate", str(run), "--params", str(vehicle)])
+    assert res.exit_code == 0, res.output
+    return camp, {"dip_m": dip}
+
+
+@pytest.fixture(scope="module")
+def masked_dataset(
+    camp_masked: tuple[Path, dict[str, float]], tmp_path_factory: pytest.TempPathFactory
+) -> Path:
+    out = tmp_path_factory.mktemp("dsm") / "dataset"
+    res = runner.invoke(app, ["export", str(camp_masked[0]), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def _table(ds_path: Path, table: str, flt=None) -> pa.Table:  # noqa: ANN001
+    import pyarrow.dataset as pads
+
+    return pads.dataset(ds_path / table, format="parquet", partitioning="hive").to_table(filter=flt)
+
+
+def test_a_defect_planted_in_a_dropout_is_exported_flagged_with_its_chainage(
+    camp_masked: tuple[Path, dict[str, float]], masked_dataset: Path
+) -> None:
+    import pyarrow.compute as pc
+    import pyarrow.dataset as pads
+
+    dip = camp_masked[1]["dip_m"]
+    run = camp_masked[0] / "runs" / "m160"
+    p = pq.read_table(run / "profile.parquet")
+    x, valid = p.column("chainage_m").to_numpy(), p.column("valid").to_numpy(zero_copy_only=False)
+    assert not valid[np.abs(x - dip) <= 5.0].any()  # the estimate is masked there: not assessed
+    # an asset manager's query: what is flagged, not confirmed
+    flagged = _table(masked_dataset, "defects", pads.field("status") != "confirmed")
+    near = [r for r in flagged.to_pylist() if abs(r["chainage_m"] - dip) <= 3.0 and r["peak_mm"] < 0]
+    assert len(near) == 1, flagged.to_pylist()
+    row = near[0]
+    assert row["status"] == "masked" and row["mask_reason"] == "gap"
+    # its amplitude: what the optical reference shows there, within 25 %
+    from estimator.defects import detect_defects
+    from schemas.limits import load_limits
+
+    ref = p.column("reference_mm").to_numpy()
+    speed = p.column("speed_mps").to_numpy()
+    d_ref = detect_defects(x, ref, np.isfinite(ref), speed, load_limits())
+    k = int(np.argmin(np.abs(d_ref.chainage_m - dip)))
+    assert row["amplitude_mm"] == pytest.approx(d_ref.amplitude_mm[k], rel=0.25)
+    # and the stretch it lies in is listed as not assessed, with its reason
+    gaps = _table(
+        masked_dataset,
+        "unassessed",
+        (pc.field("chainage_start_m") <= dip) & (pc.field("chainage_end_m") > dip),
+    )
+    assert gaps.num_rows == 1 and gaps.column("reason").to_pylist() == ["gap"]
+    assert gaps.column("searched_pct").to_pylist()[0] == pytest.approx(100.0)
+    # the measured list alone (what an export said before) does not have it
+    measured = _table(masked_dataset, "defects", pads.field("status") == "confirmed").column("chainage_m")
+    assert not np.any(np.abs(measured.to_numpy() - dip) <= 3.0)
+
+
+def test_a_fully_masked_section_has_no_grade_in_the_export(masked_dataset: Path) -> None:
+    rows = sql(
+        f"""select chainage_start_m, status, coverage_pct, sd_mm, quality_class, unassessed_reasons
+            from read_parquet('{glob(masked_dataset, "sections")}', hive_partitioning = true)
+            order by chainage_start_m"""
+    )
+    by = {r[0]: r[1:] for r in rows}
+    status, coverage, sd, cls, why = by[12200.0]
+    assert status == "not_graded" and coverage == 0.0 and sd is None and cls is None and "gap" in why
+    graded = [r for r in rows if r[1] != "not_graded"]
+    assert graded and all(r[3] is not None and r[4] is not None for r in graded)
+    assert all(r[1] == "assessed" or r[5] for r in graded)  # partly assessed: it says why
+    (n_not, n_masked, n_gaps, gap_m) = sql(
+        f"""select n_sections_not_graded, n_defects_masked, n_unassessed, unassessed_m
+            from read_parquet('{glob(masked_dataset, "runs")}')"""
+    )[0]
+    assert n_not >= 1 and n_masked >= 1 and n_gaps >= 2 and gap_m > 250.0
+    # the unassessed table adds up to the run's masked share
+    (total,) = sql(f"select sum(length_m) from read_parquet('{glob(masked_dataset, 'unassessed')}')")[0]
+    (masked_share, length) = sql(
+        f"select masked_share, length_m from read_parquet('{glob(masked_dataset, 'runs')}')"
+    )[0]
+    assert total == pytest.approx(masked_share * (length + 0.25), rel=1e-3)
+
+
+def test_export_refuses_to_add_to_a_version_1_dataset(
+    masked_dataset: Path, camp_a: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(masked_dataset, old)
+    manifest = json.loads((old / "dataset.json").read_text())
+    (old / "dataset.json").write_text(json.dumps(manifest | {"dataset_version": "1"}))
+    before = snapshot(old)
+    assert_cli_refuses(["export", str(camp_a), "--out", str(old)], "dataset version '1'")
+    assert snapshot(old) == before
+
+
 # --------------------------------------------------------------------------- DuckDB and Polars
 
 
