@@ -21,8 +21,15 @@
    mean-to-peak amplitude at that dip.  A *false alarm* is a detection of the
    estimate with no exceedance of the true level within +/-3 m.
 
-Prints one markdown table per population (worst case over speeds last) and
-writes ``OUT_DIR/defect_accuracy.json``.
+5. Scores the estimate's rows by status (:mod:`estimator.defects`):
+   *confirmed*, *flagged* (unconfirmed: running into a masked stretch;
+   masked: peak inside one, found in the estimator's unvalidated level
+   there) and *total*: the recall of each (a defect counts for a group when
+   a dip of that group lies within +/-3 m) and its false alarms per 10 km of
+   run (per 10 km of *valid* estimate in the first table, as before).
+
+Prints two markdown tables (per speed; by status) and writes
+``OUT_DIR/defect_accuracy.json``.
 """
 
 from __future__ import annotations
@@ -356,6 +363,34 @@ def markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def markdown_status(result: dict[str, Any]) -> str:
+    """Recall and false alarms by status (estimator.defects): confirmed, flagged, every row."""
+    groups = [
+        ("confirmed", "confirmed"),
+        ("flagged", "flagged (unconfirmed + masked)"),
+        ("unconfirmed", "  of which unconfirmed"),
+        ("masked", "  of which masked"),
+        ("total", "total (every row)"),
+    ]
+    keys = list(result["speeds"]) + ["all"]
+    pick = lambda k: result["all"] if k == "all" else result["speeds"][k]  # noqa: E731
+    lines = [
+        "| rows | recall, "
+        + ", ".join(f"{k} km/h" if k != "all" else "all" for k in keys)
+        + " | false alarms / 10 km (all) | >= 2 mm | >= 3 mm | rows / 10 km |",
+        "|---|---|---|---|---|---|",
+    ]
+    for g, label in groups:
+        a = pick("all")
+        lines.append(
+            f"| {label} | "
+            + " / ".join(f"{pick(k)[f'recall_{g}']:.1%}" for k in keys)
+            + f" | {a[f'false_alarms_per_10km_run_{g}']:.1f} | {a[f'false_alarms_2mm_per_10km_run_{g}']:.1f}"
+            + f" | {a[f'false_alarms_3mm_per_10km_run_{g}']:.2f} | {a[f'detections_per_10km_run_{g}']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description="isolated-defect detection accuracy on the simulator")
     ap.add_argument("out", type=Path)
@@ -371,6 +406,8 @@ def main() -> None:
     t = time.perf_counter()
     result = run(a.out, a.quick, tuple(a.seeds))
     print(markdown(result))
+    print()
+    print(markdown_status(result))
     print(f"\n({time.perf_counter() - t:.0f} s; {a.out / 'defect_accuracy.json'})")
 
 
