@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -50,15 +50,16 @@ class RunSummary:
     duration_s: float | None
     n_defects: int
     worst_defects: list[tuple[int, DefectRow]]  # the run's worst, worst first, with the severity's rank
-    candidates: list[tuple[int, DefectRow]]  # the same of its masked candidates (status masked)
-    defects_by_status: dict[str, int]
-    unassessed_by_reason: dict[str, list[float]]  # reason -> [stretches, length m]
-    sections_not_graded: int
     sections: SectionSD
     spectra: WelchSpectra | None
     speed_bins: SpeedBins | None
     provenance: list[dict[str, Any]]
     estimate_step: dict[str, Any]
+    # what the run does not assess (estimator.unassessed) and its flagged defects (estimator.defects)
+    candidates: list[tuple[int, DefectRow]] = field(default_factory=list)  # worst masked, worst first
+    defects_by_status: dict[str, int] = field(default_factory=dict)
+    unassessed_by_reason: dict[str, list[float]] = field(default_factory=dict)  # reason -> [n, length m]
+    sections_not_graded: int = 0
 
 
 def _stamp(path: Path) -> list[int] | None:
