@@ -42,6 +42,7 @@ def test_demo_end_to_end(tmp_path: Path) -> None:
         "profiles",
         "runs",
         "sections",
+        "unassessed",
     ]
     rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     verify = subprocess.run(
