@@ -155,11 +155,12 @@ class Profile:
 
     estimate_mm is NaN where ``valid`` is False.  delay_m: the known delay of
     a causal run (0 for zero-phase batch).  masked_estimate_mm: the
-    estimator's level where ``valid`` is False and it has one (NaN elsewhere;
-    None: not kept; batch: the model's own output band-passed without the
-    masked stretches filled) -- not an estimate of the track (the model
-    settling, its response to bridged inputs), only where to look for
-    candidate defects that the mask would hide (:mod:`estimator.defects`).
+    estimator's level where ``valid`` is False (NaN elsewhere; NaN everywhere
+    where not kept, as in a causal or streaming run; batch: the model's own
+    output band-passed without the masked stretches filled) -- not an
+    estimate of the track (the model settling, its response to bridged
+    inputs), only where to look for candidate defects that the mask would
+    hide (:mod:`estimator.defects`).
     """
 
     chainage_m: np.ndarray
@@ -328,8 +329,9 @@ def finish_profile(
         speed_mps=speed[order],
         valid=valid[order],
         estimate_mm=np.where(valid, est, np.nan)[order],
-        # the estimator's level where masked, for candidate defects (``masked_level``, else ``est``)
-        masked_estimate_mm=np.where(~valid, est if masked_level is None else masked_level, np.nan)[order],
+        # the estimator's level where masked, for candidate defects: only where the caller
+        # gives one (batch: the model's unfilled output); None: not kept (NaN)
+        masked_estimate_mm=np.where(~valid, np.nan if masked_level is None else masked_level, np.nan)[order],
         config=config,
         params=params.to_dict(),
         notes=notes,
