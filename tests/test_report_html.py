@@ -122,6 +122,40 @@ def test_worst_defects_are_the_estimators_and_sections_are_listed(reported: Path
     assert "Sections (200 m)" in html and html.count("<td class=l>r160</td>") > 5
 
 
+def test_what_a_run_did_not_assess_and_its_flagged_defects_are_in_its_report(reported: Path) -> None:
+    from schemas.limits import load_limits
+    from trackforce.stages.common import load_profile
+    from trackforce.stages.export_tables import assess
+
+    run = reported / "runs" / "r160"
+    a = assess(load_profile(run), load_limits(), band="D1", line_speed_kmh=160.0)
+    html = _html(run / "report.html")
+    assert len(a.unassessed) > 0  # the filters' edges at least
+    table = html.split("<h2>Not assessed</h2>")[1].split("<h2>")[0]
+    rows = re.findall(
+        r"<tr><td class=l>r160</td><td>([\d.]+)</td><td>([\d.]+)</td><td>[\d.]+</td><td>([\w ]+)</td>", table
+    )
+    assert [(float(f), float(t), r) for f, t, r in rows] == [
+        (round(float(f), 2), round(float(t), 2), r.replace("_", " "))
+        for f, t, r in zip(
+            a.unassessed.chainage_start_m, a.unassessed.chainage_end_m, a.unassessed.reason, strict=True
+        )
+    ]
+    counts = {st: len(a.defects.only(st)) for st in ("confirmed", "unconfirmed", "masked")}
+    assert (
+        f"{len(a.defects)} ({counts['confirmed']} confirmed, {counts['unconfirmed']} unconfirmed, "
+        f"{counts['masked']} masked candidates)"
+    ) in html
+    if counts["masked"]:
+        cands = html.split("Candidate defects in masked stretches")[1].split("<h2>")[0]
+        assert cands.count("<td>masked") == min(counts["masked"], 10)
+    not_graded = sum(s == "not_graded" for s in a.sections.status)
+    assert html.count(">not graded") == not_graded
+    campaign = _html(reported / "report.html")
+    per_run = campaign.split("<h2>What each run assessed</h2>")[1].split("<h2>")[0]
+    assert per_run.count("<td class=l>r160</td>") == 1 and per_run.count("<td class=l>r100</td>") == 1
+
+
 def test_provenance_names_versions_model_parameters_and_the_limit_table(reported: Path) -> None:
     html = _html(reported / "runs" / "r100" / "report.html")
     prov = html.split("<h2>Provenance</h2>")[1]

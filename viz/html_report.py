@@ -17,7 +17,16 @@ from typing import Any
 
 from schemas import atomic
 
-__all__ = ["DefectRow", "Figure", "ReportDoc", "SectionRow", "Table4Row", "UnassessedRow", "render_html"]
+__all__ = [
+    "AssessedRow",
+    "DefectRow",
+    "Figure",
+    "ReportDoc",
+    "SectionRow",
+    "Table4Row",
+    "UnassessedRow",
+    "render_html",
+]
 
 
 @dataclass(frozen=True)
@@ -64,6 +73,21 @@ class UnassessedRow:
 
 
 @dataclass(frozen=True)
+class AssessedRow:
+    """What one run assessed: its masked stretches by reason, its sections and defects by status."""
+
+    run_id: str
+    length_m: float
+    unassessed_m: float
+    stretches: str  # by reason, e.g. "gap 5 (434 m), run edge 2 (74 m)"
+    sections: int
+    sections_not_graded: int
+    confirmed: int
+    unconfirmed: int
+    masked: int
+
+
+@dataclass(frozen=True)
 class SectionRow:
     run_id: str
     chainage_start_m: float
@@ -98,6 +122,7 @@ class ReportDoc:
     notes: list[str] = field(default_factory=list)
     candidates: list[DefectRow] = field(default_factory=list)  # status masked: not measured
     unassessed: list[UnassessedRow] = field(default_factory=list)
+    assessed: list[AssessedRow] = field(default_factory=list)
 
 
 _CSS = """
@@ -233,6 +258,44 @@ def render_html(doc: ReportDoc, out: Path) -> Path:
         parts.append(f"<h2>{html.escape(f.heading)}</h2>")
         parts.append(
             f"<figure>{_img(f.png, f.heading)}<figcaption>{html.escape(f.caption)}</figcaption></figure>"
+        )
+    if doc.assessed:
+        parts.append("<h2>What each run assessed</h2>")
+        parts.append(
+            "<p>Not assessed: the masked stretches of the run, by reason (low speed: a stop or a crawl; "
+            "run edge: its first or last stretch; gap: a dropout, the settling after it and the "
+            "band-pass's reach); no defect listed there is not no defect. Sections below the limit "
+            "table's coverage get no grade. Defects: confirmed (valid estimate), unconfirmed (runs "
+            "into a masked stretch), masked (candidates found inside one, not measured).</p>"
+        )
+        parts.append(
+            _table(
+                [
+                    "run",
+                    "length [m]",
+                    "not assessed [m]",
+                    "share",
+                    "stretches",
+                    "sections (not graded)",
+                    "defects confirmed",
+                    "unconfirmed",
+                    "masked",
+                ],
+                [
+                    [
+                        r.run_id,
+                        f"{r.length_m:.0f}",
+                        f"{r.unassessed_m:.0f}",
+                        f"{r.unassessed_m / r.length_m:.1%}" if r.length_m > 0 else "–",
+                        r.stretches or "none",
+                        f"{r.sections} ({r.sections_not_graded})",
+                        f"{r.confirmed}",
+                        f"{r.unconfirmed}",
+                        f"{r.masked}",
+                    ]
+                    for r in doc.assessed
+                ],
+            )
         )
     if doc.sections:
         parts.append("<h2>Sections (200 m)</h2>")

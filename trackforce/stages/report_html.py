@@ -140,25 +140,56 @@ def _defect_row(run_id: str, d: Defects, i: int) -> tuple[int, DefectRow]:
     )
 
 
-def not_assessed_line(a: RunSummary) -> str:
-    """What a run does not assess, in one line: length and stretches by reason, sections not graded."""
-    by = {r: v for r, v in a.unassessed_by_reason.items() if v[0]}
-    total_m = sum(v[1] for v in by.values())
-    n = sum(v[0] for v in by.values())
-    parts = ", ".join(f"{r.replace('_', ' ')} {v[0]} ({v[1]:.0f} m)" for r, v in by.items())
+def _stretches(runs: list[RunSummary]) -> str:
+    """The masked stretches of ``runs`` by reason: "gap 5 (434 m), run edge 2 (74 m)"."""
+    n = {r: sum(int(a.unassessed_by_reason.get(r, [0, 0.0])[0]) for a in runs) for r in REASONS}
+    m = {r: sum(float(a.unassessed_by_reason.get(r, [0, 0.0])[1]) for a in runs) for r in REASONS}
+    return ", ".join(f"{r.replace('_', ' ')} {n[r]} ({m[r]:.0f} m)" for r in REASONS if n[r])
+
+
+def not_assessed_line(runs: list[RunSummary]) -> str:
+    """What ``runs`` do not assess, in one line: length and stretches by reason, sections not graded."""
+    total_m = sum(float(v[1]) for a in runs for v in a.unassessed_by_reason.values())
+    n = sum(int(v[0]) for a in runs for v in a.unassessed_by_reason.values())
+    length = sum(float(a.metrics.get("length_m") or 0.0) for a in runs)
+    not_graded = sum(a.sections_not_graded for a in runs)
+    share = f" ({total_m / length:.1%})" if length > 0 else ""
+    by = _stretches(runs)
     return (
-        f"{total_m:.0f} m in {n} stretches"
-        + (f": {parts}" if parts else "")
-        + (f"; {a.sections_not_graded} section(s) not graded" if a.sections_not_graded else "")
+        f"{total_m:.0f} m{share} in {n} stretches"
+        + (f": {by}" if by else "")
+        + (f"; {not_graded} section(s) not graded" if not_graded else "")
     )
 
 
-def defects_line(a: RunSummary) -> str:
-    c = a.defects_by_status
+def defects_line(runs: list[RunSummary]) -> str:
+    """Defects of ``runs`` by status, in one line."""
+    c = {
+        st: sum(a.defects_by_status.get(st, 0) for a in runs) for st in ("confirmed", "unconfirmed", "masked")
+    }
     return (
-        f"{a.n_defects} ({c.get('confirmed', 0)} confirmed, {c.get('unconfirmed', 0)} unconfirmed, "
-        f"{c.get('masked', 0)} masked candidates)"
+        f"{sum(a.n_defects for a in runs)} ({c['confirmed']} confirmed, {c['unconfirmed']} unconfirmed, "
+        f"{c['masked']} masked candidates)"
     )
+
+
+def _assessed_rows(runs: list[RunSummary]):  # noqa: ANN202
+    from viz.html_report import AssessedRow
+
+    return [
+        AssessedRow(
+            a.run_id,
+            float(a.metrics.get("length_m") or 0.0),
+            sum(float(v[1]) for v in a.unassessed_by_reason.values()),
+            _stretches([a]),
+            len(a.sections.start_m),
+            a.sections_not_graded,
+            a.defects_by_status.get("confirmed", 0),
+            a.defects_by_status.get("unconfirmed", 0),
+            a.defects_by_status.get("masked", 0),
+        )
+        for a in runs
+    ]
 
 
 def summarise(a: RunAnalysis) -> RunSummary:
@@ -431,8 +462,8 @@ def write_run_report(a: RunAnalysis, limits: TrackLimits, summary: RunSummary | 
             ("direction", str(info.get("direction", "–"))),
             ("band", a.band),
             ("sections", f"{len(a.sections)} ({s.sections_not_graded} not graded)"),
-            ("isolated defects", defects_line(s)),
-            ("not assessed", not_assessed_line(s)),
+            ("isolated defects", defects_line([s])),
+            ("not assessed", not_assessed_line([s])),
         ],
         table4=[_table4_row(s)],
         figures=_figures(a.run_dir / "figures", [s], one=a),
@@ -462,12 +493,13 @@ def write_campaign_report(campaign: Path, analyses: list[RunSummary], limits: Tr
             ("runs", ", ".join(a.run_id for a in analyses)),
             ("lines", ", ".join(lines)),
             ("dates", ", ".join(dates)),
-            ("isolated defects", "; ".join(f"{a.run_id} {defects_line(a)}" for a in analyses)),
-            ("not assessed", "; ".join(f"{a.run_id} {not_assessed_line(a)}" for a in analyses)),
+            ("isolated defects", defects_line(analyses)),
+            ("not assessed", not_assessed_line(analyses)),
         ],
         table4=[_table4_row(a) for a in analyses],
         figures=_figures(campaign / "figures", analyses),
         sections=[],
+        assessed=_assessed_rows(analyses),
         defects=_worst(analyses, WORST_DEFECTS),
         candidates=_worst(analyses, WORST_CANDIDATES, candidates=True),
         provenance=[(a.run_id, _provenance(a, limits)) for a in analyses],
