@@ -583,6 +583,60 @@ def test_compare_refuses_a_folder_that_is_not_a_dataset(
     assert_cli_refuses(["compare", str(tmp_path), str(two_datasets[1])], "not a trackforce dataset")
 
 
+def test_compare_says_unassessed_not_gone_and_leaves_masked_candidates_out(tmp_path: Path) -> None:
+    """A's two defects: one where B's run was masked (unassessed), one B assessed (gone);
+    B's masked candidate is not a new defect.  A version-1 B (no unassessed table) says gone."""
+    from trackforce.stages.compare import compare_datasets
+    from trackforce.stages.export_dataset import RunExport, write_dataset
+
+    def dataset(name: str, defects: list[tuple[float, float, str]], holes: list[tuple[float, float]]) -> Path:
+        tables = {t: pa.Table.from_pylist([], schema=table_schema(t)) for t in TABLES}
+        tables["runs"] = pa.Table.from_pylist(
+            [
+                {
+                    "run_id": name,
+                    "campaign": name,
+                    "direction": "increasing",
+                    "chainage_min_m": 12000.0,
+                    "chainage_max_m": 13000.0,
+                }
+            ],
+            schema=table_schema("runs"),
+        )
+        row = {
+            "run_id": name,
+            "chainage_start_m": 0.0,
+            "chainage_end_m": 0.0,
+            "length_m": 2.0,
+            "peak_mm": -1.0,
+        }
+        row |= {"speed_band": "120<V<=160", "severity": "below_alert", "band": "D1"}
+        tables["defects"] = pa.Table.from_pylist(
+            [row | {"chainage_m": x, "amplitude_mm": a, "status": st} for x, a, st in defects],
+            schema=table_schema("defects"),
+        )
+        tables["unassessed"] = pa.Table.from_pylist(
+            [
+                {"run_id": name, "chainage_start_m": lo, "chainage_end_m": hi, "length_m": hi - lo}
+                | {"reason": "gap", "searched_pct": 100.0}
+                for lo, hi in holes
+            ],
+            schema=table_schema("unassessed"),
+        )
+        write_dataset(tmp_path / name, name, [RunExport(name, "L", "1", "2026-01-01", tables)], {})
+        return tmp_path / name
+
+    a = dataset("a", [(12500.0, 4.0, "confirmed"), (12700.0, 4.0, "confirmed")], [])
+    b = dataset("b", [(12800.0, 6.0, "masked")], [(12480.0, 12520.0)])
+    got = {(d.change, d.chainage_m) for d in compare_datasets(a, b).defects}
+    assert got == {("unassessed", 12500.0), ("gone", 12700.0)}
+    import shutil
+
+    shutil.rmtree(b / "unassessed")  # as a version-1 dataset: it cannot say what it did not assess
+    got = {(d.change, d.chainage_m) for d in compare_datasets(a, b).defects}
+    assert got == {("gone", 12500.0), ("gone", 12700.0)}
+
+
 def test_partition_values_any_name_round_trips_through_duckdb_and_polars(tmp_path: Path) -> None:
     from trackforce.stages.export_dataset import RunExport, hive_value, write_dataset
 

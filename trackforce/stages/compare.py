@@ -163,7 +163,7 @@ def _measured(t: pa.Table) -> pa.Table:
     return t.filter(pa.array(keep))
 
 
-def _assessed_by(runs: pa.Table, unassessed: pa.Table) -> Any:
+def _assessed_by(runs: pa.Table, unassessed: pa.Table | None) -> Any:
     """A test ``(line, track, chainage_m) -> bool``: did some run of the dataset assess that point?"""
     spans: dict[tuple[str, str], list[tuple[str, float, float]]] = {}
     for line, track, rid, lo, hi in zip(
@@ -176,9 +176,9 @@ def _assessed_by(runs: pa.Table, unassessed: pa.Table) -> Any:
         if lo is not None and hi is not None:
             spans.setdefault((line, track), []).append((rid, float(lo), float(hi)))
     holes: dict[str, list[tuple[float, float]]] = {}
+    cols = ("run_id", "chainage_start_m", "chainage_end_m")
     for rid, lo, hi in zip(
-        *(unassessed.column(c).to_pylist() for c in ("run_id", "chainage_start_m", "chainage_end_m")),
-        strict=True,
+        *((unassessed.column(c).to_pylist() for c in cols) if unassessed else ([], [], [])), strict=True
     ):
         holes.setdefault(rid, []).append((float(lo), float(hi)))
 
@@ -272,7 +272,9 @@ def compare_datasets(
         )
     ga = _groups(_measured(read_table(a, "defects")), match_m)
     gb = _groups(_measured(read_table(b, "defects")), match_m)
-    assessed_b = _assessed_by(read_table(b, "runs"), read_table(b, "unassessed"))
+    # a version-1 dataset has no unassessed table: it cannot say, every run counts as assessing its span
+    holes_b = read_table(b, "unassessed") if (b / "unassessed").is_dir() else None
+    assessed_b = _assessed_by(read_table(b, "runs"), holes_b)
     changes = []
     for g in gb:
         if g.amplitude_mm < min_amplitude_mm:
