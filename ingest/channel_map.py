@@ -106,7 +106,7 @@ class TimeSpec:
 @dataclass(frozen=True)
 class ChannelSpec:
     """One mapped channel.  ``unit`` None: the map gives none, so the unit the
-    file declares for the column is used (resolved by :mod:`ingest.assemble`),
+    file declares for the column is used (resolved by :mod:`ingest.channel_units`),
     else the channel's default (pulses, deg)."""
 
     name: str

@@ -24,7 +24,7 @@ the coverage and the clock offset between the two tables (start and end) are
 recorded in ``run.json`` (``resampled``), and zero overlap is refused.
 
 A table on a clock of its own (a GNSS on GPS time) was put on the force clock
-before it got here, by the map's ``clock_offset_s`` (:mod:`ingest.assemble`);
+before it got here, by the map's ``clock_offset_s`` (:mod:`ingest.time_base`);
 :func:`check_clocks` then checks every other table that holds a mapped
 channel, GNSS included, against the forces' time span (``run.json`` ``clocks``).
 """
