@@ -11,7 +11,7 @@ import scipy.signal
 from estimator.bands import Band, bandpass
 from estimator.gaps import bridge, fill_gaps, nan_runs
 from estimator.gridding import Gridder
-from estimator.inputs import SETTLE_SHARE, ModelInputs, extend_forward, prepare_inputs, sample_rate_hz
+from estimator.inputs import SETTLE_SHARE, ModelInputs, prepare_inputs, sample_rate_hz
 from estimator.models import VehicleParams
 from estimator.profile import (
     EstimateConfig,
@@ -24,7 +24,16 @@ from estimator.profile import (
     finish_profile,
     make_plan,
 )
-from estimator.streaming import CausalBand, delay_from_bins_m, fill_dropouts, hold_nan, line_follower
+from estimator.streaming import (
+    CausalBand,
+    causal_restarts,
+    causal_settle_s,
+    delay_from_bins_m,
+    fill_dropouts,
+    hold_nan,
+    line_follower,
+    settle_note,
+)
 
 
 def estimate_profile(
@@ -290,8 +299,9 @@ def causal_profile(
     the streaming run tracks them (:class:`estimator.streaming.LineFollower`);
     after a stop the filters restart (:class:`estimator.streaming.CausalBand`); short
     dropouts are filled as the batch fills them, long ones held at the last
-    value and masked, and ``gap_settle_s`` after them and after the start
-    (:func:`estimator.streaming.fill_dropouts`: the fill looks ahead by at
+    value and masked, and the model's settling after them and after the start
+    (:func:`estimator.streaming.causal_restarts`, by ``gap_settle`` as the
+    batch; :func:`estimator.streaming.fill_dropouts`: the fill looks ahead by at
     most ``max_gap_s`` + the AR context, as the streaming run holds back); the speed, when derived, is the causal
     0.5 s low-pass of the backward difference of distance."""
     spec = config.spec
@@ -299,10 +309,10 @@ def causal_profile(
     fixed = None if config.line_hz == "auto" else config.line_hz
     plan = make_plan(params, geometry, config, fs, fixed)  # type: ignore[arg-type]
     u, long_gaps = fill_dropouts(u, config, fs)  # short ones as the batch fills them; long ones held
-    # masked, and gap_settle_s after each long dropout and after the start (the model starts from rest)
-    bad_t = extend_forward(long_gaps, int(round(config.gap_settle_s * fs)), -1)
     d = np.fmax.accumulate(np.concatenate([[-np.inf], distance_m]))[1:]
     d = np.where(np.isfinite(d), d, 0.0)
+    # masked, and the model's settling after each long dropout and after the start (it starts from rest)
+    bad_t = causal_restarts(long_gaps, d, spec, params, config, fs, u.shape[0])
     if spec.uses_history:
         u = spec.expand(u, d, params)
     u = u - u[:, :1]
@@ -325,7 +335,8 @@ def causal_profile(
     nominal = causal_delay_m(config)
     delay = delay_from_bins_m(raw, plan, config, nominal, valid=valid)
     notes = list(plan.notes) + [
-        f"causal run: measured delay {delay:.2f} m (group delay at the band centre: {nominal:.2f} m)"
+        settle_note(config, causal_settle_s(config, spec, params, fs)),
+        f"causal run: measured delay {delay:.2f} m (group delay at the band centre: {nominal:.2f} m)",
     ]
     if band.restarts:
         notes.append(f"filters restarted after {band.restarts} stop(s)")

@@ -11,7 +11,7 @@ import scipy.signal
 from estimator.bands import bandpass
 from estimator.gaps import fill_gaps, fill_reach, nan_runs
 from estimator.gridding import Gridder
-from estimator.inputs import extend_forward, gap_fill_orders
+from estimator.inputs import band_low_hz, extend_forward, gap_fill_orders, model_settle_s, restart_mask
 from estimator.lines import (
     LINE_UPDATE_S,
     LINE_WINDOW_S,
@@ -20,6 +20,7 @@ from estimator.lines import (
     same_lines,
 )
 from estimator.models import VehicleParams
+from estimator.models.base import ModelSpec
 from estimator.profile import (
     EstimateConfig,
     Geometry,
@@ -58,8 +59,11 @@ class StreamingEstimator:
     :attr:`lookahead_bound_s`, 0.55 s at the defaults, after an isolated
     one, until the last one's after a cluster, none away from dropouts;
     :attr:`lookahead` measures it), the long ones held at the last
-    value and masked (and ``gap_settle_s`` after them and after the
-    stream's start: the model starts from rest).  No bin is changed
+    value and masked, and after them and after the stream's start (the
+    model starts from rest) the model's settling is masked as the batch
+    masks it (:func:`causal_settle_s`: the model's own time with
+    ``gap_settle="model"``, also where its look-back, coach10's rear bogie,
+    meets them; ``gap_settle_s`` with "fixed").  No bin is changed
     after it is returned.  With notches on and ``config.line_hz="auto"`` the
     ~8 Hz line is tracked continuously (:class:`LineTracker`: re-detected
     every ``LINE_UPDATE_S`` on the last ``LINE_WINDOW_S``), and the notch
@@ -103,11 +107,18 @@ class StreamingEstimator:
         self._grid = Gridder(self.plan.model.n_out, self.plan.d0, config.step_m)
         self._band = CausalBand(self.plan)
         self._hist_d: np.ndarray | None = None
-        # sample index of the last long dropout seen: the stream starts as one ends (the
-        # model starts from rest, not from the moving vehicle's state), so it settles first
-        self._last_bad = -1
+        # the model restarts after a long dropout and at the stream's start (from rest,
+        # not from the moving vehicle's state), so it settles first: "model" masks its
+        # own settling time from the first sample and where its look-back meets them;
+        # "fixed" gap_settle_s, the stream starting as a dropout ends
+        self._look_back = config.gap_settle == "model"
+        self.settle_s = causal_settle_s(config, self.plan.spec, params, self.fs)
+        self._n_settle = int(round(self.settle_s * self.fs))
+        # sample index of the last restart seen (None: none yet)
+        self._last_bad: int | None = None if self._look_back else -1
         self._n_seen = 0
         self._hist_u: np.ndarray | None = None
+        self._hist_hit: np.ndarray | None = None
 
     def push(
         self,
@@ -138,11 +149,15 @@ class StreamingEstimator:
             return self._empty()
         cfg = self.config
         time_ns, distance_m, u = rel.time_ns, rel.distance_m, rel.u
-        bad_t = self._settle(rel.long)
         d = np.fmax.accumulate(np.concatenate([[self._dmax], distance_m]))[1:]
         d = np.where(np.isfinite(d), d, 0.0)
         self._dmax = float(d[-1])
-        u = self._expand(u, d)
+        hit = rel.long
+        if self._look_back and self._n_seen == 0:
+            hit = hit.copy()
+            hit[0] = True  # the stream's start: the model starts from rest
+        u, hit = self._expand(u, d, hit)
+        bad_t = self._settle(hit)
         if self._u0 is None:
             self._u0 = u[:, 0].copy()
         u = u - self._u0[:, None]
@@ -184,35 +199,45 @@ class StreamingEstimator:
         return self._ahead_max_s, mean, self._ahead_max_m
 
     def _settle(self, bad: np.ndarray) -> np.ndarray:
-        """Long dropout samples, and ``gap_settle_s`` after each and after the
-        stream's start (the model rings from the held value, and from rest);
-        the count since the last dropout carries across chunks."""
-        n_settle = int(round(self.config.gap_settle_s * self.fs))
-        out = extend_forward(bad, n_settle, self._last_bad - self._n_seen)
+        """The restarts ``bad`` (long dropout samples, the stream's start, where
+        the look-back sees them), and :attr:`settle_s` after each (the model
+        rings from the held value, and from rest); the count since the last
+        restart carries across chunks."""
+        last = None if self._last_bad is None else self._last_bad - self._n_seen
+        out = extend_forward(bad, self._n_settle, last)
         if bad.any():
             self._last_bad = self._n_seen + int(np.flatnonzero(bad)[-1])
         self._n_seen += bad.size
         return out
 
-    def _expand(self, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+    def _expand(self, u: np.ndarray, d: np.ndarray, hit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The model's inputs from the measured ones, keeping just enough history
-        (one bogie spacing and a little) for models that look back in distance."""
+        (one bogie spacing and a little) for models that look back in distance;
+        and the restarts ``hit`` (n,) with the samples whose look-back sees one
+        (as :func:`estimator.inputs.restart_mask` on the whole record; only
+        with ``gap_settle="model"``)."""
         spec = self.plan.spec
         if not spec.uses_history:
-            return u
+            return u, hit
         if self._hist_d is None:
-            hd, hu = d, u
+            hd, hu, hh = d, u, hit
         else:
-            assert self._hist_u is not None
+            assert self._hist_u is not None and self._hist_hit is not None
             hd, hu = np.concatenate([self._hist_d, d]), np.hstack([self._hist_u, u])
+            hh = np.concatenate([self._hist_hit, hit])
         full = spec.expand(hu, hd, self.params)[:, -d.size :]
+        if self._look_back and hh.any():
+            seen = spec.expand(
+                np.repeat(hh[None, :].astype(np.float64), hu.shape[0], axis=0), hd, self.params
+            )
+            hit = hit | (seen[:, -d.size :] > 0).any(axis=0)
         back = spec.history_m(self.params) + 5.0
         keep = hd >= hd[-1] - back
         first = max(int(np.argmax(keep)) - 1, 0)
         if hd[0] >= hd[-1] - back:  # the stream's start is still needed (values before it clamp to it)
             first = 0
-        self._hist_d, self._hist_u = hd[first:], hu[:, first:]
-        return full
+        self._hist_d, self._hist_u, self._hist_hit = hd[first:], hu[:, first:], hh[first:]
+        return full, hit
 
     @property
     def line_hz(self) -> float | None:
@@ -291,6 +316,7 @@ class StreamingEstimator:
         delay = self.delay_m
         ahead_s, mean_s, ahead_m = self.lookahead
         notes = list(self.plan.notes) + [
+            settle_note(self.config, self.settle_s),
             f"causal (streaming) run: measured delay {delay:.2f} m "
             f"(group delay at the band centre: {self._nominal_delay_m:.2f} m)",
             f"dropout fill look-ahead: up to {ahead_s:.3f} s ({ahead_m:.1f} m), mean {mean_s:.4f} s "
@@ -313,6 +339,44 @@ class StreamingEstimator:
             delay,
             self.line_hz,
         )
+
+
+def causal_settle_s(config: EstimateConfig, spec: ModelSpec, params: VehicleParams, fs_hz: float) -> float:
+    """How long [s] the causal paths (streaming and the batch causal one) mask
+    after each long dropout and after the start: with ``config.gap_settle``
+    "model" the model's own settling time, as the batch
+    (:func:`estimator.inputs.model_settle_s`), else ``config.gap_settle_s``."""
+    if config.gap_settle == "model":
+        return model_settle_s(spec, params, fs_hz, config.highpass_hz, band_low_hz(config))
+    return config.gap_settle_s
+
+
+def settle_note(config: EstimateConfig, seconds: float) -> str:
+    """What the causal paths masked for the model's settling, for a profile's notes."""
+    if config.gap_settle == "model":
+        return f"masked {seconds:.2f} s after each long dropout and the start (the model's settling)"
+    return f"masked gap_settle_s {seconds:.2f} s after each long dropout and the start"
+
+
+def causal_restarts(
+    long: np.ndarray,
+    distance_m: np.ndarray,
+    spec: ModelSpec,
+    params: VehicleParams,
+    config: EstimateConfig,
+    fs_hz: float,
+    n_meas: int,
+) -> np.ndarray:
+    """The causal path's mask of a whole record for its model restarts: the
+    long dropouts ``long`` (n,), the start, and :func:`causal_settle_s` after each
+    (with "model": also where the look-back meets them,
+    :func:`estimator.inputs.restart_mask`); what :class:`StreamingEstimator`
+    masks chunk by chunk.  ``distance_m`` (n,) the odometry the model's
+    look-back uses, ``n_meas`` the rows of the measured inputs."""
+    n = int(round(causal_settle_s(config, spec, params, fs_hz) * fs_hz))
+    if config.gap_settle == "model":
+        return restart_mask(long, distance_m, spec, params, n, n_meas)
+    return extend_forward(long, n, -1)
 
 
 def cat_chunks(chunks: list[ProfileChunk]) -> ProfileChunk:

@@ -233,10 +233,12 @@ def test_streaming_without_dropouts_has_no_lookahead() -> None:
 
 def test_first_valid_bins_after_a_start_at_speed_match_a_stream_already_running() -> None:
     """A stream that starts at speed (the model starts from rest, not from the
-    moving vehicle's state) masks ``gap_settle_s`` first, as after a long
-    dropout; its first valid bins are then within 10 % of the rms of a
-    stream that had been running for 30 s (measured 6.7 %; 21 % without the
-    settle, coach10), and within 1 % 250 m later (measured 0.7 %)."""
+    moving vehicle's state) masks the model's settling first, as after a long
+    dropout (coach10: from where its rear bogie has left the start, one bogie
+    spacing on); its first valid bins are then within 10 % of the rms of a
+    stream that had been running for 30 s (measured 4.2 % from 1.44 s on;
+    6.7 % with the fixed 1 s, 21 % without the settle, coach10), and within
+    1 % 250 m later (measured 0.5 %)."""
     from estimator.models.coach10 import Coach10Params
 
     t, f, d, v = _record(n=80_000, seed=11)
@@ -246,7 +248,8 @@ def test_first_valid_bins_after_a_start_at_speed_match_a_stream_already_running(
     k = 30_000
     late_st, _, late = _stream(params, cfg, t[k:], f[:, k:], d[k:], v[k:], 1000)
     start_s = (late.time_ns - late.time_ns.min()) / 1e9
-    assert not late.valid[start_s < cfg.gap_settle_s].any()
+    rear_s = 2 * params.l_b / v[k]  # the rear bogie reaches the start
+    assert not late.valid[start_s < rear_s + late_st.settle_s - 0.05].any()
     pos = np.searchsorted(whole.chainage_m, late.chainage_m[0])
     w = whole.estimate_mm[pos : pos + late.chainage_m.size]
     ok = late.valid & np.isfinite(w)
@@ -254,3 +257,74 @@ def test_first_valid_bins_after_a_start_at_speed_match_a_stream_already_running(
     err = np.abs(late.estimate_mm - w) / np.nanstd(w[ok])
     assert np.nanmax(err[first : first + 100]) < 0.1
     assert np.nanmax(err[first + 1000 : first + 1100]) < 0.01
+
+
+def test_causal_restarts_mask_the_models_settling_from_where_the_rear_bogie_leaves() -> None:
+    """``gap_settle="model"`` (the default): the causal paths mask the model's
+    own settling time (``model_settle_s``, as the batch) after a long dropout
+    and after the start, counted from the last sample whose look-back
+    (coach10's rear bogie, 2 l_b behind) still meets them; "fixed" masks
+    ``gap_settle_s`` from the dropout itself and ignores the look-back."""
+    from estimator.inputs import band_low_hz, model_settle_s
+    from estimator.models.coach10 import Coach10Params
+    from estimator.streaming import causal_restarts, causal_settle_s
+
+    params = Coach10Params()
+    cfg = replace(CFG, model="coach10")
+    n = 20_000
+    d = np.arange(n) * 0.04  # 40 m/s
+    long = np.zeros(n, bool)
+    long[10_000:10_300] = True
+    settle = causal_settle_s(cfg, cfg.spec, params, FS)
+    assert settle == model_settle_s(cfg.spec, params, FS, cfg.highpass_hz, band_low_hz(cfg)) > 0.5
+    k = int(round(settle * FS))
+    # the rear bogie's input is interpolated at d - 2 l_b: it meets a masked sample
+    # while that position lies before the next unmasked one
+    rear_at = d - 2 * params.l_b
+    start_end = int(np.searchsorted(rear_at, d[1]))  # ~450 samples: 18 m at 40 m/s
+    gap_end = int(np.searchsorted(rear_at, d[10_300]))
+    assert start_end == pytest.approx(451, abs=1) and gap_end == pytest.approx(10_750, abs=1)
+    got = causal_restarts(long, d, cfg.spec, params, cfg, FS, 2)
+    want = np.zeros(n, bool)
+    want[: start_end + k] = True  # the start, the rear bogie over it (values clamp), then the settling
+    want[10_000 : gap_end + k] = True  # the dropout, the rear bogie over it, the settling
+    np.testing.assert_array_equal(got, want)
+    fixed = replace(cfg, gap_settle="fixed")
+    got = causal_restarts(long, d, cfg.spec, params, fixed, FS, 2)
+    want = np.zeros(n, bool)
+    want[:1000] = True  # gap_settle_s from the stream's start
+    want[10_000 : 10_300 + 1000] = True
+    np.testing.assert_array_equal(got, want)
+
+
+def test_streaming_equals_causal_batch_with_the_models_settling_and_look_back() -> None:
+    """coach10 with a long dropout: the streaming run masks exactly what the
+    batch causal path masks (the model's settling and the rear bogie's
+    look-back, ``gap_settle="model"``) and gives the same estimate, every
+    chunking, cuts inside the dropout and inside the look-back included; the
+    masked stretch after the dropout ends where the rear bogie has passed it
+    and the model has settled (within a bin), later than "fixed"'s."""
+    from estimator.models.coach10 import Coach10Params
+
+    t, f, d, v = _record(n=60_000, seed=13)
+    g = f.copy()
+    g[:, 30_000:30_300] = np.nan
+    params = Coach10Params()
+    results = {}
+    for mode in ("model", "fixed"):
+        cfg = replace(CFG, model="coach10", gap_settle=mode)
+        batch = estimate_profile(t, g, d, v, params, Geometry(), cfg, causal=True)
+        rear = int(np.searchsorted(d, d[30_299] + 2 * params.l_b))
+        cuts = np.array([1000, 30_150, 30_300, rear - 3, rear + 5, 45_000])
+        for size in (cuts, 997, t.size):
+            st, _, s = _stream(params, cfg, t, g, d, v, size)
+            np.testing.assert_array_equal(s.valid, batch.valid)
+            ok = batch.valid
+            scale = np.nanmax(np.abs(batch.estimate_mm))
+            assert np.max(np.abs(s.estimate_mm[ok] - batch.estimate_mm[ok])) <= 1e-9 * scale
+        t_s = (batch.time_ns - batch.time_ns.min()) / 1e9
+        after = (t_s > 30.0) & (t_s < 40.0)
+        results[mode] = float(t_s[after & ~batch.valid].max())  # the end of the masked stretch [s]
+        end = 30.3 + (rear - 30_300) / FS + st.settle_s if mode == "model" else 30.3 + cfg.gap_settle_s
+        assert results[mode] == pytest.approx(end, abs=0.25 / v[30_000] + 2 * params.a / v[30_000])
+    assert results["model"] > results["fixed"] + 0.3  # the look-back's 0.4 s, minus 0.05 s of settling
