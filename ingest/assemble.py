@@ -32,10 +32,21 @@ def _group_for(spec: ChannelSpec, raw: RawSource, cmap: ChannelMap) -> RawGroup:
         holders = [g for g in raw.groups.values() if spec.column in g.columns]
         if len(holders) == 1:
             return holders[0]
-        where = "several groups" if holders else "no group"
-        raise ChannelMapError(
-            f"column '{spec.column}' is in {where} of {sorted(raw.groups)}; set group/topic",
-            file=cmap.path,
+        kind = "topic" if raw.format == "mcap" else "group"
+        if holders:
+            names = sorted(g.name for g in holders)
+            raise ChannelMapError(
+                f"column '{spec.column}' is in several {kind}s ({', '.join(names)}): say which with "
+                f'{kind} = "{names[0]}" on the channel (or in [source])',
+                file=cmap.path,
+                channel=spec.name,
+            )
+        hint = next((h for h in (_closest(spec.column, g) for g in raw.groups.values()) if h), "")
+        columns = excerpt_list(sorted({str(c) for g in raw.groups.values() for c in g.columns}), 20)
+        raise InputFileError(
+            f"mapped column '{spec.column}' not found in any {kind} ({', '.join(sorted(raw.groups))}){hint} "
+            f"(found: {columns})",
+            file=raw.path,
             channel=spec.name,
         )
     if wanted not in raw.groups:
@@ -64,11 +75,31 @@ def _column(group: RawGroup, column: str, raw: RawSource, channel: str) -> np.nd
         found = excerpt_list(sorted(map(str, group.columns)), 20)
         where = f" in group '{group.name}'" if group.name else ""
         raise InputFileError(
-            f"mapped column '{column}' not found{where} (found: {found})",
+            f"mapped column '{column}' not found{where}{_closest(column, group)} (found: {found})",
             file=raw.path,
             channel=channel,
         )
     return group.columns[column]
+
+
+_UNIT_SUFFIX = re.compile(r"\s*(\[[^\]]*\]|\([^)]*\))\s*$")
+
+
+def _bare(name: str) -> str:
+    """A column name without a unit in brackets at its end and without a
+    prefix (``IWS.Q1``, ``/iws/Q1``, ``Group:Q1``), in lower case."""
+    return re.split(r"[./:\\]", _UNIT_SUFFIX.sub("", name).strip())[-1].strip().casefold()
+
+
+def _closest(column: str, group: RawGroup) -> str:
+    """A column that is the one asked for but for a unit in its name
+    ("Q1 [kN]" for "Q1": a CSV header's unit is part of the column's name),
+    a prefix ("IWS.Q1") or letter case: named, so that the map can be corrected."""
+    want = column.strip().casefold()
+    same = [str(c) for c in group.columns if _bare(str(c)) == want or str(c).strip().casefold() == want]
+    if len(same) != 1:
+        return ""
+    return f"; the file has '{same[0]}': write column = \"{same[0]}\" in the map"
 
 
 def _table_name(specs: list[ChannelSpec], group: RawGroup, time_column: str) -> str:

@@ -27,6 +27,7 @@ from ingest.channel_map_checks import (
     show,
     table,
     text,
+    text_encoding,
     text_value,
 )
 from ingest.units import Quantity, Unit, lookup, require
@@ -81,7 +82,7 @@ _RUN_KEYS = {
     "operator",
     "notes",
 }
-_REFERENCE_KEYS = {"file", "format", "chainage", "left", "right", "delimiter", "decimal"}
+_REFERENCE_KEYS = {"file", "format", "chainage", "left", "right", "delimiter", "decimal", "encoding"}
 _TOP_KEYS = {"source", "channels", "run", "reference"}
 
 # A DAQ's map is a few KiB with tens of channels; the limits keep a runaway
@@ -138,6 +139,7 @@ class ReferenceSpec:
     right: ColumnRef
     delimiter: str = ","
     decimal: str = "."
+    encoding: str = "utf-8"  # text encoding of the reference file
 
 
 @dataclass(frozen=True)
@@ -339,6 +341,7 @@ def parse_reference_spec(table: dict[str, Any], path: str) -> ReferenceSpec | No
         right=_column_ref(table["right"], "right", Quantity.LENGTH, path),
         delimiter=delimiter,
         decimal=decimal,
+        encoding=text_encoding(table, "[reference]", path),
     )
 
 
@@ -378,17 +381,7 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
     channels = {name: _parse_channel(name, spec, path) for name, spec in channels_table.items()}
     check_each_column_once(channels, path)
     delimiter, decimal = delimiters(source, "[source]", path)
-    encoding = source.get("encoding", "utf-8")
-    try:
-        codec = codecs.lookup(encoding)
-        known = getattr(codec, "_is_text_encoding", True)  # rot13, base64...: str<->str or bytes<->bytes
-    except (LookupError, TypeError):
-        known = False
-    if not known:
-        raise ChannelMapError(
-            f"[source] encoding {show(encoding)} is not a known text encoding (e.g. 'utf-8', 'latin-1')",
-            file=path,
-        ) from None
+    encoding = text_encoding(source, "[source]", path)
     strict_units = source.get("strict_units", False)
     if not isinstance(strict_units, bool):
         raise ChannelMapError(

@@ -7,6 +7,7 @@ where there is one, the channel.
 
 from __future__ import annotations
 
+import codecs
 import datetime
 import math
 from typing import TYPE_CHECKING, Any
@@ -102,6 +103,12 @@ def text_value(value: Any, what: str, path: str) -> str:
 def delimiters(table: dict[str, Any], where: str, path: str) -> tuple[str, str]:
     delimiter = table.get("delimiter", ",")
     decimal = table.get("decimal", ".")
+    if decimal == "," and "delimiter" not in table:
+        raise ChannelMapError(
+            f'{where} decimal = "," needs a delimiter other than the default ","; '
+            'set delimiter = ";" (or "\\t", the one the file uses)',
+            file=path,
+        )
     if not isinstance(delimiter, str) or len(delimiter) != 1 or delimiter in '\r\n"':
         raise ChannelMapError(
             f"{where} delimiter must be one character (not a quote or line break), found {show(delimiter)}",
@@ -112,6 +119,22 @@ def delimiters(table: dict[str, Any], where: str, path: str) -> tuple[str, str]:
     if decimal == delimiter:
         raise ChannelMapError(f"{where} decimal and delimiter are the same character", file=path)
     return delimiter, decimal
+
+
+def text_encoding(table: dict[str, Any], where: str, path: str) -> str:
+    """A text file's ``encoding`` (default utf-8), checked to be a known text codec."""
+    encoding = table.get("encoding", "utf-8")
+    try:
+        codec = codecs.lookup(encoding)
+        known = getattr(codec, "_is_text_encoding", True)  # rot13, base64...: str<->str or bytes<->bytes
+    except (LookupError, TypeError):
+        known = False
+    if not known:
+        raise ChannelMapError(
+            f"{where} encoding {show(encoding)} is not a known text encoding (e.g. 'utf-8', 'latin-1')",
+            file=path,
+        ) from None
+    return str(encoding)
 
 
 MAX_NAME_CHARS = 128  # a channel name becomes a Parquet column and an MCAP field

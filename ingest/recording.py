@@ -22,6 +22,12 @@ from schemas.errors import InputFileError
 MAIN_TABLE = "recording"
 
 
+def time_back(before_ns: int, after_ns: int) -> str:
+    """How far a timestamp goes back, in seconds, for a message (empty for a repeat)."""
+    back = before_ns - after_ns
+    return f" (back by {back / 1e9:.9g} s)" if back > 0 else ""
+
+
 @dataclass(frozen=True)
 class Series:
     """One channel: values (shape (n,)) in ``unit`` and where they came from."""
@@ -64,7 +70,8 @@ class Table:
             i = int(bad[0]) + 1
             kind = "duplicate" if t[i] == t[i - 1] else "non-monotonic"
             raise InputFileError(
-                f"{kind} timestamp at sample {i + self.row_offset}: {t[i]} ns after {t[i - 1]} ns",
+                f"{kind} timestamp at sample {i + self.row_offset}: {t[i]} ns after {t[i - 1]} ns"
+                f"{time_back(int(t[i - 1]), int(t[i]))}",
                 file=self.file,
                 channel=self.time_source or None,
             )

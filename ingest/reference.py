@@ -63,6 +63,8 @@ def read_reference(path: Path, spec: ReferenceSpec) -> Reference:
             decimal=spec.decimal,
             column_types={c: pa.float64() for c in cols},
             who=cols,
+            encoding=spec.encoding,
+            where="[reference]",
         )
     except OSError as exc:  # Arrow's read errors name no file (/proc/self/mem: EIO)
         if exc.filename is not None or exc.errno is None:

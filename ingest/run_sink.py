@@ -22,9 +22,9 @@ from ingest.channel_map import ChannelMap
 from ingest.mcap_writer import McapRunWriter
 from ingest.parquet_io import table_to_arrow
 from ingest.readers.base import RetypeNeeded
-from ingest.recording import MAIN_TABLE, Recording, SourceInfo, Table
+from ingest.recording import MAIN_TABLE, Recording, SourceInfo, Table, time_back
 from ingest.reference import Reference
-from schemas.errors import InputFileError
+from schemas.errors import InputFileError, excerpt_list
 from schemas.tables import SCHEMA_VERSION
 from schemas.version import TRACKFORCE_VERSION
 
@@ -122,7 +122,8 @@ class RunSink:
         if st is not None and int(t.time_ns[0]) <= st.end_ns:
             kind = "duplicate" if int(t.time_ns[0]) == st.end_ns else "non-monotonic"
             raise InputFileError(
-                f"{kind} timestamp at sample {st.rows}: {int(t.time_ns[0])} ns after {st.end_ns} ns",
+                f"{kind} timestamp at sample {st.rows}: {int(t.time_ns[0])} ns after {st.end_ns} ns"
+                f"{time_back(st.end_ns, int(t.time_ns[0]))}",
                 file=t.file,
                 channel=t.time_source or None,
             )
@@ -214,8 +215,20 @@ class RunSink:
             self.mcap_file.close()
 
 
-def check_complete(stats: dict[str, TableStats], cmap: ChannelMap, source_file: str) -> None:
-    """Whole-source checks that no single chunk can make."""
+def check_complete(
+    stats: dict[str, TableStats], cmap: ChannelMap, source_file: str, groups: set[str] | None = None
+) -> None:
+    """Whole-source checks that no single chunk can make; ``groups``: the
+    groups / topics the reader found in the file (None: not known)."""
+    for spec in cmap.channels.values():
+        wanted = spec.group or spec.topic or cmap.group or cmap.topic
+        if groups is not None and wanted is not None and wanted not in groups:
+            kind = "topic" if spec.topic or (cmap.topic and not spec.group) else "group"
+            raise InputFileError(
+                f"{kind} '{wanted}' not found (found: {excerpt_list(sorted(groups)) or 'none'})",
+                file=source_file,
+                channel=spec.name,
+            )
     if MAIN_TABLE not in stats:
         raise InputFileError("the channels mapped on the main clock have no samples", file=source_file)
     for spec in cmap.channels.values():

@@ -76,9 +76,11 @@ def _read_into(
         try:
             offsets: dict[str, int] = {}
             join = FileJoin(sources)
+            groups: set[str] | None = None  # what the reader found in the file(s), for check_complete
             for raw, fraction, part in chunks(type_hints):
                 if not isinstance(raw, Recording):
                     _check_losses(raw, best_effort, sink.warnings)
+                    groups = (groups or set()) | set(raw.groups)
                 rec = (
                     raw
                     if isinstance(raw, Recording)
@@ -102,7 +104,7 @@ def _read_into(
         except BaseException:
             sink.abort()
             raise
-        check_complete(sink.stats, cmap, sink.source_file or source.name)
+        check_complete(sink.stats, cmap, sink.source_file or source.name, groups)
         counts = sink.close()
         sink.clocks, notes = check_clocks(sink.stats, cmap, MAIN_TABLE, sink.source_file or source.name)
         sink.warnings.extend(notes)

@@ -19,6 +19,15 @@ READERS: dict[str, Reader] = {
 }
 
 
+def _head(path: Path) -> bytes:
+    """The file's first 4 KiB, for the detectors."""
+    try:
+        with path.open("rb") as f:
+            return f.read(4096)
+    except OSError as exc:
+        raise InputFileError(f"cannot read: {exc.strerror}", file=path) from None
+
+
 def reader_for(path: Path, forced: str | None) -> Reader:
     """The reader for ``path``: ``forced`` if given, otherwise detected."""
     if forced is not None:
@@ -26,12 +35,18 @@ def reader_for(path: Path, forced: str | None) -> Reader:
             raise InputFileError(
                 f"format '{forced}' has no reader (available: {', '.join(READERS)})", file=path
             )
+        # a binary format's signature is unambiguous: a map that names another
+        # format is wrong (a reader's own error would mislead: "line 5: 2 fields")
+        head = _head(path)
+        signed = next((f for f in READERS if f != "csv" and READERS[f].detect(head, path)), None)
+        if signed is not None and signed != forced:
+            raise InputFileError(
+                f"the map's [source] format is '{forced}' but the file is {signed} (its signature); "
+                f'write format = "{signed}", or leave format out to detect it',
+                file=path,
+            )
         return READERS[forced]
-    try:
-        with path.open("rb") as f:
-            head = f.read(4096)
-    except OSError as exc:
-        raise InputFileError(f"cannot read: {exc.strerror}", file=path) from None
+    head = _head(path)
     if not head:
         raise InputFileError("file is empty", file=path)
     # content first: binary formats' magic bytes are unambiguous, and CSV's

@@ -234,11 +234,17 @@ def raise_for_text_error(
     ) from None
 
 
-def check_header(names_of: Any, path: Path) -> list[str]:
+def check_header(names_of: Any, path: Path, encoding: str = "utf-8", where: str = "[source]") -> list[str]:
+    """The header's column names, each once; ``encoding`` the one they were
+    read in, ``where`` the map's table that sets it (for the message)."""
     try:
         names = list(names_of())  # header cells are not UTF-8-checked by the parser
     except UnicodeError:
-        raise InputFileError("header row is not UTF-8 text (a binary file?)", file=path) from None
+        raise InputFileError(
+            f'header row is not {encoding} text: another encoding? set encoding = "latin-1" '
+            f"(or the one the file is written in) in the map's {where}; else not a text file",
+            file=path,
+        ) from None
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         raise InputFileError(f"header names column '{excerpt(dup)}' twice", file=path)
@@ -253,6 +259,7 @@ def read_text_table(
     column_types: dict[str, pa.DataType],
     who: dict[str, str],
     encoding: str = "utf-8",
+    where: str = "[source]",
 ) -> pa.Table:
     """Read a whole delimited file into Arrow; errors name the file, column and line.
 
@@ -278,7 +285,7 @@ def read_text_table(
         break
     else:  # pragma: no cover - 64 widenings cannot happen with 3 types per column
         raise InputFileError("column types do not settle", file=path)
-    check_header(lambda: table.column_names, path)
+    check_header(lambda: table.column_names, path, encoding, where)
     if table.num_rows == 0:
         raise InputFileError("has a header but no data rows", file=path)
     return table

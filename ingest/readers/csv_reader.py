@@ -255,7 +255,7 @@ def iter_read(
             )
         except (pa.ArrowInvalid, UnicodeError) as exc:
             raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding)
-        names = check_header(lambda: reader.schema.names, path)
+        names = check_header(lambda: reader.schema.names, path, cmap.encoding)
         offset = 0
         kinds: dict[str, str] = {}
         pending: list[pa.RecordBatch] = []
