@@ -240,3 +240,21 @@ def test_help_lists_every_design_command() -> None:
     assert result.exit_code == 0
     for command in ("simulate", "ingest", "estimate", "calibrate", "report", "view", "export", "run", "demo"):
         assert command in result.output
+
+
+@pytest.mark.parametrize(
+    "command, words",
+    [
+        ("simulate", ["mean train speed [km/h]", "run length [km]"]),
+        ("estimate", ["chunk length for --streaming [s]"]),
+        ("ingest", ["[source] format and time", "[reference]"]),
+    ],
+)
+def test_help_keeps_units_and_map_tables_in_brackets(command: str, words: list[str]) -> None:
+    """Help text is plain (no Rich markup), so "[km/h]" and "[source]" are
+    shown, not taken for style tags and dropped."""
+    result = runner.invoke(app, [command, "--help"], terminal_width=200)
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    for w in words:
+        assert w in text, (w, text)

@@ -27,6 +27,9 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # plain help: Rich markup would take the units in brackets ("[km/h]", "[s]") for style tags
+    # and drop them, and the channel map's table names ("[source]") with them
+    rich_markup_mode=None,
 )
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -165,7 +168,9 @@ def ingest(
     raw: Annotated[list[Path], typer.Argument(help="raw recording file(s)")],
     map: Annotated[Path, typer.Option("--map", help="channel map (TOML)")],
     out: Annotated[Path, typer.Option("--out", help="campaign folder")],
-    reference: Annotated[Path | None, typer.Option(help="optical TG reference file")] = None,
+    reference: Annotated[
+        Path | None, typer.Option(help="optical TG reference file (read as the map's [reference] says)")
+    ] = None,
     run_id: Annotated[str | None, typer.Option(help="run id (default: the file name)")] = None,
     force: Annotated[bool, typer.Option(help="re-ingest even if already done")] = False,
     quiet: Annotated[bool, typer.Option(help="no progress output")] = False,
@@ -186,7 +191,17 @@ def ingest(
         ),
     ] = False,
 ) -> None:
-    """Convert raw telemetry into CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json)."""
+    """Convert raw telemetry into CAMPAIGN/runs/<run_id>/ (Parquet, MCAP, run.json).
+
+    The channel map (TOML, written once per DAQ) says which column of the file
+    is which channel and in which unit: [source] format and time (CSV: also
+    delimiter, decimal, encoding), [channels] Q_fR, Q_fL, Q_rR, Q_rL, speed,
+    tacho or odometer, [run] start_chainage_m and direction, and optionally
+    [reference].  Complete examples: the channels.toml that `trackforce
+    simulate` writes beside its recording, samples/campaign/*/channels.toml;
+    every key: docs/design.md, "The channel map".  A mapped column the file
+    does not have is refused with the names the file has.
+    """
     from trackforce.stages.ingest import ingest as ingest_stage
 
     ingest_stage(
