@@ -216,6 +216,12 @@ def test_run_without_reference_still_estimates(sim_stop: Path, tmp_path: Path) -
         ('model = "halfcoach3"\n[params]\nm1 = -2300.0\n', ["m1", "not physical"]),
         ('model = "halfcoach5"\n[params]\nk_p = 0\n', ["k_p", "not physical"]),
         ("[params]\nm9 = 1.0\n", ["unknown parameter", "m9"]),
+        # a channel map given for --params, an empty file: not the defaults, silently
+        (
+            '[source]\nformat = "csv"\n[channels]\nQ_fR = { column = "Q" }\n',
+            ["no vehicle parameters", "channel map?"],
+        ),
+        ("", ["no vehicle parameters", "[params]"]),
     ],
 )
 def test_non_physical_params_refused(sim_stop: Path, tmp_path: Path, toml: str, words: list[str]) -> None:

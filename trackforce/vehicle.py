@@ -42,6 +42,13 @@ def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, Vehi
             f"parameters are for model {file_model!r}, but --model {model!r} was asked", file=path
         )
     values = doc.get("params", {k: v for k, v in doc.items() if not isinstance(v, dict) and k != "model"})
+    if not values and file_model is None:  # nothing of a vehicle: defaults would be used silently
+        what = " (its [source] / [channels]: a channel map?)" if {"source", "channels"} & set(doc) else ""
+        raise ConfigError(
+            f"holds no vehicle parameters{what}: a VEHICLE.toml has model = \"...\" and a [params] "
+            "table, as `trackforce calibrate --out` writes it",
+            file=path,
+        )
     name = model or file_model or _model_of(values, path)
     try:
         return name, get_model(name).params_type.from_mapping(values, where=str(path))
