@@ -9,9 +9,12 @@ import numpy as np
 import scipy.signal
 
 from estimator.bands import Band, bandpass
+from estimator.causal_band import CausalBand, delay_from_bins_m
+from estimator.causal_gaps import causal_restarts, causal_settle_s, fill_dropouts, hold_nan, settle_note
 from estimator.gaps import bridge, fill_gaps, nan_runs
 from estimator.gridding import Gridder
 from estimator.inputs import SETTLE_SHARE, ModelInputs, prepare_inputs, sample_rate_hz
+from estimator.line_follow import line_follower
 from estimator.models import VehicleParams
 from estimator.profile import (
     EstimateConfig,
@@ -23,16 +26,6 @@ from estimator.profile import (
     check_length,
     finish_profile,
     make_plan,
-)
-from estimator.streaming import (
-    CausalBand,
-    causal_restarts,
-    causal_settle_s,
-    delay_from_bins_m,
-    fill_dropouts,
-    hold_nan,
-    line_follower,
-    settle_note,
 )
 
 
@@ -296,12 +289,12 @@ def causal_profile(
     forward only (``sosfilt`` from rest) over the whole array, no chunks, no
     carried state; what :class:`estimator.streaming.StreamingEstimator` must
     reproduce chunk by chunk.  The lines ("auto") are tracked all along as
-    the streaming run tracks them (:class:`estimator.streaming.LineFollower`);
-    after a stop the filters restart (:class:`estimator.streaming.CausalBand`); short
+    the streaming run tracks them (:class:`estimator.line_follow.LineFollower`);
+    after a stop the filters restart (:class:`estimator.causal_band.CausalBand`); short
     dropouts are filled as the batch fills them, long ones held at the last
     value and masked, and the model's settling after them and after the start
-    (:func:`estimator.streaming.causal_restarts`, by ``gap_settle`` as the
-    batch; :func:`estimator.streaming.fill_dropouts`: the fill looks ahead by at
+    (:func:`estimator.causal_gaps.causal_restarts`, by ``gap_settle`` as the
+    batch; :func:`estimator.causal_gaps.fill_dropouts`: the fill looks ahead by at
     most ``max_gap_s`` + the AR context, as the streaming run holds back); the speed, when derived, is the causal
     0.5 s low-pass of the backward difference of distance."""
     spec = config.spec

@@ -170,7 +170,7 @@ def fill_reach(order: int, context: int) -> int:
     samples within this many of the run (the AR context each side, cut at the
     neighbouring runs; a straight line reads the one finite sample each side).
     A caller that fills a stream window by window
-    (:class:`estimator.streaming.DropoutFill`) holds a short run back until it
+    (:class:`estimator.causal_gaps.DropoutFill`) holds a short run back until it
     has this many samples after it, and keeps at least twice this (plus
     the longest short run) before it; the result is then :func:`fill_gaps` on the whole
     record.  Keep it in step with :func:`fill_gaps` (tests/test_streaming_gaps.py

@@ -18,7 +18,7 @@ causal=True)`` is the causal computation over the whole record at once,
 :func:`estimator.batch.causal_profile`, which the streaming one reproduces).  The input preparation
 is :mod:`estimator.inputs`, the distance bins :mod:`estimator.gridding`, the
 reference's filter :mod:`estimator.reference`.  Streaming has a delay, reported in
-metres and measured (:func:`estimator.streaming.delay_from_bins_m`); its
+metres and measured (:func:`estimator.causal_band.delay_from_bins_m`); its
 band-pass is the batch's magnitude run causally (:attr:`estimator.bands.BandPass.causal_sos`).
 """
 

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from estimator.batch import estimate_profile, restart_segments
+from estimator.causal_band import CausalBand
 from estimator.gaps import bridge, fill_gaps
 from estimator.lines import detect_lines_hz, notch_tracked_inplace, track_lines
 from estimator.models.halfcoach5 import HalfCoach5Params
 from estimator.profile import EstimateConfig, Geometry
-from estimator.streaming import CausalBand, StreamingEstimator
+from estimator.streaming import StreamingEstimator
 
 FS = 1000.0
 

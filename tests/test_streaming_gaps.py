@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from estimator.batch import estimate_profile
+from estimator.causal_gaps import DropoutFill, Released, fill_dropouts
 from estimator.gaps import fill_gaps, fill_reach
 from estimator.inputs import gap_fill_orders
 from estimator.models.halfcoach5 import HalfCoach5Params
 from estimator.profile import EstimateConfig, Geometry
-from estimator.streaming import DropoutFill, Released, StreamingEstimator, fill_dropouts
+from estimator.streaming import StreamingEstimator
 
 FS = 1000.0
 CFG = EstimateConfig(model="halfcoach5", line_hz=None)
@@ -265,9 +266,9 @@ def test_causal_restarts_mask_the_models_settling_from_where_the_rear_bogie_leav
     and after the start, counted from the last sample whose look-back
     (coach10's rear bogie, 2 l_b behind) still meets them; "fixed" masks
     ``gap_settle_s`` from the dropout itself and ignores the look-back."""
+    from estimator.causal_gaps import causal_restarts, causal_settle_s
     from estimator.inputs import band_low_hz, model_settle_s
     from estimator.models.coach10 import Coach10Params
-    from estimator.streaming import causal_restarts, causal_settle_s
 
     params = Coach10Params()
     cfg = replace(CFG, model="coach10")

@@ -45,7 +45,7 @@ def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, Vehi
     if not values and file_model is None:  # nothing of a vehicle: defaults would be used silently
         what = " (its [source] / [channels]: a channel map?)" if {"source", "channels"} & set(doc) else ""
         raise ConfigError(
-            f"holds no vehicle parameters{what}: a VEHICLE.toml has model = \"...\" and a [params] "
+            f'holds no vehicle parameters{what}: a VEHICLE.toml has model = "..." and a [params] '
             "table, as `trackforce calibrate --out` writes it",
             file=path,
         )
