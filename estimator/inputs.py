@@ -45,14 +45,21 @@ def gap_fill_orders(config: EstimateConfig, fs: float) -> tuple[int, int]:
     return order, 10 * order
 
 
-#: a wrong model state has settled when its slowest mode is down to this share (40 dB)
+#: an impulse response has died out when it is down to this share (40 dB): the band-pass's
+#: reach (estimator.batch.leak_bins); the model's settling after a restart uses
+#: ``EstimateConfig.settle_share`` (10 %: what it leaves is below the run's own error)
 SETTLE_SHARE = 0.01
 
 
 def model_settle_s(
-    spec: ModelSpec, params: VehicleParams, fs_hz: float, highpass_hz: float, band_low_hz: float
+    spec: ModelSpec,
+    params: VehicleParams,
+    fs_hz: float,
+    highpass_hz: float,
+    band_low_hz: float,
+    share: float = SETTLE_SHARE,
 ) -> float:
-    """The time [s] the model's slowest mode takes to decay to ``SETTLE_SHARE``
+    """The time [s] the model's slowest mode takes to decay to ``share``
     of a wrong start (after a filled long dropout, or from rest at the run's
     start): ln(1 / share) / sigma_min over the model's poles, leaving out the
     high-pass's own poles and every mode slower than ``band_low_hz`` (the
@@ -67,7 +74,7 @@ def model_settle_s(
     in_band = np.abs(poles) >= 2 * np.pi * band_low_hz
     sigma = -poles.real[~near_hp & in_band]
     sigma = sigma[sigma > 0]
-    return float(np.log(1.0 / SETTLE_SHARE) / sigma.min()) if sigma.size else 0.0
+    return float(np.log(1.0 / share) / sigma.min()) if sigma.size else 0.0
 
 
 def band_low_hz(config: EstimateConfig) -> float:
@@ -235,7 +242,9 @@ def prepare_inputs(
         bad |= long_gaps
     dist = smooth_distance(distance_m, fs, overwrite_input=overwrite_input)
     if config.gap_settle == "model":
-        settle_s = model_settle_s(spec, params, fs, config.highpass_hz, band_low_hz(config))
+        settle_s = model_settle_s(
+            spec, params, fs, config.highpass_hz, band_low_hz(config), config.settle_share
+        )
         bad = restart_mask(bad, dist, spec, params, int(round(settle_s * fs)), inputs.shape[0])
         notes.append(f"masked {settle_s:.2f} s after each long dropout and the start (the model's settling)")
     else:

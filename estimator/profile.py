@@ -70,6 +70,11 @@ class EstimateConfig:
     # bridged dropouts are filled by an autoregressive interpolation with this
     # memory [s] (0: a straight line; estimator.gaps.fill_gaps)
     gap_ar_s: float = 0.05
+    # batch ("model" settling): the masked settling lasts until the model's slowest
+    # mode is down to this share of a wrong start (estimator.inputs.model_settle_s):
+    # 0.1 = half the time to 1 %; the bins between the two carry no more error than
+    # the rest of the run (dev seeds, both worlds: docs/accuracy.md "Restarts")
+    settle_share: float = 0.1
     notches: bool | None = None
     line_hz: float | Literal["auto"] | None = "auto"
     # batch: the model runs at about this rate (None: the recording's)
@@ -92,6 +97,8 @@ class EstimateConfig:
             raise ParameterError(f"gap_settle {self.gap_settle!r} must be 'model' or 'fixed'")
         if not self.gap_ar_s >= 0:
             raise ParameterError(f"gap_ar_s {self.gap_ar_s!r} must be >= 0")
+        if not 0 < self.settle_share < 1:
+            raise ParameterError(f"settle_share {self.settle_share!r} must be in (0, 1)")
         if not self.max_gap_s >= 0:
             raise ParameterError(f"max_gap_s {self.max_gap_s!r} must be >= 0")
         if self.wheel_circumference_m is not None and not self.wheel_circumference_m > 2 * self.step_m:
@@ -118,6 +125,7 @@ class EstimateConfig:
             "gap_settle_s": self.gap_settle_s,
             "gap_settle": self.gap_settle,
             "gap_ar_s": self.gap_ar_s,
+            "settle_share": self.settle_share,
             "notches": self.use_notches,
             "line_hz": self.line_hz,
             "wheel_circumference_m": self.wheel_circumference_m,
