@@ -73,18 +73,28 @@ def test_a_joint_fill_of_one_run_is_the_single_run_fill() -> None:
 # --- the model's settling time, from its poles ---
 
 
+@pytest.mark.parametrize("share", [0.01, EstimateConfig().settle_share])
 @pytest.mark.parametrize(
     "model, params, chain",
     [("coach10", Coach10Params(), coach10_chain), ("halfcoach5", HalfCoach5Params(), halfcoach5_chain)],
 )
-def test_model_settle_time_is_its_slowest_suspension_mode_down_to_one_percent(model, params, chain) -> None:
+def test_model_settle_time_is_its_slowest_suspension_mode_down_to_the_share(model, params, chain, share) -> None:
     # oracle: the literal (drifting) state space's eigenvalues, rigid zeros left out
     a, *_ = chain(params).literal_state_space()
     lam = np.linalg.eigvals(a)
     sigma = -lam.real[np.abs(lam) > 2 * np.pi * 0.5]  # rigid zeros and drifts below the band left out
-    expected = np.log(100.0) / sigma.min()
-    got = model_settle_s(get_model(model), params, 250.0, 0.1, 0.5)
+    expected = np.log(1.0 / share) / sigma.min()
+    got = model_settle_s(get_model(model), params, 250.0, 0.1, 0.5, share)
     assert got == pytest.approx(expected, rel=1e-6)
+
+
+def test_the_default_settling_is_half_the_time_to_one_percent() -> None:
+    """docs/accuracy.md ("Restarts"): the bins between the model's 10 % and 1 %
+    settling carry no more error than the rest of the run, so the batch masks
+    to 10 %: ln(10) / ln(100) of the time."""
+    spec, p = get_model("coach10"), Coach10Params()
+    short = model_settle_s(spec, p, 250.0, 0.1, 0.5, EstimateConfig().settle_share)
+    assert short == pytest.approx(0.5 * model_settle_s(spec, p, 250.0, 0.1, 0.5, 0.01), rel=1e-9)
 
 
 def test_a_mode_below_the_band_does_not_set_the_settling() -> None:
@@ -115,7 +125,7 @@ def run_a() -> dict:
     return {"t": t, "f": f, "d": sim.x_tg_m.copy(), "v": sim.v_kmh / 3.6}
 
 
-def _estimate(run: dict, f: np.ndarray, start: int = 0):
+def _estimate(run: dict, f: np.ndarray, start: int = 0, config: EstimateConfig | None = None):
     return estimate_profile(
         run["t"][start:],
         f[:, start:],
@@ -123,7 +133,7 @@ def _estimate(run: dict, f: np.ndarray, start: int = 0):
         run["v"][start:],
         Coach10Params(),
         Geometry(),
-        EstimateConfig(),
+        config or EstimateConfig(),
     )
 
 
@@ -167,12 +177,37 @@ def test_beside_a_long_dropout_the_estimate_is_the_one_without_it(run_a: dict) -
     err = np.abs(a - b)[both]
     assert np.sqrt(np.mean(err**2)) < 0.02 * sig
     assert err.max() < 0.3 * sig
-    # the masked stretches: each at most the dropout, the model's settling after it, its
-    # look-back (the rear bogie) and the band-pass's reach on both sides long
-    settle_s = model_settle_s(get_model("coach10"), Coach10Params(), 250.0, 0.1, 0.5)
+    # the masked stretches: each at least the dropout, the model's settling after it and
+    # the band-pass's reach on both sides long, at most that and its look-back (the rear bogie)
+    settle_s = model_settle_s(get_model("coach10"), Coach10Params(), 250.0, 0.1, 0.5, EstimateConfig().settle_share)
     v = float(np.median(run_a["v"]))
     reach_m = leak_bins(Band.D1, 0.25) * 0.25
     extra = ~np.isfinite(b) & np.isfinite(a)
     assert len(nan_runs(extra)) == len(starts)
     for lo, hi in nan_runs(extra):
+        assert (hi - lo) * 0.25 >= v * (0.08 + settle_s) + 2 * reach_m - 2.0
         assert (hi - lo) * 0.25 <= v * (0.08 + settle_s + 0.1) + 2 * Coach10Params().l_b + 2 * reach_m + 2.0
+
+
+def test_the_settling_the_default_no_longer_masks_agrees_with_the_estimate_without_the_dropout(
+    run_a: dict,
+) -> None:
+    """The bins between the model's 10 % settling (the default) and its 1 %
+    settling after an 80 ms dropout: valid now, and there the estimate is
+    the one made without the dropout to within a tenth of the signal."""
+    fs = 1e9 / np.median(np.diff(run_a["t"]))
+    whole = _estimate(run_a, run_a["f"])
+    f = run_a["f"].copy()
+    for s in (12.0, 22.0, 32.0):
+        f[:, int(s * fs) : int(s * fs) + 80] = np.nan
+    strict = _estimate(run_a, f, config=EstimateConfig(settle_share=0.01))
+    default = _estimate(run_a, f)
+    a, b, _ = _on_common_bins(whole, default)
+    _, c, _ = _on_common_bins(whole, strict)
+    freed = np.isfinite(b) & ~np.isfinite(c) & np.isfinite(a)
+    v = float(np.median(run_a["v"]))
+    settle_s = model_settle_s(get_model("coach10"), Coach10Params(), 250.0, 0.1, 0.5, 0.01)
+    # about half the settling of each dropout, front and rear bogie: freed, not a few stray bins
+    assert freed.sum() * 0.25 > 3 * 0.5 * v * 0.5 * settle_s
+    sig = np.sqrt(np.nanmean(whole.estimate_mm**2))
+    assert np.sqrt(np.mean((a[freed] - b[freed]) ** 2)) < 0.1 * sig
