@@ -81,7 +81,9 @@ def _whole_array_prepare(t, f, d, v, params, config):
     hit[0] = True
     if spec.uses_history:
         hit |= (spec.expand(np.vstack([hit.astype(float)] * inputs.shape[0]), dist, params) > 0).any(axis=0)
-    bad = extend_forward(hit, int(round(model_settle_s(spec, params, fs, config.highpass_hz, 0.5, config.settle_share) * fs)))
+    bad = extend_forward(
+        hit, int(round(model_settle_s(spec, params, fs, config.highpass_hz, 0.5, config.settle_share) * fs))
+    )
     speed = np.gradient(dist, 1.0 / fs) if v is None else v
     bad |= ~(speed >= max(config.min_speed_mps, 1e-3))
     u = spec.expand(filled, dist, params)

@@ -78,7 +78,9 @@ def test_a_joint_fill_of_one_run_is_the_single_run_fill() -> None:
     "model, params, chain",
     [("coach10", Coach10Params(), coach10_chain), ("halfcoach5", HalfCoach5Params(), halfcoach5_chain)],
 )
-def test_model_settle_time_is_its_slowest_suspension_mode_down_to_the_share(model, params, chain, share) -> None:
+def test_model_settle_time_is_its_slowest_suspension_mode_down_to_the_share(
+    model, params, chain, share
+) -> None:
     # oracle: the literal (drifting) state space's eigenvalues, rigid zeros left out
     a, *_ = chain(params).literal_state_space()
     lam = np.linalg.eigvals(a)
@@ -179,7 +181,9 @@ def test_beside_a_long_dropout_the_estimate_is_the_one_without_it(run_a: dict) -
     assert err.max() < 0.3 * sig
     # the masked stretches: each at least the dropout, the model's settling after it and
     # the band-pass's reach on both sides long, at most that and its look-back (the rear bogie)
-    settle_s = model_settle_s(get_model("coach10"), Coach10Params(), 250.0, 0.1, 0.5, EstimateConfig().settle_share)
+    settle_s = model_settle_s(
+        get_model("coach10"), Coach10Params(), 250.0, 0.1, 0.5, EstimateConfig().settle_share
+    )
     v = float(np.median(run_a["v"]))
     reach_m = leak_bins(Band.D1, 0.25) * 0.25
     extra = ~np.isfinite(b) & np.isfinite(a)
