@@ -99,6 +99,14 @@ def test_the_default_settling_is_half_the_time_to_one_percent() -> None:
     assert short == pytest.approx(0.5 * model_settle_s(spec, p, 250.0, 0.1, 0.5, 0.01), rel=1e-9)
 
 
+@pytest.mark.parametrize("share", [0.0, 1.0, -0.1, float("nan")])
+def test_a_settle_share_outside_zero_to_one_is_refused(share: float) -> None:
+    from schemas.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="settle_share .* must be in \\(0, 1\\)"):
+        EstimateConfig(settle_share=share)
+
+
 def test_a_mode_below_the_band_does_not_set_the_settling() -> None:
     """A calibration can leave a slow real pole (world B's unbounded halfcoach3:
     0.05 / s); its drift is below D1 at any valid speed and must not mask the run."""
