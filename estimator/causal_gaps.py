@@ -16,6 +16,8 @@ from estimator.models import VehicleParams
 from estimator.models.base import ModelSpec
 from estimator.profile import EstimateConfig
 
+CAUSAL_SETTLE_SHARE = 0.01  # the causal paths settle to 1 % (see causal_settle_s)
+
 
 @dataclass(frozen=True)
 class Released:
@@ -213,10 +215,17 @@ def hold_nan(u: np.ndarray, hold: np.ndarray) -> np.ndarray:
 def causal_settle_s(config: EstimateConfig, spec: ModelSpec, params: VehicleParams, fs_hz: float) -> float:
     """How long [s] the causal paths (streaming and the batch causal one) mask
     after each long dropout and after the start: with ``config.gap_settle``
-    "model" the model's own settling time, as the batch
-    (:func:`estimator.inputs.model_settle_s`), else ``config.gap_settle_s``."""
+    "model" the model's own settling time (:func:`estimator.inputs.model_settle_s`)
+    to 1 % of a wrong start, else ``config.gap_settle_s``.  Not to the batch's
+    ``config.settle_share`` (10 %): the batch also masks the band-pass's reach
+    beside every masked stretch, which a causal filter cannot look ahead for;
+    settled to 10 % the first valid streaming bins after a start carry 16.6 %
+    of the signal's rms against a stream already running (4.2 % at 1 %,
+    tests/test_streaming_gaps.py)."""
     if config.gap_settle == "model":
-        return model_settle_s(spec, params, fs_hz, config.highpass_hz, band_low_hz(config))
+        return model_settle_s(
+            spec, params, fs_hz, config.highpass_hz, band_low_hz(config), CAUSAL_SETTLE_SHARE
+        )
     return config.gap_settle_s
 
 
