@@ -83,6 +83,45 @@ TRANSFER_MATTERS = 0.1
 #: configured band only.  Chosen by the worst case over both worlds and two dev seed sets
 #: (docs/accuracy.md): speeds 0.925, band 0.927 (a tie; next worst 0.953 against 0.927), d1 0.916
 OBJECTIVE: Literal["speeds", "band", "d1"] = "speeds"
+#: standard gravity [m/s^2]
+G_MPS2 = 9.80665
+#: the static weight on the instrumented bogie (the mean of the four measured forces' sum)
+#: constrains the model's masses: sd of log(model's weight / measured weight).  An IWS is
+#: calibrated in force to about 1-3 % per wheel (gain, taring offset) and the carbody's centre
+#: of mass need not be midway between the bogies: 5 %, a physical tolerance, not tuned (on the
+#: dev seeds 2 % was measured beside it: docs/accuracy.md "Decisions").  None: not used
+WEIGHT_SD: float | None = 0.05
+#: per model, the mass [kg] the instrumented bogie's four wheels carry at rest, as a sum of
+#: its parameters (the carbody's share midway between its bogies).  Only the default model: the
+#: paper's halfcoach3 is calibrated as the paper did (and halfcoach5 was not measured with it)
+BOGIE_MASS_KG: dict[str, dict[str, float]] = {"coach10": {"m_w": 2.0, "m_b": 1.0, "m_c": 0.5}}
+
+
+def bogie_mass_kg(model: str, params: VehicleParams) -> float | None:
+    """The mass [kg] the instrumented bogie's wheels carry at rest in ``model`` with ``params``
+    (None: the model has no such sum in ``BOGIE_MASS_KG``).
+
+    Examples
+    --------
+    >>> from estimator.models import get_model
+    >>> bogie_mass_kg("coach10", get_model("coach10").params_type())
+    23480.0
+    >>> bogie_mass_kg("halfcoach3", get_model("halfcoach3").params_type()) is None
+    True
+    """
+    coef = BOGIE_MASS_KG.get(model)
+    if coef is None:
+        return None
+    return float(sum(c * getattr(params, n) for n, c in coef.items()))
+
+
+def static_load_n(forces_n: np.ndarray) -> float:
+    """The static weight [N] on the instrumented bogie: the mean over the run of the four
+    forces' sum (samples where one is missing left out; NaN if none is whole)."""
+    f = np.asarray(forces_n, dtype=np.float64)
+    total = f.sum(axis=0)
+    ok = np.isfinite(total)
+    return float(total[ok].mean()) if ok.any() else float("nan")
 
 
 def target_speeds_kmh(speed_kmh: float, transfer_kmh: tuple[float, float]) -> tuple[float, ...]:
@@ -230,6 +269,9 @@ class CalibrationResult:
     transfer: tuple[TransferCheck, ...] = ()
     #: the calibration runs' median speeds [km/h]
     run_speeds_kmh: tuple[float, ...] = ()
+    #: the mass on the instrumented bogie [kg]: measured (static weight / g), the fitted
+    #: model's (``BOGIE_MASS_KG``); None: the fit did not use the weight
+    weight_kg: tuple[float, float] | None = None
 
     def matters_elsewhere(self) -> dict[str, list[float]]:
         """Unidentified parameters whose uncertainty alone moves the estimate at a target
@@ -303,6 +345,7 @@ class CalibrationResult:
             "weak_directions": list(self.weak_directions),
             "transfer": [t.to_dict() for t in self.transfer],
             "run_speeds_kmh": list(self.run_speeds_kmh),
+            "weight_kg": None if self.weight_kg is None else list(self.weight_kg),
             "unidentified_matters_at_kmh": self.matters_elsewhere(),
             "warnings": self.warnings(),
         }
@@ -612,6 +655,9 @@ class CalibrationRun:
     #: the run's inputs already prepared at :func:`cal_rate_hz` (memory: a long
     #: recording need not be held through the fit)
     prepared: ModelInputs | None = None
+    #: the static weight on the instrumented bogie [N] (:func:`static_load_n` of the raw
+    #: forces; None: the masses are fitted without it)
+    static_load_n: float | None = None
 
 
 def calibrate(
@@ -632,6 +678,7 @@ def calibrate(
     bounded: bool = True,
     transfer_kmh: tuple[float, float] | None = TRANSFER_KMH,
     reference_level_mm: np.ndarray | None = None,
+    static_load: float | None = None,
 ) -> CalibrationResult:
     """Fit ``names`` (default: the model's fitted set) of ``start`` (default:
     the model's defaults) so that the estimate matches ``reference_mm``.
@@ -639,7 +686,8 @@ def calibrate(
     ``grid_profile`` is an estimate of the same run (any parameters) that
     gives the grid and the valid mask; ``reference_mm`` is the band-passed
     reference on that grid; ``reference_level_mm`` the same before the
-    band-pass (without it the fit runs in the configured band).  On a run longer than 1.5 ``max_fit_m`` the fit
+    band-pass (without it the fit runs in the configured band); ``static_load`` the static
+    weight on the instrumented bogie [N] (:data:`WEIGHT_SD`).  On a run longer than 1.5 ``max_fit_m`` the fit
     uses four evenly spread windows totalling ``max_fit_m`` (None: all; 8 km windows were measured to land in a worse optimum than 12 km);
     the figures before and after are on the whole run.
 
@@ -657,6 +705,7 @@ def calibrate(
         grid_profile,
         reference_mm,
         reference_level_mm,
+        static_load_n=static_load,
     )
     return calibrate_runs(
         [run], start, names, max_evaluations, ftol, max_fit_m, bounded=bounded, transfer_kmh=transfer_kmh
@@ -732,6 +781,27 @@ def calibrate_runs(
             start, **{n: float(p0[n] * np.exp(v)) for n, v in zip(names, x, strict=True)}
         )
 
+    # the static weight: the measured mean force on the instrumented bogie pins its masses' sum
+    loads = [r.static_load_n for r in runs if r.static_load_n is not None and r.static_load_n > 0]
+    coef = BOGIE_MASS_KG.get(spec.name, {})
+    mass_kg = float(np.mean(loads)) / G_MPS2 if bounded and WEIGHT_SD and loads and coef else None
+
+    def weight_rows(x: np.ndarray) -> list[np.ndarray]:
+        """The weight's residual, (log model mass - log measured) / WEIGHT_SD (none without it)."""
+        if mass_kg is None or WEIGHT_SD is None:
+            return []
+        return [np.array([np.log(bogie_mass_kg(spec.name, params_of(x)) / mass_kg) / WEIGHT_SD])]
+
+    def weight_precision(x: np.ndarray) -> np.ndarray:
+        """The weight's information on the log-parameters (k, k), at ``x``."""
+        if mass_kg is None or WEIGHT_SD is None:
+            return np.zeros((k, k))
+        p = params_of(x)
+        total = bogie_mass_kg(spec.name, p)
+        assert total is not None
+        g = np.array([coef.get(n, 0.0) * getattr(p, n) / total for n in names]) / WEIGHT_SD
+        return np.outer(g, g)
+
     n_eval = 0
     whiten = 1.0  # 1 / (residual sd * sqrt(m / n_effective)): the data term in units of its noise
 
@@ -749,7 +819,7 @@ def calibrate_runs(
             r = np.full(n_res, 1e3)
         if not bounded:
             return r
-        return np.concatenate([whiten * r, (x - centre) / sd_prior])
+        return np.concatenate([whiten * r, (x - centre) / sd_prior, *weight_rows(x)])
 
     def figures(p: VehicleParams, mask: np.ndarray | None = None) -> tuple[float, float]:
         ok = prob.ok_band if mask is None else prob.ok_band & mask
@@ -819,7 +889,7 @@ def calibrate_runs(
         # posterior covariance, sandwich form: A^-1 (S + P) A^-1, A = Jd'Jd + P, S the
         # long-run covariance of the data scores (the residual is correlated along the track;
         # S = Jd'Jd when the whitening is exact, and then this is (Jd'Jd + P)^-1)
-        prec = np.diag(1.0 / sd_prior**2)
+        prec = np.diag(1.0 / sd_prior**2) + weight_precision(res.x)
         a_inv = np.linalg.pinv(jd.T @ jd + prec)
         cov = a_inv @ (_score_covariance(jd, rd, max_lag, segs) + prec) @ a_inv
         sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
@@ -882,6 +952,7 @@ def calibrate_runs(
         weak_directions=tuple(weak),
         transfer=transfer,
         run_speeds_kmh=tuple(p.speed_kmh for p in (prob.probs if isinstance(prob, _Joint) else [prob])),
+        weight_kg=None if mass_kg is None else (mass_kg, float(bogie_mass_kg(spec.name, fitted) or 0.0)),
     )
 
 

@@ -8,7 +8,9 @@ truncated to BOUNDS: exactly the MAP's prior); the reference is the rail level
 the estimator's model with those true parameters reads from a force record
 (the only case where a "true" parameter exists: estimator parameters are
 effective ones, not a simulator's), plus correlated noise (a 2 m moving average
-of white noise, 15 % of the level's rms).  The run is calibrated in D1 from the
+of white noise, 15 % of the level's rms); for a model whose masses the static
+weight constrains (``BOGIE_MASS_KG``), the measured weight is the true vehicle's
+times a log-normal force error of ``WEIGHT_SD``, as the MAP assumes.  The run is calibrated in D1 from the
 defaults and each fitted parameter's error in log space is compared with its
 reported local sd.  The command prints, per model and pooled, the coverage at
 1x and 2x the local sd and at the calibrated intervals (``INTERVAL_FACTORS``),
@@ -35,7 +37,7 @@ import numpy as np
 
 import estimator.calibration as cal
 from estimator.batch import estimate_profile
-from estimator.calibration import INTERVAL_FACTORS, PRIOR_SPAN_SD, _Problem, calibrate
+from estimator.calibration import G_MPS2, INTERVAL_FACTORS, PRIOR_SPAN_SD, _Problem, bogie_mass_kg, calibrate
 from estimator.models import get_model
 from estimator.profile import EstimateConfig, Geometry
 
@@ -108,13 +110,32 @@ def coverage_case(model: str, seed: int, n_samples: int = N_SAMPLES, diagnose: b
     kernel = np.ones(NOISE_LEN) / np.sqrt(NOISE_LEN)
     noise = np.convolve(rng.standard_normal(level.size), kernel, mode="same")
     ref = np.where(grid.valid, level + NOISE_REL * np.nanstd(level) * noise, np.nan)
+    # the static weight the forces would show: the true vehicle's, with the IWS's force error
+    # drawn as the MAP assumes it (models without a weight in BOGIE_MASS_KG: none, no draw)
+    mass = bogie_mass_kg(model, true)
+    load = (
+        mass * G_MPS2 * float(np.exp(cal.WEIGHT_SD * rng.standard_normal()))
+        if mass is not None and cal.WEIGHT_SD
+        else None
+    )
     t0 = time.perf_counter()
     spy: contextlib.AbstractContextManager[dict[str, Any]] = (
         _capture() if diagnose else contextlib.nullcontext({})
     )
     with spy as seen:
         res = calibrate(
-            t, f, d, v, Geometry(), cfg, grid, ref, start=start, transfer_kmh=None, max_fit_m=None
+            t,
+            f,
+            d,
+            v,
+            Geometry(),
+            cfg,
+            grid,
+            ref,
+            start=start,
+            transfer_kmh=None,
+            max_fit_m=None,
+            static_load=load,
         )
     elapsed = time.perf_counter() - t0
     x_fit = np.log([fp.value / fp.start for fp in res.fitted])

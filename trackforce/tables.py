@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from estimator.calibration import INTERVAL_FACTORS, CalibrationResult
+from estimator.calibration import INTERVAL_FACTORS, WEIGHT_SD, CalibrationResult
 
 COLUMNS = [
     ("run", "{}"),
@@ -87,6 +87,12 @@ def calibration_table(result: CalibrationResult) -> str:
         "from the fit's curvature (sandwich, correlated residuals); the factors were measured so that they "
         "cover the truth 68 / 95 % of the time on simulated vehicles drawn from the prior (docs/accuracy.md)"
     )
+    if result.weight_kg is not None:
+        measured, model = result.weight_kg
+        rows.append(
+            f"static weight on the instrumented bogie: measured {measured:.0f} kg, the fitted masses "
+            f"{model:.0f} kg ({model / measured - 1:+.1%}; fitted with a {WEIGHT_SD:.0%} sd)"
+        )
     rows += [f"weakly informed combination: {w}" for w in result.weak_directions]
     for t in result.transfer:  # what the posterior does at the speeds the parameters are for
         top = sorted(t.by_parameter.items(), key=lambda kv: -kv[1])[:3]

@@ -9,7 +9,13 @@ from pathlib import Path
 
 from estimator.bands import parse_band
 from estimator.batch import batch_inputs, estimate_prepared, estimate_profile
-from estimator.calibration import CalibrationResult, CalibrationRun, cal_rate_hz, calibrate_runs
+from estimator.calibration import (
+    CalibrationResult,
+    CalibrationRun,
+    cal_rate_hz,
+    calibrate_runs,
+    static_load_n,
+)
 from estimator.gridding import to_grid
 from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig
@@ -29,6 +35,7 @@ def _calibration_run(run_dir: Path, name: str, start: VehicleParams, band: str) 
     try:
         if config.model_rate_hz is None:  # the estimate at the recording's rate, the fit at CAL_RATE_HZ
             grid = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, start, geometry, config)
+        load = static_load_n(x.forces_n)  # before the preparation overwrites the forces
         # memory: the recording's arrays are the preparation's working space, then dropped
         prepared = batch_inputs(
             x.time_ns,
@@ -49,7 +56,7 @@ def _calibration_run(run_dir: Path, name: str, start: VehicleParams, band: str) 
     level = reference_level(run.reference.left_mm, run.reference.right_mm)
     ref = filter_reference(run.reference.chainage_m, level, grid.chainage_m, config.band, config.step_m)
     level_on_grid = to_grid(run.reference.chainage_m, level, grid.chainage_m)
-    return CalibrationRun(None, None, None, None, geometry, config, grid, ref, level_on_grid, prepared)
+    return CalibrationRun(None, None, None, None, geometry, config, grid, ref, level_on_grid, prepared, load)
 
 
 def calibrate_run(
