@@ -174,3 +174,42 @@ def test_fitting_the_bogie_spacing_re_expands_the_rear_bogie_inputs() -> None:
     e0, e1 = prob.estimate(p0, full=True), prob.estimate(p1, full=True)
     assert np.corrcoef(e1[ok], batch1[ok])[0, 1] > 0.999
     assert np.corrcoef(e0[ok], batch1[ok])[0, 1] < 0.99  # the spacing matters: not the old inputs
+
+
+def test_static_load_is_the_mean_of_the_four_forces_where_all_are_there() -> None:
+    import numpy as np
+
+    from estimator.calibration import static_load_n
+
+    f = np.array([[50.0, 52.0, np.nan, 51.0], [50.0, 50.0, 50.0, 49.0], [60.0, 58.0, 59.0, 59.0], [55.0] * 4])
+    assert static_load_n(f) == pytest.approx((215.0 + 215.0 + 214.0) / 3)
+    assert np.isnan(static_load_n(np.full((4, 3), np.nan)))
+
+
+def test_calibration_weighs_the_vehicle_and_the_weight_pins_the_masses(
+    run160: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``calibrate`` measures the static weight on the instrumented bogie from the forces (the
+    simulated coach's, within its gauges' ~1 % gain errors) and the weight pulls the fitted
+    masses towards it: fitted without it, they miss it by more (on world A the data alone make
+    coach10 lighter than the coach: its masses are effective ones)."""
+    import numpy as np
+
+    import estimator.calibration as cal
+    from samples.vehicle import G_MPS2, CoachParams
+    from trackforce.stages.calibrate import calibrate_run
+
+    p = CoachParams()
+    true_kg = 4 * p.static_wheel_load_n / G_MPS2  # the four wheels of one bogie
+    res = calibrate_run(run160, "coach10")
+    assert res.weight_kg is not None
+    measured, model = res.weight_kg
+    assert measured == pytest.approx(true_kg, rel=0.02)
+    assert model == pytest.approx(cal.bogie_mass_kg("coach10", res.params))
+    with_weight = abs(np.log(model / measured))
+    monkeypatch.setattr(cal, "WEIGHT_SD", None)
+    free = calibrate_run(run160, "coach10")
+    assert free.weight_kg is None
+    without = abs(np.log(cal.bogie_mass_kg("coach10", free.params) / measured))
+    print(f"|log(fitted masses / measured weight)|: with {with_weight:.3f}, without {without:.3f}")
+    assert without > with_weight + 0.01
