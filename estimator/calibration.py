@@ -788,9 +788,10 @@ def calibrate_runs(
 
     def weight_rows(x: np.ndarray) -> list[np.ndarray]:
         """The weight's residual, (log model mass - log measured) / WEIGHT_SD (none without it)."""
-        if mass_kg is None or WEIGHT_SD is None:
+        model = bogie_mass_kg(spec.name, params_of(x))
+        if mass_kg is None or WEIGHT_SD is None or model is None:
             return []
-        return [np.array([np.log(bogie_mass_kg(spec.name, params_of(x)) / mass_kg) / WEIGHT_SD])]
+        return [np.array([np.log(model / mass_kg) / WEIGHT_SD])]
 
     def weight_precision(x: np.ndarray) -> np.ndarray:
         """The weight's information on the log-parameters (k, k), at ``x``."""

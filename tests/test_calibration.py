@@ -210,6 +210,8 @@ def test_calibration_weighs_the_vehicle_and_the_weight_pins_the_masses(
     monkeypatch.setattr(cal, "WEIGHT_SD", None)
     free = calibrate_run(run160, "coach10")
     assert free.weight_kg is None
-    without = abs(np.log(cal.bogie_mass_kg("coach10", free.params) / measured))
+    free_kg = cal.bogie_mass_kg("coach10", free.params)
+    assert free_kg is not None
+    without = abs(np.log(free_kg / measured))
     print(f"|log(fitted masses / measured weight)|: with {with_weight:.3f}, without {without:.3f}")
     assert without > with_weight + 0.01
