@@ -25,6 +25,11 @@ What makes one run's fit transfer to other speeds (issue #11):
   is whitened by the residual's sd and its correlation along the track
   (band-passed samples are not independent: ``n_effective``).  A parameter
   the run does not inform is decided by its prior instead of wandering.
+- **The static weight.** The mean of the four forces' sum is the weight on the
+  instrumented bogie; for the models in ``BOGIE_MASS_KG`` (coach10) it is one more
+  residual of the MAP, the model's bogie mass against it within ``WEIGHT_SD``: what
+  the high-passed data cannot tell about the masses (the carbody on its secondary sits
+  below D1 at 160 km/h and inside it at 100 km/h), the scale can.
 - **Identifiability.** The posterior covariance (Gauss-Newton on the whitened
   data + prior, sandwich form) gives each parameter's local sd; the ratio of posterior to prior
   sd says how much this run informed it (1: not at all).  The local sd is
