@@ -178,9 +178,12 @@ def test_decimation_removes_what_would_alias_and_keeps_dropouts_visible() -> Non
 
 
 def test_defects_events_and_sections_come_from_the_estimator(replay: tuple[Path, Path]) -> None:
-    from estimator.defects import detect_defects
+    """The replay shows the export's own assessment: measured defects as
+    markers per severity, candidates in masked stretches apart, one event each."""
     from estimator.sections import compute_sections
     from schemas.limits import load_limits
+    from trackforce.stages.common import load_profile
+    from trackforce.stages.export_tables import assess
 
     run, rrd = replay
     got = _read(rrd)
@@ -189,11 +192,17 @@ def test_defects_events_and_sections_come_from_the_estimator(replay: tuple[Path,
         t.column(c).to_numpy(zero_copy_only=False)
         for c in ("chainage_m", "estimate_mm", "valid", "speed_mps")
     )
-    d = detect_defects(x, est, valid, v, load_limits())
-    shown = sum(e.rows for p, e in got.items() if p.startswith("/profile/defects/"))
-    assert shown == len(d) > 0
+    d = assess(load_profile(run), load_limits(), band="D1", line_speed_kmh=None).defects
+    measured = len(d.only("confirmed", "unconfirmed"))
+    candidates = len(d.only("masked"))
+    assert measured > 0 and candidates > 0
+    markers = {p: e.rows for p, e in got.items() if p.startswith("/profile/defects/")}
+    assert sum(n for p, n in markers.items() if "/candidate_" not in p) == measured
+    assert sum(n for p, n in markers.items() if "/candidate_" in p) == candidates
     events: list[str] = [s[0] for b in got["/events"].data for s in b.column("TextLog:text").to_pylist()]
-    assert sum(e.startswith("defect at km") for e in events) == len(d)
+    assert sum(e.startswith("defect at km") for e in events) == measured
+    assert sum(e.startswith("candidate defect at km") for e in events) == candidates
+    assert all("not a measurement" in e for e in events if e.startswith("candidate defect"))
     assert any(e.startswith("masked km") for e in events)
     s = compute_sections(x, est, valid, v, load_limits())
     _, sd = _values(got["/sections/sd_estimated"])
@@ -286,6 +295,9 @@ def test_profile_mcap_has_plottable_topics_foxglove_reads(replay: tuple[Path, Pa
     ):
         assert got[x]["valid"] == bool(ok)
         assert (got[x]["estimated_mm"] is None) if not ok else got[x]["estimated_mm"] == e
+    defects = [json.loads(d) for _, d in by_topic["/defects"]]
+    assert {r["status"] for r in defects} <= {"confirmed", "unconfirmed", "masked"}
+    assert any(r["status"] == "masked" for r in defects) and any(r["status"] == "confirmed" for r in defects)
     rec = pq.read_table(run / "recording.parquet")
     forces = [json.loads(d) for _, d in by_topic["/forces"]]
     assert len(forces) == -(-rec.num_rows // 10)  # 100 Hz of a 1 kHz recording

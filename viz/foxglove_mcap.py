@@ -11,7 +11,8 @@ time on the recording's clock (so it lines up with ``recording.mcap``):
   estimated and residual level [mm], valid, speed [km/h], at the time the
   bogie passed each 0.25 m grid point;
 - ``/defects`` (``trackforce.Defect``, JSON): each isolated defect at the
-  time the bogie passed it;
+  time the bogie passed it, with its status (confirmed, unconfirmed, or
+  masked: a candidate in a masked stretch, not a measurement);
 - ``/gnss``: Foxglove's own ``foxglove.LocationFix`` (protobuf), for the map.
 
 A masked or missing value is JSON ``null`` (a gap in a plot).
@@ -61,6 +62,7 @@ DEFECT_SCHEMA = _schema(
         "peak_mm": {"type": "number"},
         "amplitude_mm": {"type": "number"},
         "severity": {"type": "string"},
+        "status": {"type": "string"},
         "limits": {"type": "string"},
     },
 )
@@ -124,6 +126,7 @@ def write_profile_mcap(path: Path, run: ReplayRun) -> dict[str, int]:
                         "peak_mm": float(d.peak_mm[i]),
                         "amplitude_mm": float(d.amplitude_mm[i]),
                         "severity": d.severity[i],
+                        "status": d.status[i] if d.status else "confirmed",
                         "limits": d.limits_note,
                     }
                     msgs.append((t0 + int(round(at[i])), dc, json.dumps(rec2).encode()))

@@ -17,15 +17,14 @@ import numpy as np
 from estimator.analysis import welch_spectra
 from estimator.bands import parse_band
 from estimator.decimate import decimate_for_display
-from estimator.defects import detect_defects
 from estimator.inputs import sample_rate_hz
 from estimator.profile import EstimateConfig
-from estimator.sections import compute_sections
 from ingest.channel_map import FORCE_CHANNELS
 from ingest.run_reader import RunData, load_gnss, load_run
 from schemas.errors import InputFileError, ParameterError
 from schemas.limits import TrackLimits
 from trackforce.stages.common import METRICS_FILE, PROFILE_FILE, ProfileTable, load_profile, run_inputs
+from trackforce.stages.export_tables import assess
 from viz.replay.content import (
     DefectList,
     ForceTrack,
@@ -166,16 +165,10 @@ def build_replay(run_dir: Path, limits: TrackLimits) -> ReplayRun:
 
     line = run.meta.get("run", {}).get("line")
     line_speed = limits.line_speed_kmh(line)
-    sec = compute_sections(
-        p.chainage_m,
-        p.estimate_mm,
-        p.valid,
-        p.speed_mps,
-        limits,
-        reference_mm=p.reference_mm if has_ref else None,
-        band=band.value,
-        line_speed_kmh=line_speed,
-    )
+    # the export's own assessment (one function for export, report and replay):
+    # sections, and defects with their status, masked candidates included
+    assessed = assess(p, limits, band=band.value, line_speed_kmh=line_speed)
+    sec, d = assessed.sections, assessed.defects
     sections = SectionFigures(
         sec.chainage_start_m,
         sec.chainage_end_m,
@@ -184,11 +177,13 @@ def build_replay(run_dir: Path, limits: TrackLimits) -> ReplayRun:
         list(sec.quality_class),
         sec.section_length_m,
     )
-    d = detect_defects(
-        p.chainage_m, p.estimate_mm, p.valid, p.speed_mps, limits, band=band.value, line_speed_kmh=line_speed
-    )
     defects = DefectList(
-        d.chainage_m, d.peak_mm, d.amplitude_mm, [s.value for s in d.severity], _limits_note(limits)
+        d.chainage_m,
+        d.peak_mm,
+        d.amplitude_mm,
+        [s.value for s in d.severity],
+        _limits_note(limits),
+        list(d.status),
     )
     notes.append(f"sections and defects: {_limits_note(limits)} ({limits.file or 'built-in example table'})")
 

@@ -64,13 +64,23 @@ class SectionFigures:
 
 @dataclass(frozen=True)
 class DefectList:
-    """Isolated defects, shape (k,); severity names from the limit table."""
+    """Isolated defects, shape (k,); severity names from the limit table;
+    status (estimator.defects): "confirmed", "unconfirmed" (it runs into a
+    masked stretch: the amplitude a lower bound) or "masked" (a candidate found
+    in the model's own output inside a masked stretch, not a measurement)."""
 
     chainage_m: np.ndarray
     peak_mm: np.ndarray
     amplitude_mm: np.ndarray
     severity: list[str]
     limits_note: str  # where the limits come from (e.g. "EXAMPLE values, not a standard")
+    status: list[str] = field(default_factory=list)  # empty: every one confirmed
+
+    def measured(self) -> np.ndarray:
+        """Which defects are measured (confirmed or unconfirmed), shape (k,) bool."""
+        if not self.status:
+            return np.ones(self.chainage_m.size, dtype=bool)
+        return np.array([s != "masked" for s in self.status], dtype=bool)
 
 
 @dataclass(frozen=True)

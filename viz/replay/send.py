@@ -130,35 +130,51 @@ def send_sections(rec: rr.RecordingStream, s: SectionFigures) -> None:
 
 
 def send_defects(rec: rr.RecordingStream, d: DefectList) -> None:
+    """Defect markers on the profile plot, one entity per severity: measured
+    ones (confirmed, unconfirmed) as diamonds under ``DEFECTS/<severity>``,
+    candidates in masked stretches (status "masked") as crosses under
+    ``DEFECTS/candidate_<severity>``; and one event each."""
     sev = np.array(d.severity, dtype=object)
+    measured = d.measured()
+    status = d.status or ["confirmed"] * len(d.severity)
     for name, colour in SEVERITY_COLOURS.items():
-        sel = sev == name
-        if not sel.any():
-            continue
-        path = f"{DEFECTS}/{name}"
-        rec.log(
-            path,
-            rr.SeriesPoints(
-                names=f"defect: {name.replace('_', ' ')}",
-                colors=[colour],
-                markers="diamond",
-                marker_sizes=6.0,
-            ),
-            static=True,
-        )
-        send_scalars(rec, path, d.chainage_m[sel], d.peak_mm[sel])
+        for kind, sel, label, marker in (
+            ("", (sev == name) & measured, "defect", "diamond"),
+            ("candidate_", (sev == name) & ~measured, "candidate in a masked stretch", "cross"),
+        ):
+            if not sel.any():
+                continue
+            path = f"{DEFECTS}/{kind}{name}"
+            rec.log(
+                path,
+                rr.SeriesPoints(
+                    names=f"{label}: {name.replace('_', ' ')}",
+                    colors=[colour],
+                    markers=marker,
+                    marker_sizes=6.0,
+                ),
+                static=True,
+            )
+            send_scalars(rec, path, d.chainage_m[sel], d.peak_mm[sel])
     texts = [
-        f"defect at {km_label(c)}: {pk:+.2f} mm ({'dip' if pk < 0 else 'hump'}), amplitude {a:.2f} mm, "
-        f"{s.replace('_', ' ')} ({d.limits_note})"
-        for c, pk, a, s in zip(d.chainage_m, d.peak_mm, d.amplitude_mm, d.severity, strict=True)
+        f"{'candidate defect' if st == 'masked' else 'defect'} at {km_label(c)}: {pk:+.2f} mm "
+        f"({'dip' if pk < 0 else 'hump'}), amplitude {a:.2f} mm, {s.replace('_', ' ')} ({d.limits_note})"
+        + _STATUS_NOTE.get(st, "")
+        for c, pk, a, s, st in zip(d.chainage_m, d.peak_mm, d.amplitude_mm, d.severity, status, strict=True)
     ]
     _send_events(
         rec,
         d.chainage_m,
         texts,
-        [SEVERITY_LEVEL.get(s, "INFO") for s in d.severity],
+        [SEVERITY_LEVEL.get(s, "INFO") if m else "INFO" for s, m in zip(d.severity, measured, strict=True)],
         [SEVERITY_COLOURS.get(s, (200, 200, 200)) for s in d.severity],
     )
+
+
+_STATUS_NOTE = {
+    "unconfirmed": "; runs into a masked stretch: the amplitude is a lower bound",
+    "masked": "; in a masked stretch: the model's own output, not a measurement",
+}
 
 
 def send_mask_events(rec: rr.RecordingStream, spans: Sequence[MaskSpan]) -> None:
@@ -251,16 +267,22 @@ def send_gnss(rec: rr.RecordingStream, g: GnssTrack, defects: DefectList | None 
             indexes=_indexes(x, t, a, b),
             columns=rr.GeoPoints.columns(positions=np.column_stack([lat[a:b], lon[a:b]])),
         )
-    if defects is not None and len(defects.chainage_m):
-        # a defect's place on the map: the fix nearest its chainage (fixes at their own rate)
+    shown = defects.measured() if defects is not None else np.zeros(0, dtype=bool)
+    if defects is not None and shown.any():
+        # a measured defect's place on the map: the fix nearest its chainage (fixes at
+        # their own rate); candidates in masked stretches stay off the map
         order = np.argsort(x)
-        j = order[np.clip(np.searchsorted(x[order], defects.chainage_m), 0, x.size - 1)]
+        j = order[np.clip(np.searchsorted(x[order], defects.chainage_m[shown]), 0, x.size - 1)]
         rec.log(
             MAP_DEFECTS,
             rr.GeoPoints(
                 lat_lon=np.column_stack([lat[j], lon[j]]),
                 radii=rr.components.Radius.ui_points(5.0),
-                colors=[SEVERITY_COLOURS.get(s, (200, 200, 200)) for s in defects.severity],
+                colors=[
+                    SEVERITY_COLOURS.get(s, (200, 200, 200))
+                    for s, m in zip(defects.severity, shown, strict=True)
+                    if m
+                ],
             ),
             static=True,
         )
