@@ -139,8 +139,13 @@ def send_defects(rec: rr.RecordingStream, d: DefectList) -> None:
     status = d.status or ["confirmed"] * len(d.severity)
     for name, colour in SEVERITY_COLOURS.items():
         for kind, sel, label, marker in (
-            ("", (sev == name) & measured, "defect", "diamond"),
-            ("candidate_", (sev == name) & ~measured, "candidate in a masked stretch", "cross"),
+            ("", (sev == name) & measured, "defect", rr.components.MarkerShape.Diamond),
+            (
+                "candidate_",
+                (sev == name) & ~measured,
+                "candidate in a masked stretch",
+                rr.components.MarkerShape.Cross,
+            ),
         ):
             if not sel.any():
                 continue
