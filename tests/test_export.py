@@ -300,7 +300,7 @@ def test_a_fully_masked_section_has_no_grade_in_the_export(masked_dataset: Path)
     assert total == pytest.approx(masked_share * (length + 0.25), rel=1e-3)
 
 
-def test_export_refuses_to_add_to_a_version_1_dataset(
+def test_export_refuses_to_add_to_a_version_1_dataset_and_a_fresh_one_replaces_it(
     masked_dataset: Path, camp_a: Path, tmp_path: Path
 ) -> None:
     import shutil
@@ -312,6 +312,13 @@ def test_export_refuses_to_add_to_a_version_1_dataset(
     before = snapshot(old)
     assert_cli_refuses(["export", str(camp_a), "--out", str(old)], "dataset version '1'")
     assert snapshot(old) == before
+    # a fresh export (the demo rebuilding its own output) replaces it whole, as version 2
+    from trackforce.stages.export import export_campaign
+
+    export_campaign(camp_a, old, campaign_id="again", fresh=True)
+    rebuilt = json.loads((old / "dataset.json").read_text())
+    assert rebuilt["dataset_version"] == DATASET_VERSION and set(rebuilt["campaigns"]) == {"again"}
+    assert all(p.name == "again.parquet" for p in old.rglob("*.parquet"))
 
 
 # --------------------------------------------------------------------------- DuckDB and Polars

@@ -73,7 +73,8 @@ def run_demo(
         cal_rows.append((run_dir.name, metrics))
     echo(view(out, Target(save=out / "campaign.rrd")) + ": every run side by side on the same chainage")
     echo(f"wrote {report_campaign(out)} (and runs/*/report.html)")
-    for line in export_campaign(out, out / "dataset", campaign_id="demo").lines():
+    # the demo's dataset is its own output, rebuilt whole (also over one an older trackforce wrote)
+    for line in export_campaign(out, out / "dataset", campaign_id="demo", fresh=True).lines():
         echo(line)
     return seed_rows, cal_rows
 

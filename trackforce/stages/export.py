@@ -101,8 +101,10 @@ def export_campaign(
     *,
     limits_path: Path | None = None,
     campaign_id: str | None = None,
+    fresh: bool = False,
 ) -> ExportSummary:
-    """Export every estimated run of ``campaign`` into the dataset ``out``."""
+    """Export every estimated run of ``campaign`` into the dataset ``out``
+    (``fresh``: replacing whatever dataset was there, of any version)."""
     campaign = Path(campaign)
     cid = check_campaign_id(campaign_id or Path(os.path.abspath(campaign)).name)
     limits = load_limits(limits_path)
@@ -122,6 +124,6 @@ def export_campaign(
         "partitions": sorted({"/".join(e.partition) for e in exports}),
         "limits": limits.to_dict(),
     }
-    files = write_dataset(out, cid, exports, campaign_meta)
+    files = write_dataset(out, cid, exports, campaign_meta, fresh=fresh)
     rows = {t: sum(e.tables[t].num_rows for e in exports) for t in TABLES}
     return ExportSummary(Path(out), cid, ids, [str(s) for s in skipped], rows, files, limits.example)

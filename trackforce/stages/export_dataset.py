@@ -86,7 +86,8 @@ def check_campaign_id(campaign_id: str) -> str:
     return campaign_id
 
 
-def _read_manifest(out: Path) -> dict[str, Any]:
+def _read_manifest(out: Path, *, any_version: bool = False) -> dict[str, Any]:
+    """The dataset's manifest; a dataset of another version is refused unless ``any_version``."""
     path = out / DATASET_FILE
     try:
         doc = json.loads(path.read_text())
@@ -98,7 +99,7 @@ def _read_manifest(out: Path) -> dict[str, Any]:
         raise InputFileError(f"not valid JSON: {exc}", file=path) from None
     if doc.get("format") != DATASET_FORMAT:
         raise ConfigError(f"format {doc.get('format')!r} is not {DATASET_FORMAT!r}", file=path)
-    if str(doc.get("dataset_version")) != DATASET_VERSION:
+    if str(doc.get("dataset_version")) != DATASET_VERSION and not any_version:
         raise ConfigError(
             f"dataset version {doc.get('dataset_version')!r}: this trackforce writes version "
             f"{DATASET_VERSION}; export into a new folder",
@@ -126,8 +127,12 @@ def write_dataset(
     campaign_id: str,
     exports: list[RunExport],
     campaign_meta: dict[str, Any],
+    *,
+    fresh: bool = False,
 ) -> list[Path]:
-    """Write (or replace) one campaign's files in the dataset at ``out``, atomically."""
+    """Write (or replace) one campaign's files in the dataset at ``out``, atomically.
+    ``fresh``: the dataset holds this campaign only, whatever was there (a
+    trackforce dataset of any version: the demo rebuilding its own output)."""
     out = Path(os.path.abspath(out))
     if not out.parent.is_dir():
         raise ConfigError(f"folder {out.parent} does not exist", file=out)
@@ -146,9 +151,10 @@ def write_dataset(
         if out.exists():
             if not out.is_dir():
                 raise ConfigError("exists and is not a folder", file=out)
-            manifest["campaigns"] = _read_manifest(out).get("campaigns", {})
+            old = _read_manifest(out, any_version=fresh)
+            manifest["campaigns"] = {} if fresh else old.get("campaigns", {})
         with atomic.atomic_dir(out, replace=True) as tmp:
-            if out.exists():
+            if out.exists() and not fresh:
                 _link_tree(out, tmp, name)
             for table in TABLES:
                 (tmp / table).mkdir(exist_ok=True)
