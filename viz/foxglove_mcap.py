@@ -126,7 +126,7 @@ def write_profile_mcap(path: Path, run: ReplayRun) -> dict[str, int]:
                         "peak_mm": float(d.peak_mm[i]),
                         "amplitude_mm": float(d.amplitude_mm[i]),
                         "severity": d.severity[i],
-                        "status": d.status[i] if d.status else "confirmed",
+                        "status": d.status[i],
                         "limits": d.limits_note,
                     }
                     msgs.append((t0 + int(round(at[i])), dc, json.dumps(rec2).encode()))

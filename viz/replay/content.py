@@ -74,12 +74,14 @@ class DefectList:
     amplitude_mm: np.ndarray
     severity: list[str]
     limits_note: str  # where the limits come from (e.g. "EXAMPLE values, not a standard")
-    status: list[str] = field(default_factory=list)  # empty: every one confirmed
+    status: list[str] = field(default_factory=list)  # none given: every one confirmed
+
+    def __post_init__(self) -> None:
+        if not self.status:
+            object.__setattr__(self, "status", ["confirmed"] * len(self.severity))
 
     def measured(self) -> np.ndarray:
         """Which defects are measured (confirmed or unconfirmed), shape (k,) bool."""
-        if not self.status:
-            return np.ones(self.chainage_m.size, dtype=bool)
         return np.array([s != "masked" for s in self.status], dtype=bool)
 
 

@@ -129,6 +129,12 @@ def send_sections(rec: rr.RecordingStream, s: SectionFigures) -> None:
         send_scalars(rec, path, x, np.concatenate([sd, sd[-1:]]))
 
 
+_STATUS_NOTE = {
+    "unconfirmed": "; runs into a masked stretch: the amplitude is a lower bound",
+    "masked": "; in a masked stretch: the model's own output, not a measurement",
+}
+
+
 def send_defects(rec: rr.RecordingStream, d: DefectList) -> None:
     """Defect markers on the profile plot, one entity per severity: measured
     ones (confirmed, unconfirmed) as diamonds under ``DEFECTS/<severity>``,
@@ -136,7 +142,6 @@ def send_defects(rec: rr.RecordingStream, d: DefectList) -> None:
     ``DEFECTS/candidate_<severity>``; and one event each."""
     sev = np.array(d.severity, dtype=object)
     measured = d.measured()
-    status = d.status or ["confirmed"] * len(d.severity)
     for name, colour in SEVERITY_COLOURS.items():
         for kind, sel, label, marker in (
             ("", (sev == name) & measured, "defect", rr.components.MarkerShape.Diamond),
@@ -165,7 +170,7 @@ def send_defects(rec: rr.RecordingStream, d: DefectList) -> None:
         f"{'candidate defect' if st == 'masked' else 'defect'} at {km_label(c)}: {pk:+.2f} mm "
         f"({'dip' if pk < 0 else 'hump'}), amplitude {a:.2f} mm, {s.replace('_', ' ')} ({d.limits_note})"
         + _STATUS_NOTE.get(st, "")
-        for c, pk, a, s, st in zip(d.chainage_m, d.peak_mm, d.amplitude_mm, d.severity, status, strict=True)
+        for c, pk, a, s, st in zip(d.chainage_m, d.peak_mm, d.amplitude_mm, d.severity, d.status, strict=True)
     ]
     _send_events(
         rec,
@@ -174,12 +179,6 @@ def send_defects(rec: rr.RecordingStream, d: DefectList) -> None:
         [SEVERITY_LEVEL.get(s, "INFO") if m else "INFO" for s, m in zip(d.severity, measured, strict=True)],
         [SEVERITY_COLOURS.get(s, (200, 200, 200)) for s in d.severity],
     )
-
-
-_STATUS_NOTE = {
-    "unconfirmed": "; runs into a masked stretch: the amplitude is a lower bound",
-    "masked": "; in a masked stretch: the model's own output, not a measurement",
-}
 
 
 def send_mask_events(rec: rr.RecordingStream, spans: Sequence[MaskSpan]) -> None:
