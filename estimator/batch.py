@@ -314,11 +314,12 @@ def causal_profile(
     d = np.where(np.isfinite(d), d, 0.0)
     # masked, and the model's settling after each long dropout and after the start (it starts from rest)
     bad_t = causal_restarts(long_gaps, d, spec, params, config, fs, u.shape[0])
+    u = u - u[:, :1]
+    lines = line_follower(config, fs, u.shape[0])  # the lines tracked as the streaming run does
+    u = lines.apply(u)  # out of the measured inputs (the rear bogie's are made from them)
     if spec.uses_history:
         u = spec.expand(u, d, params)
     u = u - u[:, :1]
-    lines = line_follower(config, fs, u.shape[0])  # the lines tracked as the streaming run does
-    u = lines.apply(u)
     line_hz = lines.line_hz
     y, _ = plan.model.apply(u)
     if speed_mps is not None:

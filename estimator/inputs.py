@@ -20,7 +20,7 @@ import numpy as np
 import scipy.signal
 
 from estimator.gaps import bridge, fill_gaps
-from estimator.lines import notch_tracked_inplace, resolve_lines
+from estimator.lines import remove_tracked_inplace, resolve_lines
 from estimator.models import VehicleParams
 from estimator.models.base import ModelSpec
 from schemas.errors import ParameterError
@@ -233,13 +233,17 @@ def prepare_inputs(
     inputs = measured_inputs(spec, forces_n, overwrite_input=overwrite_input)
     track = resolve_lines(config, inputs, fs)  # the lines, block by block (continuous)
     line_hz = None if track is None else track.strongest_hz()
-    notes: list[str] = [] if track is None else [f"line notches: {track.summary()}"]
+    notes: list[str] = (
+        [] if track is None else [f"lines ({config.line_handling.summary()}): {track.summary()}"]
+    )
     bad = np.zeros(time_ns.size, bool)
     for j in range(inputs.shape[0]):  # filled in place: inputs becomes the filled inputs
         inputs[j], long_gaps = fill_gaps(
             inputs[j], int(round(config.max_gap_s * fs)), *gap_fill_orders(config, fs)
         )
         bad |= long_gaps
+        if track is not None:  # the lines out of the measured inputs (the rear bogie's are made from them)
+            remove_tracked_inplace(inputs[j], fs, track, config.line_handling)
     dist = smooth_distance(distance_m, fs, overwrite_input=overwrite_input)
     if config.gap_settle == "model":
         settle_s = model_settle_s(
@@ -275,8 +279,6 @@ def prepare_inputs(
     for row in spec.expand_rows(inputs, dist, params):
         r = row.copy() if np.may_share_memory(row, inputs) else row
         r -= start_level(r, fs, config.highpass_hz)
-        if track is not None:
-            notch_tracked_inplace(r, fs, track)
         if aa is not None:  # zero-phase anti-alias, then the model at fs / q (its dynamics are far below)
             r = sosfiltfilt_inplace(aa, r)[::q].copy()
         rows.append(r)

@@ -7,7 +7,16 @@ from __future__ import annotations
 import numpy as np
 import scipy.signal
 
-from estimator.lines import LINE_UPDATE_S, LINE_WINDOW_S, detect_lines_hz, lines_sos, same_lines
+from estimator.lines import (
+    LINE_UPDATE_S,
+    LINE_WINDOW_S,
+    NOTCHES,
+    Line,
+    LineHandling,
+    detect_lines,
+    notch_sos,
+    same_lines,
+)
 from estimator.profile import EstimateConfig
 
 
@@ -23,7 +32,7 @@ class LineTracker:
     >>> fs = 1000.0; t = np.arange(int(80 * fs)) / fs
     >>> tr = LineTracker(fs)
     >>> looks = [e for x in np.split(np.sin(2 * np.pi * 7.6 * t), 80) for e in tr.push(x)]
-    >>> [(off, round(lines[0], 1)) for off, lines in looks]
+    >>> [(off, round(lines[0].hz, 1)) for off, lines in looks]
     [(981, 7.6), (981, 7.6), (981, 7.6), (981, 7.6), (981, 7.6), (981, 7.6)]
     """
 
@@ -36,10 +45,10 @@ class LineTracker:
         self.buf = np.zeros(0)
         self.since = 0  # kept samples since the last detection
 
-    def push(self, x: np.ndarray) -> list[tuple[int, tuple[float, ...]]]:
+    def push(self, x: np.ndarray) -> list[tuple[int, tuple[Line, ...]]]:
         """Feed samples (n,); returns one (offset, lines) per look it took in
         them: the lines it sees (Hz, strongest first; () for none) on the
-        window ending just before sample ``offset`` of ``x``.  When it looks
+        window ending just before sample ``offset`` of ``x`` (:class:`Line`).  When it looks
         depends on the samples fed only, not on how they were chunked."""
         x = np.asarray(x, dtype=np.float64)
         if self.sos is not None:
@@ -51,7 +60,7 @@ class LineTracker:
         self.phase = (self.phase - x.size) % self.q
         n_keep = int(LINE_WINDOW_S * self.fs)
         step = int(LINE_UPDATE_S * self.fs)
-        events: list[tuple[int, tuple[float, ...]]] = []
+        events: list[tuple[int, tuple[Line, ...]]] = []
         i = 0
         while i < kept.size:
             take = max(step - self.since, int(np.ceil(0.5 * n_keep)) - self.buf.size, 1)
@@ -61,51 +70,87 @@ class LineTracker:
             i += part.size
             if self.since >= step and self.buf.size >= 0.5 * n_keep:
                 self.since = 0
-                events.append((int(pos[i - 1]) + 1, detect_lines_hz(self.buf - self.buf.mean(), self.fs)))
+                events.append((int(pos[i - 1]) + 1, detect_lines(self.buf - self.buf.mean(), self.fs)))
         return events
 
 
 class LineFollower:
-    """The time-domain line notches of a causal run, on the model inputs
-    chunk by chunk: a fixed line (``line_hz`` a number), none, or (``track``)
-    every line a :class:`LineTracker` sees, each look's lines notched from
-    the sample after its window on (filter state carried; a changed number
-    of lines starts those notches from rest).  Chunk-independent."""
+    """The time-domain line removal of a causal run, on the measured model
+    inputs chunk by chunk: a fixed line (``line_hz`` a number), none, or
+    (``track``) every line a :class:`LineTracker` sees, each look's lines
+    taken out from the sample after its window on by causal notches (filter
+    state carried; a changed number of lines starts them from rest), each
+    scaled by its line's gain (``handling.depth``).  Chunk-independent."""
 
-    def __init__(self, fs_hz: float, n_in: int, line_hz: float | None, track: bool) -> None:
+    def __init__(
+        self,
+        fs_hz: float,
+        n_in: int,
+        line_hz: float | None,
+        track: bool,
+        handling: LineHandling = NOTCHES,
+    ) -> None:
         self.fs = fs_hz
+        self.n_in = n_in
+        self.handling = handling
         self.tracker = LineTracker(fs_hz) if track else None
         self.lines: tuple[float, ...] = () if line_hz is None else (float(line_hz),)
-        self.sos = lines_sos(self.lines, fs_hz)
-        self.z = [np.zeros((0 if self.sos is None else self.sos.shape[0], 2)) for _ in range(n_in)]
+        self.gains: tuple[float, ...] = tuple(1.0 for _ in self.lines)
+        self.removers = self._removers(self.lines, [])
         self.history: list[tuple[float, tuple[float, ...]]] = []  # (stream time s, lines Hz)
         self.n_seen = 0
 
+    def _removers(self, lines: tuple[float, ...], old: list) -> list:
+        """One causal notch per line (index into ``lines``, Hz, its state per input
+        row, its section); the state kept when the number of lines is unchanged
+        (a line that moved keeps its filter's state).  The canceller of the
+        batch needs its zero-phase look-ahead (the tracked phase and amplitude
+        around each sample): a causal run takes the tracked lines out with
+        notches, ``width_hz`` wide, whatever ``handling.method``."""
+        ok = [(i, f) for i, f in enumerate(lines) if 0 < f < self.fs / 2 and self.handling.width_hz < f]
+        keep = len(old) == len(ok)
+        out = []
+        for j, (i, f) in enumerate(ok):
+            z = old[j][2] if keep else [np.zeros((1, 2)) for _ in range(self.n_in)]
+            out.append((i, f, z, notch_sos(f, self.fs, self.handling.width_hz)))
+        return out
+
+    def _remove(self, u: np.ndarray, start: int, stop: int) -> None:
+        seg = u[:, start:stop]
+        est_total = np.zeros_like(seg)
+        for i, _, state, sos in self.removers:
+            for j in range(seg.shape[0]):
+                y, state[j] = scipy.signal.sosfilt(sos, seg[j], zi=state[j])
+                est_total[j] += self.gains[i] * (seg[j] - y)
+        u[:, start:stop] = seg - est_total
+
     def apply(self, u: np.ndarray) -> np.ndarray:
-        """Notch u (n_in, n) in place and return it."""
+        """Take the lines out of u (n_in, n) in place and return it."""
         events = self.tracker.push(u.sum(axis=0)) if self.tracker is not None else []
         start = 0
         for off, found in [*events, (u.shape[1], None)]:
-            if self.sos is not None and off > start:
-                for j in range(u.shape[0]):
-                    u[j, start:off], self.z[j] = scipy.signal.sosfilt(self.sos, u[j, start:off], zi=self.z[j])
+            if self.removers and off > start:
+                self._remove(u, start, off)
             start = off
-            if found is None or same_lines(found, self.lines):
+            if found is None:
                 continue
-            self.lines = found
-            self.sos = lines_sos(found, self.fs)
-            n_sec = 0 if self.sos is None else self.sos.shape[0]
-            if n_sec != self.z[0].shape[0]:
-                self.z = [np.zeros((n_sec, 2)) for _ in self.z]
+            hz = tuple(x.hz for x in found)
+            gains = tuple(self.handling.gain(x) for x in found)
+            if same_lines(hz, self.lines):  # the same lines: only their gains move
+                by = dict(zip(hz, gains, strict=True))
+                self.gains = tuple(by[min(hz, key=lambda h, f=f: abs(h - f))] for f in self.lines)
+                continue
+            self.lines, self.gains = hz, gains
+            self.removers = self._removers(hz, self.removers)
             t_s = (self.n_seen + off) / self.fs
-            self.history.append((round(t_s, 2), tuple(round(f, 3) for f in found)))
+            self.history.append((round(t_s, 2), tuple(round(f, 3) for f in hz)))
         self.n_seen += u.shape[1]
         return u
 
     @property
     def line_hz(self) -> float | None:
-        """The strongest line notched last (None: none)."""
-        return self.lines[0] if self.lines and self.sos is not None else None
+        """The strongest line taken out last (None: none)."""
+        return self.lines[0] if self.lines and self.removers else None
 
     def notes(self) -> list[str]:
         if not self.history:
@@ -120,8 +165,8 @@ class LineFollower:
 
 
 def line_follower(config: EstimateConfig, fs_hz: float, n_in: int) -> LineFollower:
-    """The causal line notches ``config`` asks for (none when notches are off)."""
-    on = config.use_notches and config.line_hz is not None
+    """The causal line removal ``config`` asks for (none when notches are off)."""
+    on = config.use_lines and config.line_hz is not None
     track = on and config.line_hz == "auto"
     fixed = float(config.line_hz) if on and not track else None  # type: ignore[arg-type]
-    return LineFollower(fs_hz, n_in, fixed, track)
+    return LineFollower(fs_hz, n_in, fixed, track, config.line_handling)

@@ -16,10 +16,11 @@ wanders, one that appears late), and the notches follow them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+import scipy.ndimage
 import scipy.signal
 
 from schemas.errors import ParameterError
@@ -29,9 +30,9 @@ if TYPE_CHECKING:
 
 LINE_SEARCH_HZ = (2.0, 19.0)  # the ~50 Hz decimated search keeps up to 20 Hz
 LINE_MAX = 3  # at most this many lines at once
-# a line among many peaks: a Welch bin of ~5 averages exceeds 6x its local median
-# by chance with a probability of ~1e-6, about 1e-3 per search window
-LINES_MIN_PROMINENCE = 6.0
+# the median over a minute's frames of the highest of a few bins over their local median:
+# broadband content (track, noise) 2-5, the worlds' lines 20-90 (docs/accuracy.md "Lines")
+LINES_MIN_PROMINENCE = 12.0
 LINE_WIDTH_HZ = 0.7  # the detector's guard band: a line is narrower than this
 # -3 dB width of each line's notch: a tracked line is narrow, and a narrow notch
 # removes less track (dev seeds, coach10 calibrated, --notches, worst run of both
@@ -50,55 +51,170 @@ def notch_sos(f0: float, fs: float, width: float) -> np.ndarray:
     return scipy.signal.tf2sos(b, a)
 
 
-def detect_lines_hz(
+@dataclass(frozen=True)
+class Line:
+    """A narrow line found in a record: its frequency, how far it stands
+    above the content around it, and both in the record's own unit.
+
+    hz: the peak's frequency [Hz]; prominence: peak PSD / the local median
+    (the detector's figure); floor: that local median [unit^2 / Hz], the
+    broadband content (track) beside the line; power: the line's own power
+    [unit^2], the PSD above the floor summed within +/-``LINE_WIDTH_HZ``."""
+
+    hz: float
+    prominence: float
+    floor: float
+    power: float
+
+
+def detect_lines(
     x: np.ndarray, fs_hz: float, search_hz: tuple[float, float] = LINE_SEARCH_HZ, max_lines: int = LINE_MAX
-) -> tuple[float, ...]:
-    """Frequencies [Hz] of up to ``max_lines`` narrow lines in ``x`` (n,) (no
-    NaN, sampled at ``fs_hz``, searched after decimation to ~50 Hz): local
-    peaks of the Welch PSD (0.05 Hz bins, ~50 % overlap) standing
-    ``LINES_MIN_PROMINENCE`` times above the median of the +/-1.5 Hz around them
-    (outside +/-``LINE_WIDTH_HZ``), strongest first, at least
-    ``LINE_WIDTH_HZ`` apart."""
+) -> tuple[Line, ...]:
+    """Up to ``max_lines`` narrow lines in ``x`` (n,) (no NaN, sampled at
+    ``fs_hz``, searched after decimation to ~50 Hz, at least 24 s of it),
+    strongest first, at least ``LINE_WIDTH_HZ`` apart.
+
+    A line is narrow *at each moment*, not necessarily over the whole
+    window (a line whose frequency wanders by 0.3 Hz in 10 s spreads over a
+    minute's spectrum): the record is cut in frames of ``LINE_FRAME_S``
+    (every second), each frame's spectrum divided by its own local median
+    (+/-1.5 Hz around, outside +/-``LINE_WIDTH_HZ``: the broadband content
+    there); a frequency's prominence is the median over the frames of the
+    highest such ratio within +/-``LINE_WIDTH_HZ`` / 2 of it, and a line is
+    a local maximum of it above ``LINES_MIN_PROMINENCE`` (broadband content
+    stays below ~5: the median of a few frames' maxima).  Its frequency is
+    the median of the frames' peaks there; floor and power (:class:`Line`)
+    are the frames' medians of the local median PSD and of the PSD above it
+    within +/-``LINE_WIDTH_HZ`` / 2 of their peak."""
     x = np.asarray(x, dtype=np.float64)
     q = max(int(fs_hz // 50), 1)
     if q > 1:
         sos = scipy.signal.butter(6, 0.8 * 25.0, fs=fs_hz, output="sos")
         x = scipy.signal.sosfilt(sos, x - x[0])[::q]
     fs = fs_hz / q
-    nper = int(min(x.size // 3, 20 * fs))  # 0.05 Hz bins, and at least 5 half-overlapping segments
-    if nper < 8 * fs:
+    if x.size < 24 * fs:
         return ()
-    f, p = scipy.signal.welch(x - x.mean(), fs=fs, nperseg=nper)
+    nper = int(round(LINE_FRAME_S * fs))
+    f, _, p = scipy.signal.spectrogram(
+        x - x.mean(), fs=fs, window="hann", nperseg=nper, noverlap=nper - int(round(fs)), nfft=4 * nper
+    )  # p (frequency, frame)
     df = f[1] - f[0]
-    peaks, _ = scipy.signal.find_peaks(p)
-    peaks = peaks[(f[peaks] >= search_hz[0]) & (f[peaks] <= min(search_hz[1], 0.8 * fs / 2))]
-    found: list[tuple[float, float]] = []  # (prominence, Hz)
-    for i in peaks:
+    top = min(search_hz[1], 0.8 * fs / 2)
+    look = np.flatnonzero((f >= search_hz[0] - 0.5 * LINE_WIDTH_HZ) & (f <= top + 0.5 * LINE_WIDTH_HZ))
+    if look.size == 0 or f[look[-1]] + 1.5 > f[-1]:
+        look = look[f[look] + 1.5 <= f[-1]]
+    if look.size == 0:
+        return ()
+    floor = np.empty((look.size, p.shape[1]))
+    for j, i in enumerate(look):
         d = np.abs(f - f[i])
-        around = (d <= 1.5) & (d > LINE_WIDTH_HZ)
-        if not around.any():
-            continue
-        prom = p[i] / max(float(np.median(p[around])), 1e-300)
-        if prom < LINES_MIN_PROMINENCE:
-            continue
-        fi = float(f[i])
-        if 0 < i < f.size - 1 and np.all(p[i - 1 : i + 2] > 0):
-            y0, y1, y2 = np.log(p[i - 1 : i + 2])
-            den = y0 - 2 * y1 + y2
-            fi += (0.5 * (y0 - y2) / den if den != 0 else 0.0) * df
-        found.append((float(prom), float(fi)))
-    out: list[float] = []
-    for _, fi in sorted(found, reverse=True):
-        if all(abs(fi - g) >= LINE_WIDTH_HZ for g in out):
-            out.append(fi)
+        floor[j] = np.median(p[(d <= 1.5) & (d > LINE_WIDTH_HZ)], axis=0)
+    floor = np.maximum(floor, 1e-300)
+    ratio = p[look] / floor
+    half = int(round(0.5 * LINE_WIDTH_HZ / df))
+    peak_ratio = scipy.ndimage.maximum_filter1d(ratio, 2 * half + 1, axis=0, mode="nearest")
+    prom = np.median(peak_ratio, axis=1)
+    fl = f[look]
+    cand, _ = scipy.signal.find_peaks(np.concatenate([[0.0], prom, [0.0]]))
+    cand = cand - 1
+    cand = cand[(fl[cand] >= search_hz[0]) & (fl[cand] <= top) & (prom[cand] >= LINES_MIN_PROMINENCE)]
+    out: list[Line] = []
+    for j in cand[np.argsort(prom[cand])[::-1]]:
+        lo, hi = max(j - half, 0), min(j + half + 1, look.size)
+        k = lo + np.argmax(ratio[lo:hi], axis=0)  # each frame's peak near the line
+        hz = float(np.median(fl[k]))
+        if not search_hz[0] <= hz <= top or any(abs(hz - g.hz) < LINE_WIDTH_HZ for g in out):
+            continue  # (a candidate at the band's edge whose frames peak outside it: not searched there)
+        frames = np.arange(p.shape[1])
+        fl_k = floor[k, frames]
+        band = np.abs(fl[:, None] - fl[k][None, :]) <= 0.5 * LINE_WIDTH_HZ
+        above = np.where(band, np.clip(p[look] - fl_k[None, :], 0.0, None), 0.0).sum(axis=0) * df
+        out.append(Line(hz, float(prom[j]), float(np.median(fl_k)), float(np.median(above))))
         if len(out) == max_lines:
             break
     return tuple(out)
 
 
+def detect_lines_hz(
+    x: np.ndarray, fs_hz: float, search_hz: tuple[float, float] = LINE_SEARCH_HZ, max_lines: int = LINE_MAX
+) -> tuple[float, ...]:
+    """The frequencies [Hz] of :func:`detect_lines` (strongest first)."""
+    return tuple(line.hz for line in detect_lines(x, fs_hz, search_hz, max_lines))
+
+
 LINE_WINDOW_S = 60.0  # the trackers look at the last minute
 LINE_UPDATE_S = 10.0  # and look again every ten seconds
 LINE_MOVE_HZ = 0.02  # a notch moves when its line has moved by this much (~1/8 of its width)
+
+
+LINE_TRACK_HZ = 0.3  # the tracked line's phase follows changes slower than this
+
+
+LineMethod = Literal["notch", "cancel"]
+LineDepth = Literal["full", "wiener"]
+
+
+@dataclass(frozen=True)
+class LineHandling:
+    """How a line found in the model inputs is taken out of them.
+
+    method "notch": a second-order notch at the line (-3 dB width
+    ``width_hz``), zero-phase in batch; "cancel": tracked line cancellation,
+    the line's slowly varying amplitude, phase and frequency estimated from
+    the data (complex demodulation at the detected frequency, the phase's
+    drift followed below ``LINE_TRACK_HZ``, the amplitude low-passed to
+    ``width_hz`` / 2 around the tracked phase) and the sinusoid subtracted,
+    so that broadband content at that frequency outside the tracked line's
+    own band stays.  Both remove half or more of what lies within
+    ``width_hz`` of the line (the notch around a fixed frequency, the
+    canceller around the line as it moves).
+
+    depth "full": all of it; "wiener": the line estimate scaled by the
+    line's share of it, power / (power + floor x the removal's noise
+    bandwidth) from the detection (:class:`Line`): a line standing well
+    above the track is removed whole, one as strong as the track content
+    beside it by about half, which minimises the error the two leave
+    together (the notch removes the track content in its band too)."""
+
+    method: LineMethod = "notch"
+    width_hz: float = NOTCH_WIDTH_HZ
+    depth: LineDepth = "full"
+
+    def __post_init__(self) -> None:
+        if self.method not in ("notch", "cancel"):
+            raise ParameterError(f"line method {self.method!r} must be 'notch' or 'cancel'")
+        if self.depth not in ("full", "wiener"):
+            raise ParameterError(f"line depth {self.depth!r} must be 'full' or 'wiener'")
+        if not 0 < self.width_hz < LINE_WIDTH_HZ:
+            raise ParameterError(f"line width {self.width_hz!r} Hz must be in (0, {LINE_WIDTH_HZ})")
+
+    @property
+    def removal_bandwidth_hz(self) -> float:
+        """The noise bandwidth [Hz] of what the removal takes from broadband
+        content around one line: the integral of its squared response (zero-phase:
+        1 - |notch|^2, or the canceller's |low-pass|^2 around the line)."""
+        half = 0.5 * self.width_hz
+        d = np.linspace(-60 * half, 60 * half, 24001)
+        r = half**2 / (d**2 + half**2) if self.method == "notch" else 1.0 / (1.0 + (d / half) ** 4)
+        return float(np.sum(r**2) * (d[1] - d[0]))
+
+    def gain(self, line: Line) -> float:
+        """The share of the line estimate subtracted (1: all, ``depth`` "full")."""
+        if self.depth == "full":
+            return 1.0
+        return line.power / (line.power + line.floor * self.removal_bandwidth_hz)
+
+    @property
+    def margin_s(self) -> float:
+        """The record either side of a block its zero-phase removal sees."""
+        return 2.0 if self.method == "notch" else max(2.0, 2.0 / self.width_hz)
+
+    def summary(self) -> str:
+        kind = "notches" if self.method == "notch" else "tracked cancellation"
+        return f"{kind}, {self.width_hz:g} Hz wide, depth {self.depth}"
+
+
+NOTCHES = LineHandling()  # the default: notches, NOTCH_WIDTH_HZ wide, whole
 
 
 def lines_sos(lines_hz: tuple[float, ...], fs: float, width: float = NOTCH_WIDTH_HZ) -> np.ndarray | None:
@@ -114,19 +230,27 @@ def same_lines(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
     )
 
 
+LINE_GAIN_STEP = 0.05  # a block's gains are new when one moved by this much
+
+
 @dataclass(frozen=True)
 class LineTrack:
     """Lines found block by block: block k covers samples ``starts[k]`` up to
-    ``starts[k + 1]`` (the last to the end) and holds the lines ``lines[k]``."""
+    ``starts[k + 1]`` (the last to the end) and holds the lines ``lines[k]``
+    [Hz], each removed with the share ``gains[k]`` (:meth:`LineHandling.gain`)."""
 
     starts: tuple[int, ...]
     lines: tuple[tuple[float, ...], ...]
+    gains: tuple[tuple[float, ...], ...]
+    phases: tuple[Phases, ...] | None = None  # per block (the canceller's; None: not tracked)
 
     def summary(self) -> str:
         fs_all = sorted({round(f, 2) for ls in self.lines for f in ls})
         if not fs_all:
             return "no narrow line found"
-        return f"{len(self.starts)} blocks, lines between {fs_all[0]:.2f} and {fs_all[-1]:.2f} Hz"
+        text = f"{len(self.starts)} blocks, lines between {fs_all[0]:.2f} and {fs_all[-1]:.2f} Hz"
+        g = [x for gs in self.gains for x in gs]
+        return text if min(g) == 1.0 else text + f", removed by {min(g):.2f}-{max(g):.2f} of their estimate"
 
     def strongest_hz(self) -> float | None:
         """The median of each block's strongest line (None: none anywhere)."""
@@ -140,48 +264,283 @@ def track_lines(
     window_s: float = LINE_WINDOW_S,
     step_s: float = LINE_UPDATE_S,
     search_hz: tuple[float, float] = LINE_SEARCH_HZ,
+    handling: LineHandling = NOTCHES,
 ) -> LineTrack:
     """The lines of a whole record ``x`` (n,) (no NaN), block by block: every
     ``step_s`` a block, whose lines are those of the ``window_s`` centred on it
-    (the batch can look ahead); consecutive blocks with the same lines merge."""
+    (the batch can look ahead), with their gains by ``handling``; consecutive
+    blocks with the same lines and gains merge."""
     n = x.size
     step = max(int(round(step_s * fs_hz)), 1)
     half = int(round(window_s * fs_hz / 2))
     starts: list[int] = []
     lines: list[tuple[float, ...]] = []
+    gains: list[tuple[float, ...]] = []
     for a in range(0, n, step):
         c = a + step // 2
         lo, hi = max(c - half, 0), min(c + half, n)
         if hi - lo < 2 * half:  # near an end: a full window inside the record
             lo, hi = max(min(lo, n - 2 * half), 0), min(max(hi, 2 * half), n)
-        found = detect_lines_hz(x[lo:hi], fs_hz, search_hz)
-        if lines and same_lines(found, lines[-1]):
+        found = detect_lines(x[lo:hi], fs_hz, search_hz)
+        hz = tuple(f.hz for f in found)
+        g = tuple(handling.gain(f) for f in found)
+        if lines and same_lines(hz, lines[-1]) and same_gains(hz, g, lines[-1], gains[-1]):
             continue
         starts.append(a)
-        lines.append(found)
-    return LineTrack(tuple(starts), tuple(lines))
+        lines.append(hz)
+        gains.append(g)
+    return LineTrack(tuple(starts), tuple(lines), tuple(gains))
 
 
-def notch_tracked_inplace(
-    x: np.ndarray, fs_hz: float, track: LineTrack, width: float = NOTCH_WIDTH_HZ
-) -> np.ndarray:
-    """Zero-phase notches of ``track``'s lines on ``x`` (n,), block by block:
-    each block filtered forward-backward with 2 s of the record either side
-    (so its edges see no filter start), then cut back to the block."""
+def same_gains(
+    hz_a: tuple[float, ...], g_a: tuple[float, ...], hz_b: tuple[float, ...], g_b: tuple[float, ...]
+) -> bool:
+    """Whether two blocks' gains agree within ``LINE_GAIN_STEP``, line by line (matched by frequency)."""
+    ga = [g for _, g in sorted(zip(hz_a, g_a, strict=True))]
+    gb = [g for _, g in sorted(zip(hz_b, g_b, strict=True))]
+    return all(abs(x - y) < LINE_GAIN_STEP for x, y in zip(ga, gb, strict=True))
+
+
+def _lowpass(cut_hz: float, fs: float) -> np.ndarray:
+    return scipy.signal.butter(2, cut_hz, fs=fs, output="sos")
+
+
+def _baseband_filtfilt(sos: np.ndarray, z: np.ndarray, pad: int) -> np.ndarray:
+    """Zero-phase ``sos`` on a demodulated signal ``z`` (n,), padded with ``pad``
+    zeros either side: an odd extension (scipy's default) of a rotating
+    carrier would put a false line of the edge sample's size at each end."""
+    zp = np.concatenate([np.zeros(pad, z.dtype), z, np.zeros(pad, z.dtype)])
+    return scipy.signal.sosfiltfilt(sos, zp, padlen=0)[pad : pad + z.size]
+
+
+LINE_SLOW_HZ = 1.0  # the canceller works on the inputs above this (lines are searched from 2 Hz)
+LINE_FRAME_S = 4.0  # the coarse frequency track: the line's peak in frames this long
+LINE_HOP_S = 0.5  # every half second
+LINE_BASEBAND_HZ = 10.0  # the demodulated line is followed at this rate
+
+
+def coarse_offset_hz(x: np.ndarray, fs: float, f0: float) -> np.ndarray:
+    """Where the line near ``f0`` is at each sample of ``x`` (n,), as an
+    offset from f0 [Hz] (n,): the peak within +/-``LINE_WIDTH_HZ`` of f0 of
+    ``LINE_FRAME_S`` frames every ``LINE_HOP_S`` (on x demodulated at f0,
+    low-passed and decimated to ``LINE_BASEBAND_HZ``), median-filtered over
+    five frames, interpolated between frame centres.  A line that wanders by
+    more than its notch width within a detection window is followed."""
     n = x.size
-    margin = int(round(2.0 * fs_hz))
+    q = max(int(round(fs / LINE_BASEBAND_HZ)), 1)
+    fb = fs / q
+    z = x * np.exp(-1j * (2 * np.pi * f0 / fs) * np.arange(n))
+    lp = scipy.signal.butter(4, 2 * LINE_WIDTH_HZ, fs=fs, output="sos")
+    bb = _baseband_filtfilt(lp, z, int(2 * fs / LINE_WIDTH_HZ))[::q]
+    nper = int(round(LINE_FRAME_S * fb))
+    hop = max(int(round(LINE_HOP_S * fb)), 1)
+    if bb.size < nper + hop:
+        return np.zeros(n)
+    nfft = 16 * nper
+    win = scipy.signal.get_window("hann", nper)
+    starts = np.arange(0, bb.size - nper + 1, hop)
+    frames = np.stack([bb[i : i + nper] for i in starts]) * win
+    spec = np.abs(np.fft.fftshift(np.fft.fft(frames, nfft, axis=1), axes=1)) ** 2
+    f = np.fft.fftshift(np.fft.fftfreq(nfft, 1.0 / fb))
+    near = np.abs(f) <= LINE_WIDTH_HZ
+    fi = f[near]
+    k = np.argmax(spec[:, near], axis=1)
+    k = np.clip(k, 1, fi.size - 2)
+    rows = np.arange(k.size)
+    y0, y1, y2 = (np.log(spec[:, near][rows, k + d] + 1e-300) for d in (-1, 0, 1))
+    den = y0 - 2 * y1 + y2
+    shift = np.where(den != 0, 0.5 * (y0 - y2) / np.where(den != 0, den, 1.0), 0.0)
+    peak = fi[k] + np.clip(shift, -1, 1) * (f[1] - f[0])
+    if peak.size >= 5:
+        peak = scipy.signal.medfilt(peak, 5)
+    centres = (starts + nper / 2) * q
+    return np.interp(np.arange(n), centres, peak)
+
+
+PHASE_STEP_S = 0.01  # a tracked phase is kept every 10 ms (it is smooth: interpolated between)
+
+
+def line_phase(x: np.ndarray, fs: float, f0: float) -> np.ndarray:
+    """The tracked phase [rad] (n,) of the line near ``f0`` in ``x`` (n,),
+    zero-phase: its coarse frequency track (:func:`coarse_offset_hz`)
+    integrated; x demodulated along it and low-passed to
+    +/-``LINE_WIDTH_HZ`` / 4 gives the line's residual phase, whose drift
+    (weighted by the line's power, within that reach) is smoothed below
+    ``LINE_TRACK_HZ`` and added."""
+    n = x.size
+    pad = int(3 * fs / LINE_TRACK_HZ)
+    x = _above_slow(x, fs)
+    phase0 = (2 * np.pi / fs) * np.cumsum(f0 + coarse_offset_hz(x, fs, f0))
+    a1 = _baseband_filtfilt(_lowpass(0.25 * LINE_WIDTH_HZ, fs), x * np.exp(-1j * phase0), pad)
+    step = np.zeros(n)
+    step[1:] = np.angle(a1[1:] * np.conj(a1[:-1]))  # rad per sample
+    w = np.abs(a1) ** 2
+    sm = _lowpass(LINE_TRACK_HZ, fs)
+    drift = _baseband_filtfilt(sm, step * w, pad) / np.maximum(_baseband_filtfilt(sm, w, pad), 1e-300)
+    lim = 2 * np.pi * 0.25 * LINE_WIDTH_HZ / fs  # where the line fades its phase is noise
+    return phase0 + np.cumsum(np.clip(drift, -lim, lim))
+
+
+def _above_slow(x: np.ndarray, fs: float) -> np.ndarray:
+    """x less its zero-phase low-pass at ``LINE_SLOW_HZ``: the inputs'
+    quasi-static level (tens of kN), demodulated, would make a filter's start
+    a false line at a segment's ends."""
+    return x - scipy.signal.sosfiltfilt(_lowpass(LINE_SLOW_HZ, fs), x)
+
+
+def line_along(x: np.ndarray, fs: float, phase: np.ndarray, width_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """The line that follows ``phase`` (n,) in ``x`` (n,): x demodulated along
+    it and low-passed to ``width_hz`` / 2 (zero-phase) is the line's slowly
+    varying complex amplitude a (n,); returns a and the line as a complex
+    signal s = a exp(i phase) (the line is 2 Re(s))."""
+    carrier = np.exp(1j * phase)
+    pad = int(3 * fs / width_hz)
+    a = _baseband_filtfilt(_lowpass(0.5 * width_hz, fs), _above_slow(x, fs) * np.conj(carrier), pad)
+    return a, a * carrier
+
+
+def cancel_line_estimate(x: np.ndarray, fs: float, f0: float, width_hz: float) -> np.ndarray:
+    """The tracked line near ``f0`` in ``x`` (n,), zero-phase: the sinusoid
+    along its own tracked phase (:func:`line_phase`, :func:`line_along`)."""
+    return 2.0 * np.real(line_along(x, fs, line_phase(x, fs, f0), width_hz)[1])
+
+
+@dataclass(frozen=True)
+class Phases:
+    """Tracked lines of one block, in the signal they were found in:
+    ``values[j]`` is line j's phase [rad] and ``amps[j]`` its complex
+    amplitude at samples ``start``, ``start + step``, ... (covering the
+    block and its margins; both smooth, interpolated between)."""
+
+    start: int
+    step: int
+    values: tuple[np.ndarray, ...]
+    amps: tuple[np.ndarray, ...]
+
+    def line(self, j: int, lo: int, hi: int) -> np.ndarray:
+        """Line j as a complex signal s (hi - lo,) at samples lo..hi-1: the line is 2 Re(s)."""
+        grid = self.start + self.step * np.arange(self.values[j].size)
+        at = np.arange(lo, hi)
+        a = self.amps[j]
+        amp = np.interp(at, grid, a.real) + 1j * np.interp(at, grid, a.imag)
+        return amp * np.exp(1j * np.interp(at, grid, self.values[j]))
+
+
+LINE_COUPLING_HZ = 0.02  # how fast the share of a line in one input may change
+
+
+def coupled_line(x: np.ndarray, fs: float, s: np.ndarray) -> np.ndarray:
+    """The part of ``x`` (n,) that is the line ``2 Re(s)`` (s (n,) complex,
+    tracked in the sum of the inputs) scaled by x's own share of it: the
+    complex coupling c = <x, s> / <s, s> over a zero-phase low-pass below
+    ``LINE_COUPLING_HZ`` (an input carries the common line with its own gain
+    and phase); returns 2 Re(c s) (n,).  The line's shape comes from the sum,
+    where it was tracked with all four wheels' worth of it; one input alone
+    adds its track content within the amplitude's band to the estimate."""
+    pad = int(3 * fs / LINE_COUPLING_HZ)
+    sm = _lowpass(LINE_COUPLING_HZ, fs)
+    num = _baseband_filtfilt(sm, _above_slow(x, fs) * np.conj(s), pad)
+    den = _baseband_filtfilt(sm, (np.abs(s) ** 2).astype(complex), pad).real
+    c = num / np.maximum(den, 1e-300 + 1e-12 * float(np.max(den, initial=0.0)))
+    return 2.0 * np.real(c * s)
+
+
+def track_phases(x: np.ndarray, fs: float, track: LineTrack, handling: LineHandling) -> LineTrack:
+    """``track`` with each block's line phases tracked on ``x`` (n,) (the
+    signal the lines were found in: the sum of the inputs, where the line is
+    strongest against the track), one line after the other on what the last
+    left (two looks at one wandering line do not both take it out)."""
+    n = x.size
+    margin = int(round(handling.margin_s * fs))
+    step = max(int(round(PHASE_STEP_S * fs)), 1)
     bounds = [*track.starts, n]
-    out = {}
+    out = []
     for k, ls in enumerate(track.lines):
-        sos = lines_sos(ls, fs_hz, width)
+        lo, hi = max(bounds[k] - margin, 0), min(bounds[k + 1] + margin, n)
+        seg = x[lo:hi].copy()
+        values = []
+        amps = []
+        for f0 in ls:
+            ph = line_phase(seg, fs, f0)
+            a2, line = line_along(seg, fs, ph, handling.width_hz)
+            seg -= 2.0 * np.real(line)
+            values.append(ph[::step].copy())
+            amps.append(a2[::step].copy())
+        out.append(Phases(lo, step, tuple(values), tuple(amps)))
+    return replace(track, phases=tuple(out))
+
+
+def remove_lines(
+    seg: np.ndarray,
+    fs: float,
+    lines_hz: tuple[float, ...],
+    gains: tuple[float, ...],
+    handling: LineHandling,
+    lines: list[np.ndarray] | None = None,
+) -> np.ndarray:
+    """``seg`` (n,) less each line's zero-phase estimate times its gain (new
+    array); ``lines``: the canceller's lines as tracked in the sum of the
+    inputs, complex (n,) each (:meth:`Phases.line`), scaled to seg by
+    :func:`coupled_line` (None: each line tracked on seg itself)."""
+    out = seg.copy()
+    for j, (f0, g) in enumerate(zip(lines_hz, gains, strict=True)):
+        if not (0 < f0 < fs / 2 and handling.width_hz < f0) or g <= 0:
+            continue
+        if handling.method == "notch":  # the notches in parallel, each on the record
+            est = seg - scipy.signal.sosfiltfilt(notch_sos(f0, fs, handling.width_hz), seg)
+        else:  # one line after the other, each on what the last left
+            if lines is None:
+                est = cancel_line_estimate(out, fs, f0, handling.width_hz)
+            else:
+                est = coupled_line(out, fs, lines[j])
+        out -= g * est
+    return out
+
+
+LINE_FADE_S = 2.0  # a line's removal fades in and out over this long where the lines change
+
+
+def remove_tracked_inplace(
+    x: np.ndarray, fs_hz: float, track: LineTrack, handling: LineHandling = NOTCHES
+) -> np.ndarray:
+    """``track``'s lines taken out of ``x`` (n,) by ``handling``, zero-phase,
+    block by block: each block's estimate of its lines made with
+    ``handling.margin_s`` of the record either side (so its edges see no
+    filter start) and subtracted with a weight that crosses over to the next
+    block's in a raised cosine ``LINE_FADE_S`` long centred on their
+    boundary (a line whose removal stopped dead would be a step in the
+    inputs, which the model rings from); the canceller follows the block's
+    tracked phases where ``track`` has them (:func:`track_phases`)."""
+    n = x.size
+    margin = int(round(handling.margin_s * fs_hz))
+    half = min(int(round(0.5 * LINE_FADE_S * fs_hz)), margin)
+    bounds = [*track.starts, n]
+    parts = []
+    for k, (ls, gs) in enumerate(zip(track.lines, track.gains, strict=True)):
         a, b = bounds[k], bounds[k + 1]
-        if sos is None or b <= a:
+        if not ls or b <= a:
             continue
         lo, hi = max(a - margin, 0), min(b + margin, n)
-        out[k] = scipy.signal.sosfiltfilt(sos, x[lo:hi])[a - lo : b - lo]
-    for k, y in out.items():
-        x[bounds[k] : bounds[k + 1]] = y
+        tracked = None
+        if handling.method == "cancel" and track.phases is not None:
+            tracked = [track.phases[k].line(j, lo, hi) for j in range(len(ls))]
+        seg = x[lo:hi]
+        removed = seg - remove_lines(seg, fs_hz, ls, gs, handling, tracked)
+        i = np.arange(lo, hi)
+        w = np.ones(hi - lo)
+        if a > 0 and half > 0:
+            w *= _ramp((i - (a - half)) / (2 * half))
+        if b < n and half > 0:
+            w *= 1.0 - _ramp((i - (b - half)) / (2 * half))
+        parts.append((lo, hi, w * removed))
+    for lo, hi, r in parts:
+        x[lo:hi] -= r
     return x
+
+
+def _ramp(u: np.ndarray) -> np.ndarray:
+    """0 below 0, 1 above 1, a raised cosine between (two that cross sum to 1)."""
+    return 0.5 - 0.5 * np.cos(np.pi * np.clip(u, 0.0, 1.0))
 
 
 def resolve_lines(config: EstimateConfig, inputs: np.ndarray, fs: float) -> LineTrack | None:
@@ -189,15 +548,17 @@ def resolve_lines(config: EstimateConfig, inputs: np.ndarray, fs: float) -> Line
     dropout): None when notches are off or ``line_hz`` is None; a number: that
     line all along; ``"auto"``: :func:`track_lines` on the sum of the inputs
     (dropouts bridged linearly for the search), None without 10 s of clean data."""
-    if not config.use_notches or config.line_hz is None:
+    if not config.use_lines or config.line_hz is None:
         return None
     if config.line_hz != "auto":
-        return LineTrack((0,), ((float(config.line_hz),),))
+        return LineTrack((0,), ((float(config.line_hz),),), ((1.0,),))
     total = np.sum(inputs, axis=0)
     good = np.isfinite(total)
     if good.sum() < 10 * fs:
         return None
     idx = np.arange(total.size)
     total = np.interp(idx, idx[good], total[good])
-    track = track_lines(total, fs)
-    return track if any(track.lines) else None
+    track = track_lines(total, fs, handling=config.line_handling)
+    if not any(track.lines):
+        return None
+    return track_phases(total, fs, track, config.line_handling) if config.line_method == "cancel" else track

@@ -32,7 +32,7 @@ import scipy.signal
 
 from estimator.bands import Band, bandpass
 from estimator.linear import HIGHPASS_HZ
-from estimator.lines import NOTCH_WIDTH_HZ, notch_sos
+from estimator.lines import NOTCH_WIDTH_HZ, LineDepth, LineHandling, LineMethod, notch_sos
 from estimator.models import DEFAULT_MODEL, ModelSpec, TimeFilter, VehicleParams, get_model
 from schemas.errors import ParameterError
 
@@ -46,10 +46,15 @@ REV_NOTCH_WIDTH = 0.04  # cycles/m (-3 dB); the line is exactly periodic in odom
 class EstimateConfig:
     """Settings of the processing chain (SI units).
 
-    notches: None = the model's default (``ModelSpec.notches_default``: off
-    for every model, by measured gain, docs/accuracy.md); line_hz: the time-domain line to notch, "auto" =
-    detect it in the forces; wheel_circumference_m: the once-per-revolution
-    line's wavelength in odometer metres (None: not notched).
+    notches: True / False turns both line removals on / off; None = each
+    by the model's default: the narrow lines in time (~8 Hz) by
+    ``ModelSpec.lines_default``, the once-per-revolution line in distance by
+    ``ModelSpec.notches_default`` (docs/accuracy.md "Lines").  line_hz: the
+    time-domain line to take out, "auto" = track them in the forces (up to
+    three, all along), a number: that one, None: none; line_method,
+    line_width_hz, line_depth: how (:class:`estimator.lines.LineHandling`);
+    wheel_circumference_m: the once-per-revolution line's wavelength in
+    odometer metres (None: not notched).
     """
 
     model: str = DEFAULT_MODEL
@@ -77,6 +82,11 @@ class EstimateConfig:
     settle_share: float = 0.1
     notches: bool | None = None
     line_hz: float | Literal["auto"] | None = "auto"
+    # how the time-domain lines are taken out (estimator.lines.LineHandling): a notch or
+    # a tracked cancellation, this wide, whole or by the line's share (docs/accuracy.md "Lines")
+    line_method: LineMethod = "notch"
+    line_width_hz: float = NOTCH_WIDTH_HZ
+    line_depth: LineDepth = "full"
     # batch: the model runs at about this rate (None: the recording's)
     model_rate_hz: float | None = 250.0
     # batch: undo the 0.1 Hz high-pass's phase with a backward pass
@@ -101,6 +111,7 @@ class EstimateConfig:
             raise ParameterError(f"settle_share {self.settle_share!r} must be in (0, 1)")
         if not self.max_gap_s >= 0:
             raise ParameterError(f"max_gap_s {self.max_gap_s!r} must be >= 0")
+        LineHandling(self.line_method, self.line_width_hz, self.line_depth)  # checks them
         if self.wheel_circumference_m is not None and not self.wheel_circumference_m > 2 * self.step_m:
             raise ParameterError(
                 f"wheel circumference {self.wheel_circumference_m!r} m must be > {2 * self.step_m} m"
@@ -111,7 +122,17 @@ class EstimateConfig:
         return get_model(self.model)
 
     @property
+    def line_handling(self) -> LineHandling:
+        return LineHandling(self.line_method, self.line_width_hz, self.line_depth)
+
+    @property
+    def use_lines(self) -> bool:
+        """Whether the time-domain lines are taken out (``notches``, else the model's default)."""
+        return self.spec.lines_default if self.notches is None else self.notches
+
+    @property
     def use_notches(self) -> bool:
+        """Whether the once-per-revolution line is notched (``notches``, else the model's default)."""
         return self.spec.notches_default if self.notches is None else self.notches
 
     def to_dict(self) -> dict[str, Any]:
@@ -126,8 +147,12 @@ class EstimateConfig:
             "gap_settle": self.gap_settle,
             "gap_ar_s": self.gap_ar_s,
             "settle_share": self.settle_share,
+            "lines": self.use_lines,
             "notches": self.use_notches,
             "line_hz": self.line_hz,
+            "line_method": self.line_method,
+            "line_width_hz": self.line_width_hz,
+            "line_depth": self.line_depth,
             "wheel_circumference_m": self.wheel_circumference_m,
             "model_rate_hz": self.model_rate_hz,
         }
@@ -243,10 +268,10 @@ def make_plan(
     model = spec.design(params, fs, config.highpass_hz)
     notes = []
     line_sos = rev_sos = None
+    if config.use_lines and line_hz is not None:
+        line_sos = notch_sos(line_hz, fs, config.line_width_hz)
+        notes.append(f"a {line_hz:.2f} Hz line in the forces taken out ({config.line_handling.summary()})")
     if config.use_notches:
-        if line_hz is not None:
-            line_sos = notch_sos(line_hz, fs, NOTCH_WIDTH_HZ)
-            notes.append(f"notched a {line_hz:.2f} Hz line in the forces")
         if config.wheel_circumference_m is not None:
             rev_sos = notch_sos(1.0 / config.wheel_circumference_m, 1.0 / config.step_m, REV_NOTCH_WIDTH)
             notes.append(f"notched the once-per-revolution line at {config.wheel_circumference_m:.3f} m")

@@ -81,11 +81,13 @@ class StreamingEstimator:
         self.config, self.geometry, self.params, self.fs = config, geometry, params, float(fs_hz)
         first_line = None if config.line_hz == "auto" else config.line_hz
         self.plan = make_plan(params, geometry, config, self.fs, first_line)  # type: ignore[arg-type]
-        self._lines = line_follower(config, self.fs, self.plan.model.n_in)
         self._nominal_delay_m = causal_delay_m(config)
         self._raw_bins: list[np.ndarray] = []
         self._valid_bins: list[np.ndarray] = []
         self.n_in = self.plan.model.n_in - (2 if self.plan.spec.uses_history else 0)
+        # the lines come out of the measured inputs (the rear bogie's are made from them)
+        self._lines = line_follower(config, self.fs, self.n_in)
+        self._u0_meas: np.ndarray | None = None
         self._fill = DropoutFill(config, self.fs, self.n_in)
         self._has_speed: bool | None = None
         self._ahead_max_s = self._ahead_max_m = self._ahead_sum_s = 0.0
@@ -148,12 +150,14 @@ class StreamingEstimator:
         if self._look_back and self._n_seen == 0:
             hit = hit.copy()
             hit[0] = True  # the stream's start: the model starts from rest
+        if self._u0_meas is None:
+            self._u0_meas = u[:, 0].copy()
+        u = self._lines.apply(u - self._u0_meas[:, None])
         u, hit = self._expand(u, d, hit)
         bad_t = self._settle(hit)
         if self._u0 is None:
             self._u0 = u[:, 0].copy()
         u = u - self._u0[:, None]
-        u = self._lines.apply(u)
         y, self._z_model = self.plan.model.apply(u, self._z_model)
         speed = self._speed(time_ns, d, rel.speed_mps)
         self._count_lookahead(rel.held, speed)

@@ -9,7 +9,7 @@ import pytest
 from estimator.batch import estimate_profile, restart_segments
 from estimator.causal_band import CausalBand
 from estimator.gaps import bridge, fill_gaps
-from estimator.lines import detect_lines_hz, notch_tracked_inplace, track_lines
+from estimator.lines import detect_lines_hz, remove_tracked_inplace, track_lines
 from estimator.models.halfcoach5 import HalfCoach5Params
 from estimator.profile import EstimateConfig, Geometry
 from estimator.streaming import StreamingEstimator
@@ -59,7 +59,7 @@ def test_tracked_notch_removes_the_lines_and_keeps_the_rest() -> None:
     t, broad, wander, fixed, _ = _lines_record()
     x = broad + wander + fixed
     track = track_lines(x, FS)
-    y = notch_tracked_inplace(x.copy(), FS, track)
+    y = remove_tracked_inplace(x.copy(), FS, track)
     late = t > 140.0
     err_before = np.std((x - broad)[late])
     err_after = np.std((y - broad)[late])

@@ -246,7 +246,9 @@ def estimate(
     notches: Annotated[
         bool | None,
         typer.Option(
-            "--notches/--no-notches", help="notch the ~8 Hz and once-per-revolution lines (default: model's)"
+            "--notches/--no-notches",
+            help="take out the ~8 Hz lines (time) and notch the once-per-revolution line (distance); "
+            "default: the model's (coach10: the lines, tracked and cancelled; no revolution notch)",
         ),
     ] = None,
 ) -> None:

@@ -105,8 +105,11 @@ class ModelSpec:
     params_type: type[VehicleParams]
     #: parameters calibration fits by default (the others are geometry)
     fitted: tuple[str, ...]
-    #: notch the ~8 Hz and once-per-revolution lines by default: off for every model,
-    #: by measured gain (docs/accuracy.md: the notches remove more track than error)
+    #: take the narrow lines in time (~8 Hz) out of the inputs by default
+    #: (``EstimateConfig.line_method``: docs/accuracy.md "Lines")
+    lines_default: bool = False
+    #: notch the once-per-revolution line (in distance) by default: off for every model,
+    #: by measured gain (docs/accuracy.md: the notch removes more track than error)
     notches_default: bool = False
     #: True if the model needs the measured inputs from earlier in distance
     uses_history: bool = False
