@@ -10,6 +10,7 @@ import scipy.signal
 from estimator.lines import (
     LINE_UPDATE_S,
     LINE_WINDOW_S,
+    NOTCH_WIDTH_HZ,
     NOTCHES,
     Line,
     LineHandling,
@@ -79,8 +80,8 @@ class LineFollower:
     inputs chunk by chunk: a fixed line (``line_hz`` a number), none, or
     (``track``) every line a :class:`LineTracker` sees, each look's lines
     taken out from the sample after its window on by causal notches (filter
-    state carried; a changed number of lines starts them from rest), each
-    scaled by its line's gain (``handling.depth``).  Chunk-independent."""
+    state carried; a changed number of lines starts them from rest).
+    Chunk-independent."""
 
     def __init__(
         self,
@@ -95,33 +96,33 @@ class LineFollower:
         self.handling = handling
         self.tracker = LineTracker(fs_hz) if track else None
         self.lines: tuple[float, ...] = () if line_hz is None else (float(line_hz),)
-        self.gains: tuple[float, ...] = tuple(1.0 for _ in self.lines)
         self.removers = self._removers(self.lines, [])
         self.history: list[tuple[float, tuple[float, ...]]] = []  # (stream time s, lines Hz)
         self.n_seen = 0
 
     def _removers(self, lines: tuple[float, ...], old: list) -> list:
-        """One causal notch per line (index into ``lines``, Hz, its state per input
-        row, its section); the state kept when the number of lines is unchanged
+        """One causal notch per line (Hz, its state per input row, its
+        section); the state kept when the number of lines is unchanged
         (a line that moved keeps its filter's state).  The canceller of the
         batch needs its zero-phase look-ahead (the tracked phase and amplitude
         around each sample): a causal run takes the tracked lines out with
-        notches, ``width_hz`` wide, whatever ``handling.method``."""
-        ok = [(i, f) for i, f in enumerate(lines) if 0 < f < self.fs / 2 and self.handling.width_hz < f]
+        notches (``handling.width_hz`` wide; ``NOTCH_WIDTH_HZ`` for "cancel")."""
+        width = self.handling.width_hz if self.handling.method == "notch" else NOTCH_WIDTH_HZ
+        ok = [f for f in lines if 0 < f < self.fs / 2 and width < f]
         keep = len(old) == len(ok)
         out = []
-        for j, (i, f) in enumerate(ok):
-            z = old[j][2] if keep else [np.zeros((1, 2)) for _ in range(self.n_in)]
-            out.append((i, f, z, notch_sos(f, self.fs, self.handling.width_hz)))
+        for j, f in enumerate(ok):
+            z = old[j][1] if keep else [np.zeros((1, 2)) for _ in range(self.n_in)]
+            out.append((f, z, notch_sos(f, self.fs, width)))
         return out
 
     def _remove(self, u: np.ndarray, start: int, stop: int) -> None:
         seg = u[:, start:stop]
         est_total = np.zeros_like(seg)
-        for i, _, state, sos in self.removers:
+        for _, state, sos in self.removers:
             for j in range(seg.shape[0]):
                 y, state[j] = scipy.signal.sosfilt(sos, seg[j], zi=state[j])
-                est_total[j] += self.gains[i] * (seg[j] - y)
+                est_total[j] += seg[j] - y
         u[:, start:stop] = seg - est_total
 
     def apply(self, u: np.ndarray) -> np.ndarray:
@@ -135,12 +136,9 @@ class LineFollower:
             if found is None:
                 continue
             hz = tuple(x.hz for x in found)
-            gains = tuple(self.handling.gain(x) for x in found)
-            if same_lines(hz, self.lines):  # the same lines: only their gains move
-                by = dict(zip(hz, gains, strict=True))
-                self.gains = tuple(by[min(hz, key=lambda h, f=f: abs(h - f))] for f in self.lines)
+            if same_lines(hz, self.lines):
                 continue
-            self.lines, self.gains = hz, gains
+            self.lines = hz
             self.removers = self._removers(hz, self.removers)
             t_s = (self.n_seen + off) / self.fs
             self.history.append((round(t_s, 2), tuple(round(f, 3) for f in hz)))

@@ -34,10 +34,14 @@ LINE_MAX = 3  # at most this many lines at once
 # broadband content (track, noise) 2-5, the worlds' lines 20-90 (docs/accuracy.md "Lines")
 LINES_MIN_PROMINENCE = 12.0
 LINE_WIDTH_HZ = 0.7  # the detector's guard band: a line is narrower than this
-# -3 dB width of each line's notch: a tracked line is narrow, and a narrow notch
-# removes less track (dev seeds, coach10 calibrated, --notches, worst run of both
-# worlds: 0.7 Hz 0.927, 0.15 Hz 0.929, 0.08 Hz 0.928; docs/estimator.md)
+# -3 dB width of each line's notch (line_method "notch", and the causal runs): a tracked
+# line is narrow, and a narrow notch removes less track (dev seeds, coach10 calibrated,
+# --notches, worst run of both worlds: 0.7 Hz 0.927, 0.15 Hz 0.929, 0.08 Hz 0.928; docs/estimator.md)
 NOTCH_WIDTH_HZ = 0.15
+# the tracked canceller's width: its amplitude low-passed to half of it (dev seeds, coach10
+# calibrated with it, worst run of both worlds and both sets: 0.15 Hz 0.9669, 0.3 Hz 0.9670,
+# a tie; docs/accuracy.md "Lines")
+CANCEL_WIDTH_HZ = 0.3
 
 
 def notch_sos(f0: float, fs: float, width: float) -> np.ndarray:
@@ -144,6 +148,8 @@ def detect_lines_hz(
 
 LINE_WINDOW_S = 60.0  # the trackers look at the last minute
 LINE_UPDATE_S = 10.0  # and look again every ten seconds
+# a block of unchanged lines is at most this long (10 min at 1 kHz: ~0.2 GB of temporaries)
+LINE_BLOCK_MAX_S = 600.0
 LINE_MOVE_HZ = 0.02  # a notch moves when its line has moved by this much (~1/8 of its width)
 
 
@@ -151,7 +157,6 @@ LINE_TRACK_HZ = 0.3  # the tracked line's phase follows changes slower than this
 
 
 LineMethod = Literal["notch", "cancel"]
-LineDepth = Literal["full", "wiener"]
 
 
 @dataclass(frozen=True)
@@ -161,48 +166,23 @@ class LineHandling:
     method "notch": a second-order notch at the line (-3 dB width
     ``width_hz``), zero-phase in batch; "cancel": tracked line cancellation,
     the line's slowly varying amplitude, phase and frequency estimated from
-    the data (complex demodulation at the detected frequency, the phase's
-    drift followed below ``LINE_TRACK_HZ``, the amplitude low-passed to
-    ``width_hz`` / 2 around the tracked phase) and the sinusoid subtracted,
+    the data (:func:`track_phases`: followed in the sum of the inputs by its
+    peak in short frames, then its phase's drift below ``LINE_TRACK_HZ``, the
+    amplitude low-passed to ``width_hz`` / 2 around the tracked phase; each
+    input's share by :func:`coupled_line`) and the sinusoid subtracted,
     so that broadband content at that frequency outside the tracked line's
     own band stays.  Both remove half or more of what lies within
     ``width_hz`` of the line (the notch around a fixed frequency, the
-    canceller around the line as it moves).
-
-    depth "full": all of it; "wiener": the line estimate scaled by the
-    line's share of it, power / (power + floor x the removal's noise
-    bandwidth) from the detection (:class:`Line`): a line standing well
-    above the track is removed whole, one as strong as the track content
-    beside it by about half, which minimises the error the two leave
-    together (the notch removes the track content in its band too)."""
+    canceller around the line as it moves)."""
 
     method: LineMethod = "notch"
     width_hz: float = NOTCH_WIDTH_HZ
-    depth: LineDepth = "full"
 
     def __post_init__(self) -> None:
         if self.method not in ("notch", "cancel"):
             raise ParameterError(f"line method {self.method!r} must be 'notch' or 'cancel'")
-        if self.depth not in ("full", "wiener"):
-            raise ParameterError(f"line depth {self.depth!r} must be 'full' or 'wiener'")
         if not 0 < self.width_hz < LINE_WIDTH_HZ:
             raise ParameterError(f"line width {self.width_hz!r} Hz must be in (0, {LINE_WIDTH_HZ})")
-
-    @property
-    def removal_bandwidth_hz(self) -> float:
-        """The noise bandwidth [Hz] of what the removal takes from broadband
-        content around one line: the integral of its squared response (zero-phase:
-        1 - |notch|^2, or the canceller's |low-pass|^2 around the line)."""
-        half = 0.5 * self.width_hz
-        d = np.linspace(-60 * half, 60 * half, 24001)
-        r = half**2 / (d**2 + half**2) if self.method == "notch" else 1.0 / (1.0 + (d / half) ** 4)
-        return float(np.sum(r**2) * (d[1] - d[0]))
-
-    def gain(self, line: Line) -> float:
-        """The share of the line estimate subtracted (1: all, ``depth`` "full")."""
-        if self.depth == "full":
-            return 1.0
-        return line.power / (line.power + line.floor * self.removal_bandwidth_hz)
 
     @property
     def margin_s(self) -> float:
@@ -211,16 +191,10 @@ class LineHandling:
 
     def summary(self) -> str:
         kind = "notches" if self.method == "notch" else "tracked cancellation"
-        return f"{kind}, {self.width_hz:g} Hz wide, depth {self.depth}"
+        return f"{kind}, {self.width_hz:g} Hz wide"
 
 
-NOTCHES = LineHandling()  # the default: notches, NOTCH_WIDTH_HZ wide, whole
-
-
-def lines_sos(lines_hz: tuple[float, ...], fs: float, width: float = NOTCH_WIDTH_HZ) -> np.ndarray | None:
-    """One notch section per line, stacked (k, 6); None for no line."""
-    ok = [f for f in lines_hz if 0 < f < fs / 2 and width < f]
-    return np.vstack([notch_sos(f, fs, width) for f in ok]) if ok else None
+NOTCHES = LineHandling()  # notches, NOTCH_WIDTH_HZ wide
 
 
 def same_lines(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
@@ -230,27 +204,20 @@ def same_lines(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
     )
 
 
-LINE_GAIN_STEP = 0.05  # a block's gains are new when one moved by this much
-
-
 @dataclass(frozen=True)
 class LineTrack:
     """Lines found block by block: block k covers samples ``starts[k]`` up to
-    ``starts[k + 1]`` (the last to the end) and holds the lines ``lines[k]``
-    [Hz], each removed with the share ``gains[k]`` (:meth:`LineHandling.gain`)."""
+    ``starts[k + 1]`` (the last to the end) and holds the lines ``lines[k]`` [Hz]."""
 
     starts: tuple[int, ...]
     lines: tuple[tuple[float, ...], ...]
-    gains: tuple[tuple[float, ...], ...]
     phases: tuple[Phases, ...] | None = None  # per block (the canceller's; None: not tracked)
 
     def summary(self) -> str:
         fs_all = sorted({round(f, 2) for ls in self.lines for f in ls})
         if not fs_all:
             return "no narrow line found"
-        text = f"{len(self.starts)} blocks, lines between {fs_all[0]:.2f} and {fs_all[-1]:.2f} Hz"
-        g = [x for gs in self.gains for x in gs]
-        return text if min(g) == 1.0 else text + f", removed by {min(g):.2f}-{max(g):.2f} of their estimate"
+        return f"{len(self.starts)} blocks, lines between {fs_all[0]:.2f} and {fs_all[-1]:.2f} Hz"
 
     def strongest_hz(self) -> float | None:
         """The median of each block's strongest line (None: none anywhere)."""
@@ -268,14 +235,15 @@ def track_lines(
 ) -> LineTrack:
     """The lines of a whole record ``x`` (n,) (no NaN), block by block: every
     ``step_s`` a block, whose lines are those of the ``window_s`` centred on it
-    (the batch can look ahead), with their gains by ``handling``; consecutive
-    blocks with the same lines and gains merge."""
+    (the batch can look ahead); consecutive blocks with the same lines merge,
+    up to ``LINE_BLOCK_MAX_S`` (memory: the removal's temporaries are a
+    block's, not a 2 h record's)."""
     n = x.size
     step = max(int(round(step_s * fs_hz)), 1)
     half = int(round(window_s * fs_hz / 2))
+    longest = int(round(LINE_BLOCK_MAX_S * fs_hz))
     starts: list[int] = []
     lines: list[tuple[float, ...]] = []
-    gains: list[tuple[float, ...]] = []
     for a in range(0, n, step):
         c = a + step // 2
         lo, hi = max(c - half, 0), min(c + half, n)
@@ -283,22 +251,11 @@ def track_lines(
             lo, hi = max(min(lo, n - 2 * half), 0), min(max(hi, 2 * half), n)
         found = detect_lines(x[lo:hi], fs_hz, search_hz)
         hz = tuple(f.hz for f in found)
-        g = tuple(handling.gain(f) for f in found)
-        if lines and same_lines(hz, lines[-1]) and same_gains(hz, g, lines[-1], gains[-1]):
+        if lines and same_lines(hz, lines[-1]) and a - starts[-1] < longest:
             continue
         starts.append(a)
         lines.append(hz)
-        gains.append(g)
-    return LineTrack(tuple(starts), tuple(lines), tuple(gains))
-
-
-def same_gains(
-    hz_a: tuple[float, ...], g_a: tuple[float, ...], hz_b: tuple[float, ...], g_b: tuple[float, ...]
-) -> bool:
-    """Whether two blocks' gains agree within ``LINE_GAIN_STEP``, line by line (matched by frequency)."""
-    ga = [g for _, g in sorted(zip(hz_a, g_a, strict=True))]
-    gb = [g for _, g in sorted(zip(hz_b, g_b, strict=True))]
-    return all(abs(x - y) < LINE_GAIN_STEP for x, y in zip(ga, gb, strict=True))
+    return LineTrack(tuple(starts), tuple(lines))
 
 
 def _lowpass(cut_hz: float, fs: float) -> np.ndarray:
@@ -474,17 +431,15 @@ def remove_lines(
     seg: np.ndarray,
     fs: float,
     lines_hz: tuple[float, ...],
-    gains: tuple[float, ...],
     handling: LineHandling,
     lines: list[np.ndarray] | None = None,
 ) -> np.ndarray:
-    """``seg`` (n,) less each line's zero-phase estimate times its gain (new
-    array); ``lines``: the canceller's lines as tracked in the sum of the
+    """``seg`` (n,) less each line's zero-phase estimate (new array); ``lines``: the canceller's lines as tracked in the sum of the
     inputs, complex (n,) each (:meth:`Phases.line`), scaled to seg by
     :func:`coupled_line` (None: each line tracked on seg itself)."""
     out = seg.copy()
-    for j, (f0, g) in enumerate(zip(lines_hz, gains, strict=True)):
-        if not (0 < f0 < fs / 2 and handling.width_hz < f0) or g <= 0:
+    for j, f0 in enumerate(lines_hz):
+        if not 0 < f0 < fs / 2 or handling.width_hz >= f0:
             continue
         if handling.method == "notch":  # the notches in parallel, each on the record
             est = seg - scipy.signal.sosfiltfilt(notch_sos(f0, fs, handling.width_hz), seg)
@@ -493,7 +448,7 @@ def remove_lines(
                 est = cancel_line_estimate(out, fs, f0, handling.width_hz)
             else:
                 est = coupled_line(out, fs, lines[j])
-        out -= g * est
+        out -= est
     return out
 
 
@@ -516,7 +471,7 @@ def remove_tracked_inplace(
     half = min(int(round(0.5 * LINE_FADE_S * fs_hz)), margin)
     bounds = [*track.starts, n]
     parts = []
-    for k, (ls, gs) in enumerate(zip(track.lines, track.gains, strict=True)):
+    for k, ls in enumerate(track.lines):
         a, b = bounds[k], bounds[k + 1]
         if not ls or b <= a:
             continue
@@ -525,7 +480,7 @@ def remove_tracked_inplace(
         if handling.method == "cancel" and track.phases is not None:
             tracked = [track.phases[k].line(j, lo, hi) for j in range(len(ls))]
         seg = x[lo:hi]
-        removed = seg - remove_lines(seg, fs_hz, ls, gs, handling, tracked)
+        removed = seg - remove_lines(seg, fs_hz, ls, handling, tracked)
         i = np.arange(lo, hi)
         w = np.ones(hi - lo)
         if a > 0 and half > 0:
@@ -551,7 +506,7 @@ def resolve_lines(config: EstimateConfig, inputs: np.ndarray, fs: float) -> Line
     if not config.use_lines or config.line_hz is None:
         return None
     if config.line_hz != "auto":
-        return LineTrack((0,), ((float(config.line_hz),),), ((1.0,),))
+        return LineTrack((0,), ((float(config.line_hz),),))
     total = np.sum(inputs, axis=0)
     good = np.isfinite(total)
     if good.sum() < 10 * fs:

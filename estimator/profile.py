@@ -32,7 +32,7 @@ import scipy.signal
 
 from estimator.bands import Band, bandpass
 from estimator.linear import HIGHPASS_HZ
-from estimator.lines import NOTCH_WIDTH_HZ, LineDepth, LineHandling, LineMethod, notch_sos
+from estimator.lines import CANCEL_WIDTH_HZ, LineHandling, LineMethod, notch_sos
 from estimator.models import DEFAULT_MODEL, ModelSpec, TimeFilter, VehicleParams, get_model
 from schemas.errors import ParameterError
 
@@ -46,13 +46,13 @@ REV_NOTCH_WIDTH = 0.04  # cycles/m (-3 dB); the line is exactly periodic in odom
 class EstimateConfig:
     """Settings of the processing chain (SI units).
 
-    notches: True / False turns both line removals on / off; None = each
-    by the model's default: the narrow lines in time (~8 Hz) by
+    notches: True / False turns both line removals on / off (``lines``, if
+    given, decides the time-domain one alone); None = each by the model's default: the narrow lines in time (~8 Hz) by
     ``ModelSpec.lines_default``, the once-per-revolution line in distance by
     ``ModelSpec.notches_default`` (docs/accuracy.md "Lines").  line_hz: the
     time-domain line to take out, "auto" = track them in the forces (up to
     three, all along), a number: that one, None: none; line_method,
-    line_width_hz, line_depth: how (:class:`estimator.lines.LineHandling`);
+    line_width_hz: how (:class:`estimator.lines.LineHandling`);
     wheel_circumference_m: the once-per-revolution line's wavelength in
     odometer metres (None: not notched).
     """
@@ -81,12 +81,12 @@ class EstimateConfig:
     # the rest of the run (dev seeds, both worlds: docs/accuracy.md "Restarts")
     settle_share: float = 0.1
     notches: bool | None = None
+    lines: bool | None = None
     line_hz: float | Literal["auto"] | None = "auto"
     # how the time-domain lines are taken out (estimator.lines.LineHandling): a notch or
     # a tracked cancellation, this wide, whole or by the line's share (docs/accuracy.md "Lines")
-    line_method: LineMethod = "notch"
-    line_width_hz: float = NOTCH_WIDTH_HZ
-    line_depth: LineDepth = "full"
+    line_method: LineMethod = "cancel"
+    line_width_hz: float = CANCEL_WIDTH_HZ
     # batch: the model runs at about this rate (None: the recording's)
     model_rate_hz: float | None = 250.0
     # batch: undo the 0.1 Hz high-pass's phase with a backward pass
@@ -111,7 +111,7 @@ class EstimateConfig:
             raise ParameterError(f"settle_share {self.settle_share!r} must be in (0, 1)")
         if not self.max_gap_s >= 0:
             raise ParameterError(f"max_gap_s {self.max_gap_s!r} must be >= 0")
-        LineHandling(self.line_method, self.line_width_hz, self.line_depth)  # checks them
+        LineHandling(self.line_method, self.line_width_hz)  # checks them
         if self.wheel_circumference_m is not None and not self.wheel_circumference_m > 2 * self.step_m:
             raise ParameterError(
                 f"wheel circumference {self.wheel_circumference_m!r} m must be > {2 * self.step_m} m"
@@ -123,11 +123,13 @@ class EstimateConfig:
 
     @property
     def line_handling(self) -> LineHandling:
-        return LineHandling(self.line_method, self.line_width_hz, self.line_depth)
+        return LineHandling(self.line_method, self.line_width_hz)
 
     @property
     def use_lines(self) -> bool:
-        """Whether the time-domain lines are taken out (``notches``, else the model's default)."""
+        """Whether the time-domain lines are taken out (``lines``, else ``notches``, else the model's default)."""
+        if self.lines is not None:
+            return self.lines
         return self.spec.lines_default if self.notches is None else self.notches
 
     @property
@@ -152,10 +154,19 @@ class EstimateConfig:
             "line_hz": self.line_hz,
             "line_method": self.line_method,
             "line_width_hz": self.line_width_hz,
-            "line_depth": self.line_depth,
             "wheel_circumference_m": self.wheel_circumference_m,
             "model_rate_hz": self.model_rate_hz,
         }
+
+
+def line_settings(lines: bool | None = None, handling: LineHandling | None = None) -> dict[str, Any]:
+    """:class:`EstimateConfig` keywords for a choice of line handling: ``lines``
+    on / off (None: the default), ``handling`` its method and width (None: the
+    defaults)."""
+    out: dict[str, Any] = {} if lines is None else {"lines": lines}
+    if handling is not None:
+        out |= {"line_method": handling.method, "line_width_hz": handling.width_hz}
+    return out
 
 
 @dataclass(frozen=True)

@@ -140,9 +140,12 @@ def run_campaign(
     seeds: str = "report",
     models: tuple[str, ...] = MODELS,
     extras: bool = True,
+    lines: str = "default",
 ) -> dict[str, Any]:
     """Simulate, ingest, estimate (seed mode), calibrate on each world's cal160,
-    estimate again; returns (and writes OUT/accuracy.json) every row."""
+    estimate again; returns (and writes OUT/accuracy.json) every row.
+    ``lines``: the time-domain line handling of every estimate and
+    calibration (:func:`parse_lines`; "default": each model's)."""
     from estimator.models import DEFAULT_MODEL
     from trackforce.stages.calibrate import calibrate_run
     from trackforce.stages.estimate import estimate_run
@@ -150,6 +153,7 @@ def run_campaign(
     from trackforce.vehicle import write_vehicle
 
     out.mkdir(parents=True, exist_ok=True)
+    line_kw = parse_lines(lines)
     rows: list[dict[str, Any]] = []
     cal: dict[str, Any] = {}
     all_runs: list[RunSpec] = []
@@ -163,7 +167,7 @@ def run_campaign(
         ) -> None:
             for r in runs:
                 run_dir = camp / "runs" / r.run_id
-                estimate_run(run_dir, params, model, **kw)
+                estimate_run(run_dir, params, model, **(line_kw | kw))
                 m = report_run(run_dir, figures=False)
                 rows.append(
                     {"world": world, "mode": label, "model": model, "run": r.run_id.split("-", 1)[1]}
@@ -176,7 +180,7 @@ def run_campaign(
         variants = [(m, True) for m in models] + ([("halfcoach3", False)] if "halfcoach3" in models else [])
         for model, bounded in variants:
             label = "calibrated" if bounded else "calibrated, unbounded"
-            res = calibrate_run(cal_dir, model, bounded=bounded)
+            res = calibrate_run(cal_dir, model, bounded=bounded, **line_kw)
             name = f"VEHICLE-{world}-{model}{'' if bounded else '-unbounded'}.toml"
             path = write_vehicle(res, cal_dir, out / name)
             cal[f"{world}/{model}/{label}"] = {"file": str(path)} | res.to_dict()
@@ -205,9 +209,30 @@ def run_campaign(
         "seeds": seeds,
         "default_model": DEFAULT_MODEL,
         "objective": _objective(),
+        "lines": lines,
     }
     atomic.write_text(out / "accuracy.json", json.dumps(result, indent=1, default=str))
     return result
+
+
+def parse_lines(text: str) -> dict[str, Any]:
+    """``--lines``: "default" (each model's), "off", or METHOD:WIDTH_HZ
+    ("notch:0.15", "cancel:0.15"): the keywords of ``estimate_run`` and
+    ``calibrate_run`` (the once-per-revolution notch stays the model's)."""
+    from estimator.lines import LineHandling
+
+    if text == "default":
+        return {}
+    if text == "off":
+        return {"lines": False}
+    method, _, width = text.partition(":")
+    try:
+        handling = LineHandling(method, float(width))  # type: ignore[arg-type]
+    except ValueError:
+        raise SystemExit(
+            f"--lines {text!r}: give default, off or METHOD:WIDTH_HZ (notch:0.15, cancel:0.15)"
+        ) from None
+    return {"lines": True, "line_handling": handling}
 
 
 def _objective() -> str:
@@ -288,6 +313,12 @@ def main() -> None:
         help="the calibration's fit objective (estimator.calibration.OBJECTIVE; default: its default)",
     )
     ap.add_argument(
+        "--lines",
+        default="default",
+        help="time-domain line handling of every estimate and calibration: default (the model's), "
+        "off, or METHOD:WIDTH_HZ (notch:0.15, cancel:0.15); docs/accuracy.md 'Lines'",
+    )
+    ap.add_argument(
         "--tables",
         nargs="+",
         type=Path,
@@ -315,6 +346,7 @@ def main() -> None:
         seeds=a.seeds,
         models=tuple(a.models.split(",")),
         extras=not a.no_extras,
+        lines=a.lines,
     )
     print(markdown(result))
     print(f"\n({time.perf_counter() - t:.0f} s; {a.out / 'accuracy.json'})")

@@ -10,6 +10,7 @@ from estimator.batch import estimate_profile, restart_segments
 from estimator.causal_band import CausalBand
 from estimator.gaps import bridge, fill_gaps
 from estimator.lines import detect_lines_hz, remove_tracked_inplace, track_lines
+from estimator.models.coach10 import Coach10Params
 from estimator.models.halfcoach5 import HalfCoach5Params
 from estimator.profile import EstimateConfig, Geometry
 from estimator.streaming import StreamingEstimator
@@ -73,17 +74,23 @@ def test_tracked_notch_removes_the_lines_and_keeps_the_rest() -> None:
     assert np.std(kept[late] - ref[late]) < 0.05 * np.std(ref[late])
 
 
-def test_streaming_with_tracked_lines_equals_causal_batch() -> None:
+@pytest.mark.parametrize("model", ["halfcoach5", "coach10"])
+def test_streaming_with_tracked_lines_equals_causal_batch(model: str) -> None:
     """Lines tracked in the stream (several, changing) and in the causal batch:
-    the same looks at the same samples whatever the chunking."""
+    the same looks at the same samples whatever the chunking; coach10 with its
+    defaults (the lines out of the measured inputs, before its rear bogie's
+    inputs are made from them)."""
     t_s, broad, wander, fixed, _ = _lines_record(n_s=200.0, seed=3)
     n = t_s.size
     t = (np.arange(n) * 1e6).astype(np.int64)
     v = 35.0 + 3.0 * np.sin(t_s / 9.0)
     d = np.cumsum(v) / FS
     f = 60e3 + np.vstack([broad, broad, 0.8 * broad, 0.8 * broad]) + wander + fixed
-    cfg = EstimateConfig(model="halfcoach5", line_hz="auto", notches=True)
-    params, geo = HalfCoach5Params(), Geometry()
+    if model == "coach10":
+        cfg, params = EstimateConfig(), Coach10Params()
+    else:
+        cfg, params = EstimateConfig(model="halfcoach5", line_hz="auto", notches=True), HalfCoach5Params()
+    geo = Geometry()
     batch = estimate_profile(t, f, d, v, params, geo, cfg, causal=True)
     assert any(n.startswith("lines tracked") for n in batch.notes)
     for size in (n, 1000, 4321):

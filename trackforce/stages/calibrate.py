@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from estimator.bands import parse_band
 from estimator.batch import batch_inputs, estimate_prepared, estimate_profile
@@ -17,8 +18,9 @@ from estimator.calibration import (
     static_load_n,
 )
 from estimator.gridding import to_grid
+from estimator.lines import LineHandling
 from estimator.models import VehicleParams
-from estimator.profile import EstimateConfig
+from estimator.profile import EstimateConfig, line_settings
 from estimator.reference import filter_reference, reference_level
 from schemas.errors import InputFileError, ParameterError
 from trackforce.stages.common import Echo, load_inputs, writable_file
@@ -26,11 +28,15 @@ from trackforce.tables import calibration_table
 from trackforce.vehicle import load_vehicle, write_vehicle
 
 
-def _calibration_run(run_dir: Path, name: str, start: VehicleParams, band: str) -> CalibrationRun:
+def _calibration_run(
+    run_dir: Path, name: str, start: VehicleParams, band: str, lines: dict[str, Any]
+) -> CalibrationRun:
     run, x = load_inputs(run_dir)
     if run.reference is None:
         raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)
-    config = EstimateConfig(model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m)
+    config = EstimateConfig(
+        model=name, band=parse_band(band), wheel_circumference_m=x.circumference_m, **lines
+    )
     geometry = x.geometry
     try:
         if config.model_rate_hz is None:  # the estimate at the recording's rate, the fit at CAL_RATE_HZ
@@ -67,12 +73,17 @@ def calibrate_run(
     fit: tuple[str, ...] | None = None,
     *,
     bounded: bool = True,
+    lines: bool | None = None,
+    line_handling: LineHandling | None = None,
 ) -> CalibrationResult:
     """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or
-    the defaults.  Several run folders are fitted together, one parameter set for all."""
+    the defaults.  Several run folders are fitted together, one parameter set for all.
+    lines, line_handling: the time-domain line removal of the inputs (the
+    estimate's preparation; None: the model's default, as ``estimate`` runs it)."""
     dirs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
     name, start = load_vehicle(params_path, model)
-    runs = [_calibration_run(d, name, start, band) for d in dirs]
+    settings = line_settings(lines, line_handling)
+    runs = [_calibration_run(d, name, start, band, settings) for d in dirs]
     try:
         return calibrate_runs(runs, start=start, names=fit, bounded=bounded)
     except ParameterError as exc:

@@ -10,8 +10,9 @@ import pyarrow.parquet as pq
 from estimator.bands import parse_band
 from estimator.batch import batch_inputs, estimate_prepared
 from estimator.inputs import sample_rate_hz
+from estimator.lines import LineHandling
 from estimator.models import VehicleParams
-from estimator.profile import EstimateConfig, Profile
+from estimator.profile import EstimateConfig, Profile, line_settings
 from estimator.reference import filter_reference, reference_level
 from estimator.streaming import StreamingEstimator
 from ingest.parquet_io import write_parquet
@@ -83,14 +84,20 @@ def estimate_run(
     streaming: bool = False,
     chunk_s: float = 1.0,
     notches: bool | None = None,
+    lines: bool | None = None,
+    line_handling: LineHandling | None = None,
 ) -> Path:
     """Estimate the profile of one run -> ``RUN_DIR/profile.parquet``.
 
     streaming: the causal on-board computation, fed in chunks of ``chunk_s``
     seconds; its known delay is in the provenance and in metrics.json.
+    notches, lines, line_handling: the line removals (:class:`EstimateConfig`;
+    None: the model's defaults).
     """
     model_name, params = load_vehicle(params_path, model)
-    config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches)
+    config = EstimateConfig(
+        model=model_name, band=parse_band(band), notches=notches, **line_settings(lines, line_handling)
+    )
     run, profile, odo_source = compute_profile(
         run_dir, params, config, chunk_s=chunk_s if streaming else None
     )
