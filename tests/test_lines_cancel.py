@@ -31,7 +31,9 @@ def _wandering(n_s: float = 240.0, seed: int = 1, rel: float = 1.0):
     band = scipy.signal.butter(2, [1.0, 20.0], "bandpass", fs=FS, output="sos")
     track = scipy.signal.sosfilt(band, rng.standard_normal(n)) * 30.0
     lead = int(500 * FS)
-    slow = scipy.signal.sosfilt(scipy.signal.butter(1, 0.01, fs=FS, output="sos"), rng.standard_normal(n + lead))
+    slow = scipy.signal.sosfilt(
+        scipy.signal.butter(1, 0.01, fs=FS, output="sos"), rng.standard_normal(n + lead)
+    )
     slow = slow[lead:] / np.std(slow[lead:])
     f_inst = 7.5 + 0.3 * slow
     line = rel * np.std(track) * np.sqrt(2) * np.sin(2 * np.pi * np.cumsum(f_inst) / FS)
