@@ -7,7 +7,7 @@ factors of the starting value, ``BOUNDS`` of each parameter class), with
 ``scipy.optimize.least_squares`` on the residual estimate - reference [mm]
 over the valid grid.  Everything that does not depend on the parameters is
 done once (:func:`estimator.inputs.prepare_inputs`, the same step the
-estimate runs: gap bridging, the line notch, anti-alias decimation to
+estimate runs: gap bridging, the lines taken out, anti-alias decimation to
 ~250 Hz, positions), so that one evaluation costs a few tens of milliseconds on a
 30 km run.
 

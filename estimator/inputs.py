@@ -1,9 +1,10 @@
 """Input preparation, shared by the batch estimate and the calibration.
 
     forces (4, n) --model inputs--> bridged dropouts (long ones masked, and
-    ``gap_settle_s`` after them) --> the model's own inputs (``expand``) from a
-    steady start --> [~8 Hz line notch, zero-phase] --> anti-alias + decimation
-    to about ``model_rate_hz``; odometry smoothed, speed from the channel or
+    ``gap_settle_s`` after them) --> [the narrow lines in time taken out,
+    zero-phase: :mod:`estimator.lines`] --> the model's own inputs
+    (``expand``) from a steady start --> anti-alias + decimation to about
+    ``model_rate_hz``; odometry smoothed, speed from the channel or
     the distance, low speed masked.
 
 Everything here is independent of the vehicle parameters that calibration
@@ -197,7 +198,7 @@ class ModelInputs:
     bad: np.ndarray  # masked samples: long dropouts (+ settling), low speed
     fs_hz: float  # the rate of these arrays
     decimation: int  # fs of the recording / fs_hz
-    line_hz: float | None  # the line notched in the inputs (None: none)
+    line_hz: float | None  # the strongest line taken out of the inputs (None: none)
     notes: tuple[str, ...]  # what was masked
     recording_hz: float  # the rate of the recording (fs_hz * decimation)
     t0_ns: np.int64  # the recording's first time stamp
@@ -271,8 +272,8 @@ def prepare_inputs(
     if q > 1:  # a decimated sample is masked if a masked one is within q samples of it
         bad = spread_decimate(bad, q)
     # the model's inputs (``expand``) one row at a time, each from a steady start
-    # (as if the first force had acted forever), then the zero-phase notch and
-    # anti-alias filters in place and in blocks (bit for bit scipy's sosfiltfilt,
+    # (as if the first force had acted forever), then the zero-phase
+    # anti-alias filter in place and in blocks (bit for bit scipy's sosfiltfilt,
     # without its full-length temporaries), decimated as soon as it is filtered
     aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos") if q > 1 else None
     rows = []

@@ -4,14 +4,15 @@ Two are known (METHOD.md, samples/daq.py): a line near 8 Hz fixed in *time*
 (its cause is unknown in the paper; it does not move with speed), and the
 once-per-wheel-revolution line (out-of-roundness, strain-gauge bridge
 position), fixed in *distance* at the wheel circumference.  The first is
-notched in time, the second in the distance domain, where it is exactly
-periodic in odometer metres (the odometer counts the same wheel's turns).
+taken out in time (:class:`LineHandling`: tracked cancellation or notches),
+the second notched in the distance domain, where it is exactly periodic in
+odometer metres (the odometer counts the same wheel's turns).
 
 Lines are found *continuously*: :func:`track_lines` (batch) and
 :class:`LineTracker` (streaming) look again every ``LINE_UPDATE_S`` on the last
 ``LINE_WINDOW_S`` for up to ``LINE_MAX`` narrow lines anywhere in
 ``LINE_SEARCH_HZ`` (a DAQ may carry a traction-supply line, a line that
-wanders, one that appears late), and the notches follow them.
+wanders, one that appears late), and their removal follows them.
 """
 
 from __future__ import annotations
@@ -31,8 +32,9 @@ if TYPE_CHECKING:
 LINE_SEARCH_HZ = (2.0, 19.0)  # the ~50 Hz decimated search keeps up to 20 Hz
 LINE_MAX = 3  # at most this many lines at once
 # the median over a minute's frames of the highest of a few bins over their local median:
-# broadband content (track, noise) 2-5, the worlds' lines 20-90 (docs/accuracy.md "Lines")
-LINES_MIN_PROMINENCE = 12.0
+# broadband content (track, noise) 2-5, a lightly damped vehicle mode in noise-free forces
+# (world A, 160 km/h, ~7.5 Hz) up to 14.3, the worlds' lines 19-129 (docs/estimator.md "Lines")
+LINES_MIN_PROMINENCE = 16.0
 LINE_WIDTH_HZ = 0.7  # the detector's guard band: a line is narrower than this
 # -3 dB width of each line's notch (line_method "notch", and the causal runs): a tracked
 # line is narrow, and a narrow notch removes less track (dev seeds, coach10 calibrated,

@@ -2,7 +2,7 @@
 (:class:`EstimateConfig`), where the run sits on the line (:class:`Geometry`),
 the result (:class:`Profile`) and the filter plan both ways of computing it share.
 
-    forces (4, n) --model inputs (sum, or front/rear sums)--> [~8 Hz line notch, time]
+    forces (4, n) --model inputs (sum, or front/rear sums)--> [narrow lines out, time]
     --model + 0.1 Hz high-pass (time)--> rail level under each output point (t)
     odometry --> travelled distance of each output point --> 0.25 m bins (averaged:
     the anti-alias) --> mean of the outputs --> [once-per-revolution notch, distance]

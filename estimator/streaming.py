@@ -56,10 +56,11 @@ class StreamingEstimator:
     masks it (:func:`causal_settle_s`: the model's own time with
     ``gap_settle="model"``, also where its look-back, coach10's rear bogie,
     meets them; ``gap_settle_s`` with "fixed").  No bin is changed
-    after it is returned.  With notches on and ``config.line_hz="auto"`` the
-    ~8 Hz line is tracked continuously (:class:`LineTracker`: re-detected
-    every ``LINE_UPDATE_S`` on the last ``LINE_WINDOW_S``), and the notch
-    follows it; a number fixes it, None turns it off.
+    after it is returned.  With the lines on (``config.use_lines``) and
+    ``config.line_hz="auto"`` the narrow lines are tracked continuously
+    (:class:`LineTracker`: re-detected every ``LINE_UPDATE_S`` on the last
+    ``LINE_WINDOW_S``) and taken out of the measured inputs by causal
+    notches that follow them; a number fixes one, None turns it off.
 
     :attr:`delay_m` is *measured*, not assumed: the shift that best aligns
     the causal band-pass output with the zero-phase band-pass of the same

@@ -10,6 +10,7 @@ from estimator.batch import estimate_profile, restart_segments
 from estimator.causal_band import CausalBand
 from estimator.gaps import bridge, fill_gaps
 from estimator.lines import detect_lines_hz, remove_tracked_inplace, track_lines
+from estimator.models import VehicleParams
 from estimator.models.coach10 import Coach10Params
 from estimator.models.halfcoach5 import HalfCoach5Params
 from estimator.profile import EstimateConfig, Geometry
@@ -86,10 +87,9 @@ def test_streaming_with_tracked_lines_equals_causal_batch(model: str) -> None:
     v = 35.0 + 3.0 * np.sin(t_s / 9.0)
     d = np.cumsum(v) / FS
     f = 60e3 + np.vstack([broad, broad, 0.8 * broad, 0.8 * broad]) + wander + fixed
-    if model == "coach10":
-        cfg, params = EstimateConfig(), Coach10Params()
-    else:
-        cfg, params = EstimateConfig(model="halfcoach5", line_hz="auto", notches=True), HalfCoach5Params()
+    params: VehicleParams = Coach10Params() if model == "coach10" else HalfCoach5Params()
+    # coach10 with its defaults; halfcoach5 with the lines asked for
+    cfg = EstimateConfig() if model == "coach10" else EstimateConfig(model="halfcoach5", notches=True)
     geo = Geometry()
     batch = estimate_profile(t, f, d, v, params, geo, cfg, causal=True)
     assert any(n.startswith("lines tracked") for n in batch.notes)
