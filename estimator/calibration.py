@@ -73,8 +73,13 @@ from schemas.errors import ParameterError
 CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
 #: a parameter whose posterior sd is above this share of its prior sd is reported unidentified
 UNIDENTIFIED_RATIO = 0.5
-#: speeds [km/h] the calibrated parameters are meant for: the fit band covers D1 at all of them
-TRANSFER_KMH = (90.0, 220.0)
+#: speeds [km/h] the calibrated parameters are meant for: the fit band covers D1 at all of them.
+#: 60 (was 90): on a 160 km/h run the slowest target's block reaches 67 m (0.66 Hz), below the
+#: carbody's modes on its secondary; chosen by the worst case over both worlds and both dev seed
+#: sets (90 / 80 / 70 / 60 / 50 / 40: 0.964 / 0.965 / 0.965 / 0.965 / 0.966 / 0.964; 50 costs
+#: world B's cal160 and v200 by up to 0.002, 40 lands world A dev2 in another optimum), and it
+#: puts a user at 80 km/h inside the range (docs/accuracy.md "Calibration that transfers")
+TRANSFER_KMH = (60.0, 220.0)
 #: extend the fit band to shorter wavelengths too (False: only longer; OBJECTIVE "band")
 EXTEND_SHORT = True
 #: prior sd of each log-parameter: its BOUNDS span 4 sd
@@ -131,15 +136,18 @@ def static_load_n(forces_n: np.ndarray) -> float:
 
 def target_speeds_kmh(speed_kmh: float, transfer_kmh: tuple[float, float]) -> tuple[float, ...]:
     """The speeds a run at ``speed_kmh`` is fitted for: both ends of ``transfer_kmh`` and the
-    run's own speed (once, if it is an end).
+    run's own speed (once, if it is an end), also where it lies outside them (a run at 80 km/h
+    with the range starting at 90 is fitted in its own D1 too: it was clamped to 90 before).
 
     Examples
     --------
     >>> target_speeds_kmh(160.0, (90.0, 220.0))
     (90.0, 160.0, 220.0)
+    >>> target_speeds_kmh(80.0, (90.0, 220.0))
+    (80.0, 90.0, 220.0)
     """
     lo, hi = transfer_kmh
-    return tuple(sorted({lo, min(max(speed_kmh, lo), hi), hi}))
+    return tuple(sorted({lo, speed_kmh, hi}))
 
 
 def fit_band_m(
@@ -274,6 +282,8 @@ class CalibrationResult:
     transfer: tuple[TransferCheck, ...] = ()
     #: the calibration runs' median speeds [km/h]
     run_speeds_kmh: tuple[float, ...] = ()
+    #: the speeds [km/h] the parameters were fitted for (``transfer_kmh``; None: the run's own band only)
+    transfer_kmh: tuple[float, float] | None = None
     #: the mass on the instrumented bogie [kg]: measured (static weight / g), the fitted
     #: model's (``BOGIE_MASS_KG``); None: the fit did not use the weight
     weight_kg: tuple[float, float] | None = None
@@ -350,6 +360,7 @@ class CalibrationResult:
             "weak_directions": list(self.weak_directions),
             "transfer": [t.to_dict() for t in self.transfer],
             "run_speeds_kmh": list(self.run_speeds_kmh),
+            "transfer_kmh": None if self.transfer_kmh is None else list(self.transfer_kmh),
             "weight_kg": None if self.weight_kg is None else list(self.weight_kg),
             "unidentified_matters_at_kmh": self.matters_elsewhere(),
             "warnings": self.warnings(),
@@ -958,6 +969,7 @@ def calibrate_runs(
         weak_directions=tuple(weak),
         transfer=transfer,
         run_speeds_kmh=tuple(p.speed_kmh for p in (prob.probs if isinstance(prob, _Joint) else [prob])),
+        transfer_kmh=transfer_kmh if prob.fit_band_m != config.band.wavelengths_m else None,
         weight_kg=None if mass_kg is None else (mass_kg, float(bogie_mass_kg(spec.name, fitted) or 0.0)),
     )
 

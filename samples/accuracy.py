@@ -75,20 +75,42 @@ BAR = {"cal160": 0.975, "v200": 0.975, "v100": 0.95, "acc160": 0.975, "stop160":
 PAPER_R = {"cal160": 0.827, "v200": 0.798, "v100": 0.579, "acc160": 0.843}  # Table 4: runs 1, 3, 4, 2
 
 
-def plan(world: str, seeds: str = "report", quick: bool = False) -> tuple[RunSpec, ...]:
+#: the seed offset of the first extra run speed (``--add-speed``), after _PLAN's
+EXTRA_SEED_OFFSET = 7
+
+
+def plan(
+    world: str, seeds: str = "report", quick: bool = False, extra_kmh: tuple[float, ...] = ()
+) -> tuple[RunSpec, ...]:
+    """The runs of one world: _PLAN, then a run at each of ``extra_kmh`` (``v<speed>``, as
+    long as v100, constant speed, seeds after _PLAN's)."""
     base = SEED_BASE[seeds] + WORLD_SEED[world]
-    return tuple(
+    v100 = next(length for rid, _, length, *_ in _PLAN if rid == "v100")
+    extra = tuple(
         RunSpec(
-            f"{world}-{rid}",
+            f"{world}-v{v:g}",
             v,
-            min(length, 5.0) if quick else length,
-            base + k,
-            acc,
-            stop,
-            direction,
-            world,
+            min(v100, 5.0) if quick else v100,
+            base + EXTRA_SEED_OFFSET + i,
+            world=world,
         )
-        for rid, v, length, k, acc, stop, direction in _PLAN
+        for i, v in enumerate(extra_kmh)
+    )
+    return (
+        tuple(
+            RunSpec(
+                f"{world}-{rid}",
+                v,
+                min(length, 5.0) if quick else length,
+                base + k,
+                acc,
+                stop,
+                direction,
+                world,
+            )
+            for rid, v, length, k, acc, stop, direction in _PLAN
+        )
+        + extra
     )
 
 
@@ -140,6 +162,7 @@ def run_campaign(
     seeds: str = "report",
     models: tuple[str, ...] = MODELS,
     extras: bool = True,
+    extra_kmh: tuple[float, ...] = (),
 ) -> dict[str, Any]:
     """Simulate, ingest, estimate (seed mode), calibrate on each world's cal160,
     estimate again; returns (and writes OUT/accuracy.json) every row."""
@@ -154,7 +177,7 @@ def run_campaign(
     cal: dict[str, Any] = {}
     all_runs: list[RunSpec] = []
     for world in worlds:
-        runs = plan(world, seeds, quick)
+        runs = plan(world, seeds, quick, extra_kmh)
         all_runs += runs
         camp = _ensure_runs(out, runs, echo)
 
@@ -283,6 +306,14 @@ def main() -> None:
     ap.add_argument("--models", default=",".join(MODELS), help="models, comma-separated")
     ap.add_argument("--no-extras", action="store_true", help="skip the notch and streaming rows")
     ap.add_argument(
+        "--add-speed",
+        type=float,
+        action="append",
+        default=[],
+        metavar="KMH",
+        help="add a constant-speed run at KMH (as long as v100; repeatable), e.g. 80: a user below TRANSFER_KMH",
+    )
+    ap.add_argument(
         "--objective",
         choices=("speeds", "band", "d1"),
         help="the calibration's fit objective (estimator.calibration.OBJECTIVE; default: its default)",
@@ -315,6 +346,7 @@ def main() -> None:
         seeds=a.seeds,
         models=tuple(a.models.split(",")),
         extras=not a.no_extras,
+        extra_kmh=tuple(a.add_speed),
     )
     print(markdown(result))
     print(f"\n({time.perf_counter() - t:.0f} s; {a.out / 'accuracy.json'})")

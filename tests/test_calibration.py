@@ -11,6 +11,7 @@ import pytest
 from conftest import ingested_run  # noqa: E402
 from typer.testing import CliRunner
 
+from estimator.calibration import TRANSFER_KMH
 from samples.simulate import SimConfig
 from trackforce.cli import app
 
@@ -29,8 +30,10 @@ def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, 
     assert res.exit_code == 0, res.output
     assert "68 % interval" in res.output and f"model {model}" in res.output
     # the transfer check: what the posterior does at the slowest and fastest target speeds
-    assert "at    90 km/h the parameters' uncertainty moves the estimate by" in res.output
-    assert "at   220 km/h" in res.output
+    lo, hi = TRANSFER_KMH
+    assert f"at {lo:5.0f} km/h the parameters' uncertainty moves the estimate by" in res.output
+    assert f"at {hi:5.0f} km/h" in res.output
+    assert f"fitted for D1 at {lo:.0f}-{hi:.0f} km/h" in res.output
     doc = tomllib.loads(out.read_text())
     assert doc["model"] == model
     cal = doc["calibration"]
@@ -215,3 +218,64 @@ def test_calibration_weighs_the_vehicle_and_the_weight_pins_the_masses(
     without = abs(np.log(free_kg / measured))
     print(f"|log(fitted masses / measured weight)|: with {with_weight:.3f}, without {without:.3f}")
     assert without > with_weight + 0.01
+
+
+def test_a_160_kmh_run_is_fitted_down_to_the_carbody_bounce_and_an_80_kmh_user_is_in_range() -> None:
+    """The slowest target speed maps D1's 25 m, on a 160 km/h calibration run, to wavelengths
+    that carry 0.75 Hz: below the carbody modes on their secondary (world A 1.08 / 1.31 Hz) and
+    the 0.8-1.3 Hz where the 100 km/h error sat with the range starting at 90 km/h (its fit
+    reached 44 m, 1.0 Hz: docs/accuracy.md "Calibration that transfers"); a user's runs at 80
+    km/h are inside the range the parameters are fitted for."""
+    from estimator.calibration import fit_band_m, target_speeds_kmh
+
+    lo_m, hi_m = fit_band_m((3.0, 25.0), 160.0, TRANSFER_KMH)
+    assert 160.0 / 3.6 / hi_m <= 0.75
+    assert lo_m <= 3.0 * 160.0 / 200.0  # and up to D1's short edge at 200 km/h
+    targets = target_speeds_kmh(160.0, TRANSFER_KMH)
+    assert targets[0] == TRANSFER_KMH[0] <= 80.0 and 160.0 in targets and targets[-1] >= 200.0
+
+
+def test_a_run_below_the_transfer_speeds_is_fitted_in_its_own_d1_too() -> None:
+    """A calibration run slower than the range's low end is fitted at its own speed as well as
+    at the range's ends: one block of the residual is D1 itself (3-25 m) on that run (the run's
+    speed was clamped to the range before, so its own D1 was not among the fitted bands)."""
+    import numpy as np
+
+    from estimator.batch import estimate_profile
+    from estimator.calibration import _Problem
+    from estimator.models.coach10 import Coach10Params
+    from estimator.profile import EstimateConfig, Geometry
+
+    rng = np.random.default_rng(7)
+    v_mps = 0.85 * TRANSFER_KMH[0] / 3.6  # below the range, above the low-speed mask (45 km/h)
+    n, fs = 90_000, 1000.0
+    t = (np.arange(n) * (1e9 / fs)).astype(np.int64)
+    v = np.full(n, v_mps)
+    d = np.cumsum(v) / fs
+    f = 55e3 + 3e3 * rng.standard_normal((4, n)).cumsum(axis=1) / 20.0
+    cfg = EstimateConfig(model="coach10", line_hz=None)
+    p0 = Coach10Params()
+    grid = estimate_profile(t, f, d, v, p0, Geometry(), cfg)
+    level = np.cumsum(rng.standard_normal(grid.chainage_m.size)) * 0.05
+    prob = _Problem(
+        t, f, d, v, Geometry(), cfg, grid, np.zeros(grid.chainage_m.size), p0, level, TRANSFER_KMH
+    )  # fmt: skip
+    assert prob.target_kmh[0] == pytest.approx(v_mps * 3.6, rel=0.01)
+    assert prob.target_kmh[1:] == TRANSFER_KMH
+    own = prob.targets[0][0].wavelengths_m
+    assert own == pytest.approx((3.0, 25.0), rel=0.01)
+    assert prob.residual(p0).size == 3 * int(prob.ok.sum())
+
+
+def test_the_accuracy_campaign_adds_a_run_speed_with_its_own_seed() -> None:
+    """``samples.accuracy --add-speed 80``: one more constant-speed run, as long as v100, on a
+    seed no other run of any world or seed set uses."""
+    from samples.accuracy import SEED_BASE, plan
+
+    runs = plan("a", "dev", True, (80.0,))
+    extra = runs[-1]
+    assert (extra.run_id, extra.speed_kmh, extra.length_km) == ("a-v80", 80.0, 5.0)
+    assert extra.accel_mps2 == 0.0 and not extra.stop and extra.direction == "increasing"
+    assert [r.run_id for r in runs[:-1]] == [r.run_id for r in plan("a", "dev", True)]
+    seeds = [r.seed for w in ("a", "b", "c") for s in SEED_BASE for r in plan(w, s, False, (80.0, 60.0))]
+    assert len(seeds) == len(set(seeds))

@@ -94,6 +94,12 @@ def calibration_table(result: CalibrationResult) -> str:
             f"{model:.0f} kg ({model / measured - 1:+.1%}; fitted with a {WEIGHT_SD:.0%} sd)"
         )
     rows += [f"weakly informed combination: {w}" for w in result.weak_directions]
+    if result.transfer_kmh is not None:
+        lo, hi = result.transfer_kmh
+        rows.append(
+            f"fitted for D1 at {lo:.0f}-{hi:.0f} km/h (and the runs' own speeds): the frequencies D1 "
+            "has at those speeds; below the slowest, calibrate on a run at that speed too"
+        )
     for t in result.transfer:  # what the posterior does at the speeds the parameters are for
         top = sorted(t.by_parameter.items(), key=lambda kv: -kv[1])[:3]
         rows.append(
