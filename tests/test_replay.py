@@ -448,3 +448,222 @@ def test_two_saves_to_one_file_take_turns_and_the_second_says_it_replaced_the_fi
     assert len(second) == 1, text
     assert [r.recording_id for r in RrdReader(out).recordings()] == second
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no lock or temporary left
+
+
+# --------------------------------------------------------------------------- the analyst scrubbing a run
+
+
+def _texts(entity: Entity, column: str) -> tuple[np.ndarray, list[str]]:
+    """(chainage_mm, first string of each row) of a temporal text entity, sorted by chainage."""
+    idx = np.concatenate([b.column("chainage_mm").to_numpy() for b in entity.data])
+    vals = [v[0] for b in entity.data for v in b.column(column).to_pylist()]
+    order = np.argsort(idx, kind="stable")
+    return idx[order], [vals[i] for i in order]
+
+
+def _assessed(run: Path):  # noqa: ANN202
+    from schemas.limits import load_limits
+    from trackforce.stages.common import load_profile
+    from trackforce.stages.export_tables import assess
+
+    return assess(load_profile(run), load_limits(), band="D1", line_speed_kmh=None)
+
+
+def test_at_the_cursor_has_a_label_from_the_first_chainage_anything_is_at(replay: tuple[Path, Path]) -> None:
+    """A viewer that loaded the recording puts its cursor at the timeline's start (the
+    first section starts at a multiple of 200 m, before the profile): the "At the
+    cursor" panel must have a label there, not read "(empty)"."""
+    _, rrd = replay
+    got = _read(rrd)
+    starts = {
+        p: int(min(b.column("chainage_mm").to_numpy().min() for b in e.data))
+        for p, e in got.items()
+        if e.data and "chainage_mm" in e.data[0].schema.names
+    }
+    x, texts = _texts(got["/position"], "TextDocument:text")
+    assert x[0] == min(starts.values()), (x[0], sorted(starts.items(), key=lambda kv: kv[1])[:3])
+    assert x[0] < starts["/profile/estimated"]  # the case that read "(empty)": sections start first
+    assert texts[0].startswith(f"### {km_label(x[0] / 1000)}") and "before the profile" in texts[0]
+    assert np.all(np.diff(x) > 0) and np.median(np.diff(x)) == 1000  # then one label a metre
+
+
+def test_at_the_cursor_says_the_level_why_masked_the_section_and_the_defects_either_side(
+    replay: tuple[Path, Path],
+) -> None:
+    run, rrd = replay
+    a = _assessed(run)
+    x, texts = _texts(_read(rrd)["/position"], "TextDocument:text")
+    t = pq.read_table(run / "profile.parquet")
+    grid = t.column("chainage_m").to_numpy()
+    est, valid = t.column("estimate_mm").to_numpy(), t.column("valid").to_numpy(zero_copy_only=False)
+    u, s, d = a.unassessed, a.sections, a.defects
+    order = np.argsort(d.chainage_m)
+    checked = {"masked": 0, "valid": 0}
+    for xm, text in zip(x[1:].tolist(), texts[1:], strict=True):
+        c = xm / 1000
+        i = int(np.searchsorted(grid, c - 1e-6))
+        k = int(np.searchsorted(s.chainage_start_m, c, side="right")) - 1
+        status = s.status[k].replace("_", " ")
+        assert f"section {s.chainage_start_m[k]:.0f}-{s.chainage_end_m[k]:.0f} m: {status}" in text, text
+        j = int(np.searchsorted(d.chainage_m[order], c, side="right"))
+        if j < len(order):
+            nxt = order[j]
+            assert f"next defect: {km_label(float(d.chainage_m[nxt]))}" in text, text
+            assert d.status[nxt] in text or "candidate in a masked stretch" in text or "unconfirmed" in text
+        if j > 0:
+            assert f"previous defect: {km_label(float(d.chainage_m[order[j - 1]]))}" in text, text
+        if valid[i]:
+            assert "estimate valid" in text and f"estimated {est[i]:+.2f}" in text, text
+            checked["valid"] += 1
+        else:
+            m = int(np.searchsorted(u.chainage_start_m, c, side="right")) - 1
+            assert f"**masked** {km_label(float(u.chainage_start_m[m]))}" in text, text
+            words = {
+                "run_edge": "start or end of the run",
+                "gap": "gap in the recording",
+                "low_speed": "low speed",
+            }
+            assert words[u.reason[m]] in text, text
+            checked["masked"] += 1
+    assert checked["valid"] > 100 and checked["masked"] > 10, checked
+
+
+def test_events_are_the_export_s_defects_masked_stretches_and_sections_in_one_chunk(
+    replay: tuple[Path, Path],
+) -> None:
+    """One chunk in chainage order (Rerun 0.41's text log view showed a second
+    chunk's rows with the first chunk's level); a level per kind, that the Events
+    view filters on: below alert MINOR (hidden when it opens), a measured defect
+    its severity, a candidate CANDIDATE, a masked stretch MASKED (the export's
+    unassessed stretches, with their reason code), a section not wholly assessed SECTION."""
+    run, rrd = replay
+    a = _assessed(run)
+    ev = _read(rrd)["/events"]
+    assert len(ev.data) == 1
+    idx = ev.data[0].column("chainage_mm").to_numpy()
+    assert np.all(np.diff(idx) >= 0)
+    levels = [v[0] for v in ev.data[0].column("TextLog:level").to_pylist()]
+    texts = [v[0] for v in ev.data[0].column("TextLog:text").to_pylist()]
+    d, u, s = a.defects, a.unassessed, a.sections
+    want = {
+        "MINOR": sum(sv.value == "below_alert" for sv in d.severity),
+        "CANDIDATE": sum(
+            sv.value != "below_alert" and st == "masked" for sv, st in zip(d.severity, d.status, strict=True)
+        ),
+        "MASKED": len(u),
+        "SECTION": sum(st != "assessed" for st in s.status),
+    }
+    for name in ("alert", "intervention", "immediate_action"):
+        level = {"alert": "ALERT", "intervention": "INTERVENTION", "immediate_action": "IMMEDIATE"}[name]
+        want[level] = sum(
+            sv.value == name and st != "masked" for sv, st in zip(d.severity, d.status, strict=True)
+        )
+    got = {k: levels.count(k) for k in want}
+    assert got == want
+    assert len(levels) == sum(want.values())
+    masked = [(i, t) for i, lv, t in zip(idx, levels, texts, strict=True) if lv == "MASKED"]
+    assert [i for i, _ in masked] == np.rint(u.chainage_start_m * 1000).astype(np.int64).tolist()
+    assert all(f"[{r}]" in t for (_, t), r in zip(masked, u.reason, strict=True))
+    assert want["MASKED"] > 0 and want["SECTION"] > 0 and want["MINOR"] > 0
+
+
+def test_defect_markers_tell_confirmed_unconfirmed_and_candidates_apart(replay: tuple[Path, Path]) -> None:
+    import rerun as rr
+    from rerun.chunk import RrdReader
+
+    run, rrd = replay
+    d = _assessed(run).defects
+    got = _read(rrd)
+    shape = {}
+    for c in RrdReader(rrd).stream():
+        if c.entity_path.startswith("/profile/defects/") and c.is_static:
+            shape[c.entity_path] = c.to_record_batch().column("SeriesPoints:markers").to_pylist()[0][0]
+    for st, prefix, marker in (
+        ("confirmed", "", "Diamond"),
+        ("unconfirmed", "unconfirmed_", "Square"),
+        ("masked", "candidate_", "Cross"),
+    ):
+        for sev in {sv.value for sv in d.severity}:
+            path = f"/profile/defects/{prefix}{sev}"
+            n = sum(sv.value == sev and s == st for sv, s in zip(d.severity, d.status, strict=True))
+            assert (got[path].rows if path in got else 0) == n, path
+            if n:
+                assert shape[path] == rr.components.MarkerShape[marker].value, (path, shape[path])
+    # every status, whether or not this run has it: a list of three drawn into a file
+    from viz.replay import blueprint, send, sinks
+    from viz.replay.content import DefectList
+
+    three = DefectList(
+        np.array([12100.0, 12200.0, 12300.0]),
+        np.array([-6.0, 5.0, -7.0]),
+        np.array([6.0, 5.0, 7.0]),
+        ["alert", "alert", "intervention"],
+        "test",
+        ["confirmed", "unconfirmed", "masked"],
+    )
+    out = rrd.with_name("three.rrd")
+    with sinks.rrd_file(out, ["three"], blueprint.blueprint()) as streams:
+        send.send_defects(streams["three"], three)
+    drawn = {
+        c.entity_path: c.to_record_batch().column("SeriesPoints:markers").to_pylist()[0][0]
+        for c in RrdReader(out).stream()
+        if c.is_static and c.entity_path.startswith("/profile/defects/")
+    }
+    assert drawn == {
+        "/profile/defects/alert": rr.components.MarkerShape.Diamond.value,
+        "/profile/defects/unconfirmed_alert": rr.components.MarkerShape.Square.value,
+        "/profile/defects/candidate_intervention": rr.components.MarkerShape.Cross.value,
+    }
+
+
+def test_section_statuses_are_bars_where_a_section_is_not_wholly_assessed(replay: tuple[Path, Path]) -> None:
+    run, rrd = replay
+    s = _assessed(run).sections
+    got = _read(rrd)
+    for name in ("partly_assessed", "not_graded"):
+        want = np.rint(s.chainage_start_m[[st == name for st in s.status]] * 1000).astype(np.int64)
+        path = f"/sections/{name}"
+        if not want.size:
+            assert path not in got
+            continue
+        idx, vals = _values(got[path])
+        assert np.array_equal(idx[np.isfinite(vals)], want), path
+        assert np.all(vals[np.isfinite(vals)] == 0.0)
+    assert any(st != "assessed" for st in s.status)
+
+
+def test_blueprint_has_a_whole_run_view_and_events_open_without_the_below_alert_ones(
+    replay: tuple[Path, Path],
+) -> None:
+    """Read back from the file's blueprint: one plot with no cursor window (the whole
+    run: sections, mask, defects at alert or worse), every other plot windowed; the
+    Events view opens filtered to every level but MINOR."""
+    from rerun.chunk import RrdReader
+
+    from viz.replay.entities import EVENT_LEVELS_SHOWN
+
+    _, rrd = replay
+    reader = RrdReader(rrd)
+    views: dict[str, dict[str, object]] = {}
+    for c in reader.stream(store=reader.blueprints()[0]):
+        if not c.entity_path.startswith("/view/"):
+            continue
+        b = c.to_record_batch()
+        view = views.setdefault(c.entity_path.split("/")[2], {})
+        for n in b.schema.names:
+            if ":" in n:
+                view[n] = b.column(n).to_pylist()[-1]
+    whole = [v for v in views.values() if "/sections/**" in str(v.get("ViewContents:query"))]
+    assert len(whole) == 1
+    assert whole[0]["TimeAxis:view_range"] == [{"start": None, "end": None}]
+    query = whole[0]["ViewContents:query"]
+    assert "/profile/masked" in query and "/profile/defects/**" in query  # type: ignore[operator]
+    assert "- /profile/defects/below_alert" in query and "- /profile/defects/candidate_below_alert" in query  # type: ignore[operator]
+    windowed = [v for v in views.values() if "TimeAxis:view_range" in v and v is not whole[0]]
+    assert len(windowed) >= 5 and all(
+        v["TimeAxis:view_range"] == [{"start": -150000, "end": 250000}] for v in windowed
+    )
+    logs = [
+        v["TextLogRows:filter_by_log_level"] for v in views.values() if "TextLogRows:filter_by_log_level" in v
+    ]
+    assert logs == [EVENT_LEVELS_SHOWN] and "MINOR" not in EVENT_LEVELS_SHOWN

@@ -19,6 +19,7 @@ from estimator.bands import parse_band
 from estimator.decimate import decimate_for_display
 from estimator.inputs import sample_rate_hz
 from estimator.profile import EstimateConfig
+from estimator.unassessed import Unassessed
 from ingest.channel_map import FORCE_CHANNELS
 from ingest.run_reader import RunData, load_gnss, load_run
 from schemas.errors import InputFileError, ParameterError
@@ -52,26 +53,26 @@ def run_folders(path: Path) -> list[Path]:
     return found
 
 
-def _mask_spans(p: ProfileTable, min_speed_mps: float, dropout_chainage_m: np.ndarray) -> list[MaskSpan]:
-    """The masked stretches of the profile, each with the reason the data give for it."""
-    bad = ~(p.valid & np.isfinite(p.estimate_mm))
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
-    drops = np.sort(dropout_chainage_m)
-    spans = []
-    n = p.chainage_m.size
-    for a, b in zip(edges[::2], edges[1::2], strict=True):
-        lo, hi = float(p.chainage_m[a]), float(p.chainage_m[b - 1])
-        speed = p.speed_mps[a:b]
-        if np.isfinite(speed).any() and np.nanmedian(speed) < min_speed_mps:
-            reason = f"low speed or standstill (below {min_speed_mps * 3.6:.0f} km/h)"
-        elif np.searchsorted(drops, hi, side="right") > np.searchsorted(drops, lo - 5.0, side="left"):
-            reason = "force dropout (and the model settling after it)"
-        elif a == 0 or b == n:
-            reason = "start or end of the run (filters settling)"
-        else:
-            reason = "no valid estimate (gap or settling)"
-        spans.append(MaskSpan(lo, hi, reason))
-    return spans
+# the export's reasons for a masked stretch (estimator.unassessed), in words
+_REASON_WORDS = {
+    "low_speed": "low speed or standstill (below {kmh:.0f} km/h)",
+    "run_edge": "start or end of the run (filters settling)",
+    "gap": "gap in the recording (a dropout) and the model settling after it",
+}
+
+
+def _mask_spans(u: Unassessed, min_speed_mps: float) -> list[MaskSpan]:
+    """The export's masked stretches (``assess().unassessed``), each with its reason in words."""
+    return [
+        MaskSpan(
+            float(a),
+            float(b),
+            _REASON_WORDS.get(r, r).format(kmh=min_speed_mps * 3.6),
+            code=r,
+            searched_pct=float(pct),
+        )
+        for a, b, r, pct in zip(u.chainage_start_m, u.chainage_end_m, u.reason, u.searched_pct, strict=True)
+    ]
 
 
 def _limits_note(limits: TrackLimits) -> str:
@@ -146,8 +147,6 @@ def build_replay(run_dir: Path, limits: TrackLimits) -> ReplayRun:
         sum_n=dec.values[-1],
         note=f"{dec.rate_hz:g} Hz" if dec.cutoff_hz is None else f"{dec.rate_hz:g} Hz, anti-aliased",
     )
-    dropouts = force_chainage[~np.isfinite(x.forces_n).all(axis=0)]
-    mask = _mask_spans(p, float(par.get("min_speed_mps", EstimateConfig().min_speed_mps)), dropouts)
 
     gnss = None
     gt = load_gnss(run)
@@ -169,6 +168,7 @@ def build_replay(run_dir: Path, limits: TrackLimits) -> ReplayRun:
     # sections, and defects with their status, masked candidates included
     assessed = assess(p, limits, band=band.value, line_speed_kmh=line_speed)
     sec, d = assessed.sections, assessed.defects
+    mask = _mask_spans(assessed.unassessed, float(par.get("min_speed_mps", EstimateConfig().min_speed_mps)))
     sections = SectionFigures(
         sec.chainage_start_m,
         sec.chainage_end_m,
@@ -176,6 +176,10 @@ def build_replay(run_dir: Path, limits: TrackLimits) -> ReplayRun:
         None if sec.reference is None else sec.reference.sd_mm,
         list(sec.quality_class),
         sec.section_length_m,
+        status=list(sec.status),
+        coverage_pct=sec.estimate.coverage_pct,
+        unassessed_reasons=list(sec.unassessed_reasons),
+        reference_class=None if sec.reference is None else list(sec.reference.quality_class),
     )
     defects = DefectList(
         d.chainage_m,

@@ -1,12 +1,13 @@
 """The replay's layout, declared once as data.
 
 Left, along the line: measured vs estimated level (with the mask and the
-defects) on top; the residual and the per-section SD; the four forces,
-their sum and the speed.  Right: the chainage at the cursor, the GNSS map
-with the vehicle, the events (defects, masked stretches), and the run's
-document and spectra.  Every plot shows a window of a few hundred metres
-around the cursor (``TimeAxis(view_range=...)``, cursor-relative), not the
-whole line squeezed into one view.
+defects) on top; under it the whole run (section SD and statuses, masked
+stretches, defects at alert or worse: where to go); the residual and the
+speed; the four forces and their sum.  Right: what is at the cursor, the
+events (defects, candidates, masked stretches, sections not wholly
+assessed), and in tabs the GNSS map, the run's document and the spectra.
+Every plot but the whole-run one shows a window of a few hundred metres
+around the cursor (``TimeAxis(view_range=...)``, cursor-relative).
 """
 
 from __future__ import annotations
@@ -16,7 +17,16 @@ from dataclasses import dataclass
 import rerun as rr
 import rerun.blueprint as rrb
 
-from viz.replay.entities import DEFECTS, DOCUMENT, EVENTS, POSITION, SPECTRA, TIMELINE
+from viz.replay.entities import (
+    DEFECTS,
+    DOCUMENT,
+    EVENT_LEVELS_SHOWN,
+    EVENTS,
+    POSITION,
+    SPECTRA,
+    STATUS_PREFIX,
+    TIMELINE,
+)
 
 
 @dataclass(frozen=True)
@@ -35,19 +45,37 @@ class Window:
         )
 
 
+# the whole timeline: without it a view with no window follows the cursor closely
+WHOLE_RUN = rrb.archetypes.TimeAxis(
+    view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
+)
+
 REPLAY_WINDOW = Window(150.0, 250.0)
 # live: the estimate appears behind the vehicle (the cursor follows the vehicle)
 LIVE_WINDOW = Window(350.0, 50.0)
 
 
-def _series(origin: str, name: str, window: Window, contents: list[str] | None = None) -> rrb.TimeSeriesView:
+def _series(
+    origin: str, name: str, window: Window | None, contents: list[str] | None = None, *, legend: bool = True
+) -> rrb.TimeSeriesView:
+    """A plot along the line: ``window`` around the cursor, or None for the whole run."""
     return rrb.TimeSeriesView(
         origin=origin,
         contents=contents or "$origin/**",
         name=name,
-        axis_x=window.axis(),
-        plot_legend=rrb.PlotLegend("LeftTop"),
+        axis_x=window.axis() if window is not None else WHOLE_RUN,
+        plot_legend=rrb.PlotLegend("LeftTop", visible=legend),
     )
+
+
+# the whole-run view: the sections (SD, and bars where not wholly assessed), the masked
+# stretches and the defects at alert or worse (the below-alert ones would cover it)
+OVERVIEW_CONTENTS = [
+    "/sections/**",
+    "/profile/masked",
+    f"/{DEFECTS}/**",
+    *(f"- /{DEFECTS}/{prefix}below_alert" for prefix in STATUS_PREFIX.values()),
+]
 
 
 def blueprint(band: str = "D1", *, live: bool = False) -> rrb.Blueprint:
@@ -60,30 +88,49 @@ def blueprint(band: str = "D1", *, live: bool = False) -> rrb.Blueprint:
             w,
             ["$origin/**", f"/{DEFECTS}/**"],
         ),
+        _series(
+            "/",
+            "Whole run: section SD [mm], partly assessed (amber) and not graded (red) sections, "
+            "masked (grey), defects at alert or worse; drag the cursor here",
+            None,
+            OVERVIEW_CONTENTS,
+            legend=False,
+        ),
         rrb.Horizontal(
             _series("/residual", "Residual [mm]", w),
-            _series("/sections", "Section SD [mm]", w),
+            _series("/speed_kmh", "Speed [km/h]", w),
         ),
         rrb.Horizontal(
             _series("/forces", "Wheel forces [kN]", w),
             _series("/force_sum", "Sum of forces [kN]", w),
-            _series("/speed_kmh", "Speed [km/h]", w),
         ),
-        row_shares=[3, 1.4, 1.4],
+        row_shares=[3, 1.3, 1.1, 1.1],
         name="Along the line",
     )
     side = rrb.Vertical(
         rrb.TextDocumentView(origin=f"/{POSITION}", name="At the cursor"),
-        rrb.MapView(origin="/map", name="GNSS track"),
-        rrb.TextLogView(origin=f"/{EVENTS}", name="Events (defects, masked stretches)"),
+        rrb.TextLogView(
+            origin=f"/{EVENTS}",
+            name="Events (defects at alert or worse, candidates, masked stretches, sections)",
+            rows=rrb.archetypes.TextLogRows(filter_by_log_level=EVENT_LEVELS_SHOWN),
+            # every event is on /events: its entity path column says nothing
+            columns=rrb.archetypes.TextLogColumns(
+                text_log_columns=[
+                    rrb.encodings.TextLogColumn("LogLevel"),
+                    rrb.encodings.TextLogColumn("Body"),
+                    rrb.encodings.TextLogColumn("EntityPath", visible=False),
+                ]
+            ),
+        ),
         rrb.Tabs(
+            rrb.MapView(origin="/map", name="GNSS track"),
             rrb.TextDocumentView(origin=f"/{DOCUMENT}", name="Run"),
             rrb.BarChartView(origin=f"/{SPECTRA}", name=f"Spectra {band}: PSD [mm² m] vs wavelength [m]"),
         ),
-        row_shares=[0.5, 2, 1.5, 2],
+        row_shares=[2.2, 1.6, 1.6],
     )
     return rrb.Blueprint(
-        rrb.Horizontal(along, side, column_shares=[3, 1]),
+        rrb.Horizontal(along, side, column_shares=[3, 1.15]),
         rrb.TimePanel(timeline=TIMELINE, play_state="following" if live else "paused", state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),

@@ -24,11 +24,16 @@ class ProfileSeries:
 
 @dataclass(frozen=True)
 class MaskSpan:
-    """A masked stretch [start_m, end_m] of the profile and why it is masked."""
+    """A masked stretch [start_m, end_m) of the profile and why it is masked:
+    ``reason`` in words, ``code`` the export's (``estimator.unassessed``:
+    low_speed, run_edge, gap), ``searched_pct`` the share of it searched for
+    candidate defects in the model's own output (NaN: not said)."""
 
     start_m: float
     end_m: float
     reason: str
+    code: str = ""
+    searched_pct: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -60,6 +65,20 @@ class SectionFigures:
     sd_reference_mm: np.ndarray | None
     quality_class: list[str | None]
     length_m: float
+    # estimator.sections: "assessed", "partly_assessed", "not_graded" (none given: assessed)
+    status: list[str] = field(default_factory=list)
+    coverage_pct: np.ndarray | None = None  # share of the section with a valid estimate [%]
+    unassessed_reasons: list[str | None] = field(default_factory=list)  # why the rest is not assessed
+    reference_class: list[str | None] | None = None  # the measured level's class
+
+    def __post_init__(self) -> None:
+        k = self.start_m.size
+        if not self.status:
+            object.__setattr__(self, "status", ["assessed"] * k)
+        if not self.unassessed_reasons:
+            object.__setattr__(self, "unassessed_reasons", [None] * k)
+        if self.coverage_pct is None:
+            object.__setattr__(self, "coverage_pct", np.full(k, 100.0))
 
 
 @dataclass(frozen=True)
@@ -110,6 +129,23 @@ class ReplayRun:
     spectra: SpectraBars | None = None
     document_md: str = ""
     clock_origin_ns: int = 0  # the run clock's zero (first recording sample) in recording time [ns]
+
+    def timeline_start_m(self) -> float | None:
+        """The lowest chainage anything of the run sits at on the chainage timeline
+        (a section starts at a multiple of its length, the forces with the bogie),
+        where a viewer that loaded it whole puts its cursor."""
+        xs = [self.profile.chainage_m]
+        if self.sections is not None:
+            xs.append(self.sections.start_m)
+        if self.forces is not None:
+            xs.append(self.forces.chainage_m)
+        if self.gnss is not None:
+            xs.append(self.gnss.chainage_m)
+        if self.defects is not None:
+            xs.append(self.defects.chainage_m)
+        xs.append(np.array([m.start_m for m in self.mask], dtype=np.float64))
+        found = [float(np.nanmin(a)) for a in xs if np.size(a) and np.isfinite(a).any()]
+        return min(found) if found else None
 
     def first_valid_chainage_m(self) -> float | None:
         """Where a fresh viewer's cursor should sit: the first valid estimate."""

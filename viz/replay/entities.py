@@ -17,6 +17,9 @@ SERIES: dict[str, tuple[str, Colour]] = {
     "residual": ("|measured| - |estimated|", (110, 110, 110)),
     "sections/sd_estimated": ("estimated: SD per section", (230, 90, 30)),
     "sections/sd_measured": ("measured: SD per section", (40, 110, 220)),
+    # the section statuses (estimator.sections) as bars on the zero line of the whole-run view
+    "sections/partly_assessed": ("partly assessed section (graded on the part assessed)", (240, 170, 0, 170)),
+    "sections/not_graded": ("not graded section (too little valid estimate)", (200, 40, 40, 170)),
     "forces/Q_fR": ("Q_fR front right", (200, 60, 60)),
     "forces/Q_fL": ("Q_fL front left", (60, 150, 60)),
     "forces/Q_rR": ("Q_rR rear right", (150, 80, 200)),
@@ -32,14 +35,40 @@ SEVERITY_COLOURS: dict[str, Colour] = {
     "intervention": (245, 120, 0),
     "immediate_action": (215, 0, 0),
 }
+# the events' levels (TextLog levels are free text; the Events view filters on them):
+# a measured defect by its severity, a candidate in a masked stretch at alert or
+# worse, anything below alert, a masked stretch, a section not wholly assessed
 SEVERITY_LEVEL = {
-    "below_alert": "DEBUG",
-    "alert": "WARN",
-    "intervention": "WARN",
-    "immediate_action": "ERROR",
+    "below_alert": "MINOR",
+    "alert": "ALERT",
+    "intervention": "INTERVENTION",
+    "immediate_action": "IMMEDIATE",
+}
+CANDIDATE_LEVEL = "CANDIDATE"
+MASKED_LEVEL = "MASKED"
+SECTION_LEVEL = "SECTION"
+MINOR_LEVEL = SEVERITY_LEVEL["below_alert"]
+# what the Events view lists when it opens: everything but the below-alert defects (the
+# thousand of a 15 km run; the view's level filter shows them)
+EVENT_LEVELS_SHOWN = [
+    SEVERITY_LEVEL["immediate_action"],
+    SEVERITY_LEVEL["intervention"],
+    SEVERITY_LEVEL["alert"],
+    CANDIDATE_LEVEL,
+    MASKED_LEVEL,
+    SECTION_LEVEL,
+]
+
+# a defect marker's shape by status (estimator.defects) and its entity name prefix
+STATUS_MARKER = {"confirmed": "Diamond", "unconfirmed": "Square", "masked": "Cross"}
+STATUS_PREFIX = {"confirmed": "", "unconfirmed": "unconfirmed_", "masked": "candidate_"}
+STATUS_LABEL = {
+    "confirmed": "defect",
+    "unconfirmed": "defect running into a mask (amplitude a lower bound)",
+    "masked": "candidate in a masked stretch",
 }
 
-DEFECTS = "profile/defects"  # + "/<severity>": markers on the profile plot
+DEFECTS = "profile/defects"  # + "/<status prefix><severity>": markers on the profile plot
 EVENTS = "events"  # TextLog: defects and masked stretches at their chainage
 POSITION = "position"  # TextDocument: chainage in km+m (and speed) at the cursor
 DOCUMENT = "about"  # TextDocument: run metadata, metrics, provenance

@@ -6,6 +6,7 @@ one."""
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import astuple, dataclass, field
 
 import numpy as np
 import rerun as rr
@@ -22,19 +23,27 @@ from viz.replay.content import (
     SpectraBars,
 )
 from viz.replay.entities import (
+    CANDIDATE_LEVEL,
     DEFECTS,
     DOCUMENT,
     EVENTS,
     MAP_DEFECTS,
     MAP_TRACK,
     MAP_VEHICLE,
+    MASKED_LEVEL,
+    MINOR_LEVEL,
     POSITION,
+    SECTION_LEVEL,
     SERIES,
     SEVERITY_COLOURS,
     SEVERITY_LEVEL,
     SPECTRA,
+    STATUS_LABEL,
+    STATUS_MARKER,
+    STATUS_PREFIX,
     TIME,
     TIMELINE,
+    Colour,
 )
 
 PIECE_ROWS = 200_000  # rows per send_columns call (DESIGN: 1e5-1e6)
@@ -116,6 +125,9 @@ def send_forces(rec: rr.RecordingStream, f: ForceTrack) -> None:
 
 
 def send_sections(rec: rr.RecordingStream, s: SectionFigures) -> None:
+    """The SD per section as steps, and the sections not wholly assessed as bars
+    on the zero line (one entity per status), so that a view of the whole run
+    shows where the run grades the track and where it does not."""
     if s.start_m.size == 0:
         return
     x = np.concatenate([s.start_m, s.end_m[-1:]])
@@ -127,86 +139,201 @@ def send_sections(rec: rr.RecordingStream, s: SectionFigures) -> None:
             continue
         style_line(rec, path, width=2.0, interpolation_mode="StepAfter")
         send_scalars(rec, path, x, np.concatenate([sd, sd[-1:]]))
+    status = np.array(s.status, dtype=object)
+    for name in ("partly_assessed", "not_graded"):
+        sel = status == name
+        if not sel.any():
+            continue
+        path = f"sections/{name}"
+        style_line(rec, path, width=9.0, interpolation_mode="StepAfter")
+        bar = np.where(sel, 0.0, np.nan)
+        send_scalars(rec, path, x, np.concatenate([bar, [np.nan]]))
 
 
 _STATUS_NOTE = {
     "unconfirmed": "; runs into a masked stretch: the amplitude is a lower bound",
     "masked": "; in a masked stretch: the model's own output, not a measurement",
 }
+MARKER_SIZE = {"below_alert": 3.0}  # every other severity: DEFECT_MARKER_SIZE
+DEFECT_MARKER_SIZE = 7.0
 
 
 def send_defects(rec: rr.RecordingStream, d: DefectList) -> None:
-    """Defect markers on the profile plot, one entity per severity: measured
-    ones (confirmed, unconfirmed) as diamonds under ``DEFECTS/<severity>``,
-    candidates in masked stretches (status "masked") as crosses under
-    ``DEFECTS/candidate_<severity>``; and one event each."""
+    """Defect markers on the profile plot, one entity per status and severity
+    (``DEFECTS/<status prefix><severity>``): confirmed ones as diamonds,
+    unconfirmed ones (running into a masked stretch) as squares, candidates in
+    masked stretches as crosses; below alert small.  Their events:
+    :func:`defect_events`."""
     sev = np.array(d.severity, dtype=object)
-    measured = d.measured()
+    status = np.array(d.status, dtype=object)
     for name, colour in SEVERITY_COLOURS.items():
-        for kind, sel, label, marker in (
-            ("", (sev == name) & measured, "defect", rr.components.MarkerShape.Diamond),
-            (
-                "candidate_",
-                (sev == name) & ~measured,
-                "candidate in a masked stretch",
-                rr.components.MarkerShape.Cross,
-            ),
-        ):
+        for st, prefix in STATUS_PREFIX.items():
+            sel = (sev == name) & (status == st)
             if not sel.any():
                 continue
-            path = f"{DEFECTS}/{kind}{name}"
+            path = f"{DEFECTS}/{prefix}{name}"
             rec.log(
                 path,
                 rr.SeriesPoints(
-                    names=f"{label}: {name.replace('_', ' ')}",
+                    names=f"{STATUS_LABEL[st]}: {name.replace('_', ' ')}",
                     colors=[colour],
-                    markers=marker,
-                    marker_sizes=6.0,
+                    markers=getattr(rr.components.MarkerShape, STATUS_MARKER[st]),
+                    marker_sizes=MARKER_SIZE.get(name, DEFECT_MARKER_SIZE),
                 ),
                 static=True,
             )
             send_scalars(rec, path, d.chainage_m[sel], d.peak_mm[sel])
+
+
+@dataclass
+class Events:
+    """Rows of the events log: chainage [m] (k,), texts, levels, colours."""
+
+    chainage_m: list[float] = field(default_factory=list)
+    texts: list[str] = field(default_factory=list)
+    levels: list[str] = field(default_factory=list)
+    colours: list[Colour] = field(default_factory=list)
+
+    def add(
+        self, chainage_m: Sequence[float], texts: list[str], levels: list[str], colours: list[Colour]
+    ) -> None:
+        self.chainage_m += [float(c) for c in chainage_m]
+        self.texts += texts
+        self.levels += levels
+        self.colours += [_rgba(c) for c in colours]  # one shape for Arrow
+
+
+def _rgba(c: Colour) -> Colour:
+    return (c[0], c[1], c[2], c[3] if len(c) == 4 else 255)
+
+
+def defect_events(d: DefectList) -> Events:
+    """One event per defect: where, peak, amplitude, severity and status."""
     texts = [
         f"{'candidate defect' if st == 'masked' else 'defect'} at {km_label(c)}: {pk:+.2f} mm "
-        f"({'dip' if pk < 0 else 'hump'}), amplitude {a:.2f} mm, {s.replace('_', ' ')} ({d.limits_note})"
+        f"({'dip' if pk < 0 else 'hump'}), amplitude {a:.2f} mm, {s.replace('_', ' ')}, {st} ({d.limits_note})"
         + _STATUS_NOTE.get(st, "")
         for c, pk, a, s, st in zip(d.chainage_m, d.peak_mm, d.amplitude_mm, d.severity, d.status, strict=True)
     ]
-    _send_events(
-        rec,
-        d.chainage_m,
+    ev = Events()
+    ev.add(
+        d.chainage_m.tolist(),
         texts,
-        [SEVERITY_LEVEL.get(s, "INFO") if m else "INFO" for s, m in zip(d.severity, measured, strict=True)],
+        [_defect_level(s, st) for s, st in zip(d.severity, d.status, strict=True)],
         [SEVERITY_COLOURS.get(s, (200, 200, 200)) for s in d.severity],
+    )
+    return ev
+
+
+def _defect_level(severity: str, status: str) -> str:
+    """An event's level: below alert MINOR; a candidate in a masked stretch CANDIDATE;
+    a measured defect its severity (ALERT, INTERVENTION, IMMEDIATE)."""
+    if severity == "below_alert":
+        return MINOR_LEVEL
+    if status == "masked":
+        return CANDIDATE_LEVEL
+    return SEVERITY_LEVEL.get(severity, severity.upper())
+
+
+def mask_events(spans: Sequence[MaskSpan]) -> Events:
+    """One event per masked stretch, at its start: where, how long, why."""
+    texts = [
+        f"masked {km_label(s.start_m)} to {km_label(s.end_m)} ({s.end_m - s.start_m:.1f} m): {s.reason}"
+        + (f" [{s.code}]" if s.code else "")
+        + (f"; searched for candidates: {s.searched_pct:.0f} %" if np.isfinite(s.searched_pct) else "")
+        for s in spans
+    ]
+    ev = Events()
+    ev.add([m.start_m for m in spans], texts, [MASKED_LEVEL] * len(spans), [(150, 150, 150)] * len(spans))
+    return ev
+
+
+_STATUS_WORDS = {"assessed": "assessed", "partly_assessed": "partly assessed", "not_graded": "not graded"}
+
+
+def _section_text(s: SectionFigures, k: int) -> str:
+    """One section in words: where, its status and coverage, SD and class (estimated, measured)."""
+    st = s.status[k]
+    head = f"section {s.start_m[k]:.0f}-{s.end_m[k]:.0f} m: {_STATUS_WORDS.get(st, st)}"
+    cov = s.coverage_pct[k] if s.coverage_pct is not None else np.nan
+    why = s.unassessed_reasons[k]
+    if st != "assessed":
+        head += f" ({cov:.0f} % valid" + (f"; not assessed: {why.replace(',', ', ')}" if why else "") + ")"
+    sd = s.sd_estimate_mm[k]
+    if not np.isfinite(sd):
+        return head + ": no SD, no class (too little valid estimate)"
+    text = f"{head}: SD {sd:.2f} mm, class {s.quality_class[k]}"
+    if s.sd_reference_mm is not None and np.isfinite(s.sd_reference_mm[k]):
+        ref_class = s.reference_class[k] if s.reference_class is not None else None
+        text += f" (measured: SD {s.sd_reference_mm[k]:.2f} mm" + (
+            f", class {ref_class})" if ref_class else ")"
+        )
+    return text
+
+
+def section_events(s: SectionFigures) -> Events:
+    """One event per section that is not wholly assessed, at its start."""
+    sel = [k for k, st in enumerate(s.status) if st != "assessed"]
+    colour = {
+        "partly_assessed": SERIES["sections/partly_assessed"][1],
+        "not_graded": SERIES["sections/not_graded"][1],
+    }
+    ev = Events()
+    ev.add(
+        s.start_m[sel].tolist(),
+        [_section_text(s, k) for k in sel],
+        [SECTION_LEVEL] * len(sel),
+        [colour.get(s.status[k], (150, 150, 150)) for k in sel],
+    )
+    return ev
+
+
+def send_events(rec: rr.RecordingStream, run: ReplayRun) -> None:
+    """Every event of the run (defects, masked stretches, sections) in one
+    ``send_columns``, in chainage order: Rerun 0.41's text log view showed the
+    rows of a second chunk on the same entity with the first chunk's level
+    (masked stretches listed as MINOR, seen in the served web viewer)."""
+    ev = Events()
+    if run.defects is not None:
+        ev.add(*astuple(defect_events(run.defects)))
+    ev.add(*astuple(mask_events(run.mask)))
+    if run.sections is not None:
+        ev.add(*astuple(section_events(run.sections)))
+    if not ev.texts:
+        return
+    order = np.argsort(np.array(ev.chainage_m), kind="stable")
+    rec.send_columns(
+        EVENTS,
+        indexes=[rr.TimeColumn(TIMELINE, sequence=chainage_index(np.array(ev.chainage_m)[order]))],
+        columns=rr.TextLog.columns(
+            text=[ev.texts[i] for i in order],
+            level=[ev.levels[i] for i in order],
+            color=[ev.colours[i] for i in order],
+        ),
     )
 
 
-def send_mask_events(rec: rr.RecordingStream, spans: Sequence[MaskSpan]) -> None:
-    if not spans:
-        return
-    x = np.array([s.start_m for s in spans])
-    texts = [
-        f"masked {km_label(s.start_m)} to {km_label(s.end_m)} ({s.end_m - s.start_m:.1f} m): {s.reason}"
-        for s in spans
-    ]
-    _send_events(rec, x, texts, ["INFO"] * len(spans), [(150, 150, 150)] * len(spans))
+def _mm(v: float) -> str:
+    return f"{v:+.2f}" if np.isfinite(v) else "none"
 
 
-def _send_events(
-    rec: rr.RecordingStream, chainage_m: np.ndarray, texts: list[str], levels: list[str], colours: list
-) -> None:
-    if not texts:
-        return
-    rec.send_columns(
-        EVENTS,
-        indexes=[rr.TimeColumn(TIMELINE, sequence=chainage_index(chainage_m))],
-        columns=rr.TextLog.columns(text=texts, level=levels, color=colours),
+def _defect_text(d: DefectList, i: int, here_m: float) -> str:
+    st = d.status[i]
+    words = {"unconfirmed": "unconfirmed (runs into a mask)", "masked": "candidate in a masked stretch"}
+    pk = float(d.peak_mm[i])
+    return (
+        f"{km_label(float(d.chainage_m[i]))} ({float(d.chainage_m[i]) - here_m:+.1f} m): "
+        f"{'dip' if pk < 0 else 'hump'} {pk:+.2f} mm, {d.severity[i].replace('_', ' ')}, {words.get(st, st)}"
     )
 
 
 def position_labels(run: ReplayRun) -> tuple[np.ndarray, list[str]]:
-    """Short markdown labels every metre (chainage [m] (k,), texts): the chainage
-    in km+m, the speed, whether the estimate is valid, and the section there."""
+    """The "At the cursor" labels, every metre (chainage [m] (k,), markdown texts):
+    the chainage in km+m, the speed, the estimate valid or masked (and why), the
+    levels there, the section (status, SD, class) and the defects either side
+    (with the next one at alert or worse).  The first label sits at the start of
+    the timeline (a section or the forces may start before the profile), so the
+    panel is never empty."""
     p = run.profile
     if p.chainage_m.size == 0:
         return np.zeros(0), []
@@ -216,21 +343,67 @@ def position_labels(run: ReplayRun) -> tuple[np.ndarray, list[str]]:
         else 1
     )
     rows = np.arange(0, p.chainage_m.size, step)
-    s = run.sections
+    where = p.chainage_m[rows].astype(np.float64)
+    start = run.timeline_start_m()
+    if start is not None and start < where[0] - 1e-6:  # before the profile: row 0's figures
+        where = np.concatenate([[start], where])
+        rows = np.concatenate([[0], rows])
+    s, d = run.sections, run.defects
+    sec_k = (
+        np.searchsorted(s.start_m, where, side="right") - 1
+        if s is not None and s.start_m.size
+        else np.full(where.size, -1)
+    )
+    mask_a = np.array([m.start_m for m in run.mask], dtype=np.float64)
+    mask_b = np.array([m.end_m for m in run.mask], dtype=np.float64)
+    mask_j = np.searchsorted(mask_a, where, side="right") - 1
+    if d is not None and d.chainage_m.size:
+        order = np.argsort(d.chainage_m, kind="stable")
+        dx = d.chainage_m[order]
+        worse = order[[d.severity[i] != "below_alert" for i in order]]
+        wx = d.chainage_m[worse]
+    else:
+        order = worse = np.zeros(0, dtype=np.int64)
+        dx = wx = np.zeros(0)
+    nan = np.full(p.chainage_m.size, np.nan)
+    ref = p.reference_mm if p.reference_mm is not None else nan
+    res = p.residual_mm if p.residual_mm is not None else nan
+    first = float(p.chainage_m[0])
     texts = []
-    for i in rows.tolist():
-        c = float(p.chainage_m[i])
-        state = "estimate valid" if p.valid[i] else "masked (no estimate)"
-        line = f"### {km_label(c)}\n{c:,.1f} m · {p.speed_kmh[i]:.0f} km/h · {state}".replace(",", " ")
-        if s is not None and s.start_m.size:
-            k = int(np.searchsorted(s.start_m, c, side="right")) - 1
-            if 0 <= k < s.start_m.size:
-                sd = s.sd_estimate_mm[k]
-                cls = s.quality_class[k]
-                figure = f"SD {sd:.2f} mm, class {cls}" if np.isfinite(sd) else "too little valid estimate"
-                line += f"\n\nsection {s.start_m[k]:.0f}-{s.end_m[k]:.0f} m: {figure}"
-        texts.append(line)
-    return p.chainage_m[rows], texts
+    for n, (c, i) in enumerate(zip(where.tolist(), rows.tolist(), strict=True)):
+        lines = [f"### {km_label(c)}"]
+        valid = bool(p.valid[i]) and np.isfinite(p.estimate_mm[i])
+        head = f"{c:,.1f} m · {p.speed_kmh[i]:.0f} km/h · ".replace(",", " ")
+        j = int(mask_j[n])
+        if n == 0 and c < first - 1e-6:
+            head += f"before the profile (it starts at {km_label(first)})"
+        elif valid:
+            head += "estimate valid"
+        elif 0 <= j and c < mask_b[j] + 1e-6:
+            m = run.mask[j]
+            head += f"**masked** {km_label(m.start_m)} to {km_label(m.end_m)} ({m.end_m - m.start_m:.1f} m): {m.reason}"
+        else:
+            head += "**masked** (no estimate)"
+        lines.append(f"- {head}")
+        if valid or np.isfinite(ref[i]):
+            e = p.estimate_mm[i] if valid else np.nan
+            lines.append(
+                f"- level [mm]: estimated {_mm(e)} · measured {_mm(ref[i])} · residual {_mm(res[i])}"
+            )
+        k = int(sec_k[n])
+        if s is not None and 0 <= k < s.start_m.size:
+            lines.append(f"- {_section_text(s, k)}")
+        if d is not None and dx.size:
+            b = int(np.searchsorted(dx, c, side="right"))
+            if b > 0:
+                lines.append(f"- previous defect: {_defect_text(d, int(order[b - 1]), c)}")
+            if b < dx.size:
+                lines.append(f"- next defect: {_defect_text(d, int(order[b]), c)}")
+            w = int(np.searchsorted(wx, c, side="right"))
+            if w < wx.size and int(worse[w]) != (int(order[b]) if b < dx.size else -1):
+                lines.append(f"- next at alert or worse: {_defect_text(d, int(worse[w]), c)}")
+        texts.append("\n".join(lines))
+    return where, texts
 
 
 def send_position(rec: rr.RecordingStream, chainage_m: np.ndarray, texts: list[str]) -> None:
@@ -330,7 +503,7 @@ def send_run(rec: rr.RecordingStream, run: ReplayRun) -> None:
         send_sections(rec, run.sections)
     if run.defects is not None:
         send_defects(rec, run.defects)
-    send_mask_events(rec, run.mask)
+    send_events(rec, run)
     if run.gnss is not None:
         send_gnss(rec, run.gnss, run.defects)
     if run.spectra is not None:
