@@ -6,7 +6,8 @@
 // A page is ready when `ready.want` pixels of `ready.colours` show in `ready.region`;
 // then the pixels of `colours` in `region` are counted.
 // argv: config JSON {pages: [{name, url, out, timeout_s, ready: {region, colours, want}}],
-//        region: [x0, y0, x1, y1] (fractions), colours: [[r, g, b], ...], tolerance, width, height}
+//        region: [x0, y0, x1, y1] (fractions), colours: [[r, g, b], ...], tolerance, width, height,
+//        checks: [{name, region, colours, tolerance}] (optional: more regions counted the same way)}
 import { createRequire } from "node:module";
 import { writeFileSync } from "node:fs";
 const require = createRequire(process.env.TRACKFORCE_BROWSERJS_DIR + "/node_modules/");
@@ -20,7 +21,7 @@ const browser = await chromium.launch({
 });
 const counter = await browser.newPage();
 
-async function count(png, region, colours) {
+async function count(png, region, colours, tol = cfg.tolerance) {
   return await counter.evaluate(async ({ b64, region, colours, tol }) => {
     const img = new Image();
     img.src = "data:image/png;base64," + b64;
@@ -38,7 +39,7 @@ async function count(png, region, colours) {
       }
     }
     return n;
-  }, { b64: png.toString("base64"), region, colours, tol: cfg.tolerance });
+  }, { b64: png.toString("base64"), region, colours, tol });
 }
 
 async function watch(p) {
@@ -57,8 +58,10 @@ async function watch(p) {
     }
   }
   n = await count(png, cfg.region, cfg.colours);
+  const checks = {};
+  for (const c of cfg.checks || []) checks[c.name] = await count(png, c.region, c.colours, c.tolerance);
   writeFileSync(p.out, png);
-  return { name: p.name, ready, pixels: n, seconds: (Date.now() - t0) / 1000 };
+  return { name: p.name, ready, pixels: n, checks, seconds: (Date.now() - t0) / 1000 };
 }
 
 const results = [];

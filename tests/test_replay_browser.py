@@ -1,8 +1,11 @@
 """A real browser on `trackforce view --serve`: the command keeps serving (still
 up after 10 s), and headless Chromium, untouched, draws lines in the profile
 view of the web viewer it serves, where the same layout with no profile data
-draws none.  Skipped, with the reason, where Chromium, node or playwright-core
-is missing (`make test` installs them)."""
+draws none; the "At the cursor" panel shows text on the first frame (it read
+"(empty)" where the cursor opened before the first label), and the whole-run
+plot draws the sections from its left edge (no cursor window).  Skipped, with
+the reason, where Chromium, node or playwright-core is missing (`make test`
+installs them)."""
 
 from __future__ import annotations
 
@@ -26,8 +29,15 @@ MEASURED, ESTIMATED = (40, 110, 220), (230, 90, 30)  # viz.replay.entities.SERIE
 SPEED = (60, 160, 60)
 # the profile view and the speed view in the blueprint's layout (fractions of the page), clear of
 # the welcome screen's highlighted entry (top left) that a viewer shows before a recording arrives
-PROFILE_REGION = [0.20, 0.12, 0.72, 0.50]
-SPEED_REGION = [0.52, 0.78, 0.74, 0.97]
+PROFILE_REGION = [0.20, 0.12, 0.70, 0.45]
+SPEED_REGION = [0.52, 0.70, 0.71, 0.79]
+# the "At the cursor" panel's body (below its title): dark text where it has a label, a light
+# grey "(empty)" where it has none
+CURSOR_REGION = [0.735, 0.10, 0.99, 0.40]
+TEXT = [[40, 40, 40], [0, 0, 0]]
+# the left edge of the whole-run plot: the sections drawn there only when it shows the whole run
+# (a cursor window, 150 m behind the cursor at the run's start, would be empty there)
+WHOLE_RUN_LEFT = [0.02, 0.52, 0.20, 0.62]
 
 pytestmark = [
     pytest.mark.skipif(
@@ -119,6 +129,15 @@ def test_served_web_viewer_draws_the_profile_untouched(campaign: Path, tmp_path:
             "tolerance": 60,
             "width": 1100,
             "height": 700,
+            "checks": [
+                {"name": "cursor_text", "region": CURSOR_REGION, "colours": TEXT, "tolerance": 60},
+                {
+                    "name": "whole_run_left",
+                    "region": WHOLE_RUN_LEFT,
+                    "colours": [list(MEASURED), list(ESTIMATED)],
+                    "tolerance": 60,
+                },
+            ],
         }
         res = subprocess.run(
             ["node", str(CHECK), json.dumps(cfg)],
@@ -143,5 +162,8 @@ def test_served_web_viewer_draws_the_profile_untouched(campaign: Path, tmp_path:
     assert got["replay"]["ready"] and got["empty"]["ready"], got
     assert got["empty"]["pixels"] < 100, got
     assert got["replay"]["pixels"] >= 3000, got  # lines, not just axes
+    assert got["replay"]["checks"]["cursor_text"] >= 1000, got  # a label, not "(empty)"
+    assert got["empty"]["checks"]["cursor_text"] < 100, got
+    assert got["replay"]["checks"]["whole_run_left"] >= 50, got
     assert served.returncode == 0, out[-1000:]  # Ctrl-C stops it cleanly
     assert "stopped serving" in out

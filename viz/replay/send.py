@@ -375,7 +375,7 @@ def position_labels(run: ReplayRun) -> tuple[np.ndarray, list[str]]:
         valid = bool(p.valid[i]) and np.isfinite(p.estimate_mm[i])
         head = f"{c:,.1f} m · {p.speed_kmh[i]:.0f} km/h · ".replace(",", " ")
         j = int(mask_j[n])
-        if n == 0 and c < first - 1e-6:
+        if n == 0 and c < first - 1e-6:  # no level here: the profile starts further on
             head += f"before the profile (it starts at {km_label(first)})"
         elif valid:
             head += "estimate valid"
@@ -385,7 +385,8 @@ def position_labels(run: ReplayRun) -> tuple[np.ndarray, list[str]]:
         else:
             head += "**masked** (no estimate)"
         lines.append(f"- {head}")
-        if valid or np.isfinite(ref[i]):
+        before = n == 0 and c < first - 1e-6
+        if not before and (valid or np.isfinite(ref[i])):
             e = p.estimate_mm[i] if valid else np.nan
             lines.append(
                 f"- level [mm]: estimated {_mm(e)} · measured {_mm(ref[i])} · residual {_mm(res[i])}"
