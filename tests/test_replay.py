@@ -258,7 +258,8 @@ def test_chainage_labels_read_as_railways_write_them() -> None:
 
 def test_profile_mcap_has_plottable_topics_foxglove_reads(replay: tuple[Path, Path], tmp_path: Path) -> None:
     """profile.mcap: scalar-field JSON messages keyed by log time, a well-known
-    schema for GNSS; read by the mcap Python reader and, where installed, @mcap/core."""
+    schema for GNSS, the sections and masked stretches; read by the mcap Python
+    reader and, where installed, @mcap/core."""
     import json
     import os
     import shutil
@@ -283,8 +284,23 @@ def test_profile_mcap_has_plottable_topics_foxglove_reads(replay: tuple[Path, Pa
         "/forces": "trackforce.Forces",
         "/profile": "trackforce.ProfilePoint",
         "/defects": "trackforce.Defect",
+        "/sections": "trackforce.Section",
+        "/unassessed": "trackforce.MaskedStretch",
         "/gnss": "foxglove.LocationFix",
     }
+    # the sections and masked stretches are the export's (assess()), each at the bogie's time there
+    a = _assessed(run)
+    secs = [json.loads(d) for _, d in by_topic["/sections"]]
+    assert [r["chainage_start_m"] for r in secs] == a.sections.chainage_start_m.tolist()
+    assert [r["status"] for r in secs] == list(a.sections.status)
+    assert [r["unassessed_reasons"] for r in secs] == list(a.sections.unassessed_reasons)
+    gaps = [json.loads(d) for _, d in by_topic["/unassessed"]]
+    assert [(r["chainage_start_m"], r["reason"]) for r in gaps] == list(
+        zip(a.unassessed.chainage_start_m.tolist(), a.unassessed.reason, strict=True)
+    )
+    t_prof = {json.loads(d)["chainage_m"]: t for t, d in by_topic["/profile"]}
+    first_gap = by_topic["/unassessed"][0][0]
+    assert first_gap == t_prof[gaps[0]["chainage_start_m"]]
     t = pq.read_table(run / "profile.parquet")
     rows = [json.loads(d) for _, d in by_topic["/profile"]]
     assert len(rows) == t.num_rows

@@ -13,6 +13,14 @@ time on the recording's clock (so it lines up with ``recording.mcap``):
 - ``/defects`` (``trackforce.Defect``, JSON): each isolated defect at the
   time the bogie passed it, with its status (confirmed, unconfirmed, or
   masked: a candidate in a masked stretch, not a measurement);
+- ``/sections`` (``trackforce.Section``, JSON): each fixed section at the
+  time the bogie reached it (the run's first time for one that starts
+  before the profile): status (assessed, partly_assessed, not_graded),
+  coverage, SD and class of the estimate (and of the measured level), why
+  the rest is not assessed;
+- ``/unassessed`` (``trackforce.MaskedStretch``, JSON): each masked stretch
+  at the time the bogie entered it: where, how long, why (the export's
+  reason code and in words), the share searched for candidates;
 - ``/gnss``: Foxglove's own ``foxglove.LocationFix`` (protobuf), for the map.
 
 A masked or missing value is JSON ``null`` (a gap in a plot).
@@ -68,6 +76,33 @@ DEFECT_SCHEMA = _schema(
 )
 
 
+SECTION_SCHEMA = _schema(
+    "trackforce.Section",
+    {
+        "chainage_start_m": {"type": "number"},
+        "chainage_end_m": {"type": "number"},
+        "status": {"type": "string"},
+        "coverage_pct": NUMBER_OR_NULL,
+        "sd_mm": NUMBER_OR_NULL,
+        "quality_class": {"type": ["string", "null"]},
+        "reference_sd_mm": NUMBER_OR_NULL,
+        "reference_quality_class": {"type": ["string", "null"]},
+        "unassessed_reasons": {"type": ["string", "null"]},
+    },
+)
+MASKED_SCHEMA = _schema(
+    "trackforce.MaskedStretch",
+    {
+        "chainage_start_m": {"type": "number"},
+        "chainage_end_m": {"type": "number"},
+        "length_m": {"type": "number"},
+        "reason": {"type": "string"},
+        "reason_text": {"type": "string"},
+        "searched_pct": NUMBER_OR_NULL,
+    },
+)
+
+
 def _num(v: float) -> float | None:
     return float(v) if np.isfinite(v) else None
 
@@ -113,9 +148,9 @@ def write_profile_mcap(path: Path, run: ReplayRun) -> dict[str, int]:
                     "speed_kmh": _num(p.speed_kmh[i]),
                 }
                 msgs.append((t0 + int(p.time_ns[i]), pc, json.dumps(rec).encode()))
+            order = np.argsort(p.chainage_m)
             if run.defects is not None and len(run.defects.chainage_m):
                 dc = channel("/defects", "trackforce.Defect", "jsonschema", DEFECT_SCHEMA, "json")
-                order = np.argsort(p.chainage_m)
                 at = np.interp(
                     run.defects.chainage_m, p.chainage_m[order], p.time_ns[order].astype(np.float64)
                 )
@@ -130,6 +165,41 @@ def write_profile_mcap(path: Path, run: ReplayRun) -> dict[str, int]:
                         "limits": d.limits_note,
                     }
                     msgs.append((t0 + int(round(at[i])), dc, json.dumps(rec2).encode()))
+            if run.sections is not None and run.sections.start_m.size:
+                sc = channel("/sections", "trackforce.Section", "jsonschema", SECTION_SCHEMA, "json")
+                sf = run.sections
+                at = np.interp(sf.start_m, p.chainage_m[order], p.time_ns[order].astype(np.float64))
+                ref_sd = sf.sd_reference_mm
+                cov = sf.coverage_pct if sf.coverage_pct is not None else np.full(sf.start_m.size, np.nan)
+                for i in range(sf.start_m.size):
+                    rec3 = {
+                        "chainage_start_m": float(sf.start_m[i]),
+                        "chainage_end_m": float(sf.end_m[i]),
+                        "status": sf.status[i],
+                        "coverage_pct": _num(cov[i]),
+                        "sd_mm": _num(sf.sd_estimate_mm[i]),
+                        "quality_class": sf.quality_class[i],
+                        "reference_sd_mm": None if ref_sd is None else _num(ref_sd[i]),
+                        "reference_quality_class": None
+                        if sf.reference_class is None
+                        else sf.reference_class[i],
+                        "unassessed_reasons": sf.unassessed_reasons[i],
+                    }
+                    msgs.append((t0 + int(round(at[i])), sc, json.dumps(rec3).encode()))
+            if run.mask:
+                mc = channel("/unassessed", "trackforce.MaskedStretch", "jsonschema", MASKED_SCHEMA, "json")
+                starts = np.array([m.start_m for m in run.mask])
+                at = np.interp(starts, p.chainage_m[order], p.time_ns[order].astype(np.float64))
+                for i, m in enumerate(run.mask):
+                    rec4 = {
+                        "chainage_start_m": m.start_m,
+                        "chainage_end_m": m.end_m,
+                        "length_m": m.end_m - m.start_m,
+                        "reason": m.code,
+                        "reason_text": m.reason,
+                        "searched_pct": _num(m.searched_pct),
+                    }
+                    msgs.append((t0 + int(round(at[i])), mc, json.dumps(rec4).encode()))
         if run.gnss is not None:
             fix_cls, fds = location_fix_descriptor_set()
             gc = channel("/gnss", "foxglove.LocationFix", "protobuf", fds, "protobuf")
