@@ -5,6 +5,7 @@ one."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import astuple, dataclass, field
 
@@ -314,17 +315,20 @@ def send_events(rec: rr.RecordingStream, run: ReplayRun) -> None:
 
 
 def _mm(v: float) -> str:
-    return f"{v:+.2f}" if np.isfinite(v) else "none"
+    return f"{v:+.2f}" if math.isfinite(v) else "none"
 
 
-def _defect_text(d: DefectList, i: int, here_m: float) -> str:
-    st = d.status[i]
-    words = {"unconfirmed": "unconfirmed (runs into a mask)", "masked": "candidate in a masked stretch"}
-    pk = float(d.peak_mm[i])
-    return (
-        f"{km_label(float(d.chainage_m[i]))} ({float(d.chainage_m[i]) - here_m:+.1f} m): "
-        f"{'dip' if pk < 0 else 'hump'} {pk:+.2f} mm, {d.severity[i].replace('_', ' ')}, {words.get(st, st)}"
-    )
+_DEFECT_STATUS_WORDS = {
+    "unconfirmed": "unconfirmed (runs into a mask)",
+    "masked": "candidate in a masked stretch",
+}
+
+
+def _defect_words(d: DefectList, i: int) -> str:
+    """A defect in words, after its chainage and distance: kind, peak, severity, status."""
+    st, pk = d.status[i], float(d.peak_mm[i])
+    kind = "dip" if pk < 0 else "hump"
+    return f"{kind} {pk:+.2f} mm, {d.severity[i].replace('_', ' ')}, {_DEFECT_STATUS_WORDS.get(st, st)}"
 
 
 def position_labels(run: ReplayRun) -> tuple[np.ndarray, list[str]]:
@@ -354,55 +358,71 @@ def position_labels(run: ReplayRun) -> tuple[np.ndarray, list[str]]:
         if s is not None and s.start_m.size
         else np.full(where.size, -1)
     )
+    sec_text = [_section_text(s, k) for k in range(s.start_m.size)] if s is not None else []
     mask_a = np.array([m.start_m for m in run.mask], dtype=np.float64)
     mask_b = np.array([m.end_m for m in run.mask], dtype=np.float64)
     mask_j = np.searchsorted(mask_a, where, side="right") - 1
+    mask_text = [
+        f"**masked** {km_label(m.start_m)} to {km_label(m.end_m)} ({m.end_m - m.start_m:.1f} m): {m.reason}"
+        for m in run.mask
+    ]
+    # the defects in chainage order, each in words once; per label only the distance changes
     if d is not None and d.chainage_m.size:
         order = np.argsort(d.chainage_m, kind="stable")
-        dx = d.chainage_m[order]
         worse = order[[d.severity[i] != "below_alert" for i in order]]
-        wx = d.chainage_m[worse]
+        dx, wx = d.chainage_m[order].astype(np.float64), d.chainage_m[worse].astype(np.float64)
+        d_km = [km_label(float(c)) for c in d.chainage_m]
+        d_words = [_defect_words(d, i) for i in range(d.chainage_m.size)]
     else:
         order = worse = np.zeros(0, dtype=np.int64)
         dx = wx = np.zeros(0)
+        d_km, d_words = [], []
+    nxt = np.searchsorted(dx, where, side="right")  # index (in chainage order) of the next defect
+    nxt_worse = np.searchsorted(wx, where, side="right")
     nan = np.full(p.chainage_m.size, np.nan)
     ref = p.reference_mm if p.reference_mm is not None else nan
     res = p.residual_mm if p.residual_mm is not None else nan
     first = float(p.chainage_m[0])
+    # per label, as Python floats (formatting numpy scalars costs several times more)
+    ok = (p.valid & np.isfinite(p.estimate_mm))[rows].tolist()
+    est_l, ref_l, res_l = (np.asarray(a, dtype=np.float64)[rows].tolist() for a in (p.estimate_mm, ref, res))
+    speed_l = np.asarray(p.speed_kmh, dtype=np.float64)[rows].tolist()
+
+    def defect(label: str, i: int, here_m: float) -> str:
+        return f"- {label}: {d_km[i]} ({float(d.chainage_m[i]) - here_m:+.1f} m): {d_words[i]}"  # type: ignore[union-attr]
+
     texts = []
-    for n, (c, i) in enumerate(zip(where.tolist(), rows.tolist(), strict=True)):
+    for n, c in enumerate(where.tolist()):
         lines = [f"### {km_label(c)}"]
-        valid = bool(p.valid[i]) and np.isfinite(p.estimate_mm[i])
-        head = f"{c:,.1f} m · {p.speed_kmh[i]:.0f} km/h · ".replace(",", " ")
+        valid = ok[n]
+        head = f"{c:,.1f} m · {speed_l[n]:.0f} km/h · ".replace(",", " ")
         j = int(mask_j[n])
-        if n == 0 and c < first - 1e-6:  # no level here: the profile starts further on
+        before = n == 0 and c < first - 1e-6  # no level here: the profile starts further on
+        if before:
             head += f"before the profile (it starts at {km_label(first)})"
         elif valid:
             head += "estimate valid"
         elif 0 <= j and c < mask_b[j] + 1e-6:
-            m = run.mask[j]
-            head += f"**masked** {km_label(m.start_m)} to {km_label(m.end_m)} ({m.end_m - m.start_m:.1f} m): {m.reason}"
+            head += mask_text[j]
         else:
             head += "**masked** (no estimate)"
         lines.append(f"- {head}")
-        before = n == 0 and c < first - 1e-6
-        if not before and (valid or np.isfinite(ref[i])):
-            e = p.estimate_mm[i] if valid else np.nan
+        if not before and (valid or math.isfinite(ref_l[n])):
+            e = est_l[n] if valid else math.nan
             lines.append(
-                f"- level [mm]: estimated {_mm(e)} · measured {_mm(ref[i])} · residual {_mm(res[i])}"
+                f"- level [mm]: estimated {_mm(e)} · measured {_mm(ref_l[n])} · residual {_mm(res_l[n])}"
             )
         k = int(sec_k[n])
-        if s is not None and 0 <= k < s.start_m.size:
-            lines.append(f"- {_section_text(s, k)}")
-        if d is not None and dx.size:
-            b = int(np.searchsorted(dx, c, side="right"))
-            if b > 0:
-                lines.append(f"- previous defect: {_defect_text(d, int(order[b - 1]), c)}")
-            if b < dx.size:
-                lines.append(f"- next defect: {_defect_text(d, int(order[b]), c)}")
-            w = int(np.searchsorted(wx, c, side="right"))
-            if w < wx.size and int(worse[w]) != (int(order[b]) if b < dx.size else -1):
-                lines.append(f"- next at alert or worse: {_defect_text(d, int(worse[w]), c)}")
+        if 0 <= k < len(sec_text):
+            lines.append(f"- {sec_text[k]}")
+        b = int(nxt[n])
+        if b > 0:
+            lines.append(defect("previous defect", int(order[b - 1]), c))
+        if b < dx.size:
+            lines.append(defect("next defect", int(order[b]), c))
+        w = int(nxt_worse[n])
+        if w < wx.size and int(worse[w]) != (int(order[b]) if b < dx.size else -1):
+            lines.append(defect("next at alert or worse", int(worse[w]), c))
         texts.append("\n".join(lines))
     return where, texts
 
