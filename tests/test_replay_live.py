@@ -1,7 +1,8 @@
 """`trackforce view RUN --live --connect URL` against a real Rerun server
 (`rerun --save`, a separate process), read back from what it received: the
 estimate arrives chunk by chunk, each point logged when it became known, at
-least the streaming estimator's known delay behind the vehicle."""
+least the streaming estimator's known delay behind the vehicle; the "At the
+cursor" panel says where the vehicle is and how far behind the estimate is."""
 
 from __future__ import annotations
 
@@ -64,6 +65,7 @@ def test_live_replay_reaches_a_real_server_with_the_estimate_behind_the_vehicle(
     span_s = 22.5  # the 1 km run at 160 km/h
     assert took >= span_s / 10 * 0.9  # paced at 10x real time, not dumped at once
     est_x, est_t, force_x, force_t, chunks = [], [], [], [], 0
+    labels: list[str] = []
     for c in RrdReader(got).stream():
         if c.is_static:
             continue
@@ -72,10 +74,14 @@ def test_live_replay_reaches_a_real_server_with_the_estimate_behind_the_vehicle(
             chunks += 1
             est_x.append(b.column("chainage_mm").to_numpy())
             est_t.append(b.column("time").cast("int64").to_numpy())
+        elif c.entity_path == "/position":  # the "At the cursor" panel follows the vehicle
+            labels += [t[0] for t in b.column("TextDocument:text").to_pylist()]
         elif c.entity_path == "/force_sum":
             force_x.append(b.column("chainage_mm").to_numpy())
             force_t.append(b.column("time").cast("int64").to_numpy())
     assert chunks > 10  # chunk by chunk, not one piece
+    assert len(labels) >= chunks and all(t.startswith("### km ") and "(the vehicle)" in t for t in labels)
+    assert sum("m behind the vehicle" in t for t in labels) >= chunks - 1
     ex, et = np.concatenate(est_x) / 1000.0, np.concatenate(est_t)
     fx, ft = np.concatenate(force_x) / 1000.0, np.concatenate(force_t)
     order = np.argsort(ft)

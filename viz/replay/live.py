@@ -7,8 +7,8 @@ import numpy as np
 import rerun as rr
 
 from viz.replay.content import LiveChunk
-from viz.replay.entities import MAP_VEHICLE, SERIES
-from viz.replay.send import send_document, send_scalars, style_line
+from viz.replay.entities import MAP_VEHICLE, POSITION, SERIES, TIME, TIMELINE
+from viz.replay.send import chainage_index, km_label, send_document, send_scalars, style_line
 
 ESTIMATE_PATHS = ("profile/estimated", "profile/masked", "profile/measured", "speed_kmh")
 
@@ -40,6 +40,7 @@ def send_chunk(rec: rr.RecordingStream, c: LiveChunk) -> None:
         at = np.full(c.estimate_mm.size, c.available_ns, dtype=np.int64)
         send_scalars(rec, "profile/estimated", c.estimate_chainage_m, c.estimate_mm, at)
         send_scalars(rec, "profile/masked", c.estimate_chainage_m, np.where(c.valid, np.nan, 0.0), at)
+    send_live_position(rec, c)
     g = c.gnss
     if g is not None and g.lat_deg.size:
         rec.send_columns(
@@ -50,3 +51,34 @@ def send_chunk(rec: rr.RecordingStream, c: LiveChunk) -> None:
             ],
             columns=rr.GeoPoints.columns(positions=np.column_stack([g.lat_deg, g.lon_deg])),
         )
+
+
+def live_position_text(c: LiveChunk) -> str:
+    """The "At the cursor" label of a live chunk: where the vehicle is, its speed,
+    and how far behind it the estimate has got."""
+    lines = [
+        f"### {km_label(c.vehicle_chainage_m)} (the vehicle)",
+        f"- run time {c.available_ns / 1e9:.1f} s",
+    ]
+    if c.speed_kmh.size and np.isfinite(c.speed_kmh).any():
+        lines[-1] += f" · {float(c.speed_kmh[np.isfinite(c.speed_kmh)][-1]):.0f} km/h"
+    if c.estimate_chainage_m.size:
+        last = float(c.estimate_chainage_m[-1])
+        state = "valid" if bool(c.valid[-1]) else "masked"
+        lines.append(
+            f"- estimate up to {km_label(last)} ({abs(c.vehicle_chainage_m - last):.1f} m behind the vehicle), {state} there"
+        )
+    else:
+        lines.append("- no estimate yet (the filters are settling)")
+    return "\n".join(lines)
+
+
+def send_live_position(rec: rr.RecordingStream, c: LiveChunk) -> None:
+    rec.send_columns(
+        POSITION,
+        indexes=[
+            rr.TimeColumn(TIMELINE, sequence=chainage_index(np.array([c.vehicle_chainage_m]))),
+            rr.TimeColumn(TIME, duration=np.array([c.available_ns], dtype="timedelta64[ns]")),
+        ],
+        columns=rr.TextDocument.columns(text=[live_position_text(c)], media_type=["text/markdown"]),
+    )
