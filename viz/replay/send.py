@@ -510,7 +510,9 @@ def send_run(rec: rr.RecordingStream, run: ReplayRun) -> None:
     The first thing on the timeline is the chainage label where the estimate
     starts: a paused viewer puts its cursor at the start of the data it has when
     it first shows the timeline (Rerun 0.41's blueprint cannot place it), so a
-    viewer that draws early opens on valid data.  The plots follow."""
+    viewer that draws early opens on valid data.  The plots follow.  A viewer
+    that has more when it first draws opens further back, where the labels
+    (from the timeline's start, :func:`position_labels`) still say what is there."""
     x, texts = position_labels(run)
     first = run.first_valid_chainage_m()
     k = int(np.searchsorted(x, first)) if first is not None and len(texts) else -1
