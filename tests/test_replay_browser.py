@@ -3,7 +3,8 @@ up after 10 s), and headless Chromium, untouched, draws lines in the profile
 view of the web viewer it serves, where the same layout with no profile data
 draws none; the "At the cursor" panel shows text on the first frame (it read
 "(empty)" where the cursor opened before the first label), and the whole-run
-plot draws the sections from its left edge (no cursor window).  Skipped, with
+plot draws the sections from its left edge (no cursor window) and dragging its
+time cursor moves the cursor (the "At the cursor" label changes).  Skipped, with
 the reason, where Chromium, node or playwright-core is missing (`make test`
 installs them)."""
 
@@ -38,6 +39,9 @@ TEXT = [[40, 40, 40], [0, 0, 0]]
 # the left edge of the whole-run plot: the sections drawn there only when it shows the whole run
 # (a cursor window, 150 m behind the cursor at the run's start, would be empty there)
 WHOLE_RUN_LEFT = [0.02, 0.52, 0.20, 0.62]
+# the whole-run plot's time cursor: found as the darkest pixel of a row of the plot near its left
+# edge, grabbed by its handle at the plot's top and dragged to the middle of the run
+DRAG = {"row": [0.01, 0.30, 0.57], "grab_y": 0.515, "to": [0.40, 0.56], "watch": CURSOR_REGION}
 
 pytestmark = [
     pytest.mark.skipif(
@@ -129,6 +133,7 @@ def test_served_web_viewer_draws_the_profile_untouched(campaign: Path, tmp_path:
             "tolerance": 60,
             "width": 1100,
             "height": 700,
+            "drag": DRAG,
             "checks": [
                 {"name": "cursor_text", "region": CURSOR_REGION, "colours": TEXT, "tolerance": 60},
                 {
@@ -165,5 +170,7 @@ def test_served_web_viewer_draws_the_profile_untouched(campaign: Path, tmp_path:
     assert got["replay"]["checks"]["cursor_text"] >= 1000, got  # a label, not "(empty)"
     assert got["empty"]["checks"]["cursor_text"] < 100, got
     assert got["replay"]["checks"]["whole_run_left"] >= 50, got
+    # dragging the cursor along the whole-run plot moves it: the "At the cursor" label changes
+    assert got["replay"]["drag"]["changed"] >= 500, got
     assert served.returncode == 0, out[-1000:]  # Ctrl-C stops it cleanly
     assert "stopped serving" in out
