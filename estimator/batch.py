@@ -27,6 +27,7 @@ from estimator.profile import (
     finish_profile,
     make_plan,
 )
+from schemas.errors import ParameterError
 
 
 def estimate_profile(
@@ -132,6 +133,12 @@ def estimate_prepared(
     y, _ = plan.model.apply(u)
     if config.zero_phase_highpass:
         y = undo_highpass_phase(y, fs / q, config.highpass_hz)
+    if config.equalizer is not None:  # the calibrated correction G(f), zero-phase, in time
+        y = config.equalizer.apply(y, fs / q)
+        notes.append(
+            f"equalizer applied: {config.equalizer.n_bands} bands, {config.equalizer.edges_hz[0]:g}-"
+            f"{config.equalizer.edges_hz[-1]:g} Hz"
+        )
     k0, vals, badg = grid_whole(plan, config.step_m, y, dist, t_rel, speed, bad_t)
     raw = vals[0]
     valid = ~badg & np.isfinite(raw)
@@ -306,6 +313,11 @@ def causal_profile(
     most ``max_gap_s`` + the AR context, as the streaming run holds back); the speed, when derived, is the causal
     0.5 s low-pass of the backward difference of distance."""
     spec = config.spec
+    if config.equalizer is not None:
+        raise ParameterError(
+            "the equalizer is zero-phase (it looks ahead about ten periods of its lowest band): "
+            "batch only; estimate causally without it"
+        )
     u = spec.inputs(forces)
     fixed = None if config.line_hz == "auto" else config.line_hz
     plan = make_plan(params, geometry, config, fs, fixed)  # type: ignore[arg-type]

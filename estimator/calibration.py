@@ -61,6 +61,14 @@ import scipy.optimize
 import scipy.signal
 
 from estimator.bands import BandPass, bandpass, bandpass_edges
+from estimator.correction import (
+    DEFAULT_SETTINGS,
+    Equalizer,
+    EqualizerFit,
+    EqualizerSettings,
+    basis_outputs,
+    ridge_solve,
+)
 from estimator.gaps import bridge
 from estimator.gridding import BinMap
 from estimator.inputs import ModelInputs, prepare_inputs, start_level
@@ -277,6 +285,8 @@ class CalibrationResult:
     #: the mass on the instrumented bogie [kg]: measured (static weight / g), the fitted
     #: model's (``BOGIE_MASS_KG``); None: the fit did not use the weight
     weight_kg: tuple[float, float] | None = None
+    #: the output correction fitted after the parameters (None: none; :func:`fit_equalizer_runs`)
+    equalizer: EqualizerFit | None = None
 
     def matters_elsewhere(self) -> dict[str, list[float]]:
         """Unidentified parameters whose uncertainty alone moves the estimate at a target
@@ -353,6 +363,7 @@ class CalibrationResult:
             "weight_kg": None if self.weight_kg is None else list(self.weight_kg),
             "unidentified_matters_at_kmh": self.matters_elsewhere(),
             "warnings": self.warnings(),
+            "equalizer": None if self.equalizer is None else self.equalizer.to_dict(),
         }
 
 
@@ -460,6 +471,8 @@ class _Problem:
             else None
         )
         self.line_hz = line_hz
+        #: the reference level on the grid before any band-pass (None: not given; the equalizer)
+        self.ref_level = None if reference_level_mm is None else np.asarray(reference_level_mm, float)[order]
         self.lag = 0
         self.windows: list[tuple[slice, slice, slice]] = []
 
@@ -517,9 +530,20 @@ class _Problem:
         self, params: VehicleParams, u: np.ndarray, dist: np.ndarray, d_grid: np.ndarray, model=None
     ) -> np.ndarray:
         """The model's rail level on ``d_grid`` before the band-pass [mm]."""
-        spec = self.config.spec
-        model = model or spec.design(params, self.fs, self.config.highpass_hz)
+        return self._grid_level(params, self._outputs(params, u, model), dist, d_grid)
+
+    def _outputs(self, params: VehicleParams, u: np.ndarray, model=None) -> np.ndarray:
+        """The model's outputs y (n_out, n) [m] in time, from a steady start."""
+        model = model or self.config.spec.design(params, self.fs, self.config.highpass_hz)
         y, _ = model.apply(u - start_level(u, self.fs, self.config.highpass_hz))
+        return y
+
+    def _grid_level(
+        self, params: VehicleParams, y: np.ndarray, dist: np.ndarray, d_grid: np.ndarray
+    ) -> np.ndarray:
+        """Outputs y (n_out, n) [m] at the samples' travelled distances ``dist`` as the
+        rail level on ``d_grid`` [mm] (binned, averaged over the outputs, rev notch)."""
+        spec = self.config.spec
         offs = self.geometry.iws_offset_m + spec.offsets_m(params)
         key = (dist.size, float(dist[0]), *offs.tolist())
         bins = self._bins.get(key)
@@ -592,6 +616,49 @@ class _Problem:
         for _, gs, core in self.windows:
             m[np.arange(gs.start, gs.stop)[core]] = True
         return m
+
+    def equalizer_columns(self, params: VehicleParams, settings: EqualizerSettings) -> _EqColumns:
+        """The estimate with ``params`` and its equalizer basis columns
+        (:func:`estimator.correction.basis_outputs` on the model's outputs, each gridded
+        like the estimate), whole run, in the equalizer's band (``settings``' Hz at
+        this run's median speed) and in the configured band, aligned by :attr:`lag`."""
+        u = self.inputs(params)
+        y = self._outputs(params, u)
+        levels = [self._grid_level(params, y, self.dist, self.d_grid)] + [
+            self._grid_level(params, b, self.dist, self.d_grid)
+            for b in basis_outputs(settings.edges_hz, self.fs, y)
+        ]
+        v_mps = self.speed_kmh / 3.6
+        lo_m, hi_m = v_mps / settings.hi_hz, v_mps / settings.lo_hz
+        if self.ref_level is not None and lo_m > 2 * self.config.step_m:
+            band = bandpass_edges(lo_m, hi_m, self.config.step_m)
+            have = np.isfinite(self.ref_level)
+            ref = np.where(have, band.apply(bridge(self.ref_level, self.ref_level.size)[0]), np.nan)
+            ok = self.ok_band.copy() & np.isfinite(ref)
+            edge = int(np.ceil(hi_m / self.config.step_m))
+            ok[:edge] = False
+            ok[-edge:] = False
+        else:  # no reference level: the calibration's own fit band
+            band, ref, ok = self.band, self.ref, self.ok.copy()
+
+        def columns(bp: BandPass) -> np.ndarray:
+            out = np.vstack([bp.apply(v, zero_phase=True) for v in levels])
+            return np.vstack([shift(r, self.lag) for r in out]) if self.lag else out
+
+        obj, rep = columns(band), columns(self.report_band)
+        ok &= np.isfinite(obj).all(axis=0)
+        return _EqColumns(
+            ref,
+            obj[0],
+            obj[1:].T,
+            ok,
+            self.ref_band,
+            rep[0],
+            rep[1:].T,
+            self.ok_band.copy(),
+            self.fitted_mask(),
+            int(np.ceil(hi_m / self.config.step_m)),
+        )
 
 
 class _Joint:
@@ -751,23 +818,7 @@ def calibrate_runs(
     unknown = [n for n in names if n not in spec.params_type.names()]
     if unknown:
         raise ParameterError(f"cannot fit {unknown}: model {spec.name} has {list(spec.params_type.names())}")
-    probs = [
-        _Problem(
-            r.time_ns,
-            r.forces_n,
-            r.distance_m,
-            r.speed_mps,
-            r.geometry,
-            r.config,
-            r.grid_profile,
-            r.reference_mm,
-            start,
-            r.reference_level_mm,
-            transfer_kmh,
-            r.prepared,
-        )
-        for r in runs
-    ]
+    probs = _problems(runs, start, transfer_kmh)
     prob: _Problem | _Joint = probs[0] if len(probs) == 1 else _Joint(probs)
     p0 = start.to_dict()
     k = len(names)
@@ -960,6 +1011,146 @@ def calibrate_runs(
         run_speeds_kmh=tuple(p.speed_kmh for p in (prob.probs if isinstance(prob, _Joint) else [prob])),
         weight_kg=None if mass_kg is None else (mass_kg, float(bogie_mass_kg(spec.name, fitted) or 0.0)),
     )
+
+
+@dataclass(frozen=True)
+class _EqColumns:
+    """One run's equalizer problem (:meth:`_Problem.equalizer_columns`): reference,
+    estimate (m,) and basis columns (m, 2 n) in the equalizer's band and in the
+    configured band, where each is valid, the points the parametric fit used,
+    the equalizer band's longest wavelength in bins (the guard between folds)."""
+
+    ref: np.ndarray
+    est: np.ndarray
+    cols: np.ndarray
+    ok: np.ndarray
+    ref_band: np.ndarray
+    est_band: np.ndarray
+    cols_band: np.ndarray
+    ok_band: np.ndarray
+    fitted: np.ndarray
+    guard: int
+
+
+def fit_equalizer_runs(
+    runs: list[CalibrationRun],
+    params: VehicleParams,
+    lag_m: float = 0.0,
+    settings: EqualizerSettings | None = None,
+    max_fit_m: float | None = 12000.0,
+    transfer_kmh: tuple[float, float] | None = TRANSFER_KMH,
+    folds: int = 4,
+) -> EqualizerFit:
+    """After the parametric fit on ``runs`` (its ``params`` and ``lag_m``; the same
+    ``max_fit_m`` and ``transfer_kmh``: the same windows), fit the equalizer
+    (:mod:`estimator.correction`) on the points the fit used, by ridge least squares
+    in the equalizer's band, and check it in the configured band on held-out points:
+    the calibration's held-out windows (``r_holdout``'s), or, where the fit used the
+    whole run, ``folds`` contiguous folds along each run, each predicted by a fit on
+    the others (less a guard of the band's longest wavelength on both sides)."""
+    settings = settings or DEFAULT_SETTINGS
+    if not runs:
+        raise ParameterError("no run to fit an equalizer on")
+    step = runs[0].config.step_m
+    probs = _problems(runs, params, transfer_kmh)
+    parts = []
+    for p in probs:
+        p.set_windows(None if max_fit_m is None else max_fit_m / len(probs))
+        p.lag = int(round(lag_m / step))
+        parts.append(p.equalizer_columns(params, settings))
+    windows = any(p.windows for p in probs)
+    gap = _Joint.GAP
+
+    def cat(name: str, fill: float | bool) -> np.ndarray:
+        pieces = []
+        for c in parts:
+            v = getattr(c, name)
+            pad = np.full((gap,) + v.shape[1:], fill, dtype=v.dtype)
+            pieces += [v, pad]
+        return np.concatenate(pieces)
+
+    ref, est, cols, ok = cat("ref", np.nan), cat("est", np.nan), cat("cols", np.nan), cat("ok", False)
+    ref_b, est_b, cols_b = cat("ref_band", np.nan), cat("est_band", np.nan), cat("cols_band", np.nan)
+    ok_b, fitted = cat("ok_band", False), cat("fitted", False)
+
+    def solve(train: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        r0 = ref[train] - est[train]
+        n_eff = sum(
+            _effective_samples((ref - est)[train & (seg)]) for seg in segs if (train & seg).sum() > 50
+        )
+        fit = ridge_solve(cols[train], r0, settings.prior_sd, n_eff)
+        return fit.coefficients, fit.sd, fit.n_effective
+
+    segs, start = [], 0
+    for c in parts:
+        m = np.zeros(ref.size, bool)
+        m[start : start + c.ref.size] = True
+        segs.append(m)
+        start += c.ref.size + gap
+
+    def r_of(mask: np.ndarray, e: np.ndarray) -> float:
+        return compare(np.where(mask, ref_b, np.nan), e, step, max_lag_m=10.0).r
+
+    train = ok & fitted
+    coef, sd, n_eff = solve(train)
+    after_b = est_b + cols_b @ coef
+    if windows:
+        held = ok_b & ~fitted
+        r_before, r_after, how, k = r_of(held, est_b), r_of(held, after_b), "windows", 0
+    else:
+        pred = est_b.copy()
+        held = np.zeros(ref.size, bool)
+        for seg in segs:
+            idx = np.flatnonzero(seg & ok_b)
+            if idx.size < folds * 100:
+                continue
+            for chunk in np.array_split(idx, folds):
+                a, b = int(chunk[0]), int(chunk[-1]) + 1
+                test = np.zeros(ref.size, bool)
+                test[a:b] = True
+                guard = test.copy()
+                g = parts[0].guard
+                guard[max(a - g, 0) : b + g] = True
+                c_f, _, _ = solve(ok & ~guard)
+                pred[a:b] = est_b[a:b] + cols_b[a:b] @ c_f
+                held |= test & ok_b
+        r_before, r_after, how, k = r_of(held, est_b), r_of(held, pred), "folds", folds
+    eq = Equalizer.of(settings.edges_hz, coef)
+    return EqualizerFit(
+        equalizer=eq,
+        settings=settings,
+        sd=tuple(float(x) for x in sd),
+        r_fit_before=r_of(ok_b & fitted, est_b),
+        r_fit_after=r_of(ok_b & fitted, after_b),
+        r_holdout_before=float(r_before),
+        r_holdout_after=float(r_after),
+        holdout=how,
+        folds=k,
+        n_effective=float(n_eff),
+    )
+
+
+def _problems(
+    runs: list[CalibrationRun], start: VehicleParams, transfer_kmh: tuple[float, float] | None
+) -> list[_Problem]:
+    """The runs' prepared problems (:class:`_Problem`), ``start`` giving what is not fitted."""
+    return [
+        _Problem(
+            r.time_ns,
+            r.forces_n,
+            r.distance_m,
+            r.speed_mps,
+            r.geometry,
+            r.config,
+            r.grid_profile,
+            r.reference_mm,
+            start,
+            r.reference_level_mm,
+            transfer_kmh,
+            r.prepared,
+        )
+        for r in runs
+    ]
 
 
 def _transfer_checks(

@@ -31,6 +31,7 @@ import numpy as np
 import scipy.signal
 
 from estimator.bands import Band, bandpass
+from estimator.correction import Equalizer
 from estimator.linear import HIGHPASS_HZ
 from estimator.lines import NOTCH_WIDTH_HZ, notch_sos
 from estimator.models import DEFAULT_MODEL, ModelSpec, TimeFilter, VehicleParams, get_model
@@ -82,6 +83,9 @@ class EstimateConfig:
     # batch: undo the 0.1 Hz high-pass's phase with a backward pass
     zero_phase_highpass: bool = False
     wheel_circumference_m: float | None = None
+    # batch: the calibrated output correction G(f) applied to the model's output in time
+    # (estimator.correction; None: none, the model alone)
+    equalizer: Equalizer | None = None
 
     def __post_init__(self) -> None:
         get_model(self.model)
@@ -130,6 +134,7 @@ class EstimateConfig:
             "line_hz": self.line_hz,
             "wheel_circumference_m": self.wheel_circumference_m,
             "model_rate_hz": self.model_rate_hz,
+            "equalizer": None if self.equalizer is None else self.equalizer.to_dict(),
         }
 
 

@@ -78,6 +78,11 @@ class StreamingEstimator:
     def __init__(
         self, params: VehicleParams, geometry: Geometry, config: EstimateConfig, fs_hz: float
     ) -> None:
+        if config.equalizer is not None:
+            raise ParameterError(
+                "the equalizer is zero-phase (it looks ahead about ten periods of its lowest band): "
+                "batch only; stream without it"
+            )
         self.config, self.geometry, self.params, self.fs = config, geometry, params, float(fs_hz)
         first_line = None if config.line_hz == "auto" else config.line_hz
         self.plan = make_plan(params, geometry, config, self.fs, first_line)  # type: ignore[arg-type]

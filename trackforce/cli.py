@@ -249,13 +249,27 @@ def estimate(
             "--notches/--no-notches", help="notch the ~8 Hz and once-per-revolution lines (default: model's)"
         ),
     ] = None,
+    equalizer: Annotated[
+        bool,
+        typer.Option(
+            "--equalizer/--no-equalizer",
+            help="apply the output correction of --params, if it has one (batch only; default: on)",
+        ),
+    ] = True,
 ) -> None:
     """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
     from trackforce.stages.estimate import estimate_run
 
     name = model.value if model is not None else None
     out = estimate_run(
-        run_dir, params, name, band.value, streaming=streaming, chunk_s=chunk_s, notches=notches
+        run_dir,
+        params,
+        name,
+        band.value,
+        streaming=streaming,
+        chunk_s=chunk_s,
+        notches=notches,
+        equalizer=equalizer,
     )
     typer.echo(f"wrote {out}")
 
@@ -275,11 +289,21 @@ def calibrate(
         Path | None, typer.Option(help="starting parameters (TOML); default: the model's defaults")
     ] = None,
     band: Annotated[Band, typer.Option(case_sensitive=False, help="EN 13848 band to fit in")] = Band.D1,
+    equalizer: Annotated[
+        bool | None,
+        typer.Option(
+            "--equalizer/--no-equalizer",
+            help="also fit the output correction G(f) in Hz after the parameters (default: off, "
+            "docs/accuracy.md 'Equalizer')",
+        ),
+    ] = None,
 ) -> None:
     """Fit the vehicle parameters to the reference (bounded least squares) -> VEHICLE.toml."""
     from trackforce.stages.calibrate import calibrate as calibrate_stage
 
-    calibrate_stage(run_dirs, out, model.value if model is not None else None, params, band.value, typer.echo)
+    calibrate_stage(
+        run_dirs, out, model.value if model is not None else None, params, band.value, typer.echo, equalizer
+    )
 
 
 @app.command()

@@ -6,6 +6,7 @@
     m_w = 1813.0   # kg, 68 % interval [...], 95 % [...] (calibrated on simulated vehicles), local sd ...
     ...
     [calibration]  # written by calibrate: the runs and the fit's figures
+    [equalizer]    # optional (calibrate --equalizer): the output correction G(f), read by estimate
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from estimator.calibration import INTERVAL_FACTORS, CalibrationResult
+from estimator.correction import EQUALIZER_VERSION, Equalizer, EqualizerFit
 from estimator.models import DEFAULT_MODEL, MODELS, VehicleParams, default_params, get_model
 from schemas import atomic
 from schemas.errors import ConfigError, ParameterError
@@ -114,8 +116,93 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
     for p in (68, 95):  # the calibrated intervals as data (docs/accuracy.md "Uncertainties")
         lines += ["", f"[calibration.interval_{p}]"]
         lines += [f"{f.name} = [{f.interval(p)[0]!r}, {f.interval(p)[1]!r}]" for f in result.fitted]
+    if result.equalizer is not None:
+        lines += ["", *equalizer_toml(result.equalizer)]
     lines.append("")
     return "\n".join(lines)
+
+
+def _floats(values: Sequence[float]) -> str:
+    return "[" + ", ".join(repr(float(v)) for v in values) + "]"
+
+
+def equalizer_toml(fit: EqualizerFit) -> list[str]:
+    """The ``[equalizer]`` table (read by :func:`load_equalizer`) and its fit as ``[equalizer.fit]``."""
+    eq, st = fit.equalizer, fit.settings
+    sd = np.asarray(fit.sd).reshape(-1, 2)
+    lines = [
+        "# output correction G(f) in time frequency, applied to the model's output before it is",
+        "# gridded (batch; `estimate --no-equalizer` turns it off): G = gain * exp(i phase) at each",
+        "# band's centre, smooth between centres (raised-cosine in log f), 1 outside edges_hz",
+        "[equalizer]",
+        f"version = {EQUALIZER_VERSION}",
+        f"edges_hz = {_floats(eq.edges_hz)}",
+        "# centres_hz: " + ", ".join(f"{c:.3g}" for c in eq.centres_hz),
+        f"gain = {_floats(eq.gain)}",
+        f"phase_deg = {_floats(eq.phase_deg)}",
+        "# posterior sd of Re, Im (G - 1) per band: " + ", ".join(f"({a:.3f}, {b:.3f})" for a, b in sd),
+        "",
+        "[equalizer.fit]",
+        f"n_bands = {st.n_bands}",
+        f"lo_hz = {st.lo_hz!r}",
+        f"hi_hz = {st.hi_hz!r}",
+        f"prior_sd = {st.prior_sd!r}",
+        f"r_fit_before = {fit.r_fit_before!r}",
+        f"r_fit_after = {fit.r_fit_after!r}",
+        f'holdout = "{fit.holdout}"  # held-out points: the calibration\'s windows, or folds along the run',
+        f"r_holdout_before = {fit.r_holdout_before!r}",
+        f"r_holdout_after = {fit.r_holdout_after!r}",
+    ]
+    return lines
+
+
+def load_equalizer(path: Path | None) -> Equalizer | None:
+    """The ``[equalizer]`` table of a VEHICLE.toml (None: no file, or no such table)."""
+    if path is None:
+        return None
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError("parameter file not found", file=path) from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"not valid TOML: {exc}", file=path) from None
+    table = doc.get("equalizer")
+    if table is None:
+        return None
+    if not isinstance(table, dict):
+        raise ConfigError("equalizer must be a table ([equalizer])", file=path)
+    version = table.get("version")
+    if version != EQUALIZER_VERSION:
+        raise ConfigError(
+            f"[equalizer] version {version!r}: this trackforce reads version {EQUALIZER_VERSION}", file=path
+        )
+    missing = [k for k in ("edges_hz", "gain", "phase_deg") if k not in table]
+    if missing:
+        raise ConfigError(f"[equalizer] lacks {', '.join(missing)}", file=path)
+    try:
+        values = {k: tuple(float(v) for v in table[k]) for k in ("edges_hz", "gain", "phase_deg")}
+    except (TypeError, ValueError):
+        raise ConfigError(
+            "[equalizer] edges_hz, gain, phase_deg must be lists of numbers", file=path
+        ) from None
+    try:
+        return Equalizer(values["edges_hz"], values["gain"], values["phase_deg"])
+    except ParameterError as exc:
+        raise ParameterError(exc.problem, file=path) from None
+
+
+def equalizer_summary(fit: EqualizerFit) -> str:
+    """Two lines for the calibrate command: G per band and the held-out check."""
+    eq = fit.equalizer
+    bands = ", ".join(
+        f"{c:.3g} Hz {g:.2f}/{p:+.0f} deg"
+        for c, g, p in zip(eq.centres_hz, eq.gain, eq.phase_deg, strict=True)
+    )
+    return (
+        f"equalizer ({fit.settings.label()}): {bands}\n"
+        f"  R fitted points {fit.r_fit_before:.4f} -> {fit.r_fit_after:.4f}, held out ({fit.holdout}) "
+        f"{fit.r_holdout_before:.4f} -> {fit.r_holdout_after:.4f}"
+    )
 
 
 def write_vehicle(result: CalibrationResult, run_dir: Path | Sequence[Path], out: Path) -> Path:

@@ -14,8 +14,10 @@ from estimator.calibration import (
     CalibrationRun,
     cal_rate_hz,
     calibrate_runs,
+    fit_equalizer_runs,
     static_load_n,
 )
+from estimator.correction import EQUALIZE_DEFAULT, EqualizerSettings
 from estimator.gridding import to_grid
 from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig
@@ -23,7 +25,7 @@ from estimator.reference import filter_reference, reference_level
 from schemas.errors import InputFileError, ParameterError
 from trackforce.stages.common import Echo, load_inputs, writable_file
 from trackforce.tables import calibration_table
-from trackforce.vehicle import load_vehicle, write_vehicle
+from trackforce.vehicle import equalizer_summary, load_vehicle, write_vehicle
 
 
 def _calibration_run(run_dir: Path, name: str, start: VehicleParams, band: str) -> CalibrationRun:
@@ -59,6 +61,18 @@ def _calibration_run(run_dir: Path, name: str, start: VehicleParams, band: str) 
     return CalibrationRun(None, None, None, None, geometry, config, grid, ref, level_on_grid, prepared, load)
 
 
+def calibration_runs(
+    run_dir: Path | Sequence[Path],
+    model: str | None = None,
+    params_path: Path | None = None,
+    band: str = "D1",
+) -> tuple[VehicleParams, list[CalibrationRun]]:
+    """The start parameters and the prepared calibration runs of ``run_dir`` (one or several folders)."""
+    dirs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
+    name, start = load_vehicle(params_path, model)
+    return start, [_calibration_run(d, name, start, band) for d in dirs]
+
+
 def calibrate_run(
     run_dir: Path | Sequence[Path],
     model: str | None = None,
@@ -67,14 +81,22 @@ def calibrate_run(
     fit: tuple[str, ...] | None = None,
     *,
     bounded: bool = True,
+    equalize: bool | None = None,
+    equalizer: EqualizerSettings | None = None,
 ) -> CalibrationResult:
     """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or
-    the defaults.  Several run folders are fitted together, one parameter set for all."""
+    the defaults.  Several run folders are fitted together, one parameter set for all.
+    ``equalize`` (None: ``EQUALIZE_DEFAULT``): then fit the output correction too
+    (:func:`estimator.calibration.fit_equalizer_runs`, ``equalizer`` its settings)."""
     dirs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
-    name, start = load_vehicle(params_path, model)
-    runs = [_calibration_run(d, name, start, band) for d in dirs]
+    start, runs = calibration_runs(dirs, model, params_path, band)
     try:
-        return calibrate_runs(runs, start=start, names=fit, bounded=bounded)
+        result = calibrate_runs(runs, start=start, names=fit, bounded=bounded)
+        if EQUALIZE_DEFAULT if equalize is None else equalize:
+            result = replace(
+                result, equalizer=fit_equalizer_runs(runs, result.params, result.lag_m, equalizer)
+            )
+        return result
     except ParameterError as exc:
         raise ParameterError(exc.problem, file=", ".join(map(str, dirs))) from None
 
@@ -86,11 +108,14 @@ def calibrate(
     params_path: Path | None,
     band: str,
     echo: Echo,
+    equalize: bool | None = None,
 ) -> Path:
     """The command: fit, print the fit's table, write ``out`` (checked before the work)."""
     writable_file(out, "--out")
-    result = calibrate_run(list(run_dirs), model, params_path, band)
+    result = calibrate_run(list(run_dirs), model, params_path, band, equalize=equalize)
     echo(calibration_table(result))
+    if result.equalizer is not None:
+        echo(equalizer_summary(result.equalizer))
     path = write_vehicle(result, list(run_dirs), out)
     echo(f"wrote {path}")
     return path

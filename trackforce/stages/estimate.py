@@ -20,7 +20,7 @@ from ingest.run_reader import RunData
 from schemas.errors import ConfigError, ParameterError
 from schemas.tables import META_PROVENANCE, read_json_meta, schema_metadata
 from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
-from trackforce.vehicle import load_vehicle
+from trackforce.vehicle import load_equalizer, load_vehicle
 
 
 def compute_profile(
@@ -83,14 +83,24 @@ def estimate_run(
     streaming: bool = False,
     chunk_s: float = 1.0,
     notches: bool | None = None,
+    equalizer: bool = True,
 ) -> Path:
     """Estimate the profile of one run -> ``RUN_DIR/profile.parquet``.
 
     streaming: the causal on-board computation, fed in chunks of ``chunk_s``
     seconds; its known delay is in the provenance and in metrics.json.
+    equalizer: apply the output correction of ``params_path`` if it has one
+    (batch only: a streaming run leaves it out, and its provenance says so).
     """
     model_name, params = load_vehicle(params_path, model)
-    config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches)
+    eq = load_equalizer(params_path) if equalizer else None
+    eq_note = None
+    if eq is not None and streaming:
+        eq_note = "the file's equalizer is zero-phase (batch only): not applied in the streaming run"
+        eq = None
+    elif not equalizer and load_equalizer(params_path) is not None:
+        eq_note = "the file's equalizer was turned off (--no-equalizer)"
+    config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches, equalizer=eq)
     run, profile, odo_source = compute_profile(
         run_dir, params, config, chunk_s=chunk_s if streaming else None
     )
@@ -116,7 +126,7 @@ def estimate_run(
             chunk_s=chunk_s if streaming else None,
             delay_m=profile.delay_m,
             masked_share=profile.masked_share,
-            notes=profile.notes,
+            notes=profile.notes + ([eq_note] if eq_note else []),
         )
     ]
     meta = schema_metadata(

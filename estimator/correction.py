@@ -1,0 +1,290 @@
+"""The equalizer: a calibrated output correction G(f) in *time* frequency.
+
+What a vehicle model gets wrong linearly and time-invariantly in Hz (a
+carbody bending mode it lacks, blow-off dampers seen as a gain, the carbody
+bounce region just beyond the fit band) is the same at every speed; a
+correction fitted on the one calibration run transfers.  After the
+parametric fit (:mod:`estimator.calibration`), the model's time-domain output
+y (its rail level, each output row) is corrected by
+
+    G(f) = 1 + sum_k c_k w_k(f),    c_k = g_k exp(i phi_k) - 1   (f >= 0; G(-f) = conj G(f))
+
+before it is gridded to distance: ``n`` log-spaced bands between two edges
+(``edges_hz``), each with a gain g_k and a phase phi_k that G takes at the
+band's centre, w_k raised-cosine hats in log f between the neighbouring
+centres (G is smooth, and exactly 1 below the lowest edge and above the
+highest).  Applied zero-phase, by FFT over the whole record (batch only: the
+phases it fits are those of the zero-phase chain; a causal, streaming version
+would need a look-ahead of about ten periods of its lowest band).
+
+G is linear in (Re c_k, Im c_k): the fit is a ridge least squares of the
+reference against the estimate's basis columns (each basis gridded and
+band-passed like the estimate), the ridge a prior of sd ``prior_sd`` on each
+coefficient around 0 (G = 1), scaled by the residual's noise per effective
+sample, so that a band where the calibration run's reference has little
+content (its column is small against the noise) is shrunk toward G = 1.
+
+The fit on a calibration run (the model's outputs on its grid) is
+:func:`estimator.calibration.fit_equalizer_runs`; this module is the
+correction, its bases and its solve, and knows no run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.fft
+
+from schemas.errors import ParameterError
+
+#: the file format's version (VEHICLE.toml ``[equalizer] version``)
+EQUALIZER_VERSION = 1
+
+
+@dataclass(frozen=True)
+class EqualizerSettings:
+    """How the equalizer is fitted: ``n_bands`` log-spaced bands from
+    ``lo_hz`` to ``hi_hz`` (time frequency), each a gain and a phase, a prior
+    of sd ``prior_sd`` on each coefficient around G = 1 (the ridge)."""
+
+    n_bands: int = 6
+    lo_hz: float = 0.7
+    hi_hz: float = 20.0
+    prior_sd: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.n_bands, int) and 1 <= self.n_bands <= 40):
+            raise ParameterError(f"equalizer n_bands {self.n_bands!r} must be an integer in 1..40")
+        if not (0 < self.lo_hz < self.hi_hz and np.isfinite(self.hi_hz)):
+            raise ParameterError(f"equalizer band {self.lo_hz!r}-{self.hi_hz!r} Hz must be 0 < lo < hi")
+        if not (np.isfinite(self.prior_sd) and self.prior_sd > 0):
+            raise ParameterError(f"equalizer prior_sd {self.prior_sd!r} must be > 0")
+
+    @property
+    def edges_hz(self) -> tuple[float, ...]:
+        """The bands' edges (n_bands + 1), log-spaced."""
+        return tuple(float(x) for x in np.geomspace(self.lo_hz, self.hi_hz, self.n_bands + 1))
+
+    def label(self) -> str:
+        return f"{self.n_bands}x{self.lo_hz:g}-{self.hi_hz:g}Hz/sd{self.prior_sd:g}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"n_bands": self.n_bands, "lo_hz": self.lo_hz, "hi_hz": self.hi_hz, "prior_sd": self.prior_sd}
+
+
+#: what calibrate fits unless told otherwise, chosen by the worst case over worlds A and B,
+#: both dev seed sets and every run (docs/accuracy.md "Equalizer")
+DEFAULT_SETTINGS = EqualizerSettings()
+#: whether ``trackforce calibrate`` fits (and writes) an equalizer by default
+#: (docs/accuracy.md "Equalizer": the measured trade)
+EQUALIZE_DEFAULT = False
+
+
+@dataclass(frozen=True)
+class Equalizer:
+    """A correction G(f) (module docstring): band edges [Hz] (n + 1,
+    increasing), G's gain and phase [deg] at each band's centre (n,).
+
+    Examples
+    --------
+    >>> eq = Equalizer((1.0, 2.0, 4.0), (1.5, 1.0), (0.0, 30.0))
+    >>> g = eq.response(np.array([np.sqrt(2.0), np.sqrt(8.0), 0.5, 5.0]))
+    >>> [round(float(abs(x)), 3) for x in g]
+    [1.5, 1.0, 1.0, 1.0]
+    >>> round(float(np.degrees(np.angle(g[1]))), 1)
+    30.0
+    """
+
+    edges_hz: tuple[float, ...]
+    gain: tuple[float, ...]
+    phase_deg: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        e = np.asarray(self.edges_hz, dtype=np.float64)
+        n = e.size - 1
+        if n < 1 or not (np.all(np.isfinite(e)) and e[0] > 0 and np.all(np.diff(e) > 0)):
+            raise ParameterError(
+                f"equalizer edges_hz {list(self.edges_hz)} must be >= 2 increasing values > 0"
+            )
+        if len(self.gain) != n or len(self.phase_deg) != n:
+            raise ParameterError(
+                f"equalizer has {n} band(s) (edges_hz) but {len(self.gain)} gain and "
+                f"{len(self.phase_deg)} phase_deg values"
+            )
+        g, p = np.asarray(self.gain, dtype=np.float64), np.asarray(self.phase_deg, dtype=np.float64)
+        if not (np.all(np.isfinite(g)) and np.all(g >= 0) and np.all(np.isfinite(p))):
+            raise ParameterError(
+                f"equalizer gain {list(self.gain)} must be finite and >= 0, phase_deg finite"
+            )
+
+    @property
+    def n_bands(self) -> int:
+        return len(self.gain)
+
+    @property
+    def centres_hz(self) -> np.ndarray:
+        e = np.asarray(self.edges_hz)
+        return np.sqrt(e[:-1] * e[1:])
+
+    @property
+    def coefficients(self) -> np.ndarray:
+        """(2 n,): Re c_0, Im c_0, Re c_1, ... (the order of :func:`basis_outputs`)."""
+        c = np.asarray(self.gain) * np.exp(1j * np.radians(self.phase_deg)) - 1.0
+        return np.ravel(np.column_stack([c.real, c.imag]))
+
+    @classmethod
+    def of(cls, edges_hz: tuple[float, ...], coefficients: np.ndarray) -> Equalizer:
+        """From the basis coefficients (:attr:`coefficients`' order)."""
+        c = np.asarray(coefficients, dtype=np.float64).reshape(-1, 2)
+        g = 1.0 + c[:, 0] + 1j * c[:, 1]
+        return cls(
+            tuple(float(x) for x in edges_hz),
+            tuple(float(x) for x in np.abs(g)),
+            tuple(float(x) for x in np.degrees(np.angle(g))),
+        )
+
+    def response(self, f_hz: np.ndarray) -> np.ndarray:
+        """G at ``f_hz`` (>= 0), complex."""
+        c = self.coefficients.reshape(-1, 2)
+        return 1.0 + (c[:, 0] + 1j * c[:, 1]) @ windows(self.edges_hz, np.asarray(f_hz, dtype=np.float64))
+
+    def apply(self, y: np.ndarray, fs_hz: float) -> np.ndarray:
+        """The corrected outputs y (n_out, n) or (n,), sampled at ``fs_hz``, zero-phase (whole record)."""
+        y = np.asarray(y, dtype=np.float64)
+        rows = np.atleast_2d(y)
+        if rows.shape[1] < 2:
+            return y.copy()
+        spec, f, n, ramp = _spectrum(rows, fs_hz, self.edges_hz[0])
+        out = np.fft.irfft(spec * self.response(f)[None, :], axis=1)[:, :n] + ramp
+        return out.reshape(y.shape)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "version": EQUALIZER_VERSION,
+            "edges_hz": list(self.edges_hz),
+            "gain": list(self.gain),
+            "phase_deg": list(self.phase_deg),
+        }
+
+
+def windows(edges_hz: tuple[float, ...], f_hz: np.ndarray) -> np.ndarray:
+    """The bands' windows w_k(f) (n, m) at ``f_hz`` (m,): raised-cosine hats in
+    log f, each 1 at its band's centre and 0 at its neighbours' centres (a
+    partition of unity between the first and the last centre), the first
+    rising from 0 at the lowest edge, the last falling to 0 at the highest."""
+    e = np.log(np.asarray(edges_hz, dtype=np.float64))
+    c = 0.5 * (e[:-1] + e[1:])
+    nodes = np.concatenate([[e[0]], c, [e[-1]]])
+    with np.errstate(divide="ignore"):
+        x = np.log(np.asarray(f_hz, dtype=np.float64))
+    out = np.zeros((c.size, x.size))
+    for k in range(c.size):
+        lo, mid, hi = nodes[k], nodes[k + 1], nodes[k + 2]
+        rise = (x > lo) & (x <= mid)
+        fall = (x > mid) & (x < hi)
+        out[k, rise] = np.sin(0.5 * np.pi * (x[rise] - lo) / (mid - lo)) ** 2
+        out[k, fall] = np.cos(0.5 * np.pi * (x[fall] - mid) / (hi - mid)) ** 2
+    return out
+
+
+def _spectrum(y: np.ndarray, fs_hz: float, lo_hz: float) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+    """(rfft of y (k, n) without its end-to-end ramp, zero-padded; frequencies [Hz];
+    n; the ramp) for the zero-phase correction."""
+    n = y.shape[1]
+    ramp = y[:, :1] + (y[:, -1:] - y[:, :1]) * np.linspace(0.0, 1.0, n)[None, :]
+    pad = int(np.ceil(10.0 * fs_hz / lo_hz))  # ten periods of the lowest band: its kernel has died out
+    nfft = scipy.fft.next_fast_len(n + pad, real=True)
+    spec = np.fft.rfft(y - ramp, nfft, axis=1)
+    return spec, np.fft.rfftfreq(nfft, 1.0 / fs_hz), n, ramp
+
+
+def basis_outputs(edges_hz: tuple[float, ...], fs_hz: float, y: np.ndarray) -> list[np.ndarray]:
+    """Each basis applied to ``y`` (n_out, n), zero-phase: 2 n arrays (n_out, n),
+    in the order of :attr:`Equalizer.coefficients` (band k's real part: w_k;
+    its imaginary part: i w_k(f) for f > 0, the quadrature)."""
+    y = np.atleast_2d(np.asarray(y, dtype=np.float64))
+    spec, f, n, _ = _spectrum(y, fs_hz, edges_hz[0])
+    out = []
+    for w in windows(tuple(edges_hz), f):
+        out.append(np.fft.irfft(spec * w[None, :], axis=1)[:, :n])
+        out.append(np.fft.irfft(spec * (1j * w)[None, :], axis=1)[:, :n])
+    return out
+
+
+@dataclass(frozen=True)
+class RidgeFit:
+    """A ridge solve: coefficients, their posterior sd, the ridge used."""
+
+    coefficients: np.ndarray
+    sd: np.ndarray
+    ridge: float
+    noise_rms: float
+    n_effective: float
+
+
+def ridge_solve(
+    columns: np.ndarray, target: np.ndarray, prior_sd: float, n_effective: float | None = None
+) -> RidgeFit:
+    """min |target - columns' c|^2 + ridge |c|^2 over the rows given, ridge =
+    (noise variance per effective sample) / prior_sd^2, the noise the target's
+    own rms (what is left to explain before the correction: conservative),
+    ``n_effective`` independent samples among the rows (None: all).
+
+    columns (m, k), target (m,).
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> x = rng.normal(size=(5000, 2))
+    >>> fit = ridge_solve(x, x @ np.array([0.5, -0.2]) + 0.1 * rng.normal(size=5000), 1.0)
+    >>> [round(float(v), 2) for v in fit.coefficients]
+    [0.5, -0.2]
+    """
+    m = target.size
+    if columns.shape != (m, columns.shape[1]) or m < 10:
+        raise ParameterError(f"equalizer fit: {m} samples for columns {columns.shape}: too few")
+    n_eff = float(m if n_effective is None else max(min(n_effective, m), 1.0))
+    noise_var = float(np.mean(target**2))
+    ridge = noise_var * (m / n_eff) / prior_sd**2
+    a = columns.T @ columns + ridge * np.eye(columns.shape[1])
+    c = np.linalg.solve(a, columns.T @ target)
+    sd = np.sqrt(np.clip(np.diag(np.linalg.inv(a)) * noise_var * (m / n_eff), 0, None))
+    return RidgeFit(c, sd, ridge, float(np.sqrt(noise_var)), n_eff)
+
+
+@dataclass(frozen=True)
+class EqualizerFit:
+    """The equalizer fitted on calibration run(s), with its check.
+
+    R in the configured band (D1) without and with the equalizer on the
+    points it was fitted on and on held-out ones: the calibration's
+    held-out windows (``r_holdout``'s points) when the fit used windows,
+    else a ``folds``-fold cross-validation along the run(s) (each fold
+    predicted by a fit on the others)."""
+
+    equalizer: Equalizer
+    settings: EqualizerSettings
+    sd: tuple[float, ...]  # posterior sd of each coefficient (a_0, b_0, ...)
+    r_fit_before: float
+    r_fit_after: float
+    r_holdout_before: float
+    r_holdout_after: float
+    holdout: str  # "windows" | "folds"
+    folds: int = 0
+    n_effective: float = float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "equalizer": self.equalizer.to_dict(),
+            "settings": self.settings.to_dict(),
+            "sd": list(self.sd),
+            "r_fit_before": self.r_fit_before,
+            "r_fit_after": self.r_fit_after,
+            "r_holdout_before": self.r_holdout_before,
+            "r_holdout_after": self.r_holdout_after,
+            "holdout": self.holdout,
+            "folds": self.folds,
+            "n_effective": self.n_effective,
+        }

@@ -1,0 +1,131 @@
+"""The equalizer's settings against the worst case (docs/accuracy.md "Equalizer").
+
+    .venv/bin/python -m samples.equalizer_sweep OUT_DIR [--variants 6:0.7-20:0.3,...]
+
+``OUT_DIR`` is a campaign made by ``python -m samples.accuracy OUT_DIR --worlds W
+--models coach10`` (its runs and its ``VEHICLE-W-coach10.toml``, the calibration
+on cal160: the parametric fit is not redone).  For every variant
+``BANDS:LO-HI:PRIOR_SD`` it fits the equalizer on cal160 after that fit
+(:func:`estimator.calibration.fit_equalizer_runs`), writes
+``VEHICLE-W-coach10-eq-<variant>.toml``, estimates every run with it (batch) and
+prints R per run beside the calibration without it (``none``), measured in the
+same sitting; ``OUT_DIR/equalizer_sweep.json`` holds every row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from estimator.correction import EqualizerSettings
+from schemas import atomic
+
+DEFAULT_VARIANTS = "6:0.7-20:0.3"
+
+
+def parse_variant(text: str) -> EqualizerSettings:
+    """``BANDS:LO-HI:PRIOR_SD`` (e.g. ``6:0.7-20:0.3``) as settings."""
+    try:
+        bands, span, sd = text.split(":")
+        lo, hi = span.split("-")
+        return EqualizerSettings(int(bands), float(lo), float(hi), float(sd))
+    except ValueError:
+        raise SystemExit(
+            f"variant {text!r}: expected BANDS:LO-HI:PRIOR_SD, e.g. {DEFAULT_VARIANTS}"
+        ) from None
+
+
+def sweep(out: Path, variants: list[EqualizerSettings], echo=print) -> dict[str, Any]:
+    from estimator.calibration import fit_equalizer_runs
+    from trackforce.stages.calibrate import calibration_runs
+    from trackforce.stages.estimate import estimate_run
+    from trackforce.stages.report import report_run
+    from trackforce.vehicle import equalizer_toml, load_vehicle
+
+    runs_dir = out / "campaign" / "runs"
+    run_dirs = sorted(p for p in runs_dir.iterdir() if (p / "recording.parquet").exists())
+    world = run_dirs[0].name.split("-", 1)[0]
+    base = out / f"VEHICLE-{world}-coach10.toml"
+    cal_dir = runs_dir / f"{world}-cal160"
+    _, params = load_vehicle(base)
+    lag_m = float(_calibration_table(base).get("lag_m", 0.0))
+    _, cal_runs = calibration_runs(cal_dir, params_path=base)
+    rows: list[dict[str, Any]] = []
+    fits: dict[str, Any] = {}
+
+    def measure(label: str, path: Path) -> None:
+        for d in run_dirs:
+            estimate_run(d, path)
+            m = report_run(d, figures=False)
+            rows.append({"world": world, "variant": label, "run": d.name.split("-", 1)[1], "r": m["r"]})
+
+    measure("none", base)
+    for st in variants:
+        t = time.perf_counter()
+        fit = fit_equalizer_runs(cal_runs, params, lag_m, st)
+        path = out / f"VEHICLE-{world}-coach10-eq-{st.label().replace('/', '_')}.toml"
+        atomic.write_text(path, base.read_text() + "\n" + "\n".join(equalizer_toml(fit)) + "\n")
+        fits[st.label()] = fit.to_dict()
+        echo(
+            f"{world} {st.label()}: fitted in {time.perf_counter() - t:.1f} s, held out ({fit.holdout}) "
+            f"{fit.r_holdout_before:.4f} -> {fit.r_holdout_after:.4f}; gain "
+            + " ".join(
+                f"{g:.2f}/{p:+.0f}" for g, p in zip(fit.equalizer.gain, fit.equalizer.phase_deg, strict=True)
+            )
+        )
+        measure(st.label(), path)
+    estimate_run(cal_dir, base)  # leave the campaign's profiles as the calibration made them
+    result = {"world": world, "rows": rows, "fits": fits}
+    atomic.write_text(out / "equalizer_sweep.json", json.dumps(result, indent=1))
+    return result
+
+
+def _calibration_table(path: Path) -> dict[str, Any]:
+    import tomllib
+
+    return tomllib.loads(path.read_text()).get("calibration", {})
+
+
+def table(results: list[dict[str, Any]]) -> str:
+    """Per variant: R per world/run (columns), the worst case and where it is, and the
+    change of the worst case against ``none``."""
+    runs = ["cal160", "v200", "v100", "acc160", "stop160", "dec160"]
+    sets = [(i, r["world"]) for i, r in enumerate(results)]
+    variants = list(dict.fromkeys(row["variant"] for r in results for row in r["rows"]))
+    get = {(i, row["variant"], row["run"]): row["r"] for i, r in enumerate(results) for row in r["rows"]}
+    head = "| variant | worst R (run) | min delta vs none (run) | " + " | ".join(
+        f"{w}{i} {run}" for i, w in sets for run in runs
+    )
+    lines = [head + " |", "|" + "---|" * (3 + len(sets) * len(runs))]
+    for v in variants:
+        vals = {(i, w, run): get.get((i, v, run)) for i, w in sets for run in runs}
+        have = {k: x for k, x in vals.items() if x is not None}
+        worst_k = min(have, key=lambda k: have[k])
+        deltas = {k: x - get[(k[0], "none", k[2])] for k, x in have.items()}
+        dk = min(deltas, key=lambda k: deltas[k])
+        cells = " | ".join("-" if x is None else f"{x:.4f}" for x in vals.values())
+        lines.append(
+            f"| {v} | {have[worst_k]:.4f} ({worst_k[1]}{worst_k[0]} {worst_k[2]}) | "
+            f"{deltas[dk]:+.4f} ({dk[1]}{dk[0]} {dk[2]}) | {cells} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description="the equalizer's settings against the worst case")
+    ap.add_argument("out", type=Path, nargs="+", help="campaign folder(s) of samples.accuracy")
+    ap.add_argument("--variants", default=DEFAULT_VARIANTS, help="BANDS:LO-HI:PRIOR_SD, comma-separated")
+    ap.add_argument("--tables", action="store_true", help="only print the table of existing sweeps")
+    a = ap.parse_args()
+    if a.tables:
+        results = [json.loads((o / "equalizer_sweep.json").read_text()) for o in a.out]
+    else:
+        results = [sweep(o, [parse_variant(v) for v in a.variants.split(",")]) for o in a.out]
+    print(table(results))
+
+
+if __name__ == "__main__":
+    main()
