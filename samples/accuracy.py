@@ -190,6 +190,8 @@ def run_campaign(
             path = out / f"VEHICLE-{world}-{DEFAULT_MODEL}.toml"
             measure("calibrated, notches", DEFAULT_MODEL, path, notches=True)
             measure("calibrated, streaming", DEFAULT_MODEL, path, streaming=True)
+            if cal.get(f"{world}/{DEFAULT_MODEL}/calibrated", {}).get("equalizer"):  # the file's, left out
+                measure("calibrated, no equalizer", DEFAULT_MODEL, path, equalizer=False)
         (out / "accuracy.json").write_text(
             json.dumps(
                 {"runs": [r.__dict__ for r in all_runs], "rows": rows, "calibration": cal},

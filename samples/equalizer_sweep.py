@@ -78,6 +78,12 @@ def sweep(out: Path, variants: list[EqualizerSettings], echo=print) -> dict[str,
         )
         measure(st.label(), path)
     estimate_run(cal_dir, base)  # leave the campaign's profiles as the calibration made them
+    old = out / "equalizer_sweep.json"
+    if old.exists():  # earlier variants kept (the same label: this sitting's)
+        prev = json.loads(old.read_text())
+        labels = {r["variant"] for r in rows}
+        rows = [r for r in prev["rows"] if r["variant"] not in labels] + rows
+        fits = {k: v for k, v in prev["fits"].items() if k not in fits} | fits
     result = {"world": world, "rows": rows, "fits": fits}
     atomic.write_text(out / "equalizer_sweep.json", json.dumps(result, indent=1))
     return result

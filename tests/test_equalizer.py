@@ -1,0 +1,247 @@
+"""The equalizer (estimator/correction.py): a planted gain/phase distortion of a
+simulated estimate chain is recovered, its held-out checks, the VEHICLE.toml
+[equalizer] round trip and its bad inputs, estimate with and without it."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from conftest import ingested_run  # noqa: E402
+from typer.testing import CliRunner
+
+from estimator.bands import bandpass
+from estimator.batch import estimate_prepared, estimate_profile
+from estimator.calibration import TRANSFER_KMH, CalibrationRun, _problems, fit_equalizer_runs
+from estimator.correction import Equalizer, EqualizerFit, EqualizerSettings, basis_outputs, ridge_solve
+from estimator.metrics import compare
+from estimator.models.coach10 import Coach10Params
+from estimator.profile import EstimateConfig, Geometry
+from estimator.streaming import StreamingEstimator
+from samples.simulate import SimConfig
+from schemas.errors import ConfigError, ParameterError
+from schemas.tables import META_PROVENANCE, read_json_meta
+from trackforce.cli import app
+from trackforce.stages.calibrate import calibration_runs
+from trackforce.vehicle import equalizer_toml, load_equalizer, load_vehicle
+
+runner = CliRunner()
+SETTINGS = EqualizerSettings(6, 0.7, 20.0, prior_sd=10.0)
+#: the planted distortion: a gain and a phase per band (the bands of SETTINGS)
+PLANTED = Equalizer(SETTINGS.edges_hz, (1.0, 1.3, 1.0, 0.8, 1.0, 1.5), (0.0, 30.0, 0.0, -20.0, 0.0, 10.0))
+
+
+@pytest.fixture(scope="module")
+def run160(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return ingested_run(tmp_path_factory, SimConfig(speed_kmh=160.0, length_km=3.0, seed=23), "eq")
+
+
+@pytest.fixture(scope="module")
+def planted(run160: Path) -> tuple[Coach10Params, CalibrationRun]:
+    """The run with its reference replaced by the model's own estimate through PLANTED:
+    what a model error that is exactly LTI in Hz looks like to the calibration."""
+    start, (run,) = calibration_runs(run160)
+    assert isinstance(start, Coach10Params)
+    prob = _problems([run], start, TRANSFER_KMH)[0]
+    y = prob._outputs(start, prob.inputs(start))
+    level = prob._grid_level(start, PLANTED.apply(y, prob.fs), prob.dist, prob.d_grid)
+    assert (
+        np.all(np.diff(prob.d_grid) > 0) and prob.d_grid.size == run.grid_profile.chainage_m.size
+    )  # the grid, in its own order
+    ref = bandpass(run.config.band, run.config.step_m).apply(level, zero_phase=True)
+    return start, replace(run, reference_level_mm=level, reference_mm=ref)
+
+
+def test_planted_gain_and_phase_are_recovered_and_predict_held_out_folds(
+    planted: tuple[Coach10Params, CalibrationRun],
+) -> None:
+    start, run = planted
+    fit = fit_equalizer_runs([run], start, 0.0, SETTINGS)
+    eq = fit.equalizer
+    assert eq.edges_hz == PLANTED.edges_hz
+    np.testing.assert_allclose(eq.gain, PLANTED.gain, atol=0.01)
+    np.testing.assert_allclose(eq.phase_deg, PLANTED.phase_deg, atol=1.0)
+    # the 3 km run is shorter than 1.5 fit windows: held out by folds, each predicted by the others
+    assert fit.holdout == "folds" and fit.folds == 4
+    assert fit.r_holdout_before < 0.985 and fit.r_holdout_after > 0.999
+    assert fit.r_fit_after > 0.999
+
+
+def test_held_out_points_are_the_calibrations_windows_when_it_used_windows(
+    planted: tuple[Coach10Params, CalibrationRun],
+) -> None:
+    start, run = planted
+    fit = fit_equalizer_runs([run], start, 0.0, SETTINGS, max_fit_m=1200.0)
+    assert fit.holdout == "windows" and fit.folds == 0
+    # fitted on the four 300 m windows only, it still predicts the rest of the run
+    np.testing.assert_allclose(fit.equalizer.gain, PLANTED.gain, atol=0.02)
+    assert fit.r_holdout_before < 0.985 and fit.r_holdout_after > 0.999
+
+
+def test_the_ridge_shrinks_toward_one_where_the_reference_has_no_content(
+    planted: tuple[Coach10Params, CalibrationRun],
+) -> None:
+    start, run = planted
+    # a band far above anything the grid can hold at 160 km/h (0.25 m bins: 88 Hz) has no column
+    far = EqualizerSettings(2, 150.0, 240.0, prior_sd=10.0)
+    fit = fit_equalizer_runs([run], start, 0.0, far)
+    np.testing.assert_allclose(fit.equalizer.gain, 1.0, atol=1e-6)
+    # a tight prior pulls every band toward G = 1
+    tight = fit_equalizer_runs([run], start, 0.0, replace(SETTINGS, prior_sd=1e-3))
+    assert np.all(np.abs(np.array(tight.equalizer.gain) - 1.0) < 0.02)
+
+
+def test_batch_estimate_with_the_fitted_equalizer_is_the_planted_chain(
+    run160: Path, planted: tuple[Coach10Params, CalibrationRun]
+) -> None:
+    start, run = planted
+    fit = fit_equalizer_runs([run], start, 0.0, SETTINGS)
+    assert run.prepared is not None
+    geometry = Geometry()
+    without = estimate_prepared(run.prepared, start, geometry, run.config)
+    with_eq = estimate_prepared(run.prepared, start, geometry, replace(run.config, equalizer=fit.equalizer))
+    assert any("equalizer applied" in n for n in with_eq.notes)
+    ok = with_eq.valid & without.valid
+
+    def r(est: np.ndarray) -> float:
+        return compare(np.where(ok, run.reference_mm, np.nan), est, 0.25, max_lag_m=10.0).r
+
+    assert r(without.estimate_mm) < 0.985 and r(with_eq.estimate_mm) > 0.999
+
+
+def test_equalizer_response_and_bases_agree() -> None:
+    fs = 250.0
+    t = np.arange(40_000) / fs
+    rng = np.random.default_rng(3)
+    y = np.cumsum(rng.normal(size=(2, t.size)), axis=1) * 1e-4
+    direct = PLANTED.apply(y, fs)
+    via_bases = y + sum(
+        c * b for c, b in zip(PLANTED.coefficients, basis_outputs(PLANTED.edges_hz, fs, y), strict=True)
+    )
+    np.testing.assert_allclose(direct, via_bases, atol=1e-12 * np.abs(y).max())
+    # G = 1 below the lowest edge and above the highest: a 0.3 Hz and a 40 Hz sine pass unchanged
+    for f in (0.3, 40.0):
+        s = np.sin(2 * np.pi * f * t)
+        np.testing.assert_allclose(PLANTED.apply(s, fs)[2000:-2000], s[2000:-2000], atol=1e-4)
+    # at a band's centre a sine gets the band's gain and phase
+    fc = float(PLANTED.centres_hz[1])
+    s = np.sin(2 * np.pi * fc * t)
+    want = 1.3 * np.sin(2 * np.pi * fc * t + np.radians(30.0))
+    np.testing.assert_allclose(PLANTED.apply(s, fs)[4000:-4000], want[4000:-4000], atol=2e-3)
+
+
+def test_ridge_solve_recovers_coefficients_and_shrinks_with_the_prior() -> None:
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(4000, 3))
+    y = x @ np.array([0.3, -0.1, 0.0]) + 0.05 * rng.normal(size=4000)
+    wide = ridge_solve(x, y, 10.0)
+    np.testing.assert_allclose(wide.coefficients, [0.3, -0.1, 0.0], atol=0.01)
+    narrow = ridge_solve(x, y, 0.01, n_effective=40)
+    assert np.all(np.abs(narrow.coefficients) < np.abs(wide.coefficients) + 1e-9)
+    assert abs(narrow.coefficients[0]) < 0.2 and narrow.sd[0] > wide.sd[0]
+
+
+def _fit(eq: Equalizer) -> EqualizerFit:
+    return EqualizerFit(eq, SETTINGS, (0.01,) * (2 * eq.n_bands), 0.9, 0.95, 0.89, 0.94, "folds", 4, 300.0)
+
+
+def test_equalizer_toml_round_trips(tmp_path: Path) -> None:
+    odd = Equalizer(
+        SETTINGS.edges_hz, (1.0 / 3.0, 1.2345678901234567, 1.0, 0.8, 1.0, 1.5), (-179.9, 1e-9, 0, 0, 0, 33.3)
+    )
+    path = tmp_path / "VEHICLE.toml"
+    path.write_text(
+        'model = "coach10"\n\n[params]\nm_w = 1200.0\n\n' + "\n".join(equalizer_toml(_fit(odd))) + "\n"
+    )
+    back = load_equalizer(path)
+    assert back is not None
+    assert back == odd  # exactly: every float is written as its repr
+    f = np.geomspace(0.1, 50.0, 200)
+    np.testing.assert_array_equal(back.response(f), odd.response(f))
+    name, params = load_vehicle(path)  # the vehicle itself still reads
+    assert name == "coach10" and params.to_dict()["m_w"] == 1200.0
+    assert load_equalizer(None) is None
+    plain = tmp_path / "plain.toml"
+    plain.write_text('model = "coach10"\n[params]\nm_w = 1200.0\n')
+    assert load_equalizer(plain) is None
+
+
+@pytest.mark.parametrize(
+    ("table", "exc", "words"),
+    [
+        ("version = 2\nedges_hz = [1.0, 2.0]\ngain = [1.0]\nphase_deg = [0.0]", ConfigError, "version 2"),
+        ("version = 1\nedges_hz = [1.0, 2.0]\ngain = [1.0]", ConfigError, "lacks phase_deg"),
+        (
+            "version = 1\nedges_hz = [1.0, 2.0, 4.0]\ngain = [1.0]\nphase_deg = [0.0]",
+            ParameterError,
+            "2 band(s)",
+        ),
+        ("version = 1\nedges_hz = [2.0, 1.0]\ngain = [1.0]\nphase_deg = [0.0]", ParameterError, "increasing"),
+        ("version = 1\nedges_hz = [1.0, 2.0]\ngain = [-1.0]\nphase_deg = [0.0]", ParameterError, ">= 0"),
+        (
+            'version = 1\nedges_hz = [1.0, 2.0]\ngain = ["x"]\nphase_deg = [0.0]',
+            ConfigError,
+            "lists of numbers",
+        ),
+    ],
+)
+def test_bad_equalizer_tables_are_refused_naming_the_file(
+    tmp_path: Path, table: str, exc: type[Exception], words: str
+) -> None:
+    path = tmp_path / "VEHICLE.toml"
+    path.write_text('model = "coach10"\n[params]\nm_w = 1200.0\n[equalizer]\n' + table + "\n")
+    with pytest.raises(exc, match=words.replace("(", r"\(").replace(")", r"\)")) as info:
+        load_equalizer(path)
+    assert str(path) in str(info.value)
+
+
+def test_causal_and_streaming_estimates_refuse_the_zero_phase_equalizer() -> None:
+    config = EstimateConfig(equalizer=PLANTED, line_hz=None)
+    t = np.arange(20000) * 1_000_000
+    f = np.full((4, t.size), 50e3)
+    with pytest.raises(ParameterError, match="batch only"):
+        estimate_profile(t, f, 40.0 * t / 1e9, None, Coach10Params(), Geometry(), config, causal=True)
+    with pytest.raises(ParameterError, match="batch only"):
+        StreamingEstimator(Coach10Params(), Geometry(), config, 1000.0)
+    assert EstimateConfig().equalizer is None  # seed mode: the model alone
+    assert EstimateConfig(equalizer=PLANTED).to_dict()["equalizer"]["gain"] == list(PLANTED.gain)
+
+
+def _estimate_step(run_dir: Path) -> dict:
+    prov = read_json_meta(pq.read_schema(run_dir / "profile.parquet"), META_PROVENANCE)
+    return next(s for s in reversed(prov) if s["step"] == "estimate")["parameters"]
+
+
+def test_calibrate_with_equalizer_then_estimate_with_and_without_it(run160: Path, tmp_path: Path) -> None:
+    out = tmp_path / "VEHICLE.toml"
+    res = runner.invoke(
+        app, ["calibrate", str(run160), "--model", "halfcoach3", "--equalizer", "--out", str(out)]
+    )
+    assert res.exit_code == 0, res.output
+    assert "equalizer (6x0.7-20Hz" in res.output and "held out (folds)" in res.output
+    eq = load_equalizer(out)
+    assert eq is not None and eq.n_bands == 6
+    step = {}
+    est = {}
+    for flags in ([], ["--no-equalizer"], ["--streaming"]):
+        r = runner.invoke(app, ["estimate", str(run160), "--params", str(out), *flags])
+        assert r.exit_code == 0, r.output
+        key = flags[0] if flags else "on"
+        step[key] = _estimate_step(run160)
+        est[key] = (
+            pq.read_table(run160 / "profile.parquet").column("estimate_mm").to_numpy(zero_copy_only=False)
+        )
+    assert step["on"]["equalizer"]["gain"] == list(eq.gain)
+    assert any("equalizer applied" in n for n in step["on"]["notes"])
+    assert step["--no-equalizer"]["equalizer"] is None
+    assert any("turned off" in n for n in step["--no-equalizer"]["notes"])
+    assert step["--streaming"]["equalizer"] is None
+    assert any("not applied in the streaming run" in n for n in step["--streaming"]["notes"])
+    assert est["on"].shape == est["--no-equalizer"].shape
+    ok = np.isfinite(est["on"]) & np.isfinite(est["--no-equalizer"])
+    assert np.abs(est["on"][ok] - est["--no-equalizer"][ok]).max() > 1e-3  # it changed the estimate
+    assert json.loads(json.dumps(step["on"]["equalizer"]))["version"] == 1
