@@ -1073,20 +1073,19 @@ def fit_equalizer_runs(
     ref_b, est_b, cols_b = cat("ref_band", np.nan), cat("est_band", np.nan), cat("cols_band", np.nan)
     ok_b, fitted = cat("ok_band", False), cat("fitted", False)
 
-    def solve(train: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        r0 = ref[train] - est[train]
-        n_eff = sum(
-            _effective_samples((ref - est)[train & (seg)]) for seg in segs if (train & seg).sum() > 50
-        )
-        fit = ridge_solve(cols[train], r0, settings.prior_sd, n_eff)
-        return fit.coefficients, fit.sd, fit.n_effective
-
-    segs, start = [], 0
+    segs, start = [], 0  # each run's points in the concatenation
     for c in parts:
         m = np.zeros(ref.size, bool)
         m[start : start + c.ref.size] = True
         segs.append(m)
         start += c.ref.size + gap
+
+    def solve(train: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """The ridge fit on the ``train`` points (noise per effective sample: each run's own)."""
+        r0 = ref[train] - est[train]
+        n_eff = sum(_effective_samples((ref - est)[train & seg]) for seg in segs if (train & seg).sum() > 50)
+        fit = ridge_solve(cols[train], r0, settings.prior_sd, n_eff)
+        return fit.coefficients, fit.sd, fit.n_effective
 
     def r_of(mask: np.ndarray, e: np.ndarray) -> float:
         return compare(np.where(mask, ref_b, np.nan), e, step, max_lag_m=10.0).r
@@ -1100,7 +1099,7 @@ def fit_equalizer_runs(
     else:
         pred = est_b.copy()
         held = np.zeros(ref.size, bool)
-        for seg in segs:
+        for seg, part in zip(segs, parts, strict=True):
             idx = np.flatnonzero(seg & ok_b)
             if idx.size < folds * 100:
                 continue
@@ -1109,7 +1108,7 @@ def fit_equalizer_runs(
                 test = np.zeros(ref.size, bool)
                 test[a:b] = True
                 guard = test.copy()
-                g = parts[0].guard
+                g = part.guard
                 guard[max(a - g, 0) : b + g] = True
                 c_f, _, _ = solve(ok & ~guard)
                 pred[a:b] = est_b[a:b] + cols_b[a:b] @ c_f

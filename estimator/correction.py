@@ -53,8 +53,22 @@ class EqualizerSettings:
     lo_hz: float = 0.7
     hi_hz: float = 20.0
     prior_sd: float = 0.3
+    #: explicit band edges [Hz] instead of log-spaced ones (n_bands + 1, from lo_hz to hi_hz)
+    edges: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.edges is not None:
+            e = np.asarray(self.edges, dtype=np.float64)
+            if not (
+                e.size == self.n_bands + 1
+                and np.all(np.diff(e) > 0)
+                and e[0] == self.lo_hz
+                and e[-1] == self.hi_hz
+            ):
+                raise ParameterError(
+                    f"equalizer edges {list(self.edges)} must be {self.n_bands + 1} increasing values "
+                    f"from lo_hz {self.lo_hz} to hi_hz {self.hi_hz}"
+                )
         if not (isinstance(self.n_bands, int) and 1 <= self.n_bands <= 40):
             raise ParameterError(f"equalizer n_bands {self.n_bands!r} must be an integer in 1..40")
         if not (0 < self.lo_hz < self.hi_hz and np.isfinite(self.hi_hz)):
@@ -64,22 +78,39 @@ class EqualizerSettings:
 
     @property
     def edges_hz(self) -> tuple[float, ...]:
-        """The bands' edges (n_bands + 1), log-spaced."""
+        """The bands' edges (n_bands + 1): ``edges``, or log-spaced from lo_hz to hi_hz."""
+        if self.edges is not None:
+            return tuple(float(x) for x in self.edges)
         return tuple(float(x) for x in np.geomspace(self.lo_hz, self.hi_hz, self.n_bands + 1))
 
+    @classmethod
+    def of_edges(cls, edges: tuple[float, ...], prior_sd: float) -> EqualizerSettings:
+        return cls(
+            len(edges) - 1, float(edges[0]), float(edges[-1]), prior_sd, tuple(float(x) for x in edges)
+        )
+
     def label(self) -> str:
+        if self.edges is not None:
+            return f"edges {','.join(f'{x:g}' for x in self.edges)}Hz/sd{self.prior_sd:g}"
         return f"{self.n_bands}x{self.lo_hz:g}-{self.hi_hz:g}Hz/sd{self.prior_sd:g}"
 
     def to_dict(self) -> dict[str, Any]:
-        return {"n_bands": self.n_bands, "lo_hz": self.lo_hz, "hi_hz": self.hi_hz, "prior_sd": self.prior_sd}
+        return {
+            "n_bands": self.n_bands,
+            "lo_hz": self.lo_hz,
+            "hi_hz": self.hi_hz,
+            "prior_sd": self.prior_sd,
+            "edges": None if self.edges is None else list(self.edges),
+        }
 
 
-#: what calibrate fits unless told otherwise, chosen by the worst case over worlds A and B,
-#: both dev seed sets and every run (docs/accuracy.md "Equalizer")
-DEFAULT_SETTINGS = EqualizerSettings()
-#: whether ``trackforce calibrate`` fits (and writes) an equalizer by default
-#: (docs/accuracy.md "Equalizer": the measured trade)
-EQUALIZE_DEFAULT = False
+#: what calibrate fits unless told otherwise: 6 bands 0.5-25 Hz, prior sd 0.3, chosen by the
+#: worst case over worlds A and B, both dev seed sets and every run (docs/accuracy.md
+#: "Equalizer": 0.9661 against 0.9644 without; 22 variants, sd 0.3 / 1 / 3 and 0.5-30 Hz a tie)
+DEFAULT_SETTINGS = EqualizerSettings(6, 0.5, 25.0, 0.3)
+#: whether ``trackforce calibrate`` fits (and writes) an equalizer by default: yes, it raised the
+#: worst case and no run lost more than 0.0001 of R (docs/accuracy.md "Equalizer")
+EQUALIZE_DEFAULT = True
 
 
 @dataclass(frozen=True)

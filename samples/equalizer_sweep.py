@@ -1,6 +1,6 @@
 """The equalizer's settings against the worst case (docs/accuracy.md "Equalizer").
 
-    .venv/bin/python -m samples.equalizer_sweep OUT_DIR [--variants 6:0.7-20:0.3,...]
+    .venv/bin/python -m samples.equalizer_sweep OUT_DIR [--variants 6:0.5-25:0.3,...]
 
 ``OUT_DIR`` is a campaign made by ``python -m samples.accuracy OUT_DIR --worlds W
 --models coach10`` (its runs and its ``VEHICLE-W-coach10.toml``, the calibration
@@ -23,13 +23,16 @@ from typing import Any
 from estimator.correction import EqualizerSettings
 from schemas import atomic
 
-DEFAULT_VARIANTS = "6:0.7-20:0.3"
+DEFAULT_VARIANTS = "6:0.5-25:0.3"
 
 
 def parse_variant(text: str) -> EqualizerSettings:
-    """``BANDS:LO-HI:PRIOR_SD`` (e.g. ``6:0.7-20:0.3``) as settings."""
+    """``BANDS:LO-HI:PRIOR_SD`` (e.g. ``6:0.5-25:0.3``), or ``e:EDGE/EDGE/...:PRIOR_SD``
+    (explicit band edges in Hz), as settings."""
     try:
         bands, span, sd = text.split(":")
+        if bands == "e":
+            return EqualizerSettings.of_edges(tuple(float(x) for x in span.split("/")), float(sd))
         lo, hi = span.split("-")
         return EqualizerSettings(int(bands), float(lo), float(hi), float(sd))
     except ValueError:
@@ -66,7 +69,10 @@ def sweep(out: Path, variants: list[EqualizerSettings], echo=print) -> dict[str,
     for st in variants:
         t = time.perf_counter()
         fit = fit_equalizer_runs(cal_runs, params, lag_m, st)
-        path = out / f"VEHICLE-{world}-coach10-eq-{st.label().replace('/', '_')}.toml"
+        path = (
+            out
+            / f"VEHICLE-{world}-coach10-eq-{st.label().replace('/', '_').replace(' ', '_').replace(',', '_')}.toml"
+        )
         atomic.write_text(path, base.read_text() + "\n" + "\n".join(equalizer_toml(fit)) + "\n")
         fits[st.label()] = fit.to_dict()
         echo(
@@ -84,7 +90,7 @@ def sweep(out: Path, variants: list[EqualizerSettings], echo=print) -> dict[str,
         labels = {r["variant"] for r in rows}
         rows = [r for r in prev["rows"] if r["variant"] not in labels] + rows
         fits = {k: v for k, v in prev["fits"].items() if k not in fits} | fits
-    result = {"world": world, "rows": rows, "fits": fits}
+    result = {"world": world, "set": out.name, "rows": rows, "fits": fits}
     atomic.write_text(out / "equalizer_sweep.json", json.dumps(result, indent=1))
     return result
 
@@ -95,15 +101,47 @@ def _calibration_table(path: Path) -> dict[str, Any]:
     return tomllib.loads(path.read_text()).get("calibration", {})
 
 
+def compact(results: list[dict[str, Any]]) -> str:
+    """Per variant: the worst R over every set and run (and where), the largest loss
+    against ``none`` (and where), each set's worst R and its mean change against ``none``."""
+    sets = [r.get("set", r["world"]) for r in results]
+    get = {
+        (s, row["variant"], row["run"]): row["r"]
+        for s, r in zip(sets, results, strict=True)
+        for row in r["rows"]
+    }
+    variants = list(dict.fromkeys(row["variant"] for r in results for row in r["rows"]))
+    head = "| variant | worst R (where) | largest loss vs none (where) | " + " | ".join(
+        f"{s}: worst / mean delta" for s in sets
+    )
+    lines = [head + " |", "|" + "---|" * (3 + len(sets))]
+    for v in variants:
+        have = {(s, run): x for (s, vv, run), x in get.items() if vv == v}
+        w = min(have, key=lambda k: have[k])
+        d = {k: x - get[(k[0], "none", k[1])] for k, x in have.items()}
+        dk = min(d, key=lambda k: d[k])
+        cells = []
+        for s in sets:
+            mine = [x for (ss, _), x in have.items() if ss == s]
+            md = [x for (ss, _), x in d.items() if ss == s]
+            cells.append(f"{min(mine):.4f} / {sum(md) / len(md):+.4f}")
+        lines.append(
+            f"| {v} | {have[w]:.4f} ({w[0]} {w[1]}) | {d[dk]:+.4f} ({dk[0]} {dk[1]}) | "
+            + " | ".join(cells)
+            + " |"
+        )
+    return "\n".join(lines)
+
+
 def table(results: list[dict[str, Any]]) -> str:
     """Per variant: R per world/run (columns), the worst case and where it is, and the
     change of the worst case against ``none``."""
     runs = ["cal160", "v200", "v100", "acc160", "stop160", "dec160"]
-    sets = [(i, r["world"]) for i, r in enumerate(results)]
+    sets = [(i, r.get("set", r["world"])) for i, r in enumerate(results)]
     variants = list(dict.fromkeys(row["variant"] for r in results for row in r["rows"]))
     get = {(i, row["variant"], row["run"]): row["r"] for i, r in enumerate(results) for row in r["rows"]}
     head = "| variant | worst R (run) | min delta vs none (run) | " + " | ".join(
-        f"{w}{i} {run}" for i, w in sets for run in runs
+        f"{w} {run}" for i, w in sets for run in runs
     )
     lines = [head + " |", "|" + "---|" * (3 + len(sets) * len(runs))]
     for v in variants:
@@ -114,8 +152,8 @@ def table(results: list[dict[str, Any]]) -> str:
         dk = min(deltas, key=lambda k: deltas[k])
         cells = " | ".join("-" if x is None else f"{x:.4f}" for x in vals.values())
         lines.append(
-            f"| {v} | {have[worst_k]:.4f} ({worst_k[1]}{worst_k[0]} {worst_k[2]}) | "
-            f"{deltas[dk]:+.4f} ({dk[1]}{dk[0]} {dk[2]}) | {cells} |"
+            f"| {v} | {have[worst_k]:.4f} ({worst_k[1]} {worst_k[2]}) | "
+            f"{deltas[dk]:+.4f} ({dk[1]} {dk[2]}) | {cells} |"
         )
     return "\n".join(lines)
 
@@ -125,12 +163,15 @@ def main() -> None:
     ap.add_argument("out", type=Path, nargs="+", help="campaign folder(s) of samples.accuracy")
     ap.add_argument("--variants", default=DEFAULT_VARIANTS, help="BANDS:LO-HI:PRIOR_SD, comma-separated")
     ap.add_argument("--tables", action="store_true", help="only print the table of existing sweeps")
+    ap.add_argument(
+        "--compact", action="store_true", help="one line per variant: worst cases and mean changes"
+    )
     a = ap.parse_args()
     if a.tables:
         results = [json.loads((o / "equalizer_sweep.json").read_text()) for o in a.out]
     else:
         results = [sweep(o, [parse_variant(v) for v in a.variants.split(",")]) for o in a.out]
-    print(table(results))
+    print(compact(results) if a.compact else table(results))
 
 
 if __name__ == "__main__":

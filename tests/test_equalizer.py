@@ -71,6 +71,13 @@ def test_planted_gain_and_phase_are_recovered_and_predict_held_out_folds(
     assert fit.r_fit_after > 0.999
 
 
+def test_two_runs_fit_one_equalizer(planted: tuple[Coach10Params, CalibrationRun]) -> None:
+    start, run = planted
+    fit = fit_equalizer_runs([run, run], start, 0.0, SETTINGS)
+    np.testing.assert_allclose(fit.equalizer.gain, PLANTED.gain, atol=0.01)
+    assert fit.holdout == "folds" and fit.r_holdout_after > 0.999
+
+
 def test_held_out_points_are_the_calibrations_windows_when_it_used_windows(
     planted: tuple[Coach10Params, CalibrationRun],
 ) -> None:

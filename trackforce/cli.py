@@ -293,7 +293,7 @@ def calibrate(
         bool | None,
         typer.Option(
             "--equalizer/--no-equalizer",
-            help="also fit the output correction G(f) in Hz after the parameters (default: off, "
+            help="also fit the output correction G(f) in Hz after the parameters (default: on, "
             "docs/accuracy.md 'Equalizer')",
         ),
     ] = None,
