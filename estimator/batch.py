@@ -315,7 +315,7 @@ def causal_profile(
     spec = config.spec
     if config.equalizer is not None:
         raise ParameterError(
-            "the equalizer is zero-phase (it looks ahead about ten periods of its lowest band): "
+            "the equalizer is zero-phase (its kernel looks ahead in time, ~1-2 s): "
             "batch only; estimate causally without it"
         )
     u = spec.inputs(forces)

@@ -14,8 +14,8 @@ before it is gridded to distance: ``n`` log-spaced bands between two edges
 band's centre, w_k raised-cosine hats in log f between the neighbouring
 centres (G is smooth, and exactly 1 below the lowest edge and above the
 highest).  Applied zero-phase, by FFT over the whole record (batch only: the
-phases it fits are those of the zero-phase chain; a causal, streaming version
-would need a look-ahead of about ten periods of its lowest band).
+phases it fits are those of the zero-phase chain; a streaming version would
+need a look-ahead of ~1-2 s: docs/accuracy.md "Equalizer").
 
 G is linear in (Re c_k, Im c_k): the fit is a ridge least squares of the
 reference against the estimate's basis columns (each basis gridded and
@@ -104,13 +104,28 @@ class EqualizerSettings:
         }
 
 
-#: what calibrate fits unless told otherwise: 6 bands 0.5-25 Hz, prior sd 0.3, chosen by the
-#: worst case over worlds A and B, both dev seed sets and every run (docs/accuracy.md
-#: "Equalizer": 0.9661 against 0.9644 without; 22 variants, sd 0.3 / 1 / 3 and 0.5-30 Hz a tie)
-DEFAULT_SETTINGS = EqualizerSettings(6, 0.5, 25.0, 0.3)
-#: whether ``trackforce calibrate`` fits (and writes) an equalizer by default: yes, it raised the
-#: worst case and no run lost more than 0.0001 of R (docs/accuracy.md "Equalizer")
-EQUALIZE_DEFAULT = True
+#: what calibrate fits unless told otherwise: 8 bands, coarse below 6.5 Hz (a factor ~1.9 each)
+#: and finer above (~1.4: world B's carbody bending sits at 10.6 Hz), 0.5-25 Hz, prior sd 1;
+#: chosen by the worst case over worlds A and B, both dev seed sets and every run
+#: (docs/accuracy.md "Equalizer": 0.9660 against 0.9644 without, a tie with 6 log-spaced bands'
+#: 0.9661; the next worst, world B's, decided: 0.9669 against 0.9662)
+DEFAULT_SETTINGS = EqualizerSettings.of_edges((0.5, 0.95, 1.8, 3.5, 6.5, 9.0, 12.5, 17.0, 25.0), 1.0)
+#: the models ``trackforce calibrate`` fits (and writes) an equalizer for by default: the default
+#: model, where it raised the worst case and no run lost more than 0.0001 of R (docs/accuracy.md
+#: "Equalizer"); not the paper's halfcoach3, calibrated as the paper did (nor halfcoach5, not
+#: measured with it); ``calibrate --equalizer`` fits one for any model
+EQUALIZE_MODELS: tuple[str, ...] = ("coach10",)
+
+
+def equalize_default(model: str) -> bool:
+    """Whether ``calibrate`` fits an equalizer for ``model`` unless told otherwise.
+
+    Examples
+    --------
+    >>> equalize_default("coach10"), equalize_default("halfcoach3")
+    (True, False)
+    """
+    return model in EQUALIZE_MODELS
 
 
 @dataclass(frozen=True)

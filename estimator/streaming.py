@@ -80,7 +80,7 @@ class StreamingEstimator:
     ) -> None:
         if config.equalizer is not None:
             raise ParameterError(
-                "the equalizer is zero-phase (it looks ahead about ten periods of its lowest band): "
+                "the equalizer is zero-phase (its kernel looks ahead in time, ~1-2 s): "
                 "batch only; stream without it"
             )
         self.config, self.geometry, self.params, self.fs = config, geometry, params, float(fs_hz)

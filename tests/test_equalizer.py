@@ -17,7 +17,14 @@ from typer.testing import CliRunner
 from estimator.bands import bandpass
 from estimator.batch import estimate_prepared, estimate_profile
 from estimator.calibration import TRANSFER_KMH, CalibrationRun, _problems, fit_equalizer_runs
-from estimator.correction import Equalizer, EqualizerFit, EqualizerSettings, basis_outputs, ridge_solve
+from estimator.correction import (
+    DEFAULT_SETTINGS,
+    Equalizer,
+    EqualizerFit,
+    EqualizerSettings,
+    basis_outputs,
+    ridge_solve,
+)
 from estimator.metrics import compare
 from estimator.models.coach10 import Coach10Params
 from estimator.profile import EstimateConfig, Geometry
@@ -229,9 +236,9 @@ def test_calibrate_with_equalizer_then_estimate_with_and_without_it(run160: Path
         app, ["calibrate", str(run160), "--model", "halfcoach3", "--equalizer", "--out", str(out)]
     )
     assert res.exit_code == 0, res.output
-    assert "equalizer (6x0.7-20Hz" in res.output and "held out (folds)" in res.output
+    assert f"equalizer ({DEFAULT_SETTINGS.label()})" in res.output and "held out (folds)" in res.output
     eq = load_equalizer(out)
-    assert eq is not None and eq.n_bands == 6
+    assert eq is not None and eq.edges_hz == DEFAULT_SETTINGS.edges_hz
     step = {}
     est = {}
     for flags in ([], ["--no-equalizer"], ["--streaming"]):

@@ -293,8 +293,8 @@ def calibrate(
         bool | None,
         typer.Option(
             "--equalizer/--no-equalizer",
-            help="also fit the output correction G(f) in Hz after the parameters (default: on, "
-            "docs/accuracy.md 'Equalizer')",
+            help="also fit the output correction G(f) in Hz after the parameters (default: on for "
+            "coach10, off for the others; docs/accuracy.md 'Equalizer')",
         ),
     ] = None,
 ) -> None:

@@ -17,7 +17,7 @@ from estimator.calibration import (
     fit_equalizer_runs,
     static_load_n,
 )
-from estimator.correction import EQUALIZE_DEFAULT, EqualizerSettings
+from estimator.correction import EqualizerSettings, equalize_default
 from estimator.gridding import to_grid
 from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig
@@ -86,13 +86,13 @@ def calibrate_run(
 ) -> CalibrationResult:
     """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or
     the defaults.  Several run folders are fitted together, one parameter set for all.
-    ``equalize`` (None: ``EQUALIZE_DEFAULT``): then fit the output correction too
+    ``equalize`` (None: :func:`estimator.correction.equalize_default`, on for the default model): then fit the output correction too
     (:func:`estimator.calibration.fit_equalizer_runs`, ``equalizer`` its settings)."""
     dirs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
     start, runs = calibration_runs(dirs, model, params_path, band)
     try:
         result = calibrate_runs(runs, start=start, names=fit, bounded=bounded)
-        if EQUALIZE_DEFAULT if equalize is None else equalize:
+        if equalize_default(result.model) if equalize is None else equalize:
             result = replace(
                 result, equalizer=fit_equalizer_runs(runs, result.params, result.lag_m, equalizer)
             )

@@ -16,7 +16,7 @@ from trackforce.stages.export import export_campaign
 from trackforce.stages.report import report_campaign, report_run
 from trackforce.stages.view import Target, view, view_run
 from trackforce.tables import calibration_table, metrics_table
-from trackforce.vehicle import write_vehicle
+from trackforce.vehicle import equalizer_summary, write_vehicle
 
 Rows = list[tuple[str, dict[str, Any]]]
 
@@ -58,6 +58,8 @@ def run_demo(
     echo(f"\ncalibrating the default model on {cal_dir.name} (the calibration run) ...")
     result = calibrate_run(cal_dir)
     echo(calibration_table(result))
+    if result.equalizer is not None:
+        echo(equalizer_summary(result.equalizer))
     vehicle = write_vehicle(result, cal_dir, out / "VEHICLE.toml")
     echo(f"wrote {vehicle}\n")
 
