@@ -11,6 +11,7 @@ import scipy.signal
 from estimator.bands import Band, bandpass
 from estimator.causal_band import CausalBand, delay_from_bins_m
 from estimator.causal_gaps import causal_restarts, causal_settle_s, fill_dropouts, hold_nan, settle_note
+from estimator.correction import CausalEqualizer, equalizer_notes
 from estimator.gaps import bridge, fill_gaps, nan_runs
 from estimator.gridding import Gridder
 from estimator.inputs import SETTLE_SHARE, ModelInputs, prepare_inputs, sample_rate_hz
@@ -27,7 +28,6 @@ from estimator.profile import (
     finish_profile,
     make_plan,
 )
-from schemas.errors import ParameterError
 
 
 def estimate_profile(
@@ -313,11 +313,6 @@ def causal_profile(
     most ``max_gap_s`` + the AR context, as the streaming run holds back); the speed, when derived, is the causal
     0.5 s low-pass of the backward difference of distance."""
     spec = config.spec
-    if config.equalizer is not None:
-        raise ParameterError(
-            "the equalizer is zero-phase (its kernel looks ahead in time, ~1-2 s): "
-            "batch only; estimate causally without it"
-        )
     u = spec.inputs(forces)
     fixed = None if config.line_hz == "auto" else config.line_hz
     plan = make_plan(params, geometry, config, fs, fixed)  # type: ignore[arg-type]
@@ -333,6 +328,8 @@ def causal_profile(
     u = lines.apply(u)
     line_hz = lines.line_hz
     y, _ = plan.model.apply(u)
+    if config.equalizer is not None:  # its causal part, as the streaming run applies it
+        y = CausalEqualizer(config.equalizer, fs, y.shape[0]).push(y)
     if speed_mps is not None:
         speed = hold_nan(np.asarray(speed_mps, dtype=np.float64)[None, :], np.zeros(1))[0]
     else:
@@ -351,6 +348,7 @@ def causal_profile(
         settle_note(config, causal_settle_s(config, spec, params, fs)),
         f"causal run: measured delay {delay:.2f} m (group delay at the band centre: {nominal:.2f} m)",
     ]
+    notes += equalizer_notes(config)
     if band.restarts:
         notes.append(f"filters restarted after {band.restarts} stop(s)")
     notes += lines.notes()

@@ -13,9 +13,11 @@ before it is gridded to distance: ``n`` log-spaced bands between two edges
 (``edges_hz``), each with a gain g_k and a phase phi_k that G takes at the
 band's centre, w_k raised-cosine hats in log f between the neighbouring
 centres (G is smooth, and exactly 1 below the lowest edge and above the
-highest).  Applied zero-phase, by FFT over the whole record (batch only: the
-phases it fits are those of the zero-phase chain; a streaming version would
-need a look-ahead of ~1-2 s: docs/accuracy.md "Equalizer").
+highest).  Applied zero-phase, by FFT over the whole record, in the batch
+(the phases it fits are those of the zero-phase chain); the causal and the
+streaming estimate apply the causal part of its impulse response
+(:class:`CausalEqualizer`, 5 s, no look-ahead: measured within 0.0006 of R of
+the zero-phase G on the dev runs, docs/accuracy.md "Equalizer").
 
 G is linear in (Re c_k, Im c_k): the fit is a ridge least squares of the
 reference against the estimate's basis columns (each basis gridded and
@@ -31,11 +33,13 @@ correction, its bases and its solve, and knows no run.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import scipy.fft
+import scipy.signal
 
 from schemas.errors import ParameterError
 
@@ -206,6 +210,12 @@ class Equalizer:
         out = np.fft.irfft(spec * self.response(f)[None, :], axis=1)[:, :n] + ramp
         return out.reshape(y.shape)
 
+    def causal_kernel(self, fs_hz: float) -> np.ndarray:
+        """The causal part (t >= 0, ``CAUSAL_KERNEL_S`` long) of G's impulse response
+        at ``fs_hz``: what a causal (streaming) run applies (docs/accuracy.md
+        "Equalizer": R within 0.0006 of the zero-phase G on the dev runs)."""
+        return _causal_kernel(self, float(fs_hz))
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "version": EQUALIZER_VERSION,
@@ -213,6 +223,42 @@ class Equalizer:
             "gain": list(self.gain),
             "phase_deg": list(self.phase_deg),
         }
+
+
+#: the causal kernel's length [s]: G - 1's impulse response has no energy left beyond it
+#: (below 1e-4 of it beyond 2 s on the dev fits)
+CAUSAL_KERNEL_S = 5.0
+
+
+@functools.lru_cache(maxsize=8)
+def _causal_kernel(eq: Equalizer, fs_hz: float) -> np.ndarray:
+    n = int(round(CAUSAL_KERNEL_S * fs_hz))
+    x = np.zeros(2 * n + 1)
+    x[n] = 1.0
+    h = eq.apply(x, fs_hz)[n:].copy()  # the zero-phase impulse response, t >= 0
+    h.setflags(write=False)
+    return h
+
+
+class CausalEqualizer:
+    """The equalizer on a stream: outputs y (n_rows, m) chunk by chunk through
+    :meth:`Equalizer.causal_kernel` (an FIR, from rest, its input history carried),
+    so that any chunking gives the same result as one call on the whole record."""
+
+    def __init__(self, eq: Equalizer, fs_hz: float, n_rows: int) -> None:
+        self.kernel = eq.causal_kernel(fs_hz)
+        self._hist = np.zeros((n_rows, self.kernel.size - 1))
+
+    def push(self, y: np.ndarray) -> np.ndarray:
+        """The corrected chunk (n_rows, m)."""
+        y = np.asarray(y, dtype=np.float64)
+        if y.shape[1] == 0:
+            return y.copy()
+        k = self._hist.shape[1]
+        x = np.hstack([self._hist, y])
+        out = scipy.signal.oaconvolve(x, self.kernel[None, :], axes=1)[:, k : k + y.shape[1]]
+        self._hist = x[:, x.shape[1] - k :]
+        return out
 
 
 def windows(edges_hz: tuple[float, ...], f_hz: np.ndarray) -> np.ndarray:
@@ -236,12 +282,12 @@ def windows(edges_hz: tuple[float, ...], f_hz: np.ndarray) -> np.ndarray:
 
 
 def _spectrum(y: np.ndarray, fs_hz: float, lo_hz: float) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
-    """(rfft of y (k, n) without its end-to-end ramp, zero-padded; frequencies [Hz];
-    n; the ramp) for the zero-phase correction."""
+    """(rfft of y (k, n) without its end-to-end ramp, zero-padded to an even length
+    (``irfft``'s default); frequencies [Hz]; n; the ramp) for the zero-phase correction."""
     n = y.shape[1]
     ramp = y[:, :1] + (y[:, -1:] - y[:, :1]) * np.linspace(0.0, 1.0, n)[None, :]
     pad = int(np.ceil(10.0 * fs_hz / lo_hz))  # ten periods of the lowest band: its kernel has died out
-    nfft = scipy.fft.next_fast_len(n + pad, real=True)
+    nfft = 2 * scipy.fft.next_fast_len((n + pad + 1) // 2, real=True)  # even: irfft gives it back
     spec = np.fft.rfft(y - ramp, nfft, axis=1)
     return spec, np.fft.rfftfreq(nfft, 1.0 / fs_hz), n, ramp
 
@@ -334,3 +380,14 @@ class EqualizerFit:
             "folds": self.folds,
             "n_effective": self.n_effective,
         }
+
+
+def equalizer_notes(config: Any) -> list[str]:
+    """The causal run's note on the equalizer of ``config`` (an ``EstimateConfig``; none: [])."""
+    eq = getattr(config, "equalizer", None)
+    if eq is None:
+        return []
+    return [
+        f"equalizer applied causally: the causal {CAUSAL_KERNEL_S:g} s of its impulse response "
+        f"({eq.n_bands} bands, {eq.edges_hz[0]:g}-{eq.edges_hz[-1]:g} Hz)"
+    ]

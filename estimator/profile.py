@@ -83,7 +83,8 @@ class EstimateConfig:
     # batch: undo the 0.1 Hz high-pass's phase with a backward pass
     zero_phase_highpass: bool = False
     wheel_circumference_m: float | None = None
-    # batch: the calibrated output correction G(f) applied to the model's output in time
+    # the calibrated output correction G(f) applied to the model's output in time (batch:
+    # zero-phase; causal and streaming: its causal part)
     # (estimator.correction; None: none, the model alone)
     equalizer: Equalizer | None = None
 

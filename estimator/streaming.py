@@ -10,6 +10,7 @@ import scipy.signal
 
 from estimator.causal_band import CausalBand, delay_from_bins_m
 from estimator.causal_gaps import DropoutFill, Released, causal_settle_s, hold_nan, settle_note
+from estimator.correction import CausalEqualizer, equalizer_notes
 from estimator.gridding import Gridder
 from estimator.inputs import extend_forward
 from estimator.line_follow import line_follower
@@ -78,11 +79,6 @@ class StreamingEstimator:
     def __init__(
         self, params: VehicleParams, geometry: Geometry, config: EstimateConfig, fs_hz: float
     ) -> None:
-        if config.equalizer is not None:
-            raise ParameterError(
-                "the equalizer is zero-phase (its kernel looks ahead in time, ~1-2 s): "
-                "batch only; stream without it"
-            )
         self.config, self.geometry, self.params, self.fs = config, geometry, params, float(fs_hz)
         first_line = None if config.line_hz == "auto" else config.line_hz
         self.plan = make_plan(params, geometry, config, self.fs, first_line)  # type: ignore[arg-type]
@@ -102,6 +98,12 @@ class StreamingEstimator:
         self._v_z: np.ndarray | None = None
         self._last_d: float | None = None
         self._grid = Gridder(self.plan.model.n_out, self.plan.d0, config.step_m)
+        # the equalizer's causal part (estimator.correction), its input history carried
+        self._eq = (
+            None
+            if config.equalizer is None
+            else CausalEqualizer(config.equalizer, self.fs, self.plan.model.n_out)
+        )
         self._band = CausalBand(self.plan)
         self._hist_d: np.ndarray | None = None
         # the model restarts after a long dropout and at the stream's start (from rest,
@@ -160,6 +162,8 @@ class StreamingEstimator:
         u = u - self._u0[:, None]
         u = self._lines.apply(u)
         y, self._z_model = self.plan.model.apply(u, self._z_model)
+        if self._eq is not None:
+            y = self._eq.push(y)
         speed = self._speed(time_ns, d, rel.speed_mps)
         self._count_lookahead(rel.held, speed)
         bad_t |= ~(speed >= max(cfg.min_speed_mps, 1e-3))
@@ -319,6 +323,7 @@ class StreamingEstimator:
             f"dropout fill look-ahead: up to {ahead_s:.3f} s ({ahead_m:.1f} m), mean {mean_s:.4f} s "
             f"(bound {self.lookahead_bound_s:.3f} s)",
         ]
+        notes += equalizer_notes(self.config)
         if self._band.restarts:
             notes.append(f"filters restarted after {self._band.restarts} stop(s)")
         notes += self._lines.notes()

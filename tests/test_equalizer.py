@@ -1,6 +1,7 @@
 """The equalizer (estimator/correction.py): a planted gain/phase distortion of a
 simulated estimate chain is recovered, its held-out checks, the VEHICLE.toml
-[equalizer] round trip and its bad inputs, estimate with and without it."""
+[equalizer] round trip and its bad inputs, estimate with and without it, batch
+and streaming (its causal part, equal to the causal batch)."""
 
 from __future__ import annotations
 
@@ -18,7 +19,9 @@ from estimator.bands import bandpass
 from estimator.batch import estimate_prepared, estimate_profile
 from estimator.calibration import TRANSFER_KMH, CalibrationRun, _problems, fit_equalizer_runs
 from estimator.correction import (
+    CAUSAL_KERNEL_S,
     DEFAULT_SETTINGS,
+    CausalEqualizer,
     Equalizer,
     EqualizerFit,
     EqualizerSettings,
@@ -137,6 +140,12 @@ def test_equalizer_response_and_bases_agree() -> None:
         c * b for c, b in zip(PLANTED.coefficients, basis_outputs(PLANTED.edges_hz, fs, y), strict=True)
     )
     np.testing.assert_allclose(direct, via_bases, atol=1e-12 * np.abs(y).max())
+    # the impulse response does not depend on the record's length (odd FFT lengths included)
+    ref = PLANTED.apply(np.eye(1, 20001, 10000)[0], fs)[10000:10600]
+    for n in (2500, 2501, 3333, 12345):
+        np.testing.assert_allclose(
+            PLANTED.apply(np.eye(1, n, n // 2)[0], fs)[n // 2 : n // 2 + 600], ref, atol=2e-5
+        )
     # G = 1 below the lowest edge and above the highest: a 0.3 Hz and a 40 Hz sine pass unchanged
     for f in (0.3, 40.0):
         s = np.sin(2 * np.pi * f * t)
@@ -213,14 +222,48 @@ def test_bad_equalizer_tables_are_refused_naming_the_file(
     assert str(path) in str(info.value)
 
 
-def test_causal_and_streaming_estimates_refuse_the_zero_phase_equalizer() -> None:
+@pytest.mark.parametrize("chunking", [37, 1000, 7777])
+def test_streaming_with_the_equalizer_equals_the_causal_batch(chunking: int) -> None:
+    """The streaming estimator applies the equalizer's causal part chunk by chunk (its
+    input history carried) as ``estimate_profile(causal=True)`` does on the whole record."""
+    fs = 1000.0
+    n = 60_000
+    t = np.arange(n, dtype=np.int64) * 1_000_000
+    rng = np.random.default_rng(11)
+    f = 55e3 + 3e3 * rng.standard_normal((4, n)).cumsum(axis=1) / 30.0
+    d = 40.0 * t / 1e9
     config = EstimateConfig(equalizer=PLANTED, line_hz=None)
-    t = np.arange(20000) * 1_000_000
-    f = np.full((4, t.size), 50e3)
-    with pytest.raises(ParameterError, match="batch only"):
-        estimate_profile(t, f, 40.0 * t / 1e9, None, Coach10Params(), Geometry(), config, causal=True)
-    with pytest.raises(ParameterError, match="batch only"):
-        StreamingEstimator(Coach10Params(), Geometry(), config, 1000.0)
+    params, geo = Coach10Params(), Geometry()
+    causal = estimate_profile(t, f, d, None, params, geo, config, causal=True)
+    plain = estimate_profile(t, f, d, None, params, geo, replace(config, equalizer=None), causal=True)
+    st = StreamingEstimator(params, geo, config, fs)
+    chunks = [
+        st.push(t[i : i + chunking], f[:, i : i + chunking], d[i : i + chunking], None)
+        for i in range(0, n, chunking)
+    ]
+    chunks.append(st.finish())
+    s = st.assemble(chunks)
+    ok = causal.valid
+    assert ok.mean() > 0.7 and np.array_equal(s.valid, causal.valid)
+    scale = np.nanmax(np.abs(causal.estimate_mm))
+    assert np.max(np.abs(s.estimate_mm[ok] - causal.estimate_mm[ok])) <= 1e-9 * scale
+    assert np.max(np.abs(causal.estimate_mm[ok] - plain.estimate_mm[ok])) > 0.05 * scale  # it is applied
+    assert any("equalizer applied causally" in x for x in s.notes + causal.notes)
+
+
+def test_causal_kernel_is_the_zero_phase_response_from_time_zero() -> None:
+    fs = 250.0
+    h = PLANTED.causal_kernel(fs)
+    assert h.size == int(CAUSAL_KERNEL_S * fs) + 1
+    x = np.zeros(4001)
+    x[2000] = 1.0
+    np.testing.assert_allclose(PLANTED.apply(x, fs)[2000 : 2000 + h.size], h, atol=1e-5)
+    y = np.random.default_rng(2).normal(size=(2, 3000))
+    eqf = CausalEqualizer(PLANTED, fs, 2)
+    parts = [eqf.push(y[:, a:b]) for a, b in ((0, 1), (1, 700), (700, 700), (700, 3000))]
+    whole = CausalEqualizer(PLANTED, fs, 2).push(y)
+    np.testing.assert_allclose(np.hstack(parts), whole, atol=1e-12)
+    np.testing.assert_allclose(whole[0], np.convolve(y[0], h)[:3000], atol=1e-12)
     assert EstimateConfig().equalizer is None  # seed mode: the model alone
     assert EstimateConfig(equalizer=PLANTED).to_dict()["equalizer"]["gain"] == list(PLANTED.gain)
 
@@ -253,8 +296,8 @@ def test_calibrate_with_equalizer_then_estimate_with_and_without_it(run160: Path
     assert any("equalizer applied" in n for n in step["on"]["notes"])
     assert step["--no-equalizer"]["equalizer"] is None
     assert any("turned off" in n for n in step["--no-equalizer"]["notes"])
-    assert step["--streaming"]["equalizer"] is None
-    assert any("not applied in the streaming run" in n for n in step["--streaming"]["notes"])
+    assert step["--streaming"]["equalizer"]["gain"] == list(eq.gain)  # its causal part
+    assert any("equalizer applied causally" in n for n in step["--streaming"]["notes"])
     assert est["on"].shape == est["--no-equalizer"].shape
     ok = np.isfinite(est["on"]) & np.isfinite(est["--no-equalizer"])
     assert np.abs(est["on"][ok] - est["--no-equalizer"][ok]).max() > 1e-3  # it changed the estimate

@@ -253,7 +253,7 @@ def estimate(
         bool,
         typer.Option(
             "--equalizer/--no-equalizer",
-            help="apply the output correction of --params, if it has one (batch only; default: on)",
+            help="apply the output correction of --params, if it has one (streaming: its causal part; default: on)",
         ),
     ] = True,
 ) -> None:

@@ -132,7 +132,7 @@ def equalizer_toml(fit: EqualizerFit) -> list[str]:
     sd = np.asarray(fit.sd).reshape(-1, 2)
     lines = [
         "# output correction G(f) in time frequency, applied to the model's output before it is",
-        "# gridded (batch; `estimate --no-equalizer` turns it off): G = gain * exp(i phase) at each",
+        "# gridded (`estimate --no-equalizer` turns it off; streaming: its causal part): G = gain * exp(i phase) at each",
         "# band's centre, smooth between centres (raised-cosine in log f), 1 outside edges_hz",
         "[equalizer]",
         f"version = {EQUALIZER_VERSION}",

@@ -90,15 +90,12 @@ def estimate_run(
     streaming: the causal on-board computation, fed in chunks of ``chunk_s``
     seconds; its known delay is in the provenance and in metrics.json.
     equalizer: apply the output correction of ``params_path`` if it has one
-    (batch only: a streaming run leaves it out, and its provenance says so).
+    (batch: zero-phase; streaming: its causal part).
     """
     model_name, params = load_vehicle(params_path, model)
     eq = load_equalizer(params_path) if equalizer else None
     eq_note = None
-    if eq is not None and streaming:
-        eq_note = "the file's equalizer is zero-phase (batch only): not applied in the streaming run"
-        eq = None
-    elif not equalizer and load_equalizer(params_path) is not None:
+    if not equalizer and load_equalizer(params_path) is not None:
         eq_note = "the file's equalizer was turned off (--no-equalizer)"
     config = EstimateConfig(model=model_name, band=parse_band(band), notches=notches, equalizer=eq)
     run, profile, odo_source = compute_profile(
