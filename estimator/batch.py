@@ -11,6 +11,7 @@ import scipy.signal
 from estimator.bands import Band, bandpass
 from estimator.causal_band import CausalBand, delay_from_bins_m
 from estimator.causal_gaps import causal_restarts, causal_settle_s, fill_dropouts, hold_nan, settle_note
+from estimator.correction import CausalEqualizer, equalizer_notes
 from estimator.gaps import bridge, fill_gaps, nan_runs
 from estimator.gridding import Gridder
 from estimator.inputs import SETTLE_SHARE, ModelInputs, prepare_inputs, sample_rate_hz
@@ -132,6 +133,12 @@ def estimate_prepared(
     y, _ = plan.model.apply(u)
     if config.zero_phase_highpass:
         y = undo_highpass_phase(y, fs / q, config.highpass_hz)
+    if config.equalizer is not None:  # the calibrated correction G(f), zero-phase, in time
+        y = config.equalizer.apply(y, fs / q)
+        notes.append(
+            f"equalizer applied: {config.equalizer.n_bands} bands, {config.equalizer.edges_hz[0]:g}-"
+            f"{config.equalizer.edges_hz[-1]:g} Hz"
+        )
     k0, vals, badg = grid_whole(plan, config.step_m, y, dist, t_rel, speed, bad_t)
     raw = vals[0]
     valid = ~badg & np.isfinite(raw)
@@ -322,6 +329,8 @@ def causal_profile(
     u = u - u[:, :1]
     line_hz = lines.line_hz
     y, _ = plan.model.apply(u)
+    if config.equalizer is not None:  # its causal part, as the streaming run applies it
+        y = CausalEqualizer(config.equalizer, fs, y.shape[0]).push(y)
     if speed_mps is not None:
         speed = hold_nan(np.asarray(speed_mps, dtype=np.float64)[None, :], np.zeros(1))[0]
     else:
@@ -340,6 +349,7 @@ def causal_profile(
         settle_note(config, causal_settle_s(config, spec, params, fs)),
         f"causal run: measured delay {delay:.2f} m (group delay at the band centre: {nominal:.2f} m)",
     ]
+    notes += equalizer_notes(config)
     if band.restarts:
         notes.append(f"filters restarted after {band.restarts} stop(s)")
     notes += lines.notes()

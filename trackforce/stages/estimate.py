@@ -21,7 +21,7 @@ from ingest.run_reader import RunData
 from schemas.errors import ConfigError, ParameterError
 from schemas.tables import META_PROVENANCE, read_json_meta, schema_metadata
 from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
-from trackforce.vehicle import load_vehicle
+from trackforce.vehicle import load_equalizer, load_vehicle
 
 
 def compute_profile(
@@ -86,6 +86,7 @@ def estimate_run(
     notches: bool | None = None,
     lines: bool | None = None,
     line_handling: LineHandling | None = None,
+    equalizer: bool = True,
 ) -> Path:
     """Estimate the profile of one run -> ``RUN_DIR/profile.parquet``.
 
@@ -93,10 +94,20 @@ def estimate_run(
     seconds; its known delay is in the provenance and in metrics.json.
     notches, lines, line_handling: the line removals (:class:`EstimateConfig`;
     None: the model's defaults).
+    equalizer: apply the output correction of ``params_path`` if it has one
+    (batch: zero-phase; streaming: its causal part).
     """
     model_name, params = load_vehicle(params_path, model)
+    eq = load_equalizer(params_path) if equalizer else None
+    eq_note = None
+    if not equalizer and load_equalizer(params_path) is not None:
+        eq_note = "the file's equalizer was turned off (--no-equalizer)"
     config = EstimateConfig(
-        model=model_name, band=parse_band(band), notches=notches, **line_settings(lines, line_handling)
+        model=model_name,
+        band=parse_band(band),
+        notches=notches,
+        equalizer=eq,
+        **line_settings(lines, line_handling),
     )
     run, profile, odo_source = compute_profile(
         run_dir, params, config, chunk_s=chunk_s if streaming else None
@@ -123,7 +134,7 @@ def estimate_run(
             chunk_s=chunk_s if streaming else None,
             delay_m=profile.delay_m,
             masked_share=profile.masked_share,
-            notes=profile.notes,
+            notes=profile.notes + ([eq_note] if eq_note else []),
         )
     ]
     meta = schema_metadata(
