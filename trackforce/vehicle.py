@@ -25,6 +25,16 @@ from schemas import atomic
 from schemas.errors import ConfigError, ParameterError
 
 
+def _read_toml(path: Path) -> dict[str, Any]:
+    """A VEHICLE.toml's document (exit 2 naming the file if it is missing or not TOML)."""
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError("parameter file not found", file=path) from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"not valid TOML: {exc}", file=path) from None
+
+
 def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, VehicleParams]:
     """(model name, parameters) from a VEHICLE.toml: ``model = "..."`` and a
     ``[params]`` table (or top-level keys).  ``model`` given here must agree
@@ -32,12 +42,7 @@ def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, Vehi
     if path is None:
         name = model or DEFAULT_MODEL
         return name, default_params(name)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError("parameter file not found", file=path) from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"not valid TOML: {exc}", file=path) from None
+    doc = _read_toml(path)
     file_model = doc.get("model")
     if file_model is not None and model is not None and file_model != model:
         raise ConfigError(
@@ -160,12 +165,7 @@ def load_equalizer(path: Path | None) -> Equalizer | None:
     """The ``[equalizer]`` table of a VEHICLE.toml (None: no file, or no such table)."""
     if path is None:
         return None
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError("parameter file not found", file=path) from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"not valid TOML: {exc}", file=path) from None
+    doc = _read_toml(path)
     table = doc.get("equalizer")
     if table is None:
         return None
