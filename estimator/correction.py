@@ -108,12 +108,13 @@ class EqualizerSettings:
         }
 
 
-#: what calibrate fits unless told otherwise: 8 bands, coarse below 6.5 Hz (a factor ~1.9 each)
-#: and finer above (~1.4: world B's carbody bending sits at 10.6 Hz), 0.5-25 Hz, prior sd 1;
-#: chosen by the worst case over worlds A and B, both dev seed sets and every run
-#: (docs/accuracy.md "Equalizer": 0.9660 against 0.9644 without, a tie with 6 log-spaced bands'
-#: 0.9661; the next worst, world B's, decided: 0.9669 against 0.9662)
-DEFAULT_SETTINGS = EqualizerSettings.of_edges((0.5, 0.95, 1.8, 3.5, 6.5, 9.0, 12.5, 17.0, 25.0), 1.0)
+#: what calibrate fits unless told otherwise: 6 log-spaced bands, 0.5-25 Hz (a factor ~1.9 each),
+#: prior sd 1; chosen by the worst case over worlds A and B, both dev seed sets and every run
+#: (docs/accuracy.md "Equalizer": 0.9660 against 0.9644 without).  The branch's 8-band layout
+#: (0.5/0.95/1.8/3.5/6.5/9/12.5/17/25 Hz) tied on the worst case (0.9660) and won only on world
+#: B's next worst (0.9669 against 0.9663) with a band centred on world B's own carbody bending
+#: (10.6 Hz): a layout fitted to one simulator, so the coordinator took the plain log spacing
+DEFAULT_SETTINGS = EqualizerSettings(6, 0.5, 25.0, 1.0)
 #: the models ``trackforce calibrate`` fits (and writes) an equalizer for by default: the default
 #: model, where it raised the worst case and no run lost more than 0.0001 of R (docs/accuracy.md
 #: "Equalizer"); not the paper's halfcoach3, calibrated as the paper did (nor halfcoach5, not
