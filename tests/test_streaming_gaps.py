@@ -143,6 +143,18 @@ def _stream(params, cfg, t, f, d, v, size: int | np.ndarray):
     return st, chunks, st.assemble(chunks)
 
 
+def _assert_streams_as_batch(params, cfg, t, f, d, v, batch, sizes):
+    """Streaming ``f`` in every chunking of ``sizes`` masks exactly what ``batch``
+    masks and gives its estimate (to 1e-9 of its peak); returns the last run."""
+    for size in sizes:
+        st, _, s = _stream(params, cfg, t, f, d, v, size)
+        np.testing.assert_array_equal(s.valid, batch.valid)
+        ok = batch.valid
+        scale = np.nanmax(np.abs(batch.estimate_mm))
+        assert np.max(np.abs(s.estimate_mm[ok] - batch.estimate_mm[ok])) <= 1e-9 * scale
+        yield st, s
+
+
 def test_streaming_fill_recovers_the_signal_as_batch_does() -> None:
     """Three 40 ms dropouts: streaming now fills them (unmasked) and its
     estimate stays as close to the clean run's as the batch's does; the
@@ -182,12 +194,7 @@ def test_streaming_equals_causal_batch_with_cuts_in_gaps_and_lookahead() -> None
     params = HalfCoach5Params()
     batch = estimate_profile(t, g, d, v, params, Geometry(), CFG, causal=True)
     cuts = _inside_gaps_and_lookahead(g, rng)
-    for size in (cuts, 997, t.size):
-        st, _, s = _stream(params, CFG, t, g, d, v, size)
-        np.testing.assert_array_equal(s.valid, batch.valid)
-        ok = batch.valid
-        scale = np.nanmax(np.abs(batch.estimate_mm))
-        assert np.max(np.abs(s.estimate_mm[ok] - batch.estimate_mm[ok])) <= 1e-9 * scale
+    for st, s in _assert_streams_as_batch(params, CFG, t, g, d, v, batch, (cuts, 997, t.size)):
         assert s.delay_m == pytest.approx(batch.delay_m, rel=1e-9)  # measured on the filled run
         assert 0 < st.lookahead[0] <= st.lookahead_bound_s
     # only the long dropout is masked now (with its settle): 3.2 % of the profile
@@ -317,12 +324,7 @@ def test_streaming_equals_causal_batch_with_the_models_settling_and_look_back() 
         batch = estimate_profile(t, g, d, v, params, Geometry(), cfg, causal=True)
         rear = int(np.searchsorted(d, d[30_299] + 2 * params.l_b))
         cuts = np.array([1000, 30_150, 30_300, rear - 3, rear + 5, 45_000])
-        for size in (cuts, 997, t.size):
-            st, _, s = _stream(params, cfg, t, g, d, v, size)
-            np.testing.assert_array_equal(s.valid, batch.valid)
-            ok = batch.valid
-            scale = np.nanmax(np.abs(batch.estimate_mm))
-            assert np.max(np.abs(s.estimate_mm[ok] - batch.estimate_mm[ok])) <= 1e-9 * scale
+        st, _ = list(_assert_streams_as_batch(params, cfg, t, g, d, v, batch, (cuts, 997, t.size)))[-1]
         t_s = (batch.time_ns - batch.time_ns.min()) / 1e9
         after = (t_s > 30.0) & (t_s < 40.0)
         results[mode] = float(t_s[after & ~batch.valid].max())  # the end of the masked stretch [s]
