@@ -82,12 +82,16 @@ CAL_RATE_HZ = 250.0  # when the estimate itself runs at full rate
 #: a parameter whose posterior sd is above this share of its prior sd is reported unidentified
 UNIDENTIFIED_RATIO = 0.5
 #: speeds [km/h] the calibrated parameters are meant for: the fit band covers D1 at all of them.
-#: 60 (was 90): on a 160 km/h run the slowest target's block reaches 67 m (0.66 Hz), below the
-#: carbody's modes on its secondary; chosen by the worst case over both worlds and both dev seed
-#: sets (90 / 80 / 70 / 60 / 50 / 40: 0.964 / 0.965 / 0.965 / 0.965 / 0.966 / 0.964; 50 costs
-#: world B's cal160 and v200 by up to 0.002, 40 lands world A dev2 in another optimum), and it
-#: puts a user at 80 km/h inside the range (docs/accuracy.md "Calibration that transfers")
-TRANSFER_KMH = (60.0, 220.0)
+#: 50 (was 90, then 60): on a 160 km/h run the slowest target's block reaches 80 m (0.56 Hz),
+#: below the carbody's modes on its secondary; the estimate's low-speed mask starts at the same
+#: speed (``EstimateConfig.min_speed_mps``, tested): below it D1 reaches what no fit saw.  Chosen
+#: by the worst case over both worlds and both dev seed sets: with the whole default (the line
+#: cancellation, the equalizer) 60 / 55 / 50 / 45 gave 0.9713 / 0.9713 / 0.9713 / 0.9711 with the
+#: mask at 45 km/h, and 50 with the mask at 50 km/h 0.9736 (docs/accuracy.md "The worst dev
+#: runs"); before them 90 / 80 / 70 / 60 / 50 / 40: 0.964 / 0.965 / 0.965 / 0.965 / 0.966 / 0.964
+#: (50 cost world B's cal160 and v200 up to 0.002 then, 0.0001 now; 40 lands world A dev2 in
+#: another optimum) ("Calibration that transfers")
+TRANSFER_KMH = (50.0, 220.0)
 #: extend the fit band to shorter wavelengths too (False: only longer; OBJECTIVE "band")
 EXTEND_SHORT = True
 #: prior sd of each log-parameter: its BOUNDS span 4 sd

@@ -62,10 +62,14 @@ class EstimateConfig:
     band: Band = Band.D1
     step_m: float = 0.25
     highpass_hz: float = HIGHPASS_HZ
-    # below this speed D1's longest wavelength (25 m) is under 0.5 Hz, 5x the 0.1 Hz
-    # high-pass, where the model calibrated at speed no longer holds: masked, and
-    # the filters restart after it (docs/estimator.md "Stops and low speed")
-    min_speed_mps: float = 12.5
+    # below this speed (50 km/h) D1's longest wavelength (25 m) is under 0.56 Hz, below
+    # anything the calibration fits (its slowest target speed, TRANSFER_KMH[0] of
+    # estimator.calibration: the two are equal, tested): masked, and the filters restart
+    # after it.  Was 45 km/h (with the fit from 60): 50 with the fit from 50 raised the worst
+    # case over both worlds' dev seed sets 0.9713 -> 0.9736 (world B dev2 stop160 0.9713 ->
+    # 0.9740) for 0.8-1.7 points more masked on the stop runs (docs/accuracy.md "The worst dev
+    # runs"; docs/estimator.md "Stops and low speed")
+    min_speed_mps: float = 50.0 / 3.6
     max_gap_s: float = 0.05  # NaN dropouts up to this long are bridged, longer are masked
     # and so is this long after a masked dropout (the model rings from the fill), when
     # ``gap_settle`` is "fixed" and in the causal/streaming path; "model" (batch): the

@@ -247,13 +247,13 @@ def test_a_run_below_the_transfer_speeds_is_fitted_in_its_own_d1_too() -> None:
     from estimator.profile import EstimateConfig, Geometry
 
     rng = np.random.default_rng(7)
-    v_mps = 0.85 * TRANSFER_KMH[0] / 3.6  # below the range, above the low-speed mask (45 km/h)
+    v_mps = 0.85 * TRANSFER_KMH[0] / 3.6  # below the range (a user's lower low-speed mask, below)
     n, fs = 90_000, 1000.0
     t = (np.arange(n) * (1e9 / fs)).astype(np.int64)
     v = np.full(n, v_mps)
     d = np.cumsum(v) / fs
     f = 55e3 + 3e3 * rng.standard_normal((4, n)).cumsum(axis=1) / 20.0
-    cfg = EstimateConfig(model="coach10", line_hz=None)
+    cfg = EstimateConfig(model="coach10", line_hz=None, min_speed_mps=0.5 * v_mps)
     p0 = Coach10Params()
     grid = estimate_profile(t, f, d, v, p0, Geometry(), cfg)
     level = np.cumsum(rng.standard_normal(grid.chainage_m.size)) * 0.05

@@ -48,3 +48,12 @@ def test_seed_mode_is_the_papers_model_with_table2() -> None:
         "c2": 38.2e3,
     }
     assert DEFAULT_MODEL in MODELS
+
+
+def test_the_estimate_masks_below_the_slowest_speed_the_calibration_fits() -> None:
+    """Below the calibration's slowest target speed D1 reaches frequencies no fit saw: the
+    low-speed mask starts there (docs/accuracy.md "The worst dev runs")."""
+    from estimator.calibration import TRANSFER_KMH
+    from estimator.profile import EstimateConfig
+
+    assert EstimateConfig().min_speed_mps * 3.6 == pytest.approx(TRANSFER_KMH[0])

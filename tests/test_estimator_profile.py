@@ -165,7 +165,7 @@ def test_standstill_is_masked_and_in_metrics(sim_stop: Path, tmp_path: Path) -> 
     assert 0 < m["masked_share"] < 0.5 and m["masked_share"] == pytest.approx(1 - valid.mean())
     assert (
         m["model"] == "coach10" and m["r"] > 0.85
-    )  # measured 0.866 (batch, seed 11, below 45 km/h masked: 30 % of 1.5 km; 0.870 at 30 km/h)
+    )  # measured 0.866 with the mask at 45 km/h (batch, seed 11: 30 % of 1.5 km masked; 0.870 at 30 km/h)
 
 
 def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
