@@ -118,7 +118,7 @@ def test_a_mode_below_the_band_does_not_set_the_settling() -> None:
     slow = HalfCoach3Params(m1=2530.0, m2=2500.0, m3=22100.0, k1=15.1e3, c1=288e3, k2=1.02e6, c2=26.2e3)
     poles = spec.design(slow, 250.0, 0.1).poles_per_s()
     assert (np.abs(poles.imag) < 1e-9).any() and (-poles.real < 0.2).any()  # the slow real pole exists
-    assert band_low_hz(config) == pytest.approx(0.5)
+    assert band_low_hz(config) == pytest.approx(50.0 / 3.6 / 25.0)  # D1's 25 m at the 50 km/h mask
     assert model_settle_s(spec, slow, 250.0, 0.1, band_low_hz(config)) < 2.0
 
 
