@@ -17,7 +17,7 @@ import numpy as np
 
 from ingest.channel_map import ChannelMap, ChannelSpec
 from ingest.channel_units import check_time_unit, resolve_unit, scale, unit_of
-from ingest.readers.base import RawGroup, RawSource
+from ingest.readers.base import RawGroup, RawSource, delimiter_hint
 from ingest.recording import MAIN_TABLE, Recording, Series, SourceInfo, Table
 from ingest.time_base import SOURCE_TIME, clock_offset_ns, format_clock, rate_to_ns, shift, time_to_ns
 from schemas.errors import ChannelMapError, InputFileError, excerpt_list
@@ -65,9 +65,10 @@ def _group_for(spec: ChannelSpec, raw: RawSource, cmap: ChannelMap) -> RawGroup:
 
 def _column(group: RawGroup, column: str, raw: RawSource, channel: str) -> np.ndarray:
     if column not in group.columns and raw.format == "csv" and len(group.columns) == 1:
+        hint = delimiter_hint(str(next(iter(group.columns))), "[source]")
         raise InputFileError(  # not the table the map describes: quote nothing of it
             f"mapped column '{column}' not found: the first line holds no delimiter "
-            "(not a delimited text file, or another [source] delimiter?)",
+            f"(not a delimited text file, or another [source] delimiter?){hint}",
             file=raw.path,
             channel=channel,
         )

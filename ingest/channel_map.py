@@ -58,6 +58,8 @@ _SOURCE_KEYS = {
     "rate_hz",
     "encoding",
     "strict_units",
+    "skip_rows",
+    "units_row",
 }
 _TIME_KEYS = {"column", "unit", "rate_hz"}
 _CHANNEL_KEYS = {
@@ -176,6 +178,8 @@ class ChannelMap:
     group: str | None = None
     topic: str | None = None
     encoding: str = "utf-8"  # text encoding of a CSV source
+    skip_rows: int = 0  # CSV: lines before the header (a DAQ's preamble)
+    units_row: bool = False  # CSV: the line after the header holds each column's unit
     # a unit the file declares that contradicts the map's: an error (True) or a warning
     strict_units: bool = False
 
@@ -387,6 +391,7 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
         raise ChannelMapError(
             f"[source] strict_units must be true or false, found {strict_units!r}", file=path
         )
+    skip_rows, units_row = _text_layout(source, fmt, path)
     return ChannelMap(
         path=path,
         text=text,
@@ -401,7 +406,31 @@ def parse_channel_map(text: str, path: str = "<channel map>") -> ChannelMap:
         topic=optional_text(source.get("topic"), "[source] topic", path),
         encoding=encoding,
         strict_units=strict_units,
+        skip_rows=skip_rows,
+        units_row=units_row,
     )
+
+
+#: a preamble longer than this is not a preamble (and Arrow would scan it per block)
+MAX_SKIP_ROWS = 10_000
+
+
+def _text_layout(source: dict[str, Any], fmt: str | None, path: str) -> tuple[int, bool]:
+    """``[source] skip_rows`` (lines before the header) and ``units_row`` (a line
+    of units under the header), for CSV only."""
+    skip, units = source.get("skip_rows", 0), source.get("units_row", False)
+    if isinstance(skip, bool) or not isinstance(skip, int) or not 0 <= skip <= MAX_SKIP_ROWS:
+        raise ChannelMapError(
+            f"[source] skip_rows must be a whole number of lines 0..{MAX_SKIP_ROWS}, found {show(skip)}",
+            file=path,
+        )
+    if not isinstance(units, bool):
+        raise ChannelMapError(f"[source] units_row must be true or false, found {show(units)}", file=path)
+    if (skip or units) and fmt not in (None, "csv"):
+        raise ChannelMapError(
+            f"[source] skip_rows / units_row are for CSV files, not format = {show(fmt)}", file=path
+        )
+    return skip, units
 
 
 def default_unit(name: str) -> Unit | None:

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow as pa
 
 from ingest.channel_map import ReferenceSpec
-from ingest.readers.base import read_text_table
+from ingest.readers.base import delimiter_hint, read_text_table
 from schemas.errors import InputFileError, excerpt_list
 from schemas.tables import REFERENCE_SCHEMA, schema_metadata
 
@@ -76,7 +76,8 @@ def read_reference(path: Path, spec: ReferenceSpec) -> Reference:
             # table the map describes; nothing of it is quoted (it may be any file)
             raise InputFileError(
                 f"mapped column '{col}' not found: the first line holds no {spec.delimiter!r} "
-                "(not a delimited text file, or another delimiter?)",
+                "(not a delimited text file, or another delimiter?)"
+                f"{delimiter_hint(t.column_names[0], '[reference]')}",
                 file=path,
                 channel=f"reference {who}",
             )

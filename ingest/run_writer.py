@@ -31,6 +31,7 @@ from ingest.readers.base import RawSource, RetypeNeeded
 from ingest.recording import MAIN_TABLE, Recording, SourceInfo
 from ingest.reference import Overlap, Reference, overlap, travelled_m
 from ingest.run_sink import RunSink, check_complete, run_summary
+from ingest.speed_check import check_speed
 from schemas.atomic import atomic_dir
 from schemas.errors import ConfigError, InputFileError
 
@@ -116,8 +117,20 @@ def _read_into(
     raise InputFileError("column types do not settle", file=source.name)  # pragma: no cover
 
 
+def _motion(folder: Path, sink: RunSink, cmap: ChannelMap) -> tuple[dict[str, Any], Any, Any]:
+    """The main table's odometry and speed columns, its ``time_ns`` and the
+    tacho's (pulses_per_rev, wheel_diameter_m) or None, read once for the
+    speed check and the reference's overlap."""
+    cols = [c for c in ("tacho", "odometer", "speed") if c in sink.stats[MAIN_TABLE].channels]
+    table = pq.read_table(folder / sink.stats[MAIN_TABLE].file, columns=["time_ns", *cols])
+    spec = cmap.channels.get("tacho")
+    tacho = (spec.pulses_per_rev, spec.wheel_diameter_m) if spec and spec.pulses_per_rev else None
+    columns = {c: table.column(c).to_numpy(zero_copy_only=False) for c in cols}
+    return columns, table.column("time_ns").to_numpy(), tacho
+
+
 def _reference_overlap(
-    folder: Path,
+    motion: tuple[dict[str, Any], Any, Any],
     sink: RunSink,
     cmap: ChannelMap,
     reference: Reference,
@@ -125,15 +138,7 @@ def _reference_overlap(
     allow_no_overlap: bool,
 ) -> Overlap | None:
     """The reference's overlap with the recording; none at all is refused unless allowed."""
-    cols = [c for c in ("tacho", "odometer", "speed") if c in sink.stats[MAIN_TABLE].channels]
-    table = pq.read_table(folder / sink.stats[MAIN_TABLE].file, columns=["time_ns", *cols])
-    spec = cmap.channels.get("tacho")
-    tacho = (spec.pulses_per_rev, spec.wheel_diameter_m) if spec and spec.pulses_per_rev else None
-    travelled = travelled_m(
-        {c: table.column(c).to_numpy(zero_copy_only=False) for c in cols},
-        table.column("time_ns").to_numpy(),
-        tacho,  # type: ignore[arg-type]
-    )
+    travelled = travelled_m(*motion)
     if travelled is None:
         return None
     cover = overlap(reference, cmap.run.start_chainage_m, cmap.run.direction, travelled)
@@ -182,9 +187,15 @@ def write_streamed(
             sink, counts = _read_into(
                 tmp, chunks, cmap, sources, run_meta, prov, progress, write_mcap, best_effort
             )
+            motion = _motion(tmp, sink, cmap)
+            check_speed(
+                *motion,
+                sink.stats[MAIN_TABLE].channels.get("speed"),
+                str(sink.source_file or sources[0].name),
+            )
             cover = None
             if reference is not None:
-                cover = _reference_overlap(tmp, sink, cmap, reference, reference_path, allow_no_overlap)
+                cover = _reference_overlap(motion, sink, cmap, reference, reference_path, allow_no_overlap)
                 write_parquet(reference.to_arrow(run_meta, prov), tmp / "reference.parquet")
             (tmp / CHANNEL_MAP_NAME).write_text(cmap.text, encoding="utf-8")
             summary = run_summary(run_id, sink, sources, reference, reference_path, counts)

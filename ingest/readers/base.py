@@ -122,17 +122,36 @@ def concat_chunks(chunks: list[RawSource]) -> RawSource:
     return RawSource(first.path, first.format, groups, warnings, dict(chunks[-1].attributes), losses)
 
 
-def _first_bad_line(path: Path, delimiter: str) -> tuple[int, int, int] | None:
-    """(line number, fields found, fields expected) of the first ragged row."""
+def _first_bad_line(
+    path: Path, delimiter: str, skip_rows: int = 0, skip_after: int = 0
+) -> tuple[int, int, int] | None:
+    """(line number, fields found, fields expected) of the first ragged row
+    (``skip_rows`` rows before the header, ``skip_after`` after it, not counted)."""
     with path.open(newline="", encoding="utf-8", errors="replace") as f:
         reader = pycsv.reader(f, delimiter=delimiter)
         expected = None
-        for row in reader:
+        for i, row in enumerate(reader):
+            if i < skip_rows or skip_rows < i <= skip_rows + skip_after:
+                continue
             if expected is None:
                 expected = len(row)
                 continue
             if row and len(row) != expected:
                 return reader.line_num, len(row), expected
+    return None
+
+
+def _preamble_rows(path: Path, delimiter: str, most: int = 100) -> int | None:
+    """How many lines come before the header when the first lines hold fewer
+    fields than the table under them (a DAQ's preamble), or None: the first
+    line (of the first ``most``) from which every row of the file's first
+    2000 has the same count of fields, more than one."""
+    with path.open(newline="", encoding="utf-8", errors="replace") as f:
+        rows = [len(r) for _, r in zip(range(2000), pycsv.reader(f, delimiter=delimiter), strict=False) if r]
+    for start in range(1, min(most, len(rows) - 1)):
+        tail = rows[start:]
+        if tail[0] > 1 and all(n == tail[0] for n in tail):
+            return start
     return None
 
 
@@ -153,6 +172,8 @@ def text_options(
     column_types: dict[str, pa.DataType],
     block_size: int,
     encoding: str = "utf-8",
+    skip_rows: int = 0,
+    skip_after: int = 0,
 ) -> tuple:
     # Arrow's readers read ahead on its own threads.  Those threads must never
     # call back into Python: one that waits for the GIL while the interpreter
@@ -164,7 +185,13 @@ def text_options(
     # is read without threads.
     native = encoding.lower().replace("_", "-") in ("utf-8", "utf8")
     return (
-        pacsv.ReadOptions(block_size=block_size, encoding=encoding, use_threads=native),
+        pacsv.ReadOptions(
+            block_size=block_size,
+            encoding=encoding,
+            use_threads=native,
+            skip_rows=skip_rows,
+            skip_rows_after_names=skip_after,
+        ),
         pacsv.ParseOptions(delimiter=delimiter),
         pacsv.ConvertOptions(
             column_types=column_types,
@@ -191,9 +218,12 @@ def raise_for_text_error(
     column_types: dict[str, pa.DataType],
     who: dict[str, str],
     encoding: str = "utf-8",
+    skip_rows: int = 0,
+    skip_after: int = 0,
 ) -> None:
     """Turn a pyarrow CSV error into InputFileError (or RetypeNeeded for a
-    column whose type was only inferred)."""
+    column whose type was only inferred); ``skip_rows`` / ``skip_after``: the
+    map's lines before / after the header (CSV ``skip_rows``, ``units_row``)."""
     if isinstance(exc, UnicodeError):
         enc = "UTF-8" if encoding.lower().replace("_", "-") in ("utf-8", "utf8") else encoding
         raise InputFileError(f"not a {enc} text file (set [source] encoding?)", file=path) from None
@@ -202,7 +232,7 @@ def raise_for_text_error(
         raise InputFileError("file is empty", file=path) from None
     m = re.search(r"In CSV column #(\d+): CSV conversion error to (\w+): invalid value '([^']*)'", msg)
     if m:
-        header = _header(path, delimiter)
+        header = _header(path, delimiter, skip_rows)
         idx = int(m.group(1))
         col = header[idx] if idx < len(header) else f"#{idx}"
         value = m.group(3)
@@ -215,17 +245,28 @@ def raise_for_text_error(
             hint = ' (decimal comma? set decimal = "," in [source])'
         elif "." in value and decimal == ",":
             hint = ' (decimal point? remove decimal = "," from [source])'
+        elif value.strip() and _is_unit(value) and not skip_after:
+            hint = " (a line of units under the header? set units_row = true in [source])"
         raise InputFileError(
             f"column '{excerpt(col)}': value '{excerpt(value)}' is not a number{hint}",
             file=path,
             channel=who.get(col),
         ) from None
     if "Expected" in msg and "columns" in msg:
-        bad = _first_bad_line(path, delimiter)
+        bad = _first_bad_line(path, delimiter, skip_rows, skip_after)
         if bad:
             line, got, expected = bad
+            # a header of one field: another delimiter, or a preamble above the header
+            other = delimiter_hint(_text_line(path, skip_rows), "[source]", delimiter) if expected == 1 else ""
+            preamble = _preamble_rows(path, delimiter) if got > expected and not other else None
+            if preamble:
+                why = f"{preamble} line(s) before the header? set skip_rows = {skip_rows + preamble} in [source]"
+            elif other:
+                why = f"wrong delimiter? the header {other.removeprefix('; it ')}"
+            else:
+                why = "truncated row or wrong delimiter?"
             raise InputFileError(
-                f"line {line}: {got} fields, the header has {expected} (truncated row or wrong delimiter?)",
+                f"line {line}: {got} fields, the header has {expected} ({why})",
                 file=path,
             ) from None
     raise InputFileError(
@@ -260,6 +301,8 @@ def read_text_table(
     who: dict[str, str],
     encoding: str = "utf-8",
     where: str = "[source]",
+    skip_rows: int = 0,
+    skip_after: int = 0,
 ) -> pa.Table:
     """Read a whole delimited file into Arrow; errors name the file, column and line.
 
@@ -275,10 +318,15 @@ def read_text_table(
         try:
             try:
                 table = pacsv.read_csv(
-                    path, *text_options(delimiter, decimal, types | inferred, 1 << 24, encoding)
+                    path,
+                    *text_options(
+                        delimiter, decimal, types | inferred, 1 << 24, encoding, skip_rows, skip_after
+                    ),
                 )
             except (pa.ArrowInvalid, UnicodeError) as exc:
-                raise_for_text_error(exc, path, delimiter, decimal, types, who, encoding)
+                raise_for_text_error(
+                    exc, path, delimiter, decimal, types, who, encoding, skip_rows, skip_after
+                )
         except RetypeNeeded as r:
             inferred[r.column] = r.type
             continue
@@ -291,9 +339,49 @@ def read_text_table(
     return table
 
 
-def _header(path: Path, delimiter: str) -> list[str]:
+def _header(path: Path, delimiter: str, skip_rows: int = 0) -> list[str]:
     with path.open(newline="", encoding="utf-8", errors="replace") as f:
-        return next(pycsv.reader(f, delimiter=delimiter), [])
+        rows = pycsv.reader(f, delimiter=delimiter)
+        for _ in range(skip_rows):
+            next(rows, None)
+        return next(rows, [])
+
+
+def _text_line(path: Path, skip_rows: int) -> str:
+    """Line ``skip_rows + 1`` of a text file (as read for a hint only)."""
+    with path.open(newline="", encoding="utf-8", errors="replace") as f:
+        for i, line in enumerate(f):
+            if i == skip_rows:
+                return line
+    return ""
+
+
+def header_and_units(path: Path, delimiter: str, skip_rows: int, encoding: str) -> tuple[list[str], list[str]]:
+    """The header's names and the row of units under it (CSV ``units_row``)."""
+    utf8 = encoding.lower().replace("_", "-") in ("utf-8", "utf8")
+    with path.open(newline="", encoding="utf-8-sig" if utf8 else encoding, errors="replace") as f:
+        rows = pycsv.reader(f, delimiter=delimiter)
+        for _ in range(skip_rows):
+            next(rows, None)
+        return next(rows, []), next(rows, [])
+
+
+def delimiter_hint(first_line: str, where: str, current: str = "") -> str:
+    """What to set when a delimited file's first line holds no configured
+    delimiter but another one: ``set delimiter = "\\t" in [source]``, else ''."""
+    counts = {d: first_line.count(d) for d in (",", ";", "\t", "|") if d != current}
+    found, n = max(counts.items(), key=lambda kv: kv[1])
+    if n == 0:
+        return ""
+    shown = "\\t" if found == "\t" else found
+    return f'; it holds {n} {found!r}: set delimiter = "{shown}" in {where}'
+
+
+def _is_unit(value: str) -> bool:
+    from ingest.units import normalise
+
+    v = value.strip().strip("[]()")
+    return normalise(v) is not None or v in ("-", "1", "%", "degC", "°C")
 
 
 def arrow_to_numpy(column: pa.ChunkedArray) -> np.ndarray:

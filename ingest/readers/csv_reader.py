@@ -18,6 +18,7 @@ from ingest.readers.base import (
     RetypeNeeded,
     arrow_to_numpy,
     check_header,
+    header_and_units,
     raise_for_text_error,
     read_text_table,
     text_options,
@@ -159,9 +160,11 @@ STREAM_BLOCK_BYTES = (
 )  # bytes of text per parsed block in chunked mode (the streaming reader reads many blocks ahead: peak RSS scales with it)
 
 
-def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -> RawSource:
+def _to_source(
+    table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int, row_units: dict[str, str]
+) -> RawSource:
     time_cols = [c for c in _time_columns(cmap) if c in table.column_names]
-    first_line = 2 + row_offset
+    first_line = 2 + cmap.skip_rows + int(cmap.units_row) + row_offset
     columns = {}
     for col in table.column_names:
         if col in time_cols:
@@ -187,7 +190,9 @@ def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -
     units = {}
     for col in table.column_names:
         m = re.search(r"\[([^\]]+)\]\s*$", col)
-        if m:
+        if col in row_units:  # the units row under the header
+            units[col] = row_units[col]
+        elif m:
             units[col] = m.group(1).strip()
     group = RawGroup(
         name="",
@@ -215,6 +220,23 @@ def _steady(src: RawSource, kinds: dict[str, str], promised: dict[str, pa.DataTy
     return src
 
 
+def _units_row(path: Path, cmap: ChannelMap) -> dict[str, str]:
+    """Column -> the unit the line under the header gives it (``units_row = true``);
+    an empty cell or a bracketed "[kN]" as the bare unit."""
+    names, units = header_and_units(path, cmap.delimiter, cmap.skip_rows, cmap.encoding)
+    if len(units) != len(names):
+        raise InputFileError(
+            f"line {cmap.skip_rows + 2}: the units row has {len(units)} fields, the header {len(names)}",
+            file=path,
+        )
+    out = {}
+    for col, unit in zip(names, units, strict=True):
+        bare = unit.strip().strip("[]()").strip()
+        if bare:
+            out[col] = bare
+    return out
+
+
 def iter_read(
     path: Path,
     cmap: ChannelMap,
@@ -230,6 +252,8 @@ def iter_read(
     who = {spec.column: spec.name for spec in cmap.channels.values()}
     promised = _numeric_columns(cmap)
     types = promised | (type_hints or {})
+    skip, after = cmap.skip_rows, int(cmap.units_row)
+    row_units = _units_row(path, cmap) if cmap.units_row else {}
     if chunk_rows is None:
         table = read_text_table(
             path,
@@ -238,8 +262,10 @@ def iter_read(
             column_types=types,
             who=who,
             encoding=cmap.encoding,
+            skip_rows=skip,
+            skip_after=after,
         )
-        yield _to_source(table, cmap, path, 0), 1.0
+        yield _to_source(table, cmap, path, 0, row_units), 1.0
         return
     size = path.stat().st_size
     if size == 0:
@@ -251,10 +277,15 @@ def iter_read(
     with pa.OSFile(str(path), "rb") as f:  # native: see text_options on Arrow's threads
         try:
             reader = pacsv.open_csv(
-                f, *text_options(cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES, cmap.encoding)
+                f,
+                *text_options(
+                    cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES, cmap.encoding, skip, after
+                ),
             )
         except (pa.ArrowInvalid, UnicodeError) as exc:
-            raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding)
+            raise_for_text_error(
+                exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding, skip, after
+            )
         names = check_header(lambda: reader.schema.names, path, cmap.encoding)
         offset = 0
         kinds: dict[str, str] = {}
@@ -266,13 +297,15 @@ def iter_read(
             except StopIteration:
                 break
             except (pa.ArrowInvalid, UnicodeError) as exc:
-                raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding)
+                raise_for_text_error(
+                    exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding, skip, after
+                )
             pending.append(batch)
             rows += batch.num_rows
             if rows >= chunk_rows:
                 yield (
                     _steady(
-                        _to_source(pa.Table.from_batches(pending), cmap, path, offset),
+                        _to_source(pa.Table.from_batches(pending), cmap, path, offset, row_units),
                         kinds,
                         promised,
                     ),
@@ -285,7 +318,7 @@ def iter_read(
                 raise InputFileError("has a header but no data rows", file=path)
             table = pa.Table.from_batches(pending, schema=reader.schema) if pending else None
             if table is not None:
-                yield _steady(_to_source(table, cmap, path, offset), kinds, promised), 1.0
+                yield _steady(_to_source(table, cmap, path, offset, row_units), kinds, promised), 1.0
     del names
 
 

@@ -1,0 +1,110 @@
+"""The speed channel checked against the run's odometry (tacho or odometer).
+
+A speed channel read in the wrong unit (m/s mapped as km/h, the commonest
+slip in a hand-written channel map) ingests without complaint and then
+quietly costs the estimate: the low-speed mask and the model's decimation
+use it, and every report shows the wrong km/h.  The tacho (or odometer)
+measures the same motion independently, so the two must agree: beyond a
+factor :data:`MAX_RATIO` they cannot both be right, and ingest refuses the
+run naming the channel, the two distances and the likely fix.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from schemas.errors import InputFileError
+
+#: speed and odometry may disagree by the tacho's wheel wear and slip (a few %);
+#: a unit mistake is a factor 3.6 (km/h - m/s)
+MAX_RATIO = 1.25
+#: below this distance travelled (on both) the comparison is not meaningful [m]
+MIN_DISTANCE_M = 50.0
+#: the speed units a DAQ writes, to m/s
+_SPEED_UNITS = {"m/s": 1.0, "km/h": 1.0 / 3.6}
+
+
+def odometry_m(columns: dict[str, np.ndarray], tacho: tuple[float, float] | None) -> tuple[np.ndarray, str] | None:
+    """Distance along the run [m] per sample from the tacho's counts or the odometer, or None."""
+    if "tacho" in columns and tacho is not None:
+        ppr, wheel_m = tacho
+        return columns["tacho"].astype(np.float64) * (math.pi * wheel_m / ppr), "tacho"
+    if "odometer" in columns:
+        return columns["odometer"].astype(np.float64), "odometer"
+    return None
+
+
+def speed_ratio(time_ns: np.ndarray, speed_mps: np.ndarray, distance_m: np.ndarray) -> tuple[float, float] | None:
+    """``(distance by speed, distance by odometry)`` [m] over the sample
+    intervals where both are finite, or None when too short to compare.
+
+    Examples
+    --------
+    >>> t = np.arange(0, 10_000_000_001, 1_000_000_000)
+    >>> speed_ratio(t, np.full(t.size, 10.0), 10.0 * t / 1e9)
+    (100.0, 100.0)
+    """
+    v = np.asarray(speed_mps, dtype=np.float64)
+    d = np.asarray(distance_m, dtype=np.float64)
+    dt = np.diff(np.asarray(time_ns, dtype=np.int64)) / 1e9
+    vs = 0.5 * (v[1:] + v[:-1])
+    dd = np.abs(np.diff(d))
+    ok = np.isfinite(vs) & np.isfinite(dd)
+    by_speed = float(np.sum(np.abs(vs[ok]) * dt[ok]))
+    by_odometry = float(np.sum(dd[ok]))
+    if min(by_speed, by_odometry) < MIN_DISTANCE_M and max(by_speed, by_odometry) < MIN_DISTANCE_M:
+        return None
+    return by_speed, by_odometry
+
+
+def check_speed(
+    columns: dict[str, np.ndarray],
+    time_ns: np.ndarray,
+    tacho: tuple[float, float] | None,
+    speed_info: dict[str, Any] | None,
+    file: str,
+) -> None:
+    """Refuse a run whose speed channel and odometry disagree by more than :data:`MAX_RATIO`.
+
+    ``columns``: the main table's ``speed`` [m/s] and ``tacho`` [pulses] or
+    ``odometer`` [m]; ``tacho``: (pulses_per_rev, wheel_diameter_m);
+    ``speed_info``: the speed channel's entry of ``run.json`` (source column and unit).
+    """
+    if "speed" not in columns:
+        return
+    odo = odometry_m(columns, tacho)
+    if odo is None:
+        return
+    distance, how = odo
+    got = speed_ratio(time_ns, columns["speed"], distance)
+    if got is None:
+        return
+    by_speed, by_odometry = got
+    ratio = by_speed / by_odometry if by_odometry > 0 else math.inf
+    if 1.0 / MAX_RATIO <= ratio <= MAX_RATIO:
+        return
+    info = speed_info or {}
+    column, unit = info.get("source_column") or "speed", str(info.get("source_unit") or "")
+    # the unit the values are really in: the map's factor to m/s over the ratio
+    from ingest.units import Quantity, normalise
+
+    mapped = normalise(unit)
+    likely = None
+    if mapped is not None and mapped.quantity is Quantity.SPEED and math.isfinite(ratio) and ratio > 0:
+        true_to_si = mapped.to_si / ratio
+        likely = next((u for u, f in _SPEED_UNITS.items() if abs(true_to_si / f - 1.0) < 0.1), None)
+    if likely is not None and likely != mapped.symbol:  # type: ignore[union-attr]
+        hint = f'its values look like {likely}, not {unit}: set unit = "{likely}" on speed'
+    else:
+        fix = "pulses_per_rev / wheel_diameter_m of tacho" if how == "tacho" else "the odometer's unit"
+        hint = f"check the speed's unit and {fix}"
+    raise InputFileError(
+        f"column '{column}'{f' read as {unit}' if unit else ''} travels {by_speed:.0f} m where the {how} counts "
+        f"{by_odometry:.0f} m (x{ratio:.3g}): {hint}; or leave speed out of the map "
+        "(the estimator then takes it from the odometry)",
+        file=file,
+        channel="speed",
+    )

@@ -1,0 +1,101 @@
+"""A new user's files that ingested without complaint but gave a wrong run,
+or were refused with a message that sent them the wrong way: each case
+here failed before its fix (the review of issue #11's user path)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ingest.speed_check import MAX_RATIO, check_speed, speed_ratio
+from schemas.errors import InputFileError
+from trackforce.cli import app
+
+runner = CliRunner()
+
+MAP = """[source]
+format = "csv"
+time = { column = "t", unit = "s" }
+
+[channels]
+Q_fR = { column = "qfr", unit = "kN" }
+Q_fL = { column = "qfl", unit = "kN" }
+Q_rR = { column = "qrr", unit = "kN" }
+Q_rL = { column = "qrl", unit = "kN" }
+speed = { column = "v", unit = "km/h" }
+odometer = { column = "odo", unit = "m" }
+
+[run]
+start_chainage_m = 1000.0
+"""
+
+
+def _rows(v_kmh: float, written_speed: float, n: int = 2000, fs: float = 500.0) -> list[str]:
+    """Forces, ``written_speed`` in the speed column, the odometer of ``v_kmh``."""
+    rng = np.random.default_rng(3)
+    lines = ["t,qfr,qfl,qrr,qrl,v,odo"]
+    for i in range(n):
+        f = 60.0 + rng.normal(0, 0.3, 4)
+        cells = [f"{i / fs:.3f}", *(f"{q:.3f}" for q in f), f"{written_speed:.3f}", f"{i / fs * v_kmh / 3.6:.4f}"]
+        lines.append(",".join(cells))
+    return lines
+
+
+def _ingest(tmp_path: Path, lines: list[str], map_text: str) -> tuple[int, str, Path]:
+    raw = tmp_path / "messung.csv"
+    raw.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    m = tmp_path / "map.toml"
+    m.write_text(map_text, encoding="utf-8")
+    out = tmp_path / "camp"
+    res = runner.invoke(app, ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"])
+    return res.exit_code, res.output, out
+
+
+def _refused(code: int, output: str, out: Path, words: list[str]) -> None:
+    assert code == 2, output
+    lines = [line for line in output.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in output, output
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "written, map_unit, words",
+    [
+        # m/s in the file, km/h in the map: a third of the speed, half the run masked as "low speed"
+        (120 / 3.6, "km/h", ['set unit = "m/s" on speed', "x0.278", "odometer"]),
+        # km/h in the file, m/s in the map
+        (120.0, "m/s", ['set unit = "km/h" on speed', "x3.6"]),
+    ],
+)
+def test_a_speed_channel_in_another_unit_than_the_map_says_is_refused_naming_the_unit(
+    tmp_path: Path, written: float, map_unit: str, words: list[str]
+) -> None:
+    map_text = MAP.replace('unit = "km/h"', f'unit = "{map_unit}"')
+    code, output, out = _ingest(tmp_path, _rows(120.0, written), map_text)
+    _refused(code, output, out, ["messung.csv", "channel 'speed'", "column 'v'", *words])
+
+
+def test_a_speed_channel_that_agrees_with_the_odometry_ingests(tmp_path: Path) -> None:
+    # 3 % off (a worn wheel, a nominal diameter): not a unit mistake
+    code, output, out = _ingest(tmp_path, _rows(120.0, 120.0 * 1.03), MAP)
+    assert code == 0, output
+    assert (out / "runs" / "messung" / "recording.parquet").is_file()
+
+
+def test_speed_check_tolerates_dropouts_and_too_short_runs() -> None:
+    t = np.arange(0, 20_000_000_001, 10_000_000)
+    d = 20.0 * t / 1e9
+    v = np.full(t.size, 20.0)
+    v[100:300] = np.nan  # a dropout: those intervals are left out, not counted as standstill
+    by_speed, by_odo = speed_ratio(t, v, d) or (0.0, 0.0)
+    assert by_speed == pytest.approx(by_odo, rel=1e-6)
+    check_speed({"speed": v, "odometer": d}, t, None, None, "f.csv")
+    # standing still (under 50 m on both): nothing to compare
+    assert speed_ratio(t, np.zeros(t.size), np.zeros(t.size)) is None
+    with pytest.raises(InputFileError, match="column 'speed' travels 486 m where the odometer counts 360 m"):
+        check_speed({"speed": v * (MAX_RATIO + 0.1), "odometer": d}, t, None, None, "f.csv")
