@@ -27,7 +27,9 @@ MIN_DISTANCE_M = 50.0
 _SPEED_UNITS = {"m/s": 1.0, "km/h": 1.0 / 3.6}
 
 
-def odometry_m(columns: dict[str, np.ndarray], tacho: tuple[float, float] | None) -> tuple[np.ndarray, str] | None:
+def odometry_m(
+    columns: dict[str, np.ndarray], tacho: tuple[float, float] | None
+) -> tuple[np.ndarray, str] | None:
     """Distance along the run [m] per sample from the tacho's counts or the odometer, or None."""
     if "tacho" in columns and tacho is not None:
         ppr, wheel_m = tacho
@@ -37,7 +39,9 @@ def odometry_m(columns: dict[str, np.ndarray], tacho: tuple[float, float] | None
     return None
 
 
-def speed_ratio(time_ns: np.ndarray, speed_mps: np.ndarray, distance_m: np.ndarray) -> tuple[float, float] | None:
+def speed_ratio(
+    time_ns: np.ndarray, speed_mps: np.ndarray, distance_m: np.ndarray
+) -> tuple[float, float] | None:
     """``(distance by speed, distance by odometry)`` [m] over the sample
     intervals where both are finite, or None when too short to compare.
 

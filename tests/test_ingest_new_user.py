@@ -39,7 +39,12 @@ def _rows(v_kmh: float, written_speed: float, n: int = 2000, fs: float = 500.0) 
     lines = ["t,qfr,qfl,qrr,qrl,v,odo"]
     for i in range(n):
         f = 60.0 + rng.normal(0, 0.3, 4)
-        cells = [f"{i / fs:.3f}", *(f"{q:.3f}" for q in f), f"{written_speed:.3f}", f"{i / fs * v_kmh / 3.6:.4f}"]
+        cells = [
+            f"{i / fs:.3f}",
+            *(f"{q:.3f}" for q in f),
+            f"{written_speed:.3f}",
+            f"{i / fs * v_kmh / 3.6:.4f}",
+        ]
         lines.append(",".join(cells))
     return lines
 
@@ -99,3 +104,85 @@ def test_speed_check_tolerates_dropouts_and_too_short_runs() -> None:
     assert speed_ratio(t, np.zeros(t.size), np.zeros(t.size)) is None
     with pytest.raises(InputFileError, match="column 'speed' travels 486 m where the odometer counts 360 m"):
         check_speed({"speed": v * (MAX_RATIO + 0.1), "odometer": d}, t, None, None, "f.csv")
+
+
+def _plain_rows() -> list[str]:
+    return _rows(120.0, 120.0)
+
+
+def _table(out: Path) -> dict[str, np.ndarray]:
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(out / "runs" / "messung" / "recording.parquet")
+    return {c: t.column(c).to_numpy() for c in t.column_names}
+
+
+def _same_as_plain(tmp_path: Path, out: Path) -> None:
+    """The run in ``out`` holds what the plain file (no preamble, no units row) gives."""
+    (tmp_path / "plain").mkdir()
+    code, output, plain = _ingest(tmp_path / "plain", _plain_rows(), MAP)
+    assert code == 0, output
+    a, b = _table(out), _table(plain)
+    assert a.keys() == b.keys()
+    for c in a:
+        np.testing.assert_array_equal(a[c], b[c])
+
+
+@pytest.mark.parametrize("chunk", [None, "300"])
+def test_csv_with_a_preamble_before_the_header_ingests_with_skip_rows(
+    tmp_path: Path, chunk: str | None
+) -> None:
+    lines = ["# QuantumX export", "# 2026-05-12 10:00:00", *_plain_rows()]
+    code, output, out = _ingest(tmp_path, lines, MAP)
+    # refused, naming the key and the count that fix it
+    _refused(code, output, out, ["messung.csv", "line 3", "2 line(s) before the header", "set skip_rows = 2"])
+    raw, m = tmp_path / "messung.csv", tmp_path / "map.toml"
+    m.write_text(MAP.replace('format = "csv"', 'format = "csv"\nskip_rows = 2'), encoding="utf-8")
+    args = ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"]
+    res = runner.invoke(app, args + (["--chunk-rows", chunk] if chunk else []))
+    assert res.exit_code == 0, res.output
+    _same_as_plain(tmp_path, out)
+
+
+@pytest.mark.parametrize("chunk", [None, "300"])
+def test_csv_with_a_line_of_units_under_the_header_ingests_with_units_row(
+    tmp_path: Path, chunk: str | None
+) -> None:
+    lines = _plain_rows()
+    lines.insert(1, "s,kN,kN,kN,kN,km/h,m")
+    code, output, out = _ingest(tmp_path, lines, MAP)
+    _refused(
+        code, output, out, ["messung.csv", "value 'kN' is not a number", "set units_row = true in [source]"]
+    )
+    raw, m = tmp_path / "messung.csv", tmp_path / "map.toml"
+    # the units row is the file's declared unit: the map may leave the forces' unit out
+    no_units = MAP.replace(', unit = "kN"', "").replace('format = "csv"', 'format = "csv"\nunits_row = true')
+    m.write_text(no_units, encoding="utf-8")
+    args = ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"]
+    res = runner.invoke(app, args + (["--chunk-rows", chunk] if chunk else []))
+    assert res.exit_code == 0, res.output
+    _same_as_plain(tmp_path, out)
+
+
+@pytest.mark.parametrize(
+    "map_edit, words",
+    [
+        ("skip_rows = -1", ["skip_rows must be a whole number of lines"]),
+        ("units_row = 1", ["units_row must be true or false"]),
+    ],
+)
+def test_bad_skip_rows_and_units_row_are_refused(tmp_path: Path, map_edit: str, words: list[str]) -> None:
+    code, output, out = _ingest(
+        tmp_path, _plain_rows(), MAP.replace('format = "csv"', f'format = "csv"\n{map_edit}')
+    )
+    _refused(code, output, out, ["map.toml", *words])
+
+
+@pytest.mark.parametrize("delimiter", ["\t", ";"])
+def test_a_csv_in_another_delimiter_than_the_map_says_names_the_one_it_holds(
+    tmp_path: Path, delimiter: str
+) -> None:
+    lines = [line.replace(",", delimiter) for line in _plain_rows()]
+    shown = "\\t" if delimiter == "\t" else delimiter
+    code, output, out = _ingest(tmp_path, lines, MAP)
+    _refused(code, output, out, ["messung.csv", f'set delimiter = "{shown}" in [source]'])

@@ -257,7 +257,9 @@ def raise_for_text_error(
         if bad:
             line, got, expected = bad
             # a header of one field: another delimiter, or a preamble above the header
-            other = delimiter_hint(_text_line(path, skip_rows), "[source]", delimiter) if expected == 1 else ""
+            other = (
+                delimiter_hint(_text_line(path, skip_rows), "[source]", delimiter) if expected == 1 else ""
+            )
             preamble = _preamble_rows(path, delimiter) if got > expected and not other else None
             if preamble:
                 why = f"{preamble} line(s) before the header? set skip_rows = {skip_rows + preamble} in [source]"
@@ -356,7 +358,9 @@ def _text_line(path: Path, skip_rows: int) -> str:
     return ""
 
 
-def header_and_units(path: Path, delimiter: str, skip_rows: int, encoding: str) -> tuple[list[str], list[str]]:
+def header_and_units(
+    path: Path, delimiter: str, skip_rows: int, encoding: str
+) -> tuple[list[str], list[str]]:
     """The header's names and the row of units under it (CSV ``units_row``)."""
     utf8 = encoding.lower().replace("_", "-") in ("utf-8", "utf8")
     with path.open(newline="", encoding="utf-8-sig" if utf8 else encoding, errors="replace") as f:
