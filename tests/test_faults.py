@@ -2,7 +2,7 @@
 
 - A full disk (a small tmpfs filled up, where we are root and may mount one;
   else ``ulimit -f 0``, the file-size limit) is exit 3 (the system refused,
-  ``trackforce.cli.EXIT_REFUSED``; 2 for the file-size limit) with one line
+  ``trackforce.cli.EXIT_REFUSED``, for the file-size limit too) with one line
   naming the file, never a hang or a traceback, and leaves no temporary and no
   partial output: outputs that existed are untouched, new ones absent.
 - kill -9 while a temporary is being written never leaves a partial file
@@ -196,7 +196,7 @@ FULL_DISK = [
 
 @pytest.mark.parametrize("how", FULL_DISK)
 @pytest.mark.parametrize("command", _commands(SLOW_FULL_DISK))
-def test_full_disk_is_one_line_exit_3_or_2_no_temporary_no_partial_output(
+def test_full_disk_is_one_line_exit_3_no_temporary_no_partial_output(
     inputs: Path, tmp_path: Path, command: str, how: str
 ) -> None:
     args, outputs = COMMANDS[command]
@@ -207,8 +207,8 @@ def test_full_disk_is_one_line_exit_3_or_2_no_temporary_no_partial_output(
         t0 = time.monotonic()
         res = disk.run(args)
         took = time.monotonic() - t0
-        # a full disk: the system refused (3); a file-size limit: exit 2 (tests/test_ingest_bad_paths.py)
-        assert res.returncode == (EXIT_REFUSED if how == "tmpfs" else 2), (res.returncode, res.stderr)
+        # a full disk or a file-size limit: the system refused, not the input (3)
+        assert res.returncode == EXIT_REFUSED, (res.returncode, res.stderr)
         errors = [x for x in res.stderr.splitlines() if x.strip()]
         assert len(errors) == 1 and "Traceback" not in res.stderr, res.stderr
         assert ("No space left on device" if how == "tmpfs" else "File too large") in errors[0], errors[0]
@@ -306,6 +306,57 @@ def test_two_reports_on_one_run_leave_whole_figures(inputs: Path, tmp_path: Path
     assert _temporaries(work) == []
 
 
+def _ingest_step_map(run: Path) -> str:
+    """The channel map's sha256 that the run's profile was estimated from (its provenance)."""
+    from schemas.tables import META_PROVENANCE, read_json_meta
+
+    prov = read_json_meta(pq.read_schema(run / "profile.parquet"), META_PROVENANCE) or []
+    return next(str(s["parameters"]["channel_map"]["sha256"]) for s in prov if s.get("step") == "ingest")
+
+
+@pytest.mark.parametrize("second", ["estimate", pytest.param("report", marks=pytest.mark.slow)])
+def test_estimate_or_report_during_an_ingest_force_of_the_run_waits_for_it(
+    inputs: Path, tmp_path: Path, second: str
+) -> None:
+    """Two commands writing one run: an ``estimate`` (or ``report``) started while
+    ``ingest --force`` replaces the run waits for it, so what it writes lands in
+    the new run folder and is of the new recording, never of the old one."""
+    work = tmp_path / "w"
+    work.mkdir()
+    _stage(inputs, work)
+    ingest = ["ingest", "sim/recording.csv", "--out", "camp", "--quiet", "--force"]
+    base = (work / "sim" / "channels.toml").read_text()
+    subprocess.run([TRACKFORCE, *ingest, "--map", "sim/channels.toml"], cwd=work, check=True)
+    run = work / "camp" / "runs" / "recording"
+    subprocess.run([TRACKFORCE, "estimate", str(run), "--model", "halfcoach3"], cwd=work, check=True)
+    # the same recording under a changed map: another ingest, told apart by the map's sha256
+    (work / "sim" / "map2.toml").write_text(base.replace("[run]", '[run]\noperator = "second ingest"', 1))
+    env = os.environ | {FAULT_PAUSE_ENV: "3"}  # every temporary of the ingest held 3 s before its rename
+    proc = subprocess.Popen(
+        [TRACKFORCE, *ingest, "--map", "sim/map2.toml"], cwd=work, env=env, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not any(TEMP.match(p.name) for p in (work / "camp" / "runs").iterdir()):
+            assert proc.poll() is None and time.monotonic() < deadline, "the ingest never wrote"
+            time.sleep(0.005)
+        args = (
+            ["estimate", str(run), "--model", "halfcoach3"] if second == "estimate" else ["report", str(run)]
+        )
+        res = subprocess.run([TRACKFORCE, *args], cwd=work, capture_output=True, text=True, timeout=300)
+    finally:
+        assert proc.wait(timeout=300) == 0, proc.communicate()[1]
+    new_map = json.loads((run / "run.json").read_text())["channel_map"]["sha256"]
+    if second == "estimate":
+        assert res.returncode == 0, res.stderr
+        assert "being written by another process: waiting for it" in res.stderr, res.stderr
+        assert _ingest_step_map(run) == new_map  # of the new recording, in the new folder
+    else:  # the new run has no profile yet: the report says so instead of reporting the old one
+        assert res.returncode == 2 and "no profile.parquet" in res.stderr, (res.returncode, res.stderr)
+        assert not (run / "metrics.json").exists()
+    assert _temporaries(work) == []
+
+
 def test_view_save_never_follows_a_symlink_planted_at_a_guessable_temporary(
     inputs: Path, tmp_path: Path
 ) -> None:
@@ -384,7 +435,7 @@ def test_a_campaign_replay_on_a_full_disk_is_exit_3_naming_the_file(
             timeout=300,
             preexec_fn=rlimit,
         )
-        assert res.returncode == (EXIT_REFUSED if how == "tmpfs" else 2), (res.returncode, res.stderr)
+        assert res.returncode == EXIT_REFUSED, (res.returncode, res.stderr)
         errors = [x for x in res.stderr.splitlines() if x.strip()]
         assert len(errors) == 1 and "Traceback" not in res.stderr, res.stderr
         assert ("No space left on device" if how == "tmpfs" else "File too large") in errors[0], errors[0]

@@ -136,7 +136,7 @@ def test_file_content_in_a_message_is_a_short_escaped_excerpt(sim: Path, tmp_pat
     assert len(res.output) < 400 and "\x1b" not in res.output and "xxx..." in res.output, res.output
 
 
-def test_file_too_large_names_the_run_folder(sim: Path, tmp_path: Path) -> None:
+def test_file_too_large_names_the_run_folder_and_is_exit_3(sim: Path, tmp_path: Path) -> None:
     import resource
     import subprocess
     import sys
@@ -147,8 +147,10 @@ def test_file_too_large_names_the_run_folder(sim: Path, tmp_path: Path) -> None:
     cmd = [sys.executable, "-c", "from trackforce.cli import app; app()", *_ingest(sim, tmp_path), "--quiet"]
     res = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=limit, timeout=120)
     lines = [x for x in res.stderr.splitlines() if x.strip()]
-    assert res.returncode == 2 and len(lines) == 1, res.stderr
+    # the system refused (3), not a bad input (2): the input is not at fault
+    assert res.returncode == 3 and len(lines) == 1, res.stderr
     assert "runs/recording" in lines[0] and "File too large" in lines[0], lines[0]
+    assert "file-size limit" in lines[0] and "the input is not at fault" in lines[0], lines[0]
     assert not any((tmp_path / "camp").rglob("*.parquet"))
 
 

@@ -43,6 +43,7 @@ _REFUSED = {
     errno.EACCES: "no permission",
     errno.EPERM: "no permission",
     errno.EIO: "the device reported an I/O error",
+    errno.EFBIG: "the file-size limit was reached (ulimit -f, or the file system's largest file)",
 }
 
 
@@ -260,19 +261,21 @@ def estimate(
     ] = True,
 ) -> None:
     """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
+    from trackforce.stages.common import run_locked
     from trackforce.stages.estimate import estimate_run
 
     name = model.value if model is not None else None
-    out = estimate_run(
-        run_dir,
-        params,
-        name,
-        band.value,
-        streaming=streaming,
-        chunk_s=chunk_s,
-        notches=notches,
-        equalizer=equalizer,
-    )
+    with run_locked(run_dir, typer.echo):  # not while an ingest --force replaces the run
+        out = estimate_run(
+            run_dir,
+            params,
+            name,
+            band.value,
+            streaming=streaming,
+            chunk_s=chunk_s,
+            notches=notches,
+            equalizer=equalizer,
+        )
     typer.echo(f"wrote {out}")
 
 

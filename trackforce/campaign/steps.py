@@ -258,7 +258,10 @@ def estimate_step(
                 "same recording and parameters",
                 seconds=time.perf_counter() - t0,
             )
-        estimate_run(task.run_dir, params, settings.model, settings.band)
+        from trackforce.stages.common import run_locked
+
+        with run_locked(task.run_dir):
+            estimate_run(task.run_dir, params, settings.model, settings.band)
         log.record(Step.ESTIMATE, key)
         return Outcome(Step.ESTIMATE, task.run_id, Status.DONE, key, seconds=time.perf_counter() - t0)
     except Exception as exc:

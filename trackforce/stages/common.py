@@ -3,7 +3,9 @@ profile read back, terminal output, and the check of an output path."""
 
 from __future__ import annotations
 
+import contextlib
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -16,6 +18,7 @@ from estimator.profile import Geometry
 from ingest.channel_map import FORCE_CHANNELS
 from ingest.parquet_io import read_parquet, read_stacked
 from ingest.run_reader import RunData, load_run
+from schemas import atomic
 from schemas.errors import ConfigError, InputFileError, ParameterError
 from schemas.tables import META_PROVENANCE, read_json_meta
 
@@ -29,6 +32,26 @@ class Echo(Protocol):
     """Where a stage says what it did (``typer.echo``): ``err=True`` for stderr."""
 
     def __call__(self, message: str, *, err: bool = False) -> Any: ...
+
+
+@contextlib.contextmanager
+def run_locked(run_dir: Path, echo: Echo | None = None) -> Iterator[None]:
+    """Hold the run's writer lock (the one ``trackforce ingest`` takes,
+    :func:`schemas.atomic.locked`) while a stage reads the run and writes into
+    it: an ``ingest --force`` of the same run waits for it, and it for the
+    ingest, so the run folder cannot be swapped between the reads and the
+    write (an estimate of the old recording landing in the new folder).  A
+    run folder that does not exist is left to the stage's own message."""
+    if not run_dir.is_dir():
+        yield
+        return
+    note = (
+        None
+        if echo is None
+        else lambda: echo(f"{run_dir}: being written by another process: waiting for it", err=True)
+    )
+    with atomic.locked(run_dir, on_wait=note):
+        yield
 
 
 def writable_file(path: Path, what: str) -> None:

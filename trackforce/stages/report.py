@@ -17,7 +17,7 @@ from estimator.metrics import compare
 from schemas import atomic
 from schemas.errors import InputFileError
 from schemas.limits import TrackLimits, load_limits
-from trackforce.stages.common import METRICS_FILE, PROFILE_FILE, Echo, load_profile
+from trackforce.stages.common import METRICS_FILE, PROFILE_FILE, Echo, load_profile, run_locked
 from trackforce.stages.report_html import (
     REPORT_FILE,
     analyse_run,
@@ -32,7 +32,13 @@ from trackforce.tables import metrics_table
 def report_run(run_dir: Path, figures: bool = True, limits: TrackLimits | None = None) -> dict[str, Any]:
     """Error analysis of an estimated run -> ``metrics.json``; with ``figures``
     also the HTML report ``report.html`` and its PNG figures (``figures/``),
-    severities and classes from ``limits`` (default: the example table)."""
+    severities and classes from ``limits`` (default: the example table).
+    Holds the run's writer lock (:func:`trackforce.stages.common.run_locked`)."""
+    with run_locked(run_dir):
+        return _report_run(run_dir, figures, limits)
+
+
+def _report_run(run_dir: Path, figures: bool, limits: TrackLimits | None) -> dict[str, Any]:
     p = load_profile(run_dir)
     par = p.estimate_step
     band = parse_band(par.get("band", "D1"))
