@@ -91,6 +91,13 @@ def check_speed(
     if 1.0 / MAX_RATIO <= ratio <= MAX_RATIO:
         return
     info = speed_info or {}
+    if by_odometry < MIN_DISTANCE_M:  # a dead tacho / odometer under a moving train
+        raise InputFileError(
+            f"the {how} counts {by_odometry:.0f} m where speed travels {by_speed:.0f} m: a {how} "
+            f"that does not count? leave {how} out of the map (the estimator then integrates speed)",
+            file=file,
+            channel=how,
+        )
     column, unit = info.get("source_column") or "speed", str(info.get("source_unit") or "")
     # the unit the values are really in: the map's factor to m/s over the ratio
     from ingest.units import Quantity, normalise

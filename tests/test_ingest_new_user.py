@@ -92,7 +92,7 @@ def test_a_speed_channel_that_agrees_with_the_odometry_ingests(tmp_path: Path) -
     assert (out / "runs" / "messung" / "recording.parquet").is_file()
 
 
-def test_speed_check_tolerates_dropouts_and_too_short_runs() -> None:
+def test_speed_check_tolerates_dropouts_and_standstill_and_names_a_dead_odometer() -> None:
     t = np.arange(0, 20_000_000_001, 10_000_000)
     d = 20.0 * t / 1e9
     v = np.full(t.size, 20.0)
@@ -102,6 +102,9 @@ def test_speed_check_tolerates_dropouts_and_too_short_runs() -> None:
     check_speed({"speed": v, "odometer": d}, t, None, None, "f.csv")
     # standing still (under 50 m on both): nothing to compare
     assert speed_ratio(t, np.zeros(t.size), np.zeros(t.size)) is None
+    # a tacho that never counts under a moving train: the tacho is named, not the speed
+    with pytest.raises(InputFileError, match="the odometer counts 0 m where speed travels 400 m"):
+        check_speed({"speed": np.full(t.size, 20.0), "odometer": np.zeros(t.size)}, t, None, None, "f.csv")
     with pytest.raises(InputFileError, match="column 'speed' travels 486 m where the odometer counts 360 m"):
         check_speed({"speed": v * (MAX_RATIO + 0.1), "odometer": d}, t, None, None, "f.csv")
 
