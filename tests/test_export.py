@@ -661,3 +661,23 @@ def test_partition_values_any_name_round_trips_through_duckdb_and_polars(tmp_pat
     assert rows == [(line, "2A", "2026-01-02", "r1")]
     df = pl.read_parquet(glob(tmp_path / "ds", "runs"), hive_partitioning=True)
     assert df["line"].to_list() == [line]
+
+
+def test_compare_text_shows_line_and_track_names_whole() -> None:
+    from trackforce.stages.compare import NAME_WIDTH, DatasetComparison, DefectChange, SectionChange
+
+    long_line = "DD Firenze-Roma (Direttissima), binario pari"
+    sections = [
+        SectionChange("SYN-1", "unknown", 12200.0, 12400.0, 1.0, 1.1, 0.1, 1, 1),
+        SectionChange(long_line, "Up Fast", 0.0, 200.0, 1.0, 1.2, 0.2, 1, 1),
+    ]
+    defects = [DefectChange("new", "SYN-1", "unknown", 12250.0, None, 4.0, None, "alert", 1)]
+    text = DatasetComparison(sections, defects, 3.0, 0.5, 3.0).text()
+    rows = text.splitlines()
+    assert any(" unknown " in r and "12200-12400" in r for r in rows), text  # not "unknow"
+    assert any(" Up Fast " in r for r in rows), text
+    assert any(r.strip().startswith("new") and " unknown " in r for r in rows), text
+    assert long_line[: NAME_WIDTH - 3] + "..." in text  # a name longer than the column says it is cut
+    # the columns line up: every section row has its chainage at the same place
+    starts = {r.index("-", r.index("  ", 30)) for r in rows if "12200-12400" in r or "0-200" in r}
+    assert len(starts) == 1, text

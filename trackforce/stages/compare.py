@@ -58,6 +58,15 @@ def read_table(dataset: Path, table: str) -> pa.Table:
         raise InputFileError(f"cannot read {table}/: {exc}", file=dataset) from None
 
 
+#: the widest a line or track name is shown in the text summary
+NAME_WIDTH = 40
+
+
+def _name(text: str, width: int) -> str:
+    """``text`` left-aligned in ``width`` characters, ending in '...' where cut."""
+    return f"{text:<{width}}" if len(text) <= width else text[: width - 3] + "..."
+
+
 @dataclass(frozen=True)
 class SectionChange:
     line: str
@@ -102,13 +111,22 @@ class DatasetComparison:
         }
 
     def text(self, top: int = 10) -> str:
-        """A short human summary: the largest SD changes and every defect change."""
+        """A short human summary: the largest SD changes and every defect change.
+        Line and track names are shown whole (columns as wide as the longest,
+        up to :data:`NAME_WIDTH`, beyond which a name ends in '...'), never cut
+        silently: "unknown" shown as "unknow" reads as another track."""
         both = [s for s in self.sections if s.sd_change_mm is not None]
+        shown = sorted(both, key=lambda s: -abs(s.sd_change_mm or 0.0))[:top]
+        rows: list[SectionChange | DefectChange] = [*shown, *self.defects]
+        lw = min(NAME_WIDTH, max([4, *(len(r.line) for r in rows)]))
+        tw = min(NAME_WIDTH, max([5, *(len(r.track) for r in rows)]))
         out = [f"{len(both)} section(s) in both datasets; largest SD changes (B - A):"]
-        out.append(f"  {'line':<28} {'track':<6} {'section [m]':>19} {'SD A':>7} {'SD B':>7} {'change':>7}")
-        for s in sorted(both, key=lambda s: -abs(s.sd_change_mm or 0.0))[:top]:
+        out.append(
+            f"  {'line':<{lw}} {'track':<{tw}} {'section [m]':<19} {'SD A':>7} {'SD B':>7} {'change':>7}"
+        )
+        for s in shown:
             out.append(
-                f"  {s.line[:28]:<28} {s.track[:6]:<6} {s.chainage_start_m:>9.0f}-{s.chainage_end_m:<9.0f} "
+                f"  {_name(s.line, lw)} {_name(s.track, tw)} {s.chainage_start_m:>9.0f}-{s.chainage_end_m:<9.0f} "
                 f"{s.sd_a_mm:>7.3f} {s.sd_b_mm:>7.3f} {s.sd_change_mm:>+7.3f}"
             )
         out.append(
@@ -123,7 +141,7 @@ class DatasetComparison:
             a = "-" if d.amplitude_a_mm is None else f"{d.amplitude_a_mm:.2f}"
             b = "-" if d.amplitude_b_mm is None else f"{d.amplitude_b_mm:.2f}"
             out.append(
-                f"  {d.change:<6} {d.line[:28]:<28} {d.track[:6]:<6} {d.chainage_m:>10.1f} m  "
+                f"  {d.change:<6} {_name(d.line, lw)} {_name(d.track, tw)} {d.chainage_m:>10.1f} m  "
                 f"A {a:>6} mm  B {b:>6} mm  {d.severity_b or ''}"
             )
         return "\n".join(out)
