@@ -189,3 +189,18 @@ def test_a_csv_in_another_delimiter_than_the_map_says_names_the_one_it_holds(
     shown = "\\t" if delimiter == "\t" else delimiter
     code, output, out = _ingest(tmp_path, lines, MAP)
     _refused(code, output, out, ["messung.csv", f'set delimiter = "{shown}" in [source]'])
+
+
+@pytest.mark.parametrize("fmt_line", ['format = "csv"\n', ""])
+def test_a_gzip_compressed_csv_is_refused_as_compressed_not_as_a_bad_delimiter(
+    tmp_path: Path, fmt_line: str
+) -> None:
+    import gzip
+
+    raw = tmp_path / "messung.csv.gz"
+    raw.write_bytes(gzip.compress(("\n".join(_plain_rows()) + "\n").encode()))
+    m = tmp_path / "map.toml"
+    m.write_text(MAP.replace('format = "csv"\n', fmt_line), encoding="utf-8")
+    out = tmp_path / "camp"
+    res = runner.invoke(app, ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"])
+    _refused(res.exit_code, res.output, out, ["messung.csv.gz", "gzip-compressed", "gunzip"])

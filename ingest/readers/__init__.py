@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ingest.readers import csv_reader, mcap_reader, mdf4_reader, tdms_reader
-from ingest.readers.base import Reader
+from ingest.readers.base import Reader, refuse_compressed
 from schemas.errors import InputFileError
 
 READERS: dict[str, Reader] = {
@@ -38,6 +38,7 @@ def reader_for(path: Path, forced: str | None) -> Reader:
         # a binary format's signature is unambiguous: a map that names another
         # format is wrong (a reader's own error would mislead: "line 5: 2 fields")
         head = _head(path)
+        refuse_compressed(head, path)
         signed = next((f for f in READERS if f != "csv" and READERS[f].detect(head, path)), None)
         if signed is not None and signed != forced:
             raise InputFileError(
@@ -49,6 +50,7 @@ def reader_for(path: Path, forced: str | None) -> Reader:
     head = _head(path)
     if not head:
         raise InputFileError("file is empty", file=path)
+    refuse_compressed(head, path)
     # content first: binary formats' magic bytes are unambiguous, and CSV's
     # detector accepts any text; the extension only breaks a tie
     for fmt in sorted(READERS, key=lambda n: n == "csv"):

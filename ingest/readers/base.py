@@ -370,6 +370,26 @@ def header_and_units(
         return next(rows, []), next(rows, [])
 
 
+#: the first bytes of the compressed files a DAQ export may come as
+_COMPRESSED = {
+    b"\x1f\x8b": ("gzip", "gunzip"),
+    b"PK\x03\x04": ("zip", "unzip"),
+    b"\x28\xb5\x2f\xfd": ("zstd", "unzstd"),
+    b"\xfd7zXZ\x00": ("xz", "unxz"),
+}
+
+
+def refuse_compressed(head: bytes, path: Path) -> None:
+    """A compressed file (gzip, zip, zstd, xz) is refused as such,
+    instead of with a parse error about the delimiters found in its bytes."""
+    for magic, (kind, tool) in _COMPRESSED.items():
+        if head.startswith(magic):
+            raise InputFileError(
+                f"is a {kind}-compressed file: decompress it first ({tool} FILE) and ingest that",
+                file=path,
+            )
+
+
 def delimiter_hint(first_line: str, where: str, current: str = "") -> str:
     """What to set when a delimited file's first line holds no configured
     delimiter but another one: ``set delimiter = "\\t" in [source]``, else ''."""
