@@ -121,11 +121,11 @@ def _motion(folder: Path, sink: RunSink, cmap: ChannelMap) -> tuple[dict[str, An
     """The main table's odometry and speed columns, its ``time_ns`` and the
     tacho's (pulses_per_rev, wheel_diameter_m) or None, read once for the
     speed check and the reference's overlap."""
-    cols = [c for c in ("tacho", "odometer", "speed") if c in sink.stats[MAIN_TABLE].channels]
+    cols: list[str] = [c for c in ("tacho", "odometer", "speed") if c in sink.stats[MAIN_TABLE].channels]
     table = pq.read_table(folder / sink.stats[MAIN_TABLE].file, columns=["time_ns", *cols])
     spec = cmap.channels.get("tacho")
     tacho = (spec.pulses_per_rev, spec.wheel_diameter_m) if spec and spec.pulses_per_rev else None
-    columns = {c: table.column(c).to_numpy(zero_copy_only=False) for c in cols}
+    columns: dict[str, Any] = {c: table.column(c).to_numpy(zero_copy_only=False) for c in cols}
     return columns, table.column("time_ns").to_numpy(), tacho
 
 
