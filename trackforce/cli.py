@@ -196,7 +196,7 @@ def ingest(
 
     The channel map (TOML, written once per DAQ) says which column of the file
     is which channel and in which unit: [source] format and time (CSV: also
-    delimiter, decimal, encoding), [channels] Q_fR, Q_fL, Q_rR, Q_rL, speed,
+    delimiter, decimal, encoding, skip_rows, units_row), [channels] Q_fR, Q_fL, Q_rR, Q_rL, speed,
     tacho or odometer, [run] start_chainage_m and direction, and optionally
     [reference].  Complete examples: the channels.toml that `trackforce
     simulate` writes beside its recording, samples/campaign/*/channels.toml;
