@@ -204,3 +204,48 @@ def test_a_gzip_compressed_csv_is_refused_as_compressed_not_as_a_bad_delimiter(
     out = tmp_path / "camp"
     res = runner.invoke(app, ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"])
     _refused(res.exit_code, res.output, out, ["messung.csv.gz", "gzip-compressed", "gunzip"])
+
+
+@pytest.mark.parametrize("chunk", [None, "300"])
+def test_a_csv_cut_mid_line_is_refused_and_with_best_effort_ingests_every_whole_row(
+    tmp_path: Path, chunk: str | None
+) -> None:
+    """A DAQ stopped mid-write (power lost, a copy cut off): the last line has
+    no line end and fewer fields.  Refused, naming the line; ``--best-effort``
+    ingests the rows before it and says what was not read."""
+    lines = _plain_rows()
+    text = "\n".join(lines) + "\n"
+    cut = text[: text.rindex(",", 0, len(text) - 1) - 2]  # the last row cut inside its speed: 6 of 7 fields
+    raw = tmp_path / "messung.csv"
+    raw.write_text(cut, encoding="utf-8")
+    whole_rows = cut.count("\n") - 1  # the header's line end is not a row's
+    m = tmp_path / "map.toml"
+    m.write_text(MAP, encoding="utf-8")
+    out = tmp_path / "camp"
+    args = ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"] + (
+        ["--chunk-rows", chunk] if chunk else []
+    )
+    res = runner.invoke(app, args)
+    _refused(
+        res.exit_code,
+        res.output,
+        out,
+        ["messung.csv", f"the last line (line {whole_rows + 2})", "--best-effort"],
+    )
+    res = runner.invoke(app, [*args, "--best-effort"])
+    assert res.exit_code == 0, res.output
+    assert "best effort: the last line" in res.output
+    t = _table(out)
+    assert t["time_ns"].size == whole_rows
+    np.testing.assert_array_equal(t["time_ns"], np.arange(whole_rows) * 2_000_000)
+
+
+def test_a_csv_whose_last_row_is_whole_but_has_no_line_end_is_not_damaged(tmp_path: Path) -> None:
+    code, output, out = _ingest(tmp_path, _plain_rows(), MAP)  # _ingest ends the text with a line end
+    assert code == 0, output
+    raw = tmp_path / "messung.csv"
+    raw.write_text("\n".join(_plain_rows()), encoding="utf-8")  # no line end after the last row
+    m = tmp_path / "map.toml"
+    res = runner.invoke(app, ["ingest", str(raw), "--map", str(m), "--out", str(tmp_path / "c2"), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert _table(out)["time_ns"].size == 2000

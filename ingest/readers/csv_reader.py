@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -237,6 +238,49 @@ def _units_row(path: Path, cmap: ChannelMap) -> dict[str, str]:
     return out
 
 
+def _native_source(path: Path, cut: tuple[int, str] | None) -> Any:
+    """The file as a native Arrow stream (never a Python file object: see
+    :func:`ingest.readers.base.text_options`), ending before a cut last line."""
+    if cut is None:
+        return pa.OSFile(str(path), "rb")
+    mm = pa.memory_map(str(path), "r")
+    return pa.BufferReader(mm.read_buffer(cut[0]))
+
+
+def _lost(src: RawSource, cut: tuple[int, str] | None) -> RawSource:
+    if cut is not None and cut[1] not in src.losses:
+        src.losses.append(cut[1])
+    return src
+
+
+def _cut_last_line(path: Path, cmap: ChannelMap) -> tuple[int, str] | None:
+    """``(bytes before it, what was lost)`` when the file's last line is cut
+    short (no line end and fewer fields than the header: a DAQ stopped
+    mid-write, a copy cut off), else None.  A last line without a line end
+    but with every field is a whole row: many writers end so."""
+    import csv as pycsv
+
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        f.seek(max(0, size - (1 << 16)))
+        tail = f.read()
+    if not tail or tail.endswith((b"\n", b"\r")):
+        return None
+    start = tail.rfind(b"\n") + 1
+    if start == 0 and size > len(tail):
+        return None  # a last line over 64 KiB: not a row of a DAQ table
+    last = tail[start:].decode(cmap.encoding, errors="replace")
+    fields = next(pycsv.reader([last], delimiter=cmap.delimiter), [])
+    names, _ = header_and_units(path, cmap.delimiter, cmap.skip_rows, cmap.encoding)
+    if len(fields) >= len(names):
+        return None
+    keep = size - (len(tail) - start)
+    with path.open("rb") as f:
+        line = sum(block.count(b"\n") for block in iter(lambda: f.read(1 << 24), b"")) + 1
+    lost = f"the last line (line {line}), cut short ({len(fields)} of {len(names)} fields, no line end), is not read"
+    return keep, lost
+
+
 def iter_read(
     path: Path,
     cmap: ChannelMap,
@@ -254,6 +298,9 @@ def iter_read(
     types = promised | (type_hints or {})
     skip, after = cmap.skip_rows, int(cmap.units_row)
     row_units = _units_row(path, cmap) if cmap.units_row else {}
+    cut = _cut_last_line(path, cmap) if path.is_file() else None
+    if cut is not None and chunk_rows is None:
+        chunk_rows = 1 << 62  # read through the stream below, which stops before the cut line
     if chunk_rows is None:
         table = read_text_table(
             path,
@@ -274,7 +321,7 @@ def iter_read(
     with path.open("rb") as f:
         head = f.read(1 << 20)
     est_rows = max(1.0, size * max(head.count(b"\n"), 1) / max(len(head), 1))
-    with pa.OSFile(str(path), "rb") as f:  # native: see text_options on Arrow's threads
+    with _native_source(path, cut) as f:  # native: see text_options on Arrow's threads
         try:
             reader = pacsv.open_csv(
                 f,
@@ -305,7 +352,7 @@ def iter_read(
             if rows >= chunk_rows:
                 yield (
                     _steady(
-                        _to_source(pa.Table.from_batches(pending), cmap, path, offset, row_units),
+                        _lost(_to_source(pa.Table.from_batches(pending), cmap, path, offset, row_units), cut),
                         kinds,
                         promised,
                     ),
@@ -318,7 +365,10 @@ def iter_read(
                 raise InputFileError("has a header but no data rows", file=path)
             table = pa.Table.from_batches(pending, schema=reader.schema) if pending else None
             if table is not None:
-                yield _steady(_to_source(table, cmap, path, offset, row_units), kinds, promised), 1.0
+                yield (
+                    _steady(_lost(_to_source(table, cmap, path, offset, row_units), cut), kinds, promised),
+                    1.0,
+                )
     del names
 
 
