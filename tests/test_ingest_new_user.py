@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_cli_refuses  # noqa: E402
 from typer.testing import CliRunner
 
 from ingest.speed_check import MAX_RATIO, check_speed, speed_ratio
@@ -49,22 +50,25 @@ def _rows(v_kmh: float, written_speed: float, n: int = 2000, fs: float = 500.0) 
     return lines
 
 
-def _ingest(tmp_path: Path, lines: list[str], map_text: str) -> tuple[int, str, Path]:
+def _files(tmp_path: Path, lines: list[str], map_text: str) -> tuple[list[str], Path]:
+    """messung.csv and map.toml in ``tmp_path``: (the ingest command's arguments, the campaign)."""
     raw = tmp_path / "messung.csv"
     raw.write_text("\n".join(lines) + "\n", encoding="utf-8")
     m = tmp_path / "map.toml"
     m.write_text(map_text, encoding="utf-8")
     out = tmp_path / "camp"
-    res = runner.invoke(app, ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"])
+    return ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"], out
+
+
+def _ingest(tmp_path: Path, lines: list[str], map_text: str) -> tuple[int, str, Path]:
+    args, out = _files(tmp_path, lines, map_text)
+    res = runner.invoke(app, args)
     return res.exit_code, res.output, out
 
 
-def _refused(code: int, output: str, out: Path, words: list[str]) -> None:
-    assert code == 2, output
-    lines = [line for line in output.splitlines() if line.strip()]
-    assert len(lines) == 1 and "Traceback" not in output, output
-    for w in words:
-        assert w in lines[0], (w, lines[0])
+def _refuses(args: list[str], out: Path, words: list[str]) -> None:
+    """Exit 2, one line holding every one of ``words``, and no campaign left behind."""
+    assert_cli_refuses(args, *words)
     assert not out.exists()
 
 
@@ -81,8 +85,10 @@ def test_a_speed_channel_in_another_unit_than_the_map_says_is_refused_naming_the
     tmp_path: Path, written: float, map_unit: str, words: list[str]
 ) -> None:
     map_text = MAP.replace('unit = "km/h"', f'unit = "{map_unit}"')
-    code, output, out = _ingest(tmp_path, _rows(120.0, written), map_text)
-    _refused(code, output, out, ["messung.csv", "channel 'speed'", "column 'v'", *words])
+    _refuses(
+        *_files(tmp_path, _rows(120.0, written), map_text),
+        ["messung.csv", "channel 'speed'", "column 'v'", *words],
+    )
 
 
 def test_a_speed_channel_that_agrees_with_the_odometry_ingests(tmp_path: Path) -> None:
@@ -136,12 +142,12 @@ def test_csv_with_a_preamble_before_the_header_ingests_with_skip_rows(
     tmp_path: Path, chunk: str | None
 ) -> None:
     lines = ["# QuantumX export", "# 2026-05-12 10:00:00", *_plain_rows()]
-    code, output, out = _ingest(tmp_path, lines, MAP)
     # refused, naming the key and the count that fix it
-    _refused(code, output, out, ["messung.csv", "line 3", "2 line(s) before the header", "set skip_rows = 2"])
-    raw, m = tmp_path / "messung.csv", tmp_path / "map.toml"
-    m.write_text(MAP.replace('format = "csv"', 'format = "csv"\nskip_rows = 2'), encoding="utf-8")
-    args = ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"]
+    _refuses(
+        *_files(tmp_path, lines, MAP),
+        ["messung.csv", "line 3", "2 line(s) before the header", "set skip_rows = 2"],
+    )
+    args, out = _files(tmp_path, lines, MAP.replace('format = "csv"', 'format = "csv"\nskip_rows = 2'))
     res = runner.invoke(app, args + (["--chunk-rows", chunk] if chunk else []))
     assert res.exit_code == 0, res.output
     _same_as_plain(tmp_path, out)
@@ -153,15 +159,11 @@ def test_csv_with_a_line_of_units_under_the_header_ingests_with_units_row(
 ) -> None:
     lines = _plain_rows()
     lines.insert(1, "s,kN,kN,kN,kN,km/h,m")
-    code, output, out = _ingest(tmp_path, lines, MAP)
-    _refused(
-        code, output, out, ["messung.csv", "value 'kN' is not a number", "set units_row = true in [source]"]
-    )
-    raw, m = tmp_path / "messung.csv", tmp_path / "map.toml"
+    words = ["messung.csv", "value 'kN' is not a number", "set units_row = true in [source]"]
+    _refuses(*_files(tmp_path, lines, MAP), words)
     # the units row is the file's declared unit: the map may leave the forces' unit out
     no_units = MAP.replace(', unit = "kN"', "").replace('format = "csv"', 'format = "csv"\nunits_row = true')
-    m.write_text(no_units, encoding="utf-8")
-    args = ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"]
+    args, out = _files(tmp_path, lines, no_units)
     res = runner.invoke(app, args + (["--chunk-rows", chunk] if chunk else []))
     assert res.exit_code == 0, res.output
     _same_as_plain(tmp_path, out)
@@ -175,10 +177,8 @@ def test_csv_with_a_line_of_units_under_the_header_ingests_with_units_row(
     ],
 )
 def test_bad_skip_rows_and_units_row_are_refused(tmp_path: Path, map_edit: str, words: list[str]) -> None:
-    code, output, out = _ingest(
-        tmp_path, _plain_rows(), MAP.replace('format = "csv"', f'format = "csv"\n{map_edit}')
-    )
-    _refused(code, output, out, ["map.toml", *words])
+    map_text = MAP.replace('format = "csv"', f'format = "csv"\n{map_edit}')
+    _refuses(*_files(tmp_path, _plain_rows(), map_text), ["map.toml", *words])
 
 
 @pytest.mark.parametrize("delimiter", ["\t", ";"])
@@ -187,8 +187,7 @@ def test_a_csv_in_another_delimiter_than_the_map_says_names_the_one_it_holds(
 ) -> None:
     lines = [line.replace(",", delimiter) for line in _plain_rows()]
     shown = "\\t" if delimiter == "\t" else delimiter
-    code, output, out = _ingest(tmp_path, lines, MAP)
-    _refused(code, output, out, ["messung.csv", f'set delimiter = "{shown}" in [source]'])
+    _refuses(*_files(tmp_path, lines, MAP), ["messung.csv", f'set delimiter = "{shown}" in [source]'])
 
 
 @pytest.mark.parametrize("fmt_line", ['format = "csv"\n', ""])
@@ -202,8 +201,8 @@ def test_a_gzip_compressed_csv_is_refused_as_compressed_not_as_a_bad_delimiter(
     m = tmp_path / "map.toml"
     m.write_text(MAP.replace('format = "csv"\n', fmt_line), encoding="utf-8")
     out = tmp_path / "camp"
-    res = runner.invoke(app, ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"])
-    _refused(res.exit_code, res.output, out, ["messung.csv.gz", "gzip-compressed", "gunzip"])
+    args = ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"]
+    _refuses(args, out, ["messung.csv.gz", "gzip-compressed", "gunzip"])
 
 
 @pytest.mark.parametrize("chunk", [None, "300"])
@@ -225,13 +224,7 @@ def test_a_csv_cut_mid_line_is_refused_and_with_best_effort_ingests_every_whole_
     args = ["ingest", str(raw), "--map", str(m), "--out", str(out), "--quiet"] + (
         ["--chunk-rows", chunk] if chunk else []
     )
-    res = runner.invoke(app, args)
-    _refused(
-        res.exit_code,
-        res.output,
-        out,
-        ["messung.csv", f"the last line (line {whole_rows + 2})", "--best-effort"],
-    )
+    _refuses(args, out, ["messung.csv", f"the last line (line {whole_rows + 2})", "--best-effort"])
     res = runner.invoke(app, [*args, "--best-effort"])
     assert res.exit_code == 0, res.output
     assert "best effort: the last line" in res.output
@@ -241,11 +234,9 @@ def test_a_csv_cut_mid_line_is_refused_and_with_best_effort_ingests_every_whole_
 
 
 def test_a_csv_whose_last_row_is_whole_but_has_no_line_end_is_not_damaged(tmp_path: Path) -> None:
-    code, output, out = _ingest(tmp_path, _plain_rows(), MAP)  # _ingest ends the text with a line end
-    assert code == 0, output
-    raw = tmp_path / "messung.csv"
-    raw.write_text("\n".join(_plain_rows()), encoding="utf-8")  # no line end after the last row
-    m = tmp_path / "map.toml"
-    res = runner.invoke(app, ["ingest", str(raw), "--map", str(m), "--out", str(tmp_path / "c2"), "--quiet"])
+    args, out = _files(tmp_path, _plain_rows(), MAP)
+    (tmp_path / "messung.csv").write_text("\n".join(_plain_rows()), encoding="utf-8")  # no final line end
+    res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
+    assert "best effort" not in res.output
     assert _table(out)["time_ns"].size == 2000
