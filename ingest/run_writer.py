@@ -192,6 +192,7 @@ def write_streamed(
                 *motion,
                 sink.stats[MAIN_TABLE].channels.get("speed"),
                 str(sink.source_file or sources[0].name),
+                sink.stats[MAIN_TABLE].channels.get("odometer"),
             )
             cover = None
             if reference is not None:

@@ -25,6 +25,8 @@ MAX_RATIO = 1.25
 MIN_DISTANCE_M = 50.0
 #: the speed units a DAQ writes, to m/s
 _SPEED_UNITS = {"m/s": 1.0, "km/h": 1.0 / 3.6}
+#: the length units an odometer writes, to m
+_LENGTH_UNITS = {"mm": 1e-3, "m": 1.0, "km": 1e3}
 
 
 def odometry_m(
@@ -64,18 +66,34 @@ def speed_ratio(
     return by_speed, by_odometry
 
 
+def _likely_unit(info: Any, ratio: float, units: dict[str, float]) -> str | None:
+    """The unit of ``units`` the channel's values are really in, when read in
+    its ``source_unit`` they come out ``ratio`` times what the other channel
+    says (within 10 %), and it is another unit than the one read; else None."""
+    from ingest.units import normalise
+
+    mapped = normalise(str(info.get("source_unit") or "")) if info else None
+    if mapped is None or not (math.isfinite(ratio) and ratio > 0):
+        return None
+    true_to_si = mapped.to_si / ratio
+    likely = next((u for u, f in units.items() if abs(true_to_si / f - 1.0) < 0.1), None)
+    return likely if likely != mapped.symbol else None
+
+
 def check_speed(
     columns: dict[str, np.ndarray],
     time_ns: np.ndarray,
     tacho: tuple[float, float] | None,
     speed_info: dict[str, Any] | None,
     file: str,
+    odometer_info: dict[str, Any] | None = None,
 ) -> None:
     """Refuse a run whose speed channel and odometry disagree by more than :data:`MAX_RATIO`.
 
     ``columns``: the main table's ``speed`` [m/s] and ``tacho`` [pulses] or
     ``odometer`` [m]; ``tacho``: (pulses_per_rev, wheel_diameter_m);
-    ``speed_info``: the speed channel's entry of ``run.json`` (source column and unit).
+    ``speed_info`` / ``odometer_info``: those channels' entries of ``run.json``
+    (source column and unit).
     """
     if "speed" not in columns:
         return
@@ -91,6 +109,16 @@ def check_speed(
     if 1.0 / MAX_RATIO <= ratio <= MAX_RATIO:
         return
     info = speed_info or {}
+    odo_unit = _likely_unit(how == "odometer" and odometer_info, 1.0 / ratio, _LENGTH_UNITS)
+    if odo_unit is not None and odometer_info:  # an odometer in km mapped as m, ...
+        unit = odometer_info.get("source_unit")
+        raise InputFileError(
+            f"column '{odometer_info.get('source_column')}' read as {unit} counts {by_odometry:.3g} m where "
+            f'speed travels {by_speed:.0f} m: its values look like {odo_unit}, not {unit}: set unit = "{odo_unit}" '
+            "on odometer",
+            file=file,
+            channel="odometer",
+        )
     if by_odometry < MIN_DISTANCE_M:  # a dead tacho / odometer under a moving train
         raise InputFileError(
             f"the {how} counts {by_odometry:.0f} m where speed travels {by_speed:.0f} m: a {how} "
@@ -99,15 +127,8 @@ def check_speed(
             channel=how,
         )
     column, unit = info.get("source_column") or "speed", str(info.get("source_unit") or "")
-    # the unit the values are really in: the map's factor to m/s over the ratio
-    from ingest.units import Quantity, normalise
-
-    mapped = normalise(unit)
-    likely = None
-    if mapped is not None and mapped.quantity is Quantity.SPEED and math.isfinite(ratio) and ratio > 0:
-        true_to_si = mapped.to_si / ratio
-        likely = next((u for u, f in _SPEED_UNITS.items() if abs(true_to_si / f - 1.0) < 0.1), None)
-    if likely is not None and likely != mapped.symbol:  # type: ignore[union-attr]
+    likely = _likely_unit(info, ratio, _SPEED_UNITS)
+    if likely is not None:
         hint = f'its values look like {likely}, not {unit}: set unit = "{likely}" on speed'
     else:
         fix = "pulses_per_rev / wheel_diameter_m of tacho" if how == "tacho" else "the odometer's unit"

@@ -34,8 +34,11 @@ start_chainage_m = 1000.0
 """
 
 
-def _rows(v_kmh: float, written_speed: float, n: int = 2000, fs: float = 500.0) -> list[str]:
-    """Forces, ``written_speed`` in the speed column, the odometer of ``v_kmh``."""
+def _rows(
+    v_kmh: float, written_speed: float, n: int = 2000, fs: float = 500.0, odo_per_m: float = 1.0
+) -> list[str]:
+    """Forces, ``written_speed`` in the speed column, the odometer of ``v_kmh``
+    (``odo_per_m`` odometer units per metre)."""
     rng = np.random.default_rng(3)
     lines = ["t,qfr,qfl,qrr,qrl,v,odo"]
     for i in range(n):
@@ -44,7 +47,7 @@ def _rows(v_kmh: float, written_speed: float, n: int = 2000, fs: float = 500.0) 
             f"{i / fs:.3f}",
             *(f"{q:.3f}" for q in f),
             f"{written_speed:.3f}",
-            f"{i / fs * v_kmh / 3.6:.4f}",
+            f"{i / fs * v_kmh / 3.6 * odo_per_m:.7g}",
         ]
         lines.append(",".join(cells))
     return lines
@@ -89,6 +92,11 @@ def test_a_speed_channel_in_another_unit_than_the_map_says_is_refused_naming_the
         *_files(tmp_path, _rows(120.0, written), map_text),
         ["messung.csv", "channel 'speed'", "column 'v'", *words],
     )
+
+
+def test_an_odometer_in_km_mapped_as_m_is_refused_naming_the_odometer(tmp_path: Path) -> None:
+    words = ["messung.csv", "channel 'odometer'", "column 'odo' read as m", 'set unit = "km" on odometer']
+    _refuses(*_files(tmp_path, _rows(120.0, 120.0, odo_per_m=1e-3), MAP), words)
 
 
 def test_a_speed_channel_that_agrees_with_the_odometry_ingests(tmp_path: Path) -> None:
