@@ -121,7 +121,8 @@ def check_speed(
         )
     if by_odometry < MIN_DISTANCE_M:  # a dead tacho / odometer under a moving train
         raise InputFileError(
-            f"the {how} counts {by_odometry:.0f} m where speed travels {by_speed:.0f} m: a {how} "
+            f"the {how} counts {by_odometry:.0f} m where speed travels {by_speed:.0f} m: "
+            f"{'an' if how == 'odometer' else 'a'} {how} "
             f"that does not count? leave {how} out of the map (the estimator then integrates speed)",
             file=file,
             channel=how,
