@@ -51,6 +51,7 @@ def test_ingest_into_a_file_is_a_user_error(tmp_path: Path) -> None:
     assert_cli_refuses(
         ["ingest", str(raw / "recording.csv"), "--map", str(raw / "channels.toml"), "--out", str(blocker)],
         "afile",
+        "--out is a file: give the campaign folder",  # not "afile/runs: Not a directory"
     )
 
 

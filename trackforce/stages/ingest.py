@@ -35,6 +35,8 @@ def ingest(
     an error.  A run another process is writing is waited for (said on
     stderr unless ``quiet``).  ``concat``: the RAW files are consecutive parts
     of one run, read in the given order into one run (``ingest_run`` with a list)."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out is a file: give the campaign folder (created if missing)", file=out)
     parts: list[Sequence[Path]] = [list(raw)] if concat else [[p] for p in raw]
     if not concat and run_id is not None and len(raw) > 1:
         raise ConfigError(
