@@ -165,6 +165,9 @@ def test_provenance_names_versions_model_parameters_and_the_limit_table(reported
     assert "none: the model&#x27;s defaults" in prov
     assert "&quot;step&quot;: &quot;ingest&quot;" in prov and "&quot;step&quot;: &quot;estimate&quot;" in prov
     assert "EXAMPLE limit table" in html and "not EN 13848-5" in html
+    banner = html.split('<div class="warn">')[1].split("</div>")[0]
+    # the example table's name says it; the banner does not repeat it
+    assert banner.count("EN 13848-5") == 1, banner
 
 
 def test_a_users_limit_table_removes_the_example_warning(reported: Path, tmp_path: Path) -> None:

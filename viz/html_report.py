@@ -244,8 +244,13 @@ def render_html(doc: ReportDoc, out: Path) -> Path:
     if doc.limits_example:
         parts.append(
             '<div class="warn"><b>Severities and quality classes use trackforce\'s EXAMPLE limit table</b> '
-            f"({html.escape(doc.limits_source)}). They are not EN 13848-5's values nor any infrastructure "
-            "manager's limits: pass your own table with <code>--limits</code>.</div>"
+            f"({html.escape(doc.limits_source)})"
+            + (
+                ""
+                if "EN 13848-5" in doc.limits_source
+                else ": they are not EN 13848-5's values nor any infrastructure manager's limits"
+            )
+            + ". Pass your own table with <code>--limits</code>.</div>"
         )
     parts += [f"<p>{html.escape(n)}</p>" for n in doc.notes]
     parts += [
