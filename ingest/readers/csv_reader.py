@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -18,6 +19,7 @@ from ingest.readers.base import (
     RetypeNeeded,
     arrow_to_numpy,
     check_header,
+    header_and_units,
     raise_for_text_error,
     read_text_table,
     text_options,
@@ -159,9 +161,11 @@ STREAM_BLOCK_BYTES = (
 )  # bytes of text per parsed block in chunked mode (the streaming reader reads many blocks ahead: peak RSS scales with it)
 
 
-def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -> RawSource:
+def _to_source(
+    table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int, row_units: dict[str, str]
+) -> RawSource:
     time_cols = [c for c in _time_columns(cmap) if c in table.column_names]
-    first_line = 2 + row_offset
+    first_line = 2 + cmap.skip_rows + int(cmap.units_row) + row_offset
     columns = {}
     for col in table.column_names:
         if col in time_cols:
@@ -187,7 +191,9 @@ def _to_source(table: pa.Table, cmap: ChannelMap, path: Path, row_offset: int) -
     units = {}
     for col in table.column_names:
         m = re.search(r"\[([^\]]+)\]\s*$", col)
-        if m:
+        if col in row_units:  # the units row under the header
+            units[col] = row_units[col]
+        elif m:
             units[col] = m.group(1).strip()
     group = RawGroup(
         name="",
@@ -215,6 +221,66 @@ def _steady(src: RawSource, kinds: dict[str, str], promised: dict[str, pa.DataTy
     return src
 
 
+def _units_row(path: Path, cmap: ChannelMap) -> dict[str, str]:
+    """Column -> the unit the line under the header gives it (``units_row = true``);
+    an empty cell or a bracketed "[kN]" as the bare unit."""
+    names, units = header_and_units(path, cmap.delimiter, cmap.skip_rows, cmap.encoding)
+    if len(units) != len(names):
+        raise InputFileError(
+            f"line {cmap.skip_rows + 2}: the units row has {len(units)} fields, the header {len(names)}",
+            file=path,
+        )
+    out = {}
+    for col, unit in zip(names, units, strict=True):
+        bare = unit.strip().strip("[]()").strip()
+        if bare:
+            out[col] = bare
+    return out
+
+
+def _native_source(path: Path, cut: tuple[int, str] | None) -> Any:
+    """The file as a native Arrow stream (never a Python file object: see
+    :func:`ingest.readers.base.text_options`), ending before a cut last line."""
+    if cut is None:
+        return pa.OSFile(str(path), "rb")
+    mm = pa.memory_map(str(path), "r")
+    return pa.BufferReader(mm.read_buffer(cut[0]))
+
+
+def _lost(src: RawSource, cut: tuple[int, str] | None) -> RawSource:
+    if cut is not None and cut[1] not in src.losses:
+        src.losses.append(cut[1])
+    return src
+
+
+def _cut_last_line(path: Path, cmap: ChannelMap) -> tuple[int, str] | None:
+    """``(bytes before it, what was lost)`` when the file's last line is cut
+    short (no line end and fewer fields than the header: a DAQ stopped
+    mid-write, a copy cut off), else None.  A last line without a line end
+    but with every field is a whole row: many writers end so."""
+    import csv as pycsv
+
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        f.seek(max(0, size - (1 << 16)))
+        tail = f.read()
+    if not tail or tail.endswith((b"\n", b"\r")):
+        return None
+    start = tail.rfind(b"\n") + 1
+    if start == 0 and size > len(tail):
+        return None  # a last line over 64 KiB: not a row of a DAQ table
+    last = tail[start:].decode(cmap.encoding, errors="replace")
+    fields = next(pycsv.reader([last], delimiter=cmap.delimiter), [])
+    names, _ = header_and_units(path, cmap.delimiter, cmap.skip_rows, cmap.encoding)
+    if len(fields) >= len(names):
+        return None
+    keep = size - (len(tail) - start)
+    with path.open("rb") as f:
+        line = sum(block.count(b"\n") for block in iter(lambda: f.read(1 << 24), b"")) + 1
+    lost = f"the last line (line {line}), cut short ({len(fields)} of {len(names)} fields, no line end), is not read"
+    return keep, lost
+
+
 def iter_read(
     path: Path,
     cmap: ChannelMap,
@@ -230,6 +296,11 @@ def iter_read(
     who = {spec.column: spec.name for spec in cmap.channels.values()}
     promised = _numeric_columns(cmap)
     types = promised | (type_hints or {})
+    skip, after = cmap.skip_rows, int(cmap.units_row)
+    row_units = _units_row(path, cmap) if cmap.units_row else {}
+    cut = _cut_last_line(path, cmap) if path.is_file() else None
+    if cut is not None and chunk_rows is None:
+        chunk_rows = 1 << 62  # read through the stream below, which stops before the cut line
     if chunk_rows is None:
         table = read_text_table(
             path,
@@ -238,8 +309,10 @@ def iter_read(
             column_types=types,
             who=who,
             encoding=cmap.encoding,
+            skip_rows=skip,
+            skip_after=after,
         )
-        yield _to_source(table, cmap, path, 0), 1.0
+        yield _to_source(table, cmap, path, 0, row_units), 1.0
         return
     size = path.stat().st_size
     if size == 0:
@@ -248,13 +321,18 @@ def iter_read(
     with path.open("rb") as f:
         head = f.read(1 << 20)
     est_rows = max(1.0, size * max(head.count(b"\n"), 1) / max(len(head), 1))
-    with pa.OSFile(str(path), "rb") as f:  # native: see text_options on Arrow's threads
+    with _native_source(path, cut) as f:  # native: see text_options on Arrow's threads
         try:
             reader = pacsv.open_csv(
-                f, *text_options(cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES, cmap.encoding)
+                f,
+                *text_options(
+                    cmap.delimiter, cmap.decimal, types, STREAM_BLOCK_BYTES, cmap.encoding, skip, after
+                ),
             )
         except (pa.ArrowInvalid, UnicodeError) as exc:
-            raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding)
+            raise_for_text_error(
+                exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding, skip, after
+            )
         names = check_header(lambda: reader.schema.names, path, cmap.encoding)
         offset = 0
         kinds: dict[str, str] = {}
@@ -266,13 +344,15 @@ def iter_read(
             except StopIteration:
                 break
             except (pa.ArrowInvalid, UnicodeError) as exc:
-                raise_for_text_error(exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding)
+                raise_for_text_error(
+                    exc, path, cmap.delimiter, cmap.decimal, promised, who, cmap.encoding, skip, after
+                )
             pending.append(batch)
             rows += batch.num_rows
             if rows >= chunk_rows:
                 yield (
                     _steady(
-                        _to_source(pa.Table.from_batches(pending), cmap, path, offset),
+                        _lost(_to_source(pa.Table.from_batches(pending), cmap, path, offset, row_units), cut),
                         kinds,
                         promised,
                     ),
@@ -285,7 +365,10 @@ def iter_read(
                 raise InputFileError("has a header but no data rows", file=path)
             table = pa.Table.from_batches(pending, schema=reader.schema) if pending else None
             if table is not None:
-                yield _steady(_to_source(table, cmap, path, offset), kinds, promised), 1.0
+                yield (
+                    _steady(_lost(_to_source(table, cmap, path, offset, row_units), cut), kinds, promised),
+                    1.0,
+                )
     del names
 
 
