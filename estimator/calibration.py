@@ -187,6 +187,32 @@ def fit_band_m(
 #: "Uncertainties"; held by tests/test_calibration_coverage.py on other seeds)
 INTERVAL_FACTORS: dict[int, float] = {68: 1.4, 95: 7.5}
 
+#: per model, the parameter pairs whose exchange is the fit's known second mode: primary and
+#: secondary suspension swapping roles (halfcoach3 seed 6 fits k1 x0.21, k2 x7.9 where the truth
+#: is k1 x0.83, k2 x0.17 at the same cost: docs/accuracy.md "Uncertainties").  The multi-start
+#: fits from the first fit with both pairs and with the stiffnesses alone exchanged (as factors
+#: of the defaults, i.e. per bogie for coach10, whose defaults are close per bogie)
+SWAPS: dict[str, tuple[tuple[str, str], ...]] = {
+    "halfcoach3": (("k1", "k2"), ("c1", "c2")),
+    "halfcoach5": (("k_p", "k_s"), ("c_p", "c_s")),
+    "coach10": (("k_p", "k_s"), ("c_p", "c_s")),
+}
+#: starts drawn from the prior besides the defaults and the swaps (seeded: a fit is repeatable)
+PRIOR_STARTS = 0
+#: a mode whose negative log posterior is within this of the best's is a competing mode, at the
+#: likelihood-ratio levels of one parameter: 0.5 (68 %) and 1.92 (95 %, chi2(1) / 2).  The data term
+#: is whitened to unit variance per effective sample (``n_effective``), so the cost is in units of
+#: a log likelihood; an interval holds every competing mode within its level
+MODE_LEVELS: dict[int, float] = {68: 0.5, 95: 1.92}
+#: two ends of the multi-start are one mode when every log-parameter is within this many local sd
+#: (or 2 % of its value, where the local sd is tiny)
+SAME_MODE_SD = 1.0
+#: ends of the loose multi-start passes within this of the best's cost are refined at full
+#: tolerance (the loose pass stops at a relative cost change of 1e-3)
+REFINE_MARGIN = 10.0
+#: a loose end within this of the first fit in every log-parameter came back to it: not refined
+SAME_END = 0.02
+
 
 @dataclass(frozen=True)
 class FittedParameter:
@@ -204,6 +230,9 @@ class FittedParameter:
     prior_ratio: float = float("nan")
     #: local sd of log(value) (``sd / value``; nan: not computed)
     sd_log: float = float("nan")
+    #: the competing modes of the fit (``CalibrationResult.modes``): (value, local sd of its log,
+    #: its cost above the best's) each; an interval holds those within its ``MODE_LEVELS``
+    modes: tuple[tuple[float, float, float], ...] = ()
 
     @property
     def identified(self) -> bool:
@@ -224,10 +253,13 @@ class FittedParameter:
         if percent not in INTERVAL_FACTORS:
             raise ParameterError(f"interval of {percent} %: only {sorted(INTERVAL_FACTORS)} are calibrated")
         sd_log = self.sd_log if np.isfinite(self.sd_log) else self.sd / self.value
-        half = INTERVAL_FACTORS[percent] * sd_log
+        f = INTERVAL_FACTORS[percent]
+        # the best mode's local interval, and every competing mode's within this level (a
+        # likelihood-ratio region holds all of them: the data cannot exclude one)
+        ends = [(self.value, sd_log)] + [(v, s) for v, s, d in self.modes if d <= MODE_LEVELS[percent]]
         return (
-            float(max(self.value * np.exp(-half), self.lower)),
-            float(min(self.value * np.exp(half), self.upper)),
+            float(max(min(v * np.exp(-f * s) for v, s in ends), self.lower)),
+            float(min(max(v * np.exp(f * s) for v, s in ends), self.upper)),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -237,6 +269,7 @@ class FittedParameter:
                 for k in ("name", "unit", "start", "value", "sd", "lower", "upper", "at_bound", "prior_ratio")
             }
             | {"sd_log": self.sd_log, "identified": self.identified}
+            | {"modes": [list(m) for m in self.modes]}
             | {f"interval_{p}": list(self.interval(p)) for p in INTERVAL_FACTORS}
         )
 
@@ -258,6 +291,55 @@ class TransferCheck:
             "speed_kmh": self.speed_kmh,
             "relative_sd": self.relative_sd,
             "by_parameter": self.by_parameter,
+        }
+
+
+@dataclass(frozen=True)
+class FitStart:
+    """One start of the multi-start and where it ended: its name ("defaults", "swap k1-k2",
+    "prior draw 1", ...), its negative log posterior at the end (whitened data + prior + weight,
+    the same whitening for every start) and the fitted log-parameters (relative to the defaults)."""
+
+    name: str
+    cost: float
+    x: tuple[float, ...]
+    evaluations: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "cost": self.cost, "x": list(self.x), "evaluations": self.evaluations}
+
+
+@dataclass(frozen=True)
+class CompetingMode:
+    """Another optimum of the fit, as good as the best within ``MODE_LEVELS[95]`` of its negative
+    log posterior: the data cannot exclude it.  ``differs``: the parameters on which it differs
+    from the best by more than 2 local sd (best's value, this one's); ``tells_apart``: per target
+    speed [km/h], the rms difference of the two parameter sets' estimates there relative to the
+    reference's rms (where it is large, a run at that speed would tell them apart)."""
+
+    start: str
+    delta_cost: float
+    params: dict[str, float]
+    differs: dict[str, tuple[float, float]]
+    tells_apart: dict[float, float]
+
+    def describe(self) -> str:
+        diff = ", ".join(
+            f"{n} {a:.3g} vs {b:.3g}" for n, a, b in ((n, *ab) for n, ab in self.differs.items())
+        )
+        apart = ", ".join(f"{v:.0f} km/h {d:.1%}" for v, d in sorted(self.tells_apart.items()))
+        return (
+            f"a competing mode (from {self.start}), cost +{self.delta_cost:.2f} over the best: "
+            f"{diff or 'within 2 local sd'}; the two estimates differ by {apart} rms"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "start": self.start,
+            "delta_cost": self.delta_cost,
+            "params": self.params,
+            "differs": {n: list(ab) for n, ab in self.differs.items()},
+            "tells_apart": {f"{v:g}": d for v, d in self.tells_apart.items()},
         }
 
 
@@ -297,6 +379,10 @@ class CalibrationResult:
     weight_kg: tuple[float, float] | None = None
     #: the output correction fitted after the parameters (None: none; :func:`fit_equalizer_runs`)
     equalizer: EqualizerFit | None = None
+    #: the multi-start: every start and where it ended (the best is ``params``)
+    starts: tuple[FitStart, ...] = ()
+    #: the other optima within ``MODE_LEVELS[95]`` of the best's cost (the intervals hold them)
+    modes: tuple[CompetingMode, ...] = ()
 
     def matters_elsewhere(self) -> dict[str, list[float]]:
         """Unidentified parameters whose uncertainty alone moves the estimate at a target
@@ -344,6 +430,16 @@ class CalibrationResult:
             out.append(
                 f"{', '.join(self.at_bound)} at a physical bound: the model makes up for what it lacks"
             )
+        for mode in self.modes:
+            fast = max(mode.tells_apart.items(), key=lambda kv: kv[1], default=None)
+            hint = (
+                f" A run at {fast[0]:.0f} km/h would tell them apart (calibrate on it together with this one)."
+                if fast is not None
+                and fast[1] > TRANSFER_MATTERS
+                and all(abs(fast[0] - v) >= 10.0 for v in self.run_speeds_kmh)
+                else " This run cannot tell them apart; the intervals hold both."
+            )
+            out.append(mode.describe() + "." + hint)
         return out
 
     def to_dict(self) -> dict[str, Any]:
@@ -375,6 +471,8 @@ class CalibrationResult:
             "unidentified_matters_at_kmh": self.matters_elsewhere(),
             "warnings": self.warnings(),
             "equalizer": None if self.equalizer is None else self.equalizer.to_dict(),
+            "starts": [x.to_dict() for x in self.starts],
+            "modes": [x.to_dict() for x in self.modes],
         }
 
 
@@ -762,6 +860,8 @@ def calibrate(
     transfer_kmh: tuple[float, float] | None = TRANSFER_KMH,
     reference_level_mm: np.ndarray | None = None,
     static_load: float | None = None,
+    multi_start: bool = True,
+    extra_starts: tuple[tuple[str, VehicleParams], ...] = (),
 ) -> CalibrationResult:
     """Fit ``names`` (default: the model's fitted set) of ``start`` (default:
     the model's defaults) so that the estimate matches ``reference_mm``.
@@ -791,7 +891,16 @@ def calibrate(
         static_load_n=static_load,
     )
     return calibrate_runs(
-        [run], start, names, max_evaluations, ftol, max_fit_m, bounded=bounded, transfer_kmh=transfer_kmh
+        [run],
+        start,
+        names,
+        max_evaluations,
+        ftol,
+        max_fit_m,
+        bounded=bounded,
+        transfer_kmh=transfer_kmh,
+        multi_start=multi_start,
+        extra_starts=extra_starts,
     )
 
 
@@ -806,6 +915,8 @@ def calibrate_runs(
     bounded: bool = True,
     transfer_kmh: tuple[float, float] | None = TRANSFER_KMH,
     init: VehicleParams | None = None,
+    multi_start: bool = True,
+    extra_starts: tuple[tuple[str, VehicleParams], ...] = (),
 ) -> CalibrationResult:
     """Fit one parameter set to several runs of the same vehicle at once (e.g.
     at two speeds, which pins down the low end of the band better than one).
@@ -815,7 +926,11 @@ def calibrate_runs(
     pooled over all runs.  ``bounded``: MAP with the physical prior and box
     (module docstring); False: plain least squares, positive only.
     ``transfer_kmh``: the speeds the result is for (the fit band covers D1 at
-    all of them; None: fit in the configured band).
+    all of them; None: fit in the configured band).  ``multi_start`` (MAP only): also fit
+    from the first fit's swapped modes (``SWAPS``) and ``PRIOR_STARTS`` prior draws, keep the
+    lowest posterior cost, and report the other optima within ``MODE_LEVELS[95]`` as competing
+    modes (``CalibrationResult.modes``; the intervals hold them).  ``extra_starts``: more
+    named starts for it (e.g. a simulated vehicle's truth, to measure how often the others miss).
     """
     if not runs:
         raise ParameterError("no run to calibrate on")
@@ -938,6 +1053,34 @@ def calibrate_runs(
         set_whiten(res.x)
         w_used = whiten
         res = scipy.optimize.least_squares(fun, res.x, **opts)
+    found: list[tuple[FitStart, Any, bool]] = []
+    if bounded and multi_start:
+        # the multi-start, all with this whitening and lag (their costs compare): the swapped
+        # modes of the first fit and prior draws, each loosely, then the best few refined
+        w_used = whiten
+        ends = [("defaults", res)]
+        more = [(n, np.log([getattr(q, a) / p0[a] for a in names])) for n, q in extra_starts]
+        for name, xs in _starts(spec.name, names, res.x, lo, hi, sd_prior, PRIOR_STARTS) + [
+            (n, np.clip(x, lo + 1e-6, hi - 1e-6)) for n, x in more
+        ]:
+            n_before = n_eval
+            ends.append((name, scipy.optimize.least_squares(fun, xs, **first)))
+            ends[-1][1].nfev_total = n_eval - n_before
+        costs = [float(0.5 * np.sum(fun(r.x) ** 2)) for _, r in ends]
+        best_loose = min(costs)
+        for (name, r), c0 in zip(ends, costs, strict=True):
+            back = name != "defaults" and bool(np.all(np.abs(r.x - res.x) < SAME_END))
+            refine = name == "defaults" or (c0 <= best_loose + REFINE_MARGIN and not back)
+            if refine:
+                n_before, loose = n_eval, getattr(r, "nfev_total", 0)
+                r = scipy.optimize.least_squares(fun, r.x, **opts)
+                c0 = float(r.cost)
+                r.nfev_total = loose + n_eval - n_before
+            fs = FitStart(name, c0, tuple(float(v) for v in r.x), int(getattr(r, "nfev_total", r.nfev)))
+            found.append((fs, r, refine))
+        # the best of the refined ends (an unrefined one came back to the first fit or is far worse)
+        found.sort(key=lambda fr: (not fr[2], fr[0].cost))
+        res = found[0][1]
     fitted = params_of(res.x)
     r_fit, rmse_fit = figures(fitted)
     fitted_mask = prob.fitted_mask()
@@ -953,14 +1096,41 @@ def calibrate_runs(
     jd = jac[:n_res]  # the data rows (whitened when bounded)
     rd = np.asarray(res.fun)[:n_res]
     max_lag = int(np.ceil(2 * prob.fit_band_m[1] / config.step_m))
+
+    def posterior_cov(r: Any) -> np.ndarray:
+        """The local posterior covariance at the fit ``r``, sandwich form: A^-1 (S + P) A^-1,
+        A = Jd'Jd + P, S the long-run covariance of the data scores (the residual is correlated
+        along the track; S = Jd'Jd when the whitening is exact, and then this is (Jd'Jd + P)^-1)."""
+        j, f = np.asarray(r.jac)[:n_res], np.asarray(r.fun)[:n_res]
+        prec = np.diag(1.0 / sd_prior**2) + weight_precision(r.x)
+        a_inv = np.linalg.pinv(j.T @ j + prec)
+        return a_inv @ (_score_covariance(j, f, max_lag, segs) + prec) @ a_inv
+
+    modes: list[CompetingMode] = []
+    mode_sd: list[tuple[np.ndarray, np.ndarray, float]] = []  # (x, local sd of x, delta cost)
     if bounded:
-        # posterior covariance, sandwich form: A^-1 (S + P) A^-1, A = Jd'Jd + P, S the
-        # long-run covariance of the data scores (the residual is correlated along the track;
-        # S = Jd'Jd when the whitening is exact, and then this is (Jd'Jd + P)^-1)
-        prec = np.diag(1.0 / sd_prior**2) + weight_precision(res.x)
-        a_inv = np.linalg.pinv(jd.T @ jd + prec)
-        cov = a_inv @ (_score_covariance(jd, rd, max_lag, segs) + prec) @ a_inv
+        cov = posterior_cov(res)
         sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
+        # the competing modes: other ends of the multi-start within MODE_LEVELS[95] of the best
+        best_cost = found[0][0].cost if found else float("nan")
+        for fs, r, refined in found[1:]:
+            delta = fs.cost - best_cost
+            if not refined or delta > MODE_LEVELS[95]:
+                break
+            x = np.asarray(r.x)
+            if any(_same_mode(x, y, sd) for y, sd, _ in [(res.x, sd_x, 0.0), *mode_sd]):
+                continue
+            sd_m = np.sqrt(np.clip(np.diag(posterior_cov(r)), 0, None))
+            mode_sd.append((x, sd_m, delta))
+            p_m = params_of(x)
+            differs = {
+                n: (float(getattr(fitted, n)), float(getattr(p_m, n)))
+                for i, n in enumerate(names)
+                if abs(x[i] - res.x[i]) > 2.0 * max(sd_x[i], sd_m[i])
+            }
+            modes.append(
+                CompetingMode(fs.name, float(delta), p_m.to_dict(), differs, _estimate_gap(prob, fitted, p_m))
+            )
         ratio = sd_x / sd_prior
         jp = jd * sd_prior[None, :]  # data information in prior units
         w, vecs = np.linalg.eigh(jp.T @ jp)
@@ -997,6 +1167,7 @@ def calibrate_runs(
                 at,
                 float(ratio[i]),
                 float(sd_x[i]),
+                tuple((float(p0[n] * np.exp(x[i])), float(sd[i]), float(d)) for x, sd, d in mode_sd),
             )
         )
     return CalibrationResult(
@@ -1022,6 +1193,8 @@ def calibrate_runs(
         run_speeds_kmh=tuple(p.speed_kmh for p in (prob.probs if isinstance(prob, _Joint) else [prob])),
         transfer_kmh=transfer_kmh if prob.fit_band_m != config.band.wavelengths_m else None,
         weight_kg=None if mass_kg is None else (mass_kg, float(bogie_mass_kg(spec.name, fitted) or 0.0)),
+        starts=tuple(fs for fs, _, _ in found),
+        modes=tuple(modes),
     )
 
 
@@ -1162,6 +1335,78 @@ def _problems(
         )
         for r in runs
     ]
+
+
+def prior_draw(rng: np.random.Generator, sd: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Log-parameters from N(0, sd) truncated to [lo, hi] (rejection, per component): the MAP's prior."""
+    x = sd * rng.standard_normal(sd.size)
+    while np.any(out := (x < lo) | (x > hi)):
+        x = np.where(out, sd * rng.standard_normal(sd.size), x)
+    return x
+
+
+def _starts(
+    model: str,
+    names: tuple[str, ...],
+    x_fit: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    sd_prior: np.ndarray,
+    n_draws: int,
+) -> list[tuple[str, np.ndarray]]:
+    """The multi-start's other starts (log-parameters): ``x_fit`` with all of the model's
+    ``SWAPS`` pairs exchanged at once, then the first pair (the stiffnesses) alone, and
+    ``n_draws`` draws of the prior (seeded), each inside the box.  (The dampings alone, measured
+    on halfcoach3 seeds 0-3 and coach10 1004: never better than these, by more than 0.7 of cost.)
+
+    Examples
+    --------
+    >>> x = np.array([0.1, -0.2, 0.3, 0.0])
+    >>> lo, hi = np.full(4, -2.0), np.full(4, 2.0)
+    >>> [n for n, _ in _starts("halfcoach3", ("k1", "c1", "k2", "c2"), x, lo, hi, np.ones(4), 1)]
+    ['swap k1-k2, c1-c2', 'swap k1-k2', 'prior draw 1']
+    """
+    pairs = [(names.index(a), names.index(b)) for a, b in SWAPS.get(model, ()) if a in names and b in names]
+    sets = [pairs] + ([pairs[:1]] if len(pairs) > 1 else []) if pairs else []
+    eps = 1e-6
+    out = []
+    for group in sets:
+        x = x_fit.copy()
+        for i, j in group:
+            x[i], x[j] = x_fit[j], x_fit[i]
+        label = ", ".join(f"{names[i]}-{names[j]}" for i, j in group)
+        out.append((f"swap {label}", np.clip(x, lo + eps, hi - eps)))
+    rng = np.random.default_rng(0)
+    for d in range(n_draws):
+        out.append((f"prior draw {d + 1}", np.clip(prior_draw(rng, sd_prior, lo, hi), lo + eps, hi - eps)))
+    return out
+
+
+def _same_mode(x: np.ndarray, y: np.ndarray, sd: np.ndarray) -> bool:
+    """True when the log-parameters ``x`` and ``y`` are one optimum: within ``SAME_MODE_SD``
+    local sd (``sd`` of y; at least 2 %) in every component."""
+    return bool(np.all(np.abs(x - y) <= SAME_MODE_SD * np.maximum(sd, 0.02)))
+
+
+def _estimate_gap(prob: _Problem | _Joint, a: VehicleParams, b: VehicleParams) -> dict[float, float]:
+    """Per target speed [km/h]: the rms difference of the estimates with ``a`` and ``b`` in the
+    configured band as that speed sees it, relative to the reference's rms there, on the fit's
+    points (no target speeds: the fit band at the run's own speed)."""
+    probs = prob.probs if isinstance(prob, _Joint) else [prob]
+    gaps: dict[float, list[float]] = {}
+    for p in probs:
+        if p.targets:
+            pairs = zip(p.estimate_targets(a), p.estimate_targets(b), p.targets, p.target_kmh, strict=True)
+            for ea, eb, (_, ref), v in pairs:
+                ok = p.ok & np.isfinite(ea) & np.isfinite(eb)
+                gaps.setdefault(v, []).append(float(np.std((ea - eb)[ok]) / np.std(ref[p.ok])))
+        else:
+            ea, eb = p.estimate(a), p.estimate(b)
+            ok = p.ok & np.isfinite(ea) & np.isfinite(eb)
+            gaps.setdefault(round(p.speed_kmh, 1), []).append(
+                float(np.std((ea - eb)[ok]) / np.std(p.ref[p.ok]))
+            )
+    return {v: float(np.mean(g)) for v, g in gaps.items()}
 
 
 def _transfer_checks(

@@ -37,7 +37,15 @@ import numpy as np
 
 import estimator.calibration as cal
 from estimator.batch import estimate_profile
-from estimator.calibration import G_MPS2, INTERVAL_FACTORS, PRIOR_SPAN_SD, _Problem, bogie_mass_kg, calibrate
+from estimator.calibration import (
+    G_MPS2,
+    INTERVAL_FACTORS,
+    PRIOR_SPAN_SD,
+    _Problem,
+    bogie_mass_kg,
+    calibrate,
+    prior_draw,
+)
 from estimator.models import get_model
 from estimator.profile import EstimateConfig, Geometry
 
@@ -63,6 +71,11 @@ class CoverageCase:
     in95: np.ndarray
     elapsed_s: float
     diagnosis: Diagnosis | None = None
+    #: competing modes the fit reported (within MODE_LEVELS[95] of its best cost)
+    n_modes: int = 0
+    #: the best cost of the multi-start's own starts minus that of the fit from the truth (a
+    #: start added for this: > 0 means the fit missed a better optimum; nan: not run)
+    missed_by: float = float("nan")
 
     @property
     def z(self) -> np.ndarray:
@@ -80,17 +93,19 @@ def _forces(seed: int, n: int, fs: float) -> tuple[np.ndarray, np.ndarray, np.nd
     return t, f, d, v
 
 
-def prior_draw(rng: np.random.Generator, sd: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Log-parameters from N(0, sd) truncated to [lo, hi] (rejection, per component)."""
-    x = sd * rng.standard_normal(sd.size)
-    while np.any(out := (x < lo) | (x > hi)):
-        x = np.where(out, sd * rng.standard_normal(sd.size), x)
-    return x
-
-
-def coverage_case(model: str, seed: int, n_samples: int = N_SAMPLES, diagnose: bool = False) -> CoverageCase:
+def coverage_case(
+    model: str,
+    seed: int,
+    n_samples: int = N_SAMPLES,
+    diagnose: bool = False,
+    multi_start: bool = True,
+    from_truth: bool = False,
+) -> CoverageCase:
     """Draw a vehicle of ``model`` from the prior (``seed``), simulate its reference, calibrate.
-    ``diagnose``: also the linearised checks of :class:`Diagnosis` (``case.diagnosis``)."""
+    ``diagnose``: also the linearised checks of :class:`Diagnosis` (``case.diagnosis``);
+    ``multi_start``: the calibration's multi-start (False: the single fit from the defaults);
+    ``from_truth``: also fit again with the truth as one more start, to measure whether the fit
+    missed a better optimum (``case.missed_by``; the coverage is the first fit's)."""
     spec = get_model(model)
     start = spec.params_type()
     names = tuple(spec.fitted)
@@ -122,8 +137,9 @@ def coverage_case(model: str, seed: int, n_samples: int = N_SAMPLES, diagnose: b
     spy: contextlib.AbstractContextManager[dict[str, Any]] = (
         _capture() if diagnose else contextlib.nullcontext({})
     )
-    with spy as seen:
-        res = calibrate(
+
+    def fit(extra: tuple[tuple[str, Any], ...] = (), multi: bool = multi_start) -> Any:
+        return calibrate(
             t,
             f,
             d,
@@ -136,8 +152,18 @@ def coverage_case(model: str, seed: int, n_samples: int = N_SAMPLES, diagnose: b
             transfer_kmh=None,
             max_fit_m=None,
             static_load=load,
+            multi_start=multi,
+            extra_starts=extra,
         )
+
+    with spy as seen:
+        res = fit()
     elapsed = time.perf_counter() - t0
+    missed = float("nan")
+    if from_truth:  # the same first pass (same whitening): the costs of both calls compare
+        ends = {x.name: x.cost for x in fit((("truth", true),), True).starts}
+        own = min(c for n, c in ends.items() if n != "truth") if multi_start else ends["defaults"]
+        missed = own - ends["truth"]
     x_fit = np.log([fp.value / fp.start for fp in res.fitted])
     true_v = np.array([getattr(true, k) for k in names])
 
@@ -158,6 +184,8 @@ def coverage_case(model: str, seed: int, n_samples: int = N_SAMPLES, diagnose: b
         _diagnosis(seen, x_true, x_fit, (hi - lo) / PRIOR_SPAN_SD, NOISE_REL * np.nanstd(level), true)
         if diagnose
         else None,
+        len(res.modes),
+        missed,
     )
 
 
@@ -219,16 +247,29 @@ def _diagnosis(
 def summary(cases: list[CoverageCase]) -> dict[str, float]:
     """Coverage at 1x / 2x local sd and at the calibrated intervals; the factors that cover 68 / 95 %."""
     z = np.concatenate([c.z for c in cases])
-    return {
-        "cases": float(z.size),
-        "vehicles": float(len(cases)),
-        "within_1x": float(np.mean(z <= 1.0)),
-        "within_2x": float(np.mean(z <= 2.0)),
-        "in68": float(np.mean(np.concatenate([c.in68 for c in cases]))),
-        "in95": float(np.mean(np.concatenate([c.in95 for c in cases]))),
-        "factor68": float(np.quantile(z, 0.68)),
-        "factor95": float(np.quantile(z, 0.95)),
-    } | _diagnosis_summary(cases)
+    return (
+        {
+            "cases": float(z.size),
+            "vehicles": float(len(cases)),
+            "within_1x": float(np.mean(z <= 1.0)),
+            "within_2x": float(np.mean(z <= 2.0)),
+            "in68": float(np.mean(np.concatenate([c.in68 for c in cases]))),
+            "in95": float(np.mean(np.concatenate([c.in95 for c in cases]))),
+            "factor68": float(np.quantile(z, 0.68)),
+            "factor95": float(np.quantile(z, 0.95)),
+            "vehicles_with_modes": float(np.mean([c.n_modes > 0 for c in cases])),
+            "seconds_per_fit": float(np.mean([c.elapsed_s for c in cases])),
+        }
+        | _diagnosis_summary(cases)
+        | _missed_summary(cases)
+    )
+
+
+def _missed_summary(cases: list[CoverageCase]) -> dict[str, float]:
+    """The share of vehicles whose fit ended in a worse optimum than the fit from the truth finds
+    (by more than 0.5 of cost, the 68 % likelihood-ratio level), where that was run."""
+    m = np.array([c.missed_by for c in cases if np.isfinite(c.missed_by)])
+    return {"worse_minimum": float(np.mean(m > 0.5))} if m.size else {}
 
 
 def _diagnosis_summary(cases: list[CoverageCase]) -> dict[str, float]:
@@ -256,6 +297,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--models", default="halfcoach3,coach10")
     ap.add_argument("--seeds", default="1000:1040", help="first:last+1")
     ap.add_argument("--diagnose", action="store_true", help="also the linearised checks (Diagnosis)")
+    ap.add_argument("--single-start", action="store_true", help="no multi-start (the fit before it)")
+    ap.add_argument(
+        "--from-truth",
+        action="store_true",
+        help="also fit from the truth: did the fit miss a better optimum?",
+    )
     a = ap.parse_args(argv)
     s0, s1 = (int(x) for x in a.seeds.split(":"))
     every: list[CoverageCase] = []
@@ -263,10 +310,14 @@ def main(argv: list[str] | None = None) -> None:
     for model in a.models.split(","):
         cases = []
         for seed in range(s0, s1):
-            c = coverage_case(model, seed, diagnose=a.diagnose)
+            c = coverage_case(
+                model, seed, diagnose=a.diagnose, multi_start=not a.single_start, from_truth=a.from_truth
+            )
             cases.append(c)
             print(
-                f"{model} seed {seed}: {c.elapsed_s:.1f} s, |error| / local sd {np.round(c.z, 2).tolist()}",
+                f"{model} seed {seed}: {c.elapsed_s:.1f} s, |error| / local sd {np.round(c.z, 2).tolist()}, "
+                f"modes {c.n_modes}, in68 {int(c.in68.sum())}/{c.in68.size}, in95 {int(c.in95.sum())}/{c.in95.size}"
+                + (f", missed by {c.missed_by:.2f}" if np.isfinite(c.missed_by) else ""),
                 flush=True,
             )
         every += cases

@@ -7,6 +7,7 @@ import json
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import ingested_run  # noqa: E402
 from typer.testing import CliRunner
@@ -34,7 +35,10 @@ def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, 
     assert f"at {lo:5.0f} km/h the parameters' uncertainty moves the estimate by" in res.output
     assert f"at {hi:5.0f} km/h" in res.output
     assert f"fitted for D1 at {lo:.0f}-{hi:.0f} km/h" in res.output
+    # the multi-start: the defaults and the swapped suspensions, the best named
+    assert "multi-start: 3 starts (" in res.output and "swap " in res.output, res.output
     doc = tomllib.loads(out.read_text())
+    assert doc["calibration"]["competing_modes"] >= 0
     assert doc["model"] == model
     cal = doc["calibration"]
     assert cal["r_fit"] > cal["r_start"]
@@ -147,6 +151,45 @@ def test_unidentified_parameter_that_matters_elsewhere_is_warned_with_the_fix() 
     assert warning.startswith("k_s not identified by the calibration run(s) at 158 km/h")
     assert "k_s at 90 km/h" in warning and "k_t" not in warning
     assert "second run at another speed" in warning and "trackforce calibrate RUN_160 RUN_100" in warning
+
+
+def test_an_interval_holds_the_competing_modes_within_its_likelihood_ratio_level() -> None:
+    """The 68 % interval holds a mode within 0.5 of cost, the 95 % one a mode within 1.92;
+    a mode beyond a level widens only the wider interval; the box clips both."""
+    from estimator.calibration import INTERVAL_FACTORS, MODE_LEVELS, FittedParameter
+
+    def fp(modes: tuple[tuple[float, float, float], ...]) -> FittedParameter:
+        return FittedParameter("k", "N/m", 1.0, 1.0, 0.1, 0.01, 100.0, False, 0.1, 0.1, modes)
+
+    f68, f95 = INTERVAL_FACTORS[68], INTERVAL_FACTORS[95]
+    alone = fp(())
+    assert alone.interval(68) == pytest.approx((np.exp(-0.1 * f68), np.exp(0.1 * f68)))
+    near, far = (5.0, 0.05, MODE_LEVELS[68] - 0.1), (0.2, 0.05, MODE_LEVELS[95] - 0.1)
+    both = fp((near, far))
+    lo68, hi68 = both.interval(68)
+    assert lo68 == pytest.approx(np.exp(-0.1 * f68)) and hi68 == pytest.approx(5.0 * np.exp(0.05 * f68))
+    lo95, hi95 = both.interval(95)
+    assert lo95 == pytest.approx(max(0.2 * np.exp(-0.05 * f95), 0.01))
+    assert hi95 == pytest.approx(min(5.0 * np.exp(0.05 * f95), 100.0))
+    beyond = fp(((50.0, 0.05, MODE_LEVELS[95] + 0.1),))
+    assert beyond.interval(95) == alone.interval(95)
+
+
+def test_multi_start_starts_from_the_swapped_suspensions() -> None:
+    """Both suspensions' stiffness and damping exchanged, then the stiffnesses alone; the
+    other parameters kept; every start inside the box."""
+    from estimator.calibration import _starts
+
+    names = ("m1", "k1", "c1", "k2", "c2")
+    x = np.array([0.1, -1.5, 0.2, 1.9, -0.4])
+    lo, hi = np.full(5, -1.8), np.full(5, 2.0)
+    starts = dict(_starts("halfcoach3", names, x, lo, hi, np.ones(5), 0))
+    assert list(starts) == ["swap k1-k2, c1-c2", "swap k1-k2"]
+    np.testing.assert_allclose(starts["swap k1-k2, c1-c2"], [0.1, 1.9, -0.4, -1.5, 0.2])
+    np.testing.assert_allclose(starts["swap k1-k2"], [0.1, 1.9, 0.2, -1.5, -0.4])
+    assert _starts("halfcoach3", ("m1", "m2"), x[:2], lo[:2], hi[:2], np.ones(2), 0) == []
+    for _, s in _starts("coach10", ("k_p", "k_s"), np.array([3.0, -3.0]), lo[:2], hi[:2], np.ones(2), 2):
+        assert np.all((s > lo[:2]) & (s < hi[:2]))
 
 
 def test_fitting_the_bogie_spacing_re_expands_the_rear_bogie_inputs() -> None:

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from estimator.calibration import INTERVAL_FACTORS, WEIGHT_SD, CalibrationResult
+from estimator.calibration import INTERVAL_FACTORS, MODE_LEVELS, WEIGHT_SD, CalibrationResult
 
 COLUMNS = [
     ("run", "{}"),
@@ -85,8 +85,18 @@ def calibration_table(result: CalibrationResult) -> str:
     rows.append(
         f"* calibrated intervals: value * exp(-/+ {k68:g} | {k95:g} x the local sd of its log), the local sd "
         "from the fit's curvature (sandwich, correlated residuals); the factors were measured so that they "
-        "cover the truth 68 / 95 % of the time on simulated vehicles drawn from the prior (docs/accuracy.md)"
+        "cover the truth 68 / 95 % of the time on simulated vehicles drawn from the prior (docs/accuracy.md); "
+        "each interval also holds the competing modes within its likelihood-ratio level (below)"
     )
+    if result.starts:
+        best = result.starts[0]
+        rows.append(
+            f"multi-start: {len(result.starts)} starts ("
+            + ", ".join(f"{x.name} {x.cost - best.cost:+.2f}" for x in result.starts)
+            + f" in cost over the best), the best from {best.name}; "
+            + (f"{len(result.modes)} competing mode(s)" if result.modes else "no competing mode")
+            + f" within {MODE_LEVELS[95]:g} of its cost"
+        )
     if result.weight_kg is not None:
         measured, model = result.weight_kg
         rows.append(

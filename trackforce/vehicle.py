@@ -117,7 +117,9 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
         f"lag_m = {result.lag_m!r}",
         f"at_bound = {result.at_bound!r}".replace("'", '"'),
         f"interval_factors = {[INTERVAL_FACTORS[p] for p in (68, 95)]!r}  # x the local sd of log(value)",
+        f"competing_modes = {len(result.modes)}  # other optima as good within the 95 % level; the intervals hold them",
     ]
+    lines += [f"# {m.describe()}" for m in result.modes]
     for p in (68, 95):  # the calibrated intervals as data (docs/accuracy.md "Uncertainties")
         lines += ["", f"[calibration.interval_{p}]"]
         lines += [f"{f.name} = [{f.interval(p)[0]!r}, {f.interval(p)[1]!r}]" for f in result.fitted]
