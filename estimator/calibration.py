@@ -210,8 +210,6 @@ SAME_MODE_SD = 1.0
 #: ends of the loose multi-start passes within this of the best's cost are refined at full
 #: tolerance (the loose pass stops at a relative cost change of 1e-3)
 REFINE_MARGIN = 10.0
-#: a loose end within this of the first fit in every log-parameter came back to it: not refined
-SAME_END = 0.02
 
 
 @dataclass(frozen=True)
@@ -1053,6 +1051,17 @@ def calibrate_runs(
         set_whiten(res.x)
         w_used = whiten
         res = scipy.optimize.least_squares(fun, res.x, **opts)
+    max_lag = int(np.ceil(2 * prob.fit_band_m[1] / config.step_m))
+
+    def posterior_cov(r: Any) -> np.ndarray:
+        """The local posterior covariance at the fit ``r``, sandwich form: A^-1 (S + P) A^-1,
+        A = Jd'Jd + P, S the long-run covariance of the data scores (the residual is correlated
+        along the track; S = Jd'Jd when the whitening is exact, and then this is (Jd'Jd + P)^-1)."""
+        j, f = np.asarray(r.jac)[:n_res], np.asarray(r.fun)[:n_res]
+        prec = np.diag(1.0 / sd_prior**2) + weight_precision(r.x)
+        a_inv = np.linalg.pinv(j.T @ j + prec)
+        return a_inv @ (_score_covariance(j, f, max_lag, prob.segments(j.shape[0])) + prec) @ a_inv
+
     found: list[tuple[FitStart, Any, bool]] = []
     if bounded and multi_start:
         # the multi-start, all with this whitening and lag (their costs compare): the swapped
@@ -1068,8 +1077,10 @@ def calibrate_runs(
             ends[-1][1].nfev_total = n_eval - n_before
         costs = [float(0.5 * np.sum(fun(r.x) ** 2)) for _, r in ends]
         best_loose = min(costs)
+        sd_first = np.sqrt(np.clip(np.diag(posterior_cov(res)), 0, None))
         for (name, r), c0 in zip(ends, costs, strict=True):
-            back = name != "defaults" and bool(np.all(np.abs(r.x - res.x) < SAME_END))
+            # came back to the first fit (within its local sd): not refined, not a mode
+            back = name != "defaults" and _same_mode(r.x, res.x, sd_first)
             refine = name == "defaults" or (c0 <= best_loose + REFINE_MARGIN and not back)
             if refine:
                 n_before, loose = n_eval, getattr(r, "nfev_total", 0)
@@ -1095,16 +1106,6 @@ def calibrate_runs(
     weak: list[str] = []
     jd = jac[:n_res]  # the data rows (whitened when bounded)
     rd = np.asarray(res.fun)[:n_res]
-    max_lag = int(np.ceil(2 * prob.fit_band_m[1] / config.step_m))
-
-    def posterior_cov(r: Any) -> np.ndarray:
-        """The local posterior covariance at the fit ``r``, sandwich form: A^-1 (S + P) A^-1,
-        A = Jd'Jd + P, S the long-run covariance of the data scores (the residual is correlated
-        along the track; S = Jd'Jd when the whitening is exact, and then this is (Jd'Jd + P)^-1)."""
-        j, f = np.asarray(r.jac)[:n_res], np.asarray(r.fun)[:n_res]
-        prec = np.diag(1.0 / sd_prior**2) + weight_precision(r.x)
-        a_inv = np.linalg.pinv(j.T @ j + prec)
-        return a_inv @ (_score_covariance(j, f, max_lag, segs) + prec) @ a_inv
 
     modes: list[CompetingMode] = []
     mode_sd: list[tuple[np.ndarray, np.ndarray, float]] = []  # (x, local sd of x, delta cost)

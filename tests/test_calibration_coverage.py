@@ -8,7 +8,9 @@ these are other seeds).
 The local sd alone is not a calibrated sd: it is right for a linear model, but
 the posterior of one run is not Gaussian (curved valleys, a second as good mode
 for about one vehicle in four: docs/accuracy.md), so the errors have a heavy
-tail and 2x the local sd covers less than 95 %."""
+tail and 2x the local sd covers less than 95 %.  The multi-start (from the
+swapped suspensions) finds the better optimum a single fit from the defaults
+misses, and the intervals hold the competing modes it finds."""
 
 from __future__ import annotations
 
@@ -45,3 +47,13 @@ def test_local_sd_alone_is_not_a_95_percent_sd(cases: dict[str, list]) -> None:
     s = summary([c for cs in cases.values() for c in cs])
     assert s["within_2x"] < 0.95, s
     assert np.isfinite(s["factor95"]) and s["factor95"] > 2.0, s
+
+
+def test_multi_start_finds_the_optimum_the_single_fit_misses() -> None:
+    """coach10 seed 1004 (docs/accuracy.md "Uncertainties"): the fit from the defaults ends in a
+    worse minimum (errors up to 142 local sd); the start with both suspensions swapped reaches
+    the optimum the fit from the truth reaches (a cost 144 lower), every error within 2 local sd."""
+    single = coverage_case("coach10", 1004, multi_start=False)
+    multi = coverage_case("coach10", 1004)
+    assert single.z.max() > 20.0, single.z
+    assert multi.z.max() < 2.0 and multi.in95.all(), multi.z
