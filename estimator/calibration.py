@@ -40,6 +40,12 @@ What makes one run's fit transfer to other speeds (issue #11):
   advice to add a run at a second speed.
 - **Held-out check.** The fit uses windows of the run; R on the rest of the
   run (``r_holdout``) is a cross-validation of the calibration itself.
+- **Multi-start, competing modes.** One run's posterior has a second mode where
+  the primary and secondary suspensions swap roles; a single fit from the defaults
+  can end in the worse one.  The fit is repeated from the first fit with the
+  suspensions swapped (``SWAPS``), the lowest posterior cost kept; the other optima
+  within ``MODE_LEVELS`` are reported (``CalibrationResult.modes``) and each interval
+  holds those within its likelihood-ratio level.
 
 ``bounded=False`` fits without prior and without the box (positive only),
 to show what a parameter that runs to its bound would do.
@@ -325,10 +331,10 @@ class CompetingMode:
         diff = ", ".join(
             f"{n} {a:.3g} vs {b:.3g}" for n, a, b in ((n, *ab) for n, ab in self.differs.items())
         )
-        apart = ", ".join(f"{v:.0f} km/h {d:.1%}" for v, d in sorted(self.tells_apart.items()))
+        apart = ", ".join(f"{d:.1%} at {v:.0f} km/h" for v, d in sorted(self.tells_apart.items()))
         return (
             f"a competing mode (from {self.start}), cost +{self.delta_cost:.2f} over the best: "
-            f"{diff or 'within 2 local sd'}; the two estimates differ by {apart} rms"
+            f"{diff or 'within 2 local sd'}; the two estimates differ by {apart} (rms, of the reference's)"
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -429,12 +435,16 @@ class CalibrationResult:
                 f"{', '.join(self.at_bound)} at a physical bound: the model makes up for what it lacks"
             )
         for mode in self.modes:
-            fast = max(mode.tells_apart.items(), key=lambda kv: kv[1], default=None)
+            # the speed away from the run's own where the two estimates part most
+            other = [
+                kv
+                for kv in mode.tells_apart.items()
+                if all(abs(kv[0] - v) >= 10.0 for v in self.run_speeds_kmh)
+            ]
+            fast = max(other, key=lambda kv: kv[1], default=None)
             hint = (
                 f" A run at {fast[0]:.0f} km/h would tell them apart (calibrate on it together with this one)."
-                if fast is not None
-                and fast[1] > TRANSFER_MATTERS
-                and all(abs(fast[0] - v) >= 10.0 for v in self.run_speeds_kmh)
+                if fast is not None and fast[1] > TRANSFER_MATTERS
                 else " This run cannot tell them apart; the intervals hold both."
             )
             out.append(mode.describe() + "." + hint)

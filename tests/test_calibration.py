@@ -175,6 +175,30 @@ def test_an_interval_holds_the_competing_modes_within_its_likelihood_ratio_level
     assert beyond.interval(95) == alone.interval(95)
 
 
+def test_a_competing_mode_is_warned_with_what_tells_it_apart() -> None:
+    """The warning names the mode's cost, the parameters that differ and the speed where the two
+    estimates part most (a run there tells them apart); where they part nowhere but at the run's
+    own speed, it says the run cannot tell them apart and the intervals hold both."""
+    from estimator.calibration import TRANSFER_MATTERS, CalibrationResult, CompetingMode
+    from estimator.models.coach10 import Coach10Params
+
+    def result(gap_60: float) -> CalibrationResult:
+        mode = CompetingMode(
+            "swap k_p-k_s", 0.8, {}, {"k_p": (2.4e6, 4.0e5)}, {60.0: gap_60, 158.0: 0.3, 220.0: 0.01}
+        )
+        return CalibrationResult(
+            "coach10", Coach10Params(), (), 0.8, 0.98, 1.0, 0.2, 0.0, 1000, 100.0, 10, 1.0, True, "ok",
+            run_speeds_kmh=(158.0,), modes=(mode,),
+        )  # fmt: skip
+
+    (w,) = result(2 * TRANSFER_MATTERS).warnings()
+    assert "cost +0.80 over the best: k_p 2.4e+06 vs 4e+05" in w
+    assert "A run at 60 km/h would tell them apart" in w
+    (w,) = result(TRANSFER_MATTERS / 2).warnings()
+    assert "This run cannot tell them apart; the intervals hold both." in w
+    assert result(0.0).to_dict()["modes"][0]["differs"] == {"k_p": [2.4e6, 4.0e5]}
+
+
 def test_multi_start_starts_from_the_swapped_suspensions() -> None:
     """Both suspensions' stiffness and damping exchanged, then the stiffnesses alone; the
     other parameters kept; every start inside the box."""
