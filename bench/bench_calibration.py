@@ -45,9 +45,8 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"  start {s.name}: cost {s.cost:.2f} ({s.evaluations} evaluations)")
             for m in res.modes:
                 print(f"  {m.describe()}")
-    single = sum(w for w, _ in times[False]), sum(c for _, c in times[False])
-    multi = sum(w for w, _ in times[True]), sum(c for _, c in times[True])
-    print(f"multi / single: {multi[0] / single[0]:.2f} x wall, {multi[1] / single[1]:.2f} x CPU")
+    (w1, c1), (wm, cm) = (tuple(map(sum, zip(*times[v], strict=True))) for v in (False, True))
+    print(f"multi / single: {wm / w1:.2f} x wall, {cm / c1:.2f} x CPU")
 
 
 if __name__ == "__main__":
