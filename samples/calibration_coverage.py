@@ -15,7 +15,10 @@ defaults and each fitted parameter's error in log space is compared with its
 reported local sd.  The command prints, per model and pooled, the coverage at
 1x and 2x the local sd and at the calibrated intervals (``INTERVAL_FACTORS``),
 and the factors that would cover 68 % and 95 % of the cases on these seeds.
-``--diagnose`` adds the linearised checks of :class:`Diagnosis`.
+``--diagnose`` adds the linearised checks of :class:`Diagnosis`; ``--single-start``
+calibrates without the multi-start (the fit before it); ``--from-truth`` fits each
+case once more with the truth as one more start and reports ``worse_minimum``, the
+share of vehicles whose fit ended above the optimum the truth start reaches.
 
 How ``INTERVAL_FACTORS`` was measured (docs/accuracy.md): ``--models
 halfcoach3 --seeds 0:40``, ``--models halfcoach3 --seeds 1000:1040`` and
