@@ -34,12 +34,15 @@ def test_calibrated_intervals_cover_the_truth_at_their_stated_rate(cases: dict[s
     s = summary(every)
     print({m: summary(cs) for m, cs in cases.items()}, s)
     # 278 parameters of 34 vehicles, correlated within a vehicle: bounds at the 1 / 99 % of
-    # the coverage's sampling spread (bootstrap over the vehicles the factors were measured on)
-    assert 0.60 <= s["in68"] <= 0.84, s
-    assert s["in95"] >= 0.89, s
+    # the coverage's sampling spread (bootstrap over the vehicles the factors were measured on),
+    # the upper one at 68 % and the floor at 95 % moved with the multi-start: measured here
+    # 84 / 99 % pooled (halfcoach3 91 / 100 %, coach10 74 / 98 %; before it 75 / 93 %): the
+    # intervals that hold the competing modes over-cover at 68 % (docs/accuracy.md "Uncertainties")
+    assert 0.60 <= s["in68"] <= 0.90, s
+    assert s["in95"] >= 0.95, s
     for m, cs in cases.items():  # neither model alone far off
         sm = summary(cs)
-        assert sm["in68"] >= 0.55 and sm["in95"] >= 0.85, (m, sm)
+        assert sm["in68"] >= 0.60 and sm["in95"] >= 0.93, (m, sm)
 
 
 def test_local_sd_alone_is_not_a_95_percent_sd(cases: dict[str, list]) -> None:
