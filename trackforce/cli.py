@@ -43,6 +43,7 @@ _REFUSED = {
     errno.EACCES: "no permission",
     errno.EPERM: "no permission",
     errno.EIO: "the device reported an I/O error",
+    errno.EFBIG: "the file-size limit was reached (ulimit -f, or the file system's largest file)",
 }
 
 
@@ -195,7 +196,7 @@ def ingest(
 
     The channel map (TOML, written once per DAQ) says which column of the file
     is which channel and in which unit: [source] format and time (CSV: also
-    delimiter, decimal, encoding), [channels] Q_fR, Q_fL, Q_rR, Q_rL, speed,
+    delimiter, decimal, encoding, skip_rows, units_row), [channels] Q_fR, Q_fL, Q_rR, Q_rL, speed,
     tacho or odometer, [run] start_chainage_m and direction, and optionally
     [reference].  Complete examples: the channels.toml that `trackforce
     simulate` writes beside its recording, samples/campaign/*/channels.toml;
@@ -260,19 +261,21 @@ def estimate(
     ] = True,
 ) -> None:
     """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
+    from trackforce.stages.common import run_locked
     from trackforce.stages.estimate import estimate_run
 
     name = model.value if model is not None else None
-    out = estimate_run(
-        run_dir,
-        params,
-        name,
-        band.value,
-        streaming=streaming,
-        chunk_s=chunk_s,
-        notches=notches,
-        equalizer=equalizer,
-    )
+    with run_locked(run_dir, typer.echo):  # not while an ingest --force replaces the run
+        out = estimate_run(
+            run_dir,
+            params,
+            name,
+            band.value,
+            streaming=streaming,
+            chunk_s=chunk_s,
+            notches=notches,
+            equalizer=equalizer,
+        )
     typer.echo(f"wrote {out}")
 
 
