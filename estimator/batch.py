@@ -99,6 +99,7 @@ def batch_inputs(
     *,
     model_rate_hz: float | None = None,
     overwrite_input: bool = False,
+    lines_hz: tuple[float, ...] | None = None,
 ) -> ModelInputs:
     """The first half of the batch estimate (:func:`estimate_profile`): the
     checks and the model's inputs (:func:`prepare_inputs`, same arguments);
@@ -115,6 +116,7 @@ def batch_inputs(
         config,
         model_rate_hz=model_rate_hz,
         overwrite_input=overwrite_input,
+        lines_hz=lines_hz,
     )
 
 

@@ -214,13 +214,16 @@ def prepare_inputs(
     *,
     model_rate_hz: float | None = None,
     overwrite_input: bool = False,
+    lines_hz: tuple[float, ...] | None = None,
 ) -> ModelInputs:
     """The model's inputs from a recording (see the module docstring).
 
     time_ns (n,) uniform, forces_n (4, n) [N] (NaN = dropout), distance_m (n,),
     speed_mps (n,) or None (then derived from distance).  ``params`` gives the
     geometry of models that look back in distance; ``model_rate_hz``
-    overrides ``config.model_rate_hz`` (the rate the model runs at).
+    overrides ``config.model_rate_hz`` (the rate the model runs at);
+    ``lines_hz``: the lines found by the caller (``line_hz="auto"``:
+    :func:`estimator.lines.resolve_lines`), None: looked for here.
 
     Memory (a 2 h run at 1 kHz: one row at the recording's rate is 58 MB):
     beside the caller's arrays this holds the measured inputs, the smoothed
@@ -232,7 +235,7 @@ def prepare_inputs(
     fs = sample_rate_hz(time_ns)
     spec = config.spec
     inputs = measured_inputs(spec, forces_n, overwrite_input=overwrite_input)
-    track = resolve_lines(config, inputs, fs)  # the lines, block by block (continuous)
+    track = resolve_lines(config, inputs, fs, lines_hz)  # the lines, block by block (continuous)
     line_hz = None if track is None else track.strongest_hz()
     notes: list[str] = (
         [] if track is None else [f"lines ({config.line_handling.summary()}): {track.summary()}"]

@@ -502,22 +502,30 @@ def _ramp(u: np.ndarray) -> np.ndarray:
     return 0.5 - 0.5 * np.cos(np.pi * np.clip(u, 0.0, 1.0))
 
 
-def resolve_lines(config: EstimateConfig, inputs: np.ndarray, fs: float) -> LineTrack | None:
+def resolve_lines(
+    config: EstimateConfig, inputs: np.ndarray, fs: float, found_hz: tuple[float, ...] | None = None
+) -> LineTrack | None:
     """The time-domain lines to notch in a whole record (inputs (k, n), NaN =
     dropout): None when notches are off or ``line_hz`` is None; a number: that
     line all along; ``"auto"``: :func:`track_lines` on the sum of the inputs
-    (dropouts bridged linearly for the search), None without 10 s of clean data."""
+    (dropouts bridged linearly for the search), None without 10 s of clean data;
+    ``found_hz`` (with "auto"): these lines all along instead of looking for them
+    (a caller that looked at more of the run, :mod:`estimator.lookahead`), their
+    phases tracked as "auto" tracks them."""
     if not config.use_lines or config.line_hz is None:
         return None
     if config.line_hz != "auto":
         return LineTrack((0,), ((float(config.line_hz),),))
     total = np.sum(inputs, axis=0)
     good = np.isfinite(total)
-    if good.sum() < 10 * fs:
+    if good.sum() < (2 if found_hz is not None else 10 * fs):
         return None
     idx = np.arange(total.size)
     total = np.interp(idx, idx[good], total[good])
-    track = track_lines(total, fs, handling=config.line_handling)
+    if found_hz is not None:
+        track = LineTrack((0,), (tuple(found_hz),))
+    else:
+        track = track_lines(total, fs, handling=config.line_handling)
     if not any(track.lines):
         return None
     return track_phases(total, fs, track, config.line_handling) if config.line_method == "cancel" else track

@@ -11,6 +11,7 @@ from estimator.bands import parse_band
 from estimator.batch import batch_inputs, estimate_prepared
 from estimator.inputs import sample_rate_hz
 from estimator.lines import LineHandling
+from estimator.lookahead import Lookahead, LookaheadEstimator
 from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig, Profile, line_settings
 from estimator.reference import filter_reference, reference_level
@@ -30,10 +31,12 @@ def compute_profile(
     config: EstimateConfig,
     *,
     chunk_s: float | None = None,
+    lookahead: Lookahead | None = None,
 ) -> tuple[RunData, Profile, str]:
     """A run folder's profile (the run without its channel arrays, the
     profile, its odometry source); ``chunk_s`` streams it in chunks of that
-    many seconds (causal).  The batch estimate drops the recording's arrays
+    many seconds (causal; with ``lookahead``: held back by it, the batch's
+    zero-phase chain inside a window).  The batch estimate drops the recording's arrays
     once the model's inputs are prepared (memory: ~0.4 GB on a 2 h run at
     1 kHz)."""
     run, x = load_inputs(run_dir)
@@ -48,19 +51,30 @@ def compute_profile(
             del x  # its forces and distance were the preparation's working space
             profile = estimate_prepared(prepared, params, geometry, config)
         else:
-            profile = stream_profile(x, params, config, chunk_s)
+            profile = stream_profile(x, params, config, chunk_s, lookahead)
     except ParameterError as exc:
         raise ParameterError(exc.problem, file=run_dir) from None
     return run, profile, odometry
 
 
-def stream_profile(x: RunInputs, params: VehicleParams, config: EstimateConfig, chunk_s: float) -> Profile:
-    """Feed the run to a :class:`StreamingEstimator` chunk by chunk, as on board."""
+def stream_profile(
+    x: RunInputs,
+    params: VehicleParams,
+    config: EstimateConfig,
+    chunk_s: float,
+    lookahead: Lookahead | None = None,
+) -> Profile:
+    """Feed the run to a :class:`StreamingEstimator` (``lookahead`` given: a
+    :class:`LookaheadEstimator`) chunk by chunk, as on board."""
     if not chunk_s > 0:
         raise ConfigError(f"chunk length {chunk_s!r} s must be > 0")
     fs = sample_rate_hz(x.time_ns)
     # line_hz "auto": the streaming estimator tracks the ~8 Hz line itself, all along the run
-    st = StreamingEstimator(params, x.geometry, config, fs)
+    st: StreamingEstimator | LookaheadEstimator = (
+        StreamingEstimator(params, x.geometry, config, fs)
+        if lookahead is None
+        else LookaheadEstimator(params, x.geometry, config, fs, lookahead)
+    )
     n = max(int(round(chunk_s * fs)), 1)
     chunks = [
         st.push(
@@ -83,6 +97,7 @@ def estimate_run(
     *,
     streaming: bool = False,
     chunk_s: float = 1.0,
+    lookahead: Lookahead | None = None,
     notches: bool | None = None,
     lines: bool | None = None,
     line_handling: LineHandling | None = None,
@@ -92,6 +107,9 @@ def estimate_run(
 
     streaming: the causal on-board computation, fed in chunks of ``chunk_s``
     seconds; its known delay is in the provenance and in metrics.json.
+    lookahead: with ``streaming``, hold each block back by it and apply the
+    batch's zero-phase chain (:class:`estimator.lookahead.LookaheadEstimator`;
+    None: causal).
     notches, lines, line_handling: the line removals (:class:`EstimateConfig`;
     None: the model's defaults).
     equalizer: apply the output correction of ``params_path`` if it has one
@@ -110,7 +128,7 @@ def estimate_run(
         **line_settings(lines, line_handling),
     )
     run, profile, odo_source = compute_profile(
-        run_dir, params, config, chunk_s=chunk_s if streaming else None
+        run_dir, params, config, chunk_s=chunk_s if streaming else None, lookahead=lookahead
     )
     reference_mm = None
     if run.reference is not None:
@@ -120,7 +138,7 @@ def estimate_run(
             profile.chainage_m,
             config.band,
             config.step_m,
-            zero_phase=not streaming,
+            zero_phase=not streaming or lookahead is not None,
             direction=run.channel_map.run.direction,
         )
     prov = (read_json_meta(pq.read_schema(run_dir / "recording.parquet"), META_PROVENANCE) or []) + [
@@ -132,6 +150,7 @@ def estimate_run(
             params_file=str(params_path) if params_path else None,
             streaming=streaming,
             chunk_s=chunk_s if streaming else None,
+            lookahead=None if not streaming or lookahead is None else lookahead.__dict__,
             delay_m=profile.delay_m,
             masked_share=profile.masked_share,
             notes=profile.notes + ([eq_note] if eq_note else []),
