@@ -314,13 +314,14 @@ class LookaheadEstimator:
 
     def _count_wait(self, grid: np.ndarray, t_rel: np.ndarray, e: int) -> None:
         """The look-ahead each emitted bin had: track under the rearmost wheelset
-        past it [m] and time since its own time stamp [s] when it was emitted."""
+        past it in its window [m], and the time from its own time stamp to the
+        last sample in when it was sent [s]."""
         i = min(e, self._i0 + self._t.size) - 1 - self._i0
         if i < 0:
             return
         assert self._t0 is not None
-        d_in = float(self._d[i]) + self._rear_m
-        t_in = float(self._t[i] - self._t0)
+        d_in = float(self._d[i]) + self._rear_m  # what the window saw past the bin
+        t_in = float(self._t[-1] - self._t0)  # when it was sent: the last sample in
         self._waited_m.append(d_in - grid)
         ok = t_rel >= 0
         self._waited_s.append((t_in - t_rel[ok]) / 1e9)
@@ -329,8 +330,10 @@ class LookaheadEstimator:
     def waited(self) -> tuple[float, float, float, float]:
         """Measured over the bins emitted by :meth:`push` so far (not :meth:`finish`,
         whose bins waited for the stream's end): (shortest look-ahead [m] of
-        track under the rearmost wheelset past the bin, its mean [m], the
-        longest wait [s] after the bin's own time stamp, its mean [s])."""
+        track under the rearmost wheelset past the bin in its window, its mean
+        [m], the longest wait [s] from the bin's own time stamp to the last
+        sample in when it was sent, its mean [s]; the start waits for the
+        lines' first ``lines_s``)."""
         m = np.concatenate(self._waited_m) if self._waited_m else np.zeros(0)
         s = np.concatenate(self._waited_s) if self._waited_s else np.zeros(0)
         if not m.size:
@@ -341,6 +344,11 @@ class LookaheadEstimator:
             float(s.max()) if s.size else 0.0,
             float(s.mean()) if s.size else 0.0,
         )
+
+    @property
+    def rear_offset_m(self) -> float:
+        """The rearmost output point relative to the odometry reference [m] (negative: behind)."""
+        return self._rear_m
 
     @property
     def delay_m(self) -> float:

@@ -217,6 +217,9 @@ def run_campaign(
             path = out / f"VEHICLE-{world}-{DEFAULT_MODEL}.toml"
             measure("calibrated, notches", DEFAULT_MODEL, path, notches=True)
             measure("calibrated, streaming", DEFAULT_MODEL, path, streaming=True)
+            from estimator.lookahead import Lookahead
+
+            measure("calibrated, held-back", DEFAULT_MODEL, path, streaming=True, lookahead=Lookahead())
             if cal.get(f"{world}/{DEFAULT_MODEL}/calibrated", {}).get("equalizer"):  # the file's, left out
                 measure("calibrated, no equalizer", DEFAULT_MODEL, path, equalizer=False)
         (out / "accuracy.json").write_text(

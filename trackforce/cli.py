@@ -243,6 +243,15 @@ def estimate(
         bool, typer.Option(help="causal on-board computation, chunk by chunk (known delay reported)")
     ] = False,
     chunk_s: Annotated[float, typer.Option(help="chunk length for --streaming [s]")] = 1.0,
+    lookahead: Annotated[
+        float | None,
+        typer.Option(
+            help="--streaming: hold each bin back until this many seconds (and 40 m) of data past it "
+            "are in and apply the batch's zero-phase chain there (0: causal, no wait, ~11 m delay); "
+            "default: see docs/estimator.md 'Held-back streaming'",
+            min=0.0,
+        ),
+    ] = None,
     notches: Annotated[
         bool | None,
         typer.Option(
@@ -260,7 +269,7 @@ def estimate(
     ] = True,
 ) -> None:
     """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
-    from trackforce.stages.estimate import estimate_run
+    from trackforce.stages.estimate import estimate_run, streaming_lookahead
 
     name = model.value if model is not None else None
     out = estimate_run(
@@ -270,6 +279,7 @@ def estimate(
         band.value,
         streaming=streaming,
         chunk_s=chunk_s,
+        lookahead=streaming_lookahead(lookahead),
         notches=notches,
         equalizer=equalizer,
     )

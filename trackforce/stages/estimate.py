@@ -25,6 +25,21 @@ from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
 from trackforce.vehicle import load_equalizer, load_vehicle
 
 
+#: ``estimate --streaming`` holds each bin back by this much unless told (``--lookahead``;
+#: 0: the causal stream); chosen by the worst case over the dev seeds (docs/estimator.md
+#: "Held-back streaming")
+STREAMING_LOOKAHEAD_S = 0.0
+
+
+def streaming_lookahead(seconds: float | None) -> Lookahead | None:
+    """The look-ahead of ``estimate --streaming --lookahead SECONDS`` (None: the
+    default, ``STREAMING_LOOKAHEAD_S``); None for 0 (the causal stream)."""
+    s = STREAMING_LOOKAHEAD_S if seconds is None else float(seconds)
+    if not (s >= 0 and s < float("inf")):
+        raise ConfigError(f"--lookahead {seconds!r} s must be >= 0")
+    return None if s == 0 else Lookahead(ahead_s=s)
+
+
 def compute_profile(
     run_dir: Path,
     params: VehicleParams,
