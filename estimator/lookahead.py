@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator.batch import batch_inputs, estimate_prepared
-from estimator.lines import LINE_WINDOW_S, detect_lines
+from estimator.lines import detect_lines
 from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig, Geometry, Profile, check_inputs, finish_profile, make_plan
 from estimator.streaming import ProfileChunk, cat_chunks
@@ -54,9 +54,9 @@ class Lookahead:
 
     ahead_s: float = 2.0
     ahead_m: float = 40.0
-    block_s: float = 1.0
+    block_s: float = 3.0
     history_s: float = 12.0
-    lines_s: float = LINE_WINDOW_S
+    lines_s: float = 30.0
 
     def __post_init__(self) -> None:
         for name in ("ahead_s", "ahead_m", "history_s", "lines_s"):

@@ -35,7 +35,7 @@ def measure(
     lookaheads: list[Lookahead],
     chunk_s: float = 1.0,
     causal: bool = True,
-    **config_kw: object
+    **config_kw: object,
 ) -> list[dict[str, object]]:
     """One row per mode (batch, causal, each held-back setting) of ``run_dir``;
     ``config_kw``: :class:`EstimateConfig` fields for all of them."""
@@ -46,7 +46,11 @@ def measure(
     modes: list[tuple[str, float | None, Lookahead | None]] = [("batch", None, None)]
     modes += [("causal", chunk_s, None)] if causal else []
     modes += [
-        (f"held {la.ahead_s:g}s/{la.ahead_m:g}m/b{la.block_s:g}/h{la.history_s:g}/l{la.lines_s:g}", chunk_s, la)
+        (
+            f"held {la.ahead_s:g}s/{la.ahead_m:g}m/b{la.block_s:g}/h{la.history_s:g}/l{la.lines_s:g}",
+            chunk_s,
+            la,
+        )
         for la in lookaheads
     ]
     for label, ch, la in modes:

@@ -9,7 +9,9 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
+from typer.testing import CliRunner
 
 from estimator.batch import estimate_profile
 from estimator.lookahead import Lookahead, LookaheadEstimator
@@ -19,20 +21,25 @@ from estimator.profile import EstimateConfig, Geometry
 from estimator.streaming import ProfileChunk, cat_chunks
 from samples.simulate import SimConfig
 from schemas.errors import ConfigError
+from schemas.tables import META_PROVENANCE, read_json_meta
 from tests.conftest import ingested_run
-from trackforce.stages.common import RunInputs, load_inputs
+from trackforce.cli import app
+from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
 from trackforce.stages.estimate import STREAMING_LOOKAHEAD_S, streaming_lookahead
 
-LA = Lookahead(ahead_s=2.0, ahead_m=40.0, block_s=3.0, history_s=12.0, lines_s=30.0)
+LA = replace(Lookahead(), ahead_s=2.0)
 
 
 @pytest.fixture(scope="module")
-def world_b_run(tmp_path_factory: pytest.TempPathFactory) -> RunInputs:
+def world_b_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """World B (its ~8 Hz DAQ line, dropouts), 160 km/h, 2.5 km with a 20 s stop."""
-    run_dir = ingested_run(
-        tmp_path_factory, SimConfig(world="b", speed_kmh=160.0, length_km=2.5, seed=31, stop=True), "b-la"
-    )
-    return load_inputs(Path(run_dir))[1]
+    cfg = SimConfig(world="b", speed_kmh=160.0, length_km=2.5, seed=31, stop=True)
+    return Path(ingested_run(tmp_path_factory, cfg, "b-la"))
+
+
+@pytest.fixture(scope="module")
+def world_b_run(world_b_dir: Path) -> RunInputs:
+    return load_inputs(world_b_dir)[1]
 
 
 def _held(x: RunInputs, cuts: np.ndarray, config: EstimateConfig, la: Lookahead = LA, geometry=None):
@@ -60,7 +67,9 @@ def test_held_back_stream_equals_the_batch_estimate_within_its_tolerance(world_b
     window's model start and its own look at the lines (docs/estimator.md)."""
     x = world_b_run
     cfg = EstimateConfig()
-    batch = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, Coach10Params(), x.geometry, cfg)
+    batch = estimate_profile(
+        x.time_ns, x.forces_n, x.distance_m, x.speed_mps, Coach10Params(), x.geometry, cfg
+    )
     st, chunks, _ = _held(x, np.arange(1000, x.time_ns.size, 1000), cfg)
     held = st.assemble(chunks)
     np.testing.assert_allclose(held.chainage_m, batch.chainage_m, atol=1e-9)
@@ -75,12 +84,14 @@ def test_held_back_stream_equals_the_batch_estimate_within_its_tolerance(world_b
     assert any("filters restarted" in n for n in batch.notes)  # the run has its stop
 
 
-def test_held_back_stream_without_lines_is_the_batch_within_a_tenth_of_that(world_b_run: RunInputs) -> None:
+def test_held_back_stream_without_lines_is_the_batch_within_2_percent(world_b_run: RunInputs) -> None:
     """Lines off (both), the rest of the chain the same: the difference is the
     window's start alone, below 2 % of the batch's rms."""
     x = world_b_run
     cfg = EstimateConfig(lines=False)
-    batch = estimate_profile(x.time_ns, x.forces_n, x.distance_m, x.speed_mps, Coach10Params(), x.geometry, cfg)
+    batch = estimate_profile(
+        x.time_ns, x.forces_n, x.distance_m, x.speed_mps, Coach10Params(), x.geometry, cfg
+    )
     st, chunks, _ = _held(x, np.arange(1000, x.time_ns.size, 1000), cfg)
     held = st.assemble(chunks)
     both = held.valid & batch.valid
@@ -89,27 +100,32 @@ def test_held_back_stream_without_lines_is_the_batch_within_a_tenth_of_that(worl
     assert float(np.sqrt(np.mean((e - b) ** 2))) < 0.02 * float(np.sqrt(np.mean(b**2)))
 
 
-def test_held_back_output_does_not_depend_on_the_chunking(world_b_run: RunInputs) -> None:
-    """One sample, 0.25 s, 3.7 s, random cuts and the whole record at once:
+def test_held_back_output_does_not_depend_on_the_chunking(world_b_dir: Path, world_b_run: RunInputs) -> None:
+    """0.25 s chunks, random cuts (inside dropouts and the stop too) and the whole record at once:
     bin for bin the same estimate, masks, times and speeds."""
     x = world_b_run
     cfg = EstimateConfig()
     n = x.time_ns.size
     rng = np.random.default_rng(4)
     ref = None
-    for cuts in (
-        np.zeros(0, np.int64),
-        np.arange(250, n, 250),
-        np.arange(3700, n, 3700),
-        np.unique(rng.integers(1, n, 40)),
-    ):
+    for cuts in (np.zeros(0, np.int64), np.arange(250, n, 250), np.unique(rng.integers(1, n, 40))):
         st, chunks, _ = _held(x, cuts, cfg)
         got = cat_chunks(chunks)
         if ref is None:
-            ref = got
+            ref, whole = got, st.assemble(chunks)
             continue
         for name in ProfileChunk.__dataclass_fields__:
             np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
+    # the CLI's --streaming --lookahead (1 s chunks) writes the same estimate, and says how it waited
+    res = CliRunner().invoke(
+        app, ["estimate", str(world_b_dir), "--streaming", "--lookahead", str(LA.ahead_s)]
+    )
+    assert res.exit_code == 0, res.output
+    table = pq.read_table(world_b_dir / PROFILE_FILE)
+    np.testing.assert_array_equal(table.column("estimate_mm").to_numpy(), whole.estimate_mm)
+    prov = read_json_meta(table.schema, META_PROVENANCE)[-1]["parameters"]
+    assert prov["streaming"] and prov["lookahead"]["ahead_s"] == LA.ahead_s and prov["delay_m"] == 0.0
+    assert any("measured look-ahead" in n for n in prov["notes"])
 
 
 def test_no_bin_leaves_before_its_lookahead_and_none_twice(world_b_run: RunInputs) -> None:

@@ -24,7 +24,6 @@ from schemas.tables import META_PROVENANCE, read_json_meta, schema_metadata
 from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
 from trackforce.vehicle import load_equalizer, load_vehicle
 
-
 #: ``estimate --streaming`` holds each bin back by this much unless told (``--lookahead``;
 #: 0: the causal stream); chosen by the worst case over the dev seeds (docs/estimator.md
 #: "Held-back streaming")
