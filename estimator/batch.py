@@ -121,9 +121,19 @@ def batch_inputs(
 
 
 def estimate_prepared(
-    x: ModelInputs, params: VehicleParams, geometry: Geometry, config: EstimateConfig
+    x: ModelInputs,
+    params: VehicleParams,
+    geometry: Geometry,
+    config: EstimateConfig,
+    *,
+    inner_ends: tuple[bool, bool] = (False, False),
 ) -> Profile:
-    """The batch estimate from its prepared inputs (:func:`batch_inputs`)."""
+    """The batch estimate from its prepared inputs (:func:`batch_inputs`).
+    ``inner_ends``: whether the record's start / end is a cut inside a longer
+    run (a window of it, :mod:`estimator.lookahead`) rather than the run's own:
+    a stop or a masked stretch reaching such an end is treated as the whole
+    run's batch treats one inside it (the filters cut there, the band-pass's
+    reach masked beside it)."""
     fs, spec = x.recording_hz, config.spec
     line_hz, q = x.line_hz, x.decimation
     plan = make_plan(params, geometry, config, fs, line_hz)
@@ -146,7 +156,7 @@ def estimate_prepared(
     valid = ~badg & np.isfinite(raw)
     est = np.full(raw.size, np.nan)
     unfilled = np.full(raw.size, np.nan)  # the band-passed model output, masks not filled (defects)
-    pieces = restart_segments(valid, vals[2] < max(config.min_speed_mps, 1e-3))
+    pieces = restart_segments(valid, vals[2] < max(config.min_speed_mps, 1e-3), inner_ends)
     inner = ~valid.copy()  # the masked stretches inside pieces, before the filters' edges are added
     for a, b in pieces:  # each stretch between two stops filtered on its own: restarted cleanly
         have = np.flatnonzero(valid[a:b])
@@ -169,7 +179,7 @@ def estimate_prepared(
         valid[a : max(a + plan.edge_bins, i0)] = False  # the filters' edges (and the start)
         valid[min(b - plan.edge_bins, i1) : b] = False
     if MASK_LEAK:
-        valid &= ~beside_masks(inner, pieces, leak_bins(config.band, config.step_m))
+        valid &= ~beside_masks(inner, pieces, leak_bins(config.band, config.step_m), inner_ends)
     if len(pieces) > 1:
         notes.append(
             f"filters restarted after {len(pieces) - 1} stop(s) (speed below {config.min_speed_mps:.1f} m/s)"
@@ -231,36 +241,53 @@ def leak_bins(band: Band, step_m: float) -> int:
     return int(np.flatnonzero(h > SETTLE_SHARE * h[0])[-1]) + 1
 
 
-def beside_masks(masked: np.ndarray, pieces: list[tuple[int, int]], reach: int) -> np.ndarray:
+def beside_masks(
+    masked: np.ndarray,
+    pieces: list[tuple[int, int]],
+    reach: int,
+    inner_ends: tuple[bool, bool] = (False, False),
+) -> np.ndarray:
     """The bins within ``reach`` of a masked run of ``masked`` (m,) that lies
     inside one of ``pieces`` (not at its ends: the filters' edges are masked
-    there already), on both sides."""
+    there already; ``inner_ends``: except at the grid's start / end when it
+    is a cut inside a longer run, :func:`estimate_prepared`), on both sides."""
     out = np.zeros(masked.size, bool)
+    n = masked.size
     for a, b in pieces:
         for lo, hi in nan_runs(masked[a:b]):
-            if lo == 0 or hi == b - a:
+            at_start = lo == 0 and not (inner_ends[0] and a == 0)
+            at_end = hi == b - a and not (inner_ends[1] and b == n)
+            if at_start or at_end:
                 continue
             out[a + max(lo - reach, 0) : a + lo] = True
             out[a + hi : a + min(hi + reach, b - a)] = True
     return out
 
 
-def restart_segments(valid: np.ndarray, slow: np.ndarray) -> list[tuple[int, int]]:
+def restart_segments(
+    valid: np.ndarray, slow: np.ndarray, inner_ends: tuple[bool, bool] = (False, False)
+) -> list[tuple[int, int]]:
     """The stretches [a, b) of the grid to filter each on its own: split at
     every masked run of bins that contains a ``slow`` bin (a stop or a crawl:
     the model's output there is not the track, and no bridge across it is
     either); masked runs without a slow bin (dropouts) stay bridged.  Each
-    stretch keeps at least one valid bin; empty grids give [(0, n)]."""
+    stretch keeps at least one valid bin; empty grids give [(0, n)].
+    ``inner_ends``: the grid's start / end is a cut inside a longer run, so a
+    stop reaching it is cut off as one inside the run is."""
     n = valid.size
     runs = nan_runs(~valid)
-    cuts = [(int(a), int(b)) for a, b in runs if slow[a:b].any() and 0 < a and b < n]
+    cuts = [
+        (int(a), int(b))
+        for a, b in runs
+        if slow[a:b].any() and (0 < a or inner_ends[0]) and (b < n or inner_ends[1])
+    ]
     bounds, start = [], 0
     for a, b in cuts:
         if valid[start:a].any():
             bounds.append((start, a))
         start = b
     if valid[start:n].any() or not bounds:
-        bounds.append((start, n))
+        bounds.append((start, n) if start < n else (0, n))  # (a window all stop: one piece)
     return bounds
 
 

@@ -216,7 +216,7 @@ class LookaheadEstimator:
         hi_m = np.inf if last else self._cut_m(j + 1)
         s = max(j * self._n_block - self._n_hist, 0)
         t_start = int(self._t[s - self._i0])
-        prof = self._window(s, e)
+        prof = self._window(s, e, last)
         self._block += 1
         # the buffer keeps what the next block's window needs
         keep = max(self._block * self._n_block - self._n_hist, 0)
@@ -275,7 +275,7 @@ class LookaheadEstimator:
             estimate_mm=np.where(valid, est, np.nan),
         )
 
-    def _window(self, s: int, e: int) -> Profile | None:
+    def _window(self, s: int, e: int, last: bool) -> Profile | None:
         """The batch estimate of stream samples [s, e) (None: too short for the band)."""
         a, b = s - self._i0, e - self._i0
         if b - a < 2:
@@ -291,7 +291,8 @@ class LookaheadEstimator:
                 self.config,
                 lines_hz=self._lines_before(e) if self._find_lines else None,
             )
-            prof = estimate_prepared(x, self.params, self.geometry, self.config)
+            ends = (s > 0, not last)  # a cut inside the run, not its own start / end
+            prof = estimate_prepared(x, self.params, self.geometry, self.config, inner_ends=ends)
         except ParameterError as exc:
             if "too short for band" in exc.problem or "too few" in exc.problem:
                 return None
@@ -375,6 +376,12 @@ class LookaheadEstimator:
             f"measured look-ahead: at least {min_m:.1f} m (mean {mean_m:.1f} m) of track under the "
             f"rearmost wheelset past each bin; waited up to {max_s:.2f} s (mean {mean_s:.2f} s)",
         ]
+        if self.config.equalizer is not None:
+            eq = self.config.equalizer
+            notes.append(
+                f"equalizer applied (zero-phase, in each window): {eq.n_bands} bands, "
+                f"{eq.edges_hz[0]:g}-{eq.edges_hz[-1]:g} Hz"
+            )
         return finish_profile(
             self.geometry,
             self.config,

@@ -284,7 +284,7 @@ def test_calibrate_with_equalizer_then_estimate_with_and_without_it(run160: Path
     assert eq is not None and eq.edges_hz == DEFAULT_SETTINGS.edges_hz
     step = {}
     est = {}
-    for flags in ([], ["--no-equalizer"], ["--streaming"]):
+    for flags in ([], ["--no-equalizer"], ["--streaming", "--lookahead", "0"]):
         r = runner.invoke(app, ["estimate", str(run160), "--params", str(out), *flags])
         assert r.exit_code == 0, r.output
         key = flags[0] if flags else "on"

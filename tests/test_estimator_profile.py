@@ -169,7 +169,9 @@ def test_standstill_is_masked_and_in_metrics(sim_stop: Path, tmp_path: Path) -> 
 
 
 def test_streaming_cli_reports_delay(sim_stop: Path) -> None:
-    res = runner.invoke(app, ["estimate", str(sim_stop), "--streaming", "--chunk-s", "0.5"])
+    res = runner.invoke(
+        app, ["estimate", str(sim_stop), "--streaming", "--lookahead", "0", "--chunk-s", "0.5"]
+    )
     assert res.exit_code == 0, res.output
     assert runner.invoke(app, ["report", str(sim_stop), "--no-figures"]).exit_code == 0
     m = json.loads((sim_stop / "metrics.json").read_text())

@@ -27,7 +27,7 @@ from trackforce.vehicle import load_equalizer, load_vehicle
 #: ``estimate --streaming`` holds each bin back by this much unless told (``--lookahead``;
 #: 0: the causal stream); chosen by the worst case over the dev seeds (docs/estimator.md
 #: "Held-back streaming")
-STREAMING_LOOKAHEAD_S = 0.0
+STREAMING_LOOKAHEAD_S = 2.0
 
 
 def streaming_lookahead(seconds: float | None) -> Lookahead | None:
