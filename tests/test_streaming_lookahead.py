@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import ingested_run  # noqa: E402
 from typer.testing import CliRunner
 
 from estimator.batch import estimate_profile
@@ -22,7 +23,6 @@ from estimator.streaming import ProfileChunk, cat_chunks
 from samples.simulate import SimConfig
 from schemas.errors import ConfigError
 from schemas.tables import META_PROVENANCE, read_json_meta
-from tests.conftest import ingested_run
 from trackforce.cli import app
 from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
 from trackforce.stages.estimate import STREAMING_LOOKAHEAD_S, streaming_lookahead
