@@ -241,9 +241,22 @@ def estimate(
         ),
     ] = Band.D1,
     streaming: Annotated[
-        bool, typer.Option(help="causal on-board computation, chunk by chunk (known delay reported)")
+        bool,
+        typer.Option(
+            help="on-board computation, chunk by chunk: held back --lookahead s (its wait reported), "
+            "or causal with --lookahead 0 (its measured delay reported)"
+        ),
     ] = False,
     chunk_s: Annotated[float, typer.Option(help="chunk length for --streaming [s]")] = 1.0,
+    lookahead: Annotated[
+        float | None,
+        typer.Option(
+            help="--streaming: hold each bin back until this many seconds (and 40 m) of data past it "
+            "are in and apply the batch's zero-phase chain there (0: causal, no wait, ~11 m delay); "
+            "default: 2 (docs/estimator.md 'Held-back streaming')",
+            min=0.0,
+        ),
+    ] = None,
     notches: Annotated[
         bool | None,
         typer.Option(
@@ -262,7 +275,7 @@ def estimate(
 ) -> None:
     """Estimate the longitudinal level -> RUN_DIR/profile.parquet."""
     from trackforce.stages.common import run_locked
-    from trackforce.stages.estimate import estimate_run
+    from trackforce.stages.estimate import estimate_run, streaming_lookahead
 
     name = model.value if model is not None else None
     with run_locked(run_dir, typer.echo):  # not while an ingest --force replaces the run
@@ -273,6 +286,7 @@ def estimate(
             band.value,
             streaming=streaming,
             chunk_s=chunk_s,
+            lookahead=streaming_lookahead(lookahead),
             notches=notches,
             equalizer=equalizer,
         )
