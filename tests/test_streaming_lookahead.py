@@ -134,7 +134,7 @@ def test_no_bin_leaves_before_its_lookahead_and_none_twice(world_b_run: RunInput
     travel order, once each, without holes, and :attr:`waited` measures it."""
     x = world_b_run
     st, chunks, seen = _held(x, np.arange(100, x.time_ns.size, 100), EstimateConfig())
-    slow = 12.5
+    slow = EstimateConfig().min_speed_mps  # below it a bin may be held through the stop
     for c, d_in in zip(chunks[:-1], seen[:-1], strict=True):
         if c.distance_m.size:
             late = c.distance_m > d_in - LA.ahead_m
