@@ -34,8 +34,8 @@ import numpy as np
 from estimator.batch import batch_inputs, estimate_prepared
 from estimator.lines import detect_lines
 from estimator.models import VehicleParams
-from estimator.profile import EstimateConfig, Geometry, Profile, check_inputs, finish_profile, make_plan
-from estimator.streaming import ProfileChunk, cat_chunks
+from estimator.profile import EstimateConfig, Geometry, Profile, finish_profile, make_plan
+from estimator.streaming import ProfileChunk, cat_chunks, check_chunk
 from schemas.errors import ParameterError
 
 
@@ -143,16 +143,11 @@ class LookaheadEstimator:
         speed_mps: np.ndarray | None,
     ) -> ProfileChunk:
         """One chunk: time_ns (n,), forces_n (4, n) [N], distance_m (n,) [m], speed_mps (n,) or None."""
-        time_ns = np.asarray(time_ns)
-        forces = np.atleast_2d(np.asarray(forces_n, dtype=np.float64))
-        distance_m = np.asarray(distance_m, dtype=np.float64)
-        check_inputs(time_ns, forces, distance_m, speed_mps)
+        time_ns, forces, distance_m, self._has_speed = check_chunk(
+            time_ns, forces_n, distance_m, speed_mps, self._has_speed
+        )
         if time_ns.size == 0:
             return self._empty()
-        if self._has_speed is None:
-            self._has_speed = speed_mps is not None
-        if self._has_speed != (speed_mps is not None):
-            raise ParameterError("speed_mps given in some chunks and None in others: give it always or never")
         if self._t0 is None:
             self._t0 = int(time_ns[0])
         run = np.fmax.accumulate(np.concatenate([[self._dmax], distance_m]))[1:]

@@ -130,16 +130,11 @@ class StreamingEstimator:
         speed_mps: np.ndarray | None,
     ) -> ProfileChunk:
         """One chunk: time_ns (n,), forces_n (4, n) [N], distance_m (n,) [m], speed_mps (n,) or None."""
-        time_ns = np.asarray(time_ns)
-        forces = np.atleast_2d(np.asarray(forces_n, dtype=np.float64))
-        distance_m = np.asarray(distance_m, dtype=np.float64)
-        check_inputs(time_ns, forces, distance_m, speed_mps)
+        time_ns, forces, distance_m, self._has_speed = check_chunk(
+            time_ns, forces_n, distance_m, speed_mps, self._has_speed
+        )
         if time_ns.size == 0:
             return self._empty()
-        if self._has_speed is None:
-            self._has_speed = speed_mps is not None
-        if self._has_speed != (speed_mps is not None):
-            raise ParameterError("speed_mps given in some chunks and None in others: give it always or never")
         if self._t0 is None:
             self._t0 = int(time_ns[0])
         u = self.plan.spec.inputs(forces)
@@ -353,3 +348,24 @@ def cat_chunks(chunks: list[ProfileChunk]) -> ProfileChunk:
     return ProfileChunk(
         *(np.concatenate([getattr(c, f) for c in chunks]) for f in ProfileChunk.__dataclass_fields__)
     )
+
+
+def check_chunk(
+    time_ns: np.ndarray,
+    forces_n: np.ndarray,
+    distance_m: np.ndarray,
+    speed_mps: np.ndarray | None,
+    has_speed: bool | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool | None]:
+    """One pushed chunk as arrays, checked (:func:`check_inputs`), and whether the stream
+    has a speed channel: ``has_speed`` as known before it (None: no sample yet); a
+    stream gives ``speed_mps`` in every chunk or in none."""
+    time_ns = np.asarray(time_ns)
+    forces = np.atleast_2d(np.asarray(forces_n, dtype=np.float64))
+    distance_m = np.asarray(distance_m, dtype=np.float64)
+    check_inputs(time_ns, forces, distance_m, speed_mps)
+    if time_ns.size == 0:
+        return time_ns, forces, distance_m, has_speed
+    if has_speed is not None and has_speed != (speed_mps is not None):
+        raise ParameterError("speed_mps given in some chunks and None in others: give it always or never")
+    return time_ns, forces, distance_m, speed_mps is not None
