@@ -233,6 +233,26 @@ class Profile:
     def masked_share(self) -> float:
         return float(1.0 - self.valid.mean()) if self.valid.size else 1.0
 
+    def outside_speeds(self, lo_kmh: float, hi_kmh: float) -> tuple[float, float]:
+        """The shares of the assessed (valid) profile run below ``lo_kmh`` and above
+        ``hi_kmh``: where a calibration fitted for those speeds is extrapolated
+        (``trackforce estimate`` warns; docs/accuracy.md "Speeds and calibration speeds").
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> p = Profile(np.arange(4.0), np.arange(4), np.array([40.0, 50, 60, 70]) / 3.6,
+        ...             np.array([True, True, True, False]), np.zeros(4), EstimateConfig(), {})
+        >>> [round(x, 3) for x in p.outside_speeds(45.0, 55.0)]
+        [0.333, 0.333]
+        """
+        if not lo_kmh <= hi_kmh:
+            raise ParameterError(f"speed range {lo_kmh!r}-{hi_kmh!r} km/h must have lo <= hi")
+        v = self.speed_mps[self.valid] * 3.6
+        if not v.size:
+            return 0.0, 0.0
+        return float(np.mean(v < lo_kmh)), float(np.mean(v > hi_kmh))
+
     def to_arrow(
         self, reference_mm: np.ndarray | None = None, metadata: dict[bytes, bytes] | None = None
     ) -> pa.Table:

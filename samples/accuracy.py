@@ -39,6 +39,9 @@ class RunSpec:
     stop: bool = False
     direction: str = "increasing"
     world: str = "a"
+    #: the track's seed (profile, defects, curves); None: ``seed`` (runs with the same
+    #: track seed and length run over the same track: samples/speed_sweep.py)
+    track_seed: int | None = None
 
     def simulate_args(self) -> list[str]:
         a = [
@@ -52,6 +55,7 @@ class RunSpec:
         a += ["--seed", str(self.seed)]
         a += ["--accel-mps2", f"{self.accel_mps2:g}"] if self.accel_mps2 else []
         a += ["--stop"] if self.stop else []
+        a += ["--track-seed", str(self.track_seed)] if self.track_seed is not None else []
         return a + (["--direction", self.direction] if self.direction != "increasing" else [])
 
 
@@ -134,6 +138,7 @@ def _ensure_runs(out: Path, runs: tuple[RunSpec, ...], echo) -> Path:
                 stop=r.stop,
                 direction=r.direction,  # type: ignore[arg-type]
                 world=r.world,  # type: ignore[arg-type]
+                track_seed=r.track_seed,
             ),
         )
         ingest_run(raw / "recording.csv", raw / "channels.toml", camp, run_id=r.run_id, force=True)

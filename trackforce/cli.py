@@ -289,6 +289,7 @@ def estimate(
             lookahead=streaming_lookahead(lookahead),
             notches=notches,
             equalizer=equalizer,
+            echo=typer.echo,
         )
     typer.echo(f"wrote {out}")
 

@@ -115,6 +115,8 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
         f"rmse_start_mm = {result.rmse_start_mm!r}",
         f"rmse_fit_mm = {result.rmse_fit_mm!r}",
         f"lag_m = {result.lag_m!r}",
+        f"speeds_kmh = {list(calibrated_speeds_kmh(result))!r}  # D1 fitted at these speeds: "
+        "estimate warns where a run leaves them",
         f"at_bound = {result.at_bound!r}".replace("'", '"'),
         f"interval_factors = {[INTERVAL_FACTORS[p] for p in (68, 95)]!r}  # x the local sd of log(value)",
         f"competing_modes = {len(result.modes)}  # other optima as good within the 95 % level; the intervals hold them",
@@ -127,6 +129,37 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
         lines += ["", *equalizer_toml(result.equalizer)]
     lines.append("")
     return "\n".join(lines)
+
+
+def calibrated_speeds_kmh(result: CalibrationResult) -> tuple[float, float]:
+    """The speeds [km/h] a calibration speaks for: the range it fitted D1 at
+    (``transfer_kmh``, widened to the runs' own speeds), or the runs' own speeds
+    where it fitted their band only."""
+    own = [v for v in result.run_speeds_kmh if np.isfinite(v)]
+    ends = list(result.transfer_kmh or ()) + own
+    if not ends:
+        return float("nan"), float("nan")
+    return float(min(ends)), float(max(ends))
+
+
+def load_calibrated_speeds(path: Path | None) -> tuple[float, float] | None:
+    """``[calibration] speeds_kmh`` of a VEHICLE.toml (None: no file, or a file without it,
+    e.g. written by hand or by an older calibrate)."""
+    if path is None:
+        return None
+    table = _read_toml(path).get("calibration")
+    value = table.get("speeds_kmh") if isinstance(table, dict) else None
+    if value is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(
+            f"[calibration] speeds_kmh {value!r} must be two numbers [lo, hi]", file=path
+        ) from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo <= hi):
+        raise ConfigError(f"[calibration] speeds_kmh {value!r} must be 0 <= lo <= hi", file=path)
+    return lo, hi
 
 
 def _floats(values: Sequence[float]) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from ingest.run_reader import RunData
 from schemas.errors import ConfigError, ParameterError
 from schemas.tables import META_PROVENANCE, read_json_meta, schema_metadata
 from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
-from trackforce.vehicle import load_equalizer, load_vehicle
+from trackforce.vehicle import load_calibrated_speeds, load_equalizer, load_vehicle
 
 #: ``estimate --streaming`` holds each bin back by this much unless told (``--lookahead``;
 #: 0: the causal stream); chosen by the worst case over the dev seeds (docs/estimator.md
@@ -103,6 +104,28 @@ def stream_profile(
     return st.assemble(chunks)
 
 
+def speed_range_warning(cal_kmh: tuple[float, float], outside: tuple[float, float]) -> str | None:
+    """The note for a run that leaves the speeds its calibration fitted D1 at
+    (``outside``: the assessed shares below and above them); None when it stays inside."""
+    below, above = outside
+    if below <= 0 and above <= 0:
+        return None
+    lo, hi = cal_kmh
+    where = " and ".join(
+        w
+        for w, share in (
+            (f"{below:.1%} below {lo:.0f} km/h", below),
+            (f"{above:.1%} above {hi:.0f} km/h", above),
+        )
+        if share > 0
+    )
+    return (
+        f"{where} of the assessed profile: outside the {lo:.0f}-{hi:.0f} km/h the calibration fitted D1 at, "
+        'the parameters are extrapolated there (docs/accuracy.md "Speeds and calibration speeds"); '
+        "calibrate on a run at that speed too"
+    )
+
+
 def estimate_run(
     run_dir: Path,
     params_path: Path | None = None,
@@ -116,6 +139,7 @@ def estimate_run(
     lines: bool | None = None,
     line_handling: LineHandling | None = None,
     equalizer: bool = True,
+    echo: Callable[[str], None] | None = None,
 ) -> Path:
     """Estimate the profile of one run -> ``RUN_DIR/profile.parquet``.
 
@@ -128,6 +152,8 @@ def estimate_run(
     None: the model's defaults).
     equalizer: apply the output correction of ``params_path`` if it has one
     (batch: zero-phase; streaming: its causal part).
+    echo: where the warning goes when the run leaves the speeds ``params_path``'s
+    calibration fitted D1 at (:func:`speed_range_warning`; it is in the provenance too).
     """
     model_name, params = load_vehicle(params_path, model)
     eq = load_equalizer(params_path) if equalizer else None
@@ -144,6 +170,13 @@ def estimate_run(
     run, profile, odo_source = compute_profile(
         run_dir, params, config, chunk_s=chunk_s if streaming else None, lookahead=lookahead
     )
+    cal_kmh = load_calibrated_speeds(params_path)
+    outside = None if cal_kmh is None else profile.outside_speeds(*cal_kmh)
+    warning = None if cal_kmh is None or outside is None else speed_range_warning(cal_kmh, outside)
+    if warning is not None:
+        profile.notes.append(warning)
+        if echo is not None:
+            echo(f"warning: {warning}")
     reference_mm = None
     if run.reference is not None:
         reference_mm = filter_reference(
@@ -167,6 +200,8 @@ def estimate_run(
             lookahead=None if not streaming or lookahead is None else lookahead.__dict__,
             delay_m=profile.delay_m,
             masked_share=profile.masked_share,
+            calibrated_kmh=None if cal_kmh is None else list(cal_kmh),
+            outside_calibration_share=None if outside is None else sum(outside),
             notes=profile.notes + ([eq_note] if eq_note else []),
         )
     ]

@@ -53,6 +53,8 @@ def _report_run(run_dir: Path, figures: bool, limits: TrackLimits | None) -> dic
         "length_m": float(p.chainage_m[-1] - p.chainage_m[0]) if p.chainage_m.size else 0.0,
         "speed_kmh_mean": float(np.nanmean(p.speed_mps[valid]) * 3.6) if valid.any() else float("nan"),
         "masked_share": float(1 - valid.mean()) if valid.size else 1.0,
+        # the assessed share run outside the speeds the calibration fitted D1 at (None: not known)
+        "outside_calibration_share": par.get("outside_calibration_share"),
         "has_reference": bool(np.isfinite(p.reference_mm).any()),
         "streaming": bool(par.get("streaming", False)),
         "delay_m": float(par.get("delay_m", 0.0) or 0.0),
