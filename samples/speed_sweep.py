@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from samples.accuracy import SEED_BASE, WORLD_SEED, RunSpec, _ensure_runs, plan
+from samples.accuracy import _PLAN, SEED_BASE, WORLD_SEED, RunSpec, _ensure_runs, plan
 from schemas import atomic
 
 #: the sweep's run speeds [km/h]: below, inside and above the calibration's fit range
@@ -160,7 +160,15 @@ def markdown(results: list[dict[str, Any]]) -> str:
     def kind(n: str) -> int:  # the sweep, the calibration runs, samples.accuracy's
         return 0 if _is_sweep(n) else 1 if n.startswith("cal") and n != "cal160" else 2
 
-    names = sorted(order, key=lambda n: (kind(n), order[n] if kind(n) < 2 else 0, n))
+    plan_order = [rid for rid, *_ in _PLAN]
+    names = sorted(
+        order,
+        key=lambda n: (
+            kind(n),
+            order[n] if kind(n) < 2 else plan_order.index(n) if n in plan_order else 99,
+            n,
+        ),
+    )
     cell = {(x["world"], x["seeds"], x["cal_kmh"], x["run"]): x for x in rows}
     head = "| run | km/h | " + " | ".join(f"{w} {s} cal{c:g}" for w, s, c in cols) + " |"
     lines = [head, "|---|---|" + "---|" * len(cols)]
