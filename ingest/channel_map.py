@@ -198,7 +198,12 @@ def _parse_time(spec: Any, rate_hz: Any, path: str) -> TimeSpec:
         return TimeSpec(
             rate_hz=number(spec["rate_hz"], "[source] time.rate_hz", path, positive=True, limit="rate_hz")
         )
-    unit = lookup(text(spec.get("unit", "s"), "[source] time.unit", path), channel="time", file=path)
+    unit = lookup(
+        text(spec.get("unit", "s"), "[source] time.unit", path),
+        channel="time",
+        file=path,
+        quantity=Quantity.TIME,
+    )
     require(unit, Quantity.TIME, channel="time", file=path)
     if "column" not in spec:  # the format's own clock (MDF4 master, MCAP log time), in this unit
         return TimeSpec(unit=unit.symbol, clock_unit=unit.symbol if "unit" in spec else None)
@@ -240,7 +245,7 @@ def _parse_channel(name: str, spec: Any, path: str) -> ChannelSpec:
     quantity = CANONICAL.get(name)
     unit = None  # the file's, at assembly
     if "unit" in spec:
-        unit = lookup(text(spec["unit"], "unit", path, name), channel=name, file=path)
+        unit = lookup(text(spec["unit"], "unit", path, name), channel=name, file=path, quantity=quantity)
         if quantity is not None:
             require(unit, quantity, channel=name, file=path)
     ppr = wheel = wrap = None
@@ -319,6 +324,7 @@ def _column_ref(spec: Any, what: str, quantity: Quantity, path: str) -> ColumnRe
         text(spec.get("unit", "m" if quantity is Quantity.LENGTH else ""), "unit", path),
         channel=f"reference {what}",
         file=path,
+        quantity=quantity,
     )
     require(unit, quantity, channel=f"reference {what}", file=path)
     return ColumnRef(column, unit)

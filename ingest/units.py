@@ -132,12 +132,24 @@ def normalise(symbol: str) -> Unit | None:
     return unit
 
 
-def lookup(symbol: str, *, channel: str, file: str | None = None) -> Unit:
-    """Return the :class:`Unit` for ``symbol`` or raise naming the channel."""
+def known_units(quantity: Quantity | None = None) -> str:
+    """The table's units for an error message: those of ``quantity`` (``"N, daN, kN"``),
+    or every unit grouped by quantity (``"force: N, daN, kN; speed: m/s, km/h; ..."``)."""
+    if quantity is not None:
+        return ", ".join(u.symbol for u in _UNITS if u.quantity is quantity)
+    return "; ".join(f"{q.value}: {known_units(q)}" for q in Quantity)
+
+
+def lookup(symbol: str, *, channel: str, file: str | None = None, quantity: Quantity | None = None) -> Unit:
+    """Return the :class:`Unit` for ``symbol`` or raise naming the channel; the
+    message lists the units of ``quantity`` (what the channel measures), or,
+    for a channel of no known quantity, every unit by quantity."""
     unit = normalise(symbol)
     if unit is None:
-        known = ", ".join(UNITS)
-        raise ChannelMapError(f"unknown unit '{symbol}' (known: {known})", file=file, channel=channel)
+        what = f"{quantity.value} units" if quantity is not None else "known"
+        raise ChannelMapError(
+            f"unknown unit '{symbol}' ({what}: {known_units(quantity)})", file=file, channel=channel
+        )
     return unit
 
 
