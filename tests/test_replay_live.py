@@ -49,6 +49,8 @@ def test_live_replay_reaches_a_real_server_with_the_estimate_behind_the_vehicle(
                 "--live",
                 "--speed",
                 "10",
+                "--lookahead",  # the causal stream: every chunk sends, its known delay is checked below
+                "0",
                 "--connect",
                 f"rerun+http://127.0.0.1:{port}/proxy",
             ],

@@ -357,9 +357,20 @@ def view(
     ] = None,
     live: Annotated[
         bool,
-        typer.Option(help="replay as on board: raw chunks through the streaming estimator, in real time"),
+        typer.Option(
+            help="replay as on board: raw chunks through the streaming estimator (held back, as "
+            "`estimate --streaming`), in real time"
+        ),
     ] = False,
     speed: Annotated[float, typer.Option(help="--live: times real time")] = 1.0,
+    lookahead: Annotated[
+        float | None,
+        typer.Option(
+            help="--live: the stream `estimate --streaming` runs: held back this many seconds "
+            "(default: 2, as there), 0 the causal stream",
+            min=0.0,
+        ),
+    ] = None,
     web_port: Annotated[int, typer.Option(help="--serve: web viewer port")] = 9090,
     grpc_port: Annotated[int, typer.Option(help="--serve: gRPC data port")] = 9876,
     host: Annotated[
@@ -399,8 +410,12 @@ def view(
 
         if save is not None:
             raise ConfigError("--live streams to a viewer: use it with --spawn, --serve or --connect URL")
-        typer.echo(view_live(path, target, speed=speed, echo=typer.echo))
+        typer.echo(view_live(path, target, speed=speed, lookahead_s=lookahead, echo=typer.echo))
         return
+    if lookahead is not None:
+        raise ConfigError(
+            "--lookahead is for --live (the streaming estimate); a replay shows the run's profile"
+        )
     typer.echo(view_stage(path, target, limits_path=limits, echo=typer.echo))
 
 

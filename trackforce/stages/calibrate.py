@@ -25,7 +25,7 @@ from estimator.models import VehicleParams
 from estimator.profile import EstimateConfig, line_settings
 from estimator.reference import filter_reference, reference_level
 from schemas.errors import InputFileError, ParameterError
-from trackforce.stages.common import Echo, load_inputs, writable_file
+from trackforce.stages.common import Echo, load_inputs, run_locked, writable_file
 from trackforce.tables import calibration_table
 from trackforce.vehicle import equalizer_summary, load_vehicle, write_vehicle
 
@@ -33,7 +33,8 @@ from trackforce.vehicle import equalizer_summary, load_vehicle, write_vehicle
 def _calibration_run(
     run_dir: Path, name: str, start: VehicleParams, band: str, lines: dict[str, Any]
 ) -> CalibrationRun:
-    run, x = load_inputs(run_dir)
+    with run_locked(run_dir):  # not while an ingest --force replaces the run
+        run, x = load_inputs(run_dir)
     if run.reference is None:
         raise InputFileError("no reference.parquet: calibration needs the optical TG reference", file=run_dir)
     config = EstimateConfig(

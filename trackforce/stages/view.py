@@ -14,7 +14,7 @@ from __future__ import annotations
 import ipaddress
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,15 +23,17 @@ import numpy as np
 
 from estimator.bands import parse_band
 from estimator.inputs import sample_rate_hz
+from estimator.lookahead import Lookahead, LookaheadEstimator
 from estimator.profile import EstimateConfig
+from estimator.streaming import StreamingEstimator, cat_chunks
 from ingest.channel_map import FORCE_CHANNELS
 from ingest.run_reader import load_gnss, load_run
 from schemas import atomic
 from schemas.errors import ConfigError, InputFileError
 from schemas.limits import load_limits
-from trackforce.stages.common import PROFILE_FILE, load_profile, run_inputs
+from trackforce.stages.common import PROFILE_FILE, RunInputs, load_profile, run_inputs, run_locked
 from trackforce.stages.view_content import FORCE_DISPLAY_HZ, build_replay, run_folders
-from viz.replay.content import ForceTrack, GnssTrack
+from viz.replay.content import ForceTrack, GnssTrack, LiveChunk
 
 SERVE_POLL_S = 0.5
 
@@ -104,7 +106,10 @@ def view(
     before = _file_stamp(target.save) if target.save is not None else None
     limits = load_limits(limits_path)
     folders = run_folders(path)
-    runs = [build_replay(d, limits) for d in folders]
+    runs = []
+    for d in folders:  # each run read under its lock: not while an ingest --force replaces it
+        with run_locked(d, lambda m, err=False: echo(m)):
+            runs.append(build_replay(d, limits))
     ids = [r.run_id for r in runs]
     if len(set(ids)) < len(ids):  # one recording per run id: two would be merged into one
         twice = next(i for i in ids if ids.count(i) > 1)
@@ -168,19 +173,34 @@ def view_run(run_dir: Path, save: Path) -> str:
 # --------------------------------------------------------------------------- live
 
 
-def _streaming_setup(run_dir: Path) -> tuple[Any, Any, Any]:
-    """(run inputs, parameters, config) of the streaming estimate, with the model,
-    band and parameters the run was estimated with (or the defaults)."""
+@dataclass(frozen=True)
+class LiveSource:
+    """What the live replay reads of a run folder (under the run's lock), before it streams."""
+
+    run_id: str
+    inputs: RunInputs
+    params: Any
+    config: EstimateConfig
+    reference_chainage_m: np.ndarray  # the optical TG, in travel order
+    reference_mm: np.ndarray
+    gnss: Any  # the run's GNSS table (ingest.recording.Table) or None
+
+
+def live_source(run_dir: Path, echo: Callable[[str], None] | None = None) -> LiveSource:
+    """Read ``run_dir`` for the live replay, with the model, band and parameters
+    the run was estimated with (or the defaults), under the run's lock (``echo``:
+    told if it has to wait for it)."""
     from dataclasses import replace
 
     from estimator.models import get_model
     from trackforce.vehicle import load_vehicle
 
-    run = load_run(run_dir)
-    x = run_inputs(run)
-    par: dict[str, Any] = {}
-    if (run_dir / PROFILE_FILE).exists():
-        par = load_profile(run_dir).estimate_step
+    with run_locked(run_dir, None if echo is None else lambda m, err=False: echo(m)):
+        run = load_run(run_dir)
+        x = run_inputs(run)
+        gnss = load_gnss(run)
+        profile = load_profile(run_dir) if (run_dir / PROFILE_FILE).exists() else None
+    par = profile.estimate_step if profile is not None else {}
     if par.get("model") and par.get("params"):
         name = str(par["model"])
         params = get_model(name).params_type.from_mapping(par["params"], where=str(run_dir / PROFILE_FILE))
@@ -191,7 +211,102 @@ def _streaming_setup(run_dir: Path) -> tuple[Any, Any, Any]:
         config = replace(config, wheel_circumference_m=x.circumference_m)
     # line_hz "auto": the streaming estimator tracks the lines itself, all along
     # the run, as `estimate --streaming` does
-    return x, params, config
+    ref_x = ref_v = np.zeros(0)
+    if profile is not None:
+        ok = np.isfinite(profile.reference_mm)
+        ref_x, ref_v = profile.chainage_m[ok], profile.reference_mm[ok]
+    order = np.argsort(ref_x) if x.geometry.sign > 0 else np.argsort(-ref_x)
+    return LiveSource(run.run_id, x, params, config, ref_x[order], ref_v[order], gnss)
+
+
+def live_estimator(src: LiveSource, lookahead: Lookahead | None) -> StreamingEstimator | LookaheadEstimator:
+    """The stream ``estimate --streaming`` runs: held back by ``lookahead``
+    (:class:`LookaheadEstimator`), or causal (None: :class:`StreamingEstimator`)."""
+    x = src.inputs
+    fs = sample_rate_hz(x.time_ns)
+    if lookahead is None:
+        return StreamingEstimator(src.params, x.geometry, src.config, fs)
+    return LookaheadEstimator(src.params, x.geometry, src.config, fs, lookahead)
+
+
+def live_chunks(
+    src: LiveSource, est: StreamingEstimator | LookaheadEstimator, chunk_s: float
+) -> Iterator[LiveChunk]:
+    """The run's raw channels pushed ``chunk_s`` at a time through ``est``: what
+    each chunk adds to the live replay (the last one with what :meth:`finish` gives)."""
+    from estimator.decimate import StreamingDecimator
+
+    x, g, gt = src.inputs, src.inputs.geometry, src.gnss
+    fs = sample_rate_hz(x.time_ns)
+    dec = StreamingDecimator(5, fs, FORCE_DISPLAY_HZ)
+    force_chainage = g.chainage(x.distance_m + g.iws_offset_m)
+    ref_x, ref_v = src.reference_chainage_m, src.reference_mm
+    n = max(int(round(chunk_s * fs)), 1)
+    t0_ns = int(x.time_ns[0])
+    sent_ref = 0
+    for i in range(0, x.time_ns.size, n):
+        j = min(i + n, x.time_ns.size)
+        sp = None if x.speed_mps is None else x.speed_mps[i:j]
+        chunk = est.push(x.time_ns[i:j], x.forces_n[:, i:j], x.distance_m[i:j], sp)
+        if j == x.time_ns.size:
+            chunk = cat_chunks([chunk, est.finish()])
+        block = np.vstack([x.forces_n[:, i:j], x.forces_n[:, i:j].sum(axis=0, keepdims=True)])
+        keep, vals = dec.push(block)
+        k = i + keep
+        vehicle = float(force_chainage[j - 1])
+        upto = int(np.searchsorted(g.sign * ref_x, g.sign * vehicle, side="right"))
+        gnss = None
+        if gt is not None:
+            gsel = (gt.time_ns >= x.time_ns[i]) & (gt.time_ns <= x.time_ns[j - 1])
+            gnss = GnssTrack(
+                gt.time_ns[gsel] - t0_ns,
+                np.interp(gt.time_ns[gsel].astype(np.float64), x.time_ns.astype(np.float64), force_chainage),
+                gt.channels["lat"].values[gsel].astype(np.float64),
+                gt.channels["lon"].values[gsel].astype(np.float64),
+            )
+        yield LiveChunk(
+            forces=ForceTrack(
+                x.time_ns[k] - t0_ns,
+                force_chainage[k],
+                {name: vals[q] for q, name in enumerate(FORCE_CHANNELS)},
+                vals[-1],
+                "live",
+            ),
+            available_ns=int(x.time_ns[j - 1]) - t0_ns,
+            vehicle_chainage_m=vehicle,
+            speed_chainage_m=chunk.chainage_m,
+            speed_kmh=chunk.speed_mps * 3.6,
+            estimate_chainage_m=chunk.chainage_m,
+            estimate_mm=chunk.estimate_mm,
+            valid=chunk.valid,
+            reference_chainage_m=ref_x[sent_ref:upto],
+            reference_mm=ref_v[sent_ref:upto],
+            gnss=gnss,
+        )
+        sent_ref = max(sent_ref, upto)
+
+
+def _stream_words(est: StreamingEstimator | LookaheadEstimator) -> tuple[str, str]:
+    """(the live document's sentence on the stream, the closing message's) for ``est``."""
+    if isinstance(est, LookaheadEstimator):
+        la = est.lookahead
+        doc = (
+            f"the held-back stream that `estimate --streaming` runs by default ({la.summary()}; "
+            "`--lookahead 0`: the causal stream): each block is the batch estimate (zero-phase, no delay) "
+            "sent once the data past it are in, so the estimate appears **a few seconds behind the "
+            "vehicle** (the first bins wait for the first look at the ~8 Hz lines)"
+        )
+        _, _, max_s, mean_s = est.waited
+        return doc, f"held back: waited up to {max_s:.2f} s (mean {mean_s:.2f} s) past each bin"
+    ahead_s, _, ahead_m = est.lookahead
+    doc = (
+        f"the causal stream (`--lookahead 0`): the estimate appears **{est.delay_m:.1f} m behind the "
+        f"vehicle** (the causal band-pass's delay; measured as the run goes), up to "
+        f"{est.lookahead_bound_s:.2f} s later after a short force dropout (its fill waits for the samples after it)"
+    )
+    return doc, (
+        f"causal: {est.delay_m:.1f} m delay (up to {ahead_s:.2f} s / {ahead_m:.0f} m more after a short dropout)"
+    )
 
 
 def view_live(
@@ -200,44 +315,32 @@ def view_live(
     *,
     speed: float = 1.0,
     chunk_s: float = 0.5,
+    lookahead_s: float | None = None,
     echo: Callable[[str], None] = print,
     stop: Callable[[], bool] | None = None,
 ) -> str:
     """``trackforce view RUN --live``: the raw channels fed chunk by chunk through
-    the streaming estimator, at ``speed`` times real time, into a viewer."""
-    from estimator.decimate import StreamingDecimator
-    from estimator.streaming import StreamingEstimator
+    the streaming estimator ``estimate --streaming`` runs (held back
+    ``lookahead_s``, None: its default; 0: causal), at ``speed`` times real
+    time, into a viewer."""
+    from trackforce.stages.estimate import streaming_lookahead
     from viz.replay import blueprint, live, sinks
-    from viz.replay.content import LiveChunk
 
     if target.save is not None:
         raise ConfigError("--live streams to a viewer: use it with --spawn, --serve or --connect URL")
     if not speed > 0:
         raise ConfigError(f"--speed {speed!r} must be > 0 (times real time)")
+    lookahead = streaming_lookahead(lookahead_s)
     folders = run_folders(path)
     if len(folders) != 1:
         raise ConfigError("--live replays one run: give a run folder", file=path)
-    run_dir = folders[0]
-    x, params, config = _streaming_setup(run_dir)
-    fs = sample_rate_hz(x.time_ns)
-    est = StreamingEstimator(params, x.geometry, config, fs)
-    dec = StreamingDecimator(5, fs, FORCE_DISPLAY_HZ)
-    g = x.geometry
-    force_chainage = g.chainage(x.distance_m + g.iws_offset_m)
-    ref_x = ref_v = np.zeros(0)
-    if (run_dir / PROFILE_FILE).exists():
-        p = load_profile(run_dir)
-        ok = np.isfinite(p.reference_mm)
-        ref_x, ref_v = p.chainage_m[ok], p.reference_mm[ok]
-    run = load_run(run_dir)
-    gt = load_gnss(run)
-    run_id = run.run_id
+    src = live_source(folders[0], echo)
+    est = live_estimator(src, lookahead)
+    config, run_id = src.config, src.run_id
     doc = (
-        f"# {run_id}: live replay\n\nThe raw channels, chunk by chunk ({chunk_s:g} s), through the streaming "
-        f"(causal) estimator at {speed:g}x real time. The estimate appears **{est.delay_m:.1f} m behind the "
-        f"vehicle** (the causal band-pass's delay; measured as the run goes), up to {est.lookahead_bound_s:.2f} s "
-        "later after a short force dropout (its fill waits for the samples after it), and is logged, on the "
-        f"`time` timeline, when it became known. Model {config.model}, band {config.band.value}; forces {FORCE_DISPLAY_HZ:g} Hz, anti-aliased "
+        f"# {run_id}: live replay\n\nThe raw channels, chunk by chunk ({chunk_s:g} s), at {speed:g}x real time "
+        f"through {_stream_words(est)[0]}. Each point is logged, on the `time` timeline, when it became known. "
+        f"Model {config.model}, band {config.band.value}; forces {FORCE_DISPLAY_HZ:g} Hz, anti-aliased "
         "(causal low-pass). The measured level is the optical TG output of the same run.\n"
     )
     bp = blueprint.blueprint(config.band.value, live=True)
@@ -253,76 +356,24 @@ def view_live(
         conn = sinks.connect([run_id], bp, target.connect)
     rec = conn.streams[run_id]
     live.start(rec, doc)
-    n = max(int(round(chunk_s * fs)), 1)
-    t0_ns = int(x.time_ns[0])
     wall0 = time.monotonic()
-    sent_ref = 0
-    order = np.argsort(ref_x) if g.sign > 0 else np.argsort(-ref_x)
-    ref_x, ref_v = ref_x[order], ref_v[order]
     points = 0
-    for i in range(0, x.time_ns.size, n):
-        j = min(i + n, x.time_ns.size)
-        sp = None if x.speed_mps is None else x.speed_mps[i:j]
-        chunk = est.push(x.time_ns[i:j], x.forces_n[:, i:j], x.distance_m[i:j], sp)
-        if j == x.time_ns.size:
-            tail = est.finish()
-            chunk = type(chunk)(
-                *(np.concatenate([getattr(chunk, f), getattr(tail, f)]) for f in chunk.__dataclass_fields__)
-            )
-        block = np.vstack([x.forces_n[:, i:j], x.forces_n[:, i:j].sum(axis=0, keepdims=True)])
-        keep, vals = dec.push(block)
-        k = i + keep
-        vehicle = float(force_chainage[j - 1])
-        upto = np.searchsorted(g.sign * ref_x, g.sign * vehicle, side="right")
-        gsel = None
-        if gt is not None:
-            gsel = (gt.time_ns >= x.time_ns[i]) & (gt.time_ns <= x.time_ns[j - 1])
-        live.send_chunk(
-            rec,
-            LiveChunk(
-                forces=ForceTrack(
-                    x.time_ns[k] - t0_ns,
-                    force_chainage[k],
-                    {name: vals[q] for q, name in enumerate(FORCE_CHANNELS)},
-                    vals[-1],
-                    "live",
-                ),
-                available_ns=int(x.time_ns[j - 1]) - t0_ns,
-                vehicle_chainage_m=vehicle,
-                speed_chainage_m=chunk.chainage_m,
-                speed_kmh=chunk.speed_mps * 3.6,
-                estimate_chainage_m=chunk.chainage_m,
-                estimate_mm=chunk.estimate_mm,
-                valid=chunk.valid,
-                reference_chainage_m=ref_x[sent_ref:upto],
-                reference_mm=ref_v[sent_ref:upto],
-                gnss=None
-                if gt is None or gsel is None
-                else GnssTrack(
-                    gt.time_ns[gsel] - t0_ns,
-                    np.interp(
-                        gt.time_ns[gsel].astype(np.float64), x.time_ns.astype(np.float64), force_chainage
-                    ),
-                    gt.channels["lat"].values[gsel].astype(np.float64),
-                    gt.channels["lon"].values[gsel].astype(np.float64),
-                ),
-            ),
-        )
-        sent_ref = max(sent_ref, int(upto))
-        points += chunk.estimate_mm.size
+    for c in live_chunks(src, est, chunk_s):
+        live.send_chunk(rec, c)
+        points += c.estimate_mm.size
         # pace: this chunk's end is due at (its run time) / speed after the start
-        due = wall0 + (int(x.time_ns[j - 1]) - t0_ns) / 1e9 / speed
-        pause = due - time.monotonic()
+        pause = wall0 + c.available_ns / 1e9 / speed - time.monotonic()
         if pause > 0:
             time.sleep(pause)
         if stop is not None and stop():
             break
     conn.flush()
-    ahead_s, _, ahead_m = est.lookahead
-    msg = (
-        f"live replay of {run_id}: {points} estimate points, {est.delay_m:.1f} m behind the vehicle "
-        f"(up to {ahead_s:.2f} s / {ahead_m:.0f} m more after a short dropout)"
+    behind = (
+        f"{est.delay_m:.1f} m behind the vehicle"
+        if isinstance(est, StreamingEstimator)
+        else "behind the vehicle by the look-ahead"
     )
+    msg = f"live replay of {run_id}: {points} estimate points, {behind} ({_stream_words(est)[1]})"
     if target.serve:
         echo(msg)
         _wait_for_ctrl_c(echo, stop)
