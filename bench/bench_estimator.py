@@ -8,7 +8,9 @@
    high-pass) on the same samples.
 2. End to end: a 30 km run at 160 km/h (simulated once into a temporary
    campaign unless --campaign has runs/b30): read Parquet, estimate, write
-   profile.parquet, per model; wall and process CPU time.
+   profile.parquet, per model; wall and process CPU time; then coach10's
+   ``--streaming``: the command's default (held back 2 s) and the causal
+   stream (``--lookahead 0``), each as a ratio to the batch's CPU.
 Nothing here is asserted: the figures are printed (and docs/estimator.md
 quotes them).
 """
@@ -96,6 +98,7 @@ def bench_end_to_end(campaign: Path | None) -> None:
         ingest_run(raw / "recording.csv", raw / "channels.toml", campaign, run_id="b30")
         print(f"(simulated + ingested a 30 km run in {time.perf_counter() - t:.0f} s: {campaign})")
     run = campaign / "runs" / "b30"
+    batch_cpu: dict[str, float] = {}
     for model in ("halfcoach3", "halfcoach5", "coach10"):
         estimate_run(run, model=model)  # warm caches (imports, file system)
         w = c = np.inf
@@ -103,15 +106,35 @@ def bench_end_to_end(campaign: Path | None) -> None:
             t0, c0 = time.perf_counter(), time.process_time()
             estimate_run(run, model=model)
             w, c = min(w, time.perf_counter() - t0), min(c, time.process_time() - c0)
+        batch_cpu[model] = c
         print(
             f"30 km end to end {model:10}: {w:.3f} s wall, {c:.3f} s CPU (read Parquet, estimate, write profile)"
         )
     for model in ("coach10",):
-        t0, c0 = time.perf_counter(), time.process_time()
-        estimate_run(run, model=model, streaming=True, chunk_s=1.0)
-        print(
-            f"30 km streaming   {model:10}: {time.perf_counter() - t0:.3f} s wall, {time.process_time() - c0:.3f} s CPU (1 s chunks)"
-        )
+        for label, seconds in STREAMS:
+            w, c = time_stream(run, model, seconds)
+            print(
+                f"30 km streaming   {model:10}: {w:.3f} s wall, {c:.3f} s CPU (1 s chunks, {label}; "
+                f"{c / batch_cpu[model]:.1f}x the batch's CPU)"
+            )
+
+
+#: the streams of ``estimate --streaming`` timed: its default first (held back
+#: ``--lookahead`` 2 s), then the causal one (``--lookahead 0``)
+STREAMS: tuple[tuple[str, float | None], ...] = (
+    ("held back, the default", None),
+    ("causal, --lookahead 0", 0.0),
+)
+
+
+def time_stream(run: Path, model: str, lookahead_s: float | None) -> tuple[float, float]:
+    """(wall, process CPU) [s] of ``estimate RUN --streaming --lookahead S`` (None: the
+    command's default), 1 s chunks; it writes RUN/profile.parquet as the command does."""
+    from trackforce.stages.estimate import estimate_run, streaming_lookahead
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    estimate_run(run, model=model, streaming=True, chunk_s=1.0, lookahead=streaming_lookahead(lookahead_s))
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def main() -> None:

@@ -10,7 +10,8 @@ fresh child process, so its peak RSS (``VmHWM``) is its own:
 
 - baseline: ``load_inputs`` alone (time, the four forces,
   speed, tacho as arrays: the floor any estimate of this run needs);
-- estimate: batch (the default model, zero-phase) and ``--streaming``;
+- estimate: batch (the default model, zero-phase), ``--streaming`` as the
+  command runs it by default (held back 2 s) and causal (``--lookahead 0``);
 - calibrate: the default model fitted on the run (``--max-nfev`` evaluations
   of the model, 40 by default: the memory of one evaluation is the
   question, not the fit's length).
@@ -42,9 +43,13 @@ run, x = load_inputs(Path(sys.argv[1]))
 extra = {"samples": int(x.time_ns.size)}
 """
 
+#: argv[2]: batch | streaming (the command's default: held back 2 s) | causal (--lookahead 0)
 ESTIMATE = """
-from trackforce.stages.estimate import estimate_run
-estimate_run(Path(sys.argv[1]), streaming=sys.argv[2] == "1")
+from trackforce.stages.estimate import estimate_run, streaming_lookahead
+mode = sys.argv[2]
+assert mode in ("batch", "streaming", "causal"), mode
+estimate_run(Path(sys.argv[1]), streaming=mode != "batch",
+             lookahead=streaming_lookahead(0.0 if mode == "causal" else None))
 extra = {}
 """
 
@@ -77,6 +82,9 @@ PHASES = (
     "estimator.models.base:ModalTime.apply",
     "estimator.streaming:StreamingEstimator.push",
     "estimator.streaming:StreamingEstimator.assemble",
+    "estimator.lookahead:LookaheadEstimator.push",
+    "estimator.lookahead:LookaheadEstimator.assemble",
+    "estimator.lookahead:estimate_prepared",
     "estimator.calibration:calibrate_runs",
     "estimator.calibration:_Problem.__init__",
     "estimator.calibration:_Problem.estimate",
@@ -168,8 +176,13 @@ def main() -> None:
     ph = args.phases
     base = child(BASELINE, str(run), phases=ph)
     rows = [("inputs alone (baseline)", base)]
-    rows.append(("estimate (batch)", child(ESTIMATE, str(run), "0", phases=ph)))
-    rows.append(("estimate --streaming", child(ESTIMATE, str(run), "1", phases=ph)))
+    rows.append(("estimate (batch)", child(ESTIMATE, str(run), "batch", phases=ph)))
+    rows.append(
+        ("estimate --streaming (held back, the default)", child(ESTIMATE, str(run), "streaming", phases=ph))
+    )
+    rows.append(
+        ("estimate --streaming --lookahead 0 (causal)", child(ESTIMATE, str(run), "causal", phases=ph))
+    )
     rows.append(
         (
             f"calibrate ({args.max_nfev} evaluations)",
