@@ -114,7 +114,8 @@ def _prefix(target: Path) -> str:
     return f".{target.name}.tmp-{writer_tag()}_"
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """True if process ``pid`` exists on this host (this process included)."""
     if pid == os.getpid():
         return True
     try:
@@ -146,7 +147,7 @@ def why_alive(name: str) -> str | None:
     if m.group("boot") != _boot_id():
         return None  # this host has rebooted since: its writer is gone
     pid, start = int(m.group("pid")), int(m.group("start"))
-    if not _pid_alive(pid):
+    if not pid_alive(pid):
         return None
     now = _start_time(pid)
     if start and now is not None and now != start:
@@ -223,7 +224,7 @@ def _remove_unheld_lock(lock: Path) -> bool:
         os.close(fd)
         return False  # held: a writer is at work
     try:
-        if _same_file(fd, lock):
+        if same_file(fd, lock):
             lock.unlink()
             return True
         return False
@@ -231,7 +232,8 @@ def _remove_unheld_lock(lock: Path) -> bool:
         os.close(fd)
 
 
-def _same_file(fd: int, path: Path) -> bool:
+def same_file(fd: int, path: Path) -> bool:
+    """True if ``path`` (not followed) is still the file open at ``fd``."""
     try:
         st = os.stat(path, follow_symlinks=False)
     except FileNotFoundError:
@@ -269,7 +271,7 @@ def locked(target: Path, *, on_wait: Callable[[], None] | None = None) -> Iterat
                     on_wait()
                 waited = True
                 fcntl.flock(fd, fcntl.LOCK_EX)
-            if _same_file(fd, lock):
+            if same_file(fd, lock):
                 break
         except BaseException:
             os.close(fd)
