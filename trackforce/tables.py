@@ -42,7 +42,11 @@ def metrics_table(rows: list[tuple[str, dict[str, Any]]]) -> str:
     for run_id, m in rows:
         line = []
         for key, fmt in COLUMNS:
-            v = run_id if key == "run" else m.get(key)
+            v = (
+                (f"{run_id} (calibration)" if m.get("calibration_run") else run_id)
+                if key == "run"
+                else m.get(key)
+            )
             line.append("-" if v is None else fmt.format(v))
         cells.append(line)
     widths = [max(len(r[i]) for r in cells) for i in range(len(COLUMNS))]

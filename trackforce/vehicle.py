@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import os
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -61,6 +62,26 @@ def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, Vehi
         return name, get_model(name).params_type.from_mapping(values, where=str(path))
     except ParameterError as exc:
         raise ParameterError(exc.problem, file=path) from None
+
+
+def calibrated_on(path: Path, run_dir: Path) -> bool:
+    """True if the VEHICLE.toml at ``path`` was fitted on ``run_dir`` (its
+    ``[calibration] runs``, as ``calibrate`` wrote them: absolute, or relative
+    to where it ran, taken here from the current folder): that run's figures
+    with these parameters are in-sample, not a validation.  False for a file
+    without a ``[calibration]`` table, or one that cannot be read."""
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return False
+    runs = doc.get("calibration", {}).get("runs", []) if isinstance(doc.get("calibration"), dict) else []
+    for r in runs if isinstance(runs, list) else []:
+        try:
+            if os.path.samefile(str(r), run_dir):
+                return True
+        except (OSError, TypeError, ValueError):
+            continue
+    return False
 
 
 def _model_of(values: dict[str, Any], path: Path) -> str:

@@ -46,6 +46,7 @@ class Table4Row:
     masked_share: float | None
     model: str
     params_source: str
+    calibration: bool = False  # the parameters were fitted on this run (in-sample figures)
 
 
 @dataclass(frozen=True)
@@ -180,7 +181,7 @@ def _table4(rows: list[Table4Row]) -> str:
         ],
         [
             [
-                r.run_id,
+                f"{r.run_id} (calibration)" if r.calibration else r.run_id,
                 f"{_f(r.speed_kmh, '{:.0f}')} ± {_f(r.speed_spread_kmh, '{:.0f}')} km/h",
                 f"{r.length_km:.1f} km, {_f(r.duration_s, '{:.0f}')} s",
                 _f(r.mean_abs_residual_mm, "{:.3f}"),
@@ -259,6 +260,12 @@ def render_html(doc: ReportDoc, out: Path) -> Path:
         "band-passed optical reference and the estimate, after the best lag within ±10 m.</p>",
         _table4(doc.table4),
     ]
+    if any(r.calibration for r in doc.table4):
+        parts.append(
+            '<p>(calibration): the vehicle parameters were fitted on this run, so its figures '
+            "are in-sample, not a validation (the paper's Table 4 marks its run 1 the same way); the other "
+            "runs say how well the calibration transfers.</p>"
+        )
     for f in doc.figures:
         parts.append(f"<h2>{html.escape(f.heading)}</h2>")
         parts.append(

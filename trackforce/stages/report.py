@@ -27,6 +27,7 @@ from trackforce.stages.report_html import (
 )
 from trackforce.stages.report_summary import RunSummary, read_summary, write_summary
 from trackforce.tables import metrics_table
+from trackforce.vehicle import calibrated_on
 
 
 def report_run(run_dir: Path, figures: bool = True, limits: TrackLimits | None = None) -> dict[str, Any]:
@@ -50,6 +51,9 @@ def _report_run(run_dir: Path, figures: bool, limits: TrackLimits | None) -> dic
         "params": par.get("params", {}),
         # where the parameters came from: the model's defaults or a VEHICLE.toml (e.g. from calibrate)
         "params_source": Path(par["params_file"]).name if par.get("params_file") else "defaults",
+        # the parameters were fitted on this very run: its figures are in-sample (the paper's
+        # Table 4 marks its run 1 "calibration")
+        "calibration_run": bool(par.get("params_file")) and calibrated_on(Path(par["params_file"]), run_dir),
         "length_m": float(p.chainage_m[-1] - p.chainage_m[0]) if p.chainage_m.size else 0.0,
         "speed_kmh_mean": float(np.nanmean(p.speed_mps[valid]) * 3.6) if valid.any() else float("nan"),
         "masked_share": float(1 - valid.mean()) if valid.size else 1.0,

@@ -255,6 +255,7 @@ def _table4_row(a: RunSummary):  # noqa: ANN202
         masked_share=m.get("masked_share"),
         model=str(m.get("model", "")),
         params_source=str(m.get("params_source", "")),
+        calibration=bool(m.get("calibration_run", False)),
     )
 
 
