@@ -124,6 +124,7 @@ class ReportDoc:
     candidates: list[DefectRow] = field(default_factory=list)  # status masked: not measured
     unassessed: list[UnassessedRow] = field(default_factory=list)
     assessed: list[AssessedRow] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # shown boxed, at the top (runs left out)
 
 
 _CSS = """
@@ -253,6 +254,7 @@ def render_html(doc: ReportDoc, out: Path) -> Path:
             )
             + ". Pass your own table with <code>--limits</code>.</div>"
         )
+    parts += [f'<div class="warn">{html.escape(w)}</div>' for w in doc.warnings]
     parts += [f"<p>{html.escape(n)}</p>" for n in doc.notes]
     parts += [
         "<h2>Error analysis (the layout of the paper's Table 4)</h2>",
@@ -262,7 +264,7 @@ def render_html(doc: ReportDoc, out: Path) -> Path:
     ]
     if any(r.calibration for r in doc.table4):
         parts.append(
-            '<p>(calibration): the vehicle parameters were fitted on this run, so its figures '
+            "<p>(calibration): the vehicle parameters were fitted on this run, so its figures "
             "are in-sample, not a validation (the paper's Table 4 marks its run 1 the same way); the other "
             "runs say how well the calibration transfers.</p>"
         )

@@ -50,10 +50,20 @@ class Outcome:
     seconds: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
     cpu_s: float = 0.0  # CPU time of the worker process during the step (benchmarks; less noisy than seconds)
+    cause: str = ""  # blocked: the failure it goes back to ("ingest: <why>"), as far as it is known
 
     @property
     def ok(self) -> bool:
         return self.status in (Status.DONE, Status.SKIPPED)
+
+    def why_not(self) -> str:
+        """For a step that did not complete: the failure behind it, in one line
+        (``"ingest failed: ..."``; a blocked step: the failure it waited on)."""
+        if self.status == Status.FAILED:
+            return f"{self.step.value} failed: {self.message}"
+        if self.status == Status.BLOCKED:
+            return self.cause or f"{self.step.value} blocked: {self.message}"
+        return ""
 
 
 def cpu_timed(fn: Callable[..., Outcome]) -> Callable[..., Outcome]:
@@ -98,8 +108,10 @@ def failed(step: Step, run_id: str | None, exc: BaseException, t0: float) -> Out
     )
 
 
-def blocked(step: Step, run_id: str | None, why: str) -> Outcome:
-    return Outcome(step, run_id, Status.BLOCKED, message=why)
+def blocked(step: Step, run_id: str | None, why: str, upstream: Outcome | None = None) -> Outcome:
+    """``step`` could not run because ``upstream`` (the step it needs) did not complete."""
+    cause = upstream.why_not() if upstream is not None else ""
+    return Outcome(step, run_id, Status.BLOCKED, message=why, cause=cause)
 
 
 Key = tuple[str | None, Step]  # (run id or None for a campaign step, step)

@@ -227,9 +227,9 @@ def estimate_step(
     parameters when the campaign calibrates)."""
     t0 = time.perf_counter()
     if not ingested.ok:
-        return blocked(Step.ESTIMATE, task.run_id, "not ingested")
+        return blocked(Step.ESTIMATE, task.run_id, "not ingested", ingested)
     if calibrated is not None and not calibrated.ok:
-        return blocked(Step.ESTIMATE, task.run_id, "the calibration failed")
+        return blocked(Step.ESTIMATE, task.run_id, "the calibration failed", calibrated)
     try:
         params = (
             Path(task.out) / CALIBRATION_DIR / VEHICLE_FILE
@@ -276,7 +276,7 @@ def report_step(task: RunTask, settings: Settings, estimated: Outcome) -> Outcom
     """The run's error analysis -> ``RUN/metrics.json`` and figures."""
     t0 = time.perf_counter()
     if not estimated.ok:
-        return blocked(Step.REPORT, task.run_id, "not estimated")
+        return blocked(Step.REPORT, task.run_id, "not estimated", estimated)
     try:
         key = step_key(
             Step.REPORT, estimate=estimated.key, figures=settings.figures, limits=_limits_sha(settings)
@@ -334,16 +334,18 @@ def _over_complete_runs(
     reports: tuple[Outcome, ...],
     output: Path,
     make: Callable[[], dict[str, Any]],
+    **more_key: Any,
 ) -> Outcome:
     """A campaign step over the runs that are complete: skipped when its key (their
     report keys, the limit table) is recorded and ``output`` exists, else ``make()``
-    (which returns what to record and report)."""
+    (which returns what to record and report); ``more_key``: what else its output
+    depends on (the campaign report: the runs it leaves out, and why)."""
     t0 = time.perf_counter()
     runs = _reported(reports)
     if not runs:
         return blocked(step, None, "no run is complete")
     try:
-        key = step_key(step, runs=runs, limits=_limits_sha(task.settings))
+        key = step_key(step, runs=runs, limits=_limits_sha(task.settings), **more_key)
         log = StepLog(Path(task.out))
         if log.done(step, key, [output]):
             info = {k: v for k, v in log.info(step).items() if k not in ("key", "trackforce_version")}
@@ -388,6 +390,16 @@ def campaign_report_step(task: CampaignTask, *reports: Outcome) -> Outcome:
         from schemas.limits import load_limits
         from trackforce.stages.report import report_campaign
 
-        return {"report": str(report_campaign(Path(task.out), load_limits(_limits(task.settings))))}
+        limits = load_limits(_limits(task.settings))
+        return {"report": str(report_campaign(Path(task.out), limits, left_out=left_out))}
 
-    return _over_complete_runs(Step.CAMPAIGN_REPORT, task, reports, Path(task.out) / REPORT_FILE, make)
+    # the runs of the manifest that did not complete: the report names them and why
+    left_out = {str(o.run_id): o.why_not() for o in reports if not o.ok}
+    return _over_complete_runs(
+        Step.CAMPAIGN_REPORT,
+        task,
+        reports,
+        Path(task.out) / REPORT_FILE,
+        make,
+        **({"left_out": left_out} if left_out else {}),
+    )

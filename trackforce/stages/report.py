@@ -6,7 +6,7 @@ runs -> RUN_DIR/metrics.json, and a self-contained HTML report per run
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -99,14 +99,19 @@ def campaign_summaries(campaign: Path, limits: TrackLimits) -> tuple[list[RunSum
     return out, computed
 
 
-def report_campaign(campaign: Path, limits: TrackLimits | None = None) -> Path:
+def report_campaign(
+    campaign: Path, limits: TrackLimits | None = None, left_out: Mapping[str, str] | None = None
+) -> Path:
     """``CAMPAIGN/report.html`` over the campaign's reported runs (their ``metrics.json``
-    and the summaries their reports wrote, :mod:`trackforce.stages.report_summary`)."""
+    and the summaries their reports wrote, :mod:`trackforce.stages.report_summary`);
+    ``left_out``: the runs it does not cover (run id -> why: a failed ingest, not
+    estimated yet), named at its top, so a reader knows the campaign is not whole."""
     limits = limits or load_limits()
     summaries, _computed = campaign_summaries(campaign, limits)
     if not summaries:
         raise InputFileError("no reported run in the campaign (run `trackforce report` on it)", file=campaign)
-    return write_campaign_report(campaign, summaries, limits)
+    shown = {s.run_id for s in summaries}
+    return write_campaign_report(campaign, summaries, limits, dict(left_out or {}), shown)
 
 
 def _finite(v: Any) -> bool:
@@ -146,7 +151,8 @@ def report(
     if figures:
         for d in folders:
             if (d / "runs").is_dir():
-                echo(f"wrote {report_campaign(d, limits)}")
+                left_out = {s.name: "not estimated yet" for s in skipped if s.parent == d / "runs"}
+                echo(f"wrote {report_campaign(d, limits, left_out)}")
         if len(runs) == 1:
             echo(f"wrote {runs[0] / REPORT_FILE}")
     for s in skipped:

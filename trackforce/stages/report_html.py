@@ -482,16 +482,40 @@ def write_run_report(a: RunAnalysis, limits: TrackLimits, summary: RunSummary | 
     return render_html(doc, a.run_dir / REPORT_FILE)
 
 
-def write_campaign_report(campaign: Path, analyses: list[RunSummary], limits: TrackLimits) -> Path:
-    """``CAMPAIGN/report.html`` (+ ``CAMPAIGN/figures/*.png``) over every reported run."""
+def write_campaign_report(
+    campaign: Path,
+    analyses: list[RunSummary],
+    limits: TrackLimits,
+    left_out: dict[str, str] | None = None,
+    shown: set[str] | None = None,
+) -> Path:
+    """``CAMPAIGN/report.html`` (+ ``CAMPAIGN/figures/*.png``) over every reported run;
+    ``left_out``: the campaign's runs it does not cover (run id -> why), named
+    at the top (``shown``: the run ids in it: one of them that is also left out
+    did not complete this time and is shown with its earlier outputs)."""
     from viz.html_report import ReportDoc, render_html
 
     lines = sorted({str(a.run_info.get("line", "–")) for a in analyses})
     dates = sorted({str(a.run_info.get("date", "–")) for a in analyses})
+    missing = [
+        f"{rid}: {why or 'not complete'}"
+        + (" (shown below with its outputs of an earlier run)" if shown and rid in shown else "")
+        for rid, why in sorted((left_out or {}).items())
+    ]
+    notes = (
+        [
+            f"Not in this report: {len(missing)} run(s) of the campaign that did not complete: "
+            + "; ".join(missing)
+        ]
+        if missing
+        else []
+    )
     doc = ReportDoc(
         title=f"trackforce report: campaign {campaign.resolve().name}",
+        warnings=notes,
         meta=[
             ("runs", ", ".join(a.run_id for a in analyses)),
+            *([("not in this report", "; ".join(missing))] if missing else []),
             ("lines", ", ".join(lines)),
             ("dates", ", ".join(dates)),
             ("isolated defects", defects_line(analyses)),
