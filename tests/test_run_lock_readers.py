@@ -1,5 +1,5 @@
 """The commands that read a run without writing into it (``view``, ``view
---live``, ``calibrate``) read it under the run's lock, the one ``ingest``
+--live``, ``calibrate``, ``export``, the campaign report) read it under the run's lock, the one ``ingest``
 takes: a read overlapping an ``ingest --force`` of the same run waits for it
 instead of mixing the old run's files with the new one's."""
 
@@ -33,16 +33,19 @@ def _wait_for(cond: Callable[[], bool], what: str) -> None:
         time.sleep(0.02)
 
 
-def _read_while_locked(run: Path, read: Callable[[Callable[[str], None]], object]) -> tuple[list[str], list]:
+def _read_while_locked(run: Path, read: Callable[..., object]) -> tuple[list[str], list]:
     """Hold ``run``'s lock, start ``read(echo)`` in a thread: it must say that it
     waits and not end while the lock is held; then let it go.  Returns (what
     it said, [its result or its exception])."""
     said: list[str] = []
     out: list = []
 
+    def echo(message: str, *, err: bool = False) -> None:  # typer.echo's shape
+        said.append(message)
+
     def reader() -> None:
         try:
-            out.append(read(said.append))
+            out.append(read(echo))
         except BaseException as exc:  # handed to the test
             out.append(exc)
 
@@ -75,6 +78,24 @@ def test_view_live_reads_the_run_under_its_lock(campaign: Path, tmp_path: Path) 
     run = _copy_run(campaign, tmp_path)
     _, out = _read_while_locked(run, lambda echo: live_source(run, echo))
     assert isinstance(out[0], LiveSource) and out[0].inputs.time_ns.size > 0, out
+
+
+def test_export_waits_for_a_runs_lock(campaign: Path, tmp_path: Path) -> None:
+    from trackforce.stages.export import export_campaign
+
+    run = _copy_run(campaign, tmp_path)
+    out = tmp_path / "dataset"
+    _, res = _read_while_locked(run, lambda echo: export_campaign(run.parents[1], out, echo=echo))
+    assert not isinstance(res[0], BaseException), res
+    assert res[0].runs == ["a160"] and (out / "dataset.json").is_file()
+
+
+def test_campaign_report_waits_for_a_runs_lock(campaign: Path, tmp_path: Path) -> None:
+    from trackforce.stages.report import report_campaign
+
+    run = _copy_run(campaign, tmp_path)
+    _, res = _read_while_locked(run, lambda echo: report_campaign(run.parents[1], echo=echo))
+    assert res == [run.parents[1] / "report.html"] and res[0].is_file(), res
 
 
 def _lock_held(run: Path) -> bool:

@@ -38,7 +38,7 @@ from schemas.dataset import TABLES
 from schemas.errors import InputFileError
 from schemas.limits import load_limits
 from schemas.version import TRACKFORCE_VERSION
-from trackforce.stages.common import Echo
+from trackforce.stages.common import Echo, run_locked
 from trackforce.stages.export_dataset import check_campaign_id, write_dataset
 from trackforce.stages.export_tables import export_run
 from trackforce.stages.report import estimated_runs
@@ -89,7 +89,7 @@ def export(
     campaign: Path, out: Path, limits_path: Path | None, campaign_id: str | None, echo: Echo
 ) -> ExportSummary:
     """The command: export, then say what was written (and that example limits were used)."""
-    summary = export_campaign(campaign, out, limits_path=limits_path, campaign_id=campaign_id)
+    summary = export_campaign(campaign, out, limits_path=limits_path, campaign_id=campaign_id, echo=echo)
     for line in summary.lines():
         echo(line)
     return summary
@@ -102,9 +102,12 @@ def export_campaign(
     limits_path: Path | None = None,
     campaign_id: str | None = None,
     fresh: bool = False,
+    echo: Echo | None = None,
 ) -> ExportSummary:
     """Export every estimated run of ``campaign`` into the dataset ``out``
-    (``fresh``: replacing whatever dataset was there, of any version)."""
+    (``fresh``: replacing whatever dataset was there, of any version).  Each
+    run is read under its lock (:func:`trackforce.stages.common.run_locked`;
+    ``echo`` told if it has to wait): not while an ``ingest --force`` replaces it."""
     campaign = Path(campaign)
     cid = check_campaign_id(campaign_id or Path(os.path.abspath(campaign)).name)
     limits = load_limits(limits_path)
@@ -112,7 +115,10 @@ def export_campaign(
     if not done:
         raise InputFileError("no estimated run to export (run `trackforce estimate` first)", file=campaign)
     at = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-    exports = [export_run(r, limits, cid, at) for r in done]
+    exports = []
+    for r in done:
+        with run_locked(r, echo):
+            exports.append(export_run(r, limits, cid, at))
     ids = [e.run_id for e in exports]
     if len(set(ids)) != len(ids):
         raise InputFileError(f"run ids repeat: {sorted(ids)}", file=campaign)

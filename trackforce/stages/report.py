@@ -82,32 +82,40 @@ def _report_run(run_dir: Path, figures: bool, limits: TrackLimits | None) -> dic
     return metrics
 
 
-def campaign_summaries(campaign: Path, limits: TrackLimits) -> tuple[list[RunSummary], int]:
+def campaign_summaries(
+    campaign: Path, limits: TrackLimits, echo: Echo | None = None
+) -> tuple[list[RunSummary], int]:
     """(the summary of every reported run of ``campaign``, how many were computed
     here): each run's ``report_summary.json`` where it describes the run as it
-    is, else the run's analysis computed from its profile."""
+    is, else the run's analysis computed from its profile; each run read under
+    its lock (``echo`` told if it has to wait)."""
     runs, _ = estimated_runs([campaign])
     out, computed = [], 0
     for r in runs:
-        if (r / METRICS_FILE).exists():
+        with run_locked(r, echo):
+            if not (r / METRICS_FILE).exists():
+                continue
             metrics = json.loads((r / METRICS_FILE).read_text())
             s = read_summary(r, metrics, limits)
             if s is None:
                 s = summarise(analyse_run(r, load_profile(r), metrics, limits))
                 computed += 1
-            out.append(s)
+        out.append(s)
     return out, computed
 
 
 def report_campaign(
-    campaign: Path, limits: TrackLimits | None = None, left_out: Mapping[str, str] | None = None
+    campaign: Path,
+    limits: TrackLimits | None = None,
+    left_out: Mapping[str, str] | None = None,
+    echo: Echo | None = None,
 ) -> Path:
     """``CAMPAIGN/report.html`` over the campaign's reported runs (their ``metrics.json``
     and the summaries their reports wrote, :mod:`trackforce.stages.report_summary`);
     ``left_out``: the runs it does not cover (run id -> why: a failed ingest, not
     estimated yet), named at its top, so a reader knows the campaign is not whole."""
     limits = limits or load_limits()
-    summaries, _computed = campaign_summaries(campaign, limits)
+    summaries, _computed = campaign_summaries(campaign, limits, echo)
     if not summaries:
         raise InputFileError("no reported run in the campaign (run `trackforce report` on it)", file=campaign)
     shown = {s.run_id for s in summaries}
@@ -152,7 +160,7 @@ def report(
         for d in folders:
             if (d / "runs").is_dir():
                 left_out = {s.name: "not estimated yet" for s in skipped if s.parent == d / "runs"}
-                echo(f"wrote {report_campaign(d, limits, left_out)}")
+                echo(f"wrote {report_campaign(d, limits, left_out, echo)}")
         if len(runs) == 1:
             echo(f"wrote {runs[0] / REPORT_FILE}")
     for s in skipped:
