@@ -41,3 +41,18 @@ def test_the_calibration_run_is_marked_in_metrics_and_reports(campaign: Path, tm
     res = CliRunner().invoke(app, ["report", str(cal)])
     assert res.exit_code == 0 and "a160 (calibration)" not in res.output, res.output
     assert json.loads((cal / "metrics.json").read_text())["calibration_run"] is False
+
+
+def test_the_campaign_summary_marks_the_calibration_run() -> None:
+    from trackforce.campaign.outcome import Outcome, Status, Step
+    from trackforce.campaign.progress import CampaignResult, summary_table
+
+    result = CampaignResult(["r160", "r80"], calibrates=True)
+    for rid, cal in (("r160", True), ("r80", False)):
+        for step in (Step.INGEST, Step.ESTIMATE):
+            result.outcomes[(rid, step)] = Outcome(step, rid, Status.DONE)
+        info = {"r": 0.99 if cal else 0.96, "rmse_mm": 0.1, "calibration_run": cal}
+        result.outcomes[(rid, Step.REPORT)] = Outcome(Step.REPORT, rid, Status.DONE, info=info)
+    rows = summary_table(result).splitlines()
+    assert rows[2].startswith("r160 (calibration)  ") and rows[3].startswith("r80 "), rows
+    assert "(calibration)" not in rows[3]

@@ -104,7 +104,7 @@ def summary_table(result: CampaignResult) -> str:
         rmse = info.get("rmse_mm")
         rows.append(
             [
-                rid,
+                f"{rid} (calibration)" if info.get("calibration_run") else rid,
                 *[o.status.value if o is not None else "-" for o in steps],
                 f"{r:.3f}" if isinstance(r, float) else "-",
                 f"{rmse:.3f}" if isinstance(rmse, float) else "-",

@@ -268,7 +268,17 @@ def estimate_step(
         return failed(Step.ESTIMATE, task.run_id, exc, t0)
 
 
-_SUMMARY_KEYS = ("r", "r2", "rmse_mm", "mean_abs_residual_mm", "lag_m", "speed_kmh_mean", "length_m", "model")
+_SUMMARY_KEYS = (
+    "r",
+    "r2",
+    "rmse_mm",
+    "mean_abs_residual_mm",
+    "lag_m",
+    "speed_kmh_mean",
+    "length_m",
+    "model",
+    "calibration_run",
+)
 
 
 @cpu_timed
