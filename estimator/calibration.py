@@ -392,14 +392,16 @@ class CalibrationResult:
     #: the other optima within ``MODE_LEVELS[95]`` of the best's cost (the intervals hold them)
     modes: tuple[CompetingMode, ...] = ()
 
-    def matters_elsewhere(self) -> dict[str, list[float]]:
-        """Unidentified parameters whose uncertainty alone moves the estimate at a target
-        speed away from the calibration runs' by more than ``TRANSFER_MATTERS`` -> those speeds."""
+    def matters_elsewhere(self, identified: bool = False) -> dict[str, list[float]]:
+        """Unidentified parameters (``identified``: the identified ones) whose uncertainty alone
+        moves the estimate at a target speed away from the calibration runs' by more than
+        ``TRANSFER_MATTERS`` -> those speeds."""
         out: dict[str, list[float]] = {}
+        names = [f.name for f in self.fitted if f.identified] if identified else self.unidentified
         for t in self.transfer:
             if any(abs(t.speed_kmh - v) < 10.0 for v in self.run_speeds_kmh):
                 continue
-            for name in self.unidentified:
+            for name in names:
                 if t.by_parameter.get(name, 0.0) > TRANSFER_MATTERS:
                     out.setdefault(name, []).append(t.speed_kmh)
         return out
@@ -425,6 +427,25 @@ class CalibrationResult:
                 f"uncertainty moves the estimate by more than {TRANSFER_MATTERS:.0%} rms). Fix: "
                 f"calibrate on a second run at another speed together with this one, e.g. "
                 f"`trackforce calibrate RUN_160 RUN_100 --out VEHICLE.toml`."
+            )
+        sensitive = self.matters_elsewhere(identified=True)
+        if sensitive:
+            # identified, yet still uncertain enough to move the estimate elsewhere: the run saw it
+            # at its own speed, where it matters less than at the other one
+            by_speed = {t.speed_kmh: t.by_parameter for t in self.transfer}
+            where = "; ".join(
+                f"{n} at " + ", ".join(f"{v:.0f} km/h by {by_speed[v][n]:.1%}" for v in vs)
+                for n, vs in sensitive.items()
+            )
+            v_run = ", ".join(f"{v:.0f}" for v in self.run_speeds_kmh)
+            # the speed where one of them moves the estimate most: a run there pins it
+            far = max(((v, by_speed[v][n]) for n, vs in sensitive.items() for v in vs), key=lambda x: x[1])[0]
+            out.append(
+                f"{', '.join(sensitive)} identified by the calibration run(s) at {v_run} km/h, but "
+                f"their uncertainty alone still moves the estimate at other speeds by more than "
+                f"{TRANSFER_MATTERS:.0%} rms ({where}; at the 68 % interval): R there may fall by "
+                f"~0.005 or more. Fix: calibrate on a run at {far:.0f} km/h together with this one, "
+                f"e.g. `trackforce calibrate RUN_{self.run_speeds_kmh[0]:.0f} RUN_{far:.0f} --out VEHICLE.toml`."
             )
         rest = [n for n in self.unidentified if n not in matters]
         if rest and not self.transfer:
@@ -481,6 +502,7 @@ class CalibrationResult:
             "transfer_kmh": None if self.transfer_kmh is None else list(self.transfer_kmh),
             "weight_kg": None if self.weight_kg is None else list(self.weight_kg),
             "unidentified_matters_at_kmh": self.matters_elsewhere(),
+            "identified_matters_at_kmh": self.matters_elsewhere(identified=True),
             "warnings": self.warnings(),
             "equalizer": None if self.equalizer is None else self.equalizer.to_dict(),
             "starts": [x.to_dict() for x in self.starts],

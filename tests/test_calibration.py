@@ -147,10 +147,46 @@ def test_unidentified_parameter_that_matters_elsewhere_is_warned_with_the_fix() 
     )  # fmt: skip
     assert res.unidentified == ["k_s", "k_t"]
     assert res.matters_elsewhere() == {"k_s": [90.0]}
-    (warning,) = res.warnings()
+    (warning,) = [w for w in res.warnings() if "not identified" in w]
     assert warning.startswith("k_s not identified by the calibration run(s) at 158 km/h")
     assert "k_s at 90 km/h" in warning and "k_t" not in warning
     assert "second run at another speed" in warning and "trackforce calibrate RUN_160 RUN_100" in warning
+
+
+def test_identified_parameter_that_alone_moves_the_estimate_elsewhere_is_warned() -> None:
+    """An identified parameter whose uncertainty alone moves the estimate by more than
+    ``TRANSFER_MATTERS`` at a speed other than the run's (world B dev2's c_p at 220 km/h) is
+    warned about with the speed, the figure and a run at that speed as the fix; at the run's
+    own speed, or below the threshold, it is not; the unidentified warning is not repeated."""
+    from estimator.calibration import TRANSFER_MATTERS, CalibrationResult, FittedParameter, TransferCheck
+    from estimator.models.coach10 import Coach10Params
+
+    def fp(name: str, ratio: float) -> FittedParameter:
+        return FittedParameter(name, "x", 1.0, 1.0, 0.1, 0.1, 10.0, False, ratio)
+
+    big, small = 0.226, TRANSFER_MATTERS / 2
+    res = CalibrationResult(
+        "coach10", Coach10Params(), (fp("c_p", 0.3), fp("k_s", 0.2), fp("k_t", 0.9)),
+        0.8, 0.98, 1.0, 0.2, 0.0, 1000, 100.0, 10, 1.0, True, "ok",
+        transfer=(
+            TransferCheck(50.0, 0.2, {"c_p": 1.5 * TRANSFER_MATTERS, "k_s": small, "k_t": small}),
+            TransferCheck(159.0, 0.3, {"c_p": big, "k_s": big, "k_t": small}),  # the run's own speed
+            TransferCheck(220.0, 0.3, {"c_p": big, "k_s": small, "k_t": small}),
+        ),
+        run_speeds_kmh=(159.0,),
+    )  # fmt: skip
+    assert res.matters_elsewhere(identified=True) == {"c_p": [50.0, 220.0]}
+    assert res.matters_elsewhere() == {}
+    (warning,) = [w for w in res.warnings() if "identified by" in w]
+    assert warning.startswith("c_p identified by the calibration run(s) at 159 km/h")
+    assert "c_p at 50 km/h by 15.0%, 220 km/h by 22.6%" in warning and "k_s" not in warning
+    assert "trackforce calibrate RUN_159 RUN_220" in warning  # where it moves the estimate most
+    assert res.to_dict()["identified_matters_at_kmh"] == {"c_p": [50.0, 220.0]}
+    quiet = CalibrationResult(
+        "coach10", Coach10Params(), (fp("c_p", 0.3),), 0.8, 0.98, 1.0, 0.2, 0.0, 1000, 100.0, 10, 1.0,
+        True, "ok", transfer=(TransferCheck(220.0, 0.05, {"c_p": small}),), run_speeds_kmh=(159.0,),
+    )  # fmt: skip
+    assert not [w for w in quiet.warnings() if "identified by" in w]
 
 
 def test_an_interval_holds_the_competing_modes_within_its_likelihood_ratio_level() -> None:
