@@ -43,6 +43,7 @@ from estimator.batch import estimate_profile
 from estimator.calibration import (
     G_MPS2,
     INTERVAL_FACTORS,
+    MODE_LEVELS,
     PRIOR_SPAN_SD,
     _Problem,
     bogie_mass_kg,
@@ -79,11 +80,24 @@ class CoverageCase:
     #: the best cost of the multi-start's own starts minus that of the fit from the truth (a
     #: start added for this: > 0 means the fit missed a better optimum; nan: not run)
     missed_by: float = float("nan")
+    #: the competing modes' log-parameters (relative to the default), their local sd and their
+    #: cost above the best's, as the intervals see them (``FittedParameter.modes``)
+    modes: tuple[tuple[np.ndarray, np.ndarray, float], ...] = ()
 
     @property
     def z(self) -> np.ndarray:
         """|fitted - true| / local sd, per parameter."""
         return np.abs(self.x_fit - self.x_true) / self.sd_log
+
+    def factor_needed(self, percent: int) -> np.ndarray:
+        """Per parameter, the smallest factor f for which the ``percent`` % interval (the hull of
+        the best's and the competing modes' within ``MODE_LEVELS[percent]``, each value *
+        exp(-/+ f x its local sd)) holds the truth: the mode-aware counterpart of :attr:`z`
+        (without competing modes, it is ``z``).  The box does not enter: the truth is inside it."""
+        ends = [(self.x_fit, self.sd_log)] + [(x, s) for x, s, d in self.modes if d <= MODE_LEVELS[percent]]
+        below = np.min([(x - self.x_true) / s for x, s in ends], axis=0)  # lower end reaches it
+        above = np.min([(self.x_true - x) / s for x, s in ends], axis=0)  # upper end reaches it
+        return np.clip(np.maximum(below, above), 0.0, None)
 
 
 def _forces(seed: int, n: int, fs: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -189,6 +203,14 @@ def coverage_case(
         else None,
         len(res.modes),
         missed,
+        tuple(
+            (
+                np.log([fp.modes[i][0] / fp.start for fp in res.fitted]),
+                np.array([fp.modes[i][1] for fp in res.fitted]),
+                float(res.fitted[0].modes[i][2]),
+            )
+            for i in range(len(res.fitted[0].modes) if res.fitted else 0)
+        ),
     )
 
 
@@ -261,11 +283,28 @@ def summary(cases: list[CoverageCase]) -> dict[str, float]:
             "factor68": float(np.quantile(z, 0.68)),
             "factor95": float(np.quantile(z, 0.95)),
             "vehicles_with_modes": float(np.mean([c.n_modes > 0 for c in cases])),
+            # the factors that would make the intervals as built (with the competing modes) cover
+            # 68 / 95 % of these cases: what INTERVAL_FACTORS is derived from
+            "factor68_modes": float(np.quantile(np.concatenate([c.factor_needed(68) for c in cases]), 0.68)),
+            "factor95_modes": float(np.quantile(np.concatenate([c.factor_needed(95) for c in cases]), 0.95)),
             "seconds_per_fit": float(np.mean([c.elapsed_s for c in cases])),
         }
         | _diagnosis_summary(cases)
         | _missed_summary(cases)
     )
+
+
+def coverage_spread(
+    cases: list[CoverageCase], percent: int, factor: float, draws: int = 2000
+) -> tuple[float, float]:
+    """The 1 / 99 % of the coverage of the ``percent`` % interval built with ``factor``, over
+    bootstrap resamples of the vehicles (a vehicle's parameters are correlated: resampled whole)."""
+    hit = [c.factor_needed(percent) <= factor for c in cases]
+    rng = np.random.default_rng(0)
+    cov = [
+        np.mean(np.concatenate([hit[i] for i in rng.integers(0, len(hit), len(hit))])) for _ in range(draws)
+    ]
+    return float(np.quantile(cov, 0.01)), float(np.quantile(cov, 0.99))
 
 
 def _missed_summary(cases: list[CoverageCase]) -> dict[str, float]:
@@ -326,6 +365,11 @@ def main(argv: list[str] | None = None) -> None:
         every += cases
         print(model, {k: round(v, 3) for k, v in summary(cases).items()}, flush=True)
     print("pooled", {k: round(v, 3) for k, v in summary(every).items()})
+    for p, f in INTERVAL_FACTORS.items():
+        lo, hi = coverage_spread(every, p, f)
+        print(
+            f"pooled coverage of the {p} % interval, 1-99 % of the bootstrap over vehicles: {lo:.3f}-{hi:.3f}"
+        )
 
 
 if __name__ == "__main__":
