@@ -42,7 +42,8 @@ def main(argv: list[str] | None = None) -> None:
                 f"R {res.r_fit:.4f}, load {os.getloadavg()[0]:.1f}"
             )
             for s in res.starts:
-                print(f"  start {s.name}: cost {s.cost:.2f} ({s.evaluations} evaluations)")
+                why = f", stopped: {s.stopped}" if s.stopped else ""
+                print(f"  start {s.name}: cost {s.cost:.2f} ({s.evaluations} evaluations{why})")
             for m in res.modes:
                 print(f"  {m.describe()}")
     (w1, c1), (wm, cm) = (tuple(map(sum, zip(*times[v], strict=True))) for v in (False, True))

@@ -220,6 +220,12 @@ SAME_MODE_SD = 1.0
 #: ends of the loose multi-start passes within this of the best's cost are refined at full
 #: tolerance (the loose pass stops at a relative cost change of 1e-3)
 REFINE_MARGIN = 10.0
+#: a loose start is abandoned when this many times its recent decrease per iteration would still
+#: leave it more than ``REFINE_MARGIN`` above the best cost (it would not be refined): on the
+#: traced starts (coach10 1000-1004, 1028 of the coverage case, the dev cal160 runs) the cost
+#: left to fall was at most 3.2 times the larger of the last two decreases in a loose pass and 6.2
+#: in a refinement
+ABANDON_DECREASE = 10.0
 
 
 @dataclass(frozen=True)
@@ -312,9 +318,19 @@ class FitStart:
     cost: float
     x: tuple[float, ...]
     evaluations: int
+    #: why it was not fitted to the end ("": it was): "= NAME" it started at NAME's end, "back to
+    #: NAME" it came within ``SAME_MODE_SD`` local sd of NAME's end, "worse by C" it was abandoned
+    #: ``C`` above the best (:class:`_Watch`)
+    stopped: str = ""
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "cost": self.cost, "x": list(self.x), "evaluations": self.evaluations}
+        return {
+            "name": self.name,
+            "cost": self.cost,
+            "x": list(self.x),
+            "evaluations": self.evaluations,
+            "stopped": self.stopped,
+        }
 
 
 @dataclass(frozen=True)
@@ -1086,7 +1102,10 @@ def calibrate_runs(
         n_res = prob.residual(params_of(res.x)).size
         set_whiten(res.x)
         w_used = whiten
-        res = scipy.optimize.least_squares(fun, res.x, **opts)
+        # with the multi-start, loosely too: it is refined with the other ends if it is among the best
+        multi = bounded and multi_start
+        res = scipy.optimize.least_squares(fun, res.x, **(first if multi else opts))
+        res.converged = not multi
     max_lag = int(np.ceil(2 * prob.fit_band_m[1] / config.step_m))
 
     def posterior_cov(r: Any) -> np.ndarray:
@@ -1102,30 +1121,50 @@ def calibrate_runs(
     if bounded and multi_start:
         # the multi-start, all with this whitening and lag (their costs compare): the swapped
         # modes of the first fit and prior draws, each loosely, then the best few refined
+        # (:class:`_Watch`: a start that comes back to an end already found, or is clearly
+        # worse than the best, is stopped there)
         w_used = whiten
-        ends = [("defaults", res)]
+        sd_first = np.sqrt(np.clip(np.diag(posterior_cov(res)), 0, None))
+        res.cost = float(0.5 * np.sum(fun(res.x) ** 2))  # with this whitening (the first pass had its own)
+        best = [float(res.cost)]
+        ends: list[tuple[str, Any, str]] = [("defaults", res, "")]
         more = [(n, np.log([getattr(q, a) / p0[a] for a in names])) for n, q in extra_starts]
         for name, xs in _starts(spec.name, names, res.x, lo, hi, sd_prior, PRIOR_STARTS) + [
             (n, np.clip(x, lo + 1e-6, hi - 1e-6)) for n, x in more
         ]:
+            twin = next((e for e, r, _ in ends if _same_mode(xs, r.x, sd_first)), None)
+            if twin is not None and not name.startswith("truth"):
+                # the start is (within the first fit's local sd) an end already found: same point
+                ends.append((name, _Skipped(xs, float(0.5 * np.sum(fun(xs) ** 2))), f"= {twin}"))
+                continue
             n_before = n_eval
-            ends.append((name, scipy.optimize.least_squares(fun, xs, **first)))
-            ends[-1][1].nfev_total = n_eval - n_before
-        costs = [float(0.5 * np.sum(fun(r.x) ** 2)) for _, r in ends]
+            watch = _Watch([(e, r.x) for e, r, why in ends if not why], sd_first, best)
+            r = scipy.optimize.least_squares(fun, xs, callback=watch, **first)
+            r.nfev_total = n_eval - n_before
+            best[0] = min(best[0], float(r.cost))
+            ends.append((name, r, watch.stopped))
+        costs = [float(r.cost) for _, r, _ in ends]
         best_loose = min(costs)
-        sd_first = np.sqrt(np.clip(np.diag(posterior_cov(res)), 0, None))
-        for (name, r), c0 in zip(ends, costs, strict=True):
-            # came back to the first fit (within its local sd): not refined, not a mode
-            back = name != "defaults" and _same_mode(r.x, res.x, sd_first)
-            refine = name == "defaults" or (c0 <= best_loose + REFINE_MARGIN and not back)
-            if refine:
+        # refine the best first: an end that comes back to a refined one stops there (same mode)
+        order = sorted(range(len(ends)), key=lambda i: costs[i])
+        refined: list[tuple[str, np.ndarray, np.ndarray]] = []  # (name, x, local sd)
+        for i in order:
+            name, r, why = ends[i]
+            c0 = costs[i]
+            refine = not why and c0 <= best_loose + REFINE_MARGIN
+            if refine and not getattr(r, "converged", False):
                 n_before, loose = n_eval, getattr(r, "nfev_total", 0)
-                r = scipy.optimize.least_squares(fun, r.x, **opts)
+                watch = _Watch([(e, x) for e, x, _ in refined], None, None, sds=[sd for _, _, sd in refined])
+                r = scipy.optimize.least_squares(fun, r.x, callback=watch, **opts)
                 c0 = float(r.cost)
                 r.nfev_total = loose + n_eval - n_before
-            fs = FitStart(name, c0, tuple(float(v) for v in r.x), int(getattr(r, "nfev_total", r.nfev)))
+                why = watch.stopped
+                refine = not why
+            if refine:
+                refined.append((name, np.asarray(r.x), np.sqrt(np.clip(np.diag(posterior_cov(r)), 0, None))))
+            fs = FitStart(name, c0, tuple(float(v) for v in r.x), int(getattr(r, "nfev_total", r.nfev)), why)
             found.append((fs, r, refine))
-        # the best of the refined ends (an unrefined one came back to the first fit or is far worse)
+        # the best of the refined ends (an unrefined one came back to an end or is far worse)
         found.sort(key=lambda fr: (not fr[2], fr[0].cost))
         res = found[0][1]
     fitted = params_of(res.x)
@@ -1417,6 +1456,49 @@ def _starts(
     for d in range(n_draws):
         out.append((f"prior draw {d + 1}", np.clip(prior_draw(rng, sd_prior, lo, hi), lo + eps, hi - eps)))
     return out
+
+
+class _Skipped:
+    """A start not fitted (it is an end already found): its point and cost, as a fit's result."""
+
+    def __init__(self, x: np.ndarray, cost: float) -> None:
+        self.x, self.cost, self.nfev, self.success, self.message = x, cost, 1, True, "skipped"
+
+
+class _Watch:
+    """A ``least_squares`` callback that stops a start early (``StopIteration``; ``stopped`` says
+    why): when it comes within ``SAME_MODE_SD`` local sd (``sd``, or ``sds`` per end) of an end
+    already found (it would end there: one mode, fitted once), or, given the ``best`` cost so far
+    (a one-element list, updated by the caller), when even ``ABANDON_DECREASE`` times its recent
+    decrease per iteration (the larger of the last two) would leave it above the best by more
+    than ``REFINE_MARGIN`` (it would end unrefined: clearly worse)."""
+
+    def __init__(
+        self,
+        ends: list[tuple[str, np.ndarray]],
+        sd: np.ndarray | None,
+        best: list[float] | None,
+        sds: list[np.ndarray] | None = None,
+    ) -> None:
+        self.ends, self.best = ends, best
+        self.sds = sds if sds is not None else [sd] * len(ends)
+        self.costs: list[float] = []
+        self.stopped = ""
+
+    def __call__(self, intermediate_result: Any) -> None:
+        x, cost = np.asarray(intermediate_result.x), float(intermediate_result.cost)
+        for (name, y), sd in zip(self.ends, self.sds, strict=True):
+            if sd is not None and _same_mode(x, y, sd):
+                self.stopped = f"back to {name}"
+                raise StopIteration
+        self.costs.append(cost)
+        if self.best is not None and len(self.costs) >= 3:
+            c = self.costs
+            drop = max(c[-2] - c[-1], c[-3] - c[-2])
+            gap = cost - self.best[0]
+            if gap > REFINE_MARGIN + ABANDON_DECREASE * max(drop, 0.0):
+                self.stopped = f"worse by {gap:.1f}"
+                raise StopIteration
 
 
 def _same_mode(x: np.ndarray, y: np.ndarray, sd: np.ndarray) -> bool:
