@@ -252,6 +252,41 @@ def test_multi_start_starts_from_the_swapped_suspensions() -> None:
         assert np.all((s > lo[:2]) & (s < hi[:2]))
 
 
+def test_multi_start_stops_a_start_that_comes_back_or_is_clearly_worse() -> None:
+    """A start is stopped when it comes within the local sd of an end already found (it would
+    end there), or when even ``ABANDON_DECREASE`` times its recent decrease would leave it more
+    than ``REFINE_MARGIN`` above the best (it would not be refined); a start still falling fast,
+    or one that gets below the best, runs on."""
+    from types import SimpleNamespace
+
+    from estimator.calibration import ABANDON_DECREASE, REFINE_MARGIN, _Watch
+
+    def step(w: _Watch, x: list[float], cost: float) -> bool:
+        try:
+            w(SimpleNamespace(x=np.array(x), cost=cost))
+        except StopIteration:
+            return True
+        return False
+
+    sd = np.array([0.1, 0.1])
+    back = _Watch([("defaults", np.array([0.0, 0.0]))], sd, None)
+    assert not step(back, [0.5, 0.0], 100.0) and step(back, [0.05, -0.08], 99.0)
+    assert back.stopped == "back to defaults"
+    best = [500.0]
+    far = np.array([9.0, 9.0])
+    worse = _Watch([("defaults", far)], sd, best)
+    gap = REFINE_MARGIN + 3.0
+    # falling fast: runs on, although far above the best
+    assert not any(step(worse, [1.0, 1.0], c) for c in (5000.0, 2000.0, 1000.0))
+    # then the decreases become small (0.2, 0.1): it would end above best + REFINE_MARGIN
+    c = best[0] + gap + ABANDON_DECREASE * 0.2 + 0.3
+    assert not step(worse, [1.0, 1.0], c)  # the drop from 1000 is still in the last two
+    assert not step(worse, [1.0, 1.0], c - 0.2)
+    assert step(worse, [1.0, 1.0], c - 0.3) and worse.stopped.startswith("worse by")
+    below = _Watch([], sd, best)  # a start heading below the best is never abandoned
+    assert not any(step(below, [1.0, 1.0], c) for c in (600.0, 499.9, 499.8, 499.79))
+
+
 def test_fitting_the_bogie_spacing_re_expands_the_rear_bogie_inputs() -> None:
     """With l_b among the fitted parameters, the calibration's forward model takes the rear
     bogie's inputs from the new spacing: it matches the batch estimate made with that

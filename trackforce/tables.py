@@ -92,8 +92,13 @@ def calibration_table(result: CalibrationResult) -> str:
         best = result.starts[0]
         rows.append(
             f"multi-start: {len(result.starts)} starts ("
-            + ", ".join(f"{x.name} {x.cost - best.cost:+.2f}" for x in result.starts)
-            + f" in cost over the best), the best from {best.name}; "
+            + ", ".join(
+                f"{x.name} {x.cost - best.cost:+.2f}" + (f" ({x.stopped})" if x.stopped else "")
+                for x in result.starts
+            )
+            + " in cost over the best"
+            + ("; stopped early where it says why" if any(x.stopped for x in result.starts) else "")
+            + f"), the best from {best.name}; "
             + (f"{len(result.modes)} competing mode(s)" if result.modes else "no competing mode")
             + f" within {MODE_LEVELS[95]:g} of its cost"
         )
