@@ -31,9 +31,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -52,6 +54,7 @@ from estimator.calibration import (
 )
 from estimator.models import get_model
 from estimator.profile import EstimateConfig, Geometry
+from schemas.atomic import write_text
 
 #: samples at 1 kHz of one case's force record (100 s at ~40 m/s: ~4 km of track)
 N_SAMPLES = 100_000
@@ -294,6 +297,38 @@ def summary(cases: list[CoverageCase]) -> dict[str, float]:
     )
 
 
+def case_to_dict(c: CoverageCase) -> dict[str, Any]:
+    """A case as JSON data (what the coverage and the factors are computed from)."""
+    return {
+        "model": c.model,
+        "seed": c.seed,
+        "names": list(c.names),
+        "x_true": c.x_true.tolist(),
+        "x_fit": c.x_fit.tolist(),
+        "sd_log": c.sd_log.tolist(),
+        "in68": c.in68.tolist(),
+        "in95": c.in95.tolist(),
+        "elapsed_s": c.elapsed_s,
+        "n_modes": c.n_modes,
+        "modes": [[x.tolist(), sd.tolist(), d] for x, sd, d in c.modes],
+    }
+
+
+def load_cases(path: Path) -> list[CoverageCase]:
+    """The cases ``--save`` wrote (their coverage can be recomputed at other factors)."""
+    out = []
+    for d in json.loads(path.read_text()):
+        arr = {k: np.array(d[k], dtype=float) for k in ("x_true", "x_fit", "sd_log")}
+        out.append(
+            CoverageCase(
+                d["model"], d["seed"], tuple(d["names"]), arr["x_true"], arr["x_fit"], arr["sd_log"],
+                np.array(d["in68"], bool), np.array(d["in95"], bool), d["elapsed_s"], None, d["n_modes"],
+                modes=tuple((np.array(x), np.array(sd), float(dd)) for x, sd, dd in d["modes"]),
+            )
+        )  # fmt: skip
+    return out
+
+
 def coverage_spread(
     cases: list[CoverageCase], percent: int, factor: float, draws: int = 2000
 ) -> tuple[float, float]:
@@ -345,6 +380,7 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="also fit from the truth: did the fit miss a better optimum?",
     )
+    ap.add_argument("--save", type=Path, default=None, help="write the cases as JSON (load_cases reads it)")
     a = ap.parse_args(argv)
     s0, s1 = (int(x) for x in a.seeds.split(":"))
     every: list[CoverageCase] = []
@@ -362,6 +398,8 @@ def main(argv: list[str] | None = None) -> None:
                 + (f", missed by {c.missed_by:.2f}" if np.isfinite(c.missed_by) else ""),
                 flush=True,
             )
+            if a.save is not None:
+                write_text(a.save, json.dumps([case_to_dict(x) for x in every + cases]))
         every += cases
         print(model, {k: round(v, 3) for k, v in summary(cases).items()}, flush=True)
     print("pooled", {k: round(v, 3) for k, v in summary(every).items()})
