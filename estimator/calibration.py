@@ -1147,21 +1147,21 @@ def calibrate_runs(
         best_loose = min(costs)
         # refine the best first: an end that comes back to a refined one stops there (same mode)
         order = sorted(range(len(ends)), key=lambda i: costs[i])
-        refined: list[tuple[str, np.ndarray, np.ndarray]] = []  # (name, x, local sd)
+        done: list[tuple[str, np.ndarray, np.ndarray]] = []  # the refined ends: (name, x, local sd)
         for i in order:
             name, r, why = ends[i]
             c0 = costs[i]
             refine = not why and c0 <= best_loose + REFINE_MARGIN
             if refine and not getattr(r, "converged", False):
                 n_before, loose = n_eval, getattr(r, "nfev_total", 0)
-                watch = _Watch([(e, x) for e, x, _ in refined], None, None, sds=[sd for _, _, sd in refined])
+                watch = _Watch([(e, x) for e, x, _ in done], None, None, sds=[sd for _, _, sd in done])
                 r = scipy.optimize.least_squares(fun, r.x, callback=watch, **opts)
                 c0 = float(r.cost)
                 r.nfev_total = loose + n_eval - n_before
                 why = watch.stopped
                 refine = not why
             if refine:
-                refined.append((name, np.asarray(r.x), np.sqrt(np.clip(np.diag(posterior_cov(r)), 0, None))))
+                done.append((name, np.asarray(r.x), np.sqrt(np.clip(np.diag(posterior_cov(r)), 0, None))))
             fs = FitStart(name, c0, tuple(float(v) for v in r.x), int(getattr(r, "nfev_total", r.nfev)), why)
             found.append((fs, r, refine))
         # the best of the refined ends (an unrefined one came back to an end or is far worse)
