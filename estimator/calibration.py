@@ -188,14 +188,36 @@ def fit_band_m(
     return lo_fit, max(hi, hi * speed_kmh / v_lo)
 
 
-#: the calibrated intervals: the local sd of the log-parameter (Laplace at the MAP, sandwich
-#: form) times these factors covers the truth at the stated rate on simulated vehicles drawn from
-#: the prior: halfcoach3 (80 vehicles) 1.34 / 7.33, coach10 (30) 1.18 / 4.88; the worse model's,
-#: rounded up.  Measured, not Gaussian theory: the local sd is right for a linear model (within
-#: 1 % of the exact one), but the posterior of one run is not Gaussian (curved valleys, a second
-#: as good mode for about one vehicle in four), hence the heavy tail (docs/accuracy.md
-#: "Uncertainties"; held by tests/test_calibration_coverage.py on other seeds)
-INTERVAL_FACTORS: dict[int, float] = {68: 1.4, 95: 7.5}
+#: the calibrated intervals, per model: the local sd of the log-parameter (Laplace at the MAP,
+#: sandwich form) times these factors, with the competing modes of the multi-start in the hull,
+#: covers the truth at the stated rate on simulated vehicles drawn from the prior.  Measured, not
+#: Gaussian theory (the local sd is right for a linear model, within 1 % of the exact one, but the
+#: posterior of one run is not Gaussian: curved valleys, competing modes), mode-aware (the factor
+#: each case needs with its modes in the hull: ``samples/calibration_coverage.py``,
+#: ``factor68_modes`` / ``factor95_modes``), with the multi-start of branch ``intervals``:
+#: halfcoach3 (20 vehicles, seeds 1000-1019) 1.25 / 2.55, coach10 (10, 1000-1009) 1.25 / 5.59,
+#: rounded up (docs/accuracy.md "Uncertainties"; held by tests/test_calibration_coverage.py on
+#: other seeds).  Before the multi-start, one set for both, the worse model's: 1.4 / 7.5
+MODEL_INTERVAL_FACTORS: dict[str, dict[int, float]] = {
+    "halfcoach3": {68: 1.3, 95: 2.6},
+    "coach10": {68: 1.3, 95: 5.6},
+}
+#: a model not measured (halfcoach5): the larger factor of the measured models at each level
+INTERVAL_FACTORS: dict[int, float] = {p: max(f[p] for f in MODEL_INTERVAL_FACTORS.values()) for p in (68, 95)}
+
+
+def interval_factors(model: str) -> dict[int, float]:
+    """The calibrated interval factors of ``model`` (68 and 95 %: x the local sd of the log).
+
+    Examples
+    --------
+    >>> interval_factors("coach10")[95] > interval_factors("halfcoach3")[95]
+    True
+    >>> interval_factors("halfcoach5") == INTERVAL_FACTORS
+    True
+    """
+    return MODEL_INTERVAL_FACTORS.get(model, INTERVAL_FACTORS)
+
 
 #: per model, the parameter pairs whose exchange is the fit's known second mode: primary and
 #: secondary suspension swapping roles (halfcoach3 seed 6 fits k1 x0.21, k2 x7.9 where the truth
@@ -247,6 +269,8 @@ class FittedParameter:
     #: the competing modes of the fit (``CalibrationResult.modes``): (value, local sd of its log,
     #: its cost above the best's) each; an interval holds those within its ``MODE_LEVELS``
     modes: tuple[tuple[float, float, float], ...] = ()
+    #: the calibrated factors of its model, 68 and 95 % (:func:`interval_factors`; None: ``INTERVAL_FACTORS``)
+    factors: tuple[float, float] | None = None
 
     @property
     def identified(self) -> bool:
@@ -267,7 +291,7 @@ class FittedParameter:
         if percent not in INTERVAL_FACTORS:
             raise ParameterError(f"interval of {percent} %: only {sorted(INTERVAL_FACTORS)} are calibrated")
         sd_log = self.sd_log if np.isfinite(self.sd_log) else self.sd / self.value
-        f = INTERVAL_FACTORS[percent]
+        f = INTERVAL_FACTORS[percent] if self.factors is None else self.factors[(68, 95).index(percent)]
         # the best mode's local interval, and every competing mode's within this level (a
         # likelihood-ratio region holds all of them: the data cannot exclude one)
         ends = [(self.value, sd_log)] + [(v, s) for v, s, d in self.modes if d <= MODE_LEVELS[percent]]
@@ -407,6 +431,11 @@ class CalibrationResult:
     starts: tuple[FitStart, ...] = ()
     #: the other optima within ``MODE_LEVELS[95]`` of the best's cost (the intervals hold them)
     modes: tuple[CompetingMode, ...] = ()
+
+    @property
+    def interval_factors(self) -> dict[int, float]:
+        """The calibrated interval factors the intervals of this fit use (its model's)."""
+        return interval_factors(self.model)
 
     def matters_elsewhere(self, identified: bool = False) -> dict[str, list[float]]:
         """Unidentified parameters (``identified``: the identified ones) whose uncertainty alone
@@ -1220,7 +1249,7 @@ def calibrate_runs(
             )
             weak.append(f"{comp} (data/prior information {w[j]:.2g})")
         # the estimate's spread at the calibrated 68 % level (the local covariance is too narrow)
-        transfer = _transfer_checks(prob, jd, segs, cov * INTERVAL_FACTORS[68] ** 2, w_used, names)
+        transfer = _transfer_checks(prob, jd, segs, cov * interval_factors(spec.name)[68] ** 2, w_used, names)
     else:
         h_inv = np.linalg.pinv(jd.T @ jd)
         cov = h_inv @ _score_covariance(jd, rd, max_lag, segs) @ h_inv
@@ -1244,6 +1273,7 @@ def calibrate_runs(
                 float(ratio[i]),
                 float(sd_x[i]),
                 tuple((float(p0[n] * np.exp(x[i])), float(sd[i]), float(d)) for x, sd, d in mode_sd),
+                (interval_factors(spec.name)[68], interval_factors(spec.name)[95]),
             )
         )
     return CalibrationResult(

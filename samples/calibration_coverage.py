@@ -13,18 +13,20 @@ weight constrains (``BOGIE_MASS_KG``), the measured weight is the true vehicle's
 times a log-normal force error of ``WEIGHT_SD``, as the MAP assumes.  The run is calibrated in D1 from the
 defaults and each fitted parameter's error in log space is compared with its
 reported local sd.  The command prints, per model and pooled, the coverage at
-1x and 2x the local sd and at the calibrated intervals (``INTERVAL_FACTORS``),
+1x and 2x the local sd and at the calibrated intervals (``interval_factors``),
 and the factors that would cover 68 % and 95 % of the cases on these seeds.
 ``--diagnose`` adds the linearised checks of :class:`Diagnosis`; ``--single-start``
 calibrates without the multi-start (the fit before it); ``--from-truth`` fits each
 case once more with the truth as one more start and reports ``worse_minimum``, the
 share of vehicles whose fit ended above the optimum the truth start reaches.
 
-How ``INTERVAL_FACTORS`` was measured (docs/accuracy.md): ``--models
-halfcoach3 --seeds 0:40``, ``--models halfcoach3 --seeds 1000:1040`` and
-``--models coach10 --seeds 1000:1030``; the factor of the worse model,
-rounded up.  The slow test ``tests/test_calibration_coverage.py`` holds them
-on other seeds (100-123 and 100-109).
+How ``MODEL_INTERVAL_FACTORS`` was measured (docs/accuracy.md "Uncertainties"), with the
+multi-start: ``--models halfcoach3 --seeds 1000:1020`` and ``--models coach10 --seeds
+1000:1010``, each model's ``factor68_modes`` / ``factor95_modes`` rounded up (before the
+multi-start: 1.4 / 7.5, the worse model's on seeds 0-39, 1000-1039 and 1000-1029 without the
+multi-start).  ``--save FILE`` keeps the cases (``load_cases``) so that the coverage at other
+factors is recomputed without fitting again.  The slow test ``tests/test_calibration_coverage.py``
+holds them on other seeds (100-123 and 100-109).
 """
 
 from __future__ import annotations
@@ -46,10 +48,12 @@ from estimator.calibration import (
     G_MPS2,
     INTERVAL_FACTORS,
     MODE_LEVELS,
+    MODEL_INTERVAL_FACTORS,
     PRIOR_SPAN_SD,
     _Problem,
     bogie_mass_kg,
     calibrate,
+    interval_factors,
     prior_draw,
 )
 from estimator.models import get_model
@@ -287,7 +291,7 @@ def summary(cases: list[CoverageCase]) -> dict[str, float]:
             "factor95": float(np.quantile(z, 0.95)),
             "vehicles_with_modes": float(np.mean([c.n_modes > 0 for c in cases])),
             # the factors that would make the intervals as built (with the competing modes) cover
-            # 68 / 95 % of these cases: what INTERVAL_FACTORS is derived from
+            # 68 / 95 % of these cases: what MODEL_INTERVAL_FACTORS is derived from
             "factor68_modes": float(np.quantile(np.concatenate([c.factor_needed(68) for c in cases]), 0.68)),
             "factor95_modes": float(np.quantile(np.concatenate([c.factor_needed(95) for c in cases]), 0.95)),
             "seconds_per_fit": float(np.mean([c.elapsed_s for c in cases])),
@@ -330,11 +334,12 @@ def load_cases(path: Path) -> list[CoverageCase]:
 
 
 def coverage_spread(
-    cases: list[CoverageCase], percent: int, factor: float, draws: int = 2000
+    cases: list[CoverageCase], percent: int, factor: float | None = None, draws: int = 2000
 ) -> tuple[float, float]:
-    """The 1 / 99 % of the coverage of the ``percent`` % interval built with ``factor``, over
-    bootstrap resamples of the vehicles (a vehicle's parameters are correlated: resampled whole)."""
-    hit = [c.factor_needed(percent) <= factor for c in cases]
+    """The 1 / 99 % of the coverage of the ``percent`` % interval built with ``factor`` (None:
+    each case's model's, :func:`interval_factors`), over bootstrap resamples of the vehicles (a
+    vehicle's parameters are correlated: resampled whole)."""
+    hit = [c.factor_needed(percent) <= (factor or interval_factors(c.model)[percent]) for c in cases]
     rng = np.random.default_rng(0)
     cov = [
         np.mean(np.concatenate([hit[i] for i in rng.integers(0, len(hit), len(hit))])) for _ in range(draws)
@@ -384,7 +389,7 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     s0, s1 = (int(x) for x in a.seeds.split(":"))
     every: list[CoverageCase] = []
-    print(f"calibrated intervals: local sd x {INTERVAL_FACTORS}")
+    print(f"calibrated intervals: local sd x {MODEL_INTERVAL_FACTORS} (other models {INTERVAL_FACTORS})")
     for model in a.models.split(","):
         cases = []
         for seed in range(s0, s1):
@@ -403,8 +408,8 @@ def main(argv: list[str] | None = None) -> None:
         every += cases
         print(model, {k: round(v, 3) for k, v in summary(cases).items()}, flush=True)
     print("pooled", {k: round(v, 3) for k, v in summary(every).items()})
-    for p, f in INTERVAL_FACTORS.items():
-        lo, hi = coverage_spread(every, p, f)
+    for p in (68, 95):
+        lo, hi = coverage_spread(every, p)
         print(
             f"pooled coverage of the {p} % interval, 1-99 % of the bootstrap over vehicles: {lo:.3f}-{hi:.3f}"
         )

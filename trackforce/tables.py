@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from estimator.calibration import INTERVAL_FACTORS, MODE_LEVELS, WEIGHT_SD, CalibrationResult
+from estimator.calibration import MODE_LEVELS, WEIGHT_SD, CalibrationResult
 
 COLUMNS = [
     ("run", "{}"),
@@ -81,7 +81,7 @@ def calibration_table(result: CalibrationResult) -> str:
         rows.append(
             f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {i68:>23} {i95:>23} {ratio}  {f.unit}{flag}"
         )
-    k68, k95 = INTERVAL_FACTORS[68], INTERVAL_FACTORS[95]
+    k68, k95 = result.interval_factors[68], result.interval_factors[95]
     rows.append(
         f"* calibrated intervals: value * exp(-/+ {k68:g} | {k95:g} x the local sd of its log), the local sd "
         "from the fit's curvature (sandwich, correlated residuals); the factors were measured so that they "

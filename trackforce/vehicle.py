@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from estimator.calibration import INTERVAL_FACTORS, CalibrationResult
+from estimator.calibration import CalibrationResult
 from estimator.correction import EQUALIZER_VERSION, Equalizer, EqualizerFit
 from estimator.models import DEFAULT_MODEL, MODELS, VehicleParams, default_params, get_model
 from schemas import atomic
@@ -116,7 +116,7 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
         f"rmse_fit_mm = {result.rmse_fit_mm!r}",
         f"lag_m = {result.lag_m!r}",
         f"at_bound = {result.at_bound!r}".replace("'", '"'),
-        f"interval_factors = {[INTERVAL_FACTORS[p] for p in (68, 95)]!r}  # x the local sd of log(value)",
+        f"interval_factors = {[result.interval_factors[p] for p in (68, 95)]!r}  # x the local sd of log(value)",
         f"competing_modes = {len(result.modes)}  # other optima as good within the 95 % level; the intervals hold them",
     ]
     lines += [f"# {m.describe()}" for m in result.modes]
