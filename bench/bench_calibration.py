@@ -46,6 +46,12 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"  start {s.name}: cost {s.cost:.2f} ({s.evaluations} evaluations{why})")
             for m in res.modes:
                 print(f"  {m.describe()}")
+            if multi:  # what calibrate warns about with these parameters
+                for t in res.transfer:
+                    top = sorted(t.by_parameter.items(), key=lambda kv: -kv[1])[:3]
+                    print(f"  at {t.speed_kmh:.0f} km/h: {t.relative_sd:.1%} (alone: {top})")
+                for w in res.warnings():
+                    print(f"  warning: {w}")
     (w1, c1), (wm, cm) = (tuple(map(sum, zip(*times[v], strict=True))) for v in (False, True))
     print(f"multi / single: {wm / w1:.2f} x wall, {cm / c1:.2f} x CPU")
 
