@@ -2,8 +2,8 @@
 are known (drawn from the calibration's own prior, truncated to its box), how
 often the calibrated 68 % and 95 % intervals hold the truth
 (``samples/calibration_coverage.py`` makes the cases; the factors of
-``INTERVAL_FACTORS`` were measured there on seeds 1000-1039 of both models,
-these are other seeds).
+``MODEL_INTERVAL_FACTORS`` were measured there with the multi-start on seeds
+1000-1019 of halfcoach3 and 1000-1009 of coach10, these are other seeds).
 
 The local sd alone is not a calibrated sd: it is right for a linear model, but
 the posterior of one run is not Gaussian (curved valleys, a second as good mode
@@ -33,16 +33,22 @@ def test_calibrated_intervals_cover_the_truth_at_their_stated_rate(cases: dict[s
     every = [c for cs in cases.values() for c in cs]
     s = summary(every)
     print({m: summary(cs) for m, cs in cases.items()}, s)
-    # 278 parameters of 34 vehicles, correlated within a vehicle: bounds at the 1 / 99 % of
-    # the coverage's sampling spread (bootstrap over the vehicles the factors were measured on),
-    # the upper one at 68 % and the floor at 95 % moved with the multi-start: measured here
-    # 84 / 99 % pooled (halfcoach3 91 / 100 %, coach10 74 / 98 %; before it 75 / 93 %): the
-    # intervals that hold the competing modes over-cover at 68 % (docs/accuracy.md "Uncertainties")
-    assert 0.60 <= s["in68"] <= 0.90, s
-    assert s["in95"] >= 0.95, s
+    # 278 parameters of 34 vehicles, correlated within a vehicle.  Measured here with the factors
+    # re-derived with the multi-start (per model: halfcoach3 1.3 / 2.6, coach10 1.3 / 5.6): 80.6 /
+    # 97.8 % pooled (halfcoach3 88.7 / 98.8 %, coach10 68.2 / 96.4 %); with 1.4 / 7.5 for both,
+    # 84.5 / 99.3 % (halfcoach3 91.1 / 100 %, coach10 74.5 / 98.2 %): the over-coverage these bounds
+    # now refuse.  halfcoach3 still over-covers at 68 % on these seeds (its vehicles here are easier
+    # than on the measurement seeds: within 1x the local sd 74 % against 49 %; docs/accuracy.md
+    # "Uncertainties"), so the upper bound at 68 % is above the stated rate, not at it
+    assert 0.62 <= s["in68"] <= 0.84, s
+    assert 0.93 <= s["in95"] <= 0.99, s
     for m, cs in cases.items():  # neither model alone far off
         sm = summary(cs)
         assert sm["in68"] >= 0.60 and sm["in95"] >= 0.93, (m, sm)
+    # the default model is near its stated rates (measured 68.2 / 96.4 %; bootstrap over its
+    # vehicles 46-86 / 89-100 %)
+    c10 = summary(cases["coach10"])
+    assert c10["in68"] <= 0.80 and c10["in95"] <= 0.99, c10
 
 
 def test_local_sd_alone_is_not_a_95_percent_sd(cases: dict[str, list]) -> None:
