@@ -478,6 +478,7 @@ class CalibrationResult:
             # identified, yet still uncertain enough to move the estimate elsewhere: the run saw it
             # at its own speed, where it matters less than at the other one
             by_speed = {t.speed_kmh: t.by_parameter for t in self.transfer}
+            together = {t.speed_kmh: t.relative_sd for t in self.transfer}
             where = "; ".join(
                 f"{n} at " + ", ".join(f"{v:.0f} km/h by {by_speed[v][n]:.1%}" for v in vs)
                 for n, vs in sensitive.items()
@@ -488,8 +489,9 @@ class CalibrationResult:
             out.append(
                 f"{', '.join(sensitive)} identified by the calibration run(s) at {v_run} km/h, but "
                 f"their uncertainty alone still moves the estimate at other speeds by more than "
-                f"{TRANSFER_MATTERS:.0%} rms ({where}; at the 68 % interval): R there may fall by "
-                f"~0.005 or more. Fix: calibrate on a run at {far:.0f} km/h together with this one, "
+                f"{TRANSFER_MATTERS:.0%} rms ({where}; at the 68 % interval, each with the others held; "
+                f"all together, as the posterior correlates them, {together[far]:.1%} at {far:.0f} km/h): "
+                f"R there may fall by ~0.005 or more. Fix: calibrate on a run at {far:.0f} km/h together with this one, "
                 f"e.g. `trackforce calibrate RUN_{self.run_speeds_kmh[0]:.0f} RUN_{far:.0f} --out VEHICLE.toml`."
             )
         rest = [n for n in self.unidentified if n not in matters]

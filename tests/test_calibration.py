@@ -181,6 +181,7 @@ def test_identified_parameter_that_alone_moves_the_estimate_elsewhere_is_warned(
     assert warning.startswith("c_p identified by the calibration run(s) at 159 km/h")
     assert "c_p at 50 km/h by 15.0%, 220 km/h by 22.6%" in warning and "k_s" not in warning
     assert "trackforce calibrate RUN_159 RUN_220" in warning  # where it moves the estimate most
+    assert "all together, as the posterior correlates them, 30.0% at 220 km/h" in warning
     assert res.to_dict()["identified_matters_at_kmh"] == {"c_p": [50.0, 220.0]}
     quiet = CalibrationResult(
         "coach10", Coach10Params(), (fp("c_p", 0.3),), 0.8, 0.98, 1.0, 0.2, 0.0, 1000, 100.0, 10, 1.0,
