@@ -34,8 +34,8 @@ What makes one run's fit transfer to other speeds (issue #11):
   data + prior, sandwich form) gives each parameter's local sd; the ratio of posterior to prior
   sd says how much this run informed it (1: not at all).  The local sd is
   not a calibrated sd (the posterior is not Gaussian: curved valleys, a second
-  mode): the reported 68 / 95 % intervals scale it by ``INTERVAL_FACTORS``,
-  measured on simulated vehicles drawn from the prior.  Parameters with a
+  mode): the reported 68 / 95 % intervals scale it by the model's factors
+  (``MODEL_INTERVAL_FACTORS``), measured on simulated vehicles drawn from the prior.  Parameters with a
   ratio above ``UNIDENTIFIED_RATIO`` are reported as unidentified, with the
   advice to add a run at a second speed.
 - **Held-out check.** The fit uses windows of the run; R on the rest of the
@@ -43,7 +43,8 @@ What makes one run's fit transfer to other speeds (issue #11):
 - **Multi-start, competing modes.** One run's posterior has a second mode where
   the primary and secondary suspensions swap roles; a single fit from the defaults
   can end in the worse one.  The fit is repeated from the first fit with the
-  suspensions swapped (``SWAPS``), the lowest posterior cost kept; the other optima
+  suspensions swapped (``SWAPS``), the lowest posterior cost kept (a start that comes back to
+  an end already found, or is clearly worse than the best, is stopped early: ``_Watch``); the other optima
   within ``MODE_LEVELS`` are reported (``CalibrationResult.modes``) and each interval
   holds those within its likelihood-ratio level.
 
