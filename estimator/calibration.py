@@ -1137,7 +1137,6 @@ def calibrate_runs(
         # with the multi-start, loosely too: it is refined with the other ends if it is among the best
         multi = bounded and multi_start
         res = scipy.optimize.least_squares(fun, res.x, **(first if multi else opts))
-        res.converged = not multi
     max_lag = int(np.ceil(2 * prob.fit_band_m[1] / config.step_m))
 
     def posterior_cov(r: Any) -> np.ndarray:
@@ -1161,11 +1160,10 @@ def calibrate_runs(
         best = [float(res.cost)]
         ends: list[tuple[str, Any, str]] = [("defaults", res, "")]
         more = [(n, np.log([getattr(q, a) / p0[a] for a in names])) for n, q in extra_starts]
-        for name, xs in _starts(spec.name, names, res.x, lo, hi, sd_prior, PRIOR_STARTS) + [
-            (n, np.clip(x, lo + 1e-6, hi - 1e-6)) for n, x in more
-        ]:
+        own = _starts(spec.name, names, res.x, lo, hi, sd_prior, PRIOR_STARTS)
+        for name, xs in own + [(n, np.clip(x, lo + 1e-6, hi - 1e-6)) for n, x in more]:
             twin = next((e for e, r, _ in ends if _same_mode(xs, r.x, sd_first)), None)
-            if twin is not None and not name.startswith("truth"):
+            if twin is not None and name in dict(own):  # (an extra start is always fitted)
                 # the start is (within the first fit's local sd) an end already found: same point
                 ends.append((name, _Skipped(xs, float(0.5 * np.sum(fun(xs) ** 2))), f"= {twin}"))
                 continue
@@ -1184,7 +1182,7 @@ def calibrate_runs(
             name, r, why = ends[i]
             c0 = costs[i]
             refine = not why and c0 <= best_loose + REFINE_MARGIN
-            if refine and not getattr(r, "converged", False):
+            if refine:
                 n_before, loose = n_eval, getattr(r, "nfev_total", 0)
                 watch = _Watch([(e, x) for e, x, _ in done], None, None, sds=[sd for _, _, sd in done])
                 r = scipy.optimize.least_squares(fun, r.x, callback=watch, **opts)
