@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import os
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from estimator.calibration import INTERVAL_FACTORS, CalibrationResult
+from estimator.calibration import CalibrationResult
 from estimator.correction import EQUALIZER_VERSION, Equalizer, EqualizerFit
 from estimator.models import DEFAULT_MODEL, MODELS, VehicleParams, default_params, get_model
 from schemas import atomic
@@ -61,6 +62,26 @@ def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, Vehi
         return name, get_model(name).params_type.from_mapping(values, where=str(path))
     except ParameterError as exc:
         raise ParameterError(exc.problem, file=path) from None
+
+
+def calibrated_on(path: Path, run_dir: Path) -> bool:
+    """True if the VEHICLE.toml at ``path`` was fitted on ``run_dir`` (its
+    ``[calibration] runs``, as ``calibrate`` wrote them: absolute, or relative
+    to where it ran, taken here from the current folder): that run's figures
+    with these parameters are in-sample, not a validation.  False for a file
+    without a ``[calibration]`` table, or one that cannot be read."""
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return False
+    runs = doc.get("calibration", {}).get("runs", []) if isinstance(doc.get("calibration"), dict) else []
+    for r in runs if isinstance(runs, list) else []:
+        try:
+            if os.path.samefile(str(r), run_dir):
+                return True
+        except (OSError, TypeError, ValueError):
+            continue
+    return False
 
 
 def _model_of(values: dict[str, Any], path: Path) -> str:
@@ -118,7 +139,7 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
         f"speeds_kmh = {list(calibrated_speeds_kmh(result))!r}  # D1 fitted at these speeds: "
         "estimate warns where a run leaves them",
         f"at_bound = {result.at_bound!r}".replace("'", '"'),
-        f"interval_factors = {[INTERVAL_FACTORS[p] for p in (68, 95)]!r}  # x the local sd of log(value)",
+        f"interval_factors = {[result.interval_factors[p] for p in (68, 95)]!r}  # x the local sd of log(value)",
         f"competing_modes = {len(result.modes)}  # other optima as good within the 95 % level; the intervals hold them",
     ]
     lines += [f"# {m.describe()}" for m in result.modes]

@@ -46,6 +46,7 @@ class Table4Row:
     masked_share: float | None
     model: str
     params_source: str
+    calibration: bool = False  # the parameters were fitted on this run (in-sample figures)
 
 
 @dataclass(frozen=True)
@@ -123,6 +124,7 @@ class ReportDoc:
     candidates: list[DefectRow] = field(default_factory=list)  # status masked: not measured
     unassessed: list[UnassessedRow] = field(default_factory=list)
     assessed: list[AssessedRow] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # shown boxed, at the top (runs left out)
 
 
 _CSS = """
@@ -180,7 +182,7 @@ def _table4(rows: list[Table4Row]) -> str:
         ],
         [
             [
-                r.run_id,
+                f"{r.run_id} (calibration)" if r.calibration else r.run_id,
                 f"{_f(r.speed_kmh, '{:.0f}')} ± {_f(r.speed_spread_kmh, '{:.0f}')} km/h",
                 f"{r.length_km:.1f} km, {_f(r.duration_s, '{:.0f}')} s",
                 _f(r.mean_abs_residual_mm, "{:.3f}"),
@@ -252,6 +254,7 @@ def render_html(doc: ReportDoc, out: Path) -> Path:
             )
             + ". Pass your own table with <code>--limits</code>.</div>"
         )
+    parts += [f'<div class="warn">{html.escape(w)}</div>' for w in doc.warnings]
     parts += [f"<p>{html.escape(n)}</p>" for n in doc.notes]
     parts += [
         "<h2>Error analysis (the layout of the paper's Table 4)</h2>",
@@ -259,6 +262,12 @@ def render_html(doc: ReportDoc, out: Path) -> Path:
         "band-passed optical reference and the estimate, after the best lag within ±10 m.</p>",
         _table4(doc.table4),
     ]
+    if any(r.calibration for r in doc.table4):
+        parts.append(
+            "<p>(calibration): the vehicle parameters were fitted on this run, so its figures "
+            "are in-sample, not a validation (the paper's Table 4 marks its run 1 the same way); the other "
+            "runs say how well the calibration transfers.</p>"
+        )
     for f in doc.figures:
         parts.append(f"<h2>{html.escape(f.heading)}</h2>")
         parts.append(
