@@ -60,7 +60,16 @@ def _held(x: RunInputs, cuts: np.ndarray, config: EstimateConfig, la: Lookahead 
     return st, out, seen
 
 
-def test_held_back_stream_equals_the_batch_estimate_within_its_tolerance(world_b_run: RunInputs) -> None:
+@pytest.fixture(scope="module")
+def held_whole(world_b_run: RunInputs):
+    """:func:`_held` of the whole record in one push, default config (shared: the chunking does
+    not change the output, test_held_back_output_does_not_depend_on_the_chunking)."""
+    return _held(world_b_run, np.zeros(0, np.int64), EstimateConfig())
+
+
+def test_held_back_stream_equals_the_batch_estimate_within_its_tolerance(
+    world_b_run: RunInputs, held_whole: tuple
+) -> None:
     """Against the zero-phase batch estimate of the whole run: the same grid,
     the same masks on >= 99 % of the bins, no shift (lag 0), and the
     difference below 8 % of the batch's rms (R >= 0.995): what is left is the
@@ -70,7 +79,7 @@ def test_held_back_stream_equals_the_batch_estimate_within_its_tolerance(world_b
     batch = estimate_profile(
         x.time_ns, x.forces_n, x.distance_m, x.speed_mps, Coach10Params(), x.geometry, cfg
     )
-    st, chunks, _ = _held(x, np.arange(1000, x.time_ns.size, 1000), cfg)
+    st, chunks, _ = held_whole
     held = st.assemble(chunks)
     np.testing.assert_allclose(held.chainage_m, batch.chainage_m, atol=1e-9)
     assert np.mean(held.valid == batch.valid) >= 0.99
@@ -100,20 +109,20 @@ def test_held_back_stream_without_lines_is_the_batch_within_2_percent(world_b_ru
     assert float(np.sqrt(np.mean((e - b) ** 2))) < 0.02 * float(np.sqrt(np.mean(b**2)))
 
 
-def test_held_back_output_does_not_depend_on_the_chunking(world_b_dir: Path, world_b_run: RunInputs) -> None:
+def test_held_back_output_does_not_depend_on_the_chunking(
+    world_b_dir: Path, world_b_run: RunInputs, held_whole: tuple
+) -> None:
     """0.25 s chunks, random cuts (inside dropouts and the stop too) and the whole record at once:
     bin for bin the same estimate, masks, times and speeds."""
     x = world_b_run
     cfg = EstimateConfig()
     n = x.time_ns.size
     rng = np.random.default_rng(4)
-    ref = None
-    for cuts in (np.zeros(0, np.int64), np.arange(250, n, 250), np.unique(rng.integers(1, n, 40))):
+    st, chunks, _ = held_whole  # the whole record at once
+    ref, whole = cat_chunks(chunks), st.assemble(chunks)
+    for cuts in (np.arange(250, n, 250), np.unique(rng.integers(1, n, 40))):
         st, chunks, _ = _held(x, cuts, cfg)
         got = cat_chunks(chunks)
-        if ref is None:
-            ref, whole = got, st.assemble(chunks)
-            continue
         for name in ProfileChunk.__dataclass_fields__:
             np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
     # the CLI's --streaming --lookahead (1 s chunks) writes the same estimate, and says how it waited
@@ -147,11 +156,13 @@ def test_no_bin_leaves_before_its_lookahead_and_none_twice(world_b_run: RunInput
     assert mean_s >= LA.ahead_s
 
 
-def test_held_back_decreasing_chainage_is_the_same_track(world_b_run: RunInputs) -> None:
-    """Run down the chainage: the same bins in the opposite chainage order."""
+def test_held_back_decreasing_chainage_is_the_same_track(world_b_run: RunInputs, held_whole: tuple) -> None:
+    """Run down the chainage: the same bins in the opposite chainage order (up: the run's own
+    increasing geometry, whole record; down: another start, in 2000-sample chunks)."""
     x = world_b_run
     cfg = EstimateConfig()
-    up = _held(x, np.arange(2000, x.time_ns.size, 2000), cfg, geometry=Geometry(1000.0, "increasing"))
+    assert x.geometry.direction == "increasing"
+    up = held_whole
     down = _held(x, np.arange(2000, x.time_ns.size, 2000), cfg, geometry=Geometry(5000.0, "decreasing"))
     pu, pd = up[0].assemble(up[1]), down[0].assemble(down[1])
     np.testing.assert_allclose(pd.estimate_mm[::-1], pu.estimate_mm, rtol=0, atol=1e-9)
