@@ -25,6 +25,8 @@ from typer.testing import CliRunner
 from samples.simulate import SimConfig, simulate_run
 from schemas.dataset import DATASET_VERSION, META_DATASET_VERSION, TABLES, table_schema
 from trackforce.cli import app
+from trackforce.stages.calibrate import calibrate_run
+from trackforce.vehicle import write_vehicle
 
 runner = CliRunner()
 TRACK = SimConfig(
@@ -33,9 +35,14 @@ TRACK = SimConfig(
 
 
 def make_campaign(
-    factory: pytest.TempPathFactory, name: str, runs: dict[str, SimConfig], params: Path | None
+    factory: pytest.TempPathFactory,
+    name: str,
+    runs: dict[str, SimConfig],
+    params: Path | None,
+    estimate: bool = True,
 ) -> Path:
-    """Simulate, ingest and estimate (with ``params``) each run into one campaign folder named ``name``."""
+    """Simulate, ingest and estimate (with ``params``; ``estimate`` False: not estimated) each
+    run into one campaign folder named ``name``."""
     camp = factory.mktemp("camps") / name
     for run_id, cfg in runs.items():
         raw = factory.mktemp(f"raw_{name}_{run_id}")
@@ -46,24 +53,26 @@ def make_campaign(
             + ["--run-id", run_id, "--quiet"],
         )
         assert res.exit_code == 0, res.output
-        res = runner.invoke(
-            app, ["estimate", str(camp / "runs" / run_id)] + (["--params", str(params)] if params else [])
-        )
-        assert res.exit_code == 0, res.output
+        if estimate:
+            res = runner.invoke(
+                app, ["estimate", str(camp / "runs" / run_id)] + (["--params", str(params)] if params else [])
+            )
+            assert res.exit_code == 0, res.output
         (camp / "runs" / run_id / "truth.json").write_text((raw / "truth.json").read_text())
     return camp
 
 
 @pytest.fixture(scope="module")
 def vehicle(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The default model calibrated on a 160 km/h run of another track (as a user would)."""
+    """The default model calibrated on a 160 km/h run of another track, as ``trackforce
+    calibrate`` writes it but with the single fit from the defaults: the export, not the
+    fit's mode, is the subject here (the multi-start: tests/test_calibration*.py)."""
     cal = make_campaign(
-        tmp_path_factory, "cal", {"cal": SimConfig(speed_kmh=160, seed=9, length_km=1.5)}, None
+        tmp_path_factory, "cal", {"cal": SimConfig(speed_kmh=160, seed=9, length_km=1.5)}, None, False
     )
     out = tmp_path_factory.mktemp("vehicle") / "VEHICLE.toml"
-    res = runner.invoke(app, ["calibrate", str(cal / "runs" / "cal"), "--out", str(out)])
-    assert res.exit_code == 0, res.output
-    return out
+    run = cal / "runs" / "cal"
+    return write_vehicle(calibrate_run(run, multi_start=False), [run], out)
 
 
 @pytest.fixture(scope="module")

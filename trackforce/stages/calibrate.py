@@ -93,9 +93,12 @@ def calibrate_run(
     line_handling: LineHandling | None = None,
     equalize: bool | None = None,
     equalizer: EqualizerSettings | None = None,
+    multi_start: bool = True,
 ) -> CalibrationResult:
     """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or
     the defaults.  Several run folders are fitted together, one parameter set for all.
+    ``multi_start``: :func:`estimator.calibration.calibrate_runs`'s (False: the single fit
+    from the start, for callers whose subject is not the fit's mode).
     lines, line_handling: the time-domain line removal of the inputs (the
     estimate's preparation; None: the model's default, as ``estimate`` runs it).
     ``equalize`` (None: :func:`estimator.correction.equalize_default`, on for the default model): then fit the output correction too
@@ -103,7 +106,7 @@ def calibrate_run(
     dirs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
     start, runs = calibration_runs(dirs, model, params_path, band, line_settings(lines, line_handling))
     try:
-        result = calibrate_runs(runs, start=start, names=fit, bounded=bounded)
+        result = calibrate_runs(runs, start=start, names=fit, bounded=bounded, multi_start=multi_start)
         if equalize_default(result.model) if equalize is None else equalize:
             result = replace(
                 result, equalizer=fit_equalizer_runs(runs, result.params, result.lag_m, equalizer)
