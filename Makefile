@@ -10,6 +10,10 @@ MCAPJS := $(CURDIR)/$(VENV)/mcapjs
 # the browser test (Rerun's web viewer in headless Chromium): Debian chromium + npm playwright-core
 BROWSERJS := $(CURDIR)/$(VENV)/browserjs
 BROWSER := $(VENV)/.browser
+# the test runs on two pytest-xdist workers, one per core (whole files to a worker, so a module's
+# fixtures are made once); TEST_WORKERS=0 runs them in this process
+TEST_WORKERS ?= 2
+PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 .PHONY: demo test test-slow lint bench clean browser
 
@@ -44,10 +48,10 @@ test: $(STAMP) $(BROWSER)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy --ignore-missing-imports estimator schemas ingest viz trackforce samples tests bench
-	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) TRACKFORCE_BROWSERJS_DIR=$(BROWSERJS) $(BIN)/python -m pytest -q
+	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) TRACKFORCE_BROWSERJS_DIR=$(BROWSERJS) $(PYTEST)
 
 test-slow: $(STAMP) $(BROWSER)
-	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) TRACKFORCE_BROWSERJS_DIR=$(BROWSERJS) $(BIN)/python -m pytest -q -m slow
+	TRACKFORCE_MCAPJS_DIR=$(MCAPJS) TRACKFORCE_BROWSERJS_DIR=$(BROWSERJS) $(PYTEST) -m slow
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -331,7 +331,9 @@ def test_estimate_or_report_during_an_ingest_force_of_the_run_waits_for_it(
     subprocess.run([TRACKFORCE, "estimate", str(run), "--model", "halfcoach3"], cwd=work, check=True)
     # the same recording under a changed map: another ingest, told apart by the map's sha256
     (work / "sim" / "map2.toml").write_text(base.replace("[run]", '[run]\noperator = "second ingest"', 1))
-    env = os.environ | {FAULT_PAUSE_ENV: "3"}  # every temporary of the ingest held 3 s before its rename
+    # every temporary of the ingest held 6 s before its rename: long enough for the second command to
+    # start (import and all) on a loaded machine while the ingest still holds the run (3 s was not)
+    env = os.environ | {FAULT_PAUSE_ENV: "6"}
     proc = subprocess.Popen(
         [TRACKFORCE, *ingest, "--map", "sim/map2.toml"], cwd=work, env=env, stderr=subprocess.PIPE, text=True
     )

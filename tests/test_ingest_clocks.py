@@ -167,7 +167,8 @@ def test_a_gnss_on_another_clock_is_refused_without_and_put_on_the_force_clock_w
     raw, text = WRITERS[fmt](tmp_path, data, SHIFT_S)
     # no offset in the map: 18 s on a 12 s run never meets the forces; the message gives the offset
     assert_cli_refuses(
-        ["ingest", str(raw), "--map", str(_map(tmp_path, text)), "--out", str(tmp_path / "c0")],
+        # --quiet: a read slower than 1 s (a loaded machine) would add a progress line
+        ["ingest", str(raw), "--map", str(_map(tmp_path, text)), "--out", str(tmp_path / "c0"), "--quiet"],
         "table 'gnss' (lat, lon)",
         "does not overlap the forces",
         "clock_offset_s = 18",
@@ -240,7 +241,16 @@ def test_a_gnss_partly_outside_the_forces_is_a_warning(tmp_path: Path, data) -> 
 def test_clock_offset_s_is_refused_where_it_cannot_mean_anything(tmp_path: Path, data, edit, words) -> None:
     raw, text = write_csv(tmp_path, data, SHIFT_S)
     assert_cli_refuses(
-        ["ingest", str(raw), "--map", str(_map(tmp_path, edit(text))), "--out", str(tmp_path / "c")], *words
+        [
+            "ingest",
+            str(raw),
+            "--map",
+            str(_map(tmp_path, edit(text))),
+            "--out",
+            str(tmp_path / "c"),
+            "--quiet",
+        ],
+        *words,
     )
 
 
@@ -305,7 +315,8 @@ def test_a_vehicle_bus_on_its_own_clock_goes_on_the_force_clock_by_clock_offset_
     raw1, text1 = BUS_WRITERS[fmt](tmp_path / "ahead", bus, 50.0, shift_s=shift)
     assert text0 == text1
     assert_cli_refuses(
-        ["ingest", str(raw1), "--map", str(_map(tmp_path / "ahead", text1)), "--out", str(tmp_path / "c")],
+        ["ingest", str(raw1), "--map", str(_map(tmp_path / "ahead", text1)), "--out", str(tmp_path / "c")]
+        + ["--quiet"],
         "does not overlap the forces",
         "set clock_offset_s = 30",
     )
