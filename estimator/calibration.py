@@ -34,8 +34,8 @@ What makes one run's fit transfer to other speeds (issue #11):
   data + prior, sandwich form) gives each parameter's local sd; the ratio of posterior to prior
   sd says how much this run informed it (1: not at all).  The local sd is
   not a calibrated sd (the posterior is not Gaussian: curved valleys, a second
-  mode): the reported 68 / 95 % intervals scale it by ``INTERVAL_FACTORS``,
-  measured on simulated vehicles drawn from the prior.  Parameters with a
+  mode): the reported 68 / 95 % intervals scale it by the model's factors
+  (``MODEL_INTERVAL_FACTORS``), measured on simulated vehicles drawn from the prior.  Parameters with a
   ratio above ``UNIDENTIFIED_RATIO`` are reported as unidentified, with the
   advice to add a run at a second speed.
 - **Held-out check.** The fit uses windows of the run; R on the rest of the
@@ -43,7 +43,8 @@ What makes one run's fit transfer to other speeds (issue #11):
 - **Multi-start, competing modes.** One run's posterior has a second mode where
   the primary and secondary suspensions swap roles; a single fit from the defaults
   can end in the worse one.  The fit is repeated from the first fit with the
-  suspensions swapped (``SWAPS``), the lowest posterior cost kept; the other optima
+  suspensions swapped (``SWAPS``), the lowest posterior cost kept (a start that comes back to
+  an end already found, or is clearly worse than the best, is stopped early: ``_Watch``); the other optima
   within ``MODE_LEVELS`` are reported (``CalibrationResult.modes``) and each interval
   holds those within its likelihood-ratio level.
 
@@ -188,14 +189,36 @@ def fit_band_m(
     return lo_fit, max(hi, hi * speed_kmh / v_lo)
 
 
-#: the calibrated intervals: the local sd of the log-parameter (Laplace at the MAP, sandwich
-#: form) times these factors covers the truth at the stated rate on simulated vehicles drawn from
-#: the prior: halfcoach3 (80 vehicles) 1.34 / 7.33, coach10 (30) 1.18 / 4.88; the worse model's,
-#: rounded up.  Measured, not Gaussian theory: the local sd is right for a linear model (within
-#: 1 % of the exact one), but the posterior of one run is not Gaussian (curved valleys, a second
-#: as good mode for about one vehicle in four), hence the heavy tail (docs/accuracy.md
-#: "Uncertainties"; held by tests/test_calibration_coverage.py on other seeds)
-INTERVAL_FACTORS: dict[int, float] = {68: 1.4, 95: 7.5}
+#: the calibrated intervals, per model: the local sd of the log-parameter (Laplace at the MAP,
+#: sandwich form) times these factors, with the competing modes of the multi-start in the hull,
+#: covers the truth at the stated rate on simulated vehicles drawn from the prior.  Measured, not
+#: Gaussian theory (the local sd is right for a linear model, within 1 % of the exact one, but the
+#: posterior of one run is not Gaussian: curved valleys, competing modes), mode-aware (the factor
+#: each case needs with its modes in the hull: ``samples/calibration_coverage.py``,
+#: ``factor68_modes`` / ``factor95_modes``), with the multi-start of branch ``intervals``:
+#: halfcoach3 (20 vehicles, seeds 1000-1019) 1.25 / 2.55, coach10 (10, 1000-1009) 1.25 / 5.59,
+#: rounded up (docs/accuracy.md "Uncertainties"; held by tests/test_calibration_coverage.py on
+#: other seeds).  Before the multi-start, one set for both, the worse model's: 1.4 / 7.5
+MODEL_INTERVAL_FACTORS: dict[str, dict[int, float]] = {
+    "halfcoach3": {68: 1.3, 95: 2.6},
+    "coach10": {68: 1.3, 95: 5.6},
+}
+#: a model not measured (halfcoach5): the larger factor of the measured models at each level
+INTERVAL_FACTORS: dict[int, float] = {p: max(f[p] for f in MODEL_INTERVAL_FACTORS.values()) for p in (68, 95)}
+
+
+def interval_factors(model: str) -> dict[int, float]:
+    """The calibrated interval factors of ``model`` (68 and 95 %: x the local sd of the log).
+
+    Examples
+    --------
+    >>> interval_factors("coach10")[95] > interval_factors("halfcoach3")[95]
+    True
+    >>> interval_factors("halfcoach5") == INTERVAL_FACTORS
+    True
+    """
+    return MODEL_INTERVAL_FACTORS.get(model, INTERVAL_FACTORS)
+
 
 #: per model, the parameter pairs whose exchange is the fit's known second mode: primary and
 #: secondary suspension swapping roles (halfcoach3 seed 6 fits k1 x0.21, k2 x7.9 where the truth
@@ -220,6 +243,12 @@ SAME_MODE_SD = 1.0
 #: ends of the loose multi-start passes within this of the best's cost are refined at full
 #: tolerance (the loose pass stops at a relative cost change of 1e-3)
 REFINE_MARGIN = 10.0
+#: a loose start is abandoned when this many times its recent decrease per iteration would still
+#: leave it more than ``REFINE_MARGIN`` above the best cost (it would not be refined): on the
+#: traced starts (coach10 1000-1004, 1028 of the coverage case, the dev cal160 runs) the cost
+#: left to fall was at most 3.2 times the larger of the last two decreases in a loose pass and 6.2
+#: in a refinement
+ABANDON_DECREASE = 10.0
 
 
 @dataclass(frozen=True)
@@ -241,6 +270,8 @@ class FittedParameter:
     #: the competing modes of the fit (``CalibrationResult.modes``): (value, local sd of its log,
     #: its cost above the best's) each; an interval holds those within its ``MODE_LEVELS``
     modes: tuple[tuple[float, float, float], ...] = ()
+    #: the calibrated factors of its model, 68 and 95 % (:func:`interval_factors`; None: ``INTERVAL_FACTORS``)
+    factors: tuple[float, float] | None = None
 
     @property
     def identified(self) -> bool:
@@ -261,7 +292,7 @@ class FittedParameter:
         if percent not in INTERVAL_FACTORS:
             raise ParameterError(f"interval of {percent} %: only {sorted(INTERVAL_FACTORS)} are calibrated")
         sd_log = self.sd_log if np.isfinite(self.sd_log) else self.sd / self.value
-        f = INTERVAL_FACTORS[percent]
+        f = INTERVAL_FACTORS[percent] if self.factors is None else self.factors[(68, 95).index(percent)]
         # the best mode's local interval, and every competing mode's within this level (a
         # likelihood-ratio region holds all of them: the data cannot exclude one)
         ends = [(self.value, sd_log)] + [(v, s) for v, s, d in self.modes if d <= MODE_LEVELS[percent]]
@@ -312,9 +343,19 @@ class FitStart:
     cost: float
     x: tuple[float, ...]
     evaluations: int
+    #: why it was not fitted to the end ("": it was): "= NAME" it started at NAME's end, "back to
+    #: NAME" it came within ``SAME_MODE_SD`` local sd of NAME's end, "worse by C" it was abandoned
+    #: ``C`` above the best (:class:`_Watch`)
+    stopped: str = ""
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "cost": self.cost, "x": list(self.x), "evaluations": self.evaluations}
+        return {
+            "name": self.name,
+            "cost": self.cost,
+            "x": list(self.x),
+            "evaluations": self.evaluations,
+            "stopped": self.stopped,
+        }
 
 
 @dataclass(frozen=True)
@@ -392,14 +433,21 @@ class CalibrationResult:
     #: the other optima within ``MODE_LEVELS[95]`` of the best's cost (the intervals hold them)
     modes: tuple[CompetingMode, ...] = ()
 
-    def matters_elsewhere(self) -> dict[str, list[float]]:
-        """Unidentified parameters whose uncertainty alone moves the estimate at a target
-        speed away from the calibration runs' by more than ``TRANSFER_MATTERS`` -> those speeds."""
+    @property
+    def interval_factors(self) -> dict[int, float]:
+        """The calibrated interval factors the intervals of this fit use (its model's)."""
+        return interval_factors(self.model)
+
+    def matters_elsewhere(self, identified: bool = False) -> dict[str, list[float]]:
+        """Unidentified parameters (``identified``: the identified ones) whose uncertainty alone
+        moves the estimate at a target speed away from the calibration runs' by more than
+        ``TRANSFER_MATTERS`` -> those speeds."""
         out: dict[str, list[float]] = {}
+        names = [f.name for f in self.fitted if f.identified] if identified else self.unidentified
         for t in self.transfer:
             if any(abs(t.speed_kmh - v) < 10.0 for v in self.run_speeds_kmh):
                 continue
-            for name in self.unidentified:
+            for name in names:
                 if t.by_parameter.get(name, 0.0) > TRANSFER_MATTERS:
                     out.setdefault(name, []).append(t.speed_kmh)
         return out
@@ -425,6 +473,27 @@ class CalibrationResult:
                 f"uncertainty moves the estimate by more than {TRANSFER_MATTERS:.0%} rms). Fix: "
                 f"calibrate on a second run at another speed together with this one, e.g. "
                 f"`trackforce calibrate RUN_160 RUN_100 --out VEHICLE.toml`."
+            )
+        sensitive = self.matters_elsewhere(identified=True)
+        if sensitive:
+            # identified, yet still uncertain enough to move the estimate elsewhere: the run saw it
+            # at its own speed, where it matters less than at the other one
+            by_speed = {t.speed_kmh: t.by_parameter for t in self.transfer}
+            together = {t.speed_kmh: t.relative_sd for t in self.transfer}
+            where = "; ".join(
+                f"{n} at " + ", ".join(f"{v:.0f} km/h by {by_speed[v][n]:.1%}" for v in vs)
+                for n, vs in sensitive.items()
+            )
+            v_run = ", ".join(f"{v:.0f}" for v in self.run_speeds_kmh)
+            # the speed where one of them moves the estimate most: a run there pins it
+            far = max(((v, by_speed[v][n]) for n, vs in sensitive.items() for v in vs), key=lambda x: x[1])[0]
+            out.append(
+                f"{', '.join(sensitive)} identified by the calibration run(s) at {v_run} km/h, but "
+                f"their uncertainty alone still moves the estimate at other speeds by more than "
+                f"{TRANSFER_MATTERS:.0%} rms ({where}; at the 68 % interval, each with the others held; "
+                f"all together, as the posterior correlates them, {together[far]:.1%} at {far:.0f} km/h): "
+                f"R there may fall by ~0.005 or more. Fix: calibrate on a run at {far:.0f} km/h together with this one, "
+                f"e.g. `trackforce calibrate RUN_{self.run_speeds_kmh[0]:.0f} RUN_{far:.0f} --out VEHICLE.toml`."
             )
         rest = [n for n in self.unidentified if n not in matters]
         if rest and not self.transfer:
@@ -481,6 +550,7 @@ class CalibrationResult:
             "transfer_kmh": None if self.transfer_kmh is None else list(self.transfer_kmh),
             "weight_kg": None if self.weight_kg is None else list(self.weight_kg),
             "unidentified_matters_at_kmh": self.matters_elsewhere(),
+            "identified_matters_at_kmh": self.matters_elsewhere(identified=True),
             "warnings": self.warnings(),
             "equalizer": None if self.equalizer is None else self.equalizer.to_dict(),
             "starts": [x.to_dict() for x in self.starts],
@@ -1064,7 +1134,9 @@ def calibrate_runs(
         n_res = prob.residual(params_of(res.x)).size
         set_whiten(res.x)
         w_used = whiten
-        res = scipy.optimize.least_squares(fun, res.x, **opts)
+        # with the multi-start, loosely too: it is refined with the other ends if it is among the best
+        multi = bounded and multi_start
+        res = scipy.optimize.least_squares(fun, res.x, **(first if multi else opts))
     max_lag = int(np.ceil(2 * prob.fit_band_m[1] / config.step_m))
 
     def posterior_cov(r: Any) -> np.ndarray:
@@ -1080,30 +1152,49 @@ def calibrate_runs(
     if bounded and multi_start:
         # the multi-start, all with this whitening and lag (their costs compare): the swapped
         # modes of the first fit and prior draws, each loosely, then the best few refined
+        # (:class:`_Watch`: a start that comes back to an end already found, or is clearly
+        # worse than the best, is stopped there)
         w_used = whiten
-        ends = [("defaults", res)]
-        more = [(n, np.log([getattr(q, a) / p0[a] for a in names])) for n, q in extra_starts]
-        for name, xs in _starts(spec.name, names, res.x, lo, hi, sd_prior, PRIOR_STARTS) + [
-            (n, np.clip(x, lo + 1e-6, hi - 1e-6)) for n, x in more
-        ]:
-            n_before = n_eval
-            ends.append((name, scipy.optimize.least_squares(fun, xs, **first)))
-            ends[-1][1].nfev_total = n_eval - n_before
-        costs = [float(0.5 * np.sum(fun(r.x) ** 2)) for _, r in ends]
-        best_loose = min(costs)
         sd_first = np.sqrt(np.clip(np.diag(posterior_cov(res)), 0, None))
-        for (name, r), c0 in zip(ends, costs, strict=True):
-            # came back to the first fit (within its local sd): not refined, not a mode
-            back = name != "defaults" and _same_mode(r.x, res.x, sd_first)
-            refine = name == "defaults" or (c0 <= best_loose + REFINE_MARGIN and not back)
+        res.cost = float(0.5 * np.sum(fun(res.x) ** 2))  # with this whitening (the first pass had its own)
+        best = [float(res.cost)]
+        ends: list[tuple[str, Any, str]] = [("defaults", res, "")]
+        more = [(n, np.log([getattr(q, a) / p0[a] for a in names])) for n, q in extra_starts]
+        own = _starts(spec.name, names, res.x, lo, hi, sd_prior, PRIOR_STARTS)
+        for name, xs in own + [(n, np.clip(x, lo + 1e-6, hi - 1e-6)) for n, x in more]:
+            twin = next((e for e, r, _ in ends if _same_mode(xs, r.x, sd_first)), None)
+            if twin is not None and name in dict(own):  # (an extra start is always fitted)
+                # the start is (within the first fit's local sd) an end already found: same point
+                ends.append((name, _Skipped(xs, float(0.5 * np.sum(fun(xs) ** 2))), f"= {twin}"))
+                continue
+            n_before = n_eval
+            watch = _Watch([(e, r.x) for e, r, why in ends if not why], sd_first, best)
+            r = scipy.optimize.least_squares(fun, xs, callback=watch, **first)
+            r.nfev_total = n_eval - n_before
+            best[0] = min(best[0], float(r.cost))
+            ends.append((name, r, watch.stopped))
+        costs = [float(r.cost) for _, r, _ in ends]
+        best_loose = min(costs)
+        # refine the best first: an end that comes back to a refined one stops there (same mode)
+        order = sorted(range(len(ends)), key=lambda i: costs[i])
+        done: list[tuple[str, np.ndarray, np.ndarray]] = []  # the refined ends: (name, x, local sd)
+        for i in order:
+            name, r, why = ends[i]
+            c0 = costs[i]
+            refine = not why and c0 <= best_loose + REFINE_MARGIN
             if refine:
                 n_before, loose = n_eval, getattr(r, "nfev_total", 0)
-                r = scipy.optimize.least_squares(fun, r.x, **opts)
+                watch = _Watch([(e, x) for e, x, _ in done], None, None, sds=[sd for _, _, sd in done])
+                r = scipy.optimize.least_squares(fun, r.x, callback=watch, **opts)
                 c0 = float(r.cost)
                 r.nfev_total = loose + n_eval - n_before
-            fs = FitStart(name, c0, tuple(float(v) for v in r.x), int(getattr(r, "nfev_total", r.nfev)))
+                why = watch.stopped
+                refine = not why
+            if refine:
+                done.append((name, np.asarray(r.x), np.sqrt(np.clip(np.diag(posterior_cov(r)), 0, None))))
+            fs = FitStart(name, c0, tuple(float(v) for v in r.x), int(getattr(r, "nfev_total", r.nfev)), why)
             found.append((fs, r, refine))
-        # the best of the refined ends (an unrefined one came back to the first fit or is far worse)
+        # the best of the refined ends (an unrefined one came back to an end or is far worse)
         found.sort(key=lambda fr: (not fr[2], fr[0].cost))
         res = found[0][1]
     fitted = params_of(res.x)
@@ -1159,7 +1250,7 @@ def calibrate_runs(
             )
             weak.append(f"{comp} (data/prior information {w[j]:.2g})")
         # the estimate's spread at the calibrated 68 % level (the local covariance is too narrow)
-        transfer = _transfer_checks(prob, jd, segs, cov * INTERVAL_FACTORS[68] ** 2, w_used, names)
+        transfer = _transfer_checks(prob, jd, segs, cov * interval_factors(spec.name)[68] ** 2, w_used, names)
     else:
         h_inv = np.linalg.pinv(jd.T @ jd)
         cov = h_inv @ _score_covariance(jd, rd, max_lag, segs) @ h_inv
@@ -1183,6 +1274,7 @@ def calibrate_runs(
                 float(ratio[i]),
                 float(sd_x[i]),
                 tuple((float(p0[n] * np.exp(x[i])), float(sd[i]), float(d)) for x, sd, d in mode_sd),
+                (interval_factors(spec.name)[68], interval_factors(spec.name)[95]),
             )
         )
     return CalibrationResult(
@@ -1395,6 +1487,49 @@ def _starts(
     for d in range(n_draws):
         out.append((f"prior draw {d + 1}", np.clip(prior_draw(rng, sd_prior, lo, hi), lo + eps, hi - eps)))
     return out
+
+
+class _Skipped:
+    """A start not fitted (it is an end already found): its point and cost, as a fit's result."""
+
+    def __init__(self, x: np.ndarray, cost: float) -> None:
+        self.x, self.cost, self.nfev, self.success, self.message = x, cost, 1, True, "skipped"
+
+
+class _Watch:
+    """A ``least_squares`` callback that stops a start early (``StopIteration``; ``stopped`` says
+    why): when it comes within ``SAME_MODE_SD`` local sd (``sd``, or ``sds`` per end) of an end
+    already found (it would end there: one mode, fitted once), or, given the ``best`` cost so far
+    (a one-element list, updated by the caller), when even ``ABANDON_DECREASE`` times its recent
+    decrease per iteration (the larger of the last two) would leave it above the best by more
+    than ``REFINE_MARGIN`` (it would end unrefined: clearly worse)."""
+
+    def __init__(
+        self,
+        ends: list[tuple[str, np.ndarray]],
+        sd: np.ndarray | None,
+        best: list[float] | None,
+        sds: list[np.ndarray] | None = None,
+    ) -> None:
+        self.ends, self.best = ends, best
+        self.sds = sds if sds is not None else [sd] * len(ends)
+        self.costs: list[float] = []
+        self.stopped = ""
+
+    def __call__(self, intermediate_result: Any) -> None:
+        x, cost = np.asarray(intermediate_result.x), float(intermediate_result.cost)
+        for (name, y), sd in zip(self.ends, self.sds, strict=True):
+            if sd is not None and _same_mode(x, y, sd):
+                self.stopped = f"back to {name}"
+                raise StopIteration
+        self.costs.append(cost)
+        if self.best is not None and len(self.costs) >= 3:
+            c = self.costs
+            drop = max(c[-2] - c[-1], c[-3] - c[-2])
+            gap = cost - self.best[0]
+            if gap > REFINE_MARGIN + ABANDON_DECREASE * max(drop, 0.0):
+                self.stopped = f"worse by {gap:.1f}"
+                raise StopIteration
 
 
 def _same_mode(x: np.ndarray, y: np.ndarray, sd: np.ndarray) -> bool:

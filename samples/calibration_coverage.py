@@ -13,27 +13,31 @@ weight constrains (``BOGIE_MASS_KG``), the measured weight is the true vehicle's
 times a log-normal force error of ``WEIGHT_SD``, as the MAP assumes.  The run is calibrated in D1 from the
 defaults and each fitted parameter's error in log space is compared with its
 reported local sd.  The command prints, per model and pooled, the coverage at
-1x and 2x the local sd and at the calibrated intervals (``INTERVAL_FACTORS``),
+1x and 2x the local sd and at the calibrated intervals (``interval_factors``),
 and the factors that would cover 68 % and 95 % of the cases on these seeds.
 ``--diagnose`` adds the linearised checks of :class:`Diagnosis`; ``--single-start``
 calibrates without the multi-start (the fit before it); ``--from-truth`` fits each
 case once more with the truth as one more start and reports ``worse_minimum``, the
 share of vehicles whose fit ended above the optimum the truth start reaches.
 
-How ``INTERVAL_FACTORS`` was measured (docs/accuracy.md): ``--models
-halfcoach3 --seeds 0:40``, ``--models halfcoach3 --seeds 1000:1040`` and
-``--models coach10 --seeds 1000:1030``; the factor of the worse model,
-rounded up.  The slow test ``tests/test_calibration_coverage.py`` holds them
-on other seeds (100-123 and 100-109).
+How ``MODEL_INTERVAL_FACTORS`` was measured (docs/accuracy.md "Uncertainties"), with the
+multi-start: ``--models halfcoach3 --seeds 1000:1020`` and ``--models coach10 --seeds
+1000:1010``, each model's ``factor68_modes`` / ``factor95_modes`` rounded up (before the
+multi-start: 1.4 / 7.5, the worse model's on seeds 0-39, 1000-1039 and 1000-1029 without the
+multi-start).  ``--save FILE`` keeps the cases (``load_cases``) so that the coverage at other
+factors is recomputed without fitting again.  The slow test ``tests/test_calibration_coverage.py``
+holds them on other seeds (100-123 and 100-109).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,14 +47,18 @@ from estimator.batch import estimate_profile
 from estimator.calibration import (
     G_MPS2,
     INTERVAL_FACTORS,
+    MODE_LEVELS,
+    MODEL_INTERVAL_FACTORS,
     PRIOR_SPAN_SD,
     _Problem,
     bogie_mass_kg,
     calibrate,
+    interval_factors,
     prior_draw,
 )
 from estimator.models import get_model
 from estimator.profile import EstimateConfig, Geometry
+from schemas.atomic import write_text
 
 #: samples at 1 kHz of one case's force record (100 s at ~40 m/s: ~4 km of track)
 N_SAMPLES = 100_000
@@ -79,11 +87,24 @@ class CoverageCase:
     #: the best cost of the multi-start's own starts minus that of the fit from the truth (a
     #: start added for this: > 0 means the fit missed a better optimum; nan: not run)
     missed_by: float = float("nan")
+    #: the competing modes' log-parameters (relative to the default), their local sd and their
+    #: cost above the best's, as the intervals see them (``FittedParameter.modes``)
+    modes: tuple[tuple[np.ndarray, np.ndarray, float], ...] = ()
 
     @property
     def z(self) -> np.ndarray:
         """|fitted - true| / local sd, per parameter."""
         return np.abs(self.x_fit - self.x_true) / self.sd_log
+
+    def factor_needed(self, percent: int) -> np.ndarray:
+        """Per parameter, the smallest factor f for which the ``percent`` % interval (the hull of
+        the best's and the competing modes' within ``MODE_LEVELS[percent]``, each value *
+        exp(-/+ f x its local sd)) holds the truth: the mode-aware counterpart of :attr:`z`
+        (without competing modes, it is ``z``).  The box does not enter: the truth is inside it."""
+        ends = [(self.x_fit, self.sd_log)] + [(x, s) for x, s, d in self.modes if d <= MODE_LEVELS[percent]]
+        below = np.min([(x - self.x_true) / s for x, s in ends], axis=0)  # lower end reaches it
+        above = np.min([(self.x_true - x) / s for x, s in ends], axis=0)  # upper end reaches it
+        return np.clip(np.maximum(below, above), 0.0, None)
 
 
 def _forces(seed: int, n: int, fs: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -189,6 +210,14 @@ def coverage_case(
         else None,
         len(res.modes),
         missed,
+        tuple(
+            (
+                np.log([fp.modes[i][0] / fp.start for fp in res.fitted]),
+                np.array([fp.modes[i][1] for fp in res.fitted]),
+                float(res.fitted[0].modes[i][2]),
+            )
+            for i in range(len(res.fitted[0].modes) if res.fitted else 0)
+        ),
     )
 
 
@@ -261,11 +290,61 @@ def summary(cases: list[CoverageCase]) -> dict[str, float]:
             "factor68": float(np.quantile(z, 0.68)),
             "factor95": float(np.quantile(z, 0.95)),
             "vehicles_with_modes": float(np.mean([c.n_modes > 0 for c in cases])),
+            # the factors that would make the intervals as built (with the competing modes) cover
+            # 68 / 95 % of these cases: what MODEL_INTERVAL_FACTORS is derived from
+            "factor68_modes": float(np.quantile(np.concatenate([c.factor_needed(68) for c in cases]), 0.68)),
+            "factor95_modes": float(np.quantile(np.concatenate([c.factor_needed(95) for c in cases]), 0.95)),
             "seconds_per_fit": float(np.mean([c.elapsed_s for c in cases])),
         }
         | _diagnosis_summary(cases)
         | _missed_summary(cases)
     )
+
+
+def case_to_dict(c: CoverageCase) -> dict[str, Any]:
+    """A case as JSON data (what the coverage and the factors are computed from)."""
+    return {
+        "model": c.model,
+        "seed": c.seed,
+        "names": list(c.names),
+        "x_true": c.x_true.tolist(),
+        "x_fit": c.x_fit.tolist(),
+        "sd_log": c.sd_log.tolist(),
+        "in68": c.in68.tolist(),
+        "in95": c.in95.tolist(),
+        "elapsed_s": c.elapsed_s,
+        "n_modes": c.n_modes,
+        "modes": [[x.tolist(), sd.tolist(), d] for x, sd, d in c.modes],
+    }
+
+
+def load_cases(path: Path) -> list[CoverageCase]:
+    """The cases ``--save`` wrote (their coverage can be recomputed at other factors)."""
+    out = []
+    for d in json.loads(path.read_text()):
+        arr = {k: np.array(d[k], dtype=float) for k in ("x_true", "x_fit", "sd_log")}
+        out.append(
+            CoverageCase(
+                d["model"], d["seed"], tuple(d["names"]), arr["x_true"], arr["x_fit"], arr["sd_log"],
+                np.array(d["in68"], bool), np.array(d["in95"], bool), d["elapsed_s"], None, d["n_modes"],
+                modes=tuple((np.array(x), np.array(sd), float(dd)) for x, sd, dd in d["modes"]),
+            )
+        )  # fmt: skip
+    return out
+
+
+def coverage_spread(
+    cases: list[CoverageCase], percent: int, factor: float | None = None, draws: int = 2000
+) -> tuple[float, float]:
+    """The 1 / 99 % of the coverage of the ``percent`` % interval built with ``factor`` (None:
+    each case's model's, :func:`interval_factors`), over bootstrap resamples of the vehicles (a
+    vehicle's parameters are correlated: resampled whole)."""
+    hit = [c.factor_needed(percent) <= (factor or interval_factors(c.model)[percent]) for c in cases]
+    rng = np.random.default_rng(0)
+    cov = [
+        np.mean(np.concatenate([hit[i] for i in rng.integers(0, len(hit), len(hit))])) for _ in range(draws)
+    ]
+    return float(np.quantile(cov, 0.01)), float(np.quantile(cov, 0.99))
 
 
 def _missed_summary(cases: list[CoverageCase]) -> dict[str, float]:
@@ -306,10 +385,11 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="also fit from the truth: did the fit miss a better optimum?",
     )
+    ap.add_argument("--save", type=Path, default=None, help="write the cases as JSON (load_cases reads it)")
     a = ap.parse_args(argv)
     s0, s1 = (int(x) for x in a.seeds.split(":"))
     every: list[CoverageCase] = []
-    print(f"calibrated intervals: local sd x {INTERVAL_FACTORS}")
+    print(f"calibrated intervals: local sd x {MODEL_INTERVAL_FACTORS} (other models {INTERVAL_FACTORS})")
     for model in a.models.split(","):
         cases = []
         for seed in range(s0, s1):
@@ -323,9 +403,16 @@ def main(argv: list[str] | None = None) -> None:
                 + (f", missed by {c.missed_by:.2f}" if np.isfinite(c.missed_by) else ""),
                 flush=True,
             )
+            if a.save is not None:
+                write_text(a.save, json.dumps([case_to_dict(x) for x in every + cases]))
         every += cases
         print(model, {k: round(v, 3) for k, v in summary(cases).items()}, flush=True)
     print("pooled", {k: round(v, 3) for k, v in summary(every).items()})
+    for p in (68, 95):
+        lo, hi = coverage_spread(every, p)
+        print(
+            f"pooled coverage of the {p} % interval, 1-99 % of the bootstrap over vehicles: {lo:.3f}-{hi:.3f}"
+        )
 
 
 if __name__ == "__main__":

@@ -147,10 +147,47 @@ def test_unidentified_parameter_that_matters_elsewhere_is_warned_with_the_fix() 
     )  # fmt: skip
     assert res.unidentified == ["k_s", "k_t"]
     assert res.matters_elsewhere() == {"k_s": [90.0]}
-    (warning,) = res.warnings()
+    (warning,) = [w for w in res.warnings() if "not identified" in w]
     assert warning.startswith("k_s not identified by the calibration run(s) at 158 km/h")
     assert "k_s at 90 km/h" in warning and "k_t" not in warning
     assert "second run at another speed" in warning and "trackforce calibrate RUN_160 RUN_100" in warning
+
+
+def test_identified_parameter_that_alone_moves_the_estimate_elsewhere_is_warned() -> None:
+    """An identified parameter whose uncertainty alone moves the estimate by more than
+    ``TRANSFER_MATTERS`` at a speed other than the run's (world B dev2's c_p at 220 km/h) is
+    warned about with the speed, the figure and a run at that speed as the fix; at the run's
+    own speed, or below the threshold, it is not; the unidentified warning is not repeated."""
+    from estimator.calibration import TRANSFER_MATTERS, CalibrationResult, FittedParameter, TransferCheck
+    from estimator.models.coach10 import Coach10Params
+
+    def fp(name: str, ratio: float) -> FittedParameter:
+        return FittedParameter(name, "x", 1.0, 1.0, 0.1, 0.1, 10.0, False, ratio)
+
+    big, small = 0.226, TRANSFER_MATTERS / 2
+    res = CalibrationResult(
+        "coach10", Coach10Params(), (fp("c_p", 0.3), fp("k_s", 0.2), fp("k_t", 0.9)),
+        0.8, 0.98, 1.0, 0.2, 0.0, 1000, 100.0, 10, 1.0, True, "ok",
+        transfer=(
+            TransferCheck(50.0, 0.2, {"c_p": 1.5 * TRANSFER_MATTERS, "k_s": small, "k_t": small}),
+            TransferCheck(159.0, 0.3, {"c_p": big, "k_s": big, "k_t": small}),  # the run's own speed
+            TransferCheck(220.0, 0.3, {"c_p": big, "k_s": small, "k_t": small}),
+        ),
+        run_speeds_kmh=(159.0,),
+    )  # fmt: skip
+    assert res.matters_elsewhere(identified=True) == {"c_p": [50.0, 220.0]}
+    assert res.matters_elsewhere() == {}
+    (warning,) = [w for w in res.warnings() if "identified by" in w]
+    assert warning.startswith("c_p identified by the calibration run(s) at 159 km/h")
+    assert "c_p at 50 km/h by 15.0%, 220 km/h by 22.6%" in warning and "k_s" not in warning
+    assert "trackforce calibrate RUN_159 RUN_220" in warning  # where it moves the estimate most
+    assert "all together, as the posterior correlates them, 30.0% at 220 km/h" in warning
+    assert res.to_dict()["identified_matters_at_kmh"] == {"c_p": [50.0, 220.0]}
+    quiet = CalibrationResult(
+        "coach10", Coach10Params(), (fp("c_p", 0.3),), 0.8, 0.98, 1.0, 0.2, 0.0, 1000, 100.0, 10, 1.0,
+        True, "ok", transfer=(TransferCheck(220.0, 0.05, {"c_p": small}),), run_speeds_kmh=(159.0,),
+    )  # fmt: skip
+    assert not [w for w in quiet.warnings() if "identified by" in w]
 
 
 def test_an_interval_holds_the_competing_modes_within_its_likelihood_ratio_level() -> None:
@@ -214,6 +251,41 @@ def test_multi_start_starts_from_the_swapped_suspensions() -> None:
     assert _starts("halfcoach3", ("m1", "m2"), x[:2], lo[:2], hi[:2], np.ones(2), 0) == []
     for _, s in _starts("coach10", ("k_p", "k_s"), np.array([3.0, -3.0]), lo[:2], hi[:2], np.ones(2), 2):
         assert np.all((s > lo[:2]) & (s < hi[:2]))
+
+
+def test_multi_start_stops_a_start_that_comes_back_or_is_clearly_worse() -> None:
+    """A start is stopped when it comes within the local sd of an end already found (it would
+    end there), or when even ``ABANDON_DECREASE`` times its recent decrease would leave it more
+    than ``REFINE_MARGIN`` above the best (it would not be refined); a start still falling fast,
+    or one that gets below the best, runs on."""
+    from types import SimpleNamespace
+
+    from estimator.calibration import ABANDON_DECREASE, REFINE_MARGIN, _Watch
+
+    def step(w: _Watch, x: list[float], cost: float) -> bool:
+        try:
+            w(SimpleNamespace(x=np.array(x), cost=cost))
+        except StopIteration:
+            return True
+        return False
+
+    sd = np.array([0.1, 0.1])
+    back = _Watch([("defaults", np.array([0.0, 0.0]))], sd, None)
+    assert not step(back, [0.5, 0.0], 100.0) and step(back, [0.05, -0.08], 99.0)
+    assert back.stopped == "back to defaults"
+    best = [500.0]
+    far = np.array([9.0, 9.0])
+    worse = _Watch([("defaults", far)], sd, best)
+    gap = REFINE_MARGIN + 3.0
+    # falling fast: runs on, although far above the best
+    assert not any(step(worse, [1.0, 1.0], c) for c in (5000.0, 2000.0, 1000.0))
+    # then the decreases become small (0.2, 0.1): it would end above best + REFINE_MARGIN
+    c = best[0] + gap + ABANDON_DECREASE * 0.2 + 0.3
+    assert not step(worse, [1.0, 1.0], c)  # the drop from 1000 is still in the last two
+    assert not step(worse, [1.0, 1.0], c - 0.2)
+    assert step(worse, [1.0, 1.0], c - 0.3) and worse.stopped.startswith("worse by")
+    below = _Watch([], sd, best)  # a start heading below the best is never abandoned
+    assert not any(step(below, [1.0, 1.0], c) for c in (600.0, 499.9, 499.8, 499.79))
 
 
 def test_fitting_the_bogie_spacing_re_expands_the_rear_bogie_inputs() -> None:

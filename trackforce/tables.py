@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from estimator.calibration import INTERVAL_FACTORS, MODE_LEVELS, WEIGHT_SD, CalibrationResult
+from estimator.calibration import MODE_LEVELS, WEIGHT_SD, CalibrationResult
 
 COLUMNS = [
     ("run", "{}"),
@@ -42,7 +42,11 @@ def metrics_table(rows: list[tuple[str, dict[str, Any]]]) -> str:
     for run_id, m in rows:
         line = []
         for key, fmt in COLUMNS:
-            v = run_id if key == "run" else m.get(key)
+            v = (
+                (f"{run_id} (calibration)" if m.get("calibration_run") else run_id)
+                if key == "run"
+                else m.get(key)
+            )
             line.append("-" if v is None else fmt.format(v))
         cells.append(line)
     widths = [max(len(r[i]) for r in cells) for i in range(len(COLUMNS))]
@@ -81,7 +85,7 @@ def calibration_table(result: CalibrationResult) -> str:
         rows.append(
             f"{f.name:10} {f.start:11.4g} {f.value:11.4g} {i68:>23} {i95:>23} {ratio}  {f.unit}{flag}"
         )
-    k68, k95 = INTERVAL_FACTORS[68], INTERVAL_FACTORS[95]
+    k68, k95 = result.interval_factors[68], result.interval_factors[95]
     rows.append(
         f"* calibrated intervals: value * exp(-/+ {k68:g} | {k95:g} x the local sd of its log), the local sd "
         "from the fit's curvature (sandwich, correlated residuals); the factors were measured so that they "
@@ -92,8 +96,13 @@ def calibration_table(result: CalibrationResult) -> str:
         best = result.starts[0]
         rows.append(
             f"multi-start: {len(result.starts)} starts ("
-            + ", ".join(f"{x.name} {x.cost - best.cost:+.2f}" for x in result.starts)
-            + f" in cost over the best), the best from {best.name}; "
+            + ", ".join(
+                f"{x.name} {x.cost - best.cost:+.2f}" + (f" ({x.stopped})" if x.stopped else "")
+                for x in result.starts
+            )
+            + " in cost over the best"
+            + ("; stopped early where it says why" if any(x.stopped for x in result.starts) else "")
+            + f"), the best from {best.name}; "
             + (f"{len(result.modes)} competing mode(s)" if result.modes else "no competing mode")
             + f" within {MODE_LEVELS[95]:g} of its cost"
         )

@@ -6,7 +6,7 @@ runs -> RUN_DIR/metrics.json, and a self-contained HTML report per run
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ from trackforce.stages.report_html import (
 )
 from trackforce.stages.report_summary import RunSummary, read_summary, write_summary
 from trackforce.tables import metrics_table
+from trackforce.vehicle import calibrated_on
 
 
 def report_run(run_dir: Path, figures: bool = True, limits: TrackLimits | None = None) -> dict[str, Any]:
@@ -50,6 +51,9 @@ def _report_run(run_dir: Path, figures: bool, limits: TrackLimits | None) -> dic
         "params": par.get("params", {}),
         # where the parameters came from: the model's defaults or a VEHICLE.toml (e.g. from calibrate)
         "params_source": Path(par["params_file"]).name if par.get("params_file") else "defaults",
+        # the parameters were fitted on this very run: its figures are in-sample (the paper's
+        # Table 4 marks its run 1 "calibration")
+        "calibration_run": bool(par.get("params_file")) and calibrated_on(Path(par["params_file"]), run_dir),
         "length_m": float(p.chainage_m[-1] - p.chainage_m[0]) if p.chainage_m.size else 0.0,
         "speed_kmh_mean": float(np.nanmean(p.speed_mps[valid]) * 3.6) if valid.any() else float("nan"),
         "masked_share": float(1 - valid.mean()) if valid.size else 1.0,
@@ -78,31 +82,44 @@ def _report_run(run_dir: Path, figures: bool, limits: TrackLimits | None) -> dic
     return metrics
 
 
-def campaign_summaries(campaign: Path, limits: TrackLimits) -> tuple[list[RunSummary], int]:
+def campaign_summaries(
+    campaign: Path, limits: TrackLimits, echo: Echo | None = None
+) -> tuple[list[RunSummary], int]:
     """(the summary of every reported run of ``campaign``, how many were computed
     here): each run's ``report_summary.json`` where it describes the run as it
-    is, else the run's analysis computed from its profile."""
+    is, else the run's analysis computed from its profile; each run read under
+    its lock (``echo`` told if it has to wait)."""
     runs, _ = estimated_runs([campaign])
     out, computed = [], 0
     for r in runs:
-        if (r / METRICS_FILE).exists():
+        with run_locked(r, echo):
+            if not (r / METRICS_FILE).exists():
+                continue
             metrics = json.loads((r / METRICS_FILE).read_text())
             s = read_summary(r, metrics, limits)
             if s is None:
                 s = summarise(analyse_run(r, load_profile(r), metrics, limits))
                 computed += 1
-            out.append(s)
+        out.append(s)
     return out, computed
 
 
-def report_campaign(campaign: Path, limits: TrackLimits | None = None) -> Path:
+def report_campaign(
+    campaign: Path,
+    limits: TrackLimits | None = None,
+    left_out: Mapping[str, str] | None = None,
+    echo: Echo | None = None,
+) -> Path:
     """``CAMPAIGN/report.html`` over the campaign's reported runs (their ``metrics.json``
-    and the summaries their reports wrote, :mod:`trackforce.stages.report_summary`)."""
+    and the summaries their reports wrote, :mod:`trackforce.stages.report_summary`);
+    ``left_out``: the runs it does not cover (run id -> why: a failed ingest, not
+    estimated yet), named at its top, so a reader knows the campaign is not whole."""
     limits = limits or load_limits()
-    summaries, _computed = campaign_summaries(campaign, limits)
+    summaries, _computed = campaign_summaries(campaign, limits, echo)
     if not summaries:
         raise InputFileError("no reported run in the campaign (run `trackforce report` on it)", file=campaign)
-    return write_campaign_report(campaign, summaries, limits)
+    shown = {s.run_id for s in summaries}
+    return write_campaign_report(campaign, summaries, limits, dict(left_out or {}), shown)
 
 
 def _finite(v: Any) -> bool:
@@ -142,7 +159,8 @@ def report(
     if figures:
         for d in folders:
             if (d / "runs").is_dir():
-                echo(f"wrote {report_campaign(d, limits)}")
+                left_out = {s.name: "not estimated yet" for s in skipped if s.parent == d / "runs"}
+                echo(f"wrote {report_campaign(d, limits, left_out, echo)}")
         if len(runs) == 1:
             echo(f"wrote {runs[0] / REPORT_FILE}")
     for s in skipped:
