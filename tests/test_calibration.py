@@ -334,7 +334,8 @@ def test_calibration_weighs_the_vehicle_and_the_weight_pins_the_masses(
     """``calibrate`` measures the static weight on the instrumented bogie from the forces (the
     simulated coach's, within its gauges' ~1 % gain errors) and the weight pulls the fitted
     masses towards it: fitted without it, they miss it by more (on world A the data alone make
-    coach10 lighter than the coach: its masses are effective ones)."""
+    coach10 lighter than the coach: its masses are effective ones).  Single start: the subject is
+    the weight prior, not which optimum the multi-start keeps."""
     import numpy as np
 
     import estimator.calibration as cal
@@ -343,14 +344,14 @@ def test_calibration_weighs_the_vehicle_and_the_weight_pins_the_masses(
 
     p = CoachParams()
     true_kg = 4 * p.static_wheel_load_n / G_MPS2  # the four wheels of one bogie
-    res = calibrate_run(run160, "coach10")
+    res = calibrate_run(run160, "coach10", multi_start=False)
     assert res.weight_kg is not None
     measured, model = res.weight_kg
     assert measured == pytest.approx(true_kg, rel=0.02)
     assert model == pytest.approx(cal.bogie_mass_kg("coach10", res.params))
     with_weight = abs(np.log(model / measured))
     monkeypatch.setattr(cal, "WEIGHT_SD", None)
-    free = calibrate_run(run160, "coach10")
+    free = calibrate_run(run160, "coach10", multi_start=False)
     assert free.weight_kg is None
     free_kg = cal.bogie_mass_kg("coach10", free.params)
     assert free_kg is not None
