@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import subprocess
+import sys
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import cast
 
@@ -101,3 +104,24 @@ def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for r in runs:
         r.rename(camp / "runs" / r.name)
     return camp
+
+
+@contextmanager
+def holder_killed_after(code: str) -> Iterator[subprocess.Popen[str]]:
+    """Run ``code`` (Python that takes a lock, prints ``in`` and sleeps) in a child process;
+    yield it once it printed ``in`` (it holds the lock); kill -9 it on leaving the block, so
+    that whatever it held is left as a killed holder leaves it."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, cwd=Path(__file__).parents[1]
+    )
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "in"
+        yield proc
+        proc.kill()
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import holder_killed_after
 
 from schemas import atomic
 
@@ -268,19 +269,8 @@ def test_a_lock_left_by_a_killed_holder_is_free_and_cleaned(tmp_path: Path) -> N
         "import os, sys, time\nfrom pathlib import Path\nfrom schemas import atomic\n"
         f"with atomic.locked(Path({str(target)!r})):\n    print('in', flush=True)\n    time.sleep(60)\n"
     )
-    proc = subprocess.Popen(
-        [sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, cwd=Path(__file__).parents[1]
-    )
-    try:
-        assert proc.stdout is not None and proc.stdout.readline().strip() == "in"
+    with holder_killed_after(code):
         assert atomic.clean_stale(tmp_path) == []  # held: left alone
-        proc.kill()
-        proc.wait()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        if proc.stdout is not None:
-            proc.stdout.close()
     assert (tmp_path / ".run.lock").exists()  # kill -9: nobody removed it, but nobody holds it
     with atomic.locked(target):  # free at once
         pass

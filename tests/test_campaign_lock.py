@@ -9,17 +9,14 @@ from __future__ import annotations
 import json
 import os
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import holder_killed_after
 
 from schemas import atomic
 from schemas.errors import ConfigError
 from trackforce.stages.run import LOCK_FILE, campaign_lock
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_a_second_run_is_refused_while_the_first_holds_the_lock_even_after_a_write_beside_it(
@@ -41,19 +38,10 @@ def test_the_lock_of_a_run_killed_with_kill_9_is_taken_over_with_a_message(tmp_p
         "import sys, time\nfrom pathlib import Path\nfrom trackforce.stages.run import campaign_lock\n"
         f"with campaign_lock(Path({str(tmp_path)!r})):\n    print('in', flush=True)\n    time.sleep(60)\n"
     )
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, cwd=ROOT)
-    try:
-        assert proc.stdout is not None and proc.stdout.readline().strip() == "in"
+    with holder_killed_after(code) as proc:
         with pytest.raises(ConfigError, match=rf"another `trackforce run` \(pid {proc.pid} "):
             with campaign_lock(tmp_path):
                 pass
-        proc.kill()
-        proc.wait()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        if proc.stdout is not None:
-            proc.stdout.close()
     assert (tmp_path / LOCK_FILE).exists()  # kill -9: nobody removed it
     said: list[str] = []
     with campaign_lock(tmp_path, said.append):
