@@ -11,9 +11,10 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ import numpy as np
 from estimator.calibration import CalibrationResult
 from estimator.correction import EQUALIZER_VERSION, Equalizer, EqualizerFit
 from estimator.models import DEFAULT_MODEL, MODELS, VehicleParams, default_params, get_model
+from ingest.ingest_key import stored_meta
 from schemas import atomic
 from schemas.errors import ConfigError, ParameterError
 
@@ -64,24 +66,65 @@ def load_vehicle(path: Path | None, model: str | None = None) -> tuple[str, Vehi
         raise ParameterError(exc.problem, file=path) from None
 
 
-def calibrated_on(path: Path, run_dir: Path) -> bool:
-    """True if the VEHICLE.toml at ``path`` was fitted on ``run_dir`` (its
-    ``[calibration] runs``, as ``calibrate`` wrote them: absolute, or relative
-    to where it ran, taken here from the current folder): that run's figures
-    with these parameters are in-sample, not a validation.  False for a file
-    without a ``[calibration]`` table, or one that cannot be read."""
+def _sources_sha256(run_dir: Path) -> list[str]:
+    """The sha256 of the raw file(s) ``run_dir`` was ingested from (its ``run.json``
+    ingest key), in order: what the run is wherever its folder is; [] if unknown."""
+    key = stored_meta(run_dir).get("ingest_key")
+    sources = key.get("sources") if isinstance(key, dict) else None
+    if not isinstance(sources, list):
+        return []
+    shas = [s.get("sha256") for s in sources if isinstance(s, dict)]
+    return [str(s) for s in shas if s] if len(shas) == len(sources) else []
+
+
+def _calibration_table(path: Path) -> dict[str, Any]:
     try:
         doc = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
-        return False
-    runs = doc.get("calibration", {}).get("runs", []) if isinstance(doc.get("calibration"), dict) else []
-    for r in runs if isinstance(runs, list) else []:
+        return {}
+    table = doc.get("calibration")
+    return table if isinstance(table, dict) else {}
+
+
+def _strings(value: object) -> list[str]:
+    return [str(v) for v in value] if isinstance(value, list) else []
+
+
+def calibration_run_dirs(path: Path) -> list[Path | None]:
+    """The run folders the VEHICLE.toml at ``path`` was fitted on, found from any
+    working folder: ``[calibration] runs_relative`` (relative to the file's own
+    folder, so a campaign moved or copied with its VEHICLE.toml still finds its
+    runs), else ``runs`` (absolute as ``calibrate`` writes them; a relative entry,
+    as older versions wrote it, is tried from the file's folder and then from the
+    current one).  None where a run is not found; [] for a file without the table."""
+    table = _calibration_table(path)
+    runs, relative = _strings(table.get("runs")), _strings(table.get("runs_relative"))
+    base = path.resolve().parent
+    found: list[Path | None] = []
+    for i, r in enumerate(runs):
+        tries = [base / relative[i]] if i < len(relative) else []
+        tries += [Path(r)] if Path(r).is_absolute() else [base / r, Path(r)]
+        tries = [Path(os.path.normpath(t)) for t in tries]
+        found.append(next((t for t in tries if t.is_dir()), None))
+    return found
+
+
+def calibrated_on(path: Path, run_dir: Path) -> bool:
+    """True if the VEHICLE.toml at ``path`` was fitted on ``run_dir``: one of its
+    :func:`calibration_run_dirs` is that folder, or the run holds the same raw
+    recording (``[calibration] run_sources_sha256``, so a run folder moved away from
+    its VEHICLE.toml is still known): that run's figures with these parameters are
+    in-sample, not a validation.  False for a file without a ``[calibration]``
+    table, or one that cannot be read."""
+    for d in calibration_run_dirs(path):
         try:
-            if os.path.samefile(str(r), run_dir):
+            if d is not None and os.path.samefile(d, run_dir):
                 return True
-        except (OSError, TypeError, ValueError):
+        except OSError:
             continue
-    return False
+    stored = _calibration_table(path).get("run_sources_sha256")
+    own = _sources_sha256(run_dir)
+    return bool(own) and isinstance(stored, list) and any(_strings(s) == own for s in stored)
 
 
 def _model_of(values: dict[str, Any], path: Path) -> str:
@@ -98,9 +141,14 @@ def _model_of(values: dict[str, Any], path: Path) -> str:
     raise ConfigError(f'parameters fit models {fits}: add model = "..." to say which', file=path)
 
 
-def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> str:
-    """The VEHICLE.toml text: model, [params], and the fit as comments and a [calibration] table."""
+def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path], out: Path | None = None) -> str:
+    """The VEHICLE.toml text: model, [params], and the fit as comments and a [calibration]
+    table.  Its runs are written absolute, relative to ``out``'s folder (where the file
+    goes; None: not written) and by the sha256 of their raw files, for
+    :func:`calibration_run_dirs` and :func:`calibrated_on` from any working folder."""
     dirs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
+    absolute = [d.resolve() for d in dirs]
+    relative = [Path(os.path.relpath(d, out.resolve().parent)).as_posix() for d in absolute] if out else []
     lines = [
         f"# vehicle parameters fitted by `trackforce calibrate` on {', '.join(map(str, dirs))}",
         f"# R {result.r_start:.4f} -> {result.r_fit:.4f}, RMSE {result.rmse_start_mm:.3f} -> {result.rmse_fit_mm:.3f} mm",
@@ -130,7 +178,11 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path]) -> s
     lines += [
         "",
         "[calibration]",
-        "runs = [" + ", ".join(f'"{d}"' for d in dirs) + "]",
+        "runs = " + _toml_strings(map(str, absolute)),
+        *(["runs_relative = " + _toml_strings(relative) + "  # from this file's folder"] if out else []),
+        "run_sources_sha256 = ["
+        + ", ".join(_toml_strings(_sources_sha256(d)) for d in absolute)
+        + "]  # each run's raw file(s): the run wherever its folder goes",
         f"r_start = {result.r_start!r}",
         f"r_fit = {result.r_fit!r}",
         f"rmse_start_mm = {result.rmse_start_mm!r}",
@@ -181,6 +233,11 @@ def load_calibrated_speeds(path: Path | None) -> tuple[float, float] | None:
     if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo <= hi):
         raise ConfigError(f"[calibration] speeds_kmh {value!r} must be 0 <= lo <= hi", file=path)
     return lo, hi
+
+
+def _toml_strings(values: Iterable[str]) -> str:
+    """A TOML array of basic strings (json's escaping is TOML's for these)."""
+    return "[" + ", ".join(json.dumps(v) for v in values) + "]"
 
 
 def _floats(values: Sequence[float]) -> str:
@@ -262,4 +319,4 @@ def equalizer_summary(fit: EqualizerFit) -> str:
 
 
 def write_vehicle(result: CalibrationResult, run_dir: Path | Sequence[Path], out: Path) -> Path:
-    return atomic.write_text(out, vehicle_toml(result, run_dir))
+    return atomic.write_text(out, vehicle_toml(result, run_dir, out))

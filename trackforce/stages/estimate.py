@@ -23,7 +23,7 @@ from ingest.run_reader import RunData
 from schemas.errors import ConfigError, ParameterError
 from schemas.tables import META_PROVENANCE, read_json_meta, schema_metadata
 from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
-from trackforce.vehicle import load_calibrated_speeds, load_equalizer, load_vehicle
+from trackforce.vehicle import calibrated_on, load_calibrated_speeds, load_equalizer, load_vehicle
 
 #: ``estimate --streaming`` holds each bin back by this much unless told (``--lookahead``;
 #: 0: the causal stream); chosen by the worst case over the dev seeds (docs/estimator.md
@@ -194,7 +194,10 @@ def estimate_run(
             **(profile.config.to_dict() | {"line_hz": profile.line_hz}),
             params=params.to_dict(),
             odometry=odo_source,
-            params_file=str(params_path) if params_path else None,
+            params_file=str(params_path.resolve()) if params_path else None,
+            # decided here, where both folders are at hand: the report's in-sample mark
+            # holds after the campaign (or the VEHICLE.toml) moves
+            calibration_run=bool(params_path) and calibrated_on(params_path, run_dir),
             streaming=streaming,
             chunk_s=chunk_s if streaming else None,
             lookahead=None if not streaming or lookahead is None else lookahead.__dict__,

@@ -39,6 +39,14 @@ def report_run(run_dir: Path, figures: bool = True, limits: TrackLimits | None =
         return _report_run(run_dir, figures, limits)
 
 
+def _calibration_run(par: dict[str, Any], run_dir: Path) -> bool:
+    """The estimate's own mark (it had the VEHICLE.toml and the run at hand); for a
+    profile estimated before the mark was kept, the VEHICLE.toml looked up again."""
+    if isinstance(par.get("calibration_run"), bool):
+        return bool(par["calibration_run"])
+    return bool(par.get("params_file")) and calibrated_on(Path(par["params_file"]), run_dir)
+
+
 def _report_run(run_dir: Path, figures: bool, limits: TrackLimits | None) -> dict[str, Any]:
     p = load_profile(run_dir)
     par = p.estimate_step
@@ -53,7 +61,7 @@ def _report_run(run_dir: Path, figures: bool, limits: TrackLimits | None) -> dic
         "params_source": Path(par["params_file"]).name if par.get("params_file") else "defaults",
         # the parameters were fitted on this very run: its figures are in-sample (the paper's
         # Table 4 marks its run 1 "calibration")
-        "calibration_run": bool(par.get("params_file")) and calibrated_on(Path(par["params_file"]), run_dir),
+        "calibration_run": _calibration_run(par, run_dir),
         "length_m": float(p.chainage_m[-1] - p.chainage_m[0]) if p.chainage_m.size else 0.0,
         "speed_kmh_mean": float(np.nanmean(p.speed_mps[valid]) * 3.6) if valid.any() else float("nan"),
         "masked_share": float(1 - valid.mean()) if valid.size else 1.0,
