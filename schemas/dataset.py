@@ -200,6 +200,26 @@ RUN_FIELDS: list[pa.Field] = [
     field("n_unassessed", pa.int64(), "", description="masked stretches (rows of unassessed)"),
     field("unassessed_m", pa.float64(), "m", description="their total length"),
     field("n_sections_not_graded", pa.int64(), "", description="sections with status not_graded"),
+    field(
+        "calibration_run",
+        pa.bool_(),
+        "",
+        description="true: the parameters were fitted on this run (its figures are in-sample)",
+    ),
+    field("calibrated_kmh_min", pa.float64(), "km/h", description="the speeds the calibration fitted D1 at"),
+    field("calibrated_kmh_max", pa.float64(), "km/h"),
+    field(
+        "outside_calibration_share",
+        pa.float64(),
+        "",
+        description="of the assessed profile, outside calibrated_kmh_min..max (NULL: not known)",
+    ),
+    field(
+        "calibration_notes",
+        pa.string(),
+        "",
+        description="that share, the estimate's and calibrate's warnings",
+    ),
 ]
 
 

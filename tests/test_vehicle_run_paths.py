@@ -41,6 +41,7 @@ def test_calibration_runs_are_found_from_another_folder_and_after_a_move(
     assert cal["runs"] == [str((camp / "runs" / "a160").resolve())]
     assert cal["runs_relative"] == ["../runs/a160"]
     assert len(cal["run_sources_sha256"]) == 1 and len(cal["run_sources_sha256"][0][0]) == 64
+    assert isinstance(cal["warnings"], list)  # calibrate's own, for the report (test_calibration_notes_*)
 
     # estimate and report from another folder, with relative paths again
     elsewhere = tmp_path / "elsewhere"

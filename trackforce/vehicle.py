@@ -193,6 +193,9 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path], out:
         f"at_bound = {result.at_bound!r}".replace("'", '"'),
         f"interval_factors = {[result.interval_factors[p] for p in (68, 95)]!r}  # x the local sd of log(value)",
         f"competing_modes = {len(result.modes)}  # other optima as good within the 95 % level; the intervals hold them",
+        "warnings = "
+        + _toml_strings(result.warnings())
+        + "  # calibrate's; estimate carries them to the report",
     ]
     lines += [f"# {m.describe()}" for m in result.modes]
     for p in (68, 95):  # the calibrated intervals as data (docs/accuracy.md "Uncertainties")
@@ -213,6 +216,14 @@ def calibrated_speeds_kmh(result: CalibrationResult) -> tuple[float, float]:
     if not ends:
         return float("nan"), float("nan")
     return float(min(ends)), float(max(ends))
+
+
+def load_calibration_warnings(path: Path | None) -> list[str]:
+    """``[calibration] warnings`` of a VEHICLE.toml: what ``calibrate`` warned about
+    these parameters ([]: no file, none, or a file written before they were kept)."""
+    if path is None:
+        return []
+    return _strings(_calibration_table(path).get("warnings"))
 
 
 def load_calibrated_speeds(path: Path | None) -> tuple[float, float] | None:

@@ -180,3 +180,22 @@ def load_profile(run_dir: Path) -> ProfileTable:
         col("time_ns"),
         col("masked_estimate_mm") if "masked_estimate_mm" in t.column_names else None,
     )
+
+
+def calibration_notes(par: dict[str, Any]) -> list[str]:
+    """What the estimate says about its calibration (its ``estimate`` provenance step
+    ``par``), for the report, the replay and the export: the share of the assessed
+    profile outside the speeds the calibration fitted D1 at, the estimate's
+    outside-calibration warning and the warnings ``calibrate`` gave about these
+    parameters (unidentified ones that matter at other speeds).  [] when none apply."""
+    out: list[str] = []
+    kmh, share = par.get("calibrated_kmh"), par.get("outside_calibration_share")
+    if isinstance(kmh, list) and len(kmh) == 2 and isinstance(share, int | float):
+        out.append(
+            f"{share:.1%} of the assessed profile ran outside the {kmh[0]:.0f}-{kmh[1]:.0f} km/h "
+            "the calibration fitted D1 at"
+        )
+    if isinstance(par.get("speed_range_warning"), str):
+        out.append(f"estimate: {par['speed_range_warning']}")
+    out += [f"calibrate: {w}" for w in par.get("calibration_warnings") or [] if isinstance(w, str)]
+    return out

@@ -23,7 +23,13 @@ from ingest.run_reader import RunData
 from schemas.errors import ConfigError, ParameterError
 from schemas.tables import META_PROVENANCE, read_json_meta, schema_metadata
 from trackforce.stages.common import PROFILE_FILE, RunInputs, load_inputs
-from trackforce.vehicle import calibrated_on, load_calibrated_speeds, load_equalizer, load_vehicle
+from trackforce.vehicle import (
+    calibrated_on,
+    load_calibrated_speeds,
+    load_calibration_warnings,
+    load_equalizer,
+    load_vehicle,
+)
 
 #: ``estimate --streaming`` holds each bin back by this much unless told (``--lookahead``;
 #: 0: the causal stream); chosen by the worst case over the dev seeds (docs/estimator.md
@@ -205,6 +211,8 @@ def estimate_run(
             masked_share=profile.masked_share,
             calibrated_kmh=None if cal_kmh is None else list(cal_kmh),
             outside_calibration_share=None if outside is None else sum(outside),
+            calibration_warnings=load_calibration_warnings(params_path),
+            speed_range_warning=warning,  # also in notes; alone here for the report and the export
             notes=profile.notes + ([eq_note] if eq_note else []),
         )
     ]

@@ -25,7 +25,7 @@ from schemas.dataset import table_schema
 from schemas.errors import InputFileError
 from schemas.limits import TrackLimits
 from schemas.version import TRACKFORCE_VERSION
-from trackforce.stages.common import PROFILE_FILE, ProfileTable, load_profile
+from trackforce.stages.common import PROFILE_FILE, ProfileTable, calibration_notes, load_profile
 from trackforce.stages.export_dataset import UNKNOWN, RunExport
 
 
@@ -184,6 +184,7 @@ def export_run(run_dir: Path, limits: TrackLimits, campaign_id: str, exported_at
     sections, defects, gaps = a.sections, a.defects, a.unassessed
     metrics = _metrics(run_dir, ref, est, step_m)
     v = valid & np.isfinite(est)
+    cal_kmh = par.get("calibrated_kmh") if isinstance(par.get("calibrated_kmh"), list) else None
     runs_row = {
         "campaign": campaign_id,
         "direction": str(info.get("direction", "increasing")),
@@ -210,6 +211,11 @@ def export_run(run_dir: Path, limits: TrackLimits, campaign_id: str, exported_at
         "n_unassessed": len(gaps),
         "unassessed_m": float(gaps.length_m.sum()),
         "n_sections_not_graded": sum(st == "not_graded" for st in sections.status),
+        "calibration_run": par.get("calibration_run"),
+        "calibrated_kmh_min": cal_kmh[0] if cal_kmh else None,
+        "calibrated_kmh_max": cal_kmh[1] if cal_kmh else None,
+        "outside_calibration_share": par.get("outside_calibration_share"),
+        "calibration_notes": "\n".join(calibration_notes(par)) or None,
     }
     schema = table_schema("runs")
     runs = pa.Table.from_pylist(

@@ -17,7 +17,14 @@ from estimator.metrics import compare
 from schemas import atomic
 from schemas.errors import InputFileError
 from schemas.limits import TrackLimits, load_limits
-from trackforce.stages.common import METRICS_FILE, PROFILE_FILE, Echo, load_profile, run_locked
+from trackforce.stages.common import (
+    METRICS_FILE,
+    PROFILE_FILE,
+    Echo,
+    calibration_notes,
+    load_profile,
+    run_locked,
+)
 from trackforce.stages.report_html import (
     REPORT_FILE,
     analyse_run,
@@ -67,6 +74,9 @@ def _report_run(run_dir: Path, figures: bool, limits: TrackLimits | None) -> dic
         "masked_share": float(1 - valid.mean()) if valid.size else 1.0,
         # the assessed share run outside the speeds the calibration fitted D1 at (None: not known)
         "outside_calibration_share": par.get("outside_calibration_share"),
+        "calibrated_kmh": par.get("calibrated_kmh"),  # the speeds it fitted D1 at (None: not known)
+        # that share, the estimate's notes and calibrate's warnings, as sentences
+        "calibration_notes": calibration_notes(par),
         "has_reference": bool(np.isfinite(p.reference_mm).any()),
         "streaming": bool(par.get("streaming", False)),
         "delay_m": float(par.get("delay_m", 0.0) or 0.0),

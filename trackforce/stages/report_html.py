@@ -23,7 +23,7 @@ from estimator.unassessed import REASONS, Unassessed
 from schemas.errors import ParameterError
 from schemas.limits import TrackLimits
 from schemas.version import TRACKFORCE_VERSION
-from trackforce.stages.common import METRICS_FILE, ProfileTable
+from trackforce.stages.common import METRICS_FILE, ProfileTable, calibration_notes
 from trackforce.stages.export_tables import assess
 from trackforce.stages.report_summary import RunSummary
 from viz.figures import SectionSD
@@ -473,6 +473,7 @@ def write_run_report(a: RunAnalysis, limits: TrackLimits, summary: RunSummary | 
         candidates=_worst([s], WORST_CANDIDATES, candidates=True),
         unassessed=_unassessed_rows(a),
         provenance=[(a.run_id, _provenance(s, limits))],
+        warnings=calibration_notes(s.estimate_step.get("parameters", {})),
         limits_example=limits.example,
         limits_source=limits.source,
         notes=[]
@@ -509,7 +510,9 @@ def write_campaign_report(
         ]
         if missing
         else []
-    )
+    ) + [
+        f"{a.run_id}: {n}" for a in analyses for n in calibration_notes(a.estimate_step.get("parameters", {}))
+    ]
     doc = ReportDoc(
         title=f"trackforce report: campaign {campaign.resolve().name}",
         warnings=notes,

@@ -24,7 +24,14 @@ from ingest.channel_map import FORCE_CHANNELS
 from ingest.run_reader import RunData, load_gnss, load_run
 from schemas.errors import InputFileError, ParameterError
 from schemas.limits import TrackLimits
-from trackforce.stages.common import METRICS_FILE, PROFILE_FILE, ProfileTable, load_profile, run_inputs
+from trackforce.stages.common import (
+    METRICS_FILE,
+    PROFILE_FILE,
+    ProfileTable,
+    calibration_notes,
+    load_profile,
+    run_inputs,
+)
 from trackforce.stages.export_tables import assess
 from viz.replay.content import (
     DefectList,
@@ -108,6 +115,8 @@ def _document(
                 lines.append(f"| {key} | {v:.4g} |" if isinstance(v, float) else f"| {key} | {v} |")
     else:
         lines += ["", "_no metrics.json: run `trackforce report` for the error figures_"]
+    if cal := calibration_notes(par):  # what a user must know before trusting the estimate
+        lines += ["", "## Calibration", ""] + [f"- **warning**: {n}" for n in cal]
     if notes:
         lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
     lines += ["", "## Provenance", ""]
