@@ -15,13 +15,14 @@ import json
 import os
 import shutil
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import pyarrow.parquet as pq
 
 from ingest.assemble import assemble
-from ingest.channel_map import ChannelMap
+from ingest.channel_map import FORCE_CHANNELS, ChannelMap
 from ingest.file_join import FileJoin
 from ingest.force_clock import check_clocks, onto_force_clock
 from ingest.ingest_key import RUN_JSON
@@ -53,6 +54,37 @@ def _check_losses(raw: RawSource, best_effort: bool, warnings: list[str]) -> Non
             warnings.append(f"best effort: {loss}")
 
 
+ODOMETRY_CHANNELS = ("tacho", "odometer", "speed")
+
+
+def _without_lost(raw: RawSource, cmap: ChannelMap, warnings: list[str]) -> ChannelMap:
+    """``cmap`` without the channels whose columns the damage took entirely
+    (``raw.lost``), each said in ``warnings``; a wheel force, or the last source of
+    odometry, is needed: its loss is refused, naming it."""
+    gone = {
+        name: spec
+        for name, spec in cmap.channels.items()
+        if spec.column in raw.lost.get(spec.group or spec.topic or cmap.group or cmap.topic or "", [])
+    }
+    if not gone:
+        return cmap
+    left = {k: v for k, v in cmap.channels.items() if k not in gone}
+    needed = [k for k in gone if k in FORCE_CHANNELS]
+    if needed or not any(k in left for k in ODOMETRY_CHANNELS):
+        name = needed[0] if needed else next(k for k in gone if k in ODOMETRY_CHANNELS)
+        raise InputFileError(
+            f"column '{gone[name].column}' has no sample before the cut (truncated file): "
+            "the run cannot be made without it",
+            file=raw.path,
+            channel=name,
+        )
+    for name, spec in gone.items():
+        note = f"best effort: channel '{name}' (column '{spec.column}') left out: no sample before the cut"
+        if note not in warnings:
+            warnings.append(note)
+    return replace(cmap, channels=left)
+
+
 def _read_into(
     folder: Path,
     chunks: Chunks,
@@ -63,12 +95,14 @@ def _read_into(
     progress: Progress | None,
     write_mcap: bool,
     best_effort: bool,
-) -> tuple[RunSink, dict[str, int]]:
+) -> tuple[RunSink, dict[str, int], ChannelMap]:
     """Stream every chunk into a :class:`RunSink` in ``folder``; read again
     from the start, with the wider type, when a column's inferred type did
-    not hold (``RetypeNeeded``).  ``chunks`` yields ``(raw, fraction, i)``, ``i``
+    not hold (``RetypeNeeded``); with ``best_effort``, without the channels the damage
+    took entirely (:func:`_without_lost`: the map used is returned).  ``chunks`` yields ``(raw, fraction, i)``, ``i``
     the index in ``sources`` of the file the chunk comes from (:class:`ingest.file_join.FileJoin`)."""
     source = sources[0]
+    asked = cmap
     type_hints: dict[str, Any] = {}
     for _attempt in range(64):
         for p in folder.iterdir():  # what an abandoned attempt wrote
@@ -81,6 +115,8 @@ def _read_into(
             for raw, fraction, part in chunks(type_hints):
                 if not isinstance(raw, Recording):
                     _check_losses(raw, best_effort, sink.warnings)
+                    if raw.lost:
+                        cmap = _without_lost(raw, asked, sink.warnings)
                     groups = (groups or set()) | set(raw.groups)
                 rec = (
                     raw
@@ -113,7 +149,7 @@ def _read_into(
             folder, sink.stats, cmap, MAIN_TABLE, sink.source_file or source.name
         )
         sink.warnings.extend(notes)
-        return sink, counts
+        return sink, counts, cmap
     raise InputFileError("column types do not settle", file=source.name)  # pragma: no cover
 
 
@@ -184,7 +220,7 @@ def write_streamed(
     prov = [step("ingest", **files, channel_map=map_ref)]
     try:
         with atomic_dir(run_dir, replace=force) as tmp:
-            sink, counts = _read_into(
+            sink, counts, cmap = _read_into(
                 tmp, chunks, cmap, sources, run_meta, prov, progress, write_mcap, best_effort
             )
             motion = _motion(tmp, sink, cmap)

@@ -33,9 +33,10 @@ def _case(
     raw: bytes | None = None,
     map_edit: tuple[str, str] | None = None,
     ref: bytes | None = None,
+    extra: tuple[str, ...] = (),
 ) -> tuple[int, str, Path]:
     work = tmp / "in"
-    work.mkdir()
+    work.mkdir(parents=True)
     name = RAW[fmt]
     (work / name).write_bytes(raw if raw is not None else (sim / name).read_bytes())
     text = (sim / "channels.toml").read_text()
@@ -57,6 +58,7 @@ def _case(
             "--run-id",
             "bad",
             "--quiet",
+            *extra,
         ],
     )
     return result.exit_code, result.output, campaign
@@ -114,7 +116,10 @@ def test_truncated_tdms_keeps_the_complete_samples_and_says_so(sims: dict[str, P
     seg = tmp_path / "seg.tdms"
     _segmented_tdms(sims["tdms"], seg, 10)
     full = seg.read_bytes()
-    code, output, campaign = _case(tmp_path, sims["tdms"], "tdms", raw=full[: int(len(full) * 0.95)])
+    cut = full[: int(len(full) * 0.95)]
+    code, output, campaign = _case(tmp_path / "strict", sims["tdms"], "tdms", raw=cut)
+    assert code == 2 and "truncated" in output and "--best-effort" in output and not campaign.exists()
+    code, output, campaign = _case(tmp_path, sims["tdms"], "tdms", raw=cut, extra=("--best-effort",))
     assert code == 0, output
     run = campaign / "runs" / "bad"
     meta = json.loads((run / "run.json").read_text())
@@ -137,7 +142,7 @@ def test_truncated_mdf4_is_refused(frac: float, sims: dict[str, Path], tmp_path:
     full = (sims["mdf4"] / RAW["mdf4"]).read_bytes()
     _expect_refused(
         *_case(tmp_path, sims["mdf4"], "mdf4", raw=full[: int(len(full) * frac)]),
-        ["recording.mf4", "truncated or damaged"],
+        ["recording.mf4", "truncated"],
     )
 
 

@@ -103,12 +103,20 @@ def damage(data: bytes, rng: np.random.Generator) -> tuple[bytes, str]:
     return bytes(raw), ", ".join(what)
 
 
-def _csv_rows(text: bytes) -> int | None:
-    """Data lines of a CSV text (None where quotes make line counting no oracle)."""
+def _csv_rows(text: bytes, best_effort: bool = False) -> int | None:
+    """Data lines of a CSV text (None where quotes make line counting no oracle);
+    ``best_effort``: without a last line cut short (no line end, fewer fields than
+    the header), which best effort leaves out."""
     if b'"' in text:
         return None
     lines = [ln for ln in re.split(rb"\r\n|\r|\n", text) if ln.strip()]
-    return max(0, len(lines) - 1)
+    cut_short = (
+        best_effort
+        and len(lines) > 1
+        and not text.endswith((b"\n", b"\r"))
+        and lines[-1].count(b",") < lines[0].count(b",")
+    )
+    return max(0, len(lines) - 1 - cut_short)
 
 
 def _mcap_messages(path: Path, topic: str) -> int:
@@ -160,11 +168,13 @@ class Layout:
         """The most rows of the force table a file cut at byte ``k`` can hold."""
         if not self.itemsizes[0]:  # MDF4: whole data blocks before k, summed
             return sum(rows for start, end, rows in self.blocks if end <= k)
-        # TDMS, one segment, channels one after another: the rows every channel has
-        return min(
+        # TDMS, one segment, channels one after another: the rows every channel that has
+        # any holds (the ones the cut left empty are lost, said so)
+        held = [
             max(0, min(rows, (k - start) // size))
             for (start, _e, rows), size in zip(self.blocks, self.itemsizes, strict=True)
-        )
+        ]
+        return min((n for n in held if n > 0), default=0)
 
     def only_samples(self, offsets: list[int]) -> bool:
         return all(any(a <= i < b for a, b in self.samples) for i in offsets)
@@ -264,7 +274,9 @@ def run_case(fmt: Format, original: tuple, seed: int, tmp: Path) -> None:
     raw.write_bytes(damaged)
     (case / "map.toml").write_text(map_text)
     args = ["ingest", str(raw), "--map", str(case / "map.toml"), "--out", str(case / "camp"), "--quiet"]
-    label = f"{fmt} seed {seed} ({what})"
+    best_effort = (seed // 2) % 2 == 1  # seeds 2, 3, 6, 7, ...: what can be read, with warnings
+    args += ["--best-effort"] if best_effort else []
+    label = f"{fmt} seed {seed} ({what}){' --best-effort' if best_effort else ''}"
     with _deadline(CASE_TIMEOUT_S, label):
         res = CliRunner().invoke(app, args)
     out = res.output
@@ -276,7 +288,7 @@ def run_case(fmt: Format, original: tuple, seed: int, tmp: Path) -> None:
     meta = json.loads((case / "camp" / "runs" / raw.stem / "run.json").read_text())
     rows = meta["tables"]["recording"]["rows"]
     if fmt == "csv":
-        expected = _csv_rows(damaged)
+        expected = _csv_rows(damaged, best_effort)
         assert expected is None or rows == expected, f"{label}: {rows} rows, the file holds {expected}"
     elif fmt == "mcap":
         expected = _mcap_messages(raw, "/iws")
@@ -353,7 +365,8 @@ def test_the_layout_oracle_knows_where_the_rows_are(
     """The oracle's own check: its blocks hold the force group's samples where
     the format's library (on the undamaged file) says they are, and a file
     cut halfway through the force group's last channel / data holds what the
-    oracle says: TDMS keeps exactly those rows, MDF4 none."""
+    oracle says: TDMS keeps exactly those rows with ``--best-effort`` (refused
+    without), MDF4 none."""
     from conftest import RAW_NAME
 
     data, map_text, n_rows, layout, gnss = originals[fmt]
@@ -388,6 +401,8 @@ def test_the_layout_oracle_knows_where_the_rows_are(
     args = ["ingest", str(raw), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "c"), "--quiet"]
     res = CliRunner().invoke(app, args)
     if fmt == "tdms":
+        assert res.exit_code == 2 and "truncated" in res.output, res.output  # damaged: refused
+        res = CliRunner().invoke(app, [*args, "--best-effort"])
         assert res.exit_code == 0, res.output
         meta = json.loads((tmp_path / "c" / "runs" / raw.stem / "run.json").read_text())
         assert meta["tables"]["recording"]["rows"] == layout.rows_before(cut)

@@ -58,6 +58,9 @@ class RawSource:
     # (group, expected and found counts): the caller refuses the file, or
     # with best effort asked for, ingests the rest and keeps them as warnings
     losses: list[str] = field(default_factory=list)
+    # columns the damage took entirely (no sample before a cut), by group: with best
+    # effort the channels mapped to them are left out of the run, each said in a loss
+    lost: dict[str, list[str]] = field(default_factory=dict)
 
 
 class Reader(Protocol):
@@ -119,7 +122,9 @@ def concat_chunks(chunks: list[RawSource]) -> RawSource:
         )
     warnings = list(dict.fromkeys(w for c in chunks for w in c.warnings))
     losses = list(dict.fromkeys(w for c in chunks for w in c.losses))
-    return RawSource(first.path, first.format, groups, warnings, dict(chunks[-1].attributes), losses)
+    return RawSource(
+        first.path, first.format, groups, warnings, dict(chunks[-1].attributes), losses, dict(first.lost)
+    )
 
 
 def _first_bad_line(

@@ -18,7 +18,10 @@ from __future__ import annotations
 
 import gc
 import logging
+import shutil
+import struct
 import sys
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -170,6 +173,130 @@ def _open(mdf_class, path: Path):
     raise InputFileError(f"not a readable MDF file (truncated or damaged: {problem})", file=path)
 
 
+UNFINALISED = b"UnFinMF "
+
+
+def _u64(f: Any, at: int, size: int) -> int | None:
+    if at < 0 or at + 8 > size:
+        return None
+    f.seek(at)
+    return int(struct.unpack("<Q", f.read(8))[0])
+
+
+def _data_blocks(path: Path) -> tuple[int, list[tuple[int, int]], bool] | None:
+    """Of an MDF 4.x file, read without asammdf: (file size, [(address, declared
+    length) of each data group's DT block], True if the first data group's
+    description lies within the file).  None: not MDF 4, or not this simple layout."""
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        head = f.read(64)
+        if len(head) < 64 or head[:8] not in MAGICS or not head[8:12].startswith(b"4."):
+            return None
+        dg = _u64(f, 64 + 24, size)  # HD: hd_dg_first
+        if dg is None or dg == 0 or dg + 64 > size:
+            return size, [], False
+        blocks = []
+        for _ in range(10_000):
+            data = _u64(f, dg + 24 + 16, size)  # DG: dg_data
+            if data and data + 24 <= size:
+                f.seek(data)
+                if f.read(4) == b"##DT":
+                    blocks.append((data, _u64(f, data + 8, size) or 0))
+            nxt = _u64(f, dg + 24, size)
+            if not nxt or nxt + 64 > size:
+                break
+            dg = nxt
+        return size, blocks, True
+
+
+def _unfinalised_copy(path: Path, folder: Path) -> Path | None:
+    """A copy of a cut MDF 4 file in ``folder`` marked unfinalised (cycle counters to
+    update), its data blocks that run past the end shortened to it, so that asammdf
+    counts the whole records the file holds, as for a file its logger did not close;
+    None where the cut took the file's description (nothing can be read)."""
+    layout = _data_blocks(path)
+    if layout is None or not layout[2]:
+        return None
+    size, blocks, _ = layout
+    past = [(at, n) for at, n in blocks if at + n > size]
+    if not past:
+        return None
+    out = folder / path.name
+    shutil.copyfile(path, out)
+    with out.open("r+b") as f:
+        for at, _n in past:
+            f.seek(at + 8)
+            f.write(struct.pack("<Q", size - at))
+        f.seek(0)
+        f.write(UNFINALISED)
+        f.seek(60)  # id_unfin_flags
+        f.write(struct.pack("<H", 0x1))  # update the CG cycle counters
+    return out
+
+
+def _cycle_counts(mdf: Any) -> list[int]:
+    out = []
+    for g in mdf.groups:
+        try:
+            out.append(int(g.channel_group.cycles_nr))
+        except (AttributeError, TypeError, ValueError):
+            out.append(0)
+    return out
+
+
+def _declared_counts(path: Path) -> list[int] | None:
+    """Each channel group's cycle count as the file's CG blocks state it, in the file's
+    order (that of asammdf's groups); None where the blocks cannot be followed."""
+    size = path.stat().st_size
+    out: list[int] = []
+    with path.open("rb") as f:
+        dg = _u64(f, 64 + 24, size)
+        for _ in range(10_000):
+            if not dg or dg + 64 > size:
+                return out
+            cg = _u64(f, dg + 24 + 8, size)  # dg_cg_first
+            for _ in range(10_000):
+                if not cg or cg + 104 > size:
+                    break
+                n = _u64(f, cg + 24 + 48 + 8, size)  # cg_cycle_count
+                if n is None:
+                    return None
+                out.append(n)
+                cg = _u64(f, cg + 24, size)
+            dg = _u64(f, dg + 24, size)
+    return None
+
+
+def _cut_loss(
+    plans: list[tuple[int, str, Any, int]],
+    whole: dict[int, tuple[np.ndarray, dict[str, np.ndarray], dict[str, str]]],
+    declared: list[int] | None,
+    path: Path,
+) -> str:
+    """What a cut file (``declared``: its own counts) or an unfinalised one (None) lost,
+    per channel group: the records read, to what time, and the records and seconds lost
+    where the file says how many it had."""
+    parts = []
+    for gi, gname, _picks, n in plans:
+        master = whole[gi][0]
+        step = float(np.median(np.diff(master))) if master.size > 1 else float("nan")
+        part = f"channel group '{gname}' {n} records read (to {master[-1]:.3f} s)" if master.size else gname
+        if declared is not None and gi < len(declared) and declared[gi] > n:
+            lost = declared[gi] - n
+            part += f", {lost} of its {declared[gi]} lost" + (
+                f" ({lost * step:.3f} s)" if np.isfinite(step) else ""
+            )
+        parts.append(part)
+    if declared is None:
+        return (
+            "unfinalised file (its logger did not close it: stopped or killed mid-write; a last "
+            "record cut short, if any, is dropped): "
+            + "; ".join(parts)
+            + "; what it recorded after is not in the file"
+        )
+    return f"file truncated at byte {path.stat().st_size}: " + "; ".join(parts)
+
+
 def _records_held(group: Any) -> int | None:
     """Whole records the group's data blocks hold (uncompressed size / record
     size); None where that cannot be told (several groups share the blocks)."""
@@ -195,9 +322,28 @@ def iter_read(
     if path.stat().st_size == 0:
         raise InputFileError("file is empty", file=path)
     logging.getLogger("asammdf").setLevel(logging.CRITICAL)  # it logs and then raises; we report once
-    mdf = _open(MDF, path)
-    warnings: list[str] = []
     losses: list[str] = []
+    with path.open("rb") as f:
+        head = f.read(64)
+    declared: list[int] | None = None  # the cut file's own record counts, where it was repaired
+    try:
+        mdf = _open(MDF, path)
+    except InputFileError:
+        layout = _data_blocks(path)
+        if layout is not None and not layout[2]:
+            raise InputFileError(
+                "truncated MDF file: its channel descriptions (written after the data, as asammdf's "
+                "save does) lie past the cut at byte "
+                f"{layout[0]}: nothing in it can be read",
+                file=path,
+            ) from None
+        with tempfile.TemporaryDirectory(prefix=".trackforce-mdf-") as tmp:
+            copy = _unfinalised_copy(path, Path(tmp))
+            if copy is None:
+                raise
+            mdf = _open(MDF, copy)  # asammdf works on its own copy of an unfinalised file
+        declared = _declared_counts(path)
+    warnings: list[str] = []
     try:
         plans = []  # (group index, name, picks, cycles)
         text_tables: dict[str, dict[str, object]] = {}
@@ -301,6 +447,8 @@ def iter_read(
             whole[gi] = (master, cols_g, units_g)
         if text_tables:
             attrs["mdf_text_tables"] = text_tables
+        if declared is not None or head[:8] == UNFINALISED:
+            losses.append(_cut_loss(plans, whole, declared, path))
         for k in range(k_chunks):
             groups: dict[str, RawGroup] = {}
             for gi, gname, _picks, n in plans:

@@ -6,9 +6,10 @@ length, named ``GROUP[n=LEN]``, so that nothing is cut or resampled.  A group
 whose channels carry ``wf_increment`` gets a clock from ``wf_start_time`` /
 ``wf_start_offset`` / ``wf_increment`` (used when the map names no time
 column).  Timestamp channels become exact int64 ns.  A truncated file (last
-segment incomplete, which npTDMS reports and reads up to the end) is cut to
-the samples every channel of a group has, and the cut is reported in the
-run's warnings.
+segment incomplete, which npTDMS reports and reads up to the end) is damaged:
+a loss (refused unless best effort), which keeps the samples every channel of
+a group that has any holds; channels the cut left empty (a single-segment file
+holds its channels one after the other) are lost, and said so.
 """
 
 from __future__ import annotations
@@ -239,7 +240,9 @@ def iter_read(
             raise InputFileError(f"not a readable TDMS file: {exc}", file=path) from None
         truncated = any("less data than expected" in m or "not a multiple" in m for m in collect.messages)
         warnings = [f"npTDMS: {m}" for m in collect.messages]
-        plans = _plan(tdms, truncated, warnings, path)
+        losses: list[str] = []
+        lost: dict[str, list[str]] = {}
+        plans = _plan(tdms, truncated, losses, lost, path)
         if not plans:
             raise InputFileError(
                 "TDMS file holds no channel data" + (" (truncated)" if truncated else ""), file=path
@@ -287,7 +290,15 @@ def iter_read(
                     time_unit=tunits,
                 )
             yield (
-                RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs),
+                RawSource(
+                    path=path,
+                    format=name,
+                    groups=groups,
+                    warnings=warnings,
+                    attributes=attrs,
+                    losses=losses,
+                    lost=lost,
+                ),
                 (k + 1) / k_chunks,
             )
     finally:
@@ -295,37 +306,68 @@ def iter_read(
         log_manager.console_handler.setLevel(console_level)
 
 
+def _seconds(chans: list, n: int) -> str:
+    """``n`` samples of a group as seconds, where its channels carry ``wf_increment``."""
+    for ch in chans:
+        try:
+            inc = float(ch.properties.get("wf_increment", "nan"))
+        except (TypeError, ValueError):
+            continue
+        if np.isfinite(inc) and inc > 0:
+            return f" ({n * inc:.3f} s)"
+    return ""
+
+
+def _truncated_group(g: Any, chans: list, losses: list[str], lost: dict[str, list[str]]) -> int:
+    """The samples per channel a group of a truncated file keeps: the length every
+    channel that has any holds.  Channels with none (a single-segment file is laid
+    out channel after channel: a cut leaves the last ones empty) are lost entirely;
+    what is lost is said in ``losses`` (group, channels, samples and seconds)."""
+    lengths = {ch.name: len(ch) for ch in chans}
+    held = [ch for ch in chans if len(ch) > 0]
+    gone = [ch.name for ch in chans if len(ch) == 0]
+    if not held:
+        lost[g.name] = gone
+        losses.append(
+            f"file truncated: group '{g.name}' has no sample before the cut (lost: {', '.join(gone)})"
+        )
+        return 0
+    cut, longest = min(len(ch) for ch in held), max(lengths.values())
+    if gone or cut < longest:
+        lost[g.name] = gone
+        short = [f"{n}={k}" for n, k in lengths.items() if 0 < k < longest]
+        losses.append(
+            f"file truncated: group '{g.name}' kept {cut} samples per channel{_seconds(chans, cut)} of the "
+            f"{longest}{_seconds(chans, longest)} its longest channel holds"
+            + (f"; cut short: {', '.join(short)}" if short else "")
+            + (f"; lost entirely: {', '.join(gone)}" if gone else "")
+        )
+    return cut
+
+
 def _plan(
-    tdms: Any, truncated: bool, warnings: list[str], path: Path
+    tdms: Any, truncated: bool, losses: list[str], lost: dict[str, list[str]], path: Path
 ) -> list[tuple[str, list, int, tuple[np.ndarray, str] | None]]:
-    """(raw group name, channels, rows, (clock, what it is) or None) for every raw group."""
+    """(raw group name, channels, rows, (clock, what it is) or None) for every raw group;
+    of a truncated file, the samples every channel with any has (:func:`_truncated_group`)."""
     plans = []
     for g in tdms.groups():
         outer = [dict(g.properties), dict(tdms.properties)]
         chans = g.channels()
         if not chans:
             continue
-        lengths = {len(ch) for ch in chans}
-        cut = None
-        if truncated and len(lengths) > 1:
-            cut = min(lengths)
-            warnings.append(
-                f"file truncated: group '{g.name}' kept {cut} samples per channel (the length every channel has; "
-                + ", ".join(f"{ch.name}={len(ch)}" for ch in chans)
-                + ")"
-            )
         by_len: dict[int, list] = {}
-        for ch in chans:
-            by_len.setdefault(cut if cut is not None else len(ch), []).append(ch)
+        if truncated:
+            cut = _truncated_group(g, chans, losses, lost)
+            by_len = {cut: [ch for ch in chans if len(ch) > 0]} if cut else {}
+        else:
+            for ch in chans:
+                by_len.setdefault(len(ch), []).append(ch)
         # the largest set keeps the group's own name; others are named by length
         ordered = sorted(by_len.items(), key=lambda kv: (-len(kv[1]), -kv[0]))
         for k, (n, items) in enumerate(ordered):
             gname = g.name if k == 0 else f"{g.name}[n={n}]"
             if n == 0:
-                if truncated:
-                    warnings.append(
-                        f"file truncated: group '{g.name}' channels {[c.name for c in items]} have no samples"
-                    )
                 continue
             clock = None
             for ch in items:

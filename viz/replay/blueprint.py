@@ -50,6 +50,12 @@ WHOLE_RUN = rrb.archetypes.TimeAxis(
     view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
 )
 
+# Rerun 0.41's timelines are integer sequences (or times) without a unit of their own
+# (rerun-io/rerun#7290, #7463): the x axis reads "#12 010 500", chainage in mm; each plot
+# along the line says so in its name, the main one with how to read it
+X_MM = "x: chainage mm"
+X_MM_READ = "x: chainage mm (#12 010 500 = km 12+010.5)"
+
 REPLAY_WINDOW = Window(150.0, 250.0)
 # live: the estimate appears behind the vehicle (the cursor follows the vehicle)
 LIVE_WINDOW = Window(350.0, 50.0)
@@ -84,25 +90,25 @@ def blueprint(band: str = "D1", *, live: bool = False) -> rrb.Blueprint:
     along = rrb.Vertical(
         _series(
             "/profile",
-            f"Longitudinal level {band} [mm]: measured, estimated, mask, defects",
+            f"Longitudinal level {band} [mm] · {X_MM_READ}: measured, estimated, mask, defects",
             w,
             ["$origin/**", f"/{DEFECTS}/**"],
         ),
         _series(
             "/",
-            "Whole run: section SD [mm], partly assessed (amber) and not graded (red) sections, "
-            "masked (grey), defects at alert or worse; drag the cursor here",
+            f"Whole run · {X_MM}: section SD [mm], partly assessed (amber) and not graded (red) "
+            "sections, masked (grey), defects at alert or worse; drag the cursor here",
             None,
             OVERVIEW_CONTENTS,
             legend=False,
         ),
         rrb.Horizontal(
-            _series("/residual", "Residual [mm]", w),
-            _series("/speed_kmh", "Speed [km/h]", w),
+            _series("/residual", f"Residual [mm] · {X_MM}", w),
+            _series("/speed_kmh", f"Speed [km/h] · {X_MM}", w),
         ),
         rrb.Horizontal(
-            _series("/forces", "Wheel forces [kN]", w),
-            _series("/force_sum", "Sum of forces [kN]", w),
+            _series("/forces", f"Wheel forces [kN] · {X_MM}", w),
+            _series("/force_sum", f"Sum of forces [kN] · {X_MM}", w),
         ),
         row_shares=[3, 1.3, 1.1, 1.1],
         name="Along the line",
