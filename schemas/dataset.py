@@ -25,7 +25,7 @@ import pyarrow as pa
 
 from schemas.tables import field
 
-DATASET_VERSION = "2"
+DATASET_VERSION = "3"  # 3: the runs' calibration columns; 2: unassessed and the status columns
 META_DATASET_VERSION = b"trackforce.dataset_version"
 PARTITION_KEYS = ("line", "track", "date")
 TABLES = ("profiles", "sections", "defects", "unassessed", "runs")

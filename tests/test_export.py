@@ -321,7 +321,7 @@ def test_export_refuses_to_add_to_a_version_1_dataset_and_a_fresh_one_replaces_i
     before = snapshot(old)
     assert_cli_refuses(["export", str(camp_a), "--out", str(old)], "dataset version '1'")
     assert snapshot(old) == before
-    # a fresh export (the demo rebuilding its own output) replaces it whole, as version 2
+    # a fresh export (the demo rebuilding its own output) replaces it whole, as this version
     from trackforce.stages.export import export_campaign
 
     export_campaign(camp_a, old, campaign_id="again", fresh=True)
