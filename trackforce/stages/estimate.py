@@ -203,7 +203,7 @@ def estimate_run(
             params_file=str(params_path.resolve()) if params_path else None,
             # decided here, where both folders are at hand: the report's in-sample mark
             # holds after the campaign (or the VEHICLE.toml) moves
-            calibration_run=bool(params_path) and calibrated_on(params_path, run_dir),
+            calibration_run=params_path is not None and calibrated_on(params_path, run_dir),
             streaming=streaming,
             chunk_s=chunk_s if streaming else None,
             lookahead=None if not streaming or lookahead is None else lookahead.__dict__,
