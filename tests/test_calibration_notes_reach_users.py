@@ -56,10 +56,9 @@ def test_the_outside_share_and_calibrate_warnings_reach_report_replay_and_export
     m = json.loads((slow / "metrics.json").read_text())
     assert m["outside_calibration_share"] == pytest.approx(1.0)
     assert m["calibrated_kmh"] == [150.0, 170.0]
-    outside = "100.0% of the assessed profile ran outside the 150-170 km/h the calibration fitted D1 at"
-    assert outside in m["calibration_notes"][0]
-    assert any(n.startswith("estimate: ") and "below 150 km/h" in n for n in m["calibration_notes"])
-    assert f"calibrate: {WARNING}" in m["calibration_notes"]
+    outside = "estimate: 100.0% below 150 km/h of the assessed profile: outside the 150-170 km/h"
+    assert m["calibration_notes"][0].startswith(outside) and len(m["calibration_notes"]) == 2
+    assert m["calibration_notes"][1] == f"calibrate: {WARNING}"
 
     run_page = (slow / "report.html").read_text()
     assert f'<div class="warn">{outside}' in run_page and WARNING in run_page
@@ -77,6 +76,10 @@ def test_the_outside_share_and_calibrate_warnings_reach_report_replay_and_export
     assert outside in runs["b120"]["calibration_notes"] and WARNING in runs["b120"]["calibration_notes"]
     assert runs["a160"]["calibration_run"] is True and runs["b120"]["calibration_run"] is False
     assert runs["a160"]["outside_calibration_share"] == pytest.approx(0.0, abs=0.05)
+    # the share sentence only where the run left the calibrated speeds (no "0.0 %" box)
+    a160 = json.loads((camp / "runs" / "a160" / "metrics.json").read_text())
+    said = [n for n in a160["calibration_notes"] if n.startswith("estimate: ")]
+    assert bool(said) == (a160["outside_calibration_share"] > 0), a160["calibration_notes"]
 
 
 def test_a_run_estimated_with_the_defaults_has_no_calibration_notes(campaign: Path, tmp_path: Path) -> None:

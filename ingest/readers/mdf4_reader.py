@@ -332,9 +332,9 @@ def iter_read(
         layout = _data_blocks(path)
         if layout is not None and not layout[2]:
             raise InputFileError(
-                "truncated MDF file: its channel descriptions (written after the data, as asammdf's "
-                "save does) lie past the cut at byte "
-                f"{layout[0]}: nothing in it can be read",
+                "not a readable MDF file (truncated: its channel descriptions, written after the "
+                f"data as asammdf's save does, lie past the cut at byte {layout[0]}: nothing in it "
+                "can be read)",
                 file=path,
             ) from None
         with tempfile.TemporaryDirectory(prefix=".trackforce-mdf-") as tmp:

@@ -184,18 +184,19 @@ def load_profile(run_dir: Path) -> ProfileTable:
 
 def calibration_notes(par: dict[str, Any]) -> list[str]:
     """What the estimate says about its calibration (its ``estimate`` provenance step
-    ``par``), for the report, the replay and the export: the share of the assessed
-    profile outside the speeds the calibration fitted D1 at, the estimate's
-    outside-calibration warning and the warnings ``calibrate`` gave about these
-    parameters (unidentified ones that matter at other speeds).  [] when none apply."""
+    ``par``), for the report, the replay and the export: the estimate's warning where
+    the run left the speeds its calibration fitted D1 at (the share below and above
+    them), and the warnings ``calibrate`` gave about these parameters (unidentified
+    ones that matter at other speeds).  [] when none apply (a run inside the
+    calibrated speeds, with parameters calibrate did not warn about)."""
     out: list[str] = []
     kmh, share = par.get("calibrated_kmh"), par.get("outside_calibration_share")
-    if isinstance(kmh, list) and len(kmh) == 2 and isinstance(share, int | float):
-        out.append(
-            f"{share:.1%} of the assessed profile ran outside the {kmh[0]:.0f}-{kmh[1]:.0f} km/h "
-            "the calibration fitted D1 at"
-        )
     if isinstance(par.get("speed_range_warning"), str):
         out.append(f"estimate: {par['speed_range_warning']}")
+    elif isinstance(kmh, list) and len(kmh) == 2 and isinstance(share, int | float) and share > 0:
+        out.append(  # estimated before the warning was kept on its own
+            f"estimate: {share:.1%} of the assessed profile ran outside the {kmh[0]:.0f}-{kmh[1]:.0f} "
+            "km/h the calibration fitted D1 at"
+        )
     out += [f"calibrate: {w}" for w in par.get("calibration_warnings") or [] if isinstance(w, str)]
     return out
