@@ -112,8 +112,10 @@ def _read_into(
             offsets: dict[str, int] = {}
             join = FileJoin(sources)
             groups: set[str] | None = None  # what the reader found in the file(s), for check_complete
+            last: dict[int, RawSource] = {}  # each file's last chunk
             for raw, fraction, part in chunks(type_hints):
                 if not isinstance(raw, Recording):
+                    last[part] = raw
                     _check_losses(raw, best_effort, sink.warnings)
                     if raw.lost:
                         cmap = _without_lost(raw, asked, sink.warnings)
@@ -128,6 +130,8 @@ def _read_into(
                 offsets = {name: st.rows for name, st in sink.stats.items()}
                 if progress is not None:
                     progress(fraction, f"{sum(s.rows for s in sink.stats.values())} samples")
+            for raw in last.values():  # a streaming reader (MCAP) finds a cut after its earlier chunks
+                _check_losses(raw, best_effort, sink.warnings)
             sink.warnings.extend(join.deduplicated)
         except RetypeNeeded as r:  # a column's inferred type did not hold: read again
             sink.abort()

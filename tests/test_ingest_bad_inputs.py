@@ -154,13 +154,16 @@ def test_truncated_mcap_inside_its_only_chunk_is_refused(sims: dict[str, Path], 
     )
 
 
-def test_truncated_mcap_after_the_data_keeps_every_message_and_says_so(
+def test_truncated_mcap_after_the_data_is_refused_then_keeps_every_message_with_best_effort(
     sims: dict[str, Path], tmp_path: Path
 ) -> None:
     full = (sims["mcap"] / RAW["mcap"]).read_bytes()
-    code, output, campaign = _case(
-        tmp_path, sims["mcap"], "mcap", raw=full[: len(full) - 40]
-    )  # summary/footer cut
+    cut = full[: len(full) - 40]  # summary/footer cut
+    _expect_refused(
+        *_case(tmp_path / "strict", sims["mcap"], "mcap", raw=cut),
+        ["recording.mcap", "truncated", "no message lost", "--best-effort"],
+    )
+    code, output, campaign = _case(tmp_path, sims["mcap"], "mcap", raw=cut, extra=("--best-effort",))
     assert code == 0, output
     meta = json.loads((campaign / "runs" / "bad" / "run.json").read_text())
     assert any("truncated" in w for w in meta["warnings"])

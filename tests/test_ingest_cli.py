@@ -42,7 +42,7 @@ def test_ingest_cli_quiet_multiple_files_and_warnings(tmp_path: Path) -> None:
         d = tmp_path / fmt
         simulate_run(d, SimConfig(length_km=0.1, seed=3 + k, format=fmt))
         sims.append(d)
-    # the MCAP loses its summary: kept, with a warning on stderr
+    # the MCAP loses its summary: kept with --best-effort, with a warning on stderr
     mcap = sims[0] / "recording.mcap"
     mcap.write_bytes(mcap.read_bytes()[:-40])
     res = runner.invoke(
@@ -54,10 +54,11 @@ def test_ingest_cli_quiet_multiple_files_and_warnings(tmp_path: Path) -> None:
             str(sims[0] / "channels.toml"),
             "--out",
             str(tmp_path / "camp"),
+            "--best-effort",
         ],
     )
     assert res.exit_code == 0, res.output
-    assert "warning: recording.mcap: file damaged or truncated" in res.output
+    assert "warning: recording.mcap: best effort: file truncated" in res.output
     assert "ingested recording.mcap" in res.output
     quiet = runner.invoke(
         app,

@@ -151,6 +151,10 @@ _TDMS_SIZE = {
 }
 
 
+# the force group's channels the samples' channel map leaves unmapped (samples/writers.py)
+UNMAPPED = frozenset({"TEMP"})
+
+
 @dataclass(frozen=True)
 class Layout:
     """Where the force table's rows are in a file: ``blocks`` of
@@ -163,16 +167,21 @@ class Layout:
     itemsizes: tuple[int, ...]  # per block; 0: the block's rows are whole or absent (compressed)
     blocks: tuple[tuple[int, int, int], ...]
     samples: tuple[tuple[int, int], ...]
+    names: tuple[str, ...] = ()  # TDMS: each block's channel
 
     def rows_before(self, k: int) -> int:
         """The most rows of the force table a file cut at byte ``k`` can hold."""
         if not self.itemsizes[0]:  # MDF4: whole data blocks before k, summed
             return sum(rows for start, end, rows in self.blocks if end <= k)
-        # TDMS, one segment, channels one after another: the rows every channel that has
-        # any holds (the ones the cut left empty are lost, said so)
+        # TDMS, one segment, channels one after another: the rows every mapped channel
+        # that has any holds (the ones the cut left empty are lost, said so; an unmapped
+        # channel cut shorter is left out, it does not cut the mapped ones)
         held = [
             max(0, min(rows, (k - start) // size))
-            for (start, _e, rows), size in zip(self.blocks, self.itemsizes, strict=True)
+            for (start, _e, rows), size, nm in zip(
+                self.blocks, self.itemsizes, self.names or [""] * len(self.blocks), strict=True
+            )
+            if nm not in UNMAPPED
         ]
         return min((n for n in held if n > 0), default=0)
 
@@ -197,7 +206,7 @@ def tdms_layout(data: bytes, group: str) -> Layout:
         return data[pos - n : pos].decode()
 
     at = 28 + raw_off
-    blocks, sizes = [], []
+    blocks, sizes, names = [], [], []
     for _ in range(n_objects):
         path = string()
         (index,) = struct.unpack_from("<I", data, pos)
@@ -209,6 +218,7 @@ def tdms_layout(data: bytes, group: str) -> Layout:
             if path.startswith(f"/'{group}'/"):
                 blocks.append((at, at + count * size, count))
                 sizes.append(size)
+                names.append(path.split("/")[-1].strip("'"))
             at += count * size
         (n_props,) = struct.unpack_from("<I", data, pos)
         pos += 4
@@ -222,7 +232,7 @@ def tdms_layout(data: bytes, group: str) -> Layout:
                 pos += _TDMS_SIZE[ptype]
     assert at == len(data)
     ranges = tuple((a, b) for a, b, _ in blocks)
-    return Layout(min(r for *_, r in blocks), tuple(sizes), tuple(blocks), ranges)
+    return Layout(min(r for *_, r in blocks), tuple(sizes), tuple(blocks), ranges, tuple(names))
 
 
 def mdf4_layout(data: bytes, path: Path, group: str) -> Layout:
@@ -364,7 +374,7 @@ def test_the_layout_oracle_knows_where_the_rows_are(
 ) -> None:
     """The oracle's own check: its blocks hold the force group's samples where
     the format's library (on the undamaged file) says they are, and a file
-    cut halfway through the force group's last channel / data holds what the
+    cut halfway through the force group's last mapped channel / data holds what the
     oracle says: TDMS keeps exactly those rows with ``--best-effort`` (refused
     without), MDF4 none."""
     from conftest import RAW_NAME
@@ -382,8 +392,9 @@ def test_the_layout_oracle_knows_where_the_rows_are(
             for (start, end, rows), size, ch in zip(lay.blocks, lay.itemsizes, chans, strict=True):
                 assert rows == len(ch) and end - start == rows * size
                 assert data[start:end] == np.asarray(ch[:]).tobytes()
-        start, end, rows = layout.blocks[-1]
-        cut = start + (rows // 2) * layout.itemsizes[-1] + 1  # mid-sample of the last channel
+        last = max(i for i, nm in enumerate(layout.names) if nm not in UNMAPPED)
+        start, end, rows = layout.blocks[last]
+        cut = start + (rows // 2) * layout.itemsizes[last] + 1  # mid-sample of the last mapped channel
         assert layout.rows_before(cut) == rows // 2
     else:
         start, end, rows = layout.blocks[0]

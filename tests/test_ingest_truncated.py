@@ -5,13 +5,18 @@ and says how much was lost (group, channels, records, seconds) with exit 0.
 MDF4: a logger (``samples.mdf4_logger``, the description first and the records
 appended) killed with kill -9 mid-write, the same file finalised and then cut,
 and asammdf's own layout (data first, description last) cut, which holds nothing
-readable.  TDMS: one segment (channels one after the other), cut inside it."""
+readable.  TDMS: one segment (channels one after the other), cut inside it; an
+unmapped channel the cut shortened (TEMP) is left out, it does not cut the mapped
+ones.  MCAP: the samples' writer killed with kill -9 inside a chunk, and its
+finished file cut inside a chunk, inside a chunk's header, inside the summary and
+inside the footer.  CSV: the last row cut short."""
 
 from __future__ import annotations
 
 import json
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -165,3 +170,186 @@ def test_a_cut_that_takes_a_wheel_force_is_refused_even_with_best_effort(tmp_pat
     code, output, run = _ingest(raw, tmp_path / "camp", "--best-effort")
     assert code == 2 and run is None, output
     assert "'Q_fL'" in output and "no sample before the cut" in output, output
+
+
+def test_a_tdms_cut_in_an_unmapped_channel_keeps_every_mapped_sample(tmp_path: Path) -> None:
+    res = CliRunner().invoke(
+        app, ["simulate", str(tmp_path / "sim"), "--format", "tdms", "--length-km", "0.5", "--seed", "3"]
+    )
+    assert res.exit_code == 0, res.output
+    raw = tmp_path / "sim" / "recording.tdms"
+    whole = raw.read_bytes()
+    layout = tdms_layout(whole, "IWS")
+    assert layout.names[-1] == "TEMP"  # unmapped (samples/writers.py), the group's last channel
+    t_start, t_end, n = layout.blocks[-1]
+    cut = (t_start + t_end) // 2 + 1
+    raw.write_bytes(whole[:cut])
+    temp = (cut - t_start) // layout.itemsizes[-1]
+    assert 0 < temp < n and layout.rows_before(cut) == n
+    run, _w = _refused_then_recovered(
+        raw,
+        tmp_path,
+        f"group 'IWS' kept {n} samples per channel",
+        f"unmapped, shorter, left out: TEMP ({temp} samples ({temp / 1000:.3f} s))",
+        "group 'GPS' has no sample before the cut",
+    )
+    table = pq.read_table(run / "recording.parquet")
+    assert table.num_rows == n and "TEMP" not in table.column_names
+    data = synthesise_run(SimConfig(speed_kmh=160.0, length_km=0.5, seed=3, format="tdms"))
+    np.testing.assert_array_equal(
+        table.column("Q_fR").to_numpy(), data.forces_kn["Q_fR"].astype(np.float32).astype(np.float64) * 1e3
+    )
+
+
+MCAP_SIM = SimConfig(length_km=1.0, seed=3, format="mcap")
+
+
+@pytest.fixture(scope="module")
+def mcap_sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("mcap") / "sim"
+    res = CliRunner().invoke(app, ["simulate", str(out), "--format", "mcap", "--length-km", "1", "--seed", "3"])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def _mcap_oracle(path: Path) -> tuple[list, dict[str, list[int]]]:
+    """The whole file's chunk indexes (offset order) and each topic's log times, by the mcap library."""
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        times: dict[str, list[int]] = {}
+        for _s, ch, msg in reader.iter_messages(log_time_order=False):
+            times.setdefault(ch.topic, []).append(msg.log_time)
+    return sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset), times
+
+
+def _cut_mcap(sim: Path, folder: Path, cut: int) -> Path:
+    folder.mkdir()
+    for name in ("channels.toml", "reference.csv"):
+        shutil.copy(sim / name, folder / name)
+    raw = folder / "recording.mcap"
+    raw.write_bytes((sim / "recording.mcap").read_bytes()[:cut])
+    return raw
+
+
+def _inside_chunk(raw: Path, whole: Path, tmp: Path, k: int) -> None:
+    """A file whose chunk ``k`` is cut: refused, then every message of the chunks
+    before it, the cut chunk's span said as lost."""
+    chunks, times = _mcap_oracle(whole)
+    t0 = min(min(v) for v in times.values())
+    end = chunks[k - 1].message_end_time
+    kept = {t: sum(x <= end for x in v) for t, v in times.items()}
+    lost = chunks[k]
+    run, _w = _refused_then_recovered(
+        raw,
+        tmp,
+        f"'/iws' {kept['/iws']} messages (0.000-{(end - t0) / 1e9:.3f} s)",
+        f"'/gnss' {kept['/gnss']} messages",
+        f"of its {lost.chunk_length - 9} (messages logged {(lost.message_start_time - t0) / 1e9:.3f}-"
+        f"{(lost.message_end_time - t0) / 1e9:.3f} s)",
+    )
+    assert pq.read_table(run / "recording.parquet").num_rows == kept["/iws"] < len(times["/iws"])
+
+
+def test_an_mcap_writer_killed_inside_a_chunk_keeps_every_message_of_the_chunks_before(
+    mcap_sim: Path, tmp_path: Path
+) -> None:
+    chunks, _t = _mcap_oracle(mcap_sim / "recording.mcap")
+    assert len(chunks) >= 3
+    limit = chunks[1].chunk_start_offset + chunks[1].chunk_length // 3
+    folder = tmp_path / "killed"
+    folder.mkdir()
+    for name in ("channels.toml", "reference.csv"):
+        shutil.copy(mcap_sim / name, folder / name)
+    raw = folder / "recording.mcap"
+    # the samples' writer, its file dying at byte `limit`: what it wrote is flushed, then kill -9
+    script = f"""
+import os, signal
+from pathlib import Path
+import samples.writers as w
+from samples.simulate import SimConfig, synthesise_run
+
+class Dying:
+    def __init__(self, path, mode):
+        self.f, self.n = open(path, mode), 0
+    def write(self, b):
+        if self.n + len(b) >= {limit}:
+            self.f.write(b[: {limit} - self.n])
+            self.f.flush()
+            os.kill(os.getpid(), signal.SIGKILL)
+        self.n += len(b)
+        return self.f.write(b)
+    def __getattr__(self, name):
+        return getattr(self.f, name)
+    def __enter__(self):
+        return self
+    def __exit__(self, *exc):
+        self.f.close()
+
+w.open = Dying
+w.write_mcap(Path({str(raw)!r}), synthesise_run(SimConfig(length_km=1.0, seed=3, format="mcap")))
+"""
+    proc = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, timeout=120)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    got = raw.read_bytes()
+    assert len(got) == limit and got == (mcap_sim / "recording.mcap").read_bytes()[:limit]
+    _inside_chunk(raw, mcap_sim / "recording.mcap", tmp_path, 1)
+
+
+def test_an_mcap_cut_inside_a_chunk_keeps_every_message_of_the_chunks_before(
+    mcap_sim: Path, tmp_path: Path
+) -> None:
+    chunks, _t = _mcap_oracle(mcap_sim / "recording.mcap")
+    c = chunks[2]
+    raw = _cut_mcap(mcap_sim, tmp_path / "in", c.chunk_start_offset + c.chunk_length * 2 // 3)
+    _inside_chunk(raw, mcap_sim / "recording.mcap", tmp_path, 2)
+
+
+@pytest.mark.parametrize("where", ["chunk header", "summary", "footer"])
+def test_an_mcap_cut_in_a_chunk_header_or_its_summary_or_footer_is_refused_then_read(
+    where: str, mcap_sim: Path, tmp_path: Path
+) -> None:
+    whole = mcap_sim / "recording.mcap"
+    chunks, times = _mcap_oracle(whole)
+    size = whole.stat().st_size
+    data = whole.read_bytes()
+    assert data[-8 - 29] == 0x02  # the footer record: opcode, length, summary start, ...
+    (summary_start,) = struct.unpack_from("<Q", data, size - 8 - 29 + 9)
+    cut = {
+        "chunk header": chunks[1].chunk_start_offset + 10,
+        "summary": (summary_start + size - 8 - 29) // 2,
+        "footer": size - 10,
+    }[where]
+    raw = _cut_mcap(mcap_sim, tmp_path / "in", cut)
+    if where == "chunk header":
+        end = chunks[0].message_end_time
+        n_iws = sum(x <= end for x in times["/iws"])
+        words = [f"'/iws' {n_iws} messages", "(a chunk cut in its header)"]
+    else:
+        n_iws = len(times["/iws"])
+        words = [f"'/iws' {n_iws} messages", f"'/gnss' {len(times['/gnss'])} messages", "no message lost"]
+    run, _w = _refused_then_recovered(raw, tmp_path, f"file truncated at byte {cut}", *words)
+    assert pq.read_table(run / "recording.parquet").num_rows == n_iws
+
+
+def test_an_mcap_cut_inside_its_first_chunk_has_nothing_to_keep(mcap_sim: Path, tmp_path: Path) -> None:
+    chunks, _t = _mcap_oracle(mcap_sim / "recording.mcap")
+    raw = _cut_mcap(mcap_sim, tmp_path / "in", chunks[0].chunk_start_offset + 100)
+    code, output, run = _ingest(raw, tmp_path / "camp", "--best-effort")
+    assert code == 2 and run is None and len(output.strip().splitlines()) == 1, output
+    assert "before the first complete message" in output, output
+
+
+def test_a_csv_whose_last_row_is_cut_is_refused_then_read_without_it(tmp_path: Path) -> None:
+    res = CliRunner().invoke(
+        app, ["simulate", str(tmp_path / "sim"), "--format", "csv", "--length-km", "0.2", "--seed", "3"]
+    )
+    assert res.exit_code == 0, res.output
+    raw = tmp_path / "sim" / "recording.csv"
+    lines = raw.read_bytes().splitlines(keepends=True)
+    raw.write_bytes(b"".join(lines[:-1]) + lines[-1][:15])  # the logger died mid-row
+    run, _w = _refused_then_recovered(raw, tmp_path, f"the last line (line {len(lines)}), cut short")
+    assert pq.read_table(run / "recording.parquet").num_rows == len(lines) - 2

@@ -66,6 +66,8 @@ class Topic:
         self.explicit: pa.Schema | None = None
         self.rows: list[dict[str, Any]] = []
         self.count = 0
+        self.first = 0  # the earliest and latest log time of its messages [ns]
+        self.last = 0
 
 
 def _repeated(fd: Any) -> bool:

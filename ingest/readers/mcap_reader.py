@@ -8,7 +8,10 @@ messages written by trackforce (``trackforce.mcap.*Block``, see
 :mod:`schemas.mcap_schemas`) are expanded back to one row per sample with
 their own ``time_ns``.  The file is read in one pass with the stream reader,
 so a truncated file yields every complete message before the damage; the
-cut is reported in the run's warnings.  Topics in other encodings are listed
+cut is a loss (:attr:`RawSource.losses`: refused without ``--best-effort``)
+naming each topic's messages kept and their log-time span, and what the file
+still says of what was lost (the cut chunk's time span; none lost when the
+data section ended before the cut).  Topics in other encodings are listed
 in the warnings and not decoded.  This module reads the file's records and
 gathers each topic into a group; decoding the messages of a topic is
 :mod:`ingest.readers.mcap_decode`.
@@ -170,6 +173,38 @@ def _records(stream: Iterator[Any]) -> Iterator[Any]:
             i = end
 
 
+def _cut_loss(
+    path: Path, size: int, good_end: int, why: str, data_ended: bool, topics: dict[int, Topic]
+) -> str:
+    """One line on a cut file: each topic's messages kept (log-time span, seconds
+    from the file's first message), and what was lost, as far as the file says:
+    nothing when its data section had ended (the cut is in the summary or footer),
+    else the time span the cut chunk's header states (its messages, and all after
+    it, are lost; how many the cut summary would have said)."""
+    starts = [t.first for t in topics.values() if t.count]
+    t0 = min(starts)
+    kept = ", ".join(
+        f"'{t.topic}' {t.count} messages ({(t.first - t0) / 1e9:.3f}-{(t.last - t0) / 1e9:.3f} s)"
+        for t in topics.values()
+        if t.count
+    )
+    where = f"file truncated at byte {size} ({why}): kept the complete messages before the cut: {kept}"
+    if data_ended:
+        return where + "; no message lost (the cut is after the data, in the summary or footer)"
+    with path.open("rb") as f:
+        f.seek(good_end)
+        head = f.read(9 + 16)
+    if len(head) == 25 and head[0] == 0x06:  # a chunk record: length, message start / end time
+        (length,) = _LEN.unpack_from(head, 1)
+        a, b = struct.unpack_from("<QQ", head, 9)
+        return where + (
+            f"; lost: the chunk cut at byte {size - good_end - 9} of its {length} "
+            f"(messages logged {(a - t0) / 1e9:.3f}-{(b - t0) / 1e9:.3f} s) and whatever followed it"
+        )
+    kind = "a chunk cut in its header" if head[:1] == b"\x06" else "a cut record"
+    return where + f"; lost: the {size - good_end} bytes from byte {good_end} ({kind}) and whatever followed them"
+
+
 def iter_read(
     path: Path,
     cmap: ChannelMap,
@@ -179,7 +214,7 @@ def iter_read(
     """Yield (chunk, fraction done); a chunk holds about ``chunk_rows``
     messages' rows (all of them if None)."""
     from mcap.exceptions import McapError
-    from mcap.records import Channel, Header, Message, Metadata, Schema
+    from mcap.records import Channel, DataEnd, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
 
     size = path.stat().st_size
@@ -191,6 +226,9 @@ def iter_read(
     warnings: list[str] = []
     attrs: dict[str, Any] = {"mcap_metadata": {}}
     truncated = None
+    good_end = 0  # the end of the last whole record read
+    data_ended = False
+    losses: list[str] = []
     floats = frozenset(type_hints or {})
     held = 0
     yielded = False
@@ -214,16 +252,19 @@ def iter_read(
                 MemoryError,
                 struct.error,
             ) as exc:
-                truncated = f"{type(exc).__name__}: {exc}"
+                truncated = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                 break
             except Exception as exc:  # zstd / lz4 errors have no common base
-                truncated = f"{type(exc).__name__}: {exc}"
+                truncated = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
                 break
+            good_end = f.tell()
             if isinstance(rec, _Msg | Message):
                 tp = topics.get(rec.channel_id)
                 if tp is None:
                     continue
                 tp.times.append(rec.log_time)
+                tp.first = rec.log_time if not tp.count else min(tp.first, rec.log_time)
+                tp.last = max(tp.last, rec.log_time)
                 if tp.block_meta is not None:
                     add_block(tp, rec.data, path)
                 elif tp.encoding == "json":
@@ -258,6 +299,7 @@ def iter_read(
                             groups=chunk,
                             warnings=warnings,
                             attributes=attrs,
+                            losses=losses,
                         ),
                         min(1.0, f.tell() / size),
                     )
@@ -283,15 +325,15 @@ def iter_read(
                 attrs["mcap_library"] = rec.library
             elif isinstance(rec, Metadata):
                 attrs["mcap_metadata"][rec.name] = dict(rec.metadata)
+            elif isinstance(rec, DataEnd):
+                data_ended = True
     if truncated is not None:
         if not any(t.count for t in topics.values()):
             raise InputFileError(
                 f"not a readable MCAP file: truncated or damaged before the first complete message ({truncated})",
                 file=path,
             )
-        warnings.append(
-            f"file damaged or truncated ({truncated}): kept the {sum(t.count for t in topics.values())} complete messages before the damage"
-        )
+        losses.append(_cut_loss(path, size, good_end, truncated, data_ended, topics))
     for topic, enc in undecoded.items():
         warnings.append(
             f"topic '{topic}' has message encoding '{enc}': kept undecoded, one row per message, payload as hex in column 'data' (decoded: json, protobuf)"
@@ -302,7 +344,9 @@ def iter_read(
         raise InputFileError("MCAP file holds no decodable messages", file=path)
     if groups:
         yield (
-            RawSource(path=path, format=name, groups=groups, warnings=warnings, attributes=attrs),
+            RawSource(
+                path=path, format=name, groups=groups, warnings=warnings, attributes=attrs, losses=losses
+            ),
             1.0,
         )
 

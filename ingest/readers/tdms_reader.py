@@ -242,7 +242,7 @@ def iter_read(
         warnings = [f"npTDMS: {m}" for m in collect.messages]
         losses: list[str] = []
         lost: dict[str, list[str]] = {}
-        plans = _plan(tdms, truncated, losses, lost, path)
+        plans = _plan(tdms, truncated, losses, lost, path, cmap)
         if not plans:
             raise InputFileError(
                 "TDMS file holds no channel data" + (" (truncated)" if truncated else ""), file=path
@@ -318,11 +318,30 @@ def _seconds(chans: list, n: int) -> str:
     return ""
 
 
-def _truncated_group(g: Any, chans: list, losses: list[str], lost: dict[str, list[str]]) -> int:
-    """The samples per channel a group of a truncated file keeps: the length every
-    channel that has any holds.  Channels with none (a single-segment file is laid
+def _mapped_columns(cmap: ChannelMap, group: str) -> set[str]:
+    """The columns of TDMS group ``group`` the channel map uses (channels, their
+    own time columns and the source's time column)."""
+    used: set[str] = set()
+    for spec in cmap.channels.values():
+        if (spec.group or cmap.group) == group:
+            used.add(spec.column)
+            if spec.time_column:
+                used.add(spec.time_column)
+    if cmap.time.column and (cmap.group is None or cmap.group == group):
+        used.add(cmap.time.column)
+    return used
+
+
+def _truncated_group(
+    g: Any, chans: list, mapped: set[str], losses: list[str], lost: dict[str, list[str]]
+) -> tuple[int, list]:
+    """(samples per channel, channels kept) of a group of a truncated file: the
+    length every mapped channel (``mapped``; every channel if the group has none)
+    that has any samples holds.  Channels with none (a single-segment file is laid
     out channel after channel: a cut leaves the last ones empty) are lost entirely;
-    what is lost is said in ``losses`` (group, channels, samples and seconds)."""
+    an unmapped channel shorter than that length is left out rather than allowed to
+    cut the mapped data; what is lost is said in ``losses`` (group, channels,
+    samples and seconds)."""
     lengths = {ch.name: len(ch) for ch in chans}
     held = [ch for ch in chans if len(ch) > 0]
     gone = [ch.name for ch in chans if len(ch) == 0]
@@ -331,25 +350,39 @@ def _truncated_group(g: Any, chans: list, losses: list[str], lost: dict[str, lis
         losses.append(
             f"file truncated: group '{g.name}' has no sample before the cut (lost: {', '.join(gone)})"
         )
-        return 0
-    cut, longest = min(len(ch) for ch in held), max(lengths.values())
-    if gone or cut < longest:
-        lost[g.name] = gone
-        short = [f"{n}={k}" for n, k in lengths.items() if 0 < k < longest]
+        return 0, []
+    deciding = [ch for ch in held if ch.name in mapped] or held
+    cut, longest = min(len(ch) for ch in deciding), max(lengths.values())
+    dropped = [ch.name for ch in held if len(ch) < cut]  # unmapped, shorter than the mapped data
+    kept = [ch for ch in held if len(ch) >= cut]
+    if gone or dropped or cut < longest:
+        lost[g.name] = gone + dropped
+        short = [f"{n}={k}" for n, k in lengths.items() if k >= cut and 0 < k < longest]
         losses.append(
             f"file truncated: group '{g.name}' kept {cut} samples per channel{_seconds(chans, cut)} of the "
             f"{longest}{_seconds(chans, longest)} its longest channel holds"
             + (f"; cut short: {', '.join(short)}" if short else "")
+            + (
+                "; unmapped, shorter, left out: "
+                + ", ".join(f"{n} ({lengths[n]} samples{_seconds(chans, lengths[n])})" for n in dropped)
+                if dropped
+                else ""
+            )
             + (f"; lost entirely: {', '.join(gone)}" if gone else "")
         )
-    return cut
+    return cut, kept
 
 
 def _plan(
-    tdms: Any, truncated: bool, losses: list[str], lost: dict[str, list[str]], path: Path
+    tdms: Any,
+    truncated: bool,
+    losses: list[str],
+    lost: dict[str, list[str]],
+    path: Path,
+    cmap: ChannelMap,
 ) -> list[tuple[str, list, int, tuple[np.ndarray, str] | None]]:
     """(raw group name, channels, rows, (clock, what it is) or None) for every raw group;
-    of a truncated file, the samples every channel with any has (:func:`_truncated_group`)."""
+    of a truncated file, the samples every mapped channel with any has (:func:`_truncated_group`)."""
     plans = []
     for g in tdms.groups():
         outer = [dict(g.properties), dict(tdms.properties)]
@@ -358,8 +391,8 @@ def _plan(
             continue
         by_len: dict[int, list] = {}
         if truncated:
-            cut = _truncated_group(g, chans, losses, lost)
-            by_len = {cut: [ch for ch in chans if len(ch) > 0]} if cut else {}
+            cut, kept = _truncated_group(g, chans, _mapped_columns(cmap, g.name), losses, lost)
+            by_len = {cut: kept} if cut else {}
         else:
             for ch in chans:
                 by_len.setdefault(len(ch), []).append(ch)
