@@ -17,6 +17,7 @@ wanders, one that appears late), and their removal follows them.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Literal
 
@@ -97,8 +98,7 @@ def detect_lines(
     x = np.asarray(x, dtype=np.float64)
     q = max(int(fs_hz // 50), 1)
     if q > 1:
-        sos = scipy.signal.butter(6, 0.8 * 25.0, fs=fs_hz, output="sos")
-        x = scipy.signal.sosfilt(sos, x - x[0])[::q]
+        x = scipy.signal.sosfilt(_butter_sos(6, 0.8 * 25.0, fs_hz), x - x[0])[::q]
     fs = fs_hz / q
     if x.size < 24 * fs:
         return ()
@@ -113,11 +113,7 @@ def detect_lines(
         look = look[f[look] + 1.5 <= f[-1]]
     if look.size == 0:
         return ()
-    floor = np.empty((look.size, p.shape[1]))
-    for j, i in enumerate(look):
-        d = np.abs(f - f[i])
-        floor[j] = np.median(p[(d <= 1.5) & (d > LINE_WIDTH_HZ)], axis=0)
-    floor = np.maximum(floor, 1e-300)
+    floor = np.maximum(_local_median(f, p, look), 1e-300)
     ratio = p[look] / floor
     half = int(round(0.5 * LINE_WIDTH_HZ / df))
     peak_ratio = scipy.ndimage.maximum_filter1d(ratio, 2 * half + 1, axis=0, mode="nearest")
@@ -141,6 +137,23 @@ def detect_lines(
         if len(out) == max_lines:
             break
     return tuple(out)
+
+
+def _local_median(f: np.ndarray, p: np.ndarray, look: np.ndarray) -> np.ndarray:
+    """Each frame's median PSD (look.size, frames) of ``p`` (frequency, frame)
+    within 1.5 Hz of ``f[look]`` outside +/-``LINE_WIDTH_HZ``; all rows in one
+    median where they hold as many bins (the same bins, so the same medians
+    as one row at a time)."""
+    d = np.abs(f[None, :] - f[look][:, None])
+    near = (d <= 1.5) & (d > LINE_WIDTH_HZ)
+    count = near.sum(axis=1)
+    if look.size and np.all(count == count[0]) and count[0] > 0:
+        cols = np.nonzero(near)[1].reshape(look.size, int(count[0]))
+        return np.median(p[cols], axis=1)
+    floor = np.empty((look.size, p.shape[1]))
+    for j in range(look.size):
+        floor[j] = np.median(p[near[j]], axis=0)
+    return floor
 
 
 def detect_lines_hz(
@@ -263,15 +276,61 @@ def track_lines(
 
 
 def _lowpass(cut_hz: float, fs: float) -> np.ndarray:
-    return scipy.signal.butter(2, cut_hz, fs=fs, output="sos")
+    return _butter_sos(2, cut_hz, fs)
+
+
+@functools.lru_cache(maxsize=64)
+def _butter_sos(order: int, cut_hz: float, fs: float) -> np.ndarray:
+    """``scipy.signal.butter(order, cut_hz, fs=fs, output="sos")``, designed once
+    (the held-back stream asks for the same few on every window); shared:
+    not to be written to (scipy's filters take it writeable)."""
+    return scipy.signal.butter(order, cut_hz, fs=fs, output="sos")
 
 
 def _baseband_filtfilt(sos: np.ndarray, z: np.ndarray, pad: int) -> np.ndarray:
     """Zero-phase ``sos`` on a demodulated signal ``z`` (n,), padded with ``pad``
     zeros either side: an odd extension (scipy's default) of a rotating
-    carrier would put a false line of the edge sample's size at each end."""
-    zp = np.concatenate([np.zeros(pad, z.dtype), z, np.zeros(pad, z.dtype)])
-    return scipy.signal.sosfiltfilt(sos, zp, padlen=0)[pad : pad + z.size]
+    carrier would put a false line of the edge sample's size at each end.
+
+    ``scipy.signal.sosfiltfilt(sos, [0] * pad + z + [0] * pad, padlen=0)[pad:-pad]``
+    without filtering the padding (the pads are 2-150 s, often longer than
+    ``z``: this was half the held-back stream's time): the leading zeros
+    leave the forward pass at rest (exactly), and the trailing ones make
+    the backward pass's state at z's end a fixed linear map of the forward
+    pass's state there (:func:`_tail_map`; equal to the padded filtering to
+    rounding)."""
+    z = np.asarray(z)
+    if z.size == 0:
+        return z.copy()
+    dtype = np.result_type(z.dtype, np.float64)
+    y, zf = scipy.signal.sosfilt(sos, z, zi=np.zeros((sos.shape[0], 2), dtype))
+    if pad > 0:
+        zb = (_tail_map(sos.tobytes(), sos.shape[0], pad) @ zf.ravel()).reshape(zf.shape)
+    else:
+        zb = scipy.signal.sosfilt_zi(sos) * y[-1]
+    out, _ = scipy.signal.sosfilt(sos, y[::-1], zi=zb)
+    return out[::-1]
+
+
+@functools.lru_cache(maxsize=64)
+def _tail_map(sos_bytes: bytes, n_sections: int, pad: int) -> np.ndarray:
+    """The linear map (2 s, 2 s) from the forward pass's state (s sections) at
+    a signal's end to the backward pass's state there, through ``pad`` zeros
+    after it (:func:`_baseband_filtfilt`): forward over the zeros, then
+    backward from scipy's steady start at the last of them, as
+    ``sosfiltfilt(..., padlen=0)``."""
+    sos = np.frombuffer(sos_bytes, dtype=np.float64).reshape(n_sections, 6).copy()
+    zi = scipy.signal.sosfilt_zi(sos)
+    m = 2 * n_sections
+    out = np.empty((m, m))
+    zeros = np.zeros(pad)
+    for k in range(m):
+        e = np.zeros(m)
+        e[k] = 1.0
+        yt, _ = scipy.signal.sosfilt(sos, zeros, zi=e.reshape(n_sections, 2))
+        _, zb = scipy.signal.sosfilt(sos, yt[::-1], zi=zi * yt[-1])
+        out[:, k] = zb.ravel()
+    return out
 
 
 LINE_SLOW_HZ = 1.0  # the canceller works on the inputs above this (lines are searched from 2 Hz)
@@ -291,7 +350,7 @@ def coarse_offset_hz(x: np.ndarray, fs: float, f0: float) -> np.ndarray:
     q = max(int(round(fs / LINE_BASEBAND_HZ)), 1)
     fb = fs / q
     z = x * np.exp(-1j * (2 * np.pi * f0 / fs) * np.arange(n))
-    lp = scipy.signal.butter(4, 2 * LINE_WIDTH_HZ, fs=fs, output="sos")
+    lp = _butter_sos(4, 2 * LINE_WIDTH_HZ, fs)
     bb = _baseband_filtfilt(lp, z, int(2 * fs / LINE_WIDTH_HZ))[::q]
     nper = int(round(LINE_FRAME_S * fb))
     hop = max(int(round(LINE_HOP_S * fb)), 1)
