@@ -8,6 +8,7 @@ from enum import StrEnum
 import numpy as np
 import scipy.signal
 
+from estimator.filter_cache import butter_sos
 from schemas.errors import ParameterError
 
 
@@ -119,5 +120,5 @@ def _design(edges: tuple[float, float], step_m: float, band: Band | None, name: 
     if lo_m <= nyquist_m:
         raise ParameterError(f"band {name} needs a grid step < {lo_m / 2} m, got {step_m} m")
     fs = 1.0 / step_m  # samples per metre
-    sos = scipy.signal.butter(2, [1.0 / hi_m, 1.0 / lo_m], btype="bandpass", fs=fs, output="sos")
+    sos = butter_sos(2, (1.0 / hi_m, 1.0 / lo_m), fs, "bandpass")
     return BandPass(band, step_m, sos, None if band is not None else edges)

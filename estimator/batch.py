@@ -12,6 +12,7 @@ from estimator.bands import Band, bandpass
 from estimator.causal_band import CausalBand, delay_from_bins_m
 from estimator.causal_gaps import causal_restarts, causal_settle_s, fill_dropouts, hold_nan, settle_note
 from estimator.correction import CausalEqualizer, equalizer_notes
+from estimator.filter_cache import model_filter
 from estimator.gaps import bridge, fill_gaps, nan_runs
 from estimator.gridding import Gridder
 from estimator.inputs import SETTLE_SHARE, ModelInputs, prepare_inputs, sample_rate_hz
@@ -140,7 +141,7 @@ def estimate_prepared(
     notes = list(x.notes) + list(plan.notes)
     u, bad_t, dist, speed, t_rel = x.u, x.bad, x.distance_m, x.speed_mps, x.time_rel_ns
     if q > 1:
-        plan = replace(plan, model=spec.design(params, x.fs_hz, config.highpass_hz))
+        plan = replace(plan, model=model_filter(spec, params, x.fs_hz, config.highpass_hz))
         notes.append(f"model run at {fs / q:g} Hz (anti-aliased, decimated by {q})")
     y, _ = plan.model.apply(u)
     if config.zero_phase_highpass:

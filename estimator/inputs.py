@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.signal
 
+from estimator.filter_cache import butter_sos, model_filter, sos_zi
 from estimator.gaps import bridge, fill_gaps
 from estimator.lines import remove_tracked_inplace, resolve_lines
 from estimator.models import VehicleParams
@@ -68,7 +69,7 @@ def model_settle_s(
     transient is a drift the band-pass removes; a calibration may produce
     one, e.g. a real pole at 0.05 / s, whose 88 s "settling" would mask a
     whole run)."""
-    poles = np.asarray(spec.design(params, fs_hz, highpass_hz).poles_per_s(), dtype=complex)
+    poles = np.asarray(model_filter(spec, params, fs_hz, highpass_hz).poles_per_s(), dtype=complex)
     w = 2 * np.pi * highpass_hz
     hp = w * np.exp(0.75j * np.pi)  # the Butterworth high-pass pole (upper half plane)
     near_hp = np.abs(np.where(poles.imag < 0, poles.conj(), poles) - hp) < 1e-6 * w
@@ -172,7 +173,7 @@ def sosfiltfilt_inplace(sos: np.ndarray, x: np.ndarray, block: int = 1 << 16) ->
         x[...] = scipy.signal.sosfiltfilt(sos, x)  # scipy's own checks and errors
         return x
     n = x.size
-    zi = scipy.signal.sosfilt_zi(sos)
+    zi = sos_zi(sos)
     left = 2 * x[0] - x[edge:0:-1]  # the odd extension at both ends (copies, taken before x is overwritten)
     right = 2 * x[-1] - x[-2 : -(edge + 2) : -1]
     _, z = scipy.signal.sosfilt(sos, left, zi=zi * left[:1])
@@ -278,7 +279,7 @@ def prepare_inputs(
     # (as if the first force had acted forever), then the zero-phase
     # anti-alias filter in place and in blocks (bit for bit scipy's sosfiltfilt,
     # without its full-length temporaries), decimated as soon as it is filtered
-    aa = scipy.signal.butter(8, 0.4 * fs / q, fs=fs, output="sos") if q > 1 else None
+    aa = butter_sos(8, 0.4 * fs / q, fs) if q > 1 else None
     rows = []
     for row in spec.expand_rows(inputs, dist, params):
         r = row.copy() if np.may_share_memory(row, inputs) else row
@@ -341,5 +342,5 @@ def smooth_distance(
     )
     if d.size < 16:
         return np.maximum.accumulate(d)
-    sos = scipy.signal.butter(2, cutoff_hz, fs=fs_hz, output="sos")
+    sos = butter_sos(2, cutoff_hz, fs_hz)
     return np.maximum.accumulate(sosfiltfilt_inplace(sos, d), out=d)

@@ -25,6 +25,7 @@ import numpy as np
 import scipy.ndimage
 import scipy.signal
 
+from estimator.filter_cache import butter_sos, sos_zi, sosfiltfilt
 from schemas.errors import ParameterError
 
 if TYPE_CHECKING:
@@ -98,7 +99,7 @@ def detect_lines(
     x = np.asarray(x, dtype=np.float64)
     q = max(int(fs_hz // 50), 1)
     if q > 1:
-        x = scipy.signal.sosfilt(_butter_sos(6, 0.8 * 25.0, fs_hz), x - x[0])[::q]
+        x = scipy.signal.sosfilt(butter_sos(6, 0.8 * 25.0, fs_hz), x - x[0])[::q]
     fs = fs_hz / q
     if x.size < 24 * fs:
         return ()
@@ -276,15 +277,7 @@ def track_lines(
 
 
 def _lowpass(cut_hz: float, fs: float) -> np.ndarray:
-    return _butter_sos(2, cut_hz, fs)
-
-
-@functools.lru_cache(maxsize=64)
-def _butter_sos(order: int, cut_hz: float, fs: float) -> np.ndarray:
-    """``scipy.signal.butter(order, cut_hz, fs=fs, output="sos")``, designed once
-    (the held-back stream asks for the same few on every window); shared:
-    not to be written to (scipy's filters take it writeable)."""
-    return scipy.signal.butter(order, cut_hz, fs=fs, output="sos")
+    return butter_sos(2, cut_hz, fs)
 
 
 def _baseband_filtfilt(sos: np.ndarray, z: np.ndarray, pad: int) -> np.ndarray:
@@ -307,7 +300,7 @@ def _baseband_filtfilt(sos: np.ndarray, z: np.ndarray, pad: int) -> np.ndarray:
     if pad > 0:
         zb = (_tail_map(sos.tobytes(), sos.shape[0], pad) @ zf.ravel()).reshape(zf.shape)
     else:
-        zb = scipy.signal.sosfilt_zi(sos) * y[-1]
+        zb = sos_zi(sos) * y[-1]
     out, _ = scipy.signal.sosfilt(sos, y[::-1], zi=zb)
     return out[::-1]
 
@@ -320,7 +313,7 @@ def _tail_map(sos_bytes: bytes, n_sections: int, pad: int) -> np.ndarray:
     backward from scipy's steady start at the last of them, as
     ``sosfiltfilt(..., padlen=0)``."""
     sos = np.frombuffer(sos_bytes, dtype=np.float64).reshape(n_sections, 6).copy()
-    zi = scipy.signal.sosfilt_zi(sos)
+    zi = sos_zi(sos)
     m = 2 * n_sections
     out = np.empty((m, m))
     zeros = np.zeros(pad)
@@ -350,7 +343,7 @@ def coarse_offset_hz(x: np.ndarray, fs: float, f0: float) -> np.ndarray:
     q = max(int(round(fs / LINE_BASEBAND_HZ)), 1)
     fb = fs / q
     z = x * np.exp(-1j * (2 * np.pi * f0 / fs) * np.arange(n))
-    lp = _butter_sos(4, 2 * LINE_WIDTH_HZ, fs)
+    lp = butter_sos(4, 2 * LINE_WIDTH_HZ, fs)
     bb = _baseband_filtfilt(lp, z, int(2 * fs / LINE_WIDTH_HZ))[::q]
     nper = int(round(LINE_FRAME_S * fb))
     hop = max(int(round(LINE_HOP_S * fb)), 1)
@@ -405,7 +398,7 @@ def _above_slow(x: np.ndarray, fs: float) -> np.ndarray:
     """x less its zero-phase low-pass at ``LINE_SLOW_HZ``: the inputs'
     quasi-static level (tens of kN), demodulated, would make a filter's start
     a false line at a segment's ends."""
-    return x - scipy.signal.sosfiltfilt(_lowpass(LINE_SLOW_HZ, fs), x)
+    return x - sosfiltfilt(_lowpass(LINE_SLOW_HZ, fs), x)
 
 
 def line_along(x: np.ndarray, fs: float, phase: np.ndarray, width_hz: float) -> tuple[np.ndarray, np.ndarray]:

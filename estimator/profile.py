@@ -32,6 +32,7 @@ import scipy.signal
 
 from estimator.bands import Band, bandpass
 from estimator.correction import Equalizer
+from estimator.filter_cache import model_filter
 from estimator.linear import HIGHPASS_HZ
 from estimator.lines import CANCEL_WIDTH_HZ, LineHandling, LineMethod, notch_sos
 from estimator.models import DEFAULT_MODEL, ModelSpec, TimeFilter, VehicleParams, get_model
@@ -306,7 +307,7 @@ def make_plan(
     line_hz: float | None,
 ) -> Plan:
     spec = config.spec
-    model = spec.design(params, fs, config.highpass_hz)
+    model = model_filter(spec, params, fs, config.highpass_hz)
     notes = []
     line_sos = rev_sos = None
     if config.use_lines and line_hz is not None:
