@@ -49,7 +49,11 @@ class Lookahead:
     waits between ahead and ahead + block); history_s: the data before a
     block its window starts with [s] (the model starts from rest there);
     lines_s: the lines are looked for on this much of the stream before the
-    window's end [s] (at least the 24 s :func:`estimator.lines.detect_lines` needs).
+    window's end [s] (at least the 24 s :func:`estimator.lines.detect_lines` needs);
+    wait_lines: the first bins wait until the first ``lines_s`` are in and take
+    the lines found there (False: they go out as soon as their look-ahead is
+    in, with the lines found on the stream so far: none before its first 24 s;
+    the bins of every window that ends after ``lines_s`` are the same either way).
     """
 
     ahead_s: float = 2.0
@@ -57,6 +61,7 @@ class Lookahead:
     block_s: float = 3.0
     history_s: float = 12.0
     lines_s: float = 30.0
+    wait_lines: bool = True
 
     def __post_init__(self) -> None:
         for name in ("ahead_s", "ahead_m", "history_s", "lines_s"):
@@ -69,7 +74,7 @@ class Lookahead:
     def summary(self) -> str:
         return (
             f"held back {self.ahead_s:g} s and {self.ahead_m:g} m past each {self.block_s:g} s block, "
-            f"{self.history_s:g} s of history"
+            f"{self.history_s:g} s of history" + ("" if self.wait_lines else "; the first bins not held for the lines")
         )
 
 
@@ -190,7 +195,7 @@ class LookaheadEstimator:
         if n <= end:
             return None
         first = end + self._n_ahead  # the earliest the window may end
-        if n <= first or (self._find_lines and n < self._n_lines):
+        if n <= first or (self._find_lines and self.lookahead.wait_lines and n < self._n_lines):
             return None  # (at the start, the first lines_s are in before a bin goes out)
         need = self._cut_m(self._block + 1) - self._rear_m + self.lookahead.ahead_m
         seg = self._d[first - self._i0 :]
@@ -300,7 +305,8 @@ class LookaheadEstimator:
     def _lines_before(self, e: int) -> tuple[float, ...]:
         """The lines [Hz] in the ``lines_s`` of the stream before sample ``e`` (dropouts
         bridged linearly, as :func:`estimator.lines.resolve_lines` bridges them)."""
-        e = max(e, self._n_lines)  # at the start: the first lines_s of the stream
+        if self.lookahead.wait_lines:
+            e = max(e, self._n_lines)  # at the start: the first lines_s of the stream
         seg = self._sum[max(e - self._n_lines - self._s0, 0) : e - self._s0]
         good = np.isfinite(seg)
         if good.sum() < 2:

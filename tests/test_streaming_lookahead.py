@@ -179,3 +179,28 @@ def test_cli_lookahead_option() -> None:
     assert (default is None) == (STREAMING_LOOKAHEAD_S == 0)
     with pytest.raises(ConfigError):
         streaming_lookahead(-1.0)
+
+
+def test_held_back_stream_not_waiting_for_the_lines_sends_early_and_the_same_after(
+    world_b_run: RunInputs, held_whole: tuple
+) -> None:
+    """``wait_lines=False``: the first bins go out within ahead + block + 1 s of
+    stream time (not after the lines' first 30 s), and every bin from the
+    first block whose window ends after those 30 s on is the default's, bit for bit."""
+    x = world_b_run
+    la = replace(LA, wait_lines=False)
+    cuts = np.arange(1000, x.time_ns.size, 1000)
+    st, chunks, _ = _held(x, cuts, EstimateConfig(), la)
+    first = next(i for i, c in enumerate(chunks) if c.distance_m.size)
+    assert first + 1 <= la.ahead_s + la.block_s + 1  # chunk i holds the bins sent after (i + 1) s
+    early, default = st.assemble(chunks), held_whole[0].assemble(held_whole[1])
+    assert early.chainage_m[0] == default.chainage_m[0]  # no bin lost at the start
+    n_lines = int(la.lines_s * 1000)
+    j = -(-n_lines // int(la.block_s * 1000))  # the first block whose window ends after lines_s
+    cut_d = float(np.nanmax(x.distance_m[: j * int(la.block_s * 1000) + 1])) + st.rear_offset_m
+    d_e = x.geometry.sign * (early.chainage_m - x.geometry.start_chainage_m)
+    d_d = x.geometry.sign * (default.chainage_m - x.geometry.start_chainage_m)
+    ie, idf = d_e >= cut_d + 1.0, d_d >= cut_d + 1.0
+    assert ie.sum() == idf.sum() > 0
+    np.testing.assert_array_equal(early.valid[ie], default.valid[idf])
+    np.testing.assert_array_equal(early.estimate_mm[ie], default.estimate_mm[idf])
