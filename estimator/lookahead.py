@@ -74,7 +74,8 @@ class Lookahead:
     def summary(self) -> str:
         return (
             f"held back {self.ahead_s:g} s and {self.ahead_m:g} m past each {self.block_s:g} s block, "
-            f"{self.history_s:g} s of history" + ("" if self.wait_lines else "; the first bins not held for the lines")
+            f"{self.history_s:g} s of history"
+            + ("" if self.wait_lines else "; the first bins not held for the lines")
         )
 
 
