@@ -35,20 +35,32 @@ def _sos_zi(sos_bytes: bytes, n_sections: int) -> np.ndarray:
     return scipy.signal.sosfilt_zi(np.frombuffer(sos_bytes, dtype=np.float64).reshape(n_sections, 6).copy())
 
 
-def sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``scipy.signal.sosfiltfilt(sos, x)`` for 1-D ``x`` (its default odd
-    padding), bit for bit, with the steady-state start from :func:`sos_zi`."""
+def sosfiltfilt_inplace(sos: np.ndarray, x: np.ndarray, block: int = 1 << 16) -> np.ndarray:
+    """``scipy.signal.sosfiltfilt(sos, x)`` (its default odd padding) written
+    into ``x`` (1-D float64, contiguous), bit for bit, in blocks of ``block``
+    samples: the same forward and backward sosfilt passes with their state
+    carried from block to block, so no full-length temporary (scipy's holds
+    about three: the padded copy, the forward pass and the backward pass)."""
     n_sections = sos.shape[0]
     ntaps = 2 * n_sections + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
     edge = 3 * ntaps
-    x = np.asarray(x)
     if x.ndim != 1 or x.size <= edge:
-        return scipy.signal.sosfiltfilt(sos, x)  # scipy's own checks and errors
+        x[...] = scipy.signal.sosfiltfilt(sos, x)  # scipy's own checks and errors
+        return x
+    n = x.size
     zi = sos_zi(sos)
-    ext = np.concatenate([2 * x[0] - x[edge:0:-1], x, 2 * x[-1] - x[-2 : -(edge + 2) : -1]])
-    y, _ = scipy.signal.sosfilt(sos, ext, zi=zi * ext[0])
-    y, _ = scipy.signal.sosfilt(sos, y[::-1], zi=zi * y[-1])
-    return y[::-1][edge:-edge]
+    left = 2 * x[0] - x[edge:0:-1]  # the odd extension at both ends (copies, taken before x is overwritten)
+    right = 2 * x[-1] - x[-2 : -(edge + 2) : -1]
+    _, z = scipy.signal.sosfilt(sos, left, zi=zi * left[:1])
+    for i in range(0, n, block):
+        x[i : i + block], z = scipy.signal.sosfilt(sos, x[i : i + block], zi=z)
+    right, z = scipy.signal.sosfilt(sos, right, zi=z)
+    _, z = scipy.signal.sosfilt(sos, right[::-1], zi=zi * right[-1:])
+    for stop in range(n, 0, -block):
+        start = max(stop - block, 0)
+        y, z = scipy.signal.sosfilt(sos, x[start:stop][::-1], zi=z)
+        x[start:stop] = y[::-1]
+    return x
 
 
 def model_filter(spec: ModelSpec, params: VehicleParams, fs_hz: float, highpass_hz: float) -> TimeFilter:

@@ -18,9 +18,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.signal
 
-from estimator.filter_cache import butter_sos, model_filter, sos_zi
+from estimator.filter_cache import butter_sos, model_filter, sosfiltfilt_inplace
 from estimator.gaps import bridge, fill_gaps
 from estimator.lines import remove_tracked_inplace, resolve_lines
 from estimator.models import VehicleParams
@@ -158,34 +157,6 @@ def extend_forward_inplace(bad: np.ndarray, n: int, block: int = 1 << 16) -> np.
         if last is not None:
             last -= blk.size
     return bad
-
-
-def sosfiltfilt_inplace(sos: np.ndarray, x: np.ndarray, block: int = 1 << 16) -> np.ndarray:
-    """``scipy.signal.sosfiltfilt(sos, x)`` (its default odd padding) written
-    into ``x`` (1-D float64, contiguous), bit for bit, in blocks of ``block``
-    samples: the same forward and backward sosfilt passes with their state
-    carried from block to block, so no full-length temporary (scipy's holds
-    about three: the padded copy, the forward pass and the backward pass)."""
-    n_sections = sos.shape[0]
-    ntaps = 2 * n_sections + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
-    edge = 3 * ntaps
-    if x.ndim != 1 or x.size <= edge:
-        x[...] = scipy.signal.sosfiltfilt(sos, x)  # scipy's own checks and errors
-        return x
-    n = x.size
-    zi = sos_zi(sos)
-    left = 2 * x[0] - x[edge:0:-1]  # the odd extension at both ends (copies, taken before x is overwritten)
-    right = 2 * x[-1] - x[-2 : -(edge + 2) : -1]
-    _, z = scipy.signal.sosfilt(sos, left, zi=zi * left[:1])
-    for i in range(0, n, block):
-        x[i : i + block], z = scipy.signal.sosfilt(sos, x[i : i + block], zi=z)
-    right, z = scipy.signal.sosfilt(sos, right, zi=z)
-    _, z = scipy.signal.sosfilt(sos, right[::-1], zi=zi * right[-1:])
-    for stop in range(n, 0, -block):
-        start = max(stop - block, 0)
-        y, z = scipy.signal.sosfilt(sos, x[start:stop][::-1], zi=z)
-        x[start:stop] = y[::-1]
-    return x
 
 
 @dataclass(frozen=True)

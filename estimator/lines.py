@@ -25,7 +25,7 @@ import numpy as np
 import scipy.ndimage
 import scipy.signal
 
-from estimator.filter_cache import butter_sos, sos_zi, sosfiltfilt
+from estimator.filter_cache import butter_sos, sos_zi, sosfiltfilt_inplace
 from schemas.errors import ParameterError
 
 if TYPE_CHECKING:
@@ -398,7 +398,7 @@ def _above_slow(x: np.ndarray, fs: float) -> np.ndarray:
     """x less its zero-phase low-pass at ``LINE_SLOW_HZ``: the inputs'
     quasi-static level (tens of kN), demodulated, would make a filter's start
     a false line at a segment's ends."""
-    return x - sosfiltfilt(_lowpass(LINE_SLOW_HZ, fs), x)
+    return x - sosfiltfilt_inplace(_lowpass(LINE_SLOW_HZ, fs), np.array(x, dtype=np.float64))
 
 
 def line_along(x: np.ndarray, fs: float, phase: np.ndarray, width_hz: float) -> tuple[np.ndarray, np.ndarray]:
