@@ -201,13 +201,12 @@ def test_a_tdms_cut_in_an_unmapped_channel_keeps_every_mapped_sample(tmp_path: P
     )
 
 
-MCAP_SIM = SimConfig(length_km=1.0, seed=3, format="mcap")
-
-
 @pytest.fixture(scope="module")
 def mcap_sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("mcap") / "sim"
-    res = CliRunner().invoke(app, ["simulate", str(out), "--format", "mcap", "--length-km", "1", "--seed", "3"])
+    res = CliRunner().invoke(
+        app, ["simulate", str(out), "--format", "mcap", "--length-km", "1", "--seed", "3"]
+    )
     assert res.exit_code == 0, res.output
     return out
 

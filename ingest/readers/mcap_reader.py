@@ -202,7 +202,10 @@ def _cut_loss(
             f"(messages logged {(a - t0) / 1e9:.3f}-{(b - t0) / 1e9:.3f} s) and whatever followed it"
         )
     kind = "a chunk cut in its header" if head[:1] == b"\x06" else "a cut record"
-    return where + f"; lost: the {size - good_end} bytes from byte {good_end} ({kind}) and whatever followed them"
+    return (
+        where
+        + f"; lost: the {size - good_end} bytes from byte {good_end} ({kind}) and whatever followed them"
+    )
 
 
 def iter_read(
