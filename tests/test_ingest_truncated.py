@@ -58,6 +58,15 @@ def _refused_then_recovered(raw: Path, tmp: Path, *words: str) -> tuple[Path, li
     return run, warnings
 
 
+def _simulated(tmp: Path, fmt: str, km: str, seed: str) -> Path:
+    """The simulator's raw file of a run (with its channels.toml and reference.csv beside it)."""
+    res = CliRunner().invoke(
+        app, ["simulate", str(tmp / "sim"), "--format", fmt, "--length-km", km, "--seed", seed]
+    )
+    assert res.exit_code == 0, res.output
+    return next((tmp / "sim").glob("recording.*"))
+
+
 @pytest.fixture(scope="module")
 def logged(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A whole logger file, closed (finalised)."""
@@ -118,11 +127,7 @@ def test_a_closed_logger_file_cut_short_keeps_the_whole_records_before_the_cut(
 
 
 def test_an_asammdf_file_cut_short_has_nothing_readable_and_says_why(tmp_path: Path) -> None:
-    res = CliRunner().invoke(
-        app, ["simulate", str(tmp_path / "sim"), "--format", "mdf4", "--length-km", "0.5", "--seed", "5"]
-    )
-    assert res.exit_code == 0, res.output
-    raw = tmp_path / "sim" / "recording.mf4"
+    raw = _simulated(tmp_path, "mdf4", "0.5", "5")
     raw.write_bytes(raw.read_bytes()[: raw.stat().st_size * 6 // 10])
     code, output, run = _ingest(raw, tmp_path / "camp", "--best-effort")
     assert code == 2 and run is None, output
@@ -130,11 +135,7 @@ def test_an_asammdf_file_cut_short_has_nothing_readable_and_says_why(tmp_path: P
 
 
 def test_a_single_segment_tdms_cut_short_keeps_what_every_remaining_channel_has(tmp_path: Path) -> None:
-    res = CliRunner().invoke(
-        app, ["simulate", str(tmp_path / "sim"), "--format", "tdms", "--length-km", "1", "--seed", "3"]
-    )
-    assert res.exit_code == 0, res.output
-    raw = tmp_path / "sim" / "recording.tdms"
+    raw = _simulated(tmp_path, "tdms", "1", "3")
     whole = raw.read_bytes()
     layout = tdms_layout(whole, "IWS")  # Time, QFR, QFL, QRR, QRL, V, PULSES, TEMP
     v_start, v_end, n = layout.blocks[5]
@@ -159,11 +160,7 @@ def test_a_single_segment_tdms_cut_short_keeps_what_every_remaining_channel_has(
 
 
 def test_a_cut_that_takes_a_wheel_force_is_refused_even_with_best_effort(tmp_path: Path) -> None:
-    res = CliRunner().invoke(
-        app, ["simulate", str(tmp_path / "sim"), "--format", "tdms", "--length-km", "0.5", "--seed", "4"]
-    )
-    assert res.exit_code == 0, res.output
-    raw = tmp_path / "sim" / "recording.tdms"
+    raw = _simulated(tmp_path, "tdms", "0.5", "4")
     whole = raw.read_bytes()
     qfr_start, qfr_end, _n = tdms_layout(whole, "IWS").blocks[1]
     raw.write_bytes(whole[: (qfr_start + qfr_end) // 2])
@@ -173,11 +170,7 @@ def test_a_cut_that_takes_a_wheel_force_is_refused_even_with_best_effort(tmp_pat
 
 
 def test_a_tdms_cut_in_an_unmapped_channel_keeps_every_mapped_sample(tmp_path: Path) -> None:
-    res = CliRunner().invoke(
-        app, ["simulate", str(tmp_path / "sim"), "--format", "tdms", "--length-km", "0.5", "--seed", "3"]
-    )
-    assert res.exit_code == 0, res.output
-    raw = tmp_path / "sim" / "recording.tdms"
+    raw = _simulated(tmp_path, "tdms", "0.5", "3")
     whole = raw.read_bytes()
     layout = tdms_layout(whole, "IWS")
     assert layout.names[-1] == "TEMP"  # unmapped (samples/writers.py), the group's last channel
@@ -203,12 +196,7 @@ def test_a_tdms_cut_in_an_unmapped_channel_keeps_every_mapped_sample(tmp_path: P
 
 @pytest.fixture(scope="module")
 def mcap_sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("mcap") / "sim"
-    res = CliRunner().invoke(
-        app, ["simulate", str(out), "--format", "mcap", "--length-km", "1", "--seed", "3"]
-    )
-    assert res.exit_code == 0, res.output
-    return out
+    return _simulated(tmp_path_factory.mktemp("mcap"), "mcap", "1", "3").parent
 
 
 def _mcap_oracle(path: Path) -> tuple[list, dict[str, list[int]]]:
@@ -343,11 +331,7 @@ def test_an_mcap_cut_inside_its_first_chunk_has_nothing_to_keep(mcap_sim: Path, 
 
 
 def test_a_csv_whose_last_row_is_cut_is_refused_then_read_without_it(tmp_path: Path) -> None:
-    res = CliRunner().invoke(
-        app, ["simulate", str(tmp_path / "sim"), "--format", "csv", "--length-km", "0.2", "--seed", "3"]
-    )
-    assert res.exit_code == 0, res.output
-    raw = tmp_path / "sim" / "recording.csv"
+    raw = _simulated(tmp_path, "csv", "0.2", "3")
     lines = raw.read_bytes().splitlines(keepends=True)
     raw.write_bytes(b"".join(lines[:-1]) + lines[-1][:15])  # the logger died mid-row
     run, _w = _refused_then_recovered(raw, tmp_path, f"the last line (line {len(lines)}), cut short")
