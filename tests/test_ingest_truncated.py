@@ -45,12 +45,14 @@ def _ingest(raw: Path, out: Path, *extra: str) -> tuple[int, str, Path | None]:
     return res.exit_code, res.output, run if run.exists() else None
 
 
-def _refused_then_recovered(raw: Path, tmp: Path, *words: str) -> tuple[Path, list[str]]:
-    code, output, run = _ingest(raw, tmp / "strict")
+def _refused_then_recovered(
+    raw: Path, tmp: Path, *words: str, extra: tuple[str, ...] = ()
+) -> tuple[Path, list[str]]:
+    code, output, run = _ingest(raw, tmp / "strict", *extra)
     lines = [x for x in output.splitlines() if x.strip()]
     assert code == 2 and run is None and len(lines) == 1, output
     assert raw.name in lines[0] and "--best-effort" in lines[0], lines[0]
-    code, output, run = _ingest(raw, tmp / "camp", "--best-effort")
+    code, output, run = _ingest(raw, tmp / "camp", "--best-effort", *extra)
     assert code == 0 and run is not None, output
     warnings = json.loads((run / "run.json").read_text())["warnings"]
     for w in words:
@@ -222,7 +224,9 @@ def _cut_mcap(sim: Path, folder: Path, cut: int) -> Path:
     return raw
 
 
-def _inside_chunk(raw: Path, whole: Path, tmp: Path, k: int) -> None:
+def _inside_chunk(
+    raw: Path, whole: Path, tmp: Path, k: int, *words: str, extra: tuple[str, ...] = ()
+) -> None:
     """A file whose chunk ``k`` is cut: refused, then every message of the chunks
     before it, the cut chunk's span said as lost."""
     chunks, times = _mcap_oracle(whole)
@@ -235,8 +239,10 @@ def _inside_chunk(raw: Path, whole: Path, tmp: Path, k: int) -> None:
         tmp,
         f"'/iws' {kept['/iws']} messages (0.000-{(end - t0) / 1e9:.3f} s)",
         f"'/gnss' {kept['/gnss']} messages",
-        f"of its {lost.chunk_length - 9} (messages logged {(lost.message_start_time - t0) / 1e9:.3f}-"
+        f"(messages logged {(lost.message_start_time - t0) / 1e9:.3f}-"
         f"{(lost.message_end_time - t0) / 1e9:.3f} s)",
+        *words,
+        extra=extra,
     )
     assert pq.read_table(run / "recording.parquet").num_rows == kept["/iws"] < len(times["/iws"])
 
@@ -292,7 +298,36 @@ def test_an_mcap_cut_inside_a_chunk_keeps_every_message_of_the_chunks_before(
     chunks, _t = _mcap_oracle(mcap_sim / "recording.mcap")
     c = chunks[2]
     raw = _cut_mcap(mcap_sim, tmp_path / "in", c.chunk_start_offset + c.chunk_length * 2 // 3)
-    _inside_chunk(raw, mcap_sim / "recording.mcap", tmp_path, 2)
+    _inside_chunk(raw, mcap_sim / "recording.mcap", tmp_path, 2, f"of its {c.chunk_length - 9} (")
+
+
+def test_an_mcap_cut_found_after_earlier_chunks_were_written_is_still_refused(
+    mcap_sim: Path, tmp_path: Path
+) -> None:
+    """Read in chunks of 2000 rows, the cut is found after several were written:
+    refused all the same, no run left behind; with best effort the same rows."""
+    chunks, _t = _mcap_oracle(mcap_sim / "recording.mcap")
+    c = chunks[2]
+    raw = _cut_mcap(mcap_sim, tmp_path / "in", c.chunk_start_offset + c.chunk_length // 2)
+    _inside_chunk(raw, mcap_sim / "recording.mcap", tmp_path, 2, extra=("--chunk-rows", "2000"))
+
+
+def test_an_mcap_with_a_damaged_chunk_keeps_the_chunks_before_and_says_damaged(
+    mcap_sim: Path, tmp_path: Path
+) -> None:
+    chunks, _t = _mcap_oracle(mcap_sim / "recording.mcap")
+    c = chunks[1]
+    raw = _cut_mcap(mcap_sim, tmp_path / "in", (mcap_sim / "recording.mcap").stat().st_size)
+    data = bytearray(raw.read_bytes())
+    data[c.chunk_start_offset + c.chunk_length // 2] ^= 0xFF  # a flipped byte in its compressed data
+    raw.write_bytes(bytes(data))
+    _inside_chunk(
+        raw,
+        mcap_sim / "recording.mcap",
+        tmp_path,
+        1,
+        f"file damaged in the record at byte {c.chunk_start_offset}",
+    )
 
 
 @pytest.mark.parametrize("where", ["chunk header", "summary", "footer"])

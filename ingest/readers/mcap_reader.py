@@ -176,32 +176,39 @@ def _records(stream: Iterator[Any]) -> Iterator[Any]:
 def _cut_loss(
     path: Path, size: int, good_end: int, why: str, data_ended: bool, topics: dict[int, Topic]
 ) -> str:
-    """One line on a cut file: each topic's messages kept (log-time span, seconds
-    from the file's first message), and what was lost, as far as the file says:
-    nothing when its data section had ended (the cut is in the summary or footer),
-    else the time span the cut chunk's header states (its messages, and all after
-    it, are lost; how many the cut summary would have said)."""
-    starts = [t.first for t in topics.values() if t.count]
-    t0 = min(starts)
+    """One line on a cut (or damaged) file: each topic's messages kept (log-time
+    span, seconds from the file's first message), and what was lost, as far as the
+    file says: nothing when its data section had ended (the cut is in the summary
+    or footer), else the time span the cut chunk's header states (its messages,
+    and all after it, are lost; how many, the lost summary would have said).  A
+    record that is whole but unreadable (a bit flip, a bad CRC) is damage, not a cut."""
+    t0 = min(t.first for t in topics.values() if t.count)
     kept = ", ".join(
         f"'{t.topic}' {t.count} messages ({(t.first - t0) / 1e9:.3f}-{(t.last - t0) / 1e9:.3f} s)"
         for t in topics.values()
         if t.count
     )
-    where = f"file truncated at byte {size} ({why}): kept the complete messages before the cut: {kept}"
-    if data_ended:
-        return where + "; no message lost (the cut is after the data, in the summary or footer)"
     with path.open("rb") as f:
         f.seek(good_end)
         head = f.read(9 + 16)
+    length = _LEN.unpack_from(head, 1)[0] if len(head) >= 9 else None
+    whole = length is not None and good_end + 9 + length <= size
+    where = (
+        f"file damaged in the record at byte {good_end} ({why}): kept the complete messages before it: {kept}"
+        if whole
+        else f"file truncated at byte {size} ({why}): kept the complete messages before the cut: {kept}"
+    )
+    if data_ended:
+        return where + "; no message lost (the damage is after the data, in the summary or footer)"
     if len(head) == 25 and head[0] == 0x06:  # a chunk record: length, message start / end time
-        (length,) = _LEN.unpack_from(head, 1)
         a, b = struct.unpack_from("<QQ", head, 9)
+        what = "the chunk" if whole else f"the chunk cut at byte {size - good_end - 9} of its {length}"
         return where + (
-            f"; lost: the chunk cut at byte {size - good_end - 9} of its {length} "
-            f"(messages logged {(a - t0) / 1e9:.3f}-{(b - t0) / 1e9:.3f} s) and whatever followed it"
+            f"; lost: {what} (messages logged {(a - t0) / 1e9:.3f}-{(b - t0) / 1e9:.3f} s) and whatever followed it"
         )
     kind = "a chunk cut in its header" if head[:1] == b"\x06" else "a cut record"
+    if whole:
+        kind = f"a record of opcode 0x{head[0]:02x}"
     return (
         where
         + f"; lost: the {size - good_end} bytes from byte {good_end} ({kind}) and whatever followed them"
