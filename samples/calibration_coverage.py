@@ -347,6 +347,27 @@ def coverage_spread(
     return float(np.quantile(cov, 0.01)), float(np.quantile(cov, 0.99))
 
 
+def at_factors(c: CoverageCase, factors: dict[int, float] | None = None) -> CoverageCase:
+    """``c`` with ``in68`` / ``in95`` recomputed for the intervals built with ``factors`` (None: its
+    model's current :func:`interval_factors`): how saved cases are re-read after the factors moved
+    (the truth is inside the box, so the box's clip does not enter)."""
+    f = factors or interval_factors(c.model)
+    return replace(c, in68=c.factor_needed(68) <= f[68], in95=c.factor_needed(95) <= f[95])
+
+
+def factor_spread(cases: list[CoverageCase], percent: int, draws: int = 2000) -> tuple[float, float]:
+    """The 5 / 95 % of the mode-aware factor for ``percent`` % (``factor68_modes`` /
+    ``factor95_modes`` of :func:`summary`) over bootstrap resamples of the vehicles: how well
+    these vehicles determine it."""
+    need = [c.factor_needed(percent) for c in cases]
+    rng = np.random.default_rng(0)
+    q = [
+        np.quantile(np.concatenate([need[i] for i in rng.integers(0, len(need), len(need))]), percent / 100)
+        for _ in range(draws)
+    ]
+    return float(np.quantile(q, 0.05)), float(np.quantile(q, 0.95))
+
+
 def _missed_summary(cases: list[CoverageCase]) -> dict[str, float]:
     """The share of vehicles whose fit ended in a worse optimum than the fit from the truth finds
     (by more than 0.5 of cost, the 68 % likelihood-ratio level), where that was run."""
@@ -374,6 +395,21 @@ def _diagnosis_summary(cases: list[CoverageCase]) -> dict[str, float]:
     }
 
 
+def _report(by_model: dict[str, list[CoverageCase]]) -> None:
+    """Print per model and pooled: :func:`summary`, the coverage's bootstrap spread at the
+    current factors and the mode-aware factors' bootstrap spread."""
+    every = [c for cs in by_model.values() for c in cs]
+    for name, cs in [*by_model.items(), ("pooled", every)]:
+        print(name, {k: round(v, 3) for k, v in summary(cs).items()}, flush=True)
+        for p in (68, 95):
+            lo, hi = coverage_spread(cs, p)
+            flo, fhi = factor_spread(cs, p)
+            print(
+                f"{name}: coverage of the {p} % interval, 1-99 % of the bootstrap over vehicles: "
+                f"{lo:.3f}-{hi:.3f}; the mode-aware factor for {p} %, 5-95 %: {flo:.2f}-{fhi:.2f}"
+            )
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--models", default="halfcoach3,coach10")
@@ -386,12 +422,26 @@ def main(argv: list[str] | None = None) -> None:
         help="also fit from the truth: did the fit miss a better optimum?",
     )
     ap.add_argument("--save", type=Path, default=None, help="write the cases as JSON (load_cases reads it)")
+    ap.add_argument(
+        "--saved",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="fit nothing: re-read the cases these --save files hold, at the current factors",
+    )
     a = ap.parse_args(argv)
+    print(f"calibrated intervals: local sd x {MODEL_INTERVAL_FACTORS} (other models {INTERVAL_FACTORS})")
+    by_model: dict[str, list[CoverageCase]] = {}
+    if a.saved is not None:
+        for path in a.saved:
+            for c in load_cases(path):
+                by_model.setdefault(c.model, []).append(at_factors(c))
+        _report(by_model)
+        return
     s0, s1 = (int(x) for x in a.seeds.split(":"))
     every: list[CoverageCase] = []
-    print(f"calibrated intervals: local sd x {MODEL_INTERVAL_FACTORS} (other models {INTERVAL_FACTORS})")
     for model in a.models.split(","):
-        cases = []
+        cases = by_model.setdefault(model, [])
         for seed in range(s0, s1):
             c = coverage_case(
                 model, seed, diagnose=a.diagnose, multi_start=not a.single_start, from_truth=a.from_truth
@@ -406,13 +456,7 @@ def main(argv: list[str] | None = None) -> None:
             if a.save is not None:
                 write_text(a.save, json.dumps([case_to_dict(x) for x in every + cases]))
         every += cases
-        print(model, {k: round(v, 3) for k, v in summary(cases).items()}, flush=True)
-    print("pooled", {k: round(v, 3) for k, v in summary(every).items()})
-    for p in (68, 95):
-        lo, hi = coverage_spread(every, p)
-        print(
-            f"pooled coverage of the {p} % interval, 1-99 % of the bootstrap over vehicles: {lo:.3f}-{hi:.3f}"
-        )
+    _report(by_model)
 
 
 if __name__ == "__main__":
