@@ -195,12 +195,16 @@ def fit_band_m(
 #: Gaussian theory (the local sd is right for a linear model, within 1 % of the exact one, but the
 #: posterior of one run is not Gaussian: curved valleys, competing modes), mode-aware (the factor
 #: each case needs with its modes in the hull: ``samples/calibration_coverage.py``,
-#: ``factor68_modes`` / ``factor95_modes``), with the multi-start of branch ``intervals``:
-#: halfcoach3 (20 vehicles, seeds 1000-1019) 1.25 / 2.55, coach10 (10, 1000-1009) 1.25 / 5.59,
-#: rounded up (docs/accuracy.md "Uncertainties"; held by tests/test_calibration_coverage.py on
-#: other seeds).  Before the multi-start, one set for both, the worse model's: 1.4 / 7.5
+#: ``factor68_modes`` / ``factor95_modes``), with the multi-start of branch ``intervals``, rounded
+#: up: halfcoach3 on 80 vehicles (seeds 1000-1079) 1.27 / 3.32 (on the first 20, 1.25 / 2.55: its
+#: 95 % factor was 2.6 until the 60 more; 2.6 covers 88.7 % of the held-out 2000-2023, 3.4 94.6 %),
+#: coach10 on 10 (1000-1009) 1.25 / 5.59.  coach10 on 30 (1000-1029) says 1.04 / 2.29, but its
+#: held-out vehicles (100-109) need 1.27 / 4.07 (at 1.1 / 2.3: 58 / 93 %): its sets of 10-20 spread
+#: wider than 30 vehicles determine, so its factors stay (docs/accuracy.md "Uncertainties"; held by
+#: tests/test_calibration_coverage.py on other seeds).  Before the multi-start, one set for both,
+#: the worse model's: 1.4 / 7.5
 MODEL_INTERVAL_FACTORS: dict[str, dict[int, float]] = {
-    "halfcoach3": {68: 1.3, 95: 2.6},
+    "halfcoach3": {68: 1.3, 95: 3.4},
     "coach10": {68: 1.3, 95: 5.6},
 }
 #: a model not measured (halfcoach5): the larger factor of the measured models at each level
