@@ -21,12 +21,13 @@ case once more with the truth as one more start and reports ``worse_minimum``, t
 share of vehicles whose fit ended above the optimum the truth start reaches.
 
 How ``MODEL_INTERVAL_FACTORS`` was measured (docs/accuracy.md "Uncertainties"), with the
-multi-start: ``--models halfcoach3 --seeds 1000:1020`` and ``--models coach10 --seeds
-1000:1010``, each model's ``factor68_modes`` / ``factor95_modes`` rounded up (before the
-multi-start: 1.4 / 7.5, the worse model's on seeds 0-39, 1000-1039 and 1000-1029 without the
-multi-start).  ``--save FILE`` keeps the cases (``load_cases``) so that the coverage at other
-factors is recomputed without fitting again.  The slow test ``tests/test_calibration_coverage.py``
-holds them on other seeds (100-123 and 100-109).
+multi-start: ``--models halfcoach3 --seeds 1000:1020`` then ``--seeds 1020:1080`` (80 vehicles)
+and ``--models coach10 --seeds 1000:1010``, each model's ``factor68_modes`` / ``factor95_modes``
+rounded up (before the multi-start: 1.4 / 7.5, the worse model's on seeds 0-39, 1000-1039 and
+1000-1029 without the multi-start; coach10's 1010-1029 were measured too and did not move its
+factors).  ``--save FILE`` keeps the cases (``load_cases``) and ``--saved FILE...`` re-reads them at
+the current factors without fitting again.  The slow test ``tests/test_calibration_coverage.py``
+holds them on other seeds (halfcoach3 100-123 and 2000-2023, coach10 100-109).
 """
 
 from __future__ import annotations
