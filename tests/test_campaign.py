@@ -542,11 +542,11 @@ def test_processes_scheduler_workers_get_one_numerical_thread(monkeypatch: pytes
     pool of 2; a value the user set is kept, and the parent's environment is restored."""
     import multiprocessing as mp
 
-    from trackforce.campaign.runner import _one_thread_per_worker
+    from trackforce.threads import one_thread_env
 
     for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         monkeypatch.delenv(k, raising=False)
     monkeypatch.setenv("MKL_NUM_THREADS", "3")
-    with _one_thread_per_worker(), mp.get_context("spawn").Pool(1) as pool:
+    with one_thread_env(), mp.get_context("spawn").Pool(1) as pool:
         assert pool.apply(_env_threads) == ("1", "3", "1")
     assert _env_threads() == (None, "3", None)

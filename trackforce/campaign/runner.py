@@ -46,6 +46,7 @@ from trackforce.campaign.steps import (
     ingest_step,
     report_step,
 )
+from trackforce.threads import one_thread_env
 
 Echo = Callable[[str], None]
 DEFAULT_MEMORY_LIMIT = "2GiB"
@@ -190,28 +191,6 @@ def _wait_distributed(
         )
 
 
-# what distributed's nanny sets in every worker it starts (distributed.nanny.pre-spawn-environ):
-# one numerical thread per worker process, so N workers do not run N x cores threads
-ONE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-
-
-@contextlib.contextmanager
-def _one_thread_per_worker() -> Iterator[None]:
-    """:data:`ONE_THREAD_ENV` for the worker processes started in the body (a
-    variable the user set is kept), the environment restored after."""
-    saved = {k: os.environ.get(k) for k in ONE_THREAD_ENV}
-    for k, v in ONE_THREAD_ENV.items():
-        os.environ.setdefault(k, v)
-    try:
-        yield
-    finally:
-        for k, old in saved.items():
-            if old is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = old
-
-
 def _wait_processes(
     handles: dict[Key, Any], workers: int, on_outcome: Callable[[Key, Outcome], None]
 ) -> None:
@@ -230,7 +209,7 @@ def _wait_processes(
     from concurrent.futures.process import BrokenProcessPool
 
     try:
-        with _Report(), _one_thread_per_worker():
+        with _Report(), one_thread_env():
             dask.compute(list(handles.values()), scheduler="processes", num_workers=workers)
     except BrokenProcessPool as exc:  # a worker process died (kill -9, out of memory): the pool is gone
         for k in handles:
