@@ -107,15 +107,15 @@ def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @contextmanager
-def holder_killed_after(code: str) -> Iterator[subprocess.Popen[str]]:
-    """Run ``code`` (Python that takes a lock, prints ``in`` and sleeps) in a child process;
-    yield it once it printed ``in`` (it holds the lock); kill -9 it on leaving the block, so
-    that whatever it held is left as a killed holder leaves it."""
+def killed_when_ready(args: list[str], ready: str) -> Iterator[subprocess.Popen[str]]:
+    """Run ``python ARGS`` from the repository; yield it once it printed the line ``ready``;
+    kill -9 it on leaving the block, so that whatever it was doing is left as a killed
+    process leaves it."""
     proc = subprocess.Popen(
-        [sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, cwd=Path(__file__).parents[1]
+        [sys.executable, *args], stdout=subprocess.PIPE, text=True, cwd=Path(__file__).parents[1]
     )
     try:
-        assert proc.stdout is not None and proc.stdout.readline().strip() == "in"
+        assert proc.stdout is not None and proc.stdout.readline().strip() == ready
         yield proc
         proc.kill()
         proc.wait()
@@ -125,3 +125,11 @@ def holder_killed_after(code: str) -> Iterator[subprocess.Popen[str]]:
             proc.wait()
         if proc.stdout is not None:
             proc.stdout.close()
+
+
+@contextmanager
+def holder_killed_after(code: str) -> Iterator[subprocess.Popen[str]]:
+    """Run ``code`` (Python that takes a lock, prints ``in`` and sleeps) in a child process;
+    yield it once it printed ``in`` (it holds the lock); kill -9 it on leaving the block."""
+    with killed_when_ready(["-c", code], "in") as proc:
+        yield proc

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import killed_when_ready
 from test_ingest_fuzz import tdms_layout
 from typer.testing import CliRunner
 
@@ -79,22 +80,10 @@ def logged(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_a_logger_killed_mid_write_keeps_every_record_before_the_kill(tmp_path: Path) -> None:
     folder = tmp_path / "killed"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "samples.mdf4_logger", str(folder), "--pause-after-s", "8"],
-        stdout=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
-    try:
-        assert proc.stdout is not None and proc.stdout.readline().strip() == "paused at 8 s"
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        if proc.stdout is not None:
-            proc.stdout.close()
+    args = ["-m", "samples.mdf4_logger", str(folder), "--pause-after-s", "8"]
+    with killed_when_ready(args, "paused at 8 s") as proc:
+        pass
+    assert proc.returncode == -signal.SIGKILL
     raw = folder / "recording.mf4"
     assert raw.read_bytes()[:8] == b"UnFinMF "
     run, _w = _refused_then_recovered(
