@@ -253,6 +253,17 @@ REFINE_MARGIN = 10.0
 #: left to fall was at most 3.2 times the larger of the last two decreases in a loose pass and 6.2
 #: in a refinement
 ABANDON_DECREASE = 10.0
+#: how ``calibrate`` builds the 68 / 95 % intervals: "factors" the local sd scaled by the model's
+#: measured factors (``MODEL_INTERVAL_FACTORS``, the default), "profile" the profile likelihood of
+#: each parameter (:func:`_profile_intervals`: per vehicle, no factor; several constrained refits
+#: per parameter, so several times the fit's cost: docs/accuracy.md "Uncertainties")
+IntervalMethod = Literal["factors", "profile"]
+INTERVAL_METHODS: tuple[str, ...] = ("factors", "profile")
+#: the profile's end is found when its signed root sqrt(2 (cost - best)) is within this of the
+#: level's (relative, plus the absolute 0.02: a cost within ~0.05 of the level at 95 %)
+PROFILE_TOL = 0.03
+#: constrained refits per level and end before the profile's end is taken where it stands
+PROFILE_STEPS = 8
 
 
 @dataclass(frozen=True)
@@ -276,6 +287,9 @@ class FittedParameter:
     modes: tuple[tuple[float, float, float], ...] = ()
     #: the calibrated factors of its model, 68 and 95 % (:func:`interval_factors`; None: ``INTERVAL_FACTORS``)
     factors: tuple[float, float] | None = None
+    #: the profile-likelihood intervals, 68 and 95 % (same unit; None: the intervals are the
+    #: scaled local sd's, ``factors``): :func:`_profile_intervals`
+    profile: tuple[tuple[float, float], tuple[float, float]] | None = None
 
     @property
     def identified(self) -> bool:
@@ -296,6 +310,16 @@ class FittedParameter:
         if percent not in INTERVAL_FACTORS:
             raise ParameterError(f"interval of {percent} %: only {sorted(INTERVAL_FACTORS)} are calibrated")
         sd_log = self.sd_log if np.isfinite(self.sd_log) else self.sd / self.value
+        if self.profile is not None:
+            # the profile's interval, and each competing mode's own region at what is left of the
+            # level above its cost (its local quadratic: sqrt(2 (level - delta)) local sd)
+            lo, hi = self.profile[(68, 95).index(percent)]
+            lvl = MODE_LEVELS[percent]
+            for v, s, d in self.modes:
+                if d <= lvl:
+                    w = float(np.sqrt(2.0 * (lvl - d))) * s
+                    lo, hi = min(lo, v * np.exp(-w)), max(hi, v * np.exp(w))
+            return float(max(lo, self.lower)), float(min(hi, self.upper))
         f = INTERVAL_FACTORS[percent] if self.factors is None else self.factors[(68, 95).index(percent)]
         # the best mode's local interval, and every competing mode's within this level (a
         # likelihood-ratio region holds all of them: the data cannot exclude one)
@@ -314,6 +338,7 @@ class FittedParameter:
             | {"sd_log": self.sd_log, "identified": self.identified}
             | {"modes": [list(m) for m in self.modes]}
             | {f"interval_{p}": list(self.interval(p)) for p in INTERVAL_FACTORS}
+            | {"interval_method": "factors" if self.profile is None else "profile"}
         )
 
 
@@ -436,6 +461,11 @@ class CalibrationResult:
     starts: tuple[FitStart, ...] = ()
     #: the other optima within ``MODE_LEVELS[95]`` of the best's cost (the intervals hold them)
     modes: tuple[CompetingMode, ...] = ()
+    #: how the intervals were built (``IntervalMethod``) and what the profile cost (its
+    #: evaluations and wall time [s], not in ``evaluations`` / ``elapsed_s``: the fit's own)
+    intervals: str = "factors"
+    profile_evaluations: int = 0
+    profile_s: float = 0.0
 
     @property
     def interval_factors(self) -> dict[int, float]:
@@ -559,6 +589,9 @@ class CalibrationResult:
             "equalizer": None if self.equalizer is None else self.equalizer.to_dict(),
             "starts": [x.to_dict() for x in self.starts],
             "modes": [x.to_dict() for x in self.modes],
+            "intervals": self.intervals,
+            "profile_evaluations": self.profile_evaluations,
+            "profile_s": self.profile_s,
         }
 
 
@@ -948,6 +981,7 @@ def calibrate(
     static_load: float | None = None,
     multi_start: bool = True,
     extra_starts: tuple[tuple[str, VehicleParams], ...] = (),
+    intervals: IntervalMethod = "factors",
 ) -> CalibrationResult:
     """Fit ``names`` (default: the model's fitted set) of ``start`` (default:
     the model's defaults) so that the estimate matches ``reference_mm``.
@@ -987,6 +1021,7 @@ def calibrate(
         transfer_kmh=transfer_kmh,
         multi_start=multi_start,
         extra_starts=extra_starts,
+        intervals=intervals,
     )
 
 
@@ -1003,6 +1038,7 @@ def calibrate_runs(
     init: VehicleParams | None = None,
     multi_start: bool = True,
     extra_starts: tuple[tuple[str, VehicleParams], ...] = (),
+    intervals: IntervalMethod = "factors",
 ) -> CalibrationResult:
     """Fit one parameter set to several runs of the same vehicle at once (e.g.
     at two speeds, which pins down the low end of the band better than one).
@@ -1017,9 +1053,14 @@ def calibrate_runs(
     lowest posterior cost, and report the other optima within ``MODE_LEVELS[95]`` as competing
     modes (``CalibrationResult.modes``; the intervals hold them).  ``extra_starts``: more
     named starts for it (e.g. a simulated vehicle's truth, to measure how often the others miss).
+    ``intervals`` (MAP only): "factors" the local sd scaled by the model's measured factors,
+    "profile" each parameter's profile likelihood (:func:`_profile_intervals`; the fit itself,
+    its parameters and R, are the same either way).
     """
     if not runs:
         raise ParameterError("no run to calibrate on")
+    if intervals not in INTERVAL_METHODS:
+        raise ParameterError(f"intervals {intervals!r}: one of {list(INTERVAL_METHODS)}")
     t0 = time.perf_counter()
     config = runs[0].config
     if any(r.config.model != config.model or r.config.band != config.band for r in runs):
@@ -1218,6 +1259,8 @@ def calibrate_runs(
 
     modes: list[CompetingMode] = []
     mode_sd: list[tuple[np.ndarray, np.ndarray, float]] = []  # (x, local sd of x, delta cost)
+    profile_x: np.ndarray | None = None  # (k, 2 levels, 2 ends) log-parameters
+    profile_n, profile_s = 0, 0.0
     if bounded:
         cov = posterior_cov(res)
         sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
@@ -1255,6 +1298,10 @@ def calibrate_runs(
             weak.append(f"{comp} (data/prior information {w[j]:.2g})")
         # the estimate's spread at the calibrated 68 % level (the local covariance is too narrow)
         transfer = _transfer_checks(prob, jd, segs, cov * interval_factors(spec.name)[68] ** 2, w_used, names)
+        if intervals == "profile":
+            p_t0, p_n0 = time.perf_counter(), n_eval
+            profile_x = _profile_intervals(fun, np.asarray(res.x), jac, cov, lo, hi)
+            profile_n, profile_s = n_eval - p_n0, time.perf_counter() - p_t0
     else:
         h_inv = np.linalg.pinv(jd.T @ jd)
         cov = h_inv @ _score_covariance(jd, rd, max_lag, segs) @ h_inv
@@ -1279,6 +1326,11 @@ def calibrate_runs(
                 float(sd_x[i]),
                 tuple((float(p0[n] * np.exp(x[i])), float(sd[i]), float(d)) for x, sd, d in mode_sd),
                 (interval_factors(spec.name)[68], interval_factors(spec.name)[95]),
+                None
+                if profile_x is None
+                else tuple(  # type: ignore[arg-type]
+                    (float(p0[n] * np.exp(a)), float(p0[n] * np.exp(b))) for a, b in profile_x[i]
+                ),
             )
         )
     return CalibrationResult(
@@ -1292,8 +1344,8 @@ def calibrate_runs(
         lag_m=prob.lag * config.step_m,
         n_residuals=m,
         n_effective=n_eff,
-        evaluations=n_eval,
-        elapsed_s=time.perf_counter() - t0,
+        evaluations=n_eval - profile_n,
+        elapsed_s=time.perf_counter() - t0 - profile_s,
         success=bool(res.success),
         message=str(res.message),
         r_holdout=float(r_holdout),
@@ -1306,6 +1358,9 @@ def calibrate_runs(
         weight_kg=None if mass_kg is None else (mass_kg, float(bogie_mass_kg(spec.name, fitted) or 0.0)),
         starts=tuple(fs for fs, _, _ in found),
         modes=tuple(modes),
+        intervals="profile" if profile_x is not None else "factors",
+        profile_evaluations=profile_n,
+        profile_s=profile_s,
     )
 
 
@@ -1491,6 +1546,159 @@ def _starts(
     for d in range(n_draws):
         out.append((f"prior draw {d + 1}", np.clip(prior_draw(rng, sd_prior, lo, hi), lo + eps, hi - eps)))
     return out
+
+
+def _profile_intervals(
+    fun: Any,
+    x_hat: np.ndarray,
+    jac: np.ndarray,
+    cov: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+) -> np.ndarray:
+    """Each log-parameter's profile-likelihood interval at 68 and 95 %: (k, 2, 2) [level, end].
+
+    ``fun`` is the fit's residual (whitened data, prior, weight: its half sum of squares is the
+    negative log posterior ``C``), ``x_hat`` its optimum, ``jac`` the residual's Jacobian there
+    (all rows), ``cov`` the local posterior covariance (sandwich form), ``lo`` / ``hi`` the box.
+    The profile of parameter i, P(t) = min C over the others with x_i = t (each point a
+    constrained refit from the nearest point found), ends where sqrt(2 (P - C(x_hat))) reaches
+    sqrt(2 L lambda_i), L the level's (``MODE_LEVELS``: the likelihood-ratio levels of one
+    parameter) and lambda_i = cov_ii / (A^-1)_ii, A = J'J: the data term is a whitened,
+    correlated residual, not an exact likelihood, so the ratio's scale is the sandwich's over the
+    curvature's (an adjusted profile; where C is quadratic the interval is x_hat_i -/+ 1 | 1.96
+    local sd).  What it adds to the local sd: the profile follows curved valleys and skew, per
+    vehicle.  The level is found on that signed root, near linear in t (secant, bisection where
+    the secant stalls; ``PROFILE_STEPS`` refits at most per level and end, within
+    ``PROFILE_TOL``); an end that reaches the box stops there."""
+    k = x_hat.size
+    c_hat = 0.5 * float(np.sum(np.asarray(fun(x_hat)) ** 2))
+    a_inv = np.linalg.pinv(jac.T @ jac)
+    out = np.empty((k, 2, 2))
+    eps = 1e-6
+    for i in range(k):
+        others = np.arange(k) != i
+        h = float(np.sqrt(max(a_inv[i, i], 1e-30)))
+        lam = float(np.clip(cov[i, i] / a_inv[i, i], 1e-6, 1e6)) if a_inv[i, i] > 0 else 1.0
+        slope = a_inv[others, i] / max(a_inv[i, i], 1e-30)  # the others' linear response to x_i
+        lo_o, hi_o = lo[others] + eps, hi[others] - eps
+
+        for e, sign in enumerate((-1.0, 1.0)):
+            room = float(x_hat[i] - lo[i] if sign < 0 else hi[i] - x_hat[i]) - eps
+            # the path along this end: distance d from x_hat_i -> (signed root, the others)
+            path: list[tuple[float, float, np.ndarray]] = [(0.0, 0.0, x_hat[others].copy())]
+            for li, level in enumerate((68, 95)):
+                if li and out[i, 0, e] == x_hat[i] + sign * room:  # 68 % reached the box: 95 % too
+                    out[i, li, e] = out[i, 0, e]
+                    continue
+                target = float(np.sqrt(2.0 * MODE_LEVELS[level] * lam))
+                # the quadratic guess, then secant / bisection on the path's points
+                d = target * h if len(path) == 1 else _profile_step(path, target, [])
+                sides: list[bool] = []
+                end = None
+                for _ in range(PROFILE_STEPS):
+                    d = float(np.clip(d, 1e-9, room))
+                    near = min(path, key=lambda p: abs(p[0] - d))
+                    # from the nearest point's others, as they are and moved along the linear response
+                    starts = [near[2], near[2] + slope * sign * (d - near[0])]
+                    rho, y = _profile_point(fun, x_hat, i, x_hat[i] + sign * d, starts, lo_o, hi_o, c_hat)
+                    path.append((d, rho, y))
+                    path.sort(key=lambda p: p[0])
+                    if abs(rho - target) <= PROFILE_TOL * target + 0.02 or (d >= room and rho < target):
+                        end = d  # at the level (within the tolerance), or at the box
+                        break
+                    sides.append(rho > target)
+                    d = _profile_step(path, target, sides)
+                if end is None:  # out of steps: linear between the points that bracket the level
+                    end = min(_profile_step(path, target, [], extrapolate=False), room)
+                out[i, li, e] = x_hat[i] + sign * end
+        out[i] = np.sort(out[i], axis=1)
+    return out
+
+
+def _profile_point(
+    fun: Any,
+    x_hat: np.ndarray,
+    i: int,
+    t: float,
+    starts: list[np.ndarray],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    c_hat: float,
+) -> tuple[float, np.ndarray]:
+    """The profile's signed root sqrt(2 (P(t) - ``c_hat``)) at x_i = ``t`` and the others
+    (``lo`` / ``hi`` their box) refitted from the better of ``starts``."""
+    others = np.arange(x_hat.size) != i
+    last: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def g(y: np.ndarray) -> np.ndarray:
+        x = x_hat.copy()
+        x[others], x[i] = y, t
+        r = np.asarray(fun(x))
+        last[:] = [(y.copy(), r)]
+        return r
+
+    def g_jac(y: np.ndarray) -> np.ndarray:
+        # forward differences with the fit's step in absolute terms (least_squares' own relative
+        # step vanishes at a log-parameter near 0: a zero column)
+        y0, r0 = last[0] if last and np.array_equal(last[0][0], y) else (y, g(y))
+        cols = []
+        for j in range(y.size):
+            step = 1e-3 * max(1.0, abs(float(y0[j])))
+            yj = y0.copy()
+            yj[j] = yj[j] + step if yj[j] + step <= hi[j] else yj[j] - step
+            cols.append((g(yj) - r0) / (yj[j] - y0[j]))
+        return np.column_stack(cols)
+
+    y_start = min((np.clip(y, lo, hi) for y in starts), key=lambda y: float(np.sum(g(y) ** 2)))
+    # in z = y - y_start + 1: least_squares' first trust radius and its xtol scale with |z|,
+    # which a log-parameter near 0 would make vanish (a refit that never moves)
+    shift = y_start - 1.0
+    r = scipy.optimize.least_squares(
+        lambda z: g(z + shift),
+        np.ones(y_start.size),
+        jac=lambda z: g_jac(z + shift),
+        bounds=(lo - shift, hi - shift),
+        method="trf",
+        ftol=1e-6,
+        xtol=1e-6,
+        gtol=1e-6,
+        max_nfev=20,
+    )
+    return float(np.sqrt(2.0 * max(float(r.cost) - c_hat, 0.0))), np.asarray(r.x) + shift
+
+
+def _profile_step(
+    path: list[tuple[float, float, np.ndarray]], target: float, sides: list[bool], extrapolate: bool = True
+) -> float:
+    """The next distance at which to evaluate the profile whose signed root should reach
+    ``target``, from the ``path``'s points (distance, root, the others; sorted by distance) and
+    the ``sides`` of the target the last points fell on: where a bracket exists, the secant
+    through its ends, or its middle when the last two points fell on the same side (a secant
+    that stalls); without one (``extrapolate``), through the last two points, at most 4 x the
+    last distance (twice it where the root did not rise); else the last distance.
+
+    Examples
+    --------
+    >>> z = np.zeros(1)
+    >>> _profile_step([(0.0, 0.0, z), (1.0, 2.0, z)], 1.0, [])
+    0.5
+    >>> _profile_step([(0.0, 0.0, z), (1.0, 0.5, z)], 1.0, [])
+    2.0
+    >>> _profile_step([(0.0, 0.0, z), (0.2, 0.1, z), (2.0, 10.0, z)], 1.0, [False, False])
+    1.1
+    """
+    for (d0, r0, _), (d1, r1, _) in zip(path, path[1:], strict=False):
+        if r0 <= target <= r1 and r1 > r0:
+            if len(sides) >= 2 and sides[-1] == sides[-2]:
+                return 0.5 * (d0 + d1)
+            return d0 + (target - r0) * (d1 - d0) / (r1 - r0)
+    (d0, r0, _), (d1, r1, _) = path[-2], path[-1]
+    if not extrapolate or r1 >= target:
+        return d1
+    if r1 <= r0 + 1e-9:
+        return 2.0 * d1
+    return min(d1 + (target - r1) * (d1 - d0) / (r1 - r0), 4.0 * d1)
 
 
 class _Skipped:

@@ -32,6 +32,12 @@ holds them on other seeds (halfcoach3 100-123 and 2000-2023, coach10 100-109).
 
 from __future__ import annotations
 
+# ruff: noqa: E402
+if __name__ == "__main__":  # the command: one BLAS thread, set before numpy loads, as `trackforce`
+    from trackforce.threads import set_one_thread  # (on 2 shared cores OpenBLAS's pool cost 3 x CPU)
+
+    set_one_thread()
+
 import argparse
 import contextlib
 import json
@@ -91,6 +97,16 @@ class CoverageCase:
     #: the competing modes' log-parameters (relative to the default), their local sd and their
     #: cost above the best's, as the intervals see them (``FittedParameter.modes``)
     modes: tuple[tuple[np.ndarray, np.ndarray, float], ...] = ()
+    #: how the intervals were built (``estimator.calibration.IntervalMethod``): "factors" the
+    #: local sd scaled (``at_factors`` re-reads them at other factors), "profile" the profile likelihood
+    intervals: str = "factors"
+    #: per parameter, the 68 and 95 % intervals' half-widths in log space over the local sd
+    #: (nan: not kept): how wide the intervals were in units of the local sd, vehicle by vehicle
+    width68: np.ndarray | None = None
+    width95: np.ndarray | None = None
+    #: the profile's evaluations and wall time [s] (0: factors)
+    profile_evaluations: int = 0
+    profile_s: float = 0.0
 
     @property
     def z(self) -> np.ndarray:
@@ -125,12 +141,14 @@ def coverage_case(
     diagnose: bool = False,
     multi_start: bool = True,
     from_truth: bool = False,
+    intervals: str = "factors",
 ) -> CoverageCase:
     """Draw a vehicle of ``model`` from the prior (``seed``), simulate its reference, calibrate.
     ``diagnose``: also the linearised checks of :class:`Diagnosis` (``case.diagnosis``);
     ``multi_start``: the calibration's multi-start (False: the single fit from the defaults);
     ``from_truth``: also fit again with the truth as one more start, to measure whether the fit
-    missed a better optimum (``case.missed_by``; the coverage is the first fit's)."""
+    missed a better optimum (``case.missed_by``; the coverage is the first fit's); ``intervals``:
+    how the calibration builds them (``estimator.calibration.IntervalMethod``)."""
     spec = get_model(model)
     start = spec.params_type()
     names = tuple(spec.fitted)
@@ -179,6 +197,7 @@ def coverage_case(
             static_load=load,
             multi_start=multi,
             extra_starts=extra,
+            intervals=intervals if not extra else "factors",  # type: ignore[arg-type]
         )
 
     with spy as seen:
@@ -195,6 +214,10 @@ def coverage_case(
     def inside(p: int) -> np.ndarray:
         iv = np.array([fp.interval(p) for fp in res.fitted])
         return (iv[:, 0] <= true_v) & (true_v <= iv[:, 1])
+
+    def width(p: int) -> np.ndarray:
+        iv = np.log(np.array([fp.interval(p) for fp in res.fitted]))
+        return 0.5 * (iv[:, 1] - iv[:, 0]) / np.array([fp.sd_log for fp in res.fitted])
 
     return CoverageCase(
         model,
@@ -219,6 +242,11 @@ def coverage_case(
             )
             for i in range(len(res.fitted[0].modes) if res.fitted else 0)
         ),
+        res.intervals,
+        width(68),
+        width(95),
+        res.profile_evaluations,
+        res.profile_s,
     )
 
 
@@ -297,9 +325,25 @@ def summary(cases: list[CoverageCase]) -> dict[str, float]:
             "factor95_modes": float(np.quantile(np.concatenate([c.factor_needed(95) for c in cases]), 0.95)),
             "seconds_per_fit": float(np.mean([c.elapsed_s for c in cases])),
         }
+        | _width_summary(cases)
         | _diagnosis_summary(cases)
         | _missed_summary(cases)
     )
+
+
+def _width_summary(cases: list[CoverageCase]) -> dict[str, float]:
+    """The intervals' median half-width in local sd (log space) and, for the profile, its cost
+    per vehicle (evaluations, seconds), where the cases kept them."""
+    w = [c for c in cases if c.width68 is not None and c.width95 is not None]
+    out: dict[str, float] = {}
+    if w:
+        out["width68_median"] = float(np.median(np.concatenate([c.width68 for c in w])))  # type: ignore[misc]
+        out["width95_median"] = float(np.median(np.concatenate([c.width95 for c in w])))  # type: ignore[misc]
+    prof = [c for c in cases if c.intervals == "profile"]
+    if prof:
+        out["profile_evaluations"] = float(np.mean([c.profile_evaluations for c in prof]))
+        out["profile_s_per_fit"] = float(np.mean([c.profile_s for c in prof]))
+    return out
 
 
 def case_to_dict(c: CoverageCase) -> dict[str, Any]:
@@ -316,6 +360,11 @@ def case_to_dict(c: CoverageCase) -> dict[str, Any]:
         "elapsed_s": c.elapsed_s,
         "n_modes": c.n_modes,
         "modes": [[x.tolist(), sd.tolist(), d] for x, sd, d in c.modes],
+        "intervals": c.intervals,
+        "width68": None if c.width68 is None else c.width68.tolist(),
+        "width95": None if c.width95 is None else c.width95.tolist(),
+        "profile_evaluations": c.profile_evaluations,
+        "profile_s": c.profile_s,
     }
 
 
@@ -329,6 +378,10 @@ def load_cases(path: Path) -> list[CoverageCase]:
                 d["model"], d["seed"], tuple(d["names"]), arr["x_true"], arr["x_fit"], arr["sd_log"],
                 np.array(d["in68"], bool), np.array(d["in95"], bool), d["elapsed_s"], None, d["n_modes"],
                 modes=tuple((np.array(x), np.array(sd), float(dd)) for x, sd, dd in d["modes"]),
+                intervals=d.get("intervals", "factors"),
+                width68=None if d.get("width68") is None else np.array(d["width68"], float),
+                width95=None if d.get("width95") is None else np.array(d["width95"], float),
+                profile_evaluations=d.get("profile_evaluations", 0), profile_s=d.get("profile_s", 0.0),
             )
         )  # fmt: skip
     return out
@@ -339,8 +392,14 @@ def coverage_spread(
 ) -> tuple[float, float]:
     """The 1 / 99 % of the coverage of the ``percent`` % interval built with ``factor`` (None:
     each case's model's, :func:`interval_factors`), over bootstrap resamples of the vehicles (a
-    vehicle's parameters are correlated: resampled whole)."""
-    hit = [c.factor_needed(percent) <= (factor or interval_factors(c.model)[percent]) for c in cases]
+    vehicle's parameters are correlated: resampled whole; a profile case, with ``factor`` None:
+    its own intervals)."""
+    hit = [
+        (c.in68 if percent == 68 else c.in95)
+        if c.intervals != "factors" and factor is None  # a profile case: as measured
+        else c.factor_needed(percent) <= (factor or interval_factors(c.model)[percent])
+        for c in cases
+    ]
     rng = np.random.default_rng(0)
     cov = [
         np.mean(np.concatenate([hit[i] for i in rng.integers(0, len(hit), len(hit))])) for _ in range(draws)
@@ -352,6 +411,8 @@ def at_factors(c: CoverageCase, factors: dict[int, float] | None = None) -> Cove
     """``c`` with ``in68`` / ``in95`` recomputed for the intervals built with ``factors`` (None: its
     model's current :func:`interval_factors`): how saved cases are re-read after the factors moved
     (the truth is inside the box, so the box's clip does not enter)."""
+    if c.intervals != "factors":  # a profile interval has no factor: as it was measured
+        return c
     f = factors or interval_factors(c.model)
     return replace(c, in68=c.factor_needed(68) <= f[68], in95=c.factor_needed(95) <= f[95])
 
@@ -402,6 +463,9 @@ def _report(by_model: dict[str, list[CoverageCase]]) -> None:
     every = [c for cs in by_model.values() for c in cs]
     for name, cs in [*by_model.items(), ("pooled", every)]:
         print(name, {k: round(v, 3) for k, v in summary(cs).items()}, flush=True)
+        if any(c.intervals == "profile" for c in cs):  # the same fits, with the scaled local sd
+            s = summary([at_factors(replace(c, intervals="factors")) for c in cs])
+            print(f"{name}, the same fits at the factors: in68 {s['in68']:.3f}, in95 {s['in95']:.3f}")
         for p in (68, 95):
             lo, hi = coverage_spread(cs, p)
             flo, fhi = factor_spread(cs, p)
@@ -421,6 +485,12 @@ def main(argv: list[str] | None = None) -> None:
         "--from-truth",
         action="store_true",
         help="also fit from the truth: did the fit miss a better optimum?",
+    )
+    ap.add_argument(
+        "--intervals",
+        choices=["factors", "profile"],
+        default="factors",
+        help="how the calibration builds the intervals (profile: the profile likelihood)",
     )
     ap.add_argument("--save", type=Path, default=None, help="write the cases as JSON (load_cases reads it)")
     ap.add_argument(
@@ -445,13 +515,23 @@ def main(argv: list[str] | None = None) -> None:
         cases = by_model.setdefault(model, [])
         for seed in range(s0, s1):
             c = coverage_case(
-                model, seed, diagnose=a.diagnose, multi_start=not a.single_start, from_truth=a.from_truth
+                model,
+                seed,
+                diagnose=a.diagnose,
+                multi_start=not a.single_start,
+                from_truth=a.from_truth,
+                intervals=a.intervals,
             )
             cases.append(c)
             print(
                 f"{model} seed {seed}: {c.elapsed_s:.1f} s, |error| / local sd {np.round(c.z, 2).tolist()}, "
                 f"modes {c.n_modes}, in68 {int(c.in68.sum())}/{c.in68.size}, in95 {int(c.in95.sum())}/{c.in95.size}"
-                + (f", missed by {c.missed_by:.2f}" if np.isfinite(c.missed_by) else ""),
+                + (f", missed by {c.missed_by:.2f}" if np.isfinite(c.missed_by) else "")
+                + (
+                    f", profile {c.profile_evaluations} evaluations in {c.profile_s:.1f} s"
+                    if c.intervals == "profile"
+                    else ""
+                ),
                 flush=True,
             )
             if a.save is not None:

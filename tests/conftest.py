@@ -11,8 +11,15 @@ from typing import cast
 
 import pytest
 
-from samples import writers
-from samples.simulate import FORMATS, Format, SimConfig, simulate_run
+from trackforce.threads import set_one_thread
+
+# one BLAS thread in every test process, as the `trackforce` command runs (trackforce/threads.py):
+# set before numpy loads (the imports below); on the 2 shared cores OpenBLAS's pool made a
+# calibration case 3 x the CPU (docs/accuracy.md "Uncertainties")
+set_one_thread()
+
+from samples import writers  # noqa: E402
+from samples.simulate import FORMATS, Format, SimConfig, simulate_run  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -64,6 +64,27 @@ def test_calibrate_writes_params_estimate_accepts(run160: Path, tmp_path: Path, 
     assert table.exit_code == 0 and run160.name in table.output and model in table.output
 
 
+def test_calibrate_with_profile_intervals_writes_them(run160: Path, tmp_path: Path) -> None:
+    """`calibrate --intervals profile`: the table and VEHICLE.toml say so; each interval holds
+    its value, the 95 % one the 68 % one (that the fit is the same with either intervals:
+    tests/test_calibration_profile.py)."""
+    out = tmp_path / "profile.toml"
+    res = runner.invoke(
+        app,
+        ["calibrate", str(run160), "--model", "halfcoach3", "--intervals", "profile", "--out", str(out)],
+    )
+    assert res.exit_code == 0, res.output
+    assert "profile-likelihood intervals" in res.output and "calibrated intervals" not in res.output
+    doc = tomllib.loads(out.read_text())
+    cal = doc["calibration"]
+    assert cal["intervals"] == "profile"
+    assert "(profile likelihood)" in out.read_text()
+    for name, (lo, hi) in cal["interval_68"].items():
+        lo95, hi95 = cal["interval_95"][name]
+        assert lo95 <= lo < doc["params"][name] < hi <= hi95, name
+    assert runner.invoke(app, ["calibrate", str(run160), "--intervals", "wide"]).exit_code == 2
+
+
 def test_two_runs_calibrated_together(
     run160: Path, tmp_path_factory: pytest.TempPathFactory, tmp_path: Path
 ) -> None:

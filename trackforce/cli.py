@@ -116,6 +116,13 @@ class SimFormat(StrEnum):
     mcap = "mcap"
 
 
+class Intervals(StrEnum):
+    """``calibrate --intervals``: estimator.calibration.IntervalMethod's choices."""
+
+    factors = "factors"
+    profile = "profile"
+
+
 @app.command()
 @_user_errors
 def simulate(
@@ -340,12 +347,29 @@ def calibrate(
             "coach10, off for the others; docs/accuracy.md 'Equalizer')",
         ),
     ] = None,
+    intervals: Annotated[
+        Intervals,
+        typer.Option(
+            case_sensitive=False,
+            help="68 / 95 % intervals: 'factors' the local sd x the model's factors measured on "
+            "simulated vehicles; 'profile' each parameter's profile likelihood (per run, no factor; "
+            "several times the fit's time); the fitted parameters are the same "
+            "(docs/accuracy.md 'Uncertainties')",
+        ),
+    ] = Intervals.factors,
 ) -> None:
     """Fit the vehicle parameters to the reference (bounded least squares) -> VEHICLE.toml."""
     from trackforce.stages.calibrate import calibrate as calibrate_stage
 
     calibrate_stage(
-        run_dirs, out, model.value if model is not None else None, params, band.value, typer.echo, equalizer
+        run_dirs,
+        out,
+        model.value if model is not None else None,
+        params,
+        band.value,
+        typer.echo,
+        equalizer,
+        intervals.value,  # type: ignore[arg-type]
     )
 
 

@@ -163,8 +163,9 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path], out:
         if f is not None:
             (a, b), (c, d) = f.interval(68), f.interval(95)
             note += (
-                f", 68 % interval [{a:.4g}, {b:.4g}], 95 % [{c:.4g}, {d:.4g}] (calibrated on simulated "
-                f"vehicles), local sd {f.sd:.3g}"
+                f", 68 % interval [{a:.4g}, {b:.4g}], 95 % [{c:.4g}, {d:.4g}] ("
+                + ("profile likelihood" if f.profile is not None else "calibrated on simulated vehicles")
+                + f"), local sd {f.sd:.3g}"
             )
             if not f.identified and np.isfinite(f.prior_ratio):
                 note += ", NOT IDENTIFIED by the calibration run(s): its prior decides it"
@@ -191,7 +192,9 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path], out:
         f"speeds_kmh = {list(calibrated_speeds_kmh(result))!r}  # D1 fitted at these speeds: "
         "estimate warns where a run leaves them",
         f"at_bound = {result.at_bound!r}".replace("'", '"'),
-        f"interval_factors = {[result.interval_factors[p] for p in (68, 95)]!r}  # x the local sd of log(value)",
+        f'intervals = "{result.intervals}"  # factors: the local sd scaled; profile: the profile likelihood',
+        f"interval_factors = {[result.interval_factors[p] for p in (68, 95)]!r}  # x the local sd of log(value)"
+        + (" (not used: profile)" if result.intervals == "profile" else ""),
         f"competing_modes = {len(result.modes)}  # other optima as good within the 95 % level; the intervals hold them",
         "warnings = "
         + _toml_strings(result.warnings())

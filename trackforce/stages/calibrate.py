@@ -13,6 +13,7 @@ from estimator.batch import batch_inputs, estimate_prepared, estimate_profile
 from estimator.calibration import (
     CalibrationResult,
     CalibrationRun,
+    IntervalMethod,
     cal_rate_hz,
     calibrate_runs,
     fit_equalizer_runs,
@@ -95,6 +96,7 @@ def calibrate_run(
     equalize: bool | None = None,
     equalizer: EqualizerSettings | None = None,
     multi_start: bool = True,
+    intervals: IntervalMethod = "factors",
 ) -> CalibrationResult:
     """Fit the model on ``run_dir`` (it needs a reference), from ``params_path`` or
     the defaults.  Several run folders are fitted together, one parameter set for all.
@@ -103,11 +105,16 @@ def calibrate_run(
     lines, line_handling: the time-domain line removal of the inputs (the
     estimate's preparation; None: the model's default, as ``estimate`` runs it).
     ``equalize`` (None: :func:`estimator.correction.equalize_default`, on for the default model): then fit the output correction too
-    (:func:`estimator.calibration.fit_equalizer_runs`, ``equalizer`` its settings)."""
+    (:func:`estimator.calibration.fit_equalizer_runs`, ``equalizer`` its settings).
+    ``intervals``: how the 68 / 95 % intervals are built ("factors": the local sd scaled by the
+    model's measured factors; "profile": each parameter's profile likelihood, several times the
+    fit's cost; the fitted parameters are the same)."""
     dirs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
     start, runs = calibration_runs(dirs, model, params_path, band, line_settings(lines, line_handling))
     try:
-        result = calibrate_runs(runs, start=start, names=fit, bounded=bounded, multi_start=multi_start)
+        result = calibrate_runs(
+            runs, start=start, names=fit, bounded=bounded, multi_start=multi_start, intervals=intervals
+        )
         if equalize_default(result.model) if equalize is None else equalize:
             result = replace(
                 result, equalizer=fit_equalizer_runs(runs, result.params, result.lag_m, equalizer)
@@ -125,10 +132,11 @@ def calibrate(
     band: str,
     echo: Echo,
     equalize: bool | None = None,
+    intervals: IntervalMethod = "factors",
 ) -> Path:
     """The command: fit, print the fit's table, write ``out`` (checked before the work)."""
     writable_file(out, "--out")
-    result = calibrate_run(list(run_dirs), model, params_path, band, equalize=equalize)
+    result = calibrate_run(list(run_dirs), model, params_path, band, equalize=equalize, intervals=intervals)
     echo(calibration_table(result))
     if result.equalizer is not None:
         echo(equalizer_summary(result.equalizer))
