@@ -264,6 +264,10 @@ INTERVAL_METHODS: tuple[str, ...] = ("factors", "profile")
 PROFILE_TOL = 0.03
 #: constrained refits per level and end before the profile's end is taken where it stands
 PROFILE_STEPS = 8
+#: Gauss-Newton steps of one constrained refit at most, and the cost gain below which it stops
+#: (in units of a log likelihood: the levels are 0.5 and 1.92)
+PROFILE_ITERATIONS = 12
+PROFILE_GAIN = 2e-3
 
 
 @dataclass(frozen=True)
@@ -1587,6 +1591,7 @@ def _profile_intervals(
             room = float(x_hat[i] - lo[i] if sign < 0 else hi[i] - x_hat[i]) - eps
             # the path along this end: distance d from x_hat_i -> (signed root, the others)
             path: list[tuple[float, float, np.ndarray]] = [(0.0, 0.0, x_hat[others].copy())]
+            j_path = jac[:, others]  # the refits' Jacobian, carried along the path
             for li, level in enumerate((68, 95)):
                 if li and out[i, 0, e] == x_hat[i] + sign * room:  # 68 % reached the box: 95 % too
                     out[i, li, e] = out[i, 0, e]
@@ -1601,7 +1606,13 @@ def _profile_intervals(
                     near = min(path, key=lambda p: abs(p[0] - d))
                     # from the nearest point's others, as they are and moved along the linear response
                     starts = [near[2], near[2] + slope * sign * (d - near[0])]
-                    rho, y = _profile_point(fun, x_hat, i, x_hat[i] + sign * d, starts, lo_o, hi_o, c_hat)
+                    t = x_hat[i] + sign * d
+                    rho, y, j_path = _profile_point(fun, x_hat, i, t, starts, lo_o, hi_o, c_hat, j_path)
+                    close = abs(rho - target) <= PROFILE_TOL * target + 0.02 or (d >= room and rho < target)
+                    if close:  # an end: refitted to first order (a fresh Jacobian), then judged
+                        rho, y, j_path = _profile_point(
+                            fun, x_hat, i, t, [y], lo_o, hi_o, c_hat, j_path, True
+                        )
                     path.append((d, rho, y))
                     path.sort(key=lambda p: p[0])
                     if abs(rho - target) <= PROFILE_TOL * target + 0.02 or (d >= room and rho < target):
@@ -1625,47 +1636,62 @@ def _profile_point(
     lo: np.ndarray,
     hi: np.ndarray,
     c_hat: float,
-) -> tuple[float, np.ndarray]:
-    """The profile's signed root sqrt(2 (P(t) - ``c_hat``)) at x_i = ``t`` and the others
-    (``lo`` / ``hi`` their box) refitted from the better of ``starts``."""
+    jac: np.ndarray,
+    polish: bool = False,
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """The profile's signed root sqrt(2 (P(t) - ``c_hat``)) at x_i = ``t``: the others (``lo`` /
+    ``hi`` their box) refitted from the better of ``starts`` by Gauss-Newton with the
+    Jacobian ``jac`` of the others' columns carried along the profile's path (Broyden updates:
+    one evaluation per step; the MAP's own at the path's start), a finite-difference Jacobian
+    (the fit's step, absolute) where a step fails and, with ``polish``, at the end (a first-order
+    check: the refit goes on while it gains more than ``PROFILE_GAIN``).  Returns the root, the
+    others and the Jacobian there."""
     others = np.arange(x_hat.size) != i
-    last: list[tuple[np.ndarray, np.ndarray]] = []
 
     def g(y: np.ndarray) -> np.ndarray:
         x = x_hat.copy()
         x[others], x[i] = y, t
-        r = np.asarray(fun(x))
-        last[:] = [(y.copy(), r)]
-        return r
+        return np.asarray(fun(x))
 
-    def g_jac(y: np.ndarray) -> np.ndarray:
-        # forward differences with the fit's step in absolute terms (least_squares' own relative
-        # step vanishes at a log-parameter near 0: a zero column)
-        y0, r0 = last[0] if last and np.array_equal(last[0][0], y) else (y, g(y))
+    def fd(y: np.ndarray, r0: np.ndarray) -> np.ndarray:
         cols = []
         for j in range(y.size):
-            step = 1e-3 * max(1.0, abs(float(y0[j])))
-            yj = y0.copy()
+            step = 1e-3 * max(1.0, abs(float(y[j])))
+            yj = y.copy()
             yj[j] = yj[j] + step if yj[j] + step <= hi[j] else yj[j] - step
-            cols.append((g(yj) - r0) / (yj[j] - y0[j]))
+            cols.append((g(yj) - r0) / (yj[j] - y[j]))
         return np.column_stack(cols)
 
-    y_start = min((np.clip(y, lo, hi) for y in starts), key=lambda y: float(np.sum(g(y) ** 2)))
-    # in z = y - y_start + 1: least_squares' first trust radius and its xtol scale with |z|,
-    # which a log-parameter near 0 would make vanish (a refit that never moves)
-    shift = y_start - 1.0
-    r = scipy.optimize.least_squares(
-        lambda z: g(z + shift),
-        np.ones(y_start.size),
-        jac=lambda z: g_jac(z + shift),
-        bounds=(lo - shift, hi - shift),
-        method="trf",
-        ftol=1e-6,
-        xtol=1e-6,
-        gtol=1e-6,
-        max_nfev=20,
-    )
-    return float(np.sqrt(2.0 * max(float(r.cost) - c_hat, 0.0))), np.asarray(r.x) + shift
+    cands = [np.clip(y, lo, hi) for y in starts]
+    rs = [g(y) for y in cands]
+    best = int(np.argmin([float(r @ r) for r in rs]))
+    y, r = cands[best], rs[best]
+    c = 0.5 * float(r @ r)
+    j_cur = np.array(jac, dtype=float)
+    fresh = False
+    mu = 1e-6
+    for _ in range(PROFILE_ITERATIONS):
+        a = j_cur.T @ j_cur
+        step = -np.linalg.solve(a + mu * np.diag(np.diag(a) + 1e-12), j_cur.T @ r)
+        y_new = np.clip(y + step, lo, hi)
+        dy = y_new - y
+        gain = c - 0.5 * float(np.sum((r + j_cur @ dy) ** 2))  # what the linear model promises
+        if gain < PROFILE_GAIN or not np.any(dy):
+            if polish and not fresh:  # converged on the carried Jacobian: check on a fresh one
+                j_cur, fresh = fd(y, r), True
+                continue
+            break
+        r_new = g(y_new)
+        c_new = 0.5 * float(r_new @ r_new)
+        j_cur = j_cur + np.outer(r_new - r - j_cur @ dy, dy) / float(dy @ dy)  # Broyden
+        if c_new < c:
+            y, r, c, mu = y_new, r_new, c_new, max(mu / 10.0, 1e-9)
+            fresh = False
+        elif fresh:
+            mu *= 10.0
+        else:  # the carried Jacobian misled the step: a fresh one
+            j_cur, fresh = fd(y, r), True
+    return float(np.sqrt(2.0 * max(c - c_hat, 0.0))), y, j_cur
 
 
 def _profile_step(

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from estimator.calibration import MODE_LEVELS, FittedParameter, _profile_intervals
+from estimator.calibration import MODE_LEVELS, PROFILE_TOL, FittedParameter, _profile_intervals
 from samples.calibration_coverage import coverage_case
 
 
@@ -58,7 +58,7 @@ def test_profile_of_a_linear_problem_is_the_local_sd_scaled_by_the_sandwich() ->
 def test_profile_follows_a_curved_valley_where_the_local_sd_does_not() -> None:
     """Rosenbrock's banana, residuals (x0 - 1, 10 (x1 - x0^2)): the profile of x1 is skewed
     (about -0.1 to 3.8 at 68 %, where the local sd says 1 -/+ 2.0); each end equals the
-    brute-force profile's (a dense grid of x0 for each x1) within 0.05 of cost."""
+    brute-force profile's (a dense grid of x0 for each x1) within the search's tolerance."""
 
     def fun(x: np.ndarray) -> np.ndarray:
         return np.array([x[0] - 1.0, 10.0 * (x[1] - x[0] ** 2)])
@@ -74,9 +74,12 @@ def test_profile_follows_a_curved_valley_where_the_local_sd_does_not() -> None:
     for li, level in enumerate((68, 95)):
         lvl = MODE_LEVELS[level]
         lo, hi = _brute_profile_ends(cost_x1, grid, lvl)
-        # the search's ends within 0.05 of cost of the brute force's (the tolerance of the root)
+        # the search's ends on the brute force's profile: its signed root there within the
+        # search's tolerance of the level's (PROFILE_TOL, plus 0.01 for the grid)
+        tol = PROFILE_TOL * np.sqrt(2 * lvl) + 0.03
         for found in out[1, li]:
-            assert abs(np.interp(found, grid, cost_of_grid) - lvl) < 0.06, (level, found, lo, hi)
+            rho = np.sqrt(2 * np.interp(found, grid, cost_of_grid))
+            assert abs(rho - np.sqrt(2 * lvl)) < tol, (level, found, lo, hi)
         # (in x1: the lower side is steep, the upper flat, ~0.3 of cost per unit at 95 %)
         assert out[1, li, 0] == pytest.approx(lo, abs=0.1) and out[1, li, 1] == pytest.approx(hi, abs=0.3)
         # x0's profile is exactly 1 -/+ sqrt(2 L) (x1 = x0^2 takes up the rest)
