@@ -266,8 +266,10 @@ PROFILE_TOL = 0.03
 PROFILE_STEPS = 8
 #: Gauss-Newton steps of one constrained refit at most, and the cost gain below which it stops
 #: (in units of a log likelihood: the levels are 0.5 and 1.92)
-PROFILE_ITERATIONS = 12
+PROFILE_ITERATIONS = 20
 PROFILE_GAIN = 2e-3
+#: a refit this far below the fit's own cost restarts the profile from it (in a log likelihood)
+PROFILE_LOWER = 0.05
 
 
 @dataclass(frozen=True)
@@ -470,6 +472,9 @@ class CalibrationResult:
     intervals: str = "factors"
     profile_evaluations: int = 0
     profile_s: float = 0.0
+    #: how far below the fit's cost the profile's lowest refit came (<= 0; the intervals are
+    #: the likelihood ratio to that point: the fit had stopped short in a flat valley)
+    profile_below: float = 0.0
 
     @property
     def interval_factors(self) -> dict[int, float]:
@@ -596,6 +601,7 @@ class CalibrationResult:
             "intervals": self.intervals,
             "profile_evaluations": self.profile_evaluations,
             "profile_s": self.profile_s,
+            "profile_below": self.profile_below,
         }
 
 
@@ -1264,7 +1270,7 @@ def calibrate_runs(
     modes: list[CompetingMode] = []
     mode_sd: list[tuple[np.ndarray, np.ndarray, float]] = []  # (x, local sd of x, delta cost)
     profile_x: np.ndarray | None = None  # (k, 2 levels, 2 ends) log-parameters
-    profile_n, profile_s = 0, 0.0
+    profile_n, profile_s, profile_below = 0, 0.0, 0.0
     if bounded:
         cov = posterior_cov(res)
         sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
@@ -1304,7 +1310,7 @@ def calibrate_runs(
         transfer = _transfer_checks(prob, jd, segs, cov * interval_factors(spec.name)[68] ** 2, w_used, names)
         if intervals == "profile":
             p_t0, p_n0 = time.perf_counter(), n_eval
-            profile_x = _profile_intervals(fun, np.asarray(res.x), jac, cov, lo, hi)
+            profile_x, profile_below = _profile_intervals(fun, np.asarray(res.x), jac, cov, lo, hi)
             profile_n, profile_s = n_eval - p_n0, time.perf_counter() - p_t0
     else:
         h_inv = np.linalg.pinv(jd.T @ jd)
@@ -1365,6 +1371,7 @@ def calibrate_runs(
         intervals="profile" if profile_x is not None else "factors",
         profile_evaluations=profile_n,
         profile_s=profile_s,
+        profile_below=profile_below,
     )
 
 
@@ -1559,8 +1566,10 @@ def _profile_intervals(
     cov: np.ndarray,
     lo: np.ndarray,
     hi: np.ndarray,
-) -> np.ndarray:
-    """Each log-parameter's profile-likelihood interval at 68 and 95 %: (k, 2, 2) [level, end].
+    c_ref: float | None = None,
+) -> tuple[np.ndarray, float]:
+    """Each log-parameter's profile-likelihood interval at 68 and 95 %: (k, 2, 2) [level, end],
+    and how far below the fit's cost the lowest refit came (<= 0).
 
     ``fun`` is the fit's residual (whitened data, prior, weight: its half sum of squares is the
     negative log posterior ``C``), ``x_hat`` its optimum, ``jac`` the residual's Jacobian there
@@ -1574,9 +1583,14 @@ def _profile_intervals(
     local sd).  What it adds to the local sd: the profile follows curved valleys and skew, per
     vehicle.  The level is found on that signed root, near linear in t (secant, bisection where
     the secant stalls; ``PROFILE_STEPS`` refits at most per level and end, within
-    ``PROFILE_TOL``); an end that reaches the box stops there."""
+    ``PROFILE_TOL``); an end that reaches the box stops there.  Where a refit comes lower
+    than the fit's own cost by more than ``PROFILE_LOWER`` (the fit stopped short in a flat
+    valley), the profile is searched again from that lowest cost (``c_ref``): the likelihood
+    ratio is to the best point known."""
     k = x_hat.size
-    c_hat = 0.5 * float(np.sum(np.asarray(fun(x_hat)) ** 2))
+    c_fit = 0.5 * float(np.sum(np.asarray(fun(x_hat)) ** 2))
+    c_hat = c_fit if c_ref is None else c_ref
+    low = [c_hat]  # the lowest cost of any refit
     a_inv = np.linalg.pinv(jac.T @ jac)
     out = np.empty((k, 2, 2))
     eps = 1e-6
@@ -1590,7 +1604,8 @@ def _profile_intervals(
         for e, sign in enumerate((-1.0, 1.0)):
             room = float(x_hat[i] - lo[i] if sign < 0 else hi[i] - x_hat[i]) - eps
             # the path along this end: distance d from x_hat_i -> (signed root, the others)
-            path: list[tuple[float, float, np.ndarray]] = [(0.0, 0.0, x_hat[others].copy())]
+            rho0 = float(np.sqrt(2.0 * max(c_fit - c_hat, 0.0)))
+            path: list[tuple[float, float, np.ndarray]] = [(0.0, rho0, x_hat[others].copy())]
             j_path = jac[:, others]  # the refits' Jacobian, carried along the path
             for li, level in enumerate((68, 95)):
                 if li and out[i, 0, e] == x_hat[i] + sign * room:  # 68 % reached the box: 95 % too
@@ -1607,12 +1622,14 @@ def _profile_intervals(
                     # from the nearest point's others, as they are and moved along the linear response
                     starts = [near[2], near[2] + slope * sign * (d - near[0])]
                     t = x_hat[i] + sign * d
-                    rho, y, j_path = _profile_point(fun, x_hat, i, t, starts, lo_o, hi_o, c_hat, j_path)
+                    c, y, j_path = _profile_point(fun, x_hat, i, t, starts, lo_o, hi_o, j_path)
+                    low[0] = min(low[0], c)
+                    rho = float(np.sqrt(2.0 * max(c - c_hat, 0.0)))
                     close = abs(rho - target) <= PROFILE_TOL * target + 0.02 or (d >= room and rho < target)
                     if close:  # an end: refitted to first order (a fresh Jacobian), then judged
-                        rho, y, j_path = _profile_point(
-                            fun, x_hat, i, t, [y], lo_o, hi_o, c_hat, j_path, True
-                        )
+                        c, y, j_path = _profile_point(fun, x_hat, i, t, [y], lo_o, hi_o, j_path, True)
+                        low[0] = min(low[0], c)
+                        rho = float(np.sqrt(2.0 * max(c - c_hat, 0.0)))
                     path.append((d, rho, y))
                     path.sort(key=lambda p: p[0])
                     if abs(rho - target) <= PROFILE_TOL * target + 0.02 or (d >= room and rho < target):
@@ -1624,7 +1641,9 @@ def _profile_intervals(
                     end = min(_profile_step(path, target, [], extrapolate=False), room)
                 out[i, li, e] = x_hat[i] + sign * end
         out[i] = np.sort(out[i], axis=1)
-    return out
+    if c_ref is None and low[0] < c_fit - PROFILE_LOWER:  # again, from the lowest cost found
+        out, _ = _profile_intervals(fun, x_hat, jac, cov, lo, hi, low[0])
+    return out, min(low[0] - c_fit, 0.0)
 
 
 def _profile_point(
@@ -1635,16 +1654,15 @@ def _profile_point(
     starts: list[np.ndarray],
     lo: np.ndarray,
     hi: np.ndarray,
-    c_hat: float,
     jac: np.ndarray,
     polish: bool = False,
 ) -> tuple[float, np.ndarray, np.ndarray]:
-    """The profile's signed root sqrt(2 (P(t) - ``c_hat``)) at x_i = ``t``: the others (``lo`` /
+    """The profile's cost P(t) at x_i = ``t``: the others (``lo`` /
     ``hi`` their box) refitted from the better of ``starts`` by Gauss-Newton with the
     Jacobian ``jac`` of the others' columns carried along the profile's path (Broyden updates:
     one evaluation per step; the MAP's own at the path's start), a finite-difference Jacobian
     (the fit's step, absolute) where a step fails and, with ``polish``, at the end (a first-order
-    check: the refit goes on while it gains more than ``PROFILE_GAIN``).  Returns the root, the
+    check: the refit goes on while it gains more than ``PROFILE_GAIN``).  Returns the cost, the
     others and the Jacobian there."""
     others = np.arange(x_hat.size) != i
 
@@ -1665,33 +1683,65 @@ def _profile_point(
     cands = [np.clip(y, lo, hi) for y in starts]
     rs = [g(y) for y in cands]
     best = int(np.argmin([float(r @ r) for r in rs]))
-    y, r = cands[best], rs[best]
-    c = 0.5 * float(r @ r)
-    j_cur = np.array(jac, dtype=float)
-    fresh = False
-    mu = 1e-6
-    for _ in range(PROFILE_ITERATIONS):
-        a = j_cur.T @ j_cur
-        step = -np.linalg.solve(a + mu * np.diag(np.diag(a) + 1e-12), j_cur.T @ r)
-        y_new = np.clip(y + step, lo, hi)
-        dy = y_new - y
-        gain = c - 0.5 * float(np.sum((r + j_cur @ dy) ** 2))  # what the linear model promises
-        if gain < PROFILE_GAIN or not np.any(dy):
-            if polish and not fresh:  # converged on the carried Jacobian: check on a fresh one
+    y0 = cands[best]
+    if not polish:  # an intermediate point of the search: Gauss-Newton on the carried Jacobian
+        y, r = y0, rs[best]
+        c = 0.5 * float(r @ r)
+        j_cur = np.array(jac, dtype=float)
+        fresh = False
+        for _ in range(PROFILE_ITERATIONS):
+            grad = j_cur.T @ r
+            # an active bound whose gradient pushes out stays where it is
+            free = ~(((y <= lo + 1e-9) & (grad > 0)) | ((y >= hi - 1e-9) & (grad < 0)))
+            if not free.any():
+                break
+            jf = j_cur[:, free]
+            a = jf.T @ jf
+            dy = np.zeros_like(y)
+            dy[free] = -np.linalg.solve(a + 1e-9 * np.diag(np.diag(a) + 1e-12), jf.T @ r)
+            dy = np.clip(y + dy, lo, hi) - y
+            if not np.any(dy) or c - 0.5 * float(np.sum((r + j_cur @ dy) ** 2)) < PROFILE_GAIN:
+                break
+            r_new = g(y + dy)
+            c_new = 0.5 * float(r_new @ r_new)
+            if c_new >= c:  # the carried Jacobian misled the step: once a fresh one, else stop
+                if fresh:
+                    break
                 j_cur, fresh = fd(y, r), True
                 continue
-            break
-        r_new = g(y_new)
-        c_new = 0.5 * float(r_new @ r_new)
-        j_cur = j_cur + np.outer(r_new - r - j_cur @ dy, dy) / float(dy @ dy)  # Broyden
-        if c_new < c:
-            y, r, c, mu = y_new, r_new, c_new, max(mu / 10.0, 1e-9)
-            fresh = False
-        elif fresh:
-            mu *= 10.0
-        else:  # the carried Jacobian misled the step: a fresh one
-            j_cur, fresh = fd(y, r), True
-    return float(np.sqrt(2.0 * max(c - c_hat, 0.0))), y, j_cur
+            j_cur = j_cur + np.outer(r_new - r - j_cur @ dy, dy) / float(dy @ dy)  # Broyden
+            y, r, c, fresh = y + dy, r_new, c_new, False
+        return c, y, j_cur
+    # an end: refitted to convergence (trust region, bounds), forward differences with the fit's
+    # step in absolute terms (least_squares' own relative step vanishes at a log-parameter near 0),
+    # in z = y - y0 + 1 (its first trust radius and xtol scale with |z|)
+    shift = y0 - 1.0
+    last: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def gz(z: np.ndarray) -> np.ndarray:
+        r = g(z + shift)
+        last[:] = [(z.copy(), r)]
+        return r
+
+    def jz(z: np.ndarray) -> np.ndarray:
+        r0 = last[0][1] if last and np.array_equal(last[0][0], z) else g(z + shift)
+        return fd(z + shift, r0)
+
+    res = scipy.optimize.least_squares(
+        gz,
+        np.ones(y0.size),
+        jac=jz,
+        bounds=(lo - shift, hi - shift),
+        method="trf",
+        ftol=1e-8,
+        xtol=1e-8,
+        gtol=1e-8,
+        max_nfev=PROFILE_ITERATIONS,
+    )
+    y = np.asarray(res.x) + shift
+    c = float(res.cost)
+    j_cur = np.asarray(res.jac)
+    return c, y, j_cur
 
 
 def _profile_step(

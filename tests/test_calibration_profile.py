@@ -17,7 +17,7 @@ from samples.calibration_coverage import coverage_case
 def _search(fun: Any, x_hat: np.ndarray, cov_scale: float = 1.0, box: float = 10.0) -> np.ndarray:
     jac = scipy.optimize.approx_fprime(x_hat, fun, 1e-7)
     cov = cov_scale * np.linalg.inv(jac.T @ jac)
-    return _profile_intervals(fun, x_hat, jac, cov, np.full(x_hat.size, -box), np.full(x_hat.size, box))
+    return _profile_intervals(fun, x_hat, jac, cov, np.full(x_hat.size, -box), np.full(x_hat.size, box))[0]
 
 
 def _brute_profile_ends(cost: Any, grid: np.ndarray, level: float) -> tuple[float, float]:
