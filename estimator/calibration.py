@@ -35,7 +35,9 @@ What makes one run's fit transfer to other speeds (issue #11):
   sd says how much this run informed it (1: not at all).  The local sd is
   not a calibrated sd (the posterior is not Gaussian: curved valleys, a second
   mode): the reported 68 / 95 % intervals scale it by the model's factors
-  (``MODEL_INTERVAL_FACTORS``), measured on simulated vehicles drawn from the prior.  Parameters with a
+  (``MODEL_INTERVAL_FACTORS``), measured on simulated vehicles drawn from the prior;
+  ``intervals="profile"`` builds them from each parameter's profile likelihood instead
+  (:func:`_profile_intervals`, per run, no factor, several times the fit's cost).  Parameters with a
   ratio above ``UNIDENTIFIED_RATIO`` are reported as unidentified, with the
   advice to add a run at a second speed.
 - **Held-out check.** The fit uses windows of the run; R on the rest of the
@@ -549,6 +551,11 @@ class CalibrationResult:
         if self.at_bound:
             out.append(
                 f"{', '.join(self.at_bound)} at a physical bound: the model makes up for what it lacks"
+            )
+        if self.profile_below < -PROFILE_LOWER:
+            out.append(
+                f"the profile likelihood found parameters {-self.profile_below:.2f} below the fit's cost "
+                "(the fit stopped short in a flat valley): the profile intervals are relative to that point"
             )
         for mode in self.modes:
             # the speed away from the run's own where the two estimates part most
