@@ -9,7 +9,9 @@ readable.  TDMS: one segment (channels one after the other), cut inside it; an
 unmapped channel the cut shortened (TEMP) is left out, it does not cut the mapped
 ones.  MCAP: the samples' writer killed with kill -9 inside a chunk, and its
 finished file cut inside a chunk, inside a chunk's header, inside the summary and
-inside the footer.  CSV: the last row cut short."""
+inside the footer; bytes overwritten mid-file in a finished file (read on past the
+damage; the loss counted from the summary) and in a killed one (no summary: the
+loss is the span either side).  CSV: the last row cut short."""
 
 from __future__ import annotations
 
@@ -301,22 +303,124 @@ def test_an_mcap_cut_found_after_earlier_chunks_were_written_is_still_refused(
     _inside_chunk(raw, mcap_sim / "recording.mcap", tmp_path, 2, extra=("--chunk-rows", "2000"))
 
 
-def test_an_mcap_with_a_damaged_chunk_keeps_the_chunks_before_and_says_damaged(
+def _in_chunk(times: dict[str, list[int]], c: object) -> dict[str, int]:
+    """Each topic's messages logged within chunk ``c``'s span (the writer logs in time order)."""
+    a, b = c.message_start_time, c.message_end_time  # type: ignore[attr-defined]
+    return {t: sum(a <= x <= b for x in v) for t, v in times.items()}
+
+
+def test_an_mcap_with_bytes_overwritten_mid_file_keeps_every_chunk_before_and_after_and_counts_the_loss(
     mcap_sim: Path, tmp_path: Path
 ) -> None:
-    chunks, _t = _mcap_oracle(mcap_sim / "recording.mcap")
+    """64 bytes zeroed in the middle of chunk 1 (of 3): refused; with best effort every
+    message of chunks 0 and 2 kept (their log times exactly), the loss per topic as
+    the summary's chunk and message indexes say, and the kept total."""
+    whole = mcap_sim / "recording.mcap"
+    chunks, times = _mcap_oracle(whole)
+    t0 = min(min(v) for v in times.values())
     c = chunks[1]
-    raw = _cut_mcap(mcap_sim, tmp_path / "in", (mcap_sim / "recording.mcap").stat().st_size)
+    raw = _cut_mcap(mcap_sim, tmp_path / "in", whole.stat().st_size)
     data = bytearray(raw.read_bytes())
-    data[c.chunk_start_offset + c.chunk_length // 2] ^= 0xFF  # a flipped byte in its compressed data
+    mid = c.chunk_start_offset + c.chunk_length // 2
+    data[mid : mid + 64] = bytes(64)
     raw.write_bytes(bytes(data))
-    _inside_chunk(
+    lost = _in_chunk(times, c)
+    assert lost["/iws"] > 1000 and lost["/gnss"] > 10
+    span = f"{(c.message_start_time - t0) / 1e9:.3f}-{(c.message_end_time - t0) / 1e9:.3f} s"
+    gnss = [x for x in times["/gnss"] if not c.message_start_time <= x <= c.message_end_time]
+    run, _w = _refused_then_recovered(
         raw,
-        mcap_sim / "recording.mcap",
         tmp_path,
-        1,
-        f"file damaged in the record at byte {c.chunk_start_offset}",
+        f"file damaged at bytes {c.chunk_start_offset}-{chunks[2].chunk_start_offset}",
+        f"'/iws' {lost['/iws']} messages ({span})",
+        f"'/gnss' {lost['/gnss']} messages",
+        f"kept in all: '/iws' {len(times['/iws']) - lost['/iws']} messages",
+        f"'/gnss' {len(gnss)} messages",
     )
+    got = pq.read_table(run / "recording.parquet").column("time_ns").to_numpy()
+    want = [x for x in times["/iws"] if not c.message_start_time <= x <= c.message_end_time]
+    assert np.array_equal(got, np.asarray(want) - t0) and got[-1] > c.message_end_time - t0
+
+
+def test_an_mcap_logger_killed_after_damage_mid_file_reads_on_past_it_without_a_summary(
+    mcap_sim: Path, tmp_path: Path
+) -> None:
+    """The samples' writer with 100 kB chunks killed with kill -9 inside its 8th
+    chunk, and bytes overwritten in its 4th: no summary to count the loss with, so
+    each topic's loss is the span between its messages either side of the damage
+    (the count at its mean interval); the chunks after the damage are kept, the
+    cut chunk said as the last loss."""
+    folder = tmp_path / "killed"
+    folder.mkdir()
+    for name in ("channels.toml", "reference.csv"):
+        shutil.copy(mcap_sim / name, folder / name)
+    raw, whole = folder / "recording.mcap", tmp_path / "whole.mcap"
+    script = f"""
+import functools, os, signal
+from pathlib import Path
+import mcap.writer
+import samples.writers as w
+from samples.simulate import SimConfig, synthesise_run
+
+mcap.writer.Writer = functools.partial(mcap.writer.Writer, chunk_size=100_000)
+data = synthesise_run(SimConfig(length_km=1.0, seed=3, format="mcap"))
+w.write_mcap(Path({str(whole)!r}), data)
+from mcap.reader import make_reader
+with open({str(whole)!r}, "rb") as f:
+    idx = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+limit = idx[7].chunk_start_offset + idx[7].chunk_length // 2
+
+class Dying:
+    def __init__(self, path, mode):
+        self.f, self.n = open(path, mode), 0
+    def write(self, b):
+        if self.n + len(b) >= limit:
+            self.f.write(b[: limit - self.n])
+            self.f.flush()
+            os.kill(os.getpid(), signal.SIGKILL)
+        self.n += len(b)
+        return self.f.write(b)
+    def __getattr__(self, name):
+        return getattr(self.f, name)
+    def __enter__(self):
+        return self
+    def __exit__(self, *exc):
+        self.f.close()
+
+w.open = Dying
+w.write_mcap(Path({str(raw)!r}), data)
+"""
+    proc = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, timeout=120)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    chunks, times = _mcap_oracle(whole)
+    got = bytearray(raw.read_bytes())
+    cut = chunks[7].chunk_start_offset + chunks[7].chunk_length // 2
+    assert len(chunks) >= 9 and len(got) == cut and bytes(got) == whole.read_bytes()[:cut]
+    c = chunks[3]
+    mid = c.chunk_start_offset + c.chunk_length // 2
+    got[mid : mid + 32] = b"\xff" * 32
+    raw.write_bytes(bytes(got))
+    t0 = min(min(v) for v in times.values())
+    lost = _in_chunk(times, c)
+    before = max(x for x in times["/iws"] if x < c.message_start_time)
+    after = min(x for x in times["/iws"] if x > c.message_end_time)
+    end = chunks[6].message_end_time
+    kept = sum(x <= end for x in times["/iws"]) - lost["/iws"]
+    run, warnings = _refused_then_recovered(
+        raw,
+        tmp_path,
+        f"file damaged at bytes {c.chunk_start_offset}-{chunks[4].chunk_start_offset}",
+        "no readable summary",
+        f"'/iws' the messages logged between {(before - t0) / 1e9:.3f} and {(after - t0) / 1e9:.3f} s "
+        f"(about {lost['/iws']} at its mean interval before)",
+        f"file truncated at byte {cut}",
+        f"kept the complete messages before the cut: '/iws' {kept} messages",
+        f"(messages logged {(chunks[7].message_start_time - t0) / 1e9:.3f}-",
+    )
+    assert len(warnings) == 2 and "damaged" in warnings[0] and "truncated" in warnings[1], warnings
+    rows = pq.read_table(run / "recording.parquet").column("time_ns").to_numpy()
+    want = [x - t0 for x in times["/iws"] if x <= end and not c.message_start_time <= x <= c.message_end_time]
+    assert np.array_equal(rows, want)
 
 
 @pytest.mark.parametrize("where", ["chunk header", "summary", "footer"])

@@ -20,6 +20,7 @@ gathers each topic into a group; decoding the messages of a topic is
 from __future__ import annotations
 
 import io
+import mmap
 import struct
 import zlib
 from collections.abc import Iterator
@@ -41,6 +42,7 @@ from ingest.readers.mcap_decode import (
     flush_json,
     rows_to_arrow,
 )
+from ingest.readers.mcap_resync import Damage, Summary, damage_loss, next_chunk, read_summary
 from schemas.errors import InputFileError
 from schemas.mcap_schemas import TIME_FIELD
 
@@ -152,6 +154,7 @@ def _records(stream: Iterator[Any]) -> Iterator[Any]:
             raise McapError("chunk CRC mismatch")
         n = len(data)
         i = 0
+        inner: list[Any] = []
         while i < n:
             if n - i < 9:
                 raise McapError(f"record cut at chunk byte {i}")
@@ -165,12 +168,23 @@ def _records(stream: Iterator[Any]) -> Iterator[Any]:
                 if length < 22:
                     raise McapError(f"message record at chunk byte {i} is too short")
                 cid, _seq, log_time, _pub = _MSG_HEAD.unpack_from(data, j)
-                yield _Msg(cid, log_time, data[j + 22 : end])
+                inner.append(_Msg(cid, log_time, data[j + 22 : end]))
             elif op == 0x03:
-                yield Schema.read(ReadDataStream(io.BytesIO(data[j:end])))
+                inner.append(Schema.read(ReadDataStream(io.BytesIO(data[j:end]))))
             elif op == 0x04:
-                yield Channel.read(ReadDataStream(io.BytesIO(data[j:end])))
+                inner.append(Channel.read(ReadDataStream(io.BytesIO(data[j:end]))))
             i = end
+        yield from inner  # a chunk is read whole or not at all: its damage keeps none of its records
+
+
+def _kept(topics: dict[int, Topic]) -> str:
+    """Each topic's messages read: how many, their log-time span from the file's first message."""
+    t0 = min(t.first for t in topics.values() if t.count)
+    return ", ".join(
+        f"'{t.topic}' {t.count} messages ({(t.first - t0) / 1e9:.3f}-{(t.last - t0) / 1e9:.3f} s)"
+        for t in topics.values()
+        if t.count
+    )
 
 
 def _cut_loss(
@@ -183,11 +197,7 @@ def _cut_loss(
     and all after it, are lost; how many, the lost summary would have said).  A
     record that is whole but unreadable (a bit flip, a bad CRC) is damage, not a cut."""
     t0 = min(t.first for t in topics.values() if t.count)
-    kept = ", ".join(
-        f"'{t.topic}' {t.count} messages ({(t.first - t0) / 1e9:.3f}-{(t.last - t0) / 1e9:.3f} s)"
-        for t in topics.values()
-        if t.count
-    )
+    kept = _kept(topics)
     with path.open("rb") as f:
         f.seek(good_end)
         head = f.read(9 + 16)
@@ -223,7 +233,6 @@ def iter_read(
 ) -> Iterator[tuple[RawSource, float]]:
     """Yield (chunk, fraction done); a chunk holds about ``chunk_rows``
     messages' rows (all of them if None)."""
-    from mcap.exceptions import McapError
     from mcap.records import Channel, DataEnd, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
 
@@ -242,7 +251,27 @@ def iter_read(
     floats = frozenset(type_hints or {})
     held = 0
     yielded = False
-    with path.open("rb") as f:
+    summary: Summary | None = None
+    summary_read = False
+    damages: list[Damage] = []  # spans read past (resynchronised at the next whole chunk)
+
+    def add_channel(rec: Any) -> None:
+        if rec.id in topics:
+            return  # the summary section repeats every channel
+        sch = schemas.get(rec.schema_id)
+        tname = rec.topic
+        if any(t.topic == tname for t in topics.values()):
+            tname = f"{rec.topic}#{rec.id}"
+        if rec.message_encoding not in ("json", "protobuf"):
+            # kept, not decoded: one row per message, its payload as hex text
+            undecoded[tname] = rec.message_encoding
+            topics[rec.id] = Topic(tname, "raw", sch)
+            return
+        tp = Topic(tname, rec.message_encoding, sch)
+        decoder_for(tp, sch, rec, path)
+        topics[rec.id] = tp
+
+    with path.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
         records = _records(StreamReader(f, validate_crcs=True, emit_chunks=True).records)
         while True:
             # only the container is allowed to fail here (a cut or damaged
@@ -251,26 +280,37 @@ def iter_read(
                 rec = next(records)
             except StopIteration:
                 break
-            except (
-                McapError,
-                EOFError,
-                zlib.error,
-                ValueError,
-                KeyError,
-                IndexError,
-                OSError,
-                MemoryError,
-                struct.error,
-            ) as exc:
-                truncated = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-                break
-            except Exception as exc:  # zstd / lz4 errors have no common base
-                truncated = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-                break
+            except Exception as exc:  # McapError, EOFError, struct, zlib, zstd, lz4 errors (no common base)
+                why = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                resume = None if data_ended else next_chunk(buf, good_end + 1, size)
+                if resume is None:  # a cut, or nothing whole after the damage
+                    truncated = why
+                    break
+                if not summary_read:  # what the damage took, and channels it may hold
+                    summary, summary_read = read_summary(path), True
+                    if summary is not None:
+                        schemas.update({k: v for k, v in summary.schemas.items() if k not in schemas})
+                        for ch in summary.channels.values():
+                            add_channel(ch)
+                if damages and damages[-1].resume == good_end:  # nothing read since: the same span
+                    damages[-1].resume = resume
+                else:
+                    before = {cid: (t.count, t.first, t.last) for cid, t in topics.items() if t.count}
+                    damages.append(Damage(good_end, resume, why, before))
+                f.seek(resume)
+                good_end = resume
+                records = _records(
+                    StreamReader(f, skip_magic=True, validate_crcs=True, emit_chunks=True).records
+                )
+                continue
             good_end = f.tell()
             if isinstance(rec, _Msg | Message):
                 tp = topics.get(rec.channel_id)
+                if damages and rec.channel_id not in damages[-1].after:
+                    damages[-1].after[rec.channel_id] = rec.log_time
                 if tp is None:
+                    if damages:
+                        damages[-1].unread[rec.channel_id] = damages[-1].unread.get(rec.channel_id, 0) + 1
                     continue
                 tp.times.append(rec.log_time)
                 tp.first = rec.log_time if not tp.count else min(tp.first, rec.log_time)
@@ -316,20 +356,7 @@ def iter_read(
             elif isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
-                if rec.id in topics:
-                    continue  # the summary section repeats every channel
-                sch = schemas.get(rec.schema_id)
-                tname = rec.topic
-                if any(t.topic == tname for t in topics.values()):
-                    tname = f"{rec.topic}#{rec.id}"
-                if rec.message_encoding not in ("json", "protobuf"):
-                    # kept, not decoded: one row per message, its payload as hex text
-                    undecoded[tname] = rec.message_encoding
-                    topics[rec.id] = Topic(tname, "raw", sch)
-                    continue
-                tp = Topic(tname, rec.message_encoding, sch)
-                decoder_for(tp, sch, rec, path)
-                topics[rec.id] = tp
+                add_channel(rec)
             elif isinstance(rec, Header):
                 attrs["mcap_profile"] = rec.profile
                 attrs["mcap_library"] = rec.library
@@ -337,6 +364,10 @@ def iter_read(
                 attrs["mcap_metadata"][rec.name] = dict(rec.metadata)
             elif isinstance(rec, DataEnd):
                 data_ended = True
+        if damages:
+            names = {cid: t.topic for cid, t in topics.items()}
+            t0 = min((t.first for t in topics.values() if t.count), default=0)
+            losses.extend(damage_loss(d, names, summary, buf, size, t0) for d in damages)
     if truncated is not None:
         if not any(t.count for t in topics.values()):
             raise InputFileError(
@@ -344,6 +375,8 @@ def iter_read(
                 file=path,
             )
         losses.append(_cut_loss(path, size, good_end, truncated, data_ended, topics))
+    elif damages:
+        losses[-1] += "; kept in all: " + _kept(topics)
     for topic, enc in undecoded.items():
         warnings.append(
             f"topic '{topic}' has message encoding '{enc}': kept undecoded, one row per message, payload as hex in column 'data' (decoded: json, protobuf)"
