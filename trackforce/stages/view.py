@@ -229,20 +229,54 @@ def live_estimator(src: LiveSource, lookahead: Lookahead | None) -> StreamingEst
     return LookaheadEstimator(src.params, x.geometry, src.config, fs, lookahead)
 
 
+def first_estimate_s(
+    est: StreamingEstimator | LookaheadEstimator, run_s: float = np.inf
+) -> tuple[float, str] | None:
+    """(run time [s] before the stream sends its first estimate bins, why), from
+    the stream's own settings, at most ``run_s`` (the replayed run's length: a
+    shorter run sends them at its end); None where it sends from its first chunk
+    (the causal stream: masked while its filters settle)."""
+    if not isinstance(est, LookaheadEstimator):
+        return None
+    la, c = est.lookahead, est.config
+    first = la.block_s + la.ahead_s  # the first block and its look-ahead
+    at, why = first, "the first block waits for its look-ahead"
+    if c.use_lines and c.line_hz == "auto" and la.wait_lines and la.lines_s > first:
+        at, why = la.lines_s, "the ~8 Hz line detector is filling"
+    if run_s < at:
+        return run_s, f"{why}, and the run ends first"
+    return at, why
+
+
+def _status(wait: tuple[float, str] | None, run_s: float) -> str:
+    """The live status line before the first estimate arrives."""
+    if wait is None:
+        return "the filters are settling"
+    at, why = wait
+    return f"the estimate starts after {at:.0f} s: {why} ({max(at - run_s, 0.0):.1f} s to go)"
+
+
 def live_chunks(
     src: LiveSource, est: StreamingEstimator | LookaheadEstimator, chunk_s: float
 ) -> Iterator[LiveChunk]:
     """The run's raw channels pushed ``chunk_s`` at a time through ``est``: what
-    each chunk adds to the live replay (the last one with what :meth:`finish` gives)."""
+    each chunk adds to the live replay (the last one with what :meth:`finish` gives).
+    The speed is the vehicle's own (its speed channel, decimated as the forces
+    are; without one, each chunk's travelled distance over its time), from the
+    first chunk on; until the first estimate bins arrive each chunk carries a
+    status saying when they will (:func:`first_estimate_s`)."""
     from estimator.decimate import StreamingDecimator
 
     x, g, gt = src.inputs, src.inputs.geometry, src.gnss
     fs = sample_rate_hz(x.time_ns)
-    dec = StreamingDecimator(5, fs, FORCE_DISPLAY_HZ)
+    has_speed = x.speed_mps is not None
+    dec = StreamingDecimator(6 if has_speed else 5, fs, FORCE_DISPLAY_HZ)
+    t0_ns = int(x.time_ns[0])
+    wait = first_estimate_s(est, (int(x.time_ns[-1]) - t0_ns) / 1e9)
+    estimated, est_upto, est_ok = False, None, False  # the newest estimate bin sent so far
     force_chainage = g.chainage(x.distance_m + g.iws_offset_m)
     ref_x, ref_v = src.reference_chainage_m, src.reference_mm
     n = max(int(round(chunk_s * fs)), 1)
-    t0_ns = int(x.time_ns[0])
     sent_ref = 0
     for i in range(0, x.time_ns.size, n):
         j = min(i + n, x.time_ns.size)
@@ -250,10 +284,22 @@ def live_chunks(
         chunk = est.push(x.time_ns[i:j], x.forces_n[:, i:j], x.distance_m[i:j], sp)
         if j == x.time_ns.size:
             chunk = cat_chunks([chunk, est.finish()])
-        block = np.vstack([x.forces_n[:, i:j], x.forces_n[:, i:j].sum(axis=0, keepdims=True)])
-        keep, vals = dec.push(block)
+        rows = [x.forces_n[:, i:j], x.forces_n[:, i:j].sum(axis=0, keepdims=True)]
+        if x.speed_mps is not None:
+            rows.append(x.speed_mps[None, i:j])
+        keep, vals = dec.push(np.vstack(rows))
         k = i + keep
         vehicle = float(force_chainage[j - 1])
+        if x.speed_mps is not None:
+            speed_x, speed_kmh = force_chainage[k], vals[5] * 3.6
+        else:  # no speed channel: the chunk's travelled distance over its time
+            dt_s = (int(x.time_ns[j - 1]) - int(x.time_ns[max(i - 1, 0)])) / 1e9
+            dd = float(x.distance_m[j - 1] - x.distance_m[max(i - 1, 0)])
+            ok = dt_s > 0 and np.isfinite(dd)
+            speed_x = np.array([vehicle] if ok else [])
+            speed_kmh = np.array([dd / dt_s * 3.6] if ok else [])
+        if chunk.estimate_mm.size:
+            estimated, est_upto, est_ok = True, float(chunk.chainage_m[-1]), bool(chunk.valid[-1])
         upto = int(np.searchsorted(g.sign * ref_x, g.sign * vehicle, side="right"))
         gnss = None
         if gt is not None:
@@ -274,14 +320,17 @@ def live_chunks(
             ),
             available_ns=int(x.time_ns[j - 1]) - t0_ns,
             vehicle_chainage_m=vehicle,
-            speed_chainage_m=chunk.chainage_m,
-            speed_kmh=chunk.speed_mps * 3.6,
+            speed_chainage_m=speed_x,
+            speed_kmh=speed_kmh,
             estimate_chainage_m=chunk.chainage_m,
             estimate_mm=chunk.estimate_mm,
             valid=chunk.valid,
             reference_chainage_m=ref_x[sent_ref:upto],
             reference_mm=ref_v[sent_ref:upto],
             gnss=gnss,
+            status="" if estimated else _status(wait, (int(x.time_ns[j - 1]) - t0_ns) / 1e9),
+            estimate_upto_m=est_upto,
+            upto_valid=est_ok,
         )
         sent_ref = max(sent_ref, upto)
 
@@ -343,6 +392,13 @@ def view_live(
         f"Model {config.model}, band {config.band.value}; forces {FORCE_DISPLAY_HZ:g} Hz, anti-aliased "
         "(causal low-pass). The measured level is the optical TG output of the same run.\n"
     )
+    wait = first_estimate_s(est, float(src.inputs.time_ns[-1] - src.inputs.time_ns[0]) / 1e9)
+    if wait is not None:
+        doc += (
+            f"\nThe estimate starts after **{wait[0]:.0f} s** of run ({wait[1]}); until then the "
+            "forces, their sum, the speed, the measured level and the vehicle's chainage (At the cursor) "
+            "are shown as they come in.\n"
+        )
     bp = blueprint.blueprint(config.band.value, live=True)
     if target.spawn:
         conn = sinks.spawn([run_id], bp)

@@ -173,3 +173,7 @@ class LiveChunk:
     reference_chainage_m: np.ndarray  # the optical TG (on board too), up to the vehicle
     reference_mm: np.ndarray
     gnss: GnssTrack | None = None
+    status: str = ""  # before the first estimate: when it will start and why (empty after)
+    # the newest estimate bin so far (this chunk's or an earlier one's) and whether it is valid
+    estimate_upto_m: float | None = None
+    upto_valid: bool = False

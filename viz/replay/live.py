@@ -62,14 +62,14 @@ def live_position_text(c: LiveChunk) -> str:
     ]
     if c.speed_kmh.size and np.isfinite(c.speed_kmh).any():
         lines[-1] += f" · {float(c.speed_kmh[np.isfinite(c.speed_kmh)][-1]):.0f} km/h"
-    if c.estimate_chainage_m.size:
-        last = float(c.estimate_chainage_m[-1])
-        state = "valid" if bool(c.valid[-1]) else "masked"
+    if c.estimate_upto_m is not None:
+        last = c.estimate_upto_m
+        state = "valid" if c.upto_valid else "masked"
         lines.append(
             f"- estimate up to {km_label(last)} ({abs(c.vehicle_chainage_m - last):.1f} m behind the vehicle), {state} there"
         )
     else:
-        lines.append("- no estimate yet (the filters are settling)")
+        lines.append(f"- no estimate yet: {c.status or 'the filters are settling'}")
     return "\n".join(lines)
 
 
