@@ -3,6 +3,7 @@ ad-hoc factors in a reader."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -30,21 +31,35 @@ _UNITS = [
     Unit("N", Quantity.FORCE, 1.0, "N"),
     Unit("daN", Quantity.FORCE, 10.0, "N"),
     Unit("kN", Quantity.FORCE, 1e3, "N"),
+    # a wheel load logged as a weight (kilogram-force, tonne-force) or in pounds-force:
+    # the standard-gravity and avoirdupois definitions (exact)
+    Unit("kgf", Quantity.FORCE, 9.80665, "N"),
+    Unit("tf", Quantity.FORCE, 9806.65, "N"),
+    Unit("lbf", Quantity.FORCE, 0.45359237 * 9.80665, "N"),
     Unit("m/s", Quantity.SPEED, 1.0, "m/s"),
     Unit("km/h", Quantity.SPEED, 1.0 / 3.6, "m/s"),
+    Unit("mph", Quantity.SPEED, 0.44704, "m/s"),  # British and US recording trains (exact)
     Unit("mm", Quantity.LENGTH, 1e-3, "m"),
     Unit("m", Quantity.LENGTH, 1.0, "m"),
     Unit("km", Quantity.LENGTH, 1e3, "m"),
+    Unit("ft", Quantity.LENGTH, 0.3048, "m"),  # international foot, yard, mile (exact)
+    Unit("yd", Quantity.LENGTH, 0.9144, "m"),
+    Unit("ch", Quantity.LENGTH, 20.1168, "m"),  # the Gunter's chain of British railway mileages
+    Unit("mi", Quantity.LENGTH, 1609.344, "m"),
     Unit("s", Quantity.TIME, 1.0, "s"),
     Unit("ms", Quantity.TIME, 1e-3, "s"),
     Unit("us", Quantity.TIME, 1e-6, "s"),
     Unit("ns", Quantity.TIME, 1e-9, "s"),
+    Unit("min", Quantity.TIME, 60.0, "s"),
+    Unit("h", Quantity.TIME, 3600.0, "s"),
     Unit("deg", Quantity.ANGLE, 1.0, "deg"),  # GNSS stays in degrees (WGS84 convention)
+    Unit("rad", Quantity.ANGLE, 180.0 / math.pi, "deg"),  # an INS's position in radians
     Unit("pulses", Quantity.COUNT, 1.0, "pulses"),
 ]
 _ALIASES = {
     "kmh": "km/h",
     "kph": "km/h",
+    "mi/h": "mph",
     "mps": "m/s",
     "µs": "us",
     "sec": "s",
@@ -72,6 +87,28 @@ _FILE_SPELLINGS = {
     "km h-1": "km/h",
     "km*h-1": "km/h",
     "km·h-1": "km/h",
+    "m.s-1": "m/s",
+    "km.h-1": "km/h",
+    "miles/h": "mph",
+    "miles per hour": "mph",
+    "kilogram-force": "kgf",
+    "kp": "kgf",  # kilopond
+    "pound-force": "lbf",
+    "feet": "ft",
+    "foot": "ft",
+    "yard": "yd",
+    "yards": "yd",
+    "chain": "ch",
+    "chains": "ch",
+    "mile": "mi",
+    "miles": "mi",
+    "minute": "min",
+    "minutes": "min",
+    "hour": "h",
+    "hours": "h",
+    "hr": "h",
+    "radian": "rad",
+    "radians": "rad",
     "meter": "m",
     "meters": "m",
     "metre": "m",
@@ -109,7 +146,14 @@ _CASEFOLDED = {
 
 # Nanoseconds per time unit, as exact integers so that integer time columns
 # convert without a float round trip.
-NS_PER_UNIT: dict[str, int] = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1_000, "ns": 1}
+NS_PER_UNIT: dict[str, int] = {
+    "h": 3_600_000_000_000,
+    "min": 60_000_000_000,
+    "s": 1_000_000_000,
+    "ms": 1_000_000,
+    "us": 1_000,
+    "ns": 1,
+}
 
 
 def normalise(symbol: str) -> Unit | None:
@@ -119,8 +163,8 @@ def normalise(symbol: str) -> Unit | None:
 
     Examples
     --------
-    >>> normalise("KN").symbol, normalise("km/hr").symbol, normalise("hours")
-    ('kN', 'km/h', None)
+    >>> normalise("KN").symbol, normalise("km/hr").symbol, normalise("hours").symbol, normalise("furlongs")
+    ('kN', 'km/h', 'h', None)
     """
     s = symbol.strip()
     if len(s) > 2 and s[0] + s[-1] in ("[]", "()"):

@@ -248,3 +248,57 @@ def test_a_csv_whose_last_row_is_whole_but_has_no_line_end_is_not_damaged(tmp_pa
     assert res.exit_code == 0, res.output
     assert "best effort" not in res.output
     assert _table(out)["time_ns"].size == 2000
+
+
+def test_a_british_daq_in_mph_kgf_and_miles_ingests_the_same_run_as_in_si(
+    sim_csv: Path, tmp_path: Path
+) -> None:
+    """Speed in mph, wheel loads as weights (kgf), time in ms, the GNSS in radians
+    and the reference chainage in miles (a British recording train's units, an
+    INS's angles: refused as unknown units before): the same recording, GNSS and
+    reference as the SI files give."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    def ingest(folder: Path, out: Path) -> Path:
+        args = ["ingest", str(folder / "recording.csv"), "--map", str(folder / "channels.toml")]
+        res = runner.invoke(app, [*args, "--out", str(out), "--run-id", "r", "--quiet"])
+        assert res.exit_code == 0, res.output
+        return out / "runs" / "r"
+
+    uk = tmp_path / "uk"
+    uk.mkdir()
+    rec = pacsv.read_csv(sim_csv / "recording.csv")
+    cols = {n: rec.column(n).to_numpy(zero_copy_only=False) for n in rec.column_names}
+    cols["Time"] = np.round(cols["Time"] * 1e3).astype(np.int64)
+    for q in ("QFR", "QFL", "QRR", "QRL"):
+        cols[q] = cols[q] * 1e3 / 9.80665
+    cols["V"] = cols["V"] / 3.6 / 0.44704
+    for g in ("LAT", "LON"):
+        cols[g] = np.radians(cols[g])
+    pacsv.write_csv(pa.table(cols), uk / "recording.csv")
+    ref = pacsv.read_csv(sim_csv / "reference.csv")
+    km = ref.column("KM").to_numpy()
+    pacsv.write_csv(ref.set_column(0, "KM", pa.array(km * 1e3 / 1609.344)), uk / "reference.csv")
+    text = (sim_csv / "channels.toml").read_text()
+    for old, new in [
+        ('unit = "kN"', 'unit = "kgf"'),
+        ('{ column = "V", unit = "km/h" }', '{ column = "V", unit = "mph" }'),
+        ('{ column = "Time", unit = "s" }', '{ column = "Time", unit = "ms" }'),
+        ('{ column = "KM", unit = "km" }', '{ column = "KM", unit = "mi" }'),
+        ('unit = "deg"', 'unit = "rad"'),
+    ]:
+        assert old in text, old
+        text = text.replace(old, new)
+    (uk / "channels.toml").write_text(text)
+    si, gb = ingest(sim_csv, tmp_path / "si"), ingest(uk, tmp_path / "gb")
+    for name in ("recording.parquet", "gnss.parquet", "reference.parquet"):
+        a, b = pq.read_table(si / name), pq.read_table(gb / name)
+        assert a.column_names == b.column_names and a.num_rows == b.num_rows > 300
+        for c in a.column_names:
+            x, y = a.column(c).to_numpy(), b.column(c).to_numpy()
+            if x.dtype.kind == "f":
+                np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-9, err_msg=f"{name} {c}")
+            else:
+                np.testing.assert_array_equal(y, x, err_msg=f"{name} {c}")

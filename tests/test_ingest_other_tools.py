@@ -199,10 +199,10 @@ def test_map_unit_contradicting_the_mdf4_unit_warns_in_run_json_and_on_the_termi
 
 
 def test_a_unit_the_table_does_not_know_contradicts_too(tmp_path: Path) -> None:
-    raw = tmp_path / "hours.mf4"
-    _mdf_with_units(raw, "hours")
+    raw = tmp_path / "furlongs.mf4"
+    _mdf_with_units(raw, "furlongs")
     meta, _ = _ingest(raw, MDF_MAP.format(unit=', unit = "N"'), tmp_path / "camp")
-    assert any("'hours'" in w and "does not know" in w for w in meta["warnings"]), meta["warnings"]
+    assert any("'furlongs'" in w and "does not know" in w for w in meta["warnings"]), meta["warnings"]
 
 
 @pytest.mark.parametrize("how", ["option", "map key"])

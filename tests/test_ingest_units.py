@@ -28,6 +28,17 @@ from schemas.errors import ChannelMapError
         ("ns", Quantity.TIME, 1e-9),
         ("deg", Quantity.ANGLE, 1.0),
         ("pulses", Quantity.COUNT, 1.0),
+        # British / US recording trains and DAQs that log a wheel load as a weight (exact definitions)
+        ("mph", Quantity.SPEED, 0.44704),
+        ("kgf", Quantity.FORCE, 9.80665),
+        ("tf", Quantity.FORCE, 9806.65),
+        ("lbf", Quantity.FORCE, 0.45359237 * 9.80665),
+        ("ft", Quantity.LENGTH, 0.3048),
+        ("yd", Quantity.LENGTH, 0.9144),
+        ("ch", Quantity.LENGTH, 20.1168),
+        ("mi", Quantity.LENGTH, 1609.344),
+        ("min", Quantity.TIME, 60.0),
+        ("h", Quantity.TIME, 3600.0),
     ],
 )
 def test_unit_table(symbol: str, quantity: Quantity, to_si: float) -> None:
@@ -36,12 +47,19 @@ def test_unit_table(symbol: str, quantity: Quantity, to_si: float) -> None:
 
 
 def test_time_units_are_exact_integers() -> None:
-    assert NS_PER_UNIT == {"s": 10**9, "ms": 10**6, "us": 10**3, "ns": 1}
+    assert NS_PER_UNIT == {
+        "h": 3600 * 10**9,
+        "min": 60 * 10**9,
+        "s": 10**9,
+        "ms": 10**6,
+        "us": 10**3,
+        "ns": 1,
+    }
 
 
 def test_unknown_unit_and_wrong_quantity_name_the_channel() -> None:
-    with pytest.raises(ChannelMapError, match=r"channel 'Q_fR'.*unknown unit 'lbf'"):
-        parse_channel_map('[channels]\nQ_fR = { column = "Q", unit = "lbf" }\n', "m.toml")
+    with pytest.raises(ChannelMapError, match=r"channel 'Q_fR'.*unknown unit 'kip'"):
+        parse_channel_map('[channels]\nQ_fR = { column = "Q", unit = "kip" }\n', "m.toml")
     with pytest.raises(ChannelMapError, match=r"channel 'speed'.*is a force"):
         parse_channel_map('[channels]\nspeed = { column = "V", unit = "kN" }\n', "m.toml")
 

@@ -40,7 +40,9 @@ def test_live_replay_shows_speed_chainage_and_when_the_estimate_starts_before_it
     assert len(before) >= 55
     to_go = []
     for c in before:
-        assert c.status.startswith("the estimate starts after 30 s: the ~8 Hz line detector is filling ("), c.status
+        assert c.status.startswith("the estimate starts after 30 s: the ~8 Hz line detector is filling ("), (
+            c.status
+        )
         to_go.append(float(c.status.split("(")[1].split(" s to go")[0]))
         ok = np.isfinite(c.speed_kmh)
         assert ok.sum() >= 40 and np.all(np.abs(c.speed_kmh[ok] - KMH) < 0.05 * KMH), c.speed_kmh
