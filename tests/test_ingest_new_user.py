@@ -272,6 +272,7 @@ def test_a_british_daq_in_mph_kgf_and_miles_ingests_the_same_run_as_in_si(
     rec = pacsv.read_csv(sim_csv / "recording.csv")
     cols = {n: rec.column(n).to_numpy(zero_copy_only=False) for n in rec.column_names}
     cols["Time"] = np.round(cols["Time"] * 1e3).astype(np.int64)
+    cols["GPS_Time"] = np.round(cols["GPS_Time"] * 1e3)  # the source's time unit (NaN off the fix rows)
     for q in ("QFR", "QFL", "QRR", "QRL"):
         cols[q] = cols[q] * 1e3 / 9.80665
     cols["V"] = cols["V"] / 3.6 / 0.44704
