@@ -44,6 +44,14 @@ def load_run(run_dir: Path, channels: Sequence[str] | None = None) -> RunData:
     try:
         meta = json.loads((run_dir / "run.json").read_text())
     except FileNotFoundError:
+        runs = sorted(q.parent.name for q in (run_dir / "runs").glob("*/run.json"))
+        if runs:  # a campaign folder: say which run folders it holds
+            more = f" (and {len(runs) - 3} more)" if len(runs) > 3 else ""
+            raise InputFileError(
+                f"no run.json: a campaign folder, not a run folder: give one of its runs "
+                f"({', '.join(str(run_dir / 'runs' / r) for r in runs[:3])}{more})",
+                file=run_dir,
+            ) from None
         raise InputFileError(
             "no run.json: not a run folder (make one with `trackforce ingest`)", file=run_dir
         ) from None

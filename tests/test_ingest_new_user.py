@@ -303,3 +303,15 @@ def test_a_british_daq_in_mph_kgf_and_miles_ingests_the_same_run_as_in_si(
                 np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-9, err_msg=f"{name} {c}")
             else:
                 np.testing.assert_array_equal(y, x, err_msg=f"{name} {c}")
+
+
+@pytest.mark.parametrize("command", ["estimate", "calibrate"])
+def test_a_campaign_given_where_a_run_folder_is_needed_names_its_runs(campaign: Path, command: str) -> None:
+    """``estimate CAMPAIGN`` said only "not a run folder (make one with trackforce
+    ingest)", sending the user to ingest what they had ingested."""
+    assert_cli_refuses(
+        [command, str(campaign)],
+        "a campaign folder, not a run folder",
+        str(campaign / "runs" / "a160"),
+        str(campaign / "runs" / "b120"),
+    )
