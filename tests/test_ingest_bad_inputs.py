@@ -233,10 +233,10 @@ def test_unknown_unit_in_a_tdms_map(sims: dict[str, Path], tmp_path: Path) -> No
         "tdms",
         map_edit=(
             'speed = { column = "V", unit = "km/h" }',
-            'speed = { column = "V", unit = "mph" }',
+            'speed = { column = "V", unit = "ft/min" }',
         ),
     )
-    _expect_refused(code, output, campaign, ["channels.toml", "speed", "unknown unit 'mph'"])
+    _expect_refused(code, output, campaign, ["channels.toml", "speed", "unknown unit 'ft/min'"])
 
 
 @pytest.mark.parametrize("fmt, found", [("tdms", "QRR"), ("mdf4", "QRR"), ("mcap", "QRR")])
