@@ -71,10 +71,12 @@ def test_scatter_draws_each_occupied_pixel_once_on_the_pngs_pixel_grid(tmp_path)
     centres = ax.transData.transform(np.column_stack([px, py]))
     assert np.allclose(centres % 1, 0.25)  # inside its pixel: no pixel column left empty between cells
     assert len({tuple(c) for c in np.floor(centres).astype(int).tolist()}) == px.size
-    # a scatter dense everywhere (17 points a pixel) is drawn with no white row or column
-    u = rng.uniform(-1, 1, size=(2, 2_000_000))
-    u[0, 0] = 1.0  # the limits: +-1.1
-    out = figures.scatter(tmp_path / "s.png", u[0], u[1], 0.0)
+    # a scatter with a point in every pixel is drawn with no white row or column: a lattice
+    # 0.63 px apart (600 x 600 points over +-1 of the +-1.1 limits, 418 x 451 px of axes), so
+    # each pixel holds one or two points (random points, 2 000 000 of them, cost 4x the time)
+    g = np.linspace(-1.0, 1.0, 600)
+    gx, gy = np.meshgrid(g, g)
+    out = figures.scatter(tmp_path / "s.png", gx.ravel(), gy.ravel(), 0.0)
     ink = _ink(out)
     h, w = ink.shape
     assert ink[int(h * 0.3) : int(h * 0.7), int(w * 0.4) : int(w * 0.6)].all()
