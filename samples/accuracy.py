@@ -42,6 +42,8 @@ class RunSpec:
     #: the track's seed (profile, defects, curves); None: ``seed`` (runs with the same
     #: track seed and length run over the same track: samples/speed_sweep.py)
     track_seed: int | None = None
+    #: world B's features switched off (samples.world_b.ABLATIONS; samples/ablation.py)
+    ablate: tuple[str, ...] = ()
 
     def simulate_args(self) -> list[str]:
         a = [
@@ -139,6 +141,7 @@ def _ensure_runs(out: Path, runs: tuple[RunSpec, ...], echo) -> Path:
                 direction=r.direction,  # type: ignore[arg-type]
                 world=r.world,  # type: ignore[arg-type]
                 track_seed=r.track_seed,
+                ablate=r.ablate,
             ),
         )
         ingest_run(raw / "recording.csv", raw / "channels.toml", camp, run_id=r.run_id, force=True)

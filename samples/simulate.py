@@ -150,6 +150,9 @@ class SimConfig:
         flexible carbody, bogie frames and wheelsets, Maxwell dampers, a
         continuous rail beam, welds every 25 m, a 500 Hz DAQ); its support is
         continuous and uniform, the contact-position error is not modelled.
+    ablate : world B only: the features of world B switched off, each replaced by
+        a simpler element (names and replacements: ``samples.world_b.ABLATIONS``;
+        samples/ablation.py); () (the default): none, world B as it always was
     """
 
     speed_kmh: float = 160.0
@@ -180,6 +183,7 @@ class SimConfig:
     grow_defects: tuple[tuple[int, float], ...] = ()
     add_defects: tuple[tuple[float, float, float], ...] = ()
     world: World = "a"
+    ablate: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         # the world's own DAQ rate, spectrum and tacho wheel where none is given
@@ -207,6 +211,15 @@ class SimConfig:
             raise _config_error(f"track_seed = {self.track_seed!r} must be None or an integer >= 0")
         if self.world not in WORLDS:
             raise _config_error(f"world = {self.world!r} is not one of {', '.join(WORLDS)}")
+        if self.ablate:
+            if self.world != "b":
+                raise _config_error(
+                    f"ablate = {self.ablate!r}: the ablation switches are world B's (world = {self.world!r})"
+                )
+            try:
+                world_b.check_ablations(self.ablate)
+            except ValueError as e:
+                raise _config_error(str(e)) from None
         if self.format not in FORMATS:
             raise _config_error(f"format = {self.format!r} is not one of {', '.join(FORMATS)}")
         if self.spectrum not in profile.SPECTRA:
@@ -667,8 +680,10 @@ def _truth(config, rail, curves, motion, err, d_nom, d_true, vehicle, support, o
     k1 = max(int(round(config.sample_rate_hz)), 1)
     return {
         "generator": {"module": "samples.simulate", "version": GENERATOR_VERSION, "world": config.world},
-        # the defect edits only when used, so that older truth files stay byte for byte
-        "config": {k: v for k, v in asdict(config).items() if k not in ("grow_defects", "add_defects") or v},
+        # the defect edits and the ablations only when used, so that older truth files stay byte for byte
+        "config": {
+            k: v for k, v in asdict(config).items() if k not in ("grow_defects", "add_defects", "ablate") or v
+        },
         "conventions": {
             "level": "mm, positive = rail up, a dip is negative",
             "x_m": "true distance along the run of the TG reference point; "

@@ -37,7 +37,7 @@ the number of iterations and the final change go into truth.json.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -49,6 +49,33 @@ SLEEPER_SPACING_M = 0.6
 HANGING_FACTOR = 0.35  # ballast stiffness of a hanging sleeper (a void), relative
 OVERSAMPLE = 1  # the dynamics run at this multiple of the DAQ rate (1: at the DAQ rate; the Bessel is its in-band response)
 WINDOW = 1 << 14  # samples per relaxation window (bounded memory; the state carries over)
+
+#: world B's features that can be switched off one at a time (``SimConfig.ablate``,
+#: samples/ablation.py), each replaced by the simpler element named; none switched off
+#: (the default) is world B as it always was, bit for bit
+ABLATIONS: dict[str, str] = {
+    "dampers": "blow-off primary dampers -> linear dampers at their low-speed rate (no blow-off valve)",
+    "hertz": "non-linear Hertz contact with loss of contact -> the contact spring linearised at the static load",
+    "support": "discrete sleepers (log-normal ballast stiffness, hanging sleepers) and the pad modulation "
+    "-> continuous uniform support",
+    "oor": "out-of-round wheels -> round wheels",
+    "bending": "carbody first bending -> a rigid carbody",
+    "reservoir": "air springs with surge reservoirs -> plain springs beside linear dampers, equal to the air "
+    "spring's complex stiffness at RESERVOIR_EQUIVALENT_HZ",
+    "daq": "world B's DAQ (anti-alias, cross-talk, gains, offsets, drift, noise, lines, quantisation, "
+    "dropouts, speed radar, tacho wheel and reference errors) -> ideal",
+}
+#: where the plain spring of the "reservoir" ablation matches the air spring: about the
+#: carbody's bounce (its stiffness and damping there, the Zener branch at 1 Hz)
+RESERVOIR_EQUIVALENT_HZ = 1.0
+
+
+def check_ablations(names) -> frozenset[str]:
+    """``names`` as a frozenset, each one of :data:`ABLATIONS` (else ValueError naming it)."""
+    unknown = sorted(set(names) - set(ABLATIONS))
+    if unknown:
+        raise ValueError(f"unknown world B ablation(s) {unknown}: choose from {', '.join(ABLATIONS)}")
+    return frozenset(names)
 
 
 @dataclass(frozen=True)
@@ -188,8 +215,16 @@ class _Linear:
     m_diag: np.ndarray
 
 
-def linear_model(p: CoachB) -> _Linear:
-    """Build world B's linearised symmetric (bounce/pitch) model, 26 DOF."""
+def linear_model(p: CoachB, ablate: frozenset[str] = frozenset()) -> _Linear:
+    """Build world B's linearised symmetric (bounce/pitch) model, 26 DOF.
+
+    ``ablate`` (:data:`ABLATIONS`): "bending" leaves the bending DOF out of the
+    carbody's seats (a rigid carbody; the mode stays, uncoupled and unexcited);
+    "reservoir" replaces each air spring by a plain spring and damper with the air
+    spring's complex stiffness at RESERVOIR_EQUIVALENT_HZ, and hangs the surge
+    pipe's air on the carbody alone (through the reservoir spring and orifice, so
+    that its node stays a stable mode; 12 kg per bogie)."""
+    ablate = check_ablations(ablate)
     names = ["zc", "thc", "qcb", "zb1", "thb1", "zb2", "thb2", "zr1", "zr2"]  # zr: air-spring branch nodes
     names += [f"zw{i}" for i in range(1, 5)]
     for layer in ("rail", "sleeper", "ballast"):
@@ -217,7 +252,15 @@ def linear_model(p: CoachB) -> _Linear:
     c[ix["qcb"], ix["qcb"]] = 2 * p.zeta_bend * p.m_c * w_b
     L, a = p.bogie_semi_spacing, p.wheelbase_semi
     for j, xb in ((1, L), (2, -L)):
-        car = vec({"zc": 1.0, "thc": xb, "qcb": p.bending_shape(xb)})
+        car = vec({"zc": 1.0, "thc": xb, "qcb": 0.0 if "bending" in ablate else p.bending_shape(xb)})
+        if "reservoir" in ablate:
+            # K(w) = k_a + i w c_s + k_r i w tau / (1 + i w tau), tau = c_r / k_r, at one frequency
+            wt = 2 * np.pi * RESERVOIR_EQUIVALENT_HZ * p.c_r / p.k_r
+            k_eq = p.k_a + p.k_r * wt**2 / (1 + wt**2)
+            c_eq = p.c_s + p.c_r / (1 + wt**2)
+            add(car - vec({f"zb{j}": 1.0}), 2 * k_eq, 2 * c_eq)
+            add(car - vec({f"zr{j}": 1.0}), 2 * p.k_r, 2 * p.c_r)
+            continue
         add(car - vec({f"zb{j}": 1.0}), 2 * p.k_a, 2 * p.c_s)  # main air spring + damper
         add(car - vec({f"zr{j}": 1.0}), 2 * p.k_r, 0.0)  # reservoir branch spring
         add(vec({f"zr{j}": 1.0, f"zb{j}": -1.0}), 0.0, 2 * p.c_r)  # orifice
@@ -383,12 +426,20 @@ def simulate_vertical(
     fs_hz: float,
     max_iter: int = 40,
     tol_n: float = 10.0,
+    ablate: frozenset[str] = frozenset(),
 ) -> VerticalResult:
     """Contact force sums (4, n) for rail inputs u_rail (4, n) [m] (irregularity
     plus the wheel's out-of-round), the support felt by each wheelset
     kb_rel, kpad_rel (4, n), sampled at fs_hz.  Waveform relaxation (see the
-    module docstring) until the correction forces change by less than tol_n."""
-    lin = linear_model(p)
+    module docstring) until the correction forces change by less than tol_n.
+
+    ``ablate`` (:data:`ABLATIONS`): "hertz" makes the contact the linearised
+    spring (no correction force, no loss of contact: the force may go below zero
+    here, the caller clips it); "bending" and "reservoir" go to
+    :func:`linear_model`; "dampers" is ``p``'s (``c_p_high_speed = c_p_low_speed``)."""
+    ablate = check_ablations(ablate)
+    hertz = "hertz" not in ablate
+    lin = linear_model(p, ablate)
     sim = _Modal(lin.a, lin.b, lin.c, lin.d, 1.0 / fs_hz)
     n = u_rail.shape[1]
     q0 = lin.static_q
@@ -404,7 +455,7 @@ def simulate_vertical(
         comp, vrel, dpad, dbal = y[:4], y[4:8], y[8:12], y[12:16]
         # contact: the linear model's force is Q_s + 2 k_h comp; the real one 2 C (d_stat + comp)^1.5
         q_lin = q_static_contact[:, None] + 2 * p.k_hertz * comp
-        q_nl = 2 * p.hertz_c * np.maximum(d_stat[:, None] + comp, 0.0) ** 1.5
+        q_nl = 2 * p.hertz_c * np.maximum(d_stat[:, None] + comp, 0.0) ** 1.5 if hertz else q_lin
         c_damp = 2 * (damper_force(p, vrel) - c_lin * vrel)
         # position-dependent stiffness: (k(x) - k) times the total deflection
         c_pad = 2 * p.k_pad * (kp - 1.0) * (pad0 + dpad)
@@ -445,7 +496,10 @@ def simulate_vertical(
                 break
         y, state = sim.simulate(np.vstack([u_rail[:, sl], corr]), state)
         comp = y[:4]
-        q_sum[:, sl] = 2 * p.hertz_c * np.maximum(d_stat[:, None] + comp, 0.0) ** 1.5
+        if hertz:
+            q_sum[:, sl] = 2 * p.hertz_c * np.maximum(d_stat[:, None] + comp, 0.0) ** 1.5
+        else:
+            q_sum[:, sl] = q_static_contact[:, None] + 2 * p.k_hertz * comp
         loss += np.count_nonzero(d_stat[:, None] + comp <= 0, axis=1)
         blow += int(np.count_nonzero(np.abs(y[4:8]) > p.v_blowoff))
         iters.append(it)
@@ -674,26 +728,42 @@ def synthesise_forces(
     """World B's true and measured forces of the leading bogie for one run.
 
     ``s_in``: TG-point distance at the DAQ rate including ``n_lead`` lead-in
-    samples; ``xw_rel``: wheelset positions relative to the TG point."""
+    samples; ``xw_rel``: wheelset positions relative to the TG point.
+    ``config.ablate``: the features switched off (:data:`ABLATIONS`; none: world B
+    as it always was).  Each random stream is drawn as before whatever is switched
+    off, so that a switch changes its feature only."""
     from samples import profile as prof
     from samples.vehicle import ModalFOH, roll_model
 
+    ablate = check_ablations(getattr(config, "ablate", ()))
     p = CoachB()
+    if "dampers" in ablate:
+        p = replace(p, c_p_high_speed=p.c_p_low_speed)
     n = t_s.size
     x = rail.x_m
     xw_in = s_in[None, :] + xw_rel[:, None]  # (4, n_lead + n)
     err = draw_daq(config.noise, float(t_s[-1]), config.length_km, rng["daq_b"], channels)
+    if "daq" in ablate:
+        err = draw_daq(False, float(t_s[-1]), config.length_km, rng["daq_b"], channels)
     d_true = config.wheel_diameter_nominal_m * (1.0 + err.wheel_diameter_error)
     # out-of-round wheels: the radius deviation lifts the wheel like a bump in the rail
     wheels = wheel_out_of_round(rng["oor"])
     u = np.vstack([np.interp(xw_in[i], x, rail.mean_m) for i in range(4)])
     for w in range(4):
+        if "oor" in ablate:  # drawn all the same (above): the other streams do not move
+            break
         theta = (xw_in[w] - xw_in[w, 0]) / (d_true / 2)
         u[w] += 0.5 * (oor_radius_m(wheels[2 * w], theta) + oor_radius_m(wheels[2 * w + 1], theta))
     kb, kpad, support = sleeper_support(p, x, rng["sleepers"])
+    if "support" in ablate:
+        kb, kpad = np.ones_like(kb), np.ones_like(kpad)
+        support = {
+            "enabled": False,
+            "model": "continuous uniform support (ablated: " + ABLATIONS["support"] + ")",
+        }
     kbw = np.vstack([np.interp(xw_in[i], x, kb) for i in range(4)])
     kpw = np.vstack([np.interp(xw_in[i], x, kpad) for i in range(4)])
-    vert = simulate_vertical(p, u, kbw, kpw, fs_hz * OVERSAMPLE)
+    vert = simulate_vertical(p, u, kbw, kpw, fs_hz * OVERSAMPLE, ablate=ablate)
     q_sum = vert.q_sum_n[:2, n_lead:]
     # the antisymmetric part (left/right split), linear
     ps = roll_stand_in(p)
@@ -727,7 +797,7 @@ def synthesise_forces(
         v_meas = np.interp(held, t_s, v_kmh) * (1.0 + err.speed_scale_error)
         v_kmh = np.maximum(v_meas + err.speed_noise_kmh * r.standard_normal(n), 0.0)
         v_kmh[v_mps == 0.0] = 0.0
-    lin = linear_model(p)
+    lin = linear_model(p, ablate)
     vehicle = {
         "world": "b",
         "parameters": p.to_dict(),
@@ -755,4 +825,8 @@ def synthesise_forces(
         },
         "discretisation": "exact first-order hold by modes; non-linear parts by waveform relaxation",
     }
+    if ablate:  # only when used, so that the default's truth.json stays byte for byte
+        vehicle["ablated"] = {k: ABLATIONS[k] for k in sorted(ablate)}
+        if "oor" in ablate:
+            vehicle["wheel_out_of_round"] = "round wheels (ablated)"
     return WorldForces(true_n, forces_kn, v_kmh, err, vehicle, support)
