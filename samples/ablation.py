@@ -6,8 +6,9 @@ B, by ablation").
     .venv/bin/python -m samples.ablation OUT_DIR --tables OUT_DIR/ablation.json OTHER/ablation.json
 
 A variant is ``none`` (world B as it is), ``-NAME`` (that feature of
-:data:`samples.world_b.ABLATIONS` off alone), ``all`` (every feature off) or
-``all+NAME`` (every feature off but that one).  Per variant it simulates and
+:data:`samples.world_b.ABLATIONS` off alone, or a part of the DAQ of
+:data:`samples.world_b.DAQ_PARTS`), ``all`` (every feature of ABLATIONS off) or
+``all+NAME`` (every one off but that one).  Per variant it simulates and
 ingests, with the variant's features off, world B's calibration run (cal160) and
 the 100 and 200 km/h runs of ``samples.accuracy`` and the 60 km/h run of
 ``samples.speed_sweep`` (the same seeds and tracks, so that the switches are the
@@ -15,7 +16,8 @@ only thing that changes between variants), calibrates the default model on that
 variant's cal160 alone (the campaign's ``calibrate_run``), estimates the runs and
 reports R and the **gain** the estimate misses: |S_re / S_ee| (cross-spectrum of
 reference and estimate over the estimate's power; > 1: the estimate under-reads)
-in bands of time frequency at the run's median speed, within D1 (3-25 m).
+in bands of time frequency at the run's median speed, at 2.5-80 m (D1 and its
+band-pass's skirts, which R counts too).
 ``OUT_DIR/<variant>/campaign`` holds the runs; runs already there are not
 simulated again.  ``OUT_DIR/ablation.json`` holds every row.
 """
@@ -33,15 +35,16 @@ import numpy as np
 
 from samples.accuracy import RunSpec, _ensure_runs, plan
 from samples.speed_sweep import sweep_runs
-from samples.world_b import ABLATIONS
+from samples.world_b import ABLATIONS, DAQ_PARTS, SWITCHES
 from schemas import atomic
 
 #: the runs of each variant (samples.accuracy's and samples.speed_sweep's names)
 RUNS = ("cal160", "v100", "v200", "s60")
 #: time-frequency bands [Hz] of the gain table
-GAIN_BANDS_HZ = ((0.5, 1.3), (1.3, 3.4), (3.4, 7.0), (7.0, 10.0), (10.0, 15.0))
-#: the D1 wavelengths the gain is read in [m]
-D1_M = (3.0, 25.0)
+GAIN_BANDS_HZ = ((0.2, 0.5), (0.5, 1.3), (1.3, 3.4), (3.4, 7.0), (7.0, 10.0), (10.0, 15.0))
+#: the wavelengths the gain is read in [m]: D1 (3-25 m) and its band-pass's skirts, where
+#: the band-passed reference still has power R counts
+WAVELENGTHS_M = (2.5, 80.0)
 #: Welch segment along the track [m] (the docs' tf2 diagnosis: 200 m)
 SEGMENT_M = 200.0
 
@@ -60,14 +63,15 @@ def variant_ablate(variant: str) -> tuple[str, ...]:
     """
     if variant == "none":
         return ()
-    if variant.startswith("-") and variant[1:] in ABLATIONS:
+    if variant.startswith("-") and variant[1:] in SWITCHES:
         return (variant[1:],)
     if variant == "all":
         return tuple(sorted(ABLATIONS))
     if variant.startswith("all+") and variant[4:] in ABLATIONS:
         return tuple(sorted(set(ABLATIONS) - {variant[4:]}))
     raise SystemExit(
-        f"variant {variant!r}: give none, -NAME, all or all+NAME with NAME one of {', '.join(ABLATIONS)}"
+        f"variant {variant!r}: give none, -NAME (NAME one of {', '.join(SWITCHES)}), all or all+NAME "
+        f"(NAME one of {', '.join(ABLATIONS)})"
     )
 
 
@@ -87,8 +91,8 @@ def gain_by_band(
     valid: np.ndarray,
     bands_hz: tuple[tuple[float, float], ...] = GAIN_BANDS_HZ,
 ) -> list[float | None]:
-    """|sum S_re| / sum S_ee over the D1 bins of each time-frequency band (at the
-    median valid speed); None where the band has no D1 bin.  Arrays (n,), masked
+    """|sum S_re| / sum S_ee over the bins of each time-frequency band (at the
+    median valid speed) at WAVELENGTHS_M; None where the band has no such bin.  Arrays (n,), masked
     samples (``valid`` False) count as zero.
 
     Examples
@@ -110,7 +114,7 @@ def gain_by_band(
     _, ser = scipy.signal.csd(e, r, fs=1 / dx, nperseg=n)
     with np.errstate(divide="ignore"):
         lam = np.where(f > 0, 1 / np.maximum(f, 1e-12), np.inf)
-    d1 = (lam > D1_M[0]) & (lam <= D1_M[1])
+    d1 = (lam > WAVELENGTHS_M[0]) & (lam <= WAVELENGTHS_M[1])
     out: list[float | None] = []
     for lo, hi in bands_hz:
         pick = d1 & (v * f >= lo) & (v * f < hi)
@@ -202,7 +206,7 @@ def main() -> None:
         "--variants",
         default="none," + ",".join(f"-{k}" for k in ABLATIONS),
         help="comma-separated: none, -NAME (NAME off alone), all, all+NAME (all off but NAME); "
-        f"NAME one of {', '.join(ABLATIONS)}",
+        f"NAME one of {', '.join(ABLATIONS)} (or, for -NAME, a part of the DAQ: {', '.join(DAQ_PARTS)})",
     )
     ap.add_argument("--full", action="store_true", help="the campaign's full lengths (default: 5 km runs)")
     ap.add_argument("--tables", nargs="+", type=Path, metavar="ABLATION_JSON", help="only print these tables")

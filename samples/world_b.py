@@ -65,16 +65,27 @@ ABLATIONS: dict[str, str] = {
     "daq": "world B's DAQ (anti-alias, cross-talk, gains, offsets, drift, noise, lines, quantisation, "
     "dropouts, speed radar, tacho wheel and reference errors) -> ideal",
 }
+#: parts of the "daq" switch, each off alone (the rest of the DAQ as it is), to tell which
+#: part of it matters; every random draw is made as before
+DAQ_PARTS: dict[str, str] = {
+    "drift": "the force channels' slowly drifting offsets (offset_drift_kn) and gain temperature "
+    "coefficients -> none (constant offsets and gains stay)",
+    "noise": "the force channels' white noise and quantisation -> none",
+    "reference": "the optical reference's noise and correlated error -> none",
+    "radar": "the speed radar's scale error, noise and 20 Hz hold -> the true speed",
+}
+#: every name SimConfig.ablate takes
+SWITCHES: dict[str, str] = ABLATIONS | DAQ_PARTS
 #: where the plain spring of the "reservoir" ablation matches the air spring: about the
 #: carbody's bounce (its stiffness and damping there, the Zener branch at 1 Hz)
 RESERVOIR_EQUIVALENT_HZ = 1.0
 
 
 def check_ablations(names) -> frozenset[str]:
-    """``names`` as a frozenset, each one of :data:`ABLATIONS` (else ValueError naming it)."""
-    unknown = sorted(set(names) - set(ABLATIONS))
+    """``names`` as a frozenset, each one of :data:`SWITCHES` (else ValueError naming it)."""
+    unknown = sorted(set(names) - set(SWITCHES))
     if unknown:
-        raise ValueError(f"unknown world B ablation(s) {unknown}: choose from {', '.join(ABLATIONS)}")
+        raise ValueError(f"unknown world B ablation(s) {unknown}: choose from {', '.join(SWITCHES)}")
     return frozenset(names)
 
 
@@ -745,6 +756,15 @@ def synthesise_forces(
     err = draw_daq(config.noise, float(t_s[-1]), config.length_km, rng["daq_b"], channels)
     if "daq" in ablate:
         err = draw_daq(False, float(t_s[-1]), config.length_km, rng["daq_b"], channels)
+    elif err.enabled and ablate & set(DAQ_PARTS):  # zero sizes: the same draws, without that part
+        if "drift" in ablate:
+            err = replace(err, offset_drift_kn=0.0, gain_tempco_per_c={c: 0.0 for c in channels})
+        if "noise" in ablate:
+            err = replace(err, noise_kn=0.0, quantum_kn=1e-9)
+        if "reference" in ablate:
+            err = replace(err, reference_noise_mm=0.0, reference_error_mm=0.0)
+        if "radar" in ablate:
+            err = replace(err, speed_scale_error=0.0, speed_noise_kmh=0.0)
     d_true = config.wheel_diameter_nominal_m * (1.0 + err.wheel_diameter_error)
     # out-of-round wheels: the radius deviation lifts the wheel like a bump in the rail
     wheels = wheel_out_of_round(rng["oor"])
@@ -792,7 +812,7 @@ def synthesise_forces(
                 q[i0:i1] = np.nan
     # speed radar: a scale error, noise, updated at 20 Hz and held
     v_kmh = v_mps * 3.6
-    if err.enabled:
+    if err.enabled and "radar" not in ablate:
         held = np.floor(t_s * 20.0) / 20.0
         v_meas = np.interp(held, t_s, v_kmh) * (1.0 + err.speed_scale_error)
         v_kmh = np.maximum(v_meas + err.speed_noise_kmh * r.standard_normal(n), 0.0)
@@ -826,7 +846,7 @@ def synthesise_forces(
         "discretisation": "exact first-order hold by modes; non-linear parts by waveform relaxation",
     }
     if ablate:  # only when used, so that the default's truth.json stays byte for byte
-        vehicle["ablated"] = {k: ABLATIONS[k] for k in sorted(ablate)}
+        vehicle["ablated"] = {k: SWITCHES[k] for k in sorted(ablate)}
         if "oor" in ablate:
             vehicle["wheel_out_of_round"] = "round wheels (ablated)"
     return WorldForces(true_n, forces_kn, v_kmh, err, vehicle, support)

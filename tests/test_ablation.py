@@ -14,14 +14,14 @@ import pytest
 
 from samples import ablation, world_b
 from samples.simulate import SimConfig, synthesise_run
-from samples.world_b import ABLATIONS, CoachB, damper_force, linear_model
+from samples.world_b import SWITCHES, CoachB, damper_force, linear_model
 from schemas.errors import ConfigError
 
-SMALL = SimConfig(length_km=0.12, seed=7, world="b", speed_kmh=120.0)
+TINY = SimConfig(length_km=0.06, seed=7, world="b", speed_kmh=120.0)
 CHANNELS = ("Q_fR", "Q_fL", "Q_rR", "Q_rL")
-#: SMALL's arrays and truth.json on main at b235045, before the switches existed
-ARRAYS_SHA256_B235045 = "a9dc59e327d7fdb1d9d6f0af0f64382165f22f07e2c1994217c45d6da3410b32"
-TRUTH_SHA256_B235045 = "fcd2415117f8b03aa86f32cf1c33a788cd1e0037da459e3adf942520fccec16a"
+#: TINY's arrays and truth.json on main at b235045, before the switches existed
+ARRAYS_SHA256_B235045 = "c4ea398c191805f49a16ba6cfa39ec0d388b4c70246f5fb88237d0f6aa5cacb7"
+TRUTH_SHA256_B235045 = "1ecaf17a60bff31af6cf3ef9f9a5263fe2c2e0136359815b9df4431e854a2577"
 
 
 def _arrays_sha256(d) -> str:
@@ -35,48 +35,54 @@ def _arrays_sha256(d) -> str:
 
 
 @pytest.fixture(scope="module")
-def base():
-    return synthesise_run(SMALL)
+def tiny():
+    return synthesise_run(TINY)
 
 
-def test_no_switch_is_world_b_as_it_was_bit_for_bit(base) -> None:
-    """The same seed gives the same bytes as before the switches (hashes taken on
-    b235045 on this project's machine) and as ablate=() spelt out."""
-    assert _arrays_sha256(base) == ARRAYS_SHA256_B235045
-    truth = json.dumps(base.truth, indent=1) + "\n"
+def test_no_switch_is_world_b_as_it_was_bit_for_bit(tiny) -> None:
+    """The same seed gives the same bytes (forces measured and true, speed, tacho,
+    reference, truth.json) as before the switches: hashes taken on b235045 on this
+    project's machine."""
+    assert TINY.ablate == ()
+    assert _arrays_sha256(tiny) == ARRAYS_SHA256_B235045
+    truth = json.dumps(tiny.truth, indent=1) + "\n"
     assert hashlib.sha256(truth.encode()).hexdigest() == TRUTH_SHA256_B235045
-    assert "ablate" not in base.truth["config"] and "ablated" not in base.truth["vehicle"]
-    again = synthesise_run(replace(SMALL, ablate=()))
-    assert _arrays_sha256(again) == ARRAYS_SHA256_B235045
+    assert "ablate" not in tiny.truth["config"] and "ablated" not in tiny.truth["vehicle"]
 
 
-@pytest.mark.parametrize("name", sorted(ABLATIONS))
-def test_each_switch_changes_the_forces_and_says_so(base, name: str) -> None:
-    d = synthesise_run(replace(SMALL, ablate=(name,)))
-    change = max(float(np.nanmax(np.abs(d.forces_true_n[k] - base.forces_true_n[k]))) for k in CHANNELS)
-    assert change > 1.0  # N
+@pytest.mark.slow  # a simulation per switch (~1.5 s each on an idle core)
+@pytest.mark.parametrize("name", sorted(SWITCHES))
+def test_each_switch_changes_its_part_and_says_so(tiny, name: str) -> None:
+    d = synthesise_run(replace(TINY, ablate=(name,)))
+    force = max(float(np.nanmax(np.abs(d.forces_kn[k] - tiny.forces_kn[k]))) for k in CHANNELS)
+    if name == "daq":  # the tacho wheel's error goes too: another odometer length
+        assert force > 1e-3
+    else:
+        ref = float(np.max(np.abs(d.ref_left_mm - tiny.ref_left_mm)))
+        speed = float(np.max(np.abs(d.v_kmh - tiny.v_kmh)))
+        # what the switch touches moves (forces [kN], reference [mm], speed [km/h]), the rest not
+        touched = {"reference": 1, "radar": 2}.get(name, 0)
+        moved = (force, ref, speed)
+        assert moved[touched] > 1e-3
+        assert all(m == 0.0 for i, m in enumerate(moved) if i != touched)
     assert d.truth["config"]["ablate"] == (name,)
-    assert d.truth["vehicle"]["ablated"] == {name: ABLATIONS[name]}
-    # the other random streams are untouched: the reference and the speed plan are the same
-    np.testing.assert_array_equal(
-        d.truth["speed"]["per_second"]["v_kmh"], base.truth["speed"]["per_second"]["v_kmh"]
-    )
-    if name != "daq":  # the reference's noise is the DAQ's
-        np.testing.assert_array_equal(d.ref_left_mm, base.ref_left_mm)
+    assert d.truth["vehicle"]["ablated"] == {name: SWITCHES[name]}
+    # the other random streams are untouched: the speed plan is the same
+    assert d.truth["speed"]["per_second"]["v_kmh"] == tiny.truth["speed"]["per_second"]["v_kmh"]
 
 
-def test_ideal_daq_records_the_true_forces(base) -> None:
-    d = synthesise_run(replace(SMALL, ablate=("daq",)))
+def test_ideal_daq_records_the_true_forces(tiny) -> None:
+    d = synthesise_run(replace(TINY, ablate=("daq",)))
     for k in CHANNELS:
         np.testing.assert_array_equal(d.forces_kn[k], d.forces_true_n[k] / 1e3)
     assert not d.truth["sensor_errors"]["enabled"]
-    assert base.truth["sensor_errors"]["enabled"]
+    assert tiny.truth["sensor_errors"]["enabled"]
 
 
 def test_every_feature_off_on_a_flat_track_leaves_the_static_load_only() -> None:
     """Round wheels, uniform support, no DAQ, flat and straight: nothing excites the
     coach; the out-of-round wheels alone back on do."""
-    flat = replace(SMALL, flat_track=True, curves=False, ablate=ablation.variant_ablate("all"))
+    flat = replace(TINY, flat_track=True, curves=False, ablate=ablation.variant_ablate("all"))
     d = synthesise_run(flat)
     q = d.forces_true_n["Q_fR"]
     assert np.ptp(q) < 1e-6 * np.mean(q)
@@ -113,9 +119,9 @@ def test_linear_dampers_and_rigid_carbody_and_plain_air_springs() -> None:
 
 def test_bad_switches_are_config_errors() -> None:
     with pytest.raises(ConfigError, match="unknown world B ablation.*'springs'"):
-        replace(SMALL, ablate=("springs",)).validate()
+        replace(TINY, ablate=("springs",)).validate()
     with pytest.raises(ConfigError, match="world B's"):
-        replace(SMALL, world="a", ablate=("oor",)).validate()
+        replace(TINY, world="a", ablate=("oor",)).validate()
     with pytest.raises(SystemExit, match="variant 'dampers'"):
         ablation.variant_ablate("dampers")
 
@@ -139,5 +145,5 @@ def test_gain_reads_an_under_read_per_band() -> None:
     v = np.full(x.size, 25.0)  # m/s: 10 m is 2.5 Hz, 20 m 1.25 Hz, 5 m 5 Hz
     long_, short = np.sin(2 * np.pi * x / 20.0), np.sin(2 * np.pi * x / 5.0)
     g = ablation.gain_by_band(x, 0.5 * long_ + short, long_ + short, v, np.ones(x.size, bool))
-    assert g[0] == pytest.approx(2.0, rel=1e-3) and g[2] == pytest.approx(1.0, rel=1e-3)
-    assert g[4] is None  # 10-15 Hz at 25 m/s is 1.7-2.5 m: outside D1
+    assert g[2] == pytest.approx(2.0, rel=1e-3) and g[3] == pytest.approx(1.0, rel=1e-3)
+    assert g[5] is None  # 10-15 Hz at 25 m/s is 1.7-2.5 m: shorter than the wavelengths read
