@@ -75,12 +75,19 @@ def variant_ablate(variant: str) -> tuple[str, ...]:
     )
 
 
-def variant_runs(variant: str, seeds: str, quick: bool = True) -> tuple[RunSpec, ...]:
-    """RUNS of world B for one variant: the campaign's and the sweep's seeds, its features off."""
+def variant_runs(
+    variant: str, seeds: str, quick: bool = True, runs: tuple[str, ...] = RUNS
+) -> tuple[RunSpec, ...]:
+    """``runs`` (of RUNS; cal160 first, whatever is asked) of world B for one variant: the
+    campaign's and the sweep's seeds, its features off."""
     ablate = variant_ablate(variant)
     by_name = {r.run_id.split("-", 1)[1]: r for r in plan("b", seeds, quick)}
     by_name |= {r.run_id.split("-", 1)[1]: r for r in sweep_runs("b", seeds, quick, (60.0,))}
-    return tuple(replace(by_name[n], ablate=ablate) for n in RUNS)
+    unknown = sorted(set(runs) - set(RUNS))
+    if unknown:
+        raise SystemExit(f"runs {unknown}: choose from {', '.join(RUNS)}")
+    names = ("cal160",) + tuple(n for n in RUNS if n in runs and n != "cal160")
+    return tuple(replace(by_name[n], ablate=ablate) for n in names)
 
 
 def gain_by_band(
@@ -137,7 +144,9 @@ def _profile_gain(run_dir: Path) -> list[float | None]:
     )
 
 
-def run_variant(out: Path, variant: str, seeds: str, quick: bool = True, echo=print) -> list[dict[str, Any]]:
+def run_variant(
+    out: Path, variant: str, seeds: str, quick: bool = True, runs: tuple[str, ...] = RUNS, echo=print
+) -> list[dict[str, Any]]:
     """Simulate what is missing, calibrate the default model on the variant's cal160,
     estimate its runs; the rows (R, masked share, gain per band) of one variant."""
     from estimator.models import DEFAULT_MODEL
@@ -146,17 +155,17 @@ def run_variant(out: Path, variant: str, seeds: str, quick: bool = True, echo=pr
     from trackforce.stages.report import report_run
     from trackforce.vehicle import write_vehicle
 
-    runs = variant_runs(variant, seeds, quick)
-    camp = _ensure_runs(out / variant, runs, echo)
+    specs = variant_runs(variant, seeds, quick, runs)
+    camp = _ensure_runs(out / variant, specs, echo)
     t = time.perf_counter()
-    cal_dir = camp / "runs" / runs[0].run_id
+    cal_dir = camp / "runs" / specs[0].run_id
     res = calibrate_run(cal_dir, DEFAULT_MODEL)
     path = write_vehicle(res, cal_dir, out / variant / f"VEHICLE-b-{DEFAULT_MODEL}.toml")
     echo(
         f"{variant} {seeds}: calibrated {DEFAULT_MODEL}: R {res.r_fit:.4f} in {time.perf_counter() - t:.0f} s"
     )
     rows = []
-    for r in runs:
+    for r in specs:
         run_dir = camp / "runs" / r.run_id
         estimate_run(run_dir, path, DEFAULT_MODEL)
         m = report_run(run_dir, figures=False)
@@ -208,6 +217,9 @@ def main() -> None:
         help="comma-separated: none, -NAME (NAME off alone), all, all+NAME (all off but NAME); "
         f"NAME one of {', '.join(ABLATIONS)} (or, for -NAME, a part of the DAQ: {', '.join(DAQ_PARTS)})",
     )
+    ap.add_argument(
+        "--runs", default=",".join(RUNS), help=f"comma-separated, of {', '.join(RUNS)} (cal160 always)"
+    )
     ap.add_argument("--full", action="store_true", help="the campaign's full lengths (default: 5 km runs)")
     ap.add_argument("--tables", nargs="+", type=Path, metavar="ABLATION_JSON", help="only print these tables")
     a = ap.parse_args()
@@ -222,7 +234,7 @@ def main() -> None:
     rows: list[dict[str, Any]] = json.loads(path.read_text())["rows"] if path.exists() else []
     for v in variants:
         rows = [x for x in rows if not (x["variant"] == v and x["seeds"] == a.seeds)]
-        rows += run_variant(a.out, v, a.seeds, not a.full)
+        rows += run_variant(a.out, v, a.seeds, not a.full, tuple(x for x in a.runs.split(",") if x))
         atomic.write_text(path, json.dumps({"rows": rows}, indent=1))
     print(markdown(rows))
     print(f"\n({time.perf_counter() - t:.0f} s; {path})")
