@@ -2,7 +2,7 @@
 with its features switched off one at a time (docs/accuracy.md "Low speed on world
 B, by ablation").
 
-    .venv/bin/python -m samples.ablation OUT_DIR --seeds dev --variants none,-dampers,-hertz
+    .venv/bin/python -m samples.ablation OUT_DIR --seeds dev --variants=none,-dampers,-hertz
     .venv/bin/python -m samples.ablation OUT_DIR --tables OUT_DIR/ablation.json OTHER/ablation.json
 
 A variant is ``none`` (world B as it is), ``-NAME`` (that feature of
@@ -214,7 +214,8 @@ def main() -> None:
     ap.add_argument(
         "--variants",
         default="none," + ",".join(f"-{k}" for k in ABLATIONS),
-        help="comma-separated: none, -NAME (NAME off alone), all, all+NAME (all off but NAME); "
+        help="comma-separated (write --variants=-NAME,...: a value may start with '-'): none, "
+        "-NAME (NAME off alone), all, all+NAME (all off but NAME); "
         f"NAME one of {', '.join(ABLATIONS)} (or, for -NAME, a part of the DAQ: {', '.join(DAQ_PARTS)})",
     )
     ap.add_argument(
