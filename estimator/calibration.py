@@ -74,6 +74,7 @@ from estimator.correction import (
     EqualizerFit,
     EqualizerSettings,
     basis_outputs,
+    curvature,
     ridge_solve,
 )
 from estimator.gaps import bridge
@@ -842,6 +843,15 @@ class _Problem:
 
         obj, rep = columns(band), columns(self.report_band)
         ok &= np.isfinite(obj).all(axis=0)
+        # the configured band as each target speed sees it (OBJECTIVE "speeds"), each weighted
+        # as the parametric fit weights it; none without targets
+        tgt = (
+            np.stack([columns(bp) for bp, _ in self.targets])
+            if self.targets and settings.objective == "speeds"
+            else np.zeros((0, len(levels), ref.size))
+        )
+        ref_t = np.stack([r for _, r in self.targets]) if tgt.shape[0] else np.zeros((0, ref.size))
+        ok_t = self.ok & np.isfinite(ref_t).all(axis=0) & np.isfinite(tgt).all(axis=(0, 1))
         return _EqColumns(
             ref,
             obj[0],
@@ -853,6 +863,11 @@ class _Problem:
             self.ok_band.copy(),
             self.fitted_mask(),
             int(np.ceil(hi_m / self.config.step_m)),
+            ref_t,
+            tgt[:, 0],
+            np.transpose(tgt[:, 1:], (0, 2, 1)),
+            ok_t,
+            np.asarray(self.target_w if tgt.shape[0] else np.zeros(0), dtype=np.float64),
         )
 
 
@@ -1326,6 +1341,13 @@ class _EqColumns:
     ok_band: np.ndarray
     fitted: np.ndarray
     guard: int
+    #: the same in each target speed's band (objective "speeds"; none: 0 rows):
+    #: reference and estimate (b, m), columns (b, m, 2 n), where valid (m,), weights (b,)
+    ref_t: np.ndarray
+    est_t: np.ndarray
+    cols_t: np.ndarray
+    ok_t: np.ndarray
+    w_t: np.ndarray
 
 
 def fit_equalizer_runs(
@@ -1349,6 +1371,12 @@ def fit_equalizer_runs(
         raise ParameterError("no run to fit an equalizer on")
     step = runs[0].config.step_m
     probs = _problems(runs, params, transfer_kmh)
+    v_mps = float(np.mean([p.speed_kmh for p in probs])) / 3.6
+    if settings.split is not None:  # bands no wider than v / L Hz
+        spec = runs[0].config.spec
+        length = (spec.history_m(params) or None) if settings.split == "geometry" else float(settings.split)
+        edges = settings.split_edges(v_mps, length)
+        settings = replace(settings, n_bands=len(edges) - 1, lo_hz=edges[0], hi_hz=edges[-1], edges=edges)
     parts = []
     for p in probs:
         p.set_windows(None if max_fit_m is None else max_fit_m / len(probs))
@@ -1366,6 +1394,24 @@ def fit_equalizer_runs(
         return np.concatenate(pieces)
 
     ref, est, cols, ok = cat("ref", np.nan), cat("est", np.nan), cat("cols", np.nan), cat("ok", False)
+    # the fit's blocks (b, M), (b, M, 2 n), weights (b,): the equalizer's band, or the targets' bands
+    speeds = settings.objective == "speeds" and all(c.ref_t.shape[0] for c in parts)
+    if speeds:
+        if len({c.ref_t.shape[0] for c in parts}) != 1:
+            raise ParameterError("equalizer objective 'speeds': the runs have different target speeds")
+
+        def cat_t(name: str) -> np.ndarray:
+            pieces = []
+            for c in parts:
+                v = getattr(c, name)
+                pieces += [v, np.full((v.shape[0], gap) + v.shape[2:], np.nan)]
+            return np.concatenate(pieces, axis=1)
+
+        blk_ref, blk_est, blk_cols = cat_t("ref_t"), cat_t("est_t"), cat_t("cols_t")
+        ok = cat("ok_t", False)
+        blk_w = np.mean([c.w_t for c in parts], axis=0)
+    else:
+        blk_ref, blk_est, blk_cols, blk_w = ref[None], est[None], cols[None], np.ones(1)
     ref_b, est_b, cols_b = cat("ref_band", np.nan), cat("est_band", np.nan), cat("cols_band", np.nan)
     ok_b, fitted = cat("ok_band", False), cat("fitted", False)
 
@@ -1376,27 +1422,32 @@ def fit_equalizer_runs(
         segs.append(m)
         start += c.ref.size + gap
 
-    def solve(train: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    def solve(train: np.ndarray, smooth: float | None) -> tuple[np.ndarray, np.ndarray, float]:
         """The ridge fit on the ``train`` points (noise per effective sample: each run's own)."""
-        r0 = ref[train] - est[train]
-        n_eff = sum(_effective_samples((ref - est)[train & seg]) for seg in segs if (train & seg).sum() > 50)
-        fit = ridge_solve(cols[train], r0, settings.prior_sd, n_eff)
+        r0 = (blk_w[:, None] * (blk_ref[:, train] - blk_est[:, train])).ravel()
+        x = (blk_w[:, None, None] * blk_cols[:, train]).reshape(-1, blk_cols.shape[2])
+        # the blocks see the same track: as many independent samples as one block's, on average
+        n_eff = sum(
+            float(
+                np.mean(
+                    [_effective_samples((r - e)[train & seg]) for r, e in zip(blk_ref, blk_est, strict=True)]
+                )
+            )
+            for seg in segs
+            if (train & seg).sum() > 50
+        )
+        fit = ridge_solve(x, r0, settings.prior_sd, n_eff, smooth, curv)
         return fit.coefficients, fit.sd, fit.n_effective
 
     def r_of(mask: np.ndarray, e: np.ndarray) -> float:
         return compare(np.where(mask, ref_b, np.nan), e, step, max_lag_m=10.0).r
 
-    train = ok & fitted
-    coef, sd, n_eff = solve(train)
-    after_b = est_b + cols_b @ coef
-    if windows:
-        held = ok_b & ~fitted
-        r_before, r_after, how, k = r_of(held, est_b), r_of(held, after_b), "windows", 0
-    else:
-        pred = est_b.copy()
-        held = np.zeros(ref.size, bool)
+    def fold_masks(points: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(test, train) masks: ``folds`` contiguous folds of each run's ``points``, the
+        training points without the test fold and a guard of the band's longest wavelength."""
+        out = []
         for seg, part in zip(segs, parts, strict=True):
-            idx = np.flatnonzero(seg & ok_b)
+            idx = np.flatnonzero(seg & points)
             if idx.size < folds * 100:
                 continue
             for chunk in np.array_split(idx, folds):
@@ -1404,11 +1455,47 @@ def fit_equalizer_runs(
                 test = np.zeros(ref.size, bool)
                 test[a:b] = True
                 guard = test.copy()
-                g = part.guard
-                guard[max(a - g, 0) : b + g] = True
-                c_f, _, _ = solve(ok & ~guard)
-                pred[a:b] = est_b[a:b] + cols_b[a:b] @ c_f
-                held |= test & ok_b
+                guard[max(a - part.guard, 0) : b + part.guard] = True
+                out.append((test, ~guard))
+        return out
+
+    # the curvature prior in linear Hz, on the scale v / smooth_m at the runs' speed
+    curv = (
+        None
+        if settings.smooth_m is None
+        else curvature(settings.edges_hz, v_mps / settings.smooth_m, settings.prior_sd)
+    )
+    train = ok & fitted
+    smooth: float | None = None
+    smooth_cv: list[tuple[float, float]] = []
+    if len(settings.smooth_sd) == 1:
+        smooth = settings.smooth_sd[0]
+    elif settings.smooth_sd:  # the candidate whose fits predict held-out folds best (the fit's own band)
+        cv_folds = fold_masks(train)
+        for cand in settings.smooth_sd:
+            err, n = 0.0, 0
+            for test, keep in cv_folds:
+                c_f, _, _ = solve(train & keep, cand)
+                t = test & train
+                res = blk_w[:, None] * (blk_ref[:, t] - blk_est[:, t] - blk_cols[:, t] @ c_f)
+                err += float(np.sum(res**2))
+                n += int(res.size)
+            smooth_cv.append((float(cand), float(np.sqrt(err / max(n, 1)))))
+        if cv_folds:
+            smooth = min(smooth_cv, key=lambda x: x[1])[0]
+    smooth = None if smooth is None or not np.isfinite(smooth) else smooth
+    coef, sd, n_eff = solve(train, smooth)
+    after_b = est_b + cols_b @ coef
+    if windows:
+        held = ok_b & ~fitted
+        r_before, r_after, how, k = r_of(held, est_b), r_of(held, after_b), "windows", 0
+    else:
+        pred = est_b.copy()
+        held = np.zeros(ref.size, bool)
+        for test, keep in fold_masks(ok_b):
+            c_f, _, _ = solve(ok & keep, smooth)
+            pred[test] = est_b[test] + cols_b[test] @ c_f
+            held |= test & ok_b
         r_before, r_after, how, k = r_of(held, est_b), r_of(held, pred), "folds", folds
     eq = Equalizer.of(settings.edges_hz, coef)
     return EqualizerFit(
@@ -1422,6 +1509,8 @@ def fit_equalizer_runs(
         holdout=how,
         folds=k,
         n_effective=float(n_eff),
+        smooth_sd=smooth,
+        smooth_cv=tuple(smooth_cv),
     )
 
 

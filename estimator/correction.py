@@ -59,6 +59,29 @@ class EqualizerSettings:
     prior_sd: float = 0.3
     #: explicit band edges [Hz] instead of log-spaced ones (n_bands + 1, from lo_hz to hi_hz)
     edges: tuple[float, ...] | None = None
+    #: the roughness prior: the sd of each second difference of the coefficients along the
+    #: bands (Re and Im of G - 1; a smooth G in log f).  ``()``: none; one value: that one;
+    #: several: the one whose fit predicts held-out folds of the calibration run best
+    #: (:func:`estimator.calibration.fit_equalizer_runs`; ``inf``: no roughness prior)
+    smooth_sd: tuple[float, ...] = ()
+    #: what the fit minimises: "band" the residual in the equalizer's own band (its Hz at the
+    #: run's speed); "speeds" the configured band as each of the calibration's target speeds
+    #: sees it, each relative to its reference, side by side (the parametric fit's objective,
+    #: :data:`estimator.calibration.OBJECTIVE`; "band" where the calibration has no targets)
+    objective: str = "band"
+    #: the curvature prior in *linear* Hz: G may bend on a scale of ``v / smooth_m`` Hz (v the
+    #: calibration run's speed, ``smooth_m`` a length along the track) with an amplitude of
+    #: ``prior_sd``; finer structure is shrunk (None: no such prior).  Structure that a
+    #: vehicle's geometry makes (two bogies ``L`` apart: a ripple of period v / L in Hz) is fixed
+    #: in wavelength and moves with speed; what a mode makes is fixed in Hz and transfers
+    smooth_m: float | None = None
+    #: split each band into equal parts no wider than ``v / L`` Hz (v the calibration run's
+    #: speed): ``L`` a length along the track [m], or "geometry" the model's own longest one
+    #: (coach10: its bogie spacing, 2 l_b; a model without one: no split), None no split.
+    #: v / L is the period in Hz of the ripple two bogies L apart put on a profile at v: a
+    #: band no wider than it can follow an error that is fixed in Hz (a mode the model lacks)
+    #: at that resolution; the log bands' coarse low end stays as it is
+    split: float | str | None = None
 
     def __post_init__(self) -> None:
         if self.edges is not None:
@@ -79,6 +102,18 @@ class EqualizerSettings:
             raise ParameterError(f"equalizer band {self.lo_hz!r}-{self.hi_hz!r} Hz must be 0 < lo < hi")
         if not (np.isfinite(self.prior_sd) and self.prior_sd > 0):
             raise ParameterError(f"equalizer prior_sd {self.prior_sd!r} must be > 0")
+        if self.smooth_m is not None and not (np.isfinite(self.smooth_m) and self.smooth_m > 0):
+            raise ParameterError(f"equalizer smooth_m {self.smooth_m!r} must be > 0 (None: none)")
+        if self.split is not None and self.split != "geometry":
+            if not (isinstance(self.split, float | int) and np.isfinite(self.split) and self.split > 0):
+                raise ParameterError(f"equalizer split {self.split!r} must be > 0 [m], 'geometry' or None")
+        if self.objective not in ("band", "speeds"):
+            raise ParameterError(f"equalizer objective {self.objective!r} must be 'band' or 'speeds'")
+        sm = np.asarray(self.smooth_sd, dtype=np.float64)
+        if not (isinstance(self.smooth_sd, tuple) and np.all(sm > 0) and not np.any(np.isnan(sm))):
+            raise ParameterError(
+                f"equalizer smooth_sd {self.smooth_sd!r} must be a tuple of values > 0 (inf: none)"
+            )
 
     @property
     def edges_hz(self) -> tuple[float, ...]:
@@ -87,16 +122,58 @@ class EqualizerSettings:
             return tuple(float(x) for x in self.edges)
         return tuple(float(x) for x in np.geomspace(self.lo_hz, self.hi_hz, self.n_bands + 1))
 
+    def split_edges(self, speed_mps: float, length_m: float | None) -> tuple[float, ...]:
+        """:attr:`edges_hz` with each band split into equal parts no wider than
+        ``speed_mps / length_m`` Hz (None: as they are).
+
+        Examples
+        --------
+        >>> st = EqualizerSettings(2, 1.0, 9.0, 1.0, (1.0, 3.0, 9.0))
+        >>> st.split_edges(20.0, 10.0)  # bands at most 2 Hz wide: 3-9 Hz in three
+        (1.0, 3.0, 5.0, 7.0, 9.0)
+        """
+        e = self.edges_hz
+        if length_m is None:
+            return e
+        width = speed_mps / length_m
+        out = [e[0]]
+        for a, b in zip(e[:-1], e[1:], strict=True):
+            k = max(int(np.ceil((b - a) / width - 1e-9)), 1)
+            out += [float(x) for x in np.linspace(a, b, k + 1)[1:]]
+        out[-1] = e[-1]
+        return tuple(out)
+
     @classmethod
-    def of_edges(cls, edges: tuple[float, ...], prior_sd: float) -> EqualizerSettings:
+    def of_edges(
+        cls,
+        edges: tuple[float, ...],
+        prior_sd: float,
+        smooth_sd: tuple[float, ...] = (),
+        objective: str = "band",
+        smooth_m: float | None = None,
+        split: float | str | None = None,
+    ) -> EqualizerSettings:
         return cls(
-            len(edges) - 1, float(edges[0]), float(edges[-1]), prior_sd, tuple(float(x) for x in edges)
+            len(edges) - 1,
+            float(edges[0]),
+            float(edges[-1]),
+            prior_sd,
+            tuple(float(x) for x in edges),
+            tuple(float(x) for x in smooth_sd),
+            objective,
+            smooth_m,
+            split,
         )
 
     def label(self) -> str:
+        sm = f"/sm{'|'.join(f'{x:g}' for x in self.smooth_sd)}" if self.smooth_sd else ""
+        sm += "/speeds" if self.objective == "speeds" else ""
+        sm += f"/curv{self.smooth_m:g}m" if self.smooth_m is not None else ""
+        if self.split is not None:
+            sm += "/split-geometry" if self.split == "geometry" else f"/split{self.split:g}m"
         if self.edges is not None:
-            return f"edges {','.join(f'{x:g}' for x in self.edges)}Hz/sd{self.prior_sd:g}"
-        return f"{self.n_bands}x{self.lo_hz:g}-{self.hi_hz:g}Hz/sd{self.prior_sd:g}"
+            return f"edges {','.join(f'{x:g}' for x in self.edges)}Hz/sd{self.prior_sd:g}{sm}"
+        return f"{self.n_bands}x{self.lo_hz:g}-{self.hi_hz:g}Hz/sd{self.prior_sd:g}{sm}"
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -105,6 +182,10 @@ class EqualizerSettings:
             "hi_hz": self.hi_hz,
             "prior_sd": self.prior_sd,
             "edges": None if self.edges is None else list(self.edges),
+            "smooth_sd": list(self.smooth_sd),
+            "objective": self.objective,
+            "smooth_m": self.smooth_m,
+            "split": self.split,
         }
 
 
@@ -317,13 +398,73 @@ class RidgeFit:
     n_effective: float
 
 
+def roughness(n_bands: int) -> np.ndarray:
+    """(2 n, 2 n): D' D, D the second differences of Re c_k and of Im c_k along
+    the bands (:attr:`Equalizer.coefficients`' order); zero for n < 3.
+
+    Examples
+    --------
+    >>> c = np.ravel(np.column_stack([[0.1, 0.2, 0.3, 0.4], [0.0, -0.1, -0.2, -0.3]]))
+    >>> float(c @ roughness(4) @ c)  # linear along the bands: not rough
+    0.0
+    """
+    d = np.diff(np.eye(n_bands), 2, axis=0)  # (n - 2, n)
+    dd = np.kron(d.T @ d, np.eye(2))
+    return dd
+
+
+def curvature(
+    edges_hz: tuple[float, ...], scale_hz: float, amplitude: float, ends: bool = False
+) -> np.ndarray:
+    """(2 n, 2 n): the curvature prior's precision on :attr:`Equalizer.coefficients`:
+    int (d^2 c / df^2)^2 df * scale_hz^3 / amplitude^2, c (Re and Im of G - 1) taken
+    at the bands' centres (second divided differences in linear Hz), i.e. a
+    curve of that amplitude bending on a scale of ``scale_hz`` costs about 1; a
+    straight line in Hz nothing.  ``ends``: G = 1 at both edges counts as two more
+    nodes (G bends back to 1 there on the same scale).  Zero for fewer than 3 nodes.
+
+    Examples
+    --------
+    >>> e = (1.0, 2.0, 4.0, 8.0, 16.0)
+    >>> f = np.sqrt(np.array(e[:-1]) * np.array(e[1:]))
+    >>> c = np.ravel(np.column_stack([0.1 * f, -0.05 * f]))  # linear in Hz
+    >>> abs(float(c @ curvature(e, 2.0, 1.0) @ c)) < 1e-12
+    True
+    """
+    e = np.asarray(edges_hz, dtype=np.float64)
+    f = np.sqrt(e[:-1] * e[1:])
+    n = f.size
+    if ends:  # G = 1 (c = 0) at both edges: nodes there, their columns dropped below
+        f = np.concatenate([[e[0]], f, [e[-1]]])
+    if f.size < 3:
+        return np.zeros((2 * n, 2 * n))
+    d = np.zeros((f.size - 2, f.size))
+    for k in range(1, f.size - 1):
+        h0, h1 = f[k] - f[k - 1], f[k + 1] - f[k]
+        w = 2.0 / (h0 + h1)
+        d[k - 1, k - 1 : k + 2] = w * np.array([1.0 / h0, -(1.0 / h0 + 1.0 / h1), 1.0 / h1])
+    width = 0.5 * (f[2:] - f[:-2])  # each node's share of the integral
+    if ends:
+        d = d[:, 1:-1]
+    dd = d.T @ (d * (width * scale_hz**3 / amplitude**2)[:, None])
+    return np.kron(dd, np.eye(2))
+
+
 def ridge_solve(
-    columns: np.ndarray, target: np.ndarray, prior_sd: float, n_effective: float | None = None
+    columns: np.ndarray,
+    target: np.ndarray,
+    prior_sd: float,
+    n_effective: float | None = None,
+    smooth_sd: float | None = None,
+    precision: np.ndarray | None = None,
 ) -> RidgeFit:
-    """min |target - columns' c|^2 + ridge |c|^2 over the rows given, ridge =
-    (noise variance per effective sample) / prior_sd^2, the noise the target's
-    own rms (what is left to explain before the correction: conservative),
-    ``n_effective`` independent samples among the rows (None: all).
+    """min |target - columns' c|^2 + ridge |c|^2 (+ ridge (prior_sd / smooth_sd)^2
+    |D c|^2) over the rows given, ridge = (noise variance per effective sample) /
+    prior_sd^2, the noise the target's own rms (what is left to explain before the
+    correction: conservative), ``n_effective`` independent samples among the rows
+    (None: all); D the second differences along the bands (:func:`roughness`: a
+    prior of sd ``smooth_sd`` on each; None or inf: none), and ``precision`` (k, k)
+    a further prior's precision in units of the noise per effective sample (:func:`curvature`).
 
     columns (m, k), target (m,).
 
@@ -342,6 +483,10 @@ def ridge_solve(
     noise_var = float(np.mean(target**2))
     ridge = noise_var * (m / n_eff) / prior_sd**2
     a = columns.T @ columns + ridge * np.eye(columns.shape[1])
+    if smooth_sd is not None and np.isfinite(smooth_sd):
+        a += ridge * (prior_sd / smooth_sd) ** 2 * roughness(columns.shape[1] // 2)
+    if precision is not None:
+        a += noise_var * (m / n_eff) * precision
     c = np.linalg.solve(a, columns.T @ target)
     sd = np.sqrt(np.clip(np.diag(np.linalg.inv(a)) * noise_var * (m / n_eff), 0, None))
     return RidgeFit(c, sd, ridge, float(np.sqrt(noise_var)), n_eff)
@@ -367,6 +512,10 @@ class EqualizerFit:
     holdout: str  # "windows" | "folds"
     folds: int = 0
     n_effective: float = float("nan")
+    #: the roughness prior's sd used (None: none) and, when chosen among several,
+    #: each candidate's held-out rms error [mm] in the equalizer's band (candidate, rms)
+    smooth_sd: float | None = None
+    smooth_cv: tuple[tuple[float, float], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -380,6 +529,8 @@ class EqualizerFit:
             "holdout": self.holdout,
             "folds": self.folds,
             "n_effective": self.n_effective,
+            "smooth_sd": self.smooth_sd,
+            "smooth_cv": [list(x) for x in self.smooth_cv],
         }
 
 

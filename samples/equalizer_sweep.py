@@ -24,17 +24,45 @@ from estimator.correction import EqualizerSettings
 from schemas import atomic
 
 DEFAULT_VARIANTS = "6:0.5-25:0.3"
+#: the first line of a VEHICLE.toml's equalizer block (trackforce.vehicle.equalizer_toml)
+EQUALIZER_HEAD = "# output correction G(f)"
 
 
 def parse_variant(text: str) -> EqualizerSettings:
-    """``BANDS:LO-HI:PRIOR_SD`` (e.g. ``6:0.5-25:0.3``), or ``e:EDGE/EDGE/...:PRIOR_SD``
-    (explicit band edges in Hz), as settings."""
+    """``BANDS:LO-HI:PRIOR_SD[:SMOOTH_SD|SMOOTH_SD...][:speeds]`` (e.g. ``6:0.5-25:0.3``,
+    ``16:0.5-25:1:0.03|0.1|inf``: the roughness prior's sd, several chosen by held-out
+    folds; ``6:0.5-25:1:-:speeds``: no roughness prior, fitted on the target speeds' bands;
+    ``16:0.5-25:1:-:band:curv18``: the curvature prior in linear Hz on the scale v / 18 m;
+    ``6:0.5-25:1:-:splitgeo`` / ``split18``: each band split to at most v / L Hz, L the
+    model's bogie spacing / 18 m),
+    or ``e:EDGE/EDGE/...:PRIOR_SD[...]`` (explicit band edges in Hz), as settings."""
     try:
-        bands, span, sd = text.split(":")
+        bands, span, sd, *rest = text.split(":")
+        objective, curv = "band", None
+        split: float | str | None = None
+        while rest and rest[-1] != "-" and not rest[-1][:1].isdigit() and rest[-1] != "inf":
+            tok = rest.pop()
+            if tok.startswith("curv"):
+                curv = float(tok[4:])
+            elif tok == "splitgeo":
+                split = "geometry"
+            elif tok.startswith("split"):
+                split = float(tok[5:])
+            elif tok in ("band", "speeds"):
+                objective = tok
+            else:
+                raise ValueError(tok)
+        if len(rest) > 1:
+            raise ValueError(text)
+        smooth = tuple(float(x) for x in rest[0].split("|")) if rest and rest[0] != "-" else ()
         if bands == "e":
-            return EqualizerSettings.of_edges(tuple(float(x) for x in span.split("/")), float(sd))
+            return EqualizerSettings.of_edges(
+                tuple(float(x) for x in span.split("/")), float(sd), smooth, objective, curv, split
+            )
         lo, hi = span.split("-")
-        return EqualizerSettings(int(bands), float(lo), float(hi), float(sd))
+        return EqualizerSettings(
+            int(bands), float(lo), float(hi), float(sd), None, smooth, objective, curv, split
+        )
     except ValueError:
         raise SystemExit(
             f"variant {text!r}: expected BANDS:LO-HI:PRIOR_SD, e.g. {DEFAULT_VARIANTS}"
@@ -65,7 +93,11 @@ def sweep(out: Path, variants: list[EqualizerSettings], echo=print) -> dict[str,
             m = report_run(d, figures=False)
             rows.append({"world": world, "variant": label, "run": d.name.split("-", 1)[1], "r": m["r"]})
 
-    measure("none", base)
+    text = base.read_text()
+    # the campaign's file as it is: "none" without an equalizer, "base" with its own
+    plain = text.split(EQUALIZER_HEAD)[0].rstrip() + "\n"
+    ref_label = "base" if plain != text else "none"
+    measure(ref_label, base)
     for st in variants:
         t = time.perf_counter()
         fit = fit_equalizer_runs(cal_runs, params, lag_m, st)
@@ -73,10 +105,11 @@ def sweep(out: Path, variants: list[EqualizerSettings], echo=print) -> dict[str,
             out
             / f"VEHICLE-{world}-coach10-eq-{st.label().replace('/', '_').replace(' ', '_').replace(',', '_')}.toml"
         )
-        atomic.write_text(path, base.read_text() + "\n" + "\n".join(equalizer_toml(fit)) + "\n")
+        atomic.write_text(path, plain + "\n" + "\n".join(equalizer_toml(fit)) + "\n")
         fits[st.label()] = fit.to_dict()
         echo(
-            f"{world} {st.label()}: fitted in {time.perf_counter() - t:.1f} s, held out ({fit.holdout}) "
+            f"{world} {st.label()}: fitted in {time.perf_counter() - t:.1f} s, smooth_sd {fit.smooth_sd} "
+            f"(held-out rms {' '.join(f'{a:g}:{b:.5f}' for a, b in fit.smooth_cv)}), held out ({fit.holdout}) "
             f"{fit.r_holdout_before:.4f} -> {fit.r_holdout_after:.4f}; gain "
             + " ".join(
                 f"{g:.2f}/{p:+.0f}" for g, p in zip(fit.equalizer.gain, fit.equalizer.phase_deg, strict=True)
@@ -111,14 +144,15 @@ def compact(results: list[dict[str, Any]]) -> str:
         for row in r["rows"]
     }
     variants = list(dict.fromkeys(row["variant"] for r in results for row in r["rows"]))
-    head = "| variant | worst R (where) | largest loss vs none (where) | " + " | ".join(
+    ref = "base" if "base" in variants else "none"
+    head = f"| variant | worst R (where) | largest loss vs {ref} (where) | " + " | ".join(
         f"{s}: worst / mean delta" for s in sets
     )
     lines = [head + " |", "|" + "---|" * (3 + len(sets))]
     for v in variants:
         have = {(s, run): x for (s, vv, run), x in get.items() if vv == v}
         w = min(have, key=lambda k: have[k])
-        d = {k: x - get[(k[0], "none", k[1])] for k, x in have.items()}
+        d = {k: x - get[(k[0], ref, k[1])] for k, x in have.items()}
         dk = min(d, key=lambda k: d[k])
         cells = []
         for s in sets:
@@ -139,8 +173,9 @@ def table(results: list[dict[str, Any]]) -> str:
     runs = ["cal160", "v200", "v100", "acc160", "stop160", "dec160"]
     sets = [(i, r.get("set", r["world"])) for i, r in enumerate(results)]
     variants = list(dict.fromkeys(row["variant"] for r in results for row in r["rows"]))
+    ref = "base" if "base" in variants else "none"
     get = {(i, row["variant"], row["run"]): row["r"] for i, r in enumerate(results) for row in r["rows"]}
-    head = "| variant | worst R (run) | min delta vs none (run) | " + " | ".join(
+    head = f"| variant | worst R (run) | min delta vs {ref} (run) | " + " | ".join(
         f"{w} {run}" for i, w in sets for run in runs
     )
     lines = [head + " |", "|" + "---|" * (3 + len(sets) * len(runs))]
@@ -148,7 +183,7 @@ def table(results: list[dict[str, Any]]) -> str:
         vals = {(i, w, run): get.get((i, v, run)) for i, w in sets for run in runs}
         have = {k: x for k, x in vals.items() if x is not None}
         worst_k = min(have, key=lambda k: have[k])
-        deltas = {k: x - get[(k[0], "none", k[2])] for k, x in have.items()}
+        deltas = {k: x - get[(k[0], ref, k[2])] for k, x in have.items()}
         dk = min(deltas, key=lambda k: deltas[k])
         cells = " | ".join("-" if x is None else f"{x:.4f}" for x in vals.values())
         lines.append(

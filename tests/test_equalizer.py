@@ -26,7 +26,9 @@ from estimator.correction import (
     EqualizerFit,
     EqualizerSettings,
     basis_outputs,
+    curvature,
     ridge_solve,
+    roughness,
 )
 from estimator.metrics import compare
 from estimator.models.coach10 import Coach10Params
@@ -110,6 +112,118 @@ def test_the_ridge_shrinks_toward_one_where_the_reference_has_no_content(
     # a tight prior pulls every band toward G = 1
     tight = fit_equalizer_runs([run], start, 0.0, replace(SETTINGS, prior_sd=1e-3))
     assert np.all(np.abs(np.array(tight.equalizer.gain) - 1.0) < 0.02)
+
+
+def test_fitted_on_the_target_speeds_bands_the_planted_chain_is_recovered_too(
+    planted: tuple[Coach10Params, CalibrationRun],
+) -> None:
+    start, run = planted
+    fit = fit_equalizer_runs([run], start, 0.0, replace(SETTINGS, objective="speeds"))
+    assert fit.settings.objective == "speeds"
+    np.testing.assert_allclose(fit.equalizer.gain, PLANTED.gain, atol=0.02)
+    np.testing.assert_allclose(fit.equalizer.phase_deg, PLANTED.phase_deg, atol=2.0)
+    assert fit.r_holdout_after > 0.999
+
+
+def test_roughness_sd_among_several_is_the_one_whose_folds_predict_best(
+    planted: tuple[Coach10Params, CalibrationRun],
+) -> None:
+    start, run = planted
+    cands = (1e-3, 0.1, float("inf"))
+    fit = fit_equalizer_runs([run], start, 0.0, replace(SETTINGS, smooth_sd=cands))
+    assert [c for c, _ in fit.smooth_cv] == list(cands)
+    best = min(fit.smooth_cv, key=lambda x: x[1])[0]
+    # the planted G is rough across the bands: a tight roughness prior predicts the folds worst
+    assert fit.smooth_cv[0][1] > max(e for _, e in fit.smooth_cv[1:])
+    assert fit.smooth_sd == (None if best == float("inf") else best)
+    one = fit_equalizer_runs([run], start, 0.0, replace(SETTINGS, smooth_sd=(1e-3,)))
+    assert one.smooth_sd == 1e-3 and one.smooth_cv == ()
+    # the tight one flattens the planted bumps (second differences near 0), the chosen one does not
+    flat = np.asarray(one.equalizer.gain)
+    assert np.max(np.abs(np.diff(flat, 2))) < 0.5 * np.max(np.abs(np.diff(PLANTED.gain, 2)))
+    np.testing.assert_allclose(fit.equalizer.gain, PLANTED.gain, atol=0.02)
+
+
+def test_roughness_and_curvature_priors_leave_what_they_should_alone() -> None:
+    e = tuple(float(x) for x in np.geomspace(0.5, 25.0, 17))
+    f = np.sqrt(np.array(e[:-1]) * np.array(e[1:]))
+
+    def coef(values: np.ndarray) -> np.ndarray:
+        return np.ravel(np.column_stack([values, 0.5 * values]))
+
+    # linear in Hz: no curvature; linear along the bands (log f): no roughness
+    assert abs(coef(0.02 * f) @ curvature(e, 2.5, 1.0) @ coef(0.02 * f)) < 1e-10
+    k = np.arange(f.size, dtype=np.float64)
+    assert abs(coef(0.01 * k) @ roughness(f.size) @ coef(0.01 * k)) < 1e-12
+    # a bump as wide in Hz as the scale, high up, costs little; a ripple of the same height
+    # as narrow in Hz as the lowest bands costs orders of magnitude more
+    bump = 0.4 * np.exp(-0.5 * ((f - 12.0) / 2.5) ** 2)
+    ripple = 0.4 * np.where(np.arange(f.size) % 2 == 0, 1.0, -1.0) * (f < 2.0)
+    cost = lambda v: float(coef(v) @ curvature(e, 2.5, 1.0) @ coef(v))  # noqa: E731
+    assert cost(bump) < 1.0 < 100 * cost(bump) < cost(ripple)
+    # the same precision, twice the scale: a curve bending on a given scale costs 2^3 as much
+    assert cost(bump) * 8 == pytest.approx(float(coef(bump) @ curvature(e, 5.0, 1.0) @ coef(bump)))
+
+
+def test_curvature_prior_reads_a_wide_high_bump_and_flattens_a_narrow_low_ripple(
+    run160: Path,
+) -> None:
+    start, (run,) = calibration_runs(run160)
+    assert isinstance(start, Coach10Params)
+    st = EqualizerSettings(16, 0.5, 25.0, prior_sd=1.0)
+    f = np.sqrt(np.array(st.edges_hz[:-1]) * np.array(st.edges_hz[1:]))
+    # a ripple of +/-0.15 below 2 Hz (bands 0.2-0.4 Hz apart) and a bump of +0.4 at 10-15 Hz
+    gain = 1.0 + 0.4 * np.exp(-0.5 * ((f - 12.5) / 2.0) ** 2)
+    gain += 0.15 * np.where(np.arange(f.size) % 2 == 0, 1.0, -1.0) * (f < 2.0)
+    planted = Equalizer(st.edges_hz, tuple(gain), (0.0,) * f.size)
+    prob = _problems([run], start, TRANSFER_KMH)[0]
+    y = prob._outputs(start, prob.inputs(start))
+    level = prob._grid_level(start, planted.apply(y, prob.fs), prob.dist, prob.d_grid)
+    ref = bandpass(run.config.band, run.config.step_m).apply(level, zero_phase=True)
+    run = replace(run, reference_level_mm=level, reference_mm=ref)
+    free = fit_equalizer_runs([run], start, 0.0, st).equalizer
+    curved = fit_equalizer_runs([run], start, 0.0, replace(st, smooth_m=18.0)).equalizer
+    low, high = f < 2.0, (f > 10.0) & (f < 15.0)
+    ripple = lambda g: float(np.max(np.abs(np.diff(np.asarray(g)[low], 1))))  # noqa: E731
+    # without the prior both are read; with it the bump stays (within 0.1) and the ripple,
+    # which a vehicle's geometry would make at one speed and move at another, is flattened
+    np.testing.assert_allclose(free.gain, gain, atol=0.03)
+    np.testing.assert_allclose(np.asarray(curved.gain)[high], gain[high], atol=0.1)
+    assert ripple(curved.gain) < 0.25 * ripple(gain) < ripple(free.gain)
+
+
+def test_split_bands_are_no_wider_than_speed_over_the_models_bogie_spacing(
+    planted: tuple[Coach10Params, CalibrationRun],
+) -> None:
+    start, run = planted
+    fit = fit_equalizer_runs([run], start, 0.0, replace(DEFAULT_SETTINGS, split="geometry"))
+    e = np.asarray(fit.equalizer.edges_hz)
+    width = _problems([run], start, TRANSFER_KMH)[0].speed_kmh / 3.6 / (2 * start.l_b)
+    # each default band kept whole where it is narrower than v / (2 l_b) (coach10's bogie
+    # spacing), else cut in as few equal parts as keep each within it
+    for a, b in zip(DEFAULT_SETTINGS.edges_hz[:-1], DEFAULT_SETTINGS.edges_hz[1:], strict=True):
+        inner = e[(e >= a - 1e-9) & (e <= b + 1e-9)]
+        assert inner[0] == pytest.approx(a) and inner[-1] == pytest.approx(b)
+        assert inner.size - 1 == max(int(np.ceil((b - a) / width)), 1)
+        np.testing.assert_allclose(np.diff(inner), (b - a) / (inner.size - 1))
+    assert np.all(np.diff(e)[e[1:] > 4.0] <= width + 1e-9) and fit.settings.edges == tuple(e)
+    # a fixed length equal to the model's own gives the same fit
+    same = fit_equalizer_runs([run], start, 0.0, replace(DEFAULT_SETTINGS, split=2 * start.l_b))
+    assert same.equalizer == fit.equalizer
+
+
+def test_bad_equalizer_settings_are_refused() -> None:
+    for kw, match in (
+        ({"smooth_m": 0.0}, "smooth_m"),
+        ({"smooth_m": float("nan")}, "smooth_m"),
+        ({"objective": "d1"}, "objective"),
+        ({"smooth_sd": (0.1, -1.0)}, "smooth_sd"),
+        ({"smooth_sd": (float("nan"),)}, "smooth_sd"),
+        ({"split": -1.0}, "split"),
+        ({"split": "bogies"}, "split"),
+    ):
+        with pytest.raises(ParameterError, match=match):
+            EqualizerSettings(6, 0.5, 25.0, 1.0, **kw)  # type: ignore[arg-type]
 
 
 def test_batch_estimate_with_the_fitted_equalizer_is_the_planted_chain(
