@@ -1372,7 +1372,8 @@ def fit_equalizer_runs(
     step = runs[0].config.step_m
     probs = _problems(runs, params, transfer_kmh)
     v_mps = float(np.mean([p.speed_kmh for p in probs])) / 3.6
-    if settings.split is not None:  # bands no wider than v / L Hz
+    asked, edges = settings, settings.edges_hz
+    if settings.split is not None:  # bands no wider than v / L Hz (the fit's settings: what was asked)
         spec = runs[0].config.spec
         length = (spec.history_m(params) or None) if settings.split == "geometry" else float(settings.split)
         edges = settings.split_edges(v_mps, length)
@@ -1497,10 +1498,10 @@ def fit_equalizer_runs(
             pred[test] = est_b[test] + cols_b[test] @ c_f
             held |= test & ok_b
         r_before, r_after, how, k = r_of(held, est_b), r_of(held, pred), "folds", folds
-    eq = Equalizer.of(settings.edges_hz, coef)
+    eq = Equalizer.of(edges, coef)
     return EqualizerFit(
         equalizer=eq,
-        settings=settings,
+        settings=asked,
         sd=tuple(float(x) for x in sd),
         r_fit_before=r_of(ok_b & fitted, est_b),
         r_fit_after=r_of(ok_b & fitted, after_b),

@@ -190,12 +190,16 @@ class EqualizerSettings:
 
 
 #: what calibrate fits unless told otherwise: 6 log-spaced bands, 0.5-25 Hz (a factor ~1.9 each),
-#: prior sd 1; chosen by the worst case over worlds A and B, both dev seed sets and every run
-#: (docs/accuracy.md "Equalizer": 0.9660 against 0.9644 without).  The branch's 8-band layout
-#: (0.5/0.95/1.8/3.5/6.5/9/12.5/17/25 Hz) tied on the worst case (0.9660) and won only on world
-#: B's next worst (0.9669 against 0.9663) with a band centred on world B's own carbody bending
-#: (10.6 Hz): a layout fitted to one simulator, so the coordinator took the plain log spacing
-DEFAULT_SETTINGS = EqualizerSettings(6, 0.5, 25.0, 1.0)
+#: prior sd 1 (the worst case over worlds A and B, both dev seed sets and every run: 0.9660
+#: against 0.9644 without, docs/accuracy.md "Equalizer"), each band split into equal parts no
+#: wider than v / (the model's bogie spacing) Hz at the calibration run's speed (2.47 Hz for
+#: coach10 at 160 km/h: 13 bands, the five below 3.5 Hz as they were), fitted on the target
+#: speeds' bands: the worst case 0.9736 -> 0.9737, world B's 200 km/h 0.9751 / 0.9782 -> 0.9768 /
+#: 0.9809 (dev / dev2), no run down more than 0.0002; finer log bands (12-24) with a roughness or
+#: a curvature prior cost world A's 100 km/h up to 0.009 (docs/accuracy.md "Reading a narrow
+#: error in Hz").  The 8-band layout 0.5/0.95/1.8/3.5/6.5/9/12.5/17/25 Hz of branch
+#: `equalizer` was not taken: a band centred on world B's own carbody bending (10.6 Hz)
+DEFAULT_SETTINGS = EqualizerSettings(6, 0.5, 25.0, 1.0, objective="speeds", split="geometry")
 #: the models ``trackforce calibrate`` fits (and writes) an equalizer for by default: the default
 #: model, where it raised the worst case and no run lost more than 0.0001 of R (docs/accuracy.md
 #: "Equalizer"); not the paper's halfcoach3, calibrated as the paper did (nor halfcoach5, not

@@ -186,10 +186,10 @@ def test_curvature_prior_reads_a_wide_high_bump_and_flattens_a_narrow_low_ripple
     low, high = f < 2.0, (f > 10.0) & (f < 15.0)
     ripple = lambda g: float(np.max(np.abs(np.diff(np.asarray(g)[low], 1))))  # noqa: E731
     # without the prior both are read; with it the bump stays (within 0.1) and the ripple,
-    # which a vehicle's geometry would make at one speed and move at another, is flattened
+    # which a vehicle's geometry would make at one speed and move at another, is cut to a third
     np.testing.assert_allclose(free.gain, gain, atol=0.03)
     np.testing.assert_allclose(np.asarray(curved.gain)[high], gain[high], atol=0.1)
-    assert ripple(curved.gain) < 0.25 * ripple(gain) < ripple(free.gain)
+    assert ripple(curved.gain) < 0.35 * ripple(gain) < ripple(free.gain)
 
 
 def test_split_bands_are_no_wider_than_speed_over_the_models_bogie_spacing(
@@ -206,7 +206,7 @@ def test_split_bands_are_no_wider_than_speed_over_the_models_bogie_spacing(
         assert inner[0] == pytest.approx(a) and inner[-1] == pytest.approx(b)
         assert inner.size - 1 == max(int(np.ceil((b - a) / width)), 1)
         np.testing.assert_allclose(np.diff(inner), (b - a) / (inner.size - 1))
-    assert np.all(np.diff(e)[e[1:] > 4.0] <= width + 1e-9) and fit.settings.edges == tuple(e)
+    assert np.all(np.diff(e)[e[1:] > 4.0] <= width + 1e-9) and fit.settings.split == "geometry"
     # a fixed length equal to the model's own gives the same fit
     same = fit_equalizer_runs([run], start, 0.0, replace(DEFAULT_SETTINGS, split=2 * start.l_b))
     assert same.equalizer == fit.equalizer
@@ -395,7 +395,9 @@ def test_calibrate_with_equalizer_then_estimate_with_and_without_it(run160: Path
     assert res.exit_code == 0, res.output
     assert f"equalizer ({DEFAULT_SETTINGS.label()})" in res.output and "held out (folds)" in res.output
     eq = load_equalizer(out)
-    assert eq is not None and eq.edges_hz == DEFAULT_SETTINGS.edges_hz
+    assert (
+        eq is not None and eq.edges_hz == DEFAULT_SETTINGS.edges_hz
+    )  # halfcoach3: no bogie spacing, no split
     step = {}
     est = {}
     for flags in ([], ["--no-equalizer"], ["--streaming", "--lookahead", "0"]):

@@ -276,6 +276,13 @@ def equalizer_toml(fit: EqualizerFit) -> list[str]:
         f"lo_hz = {st.lo_hz!r}",
         f"hi_hz = {st.hi_hz!r}",
         f"prior_sd = {st.prior_sd!r}",
+        f'objective = "{st.objective}"  # band: its own band; speeds: D1 as each target speed sees it',
+    ]
+    if st.split is not None:
+        lines.append(
+            f"split = {json.dumps(st.split)}  # each band cut to at most v / L Hz (geometry: the model's bogie spacing)"
+        )
+    lines += [
         f"r_fit_before = {fit.r_fit_before!r}",
         f"r_fit_after = {fit.r_fit_after!r}",
         f'holdout = "{fit.holdout}"  # held-out points: the calibration\'s windows, or folds along the run',
