@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import os
+import re
 import subprocess
 import sys
 from collections.abc import Iterable, Iterator
@@ -12,16 +12,8 @@ from typing import cast
 
 import pytest
 
-# one BLAS thread in every test process (as the `trackforce` command, trackforce/threads.py), set
-# before numpy loads (the imports below): on the 2 shared cores OpenBLAS's pool made a calibration
-# case 3 x the CPU (docs/accuracy.md "Uncertainties").  Not OMP_NUM_THREADS, which the command also
-# sets: pyarrow sizes its pool by it, and with one thread its CSV errors read differently (four
-# ingest tests fail: left to ingest's owner, see the branch's report)
-for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
-from samples import writers  # noqa: E402
-from samples.simulate import FORMATS, Format, SimConfig, simulate_run  # noqa: E402
+from samples import writers
+from samples.simulate import FORMATS, Format, SimConfig, simulate_run
 
 
 @pytest.fixture(scope="session")
@@ -78,6 +70,9 @@ def simulate_formats(
     return out
 
 
+_PROGRESS_LINE = re.compile(r"^\S.*: \d{1,3}%( \(.*\))?$")
+
+
 def assert_cli_refuses(args: list[str], *words: str) -> None:
     """The CLI exits 2 with one line, no traceback, holding every one of ``words``."""
     from typer.testing import CliRunner
@@ -86,7 +81,9 @@ def assert_cli_refuses(args: list[str], *words: str) -> None:
 
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 2, res.output
-    lines = [x for x in res.output.splitlines() if x.strip()]
+    # a read that took over a second prints ingest's progress lines ("rec.csv: 100% (7566
+    # samples)") before the refusal on a loaded machine: they are not the error's lines
+    lines = [x for x in res.output.splitlines() if x.strip() and not _PROGRESS_LINE.match(x)]
     assert len(lines) == 1 and "Traceback" not in res.output, res.output
     for w in words:
         assert w in lines[0], lines[0]
