@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from collections.abc import Iterable, Iterator
@@ -69,6 +70,9 @@ def simulate_formats(
     return out
 
 
+_PROGRESS_LINE = re.compile(r"^\S.*: \d{1,3}%( \(.*\))?$")
+
+
 def assert_cli_refuses(args: list[str], *words: str) -> None:
     """The CLI exits 2 with one line, no traceback, holding every one of ``words``."""
     from typer.testing import CliRunner
@@ -77,7 +81,9 @@ def assert_cli_refuses(args: list[str], *words: str) -> None:
 
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 2, res.output
-    lines = [x for x in res.output.splitlines() if x.strip()]
+    # a read that took over a second prints ingest's progress lines ("rec.csv: 100% (7566
+    # samples)") before the refusal on a loaded machine: they are not the error's lines
+    lines = [x for x in res.output.splitlines() if x.strip() and not _PROGRESS_LINE.match(x)]
     assert len(lines) == 1 and "Traceback" not in res.output, res.output
     for w in words:
         assert w in lines[0], lines[0]
