@@ -35,7 +35,9 @@ What makes one run's fit transfer to other speeds (issue #11):
   sd says how much this run informed it (1: not at all).  The local sd is
   not a calibrated sd (the posterior is not Gaussian: curved valleys, a second
   mode): the reported 68 / 95 % intervals scale it by the model's factors
-  (``MODEL_INTERVAL_FACTORS``), measured on simulated vehicles drawn from the prior.  Parameters with a
+  (``MODEL_INTERVAL_FACTORS``), measured on simulated vehicles drawn from the prior;
+  ``intervals="profile"`` builds them from each parameter's profile likelihood instead
+  (:func:`_profile_intervals`, per run, no factor, several times the fit's cost).  Parameters with a
   ratio above ``UNIDENTIFIED_RATIO`` are reported as unidentified, with the
   advice to add a run at a second speed.
 - **Held-out check.** The fit uses windows of the run; R on the rest of the
@@ -254,6 +256,23 @@ REFINE_MARGIN = 10.0
 #: left to fall was at most 3.2 times the larger of the last two decreases in a loose pass and 6.2
 #: in a refinement
 ABANDON_DECREASE = 10.0
+#: how ``calibrate`` builds the 68 / 95 % intervals: "factors" the local sd scaled by the model's
+#: measured factors (``MODEL_INTERVAL_FACTORS``, the default), "profile" the profile likelihood of
+#: each parameter (:func:`_profile_intervals`: per vehicle, no factor; several constrained refits
+#: per parameter, so several times the fit's cost: docs/accuracy.md "Uncertainties")
+IntervalMethod = Literal["factors", "profile"]
+INTERVAL_METHODS: tuple[str, ...] = ("factors", "profile")
+#: the profile's end is found when its signed root sqrt(2 (cost - best)) is within this of the
+#: level's (relative, plus the absolute 0.02: a cost within ~0.05 of the level at 95 %)
+PROFILE_TOL = 0.03
+#: constrained refits per level and end before the profile's end is taken where it stands
+PROFILE_STEPS = 8
+#: Gauss-Newton steps of one constrained refit at most, and the cost gain below which it stops
+#: (in units of a log likelihood: the levels are 0.5 and 1.92)
+PROFILE_ITERATIONS = 20
+PROFILE_GAIN = 2e-3
+#: a refit this far below the fit's own cost restarts the profile from it (in a log likelihood)
+PROFILE_LOWER = 0.05
 
 
 @dataclass(frozen=True)
@@ -277,6 +296,9 @@ class FittedParameter:
     modes: tuple[tuple[float, float, float], ...] = ()
     #: the calibrated factors of its model, 68 and 95 % (:func:`interval_factors`; None: ``INTERVAL_FACTORS``)
     factors: tuple[float, float] | None = None
+    #: the profile-likelihood intervals, 68 and 95 % (same unit; None: the intervals are the
+    #: scaled local sd's, ``factors``): :func:`_profile_intervals`
+    profile: tuple[tuple[float, float], tuple[float, float]] | None = None
 
     @property
     def identified(self) -> bool:
@@ -297,6 +319,16 @@ class FittedParameter:
         if percent not in INTERVAL_FACTORS:
             raise ParameterError(f"interval of {percent} %: only {sorted(INTERVAL_FACTORS)} are calibrated")
         sd_log = self.sd_log if np.isfinite(self.sd_log) else self.sd / self.value
+        if self.profile is not None:
+            # the profile's interval, and each competing mode's own region at what is left of the
+            # level above its cost (its local quadratic: sqrt(2 (level - delta)) local sd)
+            lo, hi = self.profile[(68, 95).index(percent)]
+            lvl = MODE_LEVELS[percent]
+            for v, s, d in self.modes:
+                if d <= lvl:
+                    w = float(np.sqrt(2.0 * (lvl - d))) * s
+                    lo, hi = min(lo, v * np.exp(-w)), max(hi, v * np.exp(w))
+            return float(max(lo, self.lower)), float(min(hi, self.upper))
         f = INTERVAL_FACTORS[percent] if self.factors is None else self.factors[(68, 95).index(percent)]
         # the best mode's local interval, and every competing mode's within this level (a
         # likelihood-ratio region holds all of them: the data cannot exclude one)
@@ -315,6 +347,7 @@ class FittedParameter:
             | {"sd_log": self.sd_log, "identified": self.identified}
             | {"modes": [list(m) for m in self.modes]}
             | {f"interval_{p}": list(self.interval(p)) for p in INTERVAL_FACTORS}
+            | {"interval_method": "factors" if self.profile is None else "profile"}
         )
 
 
@@ -437,6 +470,14 @@ class CalibrationResult:
     starts: tuple[FitStart, ...] = ()
     #: the other optima within ``MODE_LEVELS[95]`` of the best's cost (the intervals hold them)
     modes: tuple[CompetingMode, ...] = ()
+    #: how the intervals were built (``IntervalMethod``) and what the profile cost (its
+    #: evaluations and wall time [s], not in ``evaluations`` / ``elapsed_s``: the fit's own)
+    intervals: str = "factors"
+    profile_evaluations: int = 0
+    profile_s: float = 0.0
+    #: how far below the fit's cost the profile's lowest refit came (<= 0; the intervals are
+    #: the likelihood ratio to that point: the fit had stopped short in a flat valley)
+    profile_below: float = 0.0
 
     @property
     def interval_factors(self) -> dict[int, float]:
@@ -512,6 +553,11 @@ class CalibrationResult:
             out.append(
                 f"{', '.join(self.at_bound)} at a physical bound: the model makes up for what it lacks"
             )
+        if self.profile_below < -PROFILE_LOWER:
+            out.append(
+                f"the profile likelihood found parameters {-self.profile_below:.2f} below the fit's cost "
+                "(the fit stopped short in a flat valley): the profile intervals are relative to that point"
+            )
         for mode in self.modes:
             # the speed away from the run's own where the two estimates part most
             other = [
@@ -560,6 +606,10 @@ class CalibrationResult:
             "equalizer": None if self.equalizer is None else self.equalizer.to_dict(),
             "starts": [x.to_dict() for x in self.starts],
             "modes": [x.to_dict() for x in self.modes],
+            "intervals": self.intervals,
+            "profile_evaluations": self.profile_evaluations,
+            "profile_s": self.profile_s,
+            "profile_below": self.profile_below,
         }
 
 
@@ -963,6 +1013,7 @@ def calibrate(
     static_load: float | None = None,
     multi_start: bool = True,
     extra_starts: tuple[tuple[str, VehicleParams], ...] = (),
+    intervals: IntervalMethod = "factors",
 ) -> CalibrationResult:
     """Fit ``names`` (default: the model's fitted set) of ``start`` (default:
     the model's defaults) so that the estimate matches ``reference_mm``.
@@ -1002,6 +1053,7 @@ def calibrate(
         transfer_kmh=transfer_kmh,
         multi_start=multi_start,
         extra_starts=extra_starts,
+        intervals=intervals,
     )
 
 
@@ -1018,6 +1070,7 @@ def calibrate_runs(
     init: VehicleParams | None = None,
     multi_start: bool = True,
     extra_starts: tuple[tuple[str, VehicleParams], ...] = (),
+    intervals: IntervalMethod = "factors",
 ) -> CalibrationResult:
     """Fit one parameter set to several runs of the same vehicle at once (e.g.
     at two speeds, which pins down the low end of the band better than one).
@@ -1032,9 +1085,14 @@ def calibrate_runs(
     lowest posterior cost, and report the other optima within ``MODE_LEVELS[95]`` as competing
     modes (``CalibrationResult.modes``; the intervals hold them).  ``extra_starts``: more
     named starts for it (e.g. a simulated vehicle's truth, to measure how often the others miss).
+    ``intervals`` (MAP only): "factors" the local sd scaled by the model's measured factors,
+    "profile" each parameter's profile likelihood (:func:`_profile_intervals`; the fit itself,
+    its parameters and R, are the same either way).
     """
     if not runs:
         raise ParameterError("no run to calibrate on")
+    if intervals not in INTERVAL_METHODS:
+        raise ParameterError(f"intervals {intervals!r}: one of {list(INTERVAL_METHODS)}")
     t0 = time.perf_counter()
     config = runs[0].config
     if any(r.config.model != config.model or r.config.band != config.band for r in runs):
@@ -1233,6 +1291,8 @@ def calibrate_runs(
 
     modes: list[CompetingMode] = []
     mode_sd: list[tuple[np.ndarray, np.ndarray, float]] = []  # (x, local sd of x, delta cost)
+    profile_x: np.ndarray | None = None  # (k, 2 levels, 2 ends) log-parameters
+    profile_n, profile_s, profile_below = 0, 0.0, 0.0
     if bounded:
         cov = posterior_cov(res)
         sd_x = np.sqrt(np.clip(np.diag(cov), 0, None))
@@ -1270,6 +1330,10 @@ def calibrate_runs(
             weak.append(f"{comp} (data/prior information {w[j]:.2g})")
         # the estimate's spread at the calibrated 68 % level (the local covariance is too narrow)
         transfer = _transfer_checks(prob, jd, segs, cov * interval_factors(spec.name)[68] ** 2, w_used, names)
+        if intervals == "profile":
+            p_t0, p_n0 = time.perf_counter(), n_eval
+            profile_x, profile_below = _profile_intervals(fun, np.asarray(res.x), jac, cov, lo, hi)
+            profile_n, profile_s = n_eval - p_n0, time.perf_counter() - p_t0
     else:
         h_inv = np.linalg.pinv(jd.T @ jd)
         cov = h_inv @ _score_covariance(jd, rd, max_lag, segs) @ h_inv
@@ -1294,6 +1358,11 @@ def calibrate_runs(
                 float(sd_x[i]),
                 tuple((float(p0[n] * np.exp(x[i])), float(sd[i]), float(d)) for x, sd, d in mode_sd),
                 (interval_factors(spec.name)[68], interval_factors(spec.name)[95]),
+                None
+                if profile_x is None
+                else tuple(  # type: ignore[arg-type]
+                    (float(p0[n] * np.exp(a)), float(p0[n] * np.exp(b))) for a, b in profile_x[i]
+                ),
             )
         )
     return CalibrationResult(
@@ -1307,8 +1376,8 @@ def calibrate_runs(
         lag_m=prob.lag * config.step_m,
         n_residuals=m,
         n_effective=n_eff,
-        evaluations=n_eval,
-        elapsed_s=time.perf_counter() - t0,
+        evaluations=n_eval - profile_n,
+        elapsed_s=time.perf_counter() - t0 - profile_s,
         success=bool(res.success),
         message=str(res.message),
         r_holdout=float(r_holdout),
@@ -1321,6 +1390,10 @@ def calibrate_runs(
         weight_kg=None if mass_kg is None else (mass_kg, float(bogie_mass_kg(spec.name, fitted) or 0.0)),
         starts=tuple(fs for fs, _, _ in found),
         modes=tuple(modes),
+        intervals="profile" if profile_x is not None else "factors",
+        profile_evaluations=profile_n,
+        profile_s=profile_s,
+        profile_below=profile_below,
     )
 
 
@@ -1581,6 +1654,224 @@ def _starts(
     for d in range(n_draws):
         out.append((f"prior draw {d + 1}", np.clip(prior_draw(rng, sd_prior, lo, hi), lo + eps, hi - eps)))
     return out
+
+
+def _profile_intervals(
+    fun: Any,
+    x_hat: np.ndarray,
+    jac: np.ndarray,
+    cov: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    c_ref: float | None = None,
+) -> tuple[np.ndarray, float]:
+    """Each log-parameter's profile-likelihood interval at 68 and 95 %: (k, 2, 2) [level, end],
+    and how far below the fit's cost the lowest refit came (<= 0).
+
+    ``fun`` is the fit's residual (whitened data, prior, weight: its half sum of squares is the
+    negative log posterior ``C``), ``x_hat`` its optimum, ``jac`` the residual's Jacobian there
+    (all rows), ``cov`` the local posterior covariance (sandwich form), ``lo`` / ``hi`` the box.
+    The profile of parameter i, P(t) = min C over the others with x_i = t (each point a
+    constrained refit from the nearest point found), ends where sqrt(2 (P - C(x_hat))) reaches
+    sqrt(2 L lambda_i), L the level's (``MODE_LEVELS``: the likelihood-ratio levels of one
+    parameter) and lambda_i = cov_ii / (A^-1)_ii, A = J'J: the data term is a whitened,
+    correlated residual, not an exact likelihood, so the ratio's scale is the sandwich's over the
+    curvature's (an adjusted profile; where C is quadratic the interval is x_hat_i -/+ 1 | 1.96
+    local sd).  What it adds to the local sd: the profile follows curved valleys and skew, per
+    vehicle.  The level is found on that signed root, near linear in t (secant, bisection where
+    the secant stalls; ``PROFILE_STEPS`` refits at most per level and end, within
+    ``PROFILE_TOL``); an end that reaches the box stops there.  Where a refit comes lower
+    than the fit's own cost by more than ``PROFILE_LOWER`` (the fit stopped short in a flat
+    valley), the profile is searched again from that lowest cost (``c_ref``): the likelihood
+    ratio is to the best point known."""
+    k = x_hat.size
+    c_fit = 0.5 * float(np.sum(np.asarray(fun(x_hat)) ** 2))
+    c_hat = c_fit if c_ref is None else c_ref
+    low = [c_hat]  # the lowest cost of any refit
+    a_inv = np.linalg.pinv(jac.T @ jac)
+    out = np.empty((k, 2, 2))
+    eps = 1e-6
+    for i in range(k):
+        others = np.arange(k) != i
+        h = float(np.sqrt(max(a_inv[i, i], 1e-30)))
+        lam = float(np.clip(cov[i, i] / a_inv[i, i], 1e-6, 1e6)) if a_inv[i, i] > 0 else 1.0
+        slope = a_inv[others, i] / max(a_inv[i, i], 1e-30)  # the others' linear response to x_i
+        lo_o, hi_o = lo[others] + eps, hi[others] - eps
+
+        for e, sign in enumerate((-1.0, 1.0)):
+            room = float(x_hat[i] - lo[i] if sign < 0 else hi[i] - x_hat[i]) - eps
+            # the path along this end: distance d from x_hat_i -> (signed root, the others)
+            rho0 = float(np.sqrt(2.0 * max(c_fit - c_hat, 0.0)))
+            path: list[tuple[float, float, np.ndarray]] = [(0.0, rho0, x_hat[others].copy())]
+            j_path = jac[:, others]  # the refits' Jacobian, carried along the path
+            for li, level in enumerate((68, 95)):
+                if li and out[i, 0, e] == x_hat[i] + sign * room:  # 68 % reached the box: 95 % too
+                    out[i, li, e] = out[i, 0, e]
+                    continue
+                target = float(np.sqrt(2.0 * MODE_LEVELS[level] * lam))
+                # the quadratic guess, then secant / bisection on the path's points
+                d = target * h if len(path) == 1 else _profile_step(path, target, [])
+                sides: list[bool] = []
+                end = None
+                for _ in range(PROFILE_STEPS):
+                    d = float(np.clip(d, 1e-9, room))
+                    near = min(path, key=lambda p: abs(p[0] - d))
+                    # from the nearest point's others, as they are and moved along the linear response
+                    starts = [near[2], near[2] + slope * sign * (d - near[0])]
+                    t = x_hat[i] + sign * d
+                    c, y, j_path = _profile_point(fun, x_hat, i, t, starts, lo_o, hi_o, j_path)
+                    low[0] = min(low[0], c)
+                    rho = float(np.sqrt(2.0 * max(c - c_hat, 0.0)))
+                    close = abs(rho - target) <= PROFILE_TOL * target + 0.02 or (d >= room and rho < target)
+                    if close:  # an end: refitted to first order (a fresh Jacobian), then judged
+                        c, y, j_path = _profile_point(fun, x_hat, i, t, [y], lo_o, hi_o, j_path, True)
+                        low[0] = min(low[0], c)
+                        rho = float(np.sqrt(2.0 * max(c - c_hat, 0.0)))
+                    path.append((d, rho, y))
+                    path.sort(key=lambda p: p[0])
+                    if abs(rho - target) <= PROFILE_TOL * target + 0.02 or (d >= room and rho < target):
+                        end = d  # at the level (within the tolerance), or at the box
+                        break
+                    sides.append(rho > target)
+                    d = _profile_step(path, target, sides)
+                if end is None:  # out of steps: linear between the points that bracket the level
+                    end = min(_profile_step(path, target, [], extrapolate=False), room)
+                out[i, li, e] = x_hat[i] + sign * end
+        out[i] = np.sort(out[i], axis=1)
+    if c_ref is None and low[0] < c_fit - PROFILE_LOWER:  # again, from the lowest cost found
+        out, _ = _profile_intervals(fun, x_hat, jac, cov, lo, hi, low[0])
+    return out, min(low[0] - c_fit, 0.0)
+
+
+def _profile_point(
+    fun: Any,
+    x_hat: np.ndarray,
+    i: int,
+    t: float,
+    starts: list[np.ndarray],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    jac: np.ndarray,
+    polish: bool = False,
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """The profile's cost P(t) at x_i = ``t``: the others (``lo`` /
+    ``hi`` their box) refitted from the better of ``starts`` by Gauss-Newton with the
+    Jacobian ``jac`` of the others' columns carried along the profile's path (Broyden updates:
+    one evaluation per step; the MAP's own at the path's start), a finite-difference Jacobian
+    (the fit's step, absolute) where a step fails and, with ``polish``, at the end (a first-order
+    check: the refit goes on while it gains more than ``PROFILE_GAIN``).  Returns the cost, the
+    others and the Jacobian there."""
+    others = np.arange(x_hat.size) != i
+
+    def g(y: np.ndarray) -> np.ndarray:
+        x = x_hat.copy()
+        x[others], x[i] = y, t
+        return np.asarray(fun(x))
+
+    def fd(y: np.ndarray, r0: np.ndarray) -> np.ndarray:
+        cols = []
+        for j in range(y.size):
+            step = 1e-3 * max(1.0, abs(float(y[j])))
+            yj = y.copy()
+            yj[j] = yj[j] + step if yj[j] + step <= hi[j] else yj[j] - step
+            cols.append((g(yj) - r0) / (yj[j] - y[j]))
+        return np.column_stack(cols)
+
+    cands = [np.clip(y, lo, hi) for y in starts]
+    rs = [g(y) for y in cands]
+    best = int(np.argmin([float(r @ r) for r in rs]))
+    y0 = cands[best]
+    if not polish:  # an intermediate point of the search: Gauss-Newton on the carried Jacobian
+        y, r = y0, rs[best]
+        c = 0.5 * float(r @ r)
+        j_cur = np.array(jac, dtype=float)
+        fresh = False
+        for _ in range(PROFILE_ITERATIONS):
+            grad = j_cur.T @ r
+            # an active bound whose gradient pushes out stays where it is
+            free = ~(((y <= lo + 1e-9) & (grad > 0)) | ((y >= hi - 1e-9) & (grad < 0)))
+            if not free.any():
+                break
+            jf = j_cur[:, free]
+            a = jf.T @ jf
+            dy = np.zeros_like(y)
+            dy[free] = -np.linalg.solve(a + 1e-9 * np.diag(np.diag(a) + 1e-12), jf.T @ r)
+            dy = np.clip(y + dy, lo, hi) - y
+            if not np.any(dy) or c - 0.5 * float(np.sum((r + j_cur @ dy) ** 2)) < PROFILE_GAIN:
+                break
+            r_new = g(y + dy)
+            c_new = 0.5 * float(r_new @ r_new)
+            if c_new >= c:  # the carried Jacobian misled the step: once a fresh one, else stop
+                if fresh:
+                    break
+                j_cur, fresh = fd(y, r), True
+                continue
+            j_cur = j_cur + np.outer(r_new - r - j_cur @ dy, dy) / float(dy @ dy)  # Broyden
+            y, r, c, fresh = y + dy, r_new, c_new, False
+        return c, y, j_cur
+    # an end: refitted to convergence (trust region, bounds), forward differences with the fit's
+    # step in absolute terms (least_squares' own relative step vanishes at a log-parameter near 0),
+    # in z = y - y0 + 1 (its first trust radius and xtol scale with |z|)
+    shift = y0 - 1.0
+    last: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def gz(z: np.ndarray) -> np.ndarray:
+        r = g(z + shift)
+        last[:] = [(z.copy(), r)]
+        return r
+
+    def jz(z: np.ndarray) -> np.ndarray:
+        r0 = last[0][1] if last and np.array_equal(last[0][0], z) else g(z + shift)
+        return fd(z + shift, r0)
+
+    res = scipy.optimize.least_squares(
+        gz,
+        np.ones(y0.size),
+        jac=jz,
+        bounds=(lo - shift, hi - shift),
+        method="trf",
+        ftol=1e-8,
+        xtol=1e-8,
+        gtol=1e-8,
+        max_nfev=PROFILE_ITERATIONS,
+    )
+    y = np.asarray(res.x) + shift
+    c = float(res.cost)
+    j_cur = np.asarray(res.jac)
+    return c, y, j_cur
+
+
+def _profile_step(
+    path: list[tuple[float, float, np.ndarray]], target: float, sides: list[bool], extrapolate: bool = True
+) -> float:
+    """The next distance at which to evaluate the profile whose signed root should reach
+    ``target``, from the ``path``'s points (distance, root, the others; sorted by distance) and
+    the ``sides`` of the target the last points fell on: where a bracket exists, the secant
+    through its ends, or its middle when the last two points fell on the same side (a secant
+    that stalls); without one (``extrapolate``), through the last two points, at most 4 x the
+    last distance (twice it where the root did not rise); else the last distance.
+
+    Examples
+    --------
+    >>> z = np.zeros(1)
+    >>> _profile_step([(0.0, 0.0, z), (1.0, 2.0, z)], 1.0, [])
+    0.5
+    >>> _profile_step([(0.0, 0.0, z), (1.0, 0.5, z)], 1.0, [])
+    2.0
+    >>> _profile_step([(0.0, 0.0, z), (0.2, 0.1, z), (2.0, 10.0, z)], 1.0, [False, False])
+    1.1
+    """
+    for (d0, r0, _), (d1, r1, _) in zip(path, path[1:], strict=False):
+        if r0 <= target <= r1 and r1 > r0:
+            if len(sides) >= 2 and sides[-1] == sides[-2]:
+                return 0.5 * (d0 + d1)
+            return d0 + (target - r0) * (d1 - d0) / (r1 - r0)
+    (d0, r0, _), (d1, r1, _) = path[-2], path[-1]
+    if not extrapolate or r1 >= target:
+        return d1
+    if r1 <= r0 + 1e-9:
+        return 2.0 * d1
+    return min(d1 + (target - r1) * (d1 - d0) / (r1 - r0), 4.0 * d1)
 
 
 class _Skipped:
