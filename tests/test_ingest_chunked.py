@@ -4,6 +4,7 @@ and whole-file checks still hold across chunk boundaries."""
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -91,8 +92,23 @@ def test_all_nan_channel_is_found_across_chunks(sims: dict[str, Path], tmp_path:
         ingest_run(raw, d / "channels.toml", tmp_path / "c", chunk_rows=500)
 
 
+@pytest.fixture(params=["arrow's threads", "one arrow thread"])
+def arrow_threads(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Arrow on its own pool, and on one thread as under the trackforce command
+    (OMP_NUM_THREADS=1, trackforce/threads.py), where its conversion errors name the row."""
+    import pyarrow as pa
+
+    before = pa.cpu_count()
+    if request.param == "one arrow thread":
+        pa.set_cpu_count(1)
+    try:
+        yield
+    finally:
+        pa.set_cpu_count(before)
+
+
 def test_csv_column_whose_type_changes_after_the_first_block(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, arrow_threads: None
 ) -> None:
     """An unmapped column empty at first, then numbers, then text: read again
     with a wider type, nothing lost."""

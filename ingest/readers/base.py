@@ -235,7 +235,11 @@ def raise_for_text_error(
     msg = str(exc)
     if "Empty CSV file" in msg:
         raise InputFileError("file is empty", file=path) from None
-    m = re.search(r"In CSV column #(\d+): CSV conversion error to (\w+): invalid value '([^']*)'", msg)
+    # Arrow names the row too ("Row #1002: ") when it parses on one thread, e.g. under
+    # OMP_NUM_THREADS=1, which the trackforce command sets (trackforce/threads.py)
+    m = re.search(
+        r"In CSV column #(\d+): (?:Row #\d+: )?CSV conversion error to (\w+): invalid value '([^']*)'", msg
+    )
     if m:
         header = _header(path, delimiter, skip_rows)
         idx = int(m.group(1))
