@@ -72,7 +72,7 @@ class BandPass:
         model's long-wavelength error at low speed leaked through it (coach10
         calibrated, dev seeds, quick: streaming R on world B's stop run 0.925
         with one pass, 0.969 with two; worst run over both worlds 0.925 ->
-        0.963; docs/accuracy.md "Streaming")."""
+        0.963; docs/accuracy-log.md "Streaming")."""
         return np.vstack([self.sos, self.sos])
 
     @property

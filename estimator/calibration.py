@@ -97,7 +97,7 @@ UNIDENTIFIED_RATIO = 0.5
 #: speed (``EstimateConfig.min_speed_mps``, tested): below it D1 reaches what no fit saw.  Chosen
 #: by the worst case over both worlds and both dev seed sets: with the whole default (the line
 #: cancellation, the equalizer) 60 / 55 / 50 / 45 gave 0.9713 / 0.9713 / 0.9713 / 0.9711 with the
-#: mask at 45 km/h, and 50 with the mask at 50 km/h 0.9736 (docs/accuracy.md "The worst dev
+#: mask at 45 km/h, and 50 with the mask at 50 km/h 0.9736 (docs/accuracy-log.md "The worst dev
 #: runs"); before them 90 / 80 / 70 / 60 / 50 / 40: 0.964 / 0.965 / 0.965 / 0.965 / 0.966 / 0.964
 #: (50 cost world B's cal160 and v200 up to 0.002 then, 0.0001 now; 40 lands world A dev2 in
 #: another optimum) ("Calibration that transfers")
@@ -113,7 +113,7 @@ TRANSFER_MATTERS = 0.1
 #: slowest, the run's own, the fastest of ``transfer_kmh``), each relative to its reference,
 #: side by side; "band" the residual in one band covering them all (``fit_band_m``); "d1" the
 #: configured band only.  Chosen by the worst case over both worlds and two dev seed sets
-#: (docs/accuracy.md): speeds 0.925, band 0.927 (a tie; next worst 0.953 against 0.927), d1 0.916
+#: (docs/accuracy-log.md "Decisions"): speeds 0.925, band 0.927 (a tie; next worst 0.953 against 0.927), d1 0.916
 OBJECTIVE: Literal["speeds", "band", "d1"] = "speeds"
 #: standard gravity [m/s^2]
 G_MPS2 = 9.80665
@@ -121,7 +121,7 @@ G_MPS2 = 9.80665
 #: constrains the model's masses: sd of log(model's weight / measured weight).  An IWS is
 #: calibrated in force to about 1-3 % per wheel (gain, taring offset) and the carbody's centre
 #: of mass need not be midway between the bogies: 5 %, a physical tolerance, not tuned (on the
-#: dev seeds 2 % was measured beside it: docs/accuracy.md "Decisions").  None: not used
+#: dev seeds 2 % was measured beside it: docs/accuracy-log.md "Decisions").  None: not used
 WEIGHT_SD: float | None = 0.05
 #: per model, the mass [kg] the instrumented bogie's four wheels carry at rest, as a sum of
 #: its parameters (the carbody's share midway between its bogies).  Only the default model: the
@@ -203,7 +203,7 @@ def fit_band_m(
 #: 95 % factor was 2.6 until the 60 more; 2.6 covers 88.7 % of the held-out 2000-2023, 3.4 94.6 %),
 #: coach10 on 10 (1000-1009) 1.25 / 5.59.  coach10 on 30 (1000-1029) says 1.04 / 2.29, but its
 #: held-out vehicles (100-109) need 1.27 / 4.07 (at 1.1 / 2.3: 58 / 93 %): its sets of 10-20 spread
-#: wider than 30 vehicles determine, so its factors stay (docs/accuracy.md "Uncertainties"; held by
+#: wider than 30 vehicles determine, so its factors stay (docs/accuracy-log.md "Uncertainties"; held by
 #: tests/test_calibration_coverage.py on other seeds).  Before the multi-start, one set for both,
 #: the worse model's: 1.4 / 7.5
 MODEL_INTERVAL_FACTORS: dict[str, dict[int, float]] = {
@@ -229,7 +229,7 @@ def interval_factors(model: str) -> dict[int, float]:
 
 #: per model, the parameter pairs whose exchange is the fit's known second mode: primary and
 #: secondary suspension swapping roles (halfcoach3 seed 6 fits k1 x0.21, k2 x7.9 where the truth
-#: is k1 x0.83, k2 x0.17 at the same cost: docs/accuracy.md "Uncertainties").  The multi-start
+#: is k1 x0.83, k2 x0.17 at the same cost: docs/accuracy-log.md "Uncertainties").  The multi-start
 #: fits from the first fit with both pairs and with the stiffnesses alone exchanged (as factors
 #: of the defaults, i.e. per bogie for coach10, whose defaults are close per bogie)
 SWAPS: dict[str, tuple[tuple[str, str], ...]] = {
@@ -259,7 +259,7 @@ ABANDON_DECREASE = 10.0
 #: how ``calibrate`` builds the 68 / 95 % intervals: "factors" the local sd scaled by the model's
 #: measured factors (``MODEL_INTERVAL_FACTORS``, the default), "profile" the profile likelihood of
 #: each parameter (:func:`_profile_intervals`: per vehicle, no factor; several constrained refits
-#: per parameter, so several times the fit's cost: docs/accuracy.md "Uncertainties")
+#: per parameter, so several times the fit's cost: docs/accuracy-log.md "Uncertainties")
 IntervalMethod = Literal["factors", "profile"]
 INTERVAL_METHODS: tuple[str, ...] = ("factors", "profile")
 #: the profile's end is found when its signed root sqrt(2 (cost - best)) is within this of the

@@ -17,7 +17,7 @@ highest).  Applied zero-phase, by FFT over the whole record, in the batch
 (the phases it fits are those of the zero-phase chain); the causal and the
 streaming estimate apply the causal part of its impulse response
 (:class:`CausalEqualizer`, 5 s, no look-ahead: measured within 0.0006 of R of
-the zero-phase G on the dev runs, docs/accuracy.md "Equalizer").
+the zero-phase G on the dev runs, docs/accuracy-log.md "Equalizer").
 
 G is linear in (Re c_k, Im c_k): the fit is a ridge least squares of the
 reference against the estimate's basis columns (each basis gridded and
@@ -191,17 +191,17 @@ class EqualizerSettings:
 
 #: what calibrate fits unless told otherwise: 6 log-spaced bands, 0.5-25 Hz (a factor ~1.9 each),
 #: prior sd 1 (the worst case over worlds A and B, both dev seed sets and every run: 0.9660
-#: against 0.9644 without, docs/accuracy.md "Equalizer"), each band split into equal parts no
+#: against 0.9644 without, docs/accuracy-log.md "Equalizer"), each band split into equal parts no
 #: wider than v / (the model's bogie spacing) Hz at the calibration run's speed (2.47 Hz for
 #: coach10 at 160 km/h: 13 bands, the five below 3.5 Hz as they were), fitted on the target
 #: speeds' bands: the worst case 0.9736 -> 0.9737, world B's 200 km/h 0.9751 / 0.9782 -> 0.9768 /
 #: 0.9809 (dev / dev2), no run down more than 0.0002; finer log bands (12-24) with a roughness or
-#: a curvature prior cost world A's 100 km/h up to 0.009 (docs/accuracy.md "Reading a narrow
+#: a curvature prior cost world A's 100 km/h up to 0.009 (docs/accuracy-log.md "Reading a narrow
 #: error in Hz").  The 8-band layout 0.5/0.95/1.8/3.5/6.5/9/12.5/17/25 Hz of branch
 #: `equalizer` was not taken: a band centred on world B's own carbody bending (10.6 Hz)
 DEFAULT_SETTINGS = EqualizerSettings(6, 0.5, 25.0, 1.0, objective="speeds", split="geometry")
 #: the models ``trackforce calibrate`` fits (and writes) an equalizer for by default: the default
-#: model, where it raised the worst case and no run lost more than 0.0001 of R (docs/accuracy.md
+#: model, where it raised the worst case and no run lost more than 0.0001 of R (docs/accuracy-log.md
 #: "Equalizer"); not the paper's halfcoach3, calibrated as the paper did (nor halfcoach5, not
 #: measured with it); ``calibrate --equalizer`` fits one for any model
 EQUALIZE_MODELS: tuple[str, ...] = ("coach10",)
@@ -298,7 +298,7 @@ class Equalizer:
 
     def causal_kernel(self, fs_hz: float) -> np.ndarray:
         """The causal part (t >= 0, ``CAUSAL_KERNEL_S`` long) of G's impulse response
-        at ``fs_hz``: what a causal (streaming) run applies (docs/accuracy.md
+        at ``fs_hz``: what a causal (streaming) run applies (docs/accuracy-log.md
         "Equalizer": R within 0.0006 of the zero-phase G on the dev runs)."""
         return _causal_kernel(self, float(fs_hz))
 

@@ -131,7 +131,7 @@ def fill_gaps(
     context is what lies around the whole cluster (on world B's forces a
     35 + 31 ms pair 6 ms apart is filled to a relative rms error of ~0.4,
     as a single 35 ms dropout, against ~1.1 one by one, where each run has
-    too little context and keeps the straight line; docs/accuracy.md);
+    too little context and keeps the straight line; docs/accuracy-log.md "Restarts");
     ``joint=False``: every run on its own (the behaviour before).
 
     Longer runs, or clusters with too little finite context around them,

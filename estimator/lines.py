@@ -44,7 +44,7 @@ LINE_WIDTH_HZ = 0.7  # the detector's guard band: a line is narrower than this
 NOTCH_WIDTH_HZ = 0.15
 # the tracked canceller's width: its amplitude low-passed to half of it (dev seeds, coach10
 # calibrated with it, worst run of both worlds and both sets: 0.15 Hz 0.9669, 0.3 Hz 0.9670,
-# a tie; docs/accuracy.md "Lines").  0.25: between the tie's two, equal to neither world's own
+# a tie; docs/accuracy-log.md "Lines").  0.25: between the tie's two, equal to neither world's own
 # number (world A's line is +/-0.15 Hz wide, world B's wanders by 0.3 Hz); measured with the
 # whole default (lines + equalizer + the 60-220 km/h fit) under "The bars of issue #11"
 CANCEL_WIDTH_HZ = 0.25

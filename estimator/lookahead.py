@@ -21,7 +21,7 @@ looked for in the window (the batch looks at a minute centred on each 10 s
 block), the model starts from rest ``history_s`` before the block (the batch
 from the run's start: the window's start is masked as the run's start is,
 and ``history_s`` keeps that mask out of the block), and the decimation
-factor is the window's.  How close it comes is measured (docs/accuracy.md
+factor is the window's.  How close it comes is measured (docs/accuracy-log.md
 "Streaming").
 """
 

@@ -51,7 +51,7 @@ class EstimateConfig:
     notches: True / False turns both line removals on / off (``lines``, if
     given, decides the time-domain one alone); None = each by the model's default: the narrow lines in time (~8 Hz) by
     ``ModelSpec.lines_default``, the once-per-revolution line in distance by
-    ``ModelSpec.notches_default`` (docs/accuracy.md "Lines").  line_hz: the
+    ``ModelSpec.notches_default`` (docs/accuracy-log.md "Lines").  line_hz: the
     time-domain line to take out, "auto" = track them in the forces (up to
     three, all along), a number: that one, None: none; line_method,
     line_width_hz: how (:class:`estimator.lines.LineHandling`);
@@ -68,7 +68,7 @@ class EstimateConfig:
     # estimator.calibration: the two are equal, tested): masked, and the filters restart
     # after it.  Was 45 km/h (with the fit from 60): 50 with the fit from 50 raised the worst
     # case over both worlds' dev seed sets 0.9713 -> 0.9736 (world B dev2 stop160 0.9713 ->
-    # 0.9740) for 0.8-1.7 points more masked on the stop runs (docs/accuracy.md "The worst dev
+    # 0.9740) for 0.8-1.7 points more masked on the stop runs (docs/accuracy-log.md "The worst dev
     # runs"; docs/estimator.md "Stops and low speed")
     min_speed_mps: float = 50.0 / 3.6
     max_gap_s: float = 0.05  # NaN dropouts up to this long are bridged, longer are masked
@@ -84,13 +84,13 @@ class EstimateConfig:
     # batch ("model" settling): the masked settling lasts until the model's slowest
     # mode is down to this share of a wrong start (estimator.inputs.model_settle_s):
     # 0.1 = half the time to 1 %; the bins between the two carry no more error than
-    # the rest of the run (dev seeds, both worlds: docs/accuracy.md "Restarts")
+    # the rest of the run (dev seeds, both worlds: docs/accuracy-log.md "Restarts")
     settle_share: float = 0.1
     notches: bool | None = None
     lines: bool | None = None
     line_hz: float | Literal["auto"] | None = "auto"
     # how the time-domain lines are taken out (estimator.lines.LineHandling): a notch or
-    # a tracked cancellation, this wide, whole or by the line's share (docs/accuracy.md "Lines")
+    # a tracked cancellation, this wide, whole or by the line's share (docs/accuracy-log.md "Lines")
     line_method: LineMethod = "cancel"
     line_width_hz: float = CANCEL_WIDTH_HZ
     # batch: the model runs at about this rate (None: the recording's)

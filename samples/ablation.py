@@ -1,5 +1,5 @@
 """Which of world B's features makes the estimate under-read at low speed: world B
-with its features switched off one at a time (docs/accuracy.md "Low speed on world
+with its features switched off one at a time (docs/accuracy-log.md "Low speed on world
 B, by ablation").
 
     .venv/bin/python -m samples.ablation OUT_DIR --seeds dev --variants=none,-dampers,-hertz

@@ -360,7 +360,7 @@ def main() -> None:
         "--lines",
         default="default",
         help="time-domain line handling of every estimate and calibration: default (the model's), "
-        "off, or METHOD:WIDTH_HZ (notch:0.15, cancel:0.15); docs/accuracy.md 'Lines'",
+        "off, or METHOD:WIDTH_HZ (notch:0.15, cancel:0.15); docs/accuracy-log.md 'Lines'",
     )
     ap.add_argument(
         "--tables",
@@ -378,7 +378,7 @@ def main() -> None:
         }
         print(markdown(merged))
         return
-    if a.objective:  # the comparison of docs/accuracy.md ("Decisions")
+    if a.objective:  # the comparison of docs/accuracy-log.md ("Decisions")
         import estimator.calibration
 
         estimator.calibration.OBJECTIVE = a.objective

@@ -20,7 +20,7 @@ calibrates without the multi-start (the fit before it); ``--from-truth`` fits ea
 case once more with the truth as one more start and reports ``worse_minimum``, the
 share of vehicles whose fit ended above the optimum the truth start reaches.
 
-How ``MODEL_INTERVAL_FACTORS`` was measured (docs/accuracy.md "Uncertainties"), with the
+How ``MODEL_INTERVAL_FACTORS`` was measured (docs/accuracy-log.md "Uncertainties"), with the
 multi-start: ``--models halfcoach3 --seeds 1000:1020`` then ``--seeds 1020:1080`` (80 vehicles)
 and ``--models coach10 --seeds 1000:1010``, each model's ``factor68_modes`` / ``factor95_modes``
 rounded up (before the multi-start: 1.4 / 7.5, the worse model's on seeds 0-39, 1000-1039 and

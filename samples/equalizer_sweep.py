@@ -1,4 +1,4 @@
-"""The equalizer's settings against the worst case (docs/accuracy.md "Equalizer").
+"""The equalizer's settings against the worst case (docs/accuracy-log.md "Equalizer").
 
     .venv/bin/python -m samples.equalizer_sweep OUT_DIR [--variants 6:0.5-25:0.3,...]
 

@@ -385,7 +385,7 @@ def test_a_160_kmh_run_is_fitted_down_to_the_carbody_bounce_and_an_80_kmh_user_i
     """The slowest target speed maps D1's 25 m, on a 160 km/h calibration run, to wavelengths
     that carry 0.75 Hz: below the carbody modes on their secondary (world A 1.08 / 1.31 Hz) and
     the 0.8-1.3 Hz where the 100 km/h error sat with the range starting at 90 km/h (its fit
-    reached 44 m, 1.0 Hz: docs/accuracy.md "Calibration that transfers"); a user's runs at 80
+    reached 44 m, 1.0 Hz: docs/accuracy-log.md "Calibration that transfers"); a user's runs at 80
     km/h are inside the range the parameters are fitted for."""
     from estimator.calibration import fit_band_m, target_speeds_kmh
 

@@ -7,7 +7,7 @@ often the calibrated 68 % and 95 % intervals hold the truth
 
 The local sd alone is not a calibrated sd: it is right for a linear model, but
 the posterior of one run is not Gaussian (curved valleys, a second as good mode
-for about one vehicle in four: docs/accuracy.md), so the errors have a heavy
+for about one vehicle in four: docs/accuracy-log.md "Uncertainties"), so the errors have a heavy
 tail and 2x the local sd covers less than 95 %.  The multi-start (from the
 swapped suspensions) finds the better optimum a single fit from the defaults
 misses, and the intervals hold the competing modes it finds."""
@@ -62,7 +62,7 @@ def test_local_sd_alone_is_not_a_95_percent_sd(cases: dict[str, list]) -> None:
 
 
 def test_multi_start_finds_the_optimum_the_single_fit_misses() -> None:
-    """coach10 seed 1004 (docs/accuracy.md "Uncertainties"): the fit from the defaults ends in a
+    """coach10 seed 1004 (docs/accuracy-log.md "Uncertainties"): the fit from the defaults ends in a
     worse minimum (errors up to 142 local sd); the start with both suspensions swapped reaches
     the optimum the fit from the truth reaches (a cost 144 lower), every error within 2 local sd."""
     single = coverage_case("coach10", 1004, multi_start=False)

@@ -52,7 +52,7 @@ def test_seed_mode_is_the_papers_model_with_table2() -> None:
 
 def test_the_estimate_masks_below_the_slowest_speed_the_calibration_fits() -> None:
     """Below the calibration's slowest target speed D1 reaches frequencies no fit saw: the
-    low-speed mask starts there (docs/accuracy.md "The worst dev runs")."""
+    low-speed mask starts there (docs/accuracy-log.md "The worst dev runs")."""
     from estimator.calibration import TRANSFER_KMH
     from estimator.profile import EstimateConfig
 

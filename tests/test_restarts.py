@@ -91,7 +91,7 @@ def test_model_settle_time_is_its_slowest_suspension_mode_down_to_the_share(
 
 
 def test_the_default_settling_is_half_the_time_to_one_percent() -> None:
-    """docs/accuracy.md ("Restarts"): the bins between the model's 10 % and 1 %
+    """docs/accuracy-log.md ("Restarts"): the bins between the model's 10 % and 1 %
     settling carry no more error than the rest of the run, so the batch masks
     to 10 %: ln(10) / ln(100) of the time."""
     spec, p = get_model("coach10"), Coach10Params()

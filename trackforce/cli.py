@@ -344,7 +344,7 @@ def calibrate(
         typer.Option(
             "--equalizer/--no-equalizer",
             help="also fit the output correction G(f) in Hz after the parameters (default: on for "
-            "coach10, off for the others; docs/accuracy.md 'Equalizer')",
+            "coach10, off for the others; docs/accuracy-log.md 'Equalizer')",
         ),
     ] = None,
     intervals: Annotated[
@@ -354,7 +354,7 @@ def calibrate(
             help="68 / 95 % intervals: 'factors' the local sd x the model's factors measured on "
             "simulated vehicles; 'profile' each parameter's profile likelihood (per run, no factor; "
             "several times the fit's time); the fitted parameters are the same "
-            "(docs/accuracy.md 'Uncertainties')",
+            "(docs/accuracy-log.md 'Uncertainties')",
         ),
     ] = Intervals.factors,
 ) -> None:

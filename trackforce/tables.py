@@ -92,14 +92,14 @@ def calibration_table(result: CalibrationResult) -> str:
             "rises by the likelihood-ratio level of one parameter (0.5 | 1.92, scaled by the sandwich's "
             "over the curvature's variance: correlated residuals), per parameter, no factor "
             f"({result.profile_evaluations} evaluations in {result.profile_s:.1f} s; their coverage on "
-            "simulated vehicles: docs/accuracy.md); each interval also holds the competing modes within "
+            "simulated vehicles: docs/accuracy-log.md); each interval also holds the competing modes within "
             "its level (below)"
         )
     else:
         rows.append(
             f"* calibrated intervals: value * exp(-/+ {k68:g} | {k95:g} x the local sd of its log), the local sd "
             "from the fit's curvature (sandwich, correlated residuals); the factors were measured so that they "
-            "cover the truth 68 / 95 % of the time on simulated vehicles drawn from the prior (docs/accuracy.md); "
+            'cover the truth 68 / 95 % of the time on simulated vehicles drawn from the prior (docs/accuracy-log.md "Uncertainties"); '
             "each interval also holds the competing modes within its likelihood-ratio level (below)"
         )
     if result.starts:

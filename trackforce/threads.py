@@ -3,7 +3,7 @@
 The estimator's dense algebra is small (a few hundred unknowns at most), and
 OpenBLAS's thread pool costs more than it gains there: on the 30 km bench the
 held-back stream took 50 s CPU with two BLAS threads against 6.9 s with one
-(docs/accuracy.md "The held-back stream made cheaper").  The command line
+(docs/accuracy-log.md "The held-back stream made cheaper").  The command line
 therefore starts with one thread, and the campaign runner gives each worker
 process one (as distributed's nanny does).  A variable the user set is kept,
 so ``OPENBLAS_NUM_THREADS=8 trackforce ...`` still has eight.

@@ -201,7 +201,7 @@ def vehicle_toml(result: CalibrationResult, run_dir: Path | Sequence[Path], out:
         + "  # calibrate's; estimate carries them to the report",
     ]
     lines += [f"# {m.describe()}" for m in result.modes]
-    for p in (68, 95):  # the calibrated intervals as data (docs/accuracy.md "Uncertainties")
+    for p in (68, 95):  # the calibrated intervals as data (docs/accuracy-log.md "Uncertainties")
         lines += ["", f"[calibration.interval_{p}]"]
         lines += [f"{f.name} = [{f.interval(p)[0]!r}, {f.interval(p)[1]!r}]" for f in result.fitted]
     if result.equalizer is not None:

@@ -106,10 +106,10 @@ class ModelSpec:
     #: parameters calibration fits by default (the others are geometry)
     fitted: tuple[str, ...]
     #: take the narrow lines in time (~8 Hz) out of the inputs by default
-    #: (``EstimateConfig.line_method``: docs/accuracy.md "Lines")
+    #: (``EstimateConfig.line_method``: docs/accuracy-log.md "Lines")
     lines_default: bool = False
     #: notch the once-per-revolution line (in distance) by default: off for every model,
-    #: by measured gain (docs/accuracy.md: the notch removes more track than error)
+    #: by measured gain (docs/accuracy-log.md "Lines": the notch removes more track than error)
     notches_default: bool = False
     #: True if the model needs the measured inputs from earlier in distance
     uses_history: bool = False

@@ -169,6 +169,6 @@ SPEC = Coach10Spec(
     ("m_w", "m_b", "i_b", "m_c", "i_c", "k_p", "c_p", "k_s", "c_s", "k_t", "c_t"),
     uses_history=True,
     # the tracked line cancellation by default: worst run of both worlds' dev sets 0.9644 -> 0.9670,
-    # world B at 200 km/h +0.004 / +0.005 (docs/accuracy.md "Lines")
+    # world B at 200 km/h +0.004 / +0.005 (docs/accuracy-log.md "Lines")
     lines_default=True,
 )
