@@ -42,7 +42,14 @@ from ingest.readers.mcap_decode import (
     flush_json,
     rows_to_arrow,
 )
-from ingest.readers.mcap_resync import Damage, Summary, damage_loss, next_chunk, read_summary
+from ingest.readers.mcap_resync import (
+    Damage,
+    count_loss,
+    damage_loss,
+    next_chunk,
+    read_summary,
+    unread_chunks,
+)
 from schemas.errors import InputFileError
 from schemas.mcap_schemas import TIME_FIELD
 
@@ -127,16 +134,21 @@ _MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish ti
 _LEN = struct.Struct("<Q")
 
 
-def _records(stream: Iterator[Any]) -> Iterator[Any]:
+def _records(stream: Iterator[Any], f: Any, read_ends: set[int], chunk_ends: frozenset[int]) -> Iterator[Any]:
     """The stream's records with chunks broken up here: the mcap library's
-    pure-Python record parser costs ~20 us per message, this loop ~1 us."""
+    pure-Python record parser costs ~20 us per message, this loop ~1 us.  The
+    byte (``f``'s position) where each chunk read whole ends goes in ``read_ends``;
+    a record of another type that ends where a chunk the summary indexes ends
+    (``chunk_ends``) is that chunk with its opcode overwritten, misread: left out
+    (a garbage message, channel or metadata), the chunk counted as lost."""
     from mcap.data_stream import ReadDataStream
     from mcap.exceptions import McapError
     from mcap.records import Channel, Chunk, Schema
 
     for rec in stream:
         if not isinstance(rec, Chunk):
-            yield rec
+            if not chunk_ends or f.tell() not in chunk_ends:
+                yield rec
             continue
         if rec.compression == "zstd":
             import zstandard
@@ -174,12 +186,15 @@ def _records(stream: Iterator[Any]) -> Iterator[Any]:
             elif op == 0x04:
                 inner.append(Channel.read(ReadDataStream(io.BytesIO(data[j:end]))))
             i = end
+        read_ends.add(f.tell())
         yield from inner  # a chunk is read whole or not at all: its damage keeps none of its records
 
 
-def _kept(topics: dict[int, Topic]) -> str:
-    """Each topic's messages read: how many, their log-time span from the file's first message."""
-    t0 = min(t.first for t in topics.values() if t.count)
+def _kept(topics: dict[int, Topic], t0: int | None = None) -> str:
+    """Each topic's messages read: how many, their log-time span from the file's
+    first message (``t0``, if not the first read)."""
+    if t0 is None:
+        t0 = min(t.first for t in topics.values() if t.count)
     return ", ".join(
         f"'{t.topic}' {t.count} messages ({(t.first - t0) / 1e9:.3f}-{(t.last - t0) / 1e9:.3f} s)"
         for t in topics.values()
@@ -251,9 +266,9 @@ def iter_read(
     floats = frozenset(type_hints or {})
     held = 0
     yielded = False
-    summary: Summary | None = None
-    summary_read = False
     damages: list[Damage] = []  # spans read past (resynchronised at the next whole chunk)
+    read_ends: set[int] = set()  # where each chunk read whole ends
+    orphans: dict[int, int] = {}  # channel id -> messages whose channel no record declares (no damage before)
 
     def add_channel(rec: Any) -> None:
         if rec.id in topics:
@@ -272,7 +287,15 @@ def iter_read(
         topics[rec.id] = tp
 
     with path.open("rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-        records = _records(StreamReader(f, validate_crcs=True, emit_chunks=True).records)
+        # the summary (where whole): its channels from the start (a damaged chunk may
+        # hold their records), its chunk indexes to check every chunk was read
+        summary = read_summary(path, buf)
+        if summary is not None:
+            schemas.update(summary.schemas)
+            for ch in summary.channels.values():
+                add_channel(ch)
+        chunk_ends = frozenset(c.chunk_start_offset + c.chunk_length for c in summary.chunks) if summary else frozenset()
+        records = _records(StreamReader(f, validate_crcs=True, emit_chunks=True).records, f, read_ends, chunk_ends)
         while True:
             # only the container is allowed to fail here (a cut or damaged
             # file); decoding errors of complete messages are bad input below
@@ -282,25 +305,28 @@ def iter_read(
                 break
             except Exception as exc:  # McapError, EOFError, struct, zlib, zstd, lz4 errors (no common base)
                 why = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-                resume = None if data_ended else next_chunk(buf, good_end + 1, size)
-                if resume is None:  # a cut, or nothing whole after the damage
+                data_end = summary.start if summary is not None else size
+                resume = None if data_ended else next_chunk(buf, good_end + 1, data_end)
+                if resume is None and summary is None:  # a cut, or nothing whole after the damage
                     truncated = why
                     break
-                if not summary_read:  # what the damage took, and channels it may hold
-                    summary, summary_read = read_summary(path), True
-                    if summary is not None:
-                        schemas.update({k: v for k, v in summary.schemas.items() if k not in schemas})
-                        for ch in summary.channels.values():
-                            add_channel(ch)
+                # with a whole summary the file is not cut: damage with no whole chunk after it runs to its data's end
+                span_end = max(data_end, good_end) if resume is None else resume
                 if damages and damages[-1].resume == good_end:  # nothing read since: the same span
-                    damages[-1].resume = resume
+                    damages[-1].resume = span_end
                 else:
                     before = {cid: (t.count, t.first, t.last) for cid, t in topics.items() if t.count}
-                    damages.append(Damage(good_end, resume, why, before))
+                    damages.append(Damage(good_end, span_end, why, before))
+                if resume is None:
+                    damages[-1].tail = True
+                    break
                 f.seek(resume)
                 good_end = resume
                 records = _records(
-                    StreamReader(f, skip_magic=True, validate_crcs=True, emit_chunks=True).records
+                    StreamReader(f, skip_magic=True, validate_crcs=True, emit_chunks=True).records,
+                    f,
+                    read_ends,
+                    chunk_ends,
                 )
                 continue
             good_end = f.tell()
@@ -309,8 +335,8 @@ def iter_read(
                 if damages and rec.channel_id not in damages[-1].after:
                     damages[-1].after[rec.channel_id] = rec.log_time
                 if tp is None:
-                    if damages:
-                        damages[-1].unread[rec.channel_id] = damages[-1].unread.get(rec.channel_id, 0) + 1
+                    lost = damages[-1].unread if damages else orphans
+                    lost[rec.channel_id] = lost.get(rec.channel_id, 0) + 1
                     continue
                 tp.times.append(rec.log_time)
                 tp.first = rec.log_time if not tp.count else min(tp.first, rec.log_time)
@@ -364,10 +390,24 @@ def iter_read(
                 attrs["mcap_metadata"][rec.name] = dict(rec.metadata)
             elif isinstance(rec, DataEnd):
                 data_ended = True
+        if summary is not None:  # chunks read past unnoticed (before a cut, where there is one)
+            unread_chunks(summary, read_ends, damages, buf, good_end if truncated is not None else size)
+        names = {cid: t.topic for cid, t in topics.items()}
+        firsts = [t.first for t in topics.values() if t.count]
+        if summary is not None and summary.first is not None:
+            firsts.append(summary.first)
+        t0 = min(firsts, default=0)  # the file's first message (the summary's, where it says)
+        if orphans:
+            losses.append(
+                "file damaged: "
+                + ", ".join(f"{n} messages of channel {cid}" for cid, n in sorted(orphans.items()))
+                + " not read: no channel record in the file declares it (lost with a damaged record?)"
+            )
         if damages:
-            names = {cid: t.topic for cid, t in topics.items()}
-            t0 = min((t.first for t in topics.values() if t.count), default=0)
             losses.extend(damage_loss(d, names, summary, buf, size, t0) for d in damages)
+        elif summary is not None and truncated is None and not losses:
+            short = count_loss(summary, {cid: t.count for cid, t in topics.items()}, names)
+            losses.extend([short] if short else [])
     if truncated is not None:
         if not any(t.count for t in topics.values()):
             raise InputFileError(
@@ -375,8 +415,8 @@ def iter_read(
                 file=path,
             )
         losses.append(_cut_loss(path, size, good_end, truncated, data_ended, topics))
-    elif damages:
-        losses[-1] += "; kept in all: " + _kept(topics)
+    elif losses and any(t.count for t in topics.values()):
+        losses[-1] += "; kept in all: " + _kept(topics, t0)
     for topic, enc in undecoded.items():
         warnings.append(
             f"topic '{topic}' has message encoding '{enc}': kept undecoded, one row per message, payload as hex in column 'data' (decoded: json, protobuf)"
@@ -384,7 +424,8 @@ def iter_read(
 
     groups = _take_groups(topics, path, warnings, floats)
     if not groups and not yielded:
-        raise InputFileError("MCAP file holds no decodable messages", file=path)
+        lost = f"{losses[0]}; no message left to read" if losses else "MCAP file holds no decodable messages"
+        raise InputFileError(lost, file=path)
     if groups:
         yield (
             RawSource(

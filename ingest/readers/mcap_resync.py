@@ -10,11 +10,18 @@ chunk indexes say which chunks lay in the damaged bytes, the message index
 records after each chunk how many messages of each channel it held and their
 log times); else from the messages on either side of the damage (the span
 between each topic's last message before it and its first after it).
+
+Damage the stream reader does not notice is found against the summary too:
+:func:`unread_chunks` turns every indexed chunk the reader did not read (its
+opcode overwritten, it is read past as a record of another or unknown type)
+into a damaged span, and :func:`count_loss` compares each channel's messages
+read with the summary's statistics where nothing else was found lost.
 """
 
 from __future__ import annotations
 
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +33,23 @@ MESSAGE_INDEX_OP = 0x07
 _COMPRESSIONS = (b"", b"zstd", b"lz4")
 _CHUNK_FIXED = 8 + 8 + 8 + 4 + 4  # start / end time, uncompressed size, crc, compression length
 _U64 = struct.Struct("<Q")
+_OPCODES = {
+    0x01: "header",
+    0x02: "footer",
+    0x03: "schema",
+    0x04: "channel",
+    0x05: "message",
+    0x06: "chunk",
+    0x07: "message index",
+    0x08: "chunk index",
+    0x09: "attachment",
+    0x0A: "attachment index",
+    0x0B: "statistics",
+    0x0C: "metadata",
+    0x0D: "metadata index",
+    0x0E: "summary offset",
+    0x0F: "data end",
+}
 
 
 def chunk_header_ok(buf: Any, i: int, size: int) -> bool:
@@ -64,17 +88,34 @@ def next_chunk(buf: Any, start: int, size: int) -> int | None:
 @dataclass
 class Summary:
     """What a whole summary section says: the chunk indexes (in file order), the
-    channels and schemas by id."""
+    channels and schemas by id, each channel's message count and the first
+    message's log time (the statistics record's; empty and None where it has none),
+    and where the summary starts (the data section ends before it)."""
 
     chunks: list[Any]
     channels: dict[int, Any]
     schemas: dict[int, Any]
+    start: int
+    counts: dict[int, int] = field(default_factory=dict)
+    first: int | None = None
 
 
-def read_summary(path: Path) -> Summary | None:
-    """The file's summary section, None where it has none or it does not read."""
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, summary offset start, summary CRC
+
+
+def read_summary(path: Path, buf: Any) -> Summary | None:
+    """The file's summary section (``buf``: the file's bytes), None where it has
+    none, it does not read, or its CRC (the footer's, where not 0) does not match."""
     from mcap.reader import SeekingReader
 
+    size = len(buf)
+    if size < 8 + _FOOTER.size:
+        return None
+    op, _len, start, _offsets, crc = _FOOTER.unpack_from(buf, size - 8 - _FOOTER.size)
+    if op != 0x02 or not 0 < start <= size - 8 - _FOOTER.size:
+        return None
+    if crc and zlib.crc32(buf[start : size - 8 - 4]) != crc:
+        return None  # a damaged summary: its indexes would misplace chunks
     try:
         with path.open("rb") as f:
             s = SeekingReader(f).get_summary()
@@ -83,7 +124,10 @@ def read_summary(path: Path) -> Summary | None:
     if s is None:
         return None
     chunks = sorted(s.chunk_indexes, key=lambda c: c.chunk_start_offset)
-    return Summary(chunks, dict(s.channels), dict(s.schemas))
+    st = s.statistics
+    counts = dict(st.channel_message_counts) if st is not None else {}
+    first = st.message_start_time if st is not None and st.message_count else None
+    return Summary(chunks, dict(s.channels), dict(s.schemas), start, counts, first)
 
 
 def chunk_contents(buf: Any, index: Any, size: int) -> dict[int, tuple[int, int, int]] | None:
@@ -115,6 +159,43 @@ class Damage:
     before: dict[int, tuple[int, int, int]]  # channel id -> (messages, first, last log time) before it
     after: dict[int, int] = field(default_factory=dict)  # channel id -> first log time after it
     unread: dict[int, int] = field(default_factory=dict)  # channel id -> messages after it, channel unknown
+    opcode: int | None = None  # an indexed chunk read past unnoticed: the opcode its record has
+    tail: bool = False  # no whole chunk after it: it runs to the end of the data section
+
+
+def unread_chunks(summary: Summary, read_ends: set[int], damages: list[Damage], buf: Any, limit: int) -> None:
+    """Every chunk the summary indexes (ending by byte ``limit``) that the reader did
+    not read (no chunk record read ends where its offset and length put its end)
+    and no damaged span holds, as a damaged span in ``damages`` (kept in file order):
+    a span that begins inside the chunk or where it ends is widened to it; any other
+    is a span of its own with the opcode the chunk's record has (overwritten, it is
+    read past as a record of an unknown type, or misread as another record)."""
+    for c in summary.chunks:
+        a, b = c.chunk_start_offset, c.chunk_start_offset + c.chunk_length
+        if b > limit or b in read_ends or any(d.start <= a < d.resume for d in damages):
+            continue
+        near = [d for d in damages if a < d.start <= b]
+        if near:
+            near[0].start = a
+            continue
+        damages.append(Damage(a, b, "", {}, opcode=buf[a] if a < len(buf) else None))
+    damages.sort(key=lambda d: d.start)
+
+
+def count_loss(summary: Summary, read: dict[int, int], names: dict[int, str]) -> str | None:
+    """One line on the channels of which fewer messages were read (``read``: channel
+    id -> messages) than the summary's statistics count, None if none (or the
+    statistics count none)."""
+    short = [(cid, n, read.get(cid, 0)) for cid, n in sorted(summary.counts.items()) if read.get(cid, 0) < n]
+    if not short:
+        return None
+    what = ", ".join(
+        f"'{names.get(cid, f'channel {cid}')}' {n - got} of its {n} messages (read {got})" for cid, n, got in short
+    )
+    return (
+        f"file damaged: fewer messages read than the summary's statistics count, "
+        f"the records that held them read past unnoticed (where, the file does not say): lost {what}"
+    )
 
 
 def _s(t_ns: int, t0: int) -> str:
@@ -137,6 +218,20 @@ def damage_loss(
         f"file damaged at bytes {d.start}-{d.resume} ({d.why}): read on from the next whole chunk "
         f"at byte {d.resume}, the messages on both sides kept"
     )
+    if d.tail:
+        head = f"file damaged at bytes {d.start}-{d.resume} ({d.why}): no whole chunk after it, the messages before it kept"
+    if d.opcode is not None:
+        kind = "a record of an unknown type" if d.opcode not in _OPCODES else f"a {_OPCODES[d.opcode]} record"
+        head = (
+            f"file damaged at byte {d.start}: the chunk the summary's chunk index puts there "
+            f"({d.resume - d.start} bytes) was not read ("
+            + (
+                f"its record has opcode 0x{d.opcode:02x}, not a chunk's 0x06: read past as {kind}"
+                if d.opcode != CHUNK_OP
+                else "the record before it ran over it"
+            )
+            + "), the messages on both sides kept"
+        )
     lost_chunks = [
         c for c in (summary.chunks if summary else []) if d.start <= c.chunk_start_offset < d.resume
     ]
