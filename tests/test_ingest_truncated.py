@@ -11,7 +11,10 @@ ones.  MCAP: the samples' writer killed with kill -9 inside a chunk, and its
 finished file cut inside a chunk, inside a chunk's header, inside the summary and
 inside the footer; bytes overwritten mid-file in a finished file (read on past the
 damage; the loss counted from the summary) and in a killed one (no summary: the
-loss is the span either side).  CSV: the last row cut short."""
+loss is the span either side); a chunk's opcode byte overwritten (the stream
+reader reads past it unnoticed: found against the summary's chunk indexes) and a
+message's in a file without chunks (found by the summary's statistics count).
+CSV: the last row cut short."""
 
 from __future__ import annotations
 
@@ -49,12 +52,16 @@ def _ingest(raw: Path, out: Path, *extra: str) -> tuple[int, str, Path | None]:
 
 
 def _refused_then_recovered(
-    raw: Path, tmp: Path, *words: str, extra: tuple[str, ...] = ()
+    raw: Path, tmp: Path, *words: str, extra: tuple[str, ...] = (), refused: tuple[str, ...] = ()
 ) -> tuple[Path, list[str]]:
+    """Refused (exit 2, one line naming the file and the words ``refused``), then
+    read with best effort (exit 0, each of ``words`` in the warnings and the output)."""
     code, output, run = _ingest(raw, tmp / "strict", *extra)
     lines = [x for x in output.splitlines() if x.strip()]
     assert code == 2 and run is None and len(lines) == 1, output
     assert raw.name in lines[0] and "--best-effort" in lines[0], lines[0]
+    for w in refused:
+        assert w in lines[0], (w, lines[0])
     code, output, run = _ingest(raw, tmp / "camp", "--best-effort", *extra)
     assert code == 0 and run is not None, output
     warnings = json.loads((run / "run.json").read_text())["warnings"]
@@ -421,6 +428,114 @@ w.write_mcap(Path({str(raw)!r}), data)
     rows = pq.read_table(run / "recording.parquet").column("time_ns").to_numpy()
     want = [x - t0 for x in times["/iws"] if x <= end and not c.message_start_time <= x <= c.message_end_time]
     assert np.array_equal(rows, want)
+
+
+def _opcode_overwritten(sim: Path, folder: Path, offset: int, op: int) -> Path:
+    """A copy of the whole file with the byte at ``offset`` (a chunk's opcode, 0x06) set to ``op``."""
+    raw = _cut_mcap(sim, folder, (sim / "recording.mcap").stat().st_size)
+    data = bytearray(raw.read_bytes())
+    assert data[offset] == 0x06
+    data[offset] = op
+    raw.write_bytes(bytes(data))
+    return raw
+
+
+@pytest.mark.parametrize("k", [1, 2], ids=["second chunk", "last chunk"])
+def test_an_mcap_chunk_whose_opcode_is_overwritten_is_a_loss_counted_not_a_record_skipped_unseen(
+    k: int, mcap_sim: Path, tmp_path: Path
+) -> None:
+    """Only the opcode byte of chunk ``k`` (of 3) zeroed: the stream reader reads past
+    it as a record of an unknown type and raises nothing.  Checked against the
+    summary's chunk indexes, it is damage: refused naming the chunk's offset and
+    each topic's loss (the messages the whole file holds in that chunk); with best
+    effort every other message kept (their log times exactly) and the same loss."""
+    whole = mcap_sim / "recording.mcap"
+    chunks, times = _mcap_oracle(whole)
+    assert len(chunks) == 3
+    c = chunks[k]
+    raw = _opcode_overwritten(mcap_sim, tmp_path / "in", c.chunk_start_offset, 0x00)
+    t0 = min(min(v) for v in times.values())
+    lost = _in_chunk(times, c)
+    assert lost["/iws"] > 1000 and lost["/gnss"] > 10
+    kept = {t: len(v) - lost[t] for t, v in times.items()}
+    span = f"{(c.message_start_time - t0) / 1e9:.3f}-{(c.message_end_time - t0) / 1e9:.3f} s"
+    words = (
+        f"file damaged at byte {c.chunk_start_offset}: the chunk the summary's chunk index puts there "
+        f"({c.chunk_length} bytes) was not read (its record has opcode 0x00",
+        f"'/iws' {lost['/iws']} messages ({span})",
+        f"'/gnss' {lost['/gnss']} messages",
+        f"kept in all: '/iws' {kept['/iws']} messages",
+        f"'/gnss' {kept['/gnss']} messages",
+    )
+    run, warnings = _refused_then_recovered(raw, tmp_path, *words, refused=words)
+    assert len([w for w in warnings if "damaged" in w]) == 1, warnings
+    meta = json.loads((run / "run.json").read_text())
+    assert meta["tables"]["gnss"]["rows"] == kept["/gnss"]
+    got = pq.read_table(run / "recording.parquet").column("time_ns").to_numpy()
+    want = [x - t0 for x in times["/iws"] if not c.message_start_time <= x <= c.message_end_time]
+    assert got.size == kept["/iws"] and np.array_equal(got, want)
+
+
+@pytest.mark.parametrize(
+    ("k", "op"),
+    [(0, 0x05), (1, 0x0E), (2, 0x0C), (2, 0xFF)],
+    ids=["first chunk as a message", "second as a summary offset", "last as metadata", "last unknown"],
+)
+def test_an_mcap_chunk_opcode_overwritten_with_any_opcode_loses_that_chunk_alone_and_says_so(
+    k: int, op: int, mcap_sim: Path, tmp_path: Path
+) -> None:
+    """The reader on its own, the opcode byte of chunk ``k`` set to another record's
+    (the first chunk, which holds the channel records, read as a message record; the
+    last read as a metadata record, which fails with no chunk after it): each
+    topic's messages kept plus its loss as said is the file's count, one loss line."""
+    from ingest.readers import mcap_reader
+
+    chunks, times = _mcap_oracle(mcap_sim / "recording.mcap")
+    c = chunks[k]
+    raw = _opcode_overwritten(mcap_sim, tmp_path / "in", c.chunk_start_offset, op)
+    src = mcap_reader.read(raw, None)  # type: ignore[arg-type]
+    lost = _in_chunk(times, c)
+    assert len(src.losses) == 1, src.losses
+    said = src.losses[0].split("kept in all")[0]
+    at = c.chunk_start_offset
+    assert said.startswith((f"file damaged at byte {at}:", f"file damaged at bytes {at}-")), said
+    for topic, v in times.items():
+        clock = src.groups[topic].clock_ns
+        assert clock is not None and clock.size == len(v) - lost[topic]
+        assert f"'{topic}' {lost[topic]} messages (" in said, (topic, said)
+    if k == 0:  # the file's first message was in it: seconds still from there
+        assert f"'/iws' {lost['/iws']} messages (0.000-" in said, said
+
+
+def test_an_unchunked_mcap_with_a_message_read_past_unnoticed_says_fewer_than_its_statistics(
+    tmp_path: Path,
+) -> None:
+    """No chunk indexes to check against: a message's opcode zeroed in a file written
+    without chunks is found by the summary's statistics count (refused, then read)."""
+    from mcap.writer import Writer
+
+    folder = tmp_path / "flat"
+    folder.mkdir()
+    raw = folder / "recording.mcap"
+    with raw.open("wb") as f:
+        w = Writer(f, use_chunking=False)
+        w.start()
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        cid = w.register_channel("/iws", "json", sid)
+        for i in range(200):
+            w.add_message(cid, i * 1_000_000, json.dumps({"Q_fR": 1.0 + i}).encode(), i * 1_000_000)
+        w.finish()
+    data = bytearray(raw.read_bytes())
+    first = data.find(b'{"Q_fR": 101.0}')  # the 101st message: its record's opcode 31 bytes before
+    assert data[first - 31] == 0x05
+    data[first - 31] = 0x00
+    raw.write_bytes(bytes(data))
+    from ingest.readers import mcap_reader
+
+    src = mcap_reader.read(raw, None)  # type: ignore[arg-type]
+    clock = src.groups["/iws"].clock_ns
+    assert clock is not None and clock.size == 199
+    assert len(src.losses) == 1 and "'/iws' 1 of its 200 messages (read 199)" in src.losses[0], src.losses
 
 
 @pytest.mark.parametrize("where", ["chunk header", "summary", "footer"])

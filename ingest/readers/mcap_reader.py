@@ -11,7 +11,10 @@ so a truncated file yields every complete message before the damage; the
 cut is a loss (:attr:`RawSource.losses`: refused without ``--best-effort``)
 naming each topic's messages kept and their log-time span, and what the file
 still says of what was lost (the cut chunk's time span; none lost when the
-data section ended before the cut).  Topics in other encodings are listed
+data section ended before the cut).  Damage inside the file is read past
+(:mod:`ingest.readers.mcap_resync`); where the summary is whole, every chunk
+it indexes is checked to have been read (a chunk whose opcode is overwritten
+is read past by the stream reader unnoticed).  Topics in other encodings are listed
 in the warnings and not decoded.  This module reads the file's records and
 gathers each topic into a group; decoding the messages of a topic is
 :mod:`ingest.readers.mcap_decode`.
@@ -294,8 +297,14 @@ def iter_read(
             schemas.update(summary.schemas)
             for ch in summary.channels.values():
                 add_channel(ch)
-        chunk_ends = frozenset(c.chunk_start_offset + c.chunk_length for c in summary.chunks) if summary else frozenset()
-        records = _records(StreamReader(f, validate_crcs=True, emit_chunks=True).records, f, read_ends, chunk_ends)
+        chunk_ends = (
+            frozenset(c.chunk_start_offset + c.chunk_length for c in summary.chunks)
+            if summary
+            else frozenset()
+        )
+        records = _records(
+            StreamReader(f, validate_crcs=True, emit_chunks=True).records, f, read_ends, chunk_ends
+        )
         while True:
             # only the container is allowed to fail here (a cut or damaged
             # file); decoding errors of complete messages are bad input below
@@ -424,8 +433,8 @@ def iter_read(
 
     groups = _take_groups(topics, path, warnings, floats)
     if not groups and not yielded:
-        lost = f"{losses[0]}; no message left to read" if losses else "MCAP file holds no decodable messages"
-        raise InputFileError(lost, file=path)
+        why = f"{losses[0]}; no message left to read" if losses else "MCAP file holds no decodable messages"
+        raise InputFileError(why, file=path)
     if groups:
         yield (
             RawSource(

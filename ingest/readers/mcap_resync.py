@@ -190,7 +190,8 @@ def count_loss(summary: Summary, read: dict[int, int], names: dict[int, str]) ->
     if not short:
         return None
     what = ", ".join(
-        f"'{names.get(cid, f'channel {cid}')}' {n - got} of its {n} messages (read {got})" for cid, n, got in short
+        f"'{names.get(cid, f'channel {cid}')}' {n - got} of its {n} messages (read {got})"
+        for cid, n, got in short
     )
     return (
         f"file damaged: fewer messages read than the summary's statistics count, "
