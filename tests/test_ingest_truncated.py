@@ -507,6 +507,32 @@ def test_an_mcap_chunk_opcode_overwritten_with_any_opcode_loses_that_chunk_alone
         assert f"'/iws' {lost['/iws']} messages (0.000-" in said, said
 
 
+def test_an_mcap_chunk_whose_length_runs_over_the_next_chunk_keeps_itself_and_counts_the_next_as_lost(
+    mcap_sim: Path, tmp_path: Path
+) -> None:
+    """The second chunk's record length grown to end where the third ends: the stream
+    reader reads the second whole and skips the third as its padding, no error.  The
+    second is kept (found by its sizes and span, not its end), the third said lost."""
+    from ingest.readers import mcap_reader
+
+    chunks, times = _mcap_oracle(mcap_sim / "recording.mcap")
+    b, c = chunks[1], chunks[2]
+    raw = _cut_mcap(mcap_sim, tmp_path / "in", (mcap_sim / "recording.mcap").stat().st_size)
+    data = bytearray(raw.read_bytes())
+    end = c.chunk_start_offset + c.chunk_length
+    struct.pack_into("<Q", data, b.chunk_start_offset + 1, end - b.chunk_start_offset - 9)
+    raw.write_bytes(bytes(data))
+    src = mcap_reader.read(raw, None)  # type: ignore[arg-type]
+    lost = _in_chunk(times, c)
+    assert len(src.losses) == 1, src.losses
+    said = src.losses[0].split("kept in all")[0]
+    assert said.startswith(f"file damaged at byte {c.chunk_start_offset}: ") and "ran over it" in said, said
+    for topic, v in times.items():
+        clock = src.groups[topic].clock_ns
+        assert clock is not None and clock.size == len(v) - lost[topic]
+        assert f"'{topic}' {lost[topic]} messages (" in said, (topic, said)
+
+
 def test_an_unchunked_mcap_with_a_message_read_past_unnoticed_says_fewer_than_its_statistics(
     tmp_path: Path,
 ) -> None:

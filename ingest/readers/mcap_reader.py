@@ -46,7 +46,9 @@ from ingest.readers.mcap_decode import (
     rows_to_arrow,
 )
 from ingest.readers.mcap_resync import (
+    ChunkRead,
     Damage,
+    chunk_key,
     count_loss,
     damage_loss,
     next_chunk,
@@ -137,18 +139,26 @@ _MSG_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish ti
 _LEN = struct.Struct("<Q")
 
 
-def _records(stream: Iterator[Any], f: Any, read_ends: set[int], chunk_ends: frozenset[int]) -> Iterator[Any]:
+def _records(
+    stream: Iterator[Any], f: Any, read: list[ChunkRead], chunk_ends: frozenset[int]
+) -> Iterator[Any]:
     """The stream's records with chunks broken up here: the mcap library's
-    pure-Python record parser costs ~20 us per message, this loop ~1 us.  The
-    byte (``f``'s position) where each chunk read whole ends goes in ``read_ends``;
-    a record of another type that ends where a chunk the summary indexes ends
-    (``chunk_ends``) is that chunk with its opcode overwritten, misread: left out
-    (a garbage message, channel or metadata), the chunk counted as lost."""
+    pure-Python record parser costs ~20 us per message, this loop ~1 us.  Each
+    chunk read whole goes in ``read`` (the bytes of ``f`` it was read from, which
+    hold it and any record of an unknown type skipped before it, and its sizes and
+    span); a record of another type that ends where a chunk the summary indexes
+    ends (``chunk_ends``) is that chunk with its opcode overwritten, misread: left
+    out (a garbage message, channel or metadata), the chunk counted as lost."""
     from mcap.data_stream import ReadDataStream
     from mcap.exceptions import McapError
     from mcap.records import Channel, Chunk, Schema
 
-    for rec in stream:
+    while True:
+        pos = f.tell()
+        try:
+            rec = next(stream)
+        except StopIteration:
+            return
         if not isinstance(rec, Chunk):
             if not chunk_ends or f.tell() not in chunk_ends:
                 yield rec
@@ -189,7 +199,7 @@ def _records(stream: Iterator[Any], f: Any, read_ends: set[int], chunk_ends: fro
             elif op == 0x04:
                 inner.append(Channel.read(ReadDataStream(io.BytesIO(data[j:end]))))
             i = end
-        read_ends.add(f.tell())
+        read.append(ChunkRead(pos, f.tell(), chunk_key(rec, len(rec.data))))
         yield from inner  # a chunk is read whole or not at all: its damage keeps none of its records
 
 
@@ -270,7 +280,7 @@ def iter_read(
     held = 0
     yielded = False
     damages: list[Damage] = []  # spans read past (resynchronised at the next whole chunk)
-    read_ends: set[int] = set()  # where each chunk read whole ends
+    read: list[ChunkRead] = []  # each chunk read whole
     orphans: dict[int, int] = {}  # channel id -> messages whose channel no record declares (no damage before)
 
     def add_channel(rec: Any) -> None:
@@ -302,9 +312,7 @@ def iter_read(
             if summary
             else frozenset()
         )
-        records = _records(
-            StreamReader(f, validate_crcs=True, emit_chunks=True).records, f, read_ends, chunk_ends
-        )
+        records = _records(StreamReader(f, validate_crcs=True, emit_chunks=True).records, f, read, chunk_ends)
         while True:
             # only the container is allowed to fail here (a cut or damaged
             # file); decoding errors of complete messages are bad input below
@@ -334,7 +342,7 @@ def iter_read(
                 records = _records(
                     StreamReader(f, skip_magic=True, validate_crcs=True, emit_chunks=True).records,
                     f,
-                    read_ends,
+                    read,
                     chunk_ends,
                 )
                 continue
@@ -400,7 +408,7 @@ def iter_read(
             elif isinstance(rec, DataEnd):
                 data_ended = True
         if summary is not None:  # chunks read past unnoticed (before a cut, where there is one)
-            unread_chunks(summary, read_ends, damages, buf, good_end if truncated is not None else size)
+            unread_chunks(summary, read, damages, buf, good_end if truncated is not None else size)
         names = {cid: t.topic for cid, t in topics.items()}
         firsts = [t.first for t in topics.values() if t.count]
         if summary is not None and summary.first is not None:

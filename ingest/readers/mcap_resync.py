@@ -163,16 +163,46 @@ class Damage:
     tail: bool = False  # no whole chunk after it: it runs to the end of the data section
 
 
-def unread_chunks(summary: Summary, read_ends: set[int], damages: list[Damage], buf: Any, limit: int) -> None:
+def chunk_key(rec: Any, compressed_size: int) -> tuple[int, int, int, int, str]:
+    """What a chunk record and its chunk index both say of it: its messages' log-time
+    span, its uncompressed and compressed sizes, its compression."""
+    return (
+        rec.message_start_time,
+        rec.message_end_time,
+        rec.uncompressed_size,
+        compressed_size,
+        rec.compression,
+    )
+
+
+@dataclass
+class ChunkRead:
+    """A chunk record the reader read whole: from the bytes ``start``-``end`` of the
+    file (the chunk and the records of unknown types skipped before it)."""
+
+    start: int
+    end: int
+    key: tuple[int, int, int, int, str]
+
+
+def unread_chunks(
+    summary: Summary, read: list[ChunkRead], damages: list[Damage], buf: Any, limit: int
+) -> None:
     """Every chunk the summary indexes (ending by byte ``limit``) that the reader did
-    not read (no chunk record read ends where its offset and length put its end)
-    and no damaged span holds, as a damaged span in ``damages`` (kept in file order):
+    not read (no chunk read from bytes that hold the index's offset has the sizes and
+    log-time span the index gives) and no damaged span holds, as a damaged span in
+    ``damages`` (kept in file order):
     a span that begins inside the chunk or where it ends is widened to it; any other
     is a span of its own with the opcode the chunk's record has (overwritten, it is
     read past as a record of an unknown type, or misread as another record)."""
+    spans: dict[tuple[int, int, int, int, str], list[ChunkRead]] = {}
+    for r in read:
+        spans.setdefault(r.key, []).append(r)
     for c in summary.chunks:
         a, b = c.chunk_start_offset, c.chunk_start_offset + c.chunk_length
-        if b > limit or b in read_ends or any(d.start <= a < d.resume for d in damages):
+        if any(r.start <= a < r.end for r in spans.get(chunk_key(c, c.compressed_size), [])):
+            continue
+        if b > limit or any(d.start <= a < d.resume for d in damages):
             continue
         near = [d for d in damages if a < d.start <= b]
         if near:
