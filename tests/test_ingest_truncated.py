@@ -245,6 +245,27 @@ def _inside_chunk(
     assert pq.read_table(run / "recording.parquet").num_rows == kept["/iws"] < len(times["/iws"])
 
 
+#: an ``open`` for samples.writers (``w.open = Dying``) whose file, once it reaches byte
+#: ``limit`` (a name the script defines), is flushed and its writer killed with kill -9
+DYING_OPEN = """class Dying:
+    def __init__(self, path, mode):
+        self.f, self.n = open(path, mode), 0
+    def write(self, b):
+        if self.n + len(b) >= limit:
+            self.f.write(b[: limit - self.n])
+            self.f.flush()
+            os.kill(os.getpid(), signal.SIGKILL)
+        self.n += len(b)
+        return self.f.write(b)
+    def __getattr__(self, name):
+        return getattr(self.f, name)
+    def __enter__(self):
+        return self
+    def __exit__(self, *exc):
+        self.f.close()
+"""
+
+
 def test_an_mcap_writer_killed_inside_a_chunk_keeps_every_message_of_the_chunks_before(
     mcap_sim: Path, tmp_path: Path
 ) -> None:
@@ -263,23 +284,9 @@ from pathlib import Path
 import samples.writers as w
 from samples.simulate import SimConfig, synthesise_run
 
-class Dying:
-    def __init__(self, path, mode):
-        self.f, self.n = open(path, mode), 0
-    def write(self, b):
-        if self.n + len(b) >= {limit}:
-            self.f.write(b[: {limit} - self.n])
-            self.f.flush()
-            os.kill(os.getpid(), signal.SIGKILL)
-        self.n += len(b)
-        return self.f.write(b)
-    def __getattr__(self, name):
-        return getattr(self.f, name)
-    def __enter__(self):
-        return self
-    def __exit__(self, *exc):
-        self.f.close()
+limit = {limit}
 
+{DYING_OPEN}
 w.open = Dying
 w.write_mcap(Path({str(raw)!r}), synthesise_run(SimConfig(length_km=1.0, seed=3, format="mcap")))
 """
@@ -377,23 +384,7 @@ with open({str(whole)!r}, "rb") as f:
     idx = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
 limit = idx[7].chunk_start_offset + idx[7].chunk_length // 2
 
-class Dying:
-    def __init__(self, path, mode):
-        self.f, self.n = open(path, mode), 0
-    def write(self, b):
-        if self.n + len(b) >= limit:
-            self.f.write(b[: limit - self.n])
-            self.f.flush()
-            os.kill(os.getpid(), signal.SIGKILL)
-        self.n += len(b)
-        return self.f.write(b)
-    def __getattr__(self, name):
-        return getattr(self.f, name)
-    def __enter__(self):
-        return self
-    def __exit__(self, *exc):
-        self.f.close()
-
+{DYING_OPEN}
 w.open = Dying
 w.write_mcap(Path({str(raw)!r}), data)
 """
